@@ -1,0 +1,71 @@
+"""``hmcs``: one command with subcommands.
+
+Each subcommand lives in ``hmcs_daemon/cli/<name>.py`` and provides ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``. Subcommand modules import heavy libraries
+(rerun, serial) inside ``run`` so that ``hmcs --help`` stays fast and a missing optional
+dependency breaks only its own command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from drivers.errors import HMCSError
+
+#: subcommand name -> module under hmcs_daemon.cli (order is the order in --help)
+SUBCOMMANDS = {
+    "run": "run",
+    "replay": "replay",
+    "record": "record",
+    "simulate": "simulate",
+    "fuse": "fuse",
+    "calibrate": "calibrate",
+    "ports": "ports",
+    "bench": "bench",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hmcs", description="Inertial/magnetic human motion capture daemon.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in SUBCOMMANDS.items():
+        try:
+            module = importlib.import_module(f"hmcs_daemon.cli.{module_name}")
+        except ModuleNotFoundError as err:
+            if err.name != f"hmcs_daemon.cli.{module_name}":
+                raise
+            continue
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    if not argv:
+        argv = ["run"]  # the main job on its embedded default
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if not hasattr(args, "_run"):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except HMCSError as err:
+        print(f"hmcs {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,16 @@
+"""Daemon-level errors; the root of the tree lives in :mod:`drivers.errors`."""
+
+from __future__ import annotations
+
+from drivers.errors import FormatError, HMCSError
+
+
+class ConfigError(HMCSError):
+    """A configuration file is invalid; the message names the file, the key and what was expected."""
+
+
+class CalibrationError(HMCSError):
+    """Calibration data cannot support a fit, or a calibration file does not match the node."""
+
+
+__all__ = ["HMCSError", "ConfigError", "CalibrationError", "FormatError"]
