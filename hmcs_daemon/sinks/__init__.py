@@ -1,0 +1,1 @@
+"""Outputs of the pipeline: Rerun, raw recorder, CSV."""
