@@ -1,0 +1,147 @@
+"""Input validation shared by every orientation filter: sensor vectors, time steps and parameters.
+
+Data never raises: a sensor vector that is missing, of the wrong shape, zero, NaN/inf or saturated is
+returned as ``None`` so the filter skips that sensor for that step and raises a flag. Parameters do
+raise: every validator raises ``ValueError`` naming the parameter.
+
+Time-step policy (one for all filters, see :func:`resolve_dt`):
+
+- ``dt is None``: the nominal step ``1 / sample_rate``.
+- ``dt`` NaN, zero or negative (a repeated or reordered timestamp): the nominal step,
+  flagged. The sample itself is real, so it is processed as if it had arrived on time.
+- ``dt > max_dt`` (a gap after a lost link): clamped to ``max_dt``, flagged. Integrating one gyroscope
+  reading over a long gap would turn a momentary rate into a large false rotation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+#: m/s^2 per g (the MPU-6050's scale is expressed in g)
+STANDARD_GRAVITY = 9.80665
+#: a component at or above this fraction of the full-scale range counts as saturated
+SATURATION_FRACTION = 0.98
+#: default per-axis full-scale ranges (the largest MPU-6050 settings; HMC5883L gain code 7)
+DEFAULT_GYR_RANGE = math.radians(2000.0)  # rad/s
+DEFAULT_ACC_RANGE = 16.0 * STANDARD_GRAVITY  # m/s^2
+DEFAULT_MAG_RANGE = 810.0  # microtesla (8.1 gauss)
+#: default longest time step integrated, seconds
+DEFAULT_MAX_DT = 0.5
+#: squared norms below this are "zero" (a dead or disconnected sensor reads exactly zero)
+_TINY2 = 1e-24
+
+
+def check_vector(v: Any, limit: float | None = None, allow_zero: bool = False) -> np.ndarray | None:
+    """A usable sensor vector, or ``None`` when the sensor must be skipped for this step.
+
+    :param v: the reading, anything array-like of shape (3,), or ``None``.
+    :param limit: per-axis full-scale range in the reading's unit; a component whose magnitude is at
+        least ``SATURATION_FRACTION * limit`` marks the reading saturated. ``None`` disables the test.
+    :param allow_zero: accept an all-zero vector (a gyroscope at rest reads zero; an accelerometer or
+        magnetometer never does).
+    :returns: the reading as a float64 array (3,), possibly the caller's own array (do not modify it),
+        or ``None`` if it is missing, not of shape (3,), non-finite, zero (unless allowed) or saturated.
+    """
+    if v is None:
+        return None
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if a.shape != (3,):
+        return None
+    x, y, z = a.tolist()
+    n2 = x * x + y * y + z * z
+    # NaN fails every comparison; inf fails the upper bound
+    if not n2 < math.inf:
+        return None
+    if not allow_zero and not n2 > _TINY2:
+        return None
+    if limit is not None and max(abs(x), abs(y), abs(z)) >= SATURATION_FRACTION * limit:
+        return None
+    return a
+
+
+def resolve_dt(dt: float | None, sample_rate: float, max_dt: float) -> tuple[float, bool]:
+    """The time step to integrate, seconds, and whether the given ``dt`` was replaced.
+
+    :param dt: seconds since the previous sample, or ``None`` for the nominal step.
+    :param sample_rate: nominal rate, Hz (positive, validated by the filter).
+    :param max_dt: longest step integrated, seconds.
+    :returns: ``(dt, flag)``; ``flag`` is True when ``dt`` was invalid (nominal step used) or clamped.
+    """
+    if dt is None:
+        return 1.0 / sample_rate, False
+    try:
+        d = float(dt)
+    except (TypeError, ValueError):
+        return 1.0 / sample_rate, True
+    if not d > 0.0:  # also NaN
+        return 1.0 / sample_rate, True
+    if d > max_dt:  # also +inf
+        return max_dt, True
+    return d, False
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return x
+
+
+def positive(name: str, value: Any) -> float:
+    """``value`` as a float; ``ValueError`` naming ``name`` unless it is finite and > 0."""
+    x = _number(name, value)
+    if x <= 0.0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    return x
+
+
+def non_negative(name: str, value: Any) -> float:
+    """``value`` as a float; ``ValueError`` naming ``name`` unless it is finite and >= 0."""
+    x = _number(name, value)
+    if x < 0.0:
+        raise ValueError(f"{name} must be non-negative, got {value!r}")
+    return x
+
+
+def in_range(name: str, value: Any, low: float, high: float) -> float:
+    """``value`` as a float; ``ValueError`` naming ``name`` unless ``low <= value <= high``."""
+    x = _number(name, value)
+    if not low <= x <= high:
+        raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
+    return x
+
+
+def vector3(name: str, value: Any, nonzero: bool = False) -> np.ndarray:
+    """``value`` as a finite float64 array (3,) (a copy); ``ValueError`` naming ``name`` otherwise."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a 3-vector of numbers, got {value!r}") from None
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite 3-vector, got {value!r}")
+    if nonzero and not np.dot(a, a) > _TINY2:
+        raise ValueError(f"{name} must be a non-zero 3-vector, got {value!r}")
+    return a
+
+
+def optional_vector3(name: str, value: Any, nonzero: bool = False) -> np.ndarray | None:
+    """:func:`vector3`, or ``None`` when ``value`` is ``None``."""
+    return None if value is None else vector3(name, value, nonzero)
+
+
+def reject_unknown(filter_name: str, unknown: dict[str, Any]) -> None:
+    """``ValueError`` naming the first unknown parameter passed to filter ``filter_name``."""
+    if unknown:
+        key = sorted(unknown)[0]
+        raise ValueError(f"unknown parameter {key!r} for filter {filter_name!r}")
