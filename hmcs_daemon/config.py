@@ -1,0 +1,460 @@
+"""The daemon's configuration: a TOML file loaded into frozen dataclasses and validated at load.
+
+Every problem is a :class:`hmcs_daemon.errors.ConfigError` whose message names the file, the key
+path (``nodes[1].transport``) and what was expected; unknown keys are rejected with the closest
+known key as a suggestion. The reference of every key is ``docs/config.md``.
+
+Paths: input files the config names (calibration files, the body model) are relative to the
+config file's folder; output paths (``.rrd`` file, CSV folder, recording folder) are relative to
+the working directory at load time, so the embedded demo never writes into the installed package.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from hmcs_daemon.errors import ConfigError
+
+#: wire formats the daemon knows by name (see ``drivers.formats``)
+KNOWN_FORMATS = ("node_frame", "witmotion", "text", "i2cdev", "csv")
+GYRO_RANGES_DPS = (250, 500, 1000, 2000)
+ACCEL_RANGES_G = (2, 4, 8, 16)
+FILTERS = ("ahf", "gda", "hf", "ekf")
+RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+#: one axis-remap term: optional sign then x, y or z
+_AXIS_RE = re.compile(r"^\s*([+-]?)\s*([xyzXYZ])\s*$")
+
+DEMO_RESOURCE = "demo.toml"
+
+
+@dataclass(frozen=True, slots=True)
+class Ranges:
+    """Full-scale settings of a node's chips (used by formats that do not carry them, and checked
+    against calibration files). ``mag_gain`` is the HMC5883L gain code GN (0..7)."""
+
+    gyro_dps: int = 2000
+    accel_g: int = 16
+    mag_gain: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class NodeConfig:
+    """One wearable node.
+
+    :param name: entity name in Rerun and in file names (letters, digits, underscore).
+    :param transport: transport URL (``/dev/rfcomm0``, ``socket://...``, ``i2c:1``, ``replay:...``,
+        or ``sim://NAME?scenario=...`` for a simulated node served over a pseudo-terminal).
+    :param format: wire-format name for ``drivers.formats.create_decoder``.
+    :param node_id: expected node id in the frames, or ``None`` to accept any (one node per link).
+    :param segment: body segment the node drives, or ``""``.
+    :param calibration: calibration file, or ``None``.
+    :param axis_remap: magnetometer-to-MPU6050 axis remap such as ``"x,-y,-z"``, or ``None``.
+    """
+
+    name: str
+    transport: str
+    format: str = "node_frame"
+    node_id: int | None = None
+    segment: str = ""
+    calibration: Path | None = None
+    axis_remap: str | None = None
+    ranges: Ranges = field(default_factory=Ranges)
+
+    @property
+    def simulated(self) -> bool:
+        return self.transport.startswith("sim://")
+
+
+@dataclass(frozen=True, slots=True)
+class FilterConfig:
+    """The orientation filter every node runs (``hmcs_daemon.fusion.create(name, sample_rate, **params)``)."""
+
+    name: str = "ahf"
+    sample_rate: float = 100.0
+    params: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class RerunConfig:
+    """Rerun output.
+
+    ``mode``: ``auto`` (spawn a viewer when a display is present, else save), ``spawn``, ``connect``
+    (gRPC URL in ``connect``), ``save`` (``.rrd`` at ``save``), ``serve`` (gRPC server on
+    ``serve_port`` that viewers connect to) or ``off``. ``save`` is also written alongside the
+    other modes when set.
+    """
+
+    mode: str = "auto"
+    connect: str = ""
+    save: Path | None = None
+    serve_port: int = 9876
+
+
+@dataclass(frozen=True, slots=True)
+class CsvConfig:
+    """Per-node CSV of fused outputs; ``dir`` ``None`` means off."""
+
+    dir: Path | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderConfig:
+    """Raw-byte recording of every link (``hmcs run --record``, ``hmcs record``)."""
+
+    enabled: bool = False
+    dir: Path = Path("recordings")
+
+
+@dataclass(frozen=True, slots=True)
+class OutputsConfig:
+    rerun: RerunConfig = field(default_factory=RerunConfig)
+    csv: CsvConfig = field(default_factory=CsvConfig)
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonConfig:
+    """Supervisor tuning (seconds unless named otherwise)."""
+
+    watchdog_s: float = 1.0
+    queue_size: int = 1024
+    backoff_initial_s: float = 0.5
+    backoff_max_s: float = 8.0
+    #: a device-time gap longer than this re-initialises the node's filter and clock mapping
+    gap_reset_s: float = 1.0
+    #: status line refresh period
+    status_period_s: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """A whole configuration file."""
+
+    path: Path | None
+    nodes: tuple[NodeConfig, ...]
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    outputs: OutputsConfig = field(default_factory=OutputsConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    body: Path | str | None = None
+    title: str = ""
+
+    def node(self, name: str) -> NodeConfig:
+        for n in self.nodes:
+            if n.name == name:
+                return n
+        raise KeyError(name)
+
+
+# --------------------------------------------------------------------------------------- loading
+
+def load(path: str | Path, cwd: str | Path | None = None) -> Config:
+    """Load and validate the config file at ``path``; raises :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read config file: {err.strerror or err}") from err
+    return loads(text, source=path, base_dir=path.resolve().parent, cwd=cwd)
+
+
+def load_demo(cwd: str | Path | None = None) -> Config:
+    """The demo configuration embedded in the package (two simulated arm nodes)."""
+    text = demo_text()
+    return loads(text, source=Path("<embedded demo.toml>"), base_dir=None, cwd=cwd)
+
+
+def demo_text() -> str:
+    """Text of the embedded demo configuration."""
+    return resources.files("hmcs_daemon").joinpath("data", DEMO_RESOURCE).read_text(encoding="utf-8")
+
+
+def loads(text: str, source: str | Path = "<string>", base_dir: str | Path | None = None,
+          cwd: str | Path | None = None) -> Config:
+    """Parse config ``text``; ``source`` names it in errors; ``base_dir`` resolves input paths."""
+    src = str(source)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{src}: not valid TOML: {err}") from err
+    v = _Validator(src, Path(base_dir) if base_dir is not None else None, Path(cwd) if cwd else Path.cwd())
+    return v.config(raw, Path(source) if base_dir is not None else None)
+
+
+class _Validator:
+    def __init__(self, source: str, base_dir: Path | None, cwd: Path) -> None:
+        self.source = source
+        self.base_dir = base_dir
+        self.cwd = cwd
+
+    # ---- helpers
+    def fail(self, key: str, expected: str, value: Any = ...) -> ConfigError:
+        got = "" if value is ... else f", got {value!r}"
+        return ConfigError(f"{self.source}: {key}: expected {expected}{got}")
+
+    def table(self, raw: Any, key: str, allowed: tuple[str, ...]) -> dict:
+        if not isinstance(raw, dict):
+            raise self.fail(key or "top level", "a table", raw)
+        for k in raw:
+            if k not in allowed:
+                # a key that extends a known one ("save_path") most likely means it
+                close = [a for a in allowed if k.startswith(a) or a.startswith(k)]
+                close = close or difflib.get_close_matches(k, allowed, n=1, cutoff=0.6)
+                hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(allowed)}"
+                where = f"{key}.{k}" if key else k
+                raise ConfigError(f"{self.source}: {where}: unknown key{hint}")
+        return raw
+
+    def string(self, raw: dict, key: str, path: str, default: Any = ..., nonempty: bool = True) -> Any:
+        if key not in raw:
+            if default is ...:
+                raise self.fail(path, "a string (required key is missing)")
+            return default
+        val = raw[key]
+        if not isinstance(val, str) or (nonempty and not val.strip()):
+            raise self.fail(path, "a non-empty string" if nonempty else "a string", val)
+        return val
+
+    def integer(self, raw: dict, key: str, path: str, default: Any, choices=None, lo=None, hi=None) -> Any:
+        if key not in raw:
+            return default
+        val = raw[key]
+        if isinstance(val, bool) or not isinstance(val, int):
+            raise self.fail(path, "an integer", val)
+        if choices is not None and val not in choices:
+            raise self.fail(path, f"one of {', '.join(map(str, choices))}", val)
+        if (lo is not None and val < lo) or (hi is not None and val > hi):
+            raise self.fail(path, f"an integer in {lo}..{hi}", val)
+        return val
+
+    def number(self, raw: dict, key: str, path: str, default: float, positive: bool = True) -> float:
+        if key not in raw:
+            return default
+        val = raw[key]
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+            raise self.fail(path, "a number", val)
+        if positive and val <= 0:
+            raise self.fail(path, "a positive number", val)
+        return float(val)
+
+    def boolean(self, raw: dict, key: str, path: str, default: bool) -> bool:
+        if key not in raw:
+            return default
+        val = raw[key]
+        if not isinstance(val, bool):
+            raise self.fail(path, "true or false", val)
+        return val
+
+    def input_path(self, value: str, path: str) -> Path:
+        p = Path(value).expanduser()
+        if not p.is_absolute():
+            if self.base_dir is None:
+                raise self.fail(path, "an absolute path (the embedded config has no folder)", value)
+            p = self.base_dir / p
+        return p
+
+    def output_path(self, value: str) -> Path:
+        p = Path(value).expanduser()
+        return p if p.is_absolute() else self.cwd / p
+
+    # ---- sections
+    def config(self, raw: dict, path: Path | None) -> Config:
+        self.table(raw, "", ("title", "nodes", "filter", "outputs", "daemon", "body"))
+        title = self.string(raw, "title", "title", default="", nonempty=False)
+        if "nodes" not in raw:
+            raise self.fail("nodes", "at least one [[nodes]] table (required key is missing)")
+        nodes_raw = raw["nodes"]
+        if not isinstance(nodes_raw, list) or not nodes_raw:
+            raise self.fail("nodes", "a non-empty array of [[nodes]] tables", nodes_raw)
+        nodes = tuple(self.node(n, f"nodes[{i}]") for i, n in enumerate(nodes_raw))
+        self.check_nodes(nodes)
+        body: Path | str | None = None
+        if "body" in raw:
+            b = self.string(raw, "body", "body")
+            # a bare name ("arm", "full_body") picks a template shipped with the package
+            body = b if _NAME_RE.match(b) else self.input_path(b, "body")
+        return Config(
+            path=path,
+            nodes=nodes,
+            filter=self.filter(raw.get("filter", {})),
+            outputs=self.outputs(raw.get("outputs", {})),
+            daemon=self.daemon(raw.get("daemon", {})),
+            body=body,
+            title=title,
+        )
+
+    def node(self, raw: Any, key: str) -> NodeConfig:
+        self.table(raw, key, ("name", "transport", "format", "node_id", "segment", "calibration",
+                              "axis_remap", "ranges"))
+        name = self.string(raw, "name", f"{key}.name")
+        if not _NAME_RE.match(name):
+            raise self.fail(f"{key}.name", "a name of letters, digits and underscores", name)
+        transport = self.string(raw, "transport", f"{key}.transport")
+        self.check_transport(transport, f"{key}.transport")
+        fmt = self.string(raw, "format", f"{key}.format", default="node_frame")
+        if fmt not in KNOWN_FORMATS:
+            raise self.fail(f"{key}.format", f"one of {', '.join(KNOWN_FORMATS)}", fmt)
+        node_id = self.integer(raw, "node_id", f"{key}.node_id", None, lo=0, hi=255)
+        segment = self.string(raw, "segment", f"{key}.segment", default="", nonempty=False)
+        if segment and not _NAME_RE.match(segment):
+            raise self.fail(f"{key}.segment", "a segment name of letters, digits and underscores", segment)
+        calibration = None
+        if "calibration" in raw:
+            calibration = self.input_path(self.string(raw, "calibration", f"{key}.calibration"),
+                                          f"{key}.calibration")
+            if not calibration.is_file():
+                raise self.fail(f"{key}.calibration", "an existing calibration file", str(calibration))
+        axis_remap = None
+        if "axis_remap" in raw:
+            axis_remap = self.string(raw, "axis_remap", f"{key}.axis_remap")
+            self.check_axis_remap(axis_remap, f"{key}.axis_remap")
+        ranges = self.ranges(raw.get("ranges", {}), f"{key}.ranges")
+        return NodeConfig(name=name, transport=transport, format=fmt, node_id=node_id, segment=segment,
+                          calibration=calibration, axis_remap=axis_remap, ranges=ranges)
+
+    def check_transport(self, url: str, key: str) -> None:
+        if url.startswith("sim://"):
+            if not re.match(r"^sim://[A-Za-z0-9_]+(\?.*)?$", url):
+                raise self.fail(key, "sim://NAME[?scenario=...] with NAME a simulated node", url)
+        elif url.startswith("i2c:"):
+            if not re.match(r"^i2c:(\d+|/dev/i2c-\d+)(\?.*)?$", url):
+                raise self.fail(key, "i2c:BUS or i2c:/dev/i2c-BUS[?options]", url)
+        elif url.startswith("replay:"):
+            if len(url) <= len("replay:"):
+                raise self.fail(key, "replay:PATH[?speed=...]", url)
+        elif not (url.startswith("/") or re.match(r"^[a-z][a-z0-9+]*://", url) or re.match(r"^COM\d+$", url)):
+            raise self.fail(key, "a serial port (/dev/rfcomm0), a pyserial URL (socket://host:port), "
+                                 "i2c:BUS, replay:PATH or sim://NAME", url)
+
+    def check_axis_remap(self, text: str, key: str) -> None:
+        parts = text.split(",")
+        axes = []
+        for part in parts:
+            m = _AXIS_RE.match(part)
+            if not m:
+                axes = None
+                break
+            axes.append(m.group(2).lower())
+        if axes is None or len(axes) != 3 or sorted(axes) != ["x", "y", "z"]:
+            raise self.fail(key, "three signed axes naming x, y and z once each, such as \"x,-y,-z\"", text)
+
+    def check_nodes(self, nodes: tuple[NodeConfig, ...]) -> None:
+        seen: dict[str, int] = {}
+        for i, n in enumerate(nodes):
+            if n.name in seen:
+                raise self.fail(f"nodes[{i}].name", f"a unique name (nodes[{seen[n.name]}] is also {n.name!r})",
+                                n.name)
+            seen[n.name] = i
+        by_link: dict[str, list[int]] = {}
+        for i, n in enumerate(nodes):
+            by_link.setdefault(n.transport, []).append(i)
+        for url, idx in by_link.items():
+            if len(idx) < 2:
+                continue
+            ids: dict[int, int] = {}
+            for i in idx:
+                n = nodes[i]
+                if n.node_id is None:
+                    raise self.fail(f"nodes[{i}].node_id", f"a node id: several nodes share transport {url!r}")
+                if n.node_id in ids:
+                    raise self.fail(f"nodes[{i}].node_id", f"an id unique on transport {url!r} "
+                                    f"(nodes[{ids[n.node_id]}] has it too)", n.node_id)
+                ids[n.node_id] = i
+                if n.format != nodes[idx[0]].format:
+                    raise self.fail(f"nodes[{i}].format", f"the same format as nodes[{idx[0]}], "
+                                    f"which shares transport {url!r}", n.format)
+
+    def ranges(self, raw: Any, key: str) -> Ranges:
+        self.table(raw, key, ("gyro_dps", "accel_g", "mag_gain"))
+        return Ranges(
+            gyro_dps=self.integer(raw, "gyro_dps", f"{key}.gyro_dps", 2000, choices=GYRO_RANGES_DPS),
+            accel_g=self.integer(raw, "accel_g", f"{key}.accel_g", 16, choices=ACCEL_RANGES_G),
+            mag_gain=self.integer(raw, "mag_gain", f"{key}.mag_gain", 1, lo=0, hi=7),
+        )
+
+    def filter(self, raw: Any) -> FilterConfig:
+        self.table(raw, "filter", ("name", "sample_rate", "params"))
+        name = self.string(raw, "name", "filter.name", default="ahf")
+        if name not in FILTERS:
+            raise self.fail("filter.name", f"one of {', '.join(FILTERS)}", name)
+        rate = self.number(raw, "sample_rate", "filter.sample_rate", 100.0)
+        params = raw.get("params", {})
+        if not isinstance(params, dict):
+            raise self.fail("filter.params", "a table of filter parameters", params)
+        for k, val in params.items():
+            if isinstance(val, dict):
+                raise self.fail(f"filter.params.{k}", "a number, boolean, string or array", val)
+        self.check_filter_params(name, rate, params)
+        return FilterConfig(name=name, sample_rate=rate, params=dict(params))
+
+    def check_filter_params(self, name: str, rate: float, params: dict) -> None:
+        """Let the filter itself judge its parameters, so this file never duplicates its rules."""
+        from hmcs_daemon.fusion import base
+
+        try:
+            cls = base.filter_class(name)
+        except ImportError:
+            return  # the filter module is not importable here; it fails loudly when the run starts
+        try:
+            cls(sample_rate=rate, **params)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"{self.source}: filter.params: {err}") from None
+
+    def outputs(self, raw: Any) -> OutputsConfig:
+        self.table(raw, "outputs", ("rerun", "csv", "recorder"))
+        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port"))
+        mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
+        if mode not in RERUN_MODES:
+            raise self.fail("outputs.rerun.mode", f"one of {', '.join(RERUN_MODES)}", mode)
+        connect = self.string(rr, "connect", "outputs.rerun.connect", default="", nonempty=False)
+        if mode == "connect" and not connect:
+            raise self.fail("outputs.rerun.connect", "a gRPC URL such as "
+                            "\"rerun+http://127.0.0.1:9876/proxy\" when mode is \"connect\"")
+        if connect and not re.match(r"^rerun(\+https?)?://", connect):
+            raise self.fail("outputs.rerun.connect", "a URL starting with rerun+http://", connect)
+        save = None
+        if "save" in rr:
+            s = self.string(rr, "save", "outputs.rerun.save")
+            if not s.endswith(".rrd"):
+                raise self.fail("outputs.rerun.save", "a file name ending in .rrd", s)
+            save = self.output_path(s)
+        if mode == "save" and save is None:
+            raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
+        port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
+        csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
+        csv_dir = None
+        if "dir" in csv_raw:
+            csv_dir = self.output_path(self.string(csv_raw, "dir", "outputs.csv.dir"))
+        rec = self.table(raw.get("recorder", {}), "outputs.recorder", ("enabled", "dir"))
+        rec_dir = self.output_path(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"))
+        return OutputsConfig(
+            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port),
+            csv=CsvConfig(dir=csv_dir),
+            recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
+                                    dir=rec_dir),
+        )
+
+    def daemon(self, raw: Any) -> DaemonConfig:
+        self.table(raw, "daemon", ("watchdog_s", "queue_size", "backoff_initial_s", "backoff_max_s",
+                                   "gap_reset_s", "status_period_s"))
+        d = DaemonConfig(
+            watchdog_s=self.number(raw, "watchdog_s", "daemon.watchdog_s", 1.0),
+            queue_size=self.integer(raw, "queue_size", "daemon.queue_size", 1024, lo=1, hi=1_000_000),
+            backoff_initial_s=self.number(raw, "backoff_initial_s", "daemon.backoff_initial_s", 0.5),
+            backoff_max_s=self.number(raw, "backoff_max_s", "daemon.backoff_max_s", 8.0),
+            gap_reset_s=self.number(raw, "gap_reset_s", "daemon.gap_reset_s", 1.0),
+            status_period_s=self.number(raw, "status_period_s", "daemon.status_period_s", 1.0),
+        )
+        if d.backoff_max_s < d.backoff_initial_s:
+            raise self.fail("daemon.backoff_max_s", f"a number >= daemon.backoff_initial_s "
+                            f"({d.backoff_initial_s})", d.backoff_max_s)
+        return d

@@ -1,0 +1,134 @@
+"""Config loading: every shipped file loads, and every mistake names the file, the key and the expectation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hmcs_daemon import config
+from hmcs_daemon.errors import ConfigError
+from tests.conftest import REPO
+
+NODE = '[[nodes]]\nname = "a"\ntransport = "/dev/rfcomm0"\n'
+
+
+def write(tmp_path: Path, text: str, name: str = "c.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("name", ["demo.toml", "arm.toml", "i2c.toml"])
+def test_shipped_configs_load(name):
+    cfg = config.load(REPO / "config" / name)
+    assert cfg.nodes and all(n.transport for n in cfg.nodes)
+
+
+def test_embedded_demo_is_config_demo():
+    assert config.demo_text() == (REPO / "config" / "demo.toml").read_text()
+    cfg = config.load_demo()
+    assert [n.name for n in cfg.nodes] == ["upper_arm", "forearm"]
+    assert all(n.simulated for n in cfg.nodes)
+
+
+def test_arm_config_uses_rfcomm():
+    cfg = config.load(REPO / "config" / "arm.toml")
+    assert [n.transport for n in cfg.nodes] == ["/dev/rfcomm0", "/dev/rfcomm1"]
+    assert config.load(REPO / "config" / "i2c.toml").nodes[0].transport == "i2c:1"
+
+
+def test_defaults(tmp_path):
+    cfg = config.load(write(tmp_path, NODE), cwd=tmp_path)
+    n = cfg.nodes[0]
+    assert (n.format, n.node_id, n.segment, n.calibration) == ("node_frame", None, "", None)
+    assert n.ranges == config.Ranges(2000, 16, 1)
+    assert cfg.filter.name == "ahf" and cfg.filter.sample_rate == 100.0
+    assert cfg.outputs.rerun.mode == "auto" and cfg.outputs.csv.dir is None
+    assert cfg.outputs.recorder.dir == tmp_path / "recordings"
+    assert cfg.daemon.watchdog_s == 1.0
+
+
+@pytest.mark.parametrize(
+    "text, key, expected",
+    [
+        ('[[nodes]]\nname = "a"\n', "nodes[0].transport", "required"),
+        (NODE + '[[nodes]]\nname = "b"\ntransport = 5\n', "nodes[1].transport", "string"),
+        (NODE + '[[nodes]]\nname = "b"\ntransport = "rfcomm0"\n', "nodes[1].transport", "serial port"),
+        (NODE + 'format = "mavlink"\n', "nodes[0].format", "node_frame"),
+        (NODE + "node_id = 300\n", "nodes[0].node_id", "0..255"),
+        (NODE + 'axis_remap = "x,x,z"\n', "nodes[0].axis_remap", "three signed axes"),
+        (NODE + "[nodes.ranges]\ngyro_dps = 300\n", "nodes[0].ranges.gyro_dps", "250, 500, 1000, 2000"),
+        (NODE + "[nodes.ranges]\naccel_g = true\n", "nodes[0].ranges.accel_g", "integer"),
+        (NODE + 'calibration = "missing.toml"\n', "nodes[0].calibration", "existing calibration file"),
+        (NODE + '[filter]\nname = "kalman"\n', "filter.name", "ahf, gda, hf, ekf"),
+        (NODE + "[filter]\nsample_rate = -1\n", "filter.sample_rate", "positive"),
+        (NODE + '[outputs.rerun]\nmode = "save"\n', "outputs.rerun.save", ".rrd path"),
+        (NODE + '[outputs.rerun]\nsave = "x.txt"\n', "outputs.rerun.save", ".rrd"),
+        (NODE + '[outputs.rerun]\nmode = "connect"\n', "outputs.rerun.connect", "gRPC URL"),
+        (NODE + "[daemon]\nbackoff_max_s = 0.1\n", "daemon.backoff_max_s", ">= daemon.backoff_initial_s"),
+        ('title = "x"\n', "nodes", "at least one"),
+        (NODE + '[[nodes]]\nname = "a"\ntransport = "/dev/rfcomm1"\n', "nodes[1].name", "unique"),
+        (NODE + '[[nodes]]\nname = "b"\ntransport = "/dev/rfcomm0"\n', "nodes[0].node_id", "several nodes"),
+    ],
+)
+def test_errors_name_file_key_and_expectation(tmp_path, text, key, expected):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        config.load(path)
+    msg = str(info.value)
+    assert str(path) in msg
+    assert f"{key}:" in msg
+    assert expected in msg
+
+
+@pytest.mark.parametrize(
+    "text, key, suggestion",
+    [
+        (NODE + 'transprot = "/dev/x"\n', "nodes[0].transprot", "transport"),
+        (NODE + "[outputs.rerun]\nsave_path = \"a.rrd\"\n", "outputs.rerun.save_path", "save"),
+        ("nodez = 1\n" + NODE, "nodez", "nodes"),
+        (NODE + "[daemon]\nwatchdog = 2\n", "daemon.watchdog", "watchdog_s"),
+    ],
+)
+def test_unknown_keys_rejected_with_suggestion(tmp_path, text, key, suggestion):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        config.load(path)
+    msg = str(info.value)
+    assert str(path) in msg and f"{key}: unknown key" in msg and repr(suggestion) in msg
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    path = write(tmp_path, "[[nodes]\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        config.load(path)
+    with pytest.raises(ConfigError, match="not found"):
+        config.load(tmp_path / "nope.toml")
+
+
+def test_input_paths_relative_to_config_output_paths_to_cwd(tmp_path):
+    sub = tmp_path / "conf"
+    sub.mkdir()
+    (sub / "cal.toml").write_text("# calibration\n")
+    text = (NODE + 'calibration = "cal.toml"\n'
+            '[outputs.rerun]\nsave = "out/x.rrd"\n[outputs.csv]\ndir = "csv"\n')
+    cfg = config.load(write(sub, text), cwd=tmp_path / "work")
+    assert cfg.nodes[0].calibration == sub / "cal.toml"
+    assert cfg.outputs.rerun.save == tmp_path / "work" / "out" / "x.rrd"
+    assert cfg.outputs.csv.dir == tmp_path / "work" / "csv"
+
+
+def test_shared_transport_needs_distinct_ids(tmp_path):
+    text = ('[[nodes]]\nname = "a"\ntransport = "socket://h:1"\nnode_id = 1\n'
+            '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\n')
+    cfg = config.load(write(tmp_path, text))
+    assert [n.node_id for n in cfg.nodes] == [1, 2]
+    with pytest.raises(ConfigError, match=r"nodes\[1\].node_id: expected an id unique"):
+        config.load(write(tmp_path, text.replace("node_id = 2", "node_id = 1")))
+
+
+def test_config_is_frozen(tmp_path):
+    cfg = config.load(write(tmp_path, NODE))
+    with pytest.raises(AttributeError):
+        cfg.nodes[0].name = "b"  # type: ignore[misc]
