@@ -145,3 +145,18 @@ def reject_unknown(filter_name: str, unknown: dict[str, Any]) -> None:
     if unknown:
         key = sorted(unknown)[0]
         raise ValueError(f"unknown parameter {key!r} for filter {filter_name!r}")
+
+
+def unit_quaternion(name: str, value: Any) -> np.ndarray:
+    """``value`` as a unit quaternion (4,) ``[w, x, y, z]`` (normalised copy); ``ValueError`` naming
+    ``name`` unless it is four finite numbers, not all zero."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a quaternion [w, x, y, z], got {value!r}") from None
+    if a.shape != (4,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite quaternion [w, x, y, z], got {value!r}")
+    n = float(np.linalg.norm(a))
+    if not n > 1e-12:
+        raise ValueError(f"{name} must be a non-zero quaternion, got {value!r}")
+    return a / n
