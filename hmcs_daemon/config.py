@@ -20,17 +20,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from drivers.axes import AxisRemap
+from drivers.formats import FORMAT_NAMES as KNOWN_FORMATS
 from hmcs_daemon.errors import ConfigError
 
-#: wire formats the daemon knows by name (see ``drivers.formats``)
-KNOWN_FORMATS = ("node_frame", "witmotion", "text", "i2cdev", "csv")
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)
 ACCEL_RANGES_G = (2, 4, 8, 16)
 FILTERS = ("ahf", "gda", "hf", "ekf")
 RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-#: one axis-remap term: optional sign then x, y or z
-_AXIS_RE = re.compile(r"^\s*([+-]?)\s*([xyzXYZ])\s*$")
 
 DEMO_RESOURCE = "demo.toml"
 
@@ -61,7 +59,7 @@ class NodeConfig:
 
     name: str
     transport: str
-    format: str = "node_frame"
+    format: str = "hmcs"
     node_id: int | None = None
     segment: str = ""
     calibration: Path | None = None
@@ -300,7 +298,7 @@ class _Validator:
             raise self.fail(f"{key}.name", "a name of letters, digits and underscores", name)
         transport = self.string(raw, "transport", f"{key}.transport")
         self.check_transport(transport, f"{key}.transport")
-        fmt = self.string(raw, "format", f"{key}.format", default="node_frame")
+        fmt = self.string(raw, "format", f"{key}.format", default="hmcs")
         if fmt not in KNOWN_FORMATS:
             raise self.fail(f"{key}.format", f"one of {', '.join(KNOWN_FORMATS)}", fmt)
         node_id = self.integer(raw, "node_id", f"{key}.node_id", None, lo=0, hi=255)
@@ -336,16 +334,11 @@ class _Validator:
                                  "i2c:BUS, replay:PATH or sim://NAME", url)
 
     def check_axis_remap(self, text: str, key: str) -> None:
-        parts = text.split(",")
-        axes = []
-        for part in parts:
-            m = _AXIS_RE.match(part)
-            if not m:
-                axes = None
-                break
-            axes.append(m.group(2).lower())
-        if axes is None or len(axes) != 3 or sorted(axes) != ["x", "y", "z"]:
-            raise self.fail(key, "three signed axes naming x, y and z once each, such as \"x,-y,-z\"", text)
+        try:
+            AxisRemap(text)
+        except ValueError as err:
+            raise self.fail(key, f"three signed axes naming x, y and z once each, such as \"x,-y,-z\" ({err})",
+                            text) from None
 
     def check_nodes(self, nodes: tuple[NodeConfig, ...]) -> None:
         seen: dict[str, int] = {}

@@ -41,7 +41,7 @@ def test_arm_config_uses_rfcomm():
 def test_defaults(tmp_path):
     cfg = config.load(write(tmp_path, NODE), cwd=tmp_path)
     n = cfg.nodes[0]
-    assert (n.format, n.node_id, n.segment, n.calibration) == ("node_frame", None, "", None)
+    assert (n.format, n.node_id, n.segment, n.calibration) == ("hmcs", None, "", None)
     assert n.ranges == config.Ranges(2000, 16, 1)
     assert cfg.filter.name == "ahf" and cfg.filter.sample_rate == 100.0
     assert cfg.outputs.rerun.mode == "auto" and cfg.outputs.csv.dir is None
@@ -55,7 +55,7 @@ def test_defaults(tmp_path):
         ('[[nodes]]\nname = "a"\n', "nodes[0].transport", "required"),
         (NODE + '[[nodes]]\nname = "b"\ntransport = 5\n', "nodes[1].transport", "string"),
         (NODE + '[[nodes]]\nname = "b"\ntransport = "rfcomm0"\n', "nodes[1].transport", "serial port"),
-        (NODE + 'format = "mavlink"\n', "nodes[0].format", "node_frame"),
+        (NODE + 'format = "mavlink"\n', "nodes[0].format", "hmcs, witmotion"),
         (NODE + "node_id = 300\n", "nodes[0].node_id", "0..255"),
         (NODE + 'axis_remap = "x,x,z"\n', "nodes[0].axis_remap", "three signed axes"),
         (NODE + "[nodes.ranges]\ngyro_dps = 300\n", "nodes[0].ranges.gyro_dps", "250, 500, 1000, 2000"),

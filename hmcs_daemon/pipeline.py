@@ -1,0 +1,146 @@
+"""The per-node pipeline: decoded samples in, fused :class:`NodeOutput` objects out.
+
+One :class:`NodePipeline` per node. It takes the time step from the device timestamps (never from
+arrival times: Bluetooth delivers in bursts), handles sequence gaps, maps device time to host time
+(:mod:`hmcs_daemon.clock`), applies the node's sensor calibration and sensor-to-segment alignment, and
+runs the orientation filter. No threads, no I/O: the supervisor calls :meth:`NodePipeline.process`
+from the node's worker thread, and replay and tests call it directly.
+
+Time steps and gaps:
+
+- ``dt = t_dev - t_dev_previous``: across a sequence gap this is the true elapsed device time, so the
+  gyroscope integration stays right when frames were lost.
+- A sample whose device time does not advance (duplicate, or out of order) is dropped and counted.
+- A gap longer than ``gap_reset_s``, a device clock that steps backwards, or a long silence in arrival
+  time re-initialises the filter and the clock mapping; the next output carries ``reinit = True`` in
+  its counters so sinks can mark the break. These decisions depend only on the samples, so a replay
+  of a recording reproduces them exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from drivers.sample import Sample
+from hmcs_daemon.clock import ClockMapper
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.sinks.base import NodeOutput
+
+#: sensor calibration: a calibrated copy of a sample (SI units in and out)
+Corrector = Callable[[Sample], Sample]
+#: sensor-to-segment alignment: segment orientation (4,) from the sensor orientation (4,)
+Aligner = Callable[[np.ndarray], np.ndarray]
+
+SEQ_MODULUS = 1 << 16
+
+
+class NodePipeline:
+    """Calibration, alignment and fusion of one node.
+
+    :param name: the node's configured name.
+    :param filt: the node's orientation filter (its own instance).
+    :param segment: body segment the node drives, or ``""``.
+    :param corrector: sensor calibration applied to every sample before the filter, or ``None``.
+    :param aligner: maps the filter's sensor orientation to the segment orientation, or ``None``.
+    :param gap_reset_s: device-time gap (seconds) beyond which the filter is re-initialised.
+    :param silence_reset_s: arrival-time silence (seconds) beyond which the clock mapping is reset
+        (a link that came back may have been re-established with new delays).
+    :param clock: the device-to-host clock mapper (a fresh :class:`ClockMapper` by default).
+    """
+
+    def __init__(self, name: str, filt: OrientationFilter, *, segment: str = "",
+                 corrector: Corrector | None = None, aligner: Aligner | None = None,
+                 gap_reset_s: float = 1.0, silence_reset_s: float | None = None,
+                 clock: ClockMapper | None = None) -> None:
+        if not (gap_reset_s > 0):
+            raise ValueError(f"gap_reset_s must be a positive number of seconds, got {gap_reset_s!r}")
+        self.name = name
+        self.segment = segment
+        self.filter = filt
+        self.corrector = corrector
+        self.aligner = aligner
+        self.gap_reset_s = float(gap_reset_s)
+        self.silence_reset_s = float(gap_reset_s if silence_reset_s is None else silence_reset_s)
+        self.clock = clock if clock is not None else ClockMapper()
+        self.nominal_dt = 1.0 / filt.sample_rate
+        self.counters: dict[str, int] = {
+            "samples": 0,  # samples offered
+            "outputs": 0,  # fused outputs produced
+            "seq_gaps": 0,  # forward jumps of the sequence counter
+            "lost": 0,  # frames missing according to those jumps
+            "stale": 0,  # samples dropped because device time did not advance
+            "reinits": 0,  # filter re-initialisations (long gap, clock step, silence)
+        }
+        self._prev_t_dev = math.nan
+        self._prev_t_host = math.nan
+        self._prev_seq: int | None = None
+        self._pending_reinit = False
+
+    def reset(self) -> None:
+        """Start over: filter, clock mapping and time bookkeeping (counters are kept)."""
+        self.filter.reset()
+        self.clock.reset()
+        self._prev_t_dev = math.nan
+        self._prev_t_host = math.nan
+        self._prev_seq = None
+
+    def process(self, sample: Sample) -> NodeOutput | None:
+        """Fuse one sample; returns its output, or ``None`` when the sample was dropped as stale."""
+        c = self.counters
+        c["samples"] += 1
+        dt = self._time_step(sample)
+        if dt is not None and dt <= 0.0:
+            c["stale"] += 1
+            return None
+        self._count_seq(sample.seq)
+        self._prev_t_dev = sample.t_dev
+        if math.isfinite(sample.t_host):
+            self._prev_t_host = sample.t_host
+        t_mapped = self.clock.update(sample.t_dev, sample.t_host)
+        s = self.corrector(sample) if self.corrector is not None else sample
+        # the device time expressed on the host clock, for sinks that align nodes in host time
+        s.extra["t_host_mapped"] = t_mapped
+        q_sensor = self.filter.update(s.gyr, s.acc, s.mag, dt)
+        q_segment = self.aligner(q_sensor) if self.aligner is not None else q_sensor
+        c["outputs"] += 1
+        counters = dict(c)
+        counters["reinit"] = int(self._pending_reinit)
+        self._pending_reinit = False
+        return NodeOutput(
+            node=self.name,
+            segment=self.segment,
+            sample=s,
+            q_sensor=np.asarray(q_sensor, dtype=float),
+            q_segment=np.asarray(q_segment, dtype=float),
+            euler_deg=quat.to_euler_deg(q_segment),
+            internals=dict(self.filter.internals),
+            counters=counters,
+            t_arrival=sample.t_host,
+        )
+
+    def _time_step(self, sample: Sample) -> float | None:
+        """dt for the filter (``None`` = first sample after a (re)start), or <= 0 for a stale sample."""
+        if math.isnan(self._prev_t_dev):
+            return None
+        dt = sample.t_dev - self._prev_t_dev
+        silent = (math.isfinite(sample.t_host) and math.isfinite(self._prev_t_host)
+                  and sample.t_host - self._prev_t_host > self.silence_reset_s)
+        backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
+        if dt > self.gap_reset_s or backwards or silent:
+            self.reset()
+            self.counters["reinits"] += 1
+            self._pending_reinit = True
+            return None
+        return dt
+
+    def _count_seq(self, seq: int) -> None:
+        if self._prev_seq is not None:
+            step = (seq - self._prev_seq) % SEQ_MODULUS
+            if step > 1:
+                self.counters["seq_gaps"] += 1
+                self.counters["lost"] += step - 1
+        self._prev_seq = seq
