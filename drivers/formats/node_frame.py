@@ -15,13 +15,28 @@ Frame layout, little-endian header, 35 bytes for one IMU sample::
     32  1    full-scale: [1:0] AFS_SEL, [3:2] FS_SEL, [6:4] HMC5883L GN
     33  2    CRC-16/CCITT-FALSE over bytes 2..32 (poly 0x1021, init 0xFFFF), uint16 LE
 
-The raw chip registers are copied verbatim, so node firmware does no arithmetic on them.
+The raw chip registers are copied verbatim, so node firmware does no arithmetic on them. A node
+carrying a QMC5883L clone sets flag b3 and writes that chip's X, Y, Z (little-endian registers
+0x00..0x05) into the same X, Z, Y big-endian slots; bits [5:4] of the full-scale byte then hold the
+QMC5883L CTRL1 RNG field (0 = +-2 G at 12000 LSB/G, 1 = +-8 G at 3000 LSB/G) and bit 6 is 0.
+
+:class:`NodeFrameDecoder` is the streaming decoder (resynchronisation rules in ``docs/protocol.md``).
 """
 
 from __future__ import annotations
 
 import binascii
+import logging
 import struct
+
+import numpy as np
+
+from drivers.axes import AxisRemap, as_remap
+from drivers.chips import hmc5883l, mpu6050
+from drivers.formats.base import StreamDecoder
+from drivers.sample import Sample
+
+log = logging.getLogger(__name__)
 
 SYNC = b"\xa5\x5a"
 VERSION = 1
@@ -79,3 +94,211 @@ def encode_imu_frame(
                + bytes((flags & 0xFF, fs & 0xFF)))
     frame = body + payload
     return frame + struct.pack("<H", crc16_ccitt_false(frame[2:]))
+
+
+#: QMC5883L CTRL1 RNG field -> LSB per gauss (QST QMC5883L datasheet; py-qmc5883l, ArduPilot)
+QMC_LSB_PER_GAUSS = {0: 12000.0, 1: 3000.0}
+
+_HDR_AT2 = struct.Struct("<BBBHI")      # ver/type, length, node id, seq, t_dev_us from offset 2
+_PAYLOAD_AT11 = struct.Struct(">10hBB")  # 7 MPU6050 words, 3 magnetometer words, flags, fs
+_TEMP_SCALE = 1.0 / mpu6050.TEMP_LSB_PER_C
+_TEMP_OFFSET = mpu6050.TEMP_OFFSET_C
+_VER_SHIFTED = VERSION << 4
+_WRAP32 = 1 << 32
+
+
+def frame_scales(fs: int, qmc: bool) -> tuple[float, float, float | None]:
+    """``(accel m/s^2 per LSB, gyro rad/s per LSB, mag uT per LSB or None)`` for a full-scale byte.
+
+    For a QMC5883L (``qmc``) the magnetometer bits [6:4] are the CTRL1 RNG field (0 or 1); any other
+    value gives ``None`` (the frame's magnetometer reading is then unusable).
+    """
+    afs, fs_sel, gain = unpack_fs(fs)
+    if qmc:
+        lsb = QMC_LSB_PER_GAUSS.get(gain)
+        mag = None if lsb is None else hmc5883l.UT_PER_GAUSS / lsb
+    else:
+        mag = hmc5883l.mag_scale(gain)
+    return mpu6050.accel_scale(afs), mpu6050.gyro_scale(fs_sel), mag
+
+
+class _NodeState:
+    """Per node id: last sequence number and the device-clock unwrapping state."""
+
+    __slots__ = ("seq", "t_raw", "epoch_us")
+
+    def __init__(self) -> None:
+        self.seq: int | None = None
+        self.t_raw: int | None = None
+        self.epoch_us = 0
+
+
+class NodeFrameDecoder(StreamDecoder):
+    """Streaming decoder of HMCS node frames (any chunking) into :class:`Sample` objects in SI units.
+
+    Resynchronisation: the decoder looks for the sync bytes with ``bytes.find``; a candidate whose
+    version nibble is not 1 or whose length exceeds ``max_payload`` is abandoned by sliding ONE byte;
+    a candidate whose CRC fails is also abandoned by sliding one byte (its length may be the corrupt
+    byte, so it is never used to skip). So no frame with a failed CRC is ever emitted, and an intact
+    frame right after garbage is never lost. The buffer never holds more than one maximal frame
+    (``13 + max_payload`` bytes) between calls.
+
+    Sequence numbers (uint16, wrap aware) per node id: a repeat of the previous number is a duplicate
+    (dropped, counted); a forward jump of d counts one gap and d - 1 lost frames; a backward jump is a
+    gap (node restarted). The uint32 microsecond clock is unwrapped per node id to ``t_dev`` seconds:
+    a backward step of more than 2^31 us is a wrap; a smaller one is a node reboot, after which
+    ``t_dev`` continues from the last value (counted in ``clock_resets``), so ``t_dev`` never decreases.
+
+    :param node_id: when given, only frames of this node id are emitted; others are counted in
+        ``stats.other`` (a mis-bound device shows up as a warning in the log).
+    :param mag_remap: axis remap taking magnetometer axes to MPU6050 axes (``"x,-y,z"`` strings or
+        :class:`drivers.axes.AxisRemap`).
+    :param remap: axis remap of the whole board (gyro, accel and the already remapped magnetometer).
+    :param max_payload: longest payload accepted, bytes.
+    """
+
+    name = "hmcs"
+
+    def __init__(self, node_id: int | None = None, mag_remap: AxisRemap | str | None = None,
+                 remap: AxisRemap | str | None = None, max_payload: int = MAX_PAYLOAD) -> None:
+        super().__init__()
+        if node_id is not None and not (isinstance(node_id, int) and 0 <= node_id <= 255):
+            raise ValueError(f"node_id must be 0..255 or None, got {node_id!r}")
+        if not (isinstance(max_payload, int) and IMU_PAYLOAD_SIZE <= max_payload <= 255):
+            raise ValueError(f"max_payload must be {IMU_PAYLOAD_SIZE}..255, got {max_payload!r}")
+        self.node_id = node_id
+        board = as_remap(remap)
+        mag = as_remap(mag_remap).then(board)
+        self._board = None if board.is_identity else board
+        self._mag = None if mag.is_identity else mag
+        self._max_payload = max_payload
+        self._buf = bytearray()
+        self._aligned = True
+        self._nodes: dict[int, _NodeState] = {}
+        self._scales: dict[int, tuple[float, float, float | None]] = {}
+        self._warned_ids: set[int] = set()
+
+    def reset(self) -> None:
+        self._buf.clear()
+        self._aligned = True
+        for st in self._nodes.values():
+            st.seq = None  # a reconnect may skip frames: not a gap
+
+    def feed(self, data: bytes, t_host: float) -> list[Sample]:
+        stats = self._stats
+        stats.bytes_in += len(data)
+        buf = self._buf
+        buf += data
+        out: list[Sample] = []
+        n_buf = len(buf)
+        find = buf.find
+        crc = binascii.crc_hqx
+        max_payload = self._max_payload
+        pos = 0
+        while True:
+            i = find(SYNC, pos)
+            if i < 0:
+                # keep a trailing first sync byte: its partner may come in the next chunk
+                end = n_buf - 1 if n_buf > pos and buf[n_buf - 1] == 0xA5 else n_buf
+                if end > pos:
+                    stats.bytes_discarded += end - pos
+                    self._aligned = False
+                    pos = end
+                break
+            if i > pos:
+                stats.bytes_discarded += i - pos
+                self._aligned = False
+                pos = i
+            if n_buf - pos < 4:
+                break
+            vt = buf[pos + 2]
+            n = buf[pos + 3]
+            if (vt & 0xF0) != _VER_SHIFTED or n > max_payload:
+                stats.bytes_discarded += 1
+                self._aligned = False
+                pos += 1
+                continue
+            end = pos + HEADER_SIZE + n + CRC_SIZE
+            if end > n_buf:
+                break
+            if crc(buf[pos + 2:end - 2], 0xFFFF) != buf[end - 2] | (buf[end - 1] << 8):
+                stats.crc_errors += 1
+                stats.bytes_discarded += 1
+                self._aligned = False
+                pos += 1
+                continue
+            if not self._aligned:
+                stats.resyncs += 1
+                self._aligned = True
+            if vt == _VER_SHIFTED | TYPE_IMU:
+                if n == IMU_PAYLOAD_SIZE:
+                    sample = self._imu_sample(buf, pos, t_host)
+                    if sample is not None:
+                        out.append(sample)
+                else:
+                    stats.bad_frames += 1
+            else:
+                stats.other += 1  # a type this version does not use: skipped whole (its CRC held)
+            pos = end
+        if pos:
+            del buf[:pos]
+        return out
+
+    def _imu_sample(self, buf: bytearray, pos: int, t_host: float) -> Sample | None:
+        stats = self._stats
+        _, _, node, seq, t_us = _HDR_AT2.unpack_from(buf, pos + 2)
+        ax, ay, az, tc, gx, gy, gz, mx, mz, my, flags, fs = _PAYLOAD_AT11.unpack_from(buf, pos + HEADER_SIZE)
+        if self.node_id is not None and node != self.node_id:
+            stats.other += 1
+            if node not in self._warned_ids:
+                self._warned_ids.add(node)
+                log.warning("frames from node id %d where node id %d was expected (device bound to the "
+                            "wrong port?); dropping them", node, self.node_id)
+            return None
+        st = self._nodes.get(node)
+        if st is None:
+            st = self._nodes[node] = _NodeState()
+        last = st.seq
+        if last is not None:
+            d = (seq - last) & 0xFFFF
+            if d != 1:
+                if d == 0:
+                    stats.duplicates += 1
+                    return None
+                stats.seq_gaps += 1
+                if d < 0x8000:
+                    stats.lost_frames += d - 1
+        st.seq = seq
+        lt = st.t_raw
+        if lt is not None and t_us < lt:
+            if lt - t_us > 0x80000000:
+                st.epoch_us += _WRAP32
+            else:
+                st.epoch_us += lt - t_us
+                stats.clock_resets += 1
+        st.t_raw = t_us
+        key = fs | ((flags & FLAG_MAG_QMC) << 5)
+        sc = self._scales.get(key)
+        if sc is None:
+            sc = self._scales[key] = frame_scales(fs, bool(flags & FLAG_MAG_QMC))
+        sa, sg, sm = sc
+        acc = (ax * sa, ay * sa, az * sa)
+        gyr = (gx * sg, gy * sg, gz * sg)
+        mag = None
+        if flags & FLAG_MAG_FRESH:
+            qmc = flags & FLAG_MAG_QMC
+            if flags & FLAG_MAG_OVERFLOW or (not qmc and hmc5883l.OVERFLOW in (mx, my, mz)):
+                flags |= FLAG_MAG_OVERFLOW
+                stats.mag_overflows += 1
+            elif sm is not None:
+                mag = (mx * sm, my * sm, mz * sm)
+                if self._mag is not None:
+                    mag = self._mag.apply_tuple(*mag)
+                mag = np.array(mag)
+        board = self._board
+        if board is not None:
+            acc = board.apply_tuple(*acc)
+            gyr = board.apply_tuple(*gyr)
+        stats.frames += 1
+        return Sample(node, seq, (st.epoch_us + t_us) / 1_000_000, t_host, np.array(gyr), np.array(acc), mag,
+                      tc * _TEMP_SCALE + _TEMP_OFFSET, flags)

@@ -1,0 +1,167 @@
+"""Serial transport through pyserial's ``serial_for_url``.
+
+Accepts device paths (``/dev/rfcomm0``, ``/dev/ttyUSB0``, ``/dev/ttyACM0``) and pyserial URLs
+(``socket://host:port``, ``rfc2217://host:port``, and for tests ``loop://`` and ``spy://...``).
+Opening errors are translated into the project's exception tree with the fix in the message;
+any failure of an open link (pyserial's "device reports readiness to read but returned no data",
+``read failed``, EIO, a closed socket) becomes :class:`drivers.errors.LinkLostError`, after which
+:meth:`SerialTransport.open` may be called again.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import select
+import time
+
+import serial
+
+from drivers.errors import (LinkLostError, PortBusyError, PortNotFoundError, PortPermissionError,
+                            TransportError)
+from drivers.transports.base import Transport
+
+log = logging.getLogger(__name__)
+
+_NOT_FOUND = {errno.ENOENT, errno.ENODEV, errno.ENXIO}
+_PERMISSION = {errno.EACCES, errno.EPERM}
+_BUSY = {errno.EBUSY, errno.EAGAIN, errno.EWOULDBLOCK}
+_UNREACHABLE = {errno.ECONNREFUSED, errno.EHOSTDOWN, errno.EHOSTUNREACH, errno.ETIMEDOUT,
+                errno.ECONNRESET, errno.ENETUNREACH}
+
+
+def _errno_of(err: BaseException) -> int | None:
+    """The errno of ``err`` or of the exception it was raised from (pyserial wraps OSErrors)."""
+    seen = 0
+    while err is not None and seen < 4:
+        code = getattr(err, "errno", None)
+        if isinstance(code, int):
+            return code
+        err = err.__cause__ or err.__context__
+        seen += 1
+    return None
+
+
+def open_error(url: str, err: BaseException) -> TransportError:
+    """The project's error for a failed open of ``url`` (kept public so ``hmcs ports`` can reuse it)."""
+    code = _errno_of(err)
+    if code in _NOT_FOUND:
+        return PortNotFoundError(
+            f"serial port {url} not found ({err}). Is the node plugged in, or the Bluetooth link bound "
+            f"(sudo rfcomm bind 0 <MAC> 1 creates /dev/rfcomm0)? `hmcs ports` lists the ports.")
+    if code in _PERMISSION:
+        return PortPermissionError(
+            f"no permission to open {url} ({err}). Serial ports belong to the 'dialout' group: run "
+            f"`sudo usermod -aG dialout $USER`, then log out and in again (check with `groups`).")
+    if code in _BUSY:
+        return PortBusyError(
+            f"serial port {url} is busy ({err}): another process holds it, e.g. ModemManager, another "
+            f"hmcs, or a serial terminal. Find it with `fuser -v {url}` or `lsof {url}`.")
+    if code in _UNREACHABLE:
+        return TransportError(f"could not connect {url} ({err}): is the node powered and in range?")
+    return TransportError(f"could not open {url}: {err}")
+
+
+class SerialTransport(Transport):
+    """A serial port or pyserial URL.
+
+    :param url: device path or pyserial URL.
+    :param baudrate: UART rate, baud (ignored by ``/dev/rfcommN`` and sockets, which have none).
+    :param exclusive: take an exclusive lock (``flock``) on the port; default ``True`` for device
+        paths and ``None`` (not supported) for URLs.
+    :param read_size: most bytes returned by one :meth:`read`.
+    :param serial_options: further keyword arguments for ``serial.serial_for_url``.
+    """
+
+    def __init__(self, url: str, baudrate: int = 115200, exclusive: bool | None = None,
+                 read_size: int = 65536, **serial_options) -> None:
+        if not isinstance(url, str) or not url:
+            raise ValueError(f"serial url must be a non-empty string, got {url!r}")
+        if not isinstance(baudrate, int) or baudrate <= 0:
+            raise ValueError(f"baudrate must be a positive integer, got {baudrate!r}")
+        if read_size < 1:
+            raise ValueError(f"read_size must be >= 1, got {read_size!r}")
+        self.url = url
+        self.baudrate = baudrate
+        self.is_device = "://" not in url
+        self.exclusive = (True if self.is_device else None) if exclusive is None else exclusive
+        self.read_size = read_size
+        self._options = serial_options
+        self._ser: serial.SerialBase | None = None
+        self._fd: int | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._ser is not None
+
+    def open(self) -> None:
+        if self._ser is not None:
+            return
+        kwargs = dict(baudrate=self.baudrate, timeout=0, **self._options)
+        if self.exclusive is not None:
+            kwargs["exclusive"] = self.exclusive
+        try:
+            ser = serial.serial_for_url(self.url, **kwargs)
+        except ValueError as err:
+            raise ValueError(f"serial url {self.url!r}: {err}") from err
+        except (serial.SerialException, OSError) as err:
+            raise open_error(self.url, err) from err
+        fd = None
+        try:
+            fd = ser.fileno()  # device paths and socket://: wait with select, read without blocking
+        except Exception:  # loop://, rfc2217:// have no descriptor
+            fd = None
+        if not isinstance(fd, int) or fd < 0:
+            fd = None
+        self._ser, self._fd = ser, fd
+        log.info("opened %s", self.url)
+
+    def read(self, timeout: float = 0.1) -> tuple[bytes, float]:
+        ser = self._ser
+        if ser is None:
+            raise LinkLostError(f"{self.url} is not open")
+        try:
+            if self._fd is not None:
+                ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout))
+                data = ser.read(self.read_size) if ready else b""
+            else:
+                if ser.timeout != timeout:
+                    ser.timeout = timeout
+                data = ser.read(ser.in_waiting or 1)
+                more = ser.in_waiting
+                if data and more:
+                    data += ser.read(min(more, self.read_size))
+        except (serial.SerialException, OSError, ValueError, TypeError) as err:
+            # ValueError/TypeError: pyserial racing a close of its own descriptor
+            self._drop()
+            hint = ""
+            if "returned no data" in str(err):
+                hint = " (the device disconnected, or another process such as ModemManager or a second hmcs reads it)"
+            raise LinkLostError(f"link to {self.url} lost: {err}{hint}") from err
+        return bytes(data), time.monotonic()
+
+    def write(self, data: bytes) -> None:
+        ser = self._ser
+        if ser is None:
+            raise LinkLostError(f"{self.url} is not open")
+        try:
+            ser.write(data)
+        except (serial.SerialException, OSError) as err:
+            self._drop()
+            raise LinkLostError(f"link to {self.url} lost while writing: {err}") from err
+
+    def _drop(self) -> None:
+        ser, self._ser, self._fd = self._ser, None, None
+        if ser is not None:
+            try:
+                ser.close()
+            except Exception as err:  # closing a dead port may fail again; the link is gone either way
+                log.debug("closing %s after a failure: %s", self.url, err)
+
+    def close(self) -> None:
+        if self._ser is not None:
+            self._drop()
+            log.info("closed %s", self.url)
+
+    def __repr__(self) -> str:
+        return f"SerialTransport({self.url!r}, baudrate={self.baudrate})"
