@@ -1,0 +1,58 @@
+"""The one-line-per-node status the CLI shows while running (rate, errors, latency)."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence, TextIO
+
+from hmcs_daemon.supervisor import NodeStatus
+
+
+def format_line(s: NodeStatus, name_width: int = 10) -> str:
+    """One node's status, for example
+    ``upper_arm  up    100.0 Hz  out 1234  drop 0  lost 0  crc 0  resync 0  reconn 0  err 0  lat 0.8/2.1 ms``."""
+    if math.isnan(s.latency_ms_median):
+        lat = "lat -"
+    else:
+        lat = f"lat {s.latency_ms_median:.1f}/{s.latency_ms_p99:.1f} ms"
+    line = (f"{s.name:<{name_width}} {s.state:<10} {s.rate_hz:6.1f} Hz  out {s.outputs}  drop {s.drops}  "
+            f"lost {s.lost}  crc {s.crc_errors}  resync {s.resyncs}  reconn {s.reconnects}  err {s.errors}  {lat}")
+    if s.last_error:
+        line += f"  ({s.last_error})"
+    return line
+
+
+def format_block(statuses: Sequence[NodeStatus]) -> list[str]:
+    """Every node's line, names aligned."""
+    width = max((len(s.name) for s in statuses), default=4)
+    return [format_line(s, width) for s in statuses]
+
+
+class StatusPrinter:
+    """Writes the status block to a terminal, redrawing it in place (ANSI cursor movement); on a
+    stream that is not a terminal it writes a new block each time it is called.
+
+    :param stream: where to write (``sys.stderr`` in the CLI).
+    :param width: longest line written; longer lines are cut so a redraw never wraps.
+    """
+
+    def __init__(self, stream: TextIO, width: int = 160) -> None:
+        self.stream = stream
+        self.width = width
+        self._tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._drawn = 0
+
+    def show(self, statuses: Sequence[NodeStatus]) -> None:
+        lines = [ln[: self.width] for ln in format_block(statuses)]
+        if self._tty:
+            if self._drawn:
+                self.stream.write(f"\x1b[{self._drawn}F")  # up to the first line of the last block
+            self.stream.write("".join(f"\x1b[2K{ln}\n" for ln in lines))
+            self._drawn = len(lines)
+        else:
+            self.stream.write("".join(f"{ln}\n" for ln in lines))
+        self.stream.flush()
+
+    def done(self) -> None:
+        """Leave the last block on screen."""
+        self._drawn = 0

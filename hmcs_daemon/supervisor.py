@@ -1,0 +1,465 @@
+"""Threads, queues, reconnects and health: the running daemon.
+
+One reader thread per transport and one fusion worker per node::
+
+    transport --read--> [recorder] --> decoder --route by node id--> bounded queue --> worker --> sinks
+                                                                     (per node)        NodePipeline
+
+- The reader never waits for fusion or output: it puts samples into the node's bounded queue without
+  blocking, and a full queue drops the sample and counts it (``drops``), never silently. Replays run
+  with ``lossless=True`` instead, where the reader waits for room so that no sample is lost.
+- A link that raises :class:`drivers.errors.LinkLostError`, fails to open, or delivers no valid frame
+  for ``watchdog_s`` (a Bluetooth link can take 20 s to report its loss) is closed and reopened after
+  an exponential backoff with jitter (``backoff_initial_s`` doubling up to ``backoff_max_s``), while
+  every other link keeps running.
+- Workers feed the sinks; a sink that raises is counted (``sink_errors``) and logged once, and the
+  worker carries on.
+- :meth:`Supervisor.stop` ends the readers, lets the workers drain their queues, then closes the
+  sinks and the recorder, so every file is complete.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import random
+import statistics
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Sequence
+
+from drivers.errors import LinkLostError, TransportError
+from drivers.sample import Sample
+from drivers.transports.base import Transport
+from hmcs_daemon.pipeline import NodePipeline
+from hmcs_daemon.sinks.base import NodeOutput, Sink
+
+log = logging.getLogger(__name__)
+
+_STOP = object()  # end-of-stream marker in a node queue
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One transport and the nodes it carries.
+
+    :param name: name for messages and recordings (the node's name when the link has one node).
+    :param url: transport URL (``drivers.transports.open_transport``).
+    :param format: wire-format name (``drivers.formats.create_decoder``).
+    :param nodes: node id -> node name; the key ``None`` accepts every id (one node per link).
+    :param decoder_options: keyword arguments for the decoder.
+    :param transport_options: keyword arguments for the transport.
+    """
+
+    name: str
+    url: str
+    format: str
+    nodes: dict
+    decoder_options: dict = field(default_factory=dict)
+    transport_options: dict = field(default_factory=dict)
+
+
+class Backoff:
+    """Exponential backoff with jitter: ``initial``, ``2 * initial``, ... capped at ``maximum`` seconds,
+    each stretched by a random factor in ``[1, 1 + jitter]`` (never beyond ``maximum``)."""
+
+    def __init__(self, initial: float = 0.5, maximum: float = 8.0, jitter: float = 0.25,
+                 rng: random.Random | None = None) -> None:
+        if not (0 < initial <= maximum):
+            raise ValueError(f"backoff needs 0 < initial <= maximum, got {initial!r} and {maximum!r}")
+        if jitter < 0:
+            raise ValueError(f"jitter must be >= 0, got {jitter!r}")
+        self.initial, self.maximum, self.jitter = float(initial), float(maximum), float(jitter)
+        self._rng = rng or random.Random()
+        self._n = 0
+
+    def next(self) -> float:
+        """The next delay in seconds."""
+        base = min(self.maximum, self.initial * 2.0 ** self._n)
+        self._n = min(self._n + 1, 60)
+        return min(self.maximum, base * (1.0 + self.jitter * self._rng.random()))
+
+    def reset(self) -> None:
+        """After a link delivered data again: start from ``initial``."""
+        self._n = 0
+
+
+class LinkHealth:
+    """Counters of one link, written by its reader thread only."""
+
+    def __init__(self, spec: LinkSpec) -> None:
+        self.spec = spec
+        self.state = "starting"  # starting | connecting | up | down | done | failed
+        self.connects = 0
+        self.reconnects = 0
+        self.link_losses = 0
+        self.watchdog_trips = 0
+        self.open_failures = 0
+        self.bytes_in = 0
+        self.foreign = 0  # samples whose node id no configured node has
+        self.last_error = ""
+        self.decoder_stats: dict[str, int] = {}
+
+
+class NodeHealth:
+    """Counters of one node. The reader writes ``queued``/``drops``, the worker the rest."""
+
+    def __init__(self, name: str, link: LinkHealth, latency_window: int = 2000) -> None:
+        self.name = name
+        self.link = link
+        self.queued = 0
+        self.drops = 0
+        self.processed = 0
+        self.outputs = 0
+        self.pipeline_errors = 0
+        self.sink_errors = 0
+        self.latencies: deque[float] = deque(maxlen=latency_window)
+        self.last_counters: dict = {}
+
+
+@dataclass(frozen=True)
+class NodeStatus:
+    """A snapshot for the status line (rates in Hz, latencies in milliseconds)."""
+
+    name: str
+    state: str
+    rate_hz: float
+    outputs: int
+    drops: int
+    lost: int
+    crc_errors: int
+    resyncs: int
+    reconnects: int
+    errors: int
+    latency_ms_median: float
+    latency_ms_p99: float
+    last_error: str = ""
+
+
+class Supervisor:
+    """Runs every link's reader and every node's worker.
+
+    :param links: the transports and the nodes on each.
+    :param pipelines: node name -> its :class:`NodePipeline`.
+    :param sinks: outputs fed by every worker.
+    :param recorder: raw-byte recorder called by the readers before decoding (``write(link_name, data,
+        t_host)``, ``link_opened(link_name, url)``, ``close()``), or ``None``.
+    :param transport_factory: ``url, **options -> Transport`` (``drivers.transports.open_transport``).
+    :param decoder_factory: ``format, **options -> StreamDecoder`` (``drivers.formats.create_decoder``).
+    :param watchdog_s: seconds without a valid frame before a link is reopened; ``0`` disables it.
+    :param reconnect: reopen failed links (live); ``False`` ends a link at its first failure or end of
+        data (replay).
+    :param lossless: readers wait for room in a full queue instead of dropping (replay).
+    :param measure_latency: record arrival-to-output latency (meaningless for replayed arrival times).
+    :param clock: the host clock arrival times are stamped with (``time.monotonic``).
+    """
+
+    def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
+                 recorder=None, transport_factory: Callable[..., Transport] | None = None,
+                 decoder_factory: Callable | None = None, watchdog_s: float = 1.0, queue_size: int = 1024,
+                 backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
+                 lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
+                 clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None) -> None:
+        if queue_size < 1:
+            raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
+        if watchdog_s < 0:
+            raise ValueError(f"watchdog_s must be >= 0, got {watchdog_s!r}")
+        if transport_factory is None:
+            from drivers.transports import open_transport as transport_factory
+        if decoder_factory is None:
+            from drivers.formats import create_decoder as decoder_factory
+        self.links = list(links)
+        self.pipelines = dict(pipelines)
+        self.sinks = list(sinks)
+        self.recorder = recorder
+        self._transport_factory = transport_factory
+        self._decoder_factory = decoder_factory
+        self.watchdog_s = float(watchdog_s)
+        self.reconnect = reconnect
+        self.lossless = lossless
+        self.measure_latency = measure_latency
+        self.read_timeout_s = read_timeout_s
+        self._clock = clock
+        self._rng = rng or random.Random()
+        self._backoff_args = (backoff_initial_s, backoff_max_s)
+        Backoff(backoff_initial_s, backoff_max_s)  # validate now, not in a thread
+        self._stop = threading.Event()
+        self._closed = False
+        self._lock = threading.Lock()
+        self.link_health: dict[str, LinkHealth] = {}
+        self.node_health: dict[str, NodeHealth] = {}
+        self._queues: dict[str, queue.Queue] = {}
+        self._route: dict[str, dict] = {}
+        seen: set[str] = set()
+        for spec in self.links:
+            lh = LinkHealth(spec)
+            self.link_health[spec.name] = lh
+            route = {}
+            for node_id, node in spec.nodes.items():
+                if node not in self.pipelines:
+                    raise ValueError(f"link {spec.name!r} names node {node!r}, which has no pipeline")
+                if node in seen:
+                    raise ValueError(f"node {node!r} is on more than one link")
+                seen.add(node)
+                self.node_health[node] = NodeHealth(node, lh)
+                self._queues[node] = queue.Queue(maxsize=queue_size)
+                route[node_id] = node
+            self._route[spec.name] = route
+        self._readers: list[threading.Thread] = []
+        self._workers: list[threading.Thread] = []
+        self._rate_prev: dict[str, tuple[float, int]] = {}
+        self._sink_failed: set[int] = set()
+
+    # ------------------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Start every worker, then every reader."""
+        for node in self.pipelines:
+            if node not in self._queues:
+                continue
+            t = threading.Thread(target=self._worker, args=(node,), name=f"hmcs-fuse-{node}", daemon=True)
+            self._workers.append(t)
+            t.start()
+        for spec in self.links:
+            t = threading.Thread(target=self._reader, args=(spec,), name=f"hmcs-read-{spec.name}", daemon=True)
+            self._readers.append(t)
+            t.start()
+
+    @property
+    def running(self) -> bool:
+        """True while at least one reader is running."""
+        return any(t.is_alive() for t in self._readers)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until every link has ended (replay) or ``timeout`` passed; True when all ended."""
+        deadline = None if timeout is None else self._clock() + timeout
+        for t in self._readers:
+            remaining = None if deadline is None else max(0.0, deadline - self._clock())
+            t.join(remaining)
+            if t.is_alive():
+                return False
+        return True
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop reading, drain every queue through the sinks, then close sinks and recorder. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        for t in self._readers:
+            t.join(timeout)
+        for node, q in self._queues.items():
+            q.put(_STOP)  # after the readers: every queued sample is processed first
+        for t in self._workers:
+            t.join(timeout)
+        for sink in self.sinks:
+            try:
+                sink.close()
+            except Exception:  # a failing sink must not keep the others' files open
+                log.exception("closing sink %s failed", type(sink).__name__)
+        if self.recorder is not None:
+            try:
+                self.recorder.close()
+            except Exception:
+                log.exception("closing the recorder failed")
+
+    # ------------------------------------------------------------------------------ reader
+    def _reader(self, spec: LinkSpec) -> None:
+        lh = self.link_health[spec.name]
+        route = self._route[spec.name]
+        nodes = {name: (self._queues[name], self.node_health[name]) for name in route.values()}
+        accept_any = route.get(None)
+        backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
+        try:
+            decoder = self._decoder_factory(spec.format, **spec.decoder_options)
+            transport = self._transport_factory(spec.url, **spec.transport_options)
+        except (ValueError, TransportError) as err:
+            lh.state, lh.last_error = "failed", str(err)
+            log.error("%s: cannot set up link %s: %s", spec.name, spec.url, err)
+            self._end_nodes(spec)
+            return
+        ended = False
+        try:
+            while not self._stop.is_set() and not ended:
+                lh.state = "connecting"
+                try:
+                    transport.open()
+                except TransportError as err:
+                    lh.open_failures += 1
+                    if str(err) != lh.last_error:
+                        log.warning("%s: cannot open %s: %s", spec.name, spec.url, err)
+                    lh.last_error = str(err)
+                    lh.state = "down"
+                    if not self.reconnect:
+                        lh.state = "failed"
+                        break
+                    self._stop.wait(backoff.next())
+                    continue
+                lh.connects += 1
+                if lh.connects > 1:
+                    lh.reconnects += 1
+                    log.info("%s: reconnected to %s", spec.name, spec.url)
+                lh.state = "up"
+                decoder.reset()  # a partial frame from before the break is worthless
+                if self.recorder is not None:
+                    self.recorder.link_opened(spec.name, spec.url)
+                ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
+                transport.close()
+                lh.decoder_stats = decoder.stats.as_dict()
+                if ended or self._stop.is_set():
+                    break
+                if not self.reconnect:
+                    lh.state = "failed"
+                    break
+                lh.state = "down"
+                self._stop.wait(backoff.next())
+        except Exception as err:  # a bug in one link must not take the daemon down silently
+            lh.state, lh.last_error = "failed", repr(err)
+            log.exception("%s: reader failed", spec.name)
+        finally:
+            transport.close()
+            lh.decoder_stats = decoder.stats.as_dict()
+            if lh.state not in ("failed",):
+                lh.state = "done" if ended else lh.state
+            if not self.reconnect or ended:
+                self._end_nodes(spec)
+
+    def _read_until_broken(self, spec, lh, transport, decoder, nodes, accept_any, route, backoff) -> bool:
+        """Read one connection; returns True at end of data (replay), False when the link broke."""
+        last_valid = self._clock()
+        rec = self.recorder
+        while not self._stop.is_set():
+            try:
+                data, t_host = transport.read(self.read_timeout_s)
+            except EOFError:
+                return True
+            except LinkLostError as err:
+                lh.link_losses += 1
+                lh.last_error = str(err)
+                log.warning("%s: link lost: %s", spec.name, err)
+                if getattr(transport, "at_end", False):
+                    return True
+                return False
+            now = self._clock()
+            if data:
+                lh.bytes_in += len(data)
+                if rec is not None:
+                    rec.write(spec.name, data, t_host)
+                samples = decoder.feed(data, t_host)
+                if samples:
+                    last_valid = now
+                    backoff.reset()
+                    for s in samples:
+                        self._route_sample(s, route, accept_any, nodes, lh)
+                lh.decoder_stats = decoder.stats.as_dict()
+            elif getattr(transport, "at_end", False):
+                return True
+            if self.watchdog_s and self.reconnect and now - last_valid > self.watchdog_s:
+                lh.watchdog_trips += 1
+                lh.last_error = f"no valid frame for {self.watchdog_s:g} s"
+                log.warning("%s: %s; reconnecting", spec.name, lh.last_error)
+                return False
+        return False
+
+    def _route_sample(self, s: Sample, route: dict, accept_any, nodes, lh: LinkHealth) -> None:
+        name = accept_any if accept_any is not None else route.get(s.node_id)
+        if name is None:
+            if lh.foreign == 0:
+                log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
+            lh.foreign += 1
+            return
+        q, nh = nodes[name]
+        if self.lossless:
+            while not self._stop.is_set():
+                try:
+                    q.put(s, timeout=0.1)
+                    nh.queued += 1
+                    return
+                except queue.Full:
+                    continue
+            return
+        try:
+            q.put_nowait(s)
+            nh.queued += 1
+        except queue.Full:
+            nh.drops += 1
+            if nh.drops == 1 or nh.drops % 1000 == 0:
+                log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
+
+    def _end_nodes(self, spec: LinkSpec) -> None:
+        for name in self._route[spec.name].values():
+            self._queues[name].put(_STOP)
+
+    # ------------------------------------------------------------------------------ worker
+    def _worker(self, name: str) -> None:
+        q = self._queues[name]
+        pipe = self.pipelines[name]
+        nh = self.node_health[name]
+        sinks = self.sinks
+        while True:
+            item = q.get()
+            if item is _STOP:
+                return
+            nh.processed += 1
+            try:
+                out = pipe.process(item)
+            except Exception:
+                nh.pipeline_errors += 1
+                if nh.pipeline_errors == 1:
+                    log.exception("%s: pipeline failed on a sample", name)
+                continue
+            if out is None:
+                continue
+            self._deliver(out, sinks, nh)
+            nh.outputs += 1
+            nh.last_counters = out.counters
+            if self.measure_latency:
+                nh.latencies.append(self._clock() - item.t_host)
+
+    def _deliver(self, out: NodeOutput, sinks: list[Sink], nh: NodeHealth) -> None:
+        for sink in sinks:
+            try:
+                sink.handle(out)
+            except Exception:
+                nh.sink_errors += 1
+                if id(sink) not in self._sink_failed:
+                    self._sink_failed.add(id(sink))
+                    log.exception("sink %s failed; counting further errors silently", type(sink).__name__)
+
+    # ------------------------------------------------------------------------------ status
+    def status(self) -> list[NodeStatus]:
+        """One snapshot per node; the rate is measured since the previous call."""
+        now = self._clock()
+        out = []
+        for name, nh in self.node_health.items():
+            lh = nh.link
+            prev_t, prev_n = self._rate_prev.get(name, (now, nh.outputs))
+            rate = (nh.outputs - prev_n) / (now - prev_t) if now > prev_t else 0.0
+            self._rate_prev[name] = (now, nh.outputs)
+            lat = list(nh.latencies)
+            med = statistics.median(lat) * 1e3 if lat else float("nan")
+            p99 = percentile(lat, 99) * 1e3 if lat else float("nan")
+            ds = lh.decoder_stats
+            out.append(NodeStatus(
+                name=name, state=lh.state, rate_hz=rate, outputs=nh.outputs, drops=nh.drops,
+                lost=int(nh.last_counters.get("lost", 0)), crc_errors=int(ds.get("crc_errors", 0)),
+                resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
+                errors=nh.pipeline_errors + nh.sink_errors + lh.foreign, latency_ms_median=med,
+                latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+            ))
+        return out
+
+
+def percentile(values: Sequence[float], p: float) -> float:
+    """The ``p``-th percentile (0..100) by linear interpolation between order statistics."""
+    if not values:
+        raise ValueError("percentile of no values")
+    if not 0 <= p <= 100:
+        raise ValueError(f"percentile must be in 0..100, got {p!r}")
+    xs = sorted(values)
+    k = (len(xs) - 1) * p / 100.0
+    lo = int(k)
+    hi = min(lo + 1, len(xs) - 1)
+    return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)

@@ -1,0 +1,209 @@
+"""Supervisor with fake transports: drops are counted, links reconnect with backoff, others keep going."""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+
+import pytest
+
+from drivers.errors import LinkLostError, PortNotFoundError
+from drivers.formats.node_frame import encode_imu_frame, pack_fs
+from hmcs_daemon.pipeline import NodePipeline
+from hmcs_daemon.sinks.base import Sink
+from hmcs_daemon.supervisor import Backoff, LinkSpec, Supervisor, percentile
+from tests.test_pipeline import RecordingFilter
+
+FS = pack_fs(3, 3, 1)
+
+
+def frame(node_id: int, seq: int) -> bytes:
+    return encode_imu_frame(node_id, seq, seq * 10_000, (0, 0, 2048), 0, (0, 0, 0), (100, 0, -200), 1, FS)
+
+
+class ScriptedTransport:
+    """Plays a script: bytes are delivered, exceptions raised, ``None`` is a read timeout; after the
+    script the link is silent. ``open_errors`` opens fail first."""
+
+    def __init__(self, script, open_errors: int = 0):
+        self.script = list(script)
+        self.open_errors = open_errors
+        self.opens = 0
+        self.closes = 0
+        self._open = False
+
+    def open(self):
+        if self.open_errors:
+            self.open_errors -= 1
+            raise PortNotFoundError("no such port")
+        self.opens += 1
+        self._open = True
+
+    def read(self, timeout=0.1):
+        if not self.script:
+            time.sleep(min(timeout, 0.01))
+            return b"", time.monotonic()
+        item = self.script.pop(0)
+        if isinstance(item, BaseException):
+            raise item
+        if item is None:
+            time.sleep(min(timeout, 0.01))
+            return b"", time.monotonic()
+        return item, time.monotonic()
+
+    def close(self):
+        self.closes += int(self._open)
+        self._open = False
+
+
+class ListSink(Sink):
+    def __init__(self, gate: threading.Event | None = None, fail: bool = False):
+        self.outputs = []
+        self.gate = gate
+        self.fail = fail
+        self.closed = False
+
+    def handle(self, out):
+        if self.gate is not None:
+            self.gate.wait()
+        if self.fail:
+            raise RuntimeError("sink broke")
+        self.outputs.append(out)
+
+    def close(self):
+        self.closed = True
+
+
+def make(links_scripts: dict, node_ids: dict | None = None, **kw):
+    transports = {url: ScriptedTransport(script) if not isinstance(script, ScriptedTransport) else script
+                  for url, script in links_scripts.items()}
+    specs, pipes = [], {}
+    for url in transports:
+        name = url.strip("/").replace("/", "_")
+        nid = (node_ids or {}).get(url)
+        specs.append(LinkSpec(name=name, url=url, format="hmcs", nodes={nid: name}))
+        pipes[name] = NodePipeline(name, RecordingFilter())
+    kw.setdefault("backoff_initial_s", 0.01)
+    kw.setdefault("backoff_max_s", 0.05)
+    sup = Supervisor(specs, pipes, kw.pop("sinks", [ListSink()]), transport_factory=lambda url: transports[url],
+                     rng=random.Random(0), **kw)
+    return sup, transports
+
+
+def wait_for(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_full_queue_drops_are_counted_never_silent():
+    gate = threading.Event()
+    sink = ListSink(gate)
+    data = b"".join(frame(1, i) for i in range(50))
+    sup, _ = make({"/dev/a": [data]}, sinks=[sink], queue_size=5, watchdog_s=0)
+    sup.start()
+    nh = sup.node_health["dev_a"]
+    assert wait_for(lambda: nh.queued + nh.drops == 50)
+    gate.set()
+    sup.stop()
+    assert nh.drops > 0
+    assert len(sink.outputs) == nh.queued == 50 - nh.drops
+    assert sink.closed
+
+
+def test_link_loss_reconnects_and_other_link_loses_nothing():
+    a = [frame(1, i) for i in range(10)] + [LinkLostError("gone")] + [frame(1, i) for i in range(20, 30)]
+    b = [frame(2, i) for i in range(40)]
+    sink = ListSink()
+    sup, tr = make({"/dev/a": a, "/dev/b": b}, sinks=[sink], watchdog_s=0)
+    sup.start()
+    assert wait_for(lambda: sup.node_health["dev_a"].outputs == 20 and sup.node_health["dev_b"].outputs == 40)
+    sup.stop()
+    assert tr["/dev/a"].opens == 2 and sup.link_health["dev_a"].reconnects == 1
+    assert sup.link_health["dev_a"].link_losses == 1
+    assert tr["/dev/b"].opens == 1 and sup.link_health["dev_b"].reconnects == 0
+    assert sorted(o.sample.seq for o in sink.outputs if o.node == "dev_b") == list(range(40))
+    assert tr["/dev/a"].closes == 2
+
+
+def test_watchdog_reopens_a_silent_link():
+    sup, tr = make({"/dev/a": [frame(1, 0)]}, watchdog_s=0.1)
+    sup.start()
+    assert wait_for(lambda: sup.link_health["dev_a"].watchdog_trips >= 2)
+    sup.stop()
+    assert tr["/dev/a"].opens >= 2 and sup.link_health["dev_a"].reconnects >= 1
+
+
+def test_open_failures_retry_with_backoff():
+    t = ScriptedTransport([frame(1, 0), frame(1, 1)], open_errors=3)
+    sup, _ = make({"/dev/a": t}, watchdog_s=0)
+    sup.start()
+    assert wait_for(lambda: sup.node_health["dev_a"].outputs == 2)
+    sup.stop()
+    lh = sup.link_health["dev_a"]
+    assert lh.open_failures == 3 and t.opens == 1 and "no such port" in lh.last_error
+
+
+def test_failing_sink_counted_and_others_still_fed():
+    good, bad = ListSink(), ListSink(fail=True)
+    sup, _ = make({"/dev/a": [frame(1, i) for i in range(5)]}, sinks=[bad, good], watchdog_s=0)
+    sup.start()
+    assert wait_for(lambda: len(good.outputs) == 5)
+    sup.stop()
+    assert sup.node_health["dev_a"].sink_errors == 5 and bad.closed and good.closed
+
+
+def test_foreign_node_ids_counted():
+    sup, _ = make({"/dev/a": [frame(1, 0), frame(7, 0), frame(1, 1)]}, node_ids={"/dev/a": 1}, watchdog_s=0)
+    sup.start()
+    assert wait_for(lambda: sup.node_health["dev_a"].outputs == 2)
+    sup.stop()
+    assert sup.link_health["dev_a"].foreign == 1
+    assert sup.status()[0].errors == 1
+
+
+def test_no_reconnect_mode_ends_links_and_drains_everything():
+    data = [frame(1, i) for i in range(300)] + [EOFError()]
+    sink = ListSink()
+    sup, _ = make({"/dev/a": data}, sinks=[sink], reconnect=False, lossless=True, queue_size=4)
+    sup.start()
+    assert sup.wait(5.0)
+    sup.stop()
+    assert [o.sample.seq for o in sink.outputs] == list(range(300))
+    assert sup.node_health["dev_a"].drops == 0
+
+
+def test_stop_is_idempotent_and_status_lines():
+    sup, _ = make({"/dev/a": [frame(1, i) for i in range(5)]}, watchdog_s=0)
+    sup.start()
+    assert wait_for(lambda: sup.node_health["dev_a"].outputs == 5)
+    st = sup.status()[0]
+    assert st.name == "dev_a" and st.outputs == 5 and st.state == "up"
+    assert st.latency_ms_median >= 0
+    sup.stop()
+    sup.stop()
+    from hmcs_daemon.status import format_block
+    line = format_block(sup.status())[0]
+    assert line.startswith("dev_a") and "out 5" in line and "drop 0" in line
+
+
+def test_backoff_doubles_to_cap_with_jitter_and_resets():
+    b = Backoff(0.5, 8.0, jitter=0.25, rng=random.Random(1))
+    delays = [b.next() for _ in range(7)]
+    for d, base in zip(delays, [0.5, 1, 2, 4, 8, 8, 8]):
+        assert base <= d <= min(8.0, base * 1.25)
+    b.reset()
+    assert b.next() < 0.63
+    with pytest.raises(ValueError):
+        Backoff(2.0, 1.0)
+
+
+def test_percentile():
+    assert percentile([1, 2, 3, 4, 5], 50) == 3
+    assert percentile(list(range(101)), 99) == pytest.approx(99)
+    with pytest.raises(ValueError):
+        percentile([], 50)
