@@ -46,6 +46,11 @@ from hmcs_daemon.fusion.common import (
 _C = math.sqrt(0.5)
 
 
+def _chord_angle(chord: float) -> float:
+    """Angle, rad, between two unit vectors whose difference has length ``chord``."""
+    return 2.0 * math.asin(min(1.0, 0.5 * chord))
+
+
 class GradientDescentFilter(OrientationFilter):
     """Madgwick's gradient-descent filter.
 
@@ -171,7 +176,7 @@ class GradientDescentFilter(OrientationFilter):
             sx = 2.0 * z * f1 + 2.0 * w * f2 - 4.0 * x * f3
             sy = -2.0 * w * f1 + 2.0 * z * f2 - 4.0 * y * f3
             sz = 2.0 * x * f1 + 2.0 * y * f2
-            self._acc_error = math.sqrt(f1 * f1 + f2 * f2 + f3 * f3)
+            self._acc_error = _chord_angle(math.sqrt(f1 * f1 + f2 * f2 + f3 * f3))
             if m is not None:
                 mx, my, mz = m.tolist()
                 n = 1.0 / math.sqrt(mx * mx + my * my + mz * mz)
@@ -208,7 +213,7 @@ class GradientDescentFilter(OrientationFilter):
                 sx += _C * (tx - ty)
                 sy += _C * (ty + tx)
                 sz += _C * (tz + tw)
-                self._mag_error = math.sqrt(e1 * e1 + e2 * e2 + e3 * e3)
+                self._mag_error = _chord_angle(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3))
             gn = math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
             if gn > 0.0:
                 gn = 1.0 / gn

@@ -1,0 +1,312 @@
+"""EKF: a quaternion extended Kalman filter with gyroscope-bias state (the paper's baseline).
+
+Multiplicative (error-state) form: the orientation is the quaternion ``q`` (body to ENU earth) and the
+filter's 6-dimensional error state is ``x = [dtheta, dbias]`` with ``q_true = q (x) exp(dtheta)``
+(``dtheta`` a body-frame rotation vector, rad) and ``bias_true = bias + dbias`` (rad/s); ``P`` is its
+covariance (6, 6). Equations in ``docs/filters.md``.
+
+- Propagation with the bias-corrected rate ``w = omega - bias``:
+  ``q <- q (x) exp(w dt)``, ``F = [[exp(-[w dt]x), -dt I], [0, I]]``,
+  ``P <- F P F^T + diag(gyr_noise^2 dt I, bias_noise^2 dt I)``.
+- Measurement update with the normalised accelerometer ``a`` (model ``R(q)^T e_z``, noise
+  ``acc_noise / g``) and, when present, the normalised magnetometer ``m`` (model ``R(q)^T r``, ``r``
+  the unit geomagnetic reference, noise ``mag_noise / |reference|``). For a body-frame prediction
+  ``p`` the Jacobian is ``d p / d dtheta = [p]x``. Gain ``K = P H^T (H P H^T + R)^-1``, correction
+  ``q <- q (x) exp(K y)[:3]``, ``bias += (K y)[3:]``, covariance in Joseph form
+  ``P <- (I - K H) P (I - K H)^T + K R K^T``, symmetrised; ``q`` renormalised.
+- The geomagnetic reference is ``mag_ref`` if given, else learned once from the first usable
+  magnetometer sample: ``[0, |h_EN|, h_U]`` with ``h = R(q) m`` (so only its dip and norm matter).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.fusion.common import (
+    DEFAULT_ACC_RANGE,
+    DEFAULT_MAG_RANGE,
+    DEFAULT_MAX_DT,
+    STANDARD_GRAVITY,
+    check_vector,
+    optional_vector3,
+    positive,
+    reject_unknown,
+    resolve_dt,
+    unit_quaternion,
+    vector3,
+)
+
+_I6 = np.eye(6)
+
+
+def _skew(x: float, y: float, z: float) -> list[list[float]]:
+    """Rows of the cross-product matrix ``[v]x`` (``[v]x u = v x u``)."""
+    return [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+
+
+class QuaternionEKF(OrientationFilter):
+    """Quaternion (multiplicative) EKF with a gyroscope-bias state.
+
+    Noise defaults suit an MPU-6050 + HMC5883L worn on a moving body at 100 Hz: they are larger than
+    the datasheet densities because linear acceleration of the limb and local field distortion are
+    the dominant "measurement noise" of a body-worn node.
+
+    :param sample_rate: nominal sample rate, Hz.
+    :param gyr_noise: gyroscope white-noise density, rad/s/sqrt(Hz). Default 0.05 deg/s/sqrt(Hz)
+        (ten times the MPU-6050's 0.005, to cover scale-factor and axis-misalignment errors).
+    :param bias_noise: gyroscope bias random walk, rad/s/sqrt(s). Default 0.002 deg/s/sqrt(s).
+    :param acc_noise: accelerometer noise per axis, m/s^2 (sensor noise plus limb acceleration).
+        Default 0.5.
+    :param mag_noise: magnetometer noise per axis, microtesla (sensor noise plus local
+        distortion). Default 2.0.
+    :param mag_ref: geomagnetic reference in ENU, microtesla (3,); ``None`` learns it from the first
+        magnetometer sample.
+    :param angle_std0: initial orientation uncertainty, rad (1 sigma per axis). Default 0.1.
+    :param bias_std0: initial bias uncertainty, rad/s (1 sigma per axis). Default 1 deg/s.
+    :param estimate_bias: keep the bias state (default True); False freezes the bias at ``bias0``.
+    :param q0: initial orientation, or ``None`` to initialise from the first sample.
+    :param bias0: initial gyroscope bias, rad/s (3,).
+    :param acc_range: accelerometer per-axis full scale, m/s^2.
+    :param mag_range: magnetometer per-axis full scale, microtesla.
+    :param max_dt: longest time step integrated, s.
+    """
+
+    name = "ekf"
+
+    def __init__(
+        self,
+        sample_rate: float = 100.0,
+        gyr_noise: float = math.radians(0.05),
+        bias_noise: float = math.radians(0.002),
+        acc_noise: float = 0.5,
+        mag_noise: float = 2.0,
+        mag_ref: Any = None,
+        angle_std0: float = 0.1,
+        bias_std0: float = math.radians(1.0),
+        estimate_bias: bool = True,
+        q0: Any = None,
+        bias0: Any = None,
+        acc_range: float = DEFAULT_ACC_RANGE,
+        mag_range: float = DEFAULT_MAG_RANGE,
+        max_dt: float = DEFAULT_MAX_DT,
+        **unknown: Any,
+    ) -> None:
+        reject_unknown(self.name, unknown)
+        super().__init__(sample_rate)
+        self.gyr_noise = positive("gyr_noise", gyr_noise)
+        self.bias_noise = positive("bias_noise", bias_noise)
+        self.acc_noise = positive("acc_noise", acc_noise)
+        self.mag_noise = positive("mag_noise", mag_noise)
+        self.mag_ref = optional_vector3("mag_ref", mag_ref, nonzero=True)
+        self.angle_std0 = positive("angle_std0", angle_std0)
+        self.bias_std0 = positive("bias_std0", bias_std0)
+        if not isinstance(estimate_bias, (bool, np.bool_)):
+            raise ValueError(f"estimate_bias must be True or False, got {estimate_bias!r}")
+        self.estimate_bias = bool(estimate_bias)
+        self.q0 = None if q0 is None else unit_quaternion("q0", q0)
+        self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
+        self.acc_range = positive("acc_range", acc_range)
+        self.mag_range = positive("mag_range", mag_range)
+        self.max_dt = positive("max_dt", max_dt)
+        # derived coefficients
+        self._r_acc = (self.acc_noise / STANDARD_GRAVITY) ** 2
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def _initial_covariance(self) -> np.ndarray:
+        b2 = self.bias_std0**2 if self.estimate_bias else 0.0
+        return np.diag([self.angle_std0**2] * 3 + [b2] * 3)
+
+    def reset(self) -> None:
+        if self.q0 is None:
+            self._q = [1.0, 0.0, 0.0, 0.0]
+            self._initialised = False
+        else:
+            self._q = [float(v) for v in self.q0]
+            self._initialised = True
+        self._bias = [float(v) for v in self.bias0]
+        self._P = self._initial_covariance()
+        self._ref = None if self.mag_ref is None else self.mag_ref.copy()
+        self._flags = (False, False, False, False)
+        self._acc_error = 0.0
+        self._mag_error = 0.0
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return np.array(self._q)
+
+    @property
+    def state(self) -> dict[str, Any]:
+        return {
+            "q": np.array(self._q),
+            "bias": np.array(self._bias),
+            "P": self._P.copy(),
+            "mag_ref": None if self._ref is None else self._ref.copy(),
+            "initialised": self._initialised,
+        }
+
+    @state.setter
+    def state(self, value: dict[str, Any]) -> None:
+        try:
+            q, bias, P, ref, init = value["q"], value["bias"], value["P"], value["mag_ref"], value["initialised"]
+        except (KeyError, TypeError):
+            raise ValueError("state must be a dict with keys 'q', 'bias', 'P', 'mag_ref', 'initialised'") from None
+        P = np.array(P, dtype=float)
+        if P.shape != (6, 6) or not np.all(np.isfinite(P)):
+            raise ValueError("state['P'] must be a finite (6, 6) covariance")
+        self._q = [float(v) for v in unit_quaternion("state['q']", q)]
+        self._bias = [float(v) for v in vector3("state['bias']", bias)]
+        self._P = P
+        self._ref = optional_vector3("state['mag_ref']", ref, nonzero=True)
+        self._initialised = bool(init)
+
+    @property
+    def internals(self) -> dict[str, Any]:
+        """``bias`` rad/s; ``bias_std`` and ``angle_std`` (1 sigma from ``P``); ``acc_error`` /
+        ``mag_error``: angle, rad, between measured and predicted direction before the update;
+        ``mag_ref`` the geomagnetic reference in use (ENU, microtesla); rejection flags."""
+        gyr_rej, acc_rej, mag_rej, dt_bad = self._flags
+        d = np.sqrt(np.maximum(np.diag(self._P), 0.0))
+        return {
+            "bias": np.array(self._bias),
+            "angle_std": d[:3].copy(),
+            "bias_std": d[3:].copy(),
+            "acc_error": self._acc_error,
+            "mag_error": self._mag_error,
+            "mag_ref": None if self._ref is None else self._ref.copy(),
+            "gyr_rejected": gyr_rej,
+            "acc_rejected": acc_rej,
+            "mag_rejected": mag_rej,
+            "dt_invalid": dt_bad,
+            "initialised": self._initialised,
+        }
+
+    # ----------------------------------------------------------------- update
+    def _learn_reference(self, m: np.ndarray) -> None:
+        h = quat.rotate(np.array(self._q), m)
+        self._ref = np.array([0.0, math.hypot(h[0], h[1]), h[2]])
+
+    def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
+        g = check_vector(gyr, None, allow_zero=True)
+        a = check_vector(acc, self.acc_range)
+        m = check_vector(mag, self.mag_range)
+        step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
+        self._flags = (g is None, a is None, mag is not None and m is None, dt_bad)
+
+        if not self._initialised:
+            if a is None:
+                return np.array(self._q)
+            self._q = [float(v) for v in quat.from_acc_mag(a, m)]
+            self._initialised = True
+            if m is not None and self._ref is None:
+                self._learn_reference(m)
+            self._acc_error = self._mag_error = 0.0
+            return np.array(self._q)
+
+        # ---- propagation
+        w, x, y, z = self._q
+        P = self._P
+        qa = self.gyr_noise**2 * step
+        qb = self.bias_noise**2 * step if self.estimate_bias else 0.0
+        if g is not None:
+            bx, by, bz = self._bias
+            gx, gy, gz = g.tolist()
+            tx = (gx - bx) * step
+            ty = (gy - by) * step
+            tz = (gz - bz) * step
+            ang = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if ang > 1e-12:
+                c = math.cos(0.5 * ang)
+                s = math.sin(0.5 * ang) / ang
+            else:
+                c = 1.0 - ang * ang / 8.0
+                s = 0.5 - ang * ang / 48.0
+            ex, ey, ez = s * tx, s * ty, s * tz
+            w, x, y, z = (
+                w * c - x * ex - y * ey - z * ez,
+                w * ex + x * c + y * ez - z * ey,
+                w * ey - x * ez + y * c + z * ex,
+                w * ez + x * ey - y * ex + z * c,
+            )
+            # exp(-[theta]x) = R(e)^T with e = [c, ex, ey, ez]
+            F = np.eye(6)
+            F[:3, :3] = [
+                [1.0 - 2.0 * (ey * ey + ez * ez), 2.0 * (ex * ey + c * ez), 2.0 * (ex * ez - c * ey)],
+                [2.0 * (ex * ey - c * ez), 1.0 - 2.0 * (ex * ex + ez * ez), 2.0 * (ey * ez + c * ex)],
+                [2.0 * (ex * ez + c * ey), 2.0 * (ey * ez - c * ex), 1.0 - 2.0 * (ex * ex + ey * ey)],
+            ]
+            if self.estimate_bias:
+                F[0, 3] = F[1, 4] = F[2, 5] = -step
+            P = F @ P @ F.T
+        P[0, 0] += qa
+        P[1, 1] += qa
+        P[2, 2] += qa
+        P[3, 3] += qb
+        P[4, 4] += qb
+        P[5, 5] += qb
+
+        # ---- measurement update
+        self._acc_error = self._mag_error = 0.0
+        if a is not None:
+            if m is not None and self._ref is None:
+                self._learn_reference(m)
+            # predicted body Up: third row of R(q)
+            px = 2.0 * (x * z - w * y)
+            py = 2.0 * (w * x + y * z)
+            pz = 1.0 - 2.0 * (x * x + y * y)
+            ax, ay, az = (a / math.sqrt(float(a @ a))).tolist()
+            self._acc_error = math.acos(max(-1.0, min(1.0, px * ax + py * ay + pz * az)))
+            rows = _skew(px, py, pz)
+            innov = [ax - px, ay - py, az - pz]
+            rdiag = [self._r_acc] * 3
+            if m is not None:
+                rx, ry, rz = self._ref.tolist()
+                rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+                rx, ry, rz = rx / rn, ry / rn, rz / rn
+                # predicted body field R(q)^T r
+                sx = (1.0 - 2.0 * (y * y + z * z)) * rx + 2.0 * (x * y + w * z) * ry + px * rz
+                sy = 2.0 * (x * y - w * z) * rx + (1.0 - 2.0 * (x * x + z * z)) * ry + py * rz
+                sz = 2.0 * (x * z + w * y) * rx + 2.0 * (y * z - w * x) * ry + pz * rz
+                mx, my, mz = (m / math.sqrt(float(m @ m))).tolist()
+                self._mag_error = math.acos(max(-1.0, min(1.0, sx * mx + sy * my + sz * mz)))
+                rows += _skew(sx, sy, sz)
+                innov += [mx - sx, my - sy, mz - sz]
+                rdiag += [(self.mag_noise / rn) ** 2] * 3
+            k = len(innov)
+            H = np.zeros((k, 6))
+            H[:, :3] = rows
+            Rm = np.diag(rdiag)
+            PHt = P @ H.T
+            S = H @ PHt + Rm
+            K = np.linalg.solve(S, PHt.T).T
+            dxv = (K @ np.array(innov)).tolist()
+            A = _I6 - K @ H
+            P = A @ P @ A.T + K @ Rm @ K.T
+            # apply the correction q <- q (x) exp(dtheta)
+            tx, ty, tz = dxv[0], dxv[1], dxv[2]
+            ang = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if ang > 1e-12:
+                c = math.cos(0.5 * ang)
+                s = math.sin(0.5 * ang) / ang
+            else:
+                c, s = 1.0, 0.5
+            ex, ey, ez = s * tx, s * ty, s * tz
+            w, x, y, z = (
+                w * c - x * ex - y * ey - z * ez,
+                w * ex + x * c + y * ez - z * ey,
+                w * ey - x * ez + y * c + z * ex,
+                w * ez + x * ey - y * ex + z * c,
+            )
+            if self.estimate_bias:
+                bx, by, bz = self._bias
+                self._bias = [bx + dxv[3], by + dxv[4], bz + dxv[5]]
+        P = 0.5 * (P + P.T)
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        self._q = [w * n, x * n, y * n, z * n]
+        self._P = P
+        return np.array(self._q)

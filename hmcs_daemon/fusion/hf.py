@@ -1,0 +1,309 @@
+"""HF: the fixed-gain hybrid of a Gauss-Newton acc/mag attitude and a complementary filter.
+
+The paper's baseline ref. [10] (Sun, You & Zhong, "Attitude estimation based on conjugate gradient and
+complementary filter", Chinese Journal of Sensors and Actuators 27(4), 2014) combines an iterative
+acc/mag attitude solution with gyroscope integration through a complementary filter whose weight is a
+fixed number; the AHF paper faults it for exactly that fixed weight. That paper is not at hand, so this
+module implements the reading documented in ``docs/filters.md``: the AHF's structure with the
+complementary weight held constant.
+
+One step, with ``q`` the previous estimate and ``b`` the bias estimate (rad/s):
+
+1. gyroscope prediction (AHF paper eqs. 1-4, first order):
+   ``q_w = normalise(q + 0.5 q (x) [0, omega - b] dt)``;
+2. acc/mag attitude by Gauss-Newton from ``q_w`` on the rotation (3 parameters, body frame):
+   residuals ``rho_a (R^T e_z - a)`` and ``rho_m (R^T h_ref - m)`` with ``a``, ``m`` normalised and
+   ``h_ref = [0, |h_EN|, h_U]`` rebuilt from ``h = R(q_w) m`` (Madgwick's reference, so only the
+   measured dip is used); ``delta = -(H^T H)^-1 H^T r``, ``q_am = q_w (x) exp(delta)``;
+3. complementary filter with the fixed weight ``k`` (the paper's eq. 14):
+   ``q = normalise(k q_am + (1 - k) q_w)``;
+4. gyroscope drift compensation: the correction applied, ``c ~= k delta`` (rad, body frame), is the
+   gyroscope's error over the step; ``b -= zeta * c`` integrates it (time constant ``1 / zeta``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.fusion.common import (
+    DEFAULT_ACC_RANGE,
+    DEFAULT_MAG_RANGE,
+    DEFAULT_MAX_DT,
+    check_vector,
+    in_range,
+    non_negative,
+    positive,
+    reject_unknown,
+    resolve_dt,
+    unit_quaternion,
+    vector3,
+)
+
+#: largest Gauss-Newton rotation taken in one iteration, rad (guards a near-singular normal matrix)
+_MAX_STEP = 1.0
+
+
+def _cos_angle(ux: float, uy: float, uz: float, vx: float, vy: float, vz: float) -> float:
+    """Angle, rad, between two unit vectors."""
+    return math.acos(max(-1.0, min(1.0, ux * vx + uy * vy + uz * vz)))
+
+
+class HybridFilter(OrientationFilter):
+    """Fixed-gain Gauss-Newton + complementary filter (the paper's HF).
+
+    :param sample_rate: nominal sample rate, Hz.
+    :param k: complementary weight of the acc/mag attitude per sample, 0..1 (eq. 14). The time
+        constant is ``dt / k``: the default 0.01 gives 1 s at 100 Hz.
+    :param zeta: drift-compensation gain, 1/s (bias time constant ``1 / zeta``); 0 disables it.
+        Default 0.05 (20 s).
+    :param rho_a: weight of the accelerometer residual (dimensionless, AHF paper eq. 8). Default 1.
+    :param rho_m: weight of the magnetometer residual. Default 1.
+    :param iterations: Gauss-Newton iterations per sample (1 to 10). Default 1.
+    :param q0: initial orientation ``[w, x, y, z]``, or ``None`` to initialise from the first sample.
+    :param bias0: initial gyroscope bias estimate, rad/s (3,).
+    :param acc_range: accelerometer per-axis full scale, m/s^2.
+    :param mag_range: magnetometer per-axis full scale, microtesla.
+    :param max_dt: longest time step integrated, s.
+    """
+
+    name = "hf"
+
+    def __init__(
+        self,
+        sample_rate: float = 100.0,
+        k: float = 0.01,
+        zeta: float = 0.05,
+        rho_a: float = 1.0,
+        rho_m: float = 1.0,
+        iterations: int = 1,
+        q0: Any = None,
+        bias0: Any = None,
+        acc_range: float = DEFAULT_ACC_RANGE,
+        mag_range: float = DEFAULT_MAG_RANGE,
+        max_dt: float = DEFAULT_MAX_DT,
+        **unknown: Any,
+    ) -> None:
+        reject_unknown(self.name, unknown)
+        super().__init__(sample_rate)
+        self.k = in_range("k", k, 0.0, 1.0)
+        self.zeta = non_negative("zeta", zeta)
+        self.rho_a = positive("rho_a", rho_a)
+        self.rho_m = positive("rho_m", rho_m)
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or not 1 <= iterations <= 10:
+            raise ValueError(f"iterations must be an integer from 1 to 10, got {iterations!r}")
+        self.iterations = int(iterations)
+        self.q0 = None if q0 is None else unit_quaternion("q0", q0)
+        self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
+        self.acc_range = positive("acc_range", acc_range)
+        self.mag_range = positive("mag_range", mag_range)
+        self.max_dt = positive("max_dt", max_dt)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        if self.q0 is None:
+            self._q = [1.0, 0.0, 0.0, 0.0]
+            self._initialised = False
+        else:
+            self._q = [float(v) for v in self.q0]
+            self._initialised = True
+        self._bias = [float(v) for v in self.bias0]
+        self._flags = (False, False, False, False)
+        self._acc_error = 0.0
+        self._mag_error = 0.0
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return np.array(self._q)
+
+    @property
+    def state(self) -> dict[str, Any]:
+        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialised": self._initialised}
+
+    @state.setter
+    def state(self, value: dict[str, Any]) -> None:
+        try:
+            q, bias, init = value["q"], value["bias"], value["initialised"]
+        except (KeyError, TypeError):
+            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialised'") from None
+        self._q = [float(v) for v in unit_quaternion("state['q']", q)]
+        self._bias = [float(v) for v in vector3("state['bias']", bias)]
+        self._initialised = bool(init)
+
+    @property
+    def internals(self) -> dict[str, Any]:
+        """``bias`` rad/s; ``acc_error`` / ``mag_error``: angle, rad, between the measured and the
+        predicted direction before the correction; rejection flags of the last sample."""
+        gyr_rej, acc_rej, mag_rej, dt_bad = self._flags
+        return {
+            "k": self.k,
+            "bias": np.array(self._bias),
+            "acc_error": self._acc_error,
+            "mag_error": self._mag_error,
+            "gyr_rejected": gyr_rej,
+            "acc_rejected": acc_rej,
+            "mag_rejected": mag_rej,
+            "dt_invalid": dt_bad,
+            "initialised": self._initialised,
+        }
+
+    # ----------------------------------------------------------------- update
+    def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
+        g = check_vector(gyr, None, allow_zero=True)
+        a = check_vector(acc, self.acc_range)
+        m = check_vector(mag, self.mag_range)
+        step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
+        self._flags = (g is None, a is None, mag is not None and (m is None or a is None), dt_bad)
+
+        if not self._initialised:
+            if a is None:
+                return np.array(self._q)
+            self._q = [float(v) for v in quat.from_acc_mag(a, m)]
+            self._initialised = True
+            self._acc_error = self._mag_error = 0.0
+            return np.array(self._q)
+
+        w, x, y, z = self._q
+        # 1. gyroscope prediction
+        if g is not None:
+            bx, by, bz = self._bias
+            gx, gy, gz = g.tolist()
+            h = 0.5 * step
+            gx = (gx - bx) * h
+            gy = (gy - by) * h
+            gz = (gz - bz) * h
+            w, x, y, z = (
+                w - x * gx - y * gy - z * gz,
+                x + w * gx + y * gz - z * gy,
+                y + w * gy - x * gz + z * gx,
+                z + w * gz + x * gy - y * gx,
+            )
+            n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+            w *= n
+            x *= n
+            y *= n
+            z *= n
+
+        self._acc_error = self._mag_error = 0.0
+        if a is not None:
+            ax, ay, az = a.tolist()
+            n = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+            ax *= n
+            ay *= n
+            az *= n
+            if m is not None:
+                mx, my, mz = m.tolist()
+                n = 1.0 / math.sqrt(mx * mx + my * my + mz * mz)
+                mx *= n
+                my *= n
+                mz *= n
+                # earth field of the prediction, h = R(q_w) m, and the reference [0, |h_EN|, h_U]
+                hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
+                hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
+                hz = 2.0 * (x * z - w * y) * mx + 2.0 * (y * z + w * x) * my + (1.0 - 2.0 * (x * x + y * y)) * mz
+                ref_n = math.sqrt(hx * hx + hy * hy)
+                ref_u = hz
+            # 2. Gauss-Newton from the prediction
+            qw, qx, qy, qz = w, x, y, z
+            ra2 = self.rho_a * self.rho_a
+            rm2 = self.rho_m * self.rho_m
+            for it in range(self.iterations):
+                # predicted body Up: third row of R(q)
+                px = 2.0 * (qx * qz - qw * qy)
+                py = 2.0 * (qw * qx + qy * qz)
+                pz = 1.0 - 2.0 * (qx * qx + qy * qy)
+                if it == 0:
+                    self._acc_error = _cos_angle(px, py, pz, ax, ay, az)
+                # normal matrix N = sum rho^2 (I - p p^T), right side v = sum rho^2 p x meas
+                n00 = ra2 * (1.0 - px * px)
+                n11 = ra2 * (1.0 - py * py)
+                n22 = ra2 * (1.0 - pz * pz)
+                n01 = -ra2 * px * py
+                n02 = -ra2 * px * pz
+                n12 = -ra2 * py * pz
+                vx = ra2 * (py * az - pz * ay)
+                vy = ra2 * (pz * ax - px * az)
+                vz = ra2 * (px * ay - py * ax)
+                det = 0.0
+                if m is not None:
+                    # predicted body field R(q)^T [0, ref_n, ref_u]: rows 2 and 3 of R(q)
+                    sx = ref_n * 2.0 * (qx * qy + qw * qz) + ref_u * px
+                    sy = ref_n * (1.0 - 2.0 * (qx * qx + qz * qz)) + ref_u * py
+                    sz = ref_n * 2.0 * (qy * qz - qw * qx) + ref_u * pz
+                    if it == 0:
+                        self._mag_error = _cos_angle(sx, sy, sz, mx, my, mz)
+                    n00 += rm2 * (1.0 - sx * sx)
+                    n11 += rm2 * (1.0 - sy * sy)
+                    n22 += rm2 * (1.0 - sz * sz)
+                    n01 -= rm2 * sx * sy
+                    n02 -= rm2 * sx * sz
+                    n12 -= rm2 * sy * sz
+                    vx += rm2 * (sy * mz - sz * my)
+                    vy += rm2 * (sz * mx - sx * mz)
+                    vz += rm2 * (sx * my - sy * mx)
+                    c00 = n11 * n22 - n12 * n12
+                    c01 = n02 * n12 - n01 * n22
+                    c02 = n01 * n12 - n02 * n11
+                    det = n00 * c00 + n01 * c01 + n02 * c02
+                if det > 1e-6 * (ra2 + rm2) ** 3:
+                    c11 = n00 * n22 - n02 * n02
+                    c12 = n01 * n02 - n00 * n12
+                    c22 = n00 * n11 - n01 * n01
+                    inv = -1.0 / det
+                    dx = inv * (c00 * vx + c01 * vy + c02 * vz)
+                    dy = inv * (c01 * vx + c11 * vy + c12 * vz)
+                    dz = inv * (c02 * vx + c12 * vy + c22 * vz)
+                else:
+                    # accelerometer only (or field parallel to gravity): the pseudo-inverse of
+                    # rho_a^2 (I - p p^T) on v, which is already perpendicular to p
+                    dx = -vx / ra2
+                    dy = -vy / ra2
+                    dz = -vz / ra2
+                ang = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if ang > _MAX_STEP:
+                    s = _MAX_STEP / ang
+                    dx *= s
+                    dy *= s
+                    dz *= s
+                    ang = _MAX_STEP
+                if ang < 1e-300:
+                    break
+                # q <- q (x) exp(delta)
+                cw = math.cos(0.5 * ang)
+                sk = math.sin(0.5 * ang) / ang
+                ex, ey, ez = sk * dx, sk * dy, sk * dz
+                qw, qx, qy, qz = (
+                    qw * cw - qx * ex - qy * ey - qz * ez,
+                    qw * ex + qx * cw + qy * ez - qz * ey,
+                    qw * ey - qx * ez + qy * cw + qz * ex,
+                    qw * ez + qx * ey - qy * ex + qz * cw,
+                )
+            # 3. complementary filter with the fixed weight k (q_am is on the same side as q_w)
+            k = self.k
+            k1 = 1.0 - k
+            nw = k * qw + k1 * w
+            nx = k * qx + k1 * x
+            ny = k * qy + k1 * y
+            nz = k * qz + k1 * z
+            n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+            nw *= n
+            nx *= n
+            ny *= n
+            nz *= n
+            # 4. drift compensation: c = 2 vec(q_w* (x) q_new), the correction applied this step
+            if self.zeta > 0.0 and g is not None:
+                cx = 2.0 * (w * nx - x * nw - y * nz + z * ny)
+                cy = 2.0 * (w * ny + x * nz - y * nw - z * nx)
+                cz = 2.0 * (w * nz - x * ny + y * nx - z * nw)
+                zt = self.zeta
+                bx, by, bz = self._bias
+                self._bias = [bx - zt * cx, by - zt * cy, bz - zt * cz]
+            w, x, y, z = nw, nx, ny, nz
+
+        self._q = [w, x, y, z]
+        return np.array(self._q)
