@@ -144,3 +144,40 @@ class NodePipeline:
                 self.counters["seq_gaps"] += 1
                 self.counters["lost"] += step - 1
         self._prev_seq = seq
+
+
+def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
+    """The pipeline of configured node ``node`` (a :class:`hmcs_daemon.config.NodeConfig`) in ``cfg``.
+
+    Creates the node's own filter, loads its calibration file (refused when it was made with other
+    full-scale settings or for another node) and takes its sensor-to-segment alignment from
+    ``alignment`` (a :class:`hmcs_daemon.body.alignment.Alignment`, optional).
+
+    :raises hmcs_daemon.errors.CalibrationError: for an unusable calibration file.
+    """
+    from hmcs_daemon.fusion import base
+
+    filt = base.create(cfg.filter.name, sample_rate=cfg.filter.sample_rate, **cfg.filter.params)
+    corrector = None
+    if node.calibration is not None:
+        from hmcs_daemon.calibration.apply import SensorCalibration
+        from hmcs_daemon.calibration.files import FullScale, load_calibration
+
+        fs = FullScale(node.ranges.gyro_dps, node.ranges.accel_g, node.ranges.mag_gain)
+        cal = SensorCalibration.from_file(load_calibration(node.calibration, full_scale=fs, node=node.name))
+        corrector = _corrector(cal)
+    aligner = None
+    if alignment is not None and node.name in alignment.nodes:
+        na = alignment.nodes[node.name]
+        aligner = na.apply
+    d = cfg.daemon
+    return NodePipeline(node.name, filt, segment=node.segment, corrector=corrector, aligner=aligner,
+                        gap_reset_s=d.gap_reset_s)
+
+
+def _corrector(cal) -> Corrector:
+    def correct(s: Sample) -> Sample:
+        gyr, acc, mag = cal.apply(s.gyr, s.acc, s.mag)
+        return Sample(s.node_id, s.seq, s.t_dev, s.t_host, gyr, acc, mag, s.temp, s.flags, s.extra)
+
+    return correct

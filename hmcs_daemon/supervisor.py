@@ -463,3 +463,41 @@ def percentile(values: Sequence[float], p: float) -> float:
     lo = int(k)
     hi = min(lo + 1, len(xs) - 1)
     return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
+
+
+def decoder_options(fmt: str, node) -> dict:
+    """Decoder keyword arguments for configured node ``node`` (a :class:`hmcs_daemon.config.NodeConfig`):
+    its magnetometer axis remap and full-scale ranges, each only where the format's decoder takes it
+    (the HMCS frame carries its own ranges)."""
+    import inspect
+
+    from drivers.formats import decoder_class
+
+    wanted = {"mag_remap": node.axis_remap, "gyro_dps": node.ranges.gyro_dps, "accel_g": node.ranges.accel_g,
+              "mag_gain": node.ranges.mag_gain}
+    params = inspect.signature(decoder_class(fmt)).parameters
+    return {k: v for k, v in wanted.items() if k in params and v is not None}
+
+
+def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]:
+    """One :class:`LinkSpec` per distinct transport of ``cfg`` (a :class:`hmcs_daemon.config.Config`).
+
+    :param urls: node name -> transport URL overriding the configured one (the pty path of a
+        simulated node, or ``replay:`` URLs of recorded dumps).
+    """
+    urls = urls or {}
+    groups: dict[str, list] = {}
+    for node in cfg.nodes:
+        groups.setdefault(urls.get(node.name, node.transport), []).append(node)
+    links = []
+    for url, nodes in groups.items():
+        if len(nodes) == 1:
+            n = nodes[0]
+            route = {n.node_id: n.name}
+            name = n.name
+        else:
+            route = {n.node_id: n.name for n in nodes}
+            name = "+".join(n.name for n in nodes)
+        links.append(LinkSpec(name=name, url=url, format=nodes[0].format, nodes=route,
+                              decoder_options=decoder_options(nodes[0].format, nodes[0])))
+    return links

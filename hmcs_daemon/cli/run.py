@@ -1,0 +1,202 @@
+"""``hmcs run [CONFIG]``: read every node, fuse, and stream to Rerun (the embedded demo by default).
+
+The helpers here (loading a config, opening the outputs, serving simulated nodes, running a
+session until Ctrl-C / SIGTERM / ``--duration``) are shared by ``hmcs replay`` and ``hmcs record``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+HELP = "run the daemon on a config file (no CONFIG: the built-in demo of two simulated arm nodes)"
+
+log = logging.getLogger(__name__)
+
+
+def add_output_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``run`` and ``replay``."""
+    g = p.add_argument_group("outputs (override the config's [outputs])")
+    g.add_argument("--save", metavar="PATH", help="save the Rerun data to this .rrd file")
+    g.add_argument("--connect", metavar="URL", help="stream to a running Rerun viewer, e.g. "
+                   "rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--spawn", action="store_true", help="start a local Rerun viewer and stream to it")
+    g.add_argument("--serve", metavar="PORT", type=int, nargs="?", const=9876, default=None,
+                   help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
+    g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
+    g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
+    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", nargs="?", help="config file (TOML); default: the built-in demo (config/demo.toml)")
+    add_output_arguments(p)
+    p.add_argument("--record", metavar="DIR", help="also record every link's raw bytes to DIR for `hmcs replay`")
+
+
+# ------------------------------------------------------------------------------------ helpers
+def load_config(path: str | None):
+    from hmcs_daemon import config
+
+    return config.load_demo() if path is None else config.load(path)
+
+
+def rerun_plan(cfg, args):
+    """The Rerun output plan from the command line, else from the config; ``None`` for no Rerun."""
+    from hmcs_daemon.sinks.rerun_sink import display_available, plan_outputs
+
+    if getattr(args, "no_rerun", False):
+        return None
+    spawn, connect, save, serve = args.spawn, args.connect, args.save, args.serve
+    if not (spawn or connect or save or serve is not None):
+        rr = cfg.outputs.rerun
+        if rr.mode == "off":
+            return None
+        if rr.mode == "auto":
+            if display_available():
+                spawn = True
+            else:
+                save = rr.save
+        else:
+            spawn = rr.mode == "spawn"
+            connect = rr.connect or None if rr.mode == "connect" else None
+            serve = rr.serve_port if rr.mode == "serve" else None
+            save = rr.save
+    return plan_outputs(spawn=spawn, connect=connect, save=save, serve=serve if serve is not None else False,
+                        fallback_dir=Path.cwd())
+
+
+def open_sinks(cfg, args, err=sys.stderr) -> list:
+    """Rerun and CSV sinks as asked for; prints where the data goes."""
+    sinks = []
+    plan = rerun_plan(cfg, args)
+    if plan is not None:
+        from hmcs_daemon.sinks.rerun_sink import RerunSink
+
+        for line in plan.messages:
+            print(f"hmcs: {line}", file=err)
+        sinks.append(RerunSink(plan, nodes=[n.name for n in cfg.nodes]))
+    csv_dir = Path(args.csv) if getattr(args, "csv", None) else cfg.outputs.csv.dir
+    if csv_dir is not None:
+        from hmcs_daemon.sinks.csv_sink import CsvSink
+
+        sinks.append(CsvSink(csv_dir))
+        print(f"hmcs: writing fused outputs to {csv_dir}/<node>.csv", file=err)
+    return sinks
+
+
+def serve_simulated(cfg, realtime: bool = True, loop: bool = True):
+    """Start the simulator for the config's ``sim://`` nodes; returns ``(server or None, {name: url})``."""
+    sim_nodes = [n for n in cfg.nodes if n.simulated]
+    if not sim_nodes:
+        return None, {}
+    from hmcs_daemon.simulator.serve import NodeSpec, SimulatedNodeServer
+
+    specs = [NodeSpec.from_url(n.transport, name=n.name, node_id=n.node_id) for n in sim_nodes]
+    server = SimulatedNodeServer(specs, rate=cfg.filter.sample_rate, realtime=realtime, loop=loop)
+    urls = server.start()
+    return server, urls
+
+
+def build_pipelines(cfg) -> dict:
+    from hmcs_daemon.pipeline import pipeline_from_config
+
+    return {n.name: pipeline_from_config(n, cfg) for n in cfg.nodes}
+
+
+class StopFlag:
+    """SIGINT and SIGTERM set an event instead of killing the process, so files get closed."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> "StopFlag":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame) -> None:
+        if self.event.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C while shutting down
+        self.signal = signum
+        self.event.set()
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: StopFlag,
+                err=sys.stderr, end_when_done: bool = False) -> None:
+    """Start ``sup``, show the status lines, and stop on a signal, after ``duration`` seconds, or (with
+    ``end_when_done``) when every link has ended; everything is flushed and closed on return."""
+    from hmcs_daemon.status import StatusPrinter
+
+    printer = StatusPrinter(err) if show_status else None
+    period = cfg.daemon.status_period_s
+    t_end = None if duration is None else time.monotonic() + duration
+    sup.start()
+    try:
+        while True:
+            wait = period if t_end is None else max(0.0, min(period, t_end - time.monotonic()))
+            if stop.event.wait(wait):
+                break
+            if end_when_done and not sup.running:
+                break
+            if printer is not None:
+                printer.show(sup.status())
+            if t_end is not None and time.monotonic() >= t_end:
+                break
+    finally:
+        sup.stop()
+        if printer is not None:
+            printer.show(sup.status())
+            printer.done()
+
+
+# ------------------------------------------------------------------------------------ command
+def run(args: argparse.Namespace) -> int:
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+
+    cfg = load_config(args.config)
+    err = sys.stderr
+    if args.config is None:
+        print("hmcs: running the built-in demo (two simulated arm nodes); Ctrl-C to stop", file=err)
+    sinks: list = []
+    recorder = None
+    with StopFlag() as stop:
+        server, urls = serve_simulated(cfg)
+        try:
+            pipelines = build_pipelines(cfg)
+            links = links_from_config(cfg, urls)
+            record_dir = Path(args.record) if args.record else (
+                cfg.outputs.recorder.dir if cfg.outputs.recorder.enabled else None)
+            if record_dir is not None:
+                from hmcs_daemon.sinks.recorder import Recorder
+
+                recorder = Recorder(record_dir, cfg, links)
+                print(f"hmcs: recording raw bytes to {recorder.directory}", file=err)
+            sinks = open_sinks(cfg, args, err)
+            d = cfg.daemon
+            sup = Supervisor(links, pipelines, sinks, recorder=recorder, watchdog_s=d.watchdog_s,
+                             queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
+                             backoff_max_s=d.backoff_max_s)
+            run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
+        finally:
+            if server is not None:
+                server.stop()
+    for sink in sinks:
+        plan = getattr(sink, "plan", None)
+        if plan is not None and plan.save is not None:
+            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
+    if recorder is not None:
+        print(f"hmcs: recorded to {recorder.directory}; replay with: hmcs replay {recorder.directory}", file=err)
+    return 0
