@@ -1,0 +1,715 @@
+/*
+ * Compiled twin of the Adaptive Hybrid Filter step in hmcs_daemon/fusion/ahf.py.
+ *
+ * The pure-Python function ahf._step is the reference: this file performs the same arithmetic in the
+ * same order on the same flat parameter and state vectors (layouts: the P_* and S_* constants of
+ * ahf.py, mirrored below), so both backends agree to rounding. Build with floating-point contraction
+ * off (setup.py passes -ffp-contract=off) so no fused multiply-add changes the rounding.
+ *
+ *   step(params, state, gyr, acc, mag, dt)        one sample; state updated in place; returns None
+ *   batch(params, state, gyr, acc, mag, dt, out)  N samples over (N,3) float64 arrays; out (N,4)
+ *
+ * Units: rad/s, m/s^2, microtesla, seconds. Quaternions [w, x, y, z], body to ENU earth.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define LAYOUT_VERSION 1
+
+enum {
+    P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
+    P_LIMIT_STEP, P_DECOUPLE, P_DAMPING, P_BIAS_MODE, P_ZETA, P_BIAS_GAIN, P_BIAS_MAX,
+    P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU,
+    P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE,
+    P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
+    N_PARAMS
+};
+
+enum {
+    S_Q = 0, S_BIAS = 4, S_ERR_LP = 7, S_LAMBDA, S_ACC_ERR, S_MAG_ERR, S_REF_NORM, S_REF_UP, S_INIT,
+    S_ACC_T, S_MAG_T, S_STUCK_T, S_REST_T, S_GYR_LP = 18, S_ACC_LP = 21, S_FLAGS = 24, S_LP_INIT,
+    N_STATE
+};
+
+enum {
+    ACC_INVALID = 1, MAG_INVALID = 2, MAG_MISSING = 4, GYR_INVALID = 8, ACC_REJECTED = 16,
+    MAG_REJECTED = 32, ACC_RECOVERY = 64, MAG_RECOVERY = 128, DT_REPLACED = 256, REST = 512,
+    REINIT = 1024, MAG_REF_SET = 2048
+};
+
+#define SATURATION_FRACTION 0.98
+#define TINY2 1e-24
+#define TINY 1e-12
+
+static inline double dmin(double a, double b) { return b < a ? b : a; }  /* Python min(a, b) */
+static inline double dmax(double a, double b) { return b > a ? b : a; }  /* Python max(a, b) */
+static inline double clip(double x, double lo, double hi) { return dmax(lo, dmin(hi, x)); }
+
+/* ---- small maths, each the twin of a function in ahf.py ------------------------------------------ */
+
+static void from_rows(double m00, double m01, double m02, double m10, double m11, double m12,
+                      double m20, double m21, double m22, double *q)
+{
+    double t = m00 + m11 + m22, s, w, x, y, z, n;
+    if (t > 0) {
+        s = 2.0 * sqrt(1.0 + t);
+        w = 0.25 * s; x = (m21 - m12) / s; y = (m02 - m20) / s; z = (m10 - m01) / s;
+    } else if (m00 > m11 && m00 > m22) {
+        s = 2.0 * sqrt(1.0 + m00 - m11 - m22);
+        w = (m21 - m12) / s; x = 0.25 * s; y = (m01 + m10) / s; z = (m02 + m20) / s;
+    } else if (m11 > m22) {
+        s = 2.0 * sqrt(1.0 + m11 - m00 - m22);
+        w = (m02 - m20) / s; x = (m01 + m10) / s; y = 0.25 * s; z = (m12 + m21) / s;
+    } else {
+        s = 2.0 * sqrt(1.0 + m22 - m00 - m11);
+        w = (m10 - m01) / s; x = (m02 + m20) / s; y = (m12 + m21) / s; z = 0.25 * s;
+    }
+    n = sqrt(w * w + x * x + y * y + z * z);
+    w = w / n; x = x / n; y = y / n; z = z / n;
+    if (w < 0) { w = -w; x = -x; y = -y; z = -z; }
+    q[0] = w; q[1] = x; q[2] = y; q[3] = z;
+}
+
+/* up (ax, ay, az) unit; mag may be NULL */
+static void from_acc_mag(double ax, double ay, double az, const double *mag, double *q)
+{
+    if (mag) {
+        double mx = mag[0], my = mag[1], mz = mag[2];
+        double ex = my * az - mz * ay, ey = mz * ax - mx * az, ez = mx * ay - my * ax;
+        double n = sqrt(ex * ex + ey * ey + ez * ez);
+        if (n > 1e-9) {
+            double nx, ny, nz;
+            ex /= n; ey /= n; ez /= n;
+            nx = ay * ez - az * ey; ny = az * ex - ax * ez; nz = ax * ey - ay * ex;
+            from_rows(ex, ey, ez, nx, ny, nz, ax, ay, az, q);
+            return;
+        }
+    }
+    {
+        double s = sqrt(ay * ay + ax * ax), half, k;
+        if (s < 1e-12) {
+            if (az > 0) { q[0] = 1.0; q[1] = 0.0; } else { q[0] = 0.0; q[1] = 1.0; }
+            q[2] = 0.0; q[3] = 0.0;
+            return;
+        }
+        half = 0.5 * atan2(s, az);
+        k = sin(half) / s;
+        q[0] = cos(half); q[1] = ay * k; q[2] = -ax * k; q[3] = 0.0;
+    }
+}
+
+static void predict(const double *q, const double *r, double *f)
+{
+    double w = q[0], x = q[1], y = q[2], z = q[3], r0 = r[0], r1 = r[1], r2 = r[2];
+    f[0] = (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y + w * z) * r1 + 2.0 * (x * z - w * y) * r2;
+    f[1] = 2.0 * (x * y - w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z + w * x) * r2;
+    f[2] = 2.0 * (x * z + w * y) * r0 + 2.0 * (y * z - w * x) * r1 + (w * w - x * x - y * y + z * z) * r2;
+}
+
+static void jacobian(const double *q, const double *r, double J[3][4])
+{
+    double w = q[0], x = q[1], y = q[2], z = q[3], r0 = r[0], r1 = r[1], r2 = r[2];
+    J[0][0] = 2 * (w * r0 + z * r1 - y * r2);  J[0][1] = 2 * (x * r0 + y * r1 + z * r2);
+    J[0][2] = 2 * (-y * r0 + x * r1 - w * r2); J[0][3] = 2 * (-z * r0 + w * r1 + x * r2);
+    J[1][0] = 2 * (-z * r0 + w * r1 + x * r2); J[1][1] = 2 * (y * r0 - x * r1 + w * r2);
+    J[1][2] = 2 * (x * r0 + y * r1 + z * r2);  J[1][3] = 2 * (-w * r0 - z * r1 + y * r2);
+    J[2][0] = 2 * (y * r0 - x * r1 + w * r2);  J[2][1] = 2 * (z * r0 - w * r1 - x * r2);
+    J[2][2] = 2 * (w * r0 + z * r1 - y * r2);  J[2][3] = 2 * (x * r0 + y * r1 + z * r2);
+}
+
+static void accumulate(double *A, double *b, const double *q, const double *r, const double *meas, double rho)
+{
+    double f[3], J[3][4], rr = rho * rho, e0, e1, e2;
+    int i, j;
+    predict(q, r, f);
+    jacobian(q, r, J);
+    e0 = f[0] - meas[0]; e1 = f[1] - meas[1]; e2 = f[2] - meas[2];
+    for (i = 0; i < 4; i++) {
+        double ji0 = J[0][i], ji1 = J[1][i], ji2 = J[2][i];
+        b[i] += rr * (ji0 * e0 + ji1 * e1 + ji2 * e2);
+        for (j = 0; j < 4; j++)
+            A[4 * i + j] += rr * (ji0 * J[0][j] + ji1 * J[1][j] + ji2 * J[2][j]);
+    }
+}
+
+static int solve4(const double *A, const double *b, double *x)
+{
+    double L[16] = {0}, y[4], s;
+    int i, j, k;
+    for (i = 0; i < 4; i++) {
+        for (j = 0; j <= i; j++) {
+            s = A[4 * i + j];
+            for (k = 0; k < j; k++) s -= L[4 * i + k] * L[4 * j + k];
+            if (i == j) {
+                if (!(s > 0.0)) return 0;
+                L[4 * i + i] = sqrt(s);
+            } else {
+                L[4 * i + j] = s / L[4 * j + j];
+            }
+        }
+    }
+    for (i = 0; i < 4; i++) {
+        s = b[i];
+        for (k = 0; k < i; k++) s -= L[4 * i + k] * y[k];
+        y[i] = s / L[4 * i + i];
+    }
+    for (i = 3; i >= 0; i--) {
+        s = y[i];
+        for (k = i + 1; k < 4; k++) s -= L[4 * k + i] * x[k];
+        x[i] = s / L[4 * i + i];
+    }
+    return 1;
+}
+
+static double cross_l1(const double *u, const double *v)
+{
+    return (fabs(u[1] * v[2] - u[2] * v[1]) + fabs(u[2] * v[0] - u[0] * v[2])) + fabs(u[0] * v[1] - u[1] * v[0]);
+}
+
+static double angle(const double *u, const double *v)
+{
+    double cx = u[1] * v[2] - u[2] * v[1], cy = u[2] * v[0] - u[0] * v[2], cz = u[0] * v[1] - u[1] * v[0];
+    return atan2(sqrt(cx * cx + cy * cy + cz * cz), u[0] * v[0] + u[1] * v[1] + u[2] * v[2]);
+}
+
+static void rotate(const double *q, const double *v, double *o)
+{
+    double w = q[0], x = q[1], y = q[2], z = q[3];
+    double tx = 2.0 * (y * v[2] - z * v[1]), ty = 2.0 * (z * v[0] - x * v[2]), tz = 2.0 * (x * v[1] - y * v[0]);
+    o[0] = v[0] + w * tx + (y * tz - z * ty);
+    o[1] = v[1] + w * ty + (z * tx - x * tz);
+    o[2] = v[2] + w * tz + (x * ty - y * tx);
+}
+
+static void tilt_fix(double *q, const double *ah)
+{
+    static const double up[3] = {0.0, 0.0, 1.0};
+    double f[3], cx, cy, cz, s, c, half, k, rw, rx, ry, rz, w, x, y, z;
+    predict(q, up, f);
+    cx = ah[1] * f[2] - ah[2] * f[1]; cy = ah[2] * f[0] - ah[0] * f[2]; cz = ah[0] * f[1] - ah[1] * f[0];
+    s = sqrt(cx * cx + cy * cy + cz * cz);
+    c = ah[0] * f[0] + ah[1] * f[1] + ah[2] * f[2];
+    if (s < 1e-12) return;
+    half = 0.5 * atan2(s, c);
+    k = sin(half) / s;
+    rw = cos(half); rx = cx * k; ry = cy * k; rz = cz * k;
+    w = q[0]; x = q[1]; y = q[2]; z = q[3];
+    q[0] = w * rw - x * rx - y * ry - z * rz;
+    q[1] = w * rx + x * rw + y * rz - z * ry;
+    q[2] = w * ry - x * rz + y * rw + z * rx;
+    q[3] = w * rz + x * ry - y * rx + z * rw;
+}
+
+/* ---- the step (twin of ahf._step); gyr/acc/mag NULL when unusable ------------------------------- */
+
+static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
+                     double dt, int mag_missing)
+{
+    static const double z_a[3] = {0.0, 0.0, 1.0};
+    int flags = 0;
+    int fixed_ref = P[P_MAG_REF_FIXED] != 0.0;
+    double an = 0, ah[3] = {0, 0, 0}, mn = 0, mh[3] = {0, 0, 0}, q[4];
+    int reject, acc_dist, mag_dist, have_ref, dip_ok, acc_use, mag_use, rest, decouple, far, i;
+    double g0, m_up = 0.0, bias_mode, bmax, qw, qx, qy, qz, dw, dx, dy, dz;
+    double acc_err = 0.0, mag_err = 0.0, fa[3], heading_err = 0.0, z_m[3] = {0, 0, 0};
+    double rho_a, rho_m, nabla[4] = {0, 0, 0, 0}, lam, cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0;
+    int have_nabla = 0;
+    double nw, nx, ny, nz, n;
+
+    if (!acc) flags |= ACC_INVALID;
+    if (!mag) flags |= mag_missing ? MAG_MISSING : MAG_INVALID;
+    if (!gyr) flags |= GYR_INVALID;
+
+    if (acc) {
+        an = sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]);
+        ah[0] = acc[0] / an; ah[1] = acc[1] / an; ah[2] = acc[2] / an;
+    }
+    if (mag) {
+        mn = sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2]);
+        mh[0] = mag[0] / mn; mh[1] = mag[1] / mn; mh[2] = mag[2] / mn;
+    }
+
+    if (S[S_INIT] == 0.0) {
+        if (acc) {
+            from_acc_mag(ah[0], ah[1], ah[2], mag, S);
+            if (mag && !fixed_ref) {
+                S[S_REF_NORM] = mn;
+                S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
+                flags |= MAG_REF_SET;
+            }
+            S[S_INIT] = 1.0;
+            S[S_ERR_LP] = 0.0;
+            S[S_LAMBDA] = P[P_LAM_MAX];
+            flags |= REINIT;
+        }
+        S[S_FLAGS] = (double)flags;
+        return;
+    }
+
+    reject = P[P_REJECT] != 0.0;
+    g0 = P[P_GRAVITY];
+
+    acc_dist = 0;
+    if (acc && reject) acc_dist = fabs(an - g0) > P[P_ACC_TOL] * g0;
+    if (mag && S[S_REF_NORM] == 0.0 && acc && !acc_dist) {
+        S[S_REF_NORM] = mn;
+        S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
+        from_acc_mag(ah[0], ah[1], ah[2], mag, S);
+        flags |= MAG_REF_SET | REINIT;
+    }
+    have_ref = S[S_REF_NORM] > 0.0;
+    mag_dist = 0;
+    dip_ok = acc && !acc_dist;
+    if (dip_ok && mag) m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
+    if (mag && have_ref && reject) {
+        mag_dist = fabs(mn / S[S_REF_NORM] - 1.0) > P[P_MAG_NORM_TOL];
+        if (dip_ok && !mag_dist) {
+            double dip_dev = fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(S[S_REF_UP], -1.0, 1.0)));
+            mag_dist = dip_dev > P[P_MAG_DIP_TOL];
+        }
+    }
+
+    acc_use = acc != NULL;
+    if (acc_dist) {
+        S[S_ACC_T] += dt;
+        if (S[S_ACC_T] > P[P_RECOVERY]) {
+            flags |= ACC_RECOVERY;
+        } else {
+            acc_use = 0;
+            flags |= ACC_REJECTED;
+        }
+    } else {
+        S[S_ACC_T] = 0.0;
+    }
+    mag_use = mag && have_ref;
+    if (mag_dist) {
+        S[S_MAG_T] += dt;
+        if (S[S_MAG_T] > P[P_RECOVERY]) {
+            flags |= MAG_RECOVERY;
+            if (!fixed_ref && dip_ok) {
+                S[S_REF_NORM] = mn;
+                S[S_REF_UP] = m_up;
+                S[S_MAG_T] = 0.0;
+                flags |= MAG_REF_SET;
+            }
+        } else {
+            mag_use = 0;
+            flags |= MAG_REJECTED;
+        }
+    } else {
+        S[S_MAG_T] = 0.0;
+        if (mag && have_ref && dip_ok && !fixed_ref) {
+            double k = dmin(1.0, dt / P[P_MAG_REF_TAU]);
+            S[S_REF_NORM] += k * (mn - S[S_REF_NORM]);
+            S[S_REF_UP] += k * (m_up - S[S_REF_UP]);
+        }
+    }
+
+    rest = 0;
+    if (gyr && acc) {
+        double dg = 0.0, dacc = 0.0, rate = 0.0, u;
+        if (S[S_LP_INIT] == 0.0) {
+            for (i = 0; i < 3; i++) { S[S_GYR_LP + i] = gyr[i]; S[S_ACC_LP + i] = acc[i]; }
+            S[S_LP_INIT] = 1.0;
+        } else {
+            double k = dmin(1.0, dt / P[P_REST_TAU]);
+            for (i = 0; i < 3; i++) {
+                S[S_GYR_LP + i] += k * (gyr[i] - S[S_GYR_LP + i]);
+                S[S_ACC_LP + i] += k * (acc[i] - S[S_ACC_LP + i]);
+            }
+        }
+        for (i = 0; i < 3; i++) {
+            u = gyr[i] - S[S_GYR_LP + i]; dg += u * u;
+            u = acc[i] - S[S_ACC_LP + i]; dacc += u * u;
+            u = S[S_GYR_LP + i]; rate += u * u;
+        }
+        if (dg < P[P_REST_GYR] * P[P_REST_GYR] && dacc < P[P_REST_ACC] * P[P_REST_ACC]
+            && rate < P[P_REST_RATE] * P[P_REST_RATE])
+            S[S_REST_T] += dt;
+        else
+            S[S_REST_T] = 0.0;
+        rest = S[S_REST_T] >= P[P_REST_TIME];
+    } else {
+        S[S_REST_T] = 0.0;
+    }
+    bias_mode = P[P_BIAS_MODE];
+    bmax = P[P_BIAS_MAX];
+    if (rest) {
+        flags |= REST;
+        if (bias_mode == 2.0) {
+            double k = dmin(1.0, dt / P[P_BIAS_REST_TAU]);
+            for (i = 0; i < 3; i++) {
+                double b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i]);
+                S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+            }
+        }
+    }
+
+    qw = S[0]; qx = S[1]; qy = S[2]; qz = S[3];
+    if (gyr) {
+        double wx = gyr[0] - S[S_BIAS], wy = gyr[1] - S[S_BIAS + 1], wz = gyr[2] - S[S_BIAS + 2];
+        dw = 0.5 * (-qx * wx - qy * wy - qz * wz);
+        dx = 0.5 * (qw * wx + qy * wz - qz * wy);
+        dy = 0.5 * (qw * wy - qx * wz + qz * wx);
+        dz = 0.5 * (qw * wz + qx * wy - qy * wx);
+    } else {
+        dw = dx = dy = dz = 0.0;
+    }
+    q[0] = qw; q[1] = qx; q[2] = qy; q[3] = qz;
+
+    predict(q, z_a, fa);
+    if (acc) acc_err = cross_l1(fa, ah);
+    if (mag && have_ref) {
+        double up = S[S_REF_UP], fm[3];
+        z_m[0] = 0.0; z_m[1] = sqrt(dmax(0.0, 1.0 - up * up)); z_m[2] = up;
+        predict(q, z_m, fm);
+        mag_err = cross_l1(fm, mh);
+        if (mag_use) {
+            double me[3];
+            rotate(q, mh, me);
+            if (me[0] * me[0] + me[1] * me[1] > 1e-12) heading_err = atan2(me[0], me[1]);
+        }
+    }
+    S[S_ACC_ERR] = acc_err;
+    S[S_MAG_ERR] = mag_err;
+
+    decouple = P[P_DECOUPLE] != 0.0;
+    rho_a = P[P_RHO_A]; rho_m = P[P_RHO_M];
+    {
+        int use_a = acc_use && rho_a > 0.0, use_m = mag_use && rho_m > 0.0 && !decouple;
+        if (use_a || use_m) {
+            double A[16] = {0}, b[4] = {0, 0, 0, 0}, tr, d;
+            if (use_a) accumulate(A, b, q, z_a, ah, rho_a);
+            if (use_m) accumulate(A, b, q, z_m, mh, rho_m);
+            tr = A[0] + A[5] + A[10] + A[15];
+            if (tr > 0.0) {
+                d = P[P_DAMPING] * tr * 0.25 + 1e-300;
+                A[0] += d; A[5] += d; A[10] += d; A[15] += d;
+                have_nabla = solve4(A, b, nabla);
+            }
+        }
+    }
+    if (decouple && mag_use && rho_m > 0.0) {
+        double wmax = dmax(rho_a, rho_m), h;
+        if (have_nabla) {
+            double wa = rho_a / wmax;
+            nabla[0] = wa * nabla[0]; nabla[1] = wa * nabla[1]; nabla[2] = wa * nabla[2]; nabla[3] = wa * nabla[3];
+        } else {
+            nabla[0] = nabla[1] = nabla[2] = nabla[3] = 0.0;
+            have_nabla = 1;
+        }
+        h = -0.5 * heading_err * (rho_m / wmax);
+        nabla[0] += h * -qz;
+        nabla[1] += h * -qy;
+        nabla[2] += h * qx;
+        nabla[3] += h * qw;
+    }
+
+    if (acc_use || mag_use) {
+        double used_err = (acc_use ? acc_err : 0.0) + (mag_use ? mag_err : 0.0);
+        double s = pow(P[P_LAM_SMOOTH], dt * P[P_RATE]);
+        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err;
+        S[S_LAMBDA] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]));
+    }
+    lam = S[S_LAMBDA];
+
+    if (have_nabla)
+        gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
+    if (gn > TINY) {
+        double step = P[P_GAIN] * lam * dt, k;
+        if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
+        k = step / gn;
+        cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+    }
+
+    nw = qw + dw * dt - cw;
+    nx = qx + dx * dt - cx;
+    ny = qy + dy * dt - cy;
+    nz = qz + dz * dt - cz;
+    n = sqrt(nw * nw + nx * nx + ny * ny + nz * nz);
+    if (n > TINY && n < HUGE_VAL) {
+        S[0] = nw / n; S[1] = nx / n; S[2] = ny / n; S[3] = nz / n;
+    }
+
+    if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !rest))) {
+        double gk, e[3];
+        if (bias_mode == 1.0) gk = P[P_ZETA] * dt / gn;
+        else gk = P[P_BIAS_GAIN] * dt;
+        e[0] = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2]);
+        e[1] = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1]);
+        e[2] = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0]);
+        for (i = 0; i < 3; i++) {
+            double b = S[S_BIAS + i] + gk * e[i];
+            S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+        }
+    }
+
+    far = 0;
+    if (acc_use)
+        far = angle(fa, ah) > P[P_REINIT_ANGLE] || (mag_use && fabs(heading_err) > P[P_REINIT_ANGLE]);
+    if (far) {
+        S[S_STUCK_T] += dt;
+        if (S[S_STUCK_T] > P[P_RECOVERY]) {
+            if (mag_use) from_acc_mag(ah[0], ah[1], ah[2], mag, S);
+            else tilt_fix(S, ah);
+            S[S_STUCK_T] = 0.0;
+            S[S_ERR_LP] = 0.0;
+            S[S_LAMBDA] = P[P_LAM_MAX];
+            flags |= REINIT;
+        }
+    } else {
+        S[S_STUCK_T] = 0.0;
+    }
+    S[S_FLAGS] = (double)flags;
+}
+
+/* common.check_vector: 1 if usable */
+static int check_vec(const double *v, double limit, int allow_zero)
+{
+    double x = v[0], y = v[1], z = v[2], n2 = x * x + y * y + z * z, m;
+    if (!(n2 < HUGE_VAL)) return 0;
+    if (!allow_zero && !(n2 > TINY2)) return 0;
+    m = dmax(dmax(fabs(x), fabs(y)), fabs(z));
+    if (m >= SATURATION_FRACTION * limit) return 0;
+    return 1;
+}
+
+/* common.resolve_dt; returns the step, sets *flag */
+static double resolve_dt(const double *P, int have, double d, int *flag)
+{
+    *flag = 0;
+    if (!have) return 1.0 / P[P_RATE];
+    if (!(d > 0.0)) { *flag = 1; return 1.0 / P[P_RATE]; }
+    if (d > P[P_MAX_DT]) { *flag = 1; return P[P_MAX_DT]; }
+    return d;
+}
+
+/* ---- Python glue ---------------------------------------------------------------------------------- */
+
+/* Read a 3-vector from any object; 1 on success, 0 if it is not three numbers (never raises). */
+static int read_vec(PyObject *obj, double *out)
+{
+    if (PyObject_CheckBuffer(obj)) {
+        Py_buffer view;
+        if (PyObject_GetBuffer(obj, &view, PyBUF_ND | PyBUF_FORMAT) == 0) {
+            int ok = 0;
+            if (view.ndim == 1 && view.shape[0] == 3 && view.format && view.format[1] == '\0') {
+                char f = view.format[0];
+                if (f == 'd') { memcpy(out, view.buf, 3 * sizeof(double)); ok = 1; }
+                else if (f == 'f') {
+                    const float *p = (const float *)view.buf;
+                    out[0] = p[0]; out[1] = p[1]; out[2] = p[2]; ok = 1;
+                } else {
+                    ok = -1;  /* other element types: fall back to the sequence path */
+                }
+            }
+            PyBuffer_Release(&view);
+            if (ok == 1) return 1;
+            if (ok == 0) return 0;
+        } else {
+            PyErr_Clear();
+        }
+    }
+    {
+        PyObject *seq = PySequence_Fast(obj, "");
+        Py_ssize_t i;
+        if (!seq) { PyErr_Clear(); return 0; }
+        if (PySequence_Fast_GET_SIZE(seq) != 3) { Py_DECREF(seq); return 0; }
+        for (i = 0; i < 3; i++) {
+            PyObject *item = PySequence_Fast_GET_ITEM(seq, i);
+            double v;
+            if (PyFloat_CheckExact(item)) v = PyFloat_AS_DOUBLE(item);
+            else if (PyUnicode_Check(item) || PyBytes_Check(item) || PySequence_Check(item)) {
+                Py_DECREF(seq); return 0;
+            } else {
+                v = PyFloat_AsDouble(item);
+                if (v == -1.0 && PyErr_Occurred()) { PyErr_Clear(); Py_DECREF(seq); return 0; }
+            }
+            out[i] = v;
+        }
+        Py_DECREF(seq);
+        return 1;
+    }
+}
+
+static int get_params(PyObject *obj, Py_buffer *view)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return 0;
+    if (!view->format || strcmp(view->format, "d") != 0 || view->len != N_PARAMS * (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(view);
+        PyErr_SetString(PyExc_ValueError, "params must be a float64 vector of the AHF parameter layout");
+        return 0;
+    }
+    return 1;
+}
+
+static int get_state(PyObject *obj, Py_buffer *view)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return 0;
+    if (!view->format || strcmp(view->format, "d") != 0 || view->len != N_STATE * (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(view);
+        PyErr_SetString(PyExc_ValueError, "state must be a writable float64 vector of the AHF state layout");
+        return 0;
+    }
+    return 1;
+}
+
+static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Py_buffer pv, sv;
+    double g[3], a[3], m[3], d = 0.0, dtv;
+    const double *P;
+    double *S;
+    int gok, aok, mok = 0, have_dt = 0, dflag, mag_missing;
+    (void)self;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "step(params, state, gyr, acc, mag, dt)");
+        return NULL;
+    }
+    if (!get_params(args[0], &pv)) return NULL;
+    if (!get_state(args[1], &sv)) { PyBuffer_Release(&pv); return NULL; }
+    P = (const double *)pv.buf;
+    S = (double *)sv.buf;
+    gok = read_vec(args[2], g) && check_vec(g, P[P_GYR_RANGE], 1);
+    aok = read_vec(args[3], a) && check_vec(a, P[P_ACC_RANGE], 0);
+    mag_missing = args[4] == Py_None;
+    if (!mag_missing) mok = read_vec(args[4], m) && check_vec(m, P[P_MAG_RANGE], 0);
+    if (args[5] != Py_None) {
+        have_dt = 1;
+        if (PyFloat_CheckExact(args[5])) d = PyFloat_AS_DOUBLE(args[5]);
+        else {
+            d = PyFloat_AsDouble(args[5]);
+            if (d == -1.0 && PyErr_Occurred()) { PyErr_Clear(); d = NAN; }
+        }
+    }
+    dtv = resolve_dt(P, have_dt, d, &dflag);
+    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing);
+    if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
+    PyBuffer_Release(&sv);
+    PyBuffer_Release(&pv);
+    Py_RETURN_NONE;
+}
+
+static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t n, Py_ssize_t cols, int writable, const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) return 0;
+    if (!view->format || strcmp(view->format, "d") != 0 || view->len != n * cols * (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(view);
+        PyErr_Format(PyExc_ValueError, "%s must be a C-contiguous float64 array of %zd x %zd", name, n, cols);
+        return 0;
+    }
+    return 1;
+}
+
+static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Py_buffer pv, sv, gv, av, mv, dv, ov;
+    int have_mag, dt_mode; /* 0 None, 1 scalar, 2 array */
+    double dt_scalar = 0.0;
+    Py_ssize_t n, i;
+    (void)self;
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "batch(params, state, gyr, acc, mag, dt, out)");
+        return NULL;
+    }
+    if (!get_params(args[0], &pv)) return NULL;
+    if (!get_state(args[1], &sv)) { PyBuffer_Release(&pv); return NULL; }
+    if (PyObject_GetBuffer(args[6], &ov, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) goto fail2;
+    n = ov.len / (4 * (Py_ssize_t)sizeof(double));
+    if (!ov.format || strcmp(ov.format, "d") != 0 || ov.len != n * 4 * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "out must be a C-contiguous float64 array of N x 4");
+        PyBuffer_Release(&ov);
+        goto fail2;
+    }
+    if (!get_rows(args[2], &gv, n, 3, 0, "gyr")) goto fail3;
+    if (!get_rows(args[3], &av, n, 3, 0, "acc")) goto fail4;
+    have_mag = args[4] != Py_None;
+    if (have_mag && !get_rows(args[4], &mv, n, 3, 0, "mag")) goto fail5;
+    dt_mode = 0;
+    if (args[5] != Py_None) {
+        if (PyFloat_Check(args[5]) || PyLong_Check(args[5])) {
+            dt_scalar = PyFloat_AsDouble(args[5]);
+            if (dt_scalar == -1.0 && PyErr_Occurred()) goto fail6;
+            dt_mode = 1;
+        } else {
+            if (!get_rows(args[5], &dv, n, 1, 0, "dt")) goto fail6;
+            dt_mode = 2;
+        }
+    }
+    {
+        const double *P = (const double *)pv.buf, *G = (const double *)gv.buf, *A = (const double *)av.buf;
+        const double *M = have_mag ? (const double *)mv.buf : NULL, *D = dt_mode == 2 ? (const double *)dv.buf : NULL;
+        double *S = (double *)sv.buf, *O = (double *)ov.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (i = 0; i < n; i++) {
+            const double *g = G + 3 * i, *a = A + 3 * i, *m = NULL;
+            int have_dt = dt_mode != 0, dflag, mag_missing = 1;
+            double d = dt_mode == 1 ? dt_scalar : 0.0, dtv;
+            if (M) {
+                m = M + 3 * i;
+                if (isnan(m[0]) || isnan(m[1]) || isnan(m[2])) m = NULL;
+                else mag_missing = 0;
+            }
+            if (D) {
+                d = D[i];
+                if (isnan(d)) have_dt = 0;
+            }
+            dtv = resolve_dt(P, have_dt, d, &dflag);
+            ahf_step(P, S, check_vec(g, P[P_GYR_RANGE], 1) ? g : NULL, check_vec(a, P[P_ACC_RANGE], 0) ? a : NULL,
+                     (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing);
+            if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
+            O[4 * i] = S[0]; O[4 * i + 1] = S[1]; O[4 * i + 2] = S[2]; O[4 * i + 3] = S[3];
+        }
+        Py_END_ALLOW_THREADS
+    }
+    if (dt_mode == 2) PyBuffer_Release(&dv);
+    if (have_mag) PyBuffer_Release(&mv);
+    PyBuffer_Release(&av);
+    PyBuffer_Release(&gv);
+    PyBuffer_Release(&ov);
+    PyBuffer_Release(&sv);
+    PyBuffer_Release(&pv);
+    Py_RETURN_NONE;
+fail6:
+    if (have_mag) PyBuffer_Release(&mv);
+fail5:
+    PyBuffer_Release(&av);
+fail4:
+    PyBuffer_Release(&gv);
+fail3:
+    PyBuffer_Release(&ov);
+fail2:
+    PyBuffer_Release(&sv);
+    PyBuffer_Release(&pv);
+    return NULL;
+}
+
+static PyMethodDef methods[] = {
+    {"step", (PyCFunction)(void (*)(void))py_step, METH_FASTCALL,
+     "step(params, state, gyr, acc, mag, dt): advance the AHF state one sample in place."},
+    {"batch", (PyCFunction)(void (*)(void))py_batch, METH_FASTCALL,
+     "batch(params, state, gyr, acc, mag, dt, out): run N samples; quaternions written to out (N, 4)."},
+    {NULL, NULL, 0, NULL}
+};
+
+static struct PyModuleDef moduledef = {
+    PyModuleDef_HEAD_INIT, "_ahf_accel",
+    "Compiled twin of the AHF step (see hmcs_daemon/fusion/ahf.py, the reference).", -1, methods,
+    NULL, NULL, NULL, NULL
+};
+
+PyMODINIT_FUNC PyInit__ahf_accel(void)
+{
+    PyObject *m = PyModule_Create(&moduledef);
+    if (!m) return NULL;
+    if (PyModule_AddIntConstant(m, "LAYOUT_VERSION", LAYOUT_VERSION) < 0
+        || PyModule_AddIntConstant(m, "N_PARAMS", N_PARAMS) < 0
+        || PyModule_AddIntConstant(m, "N_STATE", N_STATE) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

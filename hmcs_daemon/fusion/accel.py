@@ -1,0 +1,47 @@
+"""The optional compiled accelerator of the AHF (``_ahf_accel``, built from ``_ahf_accel.c``).
+
+``pip install`` builds it when a C compiler is present (``setup.py`` marks it optional); without it
+the pure-Python reference in :mod:`hmcs_daemon.fusion.ahf` runs instead and gives the same results.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+#: layout version the compiled module must report (bumped with any change of the state layout)
+LAYOUT_VERSION = 1
+
+_BACKENDS = ("auto", "c", "python")
+
+
+def module() -> ModuleType | None:
+    """The compiled module, or ``None`` if it is not built (or built for another layout)."""
+    try:
+        from hmcs_daemon.fusion import _ahf_accel  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    if getattr(_ahf_accel, "LAYOUT_VERSION", None) != LAYOUT_VERSION:
+        return None
+    return _ahf_accel
+
+
+def available() -> bool:
+    """Whether the compiled backend can be used."""
+    return module() is not None
+
+
+def resolve_backend(backend: str) -> str:
+    """``"c"`` or ``"python"`` for a requested backend ``"auto"``, ``"c"`` or ``"python"``.
+
+    :raises ValueError: unknown name, or ``"c"`` requested but the module is not built.
+    """
+    if backend not in _BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(_BACKENDS)}, got {backend!r}")
+    if backend == "python":
+        return "python"
+    if module() is not None:
+        return "c"
+    if backend == "c":
+        raise ValueError("backend 'c' requested but hmcs_daemon.fusion._ahf_accel is not built "
+                         "(install with a C compiler: pip install -e .)")
+    return "python"

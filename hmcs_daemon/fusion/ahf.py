@@ -1,0 +1,794 @@
+"""The Adaptive Hybrid Filter (AHF) of Lu et al. 2017, with documented extensions.
+
+One step (see ``docs/ahf.md`` for how each equation of the paper is read):
+
+1. gyroscope quaternion rate ``q_dot_w = 0.5 q * [0, w - bias]`` (eqs. 1-4);
+2. error function of the normalised accelerometer and magnetometer against the gravity and geomagnetic
+   reference vectors predicted in the body frame, ``q^-1 * ref * q``, weighted by ``rho_a``, ``rho_m``
+   (eqs. 5-8), its analytic 6x4 Jacobian (eq. 10) and one Gauss-Newton direction
+   ``nabla = (J^T J)^-1 J^T eps`` (eqs. 11-12);
+3. fused rate ``q_dot_f = q_dot_w - gain * lambda * nabla / |nabla|`` integrated over ``dt``
+   (eqs. 19-20), with ``lambda`` falling as the accelerometer and magnetometer errors grow (eqs. 21-23,
+   low-pass filtered);
+4. gyroscope drift compensation from the convergence direction (eqs. 24-25).
+
+Extensions beyond the paper, each a constructor option: estimate-independent disturbance detection
+(field norm and dip against a learned reference, accelerometer norm against g) with rejection flags and
+a recovery time; a re-initialisation bound so a long disturbance cannot leave the filter wrong for good;
+heading corrected from the magnetometer separately from the inclination (so a magnetic disturbance
+cannot tilt roll and pitch); gyroscope bias estimated at rest and while moving; a step limit so the
+normalised Gauss-Newton step never overshoots the measurement solution.
+
+The per-sample arithmetic lives in :func:`_step`, a scalar reference implementation over a flat state
+vector; the optional compiled module ``_ahf_accel`` (see :mod:`hmcs_daemon.fusion.accel`) runs the same
+arithmetic on the same layout. Units: rad/s, m/s^2, microtesla, seconds; quaternions ``[w, x, y, z]``
+body to ENU earth.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hmcs_daemon.fusion import accel
+from hmcs_daemon.fusion import common
+from hmcs_daemon.fusion.base import OrientationFilter
+
+# ---- parameter vector layout (shared with _ahf_accel.c; keep in sync) -------------------------------
+P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN = range(8)
+P_LIMIT_STEP, P_DECOUPLE, P_DAMPING, P_BIAS_MODE, P_ZETA, P_BIAS_GAIN, P_BIAS_MAX = range(8, 15)
+P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU = range(15, 21)
+P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE = range(21, 28)
+P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
+N_PARAMS = 34
+
+# ---- state vector layout -----------------------------------------------------------------------------
+S_Q = 0  # 0..3 orientation
+S_BIAS = 4  # 4..6 gyroscope bias, rad/s
+S_ERR_LP, S_LAMBDA, S_ACC_ERR, S_MAG_ERR, S_REF_NORM, S_REF_UP, S_INIT = range(7, 14)
+S_ACC_T, S_MAG_T, S_STUCK_T, S_REST_T = range(14, 18)
+S_GYR_LP = 18  # 18..20
+S_ACC_LP = 21  # 21..23
+S_FLAGS, S_LP_INIT = 24, 25
+N_STATE = 26
+
+#: names of the state fields, in layout order, with their lengths
+STATE_FIELDS: tuple[tuple[str, int], ...] = (
+    ("q", 4), ("bias", 3), ("error_lp", 1), ("lambda", 1), ("acc_error", 1), ("mag_error", 1),
+    ("mag_ref_norm", 1), ("mag_ref_up", 1), ("initialized", 1), ("acc_reject_time", 1),
+    ("mag_reject_time", 1), ("stuck_time", 1), ("rest_time", 1), ("gyr_lp", 3), ("acc_lp", 3),
+    ("flags", 1), ("lp_initialized", 1),
+)
+
+# ---- flag bits (internals["flags"]) ------------------------------------------------------------------
+ACC_INVALID = 1  #: accelerometer zero, NaN/inf or saturated: skipped this step
+MAG_INVALID = 2  #: magnetometer given but zero, NaN/inf or saturated: skipped this step
+MAG_MISSING = 4  #: no magnetometer this step (6-axis update)
+GYR_INVALID = 8  #: gyroscope NaN/inf or saturated: no integration this step
+ACC_REJECTED = 16  #: accelerometer norm far from g: not used for correction
+MAG_REJECTED = 32  #: field norm or dip far from the reference: not used for correction
+ACC_RECOVERY = 64  #: accelerometer disturbed longer than recovery_time: used anyway
+MAG_RECOVERY = 128  #: field disturbed longer than recovery_time: new field accepted
+DT_REPLACED = 256  #: dt invalid (nominal step used) or clamped to max_dt
+REST = 512  #: rest detected (bias learned from the gyroscope low-pass)
+REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetometer this step
+MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
+
+_BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
+_TINY = 1e-12
+
+
+def _from_acc_mag(ax, ay, az, mag):
+    """Orientation (w, x, y, z) from a unit up vector and optionally a field; scalar twin of
+    :func:`quaternion.from_acc_mag` (same maths, written out so the compiled twin matches it)."""
+    if mag is not None:
+        mx, my, mz = mag
+        ex = my * az - mz * ay
+        ey = mz * ax - mx * az
+        ez = mx * ay - my * ax
+        n = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if n > 1e-9:
+            ex /= n
+            ey /= n
+            ez /= n
+            nx = ay * ez - az * ey
+            ny = az * ex - ax * ez
+            nz = ax * ey - ay * ex
+            # rows of R are the earth axes (east, north, up) in body coordinates
+            return _from_rows(ex, ey, ez, nx, ny, nz, ax, ay, az)
+    s = math.sqrt(ay * ay + ax * ax)  # |up x z|, axis (ay, -ax, 0)
+    if s < 1e-12:
+        return (1.0, 0.0, 0.0, 0.0) if az > 0 else (0.0, 1.0, 0.0, 0.0)
+    half = 0.5 * math.atan2(s, az)
+    k = math.sin(half) / s
+    return (math.cos(half), ay * k, -ax * k, 0.0)
+
+
+def _from_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22):
+    """Unit quaternion with w >= 0 from a rotation matrix (Shepperd's method)."""
+    t = m00 + m11 + m22
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    return (w, x, y, z)
+
+
+def predict(q, r):
+    """Body-frame prediction ``q^-1 * r * q`` of earth vector ``r`` (homogeneous in ``q``, eqs. 6-7).
+
+    :param q: (w, x, y, z); :param r: earth-frame vector (3,). :returns: (3,) tuple."""
+    w, x, y, z = q
+    r0, r1, r2 = r
+    return (
+        (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y + w * z) * r1 + 2.0 * (x * z - w * y) * r2,
+        2.0 * (x * y - w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z + w * x) * r2,
+        2.0 * (x * z + w * y) * r0 + 2.0 * (y * z - w * x) * r1 + (w * w - x * x - y * y + z * z) * r2,
+    )
+
+
+def jacobian(q, r):
+    """Analytic Jacobian (3, 4) of :func:`predict` with respect to ``(w, x, y, z)`` (eq. 10 rows)."""
+    w, x, y, z = q
+    r0, r1, r2 = r
+    return (
+        (2 * (w * r0 + z * r1 - y * r2), 2 * (x * r0 + y * r1 + z * r2),
+         2 * (-y * r0 + x * r1 - w * r2), 2 * (-z * r0 + w * r1 + x * r2)),
+        (2 * (-z * r0 + w * r1 + x * r2), 2 * (y * r0 - x * r1 + w * r2),
+         2 * (x * r0 + y * r1 + z * r2), 2 * (-w * r0 - z * r1 + y * r2)),
+        (2 * (y * r0 - x * r1 + w * r2), 2 * (z * r0 - w * r1 - x * r2),
+         2 * (w * r0 + z * r1 - y * r2), 2 * (x * r0 + y * r1 + z * r2)),
+    )
+
+
+def _accumulate(A, b, q, r, meas, rho):
+    """Add ``rho^2 J^T J`` to A (4x4, row-major list) and ``rho^2 J^T (f - meas)`` to b (4)."""
+    f = predict(q, r)
+    J = jacobian(q, r)
+    rr = rho * rho
+    e0, e1, e2 = f[0] - meas[0], f[1] - meas[1], f[2] - meas[2]
+    for i in range(4):
+        ji0, ji1, ji2 = J[0][i], J[1][i], J[2][i]
+        b[i] += rr * (ji0 * e0 + ji1 * e1 + ji2 * e2)
+        for j in range(4):
+            A[4 * i + j] += rr * (ji0 * J[0][j] + ji1 * J[1][j] + ji2 * J[2][j])
+
+
+def _solve4(A, b):
+    """Solve the symmetric positive definite 4x4 system ``A x = b`` by Cholesky; None if not SPD."""
+    L = [0.0] * 16
+    for i in range(4):
+        for j in range(i + 1):
+            s = A[4 * i + j]
+            for k in range(j):
+                s -= L[4 * i + k] * L[4 * j + k]
+            if i == j:
+                if not s > 0.0:
+                    return None
+                L[4 * i + i] = math.sqrt(s)
+            else:
+                L[4 * i + j] = s / L[4 * j + j]
+    y = [0.0] * 4
+    for i in range(4):
+        s = b[i]
+        for k in range(i):
+            s -= L[4 * i + k] * y[k]
+        y[i] = s / L[4 * i + i]
+    x = [0.0] * 4
+    for i in range(3, -1, -1):
+        s = y[i]
+        for k in range(i + 1, 4):
+            s -= L[4 * k + i] * x[k]
+        x[i] = s / L[4 * i + i]
+    return x
+
+
+def gauss_newton_direction(q, refs, meas, rhos, damping):
+    """One Gauss-Newton step ``(J^T J + d I)^-1 J^T eps`` (4,) for the stacked error of eq. 8.
+
+    :param q: current quaternion; :param refs: earth reference vectors; :param meas: unit body-frame
+        measurements; :param rhos: weights; :param damping: ``d`` relative to ``trace(J^T J) / 4``
+        (Levenberg-Marquardt damping: keeps the 6-axis system, whose rank is 3, solvable).
+    :returns: the step (4,) as a list, or None when no sensor contributes.
+    """
+    A = [0.0] * 16
+    b = [0.0] * 4
+    for r, m, rho in zip(refs, meas, rhos):
+        _accumulate(A, b, q, r, m, rho)
+    tr = A[0] + A[5] + A[10] + A[15]
+    if not tr > 0.0:
+        return None
+    d = damping * tr * 0.25 + 1e-300
+    A[0] += d
+    A[5] += d
+    A[10] += d
+    A[15] += d
+    return _solve4(A, b)
+
+
+def _cross_l1(u, v):
+    """L1 norm of ``u x v`` (the vector part of the pure-quaternion product ``u * v``)."""
+    return (abs(u[1] * v[2] - u[2] * v[1]) + abs(u[2] * v[0] - u[0] * v[2])
+            + abs(u[0] * v[1] - u[1] * v[0]))
+
+
+def _angle(u, v):
+    """Angle (rad) between two vectors."""
+    cx, cy, cz = u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), u[0] * v[0] + u[1] * v[1] + u[2] * v[2])
+
+
+def _resolve_dt(P, dt):
+    """:func:`common.resolve_dt` on the parameter vector."""
+    return common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])
+
+
+def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
+    """Advance the flat state ``S`` (list, N_STATE) one sample with parameters ``P`` (sequence).
+
+    ``gyr``, ``acc``, ``mag`` are validated (3,) tuples or ``None``; ``dt`` is already resolved
+    (seconds, positive); the caller ORs its own flags into ``S[S_FLAGS]`` afterwards.
+    """
+    flags = 0
+    if acc is None:
+        flags |= ACC_INVALID
+    if mag is None:
+        flags |= MAG_MISSING if mag_missing else MAG_INVALID
+    if gyr is None:
+        flags |= GYR_INVALID
+    fixed_ref = P[P_MAG_REF_FIXED] != 0.0
+
+    if acc is not None:
+        an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+        ah = (acc[0] / an, acc[1] / an, acc[2] / an)
+    if mag is not None:
+        mn = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
+        mh = (mag[0] / mn, mag[1] / mn, mag[2] / mn)
+
+    # ---- initialisation from the first accelerometer (+ magnetometer) sample
+    if S[S_INIT] == 0.0:
+        if acc is not None:
+            q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
+            S[0], S[1], S[2], S[3] = q
+            if mag is not None and not fixed_ref:
+                S[S_REF_NORM] = mn
+                S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
+                flags |= MAG_REF_SET
+            S[S_INIT] = 1.0
+            S[S_ERR_LP] = 0.0
+            S[S_LAMBDA] = P[P_LAM_MAX]
+            flags |= REINIT
+        S[S_FLAGS] = float(flags)
+        return
+
+    reject = P[P_REJECT] != 0.0
+    g0 = P[P_GRAVITY]
+
+    # ---- disturbance detection on estimate-independent quantities
+    acc_dist = False
+    if acc is not None and reject:
+        acc_dist = abs(an - g0) > P[P_ACC_TOL] * g0
+    if mag is not None and S[S_REF_NORM] == 0.0 and acc is not None and not acc_dist:
+        # first field seen after a 6-axis start: learn the reference and take the heading from it
+        S[S_REF_NORM] = mn
+        S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
+        q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
+        S[0], S[1], S[2], S[3] = q
+        flags |= MAG_REF_SET | REINIT
+    have_ref = S[S_REF_NORM] > 0.0
+    mag_dist = False
+    dip_ok = acc is not None and not acc_dist
+    if dip_ok and mag is not None:
+        m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
+    if mag is not None and have_ref and reject:
+        mag_dist = abs(mn / S[S_REF_NORM] - 1.0) > P[P_MAG_NORM_TOL]
+        if dip_ok and not mag_dist:
+            dip_dev = abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, S[S_REF_UP]))))
+            mag_dist = dip_dev > P[P_MAG_DIP_TOL]
+
+    acc_use = acc is not None
+    if acc_dist:
+        S[S_ACC_T] += dt
+        if S[S_ACC_T] > P[P_RECOVERY]:
+            flags |= ACC_RECOVERY
+        else:
+            acc_use = False
+            flags |= ACC_REJECTED
+    else:
+        S[S_ACC_T] = 0.0
+    mag_use = mag is not None and have_ref
+    if mag_dist:
+        S[S_MAG_T] += dt
+        if S[S_MAG_T] > P[P_RECOVERY]:
+            flags |= MAG_RECOVERY
+            if not fixed_ref and dip_ok:
+                # the field has changed for good: accept it as the new reference
+                S[S_REF_NORM] = mn
+                S[S_REF_UP] = m_up
+                S[S_MAG_T] = 0.0
+                flags |= MAG_REF_SET
+        else:
+            mag_use = False
+            flags |= MAG_REJECTED
+    else:
+        S[S_MAG_T] = 0.0
+        if mag is not None and have_ref and dip_ok and not fixed_ref:
+            k = min(1.0, dt / P[P_MAG_REF_TAU])
+            S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
+            S[S_REF_UP] += k * (m_up - S[S_REF_UP])
+
+    # ---- rest detection (gyroscope and accelerometer steady, rate small)
+    rest = False
+    if gyr is not None and acc is not None:
+        if S[S_LP_INIT] == 0.0:
+            for i in range(3):
+                S[S_GYR_LP + i] = gyr[i]
+                S[S_ACC_LP + i] = acc[i]
+            S[S_LP_INIT] = 1.0
+        else:
+            k = min(1.0, dt / P[P_REST_TAU])
+            for i in range(3):
+                S[S_GYR_LP + i] += k * (gyr[i] - S[S_GYR_LP + i])
+                S[S_ACC_LP + i] += k * (acc[i] - S[S_ACC_LP + i])
+        dg = dacc = rate = 0.0
+        for i in range(3):
+            u = gyr[i] - S[S_GYR_LP + i]
+            dg += u * u
+            u = acc[i] - S[S_ACC_LP + i]
+            dacc += u * u
+            u = S[S_GYR_LP + i]
+            rate += u * u
+        if (dg < P[P_REST_GYR] * P[P_REST_GYR] and dacc < P[P_REST_ACC] * P[P_REST_ACC]
+                and rate < P[P_REST_RATE] * P[P_REST_RATE]):
+            S[S_REST_T] += dt
+        else:
+            S[S_REST_T] = 0.0
+        rest = S[S_REST_T] >= P[P_REST_TIME]
+    else:
+        S[S_REST_T] = 0.0
+    bias_mode = P[P_BIAS_MODE]
+    bmax = P[P_BIAS_MAX]
+    if rest:
+        flags |= REST
+        if bias_mode == 2.0:
+            k = min(1.0, dt / P[P_BIAS_REST_TAU])
+            for i in range(3):
+                b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
+                S[S_BIAS + i] = max(-bmax, min(bmax, b))
+
+    # ---- gyroscope quaternion rate, eqs. 1-4
+    qw, qx, qy, qz = S[0], S[1], S[2], S[3]
+    if gyr is not None:
+        wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
+        dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
+        dx = 0.5 * (qw * wx + qy * wz - qz * wy)
+        dy = 0.5 * (qw * wy - qx * wz + qz * wx)
+        dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+    else:
+        dw = dx = dy = dz = 0.0
+    q = (qw, qx, qy, qz)
+
+    # ---- errors (eqs. 22-23) and the Gauss-Newton direction (eqs. 5-12)
+    z_a = (0.0, 0.0, 1.0)
+    acc_err = mag_err = 0.0
+    fa = predict(q, z_a)
+    if acc is not None:
+        acc_err = _cross_l1(fa, ah)
+    heading_err = 0.0
+    if mag is not None and have_ref:
+        up = S[S_REF_UP]
+        z_m = (0.0, math.sqrt(max(0.0, 1.0 - up * up)), up)
+        mag_err = _cross_l1(predict(q, z_m), mh)
+        if mag_use:
+            # measured field in the earth frame, horizontal part: heading error about Up
+            ex, ey, _ = _rotate(q, mh)
+            if ex * ex + ey * ey > 1e-12:
+                heading_err = math.atan2(ex, ey)
+    S[S_ACC_ERR] = acc_err
+    S[S_MAG_ERR] = mag_err
+
+    decouple = P[P_DECOUPLE] != 0.0
+    rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
+    refs, meas, rhos = [], [], []
+    if acc_use and rho_a > 0.0:
+        refs.append(z_a)
+        meas.append(ah)
+        rhos.append(rho_a)
+    if mag_use and rho_m > 0.0 and not decouple:
+        refs.append(z_m)
+        meas.append(mh)
+        rhos.append(rho_m)
+    nabla = None
+    if refs:
+        nabla = gauss_newton_direction(q, refs, meas, rhos, P[P_DAMPING])
+    if decouple and mag_use and rho_m > 0.0:
+        wmax = max(rho_a, rho_m)
+        if nabla is not None:
+            wa = rho_a / wmax
+            nabla = [wa * nabla[0], wa * nabla[1], wa * nabla[2], wa * nabla[3]]
+        else:
+            nabla = [0.0, 0.0, 0.0, 0.0]
+        # q_target = exp(c/2 z) * q  =>  nabla = q - q_target = -(c/2) [0,0,0,1] * q
+        h = -0.5 * heading_err * (rho_m / wmax)
+        nabla[0] += h * -qz
+        nabla[1] += h * -qy
+        nabla[2] += h * qx
+        nabla[3] += h * qw
+
+    used_err = (acc_err if acc_use else 0.0) + (mag_err if mag_use else 0.0)
+    if acc_use or mag_use:
+        # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
+        s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
+        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err
+        S[S_LAMBDA] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]))
+    lam = S[S_LAMBDA]
+
+    cw = cx = cy = cz = 0.0
+    gn = 0.0
+    if nabla is not None:
+        gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+    if gn > _TINY:
+        step = P[P_GAIN] * lam * dt
+        if P[P_LIMIT_STEP] != 0.0 and step > gn:
+            step = gn
+        k = step / gn
+        cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+
+    # ---- fused update, eqs. 19-20
+    nw = qw + dw * dt - cw
+    nx = qx + dx * dt - cx
+    ny = qy + dy * dt - cy
+    nz = qz + dz * dt - cz
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    if n > _TINY and n < math.inf:
+        S[0], S[1], S[2], S[3] = nw / n, nx / n, ny / n, nz / n
+
+    # ---- drift compensation, eqs. 24-25: w_err = 2 q^-1 * d (vector part)
+    if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not rest)):
+        if bias_mode == 1.0:
+            gk = P[P_ZETA] * dt / gn  # the paper: normalised direction
+        else:
+            gk = P[P_BIAS_GAIN] * dt  # full step: the rotation error itself
+        ew = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2])
+        ey_ = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1])
+        ez_ = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0])
+        for i, e in enumerate((ew, ey_, ez_)):
+            b = S[S_BIAS + i] + gk * e
+            S[S_BIAS + i] = max(-bmax, min(bmax, b))
+
+    # ---- recovery bound: undisturbed sensors persistently far from the estimate -> re-initialise
+    far = False
+    if acc_use:
+        far = _angle(fa, ah) > P[P_REINIT_ANGLE] or (mag_use and abs(heading_err) > P[P_REINIT_ANGLE])
+    if far:
+        S[S_STUCK_T] += dt
+        if S[S_STUCK_T] > P[P_RECOVERY]:
+            if mag_use:
+                q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
+            else:
+                q = _tilt_fix((S[0], S[1], S[2], S[3]), ah)
+            S[0], S[1], S[2], S[3] = q
+            S[S_STUCK_T] = 0.0
+            S[S_ERR_LP] = 0.0
+            S[S_LAMBDA] = P[P_LAM_MAX]
+            flags |= REINIT
+    else:
+        S[S_STUCK_T] = 0.0
+    S[S_FLAGS] = float(flags)
+
+
+def _rotate(q, v):
+    """``q * v * q^-1`` for a unit quaternion (body to earth)."""
+    w, x, y, z = q
+    tx = 2.0 * (y * v[2] - z * v[1])
+    ty = 2.0 * (z * v[0] - x * v[2])
+    tz = 2.0 * (x * v[1] - y * v[0])
+    return (v[0] + w * tx + (y * tz - z * ty), v[1] + w * ty + (z * tx - x * tz), v[2] + w * tz + (x * ty - y * tx))
+
+
+def _tilt_fix(q, ah):
+    """``q * r`` where ``r`` rotates the measured up ``ah`` onto the predicted one: the smallest change
+    of ``q`` that makes its inclination agree with the accelerometer, heading kept."""
+    f = predict(q, (0.0, 0.0, 1.0))
+    cx, cy, cz = ah[1] * f[2] - ah[2] * f[1], ah[2] * f[0] - ah[0] * f[2], ah[0] * f[1] - ah[1] * f[0]
+    s = math.sqrt(cx * cx + cy * cy + cz * cz)
+    c = ah[0] * f[0] + ah[1] * f[1] + ah[2] * f[2]
+    if s < 1e-12:
+        return q
+    half = 0.5 * math.atan2(s, c)
+    k = math.sin(half) / s
+    rw, rx, ry, rz = math.cos(half), cx * k, cy * k, cz * k
+    w, x, y, z = q
+    return (
+        w * rw - x * rx - y * ry - z * rz,
+        w * rx + x * rw + y * rz - z * ry,
+        w * ry - x * rz + y * rw + z * rx,
+        w * rz + x * ry - y * rx + z * rw,
+    )
+
+
+def _checked(v, limit, allow_zero):
+    a = common.check_vector(v, limit, allow_zero)
+    return None if a is None else tuple(a.tolist())
+
+
+def _py_step(P, state, gyr, acc, mag, dt):
+    """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
+    S = state.tolist()
+    d, dflag = _resolve_dt(P, dt)
+    _step(P, S, _checked(gyr, P[P_GYR_RANGE], True), _checked(acc, P[P_ACC_RANGE], False),
+          _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None)
+    if dflag:
+        S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
+    state[:] = S
+
+
+def _py_batch(P, state, gyr, acc, mag, dt, out):
+    """Reference batch loop (same contract as ``_ahf_accel.batch``): ``mag`` rows with a NaN are
+    6-axis samples; ``dt`` is None, a float or an (N,) array whose NaN entries mean nominal."""
+    S = state.tolist()
+    n = gyr.shape[0]
+    dts = None if dt is None or np.ndim(dt) == 0 else np.asarray(dt, dtype=float)
+    for i in range(n):
+        m = None
+        if mag is not None:
+            row = mag[i]
+            if not np.any(np.isnan(row)):
+                m = row
+        if dts is None:
+            di = dt
+        else:
+            di = float(dts[i])
+            di = None if math.isnan(di) else di
+        d, dflag = _resolve_dt(P, di)
+        _step(P, S, _checked(gyr[i], P[P_GYR_RANGE], True), _checked(acc[i], P[P_ACC_RANGE], False),
+              _checked(m, P[P_MAG_RANGE], False), d, mag_missing=m is None)
+        if dflag:
+            S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
+        out[i] = S[0:4]
+    state[:] = S
+
+
+class AdaptiveHybridFilter(OrientationFilter):
+    """Adaptive Hybrid Filter (Lu et al. 2017) with disturbance rejection and bias estimation.
+
+    Parameters (keyword-only; the paper's constants are the defaults of the paper's own terms; every
+    gain is validated and a bad one raises ``ValueError`` naming it). See ``docs/ahf.md`` for a table.
+
+    :param sample_rate: nominal rate, Hz (``dt=None`` means ``1 / sample_rate``).
+    :param rho_a: accelerometer weight of eq. 8 (>= 0).
+    :param rho_m: magnetometer weight of eq. 8 (>= 0).
+    :param lambda_max: the constant 2 of eq. 21 (quaternion units per second; 1 is 2 rad/s).
+    :param lambda_min: lower clip of lambda (eq. 21 can go negative; 0 keeps the literal reading).
+    :param lambda_error_gain: the factor 10 of eq. 21 on the summed errors.
+    :param lambda_smoothing: the 0.9 of eq. 21 (per nominal sample; 0 = no low-pass).
+    :param gain: scale of the correction ``gain * lambda * nabla / |nabla|`` (1 = the paper).
+    :param limit_step: never step past the Gauss-Newton solution in one sample.
+    :param decouple_heading: magnetometer corrects heading only (about earth Up), accelerometer
+        inclination only; False is the paper's joint 6-row Gauss-Newton.
+    :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
+    :param bias_mode: "adaptive" (rest + motion), "paper" (eqs. 24-25 with ``zeta``) or "off".
+    :param zeta: drift gain of eqs. 24-25 in "paper" mode, rad/s^2.
+    :param bias_motion_gain: gain from the rotation error to the bias while moving, 1/s^2 ("adaptive").
+    :param bias_max: bound of each bias component, rad/s.
+    :param rest_gyr_dev: rest if the gyroscope stays within this of its low-pass, rad/s.
+    :param rest_acc_dev: rest if the accelerometer stays within this of its low-pass, m/s^2.
+    :param rest_max_rate: rest only if the low-passed rate is below this, rad/s.
+    :param rest_time: rest needs these conditions for this long, s.
+    :param rest_lp_tau: time constant of the rest low-passes, s.
+    :param bias_rest_tau: time constant of the bias update at rest, s.
+    :param reject: detect disturbances (acc norm vs gravity, field norm and dip vs the reference).
+    :param gravity: local gravity, m/s^2.
+    :param acc_norm_tol: accelerometer rejected when ``| |a| - g | > acc_norm_tol * g``.
+    :param mag_norm_tol: field rejected when its norm deviates from the reference by this fraction.
+    :param mag_dip_tol: field rejected when its dip deviates from the reference by this, degrees.
+    :param recovery_time: longest rejection, s; also how long undisturbed sensors may disagree with the
+        estimate by more than ``reinit_angle`` before the filter re-initialises.
+    :param reinit_angle: see ``recovery_time``, degrees.
+    :param mag_ref_tau: time constant of learning the field norm and dip while undisturbed, s.
+    :param mag_reference: ``(norm_uT, dip_deg)`` of the local field (dip positive downward) to use
+        instead of learning it; ``None`` learns it from the data.
+    :param max_dt: longest step integrated, s (longer steps are clamped and flagged).
+    :param gyr_range: gyroscope full scale, rad/s (a component near it counts as saturated).
+    :param acc_range: accelerometer full scale, m/s^2.
+    :param mag_range: magnetometer full scale, microtesla.
+    :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
+    """
+
+    name = "ahf"
+
+    _DEFAULTS: dict[str, Any] = dict(
+        rho_a=1.0, rho_m=1.0, lambda_max=2.0, lambda_min=0.02, lambda_error_gain=10.0,
+        lambda_smoothing=0.9, gain=1.0, limit_step=True, decouple_heading=True, gn_damping=1e-3,
+        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.01, bias_max=0.05,
+        rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.035, rest_time=1.5, rest_lp_tau=0.5,
+        bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.1,
+        mag_dip_tol=10.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
+        max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
+    )
+
+    def __init__(self, sample_rate: float = 100.0, **params: Any) -> None:
+        super().__init__(sample_rate)
+        unknown = {k: v for k, v in params.items() if k not in self._DEFAULTS}
+        common.reject_unknown(self.name, unknown)
+        cfg = dict(self._DEFAULTS)
+        cfg.update(params)
+        self.params: dict[str, Any] = cfg
+        nn, pos, rng = common.non_negative, common.positive, common.in_range
+        P = [0.0] * N_PARAMS
+        P[P_RATE] = self.sample_rate
+        P[P_RHO_A] = nn("rho_a", cfg["rho_a"])
+        P[P_RHO_M] = nn("rho_m", cfg["rho_m"])
+        P[P_LAM_MAX] = nn("lambda_max", cfg["lambda_max"])
+        P[P_LAM_MIN] = rng("lambda_min", cfg["lambda_min"], 0.0, P[P_LAM_MAX])
+        P[P_LAM_GAIN] = nn("lambda_error_gain", cfg["lambda_error_gain"])
+        P[P_LAM_SMOOTH] = rng("lambda_smoothing", cfg["lambda_smoothing"], 0.0, 0.999999)
+        P[P_GAIN] = nn("gain", cfg["gain"])
+        P[P_LIMIT_STEP] = _flag("limit_step", cfg["limit_step"])
+        P[P_DECOUPLE] = _flag("decouple_heading", cfg["decouple_heading"])
+        P[P_DAMPING] = rng("gn_damping", cfg["gn_damping"], 1e-9, 1.0)
+        mode = cfg["bias_mode"]
+        if mode not in _BIAS_MODES:
+            raise ValueError(f"bias_mode must be one of {', '.join(_BIAS_MODES)}, got {mode!r}")
+        P[P_BIAS_MODE] = _BIAS_MODES[mode]
+        P[P_ZETA] = nn("zeta", cfg["zeta"])
+        P[P_BIAS_GAIN] = nn("bias_motion_gain", cfg["bias_motion_gain"])
+        P[P_BIAS_MAX] = nn("bias_max", cfg["bias_max"])
+        P[P_REST_GYR] = pos("rest_gyr_dev", cfg["rest_gyr_dev"])
+        P[P_REST_ACC] = pos("rest_acc_dev", cfg["rest_acc_dev"])
+        P[P_REST_RATE] = pos("rest_max_rate", cfg["rest_max_rate"])
+        P[P_REST_TIME] = nn("rest_time", cfg["rest_time"])
+        P[P_REST_TAU] = pos("rest_lp_tau", cfg["rest_lp_tau"])
+        P[P_BIAS_REST_TAU] = pos("bias_rest_tau", cfg["bias_rest_tau"])
+        P[P_REJECT] = _flag("reject", cfg["reject"])
+        P[P_GRAVITY] = pos("gravity", cfg["gravity"])
+        P[P_ACC_TOL] = pos("acc_norm_tol", cfg["acc_norm_tol"])
+        P[P_MAG_NORM_TOL] = pos("mag_norm_tol", cfg["mag_norm_tol"])
+        P[P_MAG_DIP_TOL] = math.radians(rng("mag_dip_tol", cfg["mag_dip_tol"], 0.0, 180.0))
+        P[P_RECOVERY] = pos("recovery_time", cfg["recovery_time"])
+        P[P_REINIT_ANGLE] = math.radians(rng("reinit_angle", cfg["reinit_angle"], 0.0, 180.0))
+        P[P_MAG_REF_TAU] = pos("mag_ref_tau", cfg["mag_ref_tau"])
+        self._ref0 = (0.0, 0.0)
+        ref = cfg["mag_reference"]
+        if ref is not None:
+            try:
+                norm, dip = (float(x) for x in ref)
+            except (TypeError, ValueError):
+                raise ValueError(f"mag_reference must be (norm_uT, dip_deg), got {ref!r}") from None
+            if not (math.isfinite(norm) and norm > 0 and -90.0 <= dip <= 90.0):
+                raise ValueError(f"mag_reference must have norm > 0 uT and dip within +-90 deg, got {ref!r}")
+            self._ref0 = (norm, -math.sin(math.radians(dip)))
+            P[P_MAG_REF_FIXED] = 1.0
+        P[P_MAX_DT] = pos("max_dt", cfg["max_dt"])
+        P[P_GYR_RANGE] = pos("gyr_range", cfg["gyr_range"])
+        P[P_ACC_RANGE] = pos("acc_range", cfg["acc_range"])
+        P[P_MAG_RANGE] = pos("mag_range", cfg["mag_range"])
+        self._p = np.array(P, dtype=float)
+        self._p_tuple = tuple(P)
+        self.backend = accel.resolve_backend(cfg["backend"])
+        if self.backend == "c":
+            mod = accel.module()
+            self._stepfn, self._batchfn, self._pp = mod.step, mod.batch, self._p
+        else:
+            self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
+        self._s = np.zeros(N_STATE)
+        self.reset()
+
+    # ---- OrientationFilter ------------------------------------------------------------------------
+    def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
+        """Advance one sample; returns the orientation (4,). See :class:`OrientationFilter`."""
+        self._stepfn(self._pp, self._s, gyr, acc, mag, dt)
+        return self._s[:4].copy()
+
+    def update_batch(self, gyr, acc, mag=None, dt=None) -> np.ndarray:
+        """Run over ``(N, 3)`` arrays; returns ``(N, 4)``. ``mag`` rows with a NaN are 6-axis samples;
+        ``dt`` is None, a scalar or ``(N,)`` (NaN entries mean the nominal step)."""
+        gyr = np.ascontiguousarray(gyr, dtype=float)
+        acc = np.ascontiguousarray(acc, dtype=float)
+        n = gyr.shape[0] if gyr.ndim == 2 else -1
+        if gyr.shape != (n, 3) or acc.shape != (n, 3):
+            raise ValueError(f"gyr and acc must be (N, 3) arrays of one length, got {gyr.shape}, {acc.shape}")
+        if mag is not None:
+            mag = np.ascontiguousarray(mag, dtype=float)
+            if mag.shape != (n, 3):
+                raise ValueError(f"mag must be (N, 3) like gyr, got {mag.shape}")
+        if dt is not None and np.ndim(dt) != 0:
+            dt = np.ascontiguousarray(dt, dtype=float)
+            if dt.shape != (n,):
+                raise ValueError(f"dt must be a scalar or (N,), got shape {dt.shape}")
+        elif dt is not None:
+            dt = float(dt)
+        out = np.empty((n, 4))
+        self._batchfn(self._pp, self._s, gyr, acc, mag, dt, out)
+        return out
+
+    def reset(self) -> None:
+        self._s[:] = 0.0
+        self._s[0] = 1.0
+        self._s[S_LAMBDA] = self._p[P_LAM_MAX]
+        self._s[S_REF_NORM], self._s[S_REF_UP] = self._ref0
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return self._s[:4].copy()
+
+    @property
+    def state(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        i = 0
+        for name, n in STATE_FIELDS:
+            out[name] = self._s[i:i + n].copy() if n > 1 else float(self._s[i])
+            i += n
+        return out
+
+    @state.setter
+    def state(self, value: dict[str, Any]) -> None:
+        if not isinstance(value, dict):
+            raise ValueError("state must be a dict as returned by AdaptiveHybridFilter.state")
+        s = self._s.copy()
+        i = 0
+        for name, n in STATE_FIELDS:
+            if name not in value:
+                raise ValueError(f"state is missing {name!r}")
+            v = np.asarray(value[name], dtype=float).reshape(-1)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"state[{name!r}] must be {n} finite number(s)")
+            s[i:i + n] = v
+            i += n
+        qn = float(np.linalg.norm(s[:4]))
+        if not qn > 1e-12:
+            raise ValueError("state['q'] must be a non-zero quaternion")
+        s[:4] /= qn
+        self._s[:] = s
+
+    @property
+    def internals(self) -> dict[str, Any]:
+        s = self._s
+        f = int(s[S_FLAGS])
+        norm, up = float(s[S_REF_NORM]), float(s[S_REF_UP])
+        mag_ref = None
+        if norm > 0:
+            mag_ref = norm * np.array([0.0, math.sqrt(max(0.0, 1.0 - up * up)), up])
+        return {
+            "lambda": float(s[S_LAMBDA]),
+            "acc_error": float(s[S_ACC_ERR]),
+            "mag_error": float(s[S_MAG_ERR]),
+            "bias": s[S_BIAS:S_BIAS + 3].copy(),
+            "acc_rejected": bool(f & ACC_REJECTED),
+            "mag_rejected": bool(f & MAG_REJECTED),
+            "acc_invalid": bool(f & ACC_INVALID),
+            "mag_invalid": bool(f & MAG_INVALID),
+            "mag_missing": bool(f & MAG_MISSING),
+            "gyr_invalid": bool(f & GYR_INVALID),
+            "acc_recovery": bool(f & ACC_RECOVERY),
+            "mag_recovery": bool(f & MAG_RECOVERY),
+            "dt_replaced": bool(f & DT_REPLACED),
+            "rest": bool(f & REST),
+            "reinit": bool(f & REINIT),
+            "initialized": bool(s[S_INIT]),
+            "mag_ref": mag_ref,
+            "mag_ref_norm": norm,
+            "mag_ref_dip": float(-math.degrees(math.asin(max(-1.0, min(1.0, up))))) if norm > 0 else float("nan"),
+            "flags": f,
+        }
+
+
+def _flag(name: str, value: Any) -> float:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return 1.0 if value else 0.0

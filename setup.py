@@ -1,0 +1,23 @@
+"""Build the optional compiled accelerator of the AHF; everything else is in pyproject.toml.
+
+The extension is optional: without a C compiler the install still succeeds and the filter runs its
+pure-Python reference implementation (``hmcs_daemon.fusion.accel.available()`` tells which).
+"""
+
+import sys
+
+from setuptools import Extension, setup
+
+# no fused multiply-add: the compiled step must round exactly like the Python reference
+_ARGS = [] if sys.platform == "win32" else ["-O2", "-ffp-contract=off", "-fno-fast-math"]
+
+setup(
+    ext_modules=[
+        Extension(
+            "hmcs_daemon.fusion._ahf_accel",
+            sources=["hmcs_daemon/fusion/_ahf_accel.c"],
+            extra_compile_args=_ARGS,
+            optional=True,
+        )
+    ]
+)
