@@ -1,0 +1,79 @@
+"""The default Rerun layout of the daemon, built in code and sent with :class:`RerunSink`.
+
+Left: the 3D body (node boxes with their axes, skeleton bones and joints) above the joint angles.
+Right: Euler angles per node, the filter's ``lambda`` and its acceleration/magnetic errors, and tabs with
+the health counters and the raw sensor values per node. Time series show the last ``window`` seconds of
+``device_time`` before the time cursor, so a live view scrolls.
+
+Rerun's entity-path filters only take ``/**`` at the end, so per-node views need the node names; the sink
+sends this blueprint again whenever it meets a node it did not know.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import rerun.blueprint as rrb
+
+from hmcs_daemon.sinks.rerun_sink import TIMELINE
+
+#: the filter internals plotted in the "lambda" and "errors" views (names from ``OrientationFilter.internals``)
+LAMBDA_KEY = "lambda"
+ERROR_KEYS = ("acc_error", "mag_error")
+#: with more nodes than this, per-node views go into tabs instead of a grid
+GRID_MAX_NODES = 4
+
+
+def _series(name: str, contents: list[str] | str, window: float, origin: str = "/") -> rrb.TimeSeriesView:
+    recent = rrb.VisibleTimeRange(
+        TIMELINE,
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+    return rrb.TimeSeriesView(name=name, origin=origin, contents=contents, time_ranges=recent)
+
+
+def _group(views: list, name: str) -> rrb.Container:
+    if len(views) <= GRID_MAX_NODES:
+        return rrb.Grid(*views, name=name)
+    return rrb.Tabs(*views, name=name)
+
+
+def default_blueprint(nodes: Sequence[str] = (), *, window: float = 10.0) -> rrb.Blueprint:
+    """The layout for the given node names (may be empty: then one view plots every series).
+
+    :param nodes: node names as logged under ``/world/nodes/<name>``.
+    :param window: seconds of device time the time series show before the cursor.
+    """
+    if not window > 0:
+        raise ValueError(f"window must be positive seconds, got {window!r}")
+    nodes = list(nodes)
+    body = rrb.Spatial3DView(name="Body (ENU, metres)", origin="/world")
+    joints = _series("Joint angles (deg)", "/joints/**", window, origin="/joints")
+    if nodes:
+        euler = _group([_series(f"{n}: roll, pitch, yaw (deg)", f"/nodes/{n}/euler/**", window) for n in nodes],
+                       "Euler angles")
+        lam = _series("Filter lambda", [f"/nodes/{n}/filter/{LAMBDA_KEY}" for n in nodes], window)
+        errors = _series("Filter errors", [f"/nodes/{n}/filter/{k}" for n in nodes for k in ERROR_KEYS], window)
+        rates = _series("Rates (Hz)", [f"/nodes/{n}/counters/rate_hz" for n in nodes], window)
+        counters = _series(
+            "Counters",
+            [f"+ /nodes/{n}/counters/**" for n in nodes]
+            + [f"- /nodes/{n}/counters/{k}" for n in nodes for k in ("rate_hz", "temp")]
+            + ["+ /sink/dropped"],
+            window,
+        )
+        raw = [rrb.Vertical(*[_series(f"{n} {k}", f"/nodes/{n}/{k}", window) for k in ("gyr", "acc", "mag")],
+                            name=f"{n} raw") for n in nodes]
+    else:  # before the first node is known
+        everything = _series("Time series", "/**", window)
+        return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(body, joints, row_shares=[3, 1]), everything),
+                             rrb.TimePanel(state="collapsed"), collapse_panels=True)
+    filt = rrb.Horizontal(lam, errors)
+    health = rrb.Tabs(rates, counters, *raw, name="Health and raw sensors")
+    layout = rrb.Horizontal(
+        rrb.Vertical(body, joints, row_shares=[3, 1]),
+        rrb.Vertical(euler, filt, health, row_shares=[2, 1, 1]),
+        column_shares=[1, 1],
+    )
+    return rrb.Blueprint(layout, rrb.TimePanel(state="collapsed"), collapse_panels=True)

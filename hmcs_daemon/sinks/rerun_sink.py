@@ -1,0 +1,662 @@
+"""The Rerun output: node orientations, the skeleton and time series, streamed without stalling acquisition.
+
+Where the data goes is chosen by :func:`plan_outputs` (live viewer, remote viewer over gRPC, ``.rrd`` file,
+a gRPC server that viewers connect to, or several at once). :class:`RerunSink` owns one
+``rerun.RecordingStream`` (application id ``"hmcs"``). ``handle`` only appends to a bounded queue; a logger
+thread drains it every ``batch_period`` seconds and sends one ``send_columns`` call per entity per batch, so
+a slow or vanished viewer costs dropped rows (counted in :meth:`RerunSink.stats`), never a blocked reader.
+
+Timeline: ``device_time``, a *duration* timeline holding :attr:`Sample.t_dev` (seconds of the node's own
+unwrapped clock). A duration rather than a timestamp because device clocks count from the node's power-up,
+not from an epoch. Every temporal row is sent with an explicit time column, so no per-thread
+``set_time`` state is involved.
+
+Entities (ENU world, ``/world`` has ``ViewCoordinates.RIGHT_HAND_Z_UP``):
+
+- ``/world/nodes/<name>``: ``Transform3D`` quaternion of ``q_sensor`` per sample; static translation (the
+  nodes stand in a row beside the body), a box the size of a node and axes (static).
+- ``/world/skeleton/bones`` (``LineStrips3D``), ``/world/skeleton/joints`` (``Points3D``): metres, ENU.
+- ``/joints/<angle>``: joint angles, degrees.
+- ``/nodes/<name>/euler/{roll,pitch,yaw}``: degrees, of ``q_segment``.
+- ``/nodes/<name>/filter/<key>``: numeric filter internals (for the AHF ``lambda``, ``acc_error``,
+  ``mag_error``, ...); booleans as 0/1; 3-vectors as one entity with x, y, z series.
+- ``/nodes/<name>/gyr`` (rad/s), ``/acc`` (m/s^2), ``/mag`` (uT, only samples with a fresh reading).
+- ``/nodes/<name>/counters/<key>``: the node's health counters, ``rate_hz`` (derived from device time
+  when the counters carry no rate) and ``temp`` (deg C), every ``counter_period`` seconds of device time.
+- ``/sink/{dropped,queued}``: this sink's own health.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import os
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from hmcs_daemon.sinks.base import NodeOutput, Sink
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = "hmcs"
+TIMELINE = "device_time"
+DEFAULT_GRPC_PORT = 9876
+
+#: half extents of the box drawn for a node, metres (about the size of a node's board)
+NODE_HALF_SIZE = (0.04, 0.025, 0.01)
+#: where the row of node boxes starts and how far apart they stand, metres ENU
+NODE_ROW_ORIGIN = (0.0, -0.5, 0.0)
+NODE_ROW_SPACING = 0.25
+
+_PALETTE = [
+    (230, 97, 1), (94, 60, 153), (27, 158, 119), (217, 95, 2), (117, 112, 179), (231, 41, 138),
+    (102, 166, 30), (230, 171, 2), (166, 118, 29), (31, 120, 180), (51, 160, 44), (227, 26, 28),
+]
+_XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
+_EULER = ("roll", "pitch", "yaw")
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """Reorder quaternions from the project's scalar-first ``[w, x, y, z]`` to Rerun's ``[x, y, z, w]``.
+
+    :param q: (..., 4) array.
+    :returns: a new (..., 4) array.
+    """
+    q = np.asarray(q)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternions must have a last axis of 4, got shape {q.shape}")
+    return q[..., [1, 2, 3, 0]]
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`wxyz_to_xyzw`: Rerun's ``[x, y, z, w]`` to ``[w, x, y, z]``, (..., 4)."""
+    q = np.asarray(q)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternions must have a last axis of 4, got shape {q.shape}")
+    return q[..., [3, 0, 1, 2]]
+
+
+def seconds_to_duration(t: np.ndarray) -> np.ndarray:
+    """Seconds (float) to ``timedelta64[ns]``, rounded to the nearest nanosecond, (N,)."""
+    return np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+def display_available(env: dict | None = None) -> bool:
+    """True when a local viewer window can open: X11 or Wayland on Linux, always on macOS and Windows."""
+    env = os.environ if env is None else env
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+
+
+def grpc_url(host: str, port: int) -> str:
+    """The URL a viewer or SDK uses for a Rerun gRPC endpoint."""
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nothing listens on right now (Rerun's port 0 would report ``:0`` in its URL)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+@dataclass(frozen=True)
+class OutputPlan:
+    """Where a :class:`RerunSink` sends its data, after the headless rule has been applied.
+
+    :param spawn: start a local viewer (or reuse one on ``spawn_port``) and stream to it.
+    :param connect: gRPC URL of a remote viewer, or ``None``.
+    :param save: path of an ``.rrd`` file, or ``None``.
+    :param serve_port: serve gRPC on 127.0.0.1 at this port for viewers to connect, or ``None``.
+    :param messages: human-readable lines: what goes where and how to view it.
+    """
+
+    spawn: bool = False
+    spawn_port: int = DEFAULT_GRPC_PORT
+    connect: str | None = None
+    save: Path | None = None
+    serve_port: int | None = None
+    messages: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def message(self) -> str:
+        """All of :attr:`messages` on one line each."""
+        return "\n".join(self.messages)
+
+
+def plan_outputs(
+    spawn: bool = False,
+    connect: str | None = None,
+    save: str | os.PathLike | None = None,
+    serve: bool | int = False,
+    *,
+    spawn_port: int = DEFAULT_GRPC_PORT,
+    fallback_dir: str | os.PathLike = ".",
+    env: dict | None = None,
+) -> OutputPlan:
+    """Decide the outputs and say how to view them.
+
+    With nothing asked for, a live viewer is spawned when a display is available; otherwise (and also
+    when ``spawn`` is asked for without a display, since the viewer would fail to open) the data is
+    saved to ``fallback_dir/hmcs-YYYYmmdd-HHMMSS.rrd`` and the message says ``rerun PATH``.
+
+    :param serve: ``True`` serves on :data:`DEFAULT_GRPC_PORT`, an int on that port (0: a free port).
+    """
+    if connect is not None and not str(connect).startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        raise ValueError(f"connect URL must look like rerun+http://HOST:PORT/proxy, got {connect!r}")
+    if serve is True:
+        serve_port: int | None = DEFAULT_GRPC_PORT
+    elif serve is False or serve is None:
+        serve_port = None
+    else:
+        serve_port = int(serve)
+        if not 0 <= serve_port <= 65535:
+            raise ValueError(f"serve port must be 0..65535, got {serve!r}")
+        if serve_port == 0:
+            serve_port = free_port()
+    messages: list[str] = []
+    nothing_asked = not spawn and connect is None and save is None and serve_port is None
+    has_display = display_available(env)
+    if (spawn or nothing_asked) and not has_display:
+        if spawn:
+            messages.append("no display (DISPLAY/WAYLAND_DISPLAY unset): not spawning a viewer")
+        spawn = False
+        if save is None and connect is None and serve_port is None:
+            save = Path(fallback_dir) / time.strftime("hmcs-%Y%m%d-%H%M%S.rrd")
+    elif nothing_asked:
+        spawn = True
+    save_path = Path(save) if save is not None else None
+    if save_path is not None and save_path.suffix != ".rrd":
+        raise ValueError(f"Rerun save path must end in .rrd, got {str(save_path)!r}")
+    if spawn:
+        messages.append(f"streaming to a local Rerun viewer ({grpc_url('127.0.0.1', spawn_port)})")
+    if connect is not None:
+        messages.append(f"streaming to the Rerun viewer at {connect}")
+    if serve_port is not None:
+        url = grpc_url("127.0.0.1", serve_port)
+        messages.append(f"serving Rerun data at {url}; view it with: rerun --connect {url}")
+    if save_path is not None:
+        messages.append(f"saving Rerun data to {save_path}; open it with: rerun {save_path}")
+    return OutputPlan(spawn=bool(spawn), spawn_port=spawn_port, connect=connect, save=save_path,
+                      serve_port=serve_port, messages=tuple(messages))
+
+
+@dataclass
+class _NodeState:
+    index: int
+    internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 1 (scalar) or 3 (vector)
+    counter_keys: set[str] = field(default_factory=set)
+    last_counter_t: float = -math.inf
+    rate_t: float = math.nan
+    rate_rows: int = 0
+
+
+class RerunSink(Sink):
+    """Streams every node's output to Rerun from a logger thread.
+
+    :param plan: the outputs (see :func:`plan_outputs`); or give ``spawn``/``connect``/``save``/``serve``
+        as keyword arguments and the plan is made here.
+    :param nodes: node names known in advance (for the blueprint's per-node views), optional.
+    :param bones: skeleton bones as ``(joint_a, joint_b)`` pairs of the names passed to
+        :meth:`handle_skeleton`; ``None`` draws one strip through the joints in the order given.
+    :param blueprint: send the default blueprint (:mod:`hmcs_daemon.sinks.blueprint`).
+    :param queue_size: rows held at most between ``handle`` and the logger; beyond it rows are dropped.
+    :param batch_period: seconds between logger passes.
+    :param counter_period: seconds of device time between two logged values of the health counters.
+    :param flush_timeout: seconds ``close`` waits for the logger, and again for flushing and disconnecting.
+    :param stream: a ready ``rerun.RecordingStream`` (or an object with its ``send_columns``/``log``/
+        ``flush``/``disconnect``) instead of one made from ``plan``; for tests.
+
+    The :class:`NodeOutput` objects handed to :meth:`handle` are kept by reference until logged: the
+    caller must not modify them afterwards.
+    """
+
+    def __init__(
+        self,
+        plan: OutputPlan | None = None,
+        *,
+        nodes: Sequence[str] = (),
+        bones: Sequence[tuple[str, str]] | None = None,
+        blueprint: bool = True,
+        queue_size: int = 20000,
+        batch_period: float = 0.05,
+        counter_period: float = 0.5,
+        flush_timeout: float = 2.0,
+        stream: Any = None,
+        **plan_kwargs: Any,
+    ) -> None:
+        if queue_size < 1:
+            raise ValueError(f"queue_size must be at least 1, got {queue_size!r}")
+        if not batch_period > 0:
+            raise ValueError(f"batch_period must be positive seconds, got {batch_period!r}")
+        if not counter_period >= 0:
+            raise ValueError(f"counter_period must be >= 0 seconds, got {counter_period!r}")
+        if not flush_timeout > 0:
+            raise ValueError(f"flush_timeout must be positive seconds, got {flush_timeout!r}")
+        if plan is None:
+            plan = plan_outputs(**plan_kwargs) if stream is None else OutputPlan()
+        elif plan_kwargs:
+            raise ValueError(f"give either a plan or output arguments, not both: {sorted(plan_kwargs)}")
+        if plan.save is not None:
+            plan.save.parent.mkdir(parents=True, exist_ok=True)
+        self.plan = plan
+        self._nodes_hint = list(nodes)
+        self._bones = [tuple(b) for b in bones] if bones is not None else None
+        self._blueprint = blueprint
+        self._maxsize = int(queue_size)
+        self._period = float(batch_period)
+        self._counter_period = float(counter_period)
+        self._flush_timeout = float(flush_timeout)
+
+        self._queue: collections.deque = collections.deque()
+        self._drop_lock = threading.Lock()
+        self._dropped = 0
+        self._accepted = 0  # counted by the logger (rows taken off the queue)
+        self._logged = 0
+        self._batches = 0
+        self._errors = 0
+        self._latency = collections.deque(maxlen=200_000)
+        self._nodes: dict[str, _NodeState] = {}
+        self._skeleton_static = False
+        self._angle_names: set[str] = set()
+        self._last_t = -math.inf
+        self._bp_nodes: set[str] = set(self._nodes_hint)
+        self._bp_first: float | None = time.monotonic() if self._nodes_hint else None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._closed = False
+        self._close_lock = threading.Lock()
+
+        self._rec = stream
+        self._thread = threading.Thread(target=self._run, name="hmcs-rerun", daemon=True)
+        for line in plan.messages:
+            log.info("%s", line)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ producer side
+    def handle(self, out: NodeOutput) -> None:
+        """Queue one output for logging; never blocks. Drops (and counts) when the queue is full."""
+        if self._closed or len(self._queue) >= self._maxsize:
+            self._count_drop()
+            return
+        self._queue.append(out)
+
+    def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float]) -> None:
+        """Queue the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``."""
+        if self._closed or len(self._queue) >= self._maxsize:
+            self._count_drop()
+            return
+        self._queue.append((float(t_dev), joints, angles))
+
+    def _count_drop(self) -> None:
+        with self._drop_lock:
+            self._dropped += 1
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Wait until the outputs are open (a viewer spawned, a peer connected or given up on after
+        about 5 s); True when they are. Rows handed over before that are queued, not lost."""
+        return self._ready.wait(timeout)
+
+    @property
+    def dropped(self) -> int:
+        """Rows dropped because the queue was full (or the sink closed)."""
+        return self._dropped
+
+    def stats(self) -> dict[str, int]:
+        """Counters: ``dropped``, ``queued``, ``taken`` (rows the logger took), ``logged`` (node rows sent),
+        ``batches`` and ``errors`` (batches of one entity that Rerun refused)."""
+        return {"dropped": self._dropped, "queued": len(self._queue), "taken": self._accepted,
+                "logged": self._logged, "batches": self._batches, "errors": self._errors}
+
+    def latencies(self) -> np.ndarray:
+        """Seconds from each logged row's ``t_arrival`` to the end of its ``send_columns`` call (the most
+        recent 200 000 rows with a finite arrival time)."""
+        return np.array(self._latency, dtype=float)
+
+    # ------------------------------------------------------------------ closing
+    def close(self, timeout: float | None = None) -> None:
+        """Log what is queued, flush and disconnect (which writes the ``.rrd`` footer). Idempotent.
+
+        The logger thread does the flushing (with ``flush_timeout``) and the disconnect; ``close`` waits
+        for it at most ``timeout`` seconds (default ``2 * flush_timeout + batch_period``). A gRPC peer that
+        never answers makes Rerun's disconnect wait about 5 s more in the background; ``close`` does not.
+        """
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        limit = 2 * self._flush_timeout + self._period if timeout is None else float(timeout)
+        self._thread.join(limit)
+        if self._thread.is_alive():
+            log.warning("Rerun output did not finish within %.1f s (viewer not answering?); %d rows left "
+                        "unlogged", limit, len(self._queue))
+
+    def __enter__(self) -> "RerunSink":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ logger thread
+    def _run(self) -> None:
+        try:
+            if self._rec is None:
+                self._rec = self._open_stream()
+            self._log_world_static()
+            self._ready.set()
+        except Exception:
+            log.exception("could not start the Rerun output; its rows are dropped")
+            while not self._stop.wait(self._period):
+                self._discard()
+            self._discard()
+            self._finish()
+            return
+        try:
+            while True:
+                stopping = self._stop.wait(self._period)
+                self._pass()
+                if stopping:
+                    self._pass()
+                    break
+        finally:
+            self._finish()
+
+    def _finish(self) -> None:
+        rec = self._rec
+        if rec is None:
+            return
+        try:
+            rec.flush(timeout_sec=self._flush_timeout)
+        except Exception as err:  # raised after the timeout when a gRPC peer never answered
+            log.warning("Rerun flush did not complete: %s", err)
+        try:
+            rec.disconnect()
+        except Exception as err:
+            log.warning("Rerun disconnect failed: %s", err)
+
+    def _discard(self) -> None:
+        n = 0
+        while True:
+            try:
+                self._queue.popleft()
+            except IndexError:
+                break
+            n += 1
+        if n:
+            with self._drop_lock:
+                self._dropped += n
+
+    def _open_stream(self) -> Any:
+        import rerun as rr
+
+        plan = self.plan
+        rec = rr.RecordingStream(APPLICATION_ID)
+        sinks: list[Any] = []
+        if plan.spawn:
+            # connect=False: start (or find) the viewer only; the gRPC sink below streams to it together
+            # with any other outputs.
+            rec.spawn(port=plan.spawn_port, connect=False, hide_welcome_screen=True)
+            sinks.append(rr.GrpcSink(grpc_url("127.0.0.1", plan.spawn_port)))
+        if plan.connect is not None and not (plan.spawn and plan.connect == grpc_url("127.0.0.1", plan.spawn_port)):
+            sinks.append(rr.GrpcSink(plan.connect))
+        if plan.serve_port is not None:
+            sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=plan.serve_port))
+        if plan.save is not None:
+            sinks.append(rr.FileSink(str(plan.save)))
+        bp = None
+        if self._blueprint:
+            from hmcs_daemon.sinks.blueprint import default_blueprint
+
+            bp = default_blueprint(self._nodes_hint)
+        # with an unreachable gRPC peer this waits about 5 s for the connection: acceptable here, in the
+        # logger thread, while handle() keeps queueing
+        rec.set_sinks(*sinks, default_blueprint=bp)
+        return rec
+
+    def _log_world_static(self) -> None:
+        import rerun as rr
+
+        self._rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._rec.log("/sink/dropped", rr.SeriesLines(names=["dropped rows"]), static=True)
+        self._rec.log("/sink/queued", rr.SeriesLines(names=["queued rows"]), static=True)
+
+    def _pass(self) -> None:
+        items: list[Any] = []
+        pop = self._queue.popleft
+        try:
+            while True:
+                items.append(pop())
+        except IndexError:
+            pass
+        if not items:
+            return
+        self._accepted += len(items)
+        by_node: dict[str, list[NodeOutput]] = {}
+        skeleton: list[tuple] = []
+        for it in items:
+            if isinstance(it, tuple):
+                skeleton.append(it)
+            else:
+                by_node.setdefault(it.node, []).append(it)
+        for name, outs in by_node.items():
+            try:
+                self._log_node(name, outs)
+            except Exception:
+                self._errors += 1
+                log.exception("Rerun logging of node %s failed for %d rows", name, len(outs))
+        if skeleton:
+            try:
+                self._log_skeleton(skeleton)
+            except Exception:
+                self._errors += 1
+                log.exception("Rerun logging of the skeleton failed for %d rows", len(skeleton))
+        self._batches += 1
+        if self._blueprint and not self._bp_nodes.issuperset(by_node):
+            self._send_blueprint(by_node)
+
+    def _send_blueprint(self, new_nodes: Iterable[str]) -> None:
+        """Send the layout again with the nodes met so far; it becomes active only within the first
+        seconds (so that nodes starting a little apart all get views) and after that only the default."""
+        from hmcs_daemon.sinks.blueprint import default_blueprint
+
+        names = list(self._nodes_hint) + [n for n in self._nodes if n not in self._nodes_hint]
+        self._bp_nodes.update(new_nodes)
+        now = time.monotonic()
+        if self._bp_first is None:
+            self._bp_first = now
+        try:
+            self._rec.send_blueprint(default_blueprint(names), make_active=now - self._bp_first < 5.0,
+                                     make_default=True)
+        except Exception:
+            self._errors += 1
+            log.exception("could not send the Rerun blueprint")
+
+    # ---------------------------------------------------------------- per node
+    def _new_node(self, name: str) -> _NodeState:
+        import rerun as rr
+
+        st = _NodeState(index=len(self._nodes))
+        self._nodes[name] = st
+        color = _PALETTE[st.index % len(_PALETTE)]
+        base = f"/world/nodes/{name}"
+        pos = [NODE_ROW_ORIGIN[0] + NODE_ROW_SPACING * st.index, NODE_ROW_ORIGIN[1], NODE_ROW_ORIGIN[2]]
+        rec = self._rec
+        rec.log(base, rr.Transform3D(translation=pos), static=True)
+        rec.log(base, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name],
+                                 fill_mode="solid"), static=True)
+        rec.log(base, rr.TransformAxes3D(axis_length=0.12), static=True)
+        for angle, c in zip(_EULER, _XYZ_COLORS):
+            rec.log(f"/nodes/{name}/euler/{angle}", rr.SeriesLines(names=[f"{name} {angle}"], colors=[c]),
+                    static=True)
+        for key, unit in (("gyr", "rad/s"), ("acc", "m/s^2"), ("mag", "uT")):
+            rec.log(f"/nodes/{name}/{key}",
+                    rr.SeriesLines(names=[f"{key} {a} ({unit})" for a in "xyz"], colors=_XYZ_COLORS), static=True)
+        return st
+
+    def _log_node(self, name: str, outs: list[NodeOutput]) -> None:
+        import rerun as rr
+
+        st = self._nodes.get(name) or self._new_node(name)
+        rec = self._rec
+        n = len(outs)
+        t = np.fromiter((o.sample.t_dev for o in outs), dtype=float, count=n)
+        tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t))]
+        base = f"/nodes/{name}"
+
+        q = wxyz_to_xyzw(np.array([o.q_sensor for o in outs], dtype=np.float32))
+        rec.send_columns(f"/world/nodes/{name}", indexes=tcol, columns=rr.Transform3D.columns(quaternion=q))
+        done = time.monotonic()
+        for o in outs:
+            if o.t_arrival == o.t_arrival:  # not NaN
+                self._latency.append(done - o.t_arrival)
+
+        eul = np.array([o.euler_deg for o in outs], dtype=float).reshape(n, 3)
+        for i, angle in enumerate(_EULER):
+            rec.send_columns(f"{base}/euler/{angle}", indexes=tcol, columns=rr.Scalars.columns(scalars=eul[:, i]))
+
+        self._log_internals(st, name, outs, tcol)
+
+        gyr = np.array([o.sample.gyr for o in outs], dtype=float).reshape(n, 3)
+        acc = np.array([o.sample.acc for o in outs], dtype=float).reshape(n, 3)
+        rec.send_columns(f"{base}/gyr", indexes=tcol, columns=rr.Scalars.columns(scalars=gyr))
+        rec.send_columns(f"{base}/acc", indexes=tcol, columns=rr.Scalars.columns(scalars=acc))
+        has_mag = [i for i, o in enumerate(outs) if o.sample.mag is not None]
+        if has_mag:
+            mag = np.array([outs[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
+            rec.send_columns(f"{base}/mag", indexes=[rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t[has_mag]))],
+                             columns=rr.Scalars.columns(scalars=mag))
+
+        self._log_counters(st, name, outs, t)
+        self._logged += n
+        self._last_t = max(self._last_t, float(t.max()))
+
+    def _log_internals(self, st: _NodeState, name: str, outs: list[NodeOutput], tcol: list) -> None:
+        import rerun as rr
+
+        first = outs[0].internals or {}
+        for key, value in first.items():
+            if key not in st.internal_kinds:
+                kind = _numeric_kind(value)
+                if kind == 0:
+                    st.internal_kinds[key] = 0
+                    continue
+                st.internal_kinds[key] = kind
+                names = [key] if kind == 1 else [f"{key} {a}" for a in "xyz"]
+                colors = [_PALETTE[st.index % len(_PALETTE)]] if kind == 1 else _XYZ_COLORS
+                self._rec.log(f"/nodes/{name}/filter/{key}", rr.SeriesLines(names=names, colors=colors),
+                              static=True)
+        n = len(outs)
+        for key, kind in st.internal_kinds.items():
+            if kind == 0 or key not in first:
+                continue
+            vals = np.full((n, kind), np.nan)
+            for i, o in enumerate(outs):
+                v = (o.internals or {}).get(key)
+                if v is not None and _numeric_kind(v) == kind:
+                    vals[i] = np.asarray(v, dtype=float).reshape(kind)
+            col = vals[:, 0] if kind == 1 else vals
+            self._rec.send_columns(f"/nodes/{name}/filter/{key}", indexes=tcol,
+                                   columns=rr.Scalars.columns(scalars=col))
+
+    def _log_counters(self, st: _NodeState, name: str, outs: list[NodeOutput], t: np.ndarray) -> None:
+        import rerun as rr
+
+        st.rate_rows += len(outs)
+        if math.isnan(st.rate_t):
+            st.rate_t = float(t[0])
+            st.rate_rows = len(outs) - 1
+        t_last = float(t[-1])
+        if t_last - st.last_counter_t < self._counter_period:
+            return
+        st.last_counter_t = t_last
+        last = outs[-1]
+        values: dict[str, float] = {}
+        for key, v in (last.counters or {}).items():
+            if _numeric_kind(v) == 1:
+                values[key] = float(v)
+        span = t_last - st.rate_t
+        if not any("rate" in k for k in values) and span > 0:
+            values["rate_hz"] = st.rate_rows / span
+        st.rate_t, st.rate_rows = t_last, 0
+        if last.sample.temp == last.sample.temp:
+            values["temp"] = float(last.sample.temp)
+        tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration([t_last]))]
+        for key, v in values.items():
+            path = f"/nodes/{name}/counters/{key}"
+            if key not in st.counter_keys:
+                st.counter_keys.add(key)
+                self._rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
+            self._rec.send_columns(path, indexes=tcol, columns=rr.Scalars.columns(scalars=[v]))
+        if st.index == 0:  # the sink's own health, once per counter period
+            self._rec.send_columns("/sink/dropped", indexes=tcol, columns=rr.Scalars.columns(scalars=[self._dropped]))
+            self._rec.send_columns("/sink/queued", indexes=tcol,
+                                   columns=rr.Scalars.columns(scalars=[len(self._queue)]))
+
+    # ---------------------------------------------------------------- skeleton
+    def _log_skeleton(self, rows: list[tuple]) -> None:
+        import rerun as rr
+
+        rec = self._rec
+        names = list(rows[0][1].keys())
+        same = [r for r in rows if list(r[1].keys()) == names]
+        if len(same) != len(rows):  # the joint set changed within one pass: keep the first set's rows
+            with self._drop_lock:
+                self._dropped += len(rows) - len(same)
+            rows = same
+        n = len(rows)
+        t = np.array([r[0] for r in rows], dtype=float)
+        tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t))]
+        pos = np.array([[np.asarray(r[1][j], dtype=float).reshape(3) for j in names] for r in rows])  # (n, J, 3)
+        if self._bones is not None:
+            idx = {j: i for i, j in enumerate(names)}
+            pairs = [(idx[a], idx[b]) for a, b in self._bones if a in idx and b in idx]
+            strips = pos[:, [p for pair in pairs for p in pair], :].reshape(n * len(pairs), 2, 3)
+            per_row = len(pairs)
+        else:
+            strips = pos  # one strip per row through all joints
+            per_row = 1
+        if not self._skeleton_static:
+            self._skeleton_static = True
+            rec.log("/world/skeleton/bones", rr.LineStrips3D.from_fields(radii=[0.015], colors=[(200, 200, 200)]),
+                    static=True)
+            rec.log("/world/skeleton/joints", rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)],
+                                                                     labels=names), static=True)
+        if per_row:
+            rec.send_columns("/world/skeleton/bones", indexes=tcol,
+                             columns=rr.LineStrips3D.columns(strips=strips).partition([per_row] * n))
+        rec.send_columns("/world/skeleton/joints", indexes=tcol,
+                         columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([len(names)] * n))
+        angle_keys = [k for k in rows[0][2].keys()]
+        for key in angle_keys:
+            path = f"/joints/{key}"
+            if key not in self._angle_names:
+                self._angle_names.add(key)
+                rec.log(path, rr.SeriesLines(names=[key]), static=True)
+            vals = np.array([float(r[2].get(key, np.nan)) for r in rows])
+            rec.send_columns(path, indexes=tcol, columns=rr.Scalars.columns(scalars=vals))
+
+
+def _numeric_kind(value: Any) -> int:
+    """1 for a real scalar (bool included), 3 for a 3-vector, 0 for anything else."""
+    if isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)):
+        return 1
+    if isinstance(value, (list, tuple, np.ndarray)):
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            return 0
+        if arr.size == 1:
+            return 1
+        if arr.size == 3:
+            return 3
+    return 0

@@ -1,0 +1,319 @@
+"""RerunSink: what it logs, read back from an .rrd; queueing, dropping, closing; the output plan."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from drivers.sample import Sample
+from hmcs_daemon.fusion import quaternion as Q
+from hmcs_daemon.sinks.base import NodeOutput
+from hmcs_daemon.sinks.rerun_sink import (
+    RerunSink,
+    free_port,
+    grpc_url,
+    plan_outputs,
+    seconds_to_duration,
+    wxyz_to_xyzw,
+    xyzw_to_wxyz,
+)
+from tests.rrd_reader import has_footer, read_rrd
+
+NODES = ("upper_arm", "forearm")
+JOINTS = ("shoulder", "elbow", "wrist")
+
+
+# ---------------------------------------------------------------------------- quaternion order
+def test_wxyz_to_xyzw_known_rotation():
+    # 90 degrees about +z: [w, x, y, z] = [cos 45, 0, 0, sin 45]; Rerun wants [x, y, z, w]
+    q = Q.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.pi / 2)
+    c = np.cos(np.pi / 4)
+    np.testing.assert_allclose(q, [c, 0, 0, c], atol=1e-12)
+    np.testing.assert_allclose(Q.rotate(q, np.array([1.0, 0, 0])), [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(wxyz_to_xyzw(q), [0, 0, c, c], atol=1e-12)
+    # an asymmetric one: every component lands where Rerun expects it
+    q = np.array([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(wxyz_to_xyzw(q), [0.2, 0.3, 0.4, 0.1])
+    np.testing.assert_array_equal(xyzw_to_wxyz(wxyz_to_xyzw(q)), q)
+    batch = np.arange(24.0).reshape(2, 3, 4)
+    np.testing.assert_array_equal(xyzw_to_wxyz(wxyz_to_xyzw(batch)), batch)
+    with pytest.raises(ValueError):
+        wxyz_to_xyzw(np.zeros(3))
+
+
+def test_seconds_to_duration_is_exact_to_the_nanosecond():
+    t = np.array([0.0, 0.01, 1234.56789, 86400.000000001])
+    ns = seconds_to_duration(t).astype(np.int64)
+    np.testing.assert_array_equal(ns, [0, 10_000_000, 1_234_567_890_000, 86_400_000_000_001])
+
+
+# ---------------------------------------------------------------------------- synthetic data
+def _random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _output(name: str, i: int, t: float, q: np.ndarray, rng: np.random.Generator) -> NodeOutput:
+    sample = Sample(
+        node_id=NODES.index(name), seq=i, t_dev=t, t_host=time.monotonic(),
+        gyr=rng.normal(size=3), acc=rng.normal(size=3) + [0, 0, 9.81],
+        mag=rng.normal(size=3) * 20 if i % 4 != 3 else None, temp=30.0 + i * 1e-3,
+    )
+    return NodeOutput(
+        node=name, segment=name, sample=sample, q_sensor=q, q_segment=q,
+        euler_deg=Q.to_euler_deg(q),
+        internals={"lambda": 0.5 + 0.001 * i, "acc_error": 0.01 * i, "mag_error": 0.02 * i,
+                   "bias": np.array([1e-3, -2e-3, 3e-3]), "acc_rejected": bool(i % 2), "note": "text"},
+        counters={"frames": i + 1, "crc_errors": i // 100},
+        t_arrival=time.monotonic(),
+    )
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """Two nodes for 3 s at 100 Hz plus a skeleton, saved through the sink over many batches."""
+    path = tmp_path_factory.mktemp("rerun") / "two_nodes.rrd"
+    rng = np.random.default_rng(7)
+    n = 300
+    t0 = {"upper_arm": 12.5, "forearm": 40.25}  # each node has its own device clock
+    truth: dict[str, dict] = {}
+    outs = []
+    for name in NODES:
+        q = _random_quaternions(rng, n)
+        t = t0[name] + 0.01 * np.arange(n)
+        rows = [_output(name, i, float(t[i]), q[i], rng) for i in range(n)]
+        truth[name] = {"t": t, "q": q, "rows": rows}
+        outs.append(rows)
+    skel_t = 12.5 + 0.01 * np.arange(n)
+    skel = [{j: rng.normal(size=3) for j in JOINTS} for _ in range(n)]
+    angles = [{"elbow_flexion": float(a), "elbow_pronation": float(-a)} for a in rng.uniform(0, 150, n)]
+    sink = RerunSink(save=path, nodes=NODES, bones=[("shoulder", "elbow"), ("elbow", "wrist")],
+                     batch_period=0.005, counter_period=0.5)
+    assert sink.wait_ready(10)
+    for i in range(n):
+        for rows in outs:
+            sink.handle(rows[i])
+        sink.handle_skeleton(float(skel_t[i]), skel[i], angles[i])
+        if i % 40 == 0:
+            time.sleep(0.01)  # let the logger take several batches
+    sink.close()
+    return {"path": path, "truth": truth, "sink": sink, "skel_t": skel_t, "skel": skel, "angles": angles, "n": n}
+
+
+def test_every_orientation_and_time_stamp_comes_back(recording):
+    rrd = read_rrd(recording["path"])
+    got = rrd.orientations()
+    assert sorted(got) == sorted(NODES)
+    for name, want in recording["truth"].items():
+        t, q = got[name]
+        np.testing.assert_allclose(t, want["t"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(q, want["q"].astype(np.float32), rtol=0, atol=1e-6)
+    stats = recording["sink"].stats()
+    assert stats["dropped"] == 0 and stats["errors"] == 0
+    assert stats["logged"] == 2 * recording["n"]
+    assert stats["batches"] > 1
+
+
+def test_time_series_are_logged(recording):
+    rrd = read_rrd(recording["path"])
+    for name, want in recording["truth"].items():
+        rows = want["rows"]
+        for i, angle in enumerate(("roll", "pitch", "yaw")):
+            t, v = rrd.scalars(f"/nodes/{name}/euler/{angle}")
+            np.testing.assert_allclose(t, want["t"], atol=1e-9)
+            np.testing.assert_allclose(v, [o.euler_deg[i] for o in rows], atol=1e-9)
+        _, lam = rrd.scalars(f"/nodes/{name}/filter/lambda")
+        np.testing.assert_allclose(lam, [o.internals["lambda"] for o in rows])
+        _, rej = rrd.scalars(f"/nodes/{name}/filter/acc_rejected")
+        np.testing.assert_array_equal(rej, [float(o.internals["acc_rejected"]) for o in rows])
+        _, bias = rrd.scalars(f"/nodes/{name}/filter/bias")
+        assert bias.shape == (len(rows), 3)
+        assert f"/nodes/{name}/filter/note" not in rrd.entities  # not numeric
+        _, gyr = rrd.scalars(f"/nodes/{name}/gyr")
+        np.testing.assert_allclose(gyr, [o.sample.gyr for o in rows])
+        t_mag, mag = rrd.scalars(f"/nodes/{name}/mag")
+        with_mag = [o for o in rows if o.sample.mag is not None]
+        np.testing.assert_allclose(t_mag, [o.sample.t_dev for o in with_mag], atol=1e-9)
+        np.testing.assert_allclose(mag, [o.sample.mag for o in with_mag])
+        t_frames, frames = rrd.scalars(f"/nodes/{name}/counters/frames")
+        assert 3 <= len(frames) <= 10  # about every 0.5 s of device time over 3 s
+        assert np.all(np.diff(frames) > 0)
+        _, rate = rrd.scalars(f"/nodes/{name}/counters/rate_hz")
+        np.testing.assert_allclose(rate[1:], 100.0, rtol=0.05)
+        names = rrd.static(f"/nodes/{name}/euler/roll")["SeriesLines:names"]
+        assert names == [f"{name} roll"]
+
+
+def test_skeleton_and_joint_angles_are_logged(recording):
+    rrd = read_rrd(recording["path"])
+    n = recording["n"]
+    t, strips = rrd.array("/world/skeleton/bones", "LineStrips3D:strips")
+    np.testing.assert_allclose(t, recording["skel_t"], atol=1e-9)
+    strips = strips.reshape(n, 2, 2, 3)  # two bones of two points each
+    for k in (0, n // 2, n - 1):
+        j = recording["skel"][k]
+        np.testing.assert_allclose(strips[k, 0], [j["shoulder"], j["elbow"]], atol=1e-6)
+        np.testing.assert_allclose(strips[k, 1], [j["elbow"], j["wrist"]], atol=1e-6)
+    _, points = rrd.array("/world/skeleton/joints", "Points3D:positions")
+    assert points.shape == (n, 9)
+    assert rrd.static("/world/skeleton/joints")["Points3D:labels"] == list(JOINTS)
+    _, flex = rrd.scalars("/joints/elbow_flexion")
+    np.testing.assert_allclose(flex, [a["elbow_flexion"] for a in recording["angles"]])
+
+
+def test_static_world_and_footer(recording):
+    rrd = read_rrd(recording["path"])
+    assert "ViewCoordinates:xyz" in rrd.static("/world")
+    box = rrd.static("/world/nodes/forearm")
+    assert "Boxes3D:half_sizes" in box and "Transform3D:translation" in box
+    assert has_footer(recording["path"])
+
+
+def test_blueprint_goes_with_the_file(recording):
+    from rerun.chunk import RrdReader
+
+    assert RrdReader(str(recording["path"])).blueprints(), "no blueprint stored in the .rrd"
+
+
+# ---------------------------------------------------------------------------- never blocking
+class _BlockingStream:
+    """Stands in for a RecordingStream whose viewer has stopped reading: send_columns blocks until released."""
+
+    def __init__(self) -> None:
+        self.entered = threading.Event()
+        self.release = threading.Event()
+        self.rows = 0
+        self.closed = 0
+
+    def log(self, *args, **kwargs) -> None:
+        pass
+
+    def send_columns(self, entity, indexes, columns) -> None:
+        self.entered.set()
+        self.release.wait()
+        if entity.startswith("/world/nodes/"):
+            self.rows += len(list(indexes)[0].as_arrow_array())
+
+    def send_blueprint(self, *args, **kwargs) -> None:
+        pass
+
+    def flush(self, timeout_sec: float) -> None:
+        pass
+
+    def disconnect(self) -> None:
+        self.closed += 1
+
+
+def test_full_queue_drops_and_counts_and_handle_never_blocks():
+    rng = np.random.default_rng(1)
+    stream = _BlockingStream()
+    sink = RerunSink(stream=stream, queue_size=5, batch_period=0.001, blueprint=False)
+    q = _random_quaternions(rng, 200)
+    outs = [_output("forearm", i, 0.01 * i, q[i], rng) for i in range(200)]
+    sink.handle(outs[0])
+    assert stream.entered.wait(10), "the logger never took the first row"
+
+    def produce():
+        for o in outs[1:]:
+            sink.handle(o)
+        for i in range(10):
+            sink.handle_skeleton(0.0, {"a": np.zeros(3)}, {})
+
+    producer = threading.Thread(target=produce)
+    producer.start()
+    producer.join(10)
+    assert not producer.is_alive(), "handle() blocked while the stream was stuck"
+    # the logger holds row 0 inside send_columns; the queue holds 5; everything else was dropped
+    assert sink.dropped == 199 + 10 - 5
+    assert sink.stats()["queued"] == 5
+    stream.release.set()
+    sink.close()
+    assert stream.rows == 6
+    assert sink.stats()["logged"] == 6
+    assert stream.closed == 1
+
+
+def test_close_is_idempotent_and_writes_the_footer(tmp_path):
+    path = tmp_path / "c.rrd"
+    rng = np.random.default_rng(2)
+    sink = RerunSink(save=path, blueprint=False)
+    q = _random_quaternions(rng, 10)
+    for i in range(10):
+        sink.handle(_output("upper_arm", i, 0.01 * i, q[i], rng))
+    sink.close()
+    sink.close()
+    assert has_footer(path)
+    size = path.stat().st_size
+    sink.handle(_output("upper_arm", 11, 0.11, q[0], rng))  # after close: dropped, no error
+    sink.close()
+    assert sink.dropped == 1
+    assert path.stat().st_size == size
+    t, got = read_rrd(path).orientations()["upper_arm"]
+    np.testing.assert_allclose(got, q.astype(np.float32), atol=1e-6)
+
+
+def test_unreachable_grpc_peer_does_not_block_close():
+    url = grpc_url("127.0.0.1", free_port())  # nothing listens there
+    rng = np.random.default_rng(3)
+    sink = RerunSink(connect=url, flush_timeout=0.3, blueprint=False)
+    q = _random_quaternions(rng, 50)
+    for i in range(50):
+        sink.handle(_output("forearm", i, 0.01 * i, q[i], rng))
+    closer = threading.Thread(target=sink.close)
+    closer.start()
+    closer.join(4)  # close() is bounded by 2 * flush_timeout + batch_period; Rerun alone waits 5 s + 5 s
+    assert not closer.is_alive(), "close() blocked on an unreachable gRPC peer"
+
+
+def test_serving_and_saving_together(tmp_path):
+    path = tmp_path / "s.rrd"
+    rng = np.random.default_rng(4)
+    port = free_port()
+    sink = RerunSink(serve=port, save=path, blueprint=False)
+    assert any(f"rerun --connect {grpc_url('127.0.0.1', port)}" in m for m in sink.plan.messages)
+    q = _random_quaternions(rng, 20)
+    for i in range(20):
+        sink.handle(_output("forearm", i, 0.01 * i, q[i], rng))
+    sink.close()
+    _, got = read_rrd(path).orientations()["forearm"]
+    np.testing.assert_allclose(got, q.astype(np.float32), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------- output plan
+def test_headless_with_nothing_asked_saves_and_says_how_to_open(tmp_path):
+    plan = plan_outputs(env={}, fallback_dir=tmp_path)
+    assert not plan.spawn and plan.connect is None and plan.serve_port is None
+    assert plan.save is not None and plan.save.parent == tmp_path and plan.save.suffix == ".rrd"
+    assert f"rerun {plan.save}" in plan.message
+
+
+def test_spawn_without_display_falls_back_to_a_file(tmp_path, monkeypatch):
+    monkeypatch.setattr("sys.platform", "linux")
+    plan = plan_outputs(spawn=True, env={}, fallback_dir=tmp_path)
+    assert not plan.spawn and plan.save is not None
+    assert "no display" in plan.message
+
+
+def test_display_spawns_and_explicit_outputs_are_kept(tmp_path, monkeypatch):
+    monkeypatch.setattr("sys.platform", "linux")
+    assert plan_outputs(env={"DISPLAY": ":0"}).spawn
+    assert plan_outputs(env={"WAYLAND_DISPLAY": "wayland-0"}).spawn
+    plan = plan_outputs(connect="rerun+http://10.0.0.2:9876/proxy", save=tmp_path / "x.rrd", env={})
+    assert not plan.spawn and plan.connect and plan.save == tmp_path / "x.rrd"
+    assert plan_outputs(serve=True, env={}).serve_port == 9876
+    assert plan_outputs(serve=0, env={}).serve_port > 0
+
+
+@pytest.mark.parametrize("kwargs", [{"connect": "http://x:1"}, {"save": "out.txt"}, {"serve": 70000}])
+def test_bad_output_arguments_raise(kwargs):
+    with pytest.raises(ValueError):
+        plan_outputs(env={}, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"queue_size": 0}, {"batch_period": 0}, {"flush_timeout": -1}])
+def test_bad_sink_arguments_raise(kwargs):
+    with pytest.raises(ValueError):
+        RerunSink(stream=_BlockingStream(), **kwargs)
