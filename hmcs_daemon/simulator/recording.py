@@ -27,13 +27,15 @@ log = logging.getLogger(__name__)
 FUSE_HEADER = "t,gx,gy,gz,ax,ay,az,mx,my,mz"
 
 
-def encode_frame(trace: NodeTrace, i: int, seq: int | None = None, t_dev_us: int | None = None) -> bytes:
-    """The wire frame of sample ``i``; ``seq`` and ``t_dev_us`` override the recorded ones (looping)."""
+def encode_frame(trace: NodeTrace, i: int, seq: int | None = None, t_dev_us: int | None = None,
+                 node_id: int | None = None) -> bytes:
+    """The wire frame of sample ``i``; ``seq``, ``t_dev_us`` and ``node_id`` override the recorded ones
+    (a looping server, a node served under another id)."""
     a = trace.acc_counts[i]
     g = trace.gyr_counts[i]
     m = trace.mag_counts[i]
     return encode_imu_frame(
-        trace.node_id,
+        trace.node_id if node_id is None else node_id,
         int(trace.seq[i] if seq is None else seq),
         int(trace.t_dev_us[i] if t_dev_us is None else t_dev_us),
         (int(a[0]), int(a[1]), int(a[2])),
