@@ -272,3 +272,24 @@ def load_skeleton(path: str | os.PathLike) -> Skeleton:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: invalid TOML: {err}") from err
     return skeleton_from_dict(d, str(path))
+
+
+#: body templates shipped with the package (``config/bodies/`` in the source tree holds copies to edit)
+TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
+
+
+def body_templates() -> list[str]:
+    """Names of the shipped body templates ("arm", "full_body")."""
+    return sorted(p.stem for p in TEMPLATE_DIR.glob("*.toml"))
+
+
+def load_body(name_or_path: str | os.PathLike) -> Skeleton:
+    """A shipped template by bare name ("arm", "full_body") or a body TOML file by path."""
+    s = str(name_or_path)
+    if isinstance(name_or_path, str) and s.isidentifier():
+        path = TEMPLATE_DIR / f"{s}.toml"
+        if not path.is_file():
+            raise ConfigError(f"unknown body template {s!r}; templates: {', '.join(body_templates())} "
+                              "(or give a path to a body TOML file)")
+        return load_skeleton(path)
+    return load_skeleton(name_or_path)

@@ -17,7 +17,8 @@ a window *still* when all of these hold:
 Before any bias is known (start-up), the last test uses ``startup_rate_max`` (default 0.6 rad/s, about
 the MPU6050's +-20 deg/s zero-rate offset tolerance with margin) because the bias itself is unknown; a
 steady rotation about the vertical during start-up can then only be told apart from bias by the
-magnetometer, so keep the node still (SlimeVR asks for 20-30 s; the default needs 2 s).
+magnetometer (the tracker also requires the gravity and field directions to stay within the same
+limits across the whole start-up span, not only within each window), so keep the node still (SlimeVR asks for 20-30 s; the default needs 2 s).
 Similar practice: RTIMULib ``handleGyroBias`` (fuzzy zero 0.05 g / 0.2 rad/s, EMA update), x-io Fusion's
 offset algorithm (stationary within +-3 deg/s).
 """
@@ -190,6 +191,8 @@ class RestBiasTracker:
         self._has_mag = False
         self._startup_sum = np.zeros(3)
         self._startup_count = 0
+        self._ref_acc: np.ndarray | None = None
+        self._ref_mag: np.ndarray | None = None
         self._at_rest = False
 
     @property
@@ -231,9 +234,18 @@ class RestBiasTracker:
         mean = self._buf_g.mean(axis=0)
         if self._bias is None:
             if not still:
-                self._startup_sum[:] = 0.0
                 self._startup_count = 0
                 return
+            acc_mean = self._buf_a.mean(axis=0)
+            mag_mean = None if mag is None else np.nanmean(mag, axis=0)
+            if self._startup_count and (
+                    _turn(self._ref_acc, acc_mean) > self.thresholds.acc_turn_max
+                    or (mag_mean is not None and self._ref_mag is not None
+                        and _turn(self._ref_mag, mag_mean) > self.thresholds.mag_turn_max)):
+                self._startup_count = 0  # slowly turning across windows: start again from here
+            if self._startup_count == 0:
+                self._startup_sum[:] = 0.0
+                self._ref_acc, self._ref_mag = acc_mean, mag_mean
             self._startup_sum += mean
             self._startup_count += 1
             if self._startup_count >= self._startup_windows:
