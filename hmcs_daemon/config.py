@@ -349,7 +349,8 @@ class _Validator:
             seen[n.name] = i
         by_link: dict[str, list[int]] = {}
         for i, n in enumerate(nodes):
-            by_link.setdefault(n.transport, []).append(i)
+            if not n.simulated:  # each simulated node is served on its own pty
+                by_link.setdefault(n.transport, []).append(i)
         for url, idx in by_link.items():
             if len(idx) < 2:
                 continue
