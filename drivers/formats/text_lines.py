@@ -1,0 +1,286 @@
+"""Text line formats: i2cdevlib's raw ``a/g:`` lines and CSV with a header.
+
+Both accept LF or CRLF line ends; a line longer than ``max_line`` bytes is dropped up to the next line
+end (``stats.overflow``); a recognised line with the wrong field count or an unparsable number is
+rejected (``stats.bad_frames``); other text (banners such as "Initializing I2C devices...") is
+skipped (``stats.other``). Text carries no units, so they are configured per node. ``t_dev`` is the
+host arrival time unless a CSV time column is present.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from drivers.axes import AxisRemap, as_remap
+from drivers.chips import hmc5883l, mpu6050
+from drivers.formats.base import StreamDecoder
+from drivers.sample import Sample
+
+_SEPARATORS = re.compile(r"[,\t ]+")
+
+
+class _LineDecoder(StreamDecoder):
+    """Splits the stream into lines and hands each one to :meth:`_line`."""
+
+    def __init__(self, node_id: int = 0, max_line: int = 1024, remap: AxisRemap | str | None = None,
+                 mag_remap: AxisRemap | str | None = None) -> None:
+        super().__init__()
+        if not isinstance(max_line, int) or max_line < 16:
+            raise ValueError(f"max_line must be an integer >= 16, got {max_line!r}")
+        self.node_id = node_id
+        self.max_line = max_line
+        board = as_remap(remap)
+        self._board = None if board.is_identity else board
+        mag = as_remap(mag_remap).then(board)
+        self._mag_remap = None if mag.is_identity else mag
+        self._buf = bytearray()
+        self._skipping = False  # inside an over-long line: drop up to its end
+        self._seq = 0
+
+    def reset(self) -> None:
+        self._buf.clear()
+        self._skipping = False
+
+    def feed(self, data: bytes, t_host: float) -> list[Sample]:
+        stats = self._stats
+        stats.bytes_in += len(data)
+        buf = self._buf
+        buf += data
+        out: list[Sample] = []
+        start = 0
+        while True:
+            i = buf.find(b"\n", start)
+            if i < 0:
+                break
+            raw = bytes(buf[start:i])
+            start = i + 1
+            if self._skipping:
+                self._skipping = False
+                stats.bytes_discarded += len(raw) + 1
+                continue
+            if len(raw) > self.max_line:
+                stats.overflow += 1
+                stats.bytes_discarded += len(raw) + 1
+                continue
+            line = raw.rstrip(b"\r").strip()
+            if not line:
+                continue
+            try:
+                text = line.decode("ascii")
+            except UnicodeDecodeError:
+                stats.bad_frames += 1
+                stats.bytes_discarded += len(raw) + 1
+                continue
+            sample = self._line(text, t_host)
+            if sample is not None:
+                out.append(sample)
+        if start:
+            del buf[:start]
+        if len(buf) > self.max_line:
+            stats.overflow += 1
+            stats.bytes_discarded += len(buf)
+            buf.clear()
+            self._skipping = True
+        return out
+
+    def _line(self, text: str, t_host: float) -> Sample | None:
+        raise NotImplementedError
+
+    def _make(self, t_dev: float, t_host: float, gyr, acc, mag, temp: float = float("nan"),
+              node_id: int | None = None, seq: int | None = None) -> Sample:
+        if mag is not None and self._mag_remap is not None:
+            mag = self._mag_remap.apply_tuple(*mag)
+        if self._board is not None:
+            gyr, acc = self._board.apply_tuple(*gyr), self._board.apply_tuple(*acc)
+        if seq is None:
+            seq = self._seq
+            self._seq = (seq + 1) & 0xFFFF
+        self._stats.frames += 1
+        return Sample(self.node_id if node_id is None else node_id, seq, t_dev, t_host, np.array(gyr, dtype=float),
+                      np.array(acc, dtype=float), None if mag is None else np.array(mag, dtype=float), temp)
+
+
+class I2cdevlibDecoder(_LineDecoder):
+    """i2cdevlib ``MPU6050_raw`` output: ``a/g:\\tax\\tay\\taz\\tgx\\tgy\\tgz`` in raw counts.
+
+    Optional ``mag:\\tmx\\tmy\\tmz[\\theading:\\tdeg]`` lines (i2cdevlib ``HMC5883L_raw``, counts in
+    X, Y, Z order) give the magnetometer of the next ``a/g:`` sample; a -4096 reading is an overflow
+    (no magnetometer, ``stats.mag_overflows``). Separators may be tabs, commas or spaces.
+
+    :param acc_range_g: accelerometer range the sketch configured, g (i2cdevlib's default is 2).
+    :param gyr_range_dps: gyroscope range, deg/s (i2cdevlib's default is 250).
+    :param mag_gain: HMC5883L gain code GN (default 1: 1090 LSB/G).
+    """
+
+    name = "i2cdevlib"
+
+    def __init__(self, node_id: int = 0, acc_range_g: int = 2, gyr_range_dps: int = 250, mag_gain: int = 1,
+                 **options) -> None:
+        super().__init__(node_id=node_id, **options)
+        self._sa = mpu6050.accel_scale(mpu6050.accel_afs_sel(acc_range_g))
+        self._sg = mpu6050.gyro_scale(mpu6050.gyro_fs_sel(gyr_range_dps))
+        self._sm = hmc5883l.mag_scale(mag_gain)
+        self._pending_mag: tuple[float, float, float] | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._pending_mag = None
+
+    def _line(self, text: str, t_host: float) -> Sample | None:
+        tok = _SEPARATORS.split(text)
+        head = tok[0].lower()
+        if head == "a/g:":
+            if len(tok) != 7:
+                self._stats.bad_frames += 1
+                return None
+            try:
+                ax, ay, az, gx, gy, gz = (int(v) for v in tok[1:])
+            except ValueError:
+                self._stats.bad_frames += 1
+                return None
+            sa, sg = self._sa, self._sg
+            mag, self._pending_mag = self._pending_mag, None
+            return self._make(t_host, t_host, (gx * sg, gy * sg, gz * sg), (ax * sa, ay * sa, az * sa), mag)
+        if head == "mag:":
+            if not (len(tok) == 4 or (len(tok) == 6 and tok[4].lower() == "heading:")):
+                self._stats.bad_frames += 1
+                return None
+            try:
+                mx, my, mz = (int(v) for v in tok[1:4])
+                if len(tok) == 6:
+                    float(tok[5])
+            except ValueError:
+                self._stats.bad_frames += 1
+                return None
+            if hmc5883l.OVERFLOW in (mx, my, mz):
+                self._stats.mag_overflows += 1
+                self._pending_mag = None
+            else:
+                sm = self._sm
+                self._pending_mag = (mx * sm, my * sm, mz * sm)
+            return None
+        self._stats.other += 1
+        return None
+
+
+#: column name (lower case) -> field; several spellings are accepted
+_COLUMNS = {
+    "t": "t", "time": "t", "t_dev": "t", "timestamp": "t", "t_s": "t", "t_ms": "t", "t_us": "t",
+    "gx": "gx", "gy": "gy", "gz": "gz", "gyr_x": "gx", "gyr_y": "gy", "gyr_z": "gz",
+    "ax": "ax", "ay": "ay", "az": "az", "acc_x": "ax", "acc_y": "ay", "acc_z": "az",
+    "mx": "mx", "my": "my", "mz": "mz", "mag_x": "mx", "mag_y": "my", "mag_z": "mz",
+    "temp": "temp", "temperature": "temp", "seq": "seq", "node": "node", "node_id": "node",
+}
+_REQUIRED = ("gx", "gy", "gz", "ax", "ay", "az")
+
+_UNIT_PRESETS = {"si": ("rad/s", "m/s2", "uT"), "deg": ("deg/s", "g", "uT"), "raw": ("raw", "raw", "raw")}
+_TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+#: time column names that carry their unit (they override ``time_unit``)
+_TIMED_COLUMNS = {"t_s": 1.0, "t_ms": 1e-3, "t_us": 1e-6}
+
+
+class CsvDecoder(_LineDecoder):
+    """CSV text with a header line naming the columns.
+
+    Recognised columns (case-insensitive): ``t`` (also ``time``, ``t_dev``, ``timestamp``; ``t_s``, ``t_ms``, ``t_us`` carry their unit), ``gx gy gz``,
+    ``ax ay az``, ``mx my mz`` (also ``gyr_x``, ``acc_x``, ``mag_x``, ...), ``temp``, ``seq``, ``node``;
+    others are ignored; the six gyro and accel columns are required. The delimiter is the first of
+    ``,``, ``;``, tab found in the header, else whitespace. An empty or ``nan`` magnetometer cell means
+    no magnetometer reading. A header line seen again (the node restarted) replaces the columns.
+
+    :param units: preset for gyro/accel/mag units: ``"si"`` (rad/s, m/s^2, uT), ``"deg"`` (deg/s, g, uT)
+        or ``"raw"`` (chip counts, scaled with the ranges below).
+    :param gyr_unit: override: ``"rad/s"``, ``"deg/s"`` or ``"raw"``.
+    :param acc_unit: override: ``"m/s2"``, ``"g"`` or ``"raw"``.
+    :param mag_unit: override: ``"uT"``, ``"gauss"``, ``"mG"`` or ``"raw"``.
+    :param time_unit: unit of the time column: ``"s"``, ``"ms"`` or ``"us"``.
+    :param acc_range_g: accelerometer range for raw counts, g.
+    :param gyr_range_dps: gyroscope range for raw counts, deg/s.
+    :param mag_gain: HMC5883L gain code GN for raw magnetometer counts.
+    """
+
+    name = "csv"
+
+    def __init__(self, node_id: int = 0, units: str = "si", gyr_unit: str | None = None,
+                 acc_unit: str | None = None, mag_unit: str | None = None, time_unit: str = "s",
+                 acc_range_g: int = 16, gyr_range_dps: int = 2000, mag_gain: int = 1, **options) -> None:
+        super().__init__(node_id=node_id, **options)
+        if units not in _UNIT_PRESETS:
+            raise ValueError(f"units must be one of {sorted(_UNIT_PRESETS)}, got {units!r}")
+        g_u, a_u, m_u = _UNIT_PRESETS[units]
+        g_u, a_u, m_u = gyr_unit or g_u, acc_unit or a_u, mag_unit or m_u
+        gyr_scales = {"rad/s": 1.0, "deg/s": math.radians(1.0),
+                      "raw": mpu6050.gyro_scale(mpu6050.gyro_fs_sel(gyr_range_dps))}
+        acc_scales = {"m/s2": 1.0, "g": mpu6050.STANDARD_GRAVITY,
+                      "raw": mpu6050.accel_scale(mpu6050.accel_afs_sel(acc_range_g))}
+        mag_scales = {"uT": 1.0, "gauss": hmc5883l.UT_PER_GAUSS, "mG": 0.1, "raw": hmc5883l.mag_scale(mag_gain)}
+        for label, u, table in (("gyr_unit", g_u, gyr_scales), ("acc_unit", a_u, acc_scales),
+                                ("mag_unit", m_u, mag_scales)):
+            if u not in table:
+                raise ValueError(f"{label} must be one of {sorted(table)}, got {u!r}")
+        if time_unit not in _TIME_UNITS:
+            raise ValueError(f"time_unit must be one of {sorted(_TIME_UNITS)}, got {time_unit!r}")
+        self._sg, self._sa, self._sm = gyr_scales[g_u], acc_scales[a_u], mag_scales[m_u]
+        self._time_unit_scale = self._st = _TIME_UNITS[time_unit]
+        self._delim: str | None = None
+        self._cols: dict[str, int] | None = None
+        self._n_cols = 0
+
+    def _split(self, text: str) -> list[str]:
+        return [t.strip() for t in text.split(self._delim)] if self._delim else text.split()
+
+    def _try_header(self, text: str) -> bool:
+        delim = next((d for d in (",", ";", "\t") if d in text), None)
+        names = [t.strip().lower() for t in (text.split(delim) if delim else text.split())]
+        cols = {}
+        time_scale = self._time_unit_scale
+        for i, n in enumerate(names):
+            f = _COLUMNS.get(n)
+            if f is not None and f not in cols:
+                cols[f] = i
+                time_scale = _TIMED_COLUMNS.get(n, time_scale) if f == "t" else time_scale
+        if not all(r in cols for r in _REQUIRED):
+            return False
+        self._st = time_scale
+        self._delim, self._cols, self._n_cols = delim, cols, len(names)
+        return True
+
+    def _line(self, text: str, t_host: float) -> Sample | None:
+        stats = self._stats
+        first = text.lstrip()[:1]
+        if first.isalpha() or first == "_":  # not a number: a header (or a banner)
+            if not self._try_header(text):
+                stats.other += 1
+            return None
+        if self._cols is None:
+            stats.other += 1
+            return None
+        tok = self._split(text)
+        if len(tok) != self._n_cols:
+            stats.bad_frames += 1
+            return None
+        c = self._cols
+        try:
+            sg, sa = self._sg, self._sa
+            gyr = (float(tok[c["gx"]]) * sg, float(tok[c["gy"]]) * sg, float(tok[c["gz"]]) * sg)
+            acc = (float(tok[c["ax"]]) * sa, float(tok[c["ay"]]) * sa, float(tok[c["az"]]) * sa)
+            mag = None
+            if "mx" in c and "my" in c and "mz" in c:
+                cells = (tok[c["mx"]], tok[c["my"]], tok[c["mz"]])
+                if all(cells) and not any(v.lower() == "nan" for v in cells):
+                    sm = self._sm
+                    mag = tuple(float(v) * sm for v in cells)
+            t_dev = float(tok[c["t"]]) * self._st if "t" in c else t_host
+            temp = float(tok[c["temp"]]) if "temp" in c and tok[c["temp"]] else float("nan")
+            seq = int(tok[c["seq"]]) & 0xFFFF if "seq" in c else None
+            node = int(tok[c["node"]]) if "node" in c else None
+        except ValueError:
+            stats.bad_frames += 1
+            return None
+        if not all(math.isfinite(v) for v in gyr + acc):
+            stats.bad_frames += 1
+            return None
+        return self._make(t_dev, t_host, gyr, acc, mag, temp, node, seq)
