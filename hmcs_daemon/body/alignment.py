@@ -121,7 +121,8 @@ class Alignment:
 def calibrate_pose(windows: Mapping[str, np.ndarray], segments: Mapping[str, str], skeleton: Skeleton, *,
                    pose: str = "npose", forward: str | float = "+x", heading: str = "shared",
                    reference: str | None = None, forward_axes: Mapping[str, str] | None = None,
-                   subject_yaw_deg: float | None = None, max_spread_deg: float = MAX_POSE_SPREAD_DEG) -> Alignment:
+                   subject_yaw_deg: float | None = None, pose_offsets: Mapping[str, np.ndarray] | None = None,
+                   max_spread_deg: float = MAX_POSE_SPREAD_DEG) -> Alignment:
     """Solve every node's mounting rotation from a held pose.
 
     :param windows: node -> (N, 4) sensor orientations ``q_GS`` recorded while the pose was held.
@@ -132,6 +133,9 @@ def calibrate_pose(windows: Mapping[str, np.ndarray], segments: Mapping[str, str
     :param reference: the node whose declared forward axis gives the shared heading (default: the first).
     :param forward_axes: node -> the sensor axis ("+x".."-z") pointing forward in the pose (default "+x").
     :param subject_yaw_deg: the subject's actual facing direction, if known (overrides the axis method).
+    :param pose_offsets: segment -> orientation (4,) relative to the N-pose, in the segment frame, for a
+        calibration pose other than the N-/T-pose (e.g. elbow bent 90 degrees: ``Rz(90)`` for the forearm);
+        overrides ``pose`` for the segments it names.
     :raises CalibrationError: a node moved during the pose, an unknown segment, or no usable heading axis.
     """
     if heading not in ("shared", "per_node"):
@@ -169,7 +173,11 @@ def calibrate_pose(windows: Mapping[str, np.ndarray], segments: Mapping[str, str
     nodes: dict[str, NodeAlignment] = {}
     for node, (m, spread) in means.items():
         q_h = shared_qh if shared_qh is not None else yaw_quaternion(yaw_target - node_heading(node))
-        q_gb = skeleton.calibration_pose(segments[node], pose, forward)
+        seg = segments[node]
+        if pose_offsets is not None and seg in pose_offsets:
+            q_gb = Q.multiply(skeleton.calibration_pose(seg, "npose", forward), np.asarray(pose_offsets[seg], float))
+        else:
+            q_gb = skeleton.calibration_pose(seg, pose, forward)
         q_sb = Q.canonical(Q.normalize(Q.multiply(Q.conjugate(Q.multiply(q_h, m)), q_gb)))
         nodes[node] = NodeAlignment(segments[node], Q.canonical(q_h), q_sb, spread)
     return Alignment(nodes, pose=pose, forward=forward,
