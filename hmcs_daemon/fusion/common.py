@@ -148,8 +148,9 @@ def reject_unknown(filter_name: str, unknown: dict[str, Any]) -> None:
 
 
 def unit_quaternion(name: str, value: Any) -> np.ndarray:
-    """``value`` as a unit quaternion (4,) ``[w, x, y, z]`` (normalised copy); ``ValueError`` naming
-    ``name`` unless it is four finite numbers, not all zero."""
+    """``value`` as a unit quaternion (4,) ``[w, x, y, z]`` (a copy, normalised unless it already is to
+    1e-12, so a state read and written back stays bit-exact); ``ValueError`` naming ``name`` unless it
+    is four finite numbers, not all zero."""
     try:
         a = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -159,4 +160,4 @@ def unit_quaternion(name: str, value: Any) -> np.ndarray:
     n = float(np.linalg.norm(a))
     if not n > 1e-12:
         raise ValueError(f"{name} must be a non-zero quaternion, got {value!r}")
-    return a / n
+    return a if abs(n - 1.0) <= 1e-12 else a / n

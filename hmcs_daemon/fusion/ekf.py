@@ -14,6 +14,14 @@ covariance (6, 6). Equations in ``docs/filters.md``.
   ``p`` the Jacobian is ``d p / d dtheta = [p]x``. Gain ``K = P H^T (H P H^T + R)^-1``, correction
   ``q <- q (x) exp(K y)[:3]``, ``bias += (K y)[3:]``, covariance in Joseph form
   ``P <- (I - K H) P (I - K H)^T + K R K^T``, symmetrised; ``q`` renormalised.
+- Large innovations: while the accelerometer or magnetometer disagrees with the prediction by more
+  than ``bias_gate`` degrees the linearisation is poor and the bias would absorb the orientation
+  error, so the bias rows of the gain are zeroed for that step (the Joseph form keeps ``P`` right
+  for any gain); the bias is also bounded by ``bias_max`` per axis.
+- Recovery: an EKF whose covariance has settled cannot leave a large error quickly (its gain is
+  small and its bias state absorbs part of the error). When the accelerometer or the magnetometer
+  disagrees with the prediction by more than ``reinit_angle`` for ``recovery_time`` seconds in a
+  row, the filter re-initialises from the current sample (orientation, bias and covariance).
 - The geomagnetic reference is ``mag_ref`` if given, else learned once from the first usable
   magnetometer sample: ``[0, |h_EN|, h_U]`` with ``h = R(q) m`` (so only its dip and norm matter).
 """
@@ -33,6 +41,8 @@ from hmcs_daemon.fusion.common import (
     DEFAULT_MAX_DT,
     STANDARD_GRAVITY,
     check_vector,
+    in_range,
+    non_negative,
     optional_vector3,
     positive,
     reject_unknown,
@@ -69,6 +79,11 @@ class QuaternionEKF(OrientationFilter):
     :param angle_std0: initial orientation uncertainty, rad (1 sigma per axis). Default 0.1.
     :param bias_std0: initial bias uncertainty, rad/s (1 sigma per axis). Default 1 deg/s.
     :param estimate_bias: keep the bias state (default True); False freezes the bias at ``bias0``.
+    :param bias_gate: disagreement, degrees, above which a sample does not update the bias. Default 10.
+    :param bias_max: bound of each bias component, rad/s. Default 20 deg/s (the MPU-6050's initial
+        zero-rate tolerance).
+    :param reinit_angle: disagreement, degrees, counted towards a re-initialisation. Default 30.
+    :param recovery_time: how long the disagreement must last, s. Default 5.
     :param q0: initial orientation, or ``None`` to initialise from the first sample.
     :param bias0: initial gyroscope bias, rad/s (3,).
     :param acc_range: accelerometer per-axis full scale, m/s^2.
@@ -89,6 +104,10 @@ class QuaternionEKF(OrientationFilter):
         angle_std0: float = 0.1,
         bias_std0: float = math.radians(1.0),
         estimate_bias: bool = True,
+        bias_gate: float = 10.0,
+        bias_max: float = math.radians(20.0),
+        reinit_angle: float = 30.0,
+        recovery_time: float = 5.0,
         q0: Any = None,
         bias0: Any = None,
         acc_range: float = DEFAULT_ACC_RANGE,
@@ -108,6 +127,10 @@ class QuaternionEKF(OrientationFilter):
         if not isinstance(estimate_bias, (bool, np.bool_)):
             raise ValueError(f"estimate_bias must be True or False, got {estimate_bias!r}")
         self.estimate_bias = bool(estimate_bias)
+        self.bias_gate = in_range("bias_gate", bias_gate, 0.0, 180.0)
+        self.bias_max = positive("bias_max", bias_max)
+        self.reinit_angle = in_range("reinit_angle", reinit_angle, 0.0, 180.0)
+        self.recovery_time = positive("recovery_time", recovery_time)
         self.q0 = None if q0 is None else unit_quaternion("q0", q0)
         self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
         self.acc_range = positive("acc_range", acc_range)
@@ -115,6 +138,8 @@ class QuaternionEKF(OrientationFilter):
         self.max_dt = positive("max_dt", max_dt)
         # derived coefficients
         self._r_acc = (self.acc_noise / STANDARD_GRAVITY) ** 2
+        self._cos_reinit = math.cos(math.radians(self.reinit_angle))
+        self._cos_gate = math.cos(math.radians(self.bias_gate))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -132,6 +157,8 @@ class QuaternionEKF(OrientationFilter):
         self._bias = [float(v) for v in self.bias0]
         self._P = self._initial_covariance()
         self._ref = None if self.mag_ref is None else self.mag_ref.copy()
+        self._disagree = 0.0  # s the sensors have disagreed with the estimate
+        self._reinit = False
         self._flags = (False, False, False, False)
         self._acc_error = 0.0
         self._mag_error = 0.0
@@ -147,15 +174,19 @@ class QuaternionEKF(OrientationFilter):
             "bias": np.array(self._bias),
             "P": self._P.copy(),
             "mag_ref": None if self._ref is None else self._ref.copy(),
-            "initialised": self._initialised,
+            "disagree_time": self._disagree,
+            "initialized": self._initialised,
         }
 
     @state.setter
     def state(self, value: dict[str, Any]) -> None:
         try:
-            q, bias, P, ref, init = value["q"], value["bias"], value["P"], value["mag_ref"], value["initialised"]
+            q, bias, P, ref = value["q"], value["bias"], value["P"], value["mag_ref"]
+            disagree, init = value["disagree_time"], value["initialized"]
         except (KeyError, TypeError):
-            raise ValueError("state must be a dict with keys 'q', 'bias', 'P', 'mag_ref', 'initialised'") from None
+            raise ValueError(
+                "state must be a dict with keys 'q', 'bias', 'P', 'mag_ref', 'disagree_time', 'initialized'"
+            ) from None
         P = np.array(P, dtype=float)
         if P.shape != (6, 6) or not np.all(np.isfinite(P)):
             raise ValueError("state['P'] must be a finite (6, 6) covariance")
@@ -163,6 +194,7 @@ class QuaternionEKF(OrientationFilter):
         self._bias = [float(v) for v in vector3("state['bias']", bias)]
         self._P = P
         self._ref = optional_vector3("state['mag_ref']", ref, nonzero=True)
+        self._disagree = non_negative("state['disagree_time']", disagree)
         self._initialised = bool(init)
 
     @property
@@ -179,17 +211,28 @@ class QuaternionEKF(OrientationFilter):
             "acc_error": self._acc_error,
             "mag_error": self._mag_error,
             "mag_ref": None if self._ref is None else self._ref.copy(),
-            "gyr_rejected": gyr_rej,
+            "gyr_invalid": gyr_rej,
+            "acc_invalid": acc_rej,
+            "mag_invalid": mag_rej,
             "acc_rejected": acc_rej,
             "mag_rejected": mag_rej,
-            "dt_invalid": dt_bad,
-            "initialised": self._initialised,
+            "dt_replaced": dt_bad,
+            "reinit": self._reinit,
+            "initialized": self._initialised,
         }
 
     # ----------------------------------------------------------------- update
     def _learn_reference(self, m: np.ndarray) -> None:
         h = quat.rotate(np.array(self._q), m)
         self._ref = np.array([0.0, math.hypot(h[0], h[1]), h[2]])
+
+    def _initialise(self, a: np.ndarray, m: np.ndarray | None) -> None:
+        self._q = [float(v) for v in quat.from_acc_mag(a, m)]
+        self._initialised = True
+        if m is not None and self._ref is None:
+            self._learn_reference(m)
+        self._acc_error = self._mag_error = 0.0
+        self._disagree = 0.0
 
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
         g = check_vector(gyr, None, allow_zero=True)
@@ -198,14 +241,10 @@ class QuaternionEKF(OrientationFilter):
         step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
         self._flags = (g is None, a is None, mag is not None and m is None, dt_bad)
 
+        self._reinit = False
         if not self._initialised:
-            if a is None:
-                return np.array(self._q)
-            self._q = [float(v) for v in quat.from_acc_mag(a, m)]
-            self._initialised = True
-            if m is not None and self._ref is None:
-                self._learn_reference(m)
-            self._acc_error = self._mag_error = 0.0
+            if a is not None:
+                self._initialise(a, m)
             return np.array(self._q)
 
         # ---- propagation
@@ -277,6 +316,18 @@ class QuaternionEKF(OrientationFilter):
                 rows += _skew(sx, sy, sz)
                 innov += [mx - sx, my - sy, mz - sz]
                 rdiag += [(self.mag_noise / rn) ** 2] * 3
+            cos_acc = px * ax + py * ay + pz * az
+            cos_mag = sx * mx + sy * my + sz * mz if m is not None else 1.0
+            if cos_acc < self._cos_reinit or cos_mag < self._cos_reinit:
+                self._disagree += step
+                if self._disagree >= self.recovery_time:
+                    self._bias = [float(v) for v in self.bias0]
+                    self._P = self._initial_covariance()
+                    self._initialise(a, m)
+                    self._reinit = True
+                    return np.array(self._q)
+            else:
+                self._disagree = 0.0
             k = len(innov)
             H = np.zeros((k, 6))
             H[:, :3] = rows
@@ -284,6 +335,8 @@ class QuaternionEKF(OrientationFilter):
             PHt = P @ H.T
             S = H @ PHt + Rm
             K = np.linalg.solve(S, PHt.T).T
+            if cos_acc < self._cos_gate or cos_mag < self._cos_gate:
+                K[3:, :] = 0.0
             dxv = (K @ np.array(innov)).tolist()
             A = _I6 - K @ H
             P = A @ P @ A.T + K @ Rm @ K.T
@@ -304,7 +357,12 @@ class QuaternionEKF(OrientationFilter):
             )
             if self.estimate_bias:
                 bx, by, bz = self._bias
-                self._bias = [bx + dxv[3], by + dxv[4], bz + dxv[5]]
+                lim = self.bias_max
+                self._bias = [
+                    max(-lim, min(lim, bx + dxv[3])),
+                    max(-lim, min(lim, by + dxv[4])),
+                    max(-lim, min(lim, bz + dxv[5])),
+                ]
         P = 0.5 * (P + P.T)
         n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         self._q = [w * n, x * n, y * n, z * n]

@@ -64,7 +64,7 @@ class GradientDescentFilter(OrientationFilter):
     :param bias0: initial gyroscope bias estimate, rad/s (3,); default zero.
     :param acc_range: accelerometer per-axis full scale, m/s^2; readings at 98 % of it are skipped.
     :param mag_range: magnetometer per-axis full scale, microtesla.
-    :param max_dt: longest time step integrated, s; longer steps are clamped (flag ``dt_invalid``).
+    :param max_dt: longest time step integrated, s; longer steps are clamped (flag ``dt_replaced``).
     """
 
     name = "gda"
@@ -111,14 +111,14 @@ class GradientDescentFilter(OrientationFilter):
 
     @property
     def state(self) -> dict[str, Any]:
-        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialised": self._initialised}
+        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialized": self._initialised}
 
     @state.setter
     def state(self, value: dict[str, Any]) -> None:
         try:
-            q, bias, init = value["q"], value["bias"], value["initialised"]
+            q, bias, init = value["q"], value["bias"], value["initialized"]
         except (KeyError, TypeError):
-            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialised'") from None
+            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialized'") from None
         self._q = [float(v) for v in unit_quaternion("state['q']", q)]
         self._bias = [float(v) for v in vector3("state['bias']", bias)]
         self._initialised = bool(init)
@@ -130,11 +130,13 @@ class GradientDescentFilter(OrientationFilter):
             "bias": np.array(self._bias),
             "acc_error": self._acc_error,
             "mag_error": self._mag_error,
-            "gyr_rejected": gyr_rej,
+            "gyr_invalid": gyr_rej,
+            "acc_invalid": acc_rej,
+            "mag_invalid": mag_rej,
             "acc_rejected": acc_rej,
             "mag_rejected": mag_rej,
-            "dt_invalid": dt_bad,
-            "initialised": self._initialised,
+            "dt_replaced": dt_bad,
+            "initialized": self._initialised,
         }
 
     # ----------------------------------------------------------------- update

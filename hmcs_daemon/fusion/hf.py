@@ -123,14 +123,14 @@ class HybridFilter(OrientationFilter):
 
     @property
     def state(self) -> dict[str, Any]:
-        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialised": self._initialised}
+        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialized": self._initialised}
 
     @state.setter
     def state(self, value: dict[str, Any]) -> None:
         try:
-            q, bias, init = value["q"], value["bias"], value["initialised"]
+            q, bias, init = value["q"], value["bias"], value["initialized"]
         except (KeyError, TypeError):
-            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialised'") from None
+            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialized'") from None
         self._q = [float(v) for v in unit_quaternion("state['q']", q)]
         self._bias = [float(v) for v in vector3("state['bias']", bias)]
         self._initialised = bool(init)
@@ -145,11 +145,13 @@ class HybridFilter(OrientationFilter):
             "bias": np.array(self._bias),
             "acc_error": self._acc_error,
             "mag_error": self._mag_error,
-            "gyr_rejected": gyr_rej,
+            "gyr_invalid": gyr_rej,
+            "acc_invalid": acc_rej,
+            "mag_invalid": mag_rej,
             "acc_rejected": acc_rej,
             "mag_rejected": mag_rej,
-            "dt_invalid": dt_bad,
-            "initialised": self._initialised,
+            "dt_replaced": dt_bad,
+            "initialized": self._initialised,
         }
 
     # ----------------------------------------------------------------- update
