@@ -15,7 +15,7 @@ from hmcs_daemon.errors import CalibrationError
 from hmcs_daemon.fusion import quaternion as Q
 
 ARM = load_body("arm")
-SEGMENTS = {"ua": "upper_arm_r", "fa": "forearm_r"}
+SEGMENTS = {"ua": "upper_arm", "fa": "forearm"}
 # true mountings (segment frame in the sensor frame): arbitrary, not near any axis
 Q_SB = {"ua": Q.normalize(np.array([0.8, 0.3, -0.4, 0.2])), "fa": Q.normalize(np.array([0.3, -0.7, 0.1, 0.6]))}
 
@@ -63,7 +63,7 @@ def test_heading_from_a_declared_sensor_axis():
     # which sensor axis of "ua" points forward? Use the one closest to the segment's X; make it exact
     # by declaring the segment's forward in sensor coordinates through a mounting whose X is a sensor axis
     q_sb = Q.multiply(Q.from_axis_angle(np.array([1.0, 0, 0]), 0.7), Q.IDENTITY)  # segment X = sensor +x
-    q_gb = ARM.calibration_pose("upper_arm_r", "npose", yaw)
+    q_gb = ARM.calibration_pose("upper_arm", "npose", yaw)
     wins["ua"] = noisy_window(Q.multiply(q_gb, Q.conjugate(q_sb)), rng)
     al = calibrate_pose(wins, SEGMENTS, ARM, forward="+y", reference="ua", forward_axes={"ua": "+x"})
     assert math.degrees(Q.angle_between(al.nodes["ua"].q_sb, q_sb)) < 1.0
@@ -91,7 +91,7 @@ def test_per_node_heading_for_six_axis_fusion():
     for node in SEGMENTS:
         assert math.degrees(Q.angle_between(al.nodes[node].q_sb, mounts[node])) < 1.0
     # a later elbow flexion of 60 deg, seen by each filter in its own yawed world, reads 60 deg
-    q_ua = ARM.calibration_pose("upper_arm_r", "npose", yaw)
+    q_ua = ARM.calibration_pose("upper_arm", "npose", yaw)
     q_fa = Q.multiply(q_ua, Q.from_axis_angle(np.array([0, 0, 1.0]), math.radians(60)))
     seen = {}
     for node, q_gb in (("ua", q_ua), ("fa", q_fa)):
@@ -109,9 +109,9 @@ def test_refusals():
     with pytest.raises(CalibrationError, match="'fa' moved during the npose"):
         calibrate_pose(moving, SEGMENTS, ARM, subject_yaw_deg=0.0)
     with pytest.raises(CalibrationError, match="no segment"):
-        calibrate_pose(wins, {"ua": "upper_arm_r"}, ARM, subject_yaw_deg=0.0)
+        calibrate_pose(wins, {"ua": "upper_arm"}, ARM, subject_yaw_deg=0.0)
     with pytest.raises(CalibrationError, match="no segment 'thigh_r'"):
-        calibrate_pose(wins, {"ua": "upper_arm_r", "fa": "thigh_r"}, ARM, subject_yaw_deg=0.0)
+        calibrate_pose(wins, {"ua": "upper_arm", "fa": "thigh_r"}, ARM, subject_yaw_deg=0.0)
     # a declared forward axis that points vertically
     q = Q.from_axis_angle(np.array([0, 1.0, 0]), math.pi / 2)  # sensor +x -> world down
     with pytest.raises(CalibrationError, match="vertically"):

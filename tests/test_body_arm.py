@@ -38,11 +38,11 @@ def test_elbow_flexion_matches_simulation_with_ahf(arm_run):
     arm = load_body("arm")
     t = r.t
     cal = (t >= 7.0) & (t < 9.5)  # the subject holds still for the first 10 s
-    segments = {"upper_arm": "upper_arm_r", "forearm": "forearm_r"}
+    segments = {"upper_arm": "upper_arm", "forearm": "forearm"}
     # the scenario's rest pose relative to the N-pose: shoulder flexed 10 and abducted 10 degrees,
     # elbow flexed 20 degrees (segment frames: X forward, Y up, Z right)
     upper = Q.multiply(rot(Z, 10.0), rot(X, -10.0))
-    offsets = {"upper_arm_r": upper, "forearm_r": Q.multiply(upper, rot(Z, 20.0))}
+    offsets = {"upper_arm": upper, "forearm": Q.multiply(upper, rot(Z, 20.0))}
     al = calibrate_pose({n: q_gs[n][cal] for n in segments}, segments, arm, pose_offsets=offsets,
                         reference="upper_arm", forward_axes={"upper_arm": "+y"})  # sensor y points forward
     q_ua = al.apply("upper_arm", q_gs["upper_arm"])
@@ -63,5 +63,5 @@ def test_elbow_flexion_matches_simulation_with_ahf(arm_run):
         assert math.degrees(Q.angle_between(al.nodes[node].q_sb, mount)) < 1.0
     # and the body-level call gives the same numbers
     k = int(np.argmax(moving))
-    ang = body_angles(arm, {"upper_arm_r": q_ua[k], "forearm_r": q_fa[k]}, forward=al.forward)
-    assert ang["elbow_r.flexion"] == pytest.approx(flexion[k])
+    ang = body_angles(arm, {"upper_arm": q_ua[k], "forearm": q_fa[k]}, forward=al.forward)
+    assert ang["elbow.flexion"] == pytest.approx(flexion[k])

@@ -67,10 +67,10 @@ def test_body_angles_for_the_arm():
     n = npose_quaternion("-y")
     q_ua = chain(n, rot(Z, 30))
     q_fa = chain(q_ua, rot(Z, 90), rot(Y, -15))
-    ang = body_angles(arm, {"upper_arm_r": q_ua, "forearm_r": q_fa}, forward="-y")
-    assert ang["shoulder_r.flexion"] == pytest.approx(30)
-    assert ang["elbow_r.flexion"] == pytest.approx(90) and ang["elbow_r.pronation"] == pytest.approx(-15)
-    assert not any(k.startswith("wrist_r") for k in ang)  # no hand node, no wrist angles
+    ang = body_angles(arm, {"upper_arm": q_ua, "forearm": q_fa}, forward="-y")
+    assert ang["shoulder.flexion"] == pytest.approx(30)
+    assert ang["elbow.flexion"] == pytest.approx(90) and ang["elbow.pronation"] == pytest.approx(-15)
+    assert not any(k.startswith("wrist") for k in ang)  # no hand node, no wrist angles
 
 
 def test_knee_flexion_sign():

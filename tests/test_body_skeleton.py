@@ -17,7 +17,7 @@ Z = np.array([0.0, 0.0, 1.0])
 
 def test_templates_load_and_config_copies_match():
     arm = load_body("arm")
-    assert arm.names == ["upper_arm_r", "forearm_r", "hand_r"]
+    assert arm.names == ["upper_arm", "forearm", "hand"]
     body = load_body("full_body")
     assert len(body.segments) == 17
     for name in ("arm", "full_body"):
@@ -36,20 +36,20 @@ def test_fk_of_a_known_pose():
     arm = load_body("arm")
     n = npose_quaternion("+x")
     # rest: the arm hangs straight down from the shoulder
-    pts = arm.joint_positions({"upper_arm_r": n, "forearm_r": n})
-    assert np.allclose(pts["upper_arm_r"], [0, 0, 1.4])
-    assert np.allclose(pts["forearm_r"], [0, 0, 1.4 - 0.32])
-    assert np.allclose(pts["hand_r.end"], [0, 0, 1.4 - 0.32 - 0.26 - 0.19])
+    pts = arm.joint_positions({"upper_arm": n, "forearm": n})
+    assert np.allclose(pts["upper_arm"], [0, 0, 1.4])
+    assert np.allclose(pts["forearm"], [0, 0, 1.4 - 0.32])
+    assert np.allclose(pts["hand.end"], [0, 0, 1.4 - 0.32 - 0.26 - 0.19])
     # shoulder flexed 90 deg (arm forward, +x), elbow flexed 90 deg more (forearm up)
     flex = lambda deg: Q.from_axis_angle(np.array([0.0, 0.0, 1.0]), math.radians(deg))  # about segment Z (right)
     q_ua = Q.multiply(n, flex(90))
     q_fa = Q.multiply(q_ua, flex(90))
-    pts = arm.joint_positions({"upper_arm_r": q_ua, "forearm_r": q_fa})
-    assert np.allclose(pts["forearm_r"], [0.32, 0, 1.4], atol=1e-12)
-    assert np.allclose(pts["forearm_r.end"], [0.32, 0, 1.4 + 0.26], atol=1e-12)
+    pts = arm.joint_positions({"upper_arm": q_ua, "forearm": q_fa})
+    assert np.allclose(pts["forearm"], [0.32, 0, 1.4], atol=1e-12)
+    assert np.allclose(pts["forearm.end"], [0.32, 0, 1.4 + 0.26], atol=1e-12)
     # the hand has no node: it follows the forearm
-    assert np.allclose(pts["hand_r.end"], [0.32, 0, 1.4 + 0.26 + 0.19], atol=1e-12)
-    strips = arm.line_strips({"upper_arm_r": q_ua, "forearm_r": q_fa})
+    assert np.allclose(pts["hand.end"], [0.32, 0, 1.4 + 0.26 + 0.19], atol=1e-12)
+    strips = arm.line_strips({"upper_arm": q_ua, "forearm": q_fa})
     assert len(strips) == 3 and np.allclose(strips[1], [[0.32, 0, 1.4], [0.32, 0, 1.66]])
 
 
@@ -65,12 +65,12 @@ def test_fk_full_body_offsets_and_heading():
 
 
 @pytest.mark.parametrize("mutate, key", [
-    (lambda d: d["segments"][1].update(parent="nope"), "segments[1] (forearm_r).parent"),
-    (lambda d: d["segments"][0].update(length=-1), "segments[0] (upper_arm_r).length"),
-    (lambda d: d["segments"][1].update(direction=[0, 0]), "segments[1] (forearm_r).direction"),
-    (lambda d: d["segments"][1].update(joint="knee"), "segments[1] (forearm_r).joint"),
+    (lambda d: d["segments"][1].update(parent="nope"), "segments[1] (forearm).parent"),
+    (lambda d: d["segments"][0].update(length=-1), "segments[0] (upper_arm).length"),
+    (lambda d: d["segments"][1].update(direction=[0, 0]), "segments[1] (forearm).direction"),
+    (lambda d: d["segments"][1].update(joint="knee"), "segments[1] (forearm).joint"),
     (lambda d: d["segments"][1].update(colour="red"), "segments[1].colour"),
-    (lambda d: d["segments"][1].update(name="upper_arm_r"), "segments[1] (upper_arm_r).name"),
+    (lambda d: d["segments"][1].update(name="upper_arm"), "segments[1] (upper_arm).name"),
     (lambda d: d.update(root_position=[0, 1]), "root_position"),
     (lambda d: d.update(segments=[]), "segments"),
 ])

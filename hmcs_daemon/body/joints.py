@@ -104,8 +104,8 @@ def body_angles(skeleton: Skeleton, q_segments: Mapping[str, np.ndarray],
 
     Only joints whose child segment is in ``q_segments`` are reported (a segment without a node follows
     its parent and has no angles of its own). A root segment is measured against the upright frame facing
-    ``forward``. For a two-node arm this gives ``shoulder_r.flexion`` ... and ``elbow_r.flexion``,
-    ``elbow_r.pronation``, ...
+    ``forward``. For a two-node arm this gives ``shoulder.flexion`` ... and ``elbow.flexion``,
+    ``elbow.pronation``, ...
     """
     qs = skeleton.resolve(q_segments, forward)
     ref = npose_quaternion(forward)

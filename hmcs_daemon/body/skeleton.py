@@ -12,7 +12,7 @@ A body file (``config/bodies/*.toml``)::
     root_position = [0.0, 0.0, 1.4]   # m, ENU: where the root segment's proximal joint is drawn
 
     [[segments]]
-    name = "upper_arm_r"
+    name = "upper_arm"
     parent = ""                        # "" = root (its parent frame is the upright trunk facing forward)
     length = 0.30                      # m
     direction = [0.0, -1.0, 0.0]       # bone from proximal joint to distal end, segment frame (default -Y)
@@ -20,7 +20,7 @@ A body file (``config/bodies/*.toml``)::
                                        # joint, m, parent frame; omitted = attached at the parent's distal end
     joint = "shoulder"                 # angles of this segment relative to its parent: shoulder | elbow |
                                        # generic | none (default generic)
-    joint_name = "shoulder_r"          # name of those angles (default: the segment name)
+    joint_name = "shoulder"          # name of those angles (default: the segment name)
     side = "right"                     # right | left | center: left joints are mirrored to read like right
     flexion_sign = 1                   # -1 turns the Z angle around (e.g. knee flexion positive)
     tpose_rotation_deg = [-90, 0, 0]   # rotation vector (deg, segment frame) from the N-pose to the T-pose
