@@ -344,6 +344,8 @@ class Supervisor:
                 return False
             now = self._clock()
             if data:
+                # whole nanoseconds, the resolution recordings keep: live and replay see equal times
+                t_host = round(t_host * 1e9) / 1e9 if t_host == t_host else t_host
                 lh.bytes_in += len(data)
                 if rec is not None:
                     rec.write(spec.name, data, t_host)

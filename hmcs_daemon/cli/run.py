@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
             if record_dir is not None:
                 from hmcs_daemon.sinks.recorder import Recorder
 
-                recorder = Recorder(record_dir, cfg, links)
+                recorder = Recorder(record_dir, links, config_path=args.config)
                 print(f"hmcs: recording raw bytes to {recorder.directory}", file=err)
             sinks = open_sinks(cfg, args, err)
             d = cfg.daemon

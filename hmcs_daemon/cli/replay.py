@@ -1,0 +1,129 @@
+"""``hmcs replay DUMP...``: run the live pipeline on recorded dumps (or plain raw byte dumps).
+
+The replay transport returns every chunk with its recorded arrival time, so the decoder, the clock
+mapping and the filter see exactly what the live run saw and the outputs are identical (compare
+``--csv`` folders). A recording folder made by ``hmcs run --record DIR`` or ``hmcs record`` names
+its nodes and config; plain raw dumps (``cat /dev/rfcomm0 > arm.bin``) become one node each, named
+after the file, unless ``--config`` maps them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+HELP = "replay recorded dumps through the same pipeline (paced or as fast as possible)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dumps", nargs="+", metavar="DUMP",
+                   help="dump files or recording folders (every *.dump inside); raw byte files too")
+    p.add_argument("--config", metavar="CONFIG",
+                   help="config for filter and nodes (default: the one the recording names, else defaults)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=0.0,
+                      help="replay speed: 1 = recorded time, 2 = twice as fast, 0 = as fast as possible (default)")
+    pace.add_argument("--realtime", action="store_const", const=1.0, dest="speed", help="same as --speed 1")
+    p.add_argument("--format", default="hmcs", help="wire format of raw byte dumps (default hmcs)")
+    from hmcs_daemon.cli.run import add_output_arguments
+
+    add_output_arguments(p)
+
+
+def expand(paths: list[str]) -> list[Path]:
+    """Dump files from files and folders (a folder gives its ``*.dump`` files, sorted)."""
+    from drivers.errors import FormatError
+    from hmcs_daemon.sinks.recorder import SUFFIX
+
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.glob(f"*{SUFFIX}"))
+            if not found:
+                raise FormatError(f"{p}: no *{SUFFIX} files in this folder")
+            out.extend(found)
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise FormatError(f"{p}: no such file or folder")
+    return out
+
+
+def plan_replay(dump_paths: list[Path], config_path: str | None, raw_format: str, speed: float):
+    """The config to run and the replay URL of each node: ``(config, {node name: url})``."""
+    from drivers.dump import DumpReader
+    from hmcs_daemon import config
+    from hmcs_daemon.errors import ConfigError
+    from hmcs_daemon.sinks.recorder import DEMO
+
+    metas = [(p, DumpReader(p).metadata) for p in dump_paths]
+    cfg = None
+    if config_path is not None:
+        cfg = config.load(config_path)
+    else:
+        refs = {m.get("config") for _, m in metas if m.get("config")}
+        if len(refs) > 1:
+            raise ConfigError(f"the dumps come from different configs ({', '.join(sorted(refs))}); name one "
+                              f"with --config")
+        if refs:
+            ref = refs.pop()
+            cfg = config.load_demo() if ref == DEMO else config.load(ref) if Path(ref).is_file() else None
+    urls: dict[str, str] = {}
+    raw_nodes: list[str] = []
+    for path, meta in metas:
+        url = f"replay:{path.resolve()}?speed={speed:g}"
+        names = list(meta.get("nodes", {}).values()) or [path.stem]
+        for name in names:
+            if name in urls:
+                raise ConfigError(f"{path}: node {name!r} is in more than one dump")
+            urls[name] = url
+        if not meta:
+            raw_nodes.append(path.stem)
+    if cfg is None:
+        # no config known: one node per dump with default settings
+        text = "".join(f'[[nodes]]\nname = "{_ident(n)}"\ntransport = "replay:x"\nformat = "{raw_format}"\n'
+                       for n in urls)
+        cfg = config.loads(text, source="<replay>")
+        urls = {_ident(n): u for n, u in urls.items()}
+    nodes = tuple(n for n in cfg.nodes if n.name in urls)
+    missing = sorted(set(urls) - {n.name for n in nodes})
+    if missing:
+        raise ConfigError(f"{cfg.path or '<config>'}: the dumps hold nodes {', '.join(missing)}, which the "
+                          f"config does not have")
+    return dataclasses.replace(cfg, nodes=nodes), urls
+
+
+def _ident(name: str) -> str:
+    out = "".join(c if c.isalnum() or c == "_" else "_" for c in name)
+    return out if out and not out[0].isdigit() else f"n_{out}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from hmcs_daemon.cli.run import StopFlag, build_pipelines, open_sinks, run_session
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+
+    if args.speed < 0:
+        raise SystemExit("hmcs replay: --speed must be >= 0")
+    dumps = expand(args.dumps)
+    cfg, urls = plan_replay(dumps, args.config, args.format, args.speed)
+    err = sys.stderr
+    print(f"hmcs: replaying {len(dumps)} dump(s) for nodes {', '.join(urls)} "
+          f"({'as fast as possible' if args.speed == 0 else f'at {args.speed:g}x'})", file=err)
+    sinks: list = []
+    with StopFlag() as stop:
+        pipelines = build_pipelines(cfg)
+        links = links_from_config(cfg, urls)
+        sinks = open_sinks(cfg, args, err)
+        sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
+                         measure_latency=False, queue_size=cfg.daemon.queue_size)
+        run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
+                    end_when_done=True)
+    total = sum(h.outputs for h in sup.node_health.values())
+    print(f"hmcs: replay done, {total} fused samples", file=err)
+    for sink in sinks:
+        plan = getattr(sink, "plan", None)
+        if plan is not None and plan.save is not None:
+            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
+    return 0

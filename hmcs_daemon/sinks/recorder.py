@@ -1,0 +1,81 @@
+"""Raw recording of every link, before decoding: the bytes exactly as they arrived, with arrival times.
+
+One dump file per link (:class:`drivers.dump.DumpWriter`, format in :mod:`drivers.dump`) in the
+recording folder, named ``<link>.dump``. The readers call :meth:`Recorder.write` with every chunk
+before the decoder sees it, so a recording holds garbage, partial frames and link breaks too, and
+``hmcs replay`` runs the same decoder and pipeline on the same bytes at the same arrival times.
+
+Each dump's metadata names the nodes on the link (``nodes``: node id -> name, ``"*"`` for a link
+that accepts any id) and the config the run used (``config``: its absolute path, or ``"<demo>"`` for
+the embedded demo), so a replay can find them again.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+from typing import Iterable
+
+from drivers.dump import DumpWriter
+
+log = logging.getLogger(__name__)
+
+SUFFIX = ".dump"
+DEMO = "<demo>"
+
+
+class Recorder:
+    """Records every link of a run into ``directory``.
+
+    :param directory: folder for the dumps (created when missing).
+    :param links: the run's :class:`hmcs_daemon.supervisor.LinkSpec` objects.
+    :param config_path: the config file of the run, or ``None`` for the embedded demo.
+    """
+
+    def __init__(self, directory: str | Path, links: Iterable, config_path: str | Path | None = None) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        config_ref = DEMO if config_path is None else str(Path(config_path).resolve())
+        self._writers: dict[str, DumpWriter] = {}
+        self._lock = threading.Lock()
+        try:
+            for spec in links:
+                nodes = {("*" if k is None else str(k)): v for k, v in spec.nodes.items()}
+                self._writers[spec.name] = DumpWriter(
+                    self.path(spec.name), node=spec.name, url=spec.url, wire_format=spec.format,
+                    metadata={"nodes": nodes, "config": config_ref})
+        except BaseException:
+            self.close()
+            raise
+        self.chunks = 0
+
+    def path(self, link: str) -> Path:
+        """The dump file of ``link``."""
+        return self.directory / f"{link}{SUFFIX}"
+
+    @property
+    def paths(self) -> list[Path]:
+        return [w.path for w in self._writers.values()]
+
+    def link_opened(self, link: str, url: str) -> None:
+        """A (re)connection of ``link``; the dump needs no marker, the bytes and times tell the story."""
+        log.debug("recording %s (%s) to %s", link, url, self.path(link))
+
+    def write(self, link: str, data: bytes, t_host: float) -> None:
+        """One chunk of ``link`` as it arrived at host time ``t_host`` (seconds)."""
+        w = self._writers.get(link)
+        if w is None or w.closed:
+            return
+        w.write(data, t_host)
+        self.chunks += 1
+
+    def close(self) -> None:
+        """Flush, sync and close every dump. Idempotent."""
+        with self._lock:
+            writers, self._writers = list(self._writers.values()), {}
+        for w in writers:
+            try:
+                w.close()
+            except OSError:
+                log.exception("closing %s failed", w.path)
