@@ -288,3 +288,18 @@ def test_fuzz_property_never_raises(data):
     dec = NodeFrameDecoder()
     assert dec.feed(data, 0.0) == []
     assert dec.stats.bytes_discarded + len(dec._buf) == len(data)
+
+
+def test_protocol_doc_example_frame():
+    """The example in docs/protocol.md is a real frame with the values the text gives."""
+    from tests.conftest import REPO
+    text = (REPO / "docs" / "protocol.md").read_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith("a5 5a 11 16"))
+    f = bytes.fromhex(line)
+    assert f == encode_imu_frame(3, 258, 12_345_678, (-412, 230, 4120), -1540, (16, -8, 3), (-245, 30, -410),
+                                 FLAG_MAG_FRESH, pack_fs(2, 3, 1))
+    (s,) = NodeFrameDecoder().feed(f, 0.0)
+    assert s.node_id == 3 and s.seq == 258 and s.t_dev == pytest.approx(12.345678)
+    np.testing.assert_allclose(s.acc, [-0.986, 0.551, 9.864], atol=5e-4)
+    np.testing.assert_allclose(s.mag, [-22.48, 2.75, -37.61], atol=5e-3)
+    assert s.temp == pytest.approx(32.0, abs=1e-3)
