@@ -1,0 +1,522 @@
+"""The accuracy benchmark: every filter on every simulated scenario and on the BROAD trials.
+
+Used by ``tools/bench_accuracy.py`` and ``hmcs bench accuracy``. Rows:
+
+- the project's filters from the registry (``ahf``, ``gda``, ``hf``, ``ekf``) with their default
+  parameters; a filter that cannot be imported gets a row saying so;
+- the optional peers when installed (bench extras): VQF 9D (``vqf.VQF``, online, defaults) and
+  x-io Fusion (``imufusion``) with acceleration and magnetic rejection at 10 deg, a 5 s rejection
+  timeout and its at-rest gyroscope bias estimator (the settings of x-io's own examples; a bare
+  ``AhrsSettings()`` has rejection off). Units and frames are converted for each (Fusion wants deg/s
+  and g and its ``convention`` property set to ENU after construction), and each peer is checked on
+  the ``static`` scenario, where a correct one has an error well under a degree.
+
+Scenario errors count after each scenario's convergence window (10 s). BROAD is scored with the
+dataset's own metric (its README): run from the first sample, RMSE over the ``movement`` samples,
+NaN reference rows skipped; trials are at their native 285.7 Hz.
+
+This module imports the bench extras (vqf, imufusion, matplotlib) lazily; it is not used at run time.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from hmcs_daemon import metrics
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.simulator.scenarios import SCENARIOS, simulate
+
+log = logging.getLogger(__name__)
+
+HMCS_FILTERS = ("ahf", "gda", "hf", "ekf")
+
+#: the paper's Table 1 (degrees): filter -> column -> (max roll, pitch, head), (mean roll, pitch, head)
+PAPER_TABLE1 = {
+    "HF": {"Static/Nonmagnetic": ((1.23, 1.96, 3.13), (0.75, 0.89, 1.43)),
+           "Static/Magnetic": ((1.48, 3.12, 5.61), (1.52, 1.47, 3.53)),
+           "Dynamic": ((15.63, 22.95, 19.05), (13.91, 18.87, 15.11))},
+    "EKF": {"Static/Nonmagnetic": ((0.56, 0.42, 0.84), (0.20, 0.25, 0.56)),
+            "Static/Magnetic": ((0.63, 0.45, 1.51), (0.31, 0.27, 1.07)),
+            "Dynamic": ((2.26, 4.94, 2.15), (1.86, 3.54, 0.91))},
+    "GDA": {"Static/Nonmagnetic": ((7.72, 7.91, 8.68), (4.52, 5.50, 6.11)),
+            "Static/Magnetic": ((8.15, 7.48, 10.22), (6.43, 6.76, 7.81)),
+            "Dynamic": ((10.21, 9.92, 15.92), (7.78, 8.57, 10.43))},
+    "AHF": {"Static/Nonmagnetic": ((0.41, 0.52, 0.91), (0.23, 0.26, 0.48)),
+            "Static/Magnetic": ((0.58, 0.62, 1.04), (0.27, 0.29, 0.94)),
+            "Dynamic": ((0.92, 0.82, 0.98), (0.65, 0.69, 0.85))},
+}
+PAPER_COLUMNS = ("Static/Nonmagnetic", "Static/Magnetic", "Dynamic")
+
+#: BROAD README: VQF 2.1.2 (9D, defaults) total-error RMSE per development trial, degrees
+BROAD_VQF_PUBLISHED = {
+    "01_undisturbed_slow_rotation_A": 1.99, "06_undisturbed_fast_rotation_A": 4.03,
+    "10_undisturbed_slow_translation_A": 1.80, "15_undisturbed_fast_translation_A": 2.31,
+    "24_disturbed_tapping_A": 1.55, "26_disturbed_phone_vibration_A": 1.75,
+    "28_disturbed_stationary_magnet_A": 4.04, "32_disturbed_attached_magnet_1cm": 7.67,
+}
+
+RunFn = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
+
+
+@dataclass
+class Estimator:
+    """One row of the tables: ``run(gyr, acc, mag, rate) -> q (N, 4)`` or ``missing`` saying why not.
+
+    Inputs are (N, 3) rad/s, m/s^2 and uT (NaN rows = no magnetometer sample), body frame; the output
+    is body to ENU, ``[w, x, y, z]``.
+    """
+
+    name: str
+    run: RunFn | None
+    kind: str = "hmcs"  # or "peer"
+    missing: str = ""
+    note: str = ""
+
+
+def hmcs_estimator(name: str, params: dict | None = None) -> Estimator:
+    """A registry filter with ``params`` (default: none, i.e. its documented defaults)."""
+    from hmcs_daemon.fusion.base import filter_class
+
+    params = dict(params or {})
+    try:
+        cls = filter_class(name)
+    except (ImportError, AttributeError) as err:
+        return Estimator(name.upper(), None, missing=f"not available ({err})")
+
+    def run(gyr, acc, mag, rate):
+        return cls(sample_rate=rate, **params).update_batch(gyr, acc, mag)
+
+    return Estimator(name.upper(), run, note=", ".join(f"{k}={v}" for k, v in params.items()))
+
+
+def _mag_zeros(mag: np.ndarray) -> np.ndarray:
+    """NaN rows to zeros: VQF skips a zero magnetometer sample."""
+    return np.ascontiguousarray(np.where(np.isnan(mag), 0.0, mag))
+
+
+def vqf_estimator() -> Estimator:
+    try:
+        from vqf import VQF
+    except ImportError as err:
+        return Estimator("VQF", None, kind="peer", missing=f"vqf not installed ({err})")
+
+    def run(gyr, acc, mag, rate):
+        v = VQF(1.0 / rate)
+        out = v.updateBatch(np.ascontiguousarray(gyr), np.ascontiguousarray(acc), _mag_zeros(mag))
+        return out["quat9D"]
+
+    return Estimator("VQF", run, kind="peer", note="vqf.VQF 9D, defaults")
+
+
+def fusion_estimator() -> Estimator:
+    try:
+        import imufusion
+    except ImportError as err:
+        return Estimator("Fusion", None, kind="peer", missing=f"imufusion not installed ({err})")
+
+    def run(gyr, acc, mag, rate):
+        settings = imufusion.AhrsSettings()
+        settings.convention = imufusion.CONVENTION_ENU  # the constructor argument is ignored (1.3.3)
+        settings.gain = 0.5
+        settings.gyroscope_range = 2000.0
+        settings.acceleration_rejection = 10.0
+        settings.magnetic_rejection = 10.0
+        settings.rejection_timeout = int(5 * rate)  # samples
+        settings.sample_rate = rate  # the sample period comes from here (update takes no dt in 1.3.3)
+        ahrs = imufusion.Ahrs()
+        ahrs.set_settings(settings)
+        bias = imufusion.Bias()
+        bs = imufusion.BiasSettings()
+        bs.sample_rate = rate
+        bias.set_settings(bs)
+        g_dps = np.degrees(gyr)
+        a_g = acc / 9.80665
+        n = gyr.shape[0]
+        out = np.empty((n, 4))
+        have_mag = ~np.any(np.isnan(mag), axis=1)
+        last = None
+        for i in range(n):
+            g = bias.update(g_dps[i])
+            if have_mag[i]:
+                last = mag[i]
+            if last is None:
+                ahrs.update_no_magnetometer(g, a_g[i])
+            else:
+                # the held reading, as a 100 Hz reader of the 75 Hz HMC5883L sees it: Fusion's
+                # update_no_magnetometer zeroes the heading while initialising, which would undo it
+                ahrs.update(g, a_g[i], last)
+            out[i] = ahrs.get_quaternion()
+        return out
+
+    return Estimator("Fusion", run, kind="peer",
+                     note="imufusion, gain 0.5, rejection 10/10 deg, timeout 5 s, Bias at rest, held magnetometer")
+
+
+def all_estimators(filters: tuple[str, ...] = HMCS_FILTERS, peers: bool = True) -> list[Estimator]:
+    est = [hmcs_estimator(n) for n in filters]
+    if peers:
+        est += [vqf_estimator(), fusion_estimator()]
+    return est
+
+
+# ---- running ------------------------------------------------------------------------------------
+
+@dataclass
+class Run:
+    """One estimator on one data set (a scenario node or a BROAD trial)."""
+
+    estimator: str
+    dataset: str
+    summary: metrics.ErrorSummary | None
+    seconds: float = 0.0
+    error: str = ""
+    t: np.ndarray | None = None
+    total: np.ndarray | None = None  # deg, per sample
+    heading: np.ndarray | None = None
+    inclination: np.ndarray | None = None
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def evaluate(est: Estimator, dataset: str, gyr, acc, mag, rate, q_ref, mask, t=None, keep_series=True) -> Run:
+    """Run ``est`` on one data set and score it against ``q_ref`` over ``mask``."""
+    if est.run is None:
+        return Run(est.name, dataset, None, error=est.missing)
+    t0 = time.perf_counter()
+    try:
+        q = np.asarray(est.run(gyr, acc, mag, rate), dtype=float)
+    except Exception as err:  # a failing filter is a row of the table, not the end of the benchmark
+        log.exception("%s failed on %s", est.name, dataset)
+        return Run(est.name, dataset, None, time.perf_counter() - t0, error=f"failed: {type(err).__name__}: {err}")
+    secs = time.perf_counter() - t0
+    summ = metrics.summarize(q, q_ref, mask)
+    run = Run(est.name, dataset, summ, secs)
+    if keep_series:
+        run.t = t
+        run.total = np.degrees(metrics.total_error(q, q_ref))
+        run.heading = np.degrees(np.abs(metrics.heading_error(q, q_ref)))
+        run.inclination = np.degrees(metrics.inclination_error(q, q_ref))
+    return run
+
+
+def run_scenarios(estimators: list[Estimator], scenarios: list[str], seed: int = 0,
+                  duration: float | None = None) -> list[Run]:
+    """Every estimator on every node of every scenario; datasets are named ``scenario`` or
+    ``scenario/node`` for multi-node scenarios."""
+    runs = []
+    for name in scenarios:
+        res = simulate(name, duration=duration, seed=seed)
+        mask = res.after_convergence()
+        for node, tr in res.nodes.items():
+            ds = name if len(res.nodes) == 1 else f"{name}/{node}"
+            for est in estimators:
+                r = evaluate(est, ds, tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask, t=tr.t)
+                runs.append(r)
+                _progress(f"  {ds:<24} {est.name:<7} " + (f"total RMSE {r.summary.total_rmse:6.2f} deg "
+                                                          f"({r.seconds:.1f} s)" if r.summary else r.error))
+    return runs
+
+
+def broad_trials(broad_dir: Path) -> list[Path]:
+    return sorted(Path(broad_dir).glob("*.npz"))
+
+
+def run_broad(estimators: list[Estimator], broad_dir: Path, limit: int | None = None) -> list[Run]:
+    """Every estimator on the BROAD trials in ``broad_dir`` (the dataset's metric)."""
+    runs = []
+    for path in broad_trials(broad_dir)[:limit]:
+        d = np.load(path)
+        rate = float(d["sampling_rate"])
+        gyr, acc, mag = (np.ascontiguousarray(d[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag"))
+        q_ref = np.asarray(d["opt_quat"], dtype=float)
+        mask = np.asarray(d["movement"], dtype=bool).ravel()
+        t = np.arange(gyr.shape[0]) / rate
+        for est in estimators:
+            r = evaluate(est, path.stem, gyr, acc, mag, rate, q_ref, mask, t=t)
+            runs.append(r)
+            _progress(f"  {path.stem:<36} {est.name:<7} " + (f"total RMSE {r.summary.total_rmse:6.2f} deg "
+                                                            f"({r.seconds:.1f} s)" if r.summary else r.error))
+    return runs
+
+
+def check_peers(estimators: list[Estimator], seed: int = 0) -> dict[str, float]:
+    """Total-error RMSE (deg) of each peer on the static scenario: a sanity check of units and frames."""
+    res = simulate("static", duration=20.0, seed=seed)
+    tr = res.nodes["node"]
+    out = {}
+    for est in estimators:
+        if est.kind == "peer" and est.run is not None:
+            r = evaluate(est, "static", tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, res.after_convergence(),
+                         keep_series=False)
+            out[est.name] = r.summary.total_rmse if r.summary else float("nan")
+    return out
+
+
+# ---- tables -------------------------------------------------------------------------------------
+
+def _f(x: float | None, nd: int = 2) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _index(runs: list[Run]) -> dict[tuple[str, str], Run]:
+    return {(r.estimator, r.dataset): r for r in runs}
+
+
+def table1_markdown(runs: list[Run], estimators: list[Estimator]) -> str:
+    """The paper's Table 1 layout, measured: max and mean absolute Euler errors per column."""
+    idx = _index(runs)
+    col_ds = {SCENARIOS[s].paper_column: s for s in SCENARIOS if SCENARIOS[s].paper_column}
+    cols = [c for c in PAPER_COLUMNS if c in col_ds]
+    head = "| Method | Errors (deg) | " + " | ".join(f"{c} roll | pitch | head" for c in cols) + " |"
+    sep = "|---|---|" + "---|---|---|" * len(cols)
+    lines = [head, sep]
+    for est in estimators:
+        for stat in ("max", "mean"):
+            cells = []
+            for c in cols:
+                r = idx.get((est.name, col_ds[c]))
+                s = r.summary if r else None
+                if s is None:
+                    cells += ["n/a"] * 3
+                else:
+                    vals = ((s.roll_max, s.pitch_max, s.heading_max) if stat == "max"
+                            else (s.roll_mean, s.pitch_mean, s.heading_mean))
+                    cells += [_f(v) for v in vals]
+            label = est.name if stat == "max" else ""
+            lines.append(f"| {label} | {stat} | " + " | ".join(cells) + " |")
+    for name, row in PAPER_TABLE1.items():
+        for k, stat in enumerate(("max", "mean")):
+            cells = [_f(v) for c in cols for v in row[c][k]]
+            lines.append(f"| {'paper ' + name if k == 0 else ''} | {stat} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def rmse_markdown(runs: list[Run], estimators: list[Estimator], datasets: list[str]) -> str:
+    """Inclination / heading / total RMSE (deg) per estimator and data set."""
+    idx = _index(runs)
+    lines = ["| Data set | " + " | ".join(e.name for e in estimators) + " |",
+             "|---|" + "---|" * len(estimators)]
+    for ds in datasets:
+        cells = []
+        for e in estimators:
+            r = idx.get((e.name, ds))
+            s = r.summary if r else None
+            cells.append("n/a" if s is None else
+                         f"{_f(s.inclination_rmse)} / {_f(s.heading_rmse)} / **{_f(s.total_rmse)}**")
+        lines.append(f"| {ds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def broad_markdown(runs: list[Run], estimators: list[Estimator]) -> str:
+    """Total-error RMSE per BROAD trial, mean of the trials, and VQF's published number."""
+    idx = _index(runs)
+    trials = sorted({r.dataset for r in runs})
+    lines = ["| Trial | " + " | ".join(e.name for e in estimators) + " | VQF (README) |",
+             "|---|" + "---|" * (len(estimators) + 1)]
+    for tr in trials:
+        cells = []
+        for e in estimators:
+            r = idx.get((e.name, tr))
+            cells.append("n/a" if r is None or r.summary is None else _f(r.summary.total_rmse))
+        lines.append(f"| {tr} | " + " | ".join(cells) + f" | {_f(BROAD_VQF_PUBLISHED.get(tr))} |")
+    means = []
+    for e in estimators:
+        vals = [idx[(e.name, tr)].summary.total_rmse for tr in trials
+                if (e.name, tr) in idx and idx[(e.name, tr)].summary is not None]
+        means.append(_f(float(np.mean(vals))) if len(vals) == len(trials) and vals else "n/a")
+    pub = [BROAD_VQF_PUBLISHED[t] for t in trials if t in BROAD_VQF_PUBLISHED]
+    lines.append(f"| **mean of {len(trials)}** | " + " | ".join(f"**{m}**" for m in means)
+                 + f" | **{_f(float(np.mean(pub))) if len(pub) == len(trials) else 'n/a'}** |")
+    return "\n".join(lines)
+
+
+def broad_mean(runs: list[Run], name: str) -> float:
+    vals = [r.summary.total_rmse for r in runs if r.estimator == name and r.summary is not None]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def claims_markdown(runs: list[Run], broad_runs: list[Run]) -> str:
+    """Each target of the benchmark, checked against the measurement: reproduced or not, with numbers."""
+    idx = _index(runs)
+    out = []
+
+    def s(est, ds):
+        r = idx.get((est, ds))
+        return r.summary if r else None
+
+    for col, ds in (("Static/Nonmagnetic", "static"), ("Static/Magnetic", "static_magnetic"), ("Dynamic", "sudden")):
+        a = s("AHF", ds)
+        paper = PAPER_TABLE1["AHF"][col][1]
+        if a is None:
+            out.append(f"- AHF mean errors at or below the paper's AHF row in {col}: not measured (AHF missing).")
+            continue
+        got = (a.roll_mean, a.pitch_mean, a.heading_mean)
+        ok = all(g <= p for g, p in zip(got, paper))
+        out.append(f"- AHF mean roll/pitch/heading in {col} ({ds}): {'/'.join(_f(g) for g in got)} deg against "
+                   f"the paper's {'/'.join(_f(p) for p in paper)}: **{'reproduced' if ok else 'not reproduced'}**.")
+    for ds in ("static_magnetic", "sudden"):
+        a = s("AHF", ds)
+        others = {n: s(n, ds) for n in ("GDA", "HF")}
+        if a is None or any(v is None for v in others.values()):
+            out.append(f"- AHF ahead of GDA and HF in {ds}: not measured (a filter is missing).")
+            continue
+        ok = all(a.total_rmse < v.total_rmse for v in others.values())
+        out.append(f"- AHF ahead of GDA and HF in {ds} (total RMSE): AHF {_f(a.total_rmse)}, "
+                   + ", ".join(f"{n} {_f(v.total_rmse)}" for n, v in others.items())
+                   + f" deg: **{'yes' if ok else 'no'}**.")
+    arm = [s("AHF", f"arm_swing/{n}") for n in ("upper_arm", "forearm")]
+    if all(a is not None for a in arm):
+        ok = all(a.total_rmse <= 1.0 for a in arm)
+        out.append(f"- AHF within 1 deg total RMSE in arm_swing: upper arm {_f(arm[0].total_rmse)}, forearm "
+                   f"{_f(arm[1].total_rmse)} deg: **{'yes' if ok else 'no'}**.")
+    if broad_runs:
+        a, v = broad_mean(broad_runs, "AHF"), broad_mean(broad_runs, "VQF")
+        if np.isfinite(a):
+            ok = a <= 3.14
+            out.append(f"- AHF mean total RMSE on the BROAD trials no worse than VQF's 3.14 deg: AHF {_f(a)}"
+                       + (f", VQF measured here {_f(v)}" if np.isfinite(v) else "")
+                       + f" deg: **{'yes' if ok else 'no'}**.")
+    return "\n".join(out)
+
+
+# ---- pictures -----------------------------------------------------------------------------------
+
+def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]) -> list[Path]:
+    """One picture per scenario data set: heading and inclination error over time, one line per filter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    datasets = list(dict.fromkeys(r.dataset for r in runs))
+    for ds in datasets:
+        rs = [r for r in runs if r.dataset == ds and r.total is not None]
+        if not rs:
+            continue
+        fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+        for r in rs:
+            axes[0].plot(r.t, r.inclination, lw=0.9, label=r.estimator)
+            axes[1].plot(r.t, r.heading, lw=0.9, label=r.estimator)
+        for ax, what in zip(axes, ("inclination", "heading")):
+            ax.set_ylabel(f"{what} error (deg)")
+            ax.set_yscale("symlog", linthresh=1.0)
+            ax.axvline(convergence.get(ds.split("/")[0], 0.0), color="grey", ls=":", lw=1)
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(ncol=len(rs), fontsize=8, loc="upper right")
+        axes[1].set_xlabel("time (s); dotted line: end of the convergence window")
+        fig.suptitle(f"{ds}: {SCENARIOS[ds.split('/')[0]].description}", fontsize=10)
+        fig.tight_layout()
+        p = out_dir / f"accuracy_{ds.replace('/', '_')}.png"
+        fig.savefig(p, dpi=80)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def plot_broad(runs: list[Run], out_dir: Path) -> Path | None:
+    """Total-error RMSE per BROAD trial, grouped bars per filter."""
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = sorted({r.dataset for r in runs})
+    names = list(dict.fromkeys(r.estimator for r in runs if r.summary is not None))
+    idx = _index(runs)
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    w = 0.8 / max(len(names), 1)
+    for k, n in enumerate(names):
+        vals = [idx[(n, t)].summary.total_rmse if (n, t) in idx and idx[(n, t)].summary else np.nan for t in trials]
+        ax.bar(np.arange(len(trials)) + k * w, vals, w, label=n)
+    ax.set_xticks(np.arange(len(trials)) + 0.4 - w / 2)
+    ax.set_xticklabels([t.split("_", 1)[1][:24] for t in trials], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("total-error RMSE (deg)")
+    ax.set_title("BROAD development trials (Laidig et al. 2021, CC BY 4.0)", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    p = out_dir / "accuracy_broad.png"
+    fig.savefig(p, dpi=80)
+    plt.close(fig)
+    return p
+
+
+# ---- the report ---------------------------------------------------------------------------------
+
+BEGIN, END = "<!-- BEGIN MEASURED (tools/bench_accuracy.py) -->", "<!-- END MEASURED -->"
+
+
+@dataclass
+class Report:
+    estimators: list[Estimator]
+    scenario_runs: list[Run]
+    broad_runs: list[Run] = field(default_factory=list)
+    peer_check: dict[str, float] = field(default_factory=dict)
+    seed: int = 0
+    duration: float | None = None
+    images: list[Path] = field(default_factory=list)
+    broad_dir: str = ""
+
+    def markdown(self, image_prefix: str = "images/") -> str:
+        ds = list(dict.fromkeys(r.dataset for r in self.scenario_runs))
+        parts = [
+            f"Measured by `python3 tools/bench_accuracy.py` (seed {self.seed}, "
+            f"{'default' if self.duration is None else f'{self.duration:g} s'} scenario length, 100 Hz; "
+            f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window).",
+            "",
+            "Rows:",
+        ]
+        for e in self.estimators:
+            parts.append(f"- **{e.name}**: " + (e.missing if e.run is None else (e.note or "default parameters")))
+        if self.peer_check:
+            parts.append("")
+            parts.append("Peer sanity check on `static` (total RMSE; near zero means units and frames are right): "
+                         + ", ".join(f"{k} {_f(v)} deg" for k, v in self.peer_check.items()) + ".")
+        parts += ["", "### Table 1, measured on the simulator", "",
+                  "Mean and max absolute Euler-angle errors (deg). Columns: `static` (Static/Nonmagnetic), "
+                  "`static_magnetic` (Static/Magnetic), `sudden` (Dynamic). The paper's own rows follow "
+                  "for comparison.", "", table1_markdown(self.scenario_runs, self.estimators), "",
+                  "### Every scenario: inclination / heading / **total** RMSE (deg)", "",
+                  rmse_markdown(self.scenario_runs, self.estimators, ds), ""]
+        if self.broad_runs:
+            parts += ["### BROAD development trials: total-error RMSE (deg)", "",
+                      f"Eight trials of BROAD (Laidig, Caruso, Cereatti, Seel, Data 6(7):72, 2021, CC BY 4.0), "
+                      "the dataset's metric: run from the first sample, RMSE over `movement`, NaN reference "
+                      "rows skipped, native 285.7 Hz.", "", broad_markdown(self.broad_runs, self.estimators), ""]
+        else:
+            parts += ["BROAD trials: not found, not measured.", ""]
+        parts += ["### Targets", "", claims_markdown(self.scenario_runs, self.broad_runs), ""]
+        if self.images:
+            parts += ["### Errors over time", ""]
+            parts += [f"![{p.stem}]({image_prefix}{p.name})" for p in self.images]
+            parts.append("")
+        return "\n".join(parts)
+
+
+def write_markdown(report: Report, path: Path) -> None:
+    """Write the measured section into ``path``, keeping any text outside the markers."""
+    body = f"{BEGIN}\n{report.markdown()}\n{END}"
+    if path.exists():
+        text = path.read_text()
+        if BEGIN in text and END in text:
+            pre, rest = text.split(BEGIN, 1)
+            post = rest.split(END, 1)[1]
+            path.write_text(pre + body + post)
+            return
+        path.write_text(text.rstrip() + "\n\n" + body + "\n")
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("# Accuracy\n\n" + body + "\n")
