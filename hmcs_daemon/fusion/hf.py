@@ -13,8 +13,9 @@ One step, with ``q`` the previous estimate and ``b`` the bias estimate (rad/s):
    ``q_w = normalise(q + 0.5 q (x) [0, omega - b] dt)``;
 2. acc/mag attitude by Gauss-Newton from ``q_w`` on the rotation (3 parameters, body frame):
    residuals ``rho_a (R^T e_z - a)`` and ``rho_m (R^T h_ref - m)`` with ``a``, ``m`` normalised and
-   ``h_ref = [0, |h_EN|, h_U]`` rebuilt from ``h = R(q_w) m`` (Madgwick's reference, so only the
-   measured dip is used); ``delta = -(H^T H)^-1 H^T r``, ``q_am = q_w (x) exp(delta)``;
+   ``h_ref = [0, sqrt(1 - (a.m)^2), a.m]`` the unit field of the measured dip (the angle between
+   ``a`` and ``m`` needs no orientation, so both residuals can vanish together);
+   ``delta = -(H^T H)^-1 H^T r``, ``q_am = q_w (x) exp(delta)``;
 3. complementary filter with the fixed weight ``k`` (the paper's eq. 14):
    ``q = normalise(k q_am + (1 - k) q_w)``;
 4. gyroscope drift compensation: the correction applied, ``c ~= k delta`` (rad, body frame), is the
@@ -204,12 +205,10 @@ class HybridFilter(OrientationFilter):
                 mx *= n
                 my *= n
                 mz *= n
-                # earth field of the prediction, h = R(q_w) m, and the reference [0, |h_EN|, h_U]
-                hx = (1.0 - 2.0 * (y * y + z * z)) * mx + 2.0 * (x * y - w * z) * my + 2.0 * (x * z + w * y) * mz
-                hy = 2.0 * (x * y + w * z) * mx + (1.0 - 2.0 * (x * x + z * z)) * my + 2.0 * (y * z - w * x) * mz
-                hz = 2.0 * (x * z - w * y) * mx + 2.0 * (y * z + w * x) * my + (1.0 - 2.0 * (x * x + y * y)) * mz
-                ref_n = math.sqrt(hx * hx + hy * hy)
-                ref_u = hz
+                # reference [0, north, up] from the measured dip: the angle between a and m needs no
+                # orientation, so a pose fitting both residuals exactly always exists
+                ref_u = ax * mx + ay * my + az * mz
+                ref_n = math.sqrt(max(0.0, 1.0 - ref_u * ref_u))
             # 2. Gauss-Newton from the prediction
             qw, qx, qy, qz = w, x, y, z
             ra2 = self.rho_a * self.rho_a
@@ -298,7 +297,7 @@ class HybridFilter(OrientationFilter):
             ny *= n
             nz *= n
             # 4. drift compensation: c = 2 vec(q_w* (x) q_new), the correction applied this step
-            if self.zeta > 0.0 and g is not None:
+            if self.zeta > 0.0 and k > 0.0 and g is not None:
                 cx = 2.0 * (w * nx - x * nw - y * nz + z * ny)
                 cy = 2.0 * (w * ny + x * nz - y * nw - z * nx)
                 cz = 2.0 * (w * nz - x * ny + y * nx - z * nw)
