@@ -1,0 +1,50 @@
+"""``hmcs record [CONFIG]``: record every link's raw bytes with arrival times, for ``hmcs replay``.
+
+The nodes are also fused (so the status lines show rates and errors), but nothing else is output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+HELP = "record every node's raw bytes with arrival times (replay them with `hmcs replay DIR`)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", nargs="?", help="config file (TOML); default: the built-in demo")
+    p.add_argument("-o", "--out", metavar="DIR",
+                   help="recording folder (default: the config's [outputs.recorder] dir / a dated subfolder)")
+    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    from hmcs_daemon.cli.run import StopFlag, build_pipelines, load_config, run_session, serve_simulated
+    from hmcs_daemon.sinks.recorder import Recorder
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+
+    cfg = load_config(args.config)
+    out = Path(args.out) if args.out else cfg.outputs.recorder.dir / time.strftime("%Y%m%d-%H%M%S")
+    err = sys.stderr
+    recorder = None
+    with StopFlag() as stop:
+        server, urls = serve_simulated(cfg)
+        try:
+            links = links_from_config(cfg, urls)
+            recorder = Recorder(out, links, config_path=args.config)
+            print(f"hmcs: recording {len(links)} link(s) to {out}; Ctrl-C to stop", file=err)
+            d = cfg.daemon
+            sup = Supervisor(links, build_pipelines(cfg), [], recorder=recorder, watchdog_s=d.watchdog_s,
+                             queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
+                             backoff_max_s=d.backoff_max_s)
+            run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
+        finally:
+            if recorder is not None:
+                recorder.close()
+            if server is not None:
+                server.stop()
+    print(f"hmcs: recorded {recorder.chunks} chunks to {out}; replay with: hmcs replay {out}", file=err)
+    return 0

@@ -1,0 +1,146 @@
+"""End to end through the command line: SIGTERM leaves complete files, replay equals live, raw dumps replay."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.dump import DumpReader
+from hmcs_daemon.cli.main import main
+from hmcs_daemon.sinks.csv_sink import COLUMNS
+from tests.conftest import REPO
+
+
+def read_csv(path: Path) -> list[list[str]]:
+    text = path.read_text()
+    assert text.endswith("\n"), f"{path} ends mid-line"
+    lines = text.splitlines()
+    assert lines[0].split(",") == list(COLUMNS)
+    rows = [ln.split(",") for ln in lines[1:]]
+    assert all(len(r) == len(COLUMNS) for r in rows), f"{path} has a short row"
+    return rows
+
+
+@pytest.fixture(scope="module")
+def sigterm_run(tmp_path_factory):
+    """``hmcs run`` (the built-in demo) in a subprocess, ended by SIGTERM once data flows."""
+    tmp = tmp_path_factory.mktemp("sigterm")
+    env = dict(os.environ, PYTHONPATH=str(REPO), HOME=str(tmp))
+    env.pop("DISPLAY", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hmcs_daemon.cli.main", "run", "--save", "live.rrd", "--csv", "csv",
+         "--record", "rec", "--no-status"],
+        cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        csv = tmp / "csv" / "forearm.csv"
+        while time.monotonic() < deadline and (not csv.exists() or csv.stat().st_size < 20_000):
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return tmp, proc.returncode, err
+
+
+def test_sigterm_leaves_complete_files(sigterm_run):
+    from tests.rrd_reader import has_footer, read_rrd
+
+    tmp, rc, err = sigterm_run
+    assert rc == 0, err
+    assert "open it with: rerun" in err
+    assert has_footer(tmp / "live.rrd")
+    orient = read_rrd(tmp / "live.rrd").orientations()
+    assert sorted(orient) == ["forearm", "upper_arm"]
+    for node in ("upper_arm", "forearm"):
+        rows = read_csv(tmp / "csv" / f"{node}.csv")
+        assert len(rows) > 150
+        # every output reached both sinks: the .rrd has exactly the CSV's samples
+        t_csv = np.array([float(r[1]) for r in rows])
+        t_rrd, _ = orient[node]
+        assert len(t_rrd) == len(rows) and np.allclose(np.sort(t_csv), t_rrd, atol=1e-6)
+        dump = DumpReader(tmp / "rec" / f"{node}.dump")
+        chunks = dump.read_all()
+        assert dump.truncated_at is None and len(chunks) > 100
+        assert dump.metadata["wire_format"] == "hmcs" and node in dump.metadata["nodes"].values()
+
+
+def test_replay_output_equals_live_output(sigterm_run, tmp_path):
+    tmp, rc, _ = sigterm_run
+    assert rc == 0
+    out = tmp_path / "replay"
+    assert main(["replay", str(tmp / "rec"), "--csv", str(out), "--no-rerun", "--no-status"]) == 0
+    for node in ("upper_arm", "forearm"):
+        live = (tmp / "csv" / f"{node}.csv").read_text()
+        assert (out / f"{node}.csv").read_text() == live, node
+
+
+def test_replay_paced_also_equal(sigterm_run, tmp_path):
+    """Pacing changes when chunks are delivered, never what comes out."""
+    tmp, _, _ = sigterm_run
+    out = tmp_path / "paced"
+    dump = tmp / "rec" / "forearm.dump"
+    assert main(["replay", str(dump), "--speed", "8", "--csv", str(out), "--no-rerun", "--no-status"]) == 0
+    assert (out / "forearm.csv").read_text() == (tmp / "csv" / "forearm.csv").read_text()
+
+
+def test_plain_raw_dump_replays(tmp_path):
+    from hmcs_daemon.simulator import simulate
+    from hmcs_daemon.simulator.recording import stream_bytes
+
+    trace = simulate("static", duration=15.0, seed=1).nodes
+    trace = next(iter(trace.values()))
+    raw = tmp_path / "arm.bin"  # as `cat /dev/rfcomm0 > arm.bin` would leave it
+    data = stream_bytes(trace)
+    raw.write_bytes(b"\x00garbage" + data[:-10])  # starts mid-stream, ends mid-frame
+    out = tmp_path / "csv"
+    assert main(["replay", str(raw), "--csv", str(out), "--no-rerun", "--no-status"]) == 0
+    rows = read_csv(out / "arm.csv")
+    assert len(rows) == len(trace.t) - 1  # every complete frame
+    assert [int(r[0]) for r in rows] == [int(s) for s in trace.seq[:-1]]
+
+
+def test_replay_errors_are_clear(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "missing.dump"), "--no-rerun"]) == 1
+    assert "no such file" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["replay", str(tmp_path / "empty"), "--no-rerun"]) == 1
+    assert "no *.dump files" in capsys.readouterr().err
+
+
+def test_help_everywhere(capsys):
+    for cmd in ("run", "replay", "record", "ports"):
+        with pytest.raises(SystemExit) as info:
+            main([cmd, "--help"])
+        assert info.value.code == 0
+        assert "usage: hmcs " + cmd in capsys.readouterr().out
+
+
+def test_ports_probe_finds_chips_on_a_fake_bus():
+    from drivers.fakes import FakeHMC5883L, FakeI2CBus, FakeMPU6050, FakeQMC5883L
+    from hmcs_daemon.cli.ports import probe_bus
+
+    found = probe_bus(FakeI2CBus([FakeMPU6050(), FakeHMC5883L()]))
+    assert any(s.startswith("0x68: WHO_AM_I 0x68") for s in found)
+    assert any("0x1E: HMC5883L" in s for s in found)
+    found = probe_bus(FakeI2CBus([FakeMPU6050(0x69), FakeQMC5883L()]))
+    assert any(s.startswith("0x69") for s in found) and any("0x0D: QMC5883L" in s for s in found)
+    assert probe_bus(FakeI2CBus([])) == []
+
+
+def test_config_error_from_cli(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[nodes]]\nname = "a"\ntransprot = "/dev/rfcomm0"\n')
+    assert main(["run", str(bad), "--no-rerun"]) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and "nodes[0].transprot" in err and "'transport'" in err
