@@ -121,17 +121,20 @@ def test_time_series_are_logged(recording):
     rrd = read_rrd(recording["path"])
     for name, want in recording["truth"].items():
         rows = want["rows"]
-        for i, angle in enumerate(("roll", "pitch", "yaw")):
-            t, v = rrd.scalars(f"/nodes/{name}/euler/{angle}")
-            np.testing.assert_allclose(t, want["t"], atol=1e-9)
-            np.testing.assert_allclose(v, [o.euler_deg[i] for o in rows], atol=1e-9)
+        t, eul = rrd.scalars(f"/nodes/{name}/euler")
+        np.testing.assert_allclose(t, want["t"], atol=1e-9)
+        np.testing.assert_allclose(eul, [o.euler_deg for o in rows], atol=1e-9)
+        assert rrd.static(f"/nodes/{name}/euler")["SeriesLines:names"] == [f"{name} {a}" for a in ("roll", "pitch", "yaw")]
         _, lam = rrd.scalars(f"/nodes/{name}/filter/lambda")
         np.testing.assert_allclose(lam, [o.internals["lambda"] for o in rows])
-        _, rej = rrd.scalars(f"/nodes/{name}/filter/acc_rejected")
-        np.testing.assert_array_equal(rej, [float(o.internals["acc_rejected"]) for o in rows])
+        _, err = rrd.scalars(f"/nodes/{name}/filter/errors")
+        np.testing.assert_allclose(err, [[o.internals["acc_error"], o.internals["mag_error"]] for o in rows])
+        assert rrd.static(f"/nodes/{name}/filter/errors")["SeriesLines:names"] == [f"{name} acc_error", f"{name} mag_error"]
+        _, flags = rrd.scalars(f"/nodes/{name}/filter/flags")
+        np.testing.assert_array_equal(flags, [float(o.internals["acc_rejected"]) for o in rows])
         _, bias = rrd.scalars(f"/nodes/{name}/filter/bias")
-        assert bias.shape == (len(rows), 3)
-        assert f"/nodes/{name}/filter/note" not in rrd.entities  # not numeric
+        np.testing.assert_allclose(bias, [o.internals["bias"] for o in rows])
+        assert not any("note" in e for e in rrd.entities)  # not numeric
         _, gyr = rrd.scalars(f"/nodes/{name}/gyr")
         np.testing.assert_allclose(gyr, [o.sample.gyr for o in rows])
         t_mag, mag = rrd.scalars(f"/nodes/{name}/mag")
@@ -143,8 +146,6 @@ def test_time_series_are_logged(recording):
         assert np.all(np.diff(frames) > 0)
         _, rate = rrd.scalars(f"/nodes/{name}/counters/rate_hz")
         np.testing.assert_allclose(rate[1:], 100.0, rtol=0.05)
-        names = rrd.static(f"/nodes/{name}/euler/roll")["SeriesLines:names"]
-        assert names == [f"{name} roll"]
 
 
 def test_skeleton_and_joint_angles_are_logged(recording):

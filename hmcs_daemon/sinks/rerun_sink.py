@@ -3,7 +3,8 @@
 Where the data goes is chosen by :func:`plan_outputs` (live viewer, remote viewer over gRPC, ``.rrd`` file,
 a gRPC server that viewers connect to, or several at once). :class:`RerunSink` owns one
 ``rerun.RecordingStream`` (application id ``"hmcs"``). ``handle`` only appends to a bounded queue; a logger
-thread drains it every ``batch_period`` seconds and sends one ``send_columns`` call per entity per batch, so
+thread drains it every ``batch_period`` seconds (or more, see ``max_chunk_rate``) and sends one
+``send_columns`` call per entity per pass, so
 a slow or vanished viewer costs dropped rows (counted in :meth:`RerunSink.stats`), never a blocked reader.
 
 Timeline: ``device_time``, a *duration* timeline holding :attr:`Sample.t_dev` (seconds of the node's own
@@ -17,13 +18,17 @@ Entities (ENU world, ``/world`` has ``ViewCoordinates.RIGHT_HAND_Z_UP``):
   nodes stand in a row beside the body), a box the size of a node and axes (static).
 - ``/world/skeleton/bones`` (``LineStrips3D``), ``/world/skeleton/joints`` (``Points3D``): metres, ENU.
 - ``/joints/<angle>``: joint angles, degrees.
-- ``/nodes/<name>/euler/{roll,pitch,yaw}``: degrees, of ``q_segment``.
-- ``/nodes/<name>/filter/<key>``: numeric filter internals (for the AHF ``lambda``, ``acc_error``,
-  ``mag_error``, ...); booleans as 0/1; 3-vectors as one entity with x, y, z series.
+- ``/nodes/<name>/euler``: roll, pitch, yaw of ``q_segment``, degrees (three named series on one entity).
+- ``/nodes/<name>/filter/lambda``, ``/filter/errors`` (every ``*_error`` internal), ``/filter/flags``
+  (boolean internals as 0/1), ``/filter/values`` (other numbers), ``/filter/<key>`` (3-vectors such as
+  ``bias``, rad/s): the filter's internals, grouped so that a node costs few chunks.
 - ``/nodes/<name>/gyr`` (rad/s), ``/acc`` (m/s^2), ``/mag`` (uT, only samples with a fresh reading).
 - ``/nodes/<name>/counters/<key>``: the node's health counters, ``rate_hz`` (derived from device time
   when the counters carry no rate) and ``temp`` (deg C), every ``counter_period`` seconds of device time.
 - ``/sink/{dropped,queued}``: this sink's own health.
+
+Series with several values per row are named with ``SeriesLines`` (static), so a plot's legend reads
+e.g. ``forearm roll``.
 """
 
 from __future__ import annotations
@@ -53,7 +58,7 @@ DEFAULT_GRPC_PORT = 9876
 #: half extents of the box drawn for a node, metres (about the size of a node's board)
 NODE_HALF_SIZE = (0.04, 0.025, 0.01)
 #: where the row of node boxes starts and how far apart they stand, metres ENU
-NODE_ROW_ORIGIN = (0.0, -0.5, 0.0)
+NODE_ROW_ORIGIN = (0.0, -0.6, 1.0)
 NODE_ROW_SPACING = 0.25
 
 _PALETTE = [
@@ -193,7 +198,8 @@ def plan_outputs(
 @dataclass
 class _NodeState:
     index: int
-    internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 1 (scalar) or 3 (vector)
+    internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
+    groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
     counter_keys: set[str] = field(default_factory=set)
     last_counter_t: float = -math.inf
     rate_t: float = math.nan
@@ -207,10 +213,16 @@ class RerunSink(Sink):
         as keyword arguments and the plan is made here.
     :param nodes: node names known in advance (for the blueprint's per-node views), optional.
     :param bones: skeleton bones as ``(joint_a, joint_b)`` pairs of the names passed to
-        :meth:`handle_skeleton`; ``None`` draws one strip through the joints in the order given.
+        :meth:`handle_skeleton`; ``None`` pairs every ``<segment>`` with its ``<segment>.end`` (the names
+        of ``Skeleton.joint_positions``) and, when there are no such pairs, draws one strip through the
+        joints in the order given.
     :param blueprint: send the default blueprint (:mod:`hmcs_daemon.sinks.blueprint`).
     :param queue_size: rows held at most between ``handle`` and the logger; beyond it rows are dropped.
-    :param batch_period: seconds between logger passes.
+    :param batch_period: seconds between logger passes, at least.
+    :param max_chunk_rate: each entity's rows of one pass become one Rerun chunk, and each chunk costs
+        about 0.1 ms of CPU whatever its size; the pass period grows so that no more than this many chunks
+        are sent per second (two nodes: 50 ms; 17 nodes: about 0.3 s).
+    :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
     :param counter_period: seconds of device time between two logged values of the health counters.
     :param flush_timeout: seconds ``close`` waits for the logger, and again for flushing and disconnecting.
     :param stream: a ready ``rerun.RecordingStream`` (or an object with its ``send_columns``/``log``/
@@ -229,6 +241,8 @@ class RerunSink(Sink):
         blueprint: bool = True,
         queue_size: int = 20000,
         batch_period: float = 0.05,
+        max_chunk_rate: float = 600.0,
+        raw_sensors: bool = True,
         counter_period: float = 0.5,
         flush_timeout: float = 2.0,
         stream: Any = None,
@@ -238,6 +252,8 @@ class RerunSink(Sink):
             raise ValueError(f"queue_size must be at least 1, got {queue_size!r}")
         if not batch_period > 0:
             raise ValueError(f"batch_period must be positive seconds, got {batch_period!r}")
+        if not max_chunk_rate > 0:
+            raise ValueError(f"max_chunk_rate must be positive, got {max_chunk_rate!r}")
         if not counter_period >= 0:
             raise ValueError(f"counter_period must be >= 0 seconds, got {counter_period!r}")
         if not flush_timeout > 0:
@@ -254,6 +270,10 @@ class RerunSink(Sink):
         self._blueprint = blueprint
         self._maxsize = int(queue_size)
         self._period = float(batch_period)
+        self._max_chunk_rate = float(max_chunk_rate)
+        self._raw = bool(raw_sensors)
+        self._chunks = 0  # chunks sent in the current pass
+        self._wait = self._period
         self._counter_period = float(counter_period)
         self._flush_timeout = float(flush_timeout)
 
@@ -313,9 +333,14 @@ class RerunSink(Sink):
 
     def stats(self) -> dict[str, int]:
         """Counters: ``dropped``, ``queued``, ``taken`` (rows the logger took), ``logged`` (node rows sent),
-        ``batches`` and ``errors`` (batches of one entity that Rerun refused)."""
+        ``batches`` (logger passes) and ``errors`` (passes of one node or the skeleton that failed)."""
         return {"dropped": self._dropped, "queued": len(self._queue), "taken": self._accepted,
                 "logged": self._logged, "batches": self._batches, "errors": self._errors}
+
+    @property
+    def period(self) -> float:
+        """The current pass period, seconds (see ``max_chunk_rate``)."""
+        return self._wait
 
     def latencies(self) -> np.ndarray:
         """Seconds from each logged row's ``t_arrival`` to the end of its ``send_columns`` call (the most
@@ -363,8 +388,10 @@ class RerunSink(Sink):
             return
         try:
             while True:
-                stopping = self._stop.wait(self._period)
+                stopping = self._stop.wait(self._wait)
+                self._chunks = 0
                 self._pass()
+                self._wait = max(self._period, self._chunks / self._max_chunk_rate)
                 if stopping:
                     self._pass()
                     break
@@ -482,6 +509,10 @@ class RerunSink(Sink):
             log.exception("could not send the Rerun blueprint")
 
     # ---------------------------------------------------------------- per node
+    def _send(self, entity: str, indexes: list, columns: Any) -> None:
+        self._rec.send_columns(entity, indexes=indexes, columns=columns)
+        self._chunks += 1
+
     def _new_node(self, name: str) -> _NodeState:
         import rerun as rr
 
@@ -495,78 +526,105 @@ class RerunSink(Sink):
         rec.log(base, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name],
                                  fill_mode="solid"), static=True)
         rec.log(base, rr.TransformAxes3D(axis_length=0.12), static=True)
-        for angle, c in zip(_EULER, _XYZ_COLORS):
-            rec.log(f"/nodes/{name}/euler/{angle}", rr.SeriesLines(names=[f"{name} {angle}"], colors=[c]),
-                    static=True)
-        for key, unit in (("gyr", "rad/s"), ("acc", "m/s^2"), ("mag", "uT")):
-            rec.log(f"/nodes/{name}/{key}",
-                    rr.SeriesLines(names=[f"{key} {a} ({unit})" for a in "xyz"], colors=_XYZ_COLORS), static=True)
+        rec.log(f"/nodes/{name}/euler", rr.SeriesLines(names=[f"{name} {a}" for a in _EULER], colors=_XYZ_COLORS),
+                static=True)
+        if self._raw:
+            for key, unit in (("gyr", "rad/s"), ("acc", "m/s^2"), ("mag", "uT")):
+                rec.log(f"/nodes/{name}/{key}",
+                        rr.SeriesLines(names=[f"{name} {key} {a} ({unit})" for a in "xyz"], colors=_XYZ_COLORS),
+                        static=True)
         return st
 
     def _log_node(self, name: str, outs: list[NodeOutput]) -> None:
         import rerun as rr
 
         st = self._nodes.get(name) or self._new_node(name)
-        rec = self._rec
         n = len(outs)
         t = np.fromiter((o.sample.t_dev for o in outs), dtype=float, count=n)
         tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t))]
         base = f"/nodes/{name}"
 
         q = wxyz_to_xyzw(np.array([o.q_sensor for o in outs], dtype=np.float32))
-        rec.send_columns(f"/world/nodes/{name}", indexes=tcol, columns=rr.Transform3D.columns(quaternion=q))
+        self._send(f"/world/nodes/{name}", tcol, rr.Transform3D.columns(quaternion=q))
         done = time.monotonic()
         for o in outs:
             if o.t_arrival == o.t_arrival:  # not NaN
                 self._latency.append(done - o.t_arrival)
 
         eul = np.array([o.euler_deg for o in outs], dtype=float).reshape(n, 3)
-        for i, angle in enumerate(_EULER):
-            rec.send_columns(f"{base}/euler/{angle}", indexes=tcol, columns=rr.Scalars.columns(scalars=eul[:, i]))
+        self._send(f"{base}/euler", tcol, rr.Scalars.columns(scalars=eul))
 
         self._log_internals(st, name, outs, tcol)
 
-        gyr = np.array([o.sample.gyr for o in outs], dtype=float).reshape(n, 3)
-        acc = np.array([o.sample.acc for o in outs], dtype=float).reshape(n, 3)
-        rec.send_columns(f"{base}/gyr", indexes=tcol, columns=rr.Scalars.columns(scalars=gyr))
-        rec.send_columns(f"{base}/acc", indexes=tcol, columns=rr.Scalars.columns(scalars=acc))
-        has_mag = [i for i, o in enumerate(outs) if o.sample.mag is not None]
-        if has_mag:
-            mag = np.array([outs[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
-            rec.send_columns(f"{base}/mag", indexes=[rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t[has_mag]))],
-                             columns=rr.Scalars.columns(scalars=mag))
+        if self._raw:
+            gyr = np.array([o.sample.gyr for o in outs], dtype=float).reshape(n, 3)
+            acc = np.array([o.sample.acc for o in outs], dtype=float).reshape(n, 3)
+            self._send(f"{base}/gyr", tcol, rr.Scalars.columns(scalars=gyr))
+            self._send(f"{base}/acc", tcol, rr.Scalars.columns(scalars=acc))
+            has_mag = [i for i, o in enumerate(outs) if o.sample.mag is not None]
+            if has_mag:
+                mag = np.array([outs[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
+                self._send(f"{base}/mag", [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t[has_mag]))],
+                           rr.Scalars.columns(scalars=mag))
 
         self._log_counters(st, name, outs, t)
         self._logged += n
         self._last_t = max(self._last_t, float(t.max()))
 
+    def _classify_internals(self, st: _NodeState, name: str, internals: dict) -> None:
+        """Put keys not met before into their entity: ``filter/lambda``, ``filter/errors`` (``*_error``),
+        ``filter/flags`` (booleans as 0/1), ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors)."""
+        import rerun as rr
+
+        changed: set[str] = set()
+        for key, value in internals.items():
+            if key in st.internal_kinds:
+                continue
+            kind = _numeric_kind(value)
+            if kind == 0 and value is None:
+                continue  # not known yet (e.g. a reference not measured so far): look again next time
+            st.internal_kinds[key] = kind
+            if kind == 3:
+                self._rec.log(f"/nodes/{name}/filter/{key}",
+                              rr.SeriesLines(names=[f"{name} {key} {a}" for a in "xyz"], colors=_XYZ_COLORS),
+                              static=True)
+            elif kind == 1:
+                if key == "lambda":
+                    group = "lambda"
+                elif key.endswith("_error"):
+                    group = "errors"
+                elif isinstance(value, (bool, np.bool_)):
+                    group = "flags"
+                else:
+                    group = "values"
+                st.groups.setdefault(group, []).append(key)
+                changed.add(group)
+        for group in changed:
+            keys = st.groups[group]
+            self._rec.log(f"/nodes/{name}/filter/{group}", rr.SeriesLines(names=[f"{name} {k}" for k in keys]),
+                          static=True)
+
     def _log_internals(self, st: _NodeState, name: str, outs: list[NodeOutput], tcol: list) -> None:
         import rerun as rr
 
         first = outs[0].internals or {}
-        for key, value in first.items():
-            if key not in st.internal_kinds:
-                kind = _numeric_kind(value)
-                if kind == 0:
-                    st.internal_kinds[key] = 0
-                    continue
-                st.internal_kinds[key] = kind
-                names = [key] if kind == 1 else [f"{key} {a}" for a in "xyz"]
-                colors = [_PALETTE[st.index % len(_PALETTE)]] if kind == 1 else _XYZ_COLORS
-                self._rec.log(f"/nodes/{name}/filter/{key}", rr.SeriesLines(names=names, colors=colors),
-                              static=True)
+        if any(k not in st.internal_kinds for k in first):
+            self._classify_internals(st, name, first)
         n = len(outs)
+        rows = [o.internals or {} for o in outs]
+        for group, keys in st.groups.items():
+            vals = np.array([[_as_float(r.get(k)) for k in keys] for r in rows], dtype=float).reshape(n, len(keys))
+            self._send(f"/nodes/{name}/filter/{group}", tcol,
+                       rr.Scalars.columns(scalars=vals[:, 0] if len(keys) == 1 else vals))
         for key, kind in st.internal_kinds.items():
-            if kind == 0 or key not in first:
+            if kind != 3 or key not in first:
                 continue
-            vals = np.full((n, kind), np.nan)
-            for i, o in enumerate(outs):
-                v = (o.internals or {}).get(key)
-                if v is not None and _numeric_kind(v) == kind:
-                    vals[i] = np.asarray(v, dtype=float).reshape(kind)
-            col = vals[:, 0] if kind == 1 else vals
-            self._rec.send_columns(f"/nodes/{name}/filter/{key}", indexes=tcol,
-                                   columns=rr.Scalars.columns(scalars=col))
+            vals = np.full((n, 3), np.nan)
+            for i, r in enumerate(rows):
+                v = r.get(key)
+                if v is not None:
+                    vals[i] = np.asarray(v, dtype=float).reshape(3)
+            self._send(f"/nodes/{name}/filter/{key}", tcol, rr.Scalars.columns(scalars=vals))
 
     def _log_counters(self, st: _NodeState, name: str, outs: list[NodeOutput], t: np.ndarray) -> None:
         import rerun as rr
@@ -596,11 +654,10 @@ class RerunSink(Sink):
             if key not in st.counter_keys:
                 st.counter_keys.add(key)
                 self._rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
-            self._rec.send_columns(path, indexes=tcol, columns=rr.Scalars.columns(scalars=[v]))
+            self._send(path, tcol, rr.Scalars.columns(scalars=[v]))
         if st.index == 0:  # the sink's own health, once per counter period
-            self._rec.send_columns("/sink/dropped", indexes=tcol, columns=rr.Scalars.columns(scalars=[self._dropped]))
-            self._rec.send_columns("/sink/queued", indexes=tcol,
-                                   columns=rr.Scalars.columns(scalars=[len(self._queue)]))
+            self._send("/sink/dropped", tcol, rr.Scalars.columns(scalars=[self._dropped]))
+            self._send("/sink/queued", tcol, rr.Scalars.columns(scalars=[len(self._queue)]))
 
     # ---------------------------------------------------------------- skeleton
     def _log_skeleton(self, rows: list[tuple]) -> None:
@@ -617,9 +674,12 @@ class RerunSink(Sink):
         t = np.array([r[0] for r in rows], dtype=float)
         tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t))]
         pos = np.array([[np.asarray(r[1][j], dtype=float).reshape(3) for j in names] for r in rows])  # (n, J, 3)
-        if self._bones is not None:
-            idx = {j: i for i, j in enumerate(names)}
-            pairs = [(idx[a], idx[b]) for a, b in self._bones if a in idx and b in idx]
+        idx = {j: i for i, j in enumerate(names)}
+        bones = self._bones
+        if bones is None:
+            bones = [(j, j + ".end") for j in names if j + ".end" in idx] or None
+        if bones is not None:
+            pairs = [(idx[a], idx[b]) for a, b in bones if a in idx and b in idx]
             strips = pos[:, [p for pair in pairs for p in pair], :].reshape(n * len(pairs), 2, 3)
             per_row = len(pairs)
         else:
@@ -632,10 +692,10 @@ class RerunSink(Sink):
             rec.log("/world/skeleton/joints", rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)],
                                                                      labels=names), static=True)
         if per_row:
-            rec.send_columns("/world/skeleton/bones", indexes=tcol,
-                             columns=rr.LineStrips3D.columns(strips=strips).partition([per_row] * n))
-        rec.send_columns("/world/skeleton/joints", indexes=tcol,
-                         columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([len(names)] * n))
+            self._send("/world/skeleton/bones", tcol,
+                       rr.LineStrips3D.columns(strips=strips).partition([per_row] * n))
+        self._send("/world/skeleton/joints", tcol,
+                   rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([len(names)] * n))
         angle_keys = [k for k in rows[0][2].keys()]
         for key in angle_keys:
             path = f"/joints/{key}"
@@ -643,7 +703,15 @@ class RerunSink(Sink):
                 self._angle_names.add(key)
                 rec.log(path, rr.SeriesLines(names=[key]), static=True)
             vals = np.array([float(r[2].get(key, np.nan)) for r in rows])
-            rec.send_columns(path, indexes=tcol, columns=rr.Scalars.columns(scalars=vals))
+            self._send(path, tcol, rr.Scalars.columns(scalars=vals))
+
+
+def _as_float(value: Any) -> float:
+    """A scalar internal as float (NaN when missing or not a number)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def _numeric_kind(value: Any) -> int:
