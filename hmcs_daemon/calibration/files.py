@@ -257,7 +257,7 @@ def dumps_toml(d: dict[str, Any], header: str = "") -> str:
     lines = [f"# {h}" for h in header.splitlines()] if header else []
 
     def table(t: dict[str, Any], prefix: str) -> None:
-        if prefix:
+        if prefix and (not t or any(not isinstance(v, dict) for v in t.values())):
             lines.append("")
             lines.append(f"[{prefix}]")
         for k, v in t.items():
