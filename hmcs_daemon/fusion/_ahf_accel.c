@@ -16,7 +16,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 1
+#define LAYOUT_VERSION 2
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -24,6 +24,7 @@ enum {
     P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU,
     P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE,
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
+    P_PREDICT_FIRST, P_LAM_SOURCE,
     N_PARAMS
 };
 
@@ -214,8 +215,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     int reject, acc_dist, mag_dist, have_ref, dip_ok, acc_use, mag_use, rest, decouple, far, i;
     double g0, m_up = 0.0, bias_mode, bmax, qw, qx, qy, qz, dw, dx, dy, dz;
     double acc_err = 0.0, mag_err = 0.0, fa[3], heading_err = 0.0, z_m[3] = {0, 0, 0};
-    double rho_a, rho_m, nabla[4] = {0, 0, 0, 0}, lam, cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0;
-    int have_nabla = 0;
+    double rho_a, rho_m, nabla[4] = {0, 0, 0, 0}, lam, cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
+    int have_nabla = 0, by_estimate;
     double nw, nx, ny, nz, n;
 
     if (!acc) flags |= ACC_INVALID;
@@ -252,7 +253,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     g0 = P[P_GRAVITY];
 
     acc_dist = 0;
-    if (acc && reject) acc_dist = fabs(an - g0) > P[P_ACC_TOL] * g0;
+    if (acc) acc_dist = fabs(an - g0) > P[P_ACC_TOL] * g0;
     if (mag && S[S_REF_NORM] == 0.0 && acc && !acc_dist) {
         S[S_REF_NORM] = mn;
         S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
@@ -263,7 +264,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     mag_dist = 0;
     dip_ok = acc && !acc_dist;
     if (dip_ok && mag) m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
-    if (mag && have_ref && reject) {
+    if (mag && have_ref) {
         mag_dist = fabs(mn / S[S_REF_NORM] - 1.0) > P[P_MAG_NORM_TOL];
         if (dip_ok && !mag_dist) {
             double dip_dev = fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(S[S_REF_UP], -1.0, 1.0)));
@@ -272,7 +273,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
 
     acc_use = acc != NULL;
-    if (acc_dist) {
+    if (acc_dist && reject) {
         S[S_ACC_T] += dt;
         if (S[S_ACC_T] > P[P_RECOVERY]) {
             flags |= ACC_RECOVERY;
@@ -284,7 +285,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         S[S_ACC_T] = 0.0;
     }
     mag_use = mag && have_ref;
-    if (mag_dist) {
+    if (mag_dist && reject) {
         S[S_MAG_T] += dt;
         if (S[S_MAG_T] > P[P_RECOVERY]) {
             flags |= MAG_RECOVERY;
@@ -300,7 +301,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         }
     } else {
         S[S_MAG_T] = 0.0;
-        if (mag && have_ref && dip_ok && !fixed_ref) {
+        if (mag && have_ref && dip_ok && !fixed_ref && !mag_dist) {
             double k = dmin(1.0, dt / P[P_MAG_REF_TAU]);
             S[S_REF_NORM] += k * (mn - S[S_REF_NORM]);
             S[S_REF_UP] += k * (m_up - S[S_REF_UP]);
@@ -354,18 +355,30 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         dx = 0.5 * (qw * wx + qy * wz - qz * wy);
         dy = 0.5 * (qw * wy - qx * wz + qz * wx);
         dz = 0.5 * (qw * wz + qx * wy - qy * wx);
+        if (P[P_PREDICT_FIRST] != 0.0) {
+            double pw = qw + dw * dt, px = qx + dx * dt, py = qy + dy * dt, pz = qz + dz * dt;
+            double pn = sqrt(pw * pw + px * px + py * py + pz * pz);
+            if (pn > TINY && pn < HUGE_VAL) { qw = pw / pn; qx = px / pn; qy = py / pn; qz = pz / pn; }
+            dw = dx = dy = dz = 0.0;
+        }
     } else {
         dw = dx = dy = dz = 0.0;
     }
     q[0] = qw; q[1] = qx; q[2] = qy; q[3] = qz;
 
+    by_estimate = P[P_LAM_SOURCE] == 0.0;
     predict(q, z_a, fa);
-    if (acc) acc_err = cross_l1(fa, ah);
+    if (acc) acc_err = by_estimate ? cross_l1(fa, ah) : fabs(an / g0 - 1.0);
     if (mag && have_ref) {
         double up = S[S_REF_UP], fm[3];
         z_m[0] = 0.0; z_m[1] = sqrt(dmax(0.0, 1.0 - up * up)); z_m[2] = up;
-        predict(q, z_m, fm);
-        mag_err = cross_l1(fm, mh);
+        if (by_estimate) {
+            predict(q, z_m, fm);
+            mag_err = cross_l1(fm, mh);
+        } else {
+            mag_err = fabs(mn / S[S_REF_NORM] - 1.0);
+            if (dip_ok) mag_err += fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(up, -1.0, 1.0)));
+        }
         if (mag_use) {
             double me[3];
             rotate(q, mh, me);
@@ -407,8 +420,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         nabla[3] += h * qw;
     }
 
-    if (acc_use || mag_use) {
-        double used_err = (acc_use ? acc_err : 0.0) + (mag_use ? mag_err : 0.0);
+    if (acc || (mag && have_ref)) {
+        double used_err = acc_err + mag_err;
         double s = pow(P[P_LAM_SMOOTH], dt * P[P_RATE]);
         S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err;
         S[S_LAMBDA] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]));
@@ -418,7 +431,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (have_nabla)
         gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
     if (gn > TINY) {
-        double step = P[P_GAIN] * lam * dt, k;
+        double step = P[P_GAIN] * lam * dt;
         if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
@@ -436,7 +449,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !rest))) {
         double gk, e[3];
         if (bias_mode == 1.0) gk = P[P_ZETA] * dt / gn;
-        else gk = P[P_BIAS_GAIN] * dt;
+        else gk = P[P_BIAS_GAIN] * k;
         e[0] = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2]);
         e[1] = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1]);
         e[2] = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0]);

@@ -42,7 +42,8 @@ P_LIMIT_STEP, P_DECOUPLE, P_DAMPING, P_BIAS_MODE, P_ZETA, P_BIAS_GAIN, P_BIAS_MA
 P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU = range(15, 21)
 P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE = range(21, 28)
 P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
-N_PARAMS = 34
+P_PREDICT_FIRST, P_LAM_SOURCE = 34, 35
+N_PARAMS = 36
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -77,6 +78,7 @@ REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetomete
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
+_LAMBDA_SOURCES = {"estimate": 0.0, "reference": 1.0}
 _TINY = 1e-12
 
 
@@ -280,7 +282,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
 
     # ---- disturbance detection on estimate-independent quantities
     acc_dist = False
-    if acc is not None and reject:
+    if acc is not None:
         acc_dist = abs(an - g0) > P[P_ACC_TOL] * g0
     if mag is not None and S[S_REF_NORM] == 0.0 and acc is not None and not acc_dist:
         # first field seen after a 6-axis start: learn the reference and take the heading from it
@@ -294,14 +296,14 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     dip_ok = acc is not None and not acc_dist
     if dip_ok and mag is not None:
         m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
-    if mag is not None and have_ref and reject:
+    if mag is not None and have_ref:
         mag_dist = abs(mn / S[S_REF_NORM] - 1.0) > P[P_MAG_NORM_TOL]
         if dip_ok and not mag_dist:
             dip_dev = abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, S[S_REF_UP]))))
             mag_dist = dip_dev > P[P_MAG_DIP_TOL]
 
     acc_use = acc is not None
-    if acc_dist:
+    if acc_dist and reject:
         S[S_ACC_T] += dt
         if S[S_ACC_T] > P[P_RECOVERY]:
             flags |= ACC_RECOVERY
@@ -311,7 +313,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     else:
         S[S_ACC_T] = 0.0
     mag_use = mag is not None and have_ref
-    if mag_dist:
+    if mag_dist and reject:
         S[S_MAG_T] += dt
         if S[S_MAG_T] > P[P_RECOVERY]:
             flags |= MAG_RECOVERY
@@ -326,7 +328,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             flags |= MAG_REJECTED
     else:
         S[S_MAG_T] = 0.0
-        if mag is not None and have_ref and dip_ok and not fixed_ref:
+        if mag is not None and have_ref and dip_ok and not fixed_ref and not mag_dist:
             k = min(1.0, dt / P[P_MAG_REF_TAU])
             S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
             S[S_REF_UP] += k * (m_up - S[S_REF_UP])
@@ -378,6 +380,13 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        if P[P_PREDICT_FIRST] != 0.0:
+            # compare the readings of t + dt with the gyroscope's prediction for t + dt
+            pw, px, py, pz = qw + dw * dt, qx + dx * dt, qy + dy * dt, qz + dz * dt
+            n = math.sqrt(pw * pw + px * px + py * py + pz * pz)
+            if n > _TINY and n < math.inf:
+                qw, qx, qy, qz = pw / n, px / n, py / n, pz / n
+            dw = dx = dy = dz = 0.0
     else:
         dw = dx = dy = dz = 0.0
     q = (qw, qx, qy, qz)
@@ -385,14 +394,20 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     # ---- errors (eqs. 22-23) and the Gauss-Newton direction (eqs. 5-12)
     z_a = (0.0, 0.0, 1.0)
     acc_err = mag_err = 0.0
+    by_estimate = P[P_LAM_SOURCE] == 0.0
     fa = predict(q, z_a)
     if acc is not None:
-        acc_err = _cross_l1(fa, ah)
+        acc_err = _cross_l1(fa, ah) if by_estimate else abs(an / g0 - 1.0)
     heading_err = 0.0
     if mag is not None and have_ref:
         up = S[S_REF_UP]
         z_m = (0.0, math.sqrt(max(0.0, 1.0 - up * up)), up)
-        mag_err = _cross_l1(predict(q, z_m), mh)
+        if by_estimate:
+            mag_err = _cross_l1(predict(q, z_m), mh)
+        else:
+            mag_err = abs(mn / S[S_REF_NORM] - 1.0)
+            if dip_ok:
+                mag_err += abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, up))))
         if mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
             ex, ey, _ = _rotate(q, mh)
@@ -429,8 +444,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         nabla[2] += h * qx
         nabla[3] += h * qw
 
-    used_err = (acc_err if acc_use else 0.0) + (mag_err if mag_use else 0.0)
-    if acc_use or mag_use:
+    # every valid sensor counts, rejected or not: lambda falls while they disagree with the estimate
+    have_m = mag is not None and have_ref
+    if acc is not None or have_m:
+        used_err = acc_err + mag_err
         # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
         s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
         S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err
@@ -438,7 +455,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     lam = S[S_LAMBDA]
 
     cw = cx = cy = cz = 0.0
-    gn = 0.0
+    gn = k = 0.0
     if nabla is not None:
         gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
     if gn > _TINY:
@@ -462,7 +479,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         if bias_mode == 1.0:
             gk = P[P_ZETA] * dt / gn  # the paper: normalised direction
         else:
-            gk = P[P_BIAS_GAIN] * dt  # full step: the rotation error itself
+            gk = P[P_BIAS_GAIN] * k  # the applied correction: its rate times dt
         ew = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2])
         ey_ = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1])
         ez_ = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0])
@@ -576,14 +593,22 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param lambda_min: lower clip of lambda (eq. 21 can go negative; 0 keeps the literal reading).
     :param lambda_error_gain: the factor 10 of eq. 21 on the summed errors.
     :param lambda_smoothing: the 0.9 of eq. 21 (per nominal sample; 0 = no low-pass).
-    :param gain: scale of the correction ``gain * lambda * nabla / |nabla|`` (1 = the paper).
+    :param lambda_errors: which errors drive eq. 21: "reference" (estimate-independent: accelerometer
+        norm against gravity, field norm and dip against the reference) or "estimate" (each reading
+        against its reference predicted by the current orientation, a cross product).
+    :param gain: scale of the correction ``gain * lambda * nabla / |nabla|`` (1 is the literal paper,
+        a 4 rad/s correction at lambda = 2; the default 0.02 was chosen on simulated motion).
     :param limit_step: never step past the Gauss-Newton solution in one sample.
     :param decouple_heading: magnetometer corrects heading only (about earth Up), accelerometer
         inclination only; False is the paper's joint 6-row Gauss-Newton.
+    :param correct_predicted: evaluate the Gauss-Newton step at the gyroscope-propagated orientation
+        (the readings of t + dt against the prediction for t + dt); False is eq. 20 literally, which
+        makes the estimate lead the truth by one sample at a constant rate.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
     :param bias_mode: "adaptive" (rest + motion), "paper" (eqs. 24-25 with ``zeta``) or "off".
     :param zeta: drift gain of eqs. 24-25 in "paper" mode, rad/s^2.
-    :param bias_motion_gain: gain from the rotation error to the bias while moving, 1/s^2 ("adaptive").
+    :param bias_motion_gain: rate at which the bias absorbs the applied correction's angular rate while
+        moving, 1/s (its inverse is the time constant; "adaptive").
     :param bias_max: bound of each bias component, rad/s.
     :param rest_gyr_dev: rest if the gyroscope stays within this of its low-pass, rad/s.
     :param rest_acc_dev: rest if the accelerometer stays within this of its low-pass, m/s^2.
@@ -613,8 +638,9 @@ class AdaptiveHybridFilter(OrientationFilter):
 
     _DEFAULTS: dict[str, Any] = dict(
         rho_a=1.0, rho_m=1.0, lambda_max=2.0, lambda_min=0.02, lambda_error_gain=10.0,
-        lambda_smoothing=0.9, gain=1.0, limit_step=True, decouple_heading=True, gn_damping=1e-3,
-        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.01, bias_max=0.05,
+        lambda_smoothing=0.9, lambda_errors="reference", gain=0.02, limit_step=True, decouple_heading=True,
+        correct_predicted=True, gn_damping=1e-3,
+        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.05, bias_max=0.05,
         rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.035, rest_time=1.5, rest_lp_tau=0.5,
         bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.1,
         mag_dip_tol=10.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
@@ -642,6 +668,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_LIMIT_STEP] = _flag("limit_step", cfg["limit_step"])
         P[P_DECOUPLE] = _flag("decouple_heading", cfg["decouple_heading"])
         P[P_DAMPING] = rng("gn_damping", cfg["gn_damping"], 1e-9, 1.0)
+        P[P_PREDICT_FIRST] = _flag("correct_predicted", cfg["correct_predicted"])
+        src = cfg["lambda_errors"]
+        if src not in _LAMBDA_SOURCES:
+            raise ValueError(f"lambda_errors must be one of {', '.join(_LAMBDA_SOURCES)}, got {src!r}")
+        P[P_LAM_SOURCE] = _LAMBDA_SOURCES[src]
         mode = cfg["bias_mode"]
         if mode not in _BIAS_MODES:
             raise ValueError(f"bias_mode must be one of {', '.join(_BIAS_MODES)}, got {mode!r}")
@@ -687,13 +718,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         else:
             self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
         self._s = np.zeros(N_STATE)
+        self._qv = self._s[:4]  # a view: the state array is only ever written in place
         self.reset()
 
     # ---- OrientationFilter ------------------------------------------------------------------------
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
         """Advance one sample; returns the orientation (4,). See :class:`OrientationFilter`."""
         self._stepfn(self._pp, self._s, gyr, acc, mag, dt)
-        return self._s[:4].copy()
+        return self._qv.copy()
 
     def update_batch(self, gyr, acc, mag=None, dt=None) -> np.ndarray:
         """Run over ``(N, 3)`` arrays; returns ``(N, 4)``. ``mag`` rows with a NaN are 6-axis samples;
@@ -753,7 +785,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         qn = float(np.linalg.norm(s[:4]))
         if not qn > 1e-12:
             raise ValueError("state['q'] must be a non-zero quaternion")
-        s[:4] /= qn
+        if abs(qn - 1.0) > 1e-12:  # leave a unit quaternion bit for bit as it is
+            s[:4] /= qn
         self._s[:] = s
 
     @property

@@ -1,0 +1,475 @@
+"""Adaptive Hybrid Filter: behaviour every user relies on, over both backends (compiled and Python)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.fusion import accel, ahf, create
+from hmcs_daemon.fusion import quaternion as Q
+
+RATE = 100.0
+DT = 1.0 / RATE
+G = 9.81
+#: ENU field of 50 uT at 60 deg dip (magnetic north = +y)
+FIELD = 50.0 * np.array([0.0, math.cos(math.radians(60.0)), -math.sin(math.radians(60.0))])
+
+BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
+                                                                  reason="_ahf_accel not built"))]
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request) -> str:
+    return request.param
+
+
+def make(backend: str, **kw) -> ahf.AdaptiveHybridFilter:
+    return ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **kw)
+
+
+def sensors(q: np.ndarray, omega: np.ndarray, rng: np.random.Generator | None = None, lin_acc=None,
+            field=FIELD, gyr_noise=0.0, acc_noise=0.0, mag_noise=0.0):
+    """Ideal (optionally noisy) body-frame readings for orientations ``q`` (N, 4), rates (N, 3)."""
+    n = q.shape[0]
+    f = np.array([0.0, 0.0, G]) + (0.0 if lin_acc is None else lin_acc)
+    acc = Q.rotate_inverse(q, np.broadcast_to(f, (n, 3)))
+    mag = Q.rotate_inverse(q, np.broadcast_to(field, (n, 3)))
+    gyr = np.array(omega, dtype=float, copy=True)
+    if rng is not None:
+        gyr = gyr + rng.normal(0, gyr_noise, gyr.shape)
+        acc = acc + rng.normal(0, acc_noise, acc.shape)
+        mag = mag + rng.normal(0, mag_noise, mag.shape)
+    return gyr, acc, mag
+
+
+def constant_rate(q0, omega, n):
+    """Orientations (N, 4) under a constant body rate: ``q0 * exp(t omega / 2)``."""
+    t = np.arange(n) * DT
+    return Q.multiply(q0, Q.from_rotation_vector(t[:, None] * np.asarray(omega)[None, :]))
+
+
+def wavy_motion(n, rng):
+    """A smooth random motion: orientations (N, 4) and exact body rates (N, 3)."""
+    t = np.arange(n) * DT
+    amp = rng.uniform(0.3, 1.0, 3)
+    freq = rng.uniform(0.2, 0.8, 3)
+    phase = rng.uniform(0, 2 * np.pi, 3)
+    ang = amp * np.sin(2 * np.pi * freq * t[:, None] + phase)  # roll, pitch, yaw
+    q = Q.from_euler(ang[:, 0], ang[:, 1], ang[:, 2])
+    # body rate from the quaternion derivative (central differences of an analytic signal, fine step)
+    h = 1e-5
+    tp, tm = t + h, t - h
+    qp = Q.from_euler(*(amp * np.sin(2 * np.pi * freq * tp[:, None] + phase)).T)
+    qm = Q.from_euler(*(amp * np.sin(2 * np.pi * freq * tm[:, None] + phase)).T)
+    qdot = (qp - qm) / (2 * h)
+    omega = 2.0 * Q.multiply(Q.conjugate(q), qdot)[:, 1:]
+    return q, omega
+
+
+def run(f, gyr, acc, mag=None):
+    return np.array([f.update(gyr[i], acc[i], None if mag is None else mag[i]) for i in range(len(gyr))])
+
+
+def err_deg(q, q_true):
+    return np.degrees(Q.angle_between(q, q_true))
+
+
+# ---- the paper's maths -------------------------------------------------------------------------------
+
+def test_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)  # also off the unit sphere: the prediction is homogeneous in q
+        r = rng.normal(size=3)
+        J = np.array(ahf.jacobian(q, r))
+        num = np.empty((3, 4))
+        h = 1e-6
+        for j in range(4):
+            dq = np.zeros(4)
+            dq[j] = h
+            num[:, j] = (np.array(ahf.predict(q + dq, r)) - np.array(ahf.predict(q - dq, r))) / (2 * h)
+        np.testing.assert_allclose(J, num, atol=1e-7)
+
+
+def test_prediction_is_body_frame_reference():
+    rng = np.random.default_rng(1)
+    q = Q.normalize(rng.normal(size=4))
+    r = rng.normal(size=3)
+    np.testing.assert_allclose(ahf.predict(q, r), Q.rotate_inverse(q, r), atol=1e-12)
+
+
+def test_gauss_newton_step_points_to_the_measurement():
+    """Subtracting the step from q moves q toward the orientation that explains the readings."""
+    q_true = Q.from_euler(0.2, -0.4, 1.0)
+    q = Q.multiply(q_true, Q.from_rotation_vector([0.05, -0.03, 0.04]))
+    a = Q.rotate_inverse(q_true, [0, 0, 1.0])
+    m = Q.rotate_inverse(q_true, FIELD / 50.0)
+    up = FIELD[2] / 50.0
+    ref_m = (0.0, math.sqrt(1 - up * up), up)
+    step = np.array(ahf.gauss_newton_direction(tuple(q), [(0, 0, 1.0), ref_m], [tuple(a), tuple(m)],
+                                               [1.0, 1.0], 1e-9))
+    q_new = Q.normalize(q - step)
+    assert err_deg(q_new, q_true) < 0.05 * err_deg(q, q_true)
+
+
+# ---- behaviour ------------------------------------------------------------------------------------------
+
+def test_holds_a_static_pose(backend):
+    rng = np.random.default_rng(2)
+    q0 = Q.from_euler(0.4, -0.3, 2.0)
+    n = 1500
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    q = run(make(backend), gyr, acc, mag)
+    assert err_deg(q[0], q0) < 2.0  # initialised from the first sample
+    assert err_deg(q[200:], qt[200:]).max() < 0.6
+
+
+@pytest.mark.parametrize("angle_deg, axis", [(90.0, [1, 0, 0]), (180.0, [0, 0, 1]), (180.0, [0, 1, 0])])
+def test_converges_from_a_large_initial_error(backend, angle_deg, axis):
+    rng = np.random.default_rng(3)
+    q0 = Q.from_euler(0.1, 0.2, -0.5)
+    n = 900
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    f = make(backend, recovery_time=3.0)
+    f.update(gyr[0], acc[0], mag[0])
+    s = f.state
+    s["q"] = Q.multiply(q0, Q.from_axis_angle(axis, math.radians(angle_deg)))
+    f.state = s
+    assert err_deg(f.quaternion, q0) > angle_deg - 1
+    q = run(f, gyr[1:], acc[1:], mag[1:])
+    assert err_deg(q[-100:], qt[-100:]).max() < 1.0
+
+
+def test_converges_through_the_gauss_newton_step_when_gain_allows(backend):
+    """With the paper's lambda range and no re-initialisation, the step itself removes a 90 deg error."""
+    q0 = Q.from_euler(0.1, 0.2, -0.5)
+    n = 300
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)))
+    f = make(backend, gain=1.0, lambda_min=0.5, recovery_time=100.0, bias_mode="off")
+    f.update(gyr[0], acc[0], mag[0])
+    s = f.state
+    s["q"] = Q.multiply(q0, Q.from_axis_angle([1, 1, 0], math.radians(90.0)))
+    f.state = s
+    reinit = []
+    for i in range(1, n):
+        q = f.update(gyr[i], acc[i], mag[i])
+        reinit.append(f.internals["reinit"])
+    assert err_deg(q, q0) < 0.01
+    assert not any(reinit)
+
+
+def test_integrates_a_constant_rate_exactly(backend):
+    """Weights zero: pure gyroscope integration; the only error is Euler's tan(angle/2) per step."""
+    omega = np.array([0.3, -1.2, 0.7])
+    q0 = Q.from_euler(0.3, 0.1, -1.0)
+    n = 1000
+    qt = constant_rate(q0, omega, n)
+    gyr, acc, mag = sensors(qt, np.tile(omega, (n, 1)))
+    f = make(backend, rho_a=0.0, rho_m=0.0, bias_mode="off")
+    q = run(f, gyr, acc, mag)
+    w = np.linalg.norm(omega)
+    step_angle = 2.0 * math.atan(0.5 * w * DT)  # normalised first-order step rotates by this exactly
+    k = np.arange(n)
+    q_expected = Q.multiply(q[0], Q.from_rotation_vector((k * step_angle)[:, None] * (omega / w)[None, :]))
+    assert np.abs(Q.canonical(q) - Q.canonical(q_expected)).max() < 1e-9
+    # ... which over 1000 steps of 1.4 rad/s amounts to n (w dt)^3 / 12 rad
+    assert err_deg(q, qt).max() < math.degrees(1.1 * n * (w * DT) ** 3 / 12)
+
+
+def test_integrates_a_constant_rate_with_consistent_references(backend):
+    omega = np.array([0.0, 0.0, 1.5])
+    q0 = Q.from_euler(0.2, -0.1, 0.0)
+    n = 1000
+    qt = constant_rate(q0, omega, n)
+    gyr, acc, mag = sensors(qt, np.tile(omega, (n, 1)))
+    q = run(make(backend, bias_mode="off"), gyr, acc, mag)
+    assert err_deg(q, qt).max() < 0.01
+
+
+@pytest.mark.parametrize("mode", ["adaptive", "paper"])
+def test_estimates_a_constant_gyro_bias_at_rest(backend, mode):
+    bias = np.radians([0.6, -0.9, 0.4])
+    q0 = Q.from_euler(-0.2, 0.3, 1.0)
+    n = 3000 if mode == "adaptive" else 4000
+    qt = np.tile(q0, (n, 1))
+    rng = np.random.default_rng(4)
+    gyr, acc, mag = sensors(qt, np.tile(bias, (n, 1)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    kw = {} if mode == "adaptive" else dict(zeta=0.002)
+    f = make(backend, bias_mode=mode, **kw)
+    q = run(f, gyr, acc, mag)
+    tol = 0.03 if mode == "adaptive" else 0.15
+    assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < tol
+    assert err_deg(q[-200:], qt[-200:]).max() < 1.0
+
+
+def test_estimates_a_constant_gyro_bias_while_moving(backend):
+    bias = np.radians([0.8, -0.5, 0.7])
+    rng = np.random.default_rng(5)
+    n = 6000
+    qt, omega = wavy_motion(n, rng)
+    gyr, acc, mag = sensors(qt, omega + bias, rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    f = make(backend)
+    q = run(f, gyr, acc, mag)
+    assert not f.internals["rest"]
+    assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.15
+    assert err_deg(q[-500:], qt[-500:]).max() < 1.0
+
+
+def test_split_run_equals_one_run(backend):
+    rng = np.random.default_rng(6)
+    n = 1200
+    qt, omega = wavy_motion(n, rng)
+    gyr, acc, mag = sensors(qt, omega + 0.01, rng, gyr_noise=0.002, acc_noise=0.05, mag_noise=0.3)
+    mag[::9] = np.nan
+    one = make(backend)
+    q_one = one.update_batch(gyr, acc, mag)
+    first = make(backend)
+    q_a = first.update_batch(gyr[:500], acc[:500], mag[:500])
+    second = make(backend)
+    second.state = first.state
+    q_b = np.array([second.update(gyr[i], acc[i], None if np.isnan(mag[i]).any() else mag[i])
+                    for i in range(500, n)])
+    assert np.array_equal(np.vstack((q_a, q_b)), q_one)
+    s1, s2 = one.state, second.state
+    for k in s1:
+        assert np.array_equal(np.asarray(s1[k]), np.asarray(s2[k])), k
+
+
+def test_batch_equals_per_sample_updates(backend):
+    rng = np.random.default_rng(7)
+    n = 800
+    qt, omega = wavy_motion(n, rng)
+    gyr, acc, mag = sensors(qt, omega, rng, gyr_noise=0.002, acc_noise=0.05, mag_noise=0.3)
+    dt = np.full(n, DT)
+    dt[::50] = 0.02
+    a = make(backend)
+    qa = a.update_batch(gyr, acc, mag, dt)
+    b = make(backend)
+    qb = np.array([b.update(gyr[i], acc[i], mag[i], float(dt[i])) for i in range(n)])
+    assert np.array_equal(qa, qb)
+
+
+def test_six_axis_keeps_inclination(backend):
+    rng = np.random.default_rng(8)
+    n = 1500
+    qt, omega = wavy_motion(n, rng)
+    gyr, acc, _ = sensors(qt, omega, rng, gyr_noise=0.002, acc_noise=0.03)
+    f = make(backend)
+    q = run(f, gyr, acc)
+    assert f.internals["mag_missing"]
+    up_est = Q.rotate_inverse(q, [0, 0, 1.0])
+    up_true = Q.rotate_inverse(qt, [0, 0, 1.0])
+    tilt_err = np.degrees(np.arccos(np.clip(np.sum(up_est * up_true, axis=1), -1, 1)))
+    assert tilt_err[200:].max() < 1.0
+
+
+def test_field_appearing_after_a_six_axis_start_sets_the_heading(backend):
+    q0 = Q.from_euler(0.1, -0.2, 2.5)
+    n = 300
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)))
+    f = make(backend)
+    for i in range(100):
+        f.update(gyr[i], acc[i], None)
+    f.update(gyr[100], acc[100], mag[100])
+    assert f.internals["reinit"]
+    assert err_deg(f.quaternion, q0) < 1e-6
+    assert f.internals["mag_ref_norm"] == pytest.approx(50.0)
+    assert f.internals["mag_ref_dip"] == pytest.approx(60.0)
+
+
+def test_learned_and_given_reference(backend):
+    q0 = Q.from_euler(0.3, 0.2, -1.0)
+    g, a, m = sensors(np.tile(q0, (1, 1)), np.zeros((1, 3)))
+    f = make(backend)
+    f.update(g[0], a[0], m[0])
+    np.testing.assert_allclose(f.internals["mag_ref"], FIELD, atol=1e-9)
+    fixed = make(backend, mag_reference=(45.0, 30.0))
+    fixed.update(g[0], a[0], m[0])
+    assert fixed.internals["mag_ref_norm"] == 45.0
+    assert fixed.internals["mag_ref_dip"] == pytest.approx(30.0)
+    fixed.reset()
+    assert fixed.internals["mag_ref_norm"] == 45.0
+
+
+# ---- disturbances ---------------------------------------------------------------------------------------
+
+def _static_with(backend, n, disturb, **kw):
+    rng = np.random.default_rng(9)
+    q0 = Q.from_euler(0.2, -0.1, 0.7)
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    disturb(gyr, acc, mag, q0)
+    f = make(backend, **kw)
+    lam, flags, q = [], [], []
+    for i in range(n):
+        q.append(f.update(gyr[i], acc[i], mag[i]))
+        lam.append(f.internals["lambda"])
+        flags.append(f.internals["flags"])
+    return np.array(q), qt, np.array(lam), np.array(flags)
+
+
+def _magnet(gyr, acc, mag, q0):
+    # a magnet near the sensor: +60 uT along a fixed earth direction for 2 s
+    mag[300:500] += Q.rotate_inverse(q0, [40.0, -30.0, 30.0])
+
+
+def _jolt(gyr, acc, mag, q0):
+    # a sudden push: 1.5 g of linear acceleration along earth x for 0.5 s
+    acc[300:350] += Q.rotate_inverse(q0, [1.5 * G, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("reject", [True, False])
+def test_lambda_falls_during_a_magnetic_disturbance(backend, reject):
+    q, qt, lam, flags = _static_with(backend, 700, _magnet, reject=reject)
+    assert lam[250:300].min() > 1.5
+    assert lam[320:500].max() < 0.5 * lam[250:300].min()
+    assert lam[650:].min() > 1.5  # back after the disturbance
+    if reject:
+        assert np.all(flags[305:500] & ahf.MAG_REJECTED)
+        assert err_deg(q, qt).max() < 1.5
+    # the magnetometer may pull the heading, never the inclination (decoupled heading)
+    tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
+                                              * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
+    assert tilt.max() < 0.5
+
+
+@pytest.mark.parametrize("reject", [True, False])
+def test_lambda_falls_during_an_acceleration_jolt(backend, reject):
+    q, qt, lam, flags = _static_with(backend, 600, _jolt, reject=reject)
+    assert lam[305:350].max() < 0.5 * lam[250:300].min()
+    assert lam[550:].min() > 1.5
+    if reject:
+        assert np.all(flags[300:350] & ahf.ACC_REJECTED)
+    assert err_deg(q, qt).max() < 1.5
+
+
+@pytest.mark.parametrize("decouple", [True, False])
+def test_only_the_coupled_paper_step_lets_a_magnet_tilt(backend, decouple):
+    """The paper's joint 6-row step (decouple_heading=False) couples a field disturbance into tilt;
+    the decoupled heading correction cannot. Constant lambda and a strong gain make it visible."""
+    q, qt, _, _ = _static_with(backend, 700, _magnet, reject=False, decouple_heading=decouple,
+                               lambda_error_gain=0.0, gain=0.2)
+    tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
+                                              * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
+    heading = err_deg(q, qt)
+    assert heading.max() > 5.0  # the magnet did pull
+    if decouple:
+        assert tilt.max() < 0.5
+    else:
+        assert tilt.max() > 2.0
+
+
+def test_long_disturbance_is_bounded_by_recovery(backend):
+    """A new field that stays is accepted after recovery_time; the estimate follows it."""
+    n = 1500
+    def shift(gyr, acc, mag, q0):
+        mag[200:] = Q.rotate_inverse(q0, [0.0, 30.0, -60.0])  # new norm and dip for good
+    q, qt, lam, flags = _static_with(backend, n, shift, recovery_time=4.0)
+    assert np.all(flags[210:600] & ahf.MAG_REJECTED)
+    assert np.any(flags[600:700] & ahf.MAG_RECOVERY)
+    assert not np.any(flags[800:] & ahf.MAG_REJECTED)
+
+
+# ---- bad input -----------------------------------------------------------------------------------------
+
+def _settled(backend, **kw):
+    q0 = Q.from_euler(0.2, 0.1, -0.3)
+    g, a, m = sensors(np.tile(q0, (1, 1)), np.zeros((1, 3)))
+    f = make(backend, **kw)
+    for _ in range(50):
+        f.update(g[0], a[0], m[0])
+    return f, g[0], a[0], m[0], q0
+
+
+@pytest.mark.parametrize("which, value, flag", [
+    ("acc", [0.0, 0.0, 0.0], ahf.ACC_INVALID),
+    ("acc", [np.nan, 0.0, 9.8], ahf.ACC_INVALID),
+    ("acc", [0.0, 0.0, 1e3], ahf.ACC_INVALID),  # saturated (16 g range)
+    ("mag", [np.inf, 1.0, 1.0], ahf.MAG_INVALID),
+    ("mag", [0.0, 0.0, 0.0], ahf.MAG_INVALID),
+    ("mag", [0.0, 900.0, 0.0], ahf.MAG_INVALID),
+    ("mag", None, ahf.MAG_MISSING),
+    ("gyr", [np.nan, 0.0, 0.0], ahf.GYR_INVALID),
+    ("gyr", [40.0, 0.0, 0.0], ahf.GYR_INVALID),
+    ("acc", [1.0, 2.0], ahf.ACC_INVALID),
+    ("acc", "abc", ahf.ACC_INVALID),
+])
+def test_bad_vectors_skip_the_sensor_with_a_flag(backend, which, value, flag):
+    f, g, a, m, q0 = _settled(backend)
+    args = {"gyr": g, "acc": a, "mag": m}
+    args[which] = value
+    q = f.update(args["gyr"], args["acc"], args["mag"])
+    assert f.internals["flags"] & flag
+    assert np.all(np.isfinite(q)) and err_deg(q, q0) < 0.1
+    s = f.state
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in s.values())
+    for _ in range(20):
+        q = f.update(g, a, m)
+    assert err_deg(q, q0) < 0.05 and f.internals["flags"] & ~ahf.REST == 0
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), 5.0, "x"])
+def test_bad_dt_is_replaced_and_flagged(backend, dt):
+    f, g, a, m, q0 = _settled(backend)
+    omega = np.array([0.0, 0.0, 1.0])
+    before = f.quaternion
+    q = f.update(omega, a, m, dt)
+    assert f.internals["dt_replaced"]
+    step = err_deg(q, before)
+    # invalid -> nominal 10 ms; huge -> max_dt (0.5 s): never more than max_dt of rotation
+    assert 0.0 < step <= math.degrees(1.0 * 0.5) + 1e-6
+    assert np.all(np.isfinite(q))
+
+
+def test_nothing_before_a_usable_accelerometer(backend):
+    f = make(backend)
+    q = f.update([0.1, 0, 0], [0, 0, 0], [1, 2, 3])
+    assert not f.internals["initialized"] and np.array_equal(q, [1.0, 0, 0, 0])
+    f.update([0.1, 0, 0], [0, 0, 9.81], None)
+    assert f.internals["initialized"]
+
+
+def test_reset_forgets_everything(backend):
+    f, g, a, m, q0 = _settled(backend)
+    f.reset()
+    fresh = make(backend)
+    for k, v in f.state.items():
+        assert np.array_equal(np.asarray(v), np.asarray(fresh.state[k])), k
+
+
+@pytest.mark.parametrize("name, value", [
+    ("rho_a", -1.0), ("rho_m", float("nan")), ("lambda_max", -2.0), ("lambda_min", 5.0),
+    ("lambda_smoothing", 1.0), ("gain", "fast"), ("limit_step", 1), ("decouple_heading", "yes"),
+    ("gn_damping", 0.0), ("bias_mode", "magic"), ("zeta", -1.0), ("bias_motion_gain", -0.1),
+    ("bias_max", float("inf")), ("rest_gyr_dev", 0.0), ("rest_time", -1.0), ("gravity", 0.0),
+    ("acc_norm_tol", -0.1), ("mag_dip_tol", 200.0), ("recovery_time", 0.0), ("reinit_angle", -5.0),
+    ("mag_ref_tau", 0.0), ("mag_reference", (-1.0, 60.0)), ("mag_reference", "north"),
+    ("max_dt", 0.0), ("acc_range", -16.0), ("backend", "fortran"), ("sample_rate", 0.0), ("colour", 1),
+])
+def test_invalid_parameters_name_themselves(name, value):
+    with pytest.raises(ValueError, match=name):
+        create("ahf", **{name: value})
+
+
+def test_registry_creates_the_filter():
+    f = create("ahf", sample_rate=200.0, gain=0.05)
+    assert isinstance(f, ahf.AdaptiveHybridFilter) and f.sample_rate == 200.0
+    assert f.params["gain"] == 0.05
+
+
+def test_state_setter_validates():
+    f = make("python")
+    with pytest.raises(ValueError, match="q"):
+        s = f.state
+        s["q"] = [0, 0, 0, 0]
+        f.state = s
+    with pytest.raises(ValueError, match="bias"):
+        s = f.state
+        del s["bias"]
+        f.state = s

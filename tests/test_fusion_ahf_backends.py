@@ -1,0 +1,99 @@
+"""The compiled AHF step agrees with the pure-Python reference (to 1e-9; in practice bit for bit)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.fusion import accel, ahf
+
+pytestmark = pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
+
+
+def _pair(**kw):
+    return (ahf.AdaptiveHybridFilter(backend="python", **kw), ahf.AdaptiveHybridFilter(backend="c", **kw))
+
+
+def _assert_same_state(a, b, tol=1e-9):
+    sa, sb = a.state, b.state
+    for k in sa:
+        np.testing.assert_allclose(np.asarray(sa[k]), np.asarray(sb[k]), atol=tol, rtol=0, err_msg=k)
+
+
+def test_layouts_match():
+    mod = accel.module()
+    assert mod.N_PARAMS == ahf.N_PARAMS
+    assert mod.N_STATE == ahf.N_STATE == sum(n for _, n in ahf.STATE_FIELDS)
+
+
+def _garbage_input(n, rng):
+    gyr = rng.normal(0, 1.0, (n, 3))
+    acc = rng.normal(0, 3.0, (n, 3)) + [0, 0, 9.81]
+    mag = rng.normal(0, 10.0, (n, 3)) + [0, 20, -40]
+    mag[::7] = np.nan
+    acc[5::50] = 0.0
+    acc[17::97] = [0.0, 0.0, 200.0]  # saturated
+    gyr[3::77] = np.inf
+    mag[11::61] = [1e4, 0, 0]
+    dt = np.full(n, 0.01)
+    dt[::13] = -1.0
+    dt[::101] = 3.0
+    dt[::37] = np.nan
+    return gyr, acc, mag, dt
+
+
+@pytest.mark.parametrize("kw", [{}, dict(decouple_heading=False, bias_mode="paper", gain=1.0),
+                                dict(reject=False, limit_step=False, lambda_min=0.0)])
+def test_long_random_input_agrees(kw):
+    rng = np.random.default_rng(11)
+    gyr, acc, mag, dt = _garbage_input(15000, rng)
+    p, c = _pair(**kw)
+    qp = p.update_batch(gyr, acc, mag, dt)
+    qc = c.update_batch(gyr, acc, mag, dt)
+    assert np.abs(qp - qc).max() < 1e-9
+    _assert_same_state(p, c)
+
+
+def test_per_sample_agrees_for_every_input_type():
+    rng = np.random.default_rng(12)
+    gyr, acc, mag, dt = _garbage_input(2000, rng)
+    p, c = _pair()
+    for i in range(len(gyr)):
+        m = None if np.isnan(mag[i]).any() else mag[i]
+        kind = i % 4
+        if kind == 1:
+            args = (gyr[i].tolist(), tuple(acc[i]), None if m is None else list(m), float(dt[i]))
+        elif kind == 2:
+            args = (gyr[i].astype(np.float32), acc[i].astype(np.float32), m, np.float64(dt[i]))
+        elif kind == 3:
+            args = (np.round(np.nan_to_num(gyr[i], posinf=99.0)).astype(int), np.round(acc[i]).astype(np.int16), m, None)
+        else:
+            args = (gyr[i], acc[i], m, dt[i])
+        qp = p.update(*args)
+        qc = c.update(*args)
+        assert np.abs(qp - qc).max() < 1e-9, i
+        assert p.internals["flags"] == c.internals["flags"], i
+    _assert_same_state(p, c)
+
+
+def test_state_moves_between_backends():
+    rng = np.random.default_rng(13)
+    gyr, acc, mag, dt = _garbage_input(3000, rng)
+    p, c = _pair()
+    p.update_batch(gyr[:1500], acc[:1500], mag[:1500], dt[:1500])
+    c.state = p.state
+    qc = c.update_batch(gyr[1500:], acc[1500:], mag[1500:], dt[1500:])
+    qp = p.update_batch(gyr[1500:], acc[1500:], mag[1500:], dt[1500:])
+    assert np.abs(qp - qc).max() < 1e-9
+
+
+@pytest.mark.parametrize("scenario", ["arm_swing", "static_magnetic", "sudden"])
+def test_simulated_motion_agrees(scenario):
+    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    result = scenarios.simulate(scenario, duration=20.0, seed=3)
+    for trace in result.nodes.values():
+        p, c = _pair()
+        qp = p.update_batch(trace.gyr, trace.acc, trace.mag)
+        qc = c.update_batch(trace.gyr, trace.acc, trace.mag)
+        assert np.abs(qp - qc).max() < 1e-9
+        _assert_same_state(p, c)
