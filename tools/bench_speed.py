@@ -1,0 +1,231 @@
+"""Filter speed: the paper's Table 2 for our code, and the AHF against imufusion and VQF.
+
+    python3 tools/bench_speed.py [--quick] [--samples N] [--batch N] [--repeat R] [--json PATH]
+
+(a) Per-sample cost of HF, EKF, GDA and AHF, each called from Python as the daemon calls it:
+    ``f.update(gyr, acc, mag, dt)`` with (3,) ndarray rows, rad/s, m/s^2, microtesla. All four on the
+    plain-Python backend (like with like), plus the AHF's compiled backend when it is built. The
+    AHF/EKF ratio is printed against the paper's 4.7 / 6.3 = 0.75.
+(b) Peers measured in the same run when installed: ``imufusion.Ahrs.update`` per sample (rows given
+    in its units, deg/s and g, converted beforehand; ENU convention set on the settings object after
+    construction), against the AHF's per-sample update; and ``vqf.offlineVQF`` on the batch against
+    the AHF's ``update_batch`` (targets: AHF per sample <= imufusion; AHF batch >= 2x VQF throughput).
+
+Every figure is the median of ``--repeat`` timed runs (``time.perf_counter``). Rows whose package is
+missing are left out. The motion is synthetic (smooth rotation about all axes, noisy sensors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from hmcs_daemon.fusion import quaternion as quat  # noqa: E402
+from hmcs_daemon.fusion.base import create  # noqa: E402
+
+RATE = 100.0
+DT = 1.0 / RATE
+G = 9.80665
+FIELD = np.array([0.0, 24.0, -41.0])  # ENU, microtesla
+#: the paper's Table 2, ms per iteration
+PAPER_MS = {"hf": 3.2, "ekf": 6.3, "gda": 10.4, "ahf": 4.7}
+
+
+def motion(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gyroscope (rad/s), accelerometer (m/s^2), magnetometer (uT), each (n, 3), of a smooth motion."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n + 1) * DT
+    q = quat.from_euler(0.6 * np.sin(0.9 * t), 0.4 * np.sin(0.7 * t + 1.0), 1.5 * np.sin(0.3 * t))
+    rel = quat.multiply(quat.conjugate(q[:-1]), q[1:])
+    gyr = quat.to_rotation_vector(rel) / DT
+    q = q[1:]
+    acc = quat.rotate_inverse(q, [0.0, 0.0, G]) + rng.normal(0.0, 0.05, (n, 3))
+    mag = quat.rotate_inverse(q, FIELD) + rng.normal(0.0, 0.3, (n, 3))
+    gyr = gyr + np.radians([0.5, -0.3, 0.2]) + rng.normal(0.0, 0.002, (n, 3))
+    return np.ascontiguousarray(gyr), np.ascontiguousarray(acc), np.ascontiguousarray(mag)
+
+
+def median_time(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def per_sample_us(make, rows, repeat: int, with_dt: bool = True) -> float:
+    """Median microseconds per ``update`` call over the rows (a fresh, warmed-up filter each repeat).
+
+    ``with_dt`` False calls ``update(g, a, m)`` (imufusion takes its period from its settings).
+    """
+    gyr, acc, mag = rows
+    n = len(gyr)
+
+    def once():
+        f = make()
+        upd = f.update
+        if with_dt:
+            for i in range(min(50, n)):
+                upd(gyr[i], acc[i], mag[i], DT)
+            t0 = time.perf_counter()
+            for g, a, m in zip(gyr, acc, mag):
+                upd(g, a, m, DT)
+        else:
+            for i in range(min(50, n)):
+                upd(gyr[i], acc[i], mag[i])
+            t0 = time.perf_counter()
+            for g, a, m in zip(gyr, acc, mag):
+                upd(g, a, m)
+        return time.perf_counter() - t0
+
+    return statistics.median(once() for _ in range(repeat)) / n * 1e6
+
+
+def imufusion_maker():
+    """A factory of ``imufusion.Ahrs`` set up like x-io's examples, or ``None`` if not installed."""
+    try:
+        import imufusion
+    except ImportError:
+        return None
+
+    def make():
+        settings = imufusion.AhrsSettings()
+        # the constructor's convention argument is ignored in 1.3.x: set the property afterwards
+        settings.convention = imufusion.CONVENTION_ENU
+        settings.gain = 0.5
+        settings.gyroscope_range = 2000.0
+        settings.acceleration_rejection = 10.0
+        settings.magnetic_rejection = 10.0
+        settings.rejection_timeout = int(5 * RATE)
+        settings.sample_rate = int(RATE)
+        ahrs = imufusion.Ahrs()
+        ahrs.set_settings(settings)
+        return ahrs
+
+    return make
+
+
+def ahf_backends() -> list[str]:
+    """AHF backends to time: python always (if the module exists), compiled when built."""
+    try:
+        from hmcs_daemon.fusion import accel
+        from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter  # noqa: F401
+    except ImportError:
+        return []
+    return ["python", "c"] if accel.available() else ["python"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short run (2000 samples per call, 1e5 batch, 3 repeats)")
+    ap.add_argument("--samples", type=int, default=None, help="samples per per-sample timing (default 10000)")
+    ap.add_argument("--batch", type=int, default=None, help="samples of the batch comparison (default 1e6)")
+    ap.add_argument("--repeat", type=int, default=None, help="timed repeats; the median is reported (default 5)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the numbers to this JSON file")
+    args = ap.parse_args(argv)
+    n_ps = args.samples or (2000 if args.quick else 10000)
+    n_batch = args.batch or (100_000 if args.quick else 1_000_000)
+    repeat = args.repeat or (3 if args.quick else 5)
+    if n_ps < 100 or n_batch < 100 or repeat < 1:
+        ap.error("--samples and --batch must be at least 100, --repeat at least 1")
+
+    backends = ahf_backends()
+    gyr, acc, mag = motion(n_ps)
+    rows = (list(gyr), list(acc), list(mag))
+    results: dict[str, dict] = {"per_sample_us": {}, "batch": {}, "config": {
+        "samples": n_ps, "batch": n_batch, "repeat": repeat, "python": sys.version.split()[0],
+        "numpy": np.__version__, "ahf_compiled": "c" in backends}}
+    ps = results["per_sample_us"]
+
+    # (a) Table 2: every filter on the plain-Python path
+    for name in ("hf", "ekf", "gda"):
+        ps[name] = per_sample_us(lambda: create(name, sample_rate=RATE), rows, repeat)
+    for backend in backends:
+        key = "ahf" if backend == "python" else "ahf_c"
+        ps[key] = per_sample_us(lambda: create("ahf", sample_rate=RATE, backend=backend), rows, repeat)
+
+    # (b) peers, per sample
+    make_fusion = imufusion_maker()
+    if make_fusion is not None:
+        frows = (list(np.degrees(gyr)), list(acc / G), list(mag))
+        ps["imufusion"] = per_sample_us(make_fusion, frows, repeat, with_dt=False)
+
+    # (b) batch: AHF update_batch vs vqf.offlineVQF on the same samples
+    bg, ba, bm = motion(n_batch, seed=1)
+    ba_ahf = results["batch"]
+    if backends:
+        backend = backends[-1]
+        t = median_time(lambda: create("ahf", sample_rate=RATE, backend=backend).update_batch(bg, ba, bm, DT),
+                        repeat)
+        ba_ahf["ahf"] = {"backend": backend, "seconds": t, "samples_per_s": n_batch / t}
+    try:
+        import vqf
+    except ImportError:
+        vqf = None
+    if vqf is not None:
+        t = median_time(lambda: vqf.offlineVQF(bg, ba, bm, DT), repeat)
+        ba_ahf["vqf_offline"] = {"seconds": t, "samples_per_s": n_batch / t}
+
+    report(results)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+def report(results: dict) -> None:
+    ps, ba, cfg = results["per_sample_us"], results["batch"], results["config"]
+    ekf = ps["ekf"]
+    print(f"## Table 2 for our code (per-sample `update`, plain Python, median of {cfg['repeat']}, "
+          f"{cfg['samples']} samples)\n")
+    print("| filter | backend | us / sample | ratio to EKF | paper ms | paper ratio to EKF |")
+    print("|---|---|---:|---:|---:|---:|")
+    for name in (k for k in ("hf", "ekf", "gda", "ahf") if k in ps):
+        print(f"| {name.upper()} | python | {ps[name]:.2f} | {ps[name] / ekf:.2f} | {PAPER_MS[name]} | "
+              f"{PAPER_MS[name] / PAPER_MS['ekf']:.2f} |")
+    if "ahf_c" in ps:
+        print(f"| AHF | compiled | {ps['ahf_c']:.2f} | {ps['ahf_c'] / ekf:.2f} | | |")
+    if "ahf" not in ps:
+        print("\nAHF not available (hmcs_daemon.fusion.ahf does not import): no AHF rows")
+        return
+    ratio = ps["ahf"] / ekf
+    verdict = "meets" if ratio <= 0.75 else "MISSES"
+    print(f"\nAHF / EKF (python) = {ratio:.2f} (paper 4.7 / 6.3 = 0.75): {verdict} the target <= 0.75")
+
+    print("\n## Against peers, measured in this run\n")
+    print("| comparison | ours | peer | ratio ours/peer | target |")
+    print("|---|---:|---:|---:|---|")
+    if "imufusion" in ps:
+        best = "ahf_c" if "ahf_c" in ps else "ahf"
+        r = ps[best] / ps["imufusion"]
+        print(f"| per sample: AHF ({'compiled' if best == 'ahf_c' else 'python'}) vs imufusion.Ahrs.update | "
+              f"{ps[best]:.2f} us | {ps['imufusion']:.2f} us | {r:.2f} | <= 1 ({'met' if r <= 1 else 'missed'}) |")
+        r = ps["ahf"] / ps["imufusion"]
+        print(f"| per sample: AHF (python) vs imufusion.Ahrs.update | {ps['ahf']:.2f} us | "
+              f"{ps['imufusion']:.2f} us | {r:.2f} | |")
+    else:
+        print("| per sample vs imufusion | | not installed | | |")
+    n = cfg["batch"]
+    if "vqf_offline" in ba:
+        ours, peer = ba["ahf"]["samples_per_s"], ba["vqf_offline"]["samples_per_s"]
+        r = ours / peer
+        print(f"| batch of {n:.0e}: AHF update_batch ({ba['ahf']['backend']}) vs vqf.offlineVQF, samples/s | "
+              f"{ours:.3g} | {peer:.3g} | {r:.2f} | >= 2 ({'met' if r >= 2 else 'missed'}) |")
+    else:
+        print(f"| batch of {n:.0e}: AHF update_batch ({ba['ahf']['backend']}) | {ba['ahf']['samples_per_s']:.3g} /s | "
+              "vqf not installed | | |")
+    print(f"\n(python {cfg['python']}, numpy {cfg['numpy']}, AHF compiled backend "
+          f"{'available' if cfg['ahf_compiled'] else 'not built'})")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
