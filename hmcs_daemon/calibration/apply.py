@@ -12,12 +12,20 @@ class SensorCalibration:
 
     A missing part is the identity. Every array may carry leading axes ((3,) or (N, 3)).
 
+    With a runtime bias tracker, feed the tracker the raw rate and subtract its bias instead of this one::
+
+        tracker = RestBiasTracker(rate, initial_bias=cal.gyro_bias if cal.gyro_bias_known else None)
+        _, acc, mag = cal.apply(gyr_raw, acc_raw, mag_raw)
+        gyr = gyr_raw - tracker.update(gyr_raw, acc, mag)
+
     :param gyro_bias: (3,) rad/s. :param accel_offset: (3,) m/s^2. :param accel_matrix: (3, 3).
     :param hard_iron: (3,) uT. :param soft_iron: (3, 3).
     """
 
     def __init__(self, gyro_bias=None, accel_offset=None, accel_matrix=None, hard_iron=None, soft_iron=None) -> None:
         self.gyro_bias = np.zeros(3) if gyro_bias is None else self._v(gyro_bias, "gyro_bias")
+        #: whether a gyro bias was given (seed :class:`RestBiasTracker` with it only then)
+        self.gyro_bias_known = gyro_bias is not None
         self.accel_offset = np.zeros(3) if accel_offset is None else self._v(accel_offset, "accel_offset")
         self.accel_matrix = np.eye(3) if accel_matrix is None else self._m(accel_matrix, "accel_matrix")
         self.hard_iron = np.zeros(3) if hard_iron is None else self._v(hard_iron, "hard_iron")
