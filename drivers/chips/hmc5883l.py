@@ -120,6 +120,6 @@ def init_sequence(gain: int = 1, averaging: int = 2, rate_code: int = DO_75HZ) -
                  f"CRA: {averaging}-sample average, {DATA_RATE_HZ[rate_code]:g} Hz, normal measurement (table 5)"),
         RegWrite(CRB, crb_value(gain), f"CRB: GN={gain}, {GAIN_LSB_PER_GAUSS[gain]:g} LSB/G, "
                  f"+-{GAIN_RANGE_GAUSS[gain]} G (table 9)"),
-        RegWrite(MODE, MD_CONTINUOUS, "MODE: continuous measurement; the power-on default is single (datasheet, mode register)",
-                 2.0 / DATA_RATE_HZ[rate_code]),
+        RegWrite(MODE, MD_CONTINUOUS, "MODE: continuous measurement; the power-on default is single "
+                 "(datasheet, mode register); first result after 2/f_DO", 2.0 / DATA_RATE_HZ[rate_code]),
     ]

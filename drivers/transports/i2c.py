@@ -292,7 +292,8 @@ class I2CTransport(Transport):
             if ids is not None and qmc.is_identity(*ids):
                 found = MAG_QMC
             elif want == MAG_QMC:
-                why = "no ACK at 0x0D" if ids is None else f"0x0C/0x0D read 0x{ids[0]:02X}/0x{ids[1]:02X}, expected 0x01/0xFF"
+                why = ("no ACK at 0x0D" if ids is None
+                       else f"0x0C/0x0D read 0x{ids[0]:02X}/0x{ids[1]:02X}, expected 0x01/0xFF")
                 raise DeviceError(f"no QMC5883L on {self.bus_name} ({why})")
         if found is None:
             log.warning("%s: no magnetometer found (HMC5883L at 0x1E, QMC5883L at 0x0D), even with the MPU6050's I2C "
