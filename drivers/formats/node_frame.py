@@ -32,7 +32,7 @@ import struct
 import numpy as np
 
 from drivers.axes import AxisRemap, as_remap
-from drivers.chips import hmc5883l, mpu6050
+from drivers.chips import hmc5883l, mpu6050, qmc5883l
 from drivers.formats.base import StreamDecoder
 from drivers.sample import Sample
 
@@ -96,9 +96,6 @@ def encode_imu_frame(
     return frame + struct.pack("<H", crc16_ccitt_false(frame[2:]))
 
 
-#: QMC5883L CTRL1 RNG field -> LSB per gauss (QST QMC5883L datasheet; py-qmc5883l, ArduPilot)
-QMC_LSB_PER_GAUSS = {0: 12000.0, 1: 3000.0}
-
 _HDR_AT2 = struct.Struct("<BBBHI")      # ver/type, length, node id, seq, t_dev_us from offset 2
 _PAYLOAD_AT11 = struct.Struct(">10hBB")  # 7 MPU6050 words, 3 magnetometer words, flags, fs
 _TEMP_SCALE = 1.0 / mpu6050.TEMP_LSB_PER_C
@@ -115,8 +112,7 @@ def frame_scales(fs: int, qmc: bool) -> tuple[float, float, float | None]:
     """
     afs, fs_sel, gain = unpack_fs(fs)
     if qmc:
-        lsb = QMC_LSB_PER_GAUSS.get(gain)
-        mag = None if lsb is None else hmc5883l.UT_PER_GAUSS / lsb
+        mag = qmc5883l.mag_scale(gain) if gain in qmc5883l.LSB_PER_GAUSS else None
     else:
         mag = hmc5883l.mag_scale(gain)
     return mpu6050.accel_scale(afs), mpu6050.gyro_scale(fs_sel), mag
