@@ -57,11 +57,15 @@ class GradientDescentFilter(OrientationFilter):
     :param sample_rate: nominal sample rate, Hz (used when ``dt`` is ``None``).
     :param beta: gradient-step gain, 1/s (quaternion units per second). Madgwick: ``sqrt(3/4)`` times
         the gyroscope's mean measurement error in rad/s. Default 0.1 (Madgwick's reference code).
-    :param zeta: drift-compensation gain, 1/s (rad/s of bias per second per unit error rate);
+    :param zeta: drift-compensation gain, rad/s^2 (bias rate per unit error direction);
         ``0`` (default) disables bias estimation, as in the paper's GDA.
     :param q0: initial orientation ``[w, x, y, z]``; ``None`` (default) initialises from the first
         accelerometer (and magnetometer) sample.
     :param bias0: initial gyroscope bias estimate, rad/s (3,); default zero.
+
+    ``internals``: ``bias`` rad/s; ``acc_error`` / ``mag_error`` the angle, rad, between measured and
+    predicted direction; flags ``gyr_invalid``, ``acc_invalid`` / ``acc_rejected``, ``mag_invalid`` /
+    ``mag_rejected``, ``dt_replaced``, ``initialized``.
     :param acc_range: accelerometer per-axis full scale, m/s^2; readings at 98 % of it are skipped.
     :param mag_range: magnetometer per-axis full scale, microtesla.
     :param max_dt: longest time step integrated, s; longer steps are clamped (flag ``dt_replaced``).
