@@ -303,3 +303,37 @@ def test_protocol_doc_example_frame():
     np.testing.assert_allclose(s.acc, [-0.986, 0.551, 9.864], atol=5e-4)
     np.testing.assert_allclose(s.mag, [-22.48, 2.75, -37.61], atol=5e-3)
     assert s.temp == pytest.approx(32.0, abs=1e-3)
+
+
+_OPS = st.sampled_from(["keep", "keep", "keep", "flip", "truncate", "garbage", "garbage_sync", "drop"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(ops=st.lists(st.tuples(_OPS, st.integers(0, 10_000)), min_size=1, max_size=40),
+       cut=st.integers(1, 97))
+def test_corruption_property_exact_frame_set(ops, cut):
+    """Any mix of intact, bit-flipped, truncated and dropped frames with garbage between them, fed in
+    chunks of any size: exactly the intact frames come out, in order."""
+    frames = make_frames(len(ops), seed=len(ops))
+    stream = bytearray()
+    intact = []
+    for f, (op, r) in zip(frames, ops):
+        rng = random.Random(r)
+        if op == "keep":
+            stream += f
+            intact.append(f)
+        elif op == "flip":
+            b = bytearray(f)
+            b[r % len(b)] ^= 1 << (r % 8)
+            stream += b
+        elif op == "truncate":
+            stream += f[:1 + r % (len(f) - 1)]
+        elif op in ("garbage", "garbage_sync"):
+            stream += rng.randbytes(1 + r % 50) + (b"\xa5\x5a\x11" if op == "garbage_sync" else b"")
+            stream += f
+            intact.append(f)
+    dec = NodeFrameDecoder()
+    out = []
+    for i in range(0, len(stream), cut):
+        out += dec.feed(bytes(stream[i:i + cut]), 0.0)
+    assert [key(s) for s in out] == keys_of(intact)

@@ -286,3 +286,38 @@ def test_fuzz_random_bytes_through_pty(pty_pair):
             out += dec.feed(chunk, t)
         w.join()
     assert out == [] and dec.stats.bytes_in == len(data)
+
+
+def test_spy_url_hexdumps_the_traffic(pty_pair, tmp_path):
+    frames = split_frames((DATA / "node_py_encoder.bin").read_bytes())[:10]
+    log = tmp_path / "spy.txt"
+    dec = NodeFrameDecoder()
+    with SerialTransport(f"spy://{pty_pair.path}?file={log}") as tr:
+        w = pty_pair.send(b"".join(frames))
+        out = receive(tr, dec, len(frames))
+        w.join()
+    assert [sample_key(s) for s in out] == [frame_key(f) for f in frames]
+    assert "A5 5A 11 16" in log.read_text()
+
+
+@pytest.mark.parametrize("fmt, capture, options", [
+    ("witmotion", "witmotion_wt901.bin", {}),
+    ("i2cdevlib", "i2cdevlib_raw.bin", {}),
+    ("csv", "node_text.bin", {"units": "raw", "acc_range_g": 8}),
+])
+def test_other_formats_through_pty(pty_pair, fmt, capture, options):
+    """Each format's capture through the pty gives the same samples as decoding the file at once."""
+    data = (DATA / capture).read_bytes()
+    reference = create_decoder(fmt, **options).feed(data, 0.0)
+    dec = create_decoder(fmt, **options)
+    with SerialTransport(pty_pair.path) as tr:
+        w = pty_pair.send(data, chunks=[13, 1, 200, 64])
+        out = receive(tr, dec, len(reference))
+        w.join()
+    assert len(out) == len(reference) > 0
+    for a, b in zip(out, reference):
+        assert a.seq == b.seq
+        assert (a.gyr == b.gyr).all() and (a.acc == b.acc).all()
+        assert (a.mag is None) == (b.mag is None)
+        if fmt != "witmotion" and fmt != "i2cdevlib":
+            assert a.t_dev == b.t_dev  # device time from the data, not from arrival
