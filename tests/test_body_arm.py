@@ -27,9 +27,9 @@ def fuse(trace) -> np.ndarray:
     return f.update_batch(trace.gyr, trace.acc, trace.mag, dt=1.0 / trace.rate)
 
 
-@pytest.fixture(scope="module")
-def arm_run():
-    r = simulate("arm_swing", seed=2, duration=40.0)
+@pytest.fixture(scope="module", params=[0, 1, 2])
+def arm_run(request):
+    r = simulate("arm_swing", seed=request.param, duration=40.0)
     return r, {name: fuse(tr) for name, tr in r.nodes.items()}
 
 
@@ -47,17 +47,22 @@ def test_elbow_flexion_matches_simulation_with_ahf(arm_run):
                         reference="upper_arm", forward_axes={"upper_arm": "+y"})  # sensor y points forward
     q_ua = al.apply("upper_arm", q_gs["upper_arm"])
     q_fa = al.apply("forearm", q_gs["forearm"])
-    flexion = elbow_angles(q_ua, q_fa, "right")["flexion"]
+    est = elbow_angles(q_ua, q_fa, "right")
+    flexion = est["flexion"]
     truth = np.degrees(r.extra["elbow_angle"])
     moving = t >= 10.0
     rms = float(np.sqrt(np.mean((flexion[moving] - truth[moving]) ** 2)))
-    print(f"elbow flexion RMS error with {FILTER}: {rms:.2f} deg (range {truth[moving].min():.0f}..{truth[moving].max():.0f})")
+    # pronation against the simulator's true segment frames (X right, Y forward, Z up -> ours by `perm`)
+    perm = Q.from_matrix(np.column_stack(([0, 1, 0], [0, 0, 1], [1, 0, 0])))
+    true_seg = {n: Q.multiply(r.nodes[n].segment_q, perm) for n in segments}
+    pron_true = elbow_angles(true_seg["upper_arm"], true_seg["forearm"])["pronation"]
+    assert np.allclose(elbow_angles(true_seg["upper_arm"], true_seg["forearm"])["flexion"], truth)
+    assert np.sqrt(np.mean((est["pronation"][moving] - pron_true[moving]) ** 2)) < 2.0
+    print(f"seed {r.seed}: elbow flexion RMS error with {FILTER}: {rms:.2f} deg (range {truth[moving].min():.0f}..{truth[moving].max():.0f})")
     assert truth[moving].max() - truth[moving].min() > 60  # the arm really moves
     assert rms < 2.0
     # the alignment recovers the simulator's sensor mounting (sensor x down the segment, z lateral)
     true_sb = Q.conjugate(Q.multiply(Q.from_axis_angle(Y, math.pi / 2), Q.IDENTITY))  # sim frame -> sensor
-    # sim segment frame (X right, Y forward, Z up) vs ours (X forward, Y up, Z right)
-    perm = Q.from_matrix(np.column_stack(([0, 1, 0], [0, 0, 1], [1, 0, 0])))
     mount = Q.multiply(true_sb, perm)
     for node in segments:
         assert math.degrees(Q.angle_between(al.nodes[node].q_sb, mount)) < 1.0
