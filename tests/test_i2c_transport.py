@@ -49,7 +49,7 @@ class CountingSource:
 
 class Board:
     def __init__(self, mag="hmc", behind_mpu=True, who_am_i=0x68, url="i2c:1", mpu_source=None,
-                 mag_source=None, reset_time_s=0.02):
+                 mag_source=None, reset_time_s=0.02, clock_error=0.0):
         self.clock = FakeClock()
         self.mag = None
         if mag == "hmc":
@@ -58,7 +58,7 @@ class Board:
             self.mag = FakeQMC5883L(clock=self.clock, source=mag_source)
         aux = [self.mag] if self.mag is not None and behind_mpu else []
         self.mpu = FakeMPU6050(clock=self.clock, who_am_i=who_am_i, aux=aux, source=mpu_source,
-                               reset_time_s=reset_time_s)
+                               reset_time_s=reset_time_s, clock_error=clock_error)
         self.bus = FakeI2CBus([self.mpu])
         if self.mag is not None and not behind_mpu:
             self.bus.add(self.mag)
@@ -257,6 +257,29 @@ def test_fifo_overflow_is_recovered_and_counted(caplog):
     ks = [round(x.acc[0] / 0.01) for x in after]
     assert np.all(np.diff(ks) == 1)
     assert all(x.acc[1] == pytest.approx(-0.5, abs=0.01) for x in after)
+
+
+@pytest.mark.parametrize("error", [0.02, -0.03])
+def test_device_time_follows_a_chip_clock_that_is_off_nominal(error):
+    b = Board(clock_error=error)
+    b.t.open()
+    s = b.samples(12.0)
+    true_period = 0.01 / (1 + error)
+    assert b.t.sample_period_s == pytest.approx(true_period, rel=2e-3)
+    late = np.diff([x.t_dev for x in s[-200:]])
+    assert late == pytest.approx(true_period, rel=2e-3, abs=2e-6)
+    assert np.all(np.diff([x.t_dev for x in s]) > 0.009)  # no jump when the estimate changes
+    # once estimated, device time keeps pace with the host clock instead of drifting by the clock error
+    # (2-3% of 5 s = 0.1-0.15 s); the offset gathered before the estimate stays (no jumps in t_dev)
+    offset = [x.t_host - x.t_dev for x in s]
+    assert abs(offset[-1] - offset[-300]) < 0.012
+
+
+def test_implausible_period_estimate_is_ignored():
+    b = Board(clock_error=0.10)  # beyond the +-4% a working chip shows
+    b.t.open()
+    b.samples(7.0)
+    assert b.t.sample_period_s == 0.01
 
 
 def test_fifo_nearly_full_is_reset_before_it_overflows():

@@ -36,6 +36,8 @@ class FakeMPU6050(FakeI2CDevice):
     :param aux: devices on the auxiliary I2C bus (GY-86/GY-87 magnetometer), visible on the host
         bus only while bypass is on (INT_PIN_CFG.I2C_BYPASS_EN = 1 and USER_CTRL.I2C_MST_EN = 0).
     :param reset_time_s: how long PWR_MGMT_1.DEVICE_RESET reads back as 1 after a reset.
+    :param clock_error: relative error of the chip's sample clock (0.01: samples 1% faster than
+        configured; the datasheet allows about +-1% over temperature).
     :param clock: time source, seconds.
 
     :ivar fifo: the FIFO contents (1024 bytes at most; on overflow the oldest bytes are lost).
@@ -45,7 +47,7 @@ class FakeMPU6050(FakeI2CDevice):
 
     def __init__(self, address: int = m.ADDRESS_AD0_LOW, *, who_am_i: int = m.WHO_AM_I_MPU6050,
                  source: Callable[[float], Any] | Iterable | None = None, units: str = "si",
-                 aux: Iterable[FakeI2CDevice] = (), reset_time_s: float = 0.02,
+                 aux: Iterable[FakeI2CDevice] = (), reset_time_s: float = 0.02, clock_error: float = 0.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(address, clock)
         if units not in ("si", "counts"):
@@ -55,6 +57,7 @@ class FakeMPU6050(FakeI2CDevice):
         self.source = as_source(source, REST_SAMPLE if units == "si" else ((0, 0, 0), (0, 0, 0)))
         self.aux = list(aux)
         self.reset_time_s = reset_time_s
+        self.clock_error = clock_error
         self.fifo = bytearray()
         self.overflows = 0
         self.samples = 0
@@ -83,7 +86,8 @@ class FakeMPU6050(FakeI2CDevice):
 
     @property
     def sample_rate_hz(self) -> float:
-        return m.sample_rate_hz(self.regs[m.CONFIG] & m.DLPF_CFG_MASK, self.regs[m.SMPLRT_DIV])
+        rate = m.sample_rate_hz(self.regs[m.CONFIG] & m.DLPF_CFG_MASK, self.regs[m.SMPLRT_DIV])
+        return rate * (1.0 + self.clock_error)
 
     def aux_devices(self) -> list[FakeI2CDevice]:
         return self.aux if self.bypass_enabled else []

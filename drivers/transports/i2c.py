@@ -26,8 +26,11 @@ between, never spinning), reads every complete 12-byte frame (``i2c_rdwr`` for b
 32-byte SMBus limit), the temperature register, and the magnetometer when its RDY/DRDY flag says a
 new result is there. Each sample becomes one HMCS node frame (:func:`drivers.formats.node_frame.
 encode_imu_frame`), so the I2C path feeds the same decoder, recorder and replay as a serial node.
-Sample ``k`` carries the device time ``t0 + k * 10 ms`` in microseconds of the host's monotonic clock
-(``t0`` = when the FIFO started), wrapping at 32 bits like a node's clock. A FIFO overflow
+Sample ``k`` carries the device time ``t0 + k * T`` in microseconds of the host's monotonic clock
+(``t0`` = when the FIFO started), wrapping at 32 bits like a node's clock. ``T`` starts at the
+nominal 10 ms; as the chip's clock may be off by up to a few percent, ``T`` is re-estimated from the
+number of samples read over at least 5 s of host time (kept within +-4% of nominal, as the Linux
+driver does), without a jump in the timestamps. A FIFO overflow
 (INT_STATUS.FIFO_OFLOW, or the count within 3 frames of 1024 bytes) resets the FIFO, counts the
 overflow, advances the sequence counter and the sample index past the lost samples and flags the
 next frame FIFO_OVERFLOW. The freshest magnetometer result goes into the last frame of a burst.
@@ -57,6 +60,11 @@ SAMPLE_RATE_HZ = 100.0
 DLPF_CFG = 3
 SMPLRT_DIV = 9
 MIN_POLL_S = 0.002  # never poll faster than this, whatever the timing
+#: the chip's sample clock may differ from nominal by this much (kernel INV_MPU6050_TS_PERIOD_JITTER)
+PERIOD_TOLERANCE = 0.04
+#: the sample period is estimated from host read times once they span this long (poll jitter / span
+#: bounds the error: 10 ms / 5 s = 0.2%)
+PERIOD_MIN_SPAN_S = 5.0
 RESET_POLL_S = 0.005
 RESET_TIMEOUT_S = 0.5
 MAG_NONE, MAG_HMC, MAG_QMC = "none", "hmc5883l", "qmc5883l"
@@ -135,13 +143,16 @@ class I2CTransport(Transport):
         self.who_am_i: int | None = None
         self.fifo_overflows = 0
         self.frames = 0
-        self._period = 1.0 / SAMPLE_RATE_HZ
+        self._nominal_period = 1.0 / SAMPLE_RATE_HZ
         self._reset_stream_state()
 
     def _reset_stream_state(self) -> None:
         self._seq = 0
-        self._k = 0
-        self._t_first = 0.0
+        self._k = 0  # index of the next sample
+        self._period = self._nominal_period  # current estimate of the chip's sample period, s
+        self._t_base = 0.0  # sample _k_base was taken at _t_base (host clock)
+        self._k_base = 0
+        self._est_ref: tuple[int, float] | None = None  # (samples read, host time) where estimation began
         self._mag_counts = (0, 0, 0)
         self._mag_discard = 0
         self._overflow_flag = False
@@ -309,8 +320,7 @@ class I2CTransport(Transport):
 
     def _start_fifo(self) -> None:
         self._apply(self.addr, mpu.fifo_reset_sequence())
-        now = self._clock()
-        self._t_first = now + self._period
+        self._t_base, self._k_base = self._clock() + self._period, 0
         got = self._rd(self.addr, mpu.FIFO_EN)
         if got != mpu.FIFO_EN_ACCEL_GYRO:
             raise DeviceError(f"MPU6050 at 0x{self.addr:02X} on {self.bus_name}: FIFO_EN reads 0x{got:02X} after "
@@ -377,12 +387,39 @@ class I2CTransport(Transport):
             if self._overflow_flag:
                 flags |= nf.FLAG_FIFO_OVERFLOW
                 self._overflow_flag = False
-            t_us = round((self._t_first + self._k * self._period) * 1e6)
+            t_us = round(self._sample_time(self._k) * 1e6)
             out += nf.encode_imu_frame(self.node_id, self._seq, t_us, acc, temp, gyr, self._mag_counts, flags, fs)
             self._seq = (self._seq + 1) & 0xFFFF
             self._k += 1
         self.frames += n
+        self._estimate_period(self._clock())
         return bytes(out)
+
+    def _sample_time(self, k: int) -> float:
+        """Host-clock time of sample ``k``: ``t0 + k * period``, continuous across period updates."""
+        return self._t_base + (k - self._k_base) * self._period
+
+    @property
+    def sample_period_s(self) -> float:
+        """The current estimate of the chip's sample period (nominal 10 ms), seconds."""
+        return self._period
+
+    def _estimate_period(self, t_read: float) -> None:
+        """Track the chip's real sample period (its clock is within a few % of nominal, PS 7.15)
+        from how many samples arrived over a long span of host time, as the Linux driver does."""
+        if self._est_ref is None:
+            self._est_ref = (self._k, t_read)
+            return
+        k_ref, t_ref = self._est_ref
+        span = t_read - t_ref
+        if span < PERIOD_MIN_SPAN_S or self._k <= k_ref:
+            return
+        est = span / (self._k - k_ref)
+        if abs(est / self._nominal_period - 1.0) > PERIOD_TOLERANCE:
+            return  # implausible (reads stalled or clock jumped): keep the last estimate
+        # re-base so timestamps stay continuous
+        self._t_base, self._k_base = self._sample_time(self._k), self._k
+        self._period = est
 
     def _read_mag(self) -> int:
         """Read a new magnetometer result if its data-ready flag is set; the frame flags for it."""
@@ -409,10 +446,11 @@ class I2CTransport(Transport):
         self.fifo_overflows += 1
         now = self._clock()
         # the next sample to enter the FIFO is the first one after now
-        k_next = max(self._k, math.floor((now - self._t_first) / self._period) + 1)
+        k_next = max(self._k, self._k_base + math.floor((now - self._t_base) / self._period) + 1)
         lost = k_next - self._k
         self._seq = (self._seq + lost) & 0xFFFF
         self._k = k_next
         self._overflow_flag = True
+        self._est_ref = None  # the number of lost samples is an estimate: restart the period estimate
         log.warning("%s: MPU6050 FIFO overflow (%d bytes queued; the reader fell behind): FIFO reset, about %d "
                     "samples lost", self.url, count, lost)
