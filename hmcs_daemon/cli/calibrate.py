@@ -24,7 +24,8 @@ def _pair(text: str) -> tuple[str, str]:
 
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--node", required=True, help="the node's name (as in the config); written into the file")
-    p.add_argument("--out", type=Path, help="calibration file to write or update (default calibration/NODE.toml)")
+    p.add_argument("--out", type=Path, help="calibration file to write or update (default: the one the --config "
+                                            "names for the node, else calibration/NODE.toml)")
     p.add_argument("--replace", action="store_true",
                    help="overwrite an existing file instead of updating its other sections")
     p.add_argument("--config", type=Path, help="take the node's full-scale settings from this config file")
@@ -90,6 +91,8 @@ def _full_scale(args):
 
             raise ConfigError(f"{args.config}: no node named {args.node!r}") from None
         gyro, accel, mag = rn.gyro_dps, rn.accel_g, rn.mag_gain
+        if args.out is None and cfg.node(args.node).calibration is not None:
+            args.out = cfg.node(args.node).calibration  # the file the config names for this node
     gyro = args.gyro_dps if args.gyro_dps is not None else gyro
     accel = args.accel_g if args.accel_g is not None else accel
     mag = args.mag_gain if args.mag_gain is not None else mag
