@@ -54,41 +54,41 @@ def motion(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.ascontiguousarray(gyr), np.ascontiguousarray(acc), np.ascontiguousarray(mag)
 
 
-def median_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
-def per_sample_us(make, rows, repeat: int, with_dt: bool = True) -> float:
-    """Median microseconds per ``update`` call over the rows (a fresh, warmed-up filter each repeat).
+def _time_updates(make, rows, with_dt: bool) -> float:
+    """Seconds for one pass of ``update`` over the rows on a fresh filter warmed up on 50 samples.
 
     ``with_dt`` False calls ``update(g, a, m)`` (imufusion takes its period from its settings).
     """
     gyr, acc, mag = rows
     n = len(gyr)
+    f = make()
+    upd = f.update
+    if with_dt:
+        for i in range(min(50, n)):
+            upd(gyr[i], acc[i], mag[i], DT)
+        t0 = time.perf_counter()
+        for g, a, m in zip(gyr, acc, mag):
+            upd(g, a, m, DT)
+    else:
+        for i in range(min(50, n)):
+            upd(gyr[i], acc[i], mag[i])
+        t0 = time.perf_counter()
+        for g, a, m in zip(gyr, acc, mag):
+            upd(g, a, m)
+    return time.perf_counter() - t0
 
-    def once():
-        f = make()
-        upd = f.update
-        if with_dt:
-            for i in range(min(50, n)):
-                upd(gyr[i], acc[i], mag[i], DT)
-            t0 = time.perf_counter()
-            for g, a, m in zip(gyr, acc, mag):
-                upd(g, a, m, DT)
-        else:
-            for i in range(min(50, n)):
-                upd(gyr[i], acc[i], mag[i])
-            t0 = time.perf_counter()
-            for g, a, m in zip(gyr, acc, mag):
-                upd(g, a, m)
-        return time.perf_counter() - t0
 
-    return statistics.median(once() for _ in range(repeat)) / n * 1e6
+def per_sample_us(cases: dict, repeat: int) -> dict[str, float]:
+    """Median microseconds per ``update`` call of each case ``name: (make, rows, with_dt)``.
+
+    The cases are timed round-robin within each repeat, so a change of machine load during the run
+    falls on all of them alike.
+    """
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(repeat):
+        for name, (make, rows, with_dt) in cases.items():
+            times[name].append(_time_updates(make, rows, with_dt) / len(rows[0]) * 1e6)
+    return {name: statistics.median(v) for name, v in times.items()}
 
 
 def imufusion_maker():
@@ -147,34 +147,42 @@ def main(argv: list[str] | None = None) -> int:
         "numpy": np.__version__, "ahf_compiled": "c" in backends}}
     ps = results["per_sample_us"]
 
-    # (a) Table 2: every filter on the plain-Python path
+    # (a) Table 2: every filter on the plain-Python path (+ the compiled AHF), (b) imufusion per sample
+    cases: dict = {}
     for name in ("hf", "ekf", "gda"):
-        ps[name] = per_sample_us(lambda: create(name, sample_rate=RATE), rows, repeat)
+        cases[name] = (lambda name=name: create(name, sample_rate=RATE), rows, True)
     for backend in backends:
         key = "ahf" if backend == "python" else "ahf_c"
-        ps[key] = per_sample_us(lambda: create("ahf", sample_rate=RATE, backend=backend), rows, repeat)
-
-    # (b) peers, per sample
+        cases[key] = (lambda backend=backend: create("ahf", sample_rate=RATE, backend=backend), rows, True)
     make_fusion = imufusion_maker()
     if make_fusion is not None:
-        frows = (list(np.degrees(gyr)), list(acc / G), list(mag))
-        ps["imufusion"] = per_sample_us(make_fusion, frows, repeat, with_dt=False)
+        # rows in imufusion's units, converted beforehand (the conversion is not charged to it)
+        cases["imufusion"] = (make_fusion, (list(np.degrees(gyr)), list(acc / G), list(mag)), False)
+    ps.update(per_sample_us(cases, repeat))
 
-    # (b) batch: AHF update_batch vs vqf.offlineVQF on the same samples
+    # (b) batch: AHF update_batch vs vqf.offlineVQF on the same samples, round-robin
     bg, ba, bm = motion(n_batch, seed=1)
-    ba_ahf = results["batch"]
+    batch_cases = {}
     if backends:
         backend = backends[-1]
-        t = median_time(lambda: create("ahf", sample_rate=RATE, backend=backend).update_batch(bg, ba, bm, DT),
-                        repeat)
-        ba_ahf["ahf"] = {"backend": backend, "seconds": t, "samples_per_s": n_batch / t}
+        batch_cases["ahf"] = lambda: create("ahf", sample_rate=RATE, backend=backend).update_batch(bg, ba, bm, DT)
     try:
         import vqf
     except ImportError:
         vqf = None
     if vqf is not None:
-        t = median_time(lambda: vqf.offlineVQF(bg, ba, bm, DT), repeat)
-        ba_ahf["vqf_offline"] = {"seconds": t, "samples_per_s": n_batch / t}
+        batch_cases["vqf_offline"] = lambda: vqf.offlineVQF(bg, ba, bm, DT)
+    btimes: dict[str, list[float]] = {k: [] for k in batch_cases}
+    for _ in range(repeat):
+        for k, fn in batch_cases.items():
+            t0 = time.perf_counter()
+            fn()
+            btimes[k].append(time.perf_counter() - t0)
+    for k, v in btimes.items():
+        t = statistics.median(v)
+        results["batch"][k] = {"seconds": t, "samples_per_s": n_batch / t}
+    if "ahf" in results["batch"]:
+        results["batch"]["ahf"]["backend"] = backends[-1]
 
     report(results)
     if args.json is not None:
@@ -215,7 +223,9 @@ def report(results: dict) -> None:
     else:
         print("| per sample vs imufusion | | not installed | | |")
     n = cfg["batch"]
-    if "vqf_offline" in ba:
+    if "ahf" not in ba:
+        pass
+    elif "vqf_offline" in ba:
         ours, peer = ba["ahf"]["samples_per_s"], ba["vqf_offline"]["samples_per_s"]
         r = ours / peer
         print(f"| batch of {n:.0e}: AHF update_batch ({ba['ahf']['backend']}) vs vqf.offlineVQF, samples/s | "
