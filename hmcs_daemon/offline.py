@@ -1,0 +1,219 @@
+"""Offline fusion of a CSV log with any registered filter (the library behind ``hmcs fuse``).
+
+Input CSV: a header row naming at least ``gx,gy,gz,ax,ay,az`` and optionally ``t`` and
+``mx,my,mz`` (any order; other columns are ignored), then one sample per row: ``t`` seconds, gyroscope
+rad/s, accelerometer m/s^2, magnetometer microtesla. Empty ``mx,my,mz`` cells (or NaN) make a 6-axis
+row. Blank lines and lines starting with ``#`` are skipped.
+
+Time steps: with a ``t`` column every step is ``t[i] - t[i-1]`` (the first sample and any row with an
+empty ``t`` use the nominal ``1 / rate``); the filter's own policy handles repeated, backward and
+gapped timestamps (see :mod:`hmcs_daemon.fusion.common`). ``rate`` is the nominal rate; when it is not
+given it is estimated from the median step of ``t``; without a ``t`` column it is required and the
+output times are ``i / rate``.
+
+Output CSV: ``t,qw,qx,qy,qz,roll,pitch,yaw`` (quaternion body to ENU, intrinsic Z-Y'-X'' angles in
+degrees) followed by the filter's scalar internal values (booleans as 0/1, 3-vectors as
+``name_x,name_y,name_z``), one row per input row.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from drivers.errors import FormatError
+from hmcs_daemon.fusion import create
+from hmcs_daemon.fusion import quaternion as quat
+
+REQUIRED = ("gx", "gy", "gz", "ax", "ay", "az")
+OPTIONAL = ("t", "mx", "my", "mz")
+OUTPUT_HEAD = ("t", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw")
+
+#: progress callback: (rows done, rows total)
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class Log:
+    """A sensor log: ``t`` (N,) seconds or None, ``gyr``/``acc``/``mag`` (N, 3) in rad/s, m/s^2, uT
+    (``mag`` rows NaN where absent), and ``lines`` (N,) the source line of each row."""
+
+    t: np.ndarray | None
+    gyr: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray
+    lines: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.gyr.shape[0])
+
+
+def _number(cell: str, path: Path, line: int, column: str, allow_empty: bool) -> float:
+    cell = cell.strip()
+    if cell == "":
+        if allow_empty:
+            return math.nan
+        raise FormatError(f"{path}:{line}: column {column!r} is empty")
+    try:
+        return float(cell)
+    except ValueError:
+        raise FormatError(f"{path}:{line}: column {column!r} is not a number: {cell!r}") from None
+
+
+def read_log(path: str | Path) -> Log:
+    """Read an input CSV (see the module docstring).
+
+    :raises FormatError: missing header columns or a malformed row; the message names the file and line.
+    :raises OSError: the file cannot be read.
+    """
+    path = Path(path)
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header: list[str] | None = None
+        rows: list[list[float]] = []
+        lines: list[int] = []
+        for row in reader:
+            line = reader.line_num
+            if not row or all(c.strip() == "" for c in row) or row[0].lstrip().startswith("#"):
+                continue
+            if header is None:
+                header = [c.strip().lower() for c in row]
+                missing = [c for c in REQUIRED if c not in header]
+                if missing:
+                    raise FormatError(f"{path}:{line}: header lacks column(s) {', '.join(missing)} "
+                                      f"(expected t,gx,gy,gz,ax,ay,az,mx,my,mz)")
+                has_mag = [c in header for c in ("mx", "my", "mz")]
+                if any(has_mag) and not all(has_mag):
+                    raise FormatError(f"{path}:{line}: header must name all of mx,my,mz or none")
+                idx = [header.index(c) if c in header else -1 for c in OPTIONAL + REQUIRED]
+                continue
+            if len(row) < len(header):
+                raise FormatError(f"{path}:{line}: expected {len(header)} columns, got {len(row)}")
+            values = []
+            for name, i in zip(OPTIONAL + REQUIRED, idx):
+                if i < 0:
+                    values.append(math.nan)
+                else:
+                    values.append(_number(row[i], path, line, name, allow_empty=name in OPTIONAL))
+            m = values[1:4]
+            if any(math.isnan(v) for v in m) and not all(math.isnan(v) for v in m):
+                raise FormatError(f"{path}:{line}: mx,my,mz must be all given or all empty")
+            rows.append(values)
+            lines.append(line)
+    if header is None:
+        raise FormatError(f"{path}: empty file (expected a header t,gx,gy,gz,ax,ay,az,mx,my,mz)")
+    a = np.array(rows, dtype=float).reshape(-1, len(OPTIONAL) + len(REQUIRED))
+    t = a[:, 0] if "t" in header else None
+    return Log(t=t, mag=np.ascontiguousarray(a[:, 1:4]), gyr=np.ascontiguousarray(a[:, 4:7]),
+               acc=np.ascontiguousarray(a[:, 7:10]), lines=np.array(lines, dtype=int))
+
+
+def nominal_rate(log: Log, rate: float | None) -> float:
+    """The nominal sample rate, Hz: ``rate`` if given, else from the median step of ``t``.
+
+    :raises ValueError: no usable rate.
+    """
+    if rate is not None:
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+        return float(rate)
+    if log.t is not None:
+        d = np.diff(log.t)
+        d = d[np.isfinite(d) & (d > 0)]
+        if d.size:
+            return float(1.0 / np.median(d))
+    raise ValueError("no sample rate: give rate (--rate HZ) or a t column with increasing times")
+
+
+def time_steps(log: Log) -> np.ndarray | None:
+    """Per-row ``dt`` (N,) in seconds from ``t`` (NaN = nominal for the filter), or None without ``t``."""
+    if log.t is None:
+        return None
+    dt = np.full(len(log), np.nan)
+    if len(log) > 1:
+        dt[1:] = np.diff(log.t)
+    return dt
+
+
+def _columns(internals: dict[str, Any]) -> list[tuple[str, str, int]]:
+    """Output columns for the internal values: (column name, key, index or -1)."""
+    cols = []
+    for key, v in internals.items():
+        if isinstance(v, (bool, np.bool_, int, float, np.integer, np.floating)):
+            cols.append((key, key, -1))
+        elif isinstance(v, np.ndarray) and v.shape == (3,):
+            cols.extend((f"{key}_{ax}", key, i) for i, ax in enumerate("xyz"))
+    return cols
+
+
+def _cell(v: Any, i: int) -> str:
+    if v is None:
+        return ""
+    if i >= 0:
+        v = v[i]
+    if isinstance(v, (bool, np.bool_)):
+        return "1" if v else "0"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.9g}"
+
+
+def fuse(log: Log, filter_name: str = "ahf", rate: float | None = None, params: dict[str, Any] | None = None,
+         progress: Progress | None = None, chunk: int = 4096) -> Iterator[list[str]]:
+    """Run filter ``filter_name`` over ``log``; yields the output header, then one row (strings) per sample.
+
+    :param rate: nominal rate, Hz (see :func:`nominal_rate`).
+    :param params: filter parameters (``ValueError`` naming a bad one).
+    :param progress: called now and then with (rows done, rows total).
+    :param chunk: rows fused between two conversions to Euler angles (memory stays bounded).
+    """
+    fs = nominal_rate(log, rate)
+    f = create(filter_name, sample_rate=fs, **(params or {}))
+    n = len(log)
+    dt = time_steps(log)
+    t_out = log.t if log.t is not None else np.arange(n) / fs
+    cols: list[tuple[str, str, int]] | None = None
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        qs = np.empty((stop - start, 4))
+        cells: list[list[str]] = []
+        for i in range(start, stop):
+            m = log.mag[i]
+            d = None if dt is None or math.isnan(dt[i]) else float(dt[i])
+            qs[i - start] = f.update(log.gyr[i], log.acc[i], None if math.isnan(m[0]) else m, d)
+            it = f.internals
+            if cols is None:
+                cols = _columns(it)
+                yield list(OUTPUT_HEAD) + [c for c, _, _ in cols]
+            cells.append([_cell(it.get(key), j) for _, key, j in cols])
+        eul = quat.to_euler_deg(qs)
+        for k in range(stop - start):
+            yield ([_cell(t_out[start + k], -1)] + [f"{x:.9g}" for x in qs[k]]
+                   + [f"{x:.6f}" for x in eul[k]] + cells[k])
+        if progress is not None:
+            progress(stop, n)
+    if cols is None:  # no rows: the header of the fixed columns only
+        yield list(OUTPUT_HEAD)
+
+
+def fuse_file(src: str | Path, dst: str | Path, filter_name: str = "ahf", rate: float | None = None,
+              params: dict[str, Any] | None = None, progress: Progress | None = None) -> int:
+    """Read ``src``, fuse with ``filter_name`` and write ``dst``; returns the number of rows.
+
+    :raises FormatError: malformed input (file and line named). :raises ValueError: bad rate or
+        filter parameters. :raises OSError: files.
+    """
+    log = read_log(src)
+    rows = fuse(log, filter_name, rate, params, progress)
+    header = next(rows)
+    dst = Path(dst)
+    with dst.open("w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(header)
+        w.writerows(rows)
+    return len(log)
