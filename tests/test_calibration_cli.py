@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
-import pytest
 
 from hmcs_daemon.body.alignment import load_alignment
 from hmcs_daemon.calibration.files import FullScale, load_calibration
