@@ -1,4 +1,4 @@
-"""Honeywell HMC5883L scaling (datasheet tables 5 and 9).
+"""Honeywell HMC5883L register map, initialisation and scaling (datasheet tables 5 and 9).
 
 Data registers 0x03..0x08 hold big-endian int16 in the order **X, Z, Y**. A reading of -4096 on any
 axis marks an ADC overflow: that sample carries no valid field.

@@ -1,4 +1,4 @@
-"""InvenSense MPU-6050 scaling (PS-MPU-6000A-00 rev 3.4, sections 6.1-6.3).
+"""InvenSense MPU-6050 register map, initialisation and scaling (PS-MPU-6000A-00 rev 3.4, sections 6.1-6.3).
 
 Raw registers are big-endian int16; the 14-byte burst from ACCEL_XOUT_H (0x3B) is
 ``ax ay az temp gx gy gz``.
@@ -81,7 +81,7 @@ def temp_counts_to_c(counts) -> float | np.ndarray:
 ADDRESS_AD0_LOW = 0x68
 ADDRESS_AD0_HIGH = 0x69
 
-# --- register addresses (RM rev 4.2) -----------------------------------------------------
+# --- register addresses (RM rev 4.2) ----------------------------------------------------------------
 SMPLRT_DIV = 0x19  # sample rate = gyro output rate / (1 + SMPLRT_DIV)
 CONFIG = 0x1A  # [5:3] EXT_SYNC_SET, [2:0] DLPF_CFG
 GYRO_CONFIG = 0x1B  # [4:3] FS_SEL
