@@ -40,13 +40,13 @@ def test_i2cdevlib_lines():
 
 
 def test_i2cdevlib_ranges_and_remap():
-    dec = I2cdevlibDecoder(acc_range_g=16, gyr_range_dps=2000, mag_remap="y,x,-z")
+    dec = I2cdevlibDecoder(accel_g=16, gyro_dps=2000, mag_remap="y,x,-z")
     out = dec.feed(b"mag: 1090 0 0\na/g: 2048 0 0 0 0 164\n", 0.0)
     np.testing.assert_allclose(out[0].acc, [mpu6050.STANDARD_GRAVITY, 0, 0])
     np.testing.assert_allclose(out[0].gyr, [0, 0, math.radians(10)])
     np.testing.assert_allclose(out[0].mag, [0, 100.0, 0], atol=1e-12)
     with pytest.raises(ValueError):
-        I2cdevlibDecoder(acc_range_g=3)
+        I2cdevlibDecoder(accel_g=3)
 
 
 @settings(max_examples=50, deadline=None)
@@ -85,7 +85,7 @@ def test_csv_units_and_columns():
     assert s.t_dev == 1.5 and s.node_id == 2 and s.seq == 77 and s.mag is None
     np.testing.assert_allclose(s.acc, [0, 0, mpu6050.STANDARD_GRAVITY])
     np.testing.assert_allclose(s.gyr, [math.pi / 2, 0, -math.pi / 2])
-    raw = CsvDecoder(units="raw", acc_range_g=2, gyr_range_dps=250, mag_gain=1).feed(
+    raw = CsvDecoder(units="raw", accel_g=2, gyro_dps=250, mag_gain=1).feed(
         b"gx gy gz ax ay az mx my mz\n131 0 0 16384 0 0 1090 0 0\n", 4.0)[0]
     assert raw.t_dev == 4.0
     np.testing.assert_allclose(raw.gyr, [math.radians(1), 0, 0])
@@ -123,7 +123,7 @@ def test_long_lines_and_garbage_are_bounded():
 def test_capture_files():
     out = I2cdevlibDecoder().feed((DATA / "i2cdevlib_raw.bin").read_bytes(), 0.0)
     assert len(out) == 50 and all(abs(s.acc[2] - 9.8) < 0.3 for s in out)
-    csv = CsvDecoder(units="raw", acc_range_g=8, gyr_range_dps=2000, mag_gain=1)  # the t_us column carries its unit
+    csv = CsvDecoder(units="raw", accel_g=8, gyro_dps=2000, mag_gain=1)  # the t_us column carries its unit
     out = csv.feed((DATA / "node_text.bin").read_bytes(), 0.0)
     assert len(out) == 50 and np.allclose(np.diff([s.t_dev for s in out]), 0.01)
     assert sum(s.mag is not None for s in out) > 30

@@ -54,7 +54,7 @@ def test_scaling():
     assert s.temp == pytest.approx(25.12)
     np.testing.assert_allclose(s.extra["angles_deg"], (0, 0, 700 / 32768 * 180))
     np.testing.assert_allclose(s.extra["quat"], [32767 / 32768, 0, 0, -7 / 32768])
-    dec2 = WitMotionDecoder(temp_format="mpu6050", acc_range_g=8, gyr_range_dps=1000, mag_ut_per_count=1.0)
+    dec2 = WitMotionDecoder(temp_format="mpu6050", accel_g=8, gyro_dps=1000, mag_ut_per_count=1.0)
     s2 = dec2.feed(period(7) + period(8), 1.0)[0]
     assert s2.temp == pytest.approx(2512 / 340 + 36.53)
     np.testing.assert_allclose(s2.acc[1], -2048 / 32768 * 8 * STANDARD_GRAVITY)
@@ -156,7 +156,28 @@ def test_reset_and_fuzz():
     assert dec.stats.frames <= 2
 
 
-@pytest.mark.parametrize("bad", [dict(acc_range_g=0), dict(temp_format="x"), dict(clock="gps"),
+def test_remaps():
+    s = WitMotionDecoder(remap="y,x,-z", mag_remap="-x,y,z").feed(period(7) + period(8), 0.0)[0]
+    ref = WitMotionDecoder().feed(period(7) + period(8), 0.0)[0]
+    np.testing.assert_allclose(s.acc, [ref.acc[1], ref.acc[0], -ref.acc[2]])
+    np.testing.assert_allclose(s.gyr, [ref.gyr[1], ref.gyr[0], -ref.gyr[2]])
+    np.testing.assert_allclose(s.mag, [ref.mag[1], -ref.mag[0], -ref.mag[2]])
+
+
+def test_daemon_option_names():
+    """The daemon passes the configured ranges as accel_g / gyro_dps / mag_gain and the magnetometer
+    remap as mag_remap to every decoder that takes them."""
+    import inspect
+
+    from drivers.formats import FORMAT_NAMES, decoder_class
+    for name in FORMAT_NAMES:
+        params = inspect.signature(decoder_class(name)).parameters
+        assert "mag_remap" in params and "node_id" in params
+        if name != "hmcs":
+            assert "accel_g" in params and "gyro_dps" in params
+
+
+@pytest.mark.parametrize("bad", [dict(accel_g=0), dict(temp_format="x"), dict(clock="gps"),
                                  dict(mag_ut_per_count=-1)])
 def test_bad_options(bad):
     with pytest.raises(ValueError):

@@ -303,7 +303,7 @@ def test_spy_url_hexdumps_the_traffic(pty_pair, tmp_path):
 @pytest.mark.parametrize("fmt, capture, options", [
     ("witmotion", "witmotion_wt901.bin", {}),
     ("i2cdevlib", "i2cdevlib_raw.bin", {}),
-    ("csv", "node_text.bin", {"units": "raw", "acc_range_g": 8}),
+    ("csv", "node_text.bin", {"units": "raw", "accel_g": 8}),
 ])
 def test_other_formats_through_pty(pty_pair, fmt, capture, options):
     """Each format's capture through the pty gives the same samples as decoding the file at once."""

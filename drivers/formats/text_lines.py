@@ -110,18 +110,20 @@ class I2cdevlibDecoder(_LineDecoder):
     X, Y, Z order) give the magnetometer of the next ``a/g:`` sample; a -4096 reading is an overflow
     (no magnetometer, ``stats.mag_overflows``). Separators may be tabs, commas or spaces.
 
-    :param acc_range_g: accelerometer range the sketch configured, g (i2cdevlib's default is 2).
-    :param gyr_range_dps: gyroscope range, deg/s (i2cdevlib's default is 250).
+    :param accel_g: accelerometer range the sketch configured, g (i2cdevlib's default is 2).
+    :param gyro_dps: gyroscope range, deg/s (i2cdevlib's default is 250).
     :param mag_gain: HMC5883L gain code GN (default 1: 1090 LSB/G).
+    :param mag_remap: magnetometer axes to MPU6050 axes; ``remap``: the whole board; ``max_line``: bytes.
     """
 
     name = "i2cdevlib"
 
-    def __init__(self, node_id: int = 0, acc_range_g: int = 2, gyr_range_dps: int = 250, mag_gain: int = 1,
-                 **options) -> None:
-        super().__init__(node_id=node_id, **options)
-        self._sa = mpu6050.accel_scale(mpu6050.accel_afs_sel(acc_range_g))
-        self._sg = mpu6050.gyro_scale(mpu6050.gyro_fs_sel(gyr_range_dps))
+    def __init__(self, node_id: int = 0, accel_g: int = 2, gyro_dps: int = 250, mag_gain: int = 1,
+                 mag_remap: AxisRemap | str | None = None, remap: AxisRemap | str | None = None,
+                 max_line: int = 1024) -> None:
+        super().__init__(node_id=node_id, max_line=max_line, remap=remap, mag_remap=mag_remap)
+        self._sa = mpu6050.accel_scale(mpu6050.accel_afs_sel(accel_g))
+        self._sg = mpu6050.gyro_scale(mpu6050.gyro_fs_sel(gyro_dps))
         self._sm = hmc5883l.mag_scale(mag_gain)
         self._pending_mag: tuple[float, float, float] | None = None
 
@@ -197,25 +199,28 @@ class CsvDecoder(_LineDecoder):
     :param acc_unit: override: ``"m/s2"``, ``"g"`` or ``"raw"``.
     :param mag_unit: override: ``"uT"``, ``"gauss"``, ``"mG"`` or ``"raw"``.
     :param time_unit: unit of the time column: ``"s"``, ``"ms"`` or ``"us"``.
-    :param acc_range_g: accelerometer range for raw counts, g.
-    :param gyr_range_dps: gyroscope range for raw counts, deg/s.
+    :param accel_g: accelerometer range for raw counts, g.
+    :param gyro_dps: gyroscope range for raw counts, deg/s.
     :param mag_gain: HMC5883L gain code GN for raw magnetometer counts.
+    :param mag_remap: magnetometer axes to MPU6050 axes; ``remap``: the whole board; ``max_line``: bytes.
     """
 
     name = "csv"
 
     def __init__(self, node_id: int = 0, units: str = "si", gyr_unit: str | None = None,
                  acc_unit: str | None = None, mag_unit: str | None = None, time_unit: str = "s",
-                 acc_range_g: int = 16, gyr_range_dps: int = 2000, mag_gain: int = 1, **options) -> None:
-        super().__init__(node_id=node_id, **options)
+                 accel_g: int = 16, gyro_dps: int = 2000, mag_gain: int = 1,
+                 mag_remap: AxisRemap | str | None = None, remap: AxisRemap | str | None = None,
+                 max_line: int = 1024) -> None:
+        super().__init__(node_id=node_id, max_line=max_line, remap=remap, mag_remap=mag_remap)
         if units not in _UNIT_PRESETS:
             raise ValueError(f"units must be one of {sorted(_UNIT_PRESETS)}, got {units!r}")
         g_u, a_u, m_u = _UNIT_PRESETS[units]
         g_u, a_u, m_u = gyr_unit or g_u, acc_unit or a_u, mag_unit or m_u
         gyr_scales = {"rad/s": 1.0, "deg/s": math.radians(1.0),
-                      "raw": mpu6050.gyro_scale(mpu6050.gyro_fs_sel(gyr_range_dps))}
+                      "raw": mpu6050.gyro_scale(mpu6050.gyro_fs_sel(gyro_dps))}
         acc_scales = {"m/s2": 1.0, "g": mpu6050.STANDARD_GRAVITY,
-                      "raw": mpu6050.accel_scale(mpu6050.accel_afs_sel(acc_range_g))}
+                      "raw": mpu6050.accel_scale(mpu6050.accel_afs_sel(accel_g))}
         mag_scales = {"uT": 1.0, "gauss": hmc5883l.UT_PER_GAUSS, "mG": 0.1, "raw": hmc5883l.mag_scale(mag_gain)}
         for label, u, table in (("gyr_unit", g_u, gyr_scales), ("acc_unit", a_u, acc_scales),
                                 ("mag_unit", m_u, mag_scales)):

@@ -10,8 +10,8 @@ Packet (module to host), values little-endian int16 (source: WITMOTION/WitStanda
 TYPE   content            D0, D1, D2                           scale used here
 =====  =================  ===================================  ======================================
 0x50   time               YY MM, DD hh, mm ss (bytes); D3 ms   year 2000 + YY
-0x51   acceleration       ax, ay, az; D3 temperature           raw / 32768 * ``acc_range_g`` g (16 g)
-0x52   angular velocity   wx, wy, wz                           raw / 32768 * ``gyr_range_dps`` (2000)
+0x51   acceleration       ax, ay, az; D3 temperature           raw / 32768 * ``accel_g`` g (16 g)
+0x52   angular velocity   wx, wy, wz                           raw / 32768 * ``gyro_dps`` (2000)
 0x53   angles             roll, pitch, yaw; D3 version         raw / 32768 * 180 deg
 0x54   magnetic field     hx, hy, hz                           raw * ``mag_ut_per_count`` (see below)
 0x59   quaternion         q0, q1, q2; D3 q3                    raw / 32768, order w, x, y, z
@@ -98,22 +98,24 @@ class WitMotionDecoder(StreamDecoder):
     """Streaming decoder of the WitMotion 11-byte protocol (byte-by-byte resynchronisation).
 
     :param node_id: the node id given to every sample (the protocol carries none).
-    :param acc_range_g: accelerometer full scale, g (the SDKs use 16).
-    :param gyr_range_dps: gyroscope full scale, deg/s (the SDKs use 2000).
+    :param accel_g: accelerometer full scale, g (the SDKs use 16).
+    :param gyro_dps: gyroscope full scale, deg/s (the SDKs use 2000).
     :param mag_ut_per_count: magnetometer microtesla per count.
     :param temp_format: ``"wt901"`` (raw / 100, MPU9250/ICM-based modules) or ``"mpu6050"``
         (raw / 340 + 36.53, BWT61CL/JY61).
     :param clock: ``"auto"`` or ``"host"`` (see the module docstring).
-    :param remap: axis remap applied to gyro, accel and magnetometer.
+    :param remap: axis remap of the whole module (gyro, accel and magnetometer).
+    :param mag_remap: axis remap of the magnetometer alone, applied before ``remap`` (the module's
+        chips are normally aligned already).
     """
 
     name = "witmotion"
 
-    def __init__(self, node_id: int = 0, acc_range_g: float = 16.0, gyr_range_dps: float = 2000.0,
+    def __init__(self, node_id: int = 0, accel_g: float = 16.0, gyro_dps: float = 2000.0,
                  mag_ut_per_count: float = 0.1, temp_format: str = "wt901", clock: str = "auto",
-                 remap: AxisRemap | str | None = None) -> None:
+                 remap: AxisRemap | str | None = None, mag_remap: AxisRemap | str | None = None) -> None:
         super().__init__()
-        for label, v in (("acc_range_g", acc_range_g), ("gyr_range_dps", gyr_range_dps),
+        for label, v in (("accel_g", accel_g), ("gyro_dps", gyro_dps),
                          ("mag_ut_per_count", mag_ut_per_count)):
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{label} must be a positive number, got {v!r}")
@@ -122,13 +124,15 @@ class WitMotionDecoder(StreamDecoder):
         if clock not in ("auto", "host"):
             raise ValueError(f"clock must be 'auto' or 'host', got {clock!r}")
         self.node_id = node_id
-        self._acc_scale = acc_range_g * STANDARD_GRAVITY / 32768.0
-        self._gyr_scale = math.radians(gyr_range_dps) / 32768.0
+        self._acc_scale = accel_g * STANDARD_GRAVITY / 32768.0
+        self._gyr_scale = math.radians(gyro_dps) / 32768.0
         self._mag_scale = float(mag_ut_per_count)
         self._temp_mpu = temp_format == "mpu6050"
         self._use_module_clock = clock == "auto"
         r = as_remap(remap)
         self._remap = None if r.is_identity else r
+        m = as_remap(mag_remap).then(r)
+        self._mag_remap = None if m.is_identity else m
         self._buf = bytearray()
         self._aligned = True
         self._seq = 0
@@ -237,8 +241,8 @@ class WitMotionDecoder(StreamDecoder):
             mag = (hx * sm, hy * sm, hz * sm)
         if self._remap is not None:
             acc, gyr = self._remap.apply_tuple(*acc), self._remap.apply_tuple(*gyr)
-            if mag is not None:
-                mag = self._remap.apply_tuple(*mag)
+        if mag is not None and self._mag_remap is not None:
+            mag = self._mag_remap.apply_tuple(*mag)
         temp = traw / TEMP_LSB_PER_C + TEMP_OFFSET_C if self._temp_mpu else traw / 100.0
         extra: dict = {}
         ang_d = g.get(TYPE_ANGLE)
