@@ -206,3 +206,24 @@ def test_ekf_reinitialises_after_lasting_disagreement():
             break
     assert seen and 1.9 < (i + 1) * 0.01 < 2.2
     assert np.degrees(quat.angle_between(f.quaternion, POSE)) < 1e-6
+
+
+# -------------------------------------------------------------------------------- speed benchmark
+def test_bench_speed_runs_and_reports(tmp_path, capsys):
+    """The benchmark tool runs from the checkout and prints Table 2 (tiny sizes: no timing claims)."""
+    import importlib.util
+    import json
+
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_speed.py"
+    spec = importlib.util.spec_from_file_location("bench_speed", tool)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "speed.json"
+    assert mod.main(["--samples", "100", "--batch", "200", "--repeat", "1", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| EKF | python |" in text and "| GDA | python |" in text and "| HF | python |" in text
+    data = json.loads(out.read_text())
+    for name in ("hf", "ekf", "gda"):
+        assert data["per_sample_us"][name] > 0.0
