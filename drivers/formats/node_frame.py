@@ -145,6 +145,10 @@ class NodeFrameDecoder(StreamDecoder):
     a backward step of more than 2^31 us is a wrap; a smaller one is a node reboot, after which
     ``t_dev`` continues from the last value (counted in ``clock_resets``), so ``t_dev`` never decreases.
 
+    ``Sample.flags`` is the frame's flags byte (``FLAG_*``), with ``FLAG_MAG_OVERFLOW`` added when the
+    decoder itself found a -4096 axis; ``Sample.mag`` is ``None`` unless the frame has a fresh,
+    valid magnetometer reading.
+
     :param node_id: when given, only frames of this node id are emitted; others are counted in
         ``stats.other`` (a mis-bound device shows up as a warning in the log).
     :param mag_remap: axis remap taking magnetometer axes to MPU6050 axes (``"x,-y,z"`` strings or
