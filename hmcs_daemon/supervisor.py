@@ -190,7 +190,8 @@ class Supervisor:
         self._lock = threading.Lock()
         self.link_health: dict[str, LinkHealth] = {}
         self.node_health: dict[str, NodeHealth] = {}
-        self._queues: dict[str, queue.Queue] = {}
+        self._queues: dict[str, queue.SimpleQueue] = {}
+        self.queue_size = int(queue_size)
         self._route: dict[str, dict] = {}
         seen: set[str] = set()
         for spec in self.links:
@@ -204,7 +205,9 @@ class Supervisor:
                     raise ValueError(f"node {node!r} is on more than one link")
                 seen.add(node)
                 self.node_health[node] = NodeHealth(node, lh)
-                self._queues[node] = queue.Queue(maxsize=queue_size)
+                # SimpleQueue (C, unbounded) bounded by its single producer: several times cheaper per
+                # sample than queue.Queue, which matters at 17 nodes x 100 Hz
+                self._queues[node] = queue.SimpleQueue()
                 route[node_id] = node
             self._route[spec.name] = route
         self._readers: list[threading.Thread] = []
@@ -373,22 +376,17 @@ class Supervisor:
             lh.foreign += 1
             return
         q, nh = nodes[name]
-        if self.lossless:
-            while not self._stop.is_set():
-                try:
-                    q.put(s, timeout=0.1)
-                    nh.queued += 1
-                    return
-                except queue.Full:
-                    continue
-            return
-        try:
-            q.put_nowait(s)
-            nh.queued += 1
-        except queue.Full:
-            nh.drops += 1
-            if nh.drops == 1 or nh.drops % 1000 == 0:
-                log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
+        if q.qsize() >= self.queue_size:
+            if self.lossless:
+                while q.qsize() >= self.queue_size and not self._stop.is_set():
+                    time.sleep(0.001)
+            else:
+                nh.drops += 1
+                if nh.drops == 1 or nh.drops % 1000 == 0:
+                    log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
+                return
+        q.put(s)
+        nh.queued += 1
 
     def _end_nodes(self, spec: LinkSpec) -> None:
         for name in self._route[spec.name].values():

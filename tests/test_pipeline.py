@@ -183,3 +183,15 @@ def test_clock_deterministic():
     obs = [(0.01 * i, 5.0 + 0.01 * i + rng.exponential(0.01)) for i in range(3000)]
     a, b = ClockMapper(), ClockMapper()
     assert [a.update(*o) for o in obs] == [b.update(*o) for o in obs]
+
+
+def test_scalar_euler_matches_quaternion_module():
+    from hmcs_daemon.fusion import quaternion as Q
+    from hmcs_daemon.pipeline import euler_deg
+
+    rng = np.random.default_rng(5)
+    qs = rng.normal(size=(500, 4))
+    qs[0] = [0.5, 0.5, 0.5, 0.5]  # gimbal lock: pitch +90
+    qs[1] = [1.0, 0.0, 0.0, 0.0]
+    for q in qs:
+        assert np.allclose(euler_deg(q), Q.to_euler_deg(q), atol=1e-9)
