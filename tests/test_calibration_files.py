@@ -95,3 +95,27 @@ def test_sensor_calibration_apply():
     assert np.array_equal(g0, gyr) and np.array_equal(a0, acc) and np.array_equal(m0, mag)
     with pytest.raises(ValueError):
         SensorCalibration(gyro_bias=[1.0, 2.0])
+
+
+def test_toml_writer_round_trips_any_values():
+    import math
+    import tomllib
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from hmcs_daemon.calibration.files import dumps_toml
+
+    scalars = st.one_of(st.floats(allow_nan=False), st.integers(-2**63, 2**63 - 1), st.booleans(),
+                        st.text(max_size=20))
+    keys = st.text(min_size=1, max_size=10)
+    tables = st.dictionaries(keys, st.one_of(scalars, st.lists(st.floats(allow_nan=False), max_size=4)), max_size=5)
+    docs = st.dictionaries(keys, st.one_of(scalars, tables), max_size=5)
+
+    @settings(max_examples=100, deadline=None)
+    @given(docs)
+    def check(d):
+        assert tomllib.loads(dumps_toml(d, header="x\ny")) == d
+
+    check()
+    assert math.isnan(tomllib.loads(dumps_toml({"v": float("nan")}))["v"])

@@ -230,6 +230,19 @@ def from_dict(d: dict[str, Any]) -> CalibrationFile:
 
 # ---------------------------------------------------------------- a minimal TOML writer
 
+def _toml_string(s: str) -> str:
+    """A TOML basic string: quote, backslash and control characters (except tab) escaped."""
+    out = []
+    for c in s:
+        if c in '"\\':
+            out.append("\\" + c)
+        elif (ord(c) < 0x20 and c != "\t") or ord(c) == 0x7F:
+            out.append(f"\\u{ord(c):04X}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -242,14 +255,15 @@ def _toml_value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)  # shortest repr round-trips exactly
     if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
+        return _toml_string(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
 def _toml_key(k: str) -> str:
-    return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+    # bare keys are ASCII letters, digits, "_" and "-" only; anything else is a quoted key
+    return k if k and all(c.isascii() and (c.isalnum() or c in "_-") for c in k) else _toml_string(k)
 
 
 def dumps_toml(d: dict[str, Any], header: str = "") -> str:
