@@ -411,6 +411,7 @@ def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]
         for ax, what in zip(axes, ("inclination", "heading")):
             ax.set_ylabel(f"{what} error (deg)")
             ax.set_yscale("symlog", linthresh=1.0)
+            ax.set_ylim(bottom=0.0)
             ax.axvline(convergence.get(ds.split("/")[0], 0.0), color="grey", ls=":", lw=1)
             ax.grid(True, alpha=0.3)
         axes[0].legend(ncol=len(rs), fontsize=8, loc="upper right")
