@@ -239,7 +239,8 @@ class QuaternionEKF(OrientationFilter):
         a = check_vector(acc, self.acc_range)
         m = check_vector(mag, self.mag_range)
         step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
-        self._flags = (g is None, a is None, mag is not None and m is None, dt_bad)
+        # the magnetometer is only used together with the accelerometer
+        self._flags = (g is None, a is None, mag is not None and (m is None or a is None), dt_bad)
 
         self._reinit = False
         if not self._initialised:
