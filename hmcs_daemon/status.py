@@ -34,15 +34,25 @@ class StatusPrinter:
 
     :param stream: where to write (``sys.stderr`` in the CLI).
     :param width: longest line written; longer lines are cut so a redraw never wraps.
+    :param plain_every: on a stream that is not a terminal (a log file, journald), write only every
+        ``plain_every``-th block, so logs stay readable.
     """
 
-    def __init__(self, stream: TextIO, width: int = 160) -> None:
+    def __init__(self, stream: TextIO, width: int = 160, plain_every: int = 10) -> None:
+        if plain_every < 1:
+            raise ValueError(f"plain_every must be >= 1, got {plain_every!r}")
         self.stream = stream
         self.width = width
+        self.plain_every = plain_every
         self._tty = bool(getattr(stream, "isatty", lambda: False)())
         self._drawn = 0
+        self._calls = 0
 
-    def show(self, statuses: Sequence[NodeStatus]) -> None:
+    def show(self, statuses: Sequence[NodeStatus], force: bool = False) -> None:
+        """Draw the block (``force``: also on a plain stream between its ``plain_every`` blocks)."""
+        self._calls += 1
+        if not self._tty and not force and (self._calls - 1) % self.plain_every:
+            return
         lines = [ln[: self.width] for ln in format_block(statuses)]
         if self._tty:
             if self._drawn:

@@ -207,3 +207,29 @@ def test_percentile():
     assert percentile(list(range(101)), 99) == pytest.approx(99)
     with pytest.raises(ValueError):
         percentile([], 50)
+
+
+def test_status_printer_redraws_on_tty_and_thins_plain_streams():
+    import io
+
+    from hmcs_daemon.status import StatusPrinter
+    from hmcs_daemon.supervisor import NodeStatus
+
+    st = [NodeStatus("a", "up", 100.0, 5, 0, 0, 0, 0, 0, 0, 0.5, 1.0),
+          NodeStatus("bb", "down", 0.0, 0, 0, 0, 0, 0, 1, 0, float("nan"), float("nan"), "port gone")]
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    p = StatusPrinter(tty)
+    p.show(st)
+    p.show(st)
+    assert tty.getvalue().count("\x1b[2F") == 1 and "(port gone)" in tty.getvalue()
+    plain = io.StringIO()
+    p = StatusPrinter(plain, plain_every=3)
+    for _ in range(4):
+        p.show(st)
+    p.show(st, force=True)
+    assert plain.getvalue().count("\n") == 3 * 2 and "\x1b" not in plain.getvalue()

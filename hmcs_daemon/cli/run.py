@@ -158,7 +158,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
     finally:
         sup.stop()
         if printer is not None:
-            printer.show(sup.status())
+            printer.show(sup.status(), force=True)
             printer.done()
 
 
