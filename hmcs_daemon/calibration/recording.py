@@ -7,7 +7,6 @@ magnetometer fields where no reading arrived) and dump / raw byte files of one l
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from dataclasses import dataclass
@@ -17,9 +16,6 @@ import numpy as np
 
 from drivers.errors import FormatError
 from hmcs_daemon.errors import CalibrationError
-
-CSV_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz")
-
 
 @dataclass(frozen=True, slots=True)
 class Recording:
@@ -58,32 +54,16 @@ def _rate(path: Path, t: np.ndarray) -> float:
 
 
 def read_csv(path: Path) -> Recording:
-    """The ``hmcs fuse`` CSV format (extra columns are ignored; ``temp`` is read when present)."""
-    with path.open(newline="", encoding="utf-8") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise CalibrationError(f"{path}: empty file") from None
-        missing = [c for c in CSV_COLUMNS[:7] if c not in header]
-        if missing:
-            raise CalibrationError(f"{path}: CSV header lacks {', '.join(missing)} "
-                                   f"(expected {','.join(CSV_COLUMNS)})")
-        cols = [header.index(c) if c in header else -1 for c in (*CSV_COLUMNS, "temp")]
-        rows = []
-        for lineno, row in enumerate(reader, start=2):
-            if not row or row[0].startswith("#"):
-                continue
-            try:
-                rows.append([float(row[c]) if c >= 0 and c < len(row) and row[c].strip() else math.nan
-                             for c in cols])
-            except ValueError:
-                raise CalibrationError(f"{path}: line {lineno}: not a number in {row!r}") from None
-    a = np.array(rows, dtype=float).reshape(-1, 11)
-    if np.isnan(a[:, :7]).any():
-        bad = int(np.argmax(np.isnan(a[:, :7]).any(axis=1)))
-        raise CalibrationError(f"{path}: data row {bad + 1} lacks time, gyro or accel values")
-    return Recording(path, a[:, 0], a[:, 1:4], a[:, 4:7], a[:, 7:10], a[:, 10], _rate(path, a[:, 0]))
+    """The ``hmcs fuse`` CSV format, read by :func:`hmcs_daemon.offline.read_log`; needs the ``t`` column."""
+    from hmcs_daemon.offline import read_log
+
+    try:
+        log = read_log(path)
+    except FormatError as err:
+        raise CalibrationError(str(err)) from err
+    if log.t is None or np.isnan(log.t).any():
+        raise CalibrationError(f"{path}: calibration needs a t column with a time on every row")
+    return Recording(path, log.t, log.gyr, log.acc, log.mag, np.full(len(log), math.nan), _rate(path, log.t))
 
 
 def read_dump(path: Path, wire_format: str | None = None, node_id: int | None = None) -> Recording:
