@@ -142,6 +142,19 @@ def test_hf_six_axis_corrects_inclination_only():
     assert abs(d[2]) < 1e-9
 
 
+def test_hf_field_parallel_to_gravity_corrects_inclination():
+    """At a magnetic pole the field carries no heading: the normal matrix is singular and the step
+    falls back to the accelerometer alone."""
+    acc = quat.rotate_inverse(POSE, G)
+    mag = quat.rotate_inverse(POSE, [0.0, 0.0, -50.0])
+    start = quat.multiply(quat.from_axis_angle([0.0, 1.0, 0.0], math.radians(5.0)), POSE)
+    f = HybridFilter(q0=start, k=1.0, iterations=4)
+    q = f.update(np.zeros(3), acc, mag, 0.01)
+    assert np.all(np.isfinite(q))
+    up = quat.rotate_inverse(q, [0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(min(1.0, up @ (acc / np.linalg.norm(acc))))) < 1e-3
+
+
 def test_hf_with_k_zero_is_gyro_integration():
     acc, mag = _meas(POSE)
     w = np.array([0.4, 0.1, -0.3])

@@ -230,6 +230,7 @@ class HybridFilter(OrientationFilter):
                 vx = ra2 * (py * az - pz * ay)
                 vy = ra2 * (pz * ax - px * az)
                 vz = ra2 * (px * ay - py * ax)
+                ux, uy, uz = vx, vy, vz  # the accelerometer's part, for the fall-back below
                 det = 0.0
                 if m is not None:
                     # predicted body field R(q)^T [0, ref_n, ref_u]: rows 2 and 3 of R(q)
@@ -262,9 +263,9 @@ class HybridFilter(OrientationFilter):
                 else:
                     # accelerometer only (or field parallel to gravity): the pseudo-inverse of
                     # rho_a^2 (I - p p^T) on v, which is already perpendicular to p
-                    dx = -vx / ra2
-                    dy = -vy / ra2
-                    dz = -vz / ra2
+                    dx = -ux / ra2
+                    dy = -uy / ra2
+                    dz = -uz / ra2
                 ang = math.sqrt(dx * dx + dy * dy + dz * dz)
                 if ang > _MAX_STEP:
                     s = _MAX_STEP / ang
