@@ -17,11 +17,13 @@ import rerun.blueprint as rrb
 
 from hmcs_daemon.sinks.rerun_sink import TIMELINE
 
-#: the filter internals plotted in the "lambda" and "errors" views (names from ``OrientationFilter.internals``)
-LAMBDA_KEY = "lambda"
-ERROR_KEYS = ("acc_error", "mag_error")
 #: with more nodes than this, per-node views go into tabs instead of a grid
 GRID_MAX_NODES = 4
+
+
+def _panels() -> rrb.TimePanel:
+    # "following": the cursor stays on the newest data, live and when a file is opened
+    return rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following")
 
 
 def _series(name: str, contents: list[str] | str, window: float, origin: str = "/") -> rrb.TimeSeriesView:
@@ -53,8 +55,8 @@ def default_blueprint(nodes: Sequence[str] = (), *, window: float = 10.0) -> rrb
     if nodes:
         euler = _group([_series(f"{n}: roll, pitch, yaw (deg)", f"/nodes/{n}/euler/**", window) for n in nodes],
                        "Euler angles")
-        lam = _series("Filter lambda", [f"/nodes/{n}/filter/{LAMBDA_KEY}" for n in nodes], window)
-        errors = _series("Filter errors", [f"/nodes/{n}/filter/{k}" for n in nodes for k in ERROR_KEYS], window)
+        lam = _series("Filter lambda", [f"/nodes/{n}/filter/lambda" for n in nodes], window)
+        errors = _series("Filter errors (acc m/s^2, mag uT)", [f"/nodes/{n}/filter/errors" for n in nodes], window)
         rates = _series("Rates (Hz)", [f"/nodes/{n}/counters/rate_hz" for n in nodes], window)
         counters = _series(
             "Counters",
@@ -68,7 +70,7 @@ def default_blueprint(nodes: Sequence[str] = (), *, window: float = 10.0) -> rrb
     else:  # before the first node is known
         everything = _series("Time series", "/**", window)
         return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(body, joints, row_shares=[3, 1]), everything),
-                             rrb.TimePanel(state="collapsed"), collapse_panels=True)
+                             _panels(), collapse_panels=True)
     filt = rrb.Horizontal(lam, errors)
     health = rrb.Tabs(rates, counters, *raw, name="Health and raw sensors")
     layout = rrb.Horizontal(
@@ -76,4 +78,4 @@ def default_blueprint(nodes: Sequence[str] = (), *, window: float = 10.0) -> rrb
         rrb.Vertical(euler, filt, health, row_shares=[2, 1, 1]),
         column_shares=[1, 1],
     )
-    return rrb.Blueprint(layout, rrb.TimePanel(state="collapsed"), collapse_panels=True)
+    return rrb.Blueprint(layout, _panels(), collapse_panels=True)

@@ -14,8 +14,8 @@ not from an epoch. Every temporal row is sent with an explicit time column, so n
 
 Entities (ENU world, ``/world`` has ``ViewCoordinates.RIGHT_HAND_Z_UP``):
 
-- ``/world/nodes/<name>``: ``Transform3D`` quaternion of ``q_sensor`` per sample; static translation (the
-  nodes stand in a row beside the body), a box the size of a node and axes (static).
+- ``/world/nodes/<name>``: ``Transform3D`` per sample: quaternion of ``q_sensor`` and a fixed translation
+  (the nodes stand in a row beside the body); a box the size of a node and axes (static).
 - ``/world/skeleton/bones`` (``LineStrips3D``), ``/world/skeleton/joints`` (``Points3D``): metres, ENU.
 - ``/joints/<angle>``: joint angles, degrees.
 - ``/nodes/<name>/euler``: roll, pitch, yaw of ``q_segment``, degrees (three named series on one entity).
@@ -198,6 +198,7 @@ def plan_outputs(
 @dataclass
 class _NodeState:
     index: int
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3, dtype=np.float32))
     internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
     groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
     counter_keys: set[str] = field(default_factory=set)
@@ -218,7 +219,9 @@ class RerunSink(Sink):
         joints in the order given.
     :param blueprint: send the default blueprint (:mod:`hmcs_daemon.sinks.blueprint`).
     :param queue_size: rows held at most between ``handle`` and the logger; beyond it rows are dropped.
-    :param batch_period: seconds between logger passes, at least.
+    :param batch_period: seconds between logger passes, at least; ``None``: 0.05 s when a viewer watches
+        (spawn, connect, serve), 0.5 s when only saving (each pass adds one chunk per entity, and small
+        chunks make big files: 2 nodes take about 590 kB/s at 0.05 s, 140 kB/s at 0.5 s).
     :param max_chunk_rate: each entity's rows of one pass become one Rerun chunk, and each chunk costs
         about 0.1 ms of CPU whatever its size; the pass period grows so that no more than this many chunks
         are sent per second (two nodes: 50 ms; 17 nodes: about 0.3 s).
@@ -240,7 +243,7 @@ class RerunSink(Sink):
         bones: Sequence[tuple[str, str]] | None = None,
         blueprint: bool = True,
         queue_size: int = 20000,
-        batch_period: float = 0.05,
+        batch_period: float | None = None,
         max_chunk_rate: float = 600.0,
         raw_sensors: bool = True,
         counter_period: float = 0.5,
@@ -250,7 +253,7 @@ class RerunSink(Sink):
     ) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be at least 1, got {queue_size!r}")
-        if not batch_period > 0:
+        if batch_period is not None and not batch_period > 0:
             raise ValueError(f"batch_period must be positive seconds, got {batch_period!r}")
         if not max_chunk_rate > 0:
             raise ValueError(f"max_chunk_rate must be positive, got {max_chunk_rate!r}")
@@ -269,6 +272,9 @@ class RerunSink(Sink):
         self._bones = [tuple(b) for b in bones] if bones is not None else None
         self._blueprint = blueprint
         self._maxsize = int(queue_size)
+        if batch_period is None:
+            live = stream is not None or plan.spawn or plan.connect is not None or plan.serve_port is not None
+            batch_period = 0.05 if live else 0.5
         self._period = float(batch_period)
         self._max_chunk_rate = float(max_chunk_rate)
         self._raw = bool(raw_sensors)
@@ -522,7 +528,7 @@ class RerunSink(Sink):
         base = f"/world/nodes/{name}"
         pos = [NODE_ROW_ORIGIN[0] + NODE_ROW_SPACING * st.index, NODE_ROW_ORIGIN[1], NODE_ROW_ORIGIN[2]]
         rec = self._rec
-        rec.log(base, rr.Transform3D(translation=pos), static=True)
+        st.position = np.array(pos, dtype=np.float32)
         rec.log(base, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name],
                                  fill_mode="solid"), static=True)
         rec.log(base, rr.TransformAxes3D(axis_length=0.12), static=True)
@@ -545,7 +551,10 @@ class RerunSink(Sink):
         base = f"/nodes/{name}"
 
         q = wxyz_to_xyzw(np.array([o.q_sensor for o in outs], dtype=np.float32))
-        self._send(f"/world/nodes/{name}", tcol, rr.Transform3D.columns(quaternion=q))
+        # the translation goes with every row: the viewer does not combine a static translation with
+        # a temporal rotation of the same transform
+        self._send(f"/world/nodes/{name}", tcol,
+                   rr.Transform3D.columns(translation=np.broadcast_to(st.position, (n, 3)), quaternion=q))
         done = time.monotonic()
         for o in outs:
             if o.t_arrival == o.t_arrival:  # not NaN
@@ -644,7 +653,7 @@ class RerunSink(Sink):
                 values[key] = float(v)
         span = t_last - st.rate_t
         if not any("rate" in k for k in values) and span > 0:
-            values["rate_hz"] = st.rate_rows / span
+            values["rate_hz"] = round(st.rate_rows / span, 3)  # no float noise for the plot to magnify
         st.rate_t, st.rate_rows = t_last, 0
         if last.sample.temp == last.sample.temp:
             values["temp"] = float(last.sample.temp)
@@ -689,8 +698,8 @@ class RerunSink(Sink):
             self._skeleton_static = True
             rec.log("/world/skeleton/bones", rr.LineStrips3D.from_fields(radii=[0.015], colors=[(200, 200, 200)]),
                     static=True)
-            rec.log("/world/skeleton/joints", rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)],
-                                                                     labels=names), static=True)
+            rec.log("/world/skeleton/joints", rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)]),
+                    static=True)
         if per_row:
             self._send("/world/skeleton/bones", tcol,
                        rr.LineStrips3D.columns(strips=strips).partition([per_row] * n))
