@@ -66,16 +66,29 @@ def read_csv(path: Path) -> Recording:
     return Recording(path, log.t, log.gyr, log.acc, log.mag, np.full(len(log), math.nan), _rate(path, log.t))
 
 
-def read_dump(path: Path, wire_format: str | None = None, node_id: int | None = None) -> Recording:
+def read_dump(path: Path, wire_format: str | None = None, node_id: int | None = None,
+              full_scale=None) -> Recording:
     """A dump or raw byte file of one link, decoded with ``wire_format`` (default: the dump's metadata,
-    else "hmcs"); ``node_id`` picks one node when the link carries several."""
+    else "hmcs"); ``node_id`` picks one node when the link carries several; ``full_scale`` (a
+    :class:`~hmcs_daemon.calibration.files.FullScale`) is passed to decoders of formats that do not carry
+    the chips' ranges themselves (``accel_g``, ``gyro_dps``, ``mag_gain`` options)."""
+    import inspect
+
     from drivers.dump import DumpReader
-    from drivers.formats import create_decoder
+    from drivers.formats import decoder_class
 
     try:
         reader = DumpReader(path)
         fmt = wire_format or reader.metadata.get("wire_format") or "hmcs"
-        dec = create_decoder(fmt, **({"node_id": node_id} if node_id is not None else {}))
+        cls = decoder_class(fmt)
+        accepted = inspect.signature(cls).parameters
+        opts = {} if node_id is None else {"node_id": node_id}
+        if full_scale is not None:
+            for k in ("accel_g", "gyro_dps", "mag_gain"):
+                v = getattr(full_scale, k)
+                if k in accepted and v is not None:
+                    opts[k] = v
+        dec = cls(**opts)
         samples = []
         for t_host, chunk in reader:
             samples.extend(dec.feed(chunk, t_host))
@@ -94,11 +107,12 @@ def read_dump(path: Path, wire_format: str | None = None, node_id: int | None = 
     return Recording(path, t, gyr, acc, mag, temp, _rate(path, t))
 
 
-def read_recording(path: str | os.PathLike, wire_format: str | None = None, node_id: int | None = None) -> Recording:
-    """A ``.csv`` file as the fuse CSV, anything else as a dump / raw byte file."""
+def read_recording(path: str | os.PathLike, wire_format: str | None = None, node_id: int | None = None,
+                   full_scale=None) -> Recording:
+    """A ``.csv`` file as the fuse CSV, anything else as a dump / raw byte file (see :func:`read_dump`)."""
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"{path}: recording not found")
     if path.suffix.lower() == ".csv":
         return read_csv(path)
-    return read_dump(path, wire_format, node_id)
+    return read_dump(path, wire_format, node_id, full_scale)

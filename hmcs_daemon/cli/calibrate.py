@@ -104,10 +104,10 @@ def _full_scale(args):
         raise ConfigError(f"full-scale settings: {err}") from None
 
 
-def _read(args, path: Path):
+def _read(args, path: Path, fs=None):
     from hmcs_daemon.calibration.recording import read_recording
 
-    rec = read_recording(path, args.wire_format, getattr(args, "node_id", None))
+    rec = read_recording(path, args.wire_format, getattr(args, "node_id", None), fs)
     if getattr(args, "start", None) is not None or getattr(args, "end", None) is not None:
         rec = rec.window(args.start, args.end)
     return rec
@@ -132,7 +132,7 @@ def _gyro(args) -> int:
     from hmcs_daemon.calibration.gyro_bias import bias_at_rest
 
     fs = _full_scale(args)
-    rec = _read(args, args.recording)
+    rec = _read(args, args.recording, fs)
     est = bias_at_rest(rec.gyr, rec.acc, rec.rate, mag=rec.mag, temp=rec.temp)
     print(f"gyro bias    {np.array2string(np.degrees(est.bias), precision=4)} deg/s "
           f"({np.array2string(est.bias, precision=6)} rad/s)")
@@ -154,7 +154,7 @@ def _accel(args) -> int:
     fs = _full_scale(args)
     windows = []
     for path in args.recording:
-        rec = _read(args, path)
+        rec = _read(args, path, fs)
         segs = still_segments(rec.acc, rec.gyr, rec.rate)
         if len(args.recording) > 1 and segs:
             segs = [max(segs, key=len)]  # one recording per pose: its longest still part
@@ -179,7 +179,7 @@ def _mag(args) -> int:
         from hmcs_daemon.errors import CalibrationError
 
         raise CalibrationError("the node has no magnetometer gain setting (a 6-axis node cannot be mag-calibrated)")
-    rec = _read(args, args.recording)
+    rec = _read(args, args.recording, fs)
     fit = fit_magnetometer(rec.mag, field_norm=args.field_norm, min_coverage=args.min_coverage)
     print(fit.report())
     out = _write(args, fs, mag=MagCal(fit.hard_iron, fit.soft_iron, fit.field_norm, fit.rms_residual, fit.coverage,
