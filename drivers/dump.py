@@ -41,6 +41,7 @@ import logging
 import math
 import os
 import struct
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -79,6 +80,8 @@ def is_dump(path: str | os.PathLike) -> bool:
 class DumpWriter:
     """Writes a dump file. Use as a context manager, or call :meth:`close` (idempotent).
 
+    Thread-safe: :meth:`close` from another thread (a signal handler's shutdown) never tears a record.
+
     :param path: file to create (an existing file is replaced).
     :param node: node or link name; :param url: transport URL; :param wire_format: decoder name.
     :param metadata: further JSON-serialisable keys.
@@ -108,6 +111,7 @@ class DumpWriter:
         if len(blob) > MAX_METADATA:
             raise ValueError(f"dump metadata is {len(blob)} bytes; at most {MAX_METADATA}")
         self.metadata = meta
+        self._lock = threading.Lock()
         self._f: BinaryIO | None = open(self.path, "wb")
         self._f.write(_PREAMBLE.pack(MAGIC, VERSION, len(blob)) + blob)
         self._f.flush()
@@ -122,30 +126,35 @@ class DumpWriter:
     def write(self, data: bytes, t_host: float) -> None:
         """Append one chunk that arrived at ``t_host`` (seconds, host monotonic clock). Empty chunks
         are skipped (they carry nothing; a length of 0 marks a zero-filled tail)."""
-        if self._f is None:
-            raise ValueError(f"{self.path}: dump is closed")
         if not data:
             return
         if not math.isfinite(t_host):
             raise ValueError(f"arrival time must be finite, got {t_host!r}")
         if len(data) > MAX_RECORD:
             raise ValueError(f"chunk of {len(data)} bytes exceeds the {MAX_RECORD}-byte record limit")
-        self._f.write(_RECORD.pack(round(t_host * 1e9), len(data)))
-        self._f.write(data)
-        self.records += 1
-        self.bytes += len(data)
-        if self._clock() - self._last_flush >= self.flush_interval_s:
-            self.flush()
+        record = _RECORD.pack(round(t_host * 1e9), len(data)) + bytes(data)
+        with self._lock:
+            f = self._f
+            if f is None:
+                raise ValueError(f"{self.path}: dump is closed")
+            f.write(record)
+            self.records += 1
+            self.bytes += len(data)
+            if self._clock() - self._last_flush >= self.flush_interval_s:
+                f.flush()
+                self._last_flush = self._clock()
 
     def flush(self) -> None:
         """Hand buffered records to the operating system."""
-        if self._f is not None:
-            self._f.flush()
-            self._last_flush = self._clock()
+        with self._lock:
+            if self._f is not None:
+                self._f.flush()
+                self._last_flush = self._clock()
 
     def close(self) -> None:
         """Flush, sync to disk and close. Idempotent."""
-        f, self._f = self._f, None
+        with self._lock:
+            f, self._f = self._f, None
         if f is None:
             return
         try:

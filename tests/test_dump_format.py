@@ -189,3 +189,32 @@ def test_corrupt_record_length_is_an_error_with_offset(tmp_path):
         f.write(struct.pack("<qI", 5, 0xFFFFFFF0) + b"xx")
     with pytest.raises(FormatError, match=f"byte offset {size}: record claims"):
         DumpReader(p).read_all()
+
+
+def test_close_from_another_thread_never_tears_a_record(tmp_path):
+    import threading
+
+    p = tmp_path / "threads.hmcsdump"
+    w = DumpWriter(p, flush_interval_s=0.0)
+    stop = threading.Event()
+
+    def writer():
+        i = 0
+        while not stop.is_set():
+            try:
+                w.write(bytes([i & 0xFF]) * 200, float(i))
+            except ValueError:  # closed under us
+                return
+            i += 1
+
+    th = threading.Thread(target=writer)
+    th.start()
+    while w.records < 200:
+        time.sleep(0.001)
+    w.close()
+    stop.set()
+    th.join(5)
+    r = DumpReader(p)
+    got = r.read_all()
+    assert r.truncated_at is None and len(got) == w.records
+    assert all(d == bytes([int(t) & 0xFF]) * 200 for t, d in got)

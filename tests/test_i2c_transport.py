@@ -338,6 +338,22 @@ def test_unplugged_chip_raises_link_lost_and_reopens():
     assert b.samples(0.1)
 
 
+def test_close_from_another_thread_during_a_read_is_a_link_loss():
+    b = Board()
+    b.t.open()
+    b.samples(0.05)
+    real = b.bus.read_i2c_block_data
+
+    def closing(*args, **kw):  # the transport is closed while a poll is under way
+        b.t.close()
+        return real(*args, **kw)
+
+    b.bus.read_i2c_block_data = closing
+    b.clock.advance(0.05)
+    with pytest.raises(LinkLostError, match="closed"):
+        b.t.read(0.1)
+
+
 def test_bus_open_errors():
     def missing(bus):
         raise FileNotFoundError(2, "No such file or directory")

@@ -38,6 +38,7 @@ next frame FIFO_OVERFLOW. The freshest magnetometer result goes into the last fr
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import time
@@ -167,19 +168,25 @@ class I2CTransport(Transport):
         return self._bus is not None
 
     # --- bus helpers -----------------------------------------------------------------------------
+    def _live_bus(self):
+        bus = self._bus
+        if bus is None:  # closed by another thread while reading
+            raise OSError(errno.EBADF, "I2C bus closed")
+        return bus
+
     def _rd(self, addr: int, reg: int) -> int:
-        return self._bus.read_byte_data(addr, reg)
+        return self._live_bus().read_byte_data(addr, reg)
 
     def _wr(self, addr: int, reg: int, value: int) -> None:
-        self._bus.write_byte_data(addr, reg, value)
+        self._live_bus().write_byte_data(addr, reg, value)
 
     def _rdblk(self, addr: int, reg: int, n: int) -> bytes:
         if n <= 32:
-            return bytes(self._bus.read_i2c_block_data(addr, reg, n))
+            return bytes(self._live_bus().read_i2c_block_data(addr, reg, n))
         from smbus2 import i2c_msg  # the SMBus layer stops at 32 bytes; I2C_RDWR does not
 
         w, r = i2c_msg.write(addr, [reg]), i2c_msg.read(addr, n)
-        self._bus.i2c_rdwr(w, r)
+        self._live_bus().i2c_rdwr(w, r)
         return bytes(r)
 
     def _apply(self, addr: int, seq: list[RegWrite]) -> None:
