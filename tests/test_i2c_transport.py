@@ -104,6 +104,19 @@ def test_ranges_and_gain_from_the_url():
     assert s[-1].acc[2] == pytest.approx(G, abs=2 * 4 * G / 32768)
 
 
+def test_keyword_options_override_the_url():
+    b = Board()
+    b.t = I2CTransport("i2c:1?gyro_dps=250", bus_factory=b._factory, clock=b.clock, sleep=b.clock.sleep,
+                       gyro_dps=1000, accel_g=16, mag_gain=None)
+    b.t.open()
+    assert b.mpu.writes_to(mpu.GYRO_CONFIG) == [0x10]
+    assert b.mpu.writes_to(mpu.ACCEL_CONFIG) == [0x18]
+    assert b.mag.writes_to(0x01) == [0x20]  # None leaves the default
+    for bad in ({"accel_g": 3}, {"speed": 1}, {"gyro_dps": "fast"}, {"mag": "ak8963"}):
+        with pytest.raises(ValueError):
+            I2CTransport("i2c:1", **bad)
+
+
 def test_missing_chip_is_a_clear_device_error():
     b = Board(mag=None)
     b.bus.devices.clear()

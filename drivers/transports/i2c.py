@@ -91,23 +91,37 @@ def parse_url(url: str) -> tuple[int | str, dict[str, Any]]:
         if key not in _DEFAULTS:
             raise ValueError(f"{url!r}: unknown option {key!r} (known: {', '.join(_DEFAULTS)})")
         if key == "mag":
-            if value not in ("auto", MAG_HMC, MAG_QMC, MAG_NONE):
-                raise ValueError(f"{url!r}: mag must be auto, hmc5883l, qmc5883l or none, got {value!r}")
             opts[key] = value
             continue
         try:
             opts[key] = int(value, 0)
         except ValueError:
             raise ValueError(f"{url!r}: {key} must be an integer, got {value!r}") from None
-    if opts["mpu"] not in (mpu.ADDRESS_AD0_LOW, mpu.ADDRESS_AD0_HIGH):
-        raise ValueError(f"{url!r}: mpu must be 0x68 or 0x69, got 0x{opts['mpu']:02X}")
-    mpu.gyro_fs_sel(opts["gyro_dps"])
-    mpu.accel_afs_sel(opts["accel_g"])
-    hmc.mag_scale(opts["mag_gain"])
-    qmc.range_code(opts["qmc_range"])
-    if not 0 <= opts["node_id"] <= 255:
-        raise ValueError(f"{url!r}: node_id must be 0..255, got {opts['node_id']}")
+    validate_options(opts, repr(url))
     return bus, opts
+
+
+def validate_options(opts: dict[str, Any], where: str) -> None:
+    """Raise ``ValueError`` (prefixed with ``where``) unless every option holds an allowed value."""
+    unknown = set(opts) - set(_DEFAULTS)
+    if unknown:
+        raise ValueError(f"{where}: unknown option(s) {', '.join(sorted(unknown))} (known: {', '.join(_DEFAULTS)})")
+    if opts["mag"] not in ("auto", MAG_HMC, MAG_QMC, MAG_NONE):
+        raise ValueError(f"{where}: mag must be auto, hmc5883l, qmc5883l or none, got {opts['mag']!r}")
+    for key in set(_DEFAULTS) - {"mag"}:
+        if not isinstance(opts[key], int) or isinstance(opts[key], bool):
+            raise ValueError(f"{where}: {key} must be an integer, got {opts[key]!r}")
+    if opts["mpu"] not in (mpu.ADDRESS_AD0_LOW, mpu.ADDRESS_AD0_HIGH):
+        raise ValueError(f"{where}: mpu must be 0x68 or 0x69, got 0x{opts['mpu']:02X}")
+    try:
+        mpu.gyro_fs_sel(opts["gyro_dps"])
+        mpu.accel_afs_sel(opts["accel_g"])
+        hmc.mag_scale(opts["mag_gain"])
+        qmc.range_code(opts["qmc_range"])
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+    if not 0 <= opts["node_id"] <= 255:
+        raise ValueError(f"{where}: node_id must be 0..255, got {opts['node_id']}")
 
 
 def _default_bus(bus: int | str):
@@ -123,15 +137,21 @@ class I2CTransport(Transport):
     :param bus_factory: ``bus_factory(bus) -> SMBus-like``; default ``smbus2.SMBus`` (tests pass a
         :class:`drivers.fakes.FakeI2CBus`).
     :param clock: monotonic clock, seconds; :param sleep: sleep function (both injectable for tests).
+    :param options: any URL option as a keyword (``gyro_dps=1000``, ``accel_g=16``, ``mag_gain=1``,
+        ``node_id=3``, ...), taking precedence over the URL, so a config's ranges can reach the chips.
 
     :ivar magnetometer: ``"hmc5883l"``, ``"qmc5883l"`` or ``"none"`` once open.
     :ivar fifo_overflows: FIFO overflows recovered from; :ivar frames: frames emitted.
     """
 
     def __init__(self, url: str, bus_factory: Callable[[int | str], Any] | None = None, *,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                 **options: Any) -> None:
         self.url = url
         self.bus_id, self.options = parse_url(url)
+        if options:
+            self.options.update({k: v for k, v in options.items() if v is not None})
+            validate_options(self.options, f"{url!r} options")
         self._bus_factory = bus_factory or _default_bus
         self._clock = clock
         self._sleep = sleep
