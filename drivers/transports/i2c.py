@@ -14,26 +14,29 @@ URL: ``i2c:BUS[?key=value&...]`` where BUS is a bus number (``i2c:1``) or a devi
 =============  =====================================================================================
 
 Initialisation (register map RM-MPU-6000A-00, cross-checked with the Linux inv_mpu6050, Adafruit,
-SlimeVR and RTIMULib drivers): WHO_AM_I is checked before
-anything is written; device reset (polling DEVICE_RESET until it clears) and signal-path reset;
-wake on the X-gyro PLL; DLPF 44 Hz and SMPLRT_DIV 9 for 100 Hz; ranges; I2C bypass so an HMC5883L
-behind the MPU6050 (GY-86/GY-87) or on the same bus answers; magnetometer probe (HMC5883L "H43" at
-0x0A-0x0C, else QMC5883L with ArduPilot's check) and setup; gyro start-up wait; FIFO reset with
-accel + gyro (12 bytes per sample).
+SlimeVR and RTIMULib drivers): WHO_AM_I is checked before anything is written; device reset
+(polling DEVICE_RESET until it clears) and signal-path reset; wake on the X-gyro PLL; DLPF 44 Hz and
+SMPLRT_DIV 9 for 100 Hz; ranges (read back and checked); I2C bypass so an HMC5883L behind the
+MPU6050 (GY-86/GY-87) or beside it answers; magnetometer probe (HMC5883L "H43" at 0x0A-0x0C, else
+QMC5883L with ArduPilot's check) and setup; gyro start-up wait; FIFO reset with accel + gyro
+(12 bytes per sample).
 
 Reading: each :meth:`I2CTransport.read` polls the FIFO about once per sample period (sleeping in
 between, never spinning), reads every complete 12-byte frame (``i2c_rdwr`` for bursts over the
 32-byte SMBus limit), the temperature register, and the magnetometer when its RDY/DRDY flag says a
-new result is there. Each sample becomes one HMCS node frame (:func:`drivers.formats.node_frame.
-encode_imu_frame`), so the I2C path feeds the same decoder, recorder and replay as a serial node.
-Sample ``k`` carries the device time ``t0 + k * T`` in microseconds of the host's monotonic clock
-(``t0`` = when the FIFO started), wrapping at 32 bits like a node's clock. ``T`` starts at the
-nominal 10 ms; as the chip's clock may be off by up to a few percent, ``T`` is re-estimated from the
-number of samples read over at least 5 s of host time (kept within +-4% of nominal, as the Linux
-driver does), without a jump in the timestamps. A FIFO overflow
-(INT_STATUS.FIFO_OFLOW, or the count within 3 frames of 1024 bytes) resets the FIFO, counts the
-overflow, advances the sequence counter and the sample index past the lost samples and flags the
-next frame FIFO_OVERFLOW. The freshest magnetometer result goes into the last frame of a burst.
+new result is there (the freshest result goes into the last frame of a burst). Each sample becomes
+one HMCS node frame (:func:`drivers.formats.node_frame.encode_imu_frame`), so the I2C path feeds the
+same decoder, recorder and replay as a serial node.
+
+Timestamps: sample ``k`` carries the device time ``t0 + k * T`` in microseconds of the host's
+monotonic clock (``t0`` = when the FIFO started), wrapping at 32 bits like a node's clock. ``T``
+starts at the nominal 10 ms. The chip's clock may be off by a few percent, so ``T`` is re-estimated
+from the number of samples read over at least 5 s of host time (kept within +-4% of nominal, as the
+Linux driver does), without a jump in the timestamps.
+
+Overflow: a FIFO overflow (INT_STATUS.FIFO_OFLOW, or the count within 3 frames of 1024 bytes) resets
+the FIFO (frame alignment is lost), counts the overflow, advances the sequence counter and the sample
+index past the lost samples and flags the next frame FIFO_OVERFLOW.
 """
 
 from __future__ import annotations
