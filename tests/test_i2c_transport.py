@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.chips import mpu6050 as mpu
-from drivers.errors import DeviceError, LinkLostError, PortNotFoundError, PortPermissionError
+from drivers.errors import DeviceError, LinkLostError, PortBusyError, PortNotFoundError, PortPermissionError
 from drivers.fakes import FakeClock, FakeHMC5883L, FakeI2CBus, FakeMPU6050, FakeQMC5883L
 from drivers.formats import node_frame as nf
 from drivers.formats.node_frame import NodeFrameDecoder
@@ -123,6 +123,19 @@ def test_missing_chip_is_a_clear_device_error():
     with pytest.raises(DeviceError, match=r"no MPU6050 answers at 0x68 on /dev/i2c-1.*AD0"):
         b.t.open()
     assert not b.t.is_open and b.bus.closed
+
+
+def test_address_held_by_a_kernel_driver():
+    import errno
+
+    b = Board()
+
+    def busy(*a, **k):
+        raise OSError(errno.EBUSY, "Device or resource busy")
+
+    b.bus.read_byte_data = busy
+    with pytest.raises(PortBusyError, match="kernel driver"):
+        b.t.open()
 
 
 def test_wrong_address_is_a_missing_chip():

@@ -53,8 +53,8 @@ from drivers.chips import hmc5883l as hmc
 from drivers.chips import mpu6050 as mpu
 from drivers.chips import qmc5883l as qmc
 from drivers.chips.registers import RegWrite
-from drivers.errors import (DeviceError, LinkLostError, PortNotFoundError, PortPermissionError,
-                            TransportError)
+from drivers.errors import (DeviceError, LinkLostError, PortBusyError, PortNotFoundError,
+                            PortPermissionError, TransportError)
 from drivers.formats import node_frame as nf
 from drivers.transports.base import Transport
 
@@ -266,6 +266,10 @@ class I2CTransport(Transport):
         try:
             who = self._rd(self.addr, mpu.WHO_AM_I)
         except OSError as err:
+            if err.errno == errno.EBUSY:
+                raise PortBusyError(f"address 0x{self.addr:02X} on {self.bus_name} is claimed by a kernel driver "
+                                    "(an inv-mpu6050 device-tree overlay?): remove the overlay or unbind the "
+                                    "driver, or use the kernel's IIO device instead") from err
             raise DeviceError(f"no MPU6050 answers at 0x{self.addr:02X} on {self.bus_name} ({err}): check power, "
                               "SDA/SCL wiring and AD0 (0x68 with AD0 low, 0x69 high)") from err
         self.who_am_i = who
