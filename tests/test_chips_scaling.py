@@ -141,6 +141,7 @@ def test_hmc_registers_and_init_sequence():
     assert (hmc.ADDRESS, hmc.CRA, hmc.CRB, hmc.MODE, hmc.DATA_X_H, hmc.STATUS, hmc.ID_A) == (
         0x1E, 0, 1, 2, 3, 9, 10)
     assert hmc.IDENTITY == bytes([0x48, 0x34, 0x33])
+    assert hmc.is_identity(b"H43") and not hmc.is_identity(b"H44") and not hmc.is_identity(b"")
     assert hmc.cra_value(1, 4) == 0x10  # the power-on default: 1 sample, 15 Hz, normal
     assert hmc.cra_value(2, 6) == 0x38  # RTIMULib: 2 samples, 75 Hz
     assert hmc.cra_value(8, 4, hmc.MS_POSITIVE_BIAS) == 0x71  # the self-test setting (datasheet p.19)

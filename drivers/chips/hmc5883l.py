@@ -104,6 +104,11 @@ def unpack_xzy(buf: bytes) -> tuple[int, int, int]:
     return xzy_to_xyz(*_XZY.unpack(buf))
 
 
+def is_identity(id_bytes: bytes) -> bool:
+    """True when the identification registers 0x0A..0x0C read "H43" (also the "DA 5883" clone)."""
+    return bytes(id_bytes) == IDENTITY
+
+
 def is_overflow(xyz_counts) -> bool:
     """True when any axis holds the -4096 overflow marker."""
     return any(int(c) == OVERFLOW for c in xyz_counts)

@@ -324,7 +324,7 @@ class I2CTransport(Transport):
         found = None
         if want in ("auto", MAG_HMC):
             ident = self._probe_hmc()
-            if ident == hmc.IDENTITY:
+            if ident is not None and hmc.is_identity(ident):
                 found = MAG_HMC
             elif want == MAG_HMC:
                 why = "no ACK at 0x1E" if ident is None else f"ID registers 0x0A-0x0C read {ident!r}, expected b'H43'"
