@@ -285,6 +285,8 @@ class RerunSink(Sink):
 
         self._queue: collections.deque = collections.deque()
         self._drop_lock = threading.Lock()
+        self._last_drop_warning = -math.inf
+        self._busy_since: float | None = None
         self._dropped = 0
         self._accepted = 0  # counted by the logger (rows taken off the queue)
         self._logged = 0
@@ -326,6 +328,20 @@ class RerunSink(Sink):
     def _count_drop(self) -> None:
         with self._drop_lock:
             self._dropped += 1
+            now = time.monotonic()
+            if now - self._last_drop_warning < 10.0:
+                return
+            self._last_drop_warning = now
+        state = "stalled (a viewer not accepting data?)" if self.stalled else "behind"
+        log.warning("Rerun output %s: its queue is full, %d rows dropped so far (acquisition is not affected)",
+                    state, self._dropped)
+
+    @property
+    def stalled(self) -> bool:
+        """True while one logger pass has been running for more than 5 s: Rerun is blocking (a gRPC
+        peer that never accepted the data makes ``send_columns`` block once Rerun's buffer is full)."""
+        since = self._busy_since
+        return since is not None and time.monotonic() - since > 5.0
 
     def wait_ready(self, timeout: float | None = None) -> bool:
         """Wait until the outputs are open (a viewer spawned, a peer connected or given up on after
@@ -339,9 +355,11 @@ class RerunSink(Sink):
 
     def stats(self) -> dict[str, int]:
         """Counters: ``dropped``, ``queued``, ``taken`` (rows the logger took), ``logged`` (node rows sent),
-        ``batches`` (logger passes) and ``errors`` (passes of one node or the skeleton that failed)."""
+        ``batches`` (logger passes), ``errors`` (passes of one node or the skeleton that failed) and
+        ``stalled`` (1 while Rerun blocks the logger, see :attr:`stalled`)."""
         return {"dropped": self._dropped, "queued": len(self._queue), "taken": self._accepted,
-                "logged": self._logged, "batches": self._batches, "errors": self._errors}
+                "logged": self._logged, "batches": self._batches, "errors": self._errors,
+                "stalled": int(self.stalled)}
 
     @property
     def period(self) -> float:
@@ -396,7 +414,9 @@ class RerunSink(Sink):
             while True:
                 stopping = self._stop.wait(self._wait)
                 self._chunks = 0
+                self._busy_since = time.monotonic()
                 self._pass()
+                self._busy_since = None
                 self._wait = max(self._period, self._chunks / self._max_chunk_rate)
                 if stopping:
                     self._pass()
