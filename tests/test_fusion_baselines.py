@@ -240,3 +240,26 @@ def test_bench_speed_runs_and_reports(tmp_path, capsys):
     data = json.loads(out.read_text())
     for name in ("hf", "ekf", "gda"):
         assert data["per_sample_us"][name] > 0.0
+
+
+# ------------------------------------------------------------------------------- real data (BROAD)
+def _broad_total_rmse_deg(est, ref, movement):
+    ok = movement & ~np.isnan(ref[:, 0])
+    e = quat.multiply(est[ok], quat.conjugate(ref[ok]))
+    return math.degrees(math.sqrt(np.mean((2.0 * np.arccos(np.clip(np.abs(e[:, 0]), 0.0, 1.0))) ** 2)))
+
+
+def test_gda_c_variant_reproduces_broad_published_madgwick(shared_dir):
+    """BROAD (Laidig et al. 2021, CC BY 4.0) trial 01: the dataset's README lists Madgwick (beta 0.12,
+    MadgwickAHRS.c) at 2.31 deg total RMSE; the "c" variant reproduces it and the paper variant
+    (the ``ahrs`` package's equations) differs."""
+    d = np.load(shared_dir / "datasets" / "broad" / "01_undisturbed_slow_rotation_A.npz")
+    fs = float(d["sampling_rate"])
+    movement = d["movement"].astype(bool)
+    out = {}
+    for variant in ("c", "paper"):
+        f = GradientDescentFilter(sample_rate=fs, beta=0.12, variant=variant)
+        est = f.update_batch(d["imu_gyr"], d["imu_acc"], d["imu_mag"], 1.0 / fs)
+        out[variant] = _broad_total_rmse_deg(est, d["opt_quat"], movement)
+    assert out["c"] == pytest.approx(2.31, abs=0.01)
+    assert abs(out["paper"] - out["c"]) > 0.3

@@ -318,7 +318,7 @@ def test_arbitrary_numbers_keep_a_unit_quaternion(name, data):
 COMMON_BAD = [("sample_rate", 0.0), ("sample_rate", np.nan), ("max_dt", -1.0), ("acc_range", 0.0),
               ("mag_range", "x"), ("no_such_parameter", 1.0)]
 SPECIFIC_BAD = {
-    "gda": [("beta", -0.1), ("zeta", np.nan), ("q0", [0, 0, 0, 0]), ("bias0", [1, 2])],
+    "gda": [("beta", -0.1), ("zeta", np.nan), ("q0", [0, 0, 0, 0]), ("bias0", [1, 2]), ("variant", "js")],
     "hf": [("k", 1.5), ("zeta", -1.0), ("rho_a", 0.0), ("iterations", 0), ("q0", [1, 2, 3])],
     "ekf": [("gyr_noise", 0.0), ("acc_noise", -1.0), ("mag_noise", np.inf), ("mag_ref", [0, 0, 0]),
             ("estimate_bias", "yes"), ("bias_std0", 0.0)],

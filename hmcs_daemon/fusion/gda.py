@@ -44,6 +44,8 @@ from hmcs_daemon.fusion.common import (
 
 #: cos(45 deg): the components of r = Rz(-90 deg), the rotation from ENU to NWU coordinates
 _C = math.sqrt(0.5)
+#: variant -> scale of the magnetic reference (see the class docstring)
+_VARIANTS = {"paper": 1.0, "c": 0.5}
 
 
 def _chord_angle(chord: float) -> float:
@@ -59,6 +61,11 @@ class GradientDescentFilter(OrientationFilter):
         the gyroscope's mean measurement error in rad/s. Default 0.1 (Madgwick's reference code).
     :param zeta: drift-compensation gain, rad/s^2 (bias rate per unit error direction);
         ``0`` (default) disables bias estimation, as in the paper's GDA.
+    :param variant: ``"paper"`` (default): the equations of the 2011 paper, as the ``ahrs`` package
+        implements them. ``"c"``: as Madgwick's widely used ``MadgwickAHRS.c`` (2011-2012), whose
+        magnetic reference ``_2bx``, ``_2bz`` holds the field's components rather than twice them, so
+        the reference has half the measured field's length and the magnetometer weighs half as much
+        in the gradient. The BROAD dataset's published Madgwick results use that code.
     :param q0: initial orientation ``[w, x, y, z]``; ``None`` (default) initialises from the first
         accelerometer (and magnetometer) sample.
     :param bias0: initial gyroscope bias estimate, rad/s (3,); default zero.
@@ -78,6 +85,7 @@ class GradientDescentFilter(OrientationFilter):
         sample_rate: float = 100.0,
         beta: float = 0.1,
         zeta: float = 0.0,
+        variant: str = "paper",
         q0: Any = None,
         bias0: Any = None,
         acc_range: float = DEFAULT_ACC_RANGE,
@@ -89,6 +97,10 @@ class GradientDescentFilter(OrientationFilter):
         super().__init__(sample_rate)
         self.beta = non_negative("beta", beta)
         self.zeta = non_negative("zeta", zeta)
+        if variant not in _VARIANTS:
+            raise ValueError(f"variant must be one of {', '.join(_VARIANTS)}, got {variant!r}")
+        self.variant = variant
+        self._ref_scale = _VARIANTS[variant]
         self.q0 = None if q0 is None else unit_quaternion("q0", q0)
         self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
         self.acc_range = positive("acc_range", acc_range)
@@ -201,8 +213,8 @@ class GradientDescentFilter(OrientationFilter):
                 hx = (1.0 - 2.0 * (py * py + pz * pz)) * mx + 2.0 * (px * py - pw * pz) * my + 2.0 * (px * pz + pw * py) * mz
                 hy = 2.0 * (px * py + pw * pz) * mx + (1.0 - 2.0 * (px * px + pz * pz)) * my + 2.0 * (py * pz - pw * px) * mz
                 hz = 2.0 * (px * pz - pw * py) * mx + 2.0 * (py * pz + pw * px) * my + (1.0 - 2.0 * (px * px + py * py)) * mz
-                rx = math.sqrt(hx * hx + hy * hy)
-                rz = hz
+                rx = self._ref_scale * math.sqrt(hx * hx + hy * hy)
+                rz = self._ref_scale * hz
                 # residual R(p)^T b - m
                 e1 = 2.0 * rx * (0.5 - py * py - pz * pz) + 2.0 * rz * (px * pz - pw * py) - mx
                 e2 = 2.0 * rx * (px * py - pw * pz) + 2.0 * rz * (pw * px + py * pz) - my
