@@ -130,7 +130,7 @@ static void accumulate(double *A, double *b, const double *q, const double *r, c
     for (i = 0; i < 4; i++) {
         double ji0 = J[0][i], ji1 = J[1][i], ji2 = J[2][i];
         b[i] += rr * (ji0 * e0 + ji1 * e1 + ji2 * e2);
-        for (j = 0; j < 4; j++)
+        for (j = 0; j <= i; j++)  /* lower triangle: all that solve4 reads */
             A[4 * i + j] += rr * (ji0 * J[0][j] + ji1 * J[1][j] + ji2 * J[2][j]);
     }
 }
@@ -217,6 +217,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     double acc_err = 0.0, mag_err = 0.0, fa[3], heading_err = 0.0, z_m[3] = {0, 0, 0};
     double rho_a, rho_m, nabla[4] = {0, 0, 0, 0}, lam, cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
     int have_nabla = 0, by_estimate;
+    double norm_dev = 0.0, dip_dev = 0.0;
     double nw, nx, ny, nz, n;
 
     if (!acc) flags |= ACC_INVALID;
@@ -265,10 +266,11 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     dip_ok = acc && !acc_dist;
     if (dip_ok && mag) m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
     if (mag && have_ref) {
-        mag_dist = fabs(mn / S[S_REF_NORM] - 1.0) > P[P_MAG_NORM_TOL];
-        if (dip_ok && !mag_dist) {
-            double dip_dev = fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(S[S_REF_UP], -1.0, 1.0)));
-            mag_dist = dip_dev > P[P_MAG_DIP_TOL];
+        norm_dev = fabs(mn / S[S_REF_NORM] - 1.0);
+        mag_dist = norm_dev > P[P_MAG_NORM_TOL];
+        if (dip_ok) {
+            dip_dev = fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(S[S_REF_UP], -1.0, 1.0)));
+            mag_dist = mag_dist || dip_dev > P[P_MAG_DIP_TOL];
         }
     }
 
@@ -376,8 +378,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             predict(q, z_m, fm);
             mag_err = cross_l1(fm, mh);
         } else {
-            mag_err = fabs(mn / S[S_REF_NORM] - 1.0);
-            if (dip_ok) mag_err += fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(up, -1.0, 1.0)));
+            mag_err = norm_dev + dip_dev;
         }
         if (mag_use) {
             double me[3];
@@ -422,7 +423,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
 
     if (acc || (mag && have_ref)) {
         double used_err = acc_err + mag_err;
-        double s = pow(P[P_LAM_SMOOTH], dt * P[P_RATE]);
+        double e = dt * P[P_RATE], s = e == 1.0 ? P[P_LAM_SMOOTH] : pow(P[P_LAM_SMOOTH], e);
         S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err;
         S[S_LAMBDA] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]));
     }
@@ -569,13 +570,31 @@ static int get_state(PyObject *obj, Py_buffer *view)
     return 1;
 }
 
+/* one sample from Python objects (gyr, acc, mag or None, dt or None); never fails */
+static void step_objects(const double *P, double *S, PyObject *gyr, PyObject *acc, PyObject *mag, PyObject *dt)
+{
+    double g[3], a[3], m[3], d = 0.0, dtv;
+    int gok, aok, mok = 0, have_dt = 0, dflag, mag_missing;
+    gok = read_vec(gyr, g) && check_vec(g, P[P_GYR_RANGE], 1);
+    aok = read_vec(acc, a) && check_vec(a, P[P_ACC_RANGE], 0);
+    mag_missing = mag == Py_None;
+    if (!mag_missing) mok = read_vec(mag, m) && check_vec(m, P[P_MAG_RANGE], 0);
+    if (dt != Py_None) {
+        have_dt = 1;
+        if (PyFloat_CheckExact(dt)) d = PyFloat_AS_DOUBLE(dt);
+        else {
+            d = PyFloat_AsDouble(dt);
+            if (d == -1.0 && PyErr_Occurred()) { PyErr_Clear(); d = NAN; }
+        }
+    }
+    dtv = resolve_dt(P, have_dt, d, &dflag);
+    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing);
+    if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
+}
+
 static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Py_buffer pv, sv;
-    double g[3], a[3], m[3], d = 0.0, dtv;
-    const double *P;
-    double *S;
-    int gok, aok, mok = 0, have_dt = 0, dflag, mag_missing;
     (void)self;
     if (nargs != 6) {
         PyErr_SetString(PyExc_TypeError, "step(params, state, gyr, acc, mag, dt)");
@@ -583,27 +602,98 @@ static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     if (!get_params(args[0], &pv)) return NULL;
     if (!get_state(args[1], &sv)) { PyBuffer_Release(&pv); return NULL; }
-    P = (const double *)pv.buf;
-    S = (double *)sv.buf;
-    gok = read_vec(args[2], g) && check_vec(g, P[P_GYR_RANGE], 1);
-    aok = read_vec(args[3], a) && check_vec(a, P[P_ACC_RANGE], 0);
-    mag_missing = args[4] == Py_None;
-    if (!mag_missing) mok = read_vec(args[4], m) && check_vec(m, P[P_MAG_RANGE], 0);
-    if (args[5] != Py_None) {
-        have_dt = 1;
-        if (PyFloat_CheckExact(args[5])) d = PyFloat_AS_DOUBLE(args[5]);
-        else {
-            d = PyFloat_AsDouble(args[5]);
-            if (d == -1.0 && PyErr_Occurred()) { PyErr_Clear(); d = NAN; }
-        }
-    }
-    dtv = resolve_dt(P, have_dt, d, &dflag);
-    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing);
-    if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
+    step_objects((const double *)pv.buf, (double *)sv.buf, args[2], args[3], args[4], args[5]);
     PyBuffer_Release(&sv);
     PyBuffer_Release(&pv);
     Py_RETURN_NONE;
 }
+
+/* ---- Stepper: params and state buffers held open, so a per-sample call costs only the inputs ---- */
+
+typedef struct {
+    PyObject_HEAD
+    Py_buffer pv, sv;
+    PyObject *result;  /* callable returning the new orientation (a copy of the state's q) */
+    int open;
+} Stepper;
+
+static void stepper_dealloc(Stepper *self)
+{
+    if (self->open) {
+        PyBuffer_Release(&self->sv);
+        PyBuffer_Release(&self->pv);
+    }
+    Py_XDECREF(self->result);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *stepper_new(PyTypeObject *type, PyObject *args, PyObject *kwds)
+{
+    PyObject *params, *state, *result;
+    Stepper *self;
+    if (kwds && PyDict_GET_SIZE(kwds)) {
+        PyErr_SetString(PyExc_TypeError, "Stepper(params, state, result) takes no keywords");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "OOO:Stepper", &params, &state, &result)) return NULL;
+    if (!PyCallable_Check(result)) {
+        PyErr_SetString(PyExc_TypeError, "result must be callable");
+        return NULL;
+    }
+    self = (Stepper *)type->tp_alloc(type, 0);
+    if (!self) return NULL;
+    if (!get_params(params, &self->pv)) { Py_DECREF(self); return NULL; }
+    if (!get_state(state, &self->sv)) { PyBuffer_Release(&self->pv); Py_DECREF(self); return NULL; }
+    self->open = 1;
+    Py_INCREF(result);
+    self->result = result;
+    return (PyObject *)self;
+}
+
+static PyObject *stepper_update(Stepper *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    static const char *names[4] = {"gyr", "acc", "mag", "dt"};
+    PyObject *v[4] = {NULL, NULL, Py_None, Py_None};
+    Py_ssize_t i, j, nk = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+    if (nargs > 4) {
+        PyErr_SetString(PyExc_TypeError, "update(gyr, acc, mag=None, dt=None) takes at most 4 arguments");
+        return NULL;
+    }
+    for (i = 0; i < nargs; i++) v[i] = args[i];
+    for (i = 0; i < nk; i++) {
+        PyObject *key = PyTuple_GET_ITEM(kwnames, i);
+        for (j = 0; j < 4; j++)
+            if (PyUnicode_CompareWithASCIIString(key, names[j]) == 0) break;
+        if (j == 4 || j < nargs) {
+            PyErr_Format(PyExc_TypeError, "update() got an unexpected or repeated argument %R", key);
+            return NULL;
+        }
+        v[j] = args[nargs + i];
+    }
+    if (!v[0] || !v[1]) {
+        PyErr_SetString(PyExc_TypeError, "update() needs gyr and acc");
+        return NULL;
+    }
+    step_objects((const double *)self->pv.buf, (double *)self->sv.buf, v[0], v[1], v[2], v[3]);
+    return PyObject_CallNoArgs(self->result);
+}
+
+static PyMethodDef stepper_methods[] = {
+    {"update", (PyCFunction)(void (*)(void))stepper_update, METH_FASTCALL | METH_KEYWORDS,
+     "update(gyr, acc, mag=None, dt=None): advance one sample and return result()."},
+    {NULL, NULL, 0, NULL}
+};
+
+static PyTypeObject StepperType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "hmcs_daemon.fusion._ahf_accel.Stepper",
+    .tp_basicsize = sizeof(Stepper),
+    .tp_dealloc = (destructor)stepper_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Stepper(params, state, result): per-sample AHF steps on buffers held open.",
+    .tp_methods = stepper_methods,
+    .tp_new = stepper_new,
+};
 
 static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t n, Py_ssize_t cols, int writable, const char *name)
 {
@@ -716,8 +806,16 @@ static struct PyModuleDef moduledef = {
 
 PyMODINIT_FUNC PyInit__ahf_accel(void)
 {
-    PyObject *m = PyModule_Create(&moduledef);
+    PyObject *m;
+    if (PyType_Ready(&StepperType) < 0) return NULL;
+    m = PyModule_Create(&moduledef);
     if (!m) return NULL;
+    Py_INCREF(&StepperType);
+    if (PyModule_AddObject(m, "Stepper", (PyObject *)&StepperType) < 0) {
+        Py_DECREF(&StepperType);
+        Py_DECREF(m);
+        return NULL;
+    }
     if (PyModule_AddIntConstant(m, "LAYOUT_VERSION", LAYOUT_VERSION) < 0
         || PyModule_AddIntConstant(m, "N_PARAMS", N_PARAMS) < 0
         || PyModule_AddIntConstant(m, "N_STATE", N_STATE) < 0) {

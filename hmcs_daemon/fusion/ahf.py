@@ -158,45 +158,62 @@ def jacobian(q, r):
 
 
 def _accumulate(A, b, q, r, meas, rho):
-    """Add ``rho^2 J^T J`` to A (4x4, row-major list) and ``rho^2 J^T (f - meas)`` to b (4)."""
-    f = predict(q, r)
-    J = jacobian(q, r)
+    """Add ``rho^2 J^T J`` to A (4x4 row-major list; only the lower triangle, which is all the
+    Cholesky solve reads) and ``rho^2 J^T (f - meas)`` to b (4). Written out: this runs every sample."""
+    f0, f1, f2 = predict(q, r)
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = jacobian(q, r)
     rr = rho * rho
-    e0, e1, e2 = f[0] - meas[0], f[1] - meas[1], f[2] - meas[2]
-    for i in range(4):
-        ji0, ji1, ji2 = J[0][i], J[1][i], J[2][i]
-        b[i] += rr * (ji0 * e0 + ji1 * e1 + ji2 * e2)
-        for j in range(4):
-            A[4 * i + j] += rr * (ji0 * J[0][j] + ji1 * J[1][j] + ji2 * J[2][j])
+    e0, e1, e2 = f0 - meas[0], f1 - meas[1], f2 - meas[2]
+    b[0] += rr * (a0 * e0 + b0 * e1 + c0 * e2)
+    b[1] += rr * (a1 * e0 + b1 * e1 + c1 * e2)
+    b[2] += rr * (a2 * e0 + b2 * e1 + c2 * e2)
+    b[3] += rr * (a3 * e0 + b3 * e1 + c3 * e2)
+    A[0] += rr * (a0 * a0 + b0 * b0 + c0 * c0)
+    A[4] += rr * (a1 * a0 + b1 * b0 + c1 * c0)
+    A[5] += rr * (a1 * a1 + b1 * b1 + c1 * c1)
+    A[8] += rr * (a2 * a0 + b2 * b0 + c2 * c0)
+    A[9] += rr * (a2 * a1 + b2 * b1 + c2 * c1)
+    A[10] += rr * (a2 * a2 + b2 * b2 + c2 * c2)
+    A[12] += rr * (a3 * a0 + b3 * b0 + c3 * c0)
+    A[13] += rr * (a3 * a1 + b3 * b1 + c3 * c1)
+    A[14] += rr * (a3 * a2 + b3 * b2 + c3 * c2)
+    A[15] += rr * (a3 * a3 + b3 * b3 + c3 * c3)
 
 
 def _solve4(A, b):
-    """Solve the symmetric positive definite 4x4 system ``A x = b`` by Cholesky; None if not SPD."""
-    L = [0.0] * 16
-    for i in range(4):
-        for j in range(i + 1):
-            s = A[4 * i + j]
-            for k in range(j):
-                s -= L[4 * i + k] * L[4 * j + k]
-            if i == j:
-                if not s > 0.0:
-                    return None
-                L[4 * i + i] = math.sqrt(s)
-            else:
-                L[4 * i + j] = s / L[4 * j + j]
-    y = [0.0] * 4
-    for i in range(4):
-        s = b[i]
-        for k in range(i):
-            s -= L[4 * i + k] * y[k]
-        y[i] = s / L[4 * i + i]
-    x = [0.0] * 4
-    for i in range(3, -1, -1):
-        s = y[i]
-        for k in range(i + 1, 4):
-            s -= L[4 * k + i] * x[k]
-        x[i] = s / L[4 * i + i]
-    return x
+    """Solve ``A x = b`` for a symmetric positive definite 4x4 A (row-major list, lower triangle read)
+    by Cholesky, written out; None if A is not positive definite."""
+    s = A[0]
+    if not s > 0.0:
+        return None
+    l00 = math.sqrt(s)
+    l10 = A[4] / l00
+    s = A[5] - l10 * l10
+    if not s > 0.0:
+        return None
+    l11 = math.sqrt(s)
+    l20 = A[8] / l00
+    l21 = (A[9] - l20 * l10) / l11
+    s = A[10] - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return None
+    l22 = math.sqrt(s)
+    l30 = A[12] / l00
+    l31 = (A[13] - l30 * l10) / l11
+    l32 = (A[14] - l30 * l20 - l31 * l21) / l22
+    s = A[15] - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return None
+    l33 = math.sqrt(s)
+    y0 = b[0] / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return [x0, x1, x2, x3]
 
 
 def gauss_newton_direction(q, refs, meas, rhos, damping):
@@ -296,11 +313,13 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     dip_ok = acc is not None and not acc_dist
     if dip_ok and mag is not None:
         m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
+    norm_dev = dip_dev = 0.0
     if mag is not None and have_ref:
-        mag_dist = abs(mn / S[S_REF_NORM] - 1.0) > P[P_MAG_NORM_TOL]
-        if dip_ok and not mag_dist:
+        norm_dev = abs(mn / S[S_REF_NORM] - 1.0)
+        mag_dist = norm_dev > P[P_MAG_NORM_TOL]
+        if dip_ok:
             dip_dev = abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, S[S_REF_UP]))))
-            mag_dist = dip_dev > P[P_MAG_DIP_TOL]
+            mag_dist = mag_dist or dip_dev > P[P_MAG_DIP_TOL]
 
     acc_use = acc is not None
     if acc_dist and reject:
@@ -336,24 +355,28 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     # ---- rest detection (gyroscope and accelerometer steady, rate small)
     rest = False
     if gyr is not None and acc is not None:
+        gx, gy, gz = gyr
+        ax, ay, az = acc
         if S[S_LP_INIT] == 0.0:
-            for i in range(3):
-                S[S_GYR_LP + i] = gyr[i]
-                S[S_ACC_LP + i] = acc[i]
+            lgx, lgy, lgz, lax, lay, laz = gx, gy, gz, ax, ay, az
             S[S_LP_INIT] = 1.0
         else:
-            k = min(1.0, dt / P[P_REST_TAU])
-            for i in range(3):
-                S[S_GYR_LP + i] += k * (gyr[i] - S[S_GYR_LP + i])
-                S[S_ACC_LP + i] += k * (acc[i] - S[S_ACC_LP + i])
-        dg = dacc = rate = 0.0
-        for i in range(3):
-            u = gyr[i] - S[S_GYR_LP + i]
-            dg += u * u
-            u = acc[i] - S[S_ACC_LP + i]
-            dacc += u * u
-            u = S[S_GYR_LP + i]
-            rate += u * u
+            k = dt / P[P_REST_TAU]
+            k = k if k < 1.0 else 1.0
+            lgx, lgy, lgz = S[18], S[19], S[20]
+            lax, lay, laz = S[21], S[22], S[23]
+            lgx += k * (gx - lgx)
+            lgy += k * (gy - lgy)
+            lgz += k * (gz - lgz)
+            lax += k * (ax - lax)
+            lay += k * (ay - lay)
+            laz += k * (az - laz)
+        S[18], S[19], S[20], S[21], S[22], S[23] = lgx, lgy, lgz, lax, lay, laz
+        ux, uy, uz = gx - lgx, gy - lgy, gz - lgz
+        dg = ux * ux + uy * uy + uz * uz
+        ux, uy, uz = ax - lax, ay - lay, az - laz
+        dacc = ux * ux + uy * uy + uz * uz
+        rate = lgx * lgx + lgy * lgy + lgz * lgz
         if (dg < P[P_REST_GYR] * P[P_REST_GYR] and dacc < P[P_REST_ACC] * P[P_REST_ACC]
                 and rate < P[P_REST_RATE] * P[P_REST_RATE]):
             S[S_REST_T] += dt
@@ -405,9 +428,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         if by_estimate:
             mag_err = _cross_l1(predict(q, z_m), mh)
         else:
-            mag_err = abs(mn / S[S_REF_NORM] - 1.0)
-            if dip_ok:
-                mag_err += abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, up))))
+            mag_err = norm_dev + dip_dev  # against the reference before this sample's learning
         if mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
             ex, ey, _ = _rotate(q, mh)
@@ -539,8 +560,22 @@ def _tilt_fix(q, ah):
 
 
 def _checked(v, limit, allow_zero):
+    """:func:`common.check_vector` as a tuple or None; float64 (3,) arrays take a short cut with the
+    same tests (this runs three times per sample)."""
+    if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,):
+        x, y, z = v.tolist()
+        n2 = x * x + y * y + z * z
+        if not n2 < math.inf or (not allow_zero and not n2 > 1e-24):
+            return None
+        if abs(x) >= _SAT * limit or abs(y) >= _SAT * limit or abs(z) >= _SAT * limit:
+            return None
+        return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
     return None if a is None else tuple(a.tolist())
+
+
+_F64 = np.dtype(np.float64)
+_SAT = common.SATURATION_FRACTION
 
 
 def _py_step(P, state, gyr, acc, mag, dt):
@@ -712,18 +747,24 @@ class AdaptiveHybridFilter(OrientationFilter):
         self._p = np.array(P, dtype=float)
         self._p_tuple = tuple(P)
         self.backend = accel.resolve_backend(cfg["backend"])
+        self._s = np.zeros(N_STATE)
+        self._qv = self._s[:4]  # a view: the state array is only ever written in place
         if self.backend == "c":
             mod = accel.module()
             self._stepfn, self._batchfn, self._pp = mod.step, mod.batch, self._p
+            # per-sample calls go straight to C, which holds the parameter and state buffers open
+            # (the arrays can then not be resized, only written in place, as this class does)
+            self.update = mod.Stepper(self._p, self._s, self._qv.copy).update  # type: ignore[method-assign]
         else:
             self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
-        self._s = np.zeros(N_STATE)
-        self._qv = self._s[:4]  # a view: the state array is only ever written in place
         self.reset()
 
     # ---- OrientationFilter ------------------------------------------------------------------------
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
-        """Advance one sample; returns the orientation (4,). See :class:`OrientationFilter`."""
+        """Advance one sample; returns the orientation (4,). See :class:`OrientationFilter`.
+
+        With the compiled backend the instance's ``update`` is the compiled twin of this method.
+        """
         self._stepfn(self._pp, self._s, gyr, acc, mag, dt)
         return self._qv.copy()
 
