@@ -135,32 +135,36 @@ static void accumulate(double *A, double *b, const double *q, const double *r, c
     }
 }
 
+/* Cholesky solve of A x = b (lower triangle of A read), written out in the order of ahf._solve4 */
 static int solve4(const double *A, const double *b, double *x)
 {
-    double L[16] = {0}, y[4], s;
-    int i, j, k;
-    for (i = 0; i < 4; i++) {
-        for (j = 0; j <= i; j++) {
-            s = A[4 * i + j];
-            for (k = 0; k < j; k++) s -= L[4 * i + k] * L[4 * j + k];
-            if (i == j) {
-                if (!(s > 0.0)) return 0;
-                L[4 * i + i] = sqrt(s);
-            } else {
-                L[4 * i + j] = s / L[4 * j + j];
-            }
-        }
-    }
-    for (i = 0; i < 4; i++) {
-        s = b[i];
-        for (k = 0; k < i; k++) s -= L[4 * i + k] * y[k];
-        y[i] = s / L[4 * i + i];
-    }
-    for (i = 3; i >= 0; i--) {
-        s = y[i];
-        for (k = i + 1; k < 4; k++) s -= L[4 * k + i] * x[k];
-        x[i] = s / L[4 * i + i];
-    }
+    double s, l00, l10, l11, l20, l21, l22, l30, l31, l32, l33, y0, y1, y2, y3;
+    s = A[0];
+    if (!(s > 0.0)) return 0;
+    l00 = sqrt(s);
+    l10 = A[4] / l00;
+    s = A[5] - l10 * l10;
+    if (!(s > 0.0)) return 0;
+    l11 = sqrt(s);
+    l20 = A[8] / l00;
+    l21 = (A[9] - l20 * l10) / l11;
+    s = A[10] - l20 * l20 - l21 * l21;
+    if (!(s > 0.0)) return 0;
+    l22 = sqrt(s);
+    l30 = A[12] / l00;
+    l31 = (A[13] - l30 * l10) / l11;
+    l32 = (A[14] - l30 * l20 - l31 * l21) / l22;
+    s = A[15] - l30 * l30 - l31 * l31 - l32 * l32;
+    if (!(s > 0.0)) return 0;
+    l33 = sqrt(s);
+    y0 = b[0] / l00;
+    y1 = (b[1] - l10 * y0) / l11;
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22;
+    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33;
+    x[3] = y3 / l33;
+    x[2] = (y2 - l32 * x[3]) / l22;
+    x[1] = (y1 - l21 * x[2] - l31 * x[3]) / l11;
+    x[0] = (y0 - l10 * x[1] - l20 * x[2] - l30 * x[3]) / l00;
     return 1;
 }
 
