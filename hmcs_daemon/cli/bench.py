@@ -29,6 +29,8 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--filters", default=",".join(HMCS_FILTERS), help="project filters to measure (comma list)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help="scenarios to run (comma list)")
     p.add_argument("--no-peers", action="store_true", help="leave out VQF and Fusion")
+    p.add_argument("--ahf", action="append", default=[], metavar="KEY=VALUE",
+                   help="add a row AHF* with these non-default AHF parameters (repeatable; for tuning)")
     docs = _REPO / "docs"
     p.add_argument("--markdown", default=str(docs / "accuracy.md") if docs.is_dir() else None, metavar="PATH",
                    help="write the tables into this Markdown file (default docs/accuracy.md of the checkout)")
@@ -62,6 +64,13 @@ def run_accuracy(args: argparse.Namespace) -> int:
             return 2
     duration = args.duration if args.duration is not None else (30.0 if args.quick else None)
     estimators = acc.all_estimators(filters, peers=not args.no_peers)
+    if args.ahf:
+        try:
+            extra = acc.hmcs_estimator("ahf", acc.parse_params(args.ahf), label="AHF*")
+        except ValueError as err:
+            print(f"hmcs bench accuracy: {err}", file=sys.stderr)
+            return 2
+        estimators.insert(1 if estimators and estimators[0].name == "AHF" else 0, extra)
     print("checking peers on the static scenario ...", file=sys.stderr)
     peer_check = acc.check_peers(estimators, seed=args.seed)
     print("simulated scenarios:", file=sys.stderr)

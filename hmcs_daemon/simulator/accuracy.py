@@ -80,7 +80,30 @@ class Estimator:
     note: str = ""
 
 
-def hmcs_estimator(name: str, params: dict | None = None) -> Estimator:
+def parse_params(items: list[str]) -> dict:
+    """``["gain=0.01", "reject=false"]`` to ``{"gain": 0.01, "reject": False}`` (numbers, booleans, strings)."""
+    out: dict = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        raw = raw.strip()
+        low = raw.lower()
+        if low in ("true", "false"):
+            val: object = low == "true"
+        else:
+            try:
+                val = int(raw)
+            except ValueError:
+                try:
+                    val = float(raw)
+                except ValueError:
+                    val = raw
+        out[key.strip()] = val
+    return out
+
+
+def hmcs_estimator(name: str, params: dict | None = None, label: str | None = None) -> Estimator:
     """A registry filter with ``params`` (default: none, i.e. its documented defaults)."""
     from hmcs_daemon.fusion.base import filter_class
 
@@ -88,12 +111,13 @@ def hmcs_estimator(name: str, params: dict | None = None) -> Estimator:
     try:
         cls = filter_class(name)
     except (ImportError, AttributeError) as err:
-        return Estimator(name.upper(), None, missing=f"not available ({err})")
+        return Estimator(label or name.upper(), None, missing=f"not available ({err})")
+    cls(sample_rate=100.0, **params)  # a bad parameter fails here, before any run
 
     def run(gyr, acc, mag, rate):
         return cls(sample_rate=rate, **params).update_batch(gyr, acc, mag)
 
-    return Estimator(name.upper(), run, note=", ".join(f"{k}={v}" for k, v in params.items()))
+    return Estimator(label or name.upper(), run, note=", ".join(f"{k}={v}" for k, v in params.items()))
 
 
 def _mag_zeros(mag: np.ndarray) -> np.ndarray:

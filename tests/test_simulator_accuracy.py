@@ -1,0 +1,68 @@
+"""The accuracy benchmark's plumbing: rows for missing filters, scoring, tables, the Markdown section."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.simulator import accuracy as acc
+
+
+def _truth_estimator() -> acc.Estimator:
+    """A near-perfect estimator for a still sensor: the orientation from the mean acc/mag readings."""
+
+    def run(gyr, acc_, mag, rate):
+        q = quat.from_acc_mag(acc_.mean(axis=0), np.nanmean(mag, axis=0))
+        return np.tile(q, (gyr.shape[0], 1))
+
+    return acc.Estimator("TRUTHY", run)
+
+
+def _failing_estimator() -> acc.Estimator:
+    def run(gyr, acc_, mag, rate):
+        raise RuntimeError("boom")
+
+    return acc.Estimator("BROKEN", run)
+
+
+def test_scenario_runs_score_rows_and_keep_going_past_failures():
+    missing = acc.Estimator("GONE", None, missing="not available (no module)")
+    ests = [_truth_estimator(), _failing_estimator(), missing]
+    runs = acc.run_scenarios(ests, ["static"], seed=0, duration=15.0)
+    by = {r.estimator: r for r in runs}
+    assert by["TRUTHY"].summary is not None and by["TRUTHY"].summary.total_rmse < 0.5
+    assert by["BROKEN"].summary is None and "boom" in by["BROKEN"].error
+    assert by["GONE"].summary is None and "not available" in by["GONE"].error
+    table = acc.rmse_markdown(runs, ests, ["static"])
+    assert "| static |" in table and "n/a" in table
+    t1 = acc.table1_markdown(runs, ests)
+    assert "paper AHF" in t1 and "| TRUTHY | max |" in t1
+
+
+def test_missing_registry_filter_is_a_row_not_an_error():
+    est = acc.hmcs_estimator("gda")
+    assert est.run is not None or est.missing
+    with pytest.raises(ValueError):
+        acc.hmcs_estimator("not-a-filter")
+
+
+def test_parse_params():
+    assert acc.parse_params(["gain=0.01", "reject=false", "bias_mode=off", "n=3"]) == {
+        "gain": 0.01, "reject": False, "bias_mode": "off", "n": 3}
+    with pytest.raises(ValueError):
+        acc.parse_params(["gain"])
+
+
+def test_markdown_section_is_replaced_between_markers(tmp_path):
+    ests = [_truth_estimator()]
+    runs = acc.run_scenarios(ests, ["static"], seed=0, duration=15.0)
+    report = acc.Report(ests, runs)
+    path = tmp_path / "accuracy.md"
+    path.write_text(f"# Title\n\nintro\n\n{acc.BEGIN}\nold\n{acc.END}\n\nnotes after\n")
+    acc.write_markdown(report, path)
+    text = path.read_text()
+    assert text.startswith("# Title\n\nintro") and text.endswith("notes after\n")
+    assert "old" not in text and "TRUTHY" in text
+    acc.write_markdown(report, path)  # idempotent
+    assert text == path.read_text()
