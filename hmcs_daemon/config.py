@@ -133,6 +133,28 @@ class DaemonConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class BodyConfig:
+    """The body the nodes drive.
+
+    :param model: a shipped template name (``"arm"``, ``"full_body"``) or a body TOML file.
+    :param alignment: sensor-to-segment alignment file (``hmcs calibrate``), or ``None``.
+    :param align_window_s: ``(start, end)`` seconds after each node's first sample during which the
+        subject holds the calibration pose, for an alignment made at start-up; ``None`` for none.
+    :param pose: the calibration pose, ``"npose"`` or ``"tpose"``.
+    :param forward: world axis the body faces after the heading reset (``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``).
+    :param subject_yaw_deg: the subject's facing direction in the pose, degrees counter-clockwise from
+        East, when known; otherwise each node's heading comes from its own forward axis.
+    """
+
+    model: Path | str
+    alignment: Path | None = None
+    align_window_s: tuple[float, float] | None = None
+    pose: str = "npose"
+    forward: str = "+x"
+    subject_yaw_deg: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """A whole configuration file."""
 
@@ -141,7 +163,7 @@ class Config:
     filter: FilterConfig = field(default_factory=FilterConfig)
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
-    body: Path | str | None = None
+    body: BodyConfig | None = None
     title: str = ""
 
     def node(self, name: str) -> NodeConfig:
@@ -275,11 +297,7 @@ class _Validator:
             raise self.fail("nodes", "a non-empty array of [[nodes]] tables", nodes_raw)
         nodes = tuple(self.node(n, f"nodes[{i}]") for i, n in enumerate(nodes_raw))
         self.check_nodes(nodes)
-        body: Path | str | None = None
-        if "body" in raw:
-            b = self.string(raw, "body", "body")
-            # a bare name ("arm", "full_body") picks a template shipped with the package
-            body = b if _NAME_RE.match(b) else self.input_path(b, "body")
+        body = self.body(raw["body"], nodes) if "body" in raw else None
         return Config(
             path=path,
             nodes=nodes,
@@ -289,6 +307,50 @@ class _Validator:
             body=body,
             title=title,
         )
+
+    def body(self, raw: Any, nodes: tuple[NodeConfig, ...]) -> BodyConfig:
+        self.table(raw, "body", ("model", "alignment", "align_window_s", "pose", "forward", "subject_yaw_deg"))
+        m = self.string(raw, "model", "body.model")
+        # a bare name ("arm", "full_body") picks a template shipped with the package
+        model: Path | str = m if _NAME_RE.match(m) else self.input_path(m, "body.model")
+        try:
+            from hmcs_daemon.body.skeleton import load_body
+
+            skeleton = load_body(model)
+        except ImportError:
+            skeleton = None
+        except (ConfigError, ValueError, OSError) as err:
+            raise ConfigError(f"{self.source}: body.model: {err}") from None
+        if skeleton is not None:
+            names = skeleton.names
+            for i, n in enumerate(nodes):
+                if n.segment and n.segment not in names:
+                    raise self.fail(f"nodes[{i}].segment", f"a segment of body {m!r} ({', '.join(names)})",
+                                    n.segment)
+        alignment = None
+        if "alignment" in raw:
+            alignment = self.input_path(self.string(raw, "alignment", "body.alignment"), "body.alignment")
+            if not alignment.is_file():
+                raise self.fail("body.alignment", "an existing alignment file", str(alignment))
+        window = None
+        if "align_window_s" in raw:
+            w = raw["align_window_s"]
+            if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, (int, float)) and
+                                                                 not isinstance(x, bool) for x in w)
+                    and 0 <= w[0] < w[1]):
+                raise self.fail("body.align_window_s", "[start, end] seconds with 0 <= start < end", w)
+            window = (float(w[0]), float(w[1]))
+        pose = self.string(raw, "pose", "body.pose", default="npose")
+        if pose not in ("npose", "tpose"):
+            raise self.fail("body.pose", "\"npose\" or \"tpose\"", pose)
+        forward = self.string(raw, "forward", "body.forward", default="+x")
+        if forward not in ("+x", "-x", "+y", "-y"):
+            raise self.fail("body.forward", "one of \"+x\", \"-x\", \"+y\", \"-y\"", forward)
+        yaw = None
+        if "subject_yaw_deg" in raw:
+            yaw = self.number(raw, "subject_yaw_deg", "body.subject_yaw_deg", 0.0, positive=False)
+        return BodyConfig(model=model, alignment=alignment, align_window_s=window, pose=pose, forward=forward,
+                          subject_yaw_deg=yaw)
 
     def node(self, raw: Any, key: str) -> NodeConfig:
         self.table(raw, key, ("name", "transport", "format", "node_id", "segment", "calibration",

@@ -19,7 +19,9 @@ Time steps and gaps:
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
 from typing import Callable
 
 import numpy as np
@@ -27,7 +29,9 @@ import numpy as np
 from drivers.sample import Sample
 from hmcs_daemon.clock import ClockMapper
 from hmcs_daemon.fusion.base import OrientationFilter
-from hmcs_daemon.sinks.base import NodeOutput
+from hmcs_daemon.sinks.base import NodeOutput, Sink
+
+log = logging.getLogger(__name__)
 
 #: sensor calibration: a calibrated copy of a sample (SI units in and out)
 Corrector = Callable[[Sample], Sample]
@@ -61,12 +65,14 @@ class NodePipeline:
     :param silence_reset_s: arrival-time silence (seconds) beyond which the clock mapping is reset
         (a link that came back may have been re-established with new delays).
     :param clock: the device-to-host clock mapper (a fresh :class:`ClockMapper` by default).
+    :param startup_aligner: finds the sensor-to-segment alignment from a pose held at start-up and then
+        becomes the aligner; until then outputs carry ``aligned = 0`` in their counters.
     """
 
     def __init__(self, name: str, filt: OrientationFilter, *, segment: str = "",
                  corrector: Corrector | None = None, aligner: Aligner | None = None,
                  gap_reset_s: float = 1.0, silence_reset_s: float | None = None,
-                 clock: ClockMapper | None = None) -> None:
+                 clock: ClockMapper | None = None, startup_aligner: "StartupAligner | None" = None) -> None:
         if not (gap_reset_s > 0):
             raise ValueError(f"gap_reset_s must be a positive number of seconds, got {gap_reset_s!r}")
         self.name = name
@@ -77,6 +83,7 @@ class NodePipeline:
         self.gap_reset_s = float(gap_reset_s)
         self.silence_reset_s = float(gap_reset_s if silence_reset_s is None else silence_reset_s)
         self.clock = clock if clock is not None else ClockMapper()
+        self.startup_aligner = startup_aligner
         self.nominal_dt = 1.0 / filt.sample_rate
         self.counters: dict[str, int] = {
             "samples": 0,  # samples offered
@@ -116,10 +123,16 @@ class NodePipeline:
         # the device time expressed on the host clock, for sinks that align nodes in host time
         s.extra["t_host_mapped"] = t_mapped
         q_sensor = self.filter.update(s.gyr, s.acc, s.mag, dt)
+        sa = self.startup_aligner
+        if sa is not None and self.aligner is None:
+            found = sa.feed(s.t_dev, q_sensor)
+            if found is not None:
+                self.aligner = found.apply
         q_segment = self.aligner(q_sensor) if self.aligner is not None else q_sensor
         c["outputs"] += 1
         counters = dict(c)
         counters["reinit"] = int(self._pending_reinit)
+        counters["aligned"] = int(sa is None or self.aligner is not None)
         self._pending_reinit = False
         return NodeOutput(
             node=self.name,
@@ -178,12 +191,27 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
         cal = SensorCalibration.from_file(load_calibration(node.calibration, full_scale=fs, node=node.name))
         corrector = _corrector(cal)
     aligner = None
+    startup = None
+    body = cfg.body
     if alignment is not None and node.name in alignment.nodes:
-        na = alignment.nodes[node.name]
-        aligner = na.apply
+        aligner = alignment.nodes[node.name].apply
+    elif body is not None and body.align_window_s is not None and node.segment:
+        from hmcs_daemon.body.skeleton import load_body
+
+        startup = StartupAligner(node.name, node.segment, load_body(body.model), body.align_window_s,
+                                 pose=body.pose, forward=body.forward, subject_yaw_deg=body.subject_yaw_deg)
     d = cfg.daemon
     return NodePipeline(node.name, filt, segment=node.segment, corrector=corrector, aligner=aligner,
-                        gap_reset_s=d.gap_reset_s)
+                        gap_reset_s=d.gap_reset_s, startup_aligner=startup)
+
+
+def load_alignment_for(cfg):
+    """The config's alignment file, loaded (``None`` when it names none)."""
+    if cfg.body is None or cfg.body.alignment is None:
+        return None
+    from hmcs_daemon.body.alignment import load_alignment
+
+    return load_alignment(cfg.body.alignment)
 
 
 def _corrector(cal) -> Corrector:
@@ -192,3 +220,121 @@ def _corrector(cal) -> Corrector:
         return Sample(s.node_id, s.seq, s.t_dev, s.t_host, gyr, acc, mag, s.temp, s.flags, s.extra)
 
     return correct
+
+
+class StartupAligner:
+    """Sensor-to-segment alignment from a pose the subject holds at start-up (as SlimeVR's reset).
+
+    The node's orientations between ``window_s[0]`` and ``window_s[1]`` seconds of device time after its
+    first sample are averaged and solved with :func:`hmcs_daemon.body.alignment.calibrate_pose` for this
+    node alone, so every node decides from its own samples (a replay aligns at the same sample). If the
+    node moved during the window, the next window of the same length is tried.
+
+    :param node: node name. :param segment: its segment in ``skeleton``.
+    :param skeleton: the body model (:class:`hmcs_daemon.body.skeleton.Skeleton`).
+    :param window_s: ``(start, end)`` seconds.
+    """
+
+    def __init__(self, node: str, segment: str, skeleton, window_s: tuple[float, float], *,
+                 pose: str = "npose", forward: str = "+x", subject_yaw_deg: float | None = None) -> None:
+        start, end = window_s
+        if not (0 <= start < end):
+            raise ValueError(f"window_s must be (start, end) with 0 <= start < end, got {window_s!r}")
+        self.node, self.segment, self.skeleton = node, segment, skeleton
+        self.window_s = (float(start), float(end))
+        self.pose, self.forward, self.subject_yaw_deg = pose, forward, subject_yaw_deg
+        self._t0 = math.nan
+        self._start, self._end = self.window_s
+        self._qs: list[np.ndarray] = []
+        self.attempts = 0
+        self.alignment = None
+        self.last_error = ""
+
+    def feed(self, t_dev: float, q_sensor: np.ndarray):
+        """Add one orientation; returns the node's ``NodeAlignment`` once solved, else ``None``."""
+        if self.alignment is not None:
+            return self.alignment
+        if math.isnan(self._t0):
+            self._t0 = t_dev
+        t = t_dev - self._t0
+        if t < self._start:
+            return None
+        if t <= self._end:
+            self._qs.append(np.array(q_sensor, dtype=float))
+            return None
+        return self._solve(t)
+
+    def _solve(self, t: float):
+        from hmcs_daemon.body.alignment import calibrate_pose
+        from hmcs_daemon.errors import CalibrationError
+
+        self.attempts += 1
+        qs, self._qs = self._qs, []
+        heading = "shared" if self.subject_yaw_deg is not None else "per_node"
+        try:
+            al = calibrate_pose({self.node: np.array(qs)}, {self.node: self.segment}, self.skeleton,
+                                pose=self.pose, forward=self.forward, heading=heading,
+                                subject_yaw_deg=self.subject_yaw_deg)
+        except (CalibrationError, ValueError) as err:
+            self.last_error = str(err)
+            length = self._end - self._start
+            self._start, self._end = t, t + length
+            log.warning("%s: start-up alignment failed (%s); trying again over the next %.1f s",
+                        self.node, err, length)
+            return None
+        self.alignment = al.nodes[self.node]
+        log.info("%s: aligned to segment %s from the %s held at start-up", self.node, self.segment, self.pose)
+        return self.alignment
+
+
+class BodyTracker(Sink):
+    """Collects every node's segment orientation and hands the body's joint positions and joint angles
+    to the sinks (``handle_skeleton``), at most every ``period_s`` seconds of the pace node's device time.
+
+    :param skeleton: the body model. :param sinks: where the skeleton goes.
+    :param pace_node: node whose samples trigger an update (default: the first node seen).
+    :param forward: world axis the body faces (for segments without a node).
+    """
+
+    def __init__(self, skeleton, sinks, pace_node: str | None = None, period_s: float = 1 / 30,
+                 forward: str = "+x") -> None:
+        if not period_s >= 0:
+            raise ValueError(f"period_s must be >= 0, got {period_s!r}")
+        self.skeleton = skeleton
+        self.sinks = list(sinks)
+        self.pace_node = pace_node
+        self.period_s = float(period_s)
+        self.forward = forward
+        self._q: dict[str, np.ndarray] = {}
+        self._last = -math.inf
+        self._lock = threading.Lock()
+        self.updates = 0
+
+    def bones(self) -> list[tuple[str, str]]:
+        """Joint-name pairs of every bone, as :meth:`Skeleton.joint_positions` names the points."""
+        out = []
+        for s in self.skeleton.segments:
+            if s.parent and s.offset is not None and np.linalg.norm(s.offset) > 0:
+                out.append((s.parent, s.name))
+            out.append((s.name, s.name + ".end"))
+        return out
+
+    def handle(self, out: NodeOutput) -> None:
+        if not out.segment or not out.counters.get("aligned", 1):
+            return
+        with self._lock:
+            self._q[out.segment] = out.q_segment
+            if self.pace_node is None:
+                self.pace_node = out.node
+            t = out.sample.t_dev
+            if out.node != self.pace_node or t - self._last < self.period_s:
+                return
+            self._last = t
+            qs = dict(self._q)
+        from hmcs_daemon.body.joints import body_angles
+
+        joints = self.skeleton.joint_positions(qs, self.forward)
+        angles = body_angles(self.skeleton, qs, self.forward)
+        self.updates += 1
+        for sink in self.sinks:
+            sink.handle_skeleton(t, joints, angles)

@@ -67,6 +67,11 @@ def test_defaults(tmp_path):
         (NODE + '[outputs.rerun]\nsave = "x.txt"\n', "outputs.rerun.save", ".rrd"),
         (NODE + '[outputs.rerun]\nmode = "connect"\n', "outputs.rerun.connect", "gRPC URL"),
         (NODE + "[daemon]\nbackoff_max_s = 0.1\n", "daemon.backoff_max_s", ">= daemon.backoff_initial_s"),
+        (NODE + 'segment = "foot"\n[body]\nmodel = "arm"\n', "nodes[0].segment", "upper_arm, forearm, hand"),
+        (NODE + '[body]\nmodel = "arm"\nalign_window_s = [3, 1]\n', "body.align_window_s", "start < end"),
+        (NODE + '[body]\nmodel = "arm"\npose = "apose"\n', "body.pose", "npose"),
+        (NODE + '[body]\nmodel = "arm"\nalignment = "none.toml"\n', "body.alignment", "existing alignment"),
+        (NODE + '[body]\nmodel = "octopus"\n', "body.model", "unknown body template"),
         ('title = "x"\n', "nodes", "at least one"),
         (NODE + '[[nodes]]\nname = "a"\ntransport = "/dev/rfcomm1"\n', "nodes[1].name", "unique"),
         (NODE + '[[nodes]]\nname = "b"\ntransport = "/dev/rfcomm0"\n', "nodes[0].node_id", "several nodes"),
@@ -132,3 +137,10 @@ def test_config_is_frozen(tmp_path):
     cfg = config.load(write(tmp_path, NODE))
     with pytest.raises(AttributeError):
         cfg.nodes[0].name = "b"  # type: ignore[misc]
+
+
+def test_body_section(tmp_path):
+    cfg = config.load(write(tmp_path, NODE + 'segment = "forearm"\n[body]\nmodel = "arm"\n'
+                                   'align_window_s = [1, 3.5]\nsubject_yaw_deg = 90\n'))
+    assert cfg.body == config.BodyConfig(model="arm", align_window_s=(1.0, 3.5), subject_yaw_deg=90.0)
+    assert config.load_demo().body.model == "arm"

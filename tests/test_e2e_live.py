@@ -150,3 +150,48 @@ def test_garbage_on_one_link_harms_no_other(tmp_path):
         assert ds["crc_errors"] == 0 and ds["bytes_discarded"] == 0 and ds["resyncs"] == 0
         outs = lst.by_node(name)
         assert len(outs) > 250 and contiguous([o.sample.seq for o in outs])
+
+
+def test_demo_aligns_at_startup_and_drives_the_arm(tmp_path):
+    """The embedded demo: both nodes find their mounting from the pose held at start-up (the body
+    model's N-pose, which the simulated wearer holds to within about 20 degrees); from then on their
+    segments stand in that pose while the wearer rests, and the skeleton hangs from the shoulder."""
+    from hmcs_daemon.body.skeleton import load_body
+    from hmcs_daemon.pipeline import BodyTracker
+
+    cfg = config.load_demo(cwd=tmp_path)
+    lst = ListSink()
+
+    class Skel(Sink):
+        def __init__(self):
+            self.calls = []
+
+        def handle(self, out):
+            pass
+
+        def handle_skeleton(self, t_dev, joints, angles):
+            self.calls.append((t_dev, joints, angles))
+
+    skel = Skel()
+    body = load_body(cfg.body.model)
+    tracker = BodyTracker(body, [skel], pace_node="upper_arm", forward=cfg.body.forward)
+    server, sup = start(cfg, [lst, tracker], server_kw={"speed": 2.0})
+    time.sleep(5.0)  # 10 s of simulated time, the wearer at rest
+    sup.stop()
+    server.stop()
+    for name in ("upper_arm", "forearm"):
+        outs = lst.by_node(name)
+        flags = np.array([o.counters["aligned"] for o in outs])
+        assert flags[0] == 0 and flags[-1] == 1 and np.all(np.diff(flags) >= 0)
+        t_aligned = outs[int(np.argmax(flags))].sample.t_dev - outs[0].sample.t_dev
+        assert cfg.body.align_window_s[1] <= t_aligned < cfg.body.align_window_s[1] + 0.1
+        aligned = [o for o in outs if o.counters["aligned"]]
+        assert len(aligned) > 200
+        npose = body.calibration_pose(cfg.nodes[0].segment, "npose", cfg.body.forward)
+        got = np.array([o.q_segment for o in aligned])
+        assert np.degrees(Q.angle_between(got, npose)).max() < 2.0, name
+    assert len(skel.calls) > 50
+    t, joints, angles = skel.calls[-1]
+    # arm hanging straight down from the shoulder: elbow below the shoulder by the upper arm's length
+    assert np.allclose(joints["forearm"], joints["upper_arm"] + [0, 0, -0.32], atol=0.02)
+    assert abs(angles["elbow.flexion"]) < 3.0

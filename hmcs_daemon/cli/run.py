@@ -73,21 +73,35 @@ def rerun_plan(cfg, args):
 
 
 def open_sinks(cfg, args, err=sys.stderr) -> list:
-    """Rerun and CSV sinks as asked for; prints where the data goes."""
+    """Rerun and CSV sinks as asked for, and the body tracker feeding them the skeleton; prints where
+    the data goes."""
     sinks = []
+    tracker = None
+    if cfg.body is not None:
+        from hmcs_daemon.body.skeleton import load_body
+        from hmcs_daemon.pipeline import BodyTracker
+
+        tracker = BodyTracker(load_body(cfg.body.model), [], forward=cfg.body.forward,
+                              pace_node=next((n.name for n in cfg.nodes if n.segment), None))
     plan = rerun_plan(cfg, args)
     if plan is not None:
         from hmcs_daemon.sinks.rerun_sink import RerunSink
 
         for line in plan.messages:
             print(f"hmcs: {line}", file=err)
-        sinks.append(RerunSink(plan, nodes=[n.name for n in cfg.nodes]))
+        bones = tracker.bones() if tracker is not None else None
+        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=bones)
+        sinks.append(rr_sink)
+        if tracker is not None:
+            tracker.sinks.append(rr_sink)
     csv_dir = Path(args.csv) if getattr(args, "csv", None) else cfg.outputs.csv.dir
     if csv_dir is not None:
         from hmcs_daemon.sinks.csv_sink import CsvSink
 
         sinks.append(CsvSink(csv_dir))
         print(f"hmcs: writing fused outputs to {csv_dir}/<node>.csv", file=err)
+    if tracker is not None and tracker.sinks:
+        sinks.append(tracker)
     return sinks
 
 
@@ -105,9 +119,10 @@ def serve_simulated(cfg, realtime: bool = True, loop: bool = True):
 
 
 def build_pipelines(cfg) -> dict:
-    from hmcs_daemon.pipeline import pipeline_from_config
+    from hmcs_daemon.pipeline import load_alignment_for, pipeline_from_config
 
-    return {n.name: pipeline_from_config(n, cfg) for n in cfg.nodes}
+    alignment = load_alignment_for(cfg)
+    return {n.name: pipeline_from_config(n, cfg, alignment) for n in cfg.nodes}
 
 
 class StopFlag:
