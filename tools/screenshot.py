@@ -16,7 +16,8 @@ Steps:
    Rerun sink). ``--source synthetic`` skips the transports: the simulator's ``arm_swing`` traces go
    through the AHF and :class:`RerunSink` in this process, with the arm skeleton of the body model.
    ``auto`` (the default) tries the daemon and falls back to synthetic.
-2. Render: ``rerun PATH --screenshot-to OUT --window-size WxH`` under Xvfb (``xvfb-run``), with
+2. Render: ``rerun rrd optimize`` (fewer, larger chunks load before the viewer takes its picture), then
+   ``rerun PATH --screenshot-to OUT --window-size WxH`` under Xvfb (``xvfb-run``), with
    software Vulkan (Mesa's lavapipe; the viewer's OpenGL path does not work on llvmpipe). The viewer
    gets a private HOME and XDG folders in a temporary directory, so nothing is written to the user's
    home (settings, analytics id, caches).
@@ -117,18 +118,36 @@ def record_synthetic(rrd: Path, duration: float) -> None:
     sink.close(timeout=30)
 
 
+def _rerun() -> list[str]:
+    rerun = shutil.which("rerun")
+    return [rerun] if rerun else [sys.executable, "-m", "rerun"]
+
+
+def optimize(rrd: Path, out: Path) -> Path:
+    """Compact the recording's chunks (``rerun rrd optimize``): the viewer takes its screenshot after a
+    fixed number of frames, and a file of many small chunks is not fully loaded by then."""
+    res = subprocess.run([*_rerun(), "rrd", "optimize", str(rrd), "-o", str(out)], capture_output=True, text=True,
+                         timeout=300)
+    if res.returncode != 0 or not out.is_file():
+        print(f"rerun rrd optimize failed (exit {res.returncode}); rendering the recording as it is")
+        return rrd
+    return out
+
+
 def render(rrd: Path, out: Path, window_size: str) -> bool:
     """Render ``rrd`` in the viewer under Xvfb and write the PNG ``out``."""
-    width, _, height = window_size.partition("x")
+    width, height = (int(v) for v in window_size.split("x"))
     out.parent.mkdir(parents=True, exist_ok=True)
-    rerun = shutil.which("rerun")
-    viewer = [rerun] if rerun else [sys.executable, "-m", "rerun"]
+    viewer = _rerun()
     with tempfile.TemporaryDirectory(prefix="hmcs-shot-") as home:
+        rrd = optimize(rrd, Path(home) / "optimized.rrd")
         env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
         env.update(HOME=home, XDG_CONFIG_HOME=f"{home}/config", XDG_CACHE_HOME=f"{home}/cache",
                    XDG_DATA_HOME=f"{home}/data", XDG_STATE_HOME=f"{home}/state", XDG_RUNTIME_DIR=home)
         env.setdefault("WGPU_BACKEND", "vulkan")
-        cmd = ["xvfb-run", "-a", "-s", f"-screen 0 {width}x{height}x24", *viewer, str(rrd),
+        # the X pointer starts at the middle of the screen; the viewer draws at twice the window size on
+        # Xvfb: a screen five times the window keeps the pointer off it (else a hover shows in the picture)
+        cmd = ["xvfb-run", "-a", "-s", f"-screen 0 {5 * width}x{5 * height}x24", *viewer, str(rrd),
                "--screenshot-to", str(out), "--window-size", window_size]
         print("rendering:", " ".join(cmd))
         try:

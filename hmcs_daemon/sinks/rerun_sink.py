@@ -294,6 +294,7 @@ class RerunSink(Sink):
         self._errors = 0
         self._latency = collections.deque(maxlen=200_000)
         self._nodes: dict[str, _NodeState] = {}
+        self._health_node: str | None = None
         self._skeleton_static = False
         self._angle_names: set[str] = set()
         self._last_t = -math.inf
@@ -542,8 +543,15 @@ class RerunSink(Sink):
     def _new_node(self, name: str) -> _NodeState:
         import rerun as rr
 
-        st = _NodeState(index=len(self._nodes))
+        # nodes named in advance keep their order (colours, place in the row); others follow
+        if name in self._nodes_hint:
+            index = self._nodes_hint.index(name)
+        else:
+            index = len(self._nodes_hint) + sum(1 for n in self._nodes if n not in self._nodes_hint)
+        st = _NodeState(index=index)
         self._nodes[name] = st
+        if self._health_node is None:
+            self._health_node = name
         color = _PALETTE[st.index % len(_PALETTE)]
         base = f"/world/nodes/{name}"
         pos = [NODE_ROW_ORIGIN[0] + NODE_ROW_SPACING * st.index, NODE_ROW_ORIGIN[1], NODE_ROW_ORIGIN[2]]
@@ -684,7 +692,7 @@ class RerunSink(Sink):
                 st.counter_keys.add(key)
                 self._rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
             self._send(path, tcol, rr.Scalars.columns(scalars=[v]))
-        if st.index == 0:  # the sink's own health, once per counter period
+        if name == self._health_node:  # the sink's own health, once per counter period of one node
             self._send("/sink/dropped", tcol, rr.Scalars.columns(scalars=[self._dropped]))
             self._send("/sink/queued", tcol, rr.Scalars.columns(scalars=[len(self._queue)]))
 
