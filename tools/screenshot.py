@@ -23,7 +23,8 @@ Steps:
    home (settings, analytics id, caches).
 
 Needs the Debian/Ubuntu packages ``xvfb xauth mesa-vulkan-drivers libvulkan1``; the script checks for
-them and prints the ``apt-get`` line when one is missing. Rendering takes about 15 s on 2 cores.
+them and prints the ``apt-get`` line when one is missing. With Pillow installed (a bench extra) the PNG is
+reduced to 256 colours (about 250 kB instead of 1 MB; ``--full-colour`` keeps it as rendered). Rendering takes about 15 s on 2 cores.
 Exit status 0 when the picture was written, 2 when something it needs is missing, 1 on failure.
 """
 
@@ -161,6 +162,19 @@ def render(rrd: Path, out: Path, window_size: str) -> bool:
     return True
 
 
+def shrink(png: Path) -> None:
+    """Re-save the picture with a 256-colour palette (about a quarter of the size, no visible change for
+    the viewer's flat colours) when Pillow is installed; leave it as it is otherwise."""
+    try:
+        from PIL import Image
+    except ImportError:
+        print("Pillow not installed: the picture is left at full colour depth")
+        return
+    with Image.open(png) as im:
+        small = im.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT)
+    small.save(png, optimize=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default=str(REPO / "docs" / "images" / "demo.png"), help="PNG to write")
@@ -169,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=20.0, help="seconds to record (default 20)")
     p.add_argument("--window-size", default="1400x800", help="viewer size in points, WxH (default 1400x800)")
     p.add_argument("--keep-rrd", metavar="PATH", help="keep the recording at PATH")
+    p.add_argument("--full-colour", action="store_true", help="do not reduce the PNG to 256 colours")
     args = p.parse_args(argv)
     if "x" not in args.window_size or not all(v.isdigit() for v in args.window_size.split("x")):
         p.error(f"--window-size must look like 1400x800, got {args.window_size!r}")
@@ -197,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         if not render(rrd, out, args.window_size):
             return 1
+    if not args.full_colour:
+        shrink(out)
     print(f"wrote {out}")
     return 0
 
