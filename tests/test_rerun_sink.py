@@ -238,6 +238,33 @@ def test_full_queue_drops_and_counts_and_handle_never_blocks():
     assert stream.closed == 1
 
 
+def test_lossless_waits_for_room_instead_of_dropping():
+    rng = np.random.default_rng(5)
+    stream = _BlockingStream()
+    stream.release.set()
+    sink = RerunSink(stream=stream, queue_size=3, batch_period=0.001, blueprint=False, lossless=True)
+    q = _random_quaternions(rng, 300)
+    for i in range(300):
+        sink.handle(_output("forearm", i, 0.01 * i, q[i], rng))
+    sink.close()
+    assert sink.dropped == 0 and stream.rows == 300
+
+
+def test_rows_without_a_finite_device_time_are_dropped_and_counted(tmp_path):
+    path = tmp_path / "nan.rrd"
+    rng = np.random.default_rng(6)
+    sink = RerunSink(save=path, blueprint=False)
+    q = _random_quaternions(rng, 10)
+    for i in range(10):
+        sink.handle(_output("forearm", i, float("nan") if i in (3, 7) else 0.01 * i, q[i], rng))
+    sink.close()
+    assert sink.dropped == 2 and sink.stats()["errors"] == 0
+    t, got = read_rrd(path).orientations()["forearm"]
+    keep = [i for i in range(10) if i not in (3, 7)]
+    np.testing.assert_allclose(t, 0.01 * np.array(keep), atol=1e-9)
+    np.testing.assert_allclose(got, q[keep].astype(np.float32), atol=1e-6)
+
+
 def test_close_is_idempotent_and_writes_the_footer(tmp_path):
     path = tmp_path / "c.rrd"
     rng = np.random.default_rng(2)

@@ -228,6 +228,9 @@ class RerunSink(Sink):
     :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
     :param counter_period: seconds of device time between two logged values of the health counters.
     :param flush_timeout: seconds ``close`` waits for the logger, and again for flushing and disconnecting.
+    :param lossless: when the queue is full, ``handle`` waits for room instead of dropping. Only for
+        offline work (a replay as fast as possible, where a complete file matters more than pace); never
+        on live links, where it would let a slow viewer hold up acquisition.
     :param stream: a ready ``rerun.RecordingStream`` (or an object with its ``send_columns``/``log``/
         ``flush``/``disconnect``) instead of one made from ``plan``; for tests.
 
@@ -248,6 +251,7 @@ class RerunSink(Sink):
         raw_sensors: bool = True,
         counter_period: float = 0.5,
         flush_timeout: float = 2.0,
+        lossless: bool = False,
         stream: Any = None,
         **plan_kwargs: Any,
     ) -> None:
@@ -282,6 +286,7 @@ class RerunSink(Sink):
         self._wait = self._period
         self._counter_period = float(counter_period)
         self._flush_timeout = float(flush_timeout)
+        self._lossless = bool(lossless)
 
         self._queue: collections.deque = collections.deque()
         self._drop_lock = threading.Lock()
@@ -313,18 +318,22 @@ class RerunSink(Sink):
 
     # ------------------------------------------------------------------ producer side
     def handle(self, out: NodeOutput) -> None:
-        """Queue one output for logging; never blocks. Drops (and counts) when the queue is full."""
-        if self._closed or len(self._queue) >= self._maxsize:
-            self._count_drop()
-            return
-        self._queue.append(out)
+        """Queue one output for logging; never blocks (unless ``lossless``). Drops (and counts) when the
+        queue is full."""
+        self._put(out)
 
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float]) -> None:
         """Queue the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``."""
+        self._put((float(t_dev), joints, angles))
+
+    def _put(self, item: Any) -> None:
+        if len(self._queue) >= self._maxsize and self._lossless:
+            while len(self._queue) >= self._maxsize and not self._closed and self._thread.is_alive():
+                time.sleep(0.001)
         if self._closed or len(self._queue) >= self._maxsize:
             self._count_drop()
             return
-        self._queue.append((float(t_dev), joints, angles))
+        self._queue.append(item)
 
     def _count_drop(self) -> None:
         with self._drop_lock:
@@ -573,8 +582,16 @@ class RerunSink(Sink):
         import rerun as rr
 
         st = self._nodes.get(name) or self._new_node(name)
+        t = np.fromiter((o.sample.t_dev for o in outs), dtype=float, count=len(outs))
+        if not np.all(np.isfinite(t)):  # no place on the timeline: dropped, counted
+            keep = np.isfinite(t)
+            with self._drop_lock:
+                self._dropped += int((~keep).sum())
+            outs = [o for o, k in zip(outs, keep) if k]
+            t = t[keep]
+            if not outs:
+                return
         n = len(outs)
-        t = np.fromiter((o.sample.t_dev for o in outs), dtype=float, count=n)
         tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t))]
         base = f"/nodes/{name}"
 
