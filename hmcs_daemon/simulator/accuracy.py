@@ -112,7 +112,14 @@ def hmcs_estimator(name: str, params: dict | None = None, label: str | None = No
         cls = filter_class(name)
     except (ImportError, AttributeError) as err:
         return Estimator(label or name.upper(), None, missing=f"not available ({err})")
-    cls(sample_rate=100.0, **params)  # a bad parameter fails here, before any run
+    try:
+        cls(sample_rate=100.0, **params)  # a bad parameter fails here, before any run
+    except ValueError:
+        if params:
+            raise
+        return Estimator(label or name.upper(), None, missing="cannot be created with its defaults")
+    except Exception as err:  # a broken build of a filter is a row saying so, not the end of the run
+        return Estimator(label or name.upper(), None, missing=f"cannot be created ({type(err).__name__}: {err})")
 
     def run(gyr, acc, mag, rate):
         return cls(sample_rate=rate, **params).update_batch(gyr, acc, mag)
@@ -368,8 +375,8 @@ def broad_mean(runs: list[Run], name: str) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def claims_markdown(runs: list[Run], broad_runs: list[Run]) -> str:
-    """Each target of the benchmark, checked against the measurement: reproduced or not, with numbers."""
+def claims_markdown(runs: list[Run], broad_runs: list[Run], ahf: str = "AHF") -> str:
+    """Each target of the benchmark for the row ``ahf``, checked against the measurement, with numbers."""
     idx = _index(runs)
     out = []
 
@@ -378,41 +385,53 @@ def claims_markdown(runs: list[Run], broad_runs: list[Run]) -> str:
         return r.summary if r else None
 
     for col, ds in (("Static/Nonmagnetic", "static"), ("Static/Magnetic", "static_magnetic"), ("Dynamic", "sudden")):
-        a = s("AHF", ds)
+        a = s(ahf, ds)
         paper = PAPER_TABLE1["AHF"][col][1]
         if a is None:
-            out.append(f"- AHF mean errors at or below the paper's AHF row in {col}: not measured (AHF missing).")
+            out.append(f"- {ahf} mean errors at or below the paper's AHF row in {col}: not measured (AHF missing).")
             continue
         got = (a.roll_mean, a.pitch_mean, a.heading_mean)
         ok = all(g <= p for g, p in zip(got, paper))
-        out.append(f"- AHF mean roll/pitch/heading in {col} ({ds}): {'/'.join(_f(g) for g in got)} deg against "
+        out.append(f"- {ahf} mean roll/pitch/heading in {col} ({ds}): {'/'.join(_f(g) for g in got)} deg against "
                    f"the paper's {'/'.join(_f(p) for p in paper)}: **{'reproduced' if ok else 'not reproduced'}**.")
     for ds in ("static_magnetic", "sudden"):
-        a = s("AHF", ds)
+        a = s(ahf, ds)
         others = {n: s(n, ds) for n in ("GDA", "HF")}
         if a is None or any(v is None for v in others.values()):
-            out.append(f"- AHF ahead of GDA and HF in {ds}: not measured (a filter is missing).")
+            out.append(f"- {ahf} ahead of GDA and HF in {ds}: not measured (a filter is missing).")
             continue
         ok = all(a.total_rmse < v.total_rmse for v in others.values())
-        out.append(f"- AHF ahead of GDA and HF in {ds} (total RMSE): AHF {_f(a.total_rmse)}, "
+        out.append(f"- {ahf} ahead of GDA and HF in {ds} (total RMSE): {ahf} {_f(a.total_rmse)}, "
                    + ", ".join(f"{n} {_f(v.total_rmse)}" for n, v in others.items())
                    + f" deg: **{'yes' if ok else 'no'}**.")
-    arm = [s("AHF", f"arm_swing/{n}") for n in ("upper_arm", "forearm")]
+    arm = [s(ahf, f"arm_swing/{n}") for n in ("upper_arm", "forearm")]
     if all(a is not None for a in arm):
         ok = all(a.total_rmse <= 1.0 for a in arm)
-        out.append(f"- AHF within 1 deg total RMSE in arm_swing: upper arm {_f(arm[0].total_rmse)}, forearm "
+        out.append(f"- {ahf} within 1 deg total RMSE in arm_swing: upper arm {_f(arm[0].total_rmse)}, forearm "
                    f"{_f(arm[1].total_rmse)} deg: **{'yes' if ok else 'no'}**.")
     if broad_runs:
-        a, v = broad_mean(broad_runs, "AHF"), broad_mean(broad_runs, "VQF")
+        a, v = broad_mean(broad_runs, ahf), broad_mean(broad_runs, "VQF")
         if np.isfinite(a):
             ok = a <= 3.14
-            out.append(f"- AHF mean total RMSE on the BROAD trials no worse than VQF's 3.14 deg: AHF {_f(a)}"
+            out.append(f"- {ahf} mean total RMSE on the BROAD trials no worse than VQF's 3.14 deg: {ahf} {_f(a)}"
                        + (f", VQF measured here {_f(v)}" if np.isfinite(v) else "")
                        + f" deg: **{'yes' if ok else 'no'}**.")
     return "\n".join(out)
 
 
 # ---- pictures -----------------------------------------------------------------------------------
+
+def _envelope(t: np.ndarray, x: np.ndarray, points: int = 1500) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``points`` samples of ``x(t)``: the maximum of each bin, so peaks stay visible."""
+    k = max(1, int(np.ceil(t.shape[0] / points)))
+    n = (t.shape[0] // k) * k
+    if k == 1 or n == 0:
+        return t, x
+    xb = x[:n].reshape(-1, k)
+    with np.errstate(all="ignore"):
+        peak = np.where(np.all(np.isnan(xb), axis=1), np.nan, np.nanmax(np.where(np.isnan(xb), -np.inf, xb), axis=1))
+    return t[:n].reshape(-1, k)[:, 0], peak
+
 
 def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]) -> list[Path]:
     """One picture per scenario data set: heading and inclination error over time, one line per filter."""
@@ -430,8 +449,8 @@ def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]
             continue
         fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
         for r in rs:
-            axes[0].plot(r.t, r.inclination, lw=0.9, label=r.estimator)
-            axes[1].plot(r.t, r.heading, lw=0.9, label=r.estimator)
+            axes[0].plot(*_envelope(r.t, r.inclination), lw=0.9, label=r.estimator)
+            axes[1].plot(*_envelope(r.t, r.heading), lw=0.9, label=r.estimator)
         for ax, what in zip(axes, ("inclination", "heading")):
             ax.set_ylabel(f"{what} error (deg)")
             ax.set_yscale("symlog", linthresh=1.0)
@@ -523,7 +542,10 @@ class Report:
                       "rows skipped, native 285.7 Hz.", "", broad_markdown(self.broad_runs, self.estimators), ""]
         else:
             parts += ["BROAD trials: not found, not measured.", ""]
-        parts += ["### Targets", "", claims_markdown(self.scenario_runs, self.broad_runs), ""]
+        parts += ["### Targets (default parameters)", "", claims_markdown(self.scenario_runs, self.broad_runs), ""]
+        if any(e.name == "AHF*" and e.run is not None for e in self.estimators):
+            parts += ["The same targets for the AHF* row (not the defaults):", "",
+                      claims_markdown(self.scenario_runs, self.broad_runs, "AHF*"), ""]
         if self.images:
             parts += ["### Errors over time", ""]
             parts += [f"![{p.stem}]({image_prefix}{p.name})" for p in self.images]
