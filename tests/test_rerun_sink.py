@@ -346,3 +346,17 @@ def test_bad_output_arguments_raise(kwargs):
 def test_bad_sink_arguments_raise(kwargs):
     with pytest.raises(ValueError):
         RerunSink(stream=_BlockingStream(), **kwargs)
+
+
+def test_spawn_reuses_a_viewer_already_listening():
+    import socket
+
+    from hmcs_daemon.sinks.rerun_sink import port_open, spawn_viewer
+
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen()
+        port = srv.getsockname()[1]
+        assert port_open(port)
+        assert spawn_viewer(port) is None  # nothing started
+    assert not port_open(port)

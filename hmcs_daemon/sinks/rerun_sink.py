@@ -37,7 +37,9 @@ import collections
 import logging
 import math
 import os
+import shutil
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -105,6 +107,40 @@ def display_available(env: dict | None = None) -> bool:
 def grpc_url(host: str, port: int) -> str:
     """The URL a viewer or SDK uses for a Rerun gRPC endpoint."""
     return f"rerun+http://{host}:{port}/proxy"
+
+
+def port_open(port: int, host: str = "127.0.0.1", timeout: float = 0.2) -> bool:
+    """True when something accepts TCP connections at ``host:port``."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def spawn_viewer(port: int = DEFAULT_GRPC_PORT, *, timeout: float = 15.0) -> subprocess.Popen | None:
+    """Start a Rerun viewer listening on 127.0.0.1:``port``, detached from this process's session (so
+    Ctrl-C here does not close it), and wait until it listens. A viewer already listening there is reused
+    (returns ``None``). ``rerun.spawn`` would bind the viewer to every interface; this binds loopback only.
+
+    :raises RuntimeError: when the viewer exits or does not listen within ``timeout`` seconds.
+    """
+    if port_open(port):
+        return None
+    exe = shutil.which("rerun")
+    cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
+    cmd += ["--port", str(port), "--bind", "127.0.0.1", "--expect-data-soon", "--hide-welcome-screen",
+            "--memory-limit", "75%"]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if port_open(port):
+            return proc
+        if proc.poll() is not None:
+            raise RuntimeError(f"the Rerun viewer exited with status {proc.returncode} ({' '.join(cmd)})")
+        time.sleep(0.05)
+    raise RuntimeError(f"the Rerun viewer did not listen on 127.0.0.1:{port} within {timeout:.0f} s")
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -466,9 +502,8 @@ class RerunSink(Sink):
         rec = rr.RecordingStream(APPLICATION_ID)
         sinks: list[Any] = []
         if plan.spawn:
-            # connect=False: start (or find) the viewer only; the gRPC sink below streams to it together
-            # with any other outputs.
-            rec.spawn(port=plan.spawn_port, connect=False, hide_welcome_screen=True)
+            # start (or find) the viewer only; the gRPC sink below streams to it with any other outputs
+            spawn_viewer(plan.spawn_port)
             sinks.append(rr.GrpcSink(grpc_url("127.0.0.1", plan.spawn_port)))
         if plan.connect is not None and not (plan.spawn and plan.connect == grpc_url("127.0.0.1", plan.spawn_port)):
             sinks.append(rr.GrpcSink(plan.connect))
