@@ -95,7 +95,8 @@ class RrdContents:
 
     def array(self, entity: str, component: str) -> tuple[np.ndarray, np.ndarray]:
         """Device times (N,) seconds and the component's values as a float array (N, k) (k instances times
-        the size of one instance); raises ``ValueError`` when rows differ in size."""
+        the size of one instance); raises ``ValueError`` when rows of one chunk differ in size. Chunks
+        narrower than the widest are padded with NaN on the right."""
         parts = self._parts(entity, component)
         t = np.concatenate([p[0] for p in parts])
         blocks = []
@@ -104,9 +105,9 @@ class RrdContents:
             if flat is None:
                 raise ValueError(f"{entity} {component}: rows differ in length; use column()")
             blocks.append(flat)
-        width = {b.shape[1] for b in blocks}
-        if len(width) != 1:
-            raise ValueError(f"{entity} {component}: chunks differ in row size {sorted(width)}")
+        width = max(b.shape[1] for b in blocks)
+        # a series group that grew (a filter internal met later) has narrower early chunks: NaN-pad them
+        blocks = [np.pad(b, ((0, 0), (0, width - b.shape[1])), constant_values=np.nan) for b in blocks]
         values = np.concatenate(blocks)
         order = np.argsort(t, kind="stable")
         return t[order], values[order]
