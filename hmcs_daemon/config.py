@@ -65,6 +65,8 @@ class NodeConfig:
     calibration: Path | None = None
     axis_remap: str | None = None
     ranges: Ranges = field(default_factory=Ranges)
+    #: estimate the gyroscope bias while the node is still at start-up and track it at rest
+    track_gyro_bias: bool = False
 
     @property
     def simulated(self) -> bool:
@@ -354,7 +356,7 @@ class _Validator:
 
     def node(self, raw: Any, key: str) -> NodeConfig:
         self.table(raw, key, ("name", "transport", "format", "node_id", "segment", "calibration",
-                              "axis_remap", "ranges"))
+                              "axis_remap", "ranges", "track_gyro_bias"))
         name = self.string(raw, "name", f"{key}.name")
         if not _NAME_RE.match(name):
             raise self.fail(f"{key}.name", "a name of letters, digits and underscores", name)
@@ -378,8 +380,9 @@ class _Validator:
             axis_remap = self.string(raw, "axis_remap", f"{key}.axis_remap")
             self.check_axis_remap(axis_remap, f"{key}.axis_remap")
         ranges = self.ranges(raw.get("ranges", {}), f"{key}.ranges")
+        track = self.boolean(raw, "track_gyro_bias", f"{key}.track_gyro_bias", False)
         return NodeConfig(name=name, transport=transport, format=fmt, node_id=node_id, segment=segment,
-                          calibration=calibration, axis_remap=axis_remap, ranges=ranges)
+                          calibration=calibration, axis_remap=axis_remap, ranges=ranges, track_gyro_bias=track)
 
     def check_transport(self, url: str, key: str) -> None:
         if url.startswith("sim://"):

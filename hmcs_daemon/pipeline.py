@@ -65,6 +65,9 @@ class NodePipeline:
     :param silence_reset_s: arrival-time silence (seconds) beyond which the clock mapping is reset
         (a link that came back may have been re-established with new delays).
     :param clock: the device-to-host clock mapper (a fresh :class:`ClockMapper` by default).
+    :param bias_tracker: a :class:`hmcs_daemon.calibration.gyro_bias.RestBiasTracker` fed every
+        calibrated sample; its bias (found at start-up while still, tracked at rest) is subtracted from
+        the rate before the filter. ``None``: no tracking.
     :param startup_aligner: finds the sensor-to-segment alignment from a pose held at start-up and then
         becomes the aligner; until then outputs carry ``aligned = 0`` in their counters.
     """
@@ -72,7 +75,8 @@ class NodePipeline:
     def __init__(self, name: str, filt: OrientationFilter, *, segment: str = "",
                  corrector: Corrector | None = None, aligner: Aligner | None = None,
                  gap_reset_s: float = 1.0, silence_reset_s: float | None = None,
-                 clock: ClockMapper | None = None, startup_aligner: "StartupAligner | None" = None) -> None:
+                 clock: ClockMapper | None = None, startup_aligner: "StartupAligner | None" = None,
+                 bias_tracker=None) -> None:
         if not (gap_reset_s > 0):
             raise ValueError(f"gap_reset_s must be a positive number of seconds, got {gap_reset_s!r}")
         self.name = name
@@ -84,6 +88,7 @@ class NodePipeline:
         self.silence_reset_s = float(gap_reset_s if silence_reset_s is None else silence_reset_s)
         self.clock = clock if clock is not None else ClockMapper()
         self.startup_aligner = startup_aligner
+        self.bias_tracker = bias_tracker
         self.nominal_dt = 1.0 / filt.sample_rate
         self.counters: dict[str, int] = {
             "samples": 0,  # samples offered
@@ -120,6 +125,10 @@ class NodePipeline:
             self._prev_t_host = sample.t_host
         t_mapped = self.clock.update(sample.t_dev, sample.t_host)
         s = self.corrector(sample) if self.corrector is not None else sample
+        bt = self.bias_tracker
+        if bt is not None:
+            bias = bt.update(s.gyr, s.acc, s.mag)
+            s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags, s.extra)
         # the device time expressed on the host clock, for sinks that align nodes in host time
         s.extra["t_host_mapped"] = t_mapped
         q_sensor = self.filter.update(s.gyr, s.acc, s.mag, dt)
@@ -133,6 +142,8 @@ class NodePipeline:
         counters = dict(c)
         counters["reinit"] = int(self._pending_reinit)
         counters["aligned"] = int(sa is None or self.aligner is not None)
+        if bt is not None:
+            counters["bias_valid"] = int(bt.valid)
         self._pending_reinit = False
         return NodeOutput(
             node=self.name,
@@ -200,9 +211,14 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
 
         startup = StartupAligner(node.name, node.segment, load_body(body.model), body.align_window_s,
                                  pose=body.pose, forward=body.forward, subject_yaw_deg=body.subject_yaw_deg)
+    tracker = None
+    if node.track_gyro_bias:
+        from hmcs_daemon.calibration.gyro_bias import RestBiasTracker
+
+        tracker = RestBiasTracker(cfg.filter.sample_rate)
     d = cfg.daemon
     return NodePipeline(node.name, filt, segment=node.segment, corrector=corrector, aligner=aligner,
-                        gap_reset_s=d.gap_reset_s, startup_aligner=startup)
+                        gap_reset_s=d.gap_reset_s, startup_aligner=startup, bias_tracker=tracker)
 
 
 def load_alignment_for(cfg):

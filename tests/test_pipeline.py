@@ -195,3 +195,22 @@ def test_scalar_euler_matches_quaternion_module():
     qs[1] = [1.0, 0.0, 0.0, 0.0]
     for q in qs:
         assert np.allclose(euler_deg(q), Q.to_euler_deg(q), atol=1e-9)
+
+
+def test_gyro_bias_tracked_at_rest_and_removed():
+    from hmcs_daemon.calibration.gyro_bias import RestBiasTracker
+
+    rng = np.random.default_rng(2)
+    bias = np.array([0.02, -0.01, 0.005])
+    f = RecordingFilter()
+    p = NodePipeline("a", f, bias_tracker=RestBiasTracker(100.0))
+    outs = []
+    for i in range(400):  # 4 s still
+        s = sample(i, 0.01 * i)
+        s.gyr = bias + rng.normal(0, 0.001, 3)
+        s.acc = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.01, 3)
+        s.mag = np.array([20.0, 0.0, -40.0]) + rng.normal(0, 0.1, 3)
+        outs.append(p.process(s))
+    assert outs[0].counters["bias_valid"] == 0 and outs[-1].counters["bias_valid"] == 1
+    assert np.abs(f.calls[0][0] - bias).max() < 0.005  # nothing subtracted before the estimate
+    assert np.abs(np.mean([c[0] for c in f.calls[-100:]], axis=0)).max() < 0.001
