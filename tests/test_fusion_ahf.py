@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hmcs_daemon.fusion import accel, ahf, create
 from hmcs_daemon.fusion import quaternion as Q
@@ -473,3 +475,32 @@ def test_state_setter_validates():
         s = f.state
         del s["bias"]
         f.state = s
+
+
+def test_backend_falls_back_without_the_compiled_module(monkeypatch):
+    monkeypatch.setattr(accel, "module", lambda: None)
+    assert make("auto").backend == "python"
+    with pytest.raises(ValueError, match="backend"):
+        make("c")
+
+
+@settings(max_examples=25, deadline=None)
+@given(cuts=st.lists(st.integers(min_value=0, max_value=400), max_size=5), seed=st.integers(0, 2**16))
+def test_any_chunking_equals_one_run(cuts, seed):
+    rng = np.random.default_rng(seed)
+    n = 400
+    gyr = rng.normal(0, 0.5, (n, 3))
+    acc = rng.normal(0, 2.0, (n, 3)) + [0, 0, G]
+    mag = rng.normal(0, 5.0, (n, 3)) + FIELD
+    mag[rng.random(n) < 0.2] = np.nan
+    backend = "c" if accel.available() else "python"
+    whole = make(backend).update_batch(gyr, acc, mag)
+    f = make(backend)
+    parts = []
+    bounds = [0] + sorted(cuts) + [n]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        g = make(backend)
+        g.state = f.state
+        parts.append(g.update_batch(gyr[a:b], acc[a:b], mag[a:b]))
+        f = g
+    assert np.array_equal(np.vstack(parts), whole)
