@@ -504,3 +504,13 @@ def test_any_chunking_equals_one_run(cuts, seed):
         parts.append(g.update_batch(gyr[a:b], acc[a:b], mag[a:b]))
         f = g
     assert np.array_equal(np.vstack(parts), whole)
+
+
+def test_copy_and_pickle_resume_the_run(backend):
+    import copy
+    import pickle
+
+    f, g, a, m, q0 = _settled(backend, gain=0.05)
+    for twin in (copy.deepcopy(f), pickle.loads(pickle.dumps(f))):
+        assert twin.params["gain"] == 0.05 and twin.backend == f.backend
+        assert np.array_equal(twin.update(g, a, m), copy.deepcopy(f).update(g, a, m))

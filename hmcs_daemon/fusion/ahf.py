@@ -759,6 +759,14 @@ class AdaptiveHybridFilter(OrientationFilter):
             self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
         self.reset()
 
+    def __getstate__(self) -> dict[str, Any]:
+        # the compiled stepper holds raw buffers: copy and pickle by parameters and state instead
+        return {"sample_rate": self.sample_rate, "params": dict(self.params), "state": self.state}
+
+    def __setstate__(self, d: dict[str, Any]) -> None:
+        self.__init__(d["sample_rate"], **d["params"])
+        self.state = d["state"]
+
     # ---- OrientationFilter ------------------------------------------------------------------------
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
         """Advance one sample; returns the orientation (4,). See :class:`OrientationFilter`.
