@@ -84,7 +84,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
         else:
             print(f"BROAD trials not found in {broad_dir}: skipped", file=sys.stderr)
     report = acc.Report(estimators, scen_runs, broad_runs, peer_check, seed=args.seed, duration=duration,
-                        broad_dir=str(broad_dir))
+                        broad_dir=str(broad_dir), options=[f"--ahf {kv}" for kv in args.ahf])
     if args.images and not (args.no_plots or args.quick):
         img = Path(args.images)
         conv = {s: SCENARIOS[s].convergence_s for s in scenarios}

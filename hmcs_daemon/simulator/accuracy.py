@@ -421,7 +421,7 @@ def claims_markdown(runs: list[Run], broad_runs: list[Run], ahf: str = "AHF") ->
 
 # ---- pictures -----------------------------------------------------------------------------------
 
-def _envelope(t: np.ndarray, x: np.ndarray, points: int = 1500) -> tuple[np.ndarray, np.ndarray]:
+def _envelope(t: np.ndarray, x: np.ndarray, points: int = 1000) -> tuple[np.ndarray, np.ndarray]:
     """At most ``points`` samples of ``x(t)``: the maximum of each bin, so peaks stay visible."""
     k = max(1, int(np.ceil(t.shape[0] / points)))
     n = (t.shape[0] // k) * k
@@ -462,7 +462,7 @@ def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]
         fig.suptitle(f"{ds}: {SCENARIOS[ds.split('/')[0]].description}", fontsize=10)
         fig.tight_layout()
         p = out_dir / f"accuracy_{ds.replace('/', '_')}.png"
-        fig.savefig(p, dpi=80)
+        fig.savefig(p, dpi=72)
         plt.close(fig)
         paths.append(p)
     return paths
@@ -493,7 +493,7 @@ def plot_broad(runs: list[Run], out_dir: Path) -> Path | None:
     ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()
     p = out_dir / "accuracy_broad.png"
-    fig.savefig(p, dpi=80)
+    fig.savefig(p, dpi=72)
     plt.close(fig)
     return p
 
@@ -513,11 +513,13 @@ class Report:
     duration: float | None = None
     images: list[Path] = field(default_factory=list)
     broad_dir: str = ""
+    #: the options the benchmark was run with, quoted in the report
+    options: list[str] = field(default_factory=list)
 
     def markdown(self, image_prefix: str = "images/") -> str:
         ds = list(dict.fromkeys(r.dataset for r in self.scenario_runs))
         parts = [
-            f"Measured by `python3 tools/bench_accuracy.py` (seed {self.seed}, "
+            f"Measured by `python3 tools/bench_accuracy.py{''.join(' ' + o for o in self.options)}` (seed {self.seed}, "
             f"{'default' if self.duration is None else f'{self.duration:g} s'} scenario length, 100 Hz; "
             f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window).",
             "",
