@@ -100,7 +100,12 @@ class LinkHealth:
         self.bytes_in = 0
         self.foreign = 0  # samples whose node id no configured node has
         self.last_error = ""
-        self.decoder_stats: dict[str, int] = {}
+        self.decoder = None  # the link's StreamDecoder once set up
+
+    @property
+    def decoder_stats(self) -> dict[str, int]:
+        """The decoder's counters (crc_errors, resyncs, bytes_discarded, ...); ``{}`` before set-up."""
+        return self.decoder.stats.as_dict() if self.decoder is not None else {}
 
 
 class NodeHealth:
@@ -278,6 +283,7 @@ class Supervisor:
         try:
             decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
+            lh.decoder = decoder
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
             log.error("%s: cannot set up link %s: %s", spec.name, spec.url, err)
@@ -310,7 +316,6 @@ class Supervisor:
                     self.recorder.link_opened(spec.name, spec.url)
                 ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
                 transport.close()
-                lh.decoder_stats = decoder.stats.as_dict()
                 if ended or self._stop.is_set():
                     break
                 if not self.reconnect:
@@ -323,7 +328,6 @@ class Supervisor:
             log.exception("%s: reader failed", spec.name)
         finally:
             transport.close()
-            lh.decoder_stats = decoder.stats.as_dict()
             if lh.state not in ("failed",):
                 lh.state = "done" if ended else lh.state
             if not self.reconnect or ended:
@@ -358,7 +362,6 @@ class Supervisor:
                     backoff.reset()
                     for s in samples:
                         self._route_sample(s, route, accept_any, nodes, lh)
-                lh.decoder_stats = decoder.stats.as_dict()
             elif getattr(transport, "at_end", False):
                 return True
             if self.watchdog_s and self.reconnect and now - last_valid > self.watchdog_s:
