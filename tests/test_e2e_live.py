@@ -114,7 +114,7 @@ def test_dropped_link_reconnects_while_others_lose_nothing(tmp_path):
     lst = ListSink()
     server, sup = start(cfg, [lst], watchdog_s=0.5)
     time.sleep(1.5)
-    server.drop("forearm", 1.0)  # the pty closes; it reopens at the same path after 1 s
+    server.drop("forearm", 1.5)  # the pty closes; it reopens at the same path after 1.5 s
     time.sleep(3.0)
     sup.stop()
     server.stop()
