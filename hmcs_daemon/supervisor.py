@@ -502,5 +502,19 @@ def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]
             route = {n.node_id: n.name for n in nodes}
             name = "+".join(n.name for n in nodes)
         links.append(LinkSpec(name=name, url=url, format=nodes[0].format, nodes=route,
-                              decoder_options=decoder_options(nodes[0].format, nodes[0])))
+                              decoder_options=decoder_options(nodes[0].format, nodes[0]),
+                              transport_options=transport_options(url, nodes[0])))
     return links
+
+
+def transport_options(url: str, node) -> dict:
+    """Transport keyword arguments for configured node ``node``: an I2C node's chips are set up with
+    its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
+    if not url.startswith("i2c:"):
+        return {}
+    from urllib.parse import parse_qsl
+
+    in_url = {k for k, _ in parse_qsl(url.partition("?")[2])}
+    opts = {"gyro_dps": node.ranges.gyro_dps, "accel_g": node.ranges.accel_g, "mag_gain": node.ranges.mag_gain,
+            "node_id": node.node_id}
+    return {k: v for k, v in opts.items() if v is not None and k not in in_url}

@@ -233,3 +233,21 @@ def test_status_printer_redraws_on_tty_and_thins_plain_streams():
         p.show(st)
     p.show(st, force=True)
     assert plain.getvalue().count("\n") == 3 * 2 and "\x1b" not in plain.getvalue()
+
+
+def test_links_from_config_groups_and_passes_i2c_ranges(tmp_path):
+    from hmcs_daemon import config
+    from hmcs_daemon.supervisor import links_from_config
+
+    p = tmp_path / "c.toml"
+    p.write_text('[[nodes]]\nname = "a"\ntransport = "socket://h:1"\nnode_id = 1\naxis_remap = "x,-y,-z"\n'
+                 '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\n'
+                 '[[nodes]]\nname = "c"\ntransport = "i2c:1?accel_g=4"\n[nodes.ranges]\ngyro_dps = 500\n'
+                 '[[nodes]]\nname = "d"\ntransport = "sim://node?scenario=static"\n')
+    cfg = config.load(p)
+    links = links_from_config(cfg, {"d": "/tmp/pty-d"})
+    assert [(lk.name, lk.url) for lk in links] == [("a+b", "socket://h:1"), ("c", "i2c:1?accel_g=4"),
+                                                   ("d", "/tmp/pty-d")]
+    assert links[0].nodes == {1: "a", 2: "b"} and links[0].decoder_options == {"mag_remap": "x,-y,-z"}
+    assert links[1].transport_options == {"gyro_dps": 500, "mag_gain": 1}  # accel_g from the URL
+    assert links[2].nodes == {None: "d"} and links[2].transport_options == {}
