@@ -91,7 +91,7 @@ class LinkHealth:
 
     def __init__(self, spec: LinkSpec) -> None:
         self.spec = spec
-        self.state = "starting"  # starting | connecting | up | down | done | failed
+        self.state = "starting"  # starting | connecting | up | down | done | failed | stopped
         self.connects = 0
         self.reconnects = 0
         self.link_losses = 0
@@ -328,8 +328,8 @@ class Supervisor:
             log.exception("%s: reader failed", spec.name)
         finally:
             transport.close()
-            if lh.state not in ("failed",):
-                lh.state = "done" if ended else lh.state
+            if lh.state != "failed":
+                lh.state = "done" if ended else "stopped" if self._stop.is_set() else lh.state
             if not self.reconnect or ended:
                 self._end_nodes(spec)
 
