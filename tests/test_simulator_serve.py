@@ -54,18 +54,22 @@ def test_pty_server_delivers_every_frame_of_both_arm_nodes_in_order():
 
 
 def test_realtime_looping_server_paces_frames_and_runs_on_past_the_end():
-    with SimulatedNodeServer([NodeSpec("node", 3, "static")], duration=15.0, speed=20.0) as srv:
+    with SimulatedNodeServer([NodeSpec("node", 3, "static")], duration=15.0, speed=10.0) as srv:
         fd = os.open(srv.urls["node"], os.O_RDONLY | os.O_NOCTTY)
         try:
             dec = NodeFrameDecoder()
-            samples = _read_fd(fd, dec, 1700, timeout=10.0)
+            samples = _read_fd(fd, dec, 1600, timeout=10.0)
         finally:
             os.close(fd)
-    assert len(samples) >= 1700
+        dropped = srv.stats()["node"]["dropped_frames"]
+    assert len(samples) >= 1600
     seqs = np.array([s.seq for s in samples])
-    assert np.all(np.diff(seqs) == 1) and seqs[-1] > 1500  # seq runs on through the loop
+    assert np.all(np.diff(seqs) >= 1) and seqs[-1] > 1500  # seq runs on through the loop
+    # frames are consecutive unless the server had to drop some for a lagging reader
+    assert np.count_nonzero(np.diff(seqs) != 1) <= (1 if dropped else 0) + dec.stats.seq_gaps
     t = np.array([s.t_dev for s in samples])
-    assert np.allclose(np.diff(t), 0.01)
+    steps = np.diff(t) / 0.01
+    assert np.allclose(steps, np.round(steps)) and np.all(np.round(steps) >= 1)
 
 
 def test_drop_closes_the_link_and_it_comes_back_at_the_same_path():

@@ -55,9 +55,10 @@ log = logging.getLogger(__name__)
 
 #: bytes a link may hold unsent before new frames are dropped (about 0.7 s of frames at 100 Hz)
 PENDING_LIMIT = 2500
-#: in real time, unread bytes waiting in a pty beyond which nobody is reading: they are discarded, so a
-#: reader that opens the port later starts with fresh frames, not a stale backlog
+#: in real time, unread bytes waiting in a pty for longer than STALE_TIME mean nobody is reading: they
+#: are discarded, so a reader that opens the port later starts with fresh frames, not a stale backlog
 STALE_LIMIT = 2800
+STALE_TIME = 1.0  # s
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,7 @@ class _PtyLink(_Link):
         self.url = str(self.path)
         self.master: int | None = None
         self.slave: int | None = None
+        self._stale_since: float | None = None
 
     def open(self) -> None:
         master, slave = os.openpty()
@@ -182,8 +184,14 @@ class _PtyLink(_Link):
             pass
         if self.discard_stale and self.slave is not None:
             waiting = struct.unpack("i", fcntl.ioctl(self.slave, termios.FIONREAD, b"\0\0\0\0"))[0]
-            if waiting > STALE_LIMIT:
+            now = time.monotonic()
+            if waiting <= STALE_LIMIT:
+                self._stale_since = None  # a reader keeps the backlog small
+            elif self._stale_since is None:
+                self._stale_since = now
+            elif now - self._stale_since > STALE_TIME:
                 termios.tcflush(self.slave, termios.TCIFLUSH)
+                self._stale_since = None
 
 
 class _TcpLink(_Link):
