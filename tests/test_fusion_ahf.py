@@ -351,6 +351,31 @@ def test_lambda_falls_during_an_acceleration_jolt(backend, reject):
     assert err_deg(q, qt).max() < 1.5
 
 
+def test_earth_frame_accelerometer_low_pass_rides_out_translation(backend):
+    """Back-and-forth translation (3 and 2 m/s^2 at 0.7 and 1.1 Hz) of a still orientation: the raw
+    accelerometer tilts the estimate by several degrees, its earth-frame low-pass (acc_tau) hardly."""
+    n = 2500
+    q0 = Q.from_euler(0.2, -0.1, 0.7)
+    qt = np.tile(q0, (n, 1))
+    t = np.arange(n) * DT
+    lin = np.zeros((n, 3))
+    lin[:, 0] = 3.0 * np.sin(2 * np.pi * 0.7 * t)
+    lin[:, 1] = 2.0 * np.sin(2 * np.pi * 1.1 * t + 1.0)
+    tilt_rms = {}
+    for tau in (0.0, 2.0):
+        rng = np.random.default_rng(10)
+        gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, lin_acc=lin, gyr_noise=0.001, acc_noise=0.03,
+                                mag_noise=0.2)
+        f = make(backend, acc_tau=tau, reject=False)
+        q = f.update_batch(gyr, acc, mag)
+        tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
+                                                  * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
+        tilt_rms[tau] = np.sqrt(np.mean(tilt[1000:] ** 2))
+        assert f.state["acc_earth_lp_initialized"] == (1.0 if tau else 0.0)
+    assert tilt_rms[0.0] > 3.0
+    assert tilt_rms[2.0] < 0.3 * tilt_rms[0.0]
+
+
 @pytest.mark.parametrize("decouple", [True, False])
 def test_only_the_coupled_paper_step_lets_a_magnet_tilt(backend, decouple):
     """The paper's joint 6-row step (decouple_heading=False) couples a field disturbance into tilt;
@@ -452,7 +477,8 @@ def test_reset_forgets_everything(backend):
     ("bias_max", float("inf")), ("rest_gyr_dev", 0.0), ("rest_time", -1.0), ("gravity", 0.0),
     ("acc_norm_tol", -0.1), ("mag_dip_tol", 200.0), ("recovery_time", 0.0), ("reinit_angle", -5.0),
     ("mag_ref_tau", 0.0), ("mag_reference", (-1.0, 60.0)), ("mag_reference", "north"),
-    ("max_dt", 0.0), ("acc_range", -16.0), ("backend", "fortran"), ("sample_rate", 0.0), ("colour", 1),
+    ("max_dt", 0.0), ("acc_range", -16.0), ("acc_tau", -1.0), ("correct_predicted", "no"),
+    ("lambda_errors", "both"), ("backend", "fortran"), ("sample_rate", 0.0), ("colour", 1),
 ])
 def test_invalid_parameters_name_themselves(name, value):
     with pytest.raises(ValueError, match=name):

@@ -43,7 +43,8 @@ def _garbage_input(n, rng):
 
 
 @pytest.mark.parametrize("kw", [{}, dict(decouple_heading=False, bias_mode="paper", gain=1.0),
-                                dict(reject=False, limit_step=False, lambda_min=0.0)])
+                                dict(reject=False, limit_step=False, lambda_min=0.0),
+                                dict(acc_tau=1.5, lambda_errors="estimate", correct_predicted=False)])
 def test_long_random_input_agrees(kw):
     rng = np.random.default_rng(11)
     gyr, acc, mag, dt = _garbage_input(15000, rng)

@@ -16,7 +16,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 2
+#define LAYOUT_VERSION 3
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -24,14 +24,14 @@ enum {
     P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU,
     P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE,
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
-    P_PREDICT_FIRST, P_LAM_SOURCE,
+    P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU,
     N_PARAMS
 };
 
 enum {
     S_Q = 0, S_BIAS = 4, S_ERR_LP = 7, S_LAMBDA, S_ACC_ERR, S_MAG_ERR, S_REF_NORM, S_REF_UP, S_INIT,
     S_ACC_T, S_MAG_T, S_STUCK_T, S_REST_T, S_GYR_LP = 18, S_ACC_LP = 21, S_FLAGS = 24, S_LP_INIT,
-    N_STATE
+    S_AE = 26, S_AE_INIT = 29, N_STATE
 };
 
 enum {
@@ -221,7 +221,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     double acc_err = 0.0, mag_err = 0.0, fa[3], heading_err = 0.0, z_m[3] = {0, 0, 0};
     double rho_a, rho_m, nabla[4] = {0, 0, 0, 0}, lam, cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
     int have_nabla = 0, by_estimate;
-    double norm_dev = 0.0, dip_dev = 0.0;
+    double norm_dev = 0.0, dip_dev = 0.0, ag[3] = {0, 0, 0};
+    int lp_on, have_ag = 0;
     double nw, nx, ny, nz, n;
 
     if (!acc) flags |= ACC_INVALID;
@@ -372,6 +373,33 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
     q[0] = qw; q[1] = qx; q[2] = qy; q[3] = qz;
 
+    /* inclination reading: the accelerometer, or its low-pass in the estimated earth frame */
+    lp_on = P[P_ACC_TAU] > 0.0;
+    if (acc_use) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1; }
+    if (lp_on) {
+        if (acc_use) {
+            double e[3];
+            rotate(q, acc, e);
+            if (S[S_AE_INIT] == 0.0) {
+                S[26] = e[0]; S[27] = e[1]; S[28] = e[2];
+                S[S_AE_INIT] = 1.0;
+            } else {
+                double k2 = dt / P[P_ACC_TAU];
+                k2 = k2 < 1.0 ? k2 : 1.0;
+                S[26] += k2 * (e[0] - S[26]);
+                S[27] += k2 * (e[1] - S[27]);
+                S[28] += k2 * (e[2] - S[28]);
+            }
+        }
+        have_ag = 0;
+        if (S[S_AE_INIT] != 0.0) {
+            double qi[4] = {qw, -qx, -qy, -qz}, bvec[3], bn;
+            rotate(qi, S + S_AE, bvec);
+            bn = sqrt(bvec[0] * bvec[0] + bvec[1] * bvec[1] + bvec[2] * bvec[2]);
+            if (bn > TINY) { ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1; }
+        }
+    }
+
     by_estimate = P[P_LAM_SOURCE] == 0.0;
     predict(q, z_a, fa);
     if (acc) acc_err = by_estimate ? cross_l1(fa, ah) : fabs(an / g0 - 1.0);
@@ -396,10 +424,10 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     decouple = P[P_DECOUPLE] != 0.0;
     rho_a = P[P_RHO_A]; rho_m = P[P_RHO_M];
     {
-        int use_a = acc_use && rho_a > 0.0, use_m = mag_use && rho_m > 0.0 && !decouple;
+        int use_a = have_ag && rho_a > 0.0, use_m = mag_use && rho_m > 0.0 && !decouple;
         if (use_a || use_m) {
             double A[16] = {0}, b[4] = {0, 0, 0, 0}, tr, d;
-            if (use_a) accumulate(A, b, q, z_a, ah, rho_a);
+            if (use_a) accumulate(A, b, q, z_a, ag, rho_a);
             if (use_m) accumulate(A, b, q, z_m, mh, rho_m);
             tr = A[0] + A[5] + A[10] + A[15];
             if (tr > 0.0) {
@@ -450,6 +478,19 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (n > TINY && n < HUGE_VAL) {
         S[0] = nw / n; S[1] = nx / n; S[2] = ny / n; S[3] = nz / n;
     }
+    if (lp_on && S[S_AE_INIT] != 0.0 && gn > TINY) {
+        double uw = qw - cw, ux = qx - cx, uy = qy - cy, uz = qz - cz, un, C[4], r[3];
+        un = sqrt(uw * uw + ux * ux + uy * uy + uz * uz);
+        if (un > TINY && un < HUGE_VAL) {
+            uw = uw / un; ux = ux / un; uy = uy / un; uz = uz / un;
+            C[0] = uw * qw + ux * qx + uy * qy + uz * qz;
+            C[1] = -uw * qx + ux * qw - uy * qz + uz * qy;
+            C[2] = -uw * qy + ux * qz + uy * qw - uz * qx;
+            C[3] = -uw * qz - ux * qy + uy * qx + uz * qw;
+            rotate(C, S + S_AE, r);
+            S[26] = r[0]; S[27] = r[1]; S[28] = r[2];
+        }
+    }
 
     if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !rest))) {
         double gk, e[3];
@@ -466,7 +507,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
 
     far = 0;
     if (acc_use)
-        far = angle(fa, ah) > P[P_REINIT_ANGLE] || (mag_use && fabs(heading_err) > P[P_REINIT_ANGLE]);
+        far = angle(fa, have_ag ? ag : ah) > P[P_REINIT_ANGLE] || (mag_use && fabs(heading_err) > P[P_REINIT_ANGLE]);
     if (far) {
         S[S_STUCK_T] += dt;
         if (S[S_STUCK_T] > P[P_RECOVERY]) {

@@ -42,8 +42,8 @@ P_LIMIT_STEP, P_DECOUPLE, P_DAMPING, P_BIAS_MODE, P_ZETA, P_BIAS_GAIN, P_BIAS_MA
 P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU = range(15, 21)
 P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE = range(21, 28)
 P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
-P_PREDICT_FIRST, P_LAM_SOURCE = 34, 35
-N_PARAMS = 36
+P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU = 34, 35, 36
+N_PARAMS = 37
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -53,14 +53,16 @@ S_ACC_T, S_MAG_T, S_STUCK_T, S_REST_T = range(14, 18)
 S_GYR_LP = 18  # 18..20
 S_ACC_LP = 21  # 21..23
 S_FLAGS, S_LP_INIT = 24, 25
-N_STATE = 26
+S_AE = 26  # 26..28 accelerometer low-pass in the estimated earth frame, m/s^2
+S_AE_INIT = 29
+N_STATE = 30
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("q", 4), ("bias", 3), ("error_lp", 1), ("lambda", 1), ("acc_error", 1), ("mag_error", 1),
     ("mag_ref_norm", 1), ("mag_ref_up", 1), ("initialized", 1), ("acc_reject_time", 1),
     ("mag_reject_time", 1), ("stuck_time", 1), ("rest_time", 1), ("gyr_lp", 3), ("acc_lp", 3),
-    ("flags", 1), ("lp_initialized", 1),
+    ("flags", 1), ("lp_initialized", 1), ("acc_earth_lp", 3), ("acc_earth_lp_initialized", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -414,6 +416,29 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         dw = dx = dy = dz = 0.0
     q = (qw, qx, qy, qz)
 
+    # ---- inclination reading: the accelerometer, or (acc_tau > 0) its low-pass in the estimated earth
+    # frame, where linear accelerations that come and go average out while gravity stays put
+    ag = ah if acc_use else None
+    lp_on = P[P_ACC_TAU] > 0.0
+    if lp_on:
+        if acc_use:
+            ex, ey, ez = _rotate(q, acc)
+            if S[S_AE_INIT] == 0.0:
+                S[26], S[27], S[28] = ex, ey, ez
+                S[S_AE_INIT] = 1.0
+            else:
+                k = dt / P[P_ACC_TAU]
+                k = k if k < 1.0 else 1.0
+                S[26] += k * (ex - S[26])
+                S[27] += k * (ey - S[27])
+                S[28] += k * (ez - S[28])
+        ag = None
+        if S[S_AE_INIT] != 0.0:
+            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[26], S[27], S[28]))
+            n = math.sqrt(bx * bx + by * by + bz * bz)
+            if n > _TINY:
+                ag = (bx / n, by / n, bz / n)
+
     # ---- errors (eqs. 22-23) and the Gauss-Newton direction (eqs. 5-12)
     z_a = (0.0, 0.0, 1.0)
     acc_err = mag_err = 0.0
@@ -440,9 +465,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     decouple = P[P_DECOUPLE] != 0.0
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
     refs, meas, rhos = [], [], []
-    if acc_use and rho_a > 0.0:
+    if ag is not None and rho_a > 0.0:
         refs.append(z_a)
-        meas.append(ah)
+        meas.append(ag)
         rhos.append(rho_a)
     if mag_use and rho_m > 0.0 and not decouple:
         refs.append(z_m)
@@ -494,6 +519,17 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     if n > _TINY and n < math.inf:
         S[0], S[1], S[2], S[3] = nw / n, nx / n, ny / n, nz / n
+    if lp_on and S[S_AE_INIT] != 0.0 and gn > _TINY:
+        # the correction turns the estimated earth frame: turn the stored low-pass with it, C = u q^-1
+        uw, ux, uy, uz = qw - cw, qx - cx, qy - cy, qz - cz
+        n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
+        if n > _TINY and n < math.inf:
+            uw, ux, uy, uz = uw / n, ux / n, uy / n, uz / n
+            C = (uw * qw + ux * qx + uy * qy + uz * qz,
+                 -uw * qx + ux * qw - uy * qz + uz * qy,
+                 -uw * qy + ux * qz + uy * qw - uz * qx,
+                 -uw * qz - ux * qy + uy * qx + uz * qw)
+            S[26], S[27], S[28] = _rotate(C, (S[26], S[27], S[28]))
 
     # ---- drift compensation, eqs. 24-25: w_err = 2 q^-1 * d (vector part)
     if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not rest)):
@@ -511,7 +547,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     # ---- recovery bound: undisturbed sensors persistently far from the estimate -> re-initialise
     far = False
     if acc_use:
-        far = _angle(fa, ah) > P[P_REINIT_ANGLE] or (mag_use and abs(heading_err) > P[P_REINIT_ANGLE])
+        far = _angle(fa, ag if ag is not None else ah) > P[P_REINIT_ANGLE] or (mag_use and abs(heading_err) > P[P_REINIT_ANGLE])
     if far:
         S[S_STUCK_T] += dt
         if S[S_STUCK_T] > P[P_RECOVERY]:
@@ -639,6 +675,9 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param correct_predicted: evaluate the Gauss-Newton step at the gyroscope-propagated orientation
         (the readings of t + dt against the prediction for t + dt); False is eq. 20 literally, which
         makes the estimate lead the truth by one sample at a constant rate.
+    :param acc_tau: time constant (s) of an accelerometer low-pass kept in the estimated earth frame
+        and used for the inclination correction (linear accelerations average out there); 0 uses
+        each raw reading, as the paper does.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
     :param bias_mode: "adaptive" (rest + motion), "paper" (eqs. 24-25 with ``zeta``) or "off".
     :param zeta: drift gain of eqs. 24-25 in "paper" mode, rad/s^2.
@@ -674,7 +713,7 @@ class AdaptiveHybridFilter(OrientationFilter):
     _DEFAULTS: dict[str, Any] = dict(
         rho_a=1.0, rho_m=1.0, lambda_max=2.0, lambda_min=0.02, lambda_error_gain=10.0,
         lambda_smoothing=0.9, lambda_errors="reference", gain=0.02, limit_step=True, decouple_heading=True,
-        correct_predicted=True, gn_damping=1e-3,
+        correct_predicted=True, acc_tau=0.0, gn_damping=1e-3,
         bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.05, bias_max=0.05,
         rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.035, rest_time=1.5, rest_lp_tau=0.5,
         bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.1,
@@ -704,6 +743,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_DECOUPLE] = _flag("decouple_heading", cfg["decouple_heading"])
         P[P_DAMPING] = rng("gn_damping", cfg["gn_damping"], 1e-9, 1.0)
         P[P_PREDICT_FIRST] = _flag("correct_predicted", cfg["correct_predicted"])
+        P[P_ACC_TAU] = common.non_negative("acc_tau", cfg["acc_tau"])
         src = cfg["lambda_errors"]
         if src not in _LAMBDA_SOURCES:
             raise ValueError(f"lambda_errors must be one of {', '.join(_LAMBDA_SOURCES)}, got {src!r}")
