@@ -14,7 +14,7 @@ def test_simulate_writes_frames_truth_and_fuse_input_that_fuse_reads(tmp_path, c
     out = capsys.readouterr().out
     assert "static_node.bin" in out and "10 s" in out
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["static_node.bin", "static_node.csv", "static_node_truth.csv"]
+    assert names == ["static_node.bin", "static_node.csv", "static_node.dump", "static_node_truth.csv"]
     assert (tmp_path / "static_node.bin").stat().st_size == 35 * 2000
     fused = tmp_path / "fused.csv"
     assert main(["fuse", str(tmp_path / "static_node.csv"), "-o", str(fused), "-q"]) == 0

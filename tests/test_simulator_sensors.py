@@ -141,6 +141,11 @@ def test_recording_decodes_to_the_traces_si_values(tmp_path):
     assert np.allclose(csv[:, 1:4], tr.gyr) and np.array_equal(np.isnan(csv[:, 7:]), np.isnan(tr.mag))
     truth = np.genfromtxt(paths["truth"], delimiter=",", names=True)
     assert np.allclose(np.stack([truth[c] for c in ("qw", "qx", "qy", "qz")], axis=1), tr.q, atol=1e-8)
+    from drivers.dump import DumpReader
+
+    records = DumpReader(paths["dump"]).read_all()
+    assert b"".join(chunk for _, chunk in records) == data
+    assert np.allclose([t for t, _ in records], tr.t)
 
 
 def test_arm_truth_csv_has_segments_and_elbow(tmp_path):

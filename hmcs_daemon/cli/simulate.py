@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.scenario}: {spec.description}; {result.duration:g} s at {result.rate:g} Hz, seed {args.seed}; "
           f"errors count after {spec.convergence_s:g} s")
     for node, p in paths.items():
-        print(f"  {node}: frames {p['bin']}  truth {p['truth']}  fuse input {p['csv']}")
+        print(f"  {node}: frames {p['bin']}  recording {p['dump']}  truth {p['truth']}  fuse input {p['csv']}")
     return 0
 
 

@@ -4,6 +4,8 @@ Per node of a run, in ``out_dir`` (``PREFIX`` defaults to the scenario name):
 
 - ``PREFIX_NODE.bin``: the byte stream the node would send, HMCS node frames v1
   (:func:`drivers.formats.node_frame.encode_imu_frame`: raw chip registers verbatim, ``seq``, ``t_dev_us``);
+- ``PREFIX_NODE.dump``: the same frames as a recording file (:mod:`drivers.dump`), one frame per
+  record arriving at its sample time, for ``hmcs replay``;
 - ``PREFIX_NODE_truth.csv``: ``t,qw,qx,qy,qz`` (sensor to ENU), plus ``seg_qw..seg_qz`` (the body
   segment's frame) and ``elbow_deg`` when the scenario has them;
 - ``PREFIX_NODE.csv``: the ``hmcs fuse`` input, ``t,gx,gy,gz,ax,ay,az,mx,my,mz`` in s, rad/s, m/s^2 and
@@ -93,8 +95,10 @@ def write_truth_csv(result: SimResult, node: str, path: str | Path) -> Path:
 def write_recording(result: SimResult, out_dir: str | Path, prefix: str | None = None) -> dict[str, dict[str, Path]]:
     """Write every node of ``result`` into ``out_dir`` (created if missing).
 
-    :returns: ``{node: {"bin": path, "truth": path, "csv": path}}``.
+    :returns: ``{node: {"bin": path, "dump": path, "truth": path, "csv": path}}``.
     """
+    from drivers.dump import DumpWriter
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     prefix = result.scenario if prefix is None else prefix
@@ -103,8 +107,15 @@ def write_recording(result: SimResult, out_dir: str | Path, prefix: str | None =
         stem = f"{prefix}_{name}"
         b = out / f"{stem}.bin"
         b.write_bytes(stream_bytes(tr))
+        d = out / f"{stem}.dump"
+        meta = {"simulated_scenario": result.scenario, "seed": result.seed, "node_id": tr.node_id}
+        with DumpWriter(d, node=name, url=f"sim://{name}?scenario={result.scenario}", wire_format="hmcs",
+                        metadata=meta) as w:
+            for i, frame in enumerate(iter_frames(tr)):
+                w.write(frame, float(tr.t[i]))
         paths[name] = {
             "bin": b,
+            "dump": d,
             "truth": write_truth_csv(result, name, out / f"{stem}_truth.csv"),
             "csv": write_fuse_csv(tr, out / f"{stem}.csv"),
         }
