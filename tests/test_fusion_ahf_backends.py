@@ -67,7 +67,8 @@ def test_per_sample_agrees_for_every_input_type():
         elif kind == 2:
             args = (gyr[i].astype(np.float32), acc[i].astype(np.float32), m, np.float64(dt[i]))
         elif kind == 3:
-            args = (np.round(np.nan_to_num(gyr[i], posinf=99.0)).astype(int), np.round(acc[i]).astype(np.int16), m, None)
+            args = (np.round(np.nan_to_num(gyr[i], posinf=99.0)).astype(int),
+                    np.round(acc[i]).astype(np.int16), m, None)
         else:
             args = (gyr[i], acc[i], m, dt[i])
         qp = p.update(*args)

@@ -547,7 +547,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     # ---- recovery bound: undisturbed sensors persistently far from the estimate -> re-initialise
     far = False
     if acc_use:
-        far = _angle(fa, ag if ag is not None else ah) > P[P_REINIT_ANGLE] or (mag_use and abs(heading_err) > P[P_REINIT_ANGLE])
+        lim = P[P_REINIT_ANGLE]
+        far = _angle(fa, ag if ag is not None else ah) > lim or (mag_use and abs(heading_err) > lim)
     if far:
         S[S_STUCK_T] += dt
         if S[S_STUCK_T] > P[P_RECOVERY]:
