@@ -281,7 +281,7 @@ def run_broad(estimators: list[Estimator], broad_dir: Path, limit: int | None = 
 
 def check_peers(estimators: list[Estimator], seed: int = 0) -> dict[str, float]:
     """Total-error RMSE (deg) of each peer on the static scenario: a sanity check of units and frames."""
-    res = simulate("static", duration=20.0, seed=seed)
+    res = simulate("static", seed=seed)
     tr = res.nodes["node"]
     out = {}
     for est in estimators:
@@ -529,7 +529,8 @@ class Report:
             parts.append(f"- **{e.name}**: " + (e.missing if e.run is None else (e.note or "default parameters")))
         if self.peer_check:
             parts.append("")
-            parts.append("Peer sanity check on `static` (total RMSE; near zero means units and frames are right): "
+            parts.append("Peer sanity check on `static`, 60 s (total RMSE after 10 s; a unit or frame mistake "
+                         "shows as tens of degrees): "
                          + ", ".join(f"{k} {_f(v)} deg" for k, v in self.peer_check.items()) + ".")
         parts += ["", "### Table 1, measured on the simulator", "",
                   "Mean and max absolute Euler-angle errors (deg). Columns: `static` (Static/Nonmagnetic), "
