@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -75,8 +76,8 @@ def read_log(path: str | Path) -> Log:
     with path.open(newline="") as fh:
         reader = csv.reader(fh)
         header: list[str] | None = None
-        rows: list[list[float]] = []
-        lines: list[int] = []
+        rows = array("d")  # flat, 10 values a row: a million rows stay at 80 MB
+        lines = array("q")
         for row in reader:
             line = reader.line_num
             if not row or all(c.strip() == "" for c in row) or row[0].lstrip().startswith("#"):
@@ -103,14 +104,14 @@ def read_log(path: str | Path) -> Log:
             m = values[1:4]
             if any(math.isnan(v) for v in m) and not all(math.isnan(v) for v in m):
                 raise FormatError(f"{path}:{line}: mx,my,mz must be all given or all empty")
-            rows.append(values)
+            rows.extend(values)
             lines.append(line)
     if header is None:
         raise FormatError(f"{path}: empty file (expected a header t,gx,gy,gz,ax,ay,az,mx,my,mz)")
-    a = np.array(rows, dtype=float).reshape(-1, len(OPTIONAL) + len(REQUIRED))
+    a = np.frombuffer(rows, dtype=float).reshape(-1, len(OPTIONAL) + len(REQUIRED))
     t = a[:, 0] if "t" in header else None
     return Log(t=t, mag=np.ascontiguousarray(a[:, 1:4]), gyr=np.ascontiguousarray(a[:, 4:7]),
-               acc=np.ascontiguousarray(a[:, 7:10]), lines=np.array(lines, dtype=int))
+               acc=np.ascontiguousarray(a[:, 7:10]), lines=np.frombuffer(lines, dtype=np.int64).copy())
 
 
 def nominal_rate(log: Log, rate: float | None) -> float:
