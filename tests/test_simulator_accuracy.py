@@ -66,3 +66,16 @@ def test_markdown_section_is_replaced_between_markers(tmp_path):
     assert "old" not in text and "TRUTHY" in text
     acc.write_markdown(report, path)  # idempotent
     assert text == path.read_text()
+
+
+def test_several_seeds_merge_into_one_row_per_dataset():
+    ests = [_truth_estimator()]
+    one = acc.run_scenarios(ests, ["static"], seed=0, duration=15.0)
+    two = acc.run_scenarios(ests, ["static"], seed=0, duration=15.0, seeds=2)
+    assert len(one) == len(two) == 1
+    a, b = one[0].summary, two[0].summary
+    assert b.samples == 2 * a.samples
+    assert b.roll_max >= a.roll_max and b.total_rmse > 0
+    assert two[0].total is not None  # the first seed's series is kept for the pictures
+    with pytest.raises(ValueError):
+        acc.run_scenarios(ests, ["static"], seeds=0)

@@ -25,6 +25,8 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder of BROAD .npz trials (default ../shared/datasets/broad; skipped when absent)")
     p.add_argument("--no-broad", action="store_true", help="skip the BROAD trials")
     p.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="run every scenario with N seeds from --seed on and aggregate (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="scenario length (default 60 s)")
     p.add_argument("--filters", default=",".join(HMCS_FILTERS), help="project filters to measure (comma list)")
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help="scenarios to run (comma list)")
@@ -74,7 +76,10 @@ def run_accuracy(args: argparse.Namespace) -> int:
     print("checking peers on the static scenario ...", file=sys.stderr)
     peer_check = acc.check_peers(estimators, seed=args.seed)
     print("simulated scenarios:", file=sys.stderr)
-    scen_runs = acc.run_scenarios(estimators, scenarios, seed=args.seed, duration=duration)
+    if args.seeds < 1:
+        print("hmcs bench accuracy: --seeds must be >= 1", file=sys.stderr)
+        return 2
+    scen_runs = acc.run_scenarios(estimators, scenarios, seed=args.seed, duration=duration, seeds=args.seeds)
     broad_runs: list = []
     broad_dir = Path(args.broad)
     if not args.no_broad:
@@ -84,7 +89,9 @@ def run_accuracy(args: argparse.Namespace) -> int:
         else:
             print(f"BROAD trials not found in {broad_dir}: skipped", file=sys.stderr)
     report = acc.Report(estimators, scen_runs, broad_runs, peer_check, seed=args.seed, duration=duration,
-                        broad_dir=str(broad_dir), options=[f"--ahf {kv}" for kv in args.ahf])
+                        broad_dir=str(broad_dir), seeds=args.seeds,
+                        options=([f"--seeds {args.seeds}"] if args.seeds > 1 else [])
+                        + [f"--ahf {kv}" for kv in args.ahf])
     if args.images and not (args.no_plots or args.quick):
         img = Path(args.images)
         conv = {s: SCENARIOS[s].convergence_s for s in scenarios}

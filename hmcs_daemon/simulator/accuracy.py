@@ -240,21 +240,61 @@ def evaluate(est: Estimator, dataset: str, gyr, acc, mag, rate, q_ref, mask, t=N
 
 
 def run_scenarios(estimators: list[Estimator], scenarios: list[str], seed: int = 0,
-                  duration: float | None = None) -> list[Run]:
+                  duration: float | None = None, seeds: int = 1) -> list[Run]:
     """Every estimator on every node of every scenario; datasets are named ``scenario`` or
-    ``scenario/node`` for multi-node scenarios."""
-    runs = []
-    for name in scenarios:
-        res = simulate(name, duration=duration, seed=seed)
-        mask = res.after_convergence()
-        for node, tr in res.nodes.items():
-            ds = name if len(res.nodes) == 1 else f"{name}/{node}"
-            for est in estimators:
-                r = evaluate(est, ds, tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask, t=tr.t)
-                runs.append(r)
-                _progress(f"  {ds:<24} {est.name:<7} " + (f"total RMSE {r.summary.total_rmse:6.2f} deg "
-                                                          f"({r.seconds:.1f} s)" if r.summary else r.error))
-    return runs
+    ``scenario/node`` for multi-node scenarios.
+
+    With ``seeds`` > 1 each scenario runs with seeds ``seed .. seed + seeds - 1`` and each row is
+    their aggregate (:func:`merge_runs`); the error series kept for the pictures are the first seed's.
+    """
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
+    per_seed: list[list[Run]] = []
+    for k in range(seeds):
+        runs = []
+        for name in scenarios:
+            res = simulate(name, duration=duration, seed=seed + k)
+            mask = res.after_convergence()
+            for node, tr in res.nodes.items():
+                ds = name if len(res.nodes) == 1 else f"{name}/{node}"
+                for est in estimators:
+                    r = evaluate(est, ds, tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask, t=tr.t, keep_series=k == 0)
+                    runs.append(r)
+                    _progress(f"  {ds:<24} seed {seed + k:<3} {est.name:<7} "
+                              + (f"total RMSE {r.summary.total_rmse:6.2f} deg ({r.seconds:.1f} s)"
+                                 if r.summary else r.error))
+        per_seed.append(runs)
+    return per_seed[0] if seeds == 1 else merge_runs(per_seed)
+
+
+def merge_runs(per_seed: list[list[Run]]) -> list[Run]:
+    """One row per (estimator, data set) from several seeds: means averaged, maxima the largest,
+    RMSEs pooled (root of the mean square over all seeds' samples); a failure in any seed fails the row."""
+    out = []
+    for rows in zip(*per_seed):
+        first = rows[0]
+        bad = next((r for r in rows if r.summary is None), None)
+        if bad is not None:
+            out.append(Run(first.estimator, first.dataset, None, error=bad.error, t=first.t))
+            continue
+        ss = [r.summary for r in rows]
+        w = np.array([s.samples for s in ss], dtype=float)
+
+        def mean(f):
+            return float(np.average([getattr(s, f) for s in ss], weights=w))
+
+        def pooled(f):
+            return float(np.sqrt(np.average([getattr(s, f) ** 2 for s in ss], weights=w)))
+
+        summ = metrics.ErrorSummary(
+            roll_mean=mean("roll_mean"), roll_max=max(s.roll_max for s in ss),
+            pitch_mean=mean("pitch_mean"), pitch_max=max(s.pitch_max for s in ss),
+            heading_mean=mean("heading_mean"), heading_max=max(s.heading_max for s in ss),
+            inclination_rmse=pooled("inclination_rmse"), heading_rmse=pooled("heading_rmse"),
+            total_rmse=pooled("total_rmse"), samples=int(w.sum()))
+        out.append(Run(first.estimator, first.dataset, summ, sum(r.seconds for r in rows), t=first.t,
+                       total=first.total, heading=first.heading, inclination=first.inclination))
+    return out
 
 
 def broad_trials(broad_dir: Path) -> list[Path]:
@@ -511,6 +551,7 @@ class Report:
     peer_check: dict[str, float] = field(default_factory=dict)
     seed: int = 0
     duration: float | None = None
+    seeds: int = 1
     images: list[Path] = field(default_factory=list)
     broad_dir: str = ""
     #: the options the benchmark was run with, quoted in the report
@@ -519,7 +560,10 @@ class Report:
     def markdown(self, image_prefix: str = "images/") -> str:
         ds = list(dict.fromkeys(r.dataset for r in self.scenario_runs))
         parts = [
-            f"Measured by `python3 tools/bench_accuracy.py{''.join(' ' + o for o in self.options)}` (seed {self.seed}, "
+            f"Measured by `python3 tools/bench_accuracy.py{''.join(' ' + o for o in self.options)}` ("
+            + (f"seed {self.seed}" if self.seeds == 1 else
+               f"seeds {self.seed}-{self.seed + self.seeds - 1}: means averaged, maxima the largest, RMSEs pooled; "
+               f"pictures from seed {self.seed}") + ", "
             f"{'default' if self.duration is None else f'{self.duration:g} s'} scenario length, 100 Hz; "
             f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window).",
             "",
