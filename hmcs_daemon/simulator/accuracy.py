@@ -526,8 +526,9 @@ def plot_broad(runs: list[Run], out_dir: Path) -> Path | None:
         vals = [idx[(n, t)].summary.total_rmse if (n, t) in idx and idx[(n, t)].summary else np.nan for t in trials]
         ax.bar(np.arange(len(trials)) + k * w, vals, w, label=n)
     ax.set_xticks(np.arange(len(trials)) + 0.4 - w / 2)
-    ax.set_xticklabels([t.split("_", 1)[1][:24] for t in trials], rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("total-error RMSE (deg)")
+    ax.set_xticklabels([t[:30] for t in trials], rotation=20, ha="right", fontsize=7)
+    ax.set_ylabel("total-error RMSE (deg, log scale)")
+    ax.set_yscale("log")
     ax.set_title("BROAD development trials (Laidig et al. 2021, CC BY 4.0)", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(True, axis="y", alpha=0.3)
