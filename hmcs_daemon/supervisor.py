@@ -30,7 +30,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
-from drivers.errors import LinkLostError, TransportError
+from drivers.errors import DeviceError, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
 from hmcs_daemon.pipeline import NodePipeline
@@ -295,7 +295,7 @@ class Supervisor:
                 lh.state = "connecting"
                 try:
                     transport.open()
-                except TransportError as err:
+                except (TransportError, DeviceError) as err:  # DeviceError: an I2C chip missing or wrong
                     lh.open_failures += 1
                     if str(err) != lh.last_error:
                         log.warning("%s: cannot open %s: %s", spec.name, spec.url, err)
@@ -342,7 +342,7 @@ class Supervisor:
                 data, t_host = transport.read(self.read_timeout_s)
             except EOFError:
                 return True
-            except LinkLostError as err:
+            except (LinkLostError, DeviceError) as err:
                 lh.link_losses += 1
                 lh.last_error = str(err)
                 log.warning("%s: link lost: %s", spec.name, err)

@@ -251,3 +251,22 @@ def test_links_from_config_groups_and_passes_i2c_ranges(tmp_path):
     assert links[0].nodes == {1: "a", 2: "b"} and links[0].decoder_options == {"mag_remap": "x,-y,-z"}
     assert links[1].transport_options == {"gyro_dps": 500, "mag_gain": 1}  # accel_g from the URL
     assert links[2].nodes == {None: "d"} and links[2].transport_options == {}
+
+
+def test_device_errors_retry_like_transport_errors():
+    from drivers.errors import DeviceError
+
+    class Flaky(ScriptedTransport):
+        def open(self):
+            if self.open_errors:
+                self.open_errors -= 1
+                raise DeviceError("no MPU6050 answers at 0x68")
+            super().open()
+
+    t = Flaky([frame(1, 0), DeviceError("I2C read failed"), frame(1, 1)], open_errors=2)
+    sup, _ = make({"/dev/a": t}, watchdog_s=0)
+    sup.start()
+    assert wait_for(lambda: sup.node_health["dev_a"].outputs == 2)
+    sup.stop()
+    lh = sup.link_health["dev_a"]
+    assert lh.open_failures == 2 and lh.link_losses == 1 and lh.reconnects == 1
