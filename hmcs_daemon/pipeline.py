@@ -12,7 +12,7 @@ Time steps and gaps:
   gyroscope integration stays right when frames were lost.
 - A sample whose device time does not advance (duplicate, or out of order) is dropped and counted.
 - A gap longer than ``gap_reset_s``, a device clock that steps backwards, or a long silence in arrival
-  time re-initialises the filter and the clock mapping; the next output carries ``reinit = True`` in
+  time re-initialises the filter and the clock mapping; the next output carries ``reinit = 1`` in
   its counters so sinks can mark the break. These decisions depend only on the samples, so a replay
   of a recording reproduces them exactly.
 """
@@ -62,8 +62,10 @@ class NodePipeline:
     :param corrector: sensor calibration applied to every sample before the filter, or ``None``.
     :param aligner: maps the filter's sensor orientation to the segment orientation, or ``None``.
     :param gap_reset_s: device-time gap (seconds) beyond which the filter is re-initialised.
-    :param silence_reset_s: arrival-time silence (seconds) beyond which the clock mapping is reset
-        (a link that came back may have been re-established with new delays).
+    :param silence_reset_s: arrival-time silence (seconds) beyond which the node starts over, filter
+        and clock mapping (a link that came back has new delays); default ``gap_reset_s``. A reconnect
+        after the watchdog always exceeds it, so the reset follows from the data and a replay, which
+        has no reconnects, resets at the same sample.
     :param clock: the device-to-host clock mapper (a fresh :class:`ClockMapper` by default).
     :param bias_tracker: a :class:`hmcs_daemon.calibration.gyro_bias.RestBiasTracker` fed every
         calibrated sample; its bias (found at start-up while still, tracked at rest) is subtracted from
@@ -89,7 +91,6 @@ class NodePipeline:
         self.clock = clock if clock is not None else ClockMapper()
         self.startup_aligner = startup_aligner
         self.bias_tracker = bias_tracker
-        self.nominal_dt = 1.0 / filt.sample_rate
         self.counters: dict[str, int] = {
             "samples": 0,  # samples offered
             "outputs": 0,  # fused outputs produced
