@@ -311,7 +311,10 @@ class Supervisor:
                     lh.reconnects += 1
                     log.info("%s: reconnected to %s", spec.name, spec.url)
                 lh.state = "up"
-                decoder.reset()  # a partial frame from before the break is worthless
+                # The decoder is deliberately not reset: a partial frame left from before the break
+                # cannot pass the CRC (it is slid over and counted as a resync), and keeping the
+                # sequence and clock-unwrap state makes a replay, which sees no reconnects, decode
+                # exactly as the live run did.
                 if self.recorder is not None:
                     self.recorder.link_opened(spec.name, spec.url)
                 ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
