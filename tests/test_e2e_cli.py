@@ -144,3 +144,46 @@ def test_config_error_from_cli(tmp_path, capsys):
     assert main(["run", str(bad), "--no-rerun"]) == 1
     err = capsys.readouterr().err
     assert str(bad) in err and "nodes[0].transprot" in err and "'transport'" in err
+
+
+def test_replay_equals_live_across_reconnects_and_garbage(tmp_path):
+    """Live: one link drops and comes back, another gets garbage; the replay of the recording (which
+    has no reconnects) still gives byte-identical outputs."""
+    from hmcs_daemon import config
+    from hmcs_daemon.pipeline import pipeline_from_config
+    from hmcs_daemon.simulator.serve import NodeSpec, SimulatedNodeServer
+    from hmcs_daemon.sinks.csv_sink import CsvSink
+    from hmcs_daemon.sinks.recorder import Recorder
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+
+    p = tmp_path / "two.toml"
+    p.write_text('[[nodes]]\nname = "upper_arm"\ntransport = "sim://upper_arm?scenario=arm_swing"\nnode_id = 1\n'
+                 '[[nodes]]\nname = "forearm"\ntransport = "sim://forearm?scenario=arm_swing"\nnode_id = 2\n')
+    cfg = config.load(p)
+    server = SimulatedNodeServer([NodeSpec.from_url(n.transport, name=n.name, node_id=n.node_id)
+                                  for n in cfg.nodes], speed=2.0)
+    urls = server.start()
+    links = links_from_config(cfg, urls)
+    rec = Recorder(tmp_path / "rec", links, config_path=p)
+    sup = Supervisor(links, {n.name: pipeline_from_config(n, cfg) for n in cfg.nodes},
+                     [CsvSink(tmp_path / "live")], recorder=rec, watchdog_s=0.5, backoff_initial_s=0.1,
+                     backoff_max_s=0.2)
+    sup.start()
+    time.sleep(1.0)
+    server.drop("forearm", 1.5)
+    for _ in range(4):
+        server.inject_garbage("upper_arm", 200)
+        time.sleep(0.4)
+    time.sleep(1.5)
+    sup.stop()
+    server.stop()
+    assert sup.link_health["forearm"].reconnects >= 1
+    assert sup.link_health["upper_arm"].decoder_stats["bytes_discarded"] > 0
+    assert main(["replay", str(tmp_path / "rec"), "--csv", str(tmp_path / "replay"), "--no-rerun",
+                 "--no-status"]) == 0
+    for node in ("upper_arm", "forearm"):
+        live = (tmp_path / "live" / f"{node}.csv").read_text()
+        assert len(live.splitlines()) > 300
+        assert (tmp_path / "replay" / f"{node}.csv").read_text() == live, node
+    fore = read_csv(tmp_path / "live" / "forearm.csv")
+    assert any(r[-1] == "1" for r in fore)  # the break re-initialised the forearm in both runs
