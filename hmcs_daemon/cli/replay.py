@@ -92,7 +92,13 @@ def plan_replay(dump_paths: list[Path], config_path: str | None, raw_format: str
     if missing:
         raise ConfigError(f"{cfg.path or '<config>'}: the dumps hold nodes {', '.join(missing)}, which the "
                           f"config does not have")
-    return dataclasses.replace(cfg, nodes=nodes), urls
+    cfg = dataclasses.replace(cfg, nodes=nodes)
+    save = cfg.outputs.rerun.save
+    if save is not None:
+        # never overwrite the live run's file with the replay's
+        rr = dataclasses.replace(cfg.outputs.rerun, save=save.with_name(save.stem + "-replay.rrd"))
+        cfg = dataclasses.replace(cfg, outputs=dataclasses.replace(cfg.outputs, rerun=rr))
+    return cfg, urls
 
 
 def _ident(name: str) -> str:
