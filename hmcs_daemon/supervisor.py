@@ -418,6 +418,17 @@ class Supervisor:
                 continue
             if out is None:
                 continue
+            # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+            lh = nh.link
+            c = out.counters
+            c["drops"] = nh.drops
+            c["reconnects"] = lh.reconnects
+            c["watchdog_trips"] = lh.watchdog_trips
+            dec = lh.decoder
+            if dec is not None:
+                ds = dec.stats
+                c["crc_errors"] = ds.crc_errors
+                c["resyncs"] = ds.resyncs
             self._deliver(out, sinks, nh)
             nh.outputs += 1
             nh.last_counters = out.counters

@@ -125,6 +125,9 @@ def test_link_loss_reconnects_and_other_link_loses_nothing():
     sup.stop()
     assert tr["/dev/a"].opens == 2 and sup.link_health["dev_a"].reconnects == 1
     assert sup.link_health["dev_a"].link_losses == 1
+    last_a = [o for o in sink.outputs if o.node == "dev_a"][-1]
+    assert last_a.counters["reconnects"] == 1 and last_a.counters["drops"] == 0
+    assert last_a.counters["crc_errors"] == 0 and "resyncs" in last_a.counters
     assert tr["/dev/b"].opens == 1 and sup.link_health["dev_b"].reconnects == 0
     assert sorted(o.sample.seq for o in sink.outputs if o.node == "dev_b") == list(range(40))
     assert tr["/dev/a"].closes == 2
