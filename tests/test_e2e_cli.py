@@ -187,3 +187,10 @@ def test_replay_equals_live_across_reconnects_and_garbage(tmp_path):
         assert (tmp_path / "replay" / f"{node}.csv").read_text() == live, node
     fore = read_csv(tmp_path / "live" / "forearm.csv")
     assert any(r[-1] == "1" for r in fore)  # the break re-initialised the forearm in both runs
+
+
+def test_bad_output_options_are_clear_errors(capsys):
+    assert main(["run", "--save", "x.txt", "--duration", "1"]) == 1
+    assert "must end in .rrd" in capsys.readouterr().err
+    assert main(["run", "--connect", "http://x", "--duration", "1"]) == 1
+    assert "rerun+http://" in capsys.readouterr().err

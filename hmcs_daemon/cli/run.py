@@ -68,8 +68,13 @@ def rerun_plan(cfg, args):
             connect = rr.connect or None if rr.mode == "connect" else None
             serve = rr.serve_port if rr.mode == "serve" else None
             save = rr.save
-    return plan_outputs(spawn=spawn, connect=connect, save=save, serve=serve if serve is not None else False,
-                        fallback_dir=Path.cwd())
+    try:
+        return plan_outputs(spawn=spawn, connect=connect, save=save,
+                            serve=serve if serve is not None else False, fallback_dir=Path.cwd())
+    except ValueError as err:  # a bad --connect URL or --save name
+        from hmcs_daemon.errors import ConfigError
+
+        raise ConfigError(f"Rerun output: {err}") from None
 
 
 def open_sinks(cfg, args, err=sys.stderr) -> list:
