@@ -120,20 +120,50 @@ def test_gda_one_step_follows_the_normalised_gradient():
 
 # ------------------------------------------------------------------------------------------- HF
 @pytest.mark.parametrize("iterations", [3, 6])
-def test_hf_gauss_newton_solves_the_attitude(iterations):
-    """With k = 1 the output is the Gauss-Newton acc/mag solution itself: from a 10 degree error it
-    reaches the true pose (noise-free data) in a few iterations."""
+def test_hf_joint_gauss_newton_solves_the_attitude(iterations):
+    """With k = 1 the output is the acc/mag solution itself: the joint Gauss-Newton reaches the true
+    pose (noise-free data) from a 10 degree error in a few iterations."""
     start = quat.multiply(quat.from_axis_angle([0.3, -0.7, 0.6], math.radians(10.0)), POSE)
     acc, mag = _meas(POSE)
-    f = HybridFilter(q0=start, k=1.0, zeta=0.0, iterations=iterations)
+    f = HybridFilter(q0=start, k=1.0, zeta=0.0, iterations=iterations, decouple_heading=False)
     q = f.update(np.zeros(3), acc, mag, 0.01)
     assert quat.angle_between(q, POSE) < (1e-6 if iterations == 6 else 1e-3)
+
+
+@pytest.mark.parametrize("angle_deg", [10.0, 120.0, 179.0])
+def test_hf_decoupled_solution_converges(angle_deg):
+    """The default solve (heading about the estimate's Up, inclination towards the accelerometer)
+    lands on the true pose. (A tilted estimate misreads heading by about tan(dip) x tilt, so the first
+    step from a generic error can turn the wrong way: the bound allows for it.)"""
+    start = quat.multiply(quat.from_axis_angle([0.3, -0.7, 0.6], math.radians(angle_deg)), POSE)
+    acc, mag = _meas(POSE)
+    f = HybridFilter(q0=start, k=1.0, zeta=0.0)
+    q = f.update(np.zeros(3), acc, mag, 0.01)
+    assert f.internals["acc_error"] > 0.0 and f.internals["mag_error"] > 0.0
+    assert f.internals["acc_error"] <= math.radians(angle_deg) + 1e-9
+    errors = [quat.angle_between(q, POSE)]
+    for _ in range(300):
+        q = f.update(np.zeros(3), acc, mag, 0.01)
+        errors.append(quat.angle_between(q, POSE))
+    assert errors[-1] < 1e-9
+    assert max(errors) < math.radians(angle_deg) * 2.5
+
+
+def test_hf_decoupled_magnetometer_moves_heading_only():
+    """A field pulled off North by a magnet turns the estimate about Up only."""
+    acc, _ = _meas(POSE)
+    bent = quat.rotate_inverse(POSE, quat.rotate(quat.from_axis_angle([1.0, 0.0, 1.0], 0.5), B))
+    f = HybridFilter(q0=POSE, k=1.0, zeta=0.0)
+    q = f.update(np.zeros(3), acc, bent, 0.01)
+    up = quat.rotate_inverse(q, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(up, acc / np.linalg.norm(acc), atol=1e-12)
+    assert quat.angle_between(q, POSE) > 0.01  # and it did turn
 
 
 def test_hf_six_axis_corrects_inclination_only():
     start = quat.multiply(quat.from_axis_angle([1.0, 0.0, 0.0], math.radians(8.0)), POSE)
     acc, _ = _meas(POSE)
-    f = HybridFilter(q0=start, k=1.0, zeta=0.0, iterations=5)
+    f = HybridFilter(q0=start, k=1.0, zeta=0.0, iterations=5, decouple_heading=False)
     q = f.update(np.zeros(3), acc, None, 0.01)
     up = quat.rotate_inverse(q, [0.0, 0.0, 1.0])
     assert np.degrees(np.arccos(min(1.0, up @ (acc / np.linalg.norm(acc))))) < 1e-4
@@ -148,7 +178,7 @@ def test_hf_field_parallel_to_gravity_corrects_inclination():
     acc = quat.rotate_inverse(POSE, G)
     mag = quat.rotate_inverse(POSE, [0.0, 0.0, -50.0])
     start = quat.multiply(quat.from_axis_angle([0.0, 1.0, 0.0], math.radians(5.0)), POSE)
-    f = HybridFilter(q0=start, k=1.0, iterations=4)
+    f = HybridFilter(q0=start, k=1.0, iterations=4, decouple_heading=False)
     q = f.update(np.zeros(3), acc, mag, 0.01)
     assert np.all(np.isfinite(q))
     up = quat.rotate_inverse(q, [0.0, 0.0, 1.0])

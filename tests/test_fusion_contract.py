@@ -319,7 +319,8 @@ COMMON_BAD = [("sample_rate", 0.0), ("sample_rate", np.nan), ("max_dt", -1.0), (
               ("mag_range", "x"), ("no_such_parameter", 1.0)]
 SPECIFIC_BAD = {
     "gda": [("beta", -0.1), ("zeta", np.nan), ("q0", [0, 0, 0, 0]), ("bias0", [1, 2]), ("variant", "js")],
-    "hf": [("k", 1.5), ("zeta", -1.0), ("rho_a", 0.0), ("iterations", 0), ("q0", [1, 2, 3])],
+    "hf": [("k", 1.5), ("zeta", -1.0), ("rho_a", 0.0), ("iterations", 0), ("q0", [1, 2, 3]),
+           ("decouple_heading", 1), ("bias_gate", -1.0), ("bias_max", 0.0)],
     "ekf": [("gyr_noise", 0.0), ("acc_noise", -1.0), ("mag_noise", np.inf), ("mag_ref", [0, 0, 0]),
             ("estimate_bias", "yes"), ("bias_std0", 0.0)],
     "ahf": [("rho_a", -1.0), ("lambda_smoothing", 2.0)],
