@@ -194,3 +194,13 @@ def test_bad_output_options_are_clear_errors(capsys):
     assert "must end in .rrd" in capsys.readouterr().err
     assert main(["run", "--connect", "http://x", "--duration", "1"]) == 1
     assert "rerun+http://" in capsys.readouterr().err
+
+
+def test_record_command_writes_replayable_dumps(tmp_path):
+    out = tmp_path / "rec"
+    assert main(["record", "-o", str(out), "--duration", "1.5", "--no-status"]) == 0
+    for node in ("upper_arm", "forearm"):
+        d = DumpReader(out / f"{node}.dump")
+        assert len(d.read_all()) > 50 and d.metadata["config"] == "<demo>"
+    assert main(["replay", str(out), "--csv", str(tmp_path / "csv"), "--no-rerun", "--no-status"]) == 0
+    assert len(read_csv(tmp_path / "csv" / "forearm.csv")) > 50
