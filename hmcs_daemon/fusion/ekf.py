@@ -18,10 +18,11 @@ covariance (6, 6). Equations in ``docs/filters.md``.
   than ``bias_gate`` degrees the linearisation is poor and the bias would absorb the orientation
   error, so the bias rows of the gain are zeroed for that step (the Joseph form keeps ``P`` right
   for any gain); the bias is also bounded by ``bias_max`` per axis.
-- Recovery: an EKF whose covariance has settled cannot leave a large error quickly (its gain is
-  small and its bias state absorbs part of the error). When the accelerometer or the magnetometer
-  disagrees with the prediction by more than ``reinit_angle`` for ``recovery_time`` seconds in a
-  row, the filter re-initialises from the current sample (orientation, bias and covariance).
+- Recovery: an EKF whose covariance has settled leaves a large error only slowly (its gain is
+  small). When the accelerometer and the magnetometer (if present) both disagree with the
+  prediction by more than ``reinit_angle`` for ``recovery_time`` seconds in a row, the filter
+  re-initialises from the current sample (orientation, bias and covariance). A disagreement of one
+  sensor alone is a disturbance (a hard acceleration, a magnet), not a wrong orientation.
 - The geomagnetic reference is ``mag_ref`` if given, else learned once from the first usable
   magnetometer sample: ``[0, |h_EN|, h_U]`` with ``h = R(q) m`` (so only its dip and norm matter).
 """
@@ -319,7 +320,9 @@ class QuaternionEKF(OrientationFilter):
                 rdiag += [(self.mag_noise / rn) ** 2] * 3
             cos_acc = px * ax + py * ay + pz * az
             cos_mag = sx * mx + sy * my + sz * mz if m is not None else 1.0
-            if cos_acc < self._cos_reinit or cos_mag < self._cos_reinit:
+            # a wrong orientation shows in both sensors (a hard acceleration or a magnet in one only);
+            # without a magnetometer the accelerometer alone decides
+            if cos_acc < self._cos_reinit and (m is None or cos_mag < self._cos_reinit):
                 self._disagree += step
                 if self._disagree >= self.recovery_time:
                     self._bias = [float(v) for v in self.bias0]
