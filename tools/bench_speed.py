@@ -158,11 +158,22 @@ def main(argv: list[str] | None = None) -> int:
     if make_fusion is not None:
         # rows in imufusion's units, converted beforehand (the conversion is not charged to it)
         cases["imufusion"] = (make_fusion, (list(np.degrees(gyr)), list(acc / G), list(mag)), False)
+    # a case whose filter cannot be built (e.g. a stale compiled module) is reported, not timed
+    for name in list(cases):
+        try:
+            cases[name][0]()
+        except Exception as err:  # noqa: BLE001 - any failure leaves the row out, with the reason
+            results.setdefault("skipped", {})[name] = f"{type(err).__name__}: {err}"
+            del cases[name]
     ps.update(per_sample_us(cases, repeat))
 
     # (b) batch: AHF update_batch vs vqf.offlineVQF on the same samples, round-robin
     bg, ba, bm = motion(n_batch, seed=1)
     batch_cases = {}
+    if "ahf_c" not in ps and "c" in backends:
+        backends.remove("c")
+    if "ahf" not in ps and "python" in backends:
+        backends.remove("python")
     if backends:
         backend = backends[-1]
         batch_cases["ahf"] = lambda: create("ahf", sample_rate=RATE, backend=backend).update_batch(bg, ba, bm, DT)
@@ -212,14 +223,15 @@ def report(results: dict) -> None:
     print("\n## Against peers, measured in this run\n")
     print("| comparison | ours | peer | ratio ours/peer | target |")
     print("|---|---:|---:|---:|---|")
-    if "imufusion" in ps:
+    if "imufusion" in ps and ("ahf" in ps or "ahf_c" in ps):
         best = "ahf_c" if "ahf_c" in ps else "ahf"
         r = ps[best] / ps["imufusion"]
         print(f"| per sample: AHF ({'compiled' if best == 'ahf_c' else 'python'}) vs imufusion.Ahrs.update | "
               f"{ps[best]:.2f} us | {ps['imufusion']:.2f} us | {r:.2f} | <= 1 ({'met' if r <= 1 else 'missed'}) |")
-        r = ps["ahf"] / ps["imufusion"]
-        print(f"| per sample: AHF (python) vs imufusion.Ahrs.update | {ps['ahf']:.2f} us | "
-              f"{ps['imufusion']:.2f} us | {r:.2f} | |")
+        if best == "ahf_c" and "ahf" in ps:
+            r = ps["ahf"] / ps["imufusion"]
+            print(f"| per sample: AHF (python) vs imufusion.Ahrs.update | {ps['ahf']:.2f} us | "
+                  f"{ps['imufusion']:.2f} us | {r:.2f} | |")
     else:
         print("| per sample vs imufusion | | not installed | | |")
     n = cfg["batch"]
@@ -233,6 +245,8 @@ def report(results: dict) -> None:
     else:
         print(f"| batch of {n:.0e}: AHF update_batch ({ba['ahf']['backend']}) | {ba['ahf']['samples_per_s']:.3g} /s | "
               "vqf not installed | | |")
+    for name, why in results.get("skipped", {}).items():
+        print(f"\nskipped {name}: {why}")
     print(f"\n(python {cfg['python']}, numpy {cfg['numpy']}, AHF compiled backend "
           f"{'available' if cfg['ahf_compiled'] else 'not built'})")
 
