@@ -210,9 +210,12 @@ class GradientDescentFilter(OrientationFilter):
                 py = _C * (y - x)
                 pz = _C * (z - w)
                 # field in NWU, h = R(p) m; reference b = [|h_xy|, 0, h_z]
-                hx = (1.0 - 2.0 * (py * py + pz * pz)) * mx + 2.0 * (px * py - pw * pz) * my + 2.0 * (px * pz + pw * py) * mz
-                hy = 2.0 * (px * py + pw * pz) * mx + (1.0 - 2.0 * (px * px + pz * pz)) * my + 2.0 * (py * pz - pw * px) * mz
-                hz = 2.0 * (px * pz - pw * py) * mx + 2.0 * (py * pz + pw * px) * my + (1.0 - 2.0 * (px * px + py * py)) * mz
+                hx = ((1.0 - 2.0 * (py * py + pz * pz)) * mx + 2.0 * (px * py - pw * pz) * my
+                      + 2.0 * (px * pz + pw * py) * mz)
+                hy = (2.0 * (px * py + pw * pz) * mx + (1.0 - 2.0 * (px * px + pz * pz)) * my
+                      + 2.0 * (py * pz - pw * px) * mz)
+                hz = (2.0 * (px * pz - pw * py) * mx + 2.0 * (py * pz + pw * px) * my
+                      + (1.0 - 2.0 * (px * px + py * py)) * mz)
                 rx = self._ref_scale * math.sqrt(hx * hx + hy * hy)
                 rz = self._ref_scale * hz
                 # residual R(p)^T b - m
