@@ -12,6 +12,7 @@ the working directory at load time, so the embedded demo never writes into the i
 from __future__ import annotations
 
 import difflib
+import logging
 import math
 import re
 import tomllib
@@ -31,6 +32,8 @@ RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 DEMO_RESOURCE = "demo.toml"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,6 +176,37 @@ class Config:
             if n.name == name:
                 return n
         raise KeyError(name)
+
+
+def range_limits(ranges: Ranges) -> dict[str, float]:
+    """The full-scale limits of ``ranges`` in SI units, named as the filters' saturation parameters:
+    ``gyr_range`` rad/s, ``acc_range`` m/s^2, ``mag_range`` uT (the HMC5883L's largest output before
+    its overflow marker at gain ``mag_gain``)."""
+    from drivers.chips import hmc5883l, mpu6050
+
+    return {"gyr_range": math.radians(ranges.gyro_dps), "acc_range": ranges.accel_g * mpu6050.STANDARD_GRAVITY,
+            "mag_range": hmc5883l.OUTPUT_MAX * hmc5883l.mag_scale(ranges.mag_gain)}
+
+
+def node_filter_params(cfg: Config, node: NodeConfig) -> dict[str, Any]:
+    """The parameters of ``node``'s filter: ``[filter.params]`` plus the saturation limits of the node's
+    ``ranges`` (:func:`range_limits`) for every limit the filter takes and ``[filter.params]`` does not
+    set, so a reading clipped at the configured full scale is flagged and skipped by the filter."""
+    import inspect
+
+    from hmcs_daemon.fusion import base
+
+    params = dict(cfg.filter.params)
+    cls = base.filter_class(cfg.filter.name)
+    sig = inspect.signature(cls).parameters.values()
+    names = {p.name for p in sig if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    if any(p.kind is p.VAR_KEYWORD for p in sig):
+        # a filter taking **params lists every parameter it knows in its ``params`` attribute
+        names |= set(getattr(cls(sample_rate=cfg.filter.sample_rate, **params), "params", {}))
+    for key, value in range_limits(node.ranges).items():
+        if key in names and key not in params:
+            params[key] = value
+    return params
 
 
 # --------------------------------------------------------------------------------------- loading
@@ -373,8 +407,14 @@ class _Validator:
         if "calibration" in raw:
             calibration = self.input_path(self.string(raw, "calibration", f"{key}.calibration"),
                                           f"{key}.calibration")
-            if not calibration.is_file():
-                raise self.fail(f"{key}.calibration", "an existing calibration file", str(calibration))
+            if calibration.exists() and not calibration.is_file():
+                raise self.fail(f"{key}.calibration", "a calibration file, not a folder", str(calibration))
+            if not calibration.exists():
+                # not an error yet: `hmcs calibrate --config` writes this file for the first time; a
+                # run that needs it refuses to start (hmcs_daemon.cli.run.check_calibration_files)
+                log.warning("%s: %s.calibration: %s does not exist yet; make it with `hmcs calibrate ... "
+                            "--node %s --config %s` before running", self.source, key, calibration, name,
+                            self.source)
         axis_remap = None
         if "axis_remap" in raw:
             axis_remap = self.string(raw, "axis_remap", f"{key}.axis_remap")

@@ -191,9 +191,11 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
 
     :raises hmcs_daemon.errors.CalibrationError: for an unusable calibration file.
     """
+    from hmcs_daemon.config import node_filter_params
     from hmcs_daemon.fusion import base
 
-    filt = base.create(cfg.filter.name, sample_rate=cfg.filter.sample_rate, **cfg.filter.params)
+    # the node's ranges give the filter its saturation limits
+    filt = base.create(cfg.filter.name, sample_rate=cfg.filter.sample_rate, **node_filter_params(cfg, node))
     corrector = None
     if node.calibration is not None:
         from hmcs_daemon.calibration.apply import SensorCalibration

@@ -60,7 +60,7 @@ def test_defaults(tmp_path):
         (NODE + 'axis_remap = "x,x,z"\n', "nodes[0].axis_remap", "three signed axes"),
         (NODE + "[nodes.ranges]\ngyro_dps = 300\n", "nodes[0].ranges.gyro_dps", "250, 500, 1000, 2000"),
         (NODE + "[nodes.ranges]\naccel_g = true\n", "nodes[0].ranges.accel_g", "integer"),
-        (NODE + 'calibration = "missing.toml"\n', "nodes[0].calibration", "existing calibration file"),
+        (NODE + 'calibration = "."\n', "nodes[0].calibration", "a calibration file, not a folder"),
         (NODE + '[filter]\nname = "kalman"\n', "filter.name", "ahf, gda, hf, ekf"),
         (NODE + "[filter]\nsample_rate = -1\n", "filter.sample_rate", "positive"),
         (NODE + '[outputs.rerun]\nmode = "save"\n', "outputs.rerun.save", ".rrd path"),
@@ -144,3 +144,87 @@ def test_body_section(tmp_path):
                                    'align_window_s = [1, 3.5]\nsubject_yaw_deg = 90\n'))
     assert cfg.body == config.BodyConfig(model="arm", align_window_s=(1.0, 3.5), subject_yaw_deg=90.0)
     assert config.load_demo().body.model == "arm"
+
+
+def test_missing_calibration_file_warns_at_load_and_fails_clearly_at_run(tmp_path, caplog):
+    """`hmcs calibrate --config` must be able to load a config whose calibration file it is about to
+    write; a run that needs the file refuses to start, naming the config, the key and the remedy."""
+    from hmcs_daemon.cli.run import build_pipelines
+    from hmcs_daemon.errors import CalibrationError
+
+    path = write(tmp_path, NODE + 'calibration = "cal/a.toml"\n')
+    with caplog.at_level("WARNING", logger="hmcs_daemon.config"):
+        cfg = config.load(path)
+    assert cfg.nodes[0].calibration == tmp_path / "cal" / "a.toml"
+    warning = " ".join(r.getMessage() for r in caplog.records)
+    assert "nodes[0].calibration" in warning and "does not exist yet" in warning and "hmcs calibrate" in warning
+    with pytest.raises(CalibrationError) as info:
+        build_pipelines(cfg)
+    msg = str(info.value)
+    assert str(path) in msg and "nodes[0].calibration" in msg and "does not exist" in msg
+    assert "hmcs calibrate" in msg and "--node a" in msg
+
+
+def test_calibrate_creates_the_file_a_config_names(tmp_path):
+    """The first calibration of a node whose config already names the (not yet existing) file."""
+    import numpy as np
+
+    from hmcs_daemon.cli.main import main
+    from hmcs_daemon.simulator import simulate
+    from hmcs_daemon.simulator.recording import write_fuse_csv
+
+    tr = simulate("static", duration=15.0, seed=2).nodes["node"]
+    rec = write_fuse_csv(tr, tmp_path / "still.csv")
+    path = write(tmp_path, NODE + 'calibration = "cal/a.toml"\n')
+    assert main(["calibrate", "gyro", str(rec), "--node", "a", "--config", str(path)]) == 0
+    cal_file = tmp_path / "cal" / "a.toml"
+    assert cal_file.is_file()
+    from hmcs_daemon.cli.run import build_pipelines
+
+    pipes = build_pipelines(config.load(path))  # now the run starts
+    assert pipes["a"].corrector is not None
+    bias = np.mean(tr.gyro_bias, axis=0)
+    from hmcs_daemon.calibration.files import load_calibration
+
+    assert np.allclose(load_calibration(cal_file).gyro.bias, bias, atol=2e-3)
+
+
+def test_ranges_set_the_filter_saturation_limits(tmp_path):
+    """A +-2 g accelerometer clipping at full scale is flagged by the filter, not fused as gravity."""
+    import math
+
+    import numpy as np
+
+    from drivers.sample import Sample
+    from hmcs_daemon.fusion import ahf
+    from hmcs_daemon.pipeline import pipeline_from_config
+
+    cfg = config.load(write(tmp_path, NODE + "[nodes.ranges]\naccel_g = 2\ngyro_dps = 250\nmag_gain = 5\n"))
+    params = config.node_filter_params(cfg, cfg.nodes[0])
+    assert params["acc_range"] == pytest.approx(2 * 9.80665)
+    assert params["gyr_range"] == pytest.approx(math.radians(250))
+    assert params["mag_range"] == pytest.approx(2047 * 100 / 390)  # GN 5: 390 LSB/G, 2047 counts at most
+    pipe = pipeline_from_config(cfg.nodes[0], cfg)
+    assert pipe.filter.params["acc_range"] == pytest.approx(2 * 9.80665)
+    g = 9.80665
+    clipped = np.array([0.0, 19.6, 19.6])  # both axes at the +-2 g limit: a swing beyond full scale
+    s = Sample(1, 0, 0.0, 0.0, np.zeros(3), np.array([0.0, 0.0, g]), None, 25.0, 0, {})
+    pipe.process(s)
+    out = pipe.process(Sample(1, 1, 0.01, 0.01, np.zeros(3), clipped, None, 25.0, 0, {}))
+    assert int(out.internals["flags"]) & ahf.ACC_INVALID
+    # [filter.params] wins over the ranges; a filter without a gyroscope limit gets none
+    cfg = config.load(write(tmp_path, NODE + "[nodes.ranges]\naccel_g = 2\n[filter.params]\nacc_range = 50.0\n"))
+    assert config.node_filter_params(cfg, cfg.nodes[0])["acc_range"] == 50.0
+    cfg = config.load(write(tmp_path, NODE + '[nodes.ranges]\naccel_g = 2\n[filter]\nname = "gda"\n'))
+    params = config.node_filter_params(cfg, cfg.nodes[0])
+    assert "gyr_range" not in params and params["acc_range"] == pytest.approx(2 * g)
+    pipeline_from_config(cfg.nodes[0], cfg)  # the filter accepts them
+
+
+def test_demo_ranges_match_the_simulated_chips():
+    from hmcs_daemon.simulator.sensors import SensorConfig
+
+    sc = SensorConfig()
+    for n in config.load_demo().nodes:
+        assert (n.ranges.gyro_dps, n.ranges.accel_g, n.ranges.mag_gain) == (
+            sc.gyro_range_dps, sc.accel_range_g, sc.mag_gain)

@@ -110,6 +110,23 @@ def test_plain_raw_dump_replays(tmp_path):
     assert [int(r[0]) for r in rows] == [int(s) for s in trace.seq[:-1]]
 
 
+def test_replay_several_simulator_dumps_and_their_folder(tmp_path):
+    """`hmcs simulate arm_swing -o DIR` then `hmcs replay DIR` (or the two dumps): one node per dump,
+    named from the dump's metadata, each fused from all of its frames."""
+    from hmcs_daemon.simulator import simulate
+    from hmcs_daemon.simulator.recording import write_recording
+
+    run = simulate("arm_swing", duration=15.0, seed=1)
+    paths = write_recording(run, tmp_path / "sim")
+    for args, out in (([str(tmp_path / "sim")], tmp_path / "dir"),
+                      ([str(paths["upper_arm"]["dump"]), str(paths["forearm"]["dump"])], tmp_path / "files")):
+        assert main(["replay", *args, "--csv", str(out), "--no-rerun", "--no-status"]) == 0
+        assert sorted(p.name for p in out.iterdir()) == ["forearm.csv", "upper_arm.csv"]
+        for node, trace in run.nodes.items():
+            rows = read_csv(out / f"{node}.csv")
+            assert [int(r[0]) for r in rows] == [int(s) for s in trace.seq], node
+
+
 def test_replay_errors_are_clear(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "missing.dump"), "--no-rerun"]) == 1
     assert "no such file" in capsys.readouterr().err
@@ -119,7 +136,7 @@ def test_replay_errors_are_clear(tmp_path, capsys):
 
 
 def test_help_everywhere(capsys):
-    for cmd in ("run", "replay", "record", "ports"):
+    for cmd in ("run", "replay", "record", "ports", "simulate", "calibrate", "fuse", "bench"):
         with pytest.raises(SystemExit) as info:
             main([cmd, "--help"])
         assert info.value.code == 0

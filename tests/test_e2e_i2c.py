@@ -49,3 +49,19 @@ def test_i2c_node_fused_with_configured_ranges(tmp_path):
     assert sum(o.sample.mag is not None for o in outs) > 0.6 * len(outs)  # 75 Hz magnetometer
     err = np.degrees(Q.angle_between(np.array([o.q_sensor for o in outs[50:]]), q_true))
     assert err.max() < 2.0
+
+
+def test_shipped_i2c_config_sets_the_chips_and_the_filter_to_its_ranges():
+    """config/i2c.toml asks for +-2000 deg/s and +-16 g: the transport programs exactly that (not the
+    driver's own defaults) and the filter's saturation limits follow."""
+    from tests.conftest import REPO
+
+    cfg = config.load(REPO / "config" / "i2c.toml")
+    node = cfg.nodes[0]
+    (link,) = links_from_config(cfg)
+    mpu = FakeMPU6050(source=lambda t: (np.array([0.0, 0.0, G]), np.zeros(3)), aux=[FakeHMC5883L()])
+    t = I2CTransport(link.url, bus_factory=lambda bus: FakeI2CBus([mpu]), **link.transport_options)
+    assert (t.fs_sel, t.afs_sel) == (3, 3)
+    assert (node.ranges.gyro_dps, node.ranges.accel_g) == (2000, 16)
+    filt = pipeline_from_config(node, cfg).filter
+    assert filt.params["acc_range"] == 16 * G and filt.params["gyr_range"] == np.radians(2000)

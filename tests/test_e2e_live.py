@@ -71,7 +71,30 @@ def contiguous(seqs) -> bool:
     return bool(np.all(d == 1))
 
 
+#: bounds on the fused orientation error against the truth after the 10 s convergence window, motion
+#: included (degrees). From the offline accuracy benchmark (docs/accuracy.md, AHF defaults): arm_swing
+#: total RMSE 2.82 (upper arm) and 1.65 (forearm) pooled over seeds 0-2, slow_rotation 0.13; the live
+#: run must also stay within RELATIVE_MARGIN of the same filter run offline on the same samples.
+BOUNDS = {"arm_swing": (3.5, 8.0), "slow_rotation": (0.5, 1.5)}  # (RMSE, max)
+RELATIVE_MARGIN = 0.3  # deg of RMSE
+
+
+def offline_error(cfg, node, trace, t_end: float) -> tuple[float, float]:
+    """RMSE and max (deg) of the node's filter run offline over the whole trace from its first sample,
+    as the accuracy benchmark runs it, over the convergence window's end to ``t_end`` (device time)."""
+    f = base.create(cfg.filter.name, sample_rate=cfg.filter.sample_rate, **config.node_filter_params(cfg, node))
+    q = f.update_batch(trace.gyr, trace.acc, trace.mag)
+    err = np.degrees(Q.angle_between(q, trace.q))
+    span = (trace.t >= CONVERGENCE_S) & (trace.t <= t_end)
+    return float(np.sqrt(np.mean(err[span] ** 2))), float(err[span].max())
+
+
+CONVERGENCE_S = 10.0  # every scenario rests this long first (hmcs_daemon.simulator.scenarios)
+
+
 def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
+    """Every node's orientation, read back from the .rrd, against the simulator's truth over the whole
+    run after the convergence window: the arm swings for about 25 s of it."""
     from hmcs_daemon.sinks.rerun_sink import RerunSink
     from tests.rrd_reader import has_footer, read_rrd
 
@@ -79,34 +102,57 @@ def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
     rrd_path = tmp_path / "e2e.rrd"
     sink = RerunSink(save=rrd_path, nodes=[n.name for n in cfg.nodes])
     lst = ListSink()
-    server, sup = start(cfg, [sink, lst], server_kw={"speed": 2.0})
-    time.sleep(6.0)  # 12 s of simulated motion
+    server, sup = start(cfg, [sink, lst], server_kw={"speed": 6.0})
+    time.sleep(6.0)  # 36 s of simulated time: 10 s rest, then motion
     sup.stop()
     server.stop()
     assert has_footer(rrd_path)
     got = read_rrd(rrd_path).orientations()
     assert sorted(got) == sorted(n.name for n in cfg.nodes)
-    for n in cfg.nodes:
+    for n, (_, _, _, scenario) in zip(cfg.nodes, NODES):
         t, q = got[n.name]
-        assert len(t) > 1000, n.name  # about 1200 samples each
+        assert len(t) > 3000, n.name  # about 3600 samples each
         assert len(t) == len(lst.by_node(n.name))
+        assert contiguous([o.sample.seq for o in lst.by_node(n.name)]), n.name
         # the rrd holds exactly what the pipeline produced (float32 storage)
         mine = np.array([o.q_sensor for o in lst.by_node(n.name)])
         assert np.allclose(np.abs(np.sum(q * mine, axis=1)), 1.0, atol=1e-5)
         trace = server.truth(n.name)
         j = truth_index(trace, t)
+        assert np.all(np.diff(j) == 1)  # one pass of the scenario, no sample missing
         err = np.degrees(Q.angle_between(q, trace.q[j]))
-        # at rest (the scenarios start still for several seconds) the fused orientation is the truth
-        rest = (trace.t[j] > 1.0) & (trace.t[j] < 4.5)
-        assert rest.sum() > 200 and np.percentile(err[rest], 99) < 2.0, (n.name, np.percentile(err[rest], 99))
-        # in motion it is exactly what the same filter gives offline on the same measurements, so the
-        # daemon adds no error of its own (timing, gaps, decoding) to the filter's
-        ref = base.create(cfg.filter.name, sample_rate=cfg.filter.sample_rate)
+        after = trace.t[j] >= CONVERGENCE_S
+        assert trace.t[j][-1] > 30.0
+        rmse, worst = float(np.sqrt(np.mean(err[after] ** 2))), float(err[after].max())
+        off_rmse, off_max = offline_error(cfg, n, trace, trace.t[j][-1])
+        print(f"{n.name}: live RMSE {rmse:.2f} max {worst:.2f} deg; offline RMSE {off_rmse:.2f} max {off_max:.2f}")
+        max_rmse, max_err = BOUNDS[scenario]
+        assert rmse < max_rmse and worst < max_err, (n.name, rmse, worst)
+        assert rmse < off_rmse + RELATIVE_MARGIN, (n.name, rmse, off_rmse)
+        # and sample by sample it is what the same filter gives offline on the same measurements, so
+        # the daemon adds no error of its own (timing, gaps, decoding)
+        ref = base.create(cfg.filter.name, sample_rate=cfg.filter.sample_rate, **config.node_filter_params(cfg, n))
         dts = np.concatenate([[np.nan], np.diff(t)])
         q_ref = ref.update_batch(trace.gyr[j], trace.acc[j], trace.mag[j], dts)
         assert np.degrees(Q.angle_between(q, q_ref)).max() < 0.05, n.name
         st = sup.node_health[n.name]
         assert st.drops == 0 and st.pipeline_errors == 0 and st.sink_errors == 0
+
+
+def test_truth_index_follows_a_looping_server():
+    """Past the end of the scenario the server starts it again with device time running on: the
+    truth index wraps with it."""
+    from drivers.formats import create_decoder
+    from hmcs_daemon.simulator import simulate
+
+    trace = simulate("static", duration=15.0, seed=0).nodes["node"]
+    server = SimulatedNodeServer([NodeSpec("node", 1, "static")], duration=15.0)
+    n = len(trace)
+    for i in (0, 5, n - 1, n, n + 7, 3 * n + 2):
+        frame = server._frame("node", i)
+        (sample,) = create_decoder("hmcs").feed(frame, 0.0)
+        assert truth_index(trace, np.array([sample.t_dev]))[0] == i % n
+        assert np.array_equal(sample.gyr, trace.gyr[i % n])
 
 
 def test_dropped_link_reconnects_while_others_lose_nothing(tmp_path):
@@ -152,12 +198,20 @@ def test_garbage_on_one_link_harms_no_other(tmp_path):
         assert len(outs) > 250 and contiguous([o.sample.seq for o in outs])
 
 
-def test_demo_aligns_at_startup_and_drives_the_arm(tmp_path):
-    """The embedded demo: both nodes find their mounting from the pose held at start-up (the body
-    model's N-pose, which the simulated wearer holds to within about 20 degrees); from then on their
-    segments stand in that pose while the wearer rests, and the skeleton hangs from the shoulder."""
+#: the simulator's segment frame (x right, y forward, z up along the segment) to the body model's
+#: (X forward, Y up, Z right): q_body = q_sim * SIM_TO_BODY
+SIM_TO_BODY = Q.from_matrix(np.column_stack(([0, 1, 0], [0, 0, 1], [1, 0, 0])))
+
+
+def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
+    """The embedded demo, out of the box: the simulated wearer (arm_demo) faces North and holds the
+    N-pose while each node finds its mounting from the window the demo config names; from then on,
+    through 20 s of swinging, every segment's orientation is the simulated segment's and the elbow
+    flexion logged to Rerun is the simulated joint angle within issue 6's 2 degrees RMS."""
     from hmcs_daemon.body.skeleton import load_body
     from hmcs_daemon.pipeline import BodyTracker
+    from hmcs_daemon.sinks.rerun_sink import RerunSink
+    from tests.rrd_reader import read_rrd
 
     cfg = config.load_demo(cwd=tmp_path)
     lst = ListSink()
@@ -175,23 +229,45 @@ def test_demo_aligns_at_startup_and_drives_the_arm(tmp_path):
     skel = Skel()
     body = load_body(cfg.body.model)
     tracker = BodyTracker(body, [skel], pace_node="upper_arm", forward=cfg.body.forward)
-    server, sup = start(cfg, [lst, tracker], server_kw={"speed": 2.0})
-    time.sleep(5.0)  # 10 s of simulated time, the wearer at rest
+    rrd_path = tmp_path / "demo.rrd"
+    rr_sink = RerunSink(save=rrd_path, nodes=[n.name for n in cfg.nodes], bones=tracker.bones())
+    tracker.sinks.append(rr_sink)
+    server, sup = start(cfg, [lst, rr_sink, tracker], server_kw={"speed": 5.0})
+    time.sleep(6.0)  # 30 s of simulated time: the N-pose until 10 s, then the swing
     sup.stop()
     server.stop()
-    for name in ("upper_arm", "forearm"):
-        outs = lst.by_node(name)
+    run = server.result("upper_arm")
+    for n in cfg.nodes:
+        outs = lst.by_node(n.name)
         flags = np.array([o.counters["aligned"] for o in outs])
         assert flags[0] == 0 and flags[-1] == 1 and np.all(np.diff(flags) >= 0)
         t_aligned = outs[int(np.argmax(flags))].sample.t_dev - outs[0].sample.t_dev
         assert cfg.body.align_window_s[1] <= t_aligned < cfg.body.align_window_s[1] + 0.1
         aligned = [o for o in outs if o.counters["aligned"]]
-        assert len(aligned) > 200
-        npose = body.calibration_pose(cfg.nodes[0].segment, "npose", cfg.body.forward)
+        trace = server.truth(n.name)
+        j = truth_index(trace, np.array([o.sample.t_dev for o in aligned]))
+        assert trace.t[j][-1] > 28.0
         got = np.array([o.q_segment for o in aligned])
-        assert np.degrees(Q.angle_between(got, npose)).max() < 2.0, name
-    assert len(skel.calls) > 50
-    t, joints, angles = skel.calls[-1]
-    # arm hanging straight down from the shoulder: elbow below the shoulder by the upper arm's length
+        # at rest the segments stand in the body model's N-pose...
+        rest = trace.t[j] < CONVERGENCE_S
+        npose = body.calibration_pose(n.segment, "npose", cfg.body.forward)
+        assert rest.sum() > 300 and np.degrees(Q.angle_between(got[rest], npose)).max() < 2.0, n.name
+        # ...and throughout they are the simulated segments (the sensors' error plus the alignment's)
+        err = np.degrees(Q.angle_between(got, Q.multiply(trace.segment_q[j], SIM_TO_BODY)))
+        moving = ~rest
+        rmse = float(np.sqrt(np.mean(err[moving] ** 2)))
+        print(f"{n.name}: segment RMSE {rmse:.2f} max {err[moving].max():.2f} deg while swinging")
+        assert rmse < 2.5 and err[moving].max() < 6.0, (n.name, rmse, err[moving].max())
+    # the elbow flexion in the .rrd against the simulated joint angle
+    t, flexion = read_rrd(rrd_path).scalars("/joints/elbow.flexion")
+    k = np.rint(t * run.rate).astype(int)
+    truth = np.degrees(run.extra["elbow_angle"][k])
+    moving = run.t[k] >= CONVERGENCE_S
+    assert moving.sum() > 400 and truth[moving].max() - truth[moving].min() > 60  # the arm really moves
+    rms = float(np.sqrt(np.mean((flexion[moving] - truth[moving]) ** 2)))
+    print(f"elbow flexion RMS error {rms:.2f} deg (truth {truth[moving].min():.0f}..{truth[moving].max():.0f})")
+    assert rms < 2.0
+    assert np.abs(flexion[~moving] - truth[~moving]).max() < 2.0  # straight in the N-pose
+    t_dev, joints, angles = skel.calls[int(np.argmin(np.abs(np.array([c[0] for c in skel.calls]) - 5.0)))]
+    # in the N-pose the arm hangs straight down from the shoulder
     assert np.allclose(joints["forearm"], joints["upper_arm"] + [0, 0, -0.32], atol=0.02)
-    assert abs(angles["elbow.flexion"]) < 3.0

@@ -29,7 +29,8 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
                    help="run every scenario with N seeds from --seed on and aggregate (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="scenario length (default 60 s)")
     p.add_argument("--filters", default=",".join(HMCS_FILTERS), help="project filters to measure (comma list)")
-    p.add_argument("--scenarios", default=",".join(SCENARIOS), help="scenarios to run (comma list)")
+    p.add_argument("--scenarios", default=",".join(s for s, sc in SCENARIOS.items() if sc.benchmark),
+                   help="scenarios to run (comma list)")
     p.add_argument("--no-peers", action="store_true", help="leave out VQF and Fusion")
     p.add_argument("--ahf", action="append", default=[], metavar="KEY=VALUE",
                    help="add a row AHF* with these non-default AHF parameters (repeatable; for tuning)")

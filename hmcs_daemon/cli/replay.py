@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -71,20 +72,24 @@ def plan_replay(dump_paths: list[Path], config_path: str | None, raw_format: str
             ref = refs.pop()
             cfg = config.load_demo() if ref == DEMO else config.load(ref) if Path(ref).is_file() else None
     urls: dict[str, str] = {}
-    raw_nodes: list[str] = []
+    ids: dict[str, int | None] = {}
+    formats: dict[str, str] = {}
     for path, meta in metas:
         url = f"replay:{path.resolve()}?speed={speed:g}"
-        names = list(meta.get("nodes", {}).values()) or [path.stem]
-        for name in names:
+        for name, node_id in dump_nodes(path, meta):
             if name in urls:
                 raise ConfigError(f"{path}: node {name!r} is in more than one dump")
             urls[name] = url
-        if not meta:
-            raw_nodes.append(path.stem)
+            ids[name] = node_id
+            formats[name] = str(meta.get("wire_format") or raw_format)
     if cfg is None:
-        # no config known: one node per dump with default settings
-        text = "".join(f'[[nodes]]\nname = "{_ident(n)}"\ntransport = "replay:x"\nformat = "{raw_format}"\n'
-                       for n in urls)
+        # no config known: one node per recorded node with default settings, each on its own dump
+        # (nodes sharing one dump are told apart by the ids the recording names)
+        text = ""
+        for n, url in urls.items():
+            text += f'[[nodes]]\nname = "{_ident(n)}"\ntransport = {json.dumps(url)}\nformat = "{formats[n]}"\n'
+            if ids[n] is not None:
+                text += f"node_id = {ids[n]}\n"
         cfg = config.loads(text, source="<replay>")
         urls = {_ident(n): u for n, u in urls.items()}
     nodes = tuple(n for n in cfg.nodes if n.name in urls)
@@ -99,6 +104,29 @@ def plan_replay(dump_paths: list[Path], config_path: str | None, raw_format: str
         rr = dataclasses.replace(cfg.outputs.rerun, save=save.with_name(save.stem + "-replay.rrd"))
         cfg = dataclasses.replace(cfg, outputs=dataclasses.replace(cfg.outputs, rerun=rr))
     return cfg, urls
+
+
+def dump_nodes(path: Path, meta: dict) -> list[tuple[str, int | None]]:
+    """The nodes a dump holds, ``[(name, node id or None)]``, from its metadata: ``nodes`` (id -> name,
+    written by ``hmcs record`` / ``--record``), else ``node`` (any dump writer) with ``node_id`` when
+    given, else one node named after the file (a plain raw dump)."""
+    nodes = meta.get("nodes")
+    if isinstance(nodes, dict) and nodes:
+        out = []
+        for key, name in nodes.items():
+            node_id = int(key) if str(key).isdigit() else None
+            out.append((str(name), node_id))
+        if len(out) == 1:
+            out = [(out[0][0], out[0][1] if out[0][1] is not None else _int_or_none(meta.get("node_id")))]
+        return out
+    name = meta.get("node")
+    if isinstance(name, str) and name:
+        return [(name, _int_or_none(meta.get("node_id")))]
+    return [(path.stem, None)]
+
+
+def _int_or_none(v) -> int | None:
+    return v if isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 else None
 
 
 def _ident(name: str) -> str:

@@ -123,9 +123,27 @@ def serve_simulated(cfg, realtime: bool = True, loop: bool = True):
     return server, urls
 
 
+def check_calibration_files(cfg) -> None:
+    """Refuse to start when a node's calibration file is missing (the config only warns at load, so
+    that ``hmcs calibrate --config`` can write the first one).
+
+    :raises hmcs_daemon.errors.CalibrationError: naming the config, the node and how to make the file.
+    """
+    from hmcs_daemon.errors import CalibrationError
+
+    where = cfg.path or "<config>"
+    for i, n in enumerate(cfg.nodes):
+        if n.calibration is not None and not n.calibration.is_file():
+            raise CalibrationError(
+                f"{where}: nodes[{i}].calibration: {n.calibration} does not exist; make it with "
+                f"`hmcs calibrate gyro|accel|mag RECORDING --node {n.name} --config {where}` "
+                f"(see docs/calibration.md) or remove the key")
+
+
 def build_pipelines(cfg) -> dict:
     from hmcs_daemon.pipeline import load_alignment_for, pipeline_from_config
 
+    check_calibration_files(cfg)
     alignment = load_alignment_for(cfg)
     return {n.name: pipeline_from_config(n, cfg, alignment) for n in cfg.nodes}
 

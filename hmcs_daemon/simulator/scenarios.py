@@ -12,6 +12,10 @@ name               what happens                                                 
                    with elbow flexion, up to about 300 deg/s, two phases of pace
 ``slow_rotation``  a sensor turning slowly, about 2 deg/s in heading and up to          1
                    1.5 deg/s in tilt
+``arm_demo``       ``arm_swing`` with the wearer facing North and resting in the exact    2
+                   N-pose (all joint angles zero) for the first 10 s, so a start-up
+                   N-pose alignment finds the true mounting (the demo's scenario; not
+                   in the accuracy benchmark's default set)
 =================  ===================================================================  ==========
 
 Every scenario starts with the sensor at rest for at least 10 s, which is its documented convergence
@@ -68,6 +72,8 @@ class Scenario:
     convergence_s: float = 10.0
     #: the matching column of the paper's Table 1, or "" when the paper has none
     paper_column: str = ""
+    #: measured by the accuracy benchmark by default (``arm_demo`` repeats ``arm_swing`` for the demo)
+    benchmark: bool = True
 
 
 @dataclass
@@ -166,7 +172,10 @@ def _build_sudden(duration: float, rng: np.random.Generator) -> ScenarioSetup:
     return ScenarioSetup([NodeSetup("node", 1, NodeMotion(chain, pos))])
 
 
-def _build_arm_swing(duration: float, rng: np.random.Generator) -> ScenarioSetup:
+def _build_arm_swing(duration: float, rng: np.random.Generator, npose_start: bool = False) -> ScenarioSetup:
+    """The swinging arm. ``npose_start``: the wearer faces North and rests in the exact N-pose (every
+    joint angle zero) instead of a relaxed pose 10-20 degrees from it, and the relaxed offsets come in
+    with the swing and go again with it (``arm_demo``, for an N-pose alignment at start-up)."""
     rest = 10.0
     end = max(duration - 4.0, rest + 8.0)
     mid = rest + 0.5 * (end - rest)
@@ -175,10 +184,14 @@ def _build_arm_swing(duration: float, rng: np.random.Generator) -> ScenarioSetup
     heading = rng.uniform(-180.0, 180.0) * DEG
     fa, fb = 0.9, 1.1  # swing frequencies, Hz
     ph = rng.uniform(0, 2 * math.pi)
-    flexion = 10 * DEG + win_a * sg.Sine(35 * DEG, fa, ph) + win_b * sg.Sine(30 * DEG, fb, ph)
-    abduction = -(10 * DEG + (win_a + win_b) * sg.Sine(6 * DEG, 0.45, ph))
+    # the relaxed pose's offsets from the N-pose: constant, or only while swinging
+    relaxed = sg.Const(1.0) if not npose_start else win_a + win_b
+    if npose_start:
+        heading = 0.0
+    flexion = relaxed * (10 * DEG) + win_a * sg.Sine(35 * DEG, fa, ph) + win_b * sg.Sine(30 * DEG, fb, ph)
+    abduction = -(relaxed * (10 * DEG) + (win_a + win_b) * sg.Sine(6 * DEG, 0.45, ph))
     int_rot = (win_a + win_b) * sg.Sine(10 * DEG, 0.9, ph + 1.0)
-    elbow = (20 * DEG + win_a * (sg.Const(35 * DEG) + sg.Sine(30 * DEG, fa, ph + math.pi / 2))
+    elbow = (relaxed * (20 * DEG) + win_a * (sg.Const(35 * DEG) + sg.Sine(30 * DEG, fa, ph + math.pi / 2))
              + win_b * (sg.Const(40 * DEG) + sg.Sine(32 * DEG, fb, ph + math.pi / 2)))
     pronation = (win_a + win_b) * sg.Sine(20 * DEG, 0.55, ph + 2.0)
 
@@ -239,6 +252,8 @@ SCENARIOS: dict[str, Scenario] = {
                  _build_arm_swing),
         Scenario("slow_rotation", "a sensor turning slowly (about 2 deg/s heading, up to 1.5 deg/s tilt)",
                  _build_slow_rotation),
+        Scenario("arm_demo", "arm_swing facing North from an exact N-pose held for the first 10 s (the demo)",
+                 lambda duration, rng: _build_arm_swing(duration, rng, npose_start=True), benchmark=False),
     )
 }
 
