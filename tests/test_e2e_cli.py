@@ -143,6 +143,20 @@ def test_help_everywhere(capsys):
         assert "usage: hmcs " + cmd in capsys.readouterr().out
 
 
+def test_ports_lists_serial_ports_without_placeholder_descriptions(monkeypatch):
+    from types import SimpleNamespace
+
+    from serial.tools import list_ports
+
+    from hmcs_daemon.cli.ports import serial_ports
+
+    fake = [SimpleNamespace(device="/dev/ttyS0", description="n/a"),
+            SimpleNamespace(device="/dev/ttyUSB0", description="CP2102 USB to UART")]
+    monkeypatch.setattr(list_ports, "comports", lambda include_links=False: fake)
+    got = dict(serial_ports())
+    assert got["/dev/ttyS0"] == "" and got["/dev/ttyUSB0"] == "CP2102 USB to UART"
+
+
 def test_ports_probe_finds_chips_on_a_fake_bus():
     from drivers.fakes import FakeHMC5883L, FakeI2CBus, FakeMPU6050, FakeQMC5883L
     from hmcs_daemon.cli.ports import probe_bus

@@ -19,7 +19,9 @@ def serial_ports() -> list[tuple[str, str]]:
     (pyserial does not list those on every system)."""
     from serial.tools import list_ports
 
-    ports = {p.device: (p.description or "") for p in list_ports.comports(include_links=True)}
+    # pyserial says "n/a" when the system gives no description (built-in UARTs such as /dev/ttyS0)
+    ports = {p.device: ("" if p.description in (None, "", "n/a") else p.description)
+             for p in list_ports.comports(include_links=True)}
     for dev in sorted(glob.glob("/dev/rfcomm*")):
         ports.setdefault(dev, "Bluetooth RFCOMM (rfcomm bind)")
     return sorted(ports.items())

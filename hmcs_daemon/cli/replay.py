@@ -20,7 +20,8 @@ HELP = "replay recorded dumps through the same pipeline (paced or as fast as pos
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dumps", nargs="+", metavar="DUMP",
-                   help="dump files or recording folders (every *.dump inside); raw byte files too")
+                   help="dump files or recording folders (every *.dump inside); each dump's nodes are named "
+                        "by its metadata. Raw byte files too (one node each, named after the file)")
     p.add_argument("--config", metavar="CONFIG",
                    help="config for filter and nodes (default: the one the recording names, else defaults)")
     pace = p.add_mutually_exclusive_group()
