@@ -98,6 +98,27 @@ def test_arm_swing_exposes_segments_and_elbow_angle_consistently():
     assert np.all(w[: int(9.9 * r.rate)] < 1e-9)  # still during the convergence window
 
 
+def test_arm_demo_rests_in_the_exact_npose_facing_north_then_swings_like_arm_swing():
+    demo = simulate("arm_demo", duration=40, seed=0)
+    swing = simulate("arm_swing", duration=40, seed=0)
+    rest = demo.t < 10.0
+    for name in ("upper_arm", "forearm"):
+        seg = demo.nodes[name].segment_q
+        # identity = arm hanging straight down, wearer facing North: the N-pose
+        assert np.degrees(quat.angle_between(seg[rest], quat.IDENTITY)).max() < 1e-6
+        assert np.all(np.linalg.norm(demo.nodes[name].omega[rest], axis=1) < 1e-9)
+        w = np.degrees(np.linalg.norm(demo.nodes[name].omega, axis=1))
+        assert 150.0 < w.max() < 400.0
+        # the sensors are mounted as in arm_swing, and the swing has the same shape
+        mount = quat.multiply(quat.conjugate(seg), demo.nodes[name].q)
+        assert np.allclose(np.abs(np.sum(mount * mount[0], axis=1)), 1.0)
+        w_swing = np.degrees(np.linalg.norm(swing.nodes[name].omega, axis=1))
+        assert abs(np.percentile(w, 90) - np.percentile(w_swing, 90)) < 0.15 * np.percentile(w_swing, 90)
+    assert np.all(demo.extra["elbow_angle"][rest] == 0.0)
+    assert np.degrees(demo.extra["elbow_angle"]).max() > 60.0
+    assert not SCENARIOS["arm_demo"].benchmark and SCENARIOS["arm_swing"].benchmark
+
+
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_every_scenario_is_still_during_its_convergence_window(name):
     r = simulate(name, duration=20, seed=0)
