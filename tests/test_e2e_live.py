@@ -258,16 +258,35 @@ def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
         rmse = float(np.sqrt(np.mean(err[moving] ** 2)))
         print(f"{n.name}: segment RMSE {rmse:.2f} max {err[moving].max():.2f} deg while swinging")
         assert rmse < 2.5 and err[moving].max() < 6.0, (n.name, rmse, err[moving].max())
-    # the elbow flexion in the .rrd against the simulated joint angle
+    # the elbow flexion of the demo's two segments, paired by device time, against the simulated joint
+    # angle: issue 6's target
+    from hmcs_daemon.body.joints import elbow_angles
+
+    seg = {n.name: {o.sample.t_dev: o.q_segment for o in lst.by_node(n.name) if o.counters["aligned"]}
+           for n in cfg.nodes}
+    both = np.array(sorted(set(seg["upper_arm"]) & set(seg["forearm"])))
+    k = np.rint(both * run.rate).astype(int)
+    flex = elbow_angles(np.array([seg["upper_arm"][x] for x in both]),
+                        np.array([seg["forearm"][x] for x in both]), "right")["flexion"]
+    truth = np.degrees(run.extra["elbow_angle"][k])
+    moving = run.t[k] >= CONVERGENCE_S
+    assert moving.sum() > 1500 and truth[moving].max() - truth[moving].min() > 60  # the arm really moves
+    rms = float(np.sqrt(np.mean((flex[moving] - truth[moving]) ** 2)))
+    print(f"elbow flexion RMS error {rms:.2f} deg (truth {truth[moving].min():.0f}..{truth[moving].max():.0f})")
+    assert rms < 2.0
+    assert np.abs(flex[~moving] - truth[~moving]).max() < 2.0  # straight in the N-pose
+    # the elbow flexion logged to Rerun: the body tracker pairs each upper-arm sample with the forearm's
+    # latest, which a separate worker may have fused a few samples earlier or later: measured 1.2 deg
+    # RMS against 0.6 paired by device time at real time, 1.1 to 2.6 at 5x, hence the wider bound
     t, flexion = read_rrd(rrd_path).scalars("/joints/elbow.flexion")
     k = np.rint(t * run.rate).astype(int)
     truth = np.degrees(run.extra["elbow_angle"][k])
     moving = run.t[k] >= CONVERGENCE_S
-    assert moving.sum() > 400 and truth[moving].max() - truth[moving].min() > 60  # the arm really moves
-    rms = float(np.sqrt(np.mean((flexion[moving] - truth[moving]) ** 2)))
-    print(f"elbow flexion RMS error {rms:.2f} deg (truth {truth[moving].min():.0f}..{truth[moving].max():.0f})")
-    assert rms < 2.0
-    assert np.abs(flexion[~moving] - truth[~moving]).max() < 2.0  # straight in the N-pose
+    assert moving.sum() > 400
+    rms_rrd = float(np.sqrt(np.mean((flexion[moving] - truth[moving]) ** 2)))
+    print(f"elbow flexion in the .rrd: RMS error {rms_rrd:.2f} deg")
+    assert rms_rrd < 4.0
+    assert np.abs(flexion[~moving] - truth[~moving]).max() < 2.0
     t_dev, joints, angles = skel.calls[int(np.argmin(np.abs(np.array([c[0] for c in skel.calls]) - 5.0)))]
     # in the N-pose the arm hangs straight down from the shoulder
     assert np.allclose(joints["forearm"], joints["upper_arm"] + [0, 0, -0.32], atol=0.02)
