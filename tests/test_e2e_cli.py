@@ -235,3 +235,18 @@ def test_record_command_writes_replayable_dumps(tmp_path):
         assert len(d.read_all()) > 50 and d.metadata["config"] == "<demo>"
     assert main(["replay", str(out), "--csv", str(tmp_path / "csv"), "--no-rerun", "--no-status"]) == 0
     assert len(read_csv(tmp_path / "csv" / "forearm.csv")) > 50
+
+
+def test_record_before_the_first_calibration_run_refuses_until_it_exists(tmp_path, capsys):
+    """The first calibration's workflow: the config already names the file; `hmcs record` records the
+    data it is made from, `hmcs run` refuses clearly until it exists."""
+    cfg = tmp_path / "arm.toml"
+    cfg.write_text('[[nodes]]\nname = "upper_arm"\ntransport = "sim://upper_arm?scenario=arm_swing"\nnode_id = 1\n'
+                   'calibration = "cal/upper_arm.toml"\n')
+    out = tmp_path / "rec"
+    assert main(["record", str(cfg), "-o", str(out), "--duration", "1.0", "--no-status"]) == 0
+    assert "does not exist yet; recording without it" in capsys.readouterr().err
+    assert len(DumpReader(out / "upper_arm.dump").read_all()) > 20
+    assert main(["run", str(cfg), "--no-rerun", "--duration", "1", "--no-status"]) == 1
+    err = capsys.readouterr().err
+    assert "nodes[0].calibration" in err and "does not exist" in err and "hmcs calibrate" in err

@@ -22,13 +22,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.cli.run import StopFlag, build_pipelines, load_config, run_session, serve_simulated
+    from hmcs_daemon.cli.run import (StopFlag, build_pipelines, load_config, run_session, serve_simulated,
+                                     without_missing_calibrations)
     from hmcs_daemon.sinks.recorder import Recorder
     from hmcs_daemon.supervisor import Supervisor, links_from_config
 
-    cfg = load_config(args.config)
-    out = Path(args.out) if args.out else cfg.outputs.recorder.dir / time.strftime("%Y%m%d-%H%M%S")
     err = sys.stderr
+    # a recording is often what the first calibration is made from: a file still to be made is no error
+    cfg = without_missing_calibrations(load_config(args.config), err)
+    out = Path(args.out) if args.out else cfg.outputs.recorder.dir / time.strftime("%Y%m%d-%H%M%S")
     recorder = None
     with StopFlag() as stop:
         server, urls = serve_simulated(cfg)

@@ -140,7 +140,22 @@ def check_calibration_files(cfg) -> None:
                 f"(see docs/calibration.md) or remove the key")
 
 
+def without_missing_calibrations(cfg, err=sys.stderr):
+    """``cfg`` with the calibration files that do not exist yet left out (each named on ``err``): for
+    ``hmcs record``, which records the very data a first calibration is made from."""
+    import dataclasses
+
+    nodes = []
+    for n in cfg.nodes:
+        if n.calibration is not None and not n.calibration.is_file():
+            print(f"hmcs: {n.name}: {n.calibration} does not exist yet; recording without it", file=err)
+            n = dataclasses.replace(n, calibration=None)
+        nodes.append(n)
+    return dataclasses.replace(cfg, nodes=tuple(nodes))
+
+
 def build_pipelines(cfg) -> dict:
+    """Every node's pipeline (its calibration, alignment and filter); refuses missing calibration files."""
     from hmcs_daemon.pipeline import load_alignment_for, pipeline_from_config
 
     check_calibration_files(cfg)
