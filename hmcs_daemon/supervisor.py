@@ -1,6 +1,7 @@
 """Threads, queues, reconnects and health: the running daemon.
 
-One reader thread per transport and one fusion worker per node::
+One reader thread per transport, and fusion workers that each run the pipelines of a group of nodes
+(by default one worker for every node)::
 
     transport --read--> [recorder] --> decoder --route by node id--> bounded queue --> worker --> sinks
                                                                      (per node)        NodePipeline
@@ -8,6 +9,12 @@ One reader thread per transport and one fusion worker per node::
 - The reader never waits for fusion or output: it puts samples into the node's bounded queue without
   blocking, and a full queue drops the sample and counts it (``drops``), never silently. Replays run
   with ``lossless=True`` instead, where the reader waits for room so that no sample is lost.
+- A worker serves its nodes' queues in arrival order, each node's samples strictly in sequence, and
+  takes everything queued at each wake-up. Why not one thread per node: Python runs one thread at a
+  time anyway (the GIL), and on the machines measured every wake-up of a thread that slept costs about
+  as much as fusing a sample (cold caches, the hand-over of the GIL), so 17 nodes at 100 Hz spent more
+  CPU waking 17 workers than fusing. One worker wakes about once per burst of frames instead
+  (``tools/bench_load.py`` measures it; ``fusion_threads`` gives more workers).
 - A link that raises :class:`drivers.errors.LinkLostError`, fails to open, or delivers no valid frame
   for ``watchdog_s`` (a Bluetooth link can take 20 s to report its loss) is closed and reopened after
   an exponential backoff with jitter (``backoff_initial_s`` doubling up to ``backoff_max_s``), while
@@ -39,6 +46,15 @@ from hmcs_daemon.sinks.base import NodeOutput, Sink
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
+
+
+class _NodeWork:
+    """What a worker needs of one node; the queue items are ``(work, sample)`` pairs."""
+
+    __slots__ = ("name", "pipe", "nh", "queue")
+
+    def __init__(self, name: str, pipe: NodePipeline, nh: "NodeHealth", q: queue.SimpleQueue) -> None:
+        self.name, self.pipe, self.nh, self.queue = name, pipe, nh, q
 
 
 @dataclass(frozen=True)
@@ -159,6 +175,8 @@ class Supervisor:
     :param lossless: readers wait for room in a full queue instead of dropping (replay).
     :param measure_latency: record arrival-to-output latency (meaningless for replayed arrival times).
     :param clock: the host clock arrival times are stamped with (``time.monotonic``).
+    :param fusion_threads: worker threads; node ``i`` goes to worker ``i % fusion_threads`` (at most one
+        per node). Each node keeps its own bounded queue and drop count whatever the number.
     """
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
@@ -166,9 +184,12 @@ class Supervisor:
                  decoder_factory: Callable | None = None, watchdog_s: float = 1.0, queue_size: int = 1024,
                  backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
-                 clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
+                 fusion_threads: int = 1) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
+        if not (isinstance(fusion_threads, int) and fusion_threads >= 1):
+            raise ValueError(f"fusion_threads must be an integer >= 1, got {fusion_threads!r}")
         if watchdog_s < 0:
             raise ValueError(f"watchdog_s must be >= 0, got {watchdog_s!r}")
         if transport_factory is None:
@@ -195,7 +216,7 @@ class Supervisor:
         self._lock = threading.Lock()
         self.link_health: dict[str, LinkHealth] = {}
         self.node_health: dict[str, NodeHealth] = {}
-        self._queues: dict[str, queue.SimpleQueue] = {}
+        self._work: dict[str, _NodeWork] = {}
         self.queue_size = int(queue_size)
         self._route: dict[str, dict] = {}
         seen: set[str] = set()
@@ -210,11 +231,17 @@ class Supervisor:
                     raise ValueError(f"node {node!r} is on more than one link")
                 seen.add(node)
                 self.node_health[node] = NodeHealth(node, lh)
-                # SimpleQueue (C, unbounded) bounded by its single producer: several times cheaper per
-                # sample than queue.Queue, which matters at 17 nodes x 100 Hz
-                self._queues[node] = queue.SimpleQueue()
                 route[node_id] = node
             self._route[spec.name] = route
+        # one queue per worker; each node's share of it is bounded by the node's reader (queued - processed).
+        # SimpleQueue (C, unbounded) is several times cheaper per sample than queue.Queue.
+        n_workers = max(1, min(int(fusion_threads), len(self.node_health)))
+        self._worker_queues = [queue.SimpleQueue() for _ in range(n_workers)]
+        self._worker_nodes: list[list[str]] = [[] for _ in range(n_workers)]
+        for i, node in enumerate(self.node_health):
+            k = i % n_workers
+            self._worker_nodes[k].append(node)
+            self._work[node] = _NodeWork(node, self.pipelines[node], self.node_health[node], self._worker_queues[k])
         self._readers: list[threading.Thread] = []
         self._workers: list[threading.Thread] = []
         self._rate_prev: dict[str, tuple[float, int]] = {}
@@ -223,10 +250,10 @@ class Supervisor:
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Start every worker, then every reader."""
-        for node in self.pipelines:
-            if node not in self._queues:
+        for k, nodes in enumerate(self._worker_nodes):
+            if not nodes:
                 continue
-            t = threading.Thread(target=self._worker, args=(node,), name=f"hmcs-fuse-{node}", daemon=True)
+            t = threading.Thread(target=self._worker, args=(k,), name=f"hmcs-fuse-{k}", daemon=True)
             self._workers.append(t)
             t.start()
         for spec in self.links:
@@ -258,8 +285,8 @@ class Supervisor:
         self._stop.set()
         for t in self._readers:
             t.join(timeout)
-        for node, q in self._queues.items():
-            q.put(_STOP)  # after the readers: every queued sample is processed first
+        for w in self._work.values():
+            w.queue.put((w, _STOP))  # after the readers: every queued sample is processed first
         for t in self._workers:
             t.join(timeout)
         for sink in self.sinks:
@@ -277,7 +304,7 @@ class Supervisor:
     def _reader(self, spec: LinkSpec) -> None:
         lh = self.link_health[spec.name]
         route = self._route[spec.name]
-        nodes = {name: (self._queues[name], self.node_health[name]) for name in route.values()}
+        nodes = {name: self._work[name] for name in route.values()}
         accept_any = route.get(None)
         backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
         try:
@@ -381,59 +408,66 @@ class Supervisor:
                 log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
             lh.foreign += 1
             return
-        q, nh = nodes[name]
-        if q.qsize() >= self.queue_size:
+        w = nodes[name]
+        nh = w.nh
+        if nh.queued - nh.processed >= self.queue_size:
             if self.lossless:
-                while q.qsize() >= self.queue_size and not self._stop.is_set():
+                while nh.queued - nh.processed >= self.queue_size and not self._stop.is_set():
                     time.sleep(0.001)
             else:
                 nh.drops += 1
                 if nh.drops == 1 or nh.drops % 1000 == 0:
                     log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
                 return
-        q.put(s)
         nh.queued += 1
+        w.queue.put((w, s))
 
     def _end_nodes(self, spec: LinkSpec) -> None:
         for name in self._route[spec.name].values():
-            self._queues[name].put(_STOP)
+            w = self._work[name]
+            w.queue.put((w, _STOP))
 
     # ------------------------------------------------------------------------------ worker
-    def _worker(self, name: str) -> None:
-        q = self._queues[name]
-        pipe = self.pipelines[name]
-        nh = self.node_health[name]
+    def _worker(self, k: int) -> None:
+        q = self._worker_queues[k]
+        live = set(self._worker_nodes[k])  # nodes whose stream has not ended
         sinks = self.sinks
-        while True:
-            item = q.get()
+        clock = self._clock if self.measure_latency else None
+        while live:
+            w, item = q.get()
             if item is _STOP:
-                return
-            nh.processed += 1
+                live.discard(w.name)
+                continue
+            if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
+                continue
+            nh = w.nh
             try:
-                out = pipe.process(item)
+                out = w.pipe.process(item)
             except Exception:
                 nh.pipeline_errors += 1
                 if nh.pipeline_errors == 1:
-                    log.exception("%s: pipeline failed on a sample", name)
+                    log.exception("%s: pipeline failed on a sample", w.name)
+                nh.processed += 1
                 continue
-            if out is None:
-                continue
-            # the link's health goes with the node's own counters to the sinks (Rerun plots them)
-            lh = nh.link
-            c = out.counters
-            c["drops"] = nh.drops
-            c["reconnects"] = lh.reconnects
-            c["watchdog_trips"] = lh.watchdog_trips
-            dec = lh.decoder
-            if dec is not None:
-                ds = dec.stats
-                c["crc_errors"] = ds.crc_errors
-                c["resyncs"] = ds.resyncs
-            self._deliver(out, sinks, nh)
-            nh.outputs += 1
-            nh.last_counters = out.counters
-            if self.measure_latency:
-                nh.latencies.append(self._clock() - item.t_host)
+            if out is not None:
+                # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+                lh = nh.link
+                c = out.counters
+                c["drops"] = nh.drops
+                c["reconnects"] = lh.reconnects
+                c["watchdog_trips"] = lh.watchdog_trips
+                dec = lh.decoder
+                if dec is not None:
+                    ds = dec.stats
+                    c["crc_errors"] = ds.crc_errors
+                    c["resyncs"] = ds.resyncs
+                self._deliver(out, sinks, nh)
+                nh.outputs += 1
+                nh.last_counters = c
+                if clock is not None:
+                    nh.latencies.append(clock() - item.t_host)
+            # counted once the sample is through, so the reader's bound covers the sample in hand too
+            nh.processed += 1
 
     def _deliver(self, out: NodeOutput, sinks: list[Sink], nh: NodeHealth) -> None:
         for sink in sinks:

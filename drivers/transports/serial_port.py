@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import select
 import time
 
@@ -121,9 +122,23 @@ class SerialTransport(Transport):
         if ser is None:
             raise LinkLostError(f"{self.url} is not open")
         try:
-            if self._fd is not None:
-                ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout))
-                data = ser.read(self.read_size) if ready else b""
+            fd = self._fd
+            if fd is not None:
+                ready, _, _ = select.select((fd,), (), (), max(0.0, timeout))
+                if not ready:
+                    return b"", time.monotonic()
+                if not self.is_device:  # socket://, spy://...: the URL handler's read does its part
+                    return bytes(ser.read(self.read_size)), time.monotonic()
+                # a device: read the descriptor directly; pyserial's read() would select twice more per
+                # chunk, and every system call counts at 17 links x 100 Hz
+                try:
+                    data = os.read(fd, self.read_size)
+                except BlockingIOError:  # readiness without data (another reader took it)
+                    return b"", time.monotonic()
+                if not data:  # readable with nothing to read: the other end is gone (as pyserial reports)
+                    raise serial.SerialException("device reports readiness to read but returned no data "
+                                                 "(device disconnected or multiple access on port?)")
+                return data, time.monotonic()
             else:
                 if ser.timeout != timeout:
                     ser.timeout = timeout
