@@ -52,8 +52,13 @@ def constant_rate(q0, omega, n):
     return Q.multiply(q0, Q.from_rotation_vector(t[:, None] * np.asarray(omega)[None, :]))
 
 
-def wavy_motion(n, rng):
-    """A smooth random motion: orientations (N, 4) and exact body rates (N, 3)."""
+def wavy_motion(n, rng, instantaneous=False):
+    """A smooth random motion: orientations (N, 4) and exact body rates (N, 3).
+
+    The rate of sample ``i`` is the mean body rate over the step that ends at it (the rotation from
+    ``q[i-1]`` to ``q[i]`` over ``DT``), the convention the filter integrates by default and what a
+    rate-integrating gyroscope behind a low-pass delivers; ``instantaneous=True`` gives the rate at
+    the sample's instant instead (point samples, as the simulator makes them)."""
     t = np.arange(n) * DT
     amp = rng.uniform(0.3, 1.0, 3)
     freq = rng.uniform(0.2, 0.8, 3)
@@ -67,6 +72,8 @@ def wavy_motion(n, rng):
     qm = Q.from_euler(*(amp * np.sin(2 * np.pi * freq * tm[:, None] + phase)).T)
     qdot = (qp - qm) / (2 * h)
     omega = 2.0 * Q.multiply(Q.conjugate(q), qdot)[:, 1:]
+    if not instantaneous:
+        omega[1:] = Q.to_rotation_vector(Q.multiply(Q.conjugate(q[:-1]), q[1:])) / DT
     return q, omega
 
 
@@ -256,6 +263,45 @@ def test_batch_equals_per_sample_updates(backend):
     assert np.array_equal(qa, qb)
 
 
+def test_slow_turn_is_not_taken_for_rest_once_the_bias_is_known(backend):
+    """A 1 deg/s bias about z and, after 10 s at rest, a -2 deg/s turn about z: the raw rate (1 deg/s)
+    is below rest_max_rate, but rest then tests the bias-corrected rate, so the turn is not absorbed
+    into the bias and the heading follows it."""
+    bias = np.radians([0.0, 0.0, 1.0])
+    n = 4000
+    q0 = Q.from_euler(0.1, -0.05, 0.3)
+    rate = np.zeros((n, 3))
+    rate[1000:, 2] = np.radians(-2.0)
+    qt = np.empty((n, 4))
+    qt[0] = q0
+    for i in range(1, n):  # exact for a piecewise-constant body rate
+        qt[i] = Q.multiply(qt[i - 1], Q.from_rotation_vector(rate[i] * DT))
+    gyr, acc, mag = sensors(qt, rate + bias, np.random.default_rng(21), gyr_noise=0.001, acc_noise=0.03,
+                            mag_noise=0.2)
+    f = make(backend)
+    rest, q = [], []
+    for i in range(n):
+        q.append(f.update(gyr[i], acc[i], mag[i]))
+        rest.append(f.internals["rest"])
+    rest = np.array(rest)
+    assert rest[500:1000].all()
+    assert not rest[1300:].any()
+    np.testing.assert_allclose(np.degrees(f.internals["bias"]), [0.0, 0.0, 1.0], atol=0.1)
+    assert err_deg(np.array(q[1000:]), qt[1000:]).max() < 1.0
+
+
+def test_trapezoidal_gyroscope_for_point_samples(backend):
+    """Rates sampled at the instant (not averaged over the step): integrating each over the step that
+    ends at it lags by half a step (about 1.3 deg at 270 deg/s); gyr_average removes that."""
+    rng = np.random.default_rng(8)
+    qt, omega = wavy_motion(1500, rng, instantaneous=True)
+    gyr, acc, mag = sensors(qt, omega)
+    plain = err_deg(run(make(backend, gain=0.0), gyr, acc, mag), qt).max()
+    avg = err_deg(run(make(backend, gain=0.0, gyr_average=True), gyr, acc, mag), qt).max()
+    assert plain > 1.0
+    assert avg < 0.1 * plain
+
+
 def test_six_axis_keeps_inclination(backend):
     rng = np.random.default_rng(8)
     n = 1500
@@ -341,14 +387,42 @@ def test_lambda_falls_during_a_magnetic_disturbance(backend, reject):
     assert tilt.max() < 0.5
 
 
+def test_pure_low_pass_follows_a_push_that_is_never_undone(backend):
+    """Why acc_raw_angle exists: with the low-pass alone (acc_raw_angle=0) a one-sided 1.5 g push tilts
+    the estimate by several degrees, as the push never averages out; the default uses the undisturbed
+    readings after it directly and stays within 1.5 deg (the jolt test below)."""
+    q, qt, _, _ = _static_with(backend, 1500, _jolt, acc_raw_angle=0.0)
+    assert err_deg(q, qt).max() > 3.0
+
+
+def _push_and_brake(gyr, acc, mag, q0):
+    # the same push, then an equal brake: the sensor ends at rest, as a body-worn one does
+    _jolt(gyr, acc, mag, q0)
+    acc[350:400] -= Q.rotate_inverse(q0, [1.5 * G, 0.0, 0.0])
+
+
 @pytest.mark.parametrize("reject", [True, False])
 def test_lambda_falls_during_an_acceleration_jolt(backend, reject):
-    q, qt, lam, flags = _static_with(backend, 600, _jolt, reject=reject)
+    """The paper's reading (raw accelerometer, acc_tau=0): lambda falls while |a| is off g."""
+    q, qt, lam, flags = _static_with(backend, 600, _jolt, reject=reject, acc_tau=0.0)
     assert lam[305:350].max() < 0.5 * lam[250:300].min()
     assert lam[550:].min() > 1.5
     if reject:
         assert np.all(flags[300:350] & ahf.ACC_REJECTED)
     assert err_deg(q, qt).max() < 1.5
+
+
+@pytest.mark.parametrize("disturb", [_jolt, _push_and_brake])
+def test_default_rides_out_an_acceleration_jolt(backend, disturb):
+    """Default (earth-frame low-pass): a 1.5 g jolt is flagged, tilts the estimate little, and lambda
+    (which follows the low-pass, not the single reading) is back at its rest value afterwards."""
+    q, qt, lam, flags = _static_with(backend, 1500, disturb)
+    assert np.all(flags[300:350] & ahf.ACC_REJECTED)
+    assert not np.any(flags[450:] & ahf.ACC_REJECTED)
+    assert lam[1000:].min() > 1.5
+    err = err_deg(q, qt)
+    assert err.max() < (1.5 if disturb is _jolt else 2.5)
+    assert err[1000:].max() < 0.5
 
 
 def test_earth_frame_accelerometer_low_pass_rides_out_translation(backend):
@@ -478,6 +552,7 @@ def test_reset_forgets_everything(backend):
     ("acc_norm_tol", -0.1), ("mag_dip_tol", 200.0), ("recovery_time", 0.0), ("reinit_angle", -5.0),
     ("mag_ref_tau", 0.0), ("mag_reference", (-1.0, 60.0)), ("mag_reference", "north"),
     ("max_dt", 0.0), ("acc_range", -16.0), ("acc_tau", -1.0), ("correct_predicted", "no"),
+    ("acc_raw_angle", -1.0), ("gyr_average", 1), ("rest_bias_rate", 0.0),
     ("lambda_errors", "both"), ("backend", "fortran"), ("sample_rate", 0.0), ("colour", 1),
 ])
 def test_invalid_parameters_name_themselves(name, value):

@@ -44,7 +44,9 @@ def _garbage_input(n, rng):
 
 @pytest.mark.parametrize("kw", [{}, dict(decouple_heading=False, bias_mode="paper", gain=1.0),
                                 dict(reject=False, limit_step=False, lambda_min=0.0),
-                                dict(acc_tau=1.5, lambda_errors="estimate", correct_predicted=False)])
+                                dict(acc_tau=1.5, lambda_errors="estimate", correct_predicted=False),
+                                dict(acc_tau=0.0, gyr_average=True),
+                                dict(acc_raw_angle=0.0, gyr_average=True, rest_bias_rate=0.05)])
 def test_long_random_input_agrees(kw):
     rng = np.random.default_rng(11)
     gyr, acc, mag, dt = _garbage_input(15000, rng)
@@ -89,12 +91,13 @@ def test_state_moves_between_backends():
     assert np.abs(qp - qc).max() < 1e-9
 
 
-@pytest.mark.parametrize("scenario", ["arm_swing", "static_magnetic", "sudden"])
-def test_simulated_motion_agrees(scenario):
+@pytest.mark.parametrize("scenario,kw", [("arm_swing", {}), ("static_magnetic", {}), ("sudden", {}),
+                                         ("slow_rotation", {}), ("arm_swing", dict(gyr_average=True))])
+def test_simulated_motion_agrees(scenario, kw):
     scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
     result = scenarios.simulate(scenario, duration=20.0, seed=3)
     for trace in result.nodes.values():
-        p, c = _pair()
+        p, c = _pair(**kw)
         qp = p.update_batch(trace.gyr, trace.acc, trace.mag)
         qc = c.update_batch(trace.gyr, trace.acc, trace.mag)
         assert np.abs(qp - qc).max() < 1e-9

@@ -16,7 +16,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 3
+#define LAYOUT_VERSION 6
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -24,14 +24,15 @@ enum {
     P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU,
     P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE,
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
-    P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU,
+    P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     N_PARAMS
 };
 
 enum {
     S_Q = 0, S_BIAS = 4, S_ERR_LP = 7, S_LAMBDA, S_ACC_ERR, S_MAG_ERR, S_REF_NORM, S_REF_UP, S_INIT,
     S_ACC_T, S_MAG_T, S_STUCK_T, S_REST_T, S_GYR_LP = 18, S_ACC_LP = 21, S_FLAGS = 24, S_LP_INIT,
-    S_AE = 26, S_AE_INIT = 29, N_STATE
+    S_AE = 26, S_AE_INIT = 29, S_REST_SEEN = 30, S_AE2 = 31,
+    S_GPREV = 34, S_GPREV_INIT = 37, N_STATE = 38
 };
 
 enum {
@@ -223,6 +224,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     int have_nabla = 0, by_estimate;
     double norm_dev = 0.0, dip_dev = 0.0, ag[3] = {0, 0, 0};
     int lp_on, have_ag = 0;
+    double lp_norm = 0.0;
     double nw, nx, ny, nz, n;
 
     if (!acc) flags |= ACC_INVALID;
@@ -317,7 +319,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
 
     rest = 0;
     if (gyr && acc) {
-        double dg = 0.0, dacc = 0.0, rate = 0.0, u;
+        double dg = 0.0, dacc = 0.0, rate = 0.0, u, rlim;
+        int seen = S[S_REST_SEEN] != 0.0;
         if (S[S_LP_INIT] == 0.0) {
             for (i = 0; i < 3; i++) { S[S_GYR_LP + i] = gyr[i]; S[S_ACC_LP + i] = acc[i]; }
             S[S_LP_INIT] = 1.0;
@@ -331,10 +334,11 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         for (i = 0; i < 3; i++) {
             u = gyr[i] - S[S_GYR_LP + i]; dg += u * u;
             u = acc[i] - S[S_ACC_LP + i]; dacc += u * u;
-            u = S[S_GYR_LP + i]; rate += u * u;
+            /* once the bias is known, a slow turn is not rest even when the bias hides it */
+            u = seen ? S[S_GYR_LP + i] - S[S_BIAS + i] : S[S_GYR_LP + i]; rate += u * u;
         }
-        if (dg < P[P_REST_GYR] * P[P_REST_GYR] && dacc < P[P_REST_ACC] * P[P_REST_ACC]
-            && rate < P[P_REST_RATE] * P[P_REST_RATE])
+        rlim = seen ? P[P_REST_BIAS_RATE] : P[P_REST_RATE];
+        if (dg < P[P_REST_GYR] * P[P_REST_GYR] && dacc < P[P_REST_ACC] * P[P_REST_ACC] && rate < rlim * rlim)
             S[S_REST_T] += dt;
         else
             S[S_REST_T] = 0.0;
@@ -353,11 +357,26 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
                 S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
             }
         }
+        {
+            double ux = S[18] - S[S_BIAS], uy = S[19] - S[S_BIAS + 1], uz = S[20] - S[S_BIAS + 2];
+            if (ux * ux + uy * uy + uz * uz < 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE])
+                S[S_REST_SEEN] = 1.0;  /* the bias has settled on the resting rate */
+        }
     }
 
     qw = S[0]; qx = S[1]; qy = S[2]; qz = S[3];
     if (gyr) {
-        double wx = gyr[0] - S[S_BIAS], wy = gyr[1] - S[S_BIAS + 1], wz = gyr[2] - S[S_BIAS + 2];
+        double wx, wy, wz;
+        if (P[P_GYR_AVERAGE] != 0.0 && S[S_GPREV_INIT] != 0.0) {
+            /* trapezoidal rule: the mean rate over the step from its two end samples */
+            wx = 0.5 * (S[34] + gyr[0]) - S[S_BIAS];
+            wy = 0.5 * (S[35] + gyr[1]) - S[S_BIAS + 1];
+            wz = 0.5 * (S[36] + gyr[2]) - S[S_BIAS + 2];
+        } else {
+            wx = gyr[0] - S[S_BIAS]; wy = gyr[1] - S[S_BIAS + 1]; wz = gyr[2] - S[S_BIAS + 2];
+        }
+        S[34] = gyr[0]; S[35] = gyr[1]; S[36] = gyr[2];
+        S[S_GPREV_INIT] = 1.0;
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz);
         dx = 0.5 * (qw * wx + qy * wz - qz * wy);
         dy = 0.5 * (qw * wy - qx * wz + qz * wx);
@@ -370,6 +389,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         }
     } else {
         dw = dx = dy = dz = 0.0;
+        S[S_GPREV_INIT] = 0.0;
     }
     q[0] = qw; q[1] = qx; q[2] = qy; q[3] = qz;
 
@@ -377,32 +397,46 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     lp_on = P[P_ACC_TAU] > 0.0;
     if (acc_use) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1; }
     if (lp_on) {
-        if (acc_use) {
+        if (acc) {
             double e[3];
             rotate(q, acc, e);
             if (S[S_AE_INIT] == 0.0) {
                 S[26] = e[0]; S[27] = e[1]; S[28] = e[2];
+                S[31] = e[0]; S[32] = e[1]; S[33] = e[2];
                 S[S_AE_INIT] = 1.0;
             } else {
-                double k2 = dt / P[P_ACC_TAU];
+                /* two first-order stages of acc_tau / 2 each */
+                double k2 = 2.0 * dt / P[P_ACC_TAU];
                 k2 = k2 < 1.0 ? k2 : 1.0;
                 S[26] += k2 * (e[0] - S[26]);
                 S[27] += k2 * (e[1] - S[27]);
                 S[28] += k2 * (e[2] - S[28]);
+                S[31] += k2 * (S[26] - S[31]);
+                S[32] += k2 * (S[27] - S[32]);
+                S[33] += k2 * (S[28] - S[33]);
             }
         }
         have_ag = 0;
         if (S[S_AE_INIT] != 0.0) {
             double qi[4] = {qw, -qx, -qy, -qz}, bvec[3], bn;
-            rotate(qi, S + S_AE, bvec);
+            rotate(qi, S + S_AE2, bvec);
             bn = sqrt(bvec[0] * bvec[0] + bvec[1] * bvec[1] + bvec[2] * bvec[2]);
-            if (bn > TINY) { ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1; }
+            lp_norm = bn;
+            if (bn > TINY && (!reject || fabs(bn - g0) <= P[P_ACC_TOL] * g0)) {
+                ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
+            }
+        }
+        if (acc_use) {
+            /* an undisturbed reading that agrees with the prediction is used as it is */
+            double fp[3];
+            predict(q, z_a, fp);
+            if (angle(fp, ah) < P[P_ACC_CONE]) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1; }
         }
     }
 
     by_estimate = P[P_LAM_SOURCE] == 0.0;
     predict(q, z_a, fa);
-    if (acc) acc_err = by_estimate ? cross_l1(fa, ah) : fabs(an / g0 - 1.0);
+    if (acc) acc_err = by_estimate ? cross_l1(fa, have_ag ? ag : ah) : fabs((lp_on ? lp_norm : an) / g0 - 1.0);
     if (mag && have_ref) {
         double up = S[S_REF_UP], fm[3];
         z_m[0] = 0.0; z_m[1] = sqrt(dmax(0.0, 1.0 - up * up)); z_m[2] = up;
@@ -489,6 +523,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             C[3] = -uw * qz - ux * qy + uy * qx + uz * qw;
             rotate(C, S + S_AE, r);
             S[26] = r[0]; S[27] = r[1]; S[28] = r[2];
+            rotate(C, S + S_AE2, r);
+            S[31] = r[0]; S[32] = r[1]; S[33] = r[2];
         }
     }
 
@@ -506,13 +542,23 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
 
     far = 0;
-    if (acc_use)
+    if (acc_use || have_ag)
         far = angle(fa, have_ag ? ag : ah) > P[P_REINIT_ANGLE] || (mag_use && fabs(heading_err) > P[P_REINIT_ANGLE]);
     if (far) {
         S[S_STUCK_T] += dt;
         if (S[S_STUCK_T] > P[P_RECOVERY]) {
-            if (mag_use) from_acc_mag(ah[0], ah[1], ah[2], mag, S);
-            else tilt_fix(S, ah);
+            const double *up = have_ag ? ag : ah;
+            double qo[4] = {S[0], S[1], S[2], S[3]};
+            if (mag_use) from_acc_mag(up[0], up[1], up[2], mag, S);
+            else tilt_fix(S, up);
+            if (lp_on && S[S_AE_INIT] != 0.0) {
+                /* the low-pass lives in the estimated earth frame: carry both stages into the new one */
+                double qi[4] = {qo[0], -qo[1], -qo[2], -qo[3]}, b[3];
+                rotate(qi, S + S_AE, b);
+                rotate(S, b, S + S_AE);
+                rotate(qi, S + S_AE2, b);
+                rotate(S, b, S + S_AE2);
+            }
             S[S_STUCK_T] = 0.0;
             S[S_ERR_LP] = 0.0;
             S[S_LAMBDA] = P[P_LAM_MAX];

@@ -9,7 +9,7 @@ from __future__ import annotations
 from types import ModuleType
 
 #: layout version the compiled module must report (bumped with any change of the state layout)
-LAYOUT_VERSION = 3
+LAYOUT_VERSION = 6
 
 _BACKENDS = ("auto", "c", "python")
 

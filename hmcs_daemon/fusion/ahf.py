@@ -42,8 +42,8 @@ P_LIMIT_STEP, P_DECOUPLE, P_DAMPING, P_BIAS_MODE, P_ZETA, P_BIAS_GAIN, P_BIAS_MA
 P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU = range(15, 21)
 P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE = range(21, 28)
 P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
-P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU = 34, 35, 36
-N_PARAMS = 37
+P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE = range(34, 40)
+N_PARAMS = 40
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -55,7 +55,11 @@ S_ACC_LP = 21  # 21..23
 S_FLAGS, S_LP_INIT = 24, 25
 S_AE = 26  # 26..28 accelerometer low-pass in the estimated earth frame, m/s^2
 S_AE_INIT = 29
-N_STATE = 30
+S_REST_SEEN = 30  # 1 once a rest has set the bias: rest then needs the bias-corrected rate small
+S_AE2 = 31  # 31..33 second stage of the earth-frame accelerometer low-pass, m/s^2
+S_GPREV = 34  # 34..36 previous valid gyroscope sample, rad/s
+S_GPREV_INIT = 37
+N_STATE = 38
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -63,6 +67,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_ref_norm", 1), ("mag_ref_up", 1), ("initialized", 1), ("acc_reject_time", 1),
     ("mag_reject_time", 1), ("stuck_time", 1), ("rest_time", 1), ("gyr_lp", 3), ("acc_lp", 3),
     ("flags", 1), ("lp_initialized", 1), ("acc_earth_lp", 3), ("acc_earth_lp_initialized", 1),
+    ("rest_seen", 1), ("acc_earth_lp2", 3), ("gyr_prev", 3), ("gyr_prev_valid", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -378,9 +383,15 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         dg = ux * ux + uy * uy + uz * uz
         ux, uy, uz = ax - lax, ay - lay, az - laz
         dacc = ux * ux + uy * uy + uz * uz
-        rate = lgx * lgx + lgy * lgy + lgz * lgz
-        if (dg < P[P_REST_GYR] * P[P_REST_GYR] and dacc < P[P_REST_ACC] * P[P_REST_ACC]
-                and rate < P[P_REST_RATE] * P[P_REST_RATE]):
+        if S[S_REST_SEEN] != 0.0:
+            # the bias is known: a slow turn is not rest even when the bias hides it in the raw rate
+            ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
+            rlim = P[P_REST_BIAS_RATE]
+        else:
+            ux, uy, uz = lgx, lgy, lgz
+            rlim = P[P_REST_RATE]
+        rate = ux * ux + uy * uy + uz * uz
+        if dg < P[P_REST_GYR] * P[P_REST_GYR] and dacc < P[P_REST_ACC] * P[P_REST_ACC] and rate < rlim * rlim:
             S[S_REST_T] += dt
         else:
             S[S_REST_T] = 0.0
@@ -396,11 +407,22 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             for i in range(3):
                 b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
                 S[S_BIAS + i] = max(-bmax, min(bmax, b))
+        ux, uy, uz = S[18] - S[S_BIAS], S[19] - S[S_BIAS + 1], S[20] - S[S_BIAS + 2]
+        if ux * ux + uy * uy + uz * uz < 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE]:
+            S[S_REST_SEEN] = 1.0  # the bias has settled on the resting rate
 
     # ---- gyroscope quaternion rate, eqs. 1-4
     qw, qx, qy, qz = S[0], S[1], S[2], S[3]
     if gyr is not None:
-        wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
+        if P[P_GYR_AVERAGE] != 0.0 and S[S_GPREV_INIT] != 0.0:
+            # trapezoidal rule: the mean rate over the step from its two end samples
+            wx = 0.5 * (S[34] + gyr[0]) - S[S_BIAS]
+            wy = 0.5 * (S[35] + gyr[1]) - S[S_BIAS + 1]
+            wz = 0.5 * (S[36] + gyr[2]) - S[S_BIAS + 2]
+        else:
+            wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
+        S[34], S[35], S[36] = gyr
+        S[S_GPREV_INIT] = 1.0
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
@@ -414,30 +436,43 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             dw = dx = dy = dz = 0.0
     else:
         dw = dx = dy = dz = 0.0
+        S[S_GPREV_INIT] = 0.0
     q = (qw, qx, qy, qz)
 
     # ---- inclination reading: the accelerometer, or (acc_tau > 0) its low-pass in the estimated earth
     # frame, where linear accelerations that come and go average out while gravity stays put
     ag = ah if acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
+    lp_norm = 0.0
     if lp_on:
-        if acc_use:
+        if acc is not None:
             ex, ey, ez = _rotate(q, acc)
             if S[S_AE_INIT] == 0.0:
                 S[26], S[27], S[28] = ex, ey, ez
+                S[31], S[32], S[33] = ex, ey, ez
                 S[S_AE_INIT] = 1.0
             else:
-                k = dt / P[P_ACC_TAU]
+                # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
+                # slow drift, but a swing's linear acceleration attenuated with the square of frequency
+                k = 2.0 * dt / P[P_ACC_TAU]
                 k = k if k < 1.0 else 1.0
                 S[26] += k * (ex - S[26])
                 S[27] += k * (ey - S[27])
                 S[28] += k * (ez - S[28])
+                S[31] += k * (S[26] - S[31])
+                S[32] += k * (S[27] - S[32])
+                S[33] += k * (S[28] - S[33])
         ag = None
         if S[S_AE_INIT] != 0.0:
-            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[26], S[27], S[28]))
+            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[31], S[32], S[33]))
             n = math.sqrt(bx * bx + by * by + bz * bz)
-            if n > _TINY:
+            lp_norm = n
+            if n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
                 ag = (bx / n, by / n, bz / n)
+        if acc_use and _angle(predict(q, (0.0, 0.0, 1.0)), ah) < P[P_ACC_CONE]:
+            # an undisturbed reading that agrees with the prediction is used as it is: no lag, and a
+            # push that is never undone (which the low-pass cannot average out) is not followed
+            ag = ah
 
     # ---- errors (eqs. 22-23) and the Gauss-Newton direction (eqs. 5-12)
     z_a = (0.0, 0.0, 1.0)
@@ -445,7 +480,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     by_estimate = P[P_LAM_SOURCE] == 0.0
     fa = predict(q, z_a)
     if acc is not None:
-        acc_err = _cross_l1(fa, ah) if by_estimate else abs(an / g0 - 1.0)
+        if by_estimate:
+            acc_err = _cross_l1(fa, ag if ag is not None else ah)
+        else:
+            acc_err = abs((lp_norm if lp_on else an) / g0 - 1.0)
     heading_err = 0.0
     if mag is not None and have_ref:
         up = S[S_REF_UP]
@@ -530,6 +568,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
                  -uw * qy + ux * qz + uy * qw - uz * qx,
                  -uw * qz - ux * qy + uy * qx + uz * qw)
             S[26], S[27], S[28] = _rotate(C, (S[26], S[27], S[28]))
+            S[31], S[32], S[33] = _rotate(C, (S[31], S[32], S[33]))
 
     # ---- drift compensation, eqs. 24-25: w_err = 2 q^-1 * d (vector part)
     if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not rest)):
@@ -546,17 +585,24 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
 
     # ---- recovery bound: undisturbed sensors persistently far from the estimate -> re-initialise
     far = False
-    if acc_use:
+    if acc_use or ag is not None:
         lim = P[P_REINIT_ANGLE]
         far = _angle(fa, ag if ag is not None else ah) > lim or (mag_use and abs(heading_err) > lim)
     if far:
         S[S_STUCK_T] += dt
         if S[S_STUCK_T] > P[P_RECOVERY]:
+            up = ag if ag is not None else ah
+            qo = (S[0], S[1], S[2], S[3])
             if mag_use:
-                q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
+                q = _from_acc_mag(up[0], up[1], up[2], mag)
             else:
-                q = _tilt_fix((S[0], S[1], S[2], S[3]), ah)
+                q = _tilt_fix(qo, up)
             S[0], S[1], S[2], S[3] = q
+            if lp_on and S[S_AE_INIT] != 0.0:
+                # the low-pass lives in the estimated earth frame: carry both stages into the new one
+                qi = (qo[0], -qo[1], -qo[2], -qo[3])
+                S[26], S[27], S[28] = _rotate(q, _rotate(qi, (S[26], S[27], S[28])))
+                S[31], S[32], S[33] = _rotate(q, _rotate(qi, (S[31], S[32], S[33])))
             S[S_STUCK_T] = 0.0
             S[S_ERR_LP] = 0.0
             S[S_LAMBDA] = P[P_LAM_MAX]
@@ -679,6 +725,10 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param acc_tau: time constant (s) of an accelerometer low-pass kept in the estimated earth frame
         and used for the inclination correction (linear accelerations average out there); 0 uses
         each raw reading, as the paper does.
+    :param acc_raw_angle: with ``acc_tau > 0``, an undisturbed reading within this angle (degrees) of
+        the predicted vertical is used as it is instead of the low-pass; 0 always uses the low-pass.
+    :param gyr_average: integrate the mean of this and the previous gyroscope sample (trapezoidal
+        rule, for point-sampled rates); False integrates each sample over the step that ends at it.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
     :param bias_mode: "adaptive" (rest + motion), "paper" (eqs. 24-25 with ``zeta``) or "off".
     :param zeta: drift gain of eqs. 24-25 in "paper" mode, rad/s^2.
@@ -687,7 +737,10 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param bias_max: bound of each bias component, rad/s.
     :param rest_gyr_dev: rest if the gyroscope stays within this of its low-pass, rad/s.
     :param rest_acc_dev: rest if the accelerometer stays within this of its low-pass, m/s^2.
-    :param rest_max_rate: rest only if the low-passed rate is below this, rad/s.
+    :param rest_max_rate: rest only if the low-passed rate is below this, rad/s (until the first rest:
+        it must exceed the largest raw gyroscope bias).
+    :param rest_bias_rate: after the first rest, rest only if the low-passed rate minus the bias
+        estimate is below this, rad/s (a slow turn is then not taken for rest).
     :param rest_time: rest needs these conditions for this long, s.
     :param rest_lp_tau: time constant of the rest low-passes, s.
     :param bias_rest_tau: time constant of the bias update at rest, s.
@@ -712,13 +765,13 @@ class AdaptiveHybridFilter(OrientationFilter):
     name = "ahf"
 
     _DEFAULTS: dict[str, Any] = dict(
-        rho_a=1.0, rho_m=1.0, lambda_max=2.0, lambda_min=0.02, lambda_error_gain=10.0,
-        lambda_smoothing=0.9, lambda_errors="reference", gain=0.02, limit_step=True, decouple_heading=True,
-        correct_predicted=True, acc_tau=0.0, gn_damping=1e-3,
-        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.05, bias_max=0.05,
-        rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.035, rest_time=1.5, rest_lp_tau=0.5,
-        bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.1,
-        mag_dip_tol=10.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
+        rho_a=1.0, rho_m=1.0, lambda_max=2.0, lambda_min=0.1, lambda_error_gain=10.0,
+        lambda_smoothing=0.97, lambda_errors="reference", gain=0.01, limit_step=True, decouple_heading=True,
+        correct_predicted=True, acc_tau=2.0, acc_raw_angle=5.0, gyr_average=False, gn_damping=1e-3,
+        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.07, bias_max=0.05,
+        rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.035, rest_bias_rate=0.0087, rest_time=1.5,
+        rest_lp_tau=0.5, bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.06,
+        mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -745,6 +798,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_DAMPING] = rng("gn_damping", cfg["gn_damping"], 1e-9, 1.0)
         P[P_PREDICT_FIRST] = _flag("correct_predicted", cfg["correct_predicted"])
         P[P_ACC_TAU] = common.non_negative("acc_tau", cfg["acc_tau"])
+        P[P_GYR_AVERAGE] = _flag("gyr_average", cfg["gyr_average"])
+        P[P_ACC_CONE] = math.radians(rng("acc_raw_angle", cfg["acc_raw_angle"], 0.0, 180.0))
         src = cfg["lambda_errors"]
         if src not in _LAMBDA_SOURCES:
             raise ValueError(f"lambda_errors must be one of {', '.join(_LAMBDA_SOURCES)}, got {src!r}")
@@ -759,6 +814,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_REST_GYR] = pos("rest_gyr_dev", cfg["rest_gyr_dev"])
         P[P_REST_ACC] = pos("rest_acc_dev", cfg["rest_acc_dev"])
         P[P_REST_RATE] = pos("rest_max_rate", cfg["rest_max_rate"])
+        P[P_REST_BIAS_RATE] = pos("rest_bias_rate", cfg["rest_bias_rate"])
         P[P_REST_TIME] = nn("rest_time", cfg["rest_time"])
         P[P_REST_TAU] = pos("rest_lp_tau", cfg["rest_lp_tau"])
         P[P_BIAS_REST_TAU] = pos("bias_rest_tau", cfg["bias_rest_tau"])
