@@ -71,6 +71,8 @@ def contiguous(seqs) -> bool:
     return bool(np.all(d == 1))
 
 
+CONVERGENCE_S = 10.0  # every scenario rests this long first (hmcs_daemon.simulator.scenarios)
+
 #: bounds on the fused orientation error against the truth after the 10 s convergence window, motion
 #: included (degrees). From the offline accuracy benchmark (docs/accuracy.md, AHF defaults): arm_swing
 #: total RMSE 2.82 (upper arm) and 1.65 (forearm) pooled over seeds 0-2, slow_rotation 0.13; the live
@@ -87,9 +89,6 @@ def offline_error(cfg, node, trace, t_end: float) -> tuple[float, float]:
     err = np.degrees(Q.angle_between(q, trace.q))
     span = (trace.t >= CONVERGENCE_S) & (trace.t <= t_end)
     return float(np.sqrt(np.mean(err[span] ** 2))), float(err[span].max())
-
-
-CONVERGENCE_S = 10.0  # every scenario rests this long first (hmcs_daemon.simulator.scenarios)
 
 
 def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
