@@ -16,8 +16,10 @@ Extensions beyond the paper, each a constructor option: estimate-independent dis
 (field norm and dip against a learned reference, accelerometer norm against g) with rejection flags and
 a recovery time; a re-initialisation bound so a long disturbance cannot leave the filter wrong for good;
 heading corrected from the magnetometer separately from the inclination (so a magnetic disturbance
-cannot tilt roll and pitch); gyroscope bias estimated at rest and while moving; a step limit so the
-normalised Gauss-Newton step never overshoots the measurement solution.
+cannot tilt roll and pitch); the inclination taken from a low-pass of the accelerometer in the
+estimated earth frame, where linear accelerations average out; gyroscope bias estimated at rest and
+while moving; a step limit so the normalised Gauss-Newton step never overshoots the measurement
+solution.
 
 The per-sample arithmetic lives in :func:`_step`, a scalar reference implementation over a flat state
 vector; the optional compiled module ``_ahf_accel`` (see :mod:`hmcs_daemon.fusion.accel`) runs the same
@@ -75,7 +77,7 @@ ACC_INVALID = 1  #: accelerometer zero, NaN/inf or saturated: skipped this step
 MAG_INVALID = 2  #: magnetometer given but zero, NaN/inf or saturated: skipped this step
 MAG_MISSING = 4  #: no magnetometer this step (6-axis update)
 GYR_INVALID = 8  #: gyroscope NaN/inf or saturated: no integration this step
-ACC_REJECTED = 16  #: accelerometer norm far from g: not used for correction
+ACC_REJECTED = 16  #: accelerometer norm far from g: reading not used directly (still enters the low-pass)
 MAG_REJECTED = 32  #: field norm or dip far from the reference: not used for correction
 ACC_RECOVERY = 64  #: accelerometer disturbed longer than recovery_time: used anyway
 MAG_RECOVERY = 128  #: field disturbed longer than recovery_time: new field accepted
