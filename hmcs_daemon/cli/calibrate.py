@@ -41,7 +41,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="step", metavar="STEP", required=True)
     p = sub.add_parser("gyro", help="gyroscope bias from a recording of the node lying still (5-10 s)")
-    p.add_argument("recording", type=Path)
+    p.add_argument("recording", type=Path, help="dump (.dump/.bin) or fuse-format CSV of the node lying still")
     _add_common(p)
     p = sub.add_parser("accel", help="accelerometer offset and scale from six still poses (each axis up and down)")
     p.add_argument("recording", type=Path, nargs="+", help="one recording with all poses, or one per pose")
@@ -49,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--gravity", type=float, default=9.80665, help="local gravity, m/s^2")
     _add_common(p)
     p = sub.add_parser("mag", help="magnetometer hard/soft iron from a recording turned through all orientations")
-    p.add_argument("recording", type=Path)
+    p.add_argument("recording", type=Path,
+                   help="dump (.dump/.bin) or fuse-format CSV of the node turned through many orientations")
     p.add_argument("--field-norm", type=float, help="local field magnitude, uT (default: the sensor's own mean)")
     p.add_argument("--min-coverage", type=float, default=0.4, help="fewest fraction of the sphere covered (0..1)")
     _add_common(p)
