@@ -15,6 +15,12 @@ One reader thread per transport, and fusion workers that each run the pipelines 
   as much as fusing a sample (cold caches, the hand-over of the GIL), so 17 nodes at 100 Hz spent more
   CPU waking 17 workers than fusing. One worker wakes about once per burst of frames instead
   (``tools/bench_load.py`` measures it; ``fusion_threads`` gives more workers).
+- For the same reason the bytes of every link whose transport has a file descriptor (serial ports,
+  ptys, sockets) are read by one shared I/O thread (``hmcs-io``) that waits on all of them at once.
+  Each link's own thread still opens it, waits out the backoff and reconnects it: opening an
+  ``/dev/rfcommN`` can block for seconds while Bluetooth connects, and must hold up no other link.
+  Transports without a descriptor (I2C, replay) are read by their link's thread. ``shared_io=False``
+  reads every link in its own thread.
 - A link that raises :class:`drivers.errors.LinkLostError`, fails to open, or delivers no valid frame
   for ``watchdog_s`` (a Bluetooth link can take 20 s to report its loss) is closed and reopened after
   an exponential backoff with jitter (``backoff_initial_s`` doubling up to ``backoff_max_s``), while
@@ -46,6 +52,21 @@ from hmcs_daemon.sinks.base import NodeOutput, Sink
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
+
+
+class _LinkRead:
+    """One open connection of a link, as the shared I/O thread reads it."""
+
+    __slots__ = ("spec", "lh", "transport", "decoder", "nodes", "accept_any", "route", "backoff", "fd",
+                 "last_valid", "done", "ended")
+
+    def __init__(self, spec, lh, transport, decoder, nodes, accept_any, route, backoff, fd: int, now: float):
+        self.spec, self.lh, self.transport, self.decoder = spec, lh, transport, decoder
+        self.nodes, self.accept_any, self.route, self.backoff = nodes, accept_any, route, backoff
+        self.fd = fd
+        self.last_valid = now
+        self.done = threading.Event()  # set by the I/O thread once it no longer uses the transport
+        self.ended = False  # end of data (True) or a broken link (False)
 
 
 class _NodeWork:
@@ -177,6 +198,7 @@ class Supervisor:
     :param clock: the host clock arrival times are stamped with (``time.monotonic``).
     :param fusion_threads: worker threads; node ``i`` goes to worker ``i % fusion_threads`` (at most one
         per node). Each node keeps its own bounded queue and drop count whatever the number.
+    :param shared_io: read the links that have a file descriptor in one shared I/O thread (see above).
     """
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
@@ -185,7 +207,7 @@ class Supervisor:
                  backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
-                 fusion_threads: int = 1) -> None:
+                 fusion_threads: int = 1, shared_io: bool = True) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
         if not (isinstance(fusion_threads, int) and fusion_threads >= 1):
@@ -244,6 +266,10 @@ class Supervisor:
             self._work[node] = _NodeWork(node, self.pipelines[node], self.node_health[node], self._worker_queues[k])
         self._readers: list[threading.Thread] = []
         self._workers: list[threading.Thread] = []
+        self._shared_io = bool(shared_io)
+        self._io_lock = threading.Lock()
+        self._io_new: list[_LinkRead] = []  # connections handed to the I/O thread, not yet picked up
+        self._io_thread: threading.Thread | None = None
         self._rate_prev: dict[str, tuple[float, int]] = {}
         self._sink_failed: set[int] = set()
 
@@ -256,6 +282,9 @@ class Supervisor:
             t = threading.Thread(target=self._worker, args=(k,), name=f"hmcs-fuse-{k}", daemon=True)
             self._workers.append(t)
             t.start()
+        if self._shared_io and self.links:
+            self._io_thread = threading.Thread(target=self._io_loop, name="hmcs-io", daemon=True)
+            self._io_thread.start()
         for spec in self.links:
             t = threading.Thread(target=self._reader, args=(spec,), name=f"hmcs-read-{spec.name}", daemon=True)
             self._readers.append(t)
@@ -285,6 +314,8 @@ class Supervisor:
         self._stop.set()
         for t in self._readers:
             t.join(timeout)
+        if self._io_thread is not None:
+            self._io_thread.join(timeout)
         for w in self._work.values():
             w.queue.put((w, _STOP))  # after the readers: every queued sample is processed first
         for t in self._workers:
@@ -344,7 +375,12 @@ class Supervisor:
                 # exactly as the live run did.
                 if self.recorder is not None:
                     self.recorder.link_opened(spec.name, spec.url)
-                ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
+                fd = self._descriptor(transport)
+                if fd is None:
+                    ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
+                else:
+                    ended = self._read_shared(_LinkRead(spec, lh, transport, decoder, nodes, accept_any, route,
+                                                        backoff, fd, self._clock()))
                 transport.close()
                 if ended or self._stop.is_set():
                     break
@@ -363,10 +399,125 @@ class Supervisor:
             if not self.reconnect or ended:
                 self._end_nodes(spec)
 
+    def _descriptor(self, transport) -> int | None:
+        """The open transport's file descriptor when the shared I/O thread can wait on it, else None."""
+        if self._io_thread is None:
+            return None
+        fileno = getattr(transport, "fileno", None)
+        if not callable(fileno):
+            return None
+        try:
+            fd = fileno()
+        except Exception:
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def _read_shared(self, conn: _LinkRead) -> bool:
+        """Hand one connection to the I/O thread and wait until it broke or ended (or the daemon stops);
+        returns True at end of data. The transport is not touched by the I/O thread afterwards."""
+        with self._io_lock:
+            self._io_new.append(conn)
+        io = self._io_thread
+        while not conn.done.wait(0.5):
+            if io is None or not io.is_alive():  # the I/O thread failed: read here instead
+                with self._io_lock:
+                    if conn in self._io_new:
+                        self._io_new.remove(conn)
+                if not conn.done.is_set():
+                    return self._read_until_broken(conn.spec, conn.lh, conn.transport, conn.decoder, conn.nodes,
+                                                   conn.accept_any, conn.route, conn.backoff)
+        return conn.ended
+
+    def _io_loop(self) -> None:
+        """The shared I/O thread: wait on every handed-over descriptor at once, read what is ready, decode
+        and route it, and give a connection back to its link's thread when it breaks or falls silent."""
+        import selectors
+
+        sel = selectors.DefaultSelector()
+        conns: dict[int, _LinkRead] = {}
+
+        def release(conn: _LinkRead, ended: bool) -> None:
+            try:
+                sel.unregister(conn.fd)
+            except (KeyError, ValueError, OSError):
+                pass
+            conns.pop(conn.fd, None)
+            conn.ended = ended
+            conn.done.set()
+
+        try:
+            while not self._stop.is_set():
+                if self._io_new:
+                    with self._io_lock:
+                        new, self._io_new = self._io_new, []
+                    for conn in new:
+                        try:
+                            sel.register(conn.fd, selectors.EVENT_READ, conn)
+                            conns[conn.fd] = conn
+                        except (KeyError, ValueError, OSError) as err:  # closed meanwhile: reopened
+                            conn.lh.last_error = str(err)
+                            conn.done.set()
+                if not conns:
+                    self._stop.wait(0.01)
+                    continue
+                ready = sel.select(self.read_timeout_s)
+                for key, _ in ready:
+                    conn = key.data
+                    lh = conn.lh
+                    try:
+                        data, t_host = conn.transport.read(0.0)
+                    except EOFError:
+                        release(conn, True)
+                        continue
+                    except (LinkLostError, DeviceError) as err:
+                        lh.link_losses += 1
+                        lh.last_error = str(err)
+                        log.warning("%s: link lost: %s", conn.spec.name, err)
+                        release(conn, bool(getattr(conn.transport, "at_end", False)))
+                        continue
+                    if data:
+                        self._chunk(conn.spec, lh, conn.decoder, conn.nodes, conn.accept_any, conn.route,
+                                    conn.backoff, data, t_host, conn)
+                if self.watchdog_s and self.reconnect:
+                    now = self._clock()
+                    for conn in list(conns.values()):
+                        if now - conn.last_valid > self.watchdog_s:
+                            conn.lh.watchdog_trips += 1
+                            conn.lh.last_error = f"no valid frame for {self.watchdog_s:g} s"
+                            log.warning("%s: %s; reconnecting", conn.spec.name, conn.lh.last_error)
+                            release(conn, False)
+        except Exception:  # the link threads notice and read their links themselves
+            log.exception("the shared I/O thread failed; links are read by their own threads")
+        finally:
+            for conn in list(conns.values()):
+                release(conn, False)
+            with self._io_lock:
+                for conn in self._io_new:
+                    conn.done.set()
+                self._io_new = []
+            sel.close()
+
+    def _chunk(self, spec, lh, decoder, nodes, accept_any, route, backoff, data: bytes, t_host: float,
+               conn: _LinkRead | None = None) -> bool:
+        """Record, decode and route one chunk of bytes; True when it held at least one valid frame."""
+        # whole nanoseconds, the resolution recordings keep: live and replay see equal times
+        t_host = round(t_host * 1e9) / 1e9 if t_host == t_host else t_host
+        lh.bytes_in += len(data)
+        if self.recorder is not None:
+            self.recorder.write(spec.name, data, t_host)
+        samples = decoder.feed(data, t_host)
+        if not samples:
+            return False
+        if conn is not None:
+            conn.last_valid = self._clock()
+        backoff.reset()
+        for s in samples:
+            self._route_sample(s, route, accept_any, nodes, lh)
+        return True
+
     def _read_until_broken(self, spec, lh, transport, decoder, nodes, accept_any, route, backoff) -> bool:
         """Read one connection; returns True at end of data (replay), False when the link broke."""
         last_valid = self._clock()
-        rec = self.recorder
         while not self._stop.is_set():
             try:
                 data, t_host = transport.read(self.read_timeout_s)
@@ -381,17 +532,8 @@ class Supervisor:
                 return False
             now = self._clock()
             if data:
-                # whole nanoseconds, the resolution recordings keep: live and replay see equal times
-                t_host = round(t_host * 1e9) / 1e9 if t_host == t_host else t_host
-                lh.bytes_in += len(data)
-                if rec is not None:
-                    rec.write(spec.name, data, t_host)
-                samples = decoder.feed(data, t_host)
-                if samples:
+                if self._chunk(spec, lh, decoder, nodes, accept_any, route, backoff, data, t_host):
                     last_valid = now
-                    backoff.reset()
-                    for s in samples:
-                        self._route_sample(s, route, accept_any, nodes, lh)
             elif getattr(transport, "at_end", False):
                 return True
             if self.watchdog_s and self.reconnect and now - last_valid > self.watchdog_s:

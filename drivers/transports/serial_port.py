@@ -117,6 +117,11 @@ class SerialTransport(Transport):
         self._ser, self._fd = ser, fd
         log.info("opened %s", self.url)
 
+    def fileno(self) -> int | None:
+        """The open port's file descriptor, for waiting on several links at once (``select``); ``None``
+        when closed or when the URL has none (``loop://``, ``rfc2217://``)."""
+        return self._fd
+
     def read(self, timeout: float = 0.1) -> tuple[bytes, float]:
         ser = self._ser
         if ser is None:

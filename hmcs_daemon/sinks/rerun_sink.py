@@ -2,10 +2,20 @@
 
 Where the data goes is chosen by :func:`plan_outputs` (live viewer, remote viewer over gRPC, ``.rrd`` file,
 a gRPC server that viewers connect to, or several at once). :class:`RerunSink` owns one
-``rerun.RecordingStream`` (application id ``"hmcs"``). ``handle`` only appends to a bounded queue; a logger
-thread drains it every ``batch_period`` seconds (or more, see ``max_chunk_rate``) and sends one
-``send_columns`` call per entity per pass, so
-a slow or vanished viewer costs dropped rows (counted in :meth:`RerunSink.stats`), never a blocked reader.
+``rerun.RecordingStream`` (application id ``"hmcs"``). ``handle`` only appends to a bounded queue and wakes
+a logger thread, so a slow or vanished viewer costs dropped rows (counted in :meth:`RerunSink.stats`),
+never a blocked reader. The logger works in two rhythms:
+
+- orientations at once: every row's ``Transform3D`` is logged as soon as the logger has it (rounds at
+  most every ``pose_period``, 2 ms, so one wake-up takes a whole burst of nodes). Rerun's own batcher
+  then merges each node's rows into chunks (``batcher_tick``).
+- everything else (the time series, counters, skeleton) in passes every ``batch_period`` seconds or more
+  (see ``max_chunk_rate``): one ``send_columns`` call per entity per pass, because each call costs about
+  the same CPU whatever its number of rows.
+
+"Logged", in :meth:`RerunSink.latencies` and ``tools/bench_load.py``, is the moment the SDK call that
+carries a row's orientation returns: the row is then in Rerun's hands (its batcher), not yet encoded,
+written or displayed.
 
 Timeline: ``device_time``, a *duration* timeline holding :attr:`Sample.t_dev` (seconds of the node's own
 unwrapped clock). A duration rather than a timestamp because device clocks count from the node's power-up,
@@ -15,7 +25,9 @@ not from an epoch. Every temporal row is sent with an explicit time column, so n
 Entities (ENU world, ``/world`` has ``ViewCoordinates.RIGHT_HAND_Z_UP``):
 
 - ``/world/nodes/<name>``: ``Transform3D`` per sample: quaternion of ``q_sensor`` and a fixed translation
-  (the nodes stand in a row beside the body); a box the size of a node and axes (static).
+  (the nodes stand in a row beside the body); a box the size of a node and axes (static). Logged row by
+  row with the stream's ``set_time`` (in the logger thread only), where everything else has explicit
+  time columns.
 - ``/world/skeleton/bones`` (``LineStrips3D``), ``/world/skeleton/joints`` (``Points3D``): metres, ENU.
 - ``/joints/<angle>``: joint angles, degrees.
 - ``/nodes/<name>/euler``: roll, pitch, yaw of ``q_segment``, degrees (three named series on one entity).
@@ -67,6 +79,8 @@ _PALETTE = [
     (230, 97, 1), (94, 60, 153), (27, 158, 119), (217, 95, 2), (117, 112, 179), (231, 41, 138),
     (102, 166, 30), (230, 171, 2), (166, 118, 29), (31, 120, 180), (51, 160, 44), (227, 26, 28),
 ]
+#: seconds of series logging between two rounds of orientations, at most (one node's series can exceed it)
+_SERIES_SLICE_S = 0.001
 _XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
 _EULER = ("roll", "pitch", "yaw")
 
@@ -231,10 +245,108 @@ def plan_outputs(
                       serve_port=serve_port, messages=tuple(messages))
 
 
+class _Writer:
+    """The two calls the sink repeats thousands of times a second, by the cheapest route the stream offers.
+
+    For a ``rerun.RecordingStream`` the Arrow arrays go straight to the SDK's native layer
+    (``rerun_bindings.log_arrow_msg`` and ``send_arrow_chunk``, which ``rr.log`` and ``send_columns`` call
+    after building the same arrays and descriptors, taken here from the SDK's own archetypes): on the
+    measured machine the public calls spend 25-40 us of Python on conversions and checks per
+    orientation row and about 70 us per series chunk, these about 10. Any other stream (a test double)
+    gets the public ``send_columns``, one call per orientation row.
+    """
+
+    def __init__(self, rec: Any) -> None:
+        import rerun as rr
+
+        self.rec = rec
+        self.fast = False
+        to_native = getattr(rec, "to_native", None)
+        if to_native is None:
+            return
+        try:
+            import pyarrow as pa
+            import rerun_bindings
+
+            batches = rr.Transform3D(translation=np.zeros(3, np.float32),
+                                     quaternion=rr.Quaternion(xyzw=[0.0, 0.0, 0.0, 1.0])).as_component_batches()
+            by_name = {str(b.component_descriptor()): b for b in batches}
+            tb, qb = by_name["Transform3D:translation"], by_name["Transform3D:quaternion"]
+            sb = list(rr.Scalars.columns(scalars=np.zeros(1)))[0]
+            self._q_desc, self._q_type = qb.component_descriptor(), qb.as_arrow_array().type
+            self._t_desc, self._t_type = tb.component_descriptor(), tb.as_arrow_array().type
+            self._s_desc = sb.component_descriptor()
+            self._native = to_native()
+            self._b, self._pa = rerun_bindings, pa
+            self._f32, self._f64, self._dur = pa.float32(), pa.float64(), pa.duration("ns")
+            self.fast = True
+        except Exception as err:  # another SDK layout: the public calls still work
+            log.info("Rerun: using the public logging calls (%s)", err)
+
+    def node_pose(self, path: str, position: np.ndarray) -> Any:
+        """What :meth:`transform` needs per node: its translation, made once."""
+        if not self.fast:
+            return None
+        pa = self._pa
+        return pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(position, np.float32), self._f32),
+                                                 type=self._t_type)
+
+    def transforms(self, sts: list, t_ns: list[int], q_wxyz: list) -> list[float]:
+        """Log one ``Transform3D`` row per node state in ``sts``: device time ``t_ns[i]`` (ns), the
+        quaternion ``q_wxyz[i]`` ``[w, x, y, z]`` and, with every row, the node's translation (the viewer
+        does not combine a static translation with a temporal rotation of the same transform).
+
+        :returns: for each row, ``time.monotonic()`` when the call that logged it returned.
+        """
+        n = len(sts)
+        q = np.array(q_wxyz, dtype=np.float32).reshape(n, 4)[:, [1, 2, 3, 0]]
+        done: list[float] = []
+        if self.fast:
+            pa, b, native, tl = self._pa, self._b, self._native, TIMELINE
+            qdesc, tdesc = self._q_desc, self._t_desc
+            # one Arrow array for the round, a zero-copy slice of it per row
+            qa = pa.FixedSizeListArray.from_arrays(pa.array(q.reshape(-1), self._f32), type=self._q_type)
+            for i in range(n):
+                st = sts[i]
+                b.set_time_duration_nanos(tl, t_ns[i], recording=native)
+                b.log_arrow_msg(st.path, components={qdesc: qa.slice(i, 1), tdesc: st.pose}, static_=False,
+                                recording=native)
+                done.append(time.monotonic())
+            return done
+        import rerun as rr
+
+        for i in range(n):
+            st = sts[i]
+            self.rec.send_columns(
+                st.path, indexes=[rr.TimeColumn(TIMELINE, duration=np.array([t_ns[i]], "timedelta64[ns]"))],
+                columns=rr.Transform3D.columns(translation=st.position.reshape(1, 3), quaternion=q[i:i + 1]))
+            done.append(time.monotonic())
+        return done
+
+    def scalars(self, path: str, t_ns: np.ndarray, values: Any) -> None:
+        """One ``Scalars`` chunk: device times (N,) ns, values (N,) or (N, k)."""
+        v = np.asarray(values, dtype=float)
+        n = len(t_ns)
+        if self.fast:
+            pa = self._pa
+            k = 1 if v.ndim == 1 else v.shape[1]
+            col = pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)),
+                                           pa.array(v.reshape(-1), self._f64))
+            self._b.send_arrow_chunk(path, timelines={TIMELINE: pa.array(np.asarray(t_ns, np.int64), self._dur)},
+                                     components={self._s_desc: col}, recording=self._native)
+            return
+        import rerun as rr
+
+        self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t_ns, "timedelta64[ns]"))],
+                              columns=rr.Scalars.columns(scalars=v))
+
+
 @dataclass
 class _NodeState:
     index: int
     position: np.ndarray = field(default_factory=lambda: np.zeros(3, dtype=np.float32))
+    path: str = ""  # the node's transform entity
+    pose: Any = None  # what the writer keeps per node for logging its transform
     internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
     groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
     counter_keys: set[str] = field(default_factory=set)
@@ -258,9 +370,14 @@ class RerunSink(Sink):
     :param batch_period: seconds between logger passes, at least; ``None``: 0.05 s when a viewer watches
         (spawn, connect, serve), 0.5 s when only saving (each pass adds one chunk per entity, and small
         chunks make big files: 2 nodes take about 590 kB/s at 0.05 s, 140 kB/s at 0.5 s).
-    :param max_chunk_rate: each entity's rows of one pass become one Rerun chunk, and each chunk costs
-        about 0.1 ms of CPU whatever its size; the pass period grows so that no more than this many chunks
-        are sent per second (two nodes: 50 ms; 17 nodes: about 0.3 s).
+    :param max_chunk_rate: each entity's series rows of one pass become one Rerun chunk, and each chunk
+        costs about 0.1 ms of CPU whatever its size; the pass period grows so that no more than this many
+        chunks are sent per second (two nodes, about 50 entities: 0.25 s; 17 nodes: about 2 s). The
+        orientations are not held back by it.
+    :param pose_period: seconds between two rounds of orientation logging, at least (a round logs every
+        row that came meanwhile). Bounds the logger's wake-ups; adds at most this to the latency.
+    :param batcher_tick: how long Rerun's batcher may hold logged orientation rows before it encodes and
+        sends them, seconds; ``None``: 0.02 s when a viewer watches, Rerun's default (0.2 s) when saving.
     :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
     :param counter_period: seconds of device time between two logged values of the health counters.
     :param flush_timeout: seconds ``close`` waits for the logger, and again for flushing and disconnecting.
@@ -283,7 +400,9 @@ class RerunSink(Sink):
         blueprint: bool = True,
         queue_size: int = 20000,
         batch_period: float | None = None,
-        max_chunk_rate: float = 600.0,
+        max_chunk_rate: float = 200.0,
+        pose_period: float = 0.002,
+        batcher_tick: float | None = None,
         raw_sensors: bool = True,
         counter_period: float = 0.5,
         flush_timeout: float = 2.0,
@@ -297,6 +416,10 @@ class RerunSink(Sink):
             raise ValueError(f"batch_period must be positive seconds, got {batch_period!r}")
         if not max_chunk_rate > 0:
             raise ValueError(f"max_chunk_rate must be positive, got {max_chunk_rate!r}")
+        if not pose_period >= 0:
+            raise ValueError(f"pose_period must be >= 0 seconds, got {pose_period!r}")
+        if batcher_tick is not None and not batcher_tick > 0:
+            raise ValueError(f"batcher_tick must be positive seconds, got {batcher_tick!r}")
         if not counter_period >= 0:
             raise ValueError(f"counter_period must be >= 0 seconds, got {counter_period!r}")
         if not flush_timeout > 0:
@@ -312,10 +435,14 @@ class RerunSink(Sink):
         self._bones = [tuple(b) for b in bones] if bones is not None else None
         self._blueprint = blueprint
         self._maxsize = int(queue_size)
+        live = stream is not None or plan.spawn or plan.connect is not None or plan.serve_port is not None
         if batch_period is None:
-            live = stream is not None or plan.spawn or plan.connect is not None or plan.serve_port is not None
             batch_period = 0.05 if live else 0.5
+        if batcher_tick is None and live:
+            batcher_tick = 0.02
         self._period = float(batch_period)
+        self._pose_period = float(pose_period)
+        self._batcher_tick = batcher_tick
         self._max_chunk_rate = float(max_chunk_rate)
         self._raw = bool(raw_sensors)
         self._chunks = 0  # chunks sent in the current pass
@@ -325,6 +452,11 @@ class RerunSink(Sink):
         self._lossless = bool(lossless)
 
         self._queue: collections.deque = collections.deque()
+        self._wake = threading.Event()  # set by handle(): rows wait
+        self._held: list[Any] = []  # rows whose orientation is logged, waiting for the next series pass
+        self._pending: collections.deque = collections.deque()  # (node or None, rows) of the pass under way
+        self._pass_nodes: set[str] = set()
+        self._writer: _Writer | None = None
         self._drop_lock = threading.Lock()
         self._last_drop_warning = -math.inf
         self._busy_since: float | None = None
@@ -357,6 +489,8 @@ class RerunSink(Sink):
         """Queue one output for logging; never blocks (unless ``lossless``). Drops (and counts) when the
         queue is full."""
         self._put(out)
+        if not self._wake.is_set():
+            self._wake.set()
 
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float]) -> None:
         """Queue the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``."""
@@ -413,8 +547,8 @@ class RerunSink(Sink):
         return self._wait
 
     def latencies(self) -> np.ndarray:
-        """Seconds from each logged row's ``t_arrival`` to the end of its ``send_columns`` call (the most
-        recent 200 000 rows with a finite arrival time)."""
+        """Seconds from each row's ``t_arrival`` to the return of the SDK call that logged its orientation
+        (the most recent 200 000 rows with a finite arrival time)."""
         return np.array(self._latency, dtype=float)
 
     # ------------------------------------------------------------------ closing
@@ -430,7 +564,8 @@ class RerunSink(Sink):
                 return
             self._closed = True
         self._stop.set()
-        limit = 2 * self._flush_timeout + self._period if timeout is None else float(timeout)
+        self._wake.set()
+        limit = 2 * self._flush_timeout + self._wait if timeout is None else float(timeout)
         self._thread.join(limit)
         if self._thread.is_alive():
             log.warning("Rerun output did not finish within %.1f s (viewer not answering?); %d rows left "
@@ -447,6 +582,7 @@ class RerunSink(Sink):
         try:
             if self._rec is None:
                 self._rec = self._open_stream()
+            self._writer = _Writer(self._rec)
             self._log_world_static()
             self._ready.set()
         except Exception:
@@ -457,16 +593,32 @@ class RerunSink(Sink):
             self._finish()
             return
         try:
+            next_pass = time.monotonic() + self._wait
+            in_pass = False
             while True:
-                stopping = self._stop.wait(self._wait)
-                self._chunks = 0
+                self._wake.wait(0.0 if in_pass else max(0.0, next_pass - time.monotonic()))
+                self._wake.clear()
+                stopping = self._stop.is_set()
                 self._busy_since = time.monotonic()
-                self._pass()
+                self._take()
+                if not in_pass and (stopping or time.monotonic() >= next_pass):
+                    self._chunks = 0
+                    self._start_pass()
+                    in_pass = True
+                if in_pass and self._series_step(None if stopping else _SERIES_SLICE_S):
+                    in_pass = False
+                    self._wait = max(self._period, self._chunks / self._max_chunk_rate)
+                    next_pass = time.monotonic() + self._wait
                 self._busy_since = None
-                self._wait = max(self._period, self._chunks / self._max_chunk_rate)
                 if stopping:
-                    self._pass()
+                    self._take()
+                    self._start_pass()
+                    self._series_step(None)
                     break
+                if self._pose_period:
+                    # rows arriving meanwhile set the event, so the wait above returns at once for them:
+                    # one wake-up per round instead of one per row
+                    time.sleep(self._pose_period)
         finally:
             self._finish()
 
@@ -499,7 +651,10 @@ class RerunSink(Sink):
         import rerun as rr
 
         plan = self.plan
-        rec = rr.RecordingStream(APPLICATION_ID)
+        batcher = None
+        if self._batcher_tick is not None:
+            batcher = rr.ChunkBatcherConfig(flush_tick=self._batcher_tick)
+        rec = rr.RecordingStream(APPLICATION_ID, batcher_config=batcher)
         sinks: list[Any] = []
         if plan.spawn:
             # start (or find) the viewer only; the gRPC sink below streams to it with any other outputs
@@ -528,17 +683,58 @@ class RerunSink(Sink):
         self._rec.log("/sink/dropped", rr.SeriesLines(names=["dropped rows"]), static=True)
         self._rec.log("/sink/queued", rr.SeriesLines(names=["queued rows"]), static=True)
 
-    def _pass(self) -> None:
-        items: list[Any] = []
+    def _take(self) -> None:
+        """Take every queued row and log its orientation now; keep the rows for the next series pass."""
         pop = self._queue.popleft
+        held = self._held
+        n0 = len(held)
         try:
             while True:
-                items.append(pop())
+                held.append(pop())
         except IndexError:
             pass
+        if len(held) == n0:
+            return
+        self._accepted += len(held) - n0
+        nodes = self._nodes
+        sts, tns, qs, arrivals = [], [], [], []
+        for i in range(n0, len(held)):
+            o = held[i]
+            if isinstance(o, tuple):
+                continue  # the skeleton goes with the series
+            st = nodes.get(o.node)
+            if st is None:
+                try:
+                    st = self._new_node(o.node)
+                except Exception:
+                    self._errors += 1
+                    log.exception("Rerun set-up of node %s failed", o.node)
+                    continue
+            t = o.sample.t_dev
+            if not math.isfinite(t):
+                continue  # no place on the timeline: dropped and counted with its series
+            sts.append(st)
+            tns.append(round(t * 1e9))
+            qs.append(o.q_sensor)
+            arrivals.append(o.t_arrival)
+        if not sts:
+            return
+        try:
+            done = self._writer.transforms(sts, tns, qs)
+        except Exception:
+            self._errors += 1
+            log.exception("Rerun logging of %d orientations failed", len(sts))
+            return
+        lat = self._latency
+        for t_arr, t_done in zip(arrivals, done):
+            if t_arr == t_arr:  # not NaN
+                lat.append(t_done - t_arr)
+
+    def _start_pass(self) -> None:
+        """Group the held rows by node for a series pass (sent by :meth:`_series_step`)."""
+        items, self._held = self._held, []
         if not items:
             return
-        self._accepted += len(items)
         by_node: dict[str, list[NodeOutput]] = {}
         skeleton: list[tuple] = []
         for it in items:
@@ -546,21 +742,34 @@ class RerunSink(Sink):
                 skeleton.append(it)
             else:
                 by_node.setdefault(it.node, []).append(it)
-        for name, outs in by_node.items():
-            try:
-                self._log_node(name, outs)
-            except Exception:
-                self._errors += 1
-                log.exception("Rerun logging of node %s failed for %d rows", name, len(outs))
+        self._pending.extend(by_node.items())
         if skeleton:
+            self._pending.append((None, skeleton))
+        self._pass_nodes = set(by_node)
+
+    def _series_step(self, budget: float | None) -> bool:
+        """Send pending series, a node at a time, for about ``budget`` seconds (``None``: all of them),
+        so that orientations are never held up for long; True when the pass is complete."""
+        pending = self._pending
+        end = None if budget is None else time.monotonic() + budget
+        while pending:
+            name, rows = pending.popleft()
             try:
-                self._log_skeleton(skeleton)
+                if name is None:
+                    self._log_skeleton(rows)
+                else:
+                    self._log_node(name, rows)
             except Exception:
                 self._errors += 1
-                log.exception("Rerun logging of the skeleton failed for %d rows", len(skeleton))
+                log.exception("Rerun logging of %s failed for %d rows", name or "the skeleton", len(rows))
+            if end is not None and time.monotonic() >= end:
+                break
+        if pending:
+            return False
         self._batches += 1
-        if self._blueprint and not self._bp_nodes.issuperset(by_node):
-            self._send_blueprint(by_node)
+        if self._blueprint and not self._bp_nodes.issuperset(self._pass_nodes):
+            self._send_blueprint(self._pass_nodes)
+        return True
 
     def _send_blueprint(self, new_nodes: Iterable[str]) -> None:
         """Send the layout again with the nodes met so far; it becomes active only within the first
@@ -584,6 +793,11 @@ class RerunSink(Sink):
         self._rec.send_columns(entity, indexes=indexes, columns=columns)
         self._chunks += 1
 
+    def _scalars(self, entity: str, t_ns: np.ndarray, values: Any) -> None:
+        """One chunk of ``Scalars``: device times (N,) ns and values (N,) or (N, k)."""
+        self._writer.scalars(entity, t_ns, values)
+        self._chunks += 1
+
     def _new_node(self, name: str) -> _NodeState:
         import rerun as rr
 
@@ -593,7 +807,6 @@ class RerunSink(Sink):
         else:
             index = len(self._nodes_hint) + sum(1 for n in self._nodes if n not in self._nodes_hint)
         st = _NodeState(index=index)
-        self._nodes[name] = st
         if self._health_node is None:
             self._health_node = name
         color = _PALETTE[st.index % len(_PALETTE)]
@@ -611,11 +824,12 @@ class RerunSink(Sink):
                 rec.log(f"/nodes/{name}/{key}",
                         rr.SeriesLines(names=[f"{name} {key} {a} ({unit})" for a in "xyz"], colors=_XYZ_COLORS),
                         static=True)
+        st.path = base
+        st.pose = self._writer.node_pose(base, st.position)
+        self._nodes[name] = st
         return st
 
     def _log_node(self, name: str, outs: list[NodeOutput]) -> None:
-        import rerun as rr
-
         st = self._nodes.get(name) or self._new_node(name)
         t = np.fromiter((o.sample.t_dev for o in outs), dtype=float, count=len(outs))
         if not np.all(np.isfinite(t)):  # no place on the timeline: dropped, counted
@@ -627,34 +841,23 @@ class RerunSink(Sink):
             if not outs:
                 return
         n = len(outs)
-        tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t))]
+        tns = np.round(t * 1e9).astype(np.int64)
         base = f"/nodes/{name}"
 
-        q = wxyz_to_xyzw(np.array([o.q_sensor for o in outs], dtype=np.float32))
-        # the translation goes with every row: the viewer does not combine a static translation with
-        # a temporal rotation of the same transform
-        self._send(f"/world/nodes/{name}", tcol,
-                   rr.Transform3D.columns(translation=np.broadcast_to(st.position, (n, 3)), quaternion=q))
-        done = time.monotonic()
-        for o in outs:
-            if o.t_arrival == o.t_arrival:  # not NaN
-                self._latency.append(done - o.t_arrival)
-
         eul = np.array([o.euler_deg for o in outs], dtype=float).reshape(n, 3)
-        self._send(f"{base}/euler", tcol, rr.Scalars.columns(scalars=eul))
+        self._scalars(f"{base}/euler", tns, eul)
 
-        self._log_internals(st, name, outs, tcol)
+        self._log_internals(st, name, outs, tns)
 
         if self._raw:
             gyr = np.array([o.sample.gyr for o in outs], dtype=float).reshape(n, 3)
             acc = np.array([o.sample.acc for o in outs], dtype=float).reshape(n, 3)
-            self._send(f"{base}/gyr", tcol, rr.Scalars.columns(scalars=gyr))
-            self._send(f"{base}/acc", tcol, rr.Scalars.columns(scalars=acc))
+            self._scalars(f"{base}/gyr", tns, gyr)
+            self._scalars(f"{base}/acc", tns, acc)
             has_mag = [i for i, o in enumerate(outs) if o.sample.mag is not None]
             if has_mag:
                 mag = np.array([outs[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
-                self._send(f"{base}/mag", [rr.TimeColumn(TIMELINE, duration=seconds_to_duration(t[has_mag]))],
-                           rr.Scalars.columns(scalars=mag))
+                self._scalars(f"{base}/mag", tns[has_mag], mag)
 
         self._log_counters(st, name, outs, t)
         self._logged += n
@@ -693,9 +896,7 @@ class RerunSink(Sink):
             self._rec.log(f"/nodes/{name}/filter/{group}", rr.SeriesLines(names=[f"{name} {k}" for k in keys]),
                           static=True)
 
-    def _log_internals(self, st: _NodeState, name: str, outs: list[NodeOutput], tcol: list) -> None:
-        import rerun as rr
-
+    def _log_internals(self, st: _NodeState, name: str, outs: list[NodeOutput], tns: np.ndarray) -> None:
         first = outs[0].internals or {}
         if any(k not in st.internal_kinds for k in first):
             self._classify_internals(st, name, first)
@@ -703,8 +904,7 @@ class RerunSink(Sink):
         rows = [o.internals or {} for o in outs]
         for group, keys in st.groups.items():
             vals = np.array([[_as_float(r.get(k)) for k in keys] for r in rows], dtype=float).reshape(n, len(keys))
-            self._send(f"/nodes/{name}/filter/{group}", tcol,
-                       rr.Scalars.columns(scalars=vals[:, 0] if len(keys) == 1 else vals))
+            self._scalars(f"/nodes/{name}/filter/{group}", tns, vals[:, 0] if len(keys) == 1 else vals)
         for key, kind in st.internal_kinds.items():
             if kind != 3 or key not in first:
                 continue
@@ -713,40 +913,51 @@ class RerunSink(Sink):
                 v = r.get(key)
                 if v is not None:
                     vals[i] = np.asarray(v, dtype=float).reshape(3)
-            self._send(f"/nodes/{name}/filter/{key}", tcol, rr.Scalars.columns(scalars=vals))
+            self._scalars(f"/nodes/{name}/filter/{key}", tns, vals)
 
     def _log_counters(self, st: _NodeState, name: str, outs: list[NodeOutput], t: np.ndarray) -> None:
+        """The rows of this pass that are ``counter_period`` of device time apart; each counter's values
+        in one chunk (a pass can be seconds long, the counters keep their own pace)."""
         import rerun as rr
 
-        st.rate_rows += len(outs)
-        if math.isnan(st.rate_t):
-            st.rate_t = float(t[0])
-            st.rate_rows = len(outs) - 1
-        t_last = float(t[-1])
-        if t_last - st.last_counter_t < self._counter_period:
+        picked: list[int] = []
+        rates: list[float] = []
+        last = st.last_counter_t
+        for i, ti in enumerate(t.tolist()):
+            st.rate_rows += 1
+            if math.isnan(st.rate_t):
+                st.rate_t, st.rate_rows = ti, 0
+            if ti - last < self._counter_period:
+                continue
+            last = ti
+            picked.append(i)
+            span = ti - st.rate_t
+            rates.append(round(st.rate_rows / span, 3) if span > 0 else math.nan)  # no float noise to magnify
+            st.rate_t, st.rate_rows = ti, 0
+        st.last_counter_t = last
+        if not picked:
             return
-        st.last_counter_t = t_last
-        last = outs[-1]
-        values: dict[str, float] = {}
-        for key, v in (last.counters or {}).items():
-            if _numeric_kind(v) == 1:
-                values[key] = float(v)
-        span = t_last - st.rate_t
-        if not any("rate" in k for k in values) and span > 0:
-            values["rate_hz"] = round(st.rate_rows / span, 3)  # no float noise for the plot to magnify
-        st.rate_t, st.rate_rows = t_last, 0
-        if last.sample.temp == last.sample.temp:
-            values["temp"] = float(last.sample.temp)
-        tcol = [rr.TimeColumn(TIMELINE, duration=seconds_to_duration([t_last]))]
-        for key, v in values.items():
+        columns: dict[str, list[float]] = {}
+        for j, i in enumerate(picked):
+            o = outs[i]
+            row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
+            if not any("rate" in k for k in row) and rates[j] == rates[j]:
+                row["rate_hz"] = rates[j]
+            if o.sample.temp == o.sample.temp:
+                row["temp"] = float(o.sample.temp)
+            for key, v in row.items():
+                columns.setdefault(key, [math.nan] * len(picked))[j] = v
+        tns = np.round(t[picked] * 1e9).astype(np.int64)
+        for key, vals in columns.items():
             path = f"/nodes/{name}/counters/{key}"
             if key not in st.counter_keys:
                 st.counter_keys.add(key)
                 self._rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
-            self._send(path, tcol, rr.Scalars.columns(scalars=[v]))
-        if name == self._health_node:  # the sink's own health, once per counter period of one node
-            self._send("/sink/dropped", tcol, rr.Scalars.columns(scalars=[self._dropped]))
-            self._send("/sink/queued", tcol, rr.Scalars.columns(scalars=[len(self._queue)]))
+            keep = [j for j, v in enumerate(vals) if v == v]  # a key missing in some rows: only where it is
+            self._scalars(path, tns[keep], np.array([vals[j] for j in keep]))
+        if name == self._health_node:  # the sink's own health, once per pass with counters of one node
+            self._scalars("/sink/dropped", tns[-1:], np.array([float(self._dropped)]))
+            self._scalars("/sink/queued", tns[-1:], np.array([float(len(self._queue))]))
 
     # ---------------------------------------------------------------- skeleton
     def _log_skeleton(self, rows: list[tuple]) -> None:
@@ -792,7 +1003,7 @@ class RerunSink(Sink):
                 self._angle_names.add(key)
                 rec.log(path, rr.SeriesLines(names=[key]), static=True)
             vals = np.array([float(r[2].get(key, np.nan)) for r in rows])
-            self._send(path, tcol, rr.Scalars.columns(scalars=vals))
+            self._scalars(path, np.round(t * 1e9).astype(np.int64), vals)
 
 
 def _as_float(value: Any) -> float:
