@@ -970,6 +970,5 @@ class AdaptiveHybridFilter(OrientationFilter):
 
 
 def _flag(name: str, value: Any) -> float:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return 1.0 if value else 0.0
+    """A bool setting as its parameter-vector entry (1.0 or 0.0)."""
+    return 1.0 if common.boolean(name, value) else 0.0

@@ -1,4 +1,5 @@
-"""Input validation shared by every orientation filter: sensor vectors, time steps and parameters.
+"""Input validation shared by every orientation filter (sensor vectors, time steps and parameters),
+and :class:`BaselineFilter`, the scaffolding the baseline filters (GDA, HF, EKF) have in common.
 
 Data never raises: a sensor vector that is missing, of the wrong shape, zero, NaN/inf or saturated is
 returned as ``None`` so the filter skips that sensor for that step and raises a flag. Parameters do
@@ -19,6 +20,9 @@ import math
 from typing import Any
 
 import numpy as np
+
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.fusion.base import OrientationFilter
 
 #: m/s^2 per g (the MPU-6050's scale is expressed in g)
 STANDARD_GRAVITY = 9.80665
@@ -122,6 +126,13 @@ def in_range(name: str, value: Any, low: float, high: float) -> float:
     return x
 
 
+def boolean(name: str, value: Any) -> bool:
+    """``value`` as a bool; ``ValueError`` naming ``name`` unless it is a bool (Python or numpy)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 def vector3(name: str, value: Any, nonzero: bool = False) -> np.ndarray:
     """``value`` as a finite float64 array (3,) (a copy); ``ValueError`` naming ``name`` otherwise."""
     try:
@@ -161,3 +172,105 @@ def unit_quaternion(name: str, value: Any) -> np.ndarray:
     if not n > 1e-12:
         raise ValueError(f"{name} must be a non-zero quaternion, got {value!r}")
     return a if abs(n - 1.0) <= 1e-12 else a / n
+
+
+class BaselineFilter(OrientationFilter):
+    """What the baseline filters share: settings ``q0``, ``bias0``, ``acc_range``, ``mag_range``,
+    ``max_dt``; state ``q`` (4,), ``bias`` (3,) rad/s and ``initialized``; checked readings and the
+    sensor flags; initialisation from the first usable accelerometer (and magnetometer) sample.
+
+    Per-sample values are Python floats (lists), which is faster than numpy for one sample.
+    A subclass validates its own settings, then calls :meth:`_common_settings` and :meth:`reset`.
+    """
+
+    #: keys of :attr:`state`, in order
+    _STATE_KEYS: tuple[str, ...] = ("q", "bias", "initialized")
+
+    def _common_settings(self, q0: Any, bias0: Any, acc_range: Any, mag_range: Any, max_dt: Any) -> None:
+        """Validate and keep the settings every baseline takes (see the subclasses' docstrings)."""
+        self.q0 = None if q0 is None else unit_quaternion("q0", q0)
+        self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
+        self.acc_range = positive("acc_range", acc_range)
+        self.mag_range = positive("mag_range", mag_range)
+        self.max_dt = positive("max_dt", max_dt)
+
+    def reset(self) -> None:
+        if self.q0 is None:
+            self._q = [1.0, 0.0, 0.0, 0.0]
+            self._initialised = False
+        else:
+            self._q = [float(v) for v in self.q0]
+            self._initialised = True
+        self._bias = [float(v) for v in self.bias0]
+        self._flags = (False, False, False, False)  # gyr, acc, mag rejected; dt replaced
+        self._acc_error = 0.0
+        self._mag_error = 0.0
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return np.array(self._q)
+
+    @property
+    def state(self) -> dict[str, Any]:
+        return self._get_state()
+
+    @state.setter
+    def state(self, value: dict[str, Any]) -> None:
+        self._set_state(self._unpack_state(value))
+
+    def _get_state(self) -> dict[str, Any]:
+        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialized": self._initialised}
+
+    def _unpack_state(self, value: Any) -> dict[str, Any]:
+        """The entries of ``value`` under :attr:`_STATE_KEYS`; ``ValueError`` listing them if any is missing."""
+        try:
+            return {k: value[k] for k in self._STATE_KEYS}
+        except (KeyError, TypeError):
+            keys = ", ".join(repr(k) for k in self._STATE_KEYS)
+            raise ValueError(f"state must be a dict with keys {keys}") from None
+
+    def _set_state(self, v: dict[str, Any]) -> None:
+        self._q = [float(x) for x in unit_quaternion("state['q']", v["q"])]
+        self._bias = [float(x) for x in vector3("state['bias']", v["bias"])]
+        self._initialised = bool(v["initialized"])
+
+    @property
+    def internals(self) -> dict[str, Any]:
+        return {
+            "bias": np.array(self._bias),
+            "acc_error": self._acc_error,
+            "mag_error": self._mag_error,
+            **self._flag_internals(),
+            "initialized": self._initialised,
+        }
+
+    def _flag_internals(self) -> dict[str, bool]:
+        """The sensor flags of the last sample, as :attr:`internals` entries."""
+        gyr_rej, acc_rej, mag_rej, dt_bad = self._flags
+        return {
+            "gyr_invalid": gyr_rej,
+            "acc_invalid": acc_rej,
+            "mag_invalid": mag_rej,
+            "acc_rejected": acc_rej,
+            "mag_rejected": mag_rej,
+            "dt_replaced": dt_bad,
+        }
+
+    def _read(self, gyr: Any, acc: Any, mag: Any, dt: float | None):
+        """The checked readings (each float64 (3,) or ``None``) and the time step, s; sets the flags.
+
+        :returns: ``(g, a, m, step)``.
+        """
+        g = check_vector(gyr, None, allow_zero=True)
+        a = check_vector(acc, self.acc_range)
+        m = check_vector(mag, self.mag_range)
+        step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
+        # the magnetometer is only used together with the accelerometer
+        self._flags = (g is None, a is None, mag is not None and (m is None or a is None), dt_bad)
+        return g, a, m, step
+
+    def _initialise(self, a: np.ndarray, m: np.ndarray | None) -> None:
+        """Start from the orientation the accelerometer (and magnetometer) reading gives."""
+        self._q = [float(v) for v in quat.from_acc_mag(a, m)]
+        self._initialised = True
+        self._acc_error = self._mag_error = 0.0

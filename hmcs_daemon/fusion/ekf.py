@@ -35,21 +35,18 @@ from typing import Any
 import numpy as np
 
 from hmcs_daemon.fusion import quaternion as quat
-from hmcs_daemon.fusion.base import OrientationFilter
 from hmcs_daemon.fusion.common import (
     DEFAULT_ACC_RANGE,
     DEFAULT_MAG_RANGE,
     DEFAULT_MAX_DT,
     STANDARD_GRAVITY,
-    check_vector,
+    BaselineFilter,
+    boolean,
     in_range,
     non_negative,
     optional_vector3,
     positive,
     reject_unknown,
-    resolve_dt,
-    unit_quaternion,
-    vector3,
 )
 
 _I6 = np.eye(6)
@@ -60,7 +57,7 @@ def _skew(x: float, y: float, z: float) -> list[list[float]]:
     return [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
 
 
-class QuaternionEKF(OrientationFilter):
+class QuaternionEKF(BaselineFilter):
     """Quaternion (multiplicative) EKF with a gyroscope-bias state.
 
     Noise defaults suit an MPU-6050 + HMC5883L worn on a moving body at 100 Hz: they are larger than
@@ -93,6 +90,7 @@ class QuaternionEKF(OrientationFilter):
     """
 
     name = "ekf"
+    _STATE_KEYS = ("q", "bias", "P", "mag_ref", "disagree_time", "initialized")
 
     def __init__(
         self,
@@ -125,18 +123,12 @@ class QuaternionEKF(OrientationFilter):
         self.mag_ref = optional_vector3("mag_ref", mag_ref, nonzero=True)
         self.angle_std0 = positive("angle_std0", angle_std0)
         self.bias_std0 = positive("bias_std0", bias_std0)
-        if not isinstance(estimate_bias, (bool, np.bool_)):
-            raise ValueError(f"estimate_bias must be True or False, got {estimate_bias!r}")
-        self.estimate_bias = bool(estimate_bias)
+        self.estimate_bias = boolean("estimate_bias", estimate_bias)
         self.bias_gate = in_range("bias_gate", bias_gate, 0.0, 180.0)
         self.bias_max = positive("bias_max", bias_max)
         self.reinit_angle = in_range("reinit_angle", reinit_angle, 0.0, 180.0)
         self.recovery_time = positive("recovery_time", recovery_time)
-        self.q0 = None if q0 is None else unit_quaternion("q0", q0)
-        self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
-        self.acc_range = positive("acc_range", acc_range)
-        self.mag_range = positive("mag_range", mag_range)
-        self.max_dt = positive("max_dt", max_dt)
+        self._common_settings(q0, bias0, acc_range, mag_range, max_dt)
         # derived coefficients
         self._r_acc = (self.acc_noise / STANDARD_GRAVITY) ** 2
         self._cos_reinit = math.cos(math.radians(self.reinit_angle))
@@ -149,27 +141,13 @@ class QuaternionEKF(OrientationFilter):
         return np.diag([self.angle_std0**2] * 3 + [b2] * 3)
 
     def reset(self) -> None:
-        if self.q0 is None:
-            self._q = [1.0, 0.0, 0.0, 0.0]
-            self._initialised = False
-        else:
-            self._q = [float(v) for v in self.q0]
-            self._initialised = True
-        self._bias = [float(v) for v in self.bias0]
+        super().reset()
         self._P = self._initial_covariance()
         self._ref = None if self.mag_ref is None else self.mag_ref.copy()
         self._disagree = 0.0  # s the sensors have disagreed with the estimate
         self._reinit = False
-        self._flags = (False, False, False, False)
-        self._acc_error = 0.0
-        self._mag_error = 0.0
 
-    @property
-    def quaternion(self) -> np.ndarray:
-        return np.array(self._q)
-
-    @property
-    def state(self) -> dict[str, Any]:
+    def _get_state(self) -> dict[str, Any]:
         return {
             "q": np.array(self._q),
             "bias": np.array(self._bias),
@@ -179,31 +157,22 @@ class QuaternionEKF(OrientationFilter):
             "initialized": self._initialised,
         }
 
-    @state.setter
-    def state(self, value: dict[str, Any]) -> None:
-        try:
-            q, bias, P, ref = value["q"], value["bias"], value["P"], value["mag_ref"]
-            disagree, init = value["disagree_time"], value["initialized"]
-        except (KeyError, TypeError):
-            raise ValueError(
-                "state must be a dict with keys 'q', 'bias', 'P', 'mag_ref', 'disagree_time', 'initialized'"
-            ) from None
-        P = np.array(P, dtype=float)
+    def _set_state(self, v: dict[str, Any]) -> None:
+        P = np.array(v["P"], dtype=float)
         if P.shape != (6, 6) or not np.all(np.isfinite(P)):
             raise ValueError("state['P'] must be a finite (6, 6) covariance")
-        self._q = [float(v) for v in unit_quaternion("state['q']", q)]
-        self._bias = [float(v) for v in vector3("state['bias']", bias)]
+        ref = optional_vector3("state['mag_ref']", v["mag_ref"], nonzero=True)
+        disagree = non_negative("state['disagree_time']", v["disagree_time"])
+        super()._set_state(v)
         self._P = P
-        self._ref = optional_vector3("state['mag_ref']", ref, nonzero=True)
-        self._disagree = non_negative("state['disagree_time']", disagree)
-        self._initialised = bool(init)
+        self._ref = ref
+        self._disagree = disagree
 
     @property
     def internals(self) -> dict[str, Any]:
         """``bias`` rad/s; ``bias_std`` and ``angle_std`` (1 sigma from ``P``); ``acc_error`` /
         ``mag_error``: angle, rad, between measured and predicted direction before the update;
         ``mag_ref`` the geomagnetic reference in use (ENU, microtesla); rejection flags."""
-        gyr_rej, acc_rej, mag_rej, dt_bad = self._flags
         d = np.sqrt(np.maximum(np.diag(self._P), 0.0))
         return {
             "bias": np.array(self._bias),
@@ -212,12 +181,7 @@ class QuaternionEKF(OrientationFilter):
             "acc_error": self._acc_error,
             "mag_error": self._mag_error,
             "mag_ref": None if self._ref is None else self._ref.copy(),
-            "gyr_invalid": gyr_rej,
-            "acc_invalid": acc_rej,
-            "mag_invalid": mag_rej,
-            "acc_rejected": acc_rej,
-            "mag_rejected": mag_rej,
-            "dt_replaced": dt_bad,
+            **self._flag_internals(),
             "reinit": self._reinit,
             "initialized": self._initialised,
         }
@@ -228,21 +192,13 @@ class QuaternionEKF(OrientationFilter):
         self._ref = np.array([0.0, math.hypot(h[0], h[1]), h[2]])
 
     def _initialise(self, a: np.ndarray, m: np.ndarray | None) -> None:
-        self._q = [float(v) for v in quat.from_acc_mag(a, m)]
-        self._initialised = True
+        super()._initialise(a, m)
         if m is not None and self._ref is None:
             self._learn_reference(m)
-        self._acc_error = self._mag_error = 0.0
         self._disagree = 0.0
 
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
-        g = check_vector(gyr, None, allow_zero=True)
-        a = check_vector(acc, self.acc_range)
-        m = check_vector(mag, self.mag_range)
-        step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
-        # the magnetometer is only used together with the accelerometer
-        self._flags = (g is None, a is None, mag is not None and (m is None or a is None), dt_bad)
-
+        g, a, m, step = self._read(gyr, acc, mag, dt)
         self._reinit = False
         if not self._initialised:
             if a is not None:

@@ -27,19 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from hmcs_daemon.fusion import quaternion as quat
-from hmcs_daemon.fusion.base import OrientationFilter
 from hmcs_daemon.fusion.common import (
     DEFAULT_ACC_RANGE,
     DEFAULT_MAG_RANGE,
     DEFAULT_MAX_DT,
-    check_vector,
+    BaselineFilter,
     non_negative,
-    positive,
     reject_unknown,
-    resolve_dt,
-    unit_quaternion,
-    vector3,
 )
 
 #: cos(45 deg): the components of r = Rz(-90 deg), the rotation from ENU to NWU coordinates
@@ -53,7 +47,7 @@ def _chord_angle(chord: float) -> float:
     return 2.0 * math.asin(min(1.0, 0.5 * chord))
 
 
-class GradientDescentFilter(OrientationFilter):
+class GradientDescentFilter(BaselineFilter):
     """Madgwick's gradient-descent filter.
 
     :param sample_rate: nominal sample rate, Hz (used when ``dt`` is ``None``).
@@ -101,74 +95,15 @@ class GradientDescentFilter(OrientationFilter):
             raise ValueError(f"variant must be one of {', '.join(_VARIANTS)}, got {variant!r}")
         self.variant = variant
         self._ref_scale = _VARIANTS[variant]
-        self.q0 = None if q0 is None else unit_quaternion("q0", q0)
-        self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
-        self.acc_range = positive("acc_range", acc_range)
-        self.mag_range = positive("mag_range", mag_range)
-        self.max_dt = positive("max_dt", max_dt)
+        self._common_settings(q0, bias0, acc_range, mag_range, max_dt)
         self.reset()
-
-    # ------------------------------------------------------------------ state
-    def reset(self) -> None:
-        if self.q0 is None:
-            self._q = [1.0, 0.0, 0.0, 0.0]
-            self._initialised = False
-        else:
-            self._q = [float(v) for v in self.q0]
-            self._initialised = True
-        self._bias = [float(v) for v in self.bias0]
-        self._flags = (False, False, False, False)  # gyr, acc, mag rejected; dt invalid
-        self._acc_error = 0.0
-        self._mag_error = 0.0
-
-    @property
-    def quaternion(self) -> np.ndarray:
-        return np.array(self._q)
-
-    @property
-    def state(self) -> dict[str, Any]:
-        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialized": self._initialised}
-
-    @state.setter
-    def state(self, value: dict[str, Any]) -> None:
-        try:
-            q, bias, init = value["q"], value["bias"], value["initialized"]
-        except (KeyError, TypeError):
-            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialized'") from None
-        self._q = [float(v) for v in unit_quaternion("state['q']", q)]
-        self._bias = [float(v) for v in vector3("state['bias']", bias)]
-        self._initialised = bool(init)
-
-    @property
-    def internals(self) -> dict[str, Any]:
-        gyr_rej, acc_rej, mag_rej, dt_bad = self._flags
-        return {
-            "bias": np.array(self._bias),
-            "acc_error": self._acc_error,
-            "mag_error": self._mag_error,
-            "gyr_invalid": gyr_rej,
-            "acc_invalid": acc_rej,
-            "mag_invalid": mag_rej,
-            "acc_rejected": acc_rej,
-            "mag_rejected": mag_rej,
-            "dt_replaced": dt_bad,
-            "initialized": self._initialised,
-        }
 
     # ----------------------------------------------------------------- update
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
-        g = check_vector(gyr, None, allow_zero=True)
-        a = check_vector(acc, self.acc_range)
-        m = check_vector(mag, self.mag_range)
-        step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
-        self._flags = (g is None, a is None, mag is not None and (m is None or a is None), dt_bad)
-
+        g, a, m, step = self._read(gyr, acc, mag, dt)
         if not self._initialised:
-            if a is None:
-                return np.array(self._q)
-            self._q = [float(v) for v in quat.from_acc_mag(a, m)]
-            self._initialised = True
-            self._acc_error = self._mag_error = 0.0
+            if a is not None:
+                self._initialise(a, m)
             return np.array(self._q)
 
         w, x, y, z = self._q

@@ -35,20 +35,16 @@ from typing import Any
 
 import numpy as np
 
-from hmcs_daemon.fusion import quaternion as quat
-from hmcs_daemon.fusion.base import OrientationFilter
 from hmcs_daemon.fusion.common import (
     DEFAULT_ACC_RANGE,
     DEFAULT_MAG_RANGE,
     DEFAULT_MAX_DT,
-    check_vector,
+    BaselineFilter,
+    boolean,
     in_range,
     non_negative,
     positive,
     reject_unknown,
-    resolve_dt,
-    unit_quaternion,
-    vector3,
 )
 
 #: largest Gauss-Newton rotation taken in one iteration, rad (guards a near-singular normal matrix)
@@ -76,7 +72,7 @@ def _rotate_body(w, x, y, z, dx, dy, dz):
     )
 
 
-class HybridFilter(OrientationFilter):
+class HybridFilter(BaselineFilter):
     """Fixed-gain Gauss-Newton + complementary filter (the paper's HF).
 
     ``internals``: ``bias`` rad/s; ``acc_error`` (angle between predicted Up and the accelerometer)
@@ -131,68 +127,19 @@ class HybridFilter(OrientationFilter):
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or not 1 <= iterations <= 10:
             raise ValueError(f"iterations must be an integer from 1 to 10, got {iterations!r}")
         self.iterations = int(iterations)
-        if not isinstance(decouple_heading, (bool, np.bool_)):
-            raise ValueError(f"decouple_heading must be True or False, got {decouple_heading!r}")
-        self.decouple_heading = bool(decouple_heading)
+        self.decouple_heading = boolean("decouple_heading", decouple_heading)
         self.bias_gate = in_range("bias_gate", bias_gate, 0.0, 180.0)
         self.bias_max = positive("bias_max", bias_max)
         self._gate = math.radians(self.bias_gate)
-        self.q0 = None if q0 is None else unit_quaternion("q0", q0)
-        self.bias0 = np.zeros(3) if bias0 is None else vector3("bias0", bias0)
-        self.acc_range = positive("acc_range", acc_range)
-        self.mag_range = positive("mag_range", mag_range)
-        self.max_dt = positive("max_dt", max_dt)
+        self._common_settings(q0, bias0, acc_range, mag_range, max_dt)
         self.reset()
-
-    # ------------------------------------------------------------------ state
-    def reset(self) -> None:
-        if self.q0 is None:
-            self._q = [1.0, 0.0, 0.0, 0.0]
-            self._initialised = False
-        else:
-            self._q = [float(v) for v in self.q0]
-            self._initialised = True
-        self._bias = [float(v) for v in self.bias0]
-        self._flags = (False, False, False, False)
-        self._acc_error = 0.0
-        self._mag_error = 0.0
-
-    @property
-    def quaternion(self) -> np.ndarray:
-        return np.array(self._q)
-
-    @property
-    def state(self) -> dict[str, Any]:
-        return {"q": np.array(self._q), "bias": np.array(self._bias), "initialized": self._initialised}
-
-    @state.setter
-    def state(self, value: dict[str, Any]) -> None:
-        try:
-            q, bias, init = value["q"], value["bias"], value["initialized"]
-        except (KeyError, TypeError):
-            raise ValueError("state must be a dict with keys 'q', 'bias', 'initialized'") from None
-        self._q = [float(v) for v in unit_quaternion("state['q']", q)]
-        self._bias = [float(v) for v in vector3("state['bias']", bias)]
-        self._initialised = bool(init)
 
     @property
     def internals(self) -> dict[str, Any]:
-        """``bias`` rad/s; ``acc_error`` / ``mag_error``: angle, rad, between the measured and the
-        predicted direction before the correction; rejection flags of the last sample."""
-        gyr_rej, acc_rej, mag_rej, dt_bad = self._flags
-        return {
-            "k": self.k,
-            "bias": np.array(self._bias),
-            "acc_error": self._acc_error,
-            "mag_error": self._mag_error,
-            "gyr_invalid": gyr_rej,
-            "acc_invalid": acc_rej,
-            "mag_invalid": mag_rej,
-            "acc_rejected": acc_rej,
-            "mag_rejected": mag_rej,
-            "dt_replaced": dt_bad,
-            "initialized": self._initialised,
-        }
+        """``k``, then the values of :attr:`BaselineFilter.internals`: ``bias`` rad/s; ``acc_error`` /
+        ``mag_error``: angle, rad, between the measured and the predicted direction before the
+        correction; rejection flags of the last sample."""
+        return {"k": self.k, **super().internals}
 
     def _joint(self, w, x, y, z, ax, ay, az, mag):
         """Gauss-Newton on both residuals jointly (``decouple_heading=False``); unit ``a``, ``mag``."""
@@ -323,18 +270,10 @@ class HybridFilter(OrientationFilter):
 
     # ----------------------------------------------------------------- update
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
-        g = check_vector(gyr, None, allow_zero=True)
-        a = check_vector(acc, self.acc_range)
-        m = check_vector(mag, self.mag_range)
-        step, dt_bad = resolve_dt(dt, self.sample_rate, self.max_dt)
-        self._flags = (g is None, a is None, mag is not None and (m is None or a is None), dt_bad)
-
+        g, a, m, step = self._read(gyr, acc, mag, dt)
         if not self._initialised:
-            if a is None:
-                return np.array(self._q)
-            self._q = [float(v) for v in quat.from_acc_mag(a, m)]
-            self._initialised = True
-            self._acc_error = self._mag_error = 0.0
+            if a is not None:
+                self._initialise(a, m)
             return np.array(self._q)
 
         w, x, y, z = self._q
