@@ -1,4 +1,5 @@
-"""The interface every wire-format decoder implements, and its counters."""
+"""The interface every wire-format decoder implements, its counters, and what decoders share:
+the axis remaps and, for formats that carry no sequence number, the numbered sample."""
 
 from __future__ import annotations
 
@@ -6,6 +7,9 @@ import abc
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
+from drivers.axes import AxisRemap, as_remap
 from drivers.sample import Sample
 
 
@@ -70,3 +74,48 @@ class StreamDecoder(abc.ABC):
     @abc.abstractmethod
     def reset(self) -> None:
         """Forget buffered bytes and sequence state (after a reconnect); the counters are kept."""
+
+
+def board_and_mag_remaps(remap: AxisRemap | str | None,
+                         mag_remap: AxisRemap | str | None) -> tuple[AxisRemap | None, AxisRemap | None]:
+    """The remap of gyroscope and accelerometer (the board's ``remap``) and that of the magnetometer
+    (its own ``mag_remap``, then the board's), each ``None`` when it is the identity (nothing to do).
+
+    :raises ValueError: from :func:`drivers.axes.as_remap` for a string that is not a remap.
+    """
+    board = as_remap(remap)
+    mag = as_remap(mag_remap).then(board)
+    return (None if board.is_identity else board), (None if mag.is_identity else mag)
+
+
+class NumberingDecoder(StreamDecoder):
+    """A decoder of a format without sequence numbers: it numbers its samples itself (uint16, from 0,
+    kept over :meth:`reset`) and gives them one node id unless the data names one.
+
+    :param node_id: the node id of the samples.
+    :param remap: axis remap of the whole board (gyro, accel and magnetometer).
+    :param mag_remap: axis remap of the magnetometer alone, applied before ``remap``.
+    """
+
+    def __init__(self, node_id: int = 0, remap: AxisRemap | str | None = None,
+                 mag_remap: AxisRemap | str | None = None) -> None:
+        super().__init__()
+        self.node_id = node_id
+        self._board, self._mag_remap = board_and_mag_remaps(remap, mag_remap)
+        self._seq = 0
+
+    def _make(self, t_dev: float, t_host: float, gyr, acc, mag, temp: float = float("nan"),
+              node_id: int | None = None, seq: int | None = None, extra: dict | None = None) -> Sample:
+        """A counted :class:`Sample` from ``gyr`` rad/s, ``acc`` m/s^2 and ``mag`` uT (three numbers
+        each, ``mag`` may be ``None``) in chip axes, remapped; ``seq`` ``None`` takes the next number."""
+        if mag is not None and self._mag_remap is not None:
+            mag = self._mag_remap.apply_tuple(*mag)
+        if self._board is not None:
+            gyr, acc = self._board.apply_tuple(*gyr), self._board.apply_tuple(*acc)
+        if seq is None:
+            seq = self._seq
+            self._seq = (seq + 1) & 0xFFFF
+        self._stats.frames += 1
+        return Sample(self.node_id if node_id is None else node_id, seq, t_dev, t_host, np.array(gyr, dtype=float),
+                      np.array(acc, dtype=float), None if mag is None else np.array(mag, dtype=float), temp,
+                      0, {} if extra is None else extra)

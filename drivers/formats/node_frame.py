@@ -31,9 +31,9 @@ import struct
 
 import numpy as np
 
-from drivers.axes import AxisRemap, as_remap
+from drivers.axes import AxisRemap
 from drivers.chips import hmc5883l, mpu6050, qmc5883l
-from drivers.formats.base import StreamDecoder
+from drivers.formats.base import StreamDecoder, board_and_mag_remaps
 from drivers.sample import Sample
 
 log = logging.getLogger(__name__)
@@ -167,10 +167,7 @@ class NodeFrameDecoder(StreamDecoder):
         if not (isinstance(max_payload, int) and IMU_PAYLOAD_SIZE <= max_payload <= 255):
             raise ValueError(f"max_payload must be {IMU_PAYLOAD_SIZE}..255, got {max_payload!r}")
         self.node_id = node_id
-        board = as_remap(remap)
-        mag = as_remap(mag_remap).then(board)
-        self._board = None if board.is_identity else board
-        self._mag = None if mag.is_identity else mag
+        self._board, self._mag = board_and_mag_remaps(remap, mag_remap)
         self._max_payload = max_payload
         self._buf = bytearray()
         self._aligned = True

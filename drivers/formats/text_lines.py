@@ -12,33 +12,25 @@ from __future__ import annotations
 import math
 import re
 
-import numpy as np
-
-from drivers.axes import AxisRemap, as_remap
+from drivers.axes import AxisRemap
 from drivers.chips import hmc5883l, mpu6050
-from drivers.formats.base import StreamDecoder
+from drivers.formats.base import NumberingDecoder
 from drivers.sample import Sample
 
 _SEPARATORS = re.compile(r"[,\t ]+")
 
 
-class _LineDecoder(StreamDecoder):
+class _LineDecoder(NumberingDecoder):
     """Splits the stream into lines and hands each one to :meth:`_line`."""
 
     def __init__(self, node_id: int = 0, max_line: int = 1024, remap: AxisRemap | str | None = None,
                  mag_remap: AxisRemap | str | None = None) -> None:
-        super().__init__()
         if not isinstance(max_line, int) or max_line < 16:
             raise ValueError(f"max_line must be an integer >= 16, got {max_line!r}")
-        self.node_id = node_id
+        super().__init__(node_id, remap, mag_remap)
         self.max_line = max_line
-        board = as_remap(remap)
-        self._board = None if board.is_identity else board
-        mag = as_remap(mag_remap).then(board)
-        self._mag_remap = None if mag.is_identity else mag
         self._buf = bytearray()
         self._skipping = False  # inside an over-long line: drop up to its end
-        self._seq = 0
 
     def reset(self) -> None:
         self._buf.clear()
@@ -88,19 +80,6 @@ class _LineDecoder(StreamDecoder):
 
     def _line(self, text: str, t_host: float) -> Sample | None:
         raise NotImplementedError
-
-    def _make(self, t_dev: float, t_host: float, gyr, acc, mag, temp: float = float("nan"),
-              node_id: int | None = None, seq: int | None = None) -> Sample:
-        if mag is not None and self._mag_remap is not None:
-            mag = self._mag_remap.apply_tuple(*mag)
-        if self._board is not None:
-            gyr, acc = self._board.apply_tuple(*gyr), self._board.apply_tuple(*acc)
-        if seq is None:
-            seq = self._seq
-            self._seq = (seq + 1) & 0xFFFF
-        self._stats.frames += 1
-        return Sample(self.node_id if node_id is None else node_id, seq, t_dev, t_host, np.array(gyr, dtype=float),
-                      np.array(acc, dtype=float), None if mag is None else np.array(mag, dtype=float), temp)
 
 
 class I2cdevlibDecoder(_LineDecoder):

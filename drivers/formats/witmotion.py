@@ -48,9 +48,9 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from drivers.axes import AxisRemap, as_remap
+from drivers.axes import AxisRemap
 from drivers.chips.mpu6050 import STANDARD_GRAVITY, TEMP_LSB_PER_C, TEMP_OFFSET_C
-from drivers.formats.base import StreamDecoder
+from drivers.formats.base import NumberingDecoder
 from drivers.sample import Sample
 
 HEADER = 0x55
@@ -94,7 +94,7 @@ def _time_seconds(d: bytes) -> float:
         return ((dd * 24 + hh) * 60 + mi) * 60 + ss + ms / 1000
 
 
-class WitMotionDecoder(StreamDecoder):
+class WitMotionDecoder(NumberingDecoder):
     """Streaming decoder of the WitMotion 11-byte protocol (byte-by-byte resynchronisation).
 
     :param node_id: the node id given to every sample (the protocol carries none).
@@ -114,7 +114,6 @@ class WitMotionDecoder(StreamDecoder):
     def __init__(self, node_id: int = 0, accel_g: float = 16.0, gyro_dps: float = 2000.0,
                  mag_ut_per_count: float = 0.1, temp_format: str = "wt901", clock: str = "auto",
                  remap: AxisRemap | str | None = None, mag_remap: AxisRemap | str | None = None) -> None:
-        super().__init__()
         for label, v in (("accel_g", accel_g), ("gyro_dps", gyro_dps),
                          ("mag_ut_per_count", mag_ut_per_count)):
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
@@ -123,19 +122,14 @@ class WitMotionDecoder(StreamDecoder):
             raise ValueError(f"temp_format must be 'wt901' or 'mpu6050', got {temp_format!r}")
         if clock not in ("auto", "host"):
             raise ValueError(f"clock must be 'auto' or 'host', got {clock!r}")
-        self.node_id = node_id
+        super().__init__(node_id, remap, mag_remap)
         self._acc_scale = accel_g * STANDARD_GRAVITY / 32768.0
         self._gyr_scale = math.radians(gyro_dps) / 32768.0
         self._mag_scale = float(mag_ut_per_count)
         self._temp_mpu = temp_format == "mpu6050"
         self._use_module_clock = clock == "auto"
-        r = as_remap(remap)
-        self._remap = None if r.is_identity else r
-        m = as_remap(mag_remap).then(r)
-        self._mag_remap = None if m.is_identity else m
         self._buf = bytearray()
         self._aligned = True
-        self._seq = 0
         self._last_module_t: tuple[float, float] | None = None  # (module time, host time) of the last time packet
         self._new_period()
         self._prev_type: int | None = None
@@ -239,10 +233,6 @@ class WitMotionDecoder(StreamDecoder):
             hx, hy, hz, _ = _WORDS.unpack(mag_d)
             sm = self._mag_scale
             mag = (hx * sm, hy * sm, hz * sm)
-        if self._remap is not None:
-            acc, gyr = self._remap.apply_tuple(*acc), self._remap.apply_tuple(*gyr)
-        if mag is not None and self._mag_remap is not None:
-            mag = self._mag_remap.apply_tuple(*mag)
         temp = traw / TEMP_LSB_PER_C + TEMP_OFFSET_C if self._temp_mpu else traw / 100.0
         extra: dict = {}
         ang_d = g.get(TYPE_ANGLE)
@@ -256,8 +246,4 @@ class WitMotionDecoder(StreamDecoder):
         if self._use_module_clock and self._last_module_t is not None:
             t_mod, t_at = self._last_module_t
             t_dev = t_mod if TYPE_TIME in g else t_mod + (t_host - t_at)
-        seq = self._seq
-        self._seq = (seq + 1) & 0xFFFF
-        self._stats.frames += 1
-        return Sample(self.node_id, seq, t_dev, t_host, np.array(gyr), np.array(acc),
-                      None if mag is None else np.array(mag), temp, 0, extra)
+        return self._make(t_dev, t_host, gyr, acc, mag, temp, extra=extra)
