@@ -44,7 +44,7 @@ SEQ_MODULUS = 1 << 16
 def euler_deg(q) -> np.ndarray:
     """:func:`hmcs_daemon.fusion.quaternion.to_euler_deg` of one quaternion (4,) with scalar maths:
     the same formulas, about ten times faster for a single sample (tests check both agree)."""
-    w, x, y, z = (float(v) for v in q)
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))

@@ -1,19 +1,26 @@
 """Load benchmark: a full body of nodes at 100 Hz through pseudo-terminals into the daemon.
 
-    python3 tools/bench_load.py [--nodes 17] [--duration 60] [--batch-period 0.004] [--save out.rrd]
+    python3 tools/bench_load.py [--nodes 17] [--duration 60] [--save out.rrd] [--no-rerun]
+                                [--fusion-threads N] [--no-shared-io] [--batch-period S]
 
 The simulated nodes run in a separate process (so their cost is not counted) and are served on ptys
 exactly as Bluetooth nodes appear on /dev/rfcommN. This process runs the daemon as ``hmcs run`` does:
-the serial transport, the HMCS frame decoder, one AHF per node, and the Rerun sink saving an .rrd.
+the serial transport, the HMCS frame decoder, one AHF per node, and the Rerun sink saving an .rrd
+(with its defaults unless options say otherwise).
 
 Printed:
+- the load average of the machine before and after (other work on it inflates every number below).
 - frames: sent by the simulator during the measurement, fused by the daemon, and lost (sequence
-  gaps, queue drops, CRC errors, frames the simulator could not write because the reader lagged).
-- CPU: the daemon process's user+system time over the measured wall time, as a share of one core,
-  and per thread (threads the Python code did not start, such as Rerun's own, are "native").
-- latency from a frame's arrival (the read that completed it) to its orientation being logged:
-  ``handed to sinks`` is when every sink has it; ``logged to Rerun`` is the end of the Rerun sink's
-  ``send_columns`` call that carried it (this includes the sink's batching period).
+  gaps, queue drops, CRC errors, frames the simulator could not write because the reader lagged),
+  and the rows the Rerun sink dropped.
+- CPU: the daemon process's user+system time over the measured wall time, as a share of one core
+  (everything: reading, decoding, fusion, the Rerun sink and Rerun's own encoder and file threads),
+  and per thread (threads the Python code did not start, Rerun's own, are "native").
+- latency from a frame's arrival (``t_host``: when the read that completed it returned) to:
+  ``handed to sinks``, when every sink's ``handle`` has returned for it; and ``logged to Rerun``, when
+  the Rerun SDK call that carries its orientation (``Transform3D``) returned in the sink's logger
+  thread. After that the row is in Rerun's batcher, which encodes and writes it within its flush tick
+  (0.2 s when saving); the time series follow in passes seconds apart and are not part of this number.
 Targets (issue 5): under 25 % of one core, 99th percentile latency under 5 ms. Ratios < 1 meet them.
 """
 
@@ -21,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import statistics
 import sys
 import tempfile
@@ -70,13 +78,18 @@ def main(argv=None) -> int:
     p.add_argument("--nodes", type=int, default=17, help="simulated nodes (default 17, a full body)")
     p.add_argument("--duration", type=float, default=60.0, help="measured seconds (default 60)")
     p.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring (default 3)")
-    p.add_argument("--batch-period", type=float, default=0.05,
-                   help="Rerun sink batching period, s (default 0.05, the sink's own)")
+    p.add_argument("--batch-period", type=float, default=None,
+                   help="Rerun sink's period of time-series passes, s (default: the sink's own, 0.5 when saving)")
     p.add_argument("--max-chunk-rate", type=float, default=None,
                    help="Rerun sink's chunk-rate limit, chunks/s (default: the sink's own); it lengthens the "
                         "batching period when many entities are logged")
+    p.add_argument("--pose-period", type=float, default=None,
+                   help="Rerun sink's least time between two rounds of orientation logging, s (default: the sink's own)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
     p.add_argument("--no-rerun", action="store_true", help="no Rerun sink (measures acquisition and fusion only)")
+    p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
+    p.add_argument("--no-shared-io", action="store_true",
+                   help="read every link in its own thread instead of the shared I/O thread")
     args = p.parse_args(argv)
 
     import numpy as np
@@ -108,8 +121,12 @@ def main(argv=None) -> int:
             tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
             rrd = Path(tmp.name) / "bench.rrd"
         extra = {} if args.max_chunk_rate is None else {"max_chunk_rate": args.max_chunk_rate}
+        if args.pose_period is not None:
+            extra["pose_period"] = args.pose_period
         sinks.append(RerunSink(save=rrd, nodes=list(pipes), batch_period=args.batch_period, **extra))
-    sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=cfg.daemon.queue_size)
+    sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=cfg.daemon.queue_size,
+                     fusion_threads=args.fusion_threads, shared_io=not args.no_shared_io)
+    load0 = os.getloadavg()
     me = psutil.Process()
     sup.start()
     time.sleep(args.warmup)
@@ -141,7 +158,9 @@ def main(argv=None) -> int:
     sent1 = parent.recv()
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies()[rr_lat0:] if sinks else np.array([])
+    load1 = os.getloadavg()
     sup.stop()
+    rr_stats = sinks[0].stats() if sinks else {}
     parent.send("stop")
     proc.join(10)
 
@@ -154,23 +173,29 @@ def main(argv=None) -> int:
     sim_dropped = sum(sent1[k]["dropped_frames"] - sent0[k]["dropped_frames"] for k in sent1)
     reconnects = sum(lh.reconnects for lh in sup.link_health.values())
 
-    rr_desc = "off" if args.no_rerun else (f"saving .rrd, batch period {args.batch_period * 1e3:g} ms, "
-                                            f"max chunk rate {args.max_chunk_rate or 'default'}")
-    print(f"bench_load: {args.nodes} nodes at 100 Hz through ptys, {wall:.1f} s measured (Rerun: {rr_desc})")
+    rr_desc = "off" if args.no_rerun else (
+        f"saving .rrd, series period {sinks[0].period:g} s at the end, max chunk rate {args.max_chunk_rate or 'default'}")
+    io = "one per link" if args.no_shared_io else "shared"
+    print(f"bench_load: {args.nodes} nodes at 100 Hz through ptys, {wall:.1f} s measured (Rerun: {rr_desc}; "
+          f"fusion threads {args.fusion_threads}, reader threads {io})")
+    print(f"  load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min; {os.cpu_count()} CPUs)")
     print(f"  frames: sent {sent}, fused {fused} ({fused / wall:.0f}/s), lost {lost}, queue drops {drops}, "
           f"crc errors {crc}, unsent by the simulator (reader lagged) {sim_dropped}, reconnects {reconnects}")
     print(f"  no frame lost: {'yes' if lost == drops == crc == sim_dropped == 0 else 'NO'}")
+    if rr_stats:
+        print(f"  Rerun sink: rows dropped {rr_stats['dropped']}, errors {rr_stats['errors']}, "
+              f"series passes {rr_stats['batches']}")
     print(f"  CPU: {cpu * 100:.1f} % of one core  (target < {CPU_TARGET * 100:.0f} %, ratio {cpu / CPU_TARGET:.2f})")
     per = {}
     for tid, t1 in th1.items():
         d = t1 - th0.get(tid, 0.0)
         name = names.get(tid, "native (rerun, etc.)")
-        key = name.rsplit("-", 1)[0] if name.startswith(("hmcs-read-", "hmcs-fuse-")) else name
+        key = name.rsplit("-", 1)[0] + "-*" if name.startswith(("hmcs-read-", "hmcs-fuse-")) else name
         per[key] = per.get(key, 0.0) + d
     for key, d in sorted(per.items(), key=lambda kv: -kv[1]):
         if d / wall >= 0.001:
             print(f"    {key:<24} {d / wall * 100:6.1f} %")
-    for label, lat in (("handed to sinks", np.array(lat_all)), ("logged to Rerun", np.asarray(rr_lat))):
+    for label, lat in (("handed to sinks", np.array(lat_all)), ("orientation logged to Rerun", np.asarray(rr_lat))):
         if len(lat) == 0:
             continue
         med, p99 = np.median(lat) * 1e3, np.percentile(lat, 99) * 1e3

@@ -57,7 +57,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -80,7 +80,7 @@ _PALETTE = [
     (102, 166, 30), (230, 171, 2), (166, 118, 29), (31, 120, 180), (51, 160, 44), (227, 26, 28),
 ]
 #: seconds of series logging between two rounds of orientations, at most (one node's series can exceed it)
-_SERIES_SLICE_S = 0.001
+_SERIES_SLICE_S = 0.0005
 _XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
 _EULER = ("roll", "pitch", "yaw")
 
@@ -293,8 +293,9 @@ class _Writer:
 
     def transforms(self, sts: list, t_ns: list[int], q_wxyz: list) -> list[float]:
         """Log one ``Transform3D`` row per node state in ``sts``: device time ``t_ns[i]`` (ns), the
-        quaternion ``q_wxyz[i]`` ``[w, x, y, z]`` and, with every row, the node's translation (the viewer
-        does not combine a static translation with a temporal rotation of the same transform).
+        quaternion ``q_wxyz[i]`` ``[w, x, y, z]`` and, with every row, the node's translation: the viewer
+        (0.41) places a row only with a translation of its own, neither a static one nor one logged on an
+        earlier row takes effect (checked by rendering), although the translation is half a row's cost.
 
         :returns: for each row, ``time.monotonic()`` when the call that logged it returned.
         """
@@ -456,6 +457,8 @@ class RerunSink(Sink):
         self._held: list[Any] = []  # rows whose orientation is logged, waiting for the next series pass
         self._pending: collections.deque = collections.deque()  # (node or None, rows) of the pass under way
         self._pass_nodes: set[str] = set()
+        self._gen: Iterator[None] | None = None  # the entity-by-entity logging of one pending item
+        self._gen_what: tuple[str, int] = ("", 0)
         self._writer: _Writer | None = None
         self._drop_lock = threading.Lock()
         self._last_drop_warning = -math.inf
@@ -748,23 +751,27 @@ class RerunSink(Sink):
         self._pass_nodes = set(by_node)
 
     def _series_step(self, budget: float | None) -> bool:
-        """Send pending series, a node at a time, for about ``budget`` seconds (``None``: all of them),
-        so that orientations are never held up for long; True when the pass is complete."""
+        """Send pending series for about ``budget`` seconds (``None``: all of them), an entity at a time
+        (the ``_log_*`` generators yield after each chunk), so that orientations are never held up for
+        long; True when the pass is complete."""
         pending = self._pending
         end = None if budget is None else time.monotonic() + budget
-        while pending:
-            name, rows = pending.popleft()
+        while pending or self._gen is not None:
+            if self._gen is None:
+                name, rows = pending.popleft()
+                self._gen_what = (name or "the skeleton", len(rows))
+                self._gen = self._log_skeleton(rows) if name is None else self._log_node(name, rows)
             try:
-                if name is None:
-                    self._log_skeleton(rows)
-                else:
-                    self._log_node(name, rows)
+                next(self._gen)
+            except StopIteration:
+                self._gen = None
             except Exception:
+                self._gen = None
                 self._errors += 1
-                log.exception("Rerun logging of %s failed for %d rows", name or "the skeleton", len(rows))
+                log.exception("Rerun logging of %s failed for %d rows", *self._gen_what)
             if end is not None and time.monotonic() >= end:
                 break
-        if pending:
+        if pending or self._gen is not None:
             return False
         self._batches += 1
         if self._blueprint and not self._bp_nodes.issuperset(self._pass_nodes):
@@ -829,7 +836,7 @@ class RerunSink(Sink):
         self._nodes[name] = st
         return st
 
-    def _log_node(self, name: str, outs: list[NodeOutput]) -> None:
+    def _log_node(self, name: str, outs: list[NodeOutput]) -> Iterator[None]:
         st = self._nodes.get(name) or self._new_node(name)
         t = np.fromiter((o.sample.t_dev for o in outs), dtype=float, count=len(outs))
         if not np.all(np.isfinite(t)):  # no place on the timeline: dropped, counted
@@ -846,20 +853,24 @@ class RerunSink(Sink):
 
         eul = np.array([o.euler_deg for o in outs], dtype=float).reshape(n, 3)
         self._scalars(f"{base}/euler", tns, eul)
+        yield
 
-        self._log_internals(st, name, outs, tns)
+        yield from self._log_internals(st, name, outs, tns)
 
         if self._raw:
             gyr = np.array([o.sample.gyr for o in outs], dtype=float).reshape(n, 3)
             acc = np.array([o.sample.acc for o in outs], dtype=float).reshape(n, 3)
             self._scalars(f"{base}/gyr", tns, gyr)
+            yield
             self._scalars(f"{base}/acc", tns, acc)
+            yield
             has_mag = [i for i, o in enumerate(outs) if o.sample.mag is not None]
             if has_mag:
                 mag = np.array([outs[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
                 self._scalars(f"{base}/mag", tns[has_mag], mag)
+                yield
 
-        self._log_counters(st, name, outs, t)
+        yield from self._log_counters(st, name, outs, t)
         self._logged += n
         self._last_t = max(self._last_t, float(t.max()))
 
@@ -896,26 +907,35 @@ class RerunSink(Sink):
             self._rec.log(f"/nodes/{name}/filter/{group}", rr.SeriesLines(names=[f"{name} {k}" for k in keys]),
                           static=True)
 
-    def _log_internals(self, st: _NodeState, name: str, outs: list[NodeOutput], tns: np.ndarray) -> None:
+    def _log_internals(self, st: _NodeState, name: str, outs: list[NodeOutput], tns: np.ndarray) -> Iterator[None]:
         first = outs[0].internals or {}
         if any(k not in st.internal_kinds for k in first):
             self._classify_internals(st, name, first)
         n = len(outs)
         rows = [o.internals or {} for o in outs]
         for group, keys in st.groups.items():
-            vals = np.array([[_as_float(r.get(k)) for k in keys] for r in rows], dtype=float).reshape(n, len(keys))
+            get = [r.get for r in rows]
+            try:  # numbers, booleans and None (NaN) convert in one go
+                vals = np.array([[g(k) for k in keys] for g in get], dtype=float).reshape(n, len(keys))
+            except (TypeError, ValueError):  # something else among them: value by value
+                vals = np.array([[_as_float(g(k)) for k in keys] for g in get], dtype=float).reshape(n, len(keys))
             self._scalars(f"/nodes/{name}/filter/{group}", tns, vals[:, 0] if len(keys) == 1 else vals)
+            yield
         for key, kind in st.internal_kinds.items():
             if kind != 3 or key not in first:
                 continue
-            vals = np.full((n, 3), np.nan)
-            for i, r in enumerate(rows):
-                v = r.get(key)
-                if v is not None:
-                    vals[i] = np.asarray(v, dtype=float).reshape(3)
+            vecs = [r.get(key) for r in rows]
+            try:
+                vals = np.array(vecs, dtype=float).reshape(n, 3)
+            except (TypeError, ValueError):  # some rows without it
+                vals = np.full((n, 3), np.nan)
+                for i, v in enumerate(vecs):
+                    if v is not None:
+                        vals[i] = np.asarray(v, dtype=float).reshape(3)
             self._scalars(f"/nodes/{name}/filter/{key}", tns, vals)
+            yield
 
-    def _log_counters(self, st: _NodeState, name: str, outs: list[NodeOutput], t: np.ndarray) -> None:
+    def _log_counters(self, st: _NodeState, name: str, outs: list[NodeOutput], t: np.ndarray) -> Iterator[None]:
         """The rows of this pass that are ``counter_period`` of device time apart; each counter's values
         in one chunk (a pass can be seconds long, the counters keep their own pace)."""
         import rerun as rr
@@ -955,12 +975,13 @@ class RerunSink(Sink):
                 self._rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
             keep = [j for j, v in enumerate(vals) if v == v]  # a key missing in some rows: only where it is
             self._scalars(path, tns[keep], np.array([vals[j] for j in keep]))
+            yield
         if name == self._health_node:  # the sink's own health, once per pass with counters of one node
             self._scalars("/sink/dropped", tns[-1:], np.array([float(self._dropped)]))
             self._scalars("/sink/queued", tns[-1:], np.array([float(len(self._queue))]))
 
     # ---------------------------------------------------------------- skeleton
-    def _log_skeleton(self, rows: list[tuple]) -> None:
+    def _log_skeleton(self, rows: list[tuple]) -> Iterator[None]:
         import rerun as rr
 
         rec = self._rec
@@ -1004,6 +1025,7 @@ class RerunSink(Sink):
                 rec.log(path, rr.SeriesLines(names=[key]), static=True)
             vals = np.array([float(r[2].get(key, np.nan)) for r in rows])
             self._scalars(path, np.round(t * 1e9).astype(np.int64), vals)
+            yield
 
 
 def _as_float(value: Any) -> float:
