@@ -22,10 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.cli.run import (StopFlag, build_pipelines, load_config, run_session, serve_simulated,
-                                     without_missing_calibrations)
+    from hmcs_daemon.cli.run import (StopFlag, build_pipelines, live_supervisor, load_config, run_session,
+                                     serve_simulated, without_missing_calibrations)
     from hmcs_daemon.sinks.recorder import Recorder
-    from hmcs_daemon.supervisor import Supervisor, links_from_config
+    from hmcs_daemon.supervisor import links_from_config
 
     err = sys.stderr
     # a recording is often what the first calibration is made from: a file still to be made is no error
@@ -38,10 +38,7 @@ def run(args: argparse.Namespace) -> int:
             links = links_from_config(cfg, urls)
             recorder = Recorder(out, links, config_path=args.config)
             print(f"hmcs: recording {len(links)} link(s) to {out}; Ctrl-C to stop", file=err)
-            d = cfg.daemon
-            sup = Supervisor(links, build_pipelines(cfg), [], recorder=recorder, watchdog_s=d.watchdog_s,
-                             queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
-                             backoff_max_s=d.backoff_max_s)
+            sup = live_supervisor(cfg, links, build_pipelines(cfg), [], recorder)
             run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
         finally:
             if recorder is not None:

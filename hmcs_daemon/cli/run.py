@@ -187,6 +187,17 @@ class StopFlag:
             signal.signal(sig, old)
 
 
+def live_supervisor(cfg, links: list, pipelines: dict, sinks: list, recorder=None):
+    """A :class:`~hmcs_daemon.supervisor.Supervisor` for live links with the config's ``[daemon]``
+    settings (watchdog, queue size, reconnect back-off)."""
+    from hmcs_daemon.supervisor import Supervisor
+
+    d = cfg.daemon
+    return Supervisor(links, pipelines, sinks, recorder=recorder, watchdog_s=d.watchdog_s,
+                      queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
+                      backoff_max_s=d.backoff_max_s)
+
+
 def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: StopFlag,
                 err=sys.stderr, end_when_done: bool = False) -> None:
     """Start ``sup``, show the status lines, and stop on a signal, after ``duration`` seconds, or (with
@@ -217,7 +228,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
 
 # ------------------------------------------------------------------------------------ command
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.supervisor import Supervisor, links_from_config
+    from hmcs_daemon.supervisor import links_from_config
 
     cfg = load_config(args.config)
     err = sys.stderr
@@ -238,10 +249,7 @@ def run(args: argparse.Namespace) -> int:
                 recorder = Recorder(record_dir, links, config_path=args.config)
                 print(f"hmcs: recording raw bytes to {recorder.directory}", file=err)
             sinks = open_sinks(cfg, args, err)
-            d = cfg.daemon
-            sup = Supervisor(links, pipelines, sinks, recorder=recorder, watchdog_s=d.watchdog_s,
-                             queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
-                             backoff_max_s=d.backoff_max_s)
+            sup = live_supervisor(cfg, links, pipelines, sinks, recorder)
             run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
         finally:
             if server is not None:
