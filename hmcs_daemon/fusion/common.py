@@ -151,6 +151,30 @@ def optional_vector3(name: str, value: Any, nonzero: bool = False) -> np.ndarray
     return None if value is None else vector3(name, value, nonzero)
 
 
+def unit3(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """The vector ``(x, y, z)`` scaled to unit length (non-zero input; Python floats, for per-sample code)."""
+    n = 1.0 / math.sqrt(x * x + y * y + z * z)
+    return x * n, y * n, z * n
+
+
+def unit4(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """The quaternion ``(w, x, y, z)`` scaled to unit norm (non-zero input; Python floats)."""
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return w * n, x * n, y * n, z * n
+
+
+def quat_multiply(w: float, x: float, y: float, z: float,
+                  rw: float, rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """The Hamilton product ``q (x) r`` of two quaternions given as scalars ``[w, x, y, z]`` (the
+    per-sample twin of :func:`hmcs_daemon.fusion.quaternion.multiply`)."""
+    return (
+        w * rw - x * rx - y * ry - z * rz,
+        w * rx + x * rw + y * rz - z * ry,
+        w * ry - x * rz + y * rw + z * rx,
+        w * rz + x * ry - y * rx + z * rw,
+    )
+
+
 def reject_unknown(filter_name: str, unknown: dict[str, Any]) -> None:
     """``ValueError`` naming the first unknown parameter passed to filter ``filter_name``."""
     if unknown:

@@ -46,7 +46,9 @@ from hmcs_daemon.fusion.common import (
     non_negative,
     optional_vector3,
     positive,
+    quat_multiply,
     reject_unknown,
+    unit4,
 )
 
 _I6 = np.eye(6)
@@ -224,12 +226,7 @@ class QuaternionEKF(BaselineFilter):
                 c = 1.0 - ang * ang / 8.0
                 s = 0.5 - ang * ang / 48.0
             ex, ey, ez = s * tx, s * ty, s * tz
-            w, x, y, z = (
-                w * c - x * ex - y * ey - z * ez,
-                w * ex + x * c + y * ez - z * ey,
-                w * ey - x * ez + y * c + z * ex,
-                w * ez + x * ey - y * ex + z * c,
-            )
+            w, x, y, z = quat_multiply(w, x, y, z, c, ex, ey, ez)
             # exp(-[theta]x) = R(e)^T with e = [c, ex, ey, ez]
             F = np.eye(6)
             F[:3, :3] = [
@@ -309,12 +306,7 @@ class QuaternionEKF(BaselineFilter):
             else:
                 c, s = 1.0, 0.5
             ex, ey, ez = s * tx, s * ty, s * tz
-            w, x, y, z = (
-                w * c - x * ex - y * ey - z * ez,
-                w * ex + x * c + y * ez - z * ey,
-                w * ey - x * ez + y * c + z * ex,
-                w * ez + x * ey - y * ex + z * c,
-            )
+            w, x, y, z = quat_multiply(w, x, y, z, c, ex, ey, ez)
             if self.estimate_bias:
                 bx, by, bz = self._bias
                 lim = self.bias_max
@@ -324,7 +316,6 @@ class QuaternionEKF(BaselineFilter):
                     max(-lim, min(lim, bz + dxv[5])),
                 ]
         P = 0.5 * (P + P.T)
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        self._q = [w * n, x * n, y * n, z * n]
+        self._q = list(unit4(w, x, y, z))
         self._P = P
         return np.array(self._q)

@@ -34,6 +34,8 @@ from hmcs_daemon.fusion.common import (
     BaselineFilter,
     non_negative,
     reject_unknown,
+    unit3,
+    unit4,
 )
 
 #: cos(45 deg): the components of r = Rz(-90 deg), the rotation from ENU to NWU coordinates
@@ -116,11 +118,7 @@ class GradientDescentFilter(BaselineFilter):
         sw = sx = sy = sz = 0.0  # normalised gradient
         self._acc_error = self._mag_error = 0.0
         if a is not None:
-            ax, ay, az = a.tolist()
-            n = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
-            ax *= n
-            ay *= n
-            az *= n
+            ax, ay, az = unit3(*a.tolist())
             # accelerometer residual: predicted body Up minus measured
             f1 = 2.0 * (x * z - w * y) - ax
             f2 = 2.0 * (w * x + y * z) - ay
@@ -131,11 +129,7 @@ class GradientDescentFilter(BaselineFilter):
             sz = 2.0 * x * f1 + 2.0 * y * f2
             self._acc_error = _chord_angle(math.sqrt(f1 * f1 + f2 * f2 + f3 * f3))
             if m is not None:
-                mx, my, mz = m.tolist()
-                n = 1.0 / math.sqrt(mx * mx + my * my + mz * mz)
-                mx *= n
-                my *= n
-                mz *= n
+                mx, my, mz = unit3(*m.tolist())
                 # Madgwick's magnetometer objective is written for an earth frame with North on x
                 # (NWU). Its polynomial in q is not invariant off the unit sphere, and the radial part
                 # of the gradient changes the normalisation, so evaluate it in NWU exactly:
@@ -198,6 +192,5 @@ class GradientDescentFilter(BaselineFilter):
         x += dx * step
         y += dy * step
         z += dz * step
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        self._q = [w * n, x * n, y * n, z * n]
+        self._q = list(unit4(w, x, y, z))
         return np.array(self._q)

@@ -44,7 +44,10 @@ from hmcs_daemon.fusion.common import (
     in_range,
     non_negative,
     positive,
+    quat_multiply,
     reject_unknown,
+    unit3,
+    unit4,
 )
 
 #: largest Gauss-Newton rotation taken in one iteration, rad (guards a near-singular normal matrix)
@@ -56,20 +59,14 @@ def _cos_angle(ux: float, uy: float, uz: float, vx: float, vy: float, vz: float)
     return math.acos(max(-1.0, min(1.0, ux * vx + uy * vy + uz * vz)))
 
 
-def _rotate_body(w, x, y, z, dx, dy, dz):
-    """``q (x) exp(d)`` for a body-frame rotation vector ``d``, rad."""
-    ang = math.sqrt(dx * dx + dy * dy + dz * dz)
+def _rotate_body(w, x, y, z, dx, dy, dz, ang=None):
+    """``q (x) exp(d)`` for a body-frame rotation vector ``d``, rad; ``ang`` its length if known."""
+    if ang is None:
+        ang = math.sqrt(dx * dx + dy * dy + dz * dz)
     if ang < 1e-300:
         return w, x, y, z
-    c = math.cos(0.5 * ang)
     s = math.sin(0.5 * ang) / ang
-    ex, ey, ez = s * dx, s * dy, s * dz
-    return (
-        w * c - x * ex - y * ey - z * ez,
-        w * ex + x * c + y * ez - z * ey,
-        w * ey - x * ez + y * c + z * ex,
-        w * ez + x * ey - y * ex + z * c,
-    )
+    return quat_multiply(w, x, y, z, math.cos(0.5 * ang), s * dx, s * dy, s * dz)
 
 
 class HybridFilter(BaselineFilter):
@@ -215,16 +212,7 @@ class HybridFilter(BaselineFilter):
                 ang = _MAX_STEP
             if ang < 1e-300:
                 break
-            # q <- q (x) exp(delta)
-            cw = math.cos(0.5 * ang)
-            sk = math.sin(0.5 * ang) / ang
-            ex, ey, ez = sk * dx, sk * dy, sk * dz
-            qw, qx, qy, qz = (
-                qw * cw - qx * ex - qy * ey - qz * ez,
-                qw * ex + qx * cw + qy * ez - qz * ey,
-                qw * ey - qx * ez + qy * cw + qz * ex,
-                qw * ez + qx * ey - qy * ex + qz * cw,
-            )
+            qw, qx, qy, qz = _rotate_body(qw, qx, qy, qz, dx, dy, dz, ang)
         return qw, qx, qy, qz
 
     def _decoupled(self, w, x, y, z, ax, ay, az, mag):
@@ -291,25 +279,13 @@ class HybridFilter(BaselineFilter):
                 y + w * gy - x * gz + z * gx,
                 z + w * gz + x * gy - y * gx,
             )
-            n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-            w *= n
-            x *= n
-            y *= n
-            z *= n
+            w, x, y, z = unit4(w, x, y, z)
 
         self._acc_error = self._mag_error = 0.0
         if a is not None:
-            ax, ay, az = a.tolist()
-            n = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
-            ax *= n
-            ay *= n
-            az *= n
+            ax, ay, az = unit3(*a.tolist())
             if m is not None:
-                mx, my, mz = m.tolist()
-                n = 1.0 / math.sqrt(mx * mx + my * my + mz * mz)
-                mx *= n
-                my *= n
-                mz *= n
+                mx, my, mz = unit3(*m.tolist())
             # 2. the acc/mag attitude nearest the prediction
             if self.decouple_heading:
                 qw, qx, qy, qz = self._decoupled(w, x, y, z, ax, ay, az, None if m is None else (mx, my, mz))
@@ -324,11 +300,7 @@ class HybridFilter(BaselineFilter):
             nx = k * qx + k1 * x
             ny = k * qy + k1 * y
             nz = k * qz + k1 * z
-            n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-            nw *= n
-            nx *= n
-            ny *= n
-            nz *= n
+            nw, nx, ny, nz = unit4(nw, nx, ny, nz)
             # 4. drift compensation: c = 2 vec(q_w* (x) q_new), the correction applied this step
             # only samples that agree with the prediction teach the bias (a hard acceleration or a
             # magnet would otherwise be integrated into it)
