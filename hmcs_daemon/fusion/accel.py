@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from types import ModuleType
 
+from hmcs_daemon.fusion.common import one_of
+
 #: layout version the compiled module must report (bumped with any change of the state layout)
 LAYOUT_VERSION = 6
 
@@ -35,9 +37,7 @@ def resolve_backend(backend: str) -> str:
 
     :raises ValueError: unknown name, or ``"c"`` requested but the module is not built.
     """
-    if backend not in _BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(_BACKENDS)}, got {backend!r}")
-    if backend == "python":
+    if one_of("backend", backend, _BACKENDS) == "python":
         return "python"
     if module() is not None:
         return "c"

@@ -802,14 +802,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_ACC_TAU] = common.non_negative("acc_tau", cfg["acc_tau"])
         P[P_GYR_AVERAGE] = _flag("gyr_average", cfg["gyr_average"])
         P[P_ACC_CONE] = math.radians(rng("acc_raw_angle", cfg["acc_raw_angle"], 0.0, 180.0))
-        src = cfg["lambda_errors"]
-        if src not in _LAMBDA_SOURCES:
-            raise ValueError(f"lambda_errors must be one of {', '.join(_LAMBDA_SOURCES)}, got {src!r}")
-        P[P_LAM_SOURCE] = _LAMBDA_SOURCES[src]
-        mode = cfg["bias_mode"]
-        if mode not in _BIAS_MODES:
-            raise ValueError(f"bias_mode must be one of {', '.join(_BIAS_MODES)}, got {mode!r}")
-        P[P_BIAS_MODE] = _BIAS_MODES[mode]
+        P[P_LAM_SOURCE] = _LAMBDA_SOURCES[common.one_of("lambda_errors", cfg["lambda_errors"], _LAMBDA_SOURCES)]
+        P[P_BIAS_MODE] = _BIAS_MODES[common.one_of("bias_mode", cfg["bias_mode"], _BIAS_MODES)]
         P[P_ZETA] = nn("zeta", cfg["zeta"])
         P[P_BIAS_GAIN] = nn("bias_motion_gain", cfg["bias_motion_gain"])
         P[P_BIAS_MAX] = nn("bias_max", cfg["bias_max"])

@@ -126,6 +126,14 @@ def in_range(name: str, value: Any, low: float, high: float) -> float:
     return x
 
 
+def one_of(name: str, value: Any, options: Any) -> Any:
+    """``value`` itself; ``ValueError`` naming ``name`` and listing ``options`` (a tuple, or a dict's
+    keys) unless ``value`` is one of them."""
+    if value not in options:
+        raise ValueError(f"{name} must be one of {', '.join(options)}, got {value!r}")
+    return value
+
+
 def boolean(name: str, value: Any) -> bool:
     """``value`` as a bool; ``ValueError`` naming ``name`` unless it is a bool (Python or numpy)."""
     if not isinstance(value, (bool, np.bool_)):

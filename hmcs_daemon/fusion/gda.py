@@ -33,6 +33,7 @@ from hmcs_daemon.fusion.common import (
     DEFAULT_MAX_DT,
     BaselineFilter,
     non_negative,
+    one_of,
     reject_unknown,
     unit3,
     unit4,
@@ -93,9 +94,7 @@ class GradientDescentFilter(BaselineFilter):
         super().__init__(sample_rate)
         self.beta = non_negative("beta", beta)
         self.zeta = non_negative("zeta", zeta)
-        if variant not in _VARIANTS:
-            raise ValueError(f"variant must be one of {', '.join(_VARIANTS)}, got {variant!r}")
-        self.variant = variant
+        self.variant = one_of("variant", variant, _VARIANTS)
         self._ref_scale = _VARIANTS[variant]
         self._common_settings(q0, bias0, acc_range, mag_range, max_dt)
         self.reset()
