@@ -1,4 +1,5 @@
-"""Input validation shared by every orientation filter (sensor vectors, time steps and parameters),
+"""Input validation shared by every orientation filter (sensor vectors, time steps and parameters);
+scalar quaternion arithmetic for per-sample code (:func:`unit3`, :func:`unit4`, :func:`quat_multiply`);
 and :class:`BaselineFilter`, the scaffolding the baseline filters (GDA, HF, EKF) have in common.
 
 Data never raises: a sensor vector that is missing, of the wrong shape, zero, NaN/inf or saturated is
