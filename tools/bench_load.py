@@ -128,6 +128,7 @@ def main(argv=None) -> int:
                      fusion_threads=args.fusion_threads, shared_io=not args.no_shared_io)
     load0 = os.getloadavg()
     me = psutil.Process()
+    t_start = time.monotonic()
     sup.start()
     time.sleep(args.warmup)
 
@@ -201,6 +202,9 @@ def main(argv=None) -> int:
         med, p99 = np.median(lat) * 1e3, np.percentile(lat, 99) * 1e3
         print(f"  latency arrival -> {label}: median {med:.2f} ms, p99 {p99:.2f} ms, n={len(lat)}  "
               f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
+    if not args.no_rerun and rrd.exists():
+        size = rrd.stat().st_size
+        print(f"  .rrd: {size / 1e6:.1f} MB ({size / 1e3 / (time.monotonic() - t_start):.0f} kB/s over the whole run)")
     if tmp is not None:
         tmp.cleanup()
     return 0

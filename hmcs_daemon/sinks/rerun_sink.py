@@ -7,7 +7,7 @@ a logger thread, so a slow or vanished viewer costs dropped rows (counted in :me
 never a blocked reader. The logger works in two rhythms:
 
 - orientations at once: every row's ``Transform3D`` is logged as soon as the logger has it (rounds at
-  most every ``pose_period``, 2 ms, so one wake-up takes a whole burst of nodes). Rerun's own batcher
+  most every ``pose_period``, 1 ms, so one wake-up takes a whole burst of nodes). Rerun's own batcher
   then merges each node's rows into chunks (``batcher_tick``).
 - everything else (the time series, counters, skeleton) in passes every ``batch_period`` seconds or more
   (see ``max_chunk_rate``): one ``send_columns`` call per entity per pass, because each call costs about
@@ -277,6 +277,10 @@ class _Writer:
             self._t_desc, self._t_type = tb.component_descriptor(), tb.as_arrow_array().type
             self._s_desc = sb.component_descriptor()
             self._native = to_native()
+            # rows carry device time only: the wall-clock log_time Rerun stamps on every logged row by
+            # default costs about a third of a row's logging and means nothing here (a replay's would
+            # differ from the live run's); send_columns chunks never had it
+            rerun_bindings.set_log_time_enabled(False, recording=self._native)
             self._b, self._pa = rerun_bindings, pa
             self._f32, self._f64, self._dur = pa.float32(), pa.float64(), pa.duration("ns")
             self.fast = True
@@ -402,7 +406,7 @@ class RerunSink(Sink):
         queue_size: int = 20000,
         batch_period: float | None = None,
         max_chunk_rate: float = 200.0,
-        pose_period: float = 0.002,
+        pose_period: float = 0.001,
         batcher_tick: float | None = None,
         raw_sensors: bool = True,
         counter_period: float = 0.5,
