@@ -43,7 +43,8 @@ class OrientationFilter(abc.ABC):
         """Run :meth:`update` over ``(N, 3)`` arrays and return ``(N, 4)`` quaternions.
 
         ``mag`` rows of NaN mean "no magnetometer for this sample"; ``dt`` may be a scalar, ``None``
-        or an ``(N,)`` array. Subclasses may override with a faster path that gives the same results.
+        or an ``(N,)`` array whose NaN entries mean the nominal step (as ``dt=None`` does in
+        :meth:`update`, so they raise no flag). Subclasses may override with a faster path that gives the same results.
         """
         gyr = np.asarray(gyr, dtype=float)
         acc = np.asarray(acc, dtype=float)
