@@ -50,15 +50,15 @@ class OrientationFilter(abc.ABC):
         acc = np.asarray(acc, dtype=float)
         n = gyr.shape[0]
         out = np.empty((n, 4))
-        # dt=None means the nominal step (no flag); an explicit NaN is passed on, so it is flagged as in update()
-        dts = None if dt is None else np.broadcast_to(np.asarray(dt, dtype=float), (n,))
+        dts = np.broadcast_to(np.asarray(np.nan if dt is None else dt, dtype=float), (n,))
         for i in range(n):
             m = None
             if mag is not None:
                 row = mag[i]
                 if not np.any(np.isnan(row)):
                     m = row
-            out[i] = self.update(gyr[i], acc[i], m, None if dts is None else float(dts[i]))
+            d = dts[i]
+            out[i] = self.update(gyr[i], acc[i], m, None if np.isnan(d) else float(d))
         return out
 
     @abc.abstractmethod
