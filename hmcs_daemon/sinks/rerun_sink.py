@@ -6,9 +6,9 @@ a gRPC server that viewers connect to, or several at once). :class:`RerunSink` o
 a logger thread, so a slow or vanished viewer costs dropped rows (counted in :meth:`RerunSink.stats`),
 never a blocked reader. The logger works in two rhythms:
 
-- orientations at once: every row's ``Transform3D`` is logged as soon as the logger has it (rounds at
-  most every ``pose_period``, 1 ms, so one wake-up takes a whole burst of nodes). Rerun's own batcher
-  then merges each node's rows into chunks (``batcher_tick``).
+- orientations at once: every row's ``Transform3D`` is logged as soon as the logger has it (each
+  wake-up takes every row queued by then; ``pose_period`` can space the rounds out). Rerun's own
+  batcher then merges each node's rows into chunks (``batcher_tick``).
 - everything else (the time series, counters, skeleton) in passes every ``batch_period`` seconds or more
   (see ``max_chunk_rate``): one ``send_columns`` call per entity per pass, because each call costs about
   the same CPU whatever its number of rows.
@@ -79,6 +79,9 @@ _PALETTE = [
     (230, 97, 1), (94, 60, 153), (27, 158, 119), (217, 95, 2), (117, 112, 179), (231, 41, 138),
     (102, 166, 30), (230, 171, 2), (166, 118, 29), (31, 120, 180), (51, 160, 44), (227, 26, 28),
 ]
+#: a counter that has not changed is logged again after this many seconds of device time only (often
+#: enough to stay in the plots' 10 s window)
+COUNTER_HOLD_S = 4.0
 #: seconds of series logging between two rounds of orientations, at most (one node's series can exceed it)
 _SERIES_SLICE_S = 0.0005
 _XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
@@ -355,6 +358,7 @@ class _NodeState:
     internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
     groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
     counter_keys: set[str] = field(default_factory=set)
+    counter_sent: dict[str, tuple[float, float]] = field(default_factory=dict)  # key -> (value, t) last sent
     last_counter_t: float = -math.inf
     rate_t: float = math.nan
     rate_rows: int = 0
@@ -380,7 +384,8 @@ class RerunSink(Sink):
         chunks are sent per second (two nodes, about 50 entities: 0.25 s; 17 nodes: about 2 s). The
         orientations are not held back by it.
     :param pose_period: seconds between two rounds of orientation logging, at least (a round logs every
-        row that came meanwhile). Bounds the logger's wake-ups; adds at most this to the latency.
+        row that came meanwhile); 0: none. Bounds the logger's wake-ups and adds at most this to the
+        latency; measured with 17 nodes, 1 ms saved no CPU and added about 1 ms to the 99th percentile.
     :param batcher_tick: how long Rerun's batcher may hold logged orientation rows before it encodes and
         sends them, seconds; ``None``: 0.02 s when a viewer watches, Rerun's default (0.2 s) when saving.
     :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
@@ -406,7 +411,7 @@ class RerunSink(Sink):
         queue_size: int = 20000,
         batch_period: float | None = None,
         max_chunk_rate: float = 200.0,
-        pose_period: float = 0.001,
+        pose_period: float = 0.0,
         batcher_tick: float | None = None,
         raw_sensors: bool = True,
         counter_period: float = 0.5,
@@ -941,7 +946,8 @@ class RerunSink(Sink):
 
     def _log_counters(self, st: _NodeState, name: str, outs: list[NodeOutput], t: np.ndarray) -> Iterator[None]:
         """The rows of this pass that are ``counter_period`` of device time apart; each counter's values
-        in one chunk (a pass can be seconds long, the counters keep their own pace)."""
+        in one chunk (a pass can be seconds long, the counters keep their own pace). A counter whose
+        value did not change is sent again only every :data:`COUNTER_HOLD_S`."""
         import rerun as rr
 
         picked: list[int] = []
@@ -972,13 +978,21 @@ class RerunSink(Sink):
             for key, v in row.items():
                 columns.setdefault(key, [math.nan] * len(picked))[j] = v
         tns = np.round(t[picked] * 1e9).astype(np.int64)
+        t_end = float(t[picked[-1]])
         for key, vals in columns.items():
+            keep = [j for j, v in enumerate(vals) if v == v]  # a key missing in some rows: only where it is
+            if not keep:
+                continue
+            kept = [vals[j] for j in keep]
+            sent = st.counter_sent.get(key)
+            if sent is not None and all(v == sent[0] for v in kept) and t_end - sent[1] < COUNTER_HOLD_S:
+                continue  # unchanged (most counters are 0 for hours): a chunk costs as much as a busy one
+            st.counter_sent[key] = (kept[-1], float(t[picked[keep[-1]]]))
             path = f"/nodes/{name}/counters/{key}"
             if key not in st.counter_keys:
                 st.counter_keys.add(key)
                 self._rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
-            keep = [j for j, v in enumerate(vals) if v == v]  # a key missing in some rows: only where it is
-            self._scalars(path, tns[keep], np.array([vals[j] for j in keep]))
+            self._scalars(path, tns[keep], np.array(kept))
             yield
         if name == self._health_node:  # the sink's own health, once per pass with counters of one node
             self._scalars("/sink/dropped", tns[-1:], np.array([float(self._dropped)]))
