@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
-import statistics
 import sys
 import tempfile
 import threading
@@ -84,7 +83,8 @@ def main(argv=None) -> int:
                    help="Rerun sink's chunk-rate limit, chunks/s (default: the sink's own); it lengthens the "
                         "batching period when many entities are logged")
     p.add_argument("--pose-period", type=float, default=None,
-                   help="Rerun sink's least time between two rounds of orientation logging, s (default: the sink's own)")
+                   help="Rerun sink's least time between two rounds of orientation logging, s "
+                        "(default: the sink's own)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
     p.add_argument("--no-rerun", action="store_true", help="no Rerun sink (measures acquisition and fusion only)")
     p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
@@ -175,7 +175,8 @@ def main(argv=None) -> int:
     reconnects = sum(lh.reconnects for lh in sup.link_health.values())
 
     rr_desc = "off" if args.no_rerun else (
-        f"saving .rrd, series period {sinks[0].period:g} s at the end, max chunk rate {args.max_chunk_rate or 'default'}")
+        f"saving .rrd, series period {sinks[0].period:.2f} s at the end, "
+        f"max chunk rate {args.max_chunk_rate or 'default'}")
     io = "one per link" if args.no_shared_io else "shared"
     print(f"bench_load: {args.nodes} nodes at 100 Hz through ptys, {wall:.1f} s measured (Rerun: {rr_desc}; "
           f"fusion threads {args.fusion_threads}, reader threads {io})")
