@@ -20,7 +20,7 @@ Printed:
   ``handed to sinks``, when every sink's ``handle`` has returned for it; and ``logged to Rerun``, when
   the Rerun SDK call that carries its orientation (``Transform3D``) returned in the sink's logger
   thread. After that the row is in Rerun's batcher, which encodes and writes it within its flush tick
-  (0.2 s when saving); the time series follow in passes seconds apart and are not part of this number.
+  (1 s when saving); the time series follow in passes seconds apart and are not part of this number.
 Targets (issue 5): under 25 % of one core, 99th percentile latency under 5 ms. Ratios < 1 meet them.
 """
 

@@ -387,7 +387,7 @@ class RerunSink(Sink):
         row that came meanwhile); 0: none. Bounds the logger's wake-ups and adds at most this to the
         latency; measured with 17 nodes, 1 ms saved no CPU and added about 1 ms to the 99th percentile.
     :param batcher_tick: how long Rerun's batcher may hold logged orientation rows before it encodes and
-        sends them, seconds; ``None``: 0.02 s when a viewer watches, Rerun's default (0.2 s) when saving.
+        sends them, seconds; ``None``: 0.02 s when a viewer watches, 1 s when only saving.
     :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
     :param counter_period: seconds of device time between two logged values of the health counters.
     :param flush_timeout: seconds ``close`` waits for the logger, and again for flushing and disconnecting.
@@ -448,8 +448,11 @@ class RerunSink(Sink):
         live = stream is not None or plan.spawn or plan.connect is not None or plan.serve_port is not None
         if batch_period is None:
             batch_period = 0.05 if live else 0.5
-        if batcher_tick is None and live:
-            batcher_tick = 0.02
+        if batcher_tick is None:
+            # when only saving, a long tick makes fewer, bigger chunks: measured with 17 nodes, 1 s instead
+            # of Rerun's 0.2 s saves about 1 % of a core and makes the orientations' share of the file
+            # about 2.5 times smaller; a crash without the clean shutdown loses up to that much
+            batcher_tick = 0.02 if live else 1.0
         self._period = float(batch_period)
         self._pose_period = float(pose_period)
         self._batcher_tick = batcher_tick
