@@ -1,7 +1,8 @@
 """Threads, queues, reconnects and health: the running daemon.
 
-One reader thread per transport, and fusion workers that each run the pipelines of a group of nodes
-(by default one worker for every node)::
+One thread per transport (it opens, reconnects and, unless the shared I/O thread does it, reads the
+link), and fusion workers that each run the pipelines of a group of nodes (by default one worker for
+every node)::
 
     transport --read--> [recorder] --> decoder --route by node id--> bounded queue --> worker --> sinks
                                                                      (per node)        NodePipeline
@@ -13,7 +14,7 @@ One reader thread per transport, and fusion workers that each run the pipelines 
   takes everything queued at each wake-up. Why not one thread per node: Python runs one thread at a
   time anyway (the GIL), and on the machines measured every wake-up of a thread that slept costs about
   as much as fusing a sample (cold caches, the hand-over of the GIL), so 17 nodes at 100 Hz spent more
-  CPU waking 17 workers than fusing. One worker wakes about once per burst of frames instead
+  CPU waking 17 workers than fusing. One worker wakes a few times per burst of frames instead
   (``tools/bench_load.py`` measures it; ``fusion_threads`` gives more workers).
 - For the same reason the bytes of every link whose transport has a file descriptor (serial ports,
   ptys, sockets) are read by one shared I/O thread (``hmcs-io``) that waits on all of them at once.

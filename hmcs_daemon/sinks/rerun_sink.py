@@ -10,8 +10,8 @@ never a blocked reader. The logger works in two rhythms:
   wake-up takes every row queued by then; ``pose_period`` can space the rounds out). Rerun's own
   batcher then merges each node's rows into chunks (``batcher_tick``).
 - everything else (the time series, counters, skeleton) in passes every ``batch_period`` seconds or more
-  (see ``max_chunk_rate``): one ``send_columns`` call per entity per pass, because each call costs about
-  the same CPU whatever its number of rows.
+  (see ``max_chunk_rate``): one chunk (a ``send_columns`` call or its native equivalent) per entity per
+  pass, because each costs about the same CPU whatever its number of rows.
 
 "Logged", in :meth:`RerunSink.latencies` and ``tools/bench_load.py``, is the moment the SDK call that
 carries a row's orientation returns: the row is then in Rerun's hands (its batcher), not yet encoded,
@@ -19,8 +19,8 @@ written or displayed.
 
 Timeline: ``device_time``, a *duration* timeline holding :attr:`Sample.t_dev` (seconds of the node's own
 unwrapped clock). A duration rather than a timestamp because device clocks count from the node's power-up,
-not from an epoch. Every temporal row is sent with an explicit time column, so no per-thread
-``set_time`` state is involved.
+not from an epoch. The series are sent with explicit time columns; the orientation rows are logged with
+the stream's per-thread ``set_time``, from the logger thread only, so no other thread's time is involved.
 
 Entities (ENU world, ``/world`` has ``ViewCoordinates.RIGHT_HAND_Z_UP``):
 
