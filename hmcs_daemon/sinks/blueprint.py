@@ -50,7 +50,12 @@ def default_blueprint(nodes: Sequence[str] = (), *, window: float = 10.0) -> rrb
     if not window > 0:
         raise ValueError(f"window must be positive seconds, got {window!r}")
     nodes = list(nodes)
-    body = rrb.Spatial3DView(name="Body (ENU, metres)", origin="/world")
+    # a camera in front of the body (which faces +x) and to its right, framing the skeleton hanging from
+    # the shoulder at 1.4 m and the row of node boxes beside it (the sink's NODE_ROW_ORIGIN)
+    body = rrb.Spatial3DView(
+        name="Body (ENU, metres)", origin="/world",
+        eye_controls=rrb.EyeControls3D(position=[0.85, -1.05, 1.45], look_target=[0.05, -0.3, 1.05], eye_up=[0, 0, 1]),
+    )
     joints = _series("Joint angles (deg)", "/joints/**", window, origin="/joints")
     if nodes:
         euler = _group([_series(f"{n}: roll, pitch, yaw (deg)", f"/nodes/{n}/euler/**", window) for n in nodes],
