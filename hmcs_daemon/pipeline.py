@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -310,21 +311,39 @@ class BodyTracker(Sink):
     """Collects every node's segment orientation and hands the body's joint positions and joint angles
     to the sinks (``handle_skeleton``), at most every ``period_s`` seconds of the pace node's device time.
 
+    Segments are paired by the moment they were measured, not by when their outputs arrived: one
+    fusion worker serves many nodes, so when the pace node's sample is fused the other segments' latest
+    outputs may be a few samples older or newer. Each segment keeps its last ``history_s`` seconds of
+    ``(time, q_segment)``; the time is the sample's device time mapped to the host clock
+    (``extra["t_host_mapped"]``, one time base for all nodes, whose own clocks differ), or the device
+    time when no mapping is given. A skeleton is emitted for the latest pace-node sample that every
+    live segment has reached, each other segment's orientation interpolated to that sample's time
+    between its two nearest samples, and stamped with the pace sample's device time. A segment whose
+    newest sample lags the pace node's by more than ``history_s`` (its node stopped) is not waited
+    for: its latest orientation is used.
+
     :param skeleton: the body model. :param sinks: where the skeleton goes.
     :param pace_node: node whose samples trigger an update (default: the first node seen).
     :param forward: world axis the body faces (for segments without a node).
+    :param history_s: seconds of samples kept per segment (how late a segment may be and still be
+        paired, and how long the tracker waits for it).
     """
 
     def __init__(self, skeleton, sinks, pace_node: str | None = None, period_s: float = 1 / 30,
-                 forward: str = "+x") -> None:
+                 forward: str = "+x", history_s: float = 0.5) -> None:
         if not period_s >= 0:
             raise ValueError(f"period_s must be >= 0, got {period_s!r}")
+        if not (history_s > 0 and math.isfinite(history_s)):
+            raise ValueError(f"history_s must be a positive number of seconds, got {history_s!r}")
         self.skeleton = skeleton
         self.sinks = list(sinks)
         self.pace_node = pace_node
         self.period_s = float(period_s)
         self.forward = forward
-        self._q: dict[str, np.ndarray] = {}
+        self.history_s = float(history_s)
+        # per segment: (pairing time s, device time s, q_segment (4,)), oldest first
+        self._hist: dict[str, deque[tuple[float, float, np.ndarray]]] = {}
+        self._pace_segment: str | None = None
         self._last = -math.inf
         self._lock = threading.Lock()
         self.updates = 0
@@ -341,15 +360,33 @@ class BodyTracker(Sink):
     def handle(self, out: NodeOutput) -> None:
         if not out.segment or not out.counters.get("aligned", 1):
             return
+        s = out.sample
+        key = s.extra.get("t_host_mapped", math.nan) if s.extra else math.nan
+        if not math.isfinite(key):
+            key = s.t_dev
         with self._lock:
-            self._q[out.segment] = out.q_segment
             if self.pace_node is None:
                 self.pace_node = out.node
-            t = out.sample.t_dev
-            if out.node != self.pace_node or t - self._last < self.period_s:
-                return
-            self._last = t
-            qs = dict(self._q)
+            seg = out.segment
+            pace = out.node == self.pace_node
+            if pace:
+                self._pace_segment = seg
+            h = self._hist.get(seg)
+            if h is None:
+                h = self._hist[seg] = deque()
+            elif h and key <= h[-1][0]:
+                # time went back: the node started over (new clock mapping or a restarted device)
+                h.clear()
+                if pace:
+                    self._last = -math.inf
+            h.append((key, s.t_dev, out.q_segment))
+            horizon = key - self.history_s
+            while h[0][0] < horizon:
+                h.popleft()
+            picked = self._pick()
+        if picked is None:
+            return
+        t, qs = picked
         from hmcs_daemon.body.joints import body_angles
 
         joints = self.skeleton.joint_positions(qs, self.forward)
@@ -357,3 +394,51 @@ class BodyTracker(Sink):
         self.updates += 1
         for sink in self.sinks:
             sink.handle_skeleton(t, joints, angles)
+
+    def _pick(self) -> tuple[float, dict[str, np.ndarray]] | None:
+        """The pace sample to emit now and every segment's orientation at its time, or ``None``.
+        Called with the lock held; cheap when nothing is due (the common case)."""
+        ph = self._hist.get(self._pace_segment) if self._pace_segment is not None else None
+        if not ph or ph[-1][1] - self._last < self.period_s:
+            return None
+        newest = ph[-1][0]
+        stale = newest - self.history_s
+        reached = newest
+        for seg, h in self._hist.items():
+            last = h[-1][0]
+            if stale <= last < reached:
+                reached = last
+        # the newest pace sample every live segment has reached
+        i = len(ph) - 1
+        while i >= 0 and ph[i][0] > reached:
+            i -= 1
+        if i < 0:
+            return None
+        tk, t_dev, q_pace = ph[i]
+        if t_dev - self._last < self.period_s:
+            return None
+        qs = {}
+        for seg, h in self._hist.items():
+            qs[seg] = q_pace if seg == self._pace_segment else _at(h, tk)
+        self._last = t_dev
+        return t_dev, qs
+
+
+def _at(h: deque, t: float) -> np.ndarray:
+    """Orientation of history ``h`` (pairing times ascending) at time ``t``: normalised linear
+    interpolation between the two samples around ``t`` (slerp to well under 0.01 deg for samples a few
+    degrees apart), or the nearest end sample outside the history."""
+    j = len(h) - 1
+    if h[j][0] <= t:
+        return h[j][2]
+    while j > 0 and h[j - 1][0] > t:
+        j -= 1
+    if j == 0:
+        return h[0][2]
+    t0, _, q0 = h[j - 1]
+    t1, _, q1 = h[j]
+    f = (t - t0) / (t1 - t0)
+    if float(np.dot(q0, q1)) < 0.0:
+        q1 = -q1
+    q = q0 + f * (q1 - q0)
+    return q / math.sqrt(float(np.dot(q, q)))

@@ -274,25 +274,17 @@ def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
     print(f"elbow flexion RMS error {rms:.2f} deg (truth {truth[moving].min():.0f}..{truth[moving].max():.0f})")
     assert rms < 2.0
     assert np.abs(flex[~moving] - truth[~moving]).max() < 2.0  # straight in the N-pose
-    # the elbow flexion logged to Rerun: the body tracker pairs each upper-arm sample with the forearm's
-    # latest, which the fusion worker may have fused a few samples earlier or later (BodyTracker pairs
-    # by arrival, not by time: measured 1.1-1.5 deg RMS at real time and at 5x, 3-4 with other tests
-    # running alongside, against 0.6 paired by device time). So the logged values must lie within the
-    # simulated angle's range over +-0.1 s of their time stamps, give or take 2 deg (95 % of them: 99
-    # under that load): the right joint angle in the right place on the timeline
+    # the elbow flexion logged to Rerun: the body tracker pairs the segments by their (host-mapped)
+    # measurement time, not by which output the fusion worker happened to deliver last, so the logged
+    # values meet the same target against the simulated angle at their time stamps
     t, flexion = read_rrd(rrd_path).scalars("/joints/elbow.flexion")
     k = np.rint(t * run.rate).astype(int)
     elbow = np.degrees(run.extra["elbow_angle"])
-    w = int(0.1 * run.rate)
-    lo = np.array([elbow[max(i - w, 0):i + w + 1].min() for i in k])
-    hi = np.array([elbow[max(i - w, 0):i + w + 1].max() for i in k])
     moving = run.t[k] >= CONVERGENCE_S
     assert moving.sum() > 400
-    inside = (flexion >= lo - 2.0) & (flexion <= hi + 2.0)
-    print(f"elbow flexion in the .rrd: {inside.mean():.1%} of rows within the band")
-    assert inside.mean() > 0.95, np.max(np.maximum(lo - flexion, flexion - hi))
     rms_rrd = float(np.sqrt(np.mean((flexion[moving] - elbow[k][moving]) ** 2)))
     print(f"elbow flexion in the .rrd: RMS error {rms_rrd:.2f} deg")
+    assert rms_rrd < 2.0
     assert np.abs(flexion[~moving] - elbow[k][~moving]).max() < 2.0
     t_dev, joints, angles = skel.calls[int(np.argmin(np.abs(np.array([c[0] for c in skel.calls]) - 5.0)))]
     # in the N-pose the arm hangs straight down from the shoulder
