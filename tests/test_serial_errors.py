@@ -20,6 +20,14 @@ def test_missing_port_named():
         SerialTransport("/dev/ttyHMCS_missing").open()
 
 
+@pytest.mark.parametrize("url, n", [("/dev/rfcomm0", "0"), ("/dev/rfcomm1", "1"), ("/dev/rfcomm12", "12"),
+                                    ("/dev/ttyUSB0", "0")])
+def test_missing_port_suggests_its_own_rfcomm_number(url, n):
+    err = serial_port.open_error(url, OSError(errno.ENOENT, "No such file or directory"))
+    assert isinstance(err, PortNotFoundError)
+    assert f"rfcomm bind {n} <MAC> 1 creates /dev/rfcomm{n})" in str(err)
+
+
 def _raise_on_open(monkeypatch, exc):
     def fake(url, **kwargs):
         raise exc

@@ -94,6 +94,17 @@ def receive(transport, decoder, n_frames: int) -> list:
     return out
 
 
+def read_until_link_lost(transport) -> bytes:
+    """Read until the transport raises (LinkLostError is the expected end) or the hang guard expires;
+    returns what came before, so a caller that expects nothing more can check it."""
+    got = b""
+    deadline = time.monotonic() + GUARD_S
+    while time.monotonic() < deadline:
+        data, _ = transport.read(0.05)
+        got += data
+    return got
+
+
 def drain(transport, decoder, quiet_reads: int = 4) -> list:
     """Read until the link stays quiet for a few reads (for streams whose frame count is the question)."""
     out: list = []
@@ -201,8 +212,7 @@ def test_link_drops_and_comes_back(tmp_path):
             out += dec.feed(data, t)
         p1.close()
         with pytest.raises(LinkLostError):
-            for _ in range(50):
-                tr.read(0.05)
+            read_until_link_lost(tr)
         assert not tr.is_open
         dec.reset()
         p2 = Pty()
@@ -264,13 +274,62 @@ def test_socket_url_then_peer_closes():
         out = receive(tr, dec, len(frames))
         done.set()
         with pytest.raises(LinkLostError):
-            for _ in range(100):
-                tr.read(0.05)
+            read_until_link_lost(tr)
     finally:
         done.set()
         tr.close()
         server.close()
         th.join(5)
+    assert [sample_key(s) for s in out] == [frame_key(f) for f in frames]
+
+
+def test_socket_url_keeps_bytes_sent_before_open_returns(monkeypatch):
+    """A peer that streams the moment it accepts, then hangs up: every byte arrives, then LinkLostError.
+    pyserial's socket open() flushes its input after connecting; the hook below holds open() at that
+    point until the peer has sent and closed, so the bytes are always waiting when the flush would run."""
+    import serial.urlhandler.protocol_socket as protocol_socket
+
+    data = (DATA / "node_py_encoder.bin").read_bytes()
+    frames = split_frames(data)
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    port = server.getsockname()[1]
+    sent = threading.Event()
+
+    def serve() -> None:
+        conn, _ = server.accept()
+        with conn:
+            conn.sendall(data)
+        sent.set()
+
+    reconfigure = protocol_socket.Serial._reconfigure_port
+
+    def held_reconfigure(self, *args, **kwargs):
+        assert sent.wait(GUARD_S), "the peer never sent"
+        return reconfigure(self, *args, **kwargs)
+
+    monkeypatch.setattr(protocol_socket.Serial, "_reconfigure_port", held_reconfigure)
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    dec = NodeFrameDecoder()
+    tr = SerialTransport(f"socket://127.0.0.1:{port}")
+    out: list = []
+    try:
+        tr.open()
+        got = b""
+        with pytest.raises(LinkLostError):
+            deadline = time.monotonic() + GUARD_S
+            while time.monotonic() < deadline:
+                chunk, t = tr.read(0.05)
+                got += chunk
+                out += dec.feed(chunk, t)
+        assert not tr.is_open
+    finally:
+        tr.close()
+        server.close()
+        th.join(5)
+    assert got == data
     assert [sample_key(s) for s in out] == [frame_key(f) for f in frames]
 
 

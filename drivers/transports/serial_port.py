@@ -13,10 +13,12 @@ from __future__ import annotations
 import errno
 import logging
 import os
+import re
 import select
 import time
 
 import serial
+from serial.urlhandler import protocol_socket
 
 from drivers.errors import (LinkLostError, PortBusyError, PortNotFoundError, PortPermissionError,
                             TransportError)
@@ -47,9 +49,11 @@ def open_error(url: str, err: BaseException) -> TransportError:
     """The project's error for a failed open of ``url`` (kept public so ``hmcs ports`` can reuse it)."""
     code = _errno_of(err)
     if code in _NOT_FOUND:
+        m = re.search(r"rfcomm(\d+)$", url)
+        n = m.group(1) if m else "0"
         return PortNotFoundError(
             f"serial port {url} not found ({err}). Is the node plugged in, or the Bluetooth link bound "
-            f"(sudo rfcomm bind 0 <MAC> 1 creates /dev/rfcomm0)? `hmcs ports` lists the ports.")
+            f"(sudo rfcomm bind {n} <MAC> 1 creates /dev/rfcomm{n})? `hmcs ports` lists the ports.")
     if code in _PERMISSION:
         return PortPermissionError(
             f"no permission to open {url} ({err}). Serial ports belong to the 'dialout' group: run "
@@ -61,6 +65,25 @@ def open_error(url: str, err: BaseException) -> TransportError:
     if code in _UNREACHABLE:
         return TransportError(f"could not connect {url} ({err}): is the node powered and in range?")
     return TransportError(f"could not open {url}: {err}")
+
+
+def _open_socket_keeping_input(url: str, kwargs: dict) -> serial.SerialBase:
+    """Open a ``socket://`` URL without discarding what the peer has already sent.
+
+    pyserial's socket ``open()`` ends with ``reset_input_buffer()``, which throws away every byte the
+    peer sent between accepting the connection and that call: a node or bridge that streams at once
+    loses its first frames. A fresh TCP connection holds no stale bytes, so the flush is skipped.
+    """
+    ser = serial.serial_for_url(url, do_not_open=True, **kwargs)
+    if isinstance(ser, protocol_socket.Serial):
+        ser.reset_input_buffer = lambda: None  # shadows the method for this one open() only
+        try:
+            ser.open()
+        finally:
+            del ser.reset_input_buffer
+    else:
+        ser.open()
+    return ser
 
 
 class SerialTransport(Transport):
@@ -102,7 +125,10 @@ class SerialTransport(Transport):
         if self.exclusive is not None:
             kwargs["exclusive"] = self.exclusive
         try:
-            ser = serial.serial_for_url(self.url, **kwargs)
+            if self.url.lower().startswith("socket://"):
+                ser = _open_socket_keeping_input(self.url, kwargs)
+            else:
+                ser = serial.serial_for_url(self.url, **kwargs)
         except ValueError as err:
             raise ValueError(f"serial url {self.url!r}: {err}") from err
         except (serial.SerialException, OSError) as err:
