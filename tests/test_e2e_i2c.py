@@ -40,7 +40,9 @@ def test_i2c_node_fused_with_configured_ranges(tmp_path):
     sup = Supervisor(links_from_config(cfg), {"node": pipeline_from_config(cfg.nodes[0], cfg)}, [sink],
                      transport_factory=factory)
     sup.start()
-    time.sleep(1.5)
+    deadline = time.monotonic() + 30.0  # a hang guard only: the loop ends once enough samples came
+    while len(sink.outputs) <= 150 and time.monotonic() < deadline:
+        time.sleep(0.05)
     sup.stop()
     assert made[0].fs_sel == 1 and made[0].afs_sel == 1  # 500 deg/s, 4 g, as configured
     outs = sink.outputs

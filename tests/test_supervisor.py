@@ -91,7 +91,7 @@ def make(links_scripts: dict, node_ids: dict | None = None, **kw):
     return sup, transports
 
 
-def wait_for(cond, timeout=5.0):
+def wait_for(cond, timeout=30.0):  # a hang guard only: returns as soon as cond() holds
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if cond():
