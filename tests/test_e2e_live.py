@@ -48,6 +48,20 @@ class ListSink(Sink):
         return [o for o in self.outputs if o.node == name]
 
 
+def wait_until(condition, what: str, guard_s: float = 90.0) -> None:
+    """Poll ``condition()`` until it holds; the guard only stops a hung run (no timing is asserted)."""
+    deadline = time.monotonic() + guard_s
+    while not condition():
+        assert time.monotonic() < deadline, f"gave up waiting for {what}"
+        time.sleep(0.05)
+
+
+def device_span(lst: "ListSink", name: str) -> float:
+    """Seconds of device time the node's outputs cover so far."""
+    outs = lst.by_node(name)
+    return outs[-1].sample.t_dev - outs[0].sample.t_dev if len(outs) > 1 else 0.0
+
+
 def start(cfg, sinks, server_kw=None, **sup_kw):
     specs = [NodeSpec.from_url(n.transport, name=n.name, node_id=n.node_id) for n in cfg.nodes]
     server = SimulatedNodeServer(specs, **(server_kw or {}))
@@ -102,7 +116,8 @@ def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
     sink = RerunSink(save=rrd_path, nodes=[n.name for n in cfg.nodes])
     lst = ListSink()
     server, sup = start(cfg, [sink, lst], server_kw={"speed": 6.0})
-    time.sleep(6.0)  # 36 s of simulated time: 10 s rest, then motion
+    # 32 s of simulated time: 10 s rest, then motion
+    wait_until(lambda: all(device_span(lst, n.name) >= 32.0 for n in cfg.nodes), "32 s of data from every node")
     sup.stop()
     server.stop()
     assert has_footer(rrd_path)
@@ -158,9 +173,11 @@ def test_dropped_link_reconnects_while_others_lose_nothing(tmp_path):
     cfg = make_config(tmp_path)
     lst = ListSink()
     server, sup = start(cfg, [lst], watchdog_s=0.5)
-    time.sleep(1.5)
+    wait_until(lambda: all(len(lst.by_node(n.name)) >= 100 for n in cfg.nodes), "every node streaming")
     server.drop("forearm", 1.5)  # the pty closes; it reopens at the same path after 1.5 s
-    time.sleep(3.0)
+    wait_until(lambda: sup.link_health["forearm"].reconnects >= 1 and device_span(lst, "forearm") > 3.6
+               and all(len(lst.by_node(n)) > 450 for n in ("upper_arm", "sensor3")),
+               "forearm back after the drop")
     sup.stop()
     server.stop()
     assert sup.link_health["forearm"].reconnects >= 1
@@ -182,7 +199,8 @@ def test_garbage_on_one_link_harms_no_other(tmp_path):
     for _ in range(10):
         time.sleep(0.25)
         server.inject_garbage("upper_arm", 300)
-    time.sleep(0.5)
+    wait_until(lambda: sup.link_health["upper_arm"].decoder_stats["bytes_discarded"] > 0
+               and all(len(lst.by_node(n)) > 260 for n in ("forearm", "sensor3")), "garbage discarded")
     sup.stop()
     server.stop()
     up = sup.link_health["upper_arm"].decoder_stats
@@ -232,7 +250,8 @@ def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
     rr_sink = RerunSink(save=rrd_path, nodes=[n.name for n in cfg.nodes], bones=tracker.bones())
     tracker.sinks.append(rr_sink)
     server, sup = start(cfg, [lst, rr_sink, tracker], server_kw={"speed": 5.0})
-    time.sleep(6.0)  # 30 s of simulated time: the N-pose until 10 s, then the swing
+    # 30 s of simulated time: the N-pose until 10 s, then the swing
+    wait_until(lambda: all(device_span(lst, n.name) >= 30.5 for n in cfg.nodes), "30 s of the demo")
     sup.stop()
     server.stop()
     run = server.result("upper_arm")
