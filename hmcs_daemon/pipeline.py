@@ -327,10 +327,16 @@ class BodyTracker(Sink):
     :param forward: world axis the body faces (for segments without a node).
     :param history_s: seconds of samples kept per segment (how late a segment may be and still be
         paired, and how long the tracker waits for it).
+    :param time_base: ``"mapped"`` (default) pairs on host-mapped device time, right when every node
+        has its own clock; ``"device"`` pairs on the device time itself, for nodes that share one
+        clock (several IMUs on one board, or simulated nodes, which tests run faster than real time
+        where no host mapping can follow them).
     """
 
     def __init__(self, skeleton, sinks, pace_node: str | None = None, period_s: float = 1 / 30,
-                 forward: str = "+x", history_s: float = 0.5) -> None:
+                 forward: str = "+x", history_s: float = 0.5, time_base: str = "mapped") -> None:
+        if time_base not in ("mapped", "device"):
+            raise ValueError(f"time_base must be 'mapped' or 'device', got {time_base!r}")
         if not period_s >= 0:
             raise ValueError(f"period_s must be >= 0, got {period_s!r}")
         if not (history_s > 0 and math.isfinite(history_s)):
@@ -341,6 +347,7 @@ class BodyTracker(Sink):
         self.period_s = float(period_s)
         self.forward = forward
         self.history_s = float(history_s)
+        self._mapped = time_base == "mapped"
         # per segment: (pairing time s, device time s, q_segment (4,)), oldest first
         self._hist: dict[str, deque[tuple[float, float, np.ndarray]]] = {}
         self._pace_segment: str | None = None
@@ -361,7 +368,7 @@ class BodyTracker(Sink):
         if not out.segment or not out.counters.get("aligned", 1):
             return
         s = out.sample
-        key = s.extra.get("t_host_mapped", math.nan) if s.extra else math.nan
+        key = s.extra.get("t_host_mapped", math.nan) if (self._mapped and s.extra) else math.nan
         if not math.isfinite(key):
             key = s.t_dev
         with self._lock:

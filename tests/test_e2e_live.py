@@ -245,7 +245,9 @@ def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
 
     skel = Skel()
     body = load_body(cfg.body.model)
-    tracker = BodyTracker(body, [skel], pace_node="upper_arm", forward=cfg.body.forward)
+    # the simulated nodes share one device clock and run 5x faster than real time here, which no host
+    # mapping can follow: pair them on that clock
+    tracker = BodyTracker(body, [skel], pace_node="upper_arm", forward=cfg.body.forward, time_base="device")
     rrd_path = tmp_path / "demo.rrd"
     rr_sink = RerunSink(save=rrd_path, nodes=[n.name for n in cfg.nodes], bones=tracker.bones())
     tracker.sinks.append(rr_sink)

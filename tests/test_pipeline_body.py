@@ -121,3 +121,20 @@ def test_a_node_that_stops_is_not_waited_for():
     assert stamps.max() > 2.9  # the forearm stopped at 1 s; the skeleton goes on with its last pose
     with pytest.raises(ValueError):
         BodyTracker(BODY, [skel], history_s=0)
+    with pytest.raises(ValueError, match="time_base"):
+        BodyTracker(BODY, [skel], time_base="wall")
+
+
+def test_device_time_base_ignores_a_mapping_that_cannot_follow(monkeypatch):
+    # nodes on one shared clock, whose host mapping is off per node (a clock running faster than real
+    # time, as simulated nodes in tests): time_base="device" pairs on the shared clock
+    monkeypatch.setitem(DEV_OFFSET, "forearm", 0.0)
+    skel = Skel()
+    tr = BodyTracker(BODY, [skel], pace_node="upper_arm", forward=FORWARD, time_base="device")
+    for node, t in interleaved(5):
+        out = output(node, t)
+        out.sample.extra["t_host_mapped"] += 0.05 if node == "forearm" else 0.0  # a wrong mapping
+        tr.handle(out)
+    t_dev = np.array([c[0] for c in skel.calls])
+    got = np.array([c[1]["elbow.flexion"] for c in skel.calls])
+    assert len(got) > 60 and np.abs(got - [truth_flexion(t) for t in t_dev]).max() < 1e-6
