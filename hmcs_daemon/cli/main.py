@@ -63,6 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     except HMCSError as err:
         print(f"hmcs {args.command}: error: {err}", file=sys.stderr)
         return 1
+    except ValueError as err:
+        # library functions reject bad arguments with ValueError naming the argument
+        if args.verbose >= 2:
+            raise
+        print(f"hmcs {args.command}: error: {err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 
