@@ -16,6 +16,7 @@ from drivers.dump import DumpReader
 from hmcs_daemon.cli.main import main
 from hmcs_daemon.sinks.csv_sink import COLUMNS
 from tests.conftest import REPO
+from tests.waiting import wait_for
 
 
 def read_csv(path: Path) -> list[list[str]]:
@@ -40,14 +41,13 @@ def sigterm_run(tmp_path_factory):
          "--record", "rec", "--no-status"],
         cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60  # a hang guard only: SIGTERM goes as soon as both nodes wrote enough
         csvs = [tmp / "csv" / f"{node}.csv" for node in ("upper_arm", "forearm")]
 
         def rows(p: Path) -> int:
             return p.read_bytes().count(b"\n") if p.exists() else 0
 
-        while time.monotonic() < deadline and min(rows(p) for p in csvs) < 300 and proc.poll() is None:
-            time.sleep(0.2)
+        # SIGTERM goes as soon as both nodes wrote enough (or the daemon ended early)
+        wait_for(lambda: min(rows(p) for p in csvs) >= 300 or proc.poll() is not None, 60.0, poll=0.2)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -204,21 +204,16 @@ def test_replay_equals_live_across_reconnects_and_garbage(tmp_path):
                      backoff_max_s=0.2)
     sup.start()
 
-    def wait_until(cond) -> None:  # a hang guard only: returns as soon as the condition holds
-        deadline = time.monotonic() + 30.0
-        while not cond() and time.monotonic() < deadline:
-            time.sleep(0.05)
-
     outputs = lambda node: sup.node_health[node].outputs  # noqa: E731
-    wait_until(lambda: outputs("forearm") > 100 and outputs("upper_arm") > 100)
+    wait_for(lambda: outputs("forearm") > 100 and outputs("upper_arm") > 100)
     server.drop("forearm", 1.5)
     for _ in range(4):
         server.inject_garbage("upper_arm", 200)
         time.sleep(0.4)  # spreads the garbage over several frames; no assertion depends on it
     before = outputs("forearm")
-    wait_until(lambda: sup.link_health["forearm"].reconnects >= 1
-               and sup.link_health["upper_arm"].decoder_stats.get("bytes_discarded", 0) > 0
-               and outputs("forearm") > max(before, 300) + 100 and outputs("upper_arm") > 400)
+    wait_for(lambda: sup.link_health["forearm"].reconnects >= 1
+             and sup.link_health["upper_arm"].decoder_stats.get("bytes_discarded", 0) > 0
+             and outputs("forearm") > max(before, 300) + 100 and outputs("upper_arm") > 400)
     sup.stop()
     server.stop()
     assert sup.link_health["forearm"].reconnects >= 1

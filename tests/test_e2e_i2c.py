@@ -3,7 +3,6 @@ bypass) -> the I2C transport -> node frames -> decoder -> AHF, configured from a
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
@@ -14,6 +13,7 @@ from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.pipeline import pipeline_from_config
 from hmcs_daemon.supervisor import Supervisor, links_from_config
 from tests.test_e2e_live import ListSink
+from tests.waiting import wait_for
 
 G = 9.80665
 EARTH_UT = np.array([0.0, 22.0, -42.0])  # ENU: north and down, about 47 uT
@@ -40,9 +40,7 @@ def test_i2c_node_fused_with_configured_ranges(tmp_path):
     sup = Supervisor(links_from_config(cfg), {"node": pipeline_from_config(cfg.nodes[0], cfg)}, [sink],
                      transport_factory=factory)
     sup.start()
-    deadline = time.monotonic() + 30.0  # a hang guard only: the loop ends once enough samples came
-    while len(sink.outputs) <= 150 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_for(lambda: len(sink.outputs) > 150, poll=0.05)
     sup.stop()
     assert made[0].fs_sel == 1 and made[0].afs_sel == 1  # 500 deg/s, 4 g, as configured
     outs = sink.outputs

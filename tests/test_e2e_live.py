@@ -20,6 +20,7 @@ from hmcs_daemon.pipeline import pipeline_from_config
 from hmcs_daemon.sinks.base import Sink
 from hmcs_daemon.simulator.serve import NodeSpec, SimulatedNodeServer
 from hmcs_daemon.supervisor import Supervisor, links_from_config
+from tests.waiting import wait_for
 
 pytest.importorskip("serial")
 
@@ -49,11 +50,8 @@ class ListSink(Sink):
 
 
 def wait_until(condition, what: str, guard_s: float = 90.0) -> None:
-    """Poll ``condition()`` until it holds; the guard only stops a hung run (no timing is asserted)."""
-    deadline = time.monotonic() + guard_s
-    while not condition():
-        assert time.monotonic() < deadline, f"gave up waiting for {what}"
-        time.sleep(0.05)
+    """Wait for ``condition()``; fail naming ``what`` if the hang guard runs out."""
+    assert wait_for(condition, guard_s, poll=0.05), f"gave up waiting for {what}"
 
 
 def device_span(lst: "ListSink", name: str) -> float:

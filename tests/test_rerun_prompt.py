@@ -10,7 +10,7 @@ import numpy as np
 from hmcs_daemon.sinks.rerun_sink import RerunSink, _Writer
 from tests.rrd_reader import read_rrd
 from tests.test_rerun_sink import _output, _random_quaternions
-from tests.test_supervisor import wait_for
+from tests.waiting import wait_for
 
 
 class _RecordingStream:

@@ -14,6 +14,7 @@ from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import Sink
 from hmcs_daemon.supervisor import Backoff, LinkSpec, Supervisor, percentile
 from tests.test_pipeline import RecordingFilter
+from tests.waiting import wait_for
 
 FS = pack_fs(3, 3, 1)
 
@@ -89,15 +90,6 @@ def make(links_scripts: dict, node_ids: dict | None = None, **kw):
     sup = Supervisor(specs, pipes, kw.pop("sinks", [ListSink()]), transport_factory=lambda url: transports[url],
                      rng=random.Random(0), **kw)
     return sup, transports
-
-
-def wait_for(cond, timeout=30.0):  # a hang guard only: returns as soon as cond() holds
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def test_full_queue_drops_are_counted_never_silent():

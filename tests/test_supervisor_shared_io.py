@@ -13,7 +13,8 @@ from drivers.errors import LinkLostError
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.supervisor import LinkSpec, Supervisor
 from tests.test_pipeline import RecordingFilter
-from tests.test_supervisor import ListSink, frame, wait_for
+from tests.test_supervisor import ListSink, frame
+from tests.waiting import wait_for
 
 
 class PipeTransport:
