@@ -143,7 +143,7 @@ def test_converges_from_a_large_initial_error(backend, angle_deg, axis):
     n = 900
     qt = np.tile(q0, (n, 1))
     gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
-    f = make(backend, recovery_time=3.0)
+    f = make(backend, continuous=False, recovery_time=3.0)
     f.update(gyr[0], acc[0], mag[0])
     s = f.state
     s["q"] = Q.multiply(q0, Q.from_axis_angle(axis, math.radians(angle_deg)))
@@ -159,7 +159,7 @@ def test_converges_through_the_gauss_newton_step_when_gain_allows(backend):
     n = 300
     qt = np.tile(q0, (n, 1))
     gyr, acc, mag = sensors(qt, np.zeros((n, 3)))
-    f = make(backend, gain=1.0, lambda_min=0.5, recovery_time=100.0, bias_mode="off")
+    f = make(backend, continuous=False, gain=1.0, lambda_min=0.5, recovery_time=100.0, bias_mode="off")
     f.update(gyr[0], acc[0], mag[0])
     s = f.state
     s["q"] = Q.multiply(q0, Q.from_axis_angle([1, 1, 0], math.radians(90.0)))
@@ -209,7 +209,7 @@ def test_estimates_a_constant_gyro_bias_at_rest(backend, mode):
     rng = np.random.default_rng(4)
     gyr, acc, mag = sensors(qt, np.tile(bias, (n, 1)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
     kw = {} if mode == "adaptive" else dict(zeta=0.002)
-    f = make(backend, bias_mode=mode, **kw)
+    f = make(backend, continuous=False, bias_mode=mode, **kw)
     q = run(f, gyr, acc, mag)
     tol = 0.03 if mode == "adaptive" else 0.15
     assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < tol
@@ -222,7 +222,7 @@ def test_estimates_a_constant_gyro_bias_while_moving(backend):
     n = 6000
     qt, omega = wavy_motion(n, rng)
     gyr, acc, mag = sensors(qt, omega + bias, rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
-    f = make(backend)
+    f = make(backend, continuous=False)
     q = run(f, gyr, acc, mag)
     assert not f.internals["rest"]
     assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.15
@@ -374,7 +374,7 @@ def _jolt(gyr, acc, mag, q0):
 
 @pytest.mark.parametrize("reject", [True, False])
 def test_lambda_falls_during_a_magnetic_disturbance(backend, reject):
-    q, qt, lam, flags = _static_with(backend, 700, _magnet, reject=reject)
+    q, qt, lam, flags = _static_with(backend, 700, _magnet, reject=reject, continuous=False)
     assert lam[250:300].min() > 1.5
     assert lam[320:500].max() < 0.5 * lam[250:300].min()
     assert lam[650:].min() > 1.5  # back after the disturbance
@@ -421,7 +421,8 @@ def test_default_rides_out_an_acceleration_jolt(backend, disturb):
     assert not np.any(flags[450:] & ahf.ACC_REJECTED)
     assert lam[1000:].min() > 1.5
     err = err_deg(q, qt)
-    assert err.max() < (1.5 if disturb is _jolt else 2.5)
+    # push and brake: 2.1 deg with continuous=False, 2.9 deg by default (the low-pass blend)
+    assert err.max() < (1.5 if disturb is _jolt else 3.0)
     assert err[1000:].max() < 0.5
 
 
@@ -440,7 +441,7 @@ def test_earth_frame_accelerometer_low_pass_rides_out_translation(backend):
         rng = np.random.default_rng(10)
         gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, lin_acc=lin, gyr_noise=0.001, acc_noise=0.03,
                                 mag_noise=0.2)
-        f = make(backend, acc_tau=tau, reject=False)
+        f = make(backend, continuous=False, acc_tau=tau, reject=False)
         q = f.update_batch(gyr, acc, mag)
         tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
                                                   * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
@@ -454,7 +455,7 @@ def test_earth_frame_accelerometer_low_pass_rides_out_translation(backend):
 def test_only_the_coupled_paper_step_lets_a_magnet_tilt(backend, decouple):
     """The paper's joint 6-row step (decouple_heading=False) couples a field disturbance into tilt;
     the decoupled heading correction cannot. Constant lambda and a strong gain make it visible."""
-    q, qt, _, _ = _static_with(backend, 700, _magnet, reject=False, decouple_heading=decouple,
+    q, qt, _, _ = _static_with(backend, 700, _magnet, reject=False, decouple_heading=decouple, continuous=False,
                                lambda_error_gain=0.0, gain=0.2)
     tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
                                               * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
@@ -471,7 +472,7 @@ def test_long_disturbance_is_bounded_by_recovery(backend):
     n = 1500
     def shift(gyr, acc, mag, q0):
         mag[200:] = Q.rotate_inverse(q0, [0.0, 30.0, -60.0])  # new norm and dip for good
-    q, qt, lam, flags = _static_with(backend, n, shift, recovery_time=4.0)
+    q, qt, lam, flags = _static_with(backend, n, shift, recovery_time=4.0, continuous=False)
     assert np.all(flags[210:600] & ahf.MAG_REJECTED)
     assert np.any(flags[600:700] & ahf.MAG_RECOVERY)
     assert not np.any(flags[800:] & ahf.MAG_REJECTED)
@@ -483,7 +484,7 @@ def _settled(backend, **kw):
     q0 = Q.from_euler(0.2, 0.1, -0.3)
     g, a, m = sensors(np.tile(q0, (1, 1)), np.zeros((1, 3)))
     f = make(backend, **kw)
-    for _ in range(50):
+    for _ in range(1000):
         f.update(g[0], a[0], m[0])
     return f, g[0], a[0], m[0], q0
 

@@ -16,7 +16,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 6
+#define LAYOUT_VERSION 7
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -25,6 +25,7 @@ enum {
     P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE,
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
+    P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     N_PARAMS
 };
 
@@ -32,7 +33,9 @@ enum {
     S_Q = 0, S_BIAS = 4, S_ERR_LP = 7, S_LAMBDA, S_ACC_ERR, S_MAG_ERR, S_REF_NORM, S_REF_UP, S_INIT,
     S_ACC_T, S_MAG_T, S_STUCK_T, S_REST_T, S_GYR_LP = 18, S_ACC_LP = 21, S_FLAGS = 24, S_LP_INIT,
     S_AE = 26, S_AE_INIT = 29, S_REST_SEEN = 30, S_AE2 = 31,
-    S_GPREV = 34, S_GPREV_INIT = 37, N_STATE = 38
+    S_GPREV = 34, S_GPREV_INIT = 37,
+    S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
+    S_MAG_E_INIT = 48, N_STATE = 49
 };
 
 enum {
@@ -208,6 +211,16 @@ static void tilt_fix(double *q, const double *ah)
     q[3] = w * rz + x * ry - y * rx + z * rw;
 }
 
+/* smoothstep: 0 below lo, 1 above hi, a C1 cubic between (twin of ahf._smooth) */
+static double smooth(double x, double lo, double hi)
+{
+    double t;
+    if (!(x > lo)) return 0.0;
+    if (!(x < hi)) return 1.0;
+    t = (x - lo) / (hi - lo);
+    return t * t * (3.0 - 2.0 * t);
+}
+
 /* ---- the step (twin of ahf._step); gyr/acc/mag NULL when unusable ------------------------------- */
 
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
@@ -215,7 +228,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
 {
     static const double z_a[3] = {0.0, 0.0, 1.0};
     int flags = 0;
-    int fixed_ref = P[P_MAG_REF_FIXED] != 0.0;
+    int fixed_ref = P[P_MAG_REF_FIXED] != 0.0, cont = P[P_CONTINUOUS] != 0.0;
     double an = 0, ah[3] = {0, 0, 0}, mn = 0, mh[3] = {0, 0, 0}, q[4];
     int reject, acc_dist, mag_dist, have_ref, dip_ok, acc_use, mag_use, rest, decouple, far, i;
     double g0, m_up = 0.0, bias_mode, bmax, qw, qx, qy, qz, dw, dx, dy, dz;
@@ -226,6 +239,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     int lp_on, have_ag = 0;
     double lp_norm = 0.0;
     double nw, nx, ny, nz, n;
+    double w_raw = 0.0, w_mag, w_rest = 0.0, w_acc, wx = 0.0, wy = 0.0, wz = 0.0, boost = 1.0;
 
     if (!acc) flags |= ACC_INVALID;
     if (!mag) flags |= mag_missing ? MAG_MISSING : MAG_INVALID;
@@ -240,6 +254,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         mh[0] = mag[0] / mn; mh[1] = mag[1] / mn; mh[2] = mag[2] / mn;
     }
 
+    /* ==== stage: initialisation from the first accelerometer (+ magnetometer) sample */
     if (S[S_INIT] == 0.0) {
         if (acc) {
             from_acc_mag(ah[0], ah[1], ah[2], mag, S);
@@ -251,6 +266,9 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             S[S_INIT] = 1.0;
             S[S_ERR_LP] = 0.0;
             S[S_LAMBDA] = P[P_LAM_MAX];
+            S[S_ERR_LP_A] = 0.0;
+            S[S_LAMBDA_A] = P[P_LAM_MAX];
+            S[S_BOOST] = cont ? 1.0 : 0.0;
             flags |= REINIT;
         }
         S[S_FLAGS] = (double)flags;
@@ -260,8 +278,12 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     reject = P[P_REJECT] != 0.0;
     g0 = P[P_GRAVITY];
 
+    /* ==== stage: disturbance */
     acc_dist = 0;
-    if (acc) acc_dist = fabs(an - g0) > P[P_ACC_TOL] * g0;
+    if (acc) {
+        acc_dist = fabs(an - g0) > P[P_ACC_TOL] * g0;
+        if (cont) w_raw = reject ? 1.0 - smooth(fabs(an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) : 1.0;
+    }
     if (mag && S[S_REF_NORM] == 0.0 && acc && !acc_dist) {
         S[S_REF_NORM] = mn;
         S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
@@ -270,7 +292,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
     have_ref = S[S_REF_NORM] > 0.0;
     mag_dist = 0;
-    dip_ok = acc && !acc_dist;
+    dip_ok = acc && (cont || !acc_dist);
     if (dip_ok && mag) m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
     if (mag && have_ref) {
         norm_dev = fabs(mn / S[S_REF_NORM] - 1.0);
@@ -282,100 +304,153 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
 
     acc_use = acc != NULL;
-    if (acc_dist && reject) {
-        S[S_ACC_T] += dt;
-        if (S[S_ACC_T] > P[P_RECOVERY]) {
-            flags |= ACC_RECOVERY;
-        } else {
-            acc_use = 0;
-            flags |= ACC_REJECTED;
+    mag_use = mag && have_ref;
+    w_mag = mag_use ? 1.0 : 0.0;
+    if (cont) {
+        if (mag_use && reject)
+            w_mag = (1.0 - smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
+                    * (1.0 - w_raw * smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]));
+        if (w_raw < 0.5 && acc) flags |= ACC_REJECTED;
+        if (mag_use) {
+            double kd = dmin(1.0, dt / P[P_RECOVERY]);
+            if (w_mag < 0.5) flags |= MAG_REJECTED;
+            S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST]);
+            if (dip_ok && !fixed_ref) {
+                double k_new = kd * smooth(S[S_MAG_DIST], 0.6, 0.8), kr;
+                if (k_new > 0.5 * kd) flags |= MAG_RECOVERY;
+                kr = dmin(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new;
+                if (kr > 0.0) {
+                    S[S_REF_NORM] += kr * (mn - S[S_REF_NORM]);
+                    S[S_REF_UP] += kr * (m_up - S[S_REF_UP]);
+                    if (k_new > 0.5 * kd) flags |= MAG_REF_SET;
+                }
+            }
         }
     } else {
-        S[S_ACC_T] = 0.0;
-    }
-    mag_use = mag && have_ref;
-    if (mag_dist && reject) {
-        S[S_MAG_T] += dt;
-        if (S[S_MAG_T] > P[P_RECOVERY]) {
-            flags |= MAG_RECOVERY;
-            if (!fixed_ref && dip_ok) {
-                S[S_REF_NORM] = mn;
-                S[S_REF_UP] = m_up;
-                S[S_MAG_T] = 0.0;
-                flags |= MAG_REF_SET;
+        if (acc_dist && reject) {
+            S[S_ACC_T] += dt;
+            if (S[S_ACC_T] > P[P_RECOVERY]) {
+                flags |= ACC_RECOVERY;
+            } else {
+                acc_use = 0;
+                flags |= ACC_REJECTED;
             }
         } else {
-            mag_use = 0;
-            flags |= MAG_REJECTED;
+            S[S_ACC_T] = 0.0;
         }
-    } else {
-        S[S_MAG_T] = 0.0;
-        if (mag && have_ref && dip_ok && !fixed_ref && !mag_dist) {
-            double k = dmin(1.0, dt / P[P_MAG_REF_TAU]);
-            S[S_REF_NORM] += k * (mn - S[S_REF_NORM]);
-            S[S_REF_UP] += k * (m_up - S[S_REF_UP]);
+        if (mag_dist && reject) {
+            S[S_MAG_T] += dt;
+            if (S[S_MAG_T] > P[P_RECOVERY]) {
+                flags |= MAG_RECOVERY;
+                if (!fixed_ref && dip_ok) {
+                    S[S_REF_NORM] = mn;
+                    S[S_REF_UP] = m_up;
+                    S[S_MAG_T] = 0.0;
+                    flags |= MAG_REF_SET;
+                }
+            } else {
+                mag_use = 0;
+                w_mag = 0.0;
+                flags |= MAG_REJECTED;
+            }
+        } else {
+            S[S_MAG_T] = 0.0;
+            if (mag && have_ref && dip_ok && !fixed_ref && !mag_dist) {
+                double kr = dmin(1.0, dt / P[P_MAG_REF_TAU]);
+                S[S_REF_NORM] += kr * (mn - S[S_REF_NORM]);
+                S[S_REF_UP] += kr * (m_up - S[S_REF_UP]);
+            }
         }
     }
 
+    /* ==== stage: rest and bias */
     rest = 0;
     if (gyr && acc) {
-        double dg = 0.0, dacc = 0.0, rate = 0.0, u, rlim;
-        int seen = S[S_REST_SEEN] != 0.0;
+        double dg = 0.0, dacc = 0.0, rate = 0.0, u, rlim, gdev2, adev2;
         if (S[S_LP_INIT] == 0.0) {
             for (i = 0; i < 3; i++) { S[S_GYR_LP + i] = gyr[i]; S[S_ACC_LP + i] = acc[i]; }
             S[S_LP_INIT] = 1.0;
         } else {
-            double k = dmin(1.0, dt / P[P_REST_TAU]);
+            double kl = dmin(1.0, dt / P[P_REST_TAU]);
             for (i = 0; i < 3; i++) {
-                S[S_GYR_LP + i] += k * (gyr[i] - S[S_GYR_LP + i]);
-                S[S_ACC_LP + i] += k * (acc[i] - S[S_ACC_LP + i]);
+                S[S_GYR_LP + i] += kl * (gyr[i] - S[S_GYR_LP + i]);
+                S[S_ACC_LP + i] += kl * (acc[i] - S[S_ACC_LP + i]);
             }
         }
-        for (i = 0; i < 3; i++) {
-            u = gyr[i] - S[S_GYR_LP + i]; dg += u * u;
-            u = acc[i] - S[S_ACC_LP + i]; dacc += u * u;
-            /* once the bias is known, a slow turn is not rest even when the bias hides it */
-            u = seen ? S[S_GYR_LP + i] - S[S_BIAS + i] : S[S_GYR_LP + i]; rate += u * u;
+        gdev2 = P[P_REST_GYR] * P[P_REST_GYR];
+        adev2 = P[P_REST_ACC] * P[P_REST_ACC];
+        if (cont) {
+            double inst, lvl;
+            for (i = 0; i < 3; i++) {
+                u = gyr[i] - S[S_GYR_LP + i]; dg += u * u;
+                u = acc[i] - S[S_ACC_LP + i]; dacc += u * u;
+                u = S[S_GYR_LP + i] - S[S_BIAS + i]; rate += u * u;
+            }
+            rlim = P[P_REST_RATE] + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - P[P_REST_RATE]);
+            inst = (1.0 - smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - smooth(dacc, 0.5 * adev2, adev2))
+                   * (1.0 - smooth(rate, 0.25 * rlim * rlim, rlim * rlim));
+            lvl = S[S_REST_T];
+            if (inst < lvl) lvl = inst;
+            else lvl += (P[P_REST_TIME] > 0.0 ? dmin(1.0, 2.0 * dt / P[P_REST_TIME]) : 1.0) * (inst - lvl);
+            S[S_REST_T] = lvl;
+            w_rest = smooth(lvl, 0.6, 0.9);
+            rest = w_rest > 0.5;
+        } else {
+            int seen = S[S_REST_SEEN] != 0.0;
+            for (i = 0; i < 3; i++) {
+                u = gyr[i] - S[S_GYR_LP + i]; dg += u * u;
+                u = acc[i] - S[S_ACC_LP + i]; dacc += u * u;
+                /* once the bias is known, a slow turn is not rest even when the bias hides it */
+                u = seen ? S[S_GYR_LP + i] - S[S_BIAS + i] : S[S_GYR_LP + i]; rate += u * u;
+            }
+            rlim = seen ? P[P_REST_BIAS_RATE] : P[P_REST_RATE];
+            if (dg < gdev2 && dacc < adev2 && rate < rlim * rlim)
+                S[S_REST_T] += dt;
+            else
+                S[S_REST_T] = 0.0;
+            rest = S[S_REST_T] >= P[P_REST_TIME];
+            w_rest = rest ? 1.0 : 0.0;
         }
-        rlim = seen ? P[P_REST_BIAS_RATE] : P[P_REST_RATE];
-        if (dg < P[P_REST_GYR] * P[P_REST_GYR] && dacc < P[P_REST_ACC] * P[P_REST_ACC] && rate < rlim * rlim)
-            S[S_REST_T] += dt;
-        else
-            S[S_REST_T] = 0.0;
-        rest = S[S_REST_T] >= P[P_REST_TIME];
     } else {
         S[S_REST_T] = 0.0;
     }
+    S[S_REST_W] = w_rest;
     bias_mode = P[P_BIAS_MODE];
     bmax = P[P_BIAS_MAX];
-    if (rest) {
-        flags |= REST;
+    if (w_rest > 0.0) {
+        double ux, uy, uz, r2, lim2;
+        if (rest) flags |= REST;
         if (bias_mode == 2.0) {
-            double k = dmin(1.0, dt / P[P_BIAS_REST_TAU]);
+            double kb = dmin(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest;
             for (i = 0; i < 3; i++) {
-                double b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i]);
+                double b = S[S_BIAS + i] + kb * (S[S_GYR_LP + i] - S[S_BIAS + i]);
                 S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
             }
         }
-        {
-            double ux = S[18] - S[S_BIAS], uy = S[19] - S[S_BIAS + 1], uz = S[20] - S[S_BIAS + 2];
-            if (ux * ux + uy * uy + uz * uz < 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE])
-                S[S_REST_SEEN] = 1.0;  /* the bias has settled on the resting rate */
+        ux = S[S_GYR_LP] - S[S_BIAS]; uy = S[S_GYR_LP + 1] - S[S_BIAS + 1]; uz = S[S_GYR_LP + 2] - S[S_BIAS + 2];
+        r2 = ux * ux + uy * uy + uz * uz;
+        lim2 = 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE];
+        if (cont) {
+            /* the bias has settled on the resting rate: a level, never lowered */
+            double seen = w_rest * (1.0 - smooth(r2, 0.5 * lim2, lim2));
+            if (seen > S[S_REST_SEEN]) S[S_REST_SEEN] = seen;
+        } else if (r2 < lim2) {
+            S[S_REST_SEEN] = 1.0;
         }
     }
 
+    /* ==== stage: predict (eqs. 1-4) */
     qw = S[0]; qx = S[1]; qy = S[2]; qz = S[3];
     if (gyr) {
-        double wx, wy, wz;
         if (P[P_GYR_AVERAGE] != 0.0 && S[S_GPREV_INIT] != 0.0) {
             /* trapezoidal rule: the mean rate over the step from its two end samples */
-            wx = 0.5 * (S[34] + gyr[0]) - S[S_BIAS];
-            wy = 0.5 * (S[35] + gyr[1]) - S[S_BIAS + 1];
-            wz = 0.5 * (S[36] + gyr[2]) - S[S_BIAS + 2];
+            wx = 0.5 * (S[S_GPREV] + gyr[0]) - S[S_BIAS];
+            wy = 0.5 * (S[S_GPREV + 1] + gyr[1]) - S[S_BIAS + 1];
+            wz = 0.5 * (S[S_GPREV + 2] + gyr[2]) - S[S_BIAS + 2];
         } else {
             wx = gyr[0] - S[S_BIAS]; wy = gyr[1] - S[S_BIAS + 1]; wz = gyr[2] - S[S_BIAS + 2];
         }
-        S[34] = gyr[0]; S[35] = gyr[1]; S[36] = gyr[2];
+        S[S_GPREV] = gyr[0]; S[S_GPREV + 1] = gyr[1]; S[S_GPREV + 2] = gyr[2];
         S[S_GPREV_INIT] = 1.0;
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz);
         dx = 0.5 * (qw * wx + qy * wz - qz * wy);
@@ -393,49 +468,70 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
     q[0] = qw; q[1] = qx; q[2] = qy; q[3] = qz;
 
-    /* inclination reading: the accelerometer, or its low-pass in the estimated earth frame */
+    /* ==== stage: inclination reading */
     lp_on = P[P_ACC_TAU] > 0.0;
     if (acc_use) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1; }
+    w_acc = acc_use ? 1.0 : 0.0;
+    predict(q, z_a, fa);
     if (lp_on) {
         if (acc) {
             double e[3];
             rotate(q, acc, e);
             if (S[S_AE_INIT] == 0.0) {
-                S[26] = e[0]; S[27] = e[1]; S[28] = e[2];
-                S[31] = e[0]; S[32] = e[1]; S[33] = e[2];
+                for (i = 0; i < 3; i++) { S[S_AE + i] = e[i]; S[S_AE2 + i] = e[i]; }
                 S[S_AE_INIT] = 1.0;
             } else {
                 /* two first-order stages of acc_tau / 2 each */
                 double k2 = 2.0 * dt / P[P_ACC_TAU];
                 k2 = k2 < 1.0 ? k2 : 1.0;
-                S[26] += k2 * (e[0] - S[26]);
-                S[27] += k2 * (e[1] - S[27]);
-                S[28] += k2 * (e[2] - S[28]);
-                S[31] += k2 * (S[26] - S[31]);
-                S[32] += k2 * (S[27] - S[32]);
-                S[33] += k2 * (S[28] - S[33]);
+                for (i = 0; i < 3; i++) S[S_AE + i] += k2 * (e[i] - S[S_AE + i]);
+                for (i = 0; i < 3; i++) S[S_AE2 + i] += k2 * (S[S_AE + i] - S[S_AE2 + i]);
             }
         }
         have_ag = 0;
+        w_acc = 0.0;
         if (S[S_AE_INIT] != 0.0) {
             double qi[4] = {qw, -qx, -qy, -qz}, bvec[3], bn;
             rotate(qi, S + S_AE2, bvec);
             bn = sqrt(bvec[0] * bvec[0] + bvec[1] * bvec[1] + bvec[2] * bvec[2]);
             lp_norm = bn;
-            if (bn > TINY && (!reject || fabs(bn - g0) <= P[P_ACC_TOL] * g0)) {
+            if (cont) {
+                if (bn > TINY) {
+                    ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
+                    w_acc = reject ? 1.0 - smooth(fabs(bn / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) : 1.0;
+                }
+            } else if (bn > TINY && (!reject || fabs(bn - g0) <= P[P_ACC_TOL] * g0)) {
                 ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
+                w_acc = 1.0;
             }
         }
-        if (acc_use) {
+        if (cont) {
+            if (acc && w_raw > 0.0) {
+                /* an undisturbed reading that agrees with the prediction, blended in smoothly */
+                double wr = w_raw * (1.0 - smooth(angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]));
+                if (wr > 0.0) {
+                    if (!have_ag) {
+                        ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1;
+                    } else {
+                        double vx = ag[0] + wr * (ah[0] - ag[0]), vy = ag[1] + wr * (ah[1] - ag[1]);
+                        double vz = ag[2] + wr * (ah[2] - ag[2]), vn = sqrt(vx * vx + vy * vy + vz * vz);
+                        if (vn > TINY) { ag[0] = vx / vn; ag[1] = vy / vn; ag[2] = vz / vn; }
+                    }
+                    w_acc = wr + (1.0 - wr) * w_acc;
+                }
+            }
+        } else if (acc_use && angle(fa, ah) < P[P_ACC_CONE]) {
             /* an undisturbed reading that agrees with the prediction is used as it is */
-            double fp[3];
-            predict(q, z_a, fp);
-            if (angle(fp, ah) < P[P_ACC_CONE]) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1; }
+            ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1;
+            w_acc = 1.0;
         }
+    } else if (cont && acc) {
+        w_acc = w_raw;
     }
+    S[S_ACC_W] = w_acc;
 
+    /* ==== stage: errors (eqs. 22-23) and weights (eq. 21) */
     by_estimate = P[P_LAM_SOURCE] == 0.0;
-    predict(q, z_a, fa);
     if (acc) acc_err = by_estimate ? cross_l1(fa, have_ag ? ag : ah) : fabs((lp_on ? lp_norm : an) / g0 - 1.0);
     if (mag && have_ref) {
         double up = S[S_REF_UP], fm[3];
@@ -450,15 +546,42 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             double me[3];
             rotate(q, mh, me);
             if (me[0] * me[0] + me[1] * me[1] > 1e-12) heading_err = atan2(me[0], me[1]);
+            if (cont && P[P_MAG_CONSIST] > 0.0) {
+                /* a fixed earth field keeps its earth-frame direction whatever the sensor does */
+                double dev;
+                if (S[S_MAG_E_INIT] == 0.0) {
+                    for (i = 0; i < 3; i++) S[S_MAG_E + i] = me[i];
+                    S[S_MAG_E_INIT] = 1.0;
+                } else {
+                    double km = dmin(1.0, dt / P[P_RECOVERY]);
+                    for (i = 0; i < 3; i++) S[S_MAG_E + i] += km * (me[i] - S[S_MAG_E + i]);
+                }
+                dev = angle(S + S_MAG_E, me);
+                w_mag = w_mag * (1.0 - smooth(dev, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST]));
+            }
         }
     }
     S[S_ACC_ERR] = acc_err;
     S[S_MAG_ERR] = mag_err;
+    S[S_MAG_W] = w_mag;
+
+    if (acc || (mag && have_ref)) {
+        double used_err = acc_err + mag_err;
+        double e = dt * P[P_RATE], s = e == 1.0 ? P[P_LAM_SMOOTH] : pow(P[P_LAM_SMOOTH], e);
+        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err;
+        S[S_LAMBDA] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]));
+        if (cont) {
+            /* the accelerometer's own lambda: a magnetic disturbance never slows the inclination */
+            S[S_ERR_LP_A] = s * S[S_ERR_LP_A] + (1.0 - s) * P[P_LAM_GAIN] * acc_err;
+            S[S_LAMBDA_A] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP_A]));
+        }
+    }
+    lam = S[S_LAMBDA];
 
     decouple = P[P_DECOUPLE] != 0.0;
     rho_a = P[P_RHO_A]; rho_m = P[P_RHO_M];
     {
-        int use_a = have_ag && rho_a > 0.0, use_m = mag_use && rho_m > 0.0 && !decouple;
+        int use_a = have_ag && rho_a > 0.0, use_m = mag_use && rho_m > 0.0 && !decouple && !cont;
         if (use_a || use_m) {
             double A[16] = {0}, b[4] = {0, 0, 0, 0}, tr, d;
             if (use_a) accumulate(A, b, q, z_a, ag, rho_a);
@@ -471,37 +594,70 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             }
         }
     }
-    if (decouple && mag_use && rho_m > 0.0) {
-        double wmax = dmax(rho_a, rho_m), h;
-        if (have_nabla) {
-            double wa = rho_a / wmax;
-            nabla[0] = wa * nabla[0]; nabla[1] = wa * nabla[1]; nabla[2] = wa * nabla[2]; nabla[3] = wa * nabla[3];
-        } else {
-            nabla[0] = nabla[1] = nabla[2] = nabla[3] = 0.0;
-            have_nabla = 1;
+
+    /* ==== stage: correction (eqs. 19-20) */
+    if (cont) {
+        double lim = P[P_REINIT_ANGLE], b, kb, wmax = dmax(rho_a, rho_m);
+        far = 0;
+        {
+            double fr = gyr ? 0.0 : 1.0;
+            if (have_ag && acc) {
+                /* both the undisturbed raw reading and the inclination reading disagree: a state error */
+                double fa1 = w_raw * smooth(angle(fa, ah), lim / 3.0, lim), fa2 = w_acc * smooth(angle(fa, ag), lim / 3.0, lim);
+                fr = dmax(fr, dmin(fa1, fa2));
+            }
+            if (mag_use) fr = dmax(fr, w_mag * smooth(fabs(heading_err), lim / 3.0, lim));
+            b = S[S_BOOST];
+            kb = fr < b ? dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) : dmin(1.0, 4.0 * dt / P[P_RECOVERY_TAU]);
+            b += kb * (fr - b);
         }
-        h = -0.5 * heading_err * (rho_m / wmax);
-        nabla[0] += h * -qz;
-        nabla[1] += h * -qy;
-        nabla[2] += h * qx;
-        nabla[3] += h * qw;
-    }
-
-    if (acc || (mag && have_ref)) {
-        double used_err = acc_err + mag_err;
-        double e = dt * P[P_RATE], s = e == 1.0 ? P[P_LAM_SMOOTH] : pow(P[P_LAM_SMOOTH], e);
-        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err;
-        S[S_LAMBDA] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]));
-    }
-    lam = S[S_LAMBDA];
-
-    if (have_nabla)
-        gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
-    if (gn > TINY) {
-        double step = P[P_GAIN] * lam * dt;
-        if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
-        k = step / gn;
-        cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+        S[S_BOOST] = b;
+        if (b > 0.5) flags |= ACC_RECOVERY;
+        boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
+        if (have_nabla)
+            gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
+        if (gn > TINY) {
+            double step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * w_acc * rho_a / wmax;
+            if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
+            k = step / gn;
+            cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+        }
+        if (mag_use && rho_m > 0.0 && heading_err != 0.0) {
+            double a = fabs(heading_err), h;
+            double th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / wmax;
+            if (P[P_MAG_TAU] > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / P[P_MAG_TAU]) * w_mag);
+            if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
+            h = -0.5 * (heading_err > 0.0 ? th : -th);
+            cw += h * -qz;
+            cx += h * -qy;
+            cy += h * qx;
+            cz += h * qw;
+            gn = dmax(gn, 2.0 * TINY);
+        }
+    } else {
+        if (decouple && mag_use && rho_m > 0.0) {
+            double wmax = dmax(rho_a, rho_m), h;
+            if (have_nabla) {
+                double wa = rho_a / wmax;
+                nabla[0] = wa * nabla[0]; nabla[1] = wa * nabla[1]; nabla[2] = wa * nabla[2]; nabla[3] = wa * nabla[3];
+            } else {
+                nabla[0] = nabla[1] = nabla[2] = nabla[3] = 0.0;
+                have_nabla = 1;
+            }
+            h = -0.5 * heading_err * (rho_m / wmax);
+            nabla[0] += h * -qz;
+            nabla[1] += h * -qy;
+            nabla[2] += h * qx;
+            nabla[3] += h * qw;
+        }
+        if (have_nabla)
+            gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
+        if (gn > TINY) {
+            double step = P[P_GAIN] * lam * dt;
+            if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
+            k = step / gn;
+            cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+        }
     }
 
     nw = qw + dw * dt - cw;
@@ -522,12 +678,44 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             C[2] = -uw * qy + ux * qz + uy * qw - uz * qx;
             C[3] = -uw * qz - ux * qy + uy * qx + uz * qw;
             rotate(C, S + S_AE, r);
-            S[26] = r[0]; S[27] = r[1]; S[28] = r[2];
+            S[S_AE] = r[0]; S[S_AE + 1] = r[1]; S[S_AE + 2] = r[2];
             rotate(C, S + S_AE2, r);
-            S[31] = r[0]; S[32] = r[1]; S[33] = r[2];
+            S[S_AE2] = r[0]; S[S_AE2 + 1] = r[1]; S[S_AE2 + 2] = r[2];
+            if (cont && S[S_MAG_E_INIT] != 0.0) {
+                rotate(C, S + S_MAG_E, r);
+                S[S_MAG_E] = r[0]; S[S_MAG_E + 1] = r[1]; S[S_MAG_E + 2] = r[2];
+            }
         }
     }
 
+    /* ==== stage: bias from the correction (eqs. 24-25) */
+    if (cont) {
+        if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
+            double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / boost, e[3];
+            if (P[P_BIAS_MOTION_RATE] > 0.0) {
+                double r = (wx * wx + wy * wy + wz * wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
+                gk = gk / (1.0 + r);
+            }
+            e[0] = 2.0 * (qw * cx - qx * cw - qy * cz + qz * cy);
+            e[1] = 2.0 * (qw * cy + qx * cz - qy * cw - qz * cx);
+            e[2] = 2.0 * (qw * cz - qx * cy + qy * cx - qz * cw);
+            for (i = 0; i < 3; i++) {
+                double b = S[S_BIAS + i] + gk * e[i];
+                S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+            }
+        } else if (gn > TINY && bias_mode == 1.0 && have_nabla) {
+            double gk = P[P_ZETA] * dt / gn, e[3];
+            e[0] = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2]);
+            e[1] = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1]);
+            e[2] = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0]);
+            for (i = 0; i < 3; i++) {
+                double b = S[S_BIAS + i] + gk * e[i];
+                S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+            }
+        }
+        S[S_FLAGS] = (double)flags;
+        return;
+    }
     if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !rest))) {
         double gk, e[3];
         if (bias_mode == 1.0) gk = P[P_ZETA] * dt / gn;
@@ -541,6 +729,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         }
     }
 
+    /* ==== stage: recovery bound (flags mode) */
     far = 0;
     if (acc_use || have_ag)
         far = angle(fa, have_ag ? ag : ah) > P[P_REINIT_ANGLE] || (mag_use && fabs(heading_err) > P[P_REINIT_ANGLE]);

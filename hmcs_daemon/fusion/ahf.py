@@ -45,7 +45,8 @@ P_REST_GYR, P_REST_ACC, P_REST_RATE, P_REST_TIME, P_REST_TAU, P_BIAS_REST_TAU = 
 P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REINIT_ANGLE = range(21, 28)
 P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
 P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE = range(34, 40)
-N_PARAMS = 40
+P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
+N_PARAMS = 46
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -61,7 +62,11 @@ S_REST_SEEN = 30  # 1 once a rest has set the bias: rest then needs the bias-cor
 S_AE2 = 31  # 31..33 second stage of the earth-frame accelerometer low-pass, m/s^2
 S_GPREV = 34  # 34..36 previous valid gyroscope sample, rad/s
 S_GPREV_INIT = 37
-N_STATE = 38
+# continuous mode (continuous=True): per-sensor lambda, smooth weights, recovery boost, field consistency
+S_ERR_LP_A, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W = range(38, 45)
+S_MAG_E = 45  # 45..47 low-pass of the measured field direction in the estimated earth frame
+S_MAG_E_INIT = 48
+N_STATE = 49
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -70,6 +75,8 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_reject_time", 1), ("stuck_time", 1), ("rest_time", 1), ("gyr_lp", 3), ("acc_lp", 3),
     ("flags", 1), ("lp_initialized", 1), ("acc_earth_lp", 3), ("acc_earth_lp_initialized", 1),
     ("rest_seen", 1), ("acc_earth_lp2", 3), ("gyr_prev", 3), ("gyr_prev_valid", 1),
+    ("error_lp_acc", 1), ("lambda_acc", 1), ("recovery", 1), ("mag_disturbed", 1), ("acc_weight", 1),
+    ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -265,11 +272,24 @@ def _resolve_dt(P, dt):
     return common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])
 
 
+def _smooth(x, lo, hi):
+    """Smoothstep: 0 below ``lo``, 1 above ``hi``, a C1 cubic between (continuous weights, no switch)."""
+    if not x > lo:
+        return 0.0
+    if not x < hi:
+        return 1.0
+    t = (x - lo) / (hi - lo)
+    return t * t * (3.0 - 2.0 * t)
+
+
 def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     """Advance the flat state ``S`` (list, N_STATE) one sample with parameters ``P`` (sequence).
 
     ``gyr``, ``acc``, ``mag`` are validated (3,) tuples or ``None``; ``dt`` is already resolved
     (seconds, positive); the caller ORs its own flags into ``S[S_FLAGS]`` afterwards.
+
+    Stages, as in ``docs/ahf.md``: initialisation, disturbance, rest and bias, predict, inclination
+    reading, errors and weights, correction, bias from the correction, recovery.
     """
     flags = 0
     if acc is None:
@@ -279,6 +299,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     if gyr is None:
         flags |= GYR_INVALID
     fixed_ref = P[P_MAG_REF_FIXED] != 0.0
+    cont = P[P_CONTINUOUS] != 0.0
 
     if acc is not None:
         an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
@@ -287,7 +308,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         mn = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
         mh = (mag[0] / mn, mag[1] / mn, mag[2] / mn)
 
-    # ---- initialisation from the first accelerometer (+ magnetometer) sample
+    # ==== stage: initialisation from the first accelerometer (+ magnetometer) sample
     if S[S_INIT] == 0.0:
         if acc is not None:
             q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
@@ -299,6 +320,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             S[S_INIT] = 1.0
             S[S_ERR_LP] = 0.0
             S[S_LAMBDA] = P[P_LAM_MAX]
+            S[S_ERR_LP_A] = 0.0
+            S[S_LAMBDA_A] = P[P_LAM_MAX]
+            S[S_BOOST] = 1.0 if cont else 0.0  # start-up: converge in the recovery phase
             flags |= REINIT
         S[S_FLAGS] = float(flags)
         return
@@ -306,10 +330,14 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     reject = P[P_REJECT] != 0.0
     g0 = P[P_GRAVITY]
 
-    # ---- disturbance detection on estimate-independent quantities
+    # ==== stage: disturbance (estimate-independent: accelerometer norm vs g, field norm and dip vs
+    # the reference); flags and timers, or with `continuous` smooth weights in [0, 1]
     acc_dist = False
+    w_raw = 0.0  # continuous: weight of the raw accelerometer reading (1 = norm at g)
     if acc is not None:
         acc_dist = abs(an - g0) > P[P_ACC_TOL] * g0
+        if cont:
+            w_raw = 1.0 - _smooth(abs(an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
     if mag is not None and S[S_REF_NORM] == 0.0 and acc is not None and not acc_dist:
         # first field seen after a 6-axis start: learn the reference and take the heading from it
         S[S_REF_NORM] = mn
@@ -319,7 +347,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         flags |= MAG_REF_SET | REINIT
     have_ref = S[S_REF_NORM] > 0.0
     mag_dist = False
-    dip_ok = acc is not None and not acc_dist
+    dip_ok = acc is not None and (cont or not acc_dist)
     if dip_ok and mag is not None:
         m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
     norm_dev = dip_dev = 0.0
@@ -331,38 +359,67 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             mag_dist = mag_dist or dip_dev > P[P_MAG_DIP_TOL]
 
     acc_use = acc is not None
-    if acc_dist and reject:
-        S[S_ACC_T] += dt
-        if S[S_ACC_T] > P[P_RECOVERY]:
-            flags |= ACC_RECOVERY
-        else:
-            acc_use = False
-            flags |= ACC_REJECTED
-    else:
-        S[S_ACC_T] = 0.0
     mag_use = mag is not None and have_ref
-    if mag_dist and reject:
-        S[S_MAG_T] += dt
-        if S[S_MAG_T] > P[P_RECOVERY]:
-            flags |= MAG_RECOVERY
-            if not fixed_ref and dip_ok:
-                # the field has changed for good: accept it as the new reference
-                S[S_REF_NORM] = mn
-                S[S_REF_UP] = m_up
-                S[S_MAG_T] = 0.0
-                flags |= MAG_REF_SET
-        else:
-            mag_use = False
-            flags |= MAG_REJECTED
+    w_mag = 1.0 if mag_use else 0.0
+    if cont:
+        # the dip is only as good as the accelerometer: it counts by the raw reading's weight
+        if mag_use and reject:
+            w_mag = ((1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
+                     * (1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])))
+        if w_raw < 0.5 and acc is not None:
+            flags |= ACC_REJECTED
+        if mag_use:
+            if w_mag < 0.5:
+                flags |= MAG_REJECTED
+            # how persistently the field is off its reference (a time constant, not a timer)
+            kd = min(1.0, dt / P[P_RECOVERY])
+            S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST])
+            if dip_ok and not fixed_ref:
+                # learn the reference from undisturbed samples, and accept a field that has stayed
+                # off it for about recovery_time as the new one (a node strapped on near steel)
+                k_new = kd * _smooth(S[S_MAG_DIST], 0.6, 0.8)
+                if k_new > 0.5 * kd:
+                    flags |= MAG_RECOVERY
+                k = min(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new
+                if k > 0.0:
+                    S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
+                    S[S_REF_UP] += k * (m_up - S[S_REF_UP])
+                    flags |= MAG_REF_SET if k_new > 0.5 * kd else 0
     else:
-        S[S_MAG_T] = 0.0
-        if mag is not None and have_ref and dip_ok and not fixed_ref and not mag_dist:
-            k = min(1.0, dt / P[P_MAG_REF_TAU])
-            S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
-            S[S_REF_UP] += k * (m_up - S[S_REF_UP])
+        if acc_dist and reject:
+            S[S_ACC_T] += dt
+            if S[S_ACC_T] > P[P_RECOVERY]:
+                flags |= ACC_RECOVERY
+            else:
+                acc_use = False
+                flags |= ACC_REJECTED
+        else:
+            S[S_ACC_T] = 0.0
+        if mag_dist and reject:
+            S[S_MAG_T] += dt
+            if S[S_MAG_T] > P[P_RECOVERY]:
+                flags |= MAG_RECOVERY
+                if not fixed_ref and dip_ok:
+                    # the field has changed for good: accept it as the new reference
+                    S[S_REF_NORM] = mn
+                    S[S_REF_UP] = m_up
+                    S[S_MAG_T] = 0.0
+                    flags |= MAG_REF_SET
+            else:
+                mag_use = False
+                w_mag = 0.0
+                flags |= MAG_REJECTED
+        else:
+            S[S_MAG_T] = 0.0
+            if mag is not None and have_ref and dip_ok and not fixed_ref and not mag_dist:
+                k = min(1.0, dt / P[P_MAG_REF_TAU])
+                S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
+                S[S_REF_UP] += k * (m_up - S[S_REF_UP])
 
-    # ---- rest detection (gyroscope and accelerometer steady, rate small)
+    # ==== stage: rest and bias (gyroscope and accelerometer steady, bias-corrected rate small)
     rest = False
+    w_rest = 0.0
+    gl, al, bi = S_GYR_LP, S_ACC_LP, S_BIAS
     if gyr is not None and acc is not None:
         gx, gy, gz = gyr
         ax, ay, az = acc
@@ -372,58 +429,88 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         else:
             k = dt / P[P_REST_TAU]
             k = k if k < 1.0 else 1.0
-            lgx, lgy, lgz = S[18], S[19], S[20]
-            lax, lay, laz = S[21], S[22], S[23]
+            lgx, lgy, lgz = S[gl], S[gl + 1], S[gl + 2]
+            lax, lay, laz = S[al], S[al + 1], S[al + 2]
             lgx += k * (gx - lgx)
             lgy += k * (gy - lgy)
             lgz += k * (gz - lgz)
             lax += k * (ax - lax)
             lay += k * (ay - lay)
             laz += k * (az - laz)
-        S[18], S[19], S[20], S[21], S[22], S[23] = lgx, lgy, lgz, lax, lay, laz
+        S[gl], S[gl + 1], S[gl + 2], S[al], S[al + 1], S[al + 2] = lgx, lgy, lgz, lax, lay, laz
         ux, uy, uz = gx - lgx, gy - lgy, gz - lgz
         dg = ux * ux + uy * uy + uz * uz
         ux, uy, uz = ax - lax, ay - lay, az - laz
         dacc = ux * ux + uy * uy + uz * uz
-        if S[S_REST_SEEN] != 0.0:
-            # the bias is known: a slow turn is not rest even when the bias hides it in the raw rate
-            ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
-            rlim = P[P_REST_BIAS_RATE]
+        gdev2 = P[P_REST_GYR] * P[P_REST_GYR]
+        adev2 = P[P_REST_ACC] * P[P_REST_ACC]
+        if cont:
+            # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
+            ux, uy, uz = lgx - S[bi], lgy - S[bi + 1], lgz - S[bi + 2]
+            rlim = P[P_REST_RATE] + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - P[P_REST_RATE])
+            rate = ux * ux + uy * uy + uz * uz
+            inst = ((1.0 - _smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
+                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim * rlim)))
+            # held steady: rises with time constant rest_time / 2, falls at once
+            lvl = S[S_REST_T]
+            if inst < lvl:
+                lvl = inst
+            else:
+                lvl += (min(1.0, 2.0 * dt / P[P_REST_TIME]) if P[P_REST_TIME] > 0.0 else 1.0) * (inst - lvl)
+            S[S_REST_T] = lvl
+            w_rest = _smooth(lvl, 0.6, 0.9)
+            rest = w_rest > 0.5
         else:
-            ux, uy, uz = lgx, lgy, lgz
-            rlim = P[P_REST_RATE]
-        rate = ux * ux + uy * uy + uz * uz
-        if dg < P[P_REST_GYR] * P[P_REST_GYR] and dacc < P[P_REST_ACC] * P[P_REST_ACC] and rate < rlim * rlim:
-            S[S_REST_T] += dt
-        else:
-            S[S_REST_T] = 0.0
-        rest = S[S_REST_T] >= P[P_REST_TIME]
+            if S[S_REST_SEEN] != 0.0:
+                # the bias is known: a slow turn is not rest even when the bias hides it in the raw rate
+                ux, uy, uz = lgx - S[bi], lgy - S[bi + 1], lgz - S[bi + 2]
+                rlim = P[P_REST_BIAS_RATE]
+            else:
+                ux, uy, uz = lgx, lgy, lgz
+                rlim = P[P_REST_RATE]
+            rate = ux * ux + uy * uy + uz * uz
+            if dg < gdev2 and dacc < adev2 and rate < rlim * rlim:
+                S[S_REST_T] += dt
+            else:
+                S[S_REST_T] = 0.0
+            rest = S[S_REST_T] >= P[P_REST_TIME]
+            w_rest = 1.0 if rest else 0.0
     else:
         S[S_REST_T] = 0.0
+    S[S_REST_W] = w_rest
     bias_mode = P[P_BIAS_MODE]
     bmax = P[P_BIAS_MAX]
-    if rest:
-        flags |= REST
+    if w_rest > 0.0:
+        if rest:
+            flags |= REST
         if bias_mode == 2.0:
-            k = min(1.0, dt / P[P_BIAS_REST_TAU])
+            k = min(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest
             for i in range(3):
-                b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
-                S[S_BIAS + i] = max(-bmax, min(bmax, b))
-        ux, uy, uz = S[18] - S[S_BIAS], S[19] - S[S_BIAS + 1], S[20] - S[S_BIAS + 2]
-        if ux * ux + uy * uy + uz * uz < 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE]:
-            S[S_REST_SEEN] = 1.0  # the bias has settled on the resting rate
+                b = S[bi + i] + k * (S[gl + i] - S[bi + i])
+                S[bi + i] = max(-bmax, min(bmax, b))
+        ux, uy, uz = S[gl] - S[bi], S[gl + 1] - S[bi + 1], S[gl + 2] - S[bi + 2]
+        r2 = ux * ux + uy * uy + uz * uz
+        lim2 = 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE]
+        if cont:
+            # the bias has settled on the resting rate: a level, never lowered
+            seen = w_rest * (1.0 - _smooth(r2, 0.5 * lim2, lim2))
+            if seen > S[S_REST_SEEN]:
+                S[S_REST_SEEN] = seen
+        elif r2 < lim2:
+            S[S_REST_SEEN] = 1.0
 
-    # ---- gyroscope quaternion rate, eqs. 1-4
+    # ==== stage: predict, gyroscope quaternion rate (eqs. 1-4)
     qw, qx, qy, qz = S[0], S[1], S[2], S[3]
+    wx = wy = wz = 0.0
     if gyr is not None:
         if P[P_GYR_AVERAGE] != 0.0 and S[S_GPREV_INIT] != 0.0:
             # trapezoidal rule: the mean rate over the step from its two end samples
-            wx = 0.5 * (S[34] + gyr[0]) - S[S_BIAS]
-            wy = 0.5 * (S[35] + gyr[1]) - S[S_BIAS + 1]
-            wz = 0.5 * (S[36] + gyr[2]) - S[S_BIAS + 2]
+            wx = 0.5 * (S[S_GPREV] + gyr[0]) - S[bi]
+            wy = 0.5 * (S[S_GPREV + 1] + gyr[1]) - S[bi + 1]
+            wz = 0.5 * (S[S_GPREV + 2] + gyr[2]) - S[bi + 2]
         else:
-            wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
-        S[34], S[35], S[36] = gyr
+            wx, wy, wz = gyr[0] - S[bi], gyr[1] - S[bi + 1], gyr[2] - S[bi + 2]
+        S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = gyr
         S[S_GPREV_INIT] = 1.0
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
@@ -441,46 +528,74 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         S[S_GPREV_INIT] = 0.0
     q = (qw, qx, qy, qz)
 
-    # ---- inclination reading: the accelerometer, or (acc_tau > 0) its low-pass in the estimated earth
-    # frame, where linear accelerations that come and go average out while gravity stays put
+    # ==== stage: inclination reading: the accelerometer, or (acc_tau > 0) its low-pass in the
+    # estimated earth frame, where linear accelerations that come and go average out
     ag = ah if acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
     lp_norm = 0.0
+    w_acc = 1.0 if acc_use else 0.0
+    fa = predict(q, (0.0, 0.0, 1.0))
+    ae, ae2 = S_AE, S_AE2
     if lp_on:
         if acc is not None:
             ex, ey, ez = _rotate(q, acc)
             if S[S_AE_INIT] == 0.0:
-                S[26], S[27], S[28] = ex, ey, ez
-                S[31], S[32], S[33] = ex, ey, ez
+                S[ae], S[ae + 1], S[ae + 2] = ex, ey, ez
+                S[ae2], S[ae2 + 1], S[ae2 + 2] = ex, ey, ez
                 S[S_AE_INIT] = 1.0
             else:
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
                 k = 2.0 * dt / P[P_ACC_TAU]
                 k = k if k < 1.0 else 1.0
-                S[26] += k * (ex - S[26])
-                S[27] += k * (ey - S[27])
-                S[28] += k * (ez - S[28])
-                S[31] += k * (S[26] - S[31])
-                S[32] += k * (S[27] - S[32])
-                S[33] += k * (S[28] - S[33])
+                S[ae] += k * (ex - S[ae])
+                S[ae + 1] += k * (ey - S[ae + 1])
+                S[ae + 2] += k * (ez - S[ae + 2])
+                S[ae2] += k * (S[ae] - S[ae2])
+                S[ae2 + 1] += k * (S[ae + 1] - S[ae2 + 1])
+                S[ae2 + 2] += k * (S[ae + 2] - S[ae2 + 2])
         ag = None
+        w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
-            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[31], S[32], S[33]))
+            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[ae2], S[ae2 + 1], S[ae2 + 2]))
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
-            if n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
+            if cont:
+                if n > _TINY:
+                    ag = (bx / n, by / n, bz / n)
+                    w_acc = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
+            elif n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
                 ag = (bx / n, by / n, bz / n)
-        if acc_use and _angle(predict(q, (0.0, 0.0, 1.0)), ah) < P[P_ACC_CONE]:
+                w_acc = 1.0
+        if cont:
+            if acc is not None and w_raw > 0.0:
+                # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
+                # push that is never undone is not followed), blended in smoothly by norm and angle
+                wr = w_raw * (1.0 - _smooth(_angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]))
+                if wr > 0.0:
+                    if ag is None:
+                        ag = ah
+                    else:
+                        vx = ag[0] + wr * (ah[0] - ag[0])
+                        vy = ag[1] + wr * (ah[1] - ag[1])
+                        vz = ag[2] + wr * (ah[2] - ag[2])
+                        n = math.sqrt(vx * vx + vy * vy + vz * vz)
+                        if n > _TINY:
+                            ag = (vx / n, vy / n, vz / n)
+                    w_acc = wr + (1.0 - wr) * w_acc
+        elif acc_use and _angle(fa, ah) < P[P_ACC_CONE]:
             # an undisturbed reading that agrees with the prediction is used as it is: no lag, and a
             # push that is never undone (which the low-pass cannot average out) is not followed
             ag = ah
+            w_acc = 1.0
+    elif cont and acc is not None:
+        w_acc = w_raw
+    S[S_ACC_W] = w_acc
 
-    # ---- errors (eqs. 22-23) and the Gauss-Newton direction (eqs. 5-12)
+    # ==== stage: errors (eqs. 22-23) and weights (eq. 21, per sensor with `continuous`)
     z_a = (0.0, 0.0, 1.0)
     acc_err = mag_err = 0.0
     by_estimate = P[P_LAM_SOURCE] == 0.0
-    fa = predict(q, z_a)
     if acc is not None:
         if by_estimate:
             acc_err = _cross_l1(fa, ag if ag is not None else ah)
@@ -496,11 +611,42 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             mag_err = norm_dev + dip_dev  # against the reference before this sample's learning
         if mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
-            ex, ey, _ = _rotate(q, mh)
+            ex, ey, ez = _rotate(q, mh)
             if ex * ex + ey * ey > 1e-12:
                 heading_err = math.atan2(ex, ey)
+            if cont and P[P_MAG_CONSIST] > 0.0:
+                # a fixed earth field keeps its earth-frame direction whatever the sensor does; one
+                # that moves (a magnet on the sensor turning with it, a field changing in place) is
+                # trusted less the further it is from its own recent direction
+                me = S_MAG_E
+                if S[S_MAG_E_INIT] == 0.0:
+                    S[me], S[me + 1], S[me + 2] = ex, ey, ez
+                    S[S_MAG_E_INIT] = 1.0
+                else:
+                    km = min(1.0, dt / P[P_RECOVERY])
+                    S[me] += km * (ex - S[me])
+                    S[me + 1] += km * (ey - S[me + 1])
+                    S[me + 2] += km * (ez - S[me + 2])
+                dev = _angle((S[me], S[me + 1], S[me + 2]), (ex, ey, ez))
+                w_mag *= 1.0 - _smooth(dev, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST])
     S[S_ACC_ERR] = acc_err
     S[S_MAG_ERR] = mag_err
+    S[S_MAG_W] = w_mag
+
+    # every valid sensor counts, rejected or not: lambda falls while they disagree with the estimate
+    have_m = mag is not None and have_ref
+    s = 0.0
+    if acc is not None or have_m:
+        used_err = acc_err + mag_err
+        # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
+        s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
+        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err
+        S[S_LAMBDA] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]))
+        if cont:
+            # the accelerometer's own lambda: a magnetic disturbance never slows the inclination
+            S[S_ERR_LP_A] = s * S[S_ERR_LP_A] + (1.0 - s) * P[P_LAM_GAIN] * acc_err
+            S[S_LAMBDA_A] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP_A]))
+    lam = S[S_LAMBDA]
 
     decouple = P[P_DECOUPLE] != 0.0
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
@@ -509,49 +655,84 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         refs.append(z_a)
         meas.append(ag)
         rhos.append(rho_a)
-    if mag_use and rho_m > 0.0 and not decouple:
+    if mag_use and rho_m > 0.0 and not decouple and not cont:
         refs.append(z_m)
         meas.append(mh)
         rhos.append(rho_m)
     nabla = None
     if refs:
         nabla = gauss_newton_direction(q, refs, meas, rhos, P[P_DAMPING])
-    if decouple and mag_use and rho_m > 0.0:
-        wmax = max(rho_a, rho_m)
-        if nabla is not None:
-            wa = rho_a / wmax
-            nabla = [wa * nabla[0], wa * nabla[1], wa * nabla[2], wa * nabla[3]]
-        else:
-            nabla = [0.0, 0.0, 0.0, 0.0]
-        # q_target = exp(c/2 z) * q  =>  nabla = q - q_target = -(c/2) [0,0,0,1] * q
-        h = -0.5 * heading_err * (rho_m / wmax)
-        nabla[0] += h * -qz
-        nabla[1] += h * -qy
-        nabla[2] += h * qx
-        nabla[3] += h * qw
 
-    # every valid sensor counts, rejected or not: lambda falls while they disagree with the estimate
-    have_m = mag is not None and have_ref
-    if acc is not None or have_m:
-        used_err = acc_err + mag_err
-        # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
-        s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
-        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err
-        S[S_LAMBDA] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]))
-    lam = S[S_LAMBDA]
-
+    # ==== stage: correction (eqs. 19-20)
     cw = cx = cy = cz = 0.0
     gn = k = 0.0
-    if nabla is not None:
-        gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
-    if gn > _TINY:
-        step = P[P_GAIN] * lam * dt
-        if P[P_LIMIT_STEP] != 0.0 and step > gn:
-            step = gn
-        k = step / gn
-        cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+    boost = 1.0
+    if cont:
+        # recovery: a persistent large disagreement, or a gyroscope that could not be read
+        # (saturated), raises the correction rate by up to recovery_gain (x-io Fusion's recovery)
+        far = 1.0 if gyr is None else 0.0
+        lim = P[P_REINIT_ANGLE]
+        if ag is not None and acc is not None:
+            # both the undisturbed raw reading and the inclination reading disagree: a state error,
+            # not a push (whose raw readings are off g while it lasts and agree again after it)
+            fr = min(w_raw * _smooth(_angle(fa, ah), lim / 3.0, lim), w_acc * _smooth(_angle(fa, ag), lim / 3.0, lim))
+            far = max(far, fr)
+        if mag_use:
+            far = max(far, w_mag * _smooth(abs(heading_err), lim / 3.0, lim))
+        b = S[S_BOOST]
+        kb = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) if far < b else min(1.0, 4.0 * dt / P[P_RECOVERY_TAU])
+        b += kb * (far - b)
+        S[S_BOOST] = b
+        if b > 0.5:
+            flags |= ACC_RECOVERY
+        boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
+        if nabla is not None:
+            gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+        if gn > _TINY:
+            step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * w_acc * rho_a / max(rho_a, rho_m)
+            if P[P_LIMIT_STEP] != 0.0 and step > gn:
+                step = gn
+            k = step / gn
+            cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+        if mag_use and rho_m > 0.0 and heading_err != 0.0:
+            # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
+            # with mag_tau at most heading_err / mag_tau: slow when the error is small
+            a = abs(heading_err)
+            th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
+            if P[P_MAG_TAU] > 0.0:
+                th = min(th, a * min(1.0, boost * dt / P[P_MAG_TAU]) * w_mag)
+            if P[P_LIMIT_STEP] != 0.0 and th > a:
+                th = a
+            h = -0.5 * (th if heading_err > 0.0 else -th)
+            cw += h * -qz
+            cx += h * -qy
+            cy += h * qx
+            cz += h * qw
+            gn = max(gn, 2.0 * _TINY)  # a correction was applied
+    else:
+        if decouple and mag_use and rho_m > 0.0:
+            wmax = max(rho_a, rho_m)
+            if nabla is not None:
+                wa = rho_a / wmax
+                nabla = [wa * nabla[0], wa * nabla[1], wa * nabla[2], wa * nabla[3]]
+            else:
+                nabla = [0.0, 0.0, 0.0, 0.0]
+            # q_target = exp(c/2 z) * q  =>  nabla = q - q_target = -(c/2) [0,0,0,1] * q
+            h = -0.5 * heading_err * (rho_m / wmax)
+            nabla[0] += h * -qz
+            nabla[1] += h * -qy
+            nabla[2] += h * qx
+            nabla[3] += h * qw
+        if nabla is not None:
+            gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+        if gn > _TINY:
+            step = P[P_GAIN] * lam * dt
+            if P[P_LIMIT_STEP] != 0.0 and step > gn:
+                step = gn
+            k = step / gn
+            cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
 
-    # ---- fused update, eqs. 19-20
+    # fused update, eqs. 19-20
     nw = qw + dw * dt - cw
     nx = qx + dx * dt - cx
     ny = qy + dy * dt - cy
@@ -569,10 +750,37 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
                  -uw * qx + ux * qw - uy * qz + uz * qy,
                  -uw * qy + ux * qz + uy * qw - uz * qx,
                  -uw * qz - ux * qy + uy * qx + uz * qw)
-            S[26], S[27], S[28] = _rotate(C, (S[26], S[27], S[28]))
-            S[31], S[32], S[33] = _rotate(C, (S[31], S[32], S[33]))
+            S[ae], S[ae + 1], S[ae + 2] = _rotate(C, (S[ae], S[ae + 1], S[ae + 2]))
+            S[ae2], S[ae2 + 1], S[ae2 + 2] = _rotate(C, (S[ae2], S[ae2 + 1], S[ae2 + 2]))
+            if cont and S[S_MAG_E_INIT] != 0.0:
+                me = S_MAG_E
+                S[me], S[me + 1], S[me + 2] = _rotate(C, (S[me], S[me + 1], S[me + 2]))
 
-    # ---- drift compensation, eqs. 24-25: w_err = 2 q^-1 * d (vector part)
+    # ==== stage: bias from the correction, eqs. 24-25: w_err = 2 q^-1 * d (vector part)
+    if cont:
+        if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
+            # the applied correction's rate, less at rest, during recovery (a state error, not a
+            # bias) and in fast rotation, where the gyroscope's scale-factor error dominates it
+            gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / boost
+            if P[P_BIAS_MOTION_RATE] > 0.0:
+                r = (wx * wx + wy * wy + wz * wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
+                gk = gk / (1.0 + r)
+            ew = 2.0 * (qw * cx - qx * cw - qy * cz + qz * cy)
+            ey_ = 2.0 * (qw * cy + qx * cz - qy * cw - qz * cx)
+            ez_ = 2.0 * (qw * cz - qx * cy + qy * cx - qz * cw)
+            for i, e in enumerate((ew, ey_, ez_)):
+                b = S[bi + i] + gk * e
+                S[bi + i] = max(-bmax, min(bmax, b))
+        elif gn > _TINY and bias_mode == 1.0 and nabla is not None:
+            gk = P[P_ZETA] * dt / gn
+            ew = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2])
+            ey_ = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1])
+            ez_ = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0])
+            for i, e in enumerate((ew, ey_, ez_)):
+                b = S[bi + i] + gk * e
+                S[bi + i] = max(-bmax, min(bmax, b))
+        S[S_FLAGS] = float(flags)
+        return
     if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not rest)):
         if bias_mode == 1.0:
             gk = P[P_ZETA] * dt / gn  # the paper: normalised direction
@@ -582,10 +790,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         ey_ = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1])
         ez_ = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0])
         for i, e in enumerate((ew, ey_, ez_)):
-            b = S[S_BIAS + i] + gk * e
-            S[S_BIAS + i] = max(-bmax, min(bmax, b))
+            b = S[bi + i] + gk * e
+            S[bi + i] = max(-bmax, min(bmax, b))
 
-    # ---- recovery bound: undisturbed sensors persistently far from the estimate -> re-initialise
+    # ==== stage: recovery bound (flags mode): undisturbed sensors persistently far -> re-initialise
     far = False
     if acc_use or ag is not None:
         lim = P[P_REINIT_ANGLE]
@@ -603,8 +811,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             if lp_on and S[S_AE_INIT] != 0.0:
                 # the low-pass lives in the estimated earth frame: carry both stages into the new one
                 qi = (qo[0], -qo[1], -qo[2], -qo[3])
-                S[26], S[27], S[28] = _rotate(q, _rotate(qi, (S[26], S[27], S[28])))
-                S[31], S[32], S[33] = _rotate(q, _rotate(qi, (S[31], S[32], S[33])))
+                S[ae], S[ae + 1], S[ae + 2] = _rotate(q, _rotate(qi, (S[ae], S[ae + 1], S[ae + 2])))
+                S[ae2], S[ae2 + 1], S[ae2 + 2] = _rotate(q, _rotate(qi, (S[ae2], S[ae2 + 1], S[ae2 + 2])))
             S[S_STUCK_T] = 0.0
             S[S_ERR_LP] = 0.0
             S[S_LAMBDA] = P[P_LAM_MAX]
@@ -770,10 +978,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         rho_a=1.0, rho_m=1.0, lambda_max=2.0, lambda_min=0.1, lambda_error_gain=10.0,
         lambda_smoothing=0.97, lambda_errors="reference", gain=0.01, limit_step=True, decouple_heading=True,
         correct_predicted=True, acc_tau=2.0, acc_raw_angle=5.0, gyr_average=False, gn_damping=1e-3,
-        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.07, bias_max=0.05,
-        rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.035, rest_bias_rate=0.0087, rest_time=1.5,
+        bias_mode="adaptive", zeta=0.005, bias_motion_gain=0.07, bias_max=0.35,
+        rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.35, rest_bias_rate=0.0087, rest_time=1.5,
         rest_lp_tau=0.5, bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.06,
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
+        continuous=True, recovery_gain=10.0, recovery_tau=3.0, mag_tau=5.0, bias_motion_rate=0.5,
+        mag_consistency=0.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -822,6 +1032,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY] = pos("recovery_time", cfg["recovery_time"])
         P[P_REINIT_ANGLE] = math.radians(rng("reinit_angle", cfg["reinit_angle"], 0.0, 180.0))
         P[P_MAG_REF_TAU] = pos("mag_ref_tau", cfg["mag_ref_tau"])
+        P[P_CONTINUOUS] = _flag("continuous", cfg["continuous"])
+        P[P_RECOVERY_GAIN] = common.in_range("recovery_gain", cfg["recovery_gain"], 1.0, 1000.0)
+        P[P_RECOVERY_TAU] = pos("recovery_tau", cfg["recovery_tau"])
+        P[P_MAG_TAU] = nn("mag_tau", cfg["mag_tau"])
+        P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
+        P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
@@ -895,6 +1111,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         self._s[:] = 0.0
         self._s[0] = 1.0
         self._s[S_LAMBDA] = self._p[P_LAM_MAX]
+        self._s[S_LAMBDA_A] = self._p[P_LAM_MAX]
         self._s[S_REF_NORM], self._s[S_REF_UP] = self._ref0
 
     @property
