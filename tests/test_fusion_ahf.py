@@ -616,3 +616,115 @@ def test_copy_and_pickle_resume_the_run(backend):
     for twin in (copy.deepcopy(f), pickle.loads(pickle.dumps(f))):
         assert twin.params["gain"] == 0.05 and twin.backend == f.backend
         assert np.array_equal(twin.update(g, a, m), copy.deepcopy(f).update(g, a, m))
+
+
+# ---- continuous mode (the default): smooth weights, per-sensor lambda, recovery phase ---------------
+
+def _sim_rmse(f, tr, mask, dt=None, bump=0.0):
+    from hmcs_daemon import metrics
+    # bump: each reading moved by -1, 0 or +1 count at random (2000 deg/s, 4 g, HMC5883L GN=1 scales)
+    r = np.random.default_rng(9).integers(-1, 2, (3,) + tr.gyr.shape) * bump
+    g, a, m = tr.gyr + r[0] * 1.065e-3, tr.acc + r[1] * 1.197e-3, tr.mag + r[2] * 0.0917
+    return metrics.summarize(f.update_batch(g, a, m, dt=dt), tr.q, mask).total_rmse
+
+
+@pytest.mark.parametrize("scenario", ["sudden", "static_magnetic"])
+def test_timestamp_noise_and_one_count_change_nothing_measurable(scenario):
+    """Continuity: 1e-12 s of noise on every step, or one count on every reading, moves the total
+    RMSE by far less than 0.01 deg (no threshold, timer or re-initialisation turns noise into decisions)."""
+    from hmcs_daemon.simulator.scenarios import simulate
+
+    res = simulate(scenario, duration=30.0, seed=2)
+    tr = res.nodes["node"]
+    mask = res.after_convergence()
+    base = _sim_rmse(make("python"), tr, mask, dt=np.full(len(tr.t), DT))
+    noisy = DT + np.random.default_rng(0).uniform(-1e-12, 1e-12, len(tr.t))
+    assert abs(_sim_rmse(make("python"), tr, mask, dt=noisy) - base) < 0.01
+    assert abs(_sim_rmse(make("python"), tr, mask, dt=np.full(len(tr.t), DT), bump=1.0) - base) < 0.01
+
+
+def test_learns_a_five_degree_per_second_bias_at_rest(backend):
+    """An uncalibrated MPU6050 (4.5 deg/s on x, within its +-20 deg/s ZRO tolerance) at rest: rest is
+    detected from the gyroscope's variation, not its absolute rate, and the bias is learned."""
+    bias = np.radians([4.5, -3.0, 2.0])
+    q0 = Q.from_euler(0.1, -0.2, 0.7)
+    n = 3000
+    qt = np.tile(q0, (n, 1))
+    rng = np.random.default_rng(6)
+    gyr, acc, mag = sensors(qt, np.tile(bias, (n, 1)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    f = make(backend)
+    q = run(f, gyr, acc, mag)
+    assert f.internals["rest"]
+    assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.05
+    assert err_deg(q[-500:], qt[-500:]).max() < 0.5
+    # the flags mode with its old bounds could not: the estimate sticks at bias_max
+    g = make(backend, continuous=False, bias_max=0.05, rest_max_rate=0.035)
+    run(g, gyr, acc, mag)
+    assert np.degrees(np.abs(g.internals["bias"] - bias)).max() > 1.0
+
+
+def test_magnetic_disturbance_never_slows_the_inclination(backend):
+    """Per-sensor lambda: a waved magnet lowers the heading's lambda, the accelerometer's stays up."""
+    q, qt, lam, flags = _static_with(backend, 700, _magnet)
+    f = make(backend)
+    q0 = Q.from_euler(0.2, -0.1, 0.5)
+    qt = np.tile(q0, (700, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((700, 3)), np.random.default_rng(1), gyr_noise=0.001,
+                            acc_noise=0.03, mag_noise=0.2)
+    _magnet(gyr, acc, mag, q0)
+    lam, lam_a = [], []
+    for i in range(700):
+        f.update(gyr[i], acc[i], mag[i])
+        lam.append(f.internals["lambda"])
+        lam_a.append(f.internals["lambda_acc"])
+    assert min(lam[305:500]) < 0.5
+    assert min(lam_a[305:500]) > 1.8
+    assert np.all(flags[305:500] & ahf.MAG_REJECTED)
+
+
+def test_recovery_phase_removes_a_30_degree_step_error_within_seconds(backend):
+    """After a step error (a clipped flick), the persistent disagreement of both the raw reading and the
+    low-pass raises the correction rate: 30 deg of tilt are mostly gone in a few seconds, not tens."""
+    q0 = Q.from_euler(0.1, 0.2, -0.5)
+    n = 1500
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), np.random.default_rng(3), gyr_noise=0.001,
+                            acc_noise=0.03, mag_noise=0.2)
+    f = make(backend)
+    run(f, gyr[:1000], acc[:1000], mag[:1000])
+    s = f.state
+    s["q"] = Q.multiply(q0, Q.from_axis_angle([1, 0, 0], math.radians(30.0)))
+    f.state = s
+    q = run(f, gyr[1000:], acc[1000:], mag[1000:])
+    assert err_deg(q[400:], qt[1400:]).max() < 5.0  # 30 -> under 5 deg within 4 s (measured 4.7)
+    slow = make(backend, recovery_gain=1.0)
+    run(slow, gyr[:1000], acc[:1000], mag[:1000])
+    slow.state = s
+    q = run(slow, gyr[1000:], acc[1000:], mag[1000:])
+    assert err_deg(q[400:], qt[1400:]).max() > 10.0  # the eq. 20 rate alone: about 2.3 deg/s
+
+
+def test_fast_spin_is_not_absorbed_into_the_bias(backend):
+    """A 340 deg/s spin: the correction then mostly reflects the gyroscope's scale and timing errors,
+    not its bias, so the motion bias hardly moves (bias_motion_rate)."""
+    bias = np.radians([0.2, -0.1, 0.15])
+    omega = np.array([0.4, -0.3, 5.9])
+    q0 = Q.from_euler(0.2, 0.1, 0.3)
+    n = 3000
+    qt = constant_rate(q0, omega, n)
+    gyr, acc, mag = sensors(qt, np.tile(omega * 1.01 + bias, (n, 1)), np.random.default_rng(8),
+                            gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    f = make(backend)
+    run(f, gyr, acc, mag)
+    assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.3
+    g = make(backend, bias_motion_rate=0.0)
+    run(g, gyr, acc, mag)
+    assert np.degrees(np.abs(g.internals["bias"] - bias)).max() > np.degrees(np.abs(f.internals["bias"] - bias)).max()
+
+
+def test_free_parameters_are_valid_and_include_the_defaults():
+    for name, grid in ahf.FREE_PARAMETERS.items():
+        assert ahf.AdaptiveHybridFilter._DEFAULTS[name] in grid
+        for v in grid:
+            ahf.AdaptiveHybridFilter(**{name: v})
+    assert len(ahf.FREE_PARAMETERS) <= 6

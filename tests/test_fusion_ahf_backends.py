@@ -42,7 +42,8 @@ def _garbage_input(n, rng):
     return gyr, acc, mag, dt
 
 
-@pytest.mark.parametrize("kw", [{}, dict(decouple_heading=False, bias_mode="paper", gain=1.0),
+@pytest.mark.parametrize("kw", [{}, dict(continuous=False), dict(mag_consistency=10.0, mag_tau=0.0),
+                                dict(continuous=False, decouple_heading=False, bias_mode="paper", gain=1.0),
                                 dict(reject=False, limit_step=False, lambda_min=0.0),
                                 dict(acc_tau=1.5, lambda_errors="estimate", correct_predicted=False),
                                 dict(acc_tau=0.0, gyr_average=True),

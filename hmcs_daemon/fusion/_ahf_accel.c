@@ -508,7 +508,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         if (cont) {
             if (acc && w_raw > 0.0) {
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
-                double wr = w_raw * (1.0 - smooth(angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]));
+                double wr = w_raw * dmax(1.0 - smooth(angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
                 if (wr > 0.0) {
                     if (!have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1;
@@ -603,8 +603,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             double fr = gyr ? 0.0 : 1.0;
             if (have_ag && acc) {
                 /* both the undisturbed raw reading and the inclination reading disagree: a state error */
-                double fa1 = w_raw * smooth(angle(fa, ah), lim / 3.0, lim), fa2 = w_acc * smooth(angle(fa, ag), lim / 3.0, lim);
-                fr = dmax(fr, dmin(fa1, fa2));
+                fr = dmax(fr, w_raw * smooth(angle(fa, ah), lim / 3.0, lim));
             }
             if (mag_use) fr = dmax(fr, w_mag * smooth(fabs(heading_err), lim / 3.0, lim));
             b = S[S_BOOST];

@@ -93,6 +93,17 @@ REST = 512  #: rest detected (bias learned from the gyroscope low-pass)
 REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetometer this step
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
 
+#: the free parameters a tuner may move (name -> candidate values, the default included); every other
+#: default comes from a sensor specification, a peer's published default or the paper
+FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
+    "gain": (0.005, 0.01, 0.02),
+    "acc_tau": (1.5, 2.0, 3.0),
+    "mag_tau": (3.0, 5.0, 9.0),
+    "bias_motion_gain": (0.02, 0.07, 0.2),
+    "bias_motion_rate": (0.25, 0.5, 1.0),
+    "recovery_tau": (1.5, 3.0, 5.0),
+}
+
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 _LAMBDA_SOURCES = {"estimate": 0.0, "reference": 1.0}
 _TINY = 1e-12
@@ -571,7 +582,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             if acc is not None and w_raw > 0.0:
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
-                wr = w_raw * (1.0 - _smooth(_angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]))
+                # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
+                wr = w_raw * max(1.0 - _smooth(_angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
@@ -673,9 +685,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         far = 1.0 if gyr is None else 0.0
         lim = P[P_REINIT_ANGLE]
         if ag is not None and acc is not None:
-            # both the undisturbed raw reading and the inclination reading disagree: a state error,
-            # not a push (whose raw readings are off g while it lasts and agree again after it)
-            fr = min(w_raw * _smooth(_angle(fa, ah), lim / 3.0, lim), w_acc * _smooth(_angle(fa, ag), lim / 3.0, lim))
+            # the undisturbed raw reading disagrees: a state error (a push's readings are off g while
+            # it lasts and agree again after it)
+            fr = w_raw * _smooth(_angle(fa, ah), lim / 3.0, lim)
             far = max(far, fr)
         if mag_use:
             far = max(far, w_mag * _smooth(abs(heading_err), lim / 3.0, lim))
@@ -1158,6 +1170,11 @@ class AdaptiveHybridFilter(OrientationFilter):
             mag_ref = norm * np.array([0.0, math.sqrt(max(0.0, 1.0 - up * up)), up])
         return {
             "lambda": float(s[S_LAMBDA]),
+            "lambda_acc": float(s[S_LAMBDA_A]),
+            "acc_weight": float(s[S_ACC_W]),
+            "mag_weight": float(s[S_MAG_W]),
+            "rest_weight": float(s[S_REST_W]),
+            "recovery": float(s[S_BOOST]),
             "acc_error": float(s[S_ACC_ERR]),
             "mag_error": float(s[S_MAG_ERR]),
             "bias": s[S_BIAS:S_BIAS + 3].copy(),
