@@ -31,6 +31,11 @@ class LinkLostError(TransportError):
     """An open link went away (device unplugged, Bluetooth out of range, peer closed)."""
 
 
+class EndOfData(TransportError):
+    """A finite source (a recording) has delivered everything: the one end-of-data signal of
+    :meth:`drivers.transports.base.Transport.read`. Not a failure: the run is complete."""
+
+
 class DeviceError(HMCSError):
     """A chip is missing, answers with the wrong identity, or refuses its configuration."""
 

@@ -16,7 +16,7 @@ import logging
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,8 @@ RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 DEMO_RESOURCE = "demo.toml"
+#: the longest time any ``[daemon]`` setting may name, seconds (one day)
+MAX_SECONDS = 86400.0
 
 log = logging.getLogger(__name__)
 
@@ -135,6 +137,13 @@ class DaemonConfig:
     gap_reset_s: float = 1.0
     #: status line refresh period
     status_period_s: float = 1.0
+    #: fusion worker threads (node ``i`` goes to worker ``i % fusion_threads``)
+    fusion_threads: int = 1
+    #: read every link that has a file descriptor in one shared I/O thread
+    shared_io: bool = True
+
+
+DAEMON_KEYS = tuple(f.name for f in fields(DaemonConfig))
 
 
 @dataclass(frozen=True, slots=True)
@@ -543,15 +552,21 @@ class _Validator:
         )
 
     def daemon(self, raw: Any) -> DaemonConfig:
-        self.table(raw, "daemon", ("watchdog_s", "queue_size", "backoff_initial_s", "backoff_max_s",
-                                   "gap_reset_s", "status_period_s"))
+        """``[daemon]``; every default is the one :class:`DaemonConfig` declares."""
+        df = DaemonConfig()
+        self.table(raw, "daemon", DAEMON_KEYS)
+        seconds = {}
+        for key in ("watchdog_s", "backoff_initial_s", "backoff_max_s", "gap_reset_s", "status_period_s"):
+            val = self.number(raw, key, f"daemon.{key}", getattr(df, key))
+            if val > MAX_SECONDS:  # 1e308 s would overflow the timers that use it
+                raise self.fail(f"daemon.{key}", f"at most {MAX_SECONDS:g} seconds", raw[key])
+            seconds[key] = val
         d = DaemonConfig(
-            watchdog_s=self.number(raw, "watchdog_s", "daemon.watchdog_s", 1.0),
-            queue_size=self.integer(raw, "queue_size", "daemon.queue_size", 1024, lo=1, hi=1_000_000),
-            backoff_initial_s=self.number(raw, "backoff_initial_s", "daemon.backoff_initial_s", 0.5),
-            backoff_max_s=self.number(raw, "backoff_max_s", "daemon.backoff_max_s", 8.0),
-            gap_reset_s=self.number(raw, "gap_reset_s", "daemon.gap_reset_s", 1.0),
-            status_period_s=self.number(raw, "status_period_s", "daemon.status_period_s", 1.0),
+            queue_size=self.integer(raw, "queue_size", "daemon.queue_size", df.queue_size, lo=1, hi=1_000_000),
+            fusion_threads=self.integer(raw, "fusion_threads", "daemon.fusion_threads", df.fusion_threads,
+                                        lo=1, hi=256),
+            shared_io=self.boolean(raw, "shared_io", "daemon.shared_io", df.shared_io),
+            **seconds,
         )
         if d.backoff_max_s < d.backoff_initial_s:
             raise self.fail("daemon.backoff_max_s", f"a number >= daemon.backoff_initial_s "

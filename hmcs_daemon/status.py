@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Sequence, TextIO
 
+from hmcs_daemon.sinks.base import OutputStatus
 from hmcs_daemon.supervisor import NodeStatus
 
 
@@ -22,10 +23,27 @@ def format_line(s: NodeStatus, name_width: int = 10) -> str:
     return line
 
 
-def format_block(statuses: Sequence[NodeStatus]) -> list[str]:
-    """Every node's line, names aligned."""
+def format_outputs(outputs: Sequence[OutputStatus]) -> str | None:
+    """One line for the outputs that failed or shed rows, for example
+    ``outputs: recorder FAILED (/x/a.dump: No space left on device (errno 28))  RerunSink shed 12``;
+    ``None`` while every output keeps up."""
+    parts = []
+    for o in outputs:
+        if o.failure is not None:
+            parts.append(f"{o.name} FAILED ({o.failure})")
+        elif o.shed:
+            parts.append(f"{o.name} shed {o.shed}")
+    return "outputs: " + "  ".join(parts) if parts else None
+
+
+def format_block(statuses: Sequence[NodeStatus], outputs: Sequence[OutputStatus] = ()) -> list[str]:
+    """Every node's line, names aligned, then the outputs line when an output failed or shed rows."""
     width = max((len(s.name) for s in statuses), default=4)
-    return [format_line(s, width) for s in statuses]
+    lines = [format_line(s, width) for s in statuses]
+    extra = format_outputs(outputs)
+    if extra is not None:
+        lines.append(extra)
+    return lines
 
 
 class StatusPrinter:
@@ -48,15 +66,17 @@ class StatusPrinter:
         self._drawn = 0
         self._calls = 0
 
-    def show(self, statuses: Sequence[NodeStatus], force: bool = False) -> None:
+    def show(self, statuses: Sequence[NodeStatus], force: bool = False,
+             outputs: Sequence[OutputStatus] = ()) -> None:
         """Draw the block (``force``: also on a plain stream between its ``plain_every`` blocks)."""
         self._calls += 1
         if not self._tty and not force and (self._calls - 1) % self.plain_every:
             return
-        lines = [ln[: self.width] for ln in format_block(statuses)]
+        lines = [ln[: self.width] for ln in format_block(statuses, outputs)]
         if self._tty:
             if self._drawn:
                 self.stream.write(f"\x1b[{self._drawn}F")  # up to the first line of the last block
+            lines += [""] * (self._drawn - len(lines))  # clear lines a shorter block leaves
             self.stream.write("".join(f"\x1b[2K{ln}\n" for ln in lines))
             self._drawn = len(lines)
         else:

@@ -1,11 +1,11 @@
-"""Threads, queues, reconnects and health: the running daemon.
+r"""Threads, queues, reconnects and health: the running daemon.
 
 One thread per transport (it opens, reconnects and, unless the shared I/O thread does it, reads the
 link), and fusion workers that each run the pipelines of a group of nodes (by default one worker for
 every node)::
 
-    transport --read--> [recorder] --> decoder --route by node id--> bounded queue --> worker --> sinks
-                                                                     (per node)        NodePipeline
+    transport --read--> decoder --route by node id--> bounded queue --> worker --> output queues --> sinks
+              \--> recorder queue --> recorder              (per node)        NodePipeline  (one thread each)
 
 - The reader never waits for fusion or output: it puts samples into the node's bounded queue without
   blocking, and a full queue drops the sample and counts it (``drops``), never silently. Replays run
@@ -26,10 +26,19 @@ every node)::
   for ``watchdog_s`` (a Bluetooth link can take 20 s to report its loss) is closed and reopened after
   an exponential backoff with jitter (``backoff_initial_s`` doubling up to ``backoff_max_s``), while
   every other link keeps running.
-- Workers feed the sinks; a sink that raises is counted (``sink_errors``) and logged once, and the
-  worker carries on.
-- :meth:`Supervisor.stop` ends the readers, lets the workers drain their queues, then closes the
-  sinks and the recorder, so every file is complete.
+- Workers never call an output: every sink, and the recorder, runs in its own thread behind its own
+  bounded queue (:class:`hmcs_daemon.sinks.base.OutputRunner`), with the outputs policy of
+  ``hmcs_daemon.sinks.base``: in a live run a live output sheds rows (counted) and a lossless one that
+  cannot keep up or whose call raises (disk full, permission) is *failed*: stopped, closed and reported
+  (:meth:`Supervisor.failed_outputs`), while acquisition and the other outputs go on. In a replay
+  (``lossless=True``) every output applies back-pressure instead.
+- There is one read path: both the shared I/O thread and a link's own thread call the link's
+  :meth:`_Link.pump`, and a transport says "no more data" in one way only, by raising
+  :class:`drivers.errors.EndOfData`. Whether a transport can be waited on is its
+  :meth:`~drivers.transports.base.Transport.fileno` (``None``: read in its own thread).
+- :meth:`Supervisor.stop` ends the readers, lets the workers drain their queues, then lets every
+  output finish its queue and close, so every file is complete. ``with Supervisor(...) as sup:``
+  starts and stops it.
 """
 
 from __future__ import annotations
@@ -44,30 +53,87 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
-from drivers.errors import DeviceError, LinkLostError, TransportError
+from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
 from hmcs_daemon.pipeline import NodePipeline
-from hmcs_daemon.sinks.base import NodeOutput, Sink
+from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
 
 
-class _LinkRead:
-    """One open connection of a link, as the shared I/O thread reads it."""
+class _Link:
+    """One link as both read loops see it: the shared I/O thread and the link's own thread call the
+    same :meth:`pump`, so there is one read path (read, record, decode, route) and one end-of-data
+    signal (:class:`drivers.errors.EndOfData`)."""
 
-    __slots__ = ("spec", "lh", "transport", "decoder", "nodes", "accept_any", "route", "backoff", "fd",
+    __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
                  "last_valid", "done", "ended")
 
-    def __init__(self, spec, lh, transport, decoder, nodes, accept_any, route, backoff, fd: int, now: float):
-        self.spec, self.lh, self.transport, self.decoder = spec, lh, transport, decoder
-        self.nodes, self.accept_any, self.route, self.backoff = nodes, accept_any, route, backoff
-        self.fd = fd
-        self.last_valid = now
+    def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
+                 route: dict, backoff: "Backoff") -> None:
+        self.sup, self.spec, self.lh, self.transport, self.decoder = sup, spec, lh, transport, decoder
+        self.route, self.accept_any, self.backoff = route, route.get(None), backoff
+        self.fd = -1
+        self.last_valid = 0.0
         self.done = threading.Event()  # set by the I/O thread once it no longer uses the transport
         self.ended = False  # end of data (True) or a broken link (False)
+
+    def connected(self, now: float) -> None:
+        """A (re)opened connection: the watchdog starts again."""
+        self.last_valid = now
+        self.ended = False
+        rec = self.sup._recorder_out
+        if rec is not None:
+            rec.put(self.sup.recorder.link_opened, self.spec.name, self.spec.url)
+
+    def pump(self, timeout: float) -> bool | None:
+        """Read once (waiting up to ``timeout`` s) and pass the chunk on; ``None`` while the link goes
+        on, ``True`` at end of data, ``False`` when the link broke."""
+        lh = self.lh
+        try:
+            data, t_host = self.transport.read(timeout)
+        except EndOfData:
+            return True
+        except (LinkLostError, DeviceError) as err:
+            lh.link_losses += 1
+            lh.last_error = str(err)
+            log.warning("%s: link lost: %s", self.spec.name, err)
+            return False
+        if data:
+            self.chunk(data, t_host)
+        return None
+
+    def chunk(self, data: bytes, t_host: float) -> None:
+        """Record, decode and route one chunk of bytes."""
+        sup = self.sup
+        # whole nanoseconds, the resolution recordings keep: live and replay see equal times
+        t_host = round(t_host * 1e9) / 1e9 if t_host == t_host else t_host
+        self.lh.bytes_in += len(data)
+        rec = sup._recorder_out
+        if rec is not None:
+            rec.put(sup.recorder.write, self.spec.name, data, t_host)
+        samples = self.decoder.feed(data, t_host)
+        if not samples:
+            return
+        self.last_valid = sup._clock()
+        self.backoff.reset()
+        route, accept_any, lh = self.route, self.accept_any, self.lh
+        for s in samples:
+            sup._route_sample(s, route, accept_any, lh)
+
+    def watchdog_expired(self, now: float) -> bool:
+        """True (counted and logged) when no valid frame came for the supervisor's ``watchdog_s``."""
+        sup = self.sup
+        if not (sup.watchdog_s and sup.reconnect) or now - self.last_valid <= sup.watchdog_s:
+            return False
+        lh = self.lh
+        lh.watchdog_trips += 1
+        lh.last_error = f"no valid frame for {sup.watchdog_s:g} s"
+        log.warning("%s: %s; reconnecting", self.spec.name, lh.last_error)
+        return True
 
 
 class _NodeWork:
@@ -157,7 +223,6 @@ class NodeHealth:
         self.processed = 0
         self.outputs = 0
         self.pipeline_errors = 0
-        self.sink_errors = 0
         self.latencies: deque[float] = deque(maxlen=latency_window)
         self.last_counters: dict = {}
 
@@ -187,19 +252,21 @@ class Supervisor:
     :param links: the transports and the nodes on each.
     :param pipelines: node name -> its :class:`NodePipeline`.
     :param sinks: outputs fed by every worker.
-    :param recorder: raw-byte recorder called by the readers before decoding (``write(link_name, data,
-        t_host)``, ``link_opened(link_name, url)``, ``close()``), or ``None``.
+    :param recorder: raw-byte recorder fed every chunk before decoding, through its own queue and thread
+        (``write(link_name, data, t_host)``, ``link_opened(link_name, url)``, ``close()``), or ``None``.
     :param transport_factory: ``url, **options -> Transport`` (``drivers.transports.open_transport``).
     :param decoder_factory: ``format, **options -> StreamDecoder`` (``drivers.formats.create_decoder``).
     :param watchdog_s: seconds without a valid frame before a link is reopened; ``0`` disables it.
     :param reconnect: reopen failed links (live); ``False`` ends a link at its first failure or end of
         data (replay).
-    :param lossless: readers wait for room in a full queue instead of dropping (replay).
+    :param lossless: a replay: readers wait for room in a full queue instead of dropping, and every
+        output applies back-pressure instead of shedding or failing.
     :param measure_latency: record arrival-to-output latency (meaningless for replayed arrival times).
     :param clock: the host clock arrival times are stamped with (``time.monotonic``).
     :param fusion_threads: worker threads; node ``i`` goes to worker ``i % fusion_threads`` (at most one
         per node). Each node keeps its own bounded queue and drop count whatever the number.
     :param shared_io: read the links that have a file descriptor in one shared I/O thread (see above).
+    :param output_queue_size: calls each output's queue holds before the outputs policy applies.
     """
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
@@ -208,7 +275,8 @@ class Supervisor:
                  backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
-                 fusion_threads: int = 1, shared_io: bool = True) -> None:
+                 fusion_threads: int = 1, shared_io: bool = True,
+                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
         if not (isinstance(fusion_threads, int) and fusion_threads >= 1):
@@ -269,14 +337,21 @@ class Supervisor:
         self._workers: list[threading.Thread] = []
         self._shared_io = bool(shared_io)
         self._io_lock = threading.Lock()
-        self._io_new: list[_LinkRead] = []  # connections handed to the I/O thread, not yet picked up
+        self._io_new: list[_Link] = []  # connections handed to the I/O thread, not yet picked up
         self._io_thread: threading.Thread | None = None
         self._rate_prev: dict[str, tuple[float, int]] = {}
-        self._sink_failed: set[int] = set()
+        self.output_queue_size = int(output_queue_size)
+        self.outputs: list[SinkOutput] = []  # made in start(): each output's thread and queue
+        self._recorder_out: OutputRunner | None = None
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        """Start every worker, then every reader."""
+        """Start every output's thread, every worker, then every reader."""
+        self.outputs = [SinkOutput(sink, replay=self.lossless, queue_size=self.output_queue_size)
+                        for sink in self.sinks]
+        if self.recorder is not None:
+            self._recorder_out = OutputRunner("recorder", lossless=True, close=self.recorder.close,
+                                              replay=self.lossless, queue_size=self.output_queue_size)
         for k, nodes in enumerate(self._worker_nodes):
             if not nodes:
                 continue
@@ -321,23 +396,37 @@ class Supervisor:
             w.queue.put((w, _STOP))  # after the readers: every queued sample is processed first
         for t in self._workers:
             t.join(timeout)
-        for sink in self.sinks:
-            try:
-                sink.close()
-            except Exception:  # a failing sink must not keep the others' files open
-                log.exception("closing sink %s failed", type(sink).__name__)
-        if self.recorder is not None:
-            try:
-                self.recorder.close()
-            except Exception:
-                log.exception("closing the recorder failed")
+        for output in self.outputs:  # each finishes its queue, then closes its sink
+            output.close()
+        if self._recorder_out is not None:
+            self._recorder_out.close()
+
+    def __enter__(self) -> "Supervisor":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def failed_outputs(self) -> list[OutputStatus]:
+        """The outputs that failed (stopped, with the reason)."""
+        return [o for o in self.output_status() if o.failure is not None]
+
+    def output_status(self) -> list[OutputStatus]:
+        """One snapshot per output (the recorder included)."""
+        out = [o.status() for o in self.outputs]
+        r = self._recorder_out
+        if r is not None:
+            out.append(OutputStatus(r.name, r.kind, r.calls, r.shed, r.failure))
+        return out
 
     # ------------------------------------------------------------------------------ reader
     def _reader(self, spec: LinkSpec) -> None:
+        """A link's own thread: set it up, open it, hand it to the shared I/O thread or read it here,
+        and reopen it after a loss until the daemon stops (or, without ``reconnect``, until it ends)."""
         lh = self.link_health[spec.name]
         route = self._route[spec.name]
-        nodes = {name: self._work[name] for name in route.values()}
-        accept_any = route.get(None)
         backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
         try:
             decoder = self._decoder_factory(spec.format, **spec.decoder_options)
@@ -348,6 +437,7 @@ class Supervisor:
             log.error("%s: cannot set up link %s: %s", spec.name, spec.url, err)
             self._end_nodes(spec)
             return
+        link = _Link(self, spec, lh, transport, decoder, route, backoff)
         ended = False
         try:
             while not self._stop.is_set() and not ended:
@@ -374,14 +464,12 @@ class Supervisor:
                 # cannot pass the CRC (it is slid over and counted as a resync), and keeping the
                 # sequence and clock-unwrap state makes a replay, which sees no reconnects, decode
                 # exactly as the live run did.
-                if self.recorder is not None:
-                    self.recorder.link_opened(spec.name, spec.url)
-                fd = self._descriptor(transport)
-                if fd is None:
-                    ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
+                link.connected(self._clock())
+                fd = transport.fileno() if self._io_thread is not None else None
+                if fd is None or fd < 0:
+                    ended = self._read_here(link)
                 else:
-                    ended = self._read_shared(_LinkRead(spec, lh, transport, decoder, nodes, accept_any, route,
-                                                        backoff, fd, self._clock()))
+                    ended = self._read_shared(link, fd)
                 transport.close()
                 if ended or self._stop.is_set():
                     break
@@ -400,158 +488,97 @@ class Supervisor:
             if not self.reconnect or ended:
                 self._end_nodes(spec)
 
-    def _descriptor(self, transport) -> int | None:
-        """The open transport's file descriptor when the shared I/O thread can wait on it, else None."""
-        if self._io_thread is None:
-            return None
-        fileno = getattr(transport, "fileno", None)
-        if not callable(fileno):
-            return None
-        try:
-            fd = fileno()
-        except Exception:
-            return None
-        return fd if isinstance(fd, int) and fd >= 0 else None
+    def _read_here(self, link: "_Link") -> bool:
+        """Read one connection in the link's own thread; True at end of data, False when it broke."""
+        timeout = self.read_timeout_s
+        while not self._stop.is_set():
+            result = link.pump(timeout)
+            if result is not None:
+                return result
+            if link.watchdog_expired(self._clock()):
+                return False
+        return False
 
-    def _read_shared(self, conn: _LinkRead) -> bool:
+    def _read_shared(self, link: "_Link", fd: int) -> bool:
         """Hand one connection to the I/O thread and wait until it broke or ended (or the daemon stops);
         returns True at end of data. The transport is not touched by the I/O thread afterwards."""
+        link.fd = fd
+        link.done.clear()
         with self._io_lock:
-            self._io_new.append(conn)
+            self._io_new.append(link)
         io = self._io_thread
-        while not conn.done.wait(0.5):
+        while not link.done.wait(0.5):
             if io is None or not io.is_alive():  # the I/O thread failed: read here instead
                 with self._io_lock:
-                    if conn in self._io_new:
-                        self._io_new.remove(conn)
-                if not conn.done.is_set():
-                    return self._read_until_broken(conn.spec, conn.lh, conn.transport, conn.decoder, conn.nodes,
-                                                   conn.accept_any, conn.route, conn.backoff)
-        return conn.ended
+                    if link in self._io_new:
+                        self._io_new.remove(link)
+                if not link.done.is_set():
+                    return self._read_here(link)
+        return link.ended
 
     def _io_loop(self) -> None:
-        """The shared I/O thread: wait on every handed-over descriptor at once, read what is ready, decode
-        and route it, and give a connection back to its link's thread when it breaks or falls silent."""
+        """The shared I/O thread: wait on every handed-over descriptor at once, read what is ready
+        (the same :meth:`_Link.pump` a link's own thread calls), and give a connection back to its
+        link's thread when it breaks, ends or falls silent. Closing a transport (pyserial's socket
+        ``close()`` sleeps 0.3 s) is always left to the link's own thread."""
         import selectors
 
         sel = selectors.DefaultSelector()
-        conns: dict[int, _LinkRead] = {}
+        conns: dict[int, _Link] = {}
 
-        def release(conn: _LinkRead, ended: bool) -> None:
+        def release(link: _Link, ended: bool) -> None:
             try:
-                sel.unregister(conn.fd)
+                sel.unregister(link.fd)
             except (KeyError, ValueError, OSError):
                 pass
-            conns.pop(conn.fd, None)
-            conn.ended = ended
-            conn.done.set()
+            conns.pop(link.fd, None)
+            link.ended = ended
+            link.done.set()
 
         try:
             while not self._stop.is_set():
                 if self._io_new:
                     with self._io_lock:
                         new, self._io_new = self._io_new, []
-                    for conn in new:
+                    for link in new:
                         try:
-                            sel.register(conn.fd, selectors.EVENT_READ, conn)
-                            conns[conn.fd] = conn
+                            sel.register(link.fd, selectors.EVENT_READ, link)
+                            conns[link.fd] = link
                         except (KeyError, ValueError, OSError) as err:  # closed meanwhile: reopened
-                            conn.lh.last_error = str(err)
-                            conn.done.set()
+                            link.lh.last_error = str(err)
+                            link.done.set()
                 if not conns:
                     self._stop.wait(0.01)
                     continue
-                ready = sel.select(self.read_timeout_s)
-                for key, _ in ready:
-                    conn = key.data
-                    lh = conn.lh
-                    try:
-                        data, t_host = conn.transport.read(0.0)
-                    except EOFError:
-                        release(conn, True)
-                        continue
-                    except (LinkLostError, DeviceError) as err:
-                        lh.link_losses += 1
-                        lh.last_error = str(err)
-                        log.warning("%s: link lost: %s", conn.spec.name, err)
-                        release(conn, bool(getattr(conn.transport, "at_end", False)))
-                        continue
-                    if data:
-                        self._chunk(conn.spec, lh, conn.decoder, conn.nodes, conn.accept_any, conn.route,
-                                    conn.backoff, data, t_host, conn)
+                for key, _ in sel.select(self.read_timeout_s):
+                    link = key.data
+                    result = link.pump(0.0)
+                    if result is not None:
+                        release(link, result)
                 if self.watchdog_s and self.reconnect:
                     now = self._clock()
-                    for conn in list(conns.values()):
-                        if now - conn.last_valid > self.watchdog_s:
-                            conn.lh.watchdog_trips += 1
-                            conn.lh.last_error = f"no valid frame for {self.watchdog_s:g} s"
-                            log.warning("%s: %s; reconnecting", conn.spec.name, conn.lh.last_error)
-                            release(conn, False)
+                    for link in list(conns.values()):
+                        if link.watchdog_expired(now):
+                            release(link, False)
         except Exception:  # the link threads notice and read their links themselves
             log.exception("the shared I/O thread failed; links are read by their own threads")
         finally:
-            for conn in list(conns.values()):
-                release(conn, False)
+            for link in list(conns.values()):
+                release(link, False)
             with self._io_lock:
-                for conn in self._io_new:
-                    conn.done.set()
+                for link in self._io_new:
+                    link.done.set()
                 self._io_new = []
             sel.close()
 
-    def _chunk(self, spec, lh, decoder, nodes, accept_any, route, backoff, data: bytes, t_host: float,
-               conn: _LinkRead | None = None) -> bool:
-        """Record, decode and route one chunk of bytes; True when it held at least one valid frame."""
-        # whole nanoseconds, the resolution recordings keep: live and replay see equal times
-        t_host = round(t_host * 1e9) / 1e9 if t_host == t_host else t_host
-        lh.bytes_in += len(data)
-        if self.recorder is not None:
-            self.recorder.write(spec.name, data, t_host)
-        samples = decoder.feed(data, t_host)
-        if not samples:
-            return False
-        if conn is not None:
-            conn.last_valid = self._clock()
-        backoff.reset()
-        for s in samples:
-            self._route_sample(s, route, accept_any, nodes, lh)
-        return True
-
-    def _read_until_broken(self, spec, lh, transport, decoder, nodes, accept_any, route, backoff) -> bool:
-        """Read one connection; returns True at end of data (replay), False when the link broke."""
-        last_valid = self._clock()
-        while not self._stop.is_set():
-            try:
-                data, t_host = transport.read(self.read_timeout_s)
-            except EOFError:
-                return True
-            except (LinkLostError, DeviceError) as err:
-                lh.link_losses += 1
-                lh.last_error = str(err)
-                log.warning("%s: link lost: %s", spec.name, err)
-                if getattr(transport, "at_end", False):
-                    return True
-                return False
-            now = self._clock()
-            if data:
-                if self._chunk(spec, lh, decoder, nodes, accept_any, route, backoff, data, t_host):
-                    last_valid = now
-            elif getattr(transport, "at_end", False):
-                return True
-            if self.watchdog_s and self.reconnect and now - last_valid > self.watchdog_s:
-                lh.watchdog_trips += 1
-                lh.last_error = f"no valid frame for {self.watchdog_s:g} s"
-                log.warning("%s: %s; reconnecting", spec.name, lh.last_error)
-                return False
-        return False
-
-    def _route_sample(self, s: Sample, route: dict, accept_any, nodes, lh: LinkHealth) -> None:
+    def _route_sample(self, s: Sample, route: dict, accept_any, lh: LinkHealth) -> None:
         name = accept_any if accept_any is not None else route.get(s.node_id)
         if name is None:
             if lh.foreign == 0:
                 log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
             lh.foreign += 1
             return
-        w = nodes[name]
+        w = self._work[name]
         nh = w.nh
         if nh.queued - nh.processed >= self.queue_size:
             if self.lossless:
@@ -574,7 +601,7 @@ class Supervisor:
     def _worker(self, k: int) -> None:
         q = self._worker_queues[k]
         live = set(self._worker_nodes[k])  # nodes whose stream has not ended
-        sinks = self.sinks
+        outputs = self.outputs
         clock = self._clock if self.measure_latency else None
         while live:
             w, item = q.get()
@@ -604,23 +631,14 @@ class Supervisor:
                     ds = dec.stats
                     c["crc_errors"] = ds.crc_errors
                     c["resyncs"] = ds.resyncs
-                self._deliver(out, sinks, nh)
+                for output in outputs:
+                    output.handle(out)
                 nh.outputs += 1
                 nh.last_counters = c
                 if clock is not None:
                     nh.latencies.append(clock() - item.t_host)
             # counted once the sample is through, so the reader's bound covers the sample in hand too
             nh.processed += 1
-
-    def _deliver(self, out: NodeOutput, sinks: list[Sink], nh: NodeHealth) -> None:
-        for sink in sinks:
-            try:
-                sink.handle(out)
-            except Exception:
-                nh.sink_errors += 1
-                if id(sink) not in self._sink_failed:
-                    self._sink_failed.add(id(sink))
-                    log.exception("sink %s failed; counting further errors silently", type(sink).__name__)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
@@ -640,7 +658,7 @@ class Supervisor:
                 name=name, state=lh.state, rate_hz=rate, outputs=nh.outputs, drops=nh.drops,
                 lost=int(nh.last_counters.get("lost", 0)), crc_errors=int(ds.get("crc_errors", 0)),
                 resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
-                errors=nh.pipeline_errors + nh.sink_errors + lh.foreign, latency_ms_median=med,
+                errors=nh.pipeline_errors + lh.foreign, latency_ms_median=med,
                 latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
             ))
         return out

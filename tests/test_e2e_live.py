@@ -148,7 +148,7 @@ def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
         q_ref = ref.update_batch(trace.gyr[j], trace.acc[j], trace.mag[j], dts)
         assert np.degrees(Q.angle_between(q, q_ref)).max() < 0.05, n.name
         st = sup.node_health[n.name]
-        assert st.drops == 0 and st.pipeline_errors == 0 and st.sink_errors == 0
+        assert st.drops == 0 and st.pipeline_errors == 0 and not sup.failed_outputs
 
 
 def test_truth_index_follows_a_looping_server():

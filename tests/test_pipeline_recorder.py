@@ -16,6 +16,7 @@ def test_recorder_round_trip(tmp_path):
     for data, t in chunks:
         rec.write("upper_arm", data, t)
     rec.write("a+b", b"xyz", 5.5)
+    rec.link_opened("any", "/dev/ttyUSB0")  # connected, sent nothing: an empty dump
     rec.write("unknown", b"ignored", 1.0)
     rec.close()
     rec.close()
@@ -34,5 +35,7 @@ def test_recorder_names_config_file(tmp_path):
     cfg = tmp_path / "arm.toml"
     cfg.write_text("")
     rec = Recorder(tmp_path / "r", [LinkSpec("n", "/dev/x", "hmcs", {None: "n"})], config_path=cfg)
+    assert not (tmp_path / "r").exists()  # nothing is made before the link connects
+    rec.link_opened("n", "/dev/x")
     rec.close()
     assert DumpReader(tmp_path / "r" / "n.dump").metadata["config"] == str(cfg.resolve())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from drivers.dump import DumpWriter
-from drivers.errors import LinkLostError, PortNotFoundError
+from drivers.errors import EndOfData, LinkLostError, PortNotFoundError
 from drivers.fakes import FakeClock, FakeHMC5883L, FakeI2CBus, FakeMPU6050
 from drivers.formats.node_frame import NodeFrameDecoder
 from drivers.transports import open_transport
@@ -53,7 +53,7 @@ def test_end_of_replay_is_a_link_lost_and_eof_and_repeats(tmp_path):
     for _ in range(2):
         with pytest.raises(EndOfReplay) as e:
             tr.read()
-        assert isinstance(e.value, LinkLostError) and isinstance(e.value, EOFError)
+        assert isinstance(e.value, EndOfData) and not isinstance(e.value, LinkLostError)
         assert "2 chunks" in str(e.value)
     tr.close()
     tr.open()  # opening again starts over

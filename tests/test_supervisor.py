@@ -8,7 +8,8 @@ import time
 
 import pytest
 
-from drivers.errors import LinkLostError, PortNotFoundError
+from drivers.errors import EndOfData, LinkLostError, PortNotFoundError
+from drivers.transports.base import Transport
 from drivers.formats.node_frame import encode_imu_frame, pack_fs
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import Sink
@@ -23,7 +24,7 @@ def frame(node_id: int, seq: int) -> bytes:
     return encode_imu_frame(node_id, seq, seq * 10_000, (0, 0, 2048), 0, (0, 0, 0), (100, 0, -200), 1, FS)
 
 
-class ScriptedTransport:
+class ScriptedTransport(Transport):
     """Plays a script: bytes are delivered, exceptions raised, ``None`` is a read timeout; after the
     script the link is silent. ``open_errors`` opens fail first."""
 
@@ -143,13 +144,15 @@ def test_open_failures_retry_with_backoff():
     assert lh.open_failures == 3 and t.opens == 1 and "no such port" in lh.last_error
 
 
-def test_failing_sink_counted_and_others_still_fed():
+def test_failing_sink_is_a_failed_output_and_others_still_fed():
     good, bad = ListSink(), ListSink(fail=True)
     sup, _ = make({"/dev/a": [frame(1, i) for i in range(5)]}, sinks=[bad, good], watchdog_s=0)
-    sup.start()
-    assert wait_for(lambda: len(good.outputs) == 5)
-    sup.stop()
-    assert sup.node_health["dev_a"].sink_errors == 5 and bad.closed and good.closed
+    with sup:
+        assert wait_for(lambda: len(good.outputs) == 5)
+        assert sup.node_health["dev_a"].outputs == 5
+    assert bad.closed and good.closed
+    failed = sup.failed_outputs
+    assert [f.name for f in failed] == ["ListSink"] and "sink broke" in failed[0].failure
 
 
 def test_foreign_node_ids_counted():
@@ -162,7 +165,7 @@ def test_foreign_node_ids_counted():
 
 
 def test_no_reconnect_mode_ends_links_and_drains_everything():
-    data = [frame(1, i) for i in range(300)] + [EOFError()]
+    data = [frame(1, i) for i in range(300)] + [EndOfData()]
     sink = ListSink()
     sup, _ = make({"/dev/a": data}, sinks=[sink], reconnect=False, lossless=True, queue_size=4)
     sup.start()

@@ -10,6 +10,7 @@ import threading
 import time
 
 from drivers.errors import LinkLostError
+from drivers.transports.base import Transport
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.supervisor import LinkSpec, Supervisor
 from tests.test_pipeline import RecordingFilter
@@ -17,7 +18,7 @@ from tests.test_supervisor import ListSink, frame
 from tests.waiting import wait_for
 
 
-class PipeTransport:
+class PipeTransport(Transport):
     """A link behind an ``os.pipe``: the test writes frames into it; ``fileno`` lets the supervisor wait
     on it. Closing the write end (``hang_up``) makes the next read a lost link; the next ``open`` makes
     a new pipe."""

@@ -26,8 +26,16 @@ class Transport(abc.ABC):
         """Wait up to ``timeout`` seconds for data.
 
         :returns: ``(data, t_host)``: the bytes (``b""`` on timeout) and their arrival time in seconds.
+        :raises drivers.errors.EndOfData: a finite source has nothing more (the only end-of-data signal:
+            an empty read is a timeout, never the end).
         :raises drivers.errors.LinkLostError: when the link went away; :meth:`open` may be called again.
         """
+
+    def fileno(self) -> int | None:
+        """The open link's file descriptor, when the caller may wait for data on it with ``select``
+        (then :meth:`read` with ``timeout=0`` returns what is there without blocking); ``None`` (the
+        default) when it has none and must be read by a thread of its own."""
+        return None
 
     @abc.abstractmethod
     def close(self) -> None:
@@ -47,3 +55,6 @@ class Transport(abc.ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+__all__ = ["Transport"]

@@ -11,8 +11,8 @@ URL: ``replay:PATH[?speed=1.0&raw_bps=3500&raw_chunk=35]``.
 :meth:`ReplayTransport.read` returns one recorded chunk per call with its **recorded** arrival time
 (not the replay's wall time), so the decoder and pipeline see exactly what the live run saw. With
 ``speed > 0`` it sleeps until the chunk is due, relative to the first chunk. After the last chunk it
-raises :class:`EndOfReplay` (a :class:`drivers.errors.LinkLostError` and an ``EOFError``) and sets
-``at_end``; opening again starts from the beginning. Everything after the first ``?`` is options,
+raises :class:`EndOfReplay` (a :class:`drivers.errors.EndOfData`, the one end-of-data signal of
+every transport, and an ``EOFError``) and sets ``at_end``; opening again starts from the beginning. Everything after the first ``?`` is options,
 so a path containing ``?`` cannot be replayed by URL.
 """
 
@@ -26,7 +26,7 @@ from pathlib import Path
 from urllib.parse import parse_qsl
 
 from drivers.dump import DumpReader
-from drivers.errors import LinkLostError, PortNotFoundError
+from drivers.errors import EndOfData, LinkLostError, PortNotFoundError
 from drivers.transports.base import Transport
 
 log = logging.getLogger(__name__)
@@ -35,7 +35,7 @@ DEFAULT_RAW_BPS = 3500.0
 DEFAULT_RAW_CHUNK = 35
 
 
-class EndOfReplay(LinkLostError, EOFError):
+class EndOfReplay(EndOfData, EOFError):
     """The recording has no more chunks (not an error of the link: the run is complete)."""
 
 

@@ -22,8 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.cli.run import (StopFlag, build_pipelines, live_supervisor, load_config, run_session,
-                                     serve_simulated, without_missing_calibrations)
+    from hmcs_daemon.cli.run import (StopFlag, build_pipelines, finish, live_supervisor, load_config,
+                                     run_session, serve_simulated, without_missing_calibrations)
     from hmcs_daemon.sinks.recorder import Recorder
     from hmcs_daemon.supervisor import links_from_config
 
@@ -31,7 +31,6 @@ def run(args: argparse.Namespace) -> int:
     # a recording is often what the first calibration is made from: a file still to be made is no error
     cfg = without_missing_calibrations(load_config(args.config), err)
     out = Path(args.out) if args.out else cfg.outputs.recorder.dir / time.strftime("%Y%m%d-%H%M%S")
-    recorder = None
     with StopFlag() as stop:
         server, urls = serve_simulated(cfg)
         try:
@@ -41,9 +40,14 @@ def run(args: argparse.Namespace) -> int:
             sup = live_supervisor(cfg, links, build_pipelines(cfg), [], recorder)
             run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
         finally:
-            if recorder is not None:
-                recorder.close()
             if server is not None:
                 server.stop()
-    print(f"hmcs: recorded {recorder.chunks} chunks to {out}; replay with: hmcs replay {out}", file=err)
-    return 0
+    code = finish(sup, err)
+    if recorder.chunks == 0 and code == 0:
+        print("hmcs: error: nothing was recorded (no link delivered a byte)", file=err)
+        code = 1
+    if code == 0:
+        print(f"hmcs: recorded {recorder.chunks} chunks to {out}; replay with: hmcs replay {out}", file=err)
+    else:
+        print(f"hmcs: {recorder.chunks} chunks recorded to {out}", file=err)
+    return code

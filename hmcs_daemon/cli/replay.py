@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -136,11 +137,11 @@ def _ident(name: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.cli.run import StopFlag, build_pipelines, open_sinks, run_session
+    from hmcs_daemon.cli.run import StopFlag, build_pipelines, finish, open_sinks, report_saved, run_session
     from hmcs_daemon.supervisor import Supervisor, links_from_config
 
-    if args.speed < 0:
-        raise SystemExit("hmcs replay: --speed must be >= 0")
+    if not (args.speed >= 0 and math.isfinite(args.speed)):
+        raise ValueError(f"--speed must be a number >= 0 (0 = as fast as possible), got {args.speed!r}")
     dumps = expand(args.dumps)
     cfg, urls = plan_replay(dumps, args.config, args.format, args.speed)
     err = sys.stderr
@@ -151,14 +152,18 @@ def run(args: argparse.Namespace) -> int:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
         sinks = open_sinks(cfg, args, err)
+        d = cfg.daemon
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
-                         measure_latency=False, queue_size=cfg.daemon.queue_size)
+                         measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
+                         shared_io=d.shared_io)
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
                     end_when_done=True)
     total = sum(h.outputs for h in sup.node_health.values())
+    skipped = sum(h.decoder_stats.get("corrupt_records", 0) for h in sup.link_health.values())
     print(f"hmcs: replay done, {total} fused samples", file=err)
-    for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
-    return 0
+    report_saved(sinks, sup, err)
+    code = finish(sup, err)
+    if skipped:
+        print(f"hmcs: error: {skipped} corrupt dump record(s) skipped (see the warnings above)", file=err)
+        code = 1
+    return code

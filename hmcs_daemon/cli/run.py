@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
@@ -189,13 +190,13 @@ class StopFlag:
 
 def live_supervisor(cfg, links: list, pipelines: dict, sinks: list, recorder=None):
     """A :class:`~hmcs_daemon.supervisor.Supervisor` for live links with the config's ``[daemon]``
-    settings (watchdog, queue size, reconnect back-off)."""
+    settings (watchdog, queue size, reconnect back-off, fusion threads, shared I/O)."""
     from hmcs_daemon.supervisor import Supervisor
 
     d = cfg.daemon
     return Supervisor(links, pipelines, sinks, recorder=recorder, watchdog_s=d.watchdog_s,
                       queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
-                      backoff_max_s=d.backoff_max_s)
+                      backoff_max_s=d.backoff_max_s, fusion_threads=d.fusion_threads, shared_io=d.shared_io)
 
 
 def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: StopFlag,
@@ -204,26 +205,64 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
     ``end_when_done``) when every link has ended; everything is flushed and closed on return."""
     from hmcs_daemon.status import StatusPrinter
 
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"--duration must be a positive number of seconds, got {duration!r}")
     printer = StatusPrinter(err) if show_status else None
     period = cfg.daemon.status_period_s
     t_end = None if duration is None else time.monotonic() + duration
-    sup.start()
     try:
-        while True:
-            wait = period if t_end is None else max(0.0, min(period, t_end - time.monotonic()))
-            if stop.event.wait(wait):
-                break
-            if end_when_done and not sup.running:
-                break
-            if printer is not None:
-                printer.show(sup.status())
-            if t_end is not None and time.monotonic() >= t_end:
-                break
+        with sup:
+            while True:
+                wait = period if t_end is None else max(0.0, min(period, t_end - time.monotonic()))
+                if stop.event.wait(wait):
+                    break
+                if end_when_done and not sup.running:
+                    break
+                if printer is not None:
+                    printer.show(sup.status(), outputs=sup.output_status())
+                if t_end is not None and time.monotonic() >= t_end:
+                    break
     finally:
-        sup.stop()
         if printer is not None:
-            printer.show(sup.status(), force=True)
+            printer.show(sup.status(), force=True, outputs=sup.output_status())
             printer.done()
+
+
+def session_problems(sup) -> list[str]:
+    """What went wrong in a finished session, one line each (empty: the job was done as asked):
+    failed outputs, samples dropped because fusion fell behind, links that could never be set up or
+    opened, and a run that fused nothing at all."""
+    problems = [f"output {o.name} failed: {o.failure}" for o in sup.failed_outputs]
+    drops = sum(h.drops for h in sup.node_health.values())
+    if drops:
+        problems.append(f"{drops} samples dropped: fusion could not keep up")
+    for name, lh in sup.link_health.items():
+        if lh.connects == 0:
+            problems.append(f"link {name} ({lh.spec.url}) never connected" +
+                            (f": {lh.last_error}" if lh.last_error else ""))
+        elif lh.state == "failed":
+            problems.append(f"link {name} failed: {lh.last_error}")
+    if sum(h.outputs for h in sup.node_health.values()) == 0 and not any(
+            lh.connects == 0 for lh in sup.link_health.values()):
+        problems.append("no sample was read from any node")
+    return problems
+
+
+def finish(sup, err=sys.stderr) -> int:
+    """Print the session's problems (one line each) and return the exit code: 0 when none, else 1."""
+    problems = session_problems(sup)
+    for line in problems:
+        print(f"hmcs: error: {line}", file=err)
+    return 1 if problems else 0
+
+
+def report_saved(sinks: list, sup, err=sys.stderr) -> None:
+    """``saved PATH`` for each Rerun file whose output did not fail."""
+    failed = {o.name for o in sup.failed_outputs}
+    for sink in sinks:
+        plan = getattr(sink, "plan", None)
+        if plan is not None and plan.save is not None and sink.name not in failed:
+            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
 
 
 # ------------------------------------------------------------------------------------ command
@@ -236,6 +275,7 @@ def run(args: argparse.Namespace) -> int:
         print("hmcs: running the built-in demo (two simulated arm nodes); Ctrl-C to stop", file=err)
     sinks: list = []
     recorder = None
+    sup = None
     with StopFlag() as stop:
         server, urls = serve_simulated(cfg)
         try:
@@ -254,10 +294,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if server is not None:
                 server.stop()
-    for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
-    if recorder is not None:
+    report_saved(sinks, sup, err)
+    code = finish(sup, err)
+    if recorder is not None and not any(o.name == "recorder" for o in sup.failed_outputs):
         print(f"hmcs: recorded to {recorder.directory}; replay with: hmcs replay {recorder.directory}", file=err)
-    return 0
+    return code

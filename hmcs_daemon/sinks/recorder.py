@@ -28,26 +28,27 @@ DEMO = "<demo>"
 class Recorder:
     """Records every link of a run into ``directory``.
 
+    Nothing is created until the first chunk (or connection) of a link arrives, and then in the
+    recorder's own thread (the supervisor runs it behind an
+    :class:`hmcs_daemon.sinks.base.OutputRunner`): a folder that cannot be made or a disk that is full
+    raises there, which fails the recorder alone while acquisition and the other outputs go on.
+
     :param directory: folder for the dumps (created when missing).
     :param links: the run's :class:`hmcs_daemon.supervisor.LinkSpec` objects.
     :param config_path: the config file of the run, or ``None`` for the embedded demo.
     """
 
+    #: a recording must keep every byte (``hmcs_daemon.sinks.base``)
+    lossless = True
+    name = "recorder"
+
     def __init__(self, directory: str | Path, links: Iterable, config_path: str | Path | None = None) -> None:
         self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        config_ref = DEMO if config_path is None else str(Path(config_path).resolve())
+        self._config_ref = DEMO if config_path is None else str(Path(config_path).resolve())
+        self._specs = {spec.name: spec for spec in links}
         self._writers: dict[str, DumpWriter] = {}
         self._lock = threading.Lock()
-        try:
-            for spec in links:
-                nodes = {("*" if k is None else str(k)): v for k, v in spec.nodes.items()}
-                self._writers[spec.name] = DumpWriter(
-                    self.path(spec.name), node=spec.name, url=spec.url, wire_format=spec.format,
-                    metadata={"nodes": nodes, "config": config_ref})
-        except BaseException:
-            self.close()
-            raise
+        self._closed = False
         self.chunks = 0
 
     def path(self, link: str) -> Path:
@@ -58,24 +59,51 @@ class Recorder:
     def paths(self) -> list[Path]:
         return [w.path for w in self._writers.values()]
 
+    def _writer(self, link: str) -> DumpWriter | None:
+        w = self._writers.get(link)
+        if w is not None:
+            return w
+        spec = self._specs.get(link)
+        with self._lock:
+            if spec is None or self._closed:
+                return None
+            self.directory.mkdir(parents=True, exist_ok=True)
+            nodes = {("*" if k is None else str(k)): v for k, v in spec.nodes.items()}
+            w = DumpWriter(self.path(link), node=spec.name, url=spec.url, wire_format=spec.format,
+                           metadata={"nodes": nodes, "config": self._config_ref})
+            self._writers[link] = w
+        return w
+
     def link_opened(self, link: str, url: str) -> None:
-        """A (re)connection of ``link``; the dump needs no marker, the bytes and times tell the story."""
+        """A (re)connection of ``link``: its dump is created (the bytes and times tell the rest)."""
+        self._writer(link)
         log.debug("recording %s (%s) to %s", link, url, self.path(link))
 
     def write(self, link: str, data: bytes, t_host: float) -> None:
-        """One chunk of ``link`` as it arrived at host time ``t_host`` (seconds)."""
-        w = self._writers.get(link)
+        """One chunk of ``link`` as it arrived at host time ``t_host`` (seconds).
+
+        :raises OSError: when the dump cannot be written (the caller fails the recorder).
+        """
+        w = self._writer(link)
         if w is None or w.closed:
             return
         w.write(data, t_host)
         self.chunks += 1
 
     def close(self) -> None:
-        """Flush, sync and close every dump. Idempotent."""
+        """Flush, sync and close every dump. Idempotent.
+
+        :raises OSError: the first error of a dump that could not be completed (after closing all).
+        """
         with self._lock:
+            self._closed = True
             writers, self._writers = list(self._writers.values()), {}
+        first: OSError | None = None
         for w in writers:
             try:
                 w.close()
-            except OSError:
-                log.exception("closing %s failed", w.path)
+            except OSError as err:
+                log.error("closing %s failed: %s", w.path, err)
+                first = first or err
+        if first is not None:
+            raise first
