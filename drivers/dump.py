@@ -113,8 +113,16 @@ class DumpWriter:
         self.metadata = meta
         self._lock = threading.Lock()
         self._f: BinaryIO | None = open(self.path, "wb")
-        self._f.write(_PREAMBLE.pack(MAGIC, VERSION, len(blob)) + blob)
-        self._f.flush()
+        try:
+            self._f.write(_PREAMBLE.pack(MAGIC, VERSION, len(blob)) + blob)
+            self._f.flush()
+        except BaseException:
+            f, self._f = self._f, None
+            try:
+                f.close()
+            except OSError:
+                pass
+            raise
         self._last_flush = clock()
         self.records = 0
         self.bytes = 0

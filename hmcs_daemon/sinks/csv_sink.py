@@ -34,12 +34,17 @@ def _f(x: float) -> str:
 class CsvSink(Sink):
     """Writes every output of node ``N`` to ``directory/N.csv`` with a header line.
 
+    A lossless output: the folder and the files are made on the first row (in the output's own
+    thread), and any error (disk full, permission, a path that is not a folder) is raised with the
+    file's name, which fails this output alone (``hmcs_daemon.sinks.base``).
+
     :param directory: folder for the files; created when missing.
     """
 
+    lossless = True
+
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
         self._files: dict[str, IO[str]] = {}
         self._lock = threading.Lock()
         self._closed = False
@@ -57,6 +62,7 @@ class CsvSink(Sink):
                     raise ValueError("CsvSink is closed")
                 f = self._files.get(node)
                 if f is None:
+                    self.directory.mkdir(parents=True, exist_ok=True)
                     f = open(self.path(node), "w", encoding="ascii", newline="\n")
                     f.write(",".join(COLUMNS) + "\n")
                     self._files[node] = f
@@ -75,12 +81,22 @@ class CsvSink(Sink):
         fields += mag
         fields.append(str(int(out.counters.get("reinit", 0))))
         f = self._file(out.node)
-        f.write(",".join(fields) + "\n")
+        try:
+            f.write(",".join(fields) + "\n")
+        except OSError as err:  # a buffered write's error does not name the file
+            raise OSError(err.errno, err.strerror, str(self.path(out.node))) from err
         self.rows[out.node] += 1
 
     def close(self) -> None:
+        """Flush and close every file; raises the first error (naming its file) after closing all."""
         with self._lock:
             self._closed = True
             files, self._files = self._files, {}
-        for f in files.values():
-            f.close()
+        first: OSError | None = None
+        for node, f in files.items():
+            try:
+                f.close()
+            except OSError as err:
+                first = first or OSError(err.errno, err.strerror, str(self.path(node)))
+        if first is not None:
+            raise first

@@ -69,8 +69,11 @@ class Recorder:
                 return None
             self.directory.mkdir(parents=True, exist_ok=True)
             nodes = {("*" if k is None else str(k)): v for k, v in spec.nodes.items()}
-            w = DumpWriter(self.path(link), node=spec.name, url=spec.url, wire_format=spec.format,
-                           metadata={"nodes": nodes, "config": self._config_ref})
+            try:
+                w = DumpWriter(self.path(link), node=spec.name, url=spec.url, wire_format=spec.format,
+                               metadata={"nodes": nodes, "config": self._config_ref})
+            except OSError as err:
+                raise OSError(err.errno, err.strerror, str(self.path(link))) from err
             self._writers[link] = w
         return w
 
@@ -87,7 +90,10 @@ class Recorder:
         w = self._writer(link)
         if w is None or w.closed:
             return
-        w.write(data, t_host)
+        try:
+            w.write(data, t_host)
+        except OSError as err:  # a buffered write's error does not name the file
+            raise OSError(err.errno, err.strerror, str(w.path)) from err
         self.chunks += 1
 
     def close(self) -> None:
@@ -104,6 +110,6 @@ class Recorder:
                 w.close()
             except OSError as err:
                 log.error("closing %s failed: %s", w.path, err)
-                first = first or err
+                first = first or OSError(err.errno, err.strerror, str(w.path))
         if first is not None:
             raise first
