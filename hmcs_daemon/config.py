@@ -30,6 +30,7 @@ ACCEL_RANGES_G = (2, 4, 8, 16)
 FILTERS = ("ahf", "gda", "hf", "ekf")
 RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_BODY_KEYS = ("model", "alignment", "align_window_s", "pose", "forward", "subject_yaw_deg")
 
 DEMO_RESOURCE = "demo.toml"
 
@@ -139,8 +140,12 @@ class DaemonConfig:
 
 @dataclass(frozen=True, slots=True)
 class BodyConfig:
-    """The body the nodes drive.
+    """One body (one subject) and the nodes that drive it: the ``[body]`` table or one ``[[bodies]]`` table.
 
+    :param name: the subject's name (``[[bodies]]``: required, letters, digits, underscore); ``""`` for
+        the single ``[body]`` table, which keeps today's entity paths and LSL names.
+    :param nodes: names of the configured nodes that drive this body, in config order. ``[body]``: every
+        node that names a segment; ``[[bodies]]``: the table's ``nodes`` list.
     :param model: a shipped template name (``"arm"``, ``"full_body"``) or a body TOML file.
     :param alignment: sensor-to-segment alignment file (``hmcs calibrate``), or ``None``.
     :param align_window_s: ``(start, end)`` seconds after each node's first sample during which the
@@ -153,6 +158,8 @@ class BodyConfig:
 
     model: Path | str
     alignment: Path | None = None
+    name: str = ""
+    nodes: tuple[str, ...] = ()
     align_window_s: tuple[float, float] | None = None
     pose: str = "npose"
     forward: str = "+x"
@@ -168,7 +175,8 @@ class Config:
     filter: FilterConfig = field(default_factory=FilterConfig)
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
-    body: BodyConfig | None = None
+    #: the bodies (subjects): one from ``[body]``, one per ``[[bodies]]`` table, or none
+    bodies: tuple[BodyConfig, ...] = ()
     title: str = ""
 
     def node(self, name: str) -> NodeConfig:
@@ -176,6 +184,28 @@ class Config:
             if n.name == name:
                 return n
         raise KeyError(name)
+
+    @property
+    def body(self) -> BodyConfig | None:
+        """The config's only body, or ``None`` without one. With several bodies this raises
+        ``ValueError``: code that handles one body must be told which (:meth:`body_of`, :attr:`bodies`)."""
+        if len(self.bodies) > 1:
+            raise ValueError(f"{self.path or '<config>'} has {len(self.bodies)} bodies "
+                             f"({', '.join(b.name for b in self.bodies)}); use Config.bodies or Config.body_of(node)")
+        return self.bodies[0] if self.bodies else None
+
+    def body_of(self, node: str) -> BodyConfig | None:
+        """The body node ``node`` drives, or ``None`` (a node of no body)."""
+        for b in self.bodies:
+            if node in b.nodes:
+                return b
+        return None
+
+    def subject_of(self, node: str) -> str:
+        """The subject name of node ``node`` for entity paths and LSL names: its ``[[bodies]]`` name, or
+        ``""`` for the single ``[body]`` and for a node of no body."""
+        b = self.body_of(node)
+        return b.name if b is not None else ""
 
 
 def range_limits(ranges: Ranges) -> dict[str, float]:
@@ -324,7 +354,7 @@ class _Validator:
 
     # ---- sections
     def config(self, raw: dict, path: Path | None) -> Config:
-        self.table(raw, "", ("title", "nodes", "filter", "outputs", "daemon", "body"))
+        self.table(raw, "", ("title", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
         title = self.string(raw, "title", "title", default="", nonempty=False)
         if "nodes" not in raw:
             raise self.fail("nodes", "at least one [[nodes]] table (required key is missing)")
@@ -333,22 +363,74 @@ class _Validator:
             raise self.fail("nodes", "a non-empty array of [[nodes]] tables", nodes_raw)
         nodes = tuple(self.node(n, f"nodes[{i}]") for i, n in enumerate(nodes_raw))
         self.check_nodes(nodes)
-        body = self.body(raw["body"], nodes) if "body" in raw else None
+        if "body" in raw and "bodies" in raw:
+            raise ConfigError(f"{self.source}: body: a config has either one [body] table or [[bodies]] "
+                              f"tables, not both (move [body] into a [[bodies]] table with a name and nodes)")
+        if "bodies" in raw:
+            bodies = self.bodies(raw["bodies"], nodes)
+        elif "body" in raw:
+            bodies = (self.body(raw["body"], nodes, "body", list(range(len(nodes))), name=""),)
+        else:
+            bodies = ()
         return Config(
             path=path,
             nodes=nodes,
             filter=self.filter(raw.get("filter", {})),
             outputs=self.outputs(raw.get("outputs", {})),
             daemon=self.daemon(raw.get("daemon", {})),
-            body=body,
+            bodies=bodies,
             title=title,
         )
 
-    def body(self, raw: Any, nodes: tuple[NodeConfig, ...]) -> BodyConfig:
-        self.table(raw, "body", ("model", "alignment", "align_window_s", "pose", "forward", "subject_yaw_deg"))
-        m = self.string(raw, "model", "body.model")
+    def bodies(self, raw: Any, nodes: tuple[NodeConfig, ...]) -> tuple[BodyConfig, ...]:
+        """``[[bodies]]``: each a name, a model and the node names it uses; a node is in one body at most,
+        and a node that names a segment must be in one."""
+        if not isinstance(raw, list) or not raw or not all(isinstance(b, dict) for b in raw):
+            raise self.fail("bodies", "a non-empty array of [[bodies]] tables", raw)
+        index = {n.name: i for i, n in enumerate(nodes)}
+        names: dict[str, int] = {}
+        owner: dict[str, int] = {}
+        out = []
+        for k, b in enumerate(raw):
+            key = f"bodies[{k}]"
+            self.table(b, key, _BODY_KEYS + ("name", "nodes"))
+            name = self.string(b, "name", f"{key}.name")
+            if not _NAME_RE.match(name):
+                raise self.fail(f"{key}.name", "a subject name of letters, digits and underscores", name)
+            if name in names:
+                raise self.fail(f"{key}.name", f"a unique name (bodies[{names[name]}] is also {name!r})", name)
+            names[name] = k
+            listed = b.get("nodes")
+            if listed is None:
+                raise self.fail(f"{key}.nodes", "an array of the names of the nodes this body uses "
+                                "(required key is missing)")
+            if not isinstance(listed, list) or not listed:
+                raise self.fail(f"{key}.nodes", "a non-empty array of node names", listed)
+            idx = []
+            for j, node in enumerate(listed):
+                where = f"{key}.nodes[{j}]"
+                if not isinstance(node, str) or node not in index:
+                    raise self.fail(where, f"the name of a [[nodes]] table ({', '.join(index)})", node)
+                if node in owner:
+                    other = "this body" if owner[node] == k else f"bodies[{owner[node]}]"
+                    raise self.fail(where, f"a node of one body only ({other} lists {node!r} too)", node)
+                owner[node] = k
+                idx.append(index[node])
+            out.append(self.body(b, nodes, key, idx, name=name))
+        for i, n in enumerate(nodes):
+            if n.segment and n.name not in owner:
+                raise self.fail(f"nodes[{i}].segment", f"a node listed in the nodes of one of the [[bodies]] "
+                                f"({', '.join(names)}) when it names a segment", n.segment)
+        return tuple(out)
+
+    def body(self, raw: Any, nodes: tuple[NodeConfig, ...], key: str, members: list[int], name: str) -> BodyConfig:
+        """One body table at ``key`` (``body`` or ``bodies[k]``); ``members`` are the indexes of the nodes
+        it may use (``[body]``: every node; the ones naming a segment drive it)."""
+        if key == "body":
+            self.table(raw, key, _BODY_KEYS)
+        m = self.string(raw, "model", f"{key}.model")
         # a bare name ("arm", "full_body") picks a template shipped with the package
-        model: Path | str = m if _NAME_RE.match(m) else self.input_path(m, "body.model")
+        model: Path | str = m if _NAME_RE.match(m) else self.input_path(m, f"{key}.model")
         try:
             from hmcs_daemon.body.skeleton import load_body
 
@@ -356,37 +438,51 @@ class _Validator:
         except ImportError:
             skeleton = None
         except (ConfigError, ValueError, OSError) as err:
-            raise ConfigError(f"{self.source}: body.model: {err}") from None
+            raise ConfigError(f"{self.source}: {key}.model: {err}") from None
         if skeleton is not None:
-            names = skeleton.names
-            for i, n in enumerate(nodes):
-                if n.segment and n.segment not in names:
-                    raise self.fail(f"nodes[{i}].segment", f"a segment of body {m!r} ({', '.join(names)})",
+            seg_names = skeleton.names
+            for i in members:
+                n = nodes[i]
+                if n.segment and n.segment not in seg_names:
+                    raise self.fail(f"nodes[{i}].segment", f"a segment of body {m!r} ({', '.join(seg_names)})",
                                     n.segment)
+        if key != "body":
+            # the tracker keys a body's orientations by segment: two nodes on one would overwrite each other
+            seen: dict[str, int] = {}
+            for j, i in enumerate(members):
+                seg = nodes[i].segment
+                if not seg:
+                    raise self.fail(f"nodes[{i}].segment", f"the segment the node drives, since {key}.nodes[{j}] "
+                                    f"lists it (required key is missing)")
+                if seg in seen:
+                    raise self.fail(f"nodes[{i}].segment", f"one node per segment of {key} (nodes[{seen[seg]}] "
+                                    f"drives {seg!r} too)", seg)
+                seen[seg] = i
         alignment = None
         if "alignment" in raw:
-            alignment = self.input_path(self.string(raw, "alignment", "body.alignment"), "body.alignment")
+            alignment = self.input_path(self.string(raw, "alignment", f"{key}.alignment"), f"{key}.alignment")
             if not alignment.is_file():
-                raise self.fail("body.alignment", "an existing alignment file", str(alignment))
+                raise self.fail(f"{key}.alignment", "an existing alignment file", str(alignment))
         window = None
         if "align_window_s" in raw:
             w = raw["align_window_s"]
             if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, (int, float)) and
                                                                  not isinstance(x, bool) for x in w)
                     and 0 <= w[0] < w[1]):
-                raise self.fail("body.align_window_s", "[start, end] seconds with 0 <= start < end", w)
+                raise self.fail(f"{key}.align_window_s", "[start, end] seconds with 0 <= start < end", w)
             window = (float(w[0]), float(w[1]))
-        pose = self.string(raw, "pose", "body.pose", default="npose")
+        pose = self.string(raw, "pose", f"{key}.pose", default="npose")
         if pose not in ("npose", "tpose"):
-            raise self.fail("body.pose", "\"npose\" or \"tpose\"", pose)
-        forward = self.string(raw, "forward", "body.forward", default="+x")
+            raise self.fail(f"{key}.pose", "\"npose\" or \"tpose\"", pose)
+        forward = self.string(raw, "forward", f"{key}.forward", default="+x")
         if forward not in ("+x", "-x", "+y", "-y"):
-            raise self.fail("body.forward", "one of \"+x\", \"-x\", \"+y\", \"-y\"", forward)
+            raise self.fail(f"{key}.forward", "one of \"+x\", \"-x\", \"+y\", \"-y\"", forward)
         yaw = None
         if "subject_yaw_deg" in raw:
-            yaw = self.number(raw, "subject_yaw_deg", "body.subject_yaw_deg", 0.0, positive=False)
-        return BodyConfig(model=model, alignment=alignment, align_window_s=window, pose=pose, forward=forward,
-                          subject_yaw_deg=yaw)
+            yaw = self.number(raw, "subject_yaw_deg", f"{key}.subject_yaw_deg", 0.0, positive=False)
+        used = tuple(nodes[i].name for i in members if key != "body" or nodes[i].segment)
+        return BodyConfig(model=model, alignment=alignment, name=name, nodes=used, align_window_s=window,
+                          pose=pose, forward=forward, subject_yaw_deg=yaw)
 
     def node(self, raw: Any, key: str) -> NodeConfig:
         self.table(raw, key, ("name", "transport", "format", "node_id", "segment", "calibration",

@@ -188,7 +188,8 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
 
     Creates the node's own filter, loads its calibration file (refused when it was made with other
     full-scale settings or for another node) and takes its sensor-to-segment alignment from
-    ``alignment`` (a :class:`hmcs_daemon.body.alignment.Alignment`, optional).
+    ``alignment`` (node name -> :class:`hmcs_daemon.body.alignment.NodeAlignment`, as
+    :func:`load_alignment_for` gives; optional), else from a start-up pose of the node's body.
 
     :raises hmcs_daemon.errors.CalibrationError: for an unusable calibration file.
     """
@@ -207,9 +208,9 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
         corrector = _corrector(cal)
     aligner = None
     startup = None
-    body = cfg.body
-    if alignment is not None and node.name in alignment.nodes:
-        aligner = alignment.nodes[node.name].apply
+    body = cfg.body_of(node.name)
+    if alignment is not None and node.name in alignment:
+        aligner = alignment[node.name].apply
     elif body is not None and body.align_window_s is not None and node.segment:
         from hmcs_daemon.body.skeleton import load_body
 
@@ -225,13 +226,19 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
                         gap_reset_s=d.gap_reset_s, startup_aligner=startup, bias_tracker=tracker)
 
 
-def load_alignment_for(cfg):
-    """The config's alignment file, loaded (``None`` when it names none)."""
-    if cfg.body is None or cfg.body.alignment is None:
-        return None
+def load_alignment_for(cfg) -> dict:
+    """Every body's alignment file, loaded: node name -> ``NodeAlignment`` for the nodes of each body
+    (a body's file is only asked for that body's nodes, so two subjects' files may name the same node
+    names without mixing). Empty when no body names a file."""
     from hmcs_daemon.body.alignment import load_alignment
 
-    return load_alignment(cfg.body.alignment)
+    out: dict = {}
+    for body in cfg.bodies:
+        if body.alignment is None:
+            continue
+        al = load_alignment(body.alignment)
+        out.update({n: al.nodes[n] for n in body.nodes if n in al.nodes})
+    return out
 
 
 def _corrector(cal) -> Corrector:
@@ -331,10 +338,15 @@ class BodyTracker(Sink):
         has its own clock; ``"device"`` pairs on the device time itself, for nodes that share one
         clock (several IMUs on one board, or simulated nodes, which tests run faster than real time
         where no host mapping can follow them).
+    :param nodes: the nodes of this body (``BodyConfig.nodes``); outputs of other nodes are ignored, so
+        one tracker per subject can see every output. ``None``: every node with a segment.
+    :param subject: the subject's name, passed to ``handle_skeleton(..., subject=...)`` when not empty
+        (several bodies); ``""`` keeps the one-body call.
     """
 
     def __init__(self, skeleton, sinks, pace_node: str | None = None, period_s: float = 1 / 30,
-                 forward: str = "+x", history_s: float = 0.5, time_base: str = "mapped") -> None:
+                 forward: str = "+x", history_s: float = 0.5, time_base: str = "mapped",
+                 nodes=None, subject: str = "") -> None:
         if time_base not in ("mapped", "device"):
             raise ValueError(f"time_base must be 'mapped' or 'device', got {time_base!r}")
         if not period_s >= 0:
@@ -348,6 +360,8 @@ class BodyTracker(Sink):
         self.forward = forward
         self.history_s = float(history_s)
         self._mapped = time_base == "mapped"
+        self.nodes = frozenset(nodes) if nodes is not None else None
+        self.subject = subject
         # per segment: (pairing time s, device time s, q_segment (4,)), oldest first
         self._hist: dict[str, deque[tuple[float, float, np.ndarray]]] = {}
         self._pace_segment: str | None = None
@@ -366,6 +380,8 @@ class BodyTracker(Sink):
 
     def handle(self, out: NodeOutput) -> None:
         if not out.segment or not out.counters.get("aligned", 1):
+            return
+        if self.nodes is not None and out.node not in self.nodes:
             return
         s = out.sample
         key = s.extra.get("t_host_mapped", math.nan) if (self._mapped and s.extra) else math.nan
@@ -399,8 +415,12 @@ class BodyTracker(Sink):
         joints = self.skeleton.joint_positions(qs, self.forward)
         angles = body_angles(self.skeleton, qs, self.forward)
         self.updates += 1
-        for sink in self.sinks:
-            sink.handle_skeleton(t, joints, angles)
+        if self.subject:
+            for sink in self.sinks:
+                sink.handle_skeleton(t, joints, angles, subject=self.subject)
+        else:
+            for sink in self.sinks:
+                sink.handle_skeleton(t, joints, angles)
 
     def _pick(self) -> tuple[float, dict[str, np.ndarray]] | None:
         """The pace sample to emit now and every segment's orientation at its time, or ``None``.

@@ -142,7 +142,7 @@ def test_config_is_frozen(tmp_path):
 def test_body_section(tmp_path):
     cfg = config.load(write(tmp_path, NODE + 'segment = "forearm"\n[body]\nmodel = "arm"\n'
                                    'align_window_s = [1, 3.5]\nsubject_yaw_deg = 90\n'))
-    assert cfg.body == config.BodyConfig(model="arm", align_window_s=(1.0, 3.5), subject_yaw_deg=90.0)
+    assert cfg.body == config.BodyConfig(model="arm", nodes=("a",), align_window_s=(1.0, 3.5), subject_yaw_deg=90.0)
     assert config.load_demo().body.model == "arm"
 
 

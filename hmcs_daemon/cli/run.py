@@ -80,24 +80,19 @@ def rerun_plan(cfg, args):
 def open_sinks(cfg, args, err=sys.stderr) -> list:
     """Rerun and CSV sinks as asked for, and the body tracker feeding them the skeleton; prints where
     the data goes."""
-    sinks = []
-    tracker = None
-    if cfg.body is not None:
-        from hmcs_daemon.body.skeleton import load_body
-        from hmcs_daemon.pipeline import BodyTracker
+    from hmcs_daemon.subjects import all_bones, body_trackers
 
-        tracker = BodyTracker(load_body(cfg.body.model), [], forward=cfg.body.forward,
-                              pace_node=next((n.name for n in cfg.nodes if n.segment), None))
+    sinks = []
+    trackers = body_trackers(cfg)  # one per body (subject)
     plan = rerun_plan(cfg, args)
     if plan is not None:
         from hmcs_daemon.sinks.rerun_sink import RerunSink
 
         for line in plan.messages:
             print(f"hmcs: {line}", file=err)
-        bones = tracker.bones() if tracker is not None else None
-        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=bones)
+        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers))
         sinks.append(rr_sink)
-        if tracker is not None:
+        for tracker in trackers:
             tracker.sinks.append(rr_sink)
     csv_dir = Path(args.csv) if getattr(args, "csv", None) else cfg.outputs.csv.dir
     if csv_dir is not None:
@@ -105,8 +100,7 @@ def open_sinks(cfg, args, err=sys.stderr) -> list:
 
         sinks.append(CsvSink(csv_dir))
         print(f"hmcs: writing fused outputs to {csv_dir}/<node>.csv", file=err)
-    if tracker is not None and tracker.sinks:
-        sinks.append(tracker)
+    sinks.extend(t for t in trackers if t.sinks)
     return sinks
 
 

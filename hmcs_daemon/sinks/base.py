@@ -43,8 +43,10 @@ class Sink(abc.ABC):
     @abc.abstractmethod
     def handle(self, out: NodeOutput) -> None: ...
 
-    def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float]) -> None:
-        """Optional: the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``."""
+    def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
+                        subject: str = "") -> None:
+        """Optional: the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``;
+        ``subject`` names the body when the config has several (``[[bodies]]``), else ``""``."""
 
     def close(self) -> None:
         """Flush and close. Idempotent."""

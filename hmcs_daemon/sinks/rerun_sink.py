@@ -483,7 +483,7 @@ class RerunSink(Sink):
         self._latency = collections.deque(maxlen=200_000)
         self._nodes: dict[str, _NodeState] = {}
         self._health_node: str | None = None
-        self._skeleton_static = False
+        self._skeleton_static: set[str] = set()  # subjects whose skeleton style is logged
         self._angle_names: set[str] = set()
         self._last_t = -math.inf
         self._bp_nodes: set[str] = set(self._nodes_hint)
@@ -507,9 +507,12 @@ class RerunSink(Sink):
         if not self._wake.is_set():
             self._wake.set()
 
-    def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float]) -> None:
-        """Queue the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``."""
-        self._put((float(t_dev), joints, angles))
+    def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
+                        subject: str = "") -> None:
+        """Queue the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``;
+        a named ``subject`` (several bodies) logs under ``/world/subjects/<subject>/skeleton`` and
+        ``/subjects/<subject>/joints``."""
+        self._put((float(t_dev), joints, angles, subject))
 
     def _put(self, item: Any) -> None:
         if len(self._queue) >= self._maxsize and self._lossless:
@@ -751,15 +754,15 @@ class RerunSink(Sink):
         if not items:
             return
         by_node: dict[str, list[NodeOutput]] = {}
-        skeleton: list[tuple] = []
+        skeletons: dict[str, list[tuple]] = {}  # per subject
         for it in items:
             if isinstance(it, tuple):
-                skeleton.append(it)
+                skeletons.setdefault(it[3], []).append(it)
             else:
                 by_node.setdefault(it.node, []).append(it)
         self._pending.extend(by_node.items())
-        if skeleton:
-            self._pending.append((None, skeleton))
+        for rows in skeletons.values():
+            self._pending.append((None, rows))
         self._pass_nodes = set(by_node)
 
     def _series_step(self, budget: float | None) -> bool:
@@ -1006,6 +1009,9 @@ class RerunSink(Sink):
         import rerun as rr
 
         rec = self._rec
+        subject = rows[0][3]
+        world = f"/world/subjects/{subject}/skeleton" if subject else "/world/skeleton"
+        joints_root = f"/subjects/{subject}/joints" if subject else "/joints"
         names = list(rows[0][1].keys())
         same = [r for r in rows if list(r[1].keys()) == names]
         if len(same) != len(rows):  # the joint set changed within one pass: keep the first set's rows
@@ -1027,22 +1033,22 @@ class RerunSink(Sink):
         else:
             strips = pos  # one strip per row through all joints
             per_row = 1
-        if not self._skeleton_static:
-            self._skeleton_static = True
-            rec.log("/world/skeleton/bones", rr.LineStrips3D.from_fields(radii=[0.015], colors=[(200, 200, 200)]),
+        if subject not in self._skeleton_static:
+            self._skeleton_static.add(subject)
+            rec.log(f"{world}/bones", rr.LineStrips3D.from_fields(radii=[0.015], colors=[(200, 200, 200)]),
                     static=True)
-            rec.log("/world/skeleton/joints", rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)]),
+            rec.log(f"{world}/joints", rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)]),
                     static=True)
         if per_row:
-            self._send("/world/skeleton/bones", tcol,
+            self._send(f"{world}/bones", tcol,
                        rr.LineStrips3D.columns(strips=strips).partition([per_row] * n))
-        self._send("/world/skeleton/joints", tcol,
+        self._send(f"{world}/joints", tcol,
                    rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([len(names)] * n))
         angle_keys = [k for k in rows[0][2].keys()]
         for key in angle_keys:
-            path = f"/joints/{key}"
-            if key not in self._angle_names:
-                self._angle_names.add(key)
+            path = f"{joints_root}/{key}"
+            if path not in self._angle_names:
+                self._angle_names.add(path)
                 rec.log(path, rr.SeriesLines(names=[key]), static=True)
             vals = np.array([float(r[2].get(key, np.nan)) for r in rows])
             self._scalars(path, np.round(t * 1e9).astype(np.int64), vals)
