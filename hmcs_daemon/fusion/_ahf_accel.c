@@ -7,7 +7,8 @@
  * off (setup.py passes -ffp-contract=off) so no fused multiply-add changes the rounding.
  *
  *   step(params, state, gyr, acc, mag, dt)        one sample; state updated in place; returns None
- *   batch(params, state, gyr, acc, mag, dt, out)  N samples over (N,3) float64 arrays; out (N,4)
+ *   batch(params, state, gyr, acc, mag, dt, out[, states])  N samples over (N,3) float64 arrays; out (N,4);
+ *                                                 states (N, N_STATE) or None: the state after each sample
  *
  * Units: rad/s, m/s^2, microtesla, seconds. Quaternions [w, x, y, z], body to ENU earth.
  */
@@ -800,13 +801,14 @@ static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t n, Py_ssize_t col
 
 static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    Py_buffer pv, sv, gv, av, mv, dv, ov;
+    Py_buffer pv, sv, gv, av, mv, dv, ov, xv;
     int have_mag, dt_mode; /* 0 None, 1 scalar, 2 array */
+    int have_states;
     double dt_scalar = 0.0;
     Py_ssize_t n, i;
     (void)self;
-    if (nargs != 7) {
-        PyErr_SetString(PyExc_TypeError, "batch(params, state, gyr, acc, mag, dt, out)");
+    if (nargs != 7 && nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "batch(params, state, gyr, acc, mag, dt, out[, states])");
         return NULL;
     }
     if (!get_params(args[0], &pv)) return NULL;
@@ -833,10 +835,12 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
             dt_mode = 2;
         }
     }
+    have_states = nargs == 8 && args[7] != Py_None;
+    if (have_states && !get_rows(args[7], &xv, n, N_STATE, 1, "states")) goto fail7;
     {
         const double *P = (const double *)pv.buf, *G = (const double *)gv.buf, *A = (const double *)av.buf;
         const double *M = have_mag ? (const double *)mv.buf : NULL, *D = dt_mode == 2 ? (const double *)dv.buf : NULL;
-        double *S = (double *)sv.buf, *O = (double *)ov.buf;
+        double *S = (double *)sv.buf, *O = (double *)ov.buf, *X = have_states ? (double *)xv.buf : NULL;
         Py_BEGIN_ALLOW_THREADS
         for (i = 0; i < n; i++) {
             const double *g = G + 3 * i, *a = A + 3 * i, *m = NULL;
@@ -856,9 +860,11 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
                      (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing);
             if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
             O[4 * i] = S[0]; O[4 * i + 1] = S[1]; O[4 * i + 2] = S[2]; O[4 * i + 3] = S[3];
+            if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));
         }
         Py_END_ALLOW_THREADS
     }
+    if (have_states) PyBuffer_Release(&xv);
     if (dt_mode == 2) PyBuffer_Release(&dv);
     if (have_mag) PyBuffer_Release(&mv);
     PyBuffer_Release(&av);
@@ -867,6 +873,8 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
     PyBuffer_Release(&sv);
     PyBuffer_Release(&pv);
     Py_RETURN_NONE;
+fail7:
+    if (dt_mode == 2) PyBuffer_Release(&dv);
 fail6:
     if (have_mag) PyBuffer_Release(&mv);
 fail5:
@@ -885,7 +893,8 @@ static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))py_step, METH_FASTCALL,
      "step(params, state, gyr, acc, mag, dt): advance the AHF state one sample in place."},
     {"batch", (PyCFunction)(void (*)(void))py_batch, METH_FASTCALL,
-     "batch(params, state, gyr, acc, mag, dt, out): run N samples; quaternions written to out (N, 4)."},
+     "batch(params, state, gyr, acc, mag, dt, out[, states]): run N samples; quaternions written to out (N, 4), "
+     "the state after each sample to states (N, N_STATE) unless it is None."},
     {NULL, NULL, 0, NULL}
 };
 

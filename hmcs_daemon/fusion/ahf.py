@@ -87,6 +87,8 @@ REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetomete
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
+#: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
+_STATE_BLOCK = 8192
 _LAMBDA_SOURCES = {"estimate": 0.0, "reference": 1.0}
 _TINY = 1e-12
 
@@ -674,9 +676,10 @@ def _py_step(P, state, gyr, acc, mag, dt):
     state[:] = S
 
 
-def _py_batch(P, state, gyr, acc, mag, dt, out):
+def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
     """Reference batch loop (same contract as ``_ahf_accel.batch``): ``mag`` rows with a NaN are
-    6-axis samples; ``dt`` is None, a float or an (N,) array whose NaN entries mean nominal."""
+    6-axis samples; ``dt`` is None, a float or an (N,) array whose NaN entries mean nominal; the state
+    after each sample is written to ``states`` (N, N_STATE) unless it is None."""
     S = state.tolist()
     n = gyr.shape[0]
     dts = None if dt is None or np.ndim(dt) == 0 else np.asarray(dt, dtype=float)
@@ -697,7 +700,91 @@ def _py_batch(P, state, gyr, acc, mag, dt, out):
         if dflag:
             S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
         out[i] = S[0:4]
+        if states is not None:
+            states[i] = S
     state[:] = S
+
+
+#: offset and length of each state field, by name (from STATE_FIELDS)
+_FIELD_AT: dict[str, tuple[int, int]] = {}
+_at = 0
+for _name, _len in STATE_FIELDS:
+    _FIELD_AT[_name] = (_at, _len)
+    _at += _len
+assert _at == N_STATE, "STATE_FIELDS must cover the state vector"
+del _at, _name, _len
+
+#: the flag bits exposed as boolean internals, in the order of :attr:`AdaptiveHybridFilter.internals`
+_FLAG_INTERNALS: tuple[tuple[str, int], ...] = (
+    ("acc_rejected", ACC_REJECTED), ("mag_rejected", MAG_REJECTED), ("acc_invalid", ACC_INVALID),
+    ("mag_invalid", MAG_INVALID), ("mag_missing", MAG_MISSING), ("gyr_invalid", GYR_INVALID),
+    ("acc_recovery", ACC_RECOVERY), ("mag_recovery", MAG_RECOVERY), ("dt_replaced", DT_REPLACED),
+    ("rest", REST), ("reinit", REINIT),
+)
+
+
+def _field(S: np.ndarray, name: str) -> np.ndarray:
+    """The state field ``name`` of a state vector (N_STATE,) or of states (N, N_STATE): a scalar
+    field as (...,), a vector field as (..., n)."""
+    i, n = _FIELD_AT[name]
+    return S[..., i] if n == 1 else S[..., i:i + n]
+
+
+#: internals copied from a state field of the same name, and their position among the internals
+_COPIED = ("lambda", "acc_error", "mag_error", "bias")
+
+
+def _dip_deg(up: np.ndarray) -> np.ndarray:
+    """Field dip, degrees positive down, from ``mag_ref_up`` (the Up component of the unit reference).
+    numpy's ``arcsin`` in both this and :func:`_internals_one` (it may round unlike ``math.asin``
+    where numpy uses SIMD code), so the batch and the property give the same bits."""
+    return -np.degrees(np.arcsin(np.clip(up, -1.0, 1.0)))
+
+
+def internals_of(S: np.ndarray) -> dict[str, np.ndarray]:
+    """The internal values of states ``S`` (N, N_STATE) as arrays, one row per state, under the names
+    and with the values of :attr:`AdaptiveHybridFilter.internals` (scalars (N,), vectors (N, 3); a
+    ``mag_ref`` that is None there is a row of NaN here). Vectorised; read through ``STATE_FIELDS``."""
+    f = _field(S, "flags").astype(np.int64)
+    norm = _field(S, "mag_ref_norm").copy()
+    up = _field(S, "mag_ref_up")
+    have = norm > 0
+    mag_ref = norm[:, None] * np.stack((np.zeros_like(up), np.sqrt(np.maximum(0.0, 1.0 - up * up)), up), axis=1)
+    mag_ref[~have] = np.nan
+    out: dict[str, np.ndarray] = {k: _field(S, k).copy() for k in _COPIED}
+    for name, bit in _FLAG_INTERNALS:
+        out[name] = (f & bit) != 0
+    out["initialized"] = _field(S, "initialized") != 0.0
+    out["mag_ref"] = mag_ref
+    out["mag_ref_norm"] = norm
+    out["mag_ref_dip"] = np.where(have, _dip_deg(up), np.nan)
+    out["flags"] = f
+    return out
+
+
+def _internals_one(s: np.ndarray) -> dict[str, Any]:
+    """:func:`internals_of` for one state vector (N_STATE,), as Python scalars and (3,) arrays, with
+    ``mag_ref`` None while there is no reference (the per-sample twin: a few microseconds, not 80)."""
+    out: dict[str, Any] = {}
+    for k in _COPIED:
+        i, n = _FIELD_AT[k]
+        out[k] = float(s[i]) if n == 1 else s[i:i + n].copy()
+    f = int(s[_FIELD_AT["flags"][0]])
+    for name, bit in _FLAG_INTERNALS:
+        out[name] = bool(f & bit)
+    out["initialized"] = bool(s[_FIELD_AT["initialized"][0]])
+    norm = float(s[_FIELD_AT["mag_ref_norm"][0]])
+    up = float(s[_FIELD_AT["mag_ref_up"][0]])
+    if norm > 0:
+        out["mag_ref"] = norm * np.array([0.0, math.sqrt(max(0.0, 1.0 - up * up)), up])
+        out["mag_ref_norm"] = norm
+        out["mag_ref_dip"] = -math.degrees(float(np.arcsin(max(-1.0, min(1.0, up)))))
+    else:
+        out["mag_ref"] = None
+        out["mag_ref_norm"] = norm
+        out["mag_ref_dip"] = float("nan")
+    out["flags"] = f
+    return out
 
 
 class AdaptiveHybridFilter(OrientationFilter):
@@ -869,9 +956,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         self._stepfn(self._pp, self._s, gyr, acc, mag, dt)
         return self._qv.copy()
 
-    def update_batch(self, gyr, acc, mag=None, dt=None) -> np.ndarray:
+    def update_batch(self, gyr, acc, mag=None, dt=None, internals: bool = False):
         """Run over ``(N, 3)`` arrays; returns ``(N, 4)``. ``mag`` rows with a NaN are 6-axis samples;
-        ``dt`` is None, a scalar or ``(N,)`` (NaN entries mean the nominal step)."""
+        ``dt`` is None, a scalar or ``(N,)`` (NaN entries mean the nominal step).
+
+        With ``internals=True`` returns ``(q, values)``: ``values`` maps each name of :attr:`internals`
+        to an array with one row per sample, what :attr:`internals` gives after that sample (see
+        :func:`internals_of`). The states are taken in blocks, so memory stays bounded.
+        """
         gyr = np.ascontiguousarray(gyr, dtype=float)
         acc = np.ascontiguousarray(acc, dtype=float)
         n = gyr.shape[0] if gyr.ndim == 2 else -1
@@ -888,8 +980,25 @@ class AdaptiveHybridFilter(OrientationFilter):
         elif dt is not None:
             dt = float(dt)
         out = np.empty((n, 4))
-        self._batchfn(self._pp, self._s, gyr, acc, mag, dt, out)
-        return out
+        if not internals:
+            self._batchfn(self._pp, self._s, gyr, acc, mag, dt, out)
+            return out
+        block = min(n, _STATE_BLOCK)
+        states = np.empty((block, N_STATE))
+        values: dict[str, np.ndarray] | None = None
+        for a in range(0, max(n, 1), max(block, 1)):
+            b = min(n, a + block)
+            rows = states[:b - a]
+            self._batchfn(self._pp, self._s, gyr[a:b], acc[a:b], None if mag is None else mag[a:b],
+                          dt if not isinstance(dt, np.ndarray) else dt[a:b], out[a:b], rows)
+            part = internals_of(rows)
+            if values is None:
+                values = {k: np.empty((n,) + v.shape[1:], dtype=v.dtype) for k, v in part.items()}
+            for k, v in part.items():
+                values[k][a:b] = v
+        if values is None:  # no samples: empty arrays of the right shapes
+            values = {k: v[:0] for k, v in internals_of(self._s[None, :]).items()}
+        return out, values
 
     def reset(self) -> None:
         self._s[:] = 0.0
@@ -933,34 +1042,9 @@ class AdaptiveHybridFilter(OrientationFilter):
 
     @property
     def internals(self) -> dict[str, Any]:
-        s = self._s
-        f = int(s[S_FLAGS])
-        norm, up = float(s[S_REF_NORM]), float(s[S_REF_UP])
-        mag_ref = None
-        if norm > 0:
-            mag_ref = norm * np.array([0.0, math.sqrt(max(0.0, 1.0 - up * up)), up])
-        return {
-            "lambda": float(s[S_LAMBDA]),
-            "acc_error": float(s[S_ACC_ERR]),
-            "mag_error": float(s[S_MAG_ERR]),
-            "bias": s[S_BIAS:S_BIAS + 3].copy(),
-            "acc_rejected": bool(f & ACC_REJECTED),
-            "mag_rejected": bool(f & MAG_REJECTED),
-            "acc_invalid": bool(f & ACC_INVALID),
-            "mag_invalid": bool(f & MAG_INVALID),
-            "mag_missing": bool(f & MAG_MISSING),
-            "gyr_invalid": bool(f & GYR_INVALID),
-            "acc_recovery": bool(f & ACC_RECOVERY),
-            "mag_recovery": bool(f & MAG_RECOVERY),
-            "dt_replaced": bool(f & DT_REPLACED),
-            "rest": bool(f & REST),
-            "reinit": bool(f & REINIT),
-            "initialized": bool(s[S_INIT]),
-            "mag_ref": mag_ref,
-            "mag_ref_norm": norm,
-            "mag_ref_dip": float(-math.degrees(math.asin(max(-1.0, min(1.0, up))))) if norm > 0 else float("nan"),
-            "flags": f,
-        }
+        """The values of :func:`internals_of` for the current state, as Python scalars (bool, int,
+        float), (3,) arrays, and ``mag_ref`` None until a geomagnetic reference exists."""
+        return _internals_one(self._s)
 
 
 def _flag(name: str, value: Any) -> float:

@@ -39,18 +39,23 @@ class OrientationFilter(abc.ABC):
         :param dt: time since the previous sample, seconds; ``None`` means ``1 / sample_rate``.
         """
 
-    def update_batch(self, gyr, acc, mag=None, dt=None) -> np.ndarray:
+    def update_batch(self, gyr, acc, mag=None, dt=None, internals: bool = False):
         """Run :meth:`update` over ``(N, 3)`` arrays and return ``(N, 4)`` quaternions.
 
         ``mag`` rows of NaN mean "no magnetometer for this sample"; ``dt`` may be a scalar, ``None``
         or an ``(N,)`` array whose NaN entries mean the nominal step (as ``dt=None`` does in
         :meth:`update`, so they raise no flag). Subclasses may override with a faster path that gives the same results.
+
+        With ``internals=True`` returns ``(q, values)`` where ``values`` maps each name of
+        :attr:`internals` to an array with one row per sample holding what :attr:`internals` gives
+        after that sample (see :func:`stack_internals`).
         """
         gyr = np.asarray(gyr, dtype=float)
         acc = np.asarray(acc, dtype=float)
         n = gyr.shape[0]
         out = np.empty((n, 4))
         dts = np.broadcast_to(np.asarray(np.nan if dt is None else dt, dtype=float), (n,))
+        rows: list[dict[str, Any]] = []
         for i in range(n):
             m = None
             if mag is not None:
@@ -59,7 +64,11 @@ class OrientationFilter(abc.ABC):
                     m = row
             d = dts[i]
             out[i] = self.update(gyr[i], acc[i], m, None if np.isnan(d) else float(d))
-        return out
+            if internals:
+                rows.append(self.internals)
+        if not internals:
+            return out
+        return out, stack_internals(rows, self.internals)
 
     @abc.abstractmethod
     def reset(self) -> None:
@@ -84,6 +93,35 @@ class OrientationFilter(abc.ABC):
     def internals(self) -> dict[str, Any]:
         """Read-only internal values for display (for example ``lambda``, ``acc_error``,
         ``mag_error``, ``bias`` in rad/s, ``acc_rejected``, ``mag_rejected``)."""
+
+
+def stack_internals(rows: list[dict[str, Any]], template: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Per-sample :attr:`OrientationFilter.internals` dicts as one array per name, a row per sample.
+
+    Booleans become a bool array (N,), integers int64 (N,), other numbers float (N,), arrays (N, ...).
+    A value that is None for some samples (for example ``mag_ref`` before a reference exists) is a row
+    of NaN there; one that is None for every sample is an (N, 3) array of NaN. ``template`` (the
+    internals of any sample) gives the names when ``rows`` is empty.
+    """
+    n = len(rows)
+    out: dict[str, np.ndarray] = {}
+    for key in (rows[0] if rows else template):
+        values = [r[key] for r in rows]
+        given = next((v for v in values if v is not None), template.get(key))
+        if isinstance(given, (bool, np.bool_)):
+            out[key] = np.array(values, dtype=bool).reshape(n)
+        elif isinstance(given, (int, np.integer)):
+            out[key] = np.array(values, dtype=np.int64).reshape(n)
+        elif given is None or isinstance(given, np.ndarray):
+            shape = (3,) if given is None else np.shape(given)
+            a = np.full((n,) + shape, np.nan)
+            for i, v in enumerate(values):
+                if v is not None:
+                    a[i] = v
+            out[key] = a
+        else:
+            out[key] = np.array(values, dtype=float).reshape(n)
+    return out
 
 
 _REGISTRY: dict[str, str] = {
