@@ -1,0 +1,341 @@
+#!/usr/bin/env python3
+"""Continuity of a filter: does its accuracy jump when its input changes by float noise?
+
+    python3 tools/check_continuity.py [--shared DIR] [--scenario NAME ...] [--no-broad] [--no-scenarios]
+        [--filter ahf] [--mode default|paper] [--param NAME=VALUE ...] [--duration S] [--seed N]
+        [--diagnose] [--json PATH]
+
+For every recording (the simulator's benchmark scenarios, one row per node, and the BROAD trials in
+``DIR/datasets/broad``; ``DIR`` defaults to ``../shared`` beside the repository and is skipped when
+absent) the filter runs three times from the same start:
+
+- as recorded, ``dt`` the differences of the exact sample grid ``t_i = i / rate``;
+- with every timestamp moved by a seeded uniform random amount within +-1e-12 s (``--time-jitter``);
+- with every sensor reading moved by one count of its chip, a seeded random sign per component: the
+  scales of the MPU6050 and HMC5883L as the simulator configures them (gyroscope +-2000 deg/s,
+  16.4 LSB per deg/s; accelerometer +-4 g, 8192 LSB/g; HMC5883L gain 1, 1090 LSB/G), used for the
+  BROAD trials too.
+
+It prints the change of the total-error RMSE (:func:`hmcs_daemon.metrics.summarize`, degrees, over
+each recording's scored samples) per recording. A continuous filter changes it by far less than
+0.01 deg (the criterion); a filter with hard switches (thresholds, timers, latches) turns the noise
+into different decisions and the error jumps.
+
+``--diagnose`` (AHF only) also says where: the first sample at which the flags of the perturbed run
+differ from the unperturbed one (and which bits), and the first sample at which each state field
+(``STATE_FIELDS``) differs by more than ``--tol``, earliest first.
+
+``--mode paper`` runs the AHF with every extension switched off (:data:`PAPER_MODE`); ``--filter gda``
+runs Madgwick's filter. Exit code 1 when a recording misses the criterion, 0 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from drivers.chips import hmc5883l, mpu6050  # noqa: E402
+from hmcs_daemon import metrics  # noqa: E402
+from hmcs_daemon.fusion import ahf  # noqa: E402
+from hmcs_daemon.fusion.base import create  # noqa: E402
+from hmcs_daemon.simulator.scenarios import SCENARIOS, simulate  # noqa: E402
+from hmcs_daemon.simulator.sensors import SensorConfig  # noqa: E402
+
+#: the criterion, degrees of total-RMSE change
+CRITERION_DEG = 0.01
+#: largest timestamp perturbation, seconds
+TIME_JITTER_S = 1e-12
+
+#: the AHF with every extension off: the paper's filter as docs/ahf.md reads it
+PAPER_MODE: dict[str, Any] = dict(
+    bias_mode="paper", reject=False, decouple_heading=False, correct_predicted=False, acc_tau=0.0,
+    gyr_average=False, lambda_errors="estimate", lambda_min=0.0, lambda_smoothing=0.9,
+    reinit_angle=180.0, limit_step=False,
+)
+
+_FLAG_NAMES = {v: k for k, v in vars(ahf).items()
+               if k.isupper() and isinstance(v, int) and v > 0 and (v & (v - 1)) == 0
+               and not k.startswith(("P_", "S_", "N_"))}
+
+
+@dataclass
+class Recording:
+    """Sensor readings (N, 3) in rad/s, m/s^2, uT (``mag`` NaN rows: no fresh reading), the reference
+    orientation ``q_ref`` (N, 4), the scored samples ``mask`` (N,), and one sensor count per sensor
+    (``lsb``: rad/s, m/s^2, uT)."""
+
+    name: str
+    rate: float
+    gyr: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray
+    q_ref: np.ndarray
+    mask: np.ndarray
+    lsb: tuple[float, float, float]
+
+
+def counts_of(cfg: SensorConfig) -> tuple[float, float, float]:
+    """One count of the gyroscope (rad/s), accelerometer (m/s^2) and magnetometer (uT) as ``cfg`` sets the chips."""
+    return mpu6050.gyro_scale(cfg.fs_sel), mpu6050.accel_scale(cfg.afs_sel), hmc5883l.mag_scale(cfg.mag_gain)
+
+
+def scenario_recordings(names: list[str], duration: float | None, seed: int) -> list[Recording]:
+    """One recording per node of each simulated scenario (``scenario`` or ``scenario/node``)."""
+    out = []
+    for name in names:
+        res = simulate(name, duration=duration, seed=seed)
+        mask = res.after_convergence()
+        for node, tr in res.nodes.items():
+            label = name if len(res.nodes) == 1 else f"{name}/{node}"
+            out.append(Recording(label, tr.rate, tr.gyr, tr.acc, tr.mag, tr.q, mask, counts_of(tr.config)))
+    return out
+
+
+def broad_recordings(broad_dir: Path, limit: int | None = None) -> list[Recording]:
+    """The BROAD trials (Laidig et al. 2021, CC BY 4.0) in ``broad_dir``, with MPU6050/HMC5883L counts."""
+    lsb = counts_of(SensorConfig())
+    out = []
+    for path in sorted(Path(broad_dir).glob("*.npz"))[:limit]:
+        d = np.load(path)
+        gyr, acc, mag = (np.ascontiguousarray(d[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag"))
+        out.append(Recording(path.stem, float(d["sampling_rate"]), gyr, acc, mag,
+                             np.asarray(d["opt_quat"], dtype=float), np.asarray(d["movement"], dtype=bool).ravel(), lsb))
+    return out
+
+
+def grid_dt(n: int, rate: float, jitter: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+    """``dt`` (N,) from timestamps ``i / rate`` moved by up to ``jitter`` s (uniform); ``dt[0]`` NaN (nominal)."""
+    t = np.arange(n) / rate
+    if jitter:
+        t = t + rng.uniform(-jitter, jitter, n)
+    dt = np.full(n, np.nan)
+    dt[1:] = np.diff(t)
+    return dt
+
+
+def one_count(x: np.ndarray, lsb: float, rng: np.random.Generator) -> np.ndarray:
+    """``x`` with every component moved by one count ``lsb``, a random sign each (NaN stays NaN)."""
+    return x + lsb * rng.choice(np.array([-1.0, 1.0]), size=x.shape)
+
+
+Factory = Callable[[float], Any]
+
+
+def factory(filter_name: str, params: dict[str, Any]) -> Factory:
+    """A function of the sample rate that creates the filter afresh."""
+    return lambda rate: create(filter_name, sample_rate=rate, **params)
+
+
+def _run(make: Factory, rec: Recording, gyr, acc, mag, dt, states: bool):
+    """Quaternions (N, 4) and, with ``states`` and an AHF, the state after every sample (N, N_STATE)."""
+    f = make(rec.rate)
+    if states and isinstance(f, ahf.AdaptiveHybridFilter):
+        gyr, acc, mag, dt = (np.ascontiguousarray(a, dtype=float) for a in (gyr, acc, mag, dt))
+        q = np.empty((len(gyr), 4))
+        s = np.empty((len(gyr), ahf.N_STATE))
+        f._batchfn(f._pp, f._s, gyr, acc, mag, dt, q, s)  # the batch entry point update_batch uses
+        return q, s
+    return f.update_batch(gyr, acc, mag, dt), None
+
+
+def total_rmse(q: np.ndarray, rec: Recording) -> float:
+    return metrics.summarize(q, rec.q_ref, rec.mask).total_rmse
+
+
+@dataclass
+class Divergence:
+    """Where a perturbed run first differs from the unperturbed one."""
+
+    flags_index: int | None = None  # first sample whose flags differ
+    flags_bits: list[str] = field(default_factory=list)  # the bits that differ there
+    flags_count: int = 0  # samples whose flags differ
+    bits: dict[str, tuple[int, int]] = field(default_factory=dict)  # bit -> (first index, samples) where it differs
+    fields: list[tuple[str, int, float]] = field(default_factory=list)  # (field, first index, |diff| there)
+
+
+def diverge(base: np.ndarray, pert: np.ndarray, tol: float) -> Divergence:
+    """Compare two AHF state histories (N, N_STATE): first flag difference and first field jumps."""
+    fb = _field(base, "flags").astype(np.int64)
+    fp = _field(pert, "flags").astype(np.int64)
+    out = Divergence()
+    bad = np.flatnonzero(fb != fp)
+    out.flags_count = int(bad.size)
+    if bad.size:
+        i = int(bad[0])
+        x = int(fb[i] ^ fp[i])
+        out.flags_index = i
+        out.flags_bits = [f"{name}({'set' if fp[i] & bit else 'cleared'} when perturbed)"
+                          for bit, name in sorted(_FLAG_NAMES.items()) if x & bit]
+        xor = fb ^ fp
+        for bit, name in sorted(_FLAG_NAMES.items()):
+            hits = np.flatnonzero(xor & bit)
+            if hits.size:
+                out.bits[name] = (int(hits[0]), int(hits.size))
+    for name, _ in ahf.STATE_FIELDS:
+        if name == "flags":
+            continue
+        d = np.abs(_field(pert, name) - _field(base, name))
+        if d.ndim > 1:
+            d = d.max(axis=1)
+        hit = np.flatnonzero(d > tol)
+        if hit.size:
+            out.fields.append((name, int(hit[0]), float(d[hit[0]])))
+    out.fields.sort(key=lambda f: f[1])
+    return out
+
+
+def _field(S: np.ndarray, name: str) -> np.ndarray:
+    return ahf._field(S, name)
+
+
+@dataclass
+class Result:
+    name: str
+    samples: int
+    rmse: float
+    d_time: float
+    d_count: float
+    time_div: Divergence | None = None
+    count_div: Divergence | None = None
+
+    @property
+    def passed(self) -> bool:
+        return abs(self.d_time) < CRITERION_DEG and abs(self.d_count) < CRITERION_DEG
+
+
+def check(make: Factory, rec: Recording, seed: int = 0, diagnose: bool = False, tol: float = 1e-6) -> Result:
+    """Run ``rec`` unperturbed, with jittered timestamps and with one-count readings; the RMSE changes."""
+    n = len(rec.gyr)
+    dt0 = grid_dt(n, rec.rate)
+    rng = np.random.default_rng([seed, 17])
+    dt1 = grid_dt(n, rec.rate, TIME_JITTER_S, rng)
+    g_lsb, a_lsb, m_lsb = rec.lsb
+    gyr1, acc1, mag1 = one_count(rec.gyr, g_lsb, rng), one_count(rec.acc, a_lsb, rng), one_count(rec.mag, m_lsb, rng)
+    q0, s0 = _run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, diagnose)
+    qt, st = _run(make, rec, rec.gyr, rec.acc, rec.mag, dt1, diagnose)
+    qc, sc = _run(make, rec, gyr1, acc1, mag1, dt0, diagnose)
+    base = total_rmse(q0, rec)
+    res = Result(rec.name, n, base, total_rmse(qt, rec) - base, total_rmse(qc, rec) - base)
+    if diagnose and s0 is not None:
+        res.time_div = diverge(s0, st, tol)
+        res.count_div = diverge(s0, sc, tol)
+    return res
+
+
+def _describe(div: Divergence | None, rate: float) -> str:
+    if div is None:
+        return ""
+    parts = []
+    if div.flags_index is not None:
+        parts.append(f"flags differ first at sample {div.flags_index} (t={div.flags_index / rate:.2f} s): "
+                     f"{', '.join(div.flags_bits)}; {div.flags_count} samples differ ("
+                     + ", ".join(f"{b} {c} from {i}" for b, (i, c) in div.bits.items()) + ")")
+    else:
+        parts.append("flags never differ")
+    if div.fields:
+        parts.append("first fields: " + ", ".join(f"{n}@{i}" for n, i, _ in div.fields[:6]))
+    return "; ".join(parts)
+
+
+def _value(text: str):
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared",
+                    help="folder holding datasets/broad (default ../shared)")
+    ap.add_argument("--scenario", action="append", default=None, metavar="NAME",
+                    help=f"scenario to check, repeatable (default: every benchmark scenario: "
+                         f"{', '.join(s for s in SCENARIOS if SCENARIOS[s].benchmark)})")
+    ap.add_argument("--no-scenarios", action="store_true", help="skip the simulated scenarios")
+    ap.add_argument("--no-broad", action="store_true", help="skip the BROAD trials")
+    ap.add_argument("--broad-limit", type=int, default=None, help="at most this many BROAD trials")
+    ap.add_argument("--filter", default="ahf", help="filter name (default ahf)")
+    ap.add_argument("--mode", choices=("default", "paper"), default="default",
+                    help="AHF parameters: its defaults, or every extension off (paper)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="filter parameter, repeatable")
+    ap.add_argument("--duration", type=float, default=None, help="scenario length, s (default: each scenario's own)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the scenarios and of the perturbations")
+    ap.add_argument("--diagnose", action="store_true", help="AHF: where the perturbed runs first differ")
+    ap.add_argument("--tol", type=float, default=1e-6, help="state difference that counts as diverged (--diagnose)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
+    args = ap.parse_args(argv)
+
+    params: dict[str, Any] = dict(PAPER_MODE) if args.mode == "paper" else {}
+    for item in args.param:
+        k, sep, v = item.partition("=")
+        if not sep:
+            ap.error(f"--param expects NAME=VALUE, got {item!r}")
+        params[k.strip()] = _value(v)
+    if args.mode == "paper" and args.filter != "ahf":
+        ap.error("--mode paper is for --filter ahf")
+    make = factory(args.filter, params)
+    make(100.0)  # a bad parameter fails here, before any work
+
+    recs: list[Recording] = []
+    if not args.no_scenarios:
+        names = args.scenario or [s for s in SCENARIOS if SCENARIOS[s].benchmark]
+        recs += scenario_recordings(names, args.duration, args.seed)
+    broad = args.shared / "datasets" / "broad"
+    if not args.no_broad:
+        if broad.is_dir():
+            recs += broad_recordings(broad, args.broad_limit)
+        else:
+            print(f"(no BROAD trials: {broad} not found)", file=sys.stderr)
+    if not recs:
+        print("check_continuity: nothing to check", file=sys.stderr)
+        return 2
+
+    label = args.filter + (" (paper mode)" if args.mode == "paper" else "") + (
+        " " + " ".join(args.param) if args.param else "")
+    print(f"## Continuity of {label}: change of total RMSE, deg (criterion < {CRITERION_DEG})\n")
+    print("| recording | samples | total RMSE | t +-1e-12 s | readings +-1 count | pass |")
+    print("|---|---:|---:|---:|---:|---|")
+    results = []
+    for rec in recs:
+        r = check(make, rec, args.seed, args.diagnose, args.tol)
+        results.append((rec, r))
+        print(f"| {r.name} | {r.samples} | {r.rmse:.4f} | {r.d_time:+.4f} | {r.d_count:+.4f} | "
+              f"{'yes' if r.passed else 'NO'} |", flush=True)
+    failed = [r for _, r in results if not r.passed]
+    print(f"\n{len(results) - len(failed)} of {len(results)} recordings meet the criterion")
+    if args.diagnose:
+        print("\n## Where the perturbed runs first differ (sample index from 0)\n")
+        for rec, r in results:
+            if r.time_div is None:
+                continue
+            print(f"- {r.name}: time jitter: {_describe(r.time_div, rec.rate)}")
+            print(f"  {' ' * len(r.name)}  one count:   {_describe(r.count_div, rec.rate)}")
+    if args.json is not None:
+        rows = []
+        for rec, r in results:
+            row = {"recording": r.name, "samples": r.samples, "rmse": r.rmse, "d_time": r.d_time,
+                   "d_count": r.d_count, "passed": r.passed}
+            for key, div in (("time", r.time_div), ("count", r.count_div)):
+                if div is not None:
+                    row[f"{key}_divergence"] = {"flags_index": div.flags_index, "flags_bits": div.flags_bits,
+                                                "flags_count": div.flags_count, "bits": div.bits,
+                                                "fields": div.fields}
+            rows.append(row)
+        args.json.write_text(json.dumps({"filter": label, "results": rows}, indent=2) + "\n")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
