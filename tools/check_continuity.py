@@ -212,13 +212,15 @@ class Result:
         return abs(self.d_time) < CRITERION_DEG and abs(self.d_count) < CRITERION_DEG
 
 
-def check(make: Factory, rec: Recording, seed: int = 0, diagnose: bool = False, tol: float = 1e-6) -> Result:
-    """Run ``rec`` unperturbed, with jittered timestamps and with one-count readings; the RMSE changes."""
+def check(make: Factory, rec: Recording, seed: int = 0, diagnose: bool = False, tol: float = 1e-6,
+          count_scale: float = 1.0) -> Result:
+    """Run ``rec`` unperturbed, with jittered timestamps and with one-count readings (``count_scale``
+    counts); the RMSE changes."""
     n = len(rec.gyr)
     dt0 = grid_dt(n, rec.rate)
     rng = np.random.default_rng([seed, 17])
     dt1 = grid_dt(n, rec.rate, TIME_JITTER_S, rng)
-    g_lsb, a_lsb, m_lsb = rec.lsb
+    g_lsb, a_lsb, m_lsb = (count_scale * x for x in rec.lsb)
     gyr1, acc1, mag1 = one_count(rec.gyr, g_lsb, rng), one_count(rec.acc, a_lsb, rng), one_count(rec.mag, m_lsb, rng)
     q0, s0 = _run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, diagnose)
     qt, st = _run(make, rec, rec.gyr, rec.acc, rec.mag, dt1, diagnose)
@@ -272,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="filter parameter, repeatable")
     ap.add_argument("--duration", type=float, default=None, help="scenario length, s (default: each scenario's own)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the scenarios and of the perturbations")
+    ap.add_argument("--count-scale", type=float, default=1.0,
+                    help="perturb readings by this many counts (default 1; a continuous filter's change "
+                         "shrinks in proportion, a hard switch's does not)")
     ap.add_argument("--diagnose", action="store_true", help="AHF: where the perturbed runs first differ")
     ap.add_argument("--tol", type=float, default=1e-6, help="state difference that counts as diverged (--diagnose)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
@@ -305,11 +310,11 @@ def main(argv: list[str] | None = None) -> int:
     label = args.filter + (" (paper mode)" if args.mode == "paper" else "") + (
         " " + " ".join(args.param) if args.param else "")
     print(f"## Continuity of {label}: change of total RMSE, deg (criterion < {CRITERION_DEG})\n")
-    print("| recording | samples | total RMSE | t +-1e-12 s | readings +-1 count | pass |")
+    print(f"| recording | samples | total RMSE | t +-1e-12 s | readings +-{args.count_scale:g} count | pass |")
     print("|---|---:|---:|---:|---:|---|")
     results = []
     for rec in recs:
-        r = check(make, rec, args.seed, args.diagnose, args.tol)
+        r = check(make, rec, args.seed, args.diagnose, args.tol, args.count_scale)
         results.append((rec, r))
         print(f"| {r.name} | {r.samples} | {r.rmse:.4f} | {r.d_time:+.4f} | {r.d_count:+.4f} | "
               f"{'yes' if r.passed else 'NO'} |", flush=True)
