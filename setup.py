@@ -1,4 +1,5 @@
-"""Build the optional compiled accelerator of the AHF; everything else is in pyproject.toml.
+"""Build the optional compiled accelerators (the AHF step, the CSV columns of ``hmcs fuse``);
+everything else is in pyproject.toml.
 
 The extension is optional: without a C compiler the install still succeeds and the filter runs its
 pure-Python reference implementation (``hmcs_daemon.fusion.accel.available()`` tells which).
@@ -18,6 +19,13 @@ setup(
             sources=["hmcs_daemon/fusion/_ahf_accel.c"],
             extra_compile_args=_ARGS,
             optional=True,
-        )
+        ),
+        # whole-table CSV reading and writing of `hmcs fuse` (hmcs_daemon/csv_columns.py is its twin)
+        Extension(
+            "hmcs_daemon._csv_accel",
+            sources=["hmcs_daemon/_csv_accel.c"],
+            extra_compile_args=_ARGS,
+            optional=True,
+        ),
     ]
 )
