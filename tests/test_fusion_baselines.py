@@ -264,12 +264,14 @@ def test_bench_speed_runs_and_reports(tmp_path, capsys):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     out = tmp_path / "speed.json"
-    assert mod.main(["--samples", "100", "--batch", "200", "--repeat", "1", "--json", str(out)]) == 0
+    assert mod.main(["--samples", "100", "--batch", "200", "--repeat", "1", "--fuse-rows", "300",
+                     "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| EKF | python |" in text and "| GDA | python |" in text and "| HF | python |" in text
     data = json.loads(out.read_text())
     for name in ("hf", "ekf", "gda"):
         assert data["per_sample_us"][name] > 0.0
+    assert data["fuse"]["rows"] == 300 and data["fuse"]["cpu_s"] > 0.0 and "hmcs fuse, 3e+02 rows" in text
 
 
 # ------------------------------------------------------------------------------- real data (BROAD)

@@ -1,6 +1,6 @@
 """Filter speed: the paper's Table 2 for our code, and the AHF against imufusion and VQF.
 
-    python3 tools/bench_speed.py [--quick] [--samples N] [--batch N] [--repeat R] [--json PATH]
+    python3 tools/bench_speed.py [--quick] [--samples N] [--batch N] [--repeat R] [--fuse-rows N] [--json PATH]
 
 (a) Per-sample cost of HF, EKF, GDA and AHF, each called from Python as the daemon calls it:
     ``f.update(gyr, acc, mag, dt)`` with (3,) ndarray rows, rad/s, m/s^2, microtesla. All four on the
@@ -11,17 +11,30 @@
     construction), against the AHF's per-sample update; and ``vqf.offlineVQF`` on the batch against
     the AHF's ``update_batch`` (targets: AHF per sample <= imufusion; AHF batch >= 2x VQF throughput).
 
-Every figure is the median of ``--repeat`` timed runs (``time.perf_counter``). Rows whose package is
-missing are left out. The motion is synthetic (smooth rotation about all axes, noisy sensors).
+(c) ``hmcs fuse`` of a ``--fuse-rows`` CSV (default 10^6 rows, written beforehand like the simulator's
+    fuse CSVs: 9 significant digits, the magnetometer empty on one row in four), the command itself
+    run in a subprocess, CSV reading and writing included; target under 5 s of CPU time. Beside it the
+    per-sample reference path (``offline.fuse`` with the csv module) on the first 20000 rows.
+
+Every figure is CPU time (user + system: ``time.process_time`` in this process, ``RUSAGE_CHILDREN``
+for the subprocess), the median of ``--repeat`` runs for (a) and (b); the load average is printed,
+since the machine may be shared. Rows whose package is missing are left out. The motion is synthetic
+(smooth rotation about all axes, noisy sensors).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import json
 import math
+import os
+import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -66,16 +79,63 @@ def _time_updates(make, rows, with_dt: bool) -> float:
     if with_dt:
         for i in range(min(50, n)):
             upd(gyr[i], acc[i], mag[i], DT)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for g, a, m in zip(gyr, acc, mag):
             upd(g, a, m, DT)
     else:
         for i in range(min(50, n)):
             upd(gyr[i], acc[i], mag[i])
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for g, a, m in zip(gyr, acc, mag):
             upd(g, a, m)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
+
+
+def write_fuse_input(path: Path, rows: int, seed: int = 2) -> None:
+    """An ``hmcs fuse`` input CSV of ``rows`` rows of :func:`motion` (magnetometer empty every 4th row)."""
+    from hmcs_daemon import csv_columns
+
+    gyr, acc, mag = motion(rows, seed)
+    mag[1::4] = np.nan
+    cols = [np.arange(rows) * DT] + [a[:, i] for a in (gyr, acc) for i in range(3)] + [mag[:, i] for i in range(3)]
+    with path.open("wb") as fh:
+        fh.write(b"t,gx,gy,gz,ax,ay,az,mx,my,mz\n")
+        block = 100_000
+        for a in range(0, rows, block):
+            fh.write(csv_columns.format_table([c[a:a + block] for c in cols], "g" * 7 + "v" * 3))
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def fuse_cpu(rows: int, folder: Path, reference_rows: int = 20000) -> dict:
+    """CPU seconds of the ``hmcs fuse`` command on a ``rows``-row CSV, and of the per-sample path on
+    the first ``reference_rows`` rows (in this process)."""
+    from hmcs_daemon import csv_columns, offline
+
+    src, dst = folder / "fuse_in.csv", folder / "fuse_out.csv"
+    write_fuse_input(src, rows)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    before, t0 = _children_cpu(), time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main", "fuse", str(src), "-o", str(dst), "-q"],
+                          env=env, capture_output=True, text=True)
+    cpu, wall = _children_cpu() - before, time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"hmcs fuse failed ({proc.returncode}): {proc.stderr.strip()}")
+    out = {"rows": rows, "cpu_s": cpu, "wall_s": wall, "mb_in": src.stat().st_size / 1e6,
+           "mb_out": dst.stat().st_size / 1e6, "compiled_io": csv_columns.compiled()}
+    ref_rows = min(rows, reference_rows)
+    log = offline.read_log(src)
+    part = offline.Log(t=log.t[:ref_rows], gyr=log.gyr[:ref_rows], acc=log.acc[:ref_rows],
+                       mag=log.mag[:ref_rows], lines=log.lines[:ref_rows])
+    t0 = time.process_time()
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(offline.fuse(part, "ahf", rate=RATE))
+    out["reference_us_per_row"] = (time.process_time() - t0) / ref_rows * 1e6
+    out["reference_rows"] = ref_rows
+    return out
 
 
 def per_sample_us(cases: dict, repeat: int) -> dict[str, float]:
@@ -131,13 +191,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=None, help="samples per per-sample timing (default 10000)")
     ap.add_argument("--batch", type=int, default=None, help="samples of the batch comparison (default 1e6)")
     ap.add_argument("--repeat", type=int, default=None, help="timed repeats; the median is reported (default 5)")
+    ap.add_argument("--fuse-rows", type=int, default=None,
+                    help="rows of the hmcs fuse case (default 1e6, 1e5 with --quick; 0 skips it)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for the fuse case's CSVs (default: a temporary one)")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers to this JSON file")
     args = ap.parse_args(argv)
     n_ps = args.samples or (2000 if args.quick else 10000)
     n_batch = args.batch or (100_000 if args.quick else 1_000_000)
     repeat = args.repeat or (3 if args.quick else 5)
-    if n_ps < 100 or n_batch < 100 or repeat < 1:
-        ap.error("--samples and --batch must be at least 100, --repeat at least 1")
+    n_fuse = args.fuse_rows if args.fuse_rows is not None else (100_000 if args.quick else 1_000_000)
+    if n_ps < 100 or n_batch < 100 or repeat < 1 or n_fuse < 0:
+        ap.error("--samples and --batch must be at least 100, --repeat at least 1, --fuse-rows at least 0")
 
     backends = ahf_backends()
     gyr, acc, mag = motion(n_ps)
@@ -186,14 +250,24 @@ def main(argv: list[str] | None = None) -> int:
     btimes: dict[str, list[float]] = {k: [] for k in batch_cases}
     for _ in range(repeat):
         for k, fn in batch_cases.items():
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             fn()
-            btimes[k].append(time.perf_counter() - t0)
+            btimes[k].append(time.process_time() - t0)
     for k, v in btimes.items():
         t = statistics.median(v)
         results["batch"][k] = {"seconds": t, "samples_per_s": n_batch / t}
     if "ahf" in results["batch"]:
         results["batch"]["ahf"]["backend"] = backends[-1]
+
+    # (c) hmcs fuse, the whole command
+    if n_fuse:
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            results["fuse"] = fuse_cpu(n_fuse, args.out)
+        else:
+            with tempfile.TemporaryDirectory(prefix="hmcs-bench-") as tmp:
+                results["fuse"] = fuse_cpu(n_fuse, Path(tmp))
+    results["config"]["loadavg"] = list(os.getloadavg())
 
     report(results)
     if args.json is not None:
@@ -245,10 +319,22 @@ def report(results: dict) -> None:
     else:
         print(f"| batch of {n:.0e}: AHF update_batch ({ba['ahf']['backend']}) | {ba['ahf']['samples_per_s']:.3g} /s | "
               "vqf not installed | | |")
+    fz = results.get("fuse")
+    if fz:
+        per_row = fz["cpu_s"] / fz["rows"] * 1e6
+        target = fz["cpu_s"] * 1e6 / fz["rows"] <= 5.0  # 5 s per 10^6 rows
+        print(f"| hmcs fuse, {fz['rows']:.0e} rows ({fz['mb_in']:.0f} MB in, {fz['mb_out']:.0f} MB out), CPU s "
+              f"(user+sys, whole command) | {fz['cpu_s']:.2f} s ({per_row:.2f} us/row; wall {fz['wall_s']:.2f} s) | "
+              f"per-sample path {fz['reference_us_per_row']:.1f} us/row ({fz['reference_rows']} rows) | "
+              f"{per_row / fz['reference_us_per_row']:.3f} | < 5 s per 1e6 rows "
+              f"({'met' if target else 'missed'}) |")
+        if not fz["compiled_io"]:
+            print("\n(hmcs fuse ran without the compiled CSV module: pure-Python I/O)")
     for name, why in results.get("skipped", {}).items():
         print(f"\nskipped {name}: {why}")
     print(f"\n(python {cfg['python']}, numpy {cfg['numpy']}, AHF compiled backend "
-          f"{'available' if cfg['ahf_compiled'] else 'not built'})")
+          f"{'available' if cfg['ahf_compiled'] else 'not built'}; CPU times; load average "
+          f"{' '.join(f'{x:.2f}' for x in cfg.get('loadavg', []))})")
 
 
 if __name__ == "__main__":
