@@ -7,6 +7,7 @@ CSV files; :mod:`hmcs_daemon.simulator.serve` serves live nodes on pseudo-termin
 """
 
 from hmcs_daemon.simulator.scenarios import SCENARIOS, Scenario, SimResult, simulate
+from hmcs_daemon.simulator import mechanisms  # noqa: F401,E402  (registers the mechanism scenarios)
 from hmcs_daemon.simulator.sensors import EarthField, NodeTrace, SensorConfig
 
 __all__ = ["SCENARIOS", "Scenario", "SimResult", "simulate", "EarthField", "NodeTrace", "SensorConfig"]

@@ -18,9 +18,14 @@ name               what happens                                                 
                    in the accuracy benchmark's default set)
 =================  ===================================================================  ==========
 
-Every scenario starts with the sensor at rest for at least 10 s, which is its documented convergence
-window: error statistics are taken after ``convergence_s`` (10 s for all). Random choices (initial
-orientation, jolt directions, magnet strength, gyroscope bias) come from the seed only.
+The scenarios that reproduce one mechanism each (gyroscope clipping, fast spins, running, magnetic
+disturbance while moving, a large uncalibrated bias, an attached magnet, a spatially varying indoor
+field) are in :mod:`hmcs_daemon.simulator.mechanisms`, registered here with :func:`register`.
+
+Every scenario but ``gyro_bias_moving`` (picked up 2 s after power-on) starts with the sensor at rest
+for at least 10 s, which is its documented convergence window: error statistics are taken after
+``convergence_s`` (10 s for all). Random choices (initial orientation, jolt directions, magnet
+strength, gyroscope bias) come from the seed only.
 
 Segment frames in ``arm_swing`` (the body model's ground truth): x lateral (to the right of a right
 arm), y forward, z along the segment towards the proximal joint; the identity is the arm hanging
@@ -31,9 +36,10 @@ out of the segment (segment +x) and its x axis down the segment.
 
 from __future__ import annotations
 
+import inspect
 import math
-from dataclasses import dataclass, field
-from typing import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
 
 import numpy as np
 
@@ -48,12 +54,18 @@ DEG = math.pi / 180.0
 
 @dataclass
 class NodeSetup:
-    """One node of a scenario: its name, wire id, motion and local magnetic disturbance."""
+    """One node of a scenario: its name, wire id, motion and local magnetic disturbance.
+
+    ``sensor`` overrides fields of the run's :class:`SensorConfig` for this node (for example
+    ``{"gyro_range_dps": 500}`` for a node whose gyroscope clips, or a ``hard_iron_ut`` offset for a
+    magnet attached to it): the mechanism a scenario reproduces stays present whatever the caller passes.
+    """
 
     name: str
     node_id: int
     motion: NodeMotion
     disturbance: Disturbance | None = None
+    sensor: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -74,6 +86,21 @@ class Scenario:
     paper_column: str = ""
     #: measured by the accuracy benchmark by default (``arm_demo`` repeats ``arm_swing`` for the demo)
     benchmark: bool = True
+    #: the group left out together by leave-one-out tuning (variants of one mechanism); "" = the name
+    family: str = ""
+    #: seconds the node is still at the start; ``None`` = the whole convergence window (every scenario
+    #: but ``gyro_bias_moving``, which is picked up right after power-on)
+    still_s: float | None = None
+
+    @property
+    def still_time(self) -> float:
+        """Seconds of rest at the start (see :attr:`still_s`)."""
+        return self.convergence_s if self.still_s is None else self.still_s
+
+    @property
+    def group(self) -> str:
+        """The scenario's family, or its own name when it has none."""
+        return self.family or self.name
 
 
 @dataclass
@@ -258,6 +285,15 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+def register(*scenarios: Scenario) -> None:
+    """Add scenarios defined in other modules (for example :mod:`hmcs_daemon.simulator.mechanisms`)
+    to :data:`SCENARIOS`; a name may be registered once."""
+    for sc in scenarios:
+        if sc.name in SCENARIOS and SCENARIOS[sc.name] is not sc:
+            raise ValueError(f"scenario {sc.name!r} is already registered")
+        SCENARIOS[sc.name] = sc
+
+
 def simulate(
     scenario: str,
     *,
@@ -272,7 +308,8 @@ def simulate(
     :param duration: seconds (default: the scenario's own, 60 s); at least 15 s.
     :param seed: the only source of randomness; equal seeds give identical results.
     :param rate: node sample rate, Hz.
-    :param sensor: chip settings and error model for every node (default :class:`SensorConfig`).
+    :param sensor: chip settings and error model for every node (default :class:`SensorConfig`); a
+        scenario's own per-node overrides (:attr:`NodeSetup.sensor`) are applied on top.
     :param earth: the local geomagnetic field (default 50 uT, 60 deg dip).
     """
     if scenario not in SCENARIOS:
@@ -287,13 +324,16 @@ def simulate(
     earth = EarthField() if earth is None else earth
     if scenario == "static_magnetic":
         setup = _build_static_magnetic(duration, np.random.default_rng([seed, 0]), earth.strength)
+    elif "earth" in inspect.signature(spec.build).parameters:  # a disturbance scaled to the local field
+        setup = spec.build(duration, np.random.default_rng([seed, 0]), earth=earth)
     else:
         setup = spec.build(duration, np.random.default_rng([seed, 0]))
     n = int(round(duration * rate))
     t = np.arange(n) / rate
     nodes = {}
     for i, ns in enumerate(setup.nodes):
-        nodes[ns.name] = simulate_node(ns.motion, t, sensor, earth, np.random.default_rng([seed, 1 + i]),
+        node_sensor = replace(sensor, **ns.sensor) if ns.sensor else sensor
+        nodes[ns.name] = simulate_node(ns.motion, t, node_sensor, earth, np.random.default_rng([seed, 1 + i]),
                                        name=ns.name, node_id=ns.node_id, disturbance=ns.disturbance)
     extra = {k: np.asarray(f(t), dtype=float) for k, f in setup.extra.items()}
     return SimResult(scenario=scenario, description=spec.description, seed=seed, rate=rate, duration=duration,
