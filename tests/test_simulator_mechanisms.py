@@ -30,7 +30,7 @@ def test_every_mechanism_is_a_registered_benchmark_scenario_that_varies_with_the
     assert np.array_equal(a.gyr_counts, b.gyr_counts) and np.array_equal(a.q, b.q)
     assert not np.allclose(a.q, c.q, atol=1e-3)  # the motion itself, not only the noise
     assert SCENARIOS["attached_magnet_3cm"].group == SCENARIOS["attached_magnet_5cm"].group == "attached_magnet"
-    assert SCENARIOS["gyro_bias_rest"].group == "gyro_bias" and SCENARIOS["running"].group == "running"
+    assert SCENARIOS["gyro_bias_rest"].group == "gyro_bias" and SCENARIOS["running_pocket"].group == "running"
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -83,8 +83,9 @@ def test_fast_spin_holds_300_to_400_dps_for_long_spins_each_way():
     assert np.max(np.degrees(np.abs(tr.gyr))) < 2000.0  # within the default range: no clipping here
 
 
-def test_running_has_steps_impacts_and_mostly_non_gravity_acceleration():
-    r = simulate("running", seed=5)
+@pytest.mark.parametrize("name", ["running", "running_pocket"])
+def test_running_has_steps_impacts_and_mostly_non_gravity_acceleration(name):
+    r = simulate(name, seed=5)
     tr = r.nodes["node"]
     assert r.duration >= 120.0
     run = r.t >= 13.0
@@ -97,7 +98,10 @@ def test_running_has_steps_impacts_and_mostly_non_gravity_acceleration():
     x = a_norm[run] - a_norm[run].mean()
     f = np.fft.rfftfreq(x.shape[0], 1.0 / r.rate)
     peak = f[np.argmax(np.abs(np.fft.rfft(x)))]
-    assert 2.5 <= peak <= 3.1
+    if name == "running":
+        assert 2.5 <= peak <= 3.1
+    else:  # in the pocket the thigh's swing dominates (a harmonic of the stride); it turns fast
+        assert _rate_dps(tr).max() > 250.0
     # the runner goes round the course: the heading turns through more than a full lap's worth
     yaw = np.unwrap(quat.to_euler(tr.q)[:, 2])
     assert abs(yaw[-1] - yaw[0]) > math.radians(300)

@@ -18,6 +18,10 @@ name                       what happens                                         
                            ellipse at 2.4-4.2 m/s: 2.6-3.0 steps/s, vertical bounce of
                            1-1.3 g, a 1-1.8 g impact at every foot strike, sway, trunk
                            rotations, and the centripetal acceleration of the bends
+``running_pocket``         the same run with the node in a front trouser pocket: the thigh  130 s
+                           swings 60-80 deg each stride (about 300 deg/s), its centripetal
+                           and tangential acceleration added to harder impacts (which clip
+                           the +-4 g accelerometer on about 5 % of the samples)
 ``magnetic_motion``        hand-held motion (up to about 150 deg/s) with 20-35 s magnetic    90 s
                            disturbances (two or three, 8-12 s apart) of 0.4-1.2 times the
                            Earth field whose direction drifts
@@ -218,8 +222,10 @@ class _Heading(sg.Signal):
         return psi - math.pi / 2, dpsi, np.full_like(t, np.nan)
 
 
-def _build_running(duration: float, rng: np.random.Generator) -> ScenarioSetup:
-    """A node on the trunk of a runner: 10 s standing, then running to the end."""
+def _build_running(duration: float, rng: np.random.Generator, pocket: bool = False) -> ScenarioSetup:
+    """A runner: 10 s standing, then running to the end. The node is on the trunk, or (``pocket``) in
+    a front trouser pocket, where the thigh swings through 60-80 deg each stride (about 300 deg/s)
+    and the centripetal and tangential acceleration of the swing add to the impacts."""
     start = 10.0
     run = sg.SmoothStep(start, start + 3.0)
     f_step = rng.uniform(2.6, 3.0)  # steps per second
@@ -234,15 +240,18 @@ def _build_running(duration: float, rng: np.random.Generator) -> ScenarioSetup:
     roll = run * sg.Sine(rng.uniform(3.0, 6.0) * DEG, f_step / 2, phase + 0.5)
     yaw = run * sg.Sine(rng.uniform(4.0, 8.0) * DEG, f_step / 2, phase + 1.0)
     n_steps = int((duration - 0.2 - start - 3.0) * f_step)
-    # a foot strike: one 80 ms cycle at 12.5 Hz in height (1-1.8 g peak) and in pitch (0.5-1.5 deg)
-    impact_rot = _Pulses(start + 3.0, 1.0 / f_step, 0.08, 12.5, rng.uniform(0.5, 1.5, n_steps) * DEG)
+    # a foot strike: one 80 ms cycle at 12.5 Hz in height (1-1.8 g peak) and in pitch (0.5-1.5 deg);
+    # in the pocket, the strikes of that leg (every other step) are twice as hard
+    hard = np.where(np.arange(n_steps) % 2 == 0, 2.0, 1.0) if pocket else np.ones(n_steps)
+    impact_rot = _Pulses(start + 3.0, 1.0 / f_step, 0.08, 12.5, hard * rng.uniform(0.5, 1.5, n_steps) * DEG)
     impacts = _Pulses(start + 3.0, 1.0 / f_step, 0.08, 12.5,
-                      rng.uniform(1.0, 1.8, n_steps) * 9.81 / (2 * math.pi * 12.5) ** 2)
-    chain = RotationChain([(Z, _Heading(course)), (X, pitch + impact_rot), (Y, roll), (Z, yaw)])
+                      hard * rng.uniform(1.0, 1.8, n_steps) * 9.81 / (2 * math.pi * 12.5) ** 2)
+    trunk = RotationChain([(Z, _Heading(course)), (X, pitch + impact_rot), (Y, roll), (Z, yaw)])
     bounce = rng.uniform(1.0, 1.3) * 9.81 / w**2  # vertical amplitude, m
     vertical = run * sg.Sine(bounce, f_step, phase) + impacts
     sway = run * sg.Sine(rng.uniform(0.15, 0.3) * 9.81 / (w / 2) ** 2, f_step / 2, phase + 0.5)
     surge = run * sg.Sine(rng.uniform(0.3, 0.5) * 9.81 / w**2, f_step, phase + 1.5)
+    height = 0.95 if pocket else 1.1  # the hip, or the node on the back
 
     def pos(t: np.ndarray) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -250,10 +259,21 @@ def _build_running(duration: float, rng: np.random.Generator) -> ScenarioSetup:
         fwd = np.stack((np.cos(psi), np.sin(psi), np.zeros_like(psi)), axis=-1)
         right = np.stack((np.sin(psi), -np.cos(psi), np.zeros_like(psi)), axis=-1)
         p = course.position(t) + surge.value(t)[:, None] * fwd + sway.value(t)[:, None] * right
-        p[:, 2] += 1.1 + vertical.value(t)
+        p[:, 2] += height + vertical.value(t)
         return p
 
-    return ScenarioSetup([NodeSetup("node", 1, NodeMotion(chain, pos))])
+    if not pocket:
+        return ScenarioSetup([NodeSetup("node", 1, NodeMotion(trunk, pos))])
+    # the thigh: flexion about the body's right (x) axis, 15-25 deg forward on average
+    flexion = run * (sg.Const(rng.uniform(15.0, 25.0) * DEG)
+                     + sg.Sine(rng.uniform(30.0, 40.0) * DEG, f_step / 2, phase + math.pi / 2))
+    thigh = trunk.then((X, flexion))
+    # the phone: long axis along the thigh, screen in or out, either end up, tilted a little in the pocket
+    mount = quat.multiply(quat.from_euler(math.pi / 2 * float(rng.choice([-1.0, 1.0])), 0.0,
+                                          math.pi * float(rng.integers(2))),
+                          quat.from_euler(*(rng.uniform(-10.0, 10.0, 3) * DEG)))
+    node = NodeMotion(thigh.then(mount), attached_position(pos, thigh, (0.0, 0.07, -0.2)), segment=thigh)
+    return ScenarioSetup([NodeSetup("node", 1, node)])
 
 
 # ---- magnetic perturbation while moving --------------------------------------------------------------
@@ -392,7 +412,9 @@ MECHANISM_SCENARIOS: tuple[Scenario, ...] = (
              _build_gyro_clipping),
     Scenario("fast_spin", "two 20 s spins at a constant 300-400 deg/s, one each way", _build_fast_spin),
     Scenario("running", "a trunk-worn node, 2 min of running: 1-1.3 g bounce, 1-1.8 g foot-strike impacts, bends",
-             _build_running, duration_s=130.0),
+             _build_running, duration_s=130.0, family="running"),
+    Scenario("running_pocket", "the same run, the node in a trouser pocket: thigh swing of about 300 deg/s",
+             lambda duration, rng: _build_running(duration, rng, pocket=True), duration_s=130.0, family="running"),
     Scenario("magnetic_motion", "hand-held motion through 20-35 s magnetic disturbances of 0.4-1.2x the Earth field",
              _build_magnetic_motion, duration_s=90.0),
     Scenario("gyro_bias_rest", "still, with an uncalibrated 4.5-5.5 deg/s gyroscope bias on one axis",
