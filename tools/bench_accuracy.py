@@ -2,7 +2,8 @@
 """Accuracy of every filter on the simulated experiments (the paper's Table 1) and the BROAD trials.
 
 Same options as ``hmcs bench accuracy``; run ``python3 tools/bench_accuracy.py --help``. Writes
-docs/accuracy.md (between its measured-section markers) and docs/images/accuracy_*.png.
+accuracy.md, results.json and the pictures to ``-o DIR`` (default out/accuracy); with ``--update-docs``
+also docs/accuracy.md (between its measured-section markers) and docs/images/accuracy_*.png.
 """
 
 from __future__ import annotations

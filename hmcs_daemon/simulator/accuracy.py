@@ -3,7 +3,8 @@
 Used by ``tools/bench_accuracy.py`` and ``hmcs bench accuracy``. Rows:
 
 - the project's filters from the registry (``ahf``, ``gda``, ``hf``, ``ekf``) with their default
-  parameters; a filter that cannot be imported gets a row saying so;
+  parameters, and the AHF as the paper has it (every extension off, ``AHF-paper``); a filter that
+  cannot be imported gets a row saying so;
 - the optional peers when installed (bench extras): VQF 9D (``vqf.VQF``, online, defaults) and
   x-io Fusion (``imufusion``) with acceleration and magnetic rejection at 10 deg, a 5 s rejection
   timeout and its at-rest gyroscope bias estimator (the settings of x-io's own examples; a bare
@@ -11,7 +12,9 @@ Used by ``tools/bench_accuracy.py`` and ``hmcs bench accuracy``. Rows:
   and g and its ``convention`` property set to ENU after construction), and each peer is checked on
   the ``static`` scenario, where a correct one has an error well under a degree.
 
-Scenario errors count after each scenario's convergence window (10 s). BROAD is scored with the
+Scenario errors count after each scenario's convergence window (10 s), on the report seeds (by default
+100-102), which are distinct from the seeds the leave-one-out tuner (:mod:`.tuning`) and the filter's
+own defaults were chosen on (0-4). BROAD is scored with the
 dataset's own metric (its README): run from the first sample, RMSE over the ``movement`` samples,
 NaN reference rows skipped; trials are at their native 285.7 Hz.
 
@@ -23,7 +26,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -31,11 +34,33 @@ import numpy as np
 
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.simulator import tuning
 from hmcs_daemon.simulator.scenarios import SCENARIOS, simulate
 
 log = logging.getLogger(__name__)
 
 HMCS_FILTERS = ("ahf", "gda", "hf", "ekf")
+
+#: seeds the tables report on, and seeds tuning may use: disjoint, so reported errors are held out
+REPORT_SEED, REPORT_SEEDS = 100, 3
+TUNING_SEEDS = (0, 1)
+
+#: the paper's AHF while ``ahf.PAPER_PARAMETERS`` does not exist: every extension of docs/ahf.md off
+PROVISIONAL_PAPER_PARAMETERS = dict(
+    gain=1.0, limit_step=False, decouple_heading=False, correct_predicted=False, acc_tau=0.0, acc_raw_angle=0.0,
+    gyr_average=False, bias_mode="paper", reject=False, lambda_smoothing=0.9, reinit_angle=180.0,
+    recovery_time=1e9,
+)
+
+
+def paper_parameters() -> tuple[dict, str]:
+    """The AHF parameters that turn every extension off, and where they come from."""
+    from hmcs_daemon.fusion import ahf
+
+    p = getattr(ahf, "PAPER_PARAMETERS", None)
+    if p:
+        return dict(p), "ahf.PAPER_PARAMETERS"
+    return dict(PROVISIONAL_PAPER_PARAMETERS), "provisional"
 
 #: the paper's Table 1 (degrees): filter -> column -> (max roll, pitch, head), (mean roll, pitch, head)
 PAPER_TABLE1 = {
@@ -124,7 +149,8 @@ def hmcs_estimator(name: str, params: dict | None = None, label: str | None = No
     def run(gyr, acc, mag, rate):
         return cls(sample_rate=rate, **params).update_batch(gyr, acc, mag)
 
-    return Estimator(label or name.upper(), run, note=", ".join(f"{k}={v}" for k, v in params.items()))
+    return Estimator(label or name.upper(), run,
+                     note=", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()))
 
 
 def _mag_zeros(mag: np.ndarray) -> np.ndarray:
@@ -190,8 +216,22 @@ def fusion_estimator() -> Estimator:
                      note="imufusion, gain 0.5, rejection 10/10 deg, timeout 5 s, Bias at rest, held magnetometer")
 
 
-def all_estimators(filters: tuple[str, ...] = HMCS_FILTERS, peers: bool = True) -> list[Estimator]:
-    est = [hmcs_estimator(n) for n in filters]
+def paper_ahf_estimator() -> Estimator:
+    """The AHF with every extension off: the paper's filter as docs/ahf.md reads it."""
+    params, source = paper_parameters()
+    est = hmcs_estimator("ahf", params, label="AHF-paper")
+    est.note = f"every extension off ({source}: {est.note})" if est.run is not None else est.note
+    return est
+
+
+def all_estimators(filters: tuple[str, ...] = HMCS_FILTERS, peers: bool = True, paper: bool = True) -> list[Estimator]:
+    """The rows: each of ``filters`` with defaults (``AHF-paper`` right after ``ahf`` when ``paper``),
+    then VQF and Fusion when ``peers``."""
+    est = []
+    for n in filters:
+        est.append(hmcs_estimator(n))
+        if n == "ahf" and paper:
+            est.append(paper_ahf_estimator())
     if peers:
         est += [vqf_estimator(), fusion_estimator()]
     return est
@@ -239,6 +279,74 @@ def evaluate(est: Estimator, dataset: str, gyr, acc, mag, rate, q_ref, mask, t=N
     return run
 
 
+@dataclass
+class DataSet:
+    """One row of the tables: a scenario node (one recording per seed) or a BROAD trial (one).
+
+    ``group`` is its leave-one-out fold: the scenario's family, or the trial itself.
+    """
+
+    name: str
+    group: str
+    recordings: list[tuning.Recording]
+    seeds: list[int] = field(default_factory=list)
+    t: np.ndarray | None = None  # the first recording's sample times (pictures)
+
+
+def scenario_datasets(scenarios: list[str], seeds: list[int], duration: float | None = None,
+                      progress: bool = True) -> list[DataSet]:
+    """Simulate every scenario with every seed; one :class:`DataSet` per scenario node, named
+    ``scenario`` or ``scenario/node`` for multi-node scenarios, errors counted after convergence."""
+    if not seeds:
+        raise ValueError("need at least one seed")
+    out: dict[str, DataSet] = {}
+    for name in scenarios:
+        for seed in seeds:
+            res = simulate(name, duration=duration, seed=seed)
+            mask = res.after_convergence()
+            for node, tr in res.nodes.items():
+                ds = name if len(res.nodes) == 1 else f"{name}/{node}"
+                if ds not in out:
+                    out[ds] = DataSet(ds, SCENARIOS[name].group, [], [], tr.t)
+                out[ds].recordings.append(tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask))
+                out[ds].seeds.append(seed)
+        if progress:
+            _progress(f"  simulated {name} (seeds {seeds[0]}-{seeds[-1]})" if len(seeds) > 1
+                      else f"  simulated {name} (seed {seeds[0]})")
+    return list(out.values())
+
+
+def broad_datasets(broad_dir: Path, limit: int | None = None) -> list[DataSet]:
+    """The BROAD trials in ``broad_dir`` (the dataset's metric: the ``movement`` samples count)."""
+    out = []
+    for path in broad_trials(broad_dir)[:limit]:
+        d = np.load(path)
+        rate = float(d["sampling_rate"])
+        gyr, acc, mag = (np.ascontiguousarray(d[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag"))
+        rec = tuning.Recording(gyr, acc, mag, rate, np.asarray(d["opt_quat"], dtype=float),
+                               np.asarray(d["movement"], dtype=bool).ravel())
+        out.append(DataSet(path.stem, f"BROAD {path.stem[:2]}", [rec], [], np.arange(gyr.shape[0]) / rate))
+    return out
+
+
+def evaluate_datasets(estimators: list[Estimator], datasets: list[DataSet], label: str = "") -> list[Run]:
+    """Every estimator on every data set: one :class:`Run` per pair, seeds merged (:func:`merge_runs`)."""
+    out = []
+    for ds in datasets:
+        for est in estimators:
+            per_seed = []
+            for k, rec in enumerate(ds.recordings):
+                r = evaluate(est, ds.name, rec.gyr, rec.acc, rec.mag, rec.rate, rec.q_ref, rec.mask, t=ds.t,
+                             keep_series=k == 0)
+                per_seed.append([r])
+            run = per_seed[0][0] if len(per_seed) == 1 else merge_runs(per_seed)[0]
+            out.append(run)
+            _progress(f"  {label}{ds.name:<34} {est.name:<9} "
+                      + (f"total RMSE {run.summary.total_rmse:7.2f} deg ({run.seconds:.1f} s)"
+                         if run.summary else run.error))
+    return out
+
+
 def run_scenarios(estimators: list[Estimator], scenarios: list[str], seed: int = 0,
                   duration: float | None = None, seeds: int = 1) -> list[Run]:
     """Every estimator on every node of every scenario; datasets are named ``scenario`` or
@@ -249,22 +357,8 @@ def run_scenarios(estimators: list[Estimator], scenarios: list[str], seed: int =
     """
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
-    per_seed: list[list[Run]] = []
-    for k in range(seeds):
-        runs = []
-        for name in scenarios:
-            res = simulate(name, duration=duration, seed=seed + k)
-            mask = res.after_convergence()
-            for node, tr in res.nodes.items():
-                ds = name if len(res.nodes) == 1 else f"{name}/{node}"
-                for est in estimators:
-                    r = evaluate(est, ds, tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask, t=tr.t, keep_series=k == 0)
-                    runs.append(r)
-                    _progress(f"  {ds:<24} seed {seed + k:<3} {est.name:<7} "
-                              + (f"total RMSE {r.summary.total_rmse:6.2f} deg ({r.seconds:.1f} s)"
-                                 if r.summary else r.error))
-        per_seed.append(runs)
-    return per_seed[0] if seeds == 1 else merge_runs(per_seed)
+    return evaluate_datasets(estimators, scenario_datasets(scenarios, list(range(seed, seed + seeds)), duration,
+                                                           progress=False))
 
 
 def merge_runs(per_seed: list[list[Run]]) -> list[Run]:
@@ -303,20 +397,25 @@ def broad_trials(broad_dir: Path) -> list[Path]:
 
 def run_broad(estimators: list[Estimator], broad_dir: Path, limit: int | None = None) -> list[Run]:
     """Every estimator on the BROAD trials in ``broad_dir`` (the dataset's metric)."""
-    runs = []
-    for path in broad_trials(broad_dir)[:limit]:
-        d = np.load(path)
-        rate = float(d["sampling_rate"])
-        gyr, acc, mag = (np.ascontiguousarray(d[k], dtype=float) for k in ("imu_gyr", "imu_acc", "imu_mag"))
-        q_ref = np.asarray(d["opt_quat"], dtype=float)
-        mask = np.asarray(d["movement"], dtype=bool).ravel()
-        t = np.arange(gyr.shape[0]) / rate
-        for est in estimators:
-            r = evaluate(est, path.stem, gyr, acc, mag, rate, q_ref, mask, t=t)
-            runs.append(r)
-            _progress(f"  {path.stem:<36} {est.name:<7} " + (f"total RMSE {r.summary.total_rmse:6.2f} deg "
-                                                            f"({r.seconds:.1f} s)" if r.summary else r.error))
-    return runs
+    return evaluate_datasets(estimators, broad_datasets(broad_dir, limit))
+
+
+def run_leave_one_out(scenarios: list[str], report_sets: list[DataSet], broad_sets: list[DataSet],
+                      tuning_seeds: tuple[int, ...] = TUNING_SEEDS, duration: float | None = None,
+                      max_sweeps: int = 2) -> tuning.LooResult:
+    """Leave-one-out over every scenario family and BROAD trial: tune on ``tuning_seeds`` (and the
+    trials), score each fold on ``report_sets`` (held-out seeds) or on its trial."""
+    grid, source = tuning.free_parameters()
+    defaults = tuning.ahf_defaults(grid)
+    report_seeds = {s for d in report_sets for s in d.seeds}
+    if report_seeds & set(tuning_seeds):
+        raise ValueError(f"tuning seeds {sorted(set(tuning_seeds) & report_seeds)} are also report seeds")
+    _progress(f"leave-one-out: simulating the tuning seeds {', '.join(map(str, tuning_seeds))} ...")
+    tune_sets = scenario_datasets(scenarios, list(tuning_seeds), duration) + broad_sets
+    items = [tuning.Item(d.name, d.group) for d in tune_sets]
+    tune = tuning.Objective({d.name: d.recordings for d in tune_sets})
+    report = tuning.Objective({d.name: d.recordings for d in report_sets + broad_sets})
+    return tuning.leave_one_out(tune, report, items, grid, defaults, source, max_sweeps)
 
 
 def check_peers(estimators: list[Estimator], seed: int = 0) -> dict[str, float]:
@@ -415,6 +514,12 @@ def broad_mean(runs: list[Run], name: str) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
+def _mechanism_names() -> set[str]:
+    from hmcs_daemon.simulator.mechanisms import MECHANISM_SCENARIOS
+
+    return {sc.name for sc in MECHANISM_SCENARIOS}
+
+
 def claims_markdown(runs: list[Run], broad_runs: list[Run], ahf: str = "AHF") -> str:
     """Each target of the benchmark for the row ``ahf``, checked against the measurement, with numbers."""
     idx = _index(runs)
@@ -428,7 +533,6 @@ def claims_markdown(runs: list[Run], broad_runs: list[Run], ahf: str = "AHF") ->
         a = s(ahf, ds)
         paper = PAPER_TABLE1["AHF"][col][1]
         if a is None:
-            out.append(f"- {ahf} mean errors at or below the paper's AHF row in {col}: not measured (AHF missing).")
             continue
         got = (a.roll_mean, a.pitch_mean, a.heading_mean)
         ok = all(g <= p for g, p in zip(got, paper))
@@ -438,24 +542,48 @@ def claims_markdown(runs: list[Run], broad_runs: list[Run], ahf: str = "AHF") ->
         a = s(ahf, ds)
         others = {n: s(n, ds) for n in ("GDA", "HF")}
         if a is None or any(v is None for v in others.values()):
-            out.append(f"- {ahf} ahead of GDA and HF in {ds}: not measured (a filter is missing).")
             continue
         ok = all(a.total_rmse < v.total_rmse for v in others.values())
         out.append(f"- {ahf} ahead of GDA and HF in {ds} (total RMSE): {ahf} {_f(a.total_rmse)}, "
                    + ", ".join(f"{n} {_f(v.total_rmse)}" for n, v in others.items())
                    + f" deg: **{'yes' if ok else 'no'}**.")
+    datasets = list(dict.fromkeys(r.dataset for r in runs))
+    mech = _mechanism_names()
+    pairs = [(ds, s(ahf, ds), s("VQF", ds)) for ds in datasets if ds.split("/")[0] in mech]
+    pairs = [(ds, a, v) for ds, a, v in pairs if a is not None and v is not None]
+    if pairs:
+        behind = [f"{ds} ({_f(a.total_rmse)} vs {_f(v.total_rmse)})" for ds, a, v in pairs
+                  if not a.total_rmse < v.total_rmse]
+        out.append(f"- {ahf} ahead of VQF (total RMSE) on every mechanism scenario: ahead on "
+                   f"{len(pairs) - len(behind)} of {len(pairs)}"
+                   + (f"; behind on {', '.join(behind)}" if behind else "")
+                   + f": **{'yes' if not behind else 'no'}**.")
+    pairs = [(ds, s(ahf, ds), s("GDA", ds)) for ds in datasets]
+    pairs = [(ds, a, g) for ds, a, g in pairs if a is not None and g is not None]
+    if pairs:
+        worse = [f"{ds} ({_f(a.total_rmse)} vs {_f(g.total_rmse)})" for ds, a, g in pairs
+                 if a.total_rmse > g.total_rmse]
+        out.append(f"- {ahf} never worse than GDA (Madgwick) on any scenario (total RMSE): worse on {len(worse)} of "
+                   f"{len(pairs)}" + (f": {', '.join(worse)}" if worse else "")
+                   + f": **{'yes' if not worse else 'no'}**.")
     arm = [s(ahf, f"arm_swing/{n}") for n in ("upper_arm", "forearm")]
     if all(a is not None for a in arm):
         ok = all(a.total_rmse <= 1.0 for a in arm)
         out.append(f"- {ahf} within 1 deg total RMSE in arm_swing: upper arm {_f(arm[0].total_rmse)}, forearm "
                    f"{_f(arm[1].total_rmse)} deg: **{'yes' if ok else 'no'}**.")
     if broad_runs:
-        a, v = broad_mean(broad_runs, ahf), broad_mean(broad_runs, "VQF")
-        if np.isfinite(a):
-            ok = a <= 3.14
-            out.append(f"- {ahf} mean total RMSE on the BROAD trials no worse than VQF's 3.14 deg: {ahf} {_f(a)}"
-                       + (f", VQF measured here {_f(v)}" if np.isfinite(v) else "")
-                       + f" deg: **{'yes' if ok else 'no'}**.")
+        a, v, g = (broad_mean(broad_runs, n) for n in (ahf, "VQF", "GDA"))
+        if np.isfinite(a) and np.isfinite(v):
+            out.append(f"- {ahf} mean total RMSE on the BROAD trials ahead of VQF measured in the same run: "
+                       f"{ahf} {_f(a)}, VQF {_f(v)} deg: **{'yes' if a < v else 'no'}**.")
+        if np.isfinite(a) and np.isfinite(g):
+            trials = sorted({r.dataset for r in broad_runs})
+            bidx = _index(broad_runs)
+            worse = [t for t in trials if (ahf, t) in bidx and ("GDA", t) in bidx and bidx[(ahf, t)].summary
+                     and bidx[("GDA", t)].summary
+                     and bidx[(ahf, t)].summary.total_rmse > bidx[("GDA", t)].summary.total_rmse]
+            out.append(f"- {ahf} never worse than GDA on a BROAD trial: worse on {len(worse)} of {len(trials)}"
+                       + (f" ({', '.join(worse)})" if worse else "") + f": **{'yes' if not worse else 'no'}**.")
     return "\n".join(out)
 
 
@@ -557,16 +685,30 @@ class Report:
     broad_dir: str = ""
     #: the options the benchmark was run with, quoted in the report
     options: list[str] = field(default_factory=list)
+    tuning_seeds: tuple[int, ...] = ()
+    loo: tuning.LooResult | None = None
+    #: CPU time (user + system, s) of the whole run and the 1/5/15 min load averages at its end
+    cpu_s: float | None = None
+    load: tuple[float, float, float] | None = None
+
+    def _seed_text(self) -> str:
+        if self.seeds == 1:
+            return f"seed {self.seed}"
+        return (f"seeds {self.seed}-{self.seed + self.seeds - 1}: means averaged, maxima the largest, RMSEs pooled; "
+                f"pictures from seed {self.seed}")
 
     def markdown(self, image_prefix: str = "images/") -> str:
         ds = list(dict.fromkeys(r.dataset for r in self.scenario_runs))
+        cmd = f"python3 tools/bench_accuracy.py{''.join(' ' + o for o in self.options)}"
         parts = [
-            f"Measured by `python3 tools/bench_accuracy.py{''.join(' ' + o for o in self.options)}` ("
-            + (f"seed {self.seed}" if self.seeds == 1 else
-               f"seeds {self.seed}-{self.seed + self.seeds - 1}: means averaged, maxima the largest, RMSEs pooled; "
-               f"pictures from seed {self.seed}") + ", "
+            f"Measured by `{cmd}` ({self._seed_text()}, "
             f"{'default' if self.duration is None else f'{self.duration:g} s'} scenario length, 100 Hz; "
-            f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window).",
+            f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window)."
+            + (f" Tuning (leave-one-out below) used seeds {', '.join(map(str, self.tuning_seeds))}, "
+               "none of them reported here." if self.loo is not None and self.tuning_seeds else "")
+            + (f" CPU time {self.cpu_s:.0f} s (user + system)" if self.cpu_s is not None else "")
+            + (f", load average {self.load[0]:.1f} / {self.load[1]:.1f} / {self.load[2]:.1f} at the end"
+               if self.load else "") + ("." if self.cpu_s is not None or self.load else ""),
             "",
             "Rows:",
         ]
@@ -584,12 +726,23 @@ class Report:
                   "### Every scenario: inclination / heading / **total** RMSE (deg)", "",
                   rmse_markdown(self.scenario_runs, self.estimators, ds), ""]
         if self.broad_runs:
+            n = len({r.dataset for r in self.broad_runs})
             parts += ["### BROAD development trials: total-error RMSE (deg)", "",
-                      f"Eight trials of BROAD (Laidig, Caruso, Cereatti, Seel, Data 6(7):72, 2021, CC BY 4.0), "
+                      f"{n} trials of BROAD (Laidig, Caruso, Cereatti, Seel, Data 6(7):72, 2021, CC BY 4.0), "
                       "the dataset's metric: run from the first sample, RMSE over `movement`, NaN reference "
                       "rows skipped, native 285.7 Hz.", "", broad_markdown(self.broad_runs, self.estimators), ""]
         else:
             parts += ["BROAD trials: not found, not measured.", ""]
+        if self.loo is not None:
+            parts += ["### Leave-one-out: do the AHF's parameters carry over?", "",
+                      "Mean total RMSE (deg) of each left-out fold (a BROAD trial, or a scenario family with all "
+                      "its variants). *In-sample*: the parameters chosen on every fold, this one included; "
+                      "*leave-one-out*: chosen on all the others (objective: mean total RMSE of the AHF over "
+                      "their items; coordinate descent over the grids from the defaults), then scored on this "
+                      "fold. Scenarios are tuned on the tuning seeds and scored on the report seeds above; a "
+                      "BROAD trial has one recording, so its scores are on the same data.", "",
+                      tuning.loo_markdown(self.loo), "",
+                      f"{self.loo.evaluations} distinct parameter sets run, {self.loo.cpu_s:.0f} s of CPU.", ""]
         parts += ["### Targets (default parameters)", "", claims_markdown(self.scenario_runs, self.broad_runs), ""]
         if any(e.name == "AHF*" and e.run is not None for e in self.estimators):
             parts += ["The same targets for the AHF* row (not the defaults):", "",
@@ -599,6 +752,23 @@ class Report:
             parts += [f"![{p.stem}]({image_prefix}{p.name})" for p in self.images]
             parts.append("")
         return "\n".join(parts)
+
+    def to_json(self) -> dict:
+        """Every number of the report, for scripts: per row and data set the summary, and the LOO."""
+        def runs(rs):
+            return [{"estimator": r.estimator, "dataset": r.dataset, "error": r.error, "seconds": r.seconds,
+                     "summary": None if r.summary is None else asdict(r.summary)} for r in rs]
+
+        out = {"options": self.options, "seed": self.seed, "seeds": self.seeds, "duration": self.duration,
+               "tuning_seeds": list(self.tuning_seeds), "cpu_s": self.cpu_s, "load": self.load,
+               "estimators": [{"name": e.name, "note": e.note, "missing": e.missing} for e in self.estimators],
+               "peer_check": self.peer_check, "scenarios": runs(self.scenario_runs), "broad": runs(self.broad_runs)}
+        if self.loo is not None:
+            out["loo"] = {"grid": {k: list(v) for k, v in self.loo.grid.items()}, "grid_source": self.loo.grid_source,
+                          "defaults": self.loo.defaults, "all_params": self.loo.all_params,
+                          "rows": [asdict(r) for r in self.loo.rows], "evaluations": self.loo.evaluations,
+                          "cpu_s": self.loo.cpu_s}
+        return out
 
 
 def write_markdown(report: Report, path: Path) -> None:
