@@ -421,7 +421,7 @@ MECHANISM_SCENARIOS: tuple[Scenario, ...] = (
              _build_gyro_bias_rest, duration_s=120.0, family="gyro_bias"),
     Scenario("gyro_bias_moving", "hand-held motion from 2 s after power-on, uncalibrated 4.5-5.5 deg/s bias",
              _build_gyro_bias_moving, duration_s=120.0, family="gyro_bias", still_s=2.0),
-    Scenario("attached_magnet_2cm", "hand-held; from 20 s a 3.25e-3 A m^2 magnet 2 cm from the sensor (41-81 uT offset)",
+    Scenario("attached_magnet_2cm", "hand-held; from 20 s a 3.25e-3 A m^2 magnet 2 cm from the sensor (41-81 uT)",
              _attached_magnet(0.02), family="attached_magnet"),
     Scenario("attached_magnet_3cm", "hand-held; from 20 s the same magnet 3 cm from the sensor (12-24 uT offset)",
              _attached_magnet(0.03), family="attached_magnet"),
