@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 7
+#define LAYOUT_VERSION 8
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -27,7 +27,7 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    N_PARAMS
+    P_RECOVERY_ANGLE, N_PARAMS
 };
 
 enum {
@@ -241,6 +241,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     double lp_norm = 0.0;
     double nw, nx, ny, nz, n;
     double w_raw = 0.0, w_mag, w_rest = 0.0, w_acc, wx = 0.0, wy = 0.0, wz = 0.0, boost = 1.0;
+    double lpv[3] = {0, 0, 0}, w_lp = 0.0, h_lp = 0.0, dev_m = 0.0;
+    int have_lpv = 0, have_mlp = 0;
 
     if (!acc) flags |= ACC_INVALID;
     if (!mag) flags |= mag_missing ? MAG_MISSING : MAG_INVALID;
@@ -499,7 +501,9 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             if (cont) {
                 if (bn > TINY) {
                     ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
+                    lpv[0] = ag[0]; lpv[1] = ag[1]; lpv[2] = ag[2]; have_lpv = 1;
                     w_acc = reject ? 1.0 - smooth(fabs(bn / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) : 1.0;
+                    w_lp = w_acc;
                 }
             } else if (bn > TINY && (!reject || fabs(bn - g0) <= P[P_ACC_TOL] * g0)) {
                 ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
@@ -547,18 +551,23 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             double me[3];
             rotate(q, mh, me);
             if (me[0] * me[0] + me[1] * me[1] > 1e-12) heading_err = atan2(me[0], me[1]);
-            if (cont && P[P_MAG_CONSIST] > 0.0) {
-                /* a fixed earth field keeps its earth-frame direction whatever the sensor does */
-                double dev;
+            if (cont) {
+                /* the measured field direction in the estimated earth frame, low-passed over
+                   recovery_tau / 3: a persistent heading error, or a field that moves */
                 if (S[S_MAG_E_INIT] == 0.0) {
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] = me[i];
                     S[S_MAG_E_INIT] = 1.0;
                 } else {
-                    double km = dmin(1.0, dt / P[P_RECOVERY]);
+                    double km = dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]);
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] += km * (me[i] - S[S_MAG_E + i]);
                 }
-                dev = angle(S + S_MAG_E, me);
-                w_mag = w_mag * (1.0 - smooth(dev, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST]));
+                dev_m = angle(S + S_MAG_E, me);
+                if (S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12) {
+                    h_lp = atan2(S[S_MAG_E], S[S_MAG_E + 1]);
+                    have_mlp = 1;
+                }
+                if (P[P_MAG_CONSIST] > 0.0)
+                    w_mag = w_mag * (1.0 - smooth(dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST]));
             }
         }
     }
@@ -598,18 +607,26 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
 
     /* ==== stage: correction (eqs. 19-20) */
     if (cont) {
-        double lim = P[P_REINIT_ANGLE], b, kb, wmax = dmax(rho_a, rho_m);
+        double hi = P[P_RECOVERY_ANGLE], lo = hi / 3.0, b, wmax = dmax(rho_a, rho_m);
         far = 0;
         {
-            double fr = gyr ? 0.0 : 1.0;
-            if (have_ag && acc) {
-                /* the undisturbed raw reading disagrees: a state error (a push is off g while it lasts) */
-                fr = dmax(fr, w_raw * smooth(angle(fa, ah), lim / 3.0, lim));
+            /* a state error: the low-passed measurement disagrees with the prediction while the
+               current reading agrees with the low-pass (a push or a passing field does not) */
+            double fr = 0.0;
+            if (acc && w_raw > 0.0) {
+                double fa1;
+                if (have_lpv)
+                    fa1 = (w_raw * w_lp * smooth(angle(fa, lpv), lo, hi)) * (1.0 - smooth(angle(ah, lpv), hi, 3.0 * hi));
+                else
+                    fa1 = w_raw * smooth(angle(fa, ah), lo, hi);
+                fr = dmax(fr, fa1);
             }
-            if (mag_use) fr = dmax(fr, w_mag * smooth(fabs(heading_err), lim / 3.0, lim));
+            if (have_mlp)
+                fr = dmax(fr, (w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(h_lp), lo, hi)) * (1.0 - smooth(dev_m, lo, hi)));
+            /* the recovery level follows a rise at once and decays with recovery_tau / 3 */
             b = S[S_BOOST];
-            kb = fr < b ? dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) : dmin(1.0, 4.0 * dt / P[P_RECOVERY_TAU]);
-            b += kb * (fr - b);
+            if (fr < b) b += dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (fr - b);
+            else b = fr;
         }
         S[S_BOOST] = b;
         if (b > 0.5) flags |= ACC_RECOVERY;

@@ -46,7 +46,8 @@ P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REI
 P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
 P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE = range(34, 40)
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
-N_PARAMS = 46
+P_RECOVERY_ANGLE = 46
+N_PARAMS = 47
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -546,8 +547,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     ag = ah if acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
     lp_norm = 0.0
-    w_acc = 1.0 if acc_use else 0.0
     fa = predict(q, (0.0, 0.0, 1.0))
+    w_acc = 1.0 if acc_use else 0.0
+    lpv = None  # continuous: the low-passed vertical (body frame) and its weight, before any blending
+    w_lp = 0.0
     ae, ae2 = S_AE, S_AE2
     if lp_on:
         if acc is not None:
@@ -575,8 +578,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             lp_norm = n
             if cont:
                 if n > _TINY:
-                    ag = (bx / n, by / n, bz / n)
-                    w_acc = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
+                    ag = lpv = (bx / n, by / n, bz / n)
+                    w_acc = w_lp = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
             elif n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
                 ag = (bx / n, by / n, bz / n)
                 w_acc = 1.0
@@ -616,6 +619,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         else:
             acc_err = abs((lp_norm if lp_on else an) / g0 - 1.0)
     heading_err = 0.0
+    h_lp = dev_m = 0.0
+    have_mlp = False
     if mag is not None and have_ref:
         up = S[S_REF_UP]
         z_m = (0.0, math.sqrt(max(0.0, 1.0 - up * up)), up)
@@ -628,21 +633,26 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             ex, ey, ez = _rotate(q, mh)
             if ex * ex + ey * ey > 1e-12:
                 heading_err = math.atan2(ex, ey)
-            if cont and P[P_MAG_CONSIST] > 0.0:
-                # a fixed earth field keeps its earth-frame direction whatever the sensor does; one
-                # that moves (a magnet on the sensor turning with it, a field changing in place) is
-                # trusted less the further it is from its own recent direction
+            if cont:
+                # the measured field direction in the estimated earth frame, low-passed over
+                # recovery_tau / 3: a heading error that persists shows as its heading, a field that
+                # moves (a magnet on the sensor turning with it, a field changing in place) as the
+                # distance of the current direction from it
                 me = S_MAG_E
                 if S[S_MAG_E_INIT] == 0.0:
                     S[me], S[me + 1], S[me + 2] = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
-                    km = min(1.0, dt / P[P_RECOVERY])
+                    km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                     S[me] += km * (ex - S[me])
                     S[me + 1] += km * (ey - S[me + 1])
                     S[me + 2] += km * (ez - S[me + 2])
-                dev = _angle((S[me], S[me + 1], S[me + 2]), (ex, ey, ez))
-                w_mag *= 1.0 - _smooth(dev, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST])
+                dev_m = _angle((S[me], S[me + 1], S[me + 2]), (ex, ey, ez))
+                if S[me] * S[me] + S[me + 1] * S[me + 1] > 1e-12:
+                    h_lp = math.atan2(S[me], S[me + 1])
+                    have_mlp = True
+                if P[P_MAG_CONSIST] > 0.0:
+                    w_mag *= 1.0 - _smooth(dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST])
     S[S_ACC_ERR] = acc_err
     S[S_MAG_ERR] = mag_err
     S[S_MAG_W] = w_mag
@@ -684,18 +694,29 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
     if cont:
         # recovery: a persistent large disagreement, or a gyroscope that could not be read
         # (saturated), raises the correction rate by up to recovery_gain (x-io Fusion's recovery)
-        far = 1.0 if gyr is None else 0.0
-        lim = P[P_REINIT_ANGLE]
-        if ag is not None and acc is not None:
-            # the undisturbed raw reading disagrees: a state error (a push's readings are off g while
-            # it lasts and agree again after it)
-            fr = w_raw * _smooth(_angle(fa, ah), lim / 3.0, lim)
+        # a state error: the low-passed measurement disagrees with the prediction by more than
+        # recovery_angle / 3 while the current reading agrees with the low-pass (a push or a passing
+        # field disagrees with it, a state error does not)
+        far = 0.0
+        hi = P[P_RECOVERY_ANGLE]
+        lo = hi / 3.0
+        if acc is not None and w_raw > 0.0:
+            if lpv is not None:
+                fr = (w_raw * w_lp * _smooth(_angle(fa, lpv), lo, hi)) * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
+            else:
+                fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
             far = max(far, fr)
-        if mag_use:
-            far = max(far, w_mag * _smooth(abs(heading_err), lim / 3.0, lim))
+        if have_mlp:
+            # (not while the field has recently been off its reference: a field just accepted as new
+            # may carry a magnet's offset, and is followed at the normal rate only)
+            far = max(far, (w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(h_lp), lo, hi)) * (1.0 - _smooth(dev_m, lo, hi)))
+        # the recovery level follows a rise at once (the measure is a low-pass already) and decays with
+        # recovery_tau / 3
         b = S[S_BOOST]
-        kb = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) if far < b else min(1.0, 4.0 * dt / P[P_RECOVERY_TAU])
-        b += kb * (far - b)
+        if far < b:
+            b += min(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (far - b)
+        else:
+            b = far
         S[S_BOOST] = b
         if b > 0.5:
             flags |= ACC_RECOVERY
@@ -1082,7 +1103,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.35, rest_bias_rate=0.0087, rest_time=1.5,
         rest_lp_tau=0.5, bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.06,
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
-        continuous=True, recovery_gain=10.0, recovery_tau=3.0, mag_tau=5.0, bias_motion_rate=0.5,
+        continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=5.0,
+        bias_motion_rate=0.5,
         mag_consistency=0.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
@@ -1135,6 +1157,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_CONTINUOUS] = _flag("continuous", cfg["continuous"])
         P[P_RECOVERY_GAIN] = common.in_range("recovery_gain", cfg["recovery_gain"], 1.0, 1000.0)
         P[P_RECOVERY_TAU] = pos("recovery_tau", cfg["recovery_tau"])
+        P[P_RECOVERY_ANGLE] = math.radians(common.in_range("recovery_angle", cfg["recovery_angle"], 0.1, 180.0))
         P[P_MAG_TAU] = nn("mag_tau", cfg["mag_tau"])
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
