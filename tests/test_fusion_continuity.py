@@ -89,3 +89,38 @@ def test_diagnosis_names_the_first_flag_and_field_that_differ():
     d = cc.diverge(base, pert, tol=1e-6)
     assert d.flags_index == 150 and d.flags_count == 1 and d.bits == {"REST": (150, 1)}
     assert [(name, i) for name, i, _ in d.fields] == [("bias", 151), ("lambda", 320)]
+
+
+# ---- the default AHF (continuous mode): no decision may hang on noise -------------------------------
+
+def test_default_ahf_meets_the_criterion(recordings):
+    for rec in recordings.values():
+        r = cc.check(cc.factory("ahf", {}), rec, seed=0)
+        assert abs(r.d_time) < cc.CRITERION_DEG and abs(r.d_count) < cc.CRITERION_DEG, (rec.name, r)
+
+
+def test_default_ahf_small_reading_changes_shrink_in_proportion(recordings):
+    """Smooth weights: a hundredth of a count changes the error at most a fifth as much as a tenth."""
+    make = cc.factory("ahf", {})
+    for rec in recordings.values():
+        dt = cc.grid_dt(len(rec.gyr), rec.rate)
+        base = cc.total_rmse(cc._run(make, rec, rec.gyr, rec.acc, rec.mag, dt, False)[0], rec)
+        d = []
+        for scale in (0.1, 0.01):
+            rng = np.random.default_rng([0, 17])
+            g, a, m = (scale * x for x in rec.lsb)
+            q, _ = cc._run(make, rec, cc.one_count(rec.gyr, g, rng), cc.one_count(rec.acc, a, rng),
+                           cc.one_count(rec.mag, m, rng), dt, False)
+            d.append(cc.total_rmse(q, rec) - base)
+        assert abs(d[1]) <= 0.2 * abs(d[0]) + 1e-5, (rec.name, d)
+
+
+def test_default_ahf_timers_ignore_timestamp_noise():
+    """No decision depends on 1e-12 s: with flags and timers, REST flipped at sample 150 and the
+    accelerometer recovery at 2499 of this recording; with time constants nothing measurable moves."""
+    rec = cc.scenario_recordings(["static"], 40.0, seed=0)[0]
+    rec.acc = rec.acc.copy()
+    rec.acc[2000:2700] *= 1.25  # 7 s of sustained acceleration
+    for seed in range(8):
+        r = cc.check(cc.factory("ahf", {}), rec, seed=seed)
+        assert abs(r.d_time) < 1e-6, (seed, r.d_time)

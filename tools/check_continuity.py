@@ -56,11 +56,8 @@ CRITERION_DEG = 0.01
 TIME_JITTER_S = 1e-12
 
 #: the AHF with every extension off: the paper's filter as docs/ahf.md reads it
-PAPER_MODE: dict[str, Any] = dict(
-    bias_mode="paper", reject=False, decouple_heading=False, correct_predicted=False, acc_tau=0.0,
-    gyr_average=False, lambda_errors="estimate", lambda_min=0.0, lambda_smoothing=0.9,
-    reinit_angle=180.0, limit_step=False,
-)
+#: (ahf.PAPER_PARAMETERS at the default gain: the literal gain 1 chatters by a fixed-size step)
+PAPER_MODE: dict[str, Any] = dict(ahf.PAPER_PARAMETERS, gain=ahf.AdaptiveHybridFilter._DEFAULTS["gain"])
 
 _FLAG_NAMES = {v: k for k, v in vars(ahf).items()
                if k.isupper() and isinstance(v, int) and v > 0 and (v & (v - 1)) == 0

@@ -94,14 +94,24 @@ REST = 512  #: rest detected (bias learned from the gyroscope low-pass)
 REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetometer this step
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
 
+#: the paper's filter as read in docs/ahf.md: every extension off (the literal gain and eq. 20 step,
+#: the joint 6-row Gauss-Newton step at the previous estimate, raw readings, eqs. 22-23 against the
+#: estimate, eq. 21's 0.9 low-pass and no clip, eqs. 24-25 drift compensation, no rejection or
+#: recovery); the geomagnetic reference is still learned, since the paper does not say what it is
+PAPER_PARAMETERS: dict[str, Any] = dict(
+    continuous=False, gain=1.0, limit_step=False, decouple_heading=False, correct_predicted=False,
+    acc_tau=0.0, acc_raw_angle=0.0, bias_mode="paper", reject=False, lambda_errors="estimate",
+    lambda_min=0.0, lambda_smoothing=0.9, reinit_angle=180.0, recovery_time=1e9,
+)
+
 #: the free parameters a tuner may move (name -> candidate values, the default included); every other
 #: default comes from a sensor specification, a peer's published default or the paper
 FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
-    "gain": (0.005, 0.01, 0.02),
     "acc_tau": (1.5, 2.0, 3.0),
     "mag_tau": (3.0, 5.0, 9.0),
     "bias_motion_gain": (0.02, 0.07, 0.2),
     "bias_motion_rate": (0.25, 0.5, 1.0),
+    "recovery_gain": (5.0, 10.0, 20.0),
     "recovery_tau": (1.5, 3.0, 5.0),
 }
 
