@@ -640,9 +640,10 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
         }
         if (mag_use && rho_m > 0.0 && heading_err != 0.0) {
-            double a = fabs(heading_err), h;
+            double a = fabs(heading_err), h, tau_m;
             double th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / wmax;
-            if (P[P_MAG_TAU] > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / P[P_MAG_TAU]) * w_mag);
+            tau_m = P[P_MAG_TAU] * (1.0 - w_rest);  /* at rest: no spatially varying field */
+            if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * w_mag);
             if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
             h = -0.5 * (heading_err > 0.0 ? th : -th);
             cw += h * -qz;
