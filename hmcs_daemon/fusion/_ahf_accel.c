@@ -642,7 +642,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         if (mag_use && rho_m > 0.0 && heading_err != 0.0) {
             double a = fabs(heading_err), h, tau_m;
             double th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / wmax;
-            tau_m = P[P_MAG_TAU] * (1.0 - w_rest);  /* at rest: no spatially varying field */
+            tau_m = P[P_MAG_TAU] + w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU]);  /* at rest: bias_rest_tau */
             if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * w_mag);
             if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
             h = -0.5 * (heading_err > 0.0 ? th : -th);

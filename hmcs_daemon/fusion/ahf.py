@@ -744,8 +744,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             # with mag_tau at most heading_err / mag_tau: slow when the error is small
             a = abs(heading_err)
             th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
-            # at rest the sensor does not move through a spatially varying field: no time constant
-            tau_m = P[P_MAG_TAU] * (1.0 - w_rest)
+            # at rest the sensor does not move through a spatially varying field: the time constant
+            # goes to the bias's at rest
+            tau_m = P[P_MAG_TAU] + w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU])
             if tau_m > 0.0:
                 th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
             if P[P_LIMIT_STEP] != 0.0 and th > a:
