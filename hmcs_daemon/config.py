@@ -27,13 +27,17 @@ from hmcs_daemon.errors import ConfigError
 
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)
 ACCEL_RANGES_G = (2, 4, 8, 16)
-FILTERS = ("ahf", "gda", "hf", "ekf")
 RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 DEMO_RESOURCE = "demo.toml"
 #: the longest time any ``[daemon]`` setting may name, seconds (one day)
 MAX_SECONDS = 86400.0
+#: the highest sample rate a node may declare, Hz
+MAX_SAMPLE_RATE = 10_000.0
+#: the longest string value, characters (paths and URLs included), and the longest name
+MAX_STRING = 4096
+MAX_NAME = 64
 
 log = logging.getLogger(__name__)
 
@@ -218,6 +222,30 @@ def node_filter_params(cfg: Config, node: NodeConfig) -> dict[str, Any]:
     return params
 
 
+def check_connect_url(url: str) -> str:
+    """Check a Rerun viewer URL's form (not whether anything answers there); returns it unchanged.
+
+    :raises ValueError: unless it is ``rerun+http://HOST:PORT/PATH`` (or ``rerun+https://``,
+        ``rerun://``) with a host and a port in 1..65535 and no spaces or control characters.
+    """
+    from urllib.parse import urlsplit
+
+    expected = "a Rerun URL such as rerun+http://127.0.0.1:9876/proxy"
+    if not isinstance(url, str) or len(url) > 2048 or any(ord(c) <= 32 or ord(c) == 127 for c in url):
+        raise ValueError(f"{expected} (at most 2048 characters, no spaces or control characters), "
+                         f"got {str(url)[:80]!r}")
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as err:
+        raise ValueError(f"{expected}, got {url[:80]!r} ({err})") from None
+    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname:
+        raise ValueError(f"{expected}, got {url[:80]!r}")
+    if port is None or not 0 < port < 65536:
+        raise ValueError(f"{expected} with a port in 1..65535, got {url[:80]!r}")
+    return url
+
+
 # --------------------------------------------------------------------------------------- loading
 
 def load(path: str | Path, cwd: str | Path | None = None) -> Config:
@@ -250,9 +278,24 @@ def loads(text: str, source: str | Path = "<string>", base_dir: str | Path | Non
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{src}: not valid TOML: {err}") from err
+        raise ConfigError(f"{src}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise ConfigError(f"{src}: not valid TOML: tables or arrays nested too deeply") from None
     v = _Validator(src, Path(base_dir) if base_dir is not None else None, Path(cwd) if cwd else Path.cwd())
     return v.config(raw, Path(source) if base_dir is not None else None)
+
+
+def _short(value: Any, limit: int = 80) -> Any:
+    """``value`` for an error message: long strings and containers cut to ``limit`` characters."""
+    if isinstance(value, str):
+        return value if len(value) <= limit else value[:limit] + f"... ({len(value)} characters)"
+    if isinstance(value, (list, dict)):
+        try:
+            text = repr(value)
+        except RecursionError:
+            text = f"<a deeply nested {type(value).__name__}>"
+        return text if len(text) <= limit else text[:limit] + "..."
+    return value
 
 
 class _Validator:
@@ -263,7 +306,7 @@ class _Validator:
 
     # ---- helpers
     def fail(self, key: str, expected: str, value: Any = ...) -> ConfigError:
-        got = "" if value is ... else f", got {value!r}"
+        got = "" if value is ... else f", got {_short(value)!r}" if isinstance(value, str) else f", got {_short(value)}"
         return ConfigError(f"{self.source}: {key}: expected {expected}{got}")
 
     def table(self, raw: Any, key: str, allowed: tuple[str, ...]) -> dict:
@@ -286,7 +329,11 @@ class _Validator:
             return default
         val = raw[key]
         if not isinstance(val, str) or (nonempty and not val.strip()):
-            raise self.fail(path, "a non-empty string" if nonempty else "a string", val)
+            raise self.fail(path, "a non-empty string" if nonempty else "a string", _short(val))
+        if len(val) > MAX_STRING:
+            raise self.fail(path, f"at most {MAX_STRING} characters", f"{len(val)} characters")
+        if any(ord(c) < 32 and c != "\t" or ord(c) == 127 for c in val):
+            raise self.fail(path, "text without control characters (NUL, newline)", _short(val))
         return val
 
     def integer(self, raw: dict, key: str, path: str, default: Any, choices=None, lo=None, hi=None) -> Any:
@@ -301,14 +348,18 @@ class _Validator:
             raise self.fail(path, f"an integer in {lo}..{hi}", val)
         return val
 
-    def number(self, raw: dict, key: str, path: str, default: float, positive: bool = True) -> float:
+    def number(self, raw: dict, key: str, path: str, default: float, positive: bool = True,
+               lo: float | None = None, hi: float | None = None) -> float:
         if key not in raw:
             return default
         val = raw[key]
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-            raise self.fail(path, "a number", val)
+            raise self.fail(path, "a number", _short(val))
         if positive and val <= 0:
             raise self.fail(path, "a positive number", val)
+        if (lo is not None and val < lo) or (hi is not None and val > hi):
+            lo_s = "" if lo is None else f"{lo:g}"
+            raise self.fail(path, f"a number in {lo_s}..{hi:g}" if hi is not None else f"a number >= {lo_s}", val)
         return float(val)
 
     def boolean(self, raw: dict, key: str, path: str, default: bool) -> bool:
@@ -330,6 +381,14 @@ class _Validator:
     def output_path(self, value: str) -> Path:
         p = Path(value).expanduser()
         return p if p.is_absolute() else self.cwd / p
+
+    def output_folder(self, value: str, path: str) -> Path:
+        """An output folder: refused when it names an existing file (or a folder inside one)."""
+        p = self.output_path(value)
+        blocker = next((q for q in (p, *p.parents) if q.exists() and not q.is_dir()), None)
+        if blocker is not None:
+            raise self.fail(path, f"a folder ({blocker} is a file)", value)
+        return p
 
     # ---- sections
     def config(self, raw: dict, path: Path | None) -> Config:
@@ -382,8 +441,9 @@ class _Validator:
             w = raw["align_window_s"]
             if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, (int, float)) and
                                                                  not isinstance(x, bool) for x in w)
-                    and 0 <= w[0] < w[1]):
-                raise self.fail("body.align_window_s", "[start, end] seconds with 0 <= start < end", w)
+                    and 0 <= w[0] < w[1] <= MAX_SECONDS):
+                raise self.fail("body.align_window_s", f"[start, end] seconds with 0 <= start < end <= {MAX_SECONDS:g}",
+                                w)
             window = (float(w[0]), float(w[1]))
         pose = self.string(raw, "pose", "body.pose", default="npose")
         if pose not in ("npose", "tpose"):
@@ -393,7 +453,7 @@ class _Validator:
             raise self.fail("body.forward", "one of \"+x\", \"-x\", \"+y\", \"-y\"", forward)
         yaw = None
         if "subject_yaw_deg" in raw:
-            yaw = self.number(raw, "subject_yaw_deg", "body.subject_yaw_deg", 0.0, positive=False)
+            yaw = self.number(raw, "subject_yaw_deg", "body.subject_yaw_deg", 0.0, positive=False, lo=-360.0, hi=360.0)
         return BodyConfig(model=model, alignment=alignment, align_window_s=window, pose=pose, forward=forward,
                           subject_yaw_deg=yaw)
 
@@ -401,6 +461,8 @@ class _Validator:
         self.table(raw, key, ("name", "transport", "format", "node_id", "segment", "calibration",
                               "axis_remap", "ranges", "track_gyro_bias"))
         name = self.string(raw, "name", f"{key}.name")
+        if len(name) > MAX_NAME:
+            raise self.fail(f"{key}.name", f"a name of at most {MAX_NAME} characters", name)
         if not _NAME_RE.match(name):
             raise self.fail(f"{key}.name", "a name of letters, digits and underscores", name)
         transport = self.string(raw, "transport", f"{key}.transport")
@@ -434,18 +496,17 @@ class _Validator:
                           calibration=calibration, axis_remap=axis_remap, ranges=ranges, track_gyro_bias=track)
 
     def check_transport(self, url: str, key: str) -> None:
+        """Simulated nodes here; every other URL by its transport's own parser (one source of rules)."""
         if url.startswith("sim://"):
             if not re.match(r"^sim://[A-Za-z0-9_]+(\?.*)?$", url):
-                raise self.fail(key, "sim://NAME[?scenario=...] with NAME a simulated node", url)
-        elif url.startswith("i2c:"):
-            if not re.match(r"^i2c:(\d+|/dev/i2c-\d+)(\?.*)?$", url):
-                raise self.fail(key, "i2c:BUS or i2c:/dev/i2c-BUS[?options]", url)
-        elif url.startswith("replay:"):
-            if len(url) <= len("replay:"):
-                raise self.fail(key, "replay:PATH[?speed=...]", url)
-        elif not (url.startswith("/") or re.match(r"^[a-z][a-z0-9+]*://", url) or re.match(r"^COM\d+$", url)):
-            raise self.fail(key, "a serial port (/dev/rfcomm0), a pyserial URL (socket://host:port), "
-                                 "i2c:BUS, replay:PATH or sim://NAME", url)
+                raise self.fail(key, "sim://NAME[?scenario=...] with NAME a simulated node", url[:200])
+            return
+        from drivers.transports import check_url
+
+        try:
+            check_url(url)
+        except ValueError as err:
+            raise ConfigError(f"{self.source}: {key}: {err}") from None
 
     def check_axis_remap(self, text: str, key: str) -> None:
         try:
@@ -491,10 +552,12 @@ class _Validator:
 
     def filter(self, raw: Any) -> FilterConfig:
         self.table(raw, "filter", ("name", "sample_rate", "params"))
-        name = self.string(raw, "name", "filter.name", default="ahf")
-        if name not in FILTERS:
-            raise self.fail("filter.name", f"one of {', '.join(FILTERS)}", name)
-        rate = self.number(raw, "sample_rate", "filter.sample_rate", 100.0)
+        name = self.string(raw, "name", "filter.name", default=FilterConfig().name)
+        from hmcs_daemon.fusion.base import available
+
+        if name not in available():
+            raise self.fail("filter.name", f"one of {', '.join(available())}", name)
+        rate = self.number(raw, "sample_rate", "filter.sample_rate", FilterConfig().sample_rate, hi=MAX_SAMPLE_RATE)
         params = raw.get("params", {})
         if not isinstance(params, dict):
             raise self.fail("filter.params", "a table of filter parameters", params)
@@ -514,8 +577,8 @@ class _Validator:
             return  # the filter module is not importable here; it fails loudly when the run starts
         try:
             cls(sample_rate=rate, **params)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"{self.source}: filter.params: {err}") from None
+        except (TypeError, ValueError, ArithmeticError, RecursionError) as err:
+            raise ConfigError(f"{self.source}: filter.params: {_short(str(err), 300)}") from None
 
     def outputs(self, raw: Any) -> OutputsConfig:
         self.table(raw, "outputs", ("rerun", "csv", "recorder"))
@@ -527,23 +590,29 @@ class _Validator:
         if mode == "connect" and not connect:
             raise self.fail("outputs.rerun.connect", "a gRPC URL such as "
                             "\"rerun+http://127.0.0.1:9876/proxy\" when mode is \"connect\"")
-        if connect and not re.match(r"^rerun(\+https?)?://", connect):
-            raise self.fail("outputs.rerun.connect", "a URL starting with rerun+http://", connect)
+        if connect:
+            try:
+                check_connect_url(connect)
+            except ValueError as err:
+                raise ConfigError(f"{self.source}: outputs.rerun.connect: {err}") from None
         save = None
         if "save" in rr:
             s = self.string(rr, "save", "outputs.rerun.save")
             if not s.endswith(".rrd"):
                 raise self.fail("outputs.rerun.save", "a file name ending in .rrd", s)
             save = self.output_path(s)
+            if save.is_dir():
+                raise self.fail("outputs.rerun.save", "a file name, not a folder", s)
         if mode == "save" and save is None:
             raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
         port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
         csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
         csv_dir = None
         if "dir" in csv_raw:
-            csv_dir = self.output_path(self.string(csv_raw, "dir", "outputs.csv.dir"))
+            csv_dir = self.output_folder(self.string(csv_raw, "dir", "outputs.csv.dir"), "outputs.csv.dir")
         rec = self.table(raw.get("recorder", {}), "outputs.recorder", ("enabled", "dir"))
-        rec_dir = self.output_path(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"))
+        rec_dir = self.output_folder(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"),
+                                     "outputs.recorder.dir")
         return OutputsConfig(
             rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port),
             csv=CsvConfig(dir=csv_dir),

@@ -5,7 +5,11 @@ from __future__ import annotations
 from drivers.errors import FormatError, HMCSError
 
 
-class ConfigError(HMCSError):
+class UsageError(HMCSError):
+    """Arguments or configuration rejected before anything started (the CLI exits 2)."""
+
+
+class ConfigError(UsageError):
     """A configuration file is invalid; the message names the file, the key and what was expected."""
 
 
@@ -13,4 +17,4 @@ class CalibrationError(HMCSError):
     """Calibration data cannot support a fit, or a calibration file does not match the node."""
 
 
-__all__ = ["HMCSError", "ConfigError", "CalibrationError", "FormatError"]
+__all__ = ["HMCSError", "UsageError", "ConfigError", "CalibrationError", "FormatError"]

@@ -56,12 +56,14 @@ from typing import Callable, Iterable, Sequence
 from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
+from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
+_DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon]`` in docs/config.md)
 
 
 class _Link:
@@ -169,7 +171,8 @@ class Backoff:
     """Exponential backoff with jitter: ``initial``, ``2 * initial``, ... capped at ``maximum`` seconds,
     each stretched by a random factor in ``[1, 1 + jitter]`` (never beyond ``maximum``)."""
 
-    def __init__(self, initial: float = 0.5, maximum: float = 8.0, jitter: float = 0.25,
+    def __init__(self, initial: float = _DEFAULTS.backoff_initial_s, maximum: float = _DEFAULTS.backoff_max_s,
+                 jitter: float = 0.25,
                  rng: random.Random | None = None) -> None:
         if not (0 < initial <= maximum):
             raise ValueError(f"backoff needs 0 < initial <= maximum, got {initial!r} and {maximum!r}")
@@ -271,11 +274,12 @@ class Supervisor:
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
                  recorder=None, transport_factory: Callable[..., Transport] | None = None,
-                 decoder_factory: Callable | None = None, watchdog_s: float = 1.0, queue_size: int = 1024,
-                 backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
+                 decoder_factory: Callable | None = None, watchdog_s: float = _DEFAULTS.watchdog_s,
+                 queue_size: int = _DEFAULTS.queue_size, backoff_initial_s: float = _DEFAULTS.backoff_initial_s,
+                 backoff_max_s: float = _DEFAULTS.backoff_max_s, reconnect: bool = True,
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
-                 fusion_threads: int = 1, shared_io: bool = True,
+                 fusion_threads: int = _DEFAULTS.fusion_threads, shared_io: bool = _DEFAULTS.shared_io,
                  output_queue_size: int = DEFAULT_OUTPUT_QUEUE) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
@@ -719,7 +723,9 @@ def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]
 def transport_options(url: str, node) -> dict:
     """Transport keyword arguments for configured node ``node``: an I2C node's chips are set up with
     its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
-    if not url.startswith("i2c:"):
+    from drivers.transports import scheme_of
+
+    if scheme_of(url) != "i2c":
         return {}
     from urllib.parse import parse_qsl
 

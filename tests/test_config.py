@@ -61,7 +61,7 @@ def test_defaults(tmp_path):
         (NODE + "[nodes.ranges]\ngyro_dps = 300\n", "nodes[0].ranges.gyro_dps", "250, 500, 1000, 2000"),
         (NODE + "[nodes.ranges]\naccel_g = true\n", "nodes[0].ranges.accel_g", "integer"),
         (NODE + 'calibration = "."\n', "nodes[0].calibration", "a calibration file, not a folder"),
-        (NODE + '[filter]\nname = "kalman"\n', "filter.name", "ahf, gda, hf, ekf"),
+        (NODE + '[filter]\nname = "kalman"\n', "filter.name", "ahf, ekf, gda, hf"),
         (NODE + "[filter]\nsample_rate = -1\n", "filter.sample_rate", "positive"),
         (NODE + '[outputs.rerun]\nmode = "save"\n', "outputs.rerun.save", ".rrd path"),
         (NODE + '[outputs.rerun]\nsave = "x.txt"\n', "outputs.rerun.save", ".rrd"),
@@ -150,7 +150,7 @@ def test_missing_calibration_file_warns_at_load_and_fails_clearly_at_run(tmp_pat
     """`hmcs calibrate --config` must be able to load a config whose calibration file it is about to
     write; a run that needs the file refuses to start, naming the config, the key and the remedy."""
     from hmcs_daemon.cli.run import build_pipelines
-    from hmcs_daemon.errors import CalibrationError
+    from hmcs_daemon.errors import ConfigError
 
     path = write(tmp_path, NODE + 'calibration = "cal/a.toml"\n')
     with caplog.at_level("WARNING", logger="hmcs_daemon.config"):
@@ -158,7 +158,7 @@ def test_missing_calibration_file_warns_at_load_and_fails_clearly_at_run(tmp_pat
     assert cfg.nodes[0].calibration == tmp_path / "cal" / "a.toml"
     warning = " ".join(r.getMessage() for r in caplog.records)
     assert "nodes[0].calibration" in warning and "does not exist yet" in warning and "hmcs calibrate" in warning
-    with pytest.raises(CalibrationError) as info:
+    with pytest.raises(ConfigError) as info:
         build_pipelines(cfg)
     msg = str(info.value)
     assert str(path) in msg and "nodes[0].calibration" in msg and "does not exist" in msg

@@ -131,10 +131,10 @@ def test_replay_several_simulator_dumps_and_their_folder(tmp_path):
 
 
 def test_replay_errors_are_clear(tmp_path, capsys):
-    assert main(["replay", str(tmp_path / "missing.dump"), "--no-rerun"]) == 1
+    assert main(["replay", str(tmp_path / "missing.dump"), "--no-rerun"]) == 2
     assert "no such file" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
-    assert main(["replay", str(tmp_path / "empty"), "--no-rerun"]) == 1
+    assert main(["replay", str(tmp_path / "empty"), "--no-rerun"]) == 2
     assert "no *.dump files" in capsys.readouterr().err
 
 
@@ -175,7 +175,7 @@ def test_ports_probe_finds_chips_on_a_fake_bus():
 def test_config_error_from_cli(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('[[nodes]]\nname = "a"\ntransprot = "/dev/rfcomm0"\n')
-    assert main(["run", str(bad), "--no-rerun"]) == 1
+    assert main(["run", str(bad), "--no-rerun"]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err and "nodes[0].transprot" in err and "'transport'" in err
 
@@ -229,9 +229,9 @@ def test_replay_equals_live_across_reconnects_and_garbage(tmp_path):
 
 
 def test_bad_output_options_are_clear_errors(capsys):
-    assert main(["run", "--save", "x.txt", "--duration", "1"]) == 1
+    assert main(["run", "--save", "x.txt", "--duration", "1"]) == 2
     assert "must end in .rrd" in capsys.readouterr().err
-    assert main(["run", "--connect", "http://x", "--duration", "1"]) == 1
+    assert main(["run", "--connect", "http://x", "--duration", "1"]) == 2
     assert "rerun+http://" in capsys.readouterr().err
 
 
@@ -255,6 +255,6 @@ def test_record_before_the_first_calibration_run_refuses_until_it_exists(tmp_pat
     assert main(["record", str(cfg), "-o", str(out), "--duration", "1.0", "--no-status"]) == 0
     assert "does not exist yet; recording without it" in capsys.readouterr().err
     assert len(DumpReader(out / "upper_arm.dump").read_all()) > 20
-    assert main(["run", str(cfg), "--no-rerun", "--duration", "1", "--no-status"]) == 1
+    assert main(["run", str(cfg), "--no-rerun", "--duration", "1", "--no-status"]) == 2
     err = capsys.readouterr().err
     assert "nodes[0].calibration" in err and "does not exist" in err and "hmcs calibrate" in err

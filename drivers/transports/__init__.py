@@ -18,27 +18,44 @@ import importlib
 
 from drivers.transports.base import Transport
 
+#: scheme -> (transport class, URL parser); each backend parses its own URL (as pyserial's handlers do)
 _BACKENDS = {
-    "serial": "drivers.transports.serial_port:SerialTransport",
-    "i2c": "drivers.transports.i2c:I2CTransport",
-    "replay": "drivers.transports.replay:ReplayTransport",
+    "serial": ("drivers.transports.serial_port:SerialTransport", "drivers.transports.serial_port:parse_url"),
+    "i2c": ("drivers.transports.i2c:I2CTransport", "drivers.transports.i2c:parse_url"),
+    "replay": ("drivers.transports.replay:ReplayTransport", "drivers.transports.replay:parse_url"),
 }
+#: URL prefix -> scheme; anything else is a serial port or a pyserial URL
+_PREFIXES = {"i2c:": "i2c", "replay:": "replay"}
 
 
 def scheme_of(url: str) -> str:
-    """Which backend handles ``url``."""
-    if url.startswith("i2c:"):
-        return "i2c"
-    if url.startswith("replay:"):
-        return "replay"
+    """Which backend handles ``url`` (``"serial"``, ``"i2c"`` or ``"replay"``)."""
+    for prefix, scheme in _PREFIXES.items():
+        if url.startswith(prefix):
+            return scheme
     return "serial"
+
+
+def _load(target: str):
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def check_url(url: str) -> None:
+    """Parse ``url`` with its backend's own parser, opening nothing.
+
+    :raises ValueError: saying what the URL should look like.
+    """
+    if not isinstance(url, str) or not url:
+        raise ValueError(f"a transport URL must be a non-empty string, got {url!r}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in url):
+        raise ValueError(f"{url[:80]!r}: a transport URL cannot hold control characters (NUL, newline)")
+    _load(_BACKENDS[scheme_of(url)][1])(url)
 
 
 def open_transport(url: str, **options) -> Transport:
     """Create (not yet open) the transport for ``url``; ``options`` go to its constructor."""
-    module, _, attr = _BACKENDS[scheme_of(url)].partition(":")
-    cls = getattr(importlib.import_module(module), attr)
-    return cls(url, **options)
+    return _load(_BACKENDS[scheme_of(url)][0])(url, **options)
 
 
-__all__ = ["Transport", "open_transport", "scheme_of"]
+__all__ = ["Transport", "check_url", "open_transport", "scheme_of"]

@@ -67,6 +67,39 @@ def open_error(url: str, err: BaseException) -> TransportError:
     return TransportError(f"could not open {url}: {err}")
 
 
+#: pyserial URL schemes this transport accepts (``serial.serial_for_url``'s handlers)
+URL_SCHEMES = ("socket", "rfc2217", "loop", "spy", "hwgrep", "alt")
+_NET_SCHEMES = ("socket", "rfc2217")
+
+
+def parse_url(url: str) -> str:
+    """Check a serial port path or pyserial URL without opening it; returns it unchanged.
+
+    :raises ValueError: for control characters, an unknown ``scheme://``, a ``socket://`` or
+        ``rfc2217://`` without ``host:port``, or something that is neither a path nor a URL.
+    """
+    if not isinstance(url, str) or not url or len(url) > 4096:
+        raise ValueError(f"a serial port or URL of 1..4096 characters, got {url[:80]!r}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in url):
+        raise ValueError(f"{url[:80]!r}: a serial port cannot hold control characters (NUL, newline)")
+    m = re.match(r"^([A-Za-z][A-Za-z0-9+.-]*)://(.*)$", url)
+    if m:
+        scheme, rest = m.group(1).lower(), m.group(2)
+        if scheme not in URL_SCHEMES:
+            raise ValueError(f"{url!r}: unknown URL scheme {scheme!r} (known: "
+                             f"{', '.join(s + '://' for s in URL_SCHEMES)})")
+        if scheme in _NET_SCHEMES:
+            hostport = rest.partition("?")[0].rstrip("/")
+            host, sep, port = hostport.rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise ValueError(f"{url!r}: expected {scheme}://HOST:PORT with PORT in 1..65535")
+        return url
+    if url.startswith("/") or re.match(r"^COM\d+$", url):
+        return url
+    raise ValueError(f"{url!r}: expected a serial port (/dev/rfcomm0, /dev/ttyUSB0) or a pyserial URL "
+                     f"(socket://HOST:PORT)")
+
+
 def _open_socket_keeping_input(url: str, kwargs: dict) -> serial.SerialBase:
     """Open a ``socket://`` URL without discarding what the peer has already sent.
 
@@ -99,8 +132,7 @@ class SerialTransport(Transport):
 
     def __init__(self, url: str, baudrate: int = 115200, exclusive: bool | None = None,
                  read_size: int = 65536, **serial_options) -> None:
-        if not isinstance(url, str) or not url:
-            raise ValueError(f"serial url must be a non-empty string, got {url!r}")
+        parse_url(url)
         if not isinstance(baudrate, int) or baudrate <= 0:
             raise ValueError(f"baudrate must be a positive integer, got {baudrate!r}")
         if read_size < 1:

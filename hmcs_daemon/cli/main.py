@@ -14,6 +14,7 @@ import logging
 import sys
 
 from drivers.errors import HMCSError
+from hmcs_daemon.errors import UsageError
 
 #: subcommand name -> module under hmcs_daemon.cli (order is the order in --help)
 SUBCOMMANDS = {
@@ -60,7 +61,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args) or 0)
+    except UsageError as err:  # arguments or configuration rejected before anything started
+        if args.verbose >= 2:
+            raise
+        print(f"hmcs {args.command}: error: {err}", file=sys.stderr)
+        return 2
     except HMCSError as err:
+        if args.verbose >= 2:
+            raise
         print(f"hmcs {args.command}: error: {err}", file=sys.stderr)
         return 1
     except ValueError as err:

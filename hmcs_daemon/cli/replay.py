@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def expand(paths: list[str]) -> list[Path]:
     """Dump files from files and folders (a folder gives its ``*.dump`` files, sorted)."""
-    from drivers.errors import FormatError
+    from hmcs_daemon.errors import UsageError
     from hmcs_daemon.sinks.recorder import SUFFIX
 
     out: list[Path] = []
@@ -45,12 +45,12 @@ def expand(paths: list[str]) -> list[Path]:
         if p.is_dir():
             found = sorted(p.glob(f"*{SUFFIX}"))
             if not found:
-                raise FormatError(f"{p}: no *{SUFFIX} files in this folder")
+                raise UsageError(f"{p}: no *{SUFFIX} files in this folder")
             out.extend(found)
         elif p.is_file():
             out.append(p)
         else:
-            raise FormatError(f"{p}: no such file or folder")
+            raise UsageError(f"{p}: no such file or folder")
     return out
 
 

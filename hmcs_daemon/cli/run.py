@@ -70,6 +70,10 @@ def rerun_plan(cfg, args):
             serve = rr.serve_port if rr.mode == "serve" else None
             save = rr.save
     try:
+        if connect:
+            from hmcs_daemon.config import check_connect_url
+
+            check_connect_url(connect)
         return plan_outputs(spawn=spawn, connect=connect, save=save,
                             serve=serve if serve is not None else False, fallback_dir=Path.cwd())
     except ValueError as err:  # a bad --connect URL or --save name
@@ -128,14 +132,14 @@ def check_calibration_files(cfg) -> None:
     """Refuse to start when a node's calibration file is missing (the config only warns at load, so
     that ``hmcs calibrate --config`` can write the first one).
 
-    :raises hmcs_daemon.errors.CalibrationError: naming the config, the node and how to make the file.
+    :raises hmcs_daemon.errors.ConfigError: naming the config, the node and how to make the file.
     """
-    from hmcs_daemon.errors import CalibrationError
+    from hmcs_daemon.errors import ConfigError
 
     where = cfg.path or "<config>"
     for i, n in enumerate(cfg.nodes):
         if n.calibration is not None and not n.calibration.is_file():
-            raise CalibrationError(
+            raise ConfigError(
                 f"{where}: nodes[{i}].calibration: {n.calibration} does not exist; make it with "
                 f"`hmcs calibrate gyro|accel|mag RECORDING --node {n.name} --config {where}` "
                 f"(see docs/calibration.md) or remove the key")
