@@ -7,6 +7,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+#: ``Sample.flags`` bit (above every wire format's own bits): the format has no device clock, so
+#: ``t_dev`` is only the arrival time; the node pipeline replaces it with a device clock estimated from
+#: the arrivals (``hmcs_daemon.clock.ArrivalClock``). Decoders of such formats number their samples
+#: and skip a number for every sample they know was lost, so the gap is seen.
+HOST_TIME = 1 << 16
+
+
 @dataclass(slots=True)
 class Sample:
     """One time instant of one node, in SI units.
@@ -21,7 +28,8 @@ class Sample:
     :param mag: magnetic field, microtesla, shape (3,), already remapped to the MPU6050 axes; ``None``
         when this sample carries no fresh magnetometer reading (75 Hz magnetometer, overflow, 6-axis node).
     :param temp: die temperature, degrees Celsius, or NaN when unknown.
-    :param flags: format-specific status bits (see the decoder that made the sample).
+    :param flags: format-specific status bits (see the decoder that made the sample), plus
+        :data:`HOST_TIME`.
     """
 
     node_id: int

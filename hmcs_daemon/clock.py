@@ -9,7 +9,15 @@ envelope is a line: the minima of ``d = t_host - t_dev`` over fixed windows of d
 by least squares for the slope (the drift), and the line is then lowered until no window minimum
 lies below it. A sample arriving below the line (which the transport cannot cause) lowers the line at
 once. The mapping is deterministic: the same samples give the same mapping, so a replay of a recorded
-run maps exactly as the live run did.
+run maps exactly as the live run did. A device clock may run up to +-0.5 % off nominal (an Arduino's
+ceramic resonator, ``../shared/decisions.md``), so the fitted drift is allowed up to +-1 %.
+
+Formats without a device clock (WitMotion without time packets, i2cdevlib and CSV text lines) have
+only arrival times, and a Bluetooth link delivers them in bursts (100 ms, up to a second): every
+sample of a chunk shares one arrival time. :class:`ArrivalClock` gives such samples a device clock of
+their own: one step of the device's *real* sample period per sample, the period estimated from the
+arrivals with the same lower-envelope fit (arrivals against sample count), so a burst loses nothing
+and the times do not drift from the host clock.
 """
 
 from __future__ import annotations
@@ -18,17 +26,21 @@ import math
 from collections import deque
 
 
+#: largest relative drift any clock mapping follows (1 %: twice a ceramic resonator's +-0.5 %)
+MAX_DRIFT = 0.01
+
+
 class ClockMapper:
     """Lower-envelope fit of host time against device time for one node.
 
     :param window_s: device-time length of one envelope window, seconds.
     :param n_windows: how many past window minima the drift fit uses (about ``window_s * n_windows``
         seconds of history).
-    :param max_drift: largest believable relative clock drift (1e-3 = 1000 ppm); fitted slopes are
-        clipped to it so a few odd windows cannot tilt the mapping.
+    :param max_drift: largest believable relative clock drift (0.01 = 1 %, twice the +-0.5 % a ceramic
+        resonator may be off); fitted slopes are clipped to it so a few odd windows cannot tilt the mapping.
     """
 
-    def __init__(self, window_s: float = 2.0, n_windows: int = 30, max_drift: float = 1e-3) -> None:
+    def __init__(self, window_s: float = 2.0, n_windows: int = 30, max_drift: float = MAX_DRIFT) -> None:
         if not (window_s > 0 and math.isfinite(window_s)):
             raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
         if n_windows < 2:
@@ -117,3 +129,80 @@ class ClockMapper:
         # lower the line onto the envelope: no window minimum below it
         self._b = b
         self._a = min(d - b * t for t, d in zip(ts, ds))
+
+
+class ArrivalClock:
+    """A device clock for samples that carry none, from their arrival times alone.
+
+    Sample ``n`` gets ``t_dev(n) = t_dev(n - 1) + P``, where ``P`` is the device's real sample period:
+    the nominal period ``1 / rate_hz`` corrected by the drift of the lower envelope of the arrivals
+    against the nominal sample times ``n / rate_hz`` (a :class:`ClockMapper`). Samples that arrive
+    together (a Bluetooth burst) therefore get evenly spaced, increasing times, and the device clock
+    keeps pace with the host clock even when the device runs up to +-1 % off its nominal rate. The
+    first sample's time is its arrival time, so ``t_dev`` lives near the host clock.
+
+    Gaps: a sample known to be lost (a rejected text line, an incomplete WitMotion period) is counted
+    with :meth:`skip`, so the times after it stay right. When a sample arrives more than ``resync_s``
+    later than the envelope predicts, samples were lost unseen (a link that broke and came back): the
+    clock jumps forward to the arrival and counts the missing periods in :attr:`lost`.
+
+    The same arrivals always give the same times, so a replay of a recording times its samples
+    exactly as the live run did.
+
+    :param rate_hz: the device's nominal sample rate, Hz.
+    :param resync_s: lateness beyond the envelope (seconds) taken as lost samples rather than link
+        delay; longer than any burst a link holds back (Bluetooth SPP: up to about 1 s).
+    """
+
+    def __init__(self, rate_hz: float = 100.0, resync_s: float = 3.0, window_s: float = 2.0,
+                 n_windows: int = 30, max_drift: float = MAX_DRIFT) -> None:
+        if not (math.isfinite(rate_hz) and 0 < rate_hz <= 100_000):
+            raise ValueError(f"rate_hz must be a sample rate in (0, 100000] Hz, got {rate_hz!r}")
+        if not (math.isfinite(resync_s) and resync_s > 0):
+            raise ValueError(f"resync_s must be a positive number of seconds, got {resync_s!r}")
+        self.period_nominal = 1.0 / float(rate_hz)
+        self.resync_s = float(resync_s)
+        self._mapper = ClockMapper(window_s=window_s, n_windows=n_windows, max_drift=max_drift)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start over (the next sample's time is its arrival time); :attr:`lost` is kept."""
+        self._mapper.reset()
+        self._n = 0  # samples (seen or skipped) since the start
+        self._t = math.nan  # time given to the last sample
+        self._t0 = math.nan
+        if not hasattr(self, "lost"):
+            self.lost = 0
+
+    @property
+    def period(self) -> float:
+        """The estimated real sample period, seconds."""
+        return self.period_nominal * (1.0 + self._mapper.drift)
+
+    def skip(self, count: int = 1) -> None:
+        """``count`` samples existed but were not decoded: their periods pass all the same."""
+        if math.isfinite(self._t):
+            self._n += count
+            self._t += count * self.period
+
+    def next(self, t_arrival: float) -> float:
+        """The device time of the next sample, which arrived at host time ``t_arrival`` (seconds).
+        NaN arrival times (offline data) step by the nominal period."""
+        if not math.isfinite(self._t):
+            self._t = self._t0 = t_arrival if math.isfinite(t_arrival) else 0.0
+            if math.isfinite(t_arrival):
+                self._mapper.update(0.0, t_arrival)
+            return self._t
+        self._n += 1
+        u = self._n * self.period_nominal
+        if math.isfinite(t_arrival):
+            late = t_arrival - self._mapper.to_host(u)
+            if late > self.resync_s:  # samples were lost unseen: the device went on meanwhile
+                missing = int(late / self.period)
+                self.lost += missing
+                self._n += missing
+                self._t += missing * self.period
+                u = self._n * self.period_nominal
+            self._mapper.update(u, t_arrival)
+        self._t += self.period
+        return self._t

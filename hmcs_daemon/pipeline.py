@@ -10,7 +10,12 @@ Time steps and gaps:
 
 - ``dt = t_dev - t_dev_previous``: across a sequence gap this is the true elapsed device time, so the
   gyroscope integration stays right when frames were lost.
-- A sample whose device time does not advance (duplicate, or out of order) is dropped and counted.
+- A sample whose device time does not advance (duplicate, or out of order) is dropped and counted
+  (``stale``; it was received, so it is not also counted ``lost``).
+- A sample of a format without a device clock (flag :data:`drivers.sample.HOST_TIME`) gets its
+  ``t_dev`` from the node's :class:`hmcs_daemon.clock.ArrivalClock` (one real sample period per
+  sample, the period estimated from the arrivals; a skipped sequence number is a lost sample whose
+  period passes too), so the samples of a burst, which share one arrival time, are all fused.
 - A gap longer than ``gap_reset_s``, a device clock that steps backwards, or a long silence in arrival
   time re-initialises the filter and the clock mapping; the next output carries ``reinit = 1`` in
   its counters so sinks can mark the break. These decisions depend only on the samples, so a replay
@@ -27,8 +32,8 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.sample import Sample
-from hmcs_daemon.clock import ClockMapper
+from drivers.sample import HOST_TIME, Sample
+from hmcs_daemon.clock import ArrivalClock, ClockMapper
 from hmcs_daemon.fusion.base import OrientationFilter
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
@@ -68,6 +73,8 @@ class NodePipeline:
         after the watchdog always exceeds it, so the reset follows from the data and a replay, which
         has no reconnects, resets at the same sample.
     :param clock: the device-to-host clock mapper (a fresh :class:`ClockMapper` by default).
+    :param arrival_clock: the device clock of samples flagged ``HOST_TIME`` (a fresh
+        :class:`ArrivalClock` at the filter's sample rate by default).
     :param bias_tracker: a :class:`hmcs_daemon.calibration.gyro_bias.RestBiasTracker` fed every
         calibrated sample; its bias (found at start-up while still, tracked at rest) is subtracted from
         the rate before the filter. ``None``: no tracking.
@@ -79,7 +86,7 @@ class NodePipeline:
                  corrector: Corrector | None = None, aligner: Aligner | None = None,
                  gap_reset_s: float = 1.0, silence_reset_s: float | None = None,
                  clock: ClockMapper | None = None, startup_aligner: "StartupAligner | None" = None,
-                 bias_tracker=None) -> None:
+                 bias_tracker=None, arrival_clock: ArrivalClock | None = None) -> None:
         if not (gap_reset_s > 0):
             raise ValueError(f"gap_reset_s must be a positive number of seconds, got {gap_reset_s!r}")
         self.name = name
@@ -90,6 +97,9 @@ class NodePipeline:
         self.gap_reset_s = float(gap_reset_s)
         self.silence_reset_s = float(gap_reset_s if silence_reset_s is None else silence_reset_s)
         self.clock = clock if clock is not None else ClockMapper()
+        self.arrival_clock = arrival_clock if arrival_clock is not None else ArrivalClock(
+            getattr(filt, "sample_rate", 100.0))
+        self._arrival_seq: int | None = None
         self.startup_aligner = startup_aligner
         self.bias_tracker = bias_tracker
         self.counters: dict[str, int] = {
@@ -117,9 +127,12 @@ class NodePipeline:
         """Fuse one sample; returns its output, or ``None`` when the sample was dropped as stale."""
         c = self.counters
         c["samples"] += 1
+        if sample.flags & HOST_TIME:
+            self._time_from_arrivals(sample)
         dt = self._time_step(sample)
         if dt is not None and dt <= 0.0:
             c["stale"] += 1
+            self._count_seq(sample.seq)  # received: not lost
             return None
         self._count_seq(sample.seq)
         self._prev_t_dev = sample.t_dev
@@ -159,13 +172,31 @@ class NodePipeline:
             t_arrival=sample.t_host,
         )
 
+    def _time_from_arrivals(self, sample: Sample) -> None:
+        """Replace the arrival time in ``sample.t_dev`` with the node's arrival clock."""
+        ac = self.arrival_clock
+        prev = self._arrival_seq
+        if prev is not None:
+            step = (sample.seq - prev) % SEQ_MODULUS
+            if 1 < step < SEQ_MODULUS // 2:  # numbers skipped by the decoder: lost samples
+                ac.skip(step - 1)
+        self._arrival_seq = sample.seq
+        lost_before = ac.lost
+        sample.t_dev = ac.next(sample.t_host)
+        if ac.lost != lost_before:  # a long silence: samples lost unseen
+            self.counters["lost"] += ac.lost - lost_before
+            log.info("%s: %d samples lost in a silence of the link (clock model resynchronised)", self.name,
+                     ac.lost - lost_before)
+
     def _time_step(self, sample: Sample) -> float | None:
         """dt for the filter (``None`` = first sample after a (re)start), or <= 0 for a stale sample."""
         if math.isnan(self._prev_t_dev):
             return None
         dt = sample.t_dev - self._prev_t_dev
-        silent = (math.isfinite(sample.t_host) and math.isfinite(self._prev_t_host)
-                  and sample.t_host - self._prev_t_host > self.silence_reset_s)
+        # a silence in arrivals: a link that came back (samples timed from their arrivals see it in
+        # their own clock instead, whose model holds over bursts of up to a second)
+        silent = (not sample.flags & HOST_TIME and math.isfinite(sample.t_host)
+                  and math.isfinite(self._prev_t_host) and sample.t_host - self._prev_t_host > self.silence_reset_s)
         backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
         if dt > self.gap_reset_s or backwards or silent:
             self.reset()

@@ -44,6 +44,7 @@ every node)::
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import random
 import statistics
@@ -72,7 +73,7 @@ class _Link:
     signal (:class:`drivers.errors.EndOfData`)."""
 
     __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
-                 "last_valid", "done", "ended")
+                 "last_valid", "done", "ended", "t_last")
 
     def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
                  route: dict, backoff: "Backoff") -> None:
@@ -82,6 +83,7 @@ class _Link:
         self.last_valid = 0.0
         self.done = threading.Event()  # set by the I/O thread once it no longer uses the transport
         self.ended = False  # end of data (True) or a broken link (False)
+        self.t_last = math.nan  # arrival time of the last chunk
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -98,6 +100,8 @@ class _Link:
         try:
             data, t_host = self.transport.read(timeout)
         except EndOfData:
+            # what the decoder still holds that needs no more bytes (a last line without its newline)
+            self._route(self.decoder.flush(self.t_last))
             return True
         except (LinkLostError, DeviceError) as err:
             lh.link_losses += 1
@@ -117,12 +121,16 @@ class _Link:
         rec = sup._recorder_out
         if rec is not None:
             rec.put(sup.recorder.write, self.spec.name, data, t_host)
+        self.t_last = t_host
         samples = self.decoder.feed(data, t_host)
         if not samples:
             return
         self.last_valid = sup._clock()
         self.backoff.reset()
-        route, accept_any, lh = self.route, self.accept_any, self.lh
+        self._route(samples)
+
+    def _route(self, samples: list) -> None:
+        sup, route, accept_any, lh = self.sup, self.route, self.accept_any, self.lh
         for s in samples:
             sup._route_sample(s, route, accept_any, lh)
 

@@ -33,7 +33,8 @@ def test_i2cdevlib_lines():
     s0, s1, s2 = out
     np.testing.assert_allclose(s0.acc, mpu6050.accel_counts_to_m_s2([-1234, 567, 16384], 0))
     np.testing.assert_allclose(s0.gyr, np.radians([1.0, -2.0, 0.0]))
-    assert s0.mag is None and s0.t_dev == 5.0 and [s.seq for s in out] == [0, 1, 2]
+    # the two rejected a/g lines were samples: their numbers are skipped, so the loss is seen downstream
+    assert s0.mag is None and s0.t_dev == 5.0 and [s.seq for s in out] == [0, 1, 4]
     np.testing.assert_allclose(s1.mag, hmc5883l.counts_to_ut([100, -200, 300], 1))
     assert s2.mag is None
     assert dec.stats.bad_frames == 2 and dec.stats.other == 3 and dec.stats.mag_overflows == 1

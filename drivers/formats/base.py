@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.axes import AxisRemap, as_remap
-from drivers.sample import Sample
+from drivers.sample import HOST_TIME, Sample
 
 
 @dataclass
@@ -30,6 +30,8 @@ class DecoderStats:
     :param other: units skipped on purpose (unknown frame types, banner text lines, filtered node ids).
     :param mag_overflows: magnetometer readings dropped because the chip reported an overflow.
     :param clock_resets: device-clock steps backwards that were not a wrap (node rebooted).
+    :param extra_fields: units decoded from their known fields although they carried more (a logger
+        variant that appends fields; text formats).
     """
 
     bytes_in: int = 0
@@ -45,6 +47,7 @@ class DecoderStats:
     other: int = 0
     mag_overflows: int = 0
     clock_resets: int = 0
+    extra_fields: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dataclasses.asdict(self)
@@ -75,6 +78,11 @@ class StreamDecoder(abc.ABC):
     def reset(self) -> None:
         """Forget buffered bytes and sequence state (after a reconnect); the counters are kept."""
 
+    def flush(self, t_host: float) -> list[Sample]:
+        """The end of the data (a recording's end): decode what is still buffered that can be decided
+        without more bytes (a text file's last line without its newline). Nothing by default."""
+        return []
+
 
 def board_and_mag_remaps(remap: AxisRemap | str | None,
                          mag_remap: AxisRemap | str | None) -> tuple[AxisRemap | None, AxisRemap | None]:
@@ -104,10 +112,16 @@ class NumberingDecoder(StreamDecoder):
         self._board, self._mag_remap = board_and_mag_remaps(remap, mag_remap)
         self._seq = 0
 
+    def _skip(self) -> None:
+        """A sample the device sent was lost (rejected): its number is skipped, so the gap shows."""
+        self._seq = (self._seq + 1) & 0xFFFF
+
     def _make(self, t_dev: float, t_host: float, gyr, acc, mag, temp: float = float("nan"),
-              node_id: int | None = None, seq: int | None = None, extra: dict | None = None) -> Sample:
+              node_id: int | None = None, seq: int | None = None, extra: dict | None = None,
+              host_time: bool = False) -> Sample:
         """A counted :class:`Sample` from ``gyr`` rad/s, ``acc`` m/s^2 and ``mag`` uT (three numbers
-        each, ``mag`` may be ``None``) in chip axes, remapped; ``seq`` ``None`` takes the next number."""
+        each, ``mag`` may be ``None``) in chip axes, remapped; ``seq`` ``None`` takes the next number;
+        ``host_time``: ``t_dev`` is only the arrival time (flag :data:`drivers.sample.HOST_TIME`)."""
         if mag is not None and self._mag_remap is not None:
             mag = self._mag_remap.apply_tuple(*mag)
         if self._board is not None:
@@ -118,4 +132,4 @@ class NumberingDecoder(StreamDecoder):
         self._stats.frames += 1
         return Sample(self.node_id if node_id is None else node_id, seq, t_dev, t_host, np.array(gyr, dtype=float),
                       np.array(acc, dtype=float), None if mag is None else np.array(mag, dtype=float), temp,
-                      0, {} if extra is None else extra)
+                      HOST_TIME if host_time else 0, {} if extra is None else extra)

@@ -1,14 +1,20 @@
 """Text line formats: i2cdevlib's raw ``a/g:`` lines and CSV with a header.
 
 Both accept LF or CRLF line ends; a line longer than ``max_line`` bytes is dropped up to the next line
-end (``stats.overflow``); a recognised line with the wrong field count or an unparsable number is
-rejected (``stats.bad_frames``); other text (banners such as "Initializing I2C devices...") is
-skipped (``stats.other``). Text carries no units, so they are configured per node. ``t_dev`` is the
-host arrival time unless a CSV time column is present.
+end (``stats.overflow``); a recognised line with too few fields or an unparsable number is rejected
+(``stats.bad_frames``; the first rejection is logged with its line number and the reason, and the
+sample's number is skipped so the pipeline counts it lost); a line with more fields than the format
+has (a logger variant that appends a field) is decoded from its known fields and counted
+(``stats.extra_fields``); other text (banners such as "Initializing I2C devices...") is skipped
+(``stats.other``). At the end of a recording :meth:`~drivers.formats.base.StreamDecoder.flush`
+decodes a last line that has no newline. Text carries no units, so they are configured per node.
+Without a CSV time column the samples have no device clock: ``t_dev`` is the arrival time, flagged
+:data:`drivers.sample.HOST_TIME`, and the node pipeline times them from the arrivals.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 
@@ -18,6 +24,8 @@ from drivers.formats.base import NumberingDecoder
 from drivers.sample import Sample
 
 _SEPARATORS = re.compile(r"[,\t ]+")
+
+log = logging.getLogger(__name__)
 
 
 class _LineDecoder(NumberingDecoder):
@@ -31,10 +39,41 @@ class _LineDecoder(NumberingDecoder):
         self.max_line = max_line
         self._buf = bytearray()
         self._skipping = False  # inside an over-long line: drop up to its end
+        self.line_no = 0  # lines seen (1-based number of the line being decoded)
+        self._logged_reject = False
+        self._logged_extra = False
 
     def reset(self) -> None:
         self._buf.clear()
         self._skipping = False
+
+    def _reject(self, reason: str, sample: bool = True) -> None:
+        """Count a rejected line (logged the first time, with its number); ``sample``: the line
+        stood for a sample, whose number is skipped so the loss is seen downstream."""
+        self._stats.bad_frames += 1
+        if sample:
+            self._skip()
+        if not self._logged_reject:
+            self._logged_reject = True
+            log.warning("%s: line %d rejected: %s (further rejections are only counted)", self.name,
+                        self.line_no, reason)
+
+    def _extra(self, n_known: int, n_got: int) -> None:
+        """Count a line decoded from its known fields although it had more."""
+        self._stats.extra_fields += 1
+        if not self._logged_extra:
+            self._logged_extra = True
+            log.info("%s: line %d has %d fields, %d known: decoded from the known ones (counted in "
+                     "extra_fields)", self.name, self.line_no, n_got, n_known)
+
+    def flush(self, t_host: float) -> list[Sample]:
+        """Decode a last line that ended without a newline (the end of a recording)."""
+        if not self._buf or self._skipping:
+            self._buf.clear()
+            return []
+        out = self.feed(b"\n", t_host)
+        self._stats.bytes_in -= 1  # the newline was not received
+        return out
 
     def feed(self, data: bytes, t_host: float) -> list[Sample]:
         stats = self._stats
@@ -49,6 +88,7 @@ class _LineDecoder(NumberingDecoder):
                 break
             raw = bytes(buf[start:i])
             start = i + 1
+            self.line_no += 1
             if self._skipping:
                 self._skipping = False
                 stats.bytes_discarded += len(raw) + 1
@@ -63,8 +103,8 @@ class _LineDecoder(NumberingDecoder):
             try:
                 text = line.decode("ascii")
             except UnicodeDecodeError:
-                stats.bad_frames += 1
                 stats.bytes_discarded += len(raw) + 1
+                self._reject("not ASCII text", sample=False)
                 continue
             sample = self._line(text, t_host)
             if sample is not None:
@@ -114,28 +154,31 @@ class I2cdevlibDecoder(_LineDecoder):
         tok = _SEPARATORS.split(text)
         head = tok[0].lower()
         if head == "a/g:":
-            if len(tok) != 7:
-                self._stats.bad_frames += 1
+            if len(tok) < 7:
+                self._reject(f"an a/g: line needs 6 numbers, got {len(tok) - 1}")
                 return None
             try:
-                ax, ay, az, gx, gy, gz = (int(v) for v in tok[1:])
+                ax, ay, az, gx, gy, gz = (int(v) for v in tok[1:7])
             except ValueError:
-                self._stats.bad_frames += 1
+                self._reject(f"a/g: fields are not integers: {' '.join(tok[1:7])[:60]!r}")
                 return None
+            if len(tok) > 7:
+                self._extra(6, len(tok) - 1)
             sa, sg = self._sa, self._sg
             mag, self._pending_mag = self._pending_mag, None
-            return self._make(t_host, t_host, (gx * sg, gy * sg, gz * sg), (ax * sa, ay * sa, az * sa), mag)
+            return self._make(t_host, t_host, (gx * sg, gy * sg, gz * sg), (ax * sa, ay * sa, az * sa), mag,
+                              host_time=True)
         if head == "mag:":
-            if not (len(tok) == 4 or (len(tok) == 6 and tok[4].lower() == "heading:")):
-                self._stats.bad_frames += 1
+            if len(tok) < 4:
+                self._reject(f"a mag: line needs 3 numbers, got {len(tok) - 1}", sample=False)
                 return None
             try:
                 mx, my, mz = (int(v) for v in tok[1:4])
-                if len(tok) == 6:
-                    float(tok[5])
             except ValueError:
-                self._stats.bad_frames += 1
+                self._reject(f"mag: fields are not integers: {' '.join(tok[1:4])[:60]!r}", sample=False)
                 return None
+            if len(tok) > 4 and not (len(tok) == 6 and tok[4].lower() == "heading:"):
+                self._extra(3, len(tok) - 1)
             if hmc5883l.OVERFLOW in (mx, my, mz):
                 self._stats.mag_overflows += 1
                 self._pending_mag = None
@@ -243,9 +286,11 @@ class CsvDecoder(_LineDecoder):
             stats.other += 1
             return None
         tok = self._split(text)
-        if len(tok) != self._n_cols:
-            stats.bad_frames += 1
+        if len(tok) < self._n_cols:
+            self._reject(f"{len(tok)} fields, the header names {self._n_cols}")
             return None
+        if len(tok) > self._n_cols:
+            self._extra(self._n_cols, len(tok))
         c = self._cols
         try:
             sg, sa = self._sg, self._sa
@@ -261,10 +306,10 @@ class CsvDecoder(_LineDecoder):
             temp = float(tok[c["temp"]]) if "temp" in c and tok[c["temp"]] else float("nan")
             seq = int(tok[c["seq"]]) & 0xFFFF if "seq" in c else None
             node = int(tok[c["node"]]) if "node" in c else None
-        except ValueError:
-            stats.bad_frames += 1
+        except ValueError as err:
+            self._reject(f"not a number: {str(err)[:80]}")
             return None
         if not all(math.isfinite(v) for v in gyr + acc):
-            stats.bad_frames += 1
+            self._reject("a gyroscope or accelerometer value is not finite")
             return None
-        return self._make(t_dev, t_host, gyr, acc, mag, temp, node, seq)
+        return self._make(t_dev, t_host, gyr, acc, mag, temp, node, seq, host_time="t" not in c)

@@ -32,9 +32,11 @@ if it is lost, the sample is emitted when the next period begins. A period witho
 0x52 yields no sample (counted in ``stats.bad_frames``).
 
 **Time.** ``clock="auto"`` uses the 0x50 time packet when the module sends one (module clock, 1 ms
-resolution; periods missing it are extrapolated from host arrival times), and otherwise the host
-arrival time of the packet that completed the sample (Bluetooth makes that bursty). ``clock="host"``
-always uses arrival times.
+resolution; periods missing it are extrapolated from host arrival times). Otherwise (and always with
+``clock="host"``) the module has no clock: the sample's ``t_dev`` is the arrival time of the packet
+that completed it, flagged :data:`drivers.sample.HOST_TIME`, and the node pipeline replaces it with
+a device clock estimated from the arrivals (``hmcs_daemon.clock.ArrivalClock``), so the periods of a
+Bluetooth burst, which share one arrival time, are not lost as "stale".
 
 The module's own orientation is kept in ``Sample.extra``: ``"angles_deg"`` (roll, pitch, yaw, ZYX,
 the module's "northeast sky" frame) and ``"quat"`` (w, x, y, z). They are not remapped.
@@ -221,6 +223,7 @@ class WitMotionDecoder(NumberingDecoder):
         acc_d, gyr_d = g.get(TYPE_ACC), g.get(TYPE_GYR)
         if acc_d is None or gyr_d is None:
             self._stats.bad_frames += 1
+            self._skip()
             return None
         ax, ay, az, traw = _WORDS.unpack(acc_d)
         wx, wy, wz, _ = _WORDS.unpack(gyr_d)
@@ -242,8 +245,9 @@ class WitMotionDecoder(NumberingDecoder):
         q_d = g.get(TYPE_QUAT)
         if q_d is not None:
             extra["quat"] = np.array(_WORDS.unpack(q_d), dtype=float) / 32768.0
-        t_dev = t_host
         if self._use_module_clock and self._last_module_t is not None:
             t_mod, t_at = self._last_module_t
             t_dev = t_mod if TYPE_TIME in g else t_mod + (t_host - t_at)
-        return self._make(t_dev, t_host, gyr, acc, mag, temp, extra=extra)
+            return self._make(t_dev, t_host, gyr, acc, mag, temp, extra=extra)
+        # no module clock: the pipeline times the sample from the arrivals (drivers.sample.HOST_TIME)
+        return self._make(t_host, t_host, gyr, acc, mag, temp, extra=extra, host_time=True)
