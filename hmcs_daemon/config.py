@@ -133,7 +133,8 @@ class OutputsConfig:
 class DaemonConfig:
     """Supervisor tuning (seconds unless named otherwise)."""
 
-    watchdog_s: float = 1.0
+    #: no valid frame for this long reopens the link; longer than the 1 s bursts a Bluetooth link holds back
+    watchdog_s: float = 3.0
     queue_size: int = 1024
     backoff_initial_s: float = 0.5
     backoff_max_s: float = 8.0

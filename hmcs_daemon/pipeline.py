@@ -45,6 +45,9 @@ Corrector = Callable[[Sample], Sample]
 Aligner = Callable[[np.ndarray], np.ndarray]
 
 SEQ_MODULUS = 1 << 16
+#: default arrival silence that starts a node over: longer than the 1 s bursts a Bluetooth link holds
+#: back, and as long as the supervisor's default watchdog, so a reconnect always exceeds it
+SILENCE_RESET_S = 3.0
 
 
 def euler_deg(q) -> np.ndarray:
@@ -69,7 +72,8 @@ class NodePipeline:
     :param aligner: maps the filter's sensor orientation to the segment orientation, or ``None``.
     :param gap_reset_s: device-time gap (seconds) beyond which the filter is re-initialised.
     :param silence_reset_s: arrival-time silence (seconds) beyond which the node starts over, filter
-        and clock mapping (a link that came back has new delays); default ``gap_reset_s``. A reconnect
+        and clock mapping (a link that came back has new delays); default the larger of ``gap_reset_s``
+        and :data:`SILENCE_RESET_S` (a 1 s Bluetooth burst is no silence). A reconnect
         after the watchdog always exceeds it, so the reset follows from the data and a replay, which
         has no reconnects, resets at the same sample.
     :param clock: the device-to-host clock mapper (a fresh :class:`ClockMapper` by default).
@@ -95,7 +99,7 @@ class NodePipeline:
         self.corrector = corrector
         self.aligner = aligner
         self.gap_reset_s = float(gap_reset_s)
-        self.silence_reset_s = float(gap_reset_s if silence_reset_s is None else silence_reset_s)
+        self.silence_reset_s = float(max(gap_reset_s, SILENCE_RESET_S) if silence_reset_s is None else silence_reset_s)
         self.clock = clock if clock is not None else ClockMapper()
         self.arrival_clock = arrival_clock if arrival_clock is not None else ArrivalClock(
             getattr(filt, "sample_rate", 100.0))

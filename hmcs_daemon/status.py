@@ -11,13 +11,14 @@ from hmcs_daemon.supervisor import NodeStatus
 
 def format_line(s: NodeStatus, name_width: int = 10) -> str:
     """One node's status, for example
-    ``upper_arm  up    100.0 Hz  out 1234  drop 0  lost 0  crc 0  resync 0  reconn 0  err 0  lat 0.8/2.1 ms``."""
+    ``upper_arm  up    100.0 Hz  out 1234  drop 0  lost 0  stale 0  crc 0  resync 0  reconn 0  err 0  lat 0.8/2.1 ms``
+    (``lost``: sent by the node, never arrived; ``stale``: arrived with a device time that did not advance)."""
     if math.isnan(s.latency_ms_median):
         lat = "lat -"
     else:
         lat = f"lat {s.latency_ms_median:.1f}/{s.latency_ms_p99:.1f} ms"
     line = (f"{s.name:<{name_width}} {s.state:<10} {s.rate_hz:6.1f} Hz  out {s.outputs}  drop {s.drops}  "
-            f"lost {s.lost}  crc {s.crc_errors}  resync {s.resyncs}  reconn {s.reconnects}  err {s.errors}  {lat}")
+            f"lost {s.lost}  stale {s.stale}  crc {s.crc_errors}  resync {s.resyncs}  reconn {s.reconnects}  err {s.errors}  {lat}")
     if s.last_error:
         line += f"  ({s.last_error})"
     return line

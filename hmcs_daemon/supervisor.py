@@ -247,7 +247,7 @@ class NodeStatus:
     rate_hz: float
     outputs: int
     drops: int
-    lost: int
+    lost: int  # samples the node sent that never arrived (sequence gaps)
     crc_errors: int
     resyncs: int
     reconnects: int
@@ -255,6 +255,8 @@ class NodeStatus:
     latency_ms_median: float
     latency_ms_p99: float
     last_error: str = ""
+    #: samples dropped because their device time did not advance (received, unlike ``lost``)
+    stale: int = 0
 
 
 class Supervisor:
@@ -672,6 +674,7 @@ class Supervisor:
                 resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
                 errors=nh.pipeline_errors + lh.foreign, latency_ms_median=med,
                 latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+                stale=int(nh.last_counters.get("stale", 0)),
             ))
         return out
 

@@ -46,7 +46,7 @@ def test_defaults(tmp_path):
     assert cfg.filter.name == "ahf" and cfg.filter.sample_rate == 100.0
     assert cfg.outputs.rerun.mode == "auto" and cfg.outputs.csv.dir is None
     assert cfg.outputs.recorder.dir == tmp_path / "recordings"
-    assert cfg.daemon.watchdog_s == 1.0
+    assert cfg.daemon.watchdog_s == 3.0
 
 
 @pytest.mark.parametrize(
