@@ -7,13 +7,24 @@ Layout (all integers little-endian)::
 
     offset      size  field
     0           8     magic b"HMCSDUMP"
-    8           2     format version, uint16 (1)
+    8           2     format version, uint16 (2; readers also read 1)
     10          4     metadata length M, uint32
     14          M     metadata, a UTF-8 JSON object (keys below)
     14+M        ...   records, back to back, until the end of the file:
+                      2  record marker b"\xd7\x4d" (version 2 only)
                       8  arrival time t_host, int64 nanoseconds (host monotonic clock of the recording)
                       4  length L, uint32 (L >= 1; the writer never stores an empty chunk)
+                      4  CRC-32 (zlib) of the time, length and data bytes (version 2 only)
                       L  the bytes, verbatim
+
+Corruption (a flipped bit, a torn write in the middle of a file): a version-2 record whose marker or
+CRC does not match, or any record whose length or time is implausible (longer than the rest of the
+file or than :data:`MAX_RECORD`; in version 1, a time more than a day from its neighbour's), is skipped: the
+reader scans forward to the next plausible record (version 2: a marker whose record passes its CRC;
+version 1: a header whose record is followed by another plausible header or by the end of the
+file), logs the byte offset and counts it in :attr:`DumpReader.corrupt_records` and
+:attr:`DumpReader.bytes_skipped`. Version 1 has no checksum, so a flip inside a chunk's bytes is only
+caught downstream (by the wire format's CRC).
 
 Metadata keys written by :class:`DumpWriter`: ``node`` (node or link name), ``url`` (the transport
 URL), ``wire_format`` (decoder name, e.g. ``"hmcs"``), ``start_wall_time`` (ISO 8601 UTC),
@@ -39,10 +50,12 @@ import datetime as _dt
 import json
 import logging
 import math
+import mmap
 import os
 import struct
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -52,9 +65,13 @@ from drivers.errors import FormatError
 log = logging.getLogger(__name__)
 
 MAGIC = b"HMCSDUMP"
-VERSION = 1
+VERSION = 2  # written; readers read 1 and 2
+READ_VERSIONS = (1, 2)
 _PREAMBLE = struct.Struct("<8sHI")  # magic, version, metadata length
-_RECORD = struct.Struct("<qI")  # t_host ns, length
+_RECORD = struct.Struct("<qI")  # t_host ns, length (version 1)
+RECORD_MARKER = b"\xd7\x4d"
+_RECORD2 = struct.Struct("<2sqII")  # marker, t_host ns, length, CRC-32 (version 2)
+_MAX_TIME_STEP_NS = 86_400 * 10**9  # neighbouring records more than a day apart: a corrupt time
 MAX_METADATA = 1 << 20
 MAX_RECORD = 1 << 24  # 16 MiB: far above any transport chunk; larger means a corrupt file
 RAW_CHUNK = 4096
@@ -140,7 +157,9 @@ class DumpWriter:
             raise ValueError(f"arrival time must be finite, got {t_host!r}")
         if len(data) > MAX_RECORD:
             raise ValueError(f"chunk of {len(data)} bytes exceeds the {MAX_RECORD}-byte record limit")
-        record = _RECORD.pack(round(t_host * 1e9), len(data)) + bytes(data)
+        t_ns, data = round(t_host * 1e9), bytes(data)
+        tl = _RECORD.pack(t_ns, len(data))
+        record = _RECORD2.pack(RECORD_MARKER, t_ns, len(data), zlib.crc32(data, zlib.crc32(tl))) + data
         with self._lock:
             f = self._f
             if f is None:
@@ -189,6 +208,8 @@ class DumpReader:
     :ivar metadata: the header's metadata (``{}`` for raw files).
     :ivar truncated_at: byte offset of a cut-short last record after iteration, else ``None``.
     :ivar records: chunks yielded by the last iteration.
+    :ivar corrupt_records: corrupt stretches skipped by the last iteration (each logged with its offset).
+    :ivar bytes_skipped: bytes those stretches held.
     """
 
     def __init__(self, path: str | os.PathLike, raw_chunk: int = RAW_CHUNK) -> None:
@@ -198,6 +219,8 @@ class DumpReader:
         self.raw_chunk = raw_chunk
         self.truncated_at: int | None = None
         self.records = 0
+        self.corrupt_records = 0
+        self.bytes_skipped = 0
         self.metadata: dict[str, Any] = {}
         self.version: int | None = None
         self.size = self.path.stat().st_size
@@ -211,8 +234,9 @@ class DumpReader:
             if len(head) < _PREAMBLE.size:
                 raise self._error(len(head), f"header cut short ({len(head)} of {_PREAMBLE.size} bytes)")
             _, self.version, mlen = _PREAMBLE.unpack(head)
-            if self.version != VERSION:
-                raise self._error(8, f"dump version {self.version} is not supported (this reader knows {VERSION})")
+            if self.version not in READ_VERSIONS:
+                raise self._error(8, f"dump version {self.version} is not supported (this reader knows "
+                                     f"{', '.join(map(str, READ_VERSIONS))})")
             if mlen > MAX_METADATA:
                 raise self._error(10, f"metadata length {mlen} exceeds {MAX_METADATA} bytes")
             blob = f.read(mlen)
@@ -233,6 +257,8 @@ class DumpReader:
     def __iter__(self) -> Iterator[tuple[float, bytes]]:
         self.records = 0
         self.truncated_at = None
+        self.corrupt_records = 0
+        self.bytes_skipped = 0
         with open(self.path, "rb") as f:
             f.seek(self._data_offset)
             if self.raw:
@@ -240,27 +266,95 @@ class DumpReader:
                     self.records += 1
                     yield math.nan, chunk
                 return
-            offset = self._data_offset
+            size = os.fstat(f.fileno()).st_size
+            if size <= self._data_offset:
+                return
+            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+                parse = self._record_v2 if self.version == 2 else self._record_v1
+                offset, prev_t = self._data_offset, None
+                while offset < size:
+                    got = parse(buf, offset, size, prev_t)
+                    if isinstance(got, tuple):
+                        t_ns, data, end = got
+                        self.records += 1
+                        prev_t = t_ns
+                        yield t_ns / 1e9, data  # exact for times from a ns clock, as monotonic() gives
+                        offset = end
+                        continue
+                    # not a record here: cut short at the end, a zero-filled tail, or corruption
+                    nxt = self._resync(buf, offset + 1, size, prev_t, parse)
+                    if nxt is None:
+                        self._truncated(offset, got)
+                        return
+                    self.corrupt_records += 1
+                    self.bytes_skipped += nxt - offset
+                    log.warning("%s: byte offset %d: %s; skipped %d bytes to the next record at byte offset %d",
+                                self.path, offset, got, nxt - offset, nxt)
+                    offset = nxt
+
+    def _plausible_time(self, t_ns: int, prev_t: int | None) -> bool:
+        return prev_t is None or abs(t_ns - prev_t) <= _MAX_TIME_STEP_NS
+
+    def _record_v2(self, buf, offset: int, size: int, prev_t: int | None):
+        """``(t_ns, data, end)`` of the version-2 record at ``offset``, or why there is none."""
+        if size - offset < _RECORD2.size:
+            if not any(buf[offset:size]):
+                return "zero-filled tail (after a crash?)"
+            return f"record header cut short ({size - offset} of {_RECORD2.size} bytes)"
+        marker, t_ns, n, crc = _RECORD2.unpack_from(buf, offset)
+        if marker != RECORD_MARKER:
+            if not any(buf[offset:min(size, offset + 4096)]):
+                return "zero-filled tail (after a crash?)"
+            return "no record marker"
+        if n == 0 or n > MAX_RECORD:
+            return f"record claims {n} bytes (limit {MAX_RECORD})"
+        start = offset + _RECORD2.size
+        if start + n > size:
+            return f"record cut short ({size - start} of {n} bytes)"
+        data = bytes(buf[start:start + n])
+        if zlib.crc32(data, zlib.crc32(buf[offset + 2:offset + 14])) != crc:
+            return "record CRC mismatch"
+        return t_ns, data, start + n  # the CRC covers the time too: no plausibility guess needed
+
+    def _record_v1(self, buf, offset: int, size: int, prev_t: int | None, check_next: bool = True):
+        """``(t_ns, data, end)`` of the version-1 record at ``offset``, or why there is none. Without a
+        checksum, a record counts as plausible when its length fits and its time is near the previous
+        one, and (``check_next``) it is followed by the end of the file or another plausible header."""
+        if size - offset < _RECORD.size:
+            return f"record header cut short ({size - offset} of {_RECORD.size} bytes)"
+        t_ns, n = _RECORD.unpack_from(buf, offset)
+        if n == 0:
+            return "zero-length record (a zero-filled tail after a crash?)"
+        if n > MAX_RECORD:
+            return f"record claims {n} bytes (limit {MAX_RECORD})"
+        start = offset + _RECORD.size
+        if start + n > size:
+            return f"record cut short ({size - start} of {n} bytes)"
+        if not self._plausible_time(t_ns, prev_t):
+            return f"record time {t_ns} ns is more than a day from the previous record's"
+        end = start + n
+        if check_next and end < size:
+            nxt = self._record_v1(buf, end, size, t_ns, check_next=False)
+            if not isinstance(nxt, tuple) and size - end >= _RECORD.size and "cut short" not in nxt:
+                if any(buf[end:min(size, end + 4096)]):  # a zero tail after it is the crash case
+                    return f"the record after it is implausible ({nxt})"
+        return t_ns, bytes(buf[start:end]), end
+
+    def _resync(self, buf, start: int, size: int, prev_t: int | None, parse) -> int | None:
+        """The byte offset of the next plausible record at or after ``start``, or ``None``."""
+        if parse == self._record_v2:
+            pos = start
             while True:
-                head = f.read(_RECORD.size)
-                if not head:
-                    return
-                if len(head) < _RECORD.size:
-                    self._truncated(offset, f"record header cut short ({len(head)} of {_RECORD.size} bytes)")
-                    return
-                t_ns, n = _RECORD.unpack(head)
-                if n == 0:
-                    self._truncated(offset, "zero-length record (a zero-filled tail after a crash?)")
-                    return
-                if n > MAX_RECORD:
-                    raise self._error(offset, f"record claims {n} bytes (limit {MAX_RECORD}): corrupt file")
-                data = f.read(n)
-                if len(data) < n:
-                    self._truncated(offset, f"record cut short ({len(data)} of {n} bytes)")
-                    return
-                self.records += 1
-                yield t_ns / 1e9, data  # exact for times that came from a ns clock, as monotonic() does
-                offset += _RECORD.size + n
+                pos = buf.find(RECORD_MARKER, pos, size)
+                if pos < 0:
+                    return None
+                if isinstance(parse(buf, pos, size, prev_t), tuple):
+                    return pos
+                pos += 1
+        for pos in range(start, size - _RECORD.size + 1):
+            if isinstance(parse(buf, pos, size, prev_t), tuple):
+                return pos
+        return None
 
     def _truncated(self, offset: int, what: str) -> None:
         self.truncated_at = offset

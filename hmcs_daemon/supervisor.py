@@ -216,6 +216,12 @@ class LinkHealth:
         self.foreign = 0  # samples whose node id no configured node has
         self.last_error = ""
         self.decoder = None  # the link's StreamDecoder once set up
+        self.transport = None  # the link's Transport once set up
+
+    @property
+    def transport_counters(self) -> dict[str, int]:
+        """What the transport skipped as damaged (``Transport.counters``); ``{}`` before set-up."""
+        return self.transport.counters() if self.transport is not None else {}
 
     @property
     def decoder_stats(self) -> dict[str, int]:
@@ -445,7 +451,7 @@ class Supervisor:
         try:
             decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
-            lh.decoder = decoder
+            lh.decoder, lh.transport = decoder, transport
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
             log.error("%s: cannot set up link %s: %s", spec.name, spec.url, err)

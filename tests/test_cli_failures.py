@@ -83,3 +83,78 @@ def test_record_to_a_real_small_tmpfs_that_fills_up(tmp_path):
     assert any("output recorder failed" in ln and "No space left on device" in ln for ln in error_lines(err)), err
     for node in ("upper_arm", "forearm"):
         assert csv_rows(tmp_path / "csv" / f"{node}.csv") > 500
+
+
+# ------------------------------------------------------------------ row 3: tolerant text lines
+def test_i2cdevlib_log_with_an_extra_field_and_no_final_newline_is_read_whole(tmp_path):
+    """A logger variant appends a field to every ``a/g:`` line, and the file's last line has no newline:
+    every line is a fused sample (the extra field counted, not a rejection)."""
+    lines = [f"a/g:\t{i}\t2\t16384\t{i % 7}\t-3\t4\t{10 * i}" for i in range(203)]
+    log_file = tmp_path / "arm.txt"
+    log_file.write_text("Initializing I2C devices...\r\n" + "\r\n".join(lines))  # no newline at the end
+    code, err = hmcs("replay", str(log_file), "--format", "i2cdevlib", "--no-rerun", "--no-status", "--csv", "csv",
+                     cwd=tmp_path)
+    assert code == 0, err
+    assert csv_rows(tmp_path / "csv" / "arm.csv") == 203
+    assert "replay done, 203 fused samples" in err
+
+
+def test_a_rejected_text_line_is_logged_with_its_number_and_reason(tmp_path):
+    lines = [f"a/g:\t{i}\t2\t16384\t0\t-3\t4" for i in range(50)]
+    lines[20] = "a/g:\t1\t2\t3"  # a field short
+    log_file = tmp_path / "arm.txt"
+    log_file.write_text("\n".join(lines) + "\n")
+    code, err = hmcs("replay", str(log_file), "--format", "i2cdevlib", "--no-rerun", "--no-status", "--csv", "csv",
+                     cwd=tmp_path)
+    assert "line 21 rejected: an a/g: line needs 6 numbers, got 3" in err
+    assert csv_rows(tmp_path / "csv" / "arm.csv") == 49
+    assert code == 0, err
+
+
+# ------------------------------------------------------------------ row 7: corrupt dumps
+def _simulated_dump(tmp_path: Path, seconds: float = 15.0) -> tuple[Path, int]:
+    from hmcs_daemon.simulator import simulate
+    from hmcs_daemon.simulator.recording import write_recording
+
+    run = simulate("static", duration=seconds, seed=2)
+    paths = write_recording(run, tmp_path / "sim")
+    node, trace = next(iter(run.nodes.items()))
+    return Path(paths[node]["dump"]), len(trace.t)
+
+
+def test_a_corrupt_dump_is_skipped_past_counted_and_exit_1(tmp_path):
+    """A huge record length in the middle of a dump and a flipped bit further on: both records are
+    skipped (named with their byte offsets), everything else is fused, exit 1 (data was lost)."""
+    import struct
+
+    from drivers.dump import DumpReader
+
+    dump, n = _simulated_dump(tmp_path)
+    recs = DumpReader(dump).read_all()
+    data = bytearray(dump.read_bytes())
+    o = 14 + struct.unpack_from("<I", data, 10)[0]
+    offsets = []
+    for _, d in recs:
+        offsets.append(o)
+        o += 18 + len(d)
+    struct.pack_into("<I", data, offsets[10] + 10, 0xFFFFFF00)  # record 10 claims 4 GB
+    data[offsets[len(recs) // 2] + 20] ^= 0x01  # a bit flip in a chunk further on
+    dump.write_bytes(bytes(data))
+    code, err = hmcs("replay", str(dump), "--no-rerun", "--no-status", "--csv", "csv", cwd=tmp_path)
+    assert code == 1, err
+    assert f"byte offset {offsets[10]}" in err and f"byte offset {offsets[len(recs) // 2]}" in err
+    assert any("2 corrupt record(s) skipped" in ln for ln in error_lines(err)), err
+    rows = csv_rows(next((tmp_path / "csv").glob("*.csv")))
+    assert n - 2 * max(len(d) for _, d in recs) // 35 - 2 <= rows < n
+
+
+def test_a_dump_with_a_huge_metadata_length_is_one_error_line(tmp_path):
+    import struct
+
+    dump, _ = _simulated_dump(tmp_path)
+    data = bytearray(dump.read_bytes())
+    struct.pack_into("<I", data, 10, 0xFFFFFFF0)
+    dump.write_bytes(bytes(data))
+    code, err = hmcs("replay", str(dump), "--no-rerun", "--no-status", cwd=tmp_path)
+    assert code in (1, 2) and "metadata length" in err and str(dump) in err, err
+    assert len(error_lines(err)) == 1

@@ -36,7 +36,7 @@ def test_round_trip_is_lossless(tmp_path):
     recs = chunks_and_times()
     p = write(tmp_path / "a.hmcsdump", recs, metadata={"baud": 115200})
     r = DumpReader(p)
-    assert not r.raw and r.version == 1
+    assert not r.raw and r.version == 2
     got = r.read_all()
     assert got == recs  # bytes and times identical (times from a ns clock survive exactly)
     assert r.truncated_at is None and r.records == len(recs)
@@ -62,7 +62,7 @@ def test_every_truncation_point_keeps_earlier_records(tmp_path):
     header_len = 14 + struct.unpack_from("<I", full, 10)[0]
     offsets = [header_len]
     for _, d in recs:
-        offsets.append(offsets[-1] + 12 + len(d))
+        offsets.append(offsets[-1] + 18 + len(d))
     cut_path = tmp_path / "cut.hmcsdump"
     for cut in range(header_len, len(full)):
         cut_path.write_bytes(full[:cut])
@@ -83,7 +83,7 @@ def test_truncation_is_reported_with_offset(tmp_path, caplog):
     p.write_bytes(data[:-2])
     r = DumpReader(p)
     assert len(r.read_all()) == 2
-    assert r.truncated_at == len(data) - 12 - len(recs[-1][1])
+    assert r.truncated_at == len(data) - 18 - len(recs[-1][1])
     assert f"byte offset {r.truncated_at}" in caplog.text and str(p) in caplog.text
 
 
@@ -166,7 +166,7 @@ def header(version=1, meta=b"{}", mlen=None):
 
 
 @pytest.mark.parametrize("blob,offset,what", [
-    (header(version=2), 8, "version 2"),
+    (header(version=3), 8, "version 3"),
     (header(meta=b'{"a": 1}', mlen=50), 14, "metadata cut short"),
     (header(meta=b"{not json"), 14, "not UTF-8 JSON"),
     (header(meta=b"[1, 2]"), 14, "JSON object"),
@@ -182,13 +182,58 @@ def test_bad_headers_name_the_file_and_offset(tmp_path, blob, offset, what):
     assert str(p) in str(e.value) and f"byte offset {offset}" in str(e.value) and what in str(e.value)
 
 
-def test_corrupt_record_length_is_an_error_with_offset(tmp_path):
-    p = write(tmp_path / "c.hmcsdump", chunks_and_times(2))
+def test_a_huge_record_length_at_the_end_is_a_cut_short_tail(tmp_path):
+    recs = chunks_and_times(2)
+    p = write(tmp_path / "c.hmcsdump", recs)
     size = p.stat().st_size
     with open(p, "ab") as f:
-        f.write(struct.pack("<qI", 5, 0xFFFFFFF0) + b"xx")
-    with pytest.raises(FormatError, match=f"byte offset {size}: record claims"):
-        DumpReader(p).read_all()
+        f.write(struct.pack("<2sqII", b"\xd7\x4d", 5, 0xFFFFFFF0, 0) + b"xx")
+    r = DumpReader(p)
+    assert r.read_all() == recs and r.truncated_at == size and r.corrupt_records == 0
+
+
+def record_offsets(path, recs) -> list[int]:
+    data = path.read_bytes()
+    o = [14 + struct.unpack_from("<I", data, 10)[0]]
+    for _, d in recs:
+        o.append(o[-1] + 18 + len(d))
+    return o
+
+
+@pytest.mark.parametrize("where", ["marker", "time", "length", "crc", "data"])
+def test_a_flipped_bit_skips_that_record_only_and_counts_it(tmp_path, where, caplog):
+    recs = chunks_and_times(10)
+    p = write(tmp_path / "f.hmcsdump", recs)
+    offs = record_offsets(p, recs)
+    at = offs[4] + {"marker": 1, "time": 6, "length": 11, "crc": 15, "data": 18}[where]
+    data = bytearray(p.read_bytes())
+    data[at] ^= 0x10
+    p.write_bytes(bytes(data))
+    r = DumpReader(p)
+    got = r.read_all()
+    assert got == recs[:4] + recs[5:], where
+    assert r.corrupt_records == 1 and r.bytes_skipped == offs[5] - offs[4] and r.truncated_at is None
+    assert f"byte offset {offs[4]}" in caplog.text and str(p) in caplog.text
+
+
+def write_v1(path, recs) -> None:
+    meta = b'{"node": "old"}'
+    body = b"".join(struct.pack("<qI", round(t * 1e9), len(d)) + d for t, d in recs)
+    path.write_bytes(MAGIC + struct.pack("<HI", 1, len(meta)) + meta + body)
+
+
+def test_version_1_dumps_still_read_and_a_corrupt_length_is_skipped(tmp_path):
+    recs = chunks_and_times(10)
+    p = tmp_path / "v1.hmcsdump"
+    write_v1(p, recs)
+    r = DumpReader(p)
+    assert r.version == 1 and r.read_all() == recs and r.metadata == {"node": "old"}
+    data = bytearray(p.read_bytes())
+    off = 14 + 15 + sum(12 + len(d) for _, d in recs[:3])
+    struct.pack_into("<I", data, off + 8, 0x7FFFFF)  # record 3 claims 8 MB
+    p.write_bytes(bytes(data))
+    r = DumpReader(p)
+    assert r.read_all() == recs[:3] + recs[4:] and r.corrupt_records == 1
 
 
 def test_close_from_another_thread_never_tears_a_record(tmp_path):

@@ -31,6 +31,11 @@ class Transport(abc.ABC):
         :raises drivers.errors.LinkLostError: when the link went away; :meth:`open` may be called again.
         """
 
+    def counters(self) -> dict[str, int]:
+        """What the transport found damaged in its source and skipped (a recording's corrupt records:
+        ``corrupt_records``, ``bytes_skipped``); ``{}`` (the default) for sources that cannot tell."""
+        return {}
+
     def fileno(self) -> int | None:
         """The open link's file descriptor, when the caller may wait for data on it with ``select``
         (then :meth:`read` with ``timeout=0`` returns what is there without blocking); ``None`` (the

@@ -101,6 +101,13 @@ class ReplayTransport(Transport):
     def is_open(self) -> bool:
         return self._it is not None
 
+    def counters(self) -> dict[str, int]:
+        """Corrupt records of the recording skipped so far (see :class:`drivers.dump.DumpReader`)."""
+        r = self._reader
+        if r is None:
+            return {}
+        return {"corrupt_records": r.corrupt_records, "bytes_skipped": r.bytes_skipped}
+
     @property
     def truncated_at(self) -> int | None:
         """Byte offset of a cut-short last record (see :class:`drivers.dump.DumpReader`)."""

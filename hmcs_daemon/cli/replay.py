@@ -159,11 +159,6 @@ def run(args: argparse.Namespace) -> int:
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
                     end_when_done=True)
     total = sum(h.outputs for h in sup.node_health.values())
-    skipped = sum(h.decoder_stats.get("corrupt_records", 0) for h in sup.link_health.values())
     print(f"hmcs: replay done, {total} fused samples", file=err)
     report_saved(sinks, sup, err)
-    code = finish(sup, err)
-    if skipped:
-        print(f"hmcs: error: {skipped} corrupt dump record(s) skipped (see the warnings above)", file=err)
-        code = 1
-    return code
+    return finish(sup, err)

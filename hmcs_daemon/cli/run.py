@@ -235,7 +235,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
 def session_problems(sup) -> list[str]:
     """What went wrong in a finished session, one line each (empty: the job was done as asked):
     failed outputs, samples dropped because fusion fell behind, links that could never be set up or
-    opened, and a run that fused nothing at all."""
+    opened, corrupt records a recording's reader skipped, and a run that fused nothing at all."""
     problems = [f"output {o.name} failed: {o.failure}" for o in sup.failed_outputs]
     drops = sum(h.drops for h in sup.node_health.values())
     if drops:
@@ -246,6 +246,10 @@ def session_problems(sup) -> list[str]:
                             (f": {lh.last_error}" if lh.last_error else ""))
         elif lh.state == "failed":
             problems.append(f"link {name} failed: {lh.last_error}")
+        tc = lh.transport_counters
+        if tc.get("corrupt_records"):
+            problems.append(f"link {name}: {tc['corrupt_records']} corrupt record(s) skipped "
+                            f"({tc.get('bytes_skipped', 0)} bytes; offsets in the warnings above)")
     if sum(h.outputs for h in sup.node_health.values()) == 0 and not any(
             lh.connects == 0 for lh in sup.link_health.values()):
         problems.append("no sample was read from any node")
