@@ -29,9 +29,11 @@ def test_missing_port_suggests_its_own_rfcomm_number(url, n):
 
 
 def _raise_on_open(monkeypatch, exc):
-    def fake(url, **kwargs):
+    """Opening fails with ``exc``, for URLs (pyserial) and device paths (``TtyPort``) alike."""
+    def fake(url, *args, **kwargs):
         raise exc
     monkeypatch.setattr(serial_port.serial, "serial_for_url", fake)
+    monkeypatch.setattr(serial_port, "TtyPort", fake)
 
 
 def test_permission_names_dialout(monkeypatch):
@@ -132,19 +134,22 @@ class _FailingSerial:
 ])
 def test_read_failures_are_link_lost(monkeypatch, exc):
     fake = _FailingSerial(exc)
-    monkeypatch.setattr(serial_port.serial, "serial_for_url", lambda url, **kw: fake)
+    monkeypatch.setattr(serial_port, "TtyPort", lambda url, *a, **kw: fake)
     tr = SerialTransport("/dev/rfcomm0")
     tr.open()
     with pytest.raises(LinkLostError, match="/dev/rfcomm0"):
         tr.read(0.01)
-    assert fake.closed and not tr.is_open
+    # detached at once, closed only by close() (the reading thread never pays for a slow close)
+    assert not tr.is_open and not fake.closed
+    tr.close()
+    assert fake.closed
     with pytest.raises(LinkLostError, match="not open"):
         tr.read(0.01)
 
 
 def test_no_data_message_names_other_readers(monkeypatch):
     fake = _FailingSerial(serial.SerialException("device reports readiness to read but returned no data"))
-    monkeypatch.setattr(serial_port.serial, "serial_for_url", lambda url, **kw: fake)
+    monkeypatch.setattr(serial_port, "TtyPort", lambda url, *a, **kw: fake)
     tr = SerialTransport("/dev/rfcomm1")
     tr.open()
     with pytest.raises(LinkLostError, match="ModemManager"):
@@ -153,7 +158,7 @@ def test_no_data_message_names_other_readers(monkeypatch):
 
 def test_write_failure_is_link_lost(monkeypatch):
     fake = _FailingSerial(serial.SerialException("write failed: [Errno 5] Input/output error"))
-    monkeypatch.setattr(serial_port.serial, "serial_for_url", lambda url, **kw: fake)
+    monkeypatch.setattr(serial_port, "TtyPort", lambda url, *a, **kw: fake)
     tr = SerialTransport("/dev/rfcomm2")
     tr.open()
     with pytest.raises(LinkLostError):

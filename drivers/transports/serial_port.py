@@ -2,6 +2,9 @@
 
 Accepts device paths (``/dev/rfcomm0``, ``/dev/ttyUSB0``, ``/dev/ttyACM0``) and pyserial URLs
 (``socket://host:port``, ``rfc2217://host:port``, and for tests ``loop://`` and ``spy://...``).
+Device paths are opened with ``os.open`` and ``termios`` (:class:`TtyPort`), not pyserial, so that
+the bytes a node sent before a (re)open are kept (pyserial's ``open()`` flushes them); URLs go
+through ``serial.serial_for_url``.
 Opening errors are translated into the project's exception tree with the fix in the message;
 any failure of an open link (pyserial's "device reports readiness to read but returned no data",
 ``read failed``, EIO, a closed socket) becomes :class:`drivers.errors.LinkLostError`, after which
@@ -11,10 +14,12 @@ any failure of an open link (pyserial's "device reports readiness to read but re
 from __future__ import annotations
 
 import errno
+import fcntl
 import logging
 import os
 import re
 import select
+import termios
 import time
 
 import serial
@@ -119,6 +124,75 @@ def _open_socket_keeping_input(url: str, kwargs: dict) -> serial.SerialBase:
     return ser
 
 
+class TtyPort:
+    """A serial device path opened with ``os.open`` and set to raw mode with ``termios``, keeping the
+    bytes already waiting in the port.
+
+    pyserial's ``open()`` ends with a flush of the input queue, which throws away whatever the node
+    sent before the (re)open: after a link loss that is every frame the kernel still held. This
+    class is what :class:`SerialTransport` needs of a device (``fileno``, ``write``, ``close``)
+    and nothing more; reading is ``os.read`` on the descriptor.
+
+    :param path: the device (``/dev/rfcomm0``, ``/dev/ttyUSB0``, a pty).
+    :param baudrate: UART rate, baud (a standard rate: ``termios.B<rate>`` must exist).
+    :param exclusive: take ``flock(LOCK_EX)`` on the port, so a second reader is refused.
+    :raises OSError: from ``os.open`` / ``flock`` (``open_error`` turns it into the project's error).
+    :raises ValueError: for a baud rate the terminal interface has no constant for.
+    """
+
+    def __init__(self, path: str, baudrate: int = 115200, exclusive: bool = True) -> None:
+        speed = getattr(termios, f"B{baudrate}", None)
+        if speed is None:
+            raise ValueError(f"baudrate {baudrate} is not a standard rate of this system's serial ports")
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            if exclusive:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError as err:
+                    raise OSError(err.errno, f"could not lock {path}: {err.strerror}", path) from None
+            try:
+                attrs = termios.tcgetattr(fd)
+            except termios.error as err:
+                raise OSError(errno.ENOTTY, f"{path} is not a serial port ({err})", path) from None
+            iflag, oflag, cflag, lflag, _, _, cc = attrs
+            iflag &= ~(termios.IGNBRK | termios.BRKINT | termios.PARMRK | termios.ISTRIP | termios.INLCR
+                       | termios.IGNCR | termios.ICRNL | termios.IXON | termios.IXOFF | termios.IXANY)
+            oflag &= ~termios.OPOST
+            lflag &= ~(termios.ECHO | termios.ECHONL | termios.ICANON | termios.ISIG | termios.IEXTEN)
+            cflag &= ~(termios.CSIZE | termios.PARENB | termios.CSTOPB | getattr(termios, "CRTSCTS", 0))
+            cflag |= termios.CS8 | termios.CREAD | termios.CLOCAL
+            cc[termios.VMIN], cc[termios.VTIME] = 0, 0
+            # TCSANOW: TCSAFLUSH would discard the waiting input this class exists to keep
+            termios.tcsetattr(fd, termios.TCSANOW, [iflag, oflag, cflag, lflag, speed, speed, cc])
+        except BaseException:
+            os.close(fd)
+            raise
+        self.path = path
+        self._fd: int | None = fd
+
+    def fileno(self) -> int:
+        if self._fd is None:
+            raise ValueError(f"{self.path} is closed")
+        return self._fd
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(bytes(data))
+        while view:
+            fd = self.fileno()
+            try:
+                n = os.write(fd, view)
+            except BlockingIOError:
+                select.select((), (fd,), (), 1.0)
+                continue
+            view = view[n:]
+
+    def close(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+
 class SerialTransport(Transport):
     """A serial port or pyserial URL.
 
@@ -143,8 +217,9 @@ class SerialTransport(Transport):
         self.exclusive = (True if self.is_device else None) if exclusive is None else exclusive
         self.read_size = read_size
         self._options = serial_options
-        self._ser: serial.SerialBase | None = None
+        self._ser: serial.SerialBase | TtyPort | None = None
         self._fd: int | None = None
+        self._dead: list = []  # ports detached after a failure, closed by close()
 
     @property
     def is_open(self) -> bool:
@@ -157,7 +232,9 @@ class SerialTransport(Transport):
         if self.exclusive is not None:
             kwargs["exclusive"] = self.exclusive
         try:
-            if self.url.lower().startswith("socket://"):
+            if self.is_device and os.name == "posix":
+                ser = TtyPort(self.url, self.baudrate, exclusive=bool(self.exclusive))
+            elif self.url.lower().startswith("socket://"):
                 ser = _open_socket_keeping_input(self.url, kwargs)
             else:
                 ser = serial.serial_for_url(self.url, **kwargs)
@@ -210,8 +287,10 @@ class SerialTransport(Transport):
                 if data and more:
                     data += ser.read(min(more, self.read_size))
         except (serial.SerialException, OSError, ValueError, TypeError) as err:
-            # ValueError/TypeError: pyserial racing a close of its own descriptor
-            self._drop()
+            # ValueError/TypeError: pyserial racing a close of its own descriptor. The port is only
+            # detached here: closing it (pyserial's socket close sleeps 0.3 s) is left to close(), which
+            # the link's own thread calls, never the shared I/O thread that called read().
+            self._detach()
             hint = ""
             if "returned no data" in str(err):
                 hint = " (the device disconnected, or another process such as ModemManager or a second hmcs reads it)"
@@ -225,20 +304,25 @@ class SerialTransport(Transport):
         try:
             ser.write(data)
         except (serial.SerialException, OSError) as err:
-            self._drop()
+            self._detach()
             raise LinkLostError(f"link to {self.url} lost while writing: {err}") from err
 
-    def _drop(self) -> None:
-        ser, self._ser, self._fd = self._ser, None, None
-        if ser is not None:
+    def _detach(self) -> None:
+        """The link broke: stop using the port; :meth:`close` closes it."""
+        if self._ser is not None:
+            self._dead.append(self._ser)
+        self._ser, self._fd = None, None
+
+    def close(self) -> None:
+        was_open = self._ser is not None
+        self._detach()
+        dead, self._dead = self._dead, []
+        for ser in dead:
             try:
                 ser.close()
             except Exception as err:  # closing a dead port may fail again; the link is gone either way
                 log.debug("closing %s after a failure: %s", self.url, err)
-
-    def close(self) -> None:
-        if self._ser is not None:
-            self._drop()
+        if was_open:
             log.info("closed %s", self.url)
 
     def __repr__(self) -> str:
