@@ -158,3 +158,68 @@ def test_a_dump_with_a_huge_metadata_length_is_one_error_line(tmp_path):
     code, err = hmcs("replay", str(dump), "--no-rerun", "--no-status", cwd=tmp_path)
     assert code in (1, 2) and "metadata length" in err and str(dump) in err, err
     assert len(error_lines(err)) == 1
+
+
+# ------------------------------------------------------------------ row 15: simulate --serve and SIGTERM
+def test_simulate_serve_removes_its_pty_folder_on_sigterm(tmp_path):
+    import signal
+
+    env = dict(os.environ, PYTHONPATH=str(REPO), TMPDIR=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-m", "hmcs_daemon.cli.main", "simulate", "arm_swing", "--serve"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # ends when the server prints its banner (or dies)
+            lines.append(line)
+            if line.startswith("serving"):
+                break
+        folders = list(tmp_path.glob("hmcs-sim-*"))
+        assert len(folders) == 1 and any(folders[0].iterdir()), lines
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    assert not list(tmp_path.glob("hmcs-sim-*"))
+
+
+# ------------------------------------------------------------------ row 11: `hmcs` alone, --version
+def test_hmcs_alone_prints_help_and_version_works(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    alone = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main"], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=60)
+    assert alone.returncode == 0 and "usage: hmcs" in alone.stdout and "run" in alone.stdout
+    assert "demo" in alone.stdout and not list(tmp_path.iterdir())  # nothing started, nothing written
+    ver = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main", "--version"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert ver.returncode == 0 and ver.stdout.startswith("hmcs ")
+
+
+# ------------------------------------------------------------------ row 9: nothing read, bad durations
+def test_no_node_ever_connects_is_exit_1(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[[nodes]]\nname = "arm"\ntransport = "/dev/ttyHMCS_absent"\n')
+    code, err = hmcs("run", str(cfg), "--duration", "1.5", "--no-rerun", "--no-status", cwd=tmp_path)
+    assert code == 1
+    assert any("link arm (/dev/ttyHMCS_absent) never connected" in ln for ln in error_lines(err)), err
+
+
+def test_record_on_a_dead_port_is_exit_1(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[[nodes]]\nname = "arm"\ntransport = "/dev/ttyHMCS_absent"\n')
+    code, err = hmcs("record", str(cfg), "-o", "rec", "--duration", "1.5", "--no-status", cwd=tmp_path)
+    assert code == 1 and "never connected" in err and "replay with" not in err, err
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf", "1e308", "soon"])
+def test_a_bad_duration_is_usage_exit_2(tmp_path, value):
+    code, err = hmcs("run", "--duration", value, "--no-rerun", cwd=tmp_path, timeout=30)
+    assert code == 2 and "--duration" in err and not list(tmp_path.glob("*.csv")), err
+
+
+def test_a_replay_of_zero_samples_is_exit_1(tmp_path):
+    empty = tmp_path / "noise.bin"
+    empty.write_bytes(b"\x00garbage, no frame at all" * 10)
+    code, err = hmcs("replay", str(empty), "--no-rerun", "--no-status", cwd=tmp_path)
+    assert code == 1 and any("no sample was read" in ln for ln in error_lines(err)), err

@@ -29,9 +29,36 @@ SUBCOMMANDS = {
 }
 
 
+def version() -> str:
+    """The installed package's version (``unknown`` when run from a source tree that is not installed)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("hmcs")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def seconds(text: str) -> float:
+    """argparse type of a duration: a positive, finite number of seconds."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (math.isfinite(value) and 0 < value <= 1e7):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds (at most 1e7), got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hmcs", description="Inertial/magnetic human motion capture daemon.")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser = argparse.ArgumentParser(prog="hmcs", description="Inertial/magnetic human motion capture daemon. "
+                                     "Start with `hmcs run` (the built-in demo: two simulated arm nodes).")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-vv for debug, and the traceback of an error)")
+    parser.add_argument("--version", action="version", version=f"hmcs {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in SUBCOMMANDS.items():
         try:
@@ -49,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
-    if not argv:
-        argv = ["run"]  # the main job on its embedded default
+    if not argv:  # `hmcs` alone: what it can do (the demo is `hmcs run`)
+        parser.print_help()
+        return 0
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),

@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from hmcs_daemon.cli.main import seconds
+
 HELP = "record every node's raw bytes with arrival times (replay them with `hmcs replay DIR`)"
 
 
@@ -17,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", nargs="?", help="config file (TOML); default: the built-in demo")
     p.add_argument("-o", "--out", metavar="DIR",
                    help="recording folder (default: the config's [outputs.recorder] dir / a dated subfolder)")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--duration", metavar="S", type=seconds, help="stop after S seconds (default: until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
 

@@ -15,6 +15,8 @@ import threading
 import time
 from pathlib import Path
 
+from hmcs_daemon.cli.main import seconds
+
 HELP = "run the daemon on a config file (no CONFIG: the built-in demo of two simulated arm nodes)"
 
 log = logging.getLogger(__name__)
@@ -31,7 +33,7 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
     g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
     g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", metavar="S", type=seconds, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
 

@@ -39,24 +39,22 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    import time
-
+    """Serve until Ctrl-C or SIGTERM; either way the server stops and removes its pty folder."""
+    from hmcs_daemon.cli.run import StopFlag
     from hmcs_daemon.simulator.scenarios import simulate
     from hmcs_daemon.simulator.serve import NodeSpec, SimulatedNodeServer
 
     names = list(simulate(args.scenario, duration=args.duration or 15.0, seed=args.seed, rate=args.rate).nodes)
     specs = [NodeSpec(name, None, args.scenario) for name in names]
-    server = SimulatedNodeServer(specs, rate=args.rate, seed=args.seed, duration=args.duration,
-                                 transport="tcp" if args.tcp else "pty")
-    urls = server.start()
-    try:
-        for name, url in urls.items():
-            print(f"{name}: {url}", flush=True)
-        print("serving; Ctrl-C to stop", flush=True)
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
+    with StopFlag() as stop:  # SIGTERM ends the wait below instead of killing the process mid-way
+        server = SimulatedNodeServer(specs, rate=args.rate, seed=args.seed, duration=args.duration,
+                                     transport="tcp" if args.tcp else "pty")
+        try:
+            urls = server.start()
+            for name, url in urls.items():
+                print(f"{name}: {url}", flush=True)
+            print("serving; Ctrl-C to stop", flush=True)
+            stop.event.wait()
+        finally:
+            server.stop()
     return 0
