@@ -15,7 +15,7 @@ import difflib
 import logging
 import math
 import re
-import tomllib
+from hmcs_daemon.compat import tomllib
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path

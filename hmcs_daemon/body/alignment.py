@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
+from hmcs_daemon.compat import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping

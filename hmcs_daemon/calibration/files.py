@@ -53,7 +53,7 @@ import datetime as _dt
 import json
 import math
 import os
-import tomllib
+from hmcs_daemon.compat import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
