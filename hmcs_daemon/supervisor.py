@@ -712,28 +712,50 @@ def decoder_options(fmt: str, node) -> dict:
     return {k: v for k, v in wanted.items() if k in params and v is not None}
 
 
+#: decoder option -> the config key it comes from (for messages)
+_OPTION_KEYS = {"mag_remap": "axis_remap", "gyro_dps": "ranges.gyro_dps", "accel_g": "ranges.accel_g",
+                "mag_gain": "ranges.mag_gain"}
+
+
 def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]:
     """One :class:`LinkSpec` per distinct transport of ``cfg`` (a :class:`hmcs_daemon.config.Config`).
 
+    Nodes that share a transport share one decoder, so its options (axis remap, ranges where the
+    format does not carry them) must be the same for all of them.
+
     :param urls: node name -> transport URL overriding the configured one (the pty path of a
         simulated node, or ``replay:`` URLs of recorded dumps).
+    :raises hmcs_daemon.errors.ConfigError: naming the nodes and the key when nodes on one link differ
+        in a decoder option.
     """
+    from hmcs_daemon.errors import ConfigError
+
     urls = urls or {}
+    index = {n.name: i for i, n in enumerate(cfg.nodes)}
     groups: dict[str, list] = {}
     for node in cfg.nodes:
         groups.setdefault(urls.get(node.name, node.transport), []).append(node)
     links = []
     for url, nodes in groups.items():
+        first = nodes[0]
+        options = decoder_options(first.format, first)
+        for n in nodes[1:]:
+            theirs = decoder_options(n.format, n)
+            for key in sorted(set(options) | set(theirs)):
+                if options.get(key) != theirs.get(key):
+                    name = _OPTION_KEYS.get(key, key)
+                    raise ConfigError(
+                        f"{cfg.path or '<config>'}: nodes[{index[n.name]}].{name}: {theirs.get(key)!r} differs from "
+                        f"nodes[{index[first.name]}].{name} ({options.get(key)!r}), but both nodes share transport "
+                        f"{url!r} and so one {first.format} decoder: give every node on it the same {name}")
         if len(nodes) == 1:
-            n = nodes[0]
-            route = {n.node_id: n.name}
-            name = n.name
+            route = {first.node_id: first.name}
+            name = first.name
         else:
             route = {n.node_id: n.name for n in nodes}
             name = "+".join(n.name for n in nodes)
-        links.append(LinkSpec(name=name, url=url, format=nodes[0].format, nodes=route,
-                              decoder_options=decoder_options(nodes[0].format, nodes[0]),
-                              transport_options=transport_options(url, nodes[0])))
+        links.append(LinkSpec(name=name, url=url, format=first.format, nodes=route, decoder_options=options,
+                              transport_options=transport_options(url, first)))
     return links
 
 

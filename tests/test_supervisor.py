@@ -239,7 +239,7 @@ def test_links_from_config_groups_and_passes_i2c_ranges(tmp_path):
 
     p = tmp_path / "c.toml"
     p.write_text('[[nodes]]\nname = "a"\ntransport = "socket://h:1"\nnode_id = 1\naxis_remap = "x,-y,-z"\n'
-                 '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\n'
+                 '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\naxis_remap = "x,-y,-z"\n'
                  '[[nodes]]\nname = "c"\ntransport = "i2c:1?accel_g=4"\n[nodes.ranges]\ngyro_dps = 500\n'
                  '[[nodes]]\nname = "d"\ntransport = "sim://node?scenario=static"\n')
     cfg = config.load(p)
@@ -249,6 +249,22 @@ def test_links_from_config_groups_and_passes_i2c_ranges(tmp_path):
     assert links[0].nodes == {1: "a", 2: "b"} and links[0].decoder_options == {"mag_remap": "x,-y,-z"}
     assert links[1].transport_options == {"gyro_dps": 500, "mag_gain": 1}  # accel_g from the URL
     assert links[2].nodes == {None: "d"} and links[2].transport_options == {}
+
+
+def test_nodes_sharing_a_link_with_different_decoder_options_are_refused(tmp_path):
+    """One decoder reads a shared link: a second node's own axis_remap cannot be honoured, so it is
+    an error naming the key and both nodes, never silently the first node's."""
+    from hmcs_daemon import config
+    from hmcs_daemon.errors import ConfigError
+    from hmcs_daemon.supervisor import links_from_config
+
+    p = tmp_path / "c.toml"
+    p.write_text('[[nodes]]\nname = "a"\ntransport = "socket://h:1"\nnode_id = 1\n'
+                 '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\naxis_remap = "x,-y,-z"\n')
+    with pytest.raises(ConfigError) as info:
+        links_from_config(config.load(p))
+    msg = str(info.value)
+    assert "nodes[1].axis_remap" in msg and "nodes[0].axis_remap" in msg and "socket://h:1" in msg
 
 
 def test_device_errors_retry_like_transport_errors():
