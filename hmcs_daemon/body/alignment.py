@@ -160,7 +160,18 @@ def calibrate_pose(windows: Mapping[str, np.ndarray], segments: Mapping[str, str
         means[node] = (m, spread)
 
     def node_heading(node: str) -> float:
-        return heading_of_axis(means[node][0], forward_axes.get(node, "+x"))
+        axis = forward_axes.get(node, "+x")
+        try:
+            return heading_of_axis(means[node][0], axis)
+        except CalibrationError:
+            level = math.sin(math.radians(MIN_AXIS_TILT_DEG))
+            horizontal = [a for a, v in SENSOR_AXES.items()
+                          if math.hypot(*Q.rotate(means[node][0], np.array(v, dtype=float))[:2]) >= level]
+            raise CalibrationError(
+                f"node {node!r}: its sensor {axis} axis points almost vertically in the {pose}, so it cannot give "
+                f"the heading; name the sensor axis that points forward with --forward-axis {node}=AXIS "
+                f"(horizontal in this pose: {', '.join(horizontal) or 'none'}), or give the subject's facing "
+                f"direction with --subject-yaw DEG") from None
 
     shared_qh = None
     if subject_yaw_deg is not None:

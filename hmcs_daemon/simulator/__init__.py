@@ -9,4 +9,6 @@ CSV files; :mod:`hmcs_daemon.simulator.serve` serves live nodes on pseudo-termin
 from hmcs_daemon.simulator.scenarios import SCENARIOS, Scenario, SimResult, simulate
 from hmcs_daemon.simulator.sensors import EarthField, NodeTrace, SensorConfig
 
+from hmcs_daemon.simulator import calibration_scenarios  # noqa: F401,E402  (registers six_pose, tumble)
+
 __all__ = ["SCENARIOS", "Scenario", "SimResult", "simulate", "EarthField", "NodeTrace", "SensorConfig"]
