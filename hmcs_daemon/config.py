@@ -269,7 +269,7 @@ def check_connect_url(url: str) -> str:
         parts = urlsplit(url)
         port = parts.port
     except ValueError as err:
-        raise ValueError(f"{expected}, got {url[:80]!r} ({err})") from None
+        raise ValueError(f"{expected} with a port in 1..65535, got {url[:80]!r} ({err})") from None
     if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname:
         raise ValueError(f"{expected}, got {url[:80]!r}")
     if port is None or not 0 < port < 65536:
@@ -306,6 +306,7 @@ def loads(text: str, source: str | Path = "<string>", base_dir: str | Path | Non
           cwd: str | Path | None = None) -> Config:
     """Parse config ``text``; ``source`` names it in errors; ``base_dir`` resolves input paths."""
     src = str(source)
+    check_toml_shape(text, src)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -327,6 +328,38 @@ def _short(value: Any, limit: int = 80) -> Any:
             text = f"<a deeply nested {type(value).__name__}>"
         return text if len(text) <= limit else text[:limit] + "..."
     return value
+
+
+#: deepest nesting of arrays / inline tables, and the most parts of one dotted key, a config may have
+MAX_TOML_DEPTH = 64
+MAX_KEY_PARTS = 16
+#: the largest config file, characters
+MAX_CONFIG_CHARS = 16 * 1024 * 1024
+_TOML_STRINGS = re.compile(r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:\\.|[^"\\\n])*"|\'[^\'\n]*\'|#[^\n]*')
+
+
+def check_toml_shape(text: str, source: str) -> None:
+    """Refuse, before parsing, a text whose shape would make the TOML parser recurse or run for
+    minutes (arrays nested thousands deep, a key of thousands of dotted parts).
+
+    :raises ConfigError: naming the file and the line.
+    """
+    if len(text) > MAX_CONFIG_CHARS:
+        raise ConfigError(f"{source}: {len(text)} characters; a config file has at most {MAX_CONFIG_CHARS}")
+    bare = _TOML_STRINGS.sub('""', text)  # strings and comments hold no structure
+    depth = 0
+    for m in re.finditer(r"[\[\]{}]", bare):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > MAX_TOML_DEPTH:
+            line = bare.count("\n", 0, m.start()) + 1
+            raise ConfigError(f"{source}: line {line}: not valid TOML for a config: arrays or tables nested more "
+                              f"than {MAX_TOML_DEPTH} deep")
+    for number, line in enumerate(bare.splitlines(), 1):
+        stripped = line.strip()
+        key = stripped.strip("[]") if stripped.startswith("[") else stripped.partition("=")[0]
+        if key.count(".") >= MAX_KEY_PARTS:
+            raise ConfigError(f"{source}: line {number}: a key of {key.count('.') + 1} dotted parts; "
+                              f"at most {MAX_KEY_PARTS}")
 
 
 class _Validator:
@@ -724,7 +757,9 @@ class _Validator:
         self.table(raw, "daemon", DAEMON_KEYS)
         seconds = {}
         for key in ("watchdog_s", "backoff_initial_s", "backoff_max_s", "gap_reset_s", "status_period_s"):
-            val = self.number(raw, key, f"daemon.{key}", getattr(df, key))
+            # a status line redrawn more often than 20 times a second would only burn CPU
+            lo = 0.05 if key == "status_period_s" else None
+            val = self.number(raw, key, f"daemon.{key}", getattr(df, key), lo=lo)
             if val > MAX_SECONDS:  # 1e308 s would overflow the timers that use it
                 raise self.fail(f"daemon.{key}", f"at most {MAX_SECONDS:g} seconds", raw[key])
             seconds[key] = val

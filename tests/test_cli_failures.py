@@ -223,3 +223,62 @@ def test_a_replay_of_zero_samples_is_exit_1(tmp_path):
     empty.write_bytes(b"\x00garbage, no frame at all" * 10)
     code, err = hmcs("replay", str(empty), "--no-rerun", "--no-status", cwd=tmp_path)
     assert code == 1 and any("no sample was read" in ln for ln in error_lines(err)), err
+
+
+# ------------------------------------------------------------------ row 8: config edge values
+NODE = '[[nodes]]\nname = "arm"\ntransport = "/dev/ttyHMCS_absent"\n'
+
+
+@pytest.mark.parametrize("text, key", [
+    (NODE + "[filter]\nsample_rate = 1e308\n", "filter.sample_rate"),
+    (NODE + "[daemon]\nbackoff_initial_s = 1e308\nbackoff_max_s = 1e308\n", "daemon.backoff_initial_s"),
+    (NODE + "[daemon]\nwatchdog_s = 1e308\n", "daemon.watchdog_s"),
+    (NODE + "[daemon]\nstatus_period_s = 1e-300\n", "daemon.status_period_s"),
+    (NODE + "[daemon]\nqueue_size = 1000000000000000000000\n", "daemon.queue_size"),
+    ('[[nodes]]\nname = "arm"\ntransport = "/dev/rfcomm0\\u0000x"\n', "nodes[0].transport"),
+    ('[[nodes]]\nname = "arm"\ntransport = "socket://host:99999"\n', "nodes[0].transport"),
+    ('[[nodes]]\nname = "arm"\ntransport = "nosuch://x"\n', "nodes[0].transport"),
+    ('[[nodes]]\nname = "' + "a" * 5_000_000 + '"\ntransport = "/dev/rfcomm0"\n', "nodes[0].name"),
+    (NODE + '[outputs.rerun]\nmode = "connect"\nconnect = "rerun+http://127.0.0.1:port/proxy"\n',
+     "outputs.rerun.connect"),
+    (NODE + '[outputs.rerun]\nmode = "connect"\nconnect = "rerun+http:// spaces/"\n', "outputs.rerun.connect"),
+    (NODE + "[body]\nmodel = \"arm\"\nsubject_yaw_deg = 1e308\n", "subject_yaw_deg"),
+    ("x = " + "[" * 100_000 + "]" * 100_000 + "\n", "nested more than"),
+    ("a" + ".a" * 100_000 + " = 1\n", "dotted parts"),
+], ids=lambda v: v[:40].replace("\n", " ") if len(v) < 200 else f"{v[:12]}...({len(v)} chars)")
+def test_config_edge_values_are_one_line_naming_the_key(tmp_path, capsys, text, key):
+    from hmcs_daemon.cli.main import main
+
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(text)
+    assert main(["run", str(cfg), "--no-rerun", "--duration", "1", "--no-status"]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0] and str(cfg) in lines[0], err[:500]
+    assert len(lines[0]) < 600  # a 5 MB value is not echoed back
+
+
+def test_csv_dir_naming_a_file_is_refused(tmp_path, capsys):
+    from hmcs_daemon.cli.main import main
+
+    (tmp_path / "afile").write_text("x")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(NODE + f'[outputs.csv]\ndir = "{tmp_path / "afile"}"\n')
+    assert main(["run", str(cfg), "--no-rerun", "--duration", "1", "--no-status"]) == 2
+    err = capsys.readouterr().err
+    assert "outputs.csv.dir" in err and "is a file" in err
+
+
+def test_csv_option_naming_a_file_fails_that_output_alone(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    code, err = hmcs("run", "--no-rerun", "--duration", "2", "--no-status", "--csv", "afile", "--record", "rec",
+                     cwd=tmp_path)
+    assert code == 1 and any("output CsvSink failed" in ln and "afile" in ln for ln in error_lines(err)), err
+    assert (tmp_path / "rec" / "upper_arm.dump").stat().st_size > 1000  # the recorder went on
+
+
+def test_a_bad_connect_url_on_the_command_line_is_usage(tmp_path, capsys):
+    from hmcs_daemon.cli.main import main
+
+    assert main(["run", "--connect", "rerun+http://127.0.0.1:99999/proxy", "--duration", "1"]) == 2
+    assert "port in 1..65535" in capsys.readouterr().err
