@@ -253,10 +253,10 @@ def session_problems(sup) -> list[str]:
 
 
 def finish(sup, err=sys.stderr) -> int:
-    """Print the session's problems (one line each) and return the exit code: 0 when none, else 1."""
+    """Print the session's problems on one line and return the exit code: 0 when none, else 1."""
     problems = session_problems(sup)
-    for line in problems:
-        print(f"hmcs: error: {line}", file=err)
+    if problems:
+        print(f"hmcs: error: {'; '.join(problems)}", file=err)
     return 1 if problems else 0
 
 
