@@ -92,13 +92,15 @@ class RerunConfig:
     ``mode``: ``auto`` (spawn a viewer when a display is present, else save), ``spawn``, ``connect``
     (gRPC URL in ``connect``), ``save`` (``.rrd`` at ``save``), ``serve`` (gRPC server on
     ``serve_port`` that viewers connect to) or ``off``. ``save`` is also written alongside the
-    other modes when set.
+    other modes when set. ``diagnostics_every``: write the filter internals and raw sensor series of
+    every k-th sample only (orientations, Euler and joint angles are never thinned).
     """
 
     mode: str = "auto"
     connect: str = ""
     save: Path | None = None
     serve_port: int = 9876
+    diagnostics_every: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -510,7 +512,8 @@ class _Validator:
 
     def outputs(self, raw: Any) -> OutputsConfig:
         self.table(raw, "outputs", ("rerun", "csv", "recorder"))
-        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port"))
+        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port",
+                                                                        "diagnostics_every"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
         if mode not in RERUN_MODES:
             raise self.fail("outputs.rerun.mode", f"one of {', '.join(RERUN_MODES)}", mode)
@@ -529,6 +532,7 @@ class _Validator:
         if mode == "save" and save is None:
             raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
         port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
+        every = self.integer(rr, "diagnostics_every", "outputs.rerun.diagnostics_every", 1, lo=1, hi=10_000)
         csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
         csv_dir = None
         if "dir" in csv_raw:
@@ -536,7 +540,7 @@ class _Validator:
         rec = self.table(raw.get("recorder", {}), "outputs.recorder", ("enabled", "dir"))
         rec_dir = self.output_path(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"))
         return OutputsConfig(
-            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port),
+            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port, diagnostics_every=every),
             csv=CsvConfig(dir=csv_dir),
             recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
                                     dir=rec_dir),

@@ -13,4 +13,9 @@ class CalibrationError(HMCSError):
     """Calibration data cannot support a fit, or a calibration file does not match the node."""
 
 
-__all__ = ["HMCSError", "ConfigError", "CalibrationError", "FormatError"]
+class OutputError(HMCSError):
+    """An output cannot start: a file that cannot be written, a viewer that does not answer; the message
+    names it and the fix."""
+
+
+__all__ = ["HMCSError", "ConfigError", "CalibrationError", "FormatError", "OutputError"]

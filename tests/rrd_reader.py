@@ -1,4 +1,4 @@
-"""Read an ``.rrd`` written by :class:`hmcs_daemon.sinks.rerun_sink.RerunSink` back into numpy arrays.
+"""Read an ``.rrd`` written by :class:`hmcs_daemon.sinks.rerun.RerunSink` back into numpy arrays.
 
 For tests. Uses ``rerun.chunk.RrdReader`` record batches (needs only pyarrow, which rerun-sdk brings);
 the dataframe API would need the ``rerun-sdk[catalog]`` extra.
@@ -21,17 +21,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from hmcs_daemon.sinks.rerun_sink import TIMELINE, xyzw_to_wxyz
+from hmcs_daemon.fusion.quaternion import xyzw_to_wxyz
+from hmcs_daemon.sinks.rerun.layout import TIMELINE
+from hmcs_daemon.sinks.rerun.rrd import FOOTER_MAGIC, has_footer
 
 QUATERNION = "Transform3D:quaternion"
 SCALARS = "Scalars:scalars"
-FOOTER_MAGIC = b"RRF2FOOT"
-
-
-def has_footer(path: str | Path) -> bool:
-    """True when the file ends with the RRD footer that ``disconnect()`` writes."""
-    data = Path(path).read_bytes()
-    return FOOTER_MAGIC in data[-32:]
+__all__ = ["FOOTER_MAGIC", "RrdContents", "has_footer", "read_rrd"]
 
 
 def _flat_rows(col: pa.Array) -> np.ndarray | None:

@@ -106,7 +106,7 @@ def offline_error(cfg, node, trace, t_end: float) -> tuple[float, float]:
 def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
     """Every node's orientation, read back from the .rrd, against the simulator's truth over the whole
     run after the convergence window: the arm swings for about 25 s of it."""
-    from hmcs_daemon.sinks.rerun_sink import RerunSink
+    from hmcs_daemon.sinks.rerun import RerunSink
     from tests.rrd_reader import has_footer, read_rrd
 
     cfg = make_config(tmp_path)
@@ -225,7 +225,7 @@ def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
     flexion logged to Rerun is the simulated joint angle within issue 6's 2 degrees RMS."""
     from hmcs_daemon.body.skeleton import load_body
     from hmcs_daemon.pipeline import BodyTracker
-    from hmcs_daemon.sinks.rerun_sink import RerunSink
+    from hmcs_daemon.sinks.rerun import RerunSink
     from tests.rrd_reader import read_rrd
 
     cfg = config.load_demo(cwd=tmp_path)
@@ -296,7 +296,9 @@ def test_demo_aligns_at_startup_and_draws_the_arm_as_simulated(tmp_path):
     # the elbow flexion logged to Rerun: the body tracker pairs the segments by their (host-mapped)
     # measurement time, not by which output the fusion worker happened to deliver last, so the logged
     # values meet the same target against the simulated angle at their time stamps
-    t, flexion = read_rrd(rrd_path).scalars("/joints/elbow.flexion")
+    rrd = read_rrd(rrd_path)
+    t, elbow_angles = rrd.scalars("/joints/elbow")  # one entity per joint, a series per angle
+    flexion = elbow_angles[:, rrd.static("/joints/elbow")["SeriesLines:names"].index("elbow flexion")]
     k = np.rint(t * run.rate).astype(int)
     elbow = np.degrees(run.extra["elbow_angle"])
     moving = run.t[k] >= CONVERGENCE_S

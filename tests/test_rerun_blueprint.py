@@ -1,4 +1,5 @@
-"""The default blueprint: every view shows entities the sink really logs; skeleton bones by name."""
+"""The default blueprint: every view shows entities the sink really logs; one panel per joint; skeleton
+bones by name; host and subject prefixes."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import rerun.blueprint as rrb
 from drivers.sample import Sample
 from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.sinks.base import NodeOutput
-from hmcs_daemon.sinks.blueprint import GRID_MAX_NODES, default_blueprint
-from hmcs_daemon.sinks.rerun_sink import RerunSink
+from hmcs_daemon.sinks.rerun import EntityLayout, RerunSink
+from hmcs_daemon.sinks.rerun.blueprint import GRID_MAX, default_blueprint
 from tests.rrd_reader import read_rrd
 
 #: the internals the AHF exposes (a subset of kinds is enough: float, error, flag, vector, None)
@@ -45,7 +46,7 @@ def _matches(pattern: str, entity: str) -> bool:
 @pytest.fixture(scope="module")
 def logged(tmp_path_factory):
     path = tmp_path_factory.mktemp("bp") / "bp.rrd"
-    sink = RerunSink(save=path, nodes=["upper_arm", "forearm"], batch_period=0.01)
+    sink = RerunSink(save=path, nodes=["upper_arm", "forearm"], file_period=0.01)
     for i in range(100):
         for name in ("upper_arm", "forearm"):
             q = Q.from_axis_angle(np.array([0.0, 1.0, 0.0]), 0.01 * i)
@@ -55,13 +56,14 @@ def logged(tmp_path_factory):
                                    euler_deg=Q.to_euler_deg(q), internals=INTERNALS, counters={"samples": i}))
         joints = {"upper_arm": np.array([0, 0, 1.4]), "upper_arm.end": np.array([0, 0, 1.1]),
                   "forearm": np.array([0, 0, 1.1]), "forearm.end": np.array([0.25, 0, 1.1])}
-        sink.handle_skeleton(0.01 * i, joints, {"elbow.flexion": 90.0})
+        sink.handle_skeleton(0.01 * i, joints, {"elbow.flexion": 90.0, "elbow.pronation": -10.0,
+                                                "shoulder.flexion": 5.0})
     sink.close()
     return read_rrd(path)
 
 
 def test_every_view_shows_logged_entities(logged):
-    bp = default_blueprint(["upper_arm", "forearm"])
+    bp = default_blueprint(EntityLayout(), ["upper_arm", "forearm"], joints={None: ["elbow", "shoulder"]})
     entities = logged.entities
     for view in _views(bp.root_container):
         included = [p for p in _patterns(view) if not p.startswith("-")]
@@ -85,9 +87,37 @@ def test_none_internal_is_skipped_until_known(logged):
     np.testing.assert_allclose(values, 48.0)
 
 
-@pytest.mark.parametrize("n", [0, 1, 2, GRID_MAX_NODES + 2])
+def test_one_panel_per_joint_with_named_distinct_series(logged):
+    bp = default_blueprint(EntityLayout(), ["upper_arm", "forearm"], joints={None: ["elbow", "shoulder"]})
+    panels = [v for v in _views(bp.root_container) if str(v.name).endswith("(deg)") and "roll" not in str(v.name)]
+    assert sorted(str(v.name) for v in panels) == ["elbow (deg)", "shoulder (deg)"]
+    t, elbow = logged.scalars("/joints/elbow")
+    np.testing.assert_allclose(elbow, [[90.0, -10.0]] * len(t))
+    static = logged.static("/joints/elbow")
+    assert static["SeriesLines:names"] == ["elbow flexion", "elbow pronation"]
+    colors = static["SeriesLines:colors"]
+    assert len(set(colors)) == len(colors) == 2
+
+
+def test_host_and_subject_prefixes_reach_every_path_and_view():
+    lay = EntityLayout(host="lab1", subjects={"upper_arm": "alice", "forearm": "alice"})
+    assert lay.node_transform("forearm") == "/hosts/lab1/subjects/alice/world/nodes/forearm"
+    assert lay.node_series("forearm", "euler") == "/hosts/lab1/subjects/alice/nodes/forearm/euler"
+    assert lay.bones("alice") == "/hosts/lab1/subjects/alice/world/skeleton/bones"
+    assert lay.joint_angle("elbow", "alice") == "/hosts/lab1/subjects/alice/joints/elbow"
+    assert lay.sink_health("dropped") == "/hosts/lab1/sink/dropped"
+    assert EntityLayout().node_transform("forearm") == "/world/nodes/forearm"
+    bp = default_blueprint(lay, ["upper_arm", "forearm"], joints={"alice": ["elbow"]})
+    for view in _views(bp.root_container):
+        for p in _patterns(view):
+            assert p.lstrip("+- ").startswith("/hosts/lab1/"), (view.name, p)
+    with pytest.raises(ValueError):
+        EntityLayout(host="a/b")
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, GRID_MAX + 2])
 def test_blueprint_builds_for_any_number_of_nodes(n):
-    bp = default_blueprint([f"n{i}" for i in range(n)])
+    bp = default_blueprint(EntityLayout(), [f"n{i}" for i in range(n)])
     views = _views(bp.root_container)
     assert any(isinstance(v, rrb.Spatial3DView) for v in views)
     if n:
@@ -97,4 +127,4 @@ def test_blueprint_builds_for_any_number_of_nodes(n):
 
 def test_bad_window_raises():
     with pytest.raises(ValueError):
-        default_blueprint(["a"], window=0)
+        default_blueprint(EntityLayout(), ["a"], window=0)

@@ -1,4 +1,4 @@
-"""RerunSink: what it logs, read back from an .rrd; queueing, dropping, closing; the output plan."""
+"""RerunSink: what it logs, read back from an .rrd; queueing, shedding, failing, closing; the output plan."""
 
 from __future__ import annotations
 
@@ -11,15 +11,8 @@ import pytest
 from drivers.sample import Sample
 from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.sinks.base import NodeOutput
-from hmcs_daemon.sinks.rerun_sink import (
-    RerunSink,
-    free_port,
-    grpc_url,
-    plan_outputs,
-    seconds_to_duration,
-    wxyz_to_xyzw,
-    xyzw_to_wxyz,
-)
+from hmcs_daemon.fusion.quaternion import wxyz_to_xyzw, xyzw_to_wxyz
+from hmcs_daemon.sinks.rerun import RerunSink, free_port, grpc_url, plan_outputs, seconds_to_duration
 from tests.rrd_reader import has_footer, read_rrd
 
 NODES = ("upper_arm", "forearm")
@@ -91,7 +84,7 @@ def recording(tmp_path_factory):
     skel = [{j: rng.normal(size=3) for j in JOINTS} for _ in range(n)]
     angles = [{"elbow_flexion": float(a), "elbow_pronation": float(-a)} for a in rng.uniform(0, 150, n)]
     sink = RerunSink(save=path, nodes=NODES, bones=[("shoulder", "elbow"), ("elbow", "wrist")],
-                     batch_period=0.005, counter_period=0.5)
+                     file_period=0.005, counter_period=0.5)
     assert sink.wait_ready(10)
     for i in range(n):
         for rows in outs:
@@ -114,7 +107,9 @@ def test_every_orientation_and_time_stamp_comes_back(recording):
     stats = recording["sink"].stats()
     assert stats["dropped"] == 0 and stats["errors"] == 0
     assert stats["logged"] == 2 * recording["n"]
-    assert stats["batches"] > 1
+    (file_stats,) = stats["outputs"].values()
+    assert file_stats["chunks"] > 2 * 12  # written in several passes
+    assert recording["sink"].summary()[0].startswith(f"saved {recording['path']} (600 rows")
 
 
 def test_time_series_are_logged(recording):
@@ -123,7 +118,10 @@ def test_time_series_are_logged(recording):
         rows = want["rows"]
         t, eul = rrd.scalars(f"/nodes/{name}/euler")
         np.testing.assert_allclose(t, want["t"], atol=1e-9)
-        np.testing.assert_allclose(eul, [o.euler_deg for o in rows], atol=1e-9)
+        # unwrapped: the same angles up to whole turns, and never a jump of more than half a turn
+        turns = (eul - np.array([o.euler_deg for o in rows])) / 360.0
+        np.testing.assert_allclose(turns, np.round(turns), atol=1e-9)
+        assert np.all(np.abs(np.diff(eul, axis=0)) <= 180.0)
         assert rrd.static(f"/nodes/{name}/euler")["SeriesLines:names"] == [f"{name} {a}" for a in ("roll", "pitch", "yaw")]
         _, lam = rrd.scalars(f"/nodes/{name}/filter/lambda")
         np.testing.assert_allclose(lam, [o.internals["lambda"] for o in rows])
@@ -209,14 +207,18 @@ class _BlockingStream:
         self.closed += 1
 
 
-def test_full_queue_drops_and_counts_and_handle_never_blocks():
-    rng = np.random.default_rng(1)
+def _rows(n: int, seed: int = 1, name: str = "forearm") -> list[NodeOutput]:
+    rng = np.random.default_rng(seed)
+    q = _random_quaternions(rng, n)
+    return [_output(name, i, 0.01 * i, q[i], rng) for i in range(n)]
+
+
+def test_live_view_sheds_when_full_counts_and_handle_never_blocks():
     stream = _BlockingStream()
-    sink = RerunSink(stream=stream, queue_size=5, batch_period=0.001, blueprint=False)
-    q = _random_quaternions(rng, 200)
-    outs = [_output("forearm", i, 0.01 * i, q[i], rng) for i in range(200)]
+    sink = RerunSink(stream=stream, capacity=5, live_pose_period=0.001, blueprint=False)
+    outs = _rows(200)
     sink.handle(outs[0])
-    assert stream.entered.wait(10), "the logger never took the first row"
+    assert stream.entered.wait(10), "the output never wrote the first row"
 
     def produce():
         for o in outs[1:]:
@@ -228,26 +230,44 @@ def test_full_queue_drops_and_counts_and_handle_never_blocks():
     producer.start()
     producer.join(10)
     assert not producer.is_alive(), "handle() blocked while the stream was stuck"
-    # the logger holds row 0 inside send_columns; the queue holds 5; everything else was dropped
+    # the output holds row 0 inside send_columns; the queue holds 5; everything else was shed
     assert sink.dropped == 199 + 10 - 5
+    assert sink.not_written_by_node() == {"forearm": 199 - 5, "skeleton": 10}
     assert sink.stats()["queued"] == 5
+    assert not sink.failed  # shedding is what a live view does: not a failure
     stream.release.set()
     sink.close()
     assert stream.rows == 6
-    assert sink.stats()["logged"] == 6
     assert stream.closed == 1
+    assert "204 shed" in sink.summary()[0]
 
 
-def test_lossless_waits_for_room_instead_of_dropping():
-    rng = np.random.default_rng(5)
+def test_lossless_output_that_cannot_keep_up_fails_instead_of_blocking():
+    stream = _BlockingStream()
+    sink = RerunSink(stream=stream, lossless=True, capacity=5, file_period=0.001, blueprint=False)
+    outs = _rows(100)
+    sink.handle(outs[0])
+    assert stream.entered.wait(10)
+    t0 = time.monotonic()
+    for o in outs[1:]:
+        sink.handle(o)
+    assert time.monotonic() - t0 < 5.0, "handle() waited in a live run"
+    assert sink.failed
+    assert sink.dropped == 100 - 1  # every row after the first counts as not written
+    stream.release.set()
+    sink.close()
+    assert "incomplete" in sink.summary()[0] and "could not keep up" in sink.summary()[0]
+
+
+def test_replay_waits_for_room_instead_of_dropping():
     stream = _BlockingStream()
     stream.release.set()
-    sink = RerunSink(stream=stream, queue_size=3, batch_period=0.001, blueprint=False, lossless=True)
-    q = _random_quaternions(rng, 300)
-    for i in range(300):
-        sink.handle(_output("forearm", i, 0.01 * i, q[i], rng))
+    sink = RerunSink(stream=stream, lossless=True, replay=True, capacity=3, file_period=0.001, blueprint=False)
+    for o in _rows(300, seed=5):
+        sink.handle(o)
     sink.close()
-    assert sink.dropped == 0 and stream.rows == 300
+    assert sink.dropped == 0 and stream.rows == 300 and not sink.failed
+    assert sink.stats()["outputs"]["test stream"]["waited_s"] > 0
 
 
 def test_rows_without_a_finite_device_time_are_dropped_and_counted(tmp_path):
@@ -259,6 +279,7 @@ def test_rows_without_a_finite_device_time_are_dropped_and_counted(tmp_path):
         sink.handle(_output("forearm", i, float("nan") if i in (3, 7) else 0.01 * i, q[i], rng))
     sink.close()
     assert sink.dropped == 2 and sink.stats()["errors"] == 0
+    assert sink.not_written_by_node() == {"forearm": 2}
     t, got = read_rrd(path).orientations()["forearm"]
     keep = [i for i in range(10) if i not in (3, 7)]
     np.testing.assert_allclose(t, 0.01 * np.array(keep), atol=1e-9)
@@ -284,17 +305,66 @@ def test_close_is_idempotent_and_writes_the_footer(tmp_path):
     np.testing.assert_allclose(got, q.astype(np.float32), atol=1e-6)
 
 
-def test_unreachable_grpc_peer_does_not_block_close():
+def test_connect_to_a_closed_port_fails_at_start_naming_the_url():
+    from hmcs_daemon.sinks.rerun import ViewerUnreachable
+
     url = grpc_url("127.0.0.1", free_port())  # nothing listens there
-    rng = np.random.default_rng(3)
-    sink = RerunSink(connect=url, flush_timeout=0.3, blueprint=False)
-    q = _random_quaternions(rng, 50)
-    for i in range(50):
-        sink.handle(_output("forearm", i, 0.01 * i, q[i], rng))
-    closer = threading.Thread(target=sink.close)
-    closer.start()
-    closer.join(4)  # close() is bounded by 2 * flush_timeout + batch_period; Rerun alone waits 5 s + 5 s
-    assert not closer.is_alive(), "close() blocked on an unreachable gRPC peer"
+    t0 = time.monotonic()
+    with pytest.raises(ViewerUnreachable) as err:
+        RerunSink(connect=url, blueprint=False)
+    assert time.monotonic() - t0 < 3.0
+    assert url in str(err.value) and "rerun --port" in str(err.value)
+
+
+@pytest.mark.parametrize("where", ["/proc/x.rrd", "/nonexistent-root-dir/a/b.rrd"])
+def test_save_to_an_unwritable_path_fails_at_start_in_one_line(where, tmp_path):
+    if where.startswith("/nonexistent") and __import__("os").geteuid() == 0:
+        where = "/proc/self/nonexistent/b.rrd"  # root may create any folder: use one nobody can
+    with pytest.raises(OSError) as err:
+        RerunSink(save=where, blueprint=False)
+    assert where in err.value.strerror and "\n" not in err.value.strerror
+
+
+def test_save_to_a_full_disk_fails_at_start(tmp_path):
+    """/dev/full accepts the open and fails every write (ENOSPC), as a full disk does."""
+    from pathlib import Path
+
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full on this system")
+    link = tmp_path / "full.rrd"
+    link.symlink_to("/dev/full")
+    with pytest.raises(OSError) as err:
+        RerunSink(save=link, blueprint=False)
+    assert str(link) in err.value.strerror and "the disk is full" in err.value.strerror
+
+
+def test_a_file_cut_short_is_not_reported_as_saved(tmp_path, monkeypatch):
+    """A file that lost its end (disk full mid-run, a killed process) fails the check that runs at close."""
+    from hmcs_daemon.sinks.rerun import rrd as rrd_check
+
+    path = tmp_path / "cut.rrd"
+    sink = RerunSink(save=path, blueprint=False, file_period=0.01)
+    for o in _rows(50):
+        sink.handle(o)
+    real = rrd_check.verify_rrd
+
+    def cut_then_verify(p):
+        data = p.read_bytes()
+        p.write_bytes(data[: len(data) // 2])  # what a disk that filled up mid-run leaves
+        return real(p)
+
+    monkeypatch.setattr("hmcs_daemon.sinks.rerun.sink.verify_rrd", cut_then_verify)
+    sink.close()
+    assert sink.failed
+    (line,) = sink.summary()
+    assert "incomplete" in line and "no footer" in line and not line.startswith("saved")
+    assert real(path) is not None
+
+
+def test_verify_accepts_a_complete_file(recording):
+    from hmcs_daemon.sinks.rerun.rrd import verify_rrd
+
+    assert verify_rrd(recording["path"]) is None
 
 
 def test_serving_and_saving_together(tmp_path):
@@ -342,7 +412,8 @@ def test_bad_output_arguments_raise(kwargs):
         plan_outputs(env={}, **kwargs)
 
 
-@pytest.mark.parametrize("kwargs", [{"queue_size": 0}, {"batch_period": 0}, {"flush_timeout": -1}])
+@pytest.mark.parametrize("kwargs", [{"capacity": 0}, {"file_period": 0}, {"flush_timeout": -1},
+                                    {"diagnostics_every": 0}, {"live_pose_period": -1}])
 def test_bad_sink_arguments_raise(kwargs):
     with pytest.raises(ValueError):
         RerunSink(stream=_BlockingStream(), **kwargs)
@@ -351,7 +422,7 @@ def test_bad_sink_arguments_raise(kwargs):
 def test_spawn_reuses_a_viewer_already_listening():
     import socket
 
-    from hmcs_daemon.sinks.rerun_sink import port_open, spawn_viewer
+    from hmcs_daemon.sinks.rerun import port_open, spawn_viewer
 
     with socket.socket() as srv:
         srv.bind(("127.0.0.1", 0))

@@ -113,17 +113,15 @@ def main(argv=None) -> int:
     sinks = []
     tmp = None
     if not args.no_rerun:
-        from hmcs_daemon.sinks.rerun_sink import RerunSink
+        from hmcs_daemon.sinks.rerun import RerunSink
 
         if args.save:
             rrd = Path(args.save)
         else:
             tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
             rrd = Path(tmp.name) / "bench.rrd"
-        extra = {} if args.max_chunk_rate is None else {"max_chunk_rate": args.max_chunk_rate}
-        if args.pose_period is not None:
-            extra["pose_period"] = args.pose_period
-        sinks.append(RerunSink(save=rrd, nodes=list(pipes), batch_period=args.batch_period, **extra))
+        extra = {} if args.batch_period is None else {"file_period": args.batch_period}
+        sinks.append(RerunSink(save=rrd, nodes=list(pipes), **extra))
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=cfg.daemon.queue_size,
                      fusion_threads=args.fusion_threads, shared_io=not args.no_shared_io)
     load0 = os.getloadavg()
@@ -175,8 +173,7 @@ def main(argv=None) -> int:
     reconnects = sum(lh.reconnects for lh in sup.link_health.values())
 
     rr_desc = "off" if args.no_rerun else (
-        f"saving .rrd, series period {sinks[0].period:.2f} s at the end, "
-        f"max chunk rate {args.max_chunk_rate or 'default'}")
+        f"saving .rrd")
     io = "one per link" if args.no_shared_io else "shared"
     print(f"bench_load: {args.nodes} nodes at 100 Hz through ptys, {wall:.1f} s measured (Rerun: {rr_desc}; "
           f"fusion threads {args.fusion_threads}, reader threads {io})")
@@ -185,8 +182,7 @@ def main(argv=None) -> int:
           f"crc errors {crc}, unsent by the simulator (reader lagged) {sim_dropped}, reconnects {reconnects}")
     print(f"  no frame lost: {'yes' if lost == drops == crc == sim_dropped == 0 else 'NO'}")
     if rr_stats:
-        print(f"  Rerun sink: rows dropped {rr_stats['dropped']}, errors {rr_stats['errors']}, "
-              f"series passes {rr_stats['batches']}")
+        print(f"  Rerun sink: rows dropped {rr_stats['dropped']}, errors {rr_stats['errors']}")
     print(f"  CPU: {cpu * 100:.1f} % of one core  (target < {CPU_TARGET * 100:.0f} %, ratio {cpu / CPU_TARGET:.2f})")
     per = {}
     for tid, t1 in th1.items():

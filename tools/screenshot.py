@@ -87,7 +87,7 @@ def record_synthetic(rrd: Path, duration: float) -> None:
     from hmcs_daemon.fusion import quaternion as Q
     from hmcs_daemon.simulator.scenarios import simulate
     from hmcs_daemon.sinks.base import NodeOutput
-    from hmcs_daemon.sinks.rerun_sink import RerunSink
+    from hmcs_daemon.sinks.rerun import RerunSink
 
     sim = simulate("arm_swing", duration=max(15.0, duration))
     body = load_body("arm")

@@ -136,7 +136,7 @@ def _ident(name: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.cli.run import StopFlag, build_pipelines, open_sinks, run_session
+    from hmcs_daemon.cli.run import StopFlag, build_pipelines, open_sinks, report_rerun, run_session
     from hmcs_daemon.supervisor import Supervisor, links_from_config
 
     if args.speed < 0:
@@ -150,15 +150,11 @@ def run(args: argparse.Namespace) -> int:
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sinks = open_sinks(cfg, args, err)
+        sinks = open_sinks(cfg, args, err, replay=True)
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=cfg.daemon.queue_size)
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
                     end_when_done=True)
     total = sum(h.outputs for h in sup.node_health.values())
     print(f"hmcs: replay done, {total} fused samples", file=err)
-    for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
-    return 0
+    return 1 if report_rerun(sinks, err) else 0

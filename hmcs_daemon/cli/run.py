@@ -49,7 +49,7 @@ def load_config(path: str | None):
 
 def rerun_plan(cfg, args):
     """The Rerun output plan from the command line, else from the config; ``None`` for no Rerun."""
-    from hmcs_daemon.sinks.rerun_sink import display_available, plan_outputs
+    from hmcs_daemon.sinks.rerun import display_available, plan_outputs
 
     if getattr(args, "no_rerun", False):
         return None
@@ -77,9 +77,13 @@ def rerun_plan(cfg, args):
         raise ConfigError(f"Rerun output: {err}") from None
 
 
-def open_sinks(cfg, args, err=sys.stderr) -> list:
+def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
     """Rerun and CSV sinks as asked for, and the body tracker feeding them the skeleton; prints where
-    the data goes."""
+    the data goes. ``replay``: the outputs wait for room instead of dropping (back-pressure).
+
+    :raises hmcs_daemon.errors.OutputError: a Rerun file that cannot be written or a viewer that does
+        not answer (one line naming it).
+    """
     sinks = []
     tracker = None
     if cfg.body is not None:
@@ -90,12 +94,17 @@ def open_sinks(cfg, args, err=sys.stderr) -> list:
                               pace_node=next((n.name for n in cfg.nodes if n.segment), None))
     plan = rerun_plan(cfg, args)
     if plan is not None:
-        from hmcs_daemon.sinks.rerun_sink import RerunSink
+        from hmcs_daemon.errors import OutputError
+        from hmcs_daemon.sinks.rerun import RerunSink, ViewerUnreachable
 
+        bones = tracker.bones() if tracker is not None else None
+        try:
+            rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=bones, replay=replay,
+                                diagnostics_every=cfg.outputs.rerun.diagnostics_every)
+        except (ViewerUnreachable, OSError) as e:
+            raise OutputError(str(e.strerror if isinstance(e, OSError) and e.strerror else e)) from None
         for line in plan.messages:
             print(f"hmcs: {line}", file=err)
-        bones = tracker.bones() if tracker is not None else None
-        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=bones)
         sinks.append(rr_sink)
         if tracker is not None:
             tracker.sinks.append(rr_sink)
@@ -254,10 +263,20 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if server is not None:
                 server.stop()
-    for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
+    failed = report_rerun(sinks, err)
     if recorder is not None:
         print(f"hmcs: recorded to {recorder.directory}; replay with: hmcs replay {recorder.directory}", file=err)
-    return 0
+    return 1 if failed else 0
+
+
+def report_rerun(sinks: list, err=sys.stderr) -> bool:
+    """Print what each Rerun output delivered (after the sinks were closed); True when one failed."""
+    from hmcs_daemon.sinks.rerun import RerunSink
+
+    failed = False
+    for sink in sinks:
+        if isinstance(sink, RerunSink):
+            for line in sink.summary():
+                print(f"hmcs: {line}", file=err)
+            failed = failed or sink.failed
+    return failed

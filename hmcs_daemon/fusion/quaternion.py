@@ -189,3 +189,22 @@ def from_acc_mag(acc: np.ndarray, mag: np.ndarray | None = None) -> np.ndarray:
     if s < 1e-12:
         return IDENTITY.copy() if c > 0 else np.array([0.0, 1.0, 0.0, 0.0])
     return from_axis_angle(axis / s, np.arctan2(s, c))
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """Reorder scalar-first ``[w, x, y, z]`` to scalar-last ``[x, y, z, w]`` (Rerun's order), (..., 4).
+
+    :raises ValueError: when the last axis is not 4 long.
+    """
+    q = np.asarray(q)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternions must have a last axis of 4, got shape {q.shape}")
+    return q[..., [1, 2, 3, 0]]
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`wxyz_to_xyzw`: ``[x, y, z, w]`` to ``[w, x, y, z]``, (..., 4)."""
+    q = np.asarray(q)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternions must have a last axis of 4, got shape {q.shape}")
+    return q[..., [3, 0, 1, 2]]

@@ -1,0 +1,505 @@
+"""Rows to chunks: what a Rerun output writes for each node and body, for one recording stream.
+
+:class:`EntityWriter` keeps what it has seen (which nodes, which filter internals, which joints), logs the
+static parts once (boxes, axes, series names and colours), and turns the rows held since its last call
+into one chunk per entity: :meth:`EntityWriter.write_poses` the orientations, :meth:`EntityWriter.write_series`
+everything else. No threads, no queue: :mod:`hmcs_daemon.sinks.rerun.output` calls it.
+
+Entities (paths from :class:`~hmcs_daemon.sinks.rerun.layout.EntityLayout`; ENU world, metres):
+
+- ``world/nodes/<node>``: ``Transform3D`` of ``q_sensor`` per sample, with the node's place in a row
+  beside the body; a box the size of a node and axes (static).
+- ``world/skeleton/bones`` (``LineStrips3D``) and ``world/skeleton/joints`` (``Points3D``).
+- ``joints/<joint>``: the joint's angles, degrees (one entity per joint, e.g. ``elbow`` with
+  ``flexion`` and ``pronation``, so a panel per joint has its own scale).
+- ``nodes/<node>/euler``: roll, pitch, yaw of ``q_segment``, degrees, unwrapped (continuous: a turn
+  past 180 degrees goes on to 181, not to -179).
+- ``nodes/<node>/filter/lambda``, ``filter/errors`` (``*_error``), ``filter/flags`` (booleans as 0/1),
+  ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors such as ``bias``, rad/s).
+- ``nodes/<node>/gyr`` (rad/s), ``acc`` (m/s^2), ``mag`` (uT, samples with a fresh reading only).
+- ``nodes/<node>/counters/<key>``: health counters, ``rate_hz`` and ``temp`` (deg C), every
+  ``counter_period`` seconds of device time; an unchanged counter only every :data:`COUNTER_HOLD_S`.
+- ``sink/dropped``, ``sink/queued``: the output's own health (rows not written, rows waiting).
+
+The filter internals and the raw sensor series can be decimated (``diagnostics_every``: every k-th row
+of each node); orientations, Euler angles and the skeleton never are.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from hmcs_daemon.sinks.base import NodeOutput
+from hmcs_daemon.sinks.rerun.columns import ColumnWriter
+from hmcs_daemon.sinks.rerun.layout import EntityLayout
+
+log = logging.getLogger(__name__)
+
+#: half extents of the box drawn for a node, metres (about the size of a node's board)
+NODE_HALF_SIZE = (0.04, 0.025, 0.01)
+#: where the row of node boxes starts and how far apart they stand, metres ENU
+NODE_ROW_ORIGIN = (0.0, -0.6, 1.0)
+NODE_ROW_SPACING = 0.25
+#: a counter that has not changed is logged again after this many seconds of device time only
+COUNTER_HOLD_S = 4.0
+
+#: distinct colours (Okabe-Ito, colour-blind safe, then a few more) for nodes and for series on one plot
+PALETTE = [
+    (230, 159, 0), (86, 180, 233), (0, 158, 115), (213, 94, 0), (0, 114, 178), (204, 121, 167),
+    (240, 228, 66), (120, 120, 120), (148, 103, 189), (140, 86, 75), (23, 190, 207), (188, 189, 34),
+]
+XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
+EULER = ("roll", "pitch", "yaw")
+
+
+@dataclass
+class SkeletonRow:
+    """One body's joint positions (m, ENU) and joint angles (deg) at device time ``t_dev`` (s)."""
+
+    t_dev: float
+    joints: dict
+    angles: dict
+    subject: str | None = None
+
+
+@dataclass
+class _Node:
+    index: int
+    position: np.ndarray
+    path: str
+    poses: list = field(default_factory=list)  # rows whose orientation is not written yet
+    series: list = field(default_factory=list)  # rows whose series are not written yet
+    euler_last: np.ndarray | None = None  # last written (unwrapped) roll, pitch, yaw, deg
+    internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
+    groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
+    counter_keys: set[str] = field(default_factory=set)
+    counter_sent: dict[str, tuple[float, float]] = field(default_factory=dict)  # key -> (value, t) last sent
+    last_counter_t: float = -math.inf
+    rate_t: float = math.nan
+    rate_rows: int = 0
+    diag_phase: int = 0  # rows seen, for the decimation of diagnostic series
+
+
+@dataclass
+class _Body:
+    rows: list = field(default_factory=list)
+    static_done: bool = False
+    joint_keys: dict[str, list[str]] = field(default_factory=dict)  # joint -> angle names, in order
+
+
+class EntityWriter:
+    """Writes rows of many nodes and bodies as chunks to one recording stream.
+
+    :param rec: the ``rerun.RecordingStream`` (or a stand-in with ``log`` and ``send_columns``).
+    :param layout: entity paths.
+    :param nodes: node names known in advance (their order fixes colours and places in the row).
+    :param bones: skeleton bones as ``(joint_a, joint_b)`` pairs; ``None`` pairs ``<segment>`` with
+        ``<segment>.end`` (the names of ``Skeleton.joint_positions``), else one strip through the joints.
+    :param raw_sensors: also write the calibrated gyroscope, accelerometer and magnetometer series.
+    :param counter_period: seconds of device time between two written values of the health counters.
+    :param diagnostics_every: write the filter internals and raw sensor series of every k-th row only.
+    """
+
+    def __init__(self, rec: Any, layout: EntityLayout, *, nodes: Sequence[str] = (),
+                 bones: Sequence[tuple[str, str]] | None = None, raw_sensors: bool = True,
+                 counter_period: float = 0.5, diagnostics_every: int = 1) -> None:
+        self.rec = rec
+        self.layout = layout
+        self.cols = ColumnWriter(rec)
+        self._hint = list(nodes)
+        self._bones = [tuple(b) for b in bones] if bones is not None else None
+        self._raw = bool(raw_sensors)
+        self._counter_period = float(counter_period)
+        self._every = int(diagnostics_every)
+        self.nodes: dict[str, _Node] = {}
+        self.bodies: dict[str | None, _Body] = {}
+        self.written = 0  # node rows whose series were written
+        self.not_written = 0  # rows given up on here (no finite device time, a failed chunk)
+        self.not_written_by: collections.Counter = collections.Counter()  # node or "skeleton" -> rows
+        self.errors = 0
+        self._worlds: set[str] = set()
+        self.health: dict[str, float] = {}  # sink/<key> values, set by the output
+        self._health_static = False
+
+    # ------------------------------------------------------------------ rows in
+    def add(self, items: Sequence[Any]) -> None:
+        """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
+        nodes = self.nodes
+        for it in items:
+            if isinstance(it, SkeletonRow):
+                body = self.bodies.get(it.subject)
+                if body is None:
+                    body = self.bodies[it.subject] = _Body()
+                body.rows.append(it)
+                continue
+            st = nodes.get(it.node)
+            if st is None:
+                st = self._new_node(it.node)
+            st.poses.append(it)
+            st.series.append(it)
+
+    @property
+    def joint_names(self) -> dict[str | None, list[str]]:
+        """Subject -> joints with angle series met so far."""
+        return {s: list(b.joint_keys) for s, b in self.bodies.items()}
+
+    # ------------------------------------------------------------------ static parts
+    def _world(self, subject: str | None) -> None:
+        import rerun as rr
+
+        path = self.layout.world(subject)
+        if path not in self._worlds:
+            self._worlds.add(path)
+            self.rec.log(path, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    def _new_node(self, name: str) -> _Node:
+        import rerun as rr
+
+        if name in self._hint:
+            index = self._hint.index(name)
+        else:
+            index = len(self._hint) + sum(1 for n in self.nodes if n not in self._hint)
+        lay = self.layout
+        self._world(lay.subject_of(name))
+        pos = np.array([NODE_ROW_ORIGIN[0] + NODE_ROW_SPACING * index, NODE_ROW_ORIGIN[1], NODE_ROW_ORIGIN[2]],
+                       dtype=np.float32)
+        st = _Node(index=index, position=pos, path=lay.node_transform(name))
+        color = PALETTE[index % len(PALETTE)]
+        rec = self.rec
+        rec.log(st.path, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name], fill_mode="solid"),
+                static=True)
+        rec.log(st.path, rr.TransformAxes3D(axis_length=0.12), static=True)
+        rec.log(lay.node_series(name, "euler"),
+                rr.SeriesLines(names=[f"{name} {a}" for a in EULER], colors=XYZ_COLORS), static=True)
+        if self._raw:
+            for key, unit in (("gyr", "rad/s"), ("acc", "m/s^2"), ("mag", "uT")):
+                rec.log(lay.node_series(name, key),
+                        rr.SeriesLines(names=[f"{name} {key} {a} ({unit})" for a in "xyz"], colors=XYZ_COLORS),
+                        static=True)
+        self.nodes[name] = st
+        return st
+
+    # ------------------------------------------------------------------ orientations
+    def write_poses(self) -> list[NodeOutput]:
+        """One ``Transform3D`` chunk per node for the rows held since the last call; returns the rows
+        written (for latency bookkeeping)."""
+        done: list[NodeOutput] = []
+        for st in self.nodes.values():
+            rows, st.poses = st.poses, []
+            if not rows:
+                continue
+            t = np.fromiter((o.sample.t_dev for o in rows), dtype=float, count=len(rows))
+            keep = np.isfinite(t)
+            if not keep.all():  # no place on the timeline (counted once, with the series)
+                rows = [o for o, k in zip(rows, keep) if k]
+                t = t[keep]
+                if not rows:
+                    continue
+            q = np.array([o.q_sensor for o in rows], dtype=np.float32).reshape(len(rows), 4)
+            try:
+                self.cols.transforms(st.path, np.round(t * 1e9).astype(np.int64), q, st.position)
+            except Exception:
+                self.errors += 1
+                log.exception("Rerun: writing %d orientations of %s failed", len(rows), st.path)
+                continue
+            done.extend(rows)
+        return done
+
+    # ------------------------------------------------------------------ series
+    def write_series(self) -> int:
+        """Every other entity's chunk for the rows held since the last call; returns node rows written."""
+        n_done = 0
+        for name, st in self.nodes.items():
+            rows, st.series = st.series, []
+            if rows:
+                try:
+                    n_done += self._node_series(name, st, rows)
+                except Exception:
+                    self.errors += 1
+                    self._lost(name, len(rows))
+                    log.exception("Rerun: writing the series of %s failed for %d rows", name, len(rows))
+        for subject, body in self.bodies.items():
+            rows, body.rows = body.rows, []
+            if rows:
+                try:
+                    self._skeleton(subject, body, rows)
+                except Exception:
+                    self.errors += 1
+                    self._lost("skeleton", len(rows))
+                    log.exception("Rerun: writing the skeleton failed for %d rows", len(rows))
+        self.written += n_done
+        return n_done
+
+    def _lost(self, who: str, n: int) -> None:
+        if n > 0:
+            self.not_written += n
+            self.not_written_by[who] += n
+
+    def write_health(self, t_dev: float) -> None:
+        """The output's own counters (:attr:`health`) at device time ``t_dev``."""
+        import rerun as rr
+
+        if not self.health or not math.isfinite(t_dev):
+            return
+        if not self._health_static:
+            self._health_static = True
+            for key in self.health:
+                self.rec.log(self.layout.sink_health(key), rr.SeriesLines(names=[f"{key} rows"]), static=True)
+        tns = np.array([round(t_dev * 1e9)], dtype=np.int64)
+        for key, value in self.health.items():
+            self.cols.scalars(self.layout.sink_health(key), tns, np.array([float(value)]))
+
+    def _node_series(self, name: str, st: _Node, rows: list[NodeOutput]) -> int:
+        t = np.fromiter((o.sample.t_dev for o in rows), dtype=float, count=len(rows))
+        if not np.all(np.isfinite(t)):
+            keep = np.isfinite(t)
+            self._lost(name, int((~keep).sum()))
+            rows = [o for o, k in zip(rows, keep) if k]
+            t = t[keep]
+            if not rows:
+                return 0
+        n = len(rows)
+        tns = np.round(t * 1e9).astype(np.int64)
+        lay = self.layout
+
+        eul = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
+        eul = self._unwrap(st, eul)
+        self.cols.scalars(lay.node_series(name, "euler"), tns, eul)
+
+        # diagnostic series: every k-th row of the node
+        if self._every > 1:
+            pick = [i for i in range(n) if (st.diag_phase + i) % self._every == 0]
+            st.diag_phase = (st.diag_phase + n) % self._every
+            diag = [rows[i] for i in pick]
+            dtns = tns[pick]
+        else:
+            diag, dtns = rows, tns
+        if diag:
+            self._internals(st, name, diag, dtns)
+            if self._raw:
+                m = len(diag)
+                self.cols.scalars(lay.node_series(name, "gyr"), dtns,
+                                  np.array([o.sample.gyr for o in diag], dtype=float).reshape(m, 3))
+                self.cols.scalars(lay.node_series(name, "acc"), dtns,
+                                  np.array([o.sample.acc for o in diag], dtype=float).reshape(m, 3))
+                has_mag = [i for i, o in enumerate(diag) if o.sample.mag is not None]
+                if has_mag:
+                    mag = np.array([diag[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
+                    self.cols.scalars(lay.node_series(name, "mag"), dtns[has_mag], mag)
+        self._counters(st, name, rows, t)
+        return n
+
+    @staticmethod
+    def _unwrap(st: _Node, eul: np.ndarray) -> np.ndarray:
+        """Continuous angles: each value moved by a multiple of 360 deg to within 180 of the one before
+        (across calls too), so a plot never draws the +-180 wrap as a vertical line."""
+        good = np.all(np.isfinite(eul), axis=1)
+        if not good.all():
+            out = eul.copy()
+            if good.any():
+                out[good] = EntityWriter._unwrap(st, eul[good])
+            return out
+        prev = st.euler_last
+        stacked = eul if prev is None else np.vstack([prev, eul])
+        out = np.unwrap(stacked, period=360.0, axis=0)
+        if prev is not None:
+            out = out[1:]
+        st.euler_last = out[-1].copy()
+        return out
+
+    def _classify(self, st: _Node, name: str, internals: dict) -> None:
+        """Put keys not met before into their entity: ``filter/lambda``, ``filter/errors`` (``*_error``),
+        ``filter/flags`` (booleans as 0/1), ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors)."""
+        import rerun as rr
+
+        changed: set[str] = set()
+        for key, value in internals.items():
+            if key in st.internal_kinds:
+                continue
+            kind = _numeric_kind(value)
+            if kind == 0 and value is None:
+                continue  # not known yet (e.g. a reference not measured so far): look again next time
+            st.internal_kinds[key] = kind
+            if kind == 3:
+                self.rec.log(self.layout.node_series(name, f"filter/{key}"),
+                             rr.SeriesLines(names=[f"{name} {key} {a}" for a in "xyz"], colors=XYZ_COLORS),
+                             static=True)
+            elif kind == 1:
+                if key == "lambda":
+                    group = "lambda"
+                elif key.endswith("_error"):
+                    group = "errors"
+                elif isinstance(value, (bool, np.bool_)):
+                    group = "flags"
+                else:
+                    group = "values"
+                st.groups.setdefault(group, []).append(key)
+                changed.add(group)
+        for group in changed:
+            keys = st.groups[group]
+            self.rec.log(self.layout.node_series(name, f"filter/{group}"),
+                         rr.SeriesLines(names=[f"{name} {k}" for k in keys],
+                                        colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
+                         static=True)
+
+    def _internals(self, st: _Node, name: str, rows: list[NodeOutput], tns: np.ndarray) -> None:
+        first = rows[0].internals or {}
+        if any(k not in st.internal_kinds for k in first):
+            self._classify(st, name, first)
+        n = len(rows)
+        dicts = [o.internals or {} for o in rows]
+        for group, keys in st.groups.items():
+            try:  # numbers, booleans and None (NaN) convert in one go
+                vals = np.array([[d.get(k) for k in keys] for d in dicts], dtype=float).reshape(n, len(keys))
+            except (TypeError, ValueError):  # something else among them: value by value
+                vals = np.array([[_as_float(d.get(k)) for k in keys] for d in dicts], dtype=float).reshape(n, len(keys))
+            self.cols.scalars(self.layout.node_series(name, f"filter/{group}"), tns,
+                              vals[:, 0] if len(keys) == 1 else vals)
+        for key, kind in st.internal_kinds.items():
+            if kind != 3 or key not in first:
+                continue
+            vecs = [d.get(key) for d in dicts]
+            try:
+                vals = np.array(vecs, dtype=float).reshape(n, 3)
+            except (TypeError, ValueError):  # some rows without it
+                vals = np.full((n, 3), np.nan)
+                for i, v in enumerate(vecs):
+                    if v is not None:
+                        vals[i] = np.asarray(v, dtype=float).reshape(3)
+            self.cols.scalars(self.layout.node_series(name, f"filter/{key}"), tns, vals)
+
+    def _counters(self, st: _Node, name: str, rows: list[NodeOutput], t: np.ndarray) -> None:
+        """The rows that are ``counter_period`` of device time apart; each counter's values in one chunk.
+        A counter whose value did not change is sent again only every :data:`COUNTER_HOLD_S`."""
+        import rerun as rr
+
+        picked: list[int] = []
+        rates: list[float] = []
+        last = st.last_counter_t
+        for i, ti in enumerate(t.tolist()):
+            st.rate_rows += 1
+            if math.isnan(st.rate_t):
+                st.rate_t, st.rate_rows = ti, 0
+            if ti - last < self._counter_period:
+                continue
+            last = ti
+            picked.append(i)
+            span = ti - st.rate_t
+            rates.append(round(st.rate_rows / span, 3) if span > 0 else math.nan)
+            st.rate_t, st.rate_rows = ti, 0
+        st.last_counter_t = last
+        if not picked:
+            return
+        columns: dict[str, list[float]] = {}
+        for j, i in enumerate(picked):
+            o = rows[i]
+            row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
+            if not any("rate" in k for k in row) and rates[j] == rates[j]:
+                row["rate_hz"] = rates[j]
+            if o.sample.temp == o.sample.temp:
+                row["temp"] = float(o.sample.temp)
+            for key, v in row.items():
+                columns.setdefault(key, [math.nan] * len(picked))[j] = v
+        tns = np.round(t[picked] * 1e9).astype(np.int64)
+        t_end = float(t[picked[-1]])
+        for key, vals in columns.items():
+            keep = [j for j, v in enumerate(vals) if v == v]
+            if not keep:
+                continue
+            kept = [vals[j] for j in keep]
+            sent = st.counter_sent.get(key)
+            if sent is not None and all(v == sent[0] for v in kept) and t_end - sent[1] < COUNTER_HOLD_S:
+                continue  # unchanged (most counters are 0 for hours): a chunk costs as much as a busy one
+            st.counter_sent[key] = (kept[-1], float(t[picked[keep[-1]]]))
+            path = self.layout.node_series(name, f"counters/{key}")
+            if key not in st.counter_keys:
+                st.counter_keys.add(key)
+                self.rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
+            self.cols.scalars(path, tns[keep], np.array(kept))
+
+    # ------------------------------------------------------------------ skeleton
+    def _skeleton(self, subject: str | None, body: _Body, rows: list[SkeletonRow]) -> None:
+        import rerun as rr
+
+        finite = [r for r in rows if math.isfinite(r.t_dev)]
+        self._lost("skeleton", len(rows) - len(finite))
+        rows = finite
+        if not rows:
+            return
+        names = list(rows[0].joints.keys())
+        same = [r for r in rows if list(r.joints.keys()) == names]
+        if len(same) != len(rows):  # the joint set changed within one call: keep the first set's rows
+            self._lost("skeleton", len(rows) - len(same))
+            rows = same
+        n = len(rows)
+        lay = self.layout
+        t = np.array([r.t_dev for r in rows], dtype=float)
+        tns = np.round(t * 1e9).astype(np.int64)
+        pos = np.array([[np.asarray(r.joints[j], dtype=float).reshape(3) for j in names] for r in rows])  # (n, J, 3)
+        idx = {j: i for i, j in enumerate(names)}
+        bones = self._bones
+        if bones is None:
+            bones = [(j, j + ".end") for j in names if j + ".end" in idx] or None
+        if bones is not None:
+            pairs = [(idx[a], idx[b]) for a, b in bones if a in idx and b in idx]
+            strips = pos[:, [p for pair in pairs for p in pair], :].reshape(n * len(pairs), 2, 3)
+            per_row = len(pairs)
+        else:
+            strips = pos  # one strip per row through all joints
+            per_row = 1
+        if not body.static_done:
+            body.static_done = True
+            self._world(subject)
+            self.rec.log(lay.bones(subject), rr.LineStrips3D.from_fields(radii=[0.015], colors=[(200, 200, 200)]),
+                         static=True)
+            self.rec.log(lay.joints(subject), rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)]),
+                         static=True)
+        if per_row:
+            self.cols.columns(lay.bones(subject), tns,
+                              rr.LineStrips3D.columns(strips=strips.astype(np.float32)).partition([per_row] * n))
+        self.cols.columns(lay.joints(subject), tns,
+                          rr.Points3D.columns(positions=pos.reshape(-1, 3).astype(np.float32)).partition([len(names)] * n))
+        # joint angles: "elbow.flexion" and "elbow.pronation" go to one entity "joints/elbow"
+        by_joint: dict[str, list[str]] = {}
+        for key in rows[0].angles:
+            joint, _, angle = key.partition(".")
+            by_joint.setdefault(joint, []).append(key)
+        for joint, keys in by_joint.items():
+            path = lay.joint_angle(joint, subject)
+            if body.joint_keys.get(joint) != keys:
+                body.joint_keys[joint] = keys
+                labels = [f"{joint} {k.partition('.')[2] or k}" for k in keys]
+                self.rec.log(path, rr.SeriesLines(names=labels, colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
+                             static=True)
+            vals = np.array([[float(r.angles.get(k, np.nan)) for k in keys] for r in rows], dtype=float)
+            self.cols.scalars(path, tns, vals[:, 0] if len(keys) == 1 else vals)
+
+
+def _as_float(value: Any) -> float:
+    """A scalar internal as float (NaN when missing or not a number)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _numeric_kind(value: Any) -> int:
+    """1 for a real scalar (bool included), 3 for a 3-vector, 0 for anything else."""
+    if isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)):
+        return 1
+    if isinstance(value, (list, tuple, np.ndarray)):
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            return 0
+        if arr.size == 1:
+            return 1
+        if arr.size == 3:
+            return 3
+    return 0

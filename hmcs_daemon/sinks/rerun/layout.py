@@ -1,0 +1,111 @@
+"""Where each thing goes in a Rerun recording: entity paths for one host and one body, or several.
+
+One host, one body (the default): ``/world/nodes/<node>``, ``/nodes/<node>/...``, ``/world/skeleton/...``,
+``/joints/<angle>``. Several bodies: the paths of a subject's nodes and skeleton gain
+``/subjects/<subject>`` in front. Several hosts: every path gains ``/hosts/<host>`` in front of that
+(``/hosts/<host>/subjects/<subject>/world/nodes/<node>``). The timeline is ``device_time``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+APPLICATION_ID = "hmcs"
+TIMELINE = "device_time"
+
+_BAD_PART = re.compile(r"[/\s\\]")
+
+
+def _check_part(kind: str, value: str) -> str:
+    if not isinstance(value, str) or not value or _BAD_PART.search(value) or value in (".", ".."):
+        raise ValueError(f"{kind} name {value!r} cannot be part of a Rerun entity path "
+                         "(non-empty, no '/', '\\' or white space)")
+    return value
+
+
+def seconds_to_duration(t: np.ndarray) -> np.ndarray:
+    """Seconds (float) to ``timedelta64[ns]``, rounded to the nearest nanosecond, (N,)."""
+    return np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+@dataclass(frozen=True)
+class EntityLayout:
+    """Entity paths of one recording.
+
+    :param host: ``None`` for one host; else every path starts with ``/hosts/<host>``.
+    :param subjects: node name -> subject name for nodes that belong to a named subject (several bodies);
+        a node not in it (and a skeleton logged without a subject) uses the paths without a subject.
+    """
+
+    host: str | None = None
+    subjects: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.host is not None:
+            _check_part("host", self.host)
+        for node, subject in self.subjects.items():
+            _check_part("node", node)
+            _check_part("subject", subject)
+        object.__setattr__(self, "subjects", dict(self.subjects))
+
+    # ------------------------------------------------------------------ roots
+    @property
+    def host_root(self) -> str:
+        """``""`` or ``/hosts/<host>``: the part of every path that names the host."""
+        return "" if self.host is None else f"/hosts/{self.host}"
+
+    def root(self, subject: str | None = None) -> str:
+        """``host_root`` plus ``/subjects/<subject>`` when a subject is given (``""`` for neither)."""
+        if subject is None:
+            return self.host_root
+        return f"{self.host_root}/subjects/{_check_part('subject', subject)}"
+
+    def subject_of(self, node: str) -> str | None:
+        """The subject a node belongs to, or ``None``."""
+        return self.subjects.get(node)
+
+    def subject_names(self) -> list[str]:
+        """Every named subject, in the order first met in :attr:`subjects`."""
+        return list(dict.fromkeys(self.subjects.values()))
+
+    # ------------------------------------------------------------------ 3D world
+    def world(self, subject: str | None = None) -> str:
+        """The 3D space of one subject (``ViewCoordinates`` right-handed, Z up, logged there)."""
+        return f"{self.root(subject)}/world"
+
+    def node_transform(self, node: str) -> str:
+        """The node's ``Transform3D`` (orientation) with its box and axes."""
+        return f"{self.world(self.subject_of(node))}/nodes/{_check_part('node', node)}"
+
+    def bones(self, subject: str | None = None) -> str:
+        """Skeleton bones (``LineStrips3D``, metres ENU)."""
+        return f"{self.world(subject)}/skeleton/bones"
+
+    def joints(self, subject: str | None = None) -> str:
+        """Skeleton joint positions (``Points3D``, metres ENU)."""
+        return f"{self.world(subject)}/skeleton/joints"
+
+    # ------------------------------------------------------------------ time series
+    def joint_angles(self, subject: str | None = None) -> str:
+        """The parent of every joint-angle series of a subject."""
+        return f"{self.root(subject)}/joints"
+
+    def joint_angle(self, joint: str, subject: str | None = None) -> str:
+        """One joint's angles (``Scalars``, degrees): ``.../joints/<joint>``."""
+        return f"{self.joint_angles(subject)}/{_check_part('joint', joint)}"
+
+    def node_root(self, node: str) -> str:
+        """The parent of a node's time series: ``.../nodes/<node>``."""
+        return f"{self.root(self.subject_of(node))}/nodes/{_check_part('node', node)}"
+
+    def node_series(self, node: str, key: str) -> str:
+        """One of a node's time series, e.g. ``key="euler"`` or ``"filter/lambda"``."""
+        return f"{self.node_root(node)}/{key}"
+
+    def sink_health(self, key: str) -> str:
+        """The Rerun output's own counters (``dropped``, ``queued``), once per host."""
+        return f"{self.host_root}/sink/{key}"

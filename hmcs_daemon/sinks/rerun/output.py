@@ -1,0 +1,277 @@
+"""One Rerun recording stream fed from its own bounded queue by its own thread, with a loss policy.
+
+Two kinds (the sink policy of the project):
+
+- ``lossless`` (an ``.rrd`` file): nothing may be dropped. In a replay (``backpressure``) a full queue
+  makes :meth:`StreamOutput.put` wait; in a live run it never waits: a file output that cannot keep up
+  is stopped and marked failed (its reason says why), and every row after that counts as not written.
+- ``live`` (a viewer): a full queue sheds the row (counted as shed, not a failure); in a replay it waits.
+
+Each output has its own stream, so a viewer whose gRPC peer is gone (a stream that blocks once Rerun's
+buffer is full) cannot hold up a file written beside it.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from hmcs_daemon.sinks.base import NodeOutput
+from hmcs_daemon.sinks.rerun.entities import EntityWriter, SkeletonRow
+
+log = logging.getLogger(__name__)
+
+
+class StreamOutput:
+    """A recording stream, its :class:`EntityWriter`, a queue and the thread between them.
+
+    :param name: what the output is, for messages (``"file x.rrd"``, ``"viewer at URL"``).
+    :param open_stream: makes the ``rerun.RecordingStream`` (called in the output's thread).
+    :param make_writer: makes the :class:`EntityWriter` for a stream.
+    :param lossless: a file (True) or a live view (False), see the module text.
+    :param backpressure: wait for room instead of failing or shedding (replays).
+    :param capacity: rows the queue holds at most.
+    :param pose_period: seconds between two writes of the orientations.
+    :param series_period: seconds between two writes of everything else (a multiple of ``pose_period``
+        in effect).
+    :param flush_timeout: seconds the final flush may take.
+    :param keep_recent: seconds of rows (by arrival) kept after they were written, for a fallback file
+        when a viewer is lost (0: none).
+    :param path: the file a lossless output writes, if any.
+    """
+
+    def __init__(self, name: str, open_stream: Callable[[], Any], make_writer: Callable[[Any], EntityWriter], *,
+                 lossless: bool, backpressure: bool = False, capacity: int = 200_000, pose_period: float = 1.0,
+                 series_period: float = 1.0, flush_timeout: float = 2.0, keep_recent: float = 0.0,
+                 path: Path | None = None) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be at least 1 row, got {capacity!r}")
+        if not (pose_period > 0 and series_period > 0):
+            raise ValueError(f"periods must be positive seconds, got {pose_period!r} and {series_period!r}")
+        self.name = name
+        self.path = path
+        self.lossless = lossless
+        self.backpressure = backpressure
+        self.capacity = int(capacity)
+        self.pose_period = float(pose_period)
+        self.series_period = max(float(series_period), self.pose_period)
+        self.flush_timeout = float(flush_timeout)
+        self._open_stream = open_stream
+        self._make_writer = make_writer
+        self._queue: collections.deque = collections.deque()
+        self._room = threading.Condition(threading.Lock())
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self.rec: Any = None
+        self.writer: EntityWriter | None = None
+        self.failed: str | None = None  # why the output stopped, or None
+        self.accepted = 0
+        self.shed = 0  # live: rows dropped on purpose (queue full)
+        self.unwritten = 0  # rows that did not reach the stream for any other reason
+        self.by_node: collections.Counter = collections.Counter()  # node -> rows shed or not written
+        self.waited_s = 0.0  # back-pressure: seconds put() waited
+        self.latency = collections.deque(maxlen=200_000)  # arrival -> orientation handed to Rerun, s
+        self._keep = float(keep_recent)
+        self._recent: collections.deque = collections.deque()
+        self._last_t = -math.inf
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"hmcs-rerun-{name.split()[0]}", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ producer side
+    def put(self, item: NodeOutput | SkeletonRow) -> None:
+        """Queue a row; never blocks unless ``backpressure``. A full queue sheds (live), fails the output
+        (lossless, live run) or waits (replay)."""
+        if self.failed is not None or self._closed:
+            self._count(item, shed=False)
+            return
+        q = self._queue
+        if len(q) >= self.capacity:
+            if self.backpressure:
+                t0 = time.monotonic()
+                with self._room:
+                    while len(q) >= self.capacity and self.failed is None and not self._closed:
+                        self._room.wait(0.05)
+                self.waited_s += time.monotonic() - t0
+                if self.failed is not None or self._closed:
+                    self._count(item, shed=False)
+                    return
+            elif self.lossless:
+                self.fail(f"could not keep up ({self.capacity} rows waiting)")
+                self._count(item, shed=False)
+                return
+            else:
+                self._count(item, shed=True)
+                return
+        q.append(item)
+        self.accepted += 1
+
+    def _count(self, item: Any, *, shed: bool) -> None:
+        if shed:
+            self.shed += 1
+        else:
+            self.unwritten += 1
+        self.by_node[item.node if isinstance(item, NodeOutput) else "skeleton"] += 1
+
+    def fail(self, reason: str) -> None:
+        """Stop the output: what is queued and all that follows counts as not written."""
+        if self.failed is not None:
+            return
+        self.failed = reason
+        log.error("Rerun %s stopped: %s", self.name, reason)
+        self._discard()
+        with self._room:
+            self._room.notify_all()
+
+    def _discard(self) -> None:
+        while True:
+            try:
+                item = self._queue.popleft()
+            except IndexError:
+                break
+            self._count(item, shed=False)
+
+    # ------------------------------------------------------------------ state
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """True once the stream is open (or the output failed trying)."""
+        return self._ready.wait(timeout)
+
+    @property
+    def queued(self) -> int:
+        return len(self._queue)
+
+    @property
+    def written(self) -> int:
+        """Node rows whose series were handed to Rerun."""
+        return self.writer.written if self.writer is not None else 0
+
+    def recent(self) -> list:
+        """The rows of the last ``keep_recent`` seconds already written, and every row still queued."""
+        return list(self._recent) + list(self._queue)
+
+    def not_written_by_node(self) -> collections.Counter:
+        """Node name (or ``"skeleton"``) -> rows shed or not written by this output."""
+        total = collections.Counter(self.by_node)
+        if self.writer is not None:
+            total.update(self.writer.not_written_by)
+        return total
+
+    def latencies(self) -> np.ndarray:
+        return np.array(self.latency, dtype=float)
+
+    def stats(self) -> dict[str, Any]:
+        w = self.writer
+        return {"accepted": self.accepted, "written": self.written, "queued": self.queued, "shed": self.shed,
+                "unwritten": self.unwritten + (w.not_written if w else 0), "errors": w.errors if w else 0,
+                "chunks": w.cols.chunks if w else 0, "failed": self.failed, "waited_s": round(self.waited_s, 3)}
+
+    # ------------------------------------------------------------------ closing
+    def close(self, timeout: float | None = None) -> None:
+        """Write what is queued, flush (bounded by ``flush_timeout``) and disconnect; idempotent."""
+        self._closed = True
+        self._stop.set()
+        with self._room:
+            self._room.notify_all()
+        if timeout is not None:
+            limit = timeout
+        elif self.failed is not None:  # nothing more to write; a lost peer's disconnect may take seconds
+            limit = 0.5
+        else:
+            limit = 2 * self.flush_timeout + self.series_period + 5.0
+        self._thread.join(limit)
+        if self._thread.is_alive():
+            log.warning("Rerun %s did not finish within %.1f s; %d rows left unwritten", self.name, limit,
+                        len(self._queue))
+            self._discard()
+
+    # ------------------------------------------------------------------ the thread
+    def _run(self) -> None:
+        try:
+            self.rec = self._open_stream()
+            self.writer = self._make_writer(self.rec)
+        except Exception as err:
+            log.debug("Rerun %s could not open", self.name, exc_info=True)
+            self.fail(f"could not open: {err}")
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            now = time.monotonic()
+            next_pose, next_series = now + self.pose_period, now + self.series_period
+            while True:
+                stopping = self._stop.wait(max(0.0, min(next_pose, next_series) - time.monotonic()))
+                if self.failed is not None:
+                    break
+                self._take()
+                now = time.monotonic()
+                if stopping or now >= next_pose:
+                    self._poses()
+                    next_pose = now + self.pose_period
+                if stopping or now >= next_series:
+                    self._series()
+                    next_series = now + self.series_period
+                if stopping:
+                    self._take()
+                    self._poses()
+                    self._series()
+                    break
+        except Exception as err:
+            log.debug("Rerun %s failed", self.name, exc_info=True)
+            self.fail(f"{type(err).__name__}: {err}")
+        finally:
+            self._finish()
+
+    def _take(self) -> None:
+        q = self._queue
+        n = len(q)
+        if not n:
+            return
+        items = [q.popleft() for _ in range(n)]
+        with self._room:
+            self._room.notify_all()
+        self.writer.add(items)
+        if self._keep:
+            rec = self._recent
+            rec.extend(items)
+            horizon = time.monotonic() - self._keep
+            while rec and isinstance(rec[0], NodeOutput) and rec[0].t_arrival < horizon:
+                rec.popleft()
+            while len(rec) > self.capacity:
+                rec.popleft()
+
+    def _poses(self) -> None:
+        done = self.writer.write_poses()
+        now = time.monotonic()
+        lat = self.latency
+        for o in done:
+            t = o.t_arrival
+            if t == t:
+                lat.append(now - t)
+            if o.sample.t_dev > self._last_t:
+                self._last_t = o.sample.t_dev
+
+    def _series(self) -> None:
+        w = self.writer
+        w.write_series()
+        w.health = {"dropped": float(self.shed + self.unwritten + w.not_written), "queued": float(len(self._queue))}
+        w.write_health(self._last_t)
+
+    def _finish(self) -> None:
+        rec = self.rec
+        if rec is None:
+            return
+        try:
+            rec.flush(timeout_sec=self.flush_timeout)
+        except Exception as err:  # raised after the timeout when a gRPC peer never answered
+            log.warning("Rerun %s: flush did not complete: %s", self.name, err)
+        try:
+            rec.disconnect()
+        except Exception as err:
+            log.warning("Rerun %s: disconnect failed: %s", self.name, err)

@@ -1,0 +1,394 @@
+"""The Rerun output of the daemon: fans rows out to a file output and a live output, each on its own
+recording stream (:class:`~hmcs_daemon.sinks.rerun.output.StreamOutput`), watches the viewer, and says
+at the end what was delivered and what was not.
+
+- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (1 s): each chunk
+  costs the same CPU whatever its rows, and bigger chunks make a smaller file.
+- A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
+  other series every ``live_series_period`` (0.25 s); a full queue sheds rows (counted, not a failure).
+- ``connect``: the URL is checked at start (:class:`~hmcs_daemon.sinks.rerun.viewer.ViewerUnreachable`),
+  and watched while running: when it stops answering the sink warns (within about 1.5 s), stops
+  sending there (a stream whose peer is gone blocks after some 700k rows), and writes the rows of the
+  last seconds and all that follow to a fallback ``.rrd`` file; the run counts as failed.
+- In a replay (``replay=True``) every output applies back-pressure: :meth:`RerunSink.handle` waits.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from hmcs_daemon.sinks.base import NodeOutput, Sink
+from hmcs_daemon.sinks.rerun.entities import EntityWriter, SkeletonRow
+from hmcs_daemon.sinks.rerun.layout import APPLICATION_ID, EntityLayout
+from hmcs_daemon.sinks.rerun.output import StreamOutput
+from hmcs_daemon.sinks.rerun.plan import OutputPlan, check_writable, fallback_path, plan_outputs
+from hmcs_daemon.sinks.rerun.rrd import verify_rrd
+from hmcs_daemon.sinks.rerun.viewer import check_endpoint, endpoint_of, grpc_url, port_open, spawn_viewer
+
+log = logging.getLogger(__name__)
+
+#: seconds between two checks that the viewer still answers; lost after two failed checks
+WATCH_PERIOD_S = 0.5
+#: seconds of rows a live output keeps after writing them, for the fallback file
+KEEP_RECENT_S = 2.0
+
+
+class RerunSink(Sink):
+    """Streams every node's output (and the skeleton) to Rerun without holding up acquisition.
+
+    :param plan: the outputs (see :func:`~hmcs_daemon.sinks.rerun.plan.plan_outputs`); or give
+        ``spawn``/``connect``/``save``/``serve`` as keyword arguments and the plan is made here.
+    :param nodes: node names known in advance (for the blueprint's per-node views and colours).
+    :param bones: skeleton bones as ``(joint_a, joint_b)`` pairs (see :class:`EntityWriter`).
+    :param layout: entity paths (host and subject prefixes); default: one host, one body.
+    :param blueprint: send the default layout (:mod:`hmcs_daemon.sinks.rerun.blueprint`).
+    :param replay: a replay, not a live run: every output waits for room instead of dropping.
+    :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
+    :param counter_period: seconds of device time between two values of the health counters.
+    :param diagnostics_every: write the filter internals and raw sensor series of every k-th row only.
+    :param file_period: seconds between two writes to a file (every entity gets one chunk per write).
+    :param live_pose_period: seconds between two writes of the orientations to a viewer.
+    :param live_series_period: seconds between two writes of the other series to a viewer.
+    :param capacity: rows each output's queue holds at most (200 000: about 2 minutes of 17 nodes).
+    :param flush_timeout: seconds the final flush of each output may take.
+    :param recording_id: the Rerun recording id (several hosts sharing one recording); default: new.
+    :param stream: a ready recording stream (or a stand-in) as the only output, live unless ``lossless``;
+        for tests.
+    :param lossless: with ``stream``: treat it as a file.
+
+    :raises ViewerUnreachable: ``connect`` names a URL where nothing answers.
+    :raises OSError: ``save`` names a file that cannot be written (one line naming it and why).
+    """
+
+    def __init__(
+        self,
+        plan: OutputPlan | None = None,
+        *,
+        nodes: Sequence[str] = (),
+        bones: Sequence[tuple[str, str]] | None = None,
+        layout: EntityLayout | None = None,
+        blueprint: bool = True,
+        replay: bool = False,
+        raw_sensors: bool = True,
+        counter_period: float = 0.5,
+        diagnostics_every: int = 1,
+        file_period: float = 1.0,
+        live_pose_period: float = 0.05,
+        live_series_period: float = 0.25,
+        capacity: int = 200_000,
+        flush_timeout: float = 2.0,
+        recording_id: str | None = None,
+        stream: Any = None,
+        lossless: bool = False,
+        **plan_kwargs: Any,
+    ) -> None:
+        for key, value in (("file_period", file_period), ("live_pose_period", live_pose_period),
+                           ("live_series_period", live_series_period), ("flush_timeout", flush_timeout)):
+            if not value > 0:
+                raise ValueError(f"{key} must be positive seconds, got {value!r}")
+        if not counter_period >= 0:
+            raise ValueError(f"counter_period must be >= 0 seconds, got {counter_period!r}")
+        if int(diagnostics_every) != diagnostics_every or diagnostics_every < 1:
+            raise ValueError(f"diagnostics_every must be a whole number >= 1, got {diagnostics_every!r}")
+        if capacity < 1:
+            raise ValueError(f"capacity must be at least 1 row, got {capacity!r}")
+        if plan is None:
+            plan = plan_outputs(**plan_kwargs) if stream is None else OutputPlan()
+        elif plan_kwargs:
+            raise ValueError(f"give either a plan or output arguments, not both: {sorted(plan_kwargs)}")
+        self.plan = plan
+        self.layout = layout if layout is not None else EntityLayout()
+        self.recording_id = recording_id or str(uuid.uuid4())
+        self._nodes_hint = list(nodes)
+        self._blueprint = blueprint
+        self._replay = bool(replay)
+        self._writer_args = dict(nodes=self._nodes_hint, bones=bones, raw_sensors=raw_sensors,
+                                 counter_period=counter_period, diagnostics_every=int(diagnostics_every))
+        self._file_period = float(file_period)
+        self._capacity = int(capacity)
+        self._flush_timeout = float(flush_timeout)
+        self._bp_sent: dict[int, tuple] = {}
+        self._bp_first = time.monotonic()
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._lost: str | None = None  # why the viewer counts as lost
+        self._fallback: StreamOutput | None = None
+        self._verified: dict[Path, str | None] = {}  # file -> None when complete, else why not
+        self.file: StreamOutput | None = None
+        self.live: StreamOutput | None = None
+
+        # checks that fail at once, with one clear line, before any thread starts
+        if plan.connect is not None and stream is None:
+            check_endpoint(plan.connect)
+        if plan.save is not None and stream is None:
+            check_writable(plan.save)
+
+        if stream is not None:
+            out = self._output("test stream", lambda: stream, lossless=lossless)
+            if lossless:
+                self.file = out
+            else:
+                self.live = out
+        else:
+            if plan.save is not None:
+                self.file = self._output(f"file {plan.save}", lambda: self._open_file(plan.save), lossless=True,
+                                         path=plan.save)
+            if plan.live:
+                self.live = self._output(self._live_name(), self._open_live, lossless=False,
+                                         pose_period=live_pose_period, series_period=live_series_period,
+                                         keep_recent=KEEP_RECENT_S if plan.connect is not None else 0.0)
+        self._watch_stop = threading.Event()
+        self._watcher: threading.Thread | None = None
+        if stream is None and plan.viewer_url is not None:
+            self._watcher = threading.Thread(target=self._watch, name="hmcs-rerun-watch", daemon=True)
+            self._watcher.start()
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def outputs(self) -> list[StreamOutput]:
+        return [o for o in (self.file, self.live, self._fallback) if o is not None]
+
+    def _live_name(self) -> str:
+        p = self.plan
+        if p.connect is not None:
+            return f"viewer at {p.connect}"
+        if p.spawn:
+            return f"viewer at {grpc_url('127.0.0.1', p.spawn_port)}"
+        return f"server at {grpc_url('127.0.0.1', p.serve_port)}"
+
+    def _output(self, name: str, open_stream, *, lossless: bool, pose_period: float | None = None,
+                series_period: float | None = None, keep_recent: float = 0.0,
+                path: Path | None = None) -> StreamOutput:
+        period = self._file_period
+        return StreamOutput(
+            name, open_stream, self._make_writer, lossless=lossless, backpressure=self._replay,
+            capacity=self._capacity, pose_period=pose_period or period, series_period=series_period or period,
+            flush_timeout=self._flush_timeout, keep_recent=keep_recent, path=path)
+
+    def _make_writer(self, rec: Any) -> EntityWriter:
+        return _BlueprintWriter(self, rec, self.layout, **self._writer_args)
+
+    def _new_stream(self) -> Any:
+        import rerun as rr
+
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        # rows carry device time only: Rerun's wall-clock log_time would differ between a live run and
+        # its replay and costs encoding and space
+        rec.set_log_time_enabled(False)
+        return rec
+
+    def _default_blueprint(self) -> Any:
+        if not self._blueprint:
+            return None
+        from hmcs_daemon.sinks.rerun.blueprint import default_blueprint
+
+        return default_blueprint(self.layout, self._nodes_hint)
+
+    def _open_file(self, path: Path) -> Any:
+        import rerun as rr
+
+        rec = self._new_stream()
+        rec.set_sinks(rr.FileSink(str(path)), default_blueprint=self._default_blueprint())
+        return rec
+
+    def _open_live(self) -> Any:
+        import rerun as rr
+
+        p = self.plan
+        sinks: list[Any] = []
+        if p.spawn:
+            spawn_viewer(p.spawn_port)
+            sinks.append(rr.GrpcSink(grpc_url("127.0.0.1", p.spawn_port)))
+        if p.connect is not None and not (p.spawn and p.connect == grpc_url("127.0.0.1", p.spawn_port)):
+            sinks.append(rr.GrpcSink(p.connect))
+        if p.serve_port is not None:
+            sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=p.serve_port))
+        rec = self._new_stream()
+        rec.set_sinks(*sinks, default_blueprint=self._default_blueprint())
+        return rec
+
+    def _send_blueprint(self, writer: EntityWriter) -> None:
+        """Send the layout again when the writer met nodes or joints the last one did not show; it
+        becomes active only within the first seconds (nodes starting a little apart all get views)."""
+        if not self._blueprint:
+            return
+        key = (tuple(writer.nodes), tuple((s, tuple(j)) for s, j in writer.joint_names.items()))
+        if self._bp_sent.get(id(writer)) == key:
+            return
+        self._bp_sent[id(writer)] = key
+        from hmcs_daemon.sinks.rerun.blueprint import default_blueprint
+
+        names = list(self._nodes_hint) + [n for n in writer.nodes if n not in self._nodes_hint]
+        try:
+            writer.rec.send_blueprint(default_blueprint(self.layout, names, joints=writer.joint_names),
+                                      make_active=time.monotonic() - self._bp_first < 5.0, make_default=True)
+        except Exception:
+            writer.errors += 1
+            log.exception("could not send the Rerun blueprint")
+
+    # ------------------------------------------------------------------ the viewer
+    def _watch(self) -> None:
+        """Check every :data:`WATCH_PERIOD_S` that the viewer still accepts connections."""
+        url = self.plan.viewer_url
+        host, port = endpoint_of(url)
+        live = self.live
+        if live is None or not live.wait_ready(30):
+            return
+        misses = 0
+        while not self._watch_stop.wait(WATCH_PERIOD_S):
+            if port_open(port, host, timeout=0.3):
+                misses = 0
+                continue
+            misses += 1
+            if misses >= 2:
+                self._viewer_lost(url)
+                return
+
+    def _viewer_lost(self, url: str) -> None:
+        live = self.live
+        if live is None or self._closed:
+            return
+        if self.plan.connect is None:  # a spawned viewer closed by its user: a live view, not a failure
+            log.warning("the Rerun viewer at %s was closed; rows from now on are not shown", url)
+            live.fail("the viewer was closed")
+            return
+        self._lost = f"the Rerun viewer at {url} stopped answering"
+        if self.file is None:
+            path = fallback_path(self.plan.fallback_dir, "hmcs-fallback")
+            try:
+                check_writable(path)
+                fb = self._output(f"fallback file {path}", lambda: self._open_file(path), lossless=True,
+                                  path=path)
+            except OSError as err:
+                log.error("%s; no fallback file either: %s", self._lost, err)
+            else:
+                for row in live.recent():
+                    fb.put(row)
+                self._fallback = fb
+                log.warning("%s; writing the last %.0f s and everything from now on to %s", self._lost,
+                            KEEP_RECENT_S, path)
+        else:
+            log.warning("%s; the data goes on to %s", self._lost, self.plan.save)
+        live.fail(self._lost)
+
+    # ------------------------------------------------------------------ producer side
+    def handle(self, out: NodeOutput) -> None:
+        """Queue one output for every Rerun output; waits only in a replay (back-pressure)."""
+        for o in (self.file, self.live, self._fallback):
+            if o is not None:
+                o.put(out)
+
+    def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
+                        subject: str | None = None) -> None:
+        """Queue a body's joint positions (m, ENU) and joint angles (deg) at device time ``t_dev``."""
+        row = SkeletonRow(float(t_dev), joints, angles, subject)
+        for o in (self.file, self.live, self._fallback):
+            if o is not None:
+                o.put(row)
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Wait until every output is open (a viewer spawned, a file created); True when they are."""
+        end = None if timeout is None else time.monotonic() + timeout
+        return all(o.wait_ready(None if end is None else max(0.0, end - time.monotonic())) for o in self.outputs)
+
+    # ------------------------------------------------------------------ what happened
+    @property
+    def dropped(self) -> int:
+        """Rows some output did not write (shed by a live view, or lost by a failed output)."""
+        return sum(o.shed + o.stats()["unwritten"] for o in self.outputs)
+
+    def not_written_by_node(self) -> dict[str, int]:
+        """Node name (or ``"skeleton"``) -> rows some output shed or did not write."""
+        total: collections.Counter = collections.Counter()
+        for o in self.outputs:
+            total.update(o.not_written_by_node())
+        return dict(total)
+
+    @property
+    def failed(self) -> bool:
+        """True when a file output failed or is incomplete, or a connected viewer was lost."""
+        if self._lost is not None:
+            return True
+        if any(o.lossless and o.failed is not None for o in self.outputs):
+            return True
+        return any(why is not None for why in self._verified.values())
+
+    def stats(self) -> dict[str, Any]:
+        """Totals over the outputs (``dropped``, ``queued``, ``written``, ``errors``) and each output's own."""
+        per = {o.name: o.stats() for o in self.outputs}
+        return {"dropped": self.dropped, "queued": sum(o.queued for o in self.outputs),
+                "logged": max((s["written"] for s in per.values()), default=0),
+                "errors": sum(s["errors"] for s in per.values()), "outputs": per}
+
+    def latencies(self) -> np.ndarray:
+        """Seconds from each row's arrival to the return of the call that handed its orientation to Rerun,
+        of the live output when there is one, else of the file output."""
+        out = self.live or self.file
+        return out.latencies() if out is not None else np.array([])
+
+    def summary(self) -> list[str]:
+        """Lines for the end of a run: what each output delivered, shed, or failed to write."""
+        lines: list[str] = []
+        for o in self.outputs:
+            s = o.stats()
+            if o.lossless:
+                why = o.failed or self._verified.get(o.path)
+                if why is not None:
+                    lines.append(f"the Rerun {o.name} is incomplete: {why}; {s['unwritten']} rows not written")
+                elif o.path is not None:
+                    size = o.path.stat().st_size / 1e6 if o.path.exists() else 0.0
+                    lines.append(f"saved {o.path} ({s['written']} rows, {size:.1f} MB); open it with: rerun {o.path}")
+                else:
+                    lines.append(f"Rerun {o.name}: {s['written']} rows written")
+                continue
+            text = f"Rerun {o.name}: {s['written']} rows delivered"
+            if s["shed"]:
+                text += f", {s['shed']} shed (the view could not keep up)"
+            if o.failed is not None:
+                text += f", {s['unwritten']} not delivered ({o.failed})"
+            lines.append(text)
+        return lines
+
+    # ------------------------------------------------------------------ closing
+    def close(self, timeout: float | None = None) -> None:
+        """Write what is queued, flush and disconnect every output (writes the ``.rrd`` footer), then
+        check that each file reads back. Idempotent."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._watch_stop.set()
+        for o in self.outputs:
+            o.close(timeout)
+        for o in self.outputs:
+            if o.path is not None and o.failed is None:
+                self._verified[o.path] = why = verify_rrd(o.path)
+                if why is not None:
+                    log.error("the Rerun file %s is incomplete: %s", o.path, why)
+
+    def __enter__(self) -> "RerunSink":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _BlueprintWriter(EntityWriter):
+    """An :class:`EntityWriter` that has its sink send the layout again when it meets new nodes or joints."""
+
+    def __init__(self, sink: RerunSink, rec: Any, layout: EntityLayout, **kwargs: Any) -> None:
+        super().__init__(rec, layout, **kwargs)
+        self._sink = sink
+
+    def write_series(self) -> int:
+        n = super().write_series()
+        self._sink._send_blueprint(self)
+        return n
