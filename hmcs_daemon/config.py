@@ -93,14 +93,14 @@ class RerunConfig:
     (gRPC URL in ``connect``), ``save`` (``.rrd`` at ``save``), ``serve`` (gRPC server on
     ``serve_port`` that viewers connect to) or ``off``. ``save`` is also written alongside the
     other modes when set. ``diagnostics_every``: write the filter internals and raw sensor series of
-    every k-th sample only (orientations, Euler and joint angles are never thinned).
+    every k-th sample only (default 2; orientations, Euler and joint angles are never thinned).
     """
 
     mode: str = "auto"
     connect: str = ""
     save: Path | None = None
     serve_port: int = 9876
-    diagnostics_every: int = 1
+    diagnostics_every: int = 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -532,7 +532,7 @@ class _Validator:
         if mode == "save" and save is None:
             raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
         port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
-        every = self.integer(rr, "diagnostics_every", "outputs.rerun.diagnostics_every", 1, lo=1, hi=10_000)
+        every = self.integer(rr, "diagnostics_every", "outputs.rerun.diagnostics_every", 2, lo=1, hi=10_000)
         csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
         csv_dir = None
         if "dir" in csv_raw:

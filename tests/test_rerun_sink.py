@@ -84,7 +84,7 @@ def recording(tmp_path_factory):
     skel = [{j: rng.normal(size=3) for j in JOINTS} for _ in range(n)]
     angles = [{"elbow_flexion": float(a), "elbow_pronation": float(-a)} for a in rng.uniform(0, 150, n)]
     sink = RerunSink(save=path, nodes=NODES, bones=[("shoulder", "elbow"), ("elbow", "wrist")],
-                     file_period=0.005, counter_period=0.5)
+                     file_period=0.005, counter_period=0.5, diagnostics_every=1)
     assert sink.wait_ready(10)
     for i in range(n):
         for rows in outs:
@@ -120,25 +120,28 @@ def test_time_series_are_logged(recording):
         np.testing.assert_allclose(t, want["t"], atol=1e-9)
         # unwrapped: the same angles up to whole turns, and never a jump of more than half a turn
         turns = (eul - np.array([o.euler_deg for o in rows])) / 360.0
-        np.testing.assert_allclose(turns, np.round(turns), atol=1e-9)
+        np.testing.assert_allclose(turns, np.round(turns), atol=1e-7)  # float32 precision
         assert np.all(np.abs(np.diff(eul, axis=0)) <= 180.0)
         assert rrd.static(f"/nodes/{name}/euler")["SeriesLines:names"] == [f"{name} {a}" for a in ("roll", "pitch", "yaw")]
         _, lam = rrd.scalars(f"/nodes/{name}/filter/lambda")
-        np.testing.assert_allclose(lam, [o.internals["lambda"] for o in rows])
+        np.testing.assert_allclose(lam, [o.internals["lambda"] for o in rows], rtol=1e-6)
         _, err = rrd.scalars(f"/nodes/{name}/filter/errors")
-        np.testing.assert_allclose(err, [[o.internals["acc_error"], o.internals["mag_error"]] for o in rows])
+        np.testing.assert_allclose(err, [[o.internals["acc_error"], o.internals["mag_error"]] for o in rows], rtol=1e-6)
         assert rrd.static(f"/nodes/{name}/filter/errors")["SeriesLines:names"] == [f"{name} acc_error", f"{name} mag_error"]
         _, flags = rrd.scalars(f"/nodes/{name}/filter/flags")
         np.testing.assert_array_equal(flags, [float(o.internals["acc_rejected"]) for o in rows])
-        _, bias = rrd.scalars(f"/nodes/{name}/filter/bias")
-        np.testing.assert_allclose(bias, [o.internals["bias"] for o in rows])
+        t_bias, bias = rrd.scalars(f"/nodes/{name}/filter/bias")
+        # a series that holds still keeps only the points its line needs: the first, and the last of
+        # each write (a constant here), not one per row
+        np.testing.assert_allclose(bias, np.broadcast_to([1e-3, -2e-3, 3e-3], bias.shape), rtol=1e-6)
+        assert 1 < len(t_bias) < len(rows) // 4 and t_bias[0] == want["t"][0] and t_bias[-1] == want["t"][-1]
         assert not any("note" in e for e in rrd.entities)  # not numeric
         _, gyr = rrd.scalars(f"/nodes/{name}/gyr")
-        np.testing.assert_allclose(gyr, [o.sample.gyr for o in rows])
+        np.testing.assert_allclose(gyr, [o.sample.gyr for o in rows], rtol=1e-6)
         t_mag, mag = rrd.scalars(f"/nodes/{name}/mag")
         with_mag = [o for o in rows if o.sample.mag is not None]
         np.testing.assert_allclose(t_mag, [o.sample.t_dev for o in with_mag], atol=1e-9)
-        np.testing.assert_allclose(mag, [o.sample.mag for o in with_mag])
+        np.testing.assert_allclose(mag, [o.sample.mag for o in with_mag], rtol=1e-6)
         t_frames, frames = rrd.scalars(f"/nodes/{name}/counters/frames")
         assert 3 <= len(frames) <= 10  # about every 0.5 s of device time over 3 s
         assert np.all(np.diff(frames) > 0)
@@ -159,7 +162,7 @@ def test_skeleton_and_joint_angles_are_logged(recording):
     _, points = rrd.array("/world/skeleton/joints", "Points3D:positions")
     assert points.shape == (n, 9)
     _, flex = rrd.scalars("/joints/elbow_flexion")
-    np.testing.assert_allclose(flex, [a["elbow_flexion"] for a in recording["angles"]])
+    np.testing.assert_allclose(flex, [a["elbow_flexion"] for a in recording["angles"]], rtol=1e-6)
 
 
 def test_static_world_and_footer(recording):

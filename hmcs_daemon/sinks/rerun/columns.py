@@ -86,8 +86,13 @@ class ColumnWriter:
         self.chunks += 1
 
     def scalars(self, path: str, t_ns: np.ndarray, values: np.ndarray) -> None:
-        """One chunk of ``Scalars``: device times (N,) int64 ns, values (N,) or (N, k) (k series)."""
-        v = np.asarray(values, dtype=np.float64)
+        """One chunk of ``Scalars``: device times (N,) int64 ns, values (N,) or (N, k) (k series).
+
+        Rerun stores scalars as float64 only; the values are rounded to float32 first (7 significant
+        digits, finer than any of the sensors' 16-bit readings), which leaves the low half of every
+        float64 zero, and the file's compression makes that half almost free (a third less file).
+        """
+        v = np.asarray(values, dtype=np.float32).astype(np.float64)
         n = len(t_ns)
         k = 1 if v.ndim == 1 else v.shape[1]
         offsets = np.arange(0, n * k + 1, k, dtype=np.int32)

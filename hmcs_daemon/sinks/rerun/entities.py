@@ -15,7 +15,8 @@ Entities (paths from :class:`~hmcs_daemon.sinks.rerun.layout.EntityLayout`; ENU 
 - ``nodes/<node>/euler``: roll, pitch, yaw of ``q_segment``, degrees, unwrapped (continuous: a turn
   past 180 degrees goes on to 181, not to -179).
 - ``nodes/<node>/filter/lambda``, ``filter/errors`` (``*_error``), ``filter/flags`` (booleans as 0/1),
-  ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors such as ``bias``, rad/s).
+  ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors such as ``bias``, rad/s); rows inside a
+  stretch where a series holds still are left out (the line through the rest is the same line).
 - ``nodes/<node>/gyr`` (rad/s), ``acc`` (m/s^2), ``mag`` (uT, samples with a fresh reading only).
 - ``nodes/<node>/counters/<key>``: health counters, ``rate_hz`` and ``temp`` (deg C), every
   ``counter_period`` seconds of device time; an unchanged counter only every :data:`COUNTER_HOLD_S`.
@@ -54,6 +55,10 @@ PALETTE = [
     (230, 159, 0), (86, 180, 233), (0, 158, 115), (213, 94, 0), (0, 114, 178), (204, 121, 167),
     (240, 228, 66), (120, 120, 120), (148, 103, 189), (140, 86, 75), (23, 190, 207), (188, 189, 34),
 ]
+#: filter internals not plotted because another series already shows them: ``mag_missing`` (the gaps of
+#: ``nodes/<node>/mag``) and ``flags`` (the bit mask of the booleans in ``filter/flags``); each toggles
+#: nearly every sample and would be most of the file
+REDUNDANT_INTERNALS = frozenset({"mag_missing", "flags"})
 XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
 EULER = ("roll", "pitch", "yaw")
 
@@ -84,6 +89,7 @@ class _Node:
     rate_t: float = math.nan
     rate_rows: int = 0
     diag_phase: int = 0  # rows seen, for the decimation of diagnostic series
+    last_sent: dict[str, np.ndarray] = field(default_factory=dict)  # entity -> last row written (flat series)
 
 
 @dataclass
@@ -322,6 +328,9 @@ class EntityWriter:
         for key, value in internals.items():
             if key in st.internal_kinds:
                 continue
+            if key in REDUNDANT_INTERNALS:
+                st.internal_kinds[key] = 0
+                continue
             kind = _numeric_kind(value)
             if kind == 0 and value is None:
                 continue  # not known yet (e.g. a reference not measured so far): look again next time
@@ -359,8 +368,8 @@ class EntityWriter:
                 vals = np.array([[d.get(k) for k in keys] for d in dicts], dtype=float).reshape(n, len(keys))
             except (TypeError, ValueError):  # something else among them: value by value
                 vals = np.array([[_as_float(d.get(k)) for k in keys] for d in dicts], dtype=float).reshape(n, len(keys))
-            self.cols.scalars(self.layout.node_series(name, f"filter/{group}"), tns,
-                              vals[:, 0] if len(keys) == 1 else vals)
+            self._flat_aware(st, self.layout.node_series(name, f"filter/{group}"), tns,
+                             vals[:, 0] if len(keys) == 1 else vals)
         for key, kind in st.internal_kinds.items():
             if kind != 3 or key not in first:
                 continue
@@ -372,7 +381,16 @@ class EntityWriter:
                 for i, v in enumerate(vecs):
                     if v is not None:
                         vals[i] = np.asarray(v, dtype=float).reshape(3)
-            self.cols.scalars(self.layout.node_series(name, f"filter/{key}"), tns, vals)
+            self._flat_aware(st, self.layout.node_series(name, f"filter/{key}"), tns, vals)
+
+    def _flat_aware(self, st: _Node, path: str, tns: np.ndarray, vals: np.ndarray) -> None:
+        """Write a filter series without the rows inside flat stretches (see :func:`changes_only`): flags
+        and references change a few times an hour, and each row would cost as much as a moving one."""
+        keep = changes_only(vals, st.last_sent.get(path))
+        if len(keep) == 0:
+            return
+        st.last_sent[path] = vals[keep[-1]].copy() if vals.ndim > 1 else np.array([vals[keep[-1]]])
+        self.cols.scalars(path, tns[keep], vals[keep])
 
     def _counters(self, st: _Node, name: str, rows: list[NodeOutput], t: np.ndarray) -> None:
         """The rows that are ``counter_period`` of device time apart; each counter's values in one chunk.
@@ -479,6 +497,32 @@ class EntityWriter:
                              static=True)
             vals = np.array([[float(r.angles.get(k, np.nan)) for k in keys] for r in rows], dtype=float)
             self.cols.scalars(path, tns, vals[:, 0] if len(keys) == 1 else vals)
+
+
+def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+    """Indexes of the rows of ``vals`` (N,) or (N, k) to keep so that a line through the kept points is
+    the same line as through all of them, for series that hold still: a row equal to both neighbours
+    (NaN equal to NaN) lies on a flat stretch and is left out; the first and the last row are kept, and
+    the first only when it differs from ``prev`` (the last row kept before, or ``None``).
+    """
+    v = vals.reshape(len(vals), -1)
+    n = len(v)
+    if n == 0:
+        return np.zeros(0, dtype=np.intp)
+    same_prev = np.zeros(n, dtype=bool)
+    if n > 1:
+        eq = np.all((v[1:] == v[:-1]) | (np.isnan(v[1:]) & np.isnan(v[:-1])), axis=1)
+        same_prev[1:] = eq
+    if prev is not None:
+        p = np.asarray(prev, dtype=float).reshape(1, -1)
+        same_prev[0] = bool(np.all((v[0] == p) | (np.isnan(v[0]) & np.isnan(p))))
+    same_next = np.zeros(n, dtype=bool)
+    same_next[:-1] = same_prev[1:]
+    keep = ~(same_prev & same_next)
+    keep[-1] = True
+    if prev is not None and n > 1 and same_prev[0] and same_next[0]:
+        keep[0] = False
+    return np.flatnonzero(keep)
 
 
 def _as_float(value: Any) -> float:

@@ -154,7 +154,7 @@ class StreamOutput:
 
     def recent(self) -> list:
         """The rows of the last ``keep_recent`` seconds already written, and every row still queued."""
-        return list(self._recent) + list(self._queue)
+        return [it for _, items in list(self._recent) for it in items] + list(self._queue)
 
     def not_written_by_node(self) -> collections.Counter:
         """Node name (or ``"skeleton"``) -> rows shed or not written by this output."""
@@ -239,11 +239,10 @@ class StreamOutput:
         self.writer.add(items)
         if self._keep:
             rec = self._recent
-            rec.extend(items)
-            horizon = time.monotonic() - self._keep
-            while rec and isinstance(rec[0], NodeOutput) and rec[0].t_arrival < horizon:
-                rec.popleft()
-            while len(rec) > self.capacity:
+            now = time.monotonic()
+            rec.append((now, items))
+            horizon = now - self._keep
+            while rec and rec[0][0] < horizon:
                 rec.popleft()
 
     def _poses(self) -> None:

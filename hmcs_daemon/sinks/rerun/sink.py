@@ -53,7 +53,8 @@ class RerunSink(Sink):
     :param replay: a replay, not a live run: every output waits for room instead of dropping.
     :param raw_sensors: also plot the calibrated gyroscope, accelerometer and magnetometer values.
     :param counter_period: seconds of device time between two values of the health counters.
-    :param diagnostics_every: write the filter internals and raw sensor series of every k-th row only.
+    :param diagnostics_every: write the filter internals and raw sensor series of every k-th row only
+        (default 2: 50 Hz for 100 Hz nodes, which keeps a file within 1.2 MB per node-minute).
     :param file_period: seconds between two writes to a file (every entity gets one chunk per write).
     :param live_pose_period: seconds between two writes of the orientations to a viewer.
     :param live_series_period: seconds between two writes of the other series to a viewer.
@@ -79,7 +80,7 @@ class RerunSink(Sink):
         replay: bool = False,
         raw_sensors: bool = True,
         counter_period: float = 0.5,
-        diagnostics_every: int = 1,
+        diagnostics_every: int = 2,
         file_period: float = 1.0,
         live_pose_period: float = 0.05,
         live_series_period: float = 0.25,
