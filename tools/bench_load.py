@@ -1,34 +1,40 @@
-"""Load benchmark: a full body of nodes at 100 Hz through pseudo-terminals into the daemon.
+"""Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
-    python3 tools/bench_load.py [--nodes 17] [--duration 60] [--save out.rrd] [--no-rerun]
-                                [--fusion-threads N] [--no-shared-io] [--batch-period S]
+    python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
+                                [--soak] [--out DIR]
 
-The simulated nodes run in a separate process (so their cost is not counted) and are served on ptys
-exactly as Bluetooth nodes appear on /dev/rfcommN. This process runs the daemon as ``hmcs run`` does:
-the serial transport, the HMCS frame decoder, one AHF per node, and the Rerun sink saving an .rrd
-(with its defaults unless options say otherwise).
+The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
+on /dev/rfcommN, and they are not in lock-step: each has its own phase, its own crystal off nominal by
+up to +-0.5 % (it sends at 100 / (1 + e) Hz while its device clock counts 10 ms per frame), and its
+frames arrive in Bluetooth-like bursts (a write every 5-45 ms, and about once in 50 writes a stall of
+0.1-0.3 s). This process runs the daemon as ``hmcs run`` does: the serial transport, the frame decoder,
+one AHF per node, and the Rerun output (``save``: an .rrd file, the default; ``live``: a gRPC server
+on 127.0.0.1 with no viewer attached; ``off``: none).
 
-Printed:
-- the load average of the machine before and after (other work on it inflates every number below).
-- frames: sent by the simulator during the measurement, fused by the daemon, and lost (sequence
-  gaps, queue drops, CRC errors, frames the simulator could not write because the reader lagged),
-  and the rows the Rerun sink dropped.
-- CPU: the daemon process's user+system time over the measured wall time, as a share of one core
-  (everything: reading, decoding, fusion, the Rerun sink and Rerun's own encoder and file threads),
-  and per thread (threads the Python code did not start, Rerun's own, are "native").
-- latency from a frame's arrival (``t_host``: when the read that completed it returned) to:
-  ``handed to sinks``, when every sink's ``handle`` has returned for it; and ``logged to Rerun``, when
-  the Rerun SDK call that carries its orientation (``Transform3D``) returned in the sink's logger
-  thread. After that the row is in Rerun's batcher, which encodes and writes it within its flush tick
-  (1 s when saving); the time series follow in passes seconds apart and are not part of this number.
-Targets (issue 5): under 25 % of one core, 99th percentile latency under 5 ms. Ratios < 1 meet them.
+Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing tracked is rewritten):
+- the load average before and after (other work on the machine inflates the latency figures; CPU
+  time is that of this process only).
+- frames: sent by the nodes, fused, and lost (sequence gaps, queue drops, CRC errors, frames a node
+  could not write because the reader lagged); rows the Rerun output did not write.
+- CPU: user+system time of this process from /proc over the measured wall time, as a share of one
+  core, and per thread (threads Python did not start, Rerun's own, are "native").
+- latency from a frame's arrival (when the read that completed it returned) to "handed to sinks"
+  (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
+  orientation returned: at most the output's period later, 1 s for a file, 50 ms for a live view).
+- the .rrd's size per node-minute.
+- ``--soak``: the resident memory every 10 s, its change after the first minute.
+Targets: 17 nodes saving under 10 % of one core, without Rerun under 5 %, 100 nodes under 50 % with
+no frame lost, p99 of arrival to handed to sinks under 10 ms, at most 1.2 MB per node-minute.
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
+import json
 import multiprocessing as mp
 import os
+import random
 import sys
 import tempfile
 import threading
@@ -38,173 +44,296 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-CPU_TARGET = 0.25  # share of one core
-P99_TARGET_MS = 5.0
+TARGETS = {17: 0.10, 100: 0.50}  # share of one core with Rerun saving
+NO_RERUN_TARGET = 0.05
+P99_TARGET_MS = 10.0
+MB_PER_NODE_MINUTE = 1.2
+CLOCK_ERROR = 0.005  # +-0.5 %: an Arduino's ceramic resonator
+NODES_PER_SERVER = 25
 
 #: (scenario, role) pairs the nodes cycle through
 ROLES = [("arm_swing", "upper_arm"), ("arm_swing", "forearm"), ("slow_rotation", "node"), ("sudden", "node"),
          ("static", "node")]
 
 
-def node_specs(n: int):
-    from hmcs_daemon.simulator.serve import NodeSpec
+def node_specs(n: int) -> list[tuple[str, int, str, str]]:
+    """``(name, node_id, scenario, role)`` of ``n`` nodes."""
+    return [(f"node{i:03d}", (i % 250) + 1, *ROLES[i % len(ROLES)]) for i in range(n)]
 
-    return [NodeSpec(f"node{i:02d}", i + 1, *ROLES[i % len(ROLES)]) for i in range(n)]
+
+# ------------------------------------------------------------------------------ the nodes (children)
+def serve_child(conn, specs: list, seed: int) -> None:
+    """Serve ``specs`` on ptys, each node on its own clock and delivering in bursts; report URLs, then
+    stats when asked ("mark", "end"), stop on "stop"."""
+    import tty
+
+    from hmcs_daemon.simulator.recording import encode_frame
+    from hmcs_daemon.simulator.scenarios import simulate
+
+    rng = random.Random(seed)
+    runs: dict = {}
+    nodes = []
+    for name, node_id, scenario, role in specs:
+        if scenario not in runs:
+            runs[scenario] = simulate(scenario, duration=60.0, seed=0, rate=100.0)
+        trace = runs[scenario].nodes.get(role) or next(iter(runs[scenario].nodes.values()))
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        nodes.append({
+            "name": name, "id": node_id, "trace": trace, "master": master, "slave": slave,
+            "url": os.ttyname(slave), "period": 0.01 * (1.0 + rng.uniform(-CLOCK_ERROR, CLOCK_ERROR)),
+            "phase": rng.uniform(0.0, 0.01), "k": 0, "pending": bytearray(), "frames": 0, "dropped": 0,
+        })
+    conn.send({n["name"]: n["url"] for n in nodes})
+    t0 = time.monotonic() + 0.5
+    heap = [(t0 + n["phase"], i) for i, n in enumerate(nodes)]
+    heapq.heapify(heap)
+    stop = threading.Event()
+
+    def control() -> None:
+        while True:
+            msg = conn.recv()
+            if msg == "stop":
+                stop.set()
+                return
+            conn.send({n["name"]: {"frames": n["frames"], "dropped_frames": n["dropped"]} for n in nodes})
+
+    threading.Thread(target=control, daemon=True).start()
+    while not stop.is_set():
+        when, i = heap[0]
+        wait = when - time.monotonic()
+        if wait > 0:
+            stop.wait(min(wait, 0.05))
+            continue
+        heapq.heappop(heap)
+        n = nodes[i]
+        now = time.monotonic()
+        tr = n["trace"]
+        # every frame the node has produced by now (its own, slightly wrong, clock)
+        while t0 + n["phase"] + n["k"] * n["period"] <= now:
+            k = n["k"]
+            n["pending"] += encode_frame(tr, k % len(tr), seq=k & 0xFFFF, t_dev_us=(int(tr.t_dev_us[0]) + k * 10_000)
+                                         & 0xFFFFFFFF, node_id=n["id"])
+            n["k"] = k + 1
+            n["frames"] += 1
+        if n["pending"]:
+            try:
+                sent = os.write(n["master"], n["pending"])
+                del n["pending"][:sent]
+            except BlockingIOError:
+                pass
+            if len(n["pending"]) > 64_000:  # a real node's buffer would overflow: count what it loses
+                n["dropped"] += len(n["pending"]) // 40
+                n["pending"].clear()
+        gap = rng.uniform(0.1, 0.3) if rng.random() < 0.02 else rng.uniform(0.005, 0.045)
+        heapq.heappush(heap, (now + gap, i))
+    for n in nodes:
+        os.close(n["master"])
+        os.close(n["slave"])
 
 
-def serve_child(conn, n: int) -> None:
-    """Child process: serve ``n`` nodes on ptys, report URLs, serve until told to stop, report stats."""
-    from hmcs_daemon.simulator.serve import SimulatedNodeServer
-
-    server = SimulatedNodeServer(node_specs(n), loop=True)
-    conn.send(server.start())
-    conn.recv()  # "mark": measurement starts
-    conn.send(server.stats())
-    conn.recv()  # "end": measurement ends
-    conn.send(server.stats())
-    conn.recv()  # "stop": the daemon has stopped reading
-    server.stop()
+# ------------------------------------------------------------------------------ measuring
+def proc_cpu() -> float:
+    """User + system seconds of this process (all threads), from /proc/self/stat."""
+    fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def thread_cpu() -> dict[int, float]:
-    import psutil
+    """Thread id -> user + system seconds, from /proc/self/task/*/stat."""
+    out = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / tick
+    return out
 
-    return {t.id: t.user_time + t.system_time for t in psutil.Process().threads()}
+
+def rss_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def percentiles(values) -> tuple[float, float]:
+    import numpy as np
+
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    v = np.asarray(values, dtype=float) * 1e3
+    return float(np.median(v)), float(np.percentile(v, 99))
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--nodes", type=int, default=17, help="simulated nodes (default 17, a full body)")
     p.add_argument("--duration", type=float, default=60.0, help="measured seconds (default 60)")
-    p.add_argument("--warmup", type=float, default=3.0, help="seconds before measuring (default 3)")
-    p.add_argument("--batch-period", type=float, default=None,
-                   help="Rerun sink's period of time-series passes, s (default: the sink's own, 0.5 when saving)")
-    p.add_argument("--max-chunk-rate", type=float, default=None,
-                   help="Rerun sink's chunk-rate limit, chunks/s (default: the sink's own); it lengthens the "
-                        "batching period when many entities are logged")
-    p.add_argument("--pose-period", type=float, default=None,
-                   help="Rerun sink's least time between two rounds of orientation logging, s "
-                        "(default: the sink's own)")
+    p.add_argument("--warmup", type=float, default=5.0, help="seconds before measuring (default 5)")
+    p.add_argument("--rerun", choices=("save", "live", "off"), default="save",
+                   help="the Rerun output: an .rrd file (default), a gRPC server with no viewer, or none")
+    p.add_argument("--no-rerun", dest="rerun", action="store_const", const="off", help="same as --rerun off")
+    p.add_argument("--subjects", type=int, default=1, help="spread the nodes over this many subjects (paths)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
-    p.add_argument("--no-rerun", action="store_true", help="no Rerun sink (measures acquisition and fusion only)")
     p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
-    p.add_argument("--no-shared-io", action="store_true",
-                   help="read every link in its own thread instead of the shared I/O thread")
+    p.add_argument("--soak", action="store_true", help="report resident memory every 10 s (use a long --duration)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
+    p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)
-
-    import numpy as np
-    import psutil
+    if args.nodes < 1 or args.subjects < 1:
+        p.error("--nodes and --subjects must be at least 1")
 
     from hmcs_daemon import config
     from hmcs_daemon.pipeline import pipeline_from_config
     from hmcs_daemon.supervisor import Supervisor, links_from_config
 
+    specs = node_specs(args.nodes)
     ctx = mp.get_context("spawn")
-    parent, child = ctx.Pipe()
-    proc = ctx.Process(target=serve_child, args=(child, args.nodes), daemon=True)
-    proc.start()
-    urls = parent.recv()
+    servers = []
+    urls: dict[str, str] = {}
+    for k in range(0, len(specs), NODES_PER_SERVER):
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=serve_child, args=(child, specs[k:k + NODES_PER_SERVER], args.seed + k), daemon=True)
+        proc.start()
+        servers.append((proc, parent))
+    for _, parent in servers:
+        urls.update(parent.recv())
 
     text = '[filter]\nname = "ahf"\n' + "".join(
-        f'[[nodes]]\nname = "{s.name}"\ntransport = "sim://{s.role}?scenario={s.scenario}"\nnode_id = {s.node_id}\n'
-        for s in node_specs(args.nodes))
+        f'[[nodes]]\nname = "{name}"\ntransport = "sim://{role}?scenario={scenario}"\nnode_id = {node_id}\n'
+        for name, node_id, scenario, role in specs)
     cfg = config.loads(text, source="<bench>")
     pipes = {n.name: pipeline_from_config(n, cfg) for n in cfg.nodes}
     sinks = []
     tmp = None
-    if not args.no_rerun:
-        from hmcs_daemon.sinks.rerun import RerunSink
+    rrd = None
+    if args.rerun != "off":
+        from hmcs_daemon.sinks.rerun import EntityLayout, RerunSink, free_port
 
-        if args.save:
-            rrd = Path(args.save)
+        subjects = {name: f"s{i % args.subjects}" for i, (name, *_) in enumerate(specs)} if args.subjects > 1 else {}
+        layout = EntityLayout(subjects=subjects)
+        if args.rerun == "save":
+            if args.save:
+                rrd = Path(args.save)
+            else:
+                tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
+                rrd = Path(tmp.name) / "bench.rrd"
+            sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout))
         else:
-            tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
-            rrd = Path(tmp.name) / "bench.rrd"
-        extra = {} if args.batch_period is None else {"file_period": args.batch_period}
-        sinks.append(RerunSink(save=rrd, nodes=list(pipes), **extra))
+            sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=cfg.daemon.queue_size,
-                     fusion_threads=args.fusion_threads, shared_io=not args.no_shared_io)
+                     fusion_threads=args.fusion_threads)
     load0 = os.getloadavg()
-    me = psutil.Process()
     t_start = time.monotonic()
     sup.start()
     time.sleep(args.warmup)
 
-    # measurement window
+    def ask() -> dict:
+        out: dict = {}
+        for _, parent in servers:
+            parent.send("stats")
+        for _, parent in servers:
+            out.update(parent.recv())
+        return out
+
     for nh in sup.node_health.values():
         nh.latencies.clear()
-    parent.send("mark")
-    sent0 = parent.recv()
+    sent0 = ask()
     out0 = {k: nh.outputs for k, nh in sup.node_health.items()}
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
     rr_lat0 = len(sinks[0].latencies()) if sinks else 0
-    cpu0 = me.cpu_times()
-    th0 = thread_cpu()
-    w0 = time.monotonic()
+    cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
     lat_all: list[float] = []
-    # the per-node latency windows hold the last 2000 samples; collect them as we go
+    rss: list[tuple[float, float]] = [(0.0, rss_mib())]
+    next_rss = 10.0
     while time.monotonic() - w0 < args.duration:
-        time.sleep(min(5.0, max(0.0, args.duration - (time.monotonic() - w0))))
+        time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         for nh in sup.node_health.values():
             while nh.latencies:
                 lat_all.append(nh.latencies.popleft())
+        el = time.monotonic() - w0
+        if el >= next_rss:
+            rss.append((el, rss_mib()))
+            next_rss += 10.0
+            if args.soak:
+                print(f"  soak: {el:7.0f} s  RSS {rss[-1][1]:.1f} MiB", flush=True)
     wall = time.monotonic() - w0
-    cpu1 = me.cpu_times()
-    th1 = thread_cpu()
+    cpu1, th1 = proc_cpu(), thread_cpu()
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
-    parent.send("end")
-    sent1 = parent.recv()
+    sent1 = ask()
     names = {t.native_id: t.name for t in threading.enumerate()}
-    rr_lat = sinks[0].latencies()[rr_lat0:] if sinks else np.array([])
+    rr_lat = sinks[0].latencies()[rr_lat0:] if sinks else []
     load1 = os.getloadavg()
     sup.stop()
     rr_stats = sinks[0].stats() if sinks else {}
-    parent.send("stop")
-    proc.join(10)
+    for proc, parent in servers:
+        parent.send("stop")
+        proc.join(10)
 
-    cpu = (cpu1.user - cpu0.user + cpu1.system - cpu0.system) / wall
+    cpu = (cpu1 - cpu0) / wall
     sent = sum(sent1[k]["frames"] - sent0[k]["frames"] for k in sent1)
     fused = sum(out1[k] - out0[k] for k in out1)
     lost = sum(int(nh.last_counters.get("lost", 0)) - lost0[k] for k, nh in sup.node_health.items())
     drops = sum(nh.drops - drops0[k] for k, nh in sup.node_health.items())
     crc = sum(lh.decoder_stats.get("crc_errors", 0) for lh in sup.link_health.values())
-    sim_dropped = sum(sent1[k]["dropped_frames"] - sent0[k]["dropped_frames"] for k in sent1)
-    reconnects = sum(lh.reconnects for lh in sup.link_health.values())
+    unsent = sum(sent1[k]["dropped_frames"] - sent0[k]["dropped_frames"] for k in sent1)
+    no_loss = lost == drops == crc == unsent == 0
+    med, p99 = percentiles(lat_all)
+    rr_med, rr_p99 = percentiles(rr_lat)
+    size = rrd.stat().st_size if rrd is not None and rrd.exists() else None
+    run_min = (time.monotonic() - t_start) / 60.0
+    target = NO_RERUN_TARGET if args.rerun == "off" else TARGETS.get(args.nodes)
 
-    rr_desc = "off" if args.no_rerun else (
-        f"saving .rrd")
-    io = "one per link" if args.no_shared_io else "shared"
-    print(f"bench_load: {args.nodes} nodes at 100 Hz through ptys, {wall:.1f} s measured (Rerun: {rr_desc}; "
-          f"fusion threads {args.fusion_threads}, reader threads {io})")
+    print(f"bench_load: {args.nodes} independently clocked nodes at 100 Hz (+-{CLOCK_ERROR * 100:g} %, bursts) "
+          f"through ptys, {wall:.1f} s measured; Rerun: {args.rerun}; subjects {args.subjects}")
     print(f"  load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min; {os.cpu_count()} CPUs)")
     print(f"  frames: sent {sent}, fused {fused} ({fused / wall:.0f}/s), lost {lost}, queue drops {drops}, "
-          f"crc errors {crc}, unsent by the simulator (reader lagged) {sim_dropped}, reconnects {reconnects}")
-    print(f"  no frame lost: {'yes' if lost == drops == crc == sim_dropped == 0 else 'NO'}")
+          f"crc errors {crc}, unsent by the nodes (reader lagged) {unsent}; no frame lost: {'yes' if no_loss else 'NO'}")
     if rr_stats:
-        print(f"  Rerun sink: rows dropped {rr_stats['dropped']}, errors {rr_stats['errors']}")
-    print(f"  CPU: {cpu * 100:.1f} % of one core  (target < {CPU_TARGET * 100:.0f} %, ratio {cpu / CPU_TARGET:.2f})")
-    per = {}
+        print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")
+    ratio = f", ratio {cpu / target:.2f} against {target * 100:g} %" if target else ""
+    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}")
+    per: dict[str, float] = {}
     for tid, t1 in th1.items():
-        d = t1 - th0.get(tid, 0.0)
         name = names.get(tid, "native (rerun, etc.)")
         key = name.rsplit("-", 1)[0] + "-*" if name.startswith(("hmcs-read-", "hmcs-fuse-")) else name
-        per[key] = per.get(key, 0.0) + d
+        per[key] = per.get(key, 0.0) + t1 - th0.get(tid, 0.0)
     for key, d in sorted(per.items(), key=lambda kv: -kv[1]):
         if d / wall >= 0.001:
             print(f"    {key:<24} {d / wall * 100:6.1f} %")
-    for label, lat in (("handed to sinks", np.array(lat_all)), ("orientation logged to Rerun", np.asarray(rr_lat))):
-        if len(lat) == 0:
-            continue
-        med, p99 = np.median(lat) * 1e3, np.percentile(lat, 99) * 1e3
-        print(f"  latency arrival -> {label}: median {med:.2f} ms, p99 {p99:.2f} ms, n={len(lat)}  "
-              f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
-    if not args.no_rerun and rrd.exists():
-        size = rrd.stat().st_size
-        print(f"  .rrd: {size / 1e6:.1f} MB ({size / 1e3 / (time.monotonic() - t_start):.0f} kB/s over the whole run)")
+    print(f"  latency arrival -> handed to sinks: median {med:.2f} ms, p99 {p99:.2f} ms, n={len(lat_all)} "
+          f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
+    if len(rr_lat):
+        print(f"  latency arrival -> orientation sent to Rerun: median {rr_med:.1f} ms, p99 {rr_p99:.1f} ms")
+    per_nm = None
+    if size is not None:
+        per_nm = size / 1e6 / (args.nodes * run_min)
+        print(f"  .rrd: {size / 1e6:.1f} MB, {per_nm:.2f} MB per node-minute (target {MB_PER_NODE_MINUTE})")
+    if len(rss) > 1:
+        after = [r for t, r in rss if t >= 60.0] or [rss[-1][1]]
+        print(f"  RSS: {rss[0][1]:.1f} MiB at start, {after[0]:.1f} after the first minute, {rss[-1][1]:.1f} at "
+              f"the end ({rss[-1][1] - after[0]:+.1f} MiB since the first minute; max-min {max(after) - min(after):.1f})")
+    result = {
+        "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
+        "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
+        "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
+        "unsent": unsent, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
+        "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
+        "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
+    }
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / f"bench_load-{args.nodes}-{args.rerun}{'-soak' if args.soak else ''}.json"
+    out.write_text(json.dumps(result, indent=1))
+    print(f"  written: {out}")
     if tmp is not None:
         tmp.cleanup()
-    return 0
+    return 0 if no_loss else 1
 
 
 if __name__ == "__main__":

@@ -35,18 +35,24 @@ class _Batch:
 
 
 class DeviceTime:
-    """The ``device_time`` column of a chunk (the SDK's ``TimeColumnLike`` interface), from int64 ns."""
+    """The ``device_time`` column of a chunk (the SDK's ``TimeColumnLike`` interface), from int64 ns;
+    made once and given to every entity that shares the rows."""
 
-    __slots__ = ("_array",)
+    __slots__ = ("_array", "n")
 
     def __init__(self, t_ns: np.ndarray) -> None:
-        self._array = pa.array(np.asarray(t_ns, dtype=np.int64), _DURATION)
+        self._array = pa.array(np.ascontiguousarray(t_ns, dtype=np.int64).view("timedelta64[ns]"))
+        self.n = len(self._array)
 
     def timeline_name(self) -> str:
         return TIMELINE
 
     def as_arrow_array(self) -> pa.Array:
         return self._array
+
+
+def _times(t: np.ndarray | DeviceTime) -> DeviceTime:
+    return t if isinstance(t, DeviceTime) else DeviceTime(t)
 
 
 class ColumnWriter:
@@ -69,23 +75,24 @@ class ColumnWriter:
         self._s_desc = s.component_descriptor()
         self.chunks = 0  # send_columns calls made
 
-    def transforms(self, path: str, t_ns: np.ndarray, q_wxyz: np.ndarray, translation: np.ndarray) -> None:
+    def transforms(self, path: str, t_ns: np.ndarray | DeviceTime, q_wxyz: np.ndarray, translation: np.ndarray) -> None:
         """One chunk of ``Transform3D`` rows: device times (N,) int64 ns, quaternions (N, 4) ``[w, x, y, z]``
         (sent as Rerun's ``xyzw``, float32) and the same translation (3,) metres on every row (the 0.41
         viewer places a row only with a translation of its own; in one chunk it compresses to little)."""
-        n = len(t_ns)
+        times = _times(t_ns)
+        n = times.n
         q = np.ascontiguousarray(wxyz_to_xyzw(np.asarray(q_wxyz, dtype=np.float32).reshape(n, 4)))
         tr = np.broadcast_to(np.asarray(translation, dtype=np.float32).reshape(1, 3), (n, 3)).reshape(-1)
         qa = pa.FixedSizeListArray.from_arrays(pa.array(q.reshape(-1), _F32), type=self._q_type)
         ta = pa.FixedSizeListArray.from_arrays(pa.array(tr, _F32), type=self._t_type)
         offsets = np.arange(n + 1, dtype=np.int32)
         ComponentColumn = self._rr.ComponentColumn
-        self.rec.send_columns(path, indexes=[DeviceTime(t_ns)],
+        self.rec.send_columns(path, indexes=[times],
                               columns=[ComponentColumn(self._q_desc, _Batch(qa), offsets=offsets),
                                        ComponentColumn(self._t_desc, _Batch(ta), offsets=offsets)])
         self.chunks += 1
 
-    def scalars(self, path: str, t_ns: np.ndarray, values: np.ndarray) -> None:
+    def scalars(self, path: str, t_ns: np.ndarray | DeviceTime, values: np.ndarray) -> None:
         """One chunk of ``Scalars``: device times (N,) int64 ns, values (N,) or (N, k) (k series).
 
         Rerun stores scalars as float64 only; the values are rounded to float32 first (7 significant
@@ -93,14 +100,15 @@ class ColumnWriter:
         float64 zero, and the file's compression makes that half almost free (a third less file).
         """
         v = np.asarray(values, dtype=np.float32).astype(np.float64)
-        n = len(t_ns)
+        times = _times(t_ns)
+        n = times.n
         k = 1 if v.ndim == 1 else v.shape[1]
         offsets = np.arange(0, n * k + 1, k, dtype=np.int32)
         col = self._rr.ComponentColumn(self._s_desc, _Batch(pa.array(v.reshape(-1), _F64)), offsets=offsets)
-        self.rec.send_columns(path, indexes=[DeviceTime(t_ns)], columns=[col])
+        self.rec.send_columns(path, indexes=[times], columns=[col])
         self.chunks += 1
 
-    def columns(self, path: str, t_ns: np.ndarray, columns: Any) -> None:
+    def columns(self, path: str, t_ns: np.ndarray | DeviceTime, columns: Any) -> None:
         """Any archetype's columns (``rr.X.columns(...)``) for device times (N,) int64 ns."""
-        self.rec.send_columns(path, indexes=[DeviceTime(t_ns)], columns=columns)
+        self.rec.send_columns(path, indexes=[_times(t_ns)], columns=columns)
         self.chunks += 1

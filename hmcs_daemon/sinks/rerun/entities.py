@@ -37,7 +37,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from hmcs_daemon.sinks.base import NodeOutput
-from hmcs_daemon.sinks.rerun.columns import ColumnWriter
+from hmcs_daemon.sinks.rerun.columns import ColumnWriter, DeviceTime
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
 
 log = logging.getLogger(__name__)
@@ -272,11 +272,12 @@ class EntityWriter:
                 return 0
         n = len(rows)
         tns = np.round(t * 1e9).astype(np.int64)
+        times = DeviceTime(tns)
         lay = self.layout
 
         eul = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
         eul = self._unwrap(st, eul)
-        self.cols.scalars(lay.node_series(name, "euler"), tns, eul)
+        self.cols.scalars(lay.node_series(name, "euler"), times, eul)
 
         # diagnostic series: every k-th row of the node
         if self._every > 1:
@@ -287,12 +288,13 @@ class EntityWriter:
         else:
             diag, dtns = rows, tns
         if diag:
+            dtimes = times if len(dtns) == n else DeviceTime(dtns)
             self._internals(st, name, diag, dtns)
             if self._raw:
                 m = len(diag)
-                self.cols.scalars(lay.node_series(name, "gyr"), dtns,
+                self.cols.scalars(lay.node_series(name, "gyr"), dtimes,
                                   np.array([o.sample.gyr for o in diag], dtype=float).reshape(m, 3))
-                self.cols.scalars(lay.node_series(name, "acc"), dtns,
+                self.cols.scalars(lay.node_series(name, "acc"), dtimes,
                                   np.array([o.sample.acc for o in diag], dtype=float).reshape(m, 3))
                 has_mag = [i for i, o in enumerate(diag) if o.sample.mag is not None]
                 if has_mag:
