@@ -101,9 +101,9 @@ def test_one_panel_per_joint_with_named_distinct_series(logged):
 
 def test_host_and_subject_prefixes_reach_every_path_and_view():
     lay = EntityLayout(host="lab1", subjects={"upper_arm": "alice", "forearm": "alice"})
-    assert lay.node_transform("forearm") == "/hosts/lab1/subjects/alice/world/nodes/forearm"
+    assert lay.node_transform("forearm") == "/hosts/lab1/world/subjects/alice/nodes/forearm"
     assert lay.node_series("forearm", "euler") == "/hosts/lab1/subjects/alice/nodes/forearm/euler"
-    assert lay.bones("alice") == "/hosts/lab1/subjects/alice/world/skeleton/bones"
+    assert lay.bones("alice") == "/hosts/lab1/world/subjects/alice/skeleton/bones"
     assert lay.joint_angle("elbow", "alice") == "/hosts/lab1/subjects/alice/joints/elbow"
     assert lay.sink_health("dropped") == "/hosts/lab1/sink/dropped"
     assert EntityLayout().node_transform("forearm") == "/world/nodes/forearm"

@@ -62,9 +62,8 @@ def default_blueprint(layout: EntityLayout | None = None, nodes: Sequence[str] =
     # the shoulder at 1.4 m and the row of node boxes beside it (the writer's NODE_ROW_ORIGIN)
     eye = rrb.EyeControls3D(position=[0.85, -1.05, 1.45], look_target=[0.05, -0.3, 1.05], eye_up=[0, 0, 1])
     worlds = [s for s in subjects if s is None or any(lay.subject_of(n) == s for n in nodes)]
-    bodies = [rrb.Spatial3DView(name="Body (ENU, metres)" if s is None else f"{s} (ENU, metres)",
-                                origin=lay.world(s), eye_controls=eye) for s in worlds]
-    body = bodies[0] if len(bodies) == 1 else rrb.Tabs(*bodies, name="Bodies")
+    body = rrb.Spatial3DView(name="Body (ENU, metres)" if len(subjects) == 1 else "Bodies (ENU, metres)",
+                             origin=lay.world(), eye_controls=eye)
     joint_views = []
     for subject, names in (joints or {}).items():
         who = "" if subject is None else f"{subject} "

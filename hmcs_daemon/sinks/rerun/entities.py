@@ -156,10 +156,10 @@ class EntityWriter:
         return {s: list(b.joint_keys) for s, b in self.bodies.items()}
 
     # ------------------------------------------------------------------ static parts
-    def _world(self, subject: str | None) -> None:
+    def _world(self) -> None:
         import rerun as rr
 
-        path = self.layout.world(subject)
+        path = self.layout.world()
         if path not in self._worlds:
             self._worlds.add(path)
             self.rec.log(path, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -172,7 +172,7 @@ class EntityWriter:
         else:
             index = len(self._hint) + sum(1 for n in self.nodes if n not in self._hint)
         lay = self.layout
-        self._world(lay.subject_of(name))
+        self._world()
         pos = np.array([NODE_ROW_ORIGIN[0] + NODE_ROW_SPACING * index, NODE_ROW_ORIGIN[1], NODE_ROW_ORIGIN[2]],
                        dtype=np.float32)
         st = _Node(index=index, position=pos, path=lay.node_transform(name))
@@ -461,6 +461,7 @@ class EntityWriter:
         lay = self.layout
         t = np.array([r.t_dev for r in rows], dtype=float)
         tns = np.round(t * 1e9).astype(np.int64)
+        times = DeviceTime(tns)
         pos = np.array([[np.asarray(r.joints[j], dtype=float).reshape(3) for j in names] for r in rows])  # (n, J, 3)
         idx = {j: i for i, j in enumerate(names)}
         bones = self._bones
@@ -475,30 +476,38 @@ class EntityWriter:
             per_row = 1
         if not body.static_done:
             body.static_done = True
-            self._world(subject)
+            self._world()
             self.rec.log(lay.bones(subject), rr.LineStrips3D.from_fields(radii=[0.015], colors=[(200, 200, 200)]),
                          static=True)
             self.rec.log(lay.joints(subject), rr.Points3D.from_fields(radii=[0.025], colors=[(250, 200, 40)]),
                          static=True)
         if per_row:
-            self.cols.columns(lay.bones(subject), tns,
+            self.cols.columns(lay.bones(subject), times,
                               rr.LineStrips3D.columns(strips=strips.astype(np.float32)).partition([per_row] * n))
-        self.cols.columns(lay.joints(subject), tns,
+        self.cols.columns(lay.joints(subject), times,
                           rr.Points3D.columns(positions=pos.reshape(-1, 3).astype(np.float32)).partition([len(names)] * n))
-        # joint angles: "elbow.flexion" and "elbow.pronation" go to one entity "joints/elbow"
-        by_joint: dict[str, list[str]] = {}
-        for key in rows[0].angles:
-            joint, _, angle = key.partition(".")
-            by_joint.setdefault(joint, []).append(key)
-        for joint, keys in by_joint.items():
+        # joint angles: "elbow.flexion" and "elbow.pronation" go to one entity "joints/elbow"; each
+        # joint's columns keep the order they were first met in (an angle met later is added at the end,
+        # NaN where a row lacks it), so every chunk of the entity has the same columns
+        changed: set[str] = set()
+        for r in rows:
+            for key in r.angles:
+                joint = key.partition(".")[0]
+                keys = body.joint_keys.setdefault(joint, [])
+                if key not in keys:
+                    keys.append(key)
+                    changed.add(joint)
+        for joint, keys in body.joint_keys.items():
             path = lay.joint_angle(joint, subject)
-            if body.joint_keys.get(joint) != keys:
-                body.joint_keys[joint] = keys
+            if joint in changed:
                 labels = [f"{joint} {k.partition('.')[2] or k}" for k in keys]
                 self.rec.log(path, rr.SeriesLines(names=labels, colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
                              static=True)
-            vals = np.array([[float(r.angles.get(k, np.nan)) for k in keys] for r in rows], dtype=float)
-            self.cols.scalars(path, tns, vals[:, 0] if len(keys) == 1 else vals)
+            has = [i for i, r in enumerate(rows) if any(k in r.angles for k in keys)]  # rows with this joint
+            if not has:
+                continue
+            vals = np.array([[float(rows[i].angles.get(k, np.nan)) for k in keys] for i in has], dtype=float)
+            self.cols.scalars(path, tns[has] if len(has) < n else times, vals[:, 0] if len(keys) == 1 else vals)
 
 
 def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:

@@ -1,9 +1,11 @@
 """Where each thing goes in a Rerun recording: entity paths for one host and one body, or several.
 
 One host, one body (the default): ``/world/nodes/<node>``, ``/nodes/<node>/...``, ``/world/skeleton/...``,
-``/joints/<angle>``. Several bodies: the paths of a subject's nodes and skeleton gain
-``/subjects/<subject>`` in front. Several hosts: every path gains ``/hosts/<host>`` in front of that
-(``/hosts/<host>/subjects/<subject>/world/nodes/<node>``). The timeline is ``device_time``.
+``/joints/<joint>``. Several bodies: a subject's paths gain ``/subjects/<subject>`` after the root of
+their tree, so every subject stands in the one 3D world: ``/world/subjects/<subject>/nodes/<node>``,
+``/world/subjects/<subject>/skeleton/...``, ``/subjects/<subject>/nodes/<node>/...``,
+``/subjects/<subject>/joints/<joint>``. Several hosts: every path gains ``/hosts/<host>`` first
+(``/hosts/<host>/world/subjects/<subject>/nodes/<node>``). The timeline is ``device_time``.
 """
 
 from __future__ import annotations
@@ -58,36 +60,42 @@ class EntityLayout:
         """``""`` or ``/hosts/<host>``: the part of every path that names the host."""
         return "" if self.host is None else f"/hosts/{self.host}"
 
+    @staticmethod
+    def _subject_part(subject: str | None) -> str:
+        return "" if not subject else f"/subjects/{_check_part('subject', subject)}"
+
     def root(self, subject: str | None = None) -> str:
-        """``host_root`` plus ``/subjects/<subject>`` when a subject is given (``""`` for neither)."""
-        if subject is None:
-            return self.host_root
-        return f"{self.host_root}/subjects/{_check_part('subject', subject)}"
+        """The root of a subject's time series: ``host_root`` plus ``/subjects/<subject>`` when named."""
+        return self.host_root + self._subject_part(subject)
 
     def subject_of(self, node: str) -> str | None:
         """The subject a node belongs to, or ``None``."""
-        return self.subjects.get(node)
+        return self.subjects.get(node) or None
 
     def subject_names(self) -> list[str]:
         """Every named subject, in the order first met in :attr:`subjects`."""
         return list(dict.fromkeys(self.subjects.values()))
 
     # ------------------------------------------------------------------ 3D world
-    def world(self, subject: str | None = None) -> str:
-        """The 3D space of one subject (``ViewCoordinates`` right-handed, Z up, logged there)."""
-        return f"{self.root(subject)}/world"
+    def world(self) -> str:
+        """The host's 3D space, shared by every subject (``ViewCoordinates`` right-handed, Z up)."""
+        return f"{self.host_root}/world"
+
+    def subject_world(self, subject: str | None = None) -> str:
+        """A subject's part of the 3D space: ``.../world`` or ``.../world/subjects/<subject>``."""
+        return self.world() + self._subject_part(subject)
 
     def node_transform(self, node: str) -> str:
         """The node's ``Transform3D`` (orientation) with its box and axes."""
-        return f"{self.world(self.subject_of(node))}/nodes/{_check_part('node', node)}"
+        return f"{self.subject_world(self.subject_of(node))}/nodes/{_check_part('node', node)}"
 
     def bones(self, subject: str | None = None) -> str:
         """Skeleton bones (``LineStrips3D``, metres ENU)."""
-        return f"{self.world(subject)}/skeleton/bones"
+        return f"{self.subject_world(subject)}/skeleton/bones"
 
     def joints(self, subject: str | None = None) -> str:
         """Skeleton joint positions (``Points3D``, metres ENU)."""
-        return f"{self.world(subject)}/skeleton/joints"
+        return f"{self.subject_world(subject)}/skeleton/joints"
 
     # ------------------------------------------------------------------ time series
     def joint_angles(self, subject: str | None = None) -> str:

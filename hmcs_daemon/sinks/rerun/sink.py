@@ -44,6 +44,10 @@ KEEP_RECENT_S = 2.0
 class RerunSink(Sink):
     """Streams every node's output (and the skeleton) to Rerun without holding up acquisition.
 
+    It queues itself (``queued = True``, see :mod:`hmcs_daemon.sinks.base`): each of its outputs has
+    its own thread, queue and policy, and :attr:`failure` / :attr:`shed` report them to the supervisor.
+    It counts as ``lossless`` when it writes a file.
+
     :param plan: the outputs (see :func:`~hmcs_daemon.sinks.rerun.plan.plan_outputs`); or give
         ``spawn``/``connect``/``save``/``serve`` as keyword arguments and the plan is made here.
     :param nodes: node names known in advance (for the blueprint's per-node views and colours).
@@ -151,6 +155,36 @@ class RerunSink(Sink):
         if stream is None and plan.viewer_url is not None:
             self._watcher = threading.Thread(target=self._watch, name="hmcs-rerun-watch", daemon=True)
             self._watcher.start()
+
+    # ------------------------------------------------------------------ the Sink interface
+    queued = True
+
+    @property
+    def lossless(self) -> bool:  # type: ignore[override]
+        """True when the sink writes a file (the kind the outputs policy and the status line use)."""
+        return self.file is not None
+
+    @property
+    def name(self) -> str:
+        """``Rerun`` and where its data goes, e.g. ``Rerun file x.rrd + viewer at URL``."""
+        return "Rerun " + " + ".join(o.name for o in self.outputs) if self.outputs else "Rerun"
+
+    @property
+    def failure(self) -> str | None:
+        """Why the sink failed, or ``None``: a file output that stopped or did not read back, or a
+        connected viewer that stopped answering."""
+        for o in self.outputs:
+            if o.lossless and o.failed is not None:
+                return f"{o.name}: {o.failed}"
+        for path, why in self._verified.items():
+            if why is not None:
+                return f"file {path} is incomplete: {why}"
+        return self._lost
+
+    @property
+    def shed(self) -> int:
+        """Rows the live view shed because it could not keep up (not a failure)."""
+        return self.live.shed if self.live is not None else 0
 
     # ------------------------------------------------------------------ outputs
     @property
@@ -288,9 +322,10 @@ class RerunSink(Sink):
                 o.put(out)
 
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
-                        subject: str | None = None) -> None:
-        """Queue a body's joint positions (m, ENU) and joint angles (deg) at device time ``t_dev``."""
-        row = SkeletonRow(float(t_dev), joints, angles, subject)
+                        subject: str = "") -> None:
+        """Queue a body's joint positions (m, ENU) and joint angles (deg) at device time ``t_dev``;
+        ``subject`` names the body when there are several (``""``: the single body)."""
+        row = SkeletonRow(float(t_dev), joints, angles, subject or None)
         for o in (self.file, self.live, self._fallback):
             if o is not None:
                 o.put(row)
@@ -316,11 +351,7 @@ class RerunSink(Sink):
     @property
     def failed(self) -> bool:
         """True when a file output failed or is incomplete, or a connected viewer was lost."""
-        if self._lost is not None:
-            return True
-        if any(o.lossless and o.failed is not None for o in self.outputs):
-            return True
-        return any(why is not None for why in self._verified.values())
+        return self.failure is not None
 
     def stats(self) -> dict[str, Any]:
         """Totals over the outputs (``dropped``, ``queued``, ``written``, ``errors``) and each output's own."""
