@@ -52,7 +52,7 @@ def load_config(path: str | None):
 
 def rerun_plan(cfg, args):
     """The Rerun output plan from the command line, else from the config; ``None`` for no Rerun."""
-    from hmcs_daemon.sinks.rerun_sink import display_available, plan_outputs
+    from hmcs_daemon.sinks.rerun import display_available, plan_outputs
 
     if getattr(args, "no_rerun", False):
         return None
@@ -84,20 +84,33 @@ def rerun_plan(cfg, args):
         raise ConfigError(f"Rerun output: {err}") from None
 
 
-def open_sinks(cfg, args, err=sys.stderr) -> list:
+def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
     """Rerun and CSV sinks as asked for, and the body tracker feeding them the skeleton; prints where
-    the data goes."""
+    the data goes. ``replay``: the Rerun outputs wait for room instead of dropping (back-pressure).
+
+    :raises hmcs_daemon.errors.OutputError: a Rerun file that cannot be written or a viewer that does
+        not answer (one line naming it and the fix).
+    """
     from hmcs_daemon.subjects import all_bones, body_trackers
 
     sinks = []
     trackers = body_trackers(cfg)  # one per body (subject)
     plan = rerun_plan(cfg, args)
     if plan is not None:
-        from hmcs_daemon.sinks.rerun_sink import RerunSink
+        from hmcs_daemon.errors import OutputError
+        from hmcs_daemon.sinks.rerun import EntityLayout, RerunSink, ViewerUnreachable
 
+        subjects = {n.name: cfg.subject_of(n.name) for n in cfg.nodes if cfg.subject_of(n.name)}
+        try:
+            rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers),
+                                layout=EntityLayout(subjects=subjects), replay=replay,
+                                diagnostics_every=cfg.outputs.rerun.diagnostics_every)
+        except ViewerUnreachable as e:
+            raise OutputError(str(e)) from None
+        except OSError as e:
+            raise OutputError(e.strerror or str(e)) from None
         for line in plan.messages:
             print(f"hmcs: {line}", file=err)
-        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers))
         sinks.append(rr_sink)
         for tracker in trackers:
             tracker.sinks.append(rr_sink)
@@ -261,12 +274,14 @@ def finish(sup, err=sys.stderr) -> int:
 
 
 def report_saved(sinks: list, sup, err=sys.stderr) -> None:
-    """``saved PATH`` for each Rerun file whose output did not fail."""
-    failed = {o.name for o in sup.failed_outputs}
+    """What each Rerun output delivered: ``saved PATH`` only for a file completely written that reads
+    back, the rows a viewer got, shed or missed (the failures themselves come from :func:`finish`)."""
+    from hmcs_daemon.sinks.rerun import RerunSink
+
     for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None and sink.name not in failed:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
+        if isinstance(sink, RerunSink):
+            for line in sink.summary():
+                print(f"hmcs: {line}", file=err)
 
 
 # ------------------------------------------------------------------------------------ command
