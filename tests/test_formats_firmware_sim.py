@@ -27,10 +27,13 @@ def sim(tmp_path_factory):
     obj = d / "hmcs_frame.o"
     subprocess.run([gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-c", str(FW / "hmcs_node" / "hmcs_frame.c"),
                     "-o", str(obj)], check=True, capture_output=True)
+    chips = d / "hmcs_chips.o"
+    subprocess.run([gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-c", str(FW / "chips" / "hmcs_chips.c"),
+                    "-o", str(chips)], check=True, capture_output=True)
     exe = d / "sim"
     subprocess.run([gxx, "-std=c++11", "-O2", "-Wall", "-Wextra", "-Werror", f"-I{FW / 'host' / 'sim'}",
-                    f"-I{FW / 'hmcs_node'}", str(FW / "host" / "sim" / "sim_main.cpp"), str(obj), "-o", str(exe)],
-                   check=True, capture_output=True)
+                    f"-I{FW / 'hmcs_node'}", f"-I{FW / 'chips'}", str(FW / "host" / "sim" / "sim_main.cpp"), str(obj),
+                    str(chips), "-o", str(exe)], check=True, capture_output=True)
     return exe
 
 

@@ -5,13 +5,20 @@
  *   - ESP32 (original, with Bluetooth Classic): frames go out over SPP with BluetoothSerial; pair the
  *     host with "hmcs-node-<id>" and bind it (sudo rfcomm bind 0 <MAC> 1 -> /dev/rfcomm0).
  *   - Any board with a spare hardware UART (Serial1: Leonardo, Mega, Pro Micro, STM32, RP2040) and an
- *     HC-05 on it. Set the HC-05 to 115200 baud first (AT mode: AT+UART=115200,0,0): a frame stream
- *     needs 35 kbit/s. Define HMCS_LINK to use another port (an Uno has only Serial: disconnect the
- *     HC-05 while uploading).
+ *     HC-05 on it; messages go to Serial (the USB console). Set the HC-05 to 115200 baud first (AT
+ *     mode: AT+UART=115200,0,0): a frame stream needs 35 kbit/s. Define HMCS_LINK to use another port.
+ *   - An AVR with one UART (Uno, Nano, Pro Mini: ATmega328P): the frames go on Serial, which it shares
+ *     with the USB console, so the sketch prints no messages (they would corrupt the frame stream) and
+ *     the HC-05 must be disconnected while uploading.
  * Wiring: MPU6050 SDA/SCL on the board's I2C pins (GY-521, GY-86, GY-87). On GY-86/GY-87 the HMC5883L
  * sits behind the MPU6050's auxiliary bus; this sketch enables the MPU6050's I2C bypass to reach it.
  * Optionally wire the MPU6050 INT pin and define HMCS_INT_PIN for interrupt-stamped samples; otherwise
- * the sketch polls the data-ready bit in INT_STATUS.
+ * the sketch polls the data-ready bit in INT_STATUS. Define HMCS_BUSY_PIN to have a pin high while a
+ * sample is read and its frame queued (for a logic analyser, or the simulator's cycle count).
+ *
+ * WHO_AM_I other than 0x68: the sketch says so on the console and carries on, because many boards sold
+ * as MPU6050 carry a register-compatible chip (MPU-6500 0x70, MPU-9250 0x71, clones 0x72, 0x98) whose
+ * registers used here are the same; a chip that does not answer at all is retried every second.
  *
  * Register values follow the MPU-6000/6050 register map rev 4.2 and the HMC5883L/QMC5883L datasheets
  * (collected in docs/protocol.md and the project's sensor notes). Wire format: hmcs_frame.h.
@@ -37,11 +44,18 @@ static BluetoothSerial SerialBT;
 #define HMCS_LINK SerialBT
 #define HMCS_LINK_IS_BT 1
 #endif
+#if !defined(HMCS_LINK) && defined(ARDUINO_ARCH_AVR) && !defined(HAVE_HWSERIAL1)
+#define HMCS_LINK Serial /* one UART (ATmega328P): frames only, no console */
+#define HMCS_CONSOLE 0
+#endif
 #ifndef HMCS_LINK
 #define HMCS_LINK Serial1
 #endif
 #ifndef HMCS_LINK_IS_BT
 #define HMCS_LINK_IS_BT 0
+#endif
+#ifndef HMCS_CONSOLE
+#define HMCS_CONSOLE 1 /* messages on Serial, which the link does not use */
 #endif
 #define LINK_BAUD 115200
 
@@ -89,12 +103,29 @@ static volatile bool isr_ready = false;
 static void on_data_ready() { isr_stamp_us = micros(); isr_ready = true; }
 #endif
 
-static void debug(const char *msg)
+/* A message on the console (Serial); the link carries binary frames only. Flash strings (F()) keep
+ * the messages out of RAM, which is 2 KB on an ATmega328P. */
+static void debug(const __FlashStringHelper *msg)
 {
-#if HMCS_LINK_IS_BT
-    Serial.println(msg); /* USB console; the link carries binary frames only */
+#if HMCS_CONSOLE
+    Serial.println(msg);
 #else
     (void)msg;
+#endif
+}
+
+static void debug_hex(const __FlashStringHelper *msg, uint8_t value, const __FlashStringHelper *tail)
+{
+#if HMCS_CONSOLE
+    static const char digits[] = "0123456789abcdef";
+    char hex[5] = {'0', 'x', digits[value >> 4], digits[value & 0x0F], 0};
+    Serial.print(msg);
+    Serial.print(hex);
+    Serial.println(tail);
+#else
+    (void)msg;
+    (void)value;
+    (void)tail;
 #endif
 }
 
@@ -135,10 +166,8 @@ static bool mpu_init()
     delay(100);
     write_reg(MPU_ADDR, MPU_PWR_MGMT_1, 0x01); /* wake, clock = PLL on the X gyro */
     int who = read_reg(MPU_ADDR, MPU_WHO_AM_I);
-    if (who != 0x68) {
-        debug("MPU6050 WHO_AM_I is not 0x68 (missing chip or a clone)");
-        if (who < 0) return false;
-    }
+    if (who < 0) return false;
+    if (who != 0x68) debug_hex(F("MPU6050 WHO_AM_I is "), (uint8_t)who, F(", not 0x68: carrying on (a compatible clone?)"));
     write_reg(MPU_ADDR, MPU_CONFIG, 0x03);     /* DLPF 44 Hz accel / 42 Hz gyro, 1 kHz internal rate */
     write_reg(MPU_ADDR, MPU_SMPLRT_DIV, 9);    /* 1 kHz / (1 + 9) = 100 Hz */
     write_reg(MPU_ADDR, MPU_GYRO_CONFIG, GYRO_FS_SEL << 3);
@@ -169,7 +198,7 @@ static MagKind mag_init()
         write_reg(QMC_ADDR, QMC_CTRL1, (uint8_t)((0 << 6) | (QMC_RNG << 4) | (2 << 2) | 0x01)); /* OSR 512, 100 Hz, continuous */
         return MAG_QMC;
     }
-    debug("no HMC5883L or QMC5883L found: sending 6-axis frames");
+    debug(F("no HMC5883L or QMC5883L found: sending 6-axis frames"));
     return MAG_NONE;
 }
 
@@ -181,12 +210,19 @@ void setup()
     snprintf(name, sizeof name, "hmcs-node-%d", HMCS_NODE_ID);
     HMCS_LINK.begin(name);
 #else
+#if HMCS_CONSOLE
+    Serial.begin(115200);
+#endif
     HMCS_LINK.begin(LINK_BAUD);
+#endif
+#ifdef HMCS_BUSY_PIN
+    pinMode(HMCS_BUSY_PIN, OUTPUT);
+    digitalWrite(HMCS_BUSY_PIN, LOW);
 #endif
     Wire.begin();
     Wire.setClock(I2C_HZ);
     while (!mpu_init()) {
-        debug("MPU6050 not answering at 0x68; retrying");
+        debug(F("MPU6050 not answering at 0x68; retrying"));
         delay(1000);
     }
     mag_kind = mag_init();
@@ -195,6 +231,9 @@ void setup()
     pinMode(HMCS_INT_PIN, INPUT);
     attachInterrupt(digitalPinToInterrupt(HMCS_INT_PIN), on_data_ready, RISING);
 #endif
+    /* A sample taken during the set-up delays is stale: clear its DATA_RDY so that the first frame
+     * holds a fresh sample stamped when it was taken. */
+    read_reg(MPU_ADDR, MPU_INT_STATUS);
 }
 
 static uint8_t read_magnetometer()
@@ -224,21 +263,9 @@ static uint8_t read_magnetometer()
     return flags;
 }
 
-void loop()
+/* Read one sample (the MPU6050 burst, then the magnetometer) and queue its frame on the link. */
+static void send_sample(uint32_t t_us)
 {
-    uint32_t t_us;
-#ifdef HMCS_INT_PIN
-    if (!isr_ready) return;
-    noInterrupts();
-    t_us = isr_stamp_us;
-    isr_ready = false;
-    interrupts();
-    read_reg(MPU_ADDR, MPU_INT_STATUS); /* clears the interrupt */
-#else
-    int status = read_reg(MPU_ADDR, MPU_INT_STATUS); /* reading clears DATA_RDY_INT */
-    if (status < 0 || !(status & 0x01)) return;
-    t_us = micros();
-#endif
     uint8_t mpu[14];
     if (!read_regs(MPU_ADDR, MPU_ACCEL_XOUT_H, mpu, 14)) return; /* one burst: one sampling instant */
     uint8_t flags = read_magnetometer();
@@ -257,4 +284,31 @@ void loop()
     if (HMCS_LINK.availableForWrite() < (int)n) return;
 #endif
     HMCS_LINK.write(frame, n);
+}
+
+void loop()
+{
+    uint32_t t_us;
+#ifdef HMCS_INT_PIN
+    if (!isr_ready) return;
+    noInterrupts();
+    t_us = isr_stamp_us;
+    isr_ready = false;
+    interrupts();
+#ifdef HMCS_BUSY_PIN
+    digitalWrite(HMCS_BUSY_PIN, HIGH);
+#endif
+    read_reg(MPU_ADDR, MPU_INT_STATUS); /* clears the interrupt */
+#else
+    int status = read_reg(MPU_ADDR, MPU_INT_STATUS); /* reading clears DATA_RDY_INT */
+    if (status < 0 || !(status & 0x01)) return;
+    t_us = micros();
+#ifdef HMCS_BUSY_PIN
+    digitalWrite(HMCS_BUSY_PIN, HIGH);
+#endif
+#endif
+    send_sample(t_us);
+#ifdef HMCS_BUSY_PIN
+    digitalWrite(HMCS_BUSY_PIN, LOW);
+#endif
 }

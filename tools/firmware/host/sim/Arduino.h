@@ -10,6 +10,10 @@
 
 typedef uint8_t byte;
 
+/* Flash strings: plain strings on the host. */
+class __FlashStringHelper;
+#define F(s) (reinterpret_cast<const __FlashStringHelper *>(s))
+
 extern uint64_t sim_now_us;
 
 inline uint32_t micros() { return (uint32_t)sim_now_us; }
@@ -18,8 +22,12 @@ inline void delay(uint32_t ms) { sim_now_us += 1000ull * ms; }
 inline void delayMicroseconds(uint32_t us) { sim_now_us += us; }
 
 #define INPUT 0
+#define OUTPUT 1
+#define LOW 0
+#define HIGH 1
 #define RISING 3
 inline void pinMode(int, int) {}
+inline void digitalWrite(int, int) {}
 inline int digitalPinToInterrupt(int pin) { return pin; }
 inline void attachInterrupt(int, void (*)(void), int) {}
 inline void noInterrupts() {}
@@ -30,7 +38,14 @@ public:
     void begin(long) {}
     int availableForWrite();
     size_t write(const uint8_t *data, size_t n);
-    void println(const char *msg) { fprintf(stderr, "# %s\n", msg); }
+    /* the console: "# " lines on stderr */
+    void print(const __FlashStringHelper *msg) { print(reinterpret_cast<const char *>(msg)); }
+    void print(const char *msg) { if (!line_) fputs("# ", stderr); fputs(msg, stderr); line_ = true; }
+    void println(const __FlashStringHelper *msg) { println(reinterpret_cast<const char *>(msg)); }
+    void println(const char *msg) { print(msg); fputc('\n', stderr); line_ = false; }
+
+private:
+    bool line_ = false;
 };
 
 extern SimSerial Serial;
