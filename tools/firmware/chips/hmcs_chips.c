@@ -41,6 +41,7 @@
 
 static uint64_t mpu_period_ns(const hmcs_mpu *m)
 {
+    if (m->period_override_ns) return m->period_override_ns;
     int dlpf = m->regs[MPU_CONFIG] & 0x07;
     uint64_t base_hz = (dlpf >= 1 && dlpf <= 6) ? 1000u : 8000u; /* gyro output rate */
     return 1000000000ull * (1u + m->regs[MPU_SMPLRT_DIV]) / base_hz;
@@ -124,12 +125,11 @@ static uint8_t mpu_read(hmcs_bus *b, uint8_t reg)
     return m->regs[reg];
 }
 
-static void mpu_after_read(hmcs_bus *b)
+static void mpu_after_read(hmcs_bus *b, uint8_t reg)
 {
-    uint8_t cfg = b->mpu.regs[MPU_INT_PIN_CFG];
-    int cleared = (cfg & 0x10) ? b->n_read > 0 : 0; /* INT_RD_CLEAR: any read clears */
-    for (int i = 0; i < b->n_read && !cleared; i++) cleared = b->read_regs[i] == MPU_INT_STATUS;
-    if (cleared) b->mpu.regs[MPU_INT_STATUS] = 0;
+    /* INT_STATUS clears when read (or on any read with INT_RD_CLEAR); a sample after this byte sets it
+     * again, even within the same transaction */
+    if (reg == MPU_INT_STATUS || (b->mpu.regs[MPU_INT_PIN_CFG] & 0x10)) b->mpu.regs[MPU_INT_STATUS] = 0;
 }
 
 static int bypass_on(const hmcs_bus *b)
@@ -218,20 +218,13 @@ static uint8_t hmc_next(uint8_t reg)
     return (uint8_t)(reg + 1);
 }
 
-static void hmc_after_read(hmcs_bus *b)
+static void hmc_after_read(hmcs_bus *b, uint8_t reg)
 {
     hmcs_hmc *h = &b->hmc;
-    int touched = 0;
-    for (int i = 0; i < b->n_read; i++) {
-        uint8_t r = b->read_regs[i];
-        if (r >= HMC_DATA && r < HMC_DATA + 6) {
-            h->data_read |= (uint8_t)(1u << (r - HMC_DATA));
-            touched = 1;
-        }
-    }
-    if (!touched) return;
+    if (reg < HMC_DATA || reg >= HMC_DATA + 6) return;
     h->regs[HMC_STATUS] &= (uint8_t)~0x01u;
-    if (h->data_read == 0x3F) {
+    h->data_read |= (uint8_t)(1u << (reg - HMC_DATA));
+    if (h->data_read == 0x3F) { /* all six read: unlock, and show a result held meanwhile */
         h->data_read = 0;
         h->locked = 0;
         if (h->have_pending) {
@@ -312,14 +305,10 @@ static uint8_t qmc_next(const hmcs_bus *b, uint8_t reg)
     return (uint8_t)(reg + 1);
 }
 
-static void qmc_after_read(hmcs_bus *b)
+static void qmc_after_read(hmcs_bus *b, uint8_t reg)
 {
-    int data = 0;
-    for (int i = 0; i < b->n_read; i++) {
-        if (b->read_regs[i] == QMC_DATA) b->qmc.dummy_done = 1;
-        if (b->read_regs[i] < QMC_DATA + 6) data = 1;
-    }
-    if (data) b->qmc.regs[QMC_STATUS] &= (uint8_t)~0x05u;
+    if (reg == QMC_DATA) b->qmc.dummy_done = 1;
+    if (reg < QMC_DATA + 6) b->qmc.regs[QMC_STATUS] &= (uint8_t)~0x05u; /* DRDY, DOR */
 }
 
 /* ---- the bus ---- */
@@ -353,20 +342,9 @@ static int present(const hmcs_bus *b, uint8_t addr)
     return (addr == HMCS_HMC_ADDR && b->mag == HMCS_MAG_HMC) || (addr == HMCS_QMC_ADDR && b->mag == HMCS_MAG_QMC);
 }
 
-static void end_read(hmcs_bus *b)
-{
-    if (b->sel && b->reading && b->n_read > 0) {
-        if (b->sel == HMCS_MPU_ADDR) mpu_after_read(b);
-        else if (b->sel == HMCS_HMC_ADDR) hmc_after_read(b);
-        else qmc_after_read(b);
-    }
-    b->n_read = 0;
-}
-
 int hmcs_bus_start(hmcs_bus *b, uint8_t addr7, int read)
 {
-    end_read(b); /* a repeated START ends the previous read phase */
-    b->starts++;
+    b->starts++; /* a START while a transfer is open is a repeated START: the pointer carries over */
     b->sel = 0;
     if (!present(b, addr7)) {
         b->naks++;
@@ -408,21 +386,23 @@ uint8_t hmcs_bus_read(hmcs_bus *b)
     uint8_t a = b->sel, reg = b->pointer[a], v;
     if (a == HMCS_MPU_ADDR) {
         v = mpu_read(b, reg);
+        mpu_after_read(b, reg);
         b->pointer[a] = (uint8_t)(reg + 1);
     } else if (a == HMCS_HMC_ADDR) {
         v = hmc_read(b, reg);
+        hmc_after_read(b, reg);
         b->pointer[a] = hmc_next(reg);
     } else {
         v = qmc_read(b, reg);
+        qmc_after_read(b, reg);
         b->pointer[a] = qmc_next(b, reg);
     }
-    if (b->n_read < sizeof b->read_regs) b->read_regs[b->n_read++] = reg;
+    b->reads++;
     return v;
 }
 
 void hmcs_bus_stop(hmcs_bus *b)
 {
-    end_read(b);
     b->sel = 0;
 }
 

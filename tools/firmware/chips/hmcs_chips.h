@@ -19,8 +19,9 @@
  *     a result replaces unread data, DRDY and DOR cleared by a data read, identity 0x0C = 0x01,
  *     0x0D = 0xFF reading 0 until register 0x00 has been read once, SET/RESET period register.
  *
- * Register side effects of a read (INT_STATUS clear, RDY clear, HMC lock) apply when the read
- * transaction ends (a STOP or a repeated START), as the Python fakes apply them after each read.
+ * Register side effects of a read (INT_STATUS clear, RDY and DRDY clear, the HMC lock) apply as each
+ * byte is read, so a sample that arrives later in the same transaction is not lost (the Python fakes
+ * apply them at the end of each read call, during which their time stands still).
  * Time is in nanoseconds of the caller's clock (the AVR's cycle counter in avr_sim); chip clocks are
  * exact multiples of it. Data come from callbacks, so a run can feed any raw counts.
  */
@@ -59,6 +60,7 @@ typedef struct {
     uint64_t next_ns;      /* next sample instant, HMCS_NO_SAMPLE while asleep */
     uint64_t last_ns;      /* the latest sample instant (INT pin pulse start) */
     uint32_t k;            /* samples taken since power-on */
+    uint64_t period_override_ns; /* 0: the period CONFIG and SMPLRT_DIV set; else this (rate sweeps) */
 } hmcs_mpu;
 
 typedef struct {
@@ -92,11 +94,8 @@ typedef struct {
     int reading;
     int pointer_set;       /* in a write, the first byte sets the register pointer */
     uint8_t pointer[128];  /* register pointer per address */
-    uint8_t first_read;
-    uint8_t n_read;
-    uint8_t read_regs[64];
     /* counters for the harness */
-    uint32_t starts, naks;
+    uint32_t starts, naks, reads;
 } hmcs_bus;
 
 /* mag: which magnetometer sits behind the MPU6050's bypass; who_am_i: the MPU6050's WHO_AM_I (0x68 for

@@ -57,7 +57,9 @@ static BluetoothSerial SerialBT;
 #ifndef HMCS_CONSOLE
 #define HMCS_CONSOLE 1 /* messages on Serial, which the link does not use */
 #endif
-#define LINK_BAUD 115200
+#ifndef HMCS_LINK_BAUD
+#define HMCS_LINK_BAUD 115200 /* the HC-05 set with AT+UART=115200,0,0 */
+#endif
 
 /* ---- registers ---- */
 #define MPU_ADDR 0x68
@@ -213,7 +215,7 @@ void setup()
 #if HMCS_CONSOLE
     Serial.begin(115200);
 #endif
-    HMCS_LINK.begin(LINK_BAUD);
+    HMCS_LINK.begin(HMCS_LINK_BAUD);
 #endif
 #ifdef HMCS_BUSY_PIN
     pinMode(HMCS_BUSY_PIN, OUTPUT);
