@@ -135,6 +135,8 @@ def test_int_pin_build_10_s(harness, int_pin_elf, counts):
     assert run.summary["int_pulses"] >= len(run.samples)
     assert run.summary["busy_count"] == len(run.samples)           # one read-and-send window per frame
     assert 0 < run.summary["busy_max"] < 0.5 * 160000              # well inside a 10 ms period
+    # 8N1 at the 117647 baud UBRR gives for 115200: 10 bits a byte (simavr alone would count 11)
+    assert run.summary["link_cycles_per_byte"] == 1360
 
 
 def test_magnetometer_missing_sends_6_axis_frames(harness, polling_elf, counts):

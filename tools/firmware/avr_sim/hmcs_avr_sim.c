@@ -29,6 +29,8 @@
  *     --trace-twi         every TWI message to stderr
  *     --simavr-twi-timing keep simavr's own TWI byte time (9 us, a 1 MHz bus, whatever TWBR says);
  *                         by default each byte takes 9 periods of the SCL rate the firmware set
+ *     --simavr-uart-timing keep simavr's own link UART byte time (it counts a parity bit even when
+ *                         parity is off: 11 bits for 8N1); by default a byte takes the bits on the wire
  *
  * At the end a summary line goes to stderr: "summary: key=value ...", with the cycles simulated, the
  * link bytes, the console lines, the TWI starts and NAKs, and, with --busy-pin, the busy windows
@@ -51,6 +53,7 @@
 #include "sim_avr.h"
 #include "sim_elf.h"
 #include "sim_irq.h"
+#include "sim_regbit.h"
 #include "sim_time.h"
 
 #include "hmcs_chips.h"
@@ -140,7 +143,11 @@ typedef struct {
     twi_slave twi;
     /* link UART */
     int link_fd;
+    avr_uart_t *link_uart;
+    avr_cycle_count_t uart_fixed; /* the byte time we set, to see simavr recompute it */
+    int uart_timing;
     uint64_t link_bytes;
+    avr_cycle_count_t link_first, link_last; /* cycles of the first and the last link byte */
     /* console UART */
     char console[256];
     size_t console_len;
@@ -157,10 +164,26 @@ typedef struct {
 
 static run_state S;
 
+/* simavr 1.6 times a UART byte as start + data + parity + stop bits whatever UCSRnC's parity mode (it
+ * has no parity field): 11 bits for 8N1, where the wire carries 10. Take the parity bit back out when
+ * parity is off, each time simavr recomputes the byte time (a baud rate write). */
+static void uart_fix_timing(avr_uart_t *u)
+{
+    if (!u || !S.uart_timing || u->cycles_per_byte == S.uart_fixed) return;
+    int data_bits = 5 + avr_regbit_get(S.avr, u->ucsz) + 4 * avr_regbit_get(S.avr, u->ucsz2);
+    if (data_bits > 9) data_bits = 8;
+    int stop_bits = 1 + avr_regbit_get(S.avr, u->usbs);
+    int parity = (S.avr->data[u->r_ucsrc] & 0x30) != 0; /* UPMn1:0 */
+    int simavr_bits = 1 + data_bits + 1 + stop_bits, wire_bits = 1 + data_bits + parity + stop_bits;
+    S.uart_fixed = u->cycles_per_byte * (avr_cycle_count_t)wire_bits / (avr_cycle_count_t)simavr_bits;
+    u->cycles_per_byte = S.uart_fixed;
+}
+
 static void on_link_byte(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
     (void)param;
+    uart_fix_timing(S.link_uart);
     uint8_t b = (uint8_t)value;
     for (;;) {
         ssize_t n = write(S.link_fd, &b, 1);
@@ -169,6 +192,8 @@ static void on_link_byte(struct avr_irq_t *irq, uint32_t value, void *param)
         fprintf(stderr, "hmcs_avr_sim: writing the link: %s\n", strerror(errno));
         exit(1);
     }
+    if (S.link_bytes == 0) S.link_first = S.avr->cycle;
+    S.link_last = S.avr->cycle;
     S.link_bytes++;
 }
 
@@ -260,7 +285,7 @@ int main(int argc, char **argv)
     unsigned long freq = 16000000ul;
     double seconds = 10.0, rate_hz = 0.0;
     hmcs_mag_kind mag = HMCS_MAG_HMC;
-    int who = 0x68, mpu_present = 1, link_uart = 1, console_uart = 0, trace = 0, scl_timing = 1;
+    int who = 0x68, mpu_present = 1, link_uart = 1, console_uart = 0, trace = 0, scl_timing = 1, uart_timing = 1;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
@@ -286,6 +311,7 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--busy-pin")) busy_pin = TAKE();
         else if (!strcmp(a, "--trace-twi")) trace = 1;
         else if (!strcmp(a, "--simavr-twi-timing")) scl_timing = 0;
+        else if (!strcmp(a, "--simavr-uart-timing")) uart_timing = 0;
         else fail("unknown option %s (see the top of hmcs_avr_sim.c)", a);
 #undef TAKE
     }
@@ -348,6 +374,10 @@ int main(int argc, char **argv)
     }
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ(uart_name), UART_IRQ_OUTPUT), on_link_byte,
                             NULL);
+    for (avr_io_t *io = avr->io_port; io; io = io->next) {
+        if (io->kind && !strcmp(io->kind, "uart") && ((avr_uart_t *)io)->name == uart_name) S.link_uart = (avr_uart_t *)io;
+    }
+    S.uart_timing = uart_timing;
     if (console_uart >= 0 && console_uart != link_uart) {
         char c = (char)('0' + console_uart);
         quiet_uart(avr, c);
@@ -368,9 +398,11 @@ int main(int argc, char **argv)
     if (state == cpu_Crashed) fprintf(stderr, "hmcs_avr_sim: the firmware crashed at cycle %llu\n",
                                       (unsigned long long)avr->cycle);
     fprintf(stderr,
-            "summary: cycles=%llu freq=%lu link_bytes=%llu console_lines=%u twi_starts=%u twi_naks=%u "
+            "summary: cycles=%llu freq=%lu link_bytes=%llu link_first=%llu link_last=%llu link_cycles_per_byte=%llu console_lines=%u twi_starts=%u twi_naks=%u "
             "twi_reads=%u twi_repeated_starts=%u twi_stray=%u twi_stretched=%u scl_hz=%.0f int_pulses=%u mpu_samples=%u busy_count=%llu busy_mean=%.1f busy_max=%llu\n",
-            (unsigned long long)avr->cycle, freq, (unsigned long long)S.link_bytes, S.console_lines,
+            (unsigned long long)avr->cycle, freq, (unsigned long long)S.link_bytes,
+            (unsigned long long)S.link_first, (unsigned long long)S.link_last,
+            (unsigned long long)(S.link_uart ? S.link_uart->cycles_per_byte : 0), S.console_lines,
             S.bus.starts, S.bus.naks, S.twi.reads, S.twi.repeated_starts, S.twi.stray, S.twi.stretched,
             S.twi.twi_io ? twi_slave_scl_hz(&S.twi) : 0.0, S.int_pulses, S.bus.mpu.k, (unsigned long long)S.busy_count,
             S.busy_count ? (double)S.busy_total / (double)S.busy_count : 0.0, (unsigned long long)S.busy_max);
