@@ -54,7 +54,6 @@ static void mpu_power_on(hmcs_mpu *m)
     m->regs[MPU_WHO_AM_I] = m->who_am_i;
     m->next_ns = HMCS_NO_SAMPLE;
     m->last_ns = HMCS_NO_SAMPLE;
-    m->k = 0;
 }
 
 static void mpu_restart(hmcs_bus *b)
@@ -218,22 +217,31 @@ static uint8_t hmc_next(uint8_t reg)
     return (uint8_t)(reg + 1);
 }
 
+/* A data register read: RDY clears and the outputs lock at once (a measurement that arrives during the
+ * read waits, so the six bytes stay one measurement); whether the lock lifts is decided when the read
+ * transaction ends (hmc_end_read), over every data register read since the last unlock. */
 static void hmc_after_read(hmcs_bus *b, uint8_t reg)
 {
     hmcs_hmc *h = &b->hmc;
     if (reg < HMC_DATA || reg >= HMC_DATA + 6) return;
     h->regs[HMC_STATUS] &= (uint8_t)~0x01u;
     h->data_read |= (uint8_t)(1u << (reg - HMC_DATA));
-    if (h->data_read == 0x3F) { /* all six read: unlock, and show a result held meanwhile */
-        h->data_read = 0;
-        h->locked = 0;
-        if (h->have_pending) {
-            memcpy(h->regs + HMC_DATA, h->pending, 6);
-            h->regs[HMC_STATUS] |= 0x01;
-            h->have_pending = 0;
-        }
-    } else {
-        h->locked = 1;
+    h->locked = 1;
+    h->touched = 1;
+}
+
+static void hmc_end_read(hmcs_bus *b)
+{
+    hmcs_hmc *h = &b->hmc;
+    if (!h->touched) return;
+    h->touched = 0;
+    if (h->data_read != 0x3F) return; /* some of the six not read yet: stays locked */
+    h->data_read = 0;
+    h->locked = 0;
+    if (h->have_pending) { /* a measurement held meanwhile shows now */
+        memcpy(h->regs + HMC_DATA, h->pending, 6);
+        h->regs[HMC_STATUS] |= 0x01;
+        h->have_pending = 0;
     }
 }
 
@@ -247,6 +255,7 @@ static void qmc_power_on(hmcs_qmc *q)
     q->regs[QMC_ID_0C] = 0x01;
     q->regs[QMC_CHIP_ID] = 0xFF;
     q->dummy_done = 0;
+    q->touched = 0;
     q->next_ns = HMCS_NO_SAMPLE;
 }
 
@@ -305,10 +314,24 @@ static uint8_t qmc_next(const hmcs_bus *b, uint8_t reg)
     return (uint8_t)(reg + 1);
 }
 
+/* A data register read clears DRDY and DOR when the read transaction ends (so a STATUS byte later in
+ * the same burst still shows them, as on the Python fake), unless a new measurement came meanwhile. */
 static void qmc_after_read(hmcs_bus *b, uint8_t reg)
 {
-    if (reg == QMC_DATA) b->qmc.dummy_done = 1;
-    if (reg < QMC_DATA + 6) b->qmc.regs[QMC_STATUS] &= (uint8_t)~0x05u; /* DRDY, DOR */
+    hmcs_qmc *q = &b->qmc;
+    if (reg == QMC_DATA) q->dummy_done = 1;
+    if (reg < QMC_DATA + 6 && !q->touched) {
+        q->touched = 1;
+        q->m_at_read = q->m;
+    }
+}
+
+static void qmc_end_read(hmcs_bus *b)
+{
+    hmcs_qmc *q = &b->qmc;
+    if (!q->touched) return;
+    q->touched = 0;
+    if (q->m == q->m_at_read) q->regs[QMC_STATUS] &= (uint8_t)~0x05u; /* DRDY, DOR */
 }
 
 /* ---- the bus ---- */
@@ -344,6 +367,8 @@ static int present(const hmcs_bus *b, uint8_t addr)
 
 int hmcs_bus_start(hmcs_bus *b, uint8_t addr7, int read)
 {
+    if (b->sel == HMCS_HMC_ADDR) hmc_end_read(b); /* a repeated START ends the read phase */
+    if (b->sel == HMCS_QMC_ADDR) qmc_end_read(b);
     b->starts++; /* a START while a transfer is open is a repeated START: the pointer carries over */
     b->sel = 0;
     if (!present(b, addr7)) {
@@ -403,6 +428,8 @@ uint8_t hmcs_bus_read(hmcs_bus *b)
 
 void hmcs_bus_stop(hmcs_bus *b)
 {
+    if (b->sel == HMCS_HMC_ADDR) hmc_end_read(b);
+    if (b->sel == HMCS_QMC_ADDR) qmc_end_read(b);
     b->sel = 0;
 }
 

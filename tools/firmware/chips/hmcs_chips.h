@@ -19,9 +19,11 @@
  *     a result replaces unread data, DRDY and DOR cleared by a data read, identity 0x0C = 0x01,
  *     0x0D = 0xFF reading 0 until register 0x00 has been read once, SET/RESET period register.
  *
- * Register side effects of a read (INT_STATUS clear, RDY and DRDY clear, the HMC lock) apply as each
- * byte is read, so a sample that arrives later in the same transaction is not lost (the Python fakes
- * apply them at the end of each read call, during which their time stands still).
+ * Register side effects of a read (INT_STATUS clear, HMC RDY clear and lock) apply as each byte is
+ * read, so a sample that arrives later in the same transaction is neither lost nor torn; whether the
+ * HMC's lock lifts (all six data registers read) and the QMC's DRDY/DOR clear are decided at the end of
+ * the transaction, as the Python fakes decide them after each read call (during which their time
+ * stands still). tests/test_firmware_chip_models.py runs one script on both and compares the bytes.
  * Time is in nanoseconds of the caller's clock (the AVR's cycle counter in avr_sim); chip clocks are
  * exact multiples of it. Data come from callbacks, so a run can feed any raw counts.
  */
@@ -43,7 +45,7 @@ typedef enum { HMCS_MAG_NONE = 0, HMCS_MAG_HMC = 1, HMCS_MAG_QMC = 2 } hmcs_mag_
 
 typedef struct {
     void *ctx;
-    /* raw counts of MPU6050 sample k (0, 1, ... from the first sample after waking):
+    /* raw counts of MPU6050 sample k (0, 1, ... counted from the bus's creation, across resets):
      * ax ay az temp gx gy gz, as the data registers 0x3B..0x48 hold them */
     void (*mpu_counts)(void *ctx, uint32_t k, int16_t out[7]);
     /* raw counts of magnetometer measurement m, chip axes x y z; values outside the chip's range
@@ -59,7 +61,7 @@ typedef struct {
     uint64_t reset_until_ns;
     uint64_t next_ns;      /* next sample instant, HMCS_NO_SAMPLE while asleep */
     uint64_t last_ns;      /* the latest sample instant (INT pin pulse start) */
-    uint32_t k;            /* samples taken since power-on */
+    uint32_t k;            /* samples taken since hmcs_bus_init */
     uint64_t period_override_ns; /* 0: the period CONFIG and SMPLRT_DIV set; else this (rate sweeps) */
 } hmcs_mpu;
 
@@ -69,6 +71,7 @@ typedef struct {
     int single;            /* a single measurement is pending */
     int locked;
     uint8_t data_read;     /* bit i: data register 3 + i read since the last unlock */
+    int touched;           /* a data register was read in the transaction in progress */
     int have_pending;
     uint8_t pending[6];
     uint32_t m;
@@ -79,6 +82,8 @@ typedef struct {
     uint64_t next_ns;
     int dummy_done;
     uint32_t m;
+    int touched;           /* a data register was read in the transaction in progress */
+    uint32_t m_at_read;    /* measurements taken when it was */
 } hmcs_qmc;
 
 typedef struct {
