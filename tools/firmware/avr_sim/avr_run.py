@@ -122,13 +122,16 @@ def run(harness: Path, elf: Path, *, board: str = "mega", seconds: float = 10.0,
         if via == "file":
             link = Path(tmp) / "link.bin"
             with open(err_path, "w") as err:
-                subprocess.run(cmd + ["--link", str(link)], stderr=err, check=False, timeout=hang_guard_s)
+                rc = subprocess.run(cmd + ["--link", str(link)], stderr=err, check=False,
+                                    timeout=hang_guard_s).returncode
             raw = link.read_bytes() if link.exists() else b""
         elif via == "pty":
-            raw = _run_pty(cmd, err_path, baudrate, hang_guard_s)
+            raw, rc = _run_pty(cmd, err_path, baudrate, hang_guard_s)
         else:
             raise ValueError(f"via must be 'pty' or 'file', got {via!r}")
         stderr = err_path.read_text(errors="replace")
+    if rc != 0:  # bad options (2) or a crashed firmware (1)
+        raise RuntimeError(f"hmcs_avr_sim exited with {rc}:\n{stderr[-2000:]}")
     dec = NodeFrameDecoder(node_id=node_id)
     samples = dec.feed(raw, 0.0)
     console = [ln[len("console: "):] for ln in stderr.splitlines() if ln.startswith("console: ")]
@@ -136,7 +139,7 @@ def run(harness: Path, elf: Path, *, board: str = "mega", seconds: float = 10.0,
     return AvrRun(raw, samples, dec, console, _summary(stderr), stderr, trace)
 
 
-def _run_pty(cmd: list[str], err_path: Path, baudrate: int, hang_guard_s: float) -> bytes:
+def _run_pty(cmd: list[str], err_path: Path, baudrate: int, hang_guard_s: float) -> tuple[bytes, int]:
     end = time.monotonic() + hang_guard_s
     with open(err_path, "w") as err:
         proc = subprocess.Popen(cmd + ["--link", "pty"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err)
@@ -161,8 +164,7 @@ def _run_pty(cmd: list[str], err_path: Path, baudrate: int, hang_guard_s: float)
             if time.monotonic() > end:
                 raise RuntimeError(f"hmcs_avr_sim: no end after {hang_guard_s} s ({len(raw)} bytes read)")
         _send(proc, b"done\n")  # everything read: the harness may close the pty
-        proc.wait(timeout=max(1.0, end - time.monotonic()))
-        return bytes(raw)
+        return bytes(raw), proc.wait(timeout=max(1.0, end - time.monotonic()))
     finally:
         if transport is not None:
             transport.close()
