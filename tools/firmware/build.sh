@@ -70,9 +70,10 @@ dir="$out/$board-$key"
 elf="$dir/hmcs_node.elf"
 
 if [ ! -f "$elf" ]; then
-    rm -rf "$dir.tmp"
-    mkdir -p "$dir.tmp/core"
-    tmp="$dir.tmp"
+    mkdir -p "$out"
+    tmp="$(mktemp -d "$dir.tmp.XXXXXX")" # private to this build: two builds of one configuration may race
+    trap 'rm -rf "$tmp"' EXIT
+    mkdir -p "$tmp/core"
     # The Arduino core and the Wire library, as the IDE builds them (warnings off, as platform.txt).
     objs=()
     for src in "$core_root"/cores/arduino/*.c "$core_root"/libraries/Wire/src/utility/twi.c; do
@@ -99,8 +100,7 @@ if [ ! -f "$elf" ]; then
         "$here/hmcs_node/hmcs_frame.c" -o "$tmp/hmcs_frame.c.o"
     avr-gcc -w -Os -g -flto -fuse-linker-plugin -Wl,--gc-sections -mmcu="$mcu" -o "$tmp/hmcs_node.elf" \
         "$tmp/hmcs_node.ino.cpp.o" "$tmp/hmcs_frame.c.o" "$tmp/core.a" -lm
-    rm -rf "$dir"
-    mv "$tmp" "$dir"
+    mv -T "$tmp" "$dir" 2>/dev/null || [ -f "$elf" ] # a concurrent build may have finished first
 fi
 
 # Flash = .text + .data (initial values live in flash); RAM = .data + .bss + .noinit (static use only,

@@ -30,7 +30,9 @@ key="$( { printf '%s\n' "${flags[@]}" "${libs[@]}"; gcc --version | head -1; pkg
 exe="$out/avr_sim-$key/hmcs_avr_sim"
 if [ ! -x "$exe" ]; then
     mkdir -p "$out/avr_sim-$key"
-    gcc "${flags[@]}" "${srcs[@]}" -o "$exe.tmp" "${libs[@]}"
-    mv "$exe.tmp" "$exe"
+    tmp="$(mktemp "$exe.XXXXXX")"
+    trap 'rm -f "$tmp"' EXIT
+    gcc "${flags[@]}" "${srcs[@]}" -o "$tmp" "${libs[@]}"
+    mv -f "$tmp" "$exe"
 fi
 echo "harness: $exe"
