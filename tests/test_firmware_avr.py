@@ -166,6 +166,11 @@ def test_328p_frames_share_serial_without_messages(harness, counts):
     assert len(s) >= 150 and len(run.raw) == IMU_FRAME_SIZE * len(s)
     assert run.decoder.stats.crc_errors == 0 and run.decoder.stats.bytes_discarded == 0
     assert [x.seq for x in s] == list(range(len(s)))
+    # and with the INT pin on the Uno's D2 (INT0): samples stamped 10 ms apart
+    elf, _ = _build("uno", "HMCS_INT_PIN=2")
+    run = avr_run.run(harness, elf, board="uno", seconds=2.0, data=counts[0], int_pin=avr_run.BOARDS["uno"]["d2"])
+    assert len(run.samples) >= 150 and run.decoder.stats.seq_gaps == 0 and run.decoder.stats.crc_errors == 0
+    assert np.max(np.abs(np.diff([x.t_dev for x in run.samples]) - 0.01)) <= 20e-6
 
 
 def test_twi_repeated_start_and_byte_timing(harness, polling_elf):
