@@ -184,6 +184,19 @@ def test_truncated_frame_then_intact_frame():
     assert [key(s) for s in out] == keys_of([frames[0], frames[2], frames[4]])
 
 
+def test_flush_at_end_of_data_frees_a_frame_behind_a_garbage_length():
+    """A cut frame whose sync bytes are followed by garbage reads as a long candidate that waits for
+    more bytes; at the end of a recording none come, and flush() must still give the intact frame
+    behind it (found as a falsifying example of the corruption property)."""
+    f0, f1 = make_frames(2, seed=2)
+    stream = f0[:3] + random.Random(421).randbytes(22) + f1  # length byte 0x33: 64 bytes wanted, 60 here
+    dec = NodeFrameDecoder()
+    assert dec.feed(stream, 0.0) == []
+    out = dec.flush(0.0)
+    assert [key(s) for s in out] == keys_of([f1])
+    assert dec.stats.bytes_discarded == len(stream) - len(f1) and dec.flush(0.0) == []
+
+
 def test_bit_flips_reject_exactly_the_corrupted_frames():
     rng = random.Random(12)
     frames = make_frames(400, seed=6)
@@ -336,4 +349,5 @@ def test_corruption_property_exact_frame_set(ops, cut):
     out = []
     for i in range(0, len(stream), cut):
         out += dec.feed(bytes(stream[i:i + cut]), 0.0)
+    out += dec.flush(0.0)  # the end of the data: a garbage length byte may still be waiting for bytes
     assert [key(s) for s in out] == keys_of(intact)

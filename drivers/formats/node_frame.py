@@ -241,6 +241,19 @@ class NodeFrameDecoder(StreamDecoder):
             del buf[:pos]
         return out
 
+    def flush(self, t_host: float) -> list[Sample]:
+        """The end of the data: the candidate at the front of the buffer can never complete (its length
+        byte may be garbage that asks for more bytes than will come), so slide past it one byte at a
+        time, as a failed CRC does, and decode every complete frame behind it."""
+        out: list[Sample] = []
+        buf = self._buf
+        while buf:
+            del buf[:1]
+            self._stats.bytes_discarded += 1
+            self._aligned = False
+            out += self.feed(b"", t_host)
+        return out
+
     def _imu_sample(self, buf: bytearray, pos: int, t_host: float) -> Sample | None:
         stats = self._stats
         _, _, node, seq, t_us = _HDR_AT2.unpack_from(buf, pos + 2)
