@@ -280,8 +280,12 @@ static int put_g9(Out *o, double x)
         return 1;
     }
     if (!(a >= 1e-13 && a < 1e30)) return put_python(o, x, 'g', 9);
-    E = (int)floor(log10(a));
-    for (i = 0; i < 2; i++) {
+    {
+        int e2;
+        (void)frexp(a, &e2);  /* a in [2^(e2-1), 2^e2): the decimal exponent is this or one more */
+        E = (int)floor((e2 - 1) * 0.30102999566398120);
+    }
+    for (i = 0; i < 3; i++) {
         int k = 8 - E;
         if (k < -22 || k > 22) return put_python(o, x, 'g', 9);
         scaled = k >= 0 ? a * POW10[k] : a / POW10[-k];  /* one rounding: error <= 2^-53 relative */

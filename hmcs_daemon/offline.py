@@ -104,11 +104,13 @@ def read_log(path: str | Path) -> Log:
         return _read_with_csv(raw[skip:].decode("utf-8"), path)
     values, empty, lines = got
     n = len(lines)
-    a = np.full((n, len(idx)), np.nan)
+    # values holds the present columns in the order of OPTIONAL + REQUIRED
+    a = values if len(used) == len(idx) else np.full((n, len(idx)), np.nan)
     k = 0
     for j, i in enumerate(idx):
         if i >= 0:
-            a[:, j] = values[:, k]
+            if a is not values:
+                a[:, j] = values[:, k]
             name = (OPTIONAL + REQUIRED)[j]
             if name not in OPTIONAL and empty[:, k].any():
                 row = int(np.argmax(empty[:, k]))
