@@ -128,7 +128,10 @@ def _find_header(raw: bytes, start: int, path: Path) -> tuple[list[str], int, in
         nl = raw.find(b"\n", pos)
         stop = len(raw) if nl < 0 else nl
         text = raw[pos:stop].decode("utf-8")
-        rows = list(csv.reader([text]))
+        try:
+            rows = list(csv.reader([text]))
+        except csv.Error as err:  # a NUL byte, a field over the csv module's limit
+            raise FormatError(f"{path}:{line}: {err}") from None
         row = rows[0] if rows else []
         if row and not all(c.strip() == "" for c in row) and not row[0].lstrip().startswith("#"):
             return [c.strip().lower() for c in row], line, (len(raw) if nl < 0 else nl + 1)
