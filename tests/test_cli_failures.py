@@ -83,3 +83,143 @@ def test_record_to_a_real_small_tmpfs_that_fills_up(tmp_path):
     assert any("output recorder failed" in ln and "No space left on device" in ln for ln in error_lines(err)), err
     for node in ("upper_arm", "forearm"):
         assert csv_rows(tmp_path / "csv" / f"{node}.csv") > 500
+
+
+# ------------------------------------------------------------------ row 3: tolerant text lines
+def test_i2cdevlib_log_with_an_extra_field_and_no_final_newline_is_read_whole(tmp_path):
+    """A logger variant appends a field to every ``a/g:`` line, and the file's last line has no newline:
+    every line is a fused sample (the extra field counted, not a rejection)."""
+    lines = [f"a/g:\t{i}\t2\t16384\t{i % 7}\t-3\t4\t{10 * i}" for i in range(203)]
+    log_file = tmp_path / "arm.txt"
+    log_file.write_text("Initializing I2C devices...\r\n" + "\r\n".join(lines))  # no newline at the end
+    code, err = hmcs("replay", str(log_file), "--format", "i2cdevlib", "--no-rerun", "--no-status", "--csv", "csv",
+                     cwd=tmp_path)
+    assert code == 0, err
+    assert csv_rows(tmp_path / "csv" / "arm.csv") == 203
+    assert "replay done, 203 fused samples" in err
+
+
+def test_a_rejected_text_line_is_logged_with_its_number_and_reason(tmp_path):
+    lines = [f"a/g:\t{i}\t2\t16384\t0\t-3\t4" for i in range(50)]
+    lines[20] = "a/g:\t1\t2\t3"  # a field short
+    log_file = tmp_path / "arm.txt"
+    log_file.write_text("\n".join(lines) + "\n")
+    code, err = hmcs("replay", str(log_file), "--format", "i2cdevlib", "--no-rerun", "--no-status", "--csv", "csv",
+                     cwd=tmp_path)
+    assert "line 21 rejected: an a/g: line needs 6 numbers, got 3" in err
+    assert csv_rows(tmp_path / "csv" / "arm.csv") == 49
+    assert code == 0, err
+
+
+# ------------------------------------------------------------------ row 7: corrupt dumps
+def _simulated_dump(tmp_path: Path, seconds: float = 15.0) -> tuple[Path, int]:
+    from hmcs_daemon.simulator import simulate
+    from hmcs_daemon.simulator.recording import write_recording
+
+    run = simulate("static", duration=seconds, seed=2)
+    paths = write_recording(run, tmp_path / "sim")
+    node, trace = next(iter(run.nodes.items()))
+    return Path(paths[node]["dump"]), len(trace.t)
+
+
+def test_a_corrupt_dump_is_skipped_past_counted_and_exit_1(tmp_path):
+    """A huge record length in the middle of a dump and a flipped bit further on: both records are
+    skipped (named with their byte offsets), everything else is fused, exit 1 (data was lost)."""
+    import struct
+
+    from drivers.dump import DumpReader
+
+    dump, n = _simulated_dump(tmp_path)
+    recs = DumpReader(dump).read_all()
+    data = bytearray(dump.read_bytes())
+    o = 14 + struct.unpack_from("<I", data, 10)[0]
+    offsets = []
+    for _, d in recs:
+        offsets.append(o)
+        o += 18 + len(d)
+    struct.pack_into("<I", data, offsets[10] + 10, 0xFFFFFF00)  # record 10 claims 4 GB
+    data[offsets[len(recs) // 2] + 20] ^= 0x01  # a bit flip in a chunk further on
+    dump.write_bytes(bytes(data))
+    code, err = hmcs("replay", str(dump), "--no-rerun", "--no-status", "--csv", "csv", cwd=tmp_path)
+    assert code == 1, err
+    assert f"byte offset {offsets[10]}" in err and f"byte offset {offsets[len(recs) // 2]}" in err
+    assert any("2 corrupt record(s) skipped" in ln for ln in error_lines(err)), err
+    rows = csv_rows(next((tmp_path / "csv").glob("*.csv")))
+    assert n - 2 * max(len(d) for _, d in recs) // 35 - 2 <= rows < n
+
+
+def test_a_dump_with_a_huge_metadata_length_is_one_error_line(tmp_path):
+    import struct
+
+    dump, _ = _simulated_dump(tmp_path)
+    data = bytearray(dump.read_bytes())
+    struct.pack_into("<I", data, 10, 0xFFFFFFF0)
+    dump.write_bytes(bytes(data))
+    code, err = hmcs("replay", str(dump), "--no-rerun", "--no-status", cwd=tmp_path)
+    assert code in (1, 2) and "metadata length" in err and str(dump) in err, err
+    assert len(error_lines(err)) == 1
+
+
+# ------------------------------------------------------------------ row 15: simulate --serve and SIGTERM
+def test_simulate_serve_removes_its_pty_folder_on_sigterm(tmp_path):
+    import signal
+
+    env = dict(os.environ, PYTHONPATH=str(REPO), TMPDIR=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-m", "hmcs_daemon.cli.main", "simulate", "arm_swing", "--serve"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # ends when the server prints its banner (or dies)
+            lines.append(line)
+            if line.startswith("serving"):
+                break
+        folders = list(tmp_path.glob("hmcs-sim-*"))
+        assert len(folders) == 1 and any(folders[0].iterdir()), lines
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    assert not list(tmp_path.glob("hmcs-sim-*"))
+
+
+# ------------------------------------------------------------------ row 11: `hmcs` alone, --version
+def test_hmcs_alone_prints_help_and_version_works(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    alone = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main"], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=60)
+    assert alone.returncode == 0 and "usage: hmcs" in alone.stdout and "run" in alone.stdout
+    assert "demo" in alone.stdout and not list(tmp_path.iterdir())  # nothing started, nothing written
+    ver = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main", "--version"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert ver.returncode == 0 and ver.stdout.startswith("hmcs ")
+
+
+# ------------------------------------------------------------------ row 9: nothing read, bad durations
+def test_no_node_ever_connects_is_exit_1(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[[nodes]]\nname = "arm"\ntransport = "/dev/ttyHMCS_absent"\n')
+    code, err = hmcs("run", str(cfg), "--duration", "1.5", "--no-rerun", "--no-status", cwd=tmp_path)
+    assert code == 1
+    assert any("link arm (/dev/ttyHMCS_absent) never connected" in ln for ln in error_lines(err)), err
+
+
+def test_record_on_a_dead_port_is_exit_1(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[[nodes]]\nname = "arm"\ntransport = "/dev/ttyHMCS_absent"\n')
+    code, err = hmcs("record", str(cfg), "-o", "rec", "--duration", "1.5", "--no-status", cwd=tmp_path)
+    assert code == 1 and "never connected" in err and "replay with" not in err, err
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf", "1e308", "soon"])
+def test_a_bad_duration_is_usage_exit_2(tmp_path, value):
+    code, err = hmcs("run", "--duration", value, "--no-rerun", cwd=tmp_path, timeout=30)
+    assert code == 2 and "--duration" in err and not list(tmp_path.glob("*.csv")), err
+
+
+def test_a_replay_of_zero_samples_is_exit_1(tmp_path):
+    empty = tmp_path / "noise.bin"
+    empty.write_bytes(b"\x00garbage, no frame at all" * 10)
+    code, err = hmcs("replay", str(empty), "--no-rerun", "--no-status", cwd=tmp_path)
+    assert code == 1 and any("no sample was read" in ln for ln in error_lines(err)), err
