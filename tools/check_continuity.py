@@ -61,6 +61,8 @@ PAPER_MODE: dict[str, Any] = dict(
     gyr_average=False, lambda_errors="estimate", lambda_min=0.0, lambda_smoothing=0.9,
     reinit_angle=180.0, limit_step=False,
 )
+if "continuous" in ahf.AdaptiveHybridFilter._DEFAULTS:  # an AHF with a continuous mode: the paper's is the other
+    PAPER_MODE["continuous"] = False
 
 _FLAG_NAMES = {v: k for k, v in vars(ahf).items()
                if k.isupper() and isinstance(v, int) and v > 0 and (v & (v - 1)) == 0
