@@ -106,6 +106,8 @@ def read_log(path: str | Path) -> Log:
     n = len(lines)
     # values holds the present columns in the order of OPTIONAL + REQUIRED
     a = values if len(used) == len(idx) else np.full((n, len(idx)), np.nan)
+    # the first bad row, and in it the first problem in the order the csv path checks them
+    problems: list[tuple[int, int, str]] = []
     k = 0
     for j, i in enumerate(idx):
         if i >= 0:
@@ -113,10 +115,15 @@ def read_log(path: str | Path) -> Log:
                 a[:, j] = values[:, k]
             name = (OPTIONAL + REQUIRED)[j]
             if name not in OPTIONAL and empty[:, k].any():
-                row = int(np.argmax(empty[:, k]))
-                raise FormatError(f"{path}:{lines[row]}: column {name!r} is empty")
+                problems.append((int(np.argmax(empty[:, k])), j, f"column {name!r} is empty"))
             k += 1
-    _check_mag(a[:, 1:4], lines, path)
+    nan = np.isnan(a[:, 1:4])
+    mixed = nan.any(axis=1) & ~nan.all(axis=1)
+    if mixed.any():
+        problems.append((int(np.argmax(mixed)), len(idx), "mx,my,mz must be all given or all empty"))
+    if problems:
+        row, _, why = min(problems)
+        raise FormatError(f"{path}:{lines[row]}: {why}")
     return _log(a, "t" in header, lines)
 
 
@@ -151,13 +158,6 @@ def _column_indices(header: list[str], path: Path, line: int) -> list[int]:
     if any(has_mag) and not all(has_mag):
         raise FormatError(f"{path}:{line}: header must name all of mx,my,mz or none")
     return [header.index(c) if c in header else -1 for c in OPTIONAL + REQUIRED]
-
-
-def _check_mag(mag: np.ndarray, lines: np.ndarray, path: Path) -> None:
-    nan = np.isnan(mag)
-    bad = nan.any(axis=1) & ~nan.all(axis=1)
-    if bad.any():
-        raise FormatError(f"{path}:{lines[int(np.argmax(bad))]}: mx,my,mz must be all given or all empty")
 
 
 def _log(a: np.ndarray, has_t: bool, lines: np.ndarray) -> Log:

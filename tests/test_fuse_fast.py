@@ -234,3 +234,50 @@ def test_parse_table_is_pythons_float():
     for bad in (b"1_0,2", b"0x1p3,2", b"1e,2", b'"1",2', b"1,2,3", b"abc,2", b"1\r2,3", b"1.2.3,4",
                 b"--1,2", b"nanx,1", b"infinit,1", b".,1", b"\xc3\xa91,2"):
         assert csv_columns.parse_table(bad, 2, (0, 1), 1) is None, bad
+
+
+# ---- the fast reader against the csv module on mutated files ---------------------------------------
+
+_PIECES = [",", "\n", "\r", "\r\n", '"', " ", "\t", "#", "e", "-", "+", ".", "x", "_", "\x00", "nan", "inf",
+           "1", "0", "9", "é", ",,", "\n\n", "1e400"]
+
+
+def _outcome(path, monkeypatch, fast: bool):
+    if not fast:
+        monkeypatch.setattr(csv_columns, "_csv_accel", None)
+    try:
+        log = offline.read_log(path)
+        return ("ok", None if log.t is None else log.t.tobytes(), log.gyr.tobytes(), log.acc.tobytes(),
+                log.mag.tobytes(), log.lines.tolist())
+    except offline.FormatError as err:
+        return ("error", str(err))
+    finally:
+        monkeypatch.undo()
+
+
+@pytest.mark.skipif(not csv_columns.compiled(), reason="compiled CSV module not built")
+def test_fast_reader_matches_the_csv_reader_on_mutated_files(tmp_path, monkeypatch):
+    """Random edits of a valid file (seeded): the compiled reader gives the same values, or the same
+    error message, as the csv module does."""
+    rng = np.random.default_rng(11)
+    base = (HEADER + ",note\n" + "".join(
+        f"{i * 0.01:.2f},0.{i},-0.2,1e-3,0,0.5,9.8{i},{'' if i % 3 == 1 else '20'},{'' if i % 3 == 1 else '1.5'},"
+        f"{'' if i % 3 == 1 else '-40'},ok\n" for i in range(8)))
+    src = tmp_path / "m.csv"
+    differ = []
+    for trial in range(400):
+        text = base
+        for _ in range(int(rng.integers(1, 4))):
+            at = int(rng.integers(0, len(text) + 1))
+            op = rng.integers(0, 3)
+            if op == 0:
+                text = text[:at] + _PIECES[int(rng.integers(len(_PIECES)))] + text[at:]
+            elif op == 1:
+                text = text[:at] + text[at + 1:]
+            else:
+                text = text[:at] + text[at:at + int(rng.integers(1, 6))] + text[at:]
+        src.write_bytes(text.encode("utf-8"))
+        fast, slow = _outcome(src, monkeypatch, True), _outcome(src, monkeypatch, False)
+        if fast != slow:
+            differ.append((trial, text, fast, slow))
+    assert not differ, differ[:2]
