@@ -62,6 +62,11 @@ from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunne
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
+#: seconds between two passes of the shared I/O thread over the links, at least: each wake-up costs
+#: about as much as the reads it does, and nodes that deliver in independent bursts would otherwise
+#: wake it hundreds of times a second; a pass reads whatever every link has by then (adds at most
+#: this much to the latency)
+READ_PASS_S = 0.005
 
 
 class _Link:
@@ -120,9 +125,7 @@ class _Link:
             return
         self.last_valid = sup._clock()
         self.backoff.reset()
-        route, accept_any, lh = self.route, self.accept_any, self.lh
-        for s in samples:
-            sup._route_sample(s, route, accept_any, lh)
+        sup._route_samples(samples, self.route, self.accept_any, self.lh)
 
     def watchdog_expired(self, now: float) -> bool:
         """True (counted and logged) when no valid frame came for the supervisor's ``watchdog_s``."""
@@ -276,7 +279,9 @@ class Supervisor:
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
                  fusion_threads: int = 1, shared_io: bool = True,
-                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE) -> None:
+                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S) -> None:
+        if not (0 <= read_pass_s <= 0.1):
+            raise ValueError(f"read_pass_s must be 0..0.1 seconds, got {read_pass_s!r}")
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
         if not (isinstance(fusion_threads, int) and fusion_threads >= 1):
@@ -298,6 +303,7 @@ class Supervisor:
         self.lossless = lossless
         self.measure_latency = measure_latency
         self.read_timeout_s = read_timeout_s
+        self.read_pass_s = float(read_pass_s)
         self._clock = clock
         self._rng = rng or random.Random()
         self._backoff_args = (backoff_initial_s, backoff_max_s)
@@ -525,6 +531,7 @@ class Supervisor:
 
         sel = selectors.DefaultSelector()
         conns: dict[int, _Link] = {}
+        next_pass = 0.0  # monotonic time of the next pass over the ready links (see read_pass_s)
 
         def release(link: _Link, ended: bool) -> None:
             try:
@@ -550,7 +557,12 @@ class Supervisor:
                 if not conns:
                     self._stop.wait(0.01)
                     continue
-                for key, _ in sel.select(self.read_timeout_s):
+                wait = next_pass - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    break
+                events = sel.select(self.read_timeout_s)
+                next_pass = time.monotonic() + self.read_pass_s
+                for key, _ in events:
                     link = key.data
                     result = link.pump(0.0)
                     if result is not None:
@@ -571,26 +583,42 @@ class Supervisor:
                 self._io_new = []
             sel.close()
 
-    def _route_sample(self, s: Sample, route: dict, accept_any, lh: LinkHealth) -> None:
-        name = accept_any if accept_any is not None else route.get(s.node_id)
-        if name is None:
-            if lh.foreign == 0:
-                log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
-            lh.foreign += 1
-            return
-        w = self._work[name]
-        nh = w.nh
-        if nh.queued - nh.processed >= self.queue_size:
-            if self.lossless:
-                while nh.queued - nh.processed >= self.queue_size and not self._stop.is_set():
-                    time.sleep(0.001)
+    def _route_samples(self, samples: list[Sample], route: dict, accept_any, lh: LinkHealth) -> None:
+        """Hand one chunk's samples to their nodes' workers, one queue item per node: a chunk (one
+        read pass) is fused in one go, so a worker wakes once per pass, not once per sample."""
+        by_node: dict[str, list[Sample]] = {}
+        for s in samples:
+            name = accept_any if accept_any is not None else route.get(s.node_id)
+            if name is None:
+                if lh.foreign == 0:
+                    log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
+                lh.foreign += 1
+                continue
+            batch = by_node.get(name)
+            if batch is None:
+                by_node[name] = [s]
             else:
-                nh.drops += 1
-                if nh.drops == 1 or nh.drops % 1000 == 0:
-                    log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
-                return
-        nh.queued += 1
-        w.queue.put((w, s))
+                batch.append(s)
+        for name, batch in by_node.items():
+            w = self._work[name]
+            nh = w.nh
+            room = self.queue_size - (nh.queued - nh.processed)
+            if room < len(batch):
+                if self.lossless:
+                    while nh.queued - nh.processed > self.queue_size - len(batch) and nh.queued > nh.processed \
+                            and not self._stop.is_set():
+                        time.sleep(0.001)
+                else:
+                    lost = len(batch) - max(0, room)
+                    batch = batch[:max(0, room)]
+                    first = nh.drops == 0
+                    nh.drops += lost
+                    if first or nh.drops // 1000 != (nh.drops - lost) // 1000:
+                        log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
+                    if not batch:
+                        continue
+            nh.queued += len(batch)
+            w.queue.put((w, batch))
 
     def _end_nodes(self, spec: LinkSpec) -> None:
         for name in self._route[spec.name].values():
@@ -604,41 +632,46 @@ class Supervisor:
         outputs = self.outputs
         clock = self._clock if self.measure_latency else None
         while live:
-            w, item = q.get()
-            if item is _STOP:
+            w, batch = q.get()
+            if batch is _STOP:
                 live.discard(w.name)
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            nh = w.nh
-            try:
-                out = w.pipe.process(item)
-            except Exception:
-                nh.pipeline_errors += 1
-                if nh.pipeline_errors == 1:
-                    log.exception("%s: pipeline failed on a sample", w.name)
-                nh.processed += 1
-                continue
-            if out is not None:
-                # the link's health goes with the node's own counters to the sinks (Rerun plots them)
-                lh = nh.link
-                c = out.counters
-                c["drops"] = nh.drops
-                c["reconnects"] = lh.reconnects
-                c["watchdog_trips"] = lh.watchdog_trips
-                dec = lh.decoder
-                if dec is not None:
-                    ds = dec.stats
-                    c["crc_errors"] = ds.crc_errors
-                    c["resyncs"] = ds.resyncs
-                for output in outputs:
-                    output.handle(out)
-                nh.outputs += 1
-                nh.last_counters = c
-                if clock is not None:
-                    nh.latencies.append(clock() - item.t_host)
-            # counted once the sample is through, so the reader's bound covers the sample in hand too
+            for item in batch:
+                self._fuse(w, item, outputs, clock)
+
+    def _fuse(self, w: _NodeWork, item: Sample, outputs: list, clock) -> None:
+        """One sample through its node's pipeline and on to every output."""
+        nh = w.nh
+        try:
+            out = w.pipe.process(item)
+        except Exception:
+            nh.pipeline_errors += 1
+            if nh.pipeline_errors == 1:
+                log.exception("%s: pipeline failed on a sample", w.name)
             nh.processed += 1
+            return
+        if out is not None:
+            # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+            lh = nh.link
+            c = out.counters
+            c["drops"] = nh.drops
+            c["reconnects"] = lh.reconnects
+            c["watchdog_trips"] = lh.watchdog_trips
+            dec = lh.decoder
+            if dec is not None:
+                ds = dec.stats
+                c["crc_errors"] = ds.crc_errors
+                c["resyncs"] = ds.resyncs
+            for output in outputs:
+                output.handle(out)
+            nh.outputs += 1
+            nh.last_counters = c
+            if clock is not None:
+                nh.latencies.append(clock() - item.t_host)
+        # counted once the sample is through, so the reader's bound covers the sample in hand too
+        nh.processed += 1
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
