@@ -142,10 +142,14 @@ def test_time_series_are_logged(recording):
         with_mag = [o for o in rows if o.sample.mag is not None]
         np.testing.assert_allclose(t_mag, [o.sample.t_dev for o in with_mag], atol=1e-9)
         np.testing.assert_allclose(mag, [o.sample.mag for o in with_mag], rtol=1e-6)
-        t_frames, frames = rrd.scalars(f"/nodes/{name}/counters/frames")
+        t_c, counters = rrd.scalars(f"/nodes/{name}/counters")  # every counter on one entity
+        assert rrd.static(f"/nodes/{name}/counters")["SeriesLines:names"] == [f"{name} frames", f"{name} crc_errors"]
+        frames = counters[:, 0]
         assert 3 <= len(frames) <= 10  # about every 0.5 s of device time over 3 s
         assert np.all(np.diff(frames) > 0)
-        _, rate = rrd.scalars(f"/nodes/{name}/counters/rate_hz")
+        _, temp = rrd.scalars(f"/nodes/{name}/temp")
+        assert len(temp) == len(frames) and np.all(np.abs(temp - 30.0) < 1.0)
+        _, rate = rrd.scalars(f"/nodes/{name}/rate_hz")
         np.testing.assert_allclose(rate[1:], 100.0, rtol=0.05)
 
 

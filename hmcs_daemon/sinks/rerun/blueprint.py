@@ -79,14 +79,8 @@ def default_blueprint(layout: EntityLayout | None = None, nodes: Sequence[str] =
     euler = _group([_series(f"{n}: roll, pitch, yaw (deg)", s(n, "euler"), window) for n in nodes], "Euler angles")
     lam = _series("Filter lambda", [s(n, "filter/lambda") for n in nodes], window)
     errors = _series("Filter errors (acc m/s^2, mag uT)", [s(n, "filter/errors") for n in nodes], window)
-    rates = _series("Rates (Hz)", [s(n, "counters/rate_hz") for n in nodes], window)
-    counters = _series(
-        "Counters",
-        [f"+ {s(n, 'counters')}/**" for n in nodes]
-        + [f"- {s(n, 'counters/' + k)}" for n in nodes for k in ("rate_hz", "temp")]
-        + [f"+ {lay.sink_health('dropped')}"],
-        window,
-    )
+    rates = _series("Rates (Hz)", [s(n, "rate_hz") for n in nodes], window)
+    counters = _series("Counters", [s(n, "counters") for n in nodes] + [lay.sink_health("dropped")], window)
     raw = [rrb.Vertical(*[_series(f"{n} {k}", s(n, k), window) for k in ("gyr", "acc", "mag")], name=f"{n} raw")
            for n in nodes]
     filt = rrb.Horizontal(lam, errors)

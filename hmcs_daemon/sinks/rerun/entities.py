@@ -18,8 +18,9 @@ Entities (paths from :class:`~hmcs_daemon.sinks.rerun.layout.EntityLayout`; ENU 
   ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors such as ``bias``, rad/s); rows inside a
   stretch where a series holds still are left out (the line through the rest is the same line).
 - ``nodes/<node>/gyr`` (rad/s), ``acc`` (m/s^2), ``mag`` (uT, samples with a fresh reading only).
-- ``nodes/<node>/counters/<key>``: health counters, ``rate_hz`` and ``temp`` (deg C), every
-  ``counter_period`` seconds of device time; an unchanged counter only every :data:`COUNTER_HOLD_S`.
+- ``nodes/<node>/counters`` (every health counter, a series each), ``nodes/<node>/rate_hz`` and
+  ``nodes/<node>/temp`` (deg C): a row every ``counter_period`` seconds of device time, and when
+  nothing changed only every :data:`COUNTER_HOLD_S`.
 - ``sink/dropped``, ``sink/queued``: the output's own health (rows not written, rows waiting).
 
 The filter internals and the raw sensor series can be decimated (``diagnostics_every``: every k-th row
@@ -84,7 +85,9 @@ class _Node:
     internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
     groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
     counter_keys: set[str] = field(default_factory=set)
-    counter_sent: dict[str, tuple[float, float]] = field(default_factory=dict)  # key -> (value, t) last sent
+    counter_order: list[str] = field(default_factory=list)  # the columns of nodes/<node>/counters
+    counter_named: dict[str, int] = field(default_factory=dict)  # entity -> columns named so far
+    counter_sent: dict[str, tuple[np.ndarray, float]] = field(default_factory=dict)  # entity -> (row, t) last sent
     last_counter_t: float = -math.inf
     rate_t: float = math.nan
     rate_rows: int = 0
@@ -416,32 +419,47 @@ class EntityWriter:
         st.last_counter_t = last
         if not picked:
             return
-        columns: dict[str, list[float]] = {}
+        counter_keys = st.counter_order
+        rows_c: list[dict[str, float]] = []
+        rate_col, temp_col = [], []
         for j, i in enumerate(picked):
             o = rows[i]
             row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
-            if not any("rate" in k for k in row) and rates[j] == rates[j]:
-                row["rate_hz"] = rates[j]
-            if o.sample.temp == o.sample.temp:
-                row["temp"] = float(o.sample.temp)
-            for key, v in row.items():
-                columns.setdefault(key, [math.nan] * len(picked))[j] = v
+            for key in row:
+                if key not in st.counter_keys:
+                    st.counter_keys.add(key)
+                    counter_keys.append(key)
+            rows_c.append(row)
+            rate = next((v for k, v in row.items() if "rate" in k), rates[j])
+            rate_col.append(rate)
+            temp_col.append(float(o.sample.temp))
         tns = np.round(t[picked] * 1e9).astype(np.int64)
         t_end = float(t[picked[-1]])
-        for key, vals in columns.items():
-            keep = [j for j, v in enumerate(vals) if v == v]
-            if not keep:
+        lay = self.layout
+        groups = [("counters", counter_keys, np.array([[r.get(k, math.nan) for k in counter_keys] for r in rows_c])),
+                  ("rate_hz", ["rate_hz"], np.array(rate_col)[:, None]),
+                  ("temp", ["temp"], np.array(temp_col)[:, None])]
+        for entity, keys, vals in groups:
+            if not keys:
                 continue
-            kept = [vals[j] for j in keep]
-            sent = st.counter_sent.get(key)
-            if sent is not None and all(v == sent[0] for v in kept) and t_end - sent[1] < COUNTER_HOLD_S:
+            keep = ~np.all(np.isnan(vals), axis=1)
+            if not keep.any():
+                continue
+            vals, ttt = vals[keep], tns[keep]
+            sent = st.counter_sent.get(entity)
+            last = vals[-1]
+            if sent is not None and sent[0].shape == last.shape and np.array_equal(
+                    np.vstack([vals, sent[0]]).min(axis=0), np.vstack([vals, sent[0]]).max(axis=0), equal_nan=True) \
+                    and t_end - sent[1] < COUNTER_HOLD_S:
                 continue  # unchanged (most counters are 0 for hours): a chunk costs as much as a busy one
-            st.counter_sent[key] = (kept[-1], float(t[picked[keep[-1]]]))
-            path = self.layout.node_series(name, f"counters/{key}")
-            if key not in st.counter_keys:
-                st.counter_keys.add(key)
-                self.rec.log(path, rr.SeriesLines(names=[f"{name} {key}"]), static=True)
-            self.cols.scalars(path, tns[keep], np.array(kept))
+            st.counter_sent[entity] = (last.copy(), t_end)
+            path = lay.node_series(name, entity)
+            if st.counter_named.get(entity) != len(keys):
+                st.counter_named[entity] = len(keys)
+                self.rec.log(path, rr.SeriesLines(names=[f"{name} {k}" for k in keys],
+                                                  colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
+                             static=True)
+            self.cols.scalars(path, ttt, vals[:, 0] if len(keys) == 1 else vals)
 
     # ------------------------------------------------------------------ skeleton
     def _skeleton(self, subject: str | None, body: _Body, rows: list[SkeletonRow]) -> None:
