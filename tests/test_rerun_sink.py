@@ -438,3 +438,33 @@ def test_spawn_reuses_a_viewer_already_listening():
         assert port_open(port)
         assert spawn_viewer(port) is None  # nothing started
     assert not port_open(port)
+
+
+# ---------------------------------------------------------------------------- a readable view
+def _turning(name: str, q0: np.ndarray, yaw_deg: np.ndarray) -> list[NodeOutput]:
+    """Outputs of a node whose segment turns about Up by ``yaw_deg`` from ``q0``."""
+    rng = np.random.default_rng(9)
+    outs = []
+    for i, yaw in enumerate(yaw_deg):
+        q = Q.multiply(Q.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(yaw)), q0)
+        o = _output("forearm", i, 0.01 * i, q, rng)
+        o.node = name
+        outs.append(o)
+    return outs
+
+
+def test_euler_angles_are_zero_in_the_npose_and_continuous_through_half_turns(tmp_path):
+    from hmcs_daemon.body.skeleton import npose_quaternion
+
+    q_npose = npose_quaternion("+y")  # the body faces North: the demo's wearer
+    assert np.abs(Q.to_euler_deg(q_npose)).max() > 45  # what ENU Euler angles of the N-pose read
+    yaw = np.concatenate([np.zeros(50), np.linspace(0.0, 400.0, 300)])  # still, then a turn past 360
+    path = tmp_path / "view.rrd"
+    sink = RerunSink(save=path, blueprint=False, neutral={"forearm": (q_npose, "+y")})
+    for o in _turning("forearm", q_npose, yaw):
+        sink.handle(o)
+    sink.close()
+    _, eul = read_rrd(path).scalars("/nodes/forearm/euler")
+    np.testing.assert_allclose(eul[:50], 0.0, atol=1e-4)  # 0 / 0 / 0 in the N-pose
+    np.testing.assert_allclose(eul[:, :2], 0.0, atol=1e-3)  # a turn about Up is yaw only...
+    np.testing.assert_allclose(eul[:, 2], yaw, atol=1e-3)  # ...and goes on past 180 and 360, no wrap

@@ -98,7 +98,8 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
         try:
             rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers),
                                 layout=EntityLayout(subjects=subjects), replay=replay,
-                                diagnostics_every=cfg.outputs.rerun.diagnostics_every)
+                                diagnostics_every=cfg.outputs.rerun.diagnostics_every,
+                                neutral=neutral_poses(cfg))
         except ViewerUnreachable as e:
             raise OutputError(str(e)) from None
         except OSError as e:
@@ -116,6 +117,21 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
         print(f"hmcs: writing fused outputs to {csv_dir}/<node>.csv", file=err)
     sinks.extend(t for t in trackers if t.sinks)
     return sinks
+
+
+def neutral_poses(cfg) -> dict:
+    """Node -> ``(N-pose orientation of its segment, the way its body faces)``, for every node on a
+    body segment: the Rerun output shows their Euler angles as 0 / 0 / 0 in the N-pose."""
+    from hmcs_daemon.body.skeleton import load_body
+
+    out = {}
+    for body in cfg.bodies:
+        model = load_body(body.model)
+        names = {s.name for s in model.segments}
+        for n in cfg.nodes:
+            if n.name in body.nodes and n.segment in names:
+                out[n.name] = (model.calibration_pose(n.segment, "npose", body.forward), body.forward)
+    return out
 
 
 def serve_simulated(cfg, realtime: bool = True, loop: bool = True):

@@ -12,8 +12,10 @@ Entities (paths from :class:`~hmcs_daemon.sinks.rerun.layout.EntityLayout`; ENU 
 - ``world/skeleton/bones`` (``LineStrips3D``) and ``world/skeleton/joints`` (``Points3D``).
 - ``joints/<joint>``: the joint's angles, degrees (one entity per joint, e.g. ``elbow`` with
   ``flexion`` and ``pronation``, so a panel per joint has its own scale).
-- ``nodes/<node>/euler``: roll, pitch, yaw of ``q_segment``, degrees, unwrapped (continuous: a turn
-  past 180 degrees goes on to 181, not to -179).
+- ``nodes/<node>/euler``: roll, pitch, yaw, degrees, unwrapped (continuous: a turn past 180 degrees
+  goes on to 181, not to -179). For a node on a body segment (``neutral``): the segment's rotation away
+  from its neutral (N-pose) orientation, in the body's frame (roll about the way the body faces, pitch
+  about its left, yaw about up), so 0 / 0 / 0 in the N-pose; for any other node: ``q_segment`` in ENU.
 - ``nodes/<node>/filter/lambda``, ``filter/errors`` (``*_error``), ``filter/flags`` (booleans as 0/1),
   ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors such as ``bias``, rad/s); rows inside a
   stretch where a series holds still are left out (the line through the rest is the same line).
@@ -37,6 +39,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.sinks.base import NodeOutput
 from hmcs_daemon.sinks.rerun.columns import ColumnWriter, DeviceTime
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
@@ -113,11 +116,15 @@ class EntityWriter:
     :param raw_sensors: also write the calibrated gyroscope, accelerometer and magnetometer series.
     :param counter_period: seconds of device time between two written values of the health counters.
     :param diagnostics_every: write the filter internals and raw sensor series of every k-th row only.
+    :param neutral: node -> ``(q_neutral, forward)``: the segment-to-ENU orientation (4,) of the node's
+        segment in the N-pose and the way the body faces (``"+x"``, ... or a yaw in degrees), for Euler
+        angles of 0 / 0 / 0 in the N-pose (see the module text).
     """
 
     def __init__(self, rec: Any, layout: EntityLayout, *, nodes: Sequence[str] = (),
                  bones: Sequence[tuple[str, str]] | None = None, raw_sensors: bool = True,
-                 counter_period: float = 0.5, diagnostics_every: int = 1) -> None:
+                 counter_period: float = 0.5, diagnostics_every: int = 1,
+                 neutral: dict[str, tuple[np.ndarray, Any]] | None = None) -> None:
         self.rec = rec
         self.layout = layout
         self.cols = ColumnWriter(rec)
@@ -126,6 +133,7 @@ class EntityWriter:
         self._raw = bool(raw_sensors)
         self._counter_period = float(counter_period)
         self._every = int(diagnostics_every)
+        self._neutral = {name: neutral_frame(q, fwd) for name, (q, fwd) in (neutral or {}).items()}
         self.nodes: dict[str, _Node] = {}
         self.bodies: dict[str | None, _Body] = {}
         self.written = 0  # node rows whose series were written
@@ -278,7 +286,12 @@ class EntityWriter:
         times = DeviceTime(tns)
         lay = self.layout
 
-        eul = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
+        frame = self._neutral.get(name)
+        if frame is None:
+            eul = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
+        else:
+            q = np.array([o.q_segment for o in rows], dtype=float).reshape(n, 4)
+            eul = Q.to_euler_deg(Q.multiply(Q.multiply(frame[0], q), frame[1]))
         eul = self._unwrap(st, eul)
         self.cols.scalars(lay.node_series(name, "euler"), times, eul)
 
@@ -526,6 +539,17 @@ class EntityWriter:
                 continue
             vals = np.array([[float(rows[i].angles.get(k, np.nan)) for k in keys] for i in has], dtype=float)
             self.cols.scalars(path, tns[has] if len(has) < n else times, vals[:, 0] if len(keys) == 1 else vals)
+
+
+def neutral_frame(q_neutral: np.ndarray, forward: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(a, b)`` with ``a * q_segment * b`` the rotation of a segment away from its neutral orientation
+    ``q_neutral`` (segment to ENU, (4,)), expressed in the frame of a body facing ``forward`` (x the way
+    it faces, y its left, z up): ``h^-1 * (q_segment * q_neutral^-1) * h`` with ``h`` the body's heading."""
+    from hmcs_daemon.body.skeleton import forward_vector
+
+    f = forward_vector(forward)
+    h = Q.from_axis_angle(np.array([0.0, 0.0, 1.0]), math.atan2(f[1], f[0]))
+    return Q.conjugate(h), Q.multiply(Q.conjugate(np.asarray(q_neutral, dtype=float)), h)
 
 
 def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:

@@ -65,6 +65,8 @@ class RerunSink(Sink):
     :param capacity: rows each output's queue holds at most (200 000: about 2 minutes of 17 nodes).
     :param flush_timeout: seconds the final flush of each output may take.
     :param recording_id: the Rerun recording id (several hosts sharing one recording); default: new.
+    :param neutral: node -> ``(q_neutral, forward)`` of its body segment, for Euler angles that read
+        0 / 0 / 0 in the N-pose (:class:`~hmcs_daemon.sinks.rerun.entities.EntityWriter`).
     :param stream: a ready recording stream (or a stand-in) as the only output, live unless ``lossless``;
         for tests.
     :param lossless: with ``stream``: treat it as a file.
@@ -91,6 +93,7 @@ class RerunSink(Sink):
         capacity: int = 200_000,
         flush_timeout: float = 2.0,
         recording_id: str | None = None,
+        neutral: dict[str, tuple[np.ndarray, Any]] | None = None,
         stream: Any = None,
         lossless: bool = False,
         **plan_kwargs: Any,
@@ -116,7 +119,8 @@ class RerunSink(Sink):
         self._blueprint = blueprint
         self._replay = bool(replay)
         self._writer_args = dict(nodes=self._nodes_hint, bones=bones, raw_sensors=raw_sensors,
-                                 counter_period=counter_period, diagnostics_every=int(diagnostics_every))
+                                 counter_period=counter_period, diagnostics_every=int(diagnostics_every),
+                                 neutral=neutral)
         self._file_period = float(file_period)
         self._capacity = int(capacity)
         self._flush_timeout = float(flush_timeout)
