@@ -225,7 +225,9 @@ def main(argv=None) -> int:
             sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout))
         else:
             sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
-    sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=cfg.daemon.queue_size,
+    d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
+    sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=d.queue_size, watchdog_s=d.watchdog_s,
+                     backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
                      fusion_threads=args.fusion_threads)
     load0 = os.getloadavg()
     t_start = time.monotonic()
@@ -282,7 +284,10 @@ def main(argv=None) -> int:
     drops = sum(nh.drops - drops0[k] for k, nh in sup.node_health.items())
     crc = sum(lh.decoder_stats.get("crc_errors", 0) for lh in sup.link_health.values())
     unsent = sum(sent1[k]["dropped_frames"] - sent0[k]["dropped_frames"] for k in sent1)
-    no_loss = lost == drops == crc == unsent == 0
+    # frames the daemon had not fused by the end of the window: a backlog (it fell behind) unless tiny
+    behind = sent - fused - lost - drops
+    kept_up = behind <= max(50, 0.002 * sent)
+    no_loss = lost == drops == crc == unsent == 0 and kept_up
     med, p99 = percentiles(lat_all)
     rr_med, rr_p99 = percentiles(rr_lat)
     size = rrd.stat().st_size if rrd is not None and rrd.exists() else None
@@ -293,7 +298,8 @@ def main(argv=None) -> int:
           f"through ptys, {wall:.1f} s measured; Rerun: {args.rerun}; subjects {args.subjects}")
     print(f"  load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min; {os.cpu_count()} CPUs)")
     print(f"  frames: sent {sent}, fused {fused} ({fused / wall:.0f}/s), lost {lost}, queue drops {drops}, "
-          f"crc errors {crc}, unsent by the nodes (reader lagged) {unsent}; no frame lost: {'yes' if no_loss else 'NO'}")
+          f"crc errors {crc}, unsent by the nodes (reader lagged) {unsent}, not fused by the end {behind}; "
+          f"kept up and no frame lost: {'yes' if no_loss else 'NO'}")
     if rr_stats:
         print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")
     ratio = f", ratio {cpu / target:.2f} against {target * 100:g} %" if target else ""
@@ -322,7 +328,7 @@ def main(argv=None) -> int:
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
-        "unsent": unsent, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
+        "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }

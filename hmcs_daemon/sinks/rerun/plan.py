@@ -127,7 +127,8 @@ def plan_outputs(
     if save_path is not None and save_path.suffix != ".rrd":
         raise ValueError(f"Rerun save path must end in .rrd, got {str(save_path)!r}")
     if spawn:
-        messages.append(f"streaming to a local Rerun viewer ({grpc_url('127.0.0.1', spawn_port)})")
+        messages.append(f"spawning a Rerun viewer on 127.0.0.1:{spawn_port} (or using the one already there; "
+                        f"it stays open after hmcs stops) and streaming to it")
     if connect is not None:
         messages.append(f"streaming to the Rerun viewer at {connect}")
     if serve_port is not None:
