@@ -2,10 +2,10 @@
 recording stream (:class:`~hmcs_daemon.sinks.rerun.output.StreamOutput`), watches the viewer, and says
 at the end what was delivered and what was not.
 
-- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (1 s): each chunk
+- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (5 s): each chunk
   costs the same CPU whatever its rows, and bigger chunks make a smaller file.
 - A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
-  other series every ``live_series_period`` (0.25 s); a full queue sheds rows (counted, not a failure).
+  other series every ``live_series_period`` (1 s); a full queue sheds rows (counted, not a failure).
 - ``connect``: the URL is checked at start (:class:`~hmcs_daemon.sinks.rerun.viewer.ViewerUnreachable`),
   and watched while running: when it stops answering the sink warns (within about 1.5 s), stops
   sending there (a stream whose peer is gone blocks after some 700k rows), and writes the rows of the
@@ -89,7 +89,7 @@ class RerunSink(Sink):
         diagnostics_every: int = 2,
         file_period: float = 5.0,
         live_pose_period: float = 0.05,
-        live_series_period: float = 0.25,
+        live_series_period: float = 1.0,
         capacity: int = 200_000,
         flush_timeout: float = 2.0,
         recording_id: str | None = None,
