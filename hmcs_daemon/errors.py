@@ -5,7 +5,11 @@ from __future__ import annotations
 from drivers.errors import FormatError, HMCSError
 
 
-class ConfigError(HMCSError):
+class UsageError(HMCSError):
+    """Arguments or configuration rejected before anything started (the CLI exits 2)."""
+
+
+class ConfigError(UsageError):
     """A configuration file is invalid; the message names the file, the key and what was expected."""
 
 
@@ -18,4 +22,4 @@ class OutputError(HMCSError):
     names it and the fix."""
 
 
-__all__ = ["HMCSError", "ConfigError", "CalibrationError", "FormatError", "OutputError"]
+__all__ = ["HMCSError", "UsageError", "ConfigError", "CalibrationError", "FormatError", "OutputError"]

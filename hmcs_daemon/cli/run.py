@@ -15,6 +15,8 @@ import threading
 import time
 from pathlib import Path
 
+from hmcs_daemon.cli.main import seconds
+
 HELP = "run the daemon on a config file (no CONFIG: the built-in demo of two simulated arm nodes)"
 
 log = logging.getLogger(__name__)
@@ -31,7 +33,7 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
     g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
     g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", metavar="S", type=seconds, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
 
@@ -70,6 +72,10 @@ def rerun_plan(cfg, args):
             serve = rr.serve_port if rr.mode == "serve" else None
             save = rr.save
     try:
+        if connect:
+            from hmcs_daemon.config import check_connect_url
+
+            check_connect_url(connect)
         return plan_outputs(spawn=spawn, connect=connect, save=save,
                             serve=serve if serve is not None else False, fallback_dir=Path.cwd())
     except ValueError as err:  # a bad --connect URL or --save name
@@ -151,14 +157,14 @@ def check_calibration_files(cfg) -> None:
     """Refuse to start when a node's calibration file is missing (the config only warns at load, so
     that ``hmcs calibrate --config`` can write the first one).
 
-    :raises hmcs_daemon.errors.CalibrationError: naming the config, the node and how to make the file.
+    :raises hmcs_daemon.errors.ConfigError: naming the config, the node and how to make the file.
     """
-    from hmcs_daemon.errors import CalibrationError
+    from hmcs_daemon.errors import ConfigError
 
     where = cfg.path or "<config>"
     for i, n in enumerate(cfg.nodes):
         if n.calibration is not None and not n.calibration.is_file():
-            raise CalibrationError(
+            raise ConfigError(
                 f"{where}: nodes[{i}].calibration: {n.calibration} does not exist; make it with "
                 f"`hmcs calibrate gyro|accel|mag RECORDING --node {n.name} --config {where}` "
                 f"(see docs/calibration.md) or remove the key")
@@ -254,7 +260,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
 def session_problems(sup) -> list[str]:
     """What went wrong in a finished session, one line each (empty: the job was done as asked):
     failed outputs, samples dropped because fusion fell behind, links that could never be set up or
-    opened, and a run that fused nothing at all."""
+    opened, corrupt records a recording's reader skipped, and a run that fused nothing at all."""
     problems = [f"output {o.name} failed: {o.failure}" for o in sup.failed_outputs]
     drops = sum(h.drops for h in sup.node_health.values())
     if drops:
@@ -265,6 +271,10 @@ def session_problems(sup) -> list[str]:
                             (f": {lh.last_error}" if lh.last_error else ""))
         elif lh.state == "failed":
             problems.append(f"link {name} failed: {lh.last_error}")
+        tc = lh.transport_counters
+        if tc.get("corrupt_records"):
+            problems.append(f"link {name}: {tc['corrupt_records']} corrupt record(s) skipped "
+                            f"({tc.get('bytes_skipped', 0)} bytes; offsets in the warnings above)")
     if sum(h.outputs for h in sup.node_health.values()) == 0 and not any(
             lh.connects == 0 for lh in sup.link_health.values()):
         problems.append("no sample was read from any node")
