@@ -20,6 +20,8 @@ def _fake_checkout(tmp_path: Path) -> Path:
     repo = tmp_path / "checkout"
     (repo / "docs" / "images").mkdir(parents=True)
     (repo / "docs" / "accuracy.md").write_text(f"# Accuracy\n\nintro\n\n{acc.BEGIN}\nold numbers\n{acc.END}\n\nnotes\n")
+    (repo / "README.md").write_text(
+        f"# HMCS\n\n## Accuracy\n\n{acc.README_BEGIN}\nold table\n{acc.README_END}\n\n## Speed\n")
     return repo
 
 
@@ -27,9 +29,12 @@ def test_writes_to_the_output_folder_and_leaves_the_docs_alone(tmp_path, monkeyp
     repo = _fake_checkout(tmp_path)
     monkeypatch.setattr(bench, "_REPO", repo)
     before = (repo / "docs" / "accuracy.md").read_text()
+    readme = (repo / "README.md").read_text()
     out = tmp_path / "out"
     assert main(TINY + ["-o", str(out)]) == 0
     assert (repo / "docs" / "accuracy.md").read_text() == before
+    assert (repo / "README.md").read_text() == readme
+    assert "| `static` |" in (out / "readme_accuracy.md").read_text()
     text = (out / "accuracy.md").read_text()
     assert acc.BEGIN in text and "| static |" in text and "--quick" in text
     data = json.loads((out / "results.json").read_text())
@@ -47,6 +52,9 @@ def test_update_docs_rewrites_only_the_measured_section(tmp_path, monkeypatch):
     text = (repo / "docs" / "accuracy.md").read_text()
     assert text.startswith("# Accuracy\n\nintro\n\n") and text.endswith("\n\nnotes\n")
     assert "old numbers" not in text and "| static |" in text
+    readme = (repo / "README.md").read_text()
+    assert readme.startswith("# HMCS\n\n## Accuracy\n\n") and readme.endswith("\n\n## Speed\n")
+    assert "old table" not in readme and "| `static` |" in readme
 
 
 def test_missing_extras_fail_before_anything_is_computed(tmp_path, monkeypatch, capsys):

@@ -1,10 +1,10 @@
 """``hmcs bench accuracy``: every filter on the simulated experiments and the BROAD trials.
 
-Writes its report (``accuracy.md``, ``results.json``, pictures) to an output folder (``-o``, default
-``out/accuracy``); the tracked ``docs/accuracy.md`` and ``docs/images/accuracy_*.png`` of the checkout
-are rewritten only with ``--update-docs``. The peer rows and the pictures need the bench extras
-(``pip install -e ".[bench]"``): they are checked before anything is computed, and ``--no-peers
---no-plots`` runs without them.
+Writes its report (``accuracy.md``, ``readme_accuracy.md``, ``results.json``, pictures) to an output
+folder (``-o``, default ``out/accuracy``); the tracked ``docs/accuracy.md``, ``docs/images/accuracy_*.png``
+and the README's accuracy tables (between their markers) are rewritten only with ``--update-docs``.
+The peer rows and the pictures need the bench extras (``pip install -e ".[bench]"``): they are checked
+before anything is computed, and ``--no-peers --no-plots`` runs without them.
 """
 
 from __future__ import annotations
@@ -210,6 +210,8 @@ def run_accuracy(args: argparse.Namespace) -> int:
         text = report.markdown()
         print(text)
         acc.write_markdown(report, out / "accuracy.md")
+        readme = acc.readme_markdown(report)
+        (out / "readme_accuracy.md").write_text(readme + "\n")
         (out / "results.json").write_text(json.dumps(report.to_json(), indent=1, default=float) + "\n")
         print(f"wrote {out / 'accuracy.md'}, {out / 'results.json'}"
               + (f" and {len(report.images)} pictures in {out / 'images'}" if report.images else ""), file=sys.stderr)
@@ -221,6 +223,11 @@ def run_accuracy(args: argparse.Namespace) -> int:
             acc.write_markdown(report, docs / "accuracy.md")
             print(f"updated {docs / 'accuracy.md'}" + (f" and {len(report.images)} pictures in {docs / 'images'}"
                                                         if report.images else ""), file=sys.stderr)
+            readme_path = _REPO / "README.md"
+            if readme_path.is_file() and acc.replace_between(readme_path, acc.README_BEGIN, acc.README_END, readme):
+                print(f"updated the accuracy tables of {readme_path}", file=sys.stderr)
+            else:
+                print(f"{readme_path}: no accuracy markers, not updated", file=sys.stderr)
     except OSError as err:
         return _fail(f"cannot write the report: {err}", 1)
     print(f"CPU time {report.cpu_s:.1f} s (user + system); load average "

@@ -60,7 +60,12 @@ def paper_parameters() -> tuple[dict, str]:
     p = getattr(ahf, "PAPER_PARAMETERS", None)
     if p:
         return dict(p), "ahf.PAPER_PARAMETERS"
-    return dict(PROVISIONAL_PAPER_PARAMETERS), "provisional"
+    out = dict(PROVISIONAL_PAPER_PARAMETERS)
+    from hmcs_daemon.fusion.base import create
+
+    if "continuous" in create("ahf").params:  # the filter's smooth-weights mode is an extension too
+        out["continuous"] = False
+    return out, "provisional"
 
 #: the paper's Table 1 (degrees): filter -> column -> (max roll, pitch, head), (mean roll, pitch, head)
 PAPER_TABLE1 = {
@@ -163,13 +168,14 @@ def vqf_estimator() -> Estimator:
         from vqf import VQF
     except ImportError as err:
         return Estimator("VQF", None, kind="peer", missing=f"vqf not installed ({err})")
+    # VQF.updateBatch runs the online (causal) filter over the arrays; offlineVQF would look ahead
 
     def run(gyr, acc, mag, rate):
         v = VQF(1.0 / rate)
         out = v.updateBatch(np.ascontiguousarray(gyr), np.ascontiguousarray(acc), _mag_zeros(mag))
         return out["quat9D"]
 
-    return Estimator("VQF", run, kind="peer", note="vqf.VQF 9D, defaults")
+    return Estimator("VQF", run, kind="peer", note="vqf.VQF 9D online (causal), defaults")
 
 
 def fusion_estimator() -> Estimator:
@@ -769,6 +775,80 @@ class Report:
                           "rows": [asdict(r) for r in self.loo.rows], "evaluations": self.loo.evaluations,
                           "cpu_s": self.loo.cpu_s}
         return out
+
+
+README_BEGIN, README_END = "<!-- BEGIN ACCURACY (tools/bench_accuracy.py) -->", "<!-- END ACCURACY -->"
+#: the rows the README shows (the issue's comparison); docs/accuracy.md has every row
+README_ROWS = ("AHF", "AHF-paper", "GDA", "VQF", "Fusion")
+
+
+def readme_markdown(report: Report) -> str:
+    """The README's accuracy tables: Table 1 means, total RMSE per data set for :data:`README_ROWS`,
+    and the leave-one-out summary, from one run."""
+    ests = [e for e in report.estimators if e.name in README_ROWS and e.run is not None]
+    idx = _index(report.scenario_runs + report.broad_runs)
+    lines = [f"Measured in one run by `python3 tools/bench_accuracy.py{''.join(' ' + o for o in report.options)}` "
+             f"({report._seed_text().split(':')[0]}); every row and picture in `docs/accuracy.md`.", ""]
+    measured = {r.dataset for r in report.scenario_runs}
+    col_ds = [(c, d) for c, d in (("static", "static"), ("static, magnet waved nearby", "static_magnetic"),
+                                  ("sudden fast movement", "sudden")) if d in measured]
+    t1 = [e for e in report.estimators if e.name in ("AHF", "AHF-paper", "GDA", "HF", "EKF") and e.run is not None]
+    if col_ds:
+        lines += ["**The paper's Table 1 on the simulator** (mean absolute error, deg, roll / pitch / heading):", "",
+                  "| | " + " | ".join(c for c, _ in col_ds) + " |", "|---|" + "---|" * len(col_ds)]
+        for e in t1:
+            cells = []
+            for _, d in col_ds:
+                r = idx.get((e.name, d))
+                s_ = r.summary if r else None
+                cells.append("n/a" if s_ is None else
+                             f"{_f(s_.roll_mean)} / {_f(s_.pitch_mean)} / {_f(s_.heading_mean)}")
+            lines.append(f"| {e.name} | " + " | ".join(cells) + " |")
+        paper = PAPER_TABLE1["AHF"]
+        cols = {"static": "Static/Nonmagnetic", "static_magnetic": "Static/Magnetic", "sudden": "Dynamic"}
+        lines.append("| AHF, the paper's Table 1 | " + " | ".join(" / ".join(_f(v) for v in paper[cols[d]][1])
+                                                          for _, d in col_ds) + " |")
+        lines.append("")
+    lines += ["**Total-error RMSE, deg** (scenarios: errors after the 10 s convergence window; BROAD: the "
+              "dataset's metric):", "", "| data set | " + " | ".join(e.name for e in ests) + " |",
+              "|---|" + "---|" * len(ests)]
+
+    def row(label, vals):
+        ok = [v for v in vals if v is not None and np.isfinite(v)]
+        best = min(ok) if ok else None
+        return f"| {label} | " + " | ".join("n/a" if v is None or not np.isfinite(v) else
+                                            (f"**{_f(v)}**" if v == best else _f(v)) for v in vals) + " |"
+
+    for ds in dict.fromkeys(r.dataset for r in report.scenario_runs):
+        vals = [idx[(e.name, ds)].summary.total_rmse if (e.name, ds) in idx and idx[(e.name, ds)].summary else None
+                for e in ests]
+        lines.append(row(f"`{ds}`", vals))
+    trials = sorted({r.dataset for r in report.broad_runs})
+    for tr in trials:
+        vals = [idx[(e.name, tr)].summary.total_rmse if (e.name, tr) in idx and idx[(e.name, tr)].summary else None
+                for e in ests]
+        lines.append(row(f"BROAD {tr}", vals))
+    if trials:
+        lines.append(row(f"BROAD, mean of {len(trials)}", [broad_mean(report.broad_runs, e.name) for e in ests]))
+    if report.loo is not None and report.loo.rows:
+        rows = report.loo.rows
+        lines += ["", "**Leave-one-out** (AHF; each fold's mean total RMSE, deg, with the defaults, with the free "
+                  "parameters chosen on everything, and chosen without that fold):", "",
+                  "| left out | defaults | in-sample | leave-one-out |", "|---|---|---|---|"]
+        lines += [f"| {r.group} | {r.default_error:.2f} | {r.in_sample_error:.2f} | {r.loo_error:.2f} |" for r in rows]
+        m = [float(np.mean([getattr(r, f) for r in rows])) for f in ("default_error", "in_sample_error", "loo_error")]
+        lines.append(f"| mean of {len(rows)} folds | {m[0]:.2f} | {m[1]:.2f} | {m[2]:.2f} |")
+    return "\n".join(lines)
+
+
+def replace_between(path: Path, begin: str, end: str, body: str) -> bool:
+    """Replace the text between the markers ``begin`` and ``end`` of ``path``; False if they are absent."""
+    text = path.read_text()
+    if begin not in text or end not in text:
+        return False
+    pre, rest = text.split(begin, 1)
+    path.write_text(pre + begin + "\n" + body + "\n" + end + rest.split(end, 1)[1])
+    return True
 
 
 def write_markdown(report: Report, path: Path) -> None:
