@@ -79,3 +79,27 @@ def test_several_seeds_merge_into_one_row_per_dataset():
     assert two[0].total is not None  # the first seed's series is kept for the pictures
     with pytest.raises(ValueError):
         acc.run_scenarios(ests, ["static"], seeds=0)
+
+
+def test_node_ranges_reach_the_filters_as_the_daemon_passes_them():
+    """With node_ranges, a +-500 deg/s node's range reaches the AHF (so its clipped samples are
+    flagged); without, the filters keep their default limits, as ``hmcs fuse`` runs them."""
+    import math
+
+    with_r = acc.scenario_datasets(["gyro_clipping"], [0], duration=20.0, progress=False, node_ranges=True)[0]
+    without = acc.scenario_datasets(["gyro_clipping"], [0], duration=20.0, progress=False)[0]
+    rec = with_r.recordings[0]
+    assert rec.limits["gyr_range"] == pytest.approx(math.radians(500.0))
+    assert rec.limits["acc_range"] == pytest.approx(4 * 9.80665)
+    assert without.recordings[0].limits is None
+    ahf = acc.hmcs_estimator("ahf")
+    gda = acc.hmcs_estimator("gda")  # takes acc_range and mag_range only: gyr_range is not passed to it
+    for est in (ahf, gda):
+        assert est.takes_limits
+        est.run(rec.gyr, rec.acc, rec.mag, rec.rate, limits=rec.limits)
+    a = ahf.run(rec.gyr, rec.acc, rec.mag, rec.rate, limits=rec.limits)
+    b = ahf.run(rec.gyr, rec.acc, rec.mag, rec.rate)
+    clipped = np.any(np.abs(rec.gyr) >= 0.98 * math.radians(500.0), axis=1)
+    assert clipped.any()
+    first = int(np.argmax(clipped))
+    assert np.array_equal(a[:first], b[:first]) and not np.allclose(a[first:], b[first:])

@@ -66,6 +66,9 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
                    help="scenarios to run (comma list; default every benchmark scenario)")
     p.add_argument("--no-peers", action="store_true", help="leave out VQF and Fusion (no vqf / imufusion needed)")
     p.add_argument("--no-plots", action="store_true", help="no pictures (no matplotlib needed)")
+    p.add_argument("--node-ranges", action="store_true",
+                   help="pass each simulated node's configured full scales to the filters (as the daemon does; "
+                        "default: their default limits, as hmcs fuse runs them)")
     p.add_argument("--ahf", action="append", default=[], metavar="KEY=VALUE",
                    help="add a row AHF* with these non-default AHF parameters (repeatable; for tuning)")
     p.add_argument("--loo", action="store_true",
@@ -166,7 +169,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
     print("checking peers on the static scenario ...", file=sys.stderr)
     peer_check = acc.check_peers(estimators, seed=args.seed)
     print(f"simulated scenarios (report seeds {min(report_seeds)}-{max(report_seeds)}):", file=sys.stderr)
-    report_sets = acc.scenario_datasets(scenarios, sorted(report_seeds), duration)
+    report_sets = acc.scenario_datasets(scenarios, sorted(report_seeds), duration, node_ranges=args.node_ranges)
     scen_runs = acc.evaluate_datasets(estimators, report_sets)
     broad_sets = []
     broad_runs: list = []
@@ -178,7 +181,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
     if args.loo:
         try:
             loo = acc.run_leave_one_out(scenarios, report_sets, broad_sets, tuple(args.tuning_seeds), duration,
-                                        max_sweeps=1 if quick else args.loo_sweeps)
+                                        max_sweeps=1 if quick else args.loo_sweeps, node_ranges=args.node_ranges)
         except ValueError as err:
             return _fail(f"leave-one-out: {err}")
     options = ([f"--seed {args.seed}"] if args.seed != acc.REPORT_SEED else []) \
@@ -191,11 +194,13 @@ def run_accuracy(args: argparse.Namespace) -> int:
         + ([f"--filters {args.filters}"] if filters != acc.HMCS_FILTERS else []) \
         + ([f"--scenarios {args.scenarios}"] if scenarios != _default_scenarios() else []) \
         + [flag for flag, on in (("--no-paper", args.no_paper), ("--no-peers", args.no_peers),
-                                 ("--no-plots", args.no_plots), ("--no-broad", args.no_broad)) if on] \
+                                 ("--no-plots", args.no_plots), ("--no-broad", args.no_broad),
+                                 ("--node-ranges", args.node_ranges)) if on] \
         + [f"--ahf {kv}" for kv in args.ahf]
     report = acc.Report(estimators, scen_runs, broad_runs, peer_check, seed=args.seed, duration=duration,
                         broad_dir=str(broad_dir), seeds=seeds, options=options,
-                        tuning_seeds=tuple(args.tuning_seeds) if args.loo else (), loo=loo)
+                        tuning_seeds=tuple(args.tuning_seeds) if args.loo else (), loo=loo,
+                        node_ranges=args.node_ranges)
 
     # ---- the outputs
     try:

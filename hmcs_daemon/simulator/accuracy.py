@@ -108,6 +108,8 @@ class Estimator:
     kind: str = "hmcs"  # or "peer"
     missing: str = ""
     note: str = ""
+    #: ``run`` takes ``limits=`` (the node's full scales, :attr:`tuning.Recording.limits`)
+    takes_limits: bool = False
 
 
 def parse_params(items: list[str]) -> dict:
@@ -151,11 +153,26 @@ def hmcs_estimator(name: str, params: dict | None = None, label: str | None = No
     except Exception as err:  # a broken build of a filter is a row saying so, not the end of the run
         return Estimator(label or name.upper(), None, missing=f"cannot be created ({type(err).__name__}: {err})")
 
-    def run(gyr, acc, mag, rate):
-        return cls(sample_rate=rate, **params).update_batch(gyr, acc, mag)
+    accepted = _parameter_names(cls)
 
-    return Estimator(label or name.upper(), run,
+    def run(gyr, acc, mag, rate, limits=None):
+        # the node's full scales, as the daemon passes them (config.node_filter_params)
+        kw = {k: v for k, v in (limits or {}).items() if k in accepted and k not in params}
+        return cls(sample_rate=rate, **kw, **params).update_batch(gyr, acc, mag)
+
+    return Estimator(label or name.upper(), run, takes_limits=True,
                      note=", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()))
+
+
+def _parameter_names(cls) -> set[str]:
+    """The keyword parameters a filter class takes (its signature, or its ``params`` for ``**params``)."""
+    import inspect
+
+    sig = inspect.signature(cls).parameters.values()
+    names = {p.name for p in sig if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    if any(p.kind is p.VAR_KEYWORD for p in sig):
+        names |= set(getattr(cls(sample_rate=100.0), "params", {}))
+    return names
 
 
 def _mag_zeros(mag: np.ndarray) -> np.ndarray:
@@ -184,11 +201,12 @@ def fusion_estimator() -> Estimator:
     except ImportError as err:
         return Estimator("Fusion", None, kind="peer", missing=f"imufusion not installed ({err})")
 
-    def run(gyr, acc, mag, rate):
+    def run(gyr, acc, mag, rate, limits=None):
         settings = imufusion.AhrsSettings()
         settings.convention = imufusion.CONVENTION_ENU  # the constructor argument is ignored (1.3.3)
         settings.gain = 0.5
-        settings.gyroscope_range = 2000.0
+        # the node's configured range (deg/s): Fusion's overrange recovery needs it
+        settings.gyroscope_range = float(np.degrees((limits or {}).get("gyr_range", np.radians(2000.0))))
         settings.acceleration_rejection = 10.0
         settings.magnetic_rejection = 10.0
         settings.rejection_timeout = int(5 * rate)  # samples
@@ -218,8 +236,9 @@ def fusion_estimator() -> Estimator:
             out[i] = ahrs.get_quaternion()
         return out
 
-    return Estimator("Fusion", run, kind="peer",
-                     note="imufusion, gain 0.5, rejection 10/10 deg, timeout 5 s, Bias at rest, held magnetometer")
+    return Estimator("Fusion", run, kind="peer", takes_limits=True,
+                     note="imufusion, gain 0.5, rejection 10/10 deg, timeout 5 s, Bias at rest, held magnetometer, "
+                          "gyroscope range of the node")
 
 
 def paper_ahf_estimator() -> Estimator:
@@ -264,13 +283,18 @@ def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def evaluate(est: Estimator, dataset: str, gyr, acc, mag, rate, q_ref, mask, t=None, keep_series=True) -> Run:
-    """Run ``est`` on one data set and score it against ``q_ref`` over ``mask``."""
+def evaluate(est: Estimator, dataset: str, gyr, acc, mag, rate, q_ref, mask, t=None, keep_series=True,
+             limits=None) -> Run:
+    """Run ``est`` on one data set and score it against ``q_ref`` over ``mask``; ``limits``: the
+    node's full scales (:attr:`tuning.Recording.limits`), for estimators that take them."""
     if est.run is None:
         return Run(est.name, dataset, None, error=est.missing)
     t0 = time.perf_counter()
     try:
-        q = np.asarray(est.run(gyr, acc, mag, rate), dtype=float)
+        if limits is not None and est.takes_limits:
+            q = np.asarray(est.run(gyr, acc, mag, rate, limits=limits), dtype=float)
+        else:
+            q = np.asarray(est.run(gyr, acc, mag, rate), dtype=float)
     except Exception as err:  # a failing filter is a row of the table, not the end of the benchmark
         log.exception("%s failed on %s", est.name, dataset)
         return Run(est.name, dataset, None, time.perf_counter() - t0, error=f"failed: {type(err).__name__}: {err}")
@@ -300,9 +324,14 @@ class DataSet:
 
 
 def scenario_datasets(scenarios: list[str], seeds: list[int], duration: float | None = None,
-                      progress: bool = True) -> list[DataSet]:
+                      progress: bool = True, node_ranges: bool = False) -> list[DataSet]:
     """Simulate every scenario with every seed; one :class:`DataSet` per scenario node, named
-    ``scenario`` or ``scenario/node`` for multi-node scenarios, errors counted after convergence."""
+    ``scenario`` or ``scenario/node`` for multi-node scenarios, errors counted after convergence.
+
+    :param node_ranges: give each recording its node's full scales (:func:`node_limits`), which the
+        filters then get as the daemon passes them; False (default) runs them as ``hmcs fuse`` does,
+        with their default limits.
+    """
     if not seeds:
         raise ValueError("need at least one seed")
     out: dict[str, DataSet] = {}
@@ -314,12 +343,20 @@ def scenario_datasets(scenarios: list[str], seeds: list[int], duration: float | 
                 ds = name if len(res.nodes) == 1 else f"{name}/{node}"
                 if ds not in out:
                     out[ds] = DataSet(ds, SCENARIOS[name].group, [], [], tr.t)
-                out[ds].recordings.append(tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask))
+                out[ds].recordings.append(tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask,
+                                                           node_limits(tr.config) if node_ranges else None))
                 out[ds].seeds.append(seed)
         if progress:
             _progress(f"  simulated {name} (seeds {seeds[0]}-{seeds[-1]})" if len(seeds) > 1
                       else f"  simulated {name} (seed {seeds[0]})")
     return list(out.values())
+
+
+def node_limits(sensor) -> dict[str, float]:
+    """The saturation limits (SI) of a simulated node's configured ranges, as the daemon derives them."""
+    from hmcs_daemon.config import Ranges, range_limits
+
+    return range_limits(Ranges(gyro_dps=sensor.gyro_range_dps, accel_g=sensor.accel_range_g, mag_gain=sensor.mag_gain))
 
 
 def broad_datasets(broad_dir: Path, limit: int | None = None) -> list[DataSet]:
@@ -343,7 +380,7 @@ def evaluate_datasets(estimators: list[Estimator], datasets: list[DataSet], labe
             per_seed = []
             for k, rec in enumerate(ds.recordings):
                 r = evaluate(est, ds.name, rec.gyr, rec.acc, rec.mag, rec.rate, rec.q_ref, rec.mask, t=ds.t,
-                             keep_series=k == 0)
+                             keep_series=k == 0, limits=rec.limits)
                 per_seed.append([r])
             run = per_seed[0][0] if len(per_seed) == 1 else merge_runs(per_seed)[0]
             out.append(run)
@@ -408,7 +445,7 @@ def run_broad(estimators: list[Estimator], broad_dir: Path, limit: int | None = 
 
 def run_leave_one_out(scenarios: list[str], report_sets: list[DataSet], broad_sets: list[DataSet],
                       tuning_seeds: tuple[int, ...] = TUNING_SEEDS, duration: float | None = None,
-                      max_sweeps: int = 2) -> tuning.LooResult:
+                      max_sweeps: int = 2, node_ranges: bool = False) -> tuning.LooResult:
     """Leave-one-out over every scenario family and BROAD trial: tune on ``tuning_seeds`` (and the
     trials), score each fold on ``report_sets`` (held-out seeds) or on its trial."""
     grid, source = tuning.free_parameters()
@@ -417,7 +454,7 @@ def run_leave_one_out(scenarios: list[str], report_sets: list[DataSet], broad_se
     if report_seeds & set(tuning_seeds):
         raise ValueError(f"tuning seeds {sorted(set(tuning_seeds) & report_seeds)} are also report seeds")
     _progress(f"leave-one-out: simulating the tuning seeds {', '.join(map(str, tuning_seeds))} ...")
-    tune_sets = scenario_datasets(scenarios, list(tuning_seeds), duration) + broad_sets
+    tune_sets = scenario_datasets(scenarios, list(tuning_seeds), duration, node_ranges=node_ranges) + broad_sets
     items = [tuning.Item(d.name, d.group) for d in tune_sets]
     tune = tuning.Objective({d.name: d.recordings for d in tune_sets})
     report = tuning.Objective({d.name: d.recordings for d in report_sets + broad_sets})
@@ -693,6 +730,8 @@ class Report:
     options: list[str] = field(default_factory=list)
     tuning_seeds: tuple[int, ...] = ()
     loo: tuning.LooResult | None = None
+    #: the filters got each node's configured full scales (``--node-ranges``)
+    node_ranges: bool = False
     #: CPU time (user + system, s) of the whole run and the 1/5/15 min load averages at its end
     cpu_s: float | None = None
     load: tuple[float, float, float] | None = None
@@ -709,7 +748,9 @@ class Report:
         parts = [
             f"Measured by `{cmd}` ({self._seed_text()}, "
             f"{'default' if self.duration is None else f'{self.duration:g} s'} scenario length, 100 Hz; "
-            f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window)."
+            f"errors after each scenario's {SCENARIOS['static'].convergence_s:g} s convergence window; "
+            + ("each node's configured full scales passed to the filters, as the daemon does)."
+               if self.node_ranges else "filters run as `hmcs fuse` runs them, with their default full scales).")
             + (f" Tuning (leave-one-out below) used seeds {', '.join(map(str, self.tuning_seeds))}, "
                "none of them reported here." if self.loo is not None and self.tuning_seeds else "")
             + (f" CPU time {self.cpu_s:.0f} s (user + system)" if self.cpu_s is not None else "")

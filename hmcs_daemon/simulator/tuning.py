@@ -66,7 +66,12 @@ def ahf_defaults(names: Iterable[str]) -> dict:
 @dataclass(frozen=True)
 class Recording:
     """One node's data: (N, 3) gyroscope rad/s, accelerometer m/s^2, magnetometer uT (NaN rows: none),
-    the rate in Hz, the reference orientation (N, 4) and the samples that count (N,) bool."""
+    the rate in Hz, the reference orientation (N, 4) and the samples that count (N,) bool.
+
+    ``limits``: the node's configured full scales as the filters' saturation parameters (``gyr_range``
+    rad/s, ``acc_range`` m/s^2, ``mag_range`` uT, see :func:`hmcs_daemon.config.range_limits`), passed
+    to a filter as the daemon does; ``None`` when unknown (the filters' defaults then).
+    """
 
     gyr: np.ndarray
     acc: np.ndarray
@@ -74,6 +79,7 @@ class Recording:
     rate: float
     q_ref: np.ndarray
     mask: np.ndarray
+    limits: Mapping[str, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -92,10 +98,12 @@ def squared_errors(q: np.ndarray, rec: Recording) -> np.ndarray:
 
 
 def run_ahf(params: Mapping, rec: Recording) -> np.ndarray:
-    """The AHF with ``params`` over a recording, through its batch entry point."""
+    """The AHF with ``params`` (and the recording's saturation limits) over a recording, through its
+    batch entry point."""
     from hmcs_daemon.fusion.base import create
 
-    return create("ahf", sample_rate=rec.rate, **dict(params)).update_batch(rec.gyr, rec.acc, rec.mag)
+    kw = {**dict(rec.limits or {}), **dict(params)}
+    return create("ahf", sample_rate=rec.rate, **kw).update_batch(rec.gyr, rec.acc, rec.mag)
 
 
 def _key(params: Mapping) -> tuple:
