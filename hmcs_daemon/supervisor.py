@@ -44,6 +44,7 @@ every node)::
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import random
 import statistics
@@ -56,12 +57,14 @@ from typing import Callable, Iterable, Sequence
 from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
+from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
+_DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon]`` in docs/config.md)
 
 
 class _Link:
@@ -70,7 +73,7 @@ class _Link:
     signal (:class:`drivers.errors.EndOfData`)."""
 
     __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
-                 "last_valid", "done", "ended")
+                 "last_valid", "done", "ended", "t_last")
 
     def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
                  route: dict, backoff: "Backoff") -> None:
@@ -80,6 +83,7 @@ class _Link:
         self.last_valid = 0.0
         self.done = threading.Event()  # set by the I/O thread once it no longer uses the transport
         self.ended = False  # end of data (True) or a broken link (False)
+        self.t_last = math.nan  # arrival time of the last chunk
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -96,6 +100,8 @@ class _Link:
         try:
             data, t_host = self.transport.read(timeout)
         except EndOfData:
+            # what the decoder still holds that needs no more bytes (a last line without its newline)
+            self._route(self.decoder.flush(self.t_last))
             return True
         except (LinkLostError, DeviceError) as err:
             lh.link_losses += 1
@@ -115,12 +121,16 @@ class _Link:
         rec = sup._recorder_out
         if rec is not None:
             rec.put(sup.recorder.write, self.spec.name, data, t_host)
+        self.t_last = t_host
         samples = self.decoder.feed(data, t_host)
         if not samples:
             return
         self.last_valid = sup._clock()
         self.backoff.reset()
-        route, accept_any, lh = self.route, self.accept_any, self.lh
+        self._route(samples)
+
+    def _route(self, samples: list) -> None:
+        sup, route, accept_any, lh = self.sup, self.route, self.accept_any, self.lh
         for s in samples:
             sup._route_sample(s, route, accept_any, lh)
 
@@ -169,7 +179,8 @@ class Backoff:
     """Exponential backoff with jitter: ``initial``, ``2 * initial``, ... capped at ``maximum`` seconds,
     each stretched by a random factor in ``[1, 1 + jitter]`` (never beyond ``maximum``)."""
 
-    def __init__(self, initial: float = 0.5, maximum: float = 8.0, jitter: float = 0.25,
+    def __init__(self, initial: float = _DEFAULTS.backoff_initial_s, maximum: float = _DEFAULTS.backoff_max_s,
+                 jitter: float = 0.25,
                  rng: random.Random | None = None) -> None:
         if not (0 < initial <= maximum):
             raise ValueError(f"backoff needs 0 < initial <= maximum, got {initial!r} and {maximum!r}")
@@ -205,6 +216,12 @@ class LinkHealth:
         self.foreign = 0  # samples whose node id no configured node has
         self.last_error = ""
         self.decoder = None  # the link's StreamDecoder once set up
+        self.transport = None  # the link's Transport once set up
+
+    @property
+    def transport_counters(self) -> dict[str, int]:
+        """What the transport skipped as damaged (``Transport.counters``); ``{}`` before set-up."""
+        return self.transport.counters() if self.transport is not None else {}
 
     @property
     def decoder_stats(self) -> dict[str, int]:
@@ -236,7 +253,7 @@ class NodeStatus:
     rate_hz: float
     outputs: int
     drops: int
-    lost: int
+    lost: int  # samples the node sent that never arrived (sequence gaps)
     crc_errors: int
     resyncs: int
     reconnects: int
@@ -244,6 +261,8 @@ class NodeStatus:
     latency_ms_median: float
     latency_ms_p99: float
     last_error: str = ""
+    #: samples dropped because their device time did not advance (received, unlike ``lost``)
+    stale: int = 0
 
 
 class Supervisor:
@@ -271,11 +290,12 @@ class Supervisor:
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
                  recorder=None, transport_factory: Callable[..., Transport] | None = None,
-                 decoder_factory: Callable | None = None, watchdog_s: float = 1.0, queue_size: int = 1024,
-                 backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
+                 decoder_factory: Callable | None = None, watchdog_s: float = _DEFAULTS.watchdog_s,
+                 queue_size: int = _DEFAULTS.queue_size, backoff_initial_s: float = _DEFAULTS.backoff_initial_s,
+                 backoff_max_s: float = _DEFAULTS.backoff_max_s, reconnect: bool = True,
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
-                 fusion_threads: int = 1, shared_io: bool = True,
+                 fusion_threads: int = _DEFAULTS.fusion_threads, shared_io: bool = _DEFAULTS.shared_io,
                  output_queue_size: int = DEFAULT_OUTPUT_QUEUE) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
@@ -431,7 +451,7 @@ class Supervisor:
         try:
             decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
-            lh.decoder = decoder
+            lh.decoder, lh.transport = decoder, transport
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
             log.error("%s: cannot set up link %s: %s", spec.name, spec.url, err)
@@ -660,6 +680,7 @@ class Supervisor:
                 resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
                 errors=nh.pipeline_errors + lh.foreign, latency_ms_median=med,
                 latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+                stale=int(nh.last_counters.get("stale", 0)),
             ))
         return out
 
@@ -691,35 +712,59 @@ def decoder_options(fmt: str, node) -> dict:
     return {k: v for k, v in wanted.items() if k in params and v is not None}
 
 
+#: decoder option -> the config key it comes from (for messages)
+_OPTION_KEYS = {"mag_remap": "axis_remap", "gyro_dps": "ranges.gyro_dps", "accel_g": "ranges.accel_g",
+                "mag_gain": "ranges.mag_gain"}
+
+
 def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]:
     """One :class:`LinkSpec` per distinct transport of ``cfg`` (a :class:`hmcs_daemon.config.Config`).
 
+    Nodes that share a transport share one decoder, so its options (axis remap, ranges where the
+    format does not carry them) must be the same for all of them.
+
     :param urls: node name -> transport URL overriding the configured one (the pty path of a
         simulated node, or ``replay:`` URLs of recorded dumps).
+    :raises hmcs_daemon.errors.ConfigError: naming the nodes and the key when nodes on one link differ
+        in a decoder option.
     """
+    from hmcs_daemon.errors import ConfigError
+
     urls = urls or {}
+    index = {n.name: i for i, n in enumerate(cfg.nodes)}
     groups: dict[str, list] = {}
     for node in cfg.nodes:
         groups.setdefault(urls.get(node.name, node.transport), []).append(node)
     links = []
     for url, nodes in groups.items():
+        first = nodes[0]
+        options = decoder_options(first.format, first)
+        for n in nodes[1:]:
+            theirs = decoder_options(n.format, n)
+            for key in sorted(set(options) | set(theirs)):
+                if options.get(key) != theirs.get(key):
+                    name = _OPTION_KEYS.get(key, key)
+                    raise ConfigError(
+                        f"{cfg.path or '<config>'}: nodes[{index[n.name]}].{name}: {theirs.get(key)!r} differs from "
+                        f"nodes[{index[first.name]}].{name} ({options.get(key)!r}), but both nodes share transport "
+                        f"{url!r} and so one {first.format} decoder: give every node on it the same {name}")
         if len(nodes) == 1:
-            n = nodes[0]
-            route = {n.node_id: n.name}
-            name = n.name
+            route = {first.node_id: first.name}
+            name = first.name
         else:
             route = {n.node_id: n.name for n in nodes}
             name = "+".join(n.name for n in nodes)
-        links.append(LinkSpec(name=name, url=url, format=nodes[0].format, nodes=route,
-                              decoder_options=decoder_options(nodes[0].format, nodes[0]),
-                              transport_options=transport_options(url, nodes[0])))
+        links.append(LinkSpec(name=name, url=url, format=first.format, nodes=route, decoder_options=options,
+                              transport_options=transport_options(url, first)))
     return links
 
 
 def transport_options(url: str, node) -> dict:
     """Transport keyword arguments for configured node ``node``: an I2C node's chips are set up with
     its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
-    if not url.startswith("i2c:"):
+    from drivers.transports import scheme_of
+
+    if scheme_of(url) != "i2c":
         return {}
     from urllib.parse import parse_qsl
 

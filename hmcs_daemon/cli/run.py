@@ -15,6 +15,8 @@ import threading
 import time
 from pathlib import Path
 
+from hmcs_daemon.cli.main import seconds
+
 HELP = "run the daemon on a config file (no CONFIG: the built-in demo of two simulated arm nodes)"
 
 log = logging.getLogger(__name__)
@@ -31,7 +33,7 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
     g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
     g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", metavar="S", type=seconds, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
 
@@ -50,7 +52,7 @@ def load_config(path: str | None):
 
 def rerun_plan(cfg, args):
     """The Rerun output plan from the command line, else from the config; ``None`` for no Rerun."""
-    from hmcs_daemon.sinks.rerun_sink import display_available, plan_outputs
+    from hmcs_daemon.sinks.rerun import display_available, plan_outputs
 
     if getattr(args, "no_rerun", False):
         return None
@@ -70,6 +72,10 @@ def rerun_plan(cfg, args):
             serve = rr.serve_port if rr.mode == "serve" else None
             save = rr.save
     try:
+        if connect:
+            from hmcs_daemon.config import check_connect_url
+
+            check_connect_url(connect)
         return plan_outputs(spawn=spawn, connect=connect, save=save,
                             serve=serve if serve is not None else False, fallback_dir=Path.cwd())
     except ValueError as err:  # a bad --connect URL or --save name
@@ -78,20 +84,33 @@ def rerun_plan(cfg, args):
         raise ConfigError(f"Rerun output: {err}") from None
 
 
-def open_sinks(cfg, args, err=sys.stderr) -> list:
+def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
     """Rerun and CSV sinks as asked for, and the body tracker feeding them the skeleton; prints where
-    the data goes."""
+    the data goes. ``replay``: the Rerun outputs wait for room instead of dropping (back-pressure).
+
+    :raises hmcs_daemon.errors.OutputError: a Rerun file that cannot be written or a viewer that does
+        not answer (one line naming it and the fix).
+    """
     from hmcs_daemon.subjects import all_bones, body_trackers
 
     sinks = []
     trackers = body_trackers(cfg)  # one per body (subject)
     plan = rerun_plan(cfg, args)
     if plan is not None:
-        from hmcs_daemon.sinks.rerun_sink import RerunSink
+        from hmcs_daemon.errors import OutputError
+        from hmcs_daemon.sinks.rerun import EntityLayout, RerunSink, ViewerUnreachable
 
+        subjects = {n.name: cfg.subject_of(n.name) for n in cfg.nodes if cfg.subject_of(n.name)}
+        try:
+            rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers),
+                                layout=EntityLayout(subjects=subjects), replay=replay,
+                                diagnostics_every=cfg.outputs.rerun.diagnostics_every)
+        except ViewerUnreachable as e:
+            raise OutputError(str(e)) from None
+        except OSError as e:
+            raise OutputError(e.strerror or str(e)) from None
         for line in plan.messages:
             print(f"hmcs: {line}", file=err)
-        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers))
         sinks.append(rr_sink)
         for tracker in trackers:
             tracker.sinks.append(rr_sink)
@@ -122,14 +141,14 @@ def check_calibration_files(cfg) -> None:
     """Refuse to start when a node's calibration file is missing (the config only warns at load, so
     that ``hmcs calibrate --config`` can write the first one).
 
-    :raises hmcs_daemon.errors.CalibrationError: naming the config, the node and how to make the file.
+    :raises hmcs_daemon.errors.ConfigError: naming the config, the node and how to make the file.
     """
-    from hmcs_daemon.errors import CalibrationError
+    from hmcs_daemon.errors import ConfigError
 
     where = cfg.path or "<config>"
     for i, n in enumerate(cfg.nodes):
         if n.calibration is not None and not n.calibration.is_file():
-            raise CalibrationError(
+            raise ConfigError(
                 f"{where}: nodes[{i}].calibration: {n.calibration} does not exist; make it with "
                 f"`hmcs calibrate gyro|accel|mag RECORDING --node {n.name} --config {where}` "
                 f"(see docs/calibration.md) or remove the key")
@@ -225,7 +244,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
 def session_problems(sup) -> list[str]:
     """What went wrong in a finished session, one line each (empty: the job was done as asked):
     failed outputs, samples dropped because fusion fell behind, links that could never be set up or
-    opened, and a run that fused nothing at all."""
+    opened, corrupt records a recording's reader skipped, and a run that fused nothing at all."""
     problems = [f"output {o.name} failed: {o.failure}" for o in sup.failed_outputs]
     drops = sum(h.drops for h in sup.node_health.values())
     if drops:
@@ -236,6 +255,10 @@ def session_problems(sup) -> list[str]:
                             (f": {lh.last_error}" if lh.last_error else ""))
         elif lh.state == "failed":
             problems.append(f"link {name} failed: {lh.last_error}")
+        tc = lh.transport_counters
+        if tc.get("corrupt_records"):
+            problems.append(f"link {name}: {tc['corrupt_records']} corrupt record(s) skipped "
+                            f"({tc.get('bytes_skipped', 0)} bytes; offsets in the warnings above)")
     if sum(h.outputs for h in sup.node_health.values()) == 0 and not any(
             lh.connects == 0 for lh in sup.link_health.values()):
         problems.append("no sample was read from any node")
@@ -251,12 +274,14 @@ def finish(sup, err=sys.stderr) -> int:
 
 
 def report_saved(sinks: list, sup, err=sys.stderr) -> None:
-    """``saved PATH`` for each Rerun file whose output did not fail."""
-    failed = {o.name for o in sup.failed_outputs}
+    """What each Rerun output delivered: ``saved PATH`` only for a file completely written that reads
+    back, the rows a viewer got, shed or missed (the failures themselves come from :func:`finish`)."""
+    from hmcs_daemon.sinks.rerun import RerunSink
+
     for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None and sink.name not in failed:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
+        if isinstance(sink, RerunSink):
+            for line in sink.summary():
+                print(f"hmcs: {line}", file=err)
 
 
 # ------------------------------------------------------------------------------------ command
