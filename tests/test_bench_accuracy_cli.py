@@ -89,6 +89,7 @@ def test_missing_extras_are_really_looked_up():
     (["--loo", "--seed", "0", "--tuning-seeds", "0,1"], "overlap the report seeds"),
     (["--ahf", "gain"], "KEY=VALUE"),
     (["--duration", "5"], "at least 15 s"),
+    (["--filters", "ahf,nope"], "unknown filter 'nope'"),
 ])
 def test_bad_usage_is_one_line_and_exit_2(tmp_path, extra, msg, capsys):
     argv = [a for a in TINY if a != "--no-broad"] if "--broad" in extra else TINY

@@ -48,7 +48,8 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", default=str(DEFAULT_OUT), metavar="DIR",
                    help=f"folder for accuracy.md, results.json and the pictures (default {DEFAULT_OUT})")
     p.add_argument("--update-docs", action="store_true",
-                   help="also rewrite the checkout's docs/accuracy.md (measured section) and docs/images")
+                   help="also rewrite the checkout's docs/accuracy.md (measured section), docs/images and the "
+                        "README's accuracy tables")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: 30 s scenarios, one seed, two BROAD trials, one tuning sweep, no pictures")
     p.add_argument("--broad", default=None, metavar="DIR",
@@ -149,7 +150,10 @@ def run_accuracy(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (30.0 if quick else None)
     if duration is not None and not duration >= 15.0:
         return _fail(f"--duration must be at least 15 s, got {duration:g}")
-    estimators = acc.all_estimators(filters, peers=not args.no_peers, paper=not args.no_paper)
+    try:
+        estimators = acc.all_estimators(filters, peers=not args.no_peers, paper=not args.no_paper)
+    except ValueError as err:  # an unknown filter name
+        return _fail(str(err))
     if args.ahf:
         try:
             extra = acc.hmcs_estimator("ahf", acc.parse_params(args.ahf), label="AHF*")
