@@ -113,3 +113,19 @@ def test_leave_one_out_table_smoke(tmp_path, capsys):
     assert "mean of 2 folds" in out
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert {r["group"] for r in data["loo"]["rows"]} == {"static", "sudden"}
+
+
+def test_the_tool_script_runs_the_same_command(tmp_path, capsys):
+    import runpy
+    import sys
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_accuracy.py"
+    argv = sys.argv
+    sys.argv = [str(tool)] + TINY[2:] + ["-o", str(tmp_path / "out")]
+    try:
+        with pytest.raises(SystemExit) as ex:
+            runpy.run_path(str(tool), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert ex.value.code == 0
+    assert "| static |" in capsys.readouterr().out and (tmp_path / "out" / "results.json").exists()
