@@ -103,3 +103,17 @@ def test_node_ranges_reach_the_filters_as_the_daemon_passes_them():
     assert clipped.any()
     first = int(np.argmax(clipped))
     assert np.array_equal(a[:first], b[:first]) and not np.allclose(a[first:], b[first:])
+
+
+def test_pictures_are_small_palette_pngs_of_the_compared_rows(tmp_path):
+    pytest.importorskip("matplotlib")
+    from PIL import Image
+
+    ests = [_truth_estimator(), acc.hmcs_estimator("ahf")]
+    runs = acc.run_scenarios(ests, ["static"], seed=0, duration=15.0)
+    paths = acc.plot_scenarios(runs, tmp_path, {"static": 10.0})
+    assert [p.name for p in paths] == ["accuracy_static.png"]
+    with Image.open(paths[0]) as im:
+        assert im.mode == "P" and im.size == (720, 432)
+    # the TRUTHY row is not one of the compared rows: a run with only it draws nothing
+    assert acc.plot_scenarios([r for r in runs if r.estimator == "TRUTHY"], tmp_path / "none", {}) == []

@@ -644,6 +644,24 @@ def _envelope(t: np.ndarray, x: np.ndarray, points: int = 1000) -> tuple[np.ndar
     return t[:n].reshape(-1, k)[:, 0], peak
 
 
+#: the rows drawn in the error-over-time pictures (every row would be unreadable; the tables have all)
+PLOT_ROWS = ("AHF", "AHF*", "AHF-paper", "GDA", "VQF", "Fusion")
+
+
+def _save_png(fig, path: Path) -> None:
+    """Save at 72 dpi as a 128-colour palette PNG: a quarter of the size of the RGBA file, which
+    matters for pictures that are committed with every regeneration of the docs."""
+    import io
+
+    from PIL import Image  # matplotlib's own dependency
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=72, format="png")
+    buf.seek(0)
+    with Image.open(buf) as im:
+        im.convert("RGB").quantize(colors=128, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+
+
 def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]) -> list[Path]:
     """One picture per scenario data set: heading and inclination error over time, one line per filter."""
     import matplotlib
@@ -655,7 +673,7 @@ def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]
     paths = []
     datasets = list(dict.fromkeys(r.dataset for r in runs))
     for ds in datasets:
-        rs = [r for r in runs if r.dataset == ds and r.total is not None]
+        rs = [r for r in runs if r.dataset == ds and r.total is not None and r.estimator in PLOT_ROWS]
         if not rs:
             continue
         fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
@@ -673,7 +691,7 @@ def plot_scenarios(runs: list[Run], out_dir: Path, convergence: dict[str, float]
         fig.suptitle(f"{ds}: {SCENARIOS[ds.split('/')[0]].description}", fontsize=10)
         fig.tight_layout()
         p = out_dir / f"accuracy_{ds.replace('/', '_')}.png"
-        fig.savefig(p, dpi=72)
+        _save_png(fig, p)
         plt.close(fig)
         paths.append(p)
     return paths
@@ -705,7 +723,7 @@ def plot_broad(runs: list[Run], out_dir: Path) -> Path | None:
     ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()
     p = out_dir / "accuracy_broad.png"
-    fig.savefig(p, dpi=72)
+    _save_png(fig, p)
     plt.close(fig)
     return p
 
