@@ -1,10 +1,10 @@
 """``hmcs bench accuracy``: every filter on the simulated experiments and the BROAD trials.
 
-Writes its report (``accuracy.md``, ``results.json``, pictures) to an output folder (``-o``, default
-``out/accuracy``); the tracked ``docs/accuracy.md`` and ``docs/images/accuracy_*.png`` of the checkout
-are rewritten only with ``--update-docs``. The peer rows and the pictures need the bench extras
-(``pip install -e ".[bench]"``): they are checked before anything is computed, and ``--no-peers
---no-plots`` runs without them.
+Writes its report (``accuracy.md``, ``readme_accuracy.md``, ``results.json``, pictures) to an output
+folder (``-o``, default ``out/accuracy``); the tracked ``docs/accuracy.md``, ``docs/images/accuracy_*.png``
+and the README's accuracy tables (between their markers) are rewritten only with ``--update-docs``.
+The peer rows and the pictures need the bench extras (``pip install -e ".[bench]"``): they are checked
+before anything is computed, and ``--no-peers --no-plots`` runs without them.
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", default=str(DEFAULT_OUT), metavar="DIR",
                    help=f"folder for accuracy.md, results.json and the pictures (default {DEFAULT_OUT})")
     p.add_argument("--update-docs", action="store_true",
-                   help="also rewrite the checkout's docs/accuracy.md (measured section) and docs/images")
+                   help="also rewrite the checkout's docs/accuracy.md (measured section), docs/images and the "
+                        "README's accuracy tables")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: 30 s scenarios, one seed, two BROAD trials, one tuning sweep, no pictures")
     p.add_argument("--broad", default=None, metavar="DIR",
@@ -66,6 +67,9 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
                    help="scenarios to run (comma list; default every benchmark scenario)")
     p.add_argument("--no-peers", action="store_true", help="leave out VQF and Fusion (no vqf / imufusion needed)")
     p.add_argument("--no-plots", action="store_true", help="no pictures (no matplotlib needed)")
+    p.add_argument("--node-ranges", action="store_true",
+                   help="pass each simulated node's configured full scales to the filters (as the daemon does; "
+                        "default: their default limits, as hmcs fuse runs them)")
     p.add_argument("--ahf", action="append", default=[], metavar="KEY=VALUE",
                    help="add a row AHF* with these non-default AHF parameters (repeatable; for tuning)")
     p.add_argument("--loo", action="store_true",
@@ -146,7 +150,10 @@ def run_accuracy(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (30.0 if quick else None)
     if duration is not None and not duration >= 15.0:
         return _fail(f"--duration must be at least 15 s, got {duration:g}")
-    estimators = acc.all_estimators(filters, peers=not args.no_peers, paper=not args.no_paper)
+    try:
+        estimators = acc.all_estimators(filters, peers=not args.no_peers, paper=not args.no_paper)
+    except ValueError as err:  # an unknown filter name
+        return _fail(str(err))
     if args.ahf:
         try:
             extra = acc.hmcs_estimator("ahf", acc.parse_params(args.ahf), label="AHF*")
@@ -166,7 +173,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
     print("checking peers on the static scenario ...", file=sys.stderr)
     peer_check = acc.check_peers(estimators, seed=args.seed)
     print(f"simulated scenarios (report seeds {min(report_seeds)}-{max(report_seeds)}):", file=sys.stderr)
-    report_sets = acc.scenario_datasets(scenarios, sorted(report_seeds), duration)
+    report_sets = acc.scenario_datasets(scenarios, sorted(report_seeds), duration, node_ranges=args.node_ranges)
     scen_runs = acc.evaluate_datasets(estimators, report_sets)
     broad_sets = []
     broad_runs: list = []
@@ -178,7 +185,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
     if args.loo:
         try:
             loo = acc.run_leave_one_out(scenarios, report_sets, broad_sets, tuple(args.tuning_seeds), duration,
-                                        max_sweeps=1 if quick else args.loo_sweeps)
+                                        max_sweeps=1 if quick else args.loo_sweeps, node_ranges=args.node_ranges)
         except ValueError as err:
             return _fail(f"leave-one-out: {err}")
     options = ([f"--seed {args.seed}"] if args.seed != acc.REPORT_SEED else []) \
@@ -191,11 +198,13 @@ def run_accuracy(args: argparse.Namespace) -> int:
         + ([f"--filters {args.filters}"] if filters != acc.HMCS_FILTERS else []) \
         + ([f"--scenarios {args.scenarios}"] if scenarios != _default_scenarios() else []) \
         + [flag for flag, on in (("--no-paper", args.no_paper), ("--no-peers", args.no_peers),
-                                 ("--no-plots", args.no_plots), ("--no-broad", args.no_broad)) if on] \
+                                 ("--no-plots", args.no_plots), ("--no-broad", args.no_broad),
+                                 ("--node-ranges", args.node_ranges)) if on] \
         + [f"--ahf {kv}" for kv in args.ahf]
     report = acc.Report(estimators, scen_runs, broad_runs, peer_check, seed=args.seed, duration=duration,
                         broad_dir=str(broad_dir), seeds=seeds, options=options,
-                        tuning_seeds=tuple(args.tuning_seeds) if args.loo else (), loo=loo)
+                        tuning_seeds=tuple(args.tuning_seeds) if args.loo else (), loo=loo,
+                        node_ranges=args.node_ranges)
 
     # ---- the outputs
     try:
@@ -210,6 +219,8 @@ def run_accuracy(args: argparse.Namespace) -> int:
         text = report.markdown()
         print(text)
         acc.write_markdown(report, out / "accuracy.md")
+        readme = acc.readme_markdown(report)
+        (out / "readme_accuracy.md").write_text(readme + "\n")
         (out / "results.json").write_text(json.dumps(report.to_json(), indent=1, default=float) + "\n")
         print(f"wrote {out / 'accuracy.md'}, {out / 'results.json'}"
               + (f" and {len(report.images)} pictures in {out / 'images'}" if report.images else ""), file=sys.stderr)
@@ -221,6 +232,11 @@ def run_accuracy(args: argparse.Namespace) -> int:
             acc.write_markdown(report, docs / "accuracy.md")
             print(f"updated {docs / 'accuracy.md'}" + (f" and {len(report.images)} pictures in {docs / 'images'}"
                                                         if report.images else ""), file=sys.stderr)
+            readme_path = _REPO / "README.md"
+            if readme_path.is_file() and acc.replace_between(readme_path, acc.README_BEGIN, acc.README_END, readme):
+                print(f"updated the accuracy tables of {readme_path}", file=sys.stderr)
+            else:
+                print(f"{readme_path}: no accuracy markers, not updated", file=sys.stderr)
     except OSError as err:
         return _fail(f"cannot write the report: {err}", 1)
     print(f"CPU time {report.cpu_s:.1f} s (user + system); load average "
