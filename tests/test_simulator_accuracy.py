@@ -79,3 +79,41 @@ def test_several_seeds_merge_into_one_row_per_dataset():
     assert two[0].total is not None  # the first seed's series is kept for the pictures
     with pytest.raises(ValueError):
         acc.run_scenarios(ests, ["static"], seeds=0)
+
+
+def test_node_ranges_reach_the_filters_as_the_daemon_passes_them():
+    """With node_ranges, a +-500 deg/s node's range reaches the AHF (so its clipped samples are
+    flagged); without, the filters keep their default limits, as ``hmcs fuse`` runs them."""
+    import math
+
+    with_r = acc.scenario_datasets(["gyro_clipping"], [0], duration=20.0, progress=False, node_ranges=True)[0]
+    without = acc.scenario_datasets(["gyro_clipping"], [0], duration=20.0, progress=False)[0]
+    rec = with_r.recordings[0]
+    assert rec.limits["gyr_range"] == pytest.approx(math.radians(500.0))
+    assert rec.limits["acc_range"] == pytest.approx(4 * 9.80665)
+    assert without.recordings[0].limits is None
+    ahf = acc.hmcs_estimator("ahf")
+    gda = acc.hmcs_estimator("gda")  # takes acc_range and mag_range only: gyr_range is not passed to it
+    for est in (ahf, gda):
+        assert est.takes_limits
+        est.run(rec.gyr, rec.acc, rec.mag, rec.rate, limits=rec.limits)
+    a = ahf.run(rec.gyr, rec.acc, rec.mag, rec.rate, limits=rec.limits)
+    b = ahf.run(rec.gyr, rec.acc, rec.mag, rec.rate)
+    clipped = np.any(np.abs(rec.gyr) >= 0.98 * math.radians(500.0), axis=1)
+    assert clipped.any()
+    first = int(np.argmax(clipped))
+    assert np.array_equal(a[:first], b[:first]) and not np.allclose(a[first:], b[first:])
+
+
+def test_pictures_are_small_palette_pngs_of_the_compared_rows(tmp_path):
+    pytest.importorskip("matplotlib")
+    from PIL import Image
+
+    ests = [_truth_estimator(), acc.hmcs_estimator("ahf")]
+    runs = acc.run_scenarios(ests, ["static"], seed=0, duration=15.0)
+    paths = acc.plot_scenarios(runs, tmp_path, {"static": 10.0})
+    assert [p.name for p in paths] == ["accuracy_static.png"]
+    with Image.open(paths[0]) as im:
+        assert im.mode == "P" and im.size == (720, 432)
+    # the TRUTHY row is not one of the compared rows: a run with only it draws nothing
+    assert acc.plot_scenarios([r for r in runs if r.estimator == "TRUTHY"], tmp_path / "none", {}) == []

@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sinks = open_sinks(cfg, args, err)
+        sinks = open_sinks(cfg, args, err, replay=True)
         d = cfg.daemon
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
