@@ -23,7 +23,7 @@ import numpy as np
 
 from hmcs_daemon.simulator import signals as sg
 from hmcs_daemon.simulator.motion import NodeMotion, RotationChain
-from hmcs_daemon.simulator.scenarios import DEG, SCENARIOS, X, Y, Z, NodeSetup, Scenario, ScenarioSetup, _Integral
+from hmcs_daemon.simulator.scenarios import DEG, X, Y, Z, NodeSetup, Scenario, ScenarioSetup, _Integral, register
 
 #: (start, end, axis, turn) of each turn between the six poses, seconds and radians: from +z up, about
 #: x to -y, -z and +y up and back, then about y to -x and +x up and back
@@ -67,7 +67,4 @@ CALIBRATION_SCENARIOS = (
              _build_tumble, duration_s=60.0, convergence_s=5.0, benchmark=False),
 )
 
-for _sc in CALIBRATION_SCENARIOS:
-    if SCENARIOS.get(_sc.name, _sc) is not _sc:
-        raise ValueError(f"scenario {_sc.name!r} is already registered")
-    SCENARIOS[_sc.name] = _sc
+register(*CALIBRATION_SCENARIOS)
