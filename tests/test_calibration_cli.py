@@ -86,8 +86,8 @@ def test_refusals_are_clear(tmp_path, capsys):
     rec = write_csv(tmp_path / "moving.csv", rng.normal(scale=0.5, size=(500, 3)), np.tile([0, 0, 9.81], (500, 1)))
     assert main(["calibrate", "gyro", str(rec), "--node", "n", "--out", str(tmp_path / "n.toml")]) == 1
     assert "still data" in capsys.readouterr().err
-    assert main(["calibrate", "gyro", str(tmp_path / "nope.csv"), "--node", "n"]) == 1
-    assert "recording not found" in capsys.readouterr().err
+    assert main(["calibrate", "gyro", str(tmp_path / "nope.csv"), "--node", "n"]) == 2  # bad usage
+    assert "nope.csv: no such recording" in capsys.readouterr().err
 
 
 def test_gyro_from_a_dump_of_the_simulator(tmp_path, capsys):

@@ -242,5 +242,19 @@ def _npose(args) -> int:
     return 0
 
 
+def _check_inputs(args) -> None:
+    """Every recording named must exist before anything is computed (a missing one is bad usage, exit 2)."""
+    from hmcs_daemon.errors import UsageError
+
+    if args.step == "npose":
+        paths = [Path(p) for _, _, p in args.nodes]
+    else:
+        paths = args.recording if isinstance(args.recording, list) else [args.recording]
+    for p in paths:
+        if not p.is_file():
+            raise UsageError(f"{p}: no such recording" + (" (a folder: name the .dump file in it)" if p.is_dir() else ""))
+
+
 def run(args) -> int:
+    _check_inputs(args)
     return {"gyro": _gyro, "accel": _accel, "mag": _mag, "npose": _npose}[args.step](args)
