@@ -143,8 +143,9 @@ class ArrivalClock:
 
     Gaps: a sample known to be lost (a rejected text line, an incomplete WitMotion period) is counted
     with :meth:`skip`, so the times after it stay right. When a sample arrives more than ``resync_s``
-    later than the envelope predicts, samples were lost unseen (a link that broke and came back): the
-    clock jumps forward to the arrival and counts the missing periods in :attr:`lost`.
+    later than the envelope predicts, after a silence of the link of at least half that, samples were
+    lost unseen (a link that broke and came back): the clock jumps forward to the arrival and counts
+    the missing periods in :attr:`lost`.
 
     The same arrivals always give the same times, so a replay of a recording times its samples
     exactly as the live run did.
@@ -171,6 +172,7 @@ class ArrivalClock:
         self._n = 0  # samples (seen or skipped) since the start
         self._t = math.nan  # time given to the last sample
         self._t0 = math.nan
+        self._last_arrival = math.nan
         if not hasattr(self, "lost"):
             self.lost = 0
 
@@ -192,12 +194,17 @@ class ArrivalClock:
             self._t = self._t0 = t_arrival if math.isfinite(t_arrival) else 0.0
             if math.isfinite(t_arrival):
                 self._mapper.update(0.0, t_arrival)
+                self._last_arrival = t_arrival
             return self._t
         self._n += 1
         u = self._n * self.period_nominal
         if math.isfinite(t_arrival):
             late = t_arrival - self._mapper.to_host(u)
-            if late > self.resync_s:  # samples were lost unseen: the device went on meanwhile
+            silence = t_arrival - self._last_arrival if math.isfinite(self._last_arrival) else 0.0
+            self._last_arrival = t_arrival
+            # samples lost unseen: the link fell silent and the device went on meanwhile (a steady
+            # lateness without a silence is a rate the drift fit cannot follow, not a loss)
+            if late > self.resync_s and silence > 0.5 * self.resync_s:
                 missing = int(late / self.period)
                 self.lost += missing
                 self._n += missing

@@ -100,3 +100,11 @@ def test_clock_mapper_follows_a_device_clock_half_a_percent_off(skew):
             worst = max(worst, abs(mapped - t_host_true))
     assert abs(m.drift - (1 / (1 + skew) - 1)) < 2e-4
     assert worst < 0.01, worst
+
+
+def test_a_steady_rate_far_off_nominal_is_not_taken_for_losses():
+    """A raw text log replayed at a synthetic byte rate arrives at 87.5 lines/s against a nominal
+    100 Hz: steady, no silence, so nothing is counted lost and the times only ever increase."""
+    ac = ArrivalClock(100.0)
+    t = [ac.next(i / 87.5) for i in range(5000)]
+    assert ac.lost == 0 and all(b > a for a, b in zip(t, t[1:]))
