@@ -113,3 +113,9 @@ class Recorder:
                 first = first or OSError(err.errno, err.strerror, str(w.path))
         if first is not None:
             raise first
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
