@@ -36,9 +36,7 @@ SIX_POSE_DURATION_S = 63.0
 
 
 def _build_six_pose(duration: float, rng: np.random.Generator) -> ScenarioSetup:
-    if duration < SIX_POSE_DURATION_S:
-        raise ValueError(f"six_pose needs at least {SIX_POSE_DURATION_S:g} s (six poses of 6 s and the turns), "
-                         f"got {duration:g}")
+    """All six poses take :data:`SIX_POSE_DURATION_S`; a shorter run holds the first few only."""
     heading = rng.uniform(-180.0, 180.0) * DEG
     about = {"x": [], "y": []}
     for t0, t1, axis, turn in _SIX_POSE_TURNS:
@@ -64,7 +62,7 @@ CALIBRATION_SCENARIOS = (
     Scenario("six_pose", "one node held still in six poses (each axis up, then down) for `hmcs calibrate accel`",
              _build_six_pose, duration_s=SIX_POSE_DURATION_S + 3.0, convergence_s=5.0, benchmark=False),
     Scenario("tumble", "one node turned slowly through every orientation for `hmcs calibrate mag`",
-             _build_tumble, duration_s=60.0, convergence_s=5.0, benchmark=False),
+             _build_tumble, duration_s=60.0, convergence_s=3.0, benchmark=False),
 )
 
 register(*CALIBRATION_SCENARIOS)
