@@ -327,6 +327,9 @@ class BodyTracker(Sink):
     :param forward: world axis the body faces (for segments without a node).
     :param history_s: seconds of samples kept per segment (how late a segment may be and still be
         paired, and how long the tracker waits for it).
+    Every sink also gets the paired segment orientations themselves (``handle_body``); with
+    ``period_s=0`` that is one frame per pace-node sample, as the exports write them.
+
     :param time_base: ``"mapped"`` (default) pairs on host-mapped device time, right when every node
         has its own clock; ``"device"`` pairs on the device time itself, for nodes that share one
         clock (several IMUs on one board, or simulated nodes, which tests run faster than real time
@@ -354,6 +357,9 @@ class BodyTracker(Sink):
         self._last = -math.inf
         self._lock = threading.Lock()
         self.updates = 0
+        #: compute joint positions and angles for ``handle_skeleton``; off for trackers that only feed
+        #: the exports' ``handle_body`` frames
+        self.skeleton_sinks = True
 
     def bones(self) -> list[tuple[str, str]]:
         """Joint-name pairs of every bone, as :meth:`Skeleton.joint_positions` names the points."""
@@ -394,12 +400,17 @@ class BodyTracker(Sink):
         if picked is None:
             return
         t, qs = picked
+        self.updates += 1
+        if not self.skeleton_sinks:
+            for sink in self.sinks:
+                sink.handle_body(t, qs)
+            return
         from hmcs_daemon.body.joints import body_angles
 
         joints = self.skeleton.joint_positions(qs, self.forward)
         angles = body_angles(self.skeleton, qs, self.forward)
-        self.updates += 1
         for sink in self.sinks:
+            sink.handle_body(t, qs)
             sink.handle_skeleton(t, joints, angles)
 
     def _pick(self) -> tuple[float, dict[str, np.ndarray]] | None:

@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "record": "record",
     "simulate": "simulate",
     "fuse": "fuse",
+    "export": "export",
     "calibrate": "calibrate",
     "ports": "ports",
     "bench": "bench",

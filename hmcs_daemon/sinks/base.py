@@ -46,5 +46,9 @@ class Sink(abc.ABC):
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float]) -> None:
         """Optional: the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``."""
 
+    def handle_body(self, t_dev: float, q_segments: dict[str, np.ndarray]) -> None:
+        """Optional: every node-driven segment's orientation ``q_GB`` (4,) (segment to ENU) paired at device
+        time ``t_dev`` (the exports' frames; see :class:`hmcs_daemon.pipeline.BodyTracker`)."""
+
     def close(self) -> None:
         """Flush and close. Idempotent."""

@@ -1,0 +1,252 @@
+"""``hmcs export SOURCE... --to opensense|bvh -o OUT``: a recorded session as OpenSense or BVH files.
+
+SOURCE is what ``hmcs replay`` takes (dumps, recording folders, the folder ``hmcs simulate`` writes),
+run through the same pipeline as the replay (the config's calibration, alignment and body), or
+orientation CSVs written by ``hmcs fuse`` (one per node, named ``<node>.csv`` or ``<anything>_<node>.csv``
+after a configured node; the config's alignment, from its file or from the pose held at start-up, is
+applied to them). OUT is a folder; each body gives ``OUT/<body>_orientations.sto`` plus the IMU placer
+and IMU inverse kinematics setup files, or ``OUT/<body>.bvh``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+HELP = "export a recording (dumps, recording folders, fuse CSVs) as OpenSim OpenSense .sto or BVH"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sources", nargs="+", metavar="SOURCE",
+                   help="dump files, recording folders or `hmcs simulate` folders (as `hmcs replay` takes), "
+                        "or orientation CSVs from `hmcs fuse`")
+    p.add_argument("--config", metavar="CONFIG",
+                   help="config with the [body] (default: the one the recording names)")
+    p.add_argument("--to", required=True, choices=("opensense", "bvh"), help="what to write")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="folder for the files (created)")
+    p.add_argument("--model", default="model.osim", metavar="MODEL.osim",
+                   help="OpenSim model the IMU placer setup names (default model.osim beside the files)")
+    p.add_argument("--imu-name", action="append", default=[], metavar="NODE=COLUMN",
+                   help="OpenSense column of a node's segment (default from the segment, e.g. humerus_r_imu)")
+    p.add_argument("--format", default="hmcs", help="wire format of raw byte dumps (default hmcs)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+
+
+def _pairs(items: list[str], what: str) -> dict[str, str]:
+    out = {}
+    for item in items:
+        k, sep, v = item.partition("=")
+        if not sep or not k.strip() or not v.strip():
+            raise ValueError(f"{what} expects NODE=COLUMN, got {item!r}")
+        out[k.strip()] = v.strip()
+    return out
+
+
+def is_orientation_csv(path: Path) -> bool:
+    """An ``hmcs fuse`` output: a ``.csv`` whose header starts ``t,qw,qx,qy,qz``."""
+    if path.suffix.lower() != ".csv" or not path.is_file():
+        return False
+    with path.open(encoding="utf-8-sig", errors="replace") as f:
+        head = f.readline().strip().lower().replace(" ", "")
+    return head.startswith("t,qw,qx,qy,qz")
+
+
+def body_plan(cfg, where: str):
+    """``(skeleton, {segment: node}, pace node)`` of the config's body.
+
+    :raises ValueError: the config has no body, no node drives a segment, or nothing aligns them.
+    """
+    from hmcs_daemon.body.skeleton import load_body
+
+    if cfg.body is None:
+        raise ValueError(f"{where}: the config has no [body], which an export needs (name a config with "
+                         f"a [body] table and node segments: --config CONFIG)")
+    skeleton = load_body(cfg.body.model)
+    seg_nodes = {n.segment: n.name for n in cfg.nodes if n.segment}
+    if not seg_nodes:
+        raise ValueError(f"{where}: no node names a segment of body {skeleton.name!r} (nodes[].segment)")
+    if cfg.body.alignment is None and cfg.body.align_window_s is None:
+        raise ValueError(f"{where}: [body] has neither an alignment file nor align_window_s, so the sensors "
+                         f"cannot be put on their segments")
+    for seg in seg_nodes:
+        skeleton.segment(seg)
+    pace = next(n.name for n in cfg.nodes if n.segment)
+    return skeleton, seg_nodes, pace
+
+
+class Progress:
+    """A progress line on stderr, at most every ``period_s``."""
+
+    def __init__(self, total_s: float, quiet: bool, err=sys.stderr, period_s: float = 0.5) -> None:
+        self.total_s, self.quiet, self.err, self.period_s = total_s, quiet, err, period_s
+        self._next = 0.0
+        self._shown = False
+
+    def show(self, done_s: float, frames: int, force: bool = False) -> None:
+        now = time.monotonic()
+        if self.quiet or (not force and now < self._next):
+            return
+        self._next = now + self.period_s
+        pct = f" ({100 * min(done_s / self.total_s, 1):.0f} %)" if self.total_s > 0 and math.isfinite(done_s) else ""
+        self.err.write(f"\rhmcs export: {max(done_s, 0):.1f} s of {self.total_s:.1f} s{pct}, {frames} samples")
+        self.err.flush()
+        self._shown = True
+
+    def done(self) -> None:
+        if self._shown:
+            self.err.write("\n")
+            self.err.flush()
+
+
+def _dump_span(paths) -> float:
+    """Seconds the dumps cover (their longest arrival-time span)."""
+    from drivers.dump import DumpReader
+
+    span = 0.0
+    for p in paths:
+        first = last = math.nan
+        for t, _ in DumpReader(p):
+            if math.isnan(first):
+                first = t
+            last = t
+        if math.isfinite(first) and math.isfinite(last):
+            span = max(span, last - first)
+    return span
+
+
+def collect_from_dumps(dumps, args, err):
+    """Replay ``dumps`` through the pipeline; ``(config, collector)``."""
+    from hmcs_daemon.cli.replay import plan_replay
+    from hmcs_daemon.cli.run import StopFlag, build_pipelines
+    from hmcs_daemon.export.body_frames import FrameCollector
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+
+    cfg, urls = plan_replay(dumps, args.config, args.format, 0.0)
+    _, _, pace = body_plan(cfg, args.config or str(dumps[0]))
+    collector = FrameCollector(pace_node=pace, rate=cfg.filter.sample_rate)
+    progress = Progress(_dump_span(dumps), args.quiet, err)
+    with StopFlag() as stop:
+        pipelines = build_pipelines(cfg)
+        links = links_from_config(cfg, urls)
+        sup = Supervisor(links, pipelines, [collector], watchdog_s=0, reconnect=False, lossless=True,
+                         measure_latency=False, queue_size=cfg.daemon.queue_size)
+        sup.start()
+        try:
+            while sup.running and not stop.event.wait(0.2):
+                progress.show(collector.last_t - collector.first_t, collector.samples)
+        finally:
+            sup.stop()
+        progress.show(collector.last_t - collector.first_t, collector.samples, force=True)
+        progress.done()
+        if stop.signal is not None:
+            raise KeyboardInterrupt
+    return cfg, collector
+
+
+def collect_from_csvs(csvs, args):
+    """Orientation CSVs of ``hmcs fuse``, aligned with the config's alignment; ``(config, collector)``."""
+    import numpy as np
+
+    from hmcs_daemon import config
+    from hmcs_daemon.body.skeleton import load_body
+    from hmcs_daemon.export.body_frames import FrameCollector
+    from hmcs_daemon.pipeline import StartupAligner, load_alignment_for
+
+    if args.config is None:
+        raise ValueError("orientation CSVs carry no config: name the one with the [body] (--config CONFIG)")
+    cfg = config.load(args.config)
+    skeleton, seg_nodes, pace = body_plan(cfg, args.config)
+    alignment = load_alignment_for(cfg)
+    nodes = {n.name: n for n in cfg.nodes if n.segment}
+    collector = FrameCollector(pace_node=pace, rate=cfg.filter.sample_rate)
+    for path in csvs:
+        name = next((n for n in nodes if path.stem == n or path.stem.endswith("_" + n)), None)
+        if name is None:
+            raise ValueError(f"{path}: its name matches none of the config's body nodes "
+                             f"({', '.join(nodes)}); name it <node>.csv")
+        t, q = _read_orientations(path)
+        node = nodes[name]
+        if alignment is not None and name in alignment.nodes:
+            q_seg = alignment.nodes[name].apply(q)
+            ok = np.ones(len(t), dtype=bool)
+        else:
+            b = cfg.body
+            sa = StartupAligner(name, node.segment, skeleton, b.align_window_s, pose=b.pose, forward=b.forward,
+                                subject_yaw_deg=b.subject_yaw_deg)
+            k = next((i for i in range(len(t)) if sa.feed(float(t[i]), q[i]) is not None), None)
+            if k is None:
+                raise ValueError(f"{path}: no still {b.pose} in align_window_s {list(b.align_window_s)} to align "
+                                 f"node {name!r} ({sa.last_error or 'too short'})")
+            q_seg = sa.alignment.apply(q)
+            ok = np.arange(len(t)) >= k
+        for ti, qi in zip(t[ok].tolist(), q_seg[ok]):
+            collector.add(name, node.segment, ti, ti, qi)
+    missing = sorted(set(nodes) - {n for n in nodes for p in csvs if p.stem == n or p.stem.endswith("_" + n)})
+    if missing:
+        raise ValueError(f"no orientation CSV for body node(s) {', '.join(missing)}")
+    return cfg, collector
+
+
+def _read_orientations(path: Path):
+    import numpy as np
+
+    from drivers.errors import FormatError
+
+    try:
+        a = np.genfromtxt(path, delimiter=",", names=True, encoding="utf-8-sig", usecols=(0, 1, 2, 3, 4))
+    except ValueError as err:
+        raise FormatError(f"{path}: not an orientation CSV ({err})") from None
+    a = np.atleast_1d(a)
+    t = np.asarray(a["t"], dtype=float)
+    q = np.column_stack([a[c] for c in ("qw", "qx", "qy", "qz")]).astype(float)
+    bad = ~np.isfinite(t) | ~np.all(np.isfinite(q), axis=1)
+    if bad.any():
+        raise FormatError(f"{path}: row {int(np.argmax(bad)) + 1} has an empty or non-numeric t or q value")
+    return t, q
+
+
+def run(args: argparse.Namespace) -> int:
+    from hmcs_daemon.body.skeleton import load_body
+    from hmcs_daemon.cli.replay import expand
+    from hmcs_daemon.export.writers import BodyExport
+
+    err = sys.stderr
+    imu_names = _pairs(args.imu_name, "--imu-name")
+    paths = [Path(s) for s in args.sources]
+    csvs = [p for p in paths if is_orientation_csv(p)]
+    if csvs and len(csvs) != len(paths):
+        raise ValueError("give either orientation CSVs from `hmcs fuse` or dumps / recording folders, not both")
+    if csvs:
+        cfg, collector = collect_from_csvs(csvs, args)
+    else:
+        cfg, collector = collect_from_dumps(expand(args.sources), args, err)
+    skeleton, seg_nodes, _ = body_plan(cfg, args.config or args.sources[0])
+    unknown = sorted(set(imu_names) - set(seg_nodes.values()))
+    if unknown:
+        raise ValueError(f"--imu-name: no body node {', '.join(unknown)} (body nodes: {', '.join(seg_nodes.values())})")
+    frames = collector.frames()
+    if len(frames) == 0:
+        print(f"hmcs export: error: no aligned frames of body {skeleton.name!r}: the source gave no samples "
+              f"for its nodes after their alignment", file=err)
+        return 1
+    missing = sorted(set(seg_nodes) - set(frames.segments))
+    if missing:
+        print(f"hmcs export: error: no aligned samples for segment(s) {', '.join(missing)}", file=err)
+        return 1
+    ex = BodyExport(args.output, skeleton.name, skeleton, seg_nodes, formats=(args.to,), rate=frames.rate,
+                    forward=cfg.body.forward, model=args.model, imu_names=imu_names)
+    try:
+        ex.write(frames.t, frames.segments)
+    finally:
+        written = ex.close()
+    span = frames.t[-1] - frames.t[0]
+    print(f"hmcs export: body {skeleton.name!r}: {len(frames)} frames ({span:.1f} s) from t = {frames.t[0]:.2f} s",
+          file=err)
+    for kind, p in written.items():
+        print(f"  {kind}: {p}", file=err)
+    if args.to == "opensense":
+        print(f"  run: opensim-cmd run-tool {written['placer']} && opensim-cmd run-tool {written['ik']}", file=err)
+    return 0

@@ -1,0 +1,80 @@
+"""Writing a body's frames as OpenSense or BVH files (``hmcs export`` and ``[outputs.export]``)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from hmcs_daemon.export.bvh import BvhWriter
+from hmcs_daemon.export.opensense import StoWriter, imu_columns, write_setup_files
+
+FORMATS = ("opensense", "bvh")
+#: the file each format writes, ``<body>`` + this
+SUFFIXES = {"opensense": "_orientations.sto", "bvh": ".bvh"}
+
+
+class BodyExport:
+    """The open export files of one body: one writer per format, fed frame batches.
+
+    :param folder: where the files go (created). :param body_name: their stem.
+    :param skeleton: the body model. :param segment_nodes: segment -> node driving it.
+    :param formats: any of :data:`FORMATS`. :param rate: the body's frame rate, Hz.
+    :param forward: the body's forward axis. :param model: the ``.osim`` model the IMU placer reads.
+    :param imu_names: node -> OpenSense column, overriding the template names.
+    """
+
+    def __init__(self, folder: str | os.PathLike, body_name: str, skeleton, segment_nodes: Mapping[str, str],
+                 formats=FORMATS, rate: float = 100.0, forward: str | float = "+x",
+                 model: str | os.PathLike = "model.osim", imu_names: Mapping[str, str] | None = None) -> None:
+        unknown = [f for f in formats if f not in FORMATS]
+        if unknown or not formats:
+            raise ValueError(f"export formats must be among {', '.join(FORMATS)}, got {list(formats)!r}")
+        if not segment_nodes:
+            raise ValueError(f"body {body_name!r}: no node drives any of its segments, nothing to export")
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.required = frozenset(segment_nodes)
+        self.model = model
+        self.paths: dict[str, Path] = {}
+        self._sto: StoWriter | None = None
+        self._bvh: BvhWriter | None = None
+        self._t_first = self._t_last = None
+        if "opensense" in formats:
+            cols = imu_columns(skeleton, segment_nodes, imu_names)
+            self.paths["opensense"] = self.folder / f"{body_name}{SUFFIXES['opensense']}"
+            self._sto = StoWriter(self.paths["opensense"], cols, rate, forward)
+        if "bvh" in formats:
+            self.paths["bvh"] = self.folder / f"{body_name}{SUFFIXES['bvh']}"
+            self._bvh = BvhWriter(self.paths["bvh"], skeleton, rate, forward)
+
+    @property
+    def frames(self) -> int:
+        return self._sto.rows if self._sto is not None else self._bvh.frames
+
+    def write(self, t: np.ndarray, segments: Mapping[str, np.ndarray]) -> None:
+        """Frames at device times ``t`` (N,) s; ``segments``: segment -> (N, 4) ``q_GB`` for every required segment."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if len(t) == 0:
+            return
+        if self._t_first is None:
+            self._t_first = float(t[0])
+        self._t_last = float(t[-1])
+        if self._sto is not None:
+            self._sto.write(t, segments)
+        if self._bvh is not None:
+            self._bvh.write(t, segments)
+
+    def close(self) -> dict[str, Path]:
+        """Close the files and write the OpenSense setup files; returns every file written, by kind."""
+        out = dict(self.paths)
+        for w in (self._sto, self._bvh):
+            if w is not None:
+                w.close()
+        if self._sto is not None and self._t_first is not None:
+            setup = write_setup_files(self.paths["opensense"], self.model, (self._t_first, self._t_last))
+            out.update(setup)
+        self._sto = self._bvh = None
+        return out
