@@ -248,5 +248,7 @@ def run(args: argparse.Namespace) -> int:
     for kind, p in written.items():
         print(f"  {kind}: {p}", file=err)
     if args.to == "opensense":
-        print(f"  run: opensim-cmd run-tool {written['placer']} && opensim-cmd run-tool {written['ik']}", file=err)
+        print(f"  run the IMU placer and IMU inverse kinematics: python3 {written['script']}  (or, in "
+              f"{written['ik'].parent}: opensim-cmd run-tool {written['placer'].name}; opensim-cmd run-tool "
+              f"{written['ik'].name})", file=err)
     return 0

@@ -144,7 +144,11 @@ def write_setup_files(sto: str | os.PathLike, model: str | os.PathLike, t_range:
     ``opensim-cmd run-tool`` resolves them from; ``model`` is written as given when absolute, else
     relative to the folder.
 
-    :returns: ``{"placer": path, "ik": path}``.
+    Also ``<stem>_run_opensense.py``: runs both tools through the opensim Python API from the folder
+    (the API resolves the setup's relative paths from the working folder, ``opensim-cmd`` from the setup
+    file's).
+
+    :returns: ``{"placer": path, "ik": path, "script": path}``.
     """
     sto = Path(sto)
     folder, stem = sto.parent, sto.stem.removesuffix("_orientations")
@@ -165,4 +169,22 @@ def write_setup_files(sto: str | os.PathLike, model: str | os.PathLike, t_range:
         ("sensor_to_opensim_rotations", "0 0 0"),
         ("orientations_file", sto.name),
     ]), encoding="utf-8")
-    return {"placer": placer, "ik": ik}
+    script = folder / f"{stem}_run_opensense.py"
+    script.write_text(_RUNNER.format(placer=placer.name, ik=ik.name, mot=f"{stem}_ik.mot"), encoding="utf-8")
+    return {"placer": placer, "ik": ik, "script": script}
+
+
+_RUNNER = '''"""IMU placer, then IMU inverse kinematics, from the setup files beside this script (python3 THIS_FILE)."""
+import os
+import sys
+
+import opensim
+
+os.chdir(os.path.dirname(os.path.abspath(__file__)))
+if not opensim.IMUPlacer("{placer}").run(False):
+    sys.exit("the IMU placer failed")
+if not opensim.IMUInverseKinematicsTool("{ik}").run(False):
+    sys.exit("IMU inverse kinematics failed")
+print("wrote", os.path.abspath("{mot}"))
+'''
+
