@@ -1,0 +1,127 @@
+"""BVH export: read back by the independent ``bvh`` parser, rotations composed in channel order equal our
+skeleton's segments and the simulated elbow."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.body.joints import elbow_angles
+from hmcs_daemon.body.skeleton import load_body, npose_quaternion
+from hmcs_daemon.cli.main import main
+from hmcs_daemon.export.bvh import BvhWriter, channel_values, hierarchy
+from hmcs_daemon.export.frames import bvh_from_enu, opensim_from_enu
+from hmcs_daemon.fusion import quaternion as Q
+from tests.export_helpers import simulate_arm, truth_at
+
+bvh = pytest.importorskip("bvh", reason="the bvh package (an independent BVH reader) is not installed")
+
+AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
+
+
+def compose(channels: list[str], values) -> np.ndarray:
+    """Rotation (4,) of a joint's rotation channels, intrinsic in the order listed (BVH's rule)."""
+    q = np.array([1.0, 0, 0, 0])
+    for name, v in zip(channels, values):
+        if name.endswith("rotation"):
+            q = Q.multiply(q, Q.from_axis_angle(AXES[name[0]], np.radians(v)))
+    return q
+
+
+def global_rotations(mocap, frame: int) -> dict[str, np.ndarray]:
+    """Every joint's global BVH rotation at ``frame``, composed down the chain."""
+    out: dict[str, np.ndarray] = {}
+    for j in mocap.get_joints_names():
+        ch = mocap.joint_channels(j)
+        local = compose(ch, mocap.frame_joint_channels(frame, j, ch))
+        parent = mocap.joint_parent(j)
+        out[j] = local if parent is None else Q.multiply(out[parent.name], local)
+    return out
+
+
+def segments_from_bvh(mocap, forward: str) -> dict[str, np.ndarray]:
+    """Segment-to-ENU orientations (N, 4) per joint: ``q_GB = q_VG^-1 G q_VG q_N`` (docs of hmcs_daemon.export.bvh)."""
+    q_vg = bvh_from_enu(forward)
+    C = Q.multiply(q_vg, npose_quaternion(forward))
+    frames = [global_rotations(mocap, i) for i in range(mocap.nframes)]
+    return {j: np.array([Q.multiply(Q.multiply(Q.conjugate(q_vg), f[j]), C) for f in frames])
+            for j in mocap.get_joints_names()}
+
+
+def read_sto(path):
+    """A .sto as (t (N,), {column: (N, 4)}): our own reading, only to compare two exports of one source."""
+    lines = path.read_text().splitlines()
+    head = lines.index("endheader") + 1
+    cols = lines[head].split("\t")[1:]
+    rows = [ln.split("\t") for ln in lines[head + 1:]]
+    t = np.array([float(r[0]) for r in rows])
+    return t, {c: np.array([[float(x) for x in r[i + 1].split(",")] for r in rows]) for i, c in enumerate(cols)}
+
+
+def test_hand_worked_elbow_flexion_is_a_rotation_about_the_bvh_lateral_axis(tmp_path):
+    # facing North, the forearm flexed 90 deg (distal end forward): Rz(90) in the segment frame (Z = right);
+    # BVH X is the subject's left, so the forearm's channels read Xrotation = -90
+    arm = load_body("arm")
+    q_n = npose_quaternion("+y")
+    flexed = Q.multiply(q_n, Q.from_axis_angle(np.array([0, 0, 1.0]), np.pi / 2))
+    vals = channel_values(arm, {"upper_arm": q_n[None], "forearm": flexed[None]}, "+y")[0]
+    # root position (the shoulder at 1.4 m up), root ZYX, forearm ZYX, hand ZYX
+    assert np.allclose(vals[:3], [0, 1.4, 0])
+    assert np.allclose(vals[3:6], 0, atol=1e-9)
+    assert np.allclose(vals[6:9], [0, 0, -90])
+    assert np.allclose(vals[9:], 0, atol=1e-9)  # the hand has no node: it follows the forearm
+    text = hierarchy(arm, "+y")
+    # offsets: the N-pose bones hanging down (-Y), in metres
+    mocap = bvh.Bvh(text + "MOTION\nFrames: 1\nFrame Time: 0.01\n" + " ".join(map(str, vals)) + "\n")
+    assert mocap.get_joints_names() == ["upper_arm", "forearm", "hand"]
+    assert np.allclose(mocap.joint_offset("forearm"), [0, -0.32, 0]) and np.allclose(mocap.joint_offset("hand"), [0, -0.26, 0])
+    g = global_rotations(mocap, 0)
+    assert np.allclose(Q.rotate(g["forearm"], [0, -1.0, 0]), [0, 0, 1.0])  # the forearm points forward (+Z)
+
+
+def test_lost_pace_frames_are_held_so_frame_k_stays_at_k_over_rate(tmp_path):
+    arm = load_body("arm")
+    q = np.repeat(npose_quaternion("+x")[None], 4, axis=0)
+    q[2] = Q.multiply(q[2], Q.from_axis_angle(np.array([0, 0, 1.0]), 0.5))
+    w = BvhWriter(tmp_path / "a.bvh", arm, 100.0, "+x")
+    w.write(np.array([1.00, 1.01, 1.04, 1.05]), {"upper_arm": q})
+    w.close()
+    mocap = bvh.Bvh((tmp_path / "a.bvh").read_text())
+    assert mocap.nframes == 6 and mocap.frame_time == pytest.approx(0.01)
+    rows = [mocap.frame_joint_channels(i, "upper_arm", ["Xrotation"])[0] for i in range(6)]
+    assert rows[2] == rows[3] == rows[1] and rows[4] != rows[1]
+
+
+@pytest.mark.slow
+def test_bvh_export_matches_our_skeleton_and_the_simulated_elbow(tmp_path):
+    sim = tmp_path / "sim"
+    result, cfg = simulate_arm(sim, duration=20.0)
+    out = tmp_path / "out"
+    for to in ("bvh", "opensense"):
+        assert main(["export", str(sim), "--config", str(cfg), "--to", to, "-o", str(out), "-q"]) == 0
+    mocap = bvh.Bvh((out / "arm.bvh").read_text())
+    assert mocap.get_joints_names() == ["upper_arm", "forearm", "hand"]
+    assert mocap.frame_time == pytest.approx(0.01)
+    # our skeleton's segments for the same source, from the .sto export (cells q_OG q_GB)
+    t, cols = read_sto(out / "arm_orientations.sto")
+    assert mocap.nframes == len(t) and np.allclose(np.diff(t), 0.01)
+    q_go = Q.conjugate(opensim_from_enu("+y"))
+    ours = {"upper_arm": Q.multiply(q_go, cols["humerus_r_imu"]), "forearm": Q.multiply(q_go, cols["radius_r_imu"])}
+    got = segments_from_bvh(mocap, "+y")
+    for seg in ours:
+        d = np.degrees(Q.angle_between(got[seg], ours[seg]))
+        assert d.max() < 1e-3, (seg, d.max())
+    assert np.degrees(Q.angle_between(got["hand"], got["forearm"])).max() < 1e-3
+    # against the simulator's truth: the elbow's rotation since the N-pose, whole and as flexion
+    moving = t >= 10.0
+    assert moving.sum() > 800
+    rel = Q.multiply(Q.conjugate(got["upper_arm"]), got["forearm"])
+    rel_truth = Q.multiply(Q.conjugate(truth_at(result, t, "upper_arm")), truth_at(result, t, "forearm"))
+    err = np.degrees(Q.angle_between(rel, rel_truth))
+    flex = elbow_angles(got["upper_arm"], got["forearm"], "right")["flexion"]
+    truth = truth_at(result, t, "elbow_deg")
+    rms_rot = float(np.sqrt(np.mean(err[moving] ** 2)))
+    rms_flex = float(np.sqrt(np.mean((flex[moving] - truth[moving]) ** 2)))
+    print(f"BVH elbow rotation since the N-pose vs truth: RMS {rms_rot:.2f} deg; flexion RMS {rms_flex:.2f} deg")
+    assert np.ptp(truth[moving]) > 60
+    assert rms_rot < 2.0 and rms_flex < 2.0
