@@ -24,6 +24,7 @@ from typing import Any
 from drivers.axes import AxisRemap
 from drivers.formats import FORMAT_NAMES as KNOWN_FORMATS
 from hmcs_daemon.errors import ConfigError
+from hmcs_daemon.export.settings import ExportConfig, VmcConfig, parse_export, parse_vmc
 
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)
 ACCEL_RANGES_G = (2, 4, 8, 16)
@@ -121,6 +122,8 @@ class OutputsConfig:
     rerun: RerunConfig = field(default_factory=RerunConfig)
     csv: CsvConfig = field(default_factory=CsvConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)  # hmcs_daemon.export.settings
+    vmc: VmcConfig = field(default_factory=VmcConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -509,7 +512,7 @@ class _Validator:
             raise ConfigError(f"{self.source}: filter.params: {err}") from None
 
     def outputs(self, raw: Any) -> OutputsConfig:
-        self.table(raw, "outputs", ("rerun", "csv", "recorder"))
+        self.table(raw, "outputs", ("rerun", "csv", "recorder", "export", "vmc"))
         rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
         if mode not in RERUN_MODES:
@@ -540,6 +543,8 @@ class _Validator:
             csv=CsvConfig(dir=csv_dir),
             recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
                                     dir=rec_dir),
+            export=parse_export(self, raw.get("export", {})),
+            vmc=parse_vmc(self, raw.get("vmc", {})),
         )
 
     def daemon(self, raw: Any) -> DaemonConfig:

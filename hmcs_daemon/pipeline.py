@@ -417,7 +417,8 @@ class BodyTracker(Sink):
         """The pace sample to emit now and every segment's orientation at its time, or ``None``.
         Called with the lock held; cheap when nothing is due (the common case)."""
         ph = self._hist.get(self._pace_segment) if self._pace_segment is not None else None
-        if not ph or ph[-1][1] - self._last < self.period_s:
+        # (``<=`` too: with period_s = 0 a pace sample is still emitted once)
+        if not ph or ph[-1][1] - self._last < self.period_s or ph[-1][1] <= self._last:
             return None
         newest = ph[-1][0]
         stale = newest - self.history_s
@@ -433,7 +434,7 @@ class BodyTracker(Sink):
         if i < 0:
             return None
         tk, t_dev, q_pace = ph[i]
-        if t_dev - self._last < self.period_s:
+        if t_dev - self._last < self.period_s or t_dev <= self._last:
             return None
         qs = {}
         for seg, h in self._hist.items():

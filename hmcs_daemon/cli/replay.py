@@ -147,10 +147,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"hmcs: replaying {len(dumps)} dump(s) for nodes {', '.join(urls)} "
           f"({'as fast as possible' if args.speed == 0 else f'at {args.speed:g}x'})", file=err)
     sinks: list = []
+    from hmcs_daemon.export.sink import LiveExports
+
+    exports = LiveExports(cfg, args.export, args.vmc, err)
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sinks = open_sinks(cfg, args, err)
+        sinks = open_sinks(cfg, args, err) + exports.sinks
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=cfg.daemon.queue_size)
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
@@ -161,4 +164,4 @@ def run(args: argparse.Namespace) -> int:
         plan = getattr(sink, "plan", None)
         if plan is not None and plan.save is not None:
             print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
-    return 0
+    return 0 if exports.report(err) else 1

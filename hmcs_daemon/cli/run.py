@@ -30,6 +30,11 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
     g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
     g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
+    g.add_argument("--export", metavar="DIR", help="also write the body's motion as OpenSense .sto + setup "
+                   "files and BVH into DIR (as [outputs.export])")
+    g.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", default=None,
+                   help="send the body's bones live over the VMC protocol (default 127.0.0.1:39539; "
+                   "needs hmcs[vmc])")
     p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
@@ -236,6 +241,9 @@ def run(args: argparse.Namespace) -> int:
         print("hmcs: running the built-in demo (two simulated arm nodes); Ctrl-C to stop", file=err)
     sinks: list = []
     recorder = None
+    from hmcs_daemon.export.sink import LiveExports
+
+    exports = LiveExports(cfg, args.export, args.vmc, err)
     with StopFlag() as stop:
         server, urls = serve_simulated(cfg)
         try:
@@ -248,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
 
                 recorder = Recorder(record_dir, links, config_path=args.config)
                 print(f"hmcs: recording raw bytes to {recorder.directory}", file=err)
-            sinks = open_sinks(cfg, args, err)
+            sinks = open_sinks(cfg, args, err) + exports.sinks
             sup = live_supervisor(cfg, links, pipelines, sinks, recorder)
             run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
         finally:
@@ -260,4 +268,4 @@ def run(args: argparse.Namespace) -> int:
             print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
     if recorder is not None:
         print(f"hmcs: recorded to {recorder.directory}; replay with: hmcs replay {recorder.directory}", file=err)
-    return 0
+    return 0 if exports.report(err) else 1

@@ -10,8 +10,7 @@ import numpy as np
 
 from hmcs_daemon.export.bvh import BvhWriter
 from hmcs_daemon.export.opensense import StoWriter, imu_columns, write_setup_files
-
-FORMATS = ("opensense", "bvh")
+from hmcs_daemon.export.settings import FORMATS
 #: the file each format writes, ``<body>`` + this
 SUFFIXES = {"opensense": "_orientations.sto", "bvh": ".bvh"}
 
@@ -42,6 +41,7 @@ class BodyExport:
         self._sto: StoWriter | None = None
         self._bvh: BvhWriter | None = None
         self._t_first = self._t_last = None
+        self._frames = 0
         if "opensense" in formats:
             cols = imu_columns(skeleton, segment_nodes, imu_names)
             self.paths["opensense"] = self.folder / f"{body_name}{SUFFIXES['opensense']}"
@@ -52,7 +52,12 @@ class BodyExport:
 
     @property
     def frames(self) -> int:
-        return self._sto.rows if self._sto is not None else self._bvh.frames
+        """Frames written so far (BVH: with the held ones)."""
+        if self._sto is not None:
+            self._frames = self._sto.rows
+        elif self._bvh is not None:
+            self._frames = self._bvh.frames
+        return self._frames
 
     def write(self, t: np.ndarray, segments: Mapping[str, np.ndarray]) -> None:
         """Frames at device times ``t`` (N,) s; ``segments``: segment -> (N, 4) ``q_GB`` for every required segment."""
@@ -70,6 +75,7 @@ class BodyExport:
     def close(self) -> dict[str, Path]:
         """Close the files and write the OpenSense setup files; returns every file written, by kind."""
         out = dict(self.paths)
+        self._frames = self.frames  # keep the count once the writers are gone
         for w in (self._sto, self._bvh):
             if w is not None:
                 w.close()
