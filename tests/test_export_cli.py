@@ -1,0 +1,106 @@
+"""``hmcs export``: sources without a body, fuse CSVs as the source, bad arguments, config tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmcs_daemon import config
+from hmcs_daemon.cli.main import main
+from hmcs_daemon.errors import ConfigError
+from hmcs_daemon.fusion import quaternion as Q
+from tests.export_helpers import simulate_arm, truth_at
+
+
+@pytest.fixture(scope="module")
+def arm_sim(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sim")
+    result, cfg = simulate_arm(folder, duration=16.0)
+    return folder, result, cfg
+
+
+def test_a_source_without_a_body_is_refused_with_exit_2(arm_sim, tmp_path, capsys):
+    folder, _, _ = arm_sim
+    # without --config the dumps name no config: default nodes, no [body]
+    assert main(["export", str(folder), "--to", "bvh", "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "no [body]" in err and "--config" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_arguments_exit_2(arm_sim, tmp_path, capsys):
+    folder, _, cfg = arm_sim
+    assert main(["export", str(folder), "--config", str(cfg), "--to", "bvh", "-o", str(tmp_path / "o"),
+                 "--imu-name", "nosuch=x_imu"]) == 2
+    assert "no body node nosuch" in capsys.readouterr().err
+    assert main(["export", str(folder), "--config", str(cfg), "--to", "bvh", "-o", str(tmp_path / "o"),
+                 "--imu-name", "forearm"]) == 2
+    with pytest.raises(SystemExit):
+        main(["export", str(folder), "--to", "fbx", "-o", str(tmp_path / "o")])
+
+
+def test_imu_name_override_names_the_column(arm_sim, tmp_path):
+    folder, _, cfg = arm_sim
+    out = tmp_path / "o"
+    assert main(["export", str(folder), "--config", str(cfg), "--to", "opensense", "-o", str(out), "-q",
+                 "--imu-name", "forearm=ulna_r_imu"]) == 0
+    text = (out / "arm_orientations.sto").read_text()
+    assert "time\thumerus_r_imu\tulna_r_imu\n" in text
+
+
+def test_fuse_csvs_export_like_the_replay(arm_sim, tmp_path):
+    """Orientation CSVs from ``hmcs fuse`` with the config's start-up alignment give the simulated elbow."""
+    folder, result, cfg = arm_sim
+    fused = tmp_path / "fused"
+    fused.mkdir()
+    for node in ("upper_arm", "forearm"):
+        assert main(["fuse", str(folder / f"arm_demo_{node}.csv"), "-o", str(fused / f"arm_demo_{node}.csv"),
+                     "-q"]) == 0
+    out = tmp_path / "o"
+    assert main(["export", str(fused / "arm_demo_upper_arm.csv"), str(fused / "arm_demo_forearm.csv"),
+                 "--config", str(cfg), "--to", "opensense", "-o", str(out), "-q"]) == 0
+    from tests.test_export_bvh import read_sto
+    from hmcs_daemon.body.joints import elbow_angles
+    from hmcs_daemon.export.frames import opensim_from_enu
+
+    t, cols = read_sto(out / "arm_orientations.sto")
+    # the fuse CSV's t starts at 0 like the simulated device clock; frames start after the 2-4 s pose
+    assert 4.0 <= t[0] < 4.1 and np.allclose(np.diff(t), 0.01)
+    q_go = Q.conjugate(opensim_from_enu("+y"))
+    flex = elbow_angles(Q.multiply(q_go, cols["humerus_r_imu"]), Q.multiply(q_go, cols["radius_r_imu"]))["flexion"]
+    truth = truth_at(result, t, "elbow_deg")
+    moving = t >= 10.0
+    rms = float(np.sqrt(np.mean((flex[moving] - truth[moving]) ** 2)))
+    assert np.ptp(truth[moving]) > 40 and rms < 2.0, rms
+
+
+def test_fuse_csv_without_config_or_with_unknown_node(arm_sim, tmp_path, capsys):
+    folder, _, cfg = arm_sim
+    csv = tmp_path / "stray.csv"
+    csv.write_text("t,qw,qx,qy,qz,roll,pitch,yaw\n0,1,0,0,0,0,0,0\n")
+    assert main(["export", str(csv), "--to", "bvh", "-o", str(tmp_path / "o")]) == 2
+    assert "--config" in capsys.readouterr().err
+    assert main(["export", str(csv), "--config", str(cfg), "--to", "bvh", "-o", str(tmp_path / "o")]) == 2
+    assert "matches none of the config's body nodes" in capsys.readouterr().err
+
+
+def test_config_tables_are_validated(tmp_path):
+    base = '[[nodes]]\nname = "a"\ntransport = "/dev/rfcomm0"\n'
+    cfg = config.loads(base + '[outputs.export]\ndir = "ex"\nformats = ["bvh"]\nimu_names = { a = "x_imu" }\n'
+                       '[outputs.vmc]\nenabled = true\nport = 40000\nrate_hz = 30\n', source="c.toml")
+    assert cfg.outputs.export.formats == ("bvh",) and cfg.outputs.export.imu_names == {"a": "x_imu"}
+    assert cfg.outputs.vmc.enabled and cfg.outputs.vmc.port == 40000 and cfg.outputs.vmc.rate_hz == 30.0
+    assert config.loads(base, source="c.toml").outputs.export.dir is None
+    for bad, key in (('[outputs.export]\nformats = ["fbx"]\n', "outputs.export.formats"),
+                     ('[outputs.vmc]\nport = 0\n', "outputs.vmc.port"),
+                     ('[outputs.vmc]\nrate = 60\n', "outputs.vmc.rate"),
+                     ('[outputs.export]\nimu_names = { a = 3 }\n', "outputs.export.imu_names")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            config.loads(base + bad, source="c.toml")
+
+
+def test_run_export_without_a_body_is_refused(tmp_path, capsys):
+    p = tmp_path / "c.toml"
+    p.write_text('[[nodes]]\nname = "a"\ntransport = "sim://node?scenario=static"\n[outputs.rerun]\nmode = "off"\n')
+    assert main(["run", str(p), "--export", str(tmp_path / "ex"), "--duration", "1", "--no-status"]) == 2
+    assert "needs the config's [body]" in capsys.readouterr().err
