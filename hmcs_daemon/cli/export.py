@@ -4,14 +4,16 @@ SOURCE is what ``hmcs replay`` takes (dumps, recording folders, the folder ``hmc
 run through the same pipeline as the replay (the config's calibration, alignment and body), or
 orientation CSVs written by ``hmcs fuse`` (one per node, named ``<node>.csv`` or ``<anything>_<node>.csv``
 after a configured node; the config's alignment, from its file or from the pose held at start-up, is
-applied to them). OUT is a folder; each body gives ``OUT/<body>_orientations.sto`` plus the IMU placer
-and IMU inverse kinematics setup files, or ``OUT/<body>.bvh``.
+applied to them). OUT is a folder; each body of the config (``[body]``, or every ``[[bodies]]`` table,
+named by its subject) gives ``OUT/<body>_orientations.sto`` plus the IMU placer and IMU inverse
+kinematics setup files and a runner script, or ``OUT/<body>.bvh``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import dataclass
 import sys
 import time
 from pathlib import Path
@@ -54,27 +56,46 @@ def is_orientation_csv(path: Path) -> bool:
     return head.startswith("t,qw,qx,qy,qz")
 
 
-def body_plan(cfg, where: str):
-    """``(skeleton, {segment: node}, pace node)`` of the config's body.
+@dataclass
+class BodyPlan:
+    """One body to export: its config, model, ``{segment: node}`` and pace node."""
 
-    :raises ValueError: the config has no body, no node drives a segment, or nothing aligns them.
+    body: object
+    skeleton: object
+    segment_nodes: dict
+    pace: str
+
+    @property
+    def stem(self) -> str:
+        """File names: the ``[[bodies]]`` name, else the model's name."""
+        return self.body.name or self.skeleton.name
+
+
+def body_plans(cfg, where: str) -> list[BodyPlan]:
+    """Every body of the config, ready to export.
+
+    :raises ValueError: the config has no body, a body's nodes drive no segment, or nothing aligns them.
     """
     from hmcs_daemon.body.skeleton import load_body
 
-    if cfg.body is None:
+    if not cfg.bodies:
         raise ValueError(f"{where}: the config has no [body], which an export needs (name a config with "
                          f"a [body] table and node segments: --config CONFIG)")
-    skeleton = load_body(cfg.body.model)
-    seg_nodes = {n.segment: n.name for n in cfg.nodes if n.segment}
-    if not seg_nodes:
-        raise ValueError(f"{where}: no node names a segment of body {skeleton.name!r} (nodes[].segment)")
-    if cfg.body.alignment is None and cfg.body.align_window_s is None:
-        raise ValueError(f"{where}: [body] has neither an alignment file nor align_window_s, so the sensors "
-                         f"cannot be put on their segments")
-    for seg in seg_nodes:
-        skeleton.segment(seg)
-    pace = next(n.name for n in cfg.nodes if n.segment)
-    return skeleton, seg_nodes, pace
+    plans = []
+    for b in cfg.bodies:
+        skeleton = load_body(b.model)
+        label = b.name or skeleton.name
+        seg_nodes = {n.segment: n.name for n in cfg.nodes if n.name in b.nodes and n.segment}
+        if not seg_nodes:
+            raise ValueError(f"{where}: no node names a segment of body {label!r} (nodes[].segment)")
+        if b.alignment is None and b.align_window_s is None:
+            raise ValueError(f"{where}: body {label!r} has neither an alignment file nor align_window_s, so "
+                             f"the sensors cannot be put on their segments")
+        for seg in seg_nodes:
+            skeleton.segment(seg)
+        pace = next(n for n in b.nodes if n in seg_nodes.values())
+        plans.append(BodyPlan(b, skeleton, seg_nodes, pace))
+    return plans
 
 
 class Progress:
@@ -118,63 +139,74 @@ def _dump_span(paths) -> float:
 
 
 def collect_from_dumps(dumps, args, err):
-    """Replay ``dumps`` through the pipeline; ``(config, collector)``."""
+    """Replay ``dumps`` through the pipeline; ``(config, plans, collectors)`` (one collector per body)."""
     from hmcs_daemon.cli.replay import plan_replay
     from hmcs_daemon.cli.run import StopFlag, build_pipelines
     from hmcs_daemon.export.body_frames import FrameCollector
     from hmcs_daemon.supervisor import Supervisor, links_from_config
 
     cfg, urls = plan_replay(dumps, args.config, args.format, 0.0)
-    _, _, pace = body_plan(cfg, args.config or str(dumps[0]))
-    collector = FrameCollector(pace_node=pace, rate=cfg.filter.sample_rate)
+    plans = body_plans(cfg, args.config or str(dumps[0]))
+    collectors = [FrameCollector(pace_node=p.pace, rate=cfg.filter.sample_rate, nodes=p.body.nodes) for p in plans]
+    c0 = collectors[0]
     progress = Progress(_dump_span(dumps), args.quiet, err)
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sup = Supervisor(links, pipelines, [collector], watchdog_s=0, reconnect=False, lossless=True,
-                         measure_latency=False, queue_size=cfg.daemon.queue_size)
+        d = cfg.daemon
+        sup = Supervisor(links, pipelines, collectors, watchdog_s=0, reconnect=False, lossless=True,
+                         measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
+                         shared_io=d.shared_io)
         sup.start()
         try:
             while sup.running and not stop.event.wait(0.2):
-                progress.show(collector.last_t - collector.first_t, collector.samples)
+                progress.show(c0.last_t - c0.first_t, sum(c.samples for c in collectors))
         finally:
             sup.stop()
-        progress.show(collector.last_t - collector.first_t, collector.samples, force=True)
+        progress.show(c0.last_t - c0.first_t, sum(c.samples for c in collectors), force=True)
         progress.done()
         if stop.signal is not None:
             raise KeyboardInterrupt
-    return cfg, collector
+    failed = sup.failed_outputs
+    if failed:
+        from drivers.errors import HMCSError
+
+        raise HMCSError("the replay lost samples: " + "; ".join(f"{o.name}: {o.failure}" for o in failed))
+    return cfg, plans, collectors
 
 
 def collect_from_csvs(csvs, args):
-    """Orientation CSVs of ``hmcs fuse``, aligned with the config's alignment; ``(config, collector)``."""
+    """Orientation CSVs of ``hmcs fuse``, aligned with the config's alignment; ``(config, plans, collectors)``."""
     import numpy as np
 
     from hmcs_daemon import config
-    from hmcs_daemon.body.skeleton import load_body
     from hmcs_daemon.export.body_frames import FrameCollector
     from hmcs_daemon.pipeline import StartupAligner, load_alignment_for
 
     if args.config is None:
         raise ValueError("orientation CSVs carry no config: name the one with the [body] (--config CONFIG)")
     cfg = config.load(args.config)
-    skeleton, seg_nodes, pace = body_plan(cfg, args.config)
+    plans = body_plans(cfg, args.config)
     alignment = load_alignment_for(cfg)
-    nodes = {n.name: n for n in cfg.nodes if n.segment}
-    collector = FrameCollector(pace_node=pace, rate=cfg.filter.sample_rate)
+    collectors = [FrameCollector(pace_node=p.pace, rate=cfg.filter.sample_rate, nodes=p.body.nodes) for p in plans]
+    owner = {node: (p, c) for p, c in zip(plans, collectors) for node in p.segment_nodes.values()}
+    nodes = {n.name: n for n in cfg.nodes if n.name in owner}
+    seen = set()
     for path in csvs:
         name = next((n for n in nodes if path.stem == n or path.stem.endswith("_" + n)), None)
         if name is None:
             raise ValueError(f"{path}: its name matches none of the config's body nodes "
                              f"({', '.join(nodes)}); name it <node>.csv")
+        seen.add(name)
         t, q = _read_orientations(path)
         node = nodes[name]
-        if alignment is not None and name in alignment.nodes:
-            q_seg = alignment.nodes[name].apply(q)
+        plan, collector = owner[name]
+        if name in alignment:
+            q_seg = alignment[name].apply(q)
             ok = np.ones(len(t), dtype=bool)
         else:
-            b = cfg.body
-            sa = StartupAligner(name, node.segment, skeleton, b.align_window_s, pose=b.pose, forward=b.forward,
+            b = plan.body
+            sa = StartupAligner(name, node.segment, plan.skeleton, b.align_window_s, pose=b.pose, forward=b.forward,
                                 subject_yaw_deg=b.subject_yaw_deg)
             k = next((i for i in range(len(t)) if sa.feed(float(t[i]), q[i]) is not None), None)
             if k is None:
@@ -184,10 +216,10 @@ def collect_from_csvs(csvs, args):
             ok = np.arange(len(t)) >= k
         for ti, qi in zip(t[ok].tolist(), q_seg[ok]):
             collector.add(name, node.segment, ti, ti, qi)
-    missing = sorted(set(nodes) - {n for n in nodes for p in csvs if p.stem == n or p.stem.endswith("_" + n)})
+    missing = sorted(set(nodes) - seen)
     if missing:
         raise ValueError(f"no orientation CSV for body node(s) {', '.join(missing)}")
-    return cfg, collector
+    return cfg, plans, collectors
 
 
 def _read_orientations(path: Path):
@@ -209,7 +241,6 @@ def _read_orientations(path: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from hmcs_daemon.body.skeleton import load_body
     from hmcs_daemon.cli.replay import expand
     from hmcs_daemon.export.writers import BodyExport
 
@@ -220,35 +251,38 @@ def run(args: argparse.Namespace) -> int:
     if csvs and len(csvs) != len(paths):
         raise ValueError("give either orientation CSVs from `hmcs fuse` or dumps / recording folders, not both")
     if csvs:
-        cfg, collector = collect_from_csvs(csvs, args)
+        cfg, plans, collectors = collect_from_csvs(csvs, args)
     else:
-        cfg, collector = collect_from_dumps(expand(args.sources), args, err)
-    skeleton, seg_nodes, _ = body_plan(cfg, args.config or args.sources[0])
-    unknown = sorted(set(imu_names) - set(seg_nodes.values()))
+        cfg, plans, collectors = collect_from_dumps(expand(args.sources), args, err)
+    all_nodes = {n for p in plans for n in p.segment_nodes.values()}
+    unknown = sorted(set(imu_names) - all_nodes)
     if unknown:
-        raise ValueError(f"--imu-name: no body node {', '.join(unknown)} (body nodes: {', '.join(seg_nodes.values())})")
-    frames = collector.frames()
-    if len(frames) == 0:
-        print(f"hmcs export: error: no aligned frames of body {skeleton.name!r}: the source gave no samples "
-              f"for its nodes after their alignment", file=err)
-        return 1
-    missing = sorted(set(seg_nodes) - set(frames.segments))
-    if missing:
-        print(f"hmcs export: error: no aligned samples for segment(s) {', '.join(missing)}", file=err)
-        return 1
-    ex = BodyExport(args.output, skeleton.name, skeleton, seg_nodes, formats=(args.to,), rate=frames.rate,
-                    forward=cfg.body.forward, model=args.model, imu_names=imu_names)
-    try:
-        ex.write(frames.t, frames.segments)
-    finally:
-        written = ex.close()
-    span = frames.t[-1] - frames.t[0]
-    print(f"hmcs export: body {skeleton.name!r}: {len(frames)} frames ({span:.1f} s) from t = {frames.t[0]:.2f} s",
-          file=err)
-    for kind, p in written.items():
-        print(f"  {kind}: {p}", file=err)
-    if args.to == "opensense":
-        print(f"  run the IMU placer and IMU inverse kinematics: python3 {written['script']}  (or, in "
-              f"{written['ik'].parent}: opensim-cmd run-tool {written['placer'].name}; opensim-cmd run-tool "
-              f"{written['ik'].name})", file=err)
-    return 0
+        raise ValueError(f"--imu-name: no body node {', '.join(unknown)} (body nodes: {', '.join(sorted(all_nodes))})")
+    code = 0
+    for plan, collector in zip(plans, collectors):
+        frames = collector.frames()
+        label = plan.stem
+        missing = sorted(set(plan.segment_nodes) - set(frames.segments))
+        if len(frames) == 0 or missing:
+            what = f"segment(s) {', '.join(missing)}" if missing and len(frames) else "its nodes"
+            print(f"hmcs export: error: body {label!r}: no aligned samples for {what}: nothing written for it",
+                  file=err)
+            code = 1
+            continue
+        ex = BodyExport(args.output, label, plan.skeleton, plan.segment_nodes, formats=(args.to,), rate=frames.rate,
+                        forward=plan.body.forward, model=args.model,
+                        imu_names={k: v for k, v in imu_names.items() if k in plan.segment_nodes.values()})
+        try:
+            ex.write(frames.t, frames.segments)
+        finally:
+            written = ex.close()
+        span = frames.t[-1] - frames.t[0]
+        print(f"hmcs export: body {label!r}: {len(frames)} frames ({span:.1f} s) from t = {frames.t[0]:.2f} s",
+              file=err)
+        for kind, p in written.items():
+            print(f"  {kind}: {p}", file=err)
+        if args.to == "opensense":
+            print(f"  run the IMU placer and IMU inverse kinematics: python3 {written['script']}  (or, in "
+                  f"{written['ik'].parent}: opensim-cmd run-tool {written['placer'].name}; opensim-cmd run-tool "
+                  f"{written['ik'].name})", file=err)
+    return code

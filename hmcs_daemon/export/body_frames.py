@@ -61,9 +61,11 @@ class FrameCollector(Sink):
 
     :param pace_node: the node whose samples become the frames (default: the first node seen with a segment).
     :param rate: nominal rate of the frames, Hz.
+    :param nodes: the body's nodes (outputs of other nodes are ignored), or ``None`` for all.
     """
 
-    def __init__(self, pace_node: str | None = None, rate: float = 100.0) -> None:
+    def __init__(self, pace_node: str | None = None, rate: float = 100.0, nodes=None) -> None:
+        self.nodes = frozenset(nodes) if nodes is not None else None
         self.pace_node = pace_node
         self.rate = float(rate)
         self._data: dict[str, list[tuple[float, float, np.ndarray]]] = {}
@@ -74,6 +76,8 @@ class FrameCollector(Sink):
         self.first_t = self.last_t = math.nan
 
     def handle(self, out: NodeOutput) -> None:
+        if self.nodes is not None and out.node not in self.nodes:
+            return
         s = out.sample
         if out.node == self.pace_node:
             if math.isnan(self.first_t):

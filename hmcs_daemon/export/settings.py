@@ -3,7 +3,8 @@
 ::
 
     [outputs.export]                 # written while `hmcs run` runs, complete after Ctrl-C / SIGTERM
-    dir = "exports"                  # folder (relative to the working folder); no dir = no export
+    dir = "exports"                  # folder (relative to the working folder); no dir = no export;
+                                     # one <body>_orientations.sto / <body>.bvh per body
     formats = ["opensense", "bvh"]   # default both
     model = "model.osim"             # the OpenSim model the IMU placer setup names
     imu_names = { forearm = "ulna_r_imu" }   # node -> OpenSense column (default from its segment)
@@ -13,6 +14,7 @@
     host = "127.0.0.1"
     port = 39539
     rate_hz = 60.0
+    body = "alice"                   # with several [[bodies]]: which one
 
 Both need the config's ``[body]``.
 """
@@ -49,6 +51,8 @@ class VmcConfig:
     host: str = "127.0.0.1"
     port: int = DEFAULT_PORT
     rate_hz: float = DEFAULT_RATE_HZ
+    #: the body sent when the config has several (its ``[[bodies]]`` name)
+    body: str = ""
 
 
 def parse_export(v, raw) -> ExportConfig:
@@ -68,11 +72,12 @@ def parse_export(v, raw) -> ExportConfig:
 
 def parse_vmc(v, raw) -> VmcConfig:
     """``[outputs.vmc]`` with the config's validator ``v``."""
-    t = v.table(raw, "outputs.vmc", ("enabled", "host", "port", "rate_hz"))
+    t = v.table(raw, "outputs.vmc", ("enabled", "host", "port", "rate_hz", "body"))
     return VmcConfig(enabled=v.boolean(t, "enabled", "outputs.vmc.enabled", False),
                      host=v.string(t, "host", "outputs.vmc.host", default="127.0.0.1"),
                      port=v.integer(t, "port", "outputs.vmc.port", DEFAULT_PORT, lo=1, hi=65535),
-                     rate_hz=v.number(t, "rate_hz", "outputs.vmc.rate_hz", DEFAULT_RATE_HZ))
+                     rate_hz=v.number(t, "rate_hz", "outputs.vmc.rate_hz", DEFAULT_RATE_HZ),
+                     body=v.string(t, "body", "outputs.vmc.body", default=""))
 
 
 def parse_host_port(text: str) -> tuple[str, int]:

@@ -1,144 +1,148 @@
 """The exports of a running daemon: ``.sto`` / ``.bvh`` written as the body moves (``[outputs.export]``,
 ``--export DIR``) and live VMC (``[outputs.vmc]``, ``--vmc HOST:PORT``).
 
-One :class:`hmcs_daemon.pipeline.BodyTracker` with ``period_s=0`` pairs the segments (one frame per
-pace-node sample) and hands every frame to the export files and the VMC sender. The files are a
-lossless output (decisions.md): every frame is written in the fusion thread, buffered, and the files
-are complete when the run stops (Ctrl-C, SIGTERM, ``--duration``), the BVH frame count filled in and the
-OpenSense setup files written on close. A write that fails (disk full, folder gone) stops that export,
-is reported, and makes the run exit 1; the other outputs go on. VMC is live: it sheds frames.
+Each is one output of the supervisor (:mod:`hmcs_daemon.sinks.base`): a :class:`BodyFramesOutput`, a
+body tracker with ``period_s=0`` that pairs the body's segments (one frame per pace-node sample) in the
+output's own thread and hands every frame to its target. The export files are a lossless output: the
+files are complete when the run stops (Ctrl-C, SIGTERM, ``--duration``), with the BVH frame count filled
+in and the OpenSense setup files written on close; a write that fails, or an export that cannot keep up,
+fails that output only (reported, exit 1). VMC is a live output: it sheds frames when behind.
+One export (files named after the body) per body of the config; VMC sends one body.
 """
 
 from __future__ import annotations
 
-import logging
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 
 from hmcs_daemon.export.writers import BodyExport
+from hmcs_daemon.pipeline import BodyTracker
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
-log = logging.getLogger(__name__)
 
-
-class ExportSink(Sink):
-    """Writes every body frame (``handle_body``) to one :class:`BodyExport`."""
+class ExportTarget(Sink):
+    """Writes every body frame (``handle_body``) to one :class:`BodyExport`; errors propagate (they fail
+    the output that calls it)."""
 
     def __init__(self, export: BodyExport) -> None:
         self.export = export
-        self.failed: str | None = None
         self.written: dict[str, Path] = {}
-        self._lock = threading.Lock()
-        self._closed = False
 
     def handle(self, out: NodeOutput) -> None:
         pass
 
     def handle_body(self, t_dev: float, q_segments: dict[str, np.ndarray]) -> None:
-        if not self.export.required <= q_segments.keys():
-            return  # not every segment aligned yet
-        with self._lock:
-            if self._closed or self.failed is not None:
-                return
-            try:
-                self.export.write(np.array([t_dev]), {k: np.asarray(q_segments[k])[None] for k in self.export.required})
-            except (OSError, ValueError) as err:
-                self.failed = f"{self.export.folder}: {err}"
-                log.error("export stopped: %s", self.failed)
+        if self.export.required <= q_segments.keys():  # else: not every segment aligned yet
+            self.export.write(np.array([t_dev]), {k: np.asarray(q_segments[k])[None] for k in self.export.required})
 
     def close(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-            try:
-                self.written = self.export.close()
-            except OSError as err:
-                self.failed = self.failed or f"{self.export.folder}: {err}"
+        if not self.written:
+            self.written = self.export.close()
+
+
+class BodyFramesOutput(BodyTracker):
+    """One body's frames to one target (:class:`ExportTarget` or :class:`hmcs_daemon.export.vmc.VmcSink`),
+    as an output of its own: ``lossless`` and ``name`` from the target, which it closes."""
+
+    def __init__(self, body, skeleton, target: Sink, name: str) -> None:
+        super().__init__(skeleton, [target], pace_node=body.nodes[0] if body.nodes else None, period_s=0.0,
+                         forward=body.forward, nodes=body.nodes, subject=body.name)
+        self.skeleton_sinks = False
+        self.target = target
+        self.lossless = target.lossless
+        self._name = name
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    def close(self) -> None:
+        self.target.close()
+
+
+def _segment_nodes(cfg, body) -> dict[str, str]:
+    return {n.segment: n.name for n in cfg.nodes if n.name in body.nodes and n.segment}
 
 
 class LiveExports:
-    """The export and VMC sinks of one run, and the body tracker feeding them.
+    """The export and VMC outputs of one run.
 
-    :param cfg: the config (its ``[body]``, ``[outputs.export]``, ``[outputs.vmc]``).
+    :param cfg: the config (its bodies, ``[outputs.export]``, ``[outputs.vmc]``).
     :param export_dir: ``--export DIR`` (overrides ``[outputs.export] dir``), or ``None``.
     :param vmc: ``--vmc HOST:PORT`` (overrides ``[outputs.vmc]``), or ``None``.
-    :raises ValueError: an export or VMC without a body, a bad address, python-osc missing (before anything
-        starts: exit 2).
+    :raises ValueError: an export or VMC without a body, a bad address or body name, python-osc missing
+        (before anything starts: exit 2).
     """
 
     def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=sys.stderr) -> None:
+        from hmcs_daemon.body.skeleton import load_body
         from hmcs_daemon.export.settings import parse_host_port
 
         self.sinks: list[Sink] = []
-        self.exports: list[ExportSink] = []
+        self.exports: list[ExportTarget] = []
         self.vmc = None
-        ex = cfg.outputs.export
+        ex, vc = cfg.outputs.export, cfg.outputs.vmc
         folder = Path(export_dir) if export_dir else ex.dir
-        address = None
-        if vmc is not None:
-            address = parse_host_port(vmc)
-        elif cfg.outputs.vmc.enabled:
-            address = (cfg.outputs.vmc.host, cfg.outputs.vmc.port)
+        address = parse_host_port(vmc) if vmc is not None else (vc.host, vc.port) if vc.enabled else None
         if folder is None and address is None:
             return
+        where = cfg.path or "<config>"
         what = "--export / [outputs.export]" if folder is not None else "--vmc / [outputs.vmc]"
-        if cfg.body is None:
-            raise ValueError(f"{cfg.path or '<config>'}: {what} needs the config's [body] (its model and the "
-                             f"segments of the nodes)")
+        if not cfg.bodies:
+            raise ValueError(f"{where}: {what} needs a body in the config ([body] or [[bodies]]: its model "
+                             f"and the segments of the nodes)")
+        bodies = [(b, load_body(b.model), _segment_nodes(cfg, b)) for b in cfg.bodies]
+        for b, skel, seg_nodes in bodies:
+            if not seg_nodes:
+                raise ValueError(f"{where}: {what}: no node names a segment of body {b.name or skel.name!r}")
+        all_nodes = {n for _, _, sn in bodies for n in sn.values()}
+        unknown = sorted(set(ex.imu_names) - all_nodes)
+        if unknown:
+            raise ValueError(f"{where}: outputs.export.imu_names: no body node {', '.join(unknown)}")
+        vmc_body = None
         if address is not None:
-            from hmcs_daemon.export.vmc import require_python_osc
+            from hmcs_daemon.export.vmc import VmcSink, require_python_osc
 
             require_python_osc()
-        from hmcs_daemon.body.skeleton import load_body
-        from hmcs_daemon.pipeline import BodyTracker
-
-        skeleton = load_body(cfg.body.model)
-        seg_nodes = {n.segment: n.name for n in cfg.nodes if n.segment}
-        if not seg_nodes:
-            raise ValueError(f"{cfg.path or '<config>'}: {what}: no node names a segment of body {skeleton.name!r}")
-        unknown = sorted(set(ex.imu_names) - set(seg_nodes.values()))
-        if unknown:
-            raise ValueError(f"{cfg.path or '<config>'}: outputs.export.imu_names: no body node {', '.join(unknown)}")
-        targets: list[Sink] = []
+            if vc.body:
+                vmc_body = next((x for x in bodies if x[0].name == vc.body), None)
+                if vmc_body is None:
+                    raise ValueError(f"{where}: outputs.vmc.body: no body {vc.body!r} (bodies: "
+                                     f"{', '.join(x[0].name for x in bodies)})")
+            elif len(bodies) > 1:
+                raise ValueError(f"{where}: VMC sends one avatar and the config has {len(bodies)} bodies; name "
+                                 f"one in [outputs.vmc] body")
+            else:
+                vmc_body = bodies[0]
         if folder is not None:
-            body_export = BodyExport(folder, skeleton.name, skeleton, seg_nodes, formats=ex.formats,
-                                     rate=cfg.filter.sample_rate, forward=cfg.body.forward, model=ex.model,
-                                     imu_names=ex.imu_names)
-            sink = ExportSink(body_export)
-            self.exports.append(sink)
-            targets.append(sink)
-            print(f"hmcs: exporting body {skeleton.name!r} to {', '.join(map(str, body_export.paths.values()))}",
-                  file=err)
-        if address is not None:
-            from hmcs_daemon.export.vmc import VmcSink
-
-            self.vmc = VmcSink(address[0], address[1], skeleton, cfg.body.forward, required=seg_nodes,
-                               rate_hz=cfg.outputs.vmc.rate_hz)
-            targets.append(self.vmc)
+            for b, skel, seg_nodes in bodies:
+                stem = b.name or skel.name
+                body_export = BodyExport(folder, stem, skel, seg_nodes, formats=ex.formats,
+                                         rate=cfg.filter.sample_rate, forward=b.forward, model=ex.model,
+                                         imu_names={k: v for k, v in ex.imu_names.items() if k in seg_nodes.values()})
+                target = ExportTarget(body_export)
+                self.exports.append(target)
+                self.sinks.append(BodyFramesOutput(b, skel, target, f"export {stem}"))
+                print(f"hmcs: exporting body {stem!r} to {', '.join(map(str, body_export.paths.values()))}",
+                      file=err)
+        if vmc_body is not None:
+            b, skel, seg_nodes = vmc_body
+            self.vmc = VmcSink(address[0], address[1], skel, b.forward, required=seg_nodes, rate_hz=vc.rate_hz)
+            self.sinks.append(BodyFramesOutput(b, skel, self.vmc, "vmc"))
             print(f"hmcs: sending VMC bones ({', '.join(self.vmc.mapping.bones.values())}) to "
-                  f"{address[0]}:{address[1]} at up to {cfg.outputs.vmc.rate_hz:g} Hz", file=err)
-        tracker = BodyTracker(skeleton, targets, pace_node=next(n.name for n in cfg.nodes if n.segment),
-                              period_s=0.0, forward=cfg.body.forward)
-        tracker.skeleton_sinks = False
-        # the tracker first (it feeds the others), then the sinks themselves, so they get closed
-        self.sinks = [tracker, *targets]
+                  f"{address[0]}:{address[1]} at up to {vc.rate_hz:g} Hz", file=err)
 
-    def report(self, err=sys.stderr) -> bool:
-        """One line per output after the run; ``False`` when an export failed (exit 1)."""
-        ok = True
-        for s in self.exports:
-            if s.failed is not None:
-                print(f"hmcs: error: export failed: {s.failed}", file=err)
-                ok = False
-            elif s.written:
-                print(f"hmcs: export wrote {s.export.frames} frames: "
-                      f"{', '.join(str(p) for p in s.written.values())}", file=err)
+    def report(self, sup=None, err=sys.stderr) -> None:
+        """What the exports wrote and what VMC sent (failures are the supervisor's summary)."""
+        failed = {o.name for o in sup.failed_outputs} if sup is not None else set()
+        for out, target in zip((s for s in self.sinks if isinstance(s.target, ExportTarget)), self.exports):
+            if out.name not in failed and target.written:
+                print(f"hmcs: export wrote {target.export.frames} frames: "
+                      f"{', '.join(str(p) for p in target.written.values())}", file=err)
         if self.vmc is not None:
             v = self.vmc
-            print(f"hmcs: VMC sent {v.sent} frames to {v.address[0]}:{v.address[1]} ({v.shed} shed, "
+            shed = next((o.shed for o in sup.output_status() if o.name == "vmc"), 0) if sup is not None else 0
+            print(f"hmcs: VMC sent {v.sent} frames to {v.address[0]}:{v.address[1]} ({shed} shed, "
                   f"{v.errors} send errors)", file=err)
-        return ok

@@ -27,17 +27,15 @@ Each frame is one OSC bundle: ``/VMC/Ext/Root/Pos`` ("root", the avatar at the o
 one ``/VMC/Ext/Bone/Pos`` per bone (name, local position x y z in metres from the T-pose, rotation x y
 z w), then ``/VMC/Ext/OK`` (loaded 1, calibration state 3 = calibrated, mode 0, tracking 1) and
 ``/VMC/Ext/T`` (the frame's device time, s). Frames go out at most ``rate_hz`` (default 60) per second
-of device time, from a sender thread: VMC is a live output (decisions.md), so a frame that finds the
-sender busy is shed and counted, never waited for.
+of device time, from the output's own thread: VMC is a live output (decisions.md), so frames that
+find it behind are shed and counted, never waited for.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import queue
 import socket
-import threading
 from typing import Mapping
 
 import numpy as np
@@ -173,13 +171,18 @@ class VmcMapping:
 
 
 class VmcSink(Sink):
-    """Sends body frames to a VMC receiver at ``host:port`` (module docstring).
+    """Sends body frames (``handle_body``) to a VMC receiver at ``host:port`` (module docstring).
+
+    It is the target of a live body-frame output (:class:`hmcs_daemon.export.sink.BodyFramesOutput`):
+    that output's own thread calls it and sheds frames when it falls behind, so acquisition never waits.
 
     :param skeleton: the body. :param forward: its forward axis.
     :param required: segments every frame must hold (the node-driven ones); frames before all of them
         are aligned are not sent.
     :param rate_hz: most frames per second of device time.
     """
+
+    lossless = False
 
     def __init__(self, host: str, port: int, skeleton: Skeleton, forward: str | float = "+x", *,
                  required=(), rate_hz: float = DEFAULT_RATE_HZ) -> None:
@@ -196,56 +199,35 @@ class VmcSink(Sink):
             info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         except socket.gaierror as err:
             raise ValueError(f"VMC host {host!r}: {err.strerror}") from None
-        self._sock = socket.socket(info[0], socket.SOCK_DGRAM)
+        self._sock: socket.socket | None = socket.socket(info[0], socket.SOCK_DGRAM)
         self._target = info[4]
-        self._queue: queue.Queue = queue.Queue(maxsize=4)
         self._last = self._next = -math.inf
-        self._lock = threading.Lock()
         self.sent = 0
-        self.shed = 0
         self.errors = 0
-        self._closed = False
-        self._thread = threading.Thread(target=self._send_loop, name="hmcs-vmc", daemon=True)
-        self._thread.start()
 
     def handle(self, out: NodeOutput) -> None:
         pass
 
     def handle_body(self, t_dev: float, q_segments: dict[str, np.ndarray]) -> None:
-        if self._closed or not self.required <= q_segments.keys():
+        if self._sock is None or not self.required <= q_segments.keys():
             return
-        with self._lock:
-            if t_dev < self._last:
-                self._next = -math.inf  # the pace node started over
-            self._last = t_dev
-            if t_dev < self._next - 1e-9:
-                return
-            # due times advance by whole periods, so 100 Hz frames give 60 frames a second, not 50
-            self._next = self._next + self.period if t_dev - self._next < self.period else t_dev + self.period
+        if t_dev < self._last:
+            self._next = -math.inf  # the pace node started over
+        self._last = t_dev
+        if t_dev < self._next - 1e-9:
+            return
+        # due times advance by whole periods, so 100 Hz frames give 60 frames a second, not 50
+        self._next = self._next + self.period if t_dev - self._next < self.period else t_dev + self.period
         try:
-            self._queue.put_nowait((t_dev, dict(q_segments)))
-        except queue.Full:
-            self.shed += 1
-
-    def _send_loop(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            try:
-                self._sock.sendto(self.mapping.bundle(*item), self._target)
-                self.sent += 1
-            except OSError as err:
-                if self.errors == 0:
-                    log.warning("VMC: cannot send to %s:%d (%s); going on", *self.address, err)
-                self.errors += 1
+            self._sock.sendto(self.mapping.bundle(t_dev, q_segments), self._target)
+            self.sent += 1
+        except OSError as err:  # a receiver that is not there yet is not a failure of a live output
+            if self.errors == 0:
+                log.warning("VMC: cannot send to %s:%d (%s); going on", *self.address, err)
+            self.errors += 1
 
     def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        self._queue.put(None)
-        self._thread.join(timeout=5.0)
-        self._sock.close()
-        log.info("VMC: %d frames sent to %s:%d, %d shed, %d send errors", self.sent, *self.address, self.shed,
-                 self.errors)
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+            log.info("VMC: %d frames sent to %s:%d, %d send errors", self.sent, *self.address, self.errors)
