@@ -103,4 +103,4 @@ def test_run_export_without_a_body_is_refused(tmp_path, capsys):
     p = tmp_path / "c.toml"
     p.write_text('[[nodes]]\nname = "a"\ntransport = "sim://node?scenario=static"\n[outputs.rerun]\nmode = "off"\n')
     assert main(["run", str(p), "--export", str(tmp_path / "ex"), "--duration", "1", "--no-status"]) == 2
-    assert "needs the config's [body]" in capsys.readouterr().err
+    assert "needs a body in the config" in capsys.readouterr().err
