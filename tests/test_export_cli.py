@@ -104,3 +104,48 @@ def test_run_export_without_a_body_is_refused(tmp_path, capsys):
     p.write_text('[[nodes]]\nname = "a"\ntransport = "sim://node?scenario=static"\n[outputs.rerun]\nmode = "off"\n')
     assert main(["run", str(p), "--export", str(tmp_path / "ex"), "--duration", "1", "--no-status"]) == 2
     assert "needs a body in the config" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_one_file_per_body_with_several_bodies(tmp_path):
+    """Two subjects ([[bodies]]) in one recording: one BVH each, each with its own subject's motion."""
+    from hmcs_daemon.body.joints import elbow_angles
+    from hmcs_daemon.simulator.recording import write_recording
+    from hmcs_daemon.simulator.scenarios import simulate
+    from tests.test_export_bvh import bvh, segments_from_bvh
+
+    sim = tmp_path / "sim"
+    runs = {}
+    for seed, who in enumerate(("alice", "bob")):
+        r = simulate("arm_demo", duration=16.0, seed=seed)
+        r.nodes = {f"{who}_{k}": v for k, v in r.nodes.items()}
+        write_recording(r, sim, prefix=who)
+        runs[who] = r
+    nodes = ""
+    bodies = ""
+    for who in runs:
+        for i, seg in enumerate(("upper_arm", "forearm")):
+            nodes += (f'[[nodes]]\nname = "{who}_{seg}"\ntransport = "/dev/rfcomm_{who}_{seg}"\nnode_id = {i + 1}\n'
+                      f'segment = "{seg}"\n[nodes.ranges]\ngyro_dps = 2000\naccel_g = 4\nmag_gain = 1\n')
+        bodies += (f'[[bodies]]\nname = "{who}"\nmodel = "arm"\nnodes = ["{who}_upper_arm", "{who}_forearm"]\n'
+                   f'align_window_s = [2.0, 4.0]\nforward = "+y"\nsubject_yaw_deg = 90.0\n')
+    cfg = tmp_path / "two.toml"
+    cfg.write_text('[filter]\nname = "ahf"\nsample_rate = 100.0\n[outputs.rerun]\nmode = "off"\n' + nodes + bodies)
+    out = tmp_path / "o"
+    assert main(["export", str(sim), "--config", str(cfg), "--to", "bvh", "-o", str(out), "-q"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["alice.bvh", "bob.bvh"]
+    fore = {}
+    for who, r in runs.items():
+        mocap = bvh.Bvh((out / f"{who}.bvh").read_text())
+        got = segments_from_bvh(mocap, "+y")
+        fore[who] = got["forearm"]
+        t = 4.01 + np.arange(mocap.nframes) / 100.0
+        flex = elbow_angles(got["upper_arm"], got["forearm"])["flexion"]
+        truth = truth_at(r, t, "elbow_deg")
+        moving = t >= 10.0
+        rms = float(np.sqrt(np.mean((flex[moving] - truth[moving]) ** 2)))
+        assert rms < 2.0, (who, rms)
+    # the two subjects moved differently (different seeds): each file holds its own
+    a, b = fore["alice"], fore["bob"]
+    n = min(len(a), len(b))
+    assert np.degrees(Q.angle_between(a[-n:], b[-n:])).max() > 20
