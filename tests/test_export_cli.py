@@ -149,3 +149,23 @@ def test_one_file_per_body_with_several_bodies(tmp_path):
     a, b = fore["alice"], fore["bob"]
     n = min(len(a), len(b))
     assert np.degrees(Q.angle_between(a[-n:], b[-n:])).max() > 20
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_failing_export_fails_that_output_only(tmp_path, capsys):
+    """The demo run with --export whose .sto cannot be written (a link to /dev/full): that output fails,
+    is reported and the run exits 1; the CSV output goes on, and the BVH written so far is complete."""
+    bvh = pytest.importorskip("bvh", reason="the bvh package is not installed")
+    ex = tmp_path / "ex"
+    ex.mkdir()
+    (ex / "arm_orientations.sto").symlink_to("/dev/full")
+    code = main(["run", "--no-rerun", "--no-status", "--export", str(ex), "--csv", str(tmp_path / "csv"),
+                 "--duration", "6"])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert "export arm" in err and "arm_orientations.sto: No space left on device" in err
+    rows = (tmp_path / "csv" / "forearm.csv").read_text().count("\n")
+    assert rows > 400  # 6 s at 100 Hz, minus start-up
+    mocap = bvh.Bvh((ex / "arm.bvh").read_text())
+    assert mocap.nframes == len(mocap.frames)

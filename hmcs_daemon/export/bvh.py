@@ -117,6 +117,7 @@ def _hierarchy_order(skeleton: Skeleton) -> list:
     return out
 
 
+
 class BvhWriter:
     """Streams a BVH file (module docstring); the frame count is filled in on :meth:`close`.
 
@@ -163,14 +164,20 @@ class BvhWriter:
             self.frames += 1
             self._last = line
         if out:
-            self._f.write("\n".join(out) + "\n")
+            try:
+                self._f.write("\n".join(out) + "\n")
+            except OSError as err:
+                raise OSError(err.errno, err.strerror, str(self.path)) from err  # name the file
 
     def close(self) -> None:
         if self._f is None:
             return
         f, self._f = self._f, None
         try:
-            f.seek(self._count_at)
-            f.write(str(self.frames).ljust(_COUNT_WIDTH))
-        finally:
-            f.close()
+            try:
+                f.seek(self._count_at)
+                f.write(str(self.frames).ljust(_COUNT_WIDTH))
+            finally:
+                f.close()
+        except OSError as err:
+            raise OSError(err.errno, err.strerror, str(self.path)) from err  # name the file

@@ -83,6 +83,7 @@ def imu_columns(skeleton, segment_nodes: Mapping[str, str], overrides: Mapping[s
     return cols
 
 
+
 class StoWriter:
     """Streams an OpenSense orientations ``.sto`` (module docstring), one row per frame.
 
@@ -112,7 +113,10 @@ class StoWriter:
             cells.append([f"{a!r},{b!r},{c!r},{d!r}" for a, b, c, d in q.tolist()])
         lines = [f"{ti!r}\t" + "\t".join(col[i] for col in cells) for i, ti in enumerate(t.tolist())]
         if lines:
-            self._f.write("\n".join(lines) + "\n")
+            try:
+                self._f.write("\n".join(lines) + "\n")
+            except OSError as err:
+                raise OSError(err.errno, err.strerror, str(self.path)) from err  # name the file
         self.rows += len(lines)
 
     def flush(self) -> None:
@@ -122,7 +126,10 @@ class StoWriter:
     def close(self) -> None:
         if self._f is not None:
             f, self._f = self._f, None
-            f.close()
+            try:
+                f.close()
+            except OSError as err:
+                raise OSError(err.errno, err.strerror, str(self.path)) from err  # name the file
 
 
 def _xml(root_tag: str, fields: list[tuple[str, str]]) -> str:

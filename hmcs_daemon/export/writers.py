@@ -76,11 +76,16 @@ class BodyExport:
         """Close the files and write the OpenSense setup files; returns every file written, by kind."""
         out = dict(self.paths)
         self._frames = self.frames  # keep the count once the writers are gone
-        for w in (self._sto, self._bvh):
+        sto, bvh, self._sto, self._bvh = self._sto, self._bvh, None, None
+        first_error: OSError | None = None
+        for w in (sto, bvh):  # each file is closed (and the BVH frame count written) even if another fails
             if w is not None:
-                w.close()
-        if self._sto is not None and self._t_first is not None:
-            setup = write_setup_files(self.paths["opensense"], self.model, (self._t_first, self._t_last))
-            out.update(setup)
-        self._sto = self._bvh = None
+                try:
+                    w.close()
+                except OSError as err:
+                    first_error = first_error or err
+        if first_error is not None:
+            raise first_error
+        if sto is not None and self._t_first is not None:
+            out.update(write_setup_files(self.paths["opensense"], self.model, (self._t_first, self._t_last)))
         return out
