@@ -112,6 +112,18 @@ def test_bvh_export_matches_our_skeleton_and_the_simulated_elbow(tmp_path):
         d = np.degrees(Q.angle_between(got[seg], ours[seg]))
         assert d.max() < 1e-3, (seg, d.max())
     assert np.degrees(Q.angle_between(got["hand"], got["forearm"])).max() < 1e-3
+    # the BVH's joints, placed by its offsets and rotations, are where the Rerun view draws our skeleton
+    arm = load_body("arm")
+    q_vg = bvh_from_enu("+y")
+    for i in range(0, mocap.nframes, 97):
+        g = global_rotations(mocap, i)
+        pos = {"upper_arm": np.array(mocap.frame_joint_channels(i, "upper_arm", ["Xposition", "Yposition", "Zposition"]))}
+        for j in ("forearm", "hand"):
+            parent = mocap.joint_parent(j).name
+            pos[j] = pos[parent] + Q.rotate(g[parent], np.array(mocap.joint_offset(j)))
+        drawn = arm.joint_positions({k: v[i] for k, v in ours.items()}, "+y")
+        for j in pos:
+            assert np.allclose(pos[j], Q.rotate(q_vg, drawn[j]), atol=2e-5), (i, j)
     # against the simulator's truth: the elbow's rotation since the N-pose, whole and as flexion
     moving = t >= 10.0
     assert moving.sum() > 800
