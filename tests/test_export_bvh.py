@@ -137,3 +137,33 @@ def test_bvh_export_matches_our_skeleton_and_the_simulated_elbow(tmp_path):
     print(f"BVH elbow rotation since the N-pose vs truth: RMS {rms_rot:.2f} deg; flexion RMS {rms_flex:.2f} deg")
     assert np.ptp(truth[moving]) > 60
     assert rms_rot < 2.0 and rms_flex < 2.0
+
+
+def test_full_body_hierarchy_reads_back_to_our_skeleton(tmp_path):
+    """The 17-segment template (offsets from the pelvis for the thighs, branches at the chest): random
+    segment orientations written and read back give our segments and our joint positions."""
+    full = load_body("full_body")
+    rng = np.random.default_rng(11)
+    n = 5
+    driven = [s.name for s in full.segments if s.name not in ("hand_l", "foot_r")]  # two follow their parent
+    qs = {k: Q.normalize(rng.normal(size=(n, 4))) for k in driven}
+    w = BvhWriter(tmp_path / "f.bvh", full, 60.0, "-x")
+    w.write(np.arange(n) / 60.0, qs)
+    w.close()
+    mocap = bvh.Bvh((tmp_path / "f.bvh").read_text())
+    assert sorted(mocap.get_joints_names()) == sorted(full.names) and mocap.nframes == n
+    got = segments_from_bvh(mocap, "-x")
+    q_vg = bvh_from_enu("-x")
+    for i in range(n):
+        resolved = full.resolve({k: v[i] for k, v in qs.items()}, "-x")
+        for seg in full.names:
+            assert np.degrees(Q.angle_between(got[seg][i], resolved[seg])) < 1e-3, seg
+        g = global_rotations(mocap, i)
+        pos = {}
+        for j in mocap.get_joints_names():  # parents come first in a BVH
+            parent = mocap.joint_parent(j)
+            pos[j] = (np.array(mocap.frame_joint_channels(i, j, ["Xposition", "Yposition", "Zposition"]))
+                      if parent is None else pos[parent.name] + Q.rotate(g[parent.name], np.array(mocap.joint_offset(j))))
+        drawn = full.joint_positions({k: v[i] for k, v in qs.items()}, "-x")
+        for j in pos:
+            assert np.allclose(pos[j], Q.rotate(q_vg, drawn[j]), atol=2e-5), j

@@ -39,6 +39,14 @@ def test_bad_arguments_exit_2(arm_sim, tmp_path, capsys):
         main(["export", str(folder), "--to", "fbx", "-o", str(tmp_path / "o")])
 
 
+def test_progress_and_summary_on_stderr(arm_sim, tmp_path, capsys):
+    folder, _, cfg = arm_sim
+    assert main(["export", str(folder), "--config", str(cfg), "--to", "bvh", "-o", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "s of 16.0 s (" in err and "%)" in err  # the progress line: seconds of the recording done
+    assert "body 'arm': 1199 frames" in err and str(tmp_path / "o" / "arm.bvh") in err
+
+
 def test_imu_name_override_names_the_column(arm_sim, tmp_path):
     folder, _, cfg = arm_sim
     out = tmp_path / "o"

@@ -39,7 +39,7 @@ _COUNT_WIDTH = 12
 
 
 def _fmt(v) -> str:
-    return " ".join(f"{x:.6f}" for x in v)
+    return " ".join(f"{x + 0.0:.6f}" for x in v)  # + 0.0: no "-0.000000"
 
 
 def hierarchy(skeleton: Skeleton, forward: str | float = "+x") -> str:
@@ -156,7 +156,7 @@ class BvhWriter:
         for k, row in zip(index.tolist(), values):
             if k < self.frames:
                 continue  # not later than the last frame written
-            line = " ".join(f"{x:.6f}" for x in row.tolist())
+            line = _fmt(row.tolist())
             if self._last is not None:
                 out.extend([self._last] * (k - self.frames))  # frames the pace node lost: hold the pose
                 self.frames = k
