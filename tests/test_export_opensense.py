@@ -76,6 +76,12 @@ def test_opensense_end_to_end_recovers_the_simulated_elbow(tmp_path):
     arm_model(osim).printToXML(str(out / "model.osim"))
     table = osim.TimeSeriesTableQuaternion(str(out / "arm_orientations.sto"))
     assert list(table.getColumnLabels()) == ["humerus_r_imu", "radius_r_imu"]
+    # the placer's calibration frame: the N-pose, every virtual IMU the identity in the ground
+    cal = osim.TimeSeriesTableQuaternion(str(out / "arm_calibration.sto"))
+    assert cal.getNumRows() == 1 and list(cal.getColumnLabels()) == ["humerus_r_imu", "radius_r_imu"]
+    for j in range(2):
+        c = cal.getRowAtIndex(0).getElt(0, j)
+        assert np.allclose([c.get(0), c.get(1), c.get(2), c.get(3)], [1, 0, 0, 0], atol=1e-12)
     # the script written beside the setup files runs the IMU placer and IMU inverse kinematics through
     # the opensim Python API, from any working folder, with no editing
     run = subprocess.run([sys.executable, str(out / "arm_run_opensense.py")], cwd=tmp_path, capture_output=True,

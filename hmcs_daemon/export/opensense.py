@@ -8,8 +8,8 @@ What the cells hold: every node-driven segment's orientation (our alignment alre
 OpenSim's ground frame (:mod:`hmcs_daemon.export.frames`: X forward, Y up, Z right), so each column is
 a virtual IMU whose axes are its segment's. In the N-pose every cell is the identity, which is the
 default pose of OpenSim's models (all coordinates zero: standing, arms hanging, palms facing the
-thighs); the IMU placer, calibrating at the first frame, then finds the identity offset and IMU inverse
-kinematics reproduces the segments' motion. The ENU-to-ground rotation is applied in the file, so
+thighs); the IMU placer then finds the identity offset and IMU inverse kinematics reproduces the segments' motion (the placer is given a one-frame file of that N-pose, so
+the recording may start in any pose). The ENU-to-ground rotation is applied in the file, so
 ``sensor_to_opensim_rotations`` is ``0 0 0`` in both setup files, and no heading correction is asked
 of the placer (the data already faces ground +X).
 
@@ -141,31 +141,41 @@ def _xml(root_tag: str, fields: list[tuple[str, str]]) -> str:
     return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
 
 
-def write_setup_files(sto: str | os.PathLike, model: str | os.PathLike, t_range: tuple[float, float]
-                      ) -> dict[str, Path]:
+def write_setup_files(sto: str | os.PathLike, model: str | os.PathLike, t_range: tuple[float, float],
+                      columns: Mapping[str, str], rate: float, forward: str | float = "+x") -> dict[str, Path]:
     """The IMU placer and IMU inverse kinematics setup files beside ``sto``.
 
-    The placer reads ``model`` and calibrates on the first frame (the subject in the model's default
-    pose), writing ``<stem>_calibrated.osim``; inverse kinematics reads that model and writes
-    ``<stem>_ik.mot`` (degrees) into the same folder. Paths are relative to the folder, which is where
-    ``opensim-cmd run-tool`` resolves them from; ``model`` is written as given when absolute, else
-    relative to the folder.
+    The placer reads ``model`` and calibrates on ``<stem>_calibration.sto``: one frame with every column
+    the identity, which is what our virtual IMUs read with their segments in the N-pose (module
+    docstring), so each IMU is placed aligned with its body in the model's default pose whatever pose
+    the recording starts in (our own alignment has already put the sensors on their segments). It
+    writes ``<stem>_calibrated.osim``; inverse kinematics reads that model and ``sto`` and writes
+    ``<stem>_ik.mot`` (degrees). Paths are relative to the folder, which is where ``opensim-cmd
+    run-tool`` resolves them from; ``model`` is written as given.
 
     Also ``<stem>_run_opensense.py``: runs both tools through the opensim Python API from the folder
     (the API resolves the setup's relative paths from the working folder, ``opensim-cmd`` from the setup
     file's).
 
-    :returns: ``{"placer": path, "ik": path, "script": path}``.
+    :param columns: segment -> column, as in ``sto``. :param rate: its ``DataRate``, Hz.
+    :returns: ``{"calibration": path, "placer": path, "ik": path, "script": path}``.
     """
     sto = Path(sto)
     folder, stem = sto.parent, sto.stem.removesuffix("_orientations")
     calibrated = f"{stem}_calibrated.osim"
     placer = folder / f"{stem}_imu_placer.xml"
     ik = folder / f"{stem}_imu_ik.xml"
+    calibration = folder / f"{stem}_calibration.sto"
+    cal = StoWriter(calibration, columns, rate, forward)
+    try:
+        npose = Q.conjugate(cal.q_og)[None]  # the N-pose segment frame: the identity in the ground
+        cal.write(np.array([t_range[0]]), {seg: npose for seg in columns})
+    finally:
+        cal.close()
     placer.write_text(_xml("IMUPlacer", [
         ("model_file", str(model)),
         ("sensor_to_opensim_rotations", "0 0 0"),
-        ("orientation_file_for_calibration", sto.name),
+        ("orientation_file_for_calibration", calibration.name),
         ("output_model_file", calibrated),
     ]), encoding="utf-8")
     ik.write_text(_xml("IMUInverseKinematicsTool", [
@@ -178,7 +188,7 @@ def write_setup_files(sto: str | os.PathLike, model: str | os.PathLike, t_range:
     ]), encoding="utf-8")
     script = folder / f"{stem}_run_opensense.py"
     script.write_text(_RUNNER.format(placer=placer.name, ik=ik.name, mot=f"{stem}_ik.mot"), encoding="utf-8")
-    return {"placer": placer, "ik": ik, "script": script}
+    return {"calibration": calibration, "placer": placer, "ik": ik, "script": script}
 
 
 _RUNNER = '''"""IMU placer, then IMU inverse kinematics, from the setup files beside this script (python3 THIS_FILE)."""

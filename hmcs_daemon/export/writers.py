@@ -37,6 +37,7 @@ class BodyExport:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.required = frozenset(segment_nodes)
         self.model = model
+        self.rate, self.forward = float(rate), forward
         self.paths: dict[str, Path] = {}
         self._sto: StoWriter | None = None
         self._bvh: BvhWriter | None = None
@@ -87,5 +88,6 @@ class BodyExport:
         if first_error is not None:
             raise first_error
         if sto is not None and self._t_first is not None:
-            out.update(write_setup_files(self.paths["opensense"], self.model, (self._t_first, self._t_last)))
+            out.update(write_setup_files(self.paths["opensense"], self.model, (self._t_first, self._t_last),
+                                         sto.columns, self.rate, self.forward))
         return out
