@@ -195,3 +195,21 @@ def test_running_demo_sends_bundles_that_compose_back_to_our_segments(tmp_path):
     mocap = bvh.Bvh((out / "arm.bvh").read_text())
     assert mocap.nframes == len(mocap.frames) >= len(t) > 600
     assert (out / "arm_imu_placer.xml").is_file() and (out / "arm_imu_ik.xml").is_file()
+
+
+def test_bundle_holds_root_bones_ok_and_time():
+    pytest.importorskip("pythonosc", reason="python-osc is not installed")
+    from pythonosc.osc_bundle import OscBundle
+
+    full = load_body("full_body")
+    vm = VmcMapping(full, "+x")
+    frame = OscBundle(vm.bundle(12.5, {s.name: npose_quaternion("+x") for s in full.segments}))
+    msgs = [(m.address, m.params) for m in frame]
+    assert msgs[0][0] == "/VMC/Ext/Root/Pos" and msgs[0][1][0] == "root" and msgs[0][1][-1] == 1.0
+    assert msgs[-2] == ("/VMC/Ext/OK", [1, 3, 0, 1]) and msgs[-1][0] == "/VMC/Ext/T"
+    assert msgs[-1][1][0] == pytest.approx(12.5)
+    bones = {p[0]: p[1:] for a, p in msgs if a == "/VMC/Ext/Bone/Pos"}
+    assert set(bones) >= {"Hips", "Spine", "Chest", "Neck", "Head", "LeftUpperArm", "RightLowerLeg", "LeftFoot"}
+    # the hips stand at the pelvis height above the root; the right thigh hangs 9 cm to the right (+X)
+    assert np.allclose(bones["Hips"][:3], [0, 0.98, 0], atol=1e-6)
+    assert np.allclose(bones["RightUpperLeg"][:3], [0.09, 0, 0], atol=1e-6)

@@ -23,9 +23,10 @@ orientations in ENU relative to their own segment frames. The export takes three
 Back again (what the tests check): compose the local rotations down the chain, ``U = L_root ... L``,
 then ``q_GB = from_unity(U) q_T``.
 
-Each frame is one OSC bundle: ``/VMC/Ext/Root/Pos`` ("root", the avatar at the origin, identity),
-one ``/VMC/Ext/Bone/Pos`` per bone (name, local position x y z in metres from the T-pose, rotation x y
-z w), then ``/VMC/Ext/OK`` (loaded 1, calibration state 3 = calibrated, mode 0, tracking 1) and
+Each frame is one OSC bundle: ``/VMC/Ext/Root/Pos`` ("root": the avatar's root on the ground below
+the body's ``root_position``, the identity rotation: we measure no translation or heading of the whole
+body apart from the segments'), one ``/VMC/Ext/Bone/Pos`` per bone (name, local position x y z in metres
+from the T-pose, ``Hips`` from the root; rotation x y z w), then ``/VMC/Ext/OK`` (loaded 1, calibration state 3 = calibrated, mode 0, tracking 1) and
 ``/VMC/Ext/T`` (the frame's device time, s). Frames go out at most ``rate_hz`` (default 60) per second
 of device time, from the output's own thread: VMC is a live output (decisions.md), so frames that
 find it behind are shed and counted, never waited for.
@@ -127,10 +128,13 @@ class VmcMapping:
         self.q_t = {s.name: skeleton.calibration_pose(s.name, "tpose", forward) for s in skeleton.segments}
         # T-pose joint positions (ENU), for the bones' local positions (Unity axes)
         joints = skeleton.joint_positions(self.q_t, forward)
+        #: the avatar's root: on the ground below the body's root joint (Unity axes, m)
+        ground = np.array([skeleton.root_position[0], skeleton.root_position[1], 0.0])
+        self.root_position = self.M @ ground
         self.positions: dict[str, np.ndarray] = {}
         for seg in self.bones:
             p = self.parent[seg]
-            rel = joints[seg] - joints[p] if p else joints[seg] * (self.bones[seg] == "Hips")
+            rel = joints[seg] - joints[p] if p else (joints[seg] - ground) * (self.bones[seg] == "Hips")
             self.positions[seg] = self.M @ rel
 
     def local_rotations(self, q_segments: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -159,7 +163,7 @@ class VmcMapping:
             return m.build()
 
         b = OscBundleBuilder(IMMEDIATELY)
-        b.add_content(msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+        b.add_content(msg("/VMC/Ext/Root/Pos", "root", *(float(v) for v in self.root_position), 0.0, 0.0, 0.0, 1.0))
         seg_of = {v: k for k, v in self.bones.items()}
         for bone, q in self.local_rotations(q_segments).items():
             pos = self.positions[seg_of[bone]] if bone in seg_of else np.zeros(3)
