@@ -18,6 +18,9 @@ import sys
 import time
 from pathlib import Path
 
+#: frames written per call
+_CHUNK = 5000
+
 HELP = "export a recording (dumps, recording folders, fuse CSVs) as OpenSim OpenSense .sto or BVH"
 
 
@@ -49,11 +52,13 @@ def _pairs(items: list[str], what: str) -> dict[str, str]:
 
 def is_orientation_csv(path: Path) -> bool:
     """An ``hmcs fuse`` output: a ``.csv`` whose header starts ``t,qw,qx,qy,qz``."""
+    from hmcs_daemon.offline import OUTPUT_HEAD
+
     if path.suffix.lower() != ".csv" or not path.is_file():
         return False
     with path.open(encoding="utf-8-sig", errors="replace") as f:
         head = f.readline().strip().lower().replace(" ", "")
-    return head.startswith("t,qw,qx,qy,qz")
+    return head.startswith(",".join(OUTPUT_HEAD[:5]))
 
 
 @dataclass
@@ -273,7 +278,8 @@ def run(args: argparse.Namespace) -> int:
                         forward=plan.body.forward, model=args.model,
                         imu_names={k: v for k, v in imu_names.items() if k in plan.segment_nodes.values()})
         try:
-            ex.write(frames.t, frames.segments)
+            for i in range(0, len(frames), _CHUNK):  # in chunks: the text of an hour's frames stays small
+                ex.write(frames.t[i:i + _CHUNK], {k: v[i:i + _CHUNK] for k, v in frames.segments.items()})
         finally:
             written = ex.close()
         span = frames.t[-1] - frames.t[0]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import threading
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,7 +69,8 @@ class FrameCollector(Sink):
         self.nodes = frozenset(nodes) if nodes is not None else None
         self.pace_node = pace_node
         self.rate = float(rate)
-        self._data: dict[str, list[tuple[float, float, np.ndarray]]] = {}
+        # per segment: rows of (pairing time, device time, w, x, y, z), flat: 48 bytes a sample
+        self._data: dict[str, array] = {}
         self._pace_segment: str | None = None
         self._lock = threading.Lock()
         self.samples = 0
@@ -100,21 +102,24 @@ class FrameCollector(Sink):
                 if math.isnan(self.first_t):
                     self.first_t = t_dev
                 self.last_t = t_dev
-            self._data.setdefault(segment, []).append((key, t_dev, np.asarray(q, dtype=float)))
+            rows = self._data.get(segment)
+            if rows is None:
+                rows = self._data[segment] = array("d")
+            w, x, y, z = (float(v) for v in q)
+            rows.extend((key, t_dev, w, x, y, z))
             self.samples += 1
 
     def frames(self) -> BodyFrames:
         """The paired frames (see the module docstring); empty when the pace node gave nothing."""
         with self._lock:
-            data = {k: list(v) for k, v in self._data.items()}
+            data = {k: np.frombuffer(v, dtype=float).reshape(-1, 6).copy() for k, v in self._data.items()}
             pace = self._pace_segment
         if pace is None or pace not in data:
             return BodyFrames(np.zeros(0), {}, self.rate)
         arrays = {}
         for seg, rows in data.items():
-            rows.sort(key=lambda r: r[0])  # stable: a restarted clock keeps its order within equal keys
-            arrays[seg] = (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
-                           np.array([r[2] for r in rows]))
+            rows = rows[np.argsort(rows[:, 0], kind="stable")]  # a restarted clock keeps its order in ties
+            arrays[seg] = (rows[:, 0], rows[:, 1], rows[:, 2:6])
         keys, t_dev, q_pace = arrays[pace]
         start = max(a[0][0] for a in arrays.values())
         keep = keys >= start
