@@ -82,22 +82,41 @@ def hierarchy(skeleton: Skeleton, forward: str | float = "+x") -> str:
 def channel_values(skeleton: Skeleton, segments: Mapping[str, np.ndarray], forward: str | float = "+x"
                    ) -> np.ndarray:
     """Motion values (N, channels) in hierarchy order from ``segments``: segment -> (N, 4) ``q_GB``."""
-    q_vg = bvh_from_enu(forward)
-    q_n = npose_quaternion(forward)
-    n = len(next(iter(segments.values())))
-    qs = skeleton.resolve({k: np.asarray(v, dtype=float).reshape(-1, 4) for k, v in segments.items()}, forward)
-    glob = {}
-    for s in skeleton.segments:
-        q = qs[s.name]
-        if q.ndim == 1:
-            q = np.broadcast_to(q, (n, 4))
-        glob[s.name] = Q.multiply(Q.multiply(q_vg, Q.multiply(q, Q.conjugate(q_n))), Q.conjugate(q_vg))
-    cols = [np.broadcast_to(Q.rotate(q_vg, skeleton.root_position), (n, 3))]
-    for s in _hierarchy_order(skeleton):
-        local = glob[s.name] if not s.parent else Q.multiply(Q.conjugate(glob[s.parent]), glob[s.name])
-        roll, pitch, yaw = np.moveaxis(Q.to_euler_deg(Q.normalize(local)), -1, 0)  # R = Rz(yaw) Ry(pitch) Rx(roll)
-        cols.append(np.stack((yaw, pitch, roll), axis=-1))
-    return np.concatenate(cols, axis=-1)
+    return _Motion(skeleton, forward).values(segments)
+
+
+class _Motion:
+    """The per-body constants of :func:`channel_values`, computed once per writer."""
+
+    def __init__(self, skeleton: Skeleton, forward: str | float) -> None:
+        self.skeleton, self.forward = skeleton, forward
+        q_vg = bvh_from_enu(forward)
+        self.left = q_vg  # G = q_VG q_GB (q_VG q_N)^-1
+        self.right = Q.conjugate(Q.multiply(q_vg, npose_quaternion(forward)))
+        self.root = Q.rotate(q_vg, skeleton.root_position)
+        self.order = _hierarchy_order(skeleton)
+
+    def values(self, segments: Mapping[str, np.ndarray]) -> np.ndarray:
+        seg = {k: np.asarray(v, dtype=float).reshape(-1, 4) for k, v in segments.items()}
+        n = len(next(iter(seg.values())))
+        order = self.order
+        driven = [s.name for s in order if s.name in seg]
+        # every segment's global BVH rotation, all at once: row 0 is the world (the identity); a segment
+        # without a node takes its parent's row (it follows its parent)
+        G = np.empty((len(driven) + 1, n, 4))
+        G[0] = (1.0, 0.0, 0.0, 0.0)
+        if driven:
+            G[1:] = Q.multiply(Q.multiply(self.left, np.stack([seg[k] for k in driven])), self.right)
+        row: dict[str, int] = {}
+        for s in order:
+            row[s.name] = driven.index(s.name) + 1 if s.name in seg else (row[s.parent] if s.parent else 0)
+        rows = np.array([row[s.name] for s in order])
+        parents = np.array([row[s.parent] if s.parent else 0 for s in order])
+        local = Q.multiply(Q.conjugate(G[parents]), G[rows])  # (segments, n, 4)
+        local[rows == parents] = (1.0, 0.0, 0.0, 0.0)  # following the parent: exactly no rotation
+        euler = Q.to_euler_deg(Q.normalize(local))  # roll, pitch, yaw with R = Rz(yaw) Ry(pitch) Rx(roll)
+        rot = np.ascontiguousarray(euler[..., ::-1].transpose(1, 0, 2)).reshape(n, -1)  # Z, Y, X per joint
+        return np.concatenate((np.broadcast_to(self.root, (n, 3)), rot), axis=-1)
 
 
 def _hierarchy_order(skeleton: Skeleton) -> list:
@@ -133,6 +152,7 @@ class BvhWriter:
         self.rate = float(rate)
         self.forward = forward
         self.frames = 0
+        self._motion = _Motion(skeleton, forward)
         self._t0: float | None = None
         self._last: str | None = None
         self._f: IO[str] | None = open(self.path, "w", encoding="ascii", newline="\n")
@@ -148,7 +168,7 @@ class BvhWriter:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if len(t) == 0:
             return
-        values = channel_values(self.skeleton, segments, self.forward)
+        values = self._motion.values(segments)
         if self._t0 is None:
             self._t0 = float(t[0])
         index = np.rint((t - self._t0) * self.rate).astype(np.int64)
