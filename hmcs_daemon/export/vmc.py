@@ -126,6 +126,12 @@ class VmcMapping:
             if anc is not None and u == anc:
                 self.fillers += [c for c in chain if c not in self.fillers and c not in self.bones.values()]
         self.q_t = {s.name: skeleton.calibration_pose(s.name, "tpose", forward) for s in skeleton.segments}
+        # for local_rotations: the bones' segments in order, their T-poses inverted, their parents' rows
+        self._segs = list(self.bones)
+        self._bone_names = [self.bones[seg] for seg in self._segs]
+        self._q_t_inv = Q.conjugate(np.stack([self.q_t[seg] for seg in self._segs]))
+        self._parent_rows = np.array([self._segs.index(self.parent[seg]) + 1 if self.parent[seg] else 0
+                                      for seg in self._segs])
         # T-pose joint positions (ENU), for the bones' local positions (Unity axes)
         joints = skeleton.joint_positions(self.q_t, forward)
         #: the avatar's root: on the ground below the body's root joint (Unity axes, m)
@@ -141,12 +147,13 @@ class VmcMapping:
         """Bone name -> local Unity rotation ``[w, x, y, z]`` (4,) from ``q_GB`` of the node-driven segments
         (the others follow their parent), fillers included as the identity."""
         qs = self.skeleton.resolve(q_segments, self.forward)
-        world = {seg: Q.multiply(qs[seg], Q.conjugate(self.q_t[seg])) for seg in self.bones}
-        out = {}
-        for seg, b in self.bones.items():
-            p = self.parent[seg]
-            local = world[seg] if p is None else Q.multiply(Q.conjugate(world[p]), world[seg])
-            out[b] = Q.canonical(to_unity(Q.normalize(local), self.M))
+        # all bones at once: world rotation from the T-pose, then local to the parent bone (row 0: the world)
+        world = np.empty((len(self._segs) + 1, 4))
+        world[0] = (1.0, 0.0, 0.0, 0.0)
+        world[1:] = Q.multiply(np.stack([qs[seg] for seg in self._segs]), self._q_t_inv)
+        local = Q.multiply(Q.conjugate(world[self._parent_rows]), world[1:])
+        unity = Q.canonical(to_unity(Q.normalize(local), self.M))
+        out = dict(zip(self._bone_names, unity))
         for f in self.fillers:
             out[f] = np.array([1.0, 0.0, 0.0, 0.0])
         return out
