@@ -107,11 +107,11 @@ class StoWriter:
         if self._f is None:
             raise ValueError(f"{self.path}: the writer is closed")
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        cells = []
-        for seg in self.columns:
-            q = Q.canonical(Q.multiply(self.q_og, np.asarray(segments[seg], dtype=float).reshape(-1, 4)))
-            cells.append([f"{a!r},{b!r},{c!r},{d!r}" for a, b, c, d in q.tolist()])
-        lines = [f"{ti!r}\t" + "\t".join(col[i] for col in cells) for i, ti in enumerate(t.tolist())]
+        # every column at once: (N, columns, 4) in the ground frame; repr() round-trips each float
+        q = np.stack([np.asarray(segments[seg], dtype=float).reshape(-1, 4) for seg in self.columns], axis=1)
+        q = Q.canonical(Q.multiply(self.q_og, q)).tolist()
+        lines = [f"{ti!r}\t" + "\t".join(f"{a!r},{b!r},{c!r},{d!r}" for a, b, c, d in row)
+                 for ti, row in zip(t.tolist(), q)]
         if lines:
             try:
                 self._f.write("\n".join(lines) + "\n")
