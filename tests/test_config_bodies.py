@@ -173,7 +173,7 @@ def test_one_tracker_per_subject_with_its_own_joint_angles(tmp_path):
 
 
 def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
-    from hmcs_daemon.sinks.rerun_sink import RerunSink
+    from hmcs_daemon.sinks.rerun import RerunSink
     from tests.rrd_reader import read_rrd
 
     path = tmp_path / "two.rrd"
@@ -186,7 +186,7 @@ def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
     sink.close()
     rrd = read_rrd(path)
     for subject, x in (("alice", 0.0), ("bob", 1.0)):
-        t, v = rrd.scalars(f"/subjects/{subject}/joints/elbow.flexion")
+        t, v = rrd.scalars(f"/subjects/{subject}/joints/elbow")  # one entity per joint
         assert len(t) == 20 and np.allclose(v, 10.0 * (x + 1))
         assert f"/world/subjects/{subject}/skeleton/joints" in rrd.entities
     assert "/world/skeleton/joints" not in rrd.entities

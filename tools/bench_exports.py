@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
+from drivers.errors import HMCSError  # noqa: E402
 from hmcs_daemon.body.skeleton import load_body  # noqa: E402
 from hmcs_daemon.export.bvh import BvhWriter  # noqa: E402
 from hmcs_daemon.export.opensense import StoWriter, imu_columns  # noqa: E402
@@ -49,7 +50,7 @@ def main(argv=None) -> int:
         from hmcs_daemon.export.vmc import VmcMapping, require_python_osc
 
         require_python_osc()
-    except ValueError as err:
+    except HMCSError as err:
         VmcMapping = None
         print(f"VMC skipped: {err}")
     print(f"{'body':10s} {'segments':>8s} {'.sto row':>10s} {'BVH frame':>10s} {'VMC bundle':>11s}  share of a core")

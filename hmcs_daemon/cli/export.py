@@ -41,11 +41,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _pairs(items: list[str], what: str) -> dict[str, str]:
+    from hmcs_daemon.errors import UsageError
+
     out = {}
     for item in items:
         k, sep, v = item.partition("=")
         if not sep or not k.strip() or not v.strip():
-            raise ValueError(f"{what} expects NODE=COLUMN, got {item!r}")
+            raise UsageError(f"{what} expects NODE=COLUMN, got {item!r}")
         out[k.strip()] = v.strip()
     return out
 
@@ -79,12 +81,13 @@ class BodyPlan:
 def body_plans(cfg, where: str) -> list[BodyPlan]:
     """Every body of the config, ready to export.
 
-    :raises ValueError: the config has no body, a body's nodes drive no segment, or nothing aligns them.
+    :raises UsageError: the config has no body, a body's nodes drive no segment, or nothing aligns them.
     """
     from hmcs_daemon.body.skeleton import load_body
+    from hmcs_daemon.errors import UsageError
 
     if not cfg.bodies:
-        raise ValueError(f"{where}: the config has no [body], which an export needs (name a config with "
+        raise UsageError(f"{where}: the config has no [body], which an export needs (name a config with "
                          f"a [body] table and node segments: --config CONFIG)")
     plans = []
     for b in cfg.bodies:
@@ -92,9 +95,9 @@ def body_plans(cfg, where: str) -> list[BodyPlan]:
         label = b.name or skeleton.name
         seg_nodes = {n.segment: n.name for n in cfg.nodes if n.name in b.nodes and n.segment}
         if not seg_nodes:
-            raise ValueError(f"{where}: no node names a segment of body {label!r} (nodes[].segment)")
+            raise UsageError(f"{where}: no node names a segment of body {label!r} (nodes[].segment)")
         if b.alignment is None and b.align_window_s is None:
-            raise ValueError(f"{where}: body {label!r} has neither an alignment file nor align_window_s, so "
+            raise UsageError(f"{where}: body {label!r} has neither an alignment file nor align_window_s, so "
                              f"the sensors cannot be put on their segments")
         for seg in seg_nodes:
             skeleton.segment(seg)
@@ -186,10 +189,11 @@ def collect_from_csvs(csvs, args):
 
     from hmcs_daemon import config
     from hmcs_daemon.export.body_frames import FrameCollector
+    from hmcs_daemon.errors import UsageError
     from hmcs_daemon.pipeline import StartupAligner, load_alignment_for
 
     if args.config is None:
-        raise ValueError("orientation CSVs carry no config: name the one with the [body] (--config CONFIG)")
+        raise UsageError("orientation CSVs carry no config: name the one with the [body] (--config CONFIG)")
     cfg = config.load(args.config)
     plans = body_plans(cfg, args.config)
     alignment = load_alignment_for(cfg)
@@ -200,7 +204,7 @@ def collect_from_csvs(csvs, args):
     for path in csvs:
         name = next((n for n in nodes if path.stem == n or path.stem.endswith("_" + n)), None)
         if name is None:
-            raise ValueError(f"{path}: its name matches none of the config's body nodes "
+            raise UsageError(f"{path}: its name matches none of the config's body nodes "
                              f"({', '.join(nodes)}); name it <node>.csv")
         seen.add(name)
         t, q = _read_orientations(path)
@@ -215,7 +219,7 @@ def collect_from_csvs(csvs, args):
                                 subject_yaw_deg=b.subject_yaw_deg)
             k = next((i for i in range(len(t)) if sa.feed(float(t[i]), q[i]) is not None), None)
             if k is None:
-                raise ValueError(f"{path}: no still {b.pose} in align_window_s {list(b.align_window_s)} to align "
+                raise UsageError(f"{path}: no still {b.pose} in align_window_s {list(b.align_window_s)} to align "
                                  f"node {name!r} ({sa.last_error or 'too short'})")
             q_seg = sa.alignment.apply(q)
             ok = np.arange(len(t)) >= k
@@ -223,7 +227,7 @@ def collect_from_csvs(csvs, args):
             collector.add(name, node.segment, ti, ti, qi)
     missing = sorted(set(nodes) - seen)
     if missing:
-        raise ValueError(f"no orientation CSV for body node(s) {', '.join(missing)}")
+        raise UsageError(f"no orientation CSV for body node(s) {', '.join(missing)}")
     return cfg, plans, collectors
 
 
@@ -247,6 +251,7 @@ def _read_orientations(path: Path):
 
 def run(args: argparse.Namespace) -> int:
     from hmcs_daemon.cli.replay import expand
+    from hmcs_daemon.errors import UsageError
     from hmcs_daemon.export.writers import BodyExport
 
     err = sys.stderr
@@ -254,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
     paths = [Path(s) for s in args.sources]
     csvs = [p for p in paths if is_orientation_csv(p)]
     if csvs and len(csvs) != len(paths):
-        raise ValueError("give either orientation CSVs from `hmcs fuse` or dumps / recording folders, not both")
+        raise UsageError("give either orientation CSVs from `hmcs fuse` or dumps / recording folders, not both")
     if csvs:
         cfg, plans, collectors = collect_from_csvs(csvs, args)
     else:
@@ -262,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
     all_nodes = {n for p in plans for n in p.segment_nodes.values()}
     unknown = sorted(set(imu_names) - all_nodes)
     if unknown:
-        raise ValueError(f"--imu-name: no body node {', '.join(unknown)} (body nodes: {', '.join(sorted(all_nodes))})")
+        raise UsageError(f"--imu-name: no body node {', '.join(unknown)} (body nodes: {', '.join(sorted(all_nodes))})")
     code = 0
     for plan, collector in zip(plans, collectors):
         frames = collector.frames()

@@ -58,7 +58,7 @@ class VmcConfig:
 def parse_export(v, raw) -> ExportConfig:
     """``[outputs.export]`` with the config's validator ``v`` (errors name the file and key)."""
     t = v.table(raw, "outputs.export", ("dir", "formats", "model", "imu_names"))
-    out_dir = v.output_path(v.string(t, "dir", "outputs.export.dir")) if "dir" in t else None
+    out_dir = v.output_folder(v.string(t, "dir", "outputs.export.dir"), "outputs.export.dir") if "dir" in t else None
     formats = t.get("formats", list(FORMATS))
     if (not isinstance(formats, list) or not formats or any(f not in FORMATS for f in formats)
             or len(set(formats)) != len(formats)):

@@ -72,12 +72,13 @@ class LiveExports:
     :param cfg: the config (its bodies, ``[outputs.export]``, ``[outputs.vmc]``).
     :param export_dir: ``--export DIR`` (overrides ``[outputs.export] dir``), or ``None``.
     :param vmc: ``--vmc HOST:PORT`` (overrides ``[outputs.vmc]``), or ``None``.
-    :raises ValueError: an export or VMC without a body, a bad address or body name, python-osc missing
+    :raises hmcs_daemon.errors.UsageError: an export or VMC without a body, a bad address or body name, python-osc missing
         (before anything starts: exit 2).
     """
 
     def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=sys.stderr) -> None:
         from hmcs_daemon.body.skeleton import load_body
+        from hmcs_daemon.errors import UsageError
         from hmcs_daemon.export.settings import parse_host_port
 
         self.sinks: list[Sink] = []
@@ -91,16 +92,16 @@ class LiveExports:
         where = cfg.path or "<config>"
         what = "--export / [outputs.export]" if folder is not None else "--vmc / [outputs.vmc]"
         if not cfg.bodies:
-            raise ValueError(f"{where}: {what} needs a body in the config ([body] or [[bodies]]: its model "
+            raise UsageError(f"{where}: {what} needs a body in the config ([body] or [[bodies]]: its model "
                              f"and the segments of the nodes)")
         bodies = [(b, load_body(b.model), _segment_nodes(cfg, b)) for b in cfg.bodies]
         for b, skel, seg_nodes in bodies:
             if not seg_nodes:
-                raise ValueError(f"{where}: {what}: no node names a segment of body {b.name or skel.name!r}")
+                raise UsageError(f"{where}: {what}: no node names a segment of body {b.name or skel.name!r}")
         all_nodes = {n for _, _, sn in bodies for n in sn.values()}
         unknown = sorted(set(ex.imu_names) - all_nodes)
         if unknown:
-            raise ValueError(f"{where}: outputs.export.imu_names: no body node {', '.join(unknown)}")
+            raise UsageError(f"{where}: outputs.export.imu_names: no body node {', '.join(unknown)}")
         vmc_body = None
         if address is not None:
             from hmcs_daemon.export.vmc import VmcSink, require_python_osc
@@ -109,10 +110,10 @@ class LiveExports:
             if vc.body:
                 vmc_body = next((x for x in bodies if x[0].name == vc.body), None)
                 if vmc_body is None:
-                    raise ValueError(f"{where}: outputs.vmc.body: no body {vc.body!r} (bodies: "
+                    raise UsageError(f"{where}: outputs.vmc.body: no body {vc.body!r} (bodies: "
                                      f"{', '.join(x[0].name for x in bodies)})")
             elif len(bodies) > 1:
-                raise ValueError(f"{where}: VMC sends one avatar and the config has {len(bodies)} bodies; name "
+                raise UsageError(f"{where}: VMC sends one avatar and the config has {len(bodies)} bodies; name "
                                  f"one in [outputs.vmc] body")
             else:
                 vmc_body = bodies[0]

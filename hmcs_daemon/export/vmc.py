@@ -79,11 +79,13 @@ def bone_name(segment) -> str | None:
 
 
 def require_python_osc() -> None:
-    """:raises ValueError: python-osc is missing (the message says how to install it)."""
+    """:raises hmcs_daemon.errors.UsageError: python-osc is missing (the message says how to install it)."""
+    from hmcs_daemon.errors import UsageError
+
     try:
         import pythonosc  # noqa: F401
     except ImportError:
-        raise ValueError(INSTALL_HINT) from None
+        raise UsageError(INSTALL_HINT) from None
 
 
 class VmcMapping:
