@@ -177,3 +177,17 @@ def test_a_failing_export_fails_that_output_only(tmp_path, capsys):
     assert rows > 400  # 6 s at 100 Hz, minus start-up
     mocap = bvh.Bvh((ex / "arm.bvh").read_text())
     assert mocap.nframes == len(mocap.frames)
+
+
+def test_output_that_is_a_file_or_cannot_be_written(arm_sim, tmp_path, capsys):
+    folder, _, cfg = arm_sim
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert main(["export", str(folder), "--config", str(cfg), "--to", "bvh", "-o", str(f)]) == 2
+    assert "must be a folder" in capsys.readouterr().err
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    (ro / "arm.bvh").mkdir()  # the file's name is taken by a folder
+    assert main(["export", str(folder), "--config", str(cfg), "--to", "bvh", "-o", str(ro), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "arm.bvh" in err and "Is a directory" in err

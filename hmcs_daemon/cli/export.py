@@ -256,6 +256,10 @@ def run(args: argparse.Namespace) -> int:
 
     err = sys.stderr
     imu_names = _pairs(args.imu_name, "--imu-name")
+    out = Path(args.output)
+    blocker = next((q for q in (out, *out.parents) if q.exists() and not q.is_dir()), None)
+    if blocker is not None:
+        raise UsageError(f"-o {args.output}: must be a folder ({blocker} is a file)")
     paths = [Path(s) for s in args.sources]
     csvs = [p for p in paths if is_orientation_csv(p)]
     if csvs and len(csvs) != len(paths):
@@ -279,14 +283,20 @@ def run(args: argparse.Namespace) -> int:
                   file=err)
             code = 1
             continue
-        ex = BodyExport(args.output, label, plan.skeleton, plan.segment_nodes, formats=(args.to,), rate=frames.rate,
-                        forward=plan.body.forward, model=args.model,
-                        imu_names={k: v for k, v in imu_names.items() if k in plan.segment_nodes.values()})
         try:
-            for i in range(0, len(frames), _CHUNK):  # in chunks: the text of an hour's frames stays small
-                ex.write(frames.t[i:i + _CHUNK], {k: v[i:i + _CHUNK] for k, v in frames.segments.items()})
-        finally:
-            written = ex.close()
+            ex = BodyExport(args.output, label, plan.skeleton, plan.segment_nodes, formats=(args.to,),
+                            rate=frames.rate, forward=plan.body.forward, model=args.model,
+                            imu_names={k: v for k, v in imu_names.items() if k in plan.segment_nodes.values()})
+            try:
+                for i in range(0, len(frames), _CHUNK):  # in chunks: the text of an hour's frames stays small
+                    ex.write(frames.t[i:i + _CHUNK], {k: v[i:i + _CHUNK] for k, v in frames.segments.items()})
+            finally:
+                written = ex.close()
+        except OSError as e:
+            from hmcs_daemon.errors import OutputError
+            from hmcs_daemon.sinks.base import describe_error
+
+            raise OutputError(f"body {label!r}: {describe_error(e)}") from e
         span = frames.t[-1] - frames.t[0]
         print(f"hmcs export: body {label!r}: {len(frames)} frames ({span:.1f} s) from t = {frames.t[0]:.2f} s",
               file=err)

@@ -72,8 +72,9 @@ class LiveExports:
     :param cfg: the config (its bodies, ``[outputs.export]``, ``[outputs.vmc]``).
     :param export_dir: ``--export DIR`` (overrides ``[outputs.export] dir``), or ``None``.
     :param vmc: ``--vmc HOST:PORT`` (overrides ``[outputs.vmc]``), or ``None``.
-    :raises hmcs_daemon.errors.UsageError: an export or VMC without a body, a bad address or body name, python-osc missing
-        (before anything starts: exit 2).
+    :raises hmcs_daemon.errors.UsageError: an export or VMC without a body, a bad address or body name,
+        python-osc missing (before anything starts: exit 2).
+    :raises hmcs_daemon.errors.OutputError: an export file that cannot be created (exit 1).
     """
 
     def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=sys.stderr) -> None:
@@ -120,9 +121,16 @@ class LiveExports:
         if folder is not None:
             for b, skel, seg_nodes in bodies:
                 stem = b.name or skel.name
-                body_export = BodyExport(folder, stem, skel, seg_nodes, formats=ex.formats,
-                                         rate=cfg.filter.sample_rate, forward=b.forward, model=ex.model,
-                                         imu_names={k: v for k, v in ex.imu_names.items() if k in seg_nodes.values()})
+                try:
+                    body_export = BodyExport(folder, stem, skel, seg_nodes, formats=ex.formats,
+                                             rate=cfg.filter.sample_rate, forward=b.forward, model=ex.model,
+                                             imu_names={k: v for k, v in ex.imu_names.items()
+                                                        if k in seg_nodes.values()})
+                except OSError as e:
+                    from hmcs_daemon.errors import OutputError
+                    from hmcs_daemon.sinks.base import describe_error
+
+                    raise OutputError(f"export of body {stem!r} cannot start: {describe_error(e)}") from e
                 target = ExportTarget(body_export)
                 self.exports.append(target)
                 self.sinks.append(BodyFramesOutput(b, skel, target, f"export {stem}"))
