@@ -3,6 +3,7 @@ the setup files written beside it recover the simulated elbow flexion."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -72,8 +73,11 @@ def test_opensense_end_to_end_recovers_the_simulated_elbow(tmp_path):
     sim = tmp_path / "sim"
     result, cfg = simulate_arm(sim, duration=22.0)
     out = tmp_path / "out"
-    assert main(["export", str(sim), "--config", str(cfg), "--to", "opensense", "-o", str(out), "-q"]) == 0
-    arm_model(osim).printToXML(str(out / "model.osim"))
+    # the model given from the working folder: the setup names it by its absolute path
+    arm_model(osim).printToXML(str(tmp_path / "arm.osim"))
+    assert main(["export", str(sim), "--config", str(cfg), "--to", "opensense", "-o", str(out), "-q",
+                 "--model", os.path.relpath(tmp_path / "arm.osim")]) == 0
+    assert f"<model_file>{tmp_path / 'arm.osim'}</model_file>" in (out / "arm_imu_placer.xml").read_text()
     table = osim.TimeSeriesTableQuaternion(str(out / "arm_orientations.sto"))
     assert list(table.getColumnLabels()) == ["humerus_r_imu", "radius_r_imu"]
     # the placer's calibration frame: the N-pose, every virtual IMU the identity in the ground

@@ -33,7 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--to", required=True, choices=("opensense", "bvh"), help="what to write")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="folder for the files (created)")
     p.add_argument("--model", default="model.osim", metavar="MODEL.osim",
-                   help="OpenSim model the IMU placer setup names (default model.osim beside the files)")
+                   help="OpenSim model the IMU placer setup names: an existing file, or a name in OUT "
+                        "(default model.osim beside the files)")
     p.add_argument("--imu-name", action="append", default=[], metavar="NODE=COLUMN",
                    help="OpenSense column of a node's segment (default from the segment, e.g. humerus_r_imu)")
     p.add_argument("--format", default="hmcs", help="wire format of raw byte dumps (default hmcs)")

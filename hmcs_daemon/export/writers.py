@@ -21,7 +21,9 @@ class BodyExport:
     :param folder: where the files go (created). :param body_name: their stem.
     :param skeleton: the body model. :param segment_nodes: segment -> node driving it.
     :param formats: any of :data:`FORMATS`. :param rate: the body's frame rate, Hz.
-    :param forward: the body's forward axis. :param model: the ``.osim`` model the IMU placer reads.
+    :param forward: the body's forward axis. :param model: the ``.osim`` model the IMU placer reads: a
+        file that exists from the working folder is named by its absolute path, anything else is taken
+        relative to ``folder`` (``model.osim``: put the model beside the files).
     :param imu_names: node -> OpenSense column, overriding the template names.
     """
 
@@ -36,7 +38,9 @@ class BodyExport:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.required = frozenset(segment_nodes)
-        self.model = model
+        # a model path that exists from here is written absolute; any other stays relative to the folder
+        m = Path(model)
+        self.model = str(m.resolve()) if not m.is_absolute() and m.is_file() else str(model)
         self.rate, self.forward = float(rate), forward
         self.paths: dict[str, Path] = {}
         self._sto: StoWriter | None = None
