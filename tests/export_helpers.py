@@ -89,3 +89,14 @@ def arm_model(osim):
         m.addJoint(j)
     m.finalizeConnections()
     return m
+
+
+def read_sto(path: Path):
+    """A ``.sto`` as ``(t (N,), {column: (N, 4)})``: our own reading, to compare two exports of one source
+    (OpenSim's reader is checked in test_export_opensense)."""
+    lines = path.read_text().splitlines()
+    head = lines.index("endheader") + 1
+    cols = lines[head].split("\t")[1:]
+    rows = [ln.split("\t") for ln in lines[head + 1:]]
+    t = np.array([float(r[0]) for r in rows])
+    return t, {c: np.array([[float(x) for x in r[i + 1].split(",")] for r in rows]) for i, c in enumerate(cols)}

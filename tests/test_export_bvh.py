@@ -12,7 +12,7 @@ from hmcs_daemon.cli.main import main
 from hmcs_daemon.export.bvh import BvhWriter, channel_values, hierarchy
 from hmcs_daemon.export.frames import bvh_from_enu, opensim_from_enu
 from hmcs_daemon.fusion import quaternion as Q
-from tests.export_helpers import simulate_arm, truth_at
+from tests.export_helpers import read_sto, simulate_arm, truth_at
 
 bvh = pytest.importorskip("bvh", reason="the bvh package (an independent BVH reader) is not installed")
 
@@ -46,16 +46,6 @@ def segments_from_bvh(mocap, forward: str) -> dict[str, np.ndarray]:
     frames = [global_rotations(mocap, i) for i in range(mocap.nframes)]
     return {j: np.array([Q.multiply(Q.multiply(Q.conjugate(q_vg), f[j]), C) for f in frames])
             for j in mocap.get_joints_names()}
-
-
-def read_sto(path):
-    """A .sto as (t (N,), {column: (N, 4)}): our own reading, only to compare two exports of one source."""
-    lines = path.read_text().splitlines()
-    head = lines.index("endheader") + 1
-    cols = lines[head].split("\t")[1:]
-    rows = [ln.split("\t") for ln in lines[head + 1:]]
-    t = np.array([float(r[0]) for r in rows])
-    return t, {c: np.array([[float(x) for x in r[i + 1].split(",")] for r in rows]) for i, c in enumerate(cols)}
 
 
 def test_hand_worked_elbow_flexion_is_a_rotation_about_the_bvh_lateral_axis(tmp_path):

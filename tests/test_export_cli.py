@@ -67,8 +67,8 @@ def test_fuse_csvs_export_like_the_replay(arm_sim, tmp_path):
     out = tmp_path / "o"
     assert main(["export", str(fused / "arm_demo_upper_arm.csv"), str(fused / "arm_demo_forearm.csv"),
                  "--config", str(cfg), "--to", "opensense", "-o", str(out), "-q"]) == 0
-    from tests.test_export_bvh import read_sto
     from hmcs_daemon.body.joints import elbow_angles
+    from tests.export_helpers import read_sto
     from hmcs_daemon.export.frames import opensim_from_enu
 
     t, cols = read_sto(out / "arm_orientations.sto")

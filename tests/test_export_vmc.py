@@ -20,6 +20,7 @@ from hmcs_daemon.export.frames import from_unity, opensim_from_enu, to_unity, un
 from hmcs_daemon.export.settings import parse_host_port
 from hmcs_daemon.export.vmc import VmcMapping
 from hmcs_daemon.fusion import quaternion as Q
+from tests.export_helpers import read_sto
 from tests.waiting import wait_for
 
 S = math.sqrt(0.5)
@@ -111,15 +112,6 @@ def test_vmc_without_python_osc_says_how_to_install_it(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "pythonosc", None)
     assert main(["run", "--no-rerun", "--vmc", "127.0.0.1:39539", "--duration", "1"]) == 2
     assert "pip install 'hmcs[vmc]'" in capsys.readouterr().err
-
-
-def read_sto(path):
-    lines = path.read_text().splitlines()
-    head = lines.index("endheader") + 1
-    cols = lines[head].split("\t")[1:]
-    rows = [ln.split("\t") for ln in lines[head + 1:]]
-    t = np.array([float(r[0]) for r in rows])
-    return t, {c: np.array([[float(x) for x in r[i + 1].split(",")] for r in rows]) for i, c in enumerate(cols)}
 
 
 @pytest.mark.slow
