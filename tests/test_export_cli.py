@@ -12,6 +12,14 @@ from hmcs_daemon.fusion import quaternion as Q
 from tests.export_helpers import simulate_arm, truth_at
 
 
+def _arm_config(folder):
+    from tests.export_helpers import ARM_CONFIG
+
+    p = folder / "arm.toml"
+    p.write_text(ARM_CONFIG)
+    return p
+
+
 @pytest.fixture(scope="module")
 def arm_sim(tmp_path_factory):
     folder = tmp_path_factory.mktemp("sim")
@@ -191,3 +199,54 @@ def test_output_that_is_a_file_or_cannot_be_written(arm_sim, tmp_path, capsys):
     assert main(["export", str(folder), "--config", str(cfg), "--to", "bvh", "-o", str(ro), "-q"]) == 1
     err = capsys.readouterr().err
     assert "arm.bvh" in err and "Is a directory" in err
+
+
+def test_replay_export_equals_hmcs_export(arm_sim, tmp_path):
+    """``hmcs replay --export`` pairs the segments from every sample at the end (a fast replay lets one
+    node run seconds ahead of another), so its files are byte for byte those of ``hmcs export``."""
+    folder, _, cfg = arm_sim
+    assert main(["replay", str(folder), "--config", str(cfg), "--no-rerun", "--no-status",
+                 "--export", str(tmp_path / "r")]) == 0
+    for to in ("opensense", "bvh"):
+        assert main(["export", str(folder), "--config", str(cfg), "--to", to, "-o", str(tmp_path / "e"), "-q"]) == 0
+    for name in ("arm_orientations.sto", "arm.bvh", "arm_imu_ik.xml"):
+        assert (tmp_path / "r" / name).read_bytes() == (tmp_path / "e" / name).read_bytes(), name
+
+
+def test_live_export_waits_for_a_segment_held_back_by_its_link(tmp_path):
+    """A live export's frames when the forearm's samples arrive in a 1.2 s burst (a Bluetooth link holding
+    them back): the frames wait for them, so they are the frames paired from all samples afterwards."""
+    from hmcs_daemon.body.skeleton import load_body
+    from hmcs_daemon.export.body_frames import FrameCollector
+    from hmcs_daemon.export.frames import opensim_from_enu
+    from hmcs_daemon.export.sink import EXPORT_HISTORY_S, BodyFramesOutput, ExportTarget
+    from hmcs_daemon.export.writers import BodyExport
+    from tests.export_helpers import read_sto
+    from tests.test_pipeline_body import output
+
+    arm = load_body("arm")
+    body = config.load(_arm_config(tmp_path)).body
+    seg_nodes = {"upper_arm": "upper_arm", "forearm": "forearm"}
+    live = BodyFramesOutput(body, arm, ExportTarget(BodyExport(tmp_path / "live", "arm", arm, seg_nodes,
+                                                               formats=("opensense",), forward="+y")),
+                            "export arm", history_s=EXPORT_HISTORY_S)
+    offline = FrameCollector(pace_node="upper_arm", nodes=body.nodes)
+    n = 400
+    order = [("upper_arm", i / 100) for i in range(n)]
+    held = [("forearm", i / 100) for i in range(n)]
+    # the forearm's samples 100..219 arrive together, 1.2 s late
+    def together(a, b):
+        return [x for pair in zip(a, b) for x in pair]
+
+    order = together(order[:100], held[:100]) + order[100:220] + held[100:220] + together(order[220:], held[220:])
+    for node, t in order:
+        out = output(node, t)
+        live.handle(out)
+        offline.handle(out)
+    live.close()
+    t_live, cols = read_sto(tmp_path / "live" / "arm_orientations.sto")
+    frames = offline.frames()
+    assert len(t_live) == len(frames) == n
+    q_go = Q.conjugate(opensim_from_enu("+y"))
+    fore = Q.multiply(q_go, cols["radius_r_imu"])
+    assert np.degrees(Q.angle_between(fore, frames.segments["forearm"])).max() < 1e-5  # arccos resolution

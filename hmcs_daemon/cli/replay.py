@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     sinks: list = []
     from hmcs_daemon.export.sink import LiveExports
 
-    exports = LiveExports(cfg, args.export, args.vmc, err)
+    exports = LiveExports(cfg, args.export, args.vmc, err, replay=True)
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)

@@ -28,6 +28,7 @@ class ExportTarget(Sink):
 
     def __init__(self, export: BodyExport) -> None:
         self.export = export
+        self.required = export.required
         self.written: dict[str, Path] = {}
 
     def handle(self, out: NodeOutput) -> None:
@@ -42,23 +43,71 @@ class ExportTarget(Sink):
             self.written = self.export.close()
 
 
+#: how long a live export waits for a segment whose samples come late (a Bluetooth link holds samples
+#: back for up to about a second): its frames are written that much later, and right
+EXPORT_HISTORY_S = 2.0
+
+
 class BodyFramesOutput(BodyTracker):
     """One body's frames to one target (:class:`ExportTarget` or :class:`hmcs_daemon.export.vmc.VmcSink`),
-    as an output of its own: ``lossless`` and ``name`` from the target, which it closes."""
+    as an output of its own: ``lossless`` and ``name`` from the target, which it closes.
 
-    def __init__(self, body, skeleton, target: Sink, name: str) -> None:
+    :param history_s: how long a late segment is waited for (the tracker's ``history_s``).
+    """
+
+    def __init__(self, body, skeleton, target: Sink, name: str, history_s: float = 0.5) -> None:
         super().__init__(skeleton, [target], pace_node=body.nodes[0] if body.nodes else None, period_s=0.0,
-                         forward=body.forward, nodes=body.nodes, subject=body.name)
+                         forward=body.forward, nodes=body.nodes, subject=body.name, history_s=history_s)
         self.skeleton_sinks = False
         self.target = target
         self.lossless = target.lossless
         self._name = name
+        #: segments every frame needs: none is emitted before each has a sample (a frame emitted without
+        #: one could not be written and would be lost)
+        self.required = frozenset(getattr(target, "required", ()))
+
+    def _pick(self):
+        if not self.required <= self._hist.keys():
+            return None
+        return super()._pick()
 
     @property
     def name(self) -> str:
         return self._name
 
     def close(self) -> None:
+        self.target.close()
+
+
+class CollectedExport(Sink):
+    """A replay's export: every aligned output kept (:class:`hmcs_daemon.export.body_frames.FrameCollector`)
+    and the files written on close, paired exactly as ``hmcs export`` pairs them. A replay as fast as
+    possible lets one node's outputs run seconds ahead of another's, more than a live tracker waits for;
+    a replay has every sample, so nothing needs to be guessed live."""
+
+    def __init__(self, body, export: BodyExport, rate: float, name: str) -> None:
+        from hmcs_daemon.export.body_frames import FrameCollector
+
+        pace = next((n for n in body.nodes if n in export.segment_nodes.values()), None)
+        self.collector = FrameCollector(pace_node=pace, rate=rate, nodes=body.nodes)
+        self.target = ExportTarget(export)
+        self._name = name
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    def handle(self, out: NodeOutput) -> None:
+        self.collector.handle(out)
+
+    def close(self) -> None:
+        if self.target.written:
+            return
+        frames = self.collector.frames()
+        ex = self.target.export
+        if len(frames) and ex.required <= frames.segments.keys():
+            for i in range(0, len(frames), 5000):
+                ex.write(frames.t[i:i + 5000], {k: frames.segments[k][i:i + 5000] for k in ex.required})
         self.target.close()
 
 
@@ -72,12 +121,15 @@ class LiveExports:
     :param cfg: the config (its bodies, ``[outputs.export]``, ``[outputs.vmc]``).
     :param export_dir: ``--export DIR`` (overrides ``[outputs.export] dir``), or ``None``.
     :param vmc: ``--vmc HOST:PORT`` (overrides ``[outputs.vmc]``), or ``None``.
+    :param replay: the run is a replay: the export files are paired from every sample at the end
+        (:class:`CollectedExport`) instead of live.
     :raises hmcs_daemon.errors.UsageError: an export or VMC without a body, a bad address or body name,
         python-osc missing (before anything starts: exit 2).
     :raises hmcs_daemon.errors.OutputError: an export file that cannot be created (exit 1).
     """
 
-    def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=sys.stderr) -> None:
+    def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=sys.stderr, *,
+                 replay: bool = False) -> None:
         from hmcs_daemon.body.skeleton import load_body
         from hmcs_daemon.errors import UsageError
         from hmcs_daemon.export.settings import parse_host_port
@@ -131,9 +183,13 @@ class LiveExports:
                     from hmcs_daemon.sinks.base import describe_error
 
                     raise OutputError(f"export of body {stem!r} cannot start: {describe_error(e)}") from e
-                target = ExportTarget(body_export)
-                self.exports.append(target)
-                self.sinks.append(BodyFramesOutput(b, skel, target, f"export {stem}"))
+                if replay:
+                    out = CollectedExport(b, body_export, cfg.filter.sample_rate, f"export {stem}")
+                else:
+                    out = BodyFramesOutput(b, skel, ExportTarget(body_export), f"export {stem}",
+                                           history_s=EXPORT_HISTORY_S)
+                self.exports.append(out.target)
+                self.sinks.append(out)
                 print(f"hmcs: exporting body {stem!r} to {', '.join(map(str, body_export.paths.values()))}",
                       file=err)
         if vmc_body is not None:

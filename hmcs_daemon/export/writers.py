@@ -38,6 +38,7 @@ class BodyExport:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.required = frozenset(segment_nodes)
+        self.segment_nodes = dict(segment_nodes)
         # a model path that exists from here is written absolute; any other stays relative to the folder
         m = Path(model)
         self.model = str(m.resolve()) if not m.is_absolute() and m.is_file() else str(model)
