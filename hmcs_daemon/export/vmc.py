@@ -28,7 +28,7 @@ the body's ``root_position``, the identity rotation: we measure no translation o
 body apart from the segments'), one ``/VMC/Ext/Bone/Pos`` per bone (name, local position x y z in metres
 from the T-pose, ``Hips`` from the root; rotation x y z w), then ``/VMC/Ext/OK`` (loaded 1, calibration state 3 = calibrated, mode 0, tracking 1) and
 ``/VMC/Ext/T`` (the frame's device time, s). Frames go out at most ``rate_hz`` (default 60) per second
-of device time, from the output's own thread: VMC is a live output (decisions.md), so frames that
+of device time, from the output's own thread: VMC is a live output (the outputs policy of :mod:`hmcs_daemon.sinks.base`), so frames that
 find it behind are shed and counted, never waited for.
 """
 
