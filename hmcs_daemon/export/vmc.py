@@ -23,13 +23,14 @@ orientations in ENU relative to their own segment frames. The export takes three
 Back again (what the tests check): compose the local rotations down the chain, ``U = L_root ... L``,
 then ``q_GB = from_unity(U) q_T``.
 
-Each frame is one OSC bundle: ``/VMC/Ext/Root/Pos`` ("root": the avatar's root on the ground below
-the body's ``root_position``, the identity rotation: we measure no translation or heading of the whole
-body apart from the segments'), one ``/VMC/Ext/Bone/Pos`` per bone (name, local position x y z in metres
-from the T-pose, ``Hips`` from the root; rotation x y z w), then ``/VMC/Ext/OK`` (loaded 1, calibration state 3 = calibrated, mode 0, tracking 1) and
-``/VMC/Ext/T`` (the frame's device time, s). Frames go out at most ``rate_hz`` (default 60) per second
-of device time, from the output's own thread: VMC is a live output (the outputs policy of :mod:`hmcs_daemon.sinks.base`), so frames that
-find it behind are shed and counted, never waited for.
+Each frame is one OSC bundle: ``/VMC/Ext/Root/Pos`` ("root": the avatar's root on the ground below the
+body's ``root_position``, the identity rotation: we measure no translation or heading of the whole body
+apart from the segments'), one ``/VMC/Ext/Bone/Pos`` per bone (name, local position x y z in metres from
+the T-pose, ``Hips`` from the root; rotation x y z w), then ``/VMC/Ext/OK`` (loaded 1, calibration state
+3 = calibrated, mode 0, tracking 1) and ``/VMC/Ext/T`` (the frame's device time, s). Frames go out at
+most ``rate_hz`` (default 60) per second of device time, from the output's own thread: VMC is a live
+output (the outputs policy of :mod:`hmcs_daemon.sinks.base`), so frames that find it behind are shed and
+counted, never waited for.
 """
 
 from __future__ import annotations
