@@ -9,9 +9,9 @@ OpenSim's ground frame (:mod:`hmcs_daemon.export.frames`: X forward, Y up, Z rig
 virtual IMU whose axes are its segment's. In the N-pose every cell is the identity, which is the default
 pose of OpenSim's models (all coordinates zero: standing, arms hanging, palms facing the thighs); the
 IMU placer then finds the identity offset and IMU inverse kinematics reproduces the segments' motion
-(the placer is given a one-frame file of that N-pose, so the recording may start in any pose). The ENU-
-to-ground rotation is applied in the file, so ``sensor_to_opensim_rotations`` is ``0 0 0`` in both setup
-files, and no heading correction is asked of the placer (the data already faces ground +X).
+(the placer is given a one-frame file of that N-pose, so the recording may start in any pose). The
+ENU-to-ground rotation is applied in the file, so ``sensor_to_opensim_rotations`` is ``0 0 0`` in both
+setup files, and no heading correction is asked of the placer (the data already faces ground +X).
 
 Column names: OpenSense attaches ``<body>_imu`` to the model's body ``<body>``; ours come from the
 segment names of the body templates (:data:`OPENSIM_BODIES`, ``_r`` / ``_l`` from the segment's
