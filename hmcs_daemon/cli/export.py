@@ -18,9 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-#: frames written per call
-_CHUNK = 5000
-
 HELP = "export a recording (dumps, recording folders, fuse CSVs) as OpenSim OpenSense .sto or BVH"
 
 
@@ -30,7 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or orientation CSVs from `hmcs fuse`")
     p.add_argument("--config", metavar="CONFIG",
                    help="config with the [body] (default: the one the recording names)")
-    p.add_argument("--to", required=True, choices=("opensense", "bvh"), help="what to write")
+    from hmcs_daemon.export.settings import FORMATS
+
+    p.add_argument("--to", required=True, choices=FORMATS, help="what to write")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="folder for the files (created)")
     p.add_argument("--model", default="model.osim", metavar="MODEL.osim",
                    help="OpenSim model the IMU placer setup names: an existing file, or a name in OUT "
@@ -289,8 +288,7 @@ def run(args: argparse.Namespace) -> int:
                             rate=frames.rate, forward=plan.body.forward, model=args.model,
                             imu_names={k: v for k, v in imu_names.items() if k in plan.segment_nodes.values()})
             try:
-                for i in range(0, len(frames), _CHUNK):  # in chunks: the text of an hour's frames stays small
-                    ex.write(frames.t[i:i + _CHUNK], {k: v[i:i + _CHUNK] for k, v in frames.segments.items()})
+                ex.write_frames(frames)
             finally:
                 written = ex.close()
         except OSError as e:

@@ -106,8 +106,7 @@ class CollectedExport(Sink):
         frames = self.collector.frames()
         ex = self.target.export
         if len(frames) and ex.required <= frames.segments.keys():
-            for i in range(0, len(frames), 5000):
-                ex.write(frames.t[i:i + 5000], {k: frames.segments[k][i:i + 5000] for k in ex.required})
+            ex.write_frames(frames)
         self.target.close()
 
 

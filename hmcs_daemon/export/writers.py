@@ -11,6 +11,8 @@ import numpy as np
 from hmcs_daemon.export.bvh import BvhWriter
 from hmcs_daemon.export.opensense import StoWriter, imu_columns, write_setup_files
 from hmcs_daemon.export.settings import FORMATS
+#: frames formatted per write by :meth:`BodyExport.write_frames`
+CHUNK_FRAMES = 5000
 #: the file each format writes, ``<body>`` + this
 SUFFIXES = {"opensense": "_orientations.sto", "bvh": ".bvh"}
 
@@ -77,6 +79,12 @@ class BodyExport:
             self._sto.write(t, segments)
         if self._bvh is not None:
             self._bvh.write(t, segments)
+
+    def write_frames(self, frames) -> None:
+        """Every frame of a :class:`hmcs_daemon.export.body_frames.BodyFrames`, in chunks of
+        :data:`CHUNK_FRAMES` (the text of an hour's frames is never held at once)."""
+        for i in range(0, len(frames), CHUNK_FRAMES):
+            self.write(frames.t[i:i + CHUNK_FRAMES], {k: frames.segments[k][i:i + CHUNK_FRAMES] for k in self.required})
 
     def close(self) -> dict[str, Path]:
         """Close the files and write the OpenSense setup files; returns every file written, by kind."""
