@@ -250,3 +250,36 @@ def test_live_export_waits_for_a_segment_held_back_by_its_link(tmp_path):
     q_go = Q.conjugate(opensim_from_enu("+y"))
     fore = Q.multiply(q_go, cols["radius_r_imu"])
     assert np.degrees(Q.angle_between(fore, frames.segments["forearm"])).max() < 1e-5  # arccos resolution
+
+
+def _two_bodies(tmp_path, vmc_body: str = ""):
+    nodes = bodies = ""
+    for who in ("alice", "bob"):
+        for i, seg in enumerate(("upper_arm", "forearm")):
+            nodes += f'[[nodes]]\nname = "{who}_{seg}"\ntransport = "/dev/rfcomm_{who}{i}"\nsegment = "{seg}"\n'
+        bodies += (f'[[bodies]]\nname = "{who}"\nmodel = "arm"\nnodes = ["{who}_upper_arm", "{who}_forearm"]\n'
+                   f'align_window_s = [2.0, 4.0]\n')
+    extra = f'[outputs.vmc]\nbody = "{vmc_body}"\n' if vmc_body else ""
+    p = tmp_path / "two.toml"
+    p.write_text(nodes + bodies + extra)
+    return config.load(p, cwd=tmp_path)
+
+
+def test_live_exports_one_output_per_body_and_vmc_names_its_body(tmp_path):
+    pytest.importorskip("pythonosc", reason="python-osc is not installed")
+    from hmcs_daemon.errors import UsageError
+    from hmcs_daemon.export.sink import LiveExports
+
+    ex = LiveExports(_two_bodies(tmp_path), str(tmp_path / "ex"))
+    assert [s.name for s in ex.sinks] == ["export alice", "export bob"]
+    assert sorted(p.name for p in (tmp_path / "ex").iterdir()) == ["alice.bvh", "alice_orientations.sto",
+                                                                    "bob.bvh", "bob_orientations.sto"]
+    for s in ex.sinks:
+        s.close()
+    with pytest.raises(UsageError, match=r"VMC sends one avatar.*\[outputs.vmc\] body"):
+        LiveExports(_two_bodies(tmp_path), vmc="127.0.0.1:39539")
+    with pytest.raises(UsageError, match="no body 'carol'"):
+        LiveExports(_two_bodies(tmp_path, "carol"), vmc="127.0.0.1:39539")
+    ex = LiveExports(_two_bodies(tmp_path, "bob"), vmc="127.0.0.1:39539")
+    assert [s.name for s in ex.sinks] == ["vmc"] and ex.sinks[0].nodes == {"bob_upper_arm", "bob_forearm"}
+    ex.sinks[0].close()
