@@ -178,7 +178,7 @@ def test_running_demo_sends_bundles_that_compose_back_to_our_segments(tmp_path):
         back = compose_back(vm, b["bones"])
         for seg in ours:
             worst = max(worst, float(np.degrees(Q.angle_between(back[seg], ours[seg][i]))))
-    print(f"{len(got)} VMC frames at {rate:.1f} Hz; worst difference from the exported segments {worst:.5f} deg")
+    print(f"{len(got)} VMC frames at {rate:.1f} Hz; worst difference from the exported segments {worst:.2e} deg")
     assert worst < 0.01
     # the arm moved during the check
     spread = np.degrees(Q.angle_between(ours["forearm"], ours["forearm"][0])).max()
