@@ -87,8 +87,8 @@ def test_bvh_export_matches_our_skeleton_and_the_simulated_elbow(tmp_path):
     sim = tmp_path / "sim"
     result, cfg = simulate_arm(sim, duration=20.0)
     out = tmp_path / "out"
-    for to in ("bvh", "opensense"):
-        assert main(["export", str(sim), "--config", str(cfg), "--to", to, "-o", str(out), "-q"]) == 0
+    # both from one pass
+    assert main(["export", str(sim), "--config", str(cfg), "--to", "bvh", "--to", "opensense", "-o", str(out), "-q"]) == 0
     mocap = bvh.Bvh((out / "arm.bvh").read_text())
     assert mocap.get_joints_names() == ["upper_arm", "forearm", "hand"]
     assert mocap.frame_time == pytest.approx(0.01)

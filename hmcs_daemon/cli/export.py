@@ -29,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="config with the [body] (default: the one the recording names)")
     from hmcs_daemon.export.settings import FORMATS
 
-    p.add_argument("--to", required=True, choices=FORMATS, help="what to write")
+    p.add_argument("--to", required=True, choices=FORMATS, action="append",
+                   help="what to write; give it twice for both from one pass (--to opensense --to bvh)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="folder for the files (created)")
     p.add_argument("--model", default="model.osim", metavar="MODEL.osim",
                    help="OpenSim model the IMU placer setup names: an existing file, or a name in OUT "
@@ -109,8 +110,9 @@ def body_plans(cfg, where: str) -> list[BodyPlan]:
 class Progress:
     """A progress line on stderr, at most every ``period_s``."""
 
-    def __init__(self, total_s: float, quiet: bool, err=sys.stderr, period_s: float = 0.5) -> None:
-        self.total_s, self.quiet, self.err, self.period_s = total_s, quiet, err, period_s
+    def __init__(self, total_s: float, quiet: bool, err=None, period_s: float = 0.5) -> None:
+        self.total_s, self.quiet, self.period_s = total_s, quiet, period_s
+        self.err = sys.stderr if err is None else err
         self._next = 0.0
         self._shown = False
 
@@ -284,7 +286,7 @@ def run(args: argparse.Namespace) -> int:
             code = 1
             continue
         try:
-            ex = BodyExport(args.output, label, plan.skeleton, plan.segment_nodes, formats=(args.to,),
+            ex = BodyExport(args.output, label, plan.skeleton, plan.segment_nodes, formats=tuple(dict.fromkeys(args.to)),
                             rate=frames.rate, forward=plan.body.forward, model=args.model,
                             imu_names={k: v for k, v in imu_names.items() if k in plan.segment_nodes.values()})
             try:
@@ -301,7 +303,7 @@ def run(args: argparse.Namespace) -> int:
               file=err)
         for kind, p in written.items():
             print(f"  {kind}: {p}", file=err)
-        if args.to == "opensense":
+        if "script" in written:
             print(f"  run the IMU placer and IMU inverse kinematics: python3 {written['script']}  (or, in "
                   f"{written['ik'].parent}: opensim-cmd run-tool {written['placer'].name}; opensim-cmd run-tool "
                   f"{written['ik'].name})", file=err)

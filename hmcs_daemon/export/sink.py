@@ -127,12 +127,13 @@ class LiveExports:
     :raises hmcs_daemon.errors.OutputError: an export file that cannot be created (exit 1).
     """
 
-    def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=sys.stderr, *,
+    def __init__(self, cfg, export_dir: str | None = None, vmc: str | None = None, err=None, *,
                  replay: bool = False) -> None:
         from hmcs_daemon.body.skeleton import load_body
         from hmcs_daemon.errors import UsageError
         from hmcs_daemon.export.settings import parse_host_port
 
+        err = sys.stderr if err is None else err  # looked up now: a test's captured stream changes
         self.sinks: list[Sink] = []
         self.exports: list[ExportTarget] = []
         self.vmc = None
@@ -198,8 +199,9 @@ class LiveExports:
             print(f"hmcs: sending VMC bones ({', '.join(self.vmc.mapping.bones.values())}) to "
                   f"{address[0]}:{address[1]} at up to {vc.rate_hz:g} Hz", file=err)
 
-    def report(self, sup=None, err=sys.stderr) -> None:
+    def report(self, sup=None, err=None) -> None:
         """What the exports wrote and what VMC sent (failures are the supervisor's summary)."""
+        err = sys.stderr if err is None else err
         failed = {o.name for o in sup.failed_outputs} if sup is not None else set()
         for out, target in zip((s for s in self.sinks if isinstance(s.target, ExportTarget)), self.exports):
             if out.name not in failed and target.written:
