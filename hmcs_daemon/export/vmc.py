@@ -45,7 +45,7 @@ import numpy as np
 from hmcs_daemon.body.skeleton import Skeleton
 from hmcs_daemon.export.frames import to_unity, unity_matrix
 from hmcs_daemon.export.opensense import base_name
-from hmcs_daemon.export.settings import DEFAULT_PORT, DEFAULT_RATE_HZ  # noqa: F401 (re-exported)
+from hmcs_daemon.export.settings import DEFAULT_RATE_HZ
 from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
