@@ -122,7 +122,7 @@ def test_arm_demo_rests_in_the_exact_npose_facing_north_then_swings_like_arm_swi
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_every_scenario_is_still_during_its_convergence_window(name):
     """Still for the convergence window (or the shorter ``still_time`` a scenario states)."""
-    r = simulate(name, duration=20, seed=0)
+    r = simulate(name, duration=max(20.0, SCENARIOS[name].duration_s if name == "six_pose" else 20.0), seed=0)
     n = int(SCENARIOS[name].still_time * r.rate) - 1
     assert SCENARIOS[name].still_time >= 2.0
     for tr in r.nodes.values():

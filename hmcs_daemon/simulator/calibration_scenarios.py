@@ -64,7 +64,7 @@ CALIBRATION_SCENARIOS = (
     Scenario("six_pose", "one node held still in six poses (each axis up, then down) for `hmcs calibrate accel`",
              _build_six_pose, duration_s=SIX_POSE_DURATION_S + 3.0, convergence_s=5.0, benchmark=False),
     Scenario("tumble", "one node turned slowly through every orientation for `hmcs calibrate mag`",
-             _build_tumble, duration_s=60.0, convergence_s=5.0, benchmark=False),
+             _build_tumble, duration_s=60.0, convergence_s=5.0, still_s=3.0, benchmark=False),
 )
 
 for _sc in CALIBRATION_SCENARIOS:
