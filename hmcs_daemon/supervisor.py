@@ -427,6 +427,12 @@ class Supervisor:
             output.close()
         if self._recorder_out is not None:
             self._recorder_out.close()
+        if not self.outputs:  # stopped without a start: the sinks were never handed to their threads
+            for sink in self.sinks:
+                try:
+                    sink.close()
+                except Exception:
+                    log.exception("closing %s failed", sink.name)
 
     def __enter__(self) -> "Supervisor":
         self.start()

@@ -151,3 +151,10 @@ def test_status_line_names_failed_and_shedding_outputs():
                     "RerunSink shed 12")
     assert format_outputs(outs[2:]) is None
     assert format_block([], outs)[-1] == line
+
+
+def test_a_supervisor_stopped_before_it_started_still_closes_its_sinks():
+    sink = ListSink()
+    sup, _ = make({"/dev/a": []}, sinks=[sink])
+    sup.stop()
+    assert sink.closed and sup.output_status() == []
