@@ -12,7 +12,8 @@ from hmcs_daemon.supervisor import NodeStatus
 def format_line(s: NodeStatus, name_width: int = 10) -> str:
     """One node's status, for example
     ``upper_arm  up    100.0 Hz  out 1234  drop 0  lost 0  stale 0  crc 0  resync 0  reconn 0  err 0  lat 0.8/2.1 ms``
-    (``lost``: sent by the node, never arrived; ``stale``: arrived with a device time that did not advance)."""
+    (``lost``: sent by the node, never arrived; ``stale``: arrived with a device time that did not advance;
+    ``err``: pipeline errors, frames of unknown node ids and units the decoder rejected)."""
     if math.isnan(s.latency_ms_median):
         lat = "lat -"
     else:

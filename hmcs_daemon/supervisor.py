@@ -261,7 +261,7 @@ class NodeStatus:
     crc_errors: int
     resyncs: int
     reconnects: int
-    errors: int
+    errors: int  # pipeline errors, frames of unknown node ids, units the decoder rejected (bad, over-long)
     latency_ms_median: float
     latency_ms_p99: float
     last_error: str = ""
@@ -718,8 +718,8 @@ class Supervisor:
                 name=name, state=lh.state, rate_hz=rate, outputs=nh.outputs, drops=nh.drops,
                 lost=int(nh.last_counters.get("lost", 0)), crc_errors=int(ds.get("crc_errors", 0)),
                 resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
-                errors=nh.pipeline_errors + lh.foreign, latency_ms_median=med,
-                latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+                errors=nh.pipeline_errors + lh.foreign + int(ds.get("bad_frames", 0)) + int(ds.get("overflow", 0)),
+                latency_ms_median=med, latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
                 stale=int(nh.last_counters.get("stale", 0)),
             ))
         return out

@@ -104,10 +104,11 @@ def test_a_rejected_text_line_is_logged_with_its_number_and_reason(tmp_path):
     lines[20] = "a/g:\t1\t2\t3"  # a field short
     log_file = tmp_path / "arm.txt"
     log_file.write_text("\n".join(lines) + "\n")
-    code, err = hmcs("replay", str(log_file), "--format", "i2cdevlib", "--no-rerun", "--no-status", "--csv", "csv",
-                     cwd=tmp_path)
+    code, err = hmcs("replay", str(log_file), "--format", "i2cdevlib", "--no-rerun", "--csv", "csv", cwd=tmp_path)
     assert "line 21 rejected: an a/g: line needs 6 numbers, got 3" in err
     assert csv_rows(tmp_path / "csv" / "arm.csv") == 49
+    status = [ln for ln in err.splitlines() if ln.startswith("arm ")]
+    assert status and "lost 1" in status[-1] and "err 1" in status[-1], status  # counted, never silent
     assert code == 0, err
 
 
