@@ -59,7 +59,7 @@ from drivers.sample import Sample
 from drivers.transports.base import Transport
 from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
-from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunner, OutputStatus, Sink, SinkOutput
+from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
 
