@@ -95,8 +95,32 @@ def mutate_config(rng: random.Random) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: command-line values: extremes, and ordinary ones that keep every run short
+ARG_VALUES = ["-1", "0", "nan", "inf", "-inf", "1e308", "1e-300", "", "\x01", "x" * 3000, "15", "100", "2",
+              "rerun+http://127.0.0.1:0/proxy", "rerun+http://[::1/", "/proc/x.rrd", "out.rrd", "/dev/full", "a=b",
+              "upper_arm=+q", "--", "-v"]
+
+
+def fuzz_argv(rng: random.Random) -> list[str]:
+    """A command line with random option values; every run it can start is bounded (``--duration``)."""
+    v = lambda: rng.choice(ARG_VALUES)  # noqa: E731
+    kind = rng.randrange(4)
+    if kind == 0:
+        return ["simulate", rng.choice(["static", "six_pose", "tumble", "nope"]), "-o", "sim",
+                rng.choice(["--duration", "--rate", "--seed"]), v()]
+    if kind == 1:
+        return ["run", "--no-rerun" if rng.random() < 0.5 else "--save", *([] if rng.random() < 0.5 else [v()]),
+                "--no-status", "--duration", "0.3", rng.choice(["--csv", "--record", "--connect"]), v()]
+    if kind == 2:
+        return ["replay", v(), "--no-rerun", "--no-status", "--duration", "1", rng.choice(["--speed", "--format"]),
+                v()]
+    return ["calibrate", rng.choice(["gyro", "accel", "mag"]), v(), "--node", v(),
+            rng.choice(["--start", "--end", "--gyro-dps", "--accel-g", "--mag-gain", "--node-id"]), v()]
+
+
 def run_cli(argv: list[str], cwd: Path) -> tuple[int, str]:
-    """``main(argv)`` in ``cwd`` with stderr captured; an exception escaping it is a failure."""
+    """``main(argv)`` in ``cwd`` with stderr captured; an exception escaping it is a failure (argparse's
+    own rejection, SystemExit 2 with its usage line, is an exit code like any other)."""
     err = io.StringIO()
     old = os.getcwd()
     os.chdir(cwd)
@@ -104,7 +128,10 @@ def run_cli(argv: list[str], cwd: Path) -> tuple[int, str]:
     handlers = root.handlers[:]
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            code = main(argv)
+            try:
+                code = main(argv)
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else 1
     finally:
         os.chdir(old)
         root.handlers[:] = handlers
@@ -138,15 +165,17 @@ def corpus(tmp_path_factory):
 def test_fuzzed_inputs_never_end_in_a_traceback(tmp_path, corpus):
     rng = random.Random(SEED)
     deadline = time.monotonic() + BUDGET_S  # bounds the run's length; nothing is asserted about time
-    counts = {"config": 0, "dump": 0, "log": 0, "csv": 0}
+    counts = {"config": 0, "dump": 0, "log": 0, "csv": 0, "args": 0}
     codes: dict[int, int] = {}
     case = 0
     while time.monotonic() < deadline:
         case += 1
         work = tmp_path / f"case{case}"
         work.mkdir()
-        kind = ("config", "dump", "log", "csv")[case % 4]
-        if kind == "config":
+        kind = ("config", "dump", "log", "csv", "args")[case % 5]
+        if kind == "args":
+            argv = fuzz_argv(rng)
+        elif kind == "config":
             (work / "c.toml").write_text(mutate_config(rng), encoding="utf-8", errors="replace")
             argv = ["run", "c.toml", "--no-rerun", "--no-status", "--duration", "0.3"]
         elif kind == "dump":
