@@ -283,3 +283,12 @@ def test_a_bad_connect_url_on_the_command_line_is_usage(tmp_path, capsys):
 
     assert main(["run", "--connect", "rerun+http://127.0.0.1:99999/proxy", "--duration", "1"]) == 2
     assert "port in 1..65535" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [["--rate", "1e308"], ["--duration", "1e308"], ["--rate", "nan"], ["--duration", "8"]])
+def test_simulate_refuses_values_no_run_can_be_made_of(tmp_path, capsys, args):
+    from hmcs_daemon.cli.main import main
+
+    assert main(["simulate", "static", "-o", str(tmp_path), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hmcs simulate: error:") and args[0] in err and not list(tmp_path.iterdir())
