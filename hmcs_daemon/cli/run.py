@@ -265,7 +265,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
 def session_problems(sup) -> list[str]:
     """What went wrong in a finished session, one line each (empty: the job was done as asked):
     failed outputs, samples dropped because fusion fell behind, links that could never be set up or
-    opened, corrupt records a recording's reader skipped, and a run that fused nothing at all."""
+    opened, corrupt records a recording's reader skipped, and nodes that connected but gave no sample."""
     problems = [f"output {o.name} failed: {o.failure}" for o in sup.failed_outputs]
     drops = sum(h.drops for h in sup.node_health.values())
     if drops:
@@ -280,9 +280,12 @@ def session_problems(sup) -> list[str]:
         if tc.get("corrupt_records"):
             problems.append(f"link {name}: {tc['corrupt_records']} corrupt record(s) skipped "
                             f"({tc.get('bytes_skipped', 0)} bytes; offsets in the warnings above)")
-    if sum(h.outputs for h in sup.node_health.values()) == 0 and not any(
-            lh.connects == 0 for lh in sup.link_health.values()):
-        problems.append("no sample was read from any node")
+    for name, nh in sup.node_health.items():
+        lh = nh.link
+        if nh.outputs == 0 and lh.connects > 0:  # connected, yet nothing came of it
+            what = (f"{lh.bytes_in} bytes arrived on link {lh.spec.name}, none decoded as {lh.spec.format}: is the "
+                    f"format right?" if lh.bytes_in else f"link {lh.spec.name} delivered no data")
+            problems.append(f"no sample was read from node {name} ({what})")
     return problems
 
 
