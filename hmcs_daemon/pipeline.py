@@ -349,6 +349,13 @@ class StartupAligner:
         return self.alignment
 
 
+#: BodyTracker history in replays: one node's outputs may run several seconds of device time ahead of
+#: another's when a recording is replayed as fast as possible, and every pace sample is still paired
+REPLAY_HISTORY_S = 30.0
+#: the most any segment keeps while it waits for a lagging pace node, seconds
+_MAX_HISTORY_S = 60.0
+
+
 class BodyTracker(Sink):
     """Collects every node's segment orientation and hands the body's joint positions and joint angles
     to the sinks (``handle_skeleton``), at most every ``period_s`` seconds of the pace node's device time.
@@ -368,7 +375,8 @@ class BodyTracker(Sink):
     :param pace_node: node whose samples trigger an update (default: the first node seen).
     :param forward: world axis the body faces (for segments without a node).
     :param history_s: seconds of samples kept per segment (how late a segment may be and still be
-        paired, and how long the tracker waits for it).
+        paired, and how long the tracker waits for it). A replay as fast as possible runs nodes seconds
+        of device time apart, so it uses :data:`REPLAY_HISTORY_S`.
     Every sink also gets the paired segment orientations themselves (``handle_body``); with
     ``period_s=0`` that is one frame per pace-node sample, as the exports write them.
 
@@ -444,7 +452,12 @@ class BodyTracker(Sink):
                 if pace:
                     self._last = -math.inf
             h.append((key, s.t_dev, out.q_segment))
-            horizon = key - self.history_s
+            # keep what the pace node still needs: a segment running ahead of a lagging pace node must
+            # not trim the samples that the pace node's coming samples pair with
+            # (nor before the pace node's first sample, up to a bound on memory)
+            ph = self._hist.get(self._pace_segment) if self._pace_segment is not None else None
+            ref = key if pace else (min(key, ph[-1][0]) if ph else -math.inf)
+            horizon = max(ref - self.history_s, key - _MAX_HISTORY_S)
             while h[0][0] < horizon:
                 h.popleft()
             picked = self._pick()

@@ -138,3 +138,35 @@ def test_device_time_base_ignores_a_mapping_that_cannot_follow(monkeypatch):
     t_dev = np.array([c[0] for c in skel.calls])
     got = np.array([c[1]["elbow.flexion"] for c in skel.calls])
     assert len(got) > 60 and np.abs(got - [truth_flexion(t) for t in t_dev]).max() < 1e-6
+
+
+def test_a_pace_node_far_behind_still_pairs_with_the_segment_ahead_of_it():
+    """A fast replay: the forearm's outputs run more than ``history_s`` ahead of the pace node's (both
+    delivered at once); the forearm's history must keep what the pace node's samples pair with."""
+    skel = Skel()
+    tr = BodyTracker(BODY, [skel], pace_node="upper_arm", forward=FORWARD, history_s=0.2)
+    order = interleaved(-80)  # the forearm 0.8 s ahead
+    for node, t in order:
+        tr.handle(output(node, t))
+    t_host = np.array([c[0] for c in skel.calls]) - DEV_OFFSET["upper_arm"]
+    got = np.array([c[1]["elbow.flexion"] for c in skel.calls])
+    truth = np.array([truth_flexion(t) for t in t_host])
+    assert len(got) > 60 and np.ptp(truth) > 60
+    assert np.abs(got - truth).max() < 1e-6
+
+
+def test_a_replay_waits_for_a_segment_seconds_behind(tmp_path):
+    """``hmcs replay``'s trackers keep REPLAY_HISTORY_S: a segment 2 s of device time behind the pace
+    node (a fast replay) is waited for and paired at the pace sample's time, not taken for stopped."""
+    from hmcs_daemon.pipeline import REPLAY_HISTORY_S
+
+    skel = Skel()
+    tr = BodyTracker(BODY, [skel], pace_node="upper_arm", forward=FORWARD, history_s=REPLAY_HISTORY_S)
+    order = interleaved(200, n=500)  # the forearm 2 s behind, once both have started
+    order.remove(("forearm", 0.0))
+    for node, t in [("forearm", 0.0)] + order:
+        tr.handle(output(node, t))
+    t_host = np.array([c[0] for c in skel.calls]) - DEV_OFFSET["upper_arm"]
+    got = np.array([c[1]["elbow.flexion"] for c in skel.calls])
+    truth = np.array([truth_flexion(t) for t in t_host])
+    assert len(got) > 60 and np.abs(got - truth).max() < 1e-6

@@ -99,7 +99,10 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
     from hmcs_daemon.subjects import all_bones, body_trackers
 
     sinks = []
-    trackers = body_trackers(cfg)  # one per body (subject)
+    from hmcs_daemon.pipeline import REPLAY_HISTORY_S
+
+    # one per body (subject); a replay may run one node seconds ahead of another: wait for the other
+    trackers = body_trackers(cfg, history_s=REPLAY_HISTORY_S) if replay else body_trackers(cfg)
     plan = rerun_plan(cfg, args)
     if plan is not None:
         from hmcs_daemon.errors import OutputError
