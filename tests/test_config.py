@@ -228,3 +228,23 @@ def test_demo_ranges_match_the_simulated_chips():
     for n in config.load_demo().nodes:
         assert (n.ranges.gyro_dps, n.ranges.accel_g, n.ranges.mag_gain) == (
             sc.gyro_range_dps, sc.accel_range_g, sc.mag_gain)
+
+
+def test_daemon_table_sets_what_the_supervisor_can(tmp_path):
+    """``fusion_threads`` and ``shared_io`` come from ``[daemon]``; every default is DaemonConfig's."""
+    from hmcs_daemon.cli.run import live_supervisor
+    from hmcs_daemon.config import DaemonConfig
+    from hmcs_daemon.pipeline import NodePipeline
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+    from tests.test_pipeline import RecordingFilter
+
+    p = tmp_path / "c.toml"
+    p.write_text('[[nodes]]\nname = "a"\ntransport = "/dev/ttyHMCS_a"\n[[nodes]]\nname = "b"\n'
+                 'transport = "/dev/ttyHMCS_b"\n[daemon]\nfusion_threads = 2\nshared_io = false\n')
+    cfg = config.load(p)
+    assert cfg.daemon.fusion_threads == 2 and cfg.daemon.shared_io is False
+    pipes = {n.name: NodePipeline(n.name, RecordingFilter()) for n in cfg.nodes}
+    sup = live_supervisor(cfg, links_from_config(cfg), pipes, [])
+    assert len(sup._worker_queues) == 2 and sup._shared_io is False
+    d, plain = DaemonConfig(), Supervisor(links_from_config(cfg), pipes, [])
+    assert (plain.watchdog_s, plain.queue_size, plain._shared_io) == (d.watchdog_s, d.queue_size, d.shared_io)
