@@ -738,6 +738,15 @@ def percentile(values: Sequence[float], p: float) -> float:
     return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
 
 
+def _takes(fmt: str, option: str) -> bool:
+    """True when the decoder of format ``fmt`` takes keyword ``option``."""
+    import inspect
+
+    from drivers.formats import decoder_class
+
+    return option in inspect.signature(decoder_class(fmt)).parameters
+
+
 def decoder_options(fmt: str, node) -> dict:
     """Decoder keyword arguments for configured node ``node`` (a :class:`hmcs_daemon.config.NodeConfig`):
     its magnetometer axis remap and full-scale ranges, each only where the format's decoder takes it
@@ -760,8 +769,10 @@ _OPTION_KEYS = {"mag_remap": "axis_remap", "gyro_dps": "ranges.gyro_dps", "accel
 def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]:
     """One :class:`LinkSpec` per distinct transport of ``cfg`` (a :class:`hmcs_daemon.config.Config`).
 
-    Nodes that share a transport share one decoder, so its options (axis remap, ranges where the
-    format does not carry them) must be the same for all of them.
+    Nodes that share a transport share one decoder. Where the format names the node in every frame
+    (the HMCS frame), each node keeps its own magnetometer ``axis_remap``; any other decoder option
+    (ranges where the format does not carry them, the remap of other formats) must be the same for
+    all of them.
 
     :param urls: node name -> transport URL overriding the configured one (the pty path of a
         simulated node, or ``replay:`` URLs of recorded dumps).
@@ -779,9 +790,15 @@ def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]
     for url, nodes in groups.items():
         first = nodes[0]
         options = decoder_options(first.format, first)
+        if len(nodes) > 1 and _takes(first.format, "node_mag_remaps") and len({n.axis_remap for n in nodes}) > 1:
+            # the format names the node in every frame: each node keeps its own magnetometer remap
+            options.pop("mag_remap", None)
+            options["node_mag_remaps"] = {n.node_id: n.axis_remap for n in nodes}
         for n in nodes[1:]:
             theirs = decoder_options(n.format, n)
-            for key in sorted(set(options) | set(theirs)):
+            if "node_mag_remaps" in options:
+                theirs.pop("mag_remap", None)
+            for key in sorted((set(options) | set(theirs)) - {"node_mag_remaps"}):
                 if options.get(key) != theirs.get(key):
                     name = _OPTION_KEYS.get(key, key)
                     raise ConfigError(

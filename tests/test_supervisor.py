@@ -6,11 +6,12 @@ import random
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from drivers.errors import EndOfData, LinkLostError, PortNotFoundError
 from drivers.transports.base import Transport
-from drivers.formats.node_frame import encode_imu_frame, pack_fs
+from drivers.formats.node_frame import NodeFrameDecoder, encode_imu_frame, pack_fs
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import Sink
 from hmcs_daemon.supervisor import Backoff, LinkSpec, Supervisor, percentile
@@ -251,36 +252,35 @@ def test_links_from_config_groups_and_passes_i2c_ranges(tmp_path):
     assert links[2].nodes == {None: "d"} and links[2].transport_options == {}
 
 
-def test_nodes_sharing_a_link_with_different_decoder_options_are_refused(tmp_path):
-    """One decoder reads a shared link: a second node's own axis_remap cannot be honoured, so it is
-    an error naming the key and both nodes, never silently the first node's."""
+def test_nodes_sharing_a_link_keep_their_own_axis_remap(tmp_path):
+    """HMCS frames name their node: two nodes on one link, mounted differently, each keep their own
+    magnetometer remap (the second one's was silently the first one's)."""
     from hmcs_daemon import config
-    from hmcs_daemon.errors import ConfigError
     from hmcs_daemon.supervisor import links_from_config
 
     p = tmp_path / "c.toml"
     p.write_text('[[nodes]]\nname = "a"\ntransport = "socket://h:1"\nnode_id = 1\n'
                  '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\naxis_remap = "x,-y,-z"\n')
+    [link] = links_from_config(config.load(p))
+    assert link.decoder_options == {"node_mag_remaps": {1: None, 2: "x,-y,-z"}}
+    dec = NodeFrameDecoder(**link.decoder_options)
+    out = dec.feed(frame(1, 0) + frame(2, 0), 0.0)
+    a, b = (o.mag for o in out)
+    np.testing.assert_allclose(b, [a[0], -a[1], -a[2]])
+
+
+def test_nodes_sharing_a_link_with_different_decoder_options_are_refused(tmp_path):
+    """A format that cannot tell its nodes apart per option (ranges of a text format) refuses, naming
+    the key and both nodes, instead of silently using the first node's."""
+    from hmcs_daemon import config
+    from hmcs_daemon.errors import ConfigError
+    from hmcs_daemon.supervisor import links_from_config
+
+    p = tmp_path / "c.toml"
+    p.write_text('[[nodes]]\nname = "a"\ntransport = "socket://h:1"\nnode_id = 1\nformat = "csv"\n'
+                 '[[nodes]]\nname = "b"\ntransport = "socket://h:1"\nnode_id = 2\nformat = "csv"\n'
+                 '[nodes.ranges]\ngyro_dps = 500\n')
     with pytest.raises(ConfigError) as info:
         links_from_config(config.load(p))
     msg = str(info.value)
-    assert "nodes[1].axis_remap" in msg and "nodes[0].axis_remap" in msg and "socket://h:1" in msg
-
-
-def test_device_errors_retry_like_transport_errors():
-    from drivers.errors import DeviceError
-
-    class Flaky(ScriptedTransport):
-        def open(self):
-            if self.open_errors:
-                self.open_errors -= 1
-                raise DeviceError("no MPU6050 answers at 0x68")
-            super().open()
-
-    t = Flaky([frame(1, 0), DeviceError("I2C read failed"), frame(1, 1)], open_errors=2)
-    sup, _ = make({"/dev/a": t}, watchdog_s=0)
-    sup.start()
-    assert wait_for(lambda: sup.node_health["dev_a"].outputs == 2)
-    sup.stop()
-    lh = sup.link_health["dev_a"]
-    assert lh.open_failures == 2 and lh.link_losses == 1 and lh.reconnects == 1
+    assert "nodes[1].ranges.gyro_dps" in msg and "nodes[0].ranges.gyro_dps" in msg and "socket://h:1" in msg

@@ -155,12 +155,15 @@ class NodeFrameDecoder(StreamDecoder):
         :class:`drivers.axes.AxisRemap`).
     :param remap: axis remap of the whole board (gyro, accel and the already remapped magnetometer).
     :param max_payload: longest payload accepted, bytes.
+    :param node_mag_remaps: node id -> that node's own magnetometer remap (``None``: identity), for a
+        link that carries several nodes mounted differently; nodes not in it take ``mag_remap``.
     """
 
     name = "hmcs"
 
     def __init__(self, node_id: int | None = None, mag_remap: AxisRemap | str | None = None,
-                 remap: AxisRemap | str | None = None, max_payload: int = MAX_PAYLOAD) -> None:
+                 remap: AxisRemap | str | None = None, max_payload: int = MAX_PAYLOAD,
+                 node_mag_remaps: dict | None = None) -> None:
         super().__init__()
         if node_id is not None and not (isinstance(node_id, int) and 0 <= node_id <= 255):
             raise ValueError(f"node_id must be 0..255 or None, got {node_id!r}")
@@ -168,6 +171,11 @@ class NodeFrameDecoder(StreamDecoder):
             raise ValueError(f"max_payload must be {IMU_PAYLOAD_SIZE}..255, got {max_payload!r}")
         self.node_id = node_id
         self._board, self._mag = board_and_mag_remaps(remap, mag_remap)
+        self._node_mag: dict[int, AxisRemap | None] = {}
+        for nid, r in (node_mag_remaps or {}).items():
+            if not (isinstance(nid, int) and 0 <= nid <= 255):
+                raise ValueError(f"node_mag_remaps keys must be node ids 0..255, got {nid!r}")
+            self._node_mag[nid] = board_and_mag_remaps(remap, r)[1]
         self._max_payload = max_payload
         self._buf = bytearray()
         self._aligned = True
@@ -302,8 +310,9 @@ class NodeFrameDecoder(StreamDecoder):
                 stats.mag_overflows += 1
             elif sm is not None:
                 mag = (mx * sm, my * sm, mz * sm)
-                if self._mag is not None:
-                    mag = self._mag.apply_tuple(*mag)
+                mr = self._node_mag.get(node, self._mag) if self._node_mag else self._mag
+                if mr is not None:
+                    mag = mr.apply_tuple(*mag)
                 mag = np.array(mag)
         board = self._board
         if board is not None:
