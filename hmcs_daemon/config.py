@@ -340,6 +340,7 @@ MAX_TOML_DEPTH = 64
 MAX_KEY_PARTS = 16
 #: the largest config file, characters
 MAX_CONFIG_CHARS = 16 * 1024 * 1024
+_TOML_KEY = re.compile(r'^\s*(?:\[\[?([^\[\],=]*)\]\]?\s*$|([^\[\],=]+)=)')
 _TOML_STRINGS = re.compile(r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:\\.|[^"\\\n])*"|\'[^\'\n]*\'|#[^\n]*')
 
 
@@ -360,8 +361,8 @@ def check_toml_shape(text: str, source: str) -> None:
             raise ConfigError(f"{source}: line {line}: not valid TOML for a config: arrays or tables nested more "
                               f"than {MAX_TOML_DEPTH} deep")
     for number, line in enumerate(bare.splitlines(), 1):
-        stripped = line.strip()
-        key = stripped.strip("[]") if stripped.startswith("[") else stripped.partition("=")[0]
+        m = _TOML_KEY.match(line)  # a table header or the key of a key = value line
+        key = (m.group(1) or m.group(2)) if m else ""
         if key.count(".") >= MAX_KEY_PARTS:
             raise ConfigError(f"{source}: line {number}: a key of {key.count('.') + 1} dotted parts; "
                               f"at most {MAX_KEY_PARTS}")

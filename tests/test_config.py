@@ -248,3 +248,14 @@ def test_daemon_table_sets_what_the_supervisor_can(tmp_path):
     assert len(sup._worker_queues) == 2 and sup._shared_io is False
     d, plain = DaemonConfig(), Supervisor(links_from_config(cfg), pipes, [])
     assert (plain.watchdog_s, plain.queue_size, plain._shared_io) == (d.watchdog_s, d.queue_size, d.shared_io)
+
+
+def test_toml_shape_check_passes_long_float_arrays_and_refuses_absurd_keys():
+    """The pre-parse guard counts dotted parts of keys only: a multi-line array of many floats is fine."""
+    text = ('[[nodes]]\nname = "a"\ntransport = "/dev/ttyHMCS_a"\n[filter]\nname = "ahf"\n'
+            'title_note = """a.b.c.d.e.f.g.h.i.j.k.l.m.n.o.p.q.r.s"""\n')
+    with pytest.raises(ConfigError, match="filter.title_note: unknown key"):  # parsed, then judged
+        config.loads(text)
+    config.check_toml_shape("v = [\n  " + ", ".join(["1.5"] * 40) + ",\n]\n", "<t>")
+    with pytest.raises(ConfigError, match="line 2: a key of 21 dotted parts"):
+        config.check_toml_shape("x = 1\n[" + ".".join("k" * 1 for _ in range(21)) + "]\n", "<t>")
