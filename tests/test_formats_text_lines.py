@@ -145,3 +145,18 @@ def test_fuzz_text_decoders_never_raise(data):
         dec = create_decoder(name)
         dec.feed(data, 0.0)
         assert dec.stats.bytes_in == len(data)
+
+
+def test_a_utf8_byte_order_mark_before_the_header_is_ignored():
+    dec = CsvDecoder()
+    out = dec.feed(b"\xef\xbb\xbft,gx,gy,gz,ax,ay,az\r\n0.0,0,0,0,0,0,9.81\r\n0.01,0,0,0,0,0,9.81\r\n", 1.0)
+    assert [s.t_dev for s in out] == [0.0, 0.01] and dec.stats.bad_frames == 0
+
+
+def test_extra_fields_are_decoded_and_counted_and_the_last_line_needs_no_newline(caplog):
+    dec = I2cdevlibDecoder()
+    out = dec.feed(b"a/g:\t1\t2\t3\t4\t5\t6\t99\na/g:\t1\t2\t3\t4\t5\t6\t100", 0.0)
+    assert len(out) == 1 and dec.stats.extra_fields == 1
+    out += dec.flush(0.0)
+    assert len(out) == 2 and dec.stats.extra_fields == 2 and dec.stats.bad_frames == 0
+    assert dec.flush(0.0) == []  # nothing left

@@ -26,6 +26,7 @@ from drivers.sample import Sample
 _SEPARATORS = re.compile(r"[,\t ]+")
 
 log = logging.getLogger(__name__)
+_BOM = b"\xef\xbb\xbf"  # UTF-8 byte order mark
 
 
 class _LineDecoder(NumberingDecoder):
@@ -98,6 +99,8 @@ class _LineDecoder(NumberingDecoder):
                 stats.bytes_discarded += len(raw) + 1
                 continue
             line = raw.rstrip(b"\r").strip()
+            if line.startswith(_BOM):  # a file saved by a Windows editor starts with one
+                line = line[len(_BOM):].strip()
             if not line:
                 continue
             try:
