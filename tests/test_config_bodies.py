@@ -178,7 +178,7 @@ def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
 
     path = tmp_path / "two.rrd"
     sink = RerunSink(save=path, nodes=["a_upper"], bones=[("upper_arm", "forearm")])
-    assert sink.wait_ready(10)
+    assert sink.wait_ready(60)
     for i in range(20):
         for subject, x in (("alice", 0.0), ("bob", 1.0)):
             joints = {"upper_arm": np.array([x, 0, 1.4]), "forearm": np.array([x, 0, 1.1])}

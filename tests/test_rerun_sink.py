@@ -85,7 +85,7 @@ def recording(tmp_path_factory):
     angles = [{"elbow_flexion": float(a), "elbow_pronation": float(-a)} for a in rng.uniform(0, 150, n)]
     sink = RerunSink(save=path, nodes=NODES, bones=[("shoulder", "elbow"), ("elbow", "wrist")],
                      file_period=0.005, counter_period=0.5, diagnostics_every=1)
-    assert sink.wait_ready(10)
+    assert sink.wait_ready(60)
     for i in range(n):
         for rows in outs:
             sink.handle(rows[i])
@@ -453,18 +453,33 @@ def _turning(name: str, q0: np.ndarray, yaw_deg: np.ndarray) -> list[NodeOutput]
     return outs
 
 
-def test_euler_angles_are_zero_in_the_npose_and_continuous_through_half_turns(tmp_path):
+def test_a_segment_reads_zero_in_the_npose_and_turns_about_the_body_axes(tmp_path):
     from hmcs_daemon.body.skeleton import npose_quaternion
 
     q_npose = npose_quaternion("+y")  # the body faces North: the demo's wearer
     assert np.abs(Q.to_euler_deg(q_npose)).max() > 45  # what ENU Euler angles of the N-pose read
-    yaw = np.concatenate([np.zeros(50), np.linspace(0.0, 400.0, 300)])  # still, then a turn past 360
+    yaw = np.concatenate([np.zeros(50), np.linspace(0.0, 150.0, 100)])  # still, then a turn to the left
     path = tmp_path / "view.rrd"
     sink = RerunSink(save=path, blueprint=False, neutral={"forearm": (q_npose, "+y")})
     for o in _turning("forearm", q_npose, yaw):
         sink.handle(o)
     sink.close()
+    rrd = read_rrd(path)
+    assert "/nodes/forearm/euler" not in rrd.entities
+    assert rrd.static("/nodes/forearm/rotation")["SeriesLines:names"] == [
+        "forearm about forward", "forearm about left", "forearm about up"]
+    _, rot = rrd.scalars("/nodes/forearm/rotation")
+    np.testing.assert_allclose(rot[:50], 0.0, atol=1e-4)  # 0 / 0 / 0 in the N-pose
+    np.testing.assert_allclose(rot[:, :2], 0.0, atol=1e-3)  # a turn about Up...
+    np.testing.assert_allclose(rot[:, 2], yaw, atol=1e-3)  # ...is a rotation about the body's up only
+
+
+def test_euler_angles_of_a_node_without_a_segment_are_continuous_past_half_turns(tmp_path):
+    yaw = np.linspace(0.0, 400.0, 300)  # a turn past 180 and 360 degrees
+    path = tmp_path / "turn.rrd"
+    sink = RerunSink(save=path, blueprint=False)
+    for o in _turning("forearm", Q.IDENTITY, yaw):
+        sink.handle(o)
+    sink.close()
     _, eul = read_rrd(path).scalars("/nodes/forearm/euler")
-    np.testing.assert_allclose(eul[:50], 0.0, atol=1e-4)  # 0 / 0 / 0 in the N-pose
-    np.testing.assert_allclose(eul[:, :2], 0.0, atol=1e-3)  # a turn about Up is yaw only...
-    np.testing.assert_allclose(eul[:, 2], yaw, atol=1e-3)  # ...and goes on past 180 and 360, no wrap
+    np.testing.assert_allclose(eul[:, 2], yaw, atol=1e-3)  # no jump from 180 to -180

@@ -105,7 +105,7 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
             rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers),
                                 layout=EntityLayout(subjects=subjects), replay=replay,
                                 diagnostics_every=cfg.outputs.rerun.diagnostics_every,
-                                neutral=neutral_poses(cfg))
+                                neutral=neutral_poses(cfg), joints=joint_names(cfg))
         except ViewerUnreachable as e:
             raise OutputError(str(e)) from None
         except OSError as e:
@@ -137,6 +137,24 @@ def neutral_poses(cfg) -> dict:
         for n in cfg.nodes:
             if n.name in body.nodes and n.segment in names:
                 out[n.name] = (model.calibration_pose(n.segment, "npose", body.forward), body.forward)
+    return out
+
+
+def joint_names(cfg) -> dict:
+    """Subject (``None`` for the single body) -> the joints its angles will name (``elbow``,
+    ``shoulder``), from each body model at the N-pose: the Rerun layout gets a panel per joint from
+    the start."""
+    from hmcs_daemon.body.joints import body_angles
+    from hmcs_daemon.body.skeleton import load_body
+
+    out = {}
+    for body in cfg.bodies:
+        model = load_body(body.model)
+        driven = {n.segment for n in cfg.nodes if n.name in body.nodes and n.segment}
+        q = {s.name: model.calibration_pose(s.name, "npose", body.forward) for s in model.segments
+             if s.name in driven}
+        keys = body_angles(model, q, body.forward) if q else {}
+        out[body.name or None] = list(dict.fromkeys(k.partition(".")[0] for k in keys))
     return out
 
 

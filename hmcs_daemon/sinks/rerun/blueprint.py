@@ -1,7 +1,7 @@
 """The default Rerun layout, built in code from the entity layout alone (it imports no sink).
 
 Left: the 3D body (node boxes with their axes, skeleton bones and joints) above one panel per joint
-(each with its own scale). Right: Euler angles per node, the filter's ``lambda`` and its
+(each with its own scale). Right: each node's rotation from the N-pose (Euler angles for a node on no segment), the filter's ``lambda`` and its
 acceleration/magnetic errors, and tabs with the health counters and the raw sensor values per node.
 Time series show the last ``window`` seconds of ``device_time`` before the time cursor, so a live view
 scrolls; their legends sit in the corner, out of the way.
@@ -44,13 +44,16 @@ def _group(views: list, name: str) -> rrb.Container:
 
 
 def default_blueprint(layout: EntityLayout | None = None, nodes: Sequence[str] = (), *,
-                      joints: Mapping[str | None, Sequence[str]] | None = None, window: float = 10.0) -> rrb.Blueprint:
+                      joints: Mapping[str | None, Sequence[str]] | None = None, rotation_nodes: Sequence[str] = (),
+                      window: float = 10.0) -> rrb.Blueprint:
     """The layout for the given nodes and joints (both may be empty: then one view plots every series).
 
     :param layout: entity paths (default: one host, one body).
     :param nodes: node names.
     :param joints: subject (``None`` for the single body) -> joint names with angle series (``elbow``,
         ``shoulder``); without it one panel shows every joint angle.
+    :param rotation_nodes: nodes on a body segment, plotted as their rotation from the N-pose
+        (``nodes/<node>/rotation``) instead of Euler angles.
     :param window: seconds of device time the time series show before the cursor.
     """
     if not window > 0:
@@ -76,7 +79,10 @@ def default_blueprint(layout: EntityLayout | None = None, nodes: Sequence[str] =
         everything = _series("Time series", f"{lay.host_root}/**" if lay.host_root else "/**", window)
         return rrb.Blueprint(rrb.Horizontal(left, everything), _time_panel(), collapse_panels=True)
     s = lay.node_series
-    euler = _group([_series(f"{n}: roll, pitch, yaw (deg)", s(n, "euler"), window) for n in nodes], "Euler angles")
+    rot = set(rotation_nodes)
+    euler = _group([_series(f"{n}: rotation from the N-pose (deg)", s(n, "rotation"), window) if n in rot
+                    else _series(f"{n}: roll, pitch, yaw (deg)", s(n, "euler"), window) for n in nodes],
+                   "Orientations")
     lam = _series("Filter lambda", [s(n, "filter/lambda") for n in nodes], window)
     errors = _series("Filter errors (acc m/s^2, mag uT)", [s(n, "filter/errors") for n in nodes], window)
     rates = _series("Rates (Hz)", [s(n, "rate_hz") for n in nodes], window)

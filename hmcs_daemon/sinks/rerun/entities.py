@@ -12,10 +12,12 @@ Entities (paths from :class:`~hmcs_daemon.sinks.rerun.layout.EntityLayout`; ENU 
 - ``world/skeleton/bones`` (``LineStrips3D``) and ``world/skeleton/joints`` (``Points3D``).
 - ``joints/<joint>``: the joint's angles, degrees (one entity per joint, e.g. ``elbow`` with
   ``flexion`` and ``pronation``, so a panel per joint has its own scale).
-- ``nodes/<node>/euler``: roll, pitch, yaw, degrees, unwrapped (continuous: a turn past 180 degrees
-  goes on to 181, not to -179). For a node on a body segment (``neutral``): the segment's rotation away
-  from its neutral (N-pose) orientation, in the body's frame (roll about the way the body faces, pitch
-  about its left, yaw about up), so 0 / 0 / 0 in the N-pose; for any other node: ``q_segment`` in ENU.
+- ``nodes/<node>/rotation``, for a node on a body segment (``neutral``): the segment's rotation away
+  from its N-pose orientation as a rotation vector in the body's frame, degrees about the way the body
+  faces, its left and up: 0 / 0 / 0 in the N-pose, and no gimbal lock (Euler angles of a forearm
+  raised to the horizontal sit at pitch 90 degrees, where roll and yaw spin freely).
+- ``nodes/<node>/euler``, for any other node: roll, pitch, yaw of ``q_segment`` in ENU, degrees,
+  unwrapped (continuous: a turn past 180 degrees goes on to 181, not to -179).
 - ``nodes/<node>/filter/lambda``, ``filter/errors`` (``*_error``), ``filter/flags`` (booleans as 0/1),
   ``filter/values`` (other numbers), ``filter/<key>`` (3-vectors such as ``bias``, rad/s); rows inside a
   stretch where a series holds still are left out (the line through the rest is the same line).
@@ -65,6 +67,7 @@ PALETTE = [
 REDUNDANT_INTERNALS = frozenset({"mag_missing", "flags"})
 XYZ_COLORS = [(220, 50, 47), (60, 170, 60), (38, 110, 210)]
 EULER = ("roll", "pitch", "yaw")
+BODY_AXES = ("forward", "left", "up")
 
 
 @dataclass
@@ -192,8 +195,12 @@ class EntityWriter:
         rec.log(st.path, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name], fill_mode="solid"),
                 static=True)
         rec.log(st.path, rr.TransformAxes3D(axis_length=0.12), static=True)
-        rec.log(lay.node_series(name, "euler"),
-                rr.SeriesLines(names=[f"{name} {a}" for a in EULER], colors=XYZ_COLORS), static=True)
+        if name in self._neutral:
+            rec.log(lay.node_series(name, "rotation"),
+                    rr.SeriesLines(names=[f"{name} about {a}" for a in BODY_AXES], colors=XYZ_COLORS), static=True)
+        else:
+            rec.log(lay.node_series(name, "euler"),
+                    rr.SeriesLines(names=[f"{name} {a}" for a in EULER], colors=XYZ_COLORS), static=True)
         if self._raw:
             for key, unit in (("gyr", "rad/s"), ("acc", "m/s^2"), ("mag", "uT")):
                 rec.log(lay.node_series(name, key),
@@ -288,12 +295,12 @@ class EntityWriter:
 
         frame = self._neutral.get(name)
         if frame is None:
-            eul = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
+            eul = self._unwrap(st, np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3))
+            self.cols.scalars(lay.node_series(name, "euler"), times, eul)
         else:
             q = np.array([o.q_segment for o in rows], dtype=float).reshape(n, 4)
-            eul = Q.to_euler_deg(Q.multiply(Q.multiply(frame[0], q), frame[1]))
-        eul = self._unwrap(st, eul)
-        self.cols.scalars(lay.node_series(name, "euler"), times, eul)
+            rv = np.degrees(Q.to_rotation_vector(Q.multiply(Q.multiply(frame[0], q), frame[1])))
+            self.cols.scalars(lay.node_series(name, "rotation"), times, rv)
 
         # diagnostic series: every k-th row of the node
         if self._every > 1:

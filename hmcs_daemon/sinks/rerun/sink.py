@@ -67,6 +67,8 @@ class RerunSink(Sink):
     :param recording_id: the Rerun recording id (several hosts sharing one recording); default: new.
     :param neutral: node -> ``(q_neutral, forward)`` of its body segment, for Euler angles that read
         0 / 0 / 0 in the N-pose (:class:`~hmcs_daemon.sinks.rerun.entities.EntityWriter`).
+    :param joints: subject (``None``: the single body) -> joint names, known in advance, for a panel per
+        joint in the first layout (a file opens with its first one).
     :param stream: a ready recording stream (or a stand-in) as the only output, live unless ``lossless``;
         for tests.
     :param lossless: with ``stream``: treat it as a file.
@@ -94,6 +96,7 @@ class RerunSink(Sink):
         flush_timeout: float = 2.0,
         recording_id: str | None = None,
         neutral: dict[str, tuple[np.ndarray, Any]] | None = None,
+        joints: dict[str | None, Sequence[str]] | None = None,
         stream: Any = None,
         lossless: bool = False,
         **plan_kwargs: Any,
@@ -116,6 +119,8 @@ class RerunSink(Sink):
         self.layout = layout if layout is not None else EntityLayout()
         self.recording_id = recording_id or str(uuid.uuid4())
         self._nodes_hint = list(nodes)
+        self._neutral = dict(neutral or {})
+        self._joints = {k: list(v) for k, v in (joints or {}).items()}
         self._blueprint = blueprint
         self._replay = bool(replay)
         self._writer_args = dict(nodes=self._nodes_hint, bones=bones, raw_sensors=raw_sensors,
@@ -229,7 +234,8 @@ class RerunSink(Sink):
             return None
         from hmcs_daemon.sinks.rerun.blueprint import default_blueprint
 
-        return default_blueprint(self.layout, self._nodes_hint)
+        return default_blueprint(self.layout, self._nodes_hint, joints=self._joints or None,
+                                 rotation_nodes=list(self._neutral))
 
     def _open_file(self, path: Path) -> Any:
         import rerun as rr
@@ -266,9 +272,16 @@ class RerunSink(Sink):
         from hmcs_daemon.sinks.rerun.blueprint import default_blueprint
 
         names = list(self._nodes_hint) + [n for n in writer.nodes if n not in self._nodes_hint]
+        joints = {k: list(v) for k, v in self._joints.items()}
+        for subject, met in writer.joint_names.items():
+            joints[subject] = joints.get(subject, []) + [j for j in met if j not in joints.get(subject, [])]
         try:
-            writer.rec.send_blueprint(default_blueprint(self.layout, names, joints=writer.joint_names),
-                                      make_active=time.monotonic() - self._bp_first < 5.0, make_default=True)
+            # a file has no viewer to disturb: its newest layout is the one it opens with
+            active = writer.rec is not (self.live.rec if self.live is not None else None) \
+                or time.monotonic() - self._bp_first < 5.0
+            writer.rec.send_blueprint(default_blueprint(self.layout, names, joints=joints,
+                                                        rotation_nodes=list(self._neutral)),
+                                      make_active=active, make_default=True)
         except Exception:
             writer.errors += 1
             log.exception("could not send the Rerun blueprint")
