@@ -322,9 +322,11 @@ class RerunSink(Sink):
             except OSError as err:
                 log.error("%s; no fallback file either: %s", self._lost, err)
             else:
+                # new rows go to the fallback from now on; then the recent ones (a row may come twice,
+                # none is missed between the two)
+                self._fallback = fb
                 for row in live.recent():
                     fb.put(row)
-                self._fallback = fb
                 log.warning("%s; writing the last %.0f s and everything from now on to %s", self._lost,
                             KEEP_RECENT_S, path)
         else:
