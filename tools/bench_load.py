@@ -292,7 +292,7 @@ def main(argv=None) -> int:
     rr_med, rr_p99 = percentiles(rr_lat)
     size = rrd.stat().st_size if rrd is not None and rrd.exists() else None
     run_min = (time.monotonic() - t_start) / 60.0
-    target = NO_RERUN_TARGET if args.rerun == "off" else TARGETS.get(args.nodes)
+    target = (NO_RERUN_TARGET if args.nodes == 17 else None) if args.rerun == "off" else TARGETS.get(args.nodes)
 
     print(f"bench_load: {args.nodes} independently clocked nodes at 100 Hz (+-{CLOCK_ERROR * 100:g} %, bursts) "
           f"through ptys, {wall:.1f} s measured; Rerun: {args.rerun}; subjects {args.subjects}")
