@@ -36,6 +36,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -388,11 +389,20 @@ class EntityWriter:
             self._classify(st, name, first)
         n = len(rows)
         dicts = [o.internals or {} for o in rows]
+        keys_all = [k for keys in st.groups.values() for k in keys]
+        table = None
+        if keys_all:
+            # every scalar internal of every row in one pass (one itemgetter call per row)
+            pick = operator.itemgetter(*keys_all)
+            try:
+                table = np.array([pick(d) for d in dicts], dtype=float).reshape(n, len(keys_all))
+            except (KeyError, TypeError, ValueError):  # a key missing or a value not a number: one by one
+                table = np.array([[_as_float(d.get(k)) for k in keys_all] for d in dicts],
+                                 dtype=float).reshape(n, len(keys_all))
+        col = 0
         for group, keys in st.groups.items():
-            try:  # numbers, booleans and None (NaN) convert in one go
-                vals = np.array([[d.get(k) for k in keys] for d in dicts], dtype=float).reshape(n, len(keys))
-            except (TypeError, ValueError):  # something else among them: value by value
-                vals = np.array([[_as_float(d.get(k)) for k in keys] for d in dicts], dtype=float).reshape(n, len(keys))
+            vals = table[:, col:col + len(keys)]
+            col += len(keys)
             self._flat_aware(st, self.layout.node_series(name, f"filter/{group}"), tns,
                              vals[:, 0] if len(keys) == 1 else vals)
         for key, kind in st.internal_kinds.items():
