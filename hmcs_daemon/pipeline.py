@@ -349,6 +349,13 @@ class StartupAligner:
         return self.alignment
 
 
+#: BodyTracker history in replays: one node's outputs may run several seconds of device time ahead of
+#: another's when a recording is replayed as fast as possible, and every pace sample is still paired
+REPLAY_HISTORY_S = 30.0
+#: the most any segment keeps while it waits for a lagging pace node, seconds
+_MAX_HISTORY_S = 60.0
+
+
 class BodyTracker(Sink):
     """Collects every node's segment orientation and hands the body's joint positions and joint angles
     to the sinks (``handle_skeleton``), at most every ``period_s`` seconds of the pace node's device time.
@@ -368,7 +375,11 @@ class BodyTracker(Sink):
     :param pace_node: node whose samples trigger an update (default: the first node seen).
     :param forward: world axis the body faces (for segments without a node).
     :param history_s: seconds of samples kept per segment (how late a segment may be and still be
-        paired, and how long the tracker waits for it).
+        paired, and how long the tracker waits for it). A replay as fast as possible runs nodes seconds
+        of device time apart, so it uses :data:`REPLAY_HISTORY_S`.
+    Every sink also gets the paired segment orientations themselves (``handle_body``); with
+    ``period_s=0`` that is one frame per pace-node sample, as the exports write them.
+
     :param time_base: ``"mapped"`` (default) pairs on host-mapped device time, right when every node
         has its own clock; ``"device"`` pairs on the device time itself, for nodes that share one
         clock (several IMUs on one board, or simulated nodes, which tests run faster than real time
@@ -403,6 +414,9 @@ class BodyTracker(Sink):
         self._last = -math.inf
         self._lock = threading.Lock()
         self.updates = 0
+        #: compute joint positions and angles for ``handle_skeleton``; off for trackers that only feed
+        #: the exports' ``handle_body`` frames
+        self.skeleton_sinks = True
 
     def bones(self) -> list[tuple[str, str]]:
         """Joint-name pairs of every bone, as :meth:`Skeleton.joint_positions` names the points."""
@@ -438,18 +452,29 @@ class BodyTracker(Sink):
                 if pace:
                     self._last = -math.inf
             h.append((key, s.t_dev, out.q_segment))
-            horizon = key - self.history_s
+            # keep what the pace node still needs: a segment running ahead of a lagging pace node must
+            # not trim the samples that the pace node's coming samples pair with
+            # (nor before the pace node's first sample, up to a bound on memory)
+            ph = self._hist.get(self._pace_segment) if self._pace_segment is not None else None
+            ref = key if pace else (min(key, ph[-1][0]) if ph else -math.inf)
+            horizon = max(ref - self.history_s, key - _MAX_HISTORY_S)
             while h[0][0] < horizon:
                 h.popleft()
             picked = self._pick()
         if picked is None:
             return
         t, qs = picked
+        self.updates += 1
+        if not self.skeleton_sinks:
+            for sink in self.sinks:
+                sink.handle_body(t, qs)
+            return
         from hmcs_daemon.body.joints import body_angles
 
         joints = self.skeleton.joint_positions(qs, self.forward)
         angles = body_angles(self.skeleton, qs, self.forward)
-        self.updates += 1
+        for sink in self.sinks:
+            sink.handle_body(t, qs)
         if self.subject:
             for sink in self.sinks:
                 sink.handle_skeleton(t, joints, angles, subject=self.subject)
@@ -461,7 +486,8 @@ class BodyTracker(Sink):
         """The pace sample to emit now and every segment's orientation at its time, or ``None``.
         Called with the lock held; cheap when nothing is due (the common case)."""
         ph = self._hist.get(self._pace_segment) if self._pace_segment is not None else None
-        if not ph or ph[-1][1] - self._last < self.period_s:
+        # (``<=`` too: with period_s = 0 a pace sample is still emitted once)
+        if not ph or ph[-1][1] - self._last < self.period_s or ph[-1][1] <= self._last:
             return None
         newest = ph[-1][0]
         stale = newest - self.history_s
@@ -477,7 +503,7 @@ class BodyTracker(Sink):
         if i < 0:
             return None
         tk, t_dev, q_pace = ph[i]
-        if t_dev - self._last < self.period_s:
+        if t_dev - self._last < self.period_s or t_dev <= self._last:
             return None
         qs = {}
         for seg, h in self._hist.items():

@@ -148,10 +148,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"hmcs: replaying {len(dumps)} dump(s) for nodes {', '.join(urls)} "
           f"({'as fast as possible' if args.speed == 0 else f'at {args.speed:g}x'})", file=err)
     sinks: list = []
+    from hmcs_daemon.export.sink import LiveExports
+
+    exports = LiveExports(cfg, args.export, args.vmc, err, replay=True)
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sinks = open_sinks(cfg, args, err, replay=True)
+        sinks = open_sinks(cfg, args, err, replay=True) + exports.sinks
         d = cfg.daemon
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
@@ -161,4 +164,6 @@ def run(args: argparse.Namespace) -> int:
     total = sum(h.outputs for h in sup.node_health.values())
     print(f"hmcs: replay done, {total} fused samples", file=err)
     report_saved(sinks, sup, err)
-    return finish(sup, err)
+    code = finish(sup, err)
+    exports.report(sup, err)
+    return code
