@@ -160,9 +160,39 @@ def rss_mib() -> float:
     return float("nan")
 
 
+class LatencyHistogram:
+    """Latencies counted in 4 000 log-spaced bins from 1 us to 1000 s (0.5 % wide): fixed memory however
+    long the run (a list of every value would grow by about 3 MiB a minute for 17 nodes and show up
+    in the soak's figures as if the daemon leaked)."""
+
+    def __init__(self) -> None:
+        import numpy as np
+
+        self.edges = np.logspace(-6, 3, 4001)
+        self.counts = np.zeros(4000, dtype=np.int64)
+        self.n = 0
+
+    def add(self, values) -> None:
+        import numpy as np
+
+        v = np.clip(np.asarray(values, dtype=float), 1e-6, 999.0)
+        self.counts += np.histogram(v, self.edges)[0]
+        self.n += len(v)
+
+    def percentile_ms(self, p: float) -> float:
+        import numpy as np
+
+        if self.n == 0:
+            return float("nan")
+        k = int(np.searchsorted(np.cumsum(self.counts), p / 100.0 * self.n))
+        return float(np.sqrt(self.edges[k] * self.edges[min(k + 1, 4000)]) * 1e3)
+
+
 def percentiles(values) -> tuple[float, float]:
     import numpy as np
 
+    if isinstance(values, LatencyHistogram):
+        return values.percentile_ms(50), values.percentile_ms(99)
     if len(values) == 0:
         return float("nan"), float("nan")
     v = np.asarray(values, dtype=float) * 1e3
@@ -248,16 +278,17 @@ def main(argv=None) -> int:
     out0 = {k: nh.outputs for k, nh in sup.node_health.items()}
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
-    rr_lat0 = len(sinks[0].latencies()) if sinks else 0
     cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
-    lat_all: list[float] = []
+    lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = [(0.0, rss_mib())]
     next_rss = 10.0
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         for nh in sup.node_health.values():
+            batch = []
             while nh.latencies:
-                lat_all.append(nh.latencies.popleft())
+                batch.append(nh.latencies.popleft())
+            lat_all.add(batch)
         el = time.monotonic() - w0
         if el >= next_rss:
             rss.append((el, rss_mib()))
@@ -269,7 +300,7 @@ def main(argv=None) -> int:
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
     names = {t.native_id: t.name for t in threading.enumerate()}
-    rr_lat = sinks[0].latencies()[rr_lat0:] if sinks else []
+    rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
     load1 = os.getloadavg()
     sup.stop()
     rr_stats = sinks[0].stats() if sinks else {}
@@ -312,10 +343,11 @@ def main(argv=None) -> int:
     for key, d in sorted(per.items(), key=lambda kv: -kv[1]):
         if d / wall >= 0.001:
             print(f"    {key:<24} {d / wall * 100:6.1f} %")
-    print(f"  latency arrival -> handed to sinks: median {med:.2f} ms, p99 {p99:.2f} ms, n={len(lat_all)} "
+    print(f"  latency arrival -> handed to sinks: median {med:.2f} ms, p99 {p99:.2f} ms, n={lat_all.n} "
           f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
     if len(rr_lat):
-        print(f"  latency arrival -> orientation sent to Rerun: median {rr_med:.1f} ms, p99 {rr_p99:.1f} ms")
+        print(f"  latency arrival -> orientation sent to Rerun (latest {len(rr_lat)} rows): median {rr_med:.1f} ms, "
+              f"p99 {rr_p99:.1f} ms")
     per_nm = None
     if size is not None:
         per_nm = size / 1e6 / (args.nodes * run_min)

@@ -77,7 +77,7 @@ class StreamOutput:
         self.unwritten = 0  # rows that did not reach the stream for any other reason
         self.by_node: collections.Counter = collections.Counter()  # node -> rows shed or not written
         self.waited_s = 0.0  # back-pressure: seconds put() waited
-        self.latency = collections.deque(maxlen=200_000)  # arrival -> orientation handed to Rerun, s
+        self.latency = collections.deque(maxlen=20_000)  # arrival -> orientation handed to Rerun, s (latest rows)
         self._keep = float(keep_recent)
         self._recent: collections.deque = collections.deque()
         self._last_t = -math.inf
