@@ -33,6 +33,11 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
     g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
     g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
+    g.add_argument("--export", metavar="DIR", help="also write the body's motion as OpenSense .sto + setup "
+                   "files and BVH into DIR (as [outputs.export])")
+    g.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539", default=None,
+                   help="send the body's bones live over the VMC protocol (default 127.0.0.1:39539; "
+                   "needs hmcs[vmc])")
     p.add_argument("--duration", metavar="S", type=seconds, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
@@ -94,7 +99,10 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
     from hmcs_daemon.subjects import all_bones, body_trackers
 
     sinks = []
-    trackers = body_trackers(cfg)  # one per body (subject)
+    from hmcs_daemon.pipeline import REPLAY_HISTORY_S
+
+    # one per body (subject); a replay may run one node seconds ahead of another: wait for the other
+    trackers = body_trackers(cfg, history_s=REPLAY_HISTORY_S) if replay else body_trackers(cfg)
     plan = rerun_plan(cfg, args)
     if plan is not None:
         from hmcs_daemon.errors import OutputError
@@ -311,6 +319,9 @@ def run(args: argparse.Namespace) -> int:
     sinks: list = []
     recorder = None
     sup = None
+    from hmcs_daemon.export.sink import LiveExports
+
+    exports = LiveExports(cfg, args.export, args.vmc, err)
     with StopFlag() as stop:
         server, urls = serve_simulated(cfg)
         try:
@@ -323,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
 
                 recorder = Recorder(record_dir, links, config_path=args.config)
                 print(f"hmcs: recording raw bytes to {recorder.directory}", file=err)
-            sinks = open_sinks(cfg, args, err)
+            sinks = open_sinks(cfg, args, err) + exports.sinks
             sup = live_supervisor(cfg, links, pipelines, sinks, recorder)
             run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err)
         finally:
@@ -333,4 +344,5 @@ def run(args: argparse.Namespace) -> int:
     code = finish(sup, err)
     if recorder is not None and not any(o.name == "recorder" for o in sup.failed_outputs):
         print(f"hmcs: recorded to {recorder.directory}; replay with: hmcs replay {recorder.directory}", file=err)
+    exports.report(sup, err)
     return code
