@@ -30,6 +30,7 @@ ACCEL_RANGES_G = (2, 4, 8, 16)
 FILTERS = ("ahf", "gda", "hf", "ekf")
 RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_HOST_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _BODY_KEYS = ("model", "alignment", "align_window_s", "pose", "forward", "subject_yaw_deg")
 
 DEMO_RESOURCE = "demo.toml"
@@ -100,6 +101,9 @@ class RerunConfig:
     connect: str = ""
     save: Path | None = None
     serve_port: int = 9876
+    #: a recording id shared by the daemons of several hosts logging into one viewer or collector;
+    #: ``""``: a new recording per run
+    recording_id: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,10 +122,23 @@ class RecorderConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LslConfig:
+    """Lab Streaming Layer output (``hmcs_daemon.sinks.lsl_sink``): off unless ``enabled``.
+
+    :param enabled: publish every node's orientation and every body's joint angles.
+    :param samples: also publish every node's calibrated samples (what ``lsl://`` nodes read).
+    """
+
+    enabled: bool = False
+    samples: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class OutputsConfig:
     rerun: RerunConfig = field(default_factory=RerunConfig)
     csv: CsvConfig = field(default_factory=CsvConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    lsl: LslConfig = field(default_factory=LslConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,6 +195,9 @@ class Config:
     #: the bodies (subjects): one from ``[body]``, one per ``[[bodies]]`` table, or none
     bodies: tuple[BodyConfig, ...] = ()
     title: str = ""
+    #: this host's name in LSL names and ids and, when set, the Rerun prefix ``/hosts/<host_name>/``;
+    #: ``""``: the machine's name for LSL and no Rerun prefix
+    host_name: str = ""
 
     def node(self, name: str) -> NodeConfig:
         for n in self.nodes:
@@ -354,8 +374,11 @@ class _Validator:
 
     # ---- sections
     def config(self, raw: dict, path: Path | None) -> Config:
-        self.table(raw, "", ("title", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
+        self.table(raw, "", ("title", "host_name", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
         title = self.string(raw, "title", "title", default="", nonempty=False)
+        host_name = self.string(raw, "host_name", "host_name", default="", nonempty=False)
+        if host_name and not _HOST_RE.match(host_name):
+            raise self.fail("host_name", "a name of letters, digits, '-' and '_'", host_name)
         if "nodes" not in raw:
             raise self.fail("nodes", "at least one [[nodes]] table (required key is missing)")
         nodes_raw = raw["nodes"]
@@ -380,6 +403,7 @@ class _Validator:
             daemon=self.daemon(raw.get("daemon", {})),
             bodies=bodies,
             title=title,
+            host_name=host_name,
         )
 
     def bodies(self, raw: Any, nodes: tuple[NodeConfig, ...]) -> tuple[BodyConfig, ...]:
@@ -527,6 +551,9 @@ class _Validator:
         elif url.startswith("i2c:"):
             if not re.match(r"^i2c:(\d+|/dev/i2c-\d+)(\?.*)?$", url):
                 raise self.fail(key, "i2c:BUS or i2c:/dev/i2c-BUS[?options]", url)
+        elif url.startswith("lsl://"):
+            if len(url) <= len("lsl://"):
+                raise self.fail(key, "lsl://SOURCE_ID_OR_NAME (another host's samples stream)", url)
         elif url.startswith("replay:"):
             if len(url) <= len("replay:"):
                 raise self.fail(key, "replay:PATH[?speed=...]", url)
@@ -605,8 +632,9 @@ class _Validator:
             raise ConfigError(f"{self.source}: filter.params: {err}") from None
 
     def outputs(self, raw: Any) -> OutputsConfig:
-        self.table(raw, "outputs", ("rerun", "csv", "recorder"))
-        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port"))
+        self.table(raw, "outputs", ("rerun", "csv", "recorder", "lsl"))
+        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port",
+                                                                 "recording_id"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
         if mode not in RERUN_MODES:
             raise self.fail("outputs.rerun.mode", f"one of {', '.join(RERUN_MODES)}", mode)
@@ -625,6 +653,8 @@ class _Validator:
         if mode == "save" and save is None:
             raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
         port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
+        recording_id = self.string(rr, "recording_id", "outputs.rerun.recording_id", default="")
+        lsl = self.table(raw.get("lsl", {}), "outputs.lsl", ("enabled", "samples"))
         csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
         csv_dir = None
         if "dir" in csv_raw:
@@ -632,10 +662,12 @@ class _Validator:
         rec = self.table(raw.get("recorder", {}), "outputs.recorder", ("enabled", "dir"))
         rec_dir = self.output_path(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"))
         return OutputsConfig(
-            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port),
+            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port, recording_id=recording_id),
             csv=CsvConfig(dir=csv_dir),
             recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
                                     dir=rec_dir),
+            lsl=LslConfig(enabled=self.boolean(lsl, "enabled", "outputs.lsl.enabled", False),
+                          samples=self.boolean(lsl, "samples", "outputs.lsl.samples", False)),
         )
 
     def daemon(self, raw: Any) -> DaemonConfig:

@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sinks = open_sinks(cfg, args, err)
+        sinks = open_sinks(cfg, args, err, replay=True)
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=cfg.daemon.queue_size)
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,

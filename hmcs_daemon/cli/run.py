@@ -30,6 +30,14 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    help="serve the Rerun data over gRPC on 127.0.0.1:PORT for viewers to connect (default 9876)")
     g.add_argument("--no-rerun", action="store_true", help="no Rerun output at all")
     g.add_argument("--csv", metavar="DIR", help="also write each node's fused outputs to DIR/<node>.csv")
+    g.add_argument("--lsl", action="store_true", help="publish orientations and joint angles as Lab Streaming "
+                   "Layer streams (needs pip install \"hmcs[lsl]\")")
+    g.add_argument("--lsl-samples", action="store_true", help="with --lsl: also publish each node's calibrated "
+                   "samples (what another host reads with an lsl:// node)")
+    g.add_argument("--host-name", metavar="NAME", help="this host's name in LSL stream names and ids (default: "
+                   "the machine's name); also prefixes the Rerun entity paths with /hosts/NAME/")
+    g.add_argument("--recording-id", metavar="ID", help="log into the Rerun recording ID, shared by the daemons "
+                   "of several hosts (with --connect to one viewer or collector); paths get /hosts/<host>/")
     p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
@@ -77,13 +85,53 @@ def rerun_plan(cfg, args):
         raise ConfigError(f"Rerun output: {err}") from None
 
 
-def open_sinks(cfg, args, err=sys.stderr) -> list:
-    """Rerun and CSV sinks as asked for, and the body tracker feeding them the skeleton; prints where
-    the data goes."""
+def host_identity(cfg, args) -> tuple[str, str, str]:
+    """``(host, rerun_prefix_host, recording_id)``: the host name for LSL (``--host-name``, else the
+    config's ``host_name``, else the machine's name); the host whose ``/hosts/<host>/`` prefix the Rerun
+    paths get (``""``: none, a single host keeps today's paths) when a host name was given or a recording
+    id is shared; and that recording id (``""``: none)."""
+    import re
+
+    from hmcs_daemon.sinks.lsl_api import default_host_name
+
+    given = getattr(args, "host_name", None) or cfg.host_name
+    if given and not re.match(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$", given):
+        raise ValueError(f"--host-name: expected a name of letters, digits, '-' and '_', got {given!r}")
+    recording_id = getattr(args, "recording_id", None) or cfg.outputs.rerun.recording_id
+    host = given or default_host_name()
+    return host, (host if (given or recording_id) else ""), recording_id
+
+
+def open_lsl(cfg, args, err=sys.stderr, replay: bool = False):
+    """The LSL output when ``--lsl`` or ``[outputs.lsl] enabled`` asks for it, else ``None``; raises
+    :class:`~hmcs_daemon.sinks.lsl_api.LslUnavailable` (exit 2) without pylsl."""
+    lsl = cfg.outputs.lsl
+    if not (getattr(args, "lsl", False) or lsl.enabled):
+        if getattr(args, "lsl_samples", False):
+            raise ValueError("--lsl-samples needs --lsl (or [outputs.lsl] enabled = true)")
+        return None
+    from hmcs_daemon.sinks.lsl_sink import lsl_sink_from_config
+
+    host, _, _ = host_identity(cfg, args)
+    samples = bool(getattr(args, "lsl_samples", False) or lsl.samples)
+    sink = lsl_sink_from_config(cfg, host=host, samples=samples, replay=replay)
+    print(f"hmcs: publishing LSL streams as host {host!r} (source ids hmcs:{host}:<subject>:<node>"
+          f"{', with samples' if samples else ''})", file=err)
+    return sink
+
+
+def open_sinks(cfg, args, err=sys.stderr, replay: bool = False) -> list:
+    """Rerun, CSV and LSL sinks as asked for, and the body trackers feeding them the skeleton; prints
+    where the data goes."""
     from hmcs_daemon.subjects import all_bones, body_trackers
 
     sinks = []
     trackers = body_trackers(cfg)  # one per body (subject)
+    lsl_sink = open_lsl(cfg, args, err, replay=replay)  # first: a missing pylsl stops before anything opens
+    if lsl_sink is not None:
+        sinks.append(lsl_sink)
+        for tracker in trackers:
+            tracker.sinks.append(lsl_sink)
     plan = rerun_plan(cfg, args)
     if plan is not None:
         from hmcs_daemon.sinks.rerun_sink import RerunSink
