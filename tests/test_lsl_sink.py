@@ -131,3 +131,36 @@ def test_replay_shifts_recorded_times_to_now(pylsl):
     assert abs(ta[0] - start) < 0.05
     assert np.allclose(np.diff(ta), 0.01) and np.allclose(tb - ta, 0.004)
     sink.close()
+
+
+def test_lsl_without_pylsl_says_how_to_get_it(tmp_path):
+    """``--lsl`` where pylsl cannot be imported: one line naming the extra, exit 2 (bad usage)."""
+    fake = tmp_path / "nolsl" / "pylsl"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError(\"No module named 'pylsl'\")\n")
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path / 'nolsl'}{os.pathsep}{REPO}", HOME=str(tmp_path))
+    r = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main", "run", "--lsl", "--no-rerun",
+                        "--duration", "1", "--no-status"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert 'pip install "hmcs[lsl]"' in r.stderr and len(r.stderr.strip().splitlines()) <= 2, r.stderr
+
+
+def test_lsl_config_keys(tmp_path):
+    from hmcs_daemon import config
+    from hmcs_daemon.errors import ConfigError
+
+    base = '[[nodes]]\nname = "a"\ntransport = "lsl://hmcs:pi1::a:samples"\n'
+    p = tmp_path / "c.toml"
+    p.write_text('host_name = "pi-1"\n' + base + '[outputs.lsl]\nenabled = true\nsamples = true\n'
+                 '[outputs.rerun]\nrecording_id = "session7"\n')
+    cfg = config.load(p)
+    assert cfg.host_name == "pi-1" and cfg.outputs.lsl.enabled and cfg.outputs.lsl.samples
+    assert cfg.outputs.rerun.recording_id == "session7" and cfg.nodes[0].transport.startswith("lsl://")
+    for text, key in (('host_name = "pi 1"\n' + base, "host_name"),
+                      (base + '[outputs.lsl]\nenabled = "yes"\n', r"outputs\.lsl\.enabled"),
+                      (base + '[outputs.lsl]\nsample = true\n', r"outputs\.lsl\.sample: unknown key; did you mean 'samples'"),
+                      (base.replace("lsl://hmcs:pi1::a:samples", "lsl://"), r"nodes\[0\]\.transport")):
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=key):
+            config.load(p)
