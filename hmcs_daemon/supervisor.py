@@ -47,6 +47,7 @@ from typing import Callable, Iterable, Sequence
 from drivers.errors import DeviceError, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
+from drivers.transports.samples import SampleSource
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
@@ -137,6 +138,7 @@ class LinkHealth:
         self.open_failures = 0
         self.bytes_in = 0
         self.foreign = 0  # samples whose node id no configured node has
+        self.samples_in = 0  # samples a sample source (lsl://) delivered
         self.last_error = ""
         self.decoder = None  # the link's StreamDecoder once set up
 
@@ -340,8 +342,10 @@ class Supervisor:
         accept_any = route.get(None)
         backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
         try:
-            decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
+            # a sample source (lsl://) hands on decoded samples: no frame decoder
+            samples_only = isinstance(transport, SampleSource)
+            decoder = None if samples_only else self._decoder_factory(spec.format, **spec.decoder_options)
             lh.decoder = decoder
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
@@ -374,10 +378,12 @@ class Supervisor:
                 # cannot pass the CRC (it is slid over and counted as a resync), and keeping the
                 # sequence and clock-unwrap state makes a replay, which sees no reconnects, decode
                 # exactly as the live run did.
-                if self.recorder is not None:
+                if self.recorder is not None and not samples_only:
                     self.recorder.link_opened(spec.name, spec.url)
-                fd = self._descriptor(transport)
-                if fd is None:
+                fd = None if samples_only else self._descriptor(transport)
+                if samples_only:
+                    ended = self._read_samples(spec, lh, transport, nodes, accept_any, route, backoff)
+                elif fd is None:
                     ended = self._read_until_broken(spec, lh, transport, decoder, nodes, accept_any, route, backoff)
                 else:
                     ended = self._read_shared(_LinkRead(spec, lh, transport, decoder, nodes, accept_any, route,
@@ -544,6 +550,34 @@ class Supervisor:
                 return False
         return False
 
+    def _read_samples(self, spec, lh, source: SampleSource, nodes, accept_any, route, backoff) -> bool:
+        """Read one connection of a sample source, routing its samples as decoded frames are routed;
+        returns True at end of data, False when the source was lost or went quiet (watchdog)."""
+        last_valid = self._clock()
+        while not self._stop.is_set():
+            try:
+                samples = source.read_samples(self.read_timeout_s)
+            except EOFError:
+                return True
+            except (LinkLostError, DeviceError) as err:
+                lh.link_losses += 1
+                lh.last_error = str(err)
+                log.warning("%s: link lost: %s", spec.name, err)
+                return False
+            now = self._clock()
+            if samples:
+                last_valid = now
+                backoff.reset()
+                lh.samples_in += len(samples)
+                for s in samples:
+                    self._route_sample(s, route, accept_any, nodes, lh)
+            if self.watchdog_s and self.reconnect and now - last_valid > self.watchdog_s:
+                lh.watchdog_trips += 1
+                lh.last_error = f"no sample for {self.watchdog_s:g} s"
+                log.warning("%s: %s; reconnecting", spec.name, lh.last_error)
+                return False
+        return False
+
     def _route_sample(self, s: Sample, route: dict, accept_any, nodes, lh: LinkHealth) -> None:
         name = accept_any if accept_any is not None else route.get(s.node_id)
         if name is None:
@@ -701,6 +735,8 @@ def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]
 def transport_options(url: str, node) -> dict:
     """Transport keyword arguments for configured node ``node``: an I2C node's chips are set up with
     its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
+    if url.startswith("lsl://"):
+        return {"node_id": node.node_id} if node.node_id is not None else {}
     if not url.startswith("i2c:"):
         return {}
     from urllib.parse import parse_qsl

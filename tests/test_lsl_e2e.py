@@ -101,3 +101,78 @@ def test_two_hosts_publish_orientations_at_measurement_time(pylsl, tmp_path):
         truth = c["t_dev"][idx] + np.min(c["t_host"] - c["t_dev"]) + offset
         err_ms = np.abs(ts - truth) * 1e3
         assert np.percentile(err_ms, 99) < 5.0, (h, node, np.percentile(err_ms, [50, 99, 100]))
+
+
+B_CONFIG = """\
+[filter]
+name = "ahf"
+sample_rate = 100.0
+
+[[nodes]]
+name = "upper_arm"
+transport = "lsl://hmcs:{host}::upper_arm:samples"
+[nodes.ranges]
+accel_g = 4
+
+[[nodes]]
+name = "forearm"
+transport = "lsl://hmcs:{host}::forearm:samples"
+[nodes.ranges]
+accel_g = 4
+
+[outputs.rerun]
+mode = "off"
+"""
+
+
+def angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    d = np.abs(np.sum(q1 * q2, axis=1)) / (np.linalg.norm(q1, axis=1) * np.linalg.norm(q2, axis=1))
+    return np.degrees(2 * np.arccos(np.clip(d, -1.0, 1.0)))
+
+
+@pytest.mark.slow
+def test_lsl_input_fuses_what_another_host_published(pylsl, tmp_path):
+    """Host A reads two simulated nodes and publishes their samples; host B reads them as lsl:// nodes
+    and fuses them itself: its orientations equal a direct run of the same pipeline on A's samples from
+    B's first sample on (within 0.1 deg; in fact exactly), its samples carry
+    A's measurement times, and losing A's streams is a lost link B counts."""
+    host = f"src{os.getpid()}"
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "b.toml").write_text(B_CONFIG.format(host=host))
+    a = hmcs(["run", "--lsl", "--lsl-samples", "--host-name", host, "--no-rerun", "--csv", "csv", "--no-status",
+              "--duration", "12"], cwd=tmp_path / "a")
+    b = hmcs(["-v", "run", "b.toml", "--csv", "csv", "--no-status", "--duration", "14"], cwd=tmp_path / "b")
+    finish(a)
+    err_b = finish(b)
+    for node in NODES:
+        ca = read_csv(tmp_path / "a" / "csv" / f"{node}.csv")
+        cb = read_csv(tmp_path / "b" / "csv" / f"{node}.csv")
+        assert len(cb["t_dev"]) > 500, (node, len(cb["t_dev"]), err_b[-2000:])
+        ia = {t: i for i, t in enumerate(ca["t_dev"])}
+        pairs = [(ia[t], j) for j, t in enumerate(cb["t_dev"]) if t in ia]
+        assert len(pairs) == len(cb["t_dev"])  # every sample B fused is one A measured
+        ja, jb = np.array(pairs).T
+        assert np.array_equal(ca["seq"][ja], cb["seq"][jb])
+        # B's host times are A's measurement times, through LSL's clock correction
+        assert np.percentile(np.abs(cb["t_host"][jb] - ca["t_host_mapped"][ja]), 99) < 1e-3
+        # the direct run: the same pipeline fed A's samples (its CSV) from B's first sample on
+        from drivers.sample import Sample
+        from hmcs_daemon import config
+        from hmcs_daemon.pipeline import pipeline_from_config
+
+        cfg = config.load(tmp_path / "b" / "b.toml")
+        pipe = pipeline_from_config(cfg.node(node), cfg)
+        direct = []
+        for i, j in zip(ja, jb):
+            mag = np.array([ca["mx"][i], ca["my"][i], ca["mz"][i]])
+            out = pipe.process(Sample(0, int(ca["seq"][i]), float(ca["t_dev"][i]), float(cb["t_host"][j]),
+                                      np.array([ca["gx"][i], ca["gy"][i], ca["gz"][i]]),
+                                      np.array([ca["ax"][i], ca["ay"][i], ca["az"][i]]),
+                                      None if np.isnan(mag).any() else mag))
+            direct.append(out.q_sensor)
+        qb = np.stack([cb[k] for k in ("qw", "qx", "qy", "qz")], axis=1)[jb]
+        ang = angle_deg(np.array(direct), qb)
+        assert np.max(ang) < 0.1, (node, np.percentile(ang, [50, 99, 100]))
+        print(f"{node}: {len(jb)} samples over LSL, largest difference from the direct run {np.max(ang):.2e} deg")
+    assert "link lost" in err_b or "cannot open" in err_b  # A went away before B stopped

@@ -7,6 +7,7 @@ URL                                    transport
 ``socket://host:port``, ``rfc2217://``  pyserial URL handlers (also ``loop://``, ``spy://``)
 ``i2c:1`` / ``i2c:/dev/i2c-1?mpu=0x68``  MPU6050 + magnetometer on an I2C bus (smbus2)
 ``replay:PATH[?speed=1.0]``            a recorded dump (speed 0 = as fast as possible)
+``lsl://SOURCE_ID_OR_NAME``            another host's LSL samples stream (a sample source)
 =====================================  ============================================
 
 Backends are imported lazily, so a missing optional dependency breaks only its own transport.
@@ -22,6 +23,7 @@ _BACKENDS = {
     "serial": "drivers.transports.serial_port:SerialTransport",
     "i2c": "drivers.transports.i2c:I2CTransport",
     "replay": "drivers.transports.replay:ReplayTransport",
+    "lsl": "drivers.transports.lsl:LslSource",
 }
 
 
@@ -31,6 +33,8 @@ def scheme_of(url: str) -> str:
         return "i2c"
     if url.startswith("replay:"):
         return "replay"
+    if url.startswith("lsl://"):
+        return "lsl"
     return "serial"
 
 

@@ -288,7 +288,9 @@ def run(args: argparse.Namespace) -> int:
             if record_dir is not None:
                 from hmcs_daemon.sinks.recorder import Recorder
 
-                recorder = Recorder(record_dir, links, config_path=args.config)
+                # sample sources (lsl://) have no raw bytes: LabRecorder records those streams
+                recorder = Recorder(record_dir, [ln for ln in links if not ln.url.startswith("lsl://")],
+                                    config_path=args.config)
                 print(f"hmcs: recording raw bytes to {recorder.directory}", file=err)
             sinks = open_sinks(cfg, args, err)
             sup = live_supervisor(cfg, links, pipelines, sinks, recorder)
