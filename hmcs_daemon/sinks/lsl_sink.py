@@ -91,7 +91,7 @@ class LslSink(Sink):
         self.version = __version__
         self.filter_name = filter_name
         self.replay = replay
-        self._clock = LslClock(lsl.local_clock)
+        self.clock = LslClock(lsl.local_clock)  # host -> LSL time
         self._shift: float | None = None  # replay: LSL time minus recorded mapped time
         self._lock = threading.Lock()
         self._closed = False
@@ -155,7 +155,7 @@ class LslSink(Sink):
     # ------------------------------------------------------------------ data
     def _stamp(self, t_mapped: float) -> float:
         if not self.replay:
-            return self._clock.to_lsl(t_mapped)
+            return self.clock.to_lsl(t_mapped)
         if self._shift is None:
             self._shift = self._lsl.local_clock() - t_mapped
         return t_mapped + self._shift
