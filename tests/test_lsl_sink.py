@@ -164,3 +164,36 @@ def test_lsl_config_keys(tmp_path):
         p.write_text(text)
         with pytest.raises(ConfigError, match=key):
             config.load(p)
+
+
+def test_run_and_replay_open_the_lsl_output_as_asked(pylsl, tmp_path):
+    """``--lsl`` on run (live stamps) and on replay (shifted recorded stamps); host from --host-name, the
+    config, or the machine; off unless asked."""
+    import argparse
+
+    from hmcs_daemon import config
+    from hmcs_daemon.cli.run import add_arguments, host_identity, open_sinks
+    from hmcs_daemon.sinks.lsl_api import default_host_name
+    from hmcs_daemon.sinks.lsl_sink import LslSink
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    cfg = config.load_demo()
+    host = f"w{os.getpid()}"
+    for argv, replay in ((["--lsl", "--no-rerun", "--host-name", host], False),
+                         (["--lsl", "--lsl-samples", "--no-rerun", "--host-name", host], True)):
+        sinks = open_sinks(cfg, p.parse_args(argv), replay=replay)
+        lsl = [s for s in sinks if isinstance(s, LslSink)]
+        assert len(lsl) == 1 and lsl[0].replay is replay and lsl[0].host == host
+        assert sorted(lsl[0].pushed) == ["forearm", "upper_arm"] and bool(lsl[0]._samples) is ("--lsl-samples" in argv)
+        assert any(lsl[0] in getattr(s, "sinks", []) for s in sinks)  # the body tracker feeds it the angles
+        for s in sinks:
+            s.close()
+    assert not [s for s in open_sinks(cfg, p.parse_args(["--no-rerun"])) if isinstance(s, LslSink)]
+    assert host_identity(cfg, p.parse_args([])) == (default_host_name(), "", "")
+    assert host_identity(cfg, p.parse_args(["--recording-id", "s1"])) == (default_host_name(), default_host_name(), "s1")
+    assert host_identity(cfg, p.parse_args(["--host-name", "pi1"])) == ("pi1", "pi1", "")
+    with pytest.raises(ValueError, match="--host-name"):
+        host_identity(cfg, p.parse_args(["--host-name", "pi 1"]))
+    with pytest.raises(ValueError, match="--lsl-samples needs --lsl"):
+        open_sinks(cfg, p.parse_args(["--no-rerun", "--lsl-samples"]))
