@@ -190,3 +190,11 @@ def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
         assert len(t) == 20 and np.allclose(v, 10.0 * (x + 1))
         assert f"/world/subjects/{subject}/skeleton/joints" in rrd.entities
     assert "/world/skeleton/joints" not in rrd.entities
+
+
+def test_shipped_two_subject_config():
+    from tests.conftest import REPO
+
+    cfg = config.load(REPO / "config" / "two_subjects.toml")
+    assert [b.name for b in cfg.bodies] == ["alice", "bob"]
+    assert cfg.subject_of("bob_forearm") == "bob" and cfg.bodies[0].nodes == ("alice_upper_arm", "alice_forearm")
