@@ -101,6 +101,8 @@ def test_two_hosts_publish_orientations_at_measurement_time(pylsl, tmp_path):
         truth = c["t_dev"][idx] + np.min(c["t_host"] - c["t_dev"]) + offset
         err_ms = np.abs(ts - truth) * 1e3
         assert np.percentile(err_ms, 99) < 5.0, (h, node, np.percentile(err_ms, [50, 99, 100]))
+        print(f"{h}/{node}: {len(ts)} samples, timestamp - measurement time: median {np.median(err_ms):.2f} ms, "
+              f"p99 {np.percentile(err_ms, 99):.2f} ms, max {np.max(err_ms):.2f} ms")
 
 
 B_CONFIG = """\
