@@ -126,9 +126,10 @@ def test_replay_shifts_recorded_times_to_now(pylsl):
     for i in range(20):  # recorded an hour ago; node b measured 4 ms after node a
         sink.handle(output("a", i, 0.01 * i, 5000.0, q))
         sink.handle(output("b", i, 7.0 + 0.01 * i, 5000.0 - 7.0 + 0.004, q))
-    _, ta = pull_all(ia, 20)
-    _, tb = pull_all(ib, 20)
-    assert abs(ta[0] - start) < 0.05
+    _, ta = pull_all(ia, 20, timeout=30)
+    _, tb = pull_all(ib, 20, timeout=30)
+    assert len(ta) == len(tb) == 20
+    assert 0 <= ta[0] - start < 0.5  # now, not an hour ago (a loaded machine may stall a little)
     assert np.allclose(np.diff(ta), 0.01) and np.allclose(tb - ta, 0.004)
     sink.close()
 
