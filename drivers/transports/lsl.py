@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from urllib.parse import parse_qs, unquote
+from urllib.parse import parse_qsl, unquote
 
 import numpy as np
 
@@ -30,6 +30,27 @@ from drivers.transports.samples import SampleSource
 CORRECTION_PERIOD_S = 5.0
 
 
+def parse_url(url: str) -> tuple[str, float]:
+    """``(source_id or name, resolve_s)`` from an ``lsl://`` URL; ``ValueError`` saying what it should be."""
+    if not url.startswith("lsl://"):
+        raise ValueError(f"not an LSL URL: {url!r}")
+    target, _, query = url[len("lsl://"):].partition("?")
+    target = unquote(target)
+    if not target:
+        raise ValueError(f"{url!r}: no stream named (lsl://SOURCE_ID_OR_NAME, e.g. lsl://hmcs:pi1::forearm:samples)")
+    resolve_s = 2.0
+    for key, value in parse_qsl(query, keep_blank_values=True):
+        if key != "resolve_s":
+            raise ValueError(f"{url!r}: unknown option {key!r} (known: resolve_s)")
+        try:
+            resolve_s = float(value)
+        except ValueError:
+            raise ValueError(f"{url!r}: resolve_s={value!r} is not a number of seconds") from None
+        if not (math.isfinite(resolve_s) and resolve_s > 0):
+            raise ValueError(f"{url!r}: resolve_s must be > 0 seconds, got {value!r}")
+    return target, resolve_s
+
+
 class LslSource(SampleSource):
     """One node's samples from an LSL stream (see the module docstring).
 
@@ -38,16 +59,8 @@ class LslSource(SampleSource):
     """
 
     def __init__(self, url: str, node_id: int = 0, pylsl=None) -> None:
-        if not url.startswith("lsl://") or len(url) <= len("lsl://"):
-            raise ValueError(f"expected lsl://SOURCE_ID_OR_NAME, got {url!r}")
         self.url = url
-        target, _, query = url[len("lsl://"):].partition("?")
-        self.target = unquote(target)
-        opts = parse_qs(query)
-        try:
-            self.resolve_s = float(opts.get("resolve_s", ["2"])[0])
-        except ValueError:
-            raise ValueError(f"{url}: resolve_s must be a number of seconds") from None
+        self.target, self.resolve_s = parse_url(url)
         self.node_id = int(node_id)
         self._pylsl = pylsl
         self._inlet = None

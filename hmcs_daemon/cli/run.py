@@ -15,6 +15,8 @@ import threading
 import time
 from pathlib import Path
 
+from hmcs_daemon.cli.main import seconds
+
 HELP = "run the daemon on a config file (no CONFIG: the built-in demo of two simulated arm nodes)"
 
 log = logging.getLogger(__name__)
@@ -39,7 +41,7 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                    "the machine's name); also prefixes the Rerun entity paths with /hosts/NAME/")
     g.add_argument("--recording-id", metavar="ID", help="log into the Rerun recording ID, shared by the daemons "
                    "of several hosts (with --connect to one viewer or collector); paths get /hosts/<host>/")
-    p.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", metavar="S", type=seconds, help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--no-status", action="store_true", help="do not show the per-node status lines")
 
 
@@ -58,7 +60,7 @@ def load_config(path: str | None):
 
 def rerun_plan(cfg, args):
     """The Rerun output plan from the command line, else from the config; ``None`` for no Rerun."""
-    from hmcs_daemon.sinks.rerun_sink import display_available, plan_outputs
+    from hmcs_daemon.sinks.rerun import display_available, plan_outputs
 
     if getattr(args, "no_rerun", False):
         return None
@@ -78,6 +80,10 @@ def rerun_plan(cfg, args):
             serve = rr.serve_port if rr.mode == "serve" else None
             save = rr.save
     try:
+        if connect:
+            from hmcs_daemon.config import check_connect_url
+
+            check_connect_url(connect)
         return plan_outputs(spawn=spawn, connect=connect, save=save,
                             serve=serve if serve is not None else False, fallback_dir=Path.cwd())
     except ValueError as err:  # a bad --connect URL or --save name
@@ -121,9 +127,14 @@ def open_lsl(cfg, args, err=sys.stderr, replay: bool = False):
     return sink
 
 
-def open_sinks(cfg, args, err=sys.stderr, replay: bool = False) -> list:
+def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
     """Rerun, CSV and LSL sinks as asked for, and the body trackers feeding them the skeleton; prints
-    where the data goes."""
+    where the data goes. ``replay``: the outputs wait for room instead of dropping (back-pressure), and
+    the LSL output stamps the recorded times shifted to now.
+
+    :raises hmcs_daemon.errors.OutputError: a Rerun file that cannot be written or a viewer that does
+        not answer (one line naming it and the fix).
+    """
     from hmcs_daemon.subjects import all_bones, body_trackers
 
     sinks = []
@@ -135,11 +146,22 @@ def open_sinks(cfg, args, err=sys.stderr, replay: bool = False) -> list:
             tracker.sinks.append(lsl_sink)
     plan = rerun_plan(cfg, args)
     if plan is not None:
-        from hmcs_daemon.sinks.rerun_sink import RerunSink
+        from hmcs_daemon.errors import OutputError
+        from hmcs_daemon.sinks.rerun import EntityLayout, RerunSink, ViewerUnreachable
 
+        subjects = {n.name: cfg.subject_of(n.name) for n in cfg.nodes if cfg.subject_of(n.name)}
+        _, prefix_host, recording_id = host_identity(cfg, args)
+        try:
+            rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers),
+                                layout=EntityLayout(host=prefix_host or None, subjects=subjects), replay=replay,
+                                diagnostics_every=cfg.outputs.rerun.diagnostics_every,
+                                recording_id=recording_id or None)
+        except ViewerUnreachable as e:
+            raise OutputError(str(e)) from None
+        except OSError as e:
+            raise OutputError(e.strerror or str(e)) from None
         for line in plan.messages:
             print(f"hmcs: {line}", file=err)
-        rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers))
         sinks.append(rr_sink)
         for tracker in trackers:
             tracker.sinks.append(rr_sink)
@@ -170,14 +192,14 @@ def check_calibration_files(cfg) -> None:
     """Refuse to start when a node's calibration file is missing (the config only warns at load, so
     that ``hmcs calibrate --config`` can write the first one).
 
-    :raises hmcs_daemon.errors.CalibrationError: naming the config, the node and how to make the file.
+    :raises hmcs_daemon.errors.ConfigError: naming the config, the node and how to make the file.
     """
-    from hmcs_daemon.errors import CalibrationError
+    from hmcs_daemon.errors import ConfigError
 
     where = cfg.path or "<config>"
     for i, n in enumerate(cfg.nodes):
         if n.calibration is not None and not n.calibration.is_file():
-            raise CalibrationError(
+            raise ConfigError(
                 f"{where}: nodes[{i}].calibration: {n.calibration} does not exist; make it with "
                 f"`hmcs calibrate gyro|accel|mag RECORDING --node {n.name} --config {where}` "
                 f"(see docs/calibration.md) or remove the key")
@@ -273,7 +295,7 @@ def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: St
 def session_problems(sup) -> list[str]:
     """What went wrong in a finished session, one line each (empty: the job was done as asked):
     failed outputs, samples dropped because fusion fell behind, links that could never be set up or
-    opened, and a run that fused nothing at all."""
+    opened, corrupt records a recording's reader skipped, and a run that fused nothing at all."""
     problems = [f"output {o.name} failed: {o.failure}" for o in sup.failed_outputs]
     drops = sum(h.drops for h in sup.node_health.values())
     if drops:
@@ -284,6 +306,10 @@ def session_problems(sup) -> list[str]:
                             (f": {lh.last_error}" if lh.last_error else ""))
         elif lh.state == "failed":
             problems.append(f"link {name} failed: {lh.last_error}")
+        tc = lh.transport_counters
+        if tc.get("corrupt_records"):
+            problems.append(f"link {name}: {tc['corrupt_records']} corrupt record(s) skipped "
+                            f"({tc.get('bytes_skipped', 0)} bytes; offsets in the warnings above)")
     if sum(h.outputs for h in sup.node_health.values()) == 0 and not any(
             lh.connects == 0 for lh in sup.link_health.values()):
         problems.append("no sample was read from any node")
@@ -299,12 +325,14 @@ def finish(sup, err=sys.stderr) -> int:
 
 
 def report_saved(sinks: list, sup, err=sys.stderr) -> None:
-    """``saved PATH`` for each Rerun file whose output did not fail."""
-    failed = {o.name for o in sup.failed_outputs}
+    """What each Rerun output delivered: ``saved PATH`` only for a file completely written that reads
+    back, the rows a viewer got, shed or missed (the failures themselves come from :func:`finish`)."""
+    from hmcs_daemon.sinks.rerun import RerunSink
+
     for sink in sinks:
-        plan = getattr(sink, "plan", None)
-        if plan is not None and plan.save is not None and sink.name not in failed:
-            print(f"hmcs: saved {plan.save}; open it with: rerun {plan.save}", file=err)
+        if isinstance(sink, RerunSink):
+            for line in sink.summary():
+                print(f"hmcs: {line}", file=err)
 
 
 # ------------------------------------------------------------------------------------ command
