@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import subprocess
@@ -183,18 +184,20 @@ def test_run_and_replay_open_the_lsl_output_as_asked(pylsl, tmp_path):
     host = f"w{os.getpid()}"
     for argv, replay in ((["--lsl", "--no-rerun", "--host-name", host], False),
                          (["--lsl", "--lsl-samples", "--no-rerun", "--host-name", host], True)):
-        sinks = open_sinks(cfg, p.parse_args(argv), replay=replay)
+        err = io.StringIO()
+        sinks = open_sinks(cfg, p.parse_args(argv), err, replay=replay)
+        assert f"publishing LSL streams as host '{host}'" in err.getvalue()
         lsl = [s for s in sinks if isinstance(s, LslSink)]
         assert len(lsl) == 1 and lsl[0].replay is replay and lsl[0].host == host
         assert sorted(lsl[0].pushed) == ["forearm", "upper_arm"] and bool(lsl[0]._samples) is ("--lsl-samples" in argv)
         assert any(lsl[0] in getattr(s, "sinks", []) for s in sinks)  # the body tracker feeds it the angles
         for s in sinks:
             s.close()
-    assert not [s for s in open_sinks(cfg, p.parse_args(["--no-rerun"])) if isinstance(s, LslSink)]
+    assert not [s for s in open_sinks(cfg, p.parse_args(["--no-rerun"]), io.StringIO()) if isinstance(s, LslSink)]
     assert host_identity(cfg, p.parse_args([])) == (default_host_name(), "", "")
     assert host_identity(cfg, p.parse_args(["--recording-id", "s1"])) == (default_host_name(), default_host_name(), "s1")
     assert host_identity(cfg, p.parse_args(["--host-name", "pi1"])) == ("pi1", "pi1", "")
     with pytest.raises(ValueError, match="--host-name"):
         host_identity(cfg, p.parse_args(["--host-name", "pi 1"]))
     with pytest.raises(ValueError, match="--lsl-samples needs --lsl"):
-        open_sinks(cfg, p.parse_args(["--no-rerun", "--lsl-samples"]))
+        open_sinks(cfg, p.parse_args(["--no-rerun", "--lsl-samples"]), io.StringIO())
