@@ -10,4 +10,6 @@ from hmcs_daemon.simulator.scenarios import SCENARIOS, Scenario, SimResult, simu
 from hmcs_daemon.simulator import mechanisms  # noqa: F401,E402  (registers the mechanism scenarios)
 from hmcs_daemon.simulator.sensors import EarthField, NodeTrace, SensorConfig
 
+from hmcs_daemon.simulator import calibration_scenarios  # noqa: F401,E402  (registers six_pose, tumble)
+
 __all__ = ["SCENARIOS", "Scenario", "SimResult", "simulate", "EarthField", "NodeTrace", "SensorConfig"]

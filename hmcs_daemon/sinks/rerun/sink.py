@@ -2,10 +2,10 @@
 recording stream (:class:`~hmcs_daemon.sinks.rerun.output.StreamOutput`), watches the viewer, and says
 at the end what was delivered and what was not.
 
-- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (1 s): each chunk
+- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (5 s): each chunk
   costs the same CPU whatever its rows, and bigger chunks make a smaller file.
 - A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
-  other series every ``live_series_period`` (0.25 s); a full queue sheds rows (counted, not a failure).
+  other series every ``live_series_period`` (1 s); a full queue sheds rows (counted, not a failure).
 - ``connect``: the URL is checked at start (:class:`~hmcs_daemon.sinks.rerun.viewer.ViewerUnreachable`),
   and watched while running: when it stops answering the sink warns (within about 1.5 s), stops
   sending there (a stream whose peer is gone blocks after some 700k rows), and writes the rows of the
@@ -65,6 +65,8 @@ class RerunSink(Sink):
     :param capacity: rows each output's queue holds at most (200 000: about 2 minutes of 17 nodes).
     :param flush_timeout: seconds the final flush of each output may take.
     :param recording_id: the Rerun recording id (several hosts sharing one recording); default: new.
+    :param neutral: node -> ``(q_neutral, forward)`` of its body segment, for Euler angles that read
+        0 / 0 / 0 in the N-pose (:class:`~hmcs_daemon.sinks.rerun.entities.EntityWriter`).
     :param stream: a ready recording stream (or a stand-in) as the only output, live unless ``lossless``;
         for tests.
     :param lossless: with ``stream``: treat it as a file.
@@ -87,10 +89,11 @@ class RerunSink(Sink):
         diagnostics_every: int = 2,
         file_period: float = 5.0,
         live_pose_period: float = 0.05,
-        live_series_period: float = 0.25,
+        live_series_period: float = 1.0,
         capacity: int = 200_000,
         flush_timeout: float = 2.0,
         recording_id: str | None = None,
+        neutral: dict[str, tuple[np.ndarray, Any]] | None = None,
         stream: Any = None,
         lossless: bool = False,
         **plan_kwargs: Any,
@@ -116,7 +119,8 @@ class RerunSink(Sink):
         self._blueprint = blueprint
         self._replay = bool(replay)
         self._writer_args = dict(nodes=self._nodes_hint, bones=bones, raw_sensors=raw_sensors,
-                                 counter_period=counter_period, diagnostics_every=int(diagnostics_every))
+                                 counter_period=counter_period, diagnostics_every=int(diagnostics_every),
+                                 neutral=neutral)
         self._file_period = float(file_period)
         self._capacity = int(capacity)
         self._flush_timeout = float(flush_timeout)
