@@ -2,7 +2,8 @@
 
     python3 tools/bench_lsl.py [--nodes 17] [--duration 60] [--out DIR] [--lan]
 
-The simulated nodes run in their own process and are served on ptys, as ``tools/bench_load.py`` does;
+The simulated nodes run in their own processes and are served on ptys as ``tools/bench_load.py`` does
+(each on its own clock, up to 0.5 % off nominal, delivering in bursts);
 this process runs the supervisor (serial transport, decoder, one AHF per node) with the LSL output;
 a consumer process resolves every node's orientation stream and pulls each in its own thread.
 
@@ -117,8 +118,8 @@ def arrival_log():
 
 
 def phase(cfg, urls, sinks, duration: float, warmup: float):
-    """Run the supervisor for ``warmup`` + ``duration`` seconds; returns (process CPU s, per-thread CPU s
-    over the measured window, supervisor)."""
+    """Run the supervisor for ``warmup`` + ``duration`` seconds; returns (process CPU s and per-thread CPU s
+    over the measured window, the supervisor, the window's start and end on the monotonic clock)."""
     import psutil
 
     from hmcs_daemon.pipeline import pipeline_from_config
@@ -128,10 +129,12 @@ def phase(cfg, urls, sinks, duration: float, warmup: float):
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=cfg.daemon.queue_size)
     me = psutil.Process()
     sup.start()
-    time.sleep(warmup)
+    time.sleep(warmup)  # the backlog the nodes wrote before the links opened drains here
+    w0 = time.monotonic()
     c0 = me.cpu_times()
     th0 = {t.id: t.user_time + t.system_time for t in me.threads()}
     time.sleep(duration)
+    w1 = time.monotonic()
     c1 = me.cpu_times()
     th1 = {t.id: t.user_time + t.system_time for t in me.threads()}
     names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
@@ -140,7 +143,7 @@ def phase(cfg, urls, sinks, duration: float, warmup: float):
     for tid, v in th1.items():
         name = names.get(tid, "native")
         per_thread[name] = per_thread.get(name, 0.0) + v - th0.get(tid, 0.0)
-    return (c1.user + c1.system) - (c0.user + c0.system), per_thread, sup
+    return (c1.user + c1.system) - (c0.user + c0.system), per_thread, sup, (w0, w1)
 
 
 def main(argv=None) -> int:
@@ -162,20 +165,27 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from bench_load import node_specs, serve_child
+    from bench_load import NODES_PER_SERVER, node_specs, serve_child
     from hmcs_daemon import config
     from hmcs_daemon.sinks.lsl_sink import lsl_sink_from_config
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # the simulated nodes (bench_load's: each on its own clock, up to 0.5 % off, delivering in bursts)
+    specs = node_specs(args.nodes)
     ctx = mp.get_context("spawn")
-    parent, child = ctx.Pipe()
-    proc = ctx.Process(target=serve_child, args=(child, args.nodes), daemon=True)
-    proc.start()
-    urls = parent.recv()
+    servers = []
+    urls: dict[str, str] = {}
+    for k in range(0, len(specs), NODES_PER_SERVER):
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=serve_child, args=(child, specs[k:k + NODES_PER_SERVER], 1 + k), daemon=True)
+        proc.start()
+        servers.append((proc, parent))
+    for _, parent in servers:
+        urls.update(parent.recv())
     text = '[filter]\nname = "ahf"\n' + "".join(
-        f'[[nodes]]\nname = "{s.name}"\ntransport = "sim://{s.role}?scenario={s.scenario}"\nnode_id = {s.node_id}\n'
-        for s in node_specs(args.nodes))
+        f'[[nodes]]\nname = "{name}"\ntransport = "sim://{role}?scenario={scenario}"\nnode_id = {node_id}\n'
+        for name, node_id, scenario, role in specs)
     cfg = config.loads(text, source="<bench>")
     names = [n.name for n in cfg.nodes]
     host = f"bench{os.getpid()}"
@@ -184,7 +194,7 @@ def main(argv=None) -> int:
 
     # phase 1: without LSL
     base_log = arrival_log()
-    cpu_base, _, sup_base = phase(cfg, urls, [base_log], args.duration, args.warmup)
+    cpu_base, _, sup_base, _ = phase(cfg, urls, [base_log], args.duration, args.warmup)
     time.sleep(1.0)
 
     # phase 2: with LSL; the consumer subscribes first
@@ -196,15 +206,12 @@ def main(argv=None) -> int:
     if cons.stdout.readline().strip() != "ready":
         raise SystemExit("consumer did not start")
     log = arrival_log()
-    cpu_lsl, threads, sup = phase(cfg, urls, [sink, log], args.duration, args.warmup)
+    cpu_lsl, threads, sup, (w0, w1) = phase(cfg, urls, [sink, log], args.duration, args.warmup)
     cons.stdin.close()
     cons.wait(timeout=60)
-    parent.send("mark")
-    parent.recv()
-    parent.send("end")
-    parent.recv()
-    parent.send("stop")
-    proc.join(10)
+    for proc, parent in servers:
+        parent.send("stop")
+        proc.join(10)
     load1 = os.getloadavg()
 
     got = np.load(npz)
@@ -214,14 +221,14 @@ def main(argv=None) -> int:
         arrival = {sink.clock.to_lsl(tm): ta for tm, ta in log.rows.get(n, [])}
         for t, r in zip(ts, recv):
             ta = arrival.get(float(t))
-            if ta is not None:
+            if ta is not None and w0 <= ta < w1:  # samples that arrived in the measured window
                 lat.append(r - sink.clock.to_lsl(ta))
         pushed = sink.pushed[n]
         lost[n] = pushed - len(ts)
         pushed_total += pushed
         received_total += len(ts)
     lat_ms = np.array(lat) * 1e3
-    samples_per_s = sum(len(v) for v in log.rows.values()) / (args.duration + args.warmup)
+    samples_per_s = sum(1 for v in log.rows.values() for _, ta in v if w0 <= ta < w1) / args.duration
     extra_cpu = (cpu_lsl - cpu_base) / args.duration
     out_thread = threads.get("hmcs-out-LslSink", 0.0) / args.duration
     daemon_losses = {k: nh.drops + int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
