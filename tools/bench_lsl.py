@@ -171,18 +171,26 @@ def main(argv=None) -> int:
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    # the simulated nodes (bench_load's: each on its own clock, up to 0.5 % off, delivering in bursts)
+    # the simulated nodes (bench_load's: each on its own clock, up to 0.5 % off, delivering in bursts),
+    # started afresh for each phase so that no backlog from the previous one is waiting in the ptys
     specs = node_specs(args.nodes)
     ctx = mp.get_context("spawn")
-    servers = []
-    urls: dict[str, str] = {}
-    for k in range(0, len(specs), NODES_PER_SERVER):
-        parent, child = ctx.Pipe()
-        proc = ctx.Process(target=serve_child, args=(child, specs[k:k + NODES_PER_SERVER], 1 + k), daemon=True)
-        proc.start()
-        servers.append((proc, parent))
-    for _, parent in servers:
-        urls.update(parent.recv())
+
+    def start_servers():
+        servers, urls = [], {}
+        for k in range(0, len(specs), NODES_PER_SERVER):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=serve_child, args=(child, specs[k:k + NODES_PER_SERVER], 1 + k), daemon=True)
+            proc.start()
+            servers.append((proc, parent))
+        for _, parent in servers:
+            urls.update(parent.recv())
+        return servers, urls
+
+    def stop_servers(servers) -> None:
+        for proc, parent in servers:
+            parent.send("stop")
+            proc.join(10)
     text = '[filter]\nname = "ahf"\n' + "".join(
         f'[[nodes]]\nname = "{name}"\ntransport = "sim://{role}?scenario={scenario}"\nnode_id = {node_id}\n'
         for name, node_id, scenario, role in specs)
@@ -194,8 +202,9 @@ def main(argv=None) -> int:
 
     # phase 1: without LSL
     base_log = arrival_log()
+    servers, urls = start_servers()
     cpu_base, _, sup_base, _ = phase(cfg, urls, [base_log], args.duration, args.warmup)
-    time.sleep(1.0)
+    stop_servers(servers)
 
     # phase 2: with LSL; the consumer subscribes first
     sink = lsl_sink_from_config(cfg, host=host, samples=False, replay=False)
@@ -206,12 +215,12 @@ def main(argv=None) -> int:
     if cons.stdout.readline().strip() != "ready":
         raise SystemExit("consumer did not start")
     log = arrival_log()
+    servers, urls = start_servers()
     cpu_lsl, threads, sup, (w0, w1) = phase(cfg, urls, [sink, log], args.duration, args.warmup)
     cons.stdin.close()
     cons.wait(timeout=60)
-    for proc, parent in servers:
-        parent.send("stop")
-        proc.join(10)
+    stop_servers(servers)
+    shed = sum(o.shed for o in sup.output_status() if o.name == sink.name)
     load1 = os.getloadavg()
 
     got = np.load(npz)
@@ -241,7 +250,7 @@ def main(argv=None) -> int:
         "cpu_us_per_sample": extra_cpu / max(samples_per_s, 1e-9) * 1e6,
         "cpu_share_without_lsl": cpu_base / args.duration, "cpu_share_with_lsl": cpu_lsl / args.duration,
         "pushed": pushed_total, "received": received_total, "lost_in_lsl": int(sum(lost.values())),
-        "lost_before_lsl": int(sum(daemon_losses.values())), "output_shed": int(sink.shed),
+        "lost_before_lsl": int(sum(daemon_losses.values())), "output_shed": int(shed),
     }
     (out_dir / "bench_lsl.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"load average after: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
@@ -260,7 +269,7 @@ def main(argv=None) -> int:
     result["threads_with_lsl"] = {k: v / args.duration for k, v in threads.items()}
     (out_dir / "bench_lsl.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"written: {out_dir / 'bench_lsl.json'}")
-    return 0 if result["lost_in_lsl"] == 0 else 1
+    return 0 if result["lost_in_lsl"] == 0 and shed == 0 else 1
 
 
 if __name__ == "__main__":
