@@ -24,6 +24,7 @@ from typing import Any
 from drivers.axes import AxisRemap
 from drivers.formats import FORMAT_NAMES as KNOWN_FORMATS
 from hmcs_daemon.errors import ConfigError
+from hmcs_daemon.export.settings import ExportConfig, VmcConfig, parse_export, parse_vmc
 
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)
 ACCEL_RANGES_G = (2, 4, 8, 16)
@@ -147,6 +148,8 @@ class OutputsConfig:
     csv: CsvConfig = field(default_factory=CsvConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     lsl: LslConfig = field(default_factory=LslConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)  # hmcs_daemon.export.settings
+    vmc: VmcConfig = field(default_factory=VmcConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -705,7 +708,7 @@ class _Validator:
             raise ConfigError(f"{self.source}: filter.params: {_short(str(err), 300)}") from None
 
     def outputs(self, raw: Any) -> OutputsConfig:
-        self.table(raw, "outputs", ("rerun", "csv", "recorder", "lsl"))
+        self.table(raw, "outputs", ("rerun", "csv", "recorder", "lsl", "export", "vmc"))
         rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port",
                                                                  "diagnostics_every", "recording_id"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
@@ -749,6 +752,8 @@ class _Validator:
                                     dir=rec_dir),
             lsl=LslConfig(enabled=self.boolean(lsl, "enabled", "outputs.lsl.enabled", False),
                           samples=self.boolean(lsl, "samples", "outputs.lsl.samples", False)),
+            export=parse_export(self, raw.get("export", {})),
+            vmc=parse_vmc(self, raw.get("vmc", {})),
         )
 
     def daemon(self, raw: Any) -> DaemonConfig:

@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "record": "record",
     "simulate": "simulate",
     "fuse": "fuse",
+    "export": "export",
     "calibrate": "calibrate",
     "ports": "ports",
     "bench": "bench",

@@ -113,6 +113,10 @@ class Sink(abc.ABC):
         """Optional: the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``;
         ``subject`` names the body when the config has several (``[[bodies]]``), else ``""``."""
 
+    def handle_body(self, t_dev: float, q_segments: dict[str, np.ndarray]) -> None:
+        """Optional: every node-driven segment's orientation ``q_GB`` (4,) (segment to ENU) paired at device
+        time ``t_dev`` (the exports' frames; see :class:`hmcs_daemon.pipeline.BodyTracker`)."""
+
     def close(self) -> None:
         """Flush and close. Idempotent."""
 
