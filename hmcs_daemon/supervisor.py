@@ -57,6 +57,7 @@ from typing import Callable, Iterable, Sequence
 from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
+from drivers.transports.samples import SampleSource
 from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, OutputRunner, OutputStatus, Sink, SinkOutput
@@ -100,13 +101,20 @@ class _Link:
 
     def pump(self, timeout: float) -> bool | None:
         """Read once (waiting up to ``timeout`` s) and pass the chunk on; ``None`` while the link goes
-        on, ``True`` at end of data, ``False`` when the link broke."""
+        on, ``True`` at end of data, ``False`` when the link broke. A sample source (no decoder) is read
+        with ``read_samples`` and its samples routed as decoded frames are."""
         lh = self.lh
         try:
+            if self.decoder is None:
+                samples = self.transport.read_samples(timeout)
+                if samples:
+                    self.route_samples(samples)
+                return None
             data, t_host = self.transport.read(timeout)
         except EndOfData:
             # what the decoder still holds that needs no more bytes (a last line without its newline)
-            self._route(self.decoder.flush(self.t_last))
+            if self.decoder is not None:
+                self._route(self.decoder.flush(self.t_last))
             return True
         except (LinkLostError, DeviceError) as err:
             lh.link_losses += 1
@@ -128,8 +136,14 @@ class _Link:
             rec.put(sup.recorder.write, self.spec.name, data, t_host)
         self.t_last = t_host
         samples = self.decoder.feed(data, t_host)
-        if not samples:
-            return
+        if samples:
+            self.route_samples(samples)
+
+    def route_samples(self, samples: list) -> None:
+        """Hand decoded samples to their nodes' queues (the watchdog sees valid data)."""
+        sup = self.sup
+        if self.decoder is None:
+            self.lh.samples_in += len(samples)
         self.last_valid = sup._clock()
         self.backoff.reset()
         self._route(samples)
@@ -218,6 +232,7 @@ class LinkHealth:
         self.open_failures = 0
         self.bytes_in = 0
         self.foreign = 0  # samples whose node id no configured node has
+        self.samples_in = 0  # samples a sample source (lsl://) delivered
         self.last_error = ""
         self.decoder = None  # the link's StreamDecoder once set up
         self.transport = None  # the link's Transport once set up
@@ -462,8 +477,10 @@ class Supervisor:
         route = self._route[spec.name]
         backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
         try:
-            decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
+            # a sample source (lsl://) hands on decoded samples: no frame decoder
+            decoder = (None if isinstance(transport, SampleSource)
+                       else self._decoder_factory(spec.format, **spec.decoder_options))
             lh.decoder, lh.transport = decoder, transport
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
@@ -821,7 +838,10 @@ def transport_options(url: str, node) -> dict:
     its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
     from drivers.transports import scheme_of
 
-    if scheme_of(url) != "i2c":
+    scheme = scheme_of(url)
+    if scheme == "lsl":  # the samples get the node's id, so the link routes them to it
+        return {"node_id": node.node_id} if node.node_id is not None else {}
+    if scheme != "i2c":
         return {}
     from urllib.parse import parse_qsl
 
