@@ -171,3 +171,12 @@ def test_replay_of_a_recorded_i2c_run_decodes_identically(tmp_path):
         assert b.t_host == pytest.approx(a.t_host, abs=1e-9)
         assert (a.acc == b.acc).all() and (a.gyr == b.gyr).all()
         assert (a.mag is None and b.mag is None) or (a.mag == b.mag).all()
+
+
+def test_an_unreadable_header_is_a_transport_error_naming_the_offset(tmp_path):
+    from drivers.errors import TransportError
+
+    p = tmp_path / "bad.dump"
+    p.write_bytes(b"HMCSDUMP" + bytes([2, 0]) + (0xFFFFFFF0).to_bytes(4, "little"))
+    with pytest.raises(TransportError, match="byte offset 10"):
+        ReplayTransport(f"replay:{p}").open()

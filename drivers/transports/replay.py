@@ -26,7 +26,7 @@ from pathlib import Path
 from urllib.parse import parse_qsl
 
 from drivers.dump import DumpReader
-from drivers.errors import EndOfData, LinkLostError, PortNotFoundError
+from drivers.errors import EndOfData, FormatError, LinkLostError, PortNotFoundError, TransportError
 from drivers.transports.base import Transport
 
 log = logging.getLogger(__name__)
@@ -120,6 +120,8 @@ class ReplayTransport(Transport):
             reader = DumpReader(self.path, raw_chunk=self.raw_chunk)
         except FileNotFoundError as err:
             raise PortNotFoundError(f"recording {self.path} not found") from err
+        except (FormatError, OSError) as err:  # an unreadable header: this link cannot be opened
+            raise TransportError(str(err)) from err
         self._reader = reader
         self.metadata = dict(reader.metadata)
         self._it = self._timed(iter(reader)) if reader.raw else iter(reader)
