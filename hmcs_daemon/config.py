@@ -30,6 +30,7 @@ GYRO_RANGES_DPS = (250, 500, 1000, 2000)
 ACCEL_RANGES_G = (2, 4, 8, 16)
 RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_HOST_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _BODY_KEYS = ("model", "alignment", "align_window_s", "pose", "forward", "subject_yaw_deg")
 
 DEMO_RESOURCE = "demo.toml"
@@ -109,6 +110,9 @@ class RerunConfig:
     save: Path | None = None
     serve_port: int = 9876
     diagnostics_every: int = 2
+    #: a recording id shared by the daemons of several hosts logging into one viewer or collector;
+    #: ``""``: a new recording per run
+    recording_id: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,10 +131,23 @@ class RecorderConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LslConfig:
+    """Lab Streaming Layer output (``hmcs_daemon.sinks.lsl_sink``): off unless ``enabled``.
+
+    :param enabled: publish every node's orientation and every body's joint angles.
+    :param samples: also publish every node's calibrated samples (what ``lsl://`` nodes read).
+    """
+
+    enabled: bool = False
+    samples: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class OutputsConfig:
     rerun: RerunConfig = field(default_factory=RerunConfig)
     csv: CsvConfig = field(default_factory=CsvConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    lsl: LslConfig = field(default_factory=LslConfig)
     export: ExportConfig = field(default_factory=ExportConfig)  # hmcs_daemon.export.settings
     vmc: VmcConfig = field(default_factory=VmcConfig)
 
@@ -197,6 +214,9 @@ class Config:
     #: the bodies (subjects): one from ``[body]``, one per ``[[bodies]]`` table, or none
     bodies: tuple[BodyConfig, ...] = ()
     title: str = ""
+    #: this host's name in LSL names and ids and, when set, the Rerun prefix ``/hosts/<host_name>/``;
+    #: ``""``: the machine's name for LSL and no Rerun prefix
+    host_name: str = ""
 
     def node(self, name: str) -> NodeConfig:
         for n in self.nodes:
@@ -462,8 +482,11 @@ class _Validator:
 
     # ---- sections
     def config(self, raw: dict, path: Path | None) -> Config:
-        self.table(raw, "", ("title", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
+        self.table(raw, "", ("title", "host_name", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
         title = self.string(raw, "title", "title", default="", nonempty=False)
+        host_name = self.string(raw, "host_name", "host_name", default="", nonempty=False)
+        if host_name and not _HOST_RE.match(host_name):
+            raise self.fail("host_name", "a name of letters, digits, '-' and '_'", host_name)
         if "nodes" not in raw:
             raise self.fail("nodes", "at least one [[nodes]] table (required key is missing)")
         nodes_raw = raw["nodes"]
@@ -488,6 +511,7 @@ class _Validator:
             daemon=self.daemon(raw.get("daemon", {})),
             bodies=bodies,
             title=title,
+            host_name=host_name,
         )
 
     def bodies(self, raw: Any, nodes: tuple[NodeConfig, ...]) -> tuple[BodyConfig, ...]:
@@ -718,9 +742,9 @@ class _Validator:
             raise ConfigError(f"{self.source}: filter.params: {_short(str(err), 300)}") from None
 
     def outputs(self, raw: Any) -> OutputsConfig:
-        self.table(raw, "outputs", ("rerun", "csv", "recorder", "export", "vmc"))
+        self.table(raw, "outputs", ("rerun", "csv", "recorder", "lsl", "export", "vmc"))
         rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port",
-                                                                        "diagnostics_every"))
+                                                                 "diagnostics_every", "recording_id"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
         if mode not in RERUN_MODES:
             raise self.fail("outputs.rerun.mode", f"one of {', '.join(RERUN_MODES)}", mode)
@@ -745,6 +769,8 @@ class _Validator:
             raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
         port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
         every = self.integer(rr, "diagnostics_every", "outputs.rerun.diagnostics_every", 2, lo=1, hi=10_000)
+        recording_id = self.string(rr, "recording_id", "outputs.rerun.recording_id", default="")
+        lsl = self.table(raw.get("lsl", {}), "outputs.lsl", ("enabled", "samples"))
         csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
         csv_dir = None
         if "dir" in csv_raw:
@@ -753,10 +779,13 @@ class _Validator:
         rec_dir = self.output_folder(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"),
                                      "outputs.recorder.dir")
         return OutputsConfig(
-            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port, diagnostics_every=every),
+            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port, diagnostics_every=every,
+                              recording_id=recording_id),
             csv=CsvConfig(dir=csv_dir),
             recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
                                     dir=rec_dir),
+            lsl=LslConfig(enabled=self.boolean(lsl, "enabled", "outputs.lsl.enabled", False),
+                          samples=self.boolean(lsl, "samples", "outputs.lsl.samples", False)),
             export=parse_export(self, raw.get("export", {})),
             vmc=parse_vmc(self, raw.get("vmc", {})),
         )

@@ -143,7 +143,7 @@ def test_converges_from_a_large_initial_error(backend, angle_deg, axis):
     n = 900
     qt = np.tile(q0, (n, 1))
     gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
-    f = make(backend, recovery_time=3.0)
+    f = make(backend, continuous=False, recovery_time=3.0)
     f.update(gyr[0], acc[0], mag[0])
     s = f.state
     s["q"] = Q.multiply(q0, Q.from_axis_angle(axis, math.radians(angle_deg)))
@@ -159,7 +159,7 @@ def test_converges_through_the_gauss_newton_step_when_gain_allows(backend):
     n = 300
     qt = np.tile(q0, (n, 1))
     gyr, acc, mag = sensors(qt, np.zeros((n, 3)))
-    f = make(backend, gain=1.0, lambda_min=0.5, recovery_time=100.0, bias_mode="off")
+    f = make(backend, continuous=False, gain=1.0, lambda_min=0.5, recovery_time=100.0, bias_mode="off")
     f.update(gyr[0], acc[0], mag[0])
     s = f.state
     s["q"] = Q.multiply(q0, Q.from_axis_angle([1, 1, 0], math.radians(90.0)))
@@ -209,7 +209,7 @@ def test_estimates_a_constant_gyro_bias_at_rest(backend, mode):
     rng = np.random.default_rng(4)
     gyr, acc, mag = sensors(qt, np.tile(bias, (n, 1)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
     kw = {} if mode == "adaptive" else dict(zeta=0.002)
-    f = make(backend, bias_mode=mode, **kw)
+    f = make(backend, continuous=False, bias_mode=mode, **kw)
     q = run(f, gyr, acc, mag)
     tol = 0.03 if mode == "adaptive" else 0.15
     assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < tol
@@ -222,7 +222,7 @@ def test_estimates_a_constant_gyro_bias_while_moving(backend):
     n = 6000
     qt, omega = wavy_motion(n, rng)
     gyr, acc, mag = sensors(qt, omega + bias, rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
-    f = make(backend)
+    f = make(backend, continuous=False)
     q = run(f, gyr, acc, mag)
     assert not f.internals["rest"]
     assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.15
@@ -374,7 +374,7 @@ def _jolt(gyr, acc, mag, q0):
 
 @pytest.mark.parametrize("reject", [True, False])
 def test_lambda_falls_during_a_magnetic_disturbance(backend, reject):
-    q, qt, lam, flags = _static_with(backend, 700, _magnet, reject=reject)
+    q, qt, lam, flags = _static_with(backend, 700, _magnet, reject=reject, continuous=False)
     assert lam[250:300].min() > 1.5
     assert lam[320:500].max() < 0.5 * lam[250:300].min()
     assert lam[650:].min() > 1.5  # back after the disturbance
@@ -421,7 +421,9 @@ def test_default_rides_out_an_acceleration_jolt(backend, disturb):
     assert not np.any(flags[450:] & ahf.ACC_REJECTED)
     assert lam[1000:].min() > 1.5
     err = err_deg(q, qt)
-    assert err.max() < (1.5 if disturb is _jolt else 2.5)
+    # push and brake: 2.1 deg with continuous=False, 3.0 deg by default (the low-pass blend, and the
+    # push comes 3 s after power-on, while the start-up recovery phase still raises the rate 1.5x)
+    assert err.max() < (1.5 if disturb is _jolt else 3.2)
     assert err[1000:].max() < 0.5
 
 
@@ -440,7 +442,7 @@ def test_earth_frame_accelerometer_low_pass_rides_out_translation(backend):
         rng = np.random.default_rng(10)
         gyr, acc, mag = sensors(qt, np.zeros((n, 3)), rng, lin_acc=lin, gyr_noise=0.001, acc_noise=0.03,
                                 mag_noise=0.2)
-        f = make(backend, acc_tau=tau, reject=False)
+        f = make(backend, continuous=False, acc_tau=tau, reject=False)
         q = f.update_batch(gyr, acc, mag)
         tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
                                                   * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
@@ -454,7 +456,7 @@ def test_earth_frame_accelerometer_low_pass_rides_out_translation(backend):
 def test_only_the_coupled_paper_step_lets_a_magnet_tilt(backend, decouple):
     """The paper's joint 6-row step (decouple_heading=False) couples a field disturbance into tilt;
     the decoupled heading correction cannot. Constant lambda and a strong gain make it visible."""
-    q, qt, _, _ = _static_with(backend, 700, _magnet, reject=False, decouple_heading=decouple,
+    q, qt, _, _ = _static_with(backend, 700, _magnet, reject=False, decouple_heading=decouple, continuous=False,
                                lambda_error_gain=0.0, gain=0.2)
     tilt = np.degrees(np.arccos(np.clip(np.sum(Q.rotate_inverse(q, [0, 0, 1.0])
                                               * Q.rotate_inverse(qt, [0, 0, 1.0]), axis=1), -1, 1)))
@@ -471,7 +473,7 @@ def test_long_disturbance_is_bounded_by_recovery(backend):
     n = 1500
     def shift(gyr, acc, mag, q0):
         mag[200:] = Q.rotate_inverse(q0, [0.0, 30.0, -60.0])  # new norm and dip for good
-    q, qt, lam, flags = _static_with(backend, n, shift, recovery_time=4.0)
+    q, qt, lam, flags = _static_with(backend, n, shift, recovery_time=4.0, continuous=False)
     assert np.all(flags[210:600] & ahf.MAG_REJECTED)
     assert np.any(flags[600:700] & ahf.MAG_RECOVERY)
     assert not np.any(flags[800:] & ahf.MAG_REJECTED)
@@ -483,7 +485,7 @@ def _settled(backend, **kw):
     q0 = Q.from_euler(0.2, 0.1, -0.3)
     g, a, m = sensors(np.tile(q0, (1, 1)), np.zeros((1, 3)))
     f = make(backend, **kw)
-    for _ in range(50):
+    for _ in range(1000):
         f.update(g[0], a[0], m[0])
     return f, g[0], a[0], m[0], q0
 
@@ -615,3 +617,114 @@ def test_copy_and_pickle_resume_the_run(backend):
     for twin in (copy.deepcopy(f), pickle.loads(pickle.dumps(f))):
         assert twin.params["gain"] == 0.05 and twin.backend == f.backend
         assert np.array_equal(twin.update(g, a, m), copy.deepcopy(f).update(g, a, m))
+
+
+# ---- continuous mode (the default): smooth weights, per-sensor lambda, recovery phase ---------------
+
+def _sim_rmse(f, tr, mask, dt=None, bump=0.0):
+    from hmcs_daemon import metrics
+    # bump: each reading moved by -1, 0 or +1 count at random (2000 deg/s, 4 g, HMC5883L GN=1 scales)
+    r = np.random.default_rng(9).integers(-1, 2, (3,) + tr.gyr.shape) * bump
+    g, a, m = tr.gyr + r[0] * 1.065e-3, tr.acc + r[1] * 1.197e-3, tr.mag + r[2] * 0.0917
+    return metrics.summarize(f.update_batch(g, a, m, dt=dt), tr.q, mask).total_rmse
+
+
+@pytest.mark.parametrize("scenario", ["sudden", "static_magnetic"])
+def test_timestamp_noise_and_one_count_change_nothing_measurable(scenario):
+    """Continuity: 1e-12 s of noise on every step, or one count on every reading, moves the total
+    RMSE by far less than 0.01 deg (no threshold, timer or re-initialisation turns noise into decisions)."""
+    from hmcs_daemon.simulator.scenarios import simulate
+
+    res = simulate(scenario, duration=30.0, seed=2)
+    tr = res.nodes["node"]
+    mask = res.after_convergence()
+    base = _sim_rmse(make("python"), tr, mask, dt=np.full(len(tr.t), DT))
+    noisy = DT + np.random.default_rng(0).uniform(-1e-12, 1e-12, len(tr.t))
+    assert abs(_sim_rmse(make("python"), tr, mask, dt=noisy) - base) < 0.01
+    assert abs(_sim_rmse(make("python"), tr, mask, dt=np.full(len(tr.t), DT), bump=1.0) - base) < 0.01
+
+
+def test_learns_a_five_degree_per_second_bias_at_rest(backend):
+    """An uncalibrated MPU6050 (4.5 deg/s on x, within its +-20 deg/s ZRO tolerance) at rest: rest is
+    detected from the gyroscope's variation, not its absolute rate, and the bias is learned."""
+    bias = np.radians([4.5, -3.0, 2.0])
+    q0 = Q.from_euler(0.1, -0.2, 0.7)
+    n = 3000
+    qt = np.tile(q0, (n, 1))
+    rng = np.random.default_rng(6)
+    gyr, acc, mag = sensors(qt, np.tile(bias, (n, 1)), rng, gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    f = make(backend)
+    q = run(f, gyr, acc, mag)
+    assert f.internals["rest"]
+    assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.05
+    assert err_deg(q[-500:], qt[-500:]).max() < 0.5
+    # the flags mode with its old bounds could not: the estimate sticks at bias_max
+    g = make(backend, continuous=False, bias_max=0.05, rest_max_rate=0.035)
+    run(g, gyr, acc, mag)
+    assert np.degrees(np.abs(g.internals["bias"] - bias)).max() > 1.0
+
+
+def test_magnetic_disturbance_never_slows_the_inclination(backend):
+    """Per-sensor lambda: a waved magnet lowers the heading's lambda, the accelerometer's stays up."""
+    q, qt, lam, flags = _static_with(backend, 700, _magnet)
+    f = make(backend)
+    q0 = Q.from_euler(0.2, -0.1, 0.5)
+    qt = np.tile(q0, (700, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((700, 3)), np.random.default_rng(1), gyr_noise=0.001,
+                            acc_noise=0.03, mag_noise=0.2)
+    _magnet(gyr, acc, mag, q0)
+    lam, lam_a = [], []
+    for i in range(700):
+        f.update(gyr[i], acc[i], mag[i])
+        lam.append(f.internals["lambda"])
+        lam_a.append(f.internals["lambda_acc"])
+    assert min(lam[305:500]) < 0.5
+    assert min(lam_a[305:500]) > 1.8
+    assert np.all(flags[305:500] & ahf.MAG_REJECTED)
+
+
+def test_recovery_phase_removes_a_30_degree_step_error_within_seconds(backend):
+    """After a step error (a clipped flick), the low-passed vertical disagrees with the prediction
+    while the raw readings agree with it: the recovery phase raises the correction rate, and 30 deg of
+    tilt fall under 8 deg in 4 s and under 2 deg in 10 s (measured 6.2 and 1.3), not tens of seconds."""
+    q0 = Q.from_euler(0.1, 0.2, -0.5)
+    n = 2000
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), np.random.default_rng(3), gyr_noise=0.001,
+                            acc_noise=0.03, mag_noise=0.2)
+    errs = {}
+    for gain in (10.0, 1.0):
+        f = make(backend, recovery_gain=gain)
+        run(f, gyr[:1000], acc[:1000], mag[:1000])
+        s = f.state
+        s["q"] = Q.multiply(q0, Q.from_axis_angle([1, 0, 0], math.radians(30.0)))
+        f.state = s
+        errs[gain] = err_deg(run(f, gyr[1000:], acc[1000:], mag[1000:]), qt[1000:])
+    assert errs[10.0][400] < 8.0 and errs[10.0][999] < 2.0
+    assert errs[1.0][400] > 15.0  # the eq. 20 rate alone: about 2.3 deg/s
+
+
+def test_fast_spin_is_not_absorbed_into_the_bias(backend):
+    """A 340 deg/s spin: the correction then mostly reflects the gyroscope's scale and timing errors,
+    not its bias, so the motion bias hardly moves (bias_motion_rate)."""
+    bias = np.radians([0.2, -0.1, 0.15])
+    omega = np.array([0.4, -0.3, 5.9])
+    q0 = Q.from_euler(0.2, 0.1, 0.3)
+    n = 3000
+    qt = constant_rate(q0, omega, n)
+    gyr, acc, mag = sensors(qt, np.tile(omega * 1.01 + bias, (n, 1)), np.random.default_rng(8),
+                            gyr_noise=0.001, acc_noise=0.03, mag_noise=0.2)
+    f = make(backend)
+    run(f, gyr, acc, mag)
+    assert np.degrees(np.abs(f.internals["bias"] - bias)).max() < 0.3
+    g = make(backend, bias_motion_rate=0.0)
+    run(g, gyr, acc, mag)
+    assert np.degrees(np.abs(g.internals["bias"] - bias)).max() > np.degrees(np.abs(f.internals["bias"] - bias)).max()
+
+
+def test_free_parameters_are_valid_and_include_the_defaults():
+    for name, grid in ahf.FREE_PARAMETERS.items():
+        assert ahf.AdaptiveHybridFilter._DEFAULTS[name] in grid
+        for v in grid:
+            ahf.AdaptiveHybridFilter(**{name: v})
+    assert len(ahf.FREE_PARAMETERS) <= 6
