@@ -15,7 +15,7 @@ import difflib
 import logging
 import math
 import re
-import tomllib
+from hmcs_daemon.compat import tomllib
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -24,17 +24,23 @@ from typing import Any
 from drivers.axes import AxisRemap
 from drivers.formats import FORMAT_NAMES as KNOWN_FORMATS
 from hmcs_daemon.errors import ConfigError
+from hmcs_daemon.export.settings import ExportConfig, VmcConfig, parse_export, parse_vmc
 
 GYRO_RANGES_DPS = (250, 500, 1000, 2000)
 ACCEL_RANGES_G = (2, 4, 8, 16)
-FILTERS = ("ahf", "gda", "hf", "ekf")
 RERUN_MODES = ("auto", "spawn", "connect", "save", "serve", "off")
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_HOST_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _BODY_KEYS = ("model", "alignment", "align_window_s", "pose", "forward", "subject_yaw_deg")
 
 DEMO_RESOURCE = "demo.toml"
 #: the longest time any ``[daemon]`` setting may name, seconds (one day)
 MAX_SECONDS = 86400.0
+#: the highest sample rate a node may declare, Hz
+MAX_SAMPLE_RATE = 10_000.0
+#: the longest string value, characters (paths and URLs included), and the longest name
+MAX_STRING = 4096
+MAX_NAME = 64
 
 log = logging.getLogger(__name__)
 
@@ -95,13 +101,18 @@ class RerunConfig:
     ``mode``: ``auto`` (spawn a viewer when a display is present, else save), ``spawn``, ``connect``
     (gRPC URL in ``connect``), ``save`` (``.rrd`` at ``save``), ``serve`` (gRPC server on
     ``serve_port`` that viewers connect to) or ``off``. ``save`` is also written alongside the
-    other modes when set.
+    other modes when set. ``diagnostics_every``: write the filter internals and raw sensor series of
+    every k-th sample only (default 2; orientations, Euler and joint angles are never thinned).
     """
 
     mode: str = "auto"
     connect: str = ""
     save: Path | None = None
     serve_port: int = 9876
+    diagnostics_every: int = 2
+    #: a recording id shared by the daemons of several hosts logging into one viewer or collector;
+    #: ``""``: a new recording per run
+    recording_id: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,17 +131,33 @@ class RecorderConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LslConfig:
+    """Lab Streaming Layer output (``hmcs_daemon.sinks.lsl_sink``): off unless ``enabled``.
+
+    :param enabled: publish every node's orientation and every body's joint angles.
+    :param samples: also publish every node's calibrated samples (what ``lsl://`` nodes read).
+    """
+
+    enabled: bool = False
+    samples: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class OutputsConfig:
     rerun: RerunConfig = field(default_factory=RerunConfig)
     csv: CsvConfig = field(default_factory=CsvConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    lsl: LslConfig = field(default_factory=LslConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)  # hmcs_daemon.export.settings
+    vmc: VmcConfig = field(default_factory=VmcConfig)
 
 
 @dataclass(frozen=True, slots=True)
 class DaemonConfig:
     """Supervisor tuning (seconds unless named otherwise)."""
 
-    watchdog_s: float = 1.0
+    #: no valid frame for this long reopens the link; longer than the 1 s bursts a Bluetooth link holds back
+    watchdog_s: float = 3.0
     queue_size: int = 1024
     backoff_initial_s: float = 0.5
     backoff_max_s: float = 8.0
@@ -187,6 +214,9 @@ class Config:
     #: the bodies (subjects): one from ``[body]``, one per ``[[bodies]]`` table, or none
     bodies: tuple[BodyConfig, ...] = ()
     title: str = ""
+    #: this host's name in LSL names and ids and, when set, the Rerun prefix ``/hosts/<host_name>/``;
+    #: ``""``: the machine's name for LSL and no Rerun prefix
+    host_name: str = ""
 
     def node(self, name: str) -> NodeConfig:
         for n in self.nodes:
@@ -248,6 +278,30 @@ def node_filter_params(cfg: Config, node: NodeConfig) -> dict[str, Any]:
     return params
 
 
+def check_connect_url(url: str) -> str:
+    """Check a Rerun viewer URL's form (not whether anything answers there); returns it unchanged.
+
+    :raises ValueError: unless it is ``rerun+http://HOST:PORT/PATH`` (or ``rerun+https://``,
+        ``rerun://``) with a host and a port in 1..65535 and no spaces or control characters.
+    """
+    from urllib.parse import urlsplit
+
+    expected = "a Rerun URL such as rerun+http://127.0.0.1:9876/proxy"
+    if not isinstance(url, str) or len(url) > 2048 or any(ord(c) <= 32 or ord(c) == 127 for c in url):
+        raise ValueError(f"{expected} (at most 2048 characters, no spaces or control characters), "
+                         f"got {str(url)[:80]!r}")
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as err:
+        raise ValueError(f"{expected} with a port in 1..65535, got {url[:80]!r} ({err})") from None
+    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname:
+        raise ValueError(f"{expected}, got {url[:80]!r}")
+    if port is None or not 0 < port < 65536:
+        raise ValueError(f"{expected} with a port in 1..65535, got {url[:80]!r}")
+    return url
+
+
 # --------------------------------------------------------------------------------------- loading
 
 def load(path: str | Path, cwd: str | Path | None = None) -> Config:
@@ -277,12 +331,61 @@ def loads(text: str, source: str | Path = "<string>", base_dir: str | Path | Non
           cwd: str | Path | None = None) -> Config:
     """Parse config ``text``; ``source`` names it in errors; ``base_dir`` resolves input paths."""
     src = str(source)
+    check_toml_shape(text, src)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{src}: not valid TOML: {err}") from err
+        raise ConfigError(f"{src}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise ConfigError(f"{src}: not valid TOML: tables or arrays nested too deeply") from None
     v = _Validator(src, Path(base_dir) if base_dir is not None else None, Path(cwd) if cwd else Path.cwd())
     return v.config(raw, Path(source) if base_dir is not None else None)
+
+
+def _short(value: Any, limit: int = 80) -> Any:
+    """``value`` for an error message: long strings and containers cut to ``limit`` characters."""
+    if isinstance(value, str):
+        return value if len(value) <= limit else value[:limit] + f"... ({len(value)} characters)"
+    if isinstance(value, (list, dict)):
+        try:
+            text = repr(value)
+        except RecursionError:
+            text = f"<a deeply nested {type(value).__name__}>"
+        return text if len(text) <= limit else text[:limit] + "..."
+    return value
+
+
+#: deepest nesting of arrays / inline tables, and the most parts of one dotted key, a config may have
+MAX_TOML_DEPTH = 64
+MAX_KEY_PARTS = 16
+#: the largest config file, characters
+MAX_CONFIG_CHARS = 16 * 1024 * 1024
+_TOML_KEY = re.compile(r'^\s*(?:\[\[?([^\[\],=]*)\]\]?\s*$|([^\[\],=]+)=)')
+_TOML_STRINGS = re.compile(r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:\\.|[^"\\\n])*"|\'[^\'\n]*\'|#[^\n]*')
+
+
+def check_toml_shape(text: str, source: str) -> None:
+    """Refuse, before parsing, a text whose shape would make the TOML parser recurse or run for
+    minutes (arrays nested thousands deep, a key of thousands of dotted parts).
+
+    :raises ConfigError: naming the file and the line.
+    """
+    if len(text) > MAX_CONFIG_CHARS:
+        raise ConfigError(f"{source}: {len(text)} characters; a config file has at most {MAX_CONFIG_CHARS}")
+    bare = _TOML_STRINGS.sub('""', text)  # strings and comments hold no structure
+    depth = 0
+    for m in re.finditer(r"[\[\]{}]", bare):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > MAX_TOML_DEPTH:
+            line = bare.count("\n", 0, m.start()) + 1
+            raise ConfigError(f"{source}: line {line}: not valid TOML for a config: arrays or tables nested more "
+                              f"than {MAX_TOML_DEPTH} deep")
+    for number, line in enumerate(bare.splitlines(), 1):
+        m = _TOML_KEY.match(line)  # a table header or the key of a key = value line
+        key = (m.group(1) or m.group(2)) if m else ""
+        if key.count(".") >= MAX_KEY_PARTS:
+            raise ConfigError(f"{source}: line {number}: a key of {key.count('.') + 1} dotted parts; "
+                              f"at most {MAX_KEY_PARTS}")
 
 
 class _Validator:
@@ -293,7 +396,7 @@ class _Validator:
 
     # ---- helpers
     def fail(self, key: str, expected: str, value: Any = ...) -> ConfigError:
-        got = "" if value is ... else f", got {value!r}"
+        got = "" if value is ... else f", got {_short(value)!r}" if isinstance(value, str) else f", got {_short(value)}"
         return ConfigError(f"{self.source}: {key}: expected {expected}{got}")
 
     def table(self, raw: Any, key: str, allowed: tuple[str, ...]) -> dict:
@@ -316,7 +419,11 @@ class _Validator:
             return default
         val = raw[key]
         if not isinstance(val, str) or (nonempty and not val.strip()):
-            raise self.fail(path, "a non-empty string" if nonempty else "a string", val)
+            raise self.fail(path, "a non-empty string" if nonempty else "a string", _short(val))
+        if len(val) > MAX_STRING:
+            raise self.fail(path, f"at most {MAX_STRING} characters", f"{len(val)} characters")
+        if any(ord(c) < 32 and c != "\t" or ord(c) == 127 for c in val):
+            raise self.fail(path, "text without control characters (NUL, newline)", _short(val))
         return val
 
     def integer(self, raw: dict, key: str, path: str, default: Any, choices=None, lo=None, hi=None) -> Any:
@@ -331,14 +438,18 @@ class _Validator:
             raise self.fail(path, f"an integer in {lo}..{hi}", val)
         return val
 
-    def number(self, raw: dict, key: str, path: str, default: float, positive: bool = True) -> float:
+    def number(self, raw: dict, key: str, path: str, default: float, positive: bool = True,
+               lo: float | None = None, hi: float | None = None) -> float:
         if key not in raw:
             return default
         val = raw[key]
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-            raise self.fail(path, "a number", val)
+            raise self.fail(path, "a number", _short(val))
         if positive and val <= 0:
             raise self.fail(path, "a positive number", val)
+        if (lo is not None and val < lo) or (hi is not None and val > hi):
+            lo_s = "" if lo is None else f"{lo:g}"
+            raise self.fail(path, f"a number in {lo_s}..{hi:g}" if hi is not None else f"a number >= {lo_s}", val)
         return float(val)
 
     def boolean(self, raw: dict, key: str, path: str, default: bool) -> bool:
@@ -361,10 +472,21 @@ class _Validator:
         p = Path(value).expanduser()
         return p if p.is_absolute() else self.cwd / p
 
+    def output_folder(self, value: str, path: str) -> Path:
+        """An output folder: refused when it names an existing file (or a folder inside one)."""
+        p = self.output_path(value)
+        blocker = next((q for q in (p, *p.parents) if q.exists() and not q.is_dir()), None)
+        if blocker is not None:
+            raise self.fail(path, f"a folder ({blocker} is a file)", value)
+        return p
+
     # ---- sections
     def config(self, raw: dict, path: Path | None) -> Config:
-        self.table(raw, "", ("title", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
+        self.table(raw, "", ("title", "host_name", "nodes", "filter", "outputs", "daemon", "body", "bodies"))
         title = self.string(raw, "title", "title", default="", nonempty=False)
+        host_name = self.string(raw, "host_name", "host_name", default="", nonempty=False)
+        if host_name and not _HOST_RE.match(host_name):
+            raise self.fail("host_name", "a name of letters, digits, '-' and '_'", host_name)
         if "nodes" not in raw:
             raise self.fail("nodes", "at least one [[nodes]] table (required key is missing)")
         nodes_raw = raw["nodes"]
@@ -389,6 +511,7 @@ class _Validator:
             daemon=self.daemon(raw.get("daemon", {})),
             bodies=bodies,
             title=title,
+            host_name=host_name,
         )
 
     def bodies(self, raw: Any, nodes: tuple[NodeConfig, ...]) -> tuple[BodyConfig, ...]:
@@ -477,8 +600,9 @@ class _Validator:
             w = raw["align_window_s"]
             if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, (int, float)) and
                                                                  not isinstance(x, bool) for x in w)
-                    and 0 <= w[0] < w[1]):
-                raise self.fail(f"{key}.align_window_s", "[start, end] seconds with 0 <= start < end", w)
+                    and 0 <= w[0] < w[1] <= MAX_SECONDS):
+                raise self.fail(f"{key}.align_window_s",
+                                f"[start, end] seconds with 0 <= start < end <= {MAX_SECONDS:g}", w)
             window = (float(w[0]), float(w[1]))
         pose = self.string(raw, "pose", f"{key}.pose", default="npose")
         if pose not in ("npose", "tpose"):
@@ -488,7 +612,8 @@ class _Validator:
             raise self.fail(f"{key}.forward", "one of \"+x\", \"-x\", \"+y\", \"-y\"", forward)
         yaw = None
         if "subject_yaw_deg" in raw:
-            yaw = self.number(raw, "subject_yaw_deg", f"{key}.subject_yaw_deg", 0.0, positive=False)
+            yaw = self.number(raw, "subject_yaw_deg", f"{key}.subject_yaw_deg", 0.0, positive=False,
+                              lo=-360.0, hi=360.0)
         used = tuple(nodes[i].name for i in members if key != "body" or nodes[i].segment)
         return BodyConfig(model=model, alignment=alignment, name=name, nodes=used, align_window_s=window,
                           pose=pose, forward=forward, subject_yaw_deg=yaw)
@@ -497,6 +622,8 @@ class _Validator:
         self.table(raw, key, ("name", "transport", "format", "node_id", "segment", "calibration",
                               "axis_remap", "ranges", "track_gyro_bias"))
         name = self.string(raw, "name", f"{key}.name")
+        if len(name) > MAX_NAME:
+            raise self.fail(f"{key}.name", f"a name of at most {MAX_NAME} characters", name)
         if not _NAME_RE.match(name):
             raise self.fail(f"{key}.name", "a name of letters, digits and underscores", name)
         transport = self.string(raw, "transport", f"{key}.transport")
@@ -530,18 +657,17 @@ class _Validator:
                           calibration=calibration, axis_remap=axis_remap, ranges=ranges, track_gyro_bias=track)
 
     def check_transport(self, url: str, key: str) -> None:
+        """Simulated nodes here; every other URL by its transport's own parser (one source of rules)."""
         if url.startswith("sim://"):
             if not re.match(r"^sim://[A-Za-z0-9_]+(\?.*)?$", url):
-                raise self.fail(key, "sim://NAME[?scenario=...] with NAME a simulated node", url)
-        elif url.startswith("i2c:"):
-            if not re.match(r"^i2c:(\d+|/dev/i2c-\d+)(\?.*)?$", url):
-                raise self.fail(key, "i2c:BUS or i2c:/dev/i2c-BUS[?options]", url)
-        elif url.startswith("replay:"):
-            if len(url) <= len("replay:"):
-                raise self.fail(key, "replay:PATH[?speed=...]", url)
-        elif not (url.startswith("/") or re.match(r"^[a-z][a-z0-9+]*://", url) or re.match(r"^COM\d+$", url)):
-            raise self.fail(key, "a serial port (/dev/rfcomm0), a pyserial URL (socket://host:port), "
-                                 "i2c:BUS, replay:PATH or sim://NAME", url)
+                raise self.fail(key, "sim://NAME[?scenario=...] with NAME a simulated node", url[:200])
+            return
+        from drivers.transports import check_url
+
+        try:
+            check_url(url)
+        except ValueError as err:
+            raise ConfigError(f"{self.source}: {key}: {err}") from None
 
     def check_axis_remap(self, text: str, key: str) -> None:
         try:
@@ -587,10 +713,12 @@ class _Validator:
 
     def filter(self, raw: Any) -> FilterConfig:
         self.table(raw, "filter", ("name", "sample_rate", "params"))
-        name = self.string(raw, "name", "filter.name", default="ahf")
-        if name not in FILTERS:
-            raise self.fail("filter.name", f"one of {', '.join(FILTERS)}", name)
-        rate = self.number(raw, "sample_rate", "filter.sample_rate", 100.0)
+        name = self.string(raw, "name", "filter.name", default=FilterConfig().name)
+        from hmcs_daemon.fusion.base import available
+
+        if name not in available():
+            raise self.fail("filter.name", f"one of {', '.join(available())}", name)
+        rate = self.number(raw, "sample_rate", "filter.sample_rate", FilterConfig().sample_rate, hi=MAX_SAMPLE_RATE)
         params = raw.get("params", {})
         if not isinstance(params, dict):
             raise self.fail("filter.params", "a table of filter parameters", params)
@@ -610,12 +738,13 @@ class _Validator:
             return  # the filter module is not importable here; it fails loudly when the run starts
         try:
             cls(sample_rate=rate, **params)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"{self.source}: filter.params: {err}") from None
+        except (TypeError, ValueError, ArithmeticError, RecursionError) as err:
+            raise ConfigError(f"{self.source}: filter.params: {_short(str(err), 300)}") from None
 
     def outputs(self, raw: Any) -> OutputsConfig:
-        self.table(raw, "outputs", ("rerun", "csv", "recorder"))
-        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port"))
+        self.table(raw, "outputs", ("rerun", "csv", "recorder", "lsl", "export", "vmc"))
+        rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port",
+                                                                 "diagnostics_every", "recording_id"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
         if mode not in RERUN_MODES:
             raise self.fail("outputs.rerun.mode", f"one of {', '.join(RERUN_MODES)}", mode)
@@ -623,28 +752,42 @@ class _Validator:
         if mode == "connect" and not connect:
             raise self.fail("outputs.rerun.connect", "a gRPC URL such as "
                             "\"rerun+http://127.0.0.1:9876/proxy\" when mode is \"connect\"")
-        if connect and not re.match(r"^rerun(\+https?)?://", connect):
-            raise self.fail("outputs.rerun.connect", "a URL starting with rerun+http://", connect)
+        if connect:
+            try:
+                check_connect_url(connect)
+            except ValueError as err:
+                raise ConfigError(f"{self.source}: outputs.rerun.connect: {err}") from None
         save = None
         if "save" in rr:
             s = self.string(rr, "save", "outputs.rerun.save")
             if not s.endswith(".rrd"):
                 raise self.fail("outputs.rerun.save", "a file name ending in .rrd", s)
             save = self.output_path(s)
+            if save.is_dir():
+                raise self.fail("outputs.rerun.save", "a file name, not a folder", s)
         if mode == "save" and save is None:
             raise self.fail("outputs.rerun.save", "an .rrd path when mode is \"save\"")
         port = self.integer(rr, "serve_port", "outputs.rerun.serve_port", 9876, lo=1, hi=65535)
+        every = self.integer(rr, "diagnostics_every", "outputs.rerun.diagnostics_every", 2, lo=1, hi=10_000)
+        recording_id = self.string(rr, "recording_id", "outputs.rerun.recording_id", default="")
+        lsl = self.table(raw.get("lsl", {}), "outputs.lsl", ("enabled", "samples"))
         csv_raw = self.table(raw.get("csv", {}), "outputs.csv", ("dir",))
         csv_dir = None
         if "dir" in csv_raw:
-            csv_dir = self.output_path(self.string(csv_raw, "dir", "outputs.csv.dir"))
+            csv_dir = self.output_folder(self.string(csv_raw, "dir", "outputs.csv.dir"), "outputs.csv.dir")
         rec = self.table(raw.get("recorder", {}), "outputs.recorder", ("enabled", "dir"))
-        rec_dir = self.output_path(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"))
+        rec_dir = self.output_folder(self.string(rec, "dir", "outputs.recorder.dir", default="recordings"),
+                                     "outputs.recorder.dir")
         return OutputsConfig(
-            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port),
+            rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port, diagnostics_every=every,
+                              recording_id=recording_id),
             csv=CsvConfig(dir=csv_dir),
             recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
                                     dir=rec_dir),
+            lsl=LslConfig(enabled=self.boolean(lsl, "enabled", "outputs.lsl.enabled", False),
+                          samples=self.boolean(lsl, "samples", "outputs.lsl.samples", False)),
+            export=parse_export(self, raw.get("export", {})),
+            vmc=parse_vmc(self, raw.get("vmc", {})),
         )
 
     def daemon(self, raw: Any) -> DaemonConfig:
@@ -653,7 +796,9 @@ class _Validator:
         self.table(raw, "daemon", DAEMON_KEYS)
         seconds = {}
         for key in ("watchdog_s", "backoff_initial_s", "backoff_max_s", "gap_reset_s", "status_period_s"):
-            val = self.number(raw, key, f"daemon.{key}", getattr(df, key))
+            # a status line redrawn more often than 20 times a second would only burn CPU
+            lo = 0.05 if key == "status_period_s" else None
+            val = self.number(raw, key, f"daemon.{key}", getattr(df, key), lo=lo)
             if val > MAX_SECONDS:  # 1e308 s would overflow the timers that use it
                 raise self.fail(f"daemon.{key}", f"at most {MAX_SECONDS:g} seconds", raw[key])
             seconds[key] = val

@@ -44,6 +44,7 @@ every node)::
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import random
 import statistics
@@ -56,12 +57,20 @@ from typing import Callable, Iterable, Sequence
 from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
+from drivers.transports.samples import SampleSource
+from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
-from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunner, OutputStatus, Sink, SinkOutput
+from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
+_DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon]`` in docs/config.md)
+#: seconds between two passes of the shared I/O thread over the links, at least: each wake-up costs
+#: about as much as the reads it does, and nodes that deliver in independent bursts would otherwise
+#: wake it hundreds of times a second; a pass reads whatever every link has by then (adds at most
+#: this much to the latency)
+READ_PASS_S = 0.005
 
 
 class _Link:
@@ -70,7 +79,7 @@ class _Link:
     signal (:class:`drivers.errors.EndOfData`)."""
 
     __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
-                 "last_valid", "done", "ended")
+                 "last_valid", "done", "ended", "t_last")
 
     def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
                  route: dict, backoff: "Backoff") -> None:
@@ -80,6 +89,7 @@ class _Link:
         self.last_valid = 0.0
         self.done = threading.Event()  # set by the I/O thread once it no longer uses the transport
         self.ended = False  # end of data (True) or a broken link (False)
+        self.t_last = math.nan  # arrival time of the last chunk
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -91,11 +101,20 @@ class _Link:
 
     def pump(self, timeout: float) -> bool | None:
         """Read once (waiting up to ``timeout`` s) and pass the chunk on; ``None`` while the link goes
-        on, ``True`` at end of data, ``False`` when the link broke."""
+        on, ``True`` at end of data, ``False`` when the link broke. A sample source (no decoder) is read
+        with ``read_samples`` and its samples routed as decoded frames are."""
         lh = self.lh
         try:
+            if self.decoder is None:
+                samples = self.transport.read_samples(timeout)
+                if samples:
+                    self.route_samples(samples)
+                return None
             data, t_host = self.transport.read(timeout)
         except EndOfData:
+            # what the decoder still holds that needs no more bytes (a last line without its newline)
+            if self.decoder is not None:
+                self._route(self.decoder.flush(self.t_last))
             return True
         except (LinkLostError, DeviceError) as err:
             lh.link_losses += 1
@@ -115,14 +134,23 @@ class _Link:
         rec = sup._recorder_out
         if rec is not None:
             rec.put(sup.recorder.write, self.spec.name, data, t_host)
+        self.t_last = t_host
         samples = self.decoder.feed(data, t_host)
-        if not samples:
-            return
+        if samples:
+            self.route_samples(samples)
+
+    def route_samples(self, samples: list) -> None:
+        """Hand decoded samples to their nodes' queues (the watchdog sees valid data)."""
+        sup = self.sup
+        if self.decoder is None:
+            self.lh.samples_in += len(samples)
         self.last_valid = sup._clock()
         self.backoff.reset()
-        route, accept_any, lh = self.route, self.accept_any, self.lh
-        for s in samples:
-            sup._route_sample(s, route, accept_any, lh)
+        self._route(samples)
+
+    def _route(self, samples: list) -> None:
+        if samples:
+            self.sup._route_samples(samples, self.route, self.accept_any, self.lh)
 
     def watchdog_expired(self, now: float) -> bool:
         """True (counted and logged) when no valid frame came for the supervisor's ``watchdog_s``."""
@@ -169,7 +197,8 @@ class Backoff:
     """Exponential backoff with jitter: ``initial``, ``2 * initial``, ... capped at ``maximum`` seconds,
     each stretched by a random factor in ``[1, 1 + jitter]`` (never beyond ``maximum``)."""
 
-    def __init__(self, initial: float = 0.5, maximum: float = 8.0, jitter: float = 0.25,
+    def __init__(self, initial: float = _DEFAULTS.backoff_initial_s, maximum: float = _DEFAULTS.backoff_max_s,
+                 jitter: float = 0.25,
                  rng: random.Random | None = None) -> None:
         if not (0 < initial <= maximum):
             raise ValueError(f"backoff needs 0 < initial <= maximum, got {initial!r} and {maximum!r}")
@@ -203,8 +232,15 @@ class LinkHealth:
         self.open_failures = 0
         self.bytes_in = 0
         self.foreign = 0  # samples whose node id no configured node has
+        self.samples_in = 0  # samples a sample source (lsl://) delivered
         self.last_error = ""
         self.decoder = None  # the link's StreamDecoder once set up
+        self.transport = None  # the link's Transport once set up
+
+    @property
+    def transport_counters(self) -> dict[str, int]:
+        """What the transport skipped as damaged (``Transport.counters``); ``{}`` before set-up."""
+        return self.transport.counters() if self.transport is not None else {}
 
     @property
     def decoder_stats(self) -> dict[str, int]:
@@ -236,14 +272,16 @@ class NodeStatus:
     rate_hz: float
     outputs: int
     drops: int
-    lost: int
+    lost: int  # samples the node sent that never arrived (sequence gaps)
     crc_errors: int
     resyncs: int
     reconnects: int
-    errors: int
+    errors: int  # pipeline errors, frames of unknown node ids, units the decoder rejected (bad, over-long)
     latency_ms_median: float
     latency_ms_p99: float
     last_error: str = ""
+    #: samples dropped because their device time did not advance (received, unlike ``lost``)
+    stale: int = 0
 
 
 class Supervisor:
@@ -271,12 +309,15 @@ class Supervisor:
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
                  recorder=None, transport_factory: Callable[..., Transport] | None = None,
-                 decoder_factory: Callable | None = None, watchdog_s: float = 1.0, queue_size: int = 1024,
-                 backoff_initial_s: float = 0.5, backoff_max_s: float = 8.0, reconnect: bool = True,
+                 decoder_factory: Callable | None = None, watchdog_s: float = _DEFAULTS.watchdog_s,
+                 queue_size: int = _DEFAULTS.queue_size, backoff_initial_s: float = _DEFAULTS.backoff_initial_s,
+                 backoff_max_s: float = _DEFAULTS.backoff_max_s, reconnect: bool = True,
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
-                 fusion_threads: int = 1, shared_io: bool = True,
-                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE) -> None:
+                 fusion_threads: int = _DEFAULTS.fusion_threads, shared_io: bool = _DEFAULTS.shared_io,
+                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S) -> None:
+        if not (0 <= read_pass_s <= 0.1):
+            raise ValueError(f"read_pass_s must be 0..0.1 seconds, got {read_pass_s!r}")
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
         if not (isinstance(fusion_threads, int) and fusion_threads >= 1):
@@ -298,6 +339,7 @@ class Supervisor:
         self.lossless = lossless
         self.measure_latency = measure_latency
         self.read_timeout_s = read_timeout_s
+        self.read_pass_s = float(read_pass_s)
         self._clock = clock
         self._rng = rng or random.Random()
         self._backoff_args = (backoff_initial_s, backoff_max_s)
@@ -400,6 +442,12 @@ class Supervisor:
             output.close()
         if self._recorder_out is not None:
             self._recorder_out.close()
+        if not self.outputs:  # stopped without a start: the sinks were never handed to their threads
+            for sink in self.sinks:
+                try:
+                    sink.close()
+                except Exception:
+                    log.exception("closing %s failed", sink.name)
 
     def __enter__(self) -> "Supervisor":
         self.start()
@@ -429,9 +477,11 @@ class Supervisor:
         route = self._route[spec.name]
         backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
         try:
-            decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
-            lh.decoder = decoder
+            # a sample source (lsl://) hands on decoded samples: no frame decoder
+            decoder = (None if isinstance(transport, SampleSource)
+                       else self._decoder_factory(spec.format, **spec.decoder_options))
+            lh.decoder, lh.transport = decoder, transport
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
             log.error("%s: cannot set up link %s: %s", spec.name, spec.url, err)
@@ -525,6 +575,7 @@ class Supervisor:
 
         sel = selectors.DefaultSelector()
         conns: dict[int, _Link] = {}
+        next_pass = 0.0  # monotonic time of the next pass over the ready links (see read_pass_s)
 
         def release(link: _Link, ended: bool) -> None:
             try:
@@ -550,7 +601,12 @@ class Supervisor:
                 if not conns:
                     self._stop.wait(0.01)
                     continue
-                for key, _ in sel.select(self.read_timeout_s):
+                wait = next_pass - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    break
+                events = sel.select(self.read_timeout_s)
+                next_pass = time.monotonic() + self.read_pass_s
+                for key, _ in events:
                     link = key.data
                     result = link.pump(0.0)
                     if result is not None:
@@ -571,26 +627,42 @@ class Supervisor:
                 self._io_new = []
             sel.close()
 
-    def _route_sample(self, s: Sample, route: dict, accept_any, lh: LinkHealth) -> None:
-        name = accept_any if accept_any is not None else route.get(s.node_id)
-        if name is None:
-            if lh.foreign == 0:
-                log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
-            lh.foreign += 1
-            return
-        w = self._work[name]
-        nh = w.nh
-        if nh.queued - nh.processed >= self.queue_size:
-            if self.lossless:
-                while nh.queued - nh.processed >= self.queue_size and not self._stop.is_set():
-                    time.sleep(0.001)
+    def _route_samples(self, samples: list[Sample], route: dict, accept_any, lh: LinkHealth) -> None:
+        """Hand one chunk's samples to their nodes' workers, one queue item per node: a chunk (one
+        read pass) is fused in one go, so a worker wakes once per pass, not once per sample."""
+        by_node: dict[str, list[Sample]] = {}
+        for s in samples:
+            name = accept_any if accept_any is not None else route.get(s.node_id)
+            if name is None:
+                if lh.foreign == 0:
+                    log.warning("%s: frames from node id %d, which no configured node has", lh.spec.name, s.node_id)
+                lh.foreign += 1
+                continue
+            batch = by_node.get(name)
+            if batch is None:
+                by_node[name] = [s]
             else:
-                nh.drops += 1
-                if nh.drops == 1 or nh.drops % 1000 == 0:
-                    log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
-                return
-        nh.queued += 1
-        w.queue.put((w, s))
+                batch.append(s)
+        for name, batch in by_node.items():
+            w = self._work[name]
+            nh = w.nh
+            room = self.queue_size - (nh.queued - nh.processed)
+            if room < len(batch):
+                if self.lossless:
+                    while nh.queued - nh.processed > self.queue_size - len(batch) and nh.queued > nh.processed \
+                            and not self._stop.is_set():
+                        time.sleep(0.001)
+                else:
+                    lost = len(batch) - max(0, room)
+                    batch = batch[:max(0, room)]
+                    first = nh.drops == 0
+                    nh.drops += lost
+                    if first or nh.drops // 1000 != (nh.drops - lost) // 1000:
+                        log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
+                    if not batch:
+                        continue
+            nh.queued += len(batch)
+            w.queue.put((w, batch))
 
     def _end_nodes(self, spec: LinkSpec) -> None:
         for name in self._route[spec.name].values():
@@ -604,41 +676,46 @@ class Supervisor:
         outputs = self.outputs
         clock = self._clock if self.measure_latency else None
         while live:
-            w, item = q.get()
-            if item is _STOP:
+            w, batch = q.get()
+            if batch is _STOP:
                 live.discard(w.name)
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            nh = w.nh
-            try:
-                out = w.pipe.process(item)
-            except Exception:
-                nh.pipeline_errors += 1
-                if nh.pipeline_errors == 1:
-                    log.exception("%s: pipeline failed on a sample", w.name)
-                nh.processed += 1
-                continue
-            if out is not None:
-                # the link's health goes with the node's own counters to the sinks (Rerun plots them)
-                lh = nh.link
-                c = out.counters
-                c["drops"] = nh.drops
-                c["reconnects"] = lh.reconnects
-                c["watchdog_trips"] = lh.watchdog_trips
-                dec = lh.decoder
-                if dec is not None:
-                    ds = dec.stats
-                    c["crc_errors"] = ds.crc_errors
-                    c["resyncs"] = ds.resyncs
-                for output in outputs:
-                    output.handle(out)
-                nh.outputs += 1
-                nh.last_counters = c
-                if clock is not None:
-                    nh.latencies.append(clock() - item.t_host)
-            # counted once the sample is through, so the reader's bound covers the sample in hand too
+            for item in batch:
+                self._fuse(w, item, outputs, clock)
+
+    def _fuse(self, w: _NodeWork, item: Sample, outputs: list, clock) -> None:
+        """One sample through its node's pipeline and on to every output."""
+        nh = w.nh
+        try:
+            out = w.pipe.process(item)
+        except Exception:
+            nh.pipeline_errors += 1
+            if nh.pipeline_errors == 1:
+                log.exception("%s: pipeline failed on a sample", w.name)
             nh.processed += 1
+            return
+        if out is not None:
+            # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+            lh = nh.link
+            c = out.counters
+            c["drops"] = nh.drops
+            c["reconnects"] = lh.reconnects
+            c["watchdog_trips"] = lh.watchdog_trips
+            dec = lh.decoder
+            if dec is not None:
+                ds = dec.stats
+                c["crc_errors"] = ds.crc_errors
+                c["resyncs"] = ds.resyncs
+            for output in outputs:
+                output.handle(out)
+            nh.outputs += 1
+            nh.last_counters = c
+            if clock is not None:
+                nh.latencies.append(clock() - item.t_host)
+        # counted once the sample is through, so the reader's bound covers the sample in hand too
+        nh.processed += 1
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
@@ -658,8 +735,9 @@ class Supervisor:
                 name=name, state=lh.state, rate_hz=rate, outputs=nh.outputs, drops=nh.drops,
                 lost=int(nh.last_counters.get("lost", 0)), crc_errors=int(ds.get("crc_errors", 0)),
                 resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
-                errors=nh.pipeline_errors + lh.foreign, latency_ms_median=med,
-                latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+                errors=nh.pipeline_errors + lh.foreign + int(ds.get("bad_frames", 0)) + int(ds.get("overflow", 0)),
+                latency_ms_median=med, latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+                stale=int(nh.last_counters.get("stale", 0)),
             ))
         return out
 
@@ -677,6 +755,15 @@ def percentile(values: Sequence[float], p: float) -> float:
     return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
 
 
+def _takes(fmt: str, option: str) -> bool:
+    """True when the decoder of format ``fmt`` takes keyword ``option``."""
+    import inspect
+
+    from drivers.formats import decoder_class
+
+    return option in inspect.signature(decoder_class(fmt)).parameters
+
+
 def decoder_options(fmt: str, node) -> dict:
     """Decoder keyword arguments for configured node ``node`` (a :class:`hmcs_daemon.config.NodeConfig`):
     its magnetometer axis remap and full-scale ranges, each only where the format's decoder takes it
@@ -691,35 +778,70 @@ def decoder_options(fmt: str, node) -> dict:
     return {k: v for k, v in wanted.items() if k in params and v is not None}
 
 
+#: decoder option -> the config key it comes from (for messages)
+_OPTION_KEYS = {"mag_remap": "axis_remap", "gyro_dps": "ranges.gyro_dps", "accel_g": "ranges.accel_g",
+                "mag_gain": "ranges.mag_gain"}
+
+
 def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]:
     """One :class:`LinkSpec` per distinct transport of ``cfg`` (a :class:`hmcs_daemon.config.Config`).
 
+    Nodes that share a transport share one decoder. Where the format names the node in every frame
+    (the HMCS frame), each node keeps its own magnetometer ``axis_remap``; any other decoder option
+    (ranges where the format does not carry them, the remap of other formats) must be the same for
+    all of them.
+
     :param urls: node name -> transport URL overriding the configured one (the pty path of a
         simulated node, or ``replay:`` URLs of recorded dumps).
+    :raises hmcs_daemon.errors.ConfigError: naming the nodes and the key when nodes on one link differ
+        in a decoder option.
     """
+    from hmcs_daemon.errors import ConfigError
+
     urls = urls or {}
+    index = {n.name: i for i, n in enumerate(cfg.nodes)}
     groups: dict[str, list] = {}
     for node in cfg.nodes:
         groups.setdefault(urls.get(node.name, node.transport), []).append(node)
     links = []
     for url, nodes in groups.items():
+        first = nodes[0]
+        options = decoder_options(first.format, first)
+        if len(nodes) > 1 and _takes(first.format, "node_mag_remaps") and len({n.axis_remap for n in nodes}) > 1:
+            # the format names the node in every frame: each node keeps its own magnetometer remap
+            options.pop("mag_remap", None)
+            options["node_mag_remaps"] = {n.node_id: n.axis_remap for n in nodes}
+        for n in nodes[1:]:
+            theirs = decoder_options(n.format, n)
+            if "node_mag_remaps" in options:
+                theirs.pop("mag_remap", None)
+            for key in sorted((set(options) | set(theirs)) - {"node_mag_remaps"}):
+                if options.get(key) != theirs.get(key):
+                    name = _OPTION_KEYS.get(key, key)
+                    raise ConfigError(
+                        f"{cfg.path or '<config>'}: nodes[{index[n.name]}].{name}: {theirs.get(key)!r} differs from "
+                        f"nodes[{index[first.name]}].{name} ({options.get(key)!r}), but both nodes share transport "
+                        f"{url!r} and so one {first.format} decoder: give every node on it the same {name}")
         if len(nodes) == 1:
-            n = nodes[0]
-            route = {n.node_id: n.name}
-            name = n.name
+            route = {first.node_id: first.name}
+            name = first.name
         else:
             route = {n.node_id: n.name for n in nodes}
             name = "+".join(n.name for n in nodes)
-        links.append(LinkSpec(name=name, url=url, format=nodes[0].format, nodes=route,
-                              decoder_options=decoder_options(nodes[0].format, nodes[0]),
-                              transport_options=transport_options(url, nodes[0])))
+        links.append(LinkSpec(name=name, url=url, format=first.format, nodes=route, decoder_options=options,
+                              transport_options=transport_options(url, first)))
     return links
 
 
 def transport_options(url: str, node) -> dict:
     """Transport keyword arguments for configured node ``node``: an I2C node's chips are set up with
     its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
-    if not url.startswith("i2c:"):
+    from drivers.transports import scheme_of
+
+    scheme = scheme_of(url)
+    if scheme == "lsl":  # the samples get the node's id, so the link routes them to it
+        return {"node_id": node.node_id} if node.node_id is not None else {}
+    if scheme != "i2c":
         return {}
     from urllib.parse import parse_qsl
 

@@ -46,7 +46,7 @@ def test_defaults(tmp_path):
     assert cfg.filter.name == "ahf" and cfg.filter.sample_rate == 100.0
     assert cfg.outputs.rerun.mode == "auto" and cfg.outputs.csv.dir is None
     assert cfg.outputs.recorder.dir == tmp_path / "recordings"
-    assert cfg.daemon.watchdog_s == 1.0
+    assert cfg.daemon.watchdog_s == 3.0
 
 
 @pytest.mark.parametrize(
@@ -61,7 +61,7 @@ def test_defaults(tmp_path):
         (NODE + "[nodes.ranges]\ngyro_dps = 300\n", "nodes[0].ranges.gyro_dps", "250, 500, 1000, 2000"),
         (NODE + "[nodes.ranges]\naccel_g = true\n", "nodes[0].ranges.accel_g", "integer"),
         (NODE + 'calibration = "."\n', "nodes[0].calibration", "a calibration file, not a folder"),
-        (NODE + '[filter]\nname = "kalman"\n', "filter.name", "ahf, gda, hf, ekf"),
+        (NODE + '[filter]\nname = "kalman"\n', "filter.name", "ahf, ekf, gda, hf"),
         (NODE + "[filter]\nsample_rate = -1\n", "filter.sample_rate", "positive"),
         (NODE + '[outputs.rerun]\nmode = "save"\n', "outputs.rerun.save", ".rrd path"),
         (NODE + '[outputs.rerun]\nsave = "x.txt"\n', "outputs.rerun.save", ".rrd"),
@@ -150,7 +150,7 @@ def test_missing_calibration_file_warns_at_load_and_fails_clearly_at_run(tmp_pat
     """`hmcs calibrate --config` must be able to load a config whose calibration file it is about to
     write; a run that needs the file refuses to start, naming the config, the key and the remedy."""
     from hmcs_daemon.cli.run import build_pipelines
-    from hmcs_daemon.errors import CalibrationError
+    from hmcs_daemon.errors import ConfigError
 
     path = write(tmp_path, NODE + 'calibration = "cal/a.toml"\n')
     with caplog.at_level("WARNING", logger="hmcs_daemon.config"):
@@ -158,7 +158,7 @@ def test_missing_calibration_file_warns_at_load_and_fails_clearly_at_run(tmp_pat
     assert cfg.nodes[0].calibration == tmp_path / "cal" / "a.toml"
     warning = " ".join(r.getMessage() for r in caplog.records)
     assert "nodes[0].calibration" in warning and "does not exist yet" in warning and "hmcs calibrate" in warning
-    with pytest.raises(CalibrationError) as info:
+    with pytest.raises(ConfigError) as info:
         build_pipelines(cfg)
     msg = str(info.value)
     assert str(path) in msg and "nodes[0].calibration" in msg and "does not exist" in msg
@@ -228,3 +228,34 @@ def test_demo_ranges_match_the_simulated_chips():
     for n in config.load_demo().nodes:
         assert (n.ranges.gyro_dps, n.ranges.accel_g, n.ranges.mag_gain) == (
             sc.gyro_range_dps, sc.accel_range_g, sc.mag_gain)
+
+
+def test_daemon_table_sets_what_the_supervisor_can(tmp_path):
+    """``fusion_threads`` and ``shared_io`` come from ``[daemon]``; every default is DaemonConfig's."""
+    from hmcs_daemon.cli.run import live_supervisor
+    from hmcs_daemon.config import DaemonConfig
+    from hmcs_daemon.pipeline import NodePipeline
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+    from tests.test_pipeline import RecordingFilter
+
+    p = tmp_path / "c.toml"
+    p.write_text('[[nodes]]\nname = "a"\ntransport = "/dev/ttyHMCS_a"\n[[nodes]]\nname = "b"\n'
+                 'transport = "/dev/ttyHMCS_b"\n[daemon]\nfusion_threads = 2\nshared_io = false\n')
+    cfg = config.load(p)
+    assert cfg.daemon.fusion_threads == 2 and cfg.daemon.shared_io is False
+    pipes = {n.name: NodePipeline(n.name, RecordingFilter()) for n in cfg.nodes}
+    sup = live_supervisor(cfg, links_from_config(cfg), pipes, [])
+    assert len(sup._worker_queues) == 2 and sup._shared_io is False
+    d, plain = DaemonConfig(), Supervisor(links_from_config(cfg), pipes, [])
+    assert (plain.watchdog_s, plain.queue_size, plain._shared_io) == (d.watchdog_s, d.queue_size, d.shared_io)
+
+
+def test_toml_shape_check_passes_long_float_arrays_and_refuses_absurd_keys():
+    """The pre-parse guard counts dotted parts of keys only: a multi-line array of many floats is fine."""
+    text = ('[[nodes]]\nname = "a"\ntransport = "/dev/ttyHMCS_a"\n[filter]\nname = "ahf"\n'
+            'title_note = """a.b.c.d.e.f.g.h.i.j.k.l.m.n.o.p.q.r.s"""\n')
+    with pytest.raises(ConfigError, match="filter.title_note: unknown key"):  # parsed, then judged
+        config.loads(text)
+    config.check_toml_shape("v = [\n  " + ", ".join(["1.5"] * 40) + ",\n]\n", "<t>")
+    with pytest.raises(ConfigError, match="line 2: a key of 21 dotted parts"):
+        config.check_toml_shape("x = 1\n[" + ".".join("k" * 1 for _ in range(21)) + "]\n", "<t>")

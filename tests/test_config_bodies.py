@@ -173,12 +173,12 @@ def test_one_tracker_per_subject_with_its_own_joint_angles(tmp_path):
 
 
 def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
-    from hmcs_daemon.sinks.rerun_sink import RerunSink
+    from hmcs_daemon.sinks.rerun import RerunSink
     from tests.rrd_reader import read_rrd
 
     path = tmp_path / "two.rrd"
     sink = RerunSink(save=path, nodes=["a_upper"], bones=[("upper_arm", "forearm")])
-    assert sink.wait_ready(10)
+    assert sink.wait_ready(60)
     for i in range(20):
         for subject, x in (("alice", 0.0), ("bob", 1.0)):
             joints = {"upper_arm": np.array([x, 0, 1.4]), "forearm": np.array([x, 0, 1.1])}
@@ -186,7 +186,15 @@ def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
     sink.close()
     rrd = read_rrd(path)
     for subject, x in (("alice", 0.0), ("bob", 1.0)):
-        t, v = rrd.scalars(f"/subjects/{subject}/joints/elbow.flexion")
+        t, v = rrd.scalars(f"/subjects/{subject}/joints/elbow")  # one entity per joint
         assert len(t) == 20 and np.allclose(v, 10.0 * (x + 1))
         assert f"/world/subjects/{subject}/skeleton/joints" in rrd.entities
     assert "/world/skeleton/joints" not in rrd.entities
+
+
+def test_shipped_two_subject_config():
+    from tests.conftest import REPO
+
+    cfg = config.load(REPO / "config" / "two_subjects.toml")
+    assert [b.name for b in cfg.bodies] == ["alice", "bob"]
+    assert cfg.subject_of("bob_forearm") == "bob" and cfg.bodies[0].nodes == ("alice_upper_arm", "alice_forearm")

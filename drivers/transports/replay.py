@@ -26,7 +26,7 @@ from pathlib import Path
 from urllib.parse import parse_qsl
 
 from drivers.dump import DumpReader
-from drivers.errors import EndOfData, LinkLostError, PortNotFoundError
+from drivers.errors import EndOfData, FormatError, LinkLostError, PortNotFoundError, TransportError
 from drivers.transports.base import Transport
 
 log = logging.getLogger(__name__)
@@ -101,6 +101,13 @@ class ReplayTransport(Transport):
     def is_open(self) -> bool:
         return self._it is not None
 
+    def counters(self) -> dict[str, int]:
+        """Corrupt records of the recording skipped so far (see :class:`drivers.dump.DumpReader`)."""
+        r = self._reader
+        if r is None:
+            return {}
+        return {"corrupt_records": r.corrupt_records, "bytes_skipped": r.bytes_skipped}
+
     @property
     def truncated_at(self) -> int | None:
         """Byte offset of a cut-short last record (see :class:`drivers.dump.DumpReader`)."""
@@ -113,6 +120,8 @@ class ReplayTransport(Transport):
             reader = DumpReader(self.path, raw_chunk=self.raw_chunk)
         except FileNotFoundError as err:
             raise PortNotFoundError(f"recording {self.path} not found") from err
+        except (FormatError, OSError) as err:  # an unreadable header: this link cannot be opened
+            raise TransportError(str(err)) from err
         self._reader = reader
         self.metadata = dict(reader.metadata)
         self._it = self._timed(iter(reader)) if reader.raw else iter(reader)

@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def expand(paths: list[str]) -> list[Path]:
     """Dump files from files and folders (a folder gives its ``*.dump`` files, sorted)."""
-    from drivers.errors import FormatError
+    from hmcs_daemon.errors import UsageError
     from hmcs_daemon.sinks.recorder import SUFFIX
 
     out: list[Path] = []
@@ -45,12 +45,12 @@ def expand(paths: list[str]) -> list[Path]:
         if p.is_dir():
             found = sorted(p.glob(f"*{SUFFIX}"))
             if not found:
-                raise FormatError(f"{p}: no *{SUFFIX} files in this folder")
+                raise UsageError(f"{p}: no *{SUFFIX} files in this folder")
             out.extend(found)
         elif p.is_file():
             out.append(p)
         else:
-            raise FormatError(f"{p}: no such file or folder")
+            raise UsageError(f"{p}: no such file or folder")
     return out
 
 
@@ -148,10 +148,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"hmcs: replaying {len(dumps)} dump(s) for nodes {', '.join(urls)} "
           f"({'as fast as possible' if args.speed == 0 else f'at {args.speed:g}x'})", file=err)
     sinks: list = []
+    from hmcs_daemon.export.sink import LiveExports
+
+    exports = LiveExports(cfg, args.export, args.vmc, err, replay=True)
     with StopFlag() as stop:
         pipelines = build_pipelines(cfg)
         links = links_from_config(cfg, urls)
-        sinks = open_sinks(cfg, args, err)
+        sinks = open_sinks(cfg, args, err, replay=True) + exports.sinks
         d = cfg.daemon
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
@@ -159,11 +162,8 @@ def run(args: argparse.Namespace) -> int:
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
                     end_when_done=True)
     total = sum(h.outputs for h in sup.node_health.values())
-    skipped = sum(h.decoder_stats.get("corrupt_records", 0) for h in sup.link_health.values())
     print(f"hmcs: replay done, {total} fused samples", file=err)
     report_saved(sinks, sup, err)
     code = finish(sup, err)
-    if skipped:
-        print(f"hmcs: error: {skipped} corrupt dump record(s) skipped (see the warnings above)", file=err)
-        code = 1
+    exports.report(sup, err)
     return code
