@@ -499,7 +499,6 @@ def _settled(backend, **kw):
     ("mag", [0.0, 900.0, 0.0], ahf.MAG_INVALID),
     ("mag", None, ahf.MAG_MISSING),
     ("gyr", [np.nan, 0.0, 0.0], ahf.GYR_INVALID),
-    ("gyr", [40.0, 0.0, 0.0], ahf.GYR_INVALID),
     ("acc", [1.0, 2.0], ahf.ACC_INVALID),
     ("acc", "abc", ahf.ACC_INVALID),
 ])
@@ -515,6 +514,34 @@ def test_bad_vectors_skip_the_sensor_with_a_flag(backend, which, value, flag):
     for _ in range(20):
         q = f.update(g, a, m)
     assert err_deg(q, q0) < 0.05 and f.internals["flags"] & ~ahf.REST == 0
+
+
+def test_saturated_gyroscope_is_skipped_in_flags_mode(backend):
+    f, g, a, m, q0 = _settled(backend, continuous=False)
+    q = f.update([40.0, 0.0, 0.0], a, m)
+    assert f.internals["flags"] & ahf.GYR_INVALID and not f.internals["flags"] & ahf.GYR_SATURATED
+    assert err_deg(q, q0) < 0.1
+
+
+def test_saturated_gyroscope_is_integrated_and_starts_the_recovery(backend):
+    """Continuous mode: a clipped reading is the best rate known (short of the true one), so it is
+    integrated, and the orientation is then wrong by an unknown amount: full recovery at once."""
+    f, g, a, m, q0 = _settled(backend)
+    assert f.internals["recovery"] < 0.01
+    q = f.update([40.0, 0.0, 0.0], a, m)  # 40 rad/s for 0.01 s on a +-34.9 rad/s (2000 deg/s) gyroscope
+    flags = f.internals["flags"]
+    assert flags & ahf.GYR_SATURATED and not flags & ahf.GYR_INVALID
+    assert 20.0 < err_deg(q, q0) < 25.0  # turned by about 0.4 rad = 22.9 deg
+    assert f.internals["recovery"] == 1.0
+    err = [err_deg(f.update(g, a, m), q0) for _ in range(300)]
+    # the boosted correction removes most of it within 3 s; without the boost (recovery_gain=1) less
+    f1, *_ = _settled(backend, recovery_gain=1.0)
+    f1.update([40.0, 0.0, 0.0], a, m)
+    err1 = [err_deg(f1.update(g, a, m), q0) for _ in range(300)]
+    assert err[-1] < 0.5 * err1[-1]
+    # a NaN component is still unusable, saturated or not
+    f.update([np.nan, 40.0, 0.0], a, m)
+    assert f.internals["flags"] & ahf.GYR_INVALID and not f.internals["flags"] & ahf.GYR_SATURATED
 
 
 @pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), 5.0, "x"])

@@ -42,7 +42,7 @@ enum {
 enum {
     ACC_INVALID = 1, MAG_INVALID = 2, MAG_MISSING = 4, GYR_INVALID = 8, ACC_REJECTED = 16,
     MAG_REJECTED = 32, ACC_RECOVERY = 64, MAG_RECOVERY = 128, DT_REPLACED = 256, REST = 512,
-    REINIT = 1024, MAG_REF_SET = 2048
+    REINIT = 1024, MAG_REF_SET = 2048, GYR_SATURATED = 4096
 };
 
 #define SATURATION_FRACTION 0.98
@@ -225,7 +225,7 @@ static double smooth(double x, double lo, double hi)
 /* ---- the step (twin of ahf._step); gyr/acc/mag NULL when unusable ------------------------------- */
 
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
-                     double dt, int mag_missing)
+                     double dt, int mag_missing, int gyr_saturated)
 {
     static const double z_a[3] = {0.0, 0.0, 1.0};
     int flags = 0;
@@ -247,6 +247,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (!acc) flags |= ACC_INVALID;
     if (!mag) flags |= mag_missing ? MAG_MISSING : MAG_INVALID;
     if (!gyr) flags |= GYR_INVALID;
+    else if (gyr_saturated) flags |= GYR_SATURATED;
 
     if (acc) {
         an = sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]);
@@ -623,6 +624,8 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             }
             if (have_mlp)
                 fr = dmax(fr, (w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(h_lp), lo, hi)) * (1.0 - smooth(dev_m, lo, hi)));
+            /* a saturated gyroscope: the orientation is wrong by an unknown amount */
+            if (gyr_saturated) fr = 1.0;
             /* the recovery level follows a rise at once and decays with recovery_tau / 3 */
             b = S[S_BOOST];
             if (fr < b) b += dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (fr - b);
@@ -788,6 +791,16 @@ static int check_vec(const double *v, double limit, int allow_zero)
     return 1;
 }
 
+/* ahf._checked_gyr: *ok on entry says the reading was read; on return whether it is used; returns
+   whether it is used saturated (continuous mode keeps a finite saturated reading) */
+static int gyr_state(const double *P, const double *g, int *ok)
+{
+    if (!*ok) return 0;
+    if (check_vec(g, P[P_GYR_RANGE], 1)) return 0;
+    *ok = P[P_CONTINUOUS] != 0.0 && check_vec(g, HUGE_VAL, 1);
+    return *ok;
+}
+
 /* common.resolve_dt; returns the step, sets *flag */
 static double resolve_dt(const double *P, int have, double d, int *flag)
 {
@@ -872,8 +885,9 @@ static int get_state(PyObject *obj, Py_buffer *view)
 static void step_objects(const double *P, double *S, PyObject *gyr, PyObject *acc, PyObject *mag, PyObject *dt)
 {
     double g[3], a[3], m[3], d = 0.0, dtv;
-    int gok, aok, mok = 0, have_dt = 0, dflag, mag_missing;
-    gok = read_vec(gyr, g) && check_vec(g, P[P_GYR_RANGE], 1);
+    int gok, gsat, aok, mok = 0, have_dt = 0, dflag, mag_missing;
+    gok = read_vec(gyr, g);
+    gsat = gyr_state(P, g, &gok);
     aok = read_vec(acc, a) && check_vec(a, P[P_ACC_RANGE], 0);
     mag_missing = mag == Py_None;
     if (!mag_missing) mok = read_vec(mag, m) && check_vec(m, P[P_MAG_RANGE], 0);
@@ -886,7 +900,7 @@ static void step_objects(const double *P, double *S, PyObject *gyr, PyObject *ac
         }
     }
     dtv = resolve_dt(P, have_dt, d, &dflag);
-    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing);
+    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing, gsat);
     if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
 }
 
@@ -1050,7 +1064,7 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
         Py_BEGIN_ALLOW_THREADS
         for (i = 0; i < n; i++) {
             const double *g = G + 3 * i, *a = A + 3 * i, *m = NULL;
-            int have_dt = dt_mode != 0, dflag, mag_missing = 1;
+            int have_dt = dt_mode != 0, dflag, mag_missing = 1, gok, gsat;
             double d = dt_mode == 1 ? dt_scalar : 0.0, dtv;
             if (M) {
                 m = M + 3 * i;
@@ -1062,8 +1076,10 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
                 if (isnan(d)) have_dt = 0;
             }
             dtv = resolve_dt(P, have_dt, d, &dflag);
-            ahf_step(P, S, check_vec(g, P[P_GYR_RANGE], 1) ? g : NULL, check_vec(a, P[P_ACC_RANGE], 0) ? a : NULL,
-                     (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing);
+            gok = 1;
+            gsat = gyr_state(P, g, &gok);
+            ahf_step(P, S, gok ? g : NULL, check_vec(a, P[P_ACC_RANGE], 0) ? a : NULL,
+                     (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing, gsat);
             if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
             O[4 * i] = S[0]; O[4 * i + 1] = S[1]; O[4 * i + 2] = S[2]; O[4 * i + 3] = S[3];
             if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));

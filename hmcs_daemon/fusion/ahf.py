@@ -93,6 +93,9 @@ DT_REPLACED = 256  #: dt invalid (nominal step used) or clamped to max_dt
 REST = 512  #: rest detected (bias learned from the gyroscope low-pass)
 REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetometer this step
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
+#: continuous mode: a gyroscope component at its full scale; the clipped reading is integrated (the best
+#: rate known, short of the true one) and the recovery phase starts at its full level
+GYR_SATURATED = 4096
 
 #: the paper's filter as read in docs/ahf.md: every extension off (the literal gain and eq. 20 step,
 #: the joint 6-row Gauss-Newton step at the previous estimate, raw readings, eqs. 22-23 against the
@@ -306,7 +309,7 @@ def _smooth(x, lo, hi):
     return t * t * (3.0 - 2.0 * t)
 
 
-def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
+def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False):
     """Advance the flat state ``S`` (list, N_STATE) one sample with parameters ``P`` (sequence).
 
     ``gyr``, ``acc``, ``mag`` are validated (3,) tuples or ``None``; ``dt`` is already resolved
@@ -322,6 +325,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
         flags |= MAG_MISSING if mag_missing else MAG_INVALID
     if gyr is None:
         flags |= GYR_INVALID
+    elif gyr_saturated:
+        flags |= GYR_SATURATED
     fixed_ref = P[P_MAG_REF_FIXED] != 0.0
     cont = P[P_CONTINUOUS] != 0.0
 
@@ -720,6 +725,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False):
             # (not while the field has recently been off its reference: a field just accepted as new
             # may carry a magnet's offset, and is followed at the normal rate only)
             far = max(far, (w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(h_lp), lo, hi)) * (1.0 - _smooth(dev_m, lo, hi)))
+        if gyr_saturated:
+            # the rate integrated was short of the true one by an unknown amount: the orientation is
+            # wrong by as much, and the measurements are the only way back
+            far = 1.0
         # the recovery level follows a rise at once (the measure is a low-pass already) and decays with
         # recovery_tau / 3
         b = S[S_BOOST]
@@ -915,6 +924,16 @@ def _checked(v, limit, allow_zero):
     return None if a is None else tuple(a.tolist())
 
 
+def _checked_gyr(P, v):
+    """The gyroscope reading as :func:`_checked` gives it, and whether it is saturated: in continuous
+    mode a finite saturated reading is kept (flagged) rather than dropped."""
+    g = _checked(v, P[P_GYR_RANGE], True)
+    if g is not None or P[P_CONTINUOUS] == 0.0:
+        return g, False
+    g = _checked(v, math.inf, True)
+    return g, g is not None
+
+
 _F64 = np.dtype(np.float64)
 _SAT = common.SATURATION_FRACTION
 
@@ -923,8 +942,9 @@ def _py_step(P, state, gyr, acc, mag, dt):
     """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
     S = state.tolist()
     d, dflag = _resolve_dt(P, dt)
-    _step(P, S, _checked(gyr, P[P_GYR_RANGE], True), _checked(acc, P[P_ACC_RANGE], False),
-          _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None)
+    g, sat = _checked_gyr(P, gyr)
+    _step(P, S, g, _checked(acc, P[P_ACC_RANGE], False),
+          _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None, gyr_saturated=sat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
     state[:] = S
@@ -949,8 +969,9 @@ def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
             di = float(dts[i])
             di = None if math.isnan(di) else di
         d, dflag = _resolve_dt(P, di)
-        _step(P, S, _checked(gyr[i], P[P_GYR_RANGE], True), _checked(acc[i], P[P_ACC_RANGE], False),
-              _checked(m, P[P_MAG_RANGE], False), d, mag_missing=m is None)
+        g, sat = _checked_gyr(P, gyr[i])
+        _step(P, S, g, _checked(acc[i], P[P_ACC_RANGE], False),
+              _checked(m, P[P_MAG_RANGE], False), d, mag_missing=m is None, gyr_saturated=sat)
         if dflag:
             S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
         out[i] = S[0:4]
@@ -973,7 +994,7 @@ _FLAG_INTERNALS: tuple[tuple[str, int], ...] = (
     ("acc_rejected", ACC_REJECTED), ("mag_rejected", MAG_REJECTED), ("acc_invalid", ACC_INVALID),
     ("mag_invalid", MAG_INVALID), ("mag_missing", MAG_MISSING), ("gyr_invalid", GYR_INVALID),
     ("acc_recovery", ACC_RECOVERY), ("mag_recovery", MAG_RECOVERY), ("dt_replaced", DT_REPLACED),
-    ("rest", REST), ("reinit", REINIT),
+    ("rest", REST), ("reinit", REINIT), ("gyr_saturated", GYR_SATURATED),
 )
 
 
