@@ -7,6 +7,7 @@ URL                                    transport
 ``socket://host:port``, ``rfc2217://``  pyserial URL handlers (also ``loop://``, ``spy://``)
 ``i2c:1`` / ``i2c:/dev/i2c-1?mpu=0x68``  MPU6050 + magnetometer on an I2C bus (smbus2)
 ``replay:PATH[?speed=1.0]``            a recorded dump (speed 0 = as fast as possible)
+``lsl://SOURCE_ID_OR_NAME``            another host's LSL samples stream (a sample source)
 =====================================  ============================================
 
 Backends are imported lazily, so a missing optional dependency breaks only its own transport.
@@ -23,13 +24,14 @@ _BACKENDS = {
     "serial": ("drivers.transports.serial_port:SerialTransport", "drivers.transports.serial_port:parse_url"),
     "i2c": ("drivers.transports.i2c:I2CTransport", "drivers.transports.i2c:parse_url"),
     "replay": ("drivers.transports.replay:ReplayTransport", "drivers.transports.replay:parse_url"),
+    "lsl": ("drivers.transports.lsl:LslSource", "drivers.transports.lsl:parse_url"),
 }
 #: URL prefix -> scheme; anything else is a serial port or a pyserial URL
-_PREFIXES = {"i2c:": "i2c", "replay:": "replay"}
+_PREFIXES = {"i2c:": "i2c", "replay:": "replay", "lsl://": "lsl"}
 
 
 def scheme_of(url: str) -> str:
-    """Which backend handles ``url`` (``"serial"``, ``"i2c"`` or ``"replay"``)."""
+    """Which backend handles ``url`` (``"serial"``, ``"i2c"``, ``"replay"`` or ``"lsl"``)."""
     for prefix, scheme in _PREFIXES.items():
         if url.startswith(prefix):
             return scheme

@@ -23,7 +23,7 @@ import numpy as np
 
 from hmcs_daemon.simulator import signals as sg
 from hmcs_daemon.simulator.motion import NodeMotion, RotationChain
-from hmcs_daemon.simulator.scenarios import DEG, SCENARIOS, X, Y, Z, NodeSetup, Scenario, ScenarioSetup, _Integral
+from hmcs_daemon.simulator.scenarios import DEG, X, Y, Z, NodeSetup, Scenario, ScenarioSetup, _Integral, register
 
 #: (start, end, axis, turn) of each turn between the six poses, seconds and radians: from +z up, about
 #: x to -y, -z and +y up and back, then about y to -x and +x up and back
@@ -36,9 +36,7 @@ SIX_POSE_DURATION_S = 63.0
 
 
 def _build_six_pose(duration: float, rng: np.random.Generator) -> ScenarioSetup:
-    if duration < SIX_POSE_DURATION_S:
-        raise ValueError(f"six_pose needs at least {SIX_POSE_DURATION_S:g} s (six poses of 6 s and the turns), "
-                         f"got {duration:g}")
+    """All six poses take :data:`SIX_POSE_DURATION_S`; a shorter run holds the first few only."""
     heading = rng.uniform(-180.0, 180.0) * DEG
     about = {"x": [], "y": []}
     for t0, t1, axis, turn in _SIX_POSE_TURNS:
@@ -67,7 +65,4 @@ CALIBRATION_SCENARIOS = (
              _build_tumble, duration_s=60.0, convergence_s=5.0, still_s=3.0, benchmark=False),
 )
 
-for _sc in CALIBRATION_SCENARIOS:
-    if SCENARIOS.get(_sc.name, _sc) is not _sc:
-        raise ValueError(f"scenario {_sc.name!r} is already registered")
-    SCENARIOS[_sc.name] = _sc
+register(*CALIBRATION_SCENARIOS)
