@@ -57,9 +57,10 @@ from typing import Callable, Iterable, Sequence
 from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
 from drivers.sample import Sample
 from drivers.transports.base import Transport
+from drivers.transports.samples import SampleSource
 from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
-from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, NodeOutput, OutputRunner, OutputStatus, Sink, SinkOutput
+from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
 
@@ -100,13 +101,20 @@ class _Link:
 
     def pump(self, timeout: float) -> bool | None:
         """Read once (waiting up to ``timeout`` s) and pass the chunk on; ``None`` while the link goes
-        on, ``True`` at end of data, ``False`` when the link broke."""
+        on, ``True`` at end of data, ``False`` when the link broke. A sample source (no decoder) is read
+        with ``read_samples`` and its samples routed as decoded frames are."""
         lh = self.lh
         try:
+            if self.decoder is None:
+                samples = self.transport.read_samples(timeout)
+                if samples:
+                    self.route_samples(samples)
+                return None
             data, t_host = self.transport.read(timeout)
         except EndOfData:
             # what the decoder still holds that needs no more bytes (a last line without its newline)
-            self._route(self.decoder.flush(self.t_last))
+            if self.decoder is not None:
+                self._route(self.decoder.flush(self.t_last))
             return True
         except (LinkLostError, DeviceError) as err:
             lh.link_losses += 1
@@ -128,8 +136,14 @@ class _Link:
             rec.put(sup.recorder.write, self.spec.name, data, t_host)
         self.t_last = t_host
         samples = self.decoder.feed(data, t_host)
-        if not samples:
-            return
+        if samples:
+            self.route_samples(samples)
+
+    def route_samples(self, samples: list) -> None:
+        """Hand decoded samples to their nodes' queues (the watchdog sees valid data)."""
+        sup = self.sup
+        if self.decoder is None:
+            self.lh.samples_in += len(samples)
         self.last_valid = sup._clock()
         self.backoff.reset()
         self._route(samples)
@@ -218,6 +232,7 @@ class LinkHealth:
         self.open_failures = 0
         self.bytes_in = 0
         self.foreign = 0  # samples whose node id no configured node has
+        self.samples_in = 0  # samples a sample source (lsl://) delivered
         self.last_error = ""
         self.decoder = None  # the link's StreamDecoder once set up
         self.transport = None  # the link's Transport once set up
@@ -261,7 +276,7 @@ class NodeStatus:
     crc_errors: int
     resyncs: int
     reconnects: int
-    errors: int
+    errors: int  # pipeline errors, frames of unknown node ids, units the decoder rejected (bad, over-long)
     latency_ms_median: float
     latency_ms_p99: float
     last_error: str = ""
@@ -427,6 +442,12 @@ class Supervisor:
             output.close()
         if self._recorder_out is not None:
             self._recorder_out.close()
+        if not self.outputs:  # stopped without a start: the sinks were never handed to their threads
+            for sink in self.sinks:
+                try:
+                    sink.close()
+                except Exception:
+                    log.exception("closing %s failed", sink.name)
 
     def __enter__(self) -> "Supervisor":
         self.start()
@@ -456,8 +477,10 @@ class Supervisor:
         route = self._route[spec.name]
         backoff = Backoff(*self._backoff_args, rng=random.Random(self._rng.random()))
         try:
-            decoder = self._decoder_factory(spec.format, **spec.decoder_options)
             transport = self._transport_factory(spec.url, **spec.transport_options)
+            # a sample source (lsl://) hands on decoded samples: no frame decoder
+            decoder = (None if isinstance(transport, SampleSource)
+                       else self._decoder_factory(spec.format, **spec.decoder_options))
             lh.decoder, lh.transport = decoder, transport
         except (ValueError, TransportError) as err:
             lh.state, lh.last_error = "failed", str(err)
@@ -712,8 +735,8 @@ class Supervisor:
                 name=name, state=lh.state, rate_hz=rate, outputs=nh.outputs, drops=nh.drops,
                 lost=int(nh.last_counters.get("lost", 0)), crc_errors=int(ds.get("crc_errors", 0)),
                 resyncs=int(ds.get("resyncs", 0)), reconnects=lh.reconnects,
-                errors=nh.pipeline_errors + lh.foreign, latency_ms_median=med,
-                latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
+                errors=nh.pipeline_errors + lh.foreign + int(ds.get("bad_frames", 0)) + int(ds.get("overflow", 0)),
+                latency_ms_median=med, latency_ms_p99=p99, last_error=lh.last_error if lh.state != "up" else "",
                 stale=int(nh.last_counters.get("stale", 0)),
             ))
         return out
@@ -730,6 +753,15 @@ def percentile(values: Sequence[float], p: float) -> float:
     lo = int(k)
     hi = min(lo + 1, len(xs) - 1)
     return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
+
+
+def _takes(fmt: str, option: str) -> bool:
+    """True when the decoder of format ``fmt`` takes keyword ``option``."""
+    import inspect
+
+    from drivers.formats import decoder_class
+
+    return option in inspect.signature(decoder_class(fmt)).parameters
 
 
 def decoder_options(fmt: str, node) -> dict:
@@ -754,8 +786,10 @@ _OPTION_KEYS = {"mag_remap": "axis_remap", "gyro_dps": "ranges.gyro_dps", "accel
 def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]:
     """One :class:`LinkSpec` per distinct transport of ``cfg`` (a :class:`hmcs_daemon.config.Config`).
 
-    Nodes that share a transport share one decoder, so its options (axis remap, ranges where the
-    format does not carry them) must be the same for all of them.
+    Nodes that share a transport share one decoder. Where the format names the node in every frame
+    (the HMCS frame), each node keeps its own magnetometer ``axis_remap``; any other decoder option
+    (ranges where the format does not carry them, the remap of other formats) must be the same for
+    all of them.
 
     :param urls: node name -> transport URL overriding the configured one (the pty path of a
         simulated node, or ``replay:`` URLs of recorded dumps).
@@ -773,9 +807,15 @@ def links_from_config(cfg, urls: dict[str, str] | None = None) -> list[LinkSpec]
     for url, nodes in groups.items():
         first = nodes[0]
         options = decoder_options(first.format, first)
+        if len(nodes) > 1 and _takes(first.format, "node_mag_remaps") and len({n.axis_remap for n in nodes}) > 1:
+            # the format names the node in every frame: each node keeps its own magnetometer remap
+            options.pop("mag_remap", None)
+            options["node_mag_remaps"] = {n.node_id: n.axis_remap for n in nodes}
         for n in nodes[1:]:
             theirs = decoder_options(n.format, n)
-            for key in sorted(set(options) | set(theirs)):
+            if "node_mag_remaps" in options:
+                theirs.pop("mag_remap", None)
+            for key in sorted((set(options) | set(theirs)) - {"node_mag_remaps"}):
                 if options.get(key) != theirs.get(key):
                     name = _OPTION_KEYS.get(key, key)
                     raise ConfigError(
@@ -798,7 +838,10 @@ def transport_options(url: str, node) -> dict:
     its ``ranges`` and ``node_id`` (options written in the URL itself win)."""
     from drivers.transports import scheme_of
 
-    if scheme_of(url) != "i2c":
+    scheme = scheme_of(url)
+    if scheme == "lsl":  # the samples get the node's id, so the link routes them to it
+        return {"node_id": node.node_id} if node.node_id is not None else {}
+    if scheme != "i2c":
         return {}
     from urllib.parse import parse_qsl
 

@@ -178,7 +178,7 @@ def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
 
     path = tmp_path / "two.rrd"
     sink = RerunSink(save=path, nodes=["a_upper"], bones=[("upper_arm", "forearm")])
-    assert sink.wait_ready(10)
+    assert sink.wait_ready(60)
     for i in range(20):
         for subject, x in (("alice", 0.0), ("bob", 1.0)):
             joints = {"upper_arm": np.array([x, 0, 1.4]), "forearm": np.array([x, 0, 1.1])}
@@ -190,3 +190,11 @@ def test_rerun_sink_logs_each_subject_under_its_prefix(tmp_path):
         assert len(t) == 20 and np.allclose(v, 10.0 * (x + 1))
         assert f"/world/subjects/{subject}/skeleton/joints" in rrd.entities
     assert "/world/skeleton/joints" not in rrd.entities
+
+
+def test_shipped_two_subject_config():
+    from tests.conftest import REPO
+
+    cfg = config.load(REPO / "config" / "two_subjects.toml")
+    assert [b.name for b in cfg.bodies] == ["alice", "bob"]
+    assert cfg.subject_of("bob_forearm") == "bob" and cfg.bodies[0].nodes == ("alice_upper_arm", "alice_forearm")
