@@ -45,11 +45,6 @@ Corrector = Callable[[Sample], Sample]
 Aligner = Callable[[np.ndarray], np.ndarray]
 
 SEQ_MODULUS = 1 << 16
-#: fewest samples :meth:`NodePipeline.process_batch` fuses as one batch: the batch call with internals
-#: has a fixed cost (array bookkeeping, about 60-70 us) that per-sample calls only repay from about 16
-#: samples on (measured with the AHF); a live read pass holds 1-5 samples of a node, a replay or the
-#: burst after a Bluetooth stall many more
-BATCH_MIN_SAMPLES = 32
 #: default arrival silence that starts a node over: longer than the 1 s bursts a Bluetooth link holds
 #: back, and as long as the supervisor's default watchdog, so a reconnect always exceeds it
 SILENCE_RESET_S = 3.0
@@ -123,14 +118,9 @@ class NodePipeline:
         self._prev_t_host = math.nan
         self._prev_seq: int | None = None
         self._pending_reinit = False
-        # process_batch: the samples admitted but not yet fused, and where their outputs go
-        self._pend: list[tuple[int, Sample, float | None, dict[str, int]]] = []
-        self._pend_out: list[NodeOutput | None] = []
 
     def reset(self) -> None:
         """Start over: filter, clock mapping and time bookkeeping (counters are kept)."""
-        if self._pend:  # a batch reaching a restart: fuse what came before it with the old state
-            self._fuse_pending()
         self.filter.reset()
         self.clock.reset()
         self._prev_t_dev = math.nan
@@ -186,89 +176,6 @@ class NodePipeline:
             t_arrival=sample.t_host,
         )
 
-    def process_batch(self, samples: list[Sample]) -> list[NodeOutput | None]:
-        """:meth:`process` over the samples of one read pass: the same outputs, counters and state
-        bit for bit (tests compare both), with one :meth:`OrientationFilter.update_batch` call for the
-        pass instead of a filter call and an internals dict per sample. Time steps, gaps, sequence
-        counting and the clock mapping stay per sample (they decide restarts, which split the batch).
-
-        Fewer than :data:`BATCH_MIN_SAMPLES` samples go through :meth:`process` one by one (cheaper
-        there). Falls back to :meth:`process` per sample too where a sample's result feeds the next one's input
-        (gyroscope bias tracking, a start-up alignment still being found) or the filter has no batch
-        path of its own. Returns one entry per sample, ``None`` for a sample dropped as stale.
-        """
-        if (len(samples) < BATCH_MIN_SAMPLES or self.bias_tracker is not None
-                or (self.startup_aligner is not None and self.aligner is None)
-                or type(self.filter).update_batch is OrientationFilter.update_batch):
-            return [self.process(s) for s in samples]
-        c = self.counters
-        out: list[NodeOutput | None] = [None] * len(samples)
-        self._pend_out = out
-        clock, corrector = self.clock, self.corrector
-        for i, sample in enumerate(samples):
-            c["samples"] += 1
-            if sample.flags & HOST_TIME:
-                self._time_from_arrivals(sample)
-            dt = self._time_step(sample)  # a restart fuses the pending samples first (reset)
-            if dt is not None and dt <= 0.0:
-                c["stale"] += 1
-                self._count_seq(sample.seq)  # received: not lost
-                continue
-            self._count_seq(sample.seq)
-            self._prev_t_dev = sample.t_dev
-            if math.isfinite(sample.t_host):
-                self._prev_t_host = sample.t_host
-            t_mapped = clock.update(sample.t_dev, sample.t_host)
-            s = corrector(sample) if corrector is not None else sample
-            s.extra["t_host_mapped"] = t_mapped
-            c["outputs"] += 1
-            counters = dict(c)
-            counters["reinit"] = int(self._pending_reinit)
-            counters["aligned"] = 1  # no start-up alignment pending on this path
-            self._pending_reinit = False
-            self._pend.append((i, s, dt, counters))  # (a new list after each restart)
-        if self._pend:
-            self._fuse_pending()
-        self._pend_out = []
-        return out
-
-    def _fuse_pending(self) -> None:
-        """Fuse the samples :meth:`process_batch` admitted so far in one filter call, and build their
-        outputs as :meth:`process` does."""
-        pend, self._pend = self._pend, []
-        out = self._pend_out
-        n = len(pend)
-        gyr = np.array([p[1].gyr for p in pend], dtype=float)
-        acc = np.array([p[1].acc for p in pend], dtype=float)
-        mags = [p[1].mag for p in pend]
-        no_mag = [m is None for m in mags]
-        mag = np.array([_NAN3 if m is None else m for m in mags], dtype=float)
-        if not np.array_equal(np.isnan(mag).any(axis=1), no_mag):
-            # a magnetometer reading holding NaN: update() decides on it, not the batch's "NaN = none"
-            for i, s, dt, counters in pend:
-                q = self.filter.update(s.gyr, s.acc, s.mag, dt)
-                out[i] = self._output(s, q, dict(self.filter.internals), counters)
-            return
-        dts = np.array([math.nan if p[2] is None else p[2] for p in pend], dtype=float)
-        q, values = self.filter.update_batch(gyr, acc, mag, dts, internals=True)
-        rows = _internals_rows(values, n)
-        for k, (i, s, _, counters) in enumerate(pend):
-            out[i] = self._output(s, q[k], rows[k], counters)
-
-    def _output(self, s: Sample, q_sensor, internals: dict, counters: dict[str, int]) -> NodeOutput:
-        q_segment = self.aligner(q_sensor) if self.aligner is not None else q_sensor
-        return NodeOutput(
-            node=self.name,
-            segment=self.segment,
-            sample=s,
-            q_sensor=np.asarray(q_sensor, dtype=float),
-            q_segment=np.asarray(q_segment, dtype=float),
-            euler_deg=euler_deg(q_segment),
-            internals=internals,
-            counters=counters,
-            t_arrival=s.t_host,
-        )
-
     def _time_from_arrivals(self, sample: Sample) -> None:
         """Replace the arrival time in ``sample.t_dev`` with the node's arrival clock."""
         ac = self.arrival_clock
@@ -309,30 +216,6 @@ class NodePipeline:
                 self.counters["seq_gaps"] += 1
                 self.counters["lost"] += step - 1
         self._prev_seq = seq
-
-
-_NAN3 = np.full(3, np.nan)
-#: internals that are None until the filter has a value for them (a geomagnetic reference);
-#: :func:`hmcs_daemon.fusion.base.stack_internals` holds them as rows of NaN
-_NULLABLE = frozenset({"mag_ref"})
-
-
-def _internals_rows(values: dict[str, np.ndarray], n: int) -> list[dict]:
-    """Per-sample internals dicts from ``update_batch(..., internals=True)`` arrays, with the types
-    :attr:`OrientationFilter.internals` gives: Python bool, int and float scalars, (k,) array rows,
-    None for a NaN row of a nullable vector."""
-    keys = list(values)
-    cols = []
-    for k in keys:
-        v = values[k]
-        if v.ndim == 1:
-            cols.append(v.tolist())
-        elif k in _NULLABLE:
-            empty = np.isnan(v).all(axis=1).tolist()
-            cols.append([None if e else v[j].copy() for j, e in enumerate(empty)])
-        else:
-            cols.append([v[j].copy() for j in range(n)])
-    return [dict(zip(keys, r)) for r in zip(*cols)]
 
 
 def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:

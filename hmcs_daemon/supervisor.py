@@ -59,7 +59,7 @@ from drivers.sample import Sample
 from drivers.transports.base import Transport
 from drivers.transports.samples import SampleSource
 from hmcs_daemon.config import DaemonConfig
-from hmcs_daemon.pipeline import BATCH_MIN_SAMPLES, NodePipeline
+from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, OutputRunner, OutputStatus, Sink, SinkOutput
 
 log = logging.getLogger(__name__)
@@ -682,29 +682,8 @@ class Supervisor:
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            fuse_batch = getattr(w.pipe, "process_batch", None)
-            if fuse_batch is not None and len(batch) >= BATCH_MIN_SAMPLES:
-                self._fuse_batch(w, batch, fuse_batch, outputs, clock)
-                continue
             for item in batch:
                 self._fuse(w, item, outputs, clock)
-
-    def _fuse_batch(self, w: _NodeWork, batch: list[Sample], fuse_batch, outputs: list, clock) -> None:
-        """A pass's samples of one node through its pipeline in one batch, then on to every output as
-        :meth:`_fuse` hands them (a batch that fails is counted as one pipeline error per sample)."""
-        nh = w.nh
-        try:
-            outs = fuse_batch(batch)
-        except Exception:
-            nh.pipeline_errors += len(batch)
-            if nh.pipeline_errors == len(batch):
-                log.exception("%s: pipeline failed on a batch of %d samples", w.name, len(batch))
-            nh.processed += len(batch)
-            return
-        for item, out in zip(batch, outs):
-            if out is not None:
-                self._emit(w, item, out, outputs, clock)
-            nh.processed += 1
 
     def _fuse(self, w: _NodeWork, item: Sample, outputs: list, clock) -> None:
         """One sample through its node's pipeline and on to every output."""
@@ -718,30 +697,25 @@ class Supervisor:
             nh.processed += 1
             return
         if out is not None:
-            self._emit(w, item, out, outputs, clock)
+            # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+            lh = nh.link
+            c = out.counters
+            c["drops"] = nh.drops
+            c["reconnects"] = lh.reconnects
+            c["watchdog_trips"] = lh.watchdog_trips
+            dec = lh.decoder
+            if dec is not None:
+                ds = dec.stats
+                c["crc_errors"] = ds.crc_errors
+                c["resyncs"] = ds.resyncs
+            for output in outputs:
+                output.handle(out)
+            nh.outputs += 1
+            nh.last_counters = c
+            if clock is not None:
+                nh.latencies.append(clock() - item.t_host)
         # counted once the sample is through, so the reader's bound covers the sample in hand too
         nh.processed += 1
-
-    def _emit(self, w: _NodeWork, item: Sample, out, outputs: list, clock) -> None:
-        """One fused output, with its link's health in its counters, to every output."""
-        nh = w.nh
-        # the link's health goes with the node's own counters to the sinks (Rerun plots them)
-        lh = nh.link
-        c = out.counters
-        c["drops"] = nh.drops
-        c["reconnects"] = lh.reconnects
-        c["watchdog_trips"] = lh.watchdog_trips
-        dec = lh.decoder
-        if dec is not None:
-            ds = dec.stats
-            c["crc_errors"] = ds.crc_errors
-            c["resyncs"] = ds.resyncs
-        for output in outputs:
-            output.handle(out)
-        nh.outputs += 1
-        nh.last_counters = c
-        if clock is not None:
-            nh.latencies.append(clock() - item.t_host)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
