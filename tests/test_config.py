@@ -211,7 +211,8 @@ def test_ranges_set_the_filter_saturation_limits(tmp_path):
     s = Sample(1, 0, 0.0, 0.0, np.zeros(3), np.array([0.0, 0.0, g]), None, 25.0, 0, {})
     pipe.process(s)
     out = pipe.process(Sample(1, 1, 0.01, 0.01, np.zeros(3), clipped, None, 25.0, 0, {}))
-    assert int(out.internals["flags"]) & ahf.ACC_INVALID
+    # the AHF's continuous mode keeps the clipped reading out of the correction by its norm (flagged)
+    assert int(out.internals["flags"]) & ahf.ACC_SATURATED and int(out.internals["flags"]) & ahf.ACC_REJECTED
     # [filter.params] wins over the ranges; a filter without a gyroscope limit gets none
     cfg = config.load(write(tmp_path, NODE + "[nodes.ranges]\naccel_g = 2\n[filter.params]\nacc_range = 50.0\n"))
     assert config.node_filter_params(cfg, cfg.nodes[0])["acc_range"] == 50.0

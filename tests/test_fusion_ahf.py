@@ -493,7 +493,6 @@ def _settled(backend, **kw):
 @pytest.mark.parametrize("which, value, flag", [
     ("acc", [0.0, 0.0, 0.0], ahf.ACC_INVALID),
     ("acc", [np.nan, 0.0, 9.8], ahf.ACC_INVALID),
-    ("acc", [0.0, 0.0, 1e3], ahf.ACC_INVALID),  # saturated (16 g range)
     ("mag", [np.inf, 1.0, 1.0], ahf.MAG_INVALID),
     ("mag", [0.0, 0.0, 0.0], ahf.MAG_INVALID),
     ("mag", [0.0, 900.0, 0.0], ahf.MAG_INVALID),
@@ -542,6 +541,22 @@ def test_saturated_gyroscope_is_integrated_and_starts_the_recovery(backend):
     # a NaN component is still unusable, saturated or not
     f.update([np.nan, 40.0, 0.0], a, m)
     assert f.internals["flags"] & ahf.GYR_INVALID and not f.internals["flags"] & ahf.GYR_SATURATED
+
+
+def test_saturated_accelerometer_is_kept_out_of_the_correction_and_flagged(backend):
+    """Continuous mode keeps a finite saturated accelerometer reading (flagged): its norm is far from
+    g, so the norm weight leaves the raw reading out of the correction (it enters the earth-frame
+    low-pass, as a push does); flags mode drops it."""
+    f, g, a, m, q0 = _settled(backend)
+    q = f.update(g, [0.0, 0.0, 1e3], m)  # over the 16 g range
+    flags = f.internals["flags"]
+    assert flags & ahf.ACC_SATURATED and not flags & ahf.ACC_INVALID and flags & ahf.ACC_REJECTED
+    assert err_deg(q, q0) < 0.1
+    f.update(g, [np.nan, 0.0, 1e3], m)
+    assert f.internals["flags"] & ahf.ACC_INVALID and not f.internals["flags"] & ahf.ACC_SATURATED
+    f0, *_ = _settled(backend, continuous=False)
+    f0.update(g, [0.0, 0.0, 1e3], m)
+    assert f0.internals["flags"] & ahf.ACC_INVALID and not f0.internals["flags"] & ahf.ACC_SATURATED
 
 
 @pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), 5.0, "x"])

@@ -42,7 +42,7 @@ enum {
 enum {
     ACC_INVALID = 1, MAG_INVALID = 2, MAG_MISSING = 4, GYR_INVALID = 8, ACC_REJECTED = 16,
     MAG_REJECTED = 32, ACC_RECOVERY = 64, MAG_RECOVERY = 128, DT_REPLACED = 256, REST = 512,
-    REINIT = 1024, MAG_REF_SET = 2048, GYR_SATURATED = 4096
+    REINIT = 1024, MAG_REF_SET = 2048, GYR_SATURATED = 4096, ACC_SATURATED = 8192
 };
 
 #define SATURATION_FRACTION 0.98
@@ -225,7 +225,7 @@ static double smooth(double x, double lo, double hi)
 /* ---- the step (twin of ahf._step); gyr/acc/mag NULL when unusable ------------------------------- */
 
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
-                     double dt, int mag_missing, int gyr_saturated)
+                     double dt, int mag_missing, int gyr_saturated, int acc_saturated)
 {
     static const double z_a[3] = {0.0, 0.0, 1.0};
     int flags = 0;
@@ -248,6 +248,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (!mag) flags |= mag_missing ? MAG_MISSING : MAG_INVALID;
     if (!gyr) flags |= GYR_INVALID;
     else if (gyr_saturated) flags |= GYR_SATURATED;
+    if (acc && acc_saturated) flags |= ACC_SATURATED;
 
     if (acc) {
         an = sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]);
@@ -791,13 +792,13 @@ static int check_vec(const double *v, double limit, int allow_zero)
     return 1;
 }
 
-/* ahf._checked_gyr: *ok on entry says the reading was read; on return whether it is used; returns
+/* ahf._checked_kept: *ok on entry says the reading was read; on return whether it is used; returns
    whether it is used saturated (continuous mode keeps a finite saturated reading) */
-static int gyr_state(const double *P, const double *g, int *ok)
+static int kept_state(const double *P, const double *v, double limit, int allow_zero, int *ok)
 {
     if (!*ok) return 0;
-    if (check_vec(g, P[P_GYR_RANGE], 1)) return 0;
-    *ok = P[P_CONTINUOUS] != 0.0 && check_vec(g, HUGE_VAL, 1);
+    if (check_vec(v, limit, allow_zero)) return 0;
+    *ok = P[P_CONTINUOUS] != 0.0 && check_vec(v, HUGE_VAL, allow_zero);
     return *ok;
 }
 
@@ -885,10 +886,11 @@ static int get_state(PyObject *obj, Py_buffer *view)
 static void step_objects(const double *P, double *S, PyObject *gyr, PyObject *acc, PyObject *mag, PyObject *dt)
 {
     double g[3], a[3], m[3], d = 0.0, dtv;
-    int gok, gsat, aok, mok = 0, have_dt = 0, dflag, mag_missing;
+    int gok, gsat, aok, asat, mok = 0, have_dt = 0, dflag, mag_missing;
     gok = read_vec(gyr, g);
-    gsat = gyr_state(P, g, &gok);
-    aok = read_vec(acc, a) && check_vec(a, P[P_ACC_RANGE], 0);
+    gsat = kept_state(P, g, P[P_GYR_RANGE], 1, &gok);
+    aok = read_vec(acc, a);
+    asat = kept_state(P, a, P[P_ACC_RANGE], 0, &aok);
     mag_missing = mag == Py_None;
     if (!mag_missing) mok = read_vec(mag, m) && check_vec(m, P[P_MAG_RANGE], 0);
     if (dt != Py_None) {
@@ -900,7 +902,7 @@ static void step_objects(const double *P, double *S, PyObject *gyr, PyObject *ac
         }
     }
     dtv = resolve_dt(P, have_dt, d, &dflag);
-    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing, gsat);
+    ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing, gsat, asat);
     if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
 }
 
@@ -1064,7 +1066,7 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
         Py_BEGIN_ALLOW_THREADS
         for (i = 0; i < n; i++) {
             const double *g = G + 3 * i, *a = A + 3 * i, *m = NULL;
-            int have_dt = dt_mode != 0, dflag, mag_missing = 1, gok, gsat;
+            int have_dt = dt_mode != 0, dflag, mag_missing = 1, gok, gsat, aok, asat;
             double d = dt_mode == 1 ? dt_scalar : 0.0, dtv;
             if (M) {
                 m = M + 3 * i;
@@ -1076,10 +1078,11 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
                 if (isnan(d)) have_dt = 0;
             }
             dtv = resolve_dt(P, have_dt, d, &dflag);
-            gok = 1;
-            gsat = gyr_state(P, g, &gok);
-            ahf_step(P, S, gok ? g : NULL, check_vec(a, P[P_ACC_RANGE], 0) ? a : NULL,
-                     (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing, gsat);
+            gok = aok = 1;
+            gsat = kept_state(P, g, P[P_GYR_RANGE], 1, &gok);
+            asat = kept_state(P, a, P[P_ACC_RANGE], 0, &aok);
+            ahf_step(P, S, gok ? g : NULL, aok ? a : NULL,
+                     (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing, gsat, asat);
             if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
             O[4 * i] = S[0]; O[4 * i + 1] = S[1]; O[4 * i + 2] = S[2]; O[4 * i + 3] = S[3];
             if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));

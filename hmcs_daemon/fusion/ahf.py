@@ -96,6 +96,9 @@ MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
 #: continuous mode: a gyroscope component at its full scale; the clipped reading is integrated (the best
 #: rate known, short of the true one) and the recovery phase starts at its full level
 GYR_SATURATED = 4096
+#: continuous mode: an accelerometer component at its full scale; the reading's norm is then far from g,
+#: so it is left out of the correction by the norm weight and enters only the earth-frame low-pass
+ACC_SATURATED = 8192
 
 #: the paper's filter as read in docs/ahf.md: every extension off (the literal gain and eq. 20 step,
 #: the joint 6-row Gauss-Newton step at the previous estimate, raw readings, eqs. 22-23 against the
@@ -309,7 +312,7 @@ def _smooth(x, lo, hi):
     return t * t * (3.0 - 2.0 * t)
 
 
-def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False):
+def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_saturated=False):
     """Advance the flat state ``S`` (list, N_STATE) one sample with parameters ``P`` (sequence).
 
     ``gyr``, ``acc``, ``mag`` are validated (3,) tuples or ``None``; ``dt`` is already resolved
@@ -327,6 +330,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False):
         flags |= GYR_INVALID
     elif gyr_saturated:
         flags |= GYR_SATURATED
+    if acc is not None and acc_saturated:
+        flags |= ACC_SATURATED
     fixed_ref = P[P_MAG_REF_FIXED] != 0.0
     cont = P[P_CONTINUOUS] != 0.0
 
@@ -924,13 +929,13 @@ def _checked(v, limit, allow_zero):
     return None if a is None else tuple(a.tolist())
 
 
-def _checked_gyr(P, v):
-    """The gyroscope reading as :func:`_checked` gives it, and whether it is saturated: in continuous
-    mode a finite saturated reading is kept (flagged) rather than dropped."""
-    g = _checked(v, P[P_GYR_RANGE], True)
+def _checked_kept(P, v, limit, allow_zero):
+    """The reading as :func:`_checked` gives it, and whether it is saturated: in continuous mode a
+    finite saturated gyroscope or accelerometer reading is kept (flagged) rather than dropped."""
+    g = _checked(v, limit, allow_zero)
     if g is not None or P[P_CONTINUOUS] == 0.0:
         return g, False
-    g = _checked(v, math.inf, True)
+    g = _checked(v, math.inf, allow_zero)
     return g, g is not None
 
 
@@ -942,9 +947,10 @@ def _py_step(P, state, gyr, acc, mag, dt):
     """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
     S = state.tolist()
     d, dflag = _resolve_dt(P, dt)
-    g, sat = _checked_gyr(P, gyr)
-    _step(P, S, g, _checked(acc, P[P_ACC_RANGE], False),
-          _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None, gyr_saturated=sat)
+    g, sat = _checked_kept(P, gyr, P[P_GYR_RANGE], True)
+    a, asat = _checked_kept(P, acc, P[P_ACC_RANGE], False)
+    _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None, gyr_saturated=sat,
+          acc_saturated=asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
     state[:] = S
@@ -969,9 +975,10 @@ def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
             di = float(dts[i])
             di = None if math.isnan(di) else di
         d, dflag = _resolve_dt(P, di)
-        g, sat = _checked_gyr(P, gyr[i])
-        _step(P, S, g, _checked(acc[i], P[P_ACC_RANGE], False),
-              _checked(m, P[P_MAG_RANGE], False), d, mag_missing=m is None, gyr_saturated=sat)
+        g, sat = _checked_kept(P, gyr[i], P[P_GYR_RANGE], True)
+        a, asat = _checked_kept(P, acc[i], P[P_ACC_RANGE], False)
+        _step(P, S, g, a, _checked(m, P[P_MAG_RANGE], False), d, mag_missing=m is None, gyr_saturated=sat,
+              acc_saturated=asat)
         if dflag:
             S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
         out[i] = S[0:4]
@@ -995,6 +1002,7 @@ _FLAG_INTERNALS: tuple[tuple[str, int], ...] = (
     ("mag_invalid", MAG_INVALID), ("mag_missing", MAG_MISSING), ("gyr_invalid", GYR_INVALID),
     ("acc_recovery", ACC_RECOVERY), ("mag_recovery", MAG_RECOVERY), ("dt_replaced", DT_REPLACED),
     ("rest", REST), ("reinit", REINIT), ("gyr_saturated", GYR_SATURATED),
+    ("acc_saturated", ACC_SATURATED),
 )
 
 
