@@ -9,6 +9,7 @@ dependency breaks only its own command.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import logging
 import sys
@@ -81,6 +82,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     args = parser.parse_args(argv)
+    # a crash inside a native library (liblsl, the Rerun SDK, the compiled filter) prints the Python
+    # stack of every thread on stderr instead of dying without a word
+    try:
+        faulthandler.enable()
+    except (AttributeError, ValueError, OSError):  # stderr without a file descriptor (embedded, tests)
+        pass
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
