@@ -222,6 +222,22 @@ static double smooth(double x, double lo, double hi)
     return t * t * (3.0 - 2.0 * t);
 }
 
+/* eqs. 24-25 (twin of ahf._bias_step): add gk times the rate 2 q^-1 * d (vector part) of direction d
+   to the bias, each component bounded by bmax */
+static void bias_step(double *S, double qw, double qx, double qy, double qz, double dw, double dx, double dy,
+                      double dz, double gk, double bmax)
+{
+    double e[3];
+    int i;
+    e[0] = 2.0 * (qw * dx - qx * dw - qy * dz + qz * dy);
+    e[1] = 2.0 * (qw * dy + qx * dz - qy * dw - qz * dx);
+    e[2] = 2.0 * (qw * dz - qx * dy + qy * dx - qz * dw);
+    for (i = 0; i < 3; i++) {
+        double b = S[S_BIAS + i] + gk * e[i];
+        S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+    }
+}
+
 /* ---- the step (twin of ahf._step); gyr/acc/mag NULL when unusable ------------------------------- */
 
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
@@ -713,42 +729,23 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     /* ==== stage: bias from the correction (eqs. 24-25) */
     if (cont) {
         if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
-            double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / boost, e[3];
+            double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / boost;
             if (P[P_BIAS_MOTION_RATE] > 0.0) {
                 double r = (wx * wx + wy * wy + wz * wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
                 gk = gk / (1.0 + r);
             }
-            e[0] = 2.0 * (qw * cx - qx * cw - qy * cz + qz * cy);
-            e[1] = 2.0 * (qw * cy + qx * cz - qy * cw - qz * cx);
-            e[2] = 2.0 * (qw * cz - qx * cy + qy * cx - qz * cw);
-            for (i = 0; i < 3; i++) {
-                double b = S[S_BIAS + i] + gk * e[i];
-                S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
-            }
+            bias_step(S, qw, qx, qy, qz, cw, cx, cy, cz, gk, bmax);
         } else if (gn > TINY && bias_mode == 1.0 && have_nabla) {
-            double gk = P[P_ZETA] * dt / gn, e[3];
-            e[0] = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2]);
-            e[1] = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1]);
-            e[2] = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0]);
-            for (i = 0; i < 3; i++) {
-                double b = S[S_BIAS + i] + gk * e[i];
-                S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
-            }
+            bias_step(S, qw, qx, qy, qz, nabla[0], nabla[1], nabla[2], nabla[3], P[P_ZETA] * dt / gn, bmax);
         }
         S[S_FLAGS] = (double)flags;
         return;
     }
     if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !rest))) {
-        double gk, e[3];
+        double gk;
         if (bias_mode == 1.0) gk = P[P_ZETA] * dt / gn;
         else gk = P[P_BIAS_GAIN] * k;
-        e[0] = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2]);
-        e[1] = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1]);
-        e[2] = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0]);
-        for (i = 0; i < 3; i++) {
-            double b = S[S_BIAS + i] + gk * e[i];
-            S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
-        }
+        bias_step(S, qw, qx, qy, qz, nabla[0], nabla[1], nabla[2], nabla[3], gk, bmax);
     }
 
     /* ==== stage: recovery bound (flags mode) */

@@ -827,20 +827,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
             if P[P_BIAS_MOTION_RATE] > 0.0:
                 r = (wx * wx + wy * wy + wz * wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
                 gk = gk / (1.0 + r)
-            ew = 2.0 * (qw * cx - qx * cw - qy * cz + qz * cy)
-            ey_ = 2.0 * (qw * cy + qx * cz - qy * cw - qz * cx)
-            ez_ = 2.0 * (qw * cz - qx * cy + qy * cx - qz * cw)
-            for i, e in enumerate((ew, ey_, ez_)):
-                b = S[bi + i] + gk * e
-                S[bi + i] = max(-bmax, min(bmax, b))
+            _bias_step(S, qw, qx, qy, qz, cw, cx, cy, cz, gk, bmax)
         elif gn > _TINY and bias_mode == 1.0 and nabla is not None:
             gk = P[P_ZETA] * dt / gn
-            ew = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2])
-            ey_ = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1])
-            ez_ = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0])
-            for i, e in enumerate((ew, ey_, ez_)):
-                b = S[bi + i] + gk * e
-                S[bi + i] = max(-bmax, min(bmax, b))
+            _bias_step(S, qw, qx, qy, qz, *nabla, gk, bmax)
         S[S_FLAGS] = float(flags)
         return
     if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not rest)):
@@ -848,12 +838,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
             gk = P[P_ZETA] * dt / gn  # the paper: normalised direction
         else:
             gk = P[P_BIAS_GAIN] * k  # the applied correction: its rate times dt
-        ew = 2.0 * (qw * nabla[1] - qx * nabla[0] - qy * nabla[3] + qz * nabla[2])
-        ey_ = 2.0 * (qw * nabla[2] + qx * nabla[3] - qy * nabla[0] - qz * nabla[1])
-        ez_ = 2.0 * (qw * nabla[3] - qx * nabla[2] + qy * nabla[1] - qz * nabla[0])
-        for i, e in enumerate((ew, ey_, ez_)):
-            b = S[bi + i] + gk * e
-            S[bi + i] = max(-bmax, min(bmax, b))
+        _bias_step(S, qw, qx, qy, qz, *nabla, gk, bmax)
 
     # ==== stage: recovery bound (flags mode): undisturbed sensors persistently far -> re-initialise
     far = False
@@ -882,6 +867,16 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         S[S_STUCK_T] = 0.0
     S[S_FLAGS] = float(flags)
+
+
+def _bias_step(S, qw, qx, qy, qz, dw, dx, dy, dz, gk, bmax):
+    """Eqs. 24-25: add ``gk`` times the angular rate ``2 q^-1 * d`` (vector part) of the quaternion
+    direction ``d`` to the bias in ``S``, each component bounded by ``bmax`` rad/s."""
+    for i, e in enumerate((2.0 * (qw * dx - qx * dw - qy * dz + qz * dy),
+                           2.0 * (qw * dy + qx * dz - qy * dw - qz * dx),
+                           2.0 * (qw * dz - qx * dy + qy * dx - qz * dw))):
+        b = S[S_BIAS + i] + gk * e
+        S[S_BIAS + i] = max(-bmax, min(bmax, b))
 
 
 def _rotate(q, v):
