@@ -349,6 +349,9 @@ class StartupAligner:
         return self.alignment
 
 
+#: BodyTracker history in live runs, seconds: a Bluetooth link delivers in bursts of up to a second, so
+#: a live segment may lag that much and must still be waited for and paired at the pace sample's time
+LIVE_HISTORY_S = 2.0
 #: BodyTracker history in replays: one node's outputs may run several seconds of device time ahead of
 #: another's when a recording is replayed as fast as possible, and every pace sample is still paired
 REPLAY_HISTORY_S = 30.0
@@ -391,7 +394,7 @@ class BodyTracker(Sink):
     """
 
     def __init__(self, skeleton, sinks, pace_node: str | None = None, period_s: float = 1 / 30,
-                 forward: str = "+x", history_s: float = 0.5, time_base: str = "mapped",
+                 forward: str = "+x", history_s: float = LIVE_HISTORY_S, time_base: str = "mapped",
                  nodes=None, subject: str = "") -> None:
         if time_base not in ("mapped", "device"):
             raise ValueError(f"time_base must be 'mapped' or 'device', got {time_base!r}")
