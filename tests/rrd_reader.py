@@ -15,6 +15,7 @@ Rows come sorted by device time (stable). Quaternions are stored as float32 by R
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,11 @@ class RrdContents:
         self.path = Path(path)
         self._temporal: dict[str, dict[str, list[tuple[np.ndarray, pa.Array]]]] = {}
         self._static: dict[str, dict[str, list]] = {}
-        for chunk in RrdReader(str(self.path)).stream().to_chunks():
+        with warnings.catch_warnings():
+            # files saved without a chunk manifest (the default) are scanned whole: expected here
+            warnings.filterwarnings("ignore", message="RRD file has no footer/manifest")
+            reader = RrdReader(str(self.path))
+        for chunk in reader.stream().to_chunks():
             rb = chunk.to_record_batch()
             entity = str(chunk.entity_path)
             comps = [n for n in rb.schema.names if ":" in n and not n.startswith("rerun.controls")]

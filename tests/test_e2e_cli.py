@@ -57,12 +57,13 @@ def sigterm_run(tmp_path_factory):
 
 
 def test_sigterm_leaves_complete_files(sigterm_run):
-    from tests.rrd_reader import has_footer, read_rrd
+    from hmcs_daemon.sinks.rerun.rrd import verify_rrd
+    from tests.rrd_reader import read_rrd
 
     tmp, rc, err = sigterm_run
     assert rc == 0, err
     assert "open it with: rerun" in err
-    assert has_footer(tmp / "live.rrd")
+    assert verify_rrd(tmp / "live.rrd") is None  # complete: every message reads back
     orient = read_rrd(tmp / "live.rrd").orientations()
     assert sorted(orient) == ["forearm", "upper_arm"]
     for node in ("upper_arm", "forearm"):

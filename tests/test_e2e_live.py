@@ -107,7 +107,8 @@ def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
     """Every node's orientation, read back from the .rrd, against the simulator's truth over the whole
     run after the convergence window: the arm swings for about 25 s of it."""
     from hmcs_daemon.sinks.rerun import RerunSink
-    from tests.rrd_reader import has_footer, read_rrd
+    from hmcs_daemon.sinks.rerun.rrd import verify_rrd
+    from tests.rrd_reader import read_rrd
 
     cfg = make_config(tmp_path)
     rrd_path = tmp_path / "e2e.rrd"
@@ -118,7 +119,7 @@ def test_three_nodes_fused_saved_to_rrd_match_truth(tmp_path):
     wait_until(lambda: all(device_span(lst, n.name) >= 32.0 for n in cfg.nodes), "32 s of data from every node")
     sup.stop()
     server.stop()
-    assert has_footer(rrd_path)
+    assert verify_rrd(rrd_path) is None  # complete: every message reads back
     got = read_rrd(rrd_path).orientations()
     assert sorted(got) == sorted(n.name for n in cfg.nodes)
     for n, (_, _, _, scenario) in zip(cfg.nodes, NODES):

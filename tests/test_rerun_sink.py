@@ -169,16 +169,17 @@ def test_skeleton_and_joint_angles_are_logged(recording):
     np.testing.assert_allclose(flex, [a["elbow_flexion"] for a in recording["angles"]], rtol=1e-6)
 
 
-def test_static_world_and_footer(recording):
+def test_static_world_and_no_footer(recording):
     rrd = read_rrd(recording["path"])
     assert "ViewCoordinates:xyz" in rrd.static("/world")
     box = rrd.static("/world/nodes/forearm")
     assert "Boxes3D:half_sizes" in box
     t, pos = read_rrd(recording["path"]).array("/world/nodes/forearm", "Transform3D:translation")
     assert pos.shape == (recording["n"], 3) and np.all(pos == pos[0])
-    assert has_footer(recording["path"])
+    assert not has_footer(recording["path"])  # by default no manifest of every chunk (flat memory)
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer/manifest")
 def test_blueprint_goes_with_the_file(recording):
     from rerun.chunk import RrdReader
 
@@ -296,13 +297,13 @@ def test_rows_without_a_finite_device_time_are_dropped_and_counted(tmp_path):
 def test_close_is_idempotent_and_writes_the_footer(tmp_path):
     path = tmp_path / "c.rrd"
     rng = np.random.default_rng(2)
-    sink = RerunSink(save=path, blueprint=False)
+    sink = RerunSink(save=path, blueprint=False, file_manifest=True)
     q = _random_quaternions(rng, 10)
     for i in range(10):
         sink.handle(_output("upper_arm", i, 0.01 * i, q[i], rng))
     sink.close()
     sink.close()
-    assert has_footer(path)
+    assert has_footer(path) and not sink.failed
     size = path.stat().st_size
     sink.handle(_output("upper_arm", 11, 0.11, q[0], rng))  # after close: dropped, no error
     sink.close()
@@ -355,16 +356,16 @@ def test_a_file_cut_short_is_not_reported_as_saved(tmp_path, monkeypatch):
         sink.handle(o)
     real = rrd_check.verify_rrd
 
-    def cut_then_verify(p):
+    def cut_then_verify(p, **kwargs):
         data = p.read_bytes()
         p.write_bytes(data[: len(data) // 2])  # what a disk that filled up mid-run leaves
-        return real(p)
+        return real(p, **kwargs)
 
     monkeypatch.setattr("hmcs_daemon.sinks.rerun.sink.verify_rrd", cut_then_verify)
     sink.close()
     assert sink.failed
     (line,) = sink.summary()
-    assert "incomplete" in line and "no footer" in line and not line.startswith("saved")
+    assert "incomplete" in line and "cut short" in line and not line.startswith("saved")
     assert real(path) is not None
 
 

@@ -22,7 +22,10 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
   (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
   orientation returned: at most the output's period later, 1 s for a file, 50 ms for a live view).
 - the .rrd's size per node-minute.
-- ``--soak``: the resident memory every 10 s, its change after the first minute.
+- ``--soak``: the resident memory every ``--rss-every`` seconds (10 s), printed and, with ``--rss-log
+  FILE``, appended to FILE as it goes (elapsed s, RSS MiB, 1-minute load average, rows the Rerun file
+  output wrote, its chunks so far); its change after the first minute. ``--file-manifest`` saves with
+  the SDK's chunk manifest in the footer, whose memory grows with every chunk (the default is without).
 Targets: 17 nodes saving under 10 % of one core, without Rerun under 5 %, 100 nodes under 50 % with
 no frame lost, p99 of arrival to handed to sinks under 10 ms, at most 1.2 MB per node-minute.
 """
@@ -210,7 +213,11 @@ def main(argv=None) -> int:
     p.add_argument("--subjects", type=int, default=1, help="spread the nodes over this many subjects (paths)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
     p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
-    p.add_argument("--soak", action="store_true", help="report resident memory every 10 s (use a long --duration)")
+    p.add_argument("--soak", action="store_true", help="report resident memory as it goes (use a long --duration)")
+    p.add_argument("--rss-every", type=float, default=10.0, help="seconds between two memory samples (default 10)")
+    p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
+    p.add_argument("--file-manifest", action="store_true",
+                   help="save with the chunk manifest in the footer (memory grows by about 0.8 KiB per chunk)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)
@@ -252,7 +259,7 @@ def main(argv=None) -> int:
             else:
                 tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
                 rrd = Path(tmp.name) / "bench.rrd"
-            sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout))
+            sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout, file_manifest=args.file_manifest))
         else:
             sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
@@ -280,8 +287,24 @@ def main(argv=None) -> int:
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
     cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
     lat_all = LatencyHistogram()
-    rss: list[tuple[float, float]] = [(0.0, rss_mib())]
-    next_rss = 10.0
+    rss: list[tuple[float, float]] = []
+    next_rss = args.rss_every
+    rss_log = open(args.rss_log, "a", buffering=1) if args.rss_log else None
+    if rss_log is not None:
+        rss_log.write(f"# bench_load --nodes {args.nodes} --rerun {args.rerun} --duration {args.duration:g}"
+                      f"{' --file-manifest' if args.file_manifest else ''}; started {time.strftime('%Y-%m-%d %H:%M:%S')}\n"
+                      "# elapsed_s rss_mib loadavg_1min rerun_rows_written rerun_chunks\n")
+
+    def sample(el: float) -> None:
+        rss.append((el, rss_mib()))
+        if args.soak:
+            print(f"  soak: {el:7.0f} s  RSS {rss[-1][1]:.1f} MiB", flush=True)
+        if rss_log is not None:
+            st = sinks[0].file.stats() if sinks and getattr(sinks[0], "file", None) is not None else {}
+            rss_log.write(f"{el:.0f} {rss[-1][1]:.1f} {os.getloadavg()[0]:.2f} {st.get('written', '-')} "
+                          f"{st.get('chunks', '-')}\n")
+
+    sample(0.0)
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         for nh in sup.node_health.values():
@@ -291,10 +314,8 @@ def main(argv=None) -> int:
             lat_all.add(batch)
         el = time.monotonic() - w0
         if el >= next_rss:
-            rss.append((el, rss_mib()))
-            next_rss += 10.0
-            if args.soak:
-                print(f"  soak: {el:7.0f} s  RSS {rss[-1][1]:.1f} MiB", flush=True)
+            sample(el)
+            next_rss += args.rss_every
     wall = time.monotonic() - w0
     cpu1, th1 = proc_cpu(), thread_cpu()
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
@@ -364,6 +385,12 @@ def main(argv=None) -> int:
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }
+    if rss_log is not None:
+        rss_log.write(f"# end: lost {lost}, queue drops {drops}, crc errors {crc}, unsent {unsent}, behind {behind}, "
+                      f"Rerun rows not written {rr_stats.get('dropped')}, cpu {cpu * 100:.1f} %, "
+                      f"load average {load0[0]:.2f} -> {load1[0]:.2f}, "
+                      f"MB per node-minute {'-' if per_nm is None else f'{per_nm:.3f}'}\n")
+        rss_log.close()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / f"bench_load-{args.nodes}-{args.rerun}{'-soak' if args.soak else ''}.json"

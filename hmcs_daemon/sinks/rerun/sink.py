@@ -3,7 +3,11 @@ recording stream (:class:`~hmcs_daemon.sinks.rerun.output.StreamOutput`), watche
 at the end what was delivered and what was not.
 
 - A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (5 s): each chunk
-  costs the same CPU whatever its rows, and bigger chunks make a smaller file.
+  costs the same CPU whatever its rows, and bigger chunks make a smaller file. The file has no chunk
+  manifest in its footer by default (``file_manifest``): to write one at the end, the SDK keeps about
+  0.7-0.9 KiB of memory per chunk for the whole run (17 nodes: about 2 900 chunks and 2.5 MiB a minute,
+  150 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
+  manifest afterwards (see ``docs/rerun.md``).
 - A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
   other series every ``live_series_period`` (1 s); a full queue sheds rows (counted, not a failure).
 - ``connect``: the URL is checked at start (:class:`~hmcs_daemon.sinks.rerun.viewer.ViewerUnreachable`),
@@ -64,6 +68,9 @@ class RerunSink(Sink):
     :param live_series_period: seconds between two writes of the other series to a viewer.
     :param capacity: rows each output's queue holds at most (200 000: about 2 minutes of 17 nodes).
     :param flush_timeout: seconds the final flush of each output may take.
+    :param file_manifest: end a file with the manifest of every chunk (``FileSink(write_footer=True)``):
+        faster random access for readers, but memory that grows by about 0.8 KiB per chunk until the
+        file is closed. Default off (see the module text); the file is complete and readable either way.
     :param recording_id: the Rerun recording id (several hosts sharing one recording); default: new.
     :param neutral: node -> ``(q_neutral, forward)`` of its body segment, for Euler angles that read
         0 / 0 / 0 in the N-pose (:class:`~hmcs_daemon.sinks.rerun.entities.EntityWriter`).
@@ -94,6 +101,7 @@ class RerunSink(Sink):
         live_series_period: float = 1.0,
         capacity: int = 200_000,
         flush_timeout: float = 2.0,
+        file_manifest: bool = False,
         recording_id: str | None = None,
         neutral: dict[str, tuple[np.ndarray, Any]] | None = None,
         joints: dict[str | None, Sequence[str]] | None = None,
@@ -129,6 +137,7 @@ class RerunSink(Sink):
         self._file_period = float(file_period)
         self._capacity = int(capacity)
         self._flush_timeout = float(flush_timeout)
+        self.file_manifest = bool(file_manifest)
         self._bp_sent: dict[int, tuple] = {}
         self._bp_first = time.monotonic()
         self._closed = False
@@ -241,7 +250,9 @@ class RerunSink(Sink):
         import rerun as rr
 
         rec = self._new_stream()
-        rec.set_sinks(rr.FileSink(str(path)), default_blueprint=self._default_blueprint())
+        # without the footer's manifest the SDK keeps nothing per chunk: memory stays flat (module text)
+        rec.set_sinks(rr.FileSink(str(path), write_footer=self.file_manifest),
+                      default_blueprint=self._default_blueprint())
         return rec
 
     def _open_live(self) -> Any:
@@ -421,7 +432,7 @@ class RerunSink(Sink):
             o.close(timeout)
         for o in self.outputs:
             if o.path is not None and o.failed is None:
-                self._verified[o.path] = why = verify_rrd(o.path)
+                self._verified[o.path] = why = verify_rrd(o.path, footer=self.file_manifest)
                 if why is not None:
                     log.error("the Rerun file %s is incomplete: %s", o.path, why)
 
