@@ -217,7 +217,7 @@ def main(argv=None) -> int:
     p.add_argument("--rss-every", type=float, default=10.0, help="seconds between two memory samples (default 10)")
     p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
     p.add_argument("--file-manifest", action="store_true",
-                   help="save with the chunk manifest in the footer (memory grows by about 0.8 KiB per chunk)")
+                   help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)

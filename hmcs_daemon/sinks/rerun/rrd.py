@@ -23,8 +23,9 @@ def has_footer(path: str | os.PathLike) -> bool:
 def verify_rrd(path: str | os.PathLike, *, footer: bool = False) -> str | None:
     """``None`` when ``path`` is a complete ``.rrd`` that reads back; else the reason in a few words.
 
-    Every message of the file is walked (the reader's scan of the message headers: about 0.1 s for
-    80 MB), so a file whose last message was cut short (a disk that filled up, a killed process) fails.
+    Every message of the file is walked (the reader's scan of the message frames, not their payloads:
+    about 0.1 s for 80 MB), so a file whose last message was cut short (a disk that filled up, a killed
+    process) fails.
     :param footer: the file was written with a footer (``write_footer=True``): a missing one fails too.
         Without a footer, a file that lost exactly its last whole messages cannot be told from a
         complete one; the rows it holds are all intact.

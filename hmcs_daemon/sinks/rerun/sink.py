@@ -5,7 +5,7 @@ at the end what was delivered and what was not.
 - A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (5 s): each chunk
   costs the same CPU whatever its rows, and bigger chunks make a smaller file. The file has no chunk
   manifest in its footer by default (``file_manifest``): to write one at the end, the SDK keeps about
-  0.7-0.9 KiB of memory per chunk for the whole run (17 nodes: about 2 900 chunks and 2.5 MiB a minute,
+  1 KiB of memory per chunk for the whole run (17 nodes: about 2 900 chunks and 2.5 MiB a minute,
   150 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
   manifest afterwards (see ``docs/rerun.md``).
 - A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
@@ -69,7 +69,7 @@ class RerunSink(Sink):
     :param capacity: rows each output's queue holds at most (200 000: about 2 minutes of 17 nodes).
     :param flush_timeout: seconds the final flush of each output may take.
     :param file_manifest: end a file with the manifest of every chunk (``FileSink(write_footer=True)``):
-        faster random access for readers, but memory that grows by about 0.8 KiB per chunk until the
+        faster random access for readers, but memory that grows by about 1 KiB per chunk until the
         file is closed. Default off (see the module text); the file is complete and readable either way.
     :param recording_id: the Rerun recording id (several hosts sharing one recording); default: new.
     :param neutral: node -> ``(q_neutral, forward)`` of its body segment, for Euler angles that read
