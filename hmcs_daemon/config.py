@@ -103,6 +103,8 @@ class RerunConfig:
     ``serve_port`` that viewers connect to) or ``off``. ``save`` is also written alongside the
     other modes when set. ``diagnostics_every``: write the filter internals and raw sensor series of
     every k-th sample only (default 2; orientations, Euler and joint angles are never thinned).
+    ``file_manifest``: end a saved file with the manifest of every chunk (faster random access for
+    readers, but memory that grows by about 1 KiB per chunk for the whole run; default off).
     """
 
     mode: str = "auto"
@@ -113,6 +115,7 @@ class RerunConfig:
     #: a recording id shared by the daemons of several hosts logging into one viewer or collector;
     #: ``""``: a new recording per run
     recording_id: str = ""
+    file_manifest: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -744,7 +747,8 @@ class _Validator:
     def outputs(self, raw: Any) -> OutputsConfig:
         self.table(raw, "outputs", ("rerun", "csv", "recorder", "lsl", "export", "vmc"))
         rr = self.table(raw.get("rerun", {}), "outputs.rerun", ("mode", "connect", "save", "serve_port",
-                                                                 "diagnostics_every", "recording_id"))
+                                                                 "diagnostics_every", "recording_id",
+                                                                 "file_manifest"))
         mode = self.string(rr, "mode", "outputs.rerun.mode", default="auto")
         if mode not in RERUN_MODES:
             raise self.fail("outputs.rerun.mode", f"one of {', '.join(RERUN_MODES)}", mode)
@@ -780,7 +784,8 @@ class _Validator:
                                      "outputs.recorder.dir")
         return OutputsConfig(
             rerun=RerunConfig(mode=mode, connect=connect, save=save, serve_port=port, diagnostics_every=every,
-                              recording_id=recording_id),
+                              recording_id=recording_id,
+                              file_manifest=self.boolean(rr, "file_manifest", "outputs.rerun.file_manifest", False)),
             csv=CsvConfig(dir=csv_dir),
             recorder=RecorderConfig(enabled=self.boolean(rec, "enabled", "outputs.recorder.enabled", False),
                                     dir=rec_dir),

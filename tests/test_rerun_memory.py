@@ -76,3 +76,15 @@ def test_the_memory_probe_runs(tmp_path):
     lines = [ln for ln in r.stdout.splitlines() if "min  RSS" in ln]
     assert len(lines) == 1 and "chunks" in lines[0], r.stdout
     assert "after disconnect RSS" in r.stdout
+
+
+def test_the_config_key_file_manifest():
+    from hmcs_daemon import config
+
+    base = '[[nodes]]\nname = "a"\ntransport = "sim://node?scenario=static"\n'
+    assert config.loads(base, source="<t>").outputs.rerun.file_manifest is False
+    on = config.loads(base + "[outputs.rerun]\nfile_manifest = true\n", source="<t>")
+    assert on.outputs.rerun.file_manifest is True
+    with pytest.raises(config.ConfigError) as err:
+        config.loads(base + '[outputs.rerun]\nfile_manifest = "yes"\n', source="<t>")
+    assert "outputs.rerun.file_manifest" in str(err.value)

@@ -163,6 +163,7 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
             rr_sink = RerunSink(plan, nodes=[n.name for n in cfg.nodes], bones=all_bones(trackers),
                                 layout=EntityLayout(host=prefix_host or None, subjects=subjects), replay=replay,
                                 diagnostics_every=cfg.outputs.rerun.diagnostics_every,
+                                file_manifest=cfg.outputs.rerun.file_manifest,
                                 neutral=neutral_poses(cfg), joints=joint_names(cfg),
                                 recording_id=recording_id or None)
         except ViewerUnreachable as e:
