@@ -88,3 +88,25 @@ def test_the_config_key_file_manifest():
     with pytest.raises(config.ConfigError) as err:
         config.loads(base + '[outputs.rerun]\nfile_manifest = "yes"\n', source="<t>")
     assert "outputs.rerun.file_manifest" in str(err.value)
+
+
+def test_saving_prints_no_sdk_warning_about_the_missing_manifest(tmp_path):
+    """The SDK warns once per file written without manifest; the daemon does so on purpose and quiets
+    that one warning (unless RUST_LOG is set), and nothing else."""
+    import os
+
+    code = ("from hmcs_daemon.sinks.rerun import RerunSink\n"
+            "from tests.test_rerun_sink import _rows\n"
+            "s = RerunSink(save='q.rrd', blueprint=False, file_period=0.01)\n"
+            "[s.handle(o) for o in _rows(20)]\n"
+            "s.close()\n"
+            "assert not s.failed\n")
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    env["PYTHONPATH"] = str(REPO)
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "write_footer" not in r.stderr and "manifest" not in r.stderr, r.stderr
+    env["RUST_LOG"] = "warn"  # the user's own filter wins
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "write_footer=false" in r.stderr

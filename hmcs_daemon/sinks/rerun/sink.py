@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
+import sys
 import threading
 import time
 import uuid
@@ -38,6 +40,12 @@ from hmcs_daemon.sinks.rerun.rrd import verify_rrd
 from hmcs_daemon.sinks.rerun.viewer import check_endpoint, endpoint_of, grpc_url, port_open, spawn_viewer
 
 log = logging.getLogger(__name__)
+
+#: the SDK's log filter when the user set none: warnings and errors, as the SDK shows by default, but
+#: not the one warning a file output without manifest (on purpose, see the module text) gets from it
+RUST_LOG_DEFAULT = "warn,re_log_encoding::rrd::file_sink=error"
+if "rerun_bindings" not in sys.modules:  # the SDK reads RUST_LOG once, when it is first imported
+    os.environ.setdefault("RUST_LOG", RUST_LOG_DEFAULT)
 
 #: seconds between two checks that the viewer still answers; lost after two failed checks
 WATCH_PERIOD_S = 0.5
