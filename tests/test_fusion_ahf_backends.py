@@ -103,3 +103,38 @@ def test_simulated_motion_agrees(scenario, kw):
         qc = c.update_batch(trace.gyr, trace.acc, trace.mag)
         assert np.abs(qp - qc).max() < 1e-9
         _assert_same_state(p, c)
+
+
+def _states(backend, kw, gyr, acc, mag, dt):
+    """q and the full state after every sample from the batch entry point of one backend."""
+    f = ahf.AdaptiveHybridFilter(backend=backend, **kw)
+    out = np.empty((gyr.shape[0], 4))
+    states = np.empty((gyr.shape[0], ahf.N_STATE))
+    f._batchfn(f._pp, f._s, gyr, acc, mag, dt, out, states)
+    return out, states
+
+
+# the saturation limits of a node with +-250 deg/s, +-2 g (the simulator's default node)
+_NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_range=800.0)
+
+
+@pytest.mark.parametrize("kw", [{}, dict(continuous=False), dict(ahf.PAPER_PARAMETERS), _NODE_RANGES,
+                                dict(continuous=False, **_NODE_RANGES),
+                                dict(continuous=False, decouple_heading=False, bias_mode="adaptive",
+                                     reinit_angle=5.0, recovery_time=0.2),
+                                dict(gyr_average=True, lambda_errors="reference", mag_consistency=10.0)])
+def test_states_bit_identical(kw):
+    """Every state value after every sample is the same double in both backends (not merely close):
+    garbage input (invalid, saturated, 6-axis samples, bad dt) then simulated motion."""
+    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    gyr, acc, mag, dt = _garbage_input(2000, np.random.default_rng(4))
+    trace = next(iter(scenarios.simulate("sudden", duration=20.0, seed=5).nodes.values()))
+    gyr = np.vstack((gyr, trace.gyr))
+    acc = np.vstack((acc, trace.acc))
+    mag = np.vstack((mag, trace.mag))
+    dt = np.concatenate((dt, np.full(trace.gyr.shape[0], np.nan)))
+    qp, sp = _states("python", kw, gyr, acc, mag, dt)
+    qc, sc = _states("c", kw, gyr, acc, mag, dt)
+    assert qp.tobytes() == qc.tobytes()
+    bad = np.flatnonzero(np.any(sp.view(np.int64) != sc.view(np.int64), axis=1))
+    assert bad.size == 0, f"states differ from sample {bad[:1]}"

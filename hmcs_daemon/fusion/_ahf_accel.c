@@ -238,154 +238,202 @@ static void bias_step(double *S, double qw, double qx, double qy, double qz, dou
     }
 }
 
-/* ---- the step (twin of ahf._step); gyr/acc/mag NULL when unusable ------------------------------- */
+/* ---- the step (twin of ahf._step): one function per stage, in the order of docs/ahf.md ---------- */
 
-static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
-                     double dt, int mag_missing, int gyr_saturated, int acc_saturated)
+static const double UP[3] = {0.0, 0.0, 1.0};  /* gravity reference of eq. 6: earth Up */
+
+/* what one step's stages hand on to the later ones (twin of ahf._StepValues; this sample's locals,
+   the state is S). Each stage sets the fields listed under it on every path it takes. */
+struct step_values {
+    /* the sample (step_values_init): readings (NULL when unusable), dt resolved, mode switches */
+    const double *gyr, *acc, *mag;
+    double dt, g0;
+    int gyr_saturated, flags, cont, fixed_ref, reject;
+    double an, ah[3], mn, mh[3];  /* norms and unit vectors of acc and mag (0 without the reading) */
+    /* disturbance */
+    int acc_dist, have_ref, dip_ok, acc_use, mag_use;
+    double w_raw, m_up, norm_dev, dip_dev, w_mag;
+    /* rest */
+    int rest;
+    double w_rest;
+    /* predict */
+    double q[4], wx, wy, wz, dw, dx, dy, dz;
+    /* inclination reading (ag valid when have_ag, lpv when have_lpv) */
+    int have_ag, lp_on, have_lpv;
+    double ag[3], lp_norm, fa[3], w_acc, lpv[3], w_lp;
+    /* errors and weights (z_m valid with a field and a reference) */
+    int have_mlp;
+    double heading_err, h_lp, dev_m, z_m[3], lam;
+    /* Gauss-Newton direction (valid when have_nabla) */
+    int have_nabla;
+    double nabla[4];
+    /* recovery level */
+    double boost;
+    /* correction */
+    double cw, cx, cy, cz, gn, k;
+};
+
+static inline void step_values_init(struct step_values *x, const double *P, const double *gyr,
+                                    const double *acc, const double *mag, double dt, int mag_missing,
+                                    int gyr_saturated, int acc_saturated)
 {
-    static const double z_a[3] = {0.0, 0.0, 1.0};
-    int flags = 0;
-    int fixed_ref = P[P_MAG_REF_FIXED] != 0.0, cont = P[P_CONTINUOUS] != 0.0;
-    double an = 0, ah[3] = {0, 0, 0}, mn = 0, mh[3] = {0, 0, 0}, q[4];
-    int reject, acc_dist, mag_dist, have_ref, dip_ok, acc_use, mag_use, rest, decouple, far, i;
-    double g0, m_up = 0.0, bias_mode, bmax, qw, qx, qy, qz, dw, dx, dy, dz;
-    double acc_err = 0.0, mag_err = 0.0, fa[3], heading_err = 0.0, z_m[3] = {0, 0, 0};
-    double rho_a, rho_m, nabla[4] = {0, 0, 0, 0}, lam, cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
-    int have_nabla = 0, by_estimate;
-    double norm_dev = 0.0, dip_dev = 0.0, ag[3] = {0, 0, 0};
-    int lp_on, have_ag = 0;
-    double lp_norm = 0.0;
-    double nw, nx, ny, nz, n;
-    double w_raw = 0.0, w_mag, w_rest = 0.0, w_acc, wx = 0.0, wy = 0.0, wz = 0.0, boost = 1.0;
-    double lpv[3] = {0, 0, 0}, w_lp = 0.0, h_lp = 0.0, dev_m = 0.0;
-    int have_lpv = 0, have_mlp = 0;
-
+    int flags = 0, i;
+    /* the vectors a stage may leave unset start at zero, as the norms do without their reading */
+    x->an = x->mn = 0.0;
+    for (i = 0; i < 3; i++) x->ah[i] = x->mh[i] = x->ag[i] = x->lpv[i] = x->z_m[i] = 0.0;
+    for (i = 0; i < 4; i++) x->nabla[i] = 0.0;
     if (!acc) flags |= ACC_INVALID;
     if (!mag) flags |= mag_missing ? MAG_MISSING : MAG_INVALID;
     if (!gyr) flags |= GYR_INVALID;
     else if (gyr_saturated) flags |= GYR_SATURATED;
     if (acc && acc_saturated) flags |= ACC_SATURATED;
-
+    x->gyr = gyr; x->acc = acc; x->mag = mag; x->dt = dt; x->gyr_saturated = gyr_saturated;
+    x->flags = flags;
+    x->cont = P[P_CONTINUOUS] != 0.0;
+    x->fixed_ref = P[P_MAG_REF_FIXED] != 0.0;
+    x->reject = P[P_REJECT] != 0.0;
+    x->g0 = P[P_GRAVITY];
     if (acc) {
-        an = sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]);
-        ah[0] = acc[0] / an; ah[1] = acc[1] / an; ah[2] = acc[2] / an;
+        x->an = sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]);
+        x->ah[0] = acc[0] / x->an; x->ah[1] = acc[1] / x->an; x->ah[2] = acc[2] / x->an;
     }
     if (mag) {
-        mn = sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2]);
-        mh[0] = mag[0] / mn; mh[1] = mag[1] / mn; mh[2] = mag[2] / mn;
+        x->mn = sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2]);
+        x->mh[0] = mag[0] / x->mn; x->mh[1] = mag[1] / x->mn; x->mh[2] = mag[2] / x->mn;
     }
+}
 
-    /* ==== stage: initialisation from the first accelerometer (+ magnetometer) sample */
-    if (S[S_INIT] == 0.0) {
-        if (acc) {
-            from_acc_mag(ah[0], ah[1], ah[2], mag, S);
-            if (mag && !fixed_ref) {
-                S[S_REF_NORM] = mn;
-                S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
-                flags |= MAG_REF_SET;
-            }
-            S[S_INIT] = 1.0;
-            S[S_ERR_LP] = 0.0;
-            S[S_LAMBDA] = P[P_LAM_MAX];
-            S[S_ERR_LP_A] = 0.0;
-            S[S_LAMBDA_A] = P[P_LAM_MAX];
-            S[S_BOOST] = cont ? 1.0 : 0.0;
-            flags |= REINIT;
-        }
-        S[S_FLAGS] = (double)flags;
-        return;
-    }
-
-    reject = P[P_REJECT] != 0.0;
-    g0 = P[P_GRAVITY];
-
-    /* ==== stage: disturbance */
-    acc_dist = 0;
-    if (acc) {
-        acc_dist = fabs(an - g0) > P[P_ACC_TOL] * g0;
-        if (cont) w_raw = reject ? 1.0 - smooth(fabs(an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) : 1.0;
-    }
-    if (mag && S[S_REF_NORM] == 0.0 && acc && !acc_dist) {
-        S[S_REF_NORM] = mn;
+/* initialisation: orientation and field reference from the first accelerometer (+ field) sample */
+static inline void stage_initialise(const double *P, double *S, struct step_values *x)
+{
+    const double *ah = x->ah, *mh = x->mh;
+    if (!x->acc) return;
+    from_acc_mag(ah[0], ah[1], ah[2], x->mag, S + S_Q);
+    if (x->mag && !x->fixed_ref) {
+        S[S_REF_NORM] = x->mn;
         S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
-        from_acc_mag(ah[0], ah[1], ah[2], mag, S);
-        flags |= MAG_REF_SET | REINIT;
+        x->flags |= MAG_REF_SET;
     }
-    have_ref = S[S_REF_NORM] > 0.0;
-    mag_dist = 0;
-    dip_ok = acc && (cont || !acc_dist);
-    if (dip_ok && mag) m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
-    if (mag && have_ref) {
-        norm_dev = fabs(mn / S[S_REF_NORM] - 1.0);
-        mag_dist = norm_dev > P[P_MAG_NORM_TOL];
-        if (dip_ok) {
-            dip_dev = fabs(asin(clip(m_up, -1.0, 1.0)) - asin(clip(S[S_REF_UP], -1.0, 1.0)));
-            mag_dist = mag_dist || dip_dev > P[P_MAG_DIP_TOL];
+    S[S_INIT] = 1.0;
+    S[S_ERR_LP] = 0.0;
+    S[S_LAMBDA] = P[P_LAM_MAX];
+    S[S_ERR_LP_A] = 0.0;
+    S[S_LAMBDA_A] = P[P_LAM_MAX];
+    S[S_BOOST] = x->cont ? 1.0 : 0.0;
+    x->flags |= REINIT;
+}
+
+/* disturbance, both modes: accelerometer norm vs g, field norm and dip vs the reference */
+static inline void stage_disturbance(const double *P, double *S, struct step_values *x)
+{
+    const double *acc = x->acc, *mag = x->mag, *ah = x->ah, *mh = x->mh;
+    double g0 = x->g0;
+    x->acc_dist = 0;
+    x->w_raw = 0.0;
+    if (acc) {
+        x->acc_dist = fabs(x->an - g0) > P[P_ACC_TOL] * g0;
+        if (x->cont)
+            x->w_raw = x->reject ? 1.0 - smooth(fabs(x->an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) : 1.0;
+    }
+    if (mag && S[S_REF_NORM] == 0.0 && acc && !x->acc_dist) {
+        S[S_REF_NORM] = x->mn;
+        S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
+        from_acc_mag(ah[0], ah[1], ah[2], mag, S + S_Q);
+        x->flags |= MAG_REF_SET | REINIT;
+    }
+    x->have_ref = S[S_REF_NORM] > 0.0;
+    x->dip_ok = acc && (x->cont || !x->acc_dist);
+    x->m_up = 0.0;
+    if (x->dip_ok && mag) x->m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2];
+    x->norm_dev = 0.0;
+    x->dip_dev = 0.0;
+    if (mag && x->have_ref) {
+        x->norm_dev = fabs(x->mn / S[S_REF_NORM] - 1.0);
+        if (x->dip_ok)
+            x->dip_dev = fabs(asin(clip(x->m_up, -1.0, 1.0)) - asin(clip(S[S_REF_UP], -1.0, 1.0)));
+    }
+    x->acc_use = acc != NULL;
+    x->mag_use = mag && x->have_ref;
+    x->w_mag = x->mag_use ? 1.0 : 0.0;
+}
+
+/* disturbance, continuous mode: the field's smooth weight, its persistence off the reference, the
+   reference learned or moved to a field that stayed off it */
+static inline void stage_disturbance_continuous(const double *P, double *S, struct step_values *x)
+{
+    double w_raw = x->w_raw, dt = x->dt;
+    if (x->mag_use && x->reject)
+        x->w_mag = (1.0 - smooth(x->norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
+                   * (1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]));
+    if (w_raw < 0.5 && x->acc) x->flags |= ACC_REJECTED;
+    if (x->mag_use) {
+        double kd = dmin(1.0, dt / P[P_RECOVERY]), w_mag = x->w_mag;
+        if (w_mag < 0.5) x->flags |= MAG_REJECTED;
+        S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST]);
+        if (x->dip_ok && !x->fixed_ref) {
+            double k_new = kd * smooth(S[S_MAG_DIST], 0.6, 0.8), kr;
+            if (k_new > 0.5 * kd) x->flags |= MAG_RECOVERY;
+            kr = dmin(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new;
+            if (kr > 0.0) {
+                S[S_REF_NORM] += kr * (x->mn - S[S_REF_NORM]);
+                S[S_REF_UP] += kr * (x->m_up - S[S_REF_UP]);
+                if (k_new > 0.5 * kd) x->flags |= MAG_REF_SET;
+            }
         }
     }
+}
 
-    acc_use = acc != NULL;
-    mag_use = mag && have_ref;
-    w_mag = mag_use ? 1.0 : 0.0;
-    if (cont) {
-        if (mag_use && reject)
-            w_mag = (1.0 - smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
-                    * (1.0 - w_raw * smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]));
-        if (w_raw < 0.5 && acc) flags |= ACC_REJECTED;
-        if (mag_use) {
-            double kd = dmin(1.0, dt / P[P_RECOVERY]);
-            if (w_mag < 0.5) flags |= MAG_REJECTED;
-            S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST]);
-            if (dip_ok && !fixed_ref) {
-                double k_new = kd * smooth(S[S_MAG_DIST], 0.6, 0.8), kr;
-                if (k_new > 0.5 * kd) flags |= MAG_RECOVERY;
-                kr = dmin(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new;
-                if (kr > 0.0) {
-                    S[S_REF_NORM] += kr * (mn - S[S_REF_NORM]);
-                    S[S_REF_UP] += kr * (m_up - S[S_REF_UP]);
-                    if (k_new > 0.5 * kd) flags |= MAG_REF_SET;
-                }
-            }
+/* disturbance, flags mode: rejection timers, a field disturbed for recovery_time becomes the reference */
+static inline void stage_disturbance_flags(const double *P, double *S, struct step_values *x)
+{
+    double dt = x->dt;
+    int reject = x->reject, mag_dist = 0;
+    if (x->mag && x->have_ref) {
+        mag_dist = x->norm_dev > P[P_MAG_NORM_TOL];
+        if (x->dip_ok) mag_dist = mag_dist || x->dip_dev > P[P_MAG_DIP_TOL];
+    }
+    if (x->acc_dist && reject) {
+        S[S_ACC_T] += dt;
+        if (S[S_ACC_T] > P[P_RECOVERY]) {
+            x->flags |= ACC_RECOVERY;
+        } else {
+            x->acc_use = 0;
+            x->flags |= ACC_REJECTED;
         }
     } else {
-        if (acc_dist && reject) {
-            S[S_ACC_T] += dt;
-            if (S[S_ACC_T] > P[P_RECOVERY]) {
-                flags |= ACC_RECOVERY;
-            } else {
-                acc_use = 0;
-                flags |= ACC_REJECTED;
+        S[S_ACC_T] = 0.0;
+    }
+    if (mag_dist && reject) {
+        S[S_MAG_T] += dt;
+        if (S[S_MAG_T] > P[P_RECOVERY]) {
+            x->flags |= MAG_RECOVERY;
+            if (!x->fixed_ref && x->dip_ok) {
+                S[S_REF_NORM] = x->mn;
+                S[S_REF_UP] = x->m_up;
+                S[S_MAG_T] = 0.0;
+                x->flags |= MAG_REF_SET;
             }
         } else {
-            S[S_ACC_T] = 0.0;
+            x->mag_use = 0;
+            x->w_mag = 0.0;
+            x->flags |= MAG_REJECTED;
         }
-        if (mag_dist && reject) {
-            S[S_MAG_T] += dt;
-            if (S[S_MAG_T] > P[P_RECOVERY]) {
-                flags |= MAG_RECOVERY;
-                if (!fixed_ref && dip_ok) {
-                    S[S_REF_NORM] = mn;
-                    S[S_REF_UP] = m_up;
-                    S[S_MAG_T] = 0.0;
-                    flags |= MAG_REF_SET;
-                }
-            } else {
-                mag_use = 0;
-                w_mag = 0.0;
-                flags |= MAG_REJECTED;
-            }
-        } else {
-            S[S_MAG_T] = 0.0;
-            if (mag && have_ref && dip_ok && !fixed_ref && !mag_dist) {
-                double kr = dmin(1.0, dt / P[P_MAG_REF_TAU]);
-                S[S_REF_NORM] += kr * (mn - S[S_REF_NORM]);
-                S[S_REF_UP] += kr * (m_up - S[S_REF_UP]);
-            }
+    } else {
+        S[S_MAG_T] = 0.0;
+        if (x->mag && x->have_ref && x->dip_ok && !x->fixed_ref && !mag_dist) {
+            double kr = dmin(1.0, dt / P[P_MAG_REF_TAU]);
+            S[S_REF_NORM] += kr * (x->mn - S[S_REF_NORM]);
+            S[S_REF_UP] += kr * (x->m_up - S[S_REF_UP]);
         }
     }
+}
 
-    /* ==== stage: rest and bias */
-    rest = 0;
+/* rest and the bias at rest */
+static inline void stage_rest(const double *P, double *S, struct step_values *x)
+{
+    const double *gyr = x->gyr, *acc = x->acc;
+    double dt = x->dt, w_rest = 0.0;
+    int rest = 0, i;
     if (gyr && acc) {
         double dg = 0.0, dacc = 0.0, rate = 0.0, u, rlim, gdev2, adev2;
         if (S[S_LP_INIT] == 0.0) {
@@ -400,7 +448,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         }
         gdev2 = P[P_REST_GYR] * P[P_REST_GYR];
         adev2 = P[P_REST_ACC] * P[P_REST_ACC];
-        if (cont) {
+        if (x->cont) {
             double inst, lvl;
             for (i = 0; i < 3; i++) {
                 u = gyr[i] - S[S_GYR_LP + i]; dg += u * u;
@@ -436,13 +484,11 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         S[S_REST_T] = 0.0;
     }
     S[S_REST_W] = w_rest;
-    bias_mode = P[P_BIAS_MODE];
-    bmax = P[P_BIAS_MAX];
     if (w_rest > 0.0) {
         double ux, uy, uz, r2, lim2;
-        if (rest) flags |= REST;
-        if (bias_mode == 2.0) {
-            double kb = dmin(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest;
+        if (rest) x->flags |= REST;
+        if (P[P_BIAS_MODE] == 2.0) {
+            double kb = dmin(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest, bmax = P[P_BIAS_MAX];
             for (i = 0; i < 3; i++) {
                 double b = S[S_BIAS + i] + kb * (S[S_GYR_LP + i] - S[S_BIAS + i]);
                 S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
@@ -451,7 +497,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         ux = S[S_GYR_LP] - S[S_BIAS]; uy = S[S_GYR_LP + 1] - S[S_BIAS + 1]; uz = S[S_GYR_LP + 2] - S[S_BIAS + 2];
         r2 = ux * ux + uy * uy + uz * uz;
         lim2 = 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE];
-        if (cont) {
+        if (x->cont) {
             /* the bias has settled on the resting rate: a level, never lowered */
             double seen = w_rest * (1.0 - smooth(r2, 0.5 * lim2, lim2));
             if (seen > S[S_REST_SEEN]) S[S_REST_SEEN] = seen;
@@ -459,9 +505,16 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             S[S_REST_SEEN] = 1.0;
         }
     }
+    x->rest = rest;
+    x->w_rest = w_rest;
+}
 
-    /* ==== stage: predict (eqs. 1-4) */
-    qw = S[0]; qx = S[1]; qy = S[2]; qz = S[3];
+/* predict (eqs. 1-4): the gyroscope quaternion rate */
+static inline void stage_predict(const double *P, double *S, struct step_values *x)
+{
+    const double *gyr = x->gyr;
+    double qw = S[S_Q], qx = S[S_Q + 1], qy = S[S_Q + 2], qz = S[S_Q + 3], dt = x->dt;
+    double wx = 0.0, wy = 0.0, wz = 0.0, dw, dx, dy, dz;
     if (gyr) {
         if (P[P_GYR_AVERAGE] != 0.0 && S[S_GPREV_INIT] != 0.0) {
             /* trapezoidal rule: the mean rate over the step from its two end samples */
@@ -487,14 +540,26 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         dw = dx = dy = dz = 0.0;
         S[S_GPREV_INIT] = 0.0;
     }
-    q[0] = qw; q[1] = qx; q[2] = qy; q[3] = qz;
+    x->q[0] = qw; x->q[1] = qx; x->q[2] = qy; x->q[3] = qz;
+    x->wx = wx; x->wy = wy; x->wz = wz;
+    x->dw = dw; x->dx = dx; x->dy = dy; x->dz = dz;
+}
 
-    /* ==== stage: inclination reading */
-    lp_on = P[P_ACC_TAU] > 0.0;
-    if (acc_use) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1; }
-    w_acc = acc_use ? 1.0 : 0.0;
-    predict(q, z_a, fa);
-    if (lp_on) {
+/* inclination reading: the accelerometer, or its low-pass in the estimated earth frame */
+static inline void stage_inclination(const double *P, double *S, struct step_values *x)
+{
+    const double *acc = x->acc, *ah = x->ah, *q = x->q;
+    double *ag = x->ag, g0 = x->g0, w_acc;
+    int i, reject = x->reject, cont = x->cont;
+    x->lp_on = P[P_ACC_TAU] > 0.0;
+    x->lp_norm = 0.0;
+    x->have_ag = 0;
+    x->have_lpv = 0;
+    x->w_lp = 0.0;
+    if (x->acc_use) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1; }
+    w_acc = x->acc_use ? 1.0 : 0.0;
+    predict(q, UP, x->fa);
+    if (x->lp_on) {
         if (acc) {
             double e[3];
             rotate(q, acc, e);
@@ -503,38 +568,39 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
                 S[S_AE_INIT] = 1.0;
             } else {
                 /* two first-order stages of acc_tau / 2 each */
-                double k2 = 2.0 * dt / P[P_ACC_TAU];
+                double k2 = 2.0 * x->dt / P[P_ACC_TAU];
                 k2 = k2 < 1.0 ? k2 : 1.0;
                 for (i = 0; i < 3; i++) S[S_AE + i] += k2 * (e[i] - S[S_AE + i]);
                 for (i = 0; i < 3; i++) S[S_AE2 + i] += k2 * (S[S_AE + i] - S[S_AE2 + i]);
             }
         }
-        have_ag = 0;
+        x->have_ag = 0;
         w_acc = 0.0;
         if (S[S_AE_INIT] != 0.0) {
-            double qi[4] = {qw, -qx, -qy, -qz}, bvec[3], bn;
+            double qi[4] = {q[0], -q[1], -q[2], -q[3]}, bvec[3], bn;
             rotate(qi, S + S_AE2, bvec);
             bn = sqrt(bvec[0] * bvec[0] + bvec[1] * bvec[1] + bvec[2] * bvec[2]);
-            lp_norm = bn;
+            x->lp_norm = bn;
             if (cont) {
                 if (bn > TINY) {
-                    ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
-                    lpv[0] = ag[0]; lpv[1] = ag[1]; lpv[2] = ag[2]; have_lpv = 1;
+                    ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; x->have_ag = 1;
+                    x->lpv[0] = ag[0]; x->lpv[1] = ag[1]; x->lpv[2] = ag[2]; x->have_lpv = 1;
                     w_acc = reject ? 1.0 - smooth(fabs(bn / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) : 1.0;
-                    w_lp = w_acc;
+                    x->w_lp = w_acc;
                 }
             } else if (bn > TINY && (!reject || fabs(bn - g0) <= P[P_ACC_TOL] * g0)) {
-                ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; have_ag = 1;
+                ag[0] = bvec[0] / bn; ag[1] = bvec[1] / bn; ag[2] = bvec[2] / bn; x->have_ag = 1;
                 w_acc = 1.0;
             }
         }
         if (cont) {
-            if (acc && w_raw > 0.0) {
+            if (acc && x->w_raw > 0.0) {
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
-                double wr = w_raw * dmax(1.0 - smooth(angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
+                double wr = x->w_raw
+                            * dmax(1.0 - smooth(angle(x->fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
                 if (wr > 0.0) {
-                    if (!have_ag) {
-                        ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1;
+                    if (!x->have_ag) {
+                        ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
                     } else {
                         double vx = ag[0] + wr * (ah[0] - ag[0]), vy = ag[1] + wr * (ah[1] - ag[1]);
                         double vz = ag[2] + wr * (ah[2] - ag[2]), vn = sqrt(vx * vx + vy * vy + vz * vz);
@@ -543,33 +609,45 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
                     w_acc = wr + (1.0 - wr) * w_acc;
                 }
             }
-        } else if (acc_use && angle(fa, ah) < P[P_ACC_CONE]) {
+        } else if (x->acc_use && angle(x->fa, ah) < P[P_ACC_CONE]) {
             /* an undisturbed reading that agrees with the prediction is used as it is */
-            ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; have_ag = 1;
+            ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
             w_acc = 1.0;
         }
     } else if (cont && acc) {
-        w_acc = w_raw;
+        w_acc = x->w_raw;
     }
     S[S_ACC_W] = w_acc;
+    x->w_acc = w_acc;
+}
 
-    /* ==== stage: errors (eqs. 22-23) and weights (eq. 21) */
-    by_estimate = P[P_LAM_SOURCE] == 0.0;
-    if (acc) acc_err = by_estimate ? cross_l1(fa, have_ag ? ag : ah) : fabs((lp_on ? lp_norm : an) / g0 - 1.0);
-    if (mag && have_ref) {
+/* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
+static inline void stage_errors_weights(const double *P, double *S, struct step_values *x)
+{
+    const double *mh = x->mh;
+    double acc_err = 0.0, mag_err = 0.0, w_mag = x->w_mag, dt = x->dt;
+    int i, by_estimate = P[P_LAM_SOURCE] == 0.0;
+    x->heading_err = 0.0;
+    x->h_lp = 0.0;
+    x->dev_m = 0.0;
+    x->have_mlp = 0;
+    if (x->acc)
+        acc_err = by_estimate ? cross_l1(x->fa, x->have_ag ? x->ag : x->ah)
+                              : fabs((x->lp_on ? x->lp_norm : x->an) / x->g0 - 1.0);
+    if (x->mag && x->have_ref) {
         double up = S[S_REF_UP], fm[3];
-        z_m[0] = 0.0; z_m[1] = sqrt(dmax(0.0, 1.0 - up * up)); z_m[2] = up;
+        x->z_m[0] = 0.0; x->z_m[1] = sqrt(dmax(0.0, 1.0 - up * up)); x->z_m[2] = up;
         if (by_estimate) {
-            predict(q, z_m, fm);
+            predict(x->q, x->z_m, fm);
             mag_err = cross_l1(fm, mh);
         } else {
-            mag_err = norm_dev + dip_dev;
+            mag_err = x->norm_dev + x->dip_dev;
         }
-        if (mag_use) {
+        if (x->mag_use) {
             double me[3];
-            rotate(q, mh, me);
-            if (me[0] * me[0] + me[1] * me[1] > 1e-12) heading_err = atan2(me[0], me[1]);
-            if (cont) {
+            rotate(x->q, mh, me);
+            if (me[0] * me[0] + me[1] * me[1] > 1e-12) x->heading_err = atan2(me[0], me[1]);
+            if (x->cont) {
                 /* the measured field direction in the estimated earth frame, low-passed over
                    recovery_tau / 3: a persistent heading error, or a field that moves */
                 if (S[S_MAG_E_INIT] == 0.0) {
@@ -579,134 +657,162 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
                     double km = dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]);
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] += km * (me[i] - S[S_MAG_E + i]);
                 }
-                dev_m = angle(S + S_MAG_E, me);
+                x->dev_m = angle(S + S_MAG_E, me);
                 if (S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12) {
-                    h_lp = atan2(S[S_MAG_E], S[S_MAG_E + 1]);
-                    have_mlp = 1;
+                    x->h_lp = atan2(S[S_MAG_E], S[S_MAG_E + 1]);
+                    x->have_mlp = 1;
                 }
                 if (P[P_MAG_CONSIST] > 0.0)
-                    w_mag = w_mag * (1.0 - smooth(dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST]));
+                    w_mag = w_mag * (1.0 - smooth(x->dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST]));
             }
         }
     }
     S[S_ACC_ERR] = acc_err;
     S[S_MAG_ERR] = mag_err;
     S[S_MAG_W] = w_mag;
+    x->w_mag = w_mag;
 
-    if (acc || (mag && have_ref)) {
+    if (x->acc || (x->mag && x->have_ref)) {
         double used_err = acc_err + mag_err;
         double e = dt * P[P_RATE], s = e == 1.0 ? P[P_LAM_SMOOTH] : pow(P[P_LAM_SMOOTH], e);
         S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err;
         S[S_LAMBDA] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]));
-        if (cont) {
+        if (x->cont) {
             /* the accelerometer's own lambda: a magnetic disturbance never slows the inclination */
             S[S_ERR_LP_A] = s * S[S_ERR_LP_A] + (1.0 - s) * P[P_LAM_GAIN] * acc_err;
             S[S_LAMBDA_A] = dmax(P[P_LAM_MIN], dmin(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP_A]));
         }
     }
-    lam = S[S_LAMBDA];
+    x->lam = S[S_LAMBDA];
+}
 
-    decouple = P[P_DECOUPLE] != 0.0;
-    rho_a = P[P_RHO_A]; rho_m = P[P_RHO_M];
-    {
-        int use_a = have_ag && rho_a > 0.0, use_m = mag_use && rho_m > 0.0 && !decouple && !cont;
-        if (use_a || use_m) {
-            double A[16] = {0}, b[4] = {0, 0, 0, 0}, tr, d;
-            if (use_a) accumulate(A, b, q, z_a, ag, rho_a);
-            if (use_m) accumulate(A, b, q, z_m, mh, rho_m);
-            tr = A[0] + A[5] + A[10] + A[15];
-            if (tr > 0.0) {
-                d = P[P_DAMPING] * tr * 0.25 + 1e-300;
-                A[0] += d; A[5] += d; A[10] += d; A[15] += d;
-                have_nabla = solve4(A, b, nabla);
-            }
+/* Gauss-Newton direction (eqs. 5-12) at the estimate */
+static inline void stage_direction(const double *P, double *S, struct step_values *x)
+{
+    double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M];
+    int use_a = x->have_ag && rho_a > 0.0, use_m = x->mag_use && rho_m > 0.0 && P[P_DECOUPLE] == 0.0 && !x->cont;
+    (void)S;
+    x->have_nabla = 0;
+    if (use_a || use_m) {
+        double A[16] = {0}, b[4] = {0, 0, 0, 0}, tr, d;
+        if (use_a) accumulate(A, b, x->q, UP, x->ag, rho_a);
+        if (use_m) accumulate(A, b, x->q, x->z_m, x->mh, rho_m);
+        tr = A[0] + A[5] + A[10] + A[15];
+        if (tr > 0.0) {
+            d = P[P_DAMPING] * tr * 0.25 + 1e-300;
+            A[0] += d; A[5] += d; A[10] += d; A[15] += d;
+            x->have_nabla = solve4(A, b, x->nabla);
         }
     }
+}
 
-    /* ==== stage: correction (eqs. 19-20) */
-    if (cont) {
-        double hi = P[P_RECOVERY_ANGLE], lo = hi / 3.0, b, wmax = dmax(rho_a, rho_m);
-        far = 0;
-        {
-            /* a state error: the low-passed measurement disagrees with the prediction while the
-               current reading agrees with the low-pass (a push or a passing field does not) */
-            double fr = 0.0;
-            if (acc && w_raw > 0.0) {
-                double fa1;
-                if (have_lpv)
-                    fa1 = (w_raw * w_lp * smooth(angle(fa, lpv), lo, hi)) * (1.0 - smooth(angle(ah, lpv), hi, 3.0 * hi));
-                else
-                    fa1 = w_raw * smooth(angle(fa, ah), lo, hi);
-                fr = dmax(fr, fa1);
-            }
-            if (have_mlp)
-                fr = dmax(fr, (w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(h_lp), lo, hi)) * (1.0 - smooth(dev_m, lo, hi)));
-            /* a saturated gyroscope: the orientation is wrong by an unknown amount */
-            if (gyr_saturated) fr = 1.0;
-            /* the recovery level follows a rise at once and decays with recovery_tau / 3 */
-            b = S[S_BOOST];
-            if (fr < b) b += dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (fr - b);
-            else b = fr;
-        }
-        S[S_BOOST] = b;
-        if (b > 0.5) flags |= ACC_RECOVERY;
-        boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
-        if (have_nabla)
-            gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
-        if (gn > TINY) {
-            double step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * w_acc * rho_a / wmax;
-            if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
-            k = step / gn;
-            cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
-        }
-        if (mag_use && rho_m > 0.0 && heading_err != 0.0) {
-            double a = fabs(heading_err), h, tau_m;
-            double th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / wmax;
-            tau_m = P[P_MAG_TAU] + w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU]);  /* at rest: bias_rest_tau */
-            if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * w_mag);
-            if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
-            h = -0.5 * (heading_err > 0.0 ? th : -th);
-            cw += h * -qz;
-            cx += h * -qy;
-            cy += h * qx;
-            cz += h * qw;
-            gn = dmax(gn, 2.0 * TINY);
-        }
-    } else {
-        if (decouple && mag_use && rho_m > 0.0) {
-            double wmax = dmax(rho_a, rho_m), h;
-            if (have_nabla) {
-                double wa = rho_a / wmax;
-                nabla[0] = wa * nabla[0]; nabla[1] = wa * nabla[1]; nabla[2] = wa * nabla[2]; nabla[3] = wa * nabla[3];
-            } else {
-                nabla[0] = nabla[1] = nabla[2] = nabla[3] = 0.0;
-                have_nabla = 1;
-            }
-            h = -0.5 * heading_err * (rho_m / wmax);
-            nabla[0] += h * -qz;
-            nabla[1] += h * -qy;
-            nabla[2] += h * qx;
-            nabla[3] += h * qw;
-        }
-        if (have_nabla)
-            gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
-        if (gn > TINY) {
-            double step = P[P_GAIN] * lam * dt;
-            if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
-            k = step / gn;
-            cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
-        }
+/* recovery level (continuous mode): a persistent state error or a saturated gyroscope raises it */
+static inline void stage_recovery_level(const double *P, double *S, struct step_values *x)
+{
+    double hi = P[P_RECOVERY_ANGLE], lo = hi / 3.0, b, fr = 0.0, w_raw = x->w_raw;
+    /* a state error: the low-passed measurement disagrees with the prediction while the current
+       reading agrees with the low-pass (a push or a passing field does not) */
+    if (x->acc && w_raw > 0.0) {
+        double fa1;
+        if (x->have_lpv)
+            fa1 = (w_raw * x->w_lp * smooth(angle(x->fa, x->lpv), lo, hi))
+                  * (1.0 - smooth(angle(x->ah, x->lpv), hi, 3.0 * hi));
+        else
+            fa1 = w_raw * smooth(angle(x->fa, x->ah), lo, hi);
+        fr = dmax(fr, fa1);
     }
+    if (x->have_mlp)
+        fr = dmax(fr, (x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->h_lp), lo, hi))
+                      * (1.0 - smooth(x->dev_m, lo, hi)));
+    /* a saturated gyroscope: the orientation is wrong by an unknown amount */
+    if (x->gyr_saturated) fr = 1.0;
+    /* the level follows a rise at once and decays with recovery_tau / 3 */
+    b = S[S_BOOST];
+    if (fr < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fr - b);
+    else b = fr;
+    S[S_BOOST] = b;
+    if (b > 0.5) x->flags |= ACC_RECOVERY;
+    x->boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
+}
 
-    nw = qw + dw * dt - cw;
-    nx = qx + dx * dt - cx;
-    ny = qy + dy * dt - cy;
-    nz = qz + dz * dt - cz;
+/* correction, continuous mode (eqs. 19-20): inclination along the direction, heading about Up */
+static inline void stage_correction_continuous(const double *P, double *S, struct step_values *x)
+{
+    const double *nabla = x->nabla, *q = x->q;
+    double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M], wmax = dmax(rho_a, rho_m), dt = x->dt, boost = x->boost;
+    double cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
+    if (x->have_nabla)
+        gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
+    if (gn > TINY) {
+        double step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x->w_acc * rho_a / wmax;
+        if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
+        k = step / gn;
+        cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+    }
+    if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
+        double a = fabs(x->heading_err), h, tau_m;
+        double th = 2.0 * P[P_GAIN] * x->lam * dt * boost * x->w_mag * rho_m / wmax;
+        tau_m = P[P_MAG_TAU] + x->w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU]);  /* at rest: bias_rest_tau */
+        if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
+        if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
+        h = -0.5 * (x->heading_err > 0.0 ? th : -th);
+        cw += h * -q[3];
+        cx += h * -q[2];
+        cy += h * q[1];
+        cz += h * q[0];
+        gn = dmax(gn, 2.0 * TINY);
+    }
+    x->cw = cw; x->cx = cx; x->cy = cy; x->cz = cz; x->gn = gn; x->k = k;
+}
+
+/* correction, flags mode (eqs. 19-20): the direction at gain * lambda; decouple_heading adds the heading */
+static inline void stage_correction_flags(const double *P, double *S, struct step_values *x)
+{
+    double *nabla = x->nabla;
+    const double *q = x->q;
+    double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M], cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
+    (void)S;
+    if (P[P_DECOUPLE] != 0.0 && x->mag_use && rho_m > 0.0) {
+        double wmax = dmax(rho_a, rho_m), h;
+        if (x->have_nabla) {
+            double wa = rho_a / wmax;
+            nabla[0] = wa * nabla[0]; nabla[1] = wa * nabla[1]; nabla[2] = wa * nabla[2]; nabla[3] = wa * nabla[3];
+        } else {
+            nabla[0] = nabla[1] = nabla[2] = nabla[3] = 0.0;
+            x->have_nabla = 1;
+        }
+        h = -0.5 * x->heading_err * (rho_m / wmax);
+        nabla[0] += h * -q[3];
+        nabla[1] += h * -q[2];
+        nabla[2] += h * q[1];
+        nabla[3] += h * q[0];
+    }
+    if (x->have_nabla)
+        gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
+    if (gn > TINY) {
+        double step = P[P_GAIN] * x->lam * x->dt;
+        if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
+        k = step / gn;
+        cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+    }
+    x->cw = cw; x->cx = cx; x->cy = cy; x->cz = cz; x->gn = gn; x->k = k;
+}
+
+/* fused update (eqs. 19-20), and the earth-frame low-passes turned with the correction */
+static inline void stage_integrate(const double *P, double *S, struct step_values *x)
+{
+    double qw = x->q[0], qx = x->q[1], qy = x->q[2], qz = x->q[3], dt = x->dt;
+    double cw = x->cw, cx = x->cx, cy = x->cy, cz = x->cz, nw, nx, ny, nz, n;
+    (void)P;
+    nw = qw + x->dw * dt - cw;
+    nx = qx + x->dx * dt - cx;
+    ny = qy + x->dy * dt - cy;
+    nz = qz + x->dz * dt - cz;
     n = sqrt(nw * nw + nx * nx + ny * ny + nz * nz);
     if (n > TINY && n < HUGE_VAL) {
-        S[0] = nw / n; S[1] = nx / n; S[2] = ny / n; S[3] = nz / n;
+        S[S_Q] = nw / n; S[S_Q + 1] = nx / n; S[S_Q + 2] = ny / n; S[S_Q + 3] = nz / n;
     }
-    if (lp_on && S[S_AE_INIT] != 0.0 && gn > TINY) {
+    if (x->lp_on && S[S_AE_INIT] != 0.0 && x->gn > TINY) {
         double uw = qw - cw, ux = qx - cx, uy = qy - cy, uz = qz - cz, un, C[4], r[3];
         un = sqrt(uw * uw + ux * ux + uy * uy + uz * uz);
         if (un > TINY && un < HUGE_VAL) {
@@ -719,63 +825,110 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
             S[S_AE] = r[0]; S[S_AE + 1] = r[1]; S[S_AE + 2] = r[2];
             rotate(C, S + S_AE2, r);
             S[S_AE2] = r[0]; S[S_AE2 + 1] = r[1]; S[S_AE2 + 2] = r[2];
-            if (cont && S[S_MAG_E_INIT] != 0.0) {
+            if (x->cont && S[S_MAG_E_INIT] != 0.0) {
                 rotate(C, S + S_MAG_E, r);
                 S[S_MAG_E] = r[0]; S[S_MAG_E + 1] = r[1]; S[S_MAG_E + 2] = r[2];
             }
         }
     }
+}
 
-    /* ==== stage: bias from the correction (eqs. 24-25) */
-    if (cont) {
-        if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
-            double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / boost;
-            if (P[P_BIAS_MOTION_RATE] > 0.0) {
-                double r = (wx * wx + wy * wy + wz * wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
-                gk = gk / (1.0 + r);
-            }
-            bias_step(S, qw, qx, qy, qz, cw, cx, cy, cz, gk, bmax);
-        } else if (gn > TINY && bias_mode == 1.0 && have_nabla) {
-            bias_step(S, qw, qx, qy, qz, nabla[0], nabla[1], nabla[2], nabla[3], P[P_ZETA] * dt / gn, bmax);
+/* bias from the correction, continuous mode (eqs. 24-25) */
+static inline void stage_correction_bias_continuous(const double *P, double *S, struct step_values *x)
+{
+    const double *q = x->q, *nabla = x->nabla;
+    double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
+    if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
+        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost;
+        if (P[P_BIAS_MOTION_RATE] > 0.0) {
+            double r = (x->wx * x->wx + x->wy * x->wy + x->wz * x->wz)
+                       / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
+            gk = gk / (1.0 + r);
         }
-        S[S_FLAGS] = (double)flags;
-        return;
+        bias_step(S, q[0], q[1], q[2], q[3], x->cw, x->cx, x->cy, x->cz, gk, P[P_BIAS_MAX]);
+    } else if (gn > TINY && bias_mode == 1.0 && x->have_nabla) {
+        bias_step(S, q[0], q[1], q[2], q[3], nabla[0], nabla[1], nabla[2], nabla[3], P[P_ZETA] * x->dt / gn,
+                  P[P_BIAS_MAX]);
     }
-    if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !rest))) {
-        double gk;
-        if (bias_mode == 1.0) gk = P[P_ZETA] * dt / gn;
-        else gk = P[P_BIAS_GAIN] * k;
-        bias_step(S, qw, qx, qy, qz, nabla[0], nabla[1], nabla[2], nabla[3], gk, bmax);
-    }
+}
 
-    /* ==== stage: recovery bound (flags mode) */
-    far = 0;
-    if (acc_use || have_ag)
-        far = angle(fa, have_ag ? ag : ah) > P[P_REINIT_ANGLE] || (mag_use && fabs(heading_err) > P[P_REINIT_ANGLE]);
+/* bias from the correction, flags mode (eqs. 24-25) */
+static inline void stage_correction_bias_flags(const double *P, double *S, struct step_values *x)
+{
+    const double *q = x->q, *nabla = x->nabla;
+    double gn = x->gn, bias_mode = P[P_BIAS_MODE];
+    if (gn > TINY && (bias_mode == 1.0 || (bias_mode == 2.0 && !x->rest))) {
+        double gk;
+        if (bias_mode == 1.0) gk = P[P_ZETA] * x->dt / gn;
+        else gk = P[P_BIAS_GAIN] * x->k;
+        bias_step(S, q[0], q[1], q[2], q[3], nabla[0], nabla[1], nabla[2], nabla[3], gk, P[P_BIAS_MAX]);
+    }
+}
+
+/* re-initialisation (flags mode): undisturbed readings persistently far from the estimate */
+static inline void stage_reinit(const double *P, double *S, struct step_values *x)
+{
+    const double *up = x->have_ag ? x->ag : x->ah;
+    int far = 0;
+    if (x->acc_use || x->have_ag)
+        far = angle(x->fa, up) > P[P_REINIT_ANGLE] || (x->mag_use && fabs(x->heading_err) > P[P_REINIT_ANGLE]);
     if (far) {
-        S[S_STUCK_T] += dt;
+        S[S_STUCK_T] += x->dt;
         if (S[S_STUCK_T] > P[P_RECOVERY]) {
-            const double *up = have_ag ? ag : ah;
-            double qo[4] = {S[0], S[1], S[2], S[3]};
-            if (mag_use) from_acc_mag(up[0], up[1], up[2], mag, S);
-            else tilt_fix(S, up);
-            if (lp_on && S[S_AE_INIT] != 0.0) {
+            double qo[4] = {S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3]};
+            if (x->mag_use) from_acc_mag(up[0], up[1], up[2], x->mag, S + S_Q);
+            else tilt_fix(S + S_Q, up);
+            if (x->lp_on && S[S_AE_INIT] != 0.0) {
                 /* the low-pass lives in the estimated earth frame: carry both stages into the new one */
                 double qi[4] = {qo[0], -qo[1], -qo[2], -qo[3]}, b[3];
                 rotate(qi, S + S_AE, b);
-                rotate(S, b, S + S_AE);
+                rotate(S + S_Q, b, S + S_AE);
                 rotate(qi, S + S_AE2, b);
-                rotate(S, b, S + S_AE2);
+                rotate(S + S_Q, b, S + S_AE2);
             }
             S[S_STUCK_T] = 0.0;
             S[S_ERR_LP] = 0.0;
             S[S_LAMBDA] = P[P_LAM_MAX];
-            flags |= REINIT;
+            x->flags |= REINIT;
         }
     } else {
         S[S_STUCK_T] = 0.0;
     }
-    S[S_FLAGS] = (double)flags;
+}
+
+/* one sample; gyr/acc/mag NULL when unusable; the caller ORs its own flags into S[S_FLAGS] */
+static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
+                     double dt, int mag_missing, int gyr_saturated, int acc_saturated)
+{
+    struct step_values x;
+    step_values_init(&x, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated);
+    if (S[S_INIT] == 0.0) {
+        stage_initialise(P, S, &x);
+        S[S_FLAGS] = (double)x.flags;
+        return;
+    }
+    stage_disturbance(P, S, &x);
+    if (x.cont) stage_disturbance_continuous(P, S, &x);
+    else stage_disturbance_flags(P, S, &x);
+    stage_rest(P, S, &x);
+    stage_predict(P, S, &x);
+    stage_inclination(P, S, &x);
+    stage_errors_weights(P, S, &x);
+    stage_direction(P, S, &x);
+    if (x.cont) {
+        stage_recovery_level(P, S, &x);
+        stage_correction_continuous(P, S, &x);
+    } else {
+        stage_correction_flags(P, S, &x);
+    }
+    stage_integrate(P, S, &x);
+    if (x.cont) {
+        stage_correction_bias_continuous(P, S, &x);
+    } else {
+        stage_correction_bias_flags(P, S, &x);
+        stage_reinit(P, S, &x);
+    }
+    S[S_FLAGS] = (double)x.flags;
 }
 
 /* common.check_vector: 1 if usable */
@@ -1081,7 +1234,7 @@ static PyObject *py_batch(PyObject *self, PyObject *const *args, Py_ssize_t narg
             ahf_step(P, S, gok ? g : NULL, aok ? a : NULL,
                      (m && check_vec(m, P[P_MAG_RANGE], 0)) ? m : NULL, dtv, mag_missing, gsat, asat);
             if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
-            O[4 * i] = S[0]; O[4 * i + 1] = S[1]; O[4 * i + 2] = S[2]; O[4 * i + 3] = S[3];
+            O[4 * i] = S[S_Q]; O[4 * i + 1] = S[S_Q + 1]; O[4 * i + 2] = S[S_Q + 2]; O[4 * i + 3] = S[S_Q + 3];
             if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));
         }
         Py_END_ALLOW_THREADS

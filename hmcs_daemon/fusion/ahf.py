@@ -312,148 +312,251 @@ def _smooth(x, lo, hi):
     return t * t * (3.0 - 2.0 * t)
 
 
+_UP = (0.0, 0.0, 1.0)  # gravity reference of eq. 6: earth Up
+
+
+class _StepValues:
+    """What one step's stages hand on to the later ones (this sample's locals; the state is ``S``).
+
+    Each stage sets the fields listed under it, every one of them on every path it takes; a later
+    stage reads only fields of the stages before it. Units: rad/s, m/s^2, microtesla, seconds.
+    """
+
+    __slots__ = (
+        # the sample (set on construction): readings validated or None, dt resolved, mode switches
+        "gyr", "acc", "mag", "dt", "gyr_saturated", "flags", "cont", "fixed_ref", "reject", "g0",
+        "an", "ah", "mn", "mh",  # norms and unit vectors of acc and mag (None without the reading)
+        # disturbance
+        "acc_dist", "w_raw", "have_ref", "dip_ok", "m_up", "norm_dev", "dip_dev", "acc_use", "mag_use",
+        "w_mag",
+        # rest
+        "rest", "w_rest",
+        # predict
+        "q", "wx", "wy", "wz", "dw", "dx", "dy", "dz",
+        # inclination reading
+        "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp",
+        # errors and weights
+        "heading_err", "h_lp", "dev_m", "have_mlp", "z_m", "lam",
+        # Gauss-Newton direction
+        "nabla",
+        # recovery level
+        "boost",
+        # correction
+        "cw", "cx", "cy", "cz", "gn", "k",
+    )
+
+    def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
+        flags = 0
+        if acc is None:
+            flags |= ACC_INVALID
+        if mag is None:
+            flags |= MAG_MISSING if mag_missing else MAG_INVALID
+        if gyr is None:
+            flags |= GYR_INVALID
+        elif gyr_saturated:
+            flags |= GYR_SATURATED
+        if acc is not None and acc_saturated:
+            flags |= ACC_SATURATED
+        self.gyr, self.acc, self.mag, self.dt, self.gyr_saturated = gyr, acc, mag, dt, gyr_saturated
+        self.flags = flags
+        self.cont = P[P_CONTINUOUS] != 0.0
+        self.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
+        self.reject = P[P_REJECT] != 0.0
+        self.g0 = P[P_GRAVITY]
+        self.an = self.ah = self.mn = self.mh = None
+        if acc is not None:
+            an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+            self.an, self.ah = an, (acc[0] / an, acc[1] / an, acc[2] / an)
+        if mag is not None:
+            mn = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
+            self.mn, self.mh = mn, (mag[0] / mn, mag[1] / mn, mag[2] / mn)
+
+
 def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_saturated=False):
     """Advance the flat state ``S`` (list, N_STATE) one sample with parameters ``P`` (sequence).
 
     ``gyr``, ``acc``, ``mag`` are validated (3,) tuples or ``None``; ``dt`` is already resolved
     (seconds, positive); the caller ORs its own flags into ``S[S_FLAGS]`` afterwards.
 
-    Stages, as in ``docs/ahf.md``: initialisation, disturbance, rest and bias, predict, inclination
-    reading, errors and weights, correction, bias from the correction, recovery.
+    The stages of ``docs/ahf.md`` ("The step, stage by stage"), in order; a stage may have a
+    continuous-mode and a flags-mode variant. They pass their results on in a :class:`_StepValues`.
     """
-    flags = 0
-    if acc is None:
-        flags |= ACC_INVALID
-    if mag is None:
-        flags |= MAG_MISSING if mag_missing else MAG_INVALID
-    if gyr is None:
-        flags |= GYR_INVALID
-    elif gyr_saturated:
-        flags |= GYR_SATURATED
-    if acc is not None and acc_saturated:
-        flags |= ACC_SATURATED
-    fixed_ref = P[P_MAG_REF_FIXED] != 0.0
-    cont = P[P_CONTINUOUS] != 0.0
-
-    if acc is not None:
-        an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
-        ah = (acc[0] / an, acc[1] / an, acc[2] / an)
-    if mag is not None:
-        mn = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
-        mh = (mag[0] / mn, mag[1] / mn, mag[2] / mn)
-
-    # ==== stage: initialisation from the first accelerometer (+ magnetometer) sample
+    x = _StepValues(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
-        if acc is not None:
-            q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
-            S[0], S[1], S[2], S[3] = q
-            if mag is not None and not fixed_ref:
-                S[S_REF_NORM] = mn
-                S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
-                flags |= MAG_REF_SET
-            S[S_INIT] = 1.0
-            S[S_ERR_LP] = 0.0
-            S[S_LAMBDA] = P[P_LAM_MAX]
-            S[S_ERR_LP_A] = 0.0
-            S[S_LAMBDA_A] = P[P_LAM_MAX]
-            S[S_BOOST] = 1.0 if cont else 0.0  # start-up: converge in the recovery phase
-            flags |= REINIT
-        S[S_FLAGS] = float(flags)
+        _stage_initialise(P, S, x)
+        S[S_FLAGS] = float(x.flags)
         return
+    _stage_disturbance(P, S, x)
+    if x.cont:
+        _stage_disturbance_continuous(P, S, x)
+    else:
+        _stage_disturbance_flags(P, S, x)
+    _stage_rest(P, S, x)
+    _stage_predict(P, S, x)
+    _stage_inclination(P, S, x)
+    _stage_errors_weights(P, S, x)
+    _stage_direction(P, S, x)
+    if x.cont:
+        _stage_recovery_level(P, S, x)
+        _stage_correction_continuous(P, S, x)
+    else:
+        _stage_correction_flags(P, S, x)
+    _stage_integrate(P, S, x)
+    if x.cont:
+        _stage_correction_bias_continuous(P, S, x)
+    else:
+        _stage_correction_bias_flags(P, S, x)
+        _stage_reinit(P, S, x)
+    S[S_FLAGS] = float(x.flags)
 
-    reject = P[P_REJECT] != 0.0
-    g0 = P[P_GRAVITY]
 
-    # ==== stage: disturbance (estimate-independent: accelerometer norm vs g, field norm and dip vs
-    # the reference); flags and timers, or with `continuous` smooth weights in [0, 1]
+def _stage_initialise(P, S, x):
+    """Initialisation: the orientation from the first accelerometer (+ magnetometer) sample, the
+    field reference from it (docs/ahf.md, "Extensions beyond the paper": the geomagnetic reference),
+    lambda at its maximum; until an accelerometer sample arrives the step does nothing else.
+    Sets nothing in ``x`` but flags."""
+    if x.acc is None:
+        return
+    ah, mh = x.ah, x.mh
+    q = _from_acc_mag(ah[0], ah[1], ah[2], x.mag)
+    S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = q
+    if x.mag is not None and not x.fixed_ref:
+        S[S_REF_NORM] = x.mn
+        S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
+        x.flags |= MAG_REF_SET
+    S[S_INIT] = 1.0
+    S[S_ERR_LP] = 0.0
+    S[S_LAMBDA] = P[P_LAM_MAX]
+    S[S_ERR_LP_A] = 0.0
+    S[S_LAMBDA_A] = P[P_LAM_MAX]
+    S[S_BOOST] = 1.0 if x.cont else 0.0  # start-up: converge in the recovery phase
+    x.flags |= REINIT
+
+
+def _stage_disturbance(P, S, x):
+    """Disturbance, the part both modes share (docs/ahf.md, "Extensions beyond the paper": disturbance
+    detection), estimate-independent: the accelerometer norm against g, the field norm and dip
+    against the reference (learned here from the first field after a 6-axis start).
+
+    Sets ``acc_dist``, ``w_raw`` (continuous: weight of the raw accelerometer reading, 1 = norm at g),
+    ``have_ref``, ``dip_ok``, ``m_up``, ``norm_dev``, ``dip_dev``, ``acc_use``, ``mag_use``, ``w_mag``."""
+    acc, mag, ah, mh, mn, g0 = x.acc, x.mag, x.ah, x.mh, x.mn, x.g0
     acc_dist = False
-    w_raw = 0.0  # continuous: weight of the raw accelerometer reading (1 = norm at g)
+    w_raw = 0.0
     if acc is not None:
-        acc_dist = abs(an - g0) > P[P_ACC_TOL] * g0
-        if cont:
-            w_raw = 1.0 - _smooth(abs(an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
+        acc_dist = abs(x.an - g0) > P[P_ACC_TOL] * g0
+        if x.cont:
+            w_raw = 1.0 - _smooth(abs(x.an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if x.reject else 1.0
     if mag is not None and S[S_REF_NORM] == 0.0 and acc is not None and not acc_dist:
         # first field seen after a 6-axis start: learn the reference and take the heading from it
         S[S_REF_NORM] = mn
         S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
         q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
-        S[0], S[1], S[2], S[3] = q
-        flags |= MAG_REF_SET | REINIT
+        S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = q
+        x.flags |= MAG_REF_SET | REINIT
     have_ref = S[S_REF_NORM] > 0.0
-    mag_dist = False
-    dip_ok = acc is not None and (cont or not acc_dist)
+    dip_ok = acc is not None and (x.cont or not acc_dist)
+    m_up = 0.0
     if dip_ok and mag is not None:
         m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
     norm_dev = dip_dev = 0.0
     if mag is not None and have_ref:
         norm_dev = abs(mn / S[S_REF_NORM] - 1.0)
-        mag_dist = norm_dev > P[P_MAG_NORM_TOL]
         if dip_ok:
             dip_dev = abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, S[S_REF_UP]))))
-            mag_dist = mag_dist or dip_dev > P[P_MAG_DIP_TOL]
+    x.acc_dist, x.w_raw, x.have_ref, x.dip_ok, x.m_up = acc_dist, w_raw, have_ref, dip_ok, m_up
+    x.norm_dev, x.dip_dev = norm_dev, dip_dev
+    x.acc_use = acc is not None
+    x.mag_use = mag is not None and have_ref
+    x.w_mag = 1.0 if x.mag_use else 0.0
 
-    acc_use = acc is not None
-    mag_use = mag is not None and have_ref
-    w_mag = 1.0 if mag_use else 0.0
-    if cont:
-        # the dip is only as good as the accelerometer: it counts by the raw reading's weight
-        if mag_use and reject:
-            w_mag = ((1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
-                     * (1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])))
-        if w_raw < 0.5 and acc is not None:
-            flags |= ACC_REJECTED
-        if mag_use:
-            if w_mag < 0.5:
-                flags |= MAG_REJECTED
-            # how persistently the field is off its reference (a time constant, not a timer)
-            kd = min(1.0, dt / P[P_RECOVERY])
-            S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST])
-            if dip_ok and not fixed_ref:
-                # learn the reference from undisturbed samples, and accept a field that has stayed
-                # off it for about recovery_time as the new one (a node strapped on near steel)
-                k_new = kd * _smooth(S[S_MAG_DIST], 0.6, 0.8)
-                if k_new > 0.5 * kd:
-                    flags |= MAG_RECOVERY
-                k = min(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new
-                if k > 0.0:
-                    S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
-                    S[S_REF_UP] += k * (m_up - S[S_REF_UP])
-                    flags |= MAG_REF_SET if k_new > 0.5 * kd else 0
+
+def _stage_disturbance_continuous(P, S, x):
+    """Disturbance, continuous mode: the field's smooth weight ``w_mag`` in [0, 1] from its norm and
+    dip deviations, how persistently the field is off its reference, and the reference learned from
+    undisturbed samples or moved to a field that has stayed off it (docs/ahf.md "Continuous mode").
+
+    Updates ``w_mag``."""
+    w_raw, mag_use, norm_dev, dip_dev, dt = x.w_raw, x.mag_use, x.norm_dev, x.dip_dev, x.dt
+    # the dip is only as good as the accelerometer: it counts by the raw reading's weight
+    if mag_use and x.reject:
+        x.w_mag = ((1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
+                   * (1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])))
+    if w_raw < 0.5 and x.acc is not None:
+        x.flags |= ACC_REJECTED
+    if mag_use:
+        w_mag = x.w_mag
+        if w_mag < 0.5:
+            x.flags |= MAG_REJECTED
+        # how persistently the field is off its reference (a time constant, not a timer)
+        kd = min(1.0, dt / P[P_RECOVERY])
+        S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST])
+        if x.dip_ok and not x.fixed_ref:
+            # learn the reference from undisturbed samples, and accept a field that has stayed
+            # off it for about recovery_time as the new one (a node strapped on near steel)
+            k_new = kd * _smooth(S[S_MAG_DIST], 0.6, 0.8)
+            if k_new > 0.5 * kd:
+                x.flags |= MAG_RECOVERY
+            k = min(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new
+            if k > 0.0:
+                S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
+                S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
+                x.flags |= MAG_REF_SET if k_new > 0.5 * kd else 0
+
+
+def _stage_disturbance_flags(P, S, x):
+    """Disturbance, flags mode (docs/ahf.md, "Extensions beyond the paper": disturbance detection and
+    recovery bound): a disturbed reading is rejected until its timer passes ``recovery_time``; a
+    field disturbed that long becomes the new reference; an undisturbed field refines the reference.
+
+    Updates ``acc_use``, ``mag_use``, ``w_mag``."""
+    dt, reject = x.dt, x.reject
+    mag_dist = False
+    if x.mag is not None and x.have_ref:
+        mag_dist = x.norm_dev > P[P_MAG_NORM_TOL]
+        if x.dip_ok:
+            mag_dist = mag_dist or x.dip_dev > P[P_MAG_DIP_TOL]
+    if x.acc_dist and reject:
+        S[S_ACC_T] += dt
+        if S[S_ACC_T] > P[P_RECOVERY]:
+            x.flags |= ACC_RECOVERY
+        else:
+            x.acc_use = False
+            x.flags |= ACC_REJECTED
     else:
-        if acc_dist and reject:
-            S[S_ACC_T] += dt
-            if S[S_ACC_T] > P[P_RECOVERY]:
-                flags |= ACC_RECOVERY
-            else:
-                acc_use = False
-                flags |= ACC_REJECTED
+        S[S_ACC_T] = 0.0
+    if mag_dist and reject:
+        S[S_MAG_T] += dt
+        if S[S_MAG_T] > P[P_RECOVERY]:
+            x.flags |= MAG_RECOVERY
+            if not x.fixed_ref and x.dip_ok:
+                # the field has changed for good: accept it as the new reference
+                S[S_REF_NORM] = x.mn
+                S[S_REF_UP] = x.m_up
+                S[S_MAG_T] = 0.0
+                x.flags |= MAG_REF_SET
         else:
-            S[S_ACC_T] = 0.0
-        if mag_dist and reject:
-            S[S_MAG_T] += dt
-            if S[S_MAG_T] > P[P_RECOVERY]:
-                flags |= MAG_RECOVERY
-                if not fixed_ref and dip_ok:
-                    # the field has changed for good: accept it as the new reference
-                    S[S_REF_NORM] = mn
-                    S[S_REF_UP] = m_up
-                    S[S_MAG_T] = 0.0
-                    flags |= MAG_REF_SET
-            else:
-                mag_use = False
-                w_mag = 0.0
-                flags |= MAG_REJECTED
-        else:
-            S[S_MAG_T] = 0.0
-            if mag is not None and have_ref and dip_ok and not fixed_ref and not mag_dist:
-                k = min(1.0, dt / P[P_MAG_REF_TAU])
-                S[S_REF_NORM] += k * (mn - S[S_REF_NORM])
-                S[S_REF_UP] += k * (m_up - S[S_REF_UP])
+            x.mag_use = False
+            x.w_mag = 0.0
+            x.flags |= MAG_REJECTED
+    else:
+        S[S_MAG_T] = 0.0
+        if x.mag is not None and x.have_ref and x.dip_ok and not x.fixed_ref and not mag_dist:
+            k = min(1.0, dt / P[P_MAG_REF_TAU])
+            S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
+            S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
 
-    # ==== stage: rest and bias (gyroscope and accelerometer steady, bias-corrected rate small)
+
+def _stage_rest(P, S, x):
+    """Rest and the bias at rest (docs/ahf.md, "Extensions beyond the paper": gyroscope bias): the
+    gyroscope and accelerometer steady about their low-passes and the (bias-corrected) rate small for
+    ``rest_time``; at rest the bias follows the gyroscope low-pass (``bias_mode="adaptive"``).
+    Continuous mode uses smooth levels where flags mode uses a timer.
+
+    Sets ``rest`` (bool) and ``w_rest`` (the rest weight in [0, 1])."""
+    gyr, acc, dt, cont = x.gyr, x.acc, x.dt, x.cont
     rest = False
     w_rest = 0.0
-    gl, al, bi = S_GYR_LP, S_ACC_LP, S_BIAS
     if gyr is not None and acc is not None:
         gx, gy, gz = gyr
         ax, ay, az = acc
@@ -463,15 +566,16 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         else:
             k = dt / P[P_REST_TAU]
             k = k if k < 1.0 else 1.0
-            lgx, lgy, lgz = S[gl], S[gl + 1], S[gl + 2]
-            lax, lay, laz = S[al], S[al + 1], S[al + 2]
+            lgx, lgy, lgz = S[S_GYR_LP], S[S_GYR_LP + 1], S[S_GYR_LP + 2]
+            lax, lay, laz = S[S_ACC_LP], S[S_ACC_LP + 1], S[S_ACC_LP + 2]
             lgx += k * (gx - lgx)
             lgy += k * (gy - lgy)
             lgz += k * (gz - lgz)
             lax += k * (ax - lax)
             lay += k * (ay - lay)
             laz += k * (az - laz)
-        S[gl], S[gl + 1], S[gl + 2], S[al], S[al + 1], S[al + 2] = lgx, lgy, lgz, lax, lay, laz
+        S[S_GYR_LP], S[S_GYR_LP + 1], S[S_GYR_LP + 2] = lgx, lgy, lgz
+        S[S_ACC_LP], S[S_ACC_LP + 1], S[S_ACC_LP + 2] = lax, lay, laz
         ux, uy, uz = gx - lgx, gy - lgy, gz - lgz
         dg = ux * ux + uy * uy + uz * uz
         ux, uy, uz = ax - lax, ay - lay, az - laz
@@ -480,7 +584,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         adev2 = P[P_REST_ACC] * P[P_REST_ACC]
         if cont:
             # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
-            ux, uy, uz = lgx - S[bi], lgy - S[bi + 1], lgz - S[bi + 2]
+            ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
             rlim = P[P_REST_RATE] + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - P[P_REST_RATE])
             rate = ux * ux + uy * uy + uz * uz
             inst = ((1.0 - _smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
@@ -497,7 +601,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         else:
             if S[S_REST_SEEN] != 0.0:
                 # the bias is known: a slow turn is not rest even when the bias hides it in the raw rate
-                ux, uy, uz = lgx - S[bi], lgy - S[bi + 1], lgz - S[bi + 2]
+                ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
                 rlim = P[P_REST_BIAS_RATE]
             else:
                 ux, uy, uz = lgx, lgy, lgz
@@ -512,17 +616,16 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         S[S_REST_T] = 0.0
     S[S_REST_W] = w_rest
-    bias_mode = P[P_BIAS_MODE]
-    bmax = P[P_BIAS_MAX]
     if w_rest > 0.0:
         if rest:
-            flags |= REST
-        if bias_mode == 2.0:
+            x.flags |= REST
+        if P[P_BIAS_MODE] == 2.0:
+            bmax = P[P_BIAS_MAX]
             k = min(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest
             for i in range(3):
-                b = S[bi + i] + k * (S[gl + i] - S[bi + i])
-                S[bi + i] = max(-bmax, min(bmax, b))
-        ux, uy, uz = S[gl] - S[bi], S[gl + 1] - S[bi + 1], S[gl + 2] - S[bi + 2]
+                b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
+                S[S_BIAS + i] = max(-bmax, min(bmax, b))
+        ux, uy, uz = S[S_GYR_LP] - S[S_BIAS], S[S_GYR_LP + 1] - S[S_BIAS + 1], S[S_GYR_LP + 2] - S[S_BIAS + 2]
         r2 = ux * ux + uy * uy + uz * uz
         lim2 = 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE]
         if cont:
@@ -532,18 +635,27 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
                 S[S_REST_SEEN] = seen
         elif r2 < lim2:
             S[S_REST_SEEN] = 1.0
+    x.rest, x.w_rest = rest, w_rest
 
-    # ==== stage: predict, gyroscope quaternion rate (eqs. 1-4)
-    qw, qx, qy, qz = S[0], S[1], S[2], S[3]
+
+def _stage_predict(P, S, x):
+    """Predict (eqs. 1-4): the gyroscope quaternion rate ``q_dot_w = 0.5 q * [0, w - bias]`` (with
+    ``gyr_average`` the trapezoidal mean of the step's two samples); with ``correct_predicted`` the
+    estimate is first moved to ``t + dt`` and the correction is made there.
+
+    Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
+    rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
+    gyr = x.gyr
+    qw, qx, qy, qz = S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3]
     wx = wy = wz = 0.0
     if gyr is not None:
         if P[P_GYR_AVERAGE] != 0.0 and S[S_GPREV_INIT] != 0.0:
             # trapezoidal rule: the mean rate over the step from its two end samples
-            wx = 0.5 * (S[S_GPREV] + gyr[0]) - S[bi]
-            wy = 0.5 * (S[S_GPREV + 1] + gyr[1]) - S[bi + 1]
-            wz = 0.5 * (S[S_GPREV + 2] + gyr[2]) - S[bi + 2]
+            wx = 0.5 * (S[S_GPREV] + gyr[0]) - S[S_BIAS]
+            wy = 0.5 * (S[S_GPREV + 1] + gyr[1]) - S[S_BIAS + 1]
+            wz = 0.5 * (S[S_GPREV + 2] + gyr[2]) - S[S_BIAS + 2]
         else:
-            wx, wy, wz = gyr[0] - S[bi], gyr[1] - S[bi + 1], gyr[2] - S[bi + 2]
+            wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
         S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = gyr
         S[S_GPREV_INIT] = 1.0
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
@@ -552,6 +664,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
+            dt = x.dt
             pw, px, py, pz = qw + dw * dt, qx + dx * dt, qy + dy * dt, qz + dz * dt
             n = math.sqrt(pw * pw + px * px + py * py + pz * pz)
             if n > _TINY and n < math.inf:
@@ -560,40 +673,51 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         dw = dx = dy = dz = 0.0
         S[S_GPREV_INIT] = 0.0
-    q = (qw, qx, qy, qz)
+    x.q = (qw, qx, qy, qz)
+    x.wx, x.wy, x.wz = wx, wy, wz
+    x.dw, x.dx, x.dy, x.dz = dw, dx, dy, dz
 
-    # ==== stage: inclination reading: the accelerometer, or (acc_tau > 0) its low-pass in the
-    # estimated earth frame, where linear accelerations that come and go average out
-    ag = ah if acc_use else None
+
+def _stage_inclination(P, S, x):
+    """Inclination reading (docs/ahf.md, "Extensions beyond the paper": accelerometer low-pass in the
+    earth frame): the accelerometer, or with ``acc_tau > 0`` its two-stage low-pass in the estimated
+    earth frame (where linear accelerations that come and go average out) turned back into the body
+    frame, with a raw reading that agrees with the prediction used as it is.
+
+    Sets ``ag`` (unit up vector for the correction, or None), ``lp_on``, ``lp_norm`` (the low-pass's
+    norm, m/s^2), ``fa`` (predicted up, body frame), ``w_acc`` (its weight), ``lpv``, ``w_lp``
+    (continuous: the low-passed up and its weight before any blending, or None and 0)."""
+    acc, ah, q, g0, cont, reject = x.acc, x.ah, x.q, x.g0, x.cont, x.reject
+    qw, qx, qy, qz = q
+    ag = ah if x.acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
     lp_norm = 0.0
-    fa = predict(q, (0.0, 0.0, 1.0))
-    w_acc = 1.0 if acc_use else 0.0
-    lpv = None  # continuous: the low-passed vertical (body frame) and its weight, before any blending
+    fa = predict(q, _UP)
+    w_acc = 1.0 if x.acc_use else 0.0
+    lpv = None
     w_lp = 0.0
-    ae, ae2 = S_AE, S_AE2
     if lp_on:
         if acc is not None:
             ex, ey, ez = _rotate(q, acc)
             if S[S_AE_INIT] == 0.0:
-                S[ae], S[ae + 1], S[ae + 2] = ex, ey, ez
-                S[ae2], S[ae2 + 1], S[ae2 + 2] = ex, ey, ez
+                S[S_AE], S[S_AE + 1], S[S_AE + 2] = ex, ey, ez
+                S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = ex, ey, ez
                 S[S_AE_INIT] = 1.0
             else:
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
-                k = 2.0 * dt / P[P_ACC_TAU]
+                k = 2.0 * x.dt / P[P_ACC_TAU]
                 k = k if k < 1.0 else 1.0
-                S[ae] += k * (ex - S[ae])
-                S[ae + 1] += k * (ey - S[ae + 1])
-                S[ae + 2] += k * (ez - S[ae + 2])
-                S[ae2] += k * (S[ae] - S[ae2])
-                S[ae2 + 1] += k * (S[ae + 1] - S[ae2 + 1])
-                S[ae2 + 2] += k * (S[ae + 2] - S[ae2 + 2])
+                S[S_AE] += k * (ex - S[S_AE])
+                S[S_AE + 1] += k * (ey - S[S_AE + 1])
+                S[S_AE + 2] += k * (ez - S[S_AE + 2])
+                S[S_AE2] += k * (S[S_AE] - S[S_AE2])
+                S[S_AE2 + 1] += k * (S[S_AE + 1] - S[S_AE2 + 1])
+                S[S_AE2 + 2] += k * (S[S_AE + 2] - S[S_AE2 + 2])
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
-            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[ae2], S[ae2 + 1], S[ae2 + 2]))
+            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
             if cont:
@@ -604,6 +728,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
                 ag = (bx / n, by / n, bz / n)
                 w_acc = 1.0
         if cont:
+            w_raw = x.w_raw
             if acc is not None and w_raw > 0.0:
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
@@ -620,35 +745,49 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
                         if n > _TINY:
                             ag = (vx / n, vy / n, vz / n)
                     w_acc = wr + (1.0 - wr) * w_acc
-        elif acc_use and _angle(fa, ah) < P[P_ACC_CONE]:
+        elif x.acc_use and _angle(fa, ah) < P[P_ACC_CONE]:
             # an undisturbed reading that agrees with the prediction is used as it is: no lag, and a
             # push that is never undone (which the low-pass cannot average out) is not followed
             ag = ah
             w_acc = 1.0
     elif cont and acc is not None:
-        w_acc = w_raw
+        w_acc = x.w_raw
     S[S_ACC_W] = w_acc
+    x.ag, x.lp_on, x.lp_norm, x.fa, x.w_acc, x.lpv, x.w_lp = ag, lp_on, lp_norm, fa, w_acc, lpv, w_lp
 
-    # ==== stage: errors (eqs. 22-23) and weights (eq. 21, per sensor with `continuous`)
-    z_a = (0.0, 0.0, 1.0)
+
+def _stage_errors_weights(P, S, x):
+    """Errors and weights (eqs. 21-23; per sensor: docs/ahf.md "Continuous mode"): the accelerometer
+    and magnetometer errors (against the estimate, or with ``lambda_errors="reference"`` against g and the
+    field reference), the heading error about Up, in continuous mode the earth-frame low-pass of the
+    field direction and the field's consistency weight, and lambda (with ``continuous`` also the
+    accelerometer's own ``lambda_acc``). Every valid sensor counts, rejected or not: lambda falls
+    while they disagree with the estimate.
+
+    Sets ``heading_err`` (rad), ``h_lp``, ``dev_m``, ``have_mlp`` (continuous: heading of the field
+    low-pass, the current field's angle from it, whether it has a heading), ``z_m`` (field
+    reference, earth frame, unit; None without field and reference), ``lam``; updates ``w_mag``."""
+    acc, mag, q, mh, dt, cont = x.acc, x.mag, x.q, x.mh, x.dt, x.cont
     acc_err = mag_err = 0.0
     by_estimate = P[P_LAM_SOURCE] == 0.0
     if acc is not None:
         if by_estimate:
-            acc_err = _cross_l1(fa, ag if ag is not None else ah)
+            acc_err = _cross_l1(x.fa, x.ag if x.ag is not None else x.ah)
         else:
-            acc_err = abs((lp_norm if lp_on else an) / g0 - 1.0)
+            acc_err = abs((x.lp_norm if x.lp_on else x.an) / x.g0 - 1.0)
     heading_err = 0.0
     h_lp = dev_m = 0.0
     have_mlp = False
-    if mag is not None and have_ref:
+    z_m = None
+    w_mag = x.w_mag
+    if mag is not None and x.have_ref:
         up = S[S_REF_UP]
         z_m = (0.0, math.sqrt(max(0.0, 1.0 - up * up)), up)
         if by_estimate:
             mag_err = _cross_l1(predict(q, z_m), mh)
         else:
-            mag_err = norm_dev + dip_dev  # against the reference before this sample's learning
-        if mag_use:
+            mag_err = x.norm_dev + x.dip_dev  # against the reference before this sample's learning
+        if x.mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
             ex, ey, ez = _rotate(q, mh)
             if ex * ex + ey * ey > 1e-12:
@@ -658,18 +797,17 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
                 # recovery_tau / 3: a heading error that persists shows as its heading, a field that
                 # moves (a magnet on the sensor turning with it, a field changing in place) as the
                 # distance of the current direction from it
-                me = S_MAG_E
                 if S[S_MAG_E_INIT] == 0.0:
-                    S[me], S[me + 1], S[me + 2] = ex, ey, ez
+                    S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
                     km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
-                    S[me] += km * (ex - S[me])
-                    S[me + 1] += km * (ey - S[me + 1])
-                    S[me + 2] += km * (ez - S[me + 2])
-                dev_m = _angle((S[me], S[me + 1], S[me + 2]), (ex, ey, ez))
-                if S[me] * S[me] + S[me + 1] * S[me + 1] > 1e-12:
-                    h_lp = math.atan2(S[me], S[me + 1])
+                    S[S_MAG_E] += km * (ex - S[S_MAG_E])
+                    S[S_MAG_E + 1] += km * (ey - S[S_MAG_E + 1])
+                    S[S_MAG_E + 2] += km * (ez - S[S_MAG_E + 2])
+                dev_m = _angle((S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]), (ex, ey, ez))
+                if S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12:
+                    h_lp = math.atan2(S[S_MAG_E], S[S_MAG_E + 1])
                     have_mlp = True
                 if P[P_MAG_CONSIST] > 0.0:
                     w_mag *= 1.0 - _smooth(dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST])
@@ -677,10 +815,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     S[S_MAG_ERR] = mag_err
     S[S_MAG_W] = w_mag
 
-    # every valid sensor counts, rejected or not: lambda falls while they disagree with the estimate
-    have_m = mag is not None and have_ref
-    s = 0.0
-    if acc is not None or have_m:
+    if acc is not None or (mag is not None and x.have_ref):
         used_err = acc_err + mag_err
         # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
         s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
@@ -690,120 +825,163 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
             # the accelerometer's own lambda: a magnetic disturbance never slows the inclination
             S[S_ERR_LP_A] = s * S[S_ERR_LP_A] + (1.0 - s) * P[P_LAM_GAIN] * acc_err
             S[S_LAMBDA_A] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP_A]))
-    lam = S[S_LAMBDA]
+    x.heading_err, x.h_lp, x.dev_m, x.have_mlp, x.z_m, x.w_mag = heading_err, h_lp, dev_m, have_mlp, z_m, w_mag
+    x.lam = S[S_LAMBDA]
 
-    decouple = P[P_DECOUPLE] != 0.0
+
+def _stage_direction(P, S, x):
+    """Gauss-Newton direction (eqs. 5-12): ``nabla = (J^T J + d I)^-1 J^T eps`` of the weighted
+    error of the inclination reading (and, unless the heading is corrected on its own, the field)
+    at the estimate ``q``.
+
+    Sets ``nabla`` (a list (4,), or None when no sensor contributes or the system is singular)."""
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
     refs, meas, rhos = [], [], []
-    if ag is not None and rho_a > 0.0:
-        refs.append(z_a)
-        meas.append(ag)
+    if x.ag is not None and rho_a > 0.0:
+        refs.append(_UP)
+        meas.append(x.ag)
         rhos.append(rho_a)
-    if mag_use and rho_m > 0.0 and not decouple and not cont:
-        refs.append(z_m)
-        meas.append(mh)
+    if x.mag_use and rho_m > 0.0 and P[P_DECOUPLE] == 0.0 and not x.cont:
+        refs.append(x.z_m)
+        meas.append(x.mh)
         rhos.append(rho_m)
-    nabla = None
+    x.nabla = None
     if refs:
-        nabla = gauss_newton_direction(q, refs, meas, rhos, P[P_DAMPING])
+        x.nabla = gauss_newton_direction(x.q, refs, meas, rhos, P[P_DAMPING])
 
-    # ==== stage: correction (eqs. 19-20)
+
+def _stage_recovery_level(P, S, x):
+    """Recovery level (continuous mode; docs/ahf.md "Continuous mode", x-io Fusion's recovery): a
+    persistent large disagreement (the low-passed measurement far from the prediction while the
+    current reading agrees with the low-pass: a state error, not a push or a passing field), or a
+    saturated gyroscope, raises the level at once; it decays with ``recovery_tau / 3``.
+
+    Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``)."""
+    fa, ah, w_raw, lpv = x.fa, x.ah, x.w_raw, x.lpv
+    far = 0.0
+    hi = P[P_RECOVERY_ANGLE]
+    lo = hi / 3.0
+    if x.acc is not None and w_raw > 0.0:
+        if lpv is not None:
+            fr = (w_raw * x.w_lp * _smooth(_angle(fa, lpv), lo, hi)) * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
+        else:
+            fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
+        far = max(far, fr)
+    if x.have_mlp:
+        # (not while the field has recently been off its reference: a field just accepted as new
+        # may carry a magnet's offset, and is followed at the normal rate only)
+        far = max(far, (x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.h_lp), lo, hi))
+                  * (1.0 - _smooth(x.dev_m, lo, hi)))
+    if x.gyr_saturated:
+        # the rate integrated was short of the true one by an unknown amount: the orientation is
+        # wrong by as much, and the measurements are the only way back
+        far = 1.0
+    # the level follows a rise at once (the measure is a low-pass already) and decays with
+    # recovery_tau / 3
+    b = S[S_BOOST]
+    if far < b:
+        b += min(1.0, 3.0 * x.dt / P[P_RECOVERY_TAU]) * (far - b)
+    else:
+        b = far
+    S[S_BOOST] = b
+    if b > 0.5:
+        x.flags |= ACC_RECOVERY
+    x.boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
+
+
+def _stage_correction_continuous(P, S, x):
+    """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
+    normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc`` (bounded by the step
+    to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
+    eq. 20 rate and with ``mag_tau`` at most ``heading_err / mag_tau``.
+
+    Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
+    direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
+    nabla, dt, boost, w_mag = x.nabla, x.dt, x.boost, x.w_mag
+    qw, qx, qy, qz = x.q
+    rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
     cw = cx = cy = cz = 0.0
     gn = k = 0.0
-    boost = 1.0
-    if cont:
-        # recovery: a persistent large disagreement, or a gyroscope that could not be read
-        # (saturated), raises the correction rate by up to recovery_gain (x-io Fusion's recovery)
-        # a state error: the low-passed measurement disagrees with the prediction by more than
-        # recovery_angle / 3 while the current reading agrees with the low-pass (a push or a passing
-        # field disagrees with it, a state error does not)
-        far = 0.0
-        hi = P[P_RECOVERY_ANGLE]
-        lo = hi / 3.0
-        if acc is not None and w_raw > 0.0:
-            if lpv is not None:
-                fr = (w_raw * w_lp * _smooth(_angle(fa, lpv), lo, hi)) * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
-            else:
-                fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
-            far = max(far, fr)
-        if have_mlp:
-            # (not while the field has recently been off its reference: a field just accepted as new
-            # may carry a magnet's offset, and is followed at the normal rate only)
-            far = max(far, (w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(h_lp), lo, hi)) * (1.0 - _smooth(dev_m, lo, hi)))
-        if gyr_saturated:
-            # the rate integrated was short of the true one by an unknown amount: the orientation is
-            # wrong by as much, and the measurements are the only way back
-            far = 1.0
-        # the recovery level follows a rise at once (the measure is a low-pass already) and decays with
-        # recovery_tau / 3
-        b = S[S_BOOST]
-        if far < b:
-            b += min(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (far - b)
-        else:
-            b = far
-        S[S_BOOST] = b
-        if b > 0.5:
-            flags |= ACC_RECOVERY
-        boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
-        if nabla is not None:
-            gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
-        if gn > _TINY:
-            step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * w_acc * rho_a / max(rho_a, rho_m)
-            if P[P_LIMIT_STEP] != 0.0 and step > gn:
-                step = gn
-            k = step / gn
-            cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
-        if mag_use and rho_m > 0.0 and heading_err != 0.0:
-            # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
-            # with mag_tau at most heading_err / mag_tau: slow when the error is small
-            a = abs(heading_err)
-            th = 2.0 * P[P_GAIN] * lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
-            # at rest the sensor does not move through a spatially varying field: the time constant
-            # goes to the bias's at rest
-            tau_m = P[P_MAG_TAU] + w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU])
-            if tau_m > 0.0:
-                th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
-            if P[P_LIMIT_STEP] != 0.0 and th > a:
-                th = a
-            h = -0.5 * (th if heading_err > 0.0 else -th)
-            cw += h * -qz
-            cx += h * -qy
-            cy += h * qx
-            cz += h * qw
-            gn = max(gn, 2.0 * _TINY)  # a correction was applied
-    else:
-        if decouple and mag_use and rho_m > 0.0:
-            wmax = max(rho_a, rho_m)
-            if nabla is not None:
-                wa = rho_a / wmax
-                nabla = [wa * nabla[0], wa * nabla[1], wa * nabla[2], wa * nabla[3]]
-            else:
-                nabla = [0.0, 0.0, 0.0, 0.0]
-            # q_target = exp(c/2 z) * q  =>  nabla = q - q_target = -(c/2) [0,0,0,1] * q
-            h = -0.5 * heading_err * (rho_m / wmax)
-            nabla[0] += h * -qz
-            nabla[1] += h * -qy
-            nabla[2] += h * qx
-            nabla[3] += h * qw
-        if nabla is not None:
-            gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
-        if gn > _TINY:
-            step = P[P_GAIN] * lam * dt
-            if P[P_LIMIT_STEP] != 0.0 and step > gn:
-                step = gn
-            k = step / gn
-            cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+    if nabla is not None:
+        gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+    if gn > _TINY:
+        step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x.w_acc * rho_a / max(rho_a, rho_m)
+        if P[P_LIMIT_STEP] != 0.0 and step > gn:
+            step = gn
+        k = step / gn
+        cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+    heading_err = x.heading_err
+    if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
+        # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
+        # with mag_tau at most heading_err / mag_tau: slow when the error is small
+        a = abs(heading_err)
+        th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
+        # at rest the sensor does not move through a spatially varying field: the time constant
+        # goes to the bias's at rest
+        tau_m = P[P_MAG_TAU] + x.w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU])
+        if tau_m > 0.0:
+            th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
+        if P[P_LIMIT_STEP] != 0.0 and th > a:
+            th = a
+        h = -0.5 * (th if heading_err > 0.0 else -th)
+        cw += h * -qz
+        cx += h * -qy
+        cy += h * qx
+        cz += h * qw
+        gn = max(gn, 2.0 * _TINY)  # a correction was applied
+    x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
 
-    # fused update, eqs. 19-20
-    nw = qw + dw * dt - cw
-    nx = qx + dx * dt - cx
-    ny = qy + dy * dt - cy
-    nz = qz + dz * dt - cz
+
+def _stage_correction_flags(P, S, x):
+    """Correction, flags mode (eqs. 19-20): the normalised direction at ``gain * lambda`` (bounded by
+    the step to the measurement with ``limit_step``); with ``decouple_heading`` the heading error
+    enters the direction as a rotation about earth Up instead of through the field's rows of eq. 8.
+
+    Sets ``cw, cx, cy, cz``, ``gn``, ``k`` as the continuous variant does; may replace ``nabla``."""
+    nabla = x.nabla
+    qw, qx, qy, qz = x.q
+    rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
+    cw = cx = cy = cz = 0.0
+    gn = k = 0.0
+    if P[P_DECOUPLE] != 0.0 and x.mag_use and rho_m > 0.0:
+        wmax = max(rho_a, rho_m)
+        if nabla is not None:
+            wa = rho_a / wmax
+            nabla = [wa * nabla[0], wa * nabla[1], wa * nabla[2], wa * nabla[3]]
+        else:
+            nabla = [0.0, 0.0, 0.0, 0.0]
+        # q_target = exp(c/2 z) * q  =>  nabla = q - q_target = -(c/2) [0,0,0,1] * q
+        h = -0.5 * x.heading_err * (rho_m / wmax)
+        nabla[0] += h * -qz
+        nabla[1] += h * -qy
+        nabla[2] += h * qx
+        nabla[3] += h * qw
+        x.nabla = nabla
+    if nabla is not None:
+        gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+    if gn > _TINY:
+        step = P[P_GAIN] * x.lam * x.dt
+        if P[P_LIMIT_STEP] != 0.0 and step > gn:
+            step = gn
+        k = step / gn
+        cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+    x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
+
+
+def _stage_integrate(P, S, x):
+    """Fused update (eqs. 19-20): ``q + q_dot_w dt - c``, normalised; the correction turns the
+    estimated earth frame, so the earth-frame low-passes are turned with it (``C = u q^-1``).
+    Sets nothing in ``x``."""
+    qw, qx, qy, qz = x.q
+    cw, cx, cy, cz, dt = x.cw, x.cx, x.cy, x.cz, x.dt
+    nw = qw + x.dw * dt - cw
+    nx = qx + x.dx * dt - cx
+    ny = qy + x.dy * dt - cy
+    nz = qz + x.dz * dt - cz
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     if n > _TINY and n < math.inf:
-        S[0], S[1], S[2], S[3] = nw / n, nx / n, ny / n, nz / n
-    if lp_on and S[S_AE_INIT] != 0.0 and gn > _TINY:
-        # the correction turns the estimated earth frame: turn the stored low-pass with it, C = u q^-1
+        S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw / n, nx / n, ny / n, nz / n
+    if x.lp_on and S[S_AE_INIT] != 0.0 and x.gn > _TINY:
         uw, ux, uy, uz = qw - cw, qx - cx, qy - cy, qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
         if n > _TINY and n < math.inf:
@@ -812,61 +990,75 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
                  -uw * qx + ux * qw - uy * qz + uz * qy,
                  -uw * qy + ux * qz + uy * qw - uz * qx,
                  -uw * qz - ux * qy + uy * qx + uz * qw)
-            S[ae], S[ae + 1], S[ae + 2] = _rotate(C, (S[ae], S[ae + 1], S[ae + 2]))
-            S[ae2], S[ae2 + 1], S[ae2 + 2] = _rotate(C, (S[ae2], S[ae2 + 1], S[ae2 + 2]))
-            if cont and S[S_MAG_E_INIT] != 0.0:
-                me = S_MAG_E
-                S[me], S[me + 1], S[me + 2] = _rotate(C, (S[me], S[me + 1], S[me + 2]))
+            S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
+            S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+            if x.cont and S[S_MAG_E_INIT] != 0.0:
+                S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
 
-    # ==== stage: bias from the correction, eqs. 24-25: w_err = 2 q^-1 * d (vector part)
-    if cont:
-        if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
-            # the applied correction's rate, less at rest, during recovery (a state error, not a
-            # bias) and in fast rotation, where the gyroscope's scale-factor error dominates it
-            gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / boost
-            if P[P_BIAS_MOTION_RATE] > 0.0:
-                r = (wx * wx + wy * wy + wz * wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
-                gk = gk / (1.0 + r)
-            _bias_step(S, qw, qx, qy, qz, cw, cx, cy, cz, gk, bmax)
-        elif gn > _TINY and bias_mode == 1.0 and nabla is not None:
-            gk = P[P_ZETA] * dt / gn
-            _bias_step(S, qw, qx, qy, qz, *nabla, gk, bmax)
-        S[S_FLAGS] = float(flags)
-        return
-    if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not rest)):
+
+def _stage_correction_bias_continuous(P, S, x):
+    """Bias from the correction, continuous mode (eqs. 24-25, ``w_err = 2 q^-1 * d``): the applied
+    correction's rate (``bias_mode="adaptive"``), less at rest, during recovery (a state error, not a
+    bias) and in fast rotation, where the gyroscope's scale-factor error dominates it; or the paper's
+    normalised direction (``bias_mode="paper"``). Sets nothing in ``x``."""
+    gn, bias_mode, w_rest = x.gn, P[P_BIAS_MODE], x.w_rest
+    qw, qx, qy, qz = x.q
+    if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
+        gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
+        if P[P_BIAS_MOTION_RATE] > 0.0:
+            r = (x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
+            gk = gk / (1.0 + r)
+        _bias_step(S, qw, qx, qy, qz, x.cw, x.cx, x.cy, x.cz, gk, P[P_BIAS_MAX])
+    elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
+        gk = P[P_ZETA] * x.dt / gn
+        _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
+
+
+def _stage_correction_bias_flags(P, S, x):
+    """Bias from the correction, flags mode (eqs. 24-25): the paper's normalised direction times
+    ``zeta dt`` (``bias_mode="paper"``) or, away from rest, the applied correction's rate times
+    ``bias_motion_gain`` (``bias_mode="adaptive"``). Sets nothing in ``x``."""
+    gn, bias_mode = x.gn, P[P_BIAS_MODE]
+    if gn > _TINY and (bias_mode == 1.0 or (bias_mode == 2.0 and not x.rest)):
         if bias_mode == 1.0:
-            gk = P[P_ZETA] * dt / gn  # the paper: normalised direction
+            gk = P[P_ZETA] * x.dt / gn  # the paper: normalised direction
         else:
-            gk = P[P_BIAS_GAIN] * k  # the applied correction: its rate times dt
-        _bias_step(S, qw, qx, qy, qz, *nabla, gk, bmax)
+            gk = P[P_BIAS_GAIN] * x.k  # the applied correction: its rate times dt
+        qw, qx, qy, qz = x.q
+        _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
 
-    # ==== stage: recovery bound (flags mode): undisturbed sensors persistently far -> re-initialise
+
+def _stage_reinit(P, S, x):
+    """Re-initialisation (flags mode; docs/ahf.md, "Extensions beyond the paper": recovery bound):
+    undisturbed readings persistently farther than ``reinit_angle`` from the estimate for
+    ``recovery_time`` re-initialise it from them (the earth-frame low-pass carried into the new
+    frame). Sets nothing in ``x``."""
+    ag, ah, mag_use = x.ag, x.ah, x.mag_use
     far = False
-    if acc_use or ag is not None:
+    if x.acc_use or ag is not None:
         lim = P[P_REINIT_ANGLE]
-        far = _angle(fa, ag if ag is not None else ah) > lim or (mag_use and abs(heading_err) > lim)
+        far = _angle(x.fa, ag if ag is not None else ah) > lim or (mag_use and abs(x.heading_err) > lim)
     if far:
-        S[S_STUCK_T] += dt
+        S[S_STUCK_T] += x.dt
         if S[S_STUCK_T] > P[P_RECOVERY]:
             up = ag if ag is not None else ah
-            qo = (S[0], S[1], S[2], S[3])
+            qo = (S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3])
             if mag_use:
-                q = _from_acc_mag(up[0], up[1], up[2], mag)
+                q = _from_acc_mag(up[0], up[1], up[2], x.mag)
             else:
                 q = _tilt_fix(qo, up)
-            S[0], S[1], S[2], S[3] = q
-            if lp_on and S[S_AE_INIT] != 0.0:
+            S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = q
+            if x.lp_on and S[S_AE_INIT] != 0.0:
                 # the low-pass lives in the estimated earth frame: carry both stages into the new one
                 qi = (qo[0], -qo[1], -qo[2], -qo[3])
-                S[ae], S[ae + 1], S[ae + 2] = _rotate(q, _rotate(qi, (S[ae], S[ae + 1], S[ae + 2])))
-                S[ae2], S[ae2 + 1], S[ae2 + 2] = _rotate(q, _rotate(qi, (S[ae2], S[ae2 + 1], S[ae2 + 2])))
+                S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(q, _rotate(qi, (S[S_AE], S[S_AE + 1], S[S_AE + 2])))
+                S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(q, _rotate(qi, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2])))
             S[S_STUCK_T] = 0.0
             S[S_ERR_LP] = 0.0
             S[S_LAMBDA] = P[P_LAM_MAX]
-            flags |= REINIT
+            x.flags |= REINIT
     else:
         S[S_STUCK_T] = 0.0
-    S[S_FLAGS] = float(flags)
 
 
 def _bias_step(S, qw, qx, qy, qz, dw, dx, dy, dz, gk, bmax):
@@ -976,7 +1168,7 @@ def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
               acc_saturated=asat)
         if dflag:
             S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
-        out[i] = S[0:4]
+        out[i] = S[S_Q:S_Q + 4]
         if states is not None:
             states[i] = S
     state[:] = S
