@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 8
+#define LAYOUT_VERSION 9
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -27,7 +27,7 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, N_PARAMS
+    P_RECOVERY_ANGLE, P_INCL_TAU, N_PARAMS
 };
 
 enum {
@@ -745,6 +745,8 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
     if (gn > TINY) {
         double step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x->w_acc * rho_a / wmax;
+        /* proportional, as the heading with mag_tau: at most the step to the measurement over incl_tau */
+        if (P[P_INCL_TAU] > 0.0) step = dmin(step, gn * dmin(1.0, boost * dt / P[P_INCL_TAU]) * x->w_acc);
         if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];

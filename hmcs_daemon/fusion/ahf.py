@@ -47,7 +47,8 @@ P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE 
 P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE = range(34, 40)
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
 P_RECOVERY_ANGLE = 46
-N_PARAMS = 47
+P_INCL_TAU = 47
+N_PARAMS = 48
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -119,6 +120,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "bias_motion_rate": (0.25, 0.5, 1.0),
     "recovery_gain": (5.0, 10.0, 20.0),
     "recovery_tau": (1.5, 3.0, 5.0),
+    "incl_tau": (0.5, 1.0, 2.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -891,7 +893,8 @@ def _stage_recovery_level(P, S, x):
 
 def _stage_correction_continuous(P, S, x):
     """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
-    normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc`` (bounded by the step
+    normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc``, with ``incl_tau`` at
+    most ``w_acc`` times the step to the measurement over ``incl_tau / boost`` (bounded by the step
     to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
     eq. 20 rate and with ``mag_tau`` at most ``heading_err / mag_tau``.
 
@@ -906,6 +909,11 @@ def _stage_correction_continuous(P, S, x):
         gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
     if gn > _TINY:
         step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x.w_acc * rho_a / max(rho_a, rho_m)
+        if P[P_INCL_TAU] > 0.0:
+            # proportional, as the heading with mag_tau: at most the step to the measurement over
+            # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
+            # full rate by the sign of the error
+            step = min(step, gn * min(1.0, boost * dt / P[P_INCL_TAU]) * x.w_acc)
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
         k = step / gn
@@ -1319,6 +1327,9 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param gyr_range: gyroscope full scale, rad/s (a component near it counts as saturated).
     :param acc_range: accelerometer full scale, m/s^2.
     :param mag_range: magnetometer full scale, microtesla.
+    :param incl_tau: continuous mode: the inclination correction is at most the step to the
+        measurement times ``dt / incl_tau`` (a first-order time constant, s, as ``mag_tau`` for the
+        heading), so the reading's noise is averaged instead of followed; 0 = the rate of eq. 20 only.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -1334,7 +1345,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=5.0,
         bias_motion_rate=0.5,
-        mag_consistency=0.0,
+        mag_consistency=0.0, incl_tau=1.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1387,6 +1398,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_GAIN] = common.in_range("recovery_gain", cfg["recovery_gain"], 1.0, 1000.0)
         P[P_RECOVERY_TAU] = pos("recovery_tau", cfg["recovery_tau"])
         P[P_RECOVERY_ANGLE] = math.radians(common.in_range("recovery_angle", cfg["recovery_angle"], 0.1, 180.0))
+        P[P_INCL_TAU] = nn("incl_tau", cfg["incl_tau"])
         P[P_MAG_TAU] = nn("mag_tau", cfg["mag_tau"])
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
