@@ -770,3 +770,43 @@ def test_free_parameters_are_valid_and_include_the_defaults():
         for v in grid:
             ahf.AdaptiveHybridFilter(**{name: v})
     assert len(ahf.FREE_PARAMETERS) <= 8  # each costs one leave-one-out sweep step
+
+
+def _inclination_deg(q, q_true):
+    from hmcs_daemon import metrics
+    return np.degrees(metrics.inclination_error(q, q_true))
+
+
+def test_inclination_at_rest_averages_the_accelerometer_noise(backend):
+    """At rest with the MPU6050's accelerometer noise (0.033 m/s^2, 0.19 deg a sample) the
+    proportional correction (incl_tau) averages the noise: measured 0.018 deg RMS, against 0.057 with
+    the eq. 20 rate alone, which follows the raw reading by the sign of its error."""
+    q0 = Q.from_euler(0.1, 0.2, -0.5)
+    n = 2500
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), np.random.default_rng(3), gyr_noise=0.001,
+                            acc_noise=0.033, mag_noise=0.2)
+    rms = {}
+    for tau in (1.0, 0.0):
+        e = _inclination_deg(make(backend, incl_tau=tau).update_batch(gyr, acc, mag)[1000:], qt[1000:])
+        rms[tau] = float(np.sqrt(np.mean(e * e)))
+    assert rms[1.0] < 0.03 and rms[0.0] > 2.0 * rms[1.0], rms
+
+
+def test_small_tilt_error_decays_with_the_inclination_time_constant(backend):
+    """A 2 deg tilt error (below the recovery angle) decays like a first-order lag of incl_tau:
+    to about 1/e (0.73 deg measured) after incl_tau and to about 1/e^2 after twice that."""
+    q0 = Q.from_euler(0.1, 0.2, -0.5)
+    n = 1600
+    qt = np.tile(q0, (n, 1))
+    gyr, acc, mag = sensors(qt, np.zeros((n, 3)), np.random.default_rng(4), gyr_noise=0.001,
+                            acc_noise=0.033, mag_noise=0.2)
+    for tau in (1.0, 2.0):
+        f = make(backend, incl_tau=tau)
+        f.update_batch(gyr[:1000], acc[:1000], mag[:1000])
+        s = f.state
+        s["q"] = Q.multiply(s["q"], Q.from_axis_angle([1, 0, 0], math.radians(2.0)))
+        f.state = s
+        e = _inclination_deg(f.update_batch(gyr[1000:], acc[1000:], mag[1000:]), qt[1000:])
+        i = int(round(tau * RATE))
+        assert 0.25 < e[i] / e[0] < 0.5 and e[2 * i] / e[0] < 0.2, (tau, e[0], e[i], e[2 * i])
