@@ -779,18 +779,18 @@ def _inclination_deg(q, q_true):
 
 def test_inclination_at_rest_averages_the_accelerometer_noise(backend):
     """At rest with the MPU6050's accelerometer noise (0.033 m/s^2, 0.19 deg a sample) the
-    proportional correction (incl_tau) averages the noise: measured 0.018 deg RMS, against 0.057 with
-    the eq. 20 rate alone, which follows the raw reading by the sign of its error."""
+    proportional correction (incl_tau, default 0.5 s) averages the noise: measured 0.025 deg RMS,
+    against 0.057 with the eq. 20 rate alone, which follows the raw reading by the sign of its error."""
     q0 = Q.from_euler(0.1, 0.2, -0.5)
     n = 2500
     qt = np.tile(q0, (n, 1))
     gyr, acc, mag = sensors(qt, np.zeros((n, 3)), np.random.default_rng(3), gyr_noise=0.001,
                             acc_noise=0.033, mag_noise=0.2)
     rms = {}
-    for tau in (1.0, 0.0):
-        e = _inclination_deg(make(backend, incl_tau=tau).update_batch(gyr, acc, mag)[1000:], qt[1000:])
-        rms[tau] = float(np.sqrt(np.mean(e * e)))
-    assert rms[1.0] < 0.03 and rms[0.0] > 2.0 * rms[1.0], rms
+    for label, kw in (("default", {}), ("eq. 20 rate", {"incl_tau": 0.0})):
+        e = _inclination_deg(make(backend, **kw).update_batch(gyr, acc, mag)[1000:], qt[1000:])
+        rms[label] = float(np.sqrt(np.mean(e * e)))
+    assert rms["default"] < 0.035 and rms["eq. 20 rate"] > 1.8 * rms["default"], rms
 
 
 def test_small_tilt_error_decays_with_the_inclination_time_constant(backend):

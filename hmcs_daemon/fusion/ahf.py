@@ -120,7 +120,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "bias_motion_rate": (0.25, 0.5, 1.0),
     "recovery_gain": (5.0, 10.0, 20.0),
     "recovery_tau": (1.5, 3.0, 5.0),
-    "incl_tau": (0.5, 1.0, 2.0),
+    "incl_tau": (0.25, 0.5, 1.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -1345,7 +1345,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=5.0,
         bias_motion_rate=0.5,
-        mag_consistency=0.0, incl_tau=1.0,
+        mag_consistency=0.0, incl_tau=0.5,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
