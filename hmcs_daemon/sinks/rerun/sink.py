@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 #: the SDK's log filter when the user set none: warnings and errors, as the SDK shows by default, but
 #: not the one warning a file output without manifest (on purpose, see the module text) gets from it
 RUST_LOG_DEFAULT = "warn,re_log_encoding::rrd::file_sink=error"
-if "rerun_bindings" not in sys.modules:  # the SDK reads RUST_LOG once, when it is first imported
+if "rerun" not in sys.modules:  # the SDK reads RUST_LOG once, when it is first imported
     os.environ.setdefault("RUST_LOG", RUST_LOG_DEFAULT)
 
 #: seconds between two checks that the viewer still answers; lost after two failed checks
