@@ -1,7 +1,7 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--soak] [--out DIR]
+                                [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]] [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
 on /dev/rfcommN, and they are not in lock-step: each has its own phase, its own crystal off nominal by
