@@ -35,6 +35,7 @@ import numpy as np
 from drivers.sample import HOST_TIME, Sample
 from hmcs_daemon.clock import ArrivalClock, ClockMapper
 from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.fusion.quaternion import euler_deg_one
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
 log = logging.getLogger(__name__)
@@ -50,16 +51,8 @@ SEQ_MODULUS = 1 << 16
 SILENCE_RESET_S = 3.0
 
 
-def euler_deg(q) -> np.ndarray:
-    """:func:`hmcs_daemon.fusion.quaternion.to_euler_deg` of one quaternion (4,) with scalar maths:
-    the same formulas, about ten times faster for a single sample (tests check both agree)."""
-    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array((math.degrees(roll), math.degrees(pitch), math.degrees(yaw)))
+#: the Euler angles of one quaternion (4,), degrees (:func:`hmcs_daemon.fusion.quaternion.euler_deg_one`)
+euler_deg = euler_deg_one
 
 
 class NodePipeline:
@@ -164,17 +157,10 @@ class NodePipeline:
         if bt is not None:
             counters["bias_valid"] = int(bt.valid)
         self._pending_reinit = False
-        return NodeOutput(
-            node=self.name,
-            segment=self.segment,
-            sample=s,
-            q_sensor=np.asarray(q_sensor, dtype=float),
-            q_segment=np.asarray(q_segment, dtype=float),
-            euler_deg=euler_deg(q_segment),
-            internals=dict(self.filter.internals),
-            counters=counters,
-            t_arrival=sample.t_host,
-        )
+        # the Euler angles and the filter's internal values are built only when an output reads them
+        return NodeOutput(self.name, self.segment, s, np.asarray(q_sensor, dtype=float),
+                          np.asarray(q_segment, dtype=float), None, self.filter.internals_snapshot(), counters,
+                          sample.t_host)
 
     def _time_from_arrivals(self, sample: Sample) -> None:
         """Replace the arrival time in ``sample.t_dev`` with the node's arrival clock."""

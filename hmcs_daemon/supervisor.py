@@ -79,7 +79,7 @@ class _Link:
     signal (:class:`drivers.errors.EndOfData`)."""
 
     __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
-                 "last_valid", "done", "ended", "t_last")
+                 "last_valid", "done", "ended", "t_last", "pending")
 
     def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
                  route: dict, backoff: "Backoff") -> None:
@@ -90,6 +90,9 @@ class _Link:
         self.done = threading.Event()  # set by the I/O thread once it no longer uses the transport
         self.ended = False  # end of data (True) or a broken link (False)
         self.t_last = math.nan  # arrival time of the last chunk
+        #: while the shared I/O thread reads the link: its pass buffer (worker -> queue items of this
+        #: pass), so that one pass over every link hands each worker one item; ``None``: routed at once
+        self.pending: dict | None = None
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -150,7 +153,7 @@ class _Link:
 
     def _route(self, samples: list) -> None:
         if samples:
-            self.sup._route_samples(samples, self.route, self.accept_any, self.lh)
+            self.sup._route_samples(samples, self.route, self.accept_any, self.lh, self.pending)
 
     def watchdog_expired(self, now: float) -> bool:
         """True (counted and logged) when no valid frame came for the supervisor's ``watchdog_s``."""
@@ -165,12 +168,13 @@ class _Link:
 
 
 class _NodeWork:
-    """What a worker needs of one node; the queue items are ``(work, sample)`` pairs."""
+    """What a worker needs of one node. A worker's queue items are lists of ``(work, samples)`` pairs
+    (one list per read pass, every node of the pass in it), or ``[(work, _STOP)]`` at a node's end."""
 
-    __slots__ = ("name", "pipe", "nh", "queue")
+    __slots__ = ("name", "pipe", "nh", "queue", "worker")
 
-    def __init__(self, name: str, pipe: NodePipeline, nh: "NodeHealth", q: queue.SimpleQueue) -> None:
-        self.name, self.pipe, self.nh, self.queue = name, pipe, nh, q
+    def __init__(self, name: str, pipe: NodePipeline, nh: "NodeHealth", q: queue.SimpleQueue, worker: int) -> None:
+        self.name, self.pipe, self.nh, self.queue, self.worker = name, pipe, nh, q, worker
 
 
 @dataclass(frozen=True)
@@ -374,7 +378,7 @@ class Supervisor:
         for i, node in enumerate(self.node_health):
             k = i % n_workers
             self._worker_nodes[k].append(node)
-            self._work[node] = _NodeWork(node, self.pipelines[node], self.node_health[node], self._worker_queues[k])
+            self._work[node] = _NodeWork(node, self.pipelines[node], self.node_health[node], self._worker_queues[k], k)
         self._readers: list[threading.Thread] = []
         self._workers: list[threading.Thread] = []
         self._shared_io = bool(shared_io)
@@ -435,7 +439,7 @@ class Supervisor:
         if self._io_thread is not None:
             self._io_thread.join(timeout)
         for w in self._work.values():
-            w.queue.put((w, _STOP))  # after the readers: every queued sample is processed first
+            w.queue.put([(w, _STOP)])  # after the readers: every queued sample is processed first
         for t in self._workers:
             t.join(timeout)
         for output in self.outputs:  # each finishes its queue, then closes its sink
@@ -576,15 +580,27 @@ class Supervisor:
         sel = selectors.DefaultSelector()
         conns: dict[int, _Link] = {}
         next_pass = 0.0  # monotonic time of the next pass over the ready links (see read_pass_s)
+        pending: dict[int, list] = {}  # worker -> (work, samples) pairs of this pass: one item per worker
+        ended: list[tuple[_Link, bool]] = []  # links that broke or ended in this pass
 
-        def release(link: _Link, ended: bool) -> None:
+        def release(link: _Link, result: bool) -> None:
             try:
                 sel.unregister(link.fd)
             except (KeyError, ValueError, OSError):
                 pass
             conns.pop(link.fd, None)
-            link.ended = ended
+            link.pending = None
+            link.ended = result
             link.done.set()
+
+        def end_pass() -> None:
+            # the pass's samples go to the workers before any link of it is handed back: its thread
+            # then queues the node's end marker, which must come after them
+            if pending:
+                self._flush_pass(pending)
+            for link, result in ended:
+                release(link, result)
+            ended.clear()
 
         try:
             while not self._stop.is_set():
@@ -595,6 +611,7 @@ class Supervisor:
                         try:
                             sel.register(link.fd, selectors.EVENT_READ, link)
                             conns[link.fd] = link
+                            link.pending = pending
                         except (KeyError, ValueError, OSError) as err:  # closed meanwhile: reopened
                             link.lh.last_error = str(err)
                             link.done.set()
@@ -602,34 +619,52 @@ class Supervisor:
                     self._stop.wait(0.01)
                     continue
                 wait = next_pass - time.monotonic()
-                if wait > 0 and self._stop.wait(wait):
-                    break
+                if wait > 0:
+                    time.sleep(wait)  # at most read_pass_s: cheaper than an Event's wait, and stop is seen next
                 events = sel.select(self.read_timeout_s)
                 next_pass = time.monotonic() + self.read_pass_s
                 for key, _ in events:
                     link = key.data
                     result = link.pump(0.0)
                     if result is not None:
-                        release(link, result)
+                        ended.append((link, result))
+                        conns.pop(link.fd, None)  # handed back at the end of the pass
                 if self.watchdog_s and self.reconnect:
                     now = self._clock()
                     for link in list(conns.values()):
                         if link.watchdog_expired(now):
-                            release(link, False)
+                            ended.append((link, False))
+                            conns.pop(link.fd, None)
+                end_pass()
         except Exception:  # the link threads notice and read their links themselves
             log.exception("the shared I/O thread failed; links are read by their own threads")
         finally:
-            for link in list(conns.values()):
-                release(link, False)
-            with self._io_lock:
-                for link in self._io_new:
-                    link.done.set()
-                self._io_new = []
-            sel.close()
+            try:
+                if pending:
+                    self._flush_pass(pending)
+            finally:
+                for link, result in ended:
+                    release(link, result)
+                for link in list(conns.values()):
+                    release(link, False)
+                with self._io_lock:
+                    for link in self._io_new:
+                        link.done.set()
+                    self._io_new = []
+                sel.close()
 
-    def _route_samples(self, samples: list[Sample], route: dict, accept_any, lh: LinkHealth) -> None:
-        """Hand one chunk's samples to their nodes' workers, one queue item per node: a chunk (one
-        read pass) is fused in one go, so a worker wakes once per pass, not once per sample."""
+    def _flush_pass(self, pending: dict[int, list]) -> None:
+        """Hand a read pass's samples to the workers: one queue item per worker (one wake-up per pass)."""
+        queues = self._worker_queues
+        for k, items in pending.items():
+            queues[k].put(items)
+        pending.clear()
+
+    def _route_samples(self, samples: list[Sample], route: dict, accept_any, lh: LinkHealth,
+                       pending: dict[int, list] | None = None) -> None:
+        """Hand one chunk's samples to their nodes' workers, one ``(work, samples)`` pair per node: into
+        ``pending`` (the shared I/O thread's pass buffer, handed on once per pass) or, without one, to
+        the worker's queue at once."""
         by_node: dict[str, list[Sample]] = {}
         for s in samples:
             name = accept_any if accept_any is not None else route.get(s.node_id)
@@ -649,6 +684,8 @@ class Supervisor:
             room = self.queue_size - (nh.queued - nh.processed)
             if room < len(batch):
                 if self.lossless:
+                    if pending:  # what this pass holds must reach the worker before waiting for it
+                        self._flush_pass(pending)
                     while nh.queued - nh.processed > self.queue_size - len(batch) and nh.queued > nh.processed \
                             and not self._stop.is_set():
                         time.sleep(0.001)
@@ -662,12 +699,19 @@ class Supervisor:
                     if not batch:
                         continue
             nh.queued += len(batch)
-            w.queue.put((w, batch))
+            if pending is None:
+                w.queue.put([(w, batch)])
+            else:
+                items = pending.get(w.worker)
+                if items is None:
+                    pending[w.worker] = [(w, batch)]
+                else:
+                    items.append((w, batch))
 
     def _end_nodes(self, spec: LinkSpec) -> None:
         for name in self._route[spec.name].values():
             w = self._work[name]
-            w.queue.put((w, _STOP))
+            w.queue.put([(w, _STOP)])
 
     # ------------------------------------------------------------------------------ worker
     def _worker(self, k: int) -> None:
@@ -676,46 +720,56 @@ class Supervisor:
         outputs = self.outputs
         clock = self._clock if self.measure_latency else None
         while live:
-            w, batch = q.get()
-            if batch is _STOP:
-                live.discard(w.name)
-                continue
-            if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
-                continue
-            for item in batch:
-                self._fuse(w, item, outputs, clock)
+            item = q.get()
+            outs: list = []
+            done = []  # (work, samples, its outputs from, to)
+            for w, batch in item:
+                if batch is _STOP:
+                    live.discard(w.name)
+                    continue
+                if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
+                    continue
+                start = len(outs)
+                self._fuse(w, batch, outs)
+                done.append((w, batch, start, len(outs)))
+            if outs:
+                # every output gets the pass's rows in one call (one queue operation, not one per row)
+                for output in outputs:
+                    output.handle_batch(outs)
+            now = clock() if clock is not None and outs else None
+            for w, batch, a, b in done:
+                nh = w.nh
+                if b > a:
+                    nh.outputs += b - a
+                    nh.last_counters = outs[b - 1].counters
+                    if now is not None:
+                        nh.latencies.extend([now - o.t_arrival for o in outs[a:b]])
+                # counted once the samples are through, so the reader's bound covers the ones in hand too
+                nh.processed += len(batch)
 
-    def _fuse(self, w: _NodeWork, item: Sample, outputs: list, clock) -> None:
-        """One sample through its node's pipeline and on to every output."""
+    def _fuse(self, w: _NodeWork, batch: list[Sample], outs: list) -> None:
+        """A node's samples of one pass through its pipeline; their outputs are appended to ``outs``."""
         nh = w.nh
-        try:
-            out = w.pipe.process(item)
-        except Exception:
-            nh.pipeline_errors += 1
-            if nh.pipeline_errors == 1:
-                log.exception("%s: pipeline failed on a sample", w.name)
-            nh.processed += 1
-            return
-        if out is not None:
-            # the link's health goes with the node's own counters to the sinks (Rerun plots them)
-            lh = nh.link
-            c = out.counters
-            c["drops"] = nh.drops
-            c["reconnects"] = lh.reconnects
-            c["watchdog_trips"] = lh.watchdog_trips
-            dec = lh.decoder
-            if dec is not None:
-                ds = dec.stats
-                c["crc_errors"] = ds.crc_errors
-                c["resyncs"] = ds.resyncs
-            for output in outputs:
-                output.handle(out)
-            nh.outputs += 1
-            nh.last_counters = c
-            if clock is not None:
-                nh.latencies.append(clock() - item.t_host)
-        # counted once the sample is through, so the reader's bound covers the sample in hand too
-        nh.processed += 1
+        process = w.pipe.process
+        # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+        lh = nh.link
+        link = {"drops": nh.drops, "reconnects": lh.reconnects, "watchdog_trips": lh.watchdog_trips}
+        dec = lh.decoder
+        if dec is not None:
+            ds = dec.stats
+            link["crc_errors"] = ds.crc_errors
+            link["resyncs"] = ds.resyncs
+        for item in batch:
+            try:
+                out = process(item)
+            except Exception:
+                nh.pipeline_errors += 1
+                if nh.pipeline_errors == 1:
+                    log.exception("%s: pipeline failed on a sample", w.name)
+                continue
+            if out is not None:
+                out.counters.update(link)
+                outs.append(out)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:

@@ -101,9 +101,10 @@ def test_a_stuck_live_sink_never_stops_fusion_or_the_other_outputs():
         finally:
             gate.set()
     st = {o.name: o for o in sup.output_status()}
-    # one row in hand, a thousand queued, the rest shed and counted
-    assert st["SlowSink"].shed == n - 1000 - 1 and st["SlowSink"].failure is None
-    assert st["SlowSink"].rows == 1001 and st["ListSink"].rows == n
+    # the first burst's 100 rows in hand (an output gets each read pass's rows in one call), a
+    # thousand queued, the rest shed and counted row by row
+    assert st["SlowSink"].shed == n - 1000 - 100 and st["SlowSink"].failure is None
+    assert st["SlowSink"].rows == 1100 and st["ListSink"].rows == n
     assert sup.node_health["dev_a"].drops == 0 and not sup.failed_outputs
 
 

@@ -264,9 +264,12 @@ class SerialTransport(Transport):
         try:
             fd = self._fd
             if fd is not None:
-                ready, _, _ = select.select((fd,), (), (), max(0.0, timeout))
-                if not ready:
-                    return b"", time.monotonic()
+                # timeout 0 from a caller that waited on the descriptor itself (the shared I/O thread):
+                # a device is read without another select (its descriptor does not block)
+                if not (timeout <= 0.0 and self.is_device):
+                    ready, _, _ = select.select((fd,), (), (), max(0.0, timeout))
+                    if not ready:
+                        return b"", time.monotonic()
                 if not self.is_device:  # socket://, spy://...: the URL handler's read does its part
                     return bytes(ser.read(self.read_size)), time.monotonic()
                 # a device: read the descriptor directly; pyserial's read() would select twice more per

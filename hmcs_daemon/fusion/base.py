@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import abc
 import importlib
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -93,6 +93,12 @@ class OrientationFilter(abc.ABC):
     def internals(self) -> dict[str, Any]:
         """Read-only internal values for display (for example ``lambda``, ``acc_error``,
         ``mag_error``, ``bias`` in rad/s, ``acc_rejected``, ``mag_rejected``)."""
+
+    def internals_snapshot(self) -> Mapping[str, Any]:
+        """What :attr:`internals` gives now, kept for a reader that comes later (the daemon's outputs):
+        a copy by default; a filter whose state is one array may return a
+        :class:`hmcs_daemon.fusion.snapshot.StateInternals`, which builds the values only when read."""
+        return dict(self.internals)
 
 
 def stack_internals(rows: list[dict[str, Any]], template: dict[str, Any]) -> dict[str, np.ndarray]:

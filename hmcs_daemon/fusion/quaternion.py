@@ -9,6 +9,8 @@ says degrees; yaw is measured counter-clockwise from East (ENU convention).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
@@ -155,6 +157,36 @@ def to_euler(q: np.ndarray) -> np.ndarray:
 def to_euler_deg(q: np.ndarray) -> np.ndarray:
     """:func:`to_euler` in degrees."""
     return np.degrees(to_euler(q))
+
+
+def euler_deg_one(q) -> np.ndarray:
+    """:func:`to_euler_deg` of one quaternion (4,) with scalar maths: the same formulas, about ten
+    times faster for a single sample (tests check both agree); :func:`euler_deg_rows` is its twin."""
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array((math.degrees(roll), math.degrees(pitch), math.degrees(yaw)))
+
+
+def euler_deg_rows(q: np.ndarray) -> np.ndarray:
+    """:func:`euler_deg_one` of every row of ``q`` (N, 4) at once, (N, 3) degrees: the same operations
+    in the same order on arrays (numpy's ``arctan2``/``arcsin`` are the C library's where numpy has no
+    SIMD version of them, as on x86-64 without AVX-512, and then every value is the same to the bit)."""
+    q = np.asarray(q, dtype=float).reshape(-1, 4)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    out = np.empty((len(q), 3))
+    out[:, 0] = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+    s = 2 * (w * y - z * x)
+    s = np.where(s < 1.0, s, 1.0)  # Python's min(1.0, s) and max(-1.0, s): NaN clips to 1 as there
+    s = np.where(s > -1.0, s, -1.0)
+    out[:, 1] = np.degrees(np.arcsin(s))
+    out[:, 2] = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return out
 
 
 def angle_between(p: np.ndarray, q: np.ndarray) -> np.ndarray:

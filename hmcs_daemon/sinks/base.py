@@ -42,8 +42,8 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -55,7 +55,6 @@ log = logging.getLogger(__name__)
 DEFAULT_OUTPUT_QUEUE = 4096
 
 
-@dataclass(slots=True)
 class NodeOutput:
     """One fused sample of one node.
 
@@ -65,21 +64,54 @@ class NodeOutput:
     :param q_sensor: filter output, sensor to ENU earth, ``[w, x, y, z]``, (4,).
     :param q_segment: segment orientation after sensor-to-segment alignment, (4,); equals
         ``q_sensor`` when the node has no alignment.
-    :param euler_deg: ``[roll, pitch, yaw]`` of ``q_segment``, degrees, (3,).
-    :param internals: the filter's read-only internal values (see ``OrientationFilter.internals``).
+    :param euler_deg: ``[roll, pitch, yaw]`` of ``q_segment``, degrees, (3,); ``None`` (the pipeline's
+        choice): computed from ``q_segment`` when first read (:func:`hmcs_daemon.fusion.quaternion.
+        euler_deg_one`), since most outputs never read it and the Rerun output takes a whole chunk's
+        at once (:func:`~hmcs_daemon.fusion.quaternion.euler_deg_rows`, the same values).
+    :param internals: the filter's read-only internal values (see ``OrientationFilter.internals``): a
+        mapping, which the pipeline gives as ``OrientationFilter.internals_snapshot()`` (its values are
+        built when first read).
     :param counters: the node's health counters (frames, crc_errors, resyncs, seq_gaps, drops, ...).
     :param t_arrival: host time the sample's bytes arrived, seconds (``time.monotonic()`` domain).
     """
 
-    node: str
-    segment: str
-    sample: Sample
-    q_sensor: np.ndarray
-    q_segment: np.ndarray
-    euler_deg: np.ndarray
-    internals: dict = field(default_factory=dict)
-    counters: dict = field(default_factory=dict)
-    t_arrival: float = float("nan")
+    __slots__ = ("node", "segment", "sample", "q_sensor", "q_segment", "_euler", "internals", "counters",
+                 "t_arrival")
+
+    def __init__(self, node: str, segment: str, sample: Sample, q_sensor: np.ndarray, q_segment: np.ndarray,
+                 euler_deg: np.ndarray | None = None, internals: Mapping[str, Any] | None = None,
+                 counters: dict | None = None, t_arrival: float = float("nan")) -> None:
+        self.node = node
+        self.segment = segment
+        self.sample = sample
+        self.q_sensor = q_sensor
+        self.q_segment = q_segment
+        self._euler = euler_deg
+        self.internals = {} if internals is None else internals
+        self.counters = {} if counters is None else counters
+        self.t_arrival = t_arrival
+
+    @property
+    def euler_deg(self) -> np.ndarray:
+        e = self._euler
+        if e is None:
+            from hmcs_daemon.fusion.quaternion import euler_deg_one
+
+            e = self._euler = euler_deg_one(self.q_segment)
+        return e
+
+    @euler_deg.setter
+    def euler_deg(self, value: np.ndarray | None) -> None:
+        self._euler = value
+
+    @property
+    def euler_known(self) -> bool:
+        """True when ``euler_deg`` was given or has been computed (read it without computing it)."""
+        return self._euler is not None
+
+    def __repr__(self) -> str:
+        return (f"NodeOutput(node={self.node!r}, segment={self.segment!r}, seq={self.sample.seq}, "
+                f"t_dev={self.sample.t_dev!r}, q_sensor={self.q_sensor!r})")
 
 
 class Sink(abc.ABC):
@@ -107,6 +139,12 @@ class Sink(abc.ABC):
 
     @abc.abstractmethod
     def handle(self, out: NodeOutput) -> None: ...
+
+    def handle_batch(self, outs: list[NodeOutput]) -> None:
+        """Several outputs at once, in order (the supervisor hands each read pass's rows in one call);
+        the same as ``handle`` on each, which is what the default does."""
+        for out in outs:
+            self.handle(out)
 
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
                         subject: str = "") -> None:
@@ -177,7 +215,7 @@ class OutputRunner:
         return "lossless" if self.lossless else "live"
 
     def put(self, fn: Callable[..., Any], *args: Any) -> None:
-        """Queue ``fn(*args)`` for the output's thread; never raises, never blocks a live run."""
+        """Queue ``fn(*args)`` (one row) for the output's thread; never raises, never blocks a live run."""
         if self.failure is not None or self._closing:
             return
         with self._put_lock:
@@ -193,33 +231,66 @@ class OutputRunner:
                               f"without it)")
                     return
                 else:
-                    self.shed += 1
-                    if self.shed == 1 or self.shed % 1000 == 0:
-                        log.warning("%s cannot keep up: %d rows shed so far", self.name, self.shed)
+                    self._shed(1)
                     return
             self._queued += 1
-            self._q.put((fn, args))
+            self._q.put((fn, args, 1))
+
+    def put_rows(self, fn: Callable[[list], Any], rows: list) -> None:
+        """Queue ``fn(rows)``, one call for several rows, with the policy applied per row as :meth:`put`
+        would: the rows that fit are queued (a live output sheds the rest, counted; a lossless one
+        fails), and a replay waits until all of them fit (or the queue is empty)."""
+        n = len(rows)
+        if n == 0 or self.failure is not None or self._closing:
+            return
+        with self._put_lock:
+            room = self.queue_size - (self._queued - self._done)
+            if room < n:
+                if self.replay:
+                    while (self._queued - self._done > self.queue_size - n and self._queued > self._done
+                           and self.failure is None and self._thread.is_alive()):
+                        time.sleep(0.001)
+                    if self.failure is not None:
+                        return
+                elif self.lossless:
+                    self.fail(f"cannot keep up: {self._queued - self._done} rows waiting (acquisition goes on "
+                              f"without it)")
+                    return
+                else:
+                    keep = max(0, room)
+                    self._shed(n - keep)
+                    if not keep:
+                        return
+                    rows, n = rows[:keep], keep
+            self._queued += n
+            self._q.put((fn, (rows,), n))
+
+    def _shed(self, n: int) -> None:
+        before = self.shed
+        self.shed += n
+        if before == 0 or before // 1000 != self.shed // 1000:
+            log.warning("%s cannot keep up: %d rows shed so far", self.name, self.shed)
 
     def fail(self, reason: str) -> None:
         """Mark the output failed (first reason kept); its thread stops calling it and closes it."""
         if self.failure is None:
             self.failure = reason
             log.error("output %s failed: %s", self.name, reason)
-            self._q.put((_END, ()))
+            self._q.put((_END, (), 0))
 
     def _run(self) -> None:
         q = self._q
         try:
             while True:
-                fn, args = q.get()
-                self._done += 1
+                fn, args, n = q.get()
+                self._done += n
                 if fn is _END:
                     break
                 if self.failure is not None:
                     continue
                 try:
                     fn(*args)
-                    self.calls += 1
+                    self.calls += n
                 except Exception as err:
                     self.fail(describe_error(err))
                     log.debug("output %s failed", self.name, exc_info=True)
@@ -241,7 +312,7 @@ class OutputRunner:
         with self._put_lock:
             if not self._closing:
                 self._closing = True
-                self._q.put((_END, ()))
+                self._q.put((_END, (), 0))
         self._thread.join(timeout)
         if self._thread.is_alive():
             self.fail(f"still writing after {timeout:g} s; abandoned")
@@ -280,6 +351,14 @@ class SinkOutput:
             self.sink.handle(out)
         else:
             r.put(self.sink.handle, out)
+
+    def handle_batch(self, outs: list[NodeOutput]) -> None:
+        """Several rows in one call to the sink (and one queue operation)."""
+        r = self.runner
+        if r is None:
+            self.sink.handle_batch(outs)
+        else:
+            r.put_rows(self.sink.handle_batch, outs)
 
     def close(self, timeout: float | None = 30.0) -> None:
         if self.runner is None:

@@ -43,6 +43,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from hmcs_daemon.fusion import quaternion as Q
+from hmcs_daemon.fusion.snapshot import internals_table
 from hmcs_daemon.sinks.base import NodeOutput
 from hmcs_daemon.sinks.rerun.columns import ColumnWriter, DeviceTime
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
@@ -296,7 +297,7 @@ class EntityWriter:
 
         frame = self._neutral.get(name)
         if frame is None:
-            eul = self._unwrap(st, np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3))
+            eul = self._unwrap(st, _euler_rows(rows))
             self.cols.scalars(lay.node_series(name, "euler"), times, eul)
         else:
             q = np.array([o.q_segment for o in rows], dtype=float).reshape(n, 4)
@@ -388,6 +389,11 @@ class EntityWriter:
         if any(k not in st.internal_kinds for k in first):
             self._classify(st, name, first)
         n = len(rows)
+        # the filter's vectorised conversion of the whole chunk when it gives one (the same values)
+        arrays = internals_table([o.internals for o in rows])
+        if arrays is not None:
+            self._internals_arrays(st, name, arrays, first, tns)
+            return
         dicts = [o.internals or {} for o in rows]
         keys_all = [k for keys in st.groups.values() for k in keys]
         table = None
@@ -416,6 +422,19 @@ class EntityWriter:
                 for i, v in enumerate(vecs):
                     if v is not None:
                         vals[i] = np.asarray(v, dtype=float).reshape(3)
+            self._flat_aware(st, self.layout.node_series(name, f"filter/{key}"), tns, vals)
+
+    def _internals_arrays(self, st: _Node, name: str, arrays: dict[str, np.ndarray], first: Any,
+                          tns: np.ndarray) -> None:
+        """:meth:`_internals` from one array per name (a row per sample; a missing vector is a row of NaN)."""
+        for group, keys in st.groups.items():
+            vals = np.column_stack([np.asarray(arrays[k], dtype=float) for k in keys])
+            self._flat_aware(st, self.layout.node_series(name, f"filter/{group}"), tns,
+                             vals[:, 0] if len(keys) == 1 else vals)
+        for key, kind in st.internal_kinds.items():
+            if kind != 3 or key not in first:
+                continue
+            vals = np.asarray(arrays[key], dtype=float).reshape(len(tns), 3)
             self._flat_aware(st, self.layout.node_series(name, f"filter/{key}"), tns, vals)
 
     def _flat_aware(self, st: _Node, path: str, tns: np.ndarray, vals: np.ndarray) -> None:
@@ -593,6 +612,14 @@ def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
     if prev is not None and n > 1 and same_prev[0] and same_next[0]:
         keep[0] = False
     return np.flatnonzero(keep)
+
+
+def _euler_rows(rows: Sequence[NodeOutput]) -> np.ndarray:
+    """Every row's ``euler_deg`` (N, 3): computed for the whole chunk at once where no row has its
+    angles yet (the pipeline leaves them to be computed; the same values as each row's own)."""
+    if any(o.euler_known for o in rows):
+        return np.array([o.euler_deg for o in rows], dtype=float).reshape(len(rows), 3)
+    return Q.euler_deg_rows(np.array([o.q_segment for o in rows], dtype=float).reshape(len(rows), 4))
 
 
 def _as_float(value: Any) -> float:

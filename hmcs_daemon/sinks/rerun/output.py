@@ -113,6 +113,16 @@ class StreamOutput:
         q.append(item)
         self.accepted += 1
 
+    def put_batch(self, items: list) -> None:
+        """:meth:`put` of each row, in one step when they all fit (the common case)."""
+        q = self._queue
+        if self.failed is None and not self._closed and len(q) + len(items) <= self.capacity:
+            q.extend(items)
+            self.accepted += len(items)
+            return
+        for item in items:
+            self.put(item)
+
     def _count(self, item: Any, *, shed: bool) -> None:
         if shed:
             self.shed += 1

@@ -340,6 +340,12 @@ class RerunSink(Sink):
             if o is not None:
                 o.put(out)
 
+    def handle_batch(self, outs: list[NodeOutput]) -> None:
+        """Queue several outputs for every Rerun output at once (the same as ``handle`` on each)."""
+        for o in (self.file, self.live, self._fallback):
+            if o is not None:
+                o.put_batch(outs)
+
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
                         subject: str = "") -> None:
         """Queue a body's joint positions (m, ENU) and joint angles (deg) at device time ``t_dev``;
