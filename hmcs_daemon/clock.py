@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from math import isfinite
 
 
 #: largest relative drift any clock mapping follows (1 %: twice a ceramic resonator's +-0.5 %)
@@ -89,7 +90,7 @@ class ClockMapper:
         :param t_host: arrival time of the sample's bytes, seconds. NaN (offline data) leaves the
             mapping untouched.
         """
-        if not (math.isfinite(t_dev) and math.isfinite(t_host)):
+        if not (isfinite(t_dev) and isfinite(t_host)):
             return self.to_host(t_dev) if self.valid else math.nan
         d = t_host - t_dev
         if self.samples == 0:
@@ -101,11 +102,14 @@ class ClockMapper:
             self._close_window(t_dev)
         if d < self._win_min[1]:
             self._win_min = (t_dev, d)
-        # the line may never lie above an observation: transports only add delay
-        below = self.offset(t_dev) - d
+        # the line may never lie above an observation: transports only add delay (offset() and
+        # to_host() written out: this runs for every sample)
+        off = self._a + self._b * (t_dev - self._t_ref)
+        below = off - d
         if below > 0.0:
             self._a -= below
-        return self.to_host(t_dev)
+            off = self._a + self._b * (t_dev - self._t_ref)
+        return t_dev + off
 
     def _close_window(self, t_dev: float) -> None:
         if math.isfinite(self._win_min[1]):

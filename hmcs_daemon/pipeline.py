@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from math import isfinite
 from collections import deque
 from typing import Callable
 
@@ -131,11 +132,16 @@ class NodePipeline:
             c["stale"] += 1
             self._count_seq(sample.seq)  # received: not lost
             return None
-        self._count_seq(sample.seq)
-        self._prev_t_dev = sample.t_dev
-        if math.isfinite(sample.t_host):
-            self._prev_t_host = sample.t_host
-        t_mapped = self.clock.update(sample.t_dev, sample.t_host)
+        seq = sample.seq
+        prev_seq = self._prev_seq
+        if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
+            self._count_seq(seq)
+        self._prev_seq = seq
+        t_dev, t_host = sample.t_dev, sample.t_host
+        self._prev_t_dev = t_dev
+        if isfinite(t_host):
+            self._prev_t_host = t_host
+        t_mapped = self.clock.update(t_dev, t_host)
         s = self.corrector(sample) if self.corrector is not None else sample
         bt = self.bias_tracker
         if bt is not None:
@@ -180,13 +186,15 @@ class NodePipeline:
 
     def _time_step(self, sample: Sample) -> float | None:
         """dt for the filter (``None`` = first sample after a (re)start), or <= 0 for a stale sample."""
-        if math.isnan(self._prev_t_dev):
+        prev = self._prev_t_dev
+        if prev != prev:  # NaN: the first sample after a (re)start
             return None
-        dt = sample.t_dev - self._prev_t_dev
+        dt = sample.t_dev - prev
         # a silence in arrivals: a link that came back (samples timed from their arrivals see it in
-        # their own clock instead, whose model holds over bursts of up to a second)
-        silent = (not sample.flags & HOST_TIME and math.isfinite(sample.t_host)
-                  and math.isfinite(self._prev_t_host) and sample.t_host - self._prev_t_host > self.silence_reset_s)
+        # their own clock instead, whose model holds over bursts of up to a second); the previous
+        # arrival is finite or NaN, so a finite difference means both times are finite
+        gap = sample.t_host - self._prev_t_host
+        silent = gap > self.silence_reset_s and not sample.flags & HOST_TIME and isfinite(gap)
         backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
         if dt > self.gap_reset_s or backwards or silent:
             self.reset()

@@ -717,35 +717,37 @@ class Supervisor:
     def _worker(self, k: int) -> None:
         q = self._worker_queues[k]
         live = set(self._worker_nodes[k])  # nodes whose stream has not ended
-        outputs = self.outputs
-        clock = self._clock if self.measure_latency else None
         while live:
-            item = q.get()
-            outs: list = []
-            done = []  # (work, samples, its outputs from, to)
-            for w, batch in item:
-                if batch is _STOP:
-                    live.discard(w.name)
-                    continue
-                if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
-                    continue
-                start = len(outs)
-                self._fuse(w, batch, outs)
-                done.append((w, batch, start, len(outs)))
-            if outs:
-                # every output gets the pass's rows in one call (one queue operation, not one per row)
-                for output in outputs:
-                    output.handle_batch(outs)
-            now = clock() if clock is not None and outs else None
-            for w, batch, a, b in done:
-                nh = w.nh
-                if b > a:
-                    nh.outputs += b - a
-                    nh.last_counters = outs[b - 1].counters
-                    if now is not None:
-                        nh.latencies.extend([now - o.t_arrival for o in outs[a:b]])
-                # counted once the samples are through, so the reader's bound covers the ones in hand too
-                nh.processed += len(batch)
+            self._fuse_item(q.get(), live)
+
+    def _fuse_item(self, item: list, live: set) -> None:
+        """One queue item (a read pass's ``(work, samples)`` pairs) through the pipelines and on to
+        every output; ``live``: the nodes whose stream has not ended (an end marker takes its node out)."""
+        outs: list = []
+        done = []  # (work, samples, its outputs from, to)
+        for w, batch in item:
+            if batch is _STOP:
+                live.discard(w.name)
+                continue
+            if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
+                continue
+            start = len(outs)
+            self._fuse(w, batch, outs)
+            done.append((w, batch, start, len(outs)))
+        if outs:
+            # every output gets the pass's rows in one call (one queue operation, not one per row)
+            for output in self.outputs:
+                output.handle_batch(outs)
+        now = self._clock() if self.measure_latency and outs else None
+        for w, batch, a, b in done:
+            nh = w.nh
+            if b > a:
+                nh.outputs += b - a
+                nh.last_counters = outs[b - 1].counters
+                if now is not None:
+                    nh.latencies.extend([now - o.t_arrival for o in outs[a:b]])
+            # counted once the samples are through, so the reader's bound covers the ones in hand too
+            nh.processed += len(batch)
 
     def _fuse(self, w: _NodeWork, batch: list[Sample], outs: list) -> None:
         """A node's samples of one pass through its pipeline; their outputs are appended to ``outs``."""

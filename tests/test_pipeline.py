@@ -214,3 +214,28 @@ def test_gyro_bias_tracked_at_rest_and_removed():
     assert outs[0].counters["bias_valid"] == 0 and outs[-1].counters["bias_valid"] == 1
     assert np.abs(f.calls[0][0] - bias).max() < 0.005  # nothing subtracted before the estimate
     assert np.abs(np.mean([c[0] for c in f.calls[-100:]], axis=0)).max() < 0.001
+
+
+def test_outputs_compute_their_euler_angles_and_internals_when_read():
+    """The pipeline leaves the Euler angles and the filter's internal values to be built on first read:
+    what a reader gets is what computing them at once gave."""
+    from hmcs_daemon.fusion import quaternion as Q
+    from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
+
+    pipe = NodePipeline("n", AdaptiveHybridFilter(), segment="forearm")
+    rng = np.random.default_rng(2)
+    for i in range(50):
+        s = Sample(1, i, 0.01 * i, 100.0 + 0.01 * i, rng.normal(size=3) * 0.1,
+                   np.array([0.1, 0.2, 9.8]) + rng.normal(size=3) * 0.05, np.array([20.0, 5.0, -40.0]))
+        out = pipe.process(s)
+        want = dict(pipe.filter.internals)
+        assert not out.euler_known
+        np.testing.assert_array_equal(out.euler_deg, Q.euler_deg_one(out.q_segment))
+        assert out.euler_known
+        got = dict(out.internals)
+        assert got.keys() == want.keys()
+        for k, v in want.items():
+            if v is None:
+                assert got[k] is None, k
+            else:
+                np.testing.assert_array_equal(got[k], v, err_msg=k)

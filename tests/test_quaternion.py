@@ -51,3 +51,23 @@ def test_angle_between_ignores_sign():
     assert Q.angle_between(QS[0], -QS[0]) == pytest.approx(0.0, abs=1e-7)
     q = Q.from_axis_angle([1, 0, 0], 0.3)
     assert Q.angle_between(q, Q.IDENTITY) == pytest.approx(0.3)
+
+
+def test_euler_rows_equal_the_scalar_angles_of_each_row():
+    """The Rerun output takes a chunk's Euler angles at once; they are each row's own values (to the
+    bit where numpy's arctan2/arcsin are the C library's, as here; within a few ulp where numpy has
+    SIMD versions of them), NaN and out-of-range included."""
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(20000, 4))
+    q[:50] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitch at +90: asin's argument clipped
+    q[50:100] = [np.cos(np.pi / 4), 0.0, -np.sin(np.pi / 4), 0.0]
+    q[100] = np.nan
+    q[101] = [1.0, 0.0, 0.0, 0.0]
+    scalar = np.array([Q.euler_deg_one(r) for r in q])
+    rows = Q.euler_deg_rows(q)
+    assert rows.shape == (20000, 3)
+    np.testing.assert_array_equal(np.isnan(rows), np.isnan(scalar))
+    ok = ~np.isnan(scalar)
+    np.testing.assert_array_max_ulp(rows[ok], scalar[ok], maxulp=4)
+    finite = ~np.isnan(q).any(axis=1)
+    np.testing.assert_allclose(rows[finite], Q.to_euler_deg(q)[finite], atol=1e-9)

@@ -151,3 +151,60 @@ def test_per_link_threads_give_the_same_outputs():
         if not shared:
             assert all(0.0 not in t.reads_with_timeout for t in tr.values())
     assert outs[True] == outs[False]
+
+
+class BatchCountingSink(ListSink):
+    """Counts the calls it gets: a read pass's rows come in one ``handle_batch`` call."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.batches: list[int] = []
+
+    def handle_batch(self, outs) -> None:
+        self.batches.append(len(outs))
+        super().handle_batch(outs)
+
+
+def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call():
+    transports = {f"/dev/p{i}": PipeTransport() for i in range(4)}
+    specs, pipes = [], {}
+    for url in transports:
+        name = url.strip("/").replace("/", "_")
+        specs.append(LinkSpec(name=name, url=url, format="hmcs", nodes={None: name}))
+        pipes[name] = NodePipeline(name, RecordingFilter())
+    sink = BatchCountingSink()
+    # passes far apart, so that every link's frames written between two passes are read in one pass
+    sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url: transports[url], watchdog_s=0,
+                     read_pass_s=0.1, rng=random.Random(0))
+    queue = sup._worker_queues[0]
+    put = queue.put
+    queue_put_calls = []
+
+    class CountingQueue:
+        def put(self, item):
+            queue_put_calls.append(item)
+            put(item)
+
+        def get(self):
+            return queue.get()
+
+    sup._worker_queues[0] = CountingQueue()
+    for w in sup._work.values():
+        w.queue = sup._worker_queues[0]
+    sup.start()
+    for t in transports.values():
+        assert t.opened.wait(5)
+    time.sleep(0.25)  # the I/O thread has every link now and sleeps between passes
+    for seq in range(3):
+        for i, t in enumerate(transports.values()):
+            t.write(frame(i + 1, seq))
+    assert wait_for(lambda: len(sink.outputs) == 12)
+    sup.stop()
+    # the 12 samples came in passes; each pass is one queue item holding every link's samples of it,
+    # so there are fewer items (and output calls) than the 4 links x 1 read each that a per-link hand-over needs
+    sample_items = [it for it in queue_put_calls if all(isinstance(b, list) for _, b in it)]
+    assert sum(len(b) for it in sample_items for _, b in it) == 12
+    assert len(sample_items) < 4 and max(len(it) for it in sample_items) >= 2
+    assert sum(sink.batches) == 12 and len(sink.batches) == len(sample_items)
+    for name in sup.node_health:
+        assert [o.sample.seq for o in sink.outputs if o.node == name] == [0, 1, 2], name

@@ -210,6 +210,8 @@ def main(argv=None) -> int:
     p.add_argument("--subjects", type=int, default=1, help="spread the nodes over this many subjects (paths)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
     p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
+    p.add_argument("--read-pass-ms", type=float, default=None,
+                   help="least milliseconds between two passes of the shared I/O thread (default: the daemon's)")
     p.add_argument("--soak", action="store_true", help="report resident memory every 10 s (use a long --duration)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
@@ -258,7 +260,8 @@ def main(argv=None) -> int:
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=d.queue_size, watchdog_s=d.watchdog_s,
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
-                     fusion_threads=args.fusion_threads)
+                     fusion_threads=args.fusion_threads,
+                     **({} if args.read_pass_ms is None else {"read_pass_s": args.read_pass_ms / 1e3}))
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()

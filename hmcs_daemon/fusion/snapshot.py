@@ -19,21 +19,35 @@ import numpy as np
 
 
 class StateInternals(Mapping):
-    """The internal values of one state vector, built when first read.
+    """The internal values of one state vector, built when first read. A filter makes its own kind
+    with :meth:`kind` (its per-sample function and the vectorised twin), then one per sample from a
+    copy of its state.
 
     :param state: a copy of the filter's state after the sample, (N_STATE,) float.
-    :param one: state (N_STATE,) -> the internals dict (the filter's per-sample function).
-    :param many: states (N, N_STATE) -> name -> array with one row per state (its vectorised twin).
     """
 
-    __slots__ = ("state", "one", "many", "_values")
+    __slots__ = ("state", "_values")
 
-    def __init__(self, state: np.ndarray, one: Callable[[np.ndarray], dict[str, Any]],
-                 many: Callable[[np.ndarray], dict[str, np.ndarray]]) -> None:
+    @staticmethod
+    def one(state: np.ndarray) -> dict[str, Any]:
+        """State (N_STATE,) -> the internals dict (the filter's per-sample function)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def many(states: np.ndarray) -> dict[str, np.ndarray]:
+        """States (N, N_STATE) -> name -> array with one row per state (the vectorised twin)."""
+        raise NotImplementedError
+
+    def __init__(self, state: np.ndarray) -> None:
         self.state = state
-        self.one = one
-        self.many = many
         self._values: dict[str, Any] | None = None
+
+    @classmethod
+    def kind(cls, name: str, one: Callable[[np.ndarray], dict[str, Any]],
+             many: Callable[[np.ndarray], dict[str, np.ndarray]]) -> type["StateInternals"]:
+        """A subclass for one filter: ``one`` and ``many`` as described on the class."""
+        return type(name, (cls,), {"__slots__": (), "one": staticmethod(one), "many": staticmethod(many),
+                                   "__module__": cls.__module__})
 
     def _dict(self) -> dict[str, Any]:
         d = self._values
@@ -54,20 +68,19 @@ class StateInternals(Mapping):
         return key in self._dict()
 
     def __repr__(self) -> str:
-        return f"StateInternals({self._dict()!r})"
+        return f"{type(self).__name__}({self._dict()!r})"
 
 
 def internals_table(values: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray] | None:
     """The internal values of many samples as one array per name (a row per sample), in one vectorised
-    call when every one is a :class:`StateInternals` of the same filter kind; ``None`` otherwise (the
-    caller reads the mappings one by one)."""
+    call when every one is a :class:`StateInternals` of the same kind; ``None`` otherwise (the caller
+    then reads the mappings one by one)."""
     if not values:
         return None
-    first = values[0]
-    if type(first) is not StateInternals:
+    cls = type(values[0])
+    if not issubclass(cls, StateInternals) or cls is StateInternals:
         return None
-    many = first.many
     for v in values:
-        if type(v) is not StateInternals or v.many is not many:
+        if type(v) is not cls:
             return None
-    return many(np.stack([v.state for v in values]))
+    return cls.many(np.stack([v.state for v in values]))
