@@ -483,3 +483,60 @@ def test_euler_angles_of_a_node_without_a_segment_are_continuous_past_half_turns
     sink.close()
     _, eul = read_rrd(path).scalars("/nodes/forearm/euler")
     np.testing.assert_allclose(eul[:, 2], yaw, atol=1e-3)  # no jump from 180 to -180
+
+
+# ---------------------------------------------------------------------------- lazy rows, same chunks
+class _CallRecorder:
+    """A recording stream stand-in that keeps every call with its arrays, to compare two writers."""
+
+    def __init__(self) -> None:
+        self.calls: list = []
+
+    def log(self, path, obj, static=False) -> None:
+        self.calls.append(("log", path, repr(obj), static))
+
+    def send_columns(self, path, indexes, columns) -> None:
+        self.calls.append(("send", path, [i.as_arrow_array().to_pylist() for i in indexes],
+                           [c.as_arrow_array().to_pylist() for c in columns]))
+
+
+def test_lazy_rows_give_the_same_chunks_as_rows_computed_at_once():
+    """The pipeline's outputs build their Euler angles and the filter's internals only when read, and
+    the writer converts a chunk's at once; every chunk it sends is the one that rows with both computed
+    per sample (as the pipeline did before) give, value for value."""
+    import copy
+
+    from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
+    from hmcs_daemon.pipeline import NodePipeline
+    from hmcs_daemon.sinks.rerun.entities import EntityWriter
+    from hmcs_daemon.sinks.rerun.layout import EntityLayout
+    from hmcs_daemon.simulator.scenarios import simulate
+
+    run = simulate("arm_swing", duration=15.0, seed=3, rate=100.0)
+    lazy: list = []
+    for k, (role, tr) in enumerate(run.nodes.items()):
+        pipe = NodePipeline(role, AdaptiveHybridFilter())
+        for i in range(600):
+            s = Sample(k, i, float(tr.t_dev_us[i]) * 1e-6, 50.0 + 0.01 * i, tr.gyr[i].copy(), tr.acc[i].copy(),
+                       None if np.isnan(tr.mag[i]).any() else tr.mag[i].copy())
+            out = pipe.process(s)
+            if out is not None:
+                lazy.append(out)
+    eager = []
+    for o in lazy:
+        e = copy.copy(o)
+        e.internals = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in o.internals.items()}
+        e.euler_deg = Q.euler_deg_one(o.q_segment)
+        eager.append(e)
+    for o in lazy:
+        o.euler_deg = None  # the copies above read them: back to "not computed"
+    recs = []
+    for rows in (lazy, eager):
+        rec = _CallRecorder()
+        w = EntityWriter(rec, EntityLayout(), nodes=list(run.nodes), diagnostics_every=2)
+        for a in range(0, len(rows), 250):  # several chunks
+            w.add(rows[a:a + 250])
+            w.write_poses()
+            w.write_series()
+        recs.append(rec.calls)
+    assert len(recs[0]) > 40 and recs[0] == recs[1]
