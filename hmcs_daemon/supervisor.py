@@ -47,7 +47,6 @@ import logging
 import math
 import queue
 import random
-import statistics
 import threading
 import time
 from collections import deque
@@ -783,9 +782,9 @@ class Supervisor:
             prev_t, prev_n = self._rate_prev.get(name, (now, nh.outputs))
             rate = (nh.outputs - prev_n) / (now - prev_t) if now > prev_t else 0.0
             self._rate_prev[name] = (now, nh.outputs)
-            lat = list(nh.latencies)
-            med = statistics.median(lat) * 1e3 if lat else float("nan")
-            p99 = percentile(lat, 99) * 1e3 if lat else float("nan")
+            lat = sorted(nh.latencies)  # sorted once for both figures (up to 2000 values per node)
+            med = _median_sorted(lat) * 1e3 if lat else float("nan")
+            p99 = _percentile_sorted(lat, 99) * 1e3 if lat else float("nan")
             ds = lh.decoder_stats
             out.append(NodeStatus(
                 name=name, state=lh.state, rate_hz=rate, outputs=nh.outputs, drops=nh.drops,
@@ -804,11 +803,22 @@ def percentile(values: Sequence[float], p: float) -> float:
         raise ValueError("percentile of no values")
     if not 0 <= p <= 100:
         raise ValueError(f"percentile must be in 0..100, got {p!r}")
-    xs = sorted(values)
+    return _percentile_sorted(sorted(values), p)
+
+
+def _percentile_sorted(xs: Sequence[float], p: float) -> float:
+    """:func:`percentile` of values already sorted."""
     k = (len(xs) - 1) * p / 100.0
     lo = int(k)
     hi = min(lo + 1, len(xs) - 1)
     return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
+
+
+def _median_sorted(xs: Sequence[float]) -> float:
+    """The median of values already sorted (``statistics.median``'s value)."""
+    n = len(xs)
+    i = n // 2
+    return xs[i] if n % 2 else (xs[i - 1] + xs[i]) / 2
 
 
 def _takes(fmt: str, option: str) -> bool:

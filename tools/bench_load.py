@@ -287,6 +287,8 @@ def main(argv=None) -> int:
     next_rss = 10.0
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
+        sup.status()  # what `hmcs run` does every status period (its latency figures cost CPU too)
+        sup.output_status()
         for nh in sup.node_health.values():
             batch = []
             while nh.latencies:

@@ -98,6 +98,7 @@ def encode_imu_frame(
 
 _HDR_AT2 = struct.Struct("<BBBHI")      # ver/type, length, node id, seq, t_dev_us from offset 2
 _PAYLOAD_AT11 = struct.Struct(">10hBB")  # 7 MPU6050 words, 3 magnetometer words, flags, fs
+_ID_SEQ_TIME_AT4 = struct.Struct("<BHI")  # node id, seq, t_dev_us from offset 4
 _TEMP_SCALE = 1.0 / mpu6050.TEMP_LSB_PER_C
 _TEMP_OFFSET = mpu6050.TEMP_OFFSET_C
 _VER_SHIFTED = VERSION << 4
@@ -264,7 +265,7 @@ class NodeFrameDecoder(StreamDecoder):
 
     def _imu_sample(self, buf: bytearray, pos: int, t_host: float) -> Sample | None:
         stats = self._stats
-        _, _, node, seq, t_us = _HDR_AT2.unpack_from(buf, pos + 2)
+        node, seq, t_us = _ID_SEQ_TIME_AT4.unpack_from(buf, pos + 4)
         ax, ay, az, tc, gx, gy, gz, mx, mz, my, flags, fs = _PAYLOAD_AT11.unpack_from(buf, pos + HEADER_SIZE)
         if self.node_id is not None and node != self.node_id:
             stats.other += 1
