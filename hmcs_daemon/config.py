@@ -169,6 +169,9 @@ class DaemonConfig:
     fusion_threads: int = 1
     #: read every link that has a file descriptor in one shared I/O thread
     shared_io: bool = True
+    #: least seconds between two passes of the shared I/O thread over the links: fewer wake-ups, at
+    #: the price of up to this much latency (bytes wait in the kernel for the next pass)
+    read_pass_s: float = 0.005
 
 
 DAEMON_KEYS = tuple(f.name for f in fields(DaemonConfig))
@@ -807,6 +810,9 @@ class _Validator:
             fusion_threads=self.integer(raw, "fusion_threads", "daemon.fusion_threads", df.fusion_threads,
                                         lo=1, hi=256),
             shared_io=self.boolean(raw, "shared_io", "daemon.shared_io", df.shared_io),
+            # the supervisor takes 0..0.1 s: a longer wait would add more latency than it saves CPU
+            read_pass_s=self.number(raw, "read_pass_s", "daemon.read_pass_s", df.read_pass_s, positive=False,
+                                    lo=0.0, hi=0.1),
             **seconds,
         )
         if d.backoff_max_s < d.backoff_initial_s:

@@ -65,11 +65,13 @@ log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
 _DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon]`` in docs/config.md)
-#: seconds between two passes of the shared I/O thread over the links, at least: each wake-up costs
-#: about as much as the reads it does, and nodes that deliver in independent bursts would otherwise
-#: wake it hundreds of times a second; a pass reads whatever every link has by then (adds at most
-#: this much to the latency)
-READ_PASS_S = 0.005
+#: seconds between two passes of the shared I/O thread over the links, at least (``[daemon]
+#: read_pass_s``): each wake-up costs about as much as the reads it does, and nodes that deliver in
+#: independent bursts would otherwise wake it hundreds of times a second; a pass reads whatever every
+#: link has by then (adds at most this much to the latency)
+READ_PASS_S = _DEFAULTS.read_pass_s
+#: seconds between two looks of the shared I/O thread at its links' watchdogs (a fraction of watchdog_s)
+WATCH_EVERY_S = 0.1
 
 
 class _Link:
@@ -579,6 +581,7 @@ class Supervisor:
         sel = selectors.DefaultSelector()
         conns: dict[int, _Link] = {}
         next_pass = 0.0  # monotonic time of the next pass over the ready links (see read_pass_s)
+        next_watch = 0.0  # ... and of the next look at every link's watchdog
         pending: dict[int, list] = {}  # worker -> (work, samples) pairs of this pass: one item per worker
         ended: list[tuple[_Link, bool]] = []  # links that broke or ended in this pass
 
@@ -628,7 +631,9 @@ class Supervisor:
                     if result is not None:
                         ended.append((link, result))
                         conns.pop(link.fd, None)  # handed back at the end of the pass
-                if self.watchdog_s and self.reconnect:
+                if self.watchdog_s and self.reconnect and next_pass >= next_watch:
+                    # every link's silence, ten times a second (not every pass: that costs per link)
+                    next_watch = next_pass + WATCH_EVERY_S
                     now = self._clock()
                     for link in list(conns.values()):
                         if link.watchdog_expired(now):

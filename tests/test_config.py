@@ -241,14 +241,19 @@ def test_daemon_table_sets_what_the_supervisor_can(tmp_path):
 
     p = tmp_path / "c.toml"
     p.write_text('[[nodes]]\nname = "a"\ntransport = "/dev/ttyHMCS_a"\n[[nodes]]\nname = "b"\n'
-                 'transport = "/dev/ttyHMCS_b"\n[daemon]\nfusion_threads = 2\nshared_io = false\n')
+                 'transport = "/dev/ttyHMCS_b"\n[daemon]\nfusion_threads = 2\nshared_io = false\nread_pass_s = 0.01\n')
     cfg = config.load(p)
-    assert cfg.daemon.fusion_threads == 2 and cfg.daemon.shared_io is False
+    assert cfg.daemon.fusion_threads == 2 and cfg.daemon.shared_io is False and cfg.daemon.read_pass_s == 0.01
     pipes = {n.name: NodePipeline(n.name, RecordingFilter()) for n in cfg.nodes}
     sup = live_supervisor(cfg, links_from_config(cfg), pipes, [])
-    assert len(sup._worker_queues) == 2 and sup._shared_io is False
+    assert len(sup._worker_queues) == 2 and sup._shared_io is False and sup.read_pass_s == 0.01
     d, plain = DaemonConfig(), Supervisor(links_from_config(cfg), pipes, [])
-    assert (plain.watchdog_s, plain.queue_size, plain._shared_io) == (d.watchdog_s, d.queue_size, d.shared_io)
+    assert (plain.watchdog_s, plain.queue_size, plain._shared_io, plain.read_pass_s) == (
+        d.watchdog_s, d.queue_size, d.shared_io, d.read_pass_s)
+    for bad in ("-0.001", "0.5", "true"):
+        p.write_text(f'[[nodes]]\nname = "a"\ntransport = "/dev/ttyHMCS_a"\n[daemon]\nread_pass_s = {bad}\n')
+        with pytest.raises(ConfigError, match="daemon.read_pass_s"):
+            config.load(p)
 
 
 def test_toml_shape_check_passes_long_float_arrays_and_refuses_absurd_keys():

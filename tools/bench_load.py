@@ -261,7 +261,7 @@ def main(argv=None) -> int:
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=d.queue_size, watchdog_s=d.watchdog_s,
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
                      fusion_threads=args.fusion_threads,
-                     **({} if args.read_pass_ms is None else {"read_pass_s": args.read_pass_ms / 1e3}))
+                     read_pass_s=d.read_pass_s if args.read_pass_ms is None else args.read_pass_ms / 1e3)
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()

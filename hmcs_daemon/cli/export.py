@@ -166,7 +166,7 @@ def collect_from_dumps(dumps, args, err):
         d = cfg.daemon
         sup = Supervisor(links, pipelines, collectors, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
-                         shared_io=d.shared_io)
+                         shared_io=d.shared_io, read_pass_s=d.read_pass_s)
         sup.start()
         try:
             while sup.running and not stop.event.wait(0.2):

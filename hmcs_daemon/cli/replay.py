@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
         d = cfg.daemon
         sup = Supervisor(links, pipelines, sinks, watchdog_s=0, reconnect=False, lossless=True,
                          measure_latency=False, queue_size=d.queue_size, fusion_threads=d.fusion_threads,
-                         shared_io=d.shared_io)
+                         shared_io=d.shared_io, read_pass_s=d.read_pass_s)
         run_session(sup, cfg, duration=args.duration, show_status=not args.no_status, stop=stop, err=err,
                     end_when_done=True)
     total = sum(h.outputs for h in sup.node_health.values())

@@ -302,7 +302,8 @@ def live_supervisor(cfg, links: list, pipelines: dict, sinks: list, recorder=Non
     d = cfg.daemon
     return Supervisor(links, pipelines, sinks, recorder=recorder, watchdog_s=d.watchdog_s,
                       queue_size=d.queue_size, backoff_initial_s=d.backoff_initial_s,
-                      backoff_max_s=d.backoff_max_s, fusion_threads=d.fusion_threads, shared_io=d.shared_io)
+                      backoff_max_s=d.backoff_max_s, fusion_threads=d.fusion_threads, shared_io=d.shared_io,
+                      read_pass_s=d.read_pass_s)
 
 
 def run_session(sup, cfg, *, duration: float | None, show_status: bool, stop: StopFlag,
