@@ -1,0 +1,106 @@
+"""The daemon's per-sample Python work in a tight loop: read passes without the reading.
+
+    python3 tools/bench_pass.py [--nodes 17] [--seconds 20] [--frames-per-chunk 1-5] [--share 0.2]
+
+Builds the supervisor of ``--nodes`` AHF nodes as ``hmcs run`` does and plays recorded frames through
+exactly the code a live run uses after each read, on one thread: ``_Link.chunk`` (decode, route into
+the pass buffer), then ``Supervisor._fuse_item`` (every pipeline, the outputs' hand-over), pass after
+pass (each link has a chunk of 1-5 frames in a pass with probability ``--share``). No system calls, no
+thread wake-ups: what it prints is the floor under the CPU that ``tools/bench_load.py`` measures with
+real ptys and threads (those add the reads, the waits and cold caches between passes). CPU time is
+this process's (``time.process_time``); the load average is printed beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--nodes", type=int, default=17, help="AHF nodes (default 17)")
+    p.add_argument("--seconds", type=float, default=20.0, help="seconds of 100 Hz frames per node (default 20)")
+    p.add_argument("--share", type=float, default=0.2, help="chance that a link has a chunk in a pass (default 0.2)")
+    p.add_argument("--repeat", type=int, default=3, help="runs; the fastest is reported (default 3)")
+    args = p.parse_args(argv)
+    if args.nodes < 1 or not 0 < args.share <= 1 or args.seconds <= 0:
+        p.error("--nodes >= 1, 0 < --share <= 1 and --seconds > 0")
+
+    from hmcs_daemon import config
+    from hmcs_daemon.pipeline import pipeline_from_config
+    from hmcs_daemon.simulator.recording import encode_frame
+    from hmcs_daemon.simulator.scenarios import simulate
+    from hmcs_daemon.supervisor import Backoff, Supervisor, _Link, links_from_config
+
+    n = int(args.seconds * 100)
+    trace = simulate("arm_swing", duration=max(15.0, args.seconds), seed=0, rate=100.0).nodes["forearm"]
+    text = '[filter]\nname = "ahf"\n' + "".join(
+        f'[[nodes]]\nname = "node{i:03d}"\ntransport = "/dev/ttyBENCH{i}"\nnode_id = {i % 250 + 1}\n'
+        for i in range(args.nodes))
+    cfg = config.loads(text, source="<bench_pass>")
+    rng = random.Random(1)
+    streams = []
+    for i in range(args.nodes):
+        frames = [encode_frame(trace, k % len(trace), seq=k & 0xFFFF,
+                               t_dev_us=(int(trace.t_dev_us[0]) + k * 10_000) & 0xFFFFFFFF, node_id=i % 250 + 1)
+                  for k in range(n)]
+        chunks, k = [], 0
+        while k < n:
+            m = rng.randint(1, 5)
+            chunks.append(b"".join(frames[k:k + m]))
+            k += m
+        streams.append(chunks)
+    passes, pos = [], [0] * args.nodes
+    while any(pos[i] < len(streams[i]) for i in range(args.nodes)):
+        ready = [i for i in range(args.nodes) if pos[i] < len(streams[i]) and rng.random() < args.share]
+        passes.append([(i, streams[i][pos[i]]) for i in ready])
+        for i in ready:
+            pos[i] += 1
+
+    best = None
+    for _ in range(args.repeat):
+        pipes = {nd.name: pipeline_from_config(nd, cfg) for nd in cfg.nodes}
+        sup = Supervisor(links_from_config(cfg), pipes, [])
+        pending: dict = {}
+        links = []
+        for spec in sup.links:
+            lh = sup.link_health[spec.name]
+            from drivers.formats import create_decoder
+
+            lh.decoder = create_decoder(spec.format, **spec.decoder_options)
+            link = _Link(sup, spec, lh, None, lh.decoder, sup._route[spec.name], Backoff())
+            link.pending = pending
+            links.append(link)
+        live = set(sup.node_health)
+        t0 = time.process_time()
+        t = 1000.0
+        for ps in passes:
+            t += 0.005
+            for i, data in ps:
+                links[i].chunk(data, t)
+            items = list(pending.values())
+            pending.clear()
+            for item in items:
+                sup._fuse_item(item, live)
+        cpu = time.process_time() - t0
+        fused = sum(nh.outputs for nh in sup.node_health.values())
+        per = cpu / fused
+        best = per if best is None else min(best, per)
+    load = os.getloadavg()[0]
+    rate = args.nodes * 100
+    print(f"bench_pass: {args.nodes} nodes, {len(passes)} passes, {fused} samples: {best * 1e6:.2f} us per sample "
+          f"(decode, route, clock mapping, filter, outputs' hand-over), {best * rate * 100:.2f} % of one core at "
+          f"{rate} samples/s; load average {load:.2f} on {os.cpu_count()} CPUs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
