@@ -1,15 +1,16 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--soak] [--out DIR]
+                                [--read-pass-ms MS] [--soak] [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
 on /dev/rfcommN, and they are not in lock-step: each has its own phase, its own crystal off nominal by
 up to +-0.5 % (it sends at 100 / (1 + e) Hz while its device clock counts 10 ms per frame), and its
 frames arrive in Bluetooth-like bursts (a write every 5-45 ms, and about once in 50 writes a stall of
 0.1-0.3 s). This process runs the daemon as ``hmcs run`` does: the serial transport, the frame decoder,
-one AHF per node, and the Rerun output (``save``: an .rrd file, the default; ``live``: a gRPC server
-on 127.0.0.1 with no viewer attached; ``off``: none).
+one AHF per node, the status figures every second, and the Rerun output (``save``: an .rrd file, the
+default; ``live``: a gRPC server on 127.0.0.1 with no viewer attached; ``off``: none).
+``--read-pass-ms`` sets the shared I/O thread's pass spacing (``[daemon] read_pass_s``, 5 ms).
 
 Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing tracked is rewritten):
 - the load average before and after (other work on the machine inflates the latency figures; CPU
@@ -207,11 +208,11 @@ def main(argv=None) -> int:
     p.add_argument("--rerun", choices=("save", "live", "off"), default="save",
                    help="the Rerun output: an .rrd file (default), a gRPC server with no viewer, or none")
     p.add_argument("--no-rerun", dest="rerun", action="store_const", const="off", help="same as --rerun off")
+    p.add_argument("--read-pass-ms", type=float, default=None,
+                   help="least milliseconds between two passes of the shared I/O thread (default: the daemon's)")
     p.add_argument("--subjects", type=int, default=1, help="spread the nodes over this many subjects (paths)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
     p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
-    p.add_argument("--read-pass-ms", type=float, default=None,
-                   help="least milliseconds between two passes of the shared I/O thread (default: the daemon's)")
     p.add_argument("--soak", action="store_true", help="report resident memory every 10 s (use a long --duration)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
