@@ -562,7 +562,8 @@ class Supervisor:
         with self._io_lock:
             self._io_new.append(link)
         io = self._io_thread
-        while not link.done.wait(0.5):
+        # a look every 2 s at whether the I/O thread still runs: each of these threads wakes for it
+        while not link.done.wait(2.0):
             if io is None or not io.is_alive():  # the I/O thread failed: read here instead
                 with self._io_lock:
                     if link in self._io_new:

@@ -149,3 +149,35 @@ def test_ahf_property_reads_the_same_state_fields():
     np.testing.assert_allclose(it["mag_ref"], [0.0, 25.0, -50.0 * math.sin(math.radians(60))])
     v = ahf.internals_of(f._s[None, :])
     assert v["lambda"][0] == 0.37 and v["mag_ref_dip"][0] == it["mag_ref_dip"]
+
+
+@pytest.mark.parametrize("name,params", CASES, ids=IDS)
+def test_snapshots_read_as_the_internals_and_a_table_of_them_as_the_batch(name, params):
+    """``internals_snapshot()`` after each sample reads as ``internals`` did then; the AHF's is a
+    copy of its state (built when read), and ``internals_table`` of many gives the batch's arrays."""
+    from hmcs_daemon.fusion.snapshot import StateInternals, internals_table
+
+    gyr, acc, mag, dt = rough_motion(700)
+    f = create(name, sample_rate=RATE, **params)
+    snaps, wants = [], []
+    for i in range(len(gyr)):
+        m = None if np.isnan(mag[i]).any() else mag[i]
+        f.update(gyr[i], acc[i], m, None if np.isnan(dt[i]) else float(dt[i]))
+        snaps.append(f.internals_snapshot())
+        wants.append(f.internals)
+    for got, want in zip(snaps[::37], wants[::37]):
+        assert list(got) == list(want)
+        for key, v in want.items():
+            if v is None:
+                assert got[key] is None, key
+            else:
+                np.testing.assert_array_equal(got[key], v, err_msg=key)
+    table = internals_table(snaps)
+    if name != "ahf":
+        assert table is None  # a plain dict per sample: read one by one
+        return
+    assert isinstance(snaps[0], StateInternals)
+    _, batch = create(name, sample_rate=RATE, **params).update_batch(gyr, acc, mag, dt, internals=True)
+    assert set(table) == set(batch)
+    for key in batch:
+        np.testing.assert_array_equal(table[key], batch[key], err_msg=key)
