@@ -10,14 +10,16 @@ every node)::
 - The reader never waits for fusion or output: it puts samples into the node's bounded queue without
   blocking, and a full queue drops the sample and counts it (``drops``), never silently. Replays run
   with ``lossless=True`` instead, where the reader waits for room so that no sample is lost.
-- A worker serves its nodes' queues in arrival order, each node's samples strictly in sequence, and
-  takes everything queued at each wake-up. Why not one thread per node: Python runs one thread at a
-  time anyway (the GIL), and on the machines measured every wake-up of a thread that slept costs about
-  as much as fusing a sample (cold caches, the hand-over of the GIL), so 17 nodes at 100 Hz spent more
-  CPU waking 17 workers than fusing. One worker wakes a few times per burst of frames instead
+- A worker serves its nodes' queues in arrival order, each node's samples strictly in sequence. Why
+  not one thread per node: Python runs one thread at a time anyway (the GIL), and on the machines
+  measured every wake-up of a thread that slept costs about as much as fusing a sample (cold caches,
+  the hand-over of the GIL), so 17 nodes at 100 Hz spent more CPU waking 17 workers than fusing
   (``tools/bench_load.py`` measures it; ``fusion_threads`` gives more workers).
 - For the same reason the bytes of every link whose transport has a file descriptor (serial ports,
-  ptys, sockets) are read by one shared I/O thread (``hmcs-io``) that waits on all of them at once.
+  ptys, sockets) are read by one shared I/O thread (``hmcs-io``) that waits on all of them at once,
+  in passes at least ``read_pass_s`` apart. What one pass read from every link goes to each worker as
+  one queue item (a list of ``(node, samples)`` pairs), and the worker hands every output the pass's
+  rows in one call (``handle_batch``): one wake-up and one queue operation per pass, not per link or row.
   Each link's own thread still opens it, waits out the backoff and reconnects it: opening an
   ``/dev/rfcommN`` can block for seconds while Bluetooth connects, and must hold up no other link.
   Transports without a descriptor (I2C, replay) are read by their link's thread. ``shared_io=False``
