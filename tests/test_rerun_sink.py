@@ -522,6 +522,10 @@ def test_lazy_rows_give_the_same_chunks_as_rows_computed_at_once():
             out = pipe.process(s)
             if out is not None:
                 lazy.append(out)
+    from hmcs_daemon.fusion.snapshot import internals_table
+
+    # the path under test is the one taken: the rows' internals convert as one table
+    assert internals_table([o.internals for o in lazy[:20]]) is not None
     eager = []
     for o in lazy:
         e = copy.copy(o)

@@ -37,6 +37,7 @@ import numpy as np
 from hmcs_daemon.fusion import accel
 from hmcs_daemon.fusion import common
 from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.fusion.snapshot import StateInternals
 
 # ---- parameter vector layout (shared with _ahf_accel.c; keep in sync) -------------------------------
 P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN = range(8)
@@ -1266,6 +1267,11 @@ def _internals_one(s: np.ndarray) -> dict[str, Any]:
     return out
 
 
+#: the AHF's internal values after one sample, kept as a copy of the state and built when read
+#: (:meth:`AdaptiveHybridFilter.internals_snapshot`); many convert at once through :func:`internals_of`
+AhfInternals = StateInternals.kind("AhfInternals", _internals_one, internals_of)
+
+
 class AdaptiveHybridFilter(OrientationFilter):
     """Adaptive Hybrid Filter (Lu et al. 2017) with disturbance rejection and bias estimation.
 
@@ -1539,6 +1545,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         """The values of :func:`internals_of` for the current state, as Python scalars (bool, int,
         float), (3,) arrays, and ``mag_ref`` None until a geomagnetic reference exists."""
         return _internals_one(self._s)
+
+    def internals_snapshot(self) -> StateInternals:
+        """:attr:`internals` as of now, for a reader that comes later: a copy of the state (49 floats)
+        that builds the values on first read, instead of the dictionary (the daemon makes one per
+        sample; most outputs never read it, the Rerun output converts a whole chunk at once)."""
+        return AhfInternals(self._s.copy())
 
 
 def _flag(name: str, value: Any) -> float:
