@@ -1269,7 +1269,7 @@ def _internals_one(s: np.ndarray) -> dict[str, Any]:
 
 #: the AHF's internal values after one sample, kept as a copy of the state and built when read
 #: (:meth:`AdaptiveHybridFilter.internals_snapshot`); many convert at once through :func:`internals_of`
-AhfInternals = StateInternals.kind("AhfInternals", _internals_one, internals_of)
+AhfInternals = StateInternals.kind("AhfInternals", _internals_one, internals_of, __name__)
 
 
 class AdaptiveHybridFilter(OrientationFilter):

@@ -44,10 +44,11 @@ class StateInternals(Mapping):
 
     @classmethod
     def kind(cls, name: str, one: Callable[[np.ndarray], dict[str, Any]],
-             many: Callable[[np.ndarray], dict[str, np.ndarray]]) -> type["StateInternals"]:
-        """A subclass for one filter: ``one`` and ``many`` as described on the class."""
+             many: Callable[[np.ndarray], dict[str, np.ndarray]], module: str) -> type["StateInternals"]:
+        """A subclass for one filter: ``one`` and ``many`` as described on the class; bind it to the
+        name ``name`` in module ``module`` (so that pickle finds it)."""
         return type(name, (cls,), {"__slots__": (), "one": staticmethod(one), "many": staticmethod(many),
-                                   "__module__": cls.__module__})
+                                   "__module__": module, "__qualname__": name})
 
     def _dict(self) -> dict[str, Any]:
         d = self._values
