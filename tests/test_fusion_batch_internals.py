@@ -181,3 +181,20 @@ def test_snapshots_read_as_the_internals_and_a_table_of_them_as_the_batch(name, 
     assert set(table) == set(batch)
     for key in batch:
         np.testing.assert_array_equal(table[key], batch[key], err_msg=key)
+
+
+def test_ahf_snapshot_pickles_and_reads_the_same():
+    import pickle
+
+    f = create("ahf")
+    gyr, acc, mag, dt = rough_motion(300)
+    for i in range(300):
+        f.update(gyr[i], acc[i], None if np.isnan(mag[i]).any() else mag[i], 0.01)
+    snap = f.internals_snapshot()
+    back = pickle.loads(pickle.dumps(snap))
+    assert type(back) is type(snap) and list(back) == list(snap)
+    for key, v in snap.items():
+        if v is None:
+            assert back[key] is None
+        else:
+            np.testing.assert_array_equal(back[key], v, err_msg=key)
