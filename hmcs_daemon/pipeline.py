@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from math import isfinite
 from collections import deque
 from typing import Callable
 
@@ -35,6 +36,7 @@ import numpy as np
 from drivers.sample import HOST_TIME, Sample
 from hmcs_daemon.clock import ArrivalClock, ClockMapper
 from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.fusion.quaternion import euler_deg_one
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
 log = logging.getLogger(__name__)
@@ -50,16 +52,8 @@ SEQ_MODULUS = 1 << 16
 SILENCE_RESET_S = 3.0
 
 
-def euler_deg(q) -> np.ndarray:
-    """:func:`hmcs_daemon.fusion.quaternion.to_euler_deg` of one quaternion (4,) with scalar maths:
-    the same formulas, about ten times faster for a single sample (tests check both agree)."""
-    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array((math.degrees(roll), math.degrees(pitch), math.degrees(yaw)))
+#: the Euler angles of one quaternion (4,), degrees (:func:`hmcs_daemon.fusion.quaternion.euler_deg_one`)
+euler_deg = euler_deg_one
 
 
 class NodePipeline:
@@ -138,11 +132,16 @@ class NodePipeline:
             c["stale"] += 1
             self._count_seq(sample.seq)  # received: not lost
             return None
-        self._count_seq(sample.seq)
-        self._prev_t_dev = sample.t_dev
-        if math.isfinite(sample.t_host):
-            self._prev_t_host = sample.t_host
-        t_mapped = self.clock.update(sample.t_dev, sample.t_host)
+        seq = sample.seq
+        prev_seq = self._prev_seq
+        if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
+            self._count_seq(seq)
+        self._prev_seq = seq
+        t_dev, t_host = sample.t_dev, sample.t_host
+        self._prev_t_dev = t_dev
+        if isfinite(t_host):
+            self._prev_t_host = t_host
+        t_mapped = self.clock.update(t_dev, t_host)
         s = self.corrector(sample) if self.corrector is not None else sample
         bt = self.bias_tracker
         if bt is not None:
@@ -164,17 +163,10 @@ class NodePipeline:
         if bt is not None:
             counters["bias_valid"] = int(bt.valid)
         self._pending_reinit = False
-        return NodeOutput(
-            node=self.name,
-            segment=self.segment,
-            sample=s,
-            q_sensor=np.asarray(q_sensor, dtype=float),
-            q_segment=np.asarray(q_segment, dtype=float),
-            euler_deg=euler_deg(q_segment),
-            internals=dict(self.filter.internals),
-            counters=counters,
-            t_arrival=sample.t_host,
-        )
+        # the Euler angles and the filter's internal values are built only when an output reads them
+        return NodeOutput(self.name, self.segment, s, np.asarray(q_sensor, dtype=float),
+                          np.asarray(q_segment, dtype=float), None, self.filter.internals_snapshot(), counters,
+                          sample.t_host)
 
     def _time_from_arrivals(self, sample: Sample) -> None:
         """Replace the arrival time in ``sample.t_dev`` with the node's arrival clock."""
@@ -194,13 +186,15 @@ class NodePipeline:
 
     def _time_step(self, sample: Sample) -> float | None:
         """dt for the filter (``None`` = first sample after a (re)start), or <= 0 for a stale sample."""
-        if math.isnan(self._prev_t_dev):
+        prev = self._prev_t_dev
+        if prev != prev:  # NaN: the first sample after a (re)start
             return None
-        dt = sample.t_dev - self._prev_t_dev
+        dt = sample.t_dev - prev
         # a silence in arrivals: a link that came back (samples timed from their arrivals see it in
-        # their own clock instead, whose model holds over bursts of up to a second)
-        silent = (not sample.flags & HOST_TIME and math.isfinite(sample.t_host)
-                  and math.isfinite(self._prev_t_host) and sample.t_host - self._prev_t_host > self.silence_reset_s)
+        # their own clock instead, whose model holds over bursts of up to a second); the previous
+        # arrival is finite or NaN, so a finite difference means both times are finite
+        gap = sample.t_host - self._prev_t_host
+        silent = gap > self.silence_reset_s and not sample.flags & HOST_TIME and isfinite(gap)
         backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
         if dt > self.gap_reset_s or backwards or silent:
             self.reset()

@@ -1,15 +1,17 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]] [--out DIR]
+                                [--read-pass-ms MS] [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]]
+                                [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
 on /dev/rfcommN, and they are not in lock-step: each has its own phase, its own crystal off nominal by
 up to +-0.5 % (it sends at 100 / (1 + e) Hz while its device clock counts 10 ms per frame), and its
 frames arrive in Bluetooth-like bursts (a write every 5-45 ms, and about once in 50 writes a stall of
 0.1-0.3 s). This process runs the daemon as ``hmcs run`` does: the serial transport, the frame decoder,
-one AHF per node, and the Rerun output (``save``: an .rrd file, the default; ``live``: a gRPC server
-on 127.0.0.1 with no viewer attached; ``off``: none).
+one AHF per node, the status figures every second, and the Rerun output (``save``: an .rrd file, the
+default; ``live``: a gRPC server on 127.0.0.1 with no viewer attached; ``off``: none).
+``--read-pass-ms`` sets the shared I/O thread's pass spacing (``[daemon] read_pass_s``, 5 ms).
 
 Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing tracked is rewritten):
 - the load average before and after (other work on the machine inflates the latency figures; CPU
@@ -210,6 +212,8 @@ def main(argv=None) -> int:
     p.add_argument("--rerun", choices=("save", "live", "off"), default="save",
                    help="the Rerun output: an .rrd file (default), a gRPC server with no viewer, or none")
     p.add_argument("--no-rerun", dest="rerun", action="store_const", const="off", help="same as --rerun off")
+    p.add_argument("--read-pass-ms", type=float, default=None,
+                   help="least milliseconds between two passes of the shared I/O thread (default: the daemon's)")
     p.add_argument("--subjects", type=int, default=1, help="spread the nodes over this many subjects (paths)")
     p.add_argument("--save", metavar="PATH", help="keep the .rrd here (default: a temporary file)")
     p.add_argument("--fusion-threads", type=int, default=1, help="fusion worker threads (default 1)")
@@ -265,7 +269,8 @@ def main(argv=None) -> int:
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=d.queue_size, watchdog_s=d.watchdog_s,
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
-                     fusion_threads=args.fusion_threads)
+                     fusion_threads=args.fusion_threads,
+                     read_pass_s=d.read_pass_s if args.read_pass_ms is None else args.read_pass_ms / 1e3)
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()
@@ -307,6 +312,8 @@ def main(argv=None) -> int:
     sample(0.0)
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
+        sup.status()  # what `hmcs run` does every status period (its latency figures cost CPU too)
+        sup.output_status()
         for nh in sup.node_health.values():
             batch = []
             while nh.latencies:
