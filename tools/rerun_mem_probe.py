@@ -113,6 +113,7 @@ def main(argv=None) -> int:
     from hmcs_daemon.sinks.rerun import EntityLayout
     from hmcs_daemon.sinks.rerun.entities import EntityWriter
     from hmcs_daemon.sinks.rerun.layout import APPLICATION_ID
+    from hmcs_daemon.sinks.base import NodeOutput
 
     t0 = time.monotonic()
     data = fused_rows(args.nodes)
@@ -144,7 +145,9 @@ def main(argv=None) -> int:
 
     def shifted(o, dt):
         """``o`` with its device time moved by ``dt`` (the loop of 60 s)."""
-        return dataclasses.replace(o, sample=dataclasses.replace(o.sample, t_dev=o.sample.t_dev + dt))
+        return NodeOutput(o.node, o.segment, dataclasses.replace(o.sample, t_dev=o.sample.t_dev + dt), o.q_sensor,
+                          o.q_segment, o.euler_deg if o.euler_known else None, o.internals, o.counters,
+                          o.t_arrival)
 
     per_period = int(round(args.period * 100))
     total_periods = int(args.minutes * 60 / args.period)
