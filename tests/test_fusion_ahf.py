@@ -810,3 +810,18 @@ def test_small_tilt_error_decays_with_the_inclination_time_constant(backend):
         e = _inclination_deg(f.update_batch(gyr[1000:], acc[1000:], mag[1000:]), qt[1000:])
         i = int(round(tau * RATE))
         assert 0.25 < e[i] / e[0] < 0.5 and e[2 * i] / e[0] < 0.2, (tau, e[0], e[i], e[2 * i])
+
+
+def test_inclination_time_constant_leaves_flags_and_paper_mode_alone(backend):
+    """incl_tau belongs to the continuous mode: the flags mode and the paper's filter are the same
+    bit for bit whatever its value."""
+    rng = np.random.default_rng(8)
+    q, omega = wavy_motion(800, rng)
+    gyr, acc, mag = sensors(q, omega, rng, gyr_noise=0.002, acc_noise=0.05, mag_noise=0.3)
+    for mode in ({"continuous": False}, dict(ahf.PAPER_PARAMETERS)):
+        a = make(backend, **mode, incl_tau=0.0).update_batch(gyr, acc, mag)
+        b = make(backend, **mode, incl_tau=2.0).update_batch(gyr, acc, mag)
+        assert np.array_equal(a, b)
+    a = make(backend, incl_tau=0.0).update_batch(gyr, acc, mag)
+    b = make(backend, incl_tau=2.0).update_batch(gyr, acc, mag)
+    assert not np.array_equal(a, b)
