@@ -769,4 +769,4 @@ def test_free_parameters_are_valid_and_include_the_defaults():
         assert ahf.AdaptiveHybridFilter._DEFAULTS[name] in grid
         for v in grid:
             ahf.AdaptiveHybridFilter(**{name: v})
-    assert len(ahf.FREE_PARAMETERS) <= 6
+    assert len(ahf.FREE_PARAMETERS) <= 8  # the leave-one-out search costs one run per grid value

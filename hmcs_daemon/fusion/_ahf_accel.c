@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 8
+#define LAYOUT_VERSION 9
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -27,7 +27,7 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, N_PARAMS
+    P_RECOVERY_ANGLE, P_MAG_TAU_CLEAN, N_PARAMS
 };
 
 enum {
@@ -752,7 +752,11 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m;
         double th = 2.0 * P[P_GAIN] * x->lam * dt * boost * x->w_mag * rho_m / wmax;
-        tau_m = P[P_MAG_TAU] + x->w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU]);  /* at rest: bias_rest_tau */
+        /* mag_tau_clean with the field's norm at its reference, mag_tau a quarter of mag_norm_tol off
+           it (a slightly wrong field is averaged longer); at rest: bias_rest_tau */
+        tau_m = P[P_MAG_TAU_CLEAN]
+                + smooth(x->norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL]) * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
+        tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
         h = -0.5 * (x->heading_err > 0.0 ? th : -th);

@@ -46,8 +46,8 @@ P_REJECT, P_GRAVITY, P_ACC_TOL, P_MAG_NORM_TOL, P_MAG_DIP_TOL, P_RECOVERY, P_REI
 P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE = range(28, 34)
 P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE = range(34, 40)
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
-P_RECOVERY_ANGLE = 46
-N_PARAMS = 47
+P_RECOVERY_ANGLE, P_MAG_TAU_CLEAN = 46, 47
+N_PARAMS = 48
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -114,7 +114,8 @@ PAPER_PARAMETERS: dict[str, Any] = dict(
 #: default comes from a sensor specification, a peer's published default or the paper
 FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "acc_tau": (1.5, 2.0, 3.0),
-    "mag_tau": (3.0, 5.0, 9.0),
+    "mag_tau": (5.0, 9.0, 15.0),
+    "mag_tau_clean": (3.0, 5.0, 9.0),
     "bias_motion_gain": (0.02, 0.07, 0.2),
     "bias_motion_rate": (0.25, 0.5, 1.0),
     "recovery_gain": (5.0, 10.0, 20.0),
@@ -893,7 +894,8 @@ def _stage_correction_continuous(P, S, x):
     """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
     normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc`` (bounded by the step
     to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
-    eq. 20 rate and with ``mag_tau`` at most ``heading_err / mag_tau``.
+    eq. 20 rate and at most ``heading_err / tau`` (``tau`` from ``mag_tau_clean`` in a field whose
+    norm is at its reference to ``mag_tau`` in one slightly off it, to ``bias_rest_tau`` at rest).
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
@@ -916,9 +918,14 @@ def _stage_correction_continuous(P, S, x):
         # with mag_tau at most heading_err / mag_tau: slow when the error is small
         a = abs(heading_err)
         th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
-        # at rest the sensor does not move through a spatially varying field: the time constant
-        # goes to the bias's at rest
-        tau_m = P[P_MAG_TAU] + x.w_rest * (P[P_BIAS_REST_TAU] - P[P_MAG_TAU])
+        # the time constant trades the field's errors (averaged over it) against the gyroscope's
+        # drift (accumulated over it): a field whose norm is off its reference is off in direction
+        # by a like angle, so from mag_tau_clean (norm at the reference) to mag_tau (off by a quarter
+        # of mag_norm_tol, below where its weight starts to fall); at rest the sensor does not move
+        # through a spatially varying field: the bias's time constant at rest
+        off = _smooth(x.norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL])
+        tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
+        tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
             th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
         if P[P_LIMIT_STEP] != 0.0 and th > a:
@@ -1332,8 +1339,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         rest_gyr_dev=0.035, rest_acc_dev=0.5, rest_max_rate=0.35, rest_bias_rate=0.0087, rest_time=1.5,
         rest_lp_tau=0.5, bias_rest_tau=2.0, reject=True, gravity=9.81, acc_norm_tol=0.1, mag_norm_tol=0.06,
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
-        continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=5.0,
-        bias_motion_rate=0.5,
+        continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
+        mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
@@ -1388,6 +1395,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_TAU] = pos("recovery_tau", cfg["recovery_tau"])
         P[P_RECOVERY_ANGLE] = math.radians(common.in_range("recovery_angle", cfg["recovery_angle"], 0.1, 180.0))
         P[P_MAG_TAU] = nn("mag_tau", cfg["mag_tau"])
+        P[P_MAG_TAU_CLEAN] = nn("mag_tau_clean", cfg["mag_tau_clean"])
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
         self._ref0 = (0.0, 0.0)

@@ -1,0 +1,92 @@
+"""AHF heading correction (continuous mode): how fast the heading follows the field, over both backends.
+
+The heading time constant goes from ``mag_tau_clean`` in a field whose norm matches its reference to
+``mag_tau`` in a field whose norm is off it (a slightly wrong field: a magnet near the sensor, a
+building's field that varies from place to place), whose direction is then off by a like angle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import quaternion as Q
+
+RATE = 100.0
+DT = 1.0 / RATE
+G = 9.81
+DIP = math.radians(60.0)
+
+BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
+                                                                  reason="_ahf_accel not built"))]
+
+
+def _turning_through_a_field_step(step_deg: float, norm_factor: float, t_step: float = 20.0,
+                                  t_end: float = 30.0):
+    """A level sensor turning about the vertical at 0.6 rad/s (never at rest) in a 50 uT field at 60 deg
+    dip; at ``t_step`` the field turns by ``step_deg`` about the vertical and its norm is multiplied by
+    ``norm_factor``. Returns gyr, acc, mag (N, 3), the true orientations (N, 4) and the step's index."""
+    n = int(t_end * RATE)
+    w = 0.6
+    t = np.arange(n) * DT
+    q = Q.from_rotation_vector(np.stack([np.zeros(n), np.zeros(n), w * t], axis=1))
+    field = 50.0 * np.array([0.0, math.cos(DIP), -math.sin(DIP)])
+    i0 = int(t_step * RATE)
+    fields = np.broadcast_to(field, (n, 3)).copy()
+    c, s = math.cos(math.radians(step_deg)), math.sin(math.radians(step_deg))
+    turned = norm_factor * np.array([c * field[0] - s * field[1], s * field[0] + c * field[1], field[2]])
+    fields[i0:] = turned
+    mag = Q.rotate_inverse(q, fields)
+    acc = Q.rotate_inverse(q, np.broadcast_to([0.0, 0.0, G], (n, 3)))
+    gyr = np.broadcast_to([0.0, 0.0, w], (n, 3)).copy()
+    return gyr, acc, mag, q, i0
+
+
+def _heading_deg(q: np.ndarray) -> np.ndarray:
+    """Heading (rotation about earth Up) of level orientations, degrees."""
+    return np.degrees(2.0 * np.arctan2(q[:, 3], q[:, 0]))
+
+
+def _fraction_left(backend: str, norm_factor: float, after: float, **kw) -> float:
+    """Share of a 3 deg turn of the field (with its norm times ``norm_factor``) not yet followed by the
+    estimated heading ``after`` seconds later (the estimate follows the field: north turns by 3 deg)."""
+    gyr, acc, mag, q, i0 = _turning_through_a_field_step(3.0, norm_factor)
+    f = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **kw)
+    est = f.update_batch(gyr, acc, mag)
+    # the estimate's heading relative to the truth; after the field turns by +3 deg (north moves
+    # towards -x, east of it), the estimate settles 3 deg the other way
+    d = (_heading_deg(est) - _heading_deg(q) + 180.0) % 360.0 - 180.0
+    before = d[i0 - 1]
+    assert abs(before) < 0.2, before  # converged on the undisturbed field
+    i = i0 + int(after * RATE)
+    return float((d[i] - (-3.0)) / (before - (-3.0)))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_heading_follows_a_clean_field_with_mag_tau_clean(backend):
+    # a 3 deg turn (below the recovery trigger) in a field of unchanged norm: exp(-t / mag_tau_clean)
+    left = _fraction_left(backend, 1.0, 5.0)
+    assert left == pytest.approx(math.exp(-1.0), abs=0.06), left
+    assert _fraction_left(backend, 1.0, 5.0, mag_tau_clean=2.5) < 0.2
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_heading_averages_a_slightly_wrong_field_longer(backend):
+    # the same turn with the norm off the reference by 2 % (a third of mag_norm_tol, so the field's
+    # weight is still 1): followed with mag_tau, 9 s, not 5 s
+    left = _fraction_left(backend, 1.02, 5.0)
+    assert left == pytest.approx(math.exp(-5.0 / 9.0), abs=0.06), left
+    assert left > _fraction_left(backend, 1.0, 5.0) + 0.12
+    # with both time constants equal the norm does not matter
+    same = _fraction_left(backend, 1.02, 5.0, mag_tau=5.0)
+    assert same == pytest.approx(_fraction_left(backend, 1.0, 5.0), abs=0.02)
+
+
+def test_heading_time_constants_are_free_parameters():
+    for name in ("mag_tau", "mag_tau_clean"):
+        assert ahf.AdaptiveHybridFilter._DEFAULTS[name] in ahf.FREE_PARAMETERS[name]
+    with pytest.raises(ValueError, match="mag_tau_clean"):
+        ahf.AdaptiveHybridFilter(mag_tau_clean=-1.0)
