@@ -219,22 +219,9 @@ class OutputRunner:
         if self.failure is not None or self._closing:
             return
         with self._put_lock:
-            if self._queued - self._done >= self.queue_size:
-                if self.replay:
-                    while (self._queued - self._done >= self.queue_size and self.failure is None
-                           and self._thread.is_alive()):
-                        time.sleep(0.001)
-                    if self.failure is not None:
-                        return
-                elif self.lossless:
-                    self.fail(f"cannot keep up: {self._queued - self._done} rows waiting (acquisition goes on "
-                              f"without it)")
-                    return
-                else:
-                    self._shed(1)
-                    return
-            self._queued += 1
-            self._q.put((fn, args, 1))
+            if self._admit(1):
+                self._queued += 1
+                self._q.put((fn, args, 1))
 
     def put_rows(self, fn: Callable[[list], Any], rows: list) -> None:
         """Queue ``fn(rows)``, one call for several rows, with the policy applied per row as :meth:`put`
@@ -244,26 +231,30 @@ class OutputRunner:
         if n == 0 or self.failure is not None or self._closing:
             return
         with self._put_lock:
-            room = self.queue_size - (self._queued - self._done)
-            if room < n:
-                if self.replay:
-                    while (self._queued - self._done > self.queue_size - n and self._queued > self._done
-                           and self.failure is None and self._thread.is_alive()):
-                        time.sleep(0.001)
-                    if self.failure is not None:
-                        return
-                elif self.lossless:
-                    self.fail(f"cannot keep up: {self._queued - self._done} rows waiting (acquisition goes on "
-                              f"without it)")
-                    return
-                else:
-                    keep = max(0, room)
-                    self._shed(n - keep)
-                    if not keep:
-                        return
-                    rows, n = rows[:keep], keep
-            self._queued += n
-            self._q.put((fn, (rows,), n))
+            k = self._admit(n)
+            if k:
+                self._queued += k
+                self._q.put((fn, (rows if k == n else rows[:k],), k))
+
+    def _admit(self, n: int) -> int:
+        """How many of ``n`` rows to queue now, the output's policy applied (call under ``_put_lock``):
+        all when they fit; a replay waits until they fit or the queue is empty; a lossless output fails
+        (0); a live one keeps what fits and sheds the rest (counted)."""
+        room = self.queue_size - (self._queued - self._done)
+        if room >= n:
+            return n
+        if self.replay:
+            while (self._queued - self._done > self.queue_size - n and self._queued > self._done
+                   and self.failure is None and self._thread.is_alive()):
+                time.sleep(0.001)
+            return 0 if self.failure is not None else n
+        if self.lossless:
+            self.fail(f"cannot keep up: {self._queued - self._done} rows waiting (acquisition goes on "
+                      f"without it)")
+            return 0
+        keep = max(0, room)
+        self._shed(n - keep)
+        return keep
 
     def _shed(self, n: int) -> None:
         before = self.shed
