@@ -59,17 +59,7 @@ def test_paper_ahf_responds_to_small_reading_changes_in_proportion(recordings):
     less than a tenth (a hard switch would not shrink with the perturbation)."""
     make = cc.factory("ahf", cc.PAPER_MODE)
     for rec in recordings.values():
-        n = len(rec.gyr)
-        dt = cc.grid_dt(n, rec.rate)
-        q0, _ = cc._run(make, rec, rec.gyr, rec.acc, rec.mag, dt, False)
-        base = cc.total_rmse(q0, rec)
-        d = []
-        for scale in (0.1, 0.01):
-            rng = np.random.default_rng([0, 17])
-            g, a, m = (scale * x for x in rec.lsb)
-            q, _ = cc._run(make, rec, cc.one_count(rec.gyr, g, rng), cc.one_count(rec.acc, a, rng),
-                           cc.one_count(rec.mag, m, rng), dt, False)
-            d.append(cc.total_rmse(q, rec) - base)
+        d = _reading_changes(make, rec, (0.1, 0.01))
         assert abs(d[0]) < cc.CRITERION_DEG, (rec.name, d)
         assert abs(d[1]) <= 0.2 * abs(d[0]) + 1e-5, (rec.name, d)
 
@@ -103,15 +93,7 @@ def test_default_ahf_small_reading_changes_shrink_in_proportion(recordings):
     """Smooth weights: a hundredth of a count changes the error at most a fifth as much as a tenth."""
     make = cc.factory("ahf", {})
     for rec in recordings.values():
-        dt = cc.grid_dt(len(rec.gyr), rec.rate)
-        base = cc.total_rmse(cc._run(make, rec, rec.gyr, rec.acc, rec.mag, dt, False)[0], rec)
-        d = []
-        for scale in (0.1, 0.01):
-            rng = np.random.default_rng([0, 17])
-            g, a, m = (scale * x for x in rec.lsb)
-            q, _ = cc._run(make, rec, cc.one_count(rec.gyr, g, rng), cc.one_count(rec.acc, a, rng),
-                           cc.one_count(rec.mag, m, rng), dt, False)
-            d.append(cc.total_rmse(q, rec) - base)
+        d = _reading_changes(make, rec, (0.1, 0.01))
         assert abs(d[1]) <= 0.2 * abs(d[0]) + 1e-5, (rec.name, d)
 
 
@@ -124,3 +106,18 @@ def test_default_ahf_timers_ignore_timestamp_noise():
     for seed in range(8):
         r = cc.check(cc.factory("ahf", {}), rec, seed=seed)
         assert abs(r.d_time) < 1e-6, (seed, r.d_time)
+
+
+def _reading_changes(make, rec, scales) -> list[float]:
+    """Change of ``rec``'s total RMSE (deg) when every reading moves by ``scale`` counts of random sign,
+    for each scale (the same signs each time: seed [0, 17])."""
+    dt = cc.grid_dt(len(rec.gyr), rec.rate)
+    base = cc.total_rmse(cc._run(make, rec, rec.gyr, rec.acc, rec.mag, dt, False)[0], rec)
+    out = []
+    for scale in scales:
+        rng = np.random.default_rng([0, 17])
+        g, a, m = (scale * x for x in rec.lsb)
+        q, _ = cc._run(make, rec, cc.one_count(rec.gyr, g, rng), cc.one_count(rec.acc, a, rng),
+                       cc.one_count(rec.mag, m, rng), dt, False)
+        out.append(cc.total_rmse(q, rec) - base)
+    return out
