@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,22 +14,11 @@ from pathlib import Path
 
 import pytest
 
+from hmcs_daemon.sinks.rerun import free_port, port_open
 from tests.conftest import REPO
 from tests.waiting import wait_for
 
 NODES = ("upper_arm", "forearm")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def port_open(port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 @pytest.mark.slow
