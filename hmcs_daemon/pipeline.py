@@ -36,7 +36,6 @@ import numpy as np
 from drivers.sample import HOST_TIME, Sample
 from hmcs_daemon.clock import ArrivalClock, ClockMapper
 from hmcs_daemon.fusion.base import OrientationFilter
-from hmcs_daemon.fusion.quaternion import euler_deg_one
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 
 log = logging.getLogger(__name__)
@@ -50,10 +49,6 @@ SEQ_MODULUS = 1 << 16
 #: default arrival silence that starts a node over: longer than the 1 s bursts a Bluetooth link holds
 #: back, and as long as the supervisor's default watchdog, so a reconnect always exceeds it
 SILENCE_RESET_S = 3.0
-
-
-#: the Euler angles of one quaternion (4,), degrees (:func:`hmcs_daemon.fusion.quaternion.euler_deg_one`)
-euler_deg = euler_deg_one
 
 
 class NodePipeline:

@@ -187,14 +187,13 @@ def test_clock_deterministic():
 
 def test_scalar_euler_matches_quaternion_module():
     from hmcs_daemon.fusion import quaternion as Q
-    from hmcs_daemon.pipeline import euler_deg
 
     rng = np.random.default_rng(5)
     qs = rng.normal(size=(500, 4))
     qs[0] = [0.5, 0.5, 0.5, 0.5]  # gimbal lock: pitch +90
     qs[1] = [1.0, 0.0, 0.0, 0.0]
     for q in qs:
-        assert np.allclose(euler_deg(q), Q.to_euler_deg(q), atol=1e-9)
+        assert np.allclose(Q.euler_deg_one(q), Q.to_euler_deg(q), atol=1e-9)
 
 
 def test_gyro_bias_tracked_at_rest_and_removed():
