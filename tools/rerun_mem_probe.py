@@ -119,7 +119,6 @@ def main(argv=None) -> int:
     data = fused_rows(args.nodes)
     names = list(data)
     n_rows = min(len(r) for r in data.values())
-    t_first = {k: v[0].sample.t_dev for k, v in data.items()}
     span = 60.0
     print(f"probe: {args.nodes} nodes x {n_rows} rows fused in {time.monotonic() - t0:.1f} s; mode {args.mode}, "
           f"period {args.period:g} s, pace {args.pace:g}x, trim {args.trim:g}, batcher {args.batcher}, "
