@@ -601,11 +601,13 @@ class Supervisor:
         def end_pass() -> None:
             # the pass's samples go to the workers before any link of it is handed back: its thread
             # then queues the node's end marker, which must come after them
-            if pending:
-                self._flush_pass(pending)
-            for link, result in ended:
-                release(link, result)
-            ended.clear()
+            try:
+                if pending:
+                    self._flush_pass(pending)
+            finally:
+                for link, result in ended:
+                    release(link, result)
+                ended.clear()
 
         try:
             while not self._stop.is_set():
@@ -647,11 +649,8 @@ class Supervisor:
             log.exception("the shared I/O thread failed; links are read by their own threads")
         finally:
             try:
-                if pending:
-                    self._flush_pass(pending)
+                end_pass()
             finally:
-                for link, result in ended:
-                    release(link, result)
                 for link in list(conns.values()):
                     release(link, False)
                 with self._io_lock:
