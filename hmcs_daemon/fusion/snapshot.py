@@ -84,4 +84,5 @@ def internals_table(values: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray
     for v in values:
         if type(v) is not cls:
             return None
-    return cls.many(np.stack([v.state for v in values]))
+    # one concatenation and a reshape: the same array as np.stack, in a fraction of its time
+    return cls.many(np.concatenate([v.state for v in values]).reshape(len(values), -1))

@@ -9,7 +9,7 @@ pyarrow, in the types the SDK's own archetypes declare (read from them at start)
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pyarrow as pa
@@ -41,8 +41,10 @@ class DeviceTime:
     __slots__ = ("_array", "n")
 
     def __init__(self, t_ns: np.ndarray) -> None:
-        self._array = pa.array(np.ascontiguousarray(t_ns, dtype=np.int64).view("timedelta64[ns]"))
-        self.n = len(self._array)
+        t = np.ascontiguousarray(t_ns, dtype=np.int64).reshape(-1)
+        # the int64 buffer as a duration array as it is (no conversion per element); it keeps `t` alive
+        self._array = pa.Array.from_buffers(_DURATION, len(t), [None, pa.py_buffer(t)])
+        self.n = len(t)
 
     def timeline_name(self) -> str:
         return TIMELINE
@@ -59,9 +61,11 @@ class ColumnWriter:
     """Sends transforms and scalar series of many rows per call to one recording stream.
 
     :param rec: a ``rerun.RecordingStream`` (or any object with its ``send_columns``).
+    :param pause: called after every chunk sent (the output's thread gives the other threads their
+        turn there, see :mod:`hmcs_daemon.sinks.rerun.output`); ``None``: nothing.
     """
 
-    def __init__(self, rec: Any) -> None:
+    def __init__(self, rec: Any, pause: Callable[[], Any] | None = None) -> None:
         import rerun as rr
 
         self.rec = rec
@@ -74,6 +78,7 @@ class ColumnWriter:
         s = list(rr.Scalars.columns(scalars=np.zeros(1)))[0]
         self._s_desc = s.component_descriptor()
         self.chunks = 0  # send_columns calls made
+        self.pause = pause
 
     def transforms(self, path: str, t_ns: np.ndarray | DeviceTime, q_wxyz: np.ndarray, translation: np.ndarray) -> None:
         """One chunk of ``Transform3D`` rows: device times (N,) int64 ns, quaternions (N, 4) ``[w, x, y, z]``
@@ -90,7 +95,7 @@ class ColumnWriter:
         self.rec.send_columns(path, indexes=[times],
                               columns=[ComponentColumn(self._q_desc, _Batch(qa), offsets=offsets),
                                        ComponentColumn(self._t_desc, _Batch(ta), offsets=offsets)])
-        self.chunks += 1
+        self._sent()
 
     def scalars(self, path: str, t_ns: np.ndarray | DeviceTime, values: np.ndarray) -> None:
         """One chunk of ``Scalars``: device times (N,) int64 ns, values (N,) or (N, k) (k series).
@@ -106,9 +111,14 @@ class ColumnWriter:
         offsets = np.arange(0, n * k + 1, k, dtype=np.int32)
         col = self._rr.ComponentColumn(self._s_desc, _Batch(pa.array(v.reshape(-1), _F64)), offsets=offsets)
         self.rec.send_columns(path, indexes=[times], columns=[col])
-        self.chunks += 1
+        self._sent()
 
     def columns(self, path: str, t_ns: np.ndarray | DeviceTime, columns: Any) -> None:
         """Any archetype's columns (``rr.X.columns(...)``) for device times (N,) int64 ns."""
         self.rec.send_columns(path, indexes=[_times(t_ns)], columns=columns)
+        self._sent()
+
+    def _sent(self) -> None:
         self.chunks += 1
+        if self.pause is not None:
+            self.pause()

@@ -212,22 +212,35 @@ class EntityWriter:
         return st
 
     # ------------------------------------------------------------------ orientations
-    def write_poses(self) -> list[NodeOutput]:
-        """One ``Transform3D`` chunk per node for the rows held since the last call; returns the rows
-        written (for latency bookkeeping)."""
+    def node_names(self, slot: int, slots: int) -> list[str]:
+        """The nodes whose place in the row of nodes is ``slot`` modulo ``slots`` (a node's share of the
+        steps that spread a period's writes)."""
+        return [name for name, st in self.nodes.items() if st.index % slots == slot]
+
+    def _selected(self, names: Sequence[str] | None) -> list[tuple[str, _Node]]:
+        """``(name, state)`` of the nodes ``names`` (every node met so far when ``None``)."""
+        if names is None:
+            return list(self.nodes.items())
+        nodes = self.nodes
+        return [(n, nodes[n]) for n in names if n in nodes]
+
+    def write_poses(self, names: Sequence[str] | None = None) -> list[NodeOutput]:
+        """One ``Transform3D`` chunk per node (of ``names``, default all) for the rows held since the
+        last call; returns the rows written (for latency bookkeeping)."""
         done: list[NodeOutput] = []
-        for st in self.nodes.values():
+        for _, st in self._selected(names):
             rows, st.poses = st.poses, []
             if not rows:
                 continue
-            t = np.fromiter((o.sample.t_dev for o in rows), dtype=float, count=len(rows))
+            t = _device_times(rows)
             keep = np.isfinite(t)
             if not keep.all():  # no place on the timeline (counted once, with the series)
                 rows = [o for o, k in zip(rows, keep) if k]
                 t = t[keep]
                 if not rows:
                     continue
-            q = np.array([o.q_sensor for o in rows], dtype=np.float32).reshape(len(rows), 4)
+            # float64 first: numpy converts a list of float64 arrays to float64 faster than to float32
+            q = _stack([o.q_sensor for o in rows], 4)
             try:
                 self.cols.transforms(st.path, np.round(t * 1e9).astype(np.int64), q, st.position)
             except Exception:
@@ -238,10 +251,11 @@ class EntityWriter:
         return done
 
     # ------------------------------------------------------------------ series
-    def write_series(self) -> int:
-        """Every other entity's chunk for the rows held since the last call; returns node rows written."""
+    def write_series(self, names: Sequence[str] | None = None, bodies: bool = True) -> int:
+        """Every other entity's chunk for the rows held since the last call, of the nodes ``names``
+        (default all) and, with ``bodies``, of the skeletons; returns node rows written."""
         n_done = 0
-        for name, st in self.nodes.items():
+        for name, st in self._selected(names):
             rows, st.series = st.series, []
             if rows:
                 try:
@@ -250,7 +264,7 @@ class EntityWriter:
                     self.errors += 1
                     self._lost(name, len(rows))
                     log.exception("Rerun: writing the series of %s failed for %d rows", name, len(rows))
-        for subject, body in self.bodies.items():
+        for subject, body in (self.bodies.items() if bodies else ()):
             rows, body.rows = body.rows, []
             if rows:
                 try:
@@ -282,7 +296,7 @@ class EntityWriter:
             self.cols.scalars(self.layout.sink_health(key), tns, np.array([float(value)]))
 
     def _node_series(self, name: str, st: _Node, rows: list[NodeOutput]) -> int:
-        t = np.fromiter((o.sample.t_dev for o in rows), dtype=float, count=len(rows))
+        t = _device_times(rows)
         if not np.all(np.isfinite(t)):
             keep = np.isfinite(t)
             self._lost(name, int((~keep).sum()))
@@ -300,16 +314,17 @@ class EntityWriter:
             eul = self._unwrap(st, _euler_rows(rows))
             self.cols.scalars(lay.node_series(name, "euler"), times, eul)
         else:
-            q = np.array([o.q_segment for o in rows], dtype=float).reshape(n, 4)
+            q = _stack([o.q_segment for o in rows], 4)
             rv = np.degrees(Q.to_rotation_vector(Q.multiply(Q.multiply(frame[0], q), frame[1])))
             self.cols.scalars(lay.node_series(name, "rotation"), times, rv)
 
         # diagnostic series: every k-th row of the node
         if self._every > 1:
-            pick = [i for i in range(n) if (st.diag_phase + i) % self._every == 0]
+            # the rows i with (diag_phase + i) % every == 0
+            first = -st.diag_phase % self._every
             st.diag_phase = (st.diag_phase + n) % self._every
-            diag = [rows[i] for i in pick]
-            dtns = tns[pick]
+            diag = rows[first::self._every]
+            dtns = tns[first::self._every]
         else:
             diag, dtns = rows, tns
         if diag:
@@ -317,14 +332,15 @@ class EntityWriter:
             self._internals(st, name, diag, dtns)
             if self._raw:
                 m = len(diag)
-                self.cols.scalars(lay.node_series(name, "gyr"), dtimes,
-                                  np.array([o.sample.gyr for o in diag], dtype=float).reshape(m, 3))
-                self.cols.scalars(lay.node_series(name, "acc"), dtimes,
-                                  np.array([o.sample.acc for o in diag], dtype=float).reshape(m, 3))
-                has_mag = [i for i, o in enumerate(diag) if o.sample.mag is not None]
+                samples = [o.sample for o in diag]
+                self.cols.scalars(lay.node_series(name, "gyr"), dtimes, _stack([s.gyr for s in samples], 3))
+                self.cols.scalars(lay.node_series(name, "acc"), dtimes, _stack([s.acc for s in samples], 3))
+                mags = [s.mag for s in samples]
+                has_mag = [i for i, v in enumerate(mags) if v is not None]
                 if has_mag:
-                    mag = np.array([diag[i].sample.mag for i in has_mag], dtype=float).reshape(len(has_mag), 3)
-                    self.cols.scalars(lay.node_series(name, "mag"), dtns[has_mag], mag)
+                    mag = _stack(mags if len(has_mag) == m else [mags[i] for i in has_mag], 3)
+                    self.cols.scalars(lay.node_series(name, "mag"), dtns if len(has_mag) == m else dtns[has_mag],
+                                      mag)
         self._counters(st, name, rows, t)
         return n
 
@@ -451,21 +467,7 @@ class EntityWriter:
         A counter whose value did not change is sent again only every :data:`COUNTER_HOLD_S`."""
         import rerun as rr
 
-        picked: list[int] = []
-        rates: list[float] = []
-        last = st.last_counter_t
-        for i, ti in enumerate(t.tolist()):
-            st.rate_rows += 1
-            if math.isnan(st.rate_t):
-                st.rate_t, st.rate_rows = ti, 0
-            if ti - last < self._counter_period:
-                continue
-            last = ti
-            picked.append(i)
-            span = ti - st.rate_t
-            rates.append(round(st.rate_rows / span, 3) if span > 0 else math.nan)
-            st.rate_t, st.rate_rows = ti, 0
-        st.last_counter_t = last
+        picked, rates = self._counter_rows(st, t)
         if not picked:
             return
         counter_keys = st.counter_order
@@ -509,6 +511,53 @@ class EntityWriter:
                                                   colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
                              static=True)
             self.cols.scalars(path, ttt, vals[:, 0] if len(keys) == 1 else vals)
+
+    def _counter_rows(self, st: _Node, t: np.ndarray) -> tuple[list[int], list[float]]:
+        """The rows of device times ``t`` that are ``counter_period`` after the last one picked (the first
+        ever is picked), and the rate at each (rows since the one picked before over their span, Hz)."""
+        picked: list[int] = []
+        rates: list[float] = []
+        period = self._counter_period
+        n = len(t)
+        if n == 0:
+            return picked, rates
+        if math.isnan(st.rate_t):  # the node's first row: rate counted from here
+            st.rate_t, st.rate_rows = float(t[0]), -1
+        last = st.last_counter_t
+        if n > 1 and period > 0 and bool(np.all(t[1:] >= t[:-1])):
+            # rising times (the rule): the next row picked is the first at least `period` after the last
+            # picked, found by bisection instead of a look at every row
+            i = 0
+            while True:
+                i += int(np.searchsorted(t[i:], last + period, side="left"))
+                # the rule compares t - last >= period, which rounding may decide otherwise than
+                # t >= last + period: step to the rows where it holds
+                while i < n and t[i] - last < period:
+                    i += 1
+                while i > 0 and (not picked or i - 1 > picked[-1]) and t[i - 1] - last >= period:
+                    i -= 1
+                if i >= n:
+                    break
+                picked.append(i)
+                last = float(t[i])
+                i += 1
+                if i >= n:
+                    break
+        else:
+            for i, ti in enumerate(t.tolist()):
+                if ti - last >= period:
+                    picked.append(i)
+                    last = ti
+        prev = -1
+        for i in picked:
+            ti = float(t[i])
+            rows = st.rate_rows + (i - prev)
+            span = ti - st.rate_t
+            rates.append(round(rows / span, 3) if span > 0 else math.nan)
+            st.rate_t, st.rate_rows, prev = ti, 0, i
+        st.rate_rows += n - 1 - prev
+        st.last_counter_t = last
+        return picked, rates
 
     # ------------------------------------------------------------------ skeleton
     def _skeleton(self, subject: str | None, body: _Body, rows: list[SkeletonRow]) -> None:
@@ -594,24 +643,38 @@ def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
     (NaN equal to NaN) lies on a flat stretch and is left out; the first and the last row are kept, and
     the first only when it differs from ``prev`` (the last row kept before, or ``None``).
     """
-    v = vals.reshape(len(vals), -1)
-    n = len(v)
+    n = len(vals)
     if n == 0:
         return np.zeros(0, dtype=np.intp)
-    same_prev = np.zeros(n, dtype=bool)
-    if n > 1:
-        eq = np.all((v[1:] == v[:-1]) | (np.isnan(v[1:]) & np.isnan(v[:-1])), axis=1)
-        same_prev[1:] = eq
+    v = vals.reshape(n, -1)
     if prev is not None:
-        p = np.asarray(prev, dtype=float).reshape(1, -1)
-        same_prev[0] = bool(np.all((v[0] == p) | (np.isnan(v[0]) & np.isnan(p))))
-    same_next = np.zeros(n, dtype=bool)
-    same_next[:-1] = same_prev[1:]
-    keep = ~(same_prev & same_next)
-    keep[-1] = True
-    if prev is not None and n > 1 and same_prev[0] and same_next[0]:
-        keep[0] = False
+        v = np.concatenate((np.asarray(prev, dtype=v.dtype).reshape(1, -1), v))
+    same = v[1:] == v[:-1]
+    nan = np.isnan(v)
+    if nan.any():
+        same |= nan[1:] & nan[:-1]
+    same = same.all(axis=1)  # same[j]: row j + 1 of v equals row j
+    keep = np.ones(n, dtype=bool)
+    if prev is not None:  # same[i]: row i of vals equals the one before it (prev for the first)
+        keep[:-1] = ~(same[:-1] & same[1:])
+    elif n > 2:  # same[i]: row i + 1 equals row i; the first row has none before it
+        keep[1:-1] = ~(same[:-1] & same[1:])
     return np.flatnonzero(keep)
+
+
+def _device_times(rows: Sequence[NodeOutput]) -> np.ndarray:
+    """The rows' device times (N,) s."""
+    return np.fromiter([o.sample.t_dev for o in rows], dtype=float, count=len(rows))
+
+
+def _stack(vectors: list, k: int) -> np.ndarray:
+    """Rows of ``k`` numbers (arrays or sequences) as one float64 array (N, k)."""
+    if vectors and type(vectors[0]) is np.ndarray:
+        try:
+            return np.concatenate(vectors).astype(float, copy=False).reshape(len(vectors), k)
+        except ValueError:  # a row of another length or shape: the general path raises the clear error
+            pass
+    return np.array(vectors, dtype=float).reshape(len(vectors), k)
 
 
 def _euler_rows(rows: Sequence[NodeOutput]) -> np.ndarray:
@@ -619,7 +682,7 @@ def _euler_rows(rows: Sequence[NodeOutput]) -> np.ndarray:
     angles yet (the pipeline leaves them to be computed; the same values as each row's own)."""
     if any(o.euler_known for o in rows):
         return np.array([o.euler_deg for o in rows], dtype=float).reshape(len(rows), 3)
-    return Q.euler_deg_rows(np.array([o.q_segment for o in rows], dtype=float).reshape(len(rows), 4))
+    return Q.euler_deg_rows(_stack([o.q_segment for o in rows], 4))
 
 
 def _as_float(value: Any) -> float:

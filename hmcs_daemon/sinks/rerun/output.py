@@ -28,6 +28,16 @@ from hmcs_daemon.sinks.rerun.entities import EntityWriter, SkeletonRow
 
 log = logging.getLogger(__name__)
 
+#: the series of the nodes are written in this many steps per series period, each node in one of them
+#: (by its place in the row of nodes), so the work of a period is spread over it instead of coming in
+#: one burst that holds the interpreter for a long time (the other threads wait for it: latency)
+SLOTS = 20
+#: the least seconds between two steps (a shorter period gets fewer steps)
+MIN_STEP_S = 0.05
+#: seconds the thread sleeps after each chunk it sends, so that a thread waiting for the interpreter
+#: (reading, fusion) gets it at once instead of after the interpreter's switch interval (5 ms)
+YIELD_S = 0.0002
+
 
 class StreamOutput:
     """A recording stream, its :class:`EntityWriter`, a queue and the thread between them.
@@ -40,7 +50,9 @@ class StreamOutput:
     :param capacity: rows the queue holds at most.
     :param pose_period: seconds between two writes of the orientations.
     :param series_period: seconds between two writes of everything else (a multiple of ``pose_period``
-        in effect).
+        in effect). The nodes are spread over it (:data:`SLOTS`): each node's series (and, when the two
+        periods are the same, as for a file, its orientations too) are written once per period, the
+        nodes in turn.
     :param flush_timeout: seconds the final flush may take.
     :param keep_recent: seconds of rows (by arrival) kept after they were written, for a fallback file
         when a viewer is lost (0: none).
@@ -62,6 +74,7 @@ class StreamOutput:
         self.capacity = int(capacity)
         self.pose_period = float(pose_period)
         self.series_period = max(float(series_period), self.pose_period)
+        self.slots = max(1, min(SLOTS, int(self.series_period / MIN_STEP_S)))
         self.flush_timeout = float(flush_timeout)
         self._open_stream = open_stream
         self._make_writer = make_writer
@@ -206,6 +219,7 @@ class StreamOutput:
         try:
             self.rec = self._open_stream()
             self.writer = self._make_writer(self.rec)
+            self.writer.cols.pause = _pause
         except Exception as err:
             log.debug("Rerun %s could not open", self.name, exc_info=True)
             self.fail(f"could not open: {err}")
@@ -213,25 +227,30 @@ class StreamOutput:
             return
         self._ready.set()
         try:
+            # a file writes a node's orientations with its series; a live view every pose period
+            together = self.pose_period >= self.series_period
+            step = self.series_period / self.slots
             now = time.monotonic()
-            next_pose, next_series = now + self.pose_period, now + self.series_period
+            next_pose, next_step, slot = now + self.pose_period, now + step, 0
             while True:
-                stopping = self._stop.wait(max(0.0, min(next_pose, next_series) - time.monotonic()))
+                wake = next_step if together else min(next_pose, next_step)
+                stopping = self._stop.wait(max(0.0, wake - time.monotonic()))
                 if self.failed is not None:
                     break
                 self._take()
-                now = time.monotonic()
-                if stopping or now >= next_pose:
-                    self._poses()
-                    next_pose = now + self.pose_period
-                if stopping or now >= next_series:
-                    self._series()
-                    next_series = now + self.series_period
-                if stopping:
+                if stopping:  # everything held, every node
                     self._take()
                     self._poses()
                     self._series()
                     break
+                now = time.monotonic()
+                if not together and now >= next_pose:
+                    self._poses()
+                    next_pose = now + self.pose_period
+                if now >= next_step:
+                    self._step(slot, together)
+                    slot = (slot + 1) % self.slots
+                    next_step = max(next_step + step, time.monotonic() - self.series_period)
         except Exception as err:
             log.debug("Rerun %s failed", self.name, exc_info=True)
             self.fail(f"{type(err).__name__}: {err}")
@@ -255,8 +274,18 @@ class StreamOutput:
             while rec and rec[0][0] < horizon:
                 rec.popleft()
 
-    def _poses(self) -> None:
-        done = self.writer.write_poses()
+    def _step(self, slot: int, together: bool) -> None:
+        """Write the nodes of one step (``slot``): their series, and their orientations when
+        ``together``; the skeletons and the output's own health with the first step."""
+        for name in self.writer.node_names(slot, self.slots):
+            if together:
+                self._poses([name])
+            self.writer.write_series([name], bodies=False)
+        if slot == 0:
+            self._series([])
+
+    def _poses(self, names: list[str] | None = None) -> None:
+        done = self.writer.write_poses(names)
         now = time.monotonic()
         lat = self.latency
         for o in done:
@@ -266,9 +295,10 @@ class StreamOutput:
             if o.sample.t_dev > self._last_t:
                 self._last_t = o.sample.t_dev
 
-    def _series(self) -> None:
+    def _series(self, names: list[str] | None = None) -> None:
+        """The series of ``names`` (default every node) and of the skeletons, then the health rows."""
         w = self.writer
-        w.write_series()
+        w.write_series(names)
         w.health = {"dropped": float(self.shed + self.unwritten + w.not_written), "queued": float(len(self._queue))}
         w.write_health(self._last_t)
 
@@ -284,3 +314,8 @@ class StreamOutput:
             rec.disconnect()
         except Exception as err:
             log.warning("Rerun %s: disconnect failed: %s", self.name, err)
+
+
+def _pause() -> None:
+    """Give the interpreter to a waiting thread (see :data:`YIELD_S`)."""
+    time.sleep(YIELD_S)

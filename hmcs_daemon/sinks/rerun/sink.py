@@ -464,7 +464,7 @@ class _BlueprintWriter(EntityWriter):
         super().__init__(rec, layout, **kwargs)
         self._sink = sink
 
-    def write_series(self) -> int:
-        n = super().write_series()
+    def write_series(self, names: Sequence[str] | None = None, bodies: bool = True) -> int:
+        n = super().write_series(names, bodies)
         self._sink._send_blueprint(self)
         return n
