@@ -238,16 +238,17 @@ def test_live_view_sheds_when_full_counts_and_handle_never_blocks():
     producer.start()
     producer.join(10)
     assert not producer.is_alive(), "handle() blocked while the stream was stuck"
-    # the output holds row 0 inside send_columns; the queue holds 5; everything else was shed
-    assert sink.dropped == 199 + 10 - 5
-    assert sink.not_written_by_node() == {"forearm": 199 - 5, "skeleton": 10}
+    # the output holds 5 rows: row 0 (inside send_columns, its series not written yet) and 4 queued;
+    # everything else was shed
+    assert sink.dropped == 199 + 10 - 4
+    assert sink.not_written_by_node() == {"forearm": 199 - 4, "skeleton": 10}
     assert sink.stats()["queued"] == 5
     assert not sink.failed  # shedding is what a live view does: not a failure
     stream.release.set()
     sink.close()
-    assert stream.rows == 6
+    assert stream.rows == 5
     assert stream.closed == 1
-    assert "204 shed" in sink.summary()[0]
+    assert "205 shed" in sink.summary()[0]
 
 
 def test_lossless_output_that_cannot_keep_up_fails_instead_of_blocking():

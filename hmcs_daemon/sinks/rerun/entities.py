@@ -43,7 +43,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from hmcs_daemon.fusion import quaternion as Q
-from hmcs_daemon.fusion.snapshot import internals_table
+from hmcs_daemon.fusion.snapshot import StateInternals
 from hmcs_daemon.sinks.base import NodeOutput
 from hmcs_daemon.sinks.rerun.columns import ColumnWriter, DeviceTime
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
@@ -87,8 +87,9 @@ class _Node:
     index: int
     position: np.ndarray
     path: str
-    poses: list = field(default_factory=list)  # rows whose orientation is not written yet
-    series: list = field(default_factory=list)  # rows whose series are not written yet
+    pending: list = field(default_factory=list)  # rows as they came, not packed yet
+    poses: list = field(default_factory=list)  # packs whose orientations are not written yet
+    series: list = field(default_factory=list)  # packs whose series are not written yet
     euler_last: np.ndarray | None = None  # last written (unwrapped) roll, pitch, yaw, deg
     internal_kinds: dict[str, int] = field(default_factory=dict)  # key -> 0 (not shown), 1 or 3 values
     groups: dict[str, list[str]] = field(default_factory=dict)  # entity suffix -> scalar keys, in order
@@ -101,6 +102,31 @@ class _Node:
     rate_rows: int = 0
     diag_phase: int = 0  # rows seen, for the decimation of diagnostic series
     last_sent: dict[str, np.ndarray] = field(default_factory=dict)  # entity -> last row written (flat series)
+
+
+class _Packed:
+    """Consecutive rows of one node with a finite device time, packed into what the writer needs of
+    them: arrays instead of objects, about 250 bytes a row where a row as it came holds about 2 KiB
+    (its sample, quaternions, filter state and counters), so a file period's rows take little memory.
+
+    ``t`` (N,) device time s, ``t_arrival`` (N,) s, ``q_sensor`` (N, 4); ``q_segment`` (N, 4) or
+    ``euler`` (N, 3) deg when the rows came with their angles; the diagnostic rows (every k-th):
+    ``diag`` their indexes (a slice), ``states`` (M, N_STATE) and ``kind`` (a
+    :class:`~hmcs_daemon.fusion.snapshot.StateInternals` type) or ``internals`` (M mappings), ``first``
+    the first one's internals, ``gyr``, ``acc`` (M, 3), ``mag`` (K, 3) at ``has_mag`` (K,) of them; the
+    rows the counters are written for: ``counter_t`` (C,), ``counter_rows`` (C dicts), ``rates``,
+    ``temps`` (C,).
+    """
+
+    __slots__ = ("n", "t", "t_arrival", "q_sensor", "q_segment", "euler", "diag", "m", "states", "kind",
+                 "internals", "first", "gyr", "acc", "mag", "has_mag", "counter_t", "counter_rows", "rates",
+                 "temps")
+
+
+#: rows of a node kept as they came before they are packed (:class:`_Packed`)
+PACK_ROWS = 128
+#: NodeOutput.euler_known of a row
+_EULER_KNOWN = operator.attrgetter("euler_known")
 
 
 @dataclass
@@ -142,6 +168,7 @@ class EntityWriter:
         self.nodes: dict[str, _Node] = {}
         self.bodies: dict[str | None, _Body] = {}
         self.written = 0  # node rows whose series were written
+        self.held = 0  # node rows added and not written (nor given up on) yet
         self.not_written = 0  # rows given up on here (no finite device time, a failed chunk)
         self.not_written_by: collections.Counter = collections.Counter()  # node or "skeleton" -> rows
         self.errors = 0
@@ -154,7 +181,7 @@ class EntityWriter:
         """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
         nodes = self.nodes
         for it in items:
-            if isinstance(it, SkeletonRow):
+            if type(it) is SkeletonRow:
                 body = self.bodies.get(it.subject)
                 if body is None:
                     body = self.bodies[it.subject] = _Body()
@@ -163,8 +190,11 @@ class EntityWriter:
             st = nodes.get(it.node)
             if st is None:
                 st = self._new_node(it.node)
-            st.poses.append(it)
-            st.series.append(it)
+            pending = st.pending
+            pending.append(it)
+            self.held += 1
+            if len(pending) >= PACK_ROWS:
+                self._pack(it.node, st)
 
     @property
     def joint_names(self) -> dict[str | None, list[str]]:
@@ -224,31 +254,102 @@ class EntityWriter:
         nodes = self.nodes
         return [(n, nodes[n]) for n in names if n in nodes]
 
-    def write_poses(self, names: Sequence[str] | None = None) -> list[NodeOutput]:
+    def write_poses(self, names: Sequence[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One ``Transform3D`` chunk per node (of ``names``, default all) for the rows held since the
-        last call; returns the rows written (for latency bookkeeping)."""
-        done: list[NodeOutput] = []
-        for _, st in self._selected(names):
-            rows, st.poses = st.poses, []
-            if not rows:
+        last call; returns the arrival times (s, ``time.monotonic()``) and the device times (s) of the
+        rows written, for the output's latency figures."""
+        arrivals: list[np.ndarray] = []
+        devices: list[np.ndarray] = []
+        for name, st in self._selected(names):
+            if st.pending:
+                self._pack(name, st)
+            packs, st.poses = st.poses, []
+            if not packs:
                 continue
-            t = _device_times(rows)
-            keep = np.isfinite(t)
-            if not keep.all():  # no place on the timeline (counted once, with the series)
-                rows = [o for o, k in zip(rows, keep) if k]
-                t = t[keep]
-                if not rows:
-                    continue
-            # float64 first: numpy converts a list of float64 arrays to float64 faster than to float32
-            q = _stack([o.q_sensor for o in rows], 4)
+            t = _joined([p.t for p in packs])
+            q = _joined([p.q_sensor for p in packs])
             try:
                 self.cols.transforms(st.path, np.round(t * 1e9).astype(np.int64), q, st.position)
             except Exception:
                 self.errors += 1
-                log.exception("Rerun: writing %d orientations of %s failed", len(rows), st.path)
+                log.exception("Rerun: writing %d orientations of %s failed", len(t), st.path)
                 continue
-            done.extend(rows)
-        return done
+            arrivals.append(_joined([p.t_arrival for p in packs]))
+            devices.append(t)
+        if not arrivals:
+            return np.zeros(0), np.zeros(0)
+        return _joined(arrivals), _joined(devices)
+
+    def _pack(self, name: str, st: _Node) -> None:
+        """Pack the node's pending rows (:class:`_Packed`) for its next writes. Rows without a finite
+        device time have no place on the timeline: they are counted as not written here."""
+        rows, st.pending = st.pending, []
+        t = _device_times(rows)
+        keep = np.isfinite(t)
+        if not keep.all():
+            lost = int((~keep).sum())
+            self._lost(name, lost)
+            self.held -= lost
+            rows = [o for o, k in zip(rows, keep) if k]
+            t = t[keep]
+        n = len(rows)
+        if not n:
+            return
+        p = _Packed()
+        p.n, p.t = n, t
+        p.t_arrival = np.fromiter([o.t_arrival for o in rows], dtype=float, count=n)
+        p.q_sensor = _stack([o.q_sensor for o in rows], 4)
+        p.euler = p.q_segment = None
+        if name not in self._neutral and any(map(_EULER_KNOWN, rows)):
+            p.euler = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
+        else:
+            p.q_segment = _stack([o.q_segment for o in rows], 4)
+        # diagnostic series: every k-th row of the node, those i with (diag_phase + i) % every == 0
+        every = self._every
+        if every > 1:
+            first = -st.diag_phase % every
+            st.diag_phase = (st.diag_phase + n) % every
+            p.diag = slice(first, None, every)
+            diag = rows[p.diag]
+        else:
+            p.diag = slice(None)
+            diag = rows
+        p.m = m = len(diag)
+        p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
+        if m:
+            values = [o.internals for o in diag]
+            p.first = values[0] or {}
+            kind = type(values[0])
+            if issubclass(kind, StateInternals) and kind is not StateInternals \
+                    and all(type(v) is kind for v in values):
+                p.kind = kind
+                p.states = np.concatenate([v.state for v in values]).reshape(m, -1)
+            else:
+                p.internals = values
+            if self._raw:
+                samples = [o.sample for o in diag]
+                p.gyr = _stack([s.gyr for s in samples], 3)
+                p.acc = _stack([s.acc for s in samples], 3)
+                mags = [s.mag for s in samples]
+                has = [i for i, v in enumerate(mags) if v is not None]
+                p.has_mag = np.array(has, dtype=np.intp)
+                p.mag = _stack(mags if len(has) == m else [mags[i] for i in has], 3)
+        # the health counters of the rows `counter_period` apart
+        picked, rates = self._counter_rows(st, t)
+        p.counter_t = t[picked]
+        p.counter_rows, p.rates, p.temps = [], [], []
+        for j, i in enumerate(picked):
+            o = rows[i]
+            row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
+            for key in row:
+                if key not in st.counter_keys:
+                    st.counter_keys.add(key)
+                    st.counter_order.append(key)
+            p.counter_rows.append(row)
+            p.rates.append(next((v for k, v in row.items() if "rate" in k), rates[j]))
+            p.temps.append(float(o.sample.temp))
+        st.poses.append(p)
+        st.series.append(p)
 
     # ------------------------------------------------------------------ series
     def write_series(self, names: Sequence[str] | None = None, bodies: bool = True) -> int:
@@ -256,14 +357,18 @@ class EntityWriter:
         (default all) and, with ``bodies``, of the skeletons; returns node rows written."""
         n_done = 0
         for name, st in self._selected(names):
-            rows, st.series = st.series, []
-            if rows:
+            if st.pending:
+                self._pack(name, st)
+            packs, st.series = st.series, []
+            if packs:
+                self.held -= sum(p.n for p in packs)
                 try:
-                    n_done += self._node_series(name, st, rows)
+                    n_done += self._node_series(name, st, packs)
                 except Exception:
+                    n = sum(p.n for p in packs)
                     self.errors += 1
-                    self._lost(name, len(rows))
-                    log.exception("Rerun: writing the series of %s failed for %d rows", name, len(rows))
+                    self._lost(name, n)
+                    log.exception("Rerun: writing the series of %s failed for %d rows", name, n)
         for subject, body in (self.bodies.items() if bodies else ()):
             rows, body.rows = body.rows, []
             if rows:
@@ -295,53 +400,45 @@ class EntityWriter:
         for key, value in self.health.items():
             self.cols.scalars(self.layout.sink_health(key), tns, np.array([float(value)]))
 
-    def _node_series(self, name: str, st: _Node, rows: list[NodeOutput]) -> int:
-        t = _device_times(rows)
-        if not np.all(np.isfinite(t)):
-            keep = np.isfinite(t)
-            self._lost(name, int((~keep).sum()))
-            rows = [o for o, k in zip(rows, keep) if k]
-            t = t[keep]
-            if not rows:
-                return 0
-        n = len(rows)
+    def _node_series(self, name: str, st: _Node, packs: list[_Packed]) -> int:
+        t = _joined([p.t for p in packs])
+        n = len(t)
         tns = np.round(t * 1e9).astype(np.int64)
         times = DeviceTime(tns)
         lay = self.layout
 
         frame = self._neutral.get(name)
         if frame is None:
-            eul = self._unwrap(st, _euler_rows(rows))
+            if all(p.euler is None for p in packs):
+                eul = Q.euler_deg_rows(_joined([p.q_segment for p in packs]))
+            else:
+                eul = _joined([p.euler if p.euler is not None else Q.euler_deg_rows(p.q_segment) for p in packs])
+            eul = self._unwrap(st, eul)
             self.cols.scalars(lay.node_series(name, "euler"), times, eul)
         else:
-            q = _stack([o.q_segment for o in rows], 4)
+            q = _joined([p.q_segment for p in packs])
             rv = np.degrees(Q.to_rotation_vector(Q.multiply(Q.multiply(frame[0], q), frame[1])))
             self.cols.scalars(lay.node_series(name, "rotation"), times, rv)
 
-        # diagnostic series: every k-th row of the node
-        if self._every > 1:
-            # the rows i with (diag_phase + i) % every == 0
-            first = -st.diag_phase % self._every
-            st.diag_phase = (st.diag_phase + n) % self._every
-            diag = rows[first::self._every]
-            dtns = tns[first::self._every]
-        else:
-            diag, dtns = rows, tns
+        # diagnostic series: every k-th row of the node (chosen when packed)
+        diag = [p for p in packs if p.m]
         if diag:
-            dtimes = times if len(dtns) == n else DeviceTime(dtns)
+            if len(diag) == len(packs) and all(p.m == p.n for p in packs):
+                dtns, dtimes = tns, times
+            else:
+                offsets = np.cumsum([0] + [p.n for p in packs])
+                dtns = _joined([tns[o:o + p.n][p.diag] for o, p in zip(offsets, packs) if p.m])
+                dtimes = DeviceTime(dtns)
             self._internals(st, name, diag, dtns)
             if self._raw:
-                m = len(diag)
-                samples = [o.sample for o in diag]
-                self.cols.scalars(lay.node_series(name, "gyr"), dtimes, _stack([s.gyr for s in samples], 3))
-                self.cols.scalars(lay.node_series(name, "acc"), dtimes, _stack([s.acc for s in samples], 3))
-                mags = [s.mag for s in samples]
-                has_mag = [i for i, v in enumerate(mags) if v is not None]
-                if has_mag:
-                    mag = _stack(mags if len(has_mag) == m else [mags[i] for i in has_mag], 3)
-                    self.cols.scalars(lay.node_series(name, "mag"), dtns if len(has_mag) == m else dtns[has_mag],
-                                      mag)
-        self._counters(st, name, rows, t)
+                self.cols.scalars(lay.node_series(name, "gyr"), dtimes, _joined([p.gyr for p in diag]))
+                self.cols.scalars(lay.node_series(name, "acc"), dtimes, _joined([p.acc for p in diag]))
+                has_mag = _joined([p.has_mag + o for o, p in zip(np.cumsum([0] + [p.m for p in diag]), diag)])
+                if len(has_mag):
+                    mag = _joined([p.mag for p in diag])
+                    self.cols.scalars(lay.node_series(name, "mag"), dtns if len(has_mag) == len(dtns)
+                                      else dtns[has_mag], mag)
+        self._counters(st, name, packs)
         return n
 
     @staticmethod
@@ -400,17 +497,19 @@ class EntityWriter:
                                         colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
                          static=True)
 
-    def _internals(self, st: _Node, name: str, rows: list[NodeOutput], tns: np.ndarray) -> None:
-        first = rows[0].internals or {}
+    def _internals(self, st: _Node, name: str, packs: list[_Packed], tns: np.ndarray) -> None:
+        """The filter's series of the diagnostic rows of ``packs`` at device times ``tns`` (int64 ns)."""
+        first = packs[0].first
         if any(k not in st.internal_kinds for k in first):
             self._classify(st, name, first)
-        n = len(rows)
-        # the filter's vectorised conversion of the whole chunk when it gives one (the same values)
-        arrays = internals_table([o.internals for o in rows])
-        if arrays is not None:
-            self._internals_arrays(st, name, arrays, first, tns)
+        n = len(tns)
+        kind = packs[0].kind
+        if kind is not None and all(p.kind is kind for p in packs):
+            # the filter's vectorised conversion of the whole chunk (the same values as row by row)
+            self._internals_arrays(st, name, kind.many(_joined([p.states for p in packs])), first, tns)
             return
-        dicts = [o.internals or {} for o in rows]
+        dicts = [v or {} for p in packs
+                 for v in (p.internals if p.kind is None else [p.kind(s) for s in p.states])]
         keys_all = [k for keys in st.groups.values() for k in keys]
         table = None
         if keys_all:
@@ -462,30 +561,20 @@ class EntityWriter:
         st.last_sent[path] = vals[keep[-1]].copy() if vals.ndim > 1 else np.array([vals[keep[-1]]])
         self.cols.scalars(path, tns[keep], vals[keep])
 
-    def _counters(self, st: _Node, name: str, rows: list[NodeOutput], t: np.ndarray) -> None:
+    def _counters(self, st: _Node, name: str, packs: list[_Packed]) -> None:
         """The rows that are ``counter_period`` of device time apart; each counter's values in one chunk.
         A counter whose value did not change is sent again only every :data:`COUNTER_HOLD_S`."""
         import rerun as rr
 
-        picked, rates = self._counter_rows(st, t)
-        if not picked:
+        rows_c = [r for p in packs for r in p.counter_rows]
+        if not rows_c:
             return
         counter_keys = st.counter_order
-        rows_c: list[dict[str, float]] = []
-        rate_col, temp_col = [], []
-        for j, i in enumerate(picked):
-            o = rows[i]
-            row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
-            for key in row:
-                if key not in st.counter_keys:
-                    st.counter_keys.add(key)
-                    counter_keys.append(key)
-            rows_c.append(row)
-            rate = next((v for k, v in row.items() if "rate" in k), rates[j])
-            rate_col.append(rate)
-            temp_col.append(float(o.sample.temp))
-        tns = np.round(t[picked] * 1e9).astype(np.int64)
-        t_end = float(t[picked[-1]])
+        rate_col = [r for p in packs for r in p.rates]
+        temp_col = [r for p in packs for r in p.temps]
+        t_picked = _joined([p.counter_t for p in packs])
+        tns = np.round(t_picked * 1e9).astype(np.int64)
+        t_end = float(t_picked[-1])
         lay = self.layout
         groups = [("counters", counter_keys, np.array([[r.get(k, math.nan) for k in counter_keys] for r in rows_c])),
                   ("rate_hz", ["rate_hz"], np.array(rate_col)[:, None]),
@@ -667,6 +756,11 @@ def _device_times(rows: Sequence[NodeOutput]) -> np.ndarray:
     return np.fromiter([o.sample.t_dev for o in rows], dtype=float, count=len(rows))
 
 
+def _joined(arrays: list[np.ndarray]) -> np.ndarray:
+    """The arrays one after the other (the one array itself when there is one)."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+
+
 def _stack(vectors: list, k: int) -> np.ndarray:
     """Rows of ``k`` numbers (arrays or sequences) as one float64 array (N, k)."""
     if vectors and type(vectors[0]) is np.ndarray:
@@ -675,14 +769,6 @@ def _stack(vectors: list, k: int) -> np.ndarray:
         except ValueError:  # a row of another length or shape: the general path raises the clear error
             pass
     return np.array(vectors, dtype=float).reshape(len(vectors), k)
-
-
-def _euler_rows(rows: Sequence[NodeOutput]) -> np.ndarray:
-    """Every row's ``euler_deg`` (N, 3): computed for the whole chunk at once where no row has its
-    angles yet (the pipeline leaves them to be computed; the same values as each row's own)."""
-    if any(o.euler_known for o in rows):
-        return np.array([o.euler_deg for o in rows], dtype=float).reshape(len(rows), 3)
-    return Q.euler_deg_rows(_stack([o.q_segment for o in rows], 4))
 
 
 def _as_float(value: Any) -> float:

@@ -47,7 +47,8 @@ class StreamOutput:
     :param make_writer: makes the :class:`EntityWriter` for a stream.
     :param lossless: a file (True) or a live view (False), see the module text.
     :param backpressure: wait for room instead of failing or shedding (replays).
-    :param capacity: rows the queue holds at most.
+    :param capacity: rows the output holds at most: queued, and taken by the writer but not written yet
+        (a file writes each row within ``series_period``).
     :param pose_period: seconds between two writes of the orientations.
     :param series_period: seconds between two writes of everything else (a multiple of ``pose_period``
         in effect). The nodes are spread over it (:data:`SLOTS`): each node's series (and, when the two
@@ -106,11 +107,11 @@ class StreamOutput:
             self._count(item, shed=False)
             return
         q = self._queue
-        if len(q) >= self.capacity:
+        if len(q) + self._held() >= self.capacity:
             if self.backpressure:
                 t0 = time.monotonic()
                 with self._room:
-                    while len(q) >= self.capacity and self.failed is None and not self._closed:
+                    while len(q) + self._held() >= self.capacity and self.failed is None and not self._closed:
                         self._room.wait(0.05)
                 self.waited_s += time.monotonic() - t0
                 if self.failed is not None or self._closed:
@@ -129,7 +130,7 @@ class StreamOutput:
     def put_batch(self, items: list) -> None:
         """:meth:`put` of each row, in one step when they all fit (the common case)."""
         q = self._queue
-        if self.failed is None and not self._closed and len(q) + len(items) <= self.capacity:
+        if self.failed is None and not self._closed and len(q) + self._held() + len(items) <= self.capacity:
             q.extend(items)
             self.accepted += len(items)
             return
@@ -166,9 +167,14 @@ class StreamOutput:
         """True once the stream is open (or the output failed trying)."""
         return self._ready.wait(timeout)
 
+    def _held(self) -> int:
+        w = self.writer
+        return w.held if w is not None else 0
+
     @property
     def queued(self) -> int:
-        return len(self._queue)
+        """Rows the output holds: in its queue, and taken by its writer but not written yet."""
+        return len(self._queue) + self._held()
 
     @property
     def written(self) -> int:
@@ -243,6 +249,12 @@ class StreamOutput:
                     self._poses()
                     self._series()
                     break
+                if self.queued >= self.capacity // 2:
+                    # half full (a replay faster than the writer's periods, or a writer catching up):
+                    # everything held goes out now, in bigger chunks than a period's, to make room
+                    self._poses()
+                    self._series()
+                    self._notify()
                 now = time.monotonic()
                 if not together and now >= next_pose:
                     self._poses()
@@ -281,25 +293,29 @@ class StreamOutput:
             if together:
                 self._poses([name])
             self.writer.write_series([name], bodies=False)
+            self._notify()
         if slot == 0:
             self._series([])
 
+    def _notify(self) -> None:
+        """Wake a producer waiting for room (back-pressure)."""
+        if self.backpressure:
+            with self._room:
+                self._room.notify_all()
+
     def _poses(self, names: list[str] | None = None) -> None:
-        done = self.writer.write_poses(names)
-        now = time.monotonic()
-        lat = self.latency
-        for o in done:
-            t = o.t_arrival
-            if t == t:
-                lat.append(now - t)
-            if o.sample.t_dev > self._last_t:
-                self._last_t = o.sample.t_dev
+        arrival, t_dev = self.writer.write_poses(names)
+        if not len(t_dev):
+            return
+        lat = time.monotonic() - arrival
+        self.latency.extend(lat[lat == lat].tolist())
+        self._last_t = max(self._last_t, float(t_dev.max()))
 
     def _series(self, names: list[str] | None = None) -> None:
         """The series of ``names`` (default every node) and of the skeletons, then the health rows."""
         w = self.writer
         w.write_series(names)
-        w.health = {"dropped": float(self.shed + self.unwritten + w.not_written), "queued": float(len(self._queue))}
+        w.health = {"dropped": float(self.shed + self.unwritten + w.not_written), "queued": float(self.queued)}
         w.write_health(self._last_t)
 
     def _finish(self) -> None:

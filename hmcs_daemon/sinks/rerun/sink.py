@@ -104,7 +104,7 @@ class RerunSink(Sink):
         raw_sensors: bool = True,
         counter_period: float = 0.5,
         diagnostics_every: int = 2,
-        file_period: float = 5.0,
+        file_period: float = 10.0,
         live_pose_period: float = 0.05,
         live_series_period: float = 1.0,
         capacity: int = 200_000,
