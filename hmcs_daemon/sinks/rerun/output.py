@@ -61,7 +61,7 @@ class StreamOutput:
     """
 
     def __init__(self, name: str, open_stream: Callable[[], Any], make_writer: Callable[[Any], EntityWriter], *,
-                 lossless: bool, backpressure: bool = False, capacity: int = 200_000, pose_period: float = 1.0,
+                 lossless: bool, backpressure: bool = False, capacity: int = 400_000, pose_period: float = 1.0,
                  series_period: float = 1.0, flush_timeout: float = 2.0, keep_recent: float = 0.0,
                  path: Path | None = None) -> None:
         if capacity < 1:
@@ -82,6 +82,7 @@ class StreamOutput:
         self._queue: collections.deque = collections.deque()
         self._room = threading.Condition(threading.Lock())
         self._stop = threading.Event()
+        self._wake = threading.Event()  # set by close() and by a producer waiting for room
         self._ready = threading.Event()
         self.rec: Any = None
         self.writer: EntityWriter | None = None
@@ -110,6 +111,7 @@ class StreamOutput:
         if len(q) + self._held() >= self.capacity:
             if self.backpressure:
                 t0 = time.monotonic()
+                self._wake.set()  # the writer makes room now rather than at its next step
                 with self._room:
                     while len(q) + self._held() >= self.capacity and self.failed is None and not self._closed:
                         self._room.wait(0.05)
@@ -206,6 +208,7 @@ class StreamOutput:
         """Write what is queued, flush (bounded by ``flush_timeout``) and disconnect; idempotent."""
         self._closed = True
         self._stop.set()
+        self._wake.set()
         with self._room:
             self._room.notify_all()
         if timeout is not None:
@@ -240,7 +243,9 @@ class StreamOutput:
             next_pose, next_step, slot = now + self.pose_period, now + step, 0
             while True:
                 wake = next_step if together else min(next_pose, next_step)
-                stopping = self._stop.wait(max(0.0, wake - time.monotonic()))
+                self._wake.wait(max(0.0, wake - time.monotonic()))
+                self._wake.clear()
+                stopping = self._stop.is_set()
                 if self.failed is not None:
                     break
                 self._take()
@@ -249,9 +254,9 @@ class StreamOutput:
                     self._poses()
                     self._series()
                     break
-                if self.queued >= self.capacity // 2:
-                    # half full (a replay faster than the writer's periods, or a writer catching up):
-                    # everything held goes out now, in bigger chunks than a period's, to make room
+                if self.backpressure and self.queued >= self.capacity // 2:
+                    # a replay faster than the periods, half full: everything held goes out now (in
+                    # chunks bigger than a period's) to make room, instead of waiting for each node's turn
                     self._poses()
                     self._series()
                     self._notify()

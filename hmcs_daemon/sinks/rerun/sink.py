@@ -2,11 +2,12 @@
 recording stream (:class:`~hmcs_daemon.sinks.rerun.output.StreamOutput`), watches the viewer, and says
 at the end what was delivered and what was not.
 
-- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (5 s): each chunk
-  costs the same CPU whatever its rows, and bigger chunks make a smaller file. The file has no chunk
+- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (10 s): each chunk
+  costs the same CPU whatever its rows, and bigger chunks make a smaller file. The nodes take turns
+  within the period (one step of it each), so the work does not come in one burst. The file has no chunk
   manifest in its footer by default (``file_manifest``): to write one at the end, the SDK keeps about
-  1 KiB of memory per chunk for the whole run (17 nodes: about 2 900 chunks and 2.5 MiB a minute,
-  150 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
+  1 KiB of memory per chunk for the whole run (17 nodes: about 1 450 chunks and 1.3 MiB a minute,
+  75 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
   manifest afterwards (see ``docs/rerun.md``).
 - A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
   other series every ``live_series_period`` (1 s); a full queue sheds rows (counted, not a failure).
@@ -71,10 +72,12 @@ class RerunSink(Sink):
     :param counter_period: seconds of device time between two values of the health counters.
     :param diagnostics_every: write the filter internals and raw sensor series of every k-th row only
         (default 2: 50 Hz for 100 Hz nodes, which keeps a file within 1.2 MB per node-minute).
-    :param file_period: seconds between two writes to a file (every entity gets one chunk per write).
+    :param file_period: seconds between two writes of a node to a file (each of its entities gets one
+        chunk per write; the nodes take turns within the period). A SIGKILL loses at most this much.
     :param live_pose_period: seconds between two writes of the orientations to a viewer.
     :param live_series_period: seconds between two writes of the other series to a viewer.
-    :param capacity: rows each output's queue holds at most (200 000: about 2 minutes of 17 nodes).
+    :param capacity: rows each output holds at most, queued or taken and not written yet (400 000:
+        about 4 minutes of 17 nodes, 40 s of 100; a file holds up to ``file_period`` of rows anyway).
     :param flush_timeout: seconds the final flush of each output may take.
     :param file_manifest: end a file with the manifest of every chunk (``FileSink(write_footer=True)``):
         faster random access for readers, but memory that grows by about 1 KiB per chunk until the
@@ -107,7 +110,7 @@ class RerunSink(Sink):
         file_period: float = 10.0,
         live_pose_period: float = 0.05,
         live_series_period: float = 1.0,
-        capacity: int = 200_000,
+        capacity: int = 400_000,
         flush_timeout: float = 2.0,
         file_manifest: bool = False,
         recording_id: str | None = None,
