@@ -224,18 +224,19 @@ fail_v:
 
 /* ----------------------------------------------------------------------------------------- format */
 
-typedef struct { char *p; size_t len, cap; } Out;
+/* the text being written: a bytes object grown in place (no copy at the end), ``p`` its buffer */
+typedef struct { PyObject *bytes; char *p; size_t len, cap; } Out;
 
 static int grow(Out *o, size_t need)
 {
     if (o->len + need <= o->cap) return 1;
     {
         size_t cap = o->cap ? o->cap : 1 << 16;
-        char *p;
         while (cap < o->len + need) cap *= 2;
-        p = PyMem_Realloc(o->p, cap);
-        if (!p) { PyErr_NoMemory(); return 0; }
-        o->p = p;
+        if (!o->bytes) o->bytes = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)cap);
+        else if (_PyBytes_Resize(&o->bytes, (Py_ssize_t)cap) < 0) o->bytes = NULL;
+        if (!o->bytes) return 0;
+        o->p = PyBytes_AS_STRING(o->bytes);
         o->cap = cap;
     }
     return 1;
@@ -265,14 +266,22 @@ static char *put_uint(char *w, uint64_t v, int width)  /* width 0: no padding */
     return w;
 }
 
-/* format(x, '.9g') */
+/* "00" "01" ... "99": two decimal digits per lookup */
+static const char PAIRS[201] =
+    "00010203040506070809101112131415161718192021222324252627282930313233343536373839"
+    "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
+    "8081828384858687888990919293949596979899";
+
+/* format(x, '.9g'): nine significant digits from one scaling by a power of ten (one rounding, so
+ * the digits are Python's unless the scaled value is within 1e-6 of a tie, left to Python). Integer
+ * arithmetic where libm calls would cost (the exponent from the bits, floor by truncation). */
 static int put_g9(Out *o, double x)
 {
-    double a = fabs(x), scaled, fl, frac;
-    int E;
-    uint64_t D;
+    double a = fabs(x), scaled = 0.0, frac;
+    int E, i, nd, e2;
+    uint64_t bits;
+    uint32_t D, fl;
     char dig[9], *w;
-    int nd, i;
     if (a == 0.0) {
         if (!grow(o, 2)) return 0;
         if (signbit(x)) o->p[o->len++] = '-';
@@ -280,11 +289,10 @@ static int put_g9(Out *o, double x)
         return 1;
     }
     if (!(a >= 1e-13 && a < 1e30)) return put_python(o, x, 'g', 9);
-    {
-        int e2;
-        (void)frexp(a, &e2);  /* a in [2^(e2-1), 2^e2): the decimal exponent is this or one more */
-        E = (int)floor((e2 - 1) * 0.30102999566398120);
-    }
+    memcpy(&bits, &a, sizeof bits);
+    e2 = (int)((bits >> 52) & 0x7FF) - 1023;  /* a in [2^e2, 2^(e2+1)): normal, since a >= 1e-13 */
+    /* floor(e2 * log10(2)) (exact for |e2| < 1650; division, not a shift, keeps negatives right) */
+    E = e2 >= 0 ? (e2 * 78913) >> 18 : -((-e2 * 78913 + (1 << 18) - 1) >> 18);
     for (i = 0; i < 3; i++) {
         int k = 8 - E;
         if (k < -22 || k > 22) return put_python(o, x, 'g', 9);
@@ -294,12 +302,19 @@ static int put_g9(Out *o, double x)
         else break;
     }
     if (!(scaled >= 1e8 && scaled < 1e9)) return put_python(o, x, 'g', 9);
-    fl = floor(scaled);
-    frac = scaled - fl;  /* exact */
+    fl = (uint32_t)scaled;  /* floor: scaled is positive */
+    frac = scaled - (double)fl;  /* exact */
     if (fabs(frac - 0.5) < 1e-6) return put_python(o, x, 'g', 9);  /* too near a tie to decide here */
-    D = (uint64_t)fl + (frac > 0.5);
+    D = fl + (frac > 0.5);
     if (D == 1000000000u) { D = 100000000u; E++; }
-    for (i = 8; i >= 0; i--) { dig[i] = (char)('0' + D % 10); D /= 10; }
+    {  /* nine digits: one, then four pairs from a table */
+        uint32_t hi = D / 100000000u, lo = D % 100000000u, p4 = lo / 10000u, q4 = lo % 10000u;
+        dig[0] = (char)('0' + hi);
+        memcpy(dig + 1, PAIRS + 2 * (p4 / 100u), 2);
+        memcpy(dig + 3, PAIRS + 2 * (p4 % 100u), 2);
+        memcpy(dig + 5, PAIRS + 2 * (q4 / 100u), 2);
+        memcpy(dig + 7, PAIRS + 2 * (q4 % 100u), 2);
+    }
     nd = 9;
     while (nd > 1 && dig[nd - 1] == '0') nd--;
     if (!grow(o, 24)) return 0;
@@ -354,7 +369,7 @@ static PyObject *py_format(PyObject *self, PyObject *const *args, Py_ssize_t nar
     const char *kinds;
     Py_ssize_t nk, ncol, nrows, i, j, got = 0;
     Py_buffer views[128];
-    Out o = {NULL, 0, 0};
+    Out o = {NULL, NULL, 0, 0};
     (void)self;
     if (nargs != 3) { PyErr_SetString(PyExc_TypeError, "format(columns, kinds, nrows)"); return NULL; }
     cols = args[0];
@@ -380,6 +395,8 @@ static PyObject *py_format(PyObject *self, PyObject *const *args, Py_ssize_t nar
             goto done;
         }
     }
+    /* room for a typical table at once (12 characters a cell): few resizes, each page written once */
+    if (!grow(&o, (size_t)nrows * (size_t)ncol * 12u + 64u)) goto done;
     for (i = 0; i < nrows; i++) {
         for (j = 0; j < ncol; j++) {
             const char kind = kinds[j];
@@ -407,10 +424,12 @@ static PyObject *py_format(PyObject *self, PyObject *const *args, Py_ssize_t nar
         if (!grow(&o, 1)) goto done;
         o.p[o.len++] = '\n';
     }
-    result = PyBytes_FromStringAndSize(o.p ? o.p : "", (Py_ssize_t)o.len);
+    if (!o.bytes) result = PyBytes_FromStringAndSize("", 0);
+    else if (_PyBytes_Resize(&o.bytes, (Py_ssize_t)o.len) == 0) { result = o.bytes; o.bytes = NULL; }
+    else o.bytes = NULL;  /* the failed resize freed it */
 done:
     for (j = 0; j < got; j++) PyBuffer_Release(&views[j]);
-    PyMem_Free(o.p);
+    Py_XDECREF(o.bytes);
     return result;
 }
 
