@@ -63,7 +63,7 @@ def _node_of(path: str) -> str | None:
 
 def test_a_file_output_writes_each_node_in_its_own_step_and_every_row(monkeypatch):
     pauses = []
-    monkeypatch.setattr(O, "_pause", lambda: pauses.append(1))
+    monkeypatch.setattr(O.StreamOutput, "_pause", lambda self: pauses.append(1))
     rec = _Recorder()
     sink = RerunSink(stream=rec, lossless=True, file_period=0.5, blueprint=False, counter_period=0.1)
     assert sink.file.slots == 10
@@ -91,7 +91,7 @@ def test_a_file_output_writes_each_node_in_its_own_step_and_every_row(monkeypatc
     for name in NODES:
         firsts = [i for i, (p, _) in enumerate(rec.sends) if p == f"/world/nodes/{name}"]
         assert len(firsts) >= 2  # written in more than one step
-    # the other threads get their turn after every chunk
+    # after every chunk the writer may give the other threads their turn
     assert len(pauses) == sink.file.writer.cols.chunks == len(rec.sends)
 
 
@@ -168,3 +168,26 @@ def test_a_replay_faster_than_a_long_period_writes_early_instead_of_waiting():
     assert sink.dropped == 0 and not sink.failed
     for name in NODES[:4]:
         assert len(rec.times[f"/world/nodes/{name}"]) == 1500
+
+
+def test_a_file_output_that_fails_counts_the_rows_its_writer_held():
+    """A lossless output that cannot keep up fails; the rows it had taken but not written yet count as
+    not written, with those it never took."""
+    rec = _Recorder()
+    # the node's turn is the last step of the 30 s period: what the writer takes, it holds until then
+    sink = RerunSink(stream=rec, lossless=True, capacity=500, file_period=30.0, blueprint=False,
+                     nodes=[f"x{i}" for i in range(19)] + ["n0"])
+    rng = np.random.default_rng(2)
+    rows = [_row("n0", i, rng) for i in range(2000)]
+    for a in range(0, 400, 100):
+        sink.handle_batch(rows[a:a + 100])
+    deadline = time.monotonic() + 20
+    while sink.file.writer is None or sink.file.writer.held < 400:  # taken by the writer, not written
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    for a in range(400, 2000, 100):
+        sink.handle_batch(rows[a:a + 100])
+    sink.close()
+    assert sink.failed and "could not keep up" in sink.failure
+    assert sink.not_written_by_node() == {"n0": 2000 - len(rec.times.get("/world/nodes/n0", []))}
+    assert sink.dropped == 2000 - len(rec.times.get("/world/nodes/n0", []))

@@ -196,6 +196,20 @@ class EntityWriter:
             if len(pending) >= PACK_ROWS:
                 self._pack(it.node, st)
 
+    def discard(self) -> int:
+        """Give up on every row held (counted as not written, per node); returns how many node rows."""
+        n = 0
+        for name, st in self.nodes.items():
+            k = len(st.pending) + sum(p.n for p in st.series)
+            st.pending, st.poses, st.series = [], [], []
+            self._lost(name, k)
+            n += k
+        for body in self.bodies.values():
+            self._lost("skeleton", len(body.rows))
+            body.rows = []
+        self.held = 0
+        return n
+
     @property
     def joint_names(self) -> dict[str | None, list[str]]:
         """Subject -> joints with angle series met so far."""

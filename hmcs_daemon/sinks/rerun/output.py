@@ -34,9 +34,13 @@ log = logging.getLogger(__name__)
 SLOTS = 20
 #: the least seconds between two steps (a shorter period gets fewer steps)
 MIN_STEP_S = 0.05
-#: seconds the thread sleeps after each chunk it sends, so that a thread waiting for the interpreter
-#: (reading, fusion) gets it at once instead of after the interpreter's switch interval (5 ms)
+#: seconds the thread sleeps after a chunk once it has worked :data:`YIELD_EVERY_S` since its last
+#: sleep, so that a thread waiting for the interpreter (reading, fusion) gets it then instead of after
+#: the interpreter's switch interval (5 ms). Not after every chunk: getting the interpreter back costs
+#: the writer up to that interval when the other threads are busy, and with 100 nodes it would not
+#: keep up.
 YIELD_S = 0.0002
+YIELD_EVERY_S = 0.002
 
 
 class StreamOutput:
@@ -61,7 +65,7 @@ class StreamOutput:
     """
 
     def __init__(self, name: str, open_stream: Callable[[], Any], make_writer: Callable[[Any], EntityWriter], *,
-                 lossless: bool, backpressure: bool = False, capacity: int = 400_000, pose_period: float = 1.0,
+                 lossless: bool, backpressure: bool = False, capacity: int = 300_000, pose_period: float = 1.0,
                  series_period: float = 1.0, flush_timeout: float = 2.0, keep_recent: float = 0.0,
                  path: Path | None = None) -> None:
         if capacity < 1:
@@ -96,6 +100,7 @@ class StreamOutput:
         self._keep = float(keep_recent)
         self._recent: collections.deque = collections.deque()
         self._last_t = -math.inf
+        self._last_pause = 0.0
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"hmcs-rerun-{name.split()[0]}", daemon=True)
         self._thread.start()
@@ -228,7 +233,7 @@ class StreamOutput:
         try:
             self.rec = self._open_stream()
             self.writer = self._make_writer(self.rec)
-            self.writer.cols.pause = _pause
+            self.writer.cols.pause = self._pause
         except Exception as err:
             log.debug("Rerun %s could not open", self.name, exc_info=True)
             self.fail(f"could not open: {err}")
@@ -272,6 +277,8 @@ class StreamOutput:
             log.debug("Rerun %s failed", self.name, exc_info=True)
             self.fail(f"{type(err).__name__}: {err}")
         finally:
+            if self.failed is not None:
+                self.writer.discard()  # what it held is not written either (counted)
             self._finish()
 
     def _take(self) -> None:
@@ -301,6 +308,13 @@ class StreamOutput:
             self._notify()
         if slot == 0:
             self._series([])
+
+    def _pause(self) -> None:
+        """After a chunk: give the interpreter to a waiting thread when this one has had it for
+        :data:`YIELD_EVERY_S` (see :data:`YIELD_S`)."""
+        if time.monotonic() - self._last_pause >= YIELD_EVERY_S:
+            time.sleep(YIELD_S)
+            self._last_pause = time.monotonic()
 
     def _notify(self) -> None:
         """Wake a producer waiting for room (back-pressure)."""
@@ -336,7 +350,3 @@ class StreamOutput:
         except Exception as err:
             log.warning("Rerun %s: disconnect failed: %s", self.name, err)
 
-
-def _pause() -> None:
-    """Give the interpreter to a waiting thread (see :data:`YIELD_S`)."""
-    time.sleep(YIELD_S)

@@ -76,8 +76,8 @@ class RerunSink(Sink):
         chunk per write; the nodes take turns within the period). A SIGKILL loses at most this much.
     :param live_pose_period: seconds between two writes of the orientations to a viewer.
     :param live_series_period: seconds between two writes of the other series to a viewer.
-    :param capacity: rows each output holds at most, queued or taken and not written yet (400 000:
-        about 4 minutes of 17 nodes, 40 s of 100; a file holds up to ``file_period`` of rows anyway).
+    :param capacity: rows each output holds at most, queued or taken and not written yet (300 000:
+        about 3 minutes of 17 nodes, 30 s of 100; a file holds up to ``file_period`` of rows anyway).
     :param flush_timeout: seconds the final flush of each output may take.
     :param file_manifest: end a file with the manifest of every chunk (``FileSink(write_footer=True)``):
         faster random access for readers, but memory that grows by about 1 KiB per chunk until the
@@ -110,7 +110,7 @@ class RerunSink(Sink):
         file_period: float = 10.0,
         live_pose_period: float = 0.05,
         live_series_period: float = 1.0,
-        capacity: int = 400_000,
+        capacity: int = 300_000,
         flush_timeout: float = 2.0,
         file_manifest: bool = False,
         recording_id: str | None = None,
