@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 10
+#define LAYOUT_VERSION 11
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -27,7 +27,7 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, N_PARAMS
+    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, N_PARAMS
 };
 
 enum {
@@ -36,7 +36,7 @@ enum {
     S_AE = 26, S_AE_INIT = 29, S_REST_SEEN = 30, S_AE2 = 31,
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
-    S_MAG_E_INIT = 48, N_STATE = 49
+    S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, N_STATE = 53
 };
 
 enum {
@@ -256,6 +256,8 @@ struct step_values {
     /* rest */
     int rest;
     double w_rest;
+    /* clipping */
+    double w_clip;
     /* predict */
     double q[4], wx, wy, wz, dw, dx, dy, dz;
     /* inclination reading (ag valid when have_ag, lpv when have_lpv) */
@@ -280,6 +282,7 @@ static inline void step_values_init(struct step_values *x, const double *P, cons
     int flags = 0, i;
     /* the vectors a stage may leave unset start at zero, as the norms do without their reading */
     x->an = x->mn = 0.0;
+    x->w_clip = 0.0;
     for (i = 0; i < 3; i++) x->ah[i] = x->mh[i] = x->ag[i] = x->lpv[i] = x->z_m[i] = 0.0;
     for (i = 0; i < 4; i++) x->nabla[i] = 0.0;
     if (!acc) flags |= ACC_INVALID;
@@ -509,6 +512,42 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
     x->w_rest = w_rest;
 }
 
+/* clipping from the data (continuous mode): a component above gyr_clip_rate that arrived with a large
+   change and is then repeated sample after sample is held at its full scale (twin of ahf.CLIP_*) */
+#define CLIP_REPEAT 1e-4
+#define CLIP_SLEW 0.02
+#define CLIP_LEVEL 0.01
+static inline void stage_clipping(const double *P, double *S, struct step_values *x)
+{
+    const double *gyr = x->gyr;
+    double lo = P[P_GYR_CLIP_RATE], w = 0.0, m = 0.0;
+    int i;
+    if (gyr && lo > 0.0) {
+        m = dmax(dmax(dmax(S[S_GYR_MAX], fabs(gyr[0])), fabs(gyr[1])), fabs(gyr[2]));
+        S[S_GYR_MAX] = m;
+    }
+    if (gyr && lo > 0.0 && S[S_GPREV_INIT] != 0.0) {
+        for (i = 0; i < 3; i++) {
+            double a = fabs(gyr[i]), r = 0.0;
+            if (a > 0.5 * lo) {
+                double rel = fabs(gyr[i] - S[S_GPREV + i]) / a;
+                double held = 1.0 - smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT);
+                double rise = smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW);
+                held *= smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m);
+                /* held at the extreme: one more sample of evidence if the plateau began with a rise */
+                r = S[S_CLIP + i];
+                r = smooth(a, 0.5 * lo, lo) * (held * (r + dmin(r, 1.0)) + (1.0 - held) * rise);
+            }
+            S[S_CLIP + i] = r;
+            w = dmax(w, smooth(r, 2.0, 3.0));
+        }
+    } else {
+        S[S_CLIP] = 0.0; S[S_CLIP + 1] = 0.0; S[S_CLIP + 2] = 0.0;
+    }
+    if (w > 0.5) x->flags |= GYR_SATURATED;
+    x->w_clip = w;
+}
+
 /* predict (eqs. 1-4): the gyroscope quaternion rate */
 static inline void stage_predict(const double *P, double *S, struct step_values *x)
 {
@@ -726,6 +765,8 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
                       * (1.0 - smooth(x->dev_m, lo, hi)));
     /* a saturated gyroscope: the orientation is wrong by an unknown amount */
     if (x->gyr_saturated) fr = 1.0;
+    /* the same, seen from the data (a reading held at its clipped value) */
+    fr = dmax(fr, x->w_clip);
     /* the level follows a rise at once and decays with recovery_tau / 3 */
     b = S[S_BOOST];
     if (fr < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fr - b);
@@ -917,6 +958,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (x.cont) stage_disturbance_continuous(P, S, &x);
     else stage_disturbance_flags(P, S, &x);
     stage_rest(P, S, &x);
+    if (x.cont) stage_clipping(P, S, &x);
     stage_predict(P, S, &x);
     stage_inclination(P, S, &x);
     stage_errors_weights(P, S, &x);

@@ -49,7 +49,8 @@ P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
 P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
-N_PARAMS = 49
+P_GYR_CLIP_RATE = 49
+N_PARAMS = 50
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -69,7 +70,9 @@ S_GPREV_INIT = 37
 S_ERR_LP_A, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W = range(38, 45)
 S_MAG_E = 45  # 45..47 low-pass of the measured field direction in the estimated earth frame
 S_MAG_E_INIT = 48
-N_STATE = 49
+S_CLIP = 49  # 49..51 per gyroscope axis: evidence of a reading held at a clipped value (continuous)
+S_GYR_MAX = 52  # largest gyroscope component magnitude seen, rad/s (continuous)
+N_STATE = 53
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -80,6 +83,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("rest_seen", 1), ("acc_earth_lp2", 3), ("gyr_prev", 3), ("gyr_prev_valid", 1),
     ("error_lp_acc", 1), ("lambda_acc", 1), ("recovery", 1), ("mag_disturbed", 1), ("acc_weight", 1),
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
+    ("gyr_clip", 3), ("gyr_max", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -335,6 +339,8 @@ class _StepValues:
         "w_mag",
         # rest
         "rest", "w_rest",
+        # clipping
+        "w_clip",
         # predict
         "q", "wx", "wy", "wz", "dw", "dx", "dy", "dz",
         # inclination reading
@@ -368,6 +374,7 @@ class _StepValues:
         self.reject = P[P_REJECT] != 0.0
         self.g0 = P[P_GRAVITY]
         self.an = self.ah = self.mn = self.mh = None
+        self.w_clip = 0.0
         if acc is not None:
             an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
             self.an, self.ah = an, (acc[0] / an, acc[1] / an, acc[2] / an)
@@ -396,6 +403,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         _stage_disturbance_flags(P, S, x)
     _stage_rest(P, S, x)
+    if x.cont:
+        _stage_clipping(P, S, x)
     _stage_predict(P, S, x)
     _stage_inclination(P, S, x)
     _stage_errors_weights(P, S, x)
@@ -642,6 +651,53 @@ def _stage_rest(P, S, x):
     x.rest, x.w_rest = rest, w_rest
 
 
+#: clipping from the data: a reading repeated to within this fraction of itself counts as held (3 counts
+#: of a 16-bit converter at its full scale: one count of noise either way still holds; below full
+#: scale it is less than a count, so only an exact repeat)
+CLIP_REPEAT = 1e-4
+#: ... after arriving with a change of more than this fraction of itself in one sample (a rotation that
+#: reaches its peak smoothly changes by less and less before it stops)
+CLIP_SLEW = 0.02
+#: ... within this fraction of the largest magnitude seen on any axis (a clipped value is the extreme;
+#: the axes' and signs' limits differ by their offsets, well under 1 % of full scale). A held sample
+#: below it (a frame repeated by the transport) is not clipping.
+CLIP_LEVEL = 0.01
+
+
+def _stage_clipping(P, S, x):
+    """Clipping from the data (continuous mode; docs/ahf.md "Continuous mode"): a gyroscope component
+    above ``gyr_clip_rate`` that arrived with a large change and is then repeated, sample after
+    sample, is held at its full scale: a converter at its limit repeats its last count, a moving
+    gyroscope below it does not. The evidence per axis counts the samples held (two full, from a
+    smooth weight of the change, so one count of noise changes it by little).
+
+    Sets ``w_clip`` in [0, 1] (1: a component held for two samples after a fast rise)."""
+    gyr, lo = x.gyr, P[P_GYR_CLIP_RATE]
+    w = 0.0
+    if gyr is not None and lo > 0.0:
+        m = max(S[S_GYR_MAX], abs(gyr[0]), abs(gyr[1]), abs(gyr[2]))
+        S[S_GYR_MAX] = m
+    if gyr is not None and lo > 0.0 and S[S_GPREV_INIT] != 0.0:
+        for i in range(3):
+            a = abs(gyr[i])
+            r = 0.0
+            if a > 0.5 * lo:
+                rel = abs(gyr[i] - S[S_GPREV + i]) / a
+                held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
+                held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
+                rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
+                # held at the extreme: one more sample of evidence if the plateau began with a rise
+                r = S[S_CLIP + i]
+                r = _smooth(a, 0.5 * lo, lo) * (held * (r + min(r, 1.0)) + (1.0 - held) * rise)
+            S[S_CLIP + i] = r
+            w = max(w, _smooth(r, 2.0, 3.0))
+    else:
+        S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
+    if w > 0.5:
+        x.flags |= GYR_SATURATED
+    x.w_clip = w
+
+
 def _stage_predict(P, S, x):
     """Predict (eqs. 1-4): the gyroscope quaternion rate ``q_dot_w = 0.5 q * [0, w - bias]`` (with
     ``gyr_average`` the trapezoidal mean of the step's two samples); with ``correct_predicted`` the
@@ -880,6 +936,8 @@ def _stage_recovery_level(P, S, x):
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
         far = 1.0
+    # the same, seen from the data (a reading held at its clipped value)
+    far = max(far, x.w_clip)
     # the level follows a rise at once (the measure is a low-pass already) and decays with
     # recovery_tau / 3
     b = S[S_BOOST]
@@ -1358,7 +1416,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
-        mag_consistency=0.0, incl_tau=0.5,
+        mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0),
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1416,6 +1474,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_TAU_CLEAN] = nn("mag_tau_clean", cfg["mag_tau_clean"])
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
+        P[P_GYR_CLIP_RATE] = nn("gyr_clip_rate", cfg["gyr_clip_rate"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
