@@ -27,7 +27,7 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, N_PARAMS
+    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, N_PARAMS
 };
 
 enum {
@@ -767,8 +767,16 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
     if (x->gyr_saturated) fr = 1.0;
     /* the same, seen from the data (a reading held at its clipped value) */
     fr = dmax(fr, x->w_clip);
-    /* the level follows a rise at once and decays with recovery_tau / 3 */
     b = S[S_BOOST];
+    if (P[P_RECOVERY_HOLD] != 0.0 && b > 0.0) {
+        /* a recovery lasts while the current readings still disagree with the estimate: their
+           disagreement holds the level where it is (scaled by it, so it never starts one) */
+        double hold = 0.0;
+        if (x->acc) hold = w_raw * smooth(angle(x->fa, x->ah), lo, hi);
+        if (x->mag_use) hold = dmax(hold, x->w_mag * smooth(fabs(x->heading_err), lo, hi));
+        fr = dmax(fr, b * hold);
+    }
+    /* the level follows a rise at once and decays with recovery_tau / 3 */
     if (fr < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fr - b);
     else b = fr;
     S[S_BOOST] = b;

@@ -49,8 +49,8 @@ P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
 P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
-P_GYR_CLIP_RATE = 49
-N_PARAMS = 50
+P_GYR_CLIP_RATE, P_RECOVERY_HOLD = 49, 50
+N_PARAMS = 51
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -938,9 +938,19 @@ def _stage_recovery_level(P, S, x):
         far = 1.0
     # the same, seen from the data (a reading held at its clipped value)
     far = max(far, x.w_clip)
+    b = S[S_BOOST]
+    if P[P_RECOVERY_HOLD] != 0.0 and b > 0.0:
+        # a recovery lasts while the current readings still disagree with the estimate (a state
+        # error is removed when they agree, not after a set time): their disagreement holds the
+        # level where it is; scaled by the level, it never starts a recovery
+        hold = 0.0
+        if x.acc is not None:
+            hold = w_raw * _smooth(_angle(fa, ah), lo, hi)
+        if x.mag_use:
+            hold = max(hold, x.w_mag * _smooth(abs(x.heading_err), lo, hi))
+        far = max(far, b * hold)
     # the level follows a rise at once (the measure is a low-pass already) and decays with
     # recovery_tau / 3
-    b = S[S_BOOST]
     if far < b:
         b += min(1.0, 3.0 * x.dt / P[P_RECOVERY_TAU]) * (far - b)
     else:
@@ -1416,7 +1426,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
-        mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0),
+        mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1475,6 +1485,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
         P[P_GYR_CLIP_RATE] = nn("gyr_clip_rate", cfg["gyr_clip_rate"])
+        P[P_RECOVERY_HOLD] = _flag("recovery_hold", cfg["recovery_hold"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
