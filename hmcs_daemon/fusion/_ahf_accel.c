@@ -517,6 +517,7 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
 #define CLIP_REPEAT 1e-4
 #define CLIP_SLEW 0.02
 #define CLIP_LEVEL 0.01
+#define CLIP_HELD 6.0
 static inline void stage_clipping(const double *P, double *S, struct step_values *x)
 {
     const double *gyr = x->gyr;
@@ -539,7 +540,7 @@ static inline void stage_clipping(const double *P, double *S, struct step_values
                 r = smooth(a, 0.5 * lo, lo) * (held * (r + dmin(r, 1.0)) + (1.0 - held) * rise);
             }
             S[S_CLIP + i] = r;
-            w = dmax(w, smooth(r, 2.0, 3.0));
+            w = dmax(w, smooth(r, CLIP_HELD - 1.0, CLIP_HELD));
         }
     } else {
         S[S_CLIP] = 0.0; S[S_CLIP + 1] = 0.0; S[S_CLIP + 2] = 0.0;

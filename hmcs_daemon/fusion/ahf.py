@@ -662,6 +662,9 @@ CLIP_SLEW = 0.02
 #: the axes' and signs' limits differ by their offsets, well under 1 % of full scale). A held sample
 #: below it (a frame repeated by the transport) is not clipping.
 CLIP_LEVEL = 0.01
+#: ... for this many samples (the first one the rise; a transport that repeats lost frames repeats
+#: them up to 4 times in a row: BROAD)
+CLIP_HELD = 6.0
 
 
 def _stage_clipping(P, S, x):
@@ -690,7 +693,7 @@ def _stage_clipping(P, S, x):
                 r = S[S_CLIP + i]
                 r = _smooth(a, 0.5 * lo, lo) * (held * (r + min(r, 1.0)) + (1.0 - held) * rise)
             S[S_CLIP + i] = r
-            w = max(w, _smooth(r, 2.0, 3.0))
+            w = max(w, _smooth(r, CLIP_HELD - 1.0, CLIP_HELD))
     else:
         S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
     if w > 0.5:
