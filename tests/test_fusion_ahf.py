@@ -728,7 +728,8 @@ def test_magnetic_disturbance_never_slows_the_inclination(backend):
 def test_recovery_phase_removes_a_30_degree_step_error_within_seconds(backend):
     """After a step error (a clipped flick), the low-passed vertical disagrees with the prediction
     while the raw readings agree with it: the recovery phase raises the correction rate, and 30 deg of
-    tilt fall under 8 deg in 4 s and under 2 deg in 10 s (measured 5.8 and 0.2), not tens of seconds."""
+    tilt fall under 8 deg in 4 s and under 2 deg in 10 s (measured 1.8 and 0.04; 5.8 and 0.2 with
+    recovery_hold=False), not tens of seconds."""
     q0 = Q.from_euler(0.1, 0.2, -0.5)
     n = 2000
     qt = np.tile(q0, (n, 1))

@@ -99,8 +99,9 @@ DT_REPLACED = 256  #: dt invalid (nominal step used) or clamped to max_dt
 REST = 512  #: rest detected (bias learned from the gyroscope low-pass)
 REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetometer this step
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
-#: continuous mode: a gyroscope component at its full scale; the clipped reading is integrated (the best
-#: rate known, short of the true one) and the recovery phase starts at its full level
+#: continuous mode: a gyroscope component at its full scale (``gyr_range``, or seen from the data: held at
+#: the largest magnitude seen, ``gyr_clip_rate``); the clipped reading is integrated (the best rate
+#: known, short of the true one) and the recovery phase starts at its full level
 GYR_SATURATED = 4096
 #: continuous mode: an accelerometer component at its full scale; the reading's norm is then far from g,
 #: so it is left out of the correction by the norm weight and enters only the earth-frame low-pass
@@ -1414,6 +1415,10 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param incl_tau: continuous mode: the inclination correction is at most the step to the
         measurement times ``dt / incl_tau`` (a first-order time constant, s, as ``mag_tau`` for the
         heading), so the reading's noise is averaged instead of followed; 0 = the rate of eq. 20 only.
+    :param gyr_clip_rate: continuous mode: a gyroscope component above this (rad/s) held at the largest
+        magnitude seen after a fast rise counts as clipped, whatever ``gyr_range`` says; 0 = off.
+    :param recovery_hold: continuous mode: the recovery level does not decay while the current readings
+        disagree with the estimate by ``recovery_angle`` or more.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
