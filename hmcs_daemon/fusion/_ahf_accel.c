@@ -531,10 +531,13 @@ static inline void stage_clipping(const double *P, double *S, struct step_values
         for (i = 0; i < 3; i++) {
             double a = fabs(gyr[i]), r = 0.0;
             if (a > 0.5 * lo) {
-                double rel = fabs(gyr[i] - S[S_GPREV + i]) / a;
-                double held = 1.0 - smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT);
-                double rise = smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW);
-                held *= smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m);
+                double rel = fabs(gyr[i] - S[S_GPREV + i]) / a, held = 0.0, rise = 0.0;
+                if (rel < 1.4 * CLIP_REPEAT) {
+                    held = 1.0 - smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT);
+                    held *= smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m);
+                } else if (rel > 0.25 * CLIP_SLEW) {
+                    rise = smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW);
+                }
                 /* held at the extreme: one more sample of evidence if the plateau began with a rise */
                 r = S[S_CLIP + i];
                 r = smooth(a, 0.5 * lo, lo) * (held * (r + dmin(r, 1.0)) + (1.0 - held) * rise);

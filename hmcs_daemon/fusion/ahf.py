@@ -672,10 +672,11 @@ def _stage_clipping(P, S, x):
     """Clipping from the data (continuous mode; docs/ahf.md "Continuous mode"): a gyroscope component
     above ``gyr_clip_rate`` that arrived with a large change and is then repeated, sample after
     sample, is held at its full scale: a converter at its limit repeats its last count, a moving
-    gyroscope below it does not. The evidence per axis counts the samples held (two full, from a
-    smooth weight of the change, so one count of noise changes it by little).
+    gyroscope below it does not. The evidence per axis counts the samples held at the largest
+    magnitude seen, by smooth weights of the change and the level, so one count of noise changes it
+    by little; the weight is full once a value is held for ``CLIP_HELD`` samples.
 
-    Sets ``w_clip`` in [0, 1] (1: a component held for two samples after a fast rise)."""
+    Sets ``w_clip`` in [0, 1] (1: a component held for ``CLIP_HELD`` samples after a fast rise)."""
     gyr, lo = x.gyr, P[P_GYR_CLIP_RATE]
     w = 0.0
     if gyr is not None and lo > 0.0:
@@ -687,9 +688,12 @@ def _stage_clipping(P, S, x):
             r = 0.0
             if a > 0.5 * lo:
                 rel = abs(gyr[i] - S[S_GPREV + i]) / a
-                held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
-                held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
-                rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
+                held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
+                if rel < 1.4 * CLIP_REPEAT:
+                    held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
+                    held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
+                elif rel > 0.25 * CLIP_SLEW:
+                    rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
                 # held at the extreme: one more sample of evidence if the plateau began with a rise
                 r = S[S_CLIP + i]
                 r = _smooth(a, 0.5 * lo, lo) * (held * (r + min(r, 1.0)) + (1.0 - held) * rise)
