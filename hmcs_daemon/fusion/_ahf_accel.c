@@ -262,7 +262,7 @@ struct step_values {
     double q[4], wx, wy, wz, dw, dx, dy, dz;
     /* inclination reading (ag valid when have_ag, lpv when have_lpv) */
     int have_ag, lp_on, have_lpv;
-    double ag[3], lp_norm, fa[3], w_acc, lpv[3], w_lp;
+    double ag[3], lp_norm, fa[3], w_acc, lpv[3], w_lp, fa_ah;
     /* errors and weights (z_m valid with a field and a reference) */
     int have_mlp;
     double heading_err, h_lp, dev_m, z_m[3], lam;
@@ -283,6 +283,7 @@ static inline void step_values_init(struct step_values *x, const double *P, cons
     /* the vectors a stage may leave unset start at zero, as the norms do without their reading */
     x->an = x->mn = 0.0;
     x->w_clip = 0.0;
+    x->fa_ah = -1.0;  /* angle between the predicted and the measured up (-1: not computed) */
     for (i = 0; i < 3; i++) x->ah[i] = x->mh[i] = x->ag[i] = x->lpv[i] = x->z_m[i] = 0.0;
     for (i = 0; i < 4; i++) x->nabla[i] = 0.0;
     if (!acc) flags |= ACC_INVALID;
@@ -639,8 +640,9 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
         if (cont) {
             if (acc && x->w_raw > 0.0) {
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
-                double wr = x->w_raw
-                            * dmax(1.0 - smooth(angle(x->fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
+                double wr;
+                x->fa_ah = angle(x->fa, ah);
+                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
                 if (wr > 0.0) {
                     if (!x->have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
@@ -776,7 +778,8 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
         /* a recovery lasts while the current readings still disagree with the estimate: their
            disagreement holds the level where it is (scaled by it, so it never starts one) */
         double hold = 0.0;
-        if (x->acc) hold = w_raw * smooth(angle(x->fa, x->ah), lo, hi);
+        if (x->acc && w_raw > 0.0)
+            hold = w_raw * smooth(x->fa_ah >= 0.0 ? x->fa_ah : angle(x->fa, x->ah), lo, hi);
         if (x->mag_use) hold = dmax(hold, x->w_mag * smooth(fabs(x->heading_err), lo, hi));
         fr = dmax(fr, b * hold);
     }

@@ -345,7 +345,7 @@ class _StepValues:
         # predict
         "q", "wx", "wy", "wz", "dw", "dx", "dy", "dz",
         # inclination reading
-        "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp",
+        "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp", "fa_ah",
         # errors and weights
         "heading_err", "h_lp", "dev_m", "have_mlp", "z_m", "lam",
         # Gauss-Newton direction
@@ -376,6 +376,7 @@ class _StepValues:
         self.g0 = P[P_GRAVITY]
         self.an = self.ah = self.mn = self.mh = None
         self.w_clip = 0.0
+        self.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
         if acc is not None:
             an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
             self.an, self.ah = an, (acc[0] / an, acc[1] / an, acc[2] / an)
@@ -801,7 +802,8 @@ def _stage_inclination(P, S, x):
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
-                wr = w_raw * max(1.0 - _smooth(_angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
+                x.fa_ah = _angle(fa, ah)
+                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
@@ -952,8 +954,8 @@ def _stage_recovery_level(P, S, x):
         # error is removed when they agree, not after a set time): their disagreement holds the
         # level where it is; scaled by the level, it never starts a recovery
         hold = 0.0
-        if x.acc is not None:
-            hold = w_raw * _smooth(_angle(fa, ah), lo, hi)
+        if x.acc is not None and w_raw > 0.0:
+            hold = w_raw * _smooth(x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah), lo, hi)
         if x.mag_use:
             hold = max(hold, x.w_mag * _smooth(abs(x.heading_err), lo, hi))
         far = max(far, b * hold)
