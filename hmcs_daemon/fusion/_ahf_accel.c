@@ -780,7 +780,7 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
         double hold = 0.0;
         if (x->acc && w_raw > 0.0)
             hold = w_raw * smooth(x->fa_ah >= 0.0 ? x->fa_ah : angle(x->fa, x->ah), lo, hi);
-        if (x->mag_use) hold = dmax(hold, x->w_mag * smooth(fabs(x->heading_err), lo, hi));
+        if (x->mag_use) hold = dmax(hold, x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi));
         fr = dmax(fr, b * hold);
     }
     /* the level follows a rise at once and decays with recovery_tau / 3 */

@@ -957,7 +957,7 @@ def _stage_recovery_level(P, S, x):
         if x.acc is not None and w_raw > 0.0:
             hold = w_raw * _smooth(x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah), lo, hi)
         if x.mag_use:
-            hold = max(hold, x.w_mag * _smooth(abs(x.heading_err), lo, hi))
+            hold = max(hold, x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.heading_err), lo, hi))
         far = max(far, b * hold)
     # the level follows a rise at once (the measure is a low-pass already) and decays with
     # recovery_tau / 3
