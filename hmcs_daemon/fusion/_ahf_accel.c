@@ -27,7 +27,7 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, N_PARAMS
+    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST, N_PARAMS
 };
 
 enum {
@@ -492,7 +492,12 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
         double ux, uy, uz, r2, lim2;
         if (rest) x->flags |= REST;
         if (P[P_BIAS_MODE] == 2.0) {
-            double kb = dmin(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest, bmax = P[P_BIAS_MAX];
+            double tau = P[P_BIAS_REST_TAU], kb, bmax = P[P_BIAS_MAX];
+            /* until a rest has set the bias it is unknown: follow the resting low-pass at its own
+               time constant; once set, refine it with bias_rest_tau */
+            if (x->cont && P[P_BIAS_FIRST_REST] != 0.0)
+                tau = P[P_REST_TAU] + S[S_REST_SEEN] * (tau - P[P_REST_TAU]);
+            kb = dmin(1.0, dt / tau) * w_rest;
             for (i = 0; i < 3; i++) {
                 double b = S[S_BIAS + i] + kb * (S[S_GYR_LP + i] - S[S_BIAS + i]);
                 S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));

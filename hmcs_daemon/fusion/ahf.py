@@ -49,8 +49,8 @@ P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
 P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
-P_GYR_CLIP_RATE, P_RECOVERY_HOLD = 49, 50
-N_PARAMS = 51
+P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
+N_PARAMS = 52
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -636,7 +636,13 @@ def _stage_rest(P, S, x):
             x.flags |= REST
         if P[P_BIAS_MODE] == 2.0:
             bmax = P[P_BIAS_MAX]
-            k = min(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest
+            tau = P[P_BIAS_REST_TAU]
+            if cont and P[P_BIAS_FIRST_REST] != 0.0:
+                # until a rest has set the bias it is unknown (up to the ZRO tolerance): follow the
+                # resting gyroscope's low-pass at that low-pass's own time constant; once set, refine
+                # it with bias_rest_tau (averaging noise rather than following a slow turn's onset)
+                tau = P[P_REST_TAU] + S[S_REST_SEEN] * (tau - P[P_REST_TAU])
+            k = min(1.0, dt / tau) * w_rest
             for i in range(3):
                 b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
                 S[S_BIAS + i] = max(-bmax, min(bmax, b))
@@ -1440,7 +1446,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
-        mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True,
+        mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1500,6 +1506,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
         P[P_GYR_CLIP_RATE] = nn("gyr_clip_rate", cfg["gyr_clip_rate"])
         P[P_RECOVERY_HOLD] = _flag("recovery_hold", cfg["recovery_hold"])
+        P[P_BIAS_FIRST_REST] = _flag("bias_first_rest", cfg["bias_first_rest"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:

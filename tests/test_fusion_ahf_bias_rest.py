@@ -1,0 +1,84 @@
+"""AHF gyroscope bias at the first rest (continuous mode), both backends.
+
+Until a rest has set the bias it is unknown (an uncalibrated MPU6050 reads up to its +-20 deg/s
+zero-rate tolerance), so the first rest follows the resting gyroscope's low-pass at that low-pass's
+own time constant (``rest_lp_tau``); once a rest has set it, later rests refine it with
+``bias_rest_tau``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import quaternion as Q
+
+RATE = 100.0
+DT = 1.0 / RATE
+G = 9.81
+FIELD = 50.0 * np.array([0.0, math.cos(math.radians(60.0)), -math.sin(math.radians(60.0))])
+BIAS = np.radians([5.0, -0.5, 0.8])  # an uncalibrated gyroscope, deg/s
+
+BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
+                                                                  reason="_ahf_accel not built"))]
+
+
+def _rest_then_turning(t_rest: float, t_end: float, seed: int = 0):
+    """A level sensor at rest for ``t_rest`` s, then turning about the vertical back and forth
+    (1 rad/s peak, 0.3 Hz) until ``t_end``, with the gyroscope bias ``BIAS``. Returns gyr, acc, mag
+    (N, 3), the true orientations (N, 4) and the times (N,)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(t_end * RATE)) * DT
+    f = 0.3
+    on = t > t_rest
+    w = np.where(on, np.sin(2.0 * math.pi * f * (t - t_rest)), 0.0)
+    yaw = np.where(on, (1.0 - np.cos(2.0 * math.pi * f * (t - t_rest))) / (2.0 * math.pi * f), 0.0)
+    q = Q.from_rotation_vector(np.stack([np.zeros_like(t), np.zeros_like(t), yaw], axis=1))
+    gyr = np.stack([np.zeros_like(t), np.zeros_like(t), w], axis=1) + BIAS + rng.normal(0.0, 0.001, (t.size, 3))
+    acc = Q.rotate_inverse(q, np.broadcast_to([0.0, 0.0, G], (t.size, 3))) + rng.normal(0.0, 0.03, (t.size, 3))
+    mag = Q.rotate_inverse(q, np.broadcast_to(FIELD, (t.size, 3))) + rng.normal(0.0, 0.2, (t.size, 3))
+    return gyr, acc, mag, q, t
+
+
+def _err_deg(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    d = np.abs(np.sum(q * q_ref, axis=1))
+    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_short_first_rest_sets_an_unknown_bias(backend):
+    """2.5 s of rest after power-on (the rest is found after about 1.5 s): the first rest learns most
+    of a 5 deg/s bias, and the motion after it stays accurate; at bias_rest_tau (2 s) it would not."""
+    gyr, acc, mag, q_ref, t = _rest_then_turning(2.5, 30.0)
+    i = int(2.5 * RATE)
+    out = {}
+    for first in (True, False):
+        f = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, bias_first_rest=first)
+        q, v = f.update_batch(gyr, acc, mag, internals=True)
+        out[first] = (np.linalg.norm(v["bias"][i] - BIAS) / np.linalg.norm(BIAS), _err_deg(q, q_ref))
+    assert out[True][0] < 0.25 < 0.4 < out[False][0]  # share of the bias still unknown when the motion starts
+    moving = t > 3.0
+    assert out[True][1][moving].mean() < 0.5 * out[False][1][moving].mean()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_once_a_rest_has_set_the_bias_later_rests_refine_it_slowly(backend):
+    """After a long first rest the bias is set; a later step of the resting rate (a slow turn that
+    looks like rest) is then followed with bias_rest_tau, not with the first rest's time constant."""
+    gyr, acc, mag, q_ref, t = _rest_then_turning(40.0, 40.0)
+    i0 = int(20.0 * RATE)
+    gyr = gyr.copy()
+    gyr[i0:, 2] += math.radians(0.2)  # 0.2 deg/s more from 20 s on: a slow turn not seen as motion
+    followed = {}
+    for kw in ({}, {"bias_first_rest": False}, {"bias_rest_tau": 0.5}):
+        f = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **kw)
+        _, v = f.update_batch(gyr, acc, mag, internals=True)
+        assert v["rest"][i0 - 1] and v["rest"][i0:].all()
+        followed[tuple(kw)] = (v["bias"][i0 + 100, 2] - v["bias"][i0 - 1, 2]) / math.radians(0.2)
+    # 1 s after the step: as with the rule off (measured 0.25), well short of the first rest's time
+    # constant (bias_rest_tau = rest_lp_tau = 0.5 s: 0.63)
+    assert abs(followed[()] - followed[("bias_first_rest",)]) < 0.01
+    assert followed[()] < 0.35 < 0.5 < followed[("bias_rest_tau",)]
