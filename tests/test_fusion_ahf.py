@@ -173,21 +173,26 @@ def test_converges_through_the_gauss_newton_step_when_gain_allows(backend):
 
 
 def test_integrates_a_constant_rate_exactly(backend):
-    """Weights zero: pure gyroscope integration; the only error is Euler's tan(angle/2) per step."""
+    """Weights zero: pure gyroscope integration. Continuous mode turns by exactly |w| dt a step (the
+    quaternion exponential); the previous filter's normalised Euler step by 2 atan(|w| dt / 2)."""
     omega = np.array([0.3, -1.2, 0.7])
     q0 = Q.from_euler(0.3, 0.1, -1.0)
     n = 1000
     qt = constant_rate(q0, omega, n)
     gyr, acc, mag = sensors(qt, np.tile(omega, (n, 1)))
-    f = make(backend, rho_a=0.0, rho_m=0.0, bias_mode="off")
-    q = run(f, gyr, acc, mag)
     w = np.linalg.norm(omega)
-    step_angle = 2.0 * math.atan(0.5 * w * DT)  # normalised first-order step rotates by this exactly
     k = np.arange(n)
+    q = run(make(backend, rho_a=0.0, rho_m=0.0, bias_mode="off"), gyr, acc, mag)
+    q_expected = Q.multiply(q[0], Q.from_rotation_vector((k * w * DT)[:, None] * (omega / w)[None, :]))
+    assert np.abs(Q.canonical(q) - Q.canonical(q_expected)).max() < 1e-9
+    assert err_deg(q, qt).max() < 1e-4  # rounding only (the Euler step: 0.014 deg here)
+    q = run(make(backend, rho_a=0.0, rho_m=0.0, bias_mode="off", continuous=False), gyr, acc, mag)
+    step_angle = 2.0 * math.atan(0.5 * w * DT)  # normalised first-order step rotates by this exactly
     q_expected = Q.multiply(q[0], Q.from_rotation_vector((k * step_angle)[:, None] * (omega / w)[None, :]))
     assert np.abs(Q.canonical(q) - Q.canonical(q_expected)).max() < 1e-9
     # ... which over 1000 steps of 1.4 rad/s amounts to n (w dt)^3 / 12 rad
     assert err_deg(q, qt).max() < math.degrees(1.1 * n * (w * DT) ** 3 / 12)
+    assert err_deg(q, qt).max() > math.degrees(0.9 * n * (w * DT) ** 3 / 12)
 
 
 def test_integrates_a_constant_rate_with_consistent_references(backend):

@@ -530,6 +530,16 @@ static inline void stage_predict(const double *P, double *S, struct step_values 
         dx = 0.5 * (qw * wx + qy * wz - qz * wy);
         dy = 0.5 * (qw * wy - qx * wz + qz * wx);
         dz = 0.5 * (qw * wz + qx * wy - qy * wx);
+        if (x->cont) {
+            /* continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
+               turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
+               100 Hz); bounded at a half-angle of 1 rad a step */
+            double th = 0.5 * sqrt(wx * wx + wy * wy + wz * wz) * dt;
+            if (th > 0.0) {
+                double kk = tan(dmin(th, 1.0)) / th;
+                dw *= kk; dx *= kk; dy *= kk; dz *= kk;
+            }
+        }
         if (P[P_PREDICT_FIRST] != 0.0) {
             double pw = qw + dw * dt, px = qx + dx * dt, py = qy + dy * dt, pz = qz + dz * dt;
             double pn = sqrt(pw * pw + px * px + py * py + pz * pz);

@@ -666,6 +666,17 @@ def _stage_predict(P, S, x):
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        if x.cont:
+            # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
+            # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
+            # 100 Hz); bounded at a half-angle of 1 rad a step
+            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * x.dt
+            if th > 0.0:
+                kk = math.tan(min(th, 1.0)) / th
+                dw *= kk
+                dx *= kk
+                dy *= kk
+                dz *= kk
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
             dt = x.dt
