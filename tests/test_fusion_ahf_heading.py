@@ -90,3 +90,84 @@ def test_heading_time_constants_are_free_parameters():
         assert ahf.AdaptiveHybridFilter._DEFAULTS[name] in ahf.FREE_PARAMETERS[name]
     with pytest.raises(ValueError, match="mag_tau_clean"):
         ahf.AdaptiveHybridFilter(mag_tau_clean=-1.0)
+
+
+# ---- a field that moves against the rotation (mag_inconsistency, mag_timing, mag_tau_max) ----------
+
+def _swinging_with_a_magnet(offset_ut: float, rest_s: float = 10.0, t_end: float = 70.0, jump_deg: float = 0.0):
+    """A level sensor at rest for ``rest_s``, then swung about the vertical (60 deg at 0.1 Hz) in a
+    50 uT field at 60 deg dip. From ``rest_s + 5`` s a magnet fixed to the sensor adds ``offset_ut``
+    along its y axis (north at rest: a field off its reference by up to 3 % that turns with the sensor,
+    so that in the earth frame it moves against the rotation); or, with ``jump_deg``, the field itself turns by that much then, at
+    its norm (as after a rotation the gyroscope missed). Returns gyr, acc, mag (N, 3), the true
+    orientations (N, 4) and the index where the change starts."""
+    n = int(t_end * RATE)
+    t = np.arange(n) * DT
+    amp, w = math.radians(60.0), 2.0 * math.pi * 0.1
+    moving = np.clip(t - rest_s, 0.0, None)
+    yaw = amp * np.sin(w * moving)
+    rate = np.where(t > rest_s, amp * w * np.cos(w * moving), 0.0)
+    q = Q.from_rotation_vector(np.stack([np.zeros(n), np.zeros(n), yaw], axis=1))
+    field = 50.0 * np.array([0.0, math.cos(DIP), -math.sin(DIP)])
+    i0 = int((rest_s + 5.0) * RATE)
+    fields = np.broadcast_to(field, (n, 3)).copy()
+    c, s = math.cos(math.radians(jump_deg)), math.sin(math.radians(jump_deg))
+    fields[i0:] = [c * field[0] - s * field[1], s * field[0] + c * field[1], field[2]]
+    mag = Q.rotate_inverse(q, fields)
+    mag[i0:, 1] += offset_ut
+    acc = Q.rotate_inverse(q, np.broadcast_to([0.0, 0.0, G], (n, 3)))
+    gyr = np.stack([np.zeros(n), np.zeros(n), rate], axis=1)
+    return gyr, acc, mag, q, i0
+
+
+def _heading_error_deg(backend: str, data, **kw) -> np.ndarray:
+    gyr, acc, mag, q, _ = data
+    est = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **kw).update_batch(gyr, acc, mag)
+    return (_heading_deg(est) - _heading_deg(q) + 180.0) % 360.0 - 180.0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_field_moving_against_the_rotation_is_averaged_longer(backend):
+    # a 3 uT magnet on the sensor (6 % of the field), after a rest has measured the bias: its field
+    # turns with the sensor, so the measured field moves in the frame the gyroscope carries; the
+    # heading follows it less than without the inconsistency measure (which is VQF-like: mag_tau only)
+    data = _swinging_with_a_magnet(3.0)
+    i0 = data[4]
+    d_on = _heading_error_deg(backend, data)[i0:]
+    d_off = _heading_error_deg(backend, data, mag_inconsistency=0.0)[i0:]
+    rms_on, rms_off = float(np.sqrt(np.mean(d_on**2))), float(np.sqrt(np.mean(d_off**2)))
+    assert rms_on < 0.9 * rms_off, (rms_on, rms_off)  # 1.14 against 1.33 deg
+    # a bound of mag_tau_clean leaves nothing to lengthen: as without the measure, bit for bit
+    assert np.array_equal(_heading_error_deg(backend, data, mag_tau_max=5.0)[i0:], d_off)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_inconsistency_waits_for_a_measured_bias(backend):
+    # never at rest: a field turning in the gyroscope's frame cannot be told from a gyroscope bias, so
+    # the heading follows the field exactly as without the measure
+    data = _swinging_with_a_magnet(3.0, rest_s=0.0)
+    assert np.array_equal(_heading_error_deg(backend, data), _heading_error_deg(backend, data, mag_inconsistency=0.0))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_field_at_its_reference_is_followed_as_before(backend):
+    # a 3 deg turn of the field at its own norm after a rest (a state error: a rotation the gyroscope
+    # missed, not a disturbance, which changes the norm too): followed with mag_tau_clean, not slowed
+    data = _swinging_with_a_magnet(0.0, jump_deg=3.0)
+    i0 = data[4]
+    d_on = _heading_error_deg(backend, data)
+    d_off = _heading_error_deg(backend, data, mag_inconsistency=0.0)
+    # the response to the turn alone: against the same run without it (the estimate settles 3 deg the
+    # other way, as in _fraction_left)
+    d = d_on - _heading_error_deg(backend, _swinging_with_a_magnet(0.0))
+    assert abs(d[i0 - 1]) < 1e-9
+    left = (d[i0 + int(5.0 * RATE)] + 3.0) / 3.0
+    assert left == pytest.approx(math.exp(-1.0), abs=0.08), left
+    assert np.abs(d_on - d_off).max() < 0.05
+
+
+def test_inconsistency_parameters_are_checked():
+    assert ahf.AdaptiveHybridFilter._DEFAULTS["mag_tau_max"] in ahf.FREE_PARAMETERS["mag_tau_max"]
+    for name in ("mag_inconsistency", "mag_timing", "mag_tau_max"):
+        with pytest.raises(ValueError, match=name):
+            ahf.AdaptiveHybridFilter(**{name: -1.0})

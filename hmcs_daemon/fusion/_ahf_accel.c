@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 10
+#define LAYOUT_VERSION 12
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -27,7 +27,8 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, N_PARAMS
+    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN,
+    P_MAG_INCONS = 53, P_MAG_TIMING, P_MAG_TAU_MAX, N_PARAMS
 };
 
 enum {
@@ -36,7 +37,7 @@ enum {
     S_AE = 26, S_AE_INIT = 29, S_REST_SEEN = 30, S_AE2 = 31,
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
-    S_MAG_E_INIT = 48, N_STATE = 49
+    S_MAG_E_INIT = 48, S_MAG_INCONS = 53, S_RATE2_LP, N_STATE
 };
 
 enum {
@@ -660,14 +661,24 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
             if (x->cont) {
                 /* the measured field direction in the estimated earth frame, low-passed over
                    recovery_tau / 3: a persistent heading error, or a field that moves */
+                double km = dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]);
                 if (S[S_MAG_E_INIT] == 0.0) {
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] = me[i];
                     S[S_MAG_E_INIT] = 1.0;
                 } else {
-                    double km = dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]);
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] += km * (me[i] - S[S_MAG_E + i]);
                 }
                 x->dev_m = angle(S + S_MAG_E, me);
+                if (P[P_MAG_INCONS] > 0.0) {
+                    /* the field's inconsistency with the rotation: its distance from that low-pass
+                       (which the gyroscope carries) over what the noise and the rotation's timing
+                       (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation) */
+                    double c = P[P_MAG_INCONS];
+                    S[S_RATE2_LP] += km * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_RATE2_LP]);
+                    S[S_MAG_INCONS] += km * (x->dev_m * x->dev_m
+                                             / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
+                                             - S[S_MAG_INCONS]);
+                }
                 if (S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12) {
                     x->h_lp = atan2(S[S_MAG_E], S[S_MAG_E + 1]);
                     x->have_mlp = 1;
@@ -762,12 +773,18 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
     }
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
-        double a = fabs(x->heading_err), h, tau_m;
+        double a = fabs(x->heading_err), h, tau_m, off;
         double th = 2.0 * P[P_GAIN] * x->lam * dt * boost * x->w_mag * rho_m / wmax;
         /* mag_tau_clean with the field's norm at its reference, mag_tau a quarter of mag_norm_tol off
            it (a slightly wrong field is averaged longer); at rest: bias_rest_tau */
-        tau_m = P[P_MAG_TAU_CLEAN]
-                + smooth(x->norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL]) * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
+        off = smooth(x->norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL]);
+        tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
+        if (P[P_MAG_INCONS] > 0.0) {
+            /* a field off its reference that also moves against the rotation is averaged longer, up
+               to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike) */
+            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]));
+            tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
+        }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;

@@ -49,7 +49,9 @@ P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
 P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
-N_PARAMS = 49
+# 49..52: reserved (another branch's layout)
+P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 53, 54, 55
+N_PARAMS = 56
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -69,7 +71,10 @@ S_GPREV_INIT = 37
 S_ERR_LP_A, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W = range(38, 45)
 S_MAG_E = 45  # 45..47 low-pass of the measured field direction in the estimated earth frame
 S_MAG_E_INIT = 48
-N_STATE = 49
+# 49..52: reserved (another branch's layout)
+S_MAG_INCONS = 53  # low-pass of the field's normalised inconsistency with the rotation
+S_RATE2_LP = 54  # low-pass of the squared bias-corrected rate, rad^2/s^2
+N_STATE = 55
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -80,6 +85,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("rest_seen", 1), ("acc_earth_lp2", 3), ("gyr_prev", 3), ("gyr_prev_valid", 1),
     ("error_lp_acc", 1), ("lambda_acc", 1), ("recovery", 1), ("mag_disturbed", 1), ("acc_weight", 1),
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
+    ("reserved_49", 4), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -123,6 +129,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "recovery_gain": (5.0, 10.0, 20.0),
     "recovery_tau": (1.5, 3.0, 5.0),
     "incl_tau": (0.25, 0.5, 1.0),
+    "mag_tau_max": (18.0, 36.0, 72.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -812,15 +819,23 @@ def _stage_errors_weights(P, S, x):
                 # recovery_tau / 3: a heading error that persists shows as its heading, a field that
                 # moves (a magnet on the sensor turning with it, a field changing in place) as the
                 # distance of the current direction from it
+                km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                 if S[S_MAG_E_INIT] == 0.0:
                     S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
-                    km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                     S[S_MAG_E] += km * (ex - S[S_MAG_E])
                     S[S_MAG_E + 1] += km * (ey - S[S_MAG_E + 1])
                     S[S_MAG_E + 2] += km * (ez - S[S_MAG_E + 2])
                 dev_m = _angle((S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]), (ex, ey, ez))
+                if P[P_MAG_INCONS] > 0.0:
+                    # the field's inconsistency with the rotation: its distance from that low-pass
+                    # (which the gyroscope carries) over what the noise and the rotation's timing
+                    # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
+                    c = P[P_MAG_INCONS]
+                    S[S_RATE2_LP] += km * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_RATE2_LP])
+                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
+                                             - S[S_MAG_INCONS])
                 if S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12:
                     h_lp = math.atan2(S[S_MAG_E], S[S_MAG_E + 1])
                     have_mlp = True
@@ -945,6 +960,11 @@ def _stage_correction_continuous(P, S, x):
         # through a spatially varying field: the bias's time constant at rest
         off = _smooth(x.norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL])
         tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
+        if P[P_MAG_INCONS] > 0.0:
+            # a field off its reference that also moves against the rotation is averaged longer, up
+            # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike)
+            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]))
+            tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
             th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
@@ -1369,7 +1389,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
-        mag_consistency=0.0, incl_tau=0.5,
+        mag_consistency=0.0, incl_tau=0.5, mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1427,6 +1447,9 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_TAU_CLEAN] = nn("mag_tau_clean", cfg["mag_tau_clean"])
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
+        P[P_MAG_INCONS] = math.radians(rng("mag_inconsistency", cfg["mag_inconsistency"], 0.0, 180.0))
+        P[P_MAG_TIMING] = nn("mag_timing", cfg["mag_timing"])
+        P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
