@@ -652,7 +652,8 @@ def _stage_rest(P, S, x):
 def _stage_predict(P, S, x):
     """Predict (eqs. 1-4): the gyroscope quaternion rate ``q_dot_w = 0.5 q * [0, w - bias]`` (with
     ``gyr_average`` the trapezoidal mean of the step's two samples); with ``correct_predicted`` the
-    estimate is first moved to ``t + dt`` and the correction is made there.
+    estimate is first moved to ``t + dt`` and the correction is made there. Continuous mode integrates
+    the rate exactly (``q exp(w dt / 2)``: the Euler increment times ``tan(th) / th``).
 
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
     rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
@@ -782,7 +783,8 @@ def _stage_errors_weights(P, S, x):
     """Errors and weights (eqs. 21-23; per sensor: docs/ahf.md "Continuous mode"): the accelerometer
     and magnetometer errors (against the estimate, or with ``lambda_errors="reference"`` against g and the
     field reference), the heading error about Up, in continuous mode the earth-frame low-pass of the
-    field direction and the field's consistency weight, and lambda (with ``continuous`` also the
+    field direction, the field's consistency weight and its inconsistency with the rotation (the
+    low-passed normalised innovation ``S[S_MAG_INCONS]``), and lambda (with ``continuous`` also the
     accelerometer's own ``lambda_acc``). Every valid sensor counts, rejected or not: lambda falls
     while they disagree with the estimate.
 
@@ -925,7 +927,8 @@ def _stage_correction_continuous(P, S, x):
     most ``w_acc`` times the step to the measurement over ``incl_tau / boost`` (bounded by the step
     to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
     eq. 20 rate and at most ``heading_err / tau`` (``tau`` from ``mag_tau_clean`` in a field whose
-    norm is at its reference to ``mag_tau`` in one slightly off it, to ``bias_rest_tau`` at rest).
+    norm is at its reference to ``mag_tau`` in one slightly off it, lengthened up to ``mag_tau_max`` when
+    such a field also moves against the rotation, to ``bias_rest_tau`` at rest).
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
