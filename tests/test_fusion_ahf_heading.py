@@ -2,7 +2,9 @@
 
 The heading time constant goes from ``mag_tau_clean`` in a field whose norm matches its reference to
 ``mag_tau`` in a field whose norm is off it (a slightly wrong field: a magnet near the sensor, a
-building's field that varies from place to place), whose direction is then off by a like angle.
+building's field that varies from place to place), whose direction is then off by a like angle; such a
+field that also moves against the rotation (in the frame the gyroscope carries) is averaged longer,
+up to ``mag_tau_max``, once a rest has measured the bias.
 """
 
 from __future__ import annotations
@@ -98,9 +100,9 @@ def _swinging_with_a_magnet(offset_ut: float, rest_s: float = 10.0, t_end: float
     """A level sensor at rest for ``rest_s``, then swung about the vertical (60 deg at 0.1 Hz) in a
     50 uT field at 60 deg dip. From ``rest_s + 5`` s a magnet fixed to the sensor adds ``offset_ut``
     along its y axis (north at rest: a field off its reference by up to 3 % that turns with the sensor,
-    so that in the earth frame it moves against the rotation); or, with ``jump_deg``, the field itself turns by that much then, at
-    its norm (as after a rotation the gyroscope missed). Returns gyr, acc, mag (N, 3), the true
-    orientations (N, 4) and the index where the change starts."""
+    so that in the earth frame it moves against the rotation); or, with ``jump_deg``, the field itself
+    turns by that much then, at its norm (as after a rotation the gyroscope missed). Returns gyr, acc,
+    mag (N, 3), the true orientations (N, 4) and the index where the change starts."""
     n = int(t_end * RATE)
     t = np.arange(n) * DT
     amp, w = math.radians(60.0), 2.0 * math.pi * 0.1
