@@ -50,7 +50,8 @@ P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_R
 P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
-N_PARAMS = 52
+P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
+N_PARAMS = 55
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -72,7 +73,9 @@ S_MAG_E = 45  # 45..47 low-pass of the measured field direction in the estimated
 S_MAG_E_INIT = 48
 S_CLIP = 49  # 49..51 per gyroscope axis: evidence of a reading held at a clipped value (continuous)
 S_GYR_MAX = 52  # largest gyroscope component magnitude seen, rad/s (continuous)
-N_STATE = 53
+S_MAG_INCONS = 53  # low-pass of the field's normalised inconsistency with the rotation
+S_RATE2_LP = 54  # low-pass of the squared bias-corrected rate, rad^2/s^2
+N_STATE = 55
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -83,7 +86,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("rest_seen", 1), ("acc_earth_lp2", 3), ("gyr_prev", 3), ("gyr_prev_valid", 1),
     ("error_lp_acc", 1), ("lambda_acc", 1), ("recovery", 1), ("mag_disturbed", 1), ("acc_weight", 1),
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
-    ("gyr_clip", 3), ("gyr_max", 1),
+    ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -128,6 +131,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "recovery_gain": (5.0, 10.0, 20.0),
     "recovery_tau": (1.5, 3.0, 5.0),
     "incl_tau": (0.25, 0.5, 1.0),
+    "mag_tau_max": (18.0, 36.0, 72.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -716,7 +720,8 @@ def _stage_clipping(P, S, x):
 def _stage_predict(P, S, x):
     """Predict (eqs. 1-4): the gyroscope quaternion rate ``q_dot_w = 0.5 q * [0, w - bias]`` (with
     ``gyr_average`` the trapezoidal mean of the step's two samples); with ``correct_predicted`` the
-    estimate is first moved to ``t + dt`` and the correction is made there.
+    estimate is first moved to ``t + dt`` and the correction is made there. Continuous mode integrates
+    the rate exactly (``q exp(w dt / 2)``: the Euler increment times ``tan(th) / th``).
 
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
     rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
@@ -737,6 +742,17 @@ def _stage_predict(P, S, x):
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        if x.cont:
+            # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
+            # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
+            # 100 Hz); bounded at a half-angle of 1 rad a step
+            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * x.dt
+            if th > 0.0:
+                kk = math.tan(min(th, 1.0)) / th
+                dw *= kk
+                dx *= kk
+                dy *= kk
+                dz *= kk
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
             dt = x.dt
@@ -836,7 +852,8 @@ def _stage_errors_weights(P, S, x):
     """Errors and weights (eqs. 21-23; per sensor: docs/ahf.md "Continuous mode"): the accelerometer
     and magnetometer errors (against the estimate, or with ``lambda_errors="reference"`` against g and the
     field reference), the heading error about Up, in continuous mode the earth-frame low-pass of the
-    field direction and the field's consistency weight, and lambda (with ``continuous`` also the
+    field direction, the field's consistency weight and its inconsistency with the rotation (the
+    low-passed normalised innovation ``S[S_MAG_INCONS]``), and lambda (with ``continuous`` also the
     accelerometer's own ``lambda_acc``). Every valid sensor counts, rejected or not: lambda falls
     while they disagree with the estimate.
 
@@ -873,15 +890,23 @@ def _stage_errors_weights(P, S, x):
                 # recovery_tau / 3: a heading error that persists shows as its heading, a field that
                 # moves (a magnet on the sensor turning with it, a field changing in place) as the
                 # distance of the current direction from it
+                km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                 if S[S_MAG_E_INIT] == 0.0:
                     S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
-                    km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                     S[S_MAG_E] += km * (ex - S[S_MAG_E])
                     S[S_MAG_E + 1] += km * (ey - S[S_MAG_E + 1])
                     S[S_MAG_E + 2] += km * (ez - S[S_MAG_E + 2])
                 dev_m = _angle((S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]), (ex, ey, ez))
+                if P[P_MAG_INCONS] > 0.0:
+                    # the field's inconsistency with the rotation: its distance from that low-pass
+                    # (which the gyroscope carries) over what the noise and the rotation's timing
+                    # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
+                    c = P[P_MAG_INCONS]
+                    S[S_RATE2_LP] += km * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_RATE2_LP])
+                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
+                                             - S[S_MAG_INCONS])
                 if S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12:
                     h_lp = math.atan2(S[S_MAG_E], S[S_MAG_E + 1])
                     have_mlp = True
@@ -983,7 +1008,8 @@ def _stage_correction_continuous(P, S, x):
     most ``w_acc`` times the step to the measurement over ``incl_tau / boost`` (bounded by the step
     to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
     eq. 20 rate and at most ``heading_err / tau`` (``tau`` from ``mag_tau_clean`` in a field whose
-    norm is at its reference to ``mag_tau`` in one slightly off it, to ``bias_rest_tau`` at rest).
+    norm is at its reference to ``mag_tau`` in one slightly off it, lengthened up to ``mag_tau_max`` when
+    such a field also moves against the rotation, to ``bias_rest_tau`` at rest).
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
@@ -1018,6 +1044,11 @@ def _stage_correction_continuous(P, S, x):
         # through a spatially varying field: the bias's time constant at rest
         off = _smooth(x.norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL])
         tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
+        if P[P_MAG_INCONS] > 0.0:
+            # a field off its reference that also moves against the rotation is averaged longer, up
+            # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike)
+            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]))
+            tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
             th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
@@ -1447,6 +1478,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
+        mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1507,6 +1539,9 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_GYR_CLIP_RATE] = nn("gyr_clip_rate", cfg["gyr_clip_rate"])
         P[P_RECOVERY_HOLD] = _flag("recovery_hold", cfg["recovery_hold"])
         P[P_BIAS_FIRST_REST] = _flag("bias_first_rest", cfg["bias_first_rest"])
+        P[P_MAG_INCONS] = math.radians(rng("mag_inconsistency", cfg["mag_inconsistency"], 0.0, 180.0))
+        P[P_MAG_TIMING] = nn("mag_timing", cfg["mag_timing"])
+        P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
