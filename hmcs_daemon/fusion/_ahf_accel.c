@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 10
+#define LAYOUT_VERSION 12
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -27,7 +27,8 @@ enum {
     P_MAG_REF_TAU, P_MAG_REF_FIXED, P_MAX_DT, P_GYR_RANGE, P_ACC_RANGE, P_MAG_RANGE,
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
-    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, N_PARAMS
+    P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, N_PARAMS
 };
 
 enum {
@@ -36,7 +37,7 @@ enum {
     S_AE = 26, S_AE_INIT = 29, S_REST_SEEN = 30, S_AE2 = 31,
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
-    S_MAG_E_INIT = 48, N_STATE = 49
+    S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP, N_STATE
 };
 
 enum {
@@ -256,11 +257,13 @@ struct step_values {
     /* rest */
     int rest;
     double w_rest;
+    /* clipping */
+    double w_clip;
     /* predict */
     double q[4], wx, wy, wz, dw, dx, dy, dz;
     /* inclination reading (ag valid when have_ag, lpv when have_lpv) */
     int have_ag, lp_on, have_lpv;
-    double ag[3], lp_norm, fa[3], w_acc, lpv[3], w_lp;
+    double ag[3], lp_norm, fa[3], w_acc, lpv[3], w_lp, fa_ah;
     /* errors and weights (z_m valid with a field and a reference) */
     int have_mlp;
     double heading_err, h_lp, dev_m, z_m[3], lam;
@@ -280,6 +283,8 @@ static inline void step_values_init(struct step_values *x, const double *P, cons
     int flags = 0, i;
     /* the vectors a stage may leave unset start at zero, as the norms do without their reading */
     x->an = x->mn = 0.0;
+    x->w_clip = 0.0;
+    x->fa_ah = -1.0;  /* angle between the predicted and the measured up (-1: not computed) */
     for (i = 0; i < 3; i++) x->ah[i] = x->mh[i] = x->ag[i] = x->lpv[i] = x->z_m[i] = 0.0;
     for (i = 0; i < 4; i++) x->nabla[i] = 0.0;
     if (!acc) flags |= ACC_INVALID;
@@ -488,7 +493,12 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
         double ux, uy, uz, r2, lim2;
         if (rest) x->flags |= REST;
         if (P[P_BIAS_MODE] == 2.0) {
-            double kb = dmin(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest, bmax = P[P_BIAS_MAX];
+            double tau = P[P_BIAS_REST_TAU], kb, bmax = P[P_BIAS_MAX];
+            /* until a rest has set the bias it is unknown: follow the resting low-pass at its own
+               time constant; once set, refine it with bias_rest_tau */
+            if (x->cont && P[P_BIAS_FIRST_REST] != 0.0)
+                tau = P[P_REST_TAU] + S[S_REST_SEEN] * (tau - P[P_REST_TAU]);
+            kb = dmin(1.0, dt / tau) * w_rest;
             for (i = 0; i < 3; i++) {
                 double b = S[S_BIAS + i] + kb * (S[S_GYR_LP + i] - S[S_BIAS + i]);
                 S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
@@ -507,6 +517,46 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
     }
     x->rest = rest;
     x->w_rest = w_rest;
+}
+
+/* clipping from the data (continuous mode): a component above gyr_clip_rate that arrived with a large
+   change and is then repeated sample after sample is held at its full scale (twin of ahf.CLIP_*) */
+#define CLIP_REPEAT 1e-4
+#define CLIP_SLEW 0.02
+#define CLIP_LEVEL 0.01
+#define CLIP_HELD 6.0
+static inline void stage_clipping(const double *P, double *S, struct step_values *x)
+{
+    const double *gyr = x->gyr;
+    double lo = P[P_GYR_CLIP_RATE], w = 0.0, m = 0.0;
+    int i;
+    if (gyr && lo > 0.0) {
+        m = dmax(dmax(dmax(S[S_GYR_MAX], fabs(gyr[0])), fabs(gyr[1])), fabs(gyr[2]));
+        S[S_GYR_MAX] = m;
+    }
+    if (gyr && lo > 0.0 && S[S_GPREV_INIT] != 0.0) {
+        for (i = 0; i < 3; i++) {
+            double a = fabs(gyr[i]), r = 0.0;
+            if (a > 0.5 * lo) {
+                double rel = fabs(gyr[i] - S[S_GPREV + i]) / a, held = 0.0, rise = 0.0;
+                if (rel < 1.4 * CLIP_REPEAT) {
+                    held = 1.0 - smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT);
+                    held *= smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m);
+                } else if (rel > 0.25 * CLIP_SLEW) {
+                    rise = smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW);
+                }
+                /* held at the extreme: one more sample of evidence if the plateau began with a rise */
+                r = S[S_CLIP + i];
+                r = smooth(a, 0.5 * lo, lo) * (held * (r + dmin(r, 1.0)) + (1.0 - held) * rise);
+            }
+            S[S_CLIP + i] = r;
+            w = dmax(w, smooth(r, CLIP_HELD - 1.0, CLIP_HELD));
+        }
+    } else {
+        S[S_CLIP] = 0.0; S[S_CLIP + 1] = 0.0; S[S_CLIP + 2] = 0.0;
+    }
+    if (w > 0.5) x->flags |= GYR_SATURATED;
+    x->w_clip = w;
 }
 
 /* predict (eqs. 1-4): the gyroscope quaternion rate */
@@ -530,6 +580,16 @@ static inline void stage_predict(const double *P, double *S, struct step_values 
         dx = 0.5 * (qw * wx + qy * wz - qz * wy);
         dy = 0.5 * (qw * wy - qx * wz + qz * wx);
         dz = 0.5 * (qw * wz + qx * wy - qy * wx);
+        if (x->cont) {
+            /* continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
+               turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
+               100 Hz); bounded at a half-angle of 1 rad a step */
+            double th = 0.5 * sqrt(wx * wx + wy * wy + wz * wz) * dt;
+            if (th > 0.0) {
+                double kk = tan(dmin(th, 1.0)) / th;
+                dw *= kk; dx *= kk; dy *= kk; dz *= kk;
+            }
+        }
         if (P[P_PREDICT_FIRST] != 0.0) {
             double pw = qw + dw * dt, px = qx + dx * dt, py = qy + dy * dt, pz = qz + dz * dt;
             double pn = sqrt(pw * pw + px * px + py * py + pz * pz);
@@ -596,8 +656,9 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
         if (cont) {
             if (acc && x->w_raw > 0.0) {
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
-                double wr = x->w_raw
-                            * dmax(1.0 - smooth(angle(x->fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
+                double wr;
+                x->fa_ah = angle(x->fa, ah);
+                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
                 if (wr > 0.0) {
                     if (!x->have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
@@ -650,14 +711,24 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
             if (x->cont) {
                 /* the measured field direction in the estimated earth frame, low-passed over
                    recovery_tau / 3: a persistent heading error, or a field that moves */
+                double km = dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]);
                 if (S[S_MAG_E_INIT] == 0.0) {
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] = me[i];
                     S[S_MAG_E_INIT] = 1.0;
                 } else {
-                    double km = dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]);
                     for (i = 0; i < 3; i++) S[S_MAG_E + i] += km * (me[i] - S[S_MAG_E + i]);
                 }
                 x->dev_m = angle(S + S_MAG_E, me);
+                if (P[P_MAG_INCONS] > 0.0) {
+                    /* the field's inconsistency with the rotation: its distance from that low-pass
+                       (which the gyroscope carries) over what the noise and the rotation's timing
+                       (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation) */
+                    double c = P[P_MAG_INCONS];
+                    S[S_RATE2_LP] += km * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_RATE2_LP]);
+                    S[S_MAG_INCONS] += km * (x->dev_m * x->dev_m
+                                             / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
+                                             - S[S_MAG_INCONS]);
+                }
                 if (S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12) {
                     x->h_lp = atan2(S[S_MAG_E], S[S_MAG_E + 1]);
                     x->have_mlp = 1;
@@ -726,8 +797,19 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
                       * (1.0 - smooth(x->dev_m, lo, hi)));
     /* a saturated gyroscope: the orientation is wrong by an unknown amount */
     if (x->gyr_saturated) fr = 1.0;
-    /* the level follows a rise at once and decays with recovery_tau / 3 */
+    /* the same, seen from the data (a reading held at its clipped value) */
+    fr = dmax(fr, x->w_clip);
     b = S[S_BOOST];
+    if (P[P_RECOVERY_HOLD] != 0.0 && b > 0.0) {
+        /* a recovery lasts while the current readings still disagree with the estimate: their
+           disagreement holds the level where it is (scaled by it, so it never starts one) */
+        double hold = 0.0;
+        if (x->acc && w_raw > 0.0)
+            hold = w_raw * smooth(x->fa_ah >= 0.0 ? x->fa_ah : angle(x->fa, x->ah), lo, hi);
+        if (x->mag_use) hold = dmax(hold, x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi));
+        fr = dmax(fr, b * hold);
+    }
+    /* the level follows a rise at once and decays with recovery_tau / 3 */
     if (fr < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fr - b);
     else b = fr;
     S[S_BOOST] = b;
@@ -752,12 +834,18 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
     }
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
-        double a = fabs(x->heading_err), h, tau_m;
+        double a = fabs(x->heading_err), h, tau_m, off;
         double th = 2.0 * P[P_GAIN] * x->lam * dt * boost * x->w_mag * rho_m / wmax;
         /* mag_tau_clean with the field's norm at its reference, mag_tau a quarter of mag_norm_tol off
            it (a slightly wrong field is averaged longer); at rest: bias_rest_tau */
-        tau_m = P[P_MAG_TAU_CLEAN]
-                + smooth(x->norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL]) * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
+        off = smooth(x->norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL]);
+        tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
+        if (P[P_MAG_INCONS] > 0.0) {
+            /* a field off its reference that also moves against the rotation is averaged longer, up
+               to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike) */
+            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]));
+            tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
+        }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
@@ -917,6 +1005,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (x.cont) stage_disturbance_continuous(P, S, &x);
     else stage_disturbance_flags(P, S, &x);
     stage_rest(P, S, &x);
+    if (x.cont) stage_clipping(P, S, &x);
     stage_predict(P, S, &x);
     stage_inclination(P, S, &x);
     stage_errors_weights(P, S, &x);

@@ -49,7 +49,9 @@ P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC
 P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU = range(40, 46)
 P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
-N_PARAMS = 49
+P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
+P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
+N_PARAMS = 55
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -69,7 +71,11 @@ S_GPREV_INIT = 37
 S_ERR_LP_A, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W = range(38, 45)
 S_MAG_E = 45  # 45..47 low-pass of the measured field direction in the estimated earth frame
 S_MAG_E_INIT = 48
-N_STATE = 49
+S_CLIP = 49  # 49..51 per gyroscope axis: evidence of a reading held at a clipped value (continuous)
+S_GYR_MAX = 52  # largest gyroscope component magnitude seen, rad/s (continuous)
+S_MAG_INCONS = 53  # low-pass of the field's normalised inconsistency with the rotation
+S_RATE2_LP = 54  # low-pass of the squared bias-corrected rate, rad^2/s^2
+N_STATE = 55
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -80,6 +86,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("rest_seen", 1), ("acc_earth_lp2", 3), ("gyr_prev", 3), ("gyr_prev_valid", 1),
     ("error_lp_acc", 1), ("lambda_acc", 1), ("recovery", 1), ("mag_disturbed", 1), ("acc_weight", 1),
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
+    ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -95,8 +102,9 @@ DT_REPLACED = 256  #: dt invalid (nominal step used) or clamped to max_dt
 REST = 512  #: rest detected (bias learned from the gyroscope low-pass)
 REINIT = 1024  #: orientation (re)initialised from accelerometer and magnetometer this step
 MAG_REF_SET = 2048  #: geomagnetic reference (re)learned from this sample
-#: continuous mode: a gyroscope component at its full scale; the clipped reading is integrated (the best
-#: rate known, short of the true one) and the recovery phase starts at its full level
+#: continuous mode: a gyroscope component at its full scale (``gyr_range``, or seen from the data: held at
+#: the largest magnitude seen, ``gyr_clip_rate``); the clipped reading is integrated (the best rate
+#: known, short of the true one) and the recovery phase starts at its full level
 GYR_SATURATED = 4096
 #: continuous mode: an accelerometer component at its full scale; the reading's norm is then far from g,
 #: so it is left out of the correction by the norm weight and enters only the earth-frame low-pass
@@ -123,6 +131,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "recovery_gain": (5.0, 10.0, 20.0),
     "recovery_tau": (1.5, 3.0, 5.0),
     "incl_tau": (0.25, 0.5, 1.0),
+    "mag_tau_max": (18.0, 36.0, 72.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -335,10 +344,12 @@ class _StepValues:
         "w_mag",
         # rest
         "rest", "w_rest",
+        # clipping
+        "w_clip",
         # predict
         "q", "wx", "wy", "wz", "dw", "dx", "dy", "dz",
         # inclination reading
-        "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp",
+        "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp", "fa_ah",
         # errors and weights
         "heading_err", "h_lp", "dev_m", "have_mlp", "z_m", "lam",
         # Gauss-Newton direction
@@ -368,6 +379,8 @@ class _StepValues:
         self.reject = P[P_REJECT] != 0.0
         self.g0 = P[P_GRAVITY]
         self.an = self.ah = self.mn = self.mh = None
+        self.w_clip = 0.0
+        self.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
         if acc is not None:
             an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
             self.an, self.ah = an, (acc[0] / an, acc[1] / an, acc[2] / an)
@@ -396,6 +409,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         _stage_disturbance_flags(P, S, x)
     _stage_rest(P, S, x)
+    if x.cont:
+        _stage_clipping(P, S, x)
     _stage_predict(P, S, x)
     _stage_inclination(P, S, x)
     _stage_errors_weights(P, S, x)
@@ -625,7 +640,13 @@ def _stage_rest(P, S, x):
             x.flags |= REST
         if P[P_BIAS_MODE] == 2.0:
             bmax = P[P_BIAS_MAX]
-            k = min(1.0, dt / P[P_BIAS_REST_TAU]) * w_rest
+            tau = P[P_BIAS_REST_TAU]
+            if cont and P[P_BIAS_FIRST_REST] != 0.0:
+                # until a rest has set the bias it is unknown (up to the ZRO tolerance): follow the
+                # resting gyroscope's low-pass at that low-pass's own time constant; once set, refine
+                # it with bias_rest_tau (averaging noise rather than following a slow turn's onset)
+                tau = P[P_REST_TAU] + S[S_REST_SEEN] * (tau - P[P_REST_TAU])
+            k = min(1.0, dt / tau) * w_rest
             for i in range(3):
                 b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
                 S[S_BIAS + i] = max(-bmax, min(bmax, b))
@@ -642,10 +663,65 @@ def _stage_rest(P, S, x):
     x.rest, x.w_rest = rest, w_rest
 
 
+#: clipping from the data: a reading repeated to within this fraction of itself counts as held (3 counts
+#: of a 16-bit converter at its full scale: one count of noise either way still holds; below full
+#: scale it is less than a count, so only an exact repeat)
+CLIP_REPEAT = 1e-4
+#: ... after arriving with a change of more than this fraction of itself in one sample (a rotation that
+#: reaches its peak smoothly changes by less and less before it stops)
+CLIP_SLEW = 0.02
+#: ... within this fraction of the largest magnitude seen on any axis (a clipped value is the extreme;
+#: the axes' and signs' limits differ by their offsets, well under 1 % of full scale). A held sample
+#: below it (a frame repeated by the transport) is not clipping.
+CLIP_LEVEL = 0.01
+#: ... for this many samples (the first one the rise; a transport that repeats lost frames repeats
+#: them up to 4 times in a row: BROAD)
+CLIP_HELD = 6.0
+
+
+def _stage_clipping(P, S, x):
+    """Clipping from the data (continuous mode; docs/ahf.md "Continuous mode"): a gyroscope component
+    above ``gyr_clip_rate`` that arrived with a large change and is then repeated, sample after
+    sample, is held at its full scale: a converter at its limit repeats its last count, a moving
+    gyroscope below it does not. The evidence per axis counts the samples held at the largest
+    magnitude seen, by smooth weights of the change and the level, so one count of noise changes it
+    by little; the weight is full once a value is held for ``CLIP_HELD`` samples.
+
+    Sets ``w_clip`` in [0, 1] (1: a component held for ``CLIP_HELD`` samples after a fast rise)."""
+    gyr, lo = x.gyr, P[P_GYR_CLIP_RATE]
+    w = 0.0
+    if gyr is not None and lo > 0.0:
+        m = max(S[S_GYR_MAX], abs(gyr[0]), abs(gyr[1]), abs(gyr[2]))
+        S[S_GYR_MAX] = m
+    if gyr is not None and lo > 0.0 and S[S_GPREV_INIT] != 0.0:
+        for i in range(3):
+            a = abs(gyr[i])
+            r = 0.0
+            if a > 0.5 * lo:
+                rel = abs(gyr[i] - S[S_GPREV + i]) / a
+                held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
+                if rel < 1.4 * CLIP_REPEAT:
+                    held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
+                    held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
+                elif rel > 0.25 * CLIP_SLEW:
+                    rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
+                # held at the extreme: one more sample of evidence if the plateau began with a rise
+                r = S[S_CLIP + i]
+                r = _smooth(a, 0.5 * lo, lo) * (held * (r + min(r, 1.0)) + (1.0 - held) * rise)
+            S[S_CLIP + i] = r
+            w = max(w, _smooth(r, CLIP_HELD - 1.0, CLIP_HELD))
+    else:
+        S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
+    if w > 0.5:
+        x.flags |= GYR_SATURATED
+    x.w_clip = w
+
+
 def _stage_predict(P, S, x):
     """Predict (eqs. 1-4): the gyroscope quaternion rate ``q_dot_w = 0.5 q * [0, w - bias]`` (with
     ``gyr_average`` the trapezoidal mean of the step's two samples); with ``correct_predicted`` the
-    estimate is first moved to ``t + dt`` and the correction is made there.
+    estimate is first moved to ``t + dt`` and the correction is made there. Continuous mode integrates
+    the rate exactly (``q exp(w dt / 2)``: the Euler increment times ``tan(th) / th``).
 
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
     rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
@@ -666,6 +742,17 @@ def _stage_predict(P, S, x):
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        if x.cont:
+            # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
+            # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
+            # 100 Hz); bounded at a half-angle of 1 rad a step
+            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * x.dt
+            if th > 0.0:
+                kk = math.tan(min(th, 1.0)) / th
+                dw *= kk
+                dx *= kk
+                dy *= kk
+                dz *= kk
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
             dt = x.dt
@@ -737,7 +824,8 @@ def _stage_inclination(P, S, x):
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
-                wr = w_raw * max(1.0 - _smooth(_angle(fa, ah), 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
+                x.fa_ah = _angle(fa, ah)
+                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
@@ -764,7 +852,8 @@ def _stage_errors_weights(P, S, x):
     """Errors and weights (eqs. 21-23; per sensor: docs/ahf.md "Continuous mode"): the accelerometer
     and magnetometer errors (against the estimate, or with ``lambda_errors="reference"`` against g and the
     field reference), the heading error about Up, in continuous mode the earth-frame low-pass of the
-    field direction and the field's consistency weight, and lambda (with ``continuous`` also the
+    field direction, the field's consistency weight and its inconsistency with the rotation (the
+    low-passed normalised innovation ``S[S_MAG_INCONS]``), and lambda (with ``continuous`` also the
     accelerometer's own ``lambda_acc``). Every valid sensor counts, rejected or not: lambda falls
     while they disagree with the estimate.
 
@@ -801,15 +890,23 @@ def _stage_errors_weights(P, S, x):
                 # recovery_tau / 3: a heading error that persists shows as its heading, a field that
                 # moves (a magnet on the sensor turning with it, a field changing in place) as the
                 # distance of the current direction from it
+                km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                 if S[S_MAG_E_INIT] == 0.0:
                     S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
-                    km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
                     S[S_MAG_E] += km * (ex - S[S_MAG_E])
                     S[S_MAG_E + 1] += km * (ey - S[S_MAG_E + 1])
                     S[S_MAG_E + 2] += km * (ez - S[S_MAG_E + 2])
                 dev_m = _angle((S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]), (ex, ey, ez))
+                if P[P_MAG_INCONS] > 0.0:
+                    # the field's inconsistency with the rotation: its distance from that low-pass
+                    # (which the gyroscope carries) over what the noise and the rotation's timing
+                    # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
+                    c = P[P_MAG_INCONS]
+                    S[S_RATE2_LP] += km * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_RATE2_LP])
+                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
+                                             - S[S_MAG_INCONS])
                 if S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12:
                     h_lp = math.atan2(S[S_MAG_E], S[S_MAG_E + 1])
                     have_mlp = True
@@ -880,9 +977,21 @@ def _stage_recovery_level(P, S, x):
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
         far = 1.0
+    # the same, seen from the data (a reading held at its clipped value)
+    far = max(far, x.w_clip)
+    b = S[S_BOOST]
+    if P[P_RECOVERY_HOLD] != 0.0 and b > 0.0:
+        # a recovery lasts while the current readings still disagree with the estimate (a state
+        # error is removed when they agree, not after a set time): their disagreement holds the
+        # level where it is; scaled by the level, it never starts a recovery
+        hold = 0.0
+        if x.acc is not None and w_raw > 0.0:
+            hold = w_raw * _smooth(x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah), lo, hi)
+        if x.mag_use:
+            hold = max(hold, x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.heading_err), lo, hi))
+        far = max(far, b * hold)
     # the level follows a rise at once (the measure is a low-pass already) and decays with
     # recovery_tau / 3
-    b = S[S_BOOST]
     if far < b:
         b += min(1.0, 3.0 * x.dt / P[P_RECOVERY_TAU]) * (far - b)
     else:
@@ -899,7 +1008,8 @@ def _stage_correction_continuous(P, S, x):
     most ``w_acc`` times the step to the measurement over ``incl_tau / boost`` (bounded by the step
     to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
     eq. 20 rate and at most ``heading_err / tau`` (``tau`` from ``mag_tau_clean`` in a field whose
-    norm is at its reference to ``mag_tau`` in one slightly off it, to ``bias_rest_tau`` at rest).
+    norm is at its reference to ``mag_tau`` in one slightly off it, lengthened up to ``mag_tau_max`` when
+    such a field also moves against the rotation, to ``bias_rest_tau`` at rest).
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
@@ -934,6 +1044,11 @@ def _stage_correction_continuous(P, S, x):
         # through a spatially varying field: the bias's time constant at rest
         off = _smooth(x.norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL])
         tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
+        if P[P_MAG_INCONS] > 0.0:
+            # a field off its reference that also moves against the rotation is averaged longer, up
+            # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike)
+            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]))
+            tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
             th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
@@ -1343,6 +1458,10 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param incl_tau: continuous mode: the inclination correction is at most the step to the
         measurement times ``dt / incl_tau`` (a first-order time constant, s, as ``mag_tau`` for the
         heading), so the reading's noise is averaged instead of followed; 0 = the rate of eq. 20 only.
+    :param gyr_clip_rate: continuous mode: a gyroscope component above this (rad/s) held at the largest
+        magnitude seen after a fast rise counts as clipped, whatever ``gyr_range`` says; 0 = off.
+    :param recovery_hold: continuous mode: the recovery level does not decay while the current readings
+        disagree with the estimate by ``recovery_angle`` or more.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -1358,7 +1477,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_dip_tol=5.0, recovery_time=5.0, reinit_angle=30.0, mag_ref_tau=20.0, mag_reference=None,
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
-        mag_consistency=0.0, incl_tau=0.5,
+        mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
+        mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1416,6 +1536,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_TAU_CLEAN] = nn("mag_tau_clean", cfg["mag_tau_clean"])
         P[P_BIAS_MOTION_RATE] = nn("bias_motion_rate", cfg["bias_motion_rate"])
         P[P_MAG_CONSIST] = math.radians(rng("mag_consistency", cfg["mag_consistency"], 0.0, 180.0))
+        P[P_GYR_CLIP_RATE] = nn("gyr_clip_rate", cfg["gyr_clip_rate"])
+        P[P_RECOVERY_HOLD] = _flag("recovery_hold", cfg["recovery_hold"])
+        P[P_BIAS_FIRST_REST] = _flag("bias_first_rest", cfg["bias_first_rest"])
+        P[P_MAG_INCONS] = math.radians(rng("mag_inconsistency", cfg["mag_inconsistency"], 0.0, 180.0))
+        P[P_MAG_TIMING] = nn("mag_timing", cfg["mag_timing"])
+        P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
