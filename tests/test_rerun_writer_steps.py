@@ -92,7 +92,7 @@ def test_a_file_output_writes_each_node_in_its_own_step_and_every_row(monkeypatc
         firsts = [i for i, (p, _) in enumerate(rec.sends) if p == f"/world/nodes/{name}"]
         assert len(firsts) >= 2  # written in more than one step
     # after every chunk the writer may give the other threads their turn
-    assert len(pauses) == sink.file.writer.cols.chunks == len(rec.sends)
+    assert sink.file.writer.cols.chunks == len(rec.sends) and len(pauses) >= len(rec.sends)
 
 
 def _reference_counter_rows(t: np.ndarray, state: dict, period: float) -> tuple[list[int], list[float]]:

@@ -61,8 +61,9 @@ class ColumnWriter:
     """Sends transforms and scalar series of many rows per call to one recording stream.
 
     :param rec: a ``rerun.RecordingStream`` (or any object with its ``send_columns``).
-    :param pause: called after every chunk sent (the output's thread gives the other threads their
-        turn there, see :mod:`hmcs_daemon.sinks.rerun.output`); ``None``: nothing.
+    :param pause: called after every chunk sent, and by the entity writer after packing rows (the
+        output's thread gives the other threads their turn there, see
+        :mod:`hmcs_daemon.sinks.rerun.output`); ``None``: nothing.
     """
 
     def __init__(self, rec: Any, pause: Callable[[], Any] | None = None) -> None:

@@ -3,7 +3,9 @@
 :class:`EntityWriter` keeps what it has seen (which nodes, which filter internals, which joints), logs the
 static parts once (boxes, axes, series names and colours), and turns the rows held since its last call
 into one chunk per entity: :meth:`EntityWriter.write_poses` the orientations, :meth:`EntityWriter.write_series`
-everything else. No threads, no queue: :mod:`hmcs_daemon.sinks.rerun.output` calls it.
+everything else (of every node, or of the nodes named: a file output writes the nodes in turns). Rows
+are packed into arrays as they come (:class:`_Packed`), so holding a period's rows costs little memory.
+No threads, no queue: :mod:`hmcs_daemon.sinks.rerun.output` calls it.
 
 Entities (paths from :class:`~hmcs_daemon.sinks.rerun.layout.EntityLayout`; ENU world, metres):
 
@@ -195,6 +197,8 @@ class EntityWriter:
             self.held += 1
             if len(pending) >= PACK_ROWS:
                 self._pack(it.node, st)
+                if self.cols.pause is not None:  # as after a chunk: the other threads' turn
+                    self.cols.pause()
 
     def discard(self) -> int:
         """Give up on every row held (counted as not written, per node); returns how many node rows."""

@@ -349,4 +349,3 @@ class StreamOutput:
             rec.disconnect()
         except Exception as err:
             log.warning("Rerun %s: disconnect failed: %s", self.name, err)
-
