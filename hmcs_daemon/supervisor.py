@@ -20,6 +20,9 @@ every node)::
   in passes at least ``read_pass_s`` apart. What one pass read from every link goes to each worker as
   one queue item (a list of ``(node, samples)`` pairs), and the worker hands every output the pass's
   rows in one call (``handle_batch``): one wake-up and one queue operation per pass, not per link or row.
+  With one fusion worker (the default) the I/O thread runs that worker's pipelines itself at the end
+  of each pass (``fuse_in_io``): with the GIL a second thread gives no parallelism, only a wake-up and
+  a hand-over per pass. The worker thread then serves only the links read by their own threads.
   Each link's own thread still opens it, waits out the backoff and reconnects it: opening an
   ``/dev/rfcommN`` can block for seconds while Bluetooth connects, and must hold up no other link.
   Transports without a descriptor (I2C, replay) are read by their link's thread. ``shared_io=False``
@@ -312,6 +315,10 @@ class Supervisor:
         per node). Each node keeps its own bounded queue and drop count whatever the number.
     :param shared_io: read the links that have a file descriptor in one shared I/O thread (see above).
     :param output_queue_size: calls each output's queue holds before the outputs policy applies.
+    :param fuse_in_io: the shared I/O thread fuses its pass's samples itself instead of handing them
+        to the worker thread (each worker's pipelines still run one pass at a time, under the worker's
+        lock); ``None``: when there is one worker. The reader then waits for fusion, which with one
+        worker and the GIL it did anyway; the node queues' bound and drop counts do not apply to it.
     """
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
@@ -322,7 +329,8 @@ class Supervisor:
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
                  fusion_threads: int = _DEFAULTS.fusion_threads, shared_io: bool = _DEFAULTS.shared_io,
-                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S) -> None:
+                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S,
+                 fuse_in_io: bool | None = None) -> None:
         if not (0 <= read_pass_s <= 0.1):
             raise ValueError(f"read_pass_s must be 0..0.1 seconds, got {read_pass_s!r}")
         if queue_size < 1:
@@ -382,6 +390,10 @@ class Supervisor:
             k = i % n_workers
             self._worker_nodes[k].append(node)
             self._work[node] = _NodeWork(node, self.pipelines[node], self.node_health[node], self._worker_queues[k], k)
+        # each worker's pipelines run one pass at a time, in its thread or (fuse_in_io) in the I/O thread
+        self._worker_locks = [threading.Lock() for _ in range(n_workers)]
+        self._worker_live = [set(nodes) for nodes in self._worker_nodes]  # nodes whose stream has not ended
+        self.fuse_in_io = (n_workers == 1) if fuse_in_io is None else bool(fuse_in_io)
         self._readers: list[threading.Thread] = []
         self._workers: list[threading.Thread] = []
         self._shared_io = bool(shared_io)
@@ -660,7 +672,15 @@ class Supervisor:
                 sel.close()
 
     def _flush_pass(self, pending: dict[int, list]) -> None:
-        """Hand a read pass's samples to the workers: one queue item per worker (one wake-up per pass)."""
+        """Hand a read pass's samples to the workers: one queue item per worker (one wake-up per pass),
+        or, with ``fuse_in_io``, fuse them here (the shared I/O thread: no hand-over, no wake-up)."""
+        if self.fuse_in_io:
+            items_of = list(pending.items())
+            pending.clear()  # before fusing: a failure must not hand the same samples on twice
+            for k, items in items_of:
+                with self._worker_locks[k]:
+                    self._fuse_item(items, self._worker_live[k])
+            return
         queues = self._worker_queues
         for k, items in pending.items():
             queues[k].put(items)
@@ -722,9 +742,12 @@ class Supervisor:
     # ------------------------------------------------------------------------------ worker
     def _worker(self, k: int) -> None:
         q = self._worker_queues[k]
-        live = set(self._worker_nodes[k])  # nodes whose stream has not ended
+        lock = self._worker_locks[k]
+        live = self._worker_live[k]  # nodes whose stream has not ended
         while live:
-            self._fuse_item(q.get(), live)
+            item = q.get()
+            with lock:
+                self._fuse_item(item, live)
 
     def _fuse_item(self, item: list, live: set) -> None:
         """One queue item (a read pass's ``(work, samples)`` pairs) through the pipelines and on to

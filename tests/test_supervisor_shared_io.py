@@ -9,6 +9,8 @@ import select
 import threading
 import time
 
+import pytest
+
 from drivers.errors import LinkLostError
 from drivers.transports.base import Transport
 from hmcs_daemon.pipeline import NodePipeline
@@ -165,7 +167,10 @@ class BatchCountingSink(ListSink):
         super().handle_batch(outs)
 
 
-def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call():
+@pytest.mark.parametrize("fuse_in_io", [False, True])
+def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call(fuse_in_io):
+    """A read pass over every link is one item for the worker (handed over, or fused by the I/O
+    thread itself with ``fuse_in_io``) and one call of every output."""
     transports = {f"/dev/p{i}": PipeTransport() for i in range(4)}
     specs, pipes = [], {}
     for url in transports:
@@ -175,7 +180,15 @@ def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call():
     sink = BatchCountingSink()
     # passes far apart, so that every link's frames written between two passes are read in one pass
     sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url: transports[url], watchdog_s=0,
-                     read_pass_s=0.1, rng=random.Random(0))
+                     read_pass_s=0.1, rng=random.Random(0), fuse_in_io=fuse_in_io)
+    fused_items = []
+    fuse_item = sup._fuse_item
+
+    def counting_fuse_item(item, live):
+        fused_items.append((threading.current_thread().name, item))
+        fuse_item(item, live)
+
+    sup._fuse_item = counting_fuse_item
     queue = sup._worker_queues[0]
     put = queue.put
     queue_put_calls = []
@@ -202,6 +215,11 @@ def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call():
     # the 12 samples came in passes; each pass is one queue item holding every link's samples of it
     # (a per-link hand-over would make one item per link read), and one output call per item
     sample_items = [it for it in queue_put_calls if all(isinstance(b, list) for _, b in it)]
+    if fuse_in_io:  # nothing handed over: the I/O thread fused every pass itself
+        assert sample_items == []
+        fused = [(thread, it) for thread, it in fused_items if all(isinstance(b, list) for _, b in it)]
+        assert {thread for thread, _ in fused} == {"hmcs-io"}
+        sample_items = [it for _, it in fused]
     assert sum(len(b) for it in sample_items for _, b in it) == 12
     assert max(len(it) for it in sample_items) >= 2
     assert sum(sink.batches) == 12 and len(sink.batches) == len(sample_items)
