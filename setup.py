@@ -1,4 +1,5 @@
-"""Build the optional compiled accelerators (the AHF step, the CSV columns of ``hmcs fuse``);
+"""Build the optional compiled accelerators (the AHF step, the CSV columns of ``hmcs fuse``, the node
+frame decoder's byte loop);
 everything else is in pyproject.toml.
 
 The extension is optional: without a C compiler the install still succeeds and the filter runs its
@@ -8,6 +9,13 @@ pure-Python reference implementation (``hmcs_daemon.fusion.accel.available()`` t
 import sys
 
 from setuptools import Extension, setup
+
+try:  # the node-frame decoder makes numpy arrays; without numpy's headers it is not built (Python decodes)
+    import numpy
+
+    _NUMPY_INCLUDE = [numpy.get_include()]
+except ImportError:
+    _NUMPY_INCLUDE = None
 
 # no fused multiply-add: the compiled step must round exactly like the Python reference
 _ARGS = [] if sys.platform == "win32" else ["-O2", "-ffp-contract=off", "-fno-fast-math"]
@@ -27,5 +35,14 @@ setup(
             extra_compile_args=_ARGS,
             optional=True,
         ),
-    ]
+    ] + ([] if _NUMPY_INCLUDE is None else [
+        # the node frame decoder's byte loop (drivers/formats/node_frame.py is its twin)
+        Extension(
+            "drivers.formats._node_frame_accel",
+            sources=["drivers/formats/_node_frame_accel.c"],
+            include_dirs=_NUMPY_INCLUDE,
+            extra_compile_args=_ARGS,
+            optional=True,
+        ),
+    ])
 )

@@ -12,10 +12,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.chips import hmc5883l, mpu6050
-from drivers.formats import create_decoder
+from drivers.formats import create_decoder, node_frame
 from drivers.formats.node_frame import (FLAG_FIFO_OVERFLOW, FLAG_MAG_FRESH, FLAG_MAG_OVERFLOW, FLAG_MAG_QMC,
                                         IMU_FRAME_SIZE, NodeFrameDecoder, crc16_ccitt_false, encode_imu_frame,
                                         pack_fs)
+
+
+@pytest.fixture(autouse=True, params=["compiled", "python"])
+def implementation(request, monkeypatch):
+    """Every test runs over both byte loops: the compiled one (when built) and the Python reference."""
+    if request.param == "python":
+        monkeypatch.setattr(node_frame, "_node_frame_accel", None)
+    elif not node_frame.compiled():
+        pytest.skip("the compiled node-frame decoder is not built")
+    return request.param
 
 
 def make_frames(n: int, seed: int = 1, node_id: int = 7, seq0: int = 0, t0_us: int = 0) -> list[bytes]:
@@ -264,7 +274,7 @@ def test_buffer_is_bounded():
     dec = NodeFrameDecoder()
     for k in range(200):
         dec.feed(b"\xa5\x5a\x11\x60" + bytes(50), 0.0)
-        assert len(dec._buf) < 13 + 96
+        assert dec.buffered < 13 + 96
     assert dec.stats.frames == 0
 
 
@@ -300,7 +310,7 @@ def test_fuzz_random_bytes_never_yield_a_frame():
 def test_fuzz_property_never_raises(data):
     dec = NodeFrameDecoder()
     assert dec.feed(data, 0.0) == []
-    assert dec.stats.bytes_discarded + len(dec._buf) == len(data)
+    assert dec.stats.bytes_discarded + dec.buffered == len(data)
 
 
 def test_protocol_doc_example_frame():

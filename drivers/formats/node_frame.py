@@ -20,7 +20,10 @@ carrying a QMC5883L clone sets flag b3 and writes that chip's X, Y, Z (little-en
 0x00..0x05) into the same X, Z, Y big-endian slots; bits [5:4] of the full-scale byte then hold the
 QMC5883L CTRL1 RNG field (0 = +-2 G at 12000 LSB/G, 1 = +-8 G at 3000 LSB/G) and bit 6 is 0.
 
-:class:`NodeFrameDecoder` is the streaming decoder (resynchronisation rules in ``docs/protocol.md``).
+:class:`NodeFrameDecoder` is the streaming decoder (resynchronisation rules in ``docs/protocol.md``). Its
+byte loop has an optional compiled twin (``_node_frame_accel.c``, built by ``setup.py``; :func:`compiled`
+says whether it is there), which decodes a whole chunk in one call and gives the same samples and
+counters; the Python code here is the reference.
 """
 
 from __future__ import annotations
@@ -35,6 +38,11 @@ from drivers.axes import AxisRemap
 from drivers.chips import hmc5883l, mpu6050, qmc5883l
 from drivers.formats.base import StreamDecoder, board_and_mag_remaps
 from drivers.sample import Sample
+
+try:
+    from drivers.formats import _node_frame_accel  # type: ignore[attr-defined]
+except ImportError:  # not built (no C compiler, or numpy's headers): the Python byte loop decodes
+    _node_frame_accel = None
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +63,11 @@ FLAG_MAG_QMC = 0x08
 _HEADER = struct.Struct("<2sBBBHI")
 _MPU = struct.Struct(">7h")
 _HMC = struct.Struct(">3h")
+
+
+def compiled() -> bool:
+    """True when the compiled byte loop is built (decoders use it unless told ``compiled=False``)."""
+    return _node_frame_accel is not None
 
 
 def crc16_ccitt_false(data: bytes, crc: int = 0xFFFF) -> int:
@@ -158,13 +171,15 @@ class NodeFrameDecoder(StreamDecoder):
     :param max_payload: longest payload accepted, bytes.
     :param node_mag_remaps: node id -> that node's own magnetometer remap (``None``: identity), for a
         link that carries several nodes mounted differently; nodes not in it take ``mag_remap``.
+    :param compiled: decode with the compiled byte loop (the same samples and counters, several times
+        cheaper per frame); ``None``: when it is built (:func:`compiled`), ``False``: the Python reference.
     """
 
     name = "hmcs"
 
     def __init__(self, node_id: int | None = None, mag_remap: AxisRemap | str | None = None,
                  remap: AxisRemap | str | None = None, max_payload: int = MAX_PAYLOAD,
-                 node_mag_remaps: dict | None = None) -> None:
+                 node_mag_remaps: dict | None = None, compiled: bool | None = None) -> None:
         super().__init__()
         if node_id is not None and not (isinstance(node_id, int) and 0 <= node_id <= 255):
             raise ValueError(f"node_id must be 0..255 or None, got {node_id!r}")
@@ -183,6 +198,32 @@ class NodeFrameDecoder(StreamDecoder):
         self._nodes: dict[int, _NodeState] = {}
         self._scales: dict[int, tuple[float, float, float | None]] = {}
         self._warned_ids: set[int] = set()
+        if compiled is None:
+            compiled = _node_frame_accel is not None
+        elif compiled and _node_frame_accel is None:
+            raise ValueError("the compiled node-frame decoder is not built (python3 setup.py build_ext --inplace)")
+        self._core = None
+        if compiled:
+            def as_args(r):
+                return None if r is None else (tuple(r.perm), tuple(float(x) for x in r.signs))
+
+            self._core = core = _node_frame_accel.Core(
+                self._stats, Sample, frame_scales, self._warn_foreign, -1 if node_id is None else node_id,
+                max_payload, _TEMP_SCALE, _TEMP_OFFSET, as_args(self._board), as_args(self._mag),
+                {nid: as_args(r) for nid, r in self._node_mag.items()} or None)
+            # the instance's feed, flush and reset are the compiled ones (no Python frame per call)
+            self.feed = core.feed
+            self.flush = core.flush
+            self.reset = core.reset
+
+    @property
+    def buffered(self) -> int:
+        """Bytes held until the rest of their frame comes (at most ``13 + max_payload`` between calls)."""
+        return self._core.buffered if self._core is not None else len(self._buf)
+
+    def _warn_foreign(self, node: int) -> None:
+        log.warning("frames from node id %d where node id %d was expected (device bound to the "
+                    "wrong port?); dropping them", node, self.node_id)
 
     def reset(self) -> None:
         self._buf.clear()
@@ -271,8 +312,7 @@ class NodeFrameDecoder(StreamDecoder):
             stats.other += 1
             if node not in self._warned_ids:
                 self._warned_ids.add(node)
-                log.warning("frames from node id %d where node id %d was expected (device bound to the "
-                            "wrong port?); dropping them", node, self.node_id)
+                self._warn_foreign(node)
             return None
         st = self._nodes.get(node)
         if st is None:
