@@ -118,50 +118,84 @@ class NodePipeline:
 
     def process(self, sample: Sample) -> NodeOutput | None:
         """Fuse one sample; returns its output, or ``None`` when the sample was dropped as stale."""
+        outs: list[NodeOutput] = []
+        self.process_batch((sample,), outs)
+        return outs[0] if outs else None
+
+    def process_batch(self, samples, outs: list, link_counters: dict | None = None,
+                      on_error: Callable[[Sample], None] | None = None) -> None:
+        """Fuse ``samples`` in order, appending their outputs to ``outs`` (stale samples give none): the
+        same as :meth:`process` on each, in one loop (the daemon calls it once per node and read pass).
+
+        :param link_counters: entries added to every output's counters after the pipeline's own (the
+            link's health, as the supervisor reports it).
+        :param on_error: called (inside the ``except`` block) with a sample whose processing raised,
+            and the next sample is processed; ``None``: the exception propagates.
+        """
         c = self.counters
-        c["samples"] += 1
-        if sample.flags & HOST_TIME:
-            self._time_from_arrivals(sample)
-        dt = self._time_step(sample)
-        if dt is not None and dt <= 0.0:
-            c["stale"] += 1
-            self._count_seq(sample.seq)  # received: not lost
-            return None
-        seq = sample.seq
-        prev_seq = self._prev_seq
-        if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
-            self._count_seq(seq)
-        self._prev_seq = seq
-        t_dev, t_host = sample.t_dev, sample.t_host
-        self._prev_t_dev = t_dev
-        if isfinite(t_host):
-            self._prev_t_host = t_host
-        t_mapped = self.clock.update(t_dev, t_host)
-        s = self.corrector(sample) if self.corrector is not None else sample
+        update = self.clock.update
+        corrector = self.corrector
         bt = self.bias_tracker
-        if bt is not None:
-            bias = bt.update(s.gyr, s.acc, s.mag)
-            s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags, s.extra)
-        # the device time expressed on the host clock, for sinks that align nodes in host time
-        s.extra["t_host_mapped"] = t_mapped
-        q_sensor = self.filter.update(s.gyr, s.acc, s.mag, dt)
+        filt = self.filter  # its update is looked up per sample: a filter may rebind it when reset
         sa = self.startup_aligner
-        if sa is not None and self.aligner is None:
-            found = sa.feed(s.t_dev, q_sensor)
-            if found is not None:
-                self.aligner = found.apply
-        q_segment = self.aligner(q_sensor) if self.aligner is not None else q_sensor
-        c["outputs"] += 1
-        counters = dict(c)
-        counters["reinit"] = int(self._pending_reinit)
-        counters["aligned"] = int(sa is None or self.aligner is not None)
-        if bt is not None:
-            counters["bias_valid"] = int(bt.valid)
-        self._pending_reinit = False
-        # the Euler angles and the filter's internal values are built only when an output reads them
-        return NodeOutput(self.name, self.segment, s, np.asarray(q_sensor, dtype=float),
-                          np.asarray(q_segment, dtype=float), None, self.filter.internals_snapshot(), counters,
-                          sample.t_host)
+        name, segment = self.name, self.segment
+        append = outs.append
+        asarray = np.asarray
+        for sample in samples:
+            try:
+                c["samples"] += 1
+                if sample.flags & HOST_TIME:
+                    self._time_from_arrivals(sample)
+                # the time step (_time_step written out: this runs for every sample)
+                prev = self._prev_t_dev
+                if prev != prev:  # NaN: the first sample after a (re)start
+                    dt = None
+                else:
+                    dt = self._time_step(sample)
+                    if dt is not None and dt <= 0.0:
+                        c["stale"] += 1
+                        self._count_seq(sample.seq)  # received: not lost
+                        continue
+                seq = sample.seq
+                prev_seq = self._prev_seq
+                if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
+                    self._count_seq(seq)
+                self._prev_seq = seq
+                t_dev, t_host = sample.t_dev, sample.t_host
+                self._prev_t_dev = t_dev
+                if isfinite(t_host):
+                    self._prev_t_host = t_host
+                t_mapped = update(t_dev, t_host)
+                s = corrector(sample) if corrector is not None else sample
+                if bt is not None:
+                    bias = bt.update(s.gyr, s.acc, s.mag)
+                    s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags,
+                               s.extra)
+                # the device time expressed on the host clock, for sinks that align nodes in host time
+                s.extra["t_host_mapped"] = t_mapped
+                q_sensor = filt.update(s.gyr, s.acc, s.mag, dt)
+                if sa is not None and self.aligner is None:
+                    found = sa.feed(s.t_dev, q_sensor)
+                    if found is not None:
+                        self.aligner = found.apply
+                aligner = self.aligner
+                q_segment = aligner(q_sensor) if aligner is not None else q_sensor
+                c["outputs"] += 1
+                counters = dict(c)
+                counters["reinit"] = int(self._pending_reinit)
+                counters["aligned"] = int(sa is None or aligner is not None)
+                if bt is not None:
+                    counters["bias_valid"] = int(bt.valid)
+                if link_counters is not None:
+                    counters.update(link_counters)
+                self._pending_reinit = False
+                # the Euler angles and the filter's internal values are built only when an output reads them
+                append(NodeOutput(name, segment, s, asarray(q_sensor, dtype=float), asarray(q_segment, dtype=float),
+                                  None, filt.internals_snapshot(), counters, sample.t_host))
+            except Exception:
+                if on_error is None:
+                    raise
+                on_error(sample)
 
     def _time_from_arrivals(self, sample: Sample) -> None:
         """Replace the arrival time in ``sample.t_dev`` with the node's arrival clock."""

@@ -781,7 +781,6 @@ class Supervisor:
     def _fuse(self, w: _NodeWork, batch: list[Sample], outs: list) -> None:
         """A node's samples of one pass through its pipeline; their outputs are appended to ``outs``."""
         nh = w.nh
-        process = w.pipe.process
         # the link's health goes with the node's own counters to the sinks (Rerun plots them)
         lh = nh.link
         link = {"drops": nh.drops, "reconnects": lh.reconnects, "watchdog_trips": lh.watchdog_trips}
@@ -790,17 +789,13 @@ class Supervisor:
             ds = dec.stats
             link["crc_errors"] = ds.crc_errors
             link["resyncs"] = ds.resyncs
-        for item in batch:
-            try:
-                out = process(item)
-            except Exception:
-                nh.pipeline_errors += 1
-                if nh.pipeline_errors == 1:
-                    log.exception("%s: pipeline failed on a sample", w.name)
-                continue
-            if out is not None:
-                out.counters.update(link)
-                outs.append(out)
+
+        def failed(sample: Sample) -> None:  # called in the except block: the traceback is logged
+            nh.pipeline_errors += 1
+            if nh.pipeline_errors == 1:
+                log.exception("%s: pipeline failed on a sample", w.name)
+
+        w.pipe.process_batch(batch, outs, link, failed)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
