@@ -48,6 +48,7 @@ every node)::
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import queue
@@ -77,6 +78,32 @@ _DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon
 READ_PASS_S = _DEFAULTS.read_pass_s
 #: seconds between two looks of the shared I/O thread at its links' watchdogs (a fraction of watchdog_s)
 WATCH_EVERY_S = 0.1
+#: the cyclic garbage collector's first threshold while a supervisor runs (Python's default is 700). The
+#: per-sample objects hold no reference cycles (their reference counts free them), yet with the default
+#: the collector ran about 25 times a second at 100 nodes, and its older generations, which also scan
+#: every object of the start-up, held the I/O thread for up to tens of milliseconds (the p99 latency of
+#: 100 nodes was 200-370 ms from that alone). The start-up's objects are frozen (``gc.freeze``) as well.
+GC_THRESHOLD0 = 10_000
+_gc_lock = threading.Lock()
+_gc_state: dict = {"users": 0, "saved": None}
+
+
+def _gc_running(on: bool) -> None:
+    """Tune the garbage collector for a running supervisor (``on``), or undo that when the last one stops."""
+    with _gc_lock:
+        if on:
+            _gc_state["users"] += 1
+            if _gc_state["users"] == 1:
+                saved = gc.get_threshold()
+                _gc_state["saved"] = saved
+                gc.freeze()  # the start-up's objects: never scanned again while running
+                gc.set_threshold(max(saved[0], GC_THRESHOLD0), *saved[1:])
+        else:
+            _gc_state["users"] -= 1
+            if _gc_state["users"] == 0 and _gc_state["saved"] is not None:
+                gc.set_threshold(*_gc_state["saved"])
+                gc.unfreeze()
+                _gc_state["saved"] = None
 
 
 class _Link:
@@ -315,6 +342,8 @@ class Supervisor:
         per node). Each node keeps its own bounded queue and drop count whatever the number.
     :param shared_io: read the links that have a file descriptor in one shared I/O thread (see above).
     :param output_queue_size: calls each output's queue holds before the outputs policy applies.
+    :param tune_gc: while running, freeze the start-up's objects out of the cyclic garbage collector
+        and run it less often (:data:`GC_THRESHOLD0`); undone when the last such supervisor stops.
     :param fuse_in_io: the shared I/O thread fuses its pass's samples itself instead of handing them
         to the worker thread (each worker's pipelines still run one pass at a time, under the worker's
         lock); ``None``: when there is one worker. The reader then waits for fusion, which with one
@@ -330,7 +359,7 @@ class Supervisor:
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
                  fusion_threads: int = _DEFAULTS.fusion_threads, shared_io: bool = _DEFAULTS.shared_io,
                  output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S,
-                 fuse_in_io: bool | None = None) -> None:
+                 fuse_in_io: bool | None = None, tune_gc: bool = True) -> None:
         if not (0 <= read_pass_s <= 0.1):
             raise ValueError(f"read_pass_s must be 0..0.1 seconds, got {read_pass_s!r}")
         if queue_size < 1:
@@ -404,10 +433,15 @@ class Supervisor:
         self.output_queue_size = int(output_queue_size)
         self.outputs: list[SinkOutput] = []  # made in start(): each output's thread and queue
         self._recorder_out: OutputRunner | None = None
+        self.tune_gc = bool(tune_gc)
+        self._gc_tuned = False
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Start every output's thread, every worker, then every reader."""
+        if self.tune_gc and not self._gc_tuned:
+            _gc_running(True)
+            self._gc_tuned = True
         self.outputs = [SinkOutput(sink, replay=self.lossless, queue_size=self.output_queue_size)
                         for sink in self.sinks]
         if self.recorder is not None:
@@ -467,6 +501,9 @@ class Supervisor:
                     sink.close()
                 except Exception:
                     log.exception("closing %s failed", sink.name)
+        if self._gc_tuned:
+            self._gc_tuned = False
+            _gc_running(False)
 
     def __enter__(self) -> "Supervisor":
         self.start()

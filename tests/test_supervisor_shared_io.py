@@ -225,3 +225,27 @@ def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call(fuse_in
     assert sum(sink.batches) == 12 and len(sink.batches) == len(sample_items)
     for name in sup.node_health:
         assert [o.sample.seq for o in sink.outputs if o.node == name] == [0, 1, 2], name
+
+
+def test_a_running_supervisor_runs_the_garbage_collector_less_often_and_restores_it():
+    import gc
+
+    from hmcs_daemon import supervisor as sv
+
+    before = gc.get_threshold()
+    t = PipeTransport()
+    spec = LinkSpec(name="a", url="/dev/a", format="hmcs", nodes={None: "a"})
+    sups = [Supervisor([spec], {"a": NodePipeline("a", RecordingFilter())}, [], transport_factory=lambda url: t,
+                       watchdog_s=0) for _ in range(2)]
+    sups[0].start()
+    assert gc.get_threshold()[0] == max(before[0], sv.GC_THRESHOLD0) and gc.get_freeze_count() > 0
+    sups[1].start()
+    sups[0].stop()  # another one still runs: still tuned
+    assert gc.get_threshold()[0] == max(before[0], sv.GC_THRESHOLD0)
+    sups[1].stop()
+    assert gc.get_threshold() == before and gc.get_freeze_count() == 0
+    untuned = Supervisor([spec], {"a": NodePipeline("a", RecordingFilter())}, [], transport_factory=lambda url: t,
+                         watchdog_s=0, tune_gc=False)
+    untuned.start()
+    assert gc.get_threshold() == before
+    untuned.stop()
