@@ -139,6 +139,7 @@ class NodePipeline:
         filt = self.filter  # its update is looked up per sample: a filter may rebind it when reset
         sa = self.startup_aligner
         name, segment = self.name, self.segment
+        gap_reset_s, silence_reset_s = self.gap_reset_s, self.silence_reset_s
         append = outs.append
         asarray = np.asarray
         for sample in samples:
@@ -146,16 +147,19 @@ class NodePipeline:
                 c["samples"] += 1
                 if sample.flags & HOST_TIME:
                     self._time_from_arrivals(sample)
-                # the time step (_time_step written out: this runs for every sample)
+                # the time step (_time_step's common case written out: this runs for every sample)
                 prev = self._prev_t_dev
                 if prev != prev:  # NaN: the first sample after a (re)start
                     dt = None
                 else:
-                    dt = self._time_step(sample)
-                    if dt is not None and dt <= 0.0:
-                        c["stale"] += 1
-                        self._count_seq(sample.seq)  # received: not lost
-                        continue
+                    dt = sample.t_dev - prev
+                    gap = sample.t_host - self._prev_t_host
+                    if not (0.0 < dt <= gap_reset_s) or gap > silence_reset_s:
+                        dt = self._time_step(sample)  # stale, a long gap, a step back or a silence
+                        if dt is not None and dt <= 0.0:
+                            c["stale"] += 1
+                            self._count_seq(sample.seq)  # received: not lost
+                            continue
                 seq = sample.seq
                 prev_seq = self._prev_seq
                 if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
@@ -179,7 +183,10 @@ class NodePipeline:
                     if found is not None:
                         self.aligner = found.apply
                 aligner = self.aligner
-                q_segment = aligner(q_sensor) if aligner is not None else q_sensor
+                q_segment = asarray(aligner(q_sensor), dtype=float) if aligner is not None else None
+                q_sensor = asarray(q_sensor, dtype=float)
+                if q_segment is None:
+                    q_segment = q_sensor
                 c["outputs"] += 1
                 counters = dict(c)
                 counters["reinit"] = int(self._pending_reinit)
@@ -190,8 +197,8 @@ class NodePipeline:
                     counters.update(link_counters)
                 self._pending_reinit = False
                 # the Euler angles and the filter's internal values are built only when an output reads them
-                append(NodeOutput(name, segment, s, asarray(q_sensor, dtype=float), asarray(q_segment, dtype=float),
-                                  None, filt.internals_snapshot(), counters, sample.t_host))
+                append(NodeOutput(name, segment, s, q_sensor, q_segment, None, filt.internals_snapshot(), counters,
+                                  sample.t_host))
             except Exception:
                 if on_error is None:
                     raise
