@@ -238,3 +238,59 @@ def test_outputs_compute_their_euler_angles_and_internals_when_read():
                 assert got[k] is None, k
             else:
                 np.testing.assert_array_equal(got[k], v, err_msg=k)
+
+
+def _stream() -> list[Sample]:
+    """Samples with a lost frame, a stale repeat, a long gap, a step back and a silence in arrivals."""
+    out, t, th, seq = [], 1.0, 100.0, 0
+    for k in range(120):
+        if k == 20:
+            seq += 2  # two frames lost
+        if k == 40:
+            t += 2.0  # a gap longer than gap_reset_s
+        if k == 60:
+            t -= 5.0  # the device restarted
+        if k == 80:
+            th += 10.0  # the link fell silent
+        out.append(sample(seq & 0xFFFF, t, th))
+        if k == 30:
+            out.append(sample(seq & 0xFFFF, t, th))  # stale: the same device time again
+        seq, t, th = seq + 1, t + 0.01, th + 0.01
+    return out
+
+
+def _fields(o) -> tuple:
+    return (o.node, o.sample.seq, o.sample.t_dev, o.q_sensor.tobytes(), o.q_segment.tobytes(),
+            sorted(o.counters.items()), sorted(o.sample.extra.items()), o.t_arrival)
+
+
+def test_a_batch_gives_what_one_sample_at_a_time_gives():
+    one = NodePipeline("n", RecordingFilter())
+    by_one = [o for o in map(one.process, _stream()) if o is not None]
+    batched = NodePipeline("n", RecordingFilter())
+    outs: list = []
+    stream = _stream()
+    for i in range(0, len(stream), 7):  # passes of several samples, split anywhere
+        batched.process_batch(stream[i:i + 7], outs)
+    assert [_fields(o) for o in outs] == [_fields(o) for o in by_one]
+    assert batched.counters == one.counters and one.counters["stale"] == 1 and one.counters["reinits"] >= 3
+    assert [c[3] for c in batched.filter.calls] == [c[3] for c in one.filter.calls]
+
+
+def test_a_batch_adds_the_link_counters_and_goes_on_after_a_failed_sample():
+    class FailingOnce(RecordingFilter):
+        def update(self, gyr, acc, mag=None, dt=None):
+            if len(self.calls) == 2:
+                self.calls.append(None)
+                raise RuntimeError("bad sample")
+            return super().update(gyr, acc, mag, dt)
+
+    pipe = NodePipeline("n", FailingOnce())
+    failed: list = []
+    outs: list = []
+    pipe.process_batch([sample(k, 1.0 + 0.01 * k, 100.0 + 0.01 * k) for k in range(5)], outs,
+                       {"drops": 3, "crc_errors": 1}, failed.append)
+    assert [o.sample.seq for o in outs] == [0, 1, 3, 4] and [s.seq for s in failed] == [2]
+    assert list(outs[0].counters)[-2:] == ["drops", "crc_errors"] and outs[0].counters["drops"] == 3
+    with pytest.raises(RuntimeError):  # without on_error the exception propagates
+        NodePipeline("m", FailingOnce()).process_batch([sample(k, 1.0 + 0.01 * k) for k in range(3)], [])
