@@ -19,7 +19,8 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
 - frames: sent by the nodes, fused, and lost (sequence gaps, queue drops, CRC errors, frames a node
   could not write because the reader lagged); rows the Rerun output did not write.
 - CPU: user+system time of this process from /proc over the measured wall time, as a share of one
-  core, and per thread (threads Python did not start, Rerun's own, are "native").
+  core, and per thread (threads Python did not start, Rerun's own, are "native"; with one fusion
+  worker, the default, the fusion is in the ``hmcs-io`` line: that thread fuses its passes itself).
 - latency from a frame's arrival (when the read that completed it returned) to "handed to sinks"
   (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
   orientation returned: at most the output's period later, 1 s for a file, 50 ms for a live view).

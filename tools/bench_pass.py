@@ -4,8 +4,9 @@
 
 Builds the supervisor of ``--nodes`` AHF nodes as ``hmcs run`` does and plays recorded frames through
 exactly the code a live run uses after each read, on one thread: ``_Link.chunk`` (decode, route into
-the pass buffer), then ``Supervisor._fuse_item`` (every pipeline, the outputs' hand-over), pass after
-pass (each link has a chunk of 1-5 frames in a pass with probability ``--share``). No system calls, no
+the pass buffer), then ``Supervisor._fuse_item`` (every pipeline, the outputs' hand-over; with one
+fusion worker the shared I/O thread does this itself at the end of each pass), pass after pass (each
+link has a chunk of 1-5 frames in a pass with probability ``--share``). No system calls, no
 thread wake-ups: what it prints is the floor under the CPU that ``tools/bench_load.py`` measures with
 real ptys and threads (those add the reads, the waits and cold caches between passes). CPU time is
 this process's (``time.process_time``); the load average is printed beside it.
