@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 12
+#define LAYOUT_VERSION 14
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -28,7 +28,9 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX,
+    /* 55-59: the heading side's (issue 9, second part) */
+    P_START_MEAN = 60, N_PARAMS
 };
 
 enum {
@@ -37,7 +39,9 @@ enum {
     S_AE = 26, S_AE_INIT = 29, S_REST_SEEN = 30, S_AE2 = 31,
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
-    S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP, N_STATE
+    S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
+    /* 55-59: the heading side's (issue 9, second part) */
+    S_START_T = 60, S_START_W = 61, S_START_E = 62, N_STATE
 };
 
 enum {
@@ -626,9 +630,16 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
             if (S[S_AE_INIT] == 0.0) {
                 for (i = 0; i < 3; i++) { S[S_AE + i] = e[i]; S[S_AE2 + i] = e[i]; }
                 S[S_AE_INIT] = 1.0;
+                S[S_START_T] = x->dt;
             } else {
                 /* two first-order stages of acc_tau / 2 each */
                 double k2 = 2.0 * x->dt / P[P_ACC_TAU];
+                if (cont && P[P_START_MEAN] != 0.0 && S[S_START_T] < P[P_ACC_TAU]) {
+                    /* until acc_tau of readings are in it, the mean of all of them (VQF's filter start) */
+                    double t = S[S_START_T] + x->dt;
+                    S[S_START_T] = t;
+                    k2 = dmax(k2, x->dt / t);
+                }
                 k2 = k2 < 1.0 ? k2 : 1.0;
                 for (i = 0; i < 3; i++) S[S_AE + i] += k2 * (e[i] - S[S_AE + i]);
                 for (i = 0; i < 3; i++) S[S_AE2 + i] += k2 * (S[S_AE + i] - S[S_AE2 + i]);
@@ -778,6 +789,14 @@ static inline void stage_direction(const double *P, double *S, struct step_value
 }
 
 /* recovery level (continuous mode): a persistent state error or a saturated gyroscope raises it */
+/* start-up (continuous, start_mean): how much of the inclination is still to be taken from the mean
+   of the readings; ahf._start_fraction */
+static double start_fraction(const double *P, const double *S)
+{
+    if (P[P_START_MEAN] == 0.0 || P[P_ACC_TAU] <= 0.0 || S[S_AE_INIT] == 0.0) return 0.0;
+    return 1.0 - smooth(S[S_START_T], 0.5 * P[P_ACC_TAU], P[P_ACC_TAU]);
+}
+
 static inline void stage_recovery_level(const double *P, double *S, struct step_values *x)
 {
     double hi = P[P_RECOVERY_ANGLE], lo = hi / 3.0, b, fr = 0.0, w_raw = x->w_raw;
@@ -893,6 +912,85 @@ static inline void stage_correction_flags(const double *P, double *S, struct ste
 }
 
 /* fused update (eqs. 19-20), and the earth-frame low-passes turned with the correction */
+/* start-up alignment (continuous, start_mean): an inclination off the mean vertical turned toward it
+   by the start-up fraction, the heading toward the field's north at the low-pass's gain, the dip
+   reference averaged against that vertical by the largest disagreement seen; ahf._stage_start_align */
+static inline void stage_start_align(const double *P, double *S, struct step_values *x)
+{
+    double f = start_fraction(P, S), q[4], l[3], fa[3], n, cx, cy, cz, sn, a, sa, h, k, rw, rx, ry, rz;
+    double qw, qx, qy, qz, nw, nx, ny, nz, C[4], o[3], hi, lo;
+    const double *mh;
+    if (f <= 0.0 || !x->have_lpv) return;
+    l[0] = x->lpv[0]; l[1] = x->lpv[1]; l[2] = x->lpv[2];
+    if (x->w_raw > 0.0 && x->fa_ah >= 0.0) {
+        double wr = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]));
+        if (wr > 0.0) {
+            const double *ah = x->ah;
+            l[0] = l[0] + wr * (ah[0] - l[0]); l[1] = l[1] + wr * (ah[1] - l[1]); l[2] = l[2] + wr * (ah[2] - l[2]);
+            n = sqrt(l[0] * l[0] + l[1] * l[1] + l[2] * l[2]);
+            if (!(n > TINY)) return;
+            l[0] = l[0] / n; l[1] = l[1] / n; l[2] = l[2] / n;
+        }
+    }
+    hi = P[P_RECOVERY_ANGLE];
+    lo = hi / 3.0;
+    q[0] = S[S_Q]; q[1] = S[S_Q + 1]; q[2] = S[S_Q + 2]; q[3] = S[S_Q + 3];
+    qw = q[0]; qx = q[1]; qy = q[2]; qz = q[3];
+    nw = qw; nx = qx; ny = qy; nz = qz;
+    predict(q, UP, fa);
+    cx = l[1] * fa[2] - l[2] * fa[1]; cy = l[2] * fa[0] - l[0] * fa[2]; cz = l[0] * fa[1] - l[1] * fa[0];
+    sn = sqrt(cx * cx + cy * cy + cz * cz);
+    a = atan2(sn, l[0] * fa[0] + l[1] * fa[1] + l[2] * fa[2]);
+    sa = smooth(a, lo, hi);
+    if (sa > S[S_START_E]) S[S_START_E] = sa;
+    mh = x->mag_use ? x->mh : NULL;
+    if (mh && !x->fixed_ref) {
+        double w = S[S_START_E] * f * smooth(S[S_START_T], 0.0, 0.5 * P[P_ACC_TAU]) * x->dt;
+        if (w > 0.0) {
+            S[S_START_W] += w;
+            S[S_REF_UP] += (w / S[S_START_W]) * (l[0] * mh[0] + l[1] * mh[1] + l[2] * mh[2] - S[S_REF_UP]);
+        }
+    }
+    if (sn > 1e-12 && sa > 0.0) {
+        h = 0.5 * f * sa * a;
+        k = sin(h) / sn;
+        rw = cos(h); rx = cx * k; ry = cy * k; rz = cz * k;
+        nw = qw * rw - qx * rx - qy * ry - qz * rz;
+        nx = qw * rx + qx * rw + qy * rz - qz * ry;
+        ny = qw * ry - qx * rz + qy * rw + qz * rx;
+        nz = qw * rz + qx * ry - qy * rx + qz * rw;
+    }
+    if (mh) {
+        double nq[4], e[3];
+        nq[0] = nw; nq[1] = nx; nq[2] = ny; nq[3] = nz;
+        rotate(nq, mh, e);
+        if (e[0] * e[0] + e[1] * e[1] > 1e-12) {
+            a = atan2(e[0], e[1]);
+            sa = smooth(fabs(a), lo, hi);
+            if (sa > 0.0) {
+                double t0, t1, t2, t3;
+                h = 0.5 * f * sa * dmin(1.0, dmax(2.0 * x->dt / P[P_ACC_TAU], x->dt / S[S_START_T])) * a;
+                rw = cos(h); rz = sin(h);
+                t0 = rw * nw - rz * nz; t1 = rw * nx - rz * ny; t2 = rw * ny + rz * nx; t3 = rw * nz + rz * nw;
+                nw = t0; nx = t1; ny = t2; nz = t3;
+            }
+        }
+    }
+    if (nw == qw && nx == qx && ny == qy && nz == qz) return;
+    n = sqrt(nw * nw + nx * nx + ny * ny + nz * nz);
+    nw = nw / n; nx = nx / n; ny = ny / n; nz = nz / n;
+    S[S_Q] = nw; S[S_Q + 1] = nx; S[S_Q + 2] = ny; S[S_Q + 3] = nz;
+    C[0] = nw * qw + nx * qx + ny * qy + nz * qz;
+    C[1] = -nw * qx + nx * qw - ny * qz + nz * qy;
+    C[2] = -nw * qy + nx * qz + ny * qw - nz * qx;
+    C[3] = -nw * qz - nx * qy + ny * qx + nz * qw;
+    rotate(C, S + S_AE, o); S[S_AE] = o[0]; S[S_AE + 1] = o[1]; S[S_AE + 2] = o[2];
+    rotate(C, S + S_AE2, o); S[S_AE2] = o[0]; S[S_AE2 + 1] = o[1]; S[S_AE2 + 2] = o[2];
+    if (S[S_MAG_E_INIT] != 0.0) {
+        rotate(C, S + S_MAG_E, o); S[S_MAG_E] = o[0]; S[S_MAG_E + 1] = o[1]; S[S_MAG_E + 2] = o[2];
+    }
+}
+
 static inline void stage_integrate(const double *P, double *S, struct step_values *x)
 {
     double qw = x->q[0], qx = x->q[1], qy = x->q[2], qz = x->q[3], dt = x->dt;
@@ -1018,6 +1116,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     }
     stage_integrate(P, S, &x);
     if (x.cont) {
+        stage_start_align(P, S, &x);
         stage_correction_bias_continuous(P, S, &x);
     } else {
         stage_correction_bias_flags(P, S, &x);

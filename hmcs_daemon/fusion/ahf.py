@@ -51,7 +51,9 @@ P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
 P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
-N_PARAMS = 55
+# 55-59: the heading side's (issue 9, second part)
+P_START_MEAN = 60
+N_PARAMS = 61
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -75,7 +77,11 @@ S_CLIP = 49  # 49..51 per gyroscope axis: evidence of a reading held at a clippe
 S_GYR_MAX = 52  # largest gyroscope component magnitude seen, rad/s (continuous)
 S_MAG_INCONS = 53  # low-pass of the field's normalised inconsistency with the rotation
 S_RATE2_LP = 54  # low-pass of the squared bias-corrected rate, rad^2/s^2
-N_STATE = 55
+# 55-59: the heading side's (issue 9, second part)
+S_START_T = 60  # time the earth-frame accelerometer low-pass has averaged since its first reading, s
+S_START_W = 61  # start-up: the weight (s) of the samples the dip reference was averaged over
+S_START_E = 62  # start-up: the largest disagreement of the estimate with the mean vertical (0..1)
+N_STATE = 63
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -87,6 +93,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("error_lp_acc", 1), ("lambda_acc", 1), ("recovery", 1), ("mag_disturbed", 1), ("acc_weight", 1),
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
+    ("reserved_55", 5), ("start_time", 1), ("start_weight", 1), ("start_error", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -422,6 +429,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         _stage_correction_flags(P, S, x)
     _stage_integrate(P, S, x)
     if x.cont:
+        _stage_start_align(P, S, x)
         _stage_correction_bias_continuous(P, S, x)
     else:
         _stage_correction_bias_flags(P, S, x)
@@ -794,10 +802,17 @@ def _stage_inclination(P, S, x):
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = ex, ey, ez
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = ex, ey, ez
                 S[S_AE_INIT] = 1.0
+                S[S_START_T] = x.dt
             else:
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
                 k = 2.0 * x.dt / P[P_ACC_TAU]
+                if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < P[P_ACC_TAU]:
+                    # until acc_tau of readings are in it, the mean of all of them (VQF's filter
+                    # start): a first reading taken in motion does not outweigh the ones after it
+                    t = S[S_START_T] + x.dt
+                    S[S_START_T] = t
+                    k = max(k, x.dt / t)
                 k = k if k < 1.0 else 1.0
                 S[S_AE] += k * (ex - S[S_AE])
                 S[S_AE + 1] += k * (ey - S[S_AE + 1])
@@ -1125,6 +1140,99 @@ def _stage_integrate(P, S, x):
             S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
             if x.cont and S[S_MAG_E_INIT] != 0.0:
                 S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
+
+
+def _start_fraction(P, S):
+    """Start-up (continuous mode, ``start_mean``): how much of the inclination is still to be taken
+    from the mean of the readings, 1 until the earth-frame low-pass has averaged ``acc_tau / 2`` of
+    them, 0 from ``acc_tau`` (a smoothstep of that time)."""
+    if P[P_START_MEAN] == 0.0 or P[P_ACC_TAU] <= 0.0 or S[S_AE_INIT] == 0.0:
+        return 0.0
+    return 1.0 - _smooth(S[S_START_T], 0.5 * P[P_ACC_TAU], P[P_ACC_TAU])
+
+
+def _stage_start_align(P, S, x):
+    """Start-up alignment (continuous mode, ``start_mean``; docs/ahf.md "Continuous mode"): until
+    the earth-frame low-pass has averaged ``acc_tau`` of readings the orientation is not known
+    better than the mean of the readings so far (the low-pass is their running mean until then). An
+    inclination more than ``recovery_angle / 3`` off that vertical (smoothly: the smoothstep to
+    ``recovery_angle``) is turned toward it by the start-up fraction (all of it at first, nothing
+    from ``acc_tau``) about the body axis perpendicular to both, the heading toward the field's
+    north likewise at the low-pass's gain, and the earth-frame low-passes are turned with the
+    estimate. The dip reference, taken from the first reading, is as wrong as that reading's
+    vertical: by the largest such disagreement seen, it becomes the mean of the field's component
+    along the vertical. A first reading taken in motion (an impact, even one pointing down) then
+    costs the time of the mean, not the time a correction needs; a start at rest, where the first
+    reading is right, is left to the correction. Sets nothing in ``x``."""
+    f = _start_fraction(P, S)
+    if f <= 0.0 or x.lpv is None:
+        return
+    # the vertical: the low-pass's (body frame), with an undisturbed reading that agrees with the
+    # prediction blended in as in the inclination reading
+    lx, ly, lz = x.lpv
+    if x.w_raw > 0.0 and x.fa_ah >= 0.0:
+        wr = x.w_raw * (1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]))
+        if wr > 0.0:
+            ah = x.ah
+            lx, ly, lz = lx + wr * (ah[0] - lx), ly + wr * (ah[1] - ly), lz + wr * (ah[2] - lz)
+            n = math.sqrt(lx * lx + ly * ly + lz * lz)
+            if not n > _TINY:
+                return
+            lx, ly, lz = lx / n, ly / n, lz / n
+    hi = P[P_RECOVERY_ANGLE]
+    lo = hi / 3.0
+    qw, qx, qy, qz = q = (S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3])
+    nw, nx, ny, nz = q
+    fx, fy, fz = predict(q, _UP)
+    cx, cy, cz = ly * fz - lz * fy, lz * fx - lx * fz, lx * fy - ly * fx
+    sn = math.sqrt(cx * cx + cy * cy + cz * cz)
+    a = math.atan2(sn, lx * fx + ly * fy + lz * fz)
+    s = _smooth(a, lo, hi)
+    if s > S[S_START_E]:
+        S[S_START_E] = s
+    mh = x.mh if x.mag_use else None
+    if mh is not None and not x.fixed_ref:
+        # each sample weighted by how far the vertical is known (the time averaged, up to
+        # acc_tau / 2) and the start-up still open
+        w = S[S_START_E] * f * _smooth(S[S_START_T], 0.0, 0.5 * P[P_ACC_TAU]) * x.dt
+        if w > 0.0:
+            S[S_START_W] += w
+            S[S_REF_UP] += (w / S[S_START_W]) * (lx * mh[0] + ly * mh[1] + lz * mh[2] - S[S_REF_UP])
+    if sn > 1e-12 and s > 0.0:
+        h = 0.5 * f * s * a
+        k = math.sin(h) / sn
+        rw, rx, ry, rz = math.cos(h), cx * k, cy * k, cz * k
+        # q (x) r: a rotation in the body frame that takes the vertical onto the predicted up
+        nw = qw * rw - qx * rx - qy * ry - qz * rz
+        nx = qw * rx + qx * rw + qy * rz - qz * ry
+        ny = qw * ry - qx * rz + qy * rw + qz * rx
+        nz = qw * rz + qx * ry - qy * rx + qz * rw
+    if mh is not None:
+        # the heading: the field's horizontal part in the estimated earth frame turned toward north
+        # about earth Up, at the low-pass's gain (the mean of the headings at first)
+        ex, ey, _ez = _rotate((nw, nx, ny, nz), mh)
+        if ex * ex + ey * ey > 1e-12:
+            a = math.atan2(ex, ey)
+            s = _smooth(abs(a), lo, hi)
+            if s > 0.0:
+                h = 0.5 * f * s * min(1.0, max(2.0 * x.dt / P[P_ACC_TAU], x.dt / S[S_START_T])) * a
+                rw, rz = math.cos(h), math.sin(h)
+                nw, nx, ny, nz = rw * nw - rz * nz, rw * nx - rz * ny, rw * ny + rz * nx, rw * nz + rz * nw
+    if nw == qw and nx == qx and ny == qy and nz == qz:
+        return
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    nw, nx, ny, nz = nw / n, nx / n, ny / n, nz / n
+    S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw, nx, ny, nz
+    # the earth-frame low-passes turned with the estimate (C = q_new q^-1): their body-frame
+    # directions stay
+    C = (nw * qw + nx * qx + ny * qy + nz * qz,
+         -nw * qx + nx * qw - ny * qz + nz * qy,
+         -nw * qy + nx * qz + ny * qw - nz * qx,
+         -nw * qz - nx * qy + ny * qx + nz * qw)
+    S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
+    S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+    if S[S_MAG_E_INIT] != 0.0:
+        S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
 
 
 def _stage_correction_bias_continuous(P, S, x):
@@ -1478,7 +1586,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
-        mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0,
+        mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, start_mean=True,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1542,6 +1650,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_INCONS] = math.radians(rng("mag_inconsistency", cfg["mag_inconsistency"], 0.0, 180.0))
         P[P_MAG_TIMING] = nn("mag_timing", cfg["mag_timing"])
         P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
+        P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
