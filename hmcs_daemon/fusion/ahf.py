@@ -1570,6 +1570,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         magnitude seen after a fast rise counts as clipped, whatever ``gyr_range`` says; 0 = off.
     :param recovery_hold: continuous mode: the recovery level does not decay while the current readings
         disagree with the estimate by ``recovery_angle`` or more.
+    :param start_mean: continuous mode: a start in motion. The earth-frame accelerometer low-pass is
+        the running mean of its readings until it has averaged ``acc_tau`` of them, and until then an
+        inclination (heading) more than ``recovery_angle / 3`` off that mean vertical (the field's
+        north) is turned toward it, fading out between ``acc_tau / 2`` and ``acc_tau``; the dip
+        reference is averaged against the same vertical by how far the first reading's was off.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
