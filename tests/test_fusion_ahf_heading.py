@@ -139,8 +139,9 @@ def test_a_field_moving_against_the_rotation_is_averaged_longer(backend):
     d_off = _heading_error_deg(backend, data, mag_inconsistency=0.0)[i0:]
     rms_on, rms_off = float(np.sqrt(np.mean(d_on**2))), float(np.sqrt(np.mean(d_off**2)))
     assert rms_on < 0.9 * rms_off, (rms_on, rms_off)  # 1.14 against 1.33 deg
-    # a bound of mag_tau_clean leaves nothing to lengthen: as without the measure, bit for bit
-    assert np.array_equal(_heading_error_deg(backend, data, mag_tau_max=5.0)[i0:], d_off)
+    # a bound of mag_tau_clean leaves nothing to lengthen: as without the measure, bit for bit (the
+    # norm's soft weight, which also reads the measure, off)
+    assert np.array_equal(_heading_error_deg(backend, data, mag_tau_max=5.0, mag_norm_scale=0.0)[i0:], d_off)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -173,3 +174,34 @@ def test_inconsistency_parameters_are_checked():
     for name in ("mag_inconsistency", "mag_timing", "mag_tau_max"):
         with pytest.raises(ValueError, match=name):
             ahf.AdaptiveHybridFilter(**{name: -1.0})
+
+
+# ---- the norm's soft weight (mag_norm_scale) ------------------------------------------------------
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_field_off_its_norm_that_agrees_with_the_rotation_still_corrects(backend):
+    # after a rest, the field turns by 3 deg and grows by 10 % (beyond mag_norm_tol: a field varying in
+    # place, indoors): the tolerance alone leaves it out until the reference has moved to it (about
+    # recovery_time, here ~10 s), the soft weight follows it meanwhile (at 6 s: -0.81 vs +0.04 deg)
+    gyr, acc, mag, q, i0 = _swinging_with_a_magnet(0.0, jump_deg=3.0)
+    mag = mag.copy()
+    mag[i0:] *= 1.10
+    data = (gyr, acc, mag, q, i0)
+    base = _heading_error_deg(backend, _swinging_with_a_magnet(0.0))
+    soft = _heading_error_deg(backend, data) - base
+    hard = _heading_error_deg(backend, data, mag_norm_scale=0.0) - base
+    j = i0 + int(6.0 * RATE)
+    assert abs(hard[j]) < 0.3, hard[j]  # left out
+    assert soft[j] < -0.5, soft[j]  # towards the turned field (-3 deg)
+    # the disturbance bookkeeping keeps the tolerance: the same rejection flags as without it
+    f_soft = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend)
+    f_soft.update_batch(gyr, acc, mag)
+    f_hard = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, mag_norm_scale=0.0)
+    f_hard.update_batch(gyr, acc, mag)
+    assert f_soft.internals["mag_ref_norm"] == f_hard.internals["mag_ref_norm"]
+
+
+def test_norm_scale_is_checked():
+    assert ahf.AdaptiveHybridFilter._DEFAULTS["mag_norm_scale"] in ahf.FREE_PARAMETERS["mag_norm_scale"]
+    with pytest.raises(ValueError, match="mag_norm_scale"):
+        ahf.AdaptiveHybridFilter(mag_norm_scale=-1.0)

@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 12
+#define LAYOUT_VERSION 13
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -28,7 +28,7 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, N_PARAMS
 };
 
 enum {
@@ -366,13 +366,23 @@ static inline void stage_disturbance(const double *P, double *S, struct step_val
    reference learned or moved to a field that stayed off it */
 static inline void stage_disturbance_continuous(const double *P, double *S, struct step_values *x)
 {
-    double w_raw = x->w_raw, dt = x->dt;
-    if (x->mag_use && x->reject)
-        x->w_mag = (1.0 - smooth(x->norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
-                   * (1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]));
+    double w_raw = x->w_raw, dt = x->dt, w_mag = x->w_mag;
+    if (x->mag_use && x->reject) {
+        double w_dip = 1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]);
+        w_mag = (1.0 - smooth(x->norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL])) * w_dip;
+        x->w_mag = w_mag;
+        if (P[P_MAG_NORM_SCALE] > 0.0 && P[P_MAG_INCONS] > 0.0) {
+            /* the correction's weight: towards a Cauchy weight in the norm's excess over half the
+               tolerance as far as the field agrees with the rotation and that test has power */
+            double e = dmax(0.0, x->norm_dev - 0.5 * P[P_MAG_NORM_TOL]) / P[P_MAG_NORM_SCALE];
+            double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
+            x->w_mag = w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
+                       * c2 / (c2 + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING]) * S[S_REST_SEEN];
+        }
+    }
     if (w_raw < 0.5 && x->acc) x->flags |= ACC_REJECTED;
     if (x->mag_use) {
-        double kd = dmin(1.0, dt / P[P_RECOVERY]), w_mag = x->w_mag;
+        double kd = dmin(1.0, dt / P[P_RECOVERY]);
         if (w_mag < 0.5) x->flags |= MAG_REJECTED;
         S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST]);
         if (x->dip_ok && !x->fixed_ref) {

@@ -51,7 +51,8 @@ P_RECOVERY_ANGLE = 46
 P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
 P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
-N_PARAMS = 55
+P_MAG_NORM_SCALE = 55
+N_PARAMS = 56
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -132,6 +133,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "recovery_tau": (1.5, 3.0, 5.0),
     "incl_tau": (0.25, 0.5, 1.0),
     "mag_tau_max": (18.0, 36.0, 72.0),
+    "mag_norm_scale": (0.06, 0.12, 0.24),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -498,13 +500,28 @@ def _stage_disturbance_continuous(P, S, x):
     Updates ``w_mag``."""
     w_raw, mag_use, norm_dev, dip_dev, dt = x.w_raw, x.mag_use, x.norm_dev, x.dip_dev, x.dt
     # the dip is only as good as the accelerometer: it counts by the raw reading's weight
+    w_mag = x.w_mag
     if mag_use and x.reject:
-        x.w_mag = ((1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
-                   * (1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])))
+        w_dip = 1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])
+        w_mag = (1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL])) * w_dip
+        x.w_mag = w_mag
+        if P[P_MAG_NORM_SCALE] > 0.0 and P[P_MAG_INCONS] > 0.0:
+            # the correction's weight: a field off its reference norm is off in direction by as
+            # much only if the disturbance is not along it (a field varying in place, indoors, is
+            # mostly in its norm); so beyond half the tolerance, towards a Cauchy weight in the
+            # excess, 1 / (1 + (excess / mag_norm_scale)^2), instead of the cut-off, as far as the
+            # field agrees with the rotation (1 / (1 + the normalised innovation of the previous
+            # sample)) and that test has power (the share of the noise in its variance, small in
+            # fast rotation where the timing term dominates), once a rest has measured the bias (before,
+            # a bias moves the field against the rotation alike); the bookkeeping below (the flag, the
+            # persistence, the reference) keeps the tolerance's weight
+            e = max(0.0, norm_dev - 0.5 * P[P_MAG_NORM_TOL]) / P[P_MAG_NORM_SCALE]
+            c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
+            x.w_mag = (w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
+                       * c2 / (c2 + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING]) * S[S_REST_SEEN])
     if w_raw < 0.5 and x.acc is not None:
         x.flags |= ACC_REJECTED
     if mag_use:
-        w_mag = x.w_mag
         if w_mag < 0.5:
             x.flags |= MAG_REJECTED
         # how persistently the field is off its reference (a time constant, not a timer)
@@ -1478,7 +1495,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         continuous=True, recovery_gain=10.0, recovery_tau=3.0, recovery_angle=10.0, mag_tau=9.0,
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
-        mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0,
+        mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1542,6 +1559,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_INCONS] = math.radians(rng("mag_inconsistency", cfg["mag_inconsistency"], 0.0, 180.0))
         P[P_MAG_TIMING] = nn("mag_timing", cfg["mag_timing"])
         P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
+        P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
