@@ -205,3 +205,44 @@ def test_norm_scale_is_checked():
     assert ahf.AdaptiveHybridFilter._DEFAULTS["mag_norm_scale"] in ahf.FREE_PARAMETERS["mag_norm_scale"]
     with pytest.raises(ValueError, match="mag_norm_scale"):
         ahf.AdaptiveHybridFilter(mag_norm_scale=-1.0)
+
+
+# ---- the rotation's timing error (mag_timing in the heading time constant) ------------------------
+
+def _resting_then_spinning(rate: float, t_end: float = 40.0):
+    """A level sensor at rest for 10 s, then turning about the vertical at ``rate`` rad/s in a 50 uT field
+    at 60 deg dip whose norm is 2 % off the one at rest; from 25 s the field is turned by 3 deg (a state
+    error, as after a rotation the gyroscope missed). Returns gyr, acc, mag, q and the turn's index."""
+    n = int(t_end * RATE)
+    t = np.arange(n) * DT
+    # the rate varies by 20 % at 0.5 Hz (a constant one would look like a gyroscope at full scale)
+    tm = np.clip(t - 10.0, 0.0, None)
+    yaw = rate * (tm + 0.2 / math.pi * (1.0 - np.cos(math.pi * tm)))
+    q = Q.from_rotation_vector(np.stack([np.zeros(n), np.zeros(n), yaw], axis=1))
+    field = 50.0 * np.array([0.0, math.cos(DIP), -math.sin(DIP)])
+    i0 = int(25.0 * RATE)
+    fields = np.broadcast_to(field, (n, 3)).copy()
+    fields[int(10.0 * RATE):] *= 1.02
+    c, s = math.cos(math.radians(3.0)), math.sin(math.radians(3.0))
+    fields[i0:, :2] = np.stack([c * fields[i0:, 0] - s * fields[i0:, 1], s * fields[i0:, 0] + c * fields[i0:, 1]], 1)
+    mag = Q.rotate_inverse(q, fields)
+    acc = Q.rotate_inverse(q, np.broadcast_to([0.0, 0.0, G], (n, 3)))
+    gyr = np.stack([np.zeros(n), np.zeros(n), np.where(t > 10.0, rate * (1.0 + 0.2 * np.sin(math.pi * tm)), 0.0)], axis=1)
+    return gyr, acc, mag, q, i0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_field_read_in_fast_rotation_is_averaged_longer(backend):
+    # the same 3 deg turn of a field 2 % off its norm, at 0.6 and 6 rad/s: at 6 rad/s a 0.01 s timing
+    # error turns the reading by 3.4 deg, so the field is averaged over a longer time constant
+    left = {}
+    for rate in (0.6, 6.0):
+        data = _resting_then_spinning(rate)
+        i0 = data[4]
+        d = _heading_error_deg(backend, data)
+        left[rate] = (d[i0 + int(5.0 * RATE)] - d[i0 - 1] + 3.0) / 3.0
+    assert left[0.6] < 0.65 and left[6.0] > left[0.6] + 0.15, left  # 0.57 and 0.81 left after 5 s
+    # without a timing error (mag_timing ~ 0) both are followed alike
+    data = _resting_then_spinning(6.0)
+    d = _heading_error_deg(backend, data, mag_timing=1e-6)
+    assert abs((d[data[4] + int(5.0 * RATE)] - d[data[4] - 1] + 3.0) / 3.0 - left[0.6]) < 0.1

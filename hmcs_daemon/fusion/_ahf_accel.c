@@ -852,8 +852,12 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
         if (P[P_MAG_INCONS] > 0.0) {
             /* a field off its reference that also moves against the rotation is averaged longer, up
-               to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike) */
-            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]));
+               to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike); so is
+               one read in fast rotation, by its timing error's share of the variance ((|w| timing)^2
+               over the noise's) */
+            double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
+            double lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2;
+            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]));
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);

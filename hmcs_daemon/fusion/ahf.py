@@ -1063,8 +1063,14 @@ def _stage_correction_continuous(P, S, x):
         tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
         if P[P_MAG_INCONS] > 0.0:
             # a field off its reference that also moves against the rotation is averaged longer, up
-            # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike)
-            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]))
+            # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike); so is
+            # one read in fast rotation: the normalised innovation measures the error beyond what the
+            # noise and the rotation's timing explain, but the timing error (|w| mag_timing, a lagging
+            # or skewed reading) is an error of the field too, so its share of the variance over the
+            # noise's, LP(|w|^2) mag_timing^2 / mag_inconsistency^2, is added to it
+            c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
+            lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2
+            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]))
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
