@@ -20,6 +20,9 @@ every node)::
   in passes at least ``read_pass_s`` apart. What one pass read from every link goes to each worker as
   one queue item (a list of ``(node, samples)`` pairs), and the worker hands every output the pass's
   rows in one call (``handle_batch``): one wake-up and one queue operation per pass, not per link or row.
+  With one fusion worker (the default) the I/O thread runs that worker's pipelines itself at the end
+  of each pass (``fuse_in_io``): with the GIL a second thread gives no parallelism, only a wake-up and
+  a hand-over per pass. The worker thread then serves only the links read by their own threads.
   Each link's own thread still opens it, waits out the backoff and reconnects it: opening an
   ``/dev/rfcommN`` can block for seconds while Bluetooth connects, and must hold up no other link.
   Transports without a descriptor (I2C, replay) are read by their link's thread. ``shared_io=False``
@@ -45,6 +48,7 @@ every node)::
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import queue
@@ -74,6 +78,32 @@ _DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon
 READ_PASS_S = _DEFAULTS.read_pass_s
 #: seconds between two looks of the shared I/O thread at its links' watchdogs (a fraction of watchdog_s)
 WATCH_EVERY_S = 0.1
+#: the cyclic garbage collector's first threshold while a supervisor runs (Python's default is 700). The
+#: per-sample objects hold no reference cycles (their reference counts free them), yet with the default
+#: the collector ran about 25 times a second at 100 nodes, and its older generations, which also scan
+#: every object of the start-up, held the I/O thread for up to tens of milliseconds (the p99 latency of
+#: 100 nodes was 200-370 ms from that alone). The start-up's objects are frozen (``gc.freeze``) as well.
+GC_THRESHOLD0 = 10_000
+_gc_lock = threading.Lock()
+_gc_state: dict = {"users": 0, "saved": None}
+
+
+def _gc_running(on: bool) -> None:
+    """Tune the garbage collector for a running supervisor (``on``), or undo that when the last one stops."""
+    with _gc_lock:
+        if on:
+            _gc_state["users"] += 1
+            if _gc_state["users"] == 1:
+                saved = gc.get_threshold()
+                _gc_state["saved"] = saved
+                gc.freeze()  # the start-up's objects: never scanned again while running
+                gc.set_threshold(max(saved[0], GC_THRESHOLD0), *saved[1:])
+        else:
+            _gc_state["users"] -= 1
+            if _gc_state["users"] == 0 and _gc_state["saved"] is not None:
+                gc.set_threshold(*_gc_state["saved"])
+                gc.unfreeze()
+                _gc_state["saved"] = None
 
 
 class _Link:
@@ -312,6 +342,12 @@ class Supervisor:
         per node). Each node keeps its own bounded queue and drop count whatever the number.
     :param shared_io: read the links that have a file descriptor in one shared I/O thread (see above).
     :param output_queue_size: calls each output's queue holds before the outputs policy applies.
+    :param tune_gc: while running, freeze the start-up's objects out of the cyclic garbage collector
+        and run it less often (:data:`GC_THRESHOLD0`); undone when the last such supervisor stops.
+    :param fuse_in_io: the shared I/O thread fuses its pass's samples itself instead of handing them
+        to the worker thread (each worker's pipelines still run one pass at a time, under the worker's
+        lock); ``None``: when there is one worker. The reader then waits for fusion, which with one
+        worker and the GIL it did anyway; the node queues' bound and drop counts do not apply to it.
     """
 
     def __init__(self, links: Sequence[LinkSpec], pipelines: dict[str, NodePipeline], sinks: Iterable[Sink], *,
@@ -322,7 +358,8 @@ class Supervisor:
                  lossless: bool = False, measure_latency: bool = True, read_timeout_s: float = 0.05,
                  clock: Callable[[], float] = time.monotonic, rng: random.Random | None = None,
                  fusion_threads: int = _DEFAULTS.fusion_threads, shared_io: bool = _DEFAULTS.shared_io,
-                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S) -> None:
+                 output_queue_size: int = DEFAULT_OUTPUT_QUEUE, read_pass_s: float = READ_PASS_S,
+                 fuse_in_io: bool | None = None, tune_gc: bool = True) -> None:
         if not (0 <= read_pass_s <= 0.1):
             raise ValueError(f"read_pass_s must be 0..0.1 seconds, got {read_pass_s!r}")
         if queue_size < 1:
@@ -382,6 +419,10 @@ class Supervisor:
             k = i % n_workers
             self._worker_nodes[k].append(node)
             self._work[node] = _NodeWork(node, self.pipelines[node], self.node_health[node], self._worker_queues[k], k)
+        # each worker's pipelines run one pass at a time, in its thread or (fuse_in_io) in the I/O thread
+        self._worker_locks = [threading.Lock() for _ in range(n_workers)]
+        self._worker_live = [set(nodes) for nodes in self._worker_nodes]  # nodes whose stream has not ended
+        self.fuse_in_io = (n_workers == 1) if fuse_in_io is None else bool(fuse_in_io)
         self._readers: list[threading.Thread] = []
         self._workers: list[threading.Thread] = []
         self._shared_io = bool(shared_io)
@@ -392,10 +433,15 @@ class Supervisor:
         self.output_queue_size = int(output_queue_size)
         self.outputs: list[SinkOutput] = []  # made in start(): each output's thread and queue
         self._recorder_out: OutputRunner | None = None
+        self.tune_gc = bool(tune_gc)
+        self._gc_tuned = False
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Start every output's thread, every worker, then every reader."""
+        if self.tune_gc and not self._gc_tuned:
+            _gc_running(True)
+            self._gc_tuned = True
         self.outputs = [SinkOutput(sink, replay=self.lossless, queue_size=self.output_queue_size)
                         for sink in self.sinks]
         if self.recorder is not None:
@@ -455,6 +501,9 @@ class Supervisor:
                     sink.close()
                 except Exception:
                     log.exception("closing %s failed", sink.name)
+        if self._gc_tuned:
+            self._gc_tuned = False
+            _gc_running(False)
 
     def __enter__(self) -> "Supervisor":
         self.start()
@@ -660,7 +709,15 @@ class Supervisor:
                 sel.close()
 
     def _flush_pass(self, pending: dict[int, list]) -> None:
-        """Hand a read pass's samples to the workers: one queue item per worker (one wake-up per pass)."""
+        """Hand a read pass's samples to the workers: one queue item per worker (one wake-up per pass),
+        or, with ``fuse_in_io``, fuse them here (the shared I/O thread: no hand-over, no wake-up)."""
+        if self.fuse_in_io:
+            items_of = list(pending.items())
+            pending.clear()  # before fusing: a failure must not hand the same samples on twice
+            for k, items in items_of:
+                with self._worker_locks[k]:
+                    self._fuse_item(items, self._worker_live[k])
+            return
         queues = self._worker_queues
         for k, items in pending.items():
             queues[k].put(items)
@@ -722,9 +779,12 @@ class Supervisor:
     # ------------------------------------------------------------------------------ worker
     def _worker(self, k: int) -> None:
         q = self._worker_queues[k]
-        live = set(self._worker_nodes[k])  # nodes whose stream has not ended
+        lock = self._worker_locks[k]
+        live = self._worker_live[k]  # nodes whose stream has not ended
         while live:
-            self._fuse_item(q.get(), live)
+            item = q.get()
+            with lock:
+                self._fuse_item(item, live)
 
     def _fuse_item(self, item: list, live: set) -> None:
         """One queue item (a read pass's ``(work, samples)`` pairs) through the pipelines and on to
@@ -758,7 +818,6 @@ class Supervisor:
     def _fuse(self, w: _NodeWork, batch: list[Sample], outs: list) -> None:
         """A node's samples of one pass through its pipeline; their outputs are appended to ``outs``."""
         nh = w.nh
-        process = w.pipe.process
         # the link's health goes with the node's own counters to the sinks (Rerun plots them)
         lh = nh.link
         link = {"drops": nh.drops, "reconnects": lh.reconnects, "watchdog_trips": lh.watchdog_trips}
@@ -767,17 +826,13 @@ class Supervisor:
             ds = dec.stats
             link["crc_errors"] = ds.crc_errors
             link["resyncs"] = ds.resyncs
-        for item in batch:
-            try:
-                out = process(item)
-            except Exception:
-                nh.pipeline_errors += 1
-                if nh.pipeline_errors == 1:
-                    log.exception("%s: pipeline failed on a sample", w.name)
-                continue
-            if out is not None:
-                out.counters.update(link)
-                outs.append(out)
+
+        def failed(sample: Sample) -> None:  # called in the except block: the traceback is logged
+            nh.pipeline_errors += 1
+            if nh.pipeline_errors == 1:
+                log.exception("%s: pipeline failed on a sample", w.name)
+
+        w.pipe.process_batch(batch, outs, link, failed)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
