@@ -28,9 +28,7 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX,
-    /* 55-59: the heading side's (issue 9, second part) */
-    P_START_MEAN = 60, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, N_PARAMS
 };
 
 enum {
@@ -40,8 +38,7 @@ enum {
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
-    /* 55-59: the heading side's (issue 9, second part) */
-    S_START_T = 60, S_START_W = 61, S_START_E = 62, N_STATE
+    S_START_T = 55, S_START_W = 56, S_START_E = 57, N_STATE
 };
 
 enum {
@@ -370,13 +367,23 @@ static inline void stage_disturbance(const double *P, double *S, struct step_val
    reference learned or moved to a field that stayed off it */
 static inline void stage_disturbance_continuous(const double *P, double *S, struct step_values *x)
 {
-    double w_raw = x->w_raw, dt = x->dt;
-    if (x->mag_use && x->reject)
-        x->w_mag = (1.0 - smooth(x->norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL]))
-                   * (1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]));
+    double w_raw = x->w_raw, dt = x->dt, w_mag = x->w_mag;
+    if (x->mag_use && x->reject) {
+        double w_dip = 1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]);
+        w_mag = (1.0 - smooth(x->norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL])) * w_dip;
+        x->w_mag = w_mag;
+        if (P[P_MAG_NORM_SCALE] > 0.0 && P[P_MAG_INCONS] > 0.0) {
+            /* the correction's weight: towards a Cauchy weight in the norm's excess over half the
+               tolerance as far as the field agrees with the rotation and that test has power */
+            double e = dmax(0.0, x->norm_dev - 0.5 * P[P_MAG_NORM_TOL]) / P[P_MAG_NORM_SCALE];
+            double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
+            x->w_mag = w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
+                       * c2 / (c2 + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING]) * S[S_REST_SEEN];
+        }
+    }
     if (w_raw < 0.5 && x->acc) x->flags |= ACC_REJECTED;
     if (x->mag_use) {
-        double kd = dmin(1.0, dt / P[P_RECOVERY]), w_mag = x->w_mag;
+        double kd = dmin(1.0, dt / P[P_RECOVERY]);
         if (w_mag < 0.5) x->flags |= MAG_REJECTED;
         S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST]);
         if (x->dip_ok && !x->fixed_ref) {
@@ -861,8 +868,12 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN]);
         if (P[P_MAG_INCONS] > 0.0) {
             /* a field off its reference that also moves against the rotation is averaged longer, up
-               to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike) */
-            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS]), P[P_MAG_TAU_MAX]));
+               to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike); so is
+               one read in fast rotation, by its timing error's share of the variance ((|w| timing)^2
+               over the noise's) */
+            double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
+            double lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2;
+            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]));
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
