@@ -44,8 +44,7 @@ def _rest_then_turning(t_rest: float, t_end: float, seed: int = 0):
 
 
 def _err_deg(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    d = np.abs(np.sum(q * q_ref, axis=1))
-    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
+    return np.degrees(Q.angle_between(q, q_ref))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

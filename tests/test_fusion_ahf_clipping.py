@@ -63,8 +63,7 @@ def _flicks(peak_dps: float = 800.0, full_scale_dps: float = 500.0, seed: int = 
 
 
 def _err_deg(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    d = np.abs(np.sum(q * q_ref, axis=1))
-    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
+    return np.degrees(Q.angle_between(q, q_ref))
 
 
 def _run(backend: str, gyr, acc, mag, **kw):

@@ -926,10 +926,28 @@ static inline void stage_correction_flags(const double *P, double *S, struct ste
 /* start-up alignment (continuous, start_mean): an inclination off the mean vertical turned toward it
    by the start-up fraction, the heading toward the field's north at the low-pass's gain, the dip
    reference averaged against that vertical by the largest disagreement seen; ahf._stage_start_align */
+/* Turn the earth-frame low-passes (gravity's two stages and, if field, the field's) by C = n q^-1, the
+ * rotation that took the estimate from the unit quaternion q to n: the vectors keep their body-frame
+ * directions. */
+static void turn_earth_lows(double *S, double nw, double nx, double ny, double nz,
+                            double qw, double qx, double qy, double qz, int field)
+{
+    double C[4], o[3];
+    C[0] = nw * qw + nx * qx + ny * qy + nz * qz;
+    C[1] = -nw * qx + nx * qw - ny * qz + nz * qy;
+    C[2] = -nw * qy + nx * qz + ny * qw - nz * qx;
+    C[3] = -nw * qz - nx * qy + ny * qx + nz * qw;
+    rotate(C, S + S_AE, o); S[S_AE] = o[0]; S[S_AE + 1] = o[1]; S[S_AE + 2] = o[2];
+    rotate(C, S + S_AE2, o); S[S_AE2] = o[0]; S[S_AE2 + 1] = o[1]; S[S_AE2 + 2] = o[2];
+    if (field) {
+        rotate(C, S + S_MAG_E, o); S[S_MAG_E] = o[0]; S[S_MAG_E + 1] = o[1]; S[S_MAG_E + 2] = o[2];
+    }
+}
+
 static inline void stage_start_align(const double *P, double *S, struct step_values *x)
 {
     double f = start_fraction(P, S), q[4], l[3], fa[3], n, cx, cy, cz, sn, a, sa, h, k, rw, rx, ry, rz;
-    double qw, qx, qy, qz, nw, nx, ny, nz, C[4], o[3], hi, lo;
+    double qw, qx, qy, qz, nw, nx, ny, nz, hi, lo;
     const double *mh;
     if (f <= 0.0 || !x->have_lpv) return;
     l[0] = x->lpv[0]; l[1] = x->lpv[1]; l[2] = x->lpv[2];
@@ -991,15 +1009,7 @@ static inline void stage_start_align(const double *P, double *S, struct step_val
     n = sqrt(nw * nw + nx * nx + ny * ny + nz * nz);
     nw = nw / n; nx = nx / n; ny = ny / n; nz = nz / n;
     S[S_Q] = nw; S[S_Q + 1] = nx; S[S_Q + 2] = ny; S[S_Q + 3] = nz;
-    C[0] = nw * qw + nx * qx + ny * qy + nz * qz;
-    C[1] = -nw * qx + nx * qw - ny * qz + nz * qy;
-    C[2] = -nw * qy + nx * qz + ny * qw - nz * qx;
-    C[3] = -nw * qz - nx * qy + ny * qx + nz * qw;
-    rotate(C, S + S_AE, o); S[S_AE] = o[0]; S[S_AE + 1] = o[1]; S[S_AE + 2] = o[2];
-    rotate(C, S + S_AE2, o); S[S_AE2] = o[0]; S[S_AE2 + 1] = o[1]; S[S_AE2 + 2] = o[2];
-    if (S[S_MAG_E_INIT] != 0.0) {
-        rotate(C, S + S_MAG_E, o); S[S_MAG_E] = o[0]; S[S_MAG_E + 1] = o[1]; S[S_MAG_E + 2] = o[2];
-    }
+    turn_earth_lows(S, nw, nx, ny, nz, qw, qx, qy, qz, S[S_MAG_E_INIT] != 0.0);
 }
 
 static inline void stage_integrate(const double *P, double *S, struct step_values *x)
@@ -1016,22 +1026,11 @@ static inline void stage_integrate(const double *P, double *S, struct step_value
         S[S_Q] = nw / n; S[S_Q + 1] = nx / n; S[S_Q + 2] = ny / n; S[S_Q + 3] = nz / n;
     }
     if (x->lp_on && S[S_AE_INIT] != 0.0 && x->gn > TINY) {
-        double uw = qw - cw, ux = qx - cx, uy = qy - cy, uz = qz - cz, un, C[4], r[3];
+        double uw = qw - cw, ux = qx - cx, uy = qy - cy, uz = qz - cz, un;
         un = sqrt(uw * uw + ux * ux + uy * uy + uz * uz);
         if (un > TINY && un < HUGE_VAL) {
-            uw = uw / un; ux = ux / un; uy = uy / un; uz = uz / un;
-            C[0] = uw * qw + ux * qx + uy * qy + uz * qz;
-            C[1] = -uw * qx + ux * qw - uy * qz + uz * qy;
-            C[2] = -uw * qy + ux * qz + uy * qw - uz * qx;
-            C[3] = -uw * qz - ux * qy + uy * qx + uz * qw;
-            rotate(C, S + S_AE, r);
-            S[S_AE] = r[0]; S[S_AE + 1] = r[1]; S[S_AE + 2] = r[2];
-            rotate(C, S + S_AE2, r);
-            S[S_AE2] = r[0]; S[S_AE2 + 1] = r[1]; S[S_AE2 + 2] = r[2];
-            if (x->cont && S[S_MAG_E_INIT] != 0.0) {
-                rotate(C, S + S_MAG_E, r);
-                S[S_MAG_E] = r[0]; S[S_MAG_E + 1] = r[1]; S[S_MAG_E + 2] = r[2];
-            }
+            turn_earth_lows(S, uw / un, ux / un, uy / un, uz / un, qw, qx, qy, qz,
+                            x->cont && S[S_MAG_E_INIT] != 0.0);
         }
     }
 }

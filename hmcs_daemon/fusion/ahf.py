@@ -1134,6 +1134,22 @@ def _stage_correction_flags(P, S, x):
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
 
 
+def _turn_earth_lows(S, n, q, field):
+    """Turn the earth-frame low-passes (gravity's two stages and, if ``field``, the field's) by
+    ``C = n q^-1``, the rotation that took the estimate from the unit quaternion ``q`` to ``n``: the
+    vectors keep their directions in the body frame."""
+    nw, nx, ny, nz = n
+    qw, qx, qy, qz = q
+    C = (nw * qw + nx * qx + ny * qy + nz * qz,
+         -nw * qx + nx * qw - ny * qz + nz * qy,
+         -nw * qy + nx * qz + ny * qw - nz * qx,
+         -nw * qz - nx * qy + ny * qx + nz * qw)
+    S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
+    S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+    if field:
+        S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
+
+
 def _stage_integrate(P, S, x):
     """Fused update (eqs. 19-20): ``q + q_dot_w dt - c``, normalised; the correction turns the
     estimated earth frame, so the earth-frame low-passes are turned with it (``C = u q^-1``).
@@ -1151,15 +1167,7 @@ def _stage_integrate(P, S, x):
         uw, ux, uy, uz = qw - cw, qx - cx, qy - cy, qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
         if n > _TINY and n < math.inf:
-            uw, ux, uy, uz = uw / n, ux / n, uy / n, uz / n
-            C = (uw * qw + ux * qx + uy * qy + uz * qz,
-                 -uw * qx + ux * qw - uy * qz + uz * qy,
-                 -uw * qy + ux * qz + uy * qw - uz * qx,
-                 -uw * qz - ux * qy + uy * qx + uz * qw)
-            S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
-            S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-            if x.cont and S[S_MAG_E_INIT] != 0.0:
-                S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
+            _turn_earth_lows(S, (uw / n, ux / n, uy / n, uz / n), x.q, x.cont and S[S_MAG_E_INIT] != 0.0)
 
 
 def _start_fraction(P, S):
@@ -1243,16 +1251,8 @@ def _stage_start_align(P, S, x):
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     nw, nx, ny, nz = nw / n, nx / n, ny / n, nz / n
     S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw, nx, ny, nz
-    # the earth-frame low-passes turned with the estimate (C = q_new q^-1): their body-frame
-    # directions stay
-    C = (nw * qw + nx * qx + ny * qy + nz * qz,
-         -nw * qx + nx * qw - ny * qz + nz * qy,
-         -nw * qy + nx * qz + ny * qw - nz * qx,
-         -nw * qz - nx * qy + ny * qx + nz * qw)
-    S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
-    S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-    if S[S_MAG_E_INIT] != 0.0:
-        S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
+    # the earth-frame low-passes turned with the estimate: their body-frame directions stay
+    _turn_earth_lows(S, (nw, nx, ny, nz), (qw, qx, qy, qz), S[S_MAG_E_INIT] != 0.0)
 
 
 def _stage_correction_bias_continuous(P, S, x):
