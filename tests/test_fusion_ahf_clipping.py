@@ -145,3 +145,19 @@ def test_recovery_lasts_while_the_readings_disagree(backend):
     assert e[k] < 0.5 * e0[k]  # measured: 0.7 against 2.4 deg
     # once the readings agree the level decays as before
     assert v["recovery"][-1] < 0.1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_recovery_level_decays_to_zero_not_to_a_subnormal(backend):
+    """At rest the start-up level decays geometrically; it must end at exactly 0 (the boost is then
+    1), not stuck at a subnormal number that rounding can no longer shrink."""
+    n = 6000  # 60 s at rest: the level falls by 1 % a sample (recovery_tau 3 s), to 1e-26 by 20 s
+    rng = np.random.default_rng(3)
+    gyr = rng.normal(0.0, 0.001, (n, 3))
+    acc = np.broadcast_to([0.0, 0.0, G], (n, 3)) + rng.normal(0.0, 0.03, (n, 3))
+    mag = np.broadcast_to(FIELD, (n, 3)) + rng.normal(0.0, 0.2, (n, 3))
+    _, v = _run(backend, gyr, acc, mag)
+    level = np.asarray(v["recovery"])
+    assert level[0] > 0.5  # the start-up phase
+    assert level[-1] == 0.0
+    assert not np.any((level != 0.0) & (np.abs(level) < np.finfo(float).tiny))

@@ -344,7 +344,8 @@ def main(argv=None) -> int:
     drops = sum(nh.drops - drops0[k] for k, nh in sup.node_health.items())
     crc = sum(lh.decoder_stats.get("crc_errors", 0) for lh in sup.link_health.values())
     unsent = sum(sent1[k]["dropped_frames"] - sent0[k]["dropped_frames"] for k in sent1)
-    # frames the daemon had not fused by the end of the window: a backlog (it fell behind) unless tiny
+    # frames the daemon had not fused by the end of the window: a backlog (it fell behind) unless tiny;
+    # frames sent just before the window and fused in it make it a few below 0 (printed as 0)
     behind = sent - fused - lost - drops
     kept_up = behind <= max(50, 0.002 * sent)
     no_loss = lost == drops == crc == unsent == 0 and kept_up
@@ -358,7 +359,7 @@ def main(argv=None) -> int:
           f"through ptys, {wall:.1f} s measured; Rerun: {args.rerun}; subjects {args.subjects}")
     print(f"  load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min; {os.cpu_count()} CPUs)")
     print(f"  frames: sent {sent}, fused {fused} ({fused / wall:.0f}/s), lost {lost}, queue drops {drops}, "
-          f"crc errors {crc}, unsent by the nodes (reader lagged) {unsent}, not fused by the end {behind}; "
+          f"crc errors {crc}, unsent by the nodes (reader lagged) {unsent}, not fused by the end {max(0, behind)}; "
           f"kept up and no frame lost: {'yes' if no_loss else 'NO'}")
     if rr_stats:
         print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")

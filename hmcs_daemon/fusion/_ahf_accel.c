@@ -838,6 +838,8 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
     /* the level follows a rise at once and decays with recovery_tau / 3 */
     if (fr < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fr - b);
     else b = fr;
+    /* below this the boost is 1 to a few ulps; the decay would end in subnormals (ahf._LEVEL_FLOOR) */
+    if (b < 1e-15) b = 0.0;
     S[S_BOOST] = b;
     if (b > 0.5) x->flags |= ACC_RECOVERY;
     x->boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);

@@ -980,6 +980,11 @@ def _stage_direction(P, S, x):
         x.nabla = gauss_newton_direction(x.q, refs, meas, rhos, P[P_DAMPING])
 
 
+#: a recovery level below this is 0: the boost 1 + b (gain - 1) is then 1 to a few ulps, and the
+#: decay would otherwise end in subnormal numbers (about 2e-322, stuck there by rounding)
+_LEVEL_FLOOR = 1e-15
+
+
 def _stage_recovery_level(P, S, x):
     """Recovery level (continuous mode; docs/ahf.md "Continuous mode", x-io Fusion's recovery): a
     persistent large disagreement (the low-passed measurement far from the prediction while the
@@ -1025,6 +1030,8 @@ def _stage_recovery_level(P, S, x):
         b += min(1.0, 3.0 * x.dt / P[P_RECOVERY_TAU]) * (far - b)
     else:
         b = far
+    if b < _LEVEL_FLOOR:
+        b = 0.0
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
