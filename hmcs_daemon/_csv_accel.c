@@ -2,22 +2,32 @@
  * Compiled whole-table CSV reading and writing for `hmcs fuse` (see hmcs_daemon/csv_columns.py, which
  * holds the pure-Python twin and the rules). Both functions give exactly what the Python code gives:
  *
- *   parse(data, ncols, used, line0, values, empty, lines)
- *       data: the bytes after the header line; ncols: fields per row; used: tuple of the field indices
- *       to convert (one output column each); line0: line number of data's first line. Fills values
- *       (rows x len(used) float64), empty (same, uint8: the cell was blank) and lines (rows, int64:
- *       the source line). Returns the number of rows, or a tuple (reason, line) when the fast path
- *       does not apply (quotes, control bytes, field counts, a cell that is not a plain number); the
- *       caller then reads the file with the csv module, which gives the exact error or the values.
- *       Numbers: Python's float() syntax without underscores; values correctly rounded (Clinger's fast
- *       path for up to 15 digits and |exponent| <= 22, strtod otherwise), as float() rounds them.
+ *   parse(data, start, ncols, used, line0, columns, first_empty, lines)
+ *       data: the bytes from offset start on are the rows after the header line; ncols: fields per
+ *       row; used: tuple of the field indices to convert; line0: line number of the first line.
+ *       Writes each used field's values into its array of columns (a tuple of 1-D float64 arrays, any
+ *       stride, one per used field; an empty cell is NaN), the source line of each row into lines
+ *       (int64; its length bounds the rows) and into first_empty (int64, one per used field) the
+ *       first row whose cell was empty (-1: none). Returns the number of rows, or a tuple
+ *       (reason, line) when the fast path does not apply (quotes, control bytes, field counts, a cell
+ *       that is not a plain number); the caller then reads the file with the csv module, which gives
+ *       the exact error or the values. One pass over each line: the number is read as the field is
+ *       scanned. Numbers: Python's float() syntax without underscores; values correctly rounded
+ *       (Clinger's fast path for up to 15 digits and |exponent| <= 22, strtod otherwise), as float()
+ *       rounds them.
+ *
+ *   count_lines(data, start): the number of '\n' in data[start:] (the rows to allocate).
  *
  *   format(columns, kinds, nrows) -> bytes
- *       columns: sequence of C-contiguous arrays of nrows; kinds: one letter per column:
+ *       columns: sequence of 1-D arrays (any stride) of nrows; kinds: one letter per column:
  *       'g' float64 as format(x, '.9g'), 'v' the same but NaN as an empty cell, 'f' float64 as
  *       format(x, '.6f'), 'i' int64 as str(x), 'b' bool (uint8) as 0/1. Rows end with '\n'.
  *       Floats take a correctly rounded fast path; anything near a rounding tie, very large or small,
  *       NaN or infinite goes through PyOS_double_to_string, the function Python's format() uses.
+ *
+ *   format_into(buffer, columns, kinds, nrows) -> int
+ *       The same text written at the start of a bytearray (grown when short, never shrunk); returns
+ *       its length. One buffer reused block after block: no new allocation (page faults) per block.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -46,63 +56,73 @@ static int ieq(const unsigned char *s, size_t n, const char *word)
     return 1;
 }
 
-/* One stripped cell s[0..n) to *out. 1 = a number, 0 = not Python float() syntax (or not plain). */
-static int parse_number(const unsigned char *s, size_t n, double *out)
+/* The number token that starts at s (no whitespace before it), read up to the first byte that
+ * cannot continue it (at most up to stop). Returns the end of the token with the value in *out, or
+ * NULL when the token is not Python float() syntax (or not plain: then the caller falls back). */
+static const unsigned char *scan_number(const unsigned char *s, const unsigned char *stop, double *out)
 {
-    size_t i = 0;
+    const unsigned char *p = s;
     int neg = 0, digits = 0, sig = 0, exp10 = 0, eneg = 0, edigits = 0, big = 0;
     long e = 0;
     uint64_t m = 0;
-    if (i < n && (s[i] == '+' || s[i] == '-')) { neg = s[i] == '-'; i++; }
-    if (i < n && (s[i] | 0x20) >= 'a' && (s[i] | 0x20) <= 'z') {
-        if (ieq(s + i, n - i, "inf") || ieq(s + i, n - i, "infinity")) { *out = neg ? -HUGE_VAL : HUGE_VAL; return 1; }
-        if (ieq(s + i, n - i, "nan")) { *out = neg ? -NAN : NAN; return 1; }
-        return 0;
+    if (p < stop && (*p == '+' || *p == '-')) { neg = *p == '-'; p++; }
+    if (p < stop && (*p | 0x20) >= 'a' && (*p | 0x20) <= 'z') {
+        const unsigned char *w = p;
+        while (p < stop && (*p | 0x20) >= 'a' && (*p | 0x20) <= 'z') p++;
+        if (ieq(w, (size_t)(p - w), "inf") || ieq(w, (size_t)(p - w), "infinity")) { *out = neg ? -HUGE_VAL : HUGE_VAL; return p; }
+        if (ieq(w, (size_t)(p - w), "nan")) { *out = neg ? -NAN : NAN; return p; }
+        return NULL;
     }
-    for (; i < n && s[i] >= '0' && s[i] <= '9'; i++) {
+    for (; p < stop && *p >= '0' && *p <= '9'; p++) {
         digits++;
-        if (sig == 0 && s[i] == '0') continue;
-        if (sig < 19) m = m * 10 + (uint64_t)(s[i] - '0'); else { big = 1; exp10++; }
+        if (sig == 0 && *p == '0') continue;
+        if (sig < 19) m = m * 10 + (uint64_t)(*p - '0'); else { big = 1; exp10++; }
         sig++;
     }
-    if (i < n && s[i] == '.') {
-        i++;
-        for (; i < n && s[i] >= '0' && s[i] <= '9'; i++) {
+    if (p < stop && *p == '.') {
+        p++;
+        for (; p < stop && *p >= '0' && *p <= '9'; p++) {
             digits++;
-            if (sig == 0 && s[i] == '0') { exp10--; continue; }
-            if (sig < 19) { m = m * 10 + (uint64_t)(s[i] - '0'); exp10--; } else big = 1;
+            if (sig == 0 && *p == '0') { exp10--; continue; }
+            if (sig < 19) { m = m * 10 + (uint64_t)(*p - '0'); exp10--; } else big = 1;
             sig++;
         }
     }
-    if (digits == 0) return 0;
-    if (i < n && (s[i] == 'e' || s[i] == 'E')) {
-        i++;
-        if (i < n && (s[i] == '+' || s[i] == '-')) { eneg = s[i] == '-'; i++; }
-        for (; i < n && s[i] >= '0' && s[i] <= '9'; i++) {
+    if (digits == 0) return NULL;
+    if (p < stop && (*p == 'e' || *p == 'E')) {
+        p++;
+        if (p < stop && (*p == '+' || *p == '-')) { eneg = *p == '-'; p++; }
+        for (; p < stop && *p >= '0' && *p <= '9'; p++) {
             edigits++;
-            if (e < 100000) e = e * 10 + (s[i] - '0');
+            if (e < 100000) e = e * 10 + (*p - '0');
         }
-        if (edigits == 0) return 0;
+        if (edigits == 0) return NULL;
     }
-    if (i != n) return 0;
+    if (p - s > 128) return NULL;  /* long cells are left to Python */
     {
         long k = exp10 + (eneg ? -e : e);
         if (!big && sig <= 15 && k >= -22 && k <= 22) {
             double v = (double)m;  /* exact: m < 10^15 < 2^53 */
             v = k >= 0 ? v * POW10[k] : v / POW10[-k];  /* one correctly rounded operation */
             *out = neg ? -v : v;
-            return 1;
+            return p;
         }
     }
     {
         char buf[160];
         char *end;
-        if (n >= sizeof(buf)) return 0;
+        size_t n = (size_t)(p - s);
         memcpy(buf, s, n);
         buf[n] = 0;
         *out = strtod(buf, &end);  /* correctly rounded in glibc, as float() */
-        return end == buf + n;
+        return end == buf + n ? p : NULL;
     }
+}
+
+/* a byte that makes a line not plain (the csv module would read it otherwise) */
+static int is_special(unsigned char c)
+{
+    return c == '"' || c == '\r' || (c < 0x20 && c != '\t' && c != '\v' && c != '\f');
 }
 
 static PyObject *refuse(const char *why, Py_ssize_t line)
@@ -110,25 +130,34 @@ static PyObject *refuse(const char *why, Py_ssize_t line)
     return Py_BuildValue("(sn)", why, line);
 }
 
+#define MAX_FIELDS 64
+
 static PyObject *py_parse(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    Py_buffer dv, vv, ev, lv;
-    Py_ssize_t ncols, line, nused, maxrows, rows = 0, k;
-    Py_ssize_t used_of[64];  /* field index -> output column, or -1 */
-    PyObject *used, *result = NULL;
+    Py_buffer dv, fv, lv, cv[MAX_FIELDS];
+    Py_ssize_t start, ncols, line, nused, maxrows, rows = 0, k, ncv = 0;
+    Py_ssize_t used_of[MAX_FIELDS];  /* field index -> output column, or -1 */
+    char *colp[MAX_FIELDS];
+    Py_ssize_t colstep[MAX_FIELDS];
+    PyObject *used, *cols, *result = NULL;
     (void)self;
-    if (nargs != 7) {
-        PyErr_SetString(PyExc_TypeError, "parse(data, ncols, used, line0, values, empty, lines)");
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "parse(data, start, ncols, used, line0, columns, first_empty, lines)");
         return NULL;
     }
-    ncols = PyLong_AsSsize_t(args[1]);
-    line = PyLong_AsSsize_t(args[3]);
+    start = PyLong_AsSsize_t(args[1]);
+    ncols = PyLong_AsSsize_t(args[2]);
+    line = PyLong_AsSsize_t(args[4]);
     if (PyErr_Occurred()) return NULL;
-    used = args[2];
-    if (!PyTuple_Check(used)) { PyErr_SetString(PyExc_TypeError, "used must be a tuple"); return NULL; }
+    used = args[3];
+    cols = args[5];
+    if (!PyTuple_Check(used) || !PyTuple_Check(cols) || PyTuple_GET_SIZE(cols) != PyTuple_GET_SIZE(used)) {
+        PyErr_SetString(PyExc_TypeError, "used and columns must be tuples of one length");
+        return NULL;
+    }
     nused = PyTuple_GET_SIZE(used);
-    if (ncols < 1) { PyErr_SetString(PyExc_ValueError, "ncols must be >= 1"); return NULL; }
-    if (ncols > 64) return refuse("more than 64 columns", line);
+    if (ncols < 1 || nused < 1) { PyErr_SetString(PyExc_ValueError, "ncols and used must not be empty"); return NULL; }
+    if (ncols > MAX_FIELDS) return refuse("more than 64 columns", line);
     for (k = 0; k < ncols; k++) used_of[k] = -1;
     for (k = 0; k < nused; k++) {
         Py_ssize_t f = PyLong_AsSsize_t(PyTuple_GET_ITEM(used, k));
@@ -137,95 +166,140 @@ static PyObject *py_parse(PyObject *self, PyObject *const *args, Py_ssize_t narg
         used_of[f] = k;
     }
     if (PyObject_GetBuffer(args[0], &dv, PyBUF_SIMPLE) < 0) return NULL;
-    if (PyObject_GetBuffer(args[4], &vv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) { PyBuffer_Release(&dv); return NULL; }
-    if (PyObject_GetBuffer(args[5], &ev, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) goto fail_v;
-    if (PyObject_GetBuffer(args[6], &lv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) goto fail_e;
+    if (PyObject_GetBuffer(args[6], &fv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) { PyBuffer_Release(&dv); return NULL; }
+    if (PyObject_GetBuffer(args[7], &lv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) goto fail_f;
     maxrows = lv.len / (Py_ssize_t)sizeof(int64_t);
-    if (nused == 0 || vv.len < maxrows * nused * (Py_ssize_t)sizeof(double) || ev.len < maxrows * nused) {
-        PyErr_SetString(PyExc_ValueError, "values, empty and lines must hold the same number of rows");
+    if (fv.len != nused * (Py_ssize_t)sizeof(int64_t) || start < 0 || start > dv.len) {
+        PyErr_SetString(PyExc_ValueError, "first_empty must hold one int64 per used field; start within data");
         goto fail_l;
     }
+    for (k = 0; k < nused; k++) {
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(cols, k), &cv[k], PyBUF_WRITABLE | PyBUF_STRIDES) < 0) goto fail_c;
+        ncv++;
+        if (cv[k].ndim != 1 || cv[k].itemsize != (Py_ssize_t)sizeof(double) || cv[k].shape[0] < maxrows) {
+            PyErr_SetString(PyExc_ValueError, "columns must be 1-D float64 arrays of at least as many rows as lines");
+            goto fail_c;
+        }
+        colp[k] = (char *)cv[k].buf;
+        colstep[k] = cv[k].strides[0];
+    }
     {
-        const unsigned char *p = (const unsigned char *)dv.buf, *end = p + dv.len;
-        double *V = (double *)vv.buf;
-        unsigned char *E = (unsigned char *)ev.buf;
-        int64_t *L = (int64_t *)lv.buf;
+        const unsigned char *p = (const unsigned char *)dv.buf + start, *end = (const unsigned char *)dv.buf + dv.len;
+        int64_t *F = (int64_t *)fv.buf, *L = (int64_t *)lv.buf;
         const char *why = NULL;
+        for (k = 0; k < nused; k++) F[k] = -1;
         while (p < end) {
-            const unsigned char *eol = memchr(p, '\n', (size_t)(end - p)), *q;
-            const unsigned char *stop = eol ? eol : end;
-            int blank = 1, comment = 0;
+            const unsigned char *eol = memchr(p, '\n', (size_t)(end - p));
+            const unsigned char *stop = eol ? eol : end, *a;
+            uint64_t emask = 0;  /* the used fields empty in this row */
+            int nonblank = 0;
+            Py_ssize_t field = 0;
             if (stop > p && stop[-1] == '\r') stop--;  /* CRLF */
-            for (q = p; q < stop; q++) {
-                unsigned char c = *q;
-                if (c == '"' || c == '\r' || (c < 0x20 && c != '\t' && c != '\v' && c != '\f')) { why = "quote or control byte"; break; }
-                if (blank && !is_ws(c) && c != ',') {
-                    if (c == '#') {
-                        /* a comment if '#' starts the first field */
-                        const unsigned char *r = p;
-                        while (r < q && is_ws(*r)) r++;
-                        comment = r == q;
-                    }
-                    blank = 0;
+            for (a = p; a < stop && is_ws(*a); a++) {}
+            if (a < stop && *a == '#') {  /* a comment, if it holds only plain bytes */
+                for (; a < stop; a++) if (is_special(*a)) { why = "quote or control byte"; break; }
+                if (why) break;
+                goto next_line;
+            }
+            if (rows >= maxrows) { why = "more rows than lines"; break; }
+            a = p;
+            for (;;) {  /* one field from a: a number (used) or anything plain (unused) up to ',' */
+                const unsigned char *b;
+                if (field >= ncols) {  /* more fields than the header: only a blank line may */
+                    for (b = a; b < stop && (is_ws(*b) || *b == ','); b++) {}
+                    if (!(b == stop && !nonblank)) why = "field count";
+                    break;
                 }
+                k = used_of[field];
+                if (k >= 0) {
+                    const unsigned char *s = a;
+                    double x;
+                    while (s < stop && is_ws(*s)) s++;
+                    if (s == stop || *s == ',') {
+                        x = NAN;
+                        emask |= (uint64_t)1 << k;
+                        b = s;
+                    } else {
+                        b = scan_number(s, stop, &x);
+                        if (!b) { why = "not a plain number"; break; }
+                        while (b < stop && is_ws(*b)) b++;
+                        if (b < stop && *b != ',') { why = "not a plain number"; break; }
+                        nonblank = 1;
+                    }
+                    *(double *)(colp[k] + rows * colstep[k]) = x;
+                } else {
+                    for (b = a; b < stop && *b != ','; b++) {
+                        if (is_special(*b)) { why = "quote or control byte"; break; }
+                        if (!is_ws(*b)) nonblank = 1;
+                    }
+                    if (why) break;
+                    if (b - a > 131072) { why = "long field"; break; }  /* the csv module's limit */
+                }
+                field++;
+                if (b >= stop) break;
+                a = b + 1;
             }
             if (why) break;
-            if (!blank && !comment) {
-                Py_ssize_t field = 0;
-                const unsigned char *a = p;
-                if (rows >= maxrows) { why = "more rows than lines"; break; }
-                for (;;) {
-                    const unsigned char *b = a;
-                    while (b < stop && *b != ',') b++;
-                    if (field >= ncols) { why = "field count"; break; }
-                    k = used_of[field];
-                    if (k < 0 && b - a > 131072) { why = "long field"; break; }  /* the csv module's limit */
-                    if (k >= 0) {
-                        const unsigned char *s = a, *t = b;
-                        double x;
-                        while (s < t && is_ws(*s)) s++;
-                        while (t > s && is_ws(t[-1])) t--;
-                        if (t - s > 128) { why = "long cell"; break; }
-                        if (s == t) {
-                            V[rows * nused + k] = NAN;
-                            E[rows * nused + k] = 1;
-                        } else {
-                            int ok;
-                            for (q = s; q < t; q++) if (*q >= 0x80) break;
-                            ok = q == t && parse_number(s, (size_t)(t - s), &x);
-                            if (!ok) { why = "not a plain number"; break; }
-                            V[rows * nused + k] = x;
-                            E[rows * nused + k] = 0;
-                        }
-                    }
-                    field++;
-                    if (b >= stop) break;
-                    a = b + 1;
-                }
-                if (why) break;
+            if (nonblank) {
                 if (field != ncols) { why = "field count"; break; }
+                while (emask) {  /* rare: note the first empty cell of each field */
+                    int j = __builtin_ctzll(emask);
+                    if (F[j] < 0) F[j] = rows;
+                    emask &= emask - 1;
+                }
                 L[rows++] = line;
             }
+        next_line:
             line++;
             if (!eol) break;
             p = eol + 1;
         }
         result = why ? refuse(why, line) : PyLong_FromSsize_t(rows);
     }
+fail_c:
+    for (k = 0; k < ncv; k++) PyBuffer_Release(&cv[k]);
 fail_l:
     PyBuffer_Release(&lv);
-fail_e:
-    PyBuffer_Release(&ev);
-fail_v:
-    PyBuffer_Release(&vv);
+fail_f:
+    PyBuffer_Release(&fv);
     PyBuffer_Release(&dv);
     return result;
 }
 
+/* the number of '\n' bytes in data[start:] */
+static PyObject *py_count_lines(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Py_buffer dv;
+    Py_ssize_t start, n = 0;
+    (void)self;
+    if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "count_lines(data, start)"); return NULL; }
+    start = PyLong_AsSsize_t(args[1]);
+    if (PyErr_Occurred()) return NULL;
+    if (PyObject_GetBuffer(args[0], &dv, PyBUF_SIMPLE) < 0) return NULL;
+    if (start < 0 || start > dv.len) {
+        PyBuffer_Release(&dv);
+        PyErr_SetString(PyExc_ValueError, "start must be within data");
+        return NULL;
+    }
+    {
+        const char *p = (const char *)dv.buf + start, *end = (const char *)dv.buf + dv.len;
+        while (p < end && (p = memchr(p, '\n', (size_t)(end - p))) != NULL) { n++; p++; }
+    }
+    PyBuffer_Release(&dv);
+    return PyLong_FromSsize_t(n);
+}
+
 /* ----------------------------------------------------------------------------------------- format */
 
-/* the text being written: a bytes object grown in place (no copy at the end), ``p`` its buffer */
-typedef struct { PyObject *bytes; char *p; size_t len, cap; } Out;
+/* the text being written: a bytes object (format) or a caller's bytearray (format_into) grown in place,
+ * ``p`` its buffer. The row loop reserves ROOM_* bytes a cell before each row, so the fast paths
+ * write without checks; only Python's formatting (any length) grows the buffer itself. */
+typedef struct { PyObject *obj; int bytearray; char *p; size_t len, cap, row; } Out;
+
+/* the most a fast-path cell writes: '.9g' 15 ("-1.23456789e-05", "-0.000123456789"), '.6f' below 1e9
+ * 17, an int64 20 digits and a sign; with the comma before it */
+#define ROOM_NUMBER 24u
+#define ROOM_BOOL 2u
 
 static int grow(Out *o, size_t need)
 {
@@ -233,23 +307,29 @@ static int grow(Out *o, size_t need)
     {
         size_t cap = o->cap ? o->cap : 1 << 16;
         while (cap < o->len + need) cap *= 2;
-        if (!o->bytes) o->bytes = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)cap);
-        else if (_PyBytes_Resize(&o->bytes, (Py_ssize_t)cap) < 0) o->bytes = NULL;
-        if (!o->bytes) return 0;
-        o->p = PyBytes_AS_STRING(o->bytes);
+        if (o->bytearray) {
+            if (PyByteArray_Resize(o->obj, (Py_ssize_t)cap) < 0) return 0;
+            o->p = PyByteArray_AS_STRING(o->obj);
+        } else {
+            if (!o->obj) o->obj = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)cap);
+            else if (_PyBytes_Resize(&o->obj, (Py_ssize_t)cap) < 0) o->obj = NULL;
+            if (!o->obj) return 0;
+            o->p = PyBytes_AS_STRING(o->obj);
+        }
         o->cap = cap;
     }
     return 1;
 }
 
-/* Python's formatting of x with type 'g' or 'f' and the given precision, appended to o. */
+/* Python's formatting of x with type 'g' or 'f' and the given precision, appended to o (then room
+ * for the rest of the row again). */
 static int put_python(Out *o, double x, char type, int prec)
 {
     char *s = PyOS_double_to_string(x, type, prec, 0, NULL);
     size_t n;
     if (!s) return 0;
     n = strlen(s);
-    if (!grow(o, n)) { PyMem_Free(s); return 0; }
+    if (!grow(o, n + o->row)) { PyMem_Free(s); return 0; }
     memcpy(o->p + o->len, s, n);
     o->len += n;
     PyMem_Free(s);
@@ -274,7 +354,8 @@ static const char PAIRS[201] =
 
 /* format(x, '.9g'): nine significant digits from one scaling by a power of ten (one rounding, so
  * the digits are Python's unless the scaled value is within 1e-6 of a tie, left to Python). Integer
- * arithmetic where libm calls would cost (the exponent from the bits, floor by truncation). */
+ * arithmetic where libm calls would cost (the exponent from the bits, floor by truncation).
+ * The caller has reserved ROOM_NUMBER bytes. */
 static int put_g9(Out *o, double x)
 {
     double a = fabs(x), scaled = 0.0, frac;
@@ -283,12 +364,18 @@ static int put_g9(Out *o, double x)
     uint32_t D, fl;
     char dig[9], *w;
     if (a == 0.0) {
-        if (!grow(o, 2)) return 0;
         if (signbit(x)) o->p[o->len++] = '-';
         o->p[o->len++] = '0';
         return 1;
     }
     if (!(a >= 1e-13 && a < 1e30)) return put_python(o, x, 'g', 9);
+    if (a < 1e9 && a == (double)(uint32_t)a) {  /* a whole number: its digits, as '.9g' writes it */
+        w = o->p + o->len;
+        if (x < 0) *w++ = '-';
+        w = put_uint(w, (uint32_t)a, 0);
+        o->len = (size_t)(w - o->p);
+        return 1;
+    }
     memcpy(&bits, &a, sizeof bits);
     e2 = (int)((bits >> 52) & 0x7FF) - 1023;  /* a in [2^e2, 2^(e2+1)): normal, since a >= 1e-13 */
     /* floor(e2 * log10(2)) (exact for |e2| < 1650; division, not a shift, keeps negatives right) */
@@ -317,7 +404,6 @@ static int put_g9(Out *o, double x)
     }
     nd = 9;
     while (nd > 1 && dig[nd - 1] == '0') nd--;
-    if (!grow(o, 24)) return 0;
     w = o->p + o->len;
     if (x < 0) *w++ = '-';
     if (E >= -4 && E < 9) {
@@ -341,7 +427,7 @@ static int put_g9(Out *o, double x)
     return 1;
 }
 
-/* format(x, '.6f') */
+/* format(x, '.6f'); the caller has reserved ROOM_NUMBER bytes */
 static int put_f6(Out *o, double x)
 {
     double a = fabs(x), scaled, fl, frac;
@@ -349,95 +435,163 @@ static int put_f6(Out *o, double x)
     char *w;
     if (!(a < 1e9)) return put_python(o, x, 'f', 6);  /* also NaN */
     scaled = a * 1e6;  /* one rounding: error <= 2^-53 relative, under 0.06 absolute */
-    fl = floor(scaled);
+    fl = (double)(uint64_t)scaled;  /* floor: 0 <= scaled < 1e15, so the truncation is exact */
     frac = scaled - fl;
     if (fabs(frac - 0.5) < scaled * 4e-16 + 1e-7) return put_python(o, x, 'f', 6);
     D = (uint64_t)fl + (frac > 0.5);
-    if (!grow(o, 24)) return 0;
     w = o->p + o->len;
     if (signbit(x)) *w++ = '-';  /* Python keeps the sign of -0.0 and of values that round to 0 */
     w = put_uint(w, D / 1000000u, 0);
     *w++ = '.';
-    w = put_uint(w, D % 1000000u, 6);
+    {  /* the six decimals: three pairs from the table */
+        uint32_t f = (uint32_t)(D % 1000000u), hi = f / 10000u, lo = f % 10000u;
+        memcpy(w, PAIRS + 2 * hi, 2);
+        memcpy(w + 2, PAIRS + 2 * (lo / 100u), 2);
+        memcpy(w + 4, PAIRS + 2 * (lo % 100u), 2);
+        w += 6;
+    }
     o->len = (size_t)(w - o->p);
     return 1;
 }
 
-static PyObject *py_format(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* rows copied per tile: the cells of TILE rows are gathered column by column (sequential reads of
+ * each column, which the prefetcher follows) before they are written row by row */
+#define TILE 64
+#define MAX_COLS 128
+
+typedef union { double d; int64_t i; unsigned char b; } Cell;
+
+/* the CSV text of the columns into o; 0 with a Python error set on failure */
+static int format_rows(Out *o, Py_buffer *views, const char *kinds, Py_ssize_t ncol, Py_ssize_t nrows)
 {
-    PyObject *cols, *result = NULL;
-    const char *kinds;
-    Py_ssize_t nk, ncol, nrows, i, j, got = 0;
-    Py_buffer views[128];
-    Out o = {NULL, NULL, 0, 0};
-    (void)self;
-    if (nargs != 3) { PyErr_SetString(PyExc_TypeError, "format(columns, kinds, nrows)"); return NULL; }
-    cols = args[0];
-    kinds = PyUnicode_AsUTF8AndSize(args[1], &nk);
-    nrows = PyLong_AsSsize_t(args[2]);
-    if (!kinds || PyErr_Occurred()) return NULL;
-    if (!PySequence_Check(cols) || (ncol = PySequence_Size(cols)) != nk || ncol > 128 || ncol < 1) {
+    Cell tile[TILE * MAX_COLS];
+    size_t row = 1;  /* the newline */
+    Py_ssize_t i0, r, j;
+    for (j = 0; j < ncol; j++) row += kinds[j] == 'b' ? ROOM_BOOL : ROOM_NUMBER;
+    o->row = row;
+    for (i0 = 0; i0 < nrows; i0 += TILE) {
+        Py_ssize_t m = nrows - i0 < TILE ? nrows - i0 : TILE;
+        for (j = 0; j < ncol; j++) {
+            const char *src = (const char *)views[j].buf + i0 * views[j].strides[0];
+            const Py_ssize_t step = views[j].strides[0];
+            Cell *c = tile + j;
+            if (kinds[j] == 'b')
+                for (r = 0; r < m; r++, src += step, c += ncol) c->b = *(const unsigned char *)src;
+            else
+                for (r = 0; r < m; r++, src += step, c += ncol) memcpy(c, src, 8);
+        }
+        for (r = 0; r < m; r++) {
+            const Cell *c = tile + r * ncol;
+            if (!grow(o, row)) return 0;
+            for (j = 0; j < ncol; j++) {
+                const char kind = kinds[j];
+                if (j) o->p[o->len++] = ',';
+                if (kind == 'b') {
+                    o->p[o->len++] = c[j].b ? '1' : '0';
+                } else if (kind == 'i') {
+                    int64_t v = c[j].i;
+                    char *w = o->p + o->len;
+                    if (v < 0) { *w++ = '-'; w = put_uint(w, (uint64_t)0 - (uint64_t)v, 0); }
+                    else w = put_uint(w, (uint64_t)v, 0);
+                    o->len = (size_t)(w - o->p);
+                } else {
+                    double x = c[j].d;
+                    if (kind == 'v' && isnan(x)) continue;
+                    if (!(kind == 'f' ? put_f6(o, x) : put_g9(o, x))) return 0;
+                }
+            }
+            o->p[o->len++] = '\n';
+        }
+    }
+    return 1;
+}
+
+/* the column buffers (1-D, any stride) of format's arguments; the number acquired in *got */
+static int get_columns(PyObject *cols, const char *kinds, Py_ssize_t nk, Py_ssize_t nrows, Py_buffer *views,
+                       Py_ssize_t *got)
+{
+    Py_ssize_t ncol, j;
+    *got = 0;
+    if (!PySequence_Check(cols) || (ncol = PySequence_Size(cols)) != nk || ncol > MAX_COLS || ncol < 1) {
         PyErr_SetString(PyExc_ValueError, "columns must be 1..128 arrays, one per kind");
-        return NULL;
+        return 0;
     }
     for (j = 0; j < ncol; j++) {
         PyObject *c = PySequence_GetItem(cols, j);
         Py_ssize_t item = kinds[j] == 'b' ? 1 : 8;
         int r;
-        if (!c) goto done;
-        r = PyObject_GetBuffer(c, &views[j], PyBUF_C_CONTIGUOUS);
+        if (!c) return 0;
+        r = PyObject_GetBuffer(c, &views[j], PyBUF_STRIDES);
         Py_DECREF(c);
-        if (r < 0) goto done;
-        got++;
-        if (!strchr("gvfib", kinds[j])) { PyErr_Format(PyExc_ValueError, "unknown kind %c", kinds[j]); goto done; }
-        if (views[j].len != nrows * item) {
-            PyErr_Format(PyExc_ValueError, "column %zd must hold %zd items of %zd bytes", j, nrows, item);
-            goto done;
+        if (r < 0) return 0;
+        (*got)++;
+        if (!strchr("gvfib", kinds[j])) { PyErr_Format(PyExc_ValueError, "unknown kind %c", kinds[j]); return 0; }
+        if (views[j].ndim != 1 || views[j].itemsize != item || views[j].shape[0] != nrows) {
+            PyErr_Format(PyExc_ValueError, "column %zd must be 1-D with %zd items of %zd bytes", j, nrows, item);
+            return 0;
         }
     }
+    return 1;
+}
+
+static PyObject *py_format(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    PyObject *result = NULL;
+    const char *kinds;
+    Py_ssize_t nk, nrows, j, got = 0;
+    Py_buffer views[MAX_COLS];
+    Out o = {NULL, 0, NULL, 0, 0, 0};
+    (void)self;
+    if (nargs != 3) { PyErr_SetString(PyExc_TypeError, "format(columns, kinds, nrows)"); return NULL; }
+    kinds = PyUnicode_AsUTF8AndSize(args[1], &nk);
+    nrows = PyLong_AsSsize_t(args[2]);
+    if (!kinds || PyErr_Occurred()) return NULL;
+    if (!get_columns(args[0], kinds, nk, nrows, views, &got)) goto done;
     /* room for a typical table at once (12 characters a cell): few resizes, each page written once */
-    if (!grow(&o, (size_t)nrows * (size_t)ncol * 12u + 64u)) goto done;
-    for (i = 0; i < nrows; i++) {
-        for (j = 0; j < ncol; j++) {
-            const char kind = kinds[j];
-            if (j) {
-                if (!grow(&o, 1)) goto done;
-                o.p[o.len++] = ',';
-            }
-            if (kind == 'b') {
-                if (!grow(&o, 1)) goto done;
-                o.p[o.len++] = ((const unsigned char *)views[j].buf)[i] ? '1' : '0';
-            } else if (kind == 'i') {
-                int64_t v = ((const int64_t *)views[j].buf)[i];
-                char *w;
-                if (!grow(&o, 24)) goto done;
-                w = o.p + o.len;
-                if (v < 0) { *w++ = '-'; w = put_uint(w, (uint64_t)0 - (uint64_t)v, 0); }
-                else w = put_uint(w, (uint64_t)v, 0);
-                o.len = (size_t)(w - o.p);
-            } else {
-                double x = ((const double *)views[j].buf)[i];
-                if (kind == 'v' && isnan(x)) continue;
-                if (!(kind == 'f' ? put_f6(&o, x) : put_g9(&o, x))) goto done;
-            }
-        }
-        if (!grow(&o, 1)) goto done;
-        o.p[o.len++] = '\n';
-    }
-    if (!o.bytes) result = PyBytes_FromStringAndSize("", 0);
-    else if (_PyBytes_Resize(&o.bytes, (Py_ssize_t)o.len) == 0) { result = o.bytes; o.bytes = NULL; }
-    else o.bytes = NULL;  /* the failed resize freed it */
+    if (!grow(&o, (size_t)nrows * (size_t)nk * 12u + 64u)) goto done;
+    if (!format_rows(&o, views, kinds, nk, nrows)) goto done;
+    if (_PyBytes_Resize(&o.obj, (Py_ssize_t)o.len) == 0) { result = o.obj; o.obj = NULL; }
+    else o.obj = NULL;  /* the failed resize freed it */
 done:
     for (j = 0; j < got; j++) PyBuffer_Release(&views[j]);
-    Py_XDECREF(o.bytes);
+    Py_XDECREF(o.obj);
+    return result;
+}
+
+static PyObject *py_format_into(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    PyObject *result = NULL;
+    const char *kinds;
+    Py_ssize_t nk, nrows, j, got = 0;
+    Py_buffer views[MAX_COLS];
+    Out o = {NULL, 1, NULL, 0, 0, 0};
+    (void)self;
+    if (nargs != 4) { PyErr_SetString(PyExc_TypeError, "format_into(buffer, columns, kinds, nrows)"); return NULL; }
+    if (!PyByteArray_Check(args[0])) { PyErr_SetString(PyExc_TypeError, "buffer must be a bytearray"); return NULL; }
+    kinds = PyUnicode_AsUTF8AndSize(args[2], &nk);
+    nrows = PyLong_AsSsize_t(args[3]);
+    if (!kinds || PyErr_Occurred()) return NULL;
+    o.obj = args[0];
+    o.p = PyByteArray_AS_STRING(o.obj);
+    o.cap = (size_t)PyByteArray_GET_SIZE(o.obj);
+    if (!get_columns(args[1], kinds, nk, nrows, views, &got)) goto done;
+    if (format_rows(&o, views, kinds, nk, nrows)) result = PyLong_FromSize_t(o.len);
+done:
+    for (j = 0; j < got; j++) PyBuffer_Release(&views[j]);
     return result;
 }
 
 static PyMethodDef methods[] = {
     {"parse", (PyCFunction)(void (*)(void))py_parse, METH_FASTCALL,
-     "parse(data, ncols, used, line0, values, empty, lines): rows read, or (reason, line) to fall back."},
+     "parse(data, start, ncols, used, line0, columns, first_empty, lines): rows read, or (reason, line) "
+     "to fall back."},
+    {"count_lines", (PyCFunction)(void (*)(void))py_count_lines, METH_FASTCALL,
+     "count_lines(data, start): the number of newline bytes in data[start:]."},
     {"format", (PyCFunction)(void (*)(void))py_format, METH_FASTCALL,
      "format(columns, kinds, nrows): the CSV rows as bytes."},
+    {"format_into", (PyCFunction)(void (*)(void))py_format_into, METH_FASTCALL,
+     "format_into(buffer, columns, kinds, nrows): the CSV rows written at the start of the bytearray "
+     "(grown when short, never shrunk); returns their length."},
     {NULL, NULL, 0, NULL}
 };
 

@@ -99,32 +99,34 @@ def read_log(path: str | Path) -> Log:
     header, line, end = head
     idx = _column_indices(header, path, line)
     used = [i for i in idx if i >= 0]
-    got = csv_columns.parse_table(raw[end:], len(header), used, line + 1)
+    has_t, has_mag = idx[0] >= 0, idx[1] >= 0
+    # the present fields of OPTIONAL + REQUIRED, each group read straight into its array
+    widths = [1] * has_t + [3] * has_mag + [3, 3]
+    got = csv_columns.parse_table(raw, len(header), used, line + 1, start=end, widths=widths)
     if got is None:  # not plain: the csv module reads it, or names the exact problem
         return _read_with_csv(raw[skip:].decode("utf-8"), path)
-    values, empty, lines = got
+    arrays, first_empty, lines = got
     n = len(lines)
-    # values holds the present columns in the order of OPTIONAL + REQUIRED
-    a = values if len(used) == len(idx) else np.full((n, len(idx)), np.nan)
+    parts = iter(arrays)
+    t = next(parts) if has_t else None
+    mag = next(parts) if has_mag else np.full((n, 3), np.nan)
+    gyr, acc = next(parts), next(parts)
     # the first bad row, and in it the first problem in the order the csv path checks them
     problems: list[tuple[int, int, str]] = []
-    k = 0
-    for j, i in enumerate(idx):
-        if i >= 0:
-            if a is not values:
-                a[:, j] = values[:, k]
-            name = (OPTIONAL + REQUIRED)[j]
-            if name not in OPTIONAL and empty[:, k].any():
-                problems.append((int(np.argmax(empty[:, k])), j, f"column {name!r} is empty"))
-            k += 1
-    nan = np.isnan(a[:, 1:4])
-    mixed = nan.any(axis=1) & ~nan.all(axis=1)
-    if mixed.any():
-        problems.append((int(np.argmax(mixed)), len(idx), "mx,my,mz must be all given or all empty"))
+    present = [j for j, i in enumerate(idx) if i >= 0]
+    for k, j in enumerate(present):
+        name = (OPTIONAL + REQUIRED)[j]
+        if name not in OPTIONAL and first_empty[k] >= 0:
+            problems.append((int(first_empty[k]), j, f"column {name!r} is empty"))
+    if has_mag:
+        nan = np.isnan(mag)
+        mixed = nan.any(axis=1) & ~nan.all(axis=1)
+        if mixed.any():
+            problems.append((int(np.argmax(mixed)), len(idx), "mx,my,mz must be all given or all empty"))
     if problems:
         row, _, why = min(problems)
         raise FormatError(f"{path}:{lines[row]}: {why}")
-    return _log(a, "t" in header, lines)
+    return Log(t=t, gyr=gyr, acc=acc, mag=mag, lines=lines)
 
 
 def _find_header(raw: bytes, start: int, path: Path) -> tuple[list[str], int, int] | None:
@@ -322,6 +324,7 @@ def fuse_file(src: str | Path, dst: str | Path, filter_name: str = "ahf", rate: 
     n = len(log)
     dt = time_steps(log)
     t_out = log.t if log.t is not None else np.arange(n) / fs
+    text = bytearray()  # one buffer for the text of every block
     with Path(dst).open("wb") as fh:
         if n == 0:
             fh.write((",".join(OUTPUT_HEAD) + "\n").encode("ascii"))
@@ -337,7 +340,9 @@ def fuse_file(src: str | Path, dst: str | Path, filter_name: str = "ahf", rate: 
             eul = quat.to_euler_deg(q)
             arrays = [t_out[sl], q[:, 0], q[:, 1], q[:, 2], q[:, 3], eul[:, 0], eul[:, 1], eul[:, 2]]
             arrays += [values[key] if i < 0 else values[key][:, i] for _, key, i, _ in cols]
-            fh.write(csv_columns.format_table(arrays, kinds))
+            size = csv_columns.format_into(text, arrays, kinds)
+            with memoryview(text)[:size] as view:
+                fh.write(view)
             if progress is not None:
                 progress(stop, n)
     return n

@@ -226,11 +226,11 @@ def test_parse_table_is_pythons_float():
         "0", "-0", "+1", "1.", " .5 ", "1e5", "1E-5", "-inf", "Infinity", "nan", "-NaN", "0001.2300",
         "1234567890123456789012345", "0.000000000000000000000000001234", "1e400", "-1e-400", "4.9e-324"]
     data = "\n".join(f"{c},x" for c in cells).encode()
-    values, empty, lines = csv_columns.parse_table(data, 2, (0,), 7)
+    (values,), first_empty, lines = csv_columns.parse_table(data, 2, (0,), 7)
     want = np.array([float(c) for c in cells])
-    assert not empty.any() and lines[0] == 7 and lines[-1] == 7 + len(cells) - 1
-    np.testing.assert_array_equal(values[:, 0], want)
-    np.testing.assert_array_equal(np.signbit(values[:, 0]), np.signbit(want))
+    assert first_empty.tolist() == [-1] and lines[0] == 7 and lines[-1] == 7 + len(cells) - 1
+    np.testing.assert_array_equal(values, want)
+    np.testing.assert_array_equal(np.signbit(values), np.signbit(want))
     for bad in (b"1_0,2", b"0x1p3,2", b"1e,2", b'"1",2', b"1,2,3", b"abc,2", b"1\r2,3", b"1.2.3,4",
                 b"--1,2", b"nanx,1", b"infinit,1", b".,1", b"\xc3\xa91,2"):
         assert csv_columns.parse_table(bad, 2, (0, 1), 1) is None, bad
