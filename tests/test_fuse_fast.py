@@ -218,6 +218,51 @@ def test_format_table_kinds_and_rows(io_backend):
         csv_columns.format_table([i], "x")
 
 
+def _python_rows(columns, kinds) -> bytes:
+    """The text of a table cell by cell with Python's own formatting (what the output promises)."""
+    def cell(x, k):
+        if k == "b":
+            return "1" if x else "0"
+        if k == "i":
+            return str(int(x))
+        if k == "v" and x != x:
+            return ""
+        return format(float(x), ".6f" if k == "f" else ".9g")
+    return "".join(",".join(cell(x, k) for x, k in zip(row, kinds)) + "\n"
+                   for row in zip(*(c.tolist() for c in columns))).encode("ascii")
+
+
+def test_format_into_reuses_one_buffer_and_is_pythons_text(io_backend):
+    """Blocks of a wide table (strided columns, every kind, edge values: NaN, inf, -0.0, 1e-300,
+    subnormals, huge values whose '.6f' text is 300 digits long, whole numbers near 1e9) written one
+    after the other into one buffer, longer blocks first: each is Python's text, cell for cell."""
+    rng = np.random.default_rng(5)
+    x = _hard_floats(3)
+    edge = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-300, -1e-300, 5e-324, 1e300, -1.5e308,
+                     999999999.0, -999999999.0, 1e9, 4294967296.0, 1.0, -2.0, 123456789.0, 1e-13, 1e30])
+    table = np.resize(rng.permutation(np.concatenate([x, np.tile(edge, 200)])), 300_000)
+    kinds = "gggggfffggggggggvvvbbbbbbbbbbbbbbvvvggi" + "fgv"
+    buf = bytearray()
+    at = 0
+    for rows in (2500, 61, 700, 1):
+        wide = table[at:at + rows * 2 * len(kinds)].reshape(rows, 2 * len(kinds))[:, ::2]  # strided columns
+        at += rows * 2 * len(kinds)
+        cols = []
+        for j, k in enumerate(kinds):
+            c = wide[:, j]
+            if k == "b":
+                c = c > 0
+            elif k == "i":
+                c = np.nan_to_num(c, posinf=0, neginf=0).clip(-1e18, 1e18).astype(np.int64)
+            cols.append(c)
+        cols[-3][0] = 1e300  # a row far longer than the writer's room for a row
+        n = csv_columns.format_into(buf, cols, kinds)
+        want = _python_rows(cols, kinds)
+        assert n == len(want) and bytes(buf[:n]) == want
+        assert csv_columns.format_table(cols, kinds) == want
+    assert len(buf) >= 2500 * len(kinds) * 2  # grown once for the longest block, never shrunk
+
+
 @pytest.mark.skipif(not csv_columns.compiled(), reason="compiled CSV module not built")
 def test_parse_table_is_pythons_float():
     x = _hard_floats(2)
@@ -233,6 +278,30 @@ def test_parse_table_is_pythons_float():
     np.testing.assert_array_equal(np.signbit(values), np.signbit(want))
     for bad in (b"1_0,2", b"0x1p3,2", b"1e,2", b'"1",2', b"1,2,3", b"abc,2", b"1\r2,3", b"1.2.3,4",
                 b"--1,2", b"nanx,1", b"infinit,1", b".,1", b"\xc3\xa91,2"):
+        assert csv_columns.parse_table(bad, 2, (0, 1), 1) is None, bad
+
+
+@pytest.mark.skipif(not csv_columns.compiled(), reason="compiled CSV module not built")
+def test_parse_table_skips_blank_and_comment_lines_in_one_pass():
+    """Blank lines (also with more commas than fields), comments after spaces, CRLF, spaces around
+    numbers: read on the fast path, grouped as asked, with the first empty cell of each field."""
+    data = (b"junk header line\n"
+            b" 1 , 2 ,x\n"
+            b",,,,,,\n"
+            b"  # a comment, with, commas\n"
+            b"\t\n"
+            b"3,,y\r\n"
+            b"  ,  ,  \n"
+            b"-0.0,inf,\n"
+            b"5,6,z")
+    got = csv_columns.parse_table(data, 3, (0, 1), 10, start=data.index(b"\n") + 1, widths=[2])
+    assert got is not None
+    (values,), first_empty, lines = got
+    assert values.shape == (4, 2) and values.flags["C_CONTIGUOUS"]
+    np.testing.assert_array_equal(values, [[1.0, 2.0], [3.0, np.nan], [-0.0, np.inf], [5.0, 6.0]])
+    assert np.signbit(values[2, 0])
+    assert lines.tolist() == [10, 14, 16, 17] and first_empty.tolist() == [-1, 1]
+    for bad in (b"1,2\n,,,x\n", b"1,2\n# fine\n#\x00\n", b"1,2\n1,2,3\n"):
         assert csv_columns.parse_table(bad, 2, (0, 1), 1) is None, bad
 
 
