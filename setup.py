@@ -25,6 +25,9 @@ setup(
         Extension(
             "hmcs_daemon.fusion._ahf_accel",
             sources=["hmcs_daemon/fusion/_ahf_accel.c"],
+            # with numpy's headers a per-sample call skips the buffer protocol (same values)
+            include_dirs=_NUMPY_INCLUDE or [],
+            define_macros=[("HMCS_NUMPY", "1")] if _NUMPY_INCLUDE else [],
             extra_compile_args=_ARGS,
             optional=True,
         ),

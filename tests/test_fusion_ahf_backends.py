@@ -81,6 +81,26 @@ def test_per_sample_agrees_for_every_input_type():
     _assert_same_state(p, c)
 
 
+def test_per_sample_update_reads_strided_rows_and_returns_a_fresh_copy():
+    """The compiled call reads (3,) float64 views of any stride (numpy's C API when built with its
+    headers) as the Python reference does, bit for bit, and returns a new (4,) array each time."""
+    rng = np.random.default_rng(13)
+    gyr, acc, mag, dt = _garbage_input(600, rng)
+    wide = [np.repeat(a, 2, axis=1)[:, ::2] for a in (gyr, acc, mag)]  # rows with a stride of 16 bytes
+    p, c = _pair()
+    previous = None
+    for i in range(len(gyr)):
+        m = None if np.isnan(mag[i]).any() else wide[2][i]
+        qp = p.update(wide[0][i], wide[1][i], m, float(dt[i]))
+        qc = c.update(wide[0][i], wide[1][i], m, float(dt[i]))
+        assert qc.dtype == np.float64 and qc.shape == (4,) and qc.flags["OWNDATA"] and qc.flags["WRITEABLE"]
+        assert qp.tobytes() == qc.tobytes(), i
+        if previous is not None:
+            assert not np.shares_memory(previous, qc)
+        previous = qc
+    _assert_same_state(p, c)
+
+
 def test_state_moves_between_backends():
     rng = np.random.default_rng(13)
     gyr, acc, mag, dt = _garbage_input(3000, rng)

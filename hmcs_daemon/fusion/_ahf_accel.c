@@ -16,6 +16,13 @@
 #include <Python.h>
 #include <math.h>
 #include <string.h>
+#ifdef HMCS_NUMPY
+/* Built with numpy's headers (setup.py, when numpy is installed): a per-sample call reads its (3,)
+ * float64 arrays and returns the orientation through numpy's C API, not the buffer protocol (whose
+ * export costs more than the step itself). Without them the buffer and sequence paths do the same. */
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+#endif
 
 #define LAYOUT_VERSION 14
 
@@ -1173,6 +1180,20 @@ static double resolve_dt(const double *P, int have, double d, int *flag)
 /* Read a 3-vector from any object; 1 on success, 0 if it is not three numbers (never raises). */
 static int read_vec(PyObject *obj, double *out)
 {
+#ifdef HMCS_NUMPY
+    if (PyArray_Check(obj)) {  /* native float64 (3,), any stride: the values the buffer path reads */
+        PyArrayObject *arr = (PyArrayObject *)obj;
+        if (PyArray_NDIM(arr) == 1 && PyArray_DIM(arr, 0) == 3 && PyArray_TYPE(arr) == NPY_DOUBLE
+            && PyArray_ISNOTSWAPPED(arr)) {
+            const char *p = PyArray_BYTES(arr);
+            const npy_intp step = PyArray_STRIDE(arr, 0);
+            memcpy(out, p, sizeof(double));
+            memcpy(out + 1, p + step, sizeof(double));
+            memcpy(out + 2, p + 2 * step, sizeof(double));
+            return 1;
+        }
+    }
+#endif
     if (PyObject_CheckBuffer(obj)) {
         Py_buffer view;
         if (PyObject_GetBuffer(obj, &view, PyBUF_ND | PyBUF_FORMAT) == 0) {
@@ -1345,7 +1366,16 @@ static PyObject *stepper_update(Stepper *self, PyObject *const *args, Py_ssize_t
         return NULL;
     }
     step_objects((const double *)self->pv.buf, (double *)self->sv.buf, v[0], v[1], v[2], v[3]);
+#ifdef HMCS_NUMPY
+    {  /* result() is a copy of the state's q: made here directly */
+        npy_intp four = 4;
+        PyObject *q = PyArray_SimpleNew(1, &four, NPY_DOUBLE);
+        if (q) memcpy(PyArray_DATA((PyArrayObject *)q), (const double *)self->sv.buf + S_Q, 4 * sizeof(double));
+        return q;
+    }
+#else
     return PyObject_CallNoArgs(self->result);
+#endif
 }
 
 static PyMethodDef stepper_methods[] = {
@@ -1488,6 +1518,9 @@ static struct PyModuleDef moduledef = {
 PyMODINIT_FUNC PyInit__ahf_accel(void)
 {
     PyObject *m;
+#ifdef HMCS_NUMPY
+    import_array();
+#endif
     if (PyType_Ready(&StepperType) < 0) return NULL;
     m = PyModule_Create(&moduledef);
     if (!m) return NULL;
