@@ -55,14 +55,31 @@ def seconds(text: str) -> float:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (the package metadata lookup
+    costs tens of milliseconds at every start otherwise)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show program's version number and exit"):
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"hmcs {version()}")
+        parser.exit()
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``hmcs`` parser with every subcommand, or with subcommand ``only`` alone (what a run of
+    that subcommand needs: the other modules, e.g. the simulator's scenarios, are not imported)."""
     parser = argparse.ArgumentParser(prog="hmcs", description="Inertial/magnetic human motion capture daemon. "
                                      "Start with `hmcs run` (the built-in demo: two simulated arm nodes).")
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output (-vv for debug, and the traceback of an error)")
-    parser.add_argument("--version", action="version", version=f"hmcs {version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
         try:
             module = importlib.import_module(f"hmcs_daemon.cli.{module_name}")
         except ModuleNotFoundError as err:
@@ -77,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser()
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     if not argv:  # `hmcs` alone: what it can do (the demo is `hmcs run`)
         parser.print_help()
         return 0
