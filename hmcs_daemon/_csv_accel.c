@@ -352,6 +352,16 @@ static const char PAIRS[201] =
     "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
     "8081828384858687888990919293949596979899";
 
+/* the trailing zeros of 0..9999 written with four digits (TZ4[0] = 4); filled when the module loads */
+static unsigned char TZ4[10000];
+
+static void fill_tz4(void)
+{
+    int v;
+    TZ4[0] = 4;
+    for (v = 1; v < 10000; v++) TZ4[v] = v % 1000 == 0 ? 3 : v % 100 == 0 ? 2 : v % 10 == 0 ? 1 : 0;
+}
+
 /* format(x, '.9g'): nine significant digits from one scaling by a power of ten (one rounding, so
  * the digits are Python's unless the scaled value is within 1e-6 of a tie, left to Python). Integer
  * arithmetic where libm calls would cost (the exponent from the bits, floor by truncation).
@@ -362,7 +372,7 @@ static int put_g9(Out *o, double x)
     int E, i, nd, e2;
     uint64_t bits;
     uint32_t D, fl;
-    char dig[9], *w;
+    char dig[24], t[24], *w;
     if (a == 0.0) {
         if (signbit(x)) o->p[o->len++] = '-';
         o->p[o->len++] = '0';
@@ -394,34 +404,42 @@ static int put_g9(Out *o, double x)
     if (fabs(frac - 0.5) < 1e-6) return put_python(o, x, 'g', 9);  /* too near a tie to decide here */
     D = fl + (frac > 0.5);
     if (D == 1000000000u) { D = 100000000u; E++; }
-    {  /* nine digits: one, then four pairs from a table */
+    {  /* nine digits: one, then four pairs from a table; zeros after them for the fixed-size copies */
         uint32_t hi = D / 100000000u, lo = D % 100000000u, p4 = lo / 10000u, q4 = lo % 10000u;
         dig[0] = (char)('0' + hi);
         memcpy(dig + 1, PAIRS + 2 * (p4 / 100u), 2);
         memcpy(dig + 3, PAIRS + 2 * (p4 % 100u), 2);
         memcpy(dig + 5, PAIRS + 2 * (q4 / 100u), 2);
         memcpy(dig + 7, PAIRS + 2 * (q4 % 100u), 2);
+        memset(dig + 9, '0', sizeof dig - 9);
+        /* the significant digits: the trailing zeros of the last eight from a table of four */
+        nd = 9 - (q4 ? TZ4[q4] : 4 + (p4 ? TZ4[p4] : 4));
     }
-    nd = 9;
-    while (nd > 1 && dig[nd - 1] == '0') nd--;
     w = o->p + o->len;
     if (x < 0) *w++ = '-';
-    if (E >= -4 && E < 9) {
-        if (E >= 0) {
-            for (i = 0; i <= E; i++) *w++ = dig[i];
-            if (nd > E + 1) { *w++ = '.'; for (i = E + 1; i < nd; i++) *w++ = dig[i]; }
-        } else {
-            *w++ = '0'; *w++ = '.';
-            for (i = 0; i < -E - 1; i++) *w++ = '0';
-            for (i = 0; i < nd; i++) *w++ = dig[i];
-        }
-    } else {
-        int ae = E < 0 ? -E : E;
-        *w++ = dig[0];
-        if (nd > 1) { *w++ = '.'; for (i = 1; i < nd; i++) *w++ = dig[i]; }
-        *w++ = 'e';
-        *w++ = E < 0 ? '-' : '+';
-        w = put_uint(w, (uint64_t)ae, 2);
+    /* the text is laid out in t with copies of fixed size (no loop whose length varies from cell to
+     * cell) and its length added to w; the caller's room (ROOM_NUMBER) covers the 16 bytes copied */
+    if (E >= 0 && E < 9) {  /* dig[0..E], then '.' and the rest of the significant digits if any */
+        memcpy(t, dig, 16);
+        memcpy(t + E + 2, dig + E + 1, 8);
+        t[E + 1] = '.';
+        memcpy(w, t, 16);
+        w += nd > E + 1 ? nd + 1 : E + 1;
+    } else if (E < 0 && E >= -4) {  /* "0.", -E - 1 zeros, the significant digits */
+        memcpy(t, "0.000000", 8);
+        memcpy(t + 1 - E, dig, 16);
+        memcpy(w, t, 16);
+        w += 1 - E + nd;
+    } else {  /* d[.ddd]e+XX: the exponent has two digits in the range of this path */
+        int ae = E < 0 ? -E : E, at = nd > 1 ? nd + 1 : 1;
+        t[0] = dig[0];
+        t[1] = '.';
+        memcpy(t + 2, dig + 1, 8);
+        t[at] = 'e';
+        t[at + 1] = E < 0 ? '-' : '+';
+        memcpy(t + at + 2, PAIRS + 2 * ae, 2);
+        memcpy(w, t, 16);
+        w += at + 4;
     }
     o->len = (size_t)(w - o->p);
     return 1;
@@ -603,5 +621,6 @@ static struct PyModuleDef moduledef = {
 
 PyMODINIT_FUNC PyInit__csv_accel(void)
 {
+    fill_tz4();
     return PyModule_Create(&moduledef);
 }

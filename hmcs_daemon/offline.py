@@ -45,7 +45,7 @@ OUTPUT_HEAD = ("t", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw")
 #: progress callback: (rows done, rows total)
 Progress = Callable[[int, int], None]
 #: rows fused and written per block by :func:`fuse_file` (memory stays bounded)
-BLOCK_ROWS = 65536
+BLOCK_ROWS = 8192
 _BOM = b"\xef\xbb\xbf"
 
 

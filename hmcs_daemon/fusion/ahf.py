@@ -1767,6 +1767,9 @@ class AdaptiveHybridFilter(OrientationFilter):
             self._batchfn(self._pp, self._s, gyr[a:b], acc[a:b], None if mag is None else mag[a:b],
                           dt if not isinstance(dt, np.ndarray) else dt[a:b], out[a:b], rows)
             part = internals_of(rows)
+            if b - a == n:  # one block: its arrays (new ones, not views of states) are the result
+                values = part
+                break
             if values is None:
                 values = {k: np.empty((n,) + v.shape[1:], dtype=v.dtype) for k, v in part.items()}
             for k, v in part.items():
