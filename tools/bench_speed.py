@@ -5,7 +5,9 @@
 (a) Per-sample cost of HF, EKF, GDA and AHF, each called from Python as the daemon calls it:
     ``f.update(gyr, acc, mag, dt)`` with (3,) ndarray rows, rad/s, m/s^2, microtesla. All four on the
     plain-Python backend (like with like), plus the AHF's compiled backend when it is built. The
-    AHF/EKF ratio is printed against the paper's 4.7 / 6.3 = 0.75.
+    AHF/EKF ratio is printed against the paper's 4.7 / 6.3 = 0.75 (Table 2: its filter about 25 %
+    cheaper than its EKF), for the paper's filter (every extension off, ``PAPER_PARAMETERS``: what
+    the claim is about) and for the defaults (the extensions on, held to the same bound).
 (b) Peers measured in the same run when installed: ``imufusion.Ahrs.update`` per sample (rows given
     in its units, deg/s and g, converted beforehand; ENU convention set on the settings object after
     construction), against the AHF's per-sample update; and ``vqf.offlineVQF`` on the batch against
@@ -17,8 +19,9 @@
     per-sample reference path (``offline.fuse`` with the csv module) on the first 20000 rows.
 
 Every figure is CPU time (user + system: ``time.process_time`` in this process, ``RUSAGE_CHILDREN``
-for the subprocess), the median of ``--repeat`` runs for (a) and (b); the load average is printed,
-since the machine may be shared. Rows whose package is missing are left out. The motion is synthetic
+for the subprocess), the median of ``--repeat`` runs for (a) and (b); in (a) and imufusion's row the
+cases run slice by slice in turn (1000 samples each), so a change of load falls on all of them alike;
+the load average is printed, since the machine may be shared. Rows whose package is missing are left out. The motion is synthetic
 (smooth rotation about all axes, noisy sensors).
 """
 
@@ -67,27 +70,36 @@ def motion(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.ascontiguousarray(gyr), np.ascontiguousarray(acc), np.ascontiguousarray(mag)
 
 
-def _time_updates(make, rows, with_dt: bool) -> float:
-    """Seconds for one pass of ``update`` over the rows on a fresh filter warmed up on 50 samples.
+#: samples per slice of the interleaved per-sample timing (about 1 to 100 ms a case)
+SLICE = 1000
+
+
+def _warm(make, rows, with_dt: bool):
+    """A fresh filter's ``update`` after 50 warm-up samples.
 
     ``with_dt`` False calls ``update(g, a, m)`` (imufusion takes its period from its settings).
     """
     gyr, acc, mag = rows
-    n = len(gyr)
-    f = make()
-    upd = f.update
-    if with_dt:
-        for i in range(min(50, n)):
+    upd = make().update
+    for i in range(min(50, len(gyr))):
+        if with_dt:
             upd(gyr[i], acc[i], mag[i], DT)
-        t0 = time.process_time()
-        for g, a, m in zip(gyr, acc, mag):
-            upd(g, a, m, DT)
-    else:
-        for i in range(min(50, n)):
+        else:
             upd(gyr[i], acc[i], mag[i])
+    return upd
+
+
+def _time_slice(upd, rows, a: int, b: int, with_dt: bool) -> float:
+    """CPU seconds of ``upd`` over rows ``a:b``."""
+    gyr, acc, mag = rows[0][a:b], rows[1][a:b], rows[2][a:b]
+    if with_dt:
         t0 = time.process_time()
-        for g, a, m in zip(gyr, acc, mag):
-            upd(g, a, m)
+        for g, a_, m in zip(gyr, acc, mag):
+            upd(g, a_, m, DT)
+    else:
+        t0 = time.process_time()
+        for g, a_, m in zip(gyr, acc, mag):
+            upd(g, a_, m)
     return time.process_time() - t0
 
 
@@ -141,13 +153,22 @@ def fuse_cpu(rows: int, folder: Path, reference_rows: int = 20000) -> dict:
 def per_sample_us(cases: dict, repeat: int) -> dict[str, float]:
     """Median microseconds per ``update`` call of each case ``name: (make, rows, with_dt)``.
 
-    The cases are timed round-robin within each repeat, so a change of machine load during the run
-    falls on all of them alike.
+    Each repeat runs every case's fresh filter over the samples slice by slice (:data:`SLICE`
+    samples), the cases in turn within each slice, and adds up each case's slices: a change of
+    machine load falls on every case alike, within about a tenth of a second, not on whichever
+    case was running when it came.
     """
     times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(repeat):
-        for name, (make, rows, with_dt) in cases.items():
-            times[name].append(_time_updates(make, rows, with_dt) / len(rows[0]) * 1e6)
+        upds = {name: _warm(make, rows, with_dt) for name, (make, rows, with_dt) in cases.items()}
+        total = dict.fromkeys(cases, 0.0)
+        n = min(len(rows[0]) for _, rows, _ in cases.values())
+        for a in range(0, n, SLICE):
+            b = min(n, a + SLICE)
+            for name, (_, rows, with_dt) in cases.items():
+                total[name] += _time_slice(upds[name], rows, a, b, with_dt)
+        for name in cases:
+            times[name].append(total[name] / n * 1e6)
     return {name: statistics.median(v) for name, v in times.items()}
 
 
@@ -218,6 +239,12 @@ def main(argv: list[str] | None = None) -> int:
     for backend in backends:
         key = "ahf" if backend == "python" else "ahf_c"
         cases[key] = (lambda backend=backend: create("ahf", sample_rate=RATE, backend=backend), rows, True)
+    if "python" in backends:
+        # the filter Table 2 times: the paper's, every extension off
+        from hmcs_daemon.fusion.ahf import PAPER_PARAMETERS
+
+        cases["ahf_paper"] = (lambda: create("ahf", sample_rate=RATE, backend="python", **PAPER_PARAMETERS),
+                              rows, True)
     make_fusion = imufusion_maker()
     if make_fusion is not None:
         # rows in imufusion's units, converted beforehand (the conversion is not charged to it)
@@ -285,14 +312,25 @@ def report(results: dict) -> None:
     for name in (k for k in ("hf", "ekf", "gda", "ahf") if k in ps):
         print(f"| {name.upper()} | python | {ps[name]:.2f} | {ps[name] / ekf:.2f} | {PAPER_MS[name]} | "
               f"{PAPER_MS[name] / PAPER_MS['ekf']:.2f} |")
+    if "ahf_paper" in ps:
+        print(f"| AHF, paper's filter (extensions off) | python | {ps['ahf_paper']:.2f} | {ps['ahf_paper'] / ekf:.2f} "
+              f"| {PAPER_MS['ahf']} | {PAPER_MS['ahf'] / PAPER_MS['ekf']:.2f} |")
     if "ahf_c" in ps:
         print(f"| AHF | compiled | {ps['ahf_c']:.2f} | {ps['ahf_c'] / ekf:.2f} | | |")
     if "ahf" not in ps:
         print("\nAHF not available (hmcs_daemon.fusion.ahf does not import): no AHF rows")
         return
+    # the paper's claim (Table 2, 4.7 ms against 6.3: "25 %" less than the EKF) is about its own
+    # filter; the default filter adds the extensions of docs/ahf.md and is held to the same bound
+    bound = PAPER_MS["ahf"] / PAPER_MS["ekf"]
+    print()
+    if "ahf_paper" in ps:
+        r = ps["ahf_paper"] / ekf
+        print(f"AHF (paper's filter) / EKF (python) = {r:.2f}: {'meets' if r <= 0.75 else 'MISSES'} the paper's "
+              f"claim <= 0.75 (4.7 / 6.3 = {bound:.3f})")
     ratio = ps["ahf"] / ekf
     verdict = "meets" if ratio <= 0.75 else "MISSES"
-    print(f"\nAHF / EKF (python) = {ratio:.2f} (paper 4.7 / 6.3 = 0.75): {verdict} the target <= 0.75")
+    print(f"AHF (defaults, extensions on) / EKF (python) = {ratio:.2f}: {verdict} the target <= 0.75")
 
     print("\n## Against peers, measured in this run\n")
     print("| comparison | ours | peer | ratio ours/peer | target |")
