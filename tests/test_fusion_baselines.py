@@ -269,8 +269,9 @@ def test_bench_speed_runs_and_reports(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "| EKF | python |" in text and "| GDA | python |" in text and "| HF | python |" in text
     data = json.loads(out.read_text())
-    for name in ("hf", "ekf", "gda"):
+    for name in ("hf", "ekf", "gda", "ahf", "ahf_paper"):
         assert data["per_sample_us"][name] > 0.0
+    assert "AHF (paper's filter) / EKF (python) = " in text and "AHF (defaults, extensions on) / EKF" in text
     assert data["fuse"]["rows"] == 300 and data["fuse"]["cpu_s"] > 0.0 and "hmcs fuse, 3e+02 rows" in text
 
 
