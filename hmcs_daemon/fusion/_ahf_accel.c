@@ -818,10 +818,10 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
        reading agrees with the low-pass (a push or a passing field does not) */
     if (x->acc && w_raw > 0.0) {
         double fa1;
-        if (x->have_lpv)
-            fa1 = (w_raw * x->w_lp * smooth(angle(x->fa, x->lpv), lo, hi))
-                  * (1.0 - smooth(angle(x->ah, x->lpv), hi, 3.0 * hi));
-        else
+        if (x->have_lpv) {
+            fa1 = w_raw * x->w_lp * smooth(angle(x->fa, x->lpv), lo, hi);
+            if (fa1 != 0.0) fa1 = fa1 * (1.0 - smooth(angle(x->ah, x->lpv), hi, 3.0 * hi));  /* else: skipped */
+        } else
             fa1 = w_raw * smooth(angle(x->fa, x->ah), lo, hi);
         fr = dmax(fr, fa1);
     }

@@ -30,6 +30,7 @@ body to ENU earth.
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -998,7 +999,9 @@ def _stage_recovery_level(P, S, x):
     lo = hi / 3.0
     if x.acc is not None and w_raw > 0.0:
         if lpv is not None:
-            fr = (w_raw * x.w_lp * _smooth(_angle(fa, lpv), lo, hi)) * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
+            fr = w_raw * x.w_lp * _smooth(_angle(fa, lpv), lo, hi)
+            if fr != 0.0:  # (the reading's angle to the low-pass matters only then: most samples skip it)
+                fr = fr * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
         else:
             fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
         far = max(far, fr)
@@ -1396,6 +1399,10 @@ _F64 = np.dtype(np.float64)
 _SAT = common.SATURATION_FRACTION
 
 
+#: the state vector's bytes, for writing a step's list back into the numpy state in one call
+_STATE_PACK = struct.Struct(f"{N_STATE}d")
+
+
 def _py_step(P, state, gyr, acc, mag, dt):
     """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
     S = state.tolist()
@@ -1406,7 +1413,7 @@ def _py_step(P, state, gyr, acc, mag, dt):
           acc_saturated=asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
-    state[:] = S
+    _STATE_PACK.pack_into(state, 0, *S)  # state[:] = S, in half the time
 
 
 def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
