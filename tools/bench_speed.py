@@ -129,10 +129,13 @@ def fuse_cpu(rows: int, folder: Path, reference_rows: int = 20000) -> dict:
 
     src, dst = folder / "fuse_in.csv", folder / "fuse_out.csv"
     write_fuse_input(src, rows)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo))
     before, t0 = _children_cpu(), time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main", "fuse", str(src), "-o", str(dst), "-q"],
-                          env=env, capture_output=True, text=True)
+    # run from the checkout: ``python -m`` puts the working directory first on sys.path, so another
+    # checkout there would be the one measured
+    proc = subprocess.run([sys.executable, "-m", "hmcs_daemon.cli.main", "fuse", str(src.resolve()), "-o",
+                           str(dst.resolve()), "-q"], env=env, capture_output=True, text=True, cwd=repo)
     cpu, wall = _children_cpu() - before, time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"hmcs fuse failed ({proc.returncode}): {proc.stderr.strip()}")
