@@ -775,7 +775,7 @@ def test_free_parameters_are_valid_and_include_the_defaults():
         assert ahf.AdaptiveHybridFilter._DEFAULTS[name] in grid
         for v in grid:
             ahf.AdaptiveHybridFilter(**{name: v})
-    assert len(ahf.FREE_PARAMETERS) <= 10  # each costs one leave-one-out sweep step
+    assert len(ahf.FREE_PARAMETERS) <= 11  # each costs one leave-one-out sweep step
 
 
 def _inclination_deg(q, q_true):

@@ -105,7 +105,7 @@ def test_leave_one_out_chooses_without_the_fold_and_scores_it_on_the_report_data
 
 def test_grids_and_defaults_come_from_the_filter():
     grid, source = tuning.free_parameters()
-    assert source in ("ahf.FREE_PARAMETERS", "provisional") and 1 <= len(grid) <= 10
+    assert source in ("ahf.FREE_PARAMETERS", "provisional") and 1 <= len(grid) <= 11
     defaults = tuning.ahf_defaults(grid)
     for name, values in grid.items():
         assert len(values) >= 2

@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 14
+#define LAYOUT_VERSION 15
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -28,7 +28,7 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, P_INCL_STAGE, N_PARAMS
 };
 
 enum {
@@ -38,7 +38,7 @@ enum {
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
-    S_START_T = 55, S_START_W = 56, S_START_E = 57, N_STATE
+    S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP, N_STATE
 };
 
 enum {
@@ -617,6 +617,28 @@ static inline void stage_predict(const double *P, double *S, struct step_values 
 }
 
 /* inclination reading: the accelerometer, or its low-pass in the estimated earth frame */
+/* the inclination reading's error (the angle between the earth-frame low-pass's two stages) and the
+   gyroscope's drift (the rate), squared and low-passed over acc_tau / 2; ahf._incl_error_lows */
+static inline void incl_error_lows(const double *P, double *S, const struct step_values *x)
+{
+    double d = angle(S + S_AE, S + S_AE2), k = dmin(1.0, 2.0 * x->dt / P[P_ACC_TAU]);
+    S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP]);
+    S[S_INCL_RATE2_LP] += k * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_INCL_RATE2_LP]);
+}
+
+/* the inclination time constant: incl_tau, with incl_stage_angle sqrt(measurement error / drift)
+   times it, between incl_tau and acc_tau; ahf._incl_time_constant */
+static double incl_time_constant(const double *P, const double *S)
+{
+    double ti = P[P_INCL_TAU];
+    if (P[P_INCL_STAGE] > 0.0 && P[P_ACC_TAU] > 0.0) {
+        double c = P[P_INCL_STAGE], f = 1.0 + S[S_STAGE2_LP] / (c * c), w0 = P[P_BIAS_MOTION_RATE];
+        if (w0 > 0.0) f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
+        ti = dmin(dmax(ti, ti * sqrt(f)), dmax(ti, P[P_ACC_TAU]));
+    }
+    return ti;
+}
+
 static inline void stage_inclination(const double *P, double *S, struct step_values *x)
 {
     const double *acc = x->acc, *ah = x->ah, *q = x->q;
@@ -650,6 +672,7 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
                 k2 = k2 < 1.0 ? k2 : 1.0;
                 for (i = 0; i < 3; i++) S[S_AE + i] += k2 * (e[i] - S[S_AE + i]);
                 for (i = 0; i < 3; i++) S[S_AE2 + i] += k2 * (S[S_AE + i] - S[S_AE2 + i]);
+                if (cont && P[P_INCL_STAGE] > 0.0) incl_error_lows(P, S, x);
             }
         }
         x->have_ag = 0;
@@ -856,7 +879,9 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     if (gn > TINY) {
         double step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x->w_acc * rho_a / wmax;
         /* proportional, as the heading with mag_tau: at most the step to the measurement over incl_tau */
-        if (P[P_INCL_TAU] > 0.0) step = dmin(step, gn * dmin(1.0, boost * dt / P[P_INCL_TAU]) * x->w_acc);
+        /* with incl_stage_angle longer while the low-pass carries a slow linear acceleration and the
+           gyroscope turns slowly (a Kalman gain) */
+        if (P[P_INCL_TAU] > 0.0) step = dmin(step, gn * dmin(1.0, boost * dt / incl_time_constant(P, S)) * x->w_acc);
         if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];

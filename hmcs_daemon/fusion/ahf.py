@@ -52,7 +52,8 @@ P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
 P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
 P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
-N_PARAMS = 57
+P_INCL_STAGE = 57
+N_PARAMS = 58
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -79,7 +80,9 @@ S_RATE2_LP = 54  # low-pass of the squared bias-corrected rate, rad^2/s^2
 S_START_T = 55  # time the earth-frame accelerometer low-pass has averaged since its first reading, s
 S_START_W = 56  # start-up: the weight (s) of the samples the dip reference was averaged over
 S_START_E = 57  # start-up: the largest disagreement of the estimate with the mean vertical (0..1)
-N_STATE = 58
+S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pass's two stages, rad^2
+S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
+N_STATE = 60
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -92,6 +95,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
+    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -138,6 +142,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "incl_tau": (0.25, 0.5, 1.0),
     "mag_tau_max": (18.0, 36.0, 72.0),
     "mag_norm_scale": (0.06, 0.12, 0.24),
+    "incl_stage_angle": (0.5, 1.0, 2.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -834,6 +839,8 @@ def _stage_inclination(P, S, x):
                 S[S_AE2] += k * (S[S_AE] - S[S_AE2])
                 S[S_AE2 + 1] += k * (S[S_AE + 1] - S[S_AE2 + 1])
                 S[S_AE2 + 2] += k * (S[S_AE + 2] - S[S_AE2 + 2])
+                if cont and P[P_INCL_STAGE] > 0.0:
+                    _incl_error_lows(P, S, x)
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
@@ -875,6 +882,34 @@ def _stage_inclination(P, S, x):
         w_acc = x.w_raw
     S[S_ACC_W] = w_acc
     x.ag, x.lp_on, x.lp_norm, x.fa, x.w_acc, x.lpv, x.w_lp = ag, lp_on, lp_norm, fa, w_acc, lpv, w_lp
+
+
+def _incl_error_lows(P, S, x):
+    """The inclination reading's error and the gyroscope's drift as the inclination time constant
+    weighs them (continuous mode, ``incl_stage_angle``): the squared angle between the earth-frame
+    low-pass's two stages (what of a linear acceleration passes the first stage, so reaches the
+    output) and the squared bias-corrected rate, each low-passed with one stage's time constant
+    ``acc_tau / 2``."""
+    d = _angle((S[S_AE], S[S_AE + 1], S[S_AE + 2]), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+    k = min(1.0, 2.0 * x.dt / P[P_ACC_TAU])
+    S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
+    S[S_INCL_RATE2_LP] += k * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_INCL_RATE2_LP])
+
+
+def _incl_time_constant(P, S):
+    """The inclination time constant, s (continuous mode): ``incl_tau``, and with ``incl_stage_angle``
+    a Kalman filter's, ``sqrt(measurement error / drift)``: ``incl_tau`` times
+    ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
+    between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows)."""
+    ti = P[P_INCL_TAU]
+    if P[P_INCL_STAGE] > 0.0 and P[P_ACC_TAU] > 0.0:
+        c = P[P_INCL_STAGE]
+        f = 1.0 + S[S_STAGE2_LP] / (c * c)
+        w0 = P[P_BIAS_MOTION_RATE]
+        if w0 > 0.0:
+            f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
+        ti = min(max(ti, ti * math.sqrt(f)), max(ti, P[P_ACC_TAU]))
+    return ti
 
 
 def _stage_errors_weights(P, S, x):
@@ -1061,8 +1096,9 @@ def _stage_correction_continuous(P, S, x):
         if P[P_INCL_TAU] > 0.0:
             # proportional, as the heading with mag_tau: at most the step to the measurement over
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
-            # full rate by the sign of the error
-            step = min(step, gn * min(1.0, boost * dt / P[P_INCL_TAU]) * x.w_acc)
+            # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
+            # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
+            step = min(step, gn * min(1.0, boost * dt / _incl_time_constant(P, S)) * x.w_acc)
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
         k = step / gn
@@ -1602,6 +1638,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         inclination (heading) more than ``recovery_angle / 3`` off that mean vertical (the field's
         north) is turned toward it, fading out between ``acc_tau / 2`` and ``acc_tau``; the dip
         reference is averaged against the same vertical by how far the first reading's was off.
+    :param incl_stage_angle: continuous mode: the angle (degrees) between the earth-frame low-pass's
+        two stages, low-passed as a square, at which the inclination time constant has grown by
+        sqrt(2): it is ``incl_tau`` times ``sqrt((1 + LP(angle^2) / incl_stage_angle^2) / (1 +
+        LP(|w|^2) / bias_motion_rate^2))``, between ``incl_tau`` and ``acc_tau``; 0 = ``incl_tau``.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -1619,6 +1659,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
+        incl_stage_angle=1.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1684,6 +1725,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
+        P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
