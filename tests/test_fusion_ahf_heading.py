@@ -82,9 +82,10 @@ def test_heading_averages_a_slightly_wrong_field_longer(backend):
     left = _fraction_left(backend, 1.02, 5.0)
     assert left == pytest.approx(math.exp(-5.0 / 9.0), abs=0.06), left
     assert left > _fraction_left(backend, 1.0, 5.0) + 0.12
-    # with both time constants equal the norm does not matter
-    same = _fraction_left(backend, 1.02, 5.0, mag_tau=5.0)
-    assert same == pytest.approx(_fraction_left(backend, 1.0, 5.0), abs=0.02)
+    # with both time constants equal the norm does not matter to the heading's own law (it still
+    # decides how much of the heading correction the motion bias learns: bias_clean_heading)
+    same = _fraction_left(backend, 1.02, 5.0, mag_tau=5.0, bias_clean_heading=False)
+    assert same == pytest.approx(_fraction_left(backend, 1.0, 5.0, bias_clean_heading=False), abs=0.02)
 
 
 def test_heading_time_constants_are_free_parameters():

@@ -28,7 +28,7 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, P_INCL_STAGE, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, P_INCL_STAGE, P_BIAS_CLEAN, N_PARAMS
 };
 
 enum {
@@ -273,8 +273,8 @@ struct step_values {
     double nabla[4];
     /* recovery level */
     double boost;
-    /* correction */
-    double cw, cx, cy, cz, gn, k;
+    /* correction (continuous: hw..hz its heading part, off the field's norm blend) */
+    double cw, cx, cy, cz, gn, k, hw, hx, hy, hz, off;
 };
 
 static inline void step_values_init(struct step_values *x, const double *P, const double *gyr,
@@ -874,6 +874,7 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     const double *nabla = x->nabla, *q = x->q;
     double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M], wmax = dmax(rho_a, rho_m), dt = x->dt, boost = x->boost;
     double cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
+    x->hw = x->hx = x->hy = x->hz = x->off = 0.0;
     if (x->have_nabla)
         gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
     if (gn > TINY) {
@@ -907,10 +908,11 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
         h = -0.5 * (x->heading_err > 0.0 ? th : -th);
-        cw += h * -q[3];
-        cx += h * -q[2];
-        cy += h * q[1];
-        cz += h * q[0];
+        x->hw = h * -q[3]; x->hx = h * -q[2]; x->hy = h * q[1]; x->hz = h * q[0]; x->off = off;
+        cw += x->hw;
+        cx += x->hx;
+        cy += x->hy;
+        cz += x->hz;
         gn = dmax(gn, 2.0 * TINY);
     }
     x->cw = cw; x->cx = cx; x->cy = cy; x->cz = cz; x->gn = gn; x->k = k;
@@ -1068,13 +1070,20 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
     const double *q = x->q, *nabla = x->nabla;
     double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
     if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
-        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost;
+        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u;
         if (P[P_BIAS_MOTION_RATE] > 0.0) {
             double r = (x->wx * x->wx + x->wy * x->wy + x->wz * x->wz)
                        / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
             gk = gk / (1.0 + r);
         }
-        bias_step(S, q[0], q[1], q[2], q[3], x->cw, x->cx, x->cy, x->cz, gk, P[P_BIAS_MAX]);
+        u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
+        /* the heading's part only as far as the field is at its reference norm (ahf: a field off it
+           is off in direction by a like angle, and its corrections are its error as much as the drift) */
+        if (u > 0.0)
+            bias_step(S, q[0], q[1], q[2], q[3], x->cw - u * x->hw, x->cx - u * x->hx, x->cy - u * x->hy,
+                      x->cz - u * x->hz, gk, P[P_BIAS_MAX]);
+        else
+            bias_step(S, q[0], q[1], q[2], q[3], x->cw, x->cx, x->cy, x->cz, gk, P[P_BIAS_MAX]);
     } else if (gn > TINY && bias_mode == 1.0 && x->have_nabla) {
         bias_step(S, q[0], q[1], q[2], q[3], nabla[0], nabla[1], nabla[2], nabla[3], P[P_ZETA] * x->dt / gn,
                   P[P_BIAS_MAX]);

@@ -52,8 +52,8 @@ P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
 P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
 P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
-P_INCL_STAGE = 57
-N_PARAMS = 58
+P_INCL_STAGE, P_BIAS_CLEAN = 57, 58
+N_PARAMS = 59
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -369,6 +369,7 @@ class _StepValues:
         "boost",
         # correction
         "cw", "cx", "cy", "cz", "gn", "k",
+        "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
     )
 
     def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
@@ -1083,12 +1084,14 @@ def _stage_correction_continuous(P, S, x):
     such a field also moves against the rotation, to ``bias_rest_tau`` at rest).
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
-    direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
+    direction's norm; above _TINY when a correction was applied), ``k`` (step / gn), ``hw, hx, hy, hz``
+    (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
     nabla, dt, boost, w_mag = x.nabla, x.dt, x.boost, x.w_mag
     qw, qx, qy, qz = x.q
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
     cw = cx = cy = cz = 0.0
     gn = k = 0.0
+    hw = hx = hy = hz = off = 0.0
     if nabla is not None:
         gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
     if gn > _TINY:
@@ -1133,12 +1136,14 @@ def _stage_correction_continuous(P, S, x):
         if P[P_LIMIT_STEP] != 0.0 and th > a:
             th = a
         h = -0.5 * (th if heading_err > 0.0 else -th)
-        cw += h * -qz
-        cx += h * -qy
-        cy += h * qx
-        cz += h * qw
+        hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
+        cw += hw
+        cx += hx
+        cy += hy
+        cz += hz
         gn = max(gn, 2.0 * _TINY)  # a correction was applied
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
+    x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
 
 
 def _stage_correction_flags(P, S, x):
@@ -1301,7 +1306,8 @@ def _stage_start_align(P, S, x):
 def _stage_correction_bias_continuous(P, S, x):
     """Bias from the correction, continuous mode (eqs. 24-25, ``w_err = 2 q^-1 * d``): the applied
     correction's rate (``bias_mode="adaptive"``), less at rest, during recovery (a state error, not a
-    bias) and in fast rotation, where the gyroscope's scale-factor error dominates it; or the paper's
+    bias) and in fast rotation, where the gyroscope's scale-factor error dominates it, and with
+    ``bias_clean_heading`` its heading part only as far as the field is at its reference norm; or the paper's
     normalised direction (``bias_mode="paper"``). Sets nothing in ``x``."""
     gn, bias_mode, w_rest = x.gn, P[P_BIAS_MODE], x.w_rest
     qw, qx, qy, qz = x.q
@@ -1310,7 +1316,15 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_BIAS_MOTION_RATE] > 0.0:
             r = (x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
-        _bias_step(S, qw, qx, qy, qz, x.cw, x.cx, x.cy, x.cz, gk, P[P_BIAS_MAX])
+        u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
+        if u > 0.0:
+            # the heading's part only as far as the field is at its reference norm: a field off it
+            # is off in direction by a like angle, and its heading corrections are then the field's
+            # error as much as the gyroscope's drift (the bias would carry it on into the motion)
+            _bias_step(S, qw, qx, qy, qz, x.cw - u * x.hw, x.cx - u * x.hx, x.cy - u * x.hy, x.cz - u * x.hz,
+                       gk, P[P_BIAS_MAX])
+        else:
+            _bias_step(S, qw, qx, qy, qz, x.cw, x.cx, x.cy, x.cz, gk, P[P_BIAS_MAX])
     elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
         gk = P[P_ZETA] * x.dt / gn
         _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
@@ -1642,6 +1656,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         two stages, low-passed as a square, at which the inclination time constant has grown by
         sqrt(2): it is ``incl_tau`` times ``sqrt((1 + LP(angle^2) / incl_stage_angle^2) / (1 +
         LP(|w|^2) / bias_motion_rate^2))``, between ``incl_tau`` and ``acc_tau``; 0 = ``incl_tau``.
+    :param bias_clean_heading: continuous mode: the motion bias learns from the heading's part of
+        the correction only as far as the field's norm is at its reference (``1 -`` the norm blend
+        that moves the heading time constant from ``mag_tau_clean`` to ``mag_tau``); False: from all
+        of it, as before.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -1659,7 +1677,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
-        incl_stage_angle=1.0,
+        incl_stage_angle=1.0, bias_clean_heading=True,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1726,6 +1744,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
+        P[P_BIAS_CLEAN] = _flag("bias_clean_heading", cfg["bias_clean_heading"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
