@@ -13,7 +13,7 @@ from hmcs_daemon.simulator import accuracy as acc
 
 #: the smallest real run: one short scenario, the AHF only, nothing optional
 TINY = ["bench", "accuracy", "--quick", "--no-broad", "--no-peers", "--no-plots", "--no-paper",
-        "--filters", "ahf", "--scenarios", "static"]
+        "--no-foreign", "--filters", "ahf", "--scenarios", "static"]
 
 
 def _fake_checkout(tmp_path: Path) -> Path:
@@ -103,6 +103,19 @@ def test_unwritable_output_folder_is_refused_before_computing(tmp_path, capsys):
     blocker.write_text("")
     assert main(TINY + ["-o", str(blocker / "sub")]) == 2
     assert "cannot write to the output folder" in capsys.readouterr().err
+
+
+def test_the_foreign_conditions_are_a_section_of_their_own(tmp_path, capsys):
+    argv = [a for a in TINY if a != "--no-foreign"]
+    assert main(argv + ["-o", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    section = out.split("### Conditions nobody tuned for", 1)[1].split("###", 1)[0]
+    assert "Held out" in section and "| foreign_arm_200hz |" in section and "| arm_swing_25ut_dip0/forearm |" in section
+    assert "AHF ahead of VQF on 0 of 0" in section  # no peers in this run: nothing to compare
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    rows = {r["dataset"]: r for r in data["foreign"] if r["estimator"] == "AHF"}
+    assert len(rows) == 11 and all(0 < r["summary"]["total_rmse"] < 30 for r in rows.values())
+    assert not any(r["dataset"].startswith("foreign") for r in data["scenarios"])
 
 
 def test_leave_one_out_table_smoke(tmp_path, capsys):

@@ -56,6 +56,8 @@ def _add_accuracy_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder of BROAD .npz trials (default ../shared/datasets/broad beside the checkout, "
                         "skipped when absent; a folder named here must exist)")
     p.add_argument("--no-broad", action="store_true", help="skip the BROAD trials")
+    p.add_argument("--no-foreign", action="store_true",
+                   help="skip the conditions nobody tuned for (other rates, noise, fields; held-out rows)")
     p.add_argument("--seed", type=int, default=REPORT_SEED, help=f"first report seed (default {REPORT_SEED})")
     p.add_argument("--seeds", type=int, default=REPORT_SEEDS, metavar="N",
                    help=f"report on N seeds from --seed on, aggregated (default {REPORT_SEEDS})")
@@ -181,6 +183,11 @@ def run_accuracy(args: argparse.Namespace) -> int:
         print(f"BROAD trials in {broad_dir}:", file=sys.stderr)
         broad_sets = acc.broad_datasets(broad_dir, limit=2 if quick else None)
         broad_runs = acc.evaluate_datasets(estimators, broad_sets)
+    foreign_runs: list = []
+    if not args.no_foreign:
+        print(f"conditions nobody tuned for (report seeds {min(report_seeds)}-{max(report_seeds)}):", file=sys.stderr)
+        rows = [e for e in estimators if e.name in acc.FOREIGN_ROWS]
+        foreign_runs = acc.evaluate_datasets(rows, acc.foreign_datasets(sorted(report_seeds)), label="foreign ")
     loo = None
     if args.loo:
         try:
@@ -199,12 +206,13 @@ def run_accuracy(args: argparse.Namespace) -> int:
         + ([f"--scenarios {args.scenarios}"] if scenarios != _default_scenarios() else []) \
         + [flag for flag, on in (("--no-paper", args.no_paper), ("--no-peers", args.no_peers),
                                  ("--no-plots", args.no_plots), ("--no-broad", args.no_broad),
+                                 ("--no-foreign", args.no_foreign),
                                  ("--node-ranges", args.node_ranges)) if on] \
         + [f"--ahf {kv}" for kv in args.ahf]
     report = acc.Report(estimators, scen_runs, broad_runs, peer_check, seed=args.seed, duration=duration,
                         broad_dir=str(broad_dir), seeds=seeds, options=options,
                         tuning_seeds=tuple(args.tuning_seeds) if args.loo else (), loo=loo,
-                        node_ranges=args.node_ranges)
+                        node_ranges=args.node_ranges, foreign_runs=foreign_runs)
 
     # ---- the outputs
     try:

@@ -372,6 +372,36 @@ def broad_datasets(broad_dir: Path, limit: int | None = None) -> list[DataSet]:
     return out
 
 
+#: the rows measured on the foreign conditions (:func:`foreign_datasets`): the issue's comparison
+FOREIGN_ROWS = ("AHF", "AHF-paper", "GDA", "VQF", "Fusion")
+
+
+def foreign_datasets(seeds: list[int], progress: bool = True) -> list[DataSet]:
+    """The conditions nobody tuned for (:mod:`.foreign`), one :class:`DataSet` per row and node: the
+    independent arm-swing generator's rows (``foreign_arm_*``) and the project's ``arm_swing`` under
+    other noise and fields (``arm_swing_*/node``), errors counted from 10 s. Never used for tuning."""
+    from hmcs_daemon.simulator import foreign
+
+    out: dict[str, DataSet] = {}
+    for name, cfg in foreign.FOREIGN_ARM.items():
+        for seed in seeds:
+            r = foreign.simulate_arm(cfg, seed)
+            ds = out.setdefault(name, DataSet(name, "foreign", [], [], r.t))
+            ds.recordings.append(tuning.Recording(r.gyr, r.acc, r.mag, r.rate, r.q, r.t >= foreign.SCORED_FROM_S))
+            ds.seeds.append(seed)
+    for name, kw in foreign.arm_swing_conditions().items():
+        for seed in seeds:
+            res = simulate("arm_swing", seed=seed, **kw)
+            mask = res.t >= foreign.SCORED_FROM_S
+            for node, tr in res.nodes.items():
+                ds = out.setdefault(f"{name}/{node}", DataSet(f"{name}/{node}", "foreign", [], [], tr.t))
+                ds.recordings.append(tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask))
+                ds.seeds.append(seed)
+    if progress:
+        _progress(f"  simulated {len(out)} foreign-condition data sets (seeds {seeds[0]}-{seeds[-1]})")
+    return list(out.values())
+
+
 def evaluate_datasets(estimators: list[Estimator], datasets: list[DataSet], label: str = "") -> list[Run]:
     """Every estimator on every data set: one :class:`Run` per pair, seeds merged (:func:`merge_runs`)."""
     out = []
@@ -550,6 +580,27 @@ def broad_markdown(runs: list[Run], estimators: list[Estimator]) -> str:
     lines.append(f"| **mean of {len(trials)}** | " + " | ".join(f"**{m}**" for m in means)
                  + f" | **{_f(float(np.mean(pub))) if len(pub) == len(trials) else 'n/a'}** |")
     return "\n".join(lines)
+
+
+def foreign_markdown(runs: list[Run], estimators: list[Estimator]) -> str:
+    """The foreign-condition rows: what they are, their RMSE table, and where the AHF stands against VQF."""
+    ests = [e for e in estimators if e.name in FOREIGN_ROWS]
+    datasets = list(dict.fromkeys(r.dataset for r in runs))
+    idx = _index(runs)
+    pairs = [(d, idx.get(("AHF", d)), idx.get(("VQF", d))) for d in datasets]
+    pairs = [(d, a.summary, v.summary) for d, a, v in pairs if a and v and a.summary and v.summary]
+    behind = [f"{d} ({_f(a.total_rmse)} vs {_f(v.total_rmse)})" for d, a, v in pairs if not a.total_rmse < v.total_rmse]
+    return "\n".join([
+        "Held out: no default was chosen on these rows (`hmcs_daemon/simulator/foreign.py`). "
+        "`foreign_arm_*`: an arm swing simulated apart from the scenarios' motion and sensor models (a "
+        "shoulder pendulum, sum of sinusoids; noise from the MPU6050 / HMC5883L datasheet densities at "
+        "each rate; +-1000 deg/s, +-8 g; magnetometer read at every sample; g = 9.81; 48 uT at 65 deg dip), "
+        "at 50 / 100 / 200 Hz, a gentle swing (a fifth of the amplitude) and one that starts in motion. "
+        "`arm_swing_*`: the project's `arm_swing` with a third of the noise, in a 25 uT field at 0 deg dip, "
+        "and in a 65 uT field at 75 deg dip. Errors from 10 s; same seeds as the scenarios.", "",
+        rmse_markdown(runs, ests, datasets), "",
+        f"AHF ahead of VQF on {len(pairs) - len(behind)} of {len(pairs)}"
+        + (f"; behind on {', '.join(behind)}" if behind else "") + "."])
 
 
 def broad_mean(runs: list[Run], name: str) -> float:
@@ -753,6 +804,8 @@ class Report:
     #: CPU time (user + system, s) of the whole run and the 1/5/15 min load averages at its end
     cpu_s: float | None = None
     load: tuple[float, float, float] | None = None
+    #: the conditions nobody tuned for (:func:`foreign_datasets`), rows :data:`FOREIGN_ROWS`
+    foreign_runs: list[Run] = field(default_factory=list)
 
     def _seed_text(self) -> str:
         if self.seeds == 1:
@@ -808,6 +861,9 @@ class Report:
                       "BROAD trial has one recording, so its scores are on the same data.", "",
                       tuning.loo_markdown(self.loo), "",
                       f"{self.loo.evaluations} distinct parameter sets run, {self.loo.cpu_s:.0f} s of CPU.", ""]
+        if self.foreign_runs:
+            parts += ["### Conditions nobody tuned for: inclination / heading / **total** RMSE (deg)", "",
+                      foreign_markdown(self.foreign_runs, self.estimators), ""]
         parts += ["### Targets (default parameters)", "", claims_markdown(self.scenario_runs, self.broad_runs), ""]
         if any(e.name == "AHF*" and e.run is not None for e in self.estimators):
             parts += ["The same targets for the AHF* row (not the defaults):", "",
@@ -827,7 +883,8 @@ class Report:
         out = {"options": self.options, "seed": self.seed, "seeds": self.seeds, "duration": self.duration,
                "tuning_seeds": list(self.tuning_seeds), "cpu_s": self.cpu_s, "load": self.load,
                "estimators": [{"name": e.name, "note": e.note, "missing": e.missing} for e in self.estimators],
-               "peer_check": self.peer_check, "scenarios": runs(self.scenario_runs), "broad": runs(self.broad_runs)}
+               "peer_check": self.peer_check, "scenarios": runs(self.scenario_runs), "broad": runs(self.broad_runs),
+               "foreign": runs(self.foreign_runs)}
         if self.loo is not None:
             out["loo"] = {"grid": {k: list(v) for k, v in self.loo.grid.items()}, "grid_source": self.loo.grid_source,
                           "defaults": self.loo.defaults, "all_params": self.loo.all_params,
