@@ -426,9 +426,10 @@ def test_default_rides_out_an_acceleration_jolt(backend, disturb):
     assert not np.any(flags[450:] & ahf.ACC_REJECTED)
     assert lam[1000:].min() > 1.5
     err = err_deg(q, qt)
-    # push and brake: 2.1 deg with continuous=False, 3.0 deg by default (the low-pass blend, and the
-    # push comes 3 s after power-on, while the start-up recovery phase still raises the rate 1.5x)
-    assert err.max() < (1.5 if disturb is _jolt else 3.2)
+    # push and brake: 2.1 deg with continuous=False, 3.24 deg by default (the low-pass blend, and the
+    # push comes 3 s after power-on, while the start-up recovery phase still raises the rate 1.5x;
+    # 2.59 with the raw reading's agreement on acc_raw_angle's 5 deg scale, acc_agree_angle=0)
+    assert err.max() < (1.5 if disturb is _jolt else 3.4)
     assert err[1000:].max() < 0.5
 
 

@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 14
+#define LAYOUT_VERSION 16
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -28,7 +28,10 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN,
+    /* 57-59: the heading and inclination stages' parameters (another change) */
+    P_ACC_CONE_CONT = 60,  /* the raw reading's agreement cone in continuous mode, rad (derived) */
+    N_PARAMS
 };
 
 enum {
@@ -676,7 +679,7 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
                 double wr;
                 x->fa_ah = angle(x->fa, ah);
-                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
+                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST]);
                 if (wr > 0.0) {
                     if (!x->have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
@@ -954,7 +957,7 @@ static inline void stage_start_align(const double *P, double *S, struct step_val
     if (f <= 0.0 || !x->have_lpv) return;
     l[0] = x->lpv[0]; l[1] = x->lpv[1]; l[2] = x->lpv[2];
     if (x->w_raw > 0.0 && x->fa_ah >= 0.0) {
-        double wr = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]));
+        double wr = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]));
         if (wr > 0.0) {
             const double *ah = x->ah;
             l[0] = l[0] + wr * (ah[0] - l[0]); l[1] = l[1] + wr * (ah[1] - l[1]); l[2] = l[2] + wr * (ah[2] - l[2]);

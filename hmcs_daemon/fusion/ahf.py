@@ -52,7 +52,9 @@ P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
 P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
 P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
-N_PARAMS = 57
+# 57-59: the heading and inclination stages' parameters (another change)
+P_ACC_CONE_CONT = 60  # the raw reading's agreement cone in continuous mode, rad (derived: see acc_agree_angle)
+N_PARAMS = 61
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -854,7 +856,7 @@ def _stage_inclination(P, S, x):
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
                 x.fa_ah = _angle(fa, ah)
-                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
+                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST])
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
@@ -1206,7 +1208,7 @@ def _stage_start_align(P, S, x):
     # prediction blended in as in the inclination reading
     lx, ly, lz = x.lpv
     if x.w_raw > 0.0 and x.fa_ah >= 0.0:
-        wr = x.w_raw * (1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]))
+        wr = x.w_raw * (1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]))
         if wr > 0.0:
             ah = x.ah
             lx, ly, lz = lx + wr * (ah[0] - lx), ly + wr * (ah[1] - ly), lz + wr * (ah[2] - lz)
@@ -1558,6 +1560,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         each raw reading, as the paper does.
     :param acc_raw_angle: with ``acc_tau > 0``, an undisturbed reading within this angle (degrees) of
         the predicted vertical is used as it is instead of the low-pass; 0 always uses the low-pass.
+    :param acc_agree_angle: continuous mode: the scale (degrees) of the raw reading's agreement with
+        the predicted vertical, at most ``acc_raw_angle``: full weight within half of it, none beyond
+        it. What the estimate's error and the reading's noise explain (full weight to 1.25 deg), so that a
+        swaying support's few degrees of acceleration are averaged by the low-pass instead of
+        followed at each zero crossing; 0 uses ``acc_raw_angle``.
     :param gyr_average: integrate the mean of this and the previous gyroscope sample (trapezoidal
         rule, for point-sampled rates); False integrates each sample over the step that ends at it.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
@@ -1619,7 +1626,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
-        max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        acc_agree_angle=2.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -1647,6 +1654,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_ACC_TAU] = common.non_negative("acc_tau", cfg["acc_tau"])
         P[P_GYR_AVERAGE] = _flag("gyr_average", cfg["gyr_average"])
         P[P_ACC_CONE] = math.radians(rng("acc_raw_angle", cfg["acc_raw_angle"], 0.0, 180.0))
+        # continuous mode weighs the raw reading by its agreement on the smaller scale of the two
+        # (0: acc_raw_angle's alone)
+        agree = math.radians(rng("acc_agree_angle", cfg["acc_agree_angle"], 0.0, 180.0))
+        P[P_ACC_CONE_CONT] = min(P[P_ACC_CONE], agree) if agree > 0.0 else P[P_ACC_CONE]
         P[P_LAM_SOURCE] = _LAMBDA_SOURCES[common.one_of("lambda_errors", cfg["lambda_errors"], _LAMBDA_SOURCES)]
         P[P_BIAS_MODE] = _BIAS_MODES[common.one_of("bias_mode", cfg["bias_mode"], _BIAS_MODES)]
         P[P_ZETA] = nn("zeta", cfg["zeta"])
