@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 14
+#define LAYOUT_VERSION 16
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -35,7 +35,9 @@ enum {
     P_PREDICT_FIRST, P_LAM_SOURCE, P_ACC_TAU, P_REST_BIAS_RATE, P_GYR_AVERAGE, P_ACC_CONE,
     P_CONTINUOUS, P_RECOVERY_GAIN, P_MAG_TAU, P_BIAS_MOTION_RATE, P_MAG_CONSIST, P_RECOVERY_TAU,
     P_RECOVERY_ANGLE, P_INCL_TAU, P_MAG_TAU_CLEAN, P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST,
-    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, N_PARAMS
+    P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, P_INCL_STAGE, P_BIAS_CLEAN,
+    P_ACC_CONE_CONT,  /* the raw reading's agreement cone in continuous mode, rad (derived) */
+    N_PARAMS
 };
 
 enum {
@@ -45,7 +47,7 @@ enum {
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
-    S_START_T = 55, S_START_W = 56, S_START_E = 57, N_STATE
+    S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP, N_STATE
 };
 
 enum {
@@ -280,8 +282,8 @@ struct step_values {
     double nabla[4];
     /* recovery level */
     double boost;
-    /* correction */
-    double cw, cx, cy, cz, gn, k;
+    /* correction (continuous: hw..hz its heading part, off the field's norm blend) */
+    double cw, cx, cy, cz, gn, k, hw, hx, hy, hz, off;
 };
 
 static inline void step_values_init(struct step_values *x, const double *P, const double *gyr,
@@ -624,6 +626,28 @@ static inline void stage_predict(const double *P, double *S, struct step_values 
 }
 
 /* inclination reading: the accelerometer, or its low-pass in the estimated earth frame */
+/* the inclination reading's error (the angle between the earth-frame low-pass's two stages) and the
+   gyroscope's drift (the rate), squared and low-passed over acc_tau / 2; ahf._incl_error_lows */
+static inline void incl_error_lows(const double *P, double *S, const struct step_values *x)
+{
+    double d = angle(S + S_AE, S + S_AE2), k = dmin(1.0, 2.0 * x->dt / P[P_ACC_TAU]);
+    S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP]);
+    S[S_INCL_RATE2_LP] += k * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_INCL_RATE2_LP]);
+}
+
+/* the inclination time constant: incl_tau, with incl_stage_angle sqrt(measurement error / drift)
+   times it, between incl_tau and acc_tau; ahf._incl_time_constant */
+static double incl_time_constant(const double *P, const double *S)
+{
+    double ti = P[P_INCL_TAU];
+    if (P[P_INCL_STAGE] > 0.0 && P[P_ACC_TAU] > 0.0) {
+        double c = P[P_INCL_STAGE], f = 1.0 + S[S_STAGE2_LP] / (c * c), w0 = P[P_BIAS_MOTION_RATE];
+        if (w0 > 0.0) f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
+        ti = dmin(dmax(ti, ti * sqrt(f)), dmax(ti, P[P_ACC_TAU]));
+    }
+    return ti;
+}
+
 static inline void stage_inclination(const double *P, double *S, struct step_values *x)
 {
     const double *acc = x->acc, *ah = x->ah, *q = x->q;
@@ -657,6 +681,7 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
                 k2 = k2 < 1.0 ? k2 : 1.0;
                 for (i = 0; i < 3; i++) S[S_AE + i] += k2 * (e[i] - S[S_AE + i]);
                 for (i = 0; i < 3; i++) S[S_AE2 + i] += k2 * (S[S_AE + i] - S[S_AE2 + i]);
+                if (cont && P[P_INCL_STAGE] > 0.0) incl_error_lows(P, S, x);
             }
         }
         x->have_ag = 0;
@@ -683,7 +708,7 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
                 double wr;
                 x->fa_ah = angle(x->fa, ah);
-                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST]);
+                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST]);
                 if (wr > 0.0) {
                     if (!x->have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
@@ -858,12 +883,15 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     const double *nabla = x->nabla, *q = x->q;
     double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M], wmax = dmax(rho_a, rho_m), dt = x->dt, boost = x->boost;
     double cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
+    x->hw = x->hx = x->hy = x->hz = x->off = 0.0;
     if (x->have_nabla)
         gn = sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3]);
     if (gn > TINY) {
         double step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x->w_acc * rho_a / wmax;
         /* proportional, as the heading with mag_tau: at most the step to the measurement over incl_tau */
-        if (P[P_INCL_TAU] > 0.0) step = dmin(step, gn * dmin(1.0, boost * dt / P[P_INCL_TAU]) * x->w_acc);
+        /* with incl_stage_angle longer while the low-pass carries a slow linear acceleration and the
+           gyroscope turns slowly (a Kalman gain) */
+        if (P[P_INCL_TAU] > 0.0) step = dmin(step, gn * dmin(1.0, boost * dt / incl_time_constant(P, S)) * x->w_acc);
         if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
@@ -889,10 +917,11 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
         h = -0.5 * (x->heading_err > 0.0 ? th : -th);
-        cw += h * -q[3];
-        cx += h * -q[2];
-        cy += h * q[1];
-        cz += h * q[0];
+        x->hw = h * -q[3]; x->hx = h * -q[2]; x->hy = h * q[1]; x->hz = h * q[0]; x->off = off;
+        cw += x->hw;
+        cx += x->hx;
+        cy += x->hy;
+        cz += x->hz;
         gn = dmax(gn, 2.0 * TINY);
     }
     x->cw = cw; x->cx = cx; x->cy = cy; x->cz = cz; x->gn = gn; x->k = k;
@@ -961,7 +990,7 @@ static inline void stage_start_align(const double *P, double *S, struct step_val
     if (f <= 0.0 || !x->have_lpv) return;
     l[0] = x->lpv[0]; l[1] = x->lpv[1]; l[2] = x->lpv[2];
     if (x->w_raw > 0.0 && x->fa_ah >= 0.0) {
-        double wr = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]));
+        double wr = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]));
         if (wr > 0.0) {
             const double *ah = x->ah;
             l[0] = l[0] + wr * (ah[0] - l[0]); l[1] = l[1] + wr * (ah[1] - l[1]); l[2] = l[2] + wr * (ah[2] - l[2]);
@@ -1050,13 +1079,20 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
     const double *q = x->q, *nabla = x->nabla;
     double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
     if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
-        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost;
+        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u;
         if (P[P_BIAS_MOTION_RATE] > 0.0) {
             double r = (x->wx * x->wx + x->wy * x->wy + x->wz * x->wz)
                        / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
             gk = gk / (1.0 + r);
         }
-        bias_step(S, q[0], q[1], q[2], q[3], x->cw, x->cx, x->cy, x->cz, gk, P[P_BIAS_MAX]);
+        u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
+        /* the heading's part only as far as the field is at its reference norm (ahf: a field off it
+           is off in direction by a like angle, and its corrections are its error as much as the drift) */
+        if (u > 0.0)
+            bias_step(S, q[0], q[1], q[2], q[3], x->cw - u * x->hw, x->cx - u * x->hx, x->cy - u * x->hy,
+                      x->cz - u * x->hz, gk, P[P_BIAS_MAX]);
+        else
+            bias_step(S, q[0], q[1], q[2], q[3], x->cw, x->cx, x->cy, x->cz, gk, P[P_BIAS_MAX]);
     } else if (gn > TINY && bias_mode == 1.0 && x->have_nabla) {
         bias_step(S, q[0], q[1], q[2], q[3], nabla[0], nabla[1], nabla[2], nabla[3], P[P_ZETA] * x->dt / gn,
                   P[P_BIAS_MAX]);

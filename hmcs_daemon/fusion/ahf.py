@@ -53,7 +53,9 @@ P_INCL_TAU, P_MAG_TAU_CLEAN = 47, 48
 P_GYR_CLIP_RATE, P_RECOVERY_HOLD, P_BIAS_FIRST_REST = 49, 50, 51
 P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
 P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
-N_PARAMS = 57
+P_INCL_STAGE, P_BIAS_CLEAN = 57, 58
+P_ACC_CONE_CONT = 59  # the raw reading's agreement cone in continuous mode, rad (derived: see acc_agree_angle)
+N_PARAMS = 60
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -80,7 +82,9 @@ S_RATE2_LP = 54  # low-pass of the squared bias-corrected rate, rad^2/s^2
 S_START_T = 55  # time the earth-frame accelerometer low-pass has averaged since its first reading, s
 S_START_W = 56  # start-up: the weight (s) of the samples the dip reference was averaged over
 S_START_E = 57  # start-up: the largest disagreement of the estimate with the mean vertical (0..1)
-N_STATE = 58
+S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pass's two stages, rad^2
+S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
+N_STATE = 60
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -93,6 +97,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
+    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -139,6 +144,7 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "incl_tau": (0.25, 0.5, 1.0),
     "mag_tau_max": (18.0, 36.0, 72.0),
     "mag_norm_scale": (0.06, 0.12, 0.24),
+    "incl_stage_angle": (0.5, 1.0, 2.0),
 }
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
@@ -365,6 +371,7 @@ class _StepValues:
         "boost",
         # correction
         "cw", "cx", "cy", "cz", "gn", "k",
+        "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
     )
 
     def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
@@ -835,6 +842,8 @@ def _stage_inclination(P, S, x):
                 S[S_AE2] += k * (S[S_AE] - S[S_AE2])
                 S[S_AE2 + 1] += k * (S[S_AE + 1] - S[S_AE2 + 1])
                 S[S_AE2 + 2] += k * (S[S_AE + 2] - S[S_AE2 + 2])
+                if cont and P[P_INCL_STAGE] > 0.0:
+                    _incl_error_lows(P, S, x)
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
@@ -855,7 +864,7 @@ def _stage_inclination(P, S, x):
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
                 x.fa_ah = _angle(fa, ah)
-                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]), S[S_BOOST])
+                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST])
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
@@ -876,6 +885,34 @@ def _stage_inclination(P, S, x):
         w_acc = x.w_raw
     S[S_ACC_W] = w_acc
     x.ag, x.lp_on, x.lp_norm, x.fa, x.w_acc, x.lpv, x.w_lp = ag, lp_on, lp_norm, fa, w_acc, lpv, w_lp
+
+
+def _incl_error_lows(P, S, x):
+    """The inclination reading's error and the gyroscope's drift as the inclination time constant
+    weighs them (continuous mode, ``incl_stage_angle``): the squared angle between the earth-frame
+    low-pass's two stages (what of a linear acceleration passes the first stage, so reaches the
+    output) and the squared bias-corrected rate, each low-passed with one stage's time constant
+    ``acc_tau / 2``."""
+    d = _angle((S[S_AE], S[S_AE + 1], S[S_AE + 2]), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+    k = min(1.0, 2.0 * x.dt / P[P_ACC_TAU])
+    S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
+    S[S_INCL_RATE2_LP] += k * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_INCL_RATE2_LP])
+
+
+def _incl_time_constant(P, S):
+    """The inclination time constant, s (continuous mode): ``incl_tau``, and with ``incl_stage_angle``
+    a Kalman filter's, ``sqrt(measurement error / drift)``: ``incl_tau`` times
+    ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
+    between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows)."""
+    ti = P[P_INCL_TAU]
+    if P[P_INCL_STAGE] > 0.0 and P[P_ACC_TAU] > 0.0:
+        c = P[P_INCL_STAGE]
+        f = 1.0 + S[S_STAGE2_LP] / (c * c)
+        w0 = P[P_BIAS_MOTION_RATE]
+        if w0 > 0.0:
+            f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
+        ti = min(max(ti, ti * math.sqrt(f)), max(ti, P[P_ACC_TAU]))
+    return ti
 
 
 def _stage_errors_weights(P, S, x):
@@ -1051,12 +1088,14 @@ def _stage_correction_continuous(P, S, x):
     such a field also moves against the rotation, to ``bias_rest_tau`` at rest).
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
-    direction's norm; above _TINY when a correction was applied) and ``k`` (step / gn)."""
+    direction's norm; above _TINY when a correction was applied), ``k`` (step / gn), ``hw, hx, hy, hz``
+    (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
     nabla, dt, boost, w_mag = x.nabla, x.dt, x.boost, x.w_mag
     qw, qx, qy, qz = x.q
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
     cw = cx = cy = cz = 0.0
     gn = k = 0.0
+    hw = hx = hy = hz = off = 0.0
     if nabla is not None:
         gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
     if gn > _TINY:
@@ -1064,8 +1103,9 @@ def _stage_correction_continuous(P, S, x):
         if P[P_INCL_TAU] > 0.0:
             # proportional, as the heading with mag_tau: at most the step to the measurement over
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
-            # full rate by the sign of the error
-            step = min(step, gn * min(1.0, boost * dt / P[P_INCL_TAU]) * x.w_acc)
+            # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
+            # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
+            step = min(step, gn * min(1.0, boost * dt / _incl_time_constant(P, S)) * x.w_acc)
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
         k = step / gn
@@ -1100,12 +1140,14 @@ def _stage_correction_continuous(P, S, x):
         if P[P_LIMIT_STEP] != 0.0 and th > a:
             th = a
         h = -0.5 * (th if heading_err > 0.0 else -th)
-        cw += h * -qz
-        cx += h * -qy
-        cy += h * qx
-        cz += h * qw
+        hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
+        cw += hw
+        cx += hx
+        cy += hy
+        cz += hz
         gn = max(gn, 2.0 * _TINY)  # a correction was applied
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
+    x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
 
 
 def _stage_correction_flags(P, S, x):
@@ -1209,7 +1251,7 @@ def _stage_start_align(P, S, x):
     # prediction blended in as in the inclination reading
     lx, ly, lz = x.lpv
     if x.w_raw > 0.0 and x.fa_ah >= 0.0:
-        wr = x.w_raw * (1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE], P[P_ACC_CONE]))
+        wr = x.w_raw * (1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]))
         if wr > 0.0:
             ah = x.ah
             lx, ly, lz = lx + wr * (ah[0] - lx), ly + wr * (ah[1] - ly), lz + wr * (ah[2] - lz)
@@ -1268,7 +1310,8 @@ def _stage_start_align(P, S, x):
 def _stage_correction_bias_continuous(P, S, x):
     """Bias from the correction, continuous mode (eqs. 24-25, ``w_err = 2 q^-1 * d``): the applied
     correction's rate (``bias_mode="adaptive"``), less at rest, during recovery (a state error, not a
-    bias) and in fast rotation, where the gyroscope's scale-factor error dominates it; or the paper's
+    bias) and in fast rotation, where the gyroscope's scale-factor error dominates it, and with
+    ``bias_clean_heading`` its heading part only as far as the field is at its reference norm; or the paper's
     normalised direction (``bias_mode="paper"``). Sets nothing in ``x``."""
     gn, bias_mode, w_rest = x.gn, P[P_BIAS_MODE], x.w_rest
     qw, qx, qy, qz = x.q
@@ -1277,7 +1320,15 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_BIAS_MOTION_RATE] > 0.0:
             r = (x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
-        _bias_step(S, qw, qx, qy, qz, x.cw, x.cx, x.cy, x.cz, gk, P[P_BIAS_MAX])
+        u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
+        if u > 0.0:
+            # the heading's part only as far as the field is at its reference norm: a field off it
+            # is off in direction by a like angle, and its heading corrections are then the field's
+            # error as much as the gyroscope's drift (the bias would carry it on into the motion)
+            _bias_step(S, qw, qx, qy, qz, x.cw - u * x.hw, x.cx - u * x.hx, x.cy - u * x.hy, x.cz - u * x.hz,
+                       gk, P[P_BIAS_MAX])
+        else:
+            _bias_step(S, qw, qx, qy, qz, x.cw, x.cx, x.cy, x.cz, gk, P[P_BIAS_MAX])
     elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
         gk = P[P_ZETA] * x.dt / gn
         _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
@@ -1565,6 +1616,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         each raw reading, as the paper does.
     :param acc_raw_angle: with ``acc_tau > 0``, an undisturbed reading within this angle (degrees) of
         the predicted vertical is used as it is instead of the low-pass; 0 always uses the low-pass.
+    :param acc_agree_angle: continuous mode: the scale (degrees) of the raw reading's agreement with
+        the predicted vertical, at most ``acc_raw_angle``: full weight within half of it, none beyond
+        it. What the estimate's error and the reading's noise explain (full weight to 1.25 deg), so that a
+        swaying support's few degrees of acceleration are averaged by the low-pass instead of
+        followed at each zero crossing; 0 uses ``acc_raw_angle``.
     :param gyr_average: integrate the mean of this and the previous gyroscope sample (trapezoidal
         rule, for point-sampled rates); False integrates each sample over the step that ends at it.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
@@ -1609,6 +1665,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         inclination (heading) more than ``recovery_angle / 3`` off that mean vertical (the field's
         north) is turned toward it, fading out between ``acc_tau / 2`` and ``acc_tau``; the dip
         reference is averaged against the same vertical by how far the first reading's was off.
+    :param incl_stage_angle: continuous mode: the angle (degrees) between the earth-frame low-pass's
+        two stages, low-passed as a square, at which the inclination time constant has grown by
+        sqrt(2): it is ``incl_tau`` times ``sqrt((1 + LP(angle^2) / incl_stage_angle^2) / (1 +
+        LP(|w|^2) / bias_motion_rate^2))``, between ``incl_tau`` and ``acc_tau``; 0 = ``incl_tau``.
+    :param bias_clean_heading: continuous mode: the motion bias learns from the heading's part of
+        the correction only as far as the field's norm is at its reference (``1 -`` the norm blend
+        that moves the heading time constant from ``mag_tau_clean`` to ``mag_tau``); False: from all
+        of it, as before.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -1626,6 +1690,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
+        incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1654,6 +1719,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_ACC_TAU] = common.non_negative("acc_tau", cfg["acc_tau"])
         P[P_GYR_AVERAGE] = _flag("gyr_average", cfg["gyr_average"])
         P[P_ACC_CONE] = math.radians(rng("acc_raw_angle", cfg["acc_raw_angle"], 0.0, 180.0))
+        # continuous mode weighs the raw reading by its agreement on the smaller scale of the two
+        # (0: acc_raw_angle's alone)
+        agree = math.radians(rng("acc_agree_angle", cfg["acc_agree_angle"], 0.0, 180.0))
+        P[P_ACC_CONE_CONT] = min(P[P_ACC_CONE], agree) if agree > 0.0 else P[P_ACC_CONE]
         P[P_LAM_SOURCE] = _LAMBDA_SOURCES[common.one_of("lambda_errors", cfg["lambda_errors"], _LAMBDA_SOURCES)]
         P[P_BIAS_MODE] = _BIAS_MODES[common.one_of("bias_mode", cfg["bias_mode"], _BIAS_MODES)]
         P[P_ZETA] = nn("zeta", cfg["zeta"])
@@ -1691,6 +1760,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
+        P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
+        P[P_BIAS_CLEAN] = _flag("bias_clean_heading", cfg["bias_clean_heading"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
         if ref is not None:
