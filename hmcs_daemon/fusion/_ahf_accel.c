@@ -17,7 +17,7 @@
 #include <math.h>
 #include <string.h>
 
-#define LAYOUT_VERSION 16
+#define LAYOUT_VERSION 17
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -31,6 +31,7 @@ enum {
     P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN,
     /* 57-59: the heading and inclination stages' parameters (another change) */
     P_ACC_CONE_CONT = 60,  /* the raw reading's agreement cone in continuous mode, rad (derived) */
+    P_DIP_REST = 61,       /* continuous mode: eq. 21's reference error counts the dip once a rest is seen */
     N_PARAMS
 };
 
@@ -723,7 +724,9 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
             predict(x->q, x->z_m, fm);
             mag_err = cross_l1(fm, mh);
         } else {
-            mag_err = x->norm_dev + x->dip_dev;
+            /* continuous mode (dip_after_rest): the dip counts as far as a rest has been seen */
+            double dip_w = x->cont && P[P_DIP_REST] != 0.0 ? S[S_REST_SEEN] : 1.0;
+            mag_err = x->norm_dev + dip_w * x->dip_dev;
         }
         if (x->mag_use) {
             double me[3];

@@ -11,7 +11,7 @@ from types import ModuleType
 from hmcs_daemon.fusion.common import one_of
 
 #: layout version the compiled module must report (bumped with any change of the state layout)
-LAYOUT_VERSION = 16
+LAYOUT_VERSION = 17
 
 _BACKENDS = ("auto", "c", "python")
 

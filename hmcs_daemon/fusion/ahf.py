@@ -54,7 +54,8 @@ P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX = 52, 53, 54
 P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
 # 57-59: the heading and inclination stages' parameters (another change)
 P_ACC_CONE_CONT = 60  # the raw reading's agreement cone in continuous mode, rad (derived: see acc_agree_angle)
-N_PARAMS = 61
+P_DIP_REST = 61  # continuous mode: eq. 21's reference error counts the dip only once a rest has been seen
+N_PARAMS = 62
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -910,7 +911,13 @@ def _stage_errors_weights(P, S, x):
         if by_estimate:
             mag_err = _cross_l1(predict(q, z_m), mh)
         else:
-            mag_err = x.norm_dev + x.dip_dev  # against the reference before this sample's learning
+            # against the reference before this sample's learning; in continuous mode (dip_after_rest)
+            # the dip counts as far as a rest has been seen: before, the reference was learned from
+            # the verticals of a moving start and the reading's vertical is off by as much as the dip
+            # it would test (a swing: tens of degrees), so the dip is no evidence against the estimate
+            # and would hold lambda at its floor, the heading's recovery with it
+            dip_w = S[S_REST_SEEN] if cont and P[P_DIP_REST] != 0.0 else 1.0
+            mag_err = x.norm_dev + dip_w * x.dip_dev
         if x.mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
             ex, ey, ez = _rotate(q, mh)
@@ -1565,6 +1572,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         it. What the estimate's error and the reading's noise explain (full weight to 1.25 deg), so that a
         swaying support's few degrees of acceleration are averaged by the low-pass instead of
         followed at each zero crossing; 0 uses ``acc_raw_angle``.
+    :param dip_after_rest: continuous mode with ``lambda_errors="reference"``: the field's dip
+        deviation counts in eq. 21's error only as far as a rest has been seen (the reference of a
+        start in motion, and the vertical of a moving reading, are not good enough to test the dip
+        with); False counts it from the start.
     :param gyr_average: integrate the mean of this and the previous gyroscope sample (trapezoidal
         rule, for point-sampled rates); False integrates each sample over the step that ends at it.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
@@ -1626,7 +1637,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_tau_clean=5.0, bias_motion_rate=0.5,
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
-        acc_agree_angle=2.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        acc_agree_angle=2.5, dip_after_rest=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -1658,6 +1669,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         # (0: acc_raw_angle's alone)
         agree = math.radians(rng("acc_agree_angle", cfg["acc_agree_angle"], 0.0, 180.0))
         P[P_ACC_CONE_CONT] = min(P[P_ACC_CONE], agree) if agree > 0.0 else P[P_ACC_CONE]
+        P[P_DIP_REST] = _flag("dip_after_rest", cfg["dip_after_rest"])
         P[P_LAM_SOURCE] = _LAMBDA_SOURCES[common.one_of("lambda_errors", cfg["lambda_errors"], _LAMBDA_SOURCES)]
         P[P_BIAS_MODE] = _BIAS_MODES[common.one_of("bias_mode", cfg["bias_mode"], _BIAS_MODES)]
         P[P_ZETA] = nn("zeta", cfg["zeta"])
