@@ -37,7 +37,7 @@ def test_a_start_in_a_swing_recovers_the_heading(backend):
         q, values = create("ahf", backend=backend, **p).update_batch(run.gyr, run.acc, run.mag, internals=True)
         head = np.degrees(np.abs(metrics.heading_error(q, run.q)))[m]
         out[name] = (float(np.sqrt(np.mean(head * head))), float(np.mean(values["lambda"][m])))
-    # measured (seed 1): heading 1.58 deg RMS from 10 s on, lambda 1.94; with the dip counted from
+    # measured (seed 1): heading 1.64 deg RMS from 10 s on, lambda 1.9; with the dip counted from
     # the start 60.9 deg and 0.13 (lambda at its 0.1 floor most of the time)
     assert out["default"][0] < 3.0 and out["default"][1] > 1.5
     assert out["dip from the start"][0] > 30.0 and out["dip from the start"][1] < 0.5
