@@ -26,6 +26,20 @@ def test_layouts_match():
     assert mod.N_STATE == ahf.N_STATE == sum(n for _, n in ahf.STATE_FIELDS)
 
 
+def test_a_build_for_another_layout_is_not_used_and_says_so_once(monkeypatch):
+    monkeypatch.setattr(accel, "LAYOUT_VERSION", accel.LAYOUT_VERSION + 1000)
+    monkeypatch.setattr(accel, "_stale_warned", False)
+    with pytest.warns(RuntimeWarning, match="built for state layout .* rebuild"):
+        assert accel.module() is None
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert accel.module() is None  # the second look is silent
+        assert accel.resolve_backend("auto") == "python"
+    with pytest.raises(ValueError, match="not built"):
+        accel.resolve_backend("c")
+
+
 def _garbage_input(n, rng):
     gyr = rng.normal(0, 1.0, (n, 3))
     acc = rng.normal(0, 3.0, (n, 3)) + [0, 0, 9.81]

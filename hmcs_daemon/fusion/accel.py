@@ -6,6 +6,7 @@ the pure-Python reference in :mod:`hmcs_daemon.fusion.ahf` runs instead and give
 
 from __future__ import annotations
 
+import warnings
 from types import ModuleType
 
 from hmcs_daemon.fusion.common import one_of
@@ -14,15 +15,27 @@ from hmcs_daemon.fusion.common import one_of
 LAYOUT_VERSION = 17
 
 _BACKENDS = ("auto", "c", "python")
+_stale_warned = False
 
 
 def module() -> ModuleType | None:
-    """The compiled module, or ``None`` if it is not built (or built for another layout)."""
+    """The compiled module, or ``None`` if it is not built (or built for another layout).
+
+    A module built for another layout (the sources changed since the build) is not used, and one
+    ``RuntimeWarning`` says so: the Python reference gives the same results, only much slower."""
+    global _stale_warned
     try:
         from hmcs_daemon.fusion import _ahf_accel  # type: ignore[attr-defined]
     except ImportError:
         return None
-    if getattr(_ahf_accel, "LAYOUT_VERSION", None) != LAYOUT_VERSION:
+    built = getattr(_ahf_accel, "LAYOUT_VERSION", None)
+    if built != LAYOUT_VERSION:
+        if not _stale_warned:
+            _stale_warned = True
+            warnings.warn(f"{_ahf_accel.__file__} was built for state layout {built}, this code needs "
+                          f"{LAYOUT_VERSION}: running the Python backend (same results, slower); rebuild "
+                          "with `pip install -e .` or `python3 setup.py build_ext --inplace`",
+                          RuntimeWarning, stacklevel=2)
         return None
     return _ahf_accel
 
@@ -42,6 +55,6 @@ def resolve_backend(backend: str) -> str:
     if module() is not None:
         return "c"
     if backend == "c":
-        raise ValueError("backend 'c' requested but hmcs_daemon.fusion._ahf_accel is not built "
+        raise ValueError("backend 'c' requested but hmcs_daemon.fusion._ahf_accel is not built for this code "
                          "(install with a C compiler: pip install -e .)")
     return "python"
