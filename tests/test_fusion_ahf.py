@@ -11,15 +11,13 @@ from hypothesis import strategies as st
 
 from hmcs_daemon.fusion import accel, ahf, create
 from hmcs_daemon.fusion import quaternion as Q
+from tests.ahf_backends import BACKENDS
 
 RATE = 100.0
 DT = 1.0 / RATE
 G = 9.81
 #: ENU field of 50 uT at 60 deg dip (magnetic north = +y)
 FIELD = 50.0 * np.array([0.0, math.cos(math.radians(60.0)), -math.sin(math.radians(60.0))])
-
-BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
-                                                                  reason="_ahf_accel not built"))]
 
 
 @pytest.fixture(params=BACKENDS)

@@ -14,17 +14,15 @@ import math
 import numpy as np
 import pytest
 
-from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion import quaternion as Q
+from tests.ahf_backends import BACKENDS
 
 RATE = 100.0
 DT = 1.0 / RATE
 G = 9.81
 DIP = math.radians(60.0)
 FIELD = 50.0 * np.array([0.0, math.cos(DIP), -math.sin(DIP)])
-
-BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
-                                                                  reason="_ahf_accel not built"))]
 
 
 def _min_jerk_rate(t: np.ndarray, t0: float, duration: float, angle: float) -> np.ndarray:

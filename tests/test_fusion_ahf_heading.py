@@ -14,16 +14,14 @@ import math
 import numpy as np
 import pytest
 
-from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion import quaternion as Q
+from tests.ahf_backends import BACKENDS
 
 RATE = 100.0
 DT = 1.0 / RATE
 G = 9.81
 DIP = math.radians(60.0)
-
-BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
-                                                                  reason="_ahf_accel not built"))]
 
 
 def _turning_through_a_field_step(step_deg: float, norm_factor: float, t_step: float = 20.0,

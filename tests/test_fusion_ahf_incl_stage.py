@@ -15,16 +15,14 @@ import math
 import numpy as np
 import pytest
 
-from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion import quaternion as Q
+from tests.ahf_backends import BACKENDS
 
 RATE = 100.0
 DT = 1.0 / RATE
 G = 9.81
 FIELD = 50.0 * np.array([0.0, math.cos(math.radians(60.0)), -math.sin(math.radians(60.0))])
-
-BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
-                                                                  reason="_ahf_accel not built"))]
 
 
 def _slow_translation(n: int, w: float, amp: float = 1.0, freq: float = 0.2, seed: int = 3):

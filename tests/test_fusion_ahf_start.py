@@ -13,11 +13,9 @@ import numpy as np
 import pytest
 
 from hmcs_daemon import metrics
-from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import ahf
 from hmcs_daemon.simulator import accuracy
-
-BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
-                                                                  reason="_ahf_accel not built"))]
+from tests.ahf_backends import BACKENDS
 
 
 @pytest.fixture(scope="module")
