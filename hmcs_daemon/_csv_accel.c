@@ -18,16 +18,14 @@
  *
  *   count_lines(data, start): the number of '\n' in data[start:] (the rows to allocate).
  *
- *   format(columns, kinds, nrows) -> bytes
+ *   format_into(buffer, columns, kinds, nrows) -> int
+ *       The CSV rows written at the start of a bytearray (grown when short, never shrunk); returns
+ *       their length. One buffer reused block after block: no new allocation (page faults) per block.
  *       columns: sequence of 1-D arrays (any stride) of nrows; kinds: one letter per column:
  *       'g' float64 as format(x, '.9g'), 'v' the same but NaN as an empty cell, 'f' float64 as
  *       format(x, '.6f'), 'i' int64 as str(x), 'b' bool (uint8) as 0/1. Rows end with '\n'.
  *       Floats take a correctly rounded fast path; anything near a rounding tie, very large or small,
  *       NaN or infinite goes through PyOS_double_to_string, the function Python's format() uses.
- *
- *   format_into(buffer, columns, kinds, nrows) -> int
- *       The same text written at the start of a bytearray (grown when short, never shrunk); returns
- *       its length. One buffer reused block after block: no new allocation (page faults) per block.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -291,10 +289,9 @@ static PyObject *py_count_lines(PyObject *self, PyObject *const *args, Py_ssize_
 
 /* ----------------------------------------------------------------------------------------- format */
 
-/* the text being written: a bytes object (format) or a caller's bytearray (format_into) grown in place,
- * ``p`` its buffer. The row loop reserves ROOM_* bytes a cell before each row, so the fast paths
+/* the text being written: the caller's bytearray, grown in place, ``p`` its buffer. The row loop reserves ROOM_* bytes a cell before each row, so the fast paths
  * write without checks; only Python's formatting (any length) grows the buffer itself. */
-typedef struct { PyObject *obj; int bytearray; char *p; size_t len, cap, row; } Out;
+typedef struct { PyObject *obj; char *p; size_t len, cap, row; } Out;
 
 /* the most a fast-path cell writes: '.9g' 15 ("-1.23456789e-05", "-0.000123456789"), '.6f' below 1e9
  * 17, an int64 20 digits and a sign; with the comma before it */
@@ -307,15 +304,8 @@ static int grow(Out *o, size_t need)
     {
         size_t cap = o->cap ? o->cap : 1 << 16;
         while (cap < o->len + need) cap *= 2;
-        if (o->bytearray) {
-            if (PyByteArray_Resize(o->obj, (Py_ssize_t)cap) < 0) return 0;
-            o->p = PyByteArray_AS_STRING(o->obj);
-        } else {
-            if (!o->obj) o->obj = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)cap);
-            else if (_PyBytes_Resize(&o->obj, (Py_ssize_t)cap) < 0) o->obj = NULL;
-            if (!o->obj) return 0;
-            o->p = PyBytes_AS_STRING(o->obj);
-        }
+        if (PyByteArray_Resize(o->obj, (Py_ssize_t)cap) < 0) return 0;
+        o->p = PyByteArray_AS_STRING(o->obj);
         o->cap = cap;
     }
     return 1;
@@ -552,37 +542,13 @@ static int get_columns(PyObject *cols, const char *kinds, Py_ssize_t nk, Py_ssiz
     return 1;
 }
 
-static PyObject *py_format(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    PyObject *result = NULL;
-    const char *kinds;
-    Py_ssize_t nk, nrows, j, got = 0;
-    Py_buffer views[MAX_COLS];
-    Out o = {NULL, 0, NULL, 0, 0, 0};
-    (void)self;
-    if (nargs != 3) { PyErr_SetString(PyExc_TypeError, "format(columns, kinds, nrows)"); return NULL; }
-    kinds = PyUnicode_AsUTF8AndSize(args[1], &nk);
-    nrows = PyLong_AsSsize_t(args[2]);
-    if (!kinds || PyErr_Occurred()) return NULL;
-    if (!get_columns(args[0], kinds, nk, nrows, views, &got)) goto done;
-    /* room for a typical table at once (12 characters a cell): few resizes, each page written once */
-    if (!grow(&o, (size_t)nrows * (size_t)nk * 12u + 64u)) goto done;
-    if (!format_rows(&o, views, kinds, nk, nrows)) goto done;
-    if (_PyBytes_Resize(&o.obj, (Py_ssize_t)o.len) == 0) { result = o.obj; o.obj = NULL; }
-    else o.obj = NULL;  /* the failed resize freed it */
-done:
-    for (j = 0; j < got; j++) PyBuffer_Release(&views[j]);
-    Py_XDECREF(o.obj);
-    return result;
-}
-
 static PyObject *py_format_into(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     PyObject *result = NULL;
     const char *kinds;
     Py_ssize_t nk, nrows, j, got = 0;
     Py_buffer views[MAX_COLS];
-    Out o = {NULL, 1, NULL, 0, 0, 0};
+    Out o = {NULL, NULL, 0, 0, 0};
     (void)self;
     if (nargs != 4) { PyErr_SetString(PyExc_TypeError, "format_into(buffer, columns, kinds, nrows)"); return NULL; }
     if (!PyByteArray_Check(args[0])) { PyErr_SetString(PyExc_TypeError, "buffer must be a bytearray"); return NULL; }
@@ -605,8 +571,6 @@ static PyMethodDef methods[] = {
      "to fall back."},
     {"count_lines", (PyCFunction)(void (*)(void))py_count_lines, METH_FASTCALL,
      "count_lines(data, start): the number of newline bytes in data[start:]."},
-    {"format", (PyCFunction)(void (*)(void))py_format, METH_FASTCALL,
-     "format(columns, kinds, nrows): the CSV rows as bytes."},
     {"format_into", (PyCFunction)(void (*)(void))py_format_into, METH_FASTCALL,
      "format_into(buffer, columns, kinds, nrows): the CSV rows written at the start of the bytearray "
      "(grown when short, never shrunk); returns their length."},

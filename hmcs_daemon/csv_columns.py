@@ -110,10 +110,11 @@ def format_table(columns: Sequence[np.ndarray], kinds: str) -> bytes:
         ``i``; booleans for ``b``.
     :param kinds: one letter of :data:`KINDS` per column.
     """
-    typed = _typed(columns, kinds)
-    if _csv_accel is not None:
-        return _csv_accel.format(typed, kinds, len(typed[0]))
-    return _format_python(typed, kinds)
+    if _csv_accel is None:
+        return _format_python(_typed(columns, kinds), kinds)
+    buffer = bytearray()
+    n = format_into(buffer, columns, kinds)
+    return bytes(memoryview(buffer)[:n])
 
 
 def format_into(buffer: bytearray, columns: Sequence[np.ndarray], kinds: str) -> int:
