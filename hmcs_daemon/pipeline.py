@@ -33,10 +33,13 @@ from typing import Callable
 
 import numpy as np
 
+from drivers.formats.frames import FrameRows
 from drivers.sample import HOST_TIME, Sample
 from hmcs_daemon.clock import ArrivalClock, ClockMapper
 from hmcs_daemon.fusion.base import OrientationFilter
+from hmcs_daemon.fusion.snapshot import StateInternals
 from hmcs_daemon.sinks.base import NodeOutput, Sink
+from hmcs_daemon.sinks.block import NodeBlock
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +110,7 @@ class NodePipeline:
         self._prev_t_host = math.nan
         self._prev_seq: int | None = None
         self._pending_reinit = False
+        self._kind: tuple | bool | None = None  # (internals kind, state width), False, or None: not yet known
 
     def reset(self) -> None:
         """Start over: filter, clock mapping and time bookkeeping (counters are kept)."""
@@ -125,13 +129,233 @@ class NodePipeline:
     def process_batch(self, samples, outs: list, link_counters: dict | None = None,
                       on_error: Callable[[Sample], None] | None = None) -> None:
         """Fuse ``samples`` in order, appending their outputs to ``outs`` (stale samples give none): the
-        same as :meth:`process` on each, in one loop (the daemon calls it once per node and read pass).
+        same as :meth:`process` on each, in one loop; :meth:`process_block` with the rows built.
 
         :param link_counters: entries added to every output's counters after the pipeline's own (the
             link's health, as the supervisor reports it).
         :param on_error: called (inside the ``except`` block) with a sample whose processing raised,
             and the next sample is processed; ``None``: the exception propagates.
         """
+        block = self.process_block(samples, link_counters, on_error)
+        if block is not None:
+            outs += block.rows()
+
+    def process_block(self, samples, link_counters: dict | None = None,
+                      on_error: Callable[[Sample], None] | None = None) -> NodeBlock | None:
+        """Fuse ``samples`` in order (the daemon calls it once per node and read pass); returns their
+        outputs as one :class:`~hmcs_daemon.sinks.block.NodeBlock` (``None``: every sample was stale or
+        failed), whose rows are what :meth:`process` gives for each sample, value for value.
+
+        The time steps, sequence numbers, clock mapping, calibration and bias tracking go sample by
+        sample; the filter then runs over the samples in one call (``update_rows``, where the filter
+        has it and its internal values are a state vector; split where the filter is re-initialised),
+        and the rows' objects are made only when an output asks for them. A node still finding its
+        start-up alignment, or a filter without ``update_rows``, goes row by row.
+
+        :param link_counters: as :meth:`process_batch`. :param on_error: as :meth:`process_batch`.
+        """
+        if self._kind is None:
+            snap = self.filter.internals_snapshot()
+            self._kind = (type(snap), len(snap.state)) if isinstance(snap, StateInternals) else False
+        if type(samples) is FrameRows:
+            arrays_fn = getattr(self.filter, "update_rows_arrays", None)
+            if (arrays_fn is not None and self._kind and self.corrector is None and self.bias_tracker is None
+                    and (self.aligner is not None or self.startup_aligner is None)):
+                return self._process_frames(samples, arrays_fn, link_counters, on_error)
+            samples = samples.samples()
+        rows_fn = getattr(self.filter, "update_rows", None)
+        if rows_fn is None or not self._kind or (self.startup_aligner is not None and self.aligner is None):
+            outs: list[NodeOutput] = []
+            self._process_rows(samples, outs, link_counters, on_error)
+            return NodeBlock.from_rows(outs) if outs else None
+        kind, width = self._kind
+        c = self.counters
+        keys = tuple(c)
+        values = c.values
+        update = self.clock.update
+        corrector = self.corrector
+        bt = self.bias_tracker
+        gap_reset_s, silence_reset_s = self.gap_reset_s, self.silence_reset_s
+        kept: list[Sample] = []  # calibrated samples, one per row
+        t_mapped: list[float] = []
+        t_arrival: list[float] = []
+        counters: list[tuple] = []
+        reinit: list[int] = []
+        bias_valid: list[int] | None = None if bt is None else []
+        dts: list[float | None] = []
+        runs: list[tuple[np.ndarray, np.ndarray]] = []  # (q, states) of the rows through the filter
+        done = 0  # rows through the filter
+        for sample in samples:
+            try:
+                c["samples"] += 1
+                if sample.flags & HOST_TIME:
+                    self._time_from_arrivals(sample)
+                prev = self._prev_t_dev
+                if prev != prev:  # NaN: the first sample after a (re)start
+                    dt = None
+                else:
+                    dt = sample.t_dev - prev
+                    gap = sample.t_host - self._prev_t_host
+                    if not (0.0 < dt <= gap_reset_s) or gap > silence_reset_s:
+                        if len(kept) > done:  # the filter may start over: the rows before go through it first
+                            runs.append(self._run_filter(rows_fn, kept[done:], dts[done:], width))
+                            done = len(kept)
+                        dt = self._time_step(sample)  # stale, a long gap, a step back or a silence
+                        if dt is not None and dt <= 0.0:
+                            c["stale"] += 1
+                            self._count_seq(sample.seq)  # received: not lost
+                            continue
+                seq = sample.seq
+                prev_seq = self._prev_seq
+                if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
+                    self._count_seq(seq)
+                self._prev_seq = seq
+                t_dev, t_host = sample.t_dev, sample.t_host
+                self._prev_t_dev = t_dev
+                if isfinite(t_host):
+                    self._prev_t_host = t_host
+                tm = update(t_dev, t_host)
+                s = corrector(sample) if corrector is not None else sample
+                if bt is not None:
+                    bias = bt.update(s.gyr, s.acc, s.mag)
+                    s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags,
+                               s.extra)
+                c["outputs"] += 1
+                if self._pending_reinit:
+                    reinit.append(len(kept))
+                    self._pending_reinit = False
+                counters.append(tuple(values()))
+                if bt is not None:
+                    bias_valid.append(int(bt.valid))
+                kept.append(s)
+                t_mapped.append(tm)
+                t_arrival.append(sample.t_host)
+                dts.append(dt)
+            except Exception:
+                if on_error is None:
+                    raise
+                on_error(sample)
+        if len(kept) > done:
+            runs.append(self._run_filter(rows_fn, kept[done:], dts[done:], width))
+        if not kept:
+            return None
+        if len(runs) == 1:
+            q, states = runs[0]
+        else:
+            q = np.concatenate([r[0] for r in runs])
+            states = np.concatenate([r[1] for r in runs])
+        aligner = self.aligner
+        q_segment = q if aligner is None else np.array([np.asarray(aligner(x), dtype=float) for x in q])
+        return NodeBlock(self.name, self.segment, kept, t_mapped, t_arrival, q, q_segment, states=states,
+                         internals_kind=kind, counter_keys=keys, counters=counters, reinit=reinit,
+                         bias_valid=bias_valid, link=link_counters)
+
+    def _process_frames(self, fr: FrameRows, arrays_fn, link_counters: dict | None,
+                        on_error: Callable[[Sample], None] | None) -> NodeBlock | None:
+        """:meth:`process_block` of decoded frames held as columns (no calibration, no bias tracking:
+        the frames are the filter's input as they are), without a :class:`Sample` per frame unless an
+        output asks for the rows. The frames of a node-frame decoder carry device times (their flags
+        are the frame's byte, never :data:`HOST_TIME`)."""
+        kind, width = self._kind
+        c = self.counters
+        keys = tuple(c)
+        values = c.values
+        update = self.clock.update
+        gap_reset_s, silence_reset_s = self.gap_reset_s, self.silence_reset_s
+        t_host = fr.t_host
+        host_finite = isfinite(t_host)
+        seqs = fr.seq
+        idx: list[int] = []  # the frames that become rows
+        t_mapped: list[float] = []
+        counters: list[tuple] = []
+        reinit: list[int] = []
+        dts: list[float | None] = []
+        runs: list[tuple[np.ndarray, np.ndarray]] = []
+        done = 0
+        for i, t_dev in enumerate(fr.t_dev):
+            try:
+                c["samples"] += 1
+                prev = self._prev_t_dev
+                if prev != prev:  # NaN: the first sample after a (re)start
+                    dt = None
+                else:
+                    dt = t_dev - prev
+                    gap = t_host - self._prev_t_host
+                    if not (0.0 < dt <= gap_reset_s) or gap > silence_reset_s:
+                        if len(idx) > done:  # the filter may start over: the rows before go through it first
+                            runs.append(self._run_filter_arrays(arrays_fn, fr, idx[done:], dts[done:], width))
+                            done = len(idx)
+                        dt = self._time_step_of(t_dev, t_host, fr.flags[i])
+                        if dt is not None and dt <= 0.0:
+                            c["stale"] += 1
+                            self._count_seq(seqs[i])  # received: not lost
+                            continue
+                seq = seqs[i]
+                prev_seq = self._prev_seq
+                if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
+                    self._count_seq(seq)
+                self._prev_seq = seq
+                self._prev_t_dev = t_dev
+                if host_finite:
+                    self._prev_t_host = t_host
+                tm = update(t_dev, t_host)
+                c["outputs"] += 1
+                if self._pending_reinit:
+                    reinit.append(len(idx))
+                    self._pending_reinit = False
+                counters.append(tuple(values()))
+                idx.append(i)
+                t_mapped.append(tm)
+                dts.append(dt)
+            except Exception:
+                if on_error is None:
+                    raise
+                on_error(fr.samples()[i])
+        if len(idx) > done:
+            runs.append(self._run_filter_arrays(arrays_fn, fr, idx[done:], dts[done:], width))
+        if not idx:
+            return None
+        if len(runs) == 1:
+            q, states = runs[0]
+        else:
+            q = np.concatenate([r[0] for r in runs])
+            states = np.concatenate([r[1] for r in runs])
+        aligner = self.aligner
+        q_segment = q if aligner is None else np.array([np.asarray(aligner(x), dtype=float) for x in q])
+        return NodeBlock(self.name, self.segment, None, t_mapped, [t_host] * len(idx), q, q_segment, states=states,
+                         internals_kind=kind, counter_keys=keys, counters=counters, reinit=reinit,
+                         link=link_counters, frames=fr, index=None if len(idx) == len(fr) else idx)
+
+    @staticmethod
+    def _run_filter_arrays(arrays_fn, fr: FrameRows, idx: list[int], dts: list, width: int):
+        """The filter over frames ``idx`` of ``fr``; returns ``(q (n, 4), states (n, width))``."""
+        n = len(idx)
+        q = np.empty((n, 4))
+        states = np.empty((n, width))
+        a = idx[0]
+        if idx[-1] - a + 1 == n:  # consecutive frames (the common case: all of them)
+            if n == len(fr):
+                arrays_fn(fr.gyr, fr.acc, fr.mag, fr.has_mag, dts, q, states)
+            else:
+                b = a + n
+                arrays_fn(fr.gyr[a:b], fr.acc[a:b], fr.mag[a:b], fr.has_mag[a:b], dts, q, states)
+        else:
+            has = fr.has_mag
+            arrays_fn(fr.gyr[idx], fr.acc[idx], fr.mag[idx], bytes(has[i] for i in idx), dts, q, states)
+        return q, states
+
+    def _run_filter(self, rows_fn, kept: list, dts: list, width: int):
+        """The filter over the rows ``kept`` and their time steps (``None``: none); returns
+        ``(q (n, 4), states (n, width))``."""
+        n = len(kept)
+        q = np.empty((n, 4))
+        states = np.empty((n, width))
+        rows_fn([s.gyr for s in kept], [s.acc for s in kept], [s.mag for s in kept], dts, q, states)
+        return q, states
+
+    def _process_rows(self, samples, outs: list, link_counters: dict | None = None,
+                      on_error: Callable[[Sample], None] | None = None) -> None:
+        """:meth:`process_block` row by row, appending each row's :class:`NodeOutput` to ``outs``."""
         c = self.counters
         update = self.clock.update
         corrector = self.corrector
@@ -222,15 +446,19 @@ class NodePipeline:
 
     def _time_step(self, sample: Sample) -> float | None:
         """dt for the filter (``None`` = first sample after a (re)start), or <= 0 for a stale sample."""
+        return self._time_step_of(sample.t_dev, sample.t_host, sample.flags)
+
+    def _time_step_of(self, t_dev: float, t_host: float, flags: int) -> float | None:
+        """:meth:`_time_step` of a sample's device time, arrival time and flags."""
         prev = self._prev_t_dev
         if prev != prev:  # NaN: the first sample after a (re)start
             return None
-        dt = sample.t_dev - prev
+        dt = t_dev - prev
         # a silence in arrivals: a link that came back (samples timed from their arrivals see it in
         # their own clock instead, whose model holds over bursts of up to a second); the previous
         # arrival is finite or NaN, so a finite difference means both times are finite
-        gap = sample.t_host - self._prev_t_host
-        silent = gap > self.silence_reset_s and not sample.flags & HOST_TIME and isfinite(gap)
+        gap = t_host - self._prev_t_host
+        silent = gap > self.silence_reset_s and not flags & HOST_TIME and isfinite(gap)
         backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
         if dt > self.gap_reset_s or backwards or silent:
             self.reset()

@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
 from drivers.errors import DeviceError, EndOfData, LinkLostError, TransportError
+from drivers.formats.frames import FrameRows
 from drivers.sample import Sample
 from drivers.transports.base import Transport
 from drivers.transports.samples import SampleSource
@@ -112,7 +113,7 @@ class _Link:
     signal (:class:`drivers.errors.EndOfData`)."""
 
     __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
-                 "last_valid", "done", "ended", "t_last", "pending")
+                 "last_valid", "done", "ended", "t_last", "pending", "feed_rows")
 
     def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
                  route: dict, backoff: "Backoff") -> None:
@@ -126,6 +127,8 @@ class _Link:
         #: while the shared I/O thread reads the link: its pass buffer (worker -> queue items of this
         #: pass), so that one pass over every link hands each worker one item; ``None``: routed at once
         self.pending: dict | None = None
+        #: the decoder's columnar feed (the compiled node-frame decoder's ``feed_rows``), or ``None``
+        self.feed_rows = getattr(decoder, "feed_rows", None)
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -171,9 +174,28 @@ class _Link:
         if rec is not None:
             rec.put(sup.recorder.write, self.spec.name, data, t_host)
         self.t_last = t_host
+        feed_rows = self.feed_rows
+        if feed_rows is not None:  # the frames as columns: no Sample object per frame on the way
+            cols = feed_rows(data, t_host)
+            if cols is not None:
+                self.route_frames(FrameRows(cols, t_host))
+            return
         samples = self.decoder.feed(data, t_host)
         if samples:
             self.route_samples(samples)
+
+    def route_frames(self, frames: FrameRows) -> None:
+        """Hand one chunk's decoded frames (columns) to their node as one batch (the watchdog sees valid
+        data); frames of several nodes, or of a node id nobody has, go on as samples, one by one."""
+        sup = self.sup
+        self.last_valid = sup._clock()
+        self.backoff.reset()
+        node = frames.node
+        name = self.accept_any if self.accept_any is not None else self.route.get(node) if node >= 0 else None
+        if name is None:
+            self._route(frames.samples())
+        else:
+            sup._route_batch(name, frames, self.lh, self.pending)
 
     def route_samples(self, samples: list) -> None:
         """Hand decoded samples to their nodes' queues (the watchdog sees valid data)."""
@@ -208,6 +230,13 @@ class _NodeWork:
 
     def __init__(self, name: str, pipe: NodePipeline, nh: "NodeHealth", q: queue.SimpleQueue, worker: int) -> None:
         self.name, self.pipe, self.nh, self.queue, self.worker = name, pipe, nh, q, worker
+
+    def failed(self, sample: Sample) -> None:
+        """A sample whose processing raised (called in the except block: the traceback is logged)."""
+        nh = self.nh
+        nh.pipeline_errors += 1
+        if nh.pipeline_errors == 1:
+            log.exception("%s: pipeline failed on a sample", self.name)
 
 
 @dataclass(frozen=True)
@@ -297,7 +326,23 @@ class NodeHealth:
         self.outputs = 0
         self.pipeline_errors = 0
         self.latencies: deque[float] = deque(maxlen=latency_window)
-        self.last_counters: dict = {}
+        self._last_counters: dict = {}
+        #: the node's latest block of fused samples (its last row's counters are :attr:`last_counters`)
+        self.last_block = None
+
+    @property
+    def last_counters(self) -> dict:
+        """The counters of the node's latest output (``{}`` before the first)."""
+        b = self.last_block
+        if b is not None:
+            self._last_counters = b.counters_at(-1)
+            self.last_block = None
+        return self._last_counters
+
+    @last_counters.setter
+    def last_counters(self, value: dict) -> None:
+        self.last_block = None
+        self._last_counters = value
 
 
 @dataclass(frozen=True)
@@ -742,34 +787,39 @@ class Supervisor:
             else:
                 batch.append(s)
         for name, batch in by_node.items():
-            w = self._work[name]
-            nh = w.nh
-            room = self.queue_size - (nh.queued - nh.processed)
-            if room < len(batch):
-                if self.lossless:
-                    if pending:  # what this pass holds must reach the worker before waiting for it
-                        self._flush_pass(pending)
-                    while nh.queued - nh.processed > self.queue_size - len(batch) and nh.queued > nh.processed \
-                            and not self._stop.is_set():
-                        time.sleep(0.001)
-                else:
-                    lost = len(batch) - max(0, room)
-                    batch = batch[:max(0, room)]
-                    first = nh.drops == 0
-                    nh.drops += lost
-                    if first or nh.drops // 1000 != (nh.drops - lost) // 1000:
-                        log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
-                    if not batch:
-                        continue
-            nh.queued += len(batch)
-            if pending is None:
-                w.queue.put([(w, batch)])
+            self._route_batch(name, batch, lh, pending)
+
+    def _route_batch(self, name: str, batch, lh: LinkHealth, pending: dict[int, list] | None) -> None:
+        """Hand one node's samples of a chunk (a list of samples, or the decoded frames as columns) to its
+        worker, within the node's queue bound (see :meth:`_route_samples`)."""
+        w = self._work[name]
+        nh = w.nh
+        room = self.queue_size - (nh.queued - nh.processed)
+        if room < len(batch):
+            if self.lossless:
+                if pending:  # what this pass holds must reach the worker before waiting for it
+                    self._flush_pass(pending)
+                while nh.queued - nh.processed > self.queue_size - len(batch) and nh.queued > nh.processed \
+                        and not self._stop.is_set():
+                    time.sleep(0.001)
             else:
-                items = pending.get(w.worker)
-                if items is None:
-                    pending[w.worker] = [(w, batch)]
-                else:
-                    items.append((w, batch))
+                lost = len(batch) - max(0, room)
+                batch = batch[:max(0, room)]
+                first = nh.drops == 0
+                nh.drops += lost
+                if first or nh.drops // 1000 != (nh.drops - lost) // 1000:
+                    log.warning("%s: fusion is behind, %d samples dropped so far", name, nh.drops)
+                if not batch:
+                    return
+        nh.queued += len(batch)
+        if pending is None:
+            w.queue.put([(w, batch)])
+        else:
+            items = pending.get(w.worker)
+            if items is None:
+                pending[w.worker] = [(w, batch)]
+            else:
+                items.append((w, batch))
 
     def _end_nodes(self, spec: LinkSpec) -> None:
         for name in self._route[spec.name].values():
@@ -789,34 +839,39 @@ class Supervisor:
     def _fuse_item(self, item: list, live: set) -> None:
         """One queue item (a read pass's ``(work, samples)`` pairs) through the pipelines and on to
         every output; ``live``: the nodes whose stream has not ended (an end marker takes its node out)."""
-        outs: list = []
-        done = []  # (work, samples, its outputs from, to)
+        blocks: list = []
+        done = []  # (work, samples, its block or None)
         for w, batch in item:
             if batch is _STOP:
                 live.discard(w.name)
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            start = len(outs)
-            self._fuse(w, batch, outs)
-            done.append((w, batch, start, len(outs)))
-        if outs:
-            # every output gets the pass's rows in one call (one queue operation, not one per row)
+            block = self._fuse(w, batch)
+            if block is not None:
+                blocks.append(block)
+            done.append((w, batch, block))
+        if blocks:
+            # every output gets the pass's blocks in one call (one queue operation, not one per row)
             for output in self.outputs:
-                output.handle_batch(outs)
-        now = self._clock() if self.measure_latency and outs else None
-        for w, batch, a, b in done:
+                output.handle_blocks(blocks)
+        now = self._clock() if self.measure_latency and blocks else None
+        for w, batch, block in done:
             nh = w.nh
-            if b > a:
-                nh.outputs += b - a
-                nh.last_counters = outs[b - 1].counters
+            if block is not None:
+                nh.outputs += len(block)
+                nh.last_block = block
                 if now is not None:
-                    nh.latencies.extend([now - o.t_arrival for o in outs[a:b]])
+                    fr = block.frames
+                    if fr is not None:  # one chunk: one arrival time
+                        nh.latencies.extend([now - fr.t_host] * len(block))
+                    else:
+                        nh.latencies.extend([now - t for t in block.t_arrival])
             # counted once the samples are through, so the reader's bound covers the ones in hand too
             nh.processed += len(batch)
 
-    def _fuse(self, w: _NodeWork, batch: list[Sample], outs: list) -> None:
-        """A node's samples of one pass through its pipeline; their outputs are appended to ``outs``."""
+    def _fuse(self, w: _NodeWork, batch: list[Sample]):
+        """A node's samples of one pass through its pipeline; returns their block (or ``None``)."""
         nh = w.nh
         # the link's health goes with the node's own counters to the sinks (Rerun plots them)
         lh = nh.link
@@ -827,12 +882,7 @@ class Supervisor:
             link["crc_errors"] = ds.crc_errors
             link["resyncs"] = ds.resyncs
 
-        def failed(sample: Sample) -> None:  # called in the except block: the traceback is logged
-            nh.pipeline_errors += 1
-            if nh.pipeline_errors == 1:
-                log.exception("%s: pipeline failed on a sample", w.name)
-
-        w.pipe.process_batch(batch, outs, link, failed)
+        return w.pipe.process_block(batch, link, w.failed)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:

@@ -12,6 +12,7 @@ import time
 import pytest
 
 from drivers.errors import LinkLostError
+from drivers.formats.frames import FrameRows
 from drivers.transports.base import Transport
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.supervisor import LinkSpec, Supervisor
@@ -214,10 +215,10 @@ def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call(fuse_in
     sup.stop()
     # the 12 samples came in passes; each pass is one queue item holding every link's samples of it
     # (a per-link hand-over would make one item per link read), and one output call per item
-    sample_items = [it for it in queue_put_calls if all(isinstance(b, list) for _, b in it)]
+    sample_items = [it for it in queue_put_calls if all(isinstance(b, (list, FrameRows)) for _, b in it)]
     if fuse_in_io:  # nothing handed over: the I/O thread fused every pass itself
         assert sample_items == []
-        fused = [(thread, it) for thread, it in fused_items if all(isinstance(b, list) for _, b in it)]
+        fused = [(thread, it) for thread, it in fused_items if all(isinstance(b, (list, FrameRows)) for _, b in it)]
         assert {thread for thread, _ in fused} == {"hmcs-io"}
         sample_items = [it for _, it in fused]
     assert sum(len(b) for it in sample_items for _, b in it) == 12

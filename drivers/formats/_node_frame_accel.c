@@ -14,6 +14,7 @@
  *       at count 0; board, mag: None or (perm, signs), the board's and
  *       the magnetometer's remap; node_mags: None or {node id: None or (perm, signs)}.
  *   feed(data, t_host) -> list of Samples;  flush(t_host) -> list;  reset();  buffered -> int.
+ *   feed_rows(data, t_host) -> None or the same frames as columns (drivers/formats/frames.py: FrameRows).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -150,8 +151,14 @@ static const Scales *scales_of(Core *c, int fs, int flags)
     return s;
 }
 
-/* One type-1 frame at p (CRC checked) -> a new Sample, Py_None (borrowed, dropped) or NULL (error). */
-static PyObject *imu_sample(Core *c, const unsigned char *p, PyObject *t_host)
+/* One decoded IMU frame (what a Sample holds, in SI units) */
+typedef struct { int node, seq, flags, has_mag; double t_dev, temp, gyr[3], acc[3], mag[3]; } Row;
+
+/* Rows of one feed_rows call, grown as needed */
+typedef struct { Row *rows; Py_ssize_t n, cap; } RowBuf;
+
+/* One type-1 frame at p (CRC checked) -> *r; 1 decoded, 0 dropped (counted), -1 error. */
+static int imu_decode(Core *c, const unsigned char *p, Row *r)
 {
     int node = p[4];
     int seq = p[5] | (p[6] << 8);
@@ -165,11 +172,11 @@ static PyObject *imu_sample(Core *c, const unsigned char *p, PyObject *t_host)
         c->count[ST_OTHER]++;
         if (!c->warned[node]) {
             c->warned[node] = 1;
-            PyObject *r = PyObject_CallFunction(c->warn, "i", node);
-            if (r == NULL) return NULL;
-            Py_DECREF(r);
+            PyObject *w = PyObject_CallFunction(c->warn, "i", node);
+            if (w == NULL) return -1;
+            Py_DECREF(w);
         }
-        return Py_None;
+        return 0;
     }
     NodeSt *st = &c->nodes[node];
     if (st->has_seq) {
@@ -177,7 +184,7 @@ static PyObject *imu_sample(Core *c, const unsigned char *p, PyObject *t_host)
         if (d != 1) {
             if (d == 0) {
                 c->count[ST_DUPLICATES]++;
-                return Py_None;
+                return 0;
             }
             c->count[ST_SEQ_GAPS]++;
             if (d < 0x8000) c->count[ST_LOST] += d - 1;
@@ -196,7 +203,7 @@ static PyObject *imu_sample(Core *c, const unsigned char *p, PyObject *t_host)
     st->t_raw = t_us;
     st->has_t = 1;
     const Scales *sc = scales_of(c, fs, flags);
-    if (sc == NULL) return NULL;
+    if (sc == NULL) return -1;
     double acc[3] = {(double)ax * sc->sa, (double)ay * sc->sa, (double)az * sc->sa};
     double gyr[3] = {(double)gx * sc->sg, (double)gy * sc->sg, (double)gz * sc->sg};
     int has_mag = 0;
@@ -220,23 +227,42 @@ static PyObject *imu_sample(Core *c, const unsigned char *p, PyObject *t_host)
         apply(&c->board, gyr);
     }
     c->count[ST_FRAMES]++;
+    r->node = node;
+    r->seq = seq;
+    r->flags = flags;
+    r->has_mag = has_mag;
+    r->t_dev = (double)(st->epoch_us + (int64_t)t_us) / 1000000.0;
+    r->temp = (double)tc * c->temp_scale + c->temp_offset;
+    memcpy(r->gyr, gyr, sizeof gyr);
+    memcpy(r->acc, acc, sizeof acc);
+    memcpy(r->mag, mag, sizeof mag);
+    return 1;
+}
+
+/* One type-1 frame at p (CRC checked) -> a new Sample, Py_None (borrowed, dropped) or NULL (error). */
+static PyObject *imu_sample(Core *c, const unsigned char *p, PyObject *t_host)
+{
+    Row r;
+    int k = imu_decode(c, p, &r);
+    if (k < 0) return NULL;
+    if (k == 0) return Py_None;
     PyObject *args[9] = {NULL};
     PyObject *res = NULL;
-    args[0] = PyLong_FromLong(node);
-    args[1] = PyLong_FromLong(seq);
-    args[2] = PyFloat_FromDouble((double)(st->epoch_us + (int64_t)t_us) / 1000000.0);
+    args[0] = PyLong_FromLong(r.node);
+    args[1] = PyLong_FromLong(r.seq);
+    args[2] = PyFloat_FromDouble(r.t_dev);
     args[3] = t_host;
     Py_INCREF(t_host);
-    args[4] = vec3(gyr);
-    args[5] = vec3(acc);
-    if (has_mag) {
-        args[6] = vec3(mag);
+    args[4] = vec3(r.gyr);
+    args[5] = vec3(r.acc);
+    if (r.has_mag) {
+        args[6] = vec3(r.mag);
     } else {
         args[6] = Py_None;
         Py_INCREF(Py_None);
     }
-    args[7] = PyFloat_FromDouble((double)tc * c->temp_scale + c->temp_offset);
-    args[8] = PyLong_FromLong(flags);
+    args[7] = PyFloat_FromDouble(r.temp);
+    args[8] = PyLong_FromLong(r.flags);
     for (int i = 0; i < 9; i++)
         if (args[i] == NULL) goto done;
     res = PyObject_Vectorcall(c->sample_cls, args, 9, NULL);
@@ -257,8 +283,9 @@ static int grow(Core *c, Py_ssize_t need)
     return 0;
 }
 
-/* The byte loop of NodeFrameDecoder.feed over what is buffered; appends samples to out. */
-static int scan(Core *c, PyObject *out, PyObject *t_host)
+/* The byte loop of NodeFrameDecoder.feed over what is buffered; appends samples to out, or (rb not
+   NULL) the decoded rows to rb. */
+static int scan(Core *c, PyObject *out, PyObject *t_host, RowBuf *rb)
 {
     unsigned char *buf = c->buf;
     Py_ssize_t n_buf = c->len, pos = 0;
@@ -308,7 +335,18 @@ static int scan(Core *c, PyObject *out, PyObject *t_host)
             c->aligned = 1;
         }
         if (vt == (VER_SHIFTED | TYPE_IMU)) {
-            if (n == IMU_PAYLOAD) {
+            if (n == IMU_PAYLOAD && rb != NULL) {
+                if (rb->n == rb->cap) {
+                    Py_ssize_t cap = rb->cap ? 2 * rb->cap : 16;
+                    Row *nr = PyMem_Realloc(rb->rows, (size_t)cap * sizeof(Row));
+                    if (nr == NULL) { PyErr_NoMemory(); rc = -1; pos = end; break; }
+                    rb->rows = nr;
+                    rb->cap = cap;
+                }
+                int k = imu_decode(c, buf + pos, &rb->rows[rb->n]);
+                if (k < 0) { rc = -1; pos = end; break; }
+                rb->n += k;
+            } else if (n == IMU_PAYLOAD) {
                 PyObject *s = imu_sample(c, buf + pos, t_host);
                 if (s == NULL) { rc = -1; pos = end; break; }
                 if (s != Py_None) {
@@ -343,9 +381,76 @@ static PyObject *Core_feed(Core *c, PyObject *const *args, Py_ssize_t nargs)
     PyBuffer_Release(&view);
     PyObject *out = PyList_New(0);
     if (out == NULL) return NULL;
-    int rc = scan(c, out, args[1]);
+    int rc = scan(c, out, args[1], NULL);
     if (sync_stats(c) < 0 || rc < 0) { Py_DECREF(out); return NULL; }
     return out;
+}
+
+static PyObject *rows_array(Py_ssize_t n, const RowBuf *rb, int which)
+{
+    npy_intp dims[2] = {n, 3};
+    PyObject *a = PyArray_SimpleNew(2, dims, NPY_DOUBLE);
+    if (a == NULL) return NULL;
+    double *d = (double *)PyArray_DATA((PyArrayObject *)a);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const Row *r = &rb->rows[i];
+        const double *v = which == 0 ? r->gyr : which == 1 ? r->acc : r->mag;
+        d[3 * i] = v[0]; d[3 * i + 1] = v[1]; d[3 * i + 2] = v[2];
+    }
+    return a;
+}
+
+/* feed_rows(data, t_host) -> None (no IMU frame completed) or the frames as columns:
+   (node, nodes, seq, t_dev, gyr, acc, mag, has_mag, temp, flags): node the one node id of every frame
+   or -1 when they differ, nodes bytes (one id per frame), seq/flags lists of int, t_dev/temp lists of
+   float, gyr/acc/mag (n, 3) float64 (mag's row is zeros where has_mag, bytes of 0/1, is 0): the
+   values feed() puts in its Samples, bit for bit. */
+static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "feed_rows(data, t_host)"); return NULL; }
+    Py_buffer view;
+    if (PyObject_GetBuffer(args[0], &view, PyBUF_SIMPLE) < 0) return NULL;
+    c->count[ST_BYTES_IN] += view.len;
+    if (grow(c, c->len + view.len) < 0) { PyBuffer_Release(&view); return NULL; }
+    memcpy(c->buf + c->len, view.buf, (size_t)view.len);
+    c->len += view.len;
+    PyBuffer_Release(&view);
+    RowBuf rb = {NULL, 0, 0};
+    int rc = scan(c, NULL, args[1], &rb);
+    PyObject *res = NULL;
+    if (sync_stats(c) < 0 || rc < 0) goto done;
+    if (rb.n == 0) { res = Py_None; Py_INCREF(res); goto done; }
+    {
+        Py_ssize_t n = rb.n;
+        int node = rb.rows[0].node;
+        PyObject *nodes = PyBytes_FromStringAndSize(NULL, n);
+        PyObject *seq = PyList_New(n), *t_dev = PyList_New(n), *temp = PyList_New(n), *flags = PyList_New(n);
+        PyObject *has = PyBytes_FromStringAndSize(NULL, n);
+        PyObject *gyr = rows_array(n, &rb, 0), *acc = rows_array(n, &rb, 1), *mag = rows_array(n, &rb, 2);
+        if (!nodes || !seq || !t_dev || !temp || !flags || !has || !gyr || !acc || !mag) goto cols_fail;
+        char *nb = PyBytes_AS_STRING(nodes), *hb = PyBytes_AS_STRING(has);
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Row *r = &rb.rows[i];
+            PyObject *a = PyLong_FromLong(r->seq), *b = PyFloat_FromDouble(r->t_dev);
+            PyObject *t = PyFloat_FromDouble(r->temp), *f = PyLong_FromLong(r->flags);
+            if (!a || !b || !t || !f) { Py_XDECREF(a); Py_XDECREF(b); Py_XDECREF(t); Py_XDECREF(f); goto cols_fail; }
+            PyList_SET_ITEM(seq, i, a);
+            PyList_SET_ITEM(t_dev, i, b);
+            PyList_SET_ITEM(temp, i, t);
+            PyList_SET_ITEM(flags, i, f);
+            nb[i] = (char)r->node;
+            hb[i] = (char)(r->has_mag != 0);
+            if (r->node != node) node = -1;
+        }
+        res = Py_BuildValue("(iNNNNNNNNN)", node, nodes, seq, t_dev, gyr, acc, mag, has, temp, flags);
+        goto done;
+cols_fail:
+        Py_XDECREF(nodes); Py_XDECREF(seq); Py_XDECREF(t_dev); Py_XDECREF(temp); Py_XDECREF(flags);
+        Py_XDECREF(has); Py_XDECREF(gyr); Py_XDECREF(acc); Py_XDECREF(mag);
+    }
+done:
+    PyMem_Free(rb.rows);
+    return res;
 }
 
 static PyObject *Core_flush(Core *c, PyObject *t_host)
@@ -358,7 +463,7 @@ static PyObject *Core_flush(Core *c, PyObject *t_host)
         c->len--;
         c->count[ST_DISCARDED]++;
         c->aligned = 0;
-        if (scan(c, out, t_host) < 0) { sync_stats(c); Py_DECREF(out); return NULL; }
+        if (scan(c, out, t_host, NULL) < 0) { sync_stats(c); Py_DECREF(out); return NULL; }
     }
     if (sync_stats(c) < 0) { Py_DECREF(out); return NULL; }
     return out;
@@ -447,6 +552,8 @@ static void Core_dealloc(Core *c)
 
 static PyMethodDef Core_methods[] = {
     {"feed", (PyCFunction)(void (*)(void))Core_feed, METH_FASTCALL, "feed(data, t_host): the completed samples."},
+    {"feed_rows", (PyCFunction)(void (*)(void))Core_feed_rows, METH_FASTCALL,
+     "feed_rows(data, t_host): the completed IMU frames as columns (see the source), or None."},
     {"flush", (PyCFunction)Core_flush, METH_O, "flush(t_host): the end of the data (see NodeFrameDecoder.flush)."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "Forget buffered bytes and sequence state; counters are kept."},
     {NULL, NULL, 0, NULL}

@@ -215,6 +215,9 @@ class NodeFrameDecoder(StreamDecoder):
             self.feed = core.feed
             self.flush = core.flush
             self.reset = core.reset
+            #: ``feed_rows(data, t_host)``: what ``feed`` decodes, as columns (``None`` or the tuple that
+            #: :class:`drivers.formats.frames.FrameRows` wraps); only with the compiled byte loop
+            self.feed_rows = core.feed_rows
 
     @property
     def buffered(self) -> int:

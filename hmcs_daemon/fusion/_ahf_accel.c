@@ -1348,9 +1348,149 @@ static PyObject *stepper_update(Stepper *self, PyObject *const *args, Py_ssize_t
     return PyObject_CallNoArgs(self->result);
 }
 
+static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t n, Py_ssize_t cols, int writable, const char *name);
+
+/* Stepper.rows(gyrs, accs, mags, dts, out, states): N samples, item i of each list being what update()
+   takes (gyr, acc, mag or None, dt or None), each stepped exactly as update() steps it, with the held
+   buffers: one call per node and read pass. out (N, 4) float64 gets q after each sample, states
+   (N, N_STATE) float64 or None the state after each sample. Additive: update() is unchanged. */
+static PyObject *stepper_rows(Stepper *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Py_buffer ov, xv;
+    PyObject *seq[4] = {NULL, NULL, NULL, NULL};
+    Py_ssize_t n, i, k;
+    int have_states;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "rows(gyrs, accs, mags, dts, out, states)");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(args[4], &ov, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return NULL;
+    n = ov.len / (4 * (Py_ssize_t)sizeof(double));
+    if (!ov.format || strcmp(ov.format, "d") != 0 || ov.len != n * 4 * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "out must be a C-contiguous float64 array of N x 4");
+        PyBuffer_Release(&ov);
+        return NULL;
+    }
+    have_states = args[5] != Py_None;
+    if (have_states && !get_rows(args[5], &xv, n, N_STATE, 1, "states")) { PyBuffer_Release(&ov); return NULL; }
+    for (k = 0; k < 4; k++) {
+        seq[k] = PySequence_Fast(args[k], "rows() takes sequences of gyr, acc, mag and dt");
+        if (!seq[k] || PySequence_Fast_GET_SIZE(seq[k]) != n) {
+            if (seq[k]) PyErr_Format(PyExc_ValueError, "rows(): every sequence must have out's %zd rows", n);
+            goto fail;
+        }
+    }
+    {
+        const double *P = (const double *)self->pv.buf;
+        double *S = (double *)self->sv.buf, *O = (double *)ov.buf, *X = have_states ? (double *)xv.buf : NULL;
+        PyObject **G = PySequence_Fast_ITEMS(seq[0]), **A = PySequence_Fast_ITEMS(seq[1]);
+        PyObject **M = PySequence_Fast_ITEMS(seq[2]), **D = PySequence_Fast_ITEMS(seq[3]);
+        for (i = 0; i < n; i++) {
+            step_objects(P, S, G[i], A[i], M[i], D[i]);
+            O[4 * i] = S[S_Q]; O[4 * i + 1] = S[S_Q + 1]; O[4 * i + 2] = S[S_Q + 2]; O[4 * i + 3] = S[S_Q + 3];
+            if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));
+        }
+    }
+    for (k = 0; k < 4; k++) Py_DECREF(seq[k]);
+    if (have_states) PyBuffer_Release(&xv);
+    PyBuffer_Release(&ov);
+    Py_RETURN_NONE;
+fail:
+    for (k = 0; k < 4; k++) Py_XDECREF(seq[k]);
+    if (have_states) PyBuffer_Release(&xv);
+    PyBuffer_Release(&ov);
+    return NULL;
+}
+
+/* Stepper.rows_arrays(gyr, acc, mag, has_mag, dts, out, states): rows() for samples held as arrays:
+   gyr, acc, mag (N, 3) float64, has_mag N bytes (0: the sample has no magnetometer reading, as mag=None),
+   dts a sequence of N floats or None; each sample stepped exactly as update() steps it. */
+static PyObject *stepper_rows_arrays(Stepper *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Py_buffer gv, av, mv, hv, ov, xv;
+    PyObject *dseq = NULL;
+    Py_ssize_t n, i;
+    int have_states;
+    PyObject *res = NULL;
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "rows_arrays(gyr, acc, mag, has_mag, dts, out, states)");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(args[5], &ov, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return NULL;
+    n = ov.len / (4 * (Py_ssize_t)sizeof(double));
+    if (!ov.format || strcmp(ov.format, "d") != 0 || ov.len != n * 4 * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "out must be a C-contiguous float64 array of N x 4");
+        PyBuffer_Release(&ov);
+        return NULL;
+    }
+    if (!get_rows(args[0], &gv, n, 3, 0, "gyr")) goto f1;
+    if (!get_rows(args[1], &av, n, 3, 0, "acc")) goto f2;
+    if (!get_rows(args[2], &mv, n, 3, 0, "mag")) goto f3;
+    if (PyObject_GetBuffer(args[3], &hv, PyBUF_C_CONTIGUOUS) < 0) goto f4;
+    if (hv.len != n) { PyErr_Format(PyExc_ValueError, "has_mag must be %zd bytes", n); goto f5; }
+    dseq = PySequence_Fast(args[4], "dts must be a sequence");
+    if (!dseq) goto f5;
+    if (PySequence_Fast_GET_SIZE(dseq) != n) { PyErr_Format(PyExc_ValueError, "dts must have %zd items", n); goto f6; }
+    have_states = args[6] != Py_None;
+    if (have_states && !get_rows(args[6], &xv, n, N_STATE, 1, "states")) goto f6;
+    {
+        const double *P = (const double *)self->pv.buf;
+        double *S = (double *)self->sv.buf, *O = (double *)ov.buf, *X = have_states ? (double *)xv.buf : NULL;
+        const double *G = (const double *)gv.buf, *A = (const double *)av.buf, *M = (const double *)mv.buf;
+        const unsigned char *H = (const unsigned char *)hv.buf;
+        PyObject **D = PySequence_Fast_ITEMS(dseq);
+        for (i = 0; i < n; i++) {
+            double g[3], a[3], m[3], d = 0.0, dtv;
+            int gok = 1, gsat, aok = 1, asat, mok = 0, dflag, mag_missing = !H[i], have_dt = 0;
+            memcpy(g, G + 3 * i, sizeof g);
+            memcpy(a, A + 3 * i, sizeof a);
+            gsat = kept_state(P, g, P[P_GYR_RANGE], 1, &gok);
+            asat = kept_state(P, a, P[P_ACC_RANGE], 0, &aok);
+            if (!mag_missing) {
+                memcpy(m, M + 3 * i, sizeof m);
+                mok = check_vec(m, P[P_MAG_RANGE], 0);
+            }
+            if (D[i] != Py_None) {  /* as step_objects reads dt */
+                have_dt = 1;
+                if (PyFloat_CheckExact(D[i])) d = PyFloat_AS_DOUBLE(D[i]);
+                else {
+                    d = PyFloat_AsDouble(D[i]);
+                    if (d == -1.0 && PyErr_Occurred()) { PyErr_Clear(); d = NAN; }
+                }
+            }
+            dtv = resolve_dt(P, have_dt, d, &dflag);
+            ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing, gsat, asat);
+            if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
+            O[4 * i] = S[S_Q]; O[4 * i + 1] = S[S_Q + 1]; O[4 * i + 2] = S[S_Q + 2]; O[4 * i + 3] = S[S_Q + 3];
+            if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));
+        }
+    }
+    res = Py_None;
+    Py_INCREF(res);
+    if (have_states) PyBuffer_Release(&xv);
+f6:
+    Py_DECREF(dseq);
+f5:
+    PyBuffer_Release(&hv);
+f4:
+    PyBuffer_Release(&mv);
+f3:
+    PyBuffer_Release(&av);
+f2:
+    PyBuffer_Release(&gv);
+f1:
+    PyBuffer_Release(&ov);
+    return res;
+}
+
 static PyMethodDef stepper_methods[] = {
     {"update", (PyCFunction)(void (*)(void))stepper_update, METH_FASTCALL | METH_KEYWORDS,
      "update(gyr, acc, mag=None, dt=None): advance one sample and return result()."},
+    {"rows_arrays", (PyCFunction)(void (*)(void))stepper_rows_arrays, METH_FASTCALL,
+     "rows_arrays(gyr, acc, mag, has_mag, dts, out, states): rows() for (N, 3) arrays and N bytes of has_mag."},
+    {"rows", (PyCFunction)(void (*)(void))stepper_rows, METH_FASTCALL,
+     "rows(gyrs, accs, mags, dts, out, states): N samples (item i of each sequence as update() takes it), "
+     "each as update() steps it; q after each into out (N, 4), the state into states (N, N_STATE) or None."},
     {NULL, NULL, 0, NULL}
 };
 

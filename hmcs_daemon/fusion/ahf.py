@@ -1709,7 +1709,10 @@ class AdaptiveHybridFilter(OrientationFilter):
             self._stepfn, self._batchfn, self._pp = mod.step, mod.batch, self._p
             # per-sample calls go straight to C, which holds the parameter and state buffers open
             # (the arrays can then not be resized, only written in place, as this class does)
-            self.update = mod.Stepper(self._p, self._s, self._qv.copy).update  # type: ignore[method-assign]
+            self._stepper = mod.Stepper(self._p, self._s, self._qv.copy)
+            self.update = self._stepper.update  # type: ignore[method-assign]
+            self.update_rows = self._stepper.rows  # type: ignore[method-assign]
+            self.update_rows_arrays = self._stepper.rows_arrays  # type: ignore[method-assign]
         else:
             self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
         self.reset()
@@ -1774,6 +1777,32 @@ class AdaptiveHybridFilter(OrientationFilter):
         if values is None:  # no samples: empty arrays of the right shapes
             values = {k: v[:0] for k, v in internals_of(self._s[None, :]).items()}
         return out, values
+
+    def update_rows(self, gyrs, accs, mags, dts, out: np.ndarray, states: np.ndarray | None) -> None:
+        """``N`` samples, item ``i`` of each sequence being what :meth:`update` takes (``gyr``, ``acc``,
+        ``mag`` or None, ``dt`` or None), each stepped exactly as :meth:`update` steps it, into the
+        caller's arrays (the daemon calls it once per node and read pass): ``out`` (N, 4) gets the
+        orientation after each sample, ``states`` (N, N_STATE) or ``None`` the state after each sample
+        (for :data:`AhfInternals`).
+
+        With the compiled backend the instance's ``update_rows`` is the compiled twin of this method.
+        """
+        step, pp, s = self._stepfn, self._pp, self._s
+        n = out.shape[0]
+        if not (len(gyrs) == len(accs) == len(mags) == len(dts) == n):
+            raise ValueError(f"update_rows(): every sequence must have out's {n} rows")
+        for i in range(n):
+            step(pp, s, gyrs[i], accs[i], mags[i], dts[i])
+            out[i] = s[:4]
+            if states is not None:
+                states[i] = s
+
+    def update_rows_arrays(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, has_mag: bytes, dts,
+                           out: np.ndarray, states: np.ndarray | None) -> None:
+        """:meth:`update_rows` for samples held as (N, 3) float64 arrays: ``has_mag`` N bytes, 0 where
+        the sample has no magnetometer reading (its ``mag`` row is then ignored, as ``mag=None``)."""
+        self.update_rows(list(gyr), list(acc), [m if h else None for m, h in zip(mag, has_mag)], dts, out,
+                         states)
 
     def reset(self) -> None:
         self._s[:] = 0.0

@@ -146,6 +146,15 @@ class Sink(abc.ABC):
         for out in outs:
             self.handle(out)
 
+    def handle_blocks(self, blocks: list) -> None:
+        """A read pass's fused samples as one :class:`hmcs_daemon.sinks.block.NodeBlock` per node (what
+        the supervisor calls); the default hands their rows to :meth:`handle_batch`, built as they are
+        read (:class:`~hmcs_daemon.sinks.block.BlockRows`). An output that takes the blocks' arrays
+        overrides it."""
+        from hmcs_daemon.sinks.block import BlockRows
+
+        self.handle_batch(BlockRows(blocks))
+
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
                         subject: str = "") -> None:
         """Optional: the body's joint positions (m, ENU) and joint angles (degrees) at device time ``t_dev``;
@@ -351,6 +360,22 @@ class SinkOutput:
         else:
             r.put_rows(self.sink.handle_batch, outs)
 
+    def handle_blocks(self, blocks: list) -> None:
+        """A read pass's blocks (one per node) in one call to the sink (and one queue operation); the
+        rows are counted for the outputs policy, and built, if the sink reads rows, in its thread."""
+        r = self.runner
+        if r is None:
+            self.sink.handle_blocks(blocks)
+        else:
+            from hmcs_daemon.sinks.block import BlockRows
+
+            rows = BlockRows(blocks)
+            if type(self.sink).handle_blocks is Sink.handle_blocks:
+                r.put_rows(self.sink.handle_batch, rows)
+            else:  # the sink takes blocks: partly admitted, it gets the rows that fit as blocks of rows
+                r.put_rows(lambda rs: self.sink.handle_blocks(rs.blocks if isinstance(rs, BlockRows) else
+                                                              _blocks_of_rows(rs)), rows)
+
     def close(self, timeout: float | None = 30.0) -> None:
         if self.runner is None:
             self.sink.close()
@@ -363,3 +388,18 @@ class SinkOutput:
             return OutputStatus(self.name, "lossless" if self.sink.lossless else "live", -1, self.sink.shed,
                                 self.sink.failure)
         return OutputStatus(self.name, r.kind, r.calls, r.shed, r.failure)
+
+
+def _blocks_of_rows(rows: list) -> list:
+    """Rows (in pass order) as one block per run of rows of the same node."""
+    from hmcs_daemon.sinks.block import NodeBlock
+
+    out, run = [], []
+    for r in rows:
+        if run and r.node != run[-1].node:
+            out.append(NodeBlock.from_rows(run))
+            run = []
+        run.append(r)
+    if run:
+        out.append(NodeBlock.from_rows(run))
+    return out
