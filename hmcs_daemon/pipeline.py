@@ -322,27 +322,27 @@ class NodePipeline:
             states = np.concatenate([r[1] for r in runs])
         aligner = self.aligner
         q_segment = q if aligner is None else np.array([np.asarray(aligner(x), dtype=float) for x in q])
-        return NodeBlock(self.name, self.segment, None, t_mapped, [t_host] * len(idx), q, q_segment, states=states,
-                         internals_kind=kind, counter_keys=keys, counters=counters, reinit=reinit,
-                         link=link_counters, frames=fr, index=None if len(idx) == len(fr) else idx)
+        return NodeBlock(self.name, self.segment, None, t_mapped, [t_host] * len(idx), q, q_segment, states, kind,
+                         None, keys, counters, reinit, 1, None, link_counters, fr,
+                         None if len(idx) == len(fr) else idx)
 
     @staticmethod
     def _run_filter_arrays(arrays_fn, fr: FrameRows, idx: list[int], dts: list, width: int):
         """The filter over frames ``idx`` of ``fr``; returns ``(q (n, 4), states (n, width))``."""
         n = len(idx)
-        q = np.empty((n, 4))
         states = np.empty((n, width))
         a = idx[0]
+        # no separate orientation array: it is the states' first four columns (update_rows_arrays' out=None)
         if idx[-1] - a + 1 == n:  # consecutive frames (the common case: all of them)
             if n == len(fr):
-                arrays_fn(fr.gyr, fr.acc, fr.mag, fr.has_mag, dts, q, states)
+                arrays_fn(fr.gyr, fr.acc, fr.mag, fr.has_mag, dts, None, states)
             else:
                 b = a + n
-                arrays_fn(fr.gyr[a:b], fr.acc[a:b], fr.mag[a:b], fr.has_mag[a:b], dts, q, states)
+                arrays_fn(fr.gyr[a:b], fr.acc[a:b], fr.mag[a:b], fr.has_mag[a:b], dts, None, states)
         else:
             has = fr.has_mag
-            arrays_fn(fr.gyr[idx], fr.acc[idx], fr.mag[idx], bytes(has[i] for i in idx), dts, q, states)
-        return q, states
+            arrays_fn(fr.gyr[idx], fr.acc[idx], fr.mag[idx], bytes(has[i] for i in idx), dts, None, states)
+        return states[:, :4], states
 
     def _run_filter(self, rows_fn, kept: list, dts: list, width: int):
         """The filter over the rows ``kept`` and their time steps (``None``: none); returns

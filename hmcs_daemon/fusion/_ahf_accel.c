@@ -1410,18 +1410,28 @@ static PyObject *stepper_rows_arrays(Stepper *self, PyObject *const *args, Py_ss
     Py_buffer gv, av, mv, hv, ov, xv;
     PyObject *dseq = NULL;
     Py_ssize_t n, i;
-    int have_states;
+    int have_states, have_out;
     PyObject *res = NULL;
     if (nargs != 7) {
         PyErr_SetString(PyExc_TypeError, "rows_arrays(gyr, acc, mag, has_mag, dts, out, states)");
         return NULL;
     }
-    if (PyObject_GetBuffer(args[5], &ov, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return NULL;
-    n = ov.len / (4 * (Py_ssize_t)sizeof(double));
-    if (!ov.format || strcmp(ov.format, "d") != 0 || ov.len != n * 4 * (Py_ssize_t)sizeof(double)) {
-        PyErr_SetString(PyExc_ValueError, "out must be a C-contiguous float64 array of N x 4");
-        PyBuffer_Release(&ov);
-        return NULL;
+    have_out = args[5] != Py_None;
+    if (have_out) {
+        if (PyObject_GetBuffer(args[5], &ov, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return NULL;
+        n = ov.len / (4 * (Py_ssize_t)sizeof(double));
+        if (!ov.format || strcmp(ov.format, "d") != 0 || ov.len != n * 4 * (Py_ssize_t)sizeof(double)) {
+            PyErr_SetString(PyExc_ValueError, "out must be a C-contiguous float64 array of N x 4");
+            PyBuffer_Release(&ov);
+            return NULL;
+        }
+    } else {
+        n = PyObject_Length(args[3]);
+        if (n < 0) return NULL;
+        if (args[6] == Py_None) {
+            PyErr_SetString(PyExc_ValueError, "rows_arrays() needs out or states");
+            return NULL;
+        }
     }
     if (!get_rows(args[0], &gv, n, 3, 0, "gyr")) goto f1;
     if (!get_rows(args[1], &av, n, 3, 0, "acc")) goto f2;
@@ -1435,7 +1445,8 @@ static PyObject *stepper_rows_arrays(Stepper *self, PyObject *const *args, Py_ss
     if (have_states && !get_rows(args[6], &xv, n, N_STATE, 1, "states")) goto f6;
     {
         const double *P = (const double *)self->pv.buf;
-        double *S = (double *)self->sv.buf, *O = (double *)ov.buf, *X = have_states ? (double *)xv.buf : NULL;
+        double *S = (double *)self->sv.buf, *O = have_out ? (double *)ov.buf : NULL;
+        double *X = have_states ? (double *)xv.buf : NULL;
         const double *G = (const double *)gv.buf, *A = (const double *)av.buf, *M = (const double *)mv.buf;
         const unsigned char *H = (const unsigned char *)hv.buf;
         PyObject **D = PySequence_Fast_ITEMS(dseq);
@@ -1461,7 +1472,7 @@ static PyObject *stepper_rows_arrays(Stepper *self, PyObject *const *args, Py_ss
             dtv = resolve_dt(P, have_dt, d, &dflag);
             ahf_step(P, S, gok ? g : NULL, aok ? a : NULL, mok ? m : NULL, dtv, mag_missing, gsat, asat);
             if (dflag) S[S_FLAGS] = (double)((int)S[S_FLAGS] | DT_REPLACED);
-            O[4 * i] = S[S_Q]; O[4 * i + 1] = S[S_Q + 1]; O[4 * i + 2] = S[S_Q + 2]; O[4 * i + 3] = S[S_Q + 3];
+            if (O) { O[4 * i] = S[S_Q]; O[4 * i + 1] = S[S_Q + 1]; O[4 * i + 2] = S[S_Q + 2]; O[4 * i + 3] = S[S_Q + 3]; }
             if (X) memcpy(X + N_STATE * i, S, N_STATE * sizeof(double));
         }
     }
@@ -1479,7 +1490,7 @@ f3:
 f2:
     PyBuffer_Release(&gv);
 f1:
-    PyBuffer_Release(&ov);
+    if (have_out) PyBuffer_Release(&ov);
     return res;
 }
 

@@ -1778,7 +1778,7 @@ class AdaptiveHybridFilter(OrientationFilter):
             values = {k: v[:0] for k, v in internals_of(self._s[None, :]).items()}
         return out, values
 
-    def update_rows(self, gyrs, accs, mags, dts, out: np.ndarray, states: np.ndarray | None) -> None:
+    def update_rows(self, gyrs, accs, mags, dts, out: np.ndarray | None, states: np.ndarray | None) -> None:
         """``N`` samples, item ``i`` of each sequence being what :meth:`update` takes (``gyr``, ``acc``,
         ``mag`` or None, ``dt`` or None), each stepped exactly as :meth:`update` steps it, into the
         caller's arrays (the daemon calls it once per node and read pass): ``out`` (N, 4) gets the
@@ -1788,19 +1788,21 @@ class AdaptiveHybridFilter(OrientationFilter):
         With the compiled backend the instance's ``update_rows`` is the compiled twin of this method.
         """
         step, pp, s = self._stepfn, self._pp, self._s
-        n = out.shape[0]
-        if not (len(gyrs) == len(accs) == len(mags) == len(dts) == n):
-            raise ValueError(f"update_rows(): every sequence must have out's {n} rows")
+        n = out.shape[0] if out is not None else len(gyrs)
+        if not (len(gyrs) == len(accs) == len(mags) == len(dts) == n) or (out is None and states is None):
+            raise ValueError(f"update_rows(): every sequence must have {n} rows, and out or states be given")
         for i in range(n):
             step(pp, s, gyrs[i], accs[i], mags[i], dts[i])
-            out[i] = s[:4]
+            if out is not None:
+                out[i] = s[:4]
             if states is not None:
                 states[i] = s
 
     def update_rows_arrays(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, has_mag: bytes, dts,
-                           out: np.ndarray, states: np.ndarray | None) -> None:
+                           out: np.ndarray | None, states: np.ndarray | None) -> None:
         """:meth:`update_rows` for samples held as (N, 3) float64 arrays: ``has_mag`` N bytes, 0 where
-        the sample has no magnetometer reading (its ``mag`` row is then ignored, as ``mag=None``)."""
+        the sample has no magnetometer reading (its ``mag`` row is then ignored, as ``mag=None``).
+        ``out`` may be ``None`` when ``states`` is given (the orientation is its first four columns)."""
         self.update_rows(list(gyr), list(acc), [m if h else None for m, h in zip(mag, has_mag)], dts, out,
                          states)
 

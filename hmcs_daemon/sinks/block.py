@@ -48,7 +48,7 @@ class NodeBlock:
                  "link", "_rows")
 
     def __init__(self, node: str, segment: str, samples: list | None, t_mapped: list, t_arrival: list,
-                 q_sensor: np.ndarray, q_segment: np.ndarray, *, states: np.ndarray | None = None,
+                 q_sensor: np.ndarray, q_segment: np.ndarray, states: np.ndarray | None = None,
                  internals_kind: type | None = None, internals: list | None = None,
                  counter_keys: tuple = (), counters: list | None = None, reinit: list | None = None,
                  aligned: int = 1, bias_valid: list | None = None, link: dict | None = None,
