@@ -127,8 +127,9 @@ class _Link:
         #: while the shared I/O thread reads the link: its pass buffer (worker -> queue items of this
         #: pass), so that one pass over every link hands each worker one item; ``None``: routed at once
         self.pending: dict | None = None
-        #: the decoder's columnar feed (the compiled node-frame decoder's ``feed_rows``), or ``None``
-        self.feed_rows = getattr(decoder, "feed_rows", None)
+        #: the decoder's columnar feed (the compiled node-frame decoder's ``feed_rows``), or ``None``: also
+        #: when an output reads rows (the decoder's own samples are then cheaper than rows made from columns)
+        self.feed_rows = None if sup.rows_wanted else getattr(decoder, "feed_rows", None)
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -480,6 +481,10 @@ class Supervisor:
         self._recorder_out: OutputRunner | None = None
         self.tune_gc = bool(tune_gc)
         self._gc_tuned = False
+        #: True when an output reads the fused samples as rows (``NodeOutput``), False when every output
+        #: takes the pass's blocks (overrides :meth:`Sink.handle_blocks`) or there is none: the links then
+        #: decode into columns and no per-sample object is made (see :mod:`hmcs_daemon.sinks.block`)
+        self.rows_wanted = any(type(sink).handle_blocks is Sink.handle_blocks for sink in self.sinks)
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:

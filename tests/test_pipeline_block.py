@@ -301,3 +301,62 @@ def test_block_columns_are_the_rows_values():
                 assert np.isnan(cols["mag"][i]).all()
             else:
                 np.testing.assert_array_equal(cols["mag"][i], r.sample.mag)
+
+
+class _BlockSink(Sink):
+    """Takes the pass's blocks (so the links decode into columns) and keeps their rows."""
+
+    def __init__(self):
+        self.blocks = []
+
+    def handle(self, out):  # pragma: no cover - never called: blocks come whole
+        raise AssertionError("rows one by one")
+
+    def handle_blocks(self, blocks):
+        self.blocks += blocks
+
+
+@pytest.mark.parametrize("fuse_in_io", [True, False])
+def test_supervisor_columns_when_no_output_reads_rows(fuse_in_io):
+    """With every output taking blocks the links decode into columns; the rows are those of a run whose
+    output reads rows (the decoder's samples), value for value."""
+    import random
+    import time
+
+    from drivers.formats import node_frame
+    from hmcs_daemon.supervisor import LinkSpec, Supervisor
+    from tests.test_supervisor import ListSink
+    from tests.test_supervisor_shared_io import PipeTransport
+    from tests.waiting import wait_for
+
+    if not node_frame.compiled():
+        pytest.skip("the compiled node-frame decoder is not built")
+    data = _frames_stream(300, seed=9)
+    results = {}
+    for kind in ("rows", "blocks"):
+        transports = {"/dev/p0": PipeTransport()}
+        specs = [LinkSpec(name="n3", url="/dev/p0", format="hmcs", nodes={3: "n3"})]
+        pipes = {"n3": NodePipeline("n3", base.create("ahf", sample_rate=100.0))}
+        sink = ListSink() if kind == "rows" else _BlockSink()
+        sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url: transports[url], watchdog_s=0,
+                         read_pass_s=0.002, rng=random.Random(0), fuse_in_io=fuse_in_io)
+        assert sup.rows_wanted == (kind == "rows")
+        sup.start()
+        assert transports["/dev/p0"].opened.wait(5)
+        for k in range(0, len(data), 350):
+            transports["/dev/p0"].write(data[k:k + 350])
+            time.sleep(0.003)
+        assert wait_for(lambda: sup.node_health["n3"].outputs == pipes["n3"].counters["outputs"] > 250)
+        time.sleep(0.1)
+        sup.stop()
+        rows = sink.outputs if kind == "rows" else rows_of(sink.blocks)
+        if kind == "blocks":
+            assert sink.blocks and all(b.frames is not None for b in sink.blocks)
+        results[kind] = (rows, dict(pipes["n3"].counters), sup.node_health["n3"].last_counters)
+    (ra, ca, la), (rb, cb, lb) = results["rows"], results["blocks"]
+    assert ca == cb and la == lb
+    for x, y in zip(ra, rb):  # arrival times differ between the runs: compare what the data decides
+        assert x.sample.seq == y.sample.seq and x.sample.t_dev == y.sample.t_dev
+        assert np.array_equal(x.q_sensor, y.q_sensor) and np.array_equal(x.sample.gyr, y.sample.gyr)
+        assert {k: v for k, v in x.counters.items()} == {k: v for k, v in y.counters.items()}
+    assert len(ra) == len(rb)
