@@ -129,19 +129,17 @@ class NodePipeline:
     def process_batch(self, samples, outs: list, link_counters: dict | None = None,
                       on_error: Callable[[Sample], None] | None = None) -> None:
         """Fuse ``samples`` in order, appending their outputs to ``outs`` (stale samples give none): the
-        same as :meth:`process` on each, in one loop; :meth:`process_block` with the rows built.
+        same as :meth:`process` on each, in one loop (what :meth:`process_block` gives as rows).
 
         :param link_counters: entries added to every output's counters after the pipeline's own (the
             link's health, as the supervisor reports it).
         :param on_error: called (inside the ``except`` block) with a sample whose processing raised,
             and the next sample is processed; ``None``: the exception propagates.
         """
-        block = self.process_block(samples, link_counters, on_error)
-        if block is not None:
-            outs += block.rows()
+        self._process_rows(samples, outs, link_counters, on_error)
 
     def process_block(self, samples, link_counters: dict | None = None,
-                      on_error: Callable[[Sample], None] | None = None) -> NodeBlock | None:
+                      on_error: Callable[[Sample], None] | None = None, rows: bool = False) -> NodeBlock | None:
         """Fuse ``samples`` in order (the daemon calls it once per node and read pass); returns their
         outputs as one :class:`~hmcs_daemon.sinks.block.NodeBlock` (``None``: every sample was stale or
         failed), whose rows are what :meth:`process` gives for each sample, value for value.
@@ -153,6 +151,8 @@ class NodePipeline:
         start-up alignment, or a filter without ``update_rows``, goes row by row.
 
         :param link_counters: as :meth:`process_batch`. :param on_error: as :meth:`process_batch`.
+        :param rows: an output will read the rows: samples go row by row (the rows are then made at once,
+            cheaper than a block's columns and rows both; the block wraps them).
         """
         if self._kind is None:
             snap = self.filter.internals_snapshot()
@@ -164,7 +164,7 @@ class NodePipeline:
                 return self._process_frames(samples, arrays_fn, link_counters, on_error)
             samples = samples.samples()
         rows_fn = getattr(self.filter, "update_rows", None)
-        if rows_fn is None or not self._kind or (self.startup_aligner is not None and self.aligner is None):
+        if rows or rows_fn is None or not self._kind or (self.startup_aligner is not None and self.aligner is None):
             outs: list[NodeOutput] = []
             self._process_rows(samples, outs, link_counters, on_error)
             return NodeBlock.from_rows(outs) if outs else None

@@ -887,7 +887,7 @@ class Supervisor:
             link["crc_errors"] = ds.crc_errors
             link["resyncs"] = ds.resyncs
 
-        return w.pipe.process_block(batch, link, w.failed)
+        return w.pipe.process_block(batch, link, w.failed, self.rows_wanted)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:

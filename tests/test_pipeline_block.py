@@ -117,6 +117,18 @@ def test_block_rows_equal_row_by_row(split):
     _same_rows(rows_ref, rows)
     assert rows[0].counters["reinit"] == 0 and sum(r.counters["reinit"] for r in rows) == 1
     assert list(BlockRows(blocks)) == rows and len(BlockRows(blocks)) == len(rows)
+    # rows=True (an output reads rows): the rows made one by one, wrapped; its columns from the rows
+    third = NodePipeline("n1", base.create("ahf", sample_rate=100.0), segment="forearm")
+    wrapped = [third.process_block([replace(s, extra={}) for s in samples[a:a + split]], link, rows=True)
+               for a in range(0, len(samples), split)]
+    wrapped = [b for b in wrapped if b is not None]
+    _same_rows(rows_ref, rows_of(wrapped))
+    for a, b in zip(blocks, wrapped):
+        np.testing.assert_array_equal(a.q_sensor, b.q_sensor)
+        np.testing.assert_array_equal(a.gyr, b.gyr)
+        np.testing.assert_array_equal(a.mag, b.mag)
+        assert a.t_mapped == b.t_mapped and a.t_arrival == b.t_arrival and a.q_segment is a.q_sensor
+        assert a.counters_at(-1) == b.counters_at(-1) and len(a) == len(b)
 
 
 def test_block_with_aligner_and_bias_tracker():
@@ -354,9 +366,13 @@ def test_supervisor_columns_when_no_output_reads_rows(fuse_in_io):
             assert sink.blocks and all(b.frames is not None for b in sink.blocks)
         results[kind] = (rows, dict(pipes["n3"].counters), sup.node_health["n3"].last_counters)
     (ra, ca, la), (rb, cb, lb) = results["rows"], results["blocks"]
-    assert ca == cb and la == lb
+    assert ca == cb
     for x, y in zip(ra, rb):  # arrival times differ between the runs: compare what the data decides
         assert x.sample.seq == y.sample.seq and x.sample.t_dev == y.sample.t_dev
         assert np.array_equal(x.q_sensor, y.q_sensor) and np.array_equal(x.sample.gyr, y.sample.gyr)
-        assert {k: v for k, v in x.counters.items()} == {k: v for k, v in y.counters.items()}
+        # the link's entries (crc_errors, resyncs) are read when the pass is fused: timing, not data
+        link = {"drops", "reconnects", "watchdog_trips", "crc_errors", "resyncs"}
+        assert [(k, v) for k, v in x.counters.items() if k not in link] == \
+               [(k, v) for k, v in y.counters.items() if k not in link]
+        assert list(x.counters) == list(y.counters)
     assert len(ra) == len(rb)

@@ -64,18 +64,13 @@ class NodeBlock:
         self.reinit, self.aligned, self.bias_valid = reinit or (), aligned, bias_valid
         self._rows: list[NodeOutput] | None = None
 
-    @classmethod
-    def from_rows(cls, rows: list[NodeOutput]) -> "NodeBlock":
-        """A block of rows that already exist (made one by one); :meth:`rows` gives them back."""
+    @staticmethod
+    def from_rows(rows: list[NodeOutput]) -> "NodeBlock":
+        """A block of rows that already exist (made one by one): :meth:`rows` gives them back, and the
+        columns are built from them when read."""
         if not rows:
             raise ValueError("a block needs at least one row")
-        r0 = rows[0]
-        b = cls(r0.node, r0.segment, [r.sample for r in rows],
-                [r.sample.extra.get("t_host_mapped", float("nan")) for r in rows], [r.t_arrival for r in rows],
-                np.array([r.q_sensor for r in rows], dtype=float), np.array([r.q_segment for r in rows], dtype=float),
-                internals=[r.internals for r in rows])
-        b._rows = rows
-        return b
+        return RowsBlock(rows)
 
     def __len__(self) -> int:
         return len(self.t_mapped)
@@ -181,6 +176,62 @@ class NodeBlock:
                                   kind(states[i]) if states is not None else internals[i], counters(i), ta))
             self._rows = rows
         return rows
+
+
+class RowsBlock(NodeBlock):
+    """A :class:`NodeBlock` of rows made one by one (the pipeline's row-by-row path, taken when an output
+    reads rows anyway): nothing is built up front; the columns come from the rows when read."""
+
+    __slots__ = ()
+
+    def __init__(self, rows: list[NodeOutput]) -> None:  # noqa: D107 - see the class
+        r0 = rows[0]
+        self.node, self.segment = r0.node, r0.segment
+        self._rows = rows
+        self._samples = None
+        self.frames = self.index = None
+        self.link = None
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    @property
+    def samples(self) -> list:
+        return [r.sample for r in self._rows]
+
+    @property
+    def t_mapped(self) -> list:
+        return [r.sample.extra.get("t_host_mapped", float("nan")) for r in self._rows]
+
+    @property
+    def t_arrival(self) -> list:
+        return [r.t_arrival for r in self._rows]
+
+    @property
+    def q_sensor(self) -> np.ndarray:
+        return np.array([r.q_sensor for r in self._rows], dtype=float)
+
+    @property
+    def q_segment(self) -> np.ndarray:
+        rows = self._rows
+        if all(r.q_segment is r.q_sensor for r in rows):
+            return self.q_sensor
+        return np.array([r.q_segment for r in rows], dtype=float)
+
+    @property
+    def states(self):
+        return None
+
+    @property
+    def internals_kind(self):
+        return None
+
+    @property
+    def internals(self) -> list:
+        return [r.internals for r in self._rows]
+
+    def rows(self) -> list[NodeOutput]:
+        return self._rows
 
 
 class BlockRows(Sequence):
