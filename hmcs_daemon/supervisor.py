@@ -843,7 +843,11 @@ class Supervisor:
 
     def _fuse_item(self, item: list, live: set) -> None:
         """One queue item (a read pass's ``(work, samples)`` pairs) through the pipelines and on to
-        every output; ``live``: the nodes whose stream has not ended (an end marker takes its node out)."""
+        every output; ``live``: the nodes whose stream has not ended (an end marker takes its node out).
+        Where an output reads rows the pass goes row by row (:meth:`_fuse_rows`), else as blocks."""
+        if self.rows_wanted:
+            self._fuse_rows(item, live)
+            return
         blocks: list = []
         done = []  # (work, samples, its block or None)
         for w, batch in item:
@@ -875,10 +879,36 @@ class Supervisor:
             # counted once the samples are through, so the reader's bound covers the ones in hand too
             nh.processed += len(batch)
 
-    def _fuse(self, w: _NodeWork, batch: list[Sample]):
-        """A node's samples of one pass through its pipeline; returns their block (or ``None``)."""
-        nh = w.nh
-        # the link's health goes with the node's own counters to the sinks (Rerun plots them)
+    def _fuse_rows(self, item: list, live: set) -> None:
+        """:meth:`_fuse_item` with the rows made one by one (an output reads them: cheaper than blocks whose
+        rows are built afterwards); every output gets the pass's rows in one call."""
+        outs: list = []
+        done = []  # (work, samples, its outputs from, to)
+        for w, batch in item:
+            if batch is _STOP:
+                live.discard(w.name)
+                continue
+            if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
+                continue
+            start = len(outs)
+            w.pipe.process_batch(batch, outs, self._link_counters(w.nh), w.failed)
+            done.append((w, batch, start, len(outs)))
+        if outs:
+            for output in self.outputs:
+                output.handle_rows(outs)
+        now = self._clock() if self.measure_latency and outs else None
+        for w, batch, a, b in done:
+            nh = w.nh
+            if b > a:
+                nh.outputs += b - a
+                nh.last_counters = outs[b - 1].counters
+                if now is not None:
+                    nh.latencies.extend([now - o.t_arrival for o in outs[a:b]])
+            nh.processed += len(batch)
+
+    @staticmethod
+    def _link_counters(nh: NodeHealth) -> dict:
+        """The link's health, as it goes with the node's own counters to the sinks (Rerun plots them)."""
         lh = nh.link
         link = {"drops": nh.drops, "reconnects": lh.reconnects, "watchdog_trips": lh.watchdog_trips}
         dec = lh.decoder
@@ -886,8 +916,11 @@ class Supervisor:
             ds = dec.stats
             link["crc_errors"] = ds.crc_errors
             link["resyncs"] = ds.resyncs
+        return link
 
-        return w.pipe.process_block(batch, link, w.failed, self.rows_wanted)
+    def _fuse(self, w: _NodeWork, batch: list[Sample]):
+        """A node's samples of one pass through its pipeline; returns their block (or ``None``)."""
+        return w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:

@@ -360,6 +360,14 @@ class SinkOutput:
         else:
             r.put_rows(self.sink.handle_batch, outs)
 
+    def handle_rows(self, outs: list[NodeOutput]) -> None:
+        """A read pass's rows made one by one: to :meth:`handle_batch`, or as blocks of rows (one per
+        node) to a sink that takes blocks."""
+        if type(self.sink).handle_blocks is Sink.handle_blocks:
+            self.handle_batch(outs)
+        else:
+            self.handle_blocks(_blocks_of_rows(outs))
+
     def handle_blocks(self, blocks: list) -> None:
         """A read pass's blocks (one per node) in one call to the sink (and one queue operation); the
         rows are counted for the outputs policy, and built, if the sink reads rows, in its thread."""
