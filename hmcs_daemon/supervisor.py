@@ -20,6 +20,11 @@ every node)::
   in passes at least ``read_pass_s`` apart. What one pass read from every link goes to each worker as
   one queue item (a list of ``(node, samples)`` pairs), and the worker hands every output the pass's
   rows in one call (``handle_batch``): one wake-up and one queue operation per pass, not per link or row.
+  When no output reads rows (every sink takes blocks, :meth:`Sink.handle_blocks`, or there is none:
+  :attr:`Supervisor.rows_wanted` is False) the links decode into columns
+  (:class:`drivers.formats.frames.FrameRows`), each node's frames of a pass go through its filter in one
+  call and the outputs get one :class:`hmcs_daemon.sinks.block.NodeBlock` per node, with no per-sample
+  objects unless something reads the rows.
   With one fusion worker (the default) the I/O thread runs that worker's pipelines itself at the end
   of each pass (``fuse_in_io``): with the GIL a second thread gives no parallelism, only a wake-up and
   a hand-over per pass. The worker thread then serves only the links read by their own threads.

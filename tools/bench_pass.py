@@ -9,7 +9,9 @@ fusion worker the shared I/O thread does this itself at the end of each pass), p
 link has a chunk of 1-5 frames in a pass with probability ``--share``). No system calls, no
 thread wake-ups: what it prints is the floor under the CPU that ``tools/bench_load.py`` measures with
 real ptys and threads (those add the reads, the waits and cold caches between passes). CPU time is
-this process's (``time.process_time``); the load average is printed beside it.
+this process's (``time.process_time``); the load average is printed beside it. With no output the
+supervisor takes the columnar path (frames decoded into columns, one filter call per node and pass,
+no per-sample objects: ``Supervisor.rows_wanted`` is False).
 """
 
 from __future__ import annotations
