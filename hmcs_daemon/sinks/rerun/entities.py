@@ -36,11 +36,12 @@ of each node); orientations, Euler angles and the skeleton never are.
 from __future__ import annotations
 
 import collections
+import itertools
 import logging
 import math
 import operator
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -82,6 +83,8 @@ class SkeletonRow:
     joints: dict
     angles: dict
     subject: str | None = None
+    #: not a node's row (rows are grouped by ``node``)
+    node: ClassVar[None] = None
 
 
 @dataclass
@@ -125,10 +128,20 @@ class _Packed:
                  "temps")
 
 
-#: rows of a node kept as they came before they are packed (:class:`_Packed`)
+#: rows of a node kept as they came before they are packed (:class:`_Packed`; at least this many)
 PACK_ROWS = 128
-#: NodeOutput.euler_known of a row
+#: what the packing takes out of each row (a C loop over the rows with ``map``, not Python code per row)
 _EULER_KNOWN = operator.attrgetter("euler_known")
+_NODE = operator.attrgetter("node")
+_SAMPLE = operator.attrgetter("sample")
+_T_DEV = operator.attrgetter("t_dev")
+_T_ARRIVAL = operator.attrgetter("t_arrival")
+_Q_SENSOR = operator.attrgetter("q_sensor")
+_Q_SEGMENT = operator.attrgetter("q_segment")
+_INTERNALS = operator.attrgetter("internals")
+_GYR = operator.attrgetter("gyr")
+_ACC = operator.attrgetter("acc")
+_MAG = operator.attrgetter("mag")
 
 
 @dataclass
@@ -182,21 +195,24 @@ class EntityWriter:
     def add(self, items: Sequence[Any]) -> None:
         """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
         nodes = self.nodes
-        for it in items:
-            if type(it) is SkeletonRow:
-                body = self.bodies.get(it.subject)
-                if body is None:
-                    body = self.bodies[it.subject] = _Body()
-                body.rows.append(it)
+        # a pass hands each node's rows one after the other: one step per run of a node's rows
+        for name, run in itertools.groupby(items, _NODE):
+            if name is None:
+                for it in run:
+                    body = self.bodies.get(it.subject)
+                    if body is None:
+                        body = self.bodies[it.subject] = _Body()
+                    body.rows.append(it)
                 continue
-            st = nodes.get(it.node)
+            st = nodes.get(name)
             if st is None:
-                st = self._new_node(it.node)
+                st = self._new_node(name)
             pending = st.pending
-            pending.append(it)
-            self.held += 1
+            k = len(pending)
+            pending.extend(run)
+            self.held += len(pending) - k
             if len(pending) >= PACK_ROWS:
-                self._pack(it.node, st)
+                self._pack(name, st)
                 if self.cols.pause is not None:  # as after a chunk: the other threads' turn
                     self.cols.pause()
 
@@ -302,26 +318,31 @@ class EntityWriter:
         """Pack the node's pending rows (:class:`_Packed`) for its next writes. Rows without a finite
         device time have no place on the timeline: they are counted as not written here."""
         rows, st.pending = st.pending, []
-        t = _device_times(rows)
+        samples = list(map(_SAMPLE, rows))
+        t = np.fromiter(map(_T_DEV, samples), dtype=float, count=len(rows))
         keep = np.isfinite(t)
         if not keep.all():
             lost = int((~keep).sum())
             self._lost(name, lost)
             self.held -= lost
             rows = [o for o, k in zip(rows, keep) if k]
+            samples = [s for s, k in zip(samples, keep) if k]
             t = t[keep]
         n = len(rows)
         if not n:
             return
         p = _Packed()
         p.n, p.t = n, t
-        p.t_arrival = np.fromiter([o.t_arrival for o in rows], dtype=float, count=n)
-        p.q_sensor = _stack([o.q_sensor for o in rows], 4)
+        p.t_arrival = np.fromiter(map(_T_ARRIVAL, rows), dtype=float, count=n)
+        q_sensor = list(map(_Q_SENSOR, rows))
+        p.q_sensor = _stack(q_sensor, 4)
         p.euler = p.q_segment = None
         if name not in self._neutral and any(map(_EULER_KNOWN, rows)):
             p.euler = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
         else:
-            p.q_segment = _stack([o.q_segment for o in rows], 4)
+            q_segment = list(map(_Q_SEGMENT, rows))
+            # a node without alignment hands the same array as both (the same values: no second copy)
+            p.q_segment = p.q_sensor if all(map(operator.is_, q_segment, q_sensor)) else _stack(q_segment, 4)
         # diagnostic series: every k-th row of the node, those i with (diag_phase + i) % every == 0
         every = self._every
         if every > 1:
@@ -329,13 +350,15 @@ class EntityWriter:
             st.diag_phase = (st.diag_phase + n) % every
             p.diag = slice(first, None, every)
             diag = rows[p.diag]
+            diag_samples = samples[p.diag]
         else:
             p.diag = slice(None)
             diag = rows
+            diag_samples = samples
         p.m = m = len(diag)
         p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
         if m:
-            values = [o.internals for o in diag]
+            values = list(map(_INTERNALS, diag))
             p.first = values[0] or {}
             kind = type(values[0])
             if issubclass(kind, StateInternals) and kind is not StateInternals \
@@ -345,10 +368,9 @@ class EntityWriter:
             else:
                 p.internals = values
             if self._raw:
-                samples = [o.sample for o in diag]
-                p.gyr = _stack([s.gyr for s in samples], 3)
-                p.acc = _stack([s.acc for s in samples], 3)
-                mags = [s.mag for s in samples]
+                p.gyr = _stack(list(map(_GYR, diag_samples)), 3)
+                p.acc = _stack(list(map(_ACC, diag_samples)), 3)
+                mags = list(map(_MAG, diag_samples))
                 has = [i for i, v in enumerate(mags) if v is not None]
                 p.has_mag = np.array(has, dtype=np.intp)
                 p.mag = _stack(mags if len(has) == m else [mags[i] for i in has], 3)
@@ -365,7 +387,7 @@ class EntityWriter:
                     st.counter_order.append(key)
             p.counter_rows.append(row)
             p.rates.append(next((v for k, v in row.items() if "rate" in k), rates[j]))
-            p.temps.append(float(o.sample.temp))
+            p.temps.append(float(samples[i].temp))
         st.poses.append(p)
         st.series.append(p)
 

@@ -34,13 +34,16 @@ log = logging.getLogger(__name__)
 SLOTS = 20
 #: the least seconds between two steps (a shorter period gets fewer steps)
 MIN_STEP_S = 0.05
-#: seconds the thread sleeps after a chunk once it has worked :data:`YIELD_EVERY_S` since its last
-#: sleep, so that a thread waiting for the interpreter (reading, fusion) gets it then instead of after
-#: the interpreter's switch interval (5 ms). Not after every chunk: getting the interpreter back costs
-#: the writer up to that interval when the other threads are busy, and with 100 nodes it would not
-#: keep up.
-YIELD_S = 0.0002
-YIELD_EVERY_S = 0.002
+#: the writer's turns: it works at most this many seconds (checked after every chunk and every pack of
+#: rows) from the moment a read pass handed its rows, then waits for the next pass's rows (at most
+#: :data:`TURN_WAIT_S`). So it works while the reading thread sleeps between its passes, and the reading
+#: thread, waking for its next pass, waits for the interpreter for at most a turn's end, not for the
+#: interpreter's switch interval (5 ms) at every read of the pass while the writer is busy.
+TURN_S = 0.002
+TURN_WAIT_S = 0.02
+#: seconds the writer sleeps after a turn instead when it holds half its capacity (it is behind: it
+#: catches up, working nearly all the time, and gives the other threads only short breaks)
+CATCH_UP_SLEEP_S = 0.0002
 
 
 class StreamOutput:
@@ -87,6 +90,7 @@ class StreamOutput:
         self._room = threading.Condition(threading.Lock())
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by close() and by a producer waiting for room
+        self._rows_in = threading.Event()  # set when rows come (a read pass): the writer's next turn
         self._ready = threading.Event()
         self.rec: Any = None
         self.writer: EntityWriter | None = None
@@ -100,7 +104,7 @@ class StreamOutput:
         self._keep = float(keep_recent)
         self._recent: collections.deque = collections.deque()
         self._last_t = -math.inf
-        self._last_pause = 0.0
+        self._turn_start = 0.0
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=f"hmcs-rerun-{name.split()[0]}", daemon=True)
         self._thread.start()
@@ -117,6 +121,7 @@ class StreamOutput:
             if self.backpressure:
                 t0 = time.monotonic()
                 self._wake.set()  # the writer makes room now rather than at its next step
+                self._rows_in.set()
                 with self._room:
                     while len(q) + self._held() >= self.capacity and self.failed is None and not self._closed:
                         self._room.wait(0.05)
@@ -133,6 +138,7 @@ class StreamOutput:
                 return
         q.append(item)
         self.accepted += 1
+        self._rows_in.set()
 
     def put_batch(self, items: list) -> None:
         """:meth:`put` of each row, in one step when they all fit (the common case)."""
@@ -140,6 +146,7 @@ class StreamOutput:
         if self.failed is None and not self._closed and len(q) + self._held() + len(items) <= self.capacity:
             q.extend(items)
             self.accepted += len(items)
+            self._rows_in.set()
             return
         for item in items:
             self.put(item)
@@ -214,6 +221,7 @@ class StreamOutput:
         self._closed = True
         self._stop.set()
         self._wake.set()
+        self._rows_in.set()
         with self._room:
             self._room.notify_all()
         if timeout is not None:
@@ -270,6 +278,7 @@ class StreamOutput:
                     self._poses()
                     next_pose = now + self.pose_period
                 if now >= next_step:
+                    self._next_turn()  # start right after a read pass, not in the middle of one
                     self._step(slot, together)
                     slot = (slot + 1) % self.slots
                     next_step = max(next_step + step, time.monotonic() - self.series_period)
@@ -310,11 +319,22 @@ class StreamOutput:
             self._series([])
 
     def _pause(self) -> None:
-        """After a chunk: give the interpreter to a waiting thread when this one has had it for
-        :data:`YIELD_EVERY_S` (see :data:`YIELD_S`)."""
-        if time.monotonic() - self._last_pause >= YIELD_EVERY_S:
-            time.sleep(YIELD_S)
-            self._last_pause = time.monotonic()
+        """After a chunk or a pack of rows: once this turn has lasted :data:`TURN_S`, wait for the next
+        (see :data:`TURN_S`), or only sleep :data:`CATCH_UP_SLEEP_S` when half full; never while closing
+        (everything held is written at once)."""
+        if time.monotonic() - self._turn_start < TURN_S or self._stop.is_set():
+            return
+        if self.queued >= self.capacity // 2:
+            time.sleep(CATCH_UP_SLEEP_S)
+            self._turn_start = time.monotonic()
+        else:
+            self._next_turn()
+
+    def _next_turn(self) -> None:
+        """Wait until rows come (the next read pass), at most :data:`TURN_WAIT_S`; a turn starts."""
+        self._rows_in.clear()
+        self._rows_in.wait(TURN_WAIT_S)
+        self._turn_start = time.monotonic()
 
     def _notify(self) -> None:
         """Wake a producer waiting for room (back-pressure)."""
