@@ -62,8 +62,8 @@ def malloc_stats() -> tuple[float, float]:
     return (m.uordblks + m.hblkhd) / 2**20, m.fordblks / 2**20
 
 
-def fused_rows(nodes: int):
-    """``{node: [NodeOutput, ...]}``: 60 s of each node, fused by the daemon's pipeline."""
+def fused_rows(nodes: int, seconds: float = 60.0):
+    """``{node: [NodeOutput, ...]}``: ``seconds`` of each node, fused by the daemon's pipeline."""
     from hmcs_daemon import config
     from hmcs_daemon.pipeline import pipeline_from_config
     from drivers.formats.node_frame import NodeFrameDecoder
@@ -80,7 +80,7 @@ def fused_rows(nodes: int):
     out = {}
     for (name, node_id, scenario, role), node in zip(specs, cfg.nodes):
         if scenario not in runs:
-            runs[scenario] = simulate(scenario, duration=60.0, seed=0, rate=100.0)
+            runs[scenario] = simulate(scenario, duration=seconds, seed=0, rate=100.0)
         trace = runs[scenario].nodes.get(role) or next(iter(runs[scenario].nodes.values()))
         pipe = pipeline_from_config(node, cfg)
         dec = NodeFrameDecoder()

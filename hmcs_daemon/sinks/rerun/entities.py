@@ -93,6 +93,8 @@ class _Node:
     position: np.ndarray
     path: str
     pending: list = field(default_factory=list)  # rows as they came, not packed yet
+    blocks: list = field(default_factory=list)  # blocks of rows as they came, not packed yet
+    block_rows: int = 0  # rows in them
     poses: list = field(default_factory=list)  # packs whose orientations are not written yet
     series: list = field(default_factory=list)  # packs whose series are not written yet
     euler_last: np.ndarray | None = None  # last written (unwrapped) roll, pitch, yaw, deg
@@ -118,7 +120,7 @@ class _Packed:
     ``euler`` (N, 3) deg when the rows came with their angles; the diagnostic rows (every k-th):
     ``diag`` their indexes (a slice), ``states`` (M, N_STATE) and ``kind`` (a
     :class:`~hmcs_daemon.fusion.snapshot.StateInternals` type) or ``internals`` (M mappings), ``first``
-    the first one's internals, ``gyr``, ``acc`` (M, 3), ``mag`` (K, 3) at ``has_mag`` (K,) of them; the
+    the first one's internals (a mapping or None), ``gyr``, ``acc`` (M, 3), ``mag`` (K, 3) at ``has_mag`` (K,) of them; the
     rows the counters are written for: ``counter_t`` (C,), ``counter_rows`` (C dicts), ``rates``,
     ``temps`` (C,).
     """
@@ -132,7 +134,7 @@ class _Packed:
 PACK_ROWS = 128
 #: what the packing takes out of each row (a C loop over the rows with ``map``, not Python code per row)
 _EULER_KNOWN = operator.attrgetter("euler_known")
-_NODE = operator.attrgetter("node")
+_NODE_CLASS = operator.attrgetter("node", "__class__")
 _SAMPLE = operator.attrgetter("sample")
 _T_DEV = operator.attrgetter("t_dev")
 _T_ARRIVAL = operator.attrgetter("t_arrival")
@@ -195,8 +197,8 @@ class EntityWriter:
     def add(self, items: Sequence[Any]) -> None:
         """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
         nodes = self.nodes
-        # a pass hands each node's rows one after the other: one step per run of a node's rows
-        for name, run in itertools.groupby(items, _NODE):
+        # a pass hands each node's rows one after the other: one step per run of a node's rows (or blocks)
+        for (name, cls), run in itertools.groupby(items, _NODE_CLASS):
             if name is None:
                 for it in run:
                     body = self.bodies.get(it.subject)
@@ -207,12 +209,26 @@ class EntityWriter:
             st = nodes.get(name)
             if st is None:
                 st = self._new_node(name)
-            pending = st.pending
-            k = len(pending)
-            pending.extend(run)
-            self.held += len(pending) - k
-            if len(pending) >= PACK_ROWS:
-                self._pack(name, st)
+            if is_block_class(cls):
+                if st.pending:  # rows that came before, in order
+                    self._pack(name, st)
+                k = 0
+                for b in run:
+                    st.blocks.append(b)
+                    k += len(b)
+                st.block_rows += k
+                self.held += k
+                full = st.block_rows >= PACK_ROWS
+            else:
+                if st.blocks:
+                    self._pack_blocks(name, st)
+                pending = st.pending
+                k = len(pending)
+                pending.extend(run)
+                self.held += len(pending) - k
+                full = len(pending) >= PACK_ROWS
+            if full:
+                self._pack_held(name, st)
                 if self.cols.pause is not None:  # as after a chunk: the other threads' turn
                     self.cols.pause()
 
@@ -220,8 +236,8 @@ class EntityWriter:
         """Give up on every row held (counted as not written, per node); returns how many node rows."""
         n = 0
         for name, st in self.nodes.items():
-            k = len(st.pending) + sum(p.n for p in st.series)
-            st.pending, st.poses, st.series = [], [], []
+            k = len(st.pending) + st.block_rows + sum(p.n for p in st.series)
+            st.pending, st.poses, st.series, st.blocks, st.block_rows = [], [], [], [], 0
             self._lost(name, k)
             n += k
         for body in self.bodies.values():
@@ -295,8 +311,7 @@ class EntityWriter:
         arrivals: list[np.ndarray] = []
         devices: list[np.ndarray] = []
         for name, st in self._selected(names):
-            if st.pending:
-                self._pack(name, st)
+            self._pack_held(name, st)
             packs, st.poses = st.poses, []
             if not packs:
                 continue
@@ -359,7 +374,7 @@ class EntityWriter:
         p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
         if m:
             values = list(map(_INTERNALS, diag))
-            p.first = values[0] or {}
+            p.first = values[0]  # read (built) only when a write starts with this pack
             kind = type(values[0])
             if issubclass(kind, StateInternals) and kind is not StateInternals \
                     and all(type(v) is kind for v in values):
@@ -367,20 +382,83 @@ class EntityWriter:
                 p.states = np.concatenate([v.state for v in values]).reshape(m, -1)
             else:
                 p.internals = values
-            if self._raw:
-                p.gyr = _stack(list(map(_GYR, diag_samples)), 3)
-                p.acc = _stack(list(map(_ACC, diag_samples)), 3)
-                mags = list(map(_MAG, diag_samples))
-                has = [i for i, v in enumerate(mags) if v is not None]
-                p.has_mag = np.array(has, dtype=np.intp)
-                p.mag = _stack(mags if len(has) == m else [mags[i] for i in has], 3)
+        self._finish_pack(st, p, samples, diag_samples, lambda i: rows[i].counters)
+
+    def _pack_held(self, name: str, st: _Node) -> None:
+        """Pack what the node holds, rows or blocks (one kind at a time: :meth:`add` packs the one before
+        the other comes)."""
+        if st.pending:
+            self._pack(name, st)
+        if st.blocks:
+            self._pack_blocks(name, st)
+
+    def _pack_blocks(self, name: str, st: _Node) -> None:
+        """:meth:`_pack` of the node's blocks: their arrays as they are, the same values as their rows'."""
+        blocks, st.blocks, st.block_rows = st.blocks, [], 0
+        samples = [s for b in blocks for s in b.samples]
+        n = len(samples)
+        t = np.fromiter(map(_T_DEV, samples), dtype=float, count=n)
+        if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
+            st.pending = [o for b in blocks for o in b.rows()]
+            if st.pending:
+                self._pack(name, st)
+            return
+        p = _Packed()
+        p.n, p.t = n, t
+        p.t_arrival = np.fromiter(itertools.chain.from_iterable(b.t_arrival for b in blocks), dtype=float, count=n)
+        p.q_sensor = _joined([np.asarray(b.q_sensor, dtype=float).reshape(-1, 4) for b in blocks])
+        p.euler = None
+        if all(b.q_segment is b.q_sensor for b in blocks):
+            p.q_segment = p.q_sensor
+        else:
+            p.q_segment = _joined([np.asarray(b.q_segment, dtype=float).reshape(-1, 4) for b in blocks])
+        every = self._every
+        if every > 1:
+            first = -st.diag_phase % every
+            st.diag_phase = (st.diag_phase + n) % every
+            p.diag = slice(first, None, every)
+        else:
+            p.diag = slice(None)
+        diag_samples = samples[p.diag]
+        p.m = m = len(diag_samples)
+        p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
+        if m:
+            kind = blocks[0].internals_kind
+            if blocks[0].states is not None and kind is not None and issubclass(kind, StateInternals) \
+                    and kind is not StateInternals \
+                    and all(b.states is not None and b.internals_kind is kind for b in blocks):
+                p.kind = kind
+                p.states = np.ascontiguousarray(_joined([b.states for b in blocks])[p.diag])
+                p.first = kind(p.states[0])
+            else:
+                values = [b.internals_at(i) for b in blocks for i in range(len(b))][p.diag]
+                p.first = values[0]
+                p.internals = values
+        starts = np.cumsum([0] + [len(b) for b in blocks])
+
+        def counters(i: int) -> dict:
+            k = int(np.searchsorted(starts, i, side="right")) - 1
+            return blocks[k].counters_at(i - int(starts[k]))
+
+        self._finish_pack(st, p, samples, diag_samples, counters)
+
+    def _finish_pack(self, st: _Node, p: _Packed, samples: list, diag_samples: list, counters: Any) -> None:
+        """The raw sensor series of the diagnostic rows and the counters of the rows picked for them;
+        then ``p`` is held for the node's next writes. ``counters(i)``: row ``i``'s counters."""
+        m, t = p.m, p.t
+        if m and self._raw:
+            p.gyr = _stack(list(map(_GYR, diag_samples)), 3)
+            p.acc = _stack(list(map(_ACC, diag_samples)), 3)
+            mags = list(map(_MAG, diag_samples))
+            has = [i for i, v in enumerate(mags) if v is not None]
+            p.has_mag = np.array(has, dtype=np.intp)
+            p.mag = _stack(mags if len(has) == m else [mags[i] for i in has], 3)
         # the health counters of the rows `counter_period` apart
         picked, rates = self._counter_rows(st, t)
         p.counter_t = t[picked]
         p.counter_rows, p.rates, p.temps = [], [], []
         for j, i in enumerate(picked):
-            o = rows[i]
-            row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
+            row = {key: float(v) for key, v in (counters(i) or {}).items() if _numeric_kind(v) == 1}
             for key in row:
                 if key not in st.counter_keys:
                     st.counter_keys.add(key)
@@ -397,8 +475,7 @@ class EntityWriter:
         (default all) and, with ``bodies``, of the skeletons; returns node rows written."""
         n_done = 0
         for name, st in self._selected(names):
-            if st.pending:
-                self._pack(name, st)
+            self._pack_held(name, st)
             packs, st.series = st.series, []
             if packs:
                 self.held -= sum(p.n for p in packs)
@@ -539,7 +616,7 @@ class EntityWriter:
 
     def _internals(self, st: _Node, name: str, packs: list[_Packed], tns: np.ndarray) -> None:
         """The filter's series of the diagnostic rows of ``packs`` at device times ``tns`` (int64 ns)."""
-        first = packs[0].first
+        first = packs[0].first or {}
         if any(k not in st.internal_kinds for k in first):
             self._classify(st, name, first)
         n = len(tns)
@@ -789,6 +866,23 @@ def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
     elif n > 2:  # same[i]: row i + 1 equals row i; the first row has none before it
         keep[1:-1] = ~(same[:-1] & same[1:])
     return np.flatnonzero(keep)
+
+
+_BLOCK_CLASSES: dict[type, bool] = {}
+
+
+def is_block_class(cls: type) -> bool:
+    """True for a block of one node's rows (``hmcs_daemon.sinks.block.NodeBlock``: ``samples``, arrays of
+    the orientations and states, ``counters_at(i)``, ``rows()``), False for a row."""
+    known = _BLOCK_CLASSES.get(cls)
+    if known is None:
+        known = _BLOCK_CLASSES[cls] = hasattr(cls, "counters_at") and hasattr(cls, "rows")
+    return known
+
+
+def rows_in(item: Any) -> int:
+    """Rows an item handed to an output stands for: a block's rows, else 1."""
+    return len(item) if is_block_class(type(item)) else 1
 
 
 def _device_times(rows: Sequence[NodeOutput]) -> np.ndarray:

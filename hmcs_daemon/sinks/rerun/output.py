@@ -19,12 +19,11 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from hmcs_daemon.sinks.base import NodeOutput
-from hmcs_daemon.sinks.rerun.entities import EntityWriter, SkeletonRow
+from hmcs_daemon.sinks.rerun.entities import EntityWriter, rows_in
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +85,10 @@ class StreamOutput:
         self.flush_timeout = float(flush_timeout)
         self._open_stream = open_stream
         self._make_writer = make_writer
-        self._queue: collections.deque = collections.deque()
+        self._queue: collections.deque = collections.deque()  # (items, rows in them)
+        self._count_lock = threading.Lock()
+        self._rows_queued = 0  # rows ever queued (producers, under _count_lock)
+        self._rows_taken = 0  # of those, rows taken off the queue (the output's thread)
         self._room = threading.Condition(threading.Lock())
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by close() and by a producer waiting for room
@@ -110,20 +112,20 @@ class StreamOutput:
         self._thread.start()
 
     # ------------------------------------------------------------------ producer side
-    def put(self, item: NodeOutput | SkeletonRow) -> None:
-        """Queue a row; never blocks unless ``backpressure``. A full queue sheds (live), fails the output
-        (lossless, live run) or waits (replay)."""
+    def put(self, item: Any) -> None:
+        """Queue a row (or a block of one node's rows); never blocks unless ``backpressure``. A full
+        output sheds (live), fails (lossless, live run) or waits (replay)."""
+        k = rows_in(item)
         if self.failed is not None or self._closed:
             self._count(item, shed=False)
             return
-        q = self._queue
-        if len(q) + self._held() >= self.capacity:
+        if self.queued >= self.capacity:
             if self.backpressure:
                 t0 = time.monotonic()
                 self._wake.set()  # the writer makes room now rather than at its next step
                 self._rows_in.set()
                 with self._room:
-                    while len(q) + self._held() >= self.capacity and self.failed is None and not self._closed:
+                    while self.queued >= self.capacity and self.failed is None and not self._closed:
                         self._room.wait(0.05)
                 self.waited_s += time.monotonic() - t0
                 if self.failed is not None or self._closed:
@@ -136,27 +138,33 @@ class StreamOutput:
             else:
                 self._count(item, shed=True)
                 return
-        q.append(item)
-        self.accepted += 1
-        self._rows_in.set()
+        self._enqueue([item], k)
 
-    def put_batch(self, items: list) -> None:
-        """:meth:`put` of each row, in one step when they all fit (the common case)."""
-        q = self._queue
-        if self.failed is None and not self._closed and len(q) + self._held() + len(items) <= self.capacity:
-            q.extend(items)
-            self.accepted += len(items)
-            self._rows_in.set()
+    def put_batch(self, items: Sequence[Any], n_rows: int | None = None) -> None:
+        """:meth:`put` of each item (rows, or blocks of one node's rows with ``n_rows`` their rows in
+        all), in one step when they all fit (the common case)."""
+        n = len(items) if n_rows is None else n_rows
+        if self.failed is None and not self._closed and self.queued + n <= self.capacity:
+            self._enqueue(items, n)
             return
         for item in items:
             self.put(item)
 
+    def _enqueue(self, items: Sequence[Any], n: int) -> None:
+        with self._count_lock:  # several fusion threads may hand rows at once
+            self._rows_queued += n
+            self.accepted += n
+        self._queue.append((items, n))
+        self._rows_in.set()
+
     def _count(self, item: Any, *, shed: bool) -> None:
+        k = rows_in(item)
         if shed:
-            self.shed += 1
+            self.shed += k
         else:
-            self.unwritten += 1
-        self.by_node[item.node if isinstance(item, NodeOutput) else "skeleton"] += 1
+            self.unwritten += k
+        node = getattr(item, "node", None)
+        self.by_node[node if node is not None else "skeleton"] += k
 
     def fail(self, reason: str) -> None:
         """Stop the output: what is queued and all that follows counts as not written."""
@@ -171,10 +179,12 @@ class StreamOutput:
     def _discard(self) -> None:
         while True:
             try:
-                item = self._queue.popleft()
+                items, n = self._queue.popleft()
             except IndexError:
                 break
-            self._count(item, shed=False)
+            self._rows_taken += n
+            for item in items:
+                self._count(item, shed=False)
 
     # ------------------------------------------------------------------ state
     def wait_ready(self, timeout: float | None = None) -> bool:
@@ -188,7 +198,7 @@ class StreamOutput:
     @property
     def queued(self) -> int:
         """Rows the output holds: in its queue, and taken by its writer but not written yet."""
-        return len(self._queue) + self._held()
+        return self._rows_queued - self._rows_taken + self._held()
 
     @property
     def written(self) -> int:
@@ -197,7 +207,8 @@ class StreamOutput:
 
     def recent(self) -> list:
         """The rows of the last ``keep_recent`` seconds already written, and every row still queued."""
-        return [it for _, items in list(self._recent) for it in items] + list(self._queue)
+        return [it for _, items in list(self._recent) for it in items] + \
+            [it for items, _ in list(self._queue) for it in items]
 
     def not_written_by_node(self) -> collections.Counter:
         """Node name (or ``"skeleton"``) -> rows shed or not written by this output."""
@@ -233,7 +244,7 @@ class StreamOutput:
         self._thread.join(limit)
         if self._thread.is_alive():
             log.warning("Rerun %s did not finish within %.1f s; %d rows left unwritten", self.name, limit,
-                        len(self._queue))
+                        self._rows_queued - self._rows_taken)
             self._discard()
 
     # ------------------------------------------------------------------ the thread
@@ -295,7 +306,15 @@ class StreamOutput:
         n = len(q)
         if not n:
             return
-        items = [q.popleft() for _ in range(n)]
+        items: list = []
+        rows = 0
+        for _ in range(n):
+            batch, k = q.popleft()
+            items += batch
+            rows += k
+        # off the queue, held by the writer as it adds them (counted short of them meanwhile rather than
+        # twice: a live run near capacity must not fail for rows counted twice)
+        self._rows_taken += rows
         with self._room:
             self._room.notify_all()
         self.writer.add(items)

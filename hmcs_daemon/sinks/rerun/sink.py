@@ -368,6 +368,15 @@ class RerunSink(Sink):
             if o is not None:
                 o.put_batch(outs)
 
+    def handle_blocks(self, blocks: list) -> None:
+        """Queue a read pass's blocks (one node's rows each, ``hmcs_daemon.sinks.block.NodeBlock``) whole
+        for every Rerun output: the writer takes their arrays as they are (the same as ``handle`` on
+        each of their rows)."""
+        n = sum(map(len, blocks))
+        for o in (self.file, self.live, self._fallback):
+            if o is not None:
+                o.put_batch(blocks, n)
+
     def handle_skeleton(self, t_dev: float, joints: dict[str, np.ndarray], angles: dict[str, float],
                         subject: str = "") -> None:
         """Queue a body's joint positions (m, ENU) and joint angles (deg) at device time ``t_dev``;
