@@ -22,12 +22,20 @@ except ImportError:
 
 
 class _Block:
-    """A stand-in with the interface of ``hmcs_daemon.sinks.block.NodeBlock`` that the writer reads."""
+    """A stand-in with the interface of ``hmcs_daemon.sinks.block.NodeBlock`` that the writer reads: its
+    columns (``t_dev``, ``gyr``, ``acc``, ``mag`` with NaN rows where ``has_mag`` is False, ``temp``),
+    the orientations, the filter's states or mappings, each row's counters, and the rows themselves."""
 
     def __init__(self, rows: list, *, states: bool) -> None:
         self._rows = rows
         self.node, self.segment = rows[0].node, rows[0].segment
-        self.samples = [r.sample for r in rows]
+        samples = [r.sample for r in rows]
+        self.t_dev = np.array([x.t_dev for x in samples])
+        self.gyr = np.array([x.gyr for x in samples], dtype=float)
+        self.acc = np.array([x.acc for x in samples], dtype=float)
+        self.has_mag = np.array([x.mag is not None for x in samples])
+        self.mag = np.array([x.mag if x.mag is not None else [np.nan] * 3 for x in samples], dtype=float)
+        self.temp = np.array([x.temp for x in samples], dtype=float)
         self.t_arrival = [r.t_arrival for r in rows]
         self.q_sensor = np.array([r.q_sensor for r in rows], dtype=float)
         same = all(r.q_segment is r.q_sensor for r in rows)
@@ -165,7 +173,7 @@ def test_a_file_output_counts_blocks_in_rows(fused):
 
 def test_the_writer_works_in_turns_after_rows_come(monkeypatch):
     """A turn lasts about TURN_S of work; then the writer waits until rows come (or TURN_WAIT_S) before
-    it goes on, unless it holds half its capacity (then it only sleeps briefly)."""
+    it goes on, unless it holds a quarter of its capacity (then it only sleeps briefly)."""
     waits: list[float] = []
 
     class Out(O.StreamOutput):
@@ -191,8 +199,8 @@ def test_the_writer_works_in_turns_after_rows_come(monkeypatch):
     out._pause()
     timer.join()
     assert len(waits) == 2 and waits[1] < 0.8 * O.TURN_WAIT_S
-    # half full: no wait for rows
-    monkeypatch.setattr(Out, "queued", property(lambda self: 600))
+    # a quarter full: no wait for rows
+    monkeypatch.setattr(Out, "queued", property(lambda self: 250))
     out._turn_start = time.monotonic() - 2 * O.TURN_S
     out._pause()
     assert len(waits) == 2

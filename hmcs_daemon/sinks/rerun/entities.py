@@ -377,12 +377,23 @@ class EntityWriter:
             p.first = values[0]  # read (built) only when a write starts with this pack
             kind = type(values[0])
             if issubclass(kind, StateInternals) and kind is not StateInternals \
-                    and all(type(v) is kind for v in values):
+                    and all(map(operator.is_, map(type, values), itertools.repeat(kind))):
                 p.kind = kind
                 p.states = np.concatenate([v.state for v in values]).reshape(m, -1)
             else:
                 p.internals = values
-        self._finish_pack(st, p, samples, diag_samples, lambda i: rows[i].counters)
+            if self._raw:
+                p.gyr = _stack(list(map(_GYR, diag_samples)), 3)
+                p.acc = _stack(list(map(_ACC, diag_samples)), 3)
+                mags = list(map(_MAG, diag_samples))
+                fresh = list(map(operator.is_not, mags, itertools.repeat(None)))
+                if all(fresh):
+                    p.has_mag = np.arange(m, dtype=np.intp)
+                    p.mag = _stack(mags, 3)
+                else:
+                    p.has_mag = np.flatnonzero(np.array(fresh, dtype=bool)).astype(np.intp)
+                    p.mag = _stack(list(itertools.compress(mags, fresh)), 3)
+        self._finish_pack(st, p, lambda i: rows[i].counters, lambda i: samples[i].temp)
 
     def _pack_held(self, name: str, st: _Node) -> None:
         """Pack what the node holds, rows or blocks (one kind at a time: :meth:`add` packs the one before
@@ -393,11 +404,12 @@ class EntityWriter:
             self._pack_blocks(name, st)
 
     def _pack_blocks(self, name: str, st: _Node) -> None:
-        """:meth:`_pack` of the node's blocks: their arrays as they are, the same values as their rows'."""
+        """:meth:`_pack` of the node's blocks: their columns as they are (``t_dev``, ``t_arrival``,
+        ``q_sensor``, ``q_segment``, ``states``, ``gyr``, ``acc``, ``mag`` with ``has_mag``, ``temp``),
+        the same values as their rows'."""
         blocks, st.blocks, st.block_rows = st.blocks, [], 0
-        samples = [s for b in blocks for s in b.samples]
-        n = len(samples)
-        t = np.fromiter(map(_T_DEV, samples), dtype=float, count=n)
+        t = _columns([b.t_dev for b in blocks])
+        n = len(t)
         if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
             st.pending = [o for b in blocks for o in b.rows()]
             if st.pending:
@@ -406,12 +418,12 @@ class EntityWriter:
         p = _Packed()
         p.n, p.t = n, t
         p.t_arrival = np.fromiter(itertools.chain.from_iterable(b.t_arrival for b in blocks), dtype=float, count=n)
-        p.q_sensor = _joined([np.asarray(b.q_sensor, dtype=float).reshape(-1, 4) for b in blocks])
+        p.q_sensor = _columns([b.q_sensor for b in blocks])
         p.euler = None
         if all(b.q_segment is b.q_sensor for b in blocks):
             p.q_segment = p.q_sensor
         else:
-            p.q_segment = _joined([np.asarray(b.q_segment, dtype=float).reshape(-1, 4) for b in blocks])
+            p.q_segment = _columns([b.q_segment for b in blocks])
         every = self._every
         if every > 1:
             first = -st.diag_phase % every
@@ -419,8 +431,7 @@ class EntityWriter:
             p.diag = slice(first, None, every)
         else:
             p.diag = slice(None)
-        diag_samples = samples[p.diag]
-        p.m = m = len(diag_samples)
+        p.m = m = len(range(n)[p.diag])
         p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
         if m:
             kind = blocks[0].internals_kind
@@ -434,25 +445,33 @@ class EntityWriter:
                 values = [b.internals_at(i) for b in blocks for i in range(len(b))][p.diag]
                 p.first = values[0]
                 p.internals = values
+            if self._raw:
+                p.gyr = _columns([b.gyr for b in blocks])[p.diag]
+                p.acc = _columns([b.acc for b in blocks])[p.diag]
+                has = _columns([b.has_mag for b in blocks], bool)[p.diag]
+                mag = _columns([b.mag for b in blocks])[p.diag]
+                p.has_mag = np.flatnonzero(has).astype(np.intp)
+                p.mag = mag if len(p.has_mag) == m else mag[has]
         starts = np.cumsum([0] + [len(b) for b in blocks])
 
         def counters(i: int) -> dict:
             k = int(np.searchsorted(starts, i, side="right")) - 1
             return blocks[k].counters_at(i - int(starts[k]))
 
-        self._finish_pack(st, p, samples, diag_samples, counters)
+        temps = None
 
-    def _finish_pack(self, st: _Node, p: _Packed, samples: list, diag_samples: list, counters: Any) -> None:
-        """The raw sensor series of the diagnostic rows and the counters of the rows picked for them;
-        then ``p`` is held for the node's next writes. ``counters(i)``: row ``i``'s counters."""
-        m, t = p.m, p.t
-        if m and self._raw:
-            p.gyr = _stack(list(map(_GYR, diag_samples)), 3)
-            p.acc = _stack(list(map(_ACC, diag_samples)), 3)
-            mags = list(map(_MAG, diag_samples))
-            has = [i for i, v in enumerate(mags) if v is not None]
-            p.has_mag = np.array(has, dtype=np.intp)
-            p.mag = _stack(mags if len(has) == m else [mags[i] for i in has], 3)
+        def temp(i: int) -> float:
+            nonlocal temps
+            if temps is None:
+                temps = _columns([b.temp for b in blocks])
+            return temps[i]
+
+        self._finish_pack(st, p, counters, temp)
+
+    def _finish_pack(self, st: _Node, p: _Packed, counters: Any, temp: Any) -> None:
+        """The counters of the rows picked for them (``counters(i)``: row ``i``'s counters, ``temp(i)``
+        its temperature); then ``p`` is held for the node's next writes."""
+        t = p.t
         # the health counters of the rows `counter_period` apart
         picked, rates = self._counter_rows(st, t)
         p.counter_t = t[picked]
@@ -465,7 +484,7 @@ class EntityWriter:
                     st.counter_order.append(key)
             p.counter_rows.append(row)
             p.rates.append(next((v for k, v in row.items() if "rate" in k), rates[j]))
-            p.temps.append(float(samples[i].temp))
+            p.temps.append(float(temp(i)))
         st.poses.append(p)
         st.series.append(p)
 
@@ -888,6 +907,13 @@ def rows_in(item: Any) -> int:
 def _device_times(rows: Sequence[NodeOutput]) -> np.ndarray:
     """The rows' device times (N,) s."""
     return np.fromiter([o.sample.t_dev for o in rows], dtype=float, count=len(rows))
+
+
+def _columns(parts: list, dtype: Any = float) -> np.ndarray:
+    """Blocks' columns (arrays of the same width) one after the other, as ``dtype`` (a copy unless one)."""
+    if len(parts) == 1:
+        return np.asarray(parts[0], dtype=dtype)
+    return np.concatenate(parts).astype(dtype, copy=False)
 
 
 def _joined(arrays: list[np.ndarray]) -> np.ndarray:

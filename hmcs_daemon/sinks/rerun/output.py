@@ -40,8 +40,9 @@ MIN_STEP_S = 0.05
 #: interpreter's switch interval (5 ms) at every read of the pass while the writer is busy.
 TURN_S = 0.002
 TURN_WAIT_S = 0.02
-#: seconds the writer sleeps after a turn instead when it holds half its capacity (it is behind: it
-#: catches up, working nearly all the time, and gives the other threads only short breaks)
+#: seconds the writer sleeps after a turn instead when it holds a quarter of its capacity (it is behind,
+#: far more than a file period's rows: it catches up, working nearly all the time, and gives the other
+#: threads only short breaks)
 CATCH_UP_SLEEP_S = 0.0002
 
 
@@ -339,11 +340,11 @@ class StreamOutput:
 
     def _pause(self) -> None:
         """After a chunk or a pack of rows: once this turn has lasted :data:`TURN_S`, wait for the next
-        (see :data:`TURN_S`), or only sleep :data:`CATCH_UP_SLEEP_S` when half full; never while closing
+        (see :data:`TURN_S`), or only sleep :data:`CATCH_UP_SLEEP_S` when a quarter full; never while closing
         (everything held is written at once)."""
         if time.monotonic() - self._turn_start < TURN_S or self._stop.is_set():
             return
-        if self.queued >= self.capacity // 2:
+        if self.queued >= self.capacity // 4:
             time.sleep(CATCH_UP_SLEEP_S)
             self._turn_start = time.monotonic()
         else:
