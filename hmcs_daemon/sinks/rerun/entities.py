@@ -36,11 +36,12 @@ of each node); orientations, Euler angles and the skeleton never are.
 from __future__ import annotations
 
 import collections
+import itertools
 import logging
 import math
 import operator
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -82,6 +83,8 @@ class SkeletonRow:
     joints: dict
     angles: dict
     subject: str | None = None
+    #: not a node's row (rows are grouped by ``node``)
+    node: ClassVar[None] = None
 
 
 @dataclass
@@ -90,6 +93,8 @@ class _Node:
     position: np.ndarray
     path: str
     pending: list = field(default_factory=list)  # rows as they came, not packed yet
+    blocks: list = field(default_factory=list)  # blocks of rows as they came, not packed yet
+    block_rows: int = 0  # rows in them
     poses: list = field(default_factory=list)  # packs whose orientations are not written yet
     series: list = field(default_factory=list)  # packs whose series are not written yet
     euler_last: np.ndarray | None = None  # last written (unwrapped) roll, pitch, yaw, deg
@@ -115,7 +120,7 @@ class _Packed:
     ``euler`` (N, 3) deg when the rows came with their angles; the diagnostic rows (every k-th):
     ``diag`` their indexes (a slice), ``states`` (M, N_STATE) and ``kind`` (a
     :class:`~hmcs_daemon.fusion.snapshot.StateInternals` type) or ``internals`` (M mappings), ``first``
-    the first one's internals, ``gyr``, ``acc`` (M, 3), ``mag`` (K, 3) at ``has_mag`` (K,) of them; the
+    the first one's internals (a mapping or None), ``gyr``, ``acc`` (M, 3), ``mag`` (K, 3) at ``has_mag`` (K,) of them; the
     rows the counters are written for: ``counter_t`` (C,), ``counter_rows`` (C dicts), ``rates``,
     ``temps`` (C,).
     """
@@ -125,10 +130,20 @@ class _Packed:
                  "temps")
 
 
-#: rows of a node kept as they came before they are packed (:class:`_Packed`)
+#: rows of a node kept as they came before they are packed (:class:`_Packed`; at least this many)
 PACK_ROWS = 128
-#: NodeOutput.euler_known of a row
+#: what the packing takes out of each row (a C loop over the rows with ``map``, not Python code per row)
 _EULER_KNOWN = operator.attrgetter("euler_known")
+_NODE_CLASS = operator.attrgetter("node", "__class__")
+_SAMPLE = operator.attrgetter("sample")
+_T_DEV = operator.attrgetter("t_dev")
+_T_ARRIVAL = operator.attrgetter("t_arrival")
+_Q_SENSOR = operator.attrgetter("q_sensor")
+_Q_SEGMENT = operator.attrgetter("q_segment")
+_INTERNALS = operator.attrgetter("internals")
+_GYR = operator.attrgetter("gyr")
+_ACC = operator.attrgetter("acc")
+_MAG = operator.attrgetter("mag")
 
 
 @dataclass
@@ -182,21 +197,38 @@ class EntityWriter:
     def add(self, items: Sequence[Any]) -> None:
         """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
         nodes = self.nodes
-        for it in items:
-            if type(it) is SkeletonRow:
-                body = self.bodies.get(it.subject)
-                if body is None:
-                    body = self.bodies[it.subject] = _Body()
-                body.rows.append(it)
+        # a pass hands each node's rows one after the other: one step per run of a node's rows (or blocks)
+        for (name, cls), run in itertools.groupby(items, _NODE_CLASS):
+            if name is None:
+                for it in run:
+                    body = self.bodies.get(it.subject)
+                    if body is None:
+                        body = self.bodies[it.subject] = _Body()
+                    body.rows.append(it)
                 continue
-            st = nodes.get(it.node)
+            st = nodes.get(name)
             if st is None:
-                st = self._new_node(it.node)
-            pending = st.pending
-            pending.append(it)
-            self.held += 1
-            if len(pending) >= PACK_ROWS:
-                self._pack(it.node, st)
+                st = self._new_node(name)
+            if is_block_class(cls):
+                if st.pending:  # rows that came before, in order
+                    self._pack(name, st)
+                k = 0
+                for b in run:
+                    st.blocks.append(b)
+                    k += len(b)
+                st.block_rows += k
+                self.held += k
+                full = st.block_rows >= PACK_ROWS
+            else:
+                if st.blocks:
+                    self._pack_blocks(name, st)
+                pending = st.pending
+                k = len(pending)
+                pending.extend(run)
+                self.held += len(pending) - k
+                full = len(pending) >= PACK_ROWS
+            if full:
+                self._pack_held(name, st)
                 if self.cols.pause is not None:  # as after a chunk: the other threads' turn
                     self.cols.pause()
 
@@ -204,8 +236,8 @@ class EntityWriter:
         """Give up on every row held (counted as not written, per node); returns how many node rows."""
         n = 0
         for name, st in self.nodes.items():
-            k = len(st.pending) + sum(p.n for p in st.series)
-            st.pending, st.poses, st.series = [], [], []
+            k = len(st.pending) + st.block_rows + sum(p.n for p in st.series)
+            st.pending, st.poses, st.series, st.blocks, st.block_rows = [], [], [], [], 0
             self._lost(name, k)
             n += k
         for body in self.bodies.values():
@@ -279,8 +311,7 @@ class EntityWriter:
         arrivals: list[np.ndarray] = []
         devices: list[np.ndarray] = []
         for name, st in self._selected(names):
-            if st.pending:
-                self._pack(name, st)
+            self._pack_held(name, st)
             packs, st.poses = st.poses, []
             if not packs:
                 continue
@@ -302,26 +333,31 @@ class EntityWriter:
         """Pack the node's pending rows (:class:`_Packed`) for its next writes. Rows without a finite
         device time have no place on the timeline: they are counted as not written here."""
         rows, st.pending = st.pending, []
-        t = _device_times(rows)
+        samples = list(map(_SAMPLE, rows))
+        t = np.fromiter(map(_T_DEV, samples), dtype=float, count=len(rows))
         keep = np.isfinite(t)
         if not keep.all():
             lost = int((~keep).sum())
             self._lost(name, lost)
             self.held -= lost
             rows = [o for o, k in zip(rows, keep) if k]
+            samples = [s for s, k in zip(samples, keep) if k]
             t = t[keep]
         n = len(rows)
         if not n:
             return
         p = _Packed()
         p.n, p.t = n, t
-        p.t_arrival = np.fromiter([o.t_arrival for o in rows], dtype=float, count=n)
-        p.q_sensor = _stack([o.q_sensor for o in rows], 4)
+        p.t_arrival = np.fromiter(map(_T_ARRIVAL, rows), dtype=float, count=n)
+        q_sensor = list(map(_Q_SENSOR, rows))
+        p.q_sensor = _stack(q_sensor, 4)
         p.euler = p.q_segment = None
         if name not in self._neutral and any(map(_EULER_KNOWN, rows)):
             p.euler = np.array([o.euler_deg for o in rows], dtype=float).reshape(n, 3)
         else:
-            p.q_segment = _stack([o.q_segment for o in rows], 4)
+            q_segment = list(map(_Q_SEGMENT, rows))
+            # a node without alignment hands the same array as both (the same values: no second copy)
+            p.q_segment = p.q_sensor if all(map(operator.is_, q_segment, q_sensor)) else _stack(q_segment, 4)
         # diagnostic series: every k-th row of the node, those i with (diag_phase + i) % every == 0
         every = self._every
         if every > 1:
@@ -329,43 +365,126 @@ class EntityWriter:
             st.diag_phase = (st.diag_phase + n) % every
             p.diag = slice(first, None, every)
             diag = rows[p.diag]
+            diag_samples = samples[p.diag]
         else:
             p.diag = slice(None)
             diag = rows
+            diag_samples = samples
         p.m = m = len(diag)
         p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
         if m:
-            values = [o.internals for o in diag]
-            p.first = values[0] or {}
+            values = list(map(_INTERNALS, diag))
+            p.first = values[0]  # read (built) only when a write starts with this pack
             kind = type(values[0])
             if issubclass(kind, StateInternals) and kind is not StateInternals \
-                    and all(type(v) is kind for v in values):
+                    and all(map(operator.is_, map(type, values), itertools.repeat(kind))):
                 p.kind = kind
                 p.states = np.concatenate([v.state for v in values]).reshape(m, -1)
             else:
                 p.internals = values
             if self._raw:
-                samples = [o.sample for o in diag]
-                p.gyr = _stack([s.gyr for s in samples], 3)
-                p.acc = _stack([s.acc for s in samples], 3)
-                mags = [s.mag for s in samples]
-                has = [i for i, v in enumerate(mags) if v is not None]
-                p.has_mag = np.array(has, dtype=np.intp)
-                p.mag = _stack(mags if len(has) == m else [mags[i] for i in has], 3)
+                p.gyr = _stack(list(map(_GYR, diag_samples)), 3)
+                p.acc = _stack(list(map(_ACC, diag_samples)), 3)
+                mags = list(map(_MAG, diag_samples))
+                fresh = list(map(operator.is_not, mags, itertools.repeat(None)))
+                if all(fresh):
+                    p.has_mag = np.arange(m, dtype=np.intp)
+                    p.mag = _stack(mags, 3)
+                else:
+                    p.has_mag = np.flatnonzero(np.array(fresh, dtype=bool)).astype(np.intp)
+                    p.mag = _stack(list(itertools.compress(mags, fresh)), 3)
+        self._finish_pack(st, p, lambda i: rows[i].counters, lambda i: samples[i].temp)
+
+    def _pack_held(self, name: str, st: _Node) -> None:
+        """Pack what the node holds, rows or blocks (one kind at a time: :meth:`add` packs the one before
+        the other comes)."""
+        if st.pending:
+            self._pack(name, st)
+        if st.blocks:
+            self._pack_blocks(name, st)
+
+    def _pack_blocks(self, name: str, st: _Node) -> None:
+        """:meth:`_pack` of the node's blocks: their columns as they are (``t_dev``, ``t_arrival``,
+        ``q_sensor``, ``q_segment``, ``states``, ``gyr``, ``acc``, ``mag`` with ``has_mag``, ``temp``),
+        the same values as their rows'."""
+        blocks, st.blocks, st.block_rows = st.blocks, [], 0
+        t = _columns([b.t_dev for b in blocks])
+        n = len(t)
+        if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
+            st.pending = [o for b in blocks for o in b.rows()]
+            if st.pending:
+                self._pack(name, st)
+            return
+        p = _Packed()
+        p.n, p.t = n, t
+        p.t_arrival = np.fromiter(itertools.chain.from_iterable(b.t_arrival for b in blocks), dtype=float, count=n)
+        p.q_sensor = _columns([b.q_sensor for b in blocks])
+        p.euler = None
+        if all(b.q_segment is b.q_sensor for b in blocks):
+            p.q_segment = p.q_sensor
+        else:
+            p.q_segment = _columns([b.q_segment for b in blocks])
+        every = self._every
+        if every > 1:
+            first = -st.diag_phase % every
+            st.diag_phase = (st.diag_phase + n) % every
+            p.diag = slice(first, None, every)
+        else:
+            p.diag = slice(None)
+        p.m = m = len(range(n)[p.diag])
+        p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
+        if m:
+            kind = blocks[0].internals_kind
+            if blocks[0].states is not None and kind is not None and issubclass(kind, StateInternals) \
+                    and kind is not StateInternals \
+                    and all(b.states is not None and b.internals_kind is kind for b in blocks):
+                p.kind = kind
+                p.states = np.ascontiguousarray(_joined([b.states for b in blocks])[p.diag])
+                p.first = kind(p.states[0])
+            else:
+                values = [b.internals_at(i) for b in blocks for i in range(len(b))][p.diag]
+                p.first = values[0]
+                p.internals = values
+            if self._raw:
+                p.gyr = _columns([b.gyr for b in blocks])[p.diag]
+                p.acc = _columns([b.acc for b in blocks])[p.diag]
+                has = _columns([b.has_mag for b in blocks], bool)[p.diag]
+                mag = _columns([b.mag for b in blocks])[p.diag]
+                p.has_mag = np.flatnonzero(has).astype(np.intp)
+                p.mag = mag if len(p.has_mag) == m else mag[has]
+        starts = np.cumsum([0] + [len(b) for b in blocks])
+
+        def counters(i: int) -> dict:
+            k = int(np.searchsorted(starts, i, side="right")) - 1
+            return blocks[k].counters_at(i - int(starts[k]))
+
+        temps = None
+
+        def temp(i: int) -> float:
+            nonlocal temps
+            if temps is None:
+                temps = _columns([b.temp for b in blocks])
+            return temps[i]
+
+        self._finish_pack(st, p, counters, temp)
+
+    def _finish_pack(self, st: _Node, p: _Packed, counters: Any, temp: Any) -> None:
+        """The counters of the rows picked for them (``counters(i)``: row ``i``'s counters, ``temp(i)``
+        its temperature); then ``p`` is held for the node's next writes."""
+        t = p.t
         # the health counters of the rows `counter_period` apart
         picked, rates = self._counter_rows(st, t)
         p.counter_t = t[picked]
         p.counter_rows, p.rates, p.temps = [], [], []
         for j, i in enumerate(picked):
-            o = rows[i]
-            row = {key: float(v) for key, v in (o.counters or {}).items() if _numeric_kind(v) == 1}
+            row = {key: float(v) for key, v in (counters(i) or {}).items() if _numeric_kind(v) == 1}
             for key in row:
                 if key not in st.counter_keys:
                     st.counter_keys.add(key)
                     st.counter_order.append(key)
             p.counter_rows.append(row)
             p.rates.append(next((v for k, v in row.items() if "rate" in k), rates[j]))
-            p.temps.append(float(o.sample.temp))
+            p.temps.append(float(temp(i)))
         st.poses.append(p)
         st.series.append(p)
 
@@ -375,8 +494,7 @@ class EntityWriter:
         (default all) and, with ``bodies``, of the skeletons; returns node rows written."""
         n_done = 0
         for name, st in self._selected(names):
-            if st.pending:
-                self._pack(name, st)
+            self._pack_held(name, st)
             packs, st.series = st.series, []
             if packs:
                 self.held -= sum(p.n for p in packs)
@@ -517,7 +635,7 @@ class EntityWriter:
 
     def _internals(self, st: _Node, name: str, packs: list[_Packed], tns: np.ndarray) -> None:
         """The filter's series of the diagnostic rows of ``packs`` at device times ``tns`` (int64 ns)."""
-        first = packs[0].first
+        first = packs[0].first or {}
         if any(k not in st.internal_kinds for k in first):
             self._classify(st, name, first)
         n = len(tns)
@@ -769,9 +887,33 @@ def changes_only(vals: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+_BLOCK_CLASSES: dict[type, bool] = {}
+
+
+def is_block_class(cls: type) -> bool:
+    """True for a block of one node's rows (``hmcs_daemon.sinks.block.NodeBlock``: ``samples``, arrays of
+    the orientations and states, ``counters_at(i)``, ``rows()``), False for a row."""
+    known = _BLOCK_CLASSES.get(cls)
+    if known is None:
+        known = _BLOCK_CLASSES[cls] = hasattr(cls, "counters_at") and hasattr(cls, "rows")
+    return known
+
+
+def rows_in(item: Any) -> int:
+    """Rows an item handed to an output stands for: a block's rows, else 1."""
+    return len(item) if is_block_class(type(item)) else 1
+
+
 def _device_times(rows: Sequence[NodeOutput]) -> np.ndarray:
     """The rows' device times (N,) s."""
     return np.fromiter([o.sample.t_dev for o in rows], dtype=float, count=len(rows))
+
+
+def _columns(parts: list, dtype: Any = float) -> np.ndarray:
+    """Blocks' columns (arrays of the same width) one after the other, as ``dtype`` (a copy unless one)."""
+    if len(parts) == 1:
+        return np.asarray(parts[0], dtype=dtype)
+    return np.concatenate(parts).astype(dtype, copy=False)
 
 
 def _joined(arrays: list[np.ndarray]) -> np.ndarray:
