@@ -1,6 +1,6 @@
 """The daemon's per-sample Python work in a tight loop: read passes without the reading.
 
-    python3 tools/bench_pass.py [--nodes 17] [--seconds 20] [--frames-per-chunk 1-5] [--share 0.2]
+    python3 tools/bench_pass.py [--nodes 17] [--seconds 20] [--share 0.2] [--sleep-ms 5]
 
 Builds the supervisor of ``--nodes`` AHF nodes as ``hmcs run`` does and plays recorded frames through
 exactly the code a live run uses after each read, on one thread: ``_Link.chunk`` (decode, route into
@@ -12,6 +12,11 @@ real ptys and threads (those add the reads, the waits and cold caches between pa
 this process's (``time.process_time``); the load average is printed beside it. With no output the
 supervisor takes the columnar path (frames decoded into columns, one filter call per node and pass,
 no per-sample objects: ``Supervisor.rows_wanted`` is False).
+
+``--sleep-ms 5`` sleeps that long between passes (outside the clocked CPU: ``time.process_time`` does
+not count sleep), as the live I/O thread waits for the next bytes: the caches are then cold at every
+pass, which is what a live run pays (at 5 ms about 3 times the tight loop's cost per sample). The
+figure that matters for ``bench_load`` is this one, not the tight loop's.
 """
 
 from __future__ import annotations
@@ -33,9 +38,11 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="seconds of 100 Hz frames per node (default 20)")
     p.add_argument("--share", type=float, default=0.2, help="chance that a link has a chunk in a pass (default 0.2)")
     p.add_argument("--repeat", type=int, default=3, help="runs; the fastest is reported (default 3)")
+    p.add_argument("--sleep-ms", type=float, default=0.0,
+                   help="sleep between passes, ms (default 0: a tight loop; 5: a live run's cold caches)")
     args = p.parse_args(argv)
-    if args.nodes < 1 or not 0 < args.share <= 1 or args.seconds <= 0:
-        p.error("--nodes >= 1, 0 < --share <= 1 and --seconds > 0")
+    if args.nodes < 1 or not 0 < args.share <= 1 or args.seconds <= 0 or args.sleep_ms < 0:
+        p.error("--nodes >= 1, 0 < --share <= 1, --seconds > 0 and --sleep-ms >= 0")
 
     from hmcs_daemon import config
     from hmcs_daemon.pipeline import pipeline_from_config
@@ -68,6 +75,7 @@ def main(argv=None) -> int:
         for i in ready:
             pos[i] += 1
 
+    sleep = args.sleep_ms / 1000.0
     best = None
     for _ in range(args.repeat):
         pipes = {nd.name: pipeline_from_config(nd, cfg) for nd in cfg.nodes}
@@ -93,6 +101,8 @@ def main(argv=None) -> int:
             pending.clear()
             for item in items:
                 sup._fuse_item(item, live)
+            if sleep:
+                time.sleep(sleep)
         cpu = time.process_time() - t0
         fused = sum(nh.outputs for nh in sup.node_health.values())
         per = cpu / fused
@@ -101,7 +111,7 @@ def main(argv=None) -> int:
     rate = args.nodes * 100
     print(f"bench_pass: {args.nodes} nodes, {len(passes)} passes, {fused} samples: {best * 1e6:.2f} us per sample "
           f"(decode, route, clock mapping, filter, outputs' hand-over), {best * rate * 100:.2f} % of one core at "
-          f"{rate} samples/s; load average {load:.2f} on {os.cpu_count()} CPUs")
+          f"{rate} samples/s ({'tight loop' if not sleep else f'{args.sleep_ms:g} ms asleep between passes'}); load average {load:.2f} on {os.cpu_count()} CPUs")
     return 0
 
 
