@@ -40,6 +40,13 @@ setup(
             extra_compile_args=_ARGS,
             optional=True,
         ),
+        # the common case of the daemon's per-frame loop of a read pass (NodePipeline._process_frames is its twin)
+        Extension(
+            "hmcs_daemon._pass_accel",
+            sources=["hmcs_daemon/_pass_accel.c"],
+            extra_compile_args=_ARGS,
+            optional=True,
+        ),
     ] + ([] if _NUMPY_INCLUDE is None else [
         # the node frame decoder's byte loop (drivers/formats/node_frame.py is its twin)
         Extension(

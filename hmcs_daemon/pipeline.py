@@ -41,6 +41,11 @@ from hmcs_daemon.fusion.snapshot import StateInternals
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 from hmcs_daemon.sinks.block import NodeBlock
 
+try:  # the common case of _process_frames' per-frame loop, compiled (setup.py builds it; optional)
+    from hmcs_daemon._pass_accel import frames as _frames_compiled
+except ImportError:  # not built: the Python loop does every frame
+    _frames_compiled = None
+
 log = logging.getLogger(__name__)
 
 #: sensor calibration: a calibrated copy of a sample (SI units in and out)
@@ -111,6 +116,9 @@ class NodePipeline:
         self._prev_seq: int | None = None
         self._pending_reinit = False
         self._kind: tuple | bool | None = None  # (internals kind, state width), False, or None: not yet known
+        #: the compiled twin of the common case of the columnar per-frame loop (``None``: the Python loop
+        #: takes every frame; the tests compare the two)
+        self.frames_compiled = _frames_compiled
 
     def reset(self) -> None:
         """Start over: filter, clock mapping and time bookkeeping (counters are kept)."""
@@ -272,7 +280,22 @@ class NodePipeline:
         dts: list[float | None] = []
         runs: list[tuple[np.ndarray, np.ndarray]] = []
         done = 0
-        for i, t_dev in enumerate(fr.t_dev):
+        clock = self.clock
+        # the compiled loop takes the frames of the common case (exactly this loop's steps for them) and
+        # stops at the first it does not handle, which this loop takes; then it goes on from the next
+        fast = self.frames_compiled if type(clock) is ClockMapper and type(fr.t_dev) is list else None
+        t_devs = fr.t_dev
+        n = len(t_devs)
+        nxt = 0
+        for i, t_dev in enumerate(t_devs):
+            if i < nxt:
+                continue
+            if fast is not None:
+                nxt = fast(self, clock, t_devs, seqs, t_host, i, idx, t_mapped, counters, dts)
+                if nxt >= n:
+                    break
+                if nxt > i:
+                    continue
             try:
                 c["samples"] += 1
                 prev = self._prev_t_dev

@@ -1,0 +1,139 @@
+"""The compiled per-frame loop of a read pass (hmcs_daemon/_pass_accel.c) against its Python twin
+(NodePipeline._process_frames with ``frames_compiled = None``): the same rows, counters and state."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from drivers.formats import node_frame
+from drivers.formats.frames import FrameRows
+from hmcs_daemon import pipeline as pipeline_mod
+from hmcs_daemon.fusion import base
+from hmcs_daemon.pipeline import NodePipeline
+from hmcs_daemon.sinks.block import rows_of
+
+pytestmark = pytest.mark.skipif(pipeline_mod._frames_compiled is None or not node_frame.compiled(),
+                                reason="the compiled pass loop or node-frame decoder is not built")
+
+
+def _stream(n: int, seed: int):
+    """``n`` frames of node 3 at 100 Hz with their arrival times: sequence gaps and a wrap of the
+    16-bit counter, a repeat, a gap longer than gap_reset_s, a clock step back, a silence of the link
+    (arrivals only), arrival delays that move the clock mapping, and some damaged bytes."""
+    from drivers.formats.node_frame import encode_imu_frame
+
+    rng = random.Random(seed)
+    frames, arrivals = [], []
+    t_us = 1_000_000
+    seq = 65_400  # wraps after ~136 frames
+    t_arr = 500.0
+    for k in range(n):
+        seq = (seq + (1 if k % 97 else 3)) & 0xFFFF
+        s = seq
+        if k == 250:
+            s = (seq - 1) & 0xFFFF  # a repeat of the previous number
+        t_us += 10_000 if k != 400 else 2_500_000  # a gap longer than gap_reset_s
+        if k == 600:
+            t_us -= 700_000  # the node restarted its clock
+        t_arr += 0.010 * (1 + 2e-4)  # the host clock runs a little faster
+        if k == 800:
+            t_arr += 4.0  # the link fell silent, the device time went on as usual
+        arrivals.append(t_arr + rng.choice([0.0, 0.0, 0.001, 0.003, 0.02]))
+        flags = rng.choice([0, 1, 1, 3])
+        mag = tuple(rng.randint(-300, 300) for _ in range(3))
+        frames.append(encode_imu_frame(3, s, t_us & 0xFFFFFFFF,
+                                       (rng.randint(-900, 900), rng.randint(-900, 900), 16000 + rng.randint(-900, 900)),
+                                       rng.randint(-2000, 2000), tuple(rng.randint(-300, 300) for _ in range(3)), mag,
+                                       flags, 0))
+    return frames, arrivals
+
+
+def _run(frames, arrivals, chunks, compiled: bool):
+    dec = node_frame.NodeFrameDecoder()
+    pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0), segment="hand")
+    if not compiled:
+        pipe.frames_compiled = None
+    taken = []
+    if compiled:
+        real = pipe.frames_compiled
+
+        def counting(*args):
+            j = real(*args)
+            taken.append(j - args[5])
+            return j
+
+        pipe.frames_compiled = counting
+    link = {"drops": 0, "crc_errors": 0}
+    blocks = []
+    k = 0
+    for m in chunks:
+        data = b"".join(frames[k:k + m])
+        t = arrivals[min(k + m, len(frames)) - 1]
+        k += m
+        cols = dec.feed_rows(data, t)
+        if cols is not None:
+            b = pipe.process_block(FrameRows(cols, t), link)
+            if b is not None:
+                assert b.frames is not None
+                blocks.append(b)
+        if k >= len(frames):
+            break
+    return pipe, blocks, sum(taken)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compiled_pass_loop_equals_python_loop(seed):
+    frames, arrivals = _stream(1600, seed)
+    rng = random.Random(100 + seed)
+    chunks = [rng.choice([1, 1, 2, 3, 5, 12]) for _ in range(len(frames))]
+    a, blocks_a, _ = _run(frames, arrivals, chunks, compiled=False)
+    b, blocks_b, taken = _run(frames, arrivals, chunks, compiled=True)
+    assert taken > 1400  # the compiled loop took most frames
+    assert a.counters == b.counters and list(a.counters) == list(b.counters)
+    assert a.counters["reinits"] >= 2 and a.counters["stale"] >= 1 and a.counters["lost"] >= 10
+    for name in ("_prev_t_dev", "_prev_t_host", "_prev_seq", "_pending_reinit"):
+        assert getattr(a, name) == getattr(b, name), name
+    ca, cb = a.clock, b.clock
+    assert (ca._a, ca._b, ca._t_ref, ca._win_start, ca._win_min, ca.samples, list(ca._minima)) == \
+           (cb._a, cb._b, cb._t_ref, cb._win_start, cb._win_min, cb.samples, list(cb._minima))
+    assert len(ca._minima) >= 3  # the mapping fitted a drift over closed windows
+    assert len(blocks_a) == len(blocks_b)
+    for x, y in zip(blocks_a, blocks_b):
+        assert len(x) == len(y) and x.index == y.index and x.reinit == y.reinit
+        assert x.t_mapped == y.t_mapped and x.t_arrival == y.t_arrival
+        assert [type(v) for v in x.t_mapped] == [type(v) for v in y.t_mapped]
+        assert x.counters == y.counters
+        assert [x.counters_at(i) for i in range(len(x))] == [y.counters_at(i) for i in range(len(y))]
+        assert np.array_equal(x.states, y.states) and np.array_equal(x.q_sensor, y.q_sensor)
+    ra, rb = rows_of(blocks_a), rows_of(blocks_b)
+    assert len(ra) == len(rb) > 1000
+    for x, y in zip(ra, rb):
+        assert x.counters == y.counters and x.sample.extra == y.sample.extra
+        assert x.sample.t_dev == y.sample.t_dev and x.sample.seq == y.sample.seq
+        assert np.array_equal(x.q_sensor, y.q_sensor)
+
+
+def test_compiled_pass_loop_leaves_unusual_state_to_python():
+    """A clock that is not a plain ClockMapper, or non-finite arrival times, go through the Python loop."""
+    frames, arrivals = _stream(300, 5)
+    pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0))
+    calls = []
+    real = pipe.frames_compiled
+
+    def counting(*args):
+        j = real(*args)
+        calls.append(j - args[5])
+        return j
+
+    pipe.frames_compiled = counting
+    dec = node_frame.NodeFrameDecoder()
+    for k in range(0, 300, 3):
+        cols = dec.feed_rows(b"".join(frames[k:k + 3]), math.nan)
+        if cols is not None:
+            pipe.process_block(FrameRows(cols, math.nan))
+    assert calls and sum(calls) == 0  # NaN arrivals: nothing taken, the Python loop did every frame
+    assert pipe.counters["outputs"] > 250
