@@ -263,39 +263,70 @@ class NodePipeline:
         """:meth:`process_block` of decoded frames held as columns (no calibration, no bias tracking:
         the frames are the filter's input as they are), without a :class:`Sample` per frame unless an
         output asks for the rows. The frames of a node-frame decoder carry device times (their flags
-        are the frame's byte, never :data:`HOST_TIME`)."""
+        are the frame's byte, never :data:`HOST_TIME`).
+
+        The compiled loop (:attr:`frames_compiled`) takes the frames of the common case (exactly the
+        Python loop's steps for them) and stops at the first it does not handle; :meth:`_frames_loop`
+        takes that one and goes on. A chunk the compiled loop takes whole (the usual one) goes through
+        the filter in one call here."""
         kind, width = self._kind
+        keys = tuple(self.counters)
+        t_devs, seqs = fr.t_dev, fr.seq
+        n = fr.n
+        idx: list[int] = []  # the frames that become rows
+        t_mapped: list[float] = []
+        counters: list[tuple] = []
+        dts: list[float | None] = []
+        clock = self.clock
+        fast = self.frames_compiled if type(clock) is ClockMapper and type(t_devs) is list else None
+        nxt = 0 if fast is None else fast(self, clock, t_devs, seqs, fr.t_host, 0, idx, t_mapped, counters, dts)
+        if nxt >= n and n:  # every frame of the common case: one filter call over them all
+            states = np.empty((n, width))
+            # no separate orientation array: it is the states' first four columns (update_rows_arrays' out=None)
+            arrays_fn(fr.gyr, fr.acc, fr.mag, fr.has_mag, dts, None, states)
+            q = states[:, :4]
+            reinit = []
+        else:
+            got = self._frames_loop(fr, arrays_fn, on_error, fast, nxt, width, idx, t_mapped, counters, dts)
+            if got is None:
+                return None
+            q, states, reinit = got
+        aligner = self.aligner
+        q_segment = q if aligner is None else np.array([np.asarray(aligner(x), dtype=float) for x in q])
+        return NodeBlock(self.name, self.segment, None, t_mapped, [fr.t_host] * len(idx), q, q_segment, states, kind,
+                         None, keys, counters, reinit, 1, None, link_counters, fr,
+                         None if len(idx) == n else idx)
+
+    def _frames_loop(self, fr: FrameRows, arrays_fn, on_error, fast, start: int, width: int, idx: list,
+                     t_mapped: list, counters: list, dts: list):
+        """The per-frame loop of :meth:`_process_frames` from frame ``start`` on (the frames before it
+        were taken by the compiled loop ``fast``, which is asked again after each frame this loop takes;
+        ``None``: this loop takes every frame). Returns ``(q, states, reinit)`` of every row, or ``None``
+        when no frame became a row."""
         c = self.counters
-        keys = tuple(c)
         values = c.values
         update = self.clock.update
         gap_reset_s, silence_reset_s = self.gap_reset_s, self.silence_reset_s
         t_host = fr.t_host
         host_finite = isfinite(t_host)
         seqs = fr.seq
-        idx: list[int] = []  # the frames that become rows
-        t_mapped: list[float] = []
-        counters: list[tuple] = []
+        t_devs = fr.t_dev
+        n = fr.n
         reinit: list[int] = []
-        dts: list[float | None] = []
         runs: list[tuple[np.ndarray, np.ndarray]] = []
         done = 0
         clock = self.clock
-        # the compiled loop takes the frames of the common case (exactly this loop's steps for them) and
-        # stops at the first it does not handle, which this loop takes; then it goes on from the next
-        fast = self.frames_compiled if type(clock) is ClockMapper and type(fr.t_dev) is list else None
-        t_devs = fr.t_dev
-        n = len(t_devs)
-        nxt = 0
-        for i, t_dev in enumerate(t_devs):
+        nxt = start
+        for i in range(start, n):
             if i < nxt:
                 continue
-            if fast is not None:
+            if fast is not None and i > start:
                 nxt = fast(self, clock, t_devs, seqs, t_host, i, idx, t_mapped, counters, dts)
                 if nxt >= n:
                     break
                 if nxt > i:
                     continue
+            t_dev = t_devs[i]
             try:
                 c["samples"] += 1
                 prev = self._prev_t_dev
@@ -343,11 +374,7 @@ class NodePipeline:
         else:
             q = np.concatenate([r[0] for r in runs])
             states = np.concatenate([r[1] for r in runs])
-        aligner = self.aligner
-        q_segment = q if aligner is None else np.array([np.asarray(aligner(x), dtype=float) for x in q])
-        return NodeBlock(self.name, self.segment, None, t_mapped, [t_host] * len(idx), q, q_segment, states, kind,
-                         None, keys, counters, reinit, 1, None, link_counters, fr,
-                         None if len(idx) == len(fr) else idx)
+        return q, states, reinit
 
     @staticmethod
     def _run_filter_arrays(arrays_fn, fr: FrameRows, idx: list[int], dts: list, width: int):

@@ -200,8 +200,21 @@ class _Link:
         name = self.accept_any if self.accept_any is not None else self.route.get(node) if node >= 0 else None
         if name is None:
             self._route(frames.samples())
+            return
+        pending = self.pending
+        w = sup._work[name]
+        nh = w.nh
+        n = frames.n
+        if pending is not None and sup.queue_size - (nh.queued - nh.processed) >= n:
+            # Supervisor._route_batch's common case (room in the node's queue, the pass buffer) written out
+            nh.queued += n
+            items = pending.get(w.worker)
+            if items is None:
+                pending[w.worker] = [(w, frames)]
+            else:
+                items.append((w, frames))
         else:
-            sup._route_batch(name, frames, self.lh, self.pending)
+            sup._route_batch(name, frames, self.lh, pending)
 
     def route_samples(self, samples: list) -> None:
         """Hand decoded samples to their nodes' queues (the watchdog sees valid data)."""
@@ -861,7 +874,7 @@ class Supervisor:
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            block = self._fuse(w, batch)
+            block = w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
             if block is not None:
                 blocks.append(block)
             done.append((w, batch, block))
@@ -873,16 +886,17 @@ class Supervisor:
         for w, batch, block in done:
             nh = w.nh
             if block is not None:
-                nh.outputs += len(block)
+                rows = len(block.t_mapped)  # len(block), without the call
+                nh.outputs += rows
                 nh.last_block = block
                 if now is not None:
                     fr = block.frames
                     if fr is not None:  # one chunk: one arrival time
-                        nh.latencies.extend([now - fr.t_host] * len(block))
+                        nh.latencies.extend([now - fr.t_host] * rows)
                     else:
                         nh.latencies.extend([now - t for t in block.t_arrival])
             # counted once the samples are through, so the reader's bound covers the ones in hand too
-            nh.processed += len(batch)
+            nh.processed += batch.n if type(batch) is FrameRows else len(batch)
 
     def _fuse_rows(self, item: list, live: set) -> None:
         """:meth:`_fuse_item` with the rows made one by one (an output reads them: cheaper than blocks whose
@@ -922,10 +936,6 @@ class Supervisor:
             link["crc_errors"] = ds.crc_errors
             link["resyncs"] = ds.resyncs
         return link
-
-    def _fuse(self, w: _NodeWork, batch: list[Sample]):
-        """A node's samples of one pass through its pipeline; returns their block (or ``None``)."""
-        return w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:

@@ -24,16 +24,18 @@ class FrameRows:
     """
 
     __slots__ = ("node", "nodes", "seq", "t_dev", "gyr", "acc", "mag", "has_mag", "temp", "flags", "t_host",
-                 "_samples")
+                 "n", "_samples")
 
     def __init__(self, cols: tuple, t_host: float) -> None:
         (self.node, self.nodes, self.seq, self.t_dev, self.gyr, self.acc, self.mag, self.has_mag, self.temp,
          self.flags) = cols
         self.t_host = t_host
+        #: the number of frames (``len()``, as a plain attribute for the read pass)
+        self.n = len(self.seq)
         self._samples: list[Sample] | None = None
 
     def __len__(self) -> int:
-        return len(self.seq)
+        return self.n
 
     def samples(self) -> list[Sample]:
         """The frames as the :class:`Sample` objects ``feed`` gives (built once, then kept)."""
