@@ -182,9 +182,9 @@ class _Link:
         self.t_last = t_host
         feed_rows = self.feed_rows
         if feed_rows is not None:  # the frames as columns: no Sample object per frame on the way
-            cols = feed_rows(data, t_host)
-            if cols is not None:
-                self.route_frames(FrameRows(cols, t_host))
+            frames = feed_rows(data, t_host, FrameRows)  # the FrameRows itself, made by the decoder
+            if frames is not None:
+                self.route_frames(frames)
             return
         samples = self.decoder.feed(data, t_host)
         if samples:

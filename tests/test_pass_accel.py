@@ -137,3 +137,20 @@ def test_compiled_pass_loop_leaves_unusual_state_to_python():
             pipe.process_block(FrameRows(cols, math.nan))
     assert calls and sum(calls) == 0  # NaN arrivals: nothing taken, the Python loop did every frame
     assert pipe.counters["outputs"] > 250
+
+
+def test_decoder_makes_the_frame_rows_it_is_given_the_class_of():
+    """feed_rows(data, t_host, FrameRows) gives the FrameRows that wrapping the columns gives."""
+    frames, arrivals = _stream(40, 3)
+    a, b = node_frame.NodeFrameDecoder(), node_frame.NodeFrameDecoder()
+    for k in range(0, 40, 7):
+        data = b"".join(frames[k:k + 7])
+        cols = a.feed_rows(data, arrivals[k])
+        fr = b.feed_rows(data, arrivals[k], FrameRows)
+        assert type(fr) is FrameRows
+        ref = FrameRows(cols, arrivals[k])
+        for name in FrameRows.__slots__:
+            x, y = getattr(ref, name), getattr(fr, name)
+            assert type(x) is type(y) and (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), name
+        assert len(fr) == fr.n == len(cols[2])
+    assert a.stats.as_dict() == b.stats.as_dict()

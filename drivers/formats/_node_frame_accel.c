@@ -14,7 +14,8 @@
  *       at count 0; board, mag: None or (perm, signs), the board's and
  *       the magnetometer's remap; node_mags: None or {node id: None or (perm, signs)}.
  *   feed(data, t_host) -> list of Samples;  flush(t_host) -> list;  reset();  buffered -> int.
- *   feed_rows(data, t_host) -> None or the same frames as columns (drivers/formats/frames.py: FrameRows).
+ *   feed_rows(data, t_host[, cls]) -> None or the same frames as columns (drivers/formats/frames.py:
+ *       FrameRows; with cls = FrameRows, that object itself).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -405,9 +406,38 @@ static PyObject *rows_array(Py_ssize_t n, const RowBuf *rb, int which)
    or -1 when they differ, nodes bytes (one id per frame), seq/flags lists of int, t_dev/temp lists of
    float, gyr/acc/mag (n, 3) float64 (mag's row is zeros where has_mag, bytes of 0/1, is 0): the
    values feed() puts in its Samples, bit for bit. */
+/* With a third argument cls (drivers.formats.frames.FrameRows): that object, its attributes set here
+   (FrameRows.__init__'s: the columns, t_host, n, _samples = None) instead of the tuple. */
+static PyObject *S_FR[13];  /* the attribute names, interned at the first call */
+static const char *FR_NAMES[13] = {"node", "nodes", "seq", "t_dev", "gyr", "acc", "mag", "has_mag", "temp", "flags",
+                                   "t_host", "n", "_samples"};
+
+static PyObject *frame_rows(PyObject *cls, PyObject *cols, PyObject *t_host, Py_ssize_t n)
+{
+    if (S_FR[0] == NULL) {
+        for (int k = 0; k < 13; k++)
+            if ((S_FR[k] = PyUnicode_InternFromString(FR_NAMES[k])) == NULL) return NULL;
+    }
+    if (!PyType_Check(cls)) { PyErr_SetString(PyExc_TypeError, "feed_rows: cls must be a class"); return NULL; }
+    PyObject *empty = PyTuple_New(0);
+    if (empty == NULL) return NULL;
+    PyObject *obj = PyBaseObject_Type.tp_new((PyTypeObject *)cls, empty, NULL);
+    Py_DECREF(empty);
+    if (obj == NULL) return NULL;
+    PyObject *nn = PyLong_FromSsize_t(n);
+    if (nn == NULL) { Py_DECREF(obj); return NULL; }
+    int bad = 0;
+    for (int k = 0; k < 10 && !bad; k++) bad = PyObject_SetAttr(obj, S_FR[k], PyTuple_GET_ITEM(cols, k)) < 0;
+    if (!bad) bad = PyObject_SetAttr(obj, S_FR[10], t_host) < 0 || PyObject_SetAttr(obj, S_FR[11], nn) < 0
+                    || PyObject_SetAttr(obj, S_FR[12], Py_None) < 0;
+    Py_DECREF(nn);
+    if (bad) { Py_DECREF(obj); return NULL; }
+    return obj;
+}
+
 static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "feed_rows(data, t_host)"); return NULL; }
+    if (nargs != 2 && nargs != 3) { PyErr_SetString(PyExc_TypeError, "feed_rows(data, t_host[, cls])"); return NULL; }
     Py_buffer view;
     if (PyObject_GetBuffer(args[0], &view, PyBUF_SIMPLE) < 0) return NULL;
     c->count[ST_BYTES_IN] += view.len;
@@ -443,6 +473,11 @@ static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs
             if (r->node != node) node = -1;
         }
         res = Py_BuildValue("(iNNNNNNNNN)", node, nodes, seq, t_dev, gyr, acc, mag, has, temp, flags);
+        if (res != NULL && nargs == 3) {
+            PyObject *fr = frame_rows(args[2], res, args[1], n);
+            Py_DECREF(res);
+            res = fr;
+        }
         goto done;
 cols_fail:
         Py_XDECREF(nodes); Py_XDECREF(seq); Py_XDECREF(t_dev); Py_XDECREF(temp); Py_XDECREF(flags);
@@ -553,7 +588,7 @@ static void Core_dealloc(Core *c)
 static PyMethodDef Core_methods[] = {
     {"feed", (PyCFunction)(void (*)(void))Core_feed, METH_FASTCALL, "feed(data, t_host): the completed samples."},
     {"feed_rows", (PyCFunction)(void (*)(void))Core_feed_rows, METH_FASTCALL,
-     "feed_rows(data, t_host): the completed IMU frames as columns (see the source), or None."},
+     "feed_rows(data, t_host[, cls]): the completed IMU frames as columns (see the source), or None."},
     {"flush", (PyCFunction)Core_flush, METH_O, "flush(t_host): the end of the data (see NodeFrameDecoder.flush)."},
     {"reset", (PyCFunction)Core_reset, METH_NOARGS, "Forget buffered bytes and sequence state; counters are kept."},
     {NULL, NULL, 0, NULL}

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import binascii
 import logging
+import math
 import struct
 
 import numpy as np
@@ -37,6 +38,7 @@ import numpy as np
 from drivers.axes import AxisRemap
 from drivers.chips import hmc5883l, mpu6050, qmc5883l
 from drivers.formats.base import StreamDecoder, board_and_mag_remaps
+from drivers.formats.frames import FrameRows
 from drivers.sample import Sample
 
 try:
@@ -215,9 +217,16 @@ class NodeFrameDecoder(StreamDecoder):
             self.feed = core.feed
             self.flush = core.flush
             self.reset = core.reset
-            #: ``feed_rows(data, t_host)``: what ``feed`` decodes, as columns (``None`` or the tuple that
-            #: :class:`drivers.formats.frames.FrameRows` wraps); only with the compiled byte loop
-            self.feed_rows = core.feed_rows
+            #: ``feed_rows(data, t_host[, FrameRows])``: what ``feed`` decodes, as columns (``None`` or the
+            #: tuple that :class:`drivers.formats.frames.FrameRows` wraps; given the class, that object
+            #: itself, made without a Python call); only with the compiled byte loop, and only when it
+            #: takes the class (an older build does not: the reader then decodes Samples)
+            try:
+                core.feed_rows(b"", math.nan, FrameRows)
+            except TypeError:
+                pass
+            else:
+                self.feed_rows = core.feed_rows
 
     @property
     def buffered(self) -> int:
