@@ -696,9 +696,13 @@ class Supervisor:
         (the same :meth:`_Link.pump` a link's own thread calls), and give a connection back to its
         link's thread when it breaks, ends or falls silent. Closing a transport (pyserial's socket
         ``close()`` sleeps 0.3 s) is always left to the link's own thread."""
+        import select
         import selectors
 
-        sel = selectors.DefaultSelector()
+        # Linux: epoll itself (the selectors module's wrapper costs Python calls per pass and per ready
+        # descriptor); elsewhere the selectors module
+        ep = select.epoll() if hasattr(select, "epoll") else None
+        sel = selectors.DefaultSelector() if ep is None else ep
         conns: dict[int, _Link] = {}
         next_pass = 0.0  # monotonic time of the next pass over the ready links (see read_pass_s)
         next_watch = 0.0  # ... and of the next look at every link's watchdog
@@ -707,7 +711,7 @@ class Supervisor:
 
         def release(link: _Link, result: bool) -> None:
             try:
-                sel.unregister(link.fd)
+                sel.unregister(link.fd)  # the same call on both
             except (KeyError, ValueError, OSError):
                 pass
             conns.pop(link.fd, None)
@@ -733,7 +737,10 @@ class Supervisor:
                         new, self._io_new = self._io_new, []
                     for link in new:
                         try:
-                            sel.register(link.fd, selectors.EVENT_READ, link)
+                            if ep is not None:
+                                ep.register(link.fd, select.EPOLLIN)
+                            else:
+                                sel.register(link.fd, selectors.EVENT_READ, link)
                             conns[link.fd] = link
                             link.pending = pending
                         except (KeyError, ValueError, OSError) as err:  # closed meanwhile: reopened
@@ -745,10 +752,14 @@ class Supervisor:
                 wait = next_pass - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)  # at most read_pass_s: cheaper than an Event's wait, and stop is seen next
-                events = sel.select(self.read_timeout_s)
+                if ep is not None:
+                    ready = [conns.get(fd) for fd, _ in ep.poll(self.read_timeout_s, len(conns))]
+                else:
+                    ready = [key.data for key, _ in sel.select(self.read_timeout_s)]
                 next_pass = time.monotonic() + self.read_pass_s
-                for key, _ in events:
-                    link = key.data
+                for link in ready:
+                    if link is None:  # handed back in this pass already
+                        continue
                     result = link.pump(0.0)
                     if result is not None:
                         ended.append((link, result))
@@ -886,7 +897,7 @@ class Supervisor:
         for w, batch, block in done:
             nh = w.nh
             if block is not None:
-                rows = len(block.t_mapped)  # len(block), without the call
+                rows = block.n
                 nh.outputs += rows
                 nh.last_block = block
                 if now is not None:

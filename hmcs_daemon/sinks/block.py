@@ -45,7 +45,7 @@ class NodeBlock:
 
     __slots__ = ("node", "segment", "_samples", "frames", "index", "t_mapped", "t_arrival", "q_sensor", "q_segment",
                  "states", "internals_kind", "internals", "counter_keys", "counters", "reinit", "aligned", "bias_valid",
-                 "link", "_rows")
+                 "link", "_rows", "n")
 
     def __init__(self, node: str, segment: str, samples: list | None, t_mapped: list, t_arrival: list,
                  q_sensor: np.ndarray, q_segment: np.ndarray, states: np.ndarray | None = None,
@@ -63,6 +63,8 @@ class NodeBlock:
         self.counter_keys, self.counters, self.link = counter_keys, counters or [], link
         self.reinit, self.aligned, self.bias_valid = reinit or (), aligned, bias_valid
         self._rows: list[NodeOutput] | None = None
+        #: the number of rows (``len()``, as a plain attribute for the read pass and the outputs)
+        self.n = len(t_mapped)
 
     @staticmethod
     def from_rows(rows: list[NodeOutput]) -> "NodeBlock":
@@ -73,7 +75,7 @@ class NodeBlock:
         return RowsBlock(rows)
 
     def __len__(self) -> int:
-        return len(self.t_mapped)
+        return self.n
 
     @property
     def samples(self) -> list:
@@ -116,6 +118,8 @@ class NodeBlock:
     def has_mag(self) -> np.ndarray:
         """Whether each row has a magnetometer reading, (n,) bool."""
         if self.frames is not None and self._samples is None:
+            if self.index is None:  # the decoder's bytes of 0 and 1 as they are (read-only, no copy)
+                return np.frombuffer(self.frames.has_mag, dtype=bool)
             return np.frombuffer(bytes(self._pick(self.frames.has_mag)), dtype=np.uint8).astype(bool)
         return np.array([s.mag is not None for s in self.samples], dtype=bool)
 
@@ -123,7 +127,10 @@ class NodeBlock:
     def mag(self) -> np.ndarray:
         """Each row's magnetic field, (n, 3) float64 uT; a row of NaN where there is no reading."""
         if self.frames is not None and self._samples is None:
-            m = np.array(self._pick(self.frames.mag), dtype=float)
+            fr = self.frames
+            if self.index is None and 0 not in fr.has_mag:  # every row has a reading: the decoder's array
+                return fr.mag
+            m = np.array(self._pick(fr.mag), dtype=float)
             m[~self.has_mag] = np.nan
             return m
         nan3 = (np.nan, np.nan, np.nan)
@@ -191,9 +198,7 @@ class RowsBlock(NodeBlock):
         self._samples = None
         self.frames = self.index = None
         self.link = None
-
-    def __len__(self) -> int:
-        return len(self._rows)
+        self.n = len(rows)
 
     @property
     def samples(self) -> list:

@@ -156,7 +156,9 @@ class StreamOutput:
             self._rows_queued += n
             self.accepted += n
         self._queue.append((items, n))
-        self._rows_in.set()
+        ev = self._rows_in
+        if not ev.is_set():  # set once until the writer waits again (Event.set takes a lock and notifies)
+            ev.set()
 
     def _count(self, item: Any, *, shed: bool) -> None:
         k = rows_in(item)

@@ -372,7 +372,10 @@ class RerunSink(Sink):
         """Queue a read pass's blocks (one node's rows each, ``hmcs_daemon.sinks.block.NodeBlock``) whole
         for every Rerun output: the writer takes their arrays as they are (the same as ``handle`` on
         each of their rows)."""
-        n = sum(map(len, blocks))
+        try:
+            n = sum([b.n for b in blocks])  # NodeBlock.n: len() without a Python call per block
+        except AttributeError:  # blocks of another kind
+            n = sum(map(len, blocks))
         for o in (self.file, self.live, self._fallback):
             if o is not None:
                 o.put_batch(blocks, n)
