@@ -63,21 +63,16 @@ static int append_new(PyObject *list, PyObject *item)
     return r;
 }
 
-static PyObject *frames(PyObject *self, PyObject *args)
+/* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception. */
+static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
+                       Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts)
 {
-    PyObject *pipe, *clock, *t_devs, *seqs, *idx, *t_mapped, *counters, *dts;
-    double t_host;
-    Py_ssize_t start;
-    if (!PyArg_ParseTuple(args, "OOO!O!dnO!O!O!O!", &pipe, &clock, &PyList_Type, &t_devs, &PyList_Type, &seqs,
-                          &t_host, &start, &PyList_Type, &idx, &PyList_Type, &t_mapped, &PyList_Type, &counters,
-                          &PyList_Type, &dts))
-        return NULL;
     Py_ssize_t n = PyList_GET_SIZE(t_devs);
     if (PyList_GET_SIZE(seqs) != n) {
         PyErr_SetString(PyExc_ValueError, "t_dev and seq differ in length");
-        return NULL;
+        return -1;
     }
-    if (start < 0 || start >= n || !isfinite(t_host)) return PyLong_FromSsize_t(start < 0 ? 0 : start);
+    if (start < 0 || start >= n || !isfinite(t_host)) return start < 0 ? 0 : start;
 
     double prev_t_dev, prev_t_host, gap_reset_s, silence_reset_s;
     double win_start, window_s, win_min_d, t_ref, a, b;
@@ -92,38 +87,38 @@ static PyObject *frames(PyObject *self, PyObject *args)
         || (r = get_double(clock, s_t_ref, &t_ref)) != 0
         || (r = get_double(clock, s_a, &a)) != 0
         || (r = get_double(clock, s_b, &b)) != 0)
-        return r < 0 ? NULL : PyLong_FromSsize_t(start);
-    if (prev_t_dev != prev_t_dev) return PyLong_FromSsize_t(start);  /* the first sample after a (re)start */
+        return r < 0 ? -1 : start;
+    if (prev_t_dev != prev_t_dev) return start;  /* the first sample after a (re)start */
 
     /* the sequence number and the clock's sample count */
     PyObject *v = PyObject_GetAttr(pipe, s_prev_seq);
-    if (v == NULL) return NULL;
+    if (v == NULL) return -1;
     int seq_ok = PyLong_CheckExact(v);
     prev_seq = seq_ok ? PyLong_AsLongLong(v) : 0;
     Py_DECREF(v);
-    if (!seq_ok) return PyLong_FromSsize_t(start);  /* None: no previous sequence number */
-    if (prev_seq == -1 && PyErr_Occurred()) return NULL;
+    if (!seq_ok) return start;  /* None: no previous sequence number */
+    if (prev_seq == -1 && PyErr_Occurred()) return -1;
     v = PyObject_GetAttr(clock, s_samples);
-    if (v == NULL) return NULL;
+    if (v == NULL) return -1;
     int cs_ok = PyLong_CheckExact(v);
     clock_samples = cs_ok ? PyLong_AsLongLong(v) : 0;
     Py_DECREF(v);
     if (!cs_ok || clock_samples <= 0) {
-        if (PyErr_Occurred()) return NULL;
-        return PyLong_FromSsize_t(start);
+        if (PyErr_Occurred()) return -1;
+        return start;
     }
     PyObject *win_min = PyObject_GetAttr(clock, s_win_min);  /* (t_dev, d) of the current window's minimum */
-    if (win_min == NULL) return NULL;
+    if (win_min == NULL) return -1;
     if (!PyTuple_CheckExact(win_min) || PyTuple_GET_SIZE(win_min) != 2
         || !PyFloat_CheckExact(PyTuple_GET_ITEM(win_min, 1))) {
         Py_DECREF(win_min);
-        return PyLong_FromSsize_t(start);
+        return start;
     }
     win_min_d = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(win_min, 1));
 
     /* the counters, in their order: the four this loop changes found by name */
     PyObject *cdict = PyObject_GetAttr(pipe, s_counters);
-    if (cdict == NULL) { Py_DECREF(win_min); return NULL; }
+    if (cdict == NULL) { Py_DECREF(win_min); return -1; }
     PyObject *keys[MAX_KEYS], *vals[MAX_KEYS];
     long long cv[MAX_KEYS];
     int nk = 0, k_samples = -1, k_outputs = -1, k_gaps = -1, k_lost = -1, usable = PyDict_CheckExact(cdict);
@@ -144,8 +139,8 @@ static PyObject *frames(PyObject *self, PyObject *args)
     if (!usable || k_samples < 0 || k_outputs < 0 || k_gaps < 0 || k_lost < 0) {
         Py_DECREF(cdict);
         Py_DECREF(win_min);
-        if (PyErr_Occurred()) return NULL;
-        return PyLong_FromSsize_t(start);
+        if (PyErr_Occurred()) return -1;
+        return start;
     }
     for (int k = 0; k < nk; k++) Py_INCREF(vals[k]);  /* the row tuples share the unchanged values */
 
@@ -158,8 +153,8 @@ static PyObject *frames(PyObject *self, PyObject *args)
         for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
         Py_DECREF(cdict);
         Py_DECREF(win_min);
-        if (pending < 0) return NULL;
-        return PyLong_FromSsize_t(start);
+        if (pending < 0) return -1;
+        return start;
     }
 
     double new_win_t = NAN;
@@ -246,15 +241,114 @@ static PyObject *frames(PyObject *self, PyObject *args)
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
-    return PyLong_FromSsize_t(i);
+    return i;
 error:
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
-    return NULL;
+    return -1;
+}
+
+static PyObject *frames(PyObject *self, PyObject *args)
+{
+    PyObject *pipe, *clock, *t_devs, *seqs, *idx, *t_mapped, *counters, *dts;
+    double t_host;
+    Py_ssize_t start;
+    if (!PyArg_ParseTuple(args, "OOO!O!dnO!O!O!O!", &pipe, &clock, &PyList_Type, &t_devs, &PyList_Type, &seqs,
+                          &t_host, &start, &PyList_Type, &idx, &PyList_Type, &t_mapped, &PyList_Type, &counters,
+                          &PyList_Type, &dts))
+        return NULL;
+    Py_ssize_t i = take(pipe, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts);
+    return i < 0 ? NULL : PyLong_FromSsize_t(i);
+}
+
+static PyObject *S_FR[7];  /* FrameRows' attributes read: t_dev, seq, t_host, gyr, acc, mag, has_mag */
+static const char *FR_NAMES[7] = {"t_dev", "seq", "t_host", "gyr", "acc", "mag", "has_mag"};
+#define N_BLOCK 20
+static PyObject *S_BL[N_BLOCK];
+static const char *BL_NAMES[N_BLOCK] = {"node", "segment", "_samples", "t_mapped", "t_arrival", "q_sensor",
+                                        "q_segment", "states", "internals_kind", "internals", "counter_keys",
+                                        "counters", "reinit", "aligned", "bias_valid", "link", "_rows", "frames",
+                                        "index", "n"};
+static PyObject *s_name, *s_segment, *s_empty, *s_q_index, *s_one;
+
+/* chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls) -> the chunk's block,
+   or (next, idx, t_mapped, counters, dts) when the loop did not take every frame (the Python loop goes on).
+   When it took them all: states = empty((n, width)); arrays_fn(gyr, acc, mag, has_mag, dts, None, states);
+   the block (block_cls, NodeBlock, its attributes set as NodeBlock.__init__ sets them) with q = states[:, :4]
+   as q_sensor and q_segment (the caller passes no aligner), every row's arrival the chunk's. */
+static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 10) {
+        PyErr_SetString(PyExc_TypeError,
+                        "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls)");
+        return NULL;
+    }
+    PyObject *pipe = args[0], *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
+    PyObject *block_cls = args[9], *empty = args[8];
+    if (!PyType_Check(block_cls)) { PyErr_SetString(PyExc_TypeError, "chunk: block_cls must be a class"); return NULL; }
+    PyObject *col[7] = {NULL};
+    PyObject *idx = NULL, *t_mapped = NULL, *counters = NULL, *dts = NULL, *res = NULL;
+    for (int k = 0; k < 7; k++)
+        if ((col[k] = PyObject_GetAttr(fr, S_FR[k])) == NULL) goto done;
+    if (!PyList_CheckExact(col[0]) || !PyList_CheckExact(col[1]) || !PyFloat_CheckExact(col[2])) {
+        PyErr_SetString(PyExc_TypeError, "chunk: frames.t_dev and .seq must be lists, .t_host a float");
+        goto done;
+    }
+    double t_host = PyFloat_AS_DOUBLE(col[2]);
+    Py_ssize_t n = PyList_GET_SIZE(col[0]);
+    idx = PyList_New(0); t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
+    if (!idx || !t_mapped || !counters || !dts) goto done;
+    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, idx, t_mapped, counters, dts);
+    if (nxt < 0) goto done;
+    if (nxt < n || n == 0) {
+        res = Py_BuildValue("(nOOOO)", nxt, idx, t_mapped, counters, dts);
+        goto done;
+    }
+    {
+        PyObject *shape = Py_BuildValue("(nO)", n, width);
+        if (shape == NULL) goto done;
+        PyObject *states = PyObject_CallOneArg(empty, shape);
+        Py_DECREF(shape);
+        if (states == NULL) goto done;
+        PyObject *fargs[7] = {col[3], col[4], col[5], col[6], dts, Py_None, states};
+        PyObject *r = PyObject_Vectorcall(arrays_fn, fargs, 7, NULL);
+        if (r == NULL) { Py_DECREF(states); goto done; }
+        Py_DECREF(r);
+        PyObject *q = PyObject_GetItem(states, s_q_index);
+        PyObject *arrival = PyList_New(n);
+        PyObject *name = PyObject_GetAttr(pipe, s_name), *segment = PyObject_GetAttr(pipe, s_segment);
+        PyObject *nn = PyLong_FromSsize_t(n);
+        PyObject *obj = NULL;
+        if (q && arrival && name && segment && nn) {
+            for (Py_ssize_t i = 0; i < n; i++) {
+                Py_INCREF(col[2]);
+                PyList_SET_ITEM(arrival, i, col[2]);
+            }
+            obj = PyBaseObject_Type.tp_new((PyTypeObject *)block_cls, s_empty, NULL);
+        }
+        if (obj != NULL) {
+            PyObject *vals[N_BLOCK] = {name, segment, Py_None, t_mapped, arrival, q, q, states, args[5], Py_None,
+                                       args[6], counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
+                                       nn};
+            for (int k = 0; k < N_BLOCK; k++) {
+                if (PyObject_SetAttr(obj, S_BL[k], vals[k]) < 0) { Py_CLEAR(obj); break; }
+            }
+        }
+        Py_XDECREF(q); Py_XDECREF(arrival); Py_XDECREF(name); Py_XDECREF(segment); Py_XDECREF(nn);
+        Py_DECREF(states);
+        res = obj;
+    }
+done:
+    for (int k = 0; k < 7; k++) Py_XDECREF(col[k]);
+    Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts);
+    return res;
 }
 
 static PyMethodDef methods[] = {
+    {"chunk", (PyCFunction)(void (*)(void))chunk, METH_FASTCALL,
+     "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls) -> the chunk's block, "
+     "or (next, idx, t_mapped, counters, dts) for the Python loop to go on (see the source)"},
     {"frames", frames, METH_VARARGS,
      "frames(pipe, clock, t_dev, seq, t_host, start, idx, t_mapped, counters, dts) -> index of the first frame "
      "not taken (see the module's source)"},
@@ -286,6 +380,19 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     INTERN(s_t_ref, "_t_ref");
     INTERN(s_a, "_a");
     INTERN(s_b, "_b");
+    INTERN(s_name, "name");
+    INTERN(s_segment, "segment");
+    for (int k = 0; k < 7; k++) INTERN(S_FR[k], FR_NAMES[k]);
+    for (int k = 0; k < N_BLOCK; k++) INTERN(S_BL[k], BL_NAMES[k]);
 #undef INTERN
+    if ((s_empty = PyTuple_New(0)) == NULL || (s_one = PyLong_FromLong(1)) == NULL) return NULL;
+    PyObject *all = PySlice_New(NULL, NULL, NULL), *four = PyLong_FromLong(4);
+    PyObject *first4 = four ? PySlice_New(NULL, four, NULL) : NULL;
+    Py_XDECREF(four);
+    if (all == NULL || first4 == NULL) { Py_XDECREF(all); Py_XDECREF(first4); return NULL; }
+    s_q_index = PyTuple_Pack(2, all, first4);  /* states[:, :4] */
+    Py_DECREF(all);
+    Py_DECREF(first4);
+    if (s_q_index == NULL) return NULL;
     return PyModule_Create(&moduledef);
 }

@@ -41,8 +41,8 @@ from hmcs_daemon.fusion.snapshot import StateInternals
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 from hmcs_daemon.sinks.block import NodeBlock
 
-try:  # the common case of _process_frames' per-frame loop, compiled (setup.py builds it; optional)
-    from hmcs_daemon._pass_accel import frames as _frames_compiled
+try:  # the common case of _process_frames, compiled (setup.py builds it; optional)
+    from hmcs_daemon import _pass_accel as _frames_compiled
 except ImportError:  # not built: the Python loop does every frame
     _frames_compiled = None
 
@@ -116,8 +116,8 @@ class NodePipeline:
         self._prev_seq: int | None = None
         self._pending_reinit = False
         self._kind: tuple | bool | None = None  # (internals kind, state width), False, or None: not yet known
-        #: the compiled twin of the common case of the columnar per-frame loop (``None``: the Python loop
-        #: takes every frame; the tests compare the two)
+        #: the compiled twin of the common case of the columnar path (``hmcs_daemon._pass_accel``: its
+        #: ``chunk`` and ``frames``); ``None``: the Python loop takes every frame (the tests compare the two)
         self.frames_compiled = _frames_compiled
 
     def reset(self) -> None:
@@ -278,8 +278,19 @@ class NodePipeline:
         counters: list[tuple] = []
         dts: list[float | None] = []
         clock = self.clock
-        fast = self.frames_compiled if type(clock) is ClockMapper and type(t_devs) is list else None
-        nxt = 0 if fast is None else fast(self, clock, t_devs, seqs, fr.t_host, 0, idx, t_mapped, counters, dts)
+        mod = self.frames_compiled
+        fast = None
+        nxt = 0
+        if mod is not None and type(clock) is ClockMapper and type(t_devs) is list and type(fr.t_host) is float:
+            fast = mod.frames
+            if self.aligner is None:
+                # the whole chunk, filter and block included, when every frame is the common case
+                got = mod.chunk(self, clock, fr, arrays_fn, width, kind, keys, link_counters, np.empty, NodeBlock)
+                if type(got) is NodeBlock:
+                    return got
+                nxt, idx, t_mapped, counters, dts = got
+            else:
+                nxt = fast(self, clock, t_devs, seqs, fr.t_host, 0, idx, t_mapped, counters, dts)
         if nxt >= n and n:  # every frame of the common case: one filter call over them all
             states = np.empty((n, width))
             # no separate orientation array: it is the states' first four columns (update_rows_arrays' out=None)

@@ -14,7 +14,7 @@ from drivers.formats.frames import FrameRows
 from hmcs_daemon import pipeline as pipeline_mod
 from hmcs_daemon.fusion import base
 from hmcs_daemon.pipeline import NodePipeline
-from hmcs_daemon.sinks.block import rows_of
+from hmcs_daemon.sinks.block import NodeBlock, rows_of
 
 pytestmark = pytest.mark.skipif(pipeline_mod._frames_compiled is None or not node_frame.compiled(),
                                 reason="the compiled pass loop or node-frame decoder is not built")
@@ -52,6 +52,23 @@ def _stream(n: int, seed: int):
     return frames, arrivals
 
 
+class _Counting:
+    """The compiled module's two entry points, counting the frames they take into ``taken``."""
+
+    def __init__(self, mod, taken: list) -> None:
+        self.mod, self.taken = mod, taken
+
+    def frames(self, *args):
+        j = self.mod.frames(*args)
+        self.taken.append(j - args[5])
+        return j
+
+    def chunk(self, *args):
+        got = self.mod.chunk(*args)
+        self.taken.append(len(got) if not isinstance(got, tuple) else got[0])
+        return got
+
+
 def _run(frames, arrivals, chunks, compiled: bool):
     dec = node_frame.NodeFrameDecoder()
     pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0), segment="hand")
@@ -59,14 +76,7 @@ def _run(frames, arrivals, chunks, compiled: bool):
         pipe.frames_compiled = None
     taken = []
     if compiled:
-        real = pipe.frames_compiled
-
-        def counting(*args):
-            j = real(*args)
-            taken.append(j - args[5])
-            return j
-
-        pipe.frames_compiled = counting
+        pipe.frames_compiled = _Counting(pipe.frames_compiled, taken)
     link = {"drops": 0, "crc_errors": 0}
     blocks = []
     k = 0
@@ -109,6 +119,14 @@ def test_compiled_pass_loop_equals_python_loop(seed):
         assert x.counters == y.counters
         assert [x.counters_at(i) for i in range(len(x))] == [y.counters_at(i) for i in range(len(y))]
         assert np.array_equal(x.states, y.states) and np.array_equal(x.q_sensor, y.q_sensor)
+        for name in NodeBlock.__slots__:  # the block the compiled chunk makes is the one __init__ makes
+            vx, vy = getattr(x, name), getattr(y, name)
+            assert type(vx) is type(vy), name
+            if isinstance(vx, np.ndarray):
+                assert vx.shape == vy.shape and vx.dtype == vy.dtype and np.array_equal(vx, vy), name
+            elif name != "frames":
+                assert vx == vy, name
+        assert (x.q_segment is x.q_sensor) and (y.q_segment is y.q_sensor)
     ra, rb = rows_of(blocks_a), rows_of(blocks_b)
     assert len(ra) == len(rb) > 1000
     for x, y in zip(ra, rb):
@@ -122,14 +140,7 @@ def test_compiled_pass_loop_leaves_unusual_state_to_python():
     frames, arrivals = _stream(300, 5)
     pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0))
     calls = []
-    real = pipe.frames_compiled
-
-    def counting(*args):
-        j = real(*args)
-        calls.append(j - args[5])
-        return j
-
-    pipe.frames_compiled = counting
+    pipe.frames_compiled = _Counting(pipe.frames_compiled, calls)
     dec = node_frame.NodeFrameDecoder()
     for k in range(0, 300, 3):
         cols = dec.feed_rows(b"".join(frames[k:k + 3]), math.nan)
