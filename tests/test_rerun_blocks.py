@@ -57,6 +57,35 @@ class _Block:
         return self._rows
 
 
+def _frames_block(rows: list):
+    """A pipeline ``NodeBlock`` whose samples are the decoded frames of its chunk, whole
+    (``frames``, no ``index``), as the read pass makes them, with the rows' values and counters."""
+    from drivers.formats.frames import FrameRows
+
+    samples = [r.sample for r in rows]
+    nan3 = [np.nan] * 3
+    cols = (samples[0].node_id, bytes(s.node_id & 0xFF for s in samples), [s.seq for s in samples],
+            [s.t_dev for s in samples], np.array([s.gyr for s in samples], dtype=float),
+            np.array([s.acc for s in samples], dtype=float),
+            np.array([s.mag if s.mag is not None else nan3 for s in samples], dtype=float),
+            bytes(int(s.mag is not None) for s in samples), [s.temp for s in samples], [s.flags for s in samples])
+
+    class Block(_RealBlock):
+        __slots__ = ()
+
+        def counters_at(self, i: int) -> dict:
+            return rows[i].counters
+
+    q_sensor = np.array([r.q_sensor for r in rows], dtype=float)
+    same = all(r.q_segment is r.q_sensor for r in rows)
+    b = Block(rows[0].node, rows[0].segment, None, [np.nan] * len(rows), [r.t_arrival for r in rows], q_sensor,
+              q_sensor if same else np.array([r.q_segment for r in rows], dtype=float),
+              states=np.array([r.internals.state for r in rows]), internals_kind=type(rows[0].internals),
+              frames=FrameRows(cols, samples[0].t_host))
+    assert b.frames is not None and b.index is None
+    return b
+
+
 class _Capture:
     """A recording stream stand-in that keeps every chunk's values (entity, times, each column as lists)."""
 
@@ -117,6 +146,8 @@ def _write(fused: dict, as_blocks: str | None) -> _Capture:
     for i, one in enumerate(_passes(fused)):
         if as_blocks == "real":
             w.add([_RealBlock.from_rows(part) for part in one])
+        elif as_blocks == "frames":
+            w.add([_frames_block(part) for part in one])
         elif as_blocks is not None:
             w.add([_Block(part, states=as_blocks == "states") for part in one])
         else:
@@ -130,7 +161,7 @@ def _write(fused: dict, as_blocks: str | None) -> _Capture:
     return rec
 
 
-@pytest.mark.parametrize("kind", ["states", "mappings"] + (["real"] if _RealBlock is not None else []))
+@pytest.mark.parametrize("kind", ["states", "mappings"] + (["real", "frames"] if _RealBlock is not None else []))
 def test_blocks_give_the_same_chunks_as_their_rows(fused, kind):
     rows = _write(fused, None)
     blocks = _write(fused, kind)

@@ -408,8 +408,17 @@ class EntityWriter:
         ``q_sensor``, ``q_segment``, ``states``, ``gyr``, ``acc``, ``mag`` with ``has_mag``, ``temp``),
         the same values as their rows'."""
         blocks, st.blocks, st.block_rows = st.blocks, [], 0
-        t = _columns([b.t_dev for b in blocks])
-        n = len(t)
+        # the decoded frames of blocks that are their chunk's frames, whole: their columns as the
+        # decoder made them (lists and arrays), read once per pack instead of a block's properties
+        # built per block and column (most blocks hold 1-5 rows)
+        frames = [getattr(b, "frames", None) for b in blocks]
+        if all(f is not None and b.index is None for f, b in zip(frames, blocks)):
+            n = sum(map(len, frames))
+            t = np.fromiter(itertools.chain.from_iterable(f.t_dev for f in frames), dtype=float, count=n)
+        else:
+            frames = None
+            t = _columns([b.t_dev for b in blocks])
+            n = len(t)
         if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
             st.pending = [o for b in blocks for o in b.rows()]
             if st.pending:
@@ -446,10 +455,14 @@ class EntityWriter:
                 p.first = values[0]
                 p.internals = values
             if self._raw:
-                p.gyr = _columns([b.gyr for b in blocks])[p.diag]
-                p.acc = _columns([b.acc for b in blocks])[p.diag]
-                has = _columns([b.has_mag for b in blocks], bool)[p.diag]
-                mag = _columns([b.mag for b in blocks])[p.diag]
+                src = blocks if frames is None else frames
+                p.gyr = _columns([b.gyr for b in src])[p.diag]
+                p.acc = _columns([b.acc for b in src])[p.diag]
+                if frames is None:
+                    has = _columns([b.has_mag for b in blocks], bool)[p.diag]
+                else:  # the decoder's bytes of 0 and 1; a row without a reading is not read below
+                    has = np.frombuffer(b"".join(f.has_mag for f in frames), dtype=bool)[p.diag]
+                mag = _columns([b.mag for b in src])[p.diag]
                 p.has_mag = np.flatnonzero(has).astype(np.intp)
                 p.mag = mag if len(p.has_mag) == m else mag[has]
         starts = np.cumsum([0] + [len(b) for b in blocks])
@@ -463,7 +476,8 @@ class EntityWriter:
         def temp(i: int) -> float:
             nonlocal temps
             if temps is None:
-                temps = _columns([b.temp for b in blocks])
+                temps = _columns([b.temp for b in blocks]) if frames is None else \
+                    np.fromiter(itertools.chain.from_iterable(f.temp for f in frames), dtype=float, count=n)
             return temps[i]
 
         self._finish_pack(st, p, counters, temp)
