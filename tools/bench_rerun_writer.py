@@ -10,7 +10,8 @@ row (CPU time, ``time.thread_time`` of this thread, and of the whole process for
 ``add`` (the rows taken and packed into arrays), ``write`` (chunks built and handed to Rerun), and the
 process (add + write + Rerun's encoder and file threads). ``--stub``: a recording stream that drops
 every call (our Python only); ``--blocks``: the rows handed as one block per node and pass (the
-arrays the pipeline's blocks carry) instead of row objects. The best of ``--repeat`` runs is printed
+arrays the pipeline's blocks carry) instead of row objects; ``--frames`` with it: the pipeline's own
+blocks of decoded frames, whose columns are built when read. The best of ``--repeat`` runs is printed
 too: on a shared machine the others measure the neighbours.
 """
 
@@ -74,12 +75,43 @@ class _Block:
         return self._rows
 
 
+def frames_block(rows: list):
+    """The rows of one node and pass as the pipeline's ``NodeBlock`` of a read pass makes them: its
+    samples the decoded frames of its chunk, whole (``frames``, a ``FrameRows``), its columns built when
+    read (the block's counters are the rows')."""
+    from drivers.formats.frames import FrameRows
+    from hmcs_daemon.sinks.block import NodeBlock
+
+    samples = [r.sample for r in rows]
+    nan3 = [np.nan] * 3
+    cols = (samples[0].node_id, bytes(s.node_id & 0xFF for s in samples), [s.seq for s in samples],
+            [s.t_dev for s in samples], np.array([s.gyr for s in samples], dtype=float),
+            np.array([s.acc for s in samples], dtype=float),
+            np.array([s.mag if s.mag is not None else nan3 for s in samples], dtype=float),
+            bytes(int(s.mag is not None) for s in samples), [s.temp for s in samples], [s.flags for s in samples])
+
+    class Block(NodeBlock):
+        __slots__ = ()
+
+        def counters_at(self, i: int) -> dict:
+            return rows[i].counters
+
+    q_sensor = np.array([r.q_sensor for r in rows], dtype=float)
+    same = all(r.q_segment is r.q_sensor for r in rows)
+    return Block(rows[0].node, rows[0].segment, None, [np.nan] * len(rows), [r.t_arrival for r in rows], q_sensor,
+                 q_sensor if same else np.array([r.q_segment for r in rows], dtype=float),
+                 states=np.array([r.internals.state for r in rows]), internals_kind=type(rows[0].internals),
+                 frames=FrameRows(cols, samples[0].t_host))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--nodes", type=int, default=20, help="simulated nodes (default 20)")
     p.add_argument("--repeat", type=int, default=5, help="runs (default 5); the best is printed too")
     p.add_argument("--stub", action="store_true", help="a recording stream that drops every call")
     p.add_argument("--blocks", action="store_true", help="hand one block per node and pass instead of rows")
+    p.add_argument("--frames", action="store_true",
+                   help="with --blocks: the pipeline's blocks of decoded frames (columns built when read)")
     p.add_argument("--save", metavar="PATH", help="keep the last run's .rrd here (default: a temporary file)")
     args = p.parse_args(argv)
 
@@ -102,14 +134,14 @@ def main(argv=None) -> int:
             for n in names:
                 part = data[n][k:k + per_pass]
                 if args.blocks:
-                    batch.append(_Block(part))
+                    batch.append(frames_block(part) if args.frames else _Block(part))
                 else:
                     batch.extend(part)
         periods.append(batch)
     rows_per_run = len(periods) * period * len(names)
     step = 10 * len(names) * (1 if args.blocks else per_pass)  # 10 passes' rows per call
     print(f"bench_rerun_writer: {len(names)} nodes x {len(periods) * 10} s ({rows_per_run} rows), "
-          f"{'blocks' if args.blocks else 'rows'}, {'stub stream' if args.stub else 'a FileSink'}; "
+          f"{('frame blocks' if args.frames else 'blocks') if args.blocks else 'rows'}, {'stub stream' if args.stub else 'a FileSink'}; "
           f"load average {os.getloadavg()[0]:.2f}", flush=True)
     best = None
     tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-writer-")

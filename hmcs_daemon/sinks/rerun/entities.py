@@ -144,6 +144,8 @@ _INTERNALS = operator.attrgetter("internals")
 _GYR = operator.attrgetter("gyr")
 _ACC = operator.attrgetter("acc")
 _MAG = operator.attrgetter("mag")
+#: what the packing of blocks reads of each (one C call per block)
+_BLOCK_PARTS = operator.attrgetter("frames", "index", "t_arrival", "q_sensor", "q_segment", "states", "internals_kind")
 
 
 @dataclass
@@ -197,6 +199,25 @@ class EntityWriter:
     def add(self, items: Sequence[Any]) -> None:
         """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
         nodes = self.nodes
+        if items and is_block_class(type(items[0])) and all(map(is_block_class, map(type, items))):
+            # blocks only (a read pass's, one per node): one step per block
+            pause = self.cols.pause
+            for b in items:
+                name = b.node
+                st = nodes.get(name)
+                if st is None:
+                    st = self._new_node(name)
+                if st.pending:  # rows that came before, in order
+                    self._pack(name, st)
+                st.blocks.append(b)
+                k = len(b)
+                st.block_rows += k
+                self.held += k
+                if st.block_rows >= PACK_ROWS:
+                    self._pack_blocks(name, st)
+                    if pause is not None:  # as after a chunk: the other threads' turn
+                        pause()
+            return
         # a pass hands each node's rows one after the other: one step per run of a node's rows (or blocks)
         for (name, cls), run in itertools.groupby(items, _NODE_CLASS):
             if name is None:
@@ -408,17 +429,30 @@ class EntityWriter:
         ``q_sensor``, ``q_segment``, ``states``, ``gyr``, ``acc``, ``mag`` with ``has_mag``, ``temp``),
         the same values as their rows'."""
         blocks, st.blocks, st.block_rows = st.blocks, [], 0
-        # the decoded frames of blocks that are their chunk's frames, whole: their columns as the
-        # decoder made them (lists and arrays), read once per pack instead of a block's properties
-        # built per block and column (most blocks hold 1-5 rows)
-        frames = [getattr(b, "frames", None) for b in blocks]
-        if all(f is not None and b.index is None for f, b in zip(frames, blocks)):
+        # the pipeline's blocks whose samples are their chunk's decoded frames, whole: every attribute
+        # read in one pass over the blocks and the frames' columns as the decoder made them (lists and
+        # arrays), once per pack, instead of a block's properties built per block and column (most
+        # blocks hold 1-5 rows)
+        frames = parts = None
+        try:
+            parts = list(map(_BLOCK_PARTS, blocks))
+        except AttributeError:  # a stand-in without them: the properties below
+            pass
+        if parts is not None:
+            frames, index, t_arrival, q_sensor, q_segment, states, kinds = zip(*parts)
+            if index.count(None) != len(index) or any(map(operator.is_, frames, itertools.repeat(None))):
+                frames = None
+        if frames is not None:
             n = sum(map(len, frames))
             t = np.fromiter(itertools.chain.from_iterable(f.t_dev for f in frames), dtype=float, count=n)
         else:
-            frames = None
             t = _columns([b.t_dev for b in blocks])
             n = len(t)
+            t_arrival = [b.t_arrival for b in blocks]
+            q_sensor = [b.q_sensor for b in blocks]
+            q_segment = [b.q_segment for b in blocks]
+            states = [b.states for b in blocks]
+            kinds = [b.internals_kind for b in blocks]
         if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
             st.pending = [o for b in blocks for o in b.rows()]
             if st.pending:
@@ -426,13 +460,13 @@ class EntityWriter:
             return
         p = _Packed()
         p.n, p.t = n, t
-        p.t_arrival = np.fromiter(itertools.chain.from_iterable(b.t_arrival for b in blocks), dtype=float, count=n)
-        p.q_sensor = _columns([b.q_sensor for b in blocks])
+        p.t_arrival = np.fromiter(itertools.chain.from_iterable(t_arrival), dtype=float, count=n)
+        p.q_sensor = _columns(q_sensor)
         p.euler = None
-        if all(b.q_segment is b.q_sensor for b in blocks):
+        if all(map(operator.is_, q_segment, q_sensor)):
             p.q_segment = p.q_sensor
         else:
-            p.q_segment = _columns([b.q_segment for b in blocks])
+            p.q_segment = _columns(q_segment)
         every = self._every
         if every > 1:
             first = -st.diag_phase % every
@@ -443,12 +477,12 @@ class EntityWriter:
         p.m = m = len(range(n)[p.diag])
         p.states = p.kind = p.internals = p.first = p.gyr = p.acc = p.mag = p.has_mag = None
         if m:
-            kind = blocks[0].internals_kind
-            if blocks[0].states is not None and kind is not None and issubclass(kind, StateInternals) \
-                    and kind is not StateInternals \
-                    and all(b.states is not None and b.internals_kind is kind for b in blocks):
+            kind = kinds[0]
+            if kind is not None and issubclass(kind, StateInternals) and kind is not StateInternals \
+                    and not any(map(operator.is_, states, itertools.repeat(None))) \
+                    and all(map(operator.is_, kinds, itertools.repeat(kind))):
                 p.kind = kind
-                p.states = np.ascontiguousarray(_joined([b.states for b in blocks])[p.diag])
+                p.states = np.ascontiguousarray(_joined(list(states))[p.diag])
                 p.first = kind(p.states[0])
             else:
                 values = [b.internals_at(i) for b in blocks for i in range(len(b))][p.diag]
