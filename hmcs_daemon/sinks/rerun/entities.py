@@ -130,8 +130,10 @@ class _Packed:
                  "temps")
 
 
-#: rows of a node kept as they came before they are packed (:class:`_Packed`; at least this many)
-PACK_ROWS = 128
+#: rows of a node kept as they came before they are packed (:class:`_Packed`; at least this many): a
+#: pack costs about the same whatever its rows (its arrays are built in a few calls), and rows or blocks
+#: as they came take about 1 KiB each (the filter's state is most of it) until then
+PACK_ROWS = 256
 #: what the packing takes out of each row (a C loop over the rows with ``map``, not Python code per row)
 _EULER_KNOWN = operator.attrgetter("euler_known")
 _NODE_CLASS = operator.attrgetter("node", "__class__")
@@ -194,6 +196,7 @@ class EntityWriter:
         self._worlds: set[str] = set()
         self.health: dict[str, float] = {}  # sink/<key> values, set by the output
         self._health_static = False
+        self._paths: dict[tuple[str, str], str] = {}  # (node, key) -> entity path of its series
 
     # ------------------------------------------------------------------ rows in
     def add(self, items: Sequence[Any]) -> None:
@@ -525,7 +528,8 @@ class EntityWriter:
         p.counter_t = t[picked]
         p.counter_rows, p.rates, p.temps = [], [], []
         for j, i in enumerate(picked):
-            row = {key: float(v) for key, v in (counters(i) or {}).items() if _numeric_kind(v) == 1}
+            row = {key: float(v) for key, v in (counters(i) or {}).items()
+                   if type(v) in _PLAIN_NUMBERS or _numeric_kind(v) == 1}
             for key in row:
                 if key not in st.counter_keys:
                     st.counter_keys.add(key)
@@ -584,6 +588,15 @@ class EntityWriter:
         for key, value in self.health.items():
             self.cols.scalars(self.layout.sink_health(key), tns, np.array([float(value)]))
 
+    def _series_path(self, name: str, key: str) -> str:
+        """``layout.node_series(name, key)``, made once per node and key (a write asks for each of a
+        node's entities every time)."""
+        paths = self._paths
+        path = paths.get((name, key))
+        if path is None:
+            path = paths[(name, key)] = self.layout.node_series(name, key)
+        return path
+
     def _node_series(self, name: str, st: _Node, packs: list[_Packed]) -> int:
         t = _joined([p.t for p in packs])
         n = len(t)
@@ -598,11 +611,11 @@ class EntityWriter:
             else:
                 eul = _joined([p.euler if p.euler is not None else Q.euler_deg_rows(p.q_segment) for p in packs])
             eul = self._unwrap(st, eul)
-            self.cols.scalars(lay.node_series(name, "euler"), times, eul)
+            self.cols.scalars(self._series_path(name, "euler"), times, eul)
         else:
             q = _joined([p.q_segment for p in packs])
             rv = np.degrees(Q.to_rotation_vector(Q.multiply(Q.multiply(frame[0], q), frame[1])))
-            self.cols.scalars(lay.node_series(name, "rotation"), times, rv)
+            self.cols.scalars(self._series_path(name, "rotation"), times, rv)
 
         # diagnostic series: every k-th row of the node (chosen when packed)
         diag = [p for p in packs if p.m]
@@ -615,12 +628,12 @@ class EntityWriter:
                 dtimes = DeviceTime(dtns)
             self._internals(st, name, diag, dtns)
             if self._raw:
-                self.cols.scalars(lay.node_series(name, "gyr"), dtimes, _joined([p.gyr for p in diag]))
-                self.cols.scalars(lay.node_series(name, "acc"), dtimes, _joined([p.acc for p in diag]))
+                self.cols.scalars(self._series_path(name, "gyr"), dtimes, _joined([p.gyr for p in diag]))
+                self.cols.scalars(self._series_path(name, "acc"), dtimes, _joined([p.acc for p in diag]))
                 has_mag = _joined([p.has_mag + o for o, p in zip(np.cumsum([0] + [p.m for p in diag]), diag)])
                 if len(has_mag):
                     mag = _joined([p.mag for p in diag])
-                    self.cols.scalars(lay.node_series(name, "mag"), dtns if len(has_mag) == len(dtns)
+                    self.cols.scalars(self._series_path(name, "mag"), dtns if len(has_mag) == len(dtns)
                                       else dtns[has_mag], mag)
         self._counters(st, name, packs)
         return n
@@ -660,7 +673,7 @@ class EntityWriter:
                 continue  # not known yet (e.g. a reference not measured so far): look again next time
             st.internal_kinds[key] = kind
             if kind == 3:
-                self.rec.log(self.layout.node_series(name, f"filter/{key}"),
+                self.rec.log(self._series_path(name, f"filter/{key}"),
                              rr.SeriesLines(names=[f"{name} {key} {a}" for a in "xyz"], colors=XYZ_COLORS),
                              static=True)
             elif kind == 1:
@@ -676,7 +689,7 @@ class EntityWriter:
                 changed.add(group)
         for group in changed:
             keys = st.groups[group]
-            self.rec.log(self.layout.node_series(name, f"filter/{group}"),
+            self.rec.log(self._series_path(name, f"filter/{group}"),
                          rr.SeriesLines(names=[f"{name} {k}" for k in keys],
                                         colors=[PALETTE[i % len(PALETTE)] for i in range(len(keys))]),
                          static=True)
@@ -708,7 +721,7 @@ class EntityWriter:
         for group, keys in st.groups.items():
             vals = table[:, col:col + len(keys)]
             col += len(keys)
-            self._flat_aware(st, self.layout.node_series(name, f"filter/{group}"), tns,
+            self._flat_aware(st, self._series_path(name, f"filter/{group}"), tns,
                              vals[:, 0] if len(keys) == 1 else vals)
         for key, kind in st.internal_kinds.items():
             if kind != 3 or key not in first:
@@ -721,20 +734,20 @@ class EntityWriter:
                 for i, v in enumerate(vecs):
                     if v is not None:
                         vals[i] = np.asarray(v, dtype=float).reshape(3)
-            self._flat_aware(st, self.layout.node_series(name, f"filter/{key}"), tns, vals)
+            self._flat_aware(st, self._series_path(name, f"filter/{key}"), tns, vals)
 
     def _internals_arrays(self, st: _Node, name: str, arrays: dict[str, np.ndarray], first: Any,
                           tns: np.ndarray) -> None:
         """:meth:`_internals` from one array per name (a row per sample; a missing vector is a row of NaN)."""
         for group, keys in st.groups.items():
             vals = np.column_stack([np.asarray(arrays[k], dtype=float) for k in keys])
-            self._flat_aware(st, self.layout.node_series(name, f"filter/{group}"), tns,
+            self._flat_aware(st, self._series_path(name, f"filter/{group}"), tns,
                              vals[:, 0] if len(keys) == 1 else vals)
         for key, kind in st.internal_kinds.items():
             if kind != 3 or key not in first:
                 continue
             vals = np.asarray(arrays[key], dtype=float).reshape(len(tns), 3)
-            self._flat_aware(st, self.layout.node_series(name, f"filter/{key}"), tns, vals)
+            self._flat_aware(st, self._series_path(name, f"filter/{key}"), tns, vals)
 
     def _flat_aware(self, st: _Node, path: str, tns: np.ndarray, vals: np.ndarray) -> None:
         """Write a filter series without the rows inside flat stretches (see :func:`changes_only`): flags
@@ -777,7 +790,7 @@ class EntityWriter:
                     and t_end - sent[1] < COUNTER_HOLD_S:
                 continue  # unchanged (most counters are 0 for hours): a chunk costs as much as a busy one
             st.counter_sent[entity] = (last.copy(), t_end)
-            path = lay.node_series(name, entity)
+            path = self._series_path(name, entity)
             if st.counter_named.get(entity) != len(keys):
                 st.counter_named[entity] = len(keys)
                 self.rec.log(path, rr.SeriesLines(names=[f"{name} {k}" for k in keys],
@@ -985,6 +998,10 @@ def _as_float(value: Any) -> float:
         return float(value)
     except (TypeError, ValueError):
         return math.nan
+
+
+#: the types of most counters, for which :func:`_numeric_kind` is 1 (checked first: no call)
+_PLAIN_NUMBERS = frozenset({int, float, bool})
 
 
 def _numeric_kind(value: Any) -> int:
