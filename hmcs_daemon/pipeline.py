@@ -169,6 +169,17 @@ class NodePipeline:
             arrays_fn = getattr(self.filter, "update_rows_arrays", None)
             if (arrays_fn is not None and self._kind and self.corrector is None and self.bias_tracker is None
                     and (self.aligner is not None or self.startup_aligner is None)):
+                mod, clock = self.frames_compiled, self.clock
+                if (mod is not None and self.aligner is None and type(clock) is ClockMapper
+                        and type(samples.t_dev) is list and type(samples.t_host) is float):
+                    # the whole chunk, filter and block included, in one compiled call when every frame is
+                    # the common case (_process_frames' steps); else _process_frames goes on from where it stopped
+                    kind, width = self._kind
+                    got = mod.chunk(self, clock, samples, arrays_fn, width, kind, tuple(self.counters),
+                                    link_counters, np.empty, NodeBlock)
+                    if type(got) is NodeBlock:
+                        return got
+                    return self._process_frames(samples, arrays_fn, link_counters, on_error, got)
                 return self._process_frames(samples, arrays_fn, link_counters, on_error)
             samples = samples.samples()
         rows_fn = getattr(self.filter, "update_rows", None)
@@ -259,7 +270,7 @@ class NodePipeline:
                          bias_valid=bias_valid, link=link_counters)
 
     def _process_frames(self, fr: FrameRows, arrays_fn, link_counters: dict | None,
-                        on_error: Callable[[Sample], None] | None) -> NodeBlock | None:
+                        on_error: Callable[[Sample], None] | None, taken: tuple | None = None) -> NodeBlock | None:
         """:meth:`process_block` of decoded frames held as columns (no calibration, no bias tracking:
         the frames are the filter's input as they are), without a :class:`Sample` per frame unless an
         output asks for the rows. The frames of a node-frame decoder carry device times (their flags
@@ -268,7 +279,9 @@ class NodePipeline:
         The compiled loop (:attr:`frames_compiled`) takes the frames of the common case (exactly the
         Python loop's steps for them) and stops at the first it does not handle; :meth:`_frames_loop`
         takes that one and goes on. A chunk the compiled loop takes whole (the usual one) goes through
-        the filter in one call here."""
+        the filter in one call here (or, without an aligner, in the compiled ``chunk`` that
+        :meth:`process_block` calls; ``taken``: what it did when it stopped short, ``(next, idx,
+        t_mapped, counters, dts)``)."""
         kind, width = self._kind
         keys = tuple(self.counters)
         t_devs, seqs = fr.t_dev, fr.seq
@@ -281,16 +294,12 @@ class NodePipeline:
         mod = self.frames_compiled
         fast = None
         nxt = 0
-        if mod is not None and type(clock) is ClockMapper and type(t_devs) is list and type(fr.t_host) is float:
+        if taken is not None:  # the compiled chunk stopped at frame `next`
             fast = mod.frames
-            if self.aligner is None:
-                # the whole chunk, filter and block included, when every frame is the common case
-                got = mod.chunk(self, clock, fr, arrays_fn, width, kind, keys, link_counters, np.empty, NodeBlock)
-                if type(got) is NodeBlock:
-                    return got
-                nxt, idx, t_mapped, counters, dts = got
-            else:
-                nxt = fast(self, clock, t_devs, seqs, fr.t_host, 0, idx, t_mapped, counters, dts)
+            nxt, idx, t_mapped, counters, dts = taken
+        elif mod is not None and type(clock) is ClockMapper and type(t_devs) is list and type(fr.t_host) is float:
+            fast = mod.frames
+            nxt = fast(self, clock, t_devs, seqs, fr.t_host, 0, idx, t_mapped, counters, dts)
         if nxt >= n and n:  # every frame of the common case: one filter call over them all
             states = np.empty((n, width))
             # no separate orientation array: it is the states' first four columns (update_rows_arrays' out=None)

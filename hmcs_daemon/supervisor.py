@@ -195,7 +195,7 @@ class _Link:
         data); frames of several nodes, or of a node id nobody has, go on as samples, one by one."""
         sup = self.sup
         self.last_valid = sup._clock()
-        self.backoff.reset()
+        self.backoff._n = 0  # Backoff.reset() written out (this module's class): this runs for every chunk
         node = frames.node
         name = self.accept_any if self.accept_any is not None else self.route.get(node) if node >= 0 else None
         if name is None:
@@ -885,7 +885,16 @@ class Supervisor:
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            block = w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
+            # the link's health (_link_counters written out: this runs for every node of every pass)
+            nh = w.nh
+            lh = nh.link
+            link = {"drops": nh.drops, "reconnects": lh.reconnects, "watchdog_trips": lh.watchdog_trips}
+            dec = lh.decoder
+            if dec is not None:
+                ds = dec.stats
+                link["crc_errors"] = ds.crc_errors
+                link["resyncs"] = ds.resyncs
+            block = w.pipe.process_block(batch, link, w.failed)
             if block is not None:
                 blocks.append(block)
             done.append((w, batch, block))

@@ -69,9 +69,16 @@ class _Counting:
         return got
 
 
-def _run(frames, arrivals, chunks, compiled: bool):
+def _align(q):
+    """A fixed sensor-to-segment rotation (90 degrees about z), for the aligner's path."""
+    from hmcs_daemon.fusion import quaternion
+
+    return quaternion.multiply(q, np.array([math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)]))
+
+
+def _run(frames, arrivals, chunks, compiled: bool, aligner=None):
     dec = node_frame.NodeFrameDecoder()
-    pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0), segment="hand")
+    pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0), segment="hand", aligner=aligner)
     if not compiled:
         pipe.frames_compiled = None
     taken = []
@@ -95,13 +102,14 @@ def _run(frames, arrivals, chunks, compiled: bool):
     return pipe, blocks, sum(taken)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_compiled_pass_loop_equals_python_loop(seed):
+@pytest.mark.parametrize("seed, aligned", [(0, False), (1, False), (2, True)])
+def test_compiled_pass_loop_equals_python_loop(seed, aligned):
     frames, arrivals = _stream(1600, seed)
     rng = random.Random(100 + seed)
     chunks = [rng.choice([1, 1, 2, 3, 5, 12]) for _ in range(len(frames))]
-    a, blocks_a, _ = _run(frames, arrivals, chunks, compiled=False)
-    b, blocks_b, taken = _run(frames, arrivals, chunks, compiled=True)
+    aligner = _align if aligned else None
+    a, blocks_a, _ = _run(frames, arrivals, chunks, compiled=False, aligner=aligner)
+    b, blocks_b, taken = _run(frames, arrivals, chunks, compiled=True, aligner=aligner)
     assert taken > 1400  # the compiled loop took most frames
     assert a.counters == b.counters and list(a.counters) == list(b.counters)
     assert a.counters["reinits"] >= 2 and a.counters["stale"] >= 1 and a.counters["lost"] >= 10
@@ -126,7 +134,7 @@ def test_compiled_pass_loop_equals_python_loop(seed):
                 assert vx.shape == vy.shape and vx.dtype == vy.dtype and np.array_equal(vx, vy), name
             elif name != "frames":
                 assert vx == vy, name
-        assert (x.q_segment is x.q_sensor) and (y.q_segment is y.q_sensor)
+        assert (x.q_segment is x.q_sensor) == (y.q_segment is y.q_sensor) == (not aligned)
     ra, rb = rows_of(blocks_a), rows_of(blocks_b)
     assert len(ra) == len(rb) > 1000
     for x, y in zip(ra, rb):
