@@ -173,3 +173,40 @@ def test_decoder_makes_the_frame_rows_it_is_given_the_class_of():
             assert type(x) is type(y) and (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), name
         assert len(fr) == fr.n == len(cols[2])
     assert a.stats.as_dict() == b.stats.as_dict()
+
+
+def test_frame_blocks_give_the_rerun_chunks_of_their_rows():
+    """The Rerun writer packs blocks of whole chunks' frames column by column (FrameColumns): the same
+    chunks as from the blocks' rows."""
+    from hmcs_daemon.sinks.block import frame_columns
+    from hmcs_daemon.sinks.rerun.entities import EntityWriter
+    from hmcs_daemon.sinks.rerun.layout import EntityLayout
+    from tests.test_rerun_blocks import _Capture
+
+    frames, arrivals = _stream(900, 4)
+    rng = random.Random(7)
+    chunks = [rng.choice([1, 2, 3, 5]) for _ in range(len(frames))]
+
+    def write(as_rows: bool) -> _Capture:
+        _, blocks, _ = _run(frames, arrivals, chunks, compiled=True)
+        whole = [b for b in blocks if b.index is None]
+        assert frame_columns(whole) is not None and len(whole) > 0.9 * len(blocks)
+        rec = _Capture()
+        w = EntityWriter(rec, EntityLayout(), nodes=["n3"], diagnostics_every=2, counter_period=0.5)
+        for i in range(0, len(blocks), 3):
+            part = blocks[i:i + 3]
+            w.add([r for b in part for r in b.rows()] if as_rows else part)
+            if i % 60 == 57:
+                w.write_poses()
+                w.write_series()
+        w.write_poses()
+        w.write_series()
+        assert w.held == 0 and w.errors == 0
+        return rec
+
+    rows, blocks = write(True), write(False)
+    assert rows.static == blocks.static
+    assert sorted(rows.chunks) == sorted(blocks.chunks)
+    for path, chunks_ in rows.chunks.items():  # by repr: NaN values (a reinit's rows) compare equal
+        assert repr(blocks.chunks[path]) == repr(chunks_), path
+    assert any(path.endswith("/mag") for path in rows.chunks)
