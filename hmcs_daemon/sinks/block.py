@@ -14,7 +14,6 @@ first) and shared by every output.
 
 from __future__ import annotations
 
-import itertools
 from typing import Any, Iterator, Sequence
 
 import numpy as np
@@ -275,59 +274,3 @@ def rows_of(blocks: Sequence[NodeBlock]) -> list[NodeOutput]:
     for b in blocks:
         out += b.rows()
     return out
-
-
-class FrameColumns:
-    """The columns of several blocks made straight from their chunks' frames, one after the other, as
-    their properties give them block by block (``t_dev``, ``gyr``, ``acc``, ``has_mag``, ``mag``,
-    ``temp``), with one array operation per column instead of one per block (see :func:`frame_columns`).
-    ``temp`` is built when first read."""
-
-    __slots__ = ("frames", "n", "t_dev", "gyr", "acc", "has_mag", "_mag", "_temp")
-
-    def __init__(self, frames: list, n: int) -> None:
-        self.frames, self.n = frames, n
-        self.t_dev = np.fromiter(itertools.chain.from_iterable([f.t_dev for f in frames]), dtype=float, count=n)
-        self.gyr = _stacked([f.gyr for f in frames])
-        self.acc = _stacked([f.acc for f in frames])
-        self.has_mag = np.frombuffer(b"".join([f.has_mag for f in frames]), dtype=bool)
-        self._mag = self._temp = None
-
-    @property
-    def mag(self) -> np.ndarray:
-        """(n, 3) float64 uT, a row of NaN where there is no reading."""
-        m = self._mag
-        if m is None:
-            m = np.concatenate([f.mag for f in self.frames]) if len(self.frames) > 1 else self.frames[0].mag
-            if not self.has_mag.all():
-                m = m.copy() if len(self.frames) == 1 else m
-                m[~self.has_mag] = np.nan
-            self._mag = m
-        return m
-
-    @property
-    def temp(self) -> np.ndarray:
-        """(n,) float64 deg C."""
-        t = self._temp
-        if t is None:
-            t = self._temp = np.fromiter(itertools.chain.from_iterable([f.temp for f in self.frames]), dtype=float,
-                                         count=self.n)
-        return t
-
-
-def _stacked(arrays: list) -> np.ndarray:
-    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
-
-
-def frame_columns(blocks: Sequence) -> FrameColumns | None:
-    """:class:`FrameColumns` of ``blocks`` when each is a :class:`NodeBlock` of a whole chunk's frames
-    (``frames`` set, no ``index``, its samples not built: what the compiled read pass makes), else
-    ``None`` (read each block's properties then)."""
-    frames = []
-    n = 0
-    for b in blocks:
-        if type(b) is not NodeBlock or b.frames is None or b.index is not None or b._samples is not None:
-            return None
-        frames.append(b.frames)
-        n += b.n
-    return FrameColumns(frames, n)

@@ -48,7 +48,6 @@ import numpy as np
 from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.fusion.snapshot import StateInternals
 from hmcs_daemon.sinks.base import NodeOutput
-from hmcs_daemon.sinks.block import frame_columns
 from hmcs_daemon.sinks.rerun.columns import ColumnWriter, DeviceTime
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
 
@@ -409,8 +408,7 @@ class EntityWriter:
         ``q_sensor``, ``q_segment``, ``states``, ``gyr``, ``acc``, ``mag`` with ``has_mag``, ``temp``),
         the same values as their rows'."""
         blocks, st.blocks, st.block_rows = st.blocks, [], 0
-        fc = frame_columns(blocks)  # whole chunks' frames (the usual blocks): each column in one operation
-        t = fc.t_dev if fc is not None else _columns([b.t_dev for b in blocks])
+        t = _columns([b.t_dev for b in blocks])
         n = len(t)
         if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
             st.pending = [o for b in blocks for o in b.rows()]
@@ -447,14 +445,7 @@ class EntityWriter:
                 values = [b.internals_at(i) for b in blocks for i in range(len(b))][p.diag]
                 p.first = values[0]
                 p.internals = values
-            if self._raw and fc is not None:
-                p.gyr = fc.gyr[p.diag]
-                p.acc = fc.acc[p.diag]
-                has = fc.has_mag[p.diag]
-                mag = fc.mag[p.diag]
-                p.has_mag = np.flatnonzero(has).astype(np.intp)
-                p.mag = mag if len(p.has_mag) == m else mag[has]
-            elif self._raw:
+            if self._raw:
                 p.gyr = _columns([b.gyr for b in blocks])[p.diag]
                 p.acc = _columns([b.acc for b in blocks])[p.diag]
                 has = _columns([b.has_mag for b in blocks], bool)[p.diag]
@@ -472,7 +463,7 @@ class EntityWriter:
         def temp(i: int) -> float:
             nonlocal temps
             if temps is None:
-                temps = fc.temp if fc is not None else _columns([b.temp for b in blocks])
+                temps = _columns([b.temp for b in blocks])
             return temps[i]
 
         self._finish_pack(st, p, counters, temp)
