@@ -176,9 +176,8 @@ def test_decoder_makes_the_frame_rows_it_is_given_the_class_of():
 
 
 def test_frame_blocks_give_the_rerun_chunks_of_their_rows():
-    """The Rerun writer packs blocks of whole chunks' frames column by column (FrameColumns): the same
-    chunks as from the blocks' rows."""
-    from hmcs_daemon.sinks.block import frame_columns
+    """Blocks of whole chunks' frames (what the compiled pass makes) give the Rerun writer the chunks of
+    their rows."""
     from hmcs_daemon.sinks.rerun.entities import EntityWriter
     from hmcs_daemon.sinks.rerun.layout import EntityLayout
     from tests.test_rerun_blocks import _Capture
@@ -189,8 +188,8 @@ def test_frame_blocks_give_the_rerun_chunks_of_their_rows():
 
     def write(as_rows: bool) -> _Capture:
         _, blocks, _ = _run(frames, arrivals, chunks, compiled=True)
-        whole = [b for b in blocks if b.index is None]
-        assert frame_columns(whole) is not None and len(whole) > 0.9 * len(blocks)
+        whole = [b for b in blocks if b.index is None and b.frames is not None and b._samples is None]
+        assert len(whole) > 0.9 * len(blocks)
         rec = _Capture()
         w = EntityWriter(rec, EntityLayout(), nodes=["n3"], diagnostics_every=2, counter_period=0.5)
         for i in range(0, len(blocks), 3):
