@@ -81,6 +81,38 @@ def test_diagnosis_names_the_first_flag_and_field_that_differ():
     assert [(name, i) for name, i, _ in d.fields] == [("bias", 151), ("lambda", 320)]
 
 
+def test_perturbing_some_sensors_moves_exactly_their_readings(recordings):
+    """``sensors`` splits the one-count column by sensor: the same signs are drawn for all three, and
+    only the named sensors' readings move (none named: the run is the unperturbed one, bit for bit)."""
+    rec = recordings["static"]
+    make = cc.factory("ahf", {})
+    assert cc.check(make, rec, seed=3, sensors="").d_count == 0.0
+    n = len(rec.gyr)
+    rng = np.random.default_rng([3, 17])
+    cc.grid_dt(n, rec.rate, cc.TIME_JITTER_S, rng)  # the timestamp draws come first
+    g = cc.one_count(rec.gyr, rec.lsb[0], rng)
+    a = cc.one_count(rec.acc, 0.0, rng)
+    m = cc.one_count(rec.mag, 0.0, rng)
+    dt = cc.grid_dt(n, rec.rate)
+    base = cc.total_rmse(cc._run(make, rec, rec.gyr, rec.acc, rec.mag, dt, False)[0], rec)
+    want = cc.total_rmse(cc._run(make, rec, g, a, m, dt, False)[0], rec) - base
+    got = cc.check(make, rec, seed=3, sensors="g").d_count
+    assert got == want and got != 0.0
+    with pytest.raises(ValueError, match="sensors"):
+        cc.check(make, rec, sensors="gx")
+
+
+def test_vqf_is_checked_like_the_other_filters(recordings):
+    """VQF online as the accuracy benchmark runs it: a fixed sample time, so timestamp noise cannot
+    reach it (0 exactly); one count moves its error by a noise response, under the criterion here."""
+    pytest.importorskip("vqf")
+    rec = recordings["static"]
+    r = cc.check(cc.factory("vqf", {}), rec, seed=0)
+    assert r.d_time == 0.0 and 0.0 < abs(r.d_count) < cc.CRITERION_DEG, r
+    with pytest.raises(ValueError, match="no parameters"):
+        cc.factory("vqf", {"tauAcc": 3.0})
+
+
 # ---- the default AHF (continuous mode): no decision may hang on noise -------------------------------
 
 def test_default_ahf_meets_the_criterion(recordings):

@@ -2,8 +2,8 @@
 """Continuity of a filter: does its accuracy jump when its input changes by float noise?
 
     python3 tools/check_continuity.py [--shared DIR] [--scenario NAME ...] [--no-broad] [--no-scenarios]
-        [--filter ahf] [--mode default|paper] [--param NAME=VALUE ...] [--duration S] [--seed N]
-        [--diagnose] [--json PATH]
+        [--filter ahf|gda|hf|ekf|vqf] [--mode default|paper] [--param NAME=VALUE ...] [--duration S]
+        [--seed N] [--perturb-seed N] [--perturb gam] [--count-scale C] [--diagnose] [--json PATH]
 
 For every recording (the simulator's benchmark scenarios, one row per node, and the BROAD trials in
 ``DIR/datasets/broad``; ``DIR`` defaults to ``../shared`` beside the repository and is skipped when
@@ -26,7 +26,12 @@ differ from the unperturbed one (and which bits), and the first sample at which 
 (``STATE_FIELDS``) differs by more than ``--tol``, earliest first.
 
 ``--mode paper`` runs the AHF with every extension switched off (:data:`PAPER_MODE`); ``--filter gda``
-runs Madgwick's filter. Exit code 1 when a recording misses the criterion, 0 otherwise.
+runs Madgwick's filter, ``--filter vqf`` VQF online (the ``vqf`` package, causal, defaults; it takes a
+fixed sample time, so its timestamp column is 0 by construction). ``--perturb`` names the sensors whose
+readings move (``g``, ``a``, ``m``; the others draw the same signs and leave them unused, so the
+columns of ``--perturb g``, ``a`` and ``m`` split the default one by sensor), ``--perturb-seed`` draws
+other perturbations of the same recordings (``--seed`` also seeds the scenarios). Exit code 1 when a
+recording misses the criterion, 0 otherwise.
 """
 
 from __future__ import annotations
@@ -127,8 +132,29 @@ def one_count(x: np.ndarray, lsb: float, rng: np.random.Generator) -> np.ndarray
 Factory = Callable[[float], Any]
 
 
+class VqfOnline:
+    """VQF online (causal, its defaults) behind ``update_batch``, as the accuracy benchmark runs it.
+
+    VQF takes a fixed sample time (``1 / rate``): ``dt`` is ignored."""
+
+    def __init__(self, rate: float) -> None:
+        from hmcs_daemon.simulator.accuracy import vqf_estimator
+
+        est = vqf_estimator()
+        if est.run is None:
+            raise ValueError(f"--filter vqf: {est.missing}")
+        self._run, self.rate = est.run, rate
+
+    def update_batch(self, gyr, acc, mag, dt=None) -> np.ndarray:
+        return np.asarray(self._run(gyr, acc, mag, self.rate), dtype=float)
+
+
 def factory(filter_name: str, params: dict[str, Any]) -> Factory:
-    """A function of the sample rate that creates the filter afresh."""
+    """A function of the sample rate that creates the filter afresh (``"vqf"``: :class:`VqfOnline`)."""
+    if filter_name == "vqf":
+        if params:
+            raise ValueError("--filter vqf takes no parameters")
+        return VqfOnline
     return lambda rate: create(filter_name, sample_rate=rate, **params)
 
 
@@ -209,15 +235,24 @@ class Result:
         return abs(self.d_time) < CRITERION_DEG and abs(self.d_count) < CRITERION_DEG
 
 
+#: the sensors ``check`` may perturb, in the order their signs are drawn
+SENSORS = "gam"
+
+
 def check(make: Factory, rec: Recording, seed: int = 0, diagnose: bool = False, tol: float = 1e-6,
-          count_scale: float = 1.0) -> Result:
+          count_scale: float = 1.0, sensors: str = SENSORS) -> Result:
     """Run ``rec`` unperturbed, with jittered timestamps and with one-count readings (``count_scale``
-    counts); the RMSE changes."""
+    counts) of the sensors named in ``sensors`` (``g`` gyroscope, ``a`` accelerometer, ``m``
+    magnetometer; every sensor's signs are drawn either way, so a subset moves its readings exactly
+    as the full perturbation does); the RMSE changes."""
+    bad = set(sensors) - set(SENSORS)
+    if bad:
+        raise ValueError(f"sensors must be letters of {SENSORS!r}, got {sensors!r}")
     n = len(rec.gyr)
     dt0 = grid_dt(n, rec.rate)
     rng = np.random.default_rng([seed, 17])
     dt1 = grid_dt(n, rec.rate, TIME_JITTER_S, rng)
-    g_lsb, a_lsb, m_lsb = (count_scale * x for x in rec.lsb)
+    g_lsb, a_lsb, m_lsb = (count_scale * x * (k in sensors) for x, k in zip(rec.lsb, SENSORS))
     gyr1, acc1, mag1 = one_count(rec.gyr, g_lsb, rng), one_count(rec.acc, a_lsb, rng), one_count(rec.mag, m_lsb, rng)
     q0, s0 = _run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, diagnose)
     qt, st = _run(make, rec, rec.gyr, rec.acc, rec.mag, dt1, diagnose)
@@ -271,6 +306,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="filter parameter, repeatable")
     ap.add_argument("--duration", type=float, default=None, help="scenario length, s (default: each scenario's own)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the scenarios and of the perturbations")
+    ap.add_argument("--perturb-seed", type=int, default=None,
+                    help="seed of the perturbations alone (default: --seed): other draws, same recordings")
+    ap.add_argument("--perturb", default=SENSORS, metavar="SENSORS",
+                    help="whose readings move by a count: letters of g (gyroscope), a (accelerometer), "
+                         "m (magnetometer); default gam")
     ap.add_argument("--count-scale", type=float, default=1.0,
                     help="perturb readings by this many counts (default 1; a continuous filter's change "
                          "shrinks in proportion, a hard switch's does not)")
@@ -287,8 +327,14 @@ def main(argv: list[str] | None = None) -> int:
         params[k.strip()] = _value(v)
     if args.mode == "paper" and args.filter != "ahf":
         ap.error("--mode paper is for --filter ahf")
-    make = factory(args.filter, params)
-    make(100.0)  # a bad parameter fails here, before any work
+    if not args.perturb or set(args.perturb) - set(SENSORS):
+        ap.error(f"--perturb takes letters of {SENSORS!r}, got {args.perturb!r}")
+    try:
+        make = factory(args.filter, params)
+        make(100.0)  # a bad parameter fails here, before any work
+    except ValueError as err:
+        ap.error(str(err))
+    pseed = args.seed if args.perturb_seed is None else args.perturb_seed
 
     recs: list[Recording] = []
     if not args.no_scenarios:
@@ -306,12 +352,14 @@ def main(argv: list[str] | None = None) -> int:
 
     label = args.filter + (" (paper mode)" if args.mode == "paper" else "") + (
         " " + " ".join(args.param) if args.param else "")
+    if args.perturb != SENSORS or args.perturb_seed is not None:
+        label += f" (readings perturbed: {args.perturb}, perturbation seed {pseed})"
     print(f"## Continuity of {label}: change of total RMSE, deg (criterion < {CRITERION_DEG})\n")
     print(f"| recording | samples | total RMSE | t +-1e-12 s | readings +-{args.count_scale:g} count | pass |")
     print("|---|---:|---:|---:|---:|---|")
     results = []
     for rec in recs:
-        r = check(make, rec, args.seed, args.diagnose, args.tol, args.count_scale)
+        r = check(make, rec, pseed, args.diagnose, args.tol, args.count_scale, args.perturb)
         results.append((rec, r))
         print(f"| {r.name} | {r.samples} | {r.rmse:.4f} | {r.d_time:+.4f} | {r.d_count:+.4f} | "
               f"{'yes' if r.passed else 'NO'} |", flush=True)
