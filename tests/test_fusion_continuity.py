@@ -129,6 +129,18 @@ def test_default_ahf_small_reading_changes_shrink_in_proportion(recordings):
         assert abs(d[1]) <= 0.2 * abs(d[0]) + 1e-5, (rec.name, d)
 
 
+def test_default_ahf_ignores_one_accelerometer_count(recordings):
+    """Every weight the accelerometer feeds (norm, agreement cone, recovery, rest) is smooth: one count
+    of it (1/8192 g) moves the error by under 0.001 deg on each of three draws (measured: at most
+    0.0005; flags mode, ``continuous=False``, 0.0011 on slow_rotation; the raw readings, ``acc_tau=0``,
+    0.0020 on the arm swing)."""
+    make = cc.factory("ahf", {})
+    for rec in recordings.values():
+        for seed in range(3):
+            d = cc.check(make, rec, seed=seed, sensors="a").d_count
+            assert abs(d) < 1e-3, (rec.name, seed, d)
+
+
 def test_default_ahf_timers_ignore_timestamp_noise():
     """No decision depends on 1e-12 s: with flags and timers, REST flipped at sample 150 and the
     accelerometer recovery at 2499 of this recording; with time constants nothing measurable moves."""
