@@ -102,6 +102,15 @@ def test_perturbing_some_sensors_moves_exactly_their_readings(recordings):
         cc.check(make, rec, sensors="gx")
 
 
+def test_reading_changes_at_several_scales_use_checks_signs(recordings):
+    """``reading_changes`` (the ``--also-scale`` columns) is ``check``'s one-count change at each scale."""
+    rec = recordings["sudden"]
+    make = cc.factory("ahf", {})
+    got = cc.reading_changes(make, rec, (1.0, 0.3), seed=2, sensors="gm")
+    assert got == [cc.check(make, rec, seed=2, count_scale=c, sensors="gm").d_count for c in (1.0, 0.3)]
+    assert got[0] != got[1]
+
+
 def test_vqf_is_checked_like_the_other_filters(recordings):
     """VQF online as the accuracy benchmark runs it: a fixed sample time, so timestamp noise cannot
     reach it (0 exactly); one count moves its error by a noise response, under the criterion here."""

@@ -3,7 +3,8 @@
 
     python3 tools/check_continuity.py [--shared DIR] [--scenario NAME ...] [--no-broad] [--no-scenarios]
         [--filter ahf|gda|hf|ekf|vqf] [--mode default|paper] [--param NAME=VALUE ...] [--duration S]
-        [--seed N] [--perturb-seed N] [--perturb gam] [--count-scale C] [--diagnose] [--json PATH]
+        [--seed N] [--perturb-seed N] [--perturb gam] [--count-scale C] [--also-scale C ...] [--diagnose]
+        [--json PATH]
 
 For every recording (the simulator's benchmark scenarios, one row per node, and the BROAD trials in
 ``DIR/datasets/broad``; ``DIR`` defaults to ``../shared`` beside the repository and is skipped when
@@ -30,7 +31,8 @@ runs Madgwick's filter, ``--filter vqf`` VQF online (the ``vqf`` package, causal
 fixed sample time, so its timestamp column is 0 by construction). ``--perturb`` names the sensors whose
 readings move (``g``, ``a``, ``m``; the others draw the same signs and leave them unused, so the
 columns of ``--perturb g``, ``a`` and ``m`` split the default one by sensor), ``--perturb-seed`` draws
-other perturbations of the same recordings (``--seed`` also seeds the scenarios). Exit code 1 when a
+other perturbations of the same recordings (``--seed`` also seeds the scenarios); ``--also-scale``
+adds columns at other perturbation sizes with the same signs (how the change scales). Exit code 1 when a
 recording misses the criterion, 0 otherwise.
 """
 
@@ -265,6 +267,25 @@ def check(make: Factory, rec: Recording, seed: int = 0, diagnose: bool = False, 
     return res
 
 
+def reading_changes(make: Factory, rec: Recording, scales, seed: int = 0, sensors: str = SENSORS) -> list[float]:
+    """The change of ``rec``'s total RMSE (deg) with the readings moved by each of ``scales`` counts, the
+    same signs as :func:`check` draws for ``seed`` (so the value at a scale is ``check``'s ``d_count``
+    there): a noise response shrinks with the scale (in proportion, or faster for a systematic one), a
+    decision that flips on the noise does not."""
+    n = len(rec.gyr)
+    dt0 = grid_dt(n, rec.rate)
+    base = total_rmse(_run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, False)[0], rec)
+    out = []
+    for scale in scales:
+        rng = np.random.default_rng([seed, 17])
+        grid_dt(n, rec.rate, TIME_JITTER_S, rng)  # the timestamp draws come first, as in check
+        g_lsb, a_lsb, m_lsb = (scale * x * (k in sensors) for x, k in zip(rec.lsb, SENSORS))
+        q = _run(make, rec, one_count(rec.gyr, g_lsb, rng), one_count(rec.acc, a_lsb, rng),
+                 one_count(rec.mag, m_lsb, rng), dt0, False)[0]
+        out.append(total_rmse(q, rec) - base)
+    return out
+
+
 def _describe(div: Divergence | None, rate: float) -> str:
     if div is None:
         return ""
@@ -314,6 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--count-scale", type=float, default=1.0,
                     help="perturb readings by this many counts (default 1; a continuous filter's change "
                          "shrinks in proportion, a hard switch's does not)")
+    ap.add_argument("--also-scale", type=float, action="append", default=[], metavar="C",
+                    help="also print the change with the readings moved by C counts (same signs), repeatable: "
+                         "how the change scales with the perturbation (not part of the pass/fail)")
     ap.add_argument("--diagnose", action="store_true", help="AHF: where the perturbed runs first differ")
     ap.add_argument("--tol", type=float, default=1e-6, help="state difference that counts as diverged (--diagnose)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
@@ -355,28 +379,32 @@ def main(argv: list[str] | None = None) -> int:
     if args.perturb != SENSORS or args.perturb_seed is not None:
         label += f" (readings perturbed: {args.perturb}, perturbation seed {pseed})"
     print(f"## Continuity of {label}: change of total RMSE, deg (criterion < {CRITERION_DEG})\n")
-    print(f"| recording | samples | total RMSE | t +-1e-12 s | readings +-{args.count_scale:g} count | pass |")
-    print("|---|---:|---:|---:|---:|---|")
+    extra = "".join(f" +-{c:g} count |" for c in args.also_scale)
+    print(f"| recording | samples | total RMSE | t +-1e-12 s | readings +-{args.count_scale:g} count |{extra} pass |")
+    print("|---|---:|---:|---:|---:|" + "---:|" * len(args.also_scale) + "---|")
     results = []
     for rec in recs:
         r = check(make, rec, pseed, args.diagnose, args.tol, args.count_scale, args.perturb)
-        results.append((rec, r))
-        print(f"| {r.name} | {r.samples} | {r.rmse:.4f} | {r.d_time:+.4f} | {r.d_count:+.4f} | "
-              f"{'yes' if r.passed else 'NO'} |", flush=True)
-    failed = [r for _, r in results if not r.passed]
+        more = reading_changes(make, rec, args.also_scale, pseed, args.perturb) if args.also_scale else []
+        results.append((rec, r, more))
+        print(f"| {r.name} | {r.samples} | {r.rmse:.4f} | {r.d_time:+.4f} | {r.d_count:+.4f} |"
+              + "".join(f" {d:+.4f} |" for d in more) + f" {'yes' if r.passed else 'NO'} |", flush=True)
+    failed = [r for _, r, _ in results if not r.passed]
     print(f"\n{len(results) - len(failed)} of {len(results)} recordings meet the criterion")
     if args.diagnose:
         print("\n## Where the perturbed runs first differ (sample index from 0)\n")
-        for rec, r in results:
+        for rec, r, _ in results:
             if r.time_div is None:
                 continue
             print(f"- {r.name}: time jitter: {_describe(r.time_div, rec.rate)}")
             print(f"  {' ' * len(r.name)}  one count:   {_describe(r.count_div, rec.rate)}")
     if args.json is not None:
         rows = []
-        for rec, r in results:
+        for rec, r, more in results:
             row = {"recording": r.name, "samples": r.samples, "rmse": r.rmse, "d_time": r.d_time,
                    "d_count": r.d_count, "passed": r.passed}
+            if more:
+                row["d_count_at"] = {f"{c:g}": d for c, d in zip(args.also_scale, more)}
             for key, div in (("time", r.time_div), ("count", r.count_div)):
                 if div is not None:
                     row[f"{key}_divergence"] = {"flags_index": div.flags_index, "flags_bits": div.flags_bits,
