@@ -81,6 +81,47 @@ def test_diagnosis_names_the_first_flag_and_field_that_differ():
     assert [(name, i) for name, i, _ in d.fields] == [("bias", 151), ("lambda", 320)]
 
 
+def test_perturbing_some_sensors_moves_exactly_their_readings(recordings):
+    """``sensors`` splits the one-count column by sensor: the same signs are drawn for all three, and
+    only the named sensors' readings move (none named: the run is the unperturbed one, bit for bit)."""
+    rec = recordings["static"]
+    make = cc.factory("ahf", {})
+    assert cc.check(make, rec, seed=3, sensors="").d_count == 0.0
+    n = len(rec.gyr)
+    rng = np.random.default_rng([3, 17])
+    cc.grid_dt(n, rec.rate, cc.TIME_JITTER_S, rng)  # the timestamp draws come first
+    g = cc.one_count(rec.gyr, rec.lsb[0], rng)
+    a = cc.one_count(rec.acc, 0.0, rng)
+    m = cc.one_count(rec.mag, 0.0, rng)
+    dt = cc.grid_dt(n, rec.rate)
+    base = cc.total_rmse(cc._run(make, rec, rec.gyr, rec.acc, rec.mag, dt, False)[0], rec)
+    want = cc.total_rmse(cc._run(make, rec, g, a, m, dt, False)[0], rec) - base
+    got = cc.check(make, rec, seed=3, sensors="g").d_count
+    assert got == want and got != 0.0
+    with pytest.raises(ValueError, match="sensors"):
+        cc.check(make, rec, sensors="gx")
+
+
+def test_reading_changes_at_several_scales_use_checks_signs(recordings):
+    """``reading_changes`` (the ``--also-scale`` columns) is ``check``'s one-count change at each scale."""
+    rec = recordings["sudden"]
+    make = cc.factory("ahf", {})
+    got = cc.reading_changes(make, rec, (1.0, 0.3), seed=2, sensors="gm")
+    assert got == [cc.check(make, rec, seed=2, count_scale=c, sensors="gm").d_count for c in (1.0, 0.3)]
+    assert got[0] != got[1]
+
+
+def test_vqf_is_checked_like_the_other_filters(recordings):
+    """VQF online as the accuracy benchmark runs it: a fixed sample time, so timestamp noise cannot
+    reach it (0 exactly); one count moves its error by a noise response, under the criterion here."""
+    pytest.importorskip("vqf")
+    rec = recordings["static"]
+    r = cc.check(cc.factory("vqf", {}), rec, seed=0)
+    assert r.d_time == 0.0 and 0.0 < abs(r.d_count) < cc.CRITERION_DEG, r
+    with pytest.raises(ValueError, match="no parameters"):
+        cc.factory("vqf", {"tauAcc": 3.0})
+
+
 # ---- the default AHF (continuous mode): no decision may hang on noise -------------------------------
 
 def test_default_ahf_meets_the_criterion(recordings):
@@ -95,6 +136,18 @@ def test_default_ahf_small_reading_changes_shrink_in_proportion(recordings):
     for rec in recordings.values():
         d = _reading_changes(make, rec, (0.1, 0.01))
         assert abs(d[1]) <= 0.2 * abs(d[0]) + 1e-5, (rec.name, d)
+
+
+def test_default_ahf_ignores_one_accelerometer_count(recordings):
+    """Every weight the accelerometer feeds (norm, agreement cone, recovery, rest) is smooth: one count
+    of it (1/8192 g) moves the error by under 0.001 deg on each of three draws (measured: at most
+    0.0005; flags mode, ``continuous=False``, 0.0011 on slow_rotation; the raw readings, ``acc_tau=0``,
+    0.0020 on the arm swing)."""
+    make = cc.factory("ahf", {})
+    for rec in recordings.values():
+        for seed in range(3):
+            d = cc.check(make, rec, seed=seed, sensors="a").d_count
+            assert abs(d) < 1e-3, (rec.name, seed, d)
 
 
 def test_default_ahf_timers_ignore_timestamp_noise():

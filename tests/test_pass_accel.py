@@ -69,9 +69,16 @@ class _Counting:
         return got
 
 
-def _run(frames, arrivals, chunks, compiled: bool):
+def _align(q):
+    """A fixed sensor-to-segment rotation (90 degrees about z), for the aligner's path."""
+    from hmcs_daemon.fusion import quaternion
+
+    return quaternion.multiply(q, np.array([math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)]))
+
+
+def _run(frames, arrivals, chunks, compiled: bool, aligner=None):
     dec = node_frame.NodeFrameDecoder()
-    pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0), segment="hand")
+    pipe = NodePipeline("n3", base.create("ahf", sample_rate=100.0), segment="hand", aligner=aligner)
     if not compiled:
         pipe.frames_compiled = None
     taken = []
@@ -95,13 +102,14 @@ def _run(frames, arrivals, chunks, compiled: bool):
     return pipe, blocks, sum(taken)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_compiled_pass_loop_equals_python_loop(seed):
+@pytest.mark.parametrize("seed, aligned", [(0, False), (1, False), (2, True)])
+def test_compiled_pass_loop_equals_python_loop(seed, aligned):
     frames, arrivals = _stream(1600, seed)
     rng = random.Random(100 + seed)
     chunks = [rng.choice([1, 1, 2, 3, 5, 12]) for _ in range(len(frames))]
-    a, blocks_a, _ = _run(frames, arrivals, chunks, compiled=False)
-    b, blocks_b, taken = _run(frames, arrivals, chunks, compiled=True)
+    aligner = _align if aligned else None
+    a, blocks_a, _ = _run(frames, arrivals, chunks, compiled=False, aligner=aligner)
+    b, blocks_b, taken = _run(frames, arrivals, chunks, compiled=True, aligner=aligner)
     assert taken > 1400  # the compiled loop took most frames
     assert a.counters == b.counters and list(a.counters) == list(b.counters)
     assert a.counters["reinits"] >= 2 and a.counters["stale"] >= 1 and a.counters["lost"] >= 10
@@ -126,7 +134,7 @@ def test_compiled_pass_loop_equals_python_loop(seed):
                 assert vx.shape == vy.shape and vx.dtype == vy.dtype and np.array_equal(vx, vy), name
             elif name != "frames":
                 assert vx == vy, name
-        assert (x.q_segment is x.q_sensor) and (y.q_segment is y.q_sensor)
+        assert (x.q_segment is x.q_sensor) == (y.q_segment is y.q_sensor) == (not aligned)
     ra, rb = rows_of(blocks_a), rows_of(blocks_b)
     assert len(ra) == len(rb) > 1000
     for x, y in zip(ra, rb):
@@ -165,3 +173,39 @@ def test_decoder_makes_the_frame_rows_it_is_given_the_class_of():
             assert type(x) is type(y) and (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), name
         assert len(fr) == fr.n == len(cols[2])
     assert a.stats.as_dict() == b.stats.as_dict()
+
+
+def test_frame_blocks_give_the_rerun_chunks_of_their_rows():
+    """Blocks of whole chunks' frames (what the compiled pass makes) give the Rerun writer the chunks of
+    their rows."""
+    from hmcs_daemon.sinks.rerun.entities import EntityWriter
+    from hmcs_daemon.sinks.rerun.layout import EntityLayout
+    from tests.test_rerun_blocks import _Capture
+
+    frames, arrivals = _stream(900, 4)
+    rng = random.Random(7)
+    chunks = [rng.choice([1, 2, 3, 5]) for _ in range(len(frames))]
+
+    def write(as_rows: bool) -> _Capture:
+        _, blocks, _ = _run(frames, arrivals, chunks, compiled=True)
+        whole = [b for b in blocks if b.index is None and b.frames is not None and b._samples is None]
+        assert len(whole) > 0.9 * len(blocks)
+        rec = _Capture()
+        w = EntityWriter(rec, EntityLayout(), nodes=["n3"], diagnostics_every=2, counter_period=0.5)
+        for i in range(0, len(blocks), 3):
+            part = blocks[i:i + 3]
+            w.add([r for b in part for r in b.rows()] if as_rows else part)
+            if i % 60 == 57:
+                w.write_poses()
+                w.write_series()
+        w.write_poses()
+        w.write_series()
+        assert w.held == 0 and w.errors == 0
+        return rec
+
+    rows, blocks = write(True), write(False)
+    assert rows.static == blocks.static
+    assert sorted(rows.chunks) == sorted(blocks.chunks)
+    for path, chunks_ in rows.chunks.items():  # by repr: NaN values (a reinit's rows) compare equal
+        assert repr(blocks.chunks[path]) == repr(chunks_), path
+    assert any(path.endswith("/mag") for path in rows.chunks)
