@@ -445,17 +445,18 @@ class EntityWriter:
             frames, index, t_arrival, q_sensor, q_segment, states, kinds = zip(*parts)
             if index.count(None) != len(index) or any(map(operator.is_, frames, itertools.repeat(None))):
                 frames = None
+        else:
+            t_arrival = [b.t_arrival for b in blocks]
+            q_sensor = [b.q_sensor for b in blocks]
+            q_segment = [b.q_segment for b in blocks]
+            states = [b.states for b in blocks]
+            kinds = [b.internals_kind for b in blocks]
         if frames is not None:
             n = sum(map(len, frames))
             t = np.fromiter(itertools.chain.from_iterable(f.t_dev for f in frames), dtype=float, count=n)
         else:
             t = _columns([b.t_dev for b in blocks])
             n = len(t)
-            t_arrival = [b.t_arrival for b in blocks]
-            q_sensor = [b.q_sensor for b in blocks]
-            q_segment = [b.q_segment for b in blocks]
-            states = [b.states for b in blocks]
-            kinds = [b.internals_kind for b in blocks]
         if not n or not np.isfinite(t).all():  # rows off the timeline: the rows' path counts them
             st.pending = [o for b in blocks for o in b.rows()]
             if st.pending:
