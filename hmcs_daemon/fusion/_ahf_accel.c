@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 17
+#define LAYOUT_VERSION 19
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -38,6 +38,9 @@ enum {
     P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, P_INCL_STAGE, P_BIAS_CLEAN,
     P_ACC_CONE_CONT,  /* the raw reading's agreement cone in continuous mode, rad (derived) */
     P_DIP_REST,       /* continuous mode: eq. 21's reference error counts the dip once a rest is seen */
+    /* 61-62 are reserved for another extension */
+    P_MAG_NEW_TIME = 63,  /* continuous mode: persistence time of a field off a rest-confirmed reference, s */
+    P_GYR_G_SENS = 64,    /* (derived) g-sensitivity over the drift a measured bias allows, 1/(m/s^2) */
     N_PARAMS
 };
 
@@ -48,7 +51,10 @@ enum {
     S_GPREV = 34, S_GPREV_INIT = 37,
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
-    S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP, N_STATE
+    S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP,
+    /* 60-61 and 63 are reserved for other extensions */
+    S_LIN2_LP = 62,  /* low-pass of the squared deviation of the accelerometer norm from g */
+    N_STATE = 64
 };
 
 enum {
@@ -378,6 +384,11 @@ static inline void stage_disturbance(const double *P, double *S, struct step_val
 static inline void stage_disturbance_continuous(const double *P, double *S, struct step_values *x)
 {
     double w_raw = x->w_raw, dt = x->dt, w_mag = x->w_mag;
+    if (P[P_MAG_NEW_TIME] > 0.0 && x->acc) {
+        /* the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it */
+        double e = x->an - x->g0;
+        S[S_LIN2_LP] += dmin(1.0, dt / P[P_RECOVERY]) * (e * e - S[S_LIN2_LP]);
+    }
     if (x->mag_use && x->reject) {
         double w_dip = 1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]);
         w_mag = (1.0 - smooth(x->norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL])) * w_dip;
@@ -393,7 +404,14 @@ static inline void stage_disturbance_continuous(const double *P, double *S, stru
     }
     if (w_raw < 0.5 && x->acc) x->flags |= ACC_REJECTED;
     if (x->mag_use) {
-        double kd = dmin(1.0, dt / P[P_RECOVERY]);
+        /* persistence over recovery_time until a rest has confirmed the reference, then over
+           mag_new_time shortened as the gyroscope's expected drift grows with linear acceleration */
+        double tn = P[P_RECOVERY], kd;
+        if (P[P_MAG_NEW_TIME] > 0.0) {
+            double gs2 = P[P_GYR_G_SENS] * P[P_GYR_G_SENS] * S[S_LIN2_LP];
+            tn = tn + S[S_REST_SEEN] * (P[P_MAG_NEW_TIME] - tn) / (1.0 + gs2);
+        }
+        kd = dmin(1.0, dt / tn);
         if (w_mag < 0.5) x->flags |= MAG_REJECTED;
         S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST]);
         if (x->dip_ok && !x->fixed_ref) {

@@ -56,7 +56,10 @@ P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
 P_INCL_STAGE, P_BIAS_CLEAN = 57, 58
 P_ACC_CONE_CONT = 59  # the raw reading's agreement cone in continuous mode, rad (derived: see acc_agree_angle)
 P_DIP_REST = 60  # continuous mode: eq. 21's reference error counts the dip only once a rest has been seen
-N_PARAMS = 61
+# (61-62 are reserved for another extension)
+P_MAG_NEW_TIME = 63  # continuous mode: persistence time of a field off a rest-confirmed reference, s
+P_GYR_G_SENS = 64  # (derived) gyroscope g-sensitivity over the drift a measured bias allows, 1/(m/s^2)
+N_PARAMS = 65
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -85,7 +88,9 @@ S_START_W = 56  # start-up: the weight (s) of the samples the dip reference was 
 S_START_E = 57  # start-up: the largest disagreement of the estimate with the mean vertical (0..1)
 S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pass's two stages, rad^2
 S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
-N_STATE = 60
+# (60-61 are reserved for another extension)
+S_LIN2_LP = 62  # low-pass of the squared deviation of the accelerometer norm from g, (m/s^2)^2
+N_STATE = 64  # (63 is reserved for another extension)
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -98,7 +103,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
-    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1),
+    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("reserved_60", 2), ("acc_lin_sq_lp", 1), ("reserved_63", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -513,6 +518,11 @@ def _stage_disturbance_continuous(P, S, x):
 
     Updates ``w_mag``."""
     w_raw, mag_use, norm_dev, dip_dev, dt = x.w_raw, x.mag_use, x.norm_dev, x.dip_dev, x.dt
+    if P[P_MAG_NEW_TIME] > 0.0 and x.acc is not None:
+        # the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it:
+        # its squared deviation from g, low-passed over recovery_time
+        e = x.an - x.g0
+        S[S_LIN2_LP] += min(1.0, dt / P[P_RECOVERY]) * (e * e - S[S_LIN2_LP])
     # the dip is only as good as the accelerometer: it counts by the raw reading's weight
     w_mag = x.w_mag
     if mag_use and x.reject:
@@ -539,7 +549,13 @@ def _stage_disturbance_continuous(P, S, x):
         if w_mag < 0.5:
             x.flags |= MAG_REJECTED
         # how persistently the field is off its reference (a time constant, not a timer)
-        kd = min(1.0, dt / P[P_RECOVERY])
+        # (mag_new_time: over recovery_time until a rest has confirmed the reference, then over
+        # mag_new_time shortened as the gyroscope's expected drift grows with linear acceleration)
+        tn = P[P_RECOVERY]
+        if P[P_MAG_NEW_TIME] > 0.0:
+            gs2 = P[P_GYR_G_SENS] * P[P_GYR_G_SENS] * S[S_LIN2_LP]
+            tn = tn + S[S_REST_SEEN] * (P[P_MAG_NEW_TIME] - tn) / (1.0 + gs2)
+        kd = min(1.0, dt / tn)
         S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST])
         if x.dip_ok and not x.fixed_ref:
             # learn the reference from undisturbed samples, and accept a field that has stayed
@@ -1632,6 +1648,15 @@ class AdaptiveHybridFilter(OrientationFilter):
         deviation counts in eq. 21's error only as far as a rest has been seen (the reference of a
         start in motion, and the vertical of a moving reading, are not good enough to test the dip
         with); False counts it from the start.
+    :param mag_new_time: continuous mode: once a rest has confirmed the field reference, the time
+        constant, s, of how persistently the field is off it before it is taken as the new reference
+        (VQF's magNewTime; before a rest ``recovery_time``, VQF's magNewFirstTime), shortened by
+        ``1 / (1 + (s a / r0)^2)`` as the gyroscope's expected drift grows: ``s`` is
+        ``gyr_g_sensitivity``, ``a`` the RMS deviation of the accelerometer norm from g over
+        ``recovery_time``, ``r0`` 1 deg over ``mag_tau_max`` (the drift a measured bias allows); 0
+        uses ``recovery_time`` throughout.
+    :param gyr_g_sensitivity: the gyroscope's linear-acceleration sensitivity, deg/s per g (MPU6050
+        product specification: 0.1), for ``mag_new_time``.
     :param gyr_average: integrate the mean of this and the previous gyroscope sample (trapezoidal
         rule, for point-sampled rates); False integrates each sample over the step that ends at it.
     :param gn_damping: Levenberg-Marquardt damping of ``J^T J``, relative to its mean diagonal.
@@ -1702,7 +1727,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
-        max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        mag_new_time=20.0, gyr_g_sensitivity=0.1, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -1770,6 +1795,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_INCONS] = math.radians(rng("mag_inconsistency", cfg["mag_inconsistency"], 0.0, 180.0))
         P[P_MAG_TIMING] = nn("mag_timing", cfg["mag_timing"])
         P[P_MAG_TAU_MAX] = nn("mag_tau_max", cfg["mag_tau_max"])
+        P[P_MAG_NEW_TIME] = nn("mag_new_time", cfg["mag_new_time"])
+        # the g-sensitivity (deg/s per g) over the drift a rest-measured bias allows, 1 deg in mag_tau_max
+        # (the cap's own principle): 1 / (m/s^2); 0 without a cap or a sensitivity
+        gsens = math.radians(nn("gyr_g_sensitivity", cfg["gyr_g_sensitivity"])) / common.STANDARD_GRAVITY
+        P[P_GYR_G_SENS] = gsens * P[P_MAG_TAU_MAX] / math.radians(1.0) if P[P_MAG_TAU_MAX] > 0.0 else 0.0
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
