@@ -38,9 +38,8 @@ enum {
     P_MAG_INCONS, P_MAG_TIMING, P_MAG_TAU_MAX, P_MAG_NORM_SCALE, P_START_MEAN, P_INCL_STAGE, P_BIAS_CLEAN,
     P_ACC_CONE_CONT,  /* the raw reading's agreement cone in continuous mode, rad (derived) */
     P_DIP_REST,       /* continuous mode: eq. 21's reference error counts the dip once a rest is seen */
-    /* 61-62 are reserved for another extension */
-    P_MAG_NEW_TIME = 63,  /* continuous mode: persistence time of a field off a rest-confirmed reference, s */
-    P_GYR_G_SENS = 64,    /* (derived) g-sensitivity over the drift a measured bias allows, 1/(m/s^2) */
+    P_MAG_NEW_TIME = 61,  /* continuous mode: persistence time of a field off a rest-confirmed reference, s */
+    P_GYR_G_SENS = 62,    /* (derived) g-sensitivity over the drift a measured bias allows, 1/(m/s^2) */
     N_PARAMS
 };
 
@@ -52,9 +51,8 @@ enum {
     S_ERR_LP_A = 38, S_LAMBDA_A, S_BOOST, S_MAG_DIST, S_ACC_W, S_MAG_W, S_REST_W, S_MAG_E = 45,
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
     S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP,
-    /* 60-61 and 63 are reserved for other extensions */
-    S_LIN2_LP = 62,  /* low-pass of the squared deviation of the accelerometer norm from g */
-    N_STATE = 64
+    S_LIN2_LP = 60,  /* low-pass of the squared deviation of the accelerometer norm from g */
+    N_STATE
 };
 
 enum {

@@ -56,10 +56,9 @@ P_MAG_NORM_SCALE, P_START_MEAN = 55, 56
 P_INCL_STAGE, P_BIAS_CLEAN = 57, 58
 P_ACC_CONE_CONT = 59  # the raw reading's agreement cone in continuous mode, rad (derived: see acc_agree_angle)
 P_DIP_REST = 60  # continuous mode: eq. 21's reference error counts the dip only once a rest has been seen
-# (61-62 are reserved for another extension)
-P_MAG_NEW_TIME = 63  # continuous mode: persistence time of a field off a rest-confirmed reference, s
-P_GYR_G_SENS = 64  # (derived) gyroscope g-sensitivity over the drift a measured bias allows, 1/(m/s^2)
-N_PARAMS = 65
+P_MAG_NEW_TIME = 61  # continuous mode: persistence time of a field off a rest-confirmed reference, s
+P_GYR_G_SENS = 62  # (derived) gyroscope g-sensitivity over the drift a measured bias allows, 1/(m/s^2)
+N_PARAMS = 63
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -88,9 +87,8 @@ S_START_W = 56  # start-up: the weight (s) of the samples the dip reference was 
 S_START_E = 57  # start-up: the largest disagreement of the estimate with the mean vertical (0..1)
 S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pass's two stages, rad^2
 S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
-# (60-61 are reserved for another extension)
-S_LIN2_LP = 62  # low-pass of the squared deviation of the accelerometer norm from g, (m/s^2)^2
-N_STATE = 64  # (63 is reserved for another extension)
+S_LIN2_LP = 60  # low-pass of the squared deviation of the accelerometer norm from g, (m/s^2)^2
+N_STATE = 61
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -103,7 +101,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
-    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("reserved_60", 2), ("acc_lin_sq_lp", 1), ("reserved_63", 1),
+    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
