@@ -14,9 +14,10 @@ supervisor takes the columnar path (frames decoded into columns, one filter call
 no per-sample objects: ``Supervisor.rows_wanted`` is False).
 
 ``--sleep-ms 5`` sleeps that long between passes (outside the clocked CPU: ``time.process_time`` does
-not count sleep), as the live I/O thread waits for the next bytes: the caches are then cold at every
-pass, which is what a live run pays (at 5 ms about 3 times the tight loop's cost per sample). The
-figure that matters for ``bench_load`` is this one, not the tight loop's.
+not count sleep), as the live I/O thread waits for the next bytes. A pass after a sleep costs several
+times what it costs in the tight loop (5-6 times at 5 ms here; it grows with the sleep's length;
+caches and a core woken from idle, not told apart), which is what a live run pays: the figure that
+matters for ``bench_load`` is this one, not the tight loop's.
 """
 
 from __future__ import annotations
