@@ -58,6 +58,7 @@ import logging
 import math
 import queue
 import random
+import sys
 import threading
 import time
 from collections import deque
@@ -90,12 +91,18 @@ WATCH_EVERY_S = 0.1
 #: every object of the start-up, held the I/O thread for up to tens of milliseconds (the p99 latency of
 #: 100 nodes was 200-370 ms from that alone). The start-up's objects are frozen (``gc.freeze``) as well.
 GC_THRESHOLD0 = 10_000
+#: seconds a thread may hold the interpreter before another one waiting for it gets it, while a
+#: supervisor runs (Python's default is 5 ms). The outputs' threads (the Rerun writer packing its rows)
+#: otherwise keep the shared I/O thread waiting up to 5 ms at a time: at 100 nodes saving an ``.rrd``
+#: the p99 of arrival -> handed to sinks was 11 ms with 5 ms and 5 ms with 1 ms, at the same CPU.
+SWITCH_INTERVAL_S = 0.001
 _gc_lock = threading.Lock()
-_gc_state: dict = {"users": 0, "saved": None}
+_gc_state: dict = {"users": 0, "saved": None, "switch": None}
 
 
 def _gc_running(on: bool) -> None:
-    """Tune the garbage collector for a running supervisor (``on``), or undo that when the last one stops."""
+    """Tune the interpreter for a running supervisor (``on``): the garbage collector's threshold and the
+    threads' switch interval; undo that when the last one stops."""
     with _gc_lock:
         if on:
             _gc_state["users"] += 1
@@ -104,12 +111,15 @@ def _gc_running(on: bool) -> None:
                 _gc_state["saved"] = saved
                 gc.freeze()  # the start-up's objects: never scanned again while running
                 gc.set_threshold(max(saved[0], GC_THRESHOLD0), *saved[1:])
+                _gc_state["switch"] = sys.getswitchinterval()
+                sys.setswitchinterval(min(_gc_state["switch"], SWITCH_INTERVAL_S))
         else:
             _gc_state["users"] -= 1
             if _gc_state["users"] == 0 and _gc_state["saved"] is not None:
                 gc.set_threshold(*_gc_state["saved"])
                 gc.unfreeze()
-                _gc_state["saved"] = None
+                sys.setswitchinterval(_gc_state["switch"])
+                _gc_state["saved"] = _gc_state["switch"] = None
 
 
 class _Link:
@@ -407,7 +417,8 @@ class Supervisor:
     :param shared_io: read the links that have a file descriptor in one shared I/O thread (see above).
     :param output_queue_size: calls each output's queue holds before the outputs policy applies.
     :param tune_gc: while running, freeze the start-up's objects out of the cyclic garbage collector
-        and run it less often (:data:`GC_THRESHOLD0`); undone when the last such supervisor stops.
+        and run it less often (:data:`GC_THRESHOLD0`), and let threads take the interpreter from one
+        another sooner (:data:`SWITCH_INTERVAL_S`); undone when the last such supervisor stops.
     :param fuse_in_io: the shared I/O thread fuses its pass's samples itself instead of handing them
         to the worker thread (each worker's pipelines still run one pass at a time, under the worker's
         lock); ``None``: when there is one worker. The reader then waits for fusion, which with one

@@ -230,23 +230,29 @@ def test_one_pass_over_every_link_is_one_worker_item_and_one_output_call(fuse_in
 
 def test_a_running_supervisor_runs_the_garbage_collector_less_often_and_restores_it():
     import gc
+    import sys
 
     from hmcs_daemon import supervisor as sv
 
     before = gc.get_threshold()
+    switch = sys.getswitchinterval()
+    assert switch > sv.SWITCH_INTERVAL_S  # Python's default 5 ms: the test must see a change
     t = PipeTransport()
     spec = LinkSpec(name="a", url="/dev/a", format="hmcs", nodes={None: "a"})
     sups = [Supervisor([spec], {"a": NodePipeline("a", RecordingFilter())}, [], transport_factory=lambda url: t,
                        watchdog_s=0) for _ in range(2)]
     sups[0].start()
     assert gc.get_threshold()[0] == max(before[0], sv.GC_THRESHOLD0) and gc.get_freeze_count() > 0
+    assert sys.getswitchinterval() == sv.SWITCH_INTERVAL_S
     sups[1].start()
     sups[0].stop()  # another one still runs: still tuned
     assert gc.get_threshold()[0] == max(before[0], sv.GC_THRESHOLD0)
+    assert sys.getswitchinterval() == sv.SWITCH_INTERVAL_S
     sups[1].stop()
     assert gc.get_threshold() == before and gc.get_freeze_count() == 0
+    assert sys.getswitchinterval() == switch
     untuned = Supervisor([spec], {"a": NodePipeline("a", RecordingFilter())}, [], transport_factory=lambda url: t,
                          watchdog_s=0, tune_gc=False)
     untuned.start()
-    assert gc.get_threshold() == before
+    assert gc.get_threshold() == before and sys.getswitchinterval() == switch
     untuned.stop()
