@@ -896,16 +896,7 @@ class Supervisor:
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            # the link's health (_link_counters written out: this runs for every node of every pass)
-            nh = w.nh
-            lh = nh.link
-            link = {"drops": nh.drops, "reconnects": lh.reconnects, "watchdog_trips": lh.watchdog_trips}
-            dec = lh.decoder
-            if dec is not None:
-                ds = dec.stats
-                link["crc_errors"] = ds.crc_errors
-                link["resyncs"] = ds.resyncs
-            block = w.pipe.process_block(batch, link, w.failed)
+            block = w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
             if block is not None:
                 blocks.append(block)
             done.append((w, batch, block))
