@@ -142,8 +142,14 @@ def serve_child(conn, specs: list, seed: int) -> None:
 # ------------------------------------------------------------------------------ measuring
 def proc_cpu() -> float:
     """User + system seconds of this process (all threads), from /proc/self/stat."""
+    return sum(proc_cpu_split())
+
+
+def proc_cpu_split() -> tuple[float, float]:
+    """(user, system) seconds of this process (all threads), from /proc/self/stat."""
     fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick
 
 
 def thread_cpu() -> dict[int, float]:
@@ -291,7 +297,8 @@ def main(argv=None) -> int:
     out0 = {k: nh.outputs for k, nh in sup.node_health.items()}
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
-    cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
+    (us0, sy0), th0, w0 = proc_cpu_split(), thread_cpu(), time.monotonic()
+    cpu0 = us0 + sy0
     lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = []
     next_rss = args.rss_every
@@ -325,7 +332,8 @@ def main(argv=None) -> int:
             sample(el)
             next_rss += args.rss_every
     wall = time.monotonic() - w0
-    cpu1, th1 = proc_cpu(), thread_cpu()
+    (us1, sy1), th1 = proc_cpu_split(), thread_cpu()
+    cpu1 = us1 + sy1
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
     names = {t.native_id: t.name for t in threading.enumerate()}
@@ -364,7 +372,8 @@ def main(argv=None) -> int:
     if rr_stats:
         print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")
     ratio = f", ratio {cpu / target:.2f} against {target * 100:g} %" if target else ""
-    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}")
+    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio} (user {(us1 - us0) / wall * 100:.1f}, "
+          f"system {(sy1 - sy0) / wall * 100:.1f})")
     per: dict[str, float] = {}
     for tid, t1 in th1.items():
         name = names.get(tid, "native (rerun, etc.)")
@@ -389,6 +398,7 @@ def main(argv=None) -> int:
     result = {
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
+        "cpu_user_share": round((us1 - us0) / wall, 4), "cpu_system_share": round((sy1 - sy0) / wall, 4),
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
         "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
