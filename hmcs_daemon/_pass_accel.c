@@ -17,7 +17,10 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <errno.h>
 #include <math.h>
+#include <time.h>
+#include <unistd.h>
 
 #define SEQ_MODULUS 65536
 #define MAX_KEYS 32
@@ -270,20 +273,15 @@ static const char *BL_NAMES[N_BLOCK] = {"node", "segment", "_samples", "t_mapped
                                         "q_segment", "states", "internals_kind", "internals", "counter_keys",
                                         "counters", "reinit", "aligned", "bias_valid", "link", "_rows", "frames",
                                         "index", "n"};
-static PyObject *s_name, *s_segment, *s_empty, *s_q_index, *s_one;
+static PyObject *s_name, *s_segment, *s_empty, *s_q_index, *s_one, *s_zero;
 
 /* chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls) -> the chunk's block,
    or (next, idx, t_mapped, counters, dts) when the loop did not take every frame (the Python loop goes on).
    When it took them all: states = empty((n, width)); arrays_fn(gyr, acc, mag, has_mag, dts, None, states);
    the block (block_cls, NodeBlock, its attributes set as NodeBlock.__init__ sets them) with q = states[:, :4]
    as q_sensor and q_segment (the caller passes no aligner), every row's arrival the chunk's. */
-static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+static PyObject *chunk_impl(PyObject *const *args)
 {
-    if (nargs != 10) {
-        PyErr_SetString(PyExc_TypeError,
-                        "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls)");
-        return NULL;
-    }
     PyObject *pipe = args[0], *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
     PyObject *block_cls = args[9], *empty = args[8];
     if (!PyType_Check(block_cls)) { PyErr_SetString(PyExc_TypeError, "chunk: block_cls must be a class"); return NULL; }
@@ -345,10 +343,432 @@ done:
     return res;
 }
 
+static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 10) {
+        PyErr_SetString(PyExc_TypeError,
+                        "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls)");
+        return NULL;
+    }
+    return chunk_impl(args);
+}
+
+/*
+ * The shared I/O thread's pass over its ready links (hmcs_daemon/supervisor.py, Supervisor._io_loop, holds
+ * the reference: _Link.pump -> SerialTransport.read -> _Link.chunk -> _Link.route_frames, then
+ * Supervisor._fuse_item at the end of the pass):
+ *
+ *   read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, clock_cls, empty, block_cls)
+ *
+ * events: epoll's [(fd, mask)] of the pass; conns: fd -> _Link. A link whose ``fast`` is a tuple
+ * (fd, read_size) (a device read with one read(2), no recorder: see _Link.fast_read) is read here, its
+ * chunk stamped with CLOCK_MONOTONIC (time.monotonic) rounded to whole nanoseconds as _Link.chunk does,
+ * decoded with its decoder's feed_rows, and, in the common case of route_frames (one node known to the
+ * link, still live, room in its queue bound), fused at once: the link's counters as
+ * Supervisor._link_counters builds them, then the compiled chunk (NodePipeline.process_block's case with
+ * no calibration, bias tracking or aligner), NodePipeline._process_frames where that stopped short, or
+ * NodePipeline.process_block itself when the pipeline is not that case. Its block goes to ``blocks`` and
+ * (nh, frames, block) to ``done`` (settle() finishes them once the outputs have the blocks). Anything
+ * else goes the Python way: a link without ``fast``, or whose read(2) gave an end or an error, is appended
+ * to ``slow`` (the caller pumps it: the read says again what happened); a chunk not of the common case
+ * goes to link.route_frames (into the pass buffer, fused at the end of the pass). The caller holds the
+ * worker's lock (one fusion worker, fused in the I/O thread).
+ */
+#define N_RP 47
+static PyObject *S_RP[N_RP];
+static const char *RP_NAMES[N_RP] = {
+    "fast", "lh", "bytes_in", "t_last", "feed_rows", "last_valid", "backoff", "_n", "node", "accept_any",
+    "route", "_work", "nh", "queued", "processed", "queue_size", "drops", "reconnects", "watchdog_trips",
+    "decoder", "stats", "crc_errors", "resyncs", "pipe", "failed", "_kind", "filter", "update_rows_arrays",
+    "corrector", "bias_tracker", "aligner", "startup_aligner", "frames_compiled", "clock", "route_frames",
+    "process_block", "_process_frames", "outputs", "last_block", "latencies", "extend", "n", "t_arrival",
+    "frames", "t_host", "worker", "t_dev"};
+enum {
+    R_FAST, R_LH, R_BYTES_IN, R_T_LAST, R_FEED_ROWS, R_LAST_VALID, R_BACKOFF, R_N_, R_NODE, R_ACCEPT_ANY,
+    R_ROUTE, R_WORK, R_NH, R_QUEUED, R_PROCESSED, R_QUEUE_SIZE, R_DROPS, R_RECONNECTS, R_WATCHDOG_TRIPS,
+    R_DECODER, R_STATS, R_CRC_ERRORS, R_RESYNCS, R_PIPE, R_FAILED, R_KIND, R_FILTER, R_UPDATE_ROWS_ARRAYS,
+    R_CORRECTOR, R_BIAS_TRACKER, R_ALIGNER, R_STARTUP_ALIGNER, R_FRAMES_COMPILED, R_CLOCK, R_ROUTE_FRAMES,
+    R_PROCESS_BLOCK, R_PROCESS_FRAMES, R_OUTPUTS, R_LAST_BLOCK, R_LATENCIES, R_EXTEND, R_NN, R_T_ARRIVAL,
+    R_FRAMES, R_T_HOST, R_WORKER, R_T_DEV};
+
+typedef struct {
+    PyObject *mod, *sup, *live, *blocks, *done, *slow, *clock, *frame_rows, *clock_cls, *empty, *block_cls;
+    PyObject *work;  /* sup._work: node name -> _NodeWork */
+    long long queue_size;
+} Pass;
+
+static char read_buf[65536];  /* used under the interpreter lock only */
+
+/* obj.name as a C integer; 1 (not an int: the caller goes the Python way), 0, or -1 with an exception */
+static int get_ll(PyObject *obj, PyObject *name, long long *out)
+{
+    PyObject *v = PyObject_GetAttr(obj, name);
+    if (v == NULL) return -1;
+    int ok = PyLong_CheckExact(v);
+    if (ok) *out = PyLong_AsLongLong(v);
+    Py_DECREF(v);
+    if (!ok) return 1;
+    return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
+}
+
+static int set_ll(PyObject *obj, PyObject *name, long long value)
+{
+    PyObject *v = PyLong_FromLongLong(value);
+    if (v == NULL) return -1;
+    int r = PyObject_SetAttr(obj, name, v);
+    Py_DECREF(v);
+    return r;
+}
+
+/* obj.name is None: 1, not None: 0, -1 with an exception */
+static int attr_is_none(PyObject *obj, PyObject *name)
+{
+    PyObject *v = PyObject_GetAttr(obj, name);
+    if (v == NULL) return -1;
+    int r = v == Py_None;
+    Py_DECREF(v);
+    return r;
+}
+
+/* Supervisor._link_counters(nh), the same entries in the same order */
+static PyObject *link_counters(PyObject *nh, PyObject *lh)
+{
+    PyObject *d = PyDict_New(), *v = NULL;
+    if (d == NULL) return NULL;
+    if ((v = PyObject_GetAttr(nh, S_RP[R_DROPS])) == NULL || PyDict_SetItem(d, S_RP[R_DROPS], v) < 0) goto error;
+    Py_DECREF(v);
+    if ((v = PyObject_GetAttr(lh, S_RP[R_RECONNECTS])) == NULL || PyDict_SetItem(d, S_RP[R_RECONNECTS], v) < 0)
+        goto error;
+    Py_DECREF(v);
+    if ((v = PyObject_GetAttr(lh, S_RP[R_WATCHDOG_TRIPS])) == NULL
+        || PyDict_SetItem(d, S_RP[R_WATCHDOG_TRIPS], v) < 0)
+        goto error;
+    Py_DECREF(v);
+    PyObject *dec = PyObject_GetAttr(lh, S_RP[R_DECODER]);
+    if (dec == NULL) { v = NULL; goto error; }
+    if (dec != Py_None) {
+        PyObject *ds = PyObject_GetAttr(dec, S_RP[R_STATS]);
+        Py_DECREF(dec);
+        if (ds == NULL) { v = NULL; goto error; }
+        if ((v = PyObject_GetAttr(ds, S_RP[R_CRC_ERRORS])) == NULL || PyDict_SetItem(d, S_RP[R_CRC_ERRORS], v) < 0) {
+            Py_DECREF(ds);
+            goto error;
+        }
+        Py_DECREF(v);
+        v = PyObject_GetAttr(ds, S_RP[R_RESYNCS]);
+        Py_DECREF(ds);
+        if (v == NULL || PyDict_SetItem(d, S_RP[R_RESYNCS], v) < 0) goto error;
+        Py_DECREF(v);
+    } else {
+        Py_DECREF(dec);
+    }
+    return d;
+error:
+    Py_XDECREF(v);
+    Py_DECREF(d);
+    return NULL;
+}
+
+/* NodePipeline.process_block(frames, lc, failed): the compiled chunk when the pipeline is its case */
+static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, PyObject *failed)
+{
+    PyObject *kind = NULL, *filt = NULL, *arrays_fn = NULL, *clock = NULL, *t_dev = NULL, *fc = NULL;
+    PyObject *cdict = NULL, *keys = NULL, *res = NULL;
+    int fast = 1, r;
+    if ((kind = PyObject_GetAttr(pipe, S_RP[R_KIND])) == NULL) goto done;
+    if (!PyTuple_CheckExact(kind) || PyTuple_GET_SIZE(kind) != 2) fast = 0;  /* not yet known, or False */
+    if (fast) {
+        if ((filt = PyObject_GetAttr(pipe, S_RP[R_FILTER])) == NULL) goto done;
+        if ((arrays_fn = PyObject_GetAttr(filt, S_RP[R_UPDATE_ROWS_ARRAYS])) == NULL) {
+            if (!PyErr_ExceptionMatches(PyExc_AttributeError)) goto done;
+            PyErr_Clear();  /* a filter without it: process_block goes row by row */
+            fast = 0;
+        }
+    }
+    static const int must_be_none[4] = {R_CORRECTOR, R_BIAS_TRACKER, R_ALIGNER, R_STARTUP_ALIGNER};
+    for (int k = 0; fast && k < 4; k++) {
+        if ((r = attr_is_none(pipe, S_RP[must_be_none[k]])) < 0) goto done;
+        fast = r;
+    }
+    if (fast) {
+        if ((fc = PyObject_GetAttr(pipe, S_RP[R_FRAMES_COMPILED])) == NULL) goto done;
+        if ((clock = PyObject_GetAttr(pipe, S_RP[R_CLOCK])) == NULL) goto done;
+        if ((t_dev = PyObject_GetAttr(frames, S_RP[R_T_DEV])) == NULL) goto done;
+        fast = fc == p->mod && (PyObject *)Py_TYPE(clock) == p->clock_cls && PyList_CheckExact(t_dev);
+    }
+    if (!fast) {
+        PyObject *a[4] = {pipe, frames, lc, failed};
+        res = PyObject_VectorcallMethod(S_RP[R_PROCESS_BLOCK], a, 4, NULL);
+        goto done;
+    }
+    if ((cdict = PyObject_GetAttr(pipe, s_counters)) == NULL || (keys = PySequence_Tuple(cdict)) == NULL) goto done;
+    {
+        PyObject *args[10] = {pipe, clock, frames, arrays_fn, PyTuple_GET_ITEM(kind, 1), PyTuple_GET_ITEM(kind, 0),
+                              keys, lc, p->empty, p->block_cls};
+        PyObject *got = chunk_impl(args);
+        if (got == NULL || (PyObject *)Py_TYPE(got) == p->block_cls) {
+            res = got;
+            goto done;
+        }
+        PyObject *a[6] = {pipe, frames, arrays_fn, lc, failed, got};
+        res = PyObject_VectorcallMethod(S_RP[R_PROCESS_FRAMES], a, 6, NULL);
+        Py_DECREF(got);
+    }
+done:
+    Py_XDECREF(kind); Py_XDECREF(filt); Py_XDECREF(arrays_fn); Py_XDECREF(clock); Py_XDECREF(t_dev);
+    Py_XDECREF(fc); Py_XDECREF(cdict); Py_XDECREF(keys);
+    return res;
+}
+
+/* route_frames' common case (see the top): 1 taken, 0 not (the caller calls route_frames), -1 error */
+static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *frames)
+{
+    PyObject *name = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *failed = NULL, *block = NULL;
+    int ret = -1;
+    long long node = 0, queued = 0, processed = 0, n = 0;
+    int r;
+    if ((name = PyObject_GetAttr(link, S_RP[R_ACCEPT_ANY])) == NULL) return -1;
+    if (name == Py_None) {
+        Py_DECREF(name);
+        name = NULL;
+        if ((r = get_ll(frames, S_RP[R_NODE], &node)) != 0) return r < 0 ? -1 : 0;
+        if (node < 0) return 0;  /* frames of several nodes */
+        PyObject *route = PyObject_GetAttr(link, S_RP[R_ROUTE]), *key = PyLong_FromLongLong(node);
+        if (route == NULL || key == NULL || !PyDict_CheckExact(route)) {
+            Py_XDECREF(route); Py_XDECREF(key);
+            return PyErr_Occurred() ? -1 : 0;
+        }
+        name = PyDict_GetItemWithError(route, key);  /* borrowed */
+        Py_XINCREF(name);
+        Py_DECREF(route);
+        Py_DECREF(key);
+        if (name == NULL) return PyErr_Occurred() ? -1 : 0;  /* a node id nobody has */
+    }
+    PyObject *w = PyDict_GetItemWithError(p->work, name);  /* borrowed */
+    if (w == NULL) { ret = PyErr_Occurred() ? -1 : 0; goto done; }
+    long long worker = 0;
+    if ((r = get_ll(w, S_RP[R_WORKER], &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
+    if (worker != 0 || (r = PySet_Contains(p->live, name)) != 1) { ret = r < 0 ? -1 : 0; goto done; }
+    if ((nh = PyObject_GetAttr(w, S_RP[R_NH])) == NULL) goto done;
+    if ((r = get_ll(nh, S_RP[R_QUEUED], &queued)) != 0 || (r = get_ll(nh, S_RP[R_PROCESSED], &processed)) != 0
+        || (r = get_ll(frames, S_RP[R_NN], &n)) != 0) {
+        ret = r < 0 ? -1 : 0;
+        goto done;
+    }
+    if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
+    if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
+    if ((lc = link_counters(nh, lh)) == NULL || (pipe = PyObject_GetAttr(w, S_RP[R_PIPE])) == NULL
+        || (failed = PyObject_GetAttr(w, S_RP[R_FAILED])) == NULL)
+        goto done;
+    if ((block = fuse(p, pipe, frames, lc, failed)) == NULL) goto done;
+    if (block != Py_None && PyList_Append(p->blocks, block) < 0) goto done;
+    PyObject *item = PyTuple_Pack(3, nh, frames, block);
+    if (item == NULL || append_new(p->done, item) < 0) goto done;
+    ret = 1;
+done:
+    Py_XDECREF(name); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe); Py_XDECREF(failed); Py_XDECREF(block);
+    return ret;
+}
+
+/* One ready link (see the top): 0 or -1 with an exception */
+static int read_link(Pass *p, PyObject *link)
+{
+    PyObject *fast = PyObject_GetAttr(link, S_RP[R_FAST]);
+    if (fast == NULL) return -1;
+    if (!PyTuple_CheckExact(fast) || PyTuple_GET_SIZE(fast) != 2) {
+        Py_DECREF(fast);
+        return PyList_Append(p->slow, link);
+    }
+    long fd = PyLong_AsLong(PyTuple_GET_ITEM(fast, 0));
+    Py_ssize_t size = PyLong_AsSsize_t(PyTuple_GET_ITEM(fast, 1));
+    Py_DECREF(fast);
+    if ((fd == -1 || size == -1) && PyErr_Occurred()) return -1;
+    if (size > (Py_ssize_t)sizeof read_buf) size = sizeof read_buf;
+    ssize_t got;
+    do {
+        got = read((int)fd, read_buf, (size_t)size);
+    } while (got < 0 && errno == EINTR);
+    if (got < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) return 0;  /* readiness without data */
+    if (got <= 0) return PyList_Append(p->slow, link);  /* the end, or an error: the Python read reports it */
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);  /* time.monotonic() */
+    double t = (double)((long long)ts.tv_sec * 1000000000LL + ts.tv_nsec) / 1e9;
+    t = nearbyint(t * 1e9) / 1e9;  /* whole nanoseconds, as _Link.chunk rounds (half to even) */
+
+    int ret = -1;
+    PyObject *lh = NULL, *tf = NULL, *data = NULL, *feed = NULL, *frames = NULL, *now = NULL, *backoff = NULL;
+    long long bytes_in;
+    int r;
+    if ((lh = PyObject_GetAttr(link, S_RP[R_LH])) == NULL) goto done;
+    if ((r = get_ll(lh, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
+        if (r > 0) PyErr_SetString(PyExc_TypeError, "read_pass: LinkHealth.bytes_in is not an int");
+        goto done;
+    }
+    if (set_ll(lh, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
+    if ((tf = PyFloat_FromDouble(t)) == NULL || PyObject_SetAttr(link, S_RP[R_T_LAST], tf) < 0) goto done;
+    if ((data = PyBytes_FromStringAndSize(read_buf, got)) == NULL) goto done;
+    if ((feed = PyObject_GetAttr(link, S_RP[R_FEED_ROWS])) == NULL) goto done;
+    {
+        PyObject *a[3] = {data, tf, p->frame_rows};
+        if ((frames = PyObject_Vectorcall(feed, a, 3, NULL)) == NULL) goto done;
+    }
+    if (frames == Py_None) { ret = 0; goto done; }
+    /* route_frames: the watchdog sees valid data, the backoff starts again */
+    if ((now = PyObject_CallNoArgs(p->clock)) == NULL || PyObject_SetAttr(link, S_RP[R_LAST_VALID], now) < 0)
+        goto done;
+    if ((backoff = PyObject_GetAttr(link, S_RP[R_BACKOFF])) == NULL
+        || PyObject_SetAttr(backoff, S_RP[R_N_], s_zero) < 0)
+        goto done;
+    if ((r = take_chunk(p, link, lh, frames)) < 0) goto done;
+    if (r == 0) {
+        PyObject *res = PyObject_CallMethodOneArg(link, S_RP[R_ROUTE_FRAMES], frames);
+        if (res == NULL) goto done;
+        Py_DECREF(res);
+    }
+    ret = 0;
+done:
+    Py_XDECREF(lh); Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(feed); Py_XDECREF(frames); Py_XDECREF(now);
+    Py_XDECREF(backoff);
+    return ret;
+}
+
+static PyObject *read_pass(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 12) {
+        PyErr_SetString(PyExc_TypeError, "read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, "
+                                         "clock_cls, empty, block_cls)");
+        return NULL;
+    }
+    Pass p = {self, args[0], args[3], args[4], args[5], args[6], args[7], args[8], args[9], args[10], args[11],
+              NULL, 0};
+    PyObject *events = args[1], *conns = args[2];
+    if (!PyList_CheckExact(events) || !PyDict_CheckExact(conns) || !PyList_CheckExact(p.blocks)
+        || !PyList_CheckExact(p.done) || !PyList_CheckExact(p.slow) || !PyAnySet_Check(p.live)
+        || !PyType_Check(p.block_cls)) {
+        PyErr_SetString(PyExc_TypeError, "read_pass: events, blocks, done, slow must be lists, conns a dict, "
+                                         "live a set");
+        return NULL;
+    }
+    if (get_ll(p.sup, S_RP[R_QUEUE_SIZE], &p.queue_size) != 0) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "read_pass: sup.queue_size is not an int");
+        return NULL;
+    }
+    if ((p.work = PyObject_GetAttr(p.sup, S_RP[R_WORK])) == NULL) return NULL;
+    if (!PyDict_CheckExact(p.work)) {
+        Py_DECREF(p.work);
+        PyErr_SetString(PyExc_TypeError, "read_pass: sup._work is not a dict");
+        return NULL;
+    }
+    Py_ssize_t m = PyList_GET_SIZE(events);
+    for (Py_ssize_t i = 0; i < m; i++) {
+        PyObject *ev = PyList_GET_ITEM(events, i);
+        if (!PyTuple_CheckExact(ev) || PyTuple_GET_SIZE(ev) < 1) continue;
+        PyObject *link = PyDict_GetItemWithError(conns, PyTuple_GET_ITEM(ev, 0));  /* borrowed */
+        if (link == NULL) {
+            if (PyErr_Occurred()) goto error;
+            continue;  /* handed back in this pass already */
+        }
+        Py_INCREF(link);
+        int r = read_link(&p, link);
+        Py_DECREF(link);
+        if (r < 0) goto error;
+    }
+    Py_DECREF(p.work);
+    Py_RETURN_NONE;
+error:
+    Py_DECREF(p.work);
+    return NULL;
+}
+
+/* settle(done, now): for each (nh, frames, block) of a pass, what Supervisor._fuse_item does once the
+   outputs have the blocks: nh.outputs += block.n, nh.last_block = block, the latencies (now - arrival,
+   one per row; now None: none), and nh.processed += frames.n. */
+static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2 || !PyList_CheckExact(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "settle(done: list, now: float | None)");
+        return NULL;
+    }
+    PyObject *done = args[0], *now_obj = args[1];
+    double now = 0.0;
+    int measure = now_obj != Py_None;
+    if (measure) {
+        now = PyFloat_AsDouble(now_obj);
+        if (now == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    Py_ssize_t m = PyList_GET_SIZE(done);
+    for (Py_ssize_t i = 0; i < m; i++) {
+        PyObject *item = PyList_GET_ITEM(done, i);
+        if (!PyTuple_CheckExact(item) || PyTuple_GET_SIZE(item) != 3) {
+            PyErr_SetString(PyExc_TypeError, "settle: done holds (nh, frames, block) tuples");
+            return NULL;
+        }
+        PyObject *nh = PyTuple_GET_ITEM(item, 0), *frames = PyTuple_GET_ITEM(item, 1), *block = PyTuple_GET_ITEM(item, 2);
+        long long v, rows, n;
+        if (block != Py_None) {
+            if (get_ll(block, S_RP[R_NN], &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
+            if (set_ll(nh, s_outputs, v + rows) < 0 || PyObject_SetAttr(nh, S_RP[R_LAST_BLOCK], block) < 0) return NULL;
+            if (measure) {
+                PyObject *fr = PyObject_GetAttr(block, S_RP[R_FRAMES]), *lat = NULL;
+                if (fr == NULL) return NULL;
+                if (fr != Py_None) {  /* one chunk: one arrival time */
+                    double t = 0.0;
+                    PyObject *th = PyObject_GetAttr(fr, S_RP[R_T_HOST]);
+                    if (th != NULL) t = PyFloat_AsDouble(th);
+                    Py_XDECREF(th);
+                    if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); return NULL; }
+                    PyObject *x = PyFloat_FromDouble(now - t);
+                    lat = x == NULL ? NULL : PyList_New((Py_ssize_t)rows);
+                    if (lat != NULL)
+                        for (Py_ssize_t k = 0; k < rows; k++) {
+                            Py_INCREF(x);
+                            PyList_SET_ITEM(lat, k, x);
+                        }
+                    Py_XDECREF(x);
+                } else {
+                    PyObject *arr = PyObject_GetAttr(block, S_RP[R_T_ARRIVAL]);
+                    PyObject *seq = arr == NULL ? NULL : PySequence_Fast(arr, "settle: block.t_arrival");
+                    Py_XDECREF(arr);
+                    if (seq != NULL) {
+                        Py_ssize_t k, len = PySequence_Fast_GET_SIZE(seq);
+                        lat = PyList_New(len);
+                        for (k = 0; lat != NULL && k < len; k++) {
+                            double t = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, k));
+                            PyObject *x = (t == -1.0 && PyErr_Occurred()) ? NULL : PyFloat_FromDouble(now - t);
+                            if (x == NULL) { Py_CLEAR(lat); break; }
+                            PyList_SET_ITEM(lat, k, x);
+                        }
+                        Py_DECREF(seq);
+                    }
+                }
+                Py_DECREF(fr);
+                if (lat == NULL) return NULL;
+                PyObject *lats = PyObject_GetAttr(nh, S_RP[R_LATENCIES]);
+                PyObject *res = lats == NULL ? NULL : PyObject_CallMethodOneArg(lats, S_RP[R_EXTEND], lat);
+                Py_XDECREF(lats);
+                Py_DECREF(lat);
+                if (res == NULL) return NULL;
+                Py_DECREF(res);
+            }
+        }
+        if (get_ll(frames, S_RP[R_NN], &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
+        if (set_ll(nh, S_RP[R_PROCESSED], v + n) < 0) return NULL;
+    }
+    Py_RETURN_NONE;
+bad:
+    if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "settle: a count is not an int");
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"chunk", (PyCFunction)(void (*)(void))chunk, METH_FASTCALL,
      "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls) -> the chunk's block, "
      "or (next, idx, t_mapped, counters, dts) for the Python loop to go on (see the source)"},
+    {"read_pass", (PyCFunction)(void (*)(void))read_pass, METH_FASTCALL,
+     "read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, clock_cls, empty, block_cls): "
+     "read, decode and fuse the ready links of one pass of the shared I/O thread (see the source)"},
+    {"settle", (PyCFunction)(void (*)(void))settle, METH_FASTCALL,
+     "settle(done, now): the node counters and latencies of a pass's blocks once the outputs have them"},
     {"frames", frames, METH_VARARGS,
      "frames(pipe, clock, t_dev, seq, t_host, start, idx, t_mapped, counters, dts) -> index of the first frame "
      "not taken (see the module's source)"},
@@ -384,8 +804,10 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     INTERN(s_segment, "segment");
     for (int k = 0; k < 7; k++) INTERN(S_FR[k], FR_NAMES[k]);
     for (int k = 0; k < N_BLOCK; k++) INTERN(S_BL[k], BL_NAMES[k]);
+    for (int k = 0; k < N_RP; k++) INTERN(S_RP[k], RP_NAMES[k]);
 #undef INTERN
-    if ((s_empty = PyTuple_New(0)) == NULL || (s_one = PyLong_FromLong(1)) == NULL) return NULL;
+    if ((s_empty = PyTuple_New(0)) == NULL || (s_one = PyLong_FromLong(1)) == NULL
+        || (s_zero = PyLong_FromLong(0)) == NULL) return NULL;
     PyObject *all = PySlice_New(NULL, NULL, NULL), *four = PyLong_FromLong(4);
     PyObject *first4 = four ? PySlice_New(NULL, four, NULL) : NULL;
     Py_XDECREF(four);

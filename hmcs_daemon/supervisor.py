@@ -74,6 +74,14 @@ from hmcs_daemon.config import DaemonConfig
 from hmcs_daemon.pipeline import NodePipeline
 from hmcs_daemon.sinks.base import DEFAULT_OUTPUT_QUEUE, OutputRunner, OutputStatus, Sink, SinkOutput
 
+try:  # the shared I/O thread's pass over its ready links, compiled (setup.py builds it; optional)
+    from hmcs_daemon import _pass_accel as _pass_compiled
+
+    if not hasattr(_pass_compiled, "read_pass"):  # an older build: the Python pass
+        _pass_compiled = None
+except ImportError:
+    _pass_compiled = None
+
 log = logging.getLogger(__name__)
 
 _STOP = object()  # end-of-stream marker in a node queue
@@ -128,7 +136,7 @@ class _Link:
     signal (:class:`drivers.errors.EndOfData`)."""
 
     __slots__ = ("sup", "spec", "lh", "transport", "decoder", "route", "accept_any", "backoff", "fd",
-                 "last_valid", "done", "ended", "t_last", "pending", "feed_rows")
+                 "last_valid", "done", "ended", "t_last", "pending", "feed_rows", "fast")
 
     def __init__(self, sup: "Supervisor", spec: "LinkSpec", lh: "LinkHealth", transport: Transport, decoder,
                  route: dict, backoff: "Backoff") -> None:
@@ -145,6 +153,18 @@ class _Link:
         #: the decoder's columnar feed (the compiled node-frame decoder's ``feed_rows``), or ``None``: also
         #: when an output reads rows (the decoder's own samples are then cheaper than rows made from columns)
         self.feed_rows = None if sup.rows_wanted else getattr(decoder, "feed_rows", None)
+        #: while the shared I/O thread reads the link: ``(fd, read_size)`` when its compiled pass reads,
+        #: decodes and fuses it (:meth:`fast_read`), else ``None`` (:meth:`pump`)
+        self.fast: tuple[int, int] | None = None
+
+    def fast_read(self) -> tuple[int, int] | None:
+        """``(fd, read_size)`` when the compiled pass may take this link's reads (the transport is read
+        by one ``os.read``, ``Transport.raw_read``; the frames decode into columns; no recorder, which
+        gets every chunk from :meth:`chunk`), else ``None``."""
+        raw = getattr(self.transport, "raw_read", None)
+        if self.feed_rows is None or self.sup._recorder_out is not None or raw is None:
+            return None
+        return raw()
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -514,6 +534,11 @@ class Supervisor:
         #: takes the pass's blocks (overrides :meth:`Sink.handle_blocks`) or there is none: the links then
         #: decode into columns and no per-sample object is made (see :mod:`hmcs_daemon.sinks.block`)
         self.rows_wanted = any(type(sink).handle_blocks is Sink.handle_blocks for sink in self.sinks)
+        #: the compiled read pass (``hmcs_daemon._pass_accel.read_pass``: read, decode and fuse the ready
+        #: links of a pass, :meth:`_io_loop`), used with one fusion worker fused in the I/O thread when no
+        #: output reads rows; ``None``: the Python pass (:meth:`_Link.pump`, :meth:`_fuse_item`), the
+        #: reference (set before :meth:`start`; the tests compare the two)
+        self.read_pass_compiled = _pass_compiled
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -719,6 +744,24 @@ class Supervisor:
         next_watch = 0.0  # ... and of the next look at every link's watchdog
         pending: dict[int, list] = {}  # worker -> (work, samples) pairs of this pass: one item per worker
         ended: list[tuple[_Link, bool]] = []  # links that broke or ended in this pass
+        # the compiled pass (one worker, fused here, blocks for every output): it reads, decodes and fuses
+        # the links whose transport it can read itself and hands the rest back in `slow`
+        fast = self.read_pass_compiled
+        if not (fast is not None and ep is not None and self.fuse_in_io and len(self._worker_queues) == 1
+                and not self.rows_wanted):
+            fast = None
+        if fast is not None:
+            import numpy as np
+
+            from hmcs_daemon.clock import ClockMapper
+            from hmcs_daemon.sinks.block import NodeBlock
+
+            read_pass, settle = fast.read_pass, fast.settle
+            lock0, live0 = self._worker_locks[0], self._worker_live[0]
+            blocks: list = []  # the pass's blocks, for every output
+            done: list = []  # (node health, frames, block or None) of the pass, settled after the outputs
+            slow: list[_Link] = []  # ready links the compiled pass left to pump()
+            extra = (self._clock, FrameRows, ClockMapper, np.empty, NodeBlock)
 
         def release(link: _Link, result: bool) -> None:
             try:
@@ -727,6 +770,7 @@ class Supervisor:
                 pass
             conns.pop(link.fd, None)
             link.pending = None
+            link.fast = None
             link.ended = result
             link.done.set()
 
@@ -754,6 +798,7 @@ class Supervisor:
                                 sel.register(link.fd, selectors.EVENT_READ, link)
                             conns[link.fd] = link
                             link.pending = pending
+                            link.fast = link.fast_read() if fast is not None else None
                         except (KeyError, ValueError, OSError) as err:  # closed meanwhile: reopened
                             link.lh.last_error = str(err)
                             link.done.set()
@@ -763,11 +808,27 @@ class Supervisor:
                 wait = next_pass - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)  # at most read_pass_s: cheaper than an Event's wait, and stop is seen next
-                if ep is not None:
+                if fast is not None:
+                    events = ep.poll(self.read_timeout_s, len(conns))
+                    next_pass = time.monotonic() + self.read_pass_s
+                    with lock0:
+                        try:
+                            read_pass(self, events, conns, live0, blocks, done, slow, *extra)
+                            if blocks:  # every output gets the pass's blocks in one call, as _fuse_item
+                                for output in self.outputs:
+                                    output.handle_blocks(blocks)
+                            settle(done, self._clock() if self.measure_latency and blocks else None)
+                        finally:
+                            blocks.clear()
+                            done.clear()
+                    ready = slow[:]
+                    slow.clear()
+                elif ep is not None:
                     ready = [conns.get(fd) for fd, _ in ep.poll(self.read_timeout_s, len(conns))]
+                    next_pass = time.monotonic() + self.read_pass_s
                 else:
                     ready = [key.data for key, _ in sel.select(self.read_timeout_s)]
-                next_pass = time.monotonic() + self.read_pass_s
+                    next_pass = time.monotonic() + self.read_pass_s
                 for link in ready:
                     if link is None:  # handed back in this pass already
                         continue

@@ -257,6 +257,17 @@ class SerialTransport(Transport):
         when closed or when the URL has none (``loop://``, ``rfc2217://``)."""
         return self._fd
 
+    def raw_read(self) -> tuple[int, int] | None:
+        """``(fd, read_size)`` when a ready port is read by one ``os.read(fd, read_size)`` of its
+        non-blocking descriptor, stamped with ``time.monotonic()`` after it (what :meth:`read` does with
+        ``timeout`` 0 on a device path), so that the shared I/O thread's compiled pass may read it
+        itself; ``None`` when :meth:`read` must be called (a URL, or closed). An end or an error of that
+        read is left to :meth:`read`, which reports it."""
+        fd = self._fd
+        if fd is None or self._ser is None or not self.is_device or os.name != "posix":
+            return None
+        return fd, self.read_size
+
     def read(self, timeout: float = 0.1) -> tuple[bytes, float]:
         ser = self._ser
         if ser is None:

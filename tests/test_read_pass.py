@@ -1,0 +1,191 @@
+"""The shared I/O thread's compiled pass (``hmcs_daemon._pass_accel.read_pass``: read, decode and fuse
+the ready links) against the Python pass it stands for (``_Link.pump``, ``Supervisor._fuse_item``):
+every frame arrives, the blocks are the Python pipeline's value for value, and what it does not take
+(an end of data, frames of a node id nobody has, a link carrying several nodes) goes the Python way."""
+
+from __future__ import annotations
+
+import os
+import random
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from drivers.formats import node_frame
+from drivers.formats.node_frame import encode_imu_frame
+from hmcs_daemon import supervisor as supervisor_mod
+from hmcs_daemon.fusion import base
+from hmcs_daemon.pipeline import NodePipeline
+from hmcs_daemon.sinks.base import Sink
+from hmcs_daemon.supervisor import LinkSpec, Supervisor, _Link
+from tests.test_supervisor_shared_io import PipeTransport
+from tests.waiting import wait_for
+
+pytestmark = pytest.mark.skipif(supervisor_mod._pass_compiled is None or not node_frame.compiled(),
+                                reason="the compiled read pass or node-frame decoder is not built")
+
+
+class RawPipeTransport(PipeTransport):
+    """A pipe the compiled pass reads itself (``raw_read``), as it reads a serial device."""
+
+    def open(self) -> None:
+        super().open()
+        os.set_blocking(self._r, False)
+
+    def raw_read(self):
+        return None if self._r is None else (self._r, 65536)
+
+
+class BlockSink(Sink):
+    """Keeps every block it is handed (takes blocks: the links decode into columns)."""
+
+    def __init__(self) -> None:
+        self.blocks: list = []
+        self.calls = 0
+
+    def handle(self, out) -> None:  # pragma: no cover - blocks only
+        raise AssertionError("rows were asked for")
+
+    def handle_blocks(self, blocks) -> None:
+        self.calls += 1
+        self.blocks.extend(blocks)
+
+
+def _frame(node_id: int, k: int, rng: random.Random) -> bytes:
+    return encode_imu_frame(node_id, k & 0xFFFF, (1_000_000 + k * 10_000) & 0xFFFFFFFF,
+                            (rng.randint(-900, 900), rng.randint(-900, 900), 16000 + rng.randint(-900, 900)),
+                            rng.randint(-2000, 2000), tuple(rng.randint(-300, 300) for _ in range(3)),
+                            tuple(rng.randint(-300, 300) for _ in range(3)), 1, 0)
+
+
+FRAME = len(_frame(1, 0, random.Random(0)))  # bytes of one frame
+
+
+def _supervisor(transports: dict, nodes: dict, compiled: bool, **kw):
+    """``nodes``: url -> {node id: name}; AHF pipelines (the compiled chunk's case)."""
+    specs, pipes = [], {}
+    for url, route in nodes.items():
+        specs.append(LinkSpec(name="+".join(route.values()), url=url, format="hmcs", nodes=route))
+        for name in route.values():
+            pipes[name] = NodePipeline(name, base.create("ahf", sample_rate=100.0))
+    sink = BlockSink()
+    sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url: transports[url], watchdog_s=0,
+                     rng=random.Random(0), backoff_initial_s=0.01, backoff_max_s=0.05, **kw)
+    if not compiled:
+        sup.read_pass_compiled = None
+    return sup, sink
+
+
+class _CountingPumps:
+    """Counts _Link.pump calls per link name while installed."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.calls: dict[str, int] = {}
+        pump = _Link.pump
+
+        def counting(link, timeout):
+            self.calls[link.spec.name] = self.calls.get(link.spec.name, 0) + 1
+            return pump(link, timeout)
+
+        monkeypatch.setattr(_Link, "pump", counting)
+
+
+def _write_in_bursts(transports: dict, streams: dict, rng: random.Random) -> None:
+    """Each url's bytes in chunks of 1-4 frames, cut at random byte offsets now and then (a frame split
+    across two reads), the links interleaved."""
+    pos = {url: 0 for url in streams}
+    while any(pos[u] < len(streams[u]) for u in streams):
+        for url, data in streams.items():
+            if pos[url] >= len(data) or rng.random() < 0.3:
+                continue
+            step = FRAME * rng.randint(1, 4) + (rng.randint(-20, 20) if rng.random() < 0.2 else 0)
+            transports[url].write(data[pos[url]:pos[url] + step])
+            pos[url] += step
+        time.sleep(0.002)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_compiled_pass_fuses_what_the_python_pipeline_fuses(monkeypatch, compiled):
+    """Three links read and fused by the compiled pass (no pump call for them; the Python pass when
+    off): every frame once, in order, and each block is what the Python pipeline (frames_compiled off)
+    makes of the same frames, to the bit."""
+    rng = random.Random(5)
+    urls = [f"/dev/raw{i}" for i in range(3)]
+    transports = {u: RawPipeTransport() for u in urls}
+    sup, sink = _supervisor(transports, {u: {i + 1: f"n{i}"} for i, u in enumerate(urls)}, compiled)
+    pumps = _CountingPumps(monkeypatch)
+    n = 400
+    streams = {u: b"".join(_frame(i + 1, k, rng) for k in range(n)) for i, u in enumerate(urls)}
+    sup.start()
+    try:
+        for t in transports.values():
+            assert t.opened.wait(5)
+        _write_in_bursts(transports, streams, rng)
+        assert wait_for(lambda: sum(b.n for b in sink.blocks) == 3 * n)
+    finally:
+        sup.stop()
+    if compiled:
+        assert pumps.calls == {}, "the compiled pass did not take the links"
+    else:
+        assert set(pumps.calls) == {"n0", "n1", "n2"}
+    for i in range(3):
+        name = f"n{i}"
+        blocks = [b for b in sink.blocks if b.node == name]
+        nh = sup.node_health[name]
+        assert nh.outputs == nh.processed == nh.queued == n and nh.drops == 0
+        assert sup.link_health[name].bytes_in == len(streams[urls[i]])
+        assert len(nh.latencies) == n and min(nh.latencies) >= 0.0
+        seqs = [s for b in blocks for s in b.frames.seq]
+        assert seqs == list(range(n))
+        ref = NodePipeline(name, base.create("ahf", sample_rate=100.0))
+        ref.frames_compiled = None  # the Python loop and filter call: the reference
+        for b in blocks:
+            r = ref.process_block(b.frames, dict(b.link))
+            np.testing.assert_array_equal(r.states, b.states)
+            np.testing.assert_array_equal(r.q_sensor, b.q_sensor)
+            assert r.t_mapped == b.t_mapped
+            assert r.counters == b.counters
+            assert r.t_arrival == b.t_arrival
+        assert ref.counters == sup.pipelines[name].counters
+        assert dict(blocks[-1].link) == {"drops": 0, "reconnects": 0, "watchdog_trips": 0, "crc_errors": 0,
+                                         "resyncs": 0}
+
+
+def test_the_compiled_pass_leaves_foreign_ids_shared_links_and_ends_to_python(monkeypatch):
+    """A link carrying two nodes (their frames mixed in a chunk) and frames of an unknown node id go
+    through route_frames into the pass buffer; a hung-up link is pumped, counted as lost and reopened.
+    Nothing is lost or fused twice."""
+    rng = random.Random(9)
+    transports = {"/dev/shared": RawPipeTransport(), "/dev/single": RawPipeTransport()}
+    sup, sink = _supervisor(transports, {"/dev/shared": {1: "a", 2: "b"}, "/dev/single": {3: "c"}}, True)
+    pumps = _CountingPumps(monkeypatch)
+    sup.start()
+    try:
+        for t in transports.values():
+            assert t.opened.wait(5)
+        n = 120
+        shared = b"".join(_frame(1, k, rng) + _frame(2, k, rng) for k in range(n))
+        single = b"".join(_frame(3, k, rng) for k in range(n))
+        foreign = b"".join(_frame(9, k, rng) for k in range(5))  # node id 9: nobody's
+        _write_in_bursts(transports, {"/dev/shared": shared, "/dev/single": single[:FRAME * 60] + foreign
+                                      + single[FRAME * 60:]}, rng)
+        assert wait_for(lambda: sum(b.n for b in sink.blocks) == 3 * n)
+        assert sup.link_health["c"].foreign == 5
+        for name in "abc":
+            assert [o.sample.seq for b in sink.blocks if b.node == name for o in b.rows()] == list(range(n)), name
+        assert pumps.calls == {}  # every read was the compiled pass's
+        transports["/dev/single"].hang_up()
+        assert wait_for(lambda: sup.link_health["c"].reconnects >= 1)
+        assert pumps.calls.get("c", 0) >= 1  # the end went to pump(), which reported the lost link
+        assert sup.link_health["c"].link_losses >= 1
+        assert transports["/dev/single"].opened.wait(5)
+        transports["/dev/single"].write(b"".join(_frame(3, k, rng) for k in range(n, n + 10)))
+        assert wait_for(lambda: sum(b.n for b in sink.blocks if b.node == "c") == n + 10)
+    finally:
+        sup.stop()
+    assert [o.sample.seq for b in sink.blocks if b.node == "c" for o in b.rows()] == list(range(n + 10))
+    for name in "abc":
+        nh = sup.node_health[name]
+        assert nh.drops == 0 and nh.outputs == nh.processed == nh.queued
