@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import math
 import multiprocessing as mp
 import os
 import random
@@ -70,8 +71,10 @@ def node_specs(n: int) -> list[tuple[str, int, str, str]]:
 # ------------------------------------------------------------------------------ the nodes (children)
 def serve_child(conn, specs: list, seed: int) -> None:
     """Serve ``specs`` on ptys, each node on its own clock and delivering in bursts; report URLs, then
-    stats when asked ("mark", "end"), stop on "stop"."""
+    stats when asked ("mark", "end"), every frame's write time on "writes", stop on "stop"."""
     import tty
+    from array import array
+    from collections import deque
 
     from hmcs_daemon.simulator.recording import encode_frame
     from hmcs_daemon.simulator.scenarios import simulate
@@ -90,6 +93,9 @@ def serve_child(conn, specs: list, seed: int) -> None:
             "name": name, "id": node_id, "trace": trace, "master": master, "slave": slave,
             "url": os.ttyname(slave), "period": 0.01 * (1.0 + rng.uniform(-CLOCK_ERROR, CLOCK_ERROR)),
             "phase": rng.uniform(0.0, 0.01), "k": 0, "pending": bytearray(), "frames": 0, "dropped": 0,
+            # frame k's write time (time.monotonic when the write that ended it returned; NaN: never
+            # written), and the byte offsets where the frames still pending end
+            "written": array("d"), "ends": deque(), "sent": 0, "made": 0,
         })
     conn.send({n["name"]: n["url"] for n in nodes})
     t0 = time.monotonic() + 0.5
@@ -103,6 +109,9 @@ def serve_child(conn, specs: list, seed: int) -> None:
             if msg == "stop":
                 stop.set()
                 return
+            if msg == "writes":
+                conn.send({n["name"]: n["written"].tobytes() for n in nodes})
+                continue
             conn.send({n["name"]: {"frames": n["frames"], "dropped_frames": n["dropped"]} for n in nodes})
 
     threading.Thread(target=control, daemon=True).start()
@@ -119,19 +128,32 @@ def serve_child(conn, specs: list, seed: int) -> None:
         # every frame the node has produced by now (its own, slightly wrong, clock)
         while t0 + n["phase"] + n["k"] * n["period"] <= now:
             k = n["k"]
-            n["pending"] += encode_frame(tr, k % len(tr), seq=k & 0xFFFF, t_dev_us=(int(tr.t_dev_us[0]) + k * 10_000)
-                                         & 0xFFFFFFFF, node_id=n["id"])
+            data = encode_frame(tr, k % len(tr), seq=k & 0xFFFF, t_dev_us=(int(tr.t_dev_us[0]) + k * 10_000)
+                                & 0xFFFFFFFF, node_id=n["id"])
+            n["pending"] += data
+            n["made"] += len(data)
+            n["ends"].append(n["made"])
             n["k"] = k + 1
             n["frames"] += 1
         if n["pending"]:
             try:
                 sent = os.write(n["master"], n["pending"])
                 del n["pending"][:sent]
+                n["sent"] += sent
             except BlockingIOError:
                 pass
+            t_w = time.monotonic()
+            ends = n["ends"]
+            while ends and ends[0] <= n["sent"]:
+                ends.popleft()
+                n["written"].append(t_w)
             if len(n["pending"]) > 64_000:  # a real node's buffer would overflow: count what it loses
                 n["dropped"] += len(n["pending"]) // 40
+                n["sent"] += len(n["pending"])
                 n["pending"].clear()
+                while ends and ends[0] <= n["sent"]:
+                    ends.popleft()
+                    n["written"].append(math.nan)
         gap = rng.uniform(0.1, 0.3) if rng.random() < 0.02 else rng.uniform(0.005, 0.045)
         heapq.heappush(heap, (now + gap, i))
     for n in nodes:
@@ -211,6 +233,65 @@ def percentiles(values) -> tuple[float, float]:
     return float(np.median(v)), float(np.percentile(v, 99))
 
 
+class WriteLatencyProbe:
+    """Notes, for every chunk the compiled read pass fused, its node, first sequence number, frames and
+    when they were handed to the sinks (wrapping ``settle``, the pass's last step); with the nodes'
+    write times of every frame that gives the latency from the bytes' arrival in the kernel, which the
+    daemon's own figure (from the read that completed a frame) does not see: the wait for the next pass."""
+
+    def __init__(self, sup, names: list[str]) -> None:
+        from array import array
+
+        self.index = {name: i for i, name in enumerate(names)}
+        self.names = names
+        self.node, self.seq0, self.count, self.when = array("i"), array("i"), array("i"), array("d")
+        self.active = True
+        real = sup.read_pass_compiled
+        if real is None:
+            print("  (no compiled read pass: --latency-from-write measures nothing)")
+            return
+        probe = self
+
+        class Wrapped:
+            read_pass = real.read_pass
+
+            @staticmethod
+            def settle(done, now):
+                real.settle(done, now)
+                if now is not None and probe.active:
+                    for nh, frames, _ in done:
+                        probe.node.append(probe.index[nh.name])
+                        probe.seq0.append(frames.seq[0])
+                        probe.count.append(frames.n)
+                        probe.when.append(now)
+
+        sup.read_pass_compiled = Wrapped
+
+    def latencies(self, written: dict, t0: float, t1: float):
+        """Seconds from each frame's write to its hand-over, for hand-overs between ``t0`` and ``t1``."""
+        import numpy as np
+
+        node, seq0 = np.frombuffer(self.node, np.int32), np.frombuffer(self.seq0, np.int32)
+        count, when = np.frombuffer(self.count, np.int32), np.frombuffer(self.when, np.float64)
+        out = []
+        for i, name in enumerate(self.names):
+            w = np.frombuffer(written.get(name, b""), np.float64)
+            sel = node == i
+            s0, c, t = seq0[sel], count[sel], when[sel]
+            if not len(s0) or not len(w):
+                continue
+            # the frame index k from the 16-bit sequence number: the chunks come in order, k only grows
+            steps = np.diff(s0, prepend=s0[0]) % 65536
+            k0 = s0[0] + np.cumsum(steps)
+            for kk, cc, tt in zip(k0, c, t):
+                if t0 <= tt <= t1:
+                    k = np.arange(kk, kk + cc)
+                    k = k[k < len(w)]
+                    out.append(tt - w[k])
+        v = np.concatenate(out) if out else np.zeros(0)
+        return v[np.isfinite(v)]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--nodes", type=int, default=17, help="simulated nodes (default 17, a full body)")
@@ -229,6 +310,10 @@ def main(argv=None) -> int:
     p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
     p.add_argument("--file-manifest", action="store_true",
                    help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
+    p.add_argument("--latency-from-write", action="store_true",
+                   help="also measure the latency from the node's write (the bytes' arrival in the kernel) to handed "
+                        "to sinks: the nodes note every frame's write time and the read pass notes when each chunk "
+                        "was handed on (a Python call per pass: its CPU figure is not this run's to quote)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)
@@ -278,6 +363,7 @@ def main(argv=None) -> int:
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
                      fusion_threads=args.fusion_threads,
                      read_pass_s=d.read_pass_s if args.read_pass_ms is None else args.read_pass_ms / 1e3)
+    probe = WriteLatencyProbe(sup, list(pipes)) if args.latency_from_write else None
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()
@@ -339,6 +425,13 @@ def main(argv=None) -> int:
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
     load1 = os.getloadavg()
+    written: dict = {}
+    if probe is not None:
+        probe.active = False
+        for _, parent in servers:
+            parent.send("writes")
+        for _, parent in servers:
+            written.update(parent.recv())
     sup.stop()
     rr_stats = sinks[0].stats() if sinks else {}
     for proc, parent in servers:
@@ -359,6 +452,8 @@ def main(argv=None) -> int:
     no_loss = lost == drops == crc == unsent == 0 and kept_up
     med, p99 = percentiles(lat_all)
     rr_med, rr_p99 = percentiles(rr_lat)
+    w_lat = probe.latencies(written, w0, w0 + wall) if probe is not None else None
+    w_med, w_p99 = percentiles(w_lat) if w_lat is not None else (float("nan"), float("nan"))
     size = rrd.stat().st_size if rrd is not None and rrd.exists() else None
     run_min = (time.monotonic() - t_start) / 60.0
     target = (NO_RERUN_TARGET if args.nodes == 17 else None) if args.rerun == "off" else TARGETS.get(args.nodes)
@@ -384,6 +479,10 @@ def main(argv=None) -> int:
             print(f"    {key:<24} {d / wall * 100:6.1f} %")
     print(f"  latency arrival -> handed to sinks: median {med:.2f} ms, p99 {p99:.2f} ms, n={lat_all.n} "
           f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
+    if w_lat is not None:
+        print(f"  latency node's write (arrival in the kernel) -> handed to sinks: median {w_med:.2f} ms, p99 "
+              f"{w_p99:.2f} ms, n={len(w_lat)} (target p99 < {P99_TARGET_MS:g} ms, ratio {w_p99 / P99_TARGET_MS:.2f}; "
+              f"frames of the compiled read pass)")
     if len(rr_lat):
         print(f"  latency arrival -> orientation sent to Rerun (latest {len(rr_lat)} rows): median {rr_med:.1f} ms, "
               f"p99 {rr_p99:.1f} ms")
@@ -402,6 +501,8 @@ def main(argv=None) -> int:
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
         "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
+        "write_latency_ms_median": None if w_lat is None else round(w_med, 3),
+        "write_latency_ms_p99": None if w_lat is None else round(w_p99, 3),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }
     if rss_log is not None:
