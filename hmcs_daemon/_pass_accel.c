@@ -361,9 +361,11 @@ static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
  *   read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, clock_cls, empty, block_cls)
  *
  * events: epoll's [(fd, mask)] of the pass; conns: fd -> _Link. A link whose ``fast`` is a tuple
- * (fd, read_size) (a device read with one read(2), no recorder: see _Link.fast_read) is read here, its
+ * (fd, read_size, decoder stats) (a device read with one read(2), no recorder: see _Link.fast_read) is
+ * read here, its
  * chunk stamped with CLOCK_MONOTONIC (time.monotonic) rounded to whole nanoseconds as _Link.chunk does,
- * decoded with its decoder's feed_rows, and, in the common case of route_frames (one node known to the
+ * decoded with its decoder's feed_rows, the watchdog's last_valid set (clock None: time.monotonic, read at
+ * the read), and, in the common case of route_frames (one node known to the
  * link, still live, room in its queue bound), fused at once: the link's counters as
  * Supervisor._link_counters builds them, then the compiled chunk (NodePipeline.process_block's case with
  * no calibration, bias tracking or aligner), NodePipeline._process_frames where that stopped short, or
@@ -430,8 +432,9 @@ static int attr_is_none(PyObject *obj, PyObject *name)
     return r;
 }
 
-/* Supervisor._link_counters(nh), the same entries in the same order */
-static PyObject *link_counters(PyObject *nh, PyObject *lh)
+/* Supervisor._link_counters(nh), the same entries in the same order; ds: the decoder's stats (the object
+   its ``stats`` property gives, taken when the link was handed to the I/O thread) */
+static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds)
 {
     PyObject *d = PyDict_New(), *v = NULL;
     if (d == NULL) return NULL;
@@ -444,24 +447,11 @@ static PyObject *link_counters(PyObject *nh, PyObject *lh)
         || PyDict_SetItem(d, S_RP[R_WATCHDOG_TRIPS], v) < 0)
         goto error;
     Py_DECREF(v);
-    PyObject *dec = PyObject_GetAttr(lh, S_RP[R_DECODER]);
-    if (dec == NULL) { v = NULL; goto error; }
-    if (dec != Py_None) {
-        PyObject *ds = PyObject_GetAttr(dec, S_RP[R_STATS]);
-        Py_DECREF(dec);
-        if (ds == NULL) { v = NULL; goto error; }
-        if ((v = PyObject_GetAttr(ds, S_RP[R_CRC_ERRORS])) == NULL || PyDict_SetItem(d, S_RP[R_CRC_ERRORS], v) < 0) {
-            Py_DECREF(ds);
-            goto error;
-        }
-        Py_DECREF(v);
-        v = PyObject_GetAttr(ds, S_RP[R_RESYNCS]);
-        Py_DECREF(ds);
-        if (v == NULL || PyDict_SetItem(d, S_RP[R_RESYNCS], v) < 0) goto error;
-        Py_DECREF(v);
-    } else {
-        Py_DECREF(dec);
-    }
+    if ((v = PyObject_GetAttr(ds, S_RP[R_CRC_ERRORS])) == NULL || PyDict_SetItem(d, S_RP[R_CRC_ERRORS], v) < 0)
+        goto error;
+    Py_DECREF(v);
+    if ((v = PyObject_GetAttr(ds, S_RP[R_RESYNCS])) == NULL || PyDict_SetItem(d, S_RP[R_RESYNCS], v) < 0) goto error;
+    Py_DECREF(v);
     return d;
 error:
     Py_XDECREF(v);
@@ -521,7 +511,7 @@ done:
 }
 
 /* route_frames' common case (see the top): 1 taken, 0 not (the caller calls route_frames), -1 error */
-static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *frames)
+static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObject *frames)
 {
     PyObject *name = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *failed = NULL, *block = NULL;
     int ret = -1;
@@ -557,7 +547,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *frames)
     }
     if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
     if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
-    if ((lc = link_counters(nh, lh)) == NULL || (pipe = PyObject_GetAttr(w, S_RP[R_PIPE])) == NULL
+    if ((lc = link_counters(nh, lh, ds)) == NULL || (pipe = PyObject_GetAttr(w, S_RP[R_PIPE])) == NULL
         || (failed = PyObject_GetAttr(w, S_RP[R_FAILED])) == NULL)
         goto done;
     if ((block = fuse(p, pipe, frames, lc, failed)) == NULL) goto done;
@@ -570,30 +560,39 @@ done:
     return ret;
 }
 
+static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t size);
+
 /* One ready link (see the top): 0 or -1 with an exception */
 static int read_link(Pass *p, PyObject *link)
 {
     PyObject *fast = PyObject_GetAttr(link, S_RP[R_FAST]);
     if (fast == NULL) return -1;
-    if (!PyTuple_CheckExact(fast) || PyTuple_GET_SIZE(fast) != 2) {
+    if (!PyTuple_CheckExact(fast) || PyTuple_GET_SIZE(fast) != 3) {
         Py_DECREF(fast);
         return PyList_Append(p->slow, link);
     }
     long fd = PyLong_AsLong(PyTuple_GET_ITEM(fast, 0));
     Py_ssize_t size = PyLong_AsSsize_t(PyTuple_GET_ITEM(fast, 1));
+    PyObject *ds = PyTuple_GET_ITEM(fast, 2);  /* the decoder's stats: kept alive by `fast` */
+    if ((fd == -1 || size == -1) && PyErr_Occurred()) { Py_DECREF(fast); return -1; }
+    int ret = read_chunk(p, link, ds, (int)fd, size);
     Py_DECREF(fast);
-    if ((fd == -1 || size == -1) && PyErr_Occurred()) return -1;
+    return ret;
+}
+
+static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t size)
+{
     if (size > (Py_ssize_t)sizeof read_buf) size = sizeof read_buf;
     ssize_t got;
     do {
-        got = read((int)fd, read_buf, (size_t)size);
+        got = read(fd, read_buf, (size_t)size);
     } while (got < 0 && errno == EINTR);
     if (got < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) return 0;  /* readiness without data */
     if (got <= 0) return PyList_Append(p->slow, link);  /* the end, or an error: the Python read reports it */
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);  /* time.monotonic() */
-    double t = (double)((long long)ts.tv_sec * 1000000000LL + ts.tv_nsec) / 1e9;
-    t = nearbyint(t * 1e9) / 1e9;  /* whole nanoseconds, as _Link.chunk rounds (half to even) */
+    double t_read = (double)((long long)ts.tv_sec * 1000000000LL + ts.tv_nsec) / 1e9;
+    double t = nearbyint(t_read * 1e9) / 1e9;  /* whole nanoseconds, as _Link.chunk rounds (half to even) */
 
     int ret = -1;
     PyObject *lh = NULL, *tf = NULL, *data = NULL, *feed = NULL, *frames = NULL, *now = NULL, *backoff = NULL;
@@ -613,13 +612,15 @@ static int read_link(Pass *p, PyObject *link)
         if ((frames = PyObject_Vectorcall(feed, a, 3, NULL)) == NULL) goto done;
     }
     if (frames == Py_None) { ret = 0; goto done; }
-    /* route_frames: the watchdog sees valid data, the backoff starts again */
-    if ((now = PyObject_CallNoArgs(p->clock)) == NULL || PyObject_SetAttr(link, S_RP[R_LAST_VALID], now) < 0)
+    /* route_frames: the watchdog sees valid data (on the supervisor's clock; None: time.monotonic, the
+       read's time), the backoff starts again */
+    now = p->clock == Py_None ? PyFloat_FromDouble(t_read) : PyObject_CallNoArgs(p->clock);
+    if (now == NULL || PyObject_SetAttr(link, S_RP[R_LAST_VALID], now) < 0)
         goto done;
     if ((backoff = PyObject_GetAttr(link, S_RP[R_BACKOFF])) == NULL
         || PyObject_SetAttr(backoff, S_RP[R_N_], s_zero) < 0)
         goto done;
-    if ((r = take_chunk(p, link, lh, frames)) < 0) goto done;
+    if ((r = take_chunk(p, link, lh, ds, frames)) < 0) goto done;
     if (r == 0) {
         PyObject *res = PyObject_CallMethodOneArg(link, S_RP[R_ROUTE_FRAMES], frames);
         if (res == NULL) goto done;

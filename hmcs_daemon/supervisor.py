@@ -153,18 +153,19 @@ class _Link:
         #: the decoder's columnar feed (the compiled node-frame decoder's ``feed_rows``), or ``None``: also
         #: when an output reads rows (the decoder's own samples are then cheaper than rows made from columns)
         self.feed_rows = None if sup.rows_wanted else getattr(decoder, "feed_rows", None)
-        #: while the shared I/O thread reads the link: ``(fd, read_size)`` when its compiled pass reads,
-        #: decodes and fuses it (:meth:`fast_read`), else ``None`` (:meth:`pump`)
-        self.fast: tuple[int, int] | None = None
+        #: while the shared I/O thread reads the link: ``(fd, read_size, decoder stats)`` when its compiled
+        #: pass reads, decodes and fuses it (:meth:`fast_read`), else ``None`` (:meth:`pump`)
+        self.fast: tuple | None = None
 
-    def fast_read(self) -> tuple[int, int] | None:
-        """``(fd, read_size)`` when the compiled pass may take this link's reads (the transport is read
-        by one ``os.read``, ``Transport.raw_read``; the frames decode into columns; no recorder, which
-        gets every chunk from :meth:`chunk`), else ``None``."""
+    def fast_read(self) -> tuple | None:
+        """``(fd, read_size, decoder stats)`` when the compiled pass may take this link's reads (the
+        transport is read by one ``os.read``, ``Transport.raw_read``; the frames decode into columns; no
+        recorder, which gets every chunk from :meth:`chunk`), else ``None``."""
         raw = getattr(self.transport, "raw_read", None)
         if self.feed_rows is None or self.sup._recorder_out is not None or raw is None:
             return None
-        return raw()
+        got = raw()
+        return None if got is None else (*got, self.decoder.stats)
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -761,7 +762,9 @@ class Supervisor:
             blocks: list = []  # the pass's blocks, for every output
             done: list = []  # (node health, frames, block or None) of the pass, settled after the outputs
             slow: list[_Link] = []  # ready links the compiled pass left to pump()
-            extra = (self._clock, FrameRows, ClockMapper, np.empty, NodeBlock)
+            # the read's own time stands for the clock's (the watchdog) when the clock is time.monotonic
+            extra = (None if self._clock is time.monotonic else self._clock, FrameRows, ClockMapper, np.empty,
+                     NodeBlock)
 
         def release(link: _Link, result: bool) -> None:
             try:

@@ -28,11 +28,25 @@ pytestmark = pytest.mark.skipif(supervisor_mod._pass_compiled is None or not nod
 
 
 class RawPipeTransport(PipeTransport):
-    """A pipe the compiled pass reads itself (``raw_read``), as it reads a serial device."""
+    """A pipe the compiled pass reads itself (``raw_read``), as it reads a serial device. Hanging up
+    (the test's thread) and closing (the link's thread) take a lock: both close the write end."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._lock = threading.Lock()
 
     def open(self) -> None:
-        super().open()
-        os.set_blocking(self._r, False)
+        with self._lock:
+            super().open()
+            os.set_blocking(self._r, False)
+
+    def hang_up(self) -> None:
+        with self._lock:
+            super().hang_up()
+
+    def close(self) -> None:
+        with self._lock:
+            super().close()
 
     def raw_read(self):
         return None if self._r is None else (self._r, 65536)
