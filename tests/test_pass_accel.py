@@ -180,17 +180,17 @@ def test_frame_blocks_give_the_rerun_chunks_of_their_rows():
     their rows."""
     from hmcs_daemon.sinks.rerun.entities import EntityWriter
     from hmcs_daemon.sinks.rerun.layout import EntityLayout
-    from tests.test_rerun_blocks import _Capture
+    from tests.rerun_helpers import CaptureStream
 
     frames, arrivals = _stream(900, 4)
     rng = random.Random(7)
     chunks = [rng.choice([1, 2, 3, 5]) for _ in range(len(frames))]
 
-    def write(as_rows: bool) -> _Capture:
+    def write(as_rows: bool) -> CaptureStream:
         _, blocks, _ = _run(frames, arrivals, chunks, compiled=True)
         whole = [b for b in blocks if b.index is None and b.frames is not None and b._samples is None]
         assert len(whole) > 0.9 * len(blocks)
-        rec = _Capture()
+        rec = CaptureStream()
         w = EntityWriter(rec, EntityLayout(), nodes=["n3"], diagnostics_every=2, counter_period=0.5)
         for i in range(0, len(blocks), 3):
             part = blocks[i:i + 3]

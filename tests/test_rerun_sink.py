@@ -13,6 +13,7 @@ from hmcs_daemon.fusion import quaternion as Q
 from hmcs_daemon.sinks.base import NodeOutput
 from hmcs_daemon.fusion.quaternion import wxyz_to_xyzw, xyzw_to_wxyz
 from hmcs_daemon.sinks.rerun import RerunSink, free_port, grpc_url, plan_outputs, seconds_to_duration
+from tests.rerun_helpers import StreamStandIn
 from tests.rrd_reader import has_footer, read_rrd
 
 NODES = ("upper_arm", "forearm")
@@ -187,29 +188,21 @@ def test_blueprint_goes_with_the_file(recording):
 
 
 # ---------------------------------------------------------------------------- never blocking
-class _BlockingStream:
+class _BlockingStream(StreamStandIn):
     """Stands in for a RecordingStream whose viewer has stopped reading: send_columns blocks until released."""
 
     def __init__(self) -> None:
+        super().__init__()
         self.entered = threading.Event()
         self.release = threading.Event()
         self.rows = 0
         self.closed = 0
-
-    def log(self, *args, **kwargs) -> None:
-        pass
 
     def send_columns(self, entity, indexes, columns) -> None:
         self.entered.set()
         self.release.wait()
         if entity.startswith("/world/nodes/"):
             self.rows += len(list(indexes)[0].as_arrow_array())
-
-    def send_blueprint(self, *args, **kwargs) -> None:
-        pass
-
-    def flush(self, timeout_sec: float) -> None:
-        pass
 
     def disconnect(self) -> None:
         self.closed += 1

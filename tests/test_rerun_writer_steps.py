@@ -17,35 +17,24 @@ from hmcs_daemon.sinks.rerun import entities as E
 from hmcs_daemon.sinks.rerun import output as O
 from hmcs_daemon.sinks.rerun.entities import EntityWriter
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
+from tests.rerun_helpers import StreamStandIn
 
 NODES = [f"n{i}" for i in range(6)]
 
 
-class _Recorder:
+class _Recorder(StreamStandIn):
     """A recording stream stand-in: every send with its entity and the number of rows."""
 
     def __init__(self) -> None:
+        super().__init__()
         self.sends: list[tuple[str, int]] = []
         self.times: dict[str, list[float]] = {}
-        self.lock = threading.Lock()
-
-    def log(self, path, obj, static=False) -> None:
-        pass
 
     def send_columns(self, path, indexes, columns) -> None:
         t = list(indexes)[0].as_arrow_array().cast("int64").to_numpy()
         with self.lock:
             self.sends.append((path, len(t)))
             self.times.setdefault(path, []).extend((t / 1e9).tolist())
-
-    def send_blueprint(self, *args, **kwargs) -> None:
-        pass
-
-    def flush(self, timeout_sec: float) -> None:
-        pass
-
-    def disconnect(self) -> None:
-        pass
 
 
 def _row(name: str, i: int, rng: np.random.Generator) -> NodeOutput:

@@ -40,11 +40,13 @@ class _Stub:
         pass
 
 
-class _Block:
-    """The rows of one node and pass as the columns a pipeline block carries (see
-    ``tests/test_rerun_blocks.py``): built before the clock starts, as the pipeline would build them."""
+class RowsBlock:
+    """The rows of one node and pass as the columns a pipeline block carries, built once (before the
+    clock starts, as the pipeline would build them): the writer reads ``t_dev``, ``gyr``, ``acc``,
+    ``mag`` (NaN rows where ``has_mag`` is False), ``temp``, the orientations, the filter's states
+    (``states=True``) or its per-row mappings (``states=False``), each row's counters and the rows."""
 
-    def __init__(self, rows: list) -> None:
+    def __init__(self, rows: list, *, states: bool = True) -> None:
         samples = [r.sample for r in rows]
         self._rows = rows
         self.node, self.segment = rows[0].node, rows[0].segment
@@ -55,12 +57,12 @@ class _Block:
         self.mag = np.array([s.mag if s.mag is not None else [np.nan] * 3 for s in samples], dtype=float)
         self.temp = np.array([s.temp for s in samples], dtype=float)
         self.t_arrival = [r.t_arrival for r in rows]
-        self.q_sensor = np.array([r.q_sensor for r in rows])
+        self.q_sensor = np.array([r.q_sensor for r in rows], dtype=float)
         same = all(r.q_segment is r.q_sensor for r in rows)
-        self.q_segment = self.q_sensor if same else np.array([r.q_segment for r in rows])
-        self.internals_kind = type(rows[0].internals)
-        self.states = np.array([r.internals.state for r in rows])
-        self.internals = None
+        self.q_segment = self.q_sensor if same else np.array([r.q_segment for r in rows], dtype=float)
+        self.internals_kind = type(rows[0].internals) if states else None
+        self.states = np.array([r.internals.state for r in rows]) if states else None
+        self.internals = None if states else [r.internals for r in rows]
 
     def __len__(self) -> int:
         return len(self._rows)
@@ -69,7 +71,7 @@ class _Block:
         return self._rows[i].counters
 
     def internals_at(self, i: int):
-        return self.internals_kind(self.states[i])
+        return self.internals_kind(self.states[i]) if self.states is not None else self.internals[i]
 
     def rows(self) -> list:
         return self._rows
@@ -134,7 +136,7 @@ def main(argv=None) -> int:
             for n in names:
                 part = data[n][k:k + per_pass]
                 if args.blocks:
-                    batch.append(frames_block(part) if args.frames else _Block(part))
+                    batch.append(frames_block(part) if args.frames else RowsBlock(part))
                 else:
                     batch.extend(part)
         periods.append(batch)
