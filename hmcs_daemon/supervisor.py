@@ -28,6 +28,11 @@ every node)::
   With one fusion worker (the default) the I/O thread runs that worker's pipelines itself at the end
   of each pass (``fuse_in_io``): with the GIL a second thread gives no parallelism, only a wake-up and
   a hand-over per pass. The worker thread then serves only the links read by their own threads.
+  In that arrangement, with blocks for every output, a pass over the ready serial devices is one
+  compiled call (``hmcs_daemon._pass_accel.read_pass``, :attr:`Supervisor.read_pass_compiled`): the
+  reads, the decoding, the routing's common case and each chunk's fusion into its block, with no
+  Python frame per link; what it does not take (a recorder, a URL transport, frames of an unknown or
+  of several node ids, a full node queue, an end or error of the read) goes the Python way above.
   Each link's own thread still opens it, waits out the backoff and reconnects it: opening an
   ``/dev/rfcommN`` can block for seconds while Bluetooth connects, and must hold up no other link.
   Transports without a descriptor (I2C, replay) are read by their link's thread. ``shared_io=False``
@@ -822,7 +827,8 @@ class Supervisor:
                                     output.handle_blocks(blocks)
                             settle(done, self._clock() if self.measure_latency and blocks else None)
                         finally:
-                            blocks.clear()
+                            if blocks:
+                                blocks = []  # a new list: the outputs may keep the one they were handed
                             done.clear()
                     ready = slow[:]
                     slow.clear()

@@ -53,18 +53,24 @@ class RawPipeTransport(PipeTransport):
 
 
 class BlockSink(Sink):
-    """Keeps every block it is handed (takes blocks: the links decode into columns)."""
+    """Keeps every list of blocks it is handed, as handed (takes blocks: the links decode into columns).
+    It queues itself (``queued``): called in the I/O thread, as the Rerun sink is, and it keeps the
+    lists themselves, as the Rerun outputs' queues do, so a list the supervisor reused would show."""
+
+    queued = True
 
     def __init__(self) -> None:
-        self.blocks: list = []
-        self.calls = 0
+        self.lists: list[list] = []
+
+    @property
+    def blocks(self) -> list:
+        return [b for got in self.lists for b in got]
 
     def handle(self, out) -> None:  # pragma: no cover - blocks only
         raise AssertionError("rows were asked for")
 
     def handle_blocks(self, blocks) -> None:
-        self.calls += 1
-        self.blocks.extend(blocks)
+        self.lists.append(blocks)
 
 
 def _frame(node_id: int, k: int, rng: random.Random) -> bytes:

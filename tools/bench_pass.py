@@ -13,6 +13,11 @@ this process's (``time.process_time``); the load average is printed beside it. W
 supervisor takes the columnar path (frames decoded into columns, one filter call per node and pass,
 no per-sample objects: ``Supervisor.rows_wanted`` is False).
 
+``--reads python|compiled`` adds the reading: each link is a pipe, the pass's chunks are written into
+them (outside the clocked CPU) and the pass is what the live I/O thread does with epoll's answer:
+``python``, every ready link's ``_Link.pump`` then the pass's fusion (``Supervisor._flush_pass``);
+``compiled``, one ``_pass_accel.read_pass`` call (read, decode, fuse) and its ``settle``.
+
 ``--sleep-ms 5`` sleeps that long between passes (outside the clocked CPU: ``time.process_time`` does
 not count sleep), as the live I/O thread waits for the next bytes. A pass after a sleep costs several
 times what it costs in the tight loop (5-6 times at 5 ms here; it grows with the sleep's length;
@@ -39,6 +44,8 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="seconds of 100 Hz frames per node (default 20)")
     p.add_argument("--share", type=float, default=0.2, help="chance that a link has a chunk in a pass (default 0.2)")
     p.add_argument("--repeat", type=int, default=3, help="runs; the fastest is reported (default 3)")
+    p.add_argument("--reads", choices=("python", "compiled"), default=None,
+                   help="read each pass's chunks from pipes as the live I/O thread does (default: no reads)")
     p.add_argument("--sleep-ms", type=float, default=0.0,
                    help="sleep between passes, ms (default 0: a tight loop; 5: a live run's cold caches)")
     args = p.parse_args(argv)
@@ -92,19 +99,22 @@ def main(argv=None) -> int:
             link.pending = pending
             links.append(link)
         live = set(sup.node_health)
-        t0 = time.process_time()
-        t = 1000.0
-        for ps in passes:
-            t += 0.005
-            for i, data in ps:
-                links[i].chunk(data, t)
-            items = list(pending.values())
-            pending.clear()
-            for item in items:
-                sup._fuse_item(item, live)
-            if sleep:
-                time.sleep(sleep)
-        cpu = time.process_time() - t0
+        if args.reads:
+            cpu = _passes_with_reads(args.reads, sup, links, passes, sleep)
+        else:
+            t0 = time.process_time()
+            t = 1000.0
+            for ps in passes:
+                t += 0.005
+                for i, data in ps:
+                    links[i].chunk(data, t)
+                items = list(pending.values())
+                pending.clear()
+                for item in items:
+                    sup._fuse_item(item, live)
+                if sleep:
+                    time.sleep(sleep)
+            cpu = time.process_time() - t0
         fused = sum(nh.outputs for nh in sup.node_health.values())
         per = cpu / fused
         best = per if best is None else min(best, per)
@@ -112,8 +122,78 @@ def main(argv=None) -> int:
     rate = args.nodes * 100
     print(f"bench_pass: {args.nodes} nodes, {len(passes)} passes, {fused} samples: {best * 1e6:.2f} us per sample "
           f"(decode, route, clock mapping, filter, outputs' hand-over), {best * rate * 100:.2f} % of one core at "
-          f"{rate} samples/s ({'tight loop' if not sleep else f'{args.sleep_ms:g} ms asleep between passes'}); load average {load:.2f} on {os.cpu_count()} CPUs")
+          f"{rate} samples/s ({'tight loop' if not sleep else f'{args.sleep_ms:g} ms asleep between passes'}"
+          f"{f'; reads: {args.reads}' if args.reads else ''}); load average {load:.2f} on {os.cpu_count()} CPUs")
     return 0
+
+
+class _PipeLink:
+    """A link's transport as a pipe: ``read`` as SerialTransport reads a device in the I/O thread, and
+    ``raw_read`` for the compiled pass."""
+
+    def __init__(self) -> None:
+        self.r, self.w = os.pipe()
+        os.set_blocking(self.r, False)
+
+    def read(self, timeout: float = 0.0):
+        try:
+            return os.read(self.r, 65536), time.monotonic()
+        except BlockingIOError:
+            return b"", time.monotonic()
+
+    def raw_read(self):
+        return self.r, 65536
+
+
+def _passes_with_reads(mode: str, sup, links: list, passes: list, sleep: float) -> float:
+    """The passes with their reads (see the module's doc); returns the CPU seconds of the passes."""
+    import numpy as np
+
+    from drivers.formats.frames import FrameRows
+    from hmcs_daemon.clock import ClockMapper
+    from hmcs_daemon.sinks.block import NodeBlock
+
+    pipes = []
+    for link in links:
+        link.transport = _PipeLink()
+        pipes.append(link.transport)
+    conns = {t.r: link for t, link in zip(pipes, links)}
+    mod = sup.read_pass_compiled
+    if mode == "compiled":
+        if mod is None:
+            raise SystemExit("bench_pass: the compiled read pass is not built (python3 setup.py build_ext --inplace)")
+        for link in links:
+            link.fast = link.fast_read()
+    live, lock = sup._worker_live[0], sup._worker_locks[0]
+    blocks, done, slow = [], [], []
+    extra = (None, FrameRows, ClockMapper, np.empty, NodeBlock)
+    pending = links[0].pending
+    cpu = 0.0
+    try:
+        for ps in passes:
+            for i, data in ps:
+                os.write(pipes[i].w, data)
+            events = [(pipes[i].r, 1) for i, _ in ps]
+            t0 = time.process_time()
+            with lock:
+                if mode == "compiled":
+                    mod.read_pass(sup, events, conns, live, blocks, done, slow, *extra)
+                    mod.settle(done, time.monotonic() if blocks else None)
+                    blocks = []
+                    done.clear()
+                else:
+                    for fd, _ in events:
+                        conns[fd].pump(0.0)
+            if pending:  # the chunks not taken by the compiled pass, or all of them in Python
+                sup._flush_pass(pending)
+            cpu += time.process_time() - t0
+            if sleep:
+                time.sleep(sleep)
+    finally:
+        for t in pipes:
+            os.close(t.r)
+            os.close(t.w)
+    return cpu
 
 
 if __name__ == "__main__":
