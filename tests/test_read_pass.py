@@ -209,3 +209,43 @@ def test_the_compiled_pass_leaves_foreign_ids_shared_links_and_ends_to_python(mo
     for name in "abc":
         nh = sup.node_health[name]
         assert nh.drops == 0 and nh.outputs == nh.processed == nh.queued
+
+
+def test_a_saved_rrd_holds_every_row_of_the_compiled_pass(monkeypatch, tmp_path):
+    """Two links through the compiled pass into the Rerun sink saving a file: the file holds every
+    node's orientation of every frame, the values the blocks carried (the sink keeps the lists it is
+    handed: nothing of a pass may be reused for the next)."""
+    from hmcs_daemon.sinks.rerun import RerunSink
+    from tests.rrd_reader import read_rrd
+
+    rng = random.Random(3)
+    urls = ["/dev/rr0", "/dev/rr1"]
+    transports = {u: RawPipeTransport() for u in urls}
+    path = tmp_path / "pass.rrd"
+    specs, pipes = [], {}
+    for i, u in enumerate(urls):
+        specs.append(LinkSpec(name=f"n{i}", url=u, format="hmcs", nodes={i + 1: f"n{i}"}))
+        pipes[f"n{i}"] = NodePipeline(f"n{i}", base.create("ahf", sample_rate=100.0))
+    sink = RerunSink(save=path, nodes=list(pipes))
+    sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url: transports[url], watchdog_s=0,
+                     rng=random.Random(0))
+    assert not sup.rows_wanted and sup.read_pass_compiled is not None
+    pumps = _CountingPumps(monkeypatch)
+    n = 300
+    streams = {u: b"".join(_frame(i + 1, k, rng) for k in range(n)) for i, u in enumerate(urls)}
+    sup.start()
+    try:
+        for t in transports.values():
+            assert t.opened.wait(5)
+        _write_in_bursts(transports, streams, rng)
+        assert wait_for(lambda: all(nh.outputs == n for nh in sup.node_health.values()))
+        q_last = {name: nh.last_block.q_sensor[-1].copy() for name, nh in sup.node_health.items()}
+    finally:
+        sup.stop()
+    assert pumps.calls == {}
+    assert sink.dropped == 0
+    got = read_rrd(path).orientations()
+    for name in pipes:
+        t, q = got[name]
+        assert len(t) == n, name
+        np.testing.assert_allclose(q[-1], q_last[name], atol=1e-6)
