@@ -1,7 +1,8 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--read-pass-ms MS] [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]]
+                                [--read-pass-ms MS] [--latency-from-write]
+                                [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]]
                                 [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
@@ -24,6 +25,8 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
 - latency from a frame's arrival (when the read that completed it returned) to "handed to sinks"
   (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
   orientation returned: at most the output's period later, 1 s for a file, 50 ms for a live view).
+- ``--latency-from-write``: also from a frame's write by its node (the bytes' arrival in the kernel, so
+  the wait for the next pass is in it) to handed to sinks, for the frames of the compiled read pass.
 - the .rrd's size per node-minute.
 - ``--soak``: the resident memory every ``--rss-every`` seconds (10 s), printed and, with ``--rss-log
   FILE``, appended to FILE as it goes (elapsed s, RSS MiB, 1-minute load average, rows the Rerun file
