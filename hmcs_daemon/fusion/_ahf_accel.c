@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 19
+#define LAYOUT_VERSION 20
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -40,6 +40,7 @@ enum {
     P_DIP_REST,       /* continuous mode: eq. 21's reference error counts the dip once a rest is seen */
     P_MAG_NEW_TIME = 61,  /* continuous mode: persistence time of a field off a rest-confirmed reference, s */
     P_GYR_G_SENS = 62,    /* (derived) g-sensitivity over the drift a measured bias allows, 1/(m/s^2) */
+    P_BIAS_KALMAN = 63,   /* continuous mode: the bias at rest as a random-walk Kalman filter (flag) */
     N_PARAMS
 };
 
@@ -52,6 +53,7 @@ enum {
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
     S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP,
     S_LIN2_LP = 60,  /* low-pass of the squared deviation of the accelerometer norm from g */
+    S_BIAS_REST_T = 61,  /* the rest bias's information: the time of resting gyroscope it is worth, s */
     N_STATE
 };
 
@@ -471,6 +473,29 @@ static inline void stage_disturbance_flags(const double *P, double *S, struct st
 }
 
 /* rest and the bias at rest */
+/* the bias at rest as a random-walk Kalman filter, the update (ahf.py _rest_bias_kalman): the
+   information T (s of resting gyroscope) grows by w_rest dt, the gain is w_rest dt / T */
+static inline void rest_bias_kalman(const double *P, double *S, struct step_values *x, double w_rest)
+{
+    double dt = x->dt, bmax = P[P_BIAS_MAX], T, k;
+    int i;
+    T = S[S_BIAS_REST_T] + w_rest * dt;
+    S[S_BIAS_REST_T] = T;
+    k = w_rest * dt / T;
+    for (i = 0; i < 3; i++) {
+        double b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i]);
+        S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+    }
+}
+
+/* the rest bias's Kalman prediction, every sample (ahf.py _rest_bias_forget): a random walk whose
+   intensity makes bias_rest_tau the steady averaging time */
+static inline void rest_bias_forget(const double *P, double *S, struct step_values *x)
+{
+    double tau = P[P_BIAS_REST_TAU], T = S[S_BIAS_REST_T];
+    S[S_BIAS_REST_T] = T / (1.0 + x->dt * T / (tau * tau));
+}
+
 static inline void stage_rest(const double *P, double *S, struct step_values *x)
 {
     const double *gyr = x->gyr, *acc = x->acc;
@@ -529,7 +554,9 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
     if (w_rest > 0.0) {
         double ux, uy, uz, r2, lim2;
         if (rest) x->flags |= REST;
-        if (P[P_BIAS_MODE] == 2.0) {
+        if (P[P_BIAS_MODE] == 2.0 && x->cont && P[P_BIAS_KALMAN] != 0.0) {
+            rest_bias_kalman(P, S, x, w_rest);
+        } else if (P[P_BIAS_MODE] == 2.0) {
             double tau = P[P_BIAS_REST_TAU], kb, bmax = P[P_BIAS_MAX];
             /* until a rest has set the bias it is unknown: follow the resting low-pass at its own
                time constant; once set, refine it with bias_rest_tau */
@@ -552,6 +579,7 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
             S[S_REST_SEEN] = 1.0;
         }
     }
+    if (x->cont && P[P_BIAS_KALMAN] != 0.0 && P[P_BIAS_MODE] == 2.0) rest_bias_forget(P, S, x);
     x->rest = rest;
     x->w_rest = w_rest;
 }

@@ -58,7 +58,8 @@ P_ACC_CONE_CONT = 59  # the raw reading's agreement cone in continuous mode, rad
 P_DIP_REST = 60  # continuous mode: eq. 21's reference error counts the dip only once a rest has been seen
 P_MAG_NEW_TIME = 61  # continuous mode: persistence time of a field off a rest-confirmed reference, s
 P_GYR_G_SENS = 62  # (derived) gyroscope g-sensitivity over the drift a measured bias allows, 1/(m/s^2)
-N_PARAMS = 63
+P_BIAS_KALMAN = 63  # continuous mode: the bias at rest as a random-walk Kalman filter (flag)
+N_PARAMS = 64
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -88,7 +89,8 @@ S_START_E = 57  # start-up: the largest disagreement of the estimate with the me
 S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pass's two stages, rad^2
 S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
 S_LIN2_LP = 60  # low-pass of the squared deviation of the accelerometer norm from g, (m/s^2)^2
-N_STATE = 61
+S_BIAS_REST_T = 61  # the rest bias's information: the time of resting gyroscope it is worth, s
+N_STATE = 62
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -102,6 +104,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
+    ("bias_rest_time", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -683,7 +686,9 @@ def _stage_rest(P, S, x):
     if w_rest > 0.0:
         if rest:
             x.flags |= REST
-        if P[P_BIAS_MODE] == 2.0:
+        if P[P_BIAS_MODE] == 2.0 and cont and P[P_BIAS_KALMAN] != 0.0:
+            _rest_bias_kalman(P, S, x, w_rest)
+        elif P[P_BIAS_MODE] == 2.0:
             bmax = P[P_BIAS_MAX]
             tau = P[P_BIAS_REST_TAU]
             if cont and P[P_BIAS_FIRST_REST] != 0.0:
@@ -705,7 +710,34 @@ def _stage_rest(P, S, x):
                 S[S_REST_SEEN] = seen
         elif r2 < lim2:
             S[S_REST_SEEN] = 1.0
+    if cont and P[P_BIAS_KALMAN] != 0.0 and P[P_BIAS_MODE] == 2.0:
+        _rest_bias_forget(P, S, x)
     x.rest, x.w_rest = rest, w_rest
+
+
+def _rest_bias_kalman(P, S, x, w_rest):
+    """The bias at rest as a random-walk Kalman filter (continuous mode, ``bias_rest_kalman``; docs/ahf.md
+    "Continuous mode", the rest bias), the update: ``T``, the time of resting gyroscope the estimate
+    is worth (its information, in units of the white noise's: ``T = N^2 / var(bias)``), grows by
+    ``w_rest dt``, and the bias moves toward the rest low-pass by the Kalman gain ``w_rest dt / T``.
+    From an unknown bias (``T = 0``) that is the running mean of the rest, weighted by ``w_rest``."""
+    dt = x.dt
+    bmax = P[P_BIAS_MAX]
+    T = S[S_BIAS_REST_T] + w_rest * dt
+    S[S_BIAS_REST_T] = T
+    k = w_rest * dt / T
+    for i in range(3):
+        b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
+        S[S_BIAS + i] = max(-bmax, min(bmax, b))
+
+
+def _rest_bias_forget(P, S, x):
+    """The rest bias's Kalman prediction, every sample: the bias wanders as a random walk of intensity
+    ``q``, ``var(bias) += q dt``, i.e. ``T <- T / (1 + dt T / tau^2)`` with ``tau = N / sqrt(q)``
+    = ``bias_rest_tau``, the averaging time the estimate settles to at rest."""
+    tau = P[P_BIAS_REST_TAU]
+    T = S[S_BIAS_REST_T]
+    S[S_BIAS_REST_T] = T / (1.0 + x.dt * T / (tau * tau))
 
 
 #: clipping from the data: a reading repeated to within this fraction of itself counts as held (3 counts
@@ -1725,7 +1757,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
-        mag_new_time=20.0, gyr_g_sensitivity=0.1, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -1798,6 +1830,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         # (the cap's own principle): 1 / (m/s^2); 0 without a cap or a sensitivity
         gsens = math.radians(nn("gyr_g_sensitivity", cfg["gyr_g_sensitivity"])) / common.STANDARD_GRAVITY
         P[P_GYR_G_SENS] = gsens * P[P_MAG_TAU_MAX] / math.radians(1.0) if P[P_MAG_TAU_MAX] > 0.0 else 0.0
+        P[P_BIAS_KALMAN] = _flag("bias_rest_kalman", cfg["bias_rest_kalman"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
