@@ -1703,7 +1703,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         estimate is below this, rad/s (a slow turn is then not taken for rest).
     :param rest_time: rest needs these conditions for this long, s.
     :param rest_lp_tau: time constant of the rest low-passes, s.
-    :param bias_rest_tau: time constant of the bias update at rest, s.
+    :param bias_rest_tau: time constant of the bias update at rest, s (with ``bias_rest_kalman``: the
+        averaging time the rest bias's Kalman filter settles to, ``N / sqrt(q)``).
+    :param bias_rest_kalman: continuous mode: the bias at rest as a random-walk Kalman filter, its
+        gain ``w_rest dt / T`` from its information ``T`` (s of resting gyroscope: from an unknown bias
+        the rest's running mean), which the random walk forgets while moving; False: the exponential
+        mean of ``bias_rest_tau`` (with ``bias_first_rest``'s shorter one until a rest has set the bias).
+    :param bias_first_rest: continuous mode with ``bias_rest_kalman=False``: until a rest has set the
+        bias, follow the resting low-pass at ``rest_lp_tau`` instead of ``bias_rest_tau``.
     :param reject: detect disturbances (acc norm vs gravity, field norm and dip vs the reference).
     :param gravity: local gravity, m/s^2.
     :param acc_norm_tol: accelerometer rejected when ``| |a| - g | > acc_norm_tol * g``.
