@@ -617,7 +617,8 @@ def _stage_disturbance_flags(P, S, x):
 def _stage_rest(P, S, x):
     """Rest and the bias at rest (docs/ahf.md, "Extensions beyond the paper": gyroscope bias): the
     gyroscope and accelerometer steady about their low-passes and the (bias-corrected) rate small for
-    ``rest_time``; at rest the bias follows the gyroscope low-pass (``bias_mode="adaptive"``).
+    ``rest_time``; at rest the bias follows the gyroscope low-pass (``bias_mode="adaptive"``; continuous
+    mode with ``bias_rest_kalman``: :func:`_rest_bias_kalman` and :func:`_rest_bias_forget`).
     Continuous mode uses smooth levels where flags mode uses a timer.
 
     Sets ``rest`` (bool) and ``w_rest`` (the rest weight in [0, 1])."""
@@ -717,7 +718,7 @@ def _stage_rest(P, S, x):
 
 def _rest_bias_kalman(P, S, x, w_rest):
     """The bias at rest as a random-walk Kalman filter (continuous mode, ``bias_rest_kalman``; docs/ahf.md
-    "Continuous mode", the rest bias), the update: ``T``, the time of resting gyroscope the estimate
+    "Extensions beyond the paper": the bias at rest as a random-walk Kalman filter), the update: ``T``, the time of resting gyroscope the estimate
     is worth (its information, in units of the white noise's: ``T = N^2 / var(bias)``), grows by
     ``w_rest dt``, and the bias moves toward the rest low-pass by the Kalman gain ``w_rest dt / T``.
     From an unknown bias (``T = 0``) that is the running mean of the rest, weighted by ``w_rest``."""
