@@ -14,6 +14,10 @@
  * the Python loop handles that frame and calls again. The pipeline's and the clock's state is read from
  * their attributes at the call and written back before it returns, so both loops share one state. The
  * same double operations in the same order (no fused multiply-add): the same values to the bit.
+ *
+ *   chunk(...)      a whole chunk through that loop, the filter call and its NodeBlock (below)
+ *   read_pass(...)  a pass of the shared I/O thread over its ready links: read, decode, fuse (below)
+ *   settle(...)     the node counters and latencies of a pass once the outputs have its blocks
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -778,7 +782,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef moduledef = {
     PyModuleDef_HEAD_INIT, "_pass_accel",
-    "Compiled twin of the common case of NodePipeline._process_frames' per-frame loop.", -1, methods,
+    "Compiled twin of the common case of NodePipeline._process_frames' per-frame loop, and of the shared I/O "
+    "thread's pass over its ready links (Supervisor._io_loop).", -1, methods,
 };
 
 PyMODINIT_FUNC PyInit__pass_accel(void)
