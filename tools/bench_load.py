@@ -223,6 +223,14 @@ def main(argv=None) -> int:
     p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
     p.add_argument("--file-manifest", action="store_true",
                    help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
+    p.add_argument("--mem-log", metavar="FILE",
+                   help="append, at every memory sample, where the memory is (mappings by kind, glibc in use / "
+                        "free, Python blocks, threads) to FILE")
+    p.add_argument("--tracemalloc", metavar="S,S,...",
+                   help="trace Python's allocations (slow) and write, at these elapsed seconds, the growth since "
+                        "the first by traceback to FILE.tracemalloc (FILE from --mem-log)")
+    p.add_argument("--trim-every", type=float, default=0.0, metavar="S",
+                   help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)
@@ -272,6 +280,12 @@ def main(argv=None) -> int:
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
                      fusion_threads=args.fusion_threads,
                      read_pass_s=d.read_pass_s if args.read_pass_ms is None else args.read_pass_ms / 1e3)
+    if args.tracemalloc:
+        if not args.mem_log:
+            p.error("--tracemalloc needs --mem-log FILE")
+        import tracemalloc
+
+        tracemalloc.start(12)
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()
@@ -310,7 +324,51 @@ def main(argv=None) -> int:
             rss_log.write(f"{el:.0f} {rss[-1][1]:.1f} {os.getloadavg()[0]:.2f} {st.get('written', '-')} "
                           f"{st.get('chunks', '-')}\n")
 
+    mem_log = open(args.mem_log, "a", buffering=1) if args.mem_log else None
+    snaps = sorted(float(x) for x in args.tracemalloc.split(",")) if args.tracemalloc else []
+    first_snap = None
+
+    def mem_sample(el: float) -> None:
+        nonlocal first_snap
+        from tools.rerun_mem_probe import mem_detail
+
+        md = mem_detail()
+        if mem_log is not None:
+            if el == 0.0:
+                mem_log.write("# elapsed_s rss_mib " + " ".join(md) + "\n")
+            mem_log.write(f"{el:.0f} {rss_mib():.1f} " + " ".join(f"{v:.2f}" for v in md.values()) + "\n")
+        if snaps and el >= snaps[0]:
+            import tracemalloc
+
+            snaps.pop(0)
+            snap = tracemalloc.take_snapshot().filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
+            if first_snap is None:
+                first_snap = snap
+                return
+            with open(f"{args.mem_log}.tracemalloc", "a") as f:
+                stats = snap.compare_to(first_snap, "traceback")
+                f.write(f"## {el:.0f} s: traced {sum(s.size for s in snap.statistics('filename')) / 2**20:.2f} MiB, "
+                        f"{sum(s.size_diff for s in stats) / 2**20:+.2f} MiB since the first snapshot\n")
+                for st in stats[:15]:
+                    f.write(f"{st.size_diff / 1024:+9.1f} KiB {st.count_diff:+7d} blocks\n")
+                    for line in st.traceback.format()[-8:]:
+                        f.write(f"      {line}\n")
+
+    trims = [0, 0.0, 0.0]  # calls, MiB of RSS given back, CPU seconds spent
+    next_trim = args.trim_every
+
+    def trim() -> None:
+        import ctypes
+
+        r0, c0 = rss_mib(), time.thread_time()
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        trims[0] += 1
+        trims[1] += r0 - rss_mib()
+        trims[2] += time.thread_time() - c0
+
     sample(0.0)
+    if mem_log is not None or snaps:
+        mem_sample(0.0)
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         sup.status()  # what `hmcs run` does every status period (its latency figures cost CPU too)
@@ -321,8 +379,13 @@ def main(argv=None) -> int:
                 batch.append(nh.latencies.popleft())
             lat_all.add(batch)
         el = time.monotonic() - w0
+        if args.trim_every and el >= next_trim:
+            trim()
+            next_trim += args.trim_every
         if el >= next_rss:
             sample(el)
+            if mem_log is not None or snaps:
+                mem_sample(el)
             next_rss += args.rss_every
     wall = time.monotonic() - w0
     cpu1, th1 = proc_cpu(), thread_cpu()
@@ -386,6 +449,9 @@ def main(argv=None) -> int:
         after = [r for t, r in rss if t >= 60.0] or [rss[-1][1]]
         print(f"  RSS: {rss[0][1]:.1f} MiB at start, {after[0]:.1f} after the first minute, {rss[-1][1]:.1f} at "
               f"the end ({rss[-1][1] - after[0]:+.1f} MiB since the first minute; max-min {max(after) - min(after):.1f})")
+    if trims[0]:
+        print(f"  malloc_trim: {trims[0]} calls gave back {trims[1]:.1f} MiB of RSS in all, "
+              f"{trims[2] * 1e3 / trims[0]:.2f} ms of CPU per call")
     result = {
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
@@ -400,6 +466,8 @@ def main(argv=None) -> int:
                       f"load average {load0[0]:.2f} -> {load1[0]:.2f}, "
                       f"MB per node-minute {'-' if per_nm is None else f'{per_nm:.3f}'}\n")
         rss_log.close()
+    if mem_log is not None:
+        mem_log.close()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / f"bench_load-{args.nodes}-{args.rerun}{'-soak' if args.soak else ''}.json"

@@ -62,6 +62,63 @@ def malloc_stats() -> tuple[float, float]:
     return (m.uordblks + m.hblkhd) / 2**20, m.fordblks / 2**20
 
 
+def smaps_breakdown() -> dict[str, float]:
+    """Resident MiB of this process by kind of mapping, from ``/proc/self/smaps``.
+
+    ``heap``: glibc's main arena (``[heap]``); ``arena64``: anonymous mappings inside a 64 MiB
+    reservation (glibc's per-thread arenas); ``big_reserve``: anonymous reservations of 256 MiB or more
+    (mimalloc's arenas: the Rerun SDK's Rust allocator); ``anon``: other anonymous mappings (pymalloc's
+    arenas, large numpy buffers, mimalloc's smaller segments, thread stacks' guard-free parts);
+    ``stack``: ``[stack]``; ``file``: mapped files (the interpreter, libraries). ``threads`` is the
+    thread count."""
+    out = {"heap": 0.0, "arena64": 0.0, "big_reserve": 0.0, "anon": 0.0, "stack": 0.0, "file": 0.0}
+    maps: list[tuple[int, int, str, int]] = []  # (start, end, name, rss kB)
+    cur = None
+    for line in Path("/proc/self/smaps").read_text().splitlines():
+        head = line.split(None, 5)
+        if "-" in head[0] and len(head) >= 5 and not head[0].endswith(":"):
+            lo, hi = (int(x, 16) for x in head[0].split("-"))
+            cur = [lo, hi, head[5] if len(head) > 5 else "", 0]
+            maps.append(cur)
+        elif line.startswith("Rss:") and cur is not None:
+            cur[3] = int(head[1])
+    # adjacent anonymous mappings (a committed part next to its reserved ---p part) form one reservation
+    groups: list[list] = []
+    for lo, hi, name, rss in maps:
+        if name == "" and groups and groups[-1][2] == "" and groups[-1][1] == lo:
+            groups[-1][1] = hi
+            groups[-1][3] += rss
+        else:
+            groups.append([lo, hi, name, rss])
+    for lo, hi, name, rss in groups:
+        mib = rss / 1024
+        if name == "[heap]":
+            out["heap"] += mib
+        elif name.startswith("[stack"):
+            out["stack"] += mib
+        elif name == "" and hi - lo >= 256 * 2**20:
+            out["big_reserve"] += mib
+        elif name == "" and (hi - lo) % (64 * 2**20) == 0:
+            out["arena64"] += mib
+        elif name == "" or name.startswith("["):
+            out["anon"] += mib
+        else:
+            out["file"] += mib
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("Threads:"):
+            out["threads"] = float(line.split()[1])
+    return out
+
+
+def mem_detail() -> dict[str, float]:
+    """``smaps_breakdown()`` plus glibc's ``malloc_used`` / ``malloc_free`` (MiB, every arena) and
+    Python's ``py_blocks`` (objects' memory blocks allocated, ``sys.getallocatedblocks``)."""
+    out = smaps_breakdown()
+    out["malloc_used"], out["malloc_free"] = malloc_stats()
+    out["py_blocks"] = float(sys.getallocatedblocks())
+    return out
+
+
 def fused_rows(nodes: int, seconds: float = 60.0):
     """``{node: [NodeOutput, ...]}``: ``seconds`` of each node, fused by the daemon's pipeline."""
     from hmcs_daemon import config

@@ -24,6 +24,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from hmcs_daemon.sinks.rerun.entities import EntityWriter, rows_in
+from hmcs_daemon.sinks.rerun.heap import TRIM_PERIOD_S, release_free_heap
 
 log = logging.getLogger(__name__)
 
@@ -65,12 +66,14 @@ class StreamOutput:
     :param keep_recent: seconds of rows (by arrival) kept after they were written, for a fallback file
         when a viewer is lost (0: none).
     :param path: the file a lossless output writes, if any.
+    :param trim_period: least seconds between two returns of the process's free heap pages to the
+        system, checked once per series period (:mod:`~hmcs_daemon.sinks.rerun.heap`; 0: never).
     """
 
     def __init__(self, name: str, open_stream: Callable[[], Any], make_writer: Callable[[Any], EntityWriter], *,
                  lossless: bool, backpressure: bool = False, capacity: int = 300_000, pose_period: float = 1.0,
                  series_period: float = 1.0, flush_timeout: float = 2.0, keep_recent: float = 0.0,
-                 path: Path | None = None) -> None:
+                 path: Path | None = None, trim_period: float = TRIM_PERIOD_S) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1 row, got {capacity!r}")
         if not (pose_period > 0 and series_period > 0):
@@ -84,6 +87,8 @@ class StreamOutput:
         self.series_period = max(float(series_period), self.pose_period)
         self.slots = max(1, min(SLOTS, int(self.series_period / MIN_STEP_S)))
         self.flush_timeout = float(flush_timeout)
+        self.trim_period = float(trim_period)
+        self.trims = 0  # times this output returned the free heap pages
         self._open_stream = open_stream
         self._make_writer = make_writer
         self._queue: collections.deque = collections.deque()  # (items, rows in them)
@@ -339,6 +344,8 @@ class StreamOutput:
             self._notify()
         if slot == 0:
             self._series([])
+            if self.trim_period > 0 and release_free_heap(self.trim_period):
+                self.trims += 1
 
     def _pause(self) -> None:
         """After a chunk or a pack of rows: once this turn has lasted :data:`TURN_S`, wait for the next
