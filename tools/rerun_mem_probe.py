@@ -65,45 +65,50 @@ def malloc_stats() -> tuple[float, float]:
 def smaps_breakdown() -> dict[str, float]:
     """Resident MiB of this process by kind of mapping, from ``/proc/self/smaps``.
 
-    ``heap``: glibc's main arena (``[heap]``); ``arena64``: anonymous mappings inside a 64 MiB
-    reservation (glibc's per-thread arenas); ``big_reserve``: anonymous reservations of 256 MiB or more
-    (mimalloc's arenas: the Rerun SDK's Rust allocator); ``anon``: other anonymous mappings (pymalloc's
-    arenas, large numpy buffers, mimalloc's smaller segments, thread stacks' guard-free parts);
-    ``stack``: ``[stack]``; ``file``: mapped files (the interpreter, libraries). ``threads`` is the
-    thread count."""
-    out = {"heap": 0.0, "arena64": 0.0, "big_reserve": 0.0, "anon": 0.0, "stack": 0.0, "file": 0.0}
-    maps: list[tuple[int, int, str, int]] = []  # (start, end, name, rss kB)
+    ``heap``: glibc's main arena (``[heap]``); ``arenas``: glibc's per-thread arenas (anonymous
+    mappings starting on a 64 MiB boundary, their committed part and the reserved rest making up 64
+    MiB); ``mimalloc``: anonymous read-write reservations of 256 MiB or more (mimalloc's arenas: the
+    Rerun SDK's Rust allocator); ``anon``: other anonymous mappings (pymalloc's arenas, large numpy
+    buffers, jemalloc's (pyarrow), thread stacks); ``stack``: ``[stack]``; ``file``: mapped files (the
+    interpreter, libraries). ``threads`` is the thread count."""
+    out = {"heap": 0.0, "arenas": 0.0, "mimalloc": 0.0, "anon": 0.0, "stack": 0.0, "file": 0.0}
+    maps: list[list] = []  # [start, end, perms, name, rss kB]
     cur = None
     for line in Path("/proc/self/smaps").read_text().splitlines():
         head = line.split(None, 5)
         if "-" in head[0] and len(head) >= 5 and not head[0].endswith(":"):
             lo, hi = (int(x, 16) for x in head[0].split("-"))
-            cur = [lo, hi, head[5] if len(head) > 5 else "", 0]
+            cur = [lo, hi, head[1], head[5] if len(head) > 5 else "", 0]
             maps.append(cur)
         elif line.startswith("Rss:") and cur is not None:
-            cur[3] = int(head[1])
-    # adjacent anonymous mappings (a committed part next to its reserved ---p part) form one reservation
-    groups: list[list] = []
-    for lo, hi, name, rss in maps:
-        if name == "" and groups and groups[-1][2] == "" and groups[-1][1] == lo:
-            groups[-1][1] = hi
-            groups[-1][3] += rss
-        else:
-            groups.append([lo, hi, name, rss])
-    for lo, hi, name, rss in groups:
+            cur[4] = int(head[1])
+    arena = 64 * 2**20
+    i = 0
+    while i < len(maps):
+        lo, hi, perms, name, rss = maps[i]
+        if name == "" and lo % arena == 0 and perms.startswith("rw"):
+            # a glibc heap: the read-write part, then the reserved (---p) rest up to 64 MiB
+            j, end, total = i, hi, rss
+            while i + 1 < len(maps) and maps[i + 1][0] == end and maps[i + 1][3] == "" and end - lo < arena:
+                i += 1
+                end, total = maps[i][1], total + maps[i][4]
+            if end - lo == arena:
+                out["arenas"] += total / 1024
+                i += 1
+                continue
+            i = j  # not a glibc heap: each mapping on its own
         mib = rss / 1024
         if name == "[heap]":
             out["heap"] += mib
         elif name.startswith("[stack"):
             out["stack"] += mib
-        elif name == "" and hi - lo >= 256 * 2**20:
-            out["big_reserve"] += mib
-        elif name == "" and (hi - lo) % (64 * 2**20) == 0:
-            out["arena64"] += mib
+        elif name == "" and perms.startswith("rw") and hi - lo >= 256 * 2**20:
+            out["mimalloc"] += mib
         elif name == "" or name.startswith("["):
             out["anon"] += mib
         else:
             out["file"] += mib
+        i += 1
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("Threads:"):
             out["threads"] = float(line.split()[1])
