@@ -93,3 +93,28 @@ def test_the_file_output_trims_once_per_period(tmp_path, monkeypatch, trim_perio
         assert calls and set(calls) == {trim_period}
         assert sink.file.trims == len(calls)
         assert len(calls) <= 0.6 / 0.05 + 2  # checked once per file period, not per row or step
+
+
+@pytest.mark.skipif(not heap.available(), reason="glibc's heaps")
+def test_the_breakdown_adds_up_to_the_resident_size_and_finds_a_threads_heap(fresh_throttle):
+    from tools.rerun_mem_probe import mem_detail, smaps_breakdown
+
+    kinds = ("heap", "arenas", "mimalloc", "anon", "stack", "file")
+    got: dict[str, dict] = {}
+
+    def allocate() -> None:  # a thread's own glibc heap, 8 MiB of it touched and held
+        heap.release_free_heap(0.0)  # a heap reused from an ended thread holds no resident free pages
+        got["before"] = smaps_breakdown()
+        blocks = [bytearray(4000) for _ in range(2048)]
+        got["during"] = smaps_breakdown()
+        del blocks
+
+    threads = smaps_breakdown()["threads"]
+    t = threading.Thread(target=allocate)
+    t.start()
+    t.join(60)
+    assert got["during"]["arenas"] - got["before"]["arenas"] > 6.0, got
+    assert got["during"]["threads"] == threads + 1
+    d = mem_detail()
+    assert abs(sum(d[k] for k in kinds) - _rss_mib()) < 3.0, d
+    assert d["malloc_used"] > 0 and d["py_blocks"] > 0

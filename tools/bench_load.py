@@ -1,7 +1,8 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--read-pass-ms MS] [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]]
+                                [--read-pass-ms MS] [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]
+                                        [--mem-log FILE] [--trim-every S]]
                                 [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
@@ -29,6 +30,13 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
   FILE``, appended to FILE as it goes (elapsed s, RSS MiB, 1-minute load average, rows the Rerun file
   output wrote, its chunks so far); its change after the first minute. ``--file-manifest`` saves with
   the SDK's chunk manifest in the footer, whose memory grows with every chunk (the default is without).
+  ``--mem-log FILE``: at every sample, where the memory is, appended to FILE (``rerun_mem_probe.mem_detail``:
+  resident MiB of glibc's main heap, its per-thread heaps, mimalloc's arenas (the Rerun SDK's), other
+  anonymous and file mappings; threads; glibc's bytes in use and free; Python's allocated blocks);
+  reading ``/proc/self/smaps`` costs the main thread about 2 MiB of its heap, so compare RSS with and
+  without it, not across. ``--trim-every S`` calls glibc's ``malloc_trim(0)`` from the main thread every
+  S seconds and prints what it gave back (the file output already does every 10 s:
+  ``sinks/rerun/heap.py``).
 Targets: 17 nodes saving under 10 % of one core, without Rerun under 5 %, 100 nodes under 50 % with
 no frame lost, p99 of arrival to handed to sinks under 10 ms, at most 1.2 MB per node-minute.
 """
@@ -226,9 +234,6 @@ def main(argv=None) -> int:
     p.add_argument("--mem-log", metavar="FILE",
                    help="append, at every memory sample, where the memory is (mappings by kind, glibc in use / "
                         "free, Python blocks, threads) to FILE")
-    p.add_argument("--tracemalloc", metavar="S,S,...",
-                   help="trace Python's allocations (slow) and write, at these elapsed seconds, the growth since "
-                        "the first by traceback to FILE.tracemalloc (FILE from --mem-log)")
     p.add_argument("--trim-every", type=float, default=0.0, metavar="S",
                    help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
@@ -280,12 +285,6 @@ def main(argv=None) -> int:
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
                      fusion_threads=args.fusion_threads,
                      read_pass_s=d.read_pass_s if args.read_pass_ms is None else args.read_pass_ms / 1e3)
-    if args.tracemalloc:
-        if not args.mem_log:
-            p.error("--tracemalloc needs --mem-log FILE")
-        import tracemalloc
-
-        tracemalloc.start(12)
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()
@@ -325,34 +324,15 @@ def main(argv=None) -> int:
                           f"{st.get('chunks', '-')}\n")
 
     mem_log = open(args.mem_log, "a", buffering=1) if args.mem_log else None
-    snaps = sorted(float(x) for x in args.tracemalloc.split(",")) if args.tracemalloc else []
-    first_snap = None
 
     def mem_sample(el: float) -> None:
-        nonlocal first_snap
         from tools.rerun_mem_probe import mem_detail
 
+        rss_now = rss_mib()  # before reading smaps (that costs the main thread's heap about 2 MiB)
         md = mem_detail()
-        if mem_log is not None:
-            if el == 0.0:
-                mem_log.write("# elapsed_s rss_mib " + " ".join(md) + "\n")
-            mem_log.write(f"{el:.0f} {rss_mib():.1f} " + " ".join(f"{v:.2f}" for v in md.values()) + "\n")
-        if snaps and el >= snaps[0]:
-            import tracemalloc
-
-            snaps.pop(0)
-            snap = tracemalloc.take_snapshot().filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
-            if first_snap is None:
-                first_snap = snap
-                return
-            with open(f"{args.mem_log}.tracemalloc", "a") as f:
-                stats = snap.compare_to(first_snap, "traceback")
-                f.write(f"## {el:.0f} s: traced {sum(s.size for s in snap.statistics('filename')) / 2**20:.2f} MiB, "
-                        f"{sum(s.size_diff for s in stats) / 2**20:+.2f} MiB since the first snapshot\n")
-                for st in stats[:15]:
-                    f.write(f"{st.size_diff / 1024:+9.1f} KiB {st.count_diff:+7d} blocks\n")
-                    for line in st.traceback.format()[-8:]:
-                        f.write(f"      {line}\n")
+        if el == 0.0:
+            mem_log.write("# elapsed_s rss_mib " + " ".join(md) + "\n")
+        mem_log.write(f"{el:.0f} {rss_now:.1f} " + " ".join(f"{v:.2f}" for v in md.values()) + "\n")
 
     trims = [0, 0.0, 0.0]  # calls, MiB of RSS given back, CPU seconds spent
     next_trim = args.trim_every
@@ -367,7 +347,7 @@ def main(argv=None) -> int:
         trims[2] += time.thread_time() - c0
 
     sample(0.0)
-    if mem_log is not None or snaps:
+    if mem_log is not None:
         mem_sample(0.0)
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
@@ -384,7 +364,7 @@ def main(argv=None) -> int:
             next_trim += args.trim_every
         if el >= next_rss:
             sample(el)
-            if mem_log is not None or snaps:
+            if mem_log is not None:
                 mem_sample(el)
             next_rss += args.rss_every
     wall = time.monotonic() - w0
