@@ -2,7 +2,7 @@
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
                                 [--read-pass-ms MS] [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]
-                                        [--mem-log FILE] [--trim-every S]]
+                                        [--mem-log FILE] [--heap-trim-period S] [--trim-every S]]
                                 [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
@@ -34,7 +34,8 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
   resident MiB of glibc's main heap, its per-thread heaps, mimalloc's arenas (the Rerun SDK's), other
   anonymous and file mappings; threads; glibc's bytes in use and free; Python's allocated blocks);
   reading ``/proc/self/smaps`` costs the main thread about 2 MiB of its heap, so compare RSS with and
-  without it, not across. ``--trim-every S`` calls glibc's ``malloc_trim(0)`` from the main thread every
+  without it, not across. ``--heap-trim-period S`` sets the file output's
+  (0: never; ``sinks/rerun/heap.py``). ``--trim-every S`` calls glibc's ``malloc_trim(0)`` from the main thread every
   S seconds and prints what it gave back (the file output already does every 10 s:
   ``sinks/rerun/heap.py``).
 Targets: 17 nodes saving under 10 % of one core, without Rerun under 5 %, 100 nodes under 50 % with
@@ -234,6 +235,9 @@ def main(argv=None) -> int:
     p.add_argument("--mem-log", metavar="FILE",
                    help="append, at every memory sample, where the memory is (mappings by kind, glibc in use / "
                         "free, Python blocks, threads) to FILE")
+    p.add_argument("--heap-trim-period", type=float, default=None, metavar="S",
+                   help="the file output's least seconds between two returns of free heap pages "
+                        "(default: the output's, 10; 0: never, as before)")
     p.add_argument("--trim-every", type=float, default=0.0, metavar="S",
                    help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
@@ -278,6 +282,8 @@ def main(argv=None) -> int:
                 tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
                 rrd = Path(tmp.name) / "bench.rrd"
             sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout, file_manifest=args.file_manifest))
+            if args.heap_trim_period is not None:
+                sinks[-1].file.trim_period = args.heap_trim_period
         else:
             sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
@@ -429,6 +435,10 @@ def main(argv=None) -> int:
         after = [r for t, r in rss if t >= 60.0] or [rss[-1][1]]
         print(f"  RSS: {rss[0][1]:.1f} MiB at start, {after[0]:.1f} after the first minute, {rss[-1][1]:.1f} at "
               f"the end ({rss[-1][1] - after[0]:+.1f} MiB since the first minute; max-min {max(after) - min(after):.1f})")
+    file_out = getattr(sinks[0], "file", None) if sinks else None
+    if file_out is not None:
+        print(f"  the file output returned free heap pages {file_out.trims} times "
+              f"(at most every {file_out.trim_period:g} s)")
     if trims[0]:
         print(f"  malloc_trim: {trims[0]} calls gave back {trims[1]:.1f} MiB of RSS in all, "
               f"{trims[2] * 1e3 / trims[0]:.2f} ms of CPU per call")

@@ -1,14 +1,15 @@
 """Giving glibc's freed-but-kept heap pages back to the system while an output writes.
 
-Why: saving an ``.rrd`` for an hour, the process's memory in use stays flat (glibc's ``mallinfo2``:
-about 21 MiB in use at 17 nodes, Python's allocated blocks flat, the Rerun SDK's own mimalloc arenas
-flat) while the memory glibc holds *free* grows (6 -> 15 MiB in the first 8 minutes) and the resident
-size with it. The rows are made by the reading thread and freed by the file output's thread a period
-later, interleaved with short-lived temporaries of both: the holes this leaves in glibc's per-thread
-heaps are free, but glibc returns a heap's pages to the system only from its top, so the holes stay
-resident. ``malloc_trim(0)`` returns the whole free pages inside the heaps (``madvise``), which is
-exactly that memory; the file output calls it once per :data:`TRIM_PERIOD_S` (a few milliseconds
-of CPU each time at 17 nodes, see docs/config.md).
+Why: saving an ``.rrd`` at 17 nodes, the process's memory in use stays flat (glibc's ``mallinfo2``:
+about 21 MiB in use, Python's allocated blocks flat, the Rerun SDK's own mimalloc arenas flat) while
+the memory glibc holds *free* grows (5.9 -> 14.7 MiB in the first 8 minutes) and the resident size
+with it. Free chunks inside glibc's heaps stay resident: a heap gives pages back to the system only
+from its top. The rows are made by the reading thread and freed by the file output's thread up to a
+file period later, among short-lived temporaries of both, which leaves such holes (the same rows
+written from one thread, ``tools/rerun_mem_probe.py``, show no such growth); capping the arenas
+(``MALLOC_ARENA_MAX=2``) does not change it. ``malloc_trim(0)`` returns the whole free pages inside
+the heaps (``madvise``), which is exactly that memory; the file output calls it at most once per
+:data:`TRIM_PERIOD_S` (about 2 ms of CPU each time at 17 nodes, see docs/rerun.md).
 
 On a C library without ``malloc_trim`` (musl, macOS, Windows) :func:`release_free_heap` does nothing.
 """
