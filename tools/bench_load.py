@@ -311,6 +311,9 @@ def main(argv=None) -> int:
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
     cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
+    import resource
+
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = []
     next_rss = args.rss_every
@@ -375,6 +378,7 @@ def main(argv=None) -> int:
             next_rss += args.rss_every
     wall = time.monotonic() - w0
     cpu1, th1 = proc_cpu(), thread_cpu()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
     names = {t.native_id: t.name for t in threading.enumerate()}
@@ -413,7 +417,7 @@ def main(argv=None) -> int:
     if rr_stats:
         print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")
     ratio = f", ratio {cpu / target:.2f} against {target * 100:g} %" if target else ""
-    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}")
+    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}; minor page faults {faults / wall:.0f}/s")
     per: dict[str, float] = {}
     for tid, t1 in th1.items():
         name = names.get(tid, "native (rerun, etc.)")
@@ -445,6 +449,7 @@ def main(argv=None) -> int:
     result = {
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
+        "minor_faults_per_s": round(faults / wall, 1),
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
         "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
