@@ -50,6 +50,7 @@ import json
 import multiprocessing as mp
 import os
 import random
+import resource
 import sys
 import tempfile
 import threading
@@ -230,8 +231,6 @@ def main(argv=None) -> int:
     p.add_argument("--soak", action="store_true", help="report resident memory as it goes (use a long --duration)")
     p.add_argument("--rss-every", type=float, default=10.0, help="seconds between two memory samples (default 10)")
     p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
-    p.add_argument("--file-manifest", action="store_true",
-                   help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
     p.add_argument("--mem-log", metavar="FILE",
                    help="append, at every memory sample, where the memory is (mappings by kind, glibc in use / "
                         "free, Python blocks, threads) to FILE")
@@ -240,6 +239,8 @@ def main(argv=None) -> int:
                         "(default: the output's, 10; 0: never, as before)")
     p.add_argument("--trim-every", type=float, default=0.0, metavar="S",
                    help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
+    p.add_argument("--file-manifest", action="store_true",
+                   help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)
@@ -311,9 +312,6 @@ def main(argv=None) -> int:
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
     cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
-    import resource
-
-    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = []
     next_rss = args.rss_every
@@ -355,6 +353,7 @@ def main(argv=None) -> int:
         trims[1] += r0 - rss_mib()
         trims[2] += time.thread_time() - c0
 
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     sample(0.0)
     if mem_log is not None:
         mem_sample(0.0)
@@ -378,12 +377,12 @@ def main(argv=None) -> int:
             next_rss += args.rss_every
     wall = time.monotonic() - w0
     cpu1, th1 = proc_cpu(), thread_cpu()
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
     load1 = os.getloadavg()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     sup.stop()
     rr_stats = sinks[0].stats() if sinks else {}
     for proc, parent in servers:
@@ -417,7 +416,7 @@ def main(argv=None) -> int:
     if rr_stats:
         print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")
     ratio = f", ratio {cpu / target:.2f} against {target * 100:g} %" if target else ""
-    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}; minor page faults {faults / wall:.0f}/s")
+    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}")
     per: dict[str, float] = {}
     for tid, t1 in th1.items():
         name = names.get(tid, "native (rerun, etc.)")
@@ -439,6 +438,7 @@ def main(argv=None) -> int:
         after = [r for t, r in rss if t >= 60.0] or [rss[-1][1]]
         print(f"  RSS: {rss[0][1]:.1f} MiB at start, {after[0]:.1f} after the first minute, {rss[-1][1]:.1f} at "
               f"the end ({rss[-1][1] - after[0]:+.1f} MiB since the first minute; max-min {max(after) - min(after):.1f})")
+    print(f"  minor page faults: {faults / wall:.0f}/s")
     file_out = getattr(sinks[0], "file", None) if sinks else None
     if file_out is not None:
         print(f"  the file output returned free heap pages {file_out.trims} times "
@@ -449,12 +449,12 @@ def main(argv=None) -> int:
     result = {
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
-        "minor_faults_per_s": round(faults / wall, 1),
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
         "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }
+    result["minor_faults_per_s"] = round(faults / wall, 1)
     if rss_log is not None:
         rss_log.write(f"# end: lost {lost}, queue drops {drops}, crc errors {crc}, unsent {unsent}, behind {behind}, "
                       f"Rerun rows not written {rr_stats.get('dropped')}, cpu {cpu * 100:.1f} %, "
