@@ -379,10 +379,10 @@ def main(argv=None) -> int:
     cpu1, th1 = proc_cpu(), thread_cpu()
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
     load1 = os.getloadavg()
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     sup.stop()
     rr_stats = sinks[0].stats() if sinks else {}
     for proc, parent in servers:
