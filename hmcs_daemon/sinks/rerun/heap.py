@@ -4,10 +4,9 @@ Why: saving an ``.rrd`` at 17 nodes, the process's memory in use stays flat (gli
 about 21 MiB in use, Python's allocated blocks flat, the Rerun SDK's own mimalloc arenas flat) while
 the memory glibc holds *free* grows (5.9 -> 14.7 MiB in the first 8 minutes) and the resident size
 with it. Free chunks inside glibc's heaps stay resident: a heap gives pages back to the system only
-from its top. The rows are made by the reading thread and freed by the file output's thread up to a
-file period later, among short-lived temporaries of both, which leaves such holes (the same rows
-written from one thread, ``tools/rerun_mem_probe.py``, show no such growth); capping the arenas
-(``MALLOC_ARENA_MAX=2``) does not change it. ``malloc_trim(0)`` returns the whole free pages inside
+from its top. The likely source of the holes (not traced allocation by allocation): the rows are made
+by the reading thread and freed by the file output's thread up to a file period later, among
+short-lived temporaries of both. Capping the arenas (``MALLOC_ARENA_MAX=2``) does not change it. ``malloc_trim(0)`` returns the whole free pages inside
 the heaps (``madvise``), which is exactly that memory; the file output calls it at most once per
 :data:`TRIM_PERIOD_S` (about 2 ms of CPU each time at 17 nodes, see docs/rerun.md).
 
@@ -17,7 +16,6 @@ On a C library without ``malloc_trim`` (musl, macOS, Windows) :func:`release_fre
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import threading
 import time
 
@@ -33,7 +31,7 @@ def _malloc_trim():
     global _trim
     if _trim is None:
         try:
-            fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+            fn = ctypes.CDLL(None).malloc_trim  # the C library the process runs on (no lookup of files)
             fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
             _trim = fn
         except (OSError, AttributeError):
