@@ -2,7 +2,8 @@
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
                                 [--read-pass-ms MS] [--latency-from-write]
-                                [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]]
+                                [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]
+                                        [--mem-log FILE] [--heap-trim-period S] [--trim-every S]]
                                 [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
@@ -32,6 +33,14 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
   FILE``, appended to FILE as it goes (elapsed s, RSS MiB, 1-minute load average, rows the Rerun file
   output wrote, its chunks so far); its change after the first minute. ``--file-manifest`` saves with
   the SDK's chunk manifest in the footer, whose memory grows with every chunk (the default is without).
+  ``--mem-log FILE``: at every sample, where the memory is, appended to FILE (``rerun_mem_probe.mem_detail``:
+  resident MiB of glibc's main heap, its per-thread heaps, mimalloc's arenas (the Rerun SDK's), other
+  anonymous and file mappings; threads; glibc's bytes in use and free; Python's allocated blocks);
+  reading ``/proc/self/smaps`` costs the main thread about 2 MiB of its heap, so compare RSS with and
+  without it, not across. ``--heap-trim-period S`` sets the file output's
+  (0: never; ``sinks/rerun/heap.py``). ``--trim-every S`` calls glibc's ``malloc_trim(0)`` from the main thread every
+  S seconds and prints what it gave back (the file output already does every 10 s:
+  ``sinks/rerun/heap.py``).
 Targets: 17 nodes saving under 10 % of one core, without Rerun under 5 %, 100 nodes under 50 % with
 no frame lost, p99 of arrival to handed to sinks under 10 ms, at most 1.2 MB per node-minute.
 """
@@ -45,6 +54,7 @@ import math
 import multiprocessing as mp
 import os
 import random
+import resource
 import sys
 import tempfile
 import threading
@@ -311,6 +321,14 @@ def main(argv=None) -> int:
     p.add_argument("--soak", action="store_true", help="report resident memory as it goes (use a long --duration)")
     p.add_argument("--rss-every", type=float, default=10.0, help="seconds between two memory samples (default 10)")
     p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
+    p.add_argument("--mem-log", metavar="FILE",
+                   help="append, at every memory sample, where the memory is (mappings by kind, glibc in use / "
+                        "free, Python blocks, threads) to FILE")
+    p.add_argument("--heap-trim-period", type=float, default=None, metavar="S",
+                   help="the file output's least seconds between two returns of free heap pages "
+                        "(default: the output's, 10; 0: never, as before)")
+    p.add_argument("--trim-every", type=float, default=0.0, metavar="S",
+                   help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
     p.add_argument("--file-manifest", action="store_true",
                    help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
     p.add_argument("--latency-from-write", action="store_true",
@@ -359,6 +377,8 @@ def main(argv=None) -> int:
                 tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
                 rrd = Path(tmp.name) / "bench.rrd"
             sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout, file_manifest=args.file_manifest))
+            if args.heap_trim_period is not None:
+                sinks[-1].file.trim_period = args.heap_trim_period
         else:
             sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
@@ -406,7 +426,33 @@ def main(argv=None) -> int:
             rss_log.write(f"{el:.0f} {rss[-1][1]:.1f} {os.getloadavg()[0]:.2f} {st.get('written', '-')} "
                           f"{st.get('chunks', '-')}\n")
 
+    mem_log = open(args.mem_log, "a", buffering=1) if args.mem_log else None
+
+    def mem_sample(el: float) -> None:
+        from tools.rerun_mem_probe import mem_detail
+
+        rss_now = rss_mib()  # before reading smaps (that costs the main thread's heap about 2 MiB)
+        md = mem_detail()
+        if el == 0.0:
+            mem_log.write("# elapsed_s rss_mib " + " ".join(md) + "\n")
+        mem_log.write(f"{el:.0f} {rss_now:.1f} " + " ".join(f"{v:.2f}" for v in md.values()) + "\n")
+
+    trims = [0, 0.0, 0.0]  # calls, MiB of RSS given back, CPU seconds spent
+    next_trim = args.trim_every
+
+    def trim() -> None:
+        import ctypes
+
+        r0, c0 = rss_mib(), time.thread_time()
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        trims[0] += 1
+        trims[1] += r0 - rss_mib()
+        trims[2] += time.thread_time() - c0
+
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     sample(0.0)
+    if mem_log is not None:
+        mem_sample(0.0)
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         sup.status()  # what `hmcs run` does every status period (its latency figures cost CPU too)
@@ -417,14 +463,20 @@ def main(argv=None) -> int:
                 batch.append(nh.latencies.popleft())
             lat_all.add(batch)
         el = time.monotonic() - w0
+        if args.trim_every and el >= next_trim:
+            trim()
+            next_trim += args.trim_every
         if el >= next_rss:
             sample(el)
+            if mem_log is not None:
+                mem_sample(el)
             next_rss += args.rss_every
     wall = time.monotonic() - w0
     (us1, sy1), th1 = proc_cpu_split(), thread_cpu()
     cpu1 = us1 + sy1
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
     load1 = os.getloadavg()
@@ -497,6 +549,14 @@ def main(argv=None) -> int:
         after = [r for t, r in rss if t >= 60.0] or [rss[-1][1]]
         print(f"  RSS: {rss[0][1]:.1f} MiB at start, {after[0]:.1f} after the first minute, {rss[-1][1]:.1f} at "
               f"the end ({rss[-1][1] - after[0]:+.1f} MiB since the first minute; max-min {max(after) - min(after):.1f})")
+    print(f"  minor page faults: {faults / wall:.0f}/s")
+    file_out = getattr(sinks[0], "file", None) if sinks else None
+    if file_out is not None:
+        print(f"  the file output returned free heap pages {file_out.trims} times "
+              f"(at most every {file_out.trim_period:g} s)")
+    if trims[0]:
+        print(f"  malloc_trim: {trims[0]} calls gave back {trims[1]:.1f} MiB of RSS in all, "
+              f"{trims[2] * 1e3 / trims[0]:.2f} ms of CPU per call")
     result = {
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
@@ -508,12 +568,15 @@ def main(argv=None) -> int:
         "write_latency_ms_p99": None if w_lat is None else round(w_p99, 3),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }
+    result["minor_faults_per_s"] = round(faults / wall, 1)
     if rss_log is not None:
         rss_log.write(f"# end: lost {lost}, queue drops {drops}, crc errors {crc}, unsent {unsent}, behind {behind}, "
                       f"Rerun rows not written {rr_stats.get('dropped')}, cpu {cpu * 100:.1f} %, "
                       f"load average {load0[0]:.2f} -> {load1[0]:.2f}, "
                       f"MB per node-minute {'-' if per_nm is None else f'{per_nm:.3f}'}\n")
         rss_log.close()
+    if mem_log is not None:
+        mem_log.close()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / f"bench_load-{args.nodes}-{args.rerun}{'-soak' if args.soak else ''}.json"
