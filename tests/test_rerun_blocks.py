@@ -143,3 +143,21 @@ def test_the_writer_works_in_turns_after_rows_come(monkeypatch):
     out._turn_start = time.monotonic() - 2 * O.TURN_S
     out._pause()
     assert len(waits) == 2
+
+
+def test_a_file_output_keeps_the_blocks_when_the_caller_reuses_its_list(fused):
+    """The output queues the blocks, not the caller's list: a read pass that clears its list for the
+    next pass must not empty what is waiting to be written."""
+    part = fused[next(iter(fused))][:100]
+    rec = CaptureStream()
+    sink = RerunSink(stream=rec, lossless=True, file_period=30.0, blueprint=False)
+    sink.wait_ready(10)
+    handed: list = []
+    for i in range(0, 100, 10):
+        handed.append(RowsBlock(part[i:i + 10], states=True))
+        sink.handle_blocks(handed)
+        handed.clear()
+    sink.close()
+    assert sink.file.stats()["written"] == 100 and sink.not_written_by_node() == {}
+    times = rec.chunks[f"/world/nodes/{part[0].node}"]
+    assert sum(len(t) for t, _ in times) == 100

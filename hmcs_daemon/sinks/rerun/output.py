@@ -151,7 +151,7 @@ class StreamOutput:
         all), in one step when they all fit (the common case)."""
         n = len(items) if n_rows is None else n_rows
         if self.failed is None and not self._closed and self.queued + n <= self.capacity:
-            self._enqueue(items, n)
+            self._enqueue(list(items), n)  # its own list: a caller may reuse or clear the one it handed
             return
         for item in items:
             self.put(item)
