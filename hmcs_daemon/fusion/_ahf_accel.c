@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 19
+#define LAYOUT_VERSION 21
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -40,6 +40,10 @@ enum {
     P_DIP_REST,       /* continuous mode: eq. 21's reference error counts the dip once a rest is seen */
     P_MAG_NEW_TIME = 61,  /* continuous mode: persistence time of a field off a rest-confirmed reference, s */
     P_GYR_G_SENS = 62,    /* (derived) g-sensitivity over the drift a measured bias allows, 1/(m/s^2) */
+    /* (P 63-65 are kept for another extension: unused here) */
+    P_HDG_DRIFT = 66,     /* continuous mode: the heading's drift rate from its innovation's trend (flag) */
+    P_HDG_FLOOR2 = 67,    /* (derived) the squared drift rate below which the heading cap stops growing */
+    P_HDG_RATE_MAX = 68,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
     N_PARAMS
 };
 
@@ -52,6 +56,10 @@ enum {
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
     S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP,
     S_LIN2_LP = 60,  /* low-pass of the squared deviation of the accelerometer norm from g */
+    /* (S 61-63 are kept for another extension: unused here) */
+    S_HDG_LP = 64,        /* the heading innovation low-passed over mag_tau, in the estimate's frame, rad */
+    S_HDG_RATE = 65,      /* the heading's drift rate measured from that low-pass's trend, rad/s */
+    S_HDG_RATE_VAR = 66,  /* the spread (mean square about it) of the rates it is the mean of */
     N_STATE
 };
 
@@ -897,6 +905,29 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
 }
 
 /* correction, continuous mode (eqs. 19-20): inclination along the direction, heading about Up */
+/* heading_drift: the measured drift rate as far as its evidence goes, d^3 / (d^2 + var(d)), into *used,
+   and the mean square rate it leaves, d^2 var(d) / (d^2 + var(d)), into *left (ahf._heading_drift_used) */
+static inline void heading_drift_used(const double *P, const double *S, double *used, double *left)
+{
+    double d = S[S_HDG_RATE];
+    double vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX]);
+    double s = d * d + vd;
+    if (!(s > 0.0)) { *used = 0.0; *left = 0.0; return; }
+    *used = d * d * d / s;
+    *left = d * d * vd / s;
+}
+
+#define ONE_DEG 0.017453292519943295  /* math.radians(1.0) */
+#define HDG_PI 3.141592653589793     /* math.pi */
+
+/* heading_drift: the heading time constant's cap, 1 deg over the drift the compensation leaves */
+static inline double heading_cap(const double *P, const double *S)
+{
+    double used, left;
+    heading_drift_used(P, S, &used, &left);
+    return ONE_DEG / sqrt(left + P[P_HDG_FLOOR2]);
+}
+
 static inline void stage_correction_continuous(const double *P, double *S, struct step_values *x)
 {
     const double *nabla = x->nabla, *q = x->q;
@@ -929,7 +960,8 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
                over the noise's) */
             double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
             double lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2;
-            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]));
+            double cap = P[P_HDG_DRIFT] == 0.0 ? P[P_MAG_TAU_MAX] : heading_cap(P, S);
+            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS] + lag), cap));
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
@@ -944,6 +976,46 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         gn = dmax(gn, 2.0 * TINY);
     }
     x->cw = cw; x->cx = cx; x->cy = cy; x->cz = cz; x->gn = gn; x->k = k;
+}
+
+/* heading drift (continuous mode, heading_drift): the heading innovation low-passed over mag_tau in the
+   estimate's frame, the rate of that low-pass softly bounded by heading_drift_rate, averaged with its
+   spread over mag_tau_max once a rest has measured the bias; away from rest the heading turned by that
+   rate as far as its evidence goes (ahf._stage_heading_drift) */
+static inline void stage_heading_drift(const double *P, double *S, struct step_values *x)
+{
+    const double *q = x->q;
+    double seen = S[S_REST_SEEN], g, a;
+    if (x->mag_use && x->heading_err != 0.0) {
+        double e = x->heading_err - S[S_HDG_LP], t1 = P[P_MAG_TAU], u, c, ur, k, r;
+        if (e > HDG_PI) e -= 2.0 * HDG_PI;
+        else if (e < -HDG_PI) e += 2.0 * HDG_PI;
+        u = e / t1;
+        c = P[P_HDG_RATE_MAX];
+        ur = u / sqrt(1.0 + (u / c) * (u / c));
+        S[S_HDG_LP] += dmin(1.0, x->dt / t1) * e;
+        k = dmin(1.0, x->dt / P[P_MAG_TAU_MAX]) * seen;
+        S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE]);
+        r = ur - S[S_HDG_RATE];
+        S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR]);
+    }
+    g = seen * (1.0 - x->w_rest);
+    if (g > 0.0) {
+        double used, left, h;
+        heading_drift_used(P, S, &used, &left);
+        h = -0.5 * g * used * x->dt;
+        if (h != 0.0) {
+            double hw = h * -q[3], hx = h * -q[2], hy = h * q[1], hz = h * q[0];
+            x->cw += hw; x->cx += hx; x->cy += hy; x->cz += hz;
+            x->hw += hw; x->hx += hx; x->hy += hy; x->hz += hz;
+            x->gn = dmax(x->gn, 2.0 * TINY);
+        }
+    }
+    /* the low-pass lives in the estimate's frame: turned by the heading the correction applies */
+    a = S[S_HDG_LP] + 2.0 * (-x->hw * q[3] - x->hx * q[2] + x->hy * q[1] + x->hz * q[0]);
+    if (a > HDG_PI) a -= 2.0 * HDG_PI;
+    else if (a < -HDG_PI) a += 2.0 * HDG_PI;
+    S[S_HDG_LP] = a;
 }
 
 /* correction, flags mode (eqs. 19-20): the direction at gain * lambda; decouple_heading adds the heading */
@@ -1185,6 +1257,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (x.cont) {
         stage_recovery_level(P, S, &x);
         stage_correction_continuous(P, S, &x);
+        if (P[P_HDG_DRIFT] != 0.0) stage_heading_drift(P, S, &x);
     } else {
         stage_correction_flags(P, S, &x);
     }

@@ -58,7 +58,11 @@ P_ACC_CONE_CONT = 59  # the raw reading's agreement cone in continuous mode, rad
 P_DIP_REST = 60  # continuous mode: eq. 21's reference error counts the dip only once a rest has been seen
 P_MAG_NEW_TIME = 61  # continuous mode: persistence time of a field off a rest-confirmed reference, s
 P_GYR_G_SENS = 62  # (derived) gyroscope g-sensitivity over the drift a measured bias allows, 1/(m/s^2)
-N_PARAMS = 63
+# (P 63-65 are kept for another extension: unused here)
+P_HDG_DRIFT = 66  # continuous mode: the heading's drift rate measured from its innovation's trend (flag)
+P_HDG_FLOOR2 = 67  # (derived) the squared drift rate below which the heading cap stops growing, (rad/s)^2
+P_HDG_RATE_MAX = 68  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
+N_PARAMS = 69
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -88,7 +92,11 @@ S_START_E = 57  # start-up: the largest disagreement of the estimate with the me
 S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pass's two stages, rad^2
 S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
 S_LIN2_LP = 60  # low-pass of the squared deviation of the accelerometer norm from g, (m/s^2)^2
-N_STATE = 61
+# (S 61-63 are kept for another extension: unused here)
+S_HDG_LP = 64  # the heading innovation low-passed over mag_tau, in the estimate's frame, rad
+S_HDG_RATE = 65  # the heading's drift rate measured from that low-pass's trend, rad/s
+S_HDG_RATE_VAR = 66  # the spread (mean square about it) of the rates it is the mean of, (rad/s)^2
+N_STATE = 67
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -101,7 +109,8 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_weight", 1), ("rest_weight", 1), ("mag_earth_lp", 3), ("mag_earth_lp_initialized", 1),
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
-    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
+    ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1), ("reserved", 3),
+    ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -436,6 +445,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     if x.cont:
         _stage_recovery_level(P, S, x)
         _stage_correction_continuous(P, S, x)
+        if P[P_HDG_DRIFT] != 0.0:
+            _stage_heading_drift(P, S, x)
     else:
         _stage_correction_flags(P, S, x)
     _stage_integrate(P, S, x)
@@ -1153,7 +1164,8 @@ def _stage_correction_continuous(P, S, x):
             # noise's, LP(|w|^2) mag_timing^2 / mag_inconsistency^2, is added to it
             c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
             lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2
-            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]))
+            cap = P[P_MAG_TAU_MAX] if P[P_HDG_DRIFT] == 0.0 else _heading_cap(P, S)
+            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), cap))
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
@@ -1169,6 +1181,80 @@ def _stage_correction_continuous(P, S, x):
         gn = max(gn, 2.0 * _TINY)  # a correction was applied
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
     x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
+
+
+def _heading_drift_used(P, S):
+    """The measured heading drift rate (rad/s) as far as its evidence goes, ``d^3 / (d^2 + var(d))``,
+    and the mean square rate it leaves, ``d^2 var(d) / (d^2 + var(d))``; ``var(d)`` is the spread of
+    the rates over the number of independent ones its mean holds, ``2 mag_tau_max / mag_tau``."""
+    d = S[S_HDG_RATE]
+    vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+    s = d * d + vd
+    if not s > 0.0:
+        return 0.0, 0.0
+    return d * d * d / s, d * d * vd / s
+
+
+def _heading_cap(P, S):
+    """``heading_drift``: the heading time constant's cap, 1 deg over the drift rate the measured
+    drift's compensation leaves (at most ``heading_drift_tau_max``): the cap's own principle, with
+    the rate measured instead of assumed (``mag_tau_max``'s 1 deg in 36 s)."""
+    q = _heading_drift_used(P, S)[1]
+    return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
+
+
+_ONE_DEG = math.radians(1.0)
+
+
+def _stage_heading_drift(P, S, x):
+    """Heading drift (continuous mode, ``heading_drift``; docs/ahf.md "Continuous mode"): the heading
+    innovation low-passed over ``mag_tau`` in the estimate's frame (turned with every heading
+    correction, so its trend is the field's heading against the gyroscope's alone), the rate of that
+    low-pass, softly bounded by ``heading_drift_rate`` (a field's step or wander moves it faster than
+    a gyroscope drifts), averaged with its spread over ``mag_tau_max`` once a rest has measured the
+    bias; and, away from rest, the heading turned by that rate as far as its evidence goes, so a
+    drifting gyroscope is followed without following a field's constant offset.
+
+    Updates ``cw..cz``, ``hw..hz``, ``gn`` (the turn is added to the correction's heading part)."""
+    qw, qx, qy, qz = x.q
+    seen = S[S_REST_SEEN]
+    if x.mag_use and x.heading_err != 0.0:
+        e = x.heading_err - S[S_HDG_LP]
+        if e > math.pi:
+            e -= 2.0 * math.pi
+        elif e < -math.pi:
+            e += 2.0 * math.pi
+        t1 = P[P_MAG_TAU]
+        u = e / t1
+        c = P[P_HDG_RATE_MAX]
+        ur = u / math.sqrt(1.0 + (u / c) * (u / c))
+        S[S_HDG_LP] += min(1.0, x.dt / t1) * e
+        k = min(1.0, x.dt / P[P_MAG_TAU_MAX]) * seen
+        S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE])
+        r = ur - S[S_HDG_RATE]
+        S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR])
+    g = seen * (1.0 - x.w_rest)
+    if g > 0.0:
+        # the heading turned by the drift: the innovation then changes by the measured rate
+        h = -0.5 * g * _heading_drift_used(P, S)[0] * x.dt
+        if h != 0.0:
+            hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
+            x.cw += hw
+            x.cx += hx
+            x.cy += hy
+            x.cz += hz
+            x.hw += hw
+            x.hx += hx
+            x.hy += hy
+            x.hz += hz
+            x.gn = max(x.gn, 2.0 * _TINY)
+    # the low-pass lives in the estimate's frame: turned by the heading the correction applies
+    a = S[S_HDG_LP] + 2.0 * (-x.hw * qz - x.hx * qy + x.hy * qx + x.hz * qw)
+    if a > math.pi:
+        a -= 2.0 * math.pi
+    elif a < -math.pi:
+        a += 2.0 * math.pi
+    S[S_HDG_LP] = a
 
 
 def _stage_correction_flags(P, S, x):
@@ -1725,7 +1811,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
-        mag_new_time=20.0, gyr_g_sensitivity=0.1, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        mag_new_time=20.0, gyr_g_sensitivity=0.1, heading_drift=False, heading_drift_tau_max=144.0,
+        heading_drift_rate=0.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -1798,6 +1885,13 @@ class AdaptiveHybridFilter(OrientationFilter):
         # (the cap's own principle): 1 / (m/s^2); 0 without a cap or a sensitivity
         gsens = math.radians(nn("gyr_g_sensitivity", cfg["gyr_g_sensitivity"])) / common.STANDARD_GRAVITY
         P[P_GYR_G_SENS] = gsens * P[P_MAG_TAU_MAX] / math.radians(1.0) if P[P_MAG_TAU_MAX] > 0.0 else 0.0
+        P[P_HDG_DRIFT] = _flag("heading_drift", cfg["heading_drift"])
+        # stored as the squared rate that accumulates 1 deg over it (the cap's floor)
+        P[P_HDG_FLOOR2] = (math.radians(1.0) / pos("heading_drift_tau_max", cfg["heading_drift_tau_max"])) ** 2
+        P[P_HDG_RATE_MAX] = math.radians(pos("heading_drift_rate", cfg["heading_drift_rate"]))
+        if P[P_HDG_DRIFT] != 0.0 and not (P[P_MAG_TAU] > 0.0 and P[P_MAG_TAU_MAX] > 0.0):
+            raise ValueError("heading_drift needs mag_tau > 0 and mag_tau_max > 0 (its two averaging times), "
+                             f"got mag_tau={cfg['mag_tau']!r}, mag_tau_max={cfg['mag_tau_max']!r}")
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
