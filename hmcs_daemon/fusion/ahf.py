@@ -1793,6 +1793,15 @@ class AdaptiveHybridFilter(OrientationFilter):
         the correction only as far as the field's norm is at its reference (``1 -`` the norm blend
         that moves the heading time constant from ``mag_tau_clean`` to ``mag_tau``); False: from all
         of it, as before.
+    :param heading_drift: continuous mode, after a rest: the heading's drift rate measured from the
+        trend of the heading innovation (its low-pass over ``mag_tau`` in the estimate's frame, the
+        rate of that low-pass averaged with its spread over ``mag_tau_max``), the heading turned by
+        it as far as its evidence goes (``d^3 / (d^2 + var(d))``), and the heading time constant's
+        cap 1 deg over the drift that leaves instead of ``mag_tau_max``; False (default): off.
+    :param heading_drift_tau_max: with ``heading_drift``, the longest cap (no measured drift), s.
+    :param heading_drift_rate: with ``heading_drift``, the scale (deg/s) beyond which the innovation
+        low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
+        wander moves it faster than a gyroscope drifts.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
