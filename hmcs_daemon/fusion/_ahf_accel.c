@@ -980,7 +980,8 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
 
 /* heading drift (continuous mode, heading_drift): the heading innovation low-passed over mag_tau in the
    estimate's frame, the rate of that low-pass softly bounded by heading_drift_rate, averaged with its
-   spread over mag_tau_max once a rest has measured the bias; away from rest the heading turned by that
+   spread over mag_tau_max once a rest has measured the bias (as far as the field agrees with the
+   rotation); away from rest the heading turned by that
    rate as far as its evidence goes (ahf._stage_heading_drift) */
 static inline void stage_heading_drift(const double *P, double *S, struct step_values *x)
 {
@@ -994,7 +995,9 @@ static inline void stage_heading_drift(const double *P, double *S, struct step_v
         c = P[P_HDG_RATE_MAX];
         ur = u / sqrt(1.0 + (u / c) * (u / c));
         S[S_HDG_LP] += dmin(1.0, x->dt / t1) * e;
-        k = dmin(1.0, x->dt / P[P_MAG_TAU_MAX]) * seen;
+        /* as far as the field agrees with the rotation: a magnet turning the field with the motion is
+           no evidence of the gyroscope's drift */
+        k = dmin(1.0, x->dt / P[P_MAG_TAU_MAX]) * seen / (1.0 + S[S_MAG_INCONS]);
         S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE]);
         r = ur - S[S_HDG_RATE];
         S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR]);

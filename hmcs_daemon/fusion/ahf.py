@@ -1212,7 +1212,7 @@ def _stage_heading_drift(P, S, x):
     correction, so its trend is the field's heading against the gyroscope's alone), the rate of that
     low-pass, softly bounded by ``heading_drift_rate`` (a field's step or wander moves it faster than
     a gyroscope drifts), averaged with its spread over ``mag_tau_max`` once a rest has measured the
-    bias; and, away from rest, the heading turned by that rate as far as its evidence goes, so a
+    bias and as far as the field agrees with the rotation; and, away from rest, the heading turned by that rate as far as its evidence goes, so a
     drifting gyroscope is followed without following a field's constant offset.
 
     Updates ``cw..cz``, ``hw..hz``, ``gn`` (the turn is added to the correction's heading part)."""
@@ -1229,7 +1229,10 @@ def _stage_heading_drift(P, S, x):
         c = P[P_HDG_RATE_MAX]
         ur = u / math.sqrt(1.0 + (u / c) * (u / c))
         S[S_HDG_LP] += min(1.0, x.dt / t1) * e
-        k = min(1.0, x.dt / P[P_MAG_TAU_MAX]) * seen
+        # as far as the field agrees with the rotation (1 / (1 + its normalised innovation)): a magnet
+        # fixed to the sensor, or one the sensor moves past, turns the field's heading with the
+        # motion, which is no evidence of the gyroscope's drift
+        k = min(1.0, x.dt / P[P_MAG_TAU_MAX]) * seen / (1.0 + S[S_MAG_INCONS])
         S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE])
         r = ur - S[S_HDG_RATE]
         S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR])
