@@ -1,7 +1,9 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--read-pass-ms MS] [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]]
+                                [--read-pass-ms MS] [--latency-from-write]
+                                [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]
+                                        [--mem-log FILE] [--heap-trim-period S] [--trim-every S]]
                                 [--out DIR]
 
 The nodes are served by child processes (their cost is not counted) on ptys, as Bluetooth nodes appear
@@ -24,11 +26,21 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
 - latency from a frame's arrival (when the read that completed it returned) to "handed to sinks"
   (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
   orientation returned: at most the output's period later, 1 s for a file, 50 ms for a live view).
+- ``--latency-from-write``: also from a frame's write by its node (the bytes' arrival in the kernel, so
+  the wait for the next pass is in it) to handed to sinks, for the frames of the compiled read pass.
 - the .rrd's size per node-minute.
 - ``--soak``: the resident memory every ``--rss-every`` seconds (10 s), printed and, with ``--rss-log
   FILE``, appended to FILE as it goes (elapsed s, RSS MiB, 1-minute load average, rows the Rerun file
   output wrote, its chunks so far); its change after the first minute. ``--file-manifest`` saves with
   the SDK's chunk manifest in the footer, whose memory grows with every chunk (the default is without).
+  ``--mem-log FILE``: at every sample, where the memory is, appended to FILE (``rerun_mem_probe.mem_detail``:
+  resident MiB of glibc's main heap, its per-thread heaps, mimalloc's arenas (the Rerun SDK's), other
+  anonymous and file mappings; threads; glibc's bytes in use and free; Python's allocated blocks);
+  reading ``/proc/self/smaps`` costs the main thread about 2 MiB of its heap, so compare RSS with and
+  without it, not across. ``--heap-trim-period S`` sets the file output's
+  (0: never; ``sinks/rerun/heap.py``). ``--trim-every S`` calls glibc's ``malloc_trim(0)`` from the main thread every
+  S seconds and prints what it gave back (the file output already does every 10 s:
+  ``sinks/rerun/heap.py``).
 Targets: 17 nodes saving under 10 % of one core, without Rerun under 5 %, 100 nodes under 50 % with
 no frame lost, p99 of arrival to handed to sinks under 10 ms, at most 1.2 MB per node-minute.
 """
@@ -38,9 +50,11 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import math
 import multiprocessing as mp
 import os
 import random
+import resource
 import sys
 import tempfile
 import threading
@@ -70,8 +84,10 @@ def node_specs(n: int) -> list[tuple[str, int, str, str]]:
 # ------------------------------------------------------------------------------ the nodes (children)
 def serve_child(conn, specs: list, seed: int) -> None:
     """Serve ``specs`` on ptys, each node on its own clock and delivering in bursts; report URLs, then
-    stats when asked ("mark", "end"), stop on "stop"."""
+    stats when asked ("mark", "end"), every frame's write time on "writes", stop on "stop"."""
     import tty
+    from array import array
+    from collections import deque
 
     from hmcs_daemon.simulator.recording import encode_frame
     from hmcs_daemon.simulator.scenarios import simulate
@@ -90,6 +106,9 @@ def serve_child(conn, specs: list, seed: int) -> None:
             "name": name, "id": node_id, "trace": trace, "master": master, "slave": slave,
             "url": os.ttyname(slave), "period": 0.01 * (1.0 + rng.uniform(-CLOCK_ERROR, CLOCK_ERROR)),
             "phase": rng.uniform(0.0, 0.01), "k": 0, "pending": bytearray(), "frames": 0, "dropped": 0,
+            # frame k's write time (time.monotonic when the write that ended it returned; NaN: never
+            # written), and the byte offsets where the frames still pending end
+            "written": array("d"), "ends": deque(), "sent": 0, "made": 0,
         })
     conn.send({n["name"]: n["url"] for n in nodes})
     t0 = time.monotonic() + 0.5
@@ -103,6 +122,9 @@ def serve_child(conn, specs: list, seed: int) -> None:
             if msg == "stop":
                 stop.set()
                 return
+            if msg == "writes":
+                conn.send({n["name"]: n["written"].tobytes() for n in nodes})
+                continue
             conn.send({n["name"]: {"frames": n["frames"], "dropped_frames": n["dropped"]} for n in nodes})
 
     threading.Thread(target=control, daemon=True).start()
@@ -119,19 +141,32 @@ def serve_child(conn, specs: list, seed: int) -> None:
         # every frame the node has produced by now (its own, slightly wrong, clock)
         while t0 + n["phase"] + n["k"] * n["period"] <= now:
             k = n["k"]
-            n["pending"] += encode_frame(tr, k % len(tr), seq=k & 0xFFFF, t_dev_us=(int(tr.t_dev_us[0]) + k * 10_000)
-                                         & 0xFFFFFFFF, node_id=n["id"])
+            data = encode_frame(tr, k % len(tr), seq=k & 0xFFFF, t_dev_us=(int(tr.t_dev_us[0]) + k * 10_000)
+                                & 0xFFFFFFFF, node_id=n["id"])
+            n["pending"] += data
+            n["made"] += len(data)
+            n["ends"].append(n["made"])
             n["k"] = k + 1
             n["frames"] += 1
         if n["pending"]:
             try:
                 sent = os.write(n["master"], n["pending"])
                 del n["pending"][:sent]
+                n["sent"] += sent
             except BlockingIOError:
                 pass
+            t_w = time.monotonic()
+            ends = n["ends"]
+            while ends and ends[0] <= n["sent"]:
+                ends.popleft()
+                n["written"].append(t_w)
             if len(n["pending"]) > 64_000:  # a real node's buffer would overflow: count what it loses
                 n["dropped"] += len(n["pending"]) // 40
+                n["sent"] += len(n["pending"])
                 n["pending"].clear()
+                while ends and ends[0] <= n["sent"]:
+                    ends.popleft()
+                    n["written"].append(math.nan)
         gap = rng.uniform(0.1, 0.3) if rng.random() < 0.02 else rng.uniform(0.005, 0.045)
         heapq.heappush(heap, (now + gap, i))
     for n in nodes:
@@ -142,8 +177,14 @@ def serve_child(conn, specs: list, seed: int) -> None:
 # ------------------------------------------------------------------------------ measuring
 def proc_cpu() -> float:
     """User + system seconds of this process (all threads), from /proc/self/stat."""
+    return sum(proc_cpu_split())
+
+
+def proc_cpu_split() -> tuple[float, float]:
+    """(user, system) seconds of this process (all threads), from /proc/self/stat."""
     fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick
 
 
 def thread_cpu() -> dict[int, float]:
@@ -205,6 +246,65 @@ def percentiles(values) -> tuple[float, float]:
     return float(np.median(v)), float(np.percentile(v, 99))
 
 
+class WriteLatencyProbe:
+    """Notes, for every chunk the compiled read pass fused, its node, first sequence number, frames and
+    when they were handed to the sinks (wrapping ``settle``, the pass's last step); with the nodes'
+    write times of every frame that gives the latency from the bytes' arrival in the kernel, which the
+    daemon's own figure (from the read that completed a frame) does not see: the wait for the next pass."""
+
+    def __init__(self, sup, names: list[str]) -> None:
+        from array import array
+
+        self.index = {name: i for i, name in enumerate(names)}
+        self.names = names
+        self.node, self.seq0, self.count, self.when = array("i"), array("i"), array("i"), array("d")
+        self.active = True
+        real = sup.read_pass_compiled
+        if real is None:
+            print("  (no compiled read pass: --latency-from-write measures nothing)")
+            return
+        probe = self
+
+        class Wrapped:
+            read_pass = real.read_pass
+
+            @staticmethod
+            def settle(done, now):
+                real.settle(done, now)
+                if now is not None and probe.active:
+                    for nh, frames, _ in done:
+                        probe.node.append(probe.index[nh.name])
+                        probe.seq0.append(frames.seq[0])
+                        probe.count.append(frames.n)
+                        probe.when.append(now)
+
+        sup.read_pass_compiled = Wrapped
+
+    def latencies(self, written: dict, t0: float, t1: float):
+        """Seconds from each frame's write to its hand-over, for hand-overs between ``t0`` and ``t1``."""
+        import numpy as np
+
+        node, seq0 = np.frombuffer(self.node, np.int32), np.frombuffer(self.seq0, np.int32)
+        count, when = np.frombuffer(self.count, np.int32), np.frombuffer(self.when, np.float64)
+        out = []
+        for i, name in enumerate(self.names):
+            w = np.frombuffer(written.get(name, b""), np.float64)
+            sel = node == i
+            s0, c, t = seq0[sel], count[sel], when[sel]
+            if not len(s0) or not len(w):
+                continue
+            # the frame index k from the 16-bit sequence number: the chunks come in order, k only grows
+            steps = np.diff(s0, prepend=s0[0]) % 65536
+            k0 = s0[0] + np.cumsum(steps)
+            for kk, cc, tt in zip(k0, c, t):
+                if t0 <= tt <= t1:
+                    k = np.arange(kk, kk + cc)
+                    k = k[k < len(w)]
+                    out.append(tt - w[k])
+        v = np.concatenate(out) if out else np.zeros(0)
+        return v[np.isfinite(v)]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--nodes", type=int, default=17, help="simulated nodes (default 17, a full body)")
@@ -221,8 +321,20 @@ def main(argv=None) -> int:
     p.add_argument("--soak", action="store_true", help="report resident memory as it goes (use a long --duration)")
     p.add_argument("--rss-every", type=float, default=10.0, help="seconds between two memory samples (default 10)")
     p.add_argument("--rss-log", metavar="FILE", help="append every memory sample to FILE as it is taken")
+    p.add_argument("--mem-log", metavar="FILE",
+                   help="append, at every memory sample, where the memory is (mappings by kind, glibc in use / "
+                        "free, Python blocks, threads) to FILE")
+    p.add_argument("--heap-trim-period", type=float, default=None, metavar="S",
+                   help="the file output's least seconds between two returns of free heap pages "
+                        "(default: the output's, 10; 0: never, as before)")
+    p.add_argument("--trim-every", type=float, default=0.0, metavar="S",
+                   help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
     p.add_argument("--file-manifest", action="store_true",
                    help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
+    p.add_argument("--latency-from-write", action="store_true",
+                   help="also measure the latency from the node's write (the bytes' arrival in the kernel) to handed "
+                        "to sinks: the nodes note every frame's write time and the read pass notes when each chunk "
+                        "was handed on (a Python call per pass: its CPU figure is not this run's to quote)")
     p.add_argument("--seed", type=int, default=1, help="seed of the nodes' clocks, phases and bursts")
     p.add_argument("--out", metavar="DIR", default="bench-results", help="folder for the JSON result")
     args = p.parse_args(argv)
@@ -265,6 +377,8 @@ def main(argv=None) -> int:
                 tmp = tempfile.TemporaryDirectory(prefix="hmcs-bench-")
                 rrd = Path(tmp.name) / "bench.rrd"
             sinks.append(RerunSink(save=rrd, nodes=list(pipes), layout=layout, file_manifest=args.file_manifest))
+            if args.heap_trim_period is not None:
+                sinks[-1].file.trim_period = args.heap_trim_period
         else:
             sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
@@ -272,6 +386,7 @@ def main(argv=None) -> int:
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
                      fusion_threads=args.fusion_threads,
                      read_pass_s=d.read_pass_s if args.read_pass_ms is None else args.read_pass_ms / 1e3)
+    probe = WriteLatencyProbe(sup, list(pipes)) if args.latency_from_write else None
     load0 = os.getloadavg()
     t_start = time.monotonic()
     sup.start()
@@ -291,7 +406,8 @@ def main(argv=None) -> int:
     out0 = {k: nh.outputs for k, nh in sup.node_health.items()}
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
-    cpu0, th0, w0 = proc_cpu(), thread_cpu(), time.monotonic()
+    (us0, sy0), th0, w0 = proc_cpu_split(), thread_cpu(), time.monotonic()
+    cpu0 = us0 + sy0
     lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = []
     next_rss = args.rss_every
@@ -310,7 +426,33 @@ def main(argv=None) -> int:
             rss_log.write(f"{el:.0f} {rss[-1][1]:.1f} {os.getloadavg()[0]:.2f} {st.get('written', '-')} "
                           f"{st.get('chunks', '-')}\n")
 
+    mem_log = open(args.mem_log, "a", buffering=1) if args.mem_log else None
+
+    def mem_sample(el: float) -> None:
+        from tools.rerun_mem_probe import mem_detail
+
+        rss_now = rss_mib()  # before reading smaps (that costs the main thread's heap about 2 MiB)
+        md = mem_detail()
+        if el == 0.0:
+            mem_log.write("# elapsed_s rss_mib " + " ".join(md) + "\n")
+        mem_log.write(f"{el:.0f} {rss_now:.1f} " + " ".join(f"{v:.2f}" for v in md.values()) + "\n")
+
+    trims = [0, 0.0, 0.0]  # calls, MiB of RSS given back, CPU seconds spent
+    next_trim = args.trim_every
+
+    def trim() -> None:
+        import ctypes
+
+        r0, c0 = rss_mib(), time.thread_time()
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        trims[0] += 1
+        trims[1] += r0 - rss_mib()
+        trims[2] += time.thread_time() - c0
+
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     sample(0.0)
+    if mem_log is not None:
+        mem_sample(0.0)
     while time.monotonic() - w0 < args.duration:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         sup.status()  # what `hmcs run` does every status period (its latency figures cost CPU too)
@@ -321,16 +463,30 @@ def main(argv=None) -> int:
                 batch.append(nh.latencies.popleft())
             lat_all.add(batch)
         el = time.monotonic() - w0
+        if args.trim_every and el >= next_trim:
+            trim()
+            next_trim += args.trim_every
         if el >= next_rss:
             sample(el)
+            if mem_log is not None:
+                mem_sample(el)
             next_rss += args.rss_every
     wall = time.monotonic() - w0
-    cpu1, th1 = proc_cpu(), thread_cpu()
+    (us1, sy1), th1 = proc_cpu_split(), thread_cpu()
+    cpu1 = us1 + sy1
     out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
     sent1 = ask()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
     load1 = os.getloadavg()
+    written: dict = {}
+    if probe is not None:
+        probe.active = False
+        for _, parent in servers:
+            parent.send("writes")
+        for _, parent in servers:
+            written.update(parent.recv())
     sup.stop()
     rr_stats = sinks[0].stats() if sinks else {}
     for proc, parent in servers:
@@ -351,6 +507,8 @@ def main(argv=None) -> int:
     no_loss = lost == drops == crc == unsent == 0 and kept_up
     med, p99 = percentiles(lat_all)
     rr_med, rr_p99 = percentiles(rr_lat)
+    w_lat = probe.latencies(written, w0, w0 + wall) if probe is not None else None
+    w_med, w_p99 = percentiles(w_lat) if w_lat is not None else (float("nan"), float("nan"))
     size = rrd.stat().st_size if rrd is not None and rrd.exists() else None
     run_min = (time.monotonic() - t_start) / 60.0
     target = (NO_RERUN_TARGET if args.nodes == 17 else None) if args.rerun == "off" else TARGETS.get(args.nodes)
@@ -364,7 +522,8 @@ def main(argv=None) -> int:
     if rr_stats:
         print(f"  Rerun: rows not written {rr_stats['dropped']}, errors {rr_stats['errors']}")
     ratio = f", ratio {cpu / target:.2f} against {target * 100:g} %" if target else ""
-    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio}")
+    print(f"  CPU: {cpu * 100:.1f} % of one core{ratio} (user {(us1 - us0) / wall * 100:.1f}, "
+          f"system {(sy1 - sy0) / wall * 100:.1f})")
     per: dict[str, float] = {}
     for tid, t1 in th1.items():
         name = names.get(tid, "native (rerun, etc.)")
@@ -375,6 +534,10 @@ def main(argv=None) -> int:
             print(f"    {key:<24} {d / wall * 100:6.1f} %")
     print(f"  latency arrival -> handed to sinks: median {med:.2f} ms, p99 {p99:.2f} ms, n={lat_all.n} "
           f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
+    if w_lat is not None:
+        print(f"  latency node's write (arrival in the kernel) -> handed to sinks: median {w_med:.2f} ms, p99 "
+              f"{w_p99:.2f} ms, n={len(w_lat)} (target p99 < {P99_TARGET_MS:g} ms, ratio {w_p99 / P99_TARGET_MS:.2f}; "
+              f"frames of the compiled read pass)")
     if len(rr_lat):
         print(f"  latency arrival -> orientation sent to Rerun (latest {len(rr_lat)} rows): median {rr_med:.1f} ms, "
               f"p99 {rr_p99:.1f} ms")
@@ -386,20 +549,34 @@ def main(argv=None) -> int:
         after = [r for t, r in rss if t >= 60.0] or [rss[-1][1]]
         print(f"  RSS: {rss[0][1]:.1f} MiB at start, {after[0]:.1f} after the first minute, {rss[-1][1]:.1f} at "
               f"the end ({rss[-1][1] - after[0]:+.1f} MiB since the first minute; max-min {max(after) - min(after):.1f})")
+    print(f"  minor page faults: {faults / wall:.0f}/s")
+    file_out = getattr(sinks[0], "file", None) if sinks else None
+    if file_out is not None:
+        print(f"  the file output returned free heap pages {file_out.trims} times "
+              f"(at most every {file_out.trim_period:g} s)")
+    if trims[0]:
+        print(f"  malloc_trim: {trims[0]} calls gave back {trims[1]:.1f} MiB of RSS in all, "
+              f"{trims[2] * 1e3 / trims[0]:.2f} ms of CPU per call")
     result = {
         "nodes": args.nodes, "rerun": args.rerun, "subjects": args.subjects, "measured_s": round(wall, 1),
         "loadavg_before": load0[0], "loadavg_after": load1[0], "cpu_share": round(cpu, 4),
+        "cpu_user_share": round((us1 - us0) / wall, 4), "cpu_system_share": round((sy1 - sy0) / wall, 4),
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
         "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
         "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
+        "write_latency_ms_median": None if w_lat is None else round(w_med, 3),
+        "write_latency_ms_p99": None if w_lat is None else round(w_p99, 3),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }
+    result["minor_faults_per_s"] = round(faults / wall, 1)
     if rss_log is not None:
         rss_log.write(f"# end: lost {lost}, queue drops {drops}, crc errors {crc}, unsent {unsent}, behind {behind}, "
                       f"Rerun rows not written {rr_stats.get('dropped')}, cpu {cpu * 100:.1f} %, "
                       f"load average {load0[0]:.2f} -> {load1[0]:.2f}, "
                       f"MB per node-minute {'-' if per_nm is None else f'{per_nm:.3f}'}\n")
         rss_log.close()
+    if mem_log is not None:
+        mem_log.close()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / f"bench_load-{args.nodes}-{args.rerun}{'-soak' if args.soak else ''}.json"

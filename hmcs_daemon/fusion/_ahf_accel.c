@@ -40,10 +40,10 @@ enum {
     P_DIP_REST,       /* continuous mode: eq. 21's reference error counts the dip once a rest is seen */
     P_MAG_NEW_TIME = 61,  /* continuous mode: persistence time of a field off a rest-confirmed reference, s */
     P_GYR_G_SENS = 62,    /* (derived) g-sensitivity over the drift a measured bias allows, 1/(m/s^2) */
-    /* (P 63-65 are kept for another extension: unused here) */
-    P_HDG_DRIFT = 66,     /* continuous mode: the heading's drift rate from its innovation's trend (flag) */
-    P_HDG_FLOOR2 = 67,    /* (derived) the squared drift rate below which the heading cap stops growing */
-    P_HDG_RATE_MAX = 68,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
+    P_BIAS_KALMAN = 63,   /* continuous mode: the bias at rest as a random-walk Kalman filter (flag) */
+    P_HDG_DRIFT = 64,     /* continuous mode: the heading's drift rate from its innovation's trend (flag) */
+    P_HDG_FLOOR2 = 65,    /* (derived) the squared drift rate below which the heading cap stops growing */
+    P_HDG_RATE_MAX = 66,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
     N_PARAMS
 };
 
@@ -56,10 +56,10 @@ enum {
     S_MAG_E_INIT = 48, S_CLIP = 49, S_GYR_MAX = 52, S_MAG_INCONS = 53, S_RATE2_LP,
     S_START_T = 55, S_START_W = 56, S_START_E = 57, S_STAGE2_LP = 58, S_INCL_RATE2_LP,
     S_LIN2_LP = 60,  /* low-pass of the squared deviation of the accelerometer norm from g */
-    /* (S 61-63 are kept for another extension: unused here) */
-    S_HDG_LP = 64,        /* the heading innovation low-passed over mag_tau, in the estimate's frame, rad */
-    S_HDG_RATE = 65,      /* the heading's drift rate measured from that low-pass's trend, rad/s */
-    S_HDG_RATE_VAR = 66,  /* the spread (mean square about it) of the rates it is the mean of */
+    S_BIAS_REST_T = 61,  /* the rest bias's information: the time of resting gyroscope it is worth, s */
+    S_HDG_LP = 62,        /* the heading innovation low-passed over mag_tau, in the estimate's frame, rad */
+    S_HDG_RATE = 63,      /* the heading's drift rate measured from that low-pass's trend, rad/s */
+    S_HDG_RATE_VAR = 64,  /* the spread (mean square about it) of the rates it is the mean of */
     N_STATE
 };
 
@@ -479,6 +479,29 @@ static inline void stage_disturbance_flags(const double *P, double *S, struct st
 }
 
 /* rest and the bias at rest */
+/* the bias at rest as a random-walk Kalman filter, the update (ahf.py _rest_bias_kalman): the
+   information T (s of resting gyroscope) grows by w_rest dt, the gain is w_rest dt / T */
+static inline void rest_bias_kalman(const double *P, double *S, struct step_values *x, double w_rest)
+{
+    double dt = x->dt, bmax = P[P_BIAS_MAX], T, k;
+    int i;
+    T = S[S_BIAS_REST_T] + w_rest * dt;
+    S[S_BIAS_REST_T] = T;
+    k = w_rest * dt / T;
+    for (i = 0; i < 3; i++) {
+        double b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i]);
+        S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
+    }
+}
+
+/* the rest bias's Kalman prediction, every sample (ahf.py _rest_bias_forget): a random walk whose
+   intensity makes bias_rest_tau the steady averaging time */
+static inline void rest_bias_forget(const double *P, double *S, struct step_values *x)
+{
+    double tau = P[P_BIAS_REST_TAU], T = S[S_BIAS_REST_T];
+    S[S_BIAS_REST_T] = T / (1.0 + x->dt * T / (tau * tau));
+}
+
 static inline void stage_rest(const double *P, double *S, struct step_values *x)
 {
     const double *gyr = x->gyr, *acc = x->acc;
@@ -537,7 +560,9 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
     if (w_rest > 0.0) {
         double ux, uy, uz, r2, lim2;
         if (rest) x->flags |= REST;
-        if (P[P_BIAS_MODE] == 2.0) {
+        if (P[P_BIAS_MODE] == 2.0 && x->cont && P[P_BIAS_KALMAN] != 0.0) {
+            rest_bias_kalman(P, S, x, w_rest);
+        } else if (P[P_BIAS_MODE] == 2.0) {
             double tau = P[P_BIAS_REST_TAU], kb, bmax = P[P_BIAS_MAX];
             /* until a rest has set the bias it is unknown: follow the resting low-pass at its own
                time constant; once set, refine it with bias_rest_tau */
@@ -560,6 +585,7 @@ static inline void stage_rest(const double *P, double *S, struct step_values *x)
             S[S_REST_SEEN] = 1.0;
         }
     }
+    if (x->cont && P[P_BIAS_KALMAN] != 0.0 && P[P_BIAS_MODE] == 2.0) rest_bias_forget(P, S, x);
     x->rest = rest;
     x->w_rest = w_rest;
 }
