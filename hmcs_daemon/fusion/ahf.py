@@ -59,7 +59,10 @@ P_DIP_REST = 60  # continuous mode: eq. 21's reference error counts the dip only
 P_MAG_NEW_TIME = 61  # continuous mode: persistence time of a field off a rest-confirmed reference, s
 P_GYR_G_SENS = 62  # (derived) gyroscope g-sensitivity over the drift a measured bias allows, 1/(m/s^2)
 P_BIAS_KALMAN = 63  # continuous mode: the bias at rest as a random-walk Kalman filter (flag)
-N_PARAMS = 64
+P_HDG_DRIFT = 64  # continuous mode: the heading's drift rate measured from its innovation's trend (flag)
+P_HDG_FLOOR2 = 65  # (derived) the squared drift rate below which the heading cap stops growing, (rad/s)^2
+P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
+N_PARAMS = 67
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -90,7 +93,10 @@ S_STAGE2_LP = 58  # low-pass of the squared angle between the earth-frame low-pa
 S_INCL_RATE2_LP = 59  # low-pass of the squared bias-corrected rate alike, rad^2/s^2
 S_LIN2_LP = 60  # low-pass of the squared deviation of the accelerometer norm from g, (m/s^2)^2
 S_BIAS_REST_T = 61  # the rest bias's information: the time of resting gyroscope it is worth, s
-N_STATE = 62
+S_HDG_LP = 62  # the heading innovation low-passed over mag_tau, in the estimate's frame, rad
+S_HDG_RATE = 63  # the heading's drift rate measured from that low-pass's trend, rad/s
+S_HDG_RATE_VAR = 64  # the spread (mean square about it) of the rates it is the mean of, (rad/s)^2
+N_STATE = 65
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -104,7 +110,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("gyr_clip", 3), ("gyr_max", 1), ("mag_inconsistency", 1), ("rate_sq_lp", 1),
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
-    ("bias_rest_time", 1),
+    ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -439,6 +445,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     if x.cont:
         _stage_recovery_level(P, S, x)
         _stage_correction_continuous(P, S, x)
+        if P[P_HDG_DRIFT] != 0.0:
+            _stage_heading_drift(P, S, x)
     else:
         _stage_correction_flags(P, S, x)
     _stage_integrate(P, S, x)
@@ -1186,7 +1194,8 @@ def _stage_correction_continuous(P, S, x):
             # noise's, LP(|w|^2) mag_timing^2 / mag_inconsistency^2, is added to it
             c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
             lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2
-            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]))
+            cap = P[P_MAG_TAU_MAX] if P[P_HDG_DRIFT] == 0.0 else _heading_cap(P, S)
+            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), cap))
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
@@ -1202,6 +1211,83 @@ def _stage_correction_continuous(P, S, x):
         gn = max(gn, 2.0 * _TINY)  # a correction was applied
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
     x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
+
+
+def _heading_drift_used(P, S):
+    """The measured heading drift rate (rad/s) as far as its evidence goes, ``d^3 / (d^2 + var(d))``,
+    and the mean square rate it leaves, ``d^2 var(d) / (d^2 + var(d))``; ``var(d)`` is the spread of
+    the rates over the number of independent ones its mean holds, ``2 mag_tau_max / mag_tau``."""
+    d = S[S_HDG_RATE]
+    vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+    s = d * d + vd
+    if not s > 0.0:
+        return 0.0, 0.0
+    return d * d * d / s, d * d * vd / s
+
+
+def _heading_cap(P, S):
+    """``heading_drift``: the heading time constant's cap, 1 deg over the drift rate the measured
+    drift's compensation leaves (at most ``heading_drift_tau_max``): the cap's own principle, with
+    the rate measured instead of assumed (``mag_tau_max``'s 1 deg in 36 s)."""
+    q = _heading_drift_used(P, S)[1]
+    return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
+
+
+_ONE_DEG = math.radians(1.0)
+
+
+def _stage_heading_drift(P, S, x):
+    """Heading drift (continuous mode, ``heading_drift``; docs/ahf.md "Continuous mode"): the heading
+    innovation low-passed over ``mag_tau`` in the estimate's frame (turned with every heading
+    correction, so its trend is the field's heading against the gyroscope's alone), the rate of that
+    low-pass, softly bounded by ``heading_drift_rate`` (a field's step or wander moves it faster than
+    a gyroscope drifts), averaged with its spread over ``mag_tau_max`` once a rest has measured the
+    bias and as far as the field agrees with the rotation; and, away from rest, the heading turned by that rate as far as its evidence goes, so a
+    drifting gyroscope is followed without following a field's constant offset.
+
+    Updates ``cw..cz``, ``hw..hz``, ``gn`` (the turn is added to the correction's heading part)."""
+    qw, qx, qy, qz = x.q
+    seen = S[S_REST_SEEN]
+    if x.mag_use and x.heading_err != 0.0:
+        e = x.heading_err - S[S_HDG_LP]
+        if e > math.pi:
+            e -= 2.0 * math.pi
+        elif e < -math.pi:
+            e += 2.0 * math.pi
+        t1 = P[P_MAG_TAU]
+        u = e / t1
+        c = P[P_HDG_RATE_MAX]
+        ur = u / math.sqrt(1.0 + (u / c) * (u / c))
+        S[S_HDG_LP] += min(1.0, x.dt / t1) * e
+        # as far as the field agrees with the rotation (1 / (1 + its normalised innovation)): a magnet
+        # fixed to the sensor, or one the sensor moves past, turns the field's heading with the
+        # motion, which is no evidence of the gyroscope's drift
+        k = min(1.0, x.dt / P[P_MAG_TAU_MAX]) * seen / (1.0 + S[S_MAG_INCONS])
+        S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE])
+        r = ur - S[S_HDG_RATE]
+        S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR])
+    g = seen * (1.0 - x.w_rest)
+    if g > 0.0:
+        # the heading turned by the drift: the innovation then changes by the measured rate
+        h = -0.5 * g * _heading_drift_used(P, S)[0] * x.dt
+        if h != 0.0:
+            hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
+            x.cw += hw
+            x.cx += hx
+            x.cy += hy
+            x.cz += hz
+            x.hw += hw
+            x.hx += hx
+            x.hy += hy
+            x.hz += hz
+            x.gn = max(x.gn, 2.0 * _TINY)
+    # the low-pass lives in the estimate's frame: turned by the heading the correction applies
+    a = S[S_HDG_LP] + 2.0 * (-x.hw * qz - x.hx * qy + x.hy * qx + x.hz * qw)
+    if a > math.pi:
+        a -= 2.0 * math.pi
+    elif a < -math.pi:
+        a += 2.0 * math.pi
+    S[S_HDG_LP] = a
 
 
 def _stage_correction_flags(P, S, x):
@@ -1747,6 +1833,15 @@ class AdaptiveHybridFilter(OrientationFilter):
         the correction only as far as the field's norm is at its reference (``1 -`` the norm blend
         that moves the heading time constant from ``mag_tau_clean`` to ``mag_tau``); False: from all
         of it, as before.
+    :param heading_drift: continuous mode, after a rest: the heading's drift rate measured from the
+        trend of the heading innovation (its low-pass over ``mag_tau`` in the estimate's frame, the
+        rate of that low-pass averaged with its spread over ``mag_tau_max``), the heading turned by
+        it as far as its evidence goes (``d^3 / (d^2 + var(d))``), and the heading time constant's
+        cap 1 deg over the drift that leaves instead of ``mag_tau_max``; False (default): off.
+    :param heading_drift_tau_max: with ``heading_drift``, the longest cap (no measured drift), s.
+    :param heading_drift_rate: with ``heading_drift``, the scale (deg/s) beyond which the innovation
+        low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
+        wander moves it faster than a gyroscope drifts.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -1765,7 +1860,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
-        mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=False,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -1839,6 +1935,13 @@ class AdaptiveHybridFilter(OrientationFilter):
         gsens = math.radians(nn("gyr_g_sensitivity", cfg["gyr_g_sensitivity"])) / common.STANDARD_GRAVITY
         P[P_GYR_G_SENS] = gsens * P[P_MAG_TAU_MAX] / math.radians(1.0) if P[P_MAG_TAU_MAX] > 0.0 else 0.0
         P[P_BIAS_KALMAN] = _flag("bias_rest_kalman", cfg["bias_rest_kalman"])
+        P[P_HDG_DRIFT] = _flag("heading_drift", cfg["heading_drift"])
+        # stored as the squared rate that accumulates 1 deg over it (the cap's floor)
+        P[P_HDG_FLOOR2] = (math.radians(1.0) / pos("heading_drift_tau_max", cfg["heading_drift_tau_max"])) ** 2
+        P[P_HDG_RATE_MAX] = math.radians(pos("heading_drift_rate", cfg["heading_drift_rate"]))
+        if P[P_HDG_DRIFT] != 0.0 and not (P[P_MAG_TAU] > 0.0 and P[P_MAG_TAU_MAX] > 0.0):
+            raise ValueError("heading_drift needs mag_tau > 0 and mag_tau_max > 0 (its two averaging times), "
+                             f"got mag_tau={cfg['mag_tau']!r}, mag_tau_max={cfg['mag_tau_max']!r}")
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
