@@ -66,7 +66,7 @@ def test_a_drifting_gyroscope_is_measured_and_followed(backend):
     # low, averaged long): the innovation's trend measures it (the sign: the field turns against the
     # estimate) and the heading is turned by it; the motion bias takes part of it in later on
     he_on, d, t = _run(backend, 0.05, 0.0, heading_drift=True, heading_drift_rate=0.3)
-    he_off, d_off, _ = _run(backend, 0.05, 0.0)
+    he_off, d_off, _ = _run(backend, 0.05, 0.0, heading_drift=False)
     late = t >= 60.0
     assert np.all(d_off == 0.0)
     assert -0.05 < d[(t >= 80.0) & (t < 100.0)].mean() < -0.025
@@ -107,3 +107,16 @@ def test_bad_parameters_are_named():
         AdaptiveHybridFilter(heading_drift=True, mag_tau_max=0.0)
     with pytest.raises(ValueError, match="heading_drift_rate"):
         AdaptiveHybridFilter(heading_drift=True, heading_drift_rate=0.0)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_default_is_inactive_where_its_averaging_times_are_off(backend):
+    # on by default, but with the heading time constant (or its cap) turned off there is nothing to
+    # average over: no error, and the same output as with the option off
+    gyr, acc, mag, _q, _t = _recording(0.05)
+    for kw in (dict(mag_tau=0.0), dict(mag_tau_max=0.0)):
+        default = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **kw).update_batch(gyr, acc, mag)
+        off = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, heading_drift=False, **kw).update_batch(
+            gyr, acc, mag)
+        assert default.tobytes() == off.tobytes()
+    assert AdaptiveHybridFilter().params["heading_drift"] is True

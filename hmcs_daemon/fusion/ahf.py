@@ -1837,7 +1837,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         trend of the heading innovation (its low-pass over ``mag_tau`` in the estimate's frame, the
         rate of that low-pass averaged with its spread over ``mag_tau_max``), the heading turned by
         it as far as its evidence goes (``d^3 / (d^2 + var(d))``), and the heading time constant's
-        cap 1 deg over the drift that leaves instead of ``mag_tau_max``; False (default): off.
+        cap 1 deg over the drift that leaves instead of ``mag_tau_max`` (default True; inactive when
+        ``mag_tau`` or ``mag_tau_max`` is 0, an error if then asked for by name); False: off.
     :param heading_drift_tau_max: with ``heading_drift``, the longest cap (no measured drift), s.
     :param heading_drift_rate: with ``heading_drift``, the scale (deg/s) beyond which the innovation
         low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
@@ -1860,7 +1861,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_consistency=0.0, incl_tau=0.5, gyr_clip_rate=math.radians(125.0), recovery_hold=True, bias_first_rest=True,
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
-        mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=False,
+        mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -1940,8 +1941,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_HDG_FLOOR2] = (math.radians(1.0) / pos("heading_drift_tau_max", cfg["heading_drift_tau_max"])) ** 2
         P[P_HDG_RATE_MAX] = math.radians(pos("heading_drift_rate", cfg["heading_drift_rate"]))
         if P[P_HDG_DRIFT] != 0.0 and not (P[P_MAG_TAU] > 0.0 and P[P_MAG_TAU_MAX] > 0.0):
-            raise ValueError("heading_drift needs mag_tau > 0 and mag_tau_max > 0 (its two averaging times), "
-                             f"got mag_tau={cfg['mag_tau']!r}, mag_tau_max={cfg['mag_tau_max']!r}")
+            if "heading_drift" in params:  # asked for by name: say why it cannot work
+                raise ValueError("heading_drift needs mag_tau > 0 and mag_tau_max > 0 (its two averaging times), "
+                                 f"got mag_tau={cfg['mag_tau']!r}, mag_tau_max={cfg['mag_tau_max']!r}")
+            P[P_HDG_DRIFT] = 0.0  # the default, where the averaging times it needs are turned off: inactive
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))

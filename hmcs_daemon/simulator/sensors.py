@@ -7,7 +7,7 @@ overflow marker. The SI arrays of a :class:`NodeTrace` are what a perfect decode
 counts, through the drivers' own scaling functions. The HMC5883L axes are taken to coincide with the
 MPU6050's (an identity axis remap) apart from the optional ``mag_misalignment``.
 
-Noise levels follow the datasheets (``/work/shared/reference/sensor-facts.md`` summarises them):
+Noise levels follow the datasheets (MPU-6000/6050 product specification rev. 3.4, HMC5883L datasheet):
 MPU6050 gyroscope 0.005 deg/s/sqrt(Hz), 0.05 deg/s rms; accelerometer 400 ug/sqrt(Hz), about
 0.033 m/s^2 rms at the 44 Hz DLPF; HMC5883L noise floor 2 mG (0.2 uT).
 """
