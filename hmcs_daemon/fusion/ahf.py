@@ -151,6 +151,15 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "incl_stage_angle": (0.5, 1.0, 2.0),
 }
 
+# The plain-Python step (the reference) is written for the interpreter's cost without changing an
+# operation: each product or quotient used twice is computed once into a local, a state or parameter
+# entry read more than once is read once, and min() and max() of floats are written out as the
+# conditional expression the builtin evaluates (it returns its first argument unless the second
+# compares below, or above, it; so the same result for NaN and signed zeros): ``min(u, v)`` is
+# ``v if v < u else u`` and ``max(u, v)`` is ``v if v > u else u`` (a builtin call costs about ten
+# comparisons). Only exact identities are used beyond that: ``a + b == b + a``, ``a * b == b * a``,
+# ``a - b == a + (-b)`` and ``(-a) * b == -(a * b)``; never a reassociation or a fused operation.
+
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
 _STATE_BLOCK = 8192
@@ -212,10 +221,13 @@ def predict(q, r):
     :param q: (w, x, y, z); :param r: earth-frame vector (3,). :returns: (3,) tuple."""
     w, x, y, z = q
     r0, r1, r2 = r
+    # each product once (the sums are those of the rotation matrix's rows, in their order)
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    xy, wz, xz, wy, yz, wx = x * y, w * z, x * z, w * y, y * z, w * x
     return (
-        (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y + w * z) * r1 + 2.0 * (x * z - w * y) * r2,
-        2.0 * (x * y - w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z + w * x) * r2,
-        2.0 * (x * z + w * y) * r0 + 2.0 * (y * z - w * x) * r1 + (w * w - x * x - y * y + z * z) * r2,
+        (ww + xx - yy - zz) * r0 + 2.0 * (xy + wz) * r1 + 2.0 * (xz - wy) * r2,
+        2.0 * (xy - wz) * r0 + (ww - xx + yy - zz) * r1 + 2.0 * (yz + wx) * r2,
+        2.0 * (xz + wy) * r0 + 2.0 * (yz - wx) * r1 + (ww - xx - yy + zz) * r2,
     )
 
 
@@ -223,23 +235,27 @@ def jacobian(q, r):
     """Analytic Jacobian (3, 4) of :func:`predict` with respect to ``(w, x, y, z)`` (eq. 10 rows)."""
     w, x, y, z = q
     r0, r1, r2 = r
+    # each product once; ``-a * b`` is ``-(a * b)`` exactly, and ``-u + v`` is ``v - u``
+    w0, w1, w2 = w * r0, w * r1, w * r2
+    x0, x1, x2 = x * r0, x * r1, x * r2
+    y0, y1, y2 = y * r0, y * r1, y * r2
+    z0, z1, z2 = z * r0, z * r1, z * r2
     return (
-        (2 * (w * r0 + z * r1 - y * r2), 2 * (x * r0 + y * r1 + z * r2),
-         2 * (-y * r0 + x * r1 - w * r2), 2 * (-z * r0 + w * r1 + x * r2)),
-        (2 * (-z * r0 + w * r1 + x * r2), 2 * (y * r0 - x * r1 + w * r2),
-         2 * (x * r0 + y * r1 + z * r2), 2 * (-w * r0 - z * r1 + y * r2)),
-        (2 * (y * r0 - x * r1 + w * r2), 2 * (z * r0 - w * r1 - x * r2),
-         2 * (w * r0 + z * r1 - y * r2), 2 * (x * r0 + y * r1 + z * r2)),
+        (2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2), 2 * (x1 - y0 - w2), 2 * (w1 - z0 + x2)),
+        (2 * (w1 - z0 + x2), 2 * (y0 - x1 + w2), 2 * (x0 + y1 + z2), 2 * (-w0 - z1 + y2)),
+        (2 * (y0 - x1 + w2), 2 * (z0 - w1 - x2), 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2)),
     )
 
 
-def _accumulate(A, b, q, r, meas, rho):
+def _accumulate(A, b, q, r, meas, rho, f=None):
     """Add ``rho^2 J^T J`` to A (4x4 row-major list; only the lower triangle, which is all the
-    Cholesky solve reads) and ``rho^2 J^T (f - meas)`` to b (4). Written out: this runs every sample."""
-    f0, f1, f2 = predict(q, r)
+    Cholesky solve reads) and ``rho^2 J^T (f - meas)`` to b (4). Written out: this runs every sample.
+    ``f`` is :func:`predict` of ``q`` and ``r`` when the caller has it already."""
+    f0, f1, f2 = predict(q, r) if f is None else f
     (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = jacobian(q, r)
     rr = rho * rho
-    e0, e1, e2 = f0 - meas[0], f1 - meas[1], f2 - meas[2]
+    m0, m1, m2 = meas
+    e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
     b[0] += rr * (a0 * e0 + b0 * e1 + c0 * e2)
     b[1] += rr * (a1 * e0 + b1 * e1 + c1 * e2)
     b[2] += rr * (a2 * e0 + b2 * e1 + c2 * e2)
@@ -281,10 +297,11 @@ def _solve4(A, b):
     if not s > 0.0:
         return None
     l33 = math.sqrt(s)
-    y0 = b[0] / l00
-    y1 = (b[1] - l10 * y0) / l11
-    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    b0, b1, b2, b3 = b
+    y0 = b0 / l00
+    y1 = (b1 - l10 * y0) / l11
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22
+    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
     x3 = y3 / l33
     x2 = (y2 - l32 * x3) / l22
     x1 = (y1 - l21 * x2 - l31 * x3) / l11
@@ -292,18 +309,19 @@ def _solve4(A, b):
     return [x0, x1, x2, x3]
 
 
-def gauss_newton_direction(q, refs, meas, rhos, damping):
+def gauss_newton_direction(q, refs, meas, rhos, damping, preds=None):
     """One Gauss-Newton step ``(J^T J + d I)^-1 J^T eps`` (4,) for the stacked error of eq. 8.
 
     :param q: current quaternion; :param refs: earth reference vectors; :param meas: unit body-frame
         measurements; :param rhos: weights; :param damping: ``d`` relative to ``trace(J^T J) / 4``
-        (Levenberg-Marquardt damping: keeps the 6-axis system, whose rank is 3, solvable).
+        (Levenberg-Marquardt damping: keeps the 6-axis system, whose rank is 3, solvable);
+        :param preds: per reference its :func:`predict` at ``q`` if known, else None (or no list).
     :returns: the step (4,) as a list, or None when no sensor contributes.
     """
     A = [0.0] * 16
     b = [0.0] * 4
-    for r, m, rho in zip(refs, meas, rhos):
-        _accumulate(A, b, q, r, m, rho)
+    for r, m, rho, f in zip(refs, meas, rhos, preds if preds is not None else [None] * len(refs)):
+        _accumulate(A, b, q, r, m, rho, f)
     tr = A[0] + A[5] + A[10] + A[15]
     if not tr > 0.0:
         return None
@@ -317,14 +335,17 @@ def gauss_newton_direction(q, refs, meas, rhos, damping):
 
 def _cross_l1(u, v):
     """L1 norm of ``u x v`` (the vector part of the pure-quaternion product ``u * v``)."""
-    return (abs(u[1] * v[2] - u[2] * v[1]) + abs(u[2] * v[0] - u[0] * v[2])
-            + abs(u[0] * v[1] - u[1] * v[0]))
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    return abs(u1 * v2 - u2 * v1) + abs(u2 * v0 - u0 * v2) + abs(u0 * v1 - u1 * v0)
 
 
 def _angle(u, v):
     """Angle (rad) between two vectors."""
-    cx, cy, cz = u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]
-    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), u[0] * v[0] + u[1] * v[1] + u[2] * v[2])
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    cx, cy, cz = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), u0 * v0 + u1 * v1 + u2 * v2)
 
 
 def _resolve_dt(P, dt):
@@ -380,31 +401,34 @@ class _StepValues:
 
     def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
         flags = 0
+        if gyr is None:
+            flags = GYR_INVALID
+        elif gyr_saturated:
+            flags = GYR_SATURATED
         if acc is None:
             flags |= ACC_INVALID
+            self.an = self.ah = None
+        else:
+            if acc_saturated:
+                flags |= ACC_SATURATED
+            a0, a1, a2 = acc
+            an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            self.an, self.ah = an, (a0 / an, a1 / an, a2 / an)
         if mag is None:
             flags |= MAG_MISSING if mag_missing else MAG_INVALID
-        if gyr is None:
-            flags |= GYR_INVALID
-        elif gyr_saturated:
-            flags |= GYR_SATURATED
-        if acc is not None and acc_saturated:
-            flags |= ACC_SATURATED
+            self.mn = self.mh = None
+        else:
+            m0, m1, m2 = mag
+            mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            self.mn, self.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
         self.gyr, self.acc, self.mag, self.dt, self.gyr_saturated = gyr, acc, mag, dt, gyr_saturated
         self.flags = flags
         self.cont = P[P_CONTINUOUS] != 0.0
         self.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
         self.reject = P[P_REJECT] != 0.0
         self.g0 = P[P_GRAVITY]
-        self.an = self.ah = self.mn = self.mh = None
         self.w_clip = 0.0
         self.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
-        if acc is not None:
-            an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
-            self.an, self.ah = an, (acc[0] / an, acc[1] / an, acc[2] / an)
-        if mag is not None:
-            mn = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
-            self.mn, self.mh = mn, (mag[0] / mn, mag[1] / mn, mag[2] / mn)
 
 
 def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_saturated=False):
@@ -482,31 +506,39 @@ def _stage_disturbance(P, S, x):
     acc_dist = False
     w_raw = 0.0
     if acc is not None:
-        acc_dist = abs(x.an - g0) > P[P_ACC_TOL] * g0
+        tol = P[P_ACC_TOL]
+        an = x.an
+        acc_dist = abs(an - g0) > tol * g0
         if x.cont:
-            w_raw = 1.0 - _smooth(abs(x.an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if x.reject else 1.0
-    if mag is not None and S[S_REF_NORM] == 0.0 and acc is not None and not acc_dist:
+            w_raw = 1.0 - _smooth(abs(an / g0 - 1.0), 0.5 * tol, tol) if x.reject else 1.0
+    ref_norm = S[S_REF_NORM]
+    if mag is not None and ref_norm == 0.0 and acc is not None and not acc_dist:
         # first field seen after a 6-axis start: learn the reference and take the heading from it
-        S[S_REF_NORM] = mn
+        S[S_REF_NORM] = ref_norm = mn
         S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
         q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
         S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = q
         x.flags |= MAG_REF_SET | REINIT
-    have_ref = S[S_REF_NORM] > 0.0
+    have_ref = ref_norm > 0.0
     dip_ok = acc is not None and (x.cont or not acc_dist)
     m_up = 0.0
     if dip_ok and mag is not None:
         m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
     norm_dev = dip_dev = 0.0
-    if mag is not None and have_ref:
-        norm_dev = abs(mn / S[S_REF_NORM] - 1.0)
+    mag_use = mag is not None and have_ref
+    if mag_use:
+        norm_dev = abs(mn / ref_norm - 1.0)
         if dip_ok:
-            dip_dev = abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, S[S_REF_UP]))))
+            # asin of each clipped to [-1, 1] as max(-1.0, min(1.0, u)) clips it
+            u = m_up if m_up < 1.0 else 1.0
+            v = S[S_REF_UP]
+            v = v if v < 1.0 else 1.0
+            dip_dev = abs(math.asin(u if u > -1.0 else -1.0) - math.asin(v if v > -1.0 else -1.0))
     x.acc_dist, x.w_raw, x.have_ref, x.dip_ok, x.m_up = acc_dist, w_raw, have_ref, dip_ok, m_up
     x.norm_dev, x.dip_dev = norm_dev, dip_dev
     x.acc_use = acc is not None
-    x.mag_use = mag is not None and have_ref
-    x.w_mag = 1.0 if x.mag_use else 0.0
+    x.mag_use = mag_use
+    x.w_mag = 1.0 if mag_use else 0.0
 
 
 def _stage_disturbance_continuous(P, S, x):
@@ -516,16 +548,21 @@ def _stage_disturbance_continuous(P, S, x):
 
     Updates ``w_mag``."""
     w_raw, mag_use, norm_dev, dip_dev, dt = x.w_raw, x.mag_use, x.norm_dev, x.dip_dev, x.dt
-    if P[P_MAG_NEW_TIME] > 0.0 and x.acc is not None:
+    new_time = P[P_MAG_NEW_TIME]
+    if new_time > 0.0 and x.acc is not None:
         # the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it:
         # its squared deviation from g, low-passed over recovery_time
         e = x.an - x.g0
-        S[S_LIN2_LP] += min(1.0, dt / P[P_RECOVERY]) * (e * e - S[S_LIN2_LP])
+        k = dt / P[P_RECOVERY]
+        lin2 = S[S_LIN2_LP]
+        S[S_LIN2_LP] = lin2 + (k if k < 1.0 else 1.0) * (e * e - lin2)
     # the dip is only as good as the accelerometer: it counts by the raw reading's weight
     w_mag = x.w_mag
     if mag_use and x.reject:
-        w_dip = 1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])
-        w_mag = (1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL])) * w_dip
+        tol = P[P_MAG_DIP_TOL]
+        w_dip = 1.0 - w_raw * _smooth(dip_dev, 0.5 * tol, tol)
+        tol = P[P_MAG_NORM_TOL]
+        w_mag = (1.0 - _smooth(norm_dev, 0.5 * tol, tol)) * w_dip
         x.w_mag = w_mag
         if P[P_MAG_NORM_SCALE] > 0.0 and P[P_MAG_INCONS] > 0.0:
             # the correction's weight: a field off its reference norm is off in direction by as
@@ -537,10 +574,13 @@ def _stage_disturbance_continuous(P, S, x):
             # fast rotation where the timing term dominates), once a rest has measured the bias (before,
             # a bias moves the field against the rotation alike); the bookkeeping below (the flag, the
             # persistence, the reference) keeps the tolerance's weight
-            e = max(0.0, norm_dev - 0.5 * P[P_MAG_NORM_TOL]) / P[P_MAG_NORM_SCALE]
-            c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
+            e = norm_dev - 0.5 * tol
+            e = (e if e > 0.0 else 0.0) / P[P_MAG_NORM_SCALE]
+            c = P[P_MAG_INCONS]
+            c2 = c * c
+            mt = P[P_MAG_TIMING]
             x.w_mag = (w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
-                       * c2 / (c2 + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING]) * S[S_REST_SEEN])
+                       * c2 / (c2 + S[S_RATE2_LP] * mt * mt) * S[S_REST_SEEN])
     if w_raw < 0.5 and x.acc is not None:
         x.flags |= ACC_REJECTED
     if mag_use:
@@ -550,18 +590,22 @@ def _stage_disturbance_continuous(P, S, x):
         # (mag_new_time: over recovery_time until a rest has confirmed the reference, then over
         # mag_new_time shortened as the gyroscope's expected drift grows with linear acceleration)
         tn = P[P_RECOVERY]
-        if P[P_MAG_NEW_TIME] > 0.0:
-            gs2 = P[P_GYR_G_SENS] * P[P_GYR_G_SENS] * S[S_LIN2_LP]
-            tn = tn + S[S_REST_SEEN] * (P[P_MAG_NEW_TIME] - tn) / (1.0 + gs2)
-        kd = min(1.0, dt / tn)
-        S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST])
+        if new_time > 0.0:
+            gs = P[P_GYR_G_SENS]
+            gs2 = gs * gs * S[S_LIN2_LP]
+            tn = tn + S[S_REST_SEEN] * (new_time - tn) / (1.0 + gs2)
+        kd = dt / tn
+        kd = kd if kd < 1.0 else 1.0
+        dist = S[S_MAG_DIST]
+        S[S_MAG_DIST] = dist = dist + kd * ((1.0 - w_mag) - dist)
         if x.dip_ok and not x.fixed_ref:
             # learn the reference from undisturbed samples, and accept a field that has stayed
             # off it for about recovery_time as the new one (a node strapped on near steel)
-            k_new = kd * _smooth(S[S_MAG_DIST], 0.6, 0.8)
+            k_new = kd * _smooth(dist, 0.6, 0.8)
             if k_new > 0.5 * kd:
                 x.flags |= MAG_RECOVERY
-            k = min(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new
+            k = dt / P[P_MAG_REF_TAU]
+            k = (k if k < 1.0 else 1.0) * w_mag * w_raw + w_raw * k_new
             if k > 0.0:
                 S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
                 S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
@@ -606,7 +650,8 @@ def _stage_disturbance_flags(P, S, x):
     else:
         S[S_MAG_T] = 0.0
         if x.mag is not None and x.have_ref and x.dip_ok and not x.fixed_ref and not mag_dist:
-            k = min(1.0, dt / P[P_MAG_REF_TAU])
+            k = dt / P[P_MAG_REF_TAU]
+            k = k if k < 1.0 else 1.0
             S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
             S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
 
@@ -644,21 +689,30 @@ def _stage_rest(P, S, x):
         dg = ux * ux + uy * uy + uz * uz
         ux, uy, uz = ax - lax, ay - lay, az - laz
         dacc = ux * ux + uy * uy + uz * uz
-        gdev2 = P[P_REST_GYR] * P[P_REST_GYR]
-        adev2 = P[P_REST_ACC] * P[P_REST_ACC]
+        gdev = P[P_REST_GYR]
+        gdev2 = gdev * gdev
+        adev = P[P_REST_ACC]
+        adev2 = adev * adev
         if cont:
             # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
             ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
-            rlim = P[P_REST_RATE] + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - P[P_REST_RATE])
+            rmax = P[P_REST_RATE]
+            rlim = rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)
             rate = ux * ux + uy * uy + uz * uz
+            rlim2 = rlim * rlim
             inst = ((1.0 - _smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
-                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim * rlim)))
+                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim2)))
             # held steady: rises with time constant rest_time / 2, falls at once
             lvl = S[S_REST_T]
             if inst < lvl:
                 lvl = inst
             else:
-                lvl += (min(1.0, 2.0 * dt / P[P_REST_TIME]) if P[P_REST_TIME] > 0.0 else 1.0) * (inst - lvl)
+                rt = P[P_REST_TIME]
+                if rt > 0.0:
+                    k = 2.0 * dt / rt
+                    lvl += (k if k < 1.0 else 1.0) * (inst - lvl)
+                else:
+                    lvl += 1.0 * (inst - lvl)
             S[S_REST_T] = lvl
             w_rest = _smooth(lvl, 0.6, 0.9)
             rest = w_rest > 0.5
@@ -691,13 +745,18 @@ def _stage_rest(P, S, x):
                 # resting gyroscope's low-pass at that low-pass's own time constant; once set, refine
                 # it with bias_rest_tau (averaging noise rather than following a slow turn's onset)
                 tau = P[P_REST_TAU] + S[S_REST_SEEN] * (tau - P[P_REST_TAU])
-            k = min(1.0, dt / tau) * w_rest
+            k = dt / tau
+            k = (k if k < 1.0 else 1.0) * w_rest
+            lo = -bmax
             for i in range(3):
-                b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
-                S[S_BIAS + i] = max(-bmax, min(bmax, b))
+                b = S[S_BIAS + i]
+                b = b + k * (S[S_GYR_LP + i] - b)
+                b = b if b < bmax else bmax  # max(-bmax, min(bmax, b))
+                S[S_BIAS + i] = b if b > lo else lo
         ux, uy, uz = S[S_GYR_LP] - S[S_BIAS], S[S_GYR_LP + 1] - S[S_BIAS + 1], S[S_GYR_LP + 2] - S[S_BIAS + 2]
         r2 = ux * ux + uy * uy + uz * uz
-        lim2 = 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE]
+        rb = P[P_REST_BIAS_RATE]
+        lim2 = 0.25 * rb * rb
         if cont:
             # the bias has settled on the resting rate: a level, never lowered
             seen = w_rest * (1.0 - _smooth(r2, 0.5 * lim2, lim2))
@@ -736,13 +795,18 @@ def _stage_clipping(P, S, x):
     gyr, lo = x.gyr, P[P_GYR_CLIP_RATE]
     w = 0.0
     if gyr is not None and lo > 0.0:
-        m = max(S[S_GYR_MAX], abs(gyr[0]), abs(gyr[1]), abs(gyr[2]))
+        # max(S[S_GYR_MAX], |g0|, |g1|, |g2|), written out
+        m = S[S_GYR_MAX]
+        for g in gyr:
+            a = abs(g)
+            m = a if a > m else m
         S[S_GYR_MAX] = m
     if gyr is not None and lo > 0.0 and S[S_GPREV_INIT] != 0.0:
+        half = 0.5 * lo
         for i in range(3):
             a = abs(gyr[i])
             r = 0.0
-            if a > 0.5 * lo:
+            if a > half:
                 rel = abs(gyr[i] - S[S_GPREV + i]) / a
                 held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
                 if rel < 1.4 * CLIP_REPEAT:
@@ -752,9 +816,11 @@ def _stage_clipping(P, S, x):
                     rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
                 # held at the extreme: one more sample of evidence if the plateau began with a rise
                 r = S[S_CLIP + i]
-                r = _smooth(a, 0.5 * lo, lo) * (held * (r + min(r, 1.0)) + (1.0 - held) * rise)
+                r = _smooth(a, half, lo) * (held * (r + (1.0 if 1.0 < r else r)) + (1.0 - held) * rise)
             S[S_CLIP + i] = r
-            w = max(w, _smooth(r, CLIP_HELD - 1.0, CLIP_HELD))
+            if r > CLIP_HELD - 1.0:  # (max(w, the smoothstep), which is 0 up to there)
+                sm = _smooth(r, CLIP_HELD - 1.0, CLIP_HELD)
+                w = sm if sm > w else w
     else:
         S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
     if w > 0.5:
@@ -774,36 +840,38 @@ def _stage_predict(P, S, x):
     qw, qx, qy, qz = S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3]
     wx = wy = wz = 0.0
     if gyr is not None:
+        g0, g1, g2 = gyr
+        bx, by, bz = S[S_BIAS], S[S_BIAS + 1], S[S_BIAS + 2]
         if P[P_GYR_AVERAGE] != 0.0 and S[S_GPREV_INIT] != 0.0:
             # trapezoidal rule: the mean rate over the step from its two end samples
-            wx = 0.5 * (S[S_GPREV] + gyr[0]) - S[S_BIAS]
-            wy = 0.5 * (S[S_GPREV + 1] + gyr[1]) - S[S_BIAS + 1]
-            wz = 0.5 * (S[S_GPREV + 2] + gyr[2]) - S[S_BIAS + 2]
+            wx = 0.5 * (S[S_GPREV] + g0) - bx
+            wy = 0.5 * (S[S_GPREV + 1] + g1) - by
+            wz = 0.5 * (S[S_GPREV + 2] + g2) - bz
         else:
-            wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
-        S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = gyr
+            wx, wy, wz = g0 - bx, g1 - by, g2 - bz
+        S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = g0, g1, g2
         S[S_GPREV_INIT] = 1.0
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        dt = x.dt
         if x.cont:
             # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
             # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
             # 100 Hz); bounded at a half-angle of 1 rad a step
-            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * x.dt
+            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * dt
             if th > 0.0:
-                kk = math.tan(min(th, 1.0)) / th
+                kk = math.tan(1.0 if 1.0 < th else th) / th
                 dw *= kk
                 dx *= kk
                 dy *= kk
                 dz *= kk
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
-            dt = x.dt
             pw, px, py, pz = qw + dw * dt, qx + dx * dt, qy + dy * dt, qz + dz * dt
             n = math.sqrt(pw * pw + px * px + py * py + pz * pz)
-            if n > _TINY and n < math.inf:
+            if n > _TINY and n < _INF:
                 qw, qx, qy, qz = pw / n, px / n, py / n, pz / n
             dw = dx = dy = dz = 0.0
     else:
@@ -843,20 +911,26 @@ def _stage_inclination(P, S, x):
             else:
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
-                k = 2.0 * x.dt / P[P_ACC_TAU]
-                if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < P[P_ACC_TAU]:
+                dt, tau = x.dt, P[P_ACC_TAU]
+                k = 2.0 * dt / tau
+                if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < tau:
                     # until acc_tau of readings are in it, the mean of all of them (VQF's filter
                     # start): a first reading taken in motion does not outweigh the ones after it
-                    t = S[S_START_T] + x.dt
+                    t = S[S_START_T] + dt
                     S[S_START_T] = t
-                    k = max(k, x.dt / t)
+                    u = dt / t
+                    k = u if u > k else k
                 k = k if k < 1.0 else 1.0
-                S[S_AE] += k * (ex - S[S_AE])
-                S[S_AE + 1] += k * (ey - S[S_AE + 1])
-                S[S_AE + 2] += k * (ez - S[S_AE + 2])
-                S[S_AE2] += k * (S[S_AE] - S[S_AE2])
-                S[S_AE2 + 1] += k * (S[S_AE + 1] - S[S_AE2 + 1])
-                S[S_AE2 + 2] += k * (S[S_AE + 2] - S[S_AE2 + 2])
+                a0, a1, a2 = S[S_AE], S[S_AE + 1], S[S_AE + 2]
+                a0 += k * (ex - a0)
+                a1 += k * (ey - a1)
+                a2 += k * (ez - a2)
+                b0, b1, b2 = S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]
+                b0 += k * (a0 - b0)
+                b1 += k * (a1 - b1)
+                b2 += k * (a2 - b2)
+                S[S_AE], S[S_AE + 1], S[S_AE + 2] = a0, a1, a2
+                S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
                     _incl_error_lows(P, S, x)
         ag = None
@@ -868,7 +942,8 @@ def _stage_inclination(P, S, x):
             if cont:
                 if n > _TINY:
                     ag = lpv = (bx / n, by / n, bz / n)
-                    w_acc = w_lp = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
+                    tol = P[P_ACC_TOL]
+                    w_acc = w_lp = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * tol, tol) if reject else 1.0
             elif n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
                 ag = (bx / n, by / n, bz / n)
                 w_acc = 1.0
@@ -878,15 +953,19 @@ def _stage_inclination(P, S, x):
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
-                x.fa_ah = _angle(fa, ah)
-                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST])
+                x.fa_ah = fa_ah = _angle(fa, ah)
+                cone = P[P_ACC_CONE_CONT]
+                u = 1.0 - _smooth(fa_ah, 0.5 * cone, cone)
+                boost = S[S_BOOST]
+                wr = w_raw * (boost if boost > u else u)  # max(u, boost)
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
                     else:
-                        vx = ag[0] + wr * (ah[0] - ag[0])
-                        vy = ag[1] + wr * (ah[1] - ag[1])
-                        vz = ag[2] + wr * (ah[2] - ag[2])
+                        g0_, g1_, g2_ = ag
+                        vx = g0_ + wr * (ah[0] - g0_)
+                        vy = g1_ + wr * (ah[1] - g1_)
+                        vz = g2_ + wr * (ah[2] - g2_)
                         n = math.sqrt(vx * vx + vy * vy + vz * vz)
                         if n > _TINY:
                             ag = (vx / n, vy / n, vz / n)
@@ -909,9 +988,11 @@ def _incl_error_lows(P, S, x):
     output) and the squared bias-corrected rate, each low-passed with one stage's time constant
     ``acc_tau / 2``."""
     d = _angle((S[S_AE], S[S_AE + 1], S[S_AE + 2]), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-    k = min(1.0, 2.0 * x.dt / P[P_ACC_TAU])
+    k = 2.0 * x.dt / P[P_ACC_TAU]
+    k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
-    S[S_INCL_RATE2_LP] += k * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_INCL_RATE2_LP])
+    wx, wy, wz = x.wx, x.wy, x.wz
+    S[S_INCL_RATE2_LP] += k * ((wx * wx + wy * wy + wz * wz) - S[S_INCL_RATE2_LP])
 
 
 def _incl_time_constant(P, S):
@@ -920,13 +1001,17 @@ def _incl_time_constant(P, S):
     ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
     between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows)."""
     ti = P[P_INCL_TAU]
-    if P[P_INCL_STAGE] > 0.0 and P[P_ACC_TAU] > 0.0:
-        c = P[P_INCL_STAGE]
+    c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
+    if c > 0.0 and tau > 0.0:
         f = 1.0 + S[S_STAGE2_LP] / (c * c)
         w0 = P[P_BIAS_MOTION_RATE]
         if w0 > 0.0:
             f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
-        ti = min(max(ti, ti * math.sqrt(f)), max(ti, P[P_ACC_TAU]))
+        # min(max(ti, ti sqrt(f)), max(ti, acc_tau)), written out
+        u = ti * math.sqrt(f)
+        u = u if u > ti else ti
+        tau = tau if tau > ti else ti
+        ti = tau if tau < u else u
     return ti
 
 
@@ -957,7 +1042,8 @@ def _stage_errors_weights(P, S, x):
     w_mag = x.w_mag
     if mag is not None and x.have_ref:
         up = S[S_REF_UP]
-        z_m = (0.0, math.sqrt(max(0.0, 1.0 - up * up)), up)
+        t = 1.0 - up * up
+        z_m = (0.0, math.sqrt(t if t > 0.0 else 0.0), up)
         if by_estimate:
             mag_err = _cross_l1(predict(q, z_m), mh)
         else:
@@ -978,28 +1064,34 @@ def _stage_errors_weights(P, S, x):
                 # recovery_tau / 3: a heading error that persists shows as its heading, a field that
                 # moves (a magnet on the sensor turning with it, a field changing in place) as the
                 # distance of the current direction from it
-                km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
+                km = 3.0 * dt / P[P_RECOVERY_TAU]
+                km = km if km < 1.0 else 1.0
                 if S[S_MAG_E_INIT] == 0.0:
-                    S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = ex, ey, ez
+                    e0, e1, e2 = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
-                    S[S_MAG_E] += km * (ex - S[S_MAG_E])
-                    S[S_MAG_E + 1] += km * (ey - S[S_MAG_E + 1])
-                    S[S_MAG_E + 2] += km * (ez - S[S_MAG_E + 2])
-                dev_m = _angle((S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]), (ex, ey, ez))
-                if P[P_MAG_INCONS] > 0.0:
+                    e0, e1, e2 = S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]
+                    e0 += km * (ex - e0)
+                    e1 += km * (ey - e1)
+                    e2 += km * (ez - e2)
+                S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = e0, e1, e2
+                dev_m = _angle((e0, e1, e2), (ex, ey, ez))
+                c = P[P_MAG_INCONS]
+                if c > 0.0:
                     # the field's inconsistency with the rotation: its distance from that low-pass
                     # (which the gyroscope carries) over what the noise and the rotation's timing
                     # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
-                    c = P[P_MAG_INCONS]
-                    S[S_RATE2_LP] += km * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_RATE2_LP])
-                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
-                                             - S[S_MAG_INCONS])
-                if S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12:
-                    h_lp = math.atan2(S[S_MAG_E], S[S_MAG_E + 1])
+                    wx, wy, wz = x.wx, x.wy, x.wz
+                    r2 = S[S_RATE2_LP]
+                    S[S_RATE2_LP] = r2 = r2 + km * ((wx * wx + wy * wy + wz * wz) - r2)
+                    mt = P[P_MAG_TIMING]
+                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + r2 * mt * mt) - S[S_MAG_INCONS])
+                if e0 * e0 + e1 * e1 > 1e-12:
+                    h_lp = math.atan2(e0, e1)
                     have_mlp = True
-                if P[P_MAG_CONSIST] > 0.0:
-                    w_mag *= 1.0 - _smooth(dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST])
+                c = P[P_MAG_CONSIST]
+                if c > 0.0:
+                    w_mag *= 1.0 - _smooth(dev_m, 0.5 * c, c)
     S[S_ACC_ERR] = acc_err
     S[S_MAG_ERR] = mag_err
     S[S_MAG_W] = w_mag
@@ -1008,14 +1100,23 @@ def _stage_errors_weights(P, S, x):
         used_err = acc_err + mag_err
         # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
         s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
-        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err
-        S[S_LAMBDA] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]))
+        gain = (1.0 - s) * P[P_LAM_GAIN]
+        lmin, lmax = P[P_LAM_MIN], P[P_LAM_MAX]
+        S[S_ERR_LP] = e = s * S[S_ERR_LP] + gain * used_err
+        # max(lambda_min, min(lambda_max, lambda_max - E)), written out
+        lam = lmax - e
+        lam = lam if lam < lmax else lmax
+        S[S_LAMBDA] = lam = lam if lam > lmin else lmin
         if cont:
             # the accelerometer's own lambda: a magnetic disturbance never slows the inclination
-            S[S_ERR_LP_A] = s * S[S_ERR_LP_A] + (1.0 - s) * P[P_LAM_GAIN] * acc_err
-            S[S_LAMBDA_A] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP_A]))
+            S[S_ERR_LP_A] = e = s * S[S_ERR_LP_A] + gain * acc_err
+            u = lmax - e
+            u = u if u < lmax else lmax
+            S[S_LAMBDA_A] = u if u > lmin else lmin
+    else:
+        lam = S[S_LAMBDA]
     x.heading_err, x.h_lp, x.dev_m, x.have_mlp, x.z_m, x.w_mag = heading_err, h_lp, dev_m, have_mlp, z_m, w_mag
-    x.lam = S[S_LAMBDA]
+    x.lam = lam
 
 
 def _stage_direction(P, S, x):
@@ -1025,18 +1126,18 @@ def _stage_direction(P, S, x):
 
     Sets ``nabla`` (a list (4,), or None when no sensor contributes or the system is singular)."""
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
-    refs, meas, rhos = [], [], []
-    if x.ag is not None and rho_a > 0.0:
-        refs.append(_UP)
-        meas.append(x.ag)
-        rhos.append(rho_a)
-    if x.mag_use and rho_m > 0.0 and P[P_DECOUPLE] == 0.0 and not x.cont:
-        refs.append(x.z_m)
-        meas.append(x.mh)
-        rhos.append(rho_m)
-    x.nabla = None
-    if refs:
-        x.nabla = gauss_newton_direction(x.q, refs, meas, rhos, P[P_DAMPING])
+    acc_rows = x.ag is not None and rho_a > 0.0
+    mag_rows = x.mag_use and rho_m > 0.0 and P[P_DECOUPLE] == 0.0 and not x.cont
+    # (the accelerometer's prediction at q is the inclination reading's fa)
+    if acc_rows and mag_rows:
+        x.nabla = gauss_newton_direction(x.q, (_UP, x.z_m), (x.ag, x.mh), (rho_a, rho_m), P[P_DAMPING],
+                                         (x.fa, None))
+    elif acc_rows:
+        x.nabla = gauss_newton_direction(x.q, (_UP,), (x.ag,), (rho_a,), P[P_DAMPING], (x.fa,))
+    elif mag_rows:
+        x.nabla = gauss_newton_direction(x.q, (x.z_m,), (x.mh,), (rho_m,), P[P_DAMPING])
+    else:
+        x.nabla = None
 
 
 #: a recovery level below this is 0: the boost 1 + b (gain - 1) is then 1 to a few ulps, and the
@@ -1405,20 +1506,27 @@ def _stage_reinit(P, S, x):
 def _bias_step(S, qw, qx, qy, qz, dw, dx, dy, dz, gk, bmax):
     """Eqs. 24-25: add ``gk`` times the angular rate ``2 q^-1 * d`` (vector part) of the quaternion
     direction ``d`` to the bias in ``S``, each component bounded by ``bmax`` rad/s."""
-    for i, e in enumerate((2.0 * (qw * dx - qx * dw - qy * dz + qz * dy),
-                           2.0 * (qw * dy + qx * dz - qy * dw - qz * dx),
-                           2.0 * (qw * dz - qx * dy + qy * dx - qz * dw))):
-        b = S[S_BIAS + i] + gk * e
-        S[S_BIAS + i] = max(-bmax, min(bmax, b))
+    # each bounded as max(-bmax, min(bmax, b)) (written out: see the note on min and max above)
+    lo = -bmax
+    b = S[S_BIAS] + gk * (2.0 * (qw * dx - qx * dw - qy * dz + qz * dy))
+    b = b if b < bmax else bmax
+    S[S_BIAS] = b if b > lo else lo
+    b = S[S_BIAS + 1] + gk * (2.0 * (qw * dy + qx * dz - qy * dw - qz * dx))
+    b = b if b < bmax else bmax
+    S[S_BIAS + 1] = b if b > lo else lo
+    b = S[S_BIAS + 2] + gk * (2.0 * (qw * dz - qx * dy + qy * dx - qz * dw))
+    b = b if b < bmax else bmax
+    S[S_BIAS + 2] = b if b > lo else lo
 
 
 def _rotate(q, v):
     """``q * v * q^-1`` for a unit quaternion (body to earth)."""
     w, x, y, z = q
-    tx = 2.0 * (y * v[2] - z * v[1])
-    ty = 2.0 * (z * v[0] - x * v[2])
-    tz = 2.0 * (x * v[1] - y * v[0])
-    return (v[0] + w * tx + (y * tz - z * ty), v[1] + w * ty + (z * tx - x * tz), v[2] + w * tz + (x * ty - y * tx))
+    v0, v1, v2 = v
+    tx = 2.0 * (y * v2 - z * v1)
+    ty = 2.0 * (z * v0 - x * v2)
+    tz = 2.0 * (x * v1 - y * v0)
+    return (v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz), v2 + w * tz + (x * ty - y * tx))
 
 
 def _tilt_fix(q, ah):
@@ -1445,12 +1553,13 @@ def _tilt_fix(q, ah):
 def _checked(v, limit, allow_zero):
     """:func:`common.check_vector` as a tuple or None; float64 (3,) arrays take a short cut with the
     same tests (this runs three times per sample)."""
-    if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,):
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
         x, y, z = v.tolist()
         n2 = x * x + y * y + z * z
-        if not n2 < math.inf or (not allow_zero and not n2 > 1e-24):
+        if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
-        if abs(x) >= _SAT * limit or abs(y) >= _SAT * limit or abs(z) >= _SAT * limit:
+        lim = _SAT * limit
+        if abs(x) >= lim or abs(y) >= lim or abs(z) >= lim:
             return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
@@ -1467,7 +1576,8 @@ def _checked_kept(P, v, limit, allow_zero):
     return g, g is not None
 
 
-_F64 = np.dtype(np.float64)
+_F64 = np.dtype(np.float64)  # (float64 arrays share this object; another equal dtype takes the long way)
+_INF = math.inf
 _SAT = common.SATURATION_FRACTION
 
 
