@@ -247,57 +247,57 @@ def jacobian(q, r):
     )
 
 
-def _accumulate(A, b, q, r, meas, rho, f=None):
-    """Add ``rho^2 J^T J`` to A (4x4 row-major list; only the lower triangle, which is all the
-    Cholesky solve reads) and ``rho^2 J^T (f - meas)`` to b (4). Written out: this runs every sample.
-    ``f`` is :func:`predict` of ``q`` and ``r`` when the caller has it already."""
+def _accumulate(q, r, meas, rho, f=None):
+    """The terms one reference adds to the normal equations, as a tuple (14,): ``rho^2 J^T J``'s lower
+    triangle (00, 10, 11, 20, 21, 22, 30, 31, 32, 33: all the Cholesky solve reads), then
+    ``rho^2 J^T (f - meas)`` (4). Written out: this runs every sample. ``f`` is :func:`predict` of
+    ``q`` and ``r`` when the caller has it already."""
     f0, f1, f2 = predict(q, r) if f is None else f
     (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = jacobian(q, r)
     rr = rho * rho
     m0, m1, m2 = meas
     e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
-    b[0] += rr * (a0 * e0 + b0 * e1 + c0 * e2)
-    b[1] += rr * (a1 * e0 + b1 * e1 + c1 * e2)
-    b[2] += rr * (a2 * e0 + b2 * e1 + c2 * e2)
-    b[3] += rr * (a3 * e0 + b3 * e1 + c3 * e2)
-    A[0] += rr * (a0 * a0 + b0 * b0 + c0 * c0)
-    A[4] += rr * (a1 * a0 + b1 * b0 + c1 * c0)
-    A[5] += rr * (a1 * a1 + b1 * b1 + c1 * c1)
-    A[8] += rr * (a2 * a0 + b2 * b0 + c2 * c0)
-    A[9] += rr * (a2 * a1 + b2 * b1 + c2 * c1)
-    A[10] += rr * (a2 * a2 + b2 * b2 + c2 * c2)
-    A[12] += rr * (a3 * a0 + b3 * b0 + c3 * c0)
-    A[13] += rr * (a3 * a1 + b3 * b1 + c3 * c1)
-    A[14] += rr * (a3 * a2 + b3 * b2 + c3 * c2)
-    A[15] += rr * (a3 * a3 + b3 * b3 + c3 * c3)
+    return (rr * (a0 * a0 + b0 * b0 + c0 * c0),
+            rr * (a1 * a0 + b1 * b0 + c1 * c0),
+            rr * (a1 * a1 + b1 * b1 + c1 * c1),
+            rr * (a2 * a0 + b2 * b0 + c2 * c0),
+            rr * (a2 * a1 + b2 * b1 + c2 * c1),
+            rr * (a2 * a2 + b2 * b2 + c2 * c2),
+            rr * (a3 * a0 + b3 * b0 + c3 * c0),
+            rr * (a3 * a1 + b3 * b1 + c3 * c1),
+            rr * (a3 * a2 + b3 * b2 + c3 * c2),
+            rr * (a3 * a3 + b3 * b3 + c3 * c3),
+            rr * (a0 * e0 + b0 * e1 + c0 * e2),
+            rr * (a1 * e0 + b1 * e1 + c1 * e2),
+            rr * (a2 * e0 + b2 * e1 + c2 * e2),
+            rr * (a3 * e0 + b3 * e1 + c3 * e2))
 
 
-def _solve4(A, b):
-    """Solve ``A x = b`` for a symmetric positive definite 4x4 A (row-major list, lower triangle read)
-    by Cholesky, written out; None if A is not positive definite."""
-    s = A[0]
+def _solve4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, b0, b1, b2, b3):
+    """Solve ``A x = b`` for a symmetric positive definite 4x4 A (given by its lower triangle) by
+    Cholesky, written out; None if A is not positive definite."""
+    s = a00
     if not s > 0.0:
         return None
     l00 = math.sqrt(s)
-    l10 = A[4] / l00
-    s = A[5] - l10 * l10
+    l10 = a10 / l00
+    s = a11 - l10 * l10
     if not s > 0.0:
         return None
     l11 = math.sqrt(s)
-    l20 = A[8] / l00
-    l21 = (A[9] - l20 * l10) / l11
-    s = A[10] - l20 * l20 - l21 * l21
+    l20 = a20 / l00
+    l21 = (a21 - l20 * l10) / l11
+    s = a22 - l20 * l20 - l21 * l21
     if not s > 0.0:
         return None
     l22 = math.sqrt(s)
-    l30 = A[12] / l00
-    l31 = (A[13] - l30 * l10) / l11
-    l32 = (A[14] - l30 * l20 - l31 * l21) / l22
-    s = A[15] - l30 * l30 - l31 * l31 - l32 * l32
+    l30 = a30 / l00
+    l31 = (a31 - l30 * l10) / l11
+    l32 = (a32 - l30 * l20 - l31 * l21) / l22
+    s = a33 - l30 * l30 - l31 * l31 - l32 * l32
     if not s > 0.0:
         return None
     l33 = math.sqrt(s)
-    b0, b1, b2, b3 = b
     y0 = b0 / l00
     y1 = (b1 - l10 * y0) / l11
     y2 = (b2 - l20 * y0 - l21 * y1) / l22
@@ -318,19 +318,29 @@ def gauss_newton_direction(q, refs, meas, rhos, damping, preds=None):
         :param preds: per reference its :func:`predict` at ``q`` if known, else None (or no list).
     :returns: the step (4,) as a list, or None when no sensor contributes.
     """
-    A = [0.0] * 16
-    b = [0.0] * 4
+    # the normal equations summed from 0.0 over the references, in their order
+    s00 = s10 = s11 = s20 = s21 = s22 = s30 = s31 = s32 = s33 = u0 = u1 = u2 = u3 = 0.0
     for r, m, rho, f in zip(refs, meas, rhos, preds if preds is not None else [None] * len(refs)):
-        _accumulate(A, b, q, r, m, rho, f)
-    tr = A[0] + A[5] + A[10] + A[15]
+        t00, t10, t11, t20, t21, t22, t30, t31, t32, t33, v0, v1, v2, v3 = _accumulate(q, r, m, rho, f)
+        s00 += t00
+        s10 += t10
+        s11 += t11
+        s20 += t20
+        s21 += t21
+        s22 += t22
+        s30 += t30
+        s31 += t31
+        s32 += t32
+        s33 += t33
+        u0 += v0
+        u1 += v1
+        u2 += v2
+        u3 += v3
+    tr = s00 + s11 + s22 + s33
     if not tr > 0.0:
         return None
     d = damping * tr * 0.25 + 1e-300
-    A[0] += d
-    A[5] += d
-    A[10] += d
-    A[15] += d
-    return _solve4(A, b)
+    return _solve4(s00 + d, s10, s11 + d, s20, s21, s22 + d, s30, s31, s32, s33 + d, u0, u1, u2, u3)
 
 
 def _cross_l1(u, v):
@@ -1558,8 +1568,10 @@ def _checked(v, limit, allow_zero):
         n2 = x * x + y * y + z * z
         if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
+        # |c| >= lim as two comparisons: exact for the finite components n2 has let through
         lim = _SAT * limit
-        if abs(x) >= lim or abs(y) >= lim or abs(z) >= lim:
+        nlim = -lim
+        if not (nlim < x < lim and nlim < y < lim and nlim < z < lim):
             return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
@@ -1591,8 +1603,7 @@ def _py_step(P, state, gyr, acc, mag, dt):
     d, dflag = _resolve_dt(P, dt)
     g, sat = _checked_kept(P, gyr, P[P_GYR_RANGE], True)
     a, asat = _checked_kept(P, acc, P[P_ACC_RANGE], False)
-    _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None, gyr_saturated=sat,
-          acc_saturated=asat)
+    _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag is None, sat, asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
     _STATE_PACK.pack_into(state, 0, *S)  # state[:] = S, in half the time
