@@ -1173,18 +1173,19 @@ def _stage_recovery_level(P, S, x):
                 fr = fr * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
         else:
             fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
-        far = max(far, fr)
+        far = fr if fr > far else far  # (each max(far, v) written out)
     if x.have_mlp:
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
-        far = max(far, (x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.h_lp), lo, hi))
-                  * (1.0 - _smooth(x.dev_m, lo, hi)))
+        v = (x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.h_lp), lo, hi)) * (1.0 - _smooth(x.dev_m, lo, hi))
+        far = v if v > far else far
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
         far = 1.0
     # the same, seen from the data (a reading held at its clipped value)
-    far = max(far, x.w_clip)
+    v = x.w_clip
+    far = v if v > far else far
     b = S[S_BOOST]
     if P[P_RECOVERY_HOLD] != 0.0 and b > 0.0:
         # a recovery lasts while the current readings still disagree with the estimate (a state
@@ -1194,12 +1195,15 @@ def _stage_recovery_level(P, S, x):
         if x.acc is not None and w_raw > 0.0:
             hold = w_raw * _smooth(x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah), lo, hi)
         if x.mag_use:
-            hold = max(hold, x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.heading_err), lo, hi))
-        far = max(far, b * hold)
+            v = x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.heading_err), lo, hi)
+            hold = v if v > hold else hold
+        v = b * hold
+        far = v if v > far else far
     # the level follows a rise at once (the measure is a low-pass already) and decays with
     # recovery_tau / 3
     if far < b:
-        b += min(1.0, 3.0 * x.dt / P[P_RECOVERY_TAU]) * (far - b)
+        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
     else:
         b = far
     if b < _LEVEL_FLOOR:
@@ -1225,50 +1229,63 @@ def _stage_correction_continuous(P, S, x):
     nabla, dt, boost, w_mag = x.nabla, x.dt, x.boost, x.w_mag
     qw, qx, qy, qz = x.q
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
+    rmax = rho_m if rho_m > rho_a else rho_a  # max(rho_a, rho_m) (min and max written out below)
     cw = cx = cy = cz = 0.0
     gn = k = 0.0
     hw = hx = hy = hz = off = 0.0
     if nabla is not None:
-        gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+        n0, n1, n2, n3 = nabla
+        gn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
     if gn > _TINY:
-        step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x.w_acc * rho_a / max(rho_a, rho_m)
+        w_acc = x.w_acc
+        step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * w_acc * rho_a / rmax
         if P[P_INCL_TAU] > 0.0:
             # proportional, as the heading with mag_tau: at most the step to the measurement over
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
             # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
-            step = min(step, gn * min(1.0, boost * dt / _incl_time_constant(P, S)) * x.w_acc)
+            u = boost * dt / _incl_time_constant(P, S)
+            u = gn * (u if u < 1.0 else 1.0) * w_acc
+            step = u if u < step else step
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
         k = step / gn
-        cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+        cw, cx, cy, cz = k * n0, k * n1, k * n2, k * n3
     heading_err = x.heading_err
     if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
         # with mag_tau at most heading_err / mag_tau: slow when the error is small
         a = abs(heading_err)
-        th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
+        th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / rmax
         # the time constant trades the field's errors (averaged over it) against the gyroscope's
         # drift (accumulated over it): a field whose norm is off its reference is off in direction
         # by a like angle, so from mag_tau_clean (norm at the reference) to mag_tau (off by a quarter
         # of mag_norm_tol, below where its weight starts to fall); at rest the sensor does not move
         # through a spatially varying field: the bias's time constant at rest
         off = _smooth(x.norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL])
-        tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
-        if P[P_MAG_INCONS] > 0.0:
+        t0 = P[P_MAG_TAU_CLEAN]
+        tau_m = t0 + off * (P[P_MAG_TAU] - t0)
+        c = P[P_MAG_INCONS]
+        if c > 0.0:
             # a field off its reference that also moves against the rotation is averaged longer, up
             # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike); so is
             # one read in fast rotation: the normalised innovation measures the error beyond what the
             # noise and the rotation's timing explain, but the timing error (|w| mag_timing, a lagging
             # or skewed reading) is an error of the field too, so its share of the variance over the
             # noise's, LP(|w|^2) mag_timing^2 / mag_inconsistency^2, is added to it
-            c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
-            lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2
-            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), P[P_MAG_TAU_MAX]))
+            c2 = c * c
+            mt = P[P_MAG_TIMING]
+            lag = S[S_RATE2_LP] * mt * mt / c2
+            tn = tau_m * (1.0 + S[S_MAG_INCONS] + lag)
+            tmax = P[P_MAG_TAU_MAX]
+            tn = tmax if tmax < tn else tn
+            tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
-            th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
+            u = boost * dt / tau_m
+            u = a * (u if u < 1.0 else 1.0) * w_mag
+            th = u if u < th else th
         if P[P_LIMIT_STEP] != 0.0 and th > a:
             th = a
         h = -0.5 * (th if heading_err > 0.0 else -th)
@@ -1277,7 +1294,8 @@ def _stage_correction_continuous(P, S, x):
         cx += hx
         cy += hy
         cz += hz
-        gn = max(gn, 2.0 * _TINY)  # a correction was applied
+        u = 2.0 * _TINY
+        gn = u if u > gn else gn  # a correction was applied
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
     x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
 
@@ -1324,14 +1342,23 @@ def _turn_earth_lows(S, n, q, field):
     vectors keep their directions in the body frame."""
     nw, nx, ny, nz = n
     qw, qx, qy, qz = q
-    C = (nw * qw + nx * qx + ny * qy + nz * qz,
-         -nw * qx + nx * qw - ny * qz + nz * qy,
-         -nw * qy + nx * qz + ny * qw - nz * qx,
-         -nw * qz - nx * qy + ny * qx + nz * qw)
-    S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
-    S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-    if field:
-        S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
+    # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample)
+    w = nw * qw + nx * qx + ny * qy + nz * qz
+    x = -nw * qx + nx * qw - ny * qz + nz * qy
+    y = -nw * qy + nx * qz + ny * qw - nz * qx
+    z = -nw * qz - nx * qy + ny * qx + nz * qw
+    for i in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
+        v0, v1, v2 = S[i], S[i + 1], S[i + 2]
+        tx = 2.0 * (y * v2 - z * v1)
+        ty = 2.0 * (z * v0 - x * v2)
+        tz = 2.0 * (x * v1 - y * v0)
+        S[i], S[i + 1], S[i + 2] = (v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz),
+                                    v2 + w * tz + (x * ty - y * tx))
+
+
+#: the earth-frame low-passes :func:`_turn_earth_lows` turns (gravity's two stages, and the field's)
+_EARTH_LOWS = (S_AE, S_AE2)
+_EARTH_LOWS_FIELD = (S_AE, S_AE2, S_MAG_E)
 
 
 def _stage_integrate(P, S, x):
