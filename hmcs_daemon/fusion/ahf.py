@@ -157,8 +157,10 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
 # conditional expression the builtin evaluates (it returns its first argument unless the second
 # compares below, or above, it; so the same result for NaN and signed zeros): ``min(u, v)`` is
 # ``v if v < u else u`` and ``max(u, v)`` is ``v if v > u else u`` (a builtin call costs about ten
-# comparisons). Only exact identities are used beyond that: ``a + b == b + a``, ``a * b == b * a``,
-# ``a - b == a + (-b)`` and ``(-a) * b == -(a * b)``; never a reassociation or a fused operation.
+# comparisons); a smoothstep whose argument is not above its lower end is 0 without the call
+# (``_smooth(v, lo, hi) if v > lo else 0.0``, NaN included). Only exact identities are used beyond
+# that: ``a + b == b + a``, ``a * b == b * a``, ``a - b == a + (-b)`` and ``(-a) * b == -(a * b)``;
+# never a reassociation or a fused operation.
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
@@ -520,7 +522,11 @@ def _stage_disturbance(P, S, x):
         an = x.an
         acc_dist = abs(an - g0) > tol * g0
         if x.cont:
-            w_raw = 1.0 - _smooth(abs(an / g0 - 1.0), 0.5 * tol, tol) if x.reject else 1.0
+            if x.reject:
+                e, h = abs(an / g0 - 1.0), 0.5 * tol
+                w_raw = 1.0 - (_smooth(e, h, tol) if e > h else 0.0)
+            else:
+                w_raw = 1.0
     ref_norm = S[S_REF_NORM]
     if mag is not None and ref_norm == 0.0 and acc is not None and not acc_dist:
         # first field seen after a 6-axis start: learn the reference and take the heading from it
@@ -570,9 +576,11 @@ def _stage_disturbance_continuous(P, S, x):
     w_mag = x.w_mag
     if mag_use and x.reject:
         tol = P[P_MAG_DIP_TOL]
-        w_dip = 1.0 - w_raw * _smooth(dip_dev, 0.5 * tol, tol)
+        h = 0.5 * tol
+        w_dip = 1.0 - w_raw * (_smooth(dip_dev, h, tol) if dip_dev > h else 0.0)
         tol = P[P_MAG_NORM_TOL]
-        w_mag = (1.0 - _smooth(norm_dev, 0.5 * tol, tol)) * w_dip
+        h = 0.5 * tol
+        w_mag = (1.0 - (_smooth(norm_dev, h, tol) if norm_dev > h else 0.0)) * w_dip
         x.w_mag = w_mag
         if P[P_MAG_NORM_SCALE] > 0.0 and P[P_MAG_INCONS] > 0.0:
             # the correction's weight: a field off its reference norm is off in direction by as
@@ -611,7 +619,7 @@ def _stage_disturbance_continuous(P, S, x):
         if x.dip_ok and not x.fixed_ref:
             # learn the reference from undisturbed samples, and accept a field that has stayed
             # off it for about recovery_time as the new one (a node strapped on near steel)
-            k_new = kd * _smooth(dist, 0.6, 0.8)
+            k_new = kd * (_smooth(dist, 0.6, 0.8) if dist > 0.6 else 0.0)
             if k_new > 0.5 * kd:
                 x.flags |= MAG_RECOVERY
             k = dt / P[P_MAG_REF_TAU]
@@ -724,7 +732,7 @@ def _stage_rest(P, S, x):
                 else:
                     lvl += 1.0 * (inst - lvl)
             S[S_REST_T] = lvl
-            w_rest = _smooth(lvl, 0.6, 0.9)
+            w_rest = _smooth(lvl, 0.6, 0.9) if lvl > 0.6 else 0.0
             rest = w_rest > 0.5
         else:
             if S[S_REST_SEEN] != 0.0:
@@ -953,7 +961,11 @@ def _stage_inclination(P, S, x):
                 if n > _TINY:
                     ag = lpv = (bx / n, by / n, bz / n)
                     tol = P[P_ACC_TOL]
-                    w_acc = w_lp = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * tol, tol) if reject else 1.0
+                    if reject:
+                        e, h = abs(n / g0 - 1.0), 0.5 * tol
+                        w_acc = w_lp = 1.0 - (_smooth(e, h, tol) if e > h else 0.0)
+                    else:
+                        w_acc = w_lp = 1.0
             elif n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
                 ag = (bx / n, by / n, bz / n)
                 w_acc = 1.0
@@ -965,7 +977,8 @@ def _stage_inclination(P, S, x):
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
                 x.fa_ah = fa_ah = _angle(fa, ah)
                 cone = P[P_ACC_CONE_CONT]
-                u = 1.0 - _smooth(fa_ah, 0.5 * cone, cone)
+                h = 0.5 * cone
+                u = 1.0 - (_smooth(fa_ah, h, cone) if fa_ah > h else 0.0)
                 boost = S[S_BOOST]
                 wr = w_raw * (boost if boost > u else u)  # max(u, boost)
                 if wr > 0.0:
@@ -1168,7 +1181,8 @@ def _stage_recovery_level(P, S, x):
     lo = hi / 3.0
     if x.acc is not None and w_raw > 0.0:
         if lpv is not None:
-            fr = w_raw * x.w_lp * _smooth(_angle(fa, lpv), lo, hi)
+            a = _angle(fa, lpv)
+            fr = w_raw * x.w_lp * (_smooth(a, lo, hi) if a > lo else 0.0)
             if fr != 0.0:  # (the reading's angle to the low-pass matters only then: most samples skip it)
                 fr = fr * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
         else:
@@ -1177,7 +1191,9 @@ def _stage_recovery_level(P, S, x):
     if x.have_mlp:
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
-        v = (x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.h_lp), lo, hi)) * (1.0 - _smooth(x.dev_m, lo, hi))
+        a, d = abs(x.h_lp), x.dev_m
+        v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0))
+             * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
         far = v if v > far else far
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
@@ -1193,9 +1209,11 @@ def _stage_recovery_level(P, S, x):
         # level where it is; scaled by the level, it never starts a recovery
         hold = 0.0
         if x.acc is not None and w_raw > 0.0:
-            hold = w_raw * _smooth(x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah), lo, hi)
+            a = x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah)
+            hold = w_raw * (_smooth(a, lo, hi) if a > lo else 0.0)
         if x.mag_use:
-            v = x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.heading_err), lo, hi)
+            a = abs(x.heading_err)
+            v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
             hold = v if v > hold else hold
         v = b * hold
         far = v if v > far else far
@@ -1385,9 +1403,13 @@ def _start_fraction(P, S):
     """Start-up (continuous mode, ``start_mean``): how much of the inclination is still to be taken
     from the mean of the readings, 1 until the earth-frame low-pass has averaged ``acc_tau / 2`` of
     them, 0 from ``acc_tau`` (a smoothstep of that time)."""
-    if P[P_START_MEAN] == 0.0 or P[P_ACC_TAU] <= 0.0 or S[S_AE_INIT] == 0.0:
+    tau = P[P_ACC_TAU]
+    if P[P_START_MEAN] == 0.0 or tau <= 0.0 or S[S_AE_INIT] == 0.0:
         return 0.0
-    return 1.0 - _smooth(S[S_START_T], 0.5 * P[P_ACC_TAU], P[P_ACC_TAU])
+    t = S[S_START_T]
+    if t >= tau:  # (the smoothstep is 1 there: 0.5 tau < tau)
+        return 0.0
+    return 1.0 - _smooth(t, 0.5 * tau, tau)
 
 
 def _stage_start_align(P, S, x):
