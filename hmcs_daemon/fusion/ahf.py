@@ -814,31 +814,34 @@ def _stage_clipping(P, S, x):
     w = 0.0
     if gyr is not None and lo > 0.0:
         # max(S[S_GYR_MAX], |g0|, |g1|, |g2|), written out
+        a0, a1, a2 = abs(gyr[0]), abs(gyr[1]), abs(gyr[2])
         m = S[S_GYR_MAX]
-        for g in gyr:
-            a = abs(g)
-            m = a if a > m else m
+        m = a0 if a0 > m else m
+        m = a1 if a1 > m else m
+        m = a2 if a2 > m else m
         S[S_GYR_MAX] = m
-    if gyr is not None and lo > 0.0 and S[S_GPREV_INIT] != 0.0:
         half = 0.5 * lo
-        for i in range(3):
-            a = abs(gyr[i])
-            r = 0.0
-            if a > half:
-                rel = abs(gyr[i] - S[S_GPREV + i]) / a
-                held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
-                if rel < 1.4 * CLIP_REPEAT:
-                    held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
-                    held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
-                elif rel > 0.25 * CLIP_SLEW:
-                    rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
-                # held at the extreme: one more sample of evidence if the plateau began with a rise
-                r = S[S_CLIP + i]
-                r = _smooth(a, half, lo) * (held * (r + (1.0 if 1.0 < r else r)) + (1.0 - held) * rise)
-            S[S_CLIP + i] = r
-            if r > CLIP_HELD - 1.0:  # (max(w, the smoothstep), which is 0 up to there)
-                sm = _smooth(r, CLIP_HELD - 1.0, CLIP_HELD)
-                w = sm if sm > w else w
+        if S[S_GPREV_INIT] != 0.0 and (a0 > half or a1 > half or a2 > half):
+            for i, a in ((0, a0), (1, a1), (2, a2)):
+                r = 0.0
+                if a > half:
+                    rel = abs(gyr[i] - S[S_GPREV + i]) / a
+                    held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
+                    if rel < 1.4 * CLIP_REPEAT:
+                        held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
+                        held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
+                    elif rel > 0.25 * CLIP_SLEW:
+                        rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
+                    # held at the extreme: one more sample of evidence if the plateau began with a rise
+                    r = S[S_CLIP + i]
+                    r = _smooth(a, half, lo) * (held * (r + (1.0 if 1.0 < r else r)) + (1.0 - held) * rise)
+                S[S_CLIP + i] = r
+                if r > CLIP_HELD - 1.0:  # (max(w, the smoothstep), which is 0 up to there)
+                    sm = _smooth(r, CLIP_HELD - 1.0, CLIP_HELD)
+                    w = sm if sm > w else w
+        else:
+            # no previous sample, or no component above half the clipping rate: no evidence
+            S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
     else:
         S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
     if w > 0.5:
