@@ -1393,12 +1393,12 @@ def _stage_integrate(P, S, x):
     ny = qy + x.dy * dt - cy
     nz = qz + x.dz * dt - cz
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    if n > _TINY and n < math.inf:
+    if n > _TINY and n < _INF:
         S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw / n, nx / n, ny / n, nz / n
     if x.lp_on and S[S_AE_INIT] != 0.0 and x.gn > _TINY:
         uw, ux, uy, uz = qw - cw, qx - cx, qy - cy, qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
-        if n > _TINY and n < math.inf:
+        if n > _TINY and n < _INF:
             _turn_earth_lows(S, (uw / n, ux / n, uy / n, uz / n), x.q, x.cont and S[S_MAG_E_INIT] != 0.0)
 
 
