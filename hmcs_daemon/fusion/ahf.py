@@ -436,7 +436,11 @@ class _StepValues:
             m0, m1, m2 = mag
             mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
             self.mn, self.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
-        self.gyr, self.acc, self.mag, self.dt, self.gyr_saturated = gyr, acc, mag, dt, gyr_saturated
+        self.gyr = gyr
+        self.acc = acc
+        self.mag = mag
+        self.dt = dt
+        self.gyr_saturated = gyr_saturated
         self.flags = flags
         self.cont = P[P_CONTINUOUS] != 0.0
         self.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
@@ -517,7 +521,12 @@ def _stage_disturbance(P, S, x):
 
     Sets ``acc_dist``, ``w_raw`` (continuous: weight of the raw accelerometer reading, 1 = norm at g),
     ``have_ref``, ``dip_ok``, ``m_up``, ``norm_dev``, ``dip_dev``, ``acc_use``, ``mag_use``, ``w_mag``."""
-    acc, mag, ah, mh, mn, g0 = x.acc, x.mag, x.ah, x.mh, x.mn, x.g0
+    acc = x.acc
+    mag = x.mag
+    ah = x.ah
+    mh = x.mh
+    mn = x.mn
+    g0 = x.g0
     acc_dist = False
     w_raw = 0.0
     if acc is not None:
@@ -553,7 +562,11 @@ def _stage_disturbance(P, S, x):
             v = S[S_REF_UP]
             v = v if v < 1.0 else 1.0
             dip_dev = abs(math.asin(u if u > -1.0 else -1.0) - math.asin(v if v > -1.0 else -1.0))
-    x.acc_dist, x.w_raw, x.have_ref, x.dip_ok, x.m_up = acc_dist, w_raw, have_ref, dip_ok, m_up
+    x.acc_dist = acc_dist
+    x.w_raw = w_raw
+    x.have_ref = have_ref
+    x.dip_ok = dip_ok
+    x.m_up = m_up
     x.norm_dev, x.dip_dev = norm_dev, dip_dev
     x.acc_use = acc is not None
     x.mag_use = mag_use
@@ -566,7 +579,11 @@ def _stage_disturbance_continuous(P, S, x):
     undisturbed samples or moved to a field that has stayed off it (docs/ahf.md "Continuous mode").
 
     Updates ``w_mag``."""
-    w_raw, mag_use, norm_dev, dip_dev, dt = x.w_raw, x.mag_use, x.norm_dev, x.dip_dev, x.dt
+    w_raw = x.w_raw
+    mag_use = x.mag_use
+    norm_dev = x.norm_dev
+    dip_dev = x.dip_dev
+    dt = x.dt
     new_time = P[P_MAG_NEW_TIME]
     if new_time > 0.0 and x.acc is not None:
         # the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it:
@@ -685,7 +702,10 @@ def _stage_rest(P, S, x):
     Continuous mode uses smooth levels where flags mode uses a timer.
 
     Sets ``rest`` (bool) and ``w_rest`` (the rest weight in [0, 1])."""
-    gyr, acc, dt, cont = x.gyr, x.acc, x.dt, x.cont
+    gyr = x.gyr
+    acc = x.acc
+    dt = x.dt
+    cont = x.cont
     rest = False
     w_rest = 0.0
     if gyr is not None and acc is not None:
@@ -891,7 +911,10 @@ def _stage_predict(P, S, x):
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
     rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
     gyr = x.gyr
-    qw, qx, qy, qz = S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3]
+    qw = S[S_Q]
+    qx = S[S_Q + 1]
+    qy = S[S_Q + 2]
+    qz = S[S_Q + 3]
     wx = wy = wz = 0.0
     if gyr is not None:
         g0, g1, g2 = gyr
@@ -923,17 +946,26 @@ def _stage_predict(P, S, x):
                 dz *= kk
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
-            pw, px, py, pz = qw + dw * dt, qx + dx * dt, qy + dy * dt, qz + dz * dt
+            pw = qw + dw * dt
+            px = qx + dx * dt
+            py = qy + dy * dt
+            pz = qz + dz * dt
             n = math.sqrt(pw * pw + px * px + py * py + pz * pz)
             if n > _TINY and n < _INF:
-                qw, qx, qy, qz = pw / n, px / n, py / n, pz / n
+                qw = pw / n
+                qx = px / n
+                qy = py / n
+                qz = pz / n
             dw = dx = dy = dz = 0.0
     else:
         dw = dx = dy = dz = 0.0
         S[S_GPREV_INIT] = 0.0
     x.q = (qw, qx, qy, qz)
     x.wx, x.wy, x.wz = wx, wy, wz
-    x.dw, x.dx, x.dy, x.dz = dw, dx, dy, dz
+    x.dw = dw
+    x.dx = dx
+    x.dy = dy
+    x.dz = dz
 
 
 def _stage_inclination(P, S, x):
@@ -945,7 +977,12 @@ def _stage_inclination(P, S, x):
     Sets ``ag`` (unit up vector for the correction, or None), ``lp_on``, ``lp_norm`` (the low-pass's
     norm, m/s^2), ``fa`` (predicted up, body frame), ``w_acc`` (its weight), ``lpv``, ``w_lp``
     (continuous: the low-passed up and its weight before any blending, or None and 0)."""
-    acc, ah, q, g0, cont, reject = x.acc, x.ah, x.q, x.g0, x.cont, x.reject
+    acc = x.acc
+    ah = x.ah
+    q = x.q
+    g0 = x.g0
+    cont = x.cont
+    reject = x.reject
     qw, qx, qy, qz = q
     ag = ah if x.acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
@@ -1037,7 +1074,13 @@ def _stage_inclination(P, S, x):
     elif cont and acc is not None:
         w_acc = x.w_raw
     S[S_ACC_W] = w_acc
-    x.ag, x.lp_on, x.lp_norm, x.fa, x.w_acc, x.lpv, x.w_lp = ag, lp_on, lp_norm, fa, w_acc, lpv, w_lp
+    x.ag = ag
+    x.lp_on = lp_on
+    x.lp_norm = lp_norm
+    x.fa = fa
+    x.w_acc = w_acc
+    x.lpv = lpv
+    x.w_lp = w_lp
 
 
 def _incl_error_lows(P, S, x):
@@ -1086,7 +1129,12 @@ def _stage_errors_weights(P, S, x):
     Sets ``heading_err`` (rad), ``h_lp``, ``dev_m``, ``have_mlp`` (continuous: heading of the field
     low-pass, the current field's angle from it, whether it has a heading), ``z_m`` (field
     reference, earth frame, unit; None without field and reference), ``lam``; updates ``w_mag``."""
-    acc, mag, q, mh, dt, cont = x.acc, x.mag, x.q, x.mh, x.dt, x.cont
+    acc = x.acc
+    mag = x.mag
+    q = x.q
+    mh = x.mh
+    dt = x.dt
+    cont = x.cont
     acc_err = mag_err = 0.0
     by_estimate = P[P_LAM_SOURCE] == 0.0
     if acc is not None:
@@ -1174,7 +1222,12 @@ def _stage_errors_weights(P, S, x):
             S[S_LAMBDA_A] = u if u > lmin else lmin
     else:
         lam = S[S_LAMBDA]
-    x.heading_err, x.h_lp, x.dev_m, x.have_mlp, x.z_m, x.w_mag = heading_err, h_lp, dev_m, have_mlp, z_m, w_mag
+    x.heading_err = heading_err
+    x.h_lp = h_lp
+    x.dev_m = dev_m
+    x.have_mlp = have_mlp
+    x.z_m = z_m
+    x.w_mag = w_mag
     x.lam = lam
 
 
@@ -1211,7 +1264,10 @@ def _stage_recovery_level(P, S, x):
     saturated gyroscope, raises the level at once; it decays with ``recovery_tau / 3``.
 
     Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``)."""
-    fa, ah, w_raw, lpv = x.fa, x.ah, x.w_raw, x.lpv
+    fa = x.fa
+    ah = x.ah
+    w_raw = x.w_raw
+    lpv = x.lpv
     far = 0.0
     hi = P[P_RECOVERY_ANGLE]
     lo = hi / 3.0
@@ -1280,7 +1336,10 @@ def _stage_correction_continuous(P, S, x):
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied), ``k`` (step / gn), ``hw, hx, hy, hz``
     (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
-    nabla, dt, boost, w_mag = x.nabla, x.dt, x.boost, x.w_mag
+    nabla = x.nabla
+    dt = x.dt
+    boost = x.boost
+    w_mag = x.w_mag
     qw, qx, qy, qz = x.q
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
     rmax = rho_m if rho_m > rho_a else rho_a  # max(rho_a, rho_m) (min and max written out below)
@@ -1304,7 +1363,10 @@ def _stage_correction_continuous(P, S, x):
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
         k = step / gn
-        cw, cx, cy, cz = k * n0, k * n1, k * n2, k * n3
+        cw = k * n0
+        cx = k * n1
+        cy = k * n2
+        cz = k * n3
     heading_err = x.heading_err
     if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
@@ -1343,15 +1405,27 @@ def _stage_correction_continuous(P, S, x):
         if P[P_LIMIT_STEP] != 0.0 and th > a:
             th = a
         h = -0.5 * (th if heading_err > 0.0 else -th)
-        hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
+        hw = h * -qz
+        hx = h * -qy
+        hy = h * qx
+        hz = h * qw
         cw += hw
         cx += hx
         cy += hy
         cz += hz
         u = 2.0 * _TINY
         gn = u if u > gn else gn  # a correction was applied
-    x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
-    x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
+    x.cw = cw
+    x.cx = cx
+    x.cy = cy
+    x.cz = cz
+    x.gn = gn
+    x.k = k
+    x.hw = hw
+    x.hx = hx
+    x.hy = hy
+    x.hz = hz
+    x.off = off
 
 
 def _stage_correction_flags(P, S, x):
@@ -1420,7 +1494,11 @@ def _stage_integrate(P, S, x):
     estimated earth frame, so the earth-frame low-passes are turned with it (``C = u q^-1``).
     Sets nothing in ``x``."""
     qw, qx, qy, qz = x.q
-    cw, cx, cy, cz, dt = x.cw, x.cx, x.cy, x.cz, x.dt
+    cw = x.cw
+    cx = x.cx
+    cy = x.cy
+    cz = x.cz
+    dt = x.dt
     nw = qw + x.dw * dt - cw
     nx = qx + x.dx * dt - cx
     ny = qy + x.dy * dt - cy
@@ -1429,7 +1507,10 @@ def _stage_integrate(P, S, x):
     if n > _TINY and n < _INF:
         S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw / n, nx / n, ny / n, nz / n
     if x.lp_on and S[S_AE_INIT] != 0.0 and x.gn > _TINY:
-        uw, ux, uy, uz = qw - cw, qx - cx, qy - cy, qz - cz
+        uw = qw - cw
+        ux = qx - cx
+        uy = qy - cy
+        uz = qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
         if n > _TINY and n < _INF:
             _turn_earth_lows(S, (uw / n, ux / n, uy / n, uz / n), x.q, x.cont and S[S_MAG_E_INIT] != 0.0)
