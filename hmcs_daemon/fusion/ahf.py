@@ -160,6 +160,17 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
     "incl_stage_angle": (0.5, 1.0, 2.0),
 }
 
+# The plain-Python step (the reference) is written for the interpreter's cost without changing an
+# operation: each product or quotient used twice is computed once into a local, a state or parameter
+# entry read more than once is read once, and min() and max() of floats are written out as the
+# conditional expression the builtin evaluates (it returns its first argument unless the second
+# compares below, or above, it; so the same result for NaN and signed zeros): ``min(u, v)`` is
+# ``v if v < u else u`` and ``max(u, v)`` is ``v if v > u else u`` (a builtin call costs about ten
+# comparisons); a smoothstep whose argument is not above its lower end is 0 without the call
+# (``_smooth(v, lo, hi) if v > lo else 0.0``, NaN included). Only exact identities are used beyond
+# that: ``a + b == b + a``, ``a * b == b * a``, ``a - b == a + (-b)`` and ``(-a) * b == -(a * b)``;
+# never a reassociation or a fused operation.
+
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
 _STATE_BLOCK = 8192
@@ -221,10 +232,13 @@ def predict(q, r):
     :param q: (w, x, y, z); :param r: earth-frame vector (3,). :returns: (3,) tuple."""
     w, x, y, z = q
     r0, r1, r2 = r
+    # each product once (the sums are those of the rotation matrix's rows, in their order)
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    xy, wz, xz, wy, yz, wx = x * y, w * z, x * z, w * y, y * z, w * x
     return (
-        (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y + w * z) * r1 + 2.0 * (x * z - w * y) * r2,
-        2.0 * (x * y - w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z + w * x) * r2,
-        2.0 * (x * z + w * y) * r0 + 2.0 * (y * z - w * x) * r1 + (w * w - x * x - y * y + z * z) * r2,
+        (ww + xx - yy - zz) * r0 + 2.0 * (xy + wz) * r1 + 2.0 * (xz - wy) * r2,
+        2.0 * (xy - wz) * r0 + (ww - xx + yy - zz) * r1 + 2.0 * (yz + wx) * r2,
+        2.0 * (xz + wy) * r0 + 2.0 * (yz - wx) * r1 + (ww - xx - yy + zz) * r2,
     )
 
 
@@ -232,68 +246,73 @@ def jacobian(q, r):
     """Analytic Jacobian (3, 4) of :func:`predict` with respect to ``(w, x, y, z)`` (eq. 10 rows)."""
     w, x, y, z = q
     r0, r1, r2 = r
+    # each product once; ``-a * b`` is ``-(a * b)`` exactly, and ``-u + v`` is ``v - u``
+    w0, w1, w2 = w * r0, w * r1, w * r2
+    x0, x1, x2 = x * r0, x * r1, x * r2
+    y0, y1, y2 = y * r0, y * r1, y * r2
+    z0, z1, z2 = z * r0, z * r1, z * r2
     return (
-        (2 * (w * r0 + z * r1 - y * r2), 2 * (x * r0 + y * r1 + z * r2),
-         2 * (-y * r0 + x * r1 - w * r2), 2 * (-z * r0 + w * r1 + x * r2)),
-        (2 * (-z * r0 + w * r1 + x * r2), 2 * (y * r0 - x * r1 + w * r2),
-         2 * (x * r0 + y * r1 + z * r2), 2 * (-w * r0 - z * r1 + y * r2)),
-        (2 * (y * r0 - x * r1 + w * r2), 2 * (z * r0 - w * r1 - x * r2),
-         2 * (w * r0 + z * r1 - y * r2), 2 * (x * r0 + y * r1 + z * r2)),
+        (2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2), 2 * (x1 - y0 - w2), 2 * (w1 - z0 + x2)),
+        (2 * (w1 - z0 + x2), 2 * (y0 - x1 + w2), 2 * (x0 + y1 + z2), 2 * (-w0 - z1 + y2)),
+        (2 * (y0 - x1 + w2), 2 * (z0 - w1 - x2), 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2)),
     )
 
 
-def _accumulate(A, b, q, r, meas, rho):
-    """Add ``rho^2 J^T J`` to A (4x4 row-major list; only the lower triangle, which is all the
-    Cholesky solve reads) and ``rho^2 J^T (f - meas)`` to b (4). Written out: this runs every sample."""
-    f0, f1, f2 = predict(q, r)
+def _accumulate(q, r, meas, rho, f=None):
+    """The terms one reference adds to the normal equations, as a tuple (14,): ``rho^2 J^T J``'s lower
+    triangle (00, 10, 11, 20, 21, 22, 30, 31, 32, 33: all the Cholesky solve reads), then
+    ``rho^2 J^T (f - meas)`` (4). Written out: this runs every sample. ``f`` is :func:`predict` of
+    ``q`` and ``r`` when the caller has it already."""
+    f0, f1, f2 = predict(q, r) if f is None else f
     (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = jacobian(q, r)
     rr = rho * rho
-    e0, e1, e2 = f0 - meas[0], f1 - meas[1], f2 - meas[2]
-    b[0] += rr * (a0 * e0 + b0 * e1 + c0 * e2)
-    b[1] += rr * (a1 * e0 + b1 * e1 + c1 * e2)
-    b[2] += rr * (a2 * e0 + b2 * e1 + c2 * e2)
-    b[3] += rr * (a3 * e0 + b3 * e1 + c3 * e2)
-    A[0] += rr * (a0 * a0 + b0 * b0 + c0 * c0)
-    A[4] += rr * (a1 * a0 + b1 * b0 + c1 * c0)
-    A[5] += rr * (a1 * a1 + b1 * b1 + c1 * c1)
-    A[8] += rr * (a2 * a0 + b2 * b0 + c2 * c0)
-    A[9] += rr * (a2 * a1 + b2 * b1 + c2 * c1)
-    A[10] += rr * (a2 * a2 + b2 * b2 + c2 * c2)
-    A[12] += rr * (a3 * a0 + b3 * b0 + c3 * c0)
-    A[13] += rr * (a3 * a1 + b3 * b1 + c3 * c1)
-    A[14] += rr * (a3 * a2 + b3 * b2 + c3 * c2)
-    A[15] += rr * (a3 * a3 + b3 * b3 + c3 * c3)
+    m0, m1, m2 = meas
+    e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
+    return (rr * (a0 * a0 + b0 * b0 + c0 * c0),
+            rr * (a1 * a0 + b1 * b0 + c1 * c0),
+            rr * (a1 * a1 + b1 * b1 + c1 * c1),
+            rr * (a2 * a0 + b2 * b0 + c2 * c0),
+            rr * (a2 * a1 + b2 * b1 + c2 * c1),
+            rr * (a2 * a2 + b2 * b2 + c2 * c2),
+            rr * (a3 * a0 + b3 * b0 + c3 * c0),
+            rr * (a3 * a1 + b3 * b1 + c3 * c1),
+            rr * (a3 * a2 + b3 * b2 + c3 * c2),
+            rr * (a3 * a3 + b3 * b3 + c3 * c3),
+            rr * (a0 * e0 + b0 * e1 + c0 * e2),
+            rr * (a1 * e0 + b1 * e1 + c1 * e2),
+            rr * (a2 * e0 + b2 * e1 + c2 * e2),
+            rr * (a3 * e0 + b3 * e1 + c3 * e2))
 
 
-def _solve4(A, b):
-    """Solve ``A x = b`` for a symmetric positive definite 4x4 A (row-major list, lower triangle read)
-    by Cholesky, written out; None if A is not positive definite."""
-    s = A[0]
+def _solve4(a00, a10, a11, a20, a21, a22, a30, a31, a32, a33, b0, b1, b2, b3):
+    """Solve ``A x = b`` for a symmetric positive definite 4x4 A (given by its lower triangle) by
+    Cholesky, written out; None if A is not positive definite."""
+    s = a00
     if not s > 0.0:
         return None
     l00 = math.sqrt(s)
-    l10 = A[4] / l00
-    s = A[5] - l10 * l10
+    l10 = a10 / l00
+    s = a11 - l10 * l10
     if not s > 0.0:
         return None
     l11 = math.sqrt(s)
-    l20 = A[8] / l00
-    l21 = (A[9] - l20 * l10) / l11
-    s = A[10] - l20 * l20 - l21 * l21
+    l20 = a20 / l00
+    l21 = (a21 - l20 * l10) / l11
+    s = a22 - l20 * l20 - l21 * l21
     if not s > 0.0:
         return None
     l22 = math.sqrt(s)
-    l30 = A[12] / l00
-    l31 = (A[13] - l30 * l10) / l11
-    l32 = (A[14] - l30 * l20 - l31 * l21) / l22
-    s = A[15] - l30 * l30 - l31 * l31 - l32 * l32
+    l30 = a30 / l00
+    l31 = (a31 - l30 * l10) / l11
+    l32 = (a32 - l30 * l20 - l31 * l21) / l22
+    s = a33 - l30 * l30 - l31 * l31 - l32 * l32
     if not s > 0.0:
         return None
     l33 = math.sqrt(s)
-    y0 = b[0] / l00
-    y1 = (b[1] - l10 * y0) / l11
-    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    y0 = b0 / l00
+    y1 = (b1 - l10 * y0) / l11
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22
+    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
     x3 = y3 / l33
     x2 = (y2 - l32 * x3) / l22
     x1 = (y1 - l21 * x2 - l31 * x3) / l11
@@ -301,39 +320,53 @@ def _solve4(A, b):
     return [x0, x1, x2, x3]
 
 
-def gauss_newton_direction(q, refs, meas, rhos, damping):
+def gauss_newton_direction(q, refs, meas, rhos, damping, preds=None):
     """One Gauss-Newton step ``(J^T J + d I)^-1 J^T eps`` (4,) for the stacked error of eq. 8.
 
     :param q: current quaternion; :param refs: earth reference vectors; :param meas: unit body-frame
         measurements; :param rhos: weights; :param damping: ``d`` relative to ``trace(J^T J) / 4``
-        (Levenberg-Marquardt damping: keeps the 6-axis system, whose rank is 3, solvable).
+        (Levenberg-Marquardt damping: keeps the 6-axis system, whose rank is 3, solvable);
+        :param preds: per reference its :func:`predict` at ``q`` if known, else None (or no list).
     :returns: the step (4,) as a list, or None when no sensor contributes.
     """
-    A = [0.0] * 16
-    b = [0.0] * 4
-    for r, m, rho in zip(refs, meas, rhos):
-        _accumulate(A, b, q, r, m, rho)
-    tr = A[0] + A[5] + A[10] + A[15]
+    # the normal equations summed from 0.0 over the references, in their order
+    s00 = s10 = s11 = s20 = s21 = s22 = s30 = s31 = s32 = s33 = u0 = u1 = u2 = u3 = 0.0
+    for r, m, rho, f in zip(refs, meas, rhos, preds if preds is not None else [None] * len(refs)):
+        t00, t10, t11, t20, t21, t22, t30, t31, t32, t33, v0, v1, v2, v3 = _accumulate(q, r, m, rho, f)
+        s00 += t00
+        s10 += t10
+        s11 += t11
+        s20 += t20
+        s21 += t21
+        s22 += t22
+        s30 += t30
+        s31 += t31
+        s32 += t32
+        s33 += t33
+        u0 += v0
+        u1 += v1
+        u2 += v2
+        u3 += v3
+    tr = s00 + s11 + s22 + s33
     if not tr > 0.0:
         return None
     d = damping * tr * 0.25 + 1e-300
-    A[0] += d
-    A[5] += d
-    A[10] += d
-    A[15] += d
-    return _solve4(A, b)
+    return _solve4(s00 + d, s10, s11 + d, s20, s21, s22 + d, s30, s31, s32, s33 + d, u0, u1, u2, u3)
 
 
 def _cross_l1(u, v):
     """L1 norm of ``u x v`` (the vector part of the pure-quaternion product ``u * v``)."""
-    return (abs(u[1] * v[2] - u[2] * v[1]) + abs(u[2] * v[0] - u[0] * v[2])
-            + abs(u[0] * v[1] - u[1] * v[0]))
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    return abs(u1 * v2 - u2 * v1) + abs(u2 * v0 - u0 * v2) + abs(u0 * v1 - u1 * v0)
 
 
 def _angle(u, v):
     """Angle (rad) between two vectors."""
-    cx, cy, cz = u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]
-    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), u[0] * v[0] + u[1] * v[1] + u[2] * v[2])
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    cx, cy, cz = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), u0 * v0 + u1 * v1 + u2 * v2)
 
 
 def _resolve_dt(P, dt):
@@ -389,31 +422,38 @@ class _StepValues:
 
     def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
         flags = 0
+        if gyr is None:
+            flags = GYR_INVALID
+        elif gyr_saturated:
+            flags = GYR_SATURATED
         if acc is None:
             flags |= ACC_INVALID
+            self.an = self.ah = None
+        else:
+            if acc_saturated:
+                flags |= ACC_SATURATED
+            a0, a1, a2 = acc
+            an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            self.an, self.ah = an, (a0 / an, a1 / an, a2 / an)
         if mag is None:
             flags |= MAG_MISSING if mag_missing else MAG_INVALID
-        if gyr is None:
-            flags |= GYR_INVALID
-        elif gyr_saturated:
-            flags |= GYR_SATURATED
-        if acc is not None and acc_saturated:
-            flags |= ACC_SATURATED
-        self.gyr, self.acc, self.mag, self.dt, self.gyr_saturated = gyr, acc, mag, dt, gyr_saturated
+            self.mn = self.mh = None
+        else:
+            m0, m1, m2 = mag
+            mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            self.mn, self.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
+        self.gyr = gyr
+        self.acc = acc
+        self.mag = mag
+        self.dt = dt
+        self.gyr_saturated = gyr_saturated
         self.flags = flags
         self.cont = P[P_CONTINUOUS] != 0.0
         self.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
         self.reject = P[P_REJECT] != 0.0
         self.g0 = P[P_GRAVITY]
-        self.an = self.ah = self.mn = self.mh = None
         self.w_clip = 0.0
         self.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
-        if acc is not None:
-            an = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
-            self.an, self.ah = an, (acc[0] / an, acc[1] / an, acc[2] / an)
-        if mag is not None:
-            mn = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
-            self.mn, self.mh = mn, (mag[0] / mn, mag[1] / mn, mag[2] / mn)
 
 
 def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_saturated=False):
@@ -489,35 +529,56 @@ def _stage_disturbance(P, S, x):
 
     Sets ``acc_dist``, ``w_raw`` (continuous: weight of the raw accelerometer reading, 1 = norm at g),
     ``have_ref``, ``dip_ok``, ``m_up``, ``norm_dev``, ``dip_dev``, ``acc_use``, ``mag_use``, ``w_mag``."""
-    acc, mag, ah, mh, mn, g0 = x.acc, x.mag, x.ah, x.mh, x.mn, x.g0
+    acc = x.acc
+    mag = x.mag
+    ah = x.ah
+    mh = x.mh
+    mn = x.mn
+    g0 = x.g0
     acc_dist = False
     w_raw = 0.0
     if acc is not None:
-        acc_dist = abs(x.an - g0) > P[P_ACC_TOL] * g0
+        tol = P[P_ACC_TOL]
+        an = x.an
+        acc_dist = abs(an - g0) > tol * g0
         if x.cont:
-            w_raw = 1.0 - _smooth(abs(x.an / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if x.reject else 1.0
-    if mag is not None and S[S_REF_NORM] == 0.0 and acc is not None and not acc_dist:
+            if x.reject:
+                e, h = abs(an / g0 - 1.0), 0.5 * tol
+                w_raw = 1.0 - (_smooth(e, h, tol) if e > h else 0.0)
+            else:
+                w_raw = 1.0
+    ref_norm = S[S_REF_NORM]
+    if mag is not None and ref_norm == 0.0 and acc is not None and not acc_dist:
         # first field seen after a 6-axis start: learn the reference and take the heading from it
-        S[S_REF_NORM] = mn
+        S[S_REF_NORM] = ref_norm = mn
         S[S_REF_UP] = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
         q = _from_acc_mag(ah[0], ah[1], ah[2], mag)
         S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = q
         x.flags |= MAG_REF_SET | REINIT
-    have_ref = S[S_REF_NORM] > 0.0
+    have_ref = ref_norm > 0.0
     dip_ok = acc is not None and (x.cont or not acc_dist)
     m_up = 0.0
     if dip_ok and mag is not None:
         m_up = ah[0] * mh[0] + ah[1] * mh[1] + ah[2] * mh[2]
     norm_dev = dip_dev = 0.0
-    if mag is not None and have_ref:
-        norm_dev = abs(mn / S[S_REF_NORM] - 1.0)
+    mag_use = mag is not None and have_ref
+    if mag_use:
+        norm_dev = abs(mn / ref_norm - 1.0)
         if dip_ok:
-            dip_dev = abs(math.asin(max(-1.0, min(1.0, m_up))) - math.asin(max(-1.0, min(1.0, S[S_REF_UP]))))
-    x.acc_dist, x.w_raw, x.have_ref, x.dip_ok, x.m_up = acc_dist, w_raw, have_ref, dip_ok, m_up
+            # asin of each clipped to [-1, 1] as max(-1.0, min(1.0, u)) clips it
+            u = m_up if m_up < 1.0 else 1.0
+            v = S[S_REF_UP]
+            v = v if v < 1.0 else 1.0
+            dip_dev = abs(math.asin(u if u > -1.0 else -1.0) - math.asin(v if v > -1.0 else -1.0))
+    x.acc_dist = acc_dist
+    x.w_raw = w_raw
+    x.have_ref = have_ref
+    x.dip_ok = dip_ok
+    x.m_up = m_up
     x.norm_dev, x.dip_dev = norm_dev, dip_dev
     x.acc_use = acc is not None
-    x.mag_use = mag is not None and have_ref
-    x.w_mag = 1.0 if x.mag_use else 0.0
+    x.mag_use = mag_use
+    x.w_mag = 1.0 if mag_use else 0.0
 
 
 def _stage_disturbance_continuous(P, S, x):
@@ -526,17 +587,28 @@ def _stage_disturbance_continuous(P, S, x):
     undisturbed samples or moved to a field that has stayed off it (docs/ahf.md "Continuous mode").
 
     Updates ``w_mag``."""
-    w_raw, mag_use, norm_dev, dip_dev, dt = x.w_raw, x.mag_use, x.norm_dev, x.dip_dev, x.dt
-    if P[P_MAG_NEW_TIME] > 0.0 and x.acc is not None:
+    w_raw = x.w_raw
+    mag_use = x.mag_use
+    norm_dev = x.norm_dev
+    dip_dev = x.dip_dev
+    dt = x.dt
+    new_time = P[P_MAG_NEW_TIME]
+    if new_time > 0.0 and x.acc is not None:
         # the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it:
         # its squared deviation from g, low-passed over recovery_time
         e = x.an - x.g0
-        S[S_LIN2_LP] += min(1.0, dt / P[P_RECOVERY]) * (e * e - S[S_LIN2_LP])
+        k = dt / P[P_RECOVERY]
+        lin2 = S[S_LIN2_LP]
+        S[S_LIN2_LP] = lin2 + (k if k < 1.0 else 1.0) * (e * e - lin2)
     # the dip is only as good as the accelerometer: it counts by the raw reading's weight
     w_mag = x.w_mag
     if mag_use and x.reject:
-        w_dip = 1.0 - w_raw * _smooth(dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL])
-        w_mag = (1.0 - _smooth(norm_dev, 0.5 * P[P_MAG_NORM_TOL], P[P_MAG_NORM_TOL])) * w_dip
+        tol = P[P_MAG_DIP_TOL]
+        h = 0.5 * tol
+        w_dip = 1.0 - w_raw * (_smooth(dip_dev, h, tol) if dip_dev > h else 0.0)
+        tol = P[P_MAG_NORM_TOL]
+        h = 0.5 * tol
+        w_mag = (1.0 - (_smooth(norm_dev, h, tol) if norm_dev > h else 0.0)) * w_dip
         x.w_mag = w_mag
         if P[P_MAG_NORM_SCALE] > 0.0 and P[P_MAG_INCONS] > 0.0:
             # the correction's weight: a field off its reference norm is off in direction by as
@@ -548,10 +620,13 @@ def _stage_disturbance_continuous(P, S, x):
             # fast rotation where the timing term dominates), once a rest has measured the bias (before,
             # a bias moves the field against the rotation alike); the bookkeeping below (the flag, the
             # persistence, the reference) keeps the tolerance's weight
-            e = max(0.0, norm_dev - 0.5 * P[P_MAG_NORM_TOL]) / P[P_MAG_NORM_SCALE]
-            c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
+            e = norm_dev - 0.5 * tol
+            e = (e if e > 0.0 else 0.0) / P[P_MAG_NORM_SCALE]
+            c = P[P_MAG_INCONS]
+            c2 = c * c
+            mt = P[P_MAG_TIMING]
             x.w_mag = (w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
-                       * c2 / (c2 + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING]) * S[S_REST_SEEN])
+                       * c2 / (c2 + S[S_RATE2_LP] * mt * mt) * S[S_REST_SEEN])
     if w_raw < 0.5 and x.acc is not None:
         x.flags |= ACC_REJECTED
     if mag_use:
@@ -561,18 +636,22 @@ def _stage_disturbance_continuous(P, S, x):
         # (mag_new_time: over recovery_time until a rest has confirmed the reference, then over
         # mag_new_time shortened as the gyroscope's expected drift grows with linear acceleration)
         tn = P[P_RECOVERY]
-        if P[P_MAG_NEW_TIME] > 0.0:
-            gs2 = P[P_GYR_G_SENS] * P[P_GYR_G_SENS] * S[S_LIN2_LP]
-            tn = tn + S[S_REST_SEEN] * (P[P_MAG_NEW_TIME] - tn) / (1.0 + gs2)
-        kd = min(1.0, dt / tn)
-        S[S_MAG_DIST] += kd * ((1.0 - w_mag) - S[S_MAG_DIST])
+        if new_time > 0.0:
+            gs = P[P_GYR_G_SENS]
+            gs2 = gs * gs * S[S_LIN2_LP]
+            tn = tn + S[S_REST_SEEN] * (new_time - tn) / (1.0 + gs2)
+        kd = dt / tn
+        kd = kd if kd < 1.0 else 1.0
+        dist = S[S_MAG_DIST]
+        S[S_MAG_DIST] = dist = dist + kd * ((1.0 - w_mag) - dist)
         if x.dip_ok and not x.fixed_ref:
             # learn the reference from undisturbed samples, and accept a field that has stayed
             # off it for about recovery_time as the new one (a node strapped on near steel)
-            k_new = kd * _smooth(S[S_MAG_DIST], 0.6, 0.8)
+            k_new = kd * (_smooth(dist, 0.6, 0.8) if dist > 0.6 else 0.0)
             if k_new > 0.5 * kd:
                 x.flags |= MAG_RECOVERY
-            k = min(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new
+            k = dt / P[P_MAG_REF_TAU]
+            k = (k if k < 1.0 else 1.0) * w_mag * w_raw + w_raw * k_new
             if k > 0.0:
                 S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
                 S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
@@ -617,7 +696,8 @@ def _stage_disturbance_flags(P, S, x):
     else:
         S[S_MAG_T] = 0.0
         if x.mag is not None and x.have_ref and x.dip_ok and not x.fixed_ref and not mag_dist:
-            k = min(1.0, dt / P[P_MAG_REF_TAU])
+            k = dt / P[P_MAG_REF_TAU]
+            k = k if k < 1.0 else 1.0
             S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
             S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
 
@@ -630,7 +710,10 @@ def _stage_rest(P, S, x):
     Continuous mode uses smooth levels where flags mode uses a timer.
 
     Sets ``rest`` (bool) and ``w_rest`` (the rest weight in [0, 1])."""
-    gyr, acc, dt, cont = x.gyr, x.acc, x.dt, x.cont
+    gyr = x.gyr
+    acc = x.acc
+    dt = x.dt
+    cont = x.cont
     rest = False
     w_rest = 0.0
     if gyr is not None and acc is not None:
@@ -656,23 +739,32 @@ def _stage_rest(P, S, x):
         dg = ux * ux + uy * uy + uz * uz
         ux, uy, uz = ax - lax, ay - lay, az - laz
         dacc = ux * ux + uy * uy + uz * uz
-        gdev2 = P[P_REST_GYR] * P[P_REST_GYR]
-        adev2 = P[P_REST_ACC] * P[P_REST_ACC]
+        gdev = P[P_REST_GYR]
+        gdev2 = gdev * gdev
+        adev = P[P_REST_ACC]
+        adev2 = adev * adev
         if cont:
             # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
             ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
-            rlim = P[P_REST_RATE] + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - P[P_REST_RATE])
+            rmax = P[P_REST_RATE]
+            rlim = rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)
             rate = ux * ux + uy * uy + uz * uz
+            rlim2 = rlim * rlim
             inst = ((1.0 - _smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
-                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim * rlim)))
+                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim2)))
             # held steady: rises with time constant rest_time / 2, falls at once
             lvl = S[S_REST_T]
             if inst < lvl:
                 lvl = inst
             else:
-                lvl += (min(1.0, 2.0 * dt / P[P_REST_TIME]) if P[P_REST_TIME] > 0.0 else 1.0) * (inst - lvl)
+                rt = P[P_REST_TIME]
+                if rt > 0.0:
+                    k = 2.0 * dt / rt
+                    lvl += (k if k < 1.0 else 1.0) * (inst - lvl)
+                else:
+                    lvl += 1.0 * (inst - lvl)
             S[S_REST_T] = lvl
-            w_rest = _smooth(lvl, 0.6, 0.9)
+            w_rest = _smooth(lvl, 0.6, 0.9) if lvl > 0.6 else 0.0
             rest = w_rest > 0.5
         else:
             if S[S_REST_SEEN] != 0.0:
@@ -705,13 +797,18 @@ def _stage_rest(P, S, x):
                 # resting gyroscope's low-pass at that low-pass's own time constant; once set, refine
                 # it with bias_rest_tau (averaging noise rather than following a slow turn's onset)
                 tau = P[P_REST_TAU] + S[S_REST_SEEN] * (tau - P[P_REST_TAU])
-            k = min(1.0, dt / tau) * w_rest
+            k = dt / tau
+            k = (k if k < 1.0 else 1.0) * w_rest
+            lo = -bmax
             for i in range(3):
-                b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
-                S[S_BIAS + i] = max(-bmax, min(bmax, b))
+                b = S[S_BIAS + i]
+                b = b + k * (S[S_GYR_LP + i] - b)
+                b = b if b < bmax else bmax  # max(-bmax, min(bmax, b))
+                S[S_BIAS + i] = b if b > lo else lo
         ux, uy, uz = S[S_GYR_LP] - S[S_BIAS], S[S_GYR_LP + 1] - S[S_BIAS + 1], S[S_GYR_LP + 2] - S[S_BIAS + 2]
         r2 = ux * ux + uy * uy + uz * uz
-        lim2 = 0.25 * P[P_REST_BIAS_RATE] * P[P_REST_BIAS_RATE]
+        rb = P[P_REST_BIAS_RATE]
+        lim2 = 0.25 * rb * rb
         if cont:
             # the bias has settled on the resting rate: a level, never lowered
             seen = w_rest * (1.0 - _smooth(r2, 0.5 * lim2, lim2))
@@ -777,25 +874,35 @@ def _stage_clipping(P, S, x):
     gyr, lo = x.gyr, P[P_GYR_CLIP_RATE]
     w = 0.0
     if gyr is not None and lo > 0.0:
-        m = max(S[S_GYR_MAX], abs(gyr[0]), abs(gyr[1]), abs(gyr[2]))
+        # max(S[S_GYR_MAX], |g0|, |g1|, |g2|), written out
+        a0, a1, a2 = abs(gyr[0]), abs(gyr[1]), abs(gyr[2])
+        m = S[S_GYR_MAX]
+        m = a0 if a0 > m else m
+        m = a1 if a1 > m else m
+        m = a2 if a2 > m else m
         S[S_GYR_MAX] = m
-    if gyr is not None and lo > 0.0 and S[S_GPREV_INIT] != 0.0:
-        for i in range(3):
-            a = abs(gyr[i])
-            r = 0.0
-            if a > 0.5 * lo:
-                rel = abs(gyr[i] - S[S_GPREV + i]) / a
-                held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
-                if rel < 1.4 * CLIP_REPEAT:
-                    held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
-                    held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
-                elif rel > 0.25 * CLIP_SLEW:
-                    rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
-                # held at the extreme: one more sample of evidence if the plateau began with a rise
-                r = S[S_CLIP + i]
-                r = _smooth(a, 0.5 * lo, lo) * (held * (r + min(r, 1.0)) + (1.0 - held) * rise)
-            S[S_CLIP + i] = r
-            w = max(w, _smooth(r, CLIP_HELD - 1.0, CLIP_HELD))
+        half = 0.5 * lo
+        if S[S_GPREV_INIT] != 0.0 and (a0 > half or a1 > half or a2 > half):
+            for i, a in ((0, a0), (1, a1), (2, a2)):
+                r = 0.0
+                if a > half:
+                    rel = abs(gyr[i] - S[S_GPREV + i]) / a
+                    held = rise = 0.0  # (each is 0 outside its branch: the smoothsteps' ends)
+                    if rel < 1.4 * CLIP_REPEAT:
+                        held = 1.0 - _smooth(rel, 0.7 * CLIP_REPEAT, 1.4 * CLIP_REPEAT)
+                        held *= _smooth(a, (1.0 - 2.0 * CLIP_LEVEL) * m, (1.0 - CLIP_LEVEL) * m)
+                    elif rel > 0.25 * CLIP_SLEW:
+                        rise = _smooth(rel, 0.25 * CLIP_SLEW, CLIP_SLEW)
+                    # held at the extreme: one more sample of evidence if the plateau began with a rise
+                    r = S[S_CLIP + i]
+                    r = _smooth(a, half, lo) * (held * (r + (1.0 if 1.0 < r else r)) + (1.0 - held) * rise)
+                S[S_CLIP + i] = r
+                if r > CLIP_HELD - 1.0:  # (max(w, the smoothstep), which is 0 up to there)
+                    sm = _smooth(r, CLIP_HELD - 1.0, CLIP_HELD)
+                    w = sm if sm > w else w
+        else:
+            # no previous sample, or no component above half the clipping rate: no evidence
+            S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
     else:
         S[S_CLIP], S[S_CLIP + 1], S[S_CLIP + 2] = 0.0, 0.0, 0.0
     if w > 0.5:
@@ -812,47 +919,61 @@ def _stage_predict(P, S, x):
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
     rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
     gyr = x.gyr
-    qw, qx, qy, qz = S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3]
+    qw = S[S_Q]
+    qx = S[S_Q + 1]
+    qy = S[S_Q + 2]
+    qz = S[S_Q + 3]
     wx = wy = wz = 0.0
     if gyr is not None:
+        g0, g1, g2 = gyr
+        bx, by, bz = S[S_BIAS], S[S_BIAS + 1], S[S_BIAS + 2]
         if P[P_GYR_AVERAGE] != 0.0 and S[S_GPREV_INIT] != 0.0:
             # trapezoidal rule: the mean rate over the step from its two end samples
-            wx = 0.5 * (S[S_GPREV] + gyr[0]) - S[S_BIAS]
-            wy = 0.5 * (S[S_GPREV + 1] + gyr[1]) - S[S_BIAS + 1]
-            wz = 0.5 * (S[S_GPREV + 2] + gyr[2]) - S[S_BIAS + 2]
+            wx = 0.5 * (S[S_GPREV] + g0) - bx
+            wy = 0.5 * (S[S_GPREV + 1] + g1) - by
+            wz = 0.5 * (S[S_GPREV + 2] + g2) - bz
         else:
-            wx, wy, wz = gyr[0] - S[S_BIAS], gyr[1] - S[S_BIAS + 1], gyr[2] - S[S_BIAS + 2]
-        S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = gyr
+            wx, wy, wz = g0 - bx, g1 - by, g2 - bz
+        S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = g0, g1, g2
         S[S_GPREV_INIT] = 1.0
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
         dz = 0.5 * (qw * wz + qx * wy - qy * wx)
+        dt = x.dt
         if x.cont:
             # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
             # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
             # 100 Hz); bounded at a half-angle of 1 rad a step
-            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * x.dt
+            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * dt
             if th > 0.0:
-                kk = math.tan(min(th, 1.0)) / th
+                kk = math.tan(1.0 if 1.0 < th else th) / th
                 dw *= kk
                 dx *= kk
                 dy *= kk
                 dz *= kk
         if P[P_PREDICT_FIRST] != 0.0:
             # compare the readings of t + dt with the gyroscope's prediction for t + dt
-            dt = x.dt
-            pw, px, py, pz = qw + dw * dt, qx + dx * dt, qy + dy * dt, qz + dz * dt
+            pw = qw + dw * dt
+            px = qx + dx * dt
+            py = qy + dy * dt
+            pz = qz + dz * dt
             n = math.sqrt(pw * pw + px * px + py * py + pz * pz)
-            if n > _TINY and n < math.inf:
-                qw, qx, qy, qz = pw / n, px / n, py / n, pz / n
+            if n > _TINY and n < _INF:
+                qw = pw / n
+                qx = px / n
+                qy = py / n
+                qz = pz / n
             dw = dx = dy = dz = 0.0
     else:
         dw = dx = dy = dz = 0.0
         S[S_GPREV_INIT] = 0.0
     x.q = (qw, qx, qy, qz)
     x.wx, x.wy, x.wz = wx, wy, wz
-    x.dw, x.dx, x.dy, x.dz = dw, dx, dy, dz
+    x.dw = dw
+    x.dx = dx
+    x.dy = dy
+    x.dz = dz
 
 
 def _stage_inclination(P, S, x):
@@ -864,7 +985,12 @@ def _stage_inclination(P, S, x):
     Sets ``ag`` (unit up vector for the correction, or None), ``lp_on``, ``lp_norm`` (the low-pass's
     norm, m/s^2), ``fa`` (predicted up, body frame), ``w_acc`` (its weight), ``lpv``, ``w_lp``
     (continuous: the low-passed up and its weight before any blending, or None and 0)."""
-    acc, ah, q, g0, cont, reject = x.acc, x.ah, x.q, x.g0, x.cont, x.reject
+    acc = x.acc
+    ah = x.ah
+    q = x.q
+    g0 = x.g0
+    cont = x.cont
+    reject = x.reject
     qw, qx, qy, qz = q
     ag = ah if x.acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
@@ -884,20 +1010,26 @@ def _stage_inclination(P, S, x):
             else:
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
-                k = 2.0 * x.dt / P[P_ACC_TAU]
-                if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < P[P_ACC_TAU]:
+                dt, tau = x.dt, P[P_ACC_TAU]
+                k = 2.0 * dt / tau
+                if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < tau:
                     # until acc_tau of readings are in it, the mean of all of them (VQF's filter
                     # start): a first reading taken in motion does not outweigh the ones after it
-                    t = S[S_START_T] + x.dt
+                    t = S[S_START_T] + dt
                     S[S_START_T] = t
-                    k = max(k, x.dt / t)
+                    u = dt / t
+                    k = u if u > k else k
                 k = k if k < 1.0 else 1.0
-                S[S_AE] += k * (ex - S[S_AE])
-                S[S_AE + 1] += k * (ey - S[S_AE + 1])
-                S[S_AE + 2] += k * (ez - S[S_AE + 2])
-                S[S_AE2] += k * (S[S_AE] - S[S_AE2])
-                S[S_AE2 + 1] += k * (S[S_AE + 1] - S[S_AE2 + 1])
-                S[S_AE2 + 2] += k * (S[S_AE + 2] - S[S_AE2 + 2])
+                a0, a1, a2 = S[S_AE], S[S_AE + 1], S[S_AE + 2]
+                a0 += k * (ex - a0)
+                a1 += k * (ey - a1)
+                a2 += k * (ez - a2)
+                b0, b1, b2 = S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]
+                b0 += k * (a0 - b0)
+                b1 += k * (a1 - b1)
+                b2 += k * (a2 - b2)
+                S[S_AE], S[S_AE + 1], S[S_AE + 2] = a0, a1, a2
+                S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
                     _incl_error_lows(P, S, x)
         ag = None
@@ -909,7 +1041,12 @@ def _stage_inclination(P, S, x):
             if cont:
                 if n > _TINY:
                     ag = lpv = (bx / n, by / n, bz / n)
-                    w_acc = w_lp = 1.0 - _smooth(abs(n / g0 - 1.0), 0.5 * P[P_ACC_TOL], P[P_ACC_TOL]) if reject else 1.0
+                    tol = P[P_ACC_TOL]
+                    if reject:
+                        e, h = abs(n / g0 - 1.0), 0.5 * tol
+                        w_acc = w_lp = 1.0 - (_smooth(e, h, tol) if e > h else 0.0)
+                    else:
+                        w_acc = w_lp = 1.0
             elif n > _TINY and (not reject or abs(n - g0) <= P[P_ACC_TOL] * g0):
                 ag = (bx / n, by / n, bz / n)
                 w_acc = 1.0
@@ -919,15 +1056,20 @@ def _stage_inclination(P, S, x):
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
-                x.fa_ah = _angle(fa, ah)
-                wr = w_raw * max(1.0 - _smooth(x.fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST])
+                x.fa_ah = fa_ah = _angle(fa, ah)
+                cone = P[P_ACC_CONE_CONT]
+                h = 0.5 * cone
+                u = 1.0 - (_smooth(fa_ah, h, cone) if fa_ah > h else 0.0)
+                boost = S[S_BOOST]
+                wr = w_raw * (boost if boost > u else u)  # max(u, boost)
                 if wr > 0.0:
                     if ag is None:
                         ag = ah
                     else:
-                        vx = ag[0] + wr * (ah[0] - ag[0])
-                        vy = ag[1] + wr * (ah[1] - ag[1])
-                        vz = ag[2] + wr * (ah[2] - ag[2])
+                        g0_, g1_, g2_ = ag
+                        vx = g0_ + wr * (ah[0] - g0_)
+                        vy = g1_ + wr * (ah[1] - g1_)
+                        vz = g2_ + wr * (ah[2] - g2_)
                         n = math.sqrt(vx * vx + vy * vy + vz * vz)
                         if n > _TINY:
                             ag = (vx / n, vy / n, vz / n)
@@ -940,7 +1082,13 @@ def _stage_inclination(P, S, x):
     elif cont and acc is not None:
         w_acc = x.w_raw
     S[S_ACC_W] = w_acc
-    x.ag, x.lp_on, x.lp_norm, x.fa, x.w_acc, x.lpv, x.w_lp = ag, lp_on, lp_norm, fa, w_acc, lpv, w_lp
+    x.ag = ag
+    x.lp_on = lp_on
+    x.lp_norm = lp_norm
+    x.fa = fa
+    x.w_acc = w_acc
+    x.lpv = lpv
+    x.w_lp = w_lp
 
 
 def _incl_error_lows(P, S, x):
@@ -950,9 +1098,11 @@ def _incl_error_lows(P, S, x):
     output) and the squared bias-corrected rate, each low-passed with one stage's time constant
     ``acc_tau / 2``."""
     d = _angle((S[S_AE], S[S_AE + 1], S[S_AE + 2]), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-    k = min(1.0, 2.0 * x.dt / P[P_ACC_TAU])
+    k = 2.0 * x.dt / P[P_ACC_TAU]
+    k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
-    S[S_INCL_RATE2_LP] += k * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_INCL_RATE2_LP])
+    wx, wy, wz = x.wx, x.wy, x.wz
+    S[S_INCL_RATE2_LP] += k * ((wx * wx + wy * wy + wz * wz) - S[S_INCL_RATE2_LP])
 
 
 def _incl_time_constant(P, S):
@@ -961,13 +1111,17 @@ def _incl_time_constant(P, S):
     ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
     between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows)."""
     ti = P[P_INCL_TAU]
-    if P[P_INCL_STAGE] > 0.0 and P[P_ACC_TAU] > 0.0:
-        c = P[P_INCL_STAGE]
+    c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
+    if c > 0.0 and tau > 0.0:
         f = 1.0 + S[S_STAGE2_LP] / (c * c)
         w0 = P[P_BIAS_MOTION_RATE]
         if w0 > 0.0:
             f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
-        ti = min(max(ti, ti * math.sqrt(f)), max(ti, P[P_ACC_TAU]))
+        # min(max(ti, ti sqrt(f)), max(ti, acc_tau)), written out
+        u = ti * math.sqrt(f)
+        u = u if u > ti else ti
+        tau = tau if tau > ti else ti
+        ti = tau if tau < u else u
     return ti
 
 
@@ -983,7 +1137,12 @@ def _stage_errors_weights(P, S, x):
     Sets ``heading_err`` (rad), ``h_lp``, ``dev_m``, ``have_mlp`` (continuous: heading of the field
     low-pass, the current field's angle from it, whether it has a heading), ``z_m`` (field
     reference, earth frame, unit; None without field and reference), ``lam``; updates ``w_mag``."""
-    acc, mag, q, mh, dt, cont = x.acc, x.mag, x.q, x.mh, x.dt, x.cont
+    acc = x.acc
+    mag = x.mag
+    q = x.q
+    mh = x.mh
+    dt = x.dt
+    cont = x.cont
     acc_err = mag_err = 0.0
     by_estimate = P[P_LAM_SOURCE] == 0.0
     if acc is not None:
@@ -998,7 +1157,8 @@ def _stage_errors_weights(P, S, x):
     w_mag = x.w_mag
     if mag is not None and x.have_ref:
         up = S[S_REF_UP]
-        z_m = (0.0, math.sqrt(max(0.0, 1.0 - up * up)), up)
+        t = 1.0 - up * up
+        z_m = (0.0, math.sqrt(t if t > 0.0 else 0.0), up)
         if by_estimate:
             mag_err = _cross_l1(predict(q, z_m), mh)
         else:
@@ -1019,28 +1179,34 @@ def _stage_errors_weights(P, S, x):
                 # recovery_tau / 3: a heading error that persists shows as its heading, a field that
                 # moves (a magnet on the sensor turning with it, a field changing in place) as the
                 # distance of the current direction from it
-                km = min(1.0, 3.0 * dt / P[P_RECOVERY_TAU])
+                km = 3.0 * dt / P[P_RECOVERY_TAU]
+                km = km if km < 1.0 else 1.0
                 if S[S_MAG_E_INIT] == 0.0:
-                    S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = ex, ey, ez
+                    e0, e1, e2 = ex, ey, ez
                     S[S_MAG_E_INIT] = 1.0
                 else:
-                    S[S_MAG_E] += km * (ex - S[S_MAG_E])
-                    S[S_MAG_E + 1] += km * (ey - S[S_MAG_E + 1])
-                    S[S_MAG_E + 2] += km * (ez - S[S_MAG_E + 2])
-                dev_m = _angle((S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]), (ex, ey, ez))
-                if P[P_MAG_INCONS] > 0.0:
+                    e0, e1, e2 = S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]
+                    e0 += km * (ex - e0)
+                    e1 += km * (ey - e1)
+                    e2 += km * (ez - e2)
+                S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = e0, e1, e2
+                dev_m = _angle((e0, e1, e2), (ex, ey, ez))
+                c = P[P_MAG_INCONS]
+                if c > 0.0:
                     # the field's inconsistency with the rotation: its distance from that low-pass
                     # (which the gyroscope carries) over what the noise and the rotation's timing
                     # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
-                    c = P[P_MAG_INCONS]
-                    S[S_RATE2_LP] += km * ((x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) - S[S_RATE2_LP])
-                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
-                                             - S[S_MAG_INCONS])
-                if S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12:
-                    h_lp = math.atan2(S[S_MAG_E], S[S_MAG_E + 1])
+                    wx, wy, wz = x.wx, x.wy, x.wz
+                    r2 = S[S_RATE2_LP]
+                    S[S_RATE2_LP] = r2 = r2 + km * ((wx * wx + wy * wy + wz * wz) - r2)
+                    mt = P[P_MAG_TIMING]
+                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + r2 * mt * mt) - S[S_MAG_INCONS])
+                if e0 * e0 + e1 * e1 > 1e-12:
+                    h_lp = math.atan2(e0, e1)
                     have_mlp = True
-                if P[P_MAG_CONSIST] > 0.0:
-                    w_mag *= 1.0 - _smooth(dev_m, 0.5 * P[P_MAG_CONSIST], P[P_MAG_CONSIST])
+                c = P[P_MAG_CONSIST]
+                if c > 0.0:
+                    w_mag *= 1.0 - _smooth(dev_m, 0.5 * c, c)
     S[S_ACC_ERR] = acc_err
     S[S_MAG_ERR] = mag_err
     S[S_MAG_W] = w_mag
@@ -1049,14 +1215,28 @@ def _stage_errors_weights(P, S, x):
         used_err = acc_err + mag_err
         # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
         s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
-        S[S_ERR_LP] = s * S[S_ERR_LP] + (1.0 - s) * P[P_LAM_GAIN] * used_err
-        S[S_LAMBDA] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP]))
+        gain = (1.0 - s) * P[P_LAM_GAIN]
+        lmin, lmax = P[P_LAM_MIN], P[P_LAM_MAX]
+        S[S_ERR_LP] = e = s * S[S_ERR_LP] + gain * used_err
+        # max(lambda_min, min(lambda_max, lambda_max - E)), written out
+        lam = lmax - e
+        lam = lam if lam < lmax else lmax
+        S[S_LAMBDA] = lam = lam if lam > lmin else lmin
         if cont:
             # the accelerometer's own lambda: a magnetic disturbance never slows the inclination
-            S[S_ERR_LP_A] = s * S[S_ERR_LP_A] + (1.0 - s) * P[P_LAM_GAIN] * acc_err
-            S[S_LAMBDA_A] = max(P[P_LAM_MIN], min(P[P_LAM_MAX], P[P_LAM_MAX] - S[S_ERR_LP_A]))
-    x.heading_err, x.h_lp, x.dev_m, x.have_mlp, x.z_m, x.w_mag = heading_err, h_lp, dev_m, have_mlp, z_m, w_mag
-    x.lam = S[S_LAMBDA]
+            S[S_ERR_LP_A] = e = s * S[S_ERR_LP_A] + gain * acc_err
+            u = lmax - e
+            u = u if u < lmax else lmax
+            S[S_LAMBDA_A] = u if u > lmin else lmin
+    else:
+        lam = S[S_LAMBDA]
+    x.heading_err = heading_err
+    x.h_lp = h_lp
+    x.dev_m = dev_m
+    x.have_mlp = have_mlp
+    x.z_m = z_m
+    x.w_mag = w_mag
+    x.lam = lam
 
 
 def _stage_direction(P, S, x):
@@ -1066,18 +1246,18 @@ def _stage_direction(P, S, x):
 
     Sets ``nabla`` (a list (4,), or None when no sensor contributes or the system is singular)."""
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
-    refs, meas, rhos = [], [], []
-    if x.ag is not None and rho_a > 0.0:
-        refs.append(_UP)
-        meas.append(x.ag)
-        rhos.append(rho_a)
-    if x.mag_use and rho_m > 0.0 and P[P_DECOUPLE] == 0.0 and not x.cont:
-        refs.append(x.z_m)
-        meas.append(x.mh)
-        rhos.append(rho_m)
-    x.nabla = None
-    if refs:
-        x.nabla = gauss_newton_direction(x.q, refs, meas, rhos, P[P_DAMPING])
+    acc_rows = x.ag is not None and rho_a > 0.0
+    mag_rows = x.mag_use and rho_m > 0.0 and P[P_DECOUPLE] == 0.0 and not x.cont
+    # (the accelerometer's prediction at q is the inclination reading's fa)
+    if acc_rows and mag_rows:
+        x.nabla = gauss_newton_direction(x.q, (_UP, x.z_m), (x.ag, x.mh), (rho_a, rho_m), P[P_DAMPING],
+                                         (x.fa, None))
+    elif acc_rows:
+        x.nabla = gauss_newton_direction(x.q, (_UP,), (x.ag,), (rho_a,), P[P_DAMPING], (x.fa,))
+    elif mag_rows:
+        x.nabla = gauss_newton_direction(x.q, (x.z_m,), (x.mh,), (rho_m,), P[P_DAMPING])
+    else:
+        x.nabla = None
 
 
 #: a recovery level below this is 0: the boost 1 + b (gain - 1) is then 1 to a few ulps, and the
@@ -1092,29 +1272,36 @@ def _stage_recovery_level(P, S, x):
     saturated gyroscope, raises the level at once; it decays with ``recovery_tau / 3``.
 
     Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``)."""
-    fa, ah, w_raw, lpv = x.fa, x.ah, x.w_raw, x.lpv
+    fa = x.fa
+    ah = x.ah
+    w_raw = x.w_raw
+    lpv = x.lpv
     far = 0.0
     hi = P[P_RECOVERY_ANGLE]
     lo = hi / 3.0
     if x.acc is not None and w_raw > 0.0:
         if lpv is not None:
-            fr = w_raw * x.w_lp * _smooth(_angle(fa, lpv), lo, hi)
+            a = _angle(fa, lpv)
+            fr = w_raw * x.w_lp * (_smooth(a, lo, hi) if a > lo else 0.0)
             if fr != 0.0:  # (the reading's angle to the low-pass matters only then: most samples skip it)
                 fr = fr * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
         else:
             fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
-        far = max(far, fr)
+        far = fr if fr > far else far  # (each max(far, v) written out)
     if x.have_mlp:
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
-        far = max(far, (x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.h_lp), lo, hi))
-                  * (1.0 - _smooth(x.dev_m, lo, hi)))
+        a, d = abs(x.h_lp), x.dev_m
+        v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0))
+             * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
+        far = v if v > far else far
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
         far = 1.0
     # the same, seen from the data (a reading held at its clipped value)
-    far = max(far, x.w_clip)
+    v = x.w_clip
+    far = v if v > far else far
     b = S[S_BOOST]
     if P[P_RECOVERY_HOLD] != 0.0 and b > 0.0:
         # a recovery lasts while the current readings still disagree with the estimate (a state
@@ -1122,14 +1309,19 @@ def _stage_recovery_level(P, S, x):
         # level where it is; scaled by the level, it never starts a recovery
         hold = 0.0
         if x.acc is not None and w_raw > 0.0:
-            hold = w_raw * _smooth(x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah), lo, hi)
+            a = x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah)
+            hold = w_raw * (_smooth(a, lo, hi) if a > lo else 0.0)
         if x.mag_use:
-            hold = max(hold, x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(abs(x.heading_err), lo, hi))
-        far = max(far, b * hold)
+            a = abs(x.heading_err)
+            v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
+            hold = v if v > hold else hold
+        v = b * hold
+        far = v if v > far else far
     # the level follows a rise at once (the measure is a low-pass already) and decays with
     # recovery_tau / 3
     if far < b:
-        b += min(1.0, 3.0 * x.dt / P[P_RECOVERY_TAU]) * (far - b)
+        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
     else:
         b = far
     if b < _LEVEL_FLOOR:
@@ -1152,65 +1344,96 @@ def _stage_correction_continuous(P, S, x):
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied), ``k`` (step / gn), ``hw, hx, hy, hz``
     (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
-    nabla, dt, boost, w_mag = x.nabla, x.dt, x.boost, x.w_mag
+    nabla = x.nabla
+    dt = x.dt
+    boost = x.boost
+    w_mag = x.w_mag
     qw, qx, qy, qz = x.q
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
+    rmax = rho_m if rho_m > rho_a else rho_a  # max(rho_a, rho_m) (min and max written out below)
     cw = cx = cy = cz = 0.0
     gn = k = 0.0
     hw = hx = hy = hz = off = 0.0
     if nabla is not None:
-        gn = math.sqrt(nabla[0] * nabla[0] + nabla[1] * nabla[1] + nabla[2] * nabla[2] + nabla[3] * nabla[3])
+        n0, n1, n2, n3 = nabla
+        gn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
     if gn > _TINY:
-        step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * x.w_acc * rho_a / max(rho_a, rho_m)
+        w_acc = x.w_acc
+        step = P[P_GAIN] * S[S_LAMBDA_A] * dt * boost * w_acc * rho_a / rmax
         if P[P_INCL_TAU] > 0.0:
             # proportional, as the heading with mag_tau: at most the step to the measurement over
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
             # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
-            step = min(step, gn * min(1.0, boost * dt / _incl_time_constant(P, S)) * x.w_acc)
+            u = boost * dt / _incl_time_constant(P, S)
+            u = gn * (u if u < 1.0 else 1.0) * w_acc
+            step = u if u < step else step
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
         k = step / gn
-        cw, cx, cy, cz = k * nabla[0], k * nabla[1], k * nabla[2], k * nabla[3]
+        cw = k * n0
+        cx = k * n1
+        cy = k * n2
+        cz = k * n3
     heading_err = x.heading_err
     if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
         # with mag_tau at most heading_err / mag_tau: slow when the error is small
         a = abs(heading_err)
-        th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / max(rho_a, rho_m)
+        th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / rmax
         # the time constant trades the field's errors (averaged over it) against the gyroscope's
         # drift (accumulated over it): a field whose norm is off its reference is off in direction
         # by a like angle, so from mag_tau_clean (norm at the reference) to mag_tau (off by a quarter
         # of mag_norm_tol, below where its weight starts to fall); at rest the sensor does not move
         # through a spatially varying field: the bias's time constant at rest
         off = _smooth(x.norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL])
-        tau_m = P[P_MAG_TAU_CLEAN] + off * (P[P_MAG_TAU] - P[P_MAG_TAU_CLEAN])
-        if P[P_MAG_INCONS] > 0.0:
+        t0 = P[P_MAG_TAU_CLEAN]
+        tau_m = t0 + off * (P[P_MAG_TAU] - t0)
+        c = P[P_MAG_INCONS]
+        if c > 0.0:
             # a field off its reference that also moves against the rotation is averaged longer, up
             # to mag_tau_max, once a rest has measured the bias (before, a bias moves it alike); so is
             # one read in fast rotation: the normalised innovation measures the error beyond what the
             # noise and the rotation's timing explain, but the timing error (|w| mag_timing, a lagging
             # or skewed reading) is an error of the field too, so its share of the variance over the
             # noise's, LP(|w|^2) mag_timing^2 / mag_inconsistency^2, is added to it
-            c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS]
-            lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2
-            cap = P[P_MAG_TAU_MAX] if P[P_HDG_DRIFT] == 0.0 else _heading_cap(P, S)
-            tn = max(tau_m, min(tau_m * (1.0 + S[S_MAG_INCONS] + lag), cap))
+            c2 = c * c
+            mt = P[P_MAG_TIMING]
+            lag = S[S_RATE2_LP] * mt * mt / c2
+            tn = tau_m * (1.0 + S[S_MAG_INCONS] + lag)
+            tmax = P[P_MAG_TAU_MAX] if P[P_HDG_DRIFT] == 0.0 else _heading_cap(P, S)
+            tn = tmax if tmax < tn else tn
+            tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if tau_m > 0.0:
-            th = min(th, a * min(1.0, boost * dt / tau_m) * w_mag)
+            u = boost * dt / tau_m
+            u = a * (u if u < 1.0 else 1.0) * w_mag
+            th = u if u < th else th
         if P[P_LIMIT_STEP] != 0.0 and th > a:
             th = a
         h = -0.5 * (th if heading_err > 0.0 else -th)
-        hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
+        hw = h * -qz
+        hx = h * -qy
+        hy = h * qx
+        hz = h * qw
         cw += hw
         cx += hx
         cy += hy
         cz += hz
-        gn = max(gn, 2.0 * _TINY)  # a correction was applied
-    x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
-    x.hw, x.hx, x.hy, x.hz, x.off = hw, hx, hy, hz, off
+        u = 2.0 * _TINY
+        gn = u if u > gn else gn  # a correction was applied
+    x.cw = cw
+    x.cx = cx
+    x.cy = cy
+    x.cz = cz
+    x.gn = gn
+    x.k = k
+    x.hw = hw
+    x.hx = hx
+    x.hy = hy
+    x.hz = hz
+    x.off = off
 
 
 def _heading_drift_used(P, S):
@@ -1332,14 +1555,23 @@ def _turn_earth_lows(S, n, q, field):
     vectors keep their directions in the body frame."""
     nw, nx, ny, nz = n
     qw, qx, qy, qz = q
-    C = (nw * qw + nx * qx + ny * qy + nz * qz,
-         -nw * qx + nx * qw - ny * qz + nz * qy,
-         -nw * qy + nx * qz + ny * qw - nz * qx,
-         -nw * qz - nx * qy + ny * qx + nz * qw)
-    S[S_AE], S[S_AE + 1], S[S_AE + 2] = _rotate(C, (S[S_AE], S[S_AE + 1], S[S_AE + 2]))
-    S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = _rotate(C, (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-    if field:
-        S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = _rotate(C, (S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2]))
+    # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample)
+    w = nw * qw + nx * qx + ny * qy + nz * qz
+    x = -nw * qx + nx * qw - ny * qz + nz * qy
+    y = -nw * qy + nx * qz + ny * qw - nz * qx
+    z = -nw * qz - nx * qy + ny * qx + nz * qw
+    for i in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
+        v0, v1, v2 = S[i], S[i + 1], S[i + 2]
+        tx = 2.0 * (y * v2 - z * v1)
+        ty = 2.0 * (z * v0 - x * v2)
+        tz = 2.0 * (x * v1 - y * v0)
+        S[i], S[i + 1], S[i + 2] = (v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz),
+                                    v2 + w * tz + (x * ty - y * tx))
+
+
+#: the earth-frame low-passes :func:`_turn_earth_lows` turns (gravity's two stages, and the field's)
+_EARTH_LOWS = (S_AE, S_AE2)
+_EARTH_LOWS_FIELD = (S_AE, S_AE2, S_MAG_E)
 
 
 def _stage_integrate(P, S, x):
@@ -1347,18 +1579,25 @@ def _stage_integrate(P, S, x):
     estimated earth frame, so the earth-frame low-passes are turned with it (``C = u q^-1``).
     Sets nothing in ``x``."""
     qw, qx, qy, qz = x.q
-    cw, cx, cy, cz, dt = x.cw, x.cx, x.cy, x.cz, x.dt
+    cw = x.cw
+    cx = x.cx
+    cy = x.cy
+    cz = x.cz
+    dt = x.dt
     nw = qw + x.dw * dt - cw
     nx = qx + x.dx * dt - cx
     ny = qy + x.dy * dt - cy
     nz = qz + x.dz * dt - cz
     n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    if n > _TINY and n < math.inf:
+    if n > _TINY and n < _INF:
         S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw / n, nx / n, ny / n, nz / n
     if x.lp_on and S[S_AE_INIT] != 0.0 and x.gn > _TINY:
-        uw, ux, uy, uz = qw - cw, qx - cx, qy - cy, qz - cz
+        uw = qw - cw
+        ux = qx - cx
+        uy = qy - cy
+        uz = qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
-        if n > _TINY and n < math.inf:
+        if n > _TINY and n < _INF:
             _turn_earth_lows(S, (uw / n, ux / n, uy / n, uz / n), x.q, x.cont and S[S_MAG_E_INIT] != 0.0)
 
 
@@ -1366,9 +1605,13 @@ def _start_fraction(P, S):
     """Start-up (continuous mode, ``start_mean``): how much of the inclination is still to be taken
     from the mean of the readings, 1 until the earth-frame low-pass has averaged ``acc_tau / 2`` of
     them, 0 from ``acc_tau`` (a smoothstep of that time)."""
-    if P[P_START_MEAN] == 0.0 or P[P_ACC_TAU] <= 0.0 or S[S_AE_INIT] == 0.0:
+    tau = P[P_ACC_TAU]
+    if P[P_START_MEAN] == 0.0 or tau <= 0.0 or S[S_AE_INIT] == 0.0:
         return 0.0
-    return 1.0 - _smooth(S[S_START_T], 0.5 * P[P_ACC_TAU], P[P_ACC_TAU])
+    t = S[S_START_T]
+    if t >= tau:  # (the smoothstep is 1 there: 0.5 tau < tau)
+        return 0.0
+    return 1.0 - _smooth(t, 0.5 * tau, tau)
 
 
 def _stage_start_align(P, S, x):
@@ -1524,20 +1767,27 @@ def _stage_reinit(P, S, x):
 def _bias_step(S, qw, qx, qy, qz, dw, dx, dy, dz, gk, bmax):
     """Eqs. 24-25: add ``gk`` times the angular rate ``2 q^-1 * d`` (vector part) of the quaternion
     direction ``d`` to the bias in ``S``, each component bounded by ``bmax`` rad/s."""
-    for i, e in enumerate((2.0 * (qw * dx - qx * dw - qy * dz + qz * dy),
-                           2.0 * (qw * dy + qx * dz - qy * dw - qz * dx),
-                           2.0 * (qw * dz - qx * dy + qy * dx - qz * dw))):
-        b = S[S_BIAS + i] + gk * e
-        S[S_BIAS + i] = max(-bmax, min(bmax, b))
+    # each bounded as max(-bmax, min(bmax, b)) (written out: see the note on min and max above)
+    lo = -bmax
+    b = S[S_BIAS] + gk * (2.0 * (qw * dx - qx * dw - qy * dz + qz * dy))
+    b = b if b < bmax else bmax
+    S[S_BIAS] = b if b > lo else lo
+    b = S[S_BIAS + 1] + gk * (2.0 * (qw * dy + qx * dz - qy * dw - qz * dx))
+    b = b if b < bmax else bmax
+    S[S_BIAS + 1] = b if b > lo else lo
+    b = S[S_BIAS + 2] + gk * (2.0 * (qw * dz - qx * dy + qy * dx - qz * dw))
+    b = b if b < bmax else bmax
+    S[S_BIAS + 2] = b if b > lo else lo
 
 
 def _rotate(q, v):
     """``q * v * q^-1`` for a unit quaternion (body to earth)."""
     w, x, y, z = q
-    tx = 2.0 * (y * v[2] - z * v[1])
-    ty = 2.0 * (z * v[0] - x * v[2])
-    tz = 2.0 * (x * v[1] - y * v[0])
-    return (v[0] + w * tx + (y * tz - z * ty), v[1] + w * ty + (z * tx - x * tz), v[2] + w * tz + (x * ty - y * tx))
+    v0, v1, v2 = v
+    tx = 2.0 * (y * v2 - z * v1)
+    ty = 2.0 * (z * v0 - x * v2)
+    tz = 2.0 * (x * v1 - y * v0)
+    return (v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz), v2 + w * tz + (x * ty - y * tx))
 
 
 def _tilt_fix(q, ah):
@@ -1564,12 +1814,15 @@ def _tilt_fix(q, ah):
 def _checked(v, limit, allow_zero):
     """:func:`common.check_vector` as a tuple or None; float64 (3,) arrays take a short cut with the
     same tests (this runs three times per sample)."""
-    if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,):
+    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
         x, y, z = v.tolist()
         n2 = x * x + y * y + z * z
-        if not n2 < math.inf or (not allow_zero and not n2 > 1e-24):
+        if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
-        if abs(x) >= _SAT * limit or abs(y) >= _SAT * limit or abs(z) >= _SAT * limit:
+        # |c| >= lim as two comparisons: exact for the finite components n2 has let through
+        lim = _SAT * limit
+        nlim = -lim
+        if not (nlim < x < lim and nlim < y < lim and nlim < z < lim):
             return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
@@ -1586,7 +1839,8 @@ def _checked_kept(P, v, limit, allow_zero):
     return g, g is not None
 
 
-_F64 = np.dtype(np.float64)
+_F64 = np.dtype(np.float64)  # (float64 arrays share this object; another equal dtype takes the long way)
+_INF = math.inf
 _SAT = common.SATURATION_FRACTION
 
 
@@ -1600,8 +1854,7 @@ def _py_step(P, state, gyr, acc, mag, dt):
     d, dflag = _resolve_dt(P, dt)
     g, sat = _checked_kept(P, gyr, P[P_GYR_RANGE], True)
     a, asat = _checked_kept(P, acc, P[P_ACC_RANGE], False)
-    _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag_missing=mag is None, gyr_saturated=sat,
-          acc_saturated=asat)
+    _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag is None, sat, asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
     _STATE_PACK.pack_into(state, 0, *S)  # state[:] = S, in half the time
