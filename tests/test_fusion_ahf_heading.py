@@ -132,15 +132,22 @@ def test_a_field_moving_against_the_rotation_is_averaged_longer(backend):
     # a 3 uT magnet on the sensor (6 % of the field), after a rest has measured the bias: its field
     # turns with the sensor, so the measured field moves in the frame the gyroscope carries; the
     # heading follows it less than without the inconsistency measure (which is VQF-like: mag_tau only)
+    # (heading_drift off: its cap replaces mag_tau_max, and its drift estimate is tested apart)
     data = _swinging_with_a_magnet(3.0)
     i0 = data[4]
-    d_on = _heading_error_deg(backend, data)[i0:]
-    d_off = _heading_error_deg(backend, data, mag_inconsistency=0.0)[i0:]
+    d_on = _heading_error_deg(backend, data, heading_drift=False)[i0:]
+    d_off = _heading_error_deg(backend, data, heading_drift=False, mag_inconsistency=0.0)[i0:]
     rms_on, rms_off = float(np.sqrt(np.mean(d_on**2))), float(np.sqrt(np.mean(d_off**2)))
     assert rms_on < 0.9 * rms_off, (rms_on, rms_off)  # 1.14 against 1.33 deg
     # a bound of mag_tau_clean leaves nothing to lengthen: as without the measure, bit for bit (the
     # norm's soft weight, which also reads the measure, off)
-    assert np.array_equal(_heading_error_deg(backend, data, mag_tau_max=5.0, mag_norm_scale=0.0)[i0:], d_off)
+    bounded = _heading_error_deg(backend, data, heading_drift=False, mag_tau_max=5.0, mag_norm_scale=0.0)
+    assert np.array_equal(bounded[i0:], d_off)
+    # with heading_drift (the default) the magnet's field, which turns with the sensor, is no evidence
+    # of a drift: the inconsistency measure still keeps the heading closer than without it
+    d_drift = _heading_error_deg(backend, data)[i0:]
+    d_drift_off = _heading_error_deg(backend, data, mag_inconsistency=0.0)[i0:]
+    assert float(np.sqrt(np.mean(d_drift**2))) < 0.9 * float(np.sqrt(np.mean(d_drift_off**2)))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
