@@ -832,9 +832,12 @@ def _rest_bias_kalman(P, S, x, w_rest):
     T = S[S_BIAS_REST_T] + w_rest * dt
     S[S_BIAS_REST_T] = T
     k = w_rest * dt / T
-    for i in range(3):
-        b = S[S_BIAS + i] + k * (S[S_GYR_LP + i] - S[S_BIAS + i])
-        S[S_BIAS + i] = max(-bmax, min(bmax, b))
+    lo = -bmax
+    for i in range(S_BIAS, S_BIAS + 3):
+        b = S[i]
+        b += k * (S[S_GYR_LP - S_BIAS + i] - b)
+        b = b if b < bmax else bmax
+        S[i] = b if b > lo else lo
 
 
 def _rest_bias_forget(P, S, x):
@@ -1457,6 +1460,8 @@ def _heading_cap(P, S):
 
 
 _ONE_DEG = math.radians(1.0)
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
 
 
 def _stage_heading_drift(P, S, x):
@@ -1471,24 +1476,32 @@ def _stage_heading_drift(P, S, x):
     Updates ``cw..cz``, ``hw..hz``, ``gn`` (the turn is added to the correction's heading part)."""
     qw, qx, qy, qz = x.q
     seen = S[S_REST_SEEN]
-    if x.mag_use and x.heading_err != 0.0:
-        e = x.heading_err - S[S_HDG_LP]
-        if e > math.pi:
-            e -= 2.0 * math.pi
-        elif e < -math.pi:
-            e += 2.0 * math.pi
+    heading_err = x.heading_err
+    lp = S[S_HDG_LP]
+    if x.mag_use and heading_err != 0.0:
+        e = heading_err - lp
+        if e > _PI:
+            e -= _TWO_PI
+        elif e < -_PI:
+            e += _TWO_PI
         t1 = P[P_MAG_TAU]
         u = e / t1
-        c = P[P_HDG_RATE_MAX]
-        ur = u / math.sqrt(1.0 + (u / c) * (u / c))
-        S[S_HDG_LP] += min(1.0, x.dt / t1) * e
+        uc = u / P[P_HDG_RATE_MAX]
+        ur = u / math.sqrt(1.0 + uc * uc)
+        v = x.dt / t1
+        lp += (v if v < 1.0 else 1.0) * e
+        S[S_HDG_LP] = lp
         # as far as the field agrees with the rotation (1 / (1 + its normalised innovation)): a magnet
         # fixed to the sensor, or one the sensor moves past, turns the field's heading with the
         # motion, which is no evidence of the gyroscope's drift
-        k = min(1.0, x.dt / P[P_MAG_TAU_MAX]) * seen / (1.0 + S[S_MAG_INCONS])
-        S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE])
-        r = ur - S[S_HDG_RATE]
-        S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR])
+        v = x.dt / P[P_MAG_TAU_MAX]
+        k = (v if v < 1.0 else 1.0) * seen / (1.0 + S[S_MAG_INCONS])
+        d = S[S_HDG_RATE]
+        d += k * (ur - d)
+        S[S_HDG_RATE] = d
+        r = ur - d
+        vr = S[S_HDG_RATE_VAR]
+        S[S_HDG_RATE_VAR] = vr + k * (r * r - vr)
     g = seen * (1.0 - x.w_rest)
     if g > 0.0:
         # the heading turned by the drift: the innovation then changes by the measured rate
@@ -1503,13 +1516,15 @@ def _stage_heading_drift(P, S, x):
             x.hx += hx
             x.hy += hy
             x.hz += hz
-            x.gn = max(x.gn, 2.0 * _TINY)
+            u = 2.0 * _TINY
+            gn = x.gn
+            x.gn = u if u > gn else gn
     # the low-pass lives in the estimate's frame: turned by the heading the correction applies
-    a = S[S_HDG_LP] + 2.0 * (-x.hw * qz - x.hx * qy + x.hy * qx + x.hz * qw)
-    if a > math.pi:
-        a -= 2.0 * math.pi
-    elif a < -math.pi:
-        a += 2.0 * math.pi
+    a = lp + 2.0 * (-x.hw * qz - x.hx * qy + x.hy * qx + x.hz * qw)
+    if a > _PI:
+        a -= _TWO_PI
+    elif a < -_PI:
+        a += _TWO_PI
     S[S_HDG_LP] = a
 
 
