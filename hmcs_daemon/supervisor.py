@@ -816,9 +816,9 @@ class Supervisor:
                 wait = next_pass - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)  # at most read_pass_s: cheaper than an Event's wait, and stop is seen next
+                events = ep.poll(self.read_timeout_s, len(conns)) if ep is not None else sel.select(self.read_timeout_s)
+                next_pass = time.monotonic() + self.read_pass_s
                 if fast is not None:
-                    events = ep.poll(self.read_timeout_s, len(conns))
-                    next_pass = time.monotonic() + self.read_pass_s
                     with lock0:
                         try:
                             read_pass(self, events, conns, live0, blocks, done, slow, *extra)
@@ -830,14 +830,11 @@ class Supervisor:
                             if blocks:
                                 blocks = []  # a new list: the outputs may keep the one they were handed
                             done.clear()
-                    ready = slow[:]
-                    slow.clear()
+                    ready, slow = slow, []
                 elif ep is not None:
-                    ready = [conns.get(fd) for fd, _ in ep.poll(self.read_timeout_s, len(conns))]
-                    next_pass = time.monotonic() + self.read_pass_s
+                    ready = [conns.get(fd) for fd, _ in events]
                 else:
-                    ready = [key.data for key, _ in sel.select(self.read_timeout_s)]
-                    next_pass = time.monotonic() + self.read_pass_s
+                    ready = [key.data for key, _ in events]
                 for link in ready:
                     if link is None:  # handed back in this pass already
                         continue
