@@ -441,10 +441,11 @@ def main(argv=None) -> int:
     next_trim = args.trim_every
 
     def trim() -> None:
-        import ctypes
+        from hmcs_daemon.sinks.rerun.heap import release_free_heap
 
         r0, c0 = rss_mib(), time.thread_time()
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        if not release_free_heap(0.0):  # period 0: now (nothing without glibc's malloc_trim)
+            return
         trims[0] += 1
         trims[1] += r0 - rss_mib()
         trims[2] += time.thread_time() - c0
