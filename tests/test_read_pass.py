@@ -55,7 +55,8 @@ class RawPipeTransport(PipeTransport):
 class BlockSink(Sink):
     """Keeps every list of blocks it is handed, as handed (takes blocks: the links decode into columns).
     It queues itself (``queued``): called in the I/O thread, as the Rerun sink is, and it keeps the
-    lists themselves, as the Rerun outputs' queues do, so a list the supervisor reused would show."""
+    lists themselves, as the default Sink.handle_blocks's queued rows do, so a list the supervisor
+    reused would show."""
 
     queued = True
 

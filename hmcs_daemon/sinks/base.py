@@ -150,7 +150,8 @@ class Sink(abc.ABC):
         """A read pass's fused samples as one :class:`hmcs_daemon.sinks.block.NodeBlock` per node (what
         the supervisor calls); the default hands their rows to :meth:`handle_batch`, built as they are
         read (:class:`~hmcs_daemon.sinks.block.BlockRows`). An output that takes the blocks' arrays
-        overrides it."""
+        overrides it. The list is the sink's to keep (queued as it is): the supervisor hands a new
+        one every pass."""
         from hmcs_daemon.sinks.block import BlockRows
 
         self.handle_batch(BlockRows(blocks))
