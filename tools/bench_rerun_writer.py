@@ -1,18 +1,21 @@
 """The Rerun file output's own CPU per row in a tight loop: no reading, no threads, no other load.
 
-    python3 tools/bench_rerun_writer.py [--nodes 20] [--repeat 5] [--stub] [--blocks] [--save PATH]
+    python3 tools/bench_rerun_writer.py [--nodes 20] [--repeat 5] [--stub] [--blocks [--frames]]
+                                        [--rows-per-block K] [--period S] [--save PATH]
 
 Fuses 60 s of ``--nodes`` simulated nodes with the daemon's pipeline (as ``tools/bench_load.py`` names
 and places them, six subjects), then hands the rows to an
-:class:`~hmcs_daemon.sinks.rerun.entities.EntityWriter` as the file output does: in read passes of 5
-rows of every node, 10 passes' rows per call, every node written once per 10 s period. Printed per
+:class:`~hmcs_daemon.sinks.rerun.entities.EntityWriter` as the file output does: in read passes of
+``--rows-per-block`` rows of every node (5; the daemon's 5 ms passes at 17 nodes hand about 2.5), 10
+passes' rows per call, every node written once per ``--period`` seconds of rows (10). Printed per
 row (CPU time, ``time.thread_time`` of this thread, and of the whole process for Rerun's own threads):
 ``add`` (the rows taken and packed into arrays), ``write`` (chunks built and handed to Rerun), and the
-process (add + write + Rerun's encoder and file threads). ``--stub``: a recording stream that drops
-every call (our Python only); ``--blocks``: the rows handed as one block per node and pass (the
-arrays the pipeline's blocks carry) instead of row objects; ``--frames`` with it: the pipeline's own
-blocks of decoded frames, whose columns are built when read. The best of ``--repeat`` runs is printed
-too: on a shared machine the others measure the neighbours.
+process (add + write + Rerun's encoder and file threads). Each run's items are made before its clock
+starts and dropped as they are handed over, so the writer frees what it packed, as in the daemon.
+``--stub``: a recording stream that drops every call (our Python only); ``--blocks``: the rows handed as
+one block per node and pass (the arrays the pipeline's blocks carry) instead of row objects;
+``--frames`` with it: the pipeline's own blocks of decoded frames, whose columns are built when read.
+The best of ``--repeat`` runs is printed too: on a shared machine the others measure the neighbours.
 """
 
 from __future__ import annotations
@@ -114,6 +117,11 @@ def main(argv=None) -> int:
     p.add_argument("--blocks", action="store_true", help="hand one block per node and pass instead of rows")
     p.add_argument("--frames", action="store_true",
                    help="with --blocks: the pipeline's blocks of decoded frames (columns built when read)")
+    p.add_argument("--rows-per-block", type=int, default=5, metavar="K",
+                   help="rows of a node in a read pass (one block with --blocks; default 5; the daemon's "
+                        "passes at 17 nodes hand about 2.5)")
+    p.add_argument("--period", type=float, default=10.0, metavar="S",
+                   help="seconds of rows a node's writes hold (the file output's period; default 10)")
     p.add_argument("--save", metavar="PATH", help="keep the last run's .rrd here (default: a temporary file)")
     args = p.parse_args(argv)
 
@@ -128,21 +136,29 @@ def main(argv=None) -> int:
     names = list(data)
     subjects = {n: f"s{i % 6}" for i, n in enumerate(names)}
     n_rows = min(len(r) for r in data.values())
-    period, per_pass = 1000, 5  # rows of a node in a 10 s period and in a read pass
-    periods = []
-    for start in range(0, n_rows - period + 1, period):
-        batch: list = []
-        for k in range(start, start + period, per_pass):
-            for n in names:
-                part = data[n][k:k + per_pass]
-                if args.blocks:
-                    batch.append(frames_block(part) if args.frames else RowsBlock(part))
-                else:
-                    batch.extend(part)
-        periods.append(batch)
-    rows_per_run = len(periods) * period * len(names)
+    period, per_pass = int(round(100 * args.period)), args.rows_per_block  # rows of a node in a period and in a pass
+
+    def build_periods() -> list:
+        """Each period's items in the order of the read passes (made anew for each run: the writer drops
+        them as it packs them, and frees them as the daemon's file output does)."""
+        periods = []
+        for start in range(0, n_rows - period + 1, period):
+            batch: list = []
+            for k in range(start, start + period, per_pass):
+                for n in names:
+                    part = data[n][k:k + per_pass]
+                    if args.blocks:
+                        batch.append(frames_block(part) if args.frames else RowsBlock(part))
+                    else:
+                        batch.extend(part)
+            periods.append(batch)
+        return periods
+
+    periods = build_periods()
+    n_periods = len(periods)
+    rows_per_run = n_periods * period * len(names)
     step = 10 * len(names) * (1 if args.blocks else per_pass)  # 10 passes' rows per call
-    print(f"bench_rerun_writer: {len(names)} nodes x {len(periods) * 10} s ({rows_per_run} rows), "
+    print(f"bench_rerun_writer: {len(names)} nodes x {n_periods * period / 100:g} s ({rows_per_run} rows), "
           f"{('frame blocks' if args.frames else 'blocks') if args.blocks else 'rows'}, {'stub stream' if args.stub else 'a FileSink'}; "
           f"load average {os.getloadavg()[0]:.2f}", flush=True)
     best = None
@@ -156,12 +172,16 @@ def main(argv=None) -> int:
             path = args.save if args.save and r == args.repeat - 1 else os.path.join(tmp.name, f"w{r}.rrd")
             rec.set_sinks(rr.FileSink(str(path), write_footer=False))
         w = EntityWriter(rec, EntityLayout(subjects=subjects), nodes=names, diagnostics_every=2)
+        if r:
+            periods = build_periods()
         t_add = t_write = 0.0
         c0 = time.process_time()
-        for batch in periods:
+        while periods:
+            batch = periods.pop(0)  # the writer holds the last reference: it frees what it packed
             t = time.thread_time()
             for i in range(0, len(batch), step):
                 w.add(batch[i:i + step])
+            del batch
             t_add += time.thread_time() - t
             t = time.thread_time()
             for n in names:
