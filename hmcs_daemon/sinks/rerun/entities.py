@@ -148,6 +148,8 @@ _ACC = operator.attrgetter("acc")
 _MAG = operator.attrgetter("mag")
 #: what the packing of blocks reads of each (one C call per block)
 _BLOCK_PARTS = operator.attrgetter("frames", "index", "t_arrival", "q_sensor", "q_segment", "states", "internals_kind")
+#: what the packing reads of each block's decoded frames (one C call per block)
+_FRAME_PARTS = operator.attrgetter("n", "t_dev", "gyr", "acc", "mag", "has_mag", "temp")
 
 
 @dataclass
@@ -452,8 +454,10 @@ class EntityWriter:
             states = [b.states for b in blocks]
             kinds = [b.internals_kind for b in blocks]
         if frames is not None:
-            n = sum(map(len, frames))
-            t = np.fromiter(itertools.chain.from_iterable(f.t_dev for f in frames), dtype=float, count=n)
+            # the frames' columns, each a tuple with one entry per block (no Python code per block)
+            f_n, f_t, f_gyr, f_acc, f_mag, f_has, f_temp = zip(*map(_FRAME_PARTS, frames))
+            n = sum(f_n)
+            t = np.fromiter(itertools.chain.from_iterable(f_t), dtype=float, count=n)
         else:
             t = _columns([b.t_dev for b in blocks])
             n = len(t)
@@ -493,17 +497,19 @@ class EntityWriter:
                 p.first = values[0]
                 p.internals = values
             if self._raw:
-                src = blocks if frames is None else frames
-                p.gyr = _columns([b.gyr for b in src])[p.diag]
-                p.acc = _columns([b.acc for b in src])[p.diag]
                 if frames is None:
+                    p.gyr = _columns([b.gyr for b in blocks])[p.diag]
+                    p.acc = _columns([b.acc for b in blocks])[p.diag]
                     has = _columns([b.has_mag for b in blocks], bool)[p.diag]
-                else:  # the decoder's bytes of 0 and 1; a row without a reading is not read below
-                    has = np.frombuffer(b"".join(f.has_mag for f in frames), dtype=bool)[p.diag]
-                mag = _columns([b.mag for b in src])[p.diag]
+                    mag = _columns([b.mag for b in blocks])[p.diag]
+                else:  # has_mag: the decoder's bytes of 0 and 1; a row without a reading is not read below
+                    p.gyr = _columns(f_gyr)[p.diag]
+                    p.acc = _columns(f_acc)[p.diag]
+                    has = np.frombuffer(b"".join(f_has), dtype=bool)[p.diag]
+                    mag = _columns(f_mag)[p.diag]
                 p.has_mag = np.flatnonzero(has).astype(np.intp)
                 p.mag = mag if len(p.has_mag) == m else mag[has]
-        starts = np.cumsum([0] + [len(b) for b in blocks])
+        starts = np.cumsum((0,) + f_n) if frames is not None else np.cumsum([0] + [len(b) for b in blocks])
 
         def counters(i: int) -> dict:
             k = int(np.searchsorted(starts, i, side="right")) - 1
@@ -515,7 +521,7 @@ class EntityWriter:
             nonlocal temps
             if temps is None:
                 temps = _columns([b.temp for b in blocks]) if frames is None else \
-                    np.fromiter(itertools.chain.from_iterable(f.temp for f in frames), dtype=float, count=n)
+                    np.fromiter(itertools.chain.from_iterable(f_temp), dtype=float, count=n)
             return temps[i]
 
         self._finish_pack(st, p, counters, temp)

@@ -2,7 +2,7 @@
 recording stream (:class:`~hmcs_daemon.sinks.rerun.output.StreamOutput`), watches the viewer, and says
 at the end what was delivered and what was not.
 
-- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (10 s): each chunk
+- A file (``save``): lossless. Rows are written in chunks of ``file_period`` seconds (20 s): each chunk
   costs the same CPU whatever its rows, and bigger chunks make a smaller file. The nodes take turns
   within the period (one step of it each), so the work does not come in one burst. The file has no chunk
   manifest in its footer by default (``file_manifest``): to write one at the end, the SDK keeps about
@@ -52,6 +52,10 @@ if "rerun" not in sys.modules:  # the SDK reads RUST_LOG once, when it is first 
 WATCH_PERIOD_S = 0.5
 #: seconds of rows a live output keeps after writing them, for the fallback file
 KEEP_RECENT_S = 2.0
+#: seconds between two writes of a node to a file: every write is one chunk per entity, and a chunk
+#: costs about 0.25 ms of CPU whatever its rows (docs/rerun.md), so 20 s costs half the chunks of 10 s
+#: (17 nodes: about 12 a second) and makes a smaller file; a SIGKILL loses at most this much
+FILE_PERIOD_S = 20.0
 
 
 class RerunSink(Sink):
@@ -76,8 +80,8 @@ class RerunSink(Sink):
         chunk per write; the nodes take turns within the period). A SIGKILL loses at most this much.
     :param live_pose_period: seconds between two writes of the orientations to a viewer.
     :param live_series_period: seconds between two writes of the other series to a viewer.
-    :param capacity: rows each output holds at most, queued or taken and not written yet (300 000:
-        about 3 minutes of 17 nodes, 30 s of 100; a file holds up to ``file_period`` of rows anyway).
+    :param capacity: rows each output holds at most, queued or taken and not written yet (400 000:
+        about 4 minutes of 17 nodes, 40 s of 100; a file holds up to ``file_period`` of rows anyway).
     :param flush_timeout: seconds the final flush of each output may take.
     :param file_manifest: end a file with the manifest of every chunk (``FileSink(write_footer=True)``):
         faster random access for readers, but memory that grows by about 1 KiB per chunk until the
@@ -107,10 +111,10 @@ class RerunSink(Sink):
         raw_sensors: bool = True,
         counter_period: float = 0.5,
         diagnostics_every: int = 2,
-        file_period: float = 10.0,
+        file_period: float = FILE_PERIOD_S,
         live_pose_period: float = 0.05,
         live_series_period: float = 1.0,
-        capacity: int = 300_000,
+        capacity: int = 400_000,
         flush_timeout: float = 2.0,
         file_manifest: bool = False,
         recording_id: str | None = None,
@@ -240,10 +244,10 @@ class RerunSink(Sink):
     def _make_writer(self, rec: Any) -> EntityWriter:
         return _BlueprintWriter(self, rec, self.layout, **self._writer_args)
 
-    def _new_stream(self) -> Any:
+    def _new_stream(self, batcher: Any = None) -> Any:
         import rerun as rr
 
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id, batcher_config=batcher)
         # rows carry device time only: Rerun's wall-clock log_time would differ between a live run and
         # its replay and costs encoding and space
         rec.set_log_time_enabled(False)
@@ -260,7 +264,10 @@ class RerunSink(Sink):
     def _open_file(self, path: Path) -> Any:
         import rerun as rr
 
-        rec = self._new_stream()
+        # the batcher holds only the few ``log`` calls (static parts, health names): every chunk comes
+        # through ``send_columns``, which bypasses it. Its default tick (200 ms) woke its thread five
+        # times a second for nothing; a file needs them only by the next period (and ``flush`` at close)
+        rec = self._new_stream(rr.ChunkBatcherConfig(flush_tick=self._file_period))
         # without the footer's manifest the SDK keeps nothing per chunk: memory stays flat (module text)
         rec.set_sinks(rr.FileSink(str(path), write_footer=self.file_manifest),
                       default_blueprint=self._default_blueprint())
