@@ -204,18 +204,25 @@ class EntityWriter:
     def add(self, items: Sequence[Any]) -> None:
         """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
         nodes = self.nodes
-        if items and is_block_class(type(items[0])) and all(map(is_block_class, map(type, items))):
-            # blocks only (a read pass's, one per node): one step per block
-            pause = self.cols.pause
+        if items and all(map(is_block_class, set(map(type, items)))):  # each kind looked at once
+            # blocks only (read passes', one per node and pass): grouped by node in their order, then
+            # one step per node
+            by_node: dict[str, list] = {}
             for b in items:
-                name = b.node
+                run = by_node.get(b.node)
+                if run is None:
+                    by_node[b.node] = [b]
+                else:
+                    run.append(b)
+            pause = self.cols.pause
+            for name, run in by_node.items():
                 st = nodes.get(name)
                 if st is None:
                     st = self._new_node(name)
                 if st.pending:  # rows that came before, in order
                     self._pack(name, st)
-                st.blocks.append(b)
-                k = len(b)
+                st.blocks += run
+                k = sum(map(len, run))
                 st.block_rows += k
                 self.held += k
                 if st.block_rows >= PACK_ROWS:
