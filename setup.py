@@ -44,6 +44,7 @@ setup(
         Extension(
             "hmcs_daemon._pass_accel",
             sources=["hmcs_daemon/_pass_accel.c"],
+            depends=["drivers/formats/_slots.h"],
             extra_compile_args=_ARGS,
             optional=True,
         ),
@@ -52,6 +53,7 @@ setup(
         Extension(
             "drivers.formats._node_frame_accel",
             sources=["drivers/formats/_node_frame_accel.c"],
+            depends=["drivers/formats/_slots.h"],
             include_dirs=_NUMPY_INCLUDE,
             extra_compile_args=_ARGS,
             optional=True,

@@ -26,6 +26,8 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "../drivers/formats/_slots.h"
+
 #define SEQ_MODULUS 65536
 #define MAX_KEYS 32
 
@@ -137,10 +139,11 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         if (cv[nk] == -1 && PyErr_Occurred()) { usable = 0; PyErr_Clear(); break; }
         keys[nk] = key;
         vals[nk] = val;
-        if (PyUnicode_Compare(key, s_samples) == 0) k_samples = nk;
-        else if (PyUnicode_Compare(key, s_outputs) == 0) k_outputs = nk;
-        else if (PyUnicode_Compare(key, s_seq_gaps) == 0) k_gaps = nk;
-        else if (PyUnicode_Compare(key, s_lost) == 0) k_lost = nk;
+        /* the keys are interned string literals: the same object, else an equal string */
+        if (key == s_samples || PyUnicode_Compare(key, s_samples) == 0) k_samples = nk;
+        else if (key == s_outputs || PyUnicode_Compare(key, s_outputs) == 0) k_outputs = nk;
+        else if (key == s_seq_gaps || PyUnicode_Compare(key, s_seq_gaps) == 0) k_gaps = nk;
+        else if (key == s_lost || PyUnicode_Compare(key, s_lost) == 0) k_lost = nk;
         nk++;
     }
     if (!usable || k_samples < 0 || k_outputs < 0 || k_gaps < 0 || k_lost < 0) {
@@ -269,15 +272,36 @@ static PyObject *frames(PyObject *self, PyObject *args)
     return i < 0 ? NULL : PyLong_FromSsize_t(i);
 }
 
-static PyObject *S_FR[7];  /* FrameRows' attributes read: t_dev, seq, t_host, gyr, acc, mag, has_mag */
-static const char *FR_NAMES[7] = {"t_dev", "seq", "t_host", "gyr", "acc", "mag", "has_mag"};
+#define N_FR 9
+static PyObject *S_FR[N_FR];  /* FrameRows' attributes read */
+static const char *FR_NAMES[N_FR] = {"t_dev", "seq", "t_host", "gyr", "acc", "mag", "has_mag", "n", "node"};
+enum { F_T_DEV, F_SEQ, F_T_HOST, F_GYR, F_ACC, F_MAG, F_HAS_MAG, F_N, F_NODE };
+static Slots fr_slots;  /* ... as slots of the decoder's FrameRows (another class: by name) */
 #define N_BLOCK 20
 static PyObject *S_BL[N_BLOCK];
+static Slots bl_slots;  /* NodeBlock's slots, in BL_NAMES' order (every slot __init__ sets) */
 static const char *BL_NAMES[N_BLOCK] = {"node", "segment", "_samples", "t_mapped", "t_arrival", "q_sensor",
                                         "q_segment", "states", "internals_kind", "internals", "counter_keys",
                                         "counters", "reinit", "aligned", "bias_valid", "link", "_rows", "frames",
                                         "index", "n"};
+enum { B_FRAMES = 17, B_N = 19 };
 static PyObject *s_name, *s_segment, *s_empty, *s_q_index, *s_one, *s_zero;
+
+/* obj's attribute names[k] (a new reference): from its slot when obj is of the class s has the slots of,
+   else by name */
+static inline PyObject *attr_of(const Slots *s, PyObject *obj, int k, PyObject *const *names)
+{
+    return Py_TYPE(obj) == s->type ? slot_get(s, obj, k) : PyObject_GetAttr(obj, names[k]);
+}
+
+/* frames' attribute k of FR_NAMES (a new reference); the first frames seen give fr_slots its class (the
+   decoder's FrameRows; read_pass sets it from its frame_rows argument) */
+static PyObject *frames_attr(PyObject *fr, int k)
+{
+    if (fr_slots.type == NULL && slots_init(&fr_slots, (PyObject *)Py_TYPE(fr), S_FR, N_FR) < 0)
+        PyErr_Clear();  /* not a class with those slots: by name */
+    return attr_of(&fr_slots, fr, k, S_FR);
+}
 
 /* chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls) -> the chunk's block,
    or (next, idx, t_mapped, counters, dts) when the loop did not take every frame (the Python loop goes on).
@@ -292,7 +316,7 @@ static PyObject *chunk_impl(PyObject *const *args)
     PyObject *col[7] = {NULL};
     PyObject *idx = NULL, *t_mapped = NULL, *counters = NULL, *dts = NULL, *res = NULL;
     for (int k = 0; k < 7; k++)
-        if ((col[k] = PyObject_GetAttr(fr, S_FR[k])) == NULL) goto done;
+        if ((col[k] = frames_attr(fr, k)) == NULL) goto done;
     if (!PyList_CheckExact(col[0]) || !PyList_CheckExact(col[1]) || !PyFloat_CheckExact(col[2])) {
         PyErr_SetString(PyExc_TypeError, "chunk: frames.t_dev and .seq must be lists, .t_host a float");
         goto done;
@@ -327,14 +351,11 @@ static PyObject *chunk_impl(PyObject *const *args)
                 Py_INCREF(col[2]);
                 PyList_SET_ITEM(arrival, i, col[2]);
             }
-            obj = PyBaseObject_Type.tp_new((PyTypeObject *)block_cls, s_empty, NULL);
-        }
-        if (obj != NULL) {
-            PyObject *vals[N_BLOCK] = {name, segment, Py_None, t_mapped, arrival, q, q, states, args[5], Py_None,
-                                       args[6], counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
-                                       nn};
-            for (int k = 0; k < N_BLOCK; k++) {
-                if (PyObject_SetAttr(obj, S_BL[k], vals[k]) < 0) { Py_CLEAR(obj); break; }
+            if (slots_of(&bl_slots, block_cls, S_BL, N_BLOCK) == 0) {
+                PyObject *vals[N_BLOCK] = {name, segment, Py_None, t_mapped, arrival, q, q, states, args[5], Py_None,
+                                           args[6], counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
+                                           nn};
+                obj = slots_new(&bl_slots, vals);
             }
         }
         Py_XDECREF(q); Py_XDECREF(arrival); Py_XDECREF(name); Py_XDECREF(segment); Py_XDECREF(nn);
@@ -406,9 +427,16 @@ typedef struct {
 static char read_buf[65536];  /* used under the interpreter lock only */
 
 /* obj.name as a C integer; 1 (not an int: the caller goes the Python way), 0, or -1 with an exception */
+static int ll_of(PyObject *v, long long *out);
+
 static int get_ll(PyObject *obj, PyObject *name, long long *out)
 {
-    PyObject *v = PyObject_GetAttr(obj, name);
+    return ll_of(PyObject_GetAttr(obj, name), out);
+}
+
+/* the same for a value got (a new reference, released here; NULL: -1, its exception stays) */
+static int ll_of(PyObject *v, long long *out)
+{
     if (v == NULL) return -1;
     int ok = PyLong_CheckExact(v);
     if (ok) *out = PyLong_AsLongLong(v);
@@ -525,7 +553,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObj
     if (name == Py_None) {
         Py_DECREF(name);
         name = NULL;
-        if ((r = get_ll(frames, S_RP[R_NODE], &node)) != 0) return r < 0 ? -1 : 0;
+        if ((r = ll_of(frames_attr(frames, F_NODE), &node)) != 0) return r < 0 ? -1 : 0;
         if (node < 0) return 0;  /* frames of several nodes */
         PyObject *route = PyObject_GetAttr(link, S_RP[R_ROUTE]), *key = PyLong_FromLongLong(node);
         if (route == NULL || key == NULL || !PyDict_CheckExact(route)) {
@@ -545,7 +573,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObj
     if (worker != 0 || (r = PySet_Contains(p->live, name)) != 1) { ret = r < 0 ? -1 : 0; goto done; }
     if ((nh = PyObject_GetAttr(w, S_RP[R_NH])) == NULL) goto done;
     if ((r = get_ll(nh, S_RP[R_QUEUED], &queued)) != 0 || (r = get_ll(nh, S_RP[R_PROCESSED], &processed)) != 0
-        || (r = get_ll(frames, S_RP[R_NN], &n)) != 0) {
+        || (r = ll_of(frames_attr(frames, F_N), &n)) != 0) {
         ret = r < 0 ? -1 : 0;
         goto done;
     }
@@ -654,6 +682,9 @@ static PyObject *read_pass(PyObject *self, PyObject *const *args, Py_ssize_t nar
                                          "live a set");
         return NULL;
     }
+    /* the slots of the decoder's FrameRows and of NodeBlock, looked up once */
+    if (slots_of(&fr_slots, p.frame_rows, S_FR, N_FR) < 0 || slots_of(&bl_slots, p.block_cls, S_BL, N_BLOCK) < 0)
+        return NULL;
     if (get_ll(p.sup, S_RP[R_QUEUE_SIZE], &p.queue_size) != 0) {
         if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "read_pass: sup.queue_size is not an int");
         return NULL;
@@ -711,14 +742,14 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         PyObject *nh = PyTuple_GET_ITEM(item, 0), *frames = PyTuple_GET_ITEM(item, 1), *block = PyTuple_GET_ITEM(item, 2);
         long long v, rows, n;
         if (block != Py_None) {
-            if (get_ll(block, S_RP[R_NN], &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
+            if (ll_of(attr_of(&bl_slots, block, B_N, S_BL), &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
             if (set_ll(nh, s_outputs, v + rows) < 0 || PyObject_SetAttr(nh, S_RP[R_LAST_BLOCK], block) < 0) return NULL;
             if (measure) {
-                PyObject *fr = PyObject_GetAttr(block, S_RP[R_FRAMES]), *lat = NULL;
+                PyObject *fr = attr_of(&bl_slots, block, B_FRAMES, S_BL), *lat = NULL;
                 if (fr == NULL) return NULL;
                 if (fr != Py_None) {  /* one chunk: one arrival time */
                     double t = 0.0;
-                    PyObject *th = PyObject_GetAttr(fr, S_RP[R_T_HOST]);
+                    PyObject *th = frames_attr(fr, F_T_HOST);
                     if (th != NULL) t = PyFloat_AsDouble(th);
                     Py_XDECREF(th);
                     if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); return NULL; }
@@ -756,7 +787,7 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                 Py_DECREF(res);
             }
         }
-        if (get_ll(frames, S_RP[R_NN], &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
+        if (ll_of(frames_attr(frames, F_N), &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
         if (set_ll(nh, S_RP[R_PROCESSED], v + n) < 0) return NULL;
     }
     Py_RETURN_NONE;
@@ -808,7 +839,7 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     INTERN(s_b, "_b");
     INTERN(s_name, "name");
     INTERN(s_segment, "segment");
-    for (int k = 0; k < 7; k++) INTERN(S_FR[k], FR_NAMES[k]);
+    for (int k = 0; k < N_FR; k++) INTERN(S_FR[k], FR_NAMES[k]);
     for (int k = 0; k < N_BLOCK; k++) INTERN(S_BL[k], BL_NAMES[k]);
     for (int k = 0; k < N_RP; k++) INTERN(S_RP[k], RP_NAMES[k]);
 #undef INTERN

@@ -24,6 +24,8 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "_slots.h"
+
 #define HEADER_SIZE 11
 #define CRC_SIZE 2
 #define IMU_PAYLOAD 22
@@ -107,13 +109,15 @@ static void apply(const Remap *r, double v[3])
     v[2] = t[r->perm[2]] * r->sign[2];
 }
 
+static PyObject *S_ST[ST_N];  /* STAT_NAMES interned (module init) */
+
 static int sync_stats(Core *c)
 {
     for (int i = 0; i < ST_N; i++) {
         if (c->count[i] == c->synced[i]) continue;
         PyObject *v = PyLong_FromLongLong(c->count[i]);
         if (v == NULL) return -1;
-        int rc = PyObject_SetAttrString(c->stats, STAT_NAMES[i], v);
+        int rc = PyObject_SetAttr(c->stats, S_ST[i], v);
         Py_DECREF(v);
         if (rc < 0) return -1;
         c->synced[i] = c->count[i];
@@ -406,34 +410,12 @@ static PyObject *rows_array(Py_ssize_t n, const RowBuf *rb, int which)
    or -1 when they differ, nodes bytes (one id per frame), seq/flags lists of int, t_dev/temp lists of
    float, gyr/acc/mag (n, 3) float64 (mag's row is zeros where has_mag, bytes of 0/1, is 0): the
    values feed() puts in its Samples, bit for bit. */
-/* With a third argument cls (drivers.formats.frames.FrameRows): that object, its attributes set here
-   (FrameRows.__init__'s: the columns, t_host, n, _samples = None) instead of the tuple. */
-static PyObject *S_FR[13];  /* the attribute names, interned at the first call */
+/* With a third argument cls (drivers.formats.frames.FrameRows): that object, its slots set here as
+   FrameRows.__init__ sets them (the columns, t_host, n, _samples = None) instead of the tuple. */
+static PyObject *S_FR[13];  /* the slots' names, interned at module init */
 static const char *FR_NAMES[13] = {"node", "nodes", "seq", "t_dev", "gyr", "acc", "mag", "has_mag", "temp", "flags",
                                    "t_host", "n", "_samples"};
-
-static PyObject *frame_rows(PyObject *cls, PyObject *cols, PyObject *t_host, Py_ssize_t n)
-{
-    if (S_FR[0] == NULL) {
-        for (int k = 0; k < 13; k++)
-            if ((S_FR[k] = PyUnicode_InternFromString(FR_NAMES[k])) == NULL) return NULL;
-    }
-    if (!PyType_Check(cls)) { PyErr_SetString(PyExc_TypeError, "feed_rows: cls must be a class"); return NULL; }
-    PyObject *empty = PyTuple_New(0);
-    if (empty == NULL) return NULL;
-    PyObject *obj = PyBaseObject_Type.tp_new((PyTypeObject *)cls, empty, NULL);
-    Py_DECREF(empty);
-    if (obj == NULL) return NULL;
-    PyObject *nn = PyLong_FromSsize_t(n);
-    if (nn == NULL) { Py_DECREF(obj); return NULL; }
-    int bad = 0;
-    for (int k = 0; k < 10 && !bad; k++) bad = PyObject_SetAttr(obj, S_FR[k], PyTuple_GET_ITEM(cols, k)) < 0;
-    if (!bad) bad = PyObject_SetAttr(obj, S_FR[10], t_host) < 0 || PyObject_SetAttr(obj, S_FR[11], nn) < 0
-                    || PyObject_SetAttr(obj, S_FR[12], Py_None) < 0;
-    Py_DECREF(nn);
-    if (bad) { Py_DECREF(obj); return NULL; }
-    return obj;
-}
+static Slots fr_slots;  /* FrameRows' slots (looked up again if another class is passed) */
 
 static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -472,11 +454,17 @@ static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs
             hb[i] = (char)(r->has_mag != 0);
             if (r->node != node) node = -1;
         }
-        res = Py_BuildValue("(iNNNNNNNNN)", node, nodes, seq, t_dev, gyr, acc, mag, has, temp, flags);
-        if (res != NULL && nargs == 3) {
-            PyObject *fr = frame_rows(args[2], res, args[1], n);
-            Py_DECREF(res);
-            res = fr;
+        if (nargs == 3) {
+            PyObject *nd = PyLong_FromLong(node), *nn = PyLong_FromSsize_t(n);
+            if (nd != NULL && nn != NULL && slots_of(&fr_slots, args[2], S_FR, 13) == 0) {
+                PyObject *vals[13] = {nd, nodes, seq, t_dev, gyr, acc, mag, has, temp, flags, args[1], nn, Py_None};
+                res = slots_new(&fr_slots, vals);
+            }
+            Py_XDECREF(nd); Py_XDECREF(nn);
+            Py_DECREF(nodes); Py_DECREF(seq); Py_DECREF(t_dev); Py_DECREF(gyr); Py_DECREF(acc); Py_DECREF(mag);
+            Py_DECREF(has); Py_DECREF(temp); Py_DECREF(flags);
+        } else {
+            res = Py_BuildValue("(iNNNNNNNNN)", node, nodes, seq, t_dev, gyr, acc, mag, has, temp, flags);
         }
         goto done;
 cols_fail:
@@ -623,6 +611,10 @@ PyMODINIT_FUNC PyInit__node_frame_accel(void)
 {
     import_array();
     crc_init();
+    for (int k = 0; k < ST_N; k++)
+        if ((S_ST[k] = PyUnicode_InternFromString(STAT_NAMES[k])) == NULL) return NULL;
+    for (int k = 0; k < 13; k++)
+        if ((S_FR[k] = PyUnicode_InternFromString(FR_NAMES[k])) == NULL) return NULL;
     if (PyType_Ready(&CoreType) < 0) return NULL;
     PyObject *m = PyModule_Create(&moduledef);
     if (m == NULL) return NULL;
