@@ -139,12 +139,19 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         if (cv[nk] == -1 && PyErr_Occurred()) { usable = 0; PyErr_Clear(); break; }
         keys[nk] = key;
         vals[nk] = val;
-        /* the keys are interned string literals: the same object, else an equal string */
-        if (key == s_samples || PyUnicode_Compare(key, s_samples) == 0) k_samples = nk;
-        else if (key == s_outputs || PyUnicode_Compare(key, s_outputs) == 0) k_outputs = nk;
-        else if (key == s_seq_gaps || PyUnicode_Compare(key, s_seq_gaps) == 0) k_gaps = nk;
-        else if (key == s_lost || PyUnicode_Compare(key, s_lost) == 0) k_lost = nk;
+        /* the keys are the pipeline's interned string literals: the same objects as these */
+        if (key == s_samples) k_samples = nk;
+        else if (key == s_outputs) k_outputs = nk;
+        else if (key == s_seq_gaps) k_gaps = nk;
+        else if (key == s_lost) k_lost = nk;
         nk++;
+    }
+    for (int k = 0; usable && (k_samples < 0 || k_outputs < 0 || k_gaps < 0 || k_lost < 0) && k < nk; k++) {
+        /* not found so: equal strings that are other objects */
+        if (PyUnicode_Compare(keys[k], s_samples) == 0) k_samples = k;
+        else if (PyUnicode_Compare(keys[k], s_outputs) == 0) k_outputs = k;
+        else if (PyUnicode_Compare(keys[k], s_seq_gaps) == 0) k_gaps = k;
+        else if (PyUnicode_Compare(keys[k], s_lost) == 0) k_lost = k;
     }
     if (!usable || k_samples < 0 || k_outputs < 0 || k_gaps < 0 || k_lost < 0) {
         Py_DECREF(cdict);
@@ -515,7 +522,7 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
     if (fast) {
         if ((fc = PyObject_GetAttr(pipe, S_RP[R_FRAMES_COMPILED])) == NULL) goto done;
         if ((clock = PyObject_GetAttr(pipe, S_RP[R_CLOCK])) == NULL) goto done;
-        if ((t_dev = PyObject_GetAttr(frames, S_RP[R_T_DEV])) == NULL) goto done;
+        if ((t_dev = frames_attr(frames, F_T_DEV)) == NULL) goto done;
         fast = fc == p->mod && (PyObject *)Py_TYPE(clock) == p->clock_cls && PyList_CheckExact(t_dev);
     }
     if (!fast) {
@@ -542,19 +549,49 @@ done:
     return res;
 }
 
+/* The slots read by offset: _Link's (fast, t_last, last_valid), _FastRead's (supervisor.py: what the pass
+   needs of a connection, looked up once when it was handed over) and _NodeWork's. Their classes are
+   taken from the first link the pass sees (read_pass checks each link's class against them). */
+#define N_LK 3
+static PyObject *S_LK[N_LK];
+static const char *LK_NAMES[N_LK] = {"fast", "t_last", "last_valid"};
+enum { L_FAST, L_T_LAST, L_LAST_VALID };
+static Slots lk_slots;
+#define N_FA 10
+static PyObject *S_FA[N_FA];
+static const char *FA_NAMES[N_FA] = {"fd", "read_size", "stats", "lh", "feed_rows", "backoff", "node_id", "name",
+                                     "work", "failed"};
+enum { A_FD, A_READ_SIZE, A_STATS, A_LH, A_FEED_ROWS, A_BACKOFF, A_NODE_ID, A_NAME, A_WORK, A_FAILED };
+static Slots fa_slots;
+#define N_WK 3
+static PyObject *S_WK[N_WK];
+static const char *WK_NAMES[N_WK] = {"worker", "nh", "pipe"};
+enum { W_WORKER, W_NH, W_PIPE };
+static Slots wk_slots;
+
+/* the slot k of an object whose class s has the slots of (checked by the caller), borrowed (NULL: unset) */
+#define SLOT(s, obj, k) (*(PyObject **)((char *)(obj) + (s).off[k]))
+
 /* route_frames' common case (see the top): 1 taken, 0 not (the caller calls route_frames), -1 error */
-static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObject *frames)
+static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 {
-    PyObject *name = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *failed = NULL, *block = NULL;
+    PyObject *name = NULL, *w = NULL, *failed = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *block = NULL;
+    PyObject *lh = SLOT(fa_slots, fast, A_LH), *ds = SLOT(fa_slots, fast, A_STATS);
     int ret = -1;
-    long long node = 0, queued = 0, processed = 0, n = 0;
+    long long node = 0, queued = 0, processed = 0, n = 0, node_id = 0;
     int r;
-    if ((name = PyObject_GetAttr(link, S_RP[R_ACCEPT_ANY])) == NULL) return -1;
-    if (name == Py_None) {
-        Py_DECREF(name);
-        name = NULL;
-        if ((r = ll_of(frames_attr(frames, F_NODE), &node)) != 0) return r < 0 ? -1 : 0;
-        if (node < 0) return 0;  /* frames of several nodes */
+    if ((r = ll_of(frames_attr(frames, F_NODE), &node)) != 0) return r < 0 ? -1 : 0;
+    if ((r = ll_of(attr_of(&fa_slots, fast, A_NODE_ID, S_FA), &node_id)) != 0) return r < 0 ? -1 : 0;
+    if (node_id == -1 || (node_id >= 0 && node == node_id)) {  /* the link's one node */
+        name = SLOT(fa_slots, fast, A_NAME);
+        w = SLOT(fa_slots, fast, A_WORK);
+        failed = SLOT(fa_slots, fast, A_FAILED);
+        if (name == NULL || w == NULL || failed == NULL || w == Py_None) return 0;
+        Py_INCREF(name);
+        Py_INCREF(w);
+        Py_INCREF(failed);
+    } else {  /* a link of several nodes: by the chunk's node id, as route_frames */
+        if (node_id >= 0 || node < 0) return 0;  /* a node id nobody on this link has, or several nodes */
         PyObject *route = PyObject_GetAttr(link, S_RP[R_ROUTE]), *key = PyLong_FromLongLong(node);
         if (route == NULL || key == NULL || !PyDict_CheckExact(route)) {
             Py_XDECREF(route); Py_XDECREF(key);
@@ -565,13 +602,16 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObj
         Py_DECREF(route);
         Py_DECREF(key);
         if (name == NULL) return PyErr_Occurred() ? -1 : 0;  /* a node id nobody has */
+        w = PyDict_GetItemWithError(p->work, name);  /* borrowed */
+        if (w == NULL) { ret = PyErr_Occurred() ? -1 : 0; goto done; }
+        Py_INCREF(w);
+        if ((failed = PyObject_GetAttr(w, S_RP[R_FAILED])) == NULL) goto done;
     }
-    PyObject *w = PyDict_GetItemWithError(p->work, name);  /* borrowed */
-    if (w == NULL) { ret = PyErr_Occurred() ? -1 : 0; goto done; }
+    if (slots_of(&wk_slots, (PyObject *)Py_TYPE(w), S_WK, N_WK) < 0) goto done;
     long long worker = 0;
-    if ((r = get_ll(w, S_RP[R_WORKER], &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
+    if ((r = ll_of(slot_get(&wk_slots, w, W_WORKER), &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
     if (worker != 0 || (r = PySet_Contains(p->live, name)) != 1) { ret = r < 0 ? -1 : 0; goto done; }
-    if ((nh = PyObject_GetAttr(w, S_RP[R_NH])) == NULL) goto done;
+    if ((nh = slot_get(&wk_slots, w, W_NH)) == NULL) goto done;
     if ((r = get_ll(nh, S_RP[R_QUEUED], &queued)) != 0 || (r = get_ll(nh, S_RP[R_PROCESSED], &processed)) != 0
         || (r = ll_of(frames_attr(frames, F_N), &n)) != 0) {
         ret = r < 0 ? -1 : 0;
@@ -579,40 +619,44 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObj
     }
     if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
     if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
-    if ((lc = link_counters(nh, lh, ds)) == NULL || (pipe = PyObject_GetAttr(w, S_RP[R_PIPE])) == NULL
-        || (failed = PyObject_GetAttr(w, S_RP[R_FAILED])) == NULL)
-        goto done;
+    if ((lc = link_counters(nh, lh, ds)) == NULL || (pipe = slot_get(&wk_slots, w, W_PIPE)) == NULL) goto done;
     if ((block = fuse(p, pipe, frames, lc, failed)) == NULL) goto done;
     if (block != Py_None && PyList_Append(p->blocks, block) < 0) goto done;
     PyObject *item = PyTuple_Pack(3, nh, frames, block);
     if (item == NULL || append_new(p->done, item) < 0) goto done;
     ret = 1;
 done:
-    Py_XDECREF(name); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe); Py_XDECREF(failed); Py_XDECREF(block);
+    Py_XDECREF(name); Py_XDECREF(w); Py_XDECREF(failed); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe);
+    Py_XDECREF(block);
     return ret;
 }
 
-static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t size);
+static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_t size);
 
 /* One ready link (see the top): 0 or -1 with an exception */
 static int read_link(Pass *p, PyObject *link)
 {
-    PyObject *fast = PyObject_GetAttr(link, S_RP[R_FAST]);
-    if (fast == NULL) return -1;
-    if (!PyTuple_CheckExact(fast) || PyTuple_GET_SIZE(fast) != 3) {
-        Py_DECREF(fast);
-        return PyList_Append(p->slow, link);
-    }
-    long fd = PyLong_AsLong(PyTuple_GET_ITEM(fast, 0));
-    Py_ssize_t size = PyLong_AsSsize_t(PyTuple_GET_ITEM(fast, 1));
-    PyObject *ds = PyTuple_GET_ITEM(fast, 2);  /* the decoder's stats: kept alive by `fast` */
-    if ((fd == -1 || size == -1) && PyErr_Occurred()) { Py_DECREF(fast); return -1; }
-    int ret = read_chunk(p, link, ds, (int)fd, size);
+    if (slots_of(&lk_slots, (PyObject *)Py_TYPE(link), S_LK, N_LK) < 0) return -1;
+    PyObject *fast = SLOT(lk_slots, link, L_FAST);  /* borrowed: the link holds it during the call */
+    if (fast == NULL || fast == Py_None) return PyList_Append(p->slow, link);
+    if (slots_of(&fa_slots, (PyObject *)Py_TYPE(fast), S_FA, N_FA) < 0) return -1;
+    Py_INCREF(fast);
+    long fd = PyLong_AsLong(SLOT(fa_slots, fast, A_FD));
+    Py_ssize_t size = PyLong_AsSsize_t(SLOT(fa_slots, fast, A_READ_SIZE));
+    int ret = -1;
+    if ((fd == -1 || size == -1) && PyErr_Occurred()) goto done;
+    for (int k = 0; k < N_FA; k++)  /* every slot set (fast_read sets them all) */
+        if (SLOT(fa_slots, fast, k) == NULL) {
+            PyErr_Format(PyExc_AttributeError, "read_pass: _FastRead.%U is not set", S_FA[k]);
+            goto done;
+        }
+    ret = read_chunk(p, link, fast, (int)fd, size);
+done:
     Py_DECREF(fast);
     return ret;
 }
 
-static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t size)
+static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_t size)
 {
     if (size > (Py_ssize_t)sizeof read_buf) size = sizeof read_buf;
     ssize_t got;
@@ -627,32 +671,30 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t 
     double t = nearbyint(t_read * 1e9) / 1e9;  /* whole nanoseconds, as _Link.chunk rounds (half to even) */
 
     int ret = -1;
-    PyObject *lh = NULL, *tf = NULL, *data = NULL, *feed = NULL, *frames = NULL, *now = NULL, *backoff = NULL;
+    PyObject *lh = SLOT(fa_slots, fast, A_LH);  /* borrowed: `fast` holds them */
+    PyObject *tf = NULL, *data = NULL, *frames = NULL, *now = NULL;
     long long bytes_in;
     int r;
-    if ((lh = PyObject_GetAttr(link, S_RP[R_LH])) == NULL) goto done;
     if ((r = get_ll(lh, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
         if (r > 0) PyErr_SetString(PyExc_TypeError, "read_pass: LinkHealth.bytes_in is not an int");
         goto done;
     }
     if (set_ll(lh, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
-    if ((tf = PyFloat_FromDouble(t)) == NULL || PyObject_SetAttr(link, S_RP[R_T_LAST], tf) < 0) goto done;
+    if ((tf = PyFloat_FromDouble(t)) == NULL) goto done;
+    slot_set(&lk_slots, link, L_T_LAST, tf);
     if ((data = PyBytes_FromStringAndSize(read_buf, got)) == NULL) goto done;
-    if ((feed = PyObject_GetAttr(link, S_RP[R_FEED_ROWS])) == NULL) goto done;
     {
         PyObject *a[3] = {data, tf, p->frame_rows};
-        if ((frames = PyObject_Vectorcall(feed, a, 3, NULL)) == NULL) goto done;
+        if ((frames = PyObject_Vectorcall(SLOT(fa_slots, fast, A_FEED_ROWS), a, 3, NULL)) == NULL) goto done;
     }
     if (frames == Py_None) { ret = 0; goto done; }
     /* route_frames: the watchdog sees valid data (on the supervisor's clock; None: time.monotonic, the
        read's time), the backoff starts again */
     now = p->clock == Py_None ? PyFloat_FromDouble(t_read) : PyObject_CallNoArgs(p->clock);
-    if (now == NULL || PyObject_SetAttr(link, S_RP[R_LAST_VALID], now) < 0)
-        goto done;
-    if ((backoff = PyObject_GetAttr(link, S_RP[R_BACKOFF])) == NULL
-        || PyObject_SetAttr(backoff, S_RP[R_N_], s_zero) < 0)
-        goto done;
-    if ((r = take_chunk(p, link, lh, ds, frames)) < 0) goto done;
+    if (now == NULL) goto done;
+    slot_set(&lk_slots, link, L_LAST_VALID, now);
+    if (PyObject_SetAttr(SLOT(fa_slots, fast, A_BACKOFF), S_RP[R_N_], s_zero) < 0) goto done;
+    if ((r = take_chunk(p, link, fast, frames)) < 0) goto done;
     if (r == 0) {
         PyObject *res = PyObject_CallMethodOneArg(link, S_RP[R_ROUTE_FRAMES], frames);
         if (res == NULL) goto done;
@@ -660,8 +702,7 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t 
     }
     ret = 0;
 done:
-    Py_XDECREF(lh); Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(feed); Py_XDECREF(frames); Py_XDECREF(now);
-    Py_XDECREF(backoff);
+    Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(frames); Py_XDECREF(now);
     return ret;
 }
 
@@ -842,6 +883,9 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     for (int k = 0; k < N_FR; k++) INTERN(S_FR[k], FR_NAMES[k]);
     for (int k = 0; k < N_BLOCK; k++) INTERN(S_BL[k], BL_NAMES[k]);
     for (int k = 0; k < N_RP; k++) INTERN(S_RP[k], RP_NAMES[k]);
+    for (int k = 0; k < N_LK; k++) INTERN(S_LK[k], LK_NAMES[k]);
+    for (int k = 0; k < N_FA; k++) INTERN(S_FA[k], FA_NAMES[k]);
+    for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
 #undef INTERN
     if ((s_empty = PyTuple_New(0)) == NULL || (s_one = PyLong_FromLong(1)) == NULL
         || (s_zero = PyLong_FromLong(0)) == NULL) return NULL;

@@ -158,19 +158,32 @@ class _Link:
         #: the decoder's columnar feed (the compiled node-frame decoder's ``feed_rows``), or ``None``: also
         #: when an output reads rows (the decoder's own samples are then cheaper than rows made from columns)
         self.feed_rows = None if sup.rows_wanted else getattr(decoder, "feed_rows", None)
-        #: while the shared I/O thread reads the link: ``(fd, read_size, decoder stats)`` when its compiled
-        #: pass reads, decodes and fuses it (:meth:`fast_read`), else ``None`` (:meth:`pump`)
-        self.fast: tuple | None = None
+        #: while the shared I/O thread reads the link: what its compiled pass needs to read, decode and
+        #: fuse it (:meth:`fast_read`), else ``None`` (:meth:`pump`)
+        self.fast: _FastRead | None = None
 
-    def fast_read(self) -> tuple | None:
-        """``(fd, read_size, decoder stats)`` when the compiled pass may take this link's reads (the
-        transport is read by one ``os.read``, ``Transport.raw_read``; the frames decode into columns; no
-        recorder, which gets every chunk from :meth:`chunk`), else ``None``."""
+    def fast_read(self) -> "_FastRead | None":
+        """What the compiled pass needs of this connection when it may take its reads (the transport is
+        read by one ``os.read``, ``Transport.raw_read``; the frames decode into columns; no recorder,
+        which gets every chunk from :meth:`chunk`), else ``None``."""
         raw = getattr(self.transport, "raw_read", None)
         if self.feed_rows is None or self.sup._recorder_out is not None or raw is None:
             return None
         got = raw()
-        return None if got is None else (*got, self.decoder.stats)
+        if got is None:
+            return None
+        fast = _FastRead()
+        fast.fd, fast.read_size = got
+        fast.stats, fast.lh, fast.feed_rows, fast.backoff = self.decoder.stats, self.lh, self.feed_rows, self.backoff
+        # the one node every frame of the link goes to, if there is one (else the pass routes by node id)
+        route = self.route
+        name = self.accept_any if self.accept_any is not None else next(iter(route.values())) if len(route) == 1 \
+            else None
+        fast.node_id = -1 if self.accept_any is not None else next(iter(route)) if name is not None else -2
+        fast.name = name
+        fast.work = w = None if name is None else self.sup._work[name]
+        fast.failed = None if w is None else w.failed
+        return fast
 
     def connected(self, now: float) -> None:
         """A (re)opened connection: the watchdog starts again."""
@@ -275,6 +288,19 @@ class _Link:
         lh.last_error = f"no valid frame for {sup.watchdog_s:g} s"
         log.warning("%s: %s; reconnecting", self.spec.name, lh.last_error)
         return True
+
+
+class _FastRead:
+    """What the compiled read pass (``hmcs_daemon/_pass_accel.c``, ``read_pass``) needs of one connection,
+    looked up once when the link is handed to the shared I/O thread (:meth:`_Link.fast_read`) instead of
+    by name for every chunk: the read (``fd``, ``read_size``), the decoder's ``feed_rows`` and ``stats``,
+    the link's health ``lh`` and ``backoff``, and the one node every frame of the link goes to, when
+    there is one: ``node_id`` (-1: every id, the link's ``accept_any``; -2: none, the pass routes each
+    chunk by its node id), ``name``, its ``work`` (:class:`_NodeWork`) and ``failed`` (the bound method).
+    The C file reads these slots by their offsets: renaming one needs it changed too (its first call
+    raises, and tests/test_read_pass.py fails)."""
+
+    __slots__ = ("fd", "read_size", "stats", "lh", "feed_rows", "backoff", "node_id", "name", "work", "failed")
 
 
 class _NodeWork:

@@ -100,17 +100,24 @@ def _supervisor(transports: dict, nodes: dict, compiled: bool, **kw):
 
 
 class _CountingPumps:
-    """Counts _Link.pump calls per link name while installed."""
+    """Counts _Link.pump calls per link name while installed (and route_frames calls, ``routed``: the
+    chunks the compiled pass handed to the pass buffer instead of fusing them itself)."""
 
     def __init__(self, monkeypatch) -> None:
         self.calls: dict[str, int] = {}
-        pump = _Link.pump
+        self.routed: dict[str, int] = {}
+        pump, route_frames = _Link.pump, _Link.route_frames
 
         def counting(link, timeout):
             self.calls[link.spec.name] = self.calls.get(link.spec.name, 0) + 1
             return pump(link, timeout)
 
+        def counting_routes(link, frames):
+            self.routed[link.spec.name] = self.routed.get(link.spec.name, 0) + 1
+            return route_frames(link, frames)
+
         monkeypatch.setattr(_Link, "pump", counting)
+        monkeypatch.setattr(_Link, "route_frames", counting_routes)
 
 
 def _write_in_bursts(transports: dict, streams: dict, rng: random.Random) -> None:
@@ -149,6 +156,7 @@ def test_the_compiled_pass_fuses_what_the_python_pipeline_fuses(monkeypatch, com
         sup.stop()
     if compiled:
         assert pumps.calls == {}, "the compiled pass did not take the links"
+        assert pumps.routed == {}, "the compiled pass left chunks of a one-node link to route_frames"
     else:
         assert set(pumps.calls) == {"n0", "n1", "n2"}
     for i in range(3):
