@@ -72,9 +72,12 @@ static int append_new(PyObject *list, PyObject *item)
     return r;
 }
 
-/* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception. */
+/* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception.
+   idx NULL: the indices are not listed (they are start, start + 1, ...); keys not NULL: *keys is set to
+   the counters' keys as a tuple (a new reference) once they are read, else left NULL. */
 static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
-                       Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts)
+                       Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                       PyObject **keys_out)
 {
     Py_ssize_t n = PyList_GET_SIZE(t_devs);
     if (PyList_GET_SIZE(seqs) != n) {
@@ -227,7 +230,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
             Py_INCREF(vals[k]);
             PyTuple_SET_ITEM(row, k, vals[k]);
         }
-        if (append_new(counters, row) < 0 || append_new(idx, PyLong_FromSsize_t(i)) < 0
+        if (append_new(counters, row) < 0 || (idx != NULL && append_new(idx, PyLong_FromSsize_t(i)) < 0)
             || append_new(t_mapped, PyFloat_FromDouble(tm)) < 0 || append_new(dts, PyFloat_FromDouble(dt)) < 0)
             goto error;
     }
@@ -255,6 +258,15 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
             Py_DECREF(wm);
         }
     }
+    if (keys_out != NULL && *keys_out == NULL) {  /* the keys, in the counters' order */
+        PyObject *kt = PyTuple_New(nk);
+        if (kt == NULL) goto error;
+        for (int k = 0; k < nk; k++) {
+            Py_INCREF(keys[k]);
+            PyTuple_SET_ITEM(kt, k, keys[k]);
+        }
+        *keys_out = kt;
+    }
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
@@ -275,7 +287,7 @@ static PyObject *frames(PyObject *self, PyObject *args)
                           &t_host, &start, &PyList_Type, &idx, &PyList_Type, &t_mapped, &PyList_Type, &counters,
                           &PyList_Type, &dts))
         return NULL;
-    Py_ssize_t i = take(pipe, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts);
+    Py_ssize_t i = take(pipe, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, NULL);
     return i < 0 ? NULL : PyLong_FromSsize_t(i);
 }
 
@@ -318,7 +330,7 @@ static PyObject *frames_attr(PyObject *fr, int k)
 static PyObject *chunk_impl(PyObject *const *args)
 {
     PyObject *pipe = args[0], *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
-    PyObject *block_cls = args[9], *empty = args[8];
+    PyObject *block_cls = args[9], *empty = args[8], *keys = args[6], *keys_read = NULL;
     if (!PyType_Check(block_cls)) { PyErr_SetString(PyExc_TypeError, "chunk: block_cls must be a class"); return NULL; }
     PyObject *col[7] = {NULL};
     PyObject *idx = NULL, *t_mapped = NULL, *counters = NULL, *dts = NULL, *res = NULL;
@@ -330,13 +342,29 @@ static PyObject *chunk_impl(PyObject *const *args)
     }
     double t_host = PyFloat_AS_DOUBLE(col[2]);
     Py_ssize_t n = PyList_GET_SIZE(col[0]);
-    idx = PyList_New(0); t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
-    if (!idx || !t_mapped || !counters || !dts) goto done;
-    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, idx, t_mapped, counters, dts);
+    t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
+    if (!t_mapped || !counters || !dts) goto done;
+    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, NULL, t_mapped, counters, dts,
+                          keys == NULL ? &keys_read : NULL);
     if (nxt < 0) goto done;
-    if (nxt < n || n == 0) {
+    if (nxt < n || n == 0) {  /* the frames 0 .. nxt - 1 taken */
+        if ((idx = PyList_New(nxt)) == NULL) goto done;
+        for (Py_ssize_t i = 0; i < nxt; i++) {
+            PyObject *x = PyLong_FromSsize_t(i);
+            if (x == NULL) goto done;
+            PyList_SET_ITEM(idx, i, x);
+        }
         res = Py_BuildValue("(nOOOO)", nxt, idx, t_mapped, counters, dts);
         goto done;
+    }
+    if (keys == NULL) {  /* the counters' keys, as the loop read them (else from the counters now) */
+        PyObject *cdict = keys_read == NULL ? PyObject_GetAttr(pipe, s_counters) : NULL;
+        if (keys_read == NULL && (cdict == NULL || (keys_read = PySequence_Tuple(cdict)) == NULL)) {
+            Py_XDECREF(cdict);
+            goto done;
+        }
+        Py_XDECREF(cdict);
+        keys = keys_read;
     }
     {
         PyObject *shape = Py_BuildValue("(nO)", n, width);
@@ -360,7 +388,7 @@ static PyObject *chunk_impl(PyObject *const *args)
             }
             if (slots_of(&bl_slots, block_cls, S_BL, N_BLOCK) == 0) {
                 PyObject *vals[N_BLOCK] = {name, segment, Py_None, t_mapped, arrival, q, q, states, args[5], Py_None,
-                                           args[6], counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
+                                           keys, counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
                                            nn};
                 obj = slots_new(&bl_slots, vals);
             }
@@ -371,7 +399,7 @@ static PyObject *chunk_impl(PyObject *const *args)
     }
 done:
     for (int k = 0; k < 7; k++) Py_XDECREF(col[k]);
-    Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts);
+    Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts); Py_XDECREF(keys_read);
     return res;
 }
 
@@ -472,37 +500,41 @@ static int attr_is_none(PyObject *obj, PyObject *name)
 }
 
 /* Supervisor._link_counters(nh), the same entries in the same order; ds: the decoder's stats (the object
-   its ``stats`` property gives, taken when the link was handed to the I/O thread) */
-static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds)
+   its ``stats`` property gives, taken when the link was handed to the I/O thread). prev: NULL, or the
+   dict this made for the node's last chunk, given back (a new reference) while every value is the same
+   object (a block does not change its ``link``: blocks may share it) */
+static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds, PyObject *prev)
 {
-    PyObject *d = PyDict_New(), *v = NULL;
-    if (d == NULL) return NULL;
-    if ((v = PyObject_GetAttr(nh, S_RP[R_DROPS])) == NULL || PyDict_SetItem(d, S_RP[R_DROPS], v) < 0) goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(lh, S_RP[R_RECONNECTS])) == NULL || PyDict_SetItem(d, S_RP[R_RECONNECTS], v) < 0)
-        goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(lh, S_RP[R_WATCHDOG_TRIPS])) == NULL
-        || PyDict_SetItem(d, S_RP[R_WATCHDOG_TRIPS], v) < 0)
-        goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(ds, S_RP[R_CRC_ERRORS])) == NULL || PyDict_SetItem(d, S_RP[R_CRC_ERRORS], v) < 0)
-        goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(ds, S_RP[R_RESYNCS])) == NULL || PyDict_SetItem(d, S_RP[R_RESYNCS], v) < 0) goto error;
-    Py_DECREF(v);
+    PyObject *src[5] = {nh, lh, lh, ds, ds};
+    static const int names[5] = {R_DROPS, R_RECONNECTS, R_WATCHDOG_TRIPS, R_CRC_ERRORS, R_RESYNCS};
+    PyObject *v[5] = {NULL}, *d = NULL;
+    int same = prev != NULL && PyDict_CheckExact(prev) && PyDict_GET_SIZE(prev) == 5;
+    for (int k = 0; k < 5; k++) {
+        if ((v[k] = PyObject_GetAttr(src[k], S_RP[names[k]])) == NULL) goto done;
+        if (same) {
+            PyObject *old = PyDict_GetItemWithError(prev, S_RP[names[k]]);  /* borrowed */
+            if (old == NULL && PyErr_Occurred()) goto done;
+            same = old == v[k];
+        }
+    }
+    if (same) {
+        d = prev;
+        Py_INCREF(d);
+        goto done;
+    }
+    if ((d = PyDict_New()) == NULL) goto done;
+    for (int k = 0; k < 5; k++)
+        if (PyDict_SetItem(d, S_RP[names[k]], v[k]) < 0) { Py_CLEAR(d); goto done; }
+done:
+    for (int k = 0; k < 5; k++) Py_XDECREF(v[k]);
     return d;
-error:
-    Py_XDECREF(v);
-    Py_DECREF(d);
-    return NULL;
 }
 
 /* NodePipeline.process_block(frames, lc, failed): the compiled chunk when the pipeline is its case */
 static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, PyObject *failed)
 {
     PyObject *kind = NULL, *filt = NULL, *arrays_fn = NULL, *clock = NULL, *t_dev = NULL, *fc = NULL;
-    PyObject *cdict = NULL, *keys = NULL, *res = NULL;
+    PyObject *res = NULL;
     int fast = 1, r;
     if ((kind = PyObject_GetAttr(pipe, S_RP[R_KIND])) == NULL) goto done;
     if (!PyTuple_CheckExact(kind) || PyTuple_GET_SIZE(kind) != 2) fast = 0;  /* not yet known, or False */
@@ -530,10 +562,10 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
         res = PyObject_VectorcallMethod(S_RP[R_PROCESS_BLOCK], a, 4, NULL);
         goto done;
     }
-    if ((cdict = PyObject_GetAttr(pipe, s_counters)) == NULL || (keys = PySequence_Tuple(cdict)) == NULL) goto done;
     {
+        /* keys NULL: the counters' keys as the loop reads them */
         PyObject *args[10] = {pipe, clock, frames, arrays_fn, PyTuple_GET_ITEM(kind, 1), PyTuple_GET_ITEM(kind, 0),
-                              keys, lc, p->empty, p->block_cls};
+                              NULL, lc, p->empty, p->block_cls};
         PyObject *got = chunk_impl(args);
         if (got == NULL || (PyObject *)Py_TYPE(got) == p->block_cls) {
             res = got;
@@ -545,7 +577,7 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
     }
 done:
     Py_XDECREF(kind); Py_XDECREF(filt); Py_XDECREF(arrays_fn); Py_XDECREF(clock); Py_XDECREF(t_dev);
-    Py_XDECREF(fc); Py_XDECREF(cdict); Py_XDECREF(keys);
+    Py_XDECREF(fc);
     return res;
 }
 
@@ -557,11 +589,12 @@ static PyObject *S_LK[N_LK];
 static const char *LK_NAMES[N_LK] = {"fast", "t_last", "last_valid"};
 enum { L_FAST, L_T_LAST, L_LAST_VALID };
 static Slots lk_slots;
-#define N_FA 10
+#define N_FA 11
 static PyObject *S_FA[N_FA];
 static const char *FA_NAMES[N_FA] = {"fd", "read_size", "stats", "lh", "feed_rows", "backoff", "node_id", "name",
-                                     "work", "failed"};
-enum { A_FD, A_READ_SIZE, A_STATS, A_LH, A_FEED_ROWS, A_BACKOFF, A_NODE_ID, A_NAME, A_WORK, A_FAILED };
+                                     "work", "failed", "link_counters"};
+enum { A_FD, A_READ_SIZE, A_STATS, A_LH, A_FEED_ROWS, A_BACKOFF, A_NODE_ID, A_NAME, A_WORK, A_FAILED,
+       A_LINK_COUNTERS };
 static Slots fa_slots;
 #define N_WK 3
 static PyObject *S_WK[N_WK];
@@ -577,7 +610,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 {
     PyObject *name = NULL, *w = NULL, *failed = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *block = NULL;
     PyObject *lh = SLOT(fa_slots, fast, A_LH), *ds = SLOT(fa_slots, fast, A_STATS);
-    int ret = -1;
+    int ret = -1, one = 0;
     long long node = 0, queued = 0, processed = 0, n = 0, node_id = 0;
     int r;
     if ((r = ll_of(frames_attr(frames, F_NODE), &node)) != 0) return r < 0 ? -1 : 0;
@@ -590,6 +623,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
         Py_INCREF(name);
         Py_INCREF(w);
         Py_INCREF(failed);
+        one = 1;
     } else {  /* a link of several nodes: by the chunk's node id, as route_frames */
         if (node_id >= 0 || node < 0) return 0;  /* a node id nobody on this link has, or several nodes */
         PyObject *route = PyObject_GetAttr(link, S_RP[R_ROUTE]), *key = PyLong_FromLongLong(node);
@@ -619,7 +653,12 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
     }
     if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
     if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
-    if ((lc = link_counters(nh, lh, ds)) == NULL || (pipe = slot_get(&wk_slots, w, W_PIPE)) == NULL) goto done;
+    /* the link's one node: its last chunk's link counters, kept in `fast`, while unchanged */
+    PyObject *prev = one ? SLOT(fa_slots, fast, A_LINK_COUNTERS) : NULL;
+    if ((lc = link_counters(nh, lh, ds, prev == Py_None ? NULL : prev)) == NULL
+        || (pipe = slot_get(&wk_slots, w, W_PIPE)) == NULL)
+        goto done;
+    if (one && lc != prev) slot_set(&fa_slots, fast, A_LINK_COUNTERS, lc);
     if ((block = fuse(p, pipe, frames, lc, failed)) == NULL) goto done;
     if (block != Py_None && PyList_Append(p->blocks, block) < 0) goto done;
     PyObject *item = PyTuple_Pack(3, nh, frames, block);

@@ -183,6 +183,7 @@ class _Link:
         fast.name = name
         fast.work = w = None if name is None else self.sup._work[name]
         fast.failed = None if w is None else w.failed
+        fast.link_counters = None
         return fast
 
     def connected(self, now: float) -> None:
@@ -296,11 +297,14 @@ class _FastRead:
     by name for every chunk: the read (``fd``, ``read_size``), the decoder's ``feed_rows`` and ``stats``,
     the link's health ``lh`` and ``backoff``, and the one node every frame of the link goes to, when
     there is one: ``node_id`` (-1: every id, the link's ``accept_any``; -2: none, the pass routes each
-    chunk by its node id), ``name``, its ``work`` (:class:`_NodeWork`) and ``failed`` (the bound method).
+    chunk by its node id), ``name``, its ``work`` (:class:`_NodeWork`) and ``failed`` (the bound method);
+    and ``link_counters``, the dict of :meth:`Supervisor._link_counters` the pass made for that node's
+    last chunk (its blocks share it while the values stay the same), or ``None``.
     The C file reads these slots by their offsets: renaming one needs it changed too (its first call
     raises, and tests/test_read_pass.py fails)."""
 
-    __slots__ = ("fd", "read_size", "stats", "lh", "feed_rows", "backoff", "node_id", "name", "work", "failed")
+    __slots__ = ("fd", "read_size", "stats", "lh", "feed_rows", "backoff", "node_id", "name", "work", "failed",
+                 "link_counters")
 
 
 class _NodeWork:
