@@ -45,6 +45,9 @@ setup(
             "hmcs_daemon._pass_accel",
             sources=["hmcs_daemon/_pass_accel.c"],
             depends=["drivers/formats/_slots.h"],
+            # with numpy's headers a chunk's states array is made without a call of np.empty (same array)
+            include_dirs=_NUMPY_INCLUDE or [],
+            define_macros=[("HMCS_NUMPY", "1")] if _NUMPY_INCLUDE else [],
             extra_compile_args=_ARGS,
             optional=True,
         ),

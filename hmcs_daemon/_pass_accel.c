@@ -28,6 +28,11 @@
 
 #include "../drivers/formats/_slots.h"
 
+#ifdef HMCS_NUMPY  /* setup.py builds with numpy's headers: a chunk's states array made without a Python call */
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+#endif
+
 #define SEQ_MODULUS 65536
 #define MAX_KEYS 32
 
@@ -367,16 +372,40 @@ static PyObject *chunk_impl(PyObject *const *args)
         keys = keys_read;
     }
     {
-        PyObject *shape = Py_BuildValue("(nO)", n, width);
-        if (shape == NULL) goto done;
-        PyObject *states = PyObject_CallOneArg(empty, shape);
-        Py_DECREF(shape);
+        PyObject *states = NULL, *q = NULL;
+        Py_ssize_t w = PyLong_Check(width) ? PyLong_AsSsize_t(width) : -1;
+        if (w == -1 && PyErr_Occurred()) goto done;
+#ifdef HMCS_NUMPY
+        if (w >= 4) {  /* empty((n, width)), as np.empty makes it */
+            npy_intp dims[2] = {n, w};
+            states = PyArray_SimpleNew(2, dims, NPY_DOUBLE);
+        } else
+#endif
+        {
+            PyObject *shape = Py_BuildValue("(nO)", n, width);
+            if (shape == NULL) goto done;
+            states = PyObject_CallOneArg(empty, shape);
+            Py_DECREF(shape);
+        }
         if (states == NULL) goto done;
         PyObject *fargs[7] = {col[3], col[4], col[5], col[6], dts, Py_None, states};
         PyObject *r = PyObject_Vectorcall(arrays_fn, fargs, 7, NULL);
         if (r == NULL) { Py_DECREF(states); goto done; }
         Py_DECREF(r);
-        PyObject *q = PyObject_GetItem(states, s_q_index);
+#ifdef HMCS_NUMPY
+        if (w >= 4 && PyArray_CheckExact(states)) {  /* states[:, :4], the same view slicing makes */
+            PyArrayObject *st = (PyArrayObject *)states;
+            npy_intp dims[2] = {n, 4};
+            PyArray_Descr *descr = PyArray_DESCR(st);
+            Py_INCREF(descr);
+            q = PyArray_NewFromDescr(&PyArray_Type, descr, 2, dims, PyArray_STRIDES(st), PyArray_DATA(st),
+                                     NPY_ARRAY_WRITEABLE, NULL);
+            Py_INCREF(states);
+            if (q != NULL && PyArray_SetBaseObject((PyArrayObject *)q, states) < 0) Py_CLEAR(q);  /* steals */
+            else if (q == NULL) Py_DECREF(states);
+        } else
+#endif
+        q = PyObject_GetItem(states, s_q_index);
         PyObject *arrival = PyList_New(n);
         PyObject *name = PyObject_GetAttr(pipe, s_name), *segment = PyObject_GetAttr(pipe, s_segment);
         PyObject *nn = PyLong_FromSsize_t(n);
@@ -926,6 +955,9 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     for (int k = 0; k < N_FA; k++) INTERN(S_FA[k], FA_NAMES[k]);
     for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
 #undef INTERN
+#ifdef HMCS_NUMPY
+    import_array();
+#endif
     if ((s_empty = PyTuple_New(0)) == NULL || (s_one = PyLong_FromLong(1)) == NULL
         || (s_zero = PyLong_FromLong(0)) == NULL) return NULL;
     PyObject *all = PySlice_New(NULL, NULL, NULL), *four = PyLong_FromLong(4);
