@@ -40,9 +40,80 @@ static PyObject *s_prev_t_dev, *s_prev_t_host, *s_prev_seq, *s_pending_reinit, *
     *s_silence_reset_s, *s_counters, *s_samples, *s_outputs, *s_seq_gaps, *s_lost, *s_win_start, *s_window_s,
     *s_win_min, *s_t_ref, *s_a, *s_b;
 
-static int get_double(PyObject *obj, PyObject *name, double *out)
+/*
+ * The pipeline's and its clock's own attributes, read and written in their __dict__ (Plain): what getattr
+ * and setattr do with a name that is no data descriptor of the class, without the class lookup each of
+ * them takes (about two thirds of their instructions, and a dozen of them per chunk). plain_open checks
+ * once per class that it is such a class (the generic getattr and setattr, a __dict__, and none of the
+ * names this file uses a property, slot or other data descriptor of it); for any other object `dict` is
+ * NULL and every access goes by getattr / setattr. A name missing from the dict (a class attribute) is
+ * read by getattr too.
+ */
+typedef struct { PyObject *obj, *dict; } Plain;
+
+static PyObject *const *plain_names;  /* every name read or written through a Plain (module init) */
+static int n_plain_names;
+#define PLAIN_TYPES 8
+static PyTypeObject *plain_ok[PLAIN_TYPES], *plain_not[PLAIN_TYPES];  /* classes checked: yes / no */
+
+static int plain_class(PyTypeObject *t)
 {
-    PyObject *v = PyObject_GetAttr(obj, name);
+    for (int k = 0; k < PLAIN_TYPES; k++) {
+        if (plain_ok[k] == t) return 1;
+        if (plain_not[k] == t) return 0;
+    }
+    int ok = t->tp_getattro == PyObject_GenericGetAttr && t->tp_setattro == PyObject_GenericSetAttr
+             && t->tp_dictoffset != 0;
+    for (int k = 0; ok && k < n_plain_names; k++) {
+        PyObject *d = PyObject_GetAttr((PyObject *)t, plain_names[k]);
+        if (d == NULL) {
+            if (!PyErr_ExceptionMatches(PyExc_AttributeError)) return -1;
+            PyErr_Clear();  /* an instance attribute only */
+            continue;
+        }
+        ok = Py_TYPE(d)->tp_descr_set == NULL;  /* a property, slot or other data descriptor: by getattr */
+        Py_DECREF(d);
+    }
+    PyTypeObject **memo = ok ? plain_ok : plain_not;
+    for (int k = 0; k < PLAIN_TYPES; k++)
+        if (memo[k] == NULL) { memo[k] = t; break; }
+    return ok;
+}
+
+/* 0, or -1 with an exception; plain_close releases it */
+static int plain_open(Plain *p, PyObject *obj)
+{
+    p->obj = obj;
+    p->dict = NULL;
+    int ok = plain_class(Py_TYPE(obj));
+    if (ok < 0) return -1;
+    if (ok && (p->dict = PyObject_GenericGetDict(obj, NULL)) == NULL) return -1;
+    if (p->dict != NULL && !PyDict_CheckExact(p->dict)) Py_CLEAR(p->dict);
+    return 0;
+}
+
+static void plain_close(Plain *p) { Py_CLEAR(p->dict); }
+
+/* obj.name (a new reference), or NULL with an exception */
+static PyObject *plain_get(const Plain *p, PyObject *name)
+{
+    if (p->dict != NULL) {
+        PyObject *v = PyDict_GetItemWithError(p->dict, name);  /* borrowed */
+        if (v != NULL) { Py_INCREF(v); return v; }
+        if (PyErr_Occurred()) return NULL;
+    }
+    return PyObject_GetAttr(p->obj, name);
+}
+
+/* obj.name = v: 0, or -1 with an exception */
+static int plain_set(const Plain *p, PyObject *name, PyObject *v)
+{
+    return p->dict != NULL ? PyDict_SetItem(p->dict, name, v) : PyObject_SetAttr(p->obj, name, v);
+}
+
+static int get_double(const Plain *obj, PyObject *name, double *out)
+{
+    PyObject *v = plain_get(obj, name);
     if (v == NULL) return -1;
     if (!PyFloat_CheckExact(v)) {  /* an int or another number: let the Python loop handle it */
         int ok = PyLong_CheckExact(v);
@@ -60,11 +131,11 @@ static int get_double(PyObject *obj, PyObject *name, double *out)
     return 0;
 }
 
-static int set_double(PyObject *obj, PyObject *name, double value)
+static int set_double(const Plain *obj, PyObject *name, double value)
 {
     PyObject *v = PyFloat_FromDouble(value);
     if (v == NULL) return -1;
-    int r = PyObject_SetAttr(obj, name, v);
+    int r = plain_set(obj, name, v);
     Py_DECREF(v);
     return r;
 }
@@ -80,9 +151,26 @@ static int append_new(PyObject *list, PyObject *item)
 /* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception.
    idx NULL: the indices are not listed (they are start, start + 1, ...); keys not NULL: *keys is set to
    the counters' keys as a tuple (a new reference) once they are read, else left NULL. */
+static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
+                             Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                             PyObject **keys_out);
+
 static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
                        Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
                        PyObject **keys_out)
+{
+    Plain P, C;  /* the pipeline's and the clock's attributes */
+    if (plain_open(&P, pipe) < 0) return -1;
+    if (plain_open(&C, clock) < 0) { plain_close(&P); return -1; }
+    Py_ssize_t r = take_plain(&P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    plain_close(&P);
+    plain_close(&C);
+    return r;
+}
+
+static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
+                             Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                             PyObject **keys_out)
 {
     Py_ssize_t n = PyList_GET_SIZE(t_devs);
     if (PyList_GET_SIZE(seqs) != n) {
@@ -95,27 +183,27 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
     double win_start, window_s, win_min_d, t_ref, a, b;
     long long prev_seq, clock_samples;
     int r;
-    if ((r = get_double(pipe, s_prev_t_dev, &prev_t_dev)) != 0
-        || (r = get_double(pipe, s_prev_t_host, &prev_t_host)) != 0
-        || (r = get_double(pipe, s_gap_reset_s, &gap_reset_s)) != 0
-        || (r = get_double(pipe, s_silence_reset_s, &silence_reset_s)) != 0
-        || (r = get_double(clock, s_win_start, &win_start)) != 0
-        || (r = get_double(clock, s_window_s, &window_s)) != 0
-        || (r = get_double(clock, s_t_ref, &t_ref)) != 0
-        || (r = get_double(clock, s_a, &a)) != 0
-        || (r = get_double(clock, s_b, &b)) != 0)
+    if ((r = get_double(P, s_prev_t_dev, &prev_t_dev)) != 0
+        || (r = get_double(P, s_prev_t_host, &prev_t_host)) != 0
+        || (r = get_double(P, s_gap_reset_s, &gap_reset_s)) != 0
+        || (r = get_double(P, s_silence_reset_s, &silence_reset_s)) != 0
+        || (r = get_double(C, s_win_start, &win_start)) != 0
+        || (r = get_double(C, s_window_s, &window_s)) != 0
+        || (r = get_double(C, s_t_ref, &t_ref)) != 0
+        || (r = get_double(C, s_a, &a)) != 0
+        || (r = get_double(C, s_b, &b)) != 0)
         return r < 0 ? -1 : start;
     if (prev_t_dev != prev_t_dev) return start;  /* the first sample after a (re)start */
 
     /* the sequence number and the clock's sample count */
-    PyObject *v = PyObject_GetAttr(pipe, s_prev_seq);
+    PyObject *v = plain_get(P, s_prev_seq);
     if (v == NULL) return -1;
     int seq_ok = PyLong_CheckExact(v);
     prev_seq = seq_ok ? PyLong_AsLongLong(v) : 0;
     Py_DECREF(v);
     if (!seq_ok) return start;  /* None: no previous sequence number */
     if (prev_seq == -1 && PyErr_Occurred()) return -1;
-    v = PyObject_GetAttr(clock, s_samples);
+    v = plain_get(C, s_samples);
     if (v == NULL) return -1;
     int cs_ok = PyLong_CheckExact(v);
     clock_samples = cs_ok ? PyLong_AsLongLong(v) : 0;
@@ -124,7 +212,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         if (PyErr_Occurred()) return -1;
         return start;
     }
-    PyObject *win_min = PyObject_GetAttr(clock, s_win_min);  /* (t_dev, d) of the current window's minimum */
+    PyObject *win_min = plain_get(C, s_win_min);  /* (t_dev, d) of the current window's minimum */
     if (win_min == NULL) return -1;
     if (!PyTuple_CheckExact(win_min) || PyTuple_GET_SIZE(win_min) != 2
         || !PyFloat_CheckExact(PyTuple_GET_ITEM(win_min, 1))) {
@@ -134,7 +222,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
     win_min_d = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(win_min, 1));
 
     /* the counters, in their order: the four this loop changes found by name */
-    PyObject *cdict = PyObject_GetAttr(pipe, s_counters);
+    PyObject *cdict = plain_get(P, s_counters);
     if (cdict == NULL) { Py_DECREF(win_min); return -1; }
     PyObject *keys[MAX_KEYS], *vals[MAX_KEYS];
     long long cv[MAX_KEYS];
@@ -170,7 +258,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
     for (int k = 0; k < nk; k++) Py_INCREF(vals[k]);  /* the row tuples share the unchanged values */
 
     /* a row that carries reinit = 1 (the first after a restart, which the Python loop takes anyway) */
-    v = PyObject_GetAttr(pipe, s_pending_reinit);
+    v = plain_get(P, s_pending_reinit);
     if (v == NULL) goto error;
     int pending = PyObject_IsTrue(v);
     Py_DECREF(v);
@@ -246,20 +334,23 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
                 goto error;
         }
         PyObject *ps = PyLong_FromLongLong(prev_seq), *cs = PyLong_FromLongLong(clock_samples);
-        if (ps == NULL || cs == NULL || PyObject_SetAttr(pipe, s_prev_seq, ps) < 0
-            || PyObject_SetAttr(clock, s_samples, cs) < 0) {
+        if (ps == NULL || cs == NULL || plain_set(P, s_prev_seq, ps) < 0
+            || plain_set(C, s_samples, cs) < 0) {
             Py_XDECREF(ps);
             Py_XDECREF(cs);
             goto error;
         }
         Py_DECREF(ps);
         Py_DECREF(cs);
-        if (set_double(pipe, s_prev_t_dev, prev_t_dev) < 0 || set_double(pipe, s_prev_t_host, prev_t_host) < 0
-            || set_double(clock, s_a, a) < 0)
+        if (set_double(P, s_prev_t_dev, prev_t_dev) < 0 || set_double(P, s_prev_t_host, prev_t_host) < 0
+            || set_double(C, s_a, a) < 0)
             goto error;
         if (win_changed) {
-            PyObject *wm = Py_BuildValue("(dd)", new_win_t, win_min_d);
-            if (wm == NULL || PyObject_SetAttr(clock, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
+            PyObject *wt = PyFloat_FromDouble(new_win_t), *wd = PyFloat_FromDouble(win_min_d);
+            PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
+            Py_XDECREF(wt);
+            Py_XDECREF(wd);
+            if (wm == NULL || plain_set(C, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
             Py_DECREF(wm);
         }
     }
@@ -518,16 +609,6 @@ static int set_ll(PyObject *obj, PyObject *name, long long value)
     return r;
 }
 
-/* obj.name is None: 1, not None: 0, -1 with an exception */
-static int attr_is_none(PyObject *obj, PyObject *name)
-{
-    PyObject *v = PyObject_GetAttr(obj, name);
-    if (v == NULL) return -1;
-    int r = v == Py_None;
-    Py_DECREF(v);
-    return r;
-}
-
 /* Supervisor._link_counters(nh), the same entries in the same order; ds: the decoder's stats (the object
    its ``stats`` property gives, taken when the link was handed to the I/O thread). prev: NULL, or the
    dict this made for the node's last chunk, given back (a new reference) while every value is the same
@@ -564,12 +645,14 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
 {
     PyObject *kind = NULL, *filt = NULL, *arrays_fn = NULL, *clock = NULL, *t_dev = NULL, *fc = NULL;
     PyObject *res = NULL;
-    int fast = 1, r;
-    if ((kind = PyObject_GetAttr(pipe, S_RP[R_KIND])) == NULL) goto done;
+    int fast = 1;
+    Plain P, F = {NULL, NULL};  /* the pipeline's and its filter's attributes */
+    if (plain_open(&P, pipe) < 0) return NULL;
+    if ((kind = plain_get(&P, S_RP[R_KIND])) == NULL) goto done;
     if (!PyTuple_CheckExact(kind) || PyTuple_GET_SIZE(kind) != 2) fast = 0;  /* not yet known, or False */
     if (fast) {
-        if ((filt = PyObject_GetAttr(pipe, S_RP[R_FILTER])) == NULL) goto done;
-        if ((arrays_fn = PyObject_GetAttr(filt, S_RP[R_UPDATE_ROWS_ARRAYS])) == NULL) {
+        if ((filt = plain_get(&P, S_RP[R_FILTER])) == NULL || plain_open(&F, filt) < 0) goto done;
+        if ((arrays_fn = plain_get(&F, S_RP[R_UPDATE_ROWS_ARRAYS])) == NULL) {
             if (!PyErr_ExceptionMatches(PyExc_AttributeError)) goto done;
             PyErr_Clear();  /* a filter without it: process_block goes row by row */
             fast = 0;
@@ -577,12 +660,14 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
     }
     static const int must_be_none[4] = {R_CORRECTOR, R_BIAS_TRACKER, R_ALIGNER, R_STARTUP_ALIGNER};
     for (int k = 0; fast && k < 4; k++) {
-        if ((r = attr_is_none(pipe, S_RP[must_be_none[k]])) < 0) goto done;
-        fast = r;
+        PyObject *v = plain_get(&P, S_RP[must_be_none[k]]);
+        if (v == NULL) goto done;
+        fast = v == Py_None;
+        Py_DECREF(v);
     }
     if (fast) {
-        if ((fc = PyObject_GetAttr(pipe, S_RP[R_FRAMES_COMPILED])) == NULL) goto done;
-        if ((clock = PyObject_GetAttr(pipe, S_RP[R_CLOCK])) == NULL) goto done;
+        if ((fc = plain_get(&P, S_RP[R_FRAMES_COMPILED])) == NULL) goto done;
+        if ((clock = plain_get(&P, S_RP[R_CLOCK])) == NULL) goto done;
         if ((t_dev = frames_attr(frames, F_T_DEV)) == NULL) goto done;
         fast = fc == p->mod && (PyObject *)Py_TYPE(clock) == p->clock_cls && PyList_CheckExact(t_dev);
     }
@@ -607,6 +692,8 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
 done:
     Py_XDECREF(kind); Py_XDECREF(filt); Py_XDECREF(arrays_fn); Py_XDECREF(clock); Py_XDECREF(t_dev);
     Py_XDECREF(fc);
+    plain_close(&P);
+    plain_close(&F);
     return res;
 }
 
@@ -955,6 +1042,16 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     for (int k = 0; k < N_FA; k++) INTERN(S_FA[k], FA_NAMES[k]);
     for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
 #undef INTERN
+    /* the names read and written through a Plain (the pipeline's, its clock's and its filter's) */
+    static PyObject *plain[24];
+    PyObject *const from_rp[] = {S_RP[R_KIND], S_RP[R_FILTER], S_RP[R_UPDATE_ROWS_ARRAYS], S_RP[R_CORRECTOR],
+                                 S_RP[R_BIAS_TRACKER], S_RP[R_ALIGNER], S_RP[R_STARTUP_ALIGNER],
+                                 S_RP[R_FRAMES_COMPILED], S_RP[R_CLOCK], s_prev_t_dev, s_prev_t_host, s_prev_seq,
+                                 s_pending_reinit, s_gap_reset_s, s_silence_reset_s, s_counters, s_samples,
+                                 s_win_start, s_window_s, s_win_min, s_t_ref, s_a, s_b};
+    n_plain_names = (int)(sizeof from_rp / sizeof from_rp[0]);
+    for (int k = 0; k < n_plain_names; k++) plain[k] = from_rp[k];
+    plain_names = plain;
 #ifdef HMCS_NUMPY
     import_array();
 #endif
