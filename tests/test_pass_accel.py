@@ -158,6 +158,34 @@ def test_compiled_pass_loop_leaves_unusual_state_to_python():
     assert pipe.counters["outputs"] > 250
 
 
+def test_compiled_pass_loop_reads_attributes_as_getattr_does():
+    """The loop reads the pipeline's attributes from its __dict__ only where getattr would give the
+    same: a subclass whose gap_reset_s is a property (here 0 s: every frame a gap, which only the Python
+    loop handles) is read through the property even with a stale entry of that name in its __dict__."""
+
+    class GapProperty(NodePipeline):
+        @property
+        def gap_reset_s(self) -> float:
+            return 0.0
+
+        @gap_reset_s.setter
+        def gap_reset_s(self, value: float) -> None:
+            pass
+
+    frames, arrivals = _stream(120, 4)
+    for cls, taken_expected in ((NodePipeline, True), (GapProperty, False)):
+        pipe = cls("n3", base.create("ahf", sample_rate=100.0))
+        pipe.__dict__["gap_reset_s"] = 1.0  # what a dict-first read would take
+        taken: list = []
+        pipe.frames_compiled = _Counting(pipe.frames_compiled, taken)
+        dec = node_frame.NodeFrameDecoder()
+        for k in range(0, 120, 3):
+            cols = dec.feed_rows(b"".join(frames[k:k + 3]), arrivals[k + 2])
+            if cols is not None:
+                pipe.process_block(FrameRows(cols, arrivals[k + 2]))
+        assert (sum(taken) > 60) is taken_expected, cls.__name__
+
+
 def test_decoder_makes_the_frame_rows_it_is_given_the_class_of():
     """feed_rows(data, t_host, FrameRows) gives the FrameRows that wrapping the columns gives."""
     frames, arrivals = _stream(40, 3)
