@@ -458,11 +458,14 @@ def main(argv=None) -> int:
         time.sleep(min(1.0, max(0.0, args.duration - (time.monotonic() - w0))))
         sup.status()  # what `hmcs run` does every status period (its latency figures cost CPU too)
         sup.output_status()
+        # every node's latencies of the second, counted in one call: the bench's own work is in this
+        # process's CPU figure too
+        batch = []
         for nh in sup.node_health.values():
-            batch = []
-            while nh.latencies:
-                batch.append(nh.latencies.popleft())
-            lat_all.add(batch)
+            pop = nh.latencies.popleft
+            for _ in range(len(nh.latencies)):
+                batch.append(pop())
+        lat_all.add(batch)
         el = time.monotonic() - w0
         if args.trim_every and el >= next_trim:
             trim()

@@ -23,6 +23,15 @@ not count sleep), as the live I/O thread waits for the next bytes. A pass after 
 times what it costs in the tight loop (5-6 times at 5 ms here; it grows with the sleep's length;
 caches and a core woken from idle, not told apart), which is what a live run pays: the figure that
 matters for ``bench_load`` is this one, not the tight loop's.
+
+Instructions, the figure the load of a shared machine does not change (this machine's virtual CPUs have
+no hardware counters for ``perf stat``): run it under callgrind, counting only inside the compiled pass
+(its two calls per pass), and divide by the passes and chunks it prints::
+
+    valgrind --tool=callgrind --toggle-collect=read_pass --toggle-collect=settle \
+        python3 tools/bench_pass.py --reads compiled --seconds 3 --repeat 1 --share 0.2
+
+(``python3`` the interpreter itself, not a wrapper script such as pyenv's shim.)
 """
 
 from __future__ import annotations
@@ -120,7 +129,9 @@ def main(argv=None) -> int:
         best = per if best is None else min(best, per)
     load = os.getloadavg()[0]
     rate = args.nodes * 100
-    print(f"bench_pass: {args.nodes} nodes, {len(passes)} passes, {fused} samples: {best * 1e6:.2f} us per sample "
+    chunks = sum(len(ps) for ps in passes)
+    print(f"bench_pass: {args.nodes} nodes, {len(passes)} passes, {chunks} chunks, {fused} samples: "
+          f"{best * 1e6:.2f} us per sample "
           f"(decode, route, clock mapping, filter, outputs' hand-over), {best * rate * 100:.2f} % of one core at "
           f"{rate} samples/s ({'tight loop' if not sleep else f'{args.sleep_ms:g} ms asleep between passes'}"
           f"{f'; reads: {args.reads}' if args.reads else ''}); load average {load:.2f} on {os.cpu_count()} CPUs")
