@@ -540,9 +540,9 @@ static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
  *
  *   read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, clock_cls, empty, block_cls)
  *
- * events: epoll's [(fd, mask)] of the pass; conns: fd -> _Link. A link whose ``fast`` is a tuple
- * (fd, read_size, decoder stats) (a device read with one read(2), no recorder: see _Link.fast_read) is
- * read here, its
+ * events: epoll's [(fd, mask)] of the pass; conns: fd -> _Link. A link whose ``fast`` is a _FastRead
+ * (supervisor.py: a device read with one read(2), no recorder, and what the pass needs of the connection,
+ * looked up once: see _Link.fast_read) is read here, its
  * chunk stamped with CLOCK_MONOTONIC (time.monotonic) rounded to whole nanoseconds as _Link.chunk does,
  * decoded with its decoder's feed_rows, the watchdog's last_valid set (clock None: time.monotonic, read at
  * the read), and, in the common case of route_frames (one node known to the

@@ -176,12 +176,13 @@ class _Link:
         fast.fd, fast.read_size = got
         fast.stats, fast.lh, fast.feed_rows, fast.backoff = self.decoder.stats, self.lh, self.feed_rows, self.backoff
         # the one node every frame of the link goes to, if there is one (else the pass routes by node id)
-        route = self.route
-        name = self.accept_any if self.accept_any is not None else next(iter(route.values())) if len(route) == 1 \
-            else None
-        fast.node_id = -1 if self.accept_any is not None else next(iter(route)) if name is not None else -2
-        fast.name = name
-        fast.work = w = None if name is None else self.sup._work[name]
+        if self.accept_any is not None:
+            fast.node_id, fast.name = -1, self.accept_any
+        elif len(self.route) == 1:
+            ((fast.node_id, fast.name),) = self.route.items()
+        else:
+            fast.node_id, fast.name = -2, None
+        fast.work = w = None if fast.name is None else self.sup._work[fast.name]
         fast.failed = None if w is None else w.failed
         fast.link_counters = None
         return fast
