@@ -19,7 +19,8 @@
 #define SLOTS_MAX 24
 
 typedef struct {
-    PyTypeObject *type;  /* the class the offsets are of (NULL: not looked up yet) */
+    PyTypeObject *type;  /* the class the offsets are of (NULL: not looked up yet; a reference is kept, so
+                            that another class can never come to its address) */
     int n;
     Py_ssize_t off[SLOTS_MAX];
 } Slots;
@@ -27,7 +28,7 @@ typedef struct {
 /* the offsets of names[0..n) in instances of cls (names interned); 0, or -1 with an exception */
 static int slots_init(Slots *s, PyObject *cls, PyObject *const *names, int n)
 {
-    s->type = NULL;
+    Py_CLEAR(s->type);
     if (!PyType_Check(cls) || n > SLOTS_MAX) {
         PyErr_SetString(PyExc_TypeError, "slots_init: a class and at most SLOTS_MAX names");
         return -1;
@@ -48,6 +49,7 @@ static int slots_init(Slots *s, PyObject *cls, PyObject *const *names, int n)
         }
     }
     s->n = n;
+    Py_INCREF(cls);
     s->type = (PyTypeObject *)cls;
     return 0;
 }
