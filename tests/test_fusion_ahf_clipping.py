@@ -133,8 +133,10 @@ def test_recovery_lasts_while_the_readings_disagree(backend):
     """After a clip the level stays up until the readings agree with the estimate (the heading error
     falls below recovery_angle / 3), instead of decaying after a set time; the error falls faster."""
     gyr, acc, mag, q_ref, t = _flicks(t_end=9.0)
-    q, v = _run(backend, gyr, acc, mag)
-    q0, v0 = _run(backend, gyr, acc, mag, recovery_hold=False)
+    # (clip_recovery off: it removes the heading error within a fraction of a second, so the hold
+    # would have nothing left to hold; the hold on its own is what is tested here)
+    q, v = _run(backend, gyr, acc, mag, clip_recovery=False)
+    q0, v0 = _run(backend, gyr, acc, mag, recovery_hold=False, clip_recovery=False)
     e, e0 = _err_deg(q, q_ref), _err_deg(q0, q_ref)
     i = int(np.flatnonzero(v["gyr_saturated"])[-1])  # the last clipped sample of the first flick
     j = i + int(1.0 * RATE)

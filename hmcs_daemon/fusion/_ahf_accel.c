@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 21
+#define LAYOUT_VERSION 23
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -44,6 +44,8 @@ enum {
     P_HDG_DRIFT = 64,     /* continuous mode: the heading's drift rate from its innovation's trend (flag) */
     P_HDG_FLOOR2 = 65,    /* (derived) the squared drift rate below which the heading cap stops growing */
     P_HDG_RATE_MAX = 66,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
+    /* (67..69 unused on this branch: another branch's indices) */
+    P_CLIP_RECOVERY = 70, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     N_PARAMS
 };
 
@@ -60,6 +62,10 @@ enum {
     S_HDG_LP = 62,        /* the heading innovation low-passed over mag_tau, in the estimate's frame, rad */
     S_HDG_RATE = 63,      /* the heading's drift rate measured from that low-pass's trend, rad/s */
     S_HDG_RATE_VAR = 64,  /* the spread (mean square about it) of the rates it is the mean of */
+    /* (65..67 unused on this branch: another branch's indices) */
+    S_CLIP_U = 68,        /* the clip's share of the recovery level (0..1) */
+    S_CLIP_T = 69,        /* the field readings since the clip that measure the heading, s */
+    S_CLIP_H = 70,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     N_STATE
 };
 
@@ -783,6 +789,29 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
     x->w_acc = w_acc;
 }
 
+/* how far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen from
+   the data (ahf._clip_weight) */
+static inline double clip_weight(const struct step_values *x)
+{
+    return x->gyr_saturated ? 1.0 : x->w_clip;
+}
+
+/* after a clipped gyroscope (continuous mode, clip_recovery): the clip's share of the recovery level
+   (set by a clipped sample, following the level down), it times the raw accelerometer's agreement
+   with the predicted vertical, and the time of field readings since the clip that measure the heading
+   (ahf._stage_clip_recovery) */
+static inline void stage_clip_recovery(const double *P, double *S, const struct step_values *x)
+{
+    double w = clip_weight(x), u = dmax(dmin(S[S_CLIP_U], S[S_BOOST]), w), g = 0.0, t;
+    S[S_CLIP_U] = u;
+    if (x->fa_ah >= 0.0)
+        g = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]));
+    S[S_CLIP_H] = u * g;
+    t = (1.0 - w) * S[S_CLIP_T];
+    if (x->mag_use) t += g * x->w_mag * x->dt;
+    S[S_CLIP_T] = t;
+}
+
 /* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
 static inline void stage_errors_weights(const double *P, double *S, struct step_values *x)
 {
@@ -828,7 +857,10 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
                        (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation) */
                     double c = P[P_MAG_INCONS];
                     S[S_RATE2_LP] += km * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_RATE2_LP]);
-                    S[S_MAG_INCONS] += km * (x->dev_m * x->dev_m
+                    double kc = km;
+                    if (P[P_CLIP_RECOVERY] != 0.0)  /* (clip_recovery: not what the rotation a clip lost explains) */
+                        kc = km * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]));
+                    S[S_MAG_INCONS] += kc * (x->dev_m * x->dev_m
                                              / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
                                              - S[S_MAG_INCONS]);
                 }
@@ -954,6 +986,17 @@ static inline double heading_cap(const double *P, const double *S)
     return ONE_DEG / sqrt(left + P[P_HDG_FLOOR2]);
 }
 
+/* clip_recovery: the heading time constant shortened toward boost S_CLIP_T (the running mean of the
+   fields read since the clip) and the eq. 20 rate bound lifted toward the whole step, by S_CLIP_H
+   (ahf._clip_heading) */
+static inline void clip_heading(const double *S, const struct step_values *x, double *tau, double *th,
+                                double step)
+{
+    double u = S[S_CLIP_H], m = x->boost * S[S_CLIP_T];
+    if (m < *tau) *tau = *tau - u * (*tau - m);
+    if (step > *th) *th = *th + u * (step - *th);
+}
+
 static inline void stage_correction_continuous(const double *P, double *S, struct step_values *x)
 {
     const double *nabla = x->nabla, *q = x->q;
@@ -991,6 +1034,7 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
+        if (S[S_CLIP_H] > 0.0) clip_heading(S, x, &tau_m, &th, a * x->w_mag);
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
         h = -0.5 * (x->heading_err > 0.0 ? th : -th);
@@ -1285,6 +1329,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     stage_direction(P, S, &x);
     if (x.cont) {
         stage_recovery_level(P, S, &x);
+        if (P[P_CLIP_RECOVERY] != 0.0) stage_clip_recovery(P, S, &x);
         stage_correction_continuous(P, S, &x);
         if (P[P_HDG_DRIFT] != 0.0) stage_heading_drift(P, S, &x);
     } else {

@@ -62,7 +62,9 @@ P_BIAS_KALMAN = 63  # continuous mode: the bias at rest as a random-walk Kalman 
 P_HDG_DRIFT = 64  # continuous mode: the heading's drift rate measured from its innovation's trend (flag)
 P_HDG_FLOOR2 = 65  # (derived) the squared drift rate below which the heading cap stops growing, (rad/s)^2
 P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
-N_PARAMS = 67
+# (67..69 unused on this branch: another branch's indices)
+P_CLIP_RECOVERY = 70  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
+N_PARAMS = 71
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -96,7 +98,11 @@ S_BIAS_REST_T = 61  # the rest bias's information: the time of resting gyroscope
 S_HDG_LP = 62  # the heading innovation low-passed over mag_tau, in the estimate's frame, rad
 S_HDG_RATE = 63  # the heading's drift rate measured from that low-pass's trend, rad/s
 S_HDG_RATE_VAR = 64  # the spread (mean square about it) of the rates it is the mean of, (rad/s)^2
-N_STATE = 65
+# (65..67 unused on this branch: another branch's indices)
+S_CLIP_U = 68  # the clip's share of the recovery level: how far the orientation is still unknown from a clip (0..1)
+S_CLIP_T = 69  # the field readings since the clip that measure the heading, s
+S_CLIP_H = 70  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
+N_STATE = 71
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -111,6 +117,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
+    ("unused_65", 3), ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -484,6 +491,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     _stage_direction(P, S, x)
     if x.cont:
         _stage_recovery_level(P, S, x)
+        if P[P_CLIP_RECOVERY] != 0.0:
+            _stage_clip_recovery(P, S, x)
         _stage_correction_continuous(P, S, x)
         if P[P_HDG_DRIFT] != 0.0:
             _stage_heading_drift(P, S, x)
@@ -1203,7 +1212,13 @@ def _stage_errors_weights(P, S, x):
                     r2 = S[S_RATE2_LP]
                     S[S_RATE2_LP] = r2 = r2 + km * ((wx * wx + wy * wy + wz * wz) - r2)
                     mt = P[P_MAG_TIMING]
-                    S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + r2 * mt * mt) - S[S_MAG_INCONS])
+                    kc = km
+                    if P[P_CLIP_RECOVERY] != 0.0:
+                        # (clip_recovery: not what the rotation a clip lost explains)
+                        u = _clip_weight(x)
+                        u = S[S_CLIP_U] if S[S_CLIP_U] > u else u
+                        kc = km * (1.0 - u)
+                    S[S_MAG_INCONS] += kc * (dev_m * dev_m / (c * c + r2 * mt * mt) - S[S_MAG_INCONS])
                 if e0 * e0 + e1 * e1 > 1e-12:
                     h_lp = math.atan2(e0, e1)
                     have_mlp = True
@@ -1335,6 +1350,53 @@ def _stage_recovery_level(P, S, x):
     x.boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
+def _clip_weight(x):
+    """How far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen
+    from the data (``w_clip``)."""
+    return 1.0 if x.gyr_saturated else x.w_clip
+
+
+def _stage_clip_recovery(P, S, x):
+    """After a clipped gyroscope (continuous mode, ``clip_recovery``; docs/ahf.md "Continuous mode"):
+    the rotation the clip lost is unknown, so the heading is not known better than the fields read
+    since, and they measure it only as far as the inclination is right (a tilt error ``e`` moves the
+    field's heading by up to ``e tan(dip)``). ``S_CLIP_U``, the clip's share of the recovery level,
+    is set by a clipped sample and follows the level down (so it decays as the readings agree
+    again); ``S_CLIP_H`` is it times the raw accelerometer's agreement with the predicted vertical
+    (the weight of the inclination stage's agreement cone, ``acc_agree_angle``); ``S_CLIP_T`` counts
+    the field readings since the clip (seconds, by the field's weight and that agreement), restarted
+    by a clipped sample."""
+    w = _clip_weight(x)
+    u = S[S_CLIP_U]
+    b = S[S_BOOST]
+    u = b if b < u else u
+    S[S_CLIP_U] = u = w if w > u else u
+    g = 0.0
+    if x.fa_ah >= 0.0:  # (an undisturbed accelerometer reading: its angle to the prediction)
+        cone = P[P_ACC_CONE_CONT]
+        h = 0.5 * cone
+        g = x.w_raw * (1.0 - (_smooth(x.fa_ah, h, cone) if x.fa_ah > h else 0.0))
+    S[S_CLIP_H] = u * g
+    t = (1.0 - w) * S[S_CLIP_T]
+    if x.mag_use:
+        t += g * x.w_mag * x.dt
+    S[S_CLIP_T] = t
+
+
+def _clip_heading(S, x, tau, th, step):
+    """``clip_recovery``: the heading time constant ``tau`` (s) shortened toward ``boost S_CLIP_T``
+    (the running mean of the fields read since the clip), and the eq. 20 rate bound ``th`` (rad this
+    sample) lifted toward the whole ``step`` (the heading error times the field's weight), both by
+    ``S_CLIP_H``: a bound on the rate is no guard when the error is known to be the lost rotation."""
+    u = S[S_CLIP_H]
+    m = x.boost * S[S_CLIP_T]
+    if m < tau:
+        tau = tau - u * (tau - m)
+    if step > th:
+        th = th + u * (step - th)
+    return tau, th
+
+
 def _stage_correction_continuous(P, S, x):
     """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
     normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc``, with ``incl_tau`` at
@@ -1409,6 +1471,8 @@ def _stage_correction_continuous(P, S, x):
             tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
+        if S[S_CLIP_H] > 0.0:
+            tau_m, th = _clip_heading(S, x, tau_m, th, a * w_mag)
         if tau_m > 0.0:
             u = boost * dt / tau_m
             u = a * (u if u < 1.0 else 1.0) * w_mag
@@ -2111,6 +2175,11 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param heading_drift_rate: with ``heading_drift``, the scale (deg/s) beyond which the innovation
         low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
         wander moves it faster than a gyroscope drifts.
+    :param clip_recovery: continuous mode: after a clipped gyroscope (at 98 % of ``gyr_range`` or
+        seen from the data) the heading's time constant is at most ``boost`` times the time of field
+        readings since the clip (their running mean: the rotation the clip lost is unknown), by the
+        clip's share of the recovery level, and the field's inconsistency measure leaves out what
+        that rotation explains (default True); False: off.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2130,7 +2199,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2213,6 +2282,7 @@ class AdaptiveHybridFilter(OrientationFilter):
                 raise ValueError("heading_drift needs mag_tau > 0 and mag_tau_max > 0 (its two averaging times), "
                                  f"got mag_tau={cfg['mag_tau']!r}, mag_tau_max={cfg['mag_tau_max']!r}")
             P[P_HDG_DRIFT] = 0.0  # the default, where the averaging times it needs are turned off: inactive
+        P[P_CLIP_RECOVERY] = _flag("clip_recovery", cfg["clip_recovery"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
