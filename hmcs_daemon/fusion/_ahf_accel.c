@@ -1010,7 +1010,13 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         /* proportional, as the heading with mag_tau: at most the step to the measurement over incl_tau */
         /* with incl_stage_angle longer while the low-pass carries a slow linear acceleration and the
            gyroscope turns slowly (a Kalman gain) */
-        if (P[P_INCL_TAU] > 0.0) step = dmin(step, gn * dmin(1.0, boost * dt / incl_time_constant(P, S)) * x->w_acc);
+        if (P[P_INCL_TAU] > 0.0) {
+            double u = gn * dmin(1.0, boost * dt / incl_time_constant(P, S)) * x->w_acc;
+            /* clip_recovery: the rate bound lifted toward the time constant's step by the clip's share
+               times the raw reading's norm weight (ahf._clip_inclination) */
+            if (S[S_CLIP_U] > 0.0 && u > step) step = step + S[S_CLIP_U] * x->w_raw * (u - step);
+            step = dmin(step, u);
+        }
         if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];

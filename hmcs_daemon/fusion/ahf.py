@@ -1397,6 +1397,14 @@ def _clip_heading(S, x, tau, th, step):
     return tau, th
 
 
+def _clip_inclination(S, x, bound, step):
+    """``clip_recovery``: the eq. 20 rate bound ``bound`` of the inclination step lifted toward the
+    time constant's ``step`` (the step to the measurement over ``incl_tau / boost``) by the clip's
+    share ``S_CLIP_U`` times the raw reading's norm weight (an undisturbed reading measures the
+    vertical the lost rotation moved)."""
+    return bound + S[S_CLIP_U] * x.w_raw * (step - bound)
+
+
 def _stage_correction_continuous(P, S, x):
     """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
     normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc``, with ``incl_tau`` at
@@ -1432,6 +1440,8 @@ def _stage_correction_continuous(P, S, x):
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
             u = boost * dt / _incl_time_constant(P, S)
             u = gn * (u if u < 1.0 else 1.0) * w_acc
+            if S[S_CLIP_U] > 0.0 and u > step:
+                step = _clip_inclination(S, x, step, u)
             step = u if u < step else step
         if P[P_LIMIT_STEP] != 0.0 and step > gn:
             step = gn
