@@ -802,7 +802,12 @@ static inline double clip_weight(const struct step_values *x)
    (ahf._stage_clip_recovery) */
 static inline void stage_clip_recovery(const double *P, double *S, const struct step_values *x)
 {
-    double w = clip_weight(x), u = dmax(dmin(S[S_CLIP_U], S[S_BOOST]), w), g = 0.0, t;
+    double w = clip_weight(x), u, g = 0.0, t;
+    if (S[S_CLIP_U] == 0.0 && w == 0.0) {  /* no clip under way: the next one starts from T = 0 */
+        S[S_CLIP_T] = S[S_CLIP_H] = 0.0;
+        return;
+    }
+    u = dmax(dmin(S[S_CLIP_U], S[S_BOOST]), w);
     S[S_CLIP_U] = u;
     if (x->fa_ah >= 0.0)
         g = x->w_raw * (1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]));
@@ -858,8 +863,10 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
                     double c = P[P_MAG_INCONS];
                     S[S_RATE2_LP] += km * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_RATE2_LP]);
                     double kc = km;
-                    if (P[P_CLIP_RECOVERY] != 0.0)  /* (clip_recovery: not what the rotation a clip lost explains) */
-                        kc = km * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]));
+                    if (P[P_CLIP_RECOVERY] != 0.0) {  /* (clip_recovery: not what the rotation a clip lost explains) */
+                        double u = dmax(clip_weight(x), S[S_CLIP_U]);
+                        if (u > 0.0) kc = km * (1.0 - u);
+                    }
                     S[S_MAG_INCONS] += kc * (x->dev_m * x->dev_m
                                              / (c * c + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING])
                                              - S[S_MAG_INCONS]);

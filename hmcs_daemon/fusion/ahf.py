@@ -1214,10 +1214,12 @@ def _stage_errors_weights(P, S, x):
                     mt = P[P_MAG_TIMING]
                     kc = km
                     if P[P_CLIP_RECOVERY] != 0.0:
-                        # (clip_recovery: not what the rotation a clip lost explains)
-                        u = _clip_weight(x)
+                        # (clip_recovery: not what the rotation a clip lost explains; max(clip
+                        # weight, clip share) written out)
+                        u = 1.0 if x.gyr_saturated else x.w_clip
                         u = S[S_CLIP_U] if S[S_CLIP_U] > u else u
-                        kc = km * (1.0 - u)
+                        if u > 0.0:
+                            kc = km * (1.0 - u)
                     S[S_MAG_INCONS] += kc * (dev_m * dev_m / (c * c + r2 * mt * mt) - S[S_MAG_INCONS])
                 if e0 * e0 + e1 * e1 > 1e-12:
                     h_lp = math.atan2(e0, e1)
@@ -1365,9 +1367,13 @@ def _stage_clip_recovery(P, S, x):
     again); ``S_CLIP_H`` is it times the raw accelerometer's agreement with the predicted vertical
     (the weight of the inclination stage's agreement cone, ``acc_agree_angle``); ``S_CLIP_T`` counts
     the field readings since the clip (seconds, by the field's weight and that agreement), restarted
-    by a clipped sample."""
+    by a clipped sample, 0 while no clip is under way."""
     w = _clip_weight(x)
     u = S[S_CLIP_U]
+    if u == 0.0 and w == 0.0:
+        # no clip under way (most samples): nothing to measure; the next one starts from T = 0
+        S[S_CLIP_T] = S[S_CLIP_H] = 0.0
+        return
     b = S[S_BOOST]
     u = b if b < u else u
     S[S_CLIP_U] = u = w if w > u else u
