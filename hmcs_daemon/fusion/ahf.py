@@ -2192,10 +2192,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
         wander moves it faster than a gyroscope drifts.
     :param clip_recovery: continuous mode: after a clipped gyroscope (at 98 % of ``gyr_range`` or
-        seen from the data) the heading's time constant is at most ``boost`` times the time of field
-        readings since the clip (their running mean: the rotation the clip lost is unknown), by the
-        clip's share of the recovery level, and the field's inconsistency measure leaves out what
-        that rotation explains (default True); False: off.
+        seen from the data) the rotation the clip lost is unknown: while the accelerometer agrees
+        with the predicted vertical the heading's time constant is at most ``boost`` times the time
+        of field readings since the clip (their running mean) and eq. 20's rate bound is lifted; the
+        inclination's rate bound is lifted by the raw reading's norm weight; both by the clip's share
+        of the recovery level; the field's inconsistency measure leaves out what that rotation
+        explains (default True); False: off.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
