@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 23
+#define LAYOUT_VERSION 22
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -44,8 +44,7 @@ enum {
     P_HDG_DRIFT = 64,     /* continuous mode: the heading's drift rate from its innovation's trend (flag) */
     P_HDG_FLOOR2 = 65,    /* (derived) the squared drift rate below which the heading cap stops growing */
     P_HDG_RATE_MAX = 66,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
-    /* (67..69 unused on this branch: another branch's indices) */
-    P_CLIP_RECOVERY = 70, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
+    P_CLIP_RECOVERY = 67, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     N_PARAMS
 };
 
@@ -62,10 +61,9 @@ enum {
     S_HDG_LP = 62,        /* the heading innovation low-passed over mag_tau, in the estimate's frame, rad */
     S_HDG_RATE = 63,      /* the heading's drift rate measured from that low-pass's trend, rad/s */
     S_HDG_RATE_VAR = 64,  /* the spread (mean square about it) of the rates it is the mean of */
-    /* (65..67 unused on this branch: another branch's indices) */
-    S_CLIP_U = 68,        /* the clip's share of the recovery level (0..1) */
-    S_CLIP_T = 69,        /* the field readings since the clip that measure the heading, s */
-    S_CLIP_H = 70,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
+    S_CLIP_U = 65,        /* the clip's share of the recovery level (0..1) */
+    S_CLIP_T = 66,        /* the field readings since the clip that measure the heading, s */
+    S_CLIP_H = 67,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     N_STATE
 };
 

@@ -62,9 +62,8 @@ P_BIAS_KALMAN = 63  # continuous mode: the bias at rest as a random-walk Kalman 
 P_HDG_DRIFT = 64  # continuous mode: the heading's drift rate measured from its innovation's trend (flag)
 P_HDG_FLOOR2 = 65  # (derived) the squared drift rate below which the heading cap stops growing, (rad/s)^2
 P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
-# (67..69 unused on this branch: another branch's indices)
-P_CLIP_RECOVERY = 70  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
-N_PARAMS = 71
+P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
+N_PARAMS = 68
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -98,11 +97,10 @@ S_BIAS_REST_T = 61  # the rest bias's information: the time of resting gyroscope
 S_HDG_LP = 62  # the heading innovation low-passed over mag_tau, in the estimate's frame, rad
 S_HDG_RATE = 63  # the heading's drift rate measured from that low-pass's trend, rad/s
 S_HDG_RATE_VAR = 64  # the spread (mean square about it) of the rates it is the mean of, (rad/s)^2
-# (65..67 unused on this branch: another branch's indices)
-S_CLIP_U = 68  # the clip's share of the recovery level: how far the orientation is still unknown from a clip (0..1)
-S_CLIP_T = 69  # the field readings since the clip that measure the heading, s
-S_CLIP_H = 70  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
-N_STATE = 71
+S_CLIP_U = 65  # the clip's share of the recovery level: how far the orientation is still unknown from a clip (0..1)
+S_CLIP_T = 66  # the field readings since the clip that measure the heading, s
+S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
+N_STATE = 68
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -117,7 +115,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
-    ("unused_65", 3), ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
+    ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
