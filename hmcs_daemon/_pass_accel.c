@@ -7,11 +7,11 @@
  * Takes the frames start, start + 1, ... of one chunk (t_dev, seq: lists of float / int; t_host: the
  * chunk's arrival time) for as long as each is the common case, and does for each exactly what the
  * Python loop does: the counters, the time step, the sequence gaps, the device-to-host clock mapping
- * (ClockMapper.update without a window closing), and appends the frame's index, mapped time, counters
- * (a tuple in the counters' order) and time step to the lists given. It returns the index of the first
- * frame it did not take (len(t_dev) when it took them all): the first after a (re)start, a time step
- * out of (0, gap_reset_s], a silence of the arrivals, a non-finite time, or a clock window that closes;
- * the Python loop handles that frame and calls again. The pipeline's and the clock's state is read from
+ * (ClockMapper.update; where a window closes, its own _close_window is called), and appends the frame's
+ * index, mapped time, counters (a tuple in the counters' order) and time step to the lists given. It
+ * returns the index of the first frame it did not take (len(t_dev) when it took them all): the first
+ * after a (re)start, a time step out of (0, gap_reset_s], a silence of the arrivals or a non-finite
+ * time; the Python loop handles that frame and calls again. The pipeline's and the clock's state is read from
  * their attributes at the call and written back before it returns, so both loops share one state. The
  * same double operations in the same order (no fused multiply-add): the same values to the bit.
  *
@@ -38,7 +38,7 @@
 
 static PyObject *s_prev_t_dev, *s_prev_t_host, *s_prev_seq, *s_pending_reinit, *s_gap_reset_s,
     *s_silence_reset_s, *s_counters, *s_samples, *s_outputs, *s_seq_gaps, *s_lost, *s_win_start, *s_window_s,
-    *s_win_min, *s_t_ref, *s_a, *s_b;
+    *s_win_min, *s_t_ref, *s_a, *s_b, *s_close_window;
 
 /*
  * The pipeline's and its clock's own attributes, read and written in their __dict__ (Plain): what getattr
@@ -280,7 +280,8 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         double dt = t_dev - prev_t_dev;
         double gap = t_host - prev_t_host;
         if (!(0.0 < dt && dt <= gap_reset_s) || gap > silence_reset_s) break;  /* stale, a gap, a silence */
-        if (!isfinite(t_dev) || t_dev - win_start >= window_s) break;  /* the clock closes a window */
+        if (!isfinite(t_dev)) break;
+        int closes = t_dev - win_start >= window_s;  /* the clock closes a window at this frame */
         long long seq = PyLong_AsLongLong(sq);
         if (seq == -1 && PyErr_Occurred()) goto error;
         /* from here on the frame is taken */
@@ -294,9 +295,37 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         prev_seq = seq;
         prev_t_dev = t_dev;
         prev_t_host = t_host;
-        /* ClockMapper.update, no window closing */
+        /* ClockMapper.update */
         double d = t_host - t_dev;
         clock_samples += 1;
+        if (closes) {
+            /* ClockMapper._close_window itself (Python: the fit of the window minima), with the clock's
+               state of this loop written back first and read again after */
+            if (win_changed) {
+                PyObject *wt = PyFloat_FromDouble(new_win_t), *wd = PyFloat_FromDouble(win_min_d);
+                PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
+                Py_XDECREF(wt);
+                Py_XDECREF(wd);
+                if (wm == NULL || plain_set(C, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
+                Py_DECREF(wm);
+                win_changed = 0;
+            }
+            if (set_double(C, s_a, a) < 0) goto error;
+            PyObject *res = PyObject_CallMethodOneArg(C->obj, s_close_window, td);
+            if (res == NULL) goto error;
+            Py_DECREF(res);
+            PyObject *wm = plain_get(C, s_win_min);
+            if (wm == NULL) goto error;
+            int ok = PyTuple_CheckExact(wm) && PyTuple_GET_SIZE(wm) == 2 && PyFloat_CheckExact(PyTuple_GET_ITEM(wm, 1));
+            if (ok) win_min_d = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(wm, 1));
+            Py_DECREF(wm);
+            if (!ok || get_double(C, s_win_start, &win_start) != 0 || get_double(C, s_t_ref, &t_ref) != 0
+                || get_double(C, s_a, &a) != 0 || get_double(C, s_b, &b) != 0) {
+                if (!PyErr_Occurred())
+                    PyErr_SetString(PyExc_TypeError, "ClockMapper._close_window left a state that is not floats");
+                goto error;
+            }
+        }
         if (d < win_min_d) {
             win_min_d = d;
             new_win_t = t_dev;
@@ -1033,6 +1062,7 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     INTERN(s_t_ref, "_t_ref");
     INTERN(s_a, "_a");
     INTERN(s_b, "_b");
+    INTERN(s_close_window, "_close_window");
     INTERN(s_name, "name");
     INTERN(s_segment, "segment");
     for (int k = 0; k < N_FR; k++) INTERN(S_FR[k], FR_NAMES[k]);

@@ -110,7 +110,9 @@ def test_compiled_pass_loop_equals_python_loop(seed, aligned):
     aligner = _align if aligned else None
     a, blocks_a, _ = _run(frames, arrivals, chunks, compiled=False, aligner=aligner)
     b, blocks_b, taken = _run(frames, arrivals, chunks, compiled=True, aligner=aligner)
-    assert taken > 1400  # the compiled loop took most frames
+    # the compiled loop took every frame but the five only the Python loop handles (the first, the
+    # repeat, the long gap, the clock step, the silence); the clock's window closes included
+    assert taken == len(frames) - 5
     assert a.counters == b.counters and list(a.counters) == list(b.counters)
     assert a.counters["reinits"] >= 2 and a.counters["stale"] >= 1 and a.counters["lost"] >= 10
     for name in ("_prev_t_dev", "_prev_t_host", "_prev_seq", "_pending_reinit"):
