@@ -7,11 +7,11 @@
  * Takes the frames start, start + 1, ... of one chunk (t_dev, seq: lists of float / int; t_host: the
  * chunk's arrival time) for as long as each is the common case, and does for each exactly what the
  * Python loop does: the counters, the time step, the sequence gaps, the device-to-host clock mapping
- * (ClockMapper.update without a window closing), and appends the frame's index, mapped time, counters
- * (a tuple in the counters' order) and time step to the lists given. It returns the index of the first
- * frame it did not take (len(t_dev) when it took them all): the first after a (re)start, a time step
- * out of (0, gap_reset_s], a silence of the arrivals, a non-finite time, or a clock window that closes;
- * the Python loop handles that frame and calls again. The pipeline's and the clock's state is read from
+ * (ClockMapper.update; where a window closes, its own _close_window is called), and appends the frame's
+ * index, mapped time, counters (a tuple in the counters' order) and time step to the lists given. It
+ * returns the index of the first frame it did not take (len(t_dev) when it took them all): the first
+ * after a (re)start, a time step out of (0, gap_reset_s], a silence of the arrivals or a non-finite
+ * time; the Python loop handles that frame and calls again. The pipeline's and the clock's state is read from
  * their attributes at the call and written back before it returns, so both loops share one state. The
  * same double operations in the same order (no fused multiply-add): the same values to the bit.
  *
@@ -26,16 +26,94 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "../drivers/formats/_slots.h"
+
+#ifdef HMCS_NUMPY  /* setup.py builds with numpy's headers: a chunk's states array made without a Python call */
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+#endif
+
 #define SEQ_MODULUS 65536
 #define MAX_KEYS 32
 
 static PyObject *s_prev_t_dev, *s_prev_t_host, *s_prev_seq, *s_pending_reinit, *s_gap_reset_s,
     *s_silence_reset_s, *s_counters, *s_samples, *s_outputs, *s_seq_gaps, *s_lost, *s_win_start, *s_window_s,
-    *s_win_min, *s_t_ref, *s_a, *s_b;
+    *s_win_min, *s_t_ref, *s_a, *s_b, *s_close_window;
 
-static int get_double(PyObject *obj, PyObject *name, double *out)
+/*
+ * The pipeline's and its clock's own attributes, read and written in their __dict__ (Plain): what getattr
+ * and setattr do with a name that is no data descriptor of the class, without the class lookup each of
+ * them takes (about two thirds of their instructions, and a dozen of them per chunk). plain_open checks
+ * once per class that it is such a class (the generic getattr and setattr, a __dict__, and none of the
+ * names this file uses a property, slot or other data descriptor of it); for any other object `dict` is
+ * NULL and every access goes by getattr / setattr. A name missing from the dict (a class attribute) is
+ * read by getattr too.
+ */
+typedef struct { PyObject *obj, *dict; } Plain;
+
+static PyObject *const *plain_names;  /* every name read or written through a Plain (module init) */
+static int n_plain_names;
+#define PLAIN_TYPES 8
+static PyTypeObject *plain_ok[PLAIN_TYPES], *plain_not[PLAIN_TYPES];  /* classes checked: yes / no */
+
+static int plain_class(PyTypeObject *t)
 {
-    PyObject *v = PyObject_GetAttr(obj, name);
+    for (int k = 0; k < PLAIN_TYPES; k++) {
+        if (plain_ok[k] == t) return 1;
+        if (plain_not[k] == t) return 0;
+    }
+    int ok = t->tp_getattro == PyObject_GenericGetAttr && t->tp_setattro == PyObject_GenericSetAttr
+             && t->tp_dictoffset != 0;
+    for (int k = 0; ok && k < n_plain_names; k++) {
+        PyObject *d = PyObject_GetAttr((PyObject *)t, plain_names[k]);
+        if (d == NULL) {
+            if (!PyErr_ExceptionMatches(PyExc_AttributeError)) return -1;
+            PyErr_Clear();  /* an instance attribute only */
+            continue;
+        }
+        ok = Py_TYPE(d)->tp_descr_set == NULL;  /* a property, slot or other data descriptor: by getattr */
+        Py_DECREF(d);
+    }
+    PyTypeObject **memo = ok ? plain_ok : plain_not;
+    for (int k = 0; k < PLAIN_TYPES; k++)
+        if (memo[k] == NULL) { memo[k] = t; break; }
+    return ok;
+}
+
+/* 0, or -1 with an exception; plain_close releases it */
+static int plain_open(Plain *p, PyObject *obj)
+{
+    p->obj = obj;
+    p->dict = NULL;
+    int ok = plain_class(Py_TYPE(obj));
+    if (ok < 0) return -1;
+    if (ok && (p->dict = PyObject_GenericGetDict(obj, NULL)) == NULL) return -1;
+    if (p->dict != NULL && !PyDict_CheckExact(p->dict)) Py_CLEAR(p->dict);
+    return 0;
+}
+
+static void plain_close(Plain *p) { Py_CLEAR(p->dict); }
+
+/* obj.name (a new reference), or NULL with an exception */
+static PyObject *plain_get(const Plain *p, PyObject *name)
+{
+    if (p->dict != NULL) {
+        PyObject *v = PyDict_GetItemWithError(p->dict, name);  /* borrowed */
+        if (v != NULL) { Py_INCREF(v); return v; }
+        if (PyErr_Occurred()) return NULL;
+    }
+    return PyObject_GetAttr(p->obj, name);
+}
+
+/* obj.name = v: 0, or -1 with an exception */
+static int plain_set(const Plain *p, PyObject *name, PyObject *v)
+{
+    return p->dict != NULL ? PyDict_SetItem(p->dict, name, v) : PyObject_SetAttr(p->obj, name, v);
+}
+
+static int get_double(const Plain *obj, PyObject *name, double *out)
+{
+    PyObject *v = plain_get(obj, name);
     if (v == NULL) return -1;
     if (!PyFloat_CheckExact(v)) {  /* an int or another number: let the Python loop handle it */
         int ok = PyLong_CheckExact(v);
@@ -53,11 +131,11 @@ static int get_double(PyObject *obj, PyObject *name, double *out)
     return 0;
 }
 
-static int set_double(PyObject *obj, PyObject *name, double value)
+static int set_double(const Plain *obj, PyObject *name, double value)
 {
     PyObject *v = PyFloat_FromDouble(value);
     if (v == NULL) return -1;
-    int r = PyObject_SetAttr(obj, name, v);
+    int r = plain_set(obj, name, v);
     Py_DECREF(v);
     return r;
 }
@@ -70,9 +148,29 @@ static int append_new(PyObject *list, PyObject *item)
     return r;
 }
 
-/* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception. */
+/* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception.
+   idx NULL: the indices are not listed (they are start, start + 1, ...); keys not NULL: *keys is set to
+   the counters' keys as a tuple (a new reference) once they are read, else left NULL. */
+static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
+                             Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                             PyObject **keys_out);
+
 static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
-                       Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts)
+                       Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                       PyObject **keys_out)
+{
+    Plain P, C;  /* the pipeline's and the clock's attributes */
+    if (plain_open(&P, pipe) < 0) return -1;
+    if (plain_open(&C, clock) < 0) { plain_close(&P); return -1; }
+    Py_ssize_t r = take_plain(&P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    plain_close(&P);
+    plain_close(&C);
+    return r;
+}
+
+static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
+                             Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                             PyObject **keys_out)
 {
     Py_ssize_t n = PyList_GET_SIZE(t_devs);
     if (PyList_GET_SIZE(seqs) != n) {
@@ -85,27 +183,27 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
     double win_start, window_s, win_min_d, t_ref, a, b;
     long long prev_seq, clock_samples;
     int r;
-    if ((r = get_double(pipe, s_prev_t_dev, &prev_t_dev)) != 0
-        || (r = get_double(pipe, s_prev_t_host, &prev_t_host)) != 0
-        || (r = get_double(pipe, s_gap_reset_s, &gap_reset_s)) != 0
-        || (r = get_double(pipe, s_silence_reset_s, &silence_reset_s)) != 0
-        || (r = get_double(clock, s_win_start, &win_start)) != 0
-        || (r = get_double(clock, s_window_s, &window_s)) != 0
-        || (r = get_double(clock, s_t_ref, &t_ref)) != 0
-        || (r = get_double(clock, s_a, &a)) != 0
-        || (r = get_double(clock, s_b, &b)) != 0)
+    if ((r = get_double(P, s_prev_t_dev, &prev_t_dev)) != 0
+        || (r = get_double(P, s_prev_t_host, &prev_t_host)) != 0
+        || (r = get_double(P, s_gap_reset_s, &gap_reset_s)) != 0
+        || (r = get_double(P, s_silence_reset_s, &silence_reset_s)) != 0
+        || (r = get_double(C, s_win_start, &win_start)) != 0
+        || (r = get_double(C, s_window_s, &window_s)) != 0
+        || (r = get_double(C, s_t_ref, &t_ref)) != 0
+        || (r = get_double(C, s_a, &a)) != 0
+        || (r = get_double(C, s_b, &b)) != 0)
         return r < 0 ? -1 : start;
     if (prev_t_dev != prev_t_dev) return start;  /* the first sample after a (re)start */
 
     /* the sequence number and the clock's sample count */
-    PyObject *v = PyObject_GetAttr(pipe, s_prev_seq);
+    PyObject *v = plain_get(P, s_prev_seq);
     if (v == NULL) return -1;
     int seq_ok = PyLong_CheckExact(v);
     prev_seq = seq_ok ? PyLong_AsLongLong(v) : 0;
     Py_DECREF(v);
     if (!seq_ok) return start;  /* None: no previous sequence number */
     if (prev_seq == -1 && PyErr_Occurred()) return -1;
-    v = PyObject_GetAttr(clock, s_samples);
+    v = plain_get(C, s_samples);
     if (v == NULL) return -1;
     int cs_ok = PyLong_CheckExact(v);
     clock_samples = cs_ok ? PyLong_AsLongLong(v) : 0;
@@ -114,7 +212,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         if (PyErr_Occurred()) return -1;
         return start;
     }
-    PyObject *win_min = PyObject_GetAttr(clock, s_win_min);  /* (t_dev, d) of the current window's minimum */
+    PyObject *win_min = plain_get(C, s_win_min);  /* (t_dev, d) of the current window's minimum */
     if (win_min == NULL) return -1;
     if (!PyTuple_CheckExact(win_min) || PyTuple_GET_SIZE(win_min) != 2
         || !PyFloat_CheckExact(PyTuple_GET_ITEM(win_min, 1))) {
@@ -124,7 +222,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
     win_min_d = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(win_min, 1));
 
     /* the counters, in their order: the four this loop changes found by name */
-    PyObject *cdict = PyObject_GetAttr(pipe, s_counters);
+    PyObject *cdict = plain_get(P, s_counters);
     if (cdict == NULL) { Py_DECREF(win_min); return -1; }
     PyObject *keys[MAX_KEYS], *vals[MAX_KEYS];
     long long cv[MAX_KEYS];
@@ -137,11 +235,19 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         if (cv[nk] == -1 && PyErr_Occurred()) { usable = 0; PyErr_Clear(); break; }
         keys[nk] = key;
         vals[nk] = val;
-        if (PyUnicode_Compare(key, s_samples) == 0) k_samples = nk;
-        else if (PyUnicode_Compare(key, s_outputs) == 0) k_outputs = nk;
-        else if (PyUnicode_Compare(key, s_seq_gaps) == 0) k_gaps = nk;
-        else if (PyUnicode_Compare(key, s_lost) == 0) k_lost = nk;
+        /* the keys are the pipeline's interned string literals: the same objects as these */
+        if (key == s_samples) k_samples = nk;
+        else if (key == s_outputs) k_outputs = nk;
+        else if (key == s_seq_gaps) k_gaps = nk;
+        else if (key == s_lost) k_lost = nk;
         nk++;
+    }
+    for (int k = 0; usable && (k_samples < 0 || k_outputs < 0 || k_gaps < 0 || k_lost < 0) && k < nk; k++) {
+        /* not found so: equal strings that are other objects */
+        if (PyUnicode_Compare(keys[k], s_samples) == 0) k_samples = k;
+        else if (PyUnicode_Compare(keys[k], s_outputs) == 0) k_outputs = k;
+        else if (PyUnicode_Compare(keys[k], s_seq_gaps) == 0) k_gaps = k;
+        else if (PyUnicode_Compare(keys[k], s_lost) == 0) k_lost = k;
     }
     if (!usable || k_samples < 0 || k_outputs < 0 || k_gaps < 0 || k_lost < 0) {
         Py_DECREF(cdict);
@@ -152,7 +258,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
     for (int k = 0; k < nk; k++) Py_INCREF(vals[k]);  /* the row tuples share the unchanged values */
 
     /* a row that carries reinit = 1 (the first after a restart, which the Python loop takes anyway) */
-    v = PyObject_GetAttr(pipe, s_pending_reinit);
+    v = plain_get(P, s_pending_reinit);
     if (v == NULL) goto error;
     int pending = PyObject_IsTrue(v);
     Py_DECREF(v);
@@ -174,7 +280,8 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         double dt = t_dev - prev_t_dev;
         double gap = t_host - prev_t_host;
         if (!(0.0 < dt && dt <= gap_reset_s) || gap > silence_reset_s) break;  /* stale, a gap, a silence */
-        if (!isfinite(t_dev) || t_dev - win_start >= window_s) break;  /* the clock closes a window */
+        if (!isfinite(t_dev)) break;
+        int closes = t_dev - win_start >= window_s;  /* the clock closes a window at this frame */
         long long seq = PyLong_AsLongLong(sq);
         if (seq == -1 && PyErr_Occurred()) goto error;
         /* from here on the frame is taken */
@@ -188,9 +295,37 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
         prev_seq = seq;
         prev_t_dev = t_dev;
         prev_t_host = t_host;
-        /* ClockMapper.update, no window closing */
+        /* ClockMapper.update */
         double d = t_host - t_dev;
         clock_samples += 1;
+        if (closes) {
+            /* ClockMapper._close_window itself (Python: the fit of the window minima), with the clock's
+               state of this loop written back first and read again after */
+            if (win_changed) {
+                PyObject *wt = PyFloat_FromDouble(new_win_t), *wd = PyFloat_FromDouble(win_min_d);
+                PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
+                Py_XDECREF(wt);
+                Py_XDECREF(wd);
+                if (wm == NULL || plain_set(C, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
+                Py_DECREF(wm);
+                win_changed = 0;
+            }
+            if (set_double(C, s_a, a) < 0) goto error;
+            PyObject *res = PyObject_CallMethodOneArg(C->obj, s_close_window, td);
+            if (res == NULL) goto error;
+            Py_DECREF(res);
+            PyObject *wm = plain_get(C, s_win_min);
+            if (wm == NULL) goto error;
+            int ok = PyTuple_CheckExact(wm) && PyTuple_GET_SIZE(wm) == 2 && PyFloat_CheckExact(PyTuple_GET_ITEM(wm, 1));
+            if (ok) win_min_d = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(wm, 1));
+            Py_DECREF(wm);
+            if (!ok || get_double(C, s_win_start, &win_start) != 0 || get_double(C, s_t_ref, &t_ref) != 0
+                || get_double(C, s_a, &a) != 0 || get_double(C, s_b, &b) != 0) {
+                if (!PyErr_Occurred())
+                    PyErr_SetString(PyExc_TypeError, "ClockMapper._close_window left a state that is not floats");
+                goto error;
+            }
+        }
         if (d < win_min_d) {
             win_min_d = d;
             new_win_t = t_dev;
@@ -217,7 +352,7 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
             Py_INCREF(vals[k]);
             PyTuple_SET_ITEM(row, k, vals[k]);
         }
-        if (append_new(counters, row) < 0 || append_new(idx, PyLong_FromSsize_t(i)) < 0
+        if (append_new(counters, row) < 0 || (idx != NULL && append_new(idx, PyLong_FromSsize_t(i)) < 0)
             || append_new(t_mapped, PyFloat_FromDouble(tm)) < 0 || append_new(dts, PyFloat_FromDouble(dt)) < 0)
             goto error;
     }
@@ -228,22 +363,34 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
                 goto error;
         }
         PyObject *ps = PyLong_FromLongLong(prev_seq), *cs = PyLong_FromLongLong(clock_samples);
-        if (ps == NULL || cs == NULL || PyObject_SetAttr(pipe, s_prev_seq, ps) < 0
-            || PyObject_SetAttr(clock, s_samples, cs) < 0) {
+        if (ps == NULL || cs == NULL || plain_set(P, s_prev_seq, ps) < 0
+            || plain_set(C, s_samples, cs) < 0) {
             Py_XDECREF(ps);
             Py_XDECREF(cs);
             goto error;
         }
         Py_DECREF(ps);
         Py_DECREF(cs);
-        if (set_double(pipe, s_prev_t_dev, prev_t_dev) < 0 || set_double(pipe, s_prev_t_host, prev_t_host) < 0
-            || set_double(clock, s_a, a) < 0)
+        if (set_double(P, s_prev_t_dev, prev_t_dev) < 0 || set_double(P, s_prev_t_host, prev_t_host) < 0
+            || set_double(C, s_a, a) < 0)
             goto error;
         if (win_changed) {
-            PyObject *wm = Py_BuildValue("(dd)", new_win_t, win_min_d);
-            if (wm == NULL || PyObject_SetAttr(clock, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
+            PyObject *wt = PyFloat_FromDouble(new_win_t), *wd = PyFloat_FromDouble(win_min_d);
+            PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
+            Py_XDECREF(wt);
+            Py_XDECREF(wd);
+            if (wm == NULL || plain_set(C, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
             Py_DECREF(wm);
         }
+    }
+    if (keys_out != NULL && *keys_out == NULL) {  /* the keys, in the counters' order */
+        PyObject *kt = PyTuple_New(nk);
+        if (kt == NULL) goto error;
+        for (int k = 0; k < nk; k++) {
+            Py_INCREF(keys[k]);
+            PyTuple_SET_ITEM(kt, k, keys[k]);
+        }
+        *keys_out = kt;
     }
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
@@ -265,19 +412,40 @@ static PyObject *frames(PyObject *self, PyObject *args)
                           &t_host, &start, &PyList_Type, &idx, &PyList_Type, &t_mapped, &PyList_Type, &counters,
                           &PyList_Type, &dts))
         return NULL;
-    Py_ssize_t i = take(pipe, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts);
+    Py_ssize_t i = take(pipe, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, NULL);
     return i < 0 ? NULL : PyLong_FromSsize_t(i);
 }
 
-static PyObject *S_FR[7];  /* FrameRows' attributes read: t_dev, seq, t_host, gyr, acc, mag, has_mag */
-static const char *FR_NAMES[7] = {"t_dev", "seq", "t_host", "gyr", "acc", "mag", "has_mag"};
+#define N_FR 9
+static PyObject *S_FR[N_FR];  /* FrameRows' attributes read */
+static const char *FR_NAMES[N_FR] = {"t_dev", "seq", "t_host", "gyr", "acc", "mag", "has_mag", "n", "node"};
+enum { F_T_DEV, F_SEQ, F_T_HOST, F_GYR, F_ACC, F_MAG, F_HAS_MAG, F_N, F_NODE };
+static Slots fr_slots;  /* ... as slots of the decoder's FrameRows (another class: by name) */
 #define N_BLOCK 20
 static PyObject *S_BL[N_BLOCK];
+static Slots bl_slots;  /* NodeBlock's slots, in BL_NAMES' order (every slot __init__ sets) */
 static const char *BL_NAMES[N_BLOCK] = {"node", "segment", "_samples", "t_mapped", "t_arrival", "q_sensor",
                                         "q_segment", "states", "internals_kind", "internals", "counter_keys",
                                         "counters", "reinit", "aligned", "bias_valid", "link", "_rows", "frames",
                                         "index", "n"};
+enum { B_FRAMES = 17, B_N = 19 };
 static PyObject *s_name, *s_segment, *s_empty, *s_q_index, *s_one, *s_zero;
+
+/* obj's attribute names[k] (a new reference): from its slot when obj is of the class s has the slots of,
+   else by name */
+static inline PyObject *attr_of(const Slots *s, PyObject *obj, int k, PyObject *const *names)
+{
+    return Py_TYPE(obj) == s->type ? slot_get(s, obj, k) : PyObject_GetAttr(obj, names[k]);
+}
+
+/* frames' attribute k of FR_NAMES (a new reference); the first frames seen give fr_slots its class (the
+   decoder's FrameRows; read_pass sets it from its frame_rows argument) */
+static PyObject *frames_attr(PyObject *fr, int k)
+{
+    if (fr_slots.type == NULL && slots_init(&fr_slots, (PyObject *)Py_TYPE(fr), S_FR, N_FR) < 0)
+        PyErr_Clear();  /* not a class with those slots: by name */
+    return attr_of(&fr_slots, fr, k, S_FR);
+}
 
 /* chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls) -> the chunk's block,
    or (next, idx, t_mapped, counters, dts) when the loop did not take every frame (the Python loop goes on).
@@ -287,37 +455,77 @@ static PyObject *s_name, *s_segment, *s_empty, *s_q_index, *s_one, *s_zero;
 static PyObject *chunk_impl(PyObject *const *args)
 {
     PyObject *pipe = args[0], *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
-    PyObject *block_cls = args[9], *empty = args[8];
+    PyObject *block_cls = args[9], *empty = args[8], *keys = args[6], *keys_read = NULL;
     if (!PyType_Check(block_cls)) { PyErr_SetString(PyExc_TypeError, "chunk: block_cls must be a class"); return NULL; }
     PyObject *col[7] = {NULL};
     PyObject *idx = NULL, *t_mapped = NULL, *counters = NULL, *dts = NULL, *res = NULL;
     for (int k = 0; k < 7; k++)
-        if ((col[k] = PyObject_GetAttr(fr, S_FR[k])) == NULL) goto done;
+        if ((col[k] = frames_attr(fr, k)) == NULL) goto done;
     if (!PyList_CheckExact(col[0]) || !PyList_CheckExact(col[1]) || !PyFloat_CheckExact(col[2])) {
         PyErr_SetString(PyExc_TypeError, "chunk: frames.t_dev and .seq must be lists, .t_host a float");
         goto done;
     }
     double t_host = PyFloat_AS_DOUBLE(col[2]);
     Py_ssize_t n = PyList_GET_SIZE(col[0]);
-    idx = PyList_New(0); t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
-    if (!idx || !t_mapped || !counters || !dts) goto done;
-    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, idx, t_mapped, counters, dts);
+    t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
+    if (!t_mapped || !counters || !dts) goto done;
+    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, NULL, t_mapped, counters, dts,
+                          keys == NULL ? &keys_read : NULL);
     if (nxt < 0) goto done;
-    if (nxt < n || n == 0) {
+    if (nxt < n || n == 0) {  /* the frames 0 .. nxt - 1 taken */
+        if ((idx = PyList_New(nxt)) == NULL) goto done;
+        for (Py_ssize_t i = 0; i < nxt; i++) {
+            PyObject *x = PyLong_FromSsize_t(i);
+            if (x == NULL) goto done;
+            PyList_SET_ITEM(idx, i, x);
+        }
         res = Py_BuildValue("(nOOOO)", nxt, idx, t_mapped, counters, dts);
         goto done;
     }
+    if (keys == NULL) {  /* the counters' keys, as the loop read them (else from the counters now) */
+        PyObject *cdict = keys_read == NULL ? PyObject_GetAttr(pipe, s_counters) : NULL;
+        if (keys_read == NULL && (cdict == NULL || (keys_read = PySequence_Tuple(cdict)) == NULL)) {
+            Py_XDECREF(cdict);
+            goto done;
+        }
+        Py_XDECREF(cdict);
+        keys = keys_read;
+    }
     {
-        PyObject *shape = Py_BuildValue("(nO)", n, width);
-        if (shape == NULL) goto done;
-        PyObject *states = PyObject_CallOneArg(empty, shape);
-        Py_DECREF(shape);
+        PyObject *states = NULL, *q = NULL;
+        Py_ssize_t w = PyLong_Check(width) ? PyLong_AsSsize_t(width) : -1;
+        if (w == -1 && PyErr_Occurred()) goto done;
+#ifdef HMCS_NUMPY
+        if (w >= 4) {  /* empty((n, width)), as np.empty makes it */
+            npy_intp dims[2] = {n, w};
+            states = PyArray_SimpleNew(2, dims, NPY_DOUBLE);
+        } else
+#endif
+        {
+            PyObject *shape = Py_BuildValue("(nO)", n, width);
+            if (shape == NULL) goto done;
+            states = PyObject_CallOneArg(empty, shape);
+            Py_DECREF(shape);
+        }
         if (states == NULL) goto done;
         PyObject *fargs[7] = {col[3], col[4], col[5], col[6], dts, Py_None, states};
         PyObject *r = PyObject_Vectorcall(arrays_fn, fargs, 7, NULL);
         if (r == NULL) { Py_DECREF(states); goto done; }
         Py_DECREF(r);
-        PyObject *q = PyObject_GetItem(states, s_q_index);
+#ifdef HMCS_NUMPY
+        if (w >= 4 && PyArray_CheckExact(states)) {  /* states[:, :4], the same view slicing makes */
+            PyArrayObject *st = (PyArrayObject *)states;
+            npy_intp dims[2] = {n, 4};
+            PyArray_Descr *descr = PyArray_DESCR(st);
+            Py_INCREF(descr);
+            q = PyArray_NewFromDescr(&PyArray_Type, descr, 2, dims, PyArray_STRIDES(st), PyArray_DATA(st),
+                                     NPY_ARRAY_WRITEABLE, NULL);
+            Py_INCREF(states);
+            if (q != NULL && PyArray_SetBaseObject((PyArrayObject *)q, states) < 0) Py_CLEAR(q);  /* steals */
+            else if (q == NULL) Py_DECREF(states);
+        } else
+#endif
+        q = PyObject_GetItem(states, s_q_index);
         PyObject *arrival = PyList_New(n);
         PyObject *name = PyObject_GetAttr(pipe, s_name), *segment = PyObject_GetAttr(pipe, s_segment);
         PyObject *nn = PyLong_FromSsize_t(n);
@@ -327,14 +535,11 @@ static PyObject *chunk_impl(PyObject *const *args)
                 Py_INCREF(col[2]);
                 PyList_SET_ITEM(arrival, i, col[2]);
             }
-            obj = PyBaseObject_Type.tp_new((PyTypeObject *)block_cls, s_empty, NULL);
-        }
-        if (obj != NULL) {
-            PyObject *vals[N_BLOCK] = {name, segment, Py_None, t_mapped, arrival, q, q, states, args[5], Py_None,
-                                       args[6], counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
-                                       nn};
-            for (int k = 0; k < N_BLOCK; k++) {
-                if (PyObject_SetAttr(obj, S_BL[k], vals[k]) < 0) { Py_CLEAR(obj); break; }
+            if (slots_of(&bl_slots, block_cls, S_BL, N_BLOCK) == 0) {
+                PyObject *vals[N_BLOCK] = {name, segment, Py_None, t_mapped, arrival, q, q, states, args[5], Py_None,
+                                           keys, counters, s_empty, s_one, Py_None, args[7], Py_None, fr, Py_None,
+                                           nn};
+                obj = slots_new(&bl_slots, vals);
             }
         }
         Py_XDECREF(q); Py_XDECREF(arrival); Py_XDECREF(name); Py_XDECREF(segment); Py_XDECREF(nn);
@@ -343,7 +548,7 @@ static PyObject *chunk_impl(PyObject *const *args)
     }
 done:
     for (int k = 0; k < 7; k++) Py_XDECREF(col[k]);
-    Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts);
+    Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts); Py_XDECREF(keys_read);
     return res;
 }
 
@@ -364,9 +569,9 @@ static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
  *
  *   read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, clock_cls, empty, block_cls)
  *
- * events: epoll's [(fd, mask)] of the pass; conns: fd -> _Link. A link whose ``fast`` is a tuple
- * (fd, read_size, decoder stats) (a device read with one read(2), no recorder: see _Link.fast_read) is
- * read here, its
+ * events: epoll's [(fd, mask)] of the pass; conns: fd -> _Link. A link whose ``fast`` is a _FastRead
+ * (supervisor.py: a device read with one read(2), no recorder, and what the pass needs of the connection,
+ * looked up once: see _Link.fast_read) is read here, its
  * chunk stamped with CLOCK_MONOTONIC (time.monotonic) rounded to whole nanoseconds as _Link.chunk does,
  * decoded with its decoder's feed_rows, the watchdog's last_valid set (clock None: time.monotonic, read at
  * the read), and, in the common case of route_frames (one node known to the
@@ -406,9 +611,16 @@ typedef struct {
 static char read_buf[65536];  /* used under the interpreter lock only */
 
 /* obj.name as a C integer; 1 (not an int: the caller goes the Python way), 0, or -1 with an exception */
+static int ll_of(PyObject *v, long long *out);
+
 static int get_ll(PyObject *obj, PyObject *name, long long *out)
 {
-    PyObject *v = PyObject_GetAttr(obj, name);
+    return ll_of(PyObject_GetAttr(obj, name), out);
+}
+
+/* the same for a value got (a new reference, released here; NULL: -1, its exception stays) */
+static int ll_of(PyObject *v, long long *out)
+{
     if (v == NULL) return -1;
     int ok = PyLong_CheckExact(v);
     if (ok) *out = PyLong_AsLongLong(v);
@@ -426,54 +638,50 @@ static int set_ll(PyObject *obj, PyObject *name, long long value)
     return r;
 }
 
-/* obj.name is None: 1, not None: 0, -1 with an exception */
-static int attr_is_none(PyObject *obj, PyObject *name)
-{
-    PyObject *v = PyObject_GetAttr(obj, name);
-    if (v == NULL) return -1;
-    int r = v == Py_None;
-    Py_DECREF(v);
-    return r;
-}
-
 /* Supervisor._link_counters(nh), the same entries in the same order; ds: the decoder's stats (the object
-   its ``stats`` property gives, taken when the link was handed to the I/O thread) */
-static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds)
+   its ``stats`` property gives, taken when the link was handed to the I/O thread). prev: NULL, or the
+   dict this made for the node's last chunk, given back (a new reference) while every value is the same
+   object (a block does not change its ``link``: blocks may share it) */
+static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds, PyObject *prev)
 {
-    PyObject *d = PyDict_New(), *v = NULL;
-    if (d == NULL) return NULL;
-    if ((v = PyObject_GetAttr(nh, S_RP[R_DROPS])) == NULL || PyDict_SetItem(d, S_RP[R_DROPS], v) < 0) goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(lh, S_RP[R_RECONNECTS])) == NULL || PyDict_SetItem(d, S_RP[R_RECONNECTS], v) < 0)
-        goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(lh, S_RP[R_WATCHDOG_TRIPS])) == NULL
-        || PyDict_SetItem(d, S_RP[R_WATCHDOG_TRIPS], v) < 0)
-        goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(ds, S_RP[R_CRC_ERRORS])) == NULL || PyDict_SetItem(d, S_RP[R_CRC_ERRORS], v) < 0)
-        goto error;
-    Py_DECREF(v);
-    if ((v = PyObject_GetAttr(ds, S_RP[R_RESYNCS])) == NULL || PyDict_SetItem(d, S_RP[R_RESYNCS], v) < 0) goto error;
-    Py_DECREF(v);
+    PyObject *src[5] = {nh, lh, lh, ds, ds};
+    static const int names[5] = {R_DROPS, R_RECONNECTS, R_WATCHDOG_TRIPS, R_CRC_ERRORS, R_RESYNCS};
+    PyObject *v[5] = {NULL}, *d = NULL;
+    int same = prev != NULL && PyDict_CheckExact(prev) && PyDict_GET_SIZE(prev) == 5;
+    for (int k = 0; k < 5; k++) {
+        if ((v[k] = PyObject_GetAttr(src[k], S_RP[names[k]])) == NULL) goto done;
+        if (same) {
+            PyObject *old = PyDict_GetItemWithError(prev, S_RP[names[k]]);  /* borrowed */
+            if (old == NULL && PyErr_Occurred()) goto done;
+            same = old == v[k];
+        }
+    }
+    if (same) {
+        d = prev;
+        Py_INCREF(d);
+        goto done;
+    }
+    if ((d = PyDict_New()) == NULL) goto done;
+    for (int k = 0; k < 5; k++)
+        if (PyDict_SetItem(d, S_RP[names[k]], v[k]) < 0) { Py_CLEAR(d); goto done; }
+done:
+    for (int k = 0; k < 5; k++) Py_XDECREF(v[k]);
     return d;
-error:
-    Py_XDECREF(v);
-    Py_DECREF(d);
-    return NULL;
 }
 
 /* NodePipeline.process_block(frames, lc, failed): the compiled chunk when the pipeline is its case */
 static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, PyObject *failed)
 {
     PyObject *kind = NULL, *filt = NULL, *arrays_fn = NULL, *clock = NULL, *t_dev = NULL, *fc = NULL;
-    PyObject *cdict = NULL, *keys = NULL, *res = NULL;
-    int fast = 1, r;
-    if ((kind = PyObject_GetAttr(pipe, S_RP[R_KIND])) == NULL) goto done;
+    PyObject *res = NULL;
+    int fast = 1;
+    Plain P, F = {NULL, NULL};  /* the pipeline's and its filter's attributes */
+    if (plain_open(&P, pipe) < 0) return NULL;
+    if ((kind = plain_get(&P, S_RP[R_KIND])) == NULL) goto done;
     if (!PyTuple_CheckExact(kind) || PyTuple_GET_SIZE(kind) != 2) fast = 0;  /* not yet known, or False */
     if (fast) {
-        if ((filt = PyObject_GetAttr(pipe, S_RP[R_FILTER])) == NULL) goto done;
-        if ((arrays_fn = PyObject_GetAttr(filt, S_RP[R_UPDATE_ROWS_ARRAYS])) == NULL) {
+        if ((filt = plain_get(&P, S_RP[R_FILTER])) == NULL || plain_open(&F, filt) < 0) goto done;
+        if ((arrays_fn = plain_get(&F, S_RP[R_UPDATE_ROWS_ARRAYS])) == NULL) {
             if (!PyErr_ExceptionMatches(PyExc_AttributeError)) goto done;
             PyErr_Clear();  /* a filter without it: process_block goes row by row */
             fast = 0;
@@ -481,13 +689,15 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
     }
     static const int must_be_none[4] = {R_CORRECTOR, R_BIAS_TRACKER, R_ALIGNER, R_STARTUP_ALIGNER};
     for (int k = 0; fast && k < 4; k++) {
-        if ((r = attr_is_none(pipe, S_RP[must_be_none[k]])) < 0) goto done;
-        fast = r;
+        PyObject *v = plain_get(&P, S_RP[must_be_none[k]]);
+        if (v == NULL) goto done;
+        fast = v == Py_None;
+        Py_DECREF(v);
     }
     if (fast) {
-        if ((fc = PyObject_GetAttr(pipe, S_RP[R_FRAMES_COMPILED])) == NULL) goto done;
-        if ((clock = PyObject_GetAttr(pipe, S_RP[R_CLOCK])) == NULL) goto done;
-        if ((t_dev = PyObject_GetAttr(frames, S_RP[R_T_DEV])) == NULL) goto done;
+        if ((fc = plain_get(&P, S_RP[R_FRAMES_COMPILED])) == NULL) goto done;
+        if ((clock = plain_get(&P, S_RP[R_CLOCK])) == NULL) goto done;
+        if ((t_dev = frames_attr(frames, F_T_DEV)) == NULL) goto done;
         fast = fc == p->mod && (PyObject *)Py_TYPE(clock) == p->clock_cls && PyList_CheckExact(t_dev);
     }
     if (!fast) {
@@ -495,10 +705,10 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
         res = PyObject_VectorcallMethod(S_RP[R_PROCESS_BLOCK], a, 4, NULL);
         goto done;
     }
-    if ((cdict = PyObject_GetAttr(pipe, s_counters)) == NULL || (keys = PySequence_Tuple(cdict)) == NULL) goto done;
     {
+        /* keys NULL: the counters' keys as the loop reads them */
         PyObject *args[10] = {pipe, clock, frames, arrays_fn, PyTuple_GET_ITEM(kind, 1), PyTuple_GET_ITEM(kind, 0),
-                              keys, lc, p->empty, p->block_cls};
+                              NULL, lc, p->empty, p->block_cls};
         PyObject *got = chunk_impl(args);
         if (got == NULL || (PyObject *)Py_TYPE(got) == p->block_cls) {
             res = got;
@@ -510,23 +720,57 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
     }
 done:
     Py_XDECREF(kind); Py_XDECREF(filt); Py_XDECREF(arrays_fn); Py_XDECREF(clock); Py_XDECREF(t_dev);
-    Py_XDECREF(fc); Py_XDECREF(cdict); Py_XDECREF(keys);
+    Py_XDECREF(fc);
+    plain_close(&P);
+    plain_close(&F);
     return res;
 }
 
+/* The slots read by offset: _Link's (fast, t_last, last_valid), _FastRead's (supervisor.py: what the pass
+   needs of a connection, looked up once when it was handed over) and _NodeWork's. Their classes are
+   taken from the first link the pass sees (read_pass checks each link's class against them). */
+#define N_LK 3
+static PyObject *S_LK[N_LK];
+static const char *LK_NAMES[N_LK] = {"fast", "t_last", "last_valid"};
+enum { L_FAST, L_T_LAST, L_LAST_VALID };
+static Slots lk_slots;
+#define N_FA 11
+static PyObject *S_FA[N_FA];
+static const char *FA_NAMES[N_FA] = {"fd", "read_size", "stats", "lh", "feed_rows", "backoff", "node_id", "name",
+                                     "work", "failed", "link_counters"};
+enum { A_FD, A_READ_SIZE, A_STATS, A_LH, A_FEED_ROWS, A_BACKOFF, A_NODE_ID, A_NAME, A_WORK, A_FAILED,
+       A_LINK_COUNTERS };
+static Slots fa_slots;
+#define N_WK 3
+static PyObject *S_WK[N_WK];
+static const char *WK_NAMES[N_WK] = {"worker", "nh", "pipe"};
+enum { W_WORKER, W_NH, W_PIPE };
+static Slots wk_slots;
+
+/* the slot k of an object whose class s has the slots of (checked by the caller), borrowed (NULL: unset) */
+#define SLOT(s, obj, k) (*(PyObject **)((char *)(obj) + (s).off[k]))
+
 /* route_frames' common case (see the top): 1 taken, 0 not (the caller calls route_frames), -1 error */
-static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObject *frames)
+static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 {
-    PyObject *name = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *failed = NULL, *block = NULL;
-    int ret = -1;
-    long long node = 0, queued = 0, processed = 0, n = 0;
+    PyObject *name = NULL, *w = NULL, *failed = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *block = NULL;
+    PyObject *lh = SLOT(fa_slots, fast, A_LH), *ds = SLOT(fa_slots, fast, A_STATS);
+    int ret = -1, one = 0;
+    long long node = 0, queued = 0, processed = 0, n = 0, node_id = 0;
     int r;
-    if ((name = PyObject_GetAttr(link, S_RP[R_ACCEPT_ANY])) == NULL) return -1;
-    if (name == Py_None) {
-        Py_DECREF(name);
-        name = NULL;
-        if ((r = get_ll(frames, S_RP[R_NODE], &node)) != 0) return r < 0 ? -1 : 0;
-        if (node < 0) return 0;  /* frames of several nodes */
+    if ((r = ll_of(frames_attr(frames, F_NODE), &node)) != 0) return r < 0 ? -1 : 0;
+    if ((r = ll_of(attr_of(&fa_slots, fast, A_NODE_ID, S_FA), &node_id)) != 0) return r < 0 ? -1 : 0;
+    if (node_id == -1 || (node_id >= 0 && node == node_id)) {  /* the link's one node */
+        name = SLOT(fa_slots, fast, A_NAME);
+        w = SLOT(fa_slots, fast, A_WORK);
+        failed = SLOT(fa_slots, fast, A_FAILED);
+        if (name == NULL || w == NULL || failed == NULL || w == Py_None) return 0;
+        Py_INCREF(name);
+        Py_INCREF(w);
+        Py_INCREF(failed);
+        one = 1;
+    } else {  /* a link of several nodes: by the chunk's node id, as route_frames */
+        if (node_id >= 0 || node < 0) return 0;  /* a node id nobody on this link has, or several nodes */
         PyObject *route = PyObject_GetAttr(link, S_RP[R_ROUTE]), *key = PyLong_FromLongLong(node);
         if (route == NULL || key == NULL || !PyDict_CheckExact(route)) {
             Py_XDECREF(route); Py_XDECREF(key);
@@ -537,54 +781,66 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *lh, PyObject *ds, PyObj
         Py_DECREF(route);
         Py_DECREF(key);
         if (name == NULL) return PyErr_Occurred() ? -1 : 0;  /* a node id nobody has */
+        w = PyDict_GetItemWithError(p->work, name);  /* borrowed */
+        if (w == NULL) { ret = PyErr_Occurred() ? -1 : 0; goto done; }
+        Py_INCREF(w);
+        if ((failed = PyObject_GetAttr(w, S_RP[R_FAILED])) == NULL) goto done;
     }
-    PyObject *w = PyDict_GetItemWithError(p->work, name);  /* borrowed */
-    if (w == NULL) { ret = PyErr_Occurred() ? -1 : 0; goto done; }
+    if (slots_of(&wk_slots, (PyObject *)Py_TYPE(w), S_WK, N_WK) < 0) goto done;
     long long worker = 0;
-    if ((r = get_ll(w, S_RP[R_WORKER], &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
+    if ((r = ll_of(slot_get(&wk_slots, w, W_WORKER), &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
     if (worker != 0 || (r = PySet_Contains(p->live, name)) != 1) { ret = r < 0 ? -1 : 0; goto done; }
-    if ((nh = PyObject_GetAttr(w, S_RP[R_NH])) == NULL) goto done;
+    if ((nh = slot_get(&wk_slots, w, W_NH)) == NULL) goto done;
     if ((r = get_ll(nh, S_RP[R_QUEUED], &queued)) != 0 || (r = get_ll(nh, S_RP[R_PROCESSED], &processed)) != 0
-        || (r = get_ll(frames, S_RP[R_NN], &n)) != 0) {
+        || (r = ll_of(frames_attr(frames, F_N), &n)) != 0) {
         ret = r < 0 ? -1 : 0;
         goto done;
     }
     if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
     if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
-    if ((lc = link_counters(nh, lh, ds)) == NULL || (pipe = PyObject_GetAttr(w, S_RP[R_PIPE])) == NULL
-        || (failed = PyObject_GetAttr(w, S_RP[R_FAILED])) == NULL)
+    /* the link's one node: its last chunk's link counters, kept in `fast`, while unchanged */
+    PyObject *prev = one ? SLOT(fa_slots, fast, A_LINK_COUNTERS) : NULL;
+    if ((lc = link_counters(nh, lh, ds, prev == Py_None ? NULL : prev)) == NULL
+        || (pipe = slot_get(&wk_slots, w, W_PIPE)) == NULL)
         goto done;
+    if (one && lc != prev) slot_set(&fa_slots, fast, A_LINK_COUNTERS, lc);
     if ((block = fuse(p, pipe, frames, lc, failed)) == NULL) goto done;
     if (block != Py_None && PyList_Append(p->blocks, block) < 0) goto done;
     PyObject *item = PyTuple_Pack(3, nh, frames, block);
     if (item == NULL || append_new(p->done, item) < 0) goto done;
     ret = 1;
 done:
-    Py_XDECREF(name); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe); Py_XDECREF(failed); Py_XDECREF(block);
+    Py_XDECREF(name); Py_XDECREF(w); Py_XDECREF(failed); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe);
+    Py_XDECREF(block);
     return ret;
 }
 
-static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t size);
+static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_t size);
 
 /* One ready link (see the top): 0 or -1 with an exception */
 static int read_link(Pass *p, PyObject *link)
 {
-    PyObject *fast = PyObject_GetAttr(link, S_RP[R_FAST]);
-    if (fast == NULL) return -1;
-    if (!PyTuple_CheckExact(fast) || PyTuple_GET_SIZE(fast) != 3) {
-        Py_DECREF(fast);
-        return PyList_Append(p->slow, link);
-    }
-    long fd = PyLong_AsLong(PyTuple_GET_ITEM(fast, 0));
-    Py_ssize_t size = PyLong_AsSsize_t(PyTuple_GET_ITEM(fast, 1));
-    PyObject *ds = PyTuple_GET_ITEM(fast, 2);  /* the decoder's stats: kept alive by `fast` */
-    if ((fd == -1 || size == -1) && PyErr_Occurred()) { Py_DECREF(fast); return -1; }
-    int ret = read_chunk(p, link, ds, (int)fd, size);
+    if (slots_of(&lk_slots, (PyObject *)Py_TYPE(link), S_LK, N_LK) < 0) return -1;
+    PyObject *fast = SLOT(lk_slots, link, L_FAST);  /* borrowed: the link holds it during the call */
+    if (fast == NULL || fast == Py_None) return PyList_Append(p->slow, link);
+    if (slots_of(&fa_slots, (PyObject *)Py_TYPE(fast), S_FA, N_FA) < 0) return -1;
+    Py_INCREF(fast);
+    long fd = PyLong_AsLong(SLOT(fa_slots, fast, A_FD));
+    Py_ssize_t size = PyLong_AsSsize_t(SLOT(fa_slots, fast, A_READ_SIZE));
+    int ret = -1;
+    if ((fd == -1 || size == -1) && PyErr_Occurred()) goto done;
+    for (int k = 0; k < N_FA; k++)  /* every slot set (fast_read sets them all) */
+        if (SLOT(fa_slots, fast, k) == NULL) {
+            PyErr_Format(PyExc_AttributeError, "read_pass: _FastRead.%U is not set", S_FA[k]);
+            goto done;
+        }
+    ret = read_chunk(p, link, fast, (int)fd, size);
+done:
     Py_DECREF(fast);
     return ret;
 }
 
-static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t size)
+static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_t size)
 {
     if (size > (Py_ssize_t)sizeof read_buf) size = sizeof read_buf;
     ssize_t got;
@@ -599,32 +855,30 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t 
     double t = nearbyint(t_read * 1e9) / 1e9;  /* whole nanoseconds, as _Link.chunk rounds (half to even) */
 
     int ret = -1;
-    PyObject *lh = NULL, *tf = NULL, *data = NULL, *feed = NULL, *frames = NULL, *now = NULL, *backoff = NULL;
+    PyObject *lh = SLOT(fa_slots, fast, A_LH);  /* borrowed: `fast` holds them */
+    PyObject *tf = NULL, *data = NULL, *frames = NULL, *now = NULL;
     long long bytes_in;
     int r;
-    if ((lh = PyObject_GetAttr(link, S_RP[R_LH])) == NULL) goto done;
     if ((r = get_ll(lh, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
         if (r > 0) PyErr_SetString(PyExc_TypeError, "read_pass: LinkHealth.bytes_in is not an int");
         goto done;
     }
     if (set_ll(lh, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
-    if ((tf = PyFloat_FromDouble(t)) == NULL || PyObject_SetAttr(link, S_RP[R_T_LAST], tf) < 0) goto done;
+    if ((tf = PyFloat_FromDouble(t)) == NULL) goto done;
+    slot_set(&lk_slots, link, L_T_LAST, tf);
     if ((data = PyBytes_FromStringAndSize(read_buf, got)) == NULL) goto done;
-    if ((feed = PyObject_GetAttr(link, S_RP[R_FEED_ROWS])) == NULL) goto done;
     {
         PyObject *a[3] = {data, tf, p->frame_rows};
-        if ((frames = PyObject_Vectorcall(feed, a, 3, NULL)) == NULL) goto done;
+        if ((frames = PyObject_Vectorcall(SLOT(fa_slots, fast, A_FEED_ROWS), a, 3, NULL)) == NULL) goto done;
     }
     if (frames == Py_None) { ret = 0; goto done; }
     /* route_frames: the watchdog sees valid data (on the supervisor's clock; None: time.monotonic, the
        read's time), the backoff starts again */
     now = p->clock == Py_None ? PyFloat_FromDouble(t_read) : PyObject_CallNoArgs(p->clock);
-    if (now == NULL || PyObject_SetAttr(link, S_RP[R_LAST_VALID], now) < 0)
-        goto done;
-    if ((backoff = PyObject_GetAttr(link, S_RP[R_BACKOFF])) == NULL
-        || PyObject_SetAttr(backoff, S_RP[R_N_], s_zero) < 0)
-        goto done;
-    if ((r = take_chunk(p, link, lh, ds, frames)) < 0) goto done;
+    if (now == NULL) goto done;
+    slot_set(&lk_slots, link, L_LAST_VALID, now);
+    if (PyObject_SetAttr(SLOT(fa_slots, fast, A_BACKOFF), S_RP[R_N_], s_zero) < 0) goto done;
+    if ((r = take_chunk(p, link, fast, frames)) < 0) goto done;
     if (r == 0) {
         PyObject *res = PyObject_CallMethodOneArg(link, S_RP[R_ROUTE_FRAMES], frames);
         if (res == NULL) goto done;
@@ -632,8 +886,7 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *ds, int fd, Py_ssize_t 
     }
     ret = 0;
 done:
-    Py_XDECREF(lh); Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(feed); Py_XDECREF(frames); Py_XDECREF(now);
-    Py_XDECREF(backoff);
+    Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(frames); Py_XDECREF(now);
     return ret;
 }
 
@@ -654,6 +907,9 @@ static PyObject *read_pass(PyObject *self, PyObject *const *args, Py_ssize_t nar
                                          "live a set");
         return NULL;
     }
+    /* the slots of the decoder's FrameRows and of NodeBlock, looked up once */
+    if (slots_of(&fr_slots, p.frame_rows, S_FR, N_FR) < 0 || slots_of(&bl_slots, p.block_cls, S_BL, N_BLOCK) < 0)
+        return NULL;
     if (get_ll(p.sup, S_RP[R_QUEUE_SIZE], &p.queue_size) != 0) {
         if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "read_pass: sup.queue_size is not an int");
         return NULL;
@@ -711,14 +967,14 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         PyObject *nh = PyTuple_GET_ITEM(item, 0), *frames = PyTuple_GET_ITEM(item, 1), *block = PyTuple_GET_ITEM(item, 2);
         long long v, rows, n;
         if (block != Py_None) {
-            if (get_ll(block, S_RP[R_NN], &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
+            if (ll_of(attr_of(&bl_slots, block, B_N, S_BL), &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
             if (set_ll(nh, s_outputs, v + rows) < 0 || PyObject_SetAttr(nh, S_RP[R_LAST_BLOCK], block) < 0) return NULL;
             if (measure) {
-                PyObject *fr = PyObject_GetAttr(block, S_RP[R_FRAMES]), *lat = NULL;
+                PyObject *fr = attr_of(&bl_slots, block, B_FRAMES, S_BL), *lat = NULL;
                 if (fr == NULL) return NULL;
                 if (fr != Py_None) {  /* one chunk: one arrival time */
                     double t = 0.0;
-                    PyObject *th = PyObject_GetAttr(fr, S_RP[R_T_HOST]);
+                    PyObject *th = frames_attr(fr, F_T_HOST);
                     if (th != NULL) t = PyFloat_AsDouble(th);
                     Py_XDECREF(th);
                     if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); return NULL; }
@@ -756,7 +1012,7 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                 Py_DECREF(res);
             }
         }
-        if (get_ll(frames, S_RP[R_NN], &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
+        if (ll_of(frames_attr(frames, F_N), &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
         if (set_ll(nh, S_RP[R_PROCESSED], v + n) < 0) return NULL;
     }
     Py_RETURN_NONE;
@@ -806,12 +1062,29 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     INTERN(s_t_ref, "_t_ref");
     INTERN(s_a, "_a");
     INTERN(s_b, "_b");
+    INTERN(s_close_window, "_close_window");
     INTERN(s_name, "name");
     INTERN(s_segment, "segment");
-    for (int k = 0; k < 7; k++) INTERN(S_FR[k], FR_NAMES[k]);
+    for (int k = 0; k < N_FR; k++) INTERN(S_FR[k], FR_NAMES[k]);
     for (int k = 0; k < N_BLOCK; k++) INTERN(S_BL[k], BL_NAMES[k]);
     for (int k = 0; k < N_RP; k++) INTERN(S_RP[k], RP_NAMES[k]);
+    for (int k = 0; k < N_LK; k++) INTERN(S_LK[k], LK_NAMES[k]);
+    for (int k = 0; k < N_FA; k++) INTERN(S_FA[k], FA_NAMES[k]);
+    for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
 #undef INTERN
+    /* the names read and written through a Plain (the pipeline's, its clock's and its filter's) */
+    static PyObject *plain[24];
+    PyObject *const from_rp[] = {S_RP[R_KIND], S_RP[R_FILTER], S_RP[R_UPDATE_ROWS_ARRAYS], S_RP[R_CORRECTOR],
+                                 S_RP[R_BIAS_TRACKER], S_RP[R_ALIGNER], S_RP[R_STARTUP_ALIGNER],
+                                 S_RP[R_FRAMES_COMPILED], S_RP[R_CLOCK], s_prev_t_dev, s_prev_t_host, s_prev_seq,
+                                 s_pending_reinit, s_gap_reset_s, s_silence_reset_s, s_counters, s_samples,
+                                 s_win_start, s_window_s, s_win_min, s_t_ref, s_a, s_b};
+    n_plain_names = (int)(sizeof from_rp / sizeof from_rp[0]);
+    for (int k = 0; k < n_plain_names; k++) plain[k] = from_rp[k];
+    plain_names = plain;
+#ifdef HMCS_NUMPY
+    import_array();
+#endif
     if ((s_empty = PyTuple_New(0)) == NULL || (s_one = PyLong_FromLong(1)) == NULL
         || (s_zero = PyLong_FromLong(0)) == NULL) return NULL;
     PyObject *all = PySlice_New(NULL, NULL, NULL), *four = PyLong_FromLong(4);
