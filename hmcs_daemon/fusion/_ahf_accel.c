@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 21
+#define LAYOUT_VERSION 22
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -44,6 +44,7 @@ enum {
     P_HDG_DRIFT = 64,     /* continuous mode: the heading's drift rate from its innovation's trend (flag) */
     P_HDG_FLOOR2 = 65,    /* (derived) the squared drift rate below which the heading cap stops growing */
     P_HDG_RATE_MAX = 66,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
+    P_RECOVERY_SPLIT = 67,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
     N_PARAMS
 };
 
@@ -60,6 +61,7 @@ enum {
     S_HDG_LP = 62,        /* the heading innovation low-passed over mag_tau, in the estimate's frame, rad */
     S_HDG_RATE = 63,      /* the heading's drift rate measured from that low-pass's trend, rad/s */
     S_HDG_RATE_VAR = 64,  /* the spread (mean square about it) of the rates it is the mean of */
+    S_BOOST_INCL = 65,    /* (recovery_split) the inclination's recovery level, 0..1 */
     N_STATE
 };
 
@@ -293,8 +295,8 @@ struct step_values {
     /* Gauss-Newton direction (valid when have_nabla) */
     int have_nabla;
     double nabla[4];
-    /* recovery level */
-    double boost;
+    /* recovery level (boost_incl: the inclination's, boost with recovery_split off) */
+    double boost, boost_incl;
     /* correction (continuous: hw..hz its heading part, off the field's norm blend) */
     double cw, cx, cy, cz, gn, k, hw, hx, hy, hz, off;
 };
@@ -347,7 +349,7 @@ static inline void stage_initialise(const double *P, double *S, struct step_valu
     S[S_LAMBDA] = P[P_LAM_MAX];
     S[S_ERR_LP_A] = 0.0;
     S[S_LAMBDA_A] = P[P_LAM_MAX];
-    S[S_BOOST] = x->cont ? 1.0 : 0.0;
+    S[S_BOOST] = S[S_BOOST_INCL] = x->cont ? 1.0 : 0.0;
     x->flags |= REINIT;
 }
 
@@ -759,7 +761,8 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
                 double wr;
                 x->fa_ah = angle(x->fa, ah);
-                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]), S[S_BOOST]);
+                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]),
+                                     P[P_RECOVERY_SPLIT] == 0.0 ? S[S_BOOST] : S[S_BOOST_INCL]);
                 if (wr > 0.0) {
                     if (!x->have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
@@ -889,9 +892,29 @@ static double start_fraction(const double *P, const double *S)
     return 1.0 - smooth(S[S_START_T], 0.5 * P[P_ACC_TAU], P[P_ACC_TAU]);
 }
 
+/* recovery_split: the share of the gyroscope's tilt drift in a field-started recovery; ahf._rate_share */
+static inline double rate_share(const double *P, const double *S)
+{
+    double r = S[S_INCL_RATE2_LP], w0 = P[P_BIAS_MOTION_RATE];
+    return r > 0.0 ? r / (r + w0 * w0) : 0.0;
+}
+
+/* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
+static inline void recovery_level_incl(const double *P, double *S, struct step_values *x, double fi, double hold_i)
+{
+    double b = S[S_BOOST_INCL];
+    fi = dmax(fi, b * hold_i);
+    if (fi < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fi - b);
+    else b = fi;
+    if (b < 1e-15) b = 0.0;
+    S[S_BOOST_INCL] = b;
+    x->boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
+}
+
 static inline void stage_recovery_level(const double *P, double *S, struct step_values *x)
 {
-    double hi = P[P_RECOVERY_ANGLE], lo = hi / 3.0, b, fr = 0.0, w_raw = x->w_raw;
+    double hi = P[P_RECOVERY_ANGLE], lo = hi / 3.0, b, fr = 0.0, w_raw = x->w_raw, fi, hold_i = 0.0;
+    int split = P[P_RECOVERY_SPLIT] != 0.0;
     /* a state error: the low-passed measurement disagrees with the prediction while the current
        reading agrees with the low-pass (a push or a passing field does not) */
     if (x->acc && w_raw > 0.0) {
@@ -903,13 +926,18 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
             fa1 = w_raw * smooth(angle(x->fa, x->ah), lo, hi);
         fr = dmax(fr, fa1);
     }
-    if (x->have_mlp)
-        fr = dmax(fr, (x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->h_lp), lo, hi))
-                      * (1.0 - smooth(x->dev_m, lo, hi)));
+    fi = fr;  /* (recovery_split) the inclination's own measure */
+    if (x->have_mlp) {
+        double v = (x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->h_lp), lo, hi))
+                   * (1.0 - smooth(x->dev_m, lo, hi));
+        fr = dmax(fr, v);
+        if (split) fi = dmax(fi, v * rate_share(P, S));
+    }
     /* a saturated gyroscope: the orientation is wrong by an unknown amount */
-    if (x->gyr_saturated) fr = 1.0;
+    if (x->gyr_saturated) fr = fi = 1.0;
     /* the same, seen from the data (a reading held at its clipped value) */
     fr = dmax(fr, x->w_clip);
+    fi = dmax(fi, x->w_clip);
     b = S[S_BOOST];
     if (P[P_RECOVERY_HOLD] != 0.0 && b > 0.0) {
         /* a recovery lasts while the current readings still disagree with the estimate: their
@@ -917,6 +945,7 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
         double hold = 0.0;
         if (x->acc && w_raw > 0.0)
             hold = w_raw * smooth(x->fa_ah >= 0.0 ? x->fa_ah : angle(x->fa, x->ah), lo, hi);
+        hold_i = hold;
         if (x->mag_use) hold = dmax(hold, x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi));
         fr = dmax(fr, b * hold);
     }
@@ -927,7 +956,8 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
     if (b < 1e-15) b = 0.0;
     S[S_BOOST] = b;
     if (b > 0.5) x->flags |= ACC_RECOVERY;
-    x->boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
+    x->boost = x->boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
+    if (split) recovery_level_incl(P, S, x, fi, hold_i);
 }
 
 /* correction, continuous mode (eqs. 19-20): inclination along the direction, heading about Up */
@@ -957,7 +987,7 @@ static inline double heading_cap(const double *P, const double *S)
 static inline void stage_correction_continuous(const double *P, double *S, struct step_values *x)
 {
     const double *nabla = x->nabla, *q = x->q;
-    double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M], wmax = dmax(rho_a, rho_m), dt = x->dt, boost = x->boost;
+    double rho_a = P[P_RHO_A], rho_m = P[P_RHO_M], wmax = dmax(rho_a, rho_m), dt = x->dt, boost = x->boost_incl;
     double cw = 0, cx = 0, cy = 0, cz = 0, gn = 0.0, k = 0.0;
     x->hw = x->hx = x->hy = x->hz = x->off = 0.0;
     if (x->have_nabla)
@@ -974,7 +1004,9 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     }
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m, off;
-        double th = 2.0 * P[P_GAIN] * x->lam * dt * boost * x->w_mag * rho_m / wmax;
+        double th;
+        boost = x->boost;
+        th = 2.0 * P[P_GAIN] * x->lam * dt * boost * x->w_mag * rho_m / wmax;
         /* mag_tau_clean with the field's norm at its reference, mag_tau a quarter of mag_norm_tol off
            it (a slightly wrong field is averaged longer); at rest: bias_rest_tau */
         off = smooth(x->norm_dev, 0.0, 0.25 * P[P_MAG_NORM_TOL]);

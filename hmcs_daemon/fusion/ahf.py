@@ -62,7 +62,8 @@ P_BIAS_KALMAN = 63  # continuous mode: the bias at rest as a random-walk Kalman 
 P_HDG_DRIFT = 64  # continuous mode: the heading's drift rate measured from its innovation's trend (flag)
 P_HDG_FLOOR2 = 65  # (derived) the squared drift rate below which the heading cap stops growing, (rad/s)^2
 P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
-N_PARAMS = 67
+P_RECOVERY_SPLIT = 67  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
+N_PARAMS = 68
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -96,7 +97,8 @@ S_BIAS_REST_T = 61  # the rest bias's information: the time of resting gyroscope
 S_HDG_LP = 62  # the heading innovation low-passed over mag_tau, in the estimate's frame, rad
 S_HDG_RATE = 63  # the heading's drift rate measured from that low-pass's trend, rad/s
 S_HDG_RATE_VAR = 64  # the spread (mean square about it) of the rates it is the mean of, (rad/s)^2
-N_STATE = 65
+S_BOOST_INCL = 65  # (recovery_split) the inclination's recovery level, 0..1
+N_STATE = 66
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -111,6 +113,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("start_time", 1), ("start_weight", 1), ("start_error", 1),
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
+    ("recovery_level_incl", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -414,7 +417,7 @@ class _StepValues:
         # Gauss-Newton direction
         "nabla",
         # recovery level
-        "boost",
+        "boost", "boost_incl",
         # correction
         "cw", "cx", "cy", "cz", "gn", "k",
         "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
@@ -518,7 +521,7 @@ def _stage_initialise(P, S, x):
     S[S_LAMBDA] = P[P_LAM_MAX]
     S[S_ERR_LP_A] = 0.0
     S[S_LAMBDA_A] = P[P_LAM_MAX]
-    S[S_BOOST] = 1.0 if x.cont else 0.0  # start-up: converge in the recovery phase
+    S[S_BOOST] = S[S_BOOST_INCL] = 1.0 if x.cont else 0.0  # start-up: converge in the recovery phase
     x.flags |= REINIT
 
 
@@ -1063,7 +1066,7 @@ def _stage_inclination(P, S, x):
                 cone = P[P_ACC_CONE_CONT]
                 h = 0.5 * cone
                 u = 1.0 - (_smooth(fa_ah, h, cone) if fa_ah > h else 0.0)
-                boost = S[S_BOOST]
+                boost = S[S_BOOST] if P[P_RECOVERY_SPLIT] == 0.0 else S[S_BOOST_INCL]
                 wr = w_raw * (boost if boost > u else u)  # max(u, boost)
                 if wr > 0.0:
                     if ag is None:
@@ -1274,7 +1277,8 @@ def _stage_recovery_level(P, S, x):
     current reading agrees with the low-pass: a state error, not a push or a passing field), or a
     saturated gyroscope, raises the level at once; it decays with ``recovery_tau / 3``.
 
-    Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``)."""
+    Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``) and ``boost_incl`` (the
+    inclination's: ``boost``, or with ``recovery_split`` from :func:`_recovery_level_incl`)."""
     fa = x.fa
     ah = x.ah
     w_raw = x.w_raw
@@ -1291,6 +1295,8 @@ def _stage_recovery_level(P, S, x):
         else:
             fr = w_raw * _smooth(_angle(fa, ah), lo, hi)
         far = fr if fr > far else far  # (each max(far, v) written out)
+    split = P[P_RECOVERY_SPLIT] != 0.0
+    far_i = far  # (recovery_split) the inclination's own measure
     if x.have_mlp:
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
@@ -1298,13 +1304,18 @@ def _stage_recovery_level(P, S, x):
         v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0))
              * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
         far = v if v > far else far
+        if split:
+            v = v * _rate_share(P, S)
+            far_i = v if v > far_i else far_i
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
-        far = 1.0
+        far = far_i = 1.0
     # the same, seen from the data (a reading held at its clipped value)
     v = x.w_clip
     far = v if v > far else far
+    far_i = v if v > far_i else far_i
+    hold_i = 0.0
     b = S[S_BOOST]
     if P[P_RECOVERY_HOLD] != 0.0 and b > 0.0:
         # a recovery lasts while the current readings still disagree with the estimate (a state
@@ -1314,6 +1325,7 @@ def _stage_recovery_level(P, S, x):
         if x.acc is not None and w_raw > 0.0:
             a = x.fa_ah if x.fa_ah >= 0.0 else _angle(fa, ah)
             hold = w_raw * (_smooth(a, lo, hi) if a > lo else 0.0)
+        hold_i = hold
         if x.mag_use:
             a = abs(x.heading_err)
             v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
@@ -1332,12 +1344,46 @@ def _stage_recovery_level(P, S, x):
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
-    x.boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
+    x.boost = x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
+    if split:
+        _recovery_level_incl(P, S, x, far_i, hold_i)
+
+
+def _rate_share(P, S):
+    """``recovery_split``: the share of the gyroscope's tilt drift in a field-started recovery,
+    ``LP(|w|^2) / (LP(|w|^2) + bias_motion_rate^2)`` (the rate term of the inclination time
+    constant; 1 without ``bias_motion_rate``, 0 while the rate's low-pass is 0)."""
+    r = S[S_INCL_RATE2_LP]
+    w0 = P[P_BIAS_MOTION_RATE]
+    return r / (r + w0 * w0) if r > 0.0 else 0.0
+
+
+def _recovery_level_incl(P, S, x, far_i, hold_i):
+    """The inclination's recovery level (continuous mode, ``recovery_split``; docs/ahf.md "Continuous
+    mode"): the level's rule on the inclination's own evidence, the accelerometer's disagreement, a
+    saturated or clipped gyroscope and the field's disagreement only by :func:`_rate_share` (a field
+    whose heading is off says the heading is wrong; the tilt only as far as the gyroscope can have
+    drifted in tilt too); held by the accelerometer's disagreement alone.
+
+    Sets ``boost_incl`` (the inclination correction's rate factor, 1 to ``recovery_gain``)."""
+    b = S[S_BOOST_INCL]
+    v = b * hold_i
+    far_i = v if v > far_i else far_i
+    if far_i < b:
+        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far_i - b)
+    else:
+        b = far_i
+    if b < _LEVEL_FLOOR:
+        b = 0.0
+    S[S_BOOST_INCL] = b
+    x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
 def _stage_correction_continuous(P, S, x):
     """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
-    normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc``, with ``incl_tau`` at
+    normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc`` (``boost_incl`` with
+    ``recovery_split``), with ``incl_tau`` at
     most ``w_acc`` times the step to the measurement over ``incl_tau / boost`` (bounded by the step
     to the measurement with ``limit_step``), the heading as a rotation about earth Up at most the
     eq. 20 rate and at most ``heading_err / tau`` (``tau`` from ``mag_tau_clean`` in a field whose
@@ -1349,7 +1395,7 @@ def _stage_correction_continuous(P, S, x):
     (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
     nabla = x.nabla
     dt = x.dt
-    boost = x.boost
+    boost = x.boost_incl
     w_mag = x.w_mag
     qw, qx, qy, qz = x.q
     rho_a, rho_m = P[P_RHO_A], P[P_RHO_M]
@@ -1383,6 +1429,7 @@ def _stage_correction_continuous(P, S, x):
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
         # with mag_tau at most heading_err / mag_tau: slow when the error is small
         a = abs(heading_err)
+        boost = x.boost
         th = 2.0 * P[P_GAIN] * x.lam * dt * boost * w_mag * rho_m / rmax
         # the time constant trades the field's errors (averaged over it) against the gyroscope's
         # drift (accumulated over it): a field whose norm is off its reference is off in direction
@@ -2111,6 +2158,12 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param heading_drift_rate: with ``heading_drift``, the scale (deg/s) beyond which the innovation
         low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
         wander moves it faster than a gyroscope drifts.
+    :param recovery_split: continuous mode: the inclination's correction takes its recovery level
+        from the accelerometer's disagreement and a saturated or clipped gyroscope, and from the
+        field's heading disagreement only by the rate's share ``LP(|w|^2) / (LP(|w|^2) +
+        bias_motion_rate^2)`` (needs ``incl_stage_angle`` for that low-pass), so a recovery the field
+        starts turns the heading without letting the accelerometer's readings in; False: one level
+        for both, as before.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2130,7 +2183,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, recovery_split=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2213,6 +2266,7 @@ class AdaptiveHybridFilter(OrientationFilter):
                 raise ValueError("heading_drift needs mag_tau > 0 and mag_tau_max > 0 (its two averaging times), "
                                  f"got mag_tau={cfg['mag_tau']!r}, mag_tau_max={cfg['mag_tau_max']!r}")
             P[P_HDG_DRIFT] = 0.0  # the default, where the averaging times it needs are turned off: inactive
+        P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))

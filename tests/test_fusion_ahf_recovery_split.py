@@ -1,0 +1,105 @@
+"""The inclination's own recovery level (``recovery_split``).
+
+After a rest, a sensor turns slowly about Up after a 12 deg jump the gyroscope missed (a heading
+error the field reveals: it starts a recovery) while the accelerometer carries a sustained horizontal
+acceleration of 0.5 m/s^2 (an apparent vertical 2.9 deg off the true one, within the raw reading's
+agreement cone). With one level the recovery also speeds the inclination towards the accelerometer's
+readings, and the heading read through that tilt and the dip with it; with ``recovery_split`` the
+field raises the inclination's level only by the rate's share, small in slow motion, so the tilt is
+not pulled and the heading is recovered sooner. A recovery
+the accelerometer or the gyroscope starts raises both levels. Both backends.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hmcs_daemon import metrics
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.fusion import ahf
+from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
+from tests.ahf_backends import BACKENDS
+
+RATE = 100.0
+FIELD = np.array([0.0, 20.0, -40.0])  # uT, earth frame (ENU): north and down
+REST = 20.0  # s at rest before the turn
+
+
+def _recording(missed_deg: float = 12.0, lin: float = 0.5, duration: float = 30.0, seed: int = 5):
+    """Rest for ``REST`` s, then a turn about Up at 0.1 rad/s that starts with a 0.1 s jump of
+    ``missed_deg`` the gyroscope does not report (a heading error the field reveals), and a
+    horizontal (east) acceleration ``lin`` m/s^2 from the turn's start."""
+    rng = np.random.default_rng(seed)
+    n = int(duration * RATE)
+    t = np.arange(n) / RATE
+    moving = t >= REST
+    w = 0.1
+    jump = math.radians(missed_deg) * np.clip((t - REST) / 0.1, 0.0, 1.0)
+    yaw = np.where(moving, w * (t - REST), 0.0) + jump
+    q = np.stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)], axis=1)
+    specific = np.tile([0.0, 0.0, 9.81], (n, 1))
+    specific[moving, 0] += lin
+    inv = quat.conjugate(q)
+    acc = quat.rotate(inv, specific) + rng.normal(0.0, 0.02, (n, 3))
+    mag = quat.rotate(inv, np.tile(FIELD, (n, 1))) + rng.normal(0.0, 0.1, (n, 3))
+    gyr = np.stack([np.zeros(n), np.zeros(n), np.where(moving, w, 0.0)], axis=1) + rng.normal(0.0, 0.002, (n, 3))
+    return gyr, acc, mag, q, t
+
+
+def _run(backend: str, gyr, acc, mag, q_ref, **params):
+    """Inclination and heading errors (deg) and the states after every sample."""
+    f = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **params)
+    q = np.empty((gyr.shape[0], 4))
+    states = np.empty((gyr.shape[0], ahf.N_STATE))
+    f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
+    return (np.degrees(metrics.inclination_error(q, q_ref)), np.degrees(np.abs(metrics.heading_error(q, q_ref))),
+            states)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_field_started_recovery_leaves_the_tilt(backend):
+    gyr, acc, mag, q_ref, t = _recording()
+    inc0, hdg0, s0 = _run(backend, gyr, acc, mag, q_ref)
+    inc1, hdg1, s1 = _run(backend, gyr, acc, mag, q_ref, recovery_split=True)
+    after = (t >= REST) & (t < REST + 3.0)
+    # the field starts a recovery in both (the shared level rises)
+    assert s0[after, ahf.S_BOOST].max() > 0.3 and s1[after, ahf.S_BOOST].max() > 0.3
+    # the inclination's own level stays low in the slow turn (0.1 rad/s against bias_motion_rate 0.5)
+    assert s1[after, ahf.S_BOOST_INCL].max() < 0.1
+    # so the tilt is not pulled towards the acceleration's apparent vertical in the recovery, and the
+    # heading, read through that tilt and the dip, is recovered sooner
+    assert inc1[after].mean() < 0.7 * inc0[after].mean()
+    at3 = (t >= REST + 3.0) & (t < REST + 3.1)
+    assert hdg1[at3].mean() < 1.5 < hdg0[at3].mean()
+    # later both sit where the sustained acceleration puts them (its tilt times tan(dip) in heading)
+    late = t >= REST + 8.0
+    assert abs(hdg1[late].mean() - hdg0[late].mean()) < 0.5 and abs(inc1[late].mean() - inc0[late].mean()) < 0.1
+    # until the turn the two are the same filter
+    before = t < REST
+    assert np.array_equal(inc0[before], inc1[before])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_clipping_raises_both_levels(backend):
+    # a gyroscope held at a clipped value (saturated): the orientation is wrong about any axis, so both
+    gyr, acc, mag, q_ref, t = _recording(missed_deg=0.0, lin=0.0)
+    f = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, recovery_split=True, gyr_range=math.radians(250.0))
+    n0 = int((REST + 2.0) * RATE)
+    f.update_batch(gyr[:n0], acc[:n0], mag[:n0])
+    g = gyr[n0].copy()
+    g[0] = math.radians(250.0)  # at the configured full scale: saturated
+    f.update(g, acc[n0], mag[n0])
+    st = f.state
+    assert st["error_lp"] >= 0.0 and f._s[ahf.S_BOOST] == 1.0
+    assert st["recovery_level_incl"] == 1.0
+
+
+def test_off_by_default_and_the_state_unused():
+    gyr, acc, mag, q_ref, t = _recording()
+    f = AdaptiveHybridFilter(sample_rate=RATE)
+    g = AdaptiveHybridFilter(sample_rate=RATE, recovery_split=False)
+    assert np.array_equal(f.update_batch(gyr, acc, mag), g.update_batch(gyr, acc, mag))
+    assert f._p[ahf.P_RECOVERY_SPLIT] == 0.0
