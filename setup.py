@@ -44,6 +44,10 @@ setup(
         Extension(
             "hmcs_daemon._pass_accel",
             sources=["hmcs_daemon/_pass_accel.c"],
+            depends=["drivers/formats/_slots.h"],
+            # with numpy's headers a chunk's states array is made without a call of np.empty (same array)
+            include_dirs=_NUMPY_INCLUDE or [],
+            define_macros=[("HMCS_NUMPY", "1")] if _NUMPY_INCLUDE else [],
             extra_compile_args=_ARGS,
             optional=True,
         ),
@@ -52,6 +56,7 @@ setup(
         Extension(
             "drivers.formats._node_frame_accel",
             sources=["drivers/formats/_node_frame_accel.c"],
+            depends=["drivers/formats/_slots.h"],
             include_dirs=_NUMPY_INCLUDE,
             extra_compile_args=_ARGS,
             optional=True,
