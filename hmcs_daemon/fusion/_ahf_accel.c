@@ -933,7 +933,8 @@ static double start_fraction(const double *P, const double *S)
 static inline double rate_share(const double *P, const double *S)
 {
     double r = S[S_INCL_RATE2_LP], w0 = P[P_BIAS_MOTION_RATE];
-    return r > 0.0 ? r / (r + w0 * w0) : 0.0;
+    r = r > 0.0 ? r / (r + w0 * w0) : 0.0;
+    return dmax(r, S[S_CLIP_U]);
 }
 
 /* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
@@ -983,7 +984,11 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
         if (x->acc && w_raw > 0.0)
             hold = w_raw * smooth(x->fa_ah >= 0.0 ? x->fa_ah : angle(x->fa, x->ah), lo, hi);
         hold_i = hold;
-        if (x->mag_use) hold = dmax(hold, x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi));
+        if (x->mag_use) {
+            double v = x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi);
+            hold = dmax(hold, v);
+            if (split) hold_i = dmax(hold_i, v * rate_share(P, S));
+        }
         fr = dmax(fr, b * hold);
     }
     /* the level follows a rise at once and decays with recovery_tau / 3 */

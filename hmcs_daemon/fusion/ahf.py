@@ -1320,7 +1320,8 @@ def _stage_recovery_level(P, S, x):
              * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
         far = v if v > far else far
         if split:
-            v = v * _rate_share(P, S)
+            share = _rate_share(P, S)
+            v = v * share
             far_i = v if v > far_i else far_i
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
@@ -1345,6 +1346,9 @@ def _stage_recovery_level(P, S, x):
             a = abs(x.heading_err)
             v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
             hold = v if v > hold else hold
+            if split:
+                v = v * _rate_share(P, S)
+                hold_i = v if v > hold_i else hold_i
         v = b * hold
         far = v if v > far else far
     # the level follows a rise at once (the measure is a low-pass already) and decays with
@@ -1365,12 +1369,16 @@ def _stage_recovery_level(P, S, x):
 
 
 def _rate_share(P, S):
-    """``recovery_split``: the share of the gyroscope's tilt drift in a field-started recovery,
-    ``LP(|w|^2) / (LP(|w|^2) + bias_motion_rate^2)`` (the rate term of the inclination time
-    constant; 1 without ``bias_motion_rate``, 0 while the rate's low-pass is 0)."""
+    """``recovery_split``: how far a heading error the field shows is a tilt error too: the
+    gyroscope's tilt drift, ``LP(|w|^2) / (LP(|w|^2) + bias_motion_rate^2)`` (the rate term of the
+    inclination time constant; 1 without ``bias_motion_rate``, 0 while the rate's low-pass is 0), or
+    the clip's share of the recovery level ``S_CLIP_U`` (a clip loses rotation about any axis),
+    the larger."""
     r = S[S_INCL_RATE2_LP]
     w0 = P[P_BIAS_MOTION_RATE]
-    return r / (r + w0 * w0) if r > 0.0 else 0.0
+    r = r / (r + w0 * w0) if r > 0.0 else 0.0
+    u = S[S_CLIP_U]
+    return u if u > r else r
 
 
 def _recovery_level_incl(P, S, x, far_i, hold_i):
@@ -1378,7 +1386,7 @@ def _recovery_level_incl(P, S, x, far_i, hold_i):
     mode"): the level's rule on the inclination's own evidence, the accelerometer's disagreement, a
     saturated or clipped gyroscope and the field's disagreement only by :func:`_rate_share` (a field
     whose heading is off says the heading is wrong; the tilt only as far as the gyroscope can have
-    drifted in tilt too); held by the accelerometer's disagreement alone.
+    lost tilt too); held by the accelerometer's disagreement and the field's by that share.
 
     Sets ``boost_incl`` (the inclination correction's rate factor, 1 to ``recovery_gain``)."""
     b = S[S_BOOST_INCL]
@@ -2245,10 +2253,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         explains (default True); False: off.
     :param recovery_split: continuous mode: the inclination's correction takes its recovery level
         from the accelerometer's disagreement and a saturated or clipped gyroscope, and from the
-        field's heading disagreement only by the rate's share ``LP(|w|^2) / (LP(|w|^2) +
-        bias_motion_rate^2)`` (needs ``incl_stage_angle`` for that low-pass), so a recovery the field
-        starts turns the heading without letting the accelerometer's readings in; False: one level
-        for both, as before.
+        field's heading disagreement (start and hold) only by the rate's share ``LP(|w|^2) /
+        (LP(|w|^2) + bias_motion_rate^2)`` (needs ``incl_stage_angle`` for that low-pass) or the
+        clip's share of the level, the larger, so a recovery the field starts turns the heading
+        without letting the accelerometer's readings in; False: one level for both, as before.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
