@@ -6,8 +6,8 @@ at the end what was delivered and what was not.
   costs the same CPU whatever its rows, and bigger chunks make a smaller file. The nodes take turns
   within the period (one step of it each), so the work does not come in one burst. The file has no chunk
   manifest in its footer by default (``file_manifest``): to write one at the end, the SDK keeps about
-  1 KiB of memory per chunk for the whole run (17 nodes: about 1 450 chunks and 1.3 MiB a minute,
-  75 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
+  1 KiB of memory per chunk for the whole run (17 nodes: about 720 chunks and 0.7 MiB a minute,
+  40 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
   manifest afterwards (see ``docs/rerun.md``).
 - A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
   other series every ``live_series_period`` (1 s); a full queue sheds rows (counted, not a failure).
