@@ -62,7 +62,7 @@ def _run(backend: str, gyr, acc, mag, q_ref, **params):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_field_started_recovery_leaves_the_tilt(backend):
     gyr, acc, mag, q_ref, t = _recording()
-    inc0, hdg0, s0 = _run(backend, gyr, acc, mag, q_ref)
+    inc0, hdg0, s0 = _run(backend, gyr, acc, mag, q_ref, recovery_split=False)
     inc1, hdg1, s1 = _run(backend, gyr, acc, mag, q_ref, recovery_split=True)
     after = (t >= REST) & (t < REST + 3.0)
     # the field starts a recovery in both (the shared level rises)
@@ -97,9 +97,13 @@ def test_clipping_raises_both_levels(backend):
     assert st["recovery_level_incl"] == 1.0
 
 
-def test_off_by_default_and_the_state_unused():
+def test_on_by_default_and_off_is_one_shared_level():
     gyr, acc, mag, q_ref, t = _recording()
     f = AdaptiveHybridFilter(sample_rate=RATE)
-    g = AdaptiveHybridFilter(sample_rate=RATE, recovery_split=False)
-    assert np.array_equal(f.update_batch(gyr, acc, mag), g.update_batch(gyr, acc, mag))
-    assert f._p[ahf.P_RECOVERY_SPLIT] == 0.0
+    g = AdaptiveHybridFilter(sample_rate=RATE, recovery_split=True)
+    h = AdaptiveHybridFilter(sample_rate=RATE, recovery_split=False)
+    q_default = f.update_batch(gyr, acc, mag)
+    assert np.array_equal(q_default, g.update_batch(gyr, acc, mag))
+    assert f._p[ahf.P_RECOVERY_SPLIT] == 1.0 and h._p[ahf.P_RECOVERY_SPLIT] == 0.0
+    # this recording has a recovery the field starts, so the shared level gives another estimate
+    assert not np.array_equal(q_default, h.update_batch(gyr, acc, mag))
