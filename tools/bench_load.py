@@ -478,8 +478,18 @@ def main(argv=None) -> int:
     wall = time.monotonic() - w0
     (us1, sy1), th1 = proc_cpu_split(), thread_cpu()
     cpu1 = us1 + sy1
-    out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
+    # what the nodes had sent by the end of the window first, then what was fused of it: read the other
+    # way round, the frames written during the round trip to the node processes showed as a backlog.
+    # Frames of the window's last moment are still on their way (the read pass's spacing and the
+    # pipes), so the fused count is taken once it reaches the sent one, or after 1 s at most.
     sent1 = ask()
+    sent_total = sum(sent1[k]["frames"] - sent0[k]["frames"] for k in sent1)
+    settle_end = time.monotonic() + 1.0
+    while True:
+        out1 = {k: nh.outputs for k, nh in sup.node_health.items()}
+        if sum(out1[k] - out0[k] for k in out1) >= sent_total or time.monotonic() >= settle_end:
+            break
+        time.sleep(0.01)
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     names = {t.native_id: t.name for t in threading.enumerate()}
     rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
