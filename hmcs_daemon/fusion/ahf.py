@@ -354,6 +354,40 @@ def gauss_newton_direction(q, refs, meas, rhos, damping, preds=None):
     return _solve4(s00 + d, s10, s11 + d, s20, s21, s22 + d, s30, s31, s32, s33 + d, u0, u1, u2, u3)
 
 
+def _direction_one(q, r, meas, rho, damping, f=None):
+    """:func:`gauss_newton_direction` for one reference ``r`` (the common case: the inclination's rows
+    alone), the same operations in the same order written out in one function (:func:`jacobian`'s
+    entries, :func:`_accumulate`'s terms, each added to 0.0 as the sum over the references starts);
+    ``f`` is :func:`predict` of ``q`` and ``r`` when the caller has it already."""
+    f0, f1, f2 = predict(q, r) if f is None else f
+    w, x, y, z = q
+    r0, r1, r2 = r
+    w0, w1, w2 = w * r0, w * r1, w * r2
+    x0, x1, x2 = x * r0, x * r1, x * r2
+    y0, y1, y2 = y * r0, y * r1, y * r2
+    z0, z1, z2 = z * r0, z * r1, z * r2
+    a0, a1, a2, a3 = 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2), 2 * (x1 - y0 - w2), 2 * (w1 - z0 + x2)
+    b0, b1, b2, b3 = 2 * (w1 - z0 + x2), 2 * (y0 - x1 + w2), 2 * (x0 + y1 + z2), 2 * (-w0 - z1 + y2)
+    c0, c1, c2, c3 = 2 * (y0 - x1 + w2), 2 * (z0 - w1 - x2), 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2)
+    rr = rho * rho
+    m0, m1, m2 = meas
+    e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
+    s00 = 0.0 + rr * (a0 * a0 + b0 * b0 + c0 * c0)
+    s11 = 0.0 + rr * (a1 * a1 + b1 * b1 + c1 * c1)
+    s22 = 0.0 + rr * (a2 * a2 + b2 * b2 + c2 * c2)
+    s33 = 0.0 + rr * (a3 * a3 + b3 * b3 + c3 * c3)
+    tr = s00 + s11 + s22 + s33
+    if not tr > 0.0:
+        return None
+    d = damping * tr * 0.25 + 1e-300
+    return _solve4(s00 + d, 0.0 + rr * (a1 * a0 + b1 * b0 + c1 * c0), s11 + d,
+                   0.0 + rr * (a2 * a0 + b2 * b0 + c2 * c0), 0.0 + rr * (a2 * a1 + b2 * b1 + c2 * c1), s22 + d,
+                   0.0 + rr * (a3 * a0 + b3 * b0 + c3 * c0), 0.0 + rr * (a3 * a1 + b3 * b1 + c3 * c1),
+                   0.0 + rr * (a3 * a2 + b3 * b2 + c3 * c2), s33 + d,
+                   0.0 + rr * (a0 * e0 + b0 * e1 + c0 * e2), 0.0 + rr * (a1 * e0 + b1 * e1 + c1 * e2),
+                   0.0 + rr * (a2 * e0 + b2 * e1 + c2 * e2), 0.0 + rr * (a3 * e0 + b3 * e1 + c3 * e2))
+
+
 def _cross_l1(u, v):
     """L1 norm of ``u x v`` (the vector part of the pure-quaternion product ``u * v``)."""
     u0, u1, u2 = u
@@ -406,7 +440,7 @@ class _StepValues:
         # clipping
         "w_clip",
         # predict
-        "q", "wx", "wy", "wz", "dw", "dx", "dy", "dz",
+        "q", "wx", "wy", "wz", "w2", "dw", "dx", "dy", "dz",
         # inclination reading
         "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp", "fa_ah",
         # errors and weights
@@ -920,13 +954,14 @@ def _stage_predict(P, S, x):
     the rate exactly (``q exp(w dt / 2)``: the Euler increment times ``tan(th) / th``).
 
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
-    rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
+    rate, rad/s), ``w2`` (its square ``wx^2 + wy^2 + wz^2``, rad^2/s^2; the later stages read it) and
+    ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
     gyr = x.gyr
     qw = S[S_Q]
     qx = S[S_Q + 1]
     qy = S[S_Q + 2]
     qz = S[S_Q + 3]
-    wx = wy = wz = 0.0
+    wx = wy = wz = w2 = 0.0
     if gyr is not None:
         g0, g1, g2 = gyr
         bx, by, bz = S[S_BIAS], S[S_BIAS + 1], S[S_BIAS + 2]
@@ -939,6 +974,7 @@ def _stage_predict(P, S, x):
             wx, wy, wz = g0 - bx, g1 - by, g2 - bz
         S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = g0, g1, g2
         S[S_GPREV_INIT] = 1.0
+        w2 = wx * wx + wy * wy + wz * wz
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
@@ -948,7 +984,7 @@ def _stage_predict(P, S, x):
             # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
             # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
             # 100 Hz); bounded at a half-angle of 1 rad a step
-            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * dt
+            th = 0.5 * math.sqrt(w2) * dt
             if th > 0.0:
                 kk = math.tan(1.0 if 1.0 < th else th) / th
                 dw *= kk
@@ -973,6 +1009,7 @@ def _stage_predict(P, S, x):
         S[S_GPREV_INIT] = 0.0
     x.q = (qw, qx, qy, qz)
     x.wx, x.wy, x.wz = wx, wy, wz
+    x.w2 = w2
     x.dw = dw
     x.dx = dx
     x.dy = dy
@@ -1104,8 +1141,7 @@ def _incl_error_lows(P, S, x):
     k = 2.0 * x.dt / P[P_ACC_TAU]
     k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
-    wx, wy, wz = x.wx, x.wy, x.wz
-    S[S_INCL_RATE2_LP] += k * ((wx * wx + wy * wy + wz * wz) - S[S_INCL_RATE2_LP])
+    S[S_INCL_RATE2_LP] += k * (x.w2 - S[S_INCL_RATE2_LP])
 
 
 def _incl_time_constant(P, S):
@@ -1199,9 +1235,8 @@ def _stage_errors_weights(P, S, x):
                     # the field's inconsistency with the rotation: its distance from that low-pass
                     # (which the gyroscope carries) over what the noise and the rotation's timing
                     # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
-                    wx, wy, wz = x.wx, x.wy, x.wz
                     r2 = S[S_RATE2_LP]
-                    S[S_RATE2_LP] = r2 = r2 + km * ((wx * wx + wy * wy + wz * wz) - r2)
+                    S[S_RATE2_LP] = r2 = r2 + km * (x.w2 - r2)
                     mt = P[P_MAG_TIMING]
                     S[S_MAG_INCONS] += km * (dev_m * dev_m / (c * c + r2 * mt * mt) - S[S_MAG_INCONS])
                 if e0 * e0 + e1 * e1 > 1e-12:
@@ -1256,9 +1291,9 @@ def _stage_direction(P, S, x):
         x.nabla = gauss_newton_direction(x.q, (_UP, x.z_m), (x.ag, x.mh), (rho_a, rho_m), P[P_DAMPING],
                                          (x.fa, None))
     elif acc_rows:
-        x.nabla = gauss_newton_direction(x.q, (_UP,), (x.ag,), (rho_a,), P[P_DAMPING], (x.fa,))
+        x.nabla = _direction_one(x.q, _UP, x.ag, rho_a, P[P_DAMPING], x.fa)
     elif mag_rows:
-        x.nabla = gauss_newton_direction(x.q, (x.z_m,), (x.mh,), (rho_m,), P[P_DAMPING])
+        x.nabla = _direction_one(x.q, x.z_m, x.mh, rho_m, P[P_DAMPING])
     else:
         x.nabla = None
 
@@ -1575,18 +1610,20 @@ def _turn_earth_lows(S, n, q, field):
     x = -nw * qx + nx * qw - ny * qz + nz * qy
     y = -nw * qy + nx * qz + ny * qw - nz * qx
     z = -nw * qz - nx * qy + ny * qx + nz * qw
-    for i in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
-        v0, v1, v2 = S[i], S[i + 1], S[i + 2]
+    for i, j, k in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
+        v0, v1, v2 = S[i], S[j], S[k]
         tx = 2.0 * (y * v2 - z * v1)
         ty = 2.0 * (z * v0 - x * v2)
         tz = 2.0 * (x * v1 - y * v0)
-        S[i], S[i + 1], S[i + 2] = (v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz),
-                                    v2 + w * tz + (x * ty - y * tx))
+        S[i] = v0 + w * tx + (y * tz - z * ty)
+        S[j] = v1 + w * ty + (z * tx - x * tz)
+        S[k] = v2 + w * tz + (x * ty - y * tx)
 
 
-#: the earth-frame low-passes :func:`_turn_earth_lows` turns (gravity's two stages, and the field's)
-_EARTH_LOWS = (S_AE, S_AE2)
-_EARTH_LOWS_FIELD = (S_AE, S_AE2, S_MAG_E)
+#: the earth-frame low-passes :func:`_turn_earth_lows` turns (gravity's two stages, and the field's),
+#: each as the indices of its three components
+_EARTH_LOWS = tuple((i, i + 1, i + 2) for i in (S_AE, S_AE2))
+_EARTH_LOWS_FIELD = tuple((i, i + 1, i + 2) for i in (S_AE, S_AE2, S_MAG_E))
 
 
 def _stage_integrate(P, S, x):
@@ -1716,7 +1753,7 @@ def _stage_correction_bias_continuous(P, S, x):
     if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
         gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
         if P[P_BIAS_MOTION_RATE] > 0.0:
-            r = (x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
+            r = x.w2 / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
         u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
         if u > 0.0:
