@@ -525,7 +525,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         _stage_correction_flags(P, S, x)
     _stage_integrate(P, S, x)
     if x.cont:
-        _stage_start_align(P, S, x)
+        if not S[S_START_T] >= P[P_ACC_TAU]:  # (from there on the start-up fraction is 0: a no-op)
+            _stage_start_align(P, S, x)
         _stage_correction_bias_continuous(P, S, x)
     else:
         _stage_correction_bias_flags(P, S, x)
@@ -850,7 +851,8 @@ def _stage_rest(P, S, x):
                 S[S_REST_SEEN] = seen
         elif r2 < lim2:
             S[S_REST_SEEN] = 1.0
-    if cont and P[P_BIAS_KALMAN] != 0.0 and P[P_BIAS_MODE] == 2.0:
+    if cont and P[P_BIAS_KALMAN] != 0.0 and P[P_BIAS_MODE] == 2.0 and S[S_BIAS_REST_T] != 0.0:
+        # (an unknown bias, T = 0, stays unknown: the prediction leaves 0 at 0)
         _rest_bias_forget(P, S, x)
     x.rest, x.w_rest = rest, w_rest
 
@@ -1071,7 +1073,7 @@ def _stage_inclination(P, S, x):
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = a0, a1, a2
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
-                    _incl_error_lows(P, S, x)
+                    _incl_error_lows(P, S, x, (a0, a1, a2), (b0, b1, b2))
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
@@ -1131,13 +1133,13 @@ def _stage_inclination(P, S, x):
     x.w_lp = w_lp
 
 
-def _incl_error_lows(P, S, x):
+def _incl_error_lows(P, S, x, a, b):
     """The inclination reading's error and the gyroscope's drift as the inclination time constant
     weighs them (continuous mode, ``incl_stage_angle``): the squared angle between the earth-frame
     low-pass's two stages (what of a linear acceleration passes the first stage, so reaches the
     output) and the squared bias-corrected rate, each low-passed with one stage's time constant
-    ``acc_tau / 2``."""
-    d = _angle((S[S_AE], S[S_AE + 1], S[S_AE + 2]), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+    ``acc_tau / 2``. ``a``, ``b``: the two stages (the state's, just updated)."""
+    d = _angle(a, b)
     k = 2.0 * x.dt / P[P_ACC_TAU]
     k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
@@ -1903,9 +1905,18 @@ _STATE_PACK = struct.Struct(f"{N_STATE}d")
 def _py_step(P, state, gyr, acc, mag, dt):
     """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
     S = state.tolist()
-    d, dflag = _resolve_dt(P, dt)
-    g, sat = _checked_kept(P, gyr, P[P_GYR_RANGE], True)
-    a, asat = _checked_kept(P, acc, P[P_ACC_RANGE], False)
+    d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])  # (_resolve_dt)
+    # the readings as _checked_kept gives them, written out (this runs every sample)
+    g = _checked(gyr, P[P_GYR_RANGE], True)
+    a = _checked(acc, P[P_ACC_RANGE], False)
+    sat = asat = False
+    if P[P_CONTINUOUS] != 0.0:
+        if g is None:
+            g = _checked(gyr, _INF, True)
+            sat = g is not None
+        if a is None:
+            a = _checked(acc, _INF, False)
+            asat = a is not None
     _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag is None, sat, asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
