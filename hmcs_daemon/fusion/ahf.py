@@ -429,7 +429,7 @@ class _StepValues:
     """
 
     __slots__ = (
-        # the sample (set on construction): readings validated or None, dt resolved, mode switches
+        # the sample (set by _sample_values): readings validated or None, dt resolved, mode switches
         "gyr", "acc", "mag", "dt", "gyr_saturated", "flags", "cont", "fixed_ref", "reject", "g0",
         "an", "ah", "mn", "mh",  # norms and unit vectors of acc and mag (None without the reading)
         # disturbance
@@ -454,40 +454,46 @@ class _StepValues:
         "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
     )
 
-    def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
-        flags = 0
-        if gyr is None:
-            flags = GYR_INVALID
-        elif gyr_saturated:
-            flags = GYR_SATURATED
-        if acc is None:
-            flags |= ACC_INVALID
-            self.an = self.ah = None
-        else:
-            if acc_saturated:
-                flags |= ACC_SATURATED
-            a0, a1, a2 = acc
-            an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-            self.an, self.ah = an, (a0 / an, a1 / an, a2 / an)
-        if mag is None:
-            flags |= MAG_MISSING if mag_missing else MAG_INVALID
-            self.mn = self.mh = None
-        else:
-            m0, m1, m2 = mag
-            mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
-            self.mn, self.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
-        self.gyr = gyr
-        self.acc = acc
-        self.mag = mag
-        self.dt = dt
-        self.gyr_saturated = gyr_saturated
-        self.flags = flags
-        self.cont = P[P_CONTINUOUS] != 0.0
-        self.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
-        self.reject = P[P_REJECT] != 0.0
-        self.g0 = P[P_GRAVITY]
-        self.w_clip = 0.0
-        self.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
+
+def _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
+    """A step's :class:`_StepValues` with the sample's fields set (the readings' norms and unit vectors,
+    the flags of the readings, the mode switches). (A function rather than ``__init__``: calling a
+    class's ``__init__`` costs about twice a function call.)"""
+    x = _StepValues()
+    flags = 0
+    if gyr is None:
+        flags = GYR_INVALID
+    elif gyr_saturated:
+        flags = GYR_SATURATED
+    if acc is None:
+        flags |= ACC_INVALID
+        x.an = x.ah = None
+    else:
+        if acc_saturated:
+            flags |= ACC_SATURATED
+        a0, a1, a2 = acc
+        an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        x.an, x.ah = an, (a0 / an, a1 / an, a2 / an)
+    if mag is None:
+        flags |= MAG_MISSING if mag_missing else MAG_INVALID
+        x.mn = x.mh = None
+    else:
+        m0, m1, m2 = mag
+        mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        x.mn, x.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
+    x.gyr = gyr
+    x.acc = acc
+    x.mag = mag
+    x.dt = dt
+    x.gyr_saturated = gyr_saturated
+    x.flags = flags
+    x.cont = P[P_CONTINUOUS] != 0.0
+    x.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
+    x.reject = P[P_REJECT] != 0.0
+    x.g0 = P[P_GRAVITY]
+    x.w_clip = 0.0
+    x.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
+    return x
 
 
 def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_saturated=False):
@@ -499,7 +505,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     The stages of ``docs/ahf.md`` ("The step, stage by stage"), in order; a stage may have a
     continuous-mode and a flags-mode variant. They pass their results on in a :class:`_StepValues`.
     """
-    x = _StepValues(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
+    x = _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
         _stage_initialise(P, S, x)
         S[S_FLAGS] = float(x.flags)
@@ -779,14 +785,19 @@ def _stage_rest(P, S, x):
         adev = P[P_REST_ACC]
         adev2 = adev * adev
         if cont:
-            # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
-            ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
-            rmax = P[P_REST_RATE]
-            rlim = rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)
-            rate = ux * ux + uy * uy + uz * uz
-            rlim2 = rlim * rlim
-            inst = ((1.0 - _smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
-                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim2)))
+            # the three steadiness factors, each in [0, 1], multiplied in this order; a product of 0
+            # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed
+            inst = 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
+            if inst != 0.0:
+                inst = inst * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
+            if inst != 0.0:
+                # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
+                ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
+                rmax = P[P_REST_RATE]
+                rlim = rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)
+                rate = ux * ux + uy * uy + uz * uz
+                rlim2 = rlim * rlim
+                inst = inst * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim2))
             # held steady: rises with time constant rest_time / 2, falls at once
             lvl = S[S_REST_T]
             if inst < lvl:
@@ -1045,6 +1056,7 @@ def _stage_inclination(P, S, x):
         if acc is not None:
             ex, ey, ez = _rotate(q, acc)
             if S[S_AE_INIT] == 0.0:
+                b0, b1, b2 = ex, ey, ez
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = ex, ey, ez
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = ex, ey, ez
                 S[S_AE_INIT] = 1.0
@@ -1074,10 +1086,13 @@ def _stage_inclination(P, S, x):
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
                     _incl_error_lows(P, S, x, (a0, a1, a2), (b0, b1, b2))
+        else:
+            b0, b1, b2 = S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
-            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+            # (b0, b1, b2: the second stage, as the state holds it now)
+            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (b0, b1, b2))
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
             if cont:
