@@ -246,15 +246,17 @@ def jacobian(q, r):
     """Analytic Jacobian (3, 4) of :func:`predict` with respect to ``(w, x, y, z)`` (eq. 10 rows)."""
     w, x, y, z = q
     r0, r1, r2 = r
-    # each product once; ``-a * b`` is ``-(a * b)`` exactly, and ``-u + v`` is ``v - u``
+    # each product once; ``-a * b`` is ``-(a * b)`` exactly, and ``-u + v`` is ``v - u``; 2.0 rather
+    # than 2 (the same product: the int is converted exactly, but a float times an int is not the
+    # interpreter's fast float multiply)
     w0, w1, w2 = w * r0, w * r1, w * r2
     x0, x1, x2 = x * r0, x * r1, x * r2
     y0, y1, y2 = y * r0, y * r1, y * r2
     z0, z1, z2 = z * r0, z * r1, z * r2
     return (
-        (2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2), 2 * (x1 - y0 - w2), 2 * (w1 - z0 + x2)),
-        (2 * (w1 - z0 + x2), 2 * (y0 - x1 + w2), 2 * (x0 + y1 + z2), 2 * (-w0 - z1 + y2)),
-        (2 * (y0 - x1 + w2), 2 * (z0 - w1 - x2), 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2)),
+        (2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)),
+        (2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)),
+        (2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)),
     )
 
 
@@ -366,9 +368,9 @@ def _direction_one(q, r, meas, rho, damping, f=None):
     x0, x1, x2 = x * r0, x * r1, x * r2
     y0, y1, y2 = y * r0, y * r1, y * r2
     z0, z1, z2 = z * r0, z * r1, z * r2
-    a0, a1, a2, a3 = 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2), 2 * (x1 - y0 - w2), 2 * (w1 - z0 + x2)
-    b0, b1, b2, b3 = 2 * (w1 - z0 + x2), 2 * (y0 - x1 + w2), 2 * (x0 + y1 + z2), 2 * (-w0 - z1 + y2)
-    c0, c1, c2, c3 = 2 * (y0 - x1 + w2), 2 * (z0 - w1 - x2), 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2)
+    a0, a1, a2, a3 = 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)
+    b0, b1, b2, b3 = 2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)
+    c0, c1, c2, c3 = 2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)
     rr = rho * rho
     m0, m1, m2 = meas
     e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
@@ -1085,14 +1087,21 @@ def _stage_inclination(P, S, x):
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = a0, a1, a2
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
-                    _incl_error_lows(P, S, x, (a0, a1, a2), (b0, b1, b2))
+                    _incl_error_lows(P, S, x, a0, a1, a2, b0, b1, b2)
         else:
             b0, b1, b2 = S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
             # (b0, b1, b2: the second stage, as the state holds it now)
-            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (b0, b1, b2))
+            # _rotate((qw, -qx, -qy, -qz), (b0, b1, b2)), written out: the stage in the body frame
+            ix, iy, iz = -qx, -qy, -qz
+            tx = 2.0 * (iy * b2 - iz * b1)
+            ty = 2.0 * (iz * b0 - ix * b2)
+            tz = 2.0 * (ix * b1 - iy * b0)
+            bx = b0 + qw * tx + (iy * tz - iz * ty)
+            by = b1 + qw * ty + (iz * tx - ix * tz)
+            bz = b2 + qw * tz + (ix * ty - iy * tx)
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
             if cont:
@@ -1148,13 +1157,15 @@ def _stage_inclination(P, S, x):
     x.w_lp = w_lp
 
 
-def _incl_error_lows(P, S, x, a, b):
+def _incl_error_lows(P, S, x, a0, a1, a2, b0, b1, b2):
     """The inclination reading's error and the gyroscope's drift as the inclination time constant
     weighs them (continuous mode, ``incl_stage_angle``): the squared angle between the earth-frame
     low-pass's two stages (what of a linear acceleration passes the first stage, so reaches the
     output) and the squared bias-corrected rate, each low-passed with one stage's time constant
-    ``acc_tau / 2``. ``a``, ``b``: the two stages (the state's, just updated)."""
-    d = _angle(a, b)
+    ``acc_tau / 2``. ``a0..a2``, ``b0..b2``: the two stages (the state's, just updated)."""
+    # _angle(a, b), written out (this runs every sample)
+    cx, cy, cz = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    d = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), a0 * b0 + a1 * b1 + a2 * b2)
     k = 2.0 * x.dt / P[P_ACC_TAU]
     k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
@@ -1246,7 +1257,9 @@ def _stage_errors_weights(P, S, x):
                     e1 += km * (ey - e1)
                     e2 += km * (ez - e2)
                 S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = e0, e1, e2
-                dev_m = _angle((e0, e1, e2), (ex, ey, ez))
+                # _angle((e0, e1, e2), (ex, ey, ez)), written out (this runs every sample)
+                cx, cy, cz = e1 * ez - e2 * ey, e2 * ex - e0 * ez, e0 * ey - e1 * ex
+                dev_m = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), e0 * ex + e1 * ey + e2 * ez)
                 c = P[P_MAG_INCONS]
                 if c > 0.0:
                     # the field's inconsistency with the rotation: its distance from that low-pass
@@ -1888,10 +1901,11 @@ def _checked(v, limit, allow_zero):
         n2 = x * x + y * y + z * z
         if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
-        # |c| >= lim as two comparisons: exact for the finite components n2 has let through
+        # |c| >= lim as two comparisons: exact for the finite components n2 has let through (each
+        # written on its own: a chained comparison is not compiled to the interpreter's float compare)
         lim = _SAT * limit
         nlim = -lim
-        if not (nlim < x < lim and nlim < y < lim and nlim < z < lim):
+        if not (nlim < x and x < lim and nlim < y and y < lim and nlim < z and z < lim):
             return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
