@@ -1056,7 +1056,14 @@ def _stage_inclination(P, S, x):
     w_lp = 0.0
     if lp_on:
         if acc is not None:
-            ex, ey, ez = _rotate(q, acc)
+            # _rotate(q, acc), written out (this runs every sample): the reading in the earth frame
+            v0, v1, v2 = acc
+            tx = 2.0 * (qy * v2 - qz * v1)
+            ty = 2.0 * (qz * v0 - qx * v2)
+            tz = 2.0 * (qx * v1 - qy * v0)
+            ex = v0 + qw * tx + (qy * tz - qz * ty)
+            ey = v1 + qw * ty + (qz * tx - qx * tz)
+            ez = v2 + qw * tz + (qx * ty - qy * tx)
             if S[S_AE_INIT] == 0.0:
                 b0, b1, b2 = ex, ey, ez
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = ex, ey, ez
@@ -1067,7 +1074,7 @@ def _stage_inclination(P, S, x):
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
                 dt, tau = x.dt, P[P_ACC_TAU]
-                k = 2.0 * dt / tau
+                k = k_stage = 2.0 * dt / tau
                 if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < tau:
                     # until acc_tau of readings are in it, the mean of all of them (VQF's filter
                     # start): a first reading taken in motion does not outweigh the ones after it
@@ -1087,7 +1094,7 @@ def _stage_inclination(P, S, x):
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = a0, a1, a2
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
-                    _incl_error_lows(P, S, x, a0, a1, a2, b0, b1, b2)
+                    _incl_error_lows(P, S, x, k_stage, a0, a1, a2, b0, b1, b2)
         else:
             b0, b1, b2 = S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]
         ag = None
@@ -1122,7 +1129,11 @@ def _stage_inclination(P, S, x):
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
-                x.fa_ah = fa_ah = _angle(fa, ah)
+                # _angle(fa, ah), written out (this runs every sample)
+                f0, f1, f2 = fa
+                h0, h1, h2 = ah
+                cx, cy, cz = f1 * h2 - f2 * h1, f2 * h0 - f0 * h2, f0 * h1 - f1 * h0
+                x.fa_ah = fa_ah = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), f0 * h0 + f1 * h1 + f2 * h2)
                 cone = P[P_ACC_CONE_CONT]
                 h = 0.5 * cone
                 u = 1.0 - (_smooth(fa_ah, h, cone) if fa_ah > h else 0.0)
@@ -1157,16 +1168,16 @@ def _stage_inclination(P, S, x):
     x.w_lp = w_lp
 
 
-def _incl_error_lows(P, S, x, a0, a1, a2, b0, b1, b2):
+def _incl_error_lows(P, S, x, k, a0, a1, a2, b0, b1, b2):
     """The inclination reading's error and the gyroscope's drift as the inclination time constant
     weighs them (continuous mode, ``incl_stage_angle``): the squared angle between the earth-frame
     low-pass's two stages (what of a linear acceleration passes the first stage, so reaches the
     output) and the squared bias-corrected rate, each low-passed with one stage's time constant
-    ``acc_tau / 2``. ``a0..a2``, ``b0..b2``: the two stages (the state's, just updated)."""
+    ``acc_tau / 2``. ``k``: ``2 dt / acc_tau`` (the caller's); ``a0..a2``, ``b0..b2``: the two stages
+    (the state's, just updated)."""
     # _angle(a, b), written out (this runs every sample)
     cx, cy, cz = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
     d = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), a0 * b0 + a1 * b1 + a2 * b2)
-    k = 2.0 * x.dt / P[P_ACC_TAU]
     k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
     S[S_INCL_RATE2_LP] += k * (x.w2 - S[S_INCL_RATE2_LP])
@@ -1238,7 +1249,15 @@ def _stage_errors_weights(P, S, x):
             mag_err = x.norm_dev + dip_w * x.dip_dev
         if x.mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
-            ex, ey, ez = _rotate(q, mh)
+            # (_rotate(q, mh), written out: this runs every sample)
+            qw, qx, qy, qz = q
+            v0, v1, v2 = mh
+            tx = 2.0 * (qy * v2 - qz * v1)
+            ty = 2.0 * (qz * v0 - qx * v2)
+            tz = 2.0 * (qx * v1 - qy * v0)
+            ex = v0 + qw * tx + (qy * tz - qz * ty)
+            ey = v1 + qw * ty + (qz * tx - qx * tz)
+            ez = v2 + qw * tz + (qx * ty - qy * tx)
             if ex * ex + ey * ey > 1e-12:
                 heading_err = math.atan2(ex, ey)
             if cont:
