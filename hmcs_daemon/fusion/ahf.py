@@ -512,19 +512,20 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         _stage_initialise(P, S, x)
         S[S_FLAGS] = float(x.flags)
         return
+    cont = x.cont
     _stage_disturbance(P, S, x)
-    if x.cont:
+    if cont:
         _stage_disturbance_continuous(P, S, x)
     else:
         _stage_disturbance_flags(P, S, x)
     _stage_rest(P, S, x)
-    if x.cont:
+    if cont:
         _stage_clipping(P, S, x)
     _stage_predict(P, S, x)
     _stage_inclination(P, S, x)
     _stage_errors_weights(P, S, x)
     _stage_direction(P, S, x)
-    if x.cont:
+    if cont:
         _stage_recovery_level(P, S, x)
         _stage_correction_continuous(P, S, x)
         if P[P_HDG_DRIFT] != 0.0:
@@ -532,7 +533,7 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         _stage_correction_flags(P, S, x)
     _stage_integrate(P, S, x)
-    if x.cont:
+    if cont:
         if not S[S_START_T] >= P[P_ACC_TAU]:  # (from there on the start-up fraction is 0: a no-op)
             _stage_start_align(P, S, x)
         _stage_correction_bias_continuous(P, S, x)
@@ -1378,10 +1379,12 @@ def _stage_recovery_level(P, S, x):
     if x.have_mlp:
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
-        a, d = abs(x.h_lp), x.dev_m
-        v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0))
-             * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
-        far = v if v > far else far
+        a = abs(x.h_lp)
+        if a > lo:  # (else the smoothstep is 0: the product is 0 or NaN and cannot raise far)
+            d = x.dev_m
+            v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(a, lo, hi))
+                 * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
+            far = v if v > far else far
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
