@@ -1437,12 +1437,6 @@ def _stage_recovery_level(P, S, x):
     x.boost = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
-def _clip_weight(x):
-    """How far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen
-    from the data (``w_clip``)."""
-    return 1.0 if x.gyr_saturated else x.w_clip
-
-
 def _stage_clip_recovery(P, S, x):
     """After a clipped gyroscope (continuous mode, ``clip_recovery``; docs/ahf.md "Continuous mode"):
     the rotation the clip lost is unknown, so the heading is not known better than the fields read
@@ -1453,7 +1447,9 @@ def _stage_clip_recovery(P, S, x):
     (the weight of the inclination stage's agreement cone, ``acc_agree_angle``); ``S_CLIP_T`` counts
     the field readings since the clip (seconds, by the field's weight and that agreement), restarted
     by a clipped sample, 0 while no clip is under way."""
-    w = _clip_weight(x)
+    # how far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen
+    # from the data
+    w = 1.0 if x.gyr_saturated else x.w_clip
     u = S[S_CLIP_U]
     if u == 0.0 and w == 0.0:
         # no clip under way (most samples): nothing to measure; the next one starts from T = 0
