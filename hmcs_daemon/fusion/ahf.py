@@ -1384,7 +1384,11 @@ def _stage_recovery_level(P, S, x):
     lo = hi / 3.0
     if x.acc is not None and w_raw > 0.0:
         if lpv is not None:
-            a = _angle(fa, lpv)
+            # _angle(fa, lpv), written out (this runs every sample)
+            f0, f1, f2 = fa
+            l0, l1, l2 = lpv
+            cx, cy, cz = f1 * l2 - f2 * l1, f2 * l0 - f0 * l2, f0 * l1 - f1 * l0
+            a = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), f0 * l0 + f1 * l1 + f2 * l2)
             fr = w_raw * x.w_lp * (_smooth(a, lo, hi) if a > lo else 0.0)
             if fr != 0.0:  # (the reading's angle to the low-pass matters only then: most samples skip it)
                 fr = fr * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
@@ -1616,7 +1620,11 @@ def _heading_cap(P, S):
     """``heading_drift``: the heading time constant's cap, 1 deg over the drift rate the measured
     drift's compensation leaves (at most ``heading_drift_tau_max``): the cap's own principle, with
     the rate measured instead of assumed (``mag_tau_max``'s 1 deg in 36 s)."""
-    q = _heading_drift_used(P, S)[1]
+    # (_heading_drift_used(P, S)[1], written out: this runs every sample, and needs only the second)
+    d = S[S_HDG_RATE]
+    vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+    s = d * d + vd
+    q = d * d * vd / s if s > 0.0 else 0.0
     return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
 
 
