@@ -173,3 +173,39 @@ def test_states_bit_identical(kw):
     assert qp.tobytes() == qc.tobytes()
     bad = np.flatnonzero(np.any(sp.view(np.int64) != sc.view(np.int64), axis=1))
     assert bad.size == 0, f"states differ from sample {bad[:1]}"
+
+
+def _update_states(backend, kw, rows):
+    """The full state after every per-sample ``update`` (the daemon's path) of a fresh filter."""
+    f = ahf.AdaptiveHybridFilter(backend=backend, **kw)
+    states = np.empty((len(rows), ahf.N_STATE))
+    for i, (g, a, m, d) in enumerate(rows):
+        f.update(g, a, m, d)
+        states[i] = f._s
+    return states
+
+
+@pytest.mark.parametrize("kw", [{}, _NODE_RANGES, dict(continuous=False)])
+def test_update_states_bit_identical(kw):
+    """The per-sample ``update`` (not the batch loop) gives the same doubles in both backends from a
+    fresh start: the start-up, an N-pose rest then an arm swing (rest level, the rest bias's first
+    update and prediction, recovery), a noisy stillness (the rest level's smooth band), then garbage rows (invalid and saturated readings, 6-axis
+    samples, bad dt) given as arrays, lists and tuples."""
+    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    trace = next(iter(scenarios.simulate("arm_demo", duration=15.0, seed=3).nodes.values()))
+    rows = [(trace.gyr[i], trace.acc[i], trace.mag[i], None) for i in range(trace.gyr.shape[0])]
+    # held still with a gyroscope as noisy as the rest threshold: the rest level's smooth band
+    rng = np.random.default_rng(8)
+    for _ in range(800):
+        rows.append((rng.normal(0.0, 0.02, 3), rng.normal(0.0, 0.2, 3) + [0.0, 0.0, 9.81],
+                     rng.normal(0.0, 0.3, 3) + [0.0, 20.0, -40.0], 0.01))
+    gyr, acc, mag, dt = _garbage_input(600, np.random.default_rng(9))
+    for i in range(gyr.shape[0]):
+        m = None if np.isnan(mag[i]).any() else (tuple(mag[i]) if i % 4 == 1 else mag[i])
+        d = None if np.isnan(dt[i]) else float(dt[i])
+        rows.append((list(gyr[i]) if i % 3 == 2 else gyr[i], acc[i], m, d))
+    sp = _update_states("python", kw, rows)
+    sc = _update_states("c", kw, rows)
+    bad = np.flatnonzero(np.any(sp.view(np.int64) != sc.view(np.int64), axis=1))
+    assert bad.size == 0, f"states differ from sample {bad[:1]}"
+    assert np.any(sp[:, ahf.S_REST_SEEN] > 0.0) and np.all(np.isfinite(sp[:, ahf.S_Q]))
