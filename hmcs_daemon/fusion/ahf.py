@@ -174,7 +174,12 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
 # comparisons); a smoothstep whose argument is not above its lower end is 0 without the call
 # (``_smooth(v, lo, hi) if v > lo else 0.0``, NaN included). Only exact identities are used beyond
 # that: ``a + b == b + a``, ``a * b == b * a``, ``a - b == a + (-b)`` and ``(-a) * b == -(a * b)``;
-# never a reassociation or a fused operation.
+# never a reassociation or a fused operation. Also: a helper that runs every sample and is handed
+# tuples built for the call (``_rotate``, ``_angle``) is written out at that call, under a comment
+# naming it; float constants as factors (``2.0 * u``: an int factor takes the generic multiply, the
+# product is the same); comparisons one at a time (a chained one gets no float compare); and work
+# whose result is known exactly is skipped (a product that is 0 once a factor in [0, 1] is; a stage
+# whose weight or fraction is 0), each skip commented with why the result is the same.
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
