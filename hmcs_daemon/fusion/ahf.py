@@ -177,7 +177,12 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
 # comparisons); a smoothstep whose argument is not above its lower end is 0 without the call
 # (``_smooth(v, lo, hi) if v > lo else 0.0``, NaN included). Only exact identities are used beyond
 # that: ``a + b == b + a``, ``a * b == b * a``, ``a - b == a + (-b)`` and ``(-a) * b == -(a * b)``;
-# never a reassociation or a fused operation.
+# never a reassociation or a fused operation. Also: a helper that runs every sample and is handed
+# tuples built for the call (``_rotate``, ``_angle``) is written out at that call, under a comment
+# naming it; float constants as factors (``2.0 * u``: an int factor takes the generic multiply, the
+# product is the same); comparisons one at a time (a chained one gets no float compare); and work
+# whose result is known exactly is skipped (a product that is 0 once a factor in [0, 1] is; a stage
+# whose weight or fraction is 0), each skip commented with why the result is the same.
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
@@ -254,15 +259,17 @@ def jacobian(q, r):
     """Analytic Jacobian (3, 4) of :func:`predict` with respect to ``(w, x, y, z)`` (eq. 10 rows)."""
     w, x, y, z = q
     r0, r1, r2 = r
-    # each product once; ``-a * b`` is ``-(a * b)`` exactly, and ``-u + v`` is ``v - u``
+    # each product once; ``-a * b`` is ``-(a * b)`` exactly, and ``-u + v`` is ``v - u``; 2.0 rather
+    # than 2 (the same product: the int is converted exactly, but a float times an int is not the
+    # interpreter's fast float multiply)
     w0, w1, w2 = w * r0, w * r1, w * r2
     x0, x1, x2 = x * r0, x * r1, x * r2
     y0, y1, y2 = y * r0, y * r1, y * r2
     z0, z1, z2 = z * r0, z * r1, z * r2
     return (
-        (2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2), 2 * (x1 - y0 - w2), 2 * (w1 - z0 + x2)),
-        (2 * (w1 - z0 + x2), 2 * (y0 - x1 + w2), 2 * (x0 + y1 + z2), 2 * (-w0 - z1 + y2)),
-        (2 * (y0 - x1 + w2), 2 * (z0 - w1 - x2), 2 * (w0 + z1 - y2), 2 * (x0 + y1 + z2)),
+        (2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)),
+        (2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)),
+        (2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)),
     )
 
 
@@ -362,6 +369,40 @@ def gauss_newton_direction(q, refs, meas, rhos, damping, preds=None):
     return _solve4(s00 + d, s10, s11 + d, s20, s21, s22 + d, s30, s31, s32, s33 + d, u0, u1, u2, u3)
 
 
+def _direction_one(q, r, meas, rho, damping, f=None):
+    """:func:`gauss_newton_direction` for one reference ``r`` (the common case: the inclination's rows
+    alone), the same operations in the same order written out in one function (:func:`jacobian`'s
+    entries, :func:`_accumulate`'s terms, each added to 0.0 as the sum over the references starts);
+    ``f`` is :func:`predict` of ``q`` and ``r`` when the caller has it already."""
+    f0, f1, f2 = predict(q, r) if f is None else f
+    w, x, y, z = q
+    r0, r1, r2 = r
+    w0, w1, w2 = w * r0, w * r1, w * r2
+    x0, x1, x2 = x * r0, x * r1, x * r2
+    y0, y1, y2 = y * r0, y * r1, y * r2
+    z0, z1, z2 = z * r0, z * r1, z * r2
+    a0, a1, a2, a3 = 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)
+    b0, b1, b2, b3 = 2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)
+    c0, c1, c2, c3 = 2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)
+    rr = rho * rho
+    m0, m1, m2 = meas
+    e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
+    s00 = 0.0 + rr * (a0 * a0 + b0 * b0 + c0 * c0)
+    s11 = 0.0 + rr * (a1 * a1 + b1 * b1 + c1 * c1)
+    s22 = 0.0 + rr * (a2 * a2 + b2 * b2 + c2 * c2)
+    s33 = 0.0 + rr * (a3 * a3 + b3 * b3 + c3 * c3)
+    tr = s00 + s11 + s22 + s33
+    if not tr > 0.0:
+        return None
+    d = damping * tr * 0.25 + 1e-300
+    return _solve4(s00 + d, 0.0 + rr * (a1 * a0 + b1 * b0 + c1 * c0), s11 + d,
+                   0.0 + rr * (a2 * a0 + b2 * b0 + c2 * c0), 0.0 + rr * (a2 * a1 + b2 * b1 + c2 * c1), s22 + d,
+                   0.0 + rr * (a3 * a0 + b3 * b0 + c3 * c0), 0.0 + rr * (a3 * a1 + b3 * b1 + c3 * c1),
+                   0.0 + rr * (a3 * a2 + b3 * b2 + c3 * c2), s33 + d,
+                   0.0 + rr * (a0 * e0 + b0 * e1 + c0 * e2), 0.0 + rr * (a1 * e0 + b1 * e1 + c1 * e2),
+                   0.0 + rr * (a2 * e0 + b2 * e1 + c2 * e2), 0.0 + rr * (a3 * e0 + b3 * e1 + c3 * e2))
+
+
 def _cross_l1(u, v):
     """L1 norm of ``u x v`` (the vector part of the pure-quaternion product ``u * v``)."""
     u0, u1, u2 = u
@@ -403,7 +444,7 @@ class _StepValues:
     """
 
     __slots__ = (
-        # the sample (set on construction): readings validated or None, dt resolved, mode switches
+        # the sample (set by _sample_values): readings validated or None, dt resolved, mode switches
         "gyr", "acc", "mag", "dt", "gyr_saturated", "flags", "cont", "fixed_ref", "reject", "g0",
         "an", "ah", "mn", "mh",  # norms and unit vectors of acc and mag (None without the reading)
         # disturbance
@@ -414,7 +455,7 @@ class _StepValues:
         # clipping
         "w_clip",
         # predict
-        "q", "wx", "wy", "wz", "dw", "dx", "dy", "dz",
+        "q", "wx", "wy", "wz", "w2", "dw", "dx", "dy", "dz",
         # inclination reading
         "ag", "lp_on", "lp_norm", "fa", "w_acc", "lpv", "w_lp", "fa_ah",
         # errors and weights
@@ -428,40 +469,46 @@ class _StepValues:
         "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
     )
 
-    def __init__(self, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
-        flags = 0
-        if gyr is None:
-            flags = GYR_INVALID
-        elif gyr_saturated:
-            flags = GYR_SATURATED
-        if acc is None:
-            flags |= ACC_INVALID
-            self.an = self.ah = None
-        else:
-            if acc_saturated:
-                flags |= ACC_SATURATED
-            a0, a1, a2 = acc
-            an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-            self.an, self.ah = an, (a0 / an, a1 / an, a2 / an)
-        if mag is None:
-            flags |= MAG_MISSING if mag_missing else MAG_INVALID
-            self.mn = self.mh = None
-        else:
-            m0, m1, m2 = mag
-            mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
-            self.mn, self.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
-        self.gyr = gyr
-        self.acc = acc
-        self.mag = mag
-        self.dt = dt
-        self.gyr_saturated = gyr_saturated
-        self.flags = flags
-        self.cont = P[P_CONTINUOUS] != 0.0
-        self.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
-        self.reject = P[P_REJECT] != 0.0
-        self.g0 = P[P_GRAVITY]
-        self.w_clip = 0.0
-        self.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
+
+def _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated):
+    """A step's :class:`_StepValues` with the sample's fields set (the readings' norms and unit vectors,
+    the flags of the readings, the mode switches). (A function rather than ``__init__``: calling a
+    class's ``__init__`` costs about twice a function call.)"""
+    x = _StepValues()
+    flags = 0
+    if gyr is None:
+        flags = GYR_INVALID
+    elif gyr_saturated:
+        flags = GYR_SATURATED
+    if acc is None:
+        flags |= ACC_INVALID
+        x.an = x.ah = None
+    else:
+        if acc_saturated:
+            flags |= ACC_SATURATED
+        a0, a1, a2 = acc
+        an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        x.an, x.ah = an, (a0 / an, a1 / an, a2 / an)
+    if mag is None:
+        flags |= MAG_MISSING if mag_missing else MAG_INVALID
+        x.mn = x.mh = None
+    else:
+        m0, m1, m2 = mag
+        mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        x.mn, x.mh = mn, (m0 / mn, m1 / mn, m2 / mn)
+    x.gyr = gyr
+    x.acc = acc
+    x.mag = mag
+    x.dt = dt
+    x.gyr_saturated = gyr_saturated
+    x.flags = flags
+    x.cont = P[P_CONTINUOUS] != 0.0
+    x.fixed_ref = P[P_MAG_REF_FIXED] != 0.0
+    x.reject = P[P_REJECT] != 0.0
+    x.g0 = P[P_GRAVITY]
+    x.w_clip = 0.0
+    x.fa_ah = -1.0  # angle between the predicted and the measured up, rad (-1: not computed)
+    return x
 
 
 def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_saturated=False):
@@ -473,24 +520,25 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     The stages of ``docs/ahf.md`` ("The step, stage by stage"), in order; a stage may have a
     continuous-mode and a flags-mode variant. They pass their results on in a :class:`_StepValues`.
     """
-    x = _StepValues(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
+    x = _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
         _stage_initialise(P, S, x)
         S[S_FLAGS] = float(x.flags)
         return
+    cont = x.cont
     _stage_disturbance(P, S, x)
-    if x.cont:
+    if cont:
         _stage_disturbance_continuous(P, S, x)
     else:
         _stage_disturbance_flags(P, S, x)
     _stage_rest(P, S, x)
-    if x.cont:
+    if cont:
         _stage_clipping(P, S, x)
     _stage_predict(P, S, x)
     _stage_inclination(P, S, x)
     _stage_errors_weights(P, S, x)
     _stage_direction(P, S, x)
-    if x.cont:
+    if cont:
         _stage_recovery_level(P, S, x)
         if P[P_CLIP_RECOVERY] != 0.0:
             _stage_clip_recovery(P, S, x)
@@ -500,8 +548,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     else:
         _stage_correction_flags(P, S, x)
     _stage_integrate(P, S, x)
-    if x.cont:
-        _stage_start_align(P, S, x)
+    if cont:
+        if not S[S_START_T] >= P[P_ACC_TAU]:  # (from there on the start-up fraction is 0: a no-op)
+            _stage_start_align(P, S, x)
         _stage_correction_bias_continuous(P, S, x)
     else:
         _stage_correction_bias_flags(P, S, x)
@@ -754,14 +803,19 @@ def _stage_rest(P, S, x):
         adev = P[P_REST_ACC]
         adev2 = adev * adev
         if cont:
-            # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
-            ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
-            rmax = P[P_REST_RATE]
-            rlim = rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)
-            rate = ux * ux + uy * uy + uz * uz
-            rlim2 = rlim * rlim
-            inst = ((1.0 - _smooth(dg, 0.5 * gdev2, gdev2)) * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
-                    * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim2)))
+            # the three steadiness factors, each in [0, 1], multiplied in this order; a product of 0
+            # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed
+            inst = 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
+            if inst != 0.0:
+                inst = inst * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
+            if inst != 0.0:
+                # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
+                ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
+                rmax = P[P_REST_RATE]
+                rlim = rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)
+                rate = ux * ux + uy * uy + uz * uz
+                rlim2 = rlim * rlim
+                inst = inst * (1.0 - _smooth(rate, 0.25 * rlim * rlim, rlim2))
             # held steady: rises with time constant rest_time / 2, falls at once
             lvl = S[S_REST_T]
             if inst < lvl:
@@ -826,7 +880,8 @@ def _stage_rest(P, S, x):
                 S[S_REST_SEEN] = seen
         elif r2 < lim2:
             S[S_REST_SEEN] = 1.0
-    if cont and P[P_BIAS_KALMAN] != 0.0 and P[P_BIAS_MODE] == 2.0:
+    if cont and P[P_BIAS_KALMAN] != 0.0 and P[P_BIAS_MODE] == 2.0 and S[S_BIAS_REST_T] != 0.0:
+        # (an unknown bias, T = 0, stays unknown: the prediction leaves 0 at 0)
         _rest_bias_forget(P, S, x)
     x.rest, x.w_rest = rest, w_rest
 
@@ -930,13 +985,14 @@ def _stage_predict(P, S, x):
     the rate exactly (``q exp(w dt / 2)``: the Euler increment times ``tan(th) / th``).
 
     Sets ``q`` (the estimate the correction starts from, a tuple), ``wx, wy, wz`` (bias-corrected
-    rate, rad/s) and ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
+    rate, rad/s), ``w2`` (its square ``wx^2 + wy^2 + wz^2``, rad^2/s^2; the later stages read it) and
+    ``dw, dx, dy, dz`` (the rate still to integrate, 1/s)."""
     gyr = x.gyr
     qw = S[S_Q]
     qx = S[S_Q + 1]
     qy = S[S_Q + 2]
     qz = S[S_Q + 3]
-    wx = wy = wz = 0.0
+    wx = wy = wz = w2 = 0.0
     if gyr is not None:
         g0, g1, g2 = gyr
         bx, by, bz = S[S_BIAS], S[S_BIAS + 1], S[S_BIAS + 2]
@@ -949,6 +1005,7 @@ def _stage_predict(P, S, x):
             wx, wy, wz = g0 - bx, g1 - by, g2 - bz
         S[S_GPREV], S[S_GPREV + 1], S[S_GPREV + 2] = g0, g1, g2
         S[S_GPREV_INIT] = 1.0
+        w2 = wx * wx + wy * wy + wz * wz
         dw = 0.5 * (-qx * wx - qy * wy - qz * wz)
         dx = 0.5 * (qw * wx + qy * wz - qz * wy)
         dy = 0.5 * (qw * wy - qx * wz + qz * wx)
@@ -958,7 +1015,7 @@ def _stage_predict(P, S, x):
             # continuous mode: the exact rotation of the step's rate, exp(w dt / 2) (the Euler step
             # turns by 2 atan(|w| dt / 2), short by |w|^3 dt^3 / 12: 0.12 deg/s at 360 deg/s and
             # 100 Hz); bounded at a half-angle of 1 rad a step
-            th = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz) * dt
+            th = 0.5 * math.sqrt(w2) * dt
             if th > 0.0:
                 kk = math.tan(1.0 if 1.0 < th else th) / th
                 dw *= kk
@@ -983,6 +1040,7 @@ def _stage_predict(P, S, x):
         S[S_GPREV_INIT] = 0.0
     x.q = (qw, qx, qy, qz)
     x.wx, x.wy, x.wz = wx, wy, wz
+    x.w2 = w2
     x.dw = dw
     x.dx = dx
     x.dy = dy
@@ -1014,8 +1072,16 @@ def _stage_inclination(P, S, x):
     w_lp = 0.0
     if lp_on:
         if acc is not None:
-            ex, ey, ez = _rotate(q, acc)
+            # _rotate(q, acc), written out (this runs every sample): the reading in the earth frame
+            v0, v1, v2 = acc
+            tx = 2.0 * (qy * v2 - qz * v1)
+            ty = 2.0 * (qz * v0 - qx * v2)
+            tz = 2.0 * (qx * v1 - qy * v0)
+            ex = v0 + qw * tx + (qy * tz - qz * ty)
+            ey = v1 + qw * ty + (qz * tx - qx * tz)
+            ez = v2 + qw * tz + (qx * ty - qy * tx)
             if S[S_AE_INIT] == 0.0:
+                b0, b1, b2 = ex, ey, ez
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = ex, ey, ez
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = ex, ey, ez
                 S[S_AE_INIT] = 1.0
@@ -1024,7 +1090,7 @@ def _stage_inclination(P, S, x):
                 # two first-order stages of acc_tau / 2 each: the same lag as one of acc_tau for a
                 # slow drift, but a swing's linear acceleration attenuated with the square of frequency
                 dt, tau = x.dt, P[P_ACC_TAU]
-                k = 2.0 * dt / tau
+                k = k_stage = 2.0 * dt / tau
                 if cont and P[P_START_MEAN] != 0.0 and S[S_START_T] < tau:
                     # until acc_tau of readings are in it, the mean of all of them (VQF's filter
                     # start): a first reading taken in motion does not outweigh the ones after it
@@ -1044,11 +1110,21 @@ def _stage_inclination(P, S, x):
                 S[S_AE], S[S_AE + 1], S[S_AE + 2] = a0, a1, a2
                 S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2] = b0, b1, b2
                 if cont and P[P_INCL_STAGE] > 0.0:
-                    _incl_error_lows(P, S, x)
+                    _incl_error_lows(P, S, x, k_stage, a0, a1, a2, b0, b1, b2)
+        else:
+            b0, b1, b2 = S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]
         ag = None
         w_acc = 0.0
         if S[S_AE_INIT] != 0.0:
-            bx, by, bz = _rotate((qw, -qx, -qy, -qz), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
+            # (b0, b1, b2: the second stage, as the state holds it now)
+            # _rotate((qw, -qx, -qy, -qz), (b0, b1, b2)), written out: the stage in the body frame
+            ix, iy, iz = -qx, -qy, -qz
+            tx = 2.0 * (iy * b2 - iz * b1)
+            ty = 2.0 * (iz * b0 - ix * b2)
+            tz = 2.0 * (ix * b1 - iy * b0)
+            bx = b0 + qw * tx + (iy * tz - iz * ty)
+            by = b1 + qw * ty + (iz * tx - ix * tz)
+            bz = b2 + qw * tz + (ix * ty - iy * tx)
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
             if cont:
@@ -1069,7 +1145,11 @@ def _stage_inclination(P, S, x):
                 # an undisturbed reading that agrees with the prediction is used as it is (no lag; a
                 # push that is never undone is not followed), blended in smoothly by norm and angle
                 # (in the recovery phase the undisturbed reading is trusted: the low-pass lags)
-                x.fa_ah = fa_ah = _angle(fa, ah)
+                # _angle(fa, ah), written out (this runs every sample)
+                f0, f1, f2 = fa
+                h0, h1, h2 = ah
+                cx, cy, cz = f1 * h2 - f2 * h1, f2 * h0 - f0 * h2, f0 * h1 - f1 * h0
+                x.fa_ah = fa_ah = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), f0 * h0 + f1 * h1 + f2 * h2)
                 cone = P[P_ACC_CONE_CONT]
                 h = 0.5 * cone
                 u = 1.0 - (_smooth(fa_ah, h, cone) if fa_ah > h else 0.0)
@@ -1104,18 +1184,19 @@ def _stage_inclination(P, S, x):
     x.w_lp = w_lp
 
 
-def _incl_error_lows(P, S, x):
+def _incl_error_lows(P, S, x, k, a0, a1, a2, b0, b1, b2):
     """The inclination reading's error and the gyroscope's drift as the inclination time constant
     weighs them (continuous mode, ``incl_stage_angle``): the squared angle between the earth-frame
     low-pass's two stages (what of a linear acceleration passes the first stage, so reaches the
     output) and the squared bias-corrected rate, each low-passed with one stage's time constant
-    ``acc_tau / 2``."""
-    d = _angle((S[S_AE], S[S_AE + 1], S[S_AE + 2]), (S[S_AE2], S[S_AE2 + 1], S[S_AE2 + 2]))
-    k = 2.0 * x.dt / P[P_ACC_TAU]
+    ``acc_tau / 2``. ``k``: ``2 dt / acc_tau`` (the caller's); ``a0..a2``, ``b0..b2``: the two stages
+    (the state's, just updated)."""
+    # _angle(a, b), written out (this runs every sample)
+    cx, cy, cz = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    d = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), a0 * b0 + a1 * b1 + a2 * b2)
     k = k if k < 1.0 else 1.0
     S[S_STAGE2_LP] += k * (d * d - S[S_STAGE2_LP])
-    wx, wy, wz = x.wx, x.wy, x.wz
-    S[S_INCL_RATE2_LP] += k * ((wx * wx + wy * wy + wz * wz) - S[S_INCL_RATE2_LP])
+    S[S_INCL_RATE2_LP] += k * (x.w2 - S[S_INCL_RATE2_LP])
 
 
 def _incl_time_constant(P, S):
@@ -1184,7 +1265,15 @@ def _stage_errors_weights(P, S, x):
             mag_err = x.norm_dev + dip_w * x.dip_dev
         if x.mag_use:
             # measured field in the earth frame, horizontal part: heading error about Up
-            ex, ey, ez = _rotate(q, mh)
+            # (_rotate(q, mh), written out: this runs every sample)
+            qw, qx, qy, qz = q
+            v0, v1, v2 = mh
+            tx = 2.0 * (qy * v2 - qz * v1)
+            ty = 2.0 * (qz * v0 - qx * v2)
+            tz = 2.0 * (qx * v1 - qy * v0)
+            ex = v0 + qw * tx + (qy * tz - qz * ty)
+            ey = v1 + qw * ty + (qz * tx - qx * tz)
+            ez = v2 + qw * tz + (qx * ty - qy * tx)
             if ex * ex + ey * ey > 1e-12:
                 heading_err = math.atan2(ex, ey)
             if cont:
@@ -1203,15 +1292,16 @@ def _stage_errors_weights(P, S, x):
                     e1 += km * (ey - e1)
                     e2 += km * (ez - e2)
                 S[S_MAG_E], S[S_MAG_E + 1], S[S_MAG_E + 2] = e0, e1, e2
-                dev_m = _angle((e0, e1, e2), (ex, ey, ez))
+                # _angle((e0, e1, e2), (ex, ey, ez)), written out (this runs every sample)
+                cx, cy, cz = e1 * ez - e2 * ey, e2 * ex - e0 * ez, e0 * ey - e1 * ex
+                dev_m = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), e0 * ex + e1 * ey + e2 * ez)
                 c = P[P_MAG_INCONS]
                 if c > 0.0:
                     # the field's inconsistency with the rotation: its distance from that low-pass
                     # (which the gyroscope carries) over what the noise and the rotation's timing
                     # (|w| mag_timing) explain, squared and low-passed alike (a normalised innovation)
-                    wx, wy, wz = x.wx, x.wy, x.wz
                     r2 = S[S_RATE2_LP]
-                    S[S_RATE2_LP] = r2 = r2 + km * ((wx * wx + wy * wy + wz * wz) - r2)
+                    S[S_RATE2_LP] = r2 = r2 + km * (x.w2 - r2)
                     mt = P[P_MAG_TIMING]
                     kc = km
                     if P[P_CLIP_RECOVERY] != 0.0:
@@ -1274,9 +1364,9 @@ def _stage_direction(P, S, x):
         x.nabla = gauss_newton_direction(x.q, (_UP, x.z_m), (x.ag, x.mh), (rho_a, rho_m), P[P_DAMPING],
                                          (x.fa, None))
     elif acc_rows:
-        x.nabla = gauss_newton_direction(x.q, (_UP,), (x.ag,), (rho_a,), P[P_DAMPING], (x.fa,))
+        x.nabla = _direction_one(x.q, _UP, x.ag, rho_a, P[P_DAMPING], x.fa)
     elif mag_rows:
-        x.nabla = gauss_newton_direction(x.q, (x.z_m,), (x.mh,), (rho_m,), P[P_DAMPING])
+        x.nabla = _direction_one(x.q, x.z_m, x.mh, rho_m, P[P_DAMPING])
     else:
         x.nabla = None
 
@@ -1303,7 +1393,11 @@ def _stage_recovery_level(P, S, x):
     lo = hi / 3.0
     if x.acc is not None and w_raw > 0.0:
         if lpv is not None:
-            a = _angle(fa, lpv)
+            # _angle(fa, lpv), written out (this runs every sample)
+            f0, f1, f2 = fa
+            l0, l1, l2 = lpv
+            cx, cy, cz = f1 * l2 - f2 * l1, f2 * l0 - f0 * l2, f0 * l1 - f1 * l0
+            a = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), f0 * l0 + f1 * l1 + f2 * l2)
             fr = w_raw * x.w_lp * (_smooth(a, lo, hi) if a > lo else 0.0)
             if fr != 0.0:  # (the reading's angle to the low-pass matters only then: most samples skip it)
                 fr = fr * (1.0 - _smooth(_angle(ah, lpv), hi, 3.0 * hi))
@@ -1315,14 +1409,16 @@ def _stage_recovery_level(P, S, x):
     if x.have_mlp:
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
-        a, d = abs(x.h_lp), x.dev_m
-        v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0))
-             * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
-        far = v if v > far else far
-        if split:
-            share = _rate_share(P, S)
-            v = v * share
-            far_i = v if v > far_i else far_i
+        a = abs(x.h_lp)
+        if a > lo:  # (else the smoothstep is 0: the product is 0 or NaN and raises neither level)
+            d = x.dev_m
+            v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(a, lo, hi))
+                 * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
+            far = v if v > far else far
+            if split:
+                share = _rate_share(P, S)
+                v = v * share
+                far_i = v if v > far_i else far_i
     if x.gyr_saturated:
         # the rate integrated was short of the true one by an unknown amount: the orientation is
         # wrong by as much, and the measurements are the only way back
@@ -1403,12 +1499,6 @@ def _recovery_level_incl(P, S, x, far_i, hold_i):
     x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
-def _clip_weight(x):
-    """How far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen
-    from the data (``w_clip``)."""
-    return 1.0 if x.gyr_saturated else x.w_clip
-
-
 def _stage_clip_recovery(P, S, x):
     """After a clipped gyroscope (continuous mode, ``clip_recovery``; docs/ahf.md "Continuous mode"):
     the rotation the clip lost is unknown, so the heading is not known better than the fields read
@@ -1419,7 +1509,9 @@ def _stage_clip_recovery(P, S, x):
     (the weight of the inclination stage's agreement cone, ``acc_agree_angle``); ``S_CLIP_T`` counts
     the field readings since the clip (seconds, by the field's weight and that agreement), restarted
     by a clipped sample, 0 while no clip is under way."""
-    w = _clip_weight(x)
+    # how far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen
+    # from the data
+    w = 1.0 if x.gyr_saturated else x.w_clip
     u = S[S_CLIP_U]
     if u == 0.0 and w == 0.0:
         # no clip under way (most samples): nothing to measure; the next one starts from T = 0
@@ -1588,7 +1680,11 @@ def _heading_cap(P, S):
     """``heading_drift``: the heading time constant's cap, 1 deg over the drift rate the measured
     drift's compensation leaves (at most ``heading_drift_tau_max``): the cap's own principle, with
     the rate measured instead of assumed (``mag_tau_max``'s 1 deg in 36 s)."""
-    q = _heading_drift_used(P, S)[1]
+    # (_heading_drift_used(P, S)[1], written out: this runs every sample, and needs only the second)
+    d = S[S_HDG_RATE]
+    vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+    s = d * d + vd
+    q = d * d * vd / s if s > 0.0 else 0.0
     return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
 
 
@@ -1708,18 +1804,20 @@ def _turn_earth_lows(S, n, q, field):
     x = -nw * qx + nx * qw - ny * qz + nz * qy
     y = -nw * qy + nx * qz + ny * qw - nz * qx
     z = -nw * qz - nx * qy + ny * qx + nz * qw
-    for i in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
-        v0, v1, v2 = S[i], S[i + 1], S[i + 2]
+    for i, j, k in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
+        v0, v1, v2 = S[i], S[j], S[k]
         tx = 2.0 * (y * v2 - z * v1)
         ty = 2.0 * (z * v0 - x * v2)
         tz = 2.0 * (x * v1 - y * v0)
-        S[i], S[i + 1], S[i + 2] = (v0 + w * tx + (y * tz - z * ty), v1 + w * ty + (z * tx - x * tz),
-                                    v2 + w * tz + (x * ty - y * tx))
+        S[i] = v0 + w * tx + (y * tz - z * ty)
+        S[j] = v1 + w * ty + (z * tx - x * tz)
+        S[k] = v2 + w * tz + (x * ty - y * tx)
 
 
-#: the earth-frame low-passes :func:`_turn_earth_lows` turns (gravity's two stages, and the field's)
-_EARTH_LOWS = (S_AE, S_AE2)
-_EARTH_LOWS_FIELD = (S_AE, S_AE2, S_MAG_E)
+#: the earth-frame low-passes :func:`_turn_earth_lows` turns (gravity's two stages, and the field's),
+#: each as the indices of its three components
+_EARTH_LOWS = tuple((i, i + 1, i + 2) for i in (S_AE, S_AE2))
+_EARTH_LOWS_FIELD = tuple((i, i + 1, i + 2) for i in (S_AE, S_AE2, S_MAG_E))
 
 
 def _stage_integrate(P, S, x):
@@ -1849,7 +1947,7 @@ def _stage_correction_bias_continuous(P, S, x):
     if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
         gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
         if P[P_BIAS_MOTION_RATE] > 0.0:
-            r = (x.wx * x.wx + x.wy * x.wy + x.wz * x.wz) / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
+            r = x.w2 / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
         u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
         if u > 0.0:
@@ -1967,10 +2065,11 @@ def _checked(v, limit, allow_zero):
         n2 = x * x + y * y + z * z
         if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
-        # |c| >= lim as two comparisons: exact for the finite components n2 has let through
+        # |c| >= lim as two comparisons: exact for the finite components n2 has let through (each
+        # written on its own: a chained comparison is not compiled to the interpreter's float compare)
         lim = _SAT * limit
         nlim = -lim
-        if not (nlim < x < lim and nlim < y < lim and nlim < z < lim):
+        if not (nlim < x and x < lim and nlim < y and y < lim and nlim < z and z < lim):
             return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
@@ -1999,9 +2098,18 @@ _STATE_PACK = struct.Struct(f"{N_STATE}d")
 def _py_step(P, state, gyr, acc, mag, dt):
     """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
     S = state.tolist()
-    d, dflag = _resolve_dt(P, dt)
-    g, sat = _checked_kept(P, gyr, P[P_GYR_RANGE], True)
-    a, asat = _checked_kept(P, acc, P[P_ACC_RANGE], False)
+    d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])  # (_resolve_dt)
+    # the readings as _checked_kept gives them, written out (this runs every sample)
+    g = _checked(gyr, P[P_GYR_RANGE], True)
+    a = _checked(acc, P[P_ACC_RANGE], False)
+    sat = asat = False
+    if P[P_CONTINUOUS] != 0.0:
+        if g is None:
+            g = _checked(gyr, _INF, True)
+            sat = g is not None
+        if a is None:
+            a = _checked(acc, _INF, False)
+            asat = a is not None
     _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag is None, sat, asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
