@@ -340,6 +340,13 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.nodes < 1 or args.subjects < 1:
         p.error("--nodes and --subjects must be at least 1")
+    rss_log = None
+    if args.rss_log:  # opened before any node starts, so a path that cannot be written fails at once
+        try:
+            Path(args.rss_log).parent.mkdir(parents=True, exist_ok=True)
+            rss_log = open(args.rss_log, "a", buffering=1)
+        except OSError as e:
+            p.error(f"--rss-log {args.rss_log}: {e.strerror}")
 
     from hmcs_daemon import config
     from hmcs_daemon.pipeline import pipeline_from_config
@@ -411,7 +418,6 @@ def main(argv=None) -> int:
     lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = []
     next_rss = args.rss_every
-    rss_log = open(args.rss_log, "a", buffering=1) if args.rss_log else None
     if rss_log is not None:
         rss_log.write(f"# bench_load --nodes {args.nodes} --rerun {args.rerun} --duration {args.duration:g}"
                       f"{' --file-manifest' if args.file_manifest else ''}; started {time.strftime('%Y-%m-%d %H:%M:%S')}\n"
