@@ -14,11 +14,13 @@ from tests.test_rerun_sink import _rows
 
 
 def _rss_mib() -> float:
-    with open("/proc/self/status") as f:
+    """Resident MiB, from the page tables (``smaps_rollup``): ``VmRSS`` in ``status`` is kept per
+    thread and may lag by up to 64 pages a thread (proc(5)), MiBs in a process with many threads."""
+    with open("/proc/self/smaps_rollup") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith("Rss:"):
                 return int(line.split()[1]) / 1024
-    raise AssertionError("no VmRSS")
+    raise AssertionError("no Rss in smaps_rollup")
 
 
 @pytest.fixture

@@ -74,14 +74,17 @@ def smaps_breakdown() -> dict[str, float]:
     out = {"heap": 0.0, "arenas": 0.0, "mimalloc": 0.0, "anon": 0.0, "stack": 0.0, "file": 0.0}
     maps: list[list] = []  # [start, end, perms, name, rss kB]
     cur = None
-    for line in Path("/proc/self/smaps").read_text().splitlines():
-        head = line.split(None, 5)
-        if "-" in head[0] and len(head) >= 5 and not head[0].endswith(":"):
-            lo, hi = (int(x, 16) for x in head[0].split("-"))
-            cur = [lo, hi, head[1], head[5] if len(head) > 5 else "", 0]
-            maps.append(cur)
-        elif line.startswith("Rss:") and cur is not None:
-            cur[4] = int(head[1])
+    # read line by line: the whole text of a process with many threads and mappings is MiBs, and
+    # holding it (and its split) grew the very heap this measures by as much
+    with open("/proc/self/smaps") as f:
+        for line in f:
+            head = line.split(None, 5)
+            if "-" in head[0] and len(head) >= 5 and not head[0].endswith(":"):
+                lo, hi = (int(x, 16) for x in head[0].split("-"))
+                cur = [lo, hi, head[1], head[5].rstrip("\n") if len(head) > 5 else "", 0]
+                maps.append(cur)
+            elif line.startswith("Rss:") and cur is not None:
+                cur[4] = int(head[1])
     arena = 64 * 2**20
     i = 0
     while i < len(maps):
