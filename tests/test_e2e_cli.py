@@ -212,18 +212,21 @@ def test_replay_equals_live_across_reconnects_and_garbage(tmp_path):
         server.inject_garbage("upper_arm", 200)
         time.sleep(0.4)  # spreads the garbage over several frames; no assertion depends on it
     before = outputs("forearm")
-    wait_for(lambda: sup.link_health["forearm"].reconnects >= 1
-             and sup.link_health["upper_arm"].decoder_stats.get("bytes_discarded", 0) > 0
-             and outputs("forearm") > max(before, 300) + 100 and outputs("upper_arm") > 400)
+    reached = wait_for(lambda: sup.link_health["forearm"].reconnects >= 1
+                       and sup.link_health["upper_arm"].decoder_stats.get("bytes_discarded", 0) > 0
+                       and outputs("forearm") > max(before, 300) + 100 and outputs("upper_arm") > 400,
+                       timeout=90.0)
     sup.stop()
     server.stop()
+    assert reached, (sup.link_health["forearm"].reconnects, outputs("forearm"), outputs("upper_arm"))
     assert sup.link_health["forearm"].reconnects >= 1
     assert sup.link_health["upper_arm"].decoder_stats["bytes_discarded"] > 0
     assert main(["replay", str(tmp_path / "rec"), "--csv", str(tmp_path / "replay"), "--no-rerun",
                  "--no-status"]) == 0
     for node in ("upper_arm", "forearm"):
         live = (tmp_path / "live" / f"{node}.csv").read_text()
-        assert len(live.splitlines()) > 300
+        # every row the daemon fused is in the file (a header line, then one line a row)
+        assert len(live.splitlines()) - 1 == outputs(node) > 300, node
         assert (tmp_path / "replay" / f"{node}.csv").read_text() == live, node
     fore = read_csv(tmp_path / "live" / "forearm.csv")
     assert any(r[-1] == "1" for r in fore)  # the break re-initialised the forearm in both runs
