@@ -111,6 +111,20 @@ static int plain_set(const Plain *p, PyObject *name, PyObject *v)
     return p->dict != NULL ? PyDict_SetItem(p->dict, name, v) : PyObject_SetAttr(p->obj, name, v);
 }
 
+/* the clock's window minimum written back as ClockMapper keeps it: a tuple (host time, offset) */
+static int set_win_min(const Plain *clock, double t, double d)
+{
+    PyObject *wt = PyFloat_FromDouble(t), *wd = PyFloat_FromDouble(d);
+    PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
+    int r;
+    Py_XDECREF(wt);
+    Py_XDECREF(wd);
+    if (wm == NULL) return -1;
+    r = plain_set(clock, s_win_min, wm);
+    Py_DECREF(wm);
+    return r;
+}
+
 static int get_double(const Plain *obj, PyObject *name, double *out)
 {
     PyObject *v = plain_get(obj, name);
@@ -302,12 +316,7 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
             /* ClockMapper._close_window itself (Python: the fit of the window minima), with the clock's
                state of this loop written back first and read again after */
             if (win_changed) {
-                PyObject *wt = PyFloat_FromDouble(new_win_t), *wd = PyFloat_FromDouble(win_min_d);
-                PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
-                Py_XDECREF(wt);
-                Py_XDECREF(wd);
-                if (wm == NULL || plain_set(C, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
-                Py_DECREF(wm);
+                if (set_win_min(C, new_win_t, win_min_d) < 0) goto error;
                 win_changed = 0;
             }
             if (set_double(C, s_a, a) < 0) goto error;
@@ -374,14 +383,8 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         if (set_double(P, s_prev_t_dev, prev_t_dev) < 0 || set_double(P, s_prev_t_host, prev_t_host) < 0
             || set_double(C, s_a, a) < 0)
             goto error;
-        if (win_changed) {
-            PyObject *wt = PyFloat_FromDouble(new_win_t), *wd = PyFloat_FromDouble(win_min_d);
-            PyObject *wm = wt != NULL && wd != NULL ? PyTuple_Pack(2, wt, wd) : NULL;
-            Py_XDECREF(wt);
-            Py_XDECREF(wd);
-            if (wm == NULL || plain_set(C, s_win_min, wm) < 0) { Py_XDECREF(wm); goto error; }
-            Py_DECREF(wm);
-        }
+        if (win_changed && set_win_min(C, new_win_t, win_min_d) < 0)
+            goto error;
     }
     if (keys_out != NULL && *keys_out == NULL) {  /* the keys, in the counters' order */
         PyObject *kt = PyTuple_New(nk);

@@ -5,34 +5,12 @@ inclination's rate bound is lifted; a recording without clipping is not touched.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from hmcs_daemon import metrics
-from hmcs_daemon.fusion import quaternion as Q
 from tests.ahf_backends import BACKENDS
-from tests.test_fusion_ahf_clipping import DT, FIELD, G, RATE, _err_deg, _flicks, _min_jerk_rate, _quantised, _run
-
-
-def _tilt_flicks(seed: int = 0, peak_dps: float = 800.0, full_scale_dps: float = 500.0):
-    """As ``_flicks``, but about the body's x axis (a tilt): two 90 deg flicks out at ``peak_dps`` (at
-    5 s and 10 s) and back at 300 deg/s on a ``full_scale_dps`` gyroscope."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(14.0 * RATE)) * DT
-    a = math.radians(90.0)
-    w = np.zeros_like(t)
-    for t0 in (5.0, 10.0):
-        t_out = 1.875 * 90.0 / peak_dps
-        w += _min_jerk_rate(t, t0, t_out, a) - _min_jerk_rate(t, t0 + t_out + 0.5, 1.875 * 90.0 / 300.0, a)
-    angle = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * DT)])
-    q = Q.from_rotation_vector(np.stack([angle, np.zeros_like(t), np.zeros_like(t)], axis=1))
-    gyr = _quantised(np.zeros((t.size, 3)), full_scale_dps, rng)
-    gyr[:, 0] = _quantised(np.degrees(w), full_scale_dps, rng)
-    acc = Q.rotate_inverse(q, np.broadcast_to([0.0, 0.0, G], (t.size, 3))) + rng.normal(0.0, 0.03, (t.size, 3))
-    mag = Q.rotate_inverse(q, np.broadcast_to(FIELD, (t.size, 3))) + rng.normal(0.0, 0.2, (t.size, 3))
-    return gyr, acc, mag, q, t
+from tests.test_fusion_ahf_clipping import RATE, _err_deg, _flicks, _run
 
 
 def _after_first_clip(v, t, seconds: float) -> int:
@@ -60,7 +38,7 @@ def test_inclination_after_a_clipped_flick_is_not_held_to_the_rate_bound(backend
     """A clipped 90 deg tilt leaves a 16 deg inclination step, which the eq. 20 rate bound removes
     over about a second; with clip_recovery the undisturbed accelerometer takes it out within 0.3 s
     (measured 0.3 s after the clip: 0.09 against 11.3 deg)."""
-    gyr, acc, mag, q_ref, t = _tilt_flicks()
+    gyr, acc, mag, q_ref, t = _flicks(axis=0)
     q, v = _run(backend, gyr, acc, mag)
     q0, _ = _run(backend, gyr, acc, mag, clip_recovery=False)
     j = _after_first_clip(v, t, 0.3)
@@ -75,7 +53,7 @@ def test_inclination_after_a_clipped_flick_is_not_held_to_the_rate_bound(backend
 def test_without_clipping_nothing_changes(backend):
     """The same flicks within the range (a 2000 deg/s gyroscope): no clip, and the output is the one
     without clip_recovery bit for bit."""
-    for gyr, acc, mag, q_ref, t in (_flicks(full_scale_dps=2000.0), _tilt_flicks(full_scale_dps=2000.0)):
+    for gyr, acc, mag, q_ref, t in (_flicks(full_scale_dps=2000.0), _flicks(axis=0, full_scale_dps=2000.0)):
         q, v = _run(backend, gyr, acc, mag)
         assert not v["gyr_saturated"].any()
         q0, _ = _run(backend, gyr, acc, mag, clip_recovery=False)

@@ -39,10 +39,12 @@ def _quantised(rate_dps: np.ndarray, full_scale_dps: float, rng: np.random.Gener
     return np.radians(counts / lsb)
 
 
-def _flicks(peak_dps: float = 800.0, full_scale_dps: float = 500.0, seed: int = 0, t_end: float = 14.0):
-    """A level sensor at rest, then two flicks about the vertical by 90 deg out at ``peak_dps`` (at 5 s
-    and 10 s) and back at 300 deg/s, on a ``full_scale_dps`` gyroscope. Returns gyr, acc, mag (N, 3),
-    the true orientations (N, 4) and the times (N,)."""
+def _flicks(peak_dps: float = 800.0, full_scale_dps: float = 500.0, seed: int = 0, t_end: float = 14.0,
+            axis: int = 2):
+    """A level sensor at rest, then two flicks about the body's ``axis`` (2: the vertical, a turn; 0: a
+    tilt) by 90 deg out at ``peak_dps`` (at 5 s and 10 s) and back at 300 deg/s, on a
+    ``full_scale_dps`` gyroscope. Returns gyr, acc, mag (N, 3), the true orientations (N, 4) and the
+    times (N,)."""
     rng = np.random.default_rng(seed)
     t = np.arange(int(t_end * RATE)) * DT
     a = math.radians(90.0)
@@ -50,11 +52,14 @@ def _flicks(peak_dps: float = 800.0, full_scale_dps: float = 500.0, seed: int = 
     for t0 in (5.0, 10.0):
         t_out = 1.875 * 90.0 / peak_dps
         w += _min_jerk_rate(t, t0, t_out, a) - _min_jerk_rate(t, t0 + t_out + 0.5, 1.875 * 90.0 / 300.0, a)
-    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * DT)])
-    q = Q.from_rotation_vector(np.stack([np.zeros_like(t), np.zeros_like(t), yaw], axis=1))
+    angle = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * DT)])
+    rotvec = np.zeros((t.size, 3))
+    rotvec[:, axis] = angle
+    q = Q.from_rotation_vector(rotvec)
+    others = [k for k in range(3) if k != axis]
     gyr = np.zeros((t.size, 3))
-    gyr[:, 2] = _quantised(np.degrees(w), full_scale_dps, rng)
-    gyr[:, :2] = _quantised(np.zeros((t.size, 2)), full_scale_dps, rng)
+    gyr[:, axis] = _quantised(np.degrees(w), full_scale_dps, rng)
+    gyr[:, others] = _quantised(np.zeros((t.size, 2)), full_scale_dps, rng)
     acc = Q.rotate_inverse(q, np.broadcast_to([0.0, 0.0, G], (t.size, 3))) + rng.normal(0.0, 0.03, (t.size, 3))
     mag = Q.rotate_inverse(q, np.broadcast_to(FIELD, (t.size, 3))) + rng.normal(0.0, 0.2, (t.size, 3))
     return gyr, acc, mag, q, t

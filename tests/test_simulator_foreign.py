@@ -10,7 +10,6 @@ sampling it more coarsely loses.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest

@@ -31,7 +31,6 @@ import argparse
 import csv
 import io
 import json
-import math
 import os
 import resource
 import statistics

@@ -938,13 +938,20 @@ static inline double rate_share(const double *P, const double *S)
 }
 
 /* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
+/* a recovery level's rule: it follows a rise of its measure at once (the measure is a low-pass
+   already) and decays toward it with recovery_tau / 3; below 1e-15 the boost is 1 to a few ulps and
+   the decay would end in subnormals, so it is 0 there (ahf._follow_level) */
+static inline double follow_level(const double *P, double b, double fr, double dt)
+{
+    if (fr < b) b += dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (fr - b);
+    else b = fr;
+    return b < 1e-15 ? 0.0 : b;
+}
+
 static inline void recovery_level_incl(const double *P, double *S, struct step_values *x, double fi, double hold_i)
 {
     double b = S[S_BOOST_INCL];
-    fi = dmax(fi, b * hold_i);
-    if (fi < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fi - b);
-    else b = fi;
-    if (b < 1e-15) b = 0.0;
+    b = follow_level(P, b, dmax(fi, b * hold_i), x->dt);
     S[S_BOOST_INCL] = b;
     x->boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);
 }
@@ -991,11 +998,7 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
         }
         fr = dmax(fr, b * hold);
     }
-    /* the level follows a rise at once and decays with recovery_tau / 3 */
-    if (fr < b) b += dmin(1.0, 3.0 * x->dt / P[P_RECOVERY_TAU]) * (fr - b);
-    else b = fr;
-    /* below this the boost is 1 to a few ulps; the decay would end in subnormals (ahf._LEVEL_FLOOR) */
-    if (b < 1e-15) b = 0.0;
+    b = follow_level(P, b, fr, x->dt);
     S[S_BOOST] = b;
     if (b > 0.5) x->flags |= ACC_RECOVERY;
     x->boost = x->boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0);

@@ -1447,21 +1447,24 @@ def _stage_recovery_level(P, S, x):
                 hold_i = v if v > hold_i else hold_i
         v = b * hold
         far = v if v > far else far
-    # the level follows a rise at once (the measure is a low-pass already) and decays with
-    # recovery_tau / 3
-    if far < b:
-        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
-        b += (k if k < 1.0 else 1.0) * (far - b)
-    else:
-        b = far
-    if b < _LEVEL_FLOOR:
-        b = 0.0
+    b = _follow_level(P, b, far, x.dt)
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
     x.boost = x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
     if split:
         _recovery_level_incl(P, S, x, far_i, hold_i)
+
+
+def _follow_level(P, b, far, dt):
+    """A recovery level's rule: it follows a rise of its measure ``far`` at once (the measure is a
+    low-pass already) and decays toward it with ``recovery_tau`` / 3; 0 below ``_LEVEL_FLOOR``."""
+    if far < b:
+        k = 3.0 * dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
+    else:
+        b = far
+    return 0.0 if b < _LEVEL_FLOOR else b
 
 
 def _rate_share(P, S):
@@ -1487,14 +1490,7 @@ def _recovery_level_incl(P, S, x, far_i, hold_i):
     Sets ``boost_incl`` (the inclination correction's rate factor, 1 to ``recovery_gain``)."""
     b = S[S_BOOST_INCL]
     v = b * hold_i
-    far_i = v if v > far_i else far_i
-    if far_i < b:
-        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
-        b += (k if k < 1.0 else 1.0) * (far_i - b)
-    else:
-        b = far_i
-    if b < _LEVEL_FLOOR:
-        b = 0.0
+    b = _follow_level(P, b, v if v > far_i else far_i, x.dt)
     S[S_BOOST_INCL] = b
     x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 

@@ -616,7 +616,6 @@ class EntityWriter:
         n = len(t)
         tns = np.round(t * 1e9).astype(np.int64)
         times = DeviceTime(tns)
-        lay = self.layout
 
         frame = self._neutral.get(name)
         if frame is None:
@@ -786,7 +785,6 @@ class EntityWriter:
         t_picked = _joined([p.counter_t for p in packs])
         tns = np.round(t_picked * 1e9).astype(np.int64)
         t_end = float(t_picked[-1])
-        lay = self.layout
         groups = [("counters", counter_keys, np.array([[r.get(k, math.nan) for k in counter_keys] for r in rows_c])),
                   ("rate_hz", ["rate_hz"], np.array(rate_col)[:, None]),
                   ("temp", ["temp"], np.array(temp_col)[:, None])]
