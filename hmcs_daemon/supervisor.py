@@ -98,6 +98,9 @@ _DEFAULTS = DaemonConfig()  # the one source of the daemon's defaults (``[daemon
 READ_PASS_S = _DEFAULTS.read_pass_s
 #: seconds between two looks of the shared I/O thread at its links' watchdogs (a fraction of watchdog_s)
 WATCH_EVERY_S = 0.1
+#: the shortest window the status's rate is measured over (a node's bursts make shorter ones read 0 or
+#: far too high)
+RATE_WINDOW_MIN_S = 0.5
 #: the cyclic garbage collector's first threshold while a supervisor runs (Python's default is 700). The
 #: per-sample objects hold no reference cycles (their reference counts free them), yet with the default
 #: the collector ran about 25 times a second at 100 nodes, and its older generations, which also scan
@@ -561,7 +564,10 @@ class Supervisor:
         self._io_lock = threading.Lock()
         self._io_new: list[_Link] = []  # connections handed to the I/O thread, not yet picked up
         self._io_thread: threading.Thread | None = None
-        self._rate_prev: dict[str, tuple[float, int]] = {}
+        #: per node: (host time, outputs) where the current rate window began, and the last full
+        #: window's rate in Hz (``status``)
+        self._rate_prev: dict[str, tuple[float, int, float]] = {}
+        self._started_at: float | None = None
         self.output_queue_size = int(output_queue_size)
         self.outputs: list[SinkOutput] = []  # made in start(): each output's thread and queue
         self._recorder_out: OutputRunner | None = None
@@ -580,6 +586,7 @@ class Supervisor:
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Start every output's thread, every worker, then every reader."""
+        self._started_at = self._clock()
         if self.tune_gc and not self._gc_tuned:
             _gc_running(True)
             self._gc_tuned = True
@@ -1059,14 +1066,19 @@ class Supervisor:
 
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
-        """One snapshot per node; the rate is measured since the previous call."""
+        """One snapshot per node. The rate is the node's outputs per second over the window since the
+        previous snapshot (the first since :meth:`start`); a window shorter than
+        :data:`RATE_WINDOW_MIN_S` (a snapshot right after another, as the one at exit) keeps the last
+        full window's rate instead of a figure from a few frames."""
         now = self._clock()
+        start = self._started_at if self._started_at is not None else now
         out = []
         for name, nh in self.node_health.items():
             lh = nh.link
-            prev_t, prev_n = self._rate_prev.get(name, (now, nh.outputs))
-            rate = (nh.outputs - prev_n) / (now - prev_t) if now > prev_t else 0.0
-            self._rate_prev[name] = (now, nh.outputs)
+            prev_t, prev_n, rate = self._rate_prev.get(name, (start, 0, 0.0))
+            if now - prev_t >= RATE_WINDOW_MIN_S:
+                rate = (nh.outputs - prev_n) / (now - prev_t)
+                self._rate_prev[name] = (now, nh.outputs, rate)
             lat = sorted(nh.latencies)  # sorted once for both figures (up to 2000 values per node)
             med = _median_sorted(lat) * 1e3 if lat else float("nan")
             p99 = _percentile_sorted(lat, 99) * 1e3 if lat else float("nan")

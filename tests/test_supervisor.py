@@ -284,3 +284,19 @@ def test_nodes_sharing_a_link_with_different_decoder_options_are_refused(tmp_pat
         links_from_config(config.load(p))
     msg = str(info.value)
     assert "nodes[1].ranges.gyro_dps" in msg and "nodes[0].ranges.gyro_dps" in msg and "socket://h:1" in msg
+
+
+def test_status_rate_counts_from_the_start_and_keeps_the_last_full_window():
+    now = [100.0]
+    sup, _ = make({"/dev/a": [frame(1, i) for i in range(5)]}, clock=lambda: now[0])
+    sup._started_at = now[0]  # as start() sets it, without running the threads
+    nh = sup.node_health["dev_a"]
+    now[0] += 2.0
+    nh.outputs = 200
+    assert sup.status()[0].rate_hz == 100.0  # the first snapshot: since the start, not 0
+    now[0] += 0.01  # a snapshot right after (as at exit): two frames are no rate
+    nh.outputs = 202
+    assert sup.status()[0].rate_hz == 100.0
+    now[0] += 1.0  # a full window, counted from the last full one (1.01 s, 50 frames)
+    nh.outputs = 250
+    assert sup.status()[0].rate_hz == pytest.approx(50.0 / 1.01)
