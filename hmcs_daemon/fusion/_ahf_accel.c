@@ -791,7 +791,7 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
 }
 
 /* how far this sample's gyroscope is clipped: 1 at a known full scale, else the evidence seen from
-   the data (ahf._clip_weight) */
+   the data (ahf.py writes it out where it is used: `1.0 if x.gyr_saturated else x.w_clip`) */
 static inline double clip_weight(const struct step_values *x)
 {
     return x->gyr_saturated ? 1.0 : x->w_clip;
@@ -937,7 +937,6 @@ static inline double rate_share(const double *P, const double *S)
     return dmax(r, S[S_CLIP_U]);
 }
 
-/* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
 /* a recovery level's rule: it follows a rise of its measure at once (the measure is a low-pass
    already) and decays toward it with recovery_tau / 3; below 1e-15 the boost is 1 to a few ulps and
    the decay would end in subnormals, so it is 0 there (ahf._follow_level) */
@@ -948,6 +947,7 @@ static inline double follow_level(const double *P, double b, double fr, double d
     return b < 1e-15 ? 0.0 : b;
 }
 
+/* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
 static inline void recovery_level_incl(const double *P, double *S, struct step_values *x, double fi, double hold_i)
 {
     double b = S[S_BOOST_INCL];
