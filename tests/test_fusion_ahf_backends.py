@@ -209,3 +209,40 @@ def test_update_states_bit_identical(kw):
     bad = np.flatnonzero(np.any(sp.view(np.int64) != sc.view(np.int64), axis=1))
     assert bad.size == 0, f"states differ from sample {bad[:1]}"
     assert np.any(sp[:, ahf.S_REST_SEEN] > 0.0) and np.all(np.isfinite(sp[:, ahf.S_Q]))
+
+
+def test_python_update_rereads_the_state_after_other_writers():
+    """The plain-Python ``update`` keeps the state's list between samples; every other writer of the
+    state (reset, ``state = ...``, the batch, ``update_rows``, a write into the array) must be seen by
+    the next ``update``, exactly as the compiled backend sees it."""
+    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    tr = next(iter(scenarios.simulate("arm_demo", duration=15.0, seed=2).nodes.values()))
+    g, a, m = tr.gyr, tr.acc, tr.mag
+    fp, fc = _pair()
+    other = ahf.AdaptiveHybridFilter(backend="c")
+    other.update_batch(g[:150], a[:150], m[:150])
+    snapshot = other.state
+
+    def run(f, lo, hi):
+        return np.array([f.update(g[i], a[i], m[i], None) for i in range(lo, hi)])
+
+    writers = [
+        lambda f: f.reset(),
+        lambda f: setattr(f, "state", snapshot),
+        lambda f: f.update_batch(g[300:340], a[300:340], m[300:340]),
+        lambda f: f.update_rows(list(g[340:360]), list(a[340:360]), list(m[340:360]), [None] * 20,
+                                np.empty((20, 4)), None),
+        lambda f: f._s.__setitem__(slice(0, 4), [0.0, 1.0, 0.0, 0.0]),
+    ]
+    lo = 0
+    for write in writers:
+        for f in (fp, fc):
+            qs = run(f, lo, lo + 50)
+            assert np.all(np.isfinite(qs))
+        assert fp._s.tobytes() == fc._s.tobytes()
+        write(fp)
+        write(fc)
+        assert fp._s.tobytes() == fc._s.tobytes()
+        lo += 50
+    assert np.array_equal(run(fp, lo, lo + 100), run(fc, lo, lo + 100))
+    assert fp._s.tobytes() == fc._s.tobytes()

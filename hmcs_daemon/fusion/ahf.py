@@ -2094,6 +2094,13 @@ _STATE_PACK = struct.Struct(f"{N_STATE}d")
 def _py_step(P, state, gyr, acc, mag, dt):
     """Reference per-sample step on a numpy state vector (same contract as ``_ahf_accel.step``)."""
     S = state.tolist()
+    _py_step_list(P, S, gyr, acc, mag, dt)
+    _STATE_PACK.pack_into(state, 0, *S)  # state[:] = S, in half the time
+
+
+def _py_step_list(P, S, gyr, acc, mag, dt):
+    """:func:`_py_step` on the state as a list ``S`` (advanced in place): the readings checked, the
+    step, the caller's dt flag."""
     d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])  # (_resolve_dt)
     # the readings as _checked_kept gives them, written out (this runs every sample)
     g = _checked(gyr, P[P_GYR_RANGE], True)
@@ -2109,7 +2116,32 @@ def _py_step(P, state, gyr, acc, mag, dt):
     _step(P, S, g, a, _checked(mag, P[P_MAG_RANGE], False), d, mag is None, sat, asat)
     if dflag:
         S[S_FLAGS] = float(int(S[S_FLAGS]) | DT_REPLACED)
-    _STATE_PACK.pack_into(state, 0, *S)  # state[:] = S, in half the time
+
+
+class _PyStepper:
+    """The plain-Python backend's per-sample ``update``: :func:`_py_step` on the instance's state, with
+    the state's list kept from one sample to the next instead of taken from the array again (about 8 k
+    instructions a sample). The list is kept only while the array holds the bytes this stepper last
+    wrote; any other writer (``reset``, ``state = ...``, the batch, ``update_rows``) changes them, and
+    the list is then taken from the array again. The array must be float64 over the bytearray ``buf``."""
+
+    __slots__ = ("_p", "_state", "_buf", "_list", "_bytes", "_q")
+
+    def __init__(self, P, state: np.ndarray, buf: bytearray) -> None:
+        self._p, self._state, self._buf = P, state, buf
+        self._list: list | None = None
+        self._bytes: bytes | None = None
+        self._q = state[:4]
+
+    def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
+        """:meth:`AdaptiveHybridFilter.update` (the orientation (4,) after the sample)."""
+        S = self._list
+        if self._buf != self._bytes:  # (bytes equal: the list holds exactly the array's values)
+            S = self._list = self._state.tolist()
+        _py_step_list(self._p, S, gyr, acc, mag, dt)
+        b = self._bytes = _STATE_PACK.pack(*S)
+        self._buf[:] = b
+        return self._q.copy()
 
 
 def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
@@ -2487,7 +2519,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         self._p = np.array(P, dtype=float)
         self._p_tuple = tuple(P)
         self.backend = accel.resolve_backend(cfg["backend"])
-        self._s = np.zeros(N_STATE)
+        self._sbuf = bytearray(8 * N_STATE)
+        self._s = np.frombuffer(self._sbuf)  # (float64, zeros, writable; the plain-Python stepper reads the bytes)
         self._qv = self._s[:4]  # a view: the state array is only ever written in place
         if self.backend == "c":
             mod = accel.module()
@@ -2500,6 +2533,7 @@ class AdaptiveHybridFilter(OrientationFilter):
             self.update_rows_arrays = self._stepper.rows_arrays  # type: ignore[method-assign]
         else:
             self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
+            self.update = _PyStepper(self._p_tuple, self._s, self._sbuf).update  # type: ignore[method-assign]
         self.reset()
 
     def __getstate__(self) -> dict[str, Any]:
