@@ -252,6 +252,23 @@ static double smooth(double x, double lo, double hi)
     return t * t * (3.0 - 2.0 * t);
 }
 
+/* an angle atan2(s, c) (s >= 0) certainly not above lo, without the atan2: atan(s / c) < s / c, so
+   s < c lo (1 - 1e-6) (c > 0, rounded) puts the computed angle below lo by far more than atan2's error
+   (under one ulp); smooth() of it, from lo, is then 0, the same double as with the atan2 */
+static inline int angle_below(double s, double c, double lo)
+{
+    return c > 0.0 && s < c * (lo * (1.0 - 1e-6));
+}
+
+/* smooth(angle(u, v), lo, hi), the atan2 skipped where angle_below() shows the result is 0 */
+static double smooth_angle(const double *u, const double *v, double lo, double hi)
+{
+    double cx = u[1] * v[2] - u[2] * v[1], cy = u[2] * v[0] - u[0] * v[2], cz = u[0] * v[1] - u[1] * v[0];
+    double s = sqrt(cx * cx + cy * cy + cz * cz), c = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+    if (angle_below(s, c, lo)) return 0.0;
+    return smooth(atan2(s, c), lo, hi);
+}
+
 /* eqs. 24-25 (twin of ahf._bias_step): add gk times the rate 2 q^-1 * d (vector part) of direction d
    to the bias, each component bounded by bmax */
 static void bias_step(double *S, double qw, double qx, double qy, double qz, double dw, double dx, double dy,
@@ -290,12 +307,13 @@ struct step_values {
     double w_clip;
     /* predict */
     double q[4], wx, wy, wz, dw, dx, dy, dz;
-    /* inclination reading (ag valid when have_ag, lpv when have_lpv) */
+    /* inclination reading (ag valid when have_ag, lpv when have_lpv; fa_ah -1 when not computed, 0.0
+       when certainly below acc_cone_cont / 2 and recovery_angle / 3: only smoothed from there) */
     int have_ag, lp_on, have_lpv;
     double ag[3], lp_norm, fa[3], w_acc, lpv[3], w_lp, fa_ah;
     /* errors and weights (z_m valid with a field and a reference) */
     int have_mlp;
-    double heading_err, h_lp, dev_m, z_m[3], lam;
+    double heading_err, h_lp_w, dev_m, z_m[3], lam;  /* h_lp_w: smooth(|h_lp|, lo, hi) of the recovery level */
     /* Gauss-Newton direction (valid when have_nabla) */
     int have_nabla;
     double nabla[4];
@@ -763,10 +781,19 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
         if (cont) {
             if (acc && x->w_raw > 0.0) {
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
-                double wr;
-                x->fa_ah = angle(x->fa, ah);
-                wr = x->w_raw * dmax(1.0 - smooth(x->fa_ah, 0.5 * P[P_ACC_CONE_CONT], P[P_ACC_CONE_CONT]),
-                                     P[P_RECOVERY_SPLIT] == 0.0 ? S[S_BOOST] : S[S_BOOST_INCL]);
+                double wr, sm = 0.0, lo = 0.5 * P[P_ACC_CONE_CONT], *fa = x->fa;
+                double cx = fa[1] * ah[2] - fa[2] * ah[1], cy = fa[2] * ah[0] - fa[0] * ah[2];
+                double cz = fa[0] * ah[1] - fa[1] * ah[0], sn = sqrt(cx * cx + cy * cy + cz * cz);
+                double c = fa[0] * ah[0] + fa[1] * ah[1] + fa[2] * ah[2];
+                /* fa_ah = angle(fa, ah); 0.0 stands for it where it is certainly below both lo and
+                   the recovery level's lower end (every use of it is then a smoothstep's 0) */
+                if (angle_below(sn, c, dmin(lo, P[P_RECOVERY_ANGLE] / 3.0))) {
+                    x->fa_ah = 0.0;
+                } else {
+                    x->fa_ah = atan2(sn, c);
+                    sm = smooth(x->fa_ah, lo, P[P_ACC_CONE_CONT]);
+                }
+                wr = x->w_raw * dmax(1.0 - sm, P[P_RECOVERY_SPLIT] == 0.0 ? S[S_BOOST] : S[S_BOOST_INCL]);
                 if (wr > 0.0) {
                     if (!x->have_ag) {
                         ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1;
@@ -825,7 +852,7 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
     double acc_err = 0.0, mag_err = 0.0, w_mag = x->w_mag, dt = x->dt;
     int i, by_estimate = P[P_LAM_SOURCE] == 0.0;
     x->heading_err = 0.0;
-    x->h_lp = 0.0;
+    x->h_lp_w = 0.0;
     x->dev_m = 0.0;
     x->have_mlp = 0;
     if (x->acc)
@@ -873,7 +900,11 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
                                              - S[S_MAG_INCONS]);
                 }
                 if (S[S_MAG_E] * S[S_MAG_E] + S[S_MAG_E + 1] * S[S_MAG_E + 1] > 1e-12) {
-                    x->h_lp = atan2(S[S_MAG_E], S[S_MAG_E + 1]);
+                    /* h_lp = atan2(e0, e1) only as far as the recovery level uses it: smooth(|h_lp|, lo,
+                       hi), 0 without the atan2 where angle_below() shows |h_lp| below lo */
+                    double e0 = S[S_MAG_E], e1 = S[S_MAG_E + 1], lo = P[P_RECOVERY_ANGLE] / 3.0;
+                    x->h_lp_w = angle_below(fabs(e0), e1, lo) ? 0.0
+                                : smooth(fabs(atan2(e0, e1)), lo, P[P_RECOVERY_ANGLE]);
                     x->have_mlp = 1;
                 }
                 if (P[P_MAG_CONSIST] > 0.0)
@@ -965,15 +996,15 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
     if (x->acc && w_raw > 0.0) {
         double fa1;
         if (x->have_lpv) {
-            fa1 = w_raw * x->w_lp * smooth(angle(x->fa, x->lpv), lo, hi);
-            if (fa1 != 0.0) fa1 = fa1 * (1.0 - smooth(angle(x->ah, x->lpv), hi, 3.0 * hi));  /* else: skipped */
+            fa1 = w_raw * x->w_lp * smooth_angle(x->fa, x->lpv, lo, hi);
+            if (fa1 != 0.0) fa1 = fa1 * (1.0 - smooth_angle(x->ah, x->lpv, hi, 3.0 * hi));  /* else: skipped */
         } else
-            fa1 = w_raw * smooth(angle(x->fa, x->ah), lo, hi);
+            fa1 = w_raw * smooth_angle(x->fa, x->ah, lo, hi);
         fr = dmax(fr, fa1);
     }
     fi = fr;  /* (recovery_split) the inclination's own measure */
     if (x->have_mlp) {
-        double v = (x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->h_lp), lo, hi))
+        double v = (x->w_mag * (1.0 - S[S_MAG_DIST]) * x->h_lp_w)
                    * (1.0 - smooth(x->dev_m, lo, hi));
         fr = dmax(fr, v);
         if (split) fi = dmax(fi, v * rate_share(P, S));
@@ -989,7 +1020,7 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
            disagreement holds the level where it is (scaled by it, so it never starts one) */
         double hold = 0.0;
         if (x->acc && w_raw > 0.0)
-            hold = w_raw * smooth(x->fa_ah >= 0.0 ? x->fa_ah : angle(x->fa, x->ah), lo, hi);
+            hold = w_raw * (x->fa_ah >= 0.0 ? smooth(x->fa_ah, lo, hi) : smooth_angle(x->fa, x->ah, lo, hi));
         hold_i = hold;
         if (x->mag_use) {
             double v = x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi);
