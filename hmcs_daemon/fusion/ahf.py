@@ -1443,11 +1443,22 @@ def _stage_recovery_level(P, S, x):
             v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
             hold = v if v > hold else hold
             if split:
-                v = v * _rate_share(P, S)
+                # v * _rate_share(P, S), written out (this runs every sample)
+                r = S[S_INCL_RATE2_LP]
+                w0 = P[P_BIAS_MOTION_RATE]
+                r = r / (r + w0 * w0) if r > 0.0 else 0.0
+                u = S[S_CLIP_U]
+                v = v * (u if u > r else r)
                 hold_i = v if v > hold_i else hold_i
         v = b * hold
         far = v if v > far else far
-    b = _follow_level(P, b, far, x.dt)
+    # _follow_level(P, b, far, x.dt), written out (this runs every sample)
+    if far < b:
+        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
+    else:
+        b = far
+    b = 0.0 if b < _LEVEL_FLOOR else b
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
@@ -1490,7 +1501,14 @@ def _recovery_level_incl(P, S, x, far_i, hold_i):
     Sets ``boost_incl`` (the inclination correction's rate factor, 1 to ``recovery_gain``)."""
     b = S[S_BOOST_INCL]
     v = b * hold_i
-    b = _follow_level(P, b, v if v > far_i else far_i, x.dt)
+    far = v if v > far_i else far_i
+    # _follow_level(P, b, far, x.dt), written out (this runs every sample)
+    if far < b:
+        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
+    else:
+        b = far
+    b = 0.0 if b < _LEVEL_FLOOR else b
     S[S_BOOST_INCL] = b
     x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
@@ -2120,28 +2138,40 @@ def _py_step_list(P, S, gyr, acc, mag, dt):
 
 class _PyStepper:
     """The plain-Python backend's per-sample ``update``: :func:`_py_step` on the instance's state, with
-    the state's list kept from one sample to the next instead of taken from the array again (about 8 k
-    instructions a sample). The list is kept only while the array holds the bytes this stepper last
-    wrote; any other writer (``reset``, ``state = ...``, the batch, ``update_rows``) changes them, and
-    the list is then taken from the array again. The array must be float64 over the bytearray ``buf``."""
+    the state kept as a list from one sample to the next instead of taken from the array and written
+    back every sample (about 15 k instructions a sample). After an update the list is the state
+    (``dirty``) until :meth:`flush` writes it into the array, which the filter's ``_s`` does before
+    any reader or writer gets the array; the list is then kept only while the array holds the bytes
+    written (any other writer, as ``reset``, ``state = ...``, the batch or ``update_rows``, changes
+    them and the list is taken from the array again). The array is float64 over the bytearray ``buf``."""
 
-    __slots__ = ("_p", "_state", "_buf", "_list", "_bytes", "_q")
+    __slots__ = ("_p", "_state", "_buf", "_view", "_list", "_bytes", "dirty")
 
     def __init__(self, P, state: np.ndarray, buf: bytearray) -> None:
         self._p, self._state, self._buf = P, state, buf
+        self._view = memoryview(buf)  # (a slice assignment through it costs half the bytearray's)
         self._list: list | None = None
         self._bytes: bytes | None = None
-        self._q = state[:4]
+        self.dirty = False
 
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
         """:meth:`AdaptiveHybridFilter.update` (the orientation (4,) after the sample)."""
         S = self._list
-        if self._buf != self._bytes:  # (bytes equal: the list holds exactly the array's values)
-            S = self._list = self._state.tolist()
+        if not self.dirty:
+            if self._buf != self._bytes:  # (bytes equal: the list holds exactly the array's values)
+                S = self._list = self._state.tolist()
+            self.dirty = True
         _py_step_list(self._p, S, gyr, acc, mag, dt)
-        b = self._bytes = _STATE_PACK.pack(*S)
-        self._buf[:] = b
-        return self._q.copy()
+        return _np_array(S[0:4])  # (a new float64 array, as the array's q.copy())
+
+    def flush(self) -> None:
+        """Write the list into the array (``state[:] = S``)."""
+        b = self._bytes = _STATE_PACK.pack(*self._list)
+        self._view[:] = b
+        self.dirty = False
+
+
+_np_array = np.array
 
 
 def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
@@ -2520,8 +2550,9 @@ class AdaptiveHybridFilter(OrientationFilter):
         self._p_tuple = tuple(P)
         self.backend = accel.resolve_backend(cfg["backend"])
         self._sbuf = bytearray(8 * N_STATE)
-        self._s = np.frombuffer(self._sbuf)  # (float64, zeros, writable; the plain-Python stepper reads the bytes)
-        self._qv = self._s[:4]  # a view: the state array is only ever written in place
+        self._sa = np.frombuffer(self._sbuf)  # (float64, zeros, writable; the plain-Python stepper reads the bytes)
+        self._qv = self._sa[:4]  # a view: the state array is only ever written in place
+        self._py: _PyStepper | None = None
         if self.backend == "c":
             mod = accel.module()
             self._stepfn, self._batchfn, self._pp = mod.step, mod.batch, self._p
@@ -2533,8 +2564,18 @@ class AdaptiveHybridFilter(OrientationFilter):
             self.update_rows_arrays = self._stepper.rows_arrays  # type: ignore[method-assign]
         else:
             self._stepfn, self._batchfn, self._pp = _py_step, _py_batch, self._p_tuple
-            self.update = _PyStepper(self._p_tuple, self._s, self._sbuf).update  # type: ignore[method-assign]
+            self._py = _PyStepper(self._p_tuple, self._sa, self._sbuf)
+            self.update = self._py.update  # type: ignore[method-assign]
         self.reset()
+
+    @property
+    def _s(self) -> np.ndarray:
+        """The state vector (N_STATE,) float64, only ever written in place (with the plain-Python
+        backend, the per-sample update's list written into it first: :class:`_PyStepper`)."""
+        py = self._py
+        if py is not None and py.dirty:
+            py.flush()
+        return self._sa
 
     def __getstate__(self) -> dict[str, Any]:
         # the compiled stepper holds raw buffers: copy and pickle by parameters and state instead
