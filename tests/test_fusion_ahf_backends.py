@@ -157,7 +157,8 @@ _NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_rang
                                 dict(continuous=False, decouple_heading=False, bias_mode="adaptive",
                                      reinit_angle=5.0, recovery_time=0.2),
                                 dict(gyr_average=True, lambda_errors="reference", mag_consistency=10.0),
-                                dict(bias_rest_kalman=False), dict(heading_drift=False), dict(recovery_split=False)])
+                                dict(bias_rest_kalman=False), dict(heading_drift=False), dict(recovery_split=False),
+                                dict(acc_mean_time=0.05)])
 def test_states_bit_identical(kw):
     """Every state value after every sample is the same double in both backends (not merely close):
     garbage input (invalid, saturated, 6-axis samples, bad dt) then simulated motion."""
@@ -185,7 +186,7 @@ def _update_states(backend, kw, rows):
     return states
 
 
-@pytest.mark.parametrize("kw", [{}, _NODE_RANGES, dict(continuous=False)])
+@pytest.mark.parametrize("kw", [{}, _NODE_RANGES, dict(continuous=False), dict(acc_mean_time=0.05)])
 def test_update_states_bit_identical(kw):
     """The per-sample ``update`` (not the batch loop) gives the same doubles in both backends from a
     fresh start: the start-up, an N-pose rest then an arm swing (rest level, the rest bias's first

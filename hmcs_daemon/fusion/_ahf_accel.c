@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 23
+#define LAYOUT_VERSION 25
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -46,6 +46,8 @@ enum {
     P_HDG_RATE_MAX = 66,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
     P_CLIP_RECOVERY = 67, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     P_RECOVERY_SPLIT = 68,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
+    /* (P 69-71 unused in this layout) */
+    P_ACC_MEAN_TIME = 72,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
     N_PARAMS
 };
 
@@ -66,7 +68,9 @@ enum {
     S_CLIP_T = 66,        /* the field readings since the clip that measure the heading, s */
     S_CLIP_H = 67,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     S_BOOST_INCL = 68,    /* (recovery_split) the inclination's recovery level, 0..1 */
-    N_STATE
+    /* (S 69-71 unused in this layout) */
+    S_ACC_MEAN = 72,      /* 72..74 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
+    N_STATE = 75
 };
 
 enum {
@@ -1359,10 +1363,50 @@ static inline void stage_reinit(const double *P, double *S, struct step_values *
 }
 
 /* one sample; gyr/acc/mag NULL when unusable; the caller ORs its own flags into S[S_FLAGS] */
+/* the accelerometer as its mean over acc_mean_time (continuous mode; ahf._stage_acc_mean): a
+ * first-order low-pass in the body frame, its previous value turned with the bias-corrected gyroscope
+ * first (v - dt w x v); at a sampling interval of acc_mean_time or more the reading as it is. Returns
+ * the reading the step uses: acc itself or out (3). */
+static const double *stage_acc_mean(const double *P, double *S, const double *gyr, const double *acc,
+                                    double dt, double *out)
+{
+    double t = P[P_ACC_MEAN_TIME];
+    double v0 = S[S_ACC_MEAN], v1 = S[S_ACC_MEAN + 1], v2 = S[S_ACC_MEAN + 2];
+    double k;
+    if (dt >= t || (v0 == 0.0 && v1 == 0.0 && v2 == 0.0)) {
+        S[S_ACC_MEAN] = acc[0];
+        S[S_ACC_MEAN + 1] = acc[1];
+        S[S_ACC_MEAN + 2] = acc[2];
+        return acc;
+    }
+    if (gyr) {
+        double w0 = gyr[0] - S[S_BIAS];
+        double w1 = gyr[1] - S[S_BIAS + 1];
+        double w2 = gyr[2] - S[S_BIAS + 2];
+        double c0 = w1 * v2 - w2 * v1;
+        double c1 = w2 * v0 - w0 * v2;
+        double c2 = w0 * v1 - w1 * v0;
+        v0 = v0 - dt * c0;
+        v1 = v1 - dt * c1;
+        v2 = v2 - dt * c2;
+    }
+    k = dt / t;
+    v0 = v0 + k * (acc[0] - v0);
+    v1 = v1 + k * (acc[1] - v1);
+    v2 = v2 + k * (acc[2] - v2);
+    S[S_ACC_MEAN] = out[0] = v0;
+    S[S_ACC_MEAN + 1] = out[1] = v1;
+    S[S_ACC_MEAN + 2] = out[2] = v2;
+    return out;
+}
+
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
                      double dt, int mag_missing, int gyr_saturated, int acc_saturated)
 {
     struct step_values x;
+    double acc_mean[3];
+    if (acc && P[P_ACC_MEAN_TIME] > 0.0 && P[P_CONTINUOUS] != 0.0)
+        acc = stage_acc_mean(P, S, gyr, acc, dt, acc_mean);
     step_values_init(&x, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated);
     if (S[S_INIT] == 0.0) {
         stage_initialise(P, S, &x);

@@ -64,7 +64,9 @@ P_HDG_FLOOR2 = 65  # (derived) the squared drift rate below which the heading ca
 P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
 P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
-N_PARAMS = 69
+# (P 69-71 unused in this layout)
+P_ACC_MEAN_TIME = 72  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
+N_PARAMS = 73
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -102,7 +104,9 @@ S_CLIP_U = 65  # the clip's share of the recovery level: how far the orientation
 S_CLIP_T = 66  # the field readings since the clip that measure the heading, s
 S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
 S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
-N_STATE = 69
+# (S 69-71 unused in this layout)
+S_ACC_MEAN = 72  # 72..74 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
+N_STATE = 75
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -118,7 +122,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
-    ("recovery_level_incl", 1),
+    ("recovery_level_incl", 1), ("unused_69", 3), ("acc_mean", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -520,6 +524,8 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     The stages of ``docs/ahf.md`` ("The step, stage by stage"), in order; a stage may have a
     continuous-mode and a flags-mode variant. They pass their results on in a :class:`_StepValues`.
     """
+    if acc is not None and P[P_ACC_MEAN_TIME] > 0.0 and P[P_CONTINUOUS] != 0.0:
+        acc = _stage_acc_mean(P, S, gyr, acc, dt)
     x = _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
         _stage_initialise(P, S, x)
@@ -579,6 +585,42 @@ def _stage_initialise(P, S, x):
     S[S_LAMBDA_A] = P[P_LAM_MAX]
     S[S_BOOST] = S[S_BOOST_INCL] = 1.0 if x.cont else 0.0  # start-up: converge in the recovery phase
     x.flags |= REINIT
+
+
+def _stage_acc_mean(P, S, gyr, acc, dt):
+    """The accelerometer as its mean over ``acc_mean_time`` (continuous mode; docs/ahf.md "Continuous
+    mode"): a vibration (a phone's motor, a machine) is an acceleration whose mean over its period is
+    zero, so the reading's tests (norm against g, agreement with the predicted vertical, the dip)
+    read the mean over that time, the bandwidth of one sample at 100 Hz, the rate they were set at.
+    A first-order low-pass in the body frame, its previous value turned with the bias-corrected
+    gyroscope first (``v - dt w x v``), so a rotation does not make it lag. At a sampling interval
+    of ``acc_mean_time`` or more the reading is used as it is (and kept as the mean).
+
+    ``acc`` a valid (3,) tuple, m/s^2; returns the (3,) tuple the step uses in its place."""
+    a0, a1, a2 = acc
+    t = P[P_ACC_MEAN_TIME]
+    v0, v1, v2 = S[S_ACC_MEAN], S[S_ACC_MEAN + 1], S[S_ACC_MEAN + 2]
+    if dt >= t or (v0 == 0.0 and v1 == 0.0 and v2 == 0.0):
+        # the interval covers the time (or the first reading): the reading is the mean
+        S[S_ACC_MEAN], S[S_ACC_MEAN + 1], S[S_ACC_MEAN + 2] = a0, a1, a2
+        return acc
+    if gyr is not None:
+        # the body-frame vector of a fixed direction turns by -w dt: v - dt (w x v)
+        w0 = gyr[0] - S[S_BIAS]
+        w1 = gyr[1] - S[S_BIAS + 1]
+        w2 = gyr[2] - S[S_BIAS + 2]
+        c0 = w1 * v2 - w2 * v1
+        c1 = w2 * v0 - w0 * v2
+        c2 = w0 * v1 - w1 * v0
+        v0 = v0 - dt * c0
+        v1 = v1 - dt * c1
+        v2 = v2 - dt * c2
+    k = dt / t
+    v0 = v0 + k * (a0 - v0)
+    v1 = v1 + k * (a1 - v1)
+    v2 = v2 + k * (a2 - v2)
+    S[S_ACC_MEAN], S[S_ACC_MEAN + 1], S[S_ACC_MEAN + 2] = v0, v1, v2
+    return (v0, v1, v2)
 
 
 def _stage_disturbance(P, S, x):
@@ -2361,6 +2403,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         (LP(|w|^2) + bias_motion_rate^2)`` (needs ``incl_stage_angle`` for that low-pass) or the
         clip's share of the level, the larger, so a recovery the field starts turns the heading
         without letting the accelerometer's readings in; False: one level for both, as before.
+    :param acc_mean_time: continuous mode: the accelerometer is read as its mean over this time, s
+        (a first-order low-pass in the body frame turned with the gyroscope, so a vibration's zero
+        mean is what its tests see; default 0.01, one sample at 100 Hz: a node sampled at 100 Hz or
+        slower reads as before); 0: every reading as it is.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2380,7 +2426,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2465,6 +2511,7 @@ class AdaptiveHybridFilter(OrientationFilter):
             P[P_HDG_DRIFT] = 0.0  # the default, where the averaging times it needs are turned off: inactive
         P[P_CLIP_RECOVERY] = _flag("clip_recovery", cfg["clip_recovery"])
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
+        P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
