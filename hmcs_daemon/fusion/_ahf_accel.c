@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 25
+#define LAYOUT_VERSION 24
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -46,8 +46,7 @@ enum {
     P_HDG_RATE_MAX = 66,  /* continuous mode: the scale of the heading rates the drift estimate takes in, rad/s */
     P_CLIP_RECOVERY = 67, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     P_RECOVERY_SPLIT = 68,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
-    /* (P 69-71 unused in this layout) */
-    P_ACC_MEAN_TIME = 72,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
+    P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
     N_PARAMS
 };
 
@@ -68,9 +67,8 @@ enum {
     S_CLIP_T = 66,        /* the field readings since the clip that measure the heading, s */
     S_CLIP_H = 67,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     S_BOOST_INCL = 68,    /* (recovery_split) the inclination's recovery level, 0..1 */
-    /* (S 69-71 unused in this layout) */
-    S_ACC_MEAN = 72,      /* 72..74 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
-    N_STATE = 75
+    S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
+    N_STATE = 72
 };
 
 enum {

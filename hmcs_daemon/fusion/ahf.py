@@ -64,9 +64,8 @@ P_HDG_FLOOR2 = 65  # (derived) the squared drift rate below which the heading ca
 P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift estimate takes in, rad/s
 P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
-# (P 69-71 unused in this layout)
-P_ACC_MEAN_TIME = 72  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
-N_PARAMS = 73
+P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
+N_PARAMS = 70
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -104,9 +103,8 @@ S_CLIP_U = 65  # the clip's share of the recovery level: how far the orientation
 S_CLIP_T = 66  # the field readings since the clip that measure the heading, s
 S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
 S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
-# (S 69-71 unused in this layout)
-S_ACC_MEAN = 72  # 72..74 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
-N_STATE = 75
+S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
+N_STATE = 72
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -122,7 +120,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
-    ("recovery_level_incl", 1), ("unused_69", 3), ("acc_mean", 3),
+    ("recovery_level_incl", 1), ("acc_mean", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
