@@ -1642,7 +1642,19 @@ def _stage_correction_continuous(P, S, x):
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
             # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
-            u = boost * dt / _incl_time_constant(P, S)
+            # _incl_time_constant(P, S), written out (this runs every sample)
+            ti = P[P_INCL_TAU]
+            c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
+            if c > 0.0 and tau > 0.0:
+                f = 1.0 + S[S_STAGE2_LP] / (c * c)
+                w0 = P[P_BIAS_MOTION_RATE]
+                if w0 > 0.0:
+                    f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
+                u = ti * math.sqrt(f)
+                u = u if u > ti else ti
+                tau = tau if tau > ti else ti
+                ti = tau if tau < u else u
+            u = boost * dt / ti
             u = gn * (u if u < 1.0 else 1.0) * w_acc
             if S[S_CLIP_U] > 0.0 and u > step:
                 step = _clip_inclination(S, x, step, u)
@@ -1681,7 +1693,13 @@ def _stage_correction_continuous(P, S, x):
             mt = P[P_MAG_TIMING]
             lag = S[S_RATE2_LP] * mt * mt / c2
             tn = tau_m * (1.0 + S[S_MAG_INCONS] + lag)
-            tmax = P[P_MAG_TAU_MAX] if P[P_HDG_DRIFT] == 0.0 else _heading_cap(P, S)
+            if P[P_HDG_DRIFT] == 0.0:
+                tmax = P[P_MAG_TAU_MAX]
+            else:  # _heading_cap(P, S), written out (this runs every sample)
+                hd = S[S_HDG_RATE]
+                hv = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+                hs = hd * hd + hv
+                tmax = _ONE_DEG / math.sqrt((hd * hd * hv / hs if hs > 0.0 else 0.0) + P[P_HDG_FLOOR2])
             tn = tmax if tmax < tn else tn
             tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
@@ -2185,7 +2203,7 @@ class _PyStepper:
     written (any other writer, as ``reset``, ``state = ...``, the batch or ``update_rows``, changes
     them and the list is taken from the array again). The array is float64 over the bytearray ``buf``."""
 
-    __slots__ = ("_p", "_state", "_buf", "_view", "_list", "_bytes", "dirty")
+    __slots__ = ("_p", "_state", "_buf", "_view", "_list", "_bytes", "dirty", "_qbuf", "_q")
 
     def __init__(self, P, state: np.ndarray, buf: bytearray) -> None:
         self._p, self._state, self._buf = P, state, buf
@@ -2193,6 +2211,8 @@ class _PyStepper:
         self._list: list | None = None
         self._bytes: bytes | None = None
         self.dirty = False
+        self._qbuf = bytearray(32)  # the orientation's bytes, copied out as a new array
+        self._q = np.frombuffer(self._qbuf)
 
     def update(self, gyr, acc, mag=None, dt: float | None = None) -> np.ndarray:
         """:meth:`AdaptiveHybridFilter.update` (the orientation (4,) after the sample)."""
@@ -2202,7 +2222,8 @@ class _PyStepper:
                 S = self._list = self._state.tolist()
             self.dirty = True
         _py_step_list(self._p, S, gyr, acc, mag, dt)
-        return _np_array(S[0:4])  # (a new float64 array, as the array's q.copy())
+        _Q_PACK.pack_into(self._qbuf, 0, S[0], S[1], S[2], S[3])
+        return self._q.copy()
 
     def flush(self) -> None:
         """Write the list into the array (``state[:] = S``)."""
@@ -2211,7 +2232,7 @@ class _PyStepper:
         self.dirty = False
 
 
-_np_array = np.array
+_Q_PACK = struct.Struct("4d")
 
 
 def _py_batch(P, state, gyr, acc, mag, dt, out, states=None):
