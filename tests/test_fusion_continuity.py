@@ -174,3 +174,51 @@ def _reading_changes(make, rec, scales) -> list[float]:
                        cc.one_count(rec.mag, m, rng), dt, False)
         out.append(cc.total_rmse(q, rec) - base)
     return out
+
+
+# ---- the spread over perturbation seeds (``--seeds``): noise response or switch ---------------------
+
+class _SwitchOnSum:
+    """A toy estimator with one hard switch: its heading is 2 deg off when the sum of the x gyroscope
+    readings exceeds ``level`` (the unperturbed sum), else 0: any perturbation whose signs push the sum
+    up flips it, whatever its size."""
+
+    def __init__(self, q_ref: np.ndarray, level: float) -> None:
+        self.q_ref, self.level = q_ref, level
+
+    def update_batch(self, gyr, acc, mag, dt=None) -> np.ndarray:
+        ang = np.radians(2.0) if np.sum(gyr[:, 0]) > self.level + 1e-9 else 0.0
+        turn = np.array([np.cos(ang / 2), 0.0, 0.0, np.sin(ang / 2)])
+        w0, v0 = turn[0], turn[1:]
+        w1, v1 = self.q_ref[:, :1], self.q_ref[:, 1:]
+        return np.hstack([w0 * w1 - v1 @ v0[:, None], w0 * v1 + w1 * v0 + np.cross(v0, v1)])
+
+
+def test_seed_spread_tells_a_noise_response_from_a_switch(recordings):
+    """``seed_spread`` is ``reading_changes`` for each seed; the default AHF's change grows in
+    proportion to the perturbation (order about 1: its one-count misses are noise responses), a hard
+    switch's does not shrink with it (order about 0)."""
+    rec = recordings["sudden"]
+    make = cc.factory("ahf", {})
+    sp = cc.seed_spread(make, rec, seeds=(0, 1, 2), scales=(1.0, 0.1))
+    assert sp.changes.shape == (2, 3)
+    assert list(sp.changes[:, 1]) == cc.reading_changes(make, rec, (1.0, 0.1), seed=1)
+    assert 0.7 < sp.order < 1.6, sp
+    assert sp.misses() == int(np.sum(np.abs(sp.at(0)) >= cc.CRITERION_DEG))
+    level = float(np.sum(rec.gyr[:, 0]))
+    toy = cc.seed_spread(lambda rate: _SwitchOnSum(rec.q_ref, level), rec, seeds=range(6), scales=(1.0, 0.1))
+    flips = np.abs(toy.changes) > 1.0  # the 2 deg turn moves the RMSE by about 2 deg
+    assert flips[0].any() and (flips[0] == flips[1]).all(), toy.changes  # the same seeds flip at both sizes
+    assert abs(toy.order) < 0.05, toy
+
+
+def test_seeds_option_prints_and_saves_the_spread(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    code = cc.main(["--no-broad", "--scenario", "static", "--duration", "15", "--seeds", "2",
+                    "--also-scale", "0.1", "--json", str(out)])
+    text = capsys.readouterr().out
+    assert "Spread over perturbation seeds 0-1" in text and "order p" in text
+    row = __import__("json").loads(out.read_text())["results"][0]
+    assert row["seed_spread"]["seeds"] == [0, 1] and row["seed_spread"]["scales"] == [1.0, 0.1]
+    assert row["seed_spread"]["changes"][0][0] == row["d_count"]
+    assert code == (0 if row["passed"] else 1)

@@ -3,8 +3,8 @@
 
     python3 tools/check_continuity.py [--shared DIR] [--scenario NAME ...] [--no-broad] [--no-scenarios]
         [--filter ahf|gda|hf|ekf|vqf] [--mode default|paper] [--param NAME=VALUE ...] [--duration S]
-        [--seed N] [--perturb-seed N] [--perturb gam] [--count-scale C] [--also-scale C ...] [--diagnose]
-        [--json PATH]
+        [--seed N] [--perturb-seed N] [--perturb gam] [--count-scale C] [--also-scale C ...] [--seeds K]
+        [--diagnose] [--json PATH]
 
 For every recording (the simulator's benchmark scenarios, one row per node, and the BROAD trials in
 ``DIR/datasets/broad``; ``DIR`` defaults to ``../shared`` beside the repository and is skipped when
@@ -32,8 +32,16 @@ fixed sample time, so its timestamp column is 0 by construction). ``--perturb`` 
 readings move (``g``, ``a``, ``m``; the others draw the same signs and leave them unused, so the
 columns of ``--perturb g``, ``a`` and ``m`` split the default one by sensor), ``--perturb-seed`` draws
 other perturbations of the same recordings (``--seed`` also seeds the scenarios); ``--also-scale``
-adds columns at other perturbation sizes with the same signs (how the change scales). Exit code 1 when a
-recording misses the criterion, 0 otherwise.
+adds columns at other perturbation sizes with the same signs (how the change scales). ``--seeds K``
+repeats the reading perturbation with K perturbation seeds (the first is ``--perturb-seed``) at the
+count scale and every ``--also-scale`` and prints, per recording, the spread of the change over the
+seeds (:func:`seed_spread`): its mean, standard deviation and range, how many seeds miss, the signs,
+and the order ``p`` in which the RMS change over the seeds grows with the scale (``rms(c) ~ c^p``
+between the largest and the smallest scale). A continuous filter's noise response has ``p`` about 1
+(a random first-order response: signs that follow the draw) or 2 (a systematic one: more noise,
+a little more averaging; one sign); a decision that flips on the noise does not shrink with the
+perturbation (``p`` well below 1). Exit code 1 when a recording misses the criterion at the first
+seed, 0 otherwise (the spread is information, not part of the pass/fail).
 """
 
 from __future__ import annotations
@@ -285,6 +293,52 @@ def reading_changes(make: Factory, rec: Recording, scales, seed: int = 0, sensor
     return out
 
 
+@dataclass
+class Spread:
+    """The change of one recording's total RMSE (deg) over perturbation seeds, at several count scales."""
+
+    name: str
+    seeds: list[int]
+    scales: list[float]
+    changes: np.ndarray  # (len(scales), len(seeds)) deg
+
+    def at(self, i: int = 0) -> np.ndarray:
+        return self.changes[i]
+
+    @property
+    def rms(self) -> np.ndarray:
+        """RMS change over the seeds at each scale (deg)."""
+        return np.sqrt(np.mean(self.changes ** 2, axis=1))
+
+    @property
+    def order(self) -> float:
+        """``p`` in ``rms(c) ~ c^p`` between the largest and the smallest scale (NaN with one scale, or
+        when the smaller RMS is 0): about 1 for a random first-order noise response, 2 for a systematic
+        second-order one, well below 1 for a switch."""
+        if len(self.scales) < 2:
+            return float("nan")
+        i, j = int(np.argmax(self.scales)), int(np.argmin(self.scales))
+        r = self.rms
+        if r[j] <= 0 or r[i] <= 0 or self.scales[i] == self.scales[j]:
+            return float("nan")
+        return float(np.log(r[i] / r[j]) / np.log(self.scales[i] / self.scales[j]))
+
+    def misses(self, i: int = 0) -> int:
+        return int(np.sum(np.abs(self.changes[i]) >= CRITERION_DEG))
+
+    def signs(self, i: int = 0) -> str:
+        d = self.changes[i]
+        return f"{int(np.sum(d > 0))}+/{int(np.sum(d < 0))}-"
+
+
+def seed_spread(make: Factory, rec: Recording, seeds, scales, sensors: str = SENSORS) -> Spread:
+    """The change of ``rec``'s total RMSE with the readings moved by each of ``scales`` counts, for each
+    perturbation seed of ``seeds`` (the draws :func:`check` makes for that seed)."""
+    seeds, scales = [int(s) for s in seeds], [float(c) for c in scales]
+    ch = np.array([reading_changes(make, rec, scales, s, sensors) for s in seeds]).T.reshape(len(scales), len(seeds))
+    return Spread(rec.name, seeds, scales, ch)
+
+
 def _describe(div: Divergence | None, rate: float) -> str:
     if div is None:
         return ""
@@ -337,6 +391,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--also-scale", type=float, action="append", default=[], metavar="C",
                     help="also print the change with the readings moved by C counts (same signs), repeatable: "
                          "how the change scales with the perturbation (not part of the pass/fail)")
+    ap.add_argument("--seeds", type=int, default=1, metavar="K",
+                    help="also run K perturbation seeds (from --perturb-seed) at the count scale and every "
+                         "--also-scale and print the spread of the change over them (default 1: no spread table)")
     ap.add_argument("--diagnose", action="store_true", help="AHF: where the perturbed runs first differ")
     ap.add_argument("--tol", type=float, default=1e-6, help="state difference that counts as diverged (--diagnose)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
@@ -350,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
         params[k.strip()] = _value(v)
     if args.mode == "paper" and args.filter != "ahf":
         ap.error("--mode paper is for --filter ahf")
+    if args.seeds < 1:
+        ap.error(f"--seeds must be at least 1, got {args.seeds}")
     if not args.perturb or set(args.perturb) - set(SENSORS):
         ap.error(f"--perturb takes letters of {SENSORS!r}, got {args.perturb!r}")
     try:
@@ -390,6 +449,27 @@ def main(argv: list[str] | None = None) -> int:
               + "".join(f" {d:+.4f} |" for d in more) + f" {'yes' if r.passed else 'NO'} |", flush=True)
     failed = [r for _, r, _ in results if not r.passed]
     print(f"\n{len(results) - len(failed)} of {len(results)} recordings meet the criterion")
+    spreads: list[Spread] = []
+    if args.seeds > 1:
+        seeds = list(range(pseed, pseed + args.seeds))
+        scales = [args.count_scale] + list(args.also_scale)
+        print(f"\n## Spread over perturbation seeds {seeds[0]}-{seeds[-1]}: change of total RMSE, deg\n")
+        more = "".join(f" rms at {c:g} |" for c in scales[1:])
+        print(f"| recording | +-{args.count_scale:g} count: mean | sd | min .. max | misses | signs |{more}"
+              f" order p |")
+        print("|---|---:|---:|---:|---:|---:|" + "---:|" * (len(scales) - 1) + "---:|")
+        for rec, _, _ in results:
+            sp = seed_spread(make, rec, seeds, scales, args.perturb)
+            spreads.append(sp)
+            d = sp.at(0)
+            print(f"| {sp.name} | {d.mean():+.4f} | {d.std():.4f} | {d.min():+.4f} .. {d.max():+.4f} |"
+                  f" {sp.misses()}/{len(seeds)} | {sp.signs()} |" + "".join(f" {r:.4f} |" for r in sp.rms[1:])
+                  + f" {sp.order:.2f} |", flush=True)
+        runs = sum(sp.misses() for sp in spreads)
+        allmiss = sum(sp.misses() == len(seeds) for sp in spreads)
+        print(f"\nover {len(seeds)} seeds: {runs} of {len(seeds) * len(spreads)} runs miss at "
+              f"+-{args.count_scale:g} count; {sum(sp.misses() == 0 for sp in spreads)} recordings never miss, "
+              f"{allmiss} always; mean |change| {np.mean([np.abs(sp.at(0)).mean() for sp in spreads]):.4f}")
     if args.diagnose:
         print("\n## Where the perturbed runs first differ (sample index from 0)\n")
         for rec, r, _ in results:
@@ -410,6 +490,9 @@ def main(argv: list[str] | None = None) -> int:
                                                 "flags_count": div.flags_count, "bits": div.bits,
                                                 "fields": div.fields}
             rows.append(row)
+        for row, sp in zip(rows, spreads):
+            row["seed_spread"] = {"seeds": sp.seeds, "scales": sp.scales, "changes": sp.changes.tolist(),
+                                  "order": sp.order}
         args.json.write_text(json.dumps({"filter": label, "results": rows}, indent=2) + "\n")
     return 1 if failed else 0
 
