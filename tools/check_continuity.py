@@ -455,16 +455,16 @@ def main(argv: list[str] | None = None) -> int:
         scales = [args.count_scale] + list(args.also_scale)
         print(f"\n## Spread over perturbation seeds {seeds[0]}-{seeds[-1]}: change of total RMSE, deg\n")
         more = "".join(f" rms at {c:g} |" for c in scales[1:])
-        print(f"| recording | +-{args.count_scale:g} count: mean | sd | min .. max | misses | signs |{more}"
-              f" order p |")
-        print("|---|---:|---:|---:|---:|---:|" + "---:|" * (len(scales) - 1) + "---:|")
+        order = " order p |" if len(scales) > 1 else ""
+        print(f"| recording | +-{args.count_scale:g} count: mean | sd | min .. max | misses | signs |{more}{order}")
+        print("|---|---:|---:|---:|---:|---:|" + "---:|" * (len(scales) - 1) + "---:|" * (len(scales) > 1))
         for rec, _, _ in results:
             sp = seed_spread(make, rec, seeds, scales, args.perturb)
             spreads.append(sp)
             d = sp.at(0)
             print(f"| {sp.name} | {d.mean():+.4f} | {d.std():.4f} | {d.min():+.4f} .. {d.max():+.4f} |"
                   f" {sp.misses()}/{len(seeds)} | {sp.signs()} |" + "".join(f" {r:.4f} |" for r in sp.rms[1:])
-                  + f" {sp.order:.2f} |", flush=True)
+                  + (f" {sp.order:.2f} |" if order else ""), flush=True)
         runs = sum(sp.misses() for sp in spreads)
         allmiss = sum(sp.misses() == len(seeds) for sp in spreads)
         print(f"\nover {len(seeds)} seeds: {runs} of {len(seeds) * len(spreads)} runs miss at "
