@@ -222,3 +222,20 @@ def test_seeds_option_prints_and_saves_the_spread(tmp_path, capsys):
     assert row["seed_spread"]["seeds"] == [0, 1] and row["seed_spread"]["scales"] == [1.0, 0.1]
     assert row["seed_spread"]["changes"][0][0] == row["d_count"]
     assert code == (0 if row["passed"] else 1)
+
+
+_BROAD = Path(__file__).resolve().parents[1] / ".." / "shared" / "datasets" / "broad"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _BROAD.is_dir(), reason="../shared/datasets/broad not present")
+def test_default_ahf_one_count_changes_on_broad_are_noise_responses():
+    """The default AHF misses the one-count criterion on BROAD trials (06, 10, 15, 32 at most seeds),
+    but by a noise response, not a switch: over three perturbation seeds the RMS change grows in
+    proportion to the count (order 0.85-1.11 measured at 1 and 0.1 count; a switch stays put, order
+    about 0), and a tenth of a count stays under the criterion on every trial and seed."""
+    make = cc.factory("ahf", {})
+    for rec in cc.broad_recordings(_BROAD):
+        sp = cc.seed_spread(make, rec, seeds=range(3), scales=(1.0, 0.1))
+        assert 0.7 < sp.order < 1.5, (rec.name, sp.order, sp.changes)
+        assert np.all(np.abs(sp.at(1)) < cc.CRITERION_DEG), (rec.name, sp.changes)
