@@ -218,6 +218,7 @@ def test_seeds_option_prints_and_saves_the_spread(tmp_path, capsys):
                     "--also-scale", "0.1", "--json", str(out)])
     text = capsys.readouterr().out
     assert "Spread over perturbation seeds 0-1" in text and "order p" in text
+    assert "meeting the criterion per seed: seed 0 " in text and ", seed 1 " in text
     row = __import__("json").loads(out.read_text())["results"][0]
     assert row["seed_spread"]["seeds"] == [0, 1] and row["seed_spread"]["scales"] == [1.0, 0.1]
     assert row["seed_spread"]["changes"][0][0] == row["d_count"]

@@ -470,6 +470,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nover {len(seeds)} seeds: {runs} of {len(seeds) * len(spreads)} runs miss at "
               f"+-{args.count_scale:g} count; {sum(sp.misses() == 0 for sp in spreads)} recordings never miss, "
               f"{allmiss} always; mean |change| {np.mean([np.abs(sp.at(0)).mean() for sp in spreads]):.4f}")
+        per_seed = np.sum([np.abs(sp.at(0)) < CRITERION_DEG for sp in spreads], axis=0)
+        print("recordings meeting the criterion per seed: "
+              + ", ".join(f"seed {s} {int(k)} of {len(spreads)}" for s, k in zip(seeds, per_seed)))
     if args.diagnose:
         print("\n## Where the perturbed runs first differ (sample index from 0)\n")
         for rec, r, _ in results:
