@@ -37,7 +37,8 @@ repeats the reading perturbation with K perturbation seeds (the first is ``--per
 count scale and every ``--also-scale`` and prints, per recording, the spread of the change over the
 seeds (:func:`seed_spread`): its mean, standard deviation and range, how many seeds miss, the signs,
 and the order ``p`` in which the RMS change over the seeds grows with the scale (``rms(c) ~ c^p``
-between the largest and the smallest scale). A continuous filter's noise response has ``p`` about 1
+between the largest and the smallest scale), and how many recordings meet the criterion at each
+seed. A continuous filter's noise response has ``p`` about 1
 (a random first-order response: signs that follow the draw) or 2 (a systematic one: more noise,
 a little more averaging; one sign); a decision that flips on the noise does not shrink with the
 perturbation (``p`` well below 1). Exit code 1 when a recording misses the criterion at the first
