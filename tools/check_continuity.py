@@ -38,10 +38,9 @@ count scale and every ``--also-scale`` and prints, per recording, the spread of 
 seeds (:func:`seed_spread`): its mean, standard deviation and range, how many seeds miss, the signs,
 and the order ``p`` in which the RMS change over the seeds grows with the scale (``rms(c) ~ c^p``
 between the largest and the smallest scale), and how many recordings meet the criterion at each
-seed. A continuous filter's noise response has ``p`` about 1
-(a random first-order response: signs that follow the draw) or 2 (a systematic one: more noise,
-a little more averaging; one sign); a decision that flips on the noise does not shrink with the
-perturbation (``p`` well below 1). Exit code 1 when a recording misses the criterion at the first
+seed. A continuous filter's noise response has ``p`` about 1 (a random first-order response: signs
+that follow the draw) or 2 (a systematic one: more noise, a little more averaging; one sign); a
+decision that flips on the noise does not shrink with the perturbation (``p`` well below 1). Exit code 1 when a recording misses the criterion at the first
 seed, 0 otherwise (the spread is information, not part of the pass/fail).
 """
 
