@@ -1,7 +1,7 @@
 """Load benchmark: many independently clocked nodes at 100 Hz through pseudo-terminals into the daemon.
 
     python3 tools/bench_load.py [--nodes 17] [--duration 60] [--rerun save|live|off] [--subjects K]
-                                [--read-pass-ms MS] [--latency-from-write]
+                                [--read-pass-ms MS] [--latency-from-write] [--live-series-period S]
                                 [--soak [--rss-every S] [--rss-log FILE] [--file-manifest]
                                         [--mem-log FILE] [--heap-trim-period S] [--trim-every S]]
                                 [--out DIR]
@@ -25,7 +25,11 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
   worker, the default, the fusion is in the ``hmcs-io`` line: that thread fuses its passes itself).
 - latency from a frame's arrival (when the read that completed it returned) to "handed to sinks"
   (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
-  orientation returned: at most the output's period later, 1 s for a file, 50 ms for a live view).
+  orientation returned: for a file at most its period later; a live view writes every node's newest
+  orientation after each read pass, and its figure covers every row it carried in the window). A live
+  view also prints, per write, the time from its oldest rows' queueing (the pass handing them over) to
+  the call's return: the part of the latency the live output adds, and how many rows were behind a
+  newer row of their node in the same pass (in each node's own entity, not drawn in the 3D view).
 - ``--latency-from-write``: also from a frame's write by its node (the bytes' arrival in the kernel, so
   the wait for the next pass is in it) to handed to sinks, for the frames of the compiled read pass.
 - the .rrd's size per node-minute.
@@ -331,6 +335,8 @@ def main(argv=None) -> int:
                    help="call glibc's malloc_trim(0) every S seconds (0: never) and print what it gave back")
     p.add_argument("--file-manifest", action="store_true",
                    help="save with the chunk manifest in the footer (memory grows by about 1 KiB per chunk)")
+    p.add_argument("--live-series-period", type=float, default=None, metavar="S",
+                   help="with --rerun live: seconds between two writes of each node's series (the sink's default, 1 s)")
     p.add_argument("--latency-from-write", action="store_true",
                    help="also measure the latency from the node's write (the bytes' arrival in the kernel) to handed "
                         "to sinks: the nodes note every frame's write time and the read pass notes when each chunk "
@@ -387,7 +393,8 @@ def main(argv=None) -> int:
             if args.heap_trim_period is not None:
                 sinks[-1].file.trim_period = args.heap_trim_period
         else:
-            sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout))
+            extra = {} if args.live_series_period is None else {"live_series_period": args.live_series_period}
+            sinks.append(RerunSink(serve=free_port(), nodes=list(pipes), layout=layout, **extra))
     d = cfg.daemon  # the daemon's own defaults (watchdog, queues), as `hmcs run` uses them
     sup = Supervisor(links_from_config(cfg, urls), pipes, sinks, queue_size=d.queue_size, watchdog_s=d.watchdog_s,
                      backoff_initial_s=d.backoff_initial_s, backoff_max_s=d.backoff_max_s,
@@ -409,6 +416,12 @@ def main(argv=None) -> int:
 
     for nh in sup.node_health.values():
         nh.latencies.clear()
+    live_out = getattr(sinks[0], "live", None) if sinks else None
+    if live_out is not None:  # the whole window's figures, not only the latest 20 000 rows
+        import collections
+
+        live_out.latency = collections.deque(maxlen=10_000_000)
+        live_out.queue_wait = collections.deque(maxlen=10_000_000)
     sent0 = ask()
     out0 = {k: nh.outputs for k, nh in sup.node_health.items()}
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
@@ -498,7 +511,8 @@ def main(argv=None) -> int:
         time.sleep(0.01)
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
     names = {t.native_id: t.name for t in threading.enumerate()}
-    rr_lat = sinks[0].latencies() if sinks else []  # the sink keeps the latest 20 000 rows
+    rr_lat = sinks[0].latencies() if sinks else []  # a file output keeps the latest 20 000 rows
+    rr_wait = list(live_out.queue_wait) if live_out is not None else []
     load1 = os.getloadavg()
     written: dict = {}
     if probe is not None:
@@ -527,6 +541,7 @@ def main(argv=None) -> int:
     no_loss = lost == drops == crc == unsent == 0 and kept_up
     med, p99 = percentiles(lat_all)
     rr_med, rr_p99 = percentiles(rr_lat)
+    q_med, q_p99 = percentiles(rr_wait)
     w_lat = probe.latencies(written, w0, w0 + wall) if probe is not None else None
     w_med, w_p99 = percentiles(w_lat) if w_lat is not None else (float("nan"), float("nan"))
     size = rrd.stat().st_size if rrd is not None and rrd.exists() else None
@@ -559,8 +574,16 @@ def main(argv=None) -> int:
               f"{w_p99:.2f} ms, n={len(w_lat)} (target p99 < {P99_TARGET_MS:g} ms, ratio {w_p99 / P99_TARGET_MS:.2f}; "
               f"frames of the compiled read pass)")
     if len(rr_lat):
-        print(f"  latency arrival -> orientation sent to Rerun (latest {len(rr_lat)} rows): median {rr_med:.1f} ms, "
-              f"p99 {rr_p99:.1f} ms")
+        what = f"{len(rr_lat)} rows" if live_out is not None else f"latest {len(rr_lat)} rows"
+        print(f"  latency arrival -> orientation sent to Rerun ({what}): median {rr_med:.2f} ms, "
+              f"p99 {rr_p99:.2f} ms" + (f" (target p99 < {P99_TARGET_MS:g} ms, ratio {rr_p99 / P99_TARGET_MS:.2f})"
+                                        if live_out is not None else ""))
+    if rr_wait:
+        poses = live_out.writer.poses if live_out.writer is not None else None
+        extra = "" if poses is None else (f"; since the start {poses.calls} calls carried {poses.rows} rows, {poses.behind} rows "
+                                          "behind a newer one of their node in the same pass (not drawn in 3D)")
+        print(f"  live view: handed to its queue -> sent, per write ({len(rr_wait)}): median {q_med:.2f} ms, "
+              f"p99 {q_p99:.2f} ms{extra}")
     per_nm = None
     if size is not None:
         per_nm = size / 1e6 / (args.nodes * run_min)
@@ -583,7 +606,9 @@ def main(argv=None) -> int:
         "cpu_user_share": round((us1 - us0) / wall, 4), "cpu_system_share": round((sy1 - sy0) / wall, 4),
         "frames_sent": sent, "frames_fused": fused, "lost": lost, "queue_drops": drops, "crc_errors": crc,
         "unsent": unsent, "behind": behind, "rerun_not_written": rr_stats.get("dropped"), "latency_ms_median": round(med, 3),
-        "latency_ms_p99": round(p99, 3), "rerun_latency_ms_p99": round(rr_p99, 1),
+        "latency_ms_p99": round(p99, 3), "rerun_latency_ms_median": round(rr_med, 3),
+        "rerun_latency_ms_p99": round(rr_p99, 3), "live_queue_wait_ms_median": round(q_med, 3) if rr_wait else None,
+        "live_queue_wait_ms_p99": round(q_p99, 3) if rr_wait else None,
         "write_latency_ms_median": None if w_lat is None else round(w_med, 3),
         "write_latency_ms_p99": None if w_lat is None else round(w_p99, 3),
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,

@@ -78,6 +78,8 @@ class ColumnWriter:
         self._t_desc, self._t_type = t.component_descriptor(), t.as_arrow_array().type.value_type
         s = list(rr.Scalars.columns(scalars=np.zeros(1)))[0]
         self._s_desc = s.component_descriptor()
+        b = list(rr.Boxes3D.columns(quaternions=np.zeros((1, 4), np.float32)))[0]
+        self._b_desc, self._b_type = b.component_descriptor(), b.as_arrow_array().type.value_type
         self.chunks = 0  # send_columns calls made
         self.pause = pause
 
@@ -96,6 +98,18 @@ class ColumnWriter:
         self.rec.send_columns(path, indexes=[times],
                               columns=[ComponentColumn(self._q_desc, _Batch(qa), offsets=offsets),
                                        ComponentColumn(self._t_desc, _Batch(ta), offsets=offsets)])
+        self._sent()
+
+    def box_rotations(self, path: str, t_ns: np.ndarray | DeviceTime, q_xyzw: np.ndarray) -> None:
+        """One chunk of ``Boxes3D`` rotations: device times (R,) int64 ns and every box's quaternion at
+        each, (R, N, 4) in Rerun's ``xyzw`` (float32); the boxes' other parts are logged static."""
+        times = _times(t_ns)
+        r = times.n
+        q = np.ascontiguousarray(q_xyzw, dtype=np.float32).reshape(r, -1, 4)
+        k = q.shape[1]
+        qa = pa.FixedSizeListArray.from_arrays(pa.array(q.reshape(-1), _F32), type=self._b_type)
+        col = self._rr.ComponentColumn(self._b_desc, _Batch(qa), offsets=np.arange(0, r * k + 1, k, dtype=np.int32))
+        self.rec.send_columns(path, indexes=[times], columns=[col])
         self._sent()
 
     def scalars(self, path: str, t_ns: np.ndarray | DeviceTime, values: np.ndarray) -> None:

@@ -50,6 +50,7 @@ from hmcs_daemon.fusion.snapshot import StateInternals
 from hmcs_daemon.sinks.base import NodeOutput
 from hmcs_daemon.sinks.rerun.columns import ColumnWriter, DeviceTime
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
+from hmcs_daemon.sinks.rerun.poses import LivePoses
 
 log = logging.getLogger(__name__)
 
@@ -173,12 +174,16 @@ class EntityWriter:
     :param neutral: node -> ``(q_neutral, forward)``: the segment-to-ENU orientation (4,) of the node's
         segment in the N-pose and the way the body faces (``"+x"``, ... or a yaw in degrees), for Euler
         angles of 0 / 0 / 0 in the N-pose (see the module text).
+    :param live_poses: a live view's layout: the nodes' boxes are drawn by one entity for all of them,
+        whose orientations :meth:`write_live_poses` writes after every read pass
+        (:mod:`~hmcs_daemon.sinks.rerun.poses`); the per-node ``Transform3D`` rows are still written,
+        with no box of their own.
     """
 
     def __init__(self, rec: Any, layout: EntityLayout, *, nodes: Sequence[str] = (),
                  bones: Sequence[tuple[str, str]] | None = None, raw_sensors: bool = True,
                  counter_period: float = 0.5, diagnostics_every: int = 1,
-                 neutral: dict[str, tuple[np.ndarray, Any]] | None = None) -> None:
+                 neutral: dict[str, tuple[np.ndarray, Any]] | None = None, live_poses: bool = False) -> None:
         self.rec = rec
         self.layout = layout
         self.cols = ColumnWriter(rec)
@@ -199,6 +204,7 @@ class EntityWriter:
         self.health: dict[str, float] = {}  # sink/<key> values, set by the output
         self._health_static = False
         self._paths: dict[tuple[str, str], str] = {}  # (node, key) -> entity path of its series
+        self.poses = LivePoses(rec, self.cols, layout, NODE_HALF_SIZE) if live_poses else None
 
     # ------------------------------------------------------------------ rows in
     def add(self, items: Sequence[Any]) -> None:
@@ -215,6 +221,7 @@ class EntityWriter:
                 else:
                     run.append(b)
             pause = self.cols.pause
+            poses = self.poses
             for name, run in by_node.items():
                 st = nodes.get(name)
                 if st is None:
@@ -222,6 +229,8 @@ class EntityWriter:
                 if st.pending:  # rows that came before, in order
                     self._pack(name, st)
                 st.blocks += run
+                if poses is not None:
+                    poses.add(name, run)
                 k = sum(map(len, run))
                 st.block_rows += k
                 self.held += k
@@ -242,6 +251,9 @@ class EntityWriter:
             st = nodes.get(name)
             if st is None:
                 st = self._new_node(name)
+            if self.poses is not None:
+                run = list(run)
+                self.poses.add(name, run)
             if is_block_class(cls):
                 if st.pending:  # rows that came before, in order
                     self._pack(name, st)
@@ -277,6 +289,8 @@ class EntityWriter:
             self._lost("skeleton", len(body.rows))
             body.rows = []
         self.held = 0
+        if self.poses is not None:
+            self.poses.discard()
         return n
 
     @property
@@ -307,9 +321,12 @@ class EntityWriter:
         st = _Node(index=index, position=pos, path=lay.node_transform(name))
         color = PALETTE[index % len(PALETTE)]
         rec = self.rec
-        rec.log(st.path, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name], fill_mode="solid"),
-                static=True)
-        rec.log(st.path, rr.TransformAxes3D(axis_length=0.12), static=True)
+        if self.poses is not None:  # its box is drawn by its subject's entity
+            self.poses.node(name, pos, color)
+        else:
+            rec.log(st.path, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name], fill_mode="solid"),
+                    static=True)
+            rec.log(st.path, rr.TransformAxes3D(axis_length=0.12), static=True)
         if name in self._neutral:
             rec.log(lay.node_series(name, "rotation"),
                     rr.SeriesLines(names=[f"{name} about {a}" for a in BODY_AXES], colors=XYZ_COLORS), static=True)
@@ -361,6 +378,16 @@ class EntityWriter:
         if not arrivals:
             return np.zeros(0), np.zeros(0)
         return _joined(arrivals), _joined(devices)
+
+    def write_live_poses(self) -> np.ndarray:
+        """With ``live_poses``: one row of every node's newest orientation for the rows added since the
+        last call; returns the arrival times (s, ``time.monotonic()``) of the rows it carried."""
+        try:
+            return self.poses.write()
+        except Exception:
+            self.errors += 1
+            log.exception("Rerun: writing the live orientations failed")
+            return np.zeros(0)
 
     def _pack(self, name: str, st: _Node) -> None:
         """Pack the node's pending rows (:class:`_Packed`) for its next writes. Rows without a finite

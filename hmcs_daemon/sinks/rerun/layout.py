@@ -89,6 +89,11 @@ class EntityLayout:
         """The node's ``Transform3D`` (orientation) with its box and axes."""
         return f"{self.subject_world(self.subject_of(node))}/nodes/{_check_part('node', node)}"
 
+    def node_poses(self) -> str:
+        """Every node of the host as one ``Boxes3D``: the live view's 3D orientations
+        (:mod:`~hmcs_daemon.sinks.rerun.poses`)."""
+        return f"{self.world()}/node_poses"
+
     def bones(self, subject: str | None = None) -> str:
         """Skeleton bones (``LineStrips3D``, metres ENU)."""
         return f"{self.subject_world(subject)}/skeleton/bones"

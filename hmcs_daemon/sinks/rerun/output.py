@@ -68,15 +68,19 @@ class StreamOutput:
     :param path: the file a lossless output writes, if any.
     :param trim_period: least seconds between two returns of the process's free heap pages to the
         system, checked once per series period (:mod:`~hmcs_daemon.sinks.rerun.heap`; 0: never).
+    :param live_poses: a live view's orientations: the writer's one entity of every node's newest
+        orientation (:meth:`EntityWriter.write_live_poses`) is written as soon as a read pass's rows come, also
+        between two chunks of the series (at most ``pose_period`` apart, 0: after every pass); each node's
+        own orientations go with its series, once per ``series_period``.
     """
 
     def __init__(self, name: str, open_stream: Callable[[], Any], make_writer: Callable[[Any], EntityWriter], *,
                  lossless: bool, backpressure: bool = False, capacity: int = 300_000, pose_period: float = 1.0,
                  series_period: float = 1.0, flush_timeout: float = 2.0, keep_recent: float = 0.0,
-                 path: Path | None = None, trim_period: float = TRIM_PERIOD_S) -> None:
+                 path: Path | None = None, trim_period: float = TRIM_PERIOD_S, live_poses: bool = False) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1 row, got {capacity!r}")
-        if not (pose_period > 0 and series_period > 0):
+        if not (pose_period > 0 or (live_poses and pose_period == 0)) or not series_period > 0:
             raise ValueError(f"periods must be positive seconds, got {pose_period!r} and {series_period!r}")
         self.name = name
         self.path = path
@@ -89,9 +93,12 @@ class StreamOutput:
         self.flush_timeout = float(flush_timeout)
         self.trim_period = float(trim_period)
         self.trims = 0  # times this output returned the free heap pages
+        self.live_poses = bool(live_poses)
+        self._in_poses = False  # taking rows and writing the live orientations (no second one inside)
+        self._last_poses = -math.inf
         self._open_stream = open_stream
         self._make_writer = make_writer
-        self._queue: collections.deque = collections.deque()  # (items, rows in them)
+        self._queue: collections.deque = collections.deque()  # (items, rows in them, time.monotonic() queued)
         self._count_lock = threading.Lock()
         self._rows_queued = 0  # rows ever queued (producers, under _count_lock)
         self._rows_taken = 0  # of those, rows taken off the queue (the output's thread)
@@ -109,6 +116,10 @@ class StreamOutput:
         self.by_node: collections.Counter = collections.Counter()  # node -> rows shed or not written
         self.waited_s = 0.0  # back-pressure: seconds put() waited
         self.latency = collections.deque(maxlen=20_000)  # arrival -> orientation handed to Rerun, s (latest rows)
+        #: live orientations: per write, seconds from the oldest rows' queueing (the producer's put) to
+        #: the return of the call that carried them: the part of the latency this output adds
+        self.queue_wait = collections.deque(maxlen=20_000)
+        self._taken_since: float | None = None  # when the oldest rows taken since the last write were queued
         self._keep = float(keep_recent)
         self._recent: collections.deque = collections.deque()
         self._last_t = -math.inf
@@ -160,7 +171,7 @@ class StreamOutput:
         with self._count_lock:  # several fusion threads may hand rows at once
             self._rows_queued += n
             self.accepted += n
-        self._queue.append((items, n))
+        self._queue.append((items, n, time.monotonic()))
         ev = self._rows_in
         if not ev.is_set():  # set once until the writer waits again (Event.set takes a lock and notifies)
             ev.set()
@@ -187,7 +198,7 @@ class StreamOutput:
     def _discard(self) -> None:
         while True:
             try:
-                items, n = self._queue.popleft()
+                items, n, _ = self._queue.popleft()
             except IndexError:
                 break
             self._rows_taken += n
@@ -216,7 +227,7 @@ class StreamOutput:
     def recent(self) -> list:
         """The rows of the last ``keep_recent`` seconds already written, and every row still queued."""
         return [it for _, items in list(self._recent) for it in items] + \
-            [it for items, _ in list(self._queue) for it in items]
+            [it for items, _, _ in list(self._queue) for it in items]
 
     def not_written_by_node(self) -> collections.Counter:
         """Node name (or ``"skeleton"``) -> rows shed or not written by this output."""
@@ -260,13 +271,16 @@ class StreamOutput:
         try:
             self.rec = self._open_stream()
             self.writer = self._make_writer(self.rec)
-            self.writer.cols.pause = self._pause
+            self.writer.cols.pause = self._pause_live if self.live_poses else self._pause
         except Exception as err:
             log.debug("Rerun %s could not open", self.name, exc_info=True)
             self.fail(f"could not open: {err}")
             self._ready.set()
             return
         self._ready.set()
+        if self.live_poses:
+            self._run_live()
+            return
         try:
             # a file writes a node's orientations with its series; a live view every pose period
             together = self.pose_period >= self.series_period
@@ -309,6 +323,87 @@ class StreamOutput:
                 self.writer.discard()  # what it held is not written either (counted)
             self._finish()
 
+    def _run_live(self) -> None:
+        """The loop of a live view (``live_poses``): every node's newest orientation after every read pass,
+        each node's series (and its own orientations) in its step of the series period."""
+        try:
+            step = self.series_period / self.slots
+            next_step, slot = time.monotonic() + step, 0
+            while True:
+                now = time.monotonic()
+                if self._rows_in.is_set() and now - self._last_poses < self.pose_period:
+                    # rows came within the pose period: written at its end (close() sets _wake)
+                    self._wake.wait(max(0.0, min(next_step, self._last_poses + self.pose_period) - now))
+                    self._wake.clear()
+                else:
+                    self._rows_in.wait(max(0.0, next_step - now))
+                stopping = self._stop.is_set()
+                if self.failed is not None:
+                    break
+                if stopping:  # everything held, every node
+                    self._take()
+                    self._take()
+                    self._live_poses(force=True)
+                    self._poses()
+                    self._series()
+                    break
+                self._live_poses()
+                if self.backpressure and self.queued >= self.capacity // 2:
+                    # a replay faster than the periods, half full: everything held goes out now
+                    self._poses()
+                    self._series()
+                    self._notify()
+                if time.monotonic() >= next_step:
+                    self._turn_start = time.monotonic()
+                    self._step(slot, True)
+                    slot = (slot + 1) % self.slots
+                    next_step = max(next_step + step, time.monotonic() - self.series_period)
+        except Exception as err:
+            log.debug("Rerun %s failed", self.name, exc_info=True)
+            self.fail(f"{type(err).__name__}: {err}")
+        finally:
+            if self.failed is not None:
+                self.writer.discard()
+            self._finish()
+
+    def _live_poses(self, force: bool = False) -> None:
+        """Take the rows that came and write every node's newest orientation (at most every ``pose_period``)."""
+        if self._in_poses:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_poses < self.pose_period:
+            return
+        self._in_poses = True
+        try:
+            self._rows_in.clear()  # before taking: rows queued meanwhile set it again
+            self._take()
+            arrival = self.writer.write_live_poses()
+            self._last_poses = now
+            if len(arrival):
+                done = time.monotonic()
+                lat = done - arrival
+                self.latency.extend(lat[lat == lat].tolist())
+                if self._taken_since is not None:
+                    self.queue_wait.append(done - self._taken_since)
+            self._taken_since = None
+        finally:
+            self._in_poses = False
+
+    def _pause_live(self) -> None:
+        """:meth:`_pause` of a live view: after a chunk or a pack, the rows a read pass handed meanwhile
+        have their orientations written first; after :data:`TURN_S` of work it waits for the next pass
+        (at most :data:`TURN_WAIT_S`) and writes those."""
+        if self._in_poses or self._stop.is_set():
+            return
+        if time.monotonic() - self._turn_start >= TURN_S:
+            if self.queued >= self.capacity // 4:
+                time.sleep(CATCH_UP_SLEEP_S)
+            else:
+                self._rows_in.wait(TURN_WAIT_S)
+            self._turn_start = time.monotonic()
+        if self._rows_in.is_set():
+            self._live_poses()
+
     def _take(self) -> None:
         q = self._queue
         n = len(q)
@@ -316,13 +411,18 @@ class StreamOutput:
             return
         items: list = []
         rows = 0
+        first_put = None
         for _ in range(n):
-            batch, k = q.popleft()
+            batch, k, t_put = q.popleft()
+            if first_put is None:
+                first_put = t_put
             items += batch
             rows += k
         # off the queue, held by the writer as it adds them (counted short of them meanwhile rather than
         # twice: a live run near capacity must not fail for rows counted twice)
         self._rows_taken += rows
+        if self._taken_since is None:
+            self._taken_since = first_put
         with self._room:
             self._room.notify_all()
         self.writer.add(items)
@@ -375,8 +475,9 @@ class StreamOutput:
         arrival, t_dev = self.writer.write_poses(names)
         if not len(t_dev):
             return
-        lat = time.monotonic() - arrival
-        self.latency.extend(lat[lat == lat].tolist())
+        if not self.live_poses:  # else the latency is that of the live orientations
+            lat = time.monotonic() - arrival
+            self.latency.extend(lat[lat == lat].tolist())
         self._last_t = max(self._last_t, float(t_dev.max()))
 
     def _series(self, names: list[str] | None = None) -> None:

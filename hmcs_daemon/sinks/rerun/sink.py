@@ -9,8 +9,10 @@ at the end what was delivered and what was not.
   1 KiB of memory per chunk for the whole run (17 nodes: about 720 chunks and 0.7 MiB a minute,
   40 MiB an hour), and memory must stay flat however long the run. ``rerun rrd optimize`` adds the
   manifest afterwards (see ``docs/rerun.md``).
-- A viewer (``spawn``, ``connect``, ``serve``): orientations every ``live_pose_period`` (50 ms), the
-  other series every ``live_series_period`` (1 s); a full queue sheds rows (counted, not a failure).
+- A viewer (``spawn``, ``connect``, ``serve``): every node's newest orientation in one entity after
+  every read pass (:mod:`~hmcs_daemon.sinks.rerun.poses`: one SDK call for all nodes), each node's own
+  orientations and other series every ``live_series_period`` (1 s); a full queue sheds rows (counted,
+  not a failure).
 - ``connect``: the URL is checked at start (:class:`~hmcs_daemon.sinks.rerun.viewer.ViewerUnreachable`),
   and watched while running: when it stops answering the sink warns (within about 1.5 s), stops
   sending there (a stream whose peer is gone blocks after some 700k rows), and writes the rows of the
@@ -78,7 +80,8 @@ class RerunSink(Sink):
         (default 2: 50 Hz for 100 Hz nodes, which keeps a file within 1.2 MB per node-minute).
     :param file_period: seconds between two writes of a node to a file (each of its entities gets one
         chunk per write; the nodes take turns within the period). A SIGKILL loses at most this much.
-    :param live_pose_period: seconds between two writes of the orientations to a viewer.
+    :param live_pose_period: least seconds between two writes of the viewer's 3D orientations (0, the
+        default: after every read pass).
     :param live_series_period: seconds between two writes of the other series to a viewer.
     :param capacity: rows each output holds at most, queued or taken and not written yet (400 000:
         about 4 minutes of 17 nodes, 40 s of 100; a file holds up to ``file_period`` of rows anyway).
@@ -112,7 +115,7 @@ class RerunSink(Sink):
         counter_period: float = 0.5,
         diagnostics_every: int = 2,
         file_period: float = FILE_PERIOD_S,
-        live_pose_period: float = 0.05,
+        live_pose_period: float = 0.0,
         live_series_period: float = 1.0,
         capacity: int = 400_000,
         flush_timeout: float = 2.0,
@@ -124,10 +127,12 @@ class RerunSink(Sink):
         lossless: bool = False,
         **plan_kwargs: Any,
     ) -> None:
-        for key, value in (("file_period", file_period), ("live_pose_period", live_pose_period),
-                           ("live_series_period", live_series_period), ("flush_timeout", flush_timeout)):
+        for key, value in (("file_period", file_period), ("live_series_period", live_series_period),
+                           ("flush_timeout", flush_timeout)):
             if not value > 0:
                 raise ValueError(f"{key} must be positive seconds, got {value!r}")
+        if not live_pose_period >= 0:
+            raise ValueError(f"live_pose_period must be >= 0 seconds, got {live_pose_period!r}")
         if not counter_period >= 0:
             raise ValueError(f"counter_period must be >= 0 seconds, got {counter_period!r}")
         if int(diagnostics_every) != diagnostics_every or diagnostics_every < 1:
@@ -182,7 +187,8 @@ class RerunSink(Sink):
             if plan.live:
                 self.live = self._output(self._live_name(), self._open_live, lossless=False,
                                          pose_period=live_pose_period, series_period=live_series_period,
-                                         keep_recent=KEEP_RECENT_S if plan.connect is not None else 0.0)
+                                         keep_recent=KEEP_RECENT_S if plan.connect is not None else 0.0,
+                                         live_poses=True)
         self._watch_stop = threading.Event()
         self._watcher: threading.Thread | None = None
         if stream is None and plan.viewer_url is not None:
@@ -234,15 +240,17 @@ class RerunSink(Sink):
 
     def _output(self, name: str, open_stream, *, lossless: bool, pose_period: float | None = None,
                 series_period: float | None = None, keep_recent: float = 0.0,
-                path: Path | None = None) -> StreamOutput:
+                path: Path | None = None, live_poses: bool = False) -> StreamOutput:
         period = self._file_period
         return StreamOutput(
-            name, open_stream, self._make_writer, lossless=lossless, backpressure=self._replay,
-            capacity=self._capacity, pose_period=pose_period or period, series_period=series_period or period,
-            flush_timeout=self._flush_timeout, keep_recent=keep_recent, path=path)
+            name, open_stream, lambda rec: self._make_writer(rec, live_poses), lossless=lossless,
+            backpressure=self._replay, capacity=self._capacity,
+            pose_period=pose_period if live_poses else pose_period or period,
+            series_period=series_period or period, flush_timeout=self._flush_timeout, keep_recent=keep_recent,
+            path=path, live_poses=live_poses)
 
-    def _make_writer(self, rec: Any) -> EntityWriter:
-        return _BlueprintWriter(self, rec, self.layout, **self._writer_args)
+    def _make_writer(self, rec: Any, live_poses: bool = False) -> EntityWriter:
+        return _BlueprintWriter(self, rec, self.layout, live_poses=live_poses, **self._writer_args)
 
     def _new_stream(self, batcher: Any = None) -> Any:
         import rerun as rr
@@ -448,6 +456,10 @@ class RerunSink(Sink):
                     lines.append(f"Rerun {o.name}: {s['written']} rows written")
                 continue
             text = f"Rerun {o.name}: {s['written']} rows delivered"
+            poses = o.writer.poses if o.writer is not None else None
+            if poses is not None and poses.behind:
+                text += (f" (the 3D view drew each node's newest orientation of every read pass; {poses.behind} "
+                         "rows that came with a newer one are in the nodes' own entities only)")
             if s["shed"]:
                 text += f", {s['shed']} shed (the view could not keep up)"
             if o.failed is not None:
