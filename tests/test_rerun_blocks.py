@@ -124,19 +124,21 @@ def test_the_writer_works_in_turns_after_rows_come(monkeypatch):
     out.close(timeout=1)
     # idle: a turn not used up goes on; used up, it waits for rows (at most TURN_WAIT_S)
     out._stop.clear()
-    out._turn_start = time.monotonic()
+    out._turn_start = time.monotonic() + 3600.0  # a turn that is certainly not used up, however slow the machine
     out._pause()
     assert waits == []
     out._turn_start = time.monotonic() - 2 * O.TURN_S
     out._pause()
     assert len(waits) == 1 and waits[0] >= 0.8 * O.TURN_WAIT_S
-    # rows coming end the wait at once
+    # rows coming end the wait at once (a wait of a minute unless they come: a slow machine cannot pass it
+    # by timing out)
+    monkeypatch.setattr(O, "TURN_WAIT_S", 60.0)
     out._turn_start = time.monotonic() - 2 * O.TURN_S
     timer = threading.Timer(0.002, lambda: out._rows_in.set())
     timer.start()
     out._pause()
     timer.join()
-    assert len(waits) == 2 and waits[1] < 0.8 * O.TURN_WAIT_S
+    assert len(waits) == 2 and waits[1] < 30.0
     # a quarter full: no wait for rows
     monkeypatch.setattr(Out, "queued", property(lambda self: 250))
     out._turn_start = time.monotonic() - 2 * O.TURN_S
