@@ -46,3 +46,23 @@ class CaptureStream(StreamStandIn):
         cols = [(str(c.component_descriptor()), c.as_arrow_array().to_pylist()) for c in columns]
         with self.lock:
             self.chunks.setdefault(path, []).append((t, cols))
+
+
+def read_passes(fused: dict, sizes: tuple[int, ...]) -> list[list[list]]:
+    """Each node's rows (``fused``: name -> rows) cut into read passes, node after node: in pass k node j
+    gives its next ``sizes[(k + j) % len(sizes)]`` rows (0: none of that node in the pass); passes with no
+    rows at all are left out."""
+    names = list(fused)
+    at = dict.fromkeys(names, 0)
+    out, k = [], 0
+    while any(at[n] < len(fused[n]) for n in names):
+        one = []
+        for j, n in enumerate(names):
+            part = fused[n][at[n]:at[n] + sizes[(k + j) % len(sizes)]]
+            at[n] += len(part)
+            if part:
+                one.append(part)
+        if one:
+            out.append(one)
+        k += 1
+    return out

@@ -15,7 +15,7 @@ from hmcs_daemon.sinks.rerun.entities import EntityWriter, is_block_class, rows_
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
 
 from hmcs_daemon.sinks.block import NodeBlock
-from tests.rerun_helpers import CaptureStream
+from tests.rerun_helpers import CaptureStream, read_passes
 from tools.bench_rerun_writer import RowsBlock, frames_block
 
 
@@ -27,22 +27,9 @@ def fused():
     return {name: r[:800] for name, r in fused_rows(3, seconds=15.0).items()}
 
 
-def _passes(fused: dict, sizes=(1, 3, 5, 9, 2)) -> list[list[list]]:
-    """The rows as read passes: each pass a few rows of every node (sizes vary), node after node."""
-    names = list(fused)
-    at = dict.fromkeys(names, 0)
-    out, k = [], 0
-    while any(at[n] < len(fused[n]) for n in names):
-        one = []
-        for j, n in enumerate(names):
-            m = sizes[(k + j) % len(sizes)]
-            part = fused[n][at[n]:at[n] + m]
-            at[n] += len(part)
-            if part:
-                one.append(part)
-        out.append(one)
-        k += 1
-    return out
+def _passes(fused: dict) -> list[list[list]]:
+    """The rows as read passes: a few rows of every node (sizes vary), node after node."""
+    return read_passes(fused, (1, 3, 5, 9, 2))
 
 
 def _write(fused: dict, as_blocks: str | None) -> CaptureStream:

@@ -17,7 +17,7 @@ from hmcs_daemon.sinks.block import NodeBlock
 from hmcs_daemon.sinks.rerun import RerunSink, free_port, port_open
 from hmcs_daemon.sinks.rerun.entities import EntityWriter
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
-from tests.rerun_helpers import CaptureStream
+from tests.rerun_helpers import CaptureStream, read_passes
 from tests.waiting import wait_for
 
 QUAT = "Boxes3D:quaternions"
@@ -31,22 +31,9 @@ def fused():
     return {name: r[:400] for name, r in fused_rows(3, seconds=15.0).items()}
 
 
-def _passes(fused: dict, sizes=(1, 3, 0, 4, 2)) -> list[list[list]]:
-    """Read passes: each a few rows of some nodes (0: none of that node in the pass)."""
-    names = list(fused)
-    at = dict.fromkeys(names, 0)
-    out, k = [], 0
-    while any(at[n] < len(fused[n]) for n in names):
-        one = []
-        for j, n in enumerate(names):
-            part = fused[n][at[n]:at[n] + sizes[(k + j) % len(sizes)]]
-            at[n] += len(part)
-            if part:
-                one.append(part)
-        if one:
-            out.append(one)
-        k += 1
-    return out
+def _passes(fused: dict) -> list[list[list]]:
+    """Read passes of a few rows of some nodes (0: none of that node in the pass)."""
+    return read_passes(fused, (1, 3, 0, 4, 2))
 
 
 def _xyzw(q_wxyz) -> np.ndarray:
