@@ -568,6 +568,7 @@ class Supervisor:
         #: window's rate in Hz (``status``)
         self._rate_prev: dict[str, tuple[float, int, float]] = {}
         self._started_at: float | None = None
+        self._stopped_at: float | None = None  # when stop() ended the reading (the last rate window ends there)
         self.output_queue_size = int(output_queue_size)
         self.outputs: list[SinkOutput] = []  # made in start(): each output's thread and queue
         self._recorder_out: OutputRunner | None = None
@@ -631,6 +632,7 @@ class Supervisor:
                 return
             self._closed = True
         self._stop.set()
+        self._stopped_at = self._clock()
         for t in self._readers:
             t.join(timeout)
         if self._io_thread is not None:
@@ -1067,10 +1069,13 @@ class Supervisor:
     # ------------------------------------------------------------------------------ status
     def status(self) -> list[NodeStatus]:
         """One snapshot per node. The rate is the node's outputs per second over the window since the
-        previous snapshot (the first since :meth:`start`); a window shorter than
+        previous snapshot (the first since :meth:`start`), a window that ends where :meth:`stop` ended the
+        reading (the time spent closing the outputs is not the node's); a window shorter than
         :data:`RATE_WINDOW_MIN_S` (a snapshot right after another, as the one at exit) keeps the last
         full window's rate instead of a figure from a few frames."""
         now = self._clock()
+        if self._stopped_at is not None and self._stopped_at < now:
+            now = self._stopped_at
         start = self._started_at if self._started_at is not None else now
         out = []
         for name, nh in self.node_health.items():

@@ -300,3 +300,20 @@ def test_status_rate_counts_from_the_start_and_keeps_the_last_full_window():
     now[0] += 1.0  # a full window, counted from the last full one (1.01 s, 50 frames)
     nh.outputs = 250
     assert sup.status()[0].rate_hz == pytest.approx(50.0 / 1.01)
+
+
+def test_status_rate_after_stop_ends_where_the_reading_ended():
+    """The summary at exit: the time the outputs took to close after stop() is not the node's, so a
+    100 Hz node reads 100 Hz, not less."""
+    now = [100.0]
+    sup, _ = make({"/dev/a": [frame(1, i) for i in range(5)]}, clock=lambda: now[0])
+    sup._started_at = now[0]
+    nh = sup.node_health["dev_a"]
+    now[0] += 1.0
+    nh.outputs = 100
+    assert sup.status()[0].rate_hz == pytest.approx(100.0)
+    now[0] += 1.0
+    nh.outputs = 200
+    sup.stop()  # ends the reading now
+    now[0] += 1.5  # the outputs closing
+    assert sup.status()[0].rate_hz == pytest.approx(100.0)
