@@ -1483,22 +1483,11 @@ def _stage_recovery_level(P, S, x):
             v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
             hold = v if v > hold else hold
             if split:
-                # v * _rate_share(P, S), written out (this runs every sample)
-                r = S[S_INCL_RATE2_LP]
-                w0 = P[P_BIAS_MOTION_RATE]
-                r = r / (r + w0 * w0) if r > 0.0 else 0.0
-                u = S[S_CLIP_U]
-                v = v * (u if u > r else r)
+                v = v * _rate_share(P, S)
                 hold_i = v if v > hold_i else hold_i
         v = b * hold
         far = v if v > far else far
-    # _follow_level(P, b, far, x.dt), written out (this runs every sample)
-    if far < b:
-        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
-        b += (k if k < 1.0 else 1.0) * (far - b)
-    else:
-        b = far
-    b = 0.0 if b < _LEVEL_FLOOR else b
+    b = _follow_level(P, b, far, x.dt)
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
@@ -1542,13 +1531,7 @@ def _recovery_level_incl(P, S, x, far_i, hold_i):
     b = S[S_BOOST_INCL]
     v = b * hold_i
     far = v if v > far_i else far_i
-    # _follow_level(P, b, far, x.dt), written out (this runs every sample)
-    if far < b:
-        k = 3.0 * x.dt / P[P_RECOVERY_TAU]
-        b += (k if k < 1.0 else 1.0) * (far - b)
-    else:
-        b = far
-    b = 0.0 if b < _LEVEL_FLOOR else b
+    b = _follow_level(P, b, far, x.dt)
     S[S_BOOST_INCL] = b
     x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
@@ -1642,18 +1625,7 @@ def _stage_correction_continuous(P, S, x):
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
             # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
-            # _incl_time_constant(P, S), written out (this runs every sample)
-            ti = P[P_INCL_TAU]
-            c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
-            if c > 0.0 and tau > 0.0:
-                f = 1.0 + S[S_STAGE2_LP] / (c * c)
-                w0 = P[P_BIAS_MOTION_RATE]
-                if w0 > 0.0:
-                    f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
-                u = ti * math.sqrt(f)
-                u = u if u > ti else ti
-                tau = tau if tau > ti else ti
-                ti = tau if tau < u else u
+            ti = _incl_time_constant(P, S)
             u = boost * dt / ti
             u = gn * (u if u < 1.0 else 1.0) * w_acc
             if S[S_CLIP_U] > 0.0 and u > step:
@@ -1695,11 +1667,8 @@ def _stage_correction_continuous(P, S, x):
             tn = tau_m * (1.0 + S[S_MAG_INCONS] + lag)
             if P[P_HDG_DRIFT] == 0.0:
                 tmax = P[P_MAG_TAU_MAX]
-            else:  # _heading_cap(P, S), written out (this runs every sample)
-                hd = S[S_HDG_RATE]
-                hv = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
-                hs = hd * hd + hv
-                tmax = _ONE_DEG / math.sqrt((hd * hd * hv / hs if hs > 0.0 else 0.0) + P[P_HDG_FLOOR2])
+            else:
+                tmax = _heading_cap(P, S)
             tn = tmax if tmax < tn else tn
             tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
