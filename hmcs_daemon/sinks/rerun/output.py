@@ -278,43 +278,8 @@ class StreamOutput:
             self._ready.set()
             return
         self._ready.set()
-        if self.live_poses:
-            self._run_live()
-            return
         try:
-            # a file writes a node's orientations with its series; a live view every pose period
-            together = self.pose_period >= self.series_period
-            step = self.series_period / self.slots
-            now = time.monotonic()
-            next_pose, next_step, slot = now + self.pose_period, now + step, 0
-            while True:
-                wake = next_step if together else min(next_pose, next_step)
-                self._wake.wait(max(0.0, wake - time.monotonic()))
-                self._wake.clear()
-                stopping = self._stop.is_set()
-                if self.failed is not None:
-                    break
-                self._take()
-                if stopping:  # everything held, every node
-                    self._take()
-                    self._poses()
-                    self._series()
-                    break
-                if self.backpressure and self.queued >= self.capacity // 2:
-                    # a replay faster than the periods, half full: everything held goes out now (in
-                    # chunks bigger than a period's) to make room, instead of waiting for each node's turn
-                    self._poses()
-                    self._series()
-                    self._notify()
-                now = time.monotonic()
-                if not together and now >= next_pose:
-                    self._poses()
-                    next_pose = now + self.pose_period
-                if now >= next_step:
-                    self._next_turn()  # start right after a read pass, not in the middle of one
-                    self._step(slot, together)
-                    slot = (slot + 1) % self.slots
-                    next_step = max(next_step + step, time.monotonic() - self.series_period)
+            (self._run_live if self.live_poses else self._run_periods)()
         except Exception as err:
             log.debug("Rerun %s failed", self.name, exc_info=True)
             self.fail(f"{type(err).__name__}: {err}")
@@ -323,48 +288,78 @@ class StreamOutput:
                 self.writer.discard()  # what it held is not written either (counted)
             self._finish()
 
+    def _run_periods(self) -> None:
+        """The loop of a file (and of any output without ``live_poses``): the orientations with the series
+        when the two periods are the same, else every pose period; the series in steps."""
+        together = self.pose_period >= self.series_period
+        step = self.series_period / self.slots
+        now = time.monotonic()
+        next_pose, next_step, slot = now + self.pose_period, now + step, 0
+        while True:
+            wake = next_step if together else min(next_pose, next_step)
+            self._wake.wait(max(0.0, wake - time.monotonic()))
+            self._wake.clear()
+            stopping = self._stop.is_set()
+            if self.failed is not None:
+                break
+            self._take()
+            if stopping:  # everything held, every node
+                self._take()
+                self._poses()
+                self._series()
+                break
+            if self.backpressure and self.queued >= self.capacity // 2:
+                # a replay faster than the periods, half full: everything held goes out now (in
+                # chunks bigger than a period's) to make room, instead of waiting for each node's turn
+                self._poses()
+                self._series()
+                self._notify()
+            now = time.monotonic()
+            if not together and now >= next_pose:
+                self._poses()
+                next_pose = now + self.pose_period
+            if now >= next_step:
+                self._next_turn()  # start right after a read pass, not in the middle of one
+                slot, next_step = self._step_and_advance(slot, together, next_step, step)
+
     def _run_live(self) -> None:
         """The loop of a live view (``live_poses``): every node's newest orientation after every read pass,
         each node's series (and its own orientations) in its step of the series period."""
-        try:
-            step = self.series_period / self.slots
-            next_step, slot = time.monotonic() + step, 0
-            while True:
-                now = time.monotonic()
-                if self._rows_in.is_set() and now - self._last_poses < self.pose_period:
-                    # rows came within the pose period: written at its end (close() sets _wake)
-                    self._wake.wait(max(0.0, min(next_step, self._last_poses + self.pose_period) - now))
-                    self._wake.clear()
-                else:
-                    self._rows_in.wait(max(0.0, next_step - now))
-                stopping = self._stop.is_set()
-                if self.failed is not None:
-                    break
-                if stopping:  # everything held, every node
-                    self._take()
-                    self._take()
-                    self._live_poses(force=True)
-                    self._poses()
-                    self._series()
-                    break
-                self._live_poses()
-                if self.backpressure and self.queued >= self.capacity // 2:
-                    # a replay faster than the periods, half full: everything held goes out now
-                    self._poses()
-                    self._series()
-                    self._notify()
-                if time.monotonic() >= next_step:
-                    self._turn_start = time.monotonic()
-                    self._step(slot, True)
-                    slot = (slot + 1) % self.slots
-                    next_step = max(next_step + step, time.monotonic() - self.series_period)
-        except Exception as err:
-            log.debug("Rerun %s failed", self.name, exc_info=True)
-            self.fail(f"{type(err).__name__}: {err}")
-        finally:
+        step = self.series_period / self.slots
+        next_step, slot = time.monotonic() + step, 0
+        while True:
+            now = time.monotonic()
+            if self._rows_in.is_set() and now - self._last_poses < self.pose_period:
+                # rows came within the pose period: written at its end (close() sets _wake)
+                self._wake.wait(max(0.0, min(next_step, self._last_poses + self.pose_period) - now))
+                self._wake.clear()
+            else:
+                self._rows_in.wait(max(0.0, next_step - now))
+            stopping = self._stop.is_set()
             if self.failed is not None:
-                self.writer.discard()
-            self._finish()
+                break
+            if stopping:  # everything held, every node
+                self._take()
+                self._take()
+                self._live_poses(force=True)
+                self._poses()
+                self._series()
+                break
+            self._live_poses()
+            if self.backpressure and self.queued >= self.capacity // 2:
+                # a replay faster than the periods, half full: everything held goes out now
+                self._poses()
+                self._series()
+                self._notify()
+            if time.monotonic() >= next_step:
+                self._turn_start = time.monotonic()
+                slot, next_step = self._step_and_advance(slot, True, next_step, step)
+
+    def _step_and_advance(self, slot: int, together: bool, next_step: float, step: float) -> tuple[int, float]:
+        """Write step ``slot`` (:meth:`_step`); returns the next slot and when its step is due (a writer
+        more than a series period behind skips ahead rather than writing steps back to back)."""
+        self._step(slot, together)
+        return (slot + 1) % self.slots, max(next_step + step, time.monotonic() - self.series_period)
 
     def _live_poses(self, force: bool = False) -> None:
         """Take the rows that came and write every node's newest orientation (at most every ``pose_period``)."""
