@@ -210,10 +210,19 @@ static double cross_l1(const double *u, const double *v)
     return (fabs(u[1] * v[2] - u[2] * v[1]) + fabs(u[2] * v[0] - u[0] * v[2])) + fabs(u[0] * v[1] - u[1] * v[0]);
 }
 
-static double angle(const double *u, const double *v)
+/* |u x v| and u . v: the angle between u and v is atan2(*s, *c) */
+static inline void cross_dot(const double *u, const double *v, double *s, double *c)
 {
     double cx = u[1] * v[2] - u[2] * v[1], cy = u[2] * v[0] - u[0] * v[2], cz = u[0] * v[1] - u[1] * v[0];
-    return atan2(sqrt(cx * cx + cy * cy + cz * cz), u[0] * v[0] + u[1] * v[1] + u[2] * v[2]);
+    *s = sqrt(cx * cx + cy * cy + cz * cz);
+    *c = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+}
+
+static double angle(const double *u, const double *v)
+{
+    double s, c;
+    cross_dot(u, v, &s, &c);
+    return atan2(s, c);
 }
 
 static void rotate(const double *q, const double *v, double *o)
@@ -265,8 +274,8 @@ static inline int angle_below(double s, double c, double lo)
 /* smooth(angle(u, v), lo, hi), the atan2 skipped where angle_below() shows the result is 0 */
 static double smooth_angle(const double *u, const double *v, double lo, double hi)
 {
-    double cx = u[1] * v[2] - u[2] * v[1], cy = u[2] * v[0] - u[0] * v[2], cz = u[0] * v[1] - u[1] * v[0];
-    double s = sqrt(cx * cx + cy * cy + cz * cz), c = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+    double s, c;
+    cross_dot(u, v, &s, &c);
     if (angle_below(s, c, lo)) return 0.0;
     return smooth(atan2(s, c), lo, hi);
 }
@@ -783,10 +792,8 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
         if (cont) {
             if (acc && x->w_raw > 0.0) {
                 /* an undisturbed reading that agrees with the prediction, blended in smoothly */
-                double wr, sm = 0.0, lo = 0.5 * P[P_ACC_CONE_CONT], *fa = x->fa;
-                double cx = fa[1] * ah[2] - fa[2] * ah[1], cy = fa[2] * ah[0] - fa[0] * ah[2];
-                double cz = fa[0] * ah[1] - fa[1] * ah[0], sn = sqrt(cx * cx + cy * cy + cz * cz);
-                double c = fa[0] * ah[0] + fa[1] * ah[1] + fa[2] * ah[2];
+                double wr, sm = 0.0, lo = 0.5 * P[P_ACC_CONE_CONT], sn, c;
+                cross_dot(x->fa, ah, &sn, &c);
                 /* fa_ah = angle(fa, ah); 0.0 stands for it where it is certainly below both lo and
                    the recovery level's lower end (every use of it is then a smoothstep's 0) */
                 if (angle_below(sn, c, dmin(lo, P[P_RECOVERY_ANGLE] / 3.0))) {
