@@ -321,7 +321,7 @@ class EntityWriter:
         st = _Node(index=index, position=pos, path=lay.node_transform(name))
         color = PALETTE[index % len(PALETTE)]
         rec = self.rec
-        if self.poses is not None:  # its box is drawn by its subject's entity
+        if self.poses is not None:  # its box is drawn by the one entity of every node's box (poses.py)
             self.poses.node(name, pos, color)
         else:
             rec.log(st.path, rr.Boxes3D(half_sizes=[NODE_HALF_SIZE], colors=[color], labels=[name], fill_mode="solid"),
