@@ -53,7 +53,7 @@ typedef struct { PyObject *obj, *dict; } Plain;
 
 static PyObject *const *plain_names;  /* every name read or written through a Plain (module init) */
 static int n_plain_names;
-#define PLAIN_TYPES 8
+#define PLAIN_TYPES 16
 static PyTypeObject *plain_ok[PLAIN_TYPES], *plain_not[PLAIN_TYPES];  /* classes checked: yes / no */
 
 static int plain_class(PyTypeObject *t)
@@ -270,6 +270,9 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         return start;
     }
     for (int k = 0; k < nk; k++) Py_INCREF(vals[k]);  /* the row tuples share the unchanged values */
+    long long made[MAX_KEYS];  /* the value each vals[k] holds: a new int only when a count changed */
+    PyObject *orig[MAX_KEYS];  /* the dict's values (it holds them): written back only when changed */
+    for (int k = 0; k < nk; k++) { made[k] = cv[k]; orig[k] = vals[k]; }
 
     /* a row that carries reinit = 1 (the first after a restart, which the Python loop takes anyway) */
     v = plain_get(P, s_pending_reinit);
@@ -352,11 +355,12 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         if (row == NULL) goto error;
         for (int k = 0; k < nk; k++) {
             PyObject *x;
-            if (k == k_samples || k == k_outputs || k == k_gaps || k == k_lost) {
+            if ((k == k_samples || k == k_outputs || k == k_gaps || k == k_lost) && cv[k] != made[k]) {
                 x = PyLong_FromLongLong(cv[k]);
                 if (x == NULL) { Py_DECREF(row); goto error; }
                 Py_DECREF(vals[k]);
                 vals[k] = x;
+                made[k] = cv[k];
             }
             Py_INCREF(vals[k]);
             PyTuple_SET_ITEM(row, k, vals[k]);
@@ -367,7 +371,7 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
     }
     if (i > start) {  /* write the state back */
         for (int k = 0; k < nk; k++) {
-            if ((k == k_samples || k == k_outputs || k == k_gaps || k == k_lost)
+            if ((k == k_samples || k == k_outputs || k == k_gaps || k == k_lost) && vals[k] != orig[k]
                 && PyDict_SetItem(cdict, keys[k], vals[k]) < 0)
                 goto error;
         }
@@ -632,11 +636,17 @@ static int ll_of(PyObject *v, long long *out)
     return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
 }
 
-static int set_ll(PyObject *obj, PyObject *name, long long value)
+/* get_ll and set_ll through a Plain (the health counters: NodeHealth, LinkHealth, DecoderStats, Backoff) */
+static int plain_ll(const Plain *p, PyObject *name, long long *out)
+{
+    return ll_of(plain_get(p, name), out);
+}
+
+static int plain_set_ll(const Plain *p, PyObject *name, long long value)
 {
     PyObject *v = PyLong_FromLongLong(value);
     if (v == NULL) return -1;
-    int r = PyObject_SetAttr(obj, name, v);
+    int r = plain_set(p, name, v);
     Py_DECREF(v);
     return r;
 }
@@ -645,14 +655,14 @@ static int set_ll(PyObject *obj, PyObject *name, long long value)
    its ``stats`` property gives, taken when the link was handed to the I/O thread). prev: NULL, or the
    dict this made for the node's last chunk, given back (a new reference) while every value is the same
    object (a block does not change its ``link``: blocks may share it) */
-static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds, PyObject *prev)
+static PyObject *link_counters(const Plain *nh, const Plain *lh, const Plain *ds, PyObject *prev)
 {
-    PyObject *src[5] = {nh, lh, lh, ds, ds};
+    const Plain *src[5] = {nh, lh, lh, ds, ds};
     static const int names[5] = {R_DROPS, R_RECONNECTS, R_WATCHDOG_TRIPS, R_CRC_ERRORS, R_RESYNCS};
     PyObject *v[5] = {NULL}, *d = NULL;
     int same = prev != NULL && PyDict_CheckExact(prev) && PyDict_GET_SIZE(prev) == 5;
     for (int k = 0; k < 5; k++) {
-        if ((v[k] = PyObject_GetAttr(src[k], S_RP[names[k]])) == NULL) goto done;
+        if ((v[k] = plain_get(src[k], S_RP[names[k]])) == NULL) goto done;
         if (same) {
             PyObject *old = PyDict_GetItemWithError(prev, S_RP[names[k]]);  /* borrowed */
             if (old == NULL && PyErr_Occurred()) goto done;
@@ -758,6 +768,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 {
     PyObject *name = NULL, *w = NULL, *failed = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *block = NULL;
     PyObject *lh = SLOT(fa_slots, fast, A_LH), *ds = SLOT(fa_slots, fast, A_STATS);
+    Plain NH = {NULL, NULL}, LH = {NULL, NULL}, DS = {NULL, NULL};
     int ret = -1, one = 0;
     long long node = 0, queued = 0, processed = 0, n = 0, node_id = 0;
     int r;
@@ -793,17 +804,18 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
     long long worker = 0;
     if ((r = ll_of(slot_get(&wk_slots, w, W_WORKER), &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
     if (worker != 0 || (r = PySet_Contains(p->live, name)) != 1) { ret = r < 0 ? -1 : 0; goto done; }
-    if ((nh = slot_get(&wk_slots, w, W_NH)) == NULL) goto done;
-    if ((r = get_ll(nh, S_RP[R_QUEUED], &queued)) != 0 || (r = get_ll(nh, S_RP[R_PROCESSED], &processed)) != 0
+    if ((nh = slot_get(&wk_slots, w, W_NH)) == NULL || plain_open(&NH, nh) < 0) goto done;
+    if ((r = plain_ll(&NH, S_RP[R_QUEUED], &queued)) != 0 || (r = plain_ll(&NH, S_RP[R_PROCESSED], &processed)) != 0
         || (r = ll_of(frames_attr(frames, F_N), &n)) != 0) {
         ret = r < 0 ? -1 : 0;
         goto done;
     }
     if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
-    if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
+    if (plain_set_ll(&NH, S_RP[R_QUEUED], queued + n) < 0) goto done;
     /* the link's one node: its last chunk's link counters, kept in `fast`, while unchanged */
     PyObject *prev = one ? SLOT(fa_slots, fast, A_LINK_COUNTERS) : NULL;
-    if ((lc = link_counters(nh, lh, ds, prev == Py_None ? NULL : prev)) == NULL
+    if (plain_open(&LH, lh) < 0 || plain_open(&DS, ds) < 0
+        || (lc = link_counters(&NH, &LH, &DS, prev == Py_None ? NULL : prev)) == NULL
         || (pipe = slot_get(&wk_slots, w, W_PIPE)) == NULL)
         goto done;
     if (one && lc != prev) slot_set(&fa_slots, fast, A_LINK_COUNTERS, lc);
@@ -815,6 +827,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 done:
     Py_XDECREF(name); Py_XDECREF(w); Py_XDECREF(failed); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe);
     Py_XDECREF(block);
+    plain_close(&NH); plain_close(&LH); plain_close(&DS);
     return ret;
 }
 
@@ -862,11 +875,13 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_
     PyObject *tf = NULL, *data = NULL, *frames = NULL, *now = NULL;
     long long bytes_in;
     int r;
-    if ((r = get_ll(lh, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
+    Plain LH = {NULL, NULL}, BO = {NULL, NULL};
+    if (plain_open(&LH, lh) < 0) goto done;
+    if ((r = plain_ll(&LH, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
         if (r > 0) PyErr_SetString(PyExc_TypeError, "read_pass: LinkHealth.bytes_in is not an int");
         goto done;
     }
-    if (set_ll(lh, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
+    if (plain_set_ll(&LH, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
     if ((tf = PyFloat_FromDouble(t)) == NULL) goto done;
     slot_set(&lk_slots, link, L_T_LAST, tf);
     if ((data = PyBytes_FromStringAndSize(read_buf, got)) == NULL) goto done;
@@ -880,7 +895,17 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_
     now = p->clock == Py_None ? PyFloat_FromDouble(t_read) : PyObject_CallNoArgs(p->clock);
     if (now == NULL) goto done;
     slot_set(&lk_slots, link, L_LAST_VALID, now);
-    if (PyObject_SetAttr(SLOT(fa_slots, fast, A_BACKOFF), S_RP[R_N_], s_zero) < 0) goto done;
+    {  /* Backoff.reset(): _n = 0 (written only when it is not 0 already) */
+        if (plain_open(&BO, SLOT(fa_slots, fast, A_BACKOFF)) < 0) goto done;
+        PyObject *bn = plain_get(&BO, S_RP[R_N_]);
+        if (bn == NULL) {
+            if (!PyErr_ExceptionMatches(PyExc_AttributeError)) goto done;
+            PyErr_Clear();
+        }
+        int zero = bn == s_zero;  /* the int 0 (Python's small ints are one object each) */
+        Py_XDECREF(bn);
+        if (!zero && plain_set(&BO, S_RP[R_N_], s_zero) < 0) goto done;
+    }
     if ((r = take_chunk(p, link, fast, frames)) < 0) goto done;
     if (r == 0) {
         PyObject *res = PyObject_CallMethodOneArg(link, S_RP[R_ROUTE_FRAMES], frames);
@@ -890,6 +915,7 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_
     ret = 0;
 done:
     Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(frames); Py_XDECREF(now);
+    plain_close(&LH); plain_close(&BO);
     return ret;
 }
 
@@ -969,18 +995,20 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         }
         PyObject *nh = PyTuple_GET_ITEM(item, 0), *frames = PyTuple_GET_ITEM(item, 1), *block = PyTuple_GET_ITEM(item, 2);
         long long v, rows, n;
+        Plain NH;
+        if (plain_open(&NH, nh) < 0) return NULL;
         if (block != Py_None) {
-            if (ll_of(attr_of(&bl_slots, block, B_N, S_BL), &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
-            if (set_ll(nh, s_outputs, v + rows) < 0 || PyObject_SetAttr(nh, S_RP[R_LAST_BLOCK], block) < 0) return NULL;
+            if (ll_of(attr_of(&bl_slots, block, B_N, S_BL), &rows) != 0 || plain_ll(&NH, s_outputs, &v) != 0) goto bad;
+            if (plain_set_ll(&NH, s_outputs, v + rows) < 0 || plain_set(&NH, S_RP[R_LAST_BLOCK], block) < 0) goto fail;
             if (measure) {
                 PyObject *fr = attr_of(&bl_slots, block, B_FRAMES, S_BL), *lat = NULL;
-                if (fr == NULL) return NULL;
+                if (fr == NULL) goto fail;
                 if (fr != Py_None) {  /* one chunk: one arrival time */
                     double t = 0.0;
                     PyObject *th = frames_attr(fr, F_T_HOST);
                     if (th != NULL) t = PyFloat_AsDouble(th);
                     Py_XDECREF(th);
-                    if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); return NULL; }
+                    if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); goto fail; }
                     PyObject *x = PyFloat_FromDouble(now - t);
                     lat = x == NULL ? NULL : PyList_New((Py_ssize_t)rows);
                     if (lat != NULL)
@@ -1006,22 +1034,26 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                     }
                 }
                 Py_DECREF(fr);
-                if (lat == NULL) return NULL;
-                PyObject *lats = PyObject_GetAttr(nh, S_RP[R_LATENCIES]);
+                if (lat == NULL) goto fail;
+                PyObject *lats = plain_get(&NH, S_RP[R_LATENCIES]);
                 PyObject *res = lats == NULL ? NULL : PyObject_CallMethodOneArg(lats, S_RP[R_EXTEND], lat);
                 Py_XDECREF(lats);
                 Py_DECREF(lat);
-                if (res == NULL) return NULL;
+                if (res == NULL) goto fail;
                 Py_DECREF(res);
             }
         }
-        if (ll_of(frames_attr(frames, F_N), &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
-        if (set_ll(nh, S_RP[R_PROCESSED], v + n) < 0) return NULL;
+        if (ll_of(frames_attr(frames, F_N), &n) != 0 || plain_ll(&NH, S_RP[R_PROCESSED], &v) != 0) goto bad;
+        if (plain_set_ll(&NH, S_RP[R_PROCESSED], v + n) < 0) goto fail;
+        plain_close(&NH);
+        continue;
+bad:
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "settle: a count is not an int");
+fail:
+        plain_close(&NH);
+        return NULL;
     }
     Py_RETURN_NONE;
-bad:
-    if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "settle: a count is not an int");
-    return NULL;
 }
 
 static PyMethodDef methods[] = {
@@ -1076,12 +1108,16 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
 #undef INTERN
     /* the names read and written through a Plain (the pipeline's, its clock's and its filter's) */
-    static PyObject *plain[24];
+    static PyObject *plain[48];
     PyObject *const from_rp[] = {S_RP[R_KIND], S_RP[R_FILTER], S_RP[R_UPDATE_ROWS_ARRAYS], S_RP[R_CORRECTOR],
                                  S_RP[R_BIAS_TRACKER], S_RP[R_ALIGNER], S_RP[R_STARTUP_ALIGNER],
                                  S_RP[R_FRAMES_COMPILED], S_RP[R_CLOCK], s_prev_t_dev, s_prev_t_host, s_prev_seq,
                                  s_pending_reinit, s_gap_reset_s, s_silence_reset_s, s_counters, s_samples,
-                                 s_win_start, s_window_s, s_win_min, s_t_ref, s_a, s_b};
+                                 s_win_start, s_window_s, s_win_min, s_t_ref, s_a, s_b,
+                                 /* the health counters' (NodeHealth, LinkHealth, DecoderStats, Backoff) */
+                                 S_RP[R_QUEUED], S_RP[R_PROCESSED], S_RP[R_DROPS], S_RP[R_RECONNECTS],
+                                 S_RP[R_WATCHDOG_TRIPS], S_RP[R_CRC_ERRORS], S_RP[R_RESYNCS], S_RP[R_BYTES_IN],
+                                 S_RP[R_N_], S_RP[R_LAST_BLOCK], S_RP[R_LATENCIES], s_outputs};
     n_plain_names = (int)(sizeof from_rp / sizeof from_rp[0]);
     for (int k = 0; k < n_plain_names; k++) plain[k] = from_rp[k];
     plain_names = plain;

@@ -1881,6 +1881,25 @@ static PyTypeObject StepperType = {
 
 static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t n, Py_ssize_t cols, int writable, const char *name)
 {
+#ifdef HMCS_NUMPY
+    /* a numpy array the buffer protocol would give as it is (C-contiguous, aligned, native float64, of
+       n x cols doubles, writable if asked): its data directly, without the protocol's format string and
+       shape arrays (about 350 instructions an array, five arrays a read pass's chunk). obj NULL: the
+       release does nothing; the caller's argument holds the array for the call. */
+    if (PyArray_CheckExact(obj)) {
+        PyArrayObject *arr = (PyArrayObject *)obj;
+        if (PyArray_TYPE(arr) == NPY_DOUBLE && PyArray_ISNOTSWAPPED(arr) && PyArray_ISCARRAY_RO(arr)
+            && (!writable || PyArray_ISWRITEABLE(arr))
+            && PyArray_NBYTES(arr) == n * cols * (Py_ssize_t)sizeof(double)) {
+            memset(view, 0, sizeof *view);
+            view->buf = PyArray_DATA(arr);
+            view->len = PyArray_NBYTES(arr);
+            view->itemsize = sizeof(double);
+            view->readonly = !PyArray_ISWRITEABLE(arr);
+            return 1;
+        }
+    }
+#endif
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, view, flags) < 0) return 0;
     if (!view->format || strcmp(view->format, "d") != 0 || view->len != n * cols * (Py_ssize_t)sizeof(double)) {
