@@ -169,16 +169,26 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
                              Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
                              PyObject **keys_out);
 
+/* take_plain with the pipeline's attributes open already */
+static Py_ssize_t take_open(const Plain *P, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
+                            Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                            PyObject **keys_out)
+{
+    Plain C;  /* the clock's attributes */
+    if (plain_open(&C, clock) < 0) return -1;
+    Py_ssize_t r = take_plain(P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    plain_close(&C);
+    return r;
+}
+
 static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
                        Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
                        PyObject **keys_out)
 {
-    Plain P, C;  /* the pipeline's and the clock's attributes */
+    Plain P;  /* the pipeline's attributes */
     if (plain_open(&P, pipe) < 0) return -1;
-    if (plain_open(&C, clock) < 0) { plain_close(&P); return -1; }
-    Py_ssize_t r = take_plain(&P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    Py_ssize_t r = take_open(&P, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
     plain_close(&P);
-    plain_close(&C);
     return r;
 }
 
@@ -288,7 +298,7 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
     }
 
     double new_win_t = NAN;
-    int win_changed = 0;
+    int win_changed = 0, a_changed = 0;  /* _a written back only when this loop changed it */
     Py_ssize_t i = start;
     for (; i < n; i++) {
         PyObject *td = PyList_GET_ITEM(t_devs, i), *sq = PyList_GET_ITEM(seqs, i);
@@ -322,7 +332,8 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
                 if (set_win_min(C, new_win_t, win_min_d) < 0) goto error;
                 win_changed = 0;
             }
-            if (set_double(C, s_a, a) < 0) goto error;
+            if (a_changed && set_double(C, s_a, a) < 0) goto error;
+            a_changed = 0;  /* read again below */
             PyObject *res = PyObject_CallMethodOneArg(C->obj, s_close_window, td);
             if (res == NULL) goto error;
             Py_DECREF(res);
@@ -347,6 +358,7 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         double below = off - d;
         if (below > 0.0) {
             a -= below;
+            a_changed = 1;
             off = a + b * (t_dev - t_ref);
         }
         double tm = t_dev + off;
@@ -385,7 +397,7 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         Py_DECREF(ps);
         Py_DECREF(cs);
         if (set_double(P, s_prev_t_dev, prev_t_dev) < 0 || set_double(P, s_prev_t_host, prev_t_host) < 0
-            || set_double(C, s_a, a) < 0)
+            || (a_changed && set_double(C, s_a, a) < 0))
             goto error;
         if (win_changed && set_win_min(C, new_win_t, win_min_d) < 0)
             goto error;
@@ -459,9 +471,15 @@ static PyObject *frames_attr(PyObject *fr, int k)
    When it took them all: states = empty((n, width)); arrays_fn(gyr, acc, mag, has_mag, dts, None, states);
    the block (block_cls, NodeBlock, its attributes set as NodeBlock.__init__ sets them) with q = states[:, :4]
    as q_sensor and q_segment (the caller passes no aligner), every row's arrival the chunk's. */
-static PyObject *chunk_impl(PyObject *const *args)
+static PyObject *chunk_impl(PyObject *const *args, const Plain *P_open)
 {
-    PyObject *pipe = args[0], *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
+    Plain P_own = {NULL, NULL};  /* the pipeline's attributes (P_open: the caller's, open already) */
+    const Plain *P = P_open;
+    if (P == NULL) {
+        if (plain_open(&P_own, args[0]) < 0) return NULL;
+        P = &P_own;
+    }
+    PyObject *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
     PyObject *block_cls = args[9], *empty = args[8], *keys = args[6], *keys_read = NULL;
     if (!PyType_Check(block_cls)) { PyErr_SetString(PyExc_TypeError, "chunk: block_cls must be a class"); return NULL; }
     PyObject *col[7] = {NULL};
@@ -476,8 +494,8 @@ static PyObject *chunk_impl(PyObject *const *args)
     Py_ssize_t n = PyList_GET_SIZE(col[0]);
     t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
     if (!t_mapped || !counters || !dts) goto done;
-    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, NULL, t_mapped, counters, dts,
-                          keys == NULL ? &keys_read : NULL);
+    Py_ssize_t nxt = take_open(P, clock, col[0], col[1], t_host, 0, NULL, t_mapped, counters, dts,
+                               keys == NULL ? &keys_read : NULL);
     if (nxt < 0) goto done;
     if (nxt < n || n == 0) {  /* the frames 0 .. nxt - 1 taken */
         if ((idx = PyList_New(nxt)) == NULL) goto done;
@@ -490,7 +508,7 @@ static PyObject *chunk_impl(PyObject *const *args)
         goto done;
     }
     if (keys == NULL) {  /* the counters' keys, as the loop read them (else from the counters now) */
-        PyObject *cdict = keys_read == NULL ? PyObject_GetAttr(pipe, s_counters) : NULL;
+        PyObject *cdict = keys_read == NULL ? plain_get(P, s_counters) : NULL;
         if (keys_read == NULL && (cdict == NULL || (keys_read = PySequence_Tuple(cdict)) == NULL)) {
             Py_XDECREF(cdict);
             goto done;
@@ -534,7 +552,7 @@ static PyObject *chunk_impl(PyObject *const *args)
 #endif
         q = PyObject_GetItem(states, s_q_index);
         PyObject *arrival = PyList_New(n);
-        PyObject *name = PyObject_GetAttr(pipe, s_name), *segment = PyObject_GetAttr(pipe, s_segment);
+        PyObject *name = plain_get(P, s_name), *segment = plain_get(P, s_segment);
         PyObject *nn = PyLong_FromSsize_t(n);
         PyObject *obj = NULL;
         if (q && arrival && name && segment && nn) {
@@ -556,6 +574,7 @@ static PyObject *chunk_impl(PyObject *const *args)
 done:
     for (int k = 0; k < 7; k++) Py_XDECREF(col[k]);
     Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts); Py_XDECREF(keys_read);
+    plain_close(&P_own);
     return res;
 }
 
@@ -566,7 +585,7 @@ static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                         "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls)");
         return NULL;
     }
-    return chunk_impl(args);
+    return chunk_impl(args, NULL);
 }
 
 /*
@@ -661,12 +680,12 @@ static PyObject *link_counters(const Plain *nh, const Plain *lh, const Plain *ds
     static const int names[5] = {R_DROPS, R_RECONNECTS, R_WATCHDOG_TRIPS, R_CRC_ERRORS, R_RESYNCS};
     PyObject *v[5] = {NULL}, *d = NULL;
     int same = prev != NULL && PyDict_CheckExact(prev) && PyDict_GET_SIZE(prev) == 5;
+    Py_ssize_t pos = 0;
     for (int k = 0; k < 5; k++) {
         if ((v[k] = plain_get(src[k], S_RP[names[k]])) == NULL) goto done;
-        if (same) {
-            PyObject *old = PyDict_GetItemWithError(prev, S_RP[names[k]]);  /* borrowed */
-            if (old == NULL && PyErr_Occurred()) goto done;
-            same = old == v[k];
+        if (same) {  /* prev's entries in their order (this function made it): the same keys and objects */
+            PyObject *key, *old;
+            same = PyDict_Next(prev, &pos, &key, &old) && key == S_RP[names[k]] && old == v[k];
         }
     }
     if (same) {
@@ -722,7 +741,7 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
         /* keys NULL: the counters' keys as the loop reads them */
         PyObject *args[10] = {pipe, clock, frames, arrays_fn, PyTuple_GET_ITEM(kind, 1), PyTuple_GET_ITEM(kind, 0),
                               NULL, lc, p->empty, p->block_cls};
-        PyObject *got = chunk_impl(args);
+        PyObject *got = chunk_impl(args, &P);
         if (got == NULL || (PyObject *)Py_TYPE(got) == p->block_cls) {
             res = got;
             goto done;
@@ -1117,7 +1136,8 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
                                  /* the health counters' (NodeHealth, LinkHealth, DecoderStats, Backoff) */
                                  S_RP[R_QUEUED], S_RP[R_PROCESSED], S_RP[R_DROPS], S_RP[R_RECONNECTS],
                                  S_RP[R_WATCHDOG_TRIPS], S_RP[R_CRC_ERRORS], S_RP[R_RESYNCS], S_RP[R_BYTES_IN],
-                                 S_RP[R_N_], S_RP[R_LAST_BLOCK], S_RP[R_LATENCIES], s_outputs};
+                                 S_RP[R_N_], S_RP[R_LAST_BLOCK], S_RP[R_LATENCIES], s_outputs,
+                                 s_name, s_segment};
     n_plain_names = (int)(sizeof from_rp / sizeof from_rp[0]);
     for (int k = 0; k < n_plain_names; k++) plain[k] = from_rp[k];
     plain_names = plain;
