@@ -162,21 +162,182 @@ static int append_new(PyObject *list, PyObject *item)
     return r;
 }
 
+
+/*
+ * The counters of a compiled chunk's rows (NodeBlock.counters): the sequence of one tuple per row, in the
+ * counters' order, that the Python loop makes, with the tuples made when read (by index, iteration or
+ * comparison). A chunk's rows differ only in the four counts the loop changes (samples, outputs, seq_gaps,
+ * lost), so it holds the other values once and those four per row: one object a chunk instead of a list,
+ * a tuple per row and their ints, made and freed for every chunk whether or not anything reads them.
+ * Equal to a list or tuple of the same tuples; pickled as that list. RowCounters(rows) holds a list of
+ * rows made otherwise (the Python loop's: NodeBlock.__init__ wraps its counters so), so that every block's
+ * counters are of one type.
+ */
+typedef union { PyObject *o; long long v; } Cell;
+typedef struct {
+    PyObject_VAR_HEAD
+    Py_ssize_t n;  /* rows */
+    PyObject *rows;  /* RowCounters(rows): that list, the rest unused; else NULL */
+    int nk, kv[4];  /* keys; the indices of samples, outputs, seq_gaps, lost */
+    Cell cell[1];  /* nk values (the four counts' entries unused), then 4 counts per row */
+} RowCounters;
+
+static PyTypeObject RowCountersType;
+
+/* capacity for `rows` rows of nk keys; vals[k] taken (new references) for every k not in kv */
+static RowCounters *rc_new(int nk, const int kv[4], PyObject *const *vals, Py_ssize_t rows)
+{
+    RowCounters *rc = PyObject_NewVar(RowCounters, &RowCountersType, nk + 4 * rows);
+    if (rc == NULL) return NULL;
+    rc->n = 0;
+    rc->rows = NULL;
+    rc->nk = nk;
+    memcpy(rc->kv, kv, sizeof rc->kv);
+    for (int k = 0; k < nk; k++) {
+        int varies = k == kv[0] || k == kv[1] || k == kv[2] || k == kv[3];
+        rc->cell[k].o = varies ? NULL : vals[k];
+        Py_XINCREF(rc->cell[k].o);
+    }
+    return rc;
+}
+
+/* RowCounters(rows): the list of the rows' tuples as it is (another iterable: as a list) */
+static PyObject *rc_py_new(PyTypeObject *type, PyObject *args, PyObject *kwds)
+{
+    PyObject *rows;
+    if (kwds != NULL && PyDict_GET_SIZE(kwds) != 0) {
+        PyErr_SetString(PyExc_TypeError, "RowCounters(rows) takes no keyword arguments");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "O:RowCounters", &rows)) return NULL;
+    rows = PyList_CheckExact(rows) ? Py_NewRef(rows) : PySequence_List(rows);
+    if (rows == NULL) return NULL;
+    RowCounters *rc = PyObject_NewVar(RowCounters, type, 0);
+    if (rc == NULL) { Py_DECREF(rows); return NULL; }
+    rc->rows = rows;
+    rc->n = PyList_GET_SIZE(rows);
+    rc->nk = 0;
+    return (PyObject *)rc;
+}
+
+static void rc_dealloc(RowCounters *rc)
+{
+    for (int k = 0; k < rc->nk; k++) Py_XDECREF(rc->cell[k].o);
+    Py_XDECREF(rc->rows);
+    PyObject_Free(rc);
+}
+
+static Py_ssize_t rc_len(RowCounters *rc) { return rc->rows != NULL ? PyList_GET_SIZE(rc->rows) : rc->n; }
+
+/* row i's tuple (a new reference) */
+static PyObject *rc_item(RowCounters *rc, Py_ssize_t i)
+{
+    if (rc->rows != NULL) {
+        PyObject *x = PyList_GetItem(rc->rows, i);
+        return x == NULL ? NULL : Py_NewRef(x);
+    }
+    if (i < 0 || i >= rc->n) {
+        PyErr_SetString(PyExc_IndexError, "counters index out of range");
+        return NULL;
+    }
+    PyObject *row = PyTuple_New(rc->nk);
+    if (row == NULL) return NULL;
+    const Cell *c = rc->cell + rc->nk + 4 * i;
+    for (int k = 0; k < rc->nk; k++) {
+        PyObject *x = rc->cell[k].o;
+        if (x != NULL) Py_INCREF(x);
+        else {
+            int j = k == rc->kv[0] ? 0 : k == rc->kv[1] ? 1 : k == rc->kv[2] ? 2 : 3;
+            if ((x = PyLong_FromLongLong(c[j].v)) == NULL) { Py_DECREF(row); return NULL; }
+        }
+        PyTuple_SET_ITEM(row, k, x);
+    }
+    return row;
+}
+
+/* the rows as a list of tuples (a new reference) */
+static PyObject *rc_list(RowCounters *rc)
+{
+    if (rc->rows != NULL) return PyList_GetSlice(rc->rows, 0, PyList_GET_SIZE(rc->rows));
+    PyObject *out = PyList_New(rc->n);
+    for (Py_ssize_t i = 0; out != NULL && i < rc->n; i++) {
+        PyObject *row = rc_item(rc, i);
+        if (row == NULL) Py_CLEAR(out);
+        else PyList_SET_ITEM(out, i, row);
+    }
+    return out;
+}
+
+static PyObject *rc_richcompare(PyObject *a, PyObject *b, int op)
+{
+    if ((op != Py_EQ && op != Py_NE) || !Py_IS_TYPE(a, &RowCountersType)
+        || !(PyList_Check(b) || PyTuple_Check(b) || Py_IS_TYPE(b, &RowCountersType)))
+        Py_RETURN_NOTIMPLEMENTED;
+    PyObject *la = rc_list((RowCounters *)a);
+    PyObject *lb = la == NULL ? NULL : Py_IS_TYPE(b, &RowCountersType) ? rc_list((RowCounters *)b)
+                                                                       : PySequence_List(b);
+    PyObject *res = lb == NULL ? NULL : PyObject_RichCompare(la, lb, op);
+    Py_XDECREF(la);
+    Py_XDECREF(lb);
+    return res;
+}
+
+static PyObject *rc_reduce(RowCounters *rc, PyObject *Py_UNUSED(ignored))
+{
+    PyObject *l = rc_list(rc);
+    return l == NULL ? NULL : Py_BuildValue("(O(N))", (PyObject *)&PyList_Type, l);
+}
+
+static PyObject *rc_repr(RowCounters *rc)
+{
+    PyObject *l = rc_list(rc);
+    if (l == NULL) return NULL;
+    PyObject *r = PyUnicode_FromFormat("RowCounters(%R)", l);
+    Py_DECREF(l);
+    return r;
+}
+
+static PySequenceMethods rc_as_sequence = {
+    .sq_length = (lenfunc)rc_len,
+    .sq_item = (ssizeargfunc)rc_item,
+};
+
+static PyMethodDef rc_methods[] = {
+    {"__reduce__", (PyCFunction)rc_reduce, METH_NOARGS, "pickled as the list of its tuples"},
+    {NULL, NULL, 0, NULL}
+};
+
+static PyTypeObject RowCountersType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "hmcs_daemon._pass_accel.RowCounters",
+    .tp_basicsize = offsetof(RowCounters, cell),
+    .tp_itemsize = sizeof(Cell),
+    .tp_dealloc = (destructor)rc_dealloc,
+    .tp_repr = (reprfunc)rc_repr,
+    .tp_as_sequence = &rc_as_sequence,
+    .tp_hash = PyObject_HashNotImplemented,
+    .tp_richcompare = rc_richcompare,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The counters of a compiled chunk's rows: a sequence of one tuple per row (see the source).",
+    .tp_methods = rc_methods,
+    .tp_new = rc_py_new,
+};
+
 /* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception.
    idx NULL: the indices are not listed (they are start, start + 1, ...); keys not NULL: *keys is set to
    the counters' keys as a tuple (a new reference) once they are read, else left NULL. */
 static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
                              Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
-                             PyObject **keys_out);
+                             PyObject **keys_out, PyObject **rc_out);
 
 /* take_plain with the pipeline's attributes open already */
 static Py_ssize_t take_open(const Plain *P, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
                             Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
-                            PyObject **keys_out)
+                            PyObject **keys_out, PyObject **rc_out)
 {
     Plain C;  /* the clock's attributes */
     if (plain_open(&C, clock) < 0) return -1;
-    Py_ssize_t r = take_plain(P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    Py_ssize_t r = take_plain(P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out, rc_out);
     plain_close(&C);
     return r;
 }
@@ -187,15 +348,16 @@ static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObje
 {
     Plain P;  /* the pipeline's attributes */
     if (plain_open(&P, pipe) < 0) return -1;
-    Py_ssize_t r = take_open(&P, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    Py_ssize_t r = take_open(&P, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out, NULL);
     plain_close(&P);
     return r;
 }
 
 static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
                              Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
-                             PyObject **keys_out)
+                             PyObject **keys_out, PyObject **rc_out)
 {
+    RowCounters *rc = NULL;  /* counters NULL: the rows' counters go to a RowCounters, *rc_out */
     Py_ssize_t n = PyList_GET_SIZE(t_devs);
     if (PyList_GET_SIZE(seqs) != n) {
         PyErr_SetString(PyExc_ValueError, "t_dev and seq differ in length");
@@ -297,6 +459,10 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         return start;
     }
 
+    if (counters == NULL) {
+        const int kv[4] = {k_samples, k_outputs, k_gaps, k_lost};
+        if ((rc = rc_new(nk, kv, vals, n - start)) == NULL) goto error;
+    }
     double new_win_t = NAN;
     int win_changed = 0, a_changed = 0;  /* _a written back only when this loop changed it */
     Py_ssize_t i = start;
@@ -363,6 +529,14 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         }
         double tm = t_dev + off;
         cv[k_outputs] += 1;
+        if (rc != NULL) {  /* the four counts of the row */
+            Cell *c = rc->cell + nk + 4 * rc->n++;
+            c[0].v = cv[k_samples]; c[1].v = cv[k_outputs]; c[2].v = cv[k_gaps]; c[3].v = cv[k_lost];
+            if ((idx != NULL && append_new(idx, PyLong_FromSsize_t(i)) < 0)
+                || append_new(t_mapped, PyFloat_FromDouble(tm)) < 0 || append_new(dts, PyFloat_FromDouble(dt)) < 0)
+                goto error;
+            continue;
+        }
         PyObject *row = PyTuple_New(nk);
         if (row == NULL) goto error;
         for (int k = 0; k < nk; k++) {
@@ -383,9 +557,15 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
     }
     if (i > start) {  /* write the state back */
         for (int k = 0; k < nk; k++) {
-            if ((k == k_samples || k == k_outputs || k == k_gaps || k == k_lost) && vals[k] != orig[k]
-                && PyDict_SetItem(cdict, keys[k], vals[k]) < 0)
-                goto error;
+            if (!(k == k_samples || k == k_outputs || k == k_gaps || k == k_lost)) continue;
+            if (cv[k] != made[k]) {  /* (the rows' tuples were not made: a RowCounters has them) */
+                PyObject *x = PyLong_FromLongLong(cv[k]);
+                if (x == NULL) goto error;
+                Py_DECREF(vals[k]);
+                vals[k] = x;
+                made[k] = cv[k];
+            }
+            if (vals[k] != orig[k] && PyDict_SetItem(cdict, keys[k], vals[k]) < 0) goto error;
         }
         PyObject *ps = PyLong_FromLongLong(prev_seq), *cs = PyLong_FromLongLong(clock_samples);
         if (ps == NULL || cs == NULL || plain_set(P, s_prev_seq, ps) < 0
@@ -414,11 +594,14 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
+    if (rc_out != NULL) *rc_out = (PyObject *)rc;
+    else Py_XDECREF(rc);
     return i;
 error:
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
+    Py_XDECREF(rc);
     return -1;
 }
 
@@ -492,12 +675,17 @@ static PyObject *chunk_impl(PyObject *const *args, const Plain *P_open)
     }
     double t_host = PyFloat_AS_DOUBLE(col[2]);
     Py_ssize_t n = PyList_GET_SIZE(col[0]);
-    t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
-    if (!t_mapped || !counters || !dts) goto done;
-    Py_ssize_t nxt = take_open(P, clock, col[0], col[1], t_host, 0, NULL, t_mapped, counters, dts,
-                               keys == NULL ? &keys_read : NULL);
+    t_mapped = PyList_New(0); dts = PyList_New(0);
+    if (!t_mapped || !dts) goto done;
+    /* the rows' counters as a RowCounters (a list of tuples for the Python loop when it goes on) */
+    Py_ssize_t nxt = take_open(P, clock, col[0], col[1], t_host, 0, NULL, t_mapped, NULL, dts,
+                               keys == NULL ? &keys_read : NULL, &counters);
     if (nxt < 0) goto done;
     if (nxt < n || n == 0) {  /* the frames 0 .. nxt - 1 taken */
+        PyObject *rc = counters;
+        counters = rc != NULL ? rc_list((RowCounters *)rc) : PyList_New(0);
+        Py_XDECREF(rc);
+        if (counters == NULL) goto done;
         if ((idx = PyList_New(nxt)) == NULL) goto done;
         for (Py_ssize_t i = 0; i < nxt; i++) {
             PyObject *x = PyLong_FromSsize_t(i);
@@ -1154,5 +1342,8 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     Py_DECREF(all);
     Py_DECREF(first4);
     if (s_q_index == NULL) return NULL;
-    return PyModule_Create(&moduledef);
+    if (PyType_Ready(&RowCountersType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&moduledef);
+    if (m != NULL && PyModule_AddObjectRef(m, "RowCounters", (PyObject *)&RowCountersType) < 0) Py_CLEAR(m);
+    return m;
 }

@@ -20,6 +20,11 @@ import numpy as np
 
 from hmcs_daemon.sinks.base import NodeOutput
 
+try:  # the compiled read pass's type for a block's per-row counters (its chunks hold them compactly)
+    from hmcs_daemon._pass_accel import RowCounters as _RowCounters
+except ImportError:  # pragma: no cover - built without the extension: a list
+    _RowCounters = list
+
 
 class NodeBlock:
     """``n`` fused samples of one node, oldest first.
@@ -36,7 +41,9 @@ class NodeBlock:
     :param states: the filter's state after each sample, (n, N_STATE) float64, when the filter's
         internal values are a :class:`hmcs_daemon.fusion.snapshot.StateInternals` of kind
         ``internals_kind``; else ``None`` and ``internals`` holds one mapping per row.
-    :param counters: per row the pipeline's counters (a tuple, in the order of ``counter_keys``).
+    :param counters: per row the pipeline's counters (a tuple, in the order of ``counter_keys``); held as
+        a sequence of those tuples (``hmcs_daemon._pass_accel.RowCounters``, which the compiled read pass
+        makes for its chunks without a tuple per row; a list without the extension).
     :param reinit: the rows (indices) whose counters carry ``reinit = 1`` (the first after the filter
         started over). :param aligned: every row's ``aligned`` counter.
     :param bias_valid: per row the ``bias_valid`` counter, or ``None`` without gyro-bias tracking.
@@ -60,7 +67,7 @@ class NodeBlock:
         self.frames, self.index = frames, index
         self.q_sensor, self.q_segment = q_sensor, q_segment
         self.states, self.internals_kind, self.internals = states, internals_kind, internals
-        self.counter_keys, self.counters, self.link = counter_keys, counters or [], link
+        self.counter_keys, self.counters, self.link = counter_keys, _RowCounters(counters or []), link
         self.reinit, self.aligned, self.bias_valid = reinit or (), aligned, bias_valid
         self._rows: list[NodeOutput] | None = None
         #: the number of rows (``len()``, as a plain attribute for the read pass and the outputs)
