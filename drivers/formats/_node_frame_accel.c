@@ -111,17 +111,50 @@ static void apply(const Remap *r, double v[3])
 
 static PyObject *S_ST[ST_N];  /* STAT_NAMES interned (module init) */
 
+/* 1 when setattr on an instance of t is a store into its __dict__ for every name of S_ST (the generic
+   setattr, a __dict__, none of the names a data descriptor of the class: DecoderStats, a dataclass), 0 if
+   not, -1 with an exception; remembered for the last class asked about */
+static int stats_plain(PyTypeObject *t)
+{
+    static PyTypeObject *known;
+    static int answer;
+    if (t == known) return answer;
+    int ok = t->tp_setattro == PyObject_GenericSetAttr && t->tp_dictoffset != 0;
+    for (int i = 0; ok && i < ST_N; i++) {
+        PyObject *d = PyObject_GetAttr((PyObject *)t, S_ST[i]);
+        if (d == NULL) {
+            if (!PyErr_ExceptionMatches(PyExc_AttributeError)) return -1;
+            PyErr_Clear();
+            continue;
+        }
+        ok = Py_TYPE(d)->tp_descr_set == NULL;
+        Py_DECREF(d);
+    }
+    Py_XINCREF(t);  /* kept: no other class can come to its address */
+    Py_XSETREF(known, t);
+    answer = ok;
+    return ok;
+}
+
 static int sync_stats(Core *c)
 {
+    PyObject *dict = NULL;  /* the stats' __dict__ when setattr is a store into it (no class lookup a name) */
+    int plain = -2;
     for (int i = 0; i < ST_N; i++) {
         if (c->count[i] == c->synced[i]) continue;
+        if (plain == -2) {
+            if ((plain = stats_plain(Py_TYPE(c->stats))) < 0) return -1;
+            if (plain && (dict = PyObject_GenericGetDict(c->stats, NULL)) == NULL) return -1;
+            if (dict != NULL && !PyDict_CheckExact(dict)) Py_CLEAR(dict);
+        }
         PyObject *v = PyLong_FromLongLong(c->count[i]);
-        if (v == NULL) return -1;
-        int rc = PyObject_SetAttr(c->stats, S_ST[i], v);
+        if (v == NULL) { Py_XDECREF(dict); return -1; }
+        int rc = dict != NULL ? PyDict_SetItem(dict, S_ST[i], v) : PyObject_SetAttr(c->stats, S_ST[i], v);
         Py_DECREF(v);
-        if (rc < 0) return -1;
+        if (rc < 0) { Py_XDECREF(dict); return -1; }
         c->synced[i] = c->count[i];
     }
+    Py_XDECREF(dict);
     return 0;
 }
 
@@ -159,8 +192,10 @@ static const Scales *scales_of(Core *c, int fs, int flags)
 /* One decoded IMU frame (what a Sample holds, in SI units) */
 typedef struct { int node, seq, flags, has_mag; double t_dev, temp, gyr[3], acc[3], mag[3]; } Row;
 
-/* Rows of one feed_rows call, grown as needed */
-typedef struct { Row *rows; Py_ssize_t n, cap; } RowBuf;
+/* Rows of one feed_rows call, grown as needed: first the caller's buffer (ROWS_LOCAL rows on its stack: a
+   read pass's chunk holds a few frames), then the heap (heap = 1) */
+#define ROWS_LOCAL 16
+typedef struct { Row *rows; Py_ssize_t n, cap; int heap; } RowBuf;
 
 /* One type-1 frame at p (CRC checked) -> *r; 1 decoded, 0 dropped (counted), -1 error. */
 static int imu_decode(Core *c, const unsigned char *p, Row *r)
@@ -343,10 +378,13 @@ static int scan(Core *c, PyObject *out, PyObject *t_host, RowBuf *rb)
             if (n == IMU_PAYLOAD && rb != NULL) {
                 if (rb->n == rb->cap) {
                     Py_ssize_t cap = rb->cap ? 2 * rb->cap : 16;
-                    Row *nr = PyMem_Realloc(rb->rows, (size_t)cap * sizeof(Row));
+                    Row *nr = rb->heap ? PyMem_Realloc(rb->rows, (size_t)cap * sizeof(Row))
+                                       : PyMem_Malloc((size_t)cap * sizeof(Row));
                     if (nr == NULL) { PyErr_NoMemory(); rc = -1; pos = end; break; }
+                    if (!rb->heap && rb->n > 0) memcpy(nr, rb->rows, (size_t)rb->n * sizeof(Row));
                     rb->rows = nr;
                     rb->cap = cap;
+                    rb->heap = 1;
                 }
                 int k = imu_decode(c, buf + pos, &rb->rows[rb->n]);
                 if (k < 0) { rc = -1; pos = end; break; }
@@ -427,7 +465,8 @@ static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs
     memcpy(c->buf + c->len, view.buf, (size_t)view.len);
     c->len += view.len;
     PyBuffer_Release(&view);
-    RowBuf rb = {NULL, 0, 0};
+    Row local[ROWS_LOCAL];
+    RowBuf rb = {local, 0, ROWS_LOCAL, 0};
     int rc = scan(c, NULL, args[1], &rb);
     PyObject *res = NULL;
     if (sync_stats(c) < 0 || rc < 0) goto done;
@@ -472,7 +511,7 @@ cols_fail:
         Py_XDECREF(has); Py_XDECREF(gyr); Py_XDECREF(acc); Py_XDECREF(mag);
     }
 done:
-    PyMem_Free(rb.rows);
+    if (rb.heap) PyMem_Free(rb.rows);
     return res;
 }
 
