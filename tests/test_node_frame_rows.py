@@ -16,7 +16,7 @@ pytestmark = pytest.mark.skipif(not node_frame.compiled(), reason="the compiled 
 def _frames(n: int) -> list[bytes]:
     from drivers.formats.node_frame import encode_imu_frame
 
-    return [encode_imu_frame(3, (7 + i + (2 if i == 20 else 0)) & 0xFFFF, 1_000_000 + 10_000 * i,
+    return [encode_imu_frame(3, (7 + i + (2 if i >= 20 else 0)) & 0xFFFF, 1_000_000 + 10_000 * i,
                              (10 + i, -20, 16000), 300, (1, 2, 3), (40, -50, 60 + i), 1 if i % 3 else 0, 0)
             for i in range(n)]
 
