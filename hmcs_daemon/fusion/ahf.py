@@ -65,7 +65,8 @@ P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift
 P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
-N_PARAMS = 70
+P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds raised by tan(dip) times the accelerometer-made tilt (flag)
+N_PARAMS = 71
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -104,7 +105,8 @@ S_CLIP_T = 66  # the field readings since the clip that measure the heading, s
 S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
 S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
 S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
-N_STATE = 72
+S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau / 3, rad
+N_STATE = 73
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -120,7 +122,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
-    ("recovery_level_incl", 1), ("acc_mean", 3),
+    ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -1450,6 +1452,8 @@ def _stage_recovery_level(P, S, x):
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
         a = abs(x.h_lp)
+        if a > lo and P[P_RECOVERY_TILT] != 0.0:
+            a = a - _tilt_shift(S)
         if a > lo:  # (else the smoothstep is 0: the product is 0 or NaN and raises neither level)
             d = x.dev_m
             v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(a, lo, hi))
@@ -1480,6 +1484,8 @@ def _stage_recovery_level(P, S, x):
         hold_i = hold
         if x.mag_use:
             a = abs(x.heading_err)
+            if a > lo and P[P_RECOVERY_TILT] != 0.0:
+                a = a - _tilt_shift(S)
             v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
             hold = v if v > hold else hold
             if split:
@@ -1494,6 +1500,32 @@ def _stage_recovery_level(P, S, x):
     x.boost = x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
     if split:
         _recovery_level_incl(P, S, x, far_i, hold_i)
+
+
+def _tilt_shift(S):
+    """``recovery_tilt``: how far the field's heading offset can be the tilt's, rad: ``tan(dip)``
+    (of the field's reference) times ``|S_ACC_ROT|``, the tilt about north the accelerometer's
+    correction made (which the gyroscope did not see) over the field low-pass's window. The
+    field's recovery thresholds are raised by it."""
+    u = S[S_REF_UP]
+    c = 1.0 - u * u
+    c = c if c > 1e-6 else 1e-6
+    return abs(S[S_ACC_ROT]) * abs(u) / math.sqrt(c)
+
+
+def _acc_rotation(P, S, x, cw, cx, cy, cz):
+    """``recovery_tilt``: the leaky sum, over the field low-pass's window ``recovery_tau / 3``, of the
+    inclination correction's rotation about the estimated earth frame's north (the field's
+    horizontal: a tilt about north moves the field's heading by ``tan(dip)`` times it, one about
+    east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
+    vector is ``-2 vec(c q^-1)``, its north part ``2 (cw qy - qw cy + cz qx - cx qz)``. Turns that
+    cancel within the window (a correction that follows noise or a vibration back and forth) leave
+    no tilt and sum to nothing."""
+    qw, qx, qy, qz = x.q
+    r = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz)
+    k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+    k = k if k < 1.0 else 1.0
+    S[S_ACC_ROT] += r - k * S[S_ACC_ROT]
 
 
 def _follow_level(P, b, far, dt):
@@ -1638,6 +1670,8 @@ def _stage_correction_continuous(P, S, x):
         cx = k * n1
         cy = k * n2
         cz = k * n3
+    if P[P_RECOVERY_TILT] != 0.0:
+        _acc_rotation(P, S, x, cw, cx, cy, cz)
     heading_err = x.heading_err
     if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
@@ -2476,7 +2510,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2561,6 +2595,7 @@ class AdaptiveHybridFilter(OrientationFilter):
             P[P_HDG_DRIFT] = 0.0  # the default, where the averaging times it needs are turned off: inactive
         P[P_CLIP_RECOVERY] = _flag("clip_recovery", cfg["clip_recovery"])
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
+        P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
