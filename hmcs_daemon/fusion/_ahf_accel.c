@@ -47,7 +47,7 @@ enum {
     P_CLIP_RECOVERY = 67, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     P_RECOVERY_SPLIT = 68,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
-    P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds raised by tan(dip) times the accelerometer-made tilt (flag) */
+    P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
     N_PARAMS
 };
 
@@ -69,7 +69,7 @@ enum {
     S_CLIP_H = 67,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     S_BOOST_INCL = 68,    /* (recovery_split) the inclination's recovery level, 0..1 */
     S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
-    S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau / 3, rad */
+    S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad */
     N_STATE = 73
 };
 
@@ -858,7 +858,7 @@ static inline void stage_clip_recovery(const double *P, double *S, const struct 
 
 /* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
 /* recovery_tilt: how far the field's heading offset can be the tilt's, tan(dip) times the tilt about
-   north the accelerometer's correction made over the field low-pass's window (ahf._tilt_shift) */
+   north the accelerometer's correction made over a recovery's time (ahf._tilt_shift) */
 static inline double tilt_shift(const double *S)
 {
     double u = S[S_REF_UP], c = 1.0 - u * u;
@@ -923,10 +923,15 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
                     /* h_lp = atan2(e0, e1) only as far as the recovery level uses it: smooth(|h_lp|, lo,
                        hi), 0 without the atan2 where angle_below() shows |h_lp| below lo */
                     double e0 = S[S_MAG_E], e1 = S[S_MAG_E + 1], lo = P[P_RECOVERY_ANGLE] / 3.0;
-                    x->h_lp_w = angle_below(fabs(e0), e1, lo) ? 0.0
-                                : smooth(fabs(atan2(e0, e1))
-                                         - (P[P_RECOVERY_TILT] != 0.0 ? tilt_shift(S) : 0.0),
-                                         lo, P[P_RECOVERY_ANGLE]);
+                    double hi = P[P_RECOVERY_ANGLE];
+                    if (P[P_RECOVERY_TILT] != 0.0 && !angle_below(fabs(e0), e1, lo)) {
+                        /* recovery_tilt: the tilt's image in the field's heading, an independent
+                           error, widens both thresholds in quadrature */
+                        double t = tilt_shift(S);
+                        lo = sqrt(lo * lo + t * t);
+                        hi = sqrt(hi * hi + t * t);
+                    }
+                    x->h_lp_w = angle_below(fabs(e0), e1, lo) ? 0.0 : smooth(fabs(atan2(e0, e1)), lo, hi);
                     x->have_mlp = 1;
                 }
                 if (P[P_MAG_CONSIST] > 0.0)
@@ -1045,9 +1050,7 @@ static inline void stage_recovery_level(const double *P, double *S, struct step_
             hold = w_raw * (x->fa_ah >= 0.0 ? smooth(x->fa_ah, lo, hi) : smooth_angle(x->fa, x->ah, lo, hi));
         hold_i = hold;
         if (x->mag_use) {
-            double a = fabs(x->heading_err);
-            if (a > lo && P[P_RECOVERY_TILT] != 0.0) a = a - tilt_shift(S);
-            double v = x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(a, lo, hi);
+            double v = x->w_mag * (1.0 - S[S_MAG_DIST]) * smooth(fabs(x->heading_err), lo, hi);
             hold = dmax(hold, v);
             if (split) hold_i = dmax(hold_i, v * rate_share(P, S));
         }
@@ -1119,11 +1122,11 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
     }
-    /* recovery_tilt: the leaky sum over recovery_tau / 3 of the inclination correction's rotation about
+    /* recovery_tilt: the leaky sum over recovery_tau of the inclination correction's rotation about
        the estimated earth frame's north, -2 vec(c q^-1)'s north part (ahf._acc_rotation) */
     if (P[P_RECOVERY_TILT] != 0.0)
         S[S_ACC_ROT] += 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3])
-                        - dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * S[S_ACC_ROT];
+                        - dmin(1.0, dt / P[P_RECOVERY_TAU]) * S[S_ACC_ROT];
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m, off;
         double th;

@@ -65,7 +65,7 @@ P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift
 P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
-P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds raised by tan(dip) times the accelerometer-made tilt (flag)
+P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
 N_PARAMS = 71
 
 # ---- state vector layout -----------------------------------------------------------------------------
@@ -105,7 +105,7 @@ S_CLIP_T = 66  # the field readings since the clip that measure the heading, s
 S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
 S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
 S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
-S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau / 3, rad
+S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad
 N_STATE = 73
 
 #: names of the state fields, in layout order, with their lengths
@@ -1452,11 +1452,16 @@ def _stage_recovery_level(P, S, x):
         # (not while the field has recently been off its reference: a field just accepted as new
         # may carry a magnet's offset, and is followed at the normal rate only)
         a = abs(x.h_lp)
+        lo_m, hi_m = lo, hi
         if a > lo and P[P_RECOVERY_TILT] != 0.0:
-            a = a - _tilt_shift(S)
-        if a > lo:  # (else the smoothstep is 0: the product is 0 or NaN and raises neither level)
+            # (recovery_tilt) the tilt's image in the field's heading, an independent error, widens
+            # both thresholds in quadrature
+            t = _tilt_shift(S)
+            lo_m = math.sqrt(lo * lo + t * t)
+            hi_m = math.sqrt(hi * hi + t * t)
+        if a > lo_m:  # (else the smoothstep is 0: the product is 0 or NaN and raises neither level)
             d = x.dev_m
-            v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(a, lo, hi))
+            v = ((x.w_mag * (1.0 - S[S_MAG_DIST]) * _smooth(a, lo_m, hi_m))
                  * (1.0 - (_smooth(d, lo, hi) if d > lo else 0.0)))
             far = v if v > far else far
             if split:
@@ -1484,8 +1489,6 @@ def _stage_recovery_level(P, S, x):
         hold_i = hold
         if x.mag_use:
             a = abs(x.heading_err)
-            if a > lo and P[P_RECOVERY_TILT] != 0.0:
-                a = a - _tilt_shift(S)
             v = x.w_mag * (1.0 - S[S_MAG_DIST]) * (_smooth(a, lo, hi) if a > lo else 0.0)
             hold = v if v > hold else hold
             if split:
@@ -1505,8 +1508,8 @@ def _stage_recovery_level(P, S, x):
 def _tilt_shift(S):
     """``recovery_tilt``: how far the field's heading offset can be the tilt's, rad: ``tan(dip)``
     (of the field's reference) times ``|S_ACC_ROT|``, the tilt about north the accelerometer's
-    correction made (which the gyroscope did not see) over the field low-pass's window. The
-    field's recovery thresholds are raised by it."""
+    correction made (which the gyroscope did not see) over a recovery's time. The field's recovery
+    thresholds are widened by it in quadrature (an independent error)."""
     u = S[S_REF_UP]
     c = 1.0 - u * u
     c = c if c > 1e-6 else 1e-6
@@ -1514,8 +1517,9 @@ def _tilt_shift(S):
 
 
 def _acc_rotation(P, S, x, cw, cx, cy, cz):
-    """``recovery_tilt``: the leaky sum, over the field low-pass's window ``recovery_tau / 3``, of the
-    inclination correction's rotation about the estimated earth frame's north (the field's
+    """``recovery_tilt``: the leaky sum, over a recovery's time ``recovery_tau`` (the level a field
+    offset raises lasts that long), of the inclination correction's rotation about the estimated
+    earth frame's north (the field's
     horizontal: a tilt about north moves the field's heading by ``tan(dip)`` times it, one about
     east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
     vector is ``-2 vec(c q^-1)``, its north part ``2 (cw qy - qw cy + cz qx - cx qz)``. Turns that
@@ -1523,7 +1527,7 @@ def _acc_rotation(P, S, x, cw, cx, cy, cz):
     no tilt and sum to nothing."""
     qw, qx, qy, qz = x.q
     r = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz)
-    k = 3.0 * x.dt / P[P_RECOVERY_TAU]
+    k = x.dt / P[P_RECOVERY_TAU]
     k = k if k < 1.0 else 1.0
     S[S_ACC_ROT] += r - k * S[S_ACC_ROT]
 
