@@ -1123,9 +1123,11 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
     }
     /* recovery_tilt: the leaky sum over recovery_tau of the inclination correction's rotation about
-       the estimated earth frame's north, -2 vec(c q^-1)'s north part (ahf._acc_rotation) */
+       the estimated earth frame's north, -2 vec(c q^-1)'s north part, as far as the gyroscope had no
+       error of its own: once a rest has measured the bias, and not after a clip (ahf._acc_rotation) */
     if (P[P_RECOVERY_TILT] != 0.0)
-        S[S_ACC_ROT] += 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3])
+        S[S_ACC_ROT] += 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]) * S[S_REST_SEEN]
+                            * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]))
                         - dmin(1.0, dt / P[P_RECOVERY_TAU]) * S[S_ACC_ROT];
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m, off;

@@ -1524,9 +1524,16 @@ def _acc_rotation(P, S, x, cw, cx, cy, cz):
     east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
     vector is ``-2 vec(c q^-1)``, its north part ``2 (cw qy - qw cy + cz qx - cx qz)``. Turns that
     cancel within the window (a correction that follows noise or a vibration back and forth) leave
-    no tilt and sum to nothing."""
+    no tilt and sum to nothing. Counted as far as the gyroscope had no error of its own to be
+    corrected: once a rest has measured the bias (``S_REST_SEEN``) and by ``1 - max(clip weight,
+    S_CLIP_U)`` (after a clip the rotation it lost is unknown). Before, the correction removes the
+    gyroscope's own error, a real tilt error that leaves no image in the field's heading once removed
+    (the field's low-pass is turned with the correction)."""
     qw, qx, qy, qz = x.q
-    r = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz)
+    u = 1.0 if x.gyr_saturated else x.w_clip
+    c = S[S_CLIP_U]
+    u = c if c > u else u
+    r = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz) * S[S_REST_SEEN] * (1.0 - u)
     k = x.dt / P[P_RECOVERY_TAU]
     k = k if k < 1.0 else 1.0
     S[S_ACC_ROT] += r - k * S[S_ACC_ROT]
