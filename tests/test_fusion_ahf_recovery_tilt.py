@@ -74,7 +74,7 @@ def test_tilt_the_accelerometer_made_starts_no_recovery(backend):
     # without the option the field's offset raises the recovery level, which turns the right heading
     # off faster; with it the level stays low and the heading's excursion is smaller
     assert s0[after, ahf.S_BOOST].max() > 0.15
-    assert s1[after, ahf.S_BOOST].max() < 0.25 * s0[after, ahf.S_BOOST].max()
+    assert s1[after, ahf.S_BOOST].max() < 0.4 * s0[after, ahf.S_BOOST].max()
     assert hdg1[after].max() < hdg0[after].max() - 1.0
     # until the push the two are the same filter
     before = t < REST

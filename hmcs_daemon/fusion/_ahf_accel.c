@@ -70,7 +70,8 @@ enum {
     S_BOOST_INCL = 68,    /* (recovery_split) the inclination's recovery level, 0..1 */
     S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
     S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad */
-    N_STATE = 73
+    S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
+    N_STATE = 74
 };
 
 enum {
@@ -858,12 +859,14 @@ static inline void stage_clip_recovery(const double *P, double *S, const struct 
 
 /* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
 /* recovery_tilt: how far the field's heading offset can be the tilt's, tan(dip) times the tilt about
-   north the accelerometer's correction made over a recovery's time (ahf._tilt_shift) */
-static inline double tilt_shift(const double *S)
+   north the accelerometer's correction made over a recovery's time less the part a steady rate (the
+   gyroscope's drift, over mag_tau_max) makes in that time (ahf._tilt_shift) */
+static inline double tilt_shift(const double *P, const double *S)
 {
-    double u = S[S_REF_UP], c = 1.0 - u * u;
+    double u = S[S_REF_UP], c = 1.0 - u * u, v = S[S_ACC_ROT], t = P[P_MAG_TAU_MAX];
     c = c > 1e-6 ? c : 1e-6;
-    return fabs(S[S_ACC_ROT]) * fabs(u) / sqrt(c);
+    if (t > P[P_RECOVERY_TAU]) v = v - P[P_RECOVERY_TAU] / t * S[S_ACC_ROT_SLOW];
+    return fabs(v) * fabs(u) / sqrt(c);
 }
 
 static inline void stage_errors_weights(const double *P, double *S, struct step_values *x)
@@ -927,7 +930,7 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
                     if (P[P_RECOVERY_TILT] != 0.0 && !angle_below(fabs(e0), e1, lo)) {
                         /* recovery_tilt: the tilt's image in the field's heading, an independent
                            error, widens both thresholds in quadrature */
-                        double t = tilt_shift(S);
+                        double t = tilt_shift(P, S);
                         lo = sqrt(lo * lo + t * t);
                         hi = sqrt(hi * hi + t * t);
                     }
@@ -1125,10 +1128,14 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     /* recovery_tilt: the leaky sum over recovery_tau of the inclination correction's rotation about
        the estimated earth frame's north, -2 vec(c q^-1)'s north part, as far as the gyroscope had no
        error of its own: once a rest has measured the bias, and not after a clip (ahf._acc_rotation) */
-    if (P[P_RECOVERY_TILT] != 0.0)
-        S[S_ACC_ROT] += 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]) * S[S_REST_SEEN]
-                            * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]))
-                        - dmin(1.0, dt / P[P_RECOVERY_TAU]) * S[S_ACC_ROT];
+    if (P[P_RECOVERY_TILT] != 0.0) {
+        double r = 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]) * S[S_REST_SEEN]
+                   * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]));
+        S[S_ACC_ROT] += r - dmin(1.0, dt / P[P_RECOVERY_TAU]) * S[S_ACC_ROT];
+        /* the gyroscope's steady drift about north, its mean rate over mag_tau_max */
+        if (P[P_MAG_TAU_MAX] > P[P_RECOVERY_TAU])
+            S[S_ACC_ROT_SLOW] += r - dmin(1.0, dt / P[P_MAG_TAU_MAX]) * S[S_ACC_ROT_SLOW];
+    }
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m, off;
         double th;

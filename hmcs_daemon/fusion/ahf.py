@@ -106,7 +106,8 @@ S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted
 S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
 S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
 S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad
-N_STATE = 73
+S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad
+N_STATE = 74
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -122,7 +123,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
-    ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1),
+    ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -1456,7 +1457,7 @@ def _stage_recovery_level(P, S, x):
         if a > lo and P[P_RECOVERY_TILT] != 0.0:
             # (recovery_tilt) the tilt's image in the field's heading, an independent error, widens
             # both thresholds in quadrature
-            t = _tilt_shift(S)
+            t = _tilt_shift(P, S)
             lo_m = math.sqrt(lo * lo + t * t)
             hi_m = math.sqrt(hi * hi + t * t)
         if a > lo_m:  # (else the smoothstep is 0: the product is 0 or NaN and raises neither level)
@@ -1505,15 +1506,22 @@ def _stage_recovery_level(P, S, x):
         _recovery_level_incl(P, S, x, far_i, hold_i)
 
 
-def _tilt_shift(S):
+def _tilt_shift(P, S):
     """``recovery_tilt``: how far the field's heading offset can be the tilt's, rad: ``tan(dip)``
-    (of the field's reference) times ``|S_ACC_ROT|``, the tilt about north the accelerometer's
-    correction made (which the gyroscope did not see) over a recovery's time. The field's recovery
-    thresholds are widened by it in quadrature (an independent error)."""
+    (of the field's reference) times the tilt about north the accelerometer's correction made (which
+    the gyroscope did not see) over a recovery's time, ``S_ACC_ROT``, less the part a steady rate
+    makes in that time, ``recovery_tau / mag_tau_max`` times ``S_ACC_ROT_SLOW`` (a correction that
+    goes on at the same rate removes the gyroscope's drift, a tilt error it keeps making, and moves
+    no vertical). The field's recovery thresholds are widened by it in quadrature (an independent
+    error)."""
     u = S[S_REF_UP]
     c = 1.0 - u * u
     c = c if c > 1e-6 else 1e-6
-    return abs(S[S_ACC_ROT]) * abs(u) / math.sqrt(c)
+    v = S[S_ACC_ROT]
+    t = P[P_MAG_TAU_MAX]
+    if t > P[P_RECOVERY_TAU]:
+        v = v - P[P_RECOVERY_TAU] / t * S[S_ACC_ROT_SLOW]
+    return abs(v) * abs(u) / math.sqrt(c)
 
 
 def _acc_rotation(P, S, x, cw, cx, cy, cz):
@@ -1537,6 +1545,13 @@ def _acc_rotation(P, S, x, cw, cx, cy, cz):
     k = x.dt / P[P_RECOVERY_TAU]
     k = k if k < 1.0 else 1.0
     S[S_ACC_ROT] += r - k * S[S_ACC_ROT]
+    t = P[P_MAG_TAU_MAX]
+    if t > P[P_RECOVERY_TAU]:
+        # the gyroscope's steady drift about north, its mean rate measured over mag_tau_max (the
+        # window over which the heading's drift rate is measured)
+        k = x.dt / t
+        k = k if k < 1.0 else 1.0
+        S[S_ACC_ROT_SLOW] += r - k * S[S_ACC_ROT_SLOW]
 
 
 def _follow_level(P, b, far, dt):
