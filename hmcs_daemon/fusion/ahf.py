@@ -2517,6 +2517,13 @@ class AdaptiveHybridFilter(OrientationFilter):
         (a first-order low-pass in the body frame turned with the gyroscope, so a vibration's zero
         mean is what its tests see; default 0.01, one sample at 100 Hz: a node sampled at 100 Hz or
         slower reads as before); 0: every reading as it is.
+    :param recovery_tilt: continuous mode: the field's recovery thresholds (``recovery_angle`` / 3
+        and ``recovery_angle`` on its low-passed heading offset) are widened in quadrature by
+        ``tan(dip)`` times the tilt about north the accelerometer's correction made over
+        ``recovery_tau`` (the gyroscope did not see it: it corrected a tilt error or followed a
+        false vertical, so the field's heading offset can be that tilt's image), less the part a
+        steady rate makes (the gyroscope's drift, its mean over ``mag_tau_max``), counted once a rest
+        has measured the bias and not after a clip (default True); False: as before.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2536,7 +2543,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
