@@ -857,7 +857,6 @@ static inline void stage_clip_recovery(const double *P, double *S, const struct 
     S[S_CLIP_T] = t;
 }
 
-/* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
 /* recovery_tilt: how far the field's heading offset can be the tilt's, tan(dip) times the tilt about
    north the accelerometer's correction made over a recovery's time less the part a steady rate (the
    gyroscope's drift, over mag_tau_max) makes in that time (ahf._tilt_shift) */
@@ -869,6 +868,7 @@ static inline double tilt_shift(const double *P, const double *S)
     return fabs(v) * fabs(u) / sqrt(c);
 }
 
+/* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
 static inline void stage_errors_weights(const double *P, double *S, struct step_values *x)
 {
     const double *mh = x->mh;

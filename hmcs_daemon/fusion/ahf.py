@@ -1527,9 +1527,8 @@ def _tilt_shift(P, S):
 def _acc_rotation(P, S, x, cw, cx, cy, cz):
     """``recovery_tilt``: the leaky sum, over a recovery's time ``recovery_tau`` (the level a field
     offset raises lasts that long), of the inclination correction's rotation about the estimated
-    earth frame's north (the field's
-    horizontal: a tilt about north moves the field's heading by ``tan(dip)`` times it, one about
-    east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
+    earth frame's north (the field's horizontal: a tilt about north moves the field's heading by
+    ``tan(dip)`` times it, one about east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
     vector is ``-2 vec(c q^-1)``, its north part ``2 (cw qy - qw cy + cz qx - cx qz)``. Turns that
     cancel within the window (a correction that follows noise or a vibration back and forth) leave
     no tilt and sum to nothing. Counted as far as the gyroscope had no error of its own to be
