@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 26
+#define LAYOUT_VERSION 24
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -47,9 +47,6 @@ enum {
     P_CLIP_RECOVERY = 67, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     P_RECOVERY_SPLIT = 68,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
-    /* (P 70-72 are kept for another extension: unused here) */
-    P_BIAS_TREND_VAR = 73,  /* (derived) the rest bias's trend: its prior variance over the gyro noise, 1/s^3 (0: off) */
-    P_BIAS_TREND_TIME = 74, /* the rest bias's trend: its correlation time, s */
     N_PARAMS
 };
 
@@ -71,11 +68,7 @@ enum {
     S_CLIP_H = 67,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     S_BOOST_INCL = 68,    /* (recovery_split) the inclination's recovery level, 0..1 */
     S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
-    /* (S 72-74 are kept for another extension: unused here) */
-    S_BIAS_TREND = 75,    /* 75..77 (bias_trend_rate) the rest bias's trend per axis, rad/s^2 */
-    S_BIAS_TREND_COV = 78,    /* the level's and trend's covariance over the noise's intensity, 1/s^2 */
-    S_BIAS_TREND_KNOWN = 79,  /* the share of the trend's prior variance the rests have removed */
-    N_STATE = 80
+    N_STATE = 72
 };
 
 enum {
@@ -523,39 +516,10 @@ static inline void stage_disturbance_flags(const double *P, double *S, struct st
 /* rest and the bias at rest */
 /* the bias at rest as a random-walk Kalman filter, the update (ahf.py _rest_bias_kalman): the
    information T (s of resting gyroscope) grows by w_rest dt, the gain is w_rest dt / T */
-/* the rest bias as a level and a trend (ahf.py _rest_bias_trend): a two-state Kalman filter per axis,
-   one covariance for the three axes in the noise's units (level 1/T, cross c, trend V0 (1 - known));
-   predict along the trend over h = w_rest dt, then update with the rest low-pass (variance 1/h) */
-static inline void rest_bias_trend(const double *P, double *S, struct step_values *x, double w_rest)
-{
-    double h = w_rest * x->dt, V0 = P[P_BIAS_TREND_VAR], bmax = P[P_BIAS_MAX];
-    double pdd = V0 * (1.0 - S[S_BIAS_TREND_KNOWN]), c = S[S_BIAS_TREND_COV], pbb, s, kb, kd;
-    int i;
-    pbb = 1.0 / S[S_BIAS_REST_T] + h * (2.0 * c + h * pdd);
-    c += h * pdd;
-    s = pbb * h + 1.0;
-    kb = pbb * h / s;
-    kd = c * h / s;
-    S[S_BIAS_REST_T] = h + 1.0 / pbb;
-    S[S_BIAS_TREND_COV] = c / s;
-    pdd -= c * kd;
-    S[S_BIAS_TREND_KNOWN] = 1.0 - pdd / V0;
-    for (i = 0; i < 3; i++) {
-        double d = S[S_BIAS_TREND + i], b = S[S_BIAS + i] + h * d, e = S[S_GYR_LP + i] - b;
-        b += kb * e;
-        S[S_BIAS_TREND + i] = d + kd * e;
-        S[S_BIAS + i] = dmax(-bmax, dmin(bmax, b));
-    }
-}
-
 static inline void rest_bias_kalman(const double *P, double *S, struct step_values *x, double w_rest)
 {
     double dt = x->dt, bmax = P[P_BIAS_MAX], T, k;
     int i;
-    if (P[P_BIAS_TREND_VAR] != 0.0 && S[S_BIAS_REST_T] != 0.0) {
-        rest_bias_trend(P, S, x, w_rest);
-        return;
-    }
     T = S[S_BIAS_REST_T] + w_rest * dt;
     S[S_BIAS_REST_T] = T;
     k = w_rest * dt / T;
@@ -571,14 +535,6 @@ static inline void rest_bias_forget(const double *P, double *S, struct step_valu
 {
     double tau = P[P_BIAS_REST_TAU], T = S[S_BIAS_REST_T];
     S[S_BIAS_REST_T] = T / (1.0 + x->dt * T / (tau * tau));
-    if (P[P_BIAS_TREND_VAR] != 0.0) {
-        /* the trend as a Gauss-Markov rate: mean and cross term decay by a, variance back to V0 at 2a */
-        double a = dmin(0.5, x->dt / P[P_BIAS_TREND_TIME]);
-        int i;
-        S[S_BIAS_TREND_KNOWN] *= 1.0 - 2.0 * a;
-        S[S_BIAS_TREND_COV] *= 1.0 - a;
-        for (i = 0; i < 3; i++) S[S_BIAS_TREND + i] *= 1.0 - a;
-    }
 }
 
 static inline void stage_rest(const double *P, double *S, struct step_values *x)

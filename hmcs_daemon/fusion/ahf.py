@@ -65,10 +65,7 @@ P_HDG_RATE_MAX = 66  # continuous mode: the scale of the heading rates the drift
 P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag)
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
-# (P 70-72 are kept for another extension: unused here)
-P_BIAS_TREND_VAR = 73  # (derived) the rest bias's trend: its prior variance over the gyroscope's noise, 1/s^3 (0: off)
-P_BIAS_TREND_TIME = 74  # the rest bias's trend: its correlation time (a Gauss-Markov drift rate), s
-N_PARAMS = 75
+N_PARAMS = 70
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -107,11 +104,7 @@ S_CLIP_T = 66  # the field readings since the clip that measure the heading, s
 S_CLIP_H = 67  # S_CLIP_U times the accelerometer's agreement with the predicted vertical (0..1)
 S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
 S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
-# (S 72-74 are kept for another extension: unused here)
-S_BIAS_TREND = 75  # 75..77 (bias_trend_rate) the rest bias's trend, its drift rate per axis, rad/s^2
-S_BIAS_TREND_COV = 78  # the level's and trend's covariance over the gyroscope noise's intensity, 1/s^2
-S_BIAS_TREND_KNOWN = 79  # the share of the trend's prior variance the rests have removed (0: unknown, 0..1)
-N_STATE = 80
+N_STATE = 72
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -127,8 +120,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("stage_sq_lp", 1), ("incl_rate_sq_lp", 1), ("acc_lin_sq_lp", 1),
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
-    ("recovery_level_incl", 1), ("acc_mean", 3), ("unused_72", 3),
-    ("bias_trend", 3), ("bias_trend_cov", 1), ("bias_trend_known", 1),
+    ("recovery_level_incl", 1), ("acc_mean", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -940,9 +932,6 @@ def _rest_bias_kalman(P, S, x, w_rest):
     is worth (its information, in units of the white noise's: ``T = N^2 / var(bias)``), grows by
     ``w_rest dt``, and the bias moves toward the rest low-pass by the Kalman gain ``w_rest dt / T``.
     From an unknown bias (``T = 0``) that is the running mean of the rest, weighted by ``w_rest``."""
-    if P[P_BIAS_TREND_VAR] != 0.0 and S[S_BIAS_REST_T] != 0.0:
-        _rest_bias_trend(P, S, x, w_rest)
-        return
     dt = x.dt
     bmax = P[P_BIAS_MAX]
     T = S[S_BIAS_REST_T] + w_rest * dt
@@ -956,45 +945,6 @@ def _rest_bias_kalman(P, S, x, w_rest):
         S[i] = b if b > lo else lo
 
 
-#: the MPU6050's gyroscope rate noise density, rad/s/sqrt(Hz) (0.005 deg/s/sqrt(Hz), product
-#: specification; ../shared/reference/sensor-facts.md): the unit of the rest bias's trend variance
-GYR_NOISE_DENSITY = math.radians(0.005)
-
-
-def _rest_bias_trend(P, S, x, w_rest):
-    """The rest bias as a level and a trend (``bias_trend_rate``; docs/ahf.md, "the rest bias's
-    trend"): a two-state Kalman filter per axis, the three axes sharing one covariance (same noise,
-    same rest weight), in units of the white noise's intensity ``N^2``: the level's variance ``1 / T``,
-    the covariance ``c`` (``S_BIAS_TREND_COV``) and the trend's variance ``V0 (1 - known)``.
-    Prediction over the resting part ``h = w_rest dt`` of the step: the level moves along the trend,
-    ``b += h d``, ``p_bb += h (2 c + h p_dd)``, ``c += h p_dd``; update with the rest low-pass (variance
-    ``1 / h``): gains ``p_bb h / s`` and ``c h / s``, ``s = p_bb h + 1``. Called once the level is set
-    (``T > 0``): the first rest sample sets it at gain 1, so the trend's cross term starts at 0."""
-    h = w_rest * x.dt
-    V0 = P[P_BIAS_TREND_VAR]
-    pdd = V0 * (1.0 - S[S_BIAS_TREND_KNOWN])
-    c = S[S_BIAS_TREND_COV]
-    pbb = 1.0 / S[S_BIAS_REST_T] + h * (2.0 * c + h * pdd)
-    c += h * pdd
-    s = pbb * h + 1.0
-    kb = pbb * h / s
-    kd = c * h / s
-    S[S_BIAS_REST_T] = h + 1.0 / pbb
-    S[S_BIAS_TREND_COV] = c / s
-    pdd -= c * kd
-    S[S_BIAS_TREND_KNOWN] = 1.0 - pdd / V0
-    bmax = P[P_BIAS_MAX]
-    lo = -bmax
-    for i in range(3):
-        d = S[S_BIAS_TREND + i]
-        b = S[S_BIAS + i] + h * d
-        e = S[S_GYR_LP + i] - b
-        b += kb * e
-        S[S_BIAS_TREND + i] = d + kd * e
-        b = b if b < bmax else bmax
-        S[S_BIAS + i] = b if b > lo else lo
-
-
 def _rest_bias_forget(P, S, x):
     """The rest bias's Kalman prediction, every sample: the bias wanders as a random walk of intensity
     ``q``, ``var(bias) += q dt``, i.e. ``T <- T / (1 + dt T / tau^2)`` with ``tau = N / sqrt(q)``
@@ -1002,15 +952,6 @@ def _rest_bias_forget(P, S, x):
     tau = P[P_BIAS_REST_TAU]
     T = S[S_BIAS_REST_T]
     S[S_BIAS_REST_T] = T / (1.0 + x.dt * T / (tau * tau))
-    if P[P_BIAS_TREND_VAR] != 0.0:
-        # the trend as a Gauss-Markov rate of correlation time bias_trend_time: its mean and its
-        # covariance with the level decay by a, its variance returns to the prior V0 at 2 a
-        a = x.dt / P[P_BIAS_TREND_TIME]
-        a = a if a < 0.5 else 0.5
-        S[S_BIAS_TREND_KNOWN] *= 1.0 - 2.0 * a
-        S[S_BIAS_TREND_COV] *= 1.0 - a
-        for i in range(S_BIAS_TREND, S_BIAS_TREND + 3):
-            S[i] *= 1.0 - a
 
 
 #: clipping from the data: a reading repeated to within this fraction of itself counts as held (3 counts
@@ -2535,8 +2476,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01,
-        bias_trend_rate=0.0, bias_trend_time=300.0, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2622,9 +2562,6 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_CLIP_RECOVERY] = _flag("clip_recovery", cfg["clip_recovery"])
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
-        # the trend's prior variance in the units of the gyroscope's white noise (datasheet density)
-        P[P_BIAS_TREND_VAR] = (nn("bias_trend_rate", cfg["bias_trend_rate"]) / GYR_NOISE_DENSITY) ** 2
-        P[P_BIAS_TREND_TIME] = pos("bias_trend_time", cfg["bias_trend_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
