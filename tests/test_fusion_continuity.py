@@ -225,6 +225,34 @@ def test_seeds_option_prints_and_saves_the_spread(tmp_path, capsys):
     assert code == (0 if row["passed"] else 1)
 
 
+def test_split_perturbs_the_rest_and_the_motion_apart():
+    """``split_changes``: the "all" part is the change ``reading_changes`` measures (the same draws);
+    the rest (the default AHF's rest weight) and the motion are complementary, and for the noise
+    response of running_pocket (a rest, then running) their changes add up to the whole at 0.1 count;
+    the rest end is inside the rest and is the last 3 s of it."""
+    rec = next(r for r in cc.scenario_recordings(["running_pocket"], 30.0, seed=0))
+    make = cc.factory("ahf", {})
+    parts = cc.rest_parts(rec)
+    assert np.array_equal(parts["rest"], ~parts["motion"]) and parts["rest"].any() and parts["motion"].any()
+    assert not np.any(parts["rest end"] & ~parts["rest"])
+    ends = np.flatnonzero(parts["rest"] & ~np.append(parts["rest"][1:], False))
+    assert parts["rest end"].sum() <= len(ends) * int(round(cc.REST_END_S * rec.rate))
+    d = cc.split_changes(make, rec, 0, 0.1, parts=parts)
+    assert d["all"] == cc.reading_changes(make, rec, [0.1], 0)[0]
+    assert abs(d["rest"]) > 1e-4 and abs(d["motion"]) > 1e-4
+    assert abs(d["all"] - (d["rest"] + d["motion"])) < 0.1 * abs(d["all"])
+
+
+def test_split_option_prints_and_saves_the_parts(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    cc.main(["--no-broad", "--scenario", "sudden", "--duration", "15", "--seeds", "2", "--split",
+             "--json", str(out)])
+    text = capsys.readouterr().out
+    assert "Where the response enters" in text and "| rest end |" in text
+    row = __import__("json").loads(out.read_text())["results"][0]
+    assert set(row["split_rms"]) == set(cc.PARTS)
+
+
 _BROAD = Path(__file__).resolve().parents[1] / ".." / "shared" / "datasets" / "broad"
 
 

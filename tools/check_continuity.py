@@ -4,7 +4,7 @@
     python3 tools/check_continuity.py [--shared DIR] [--scenario NAME ...] [--no-broad] [--no-scenarios]
         [--filter ahf|gda|hf|ekf|vqf] [--mode default|paper] [--param NAME=VALUE ...] [--duration S]
         [--seed N] [--perturb-seed N] [--perturb gam] [--count-scale C] [--also-scale C ...] [--seeds K]
-        [--diagnose] [--json PATH]
+        [--split] [--diagnose] [--json PATH]
 
 For every recording (the simulator's benchmark scenarios, one row per node, and the BROAD trials in
 ``DIR/datasets/broad``; ``DIR`` defaults to ``../shared`` beside the repository and is skipped when
@@ -21,6 +21,12 @@ It prints the change of the total-error RMSE (:func:`hmcs_daemon.metrics.summari
 each recording's scored samples) per recording. A continuous filter changes it by far less than
 0.01 deg (the criterion); a filter with hard switches (thresholds, timers, latches) turns the noise
 into different decisions and the error jumps.
+
+``--split`` says where in the recording the response enters: per recording, the RMS over the
+``--seeds`` of the change when the readings move only at rest, only in motion, or only in the last
+3 s of each rest (the rest from the default AHF's unperturbed rest weight, so the same samples for
+every filter; :func:`split_changes`). For a noise response the rest's and the motion's changes add
+up to the whole.
 
 ``--diagnose`` (AHF only) also says where: the first sample at which the flags of the perturbed run
 differ from the unperturbed one (and which bits), and the first sample at which each state field
@@ -339,6 +345,46 @@ def seed_spread(make: Factory, rec: Recording, seeds, scales, sensors: str = SEN
     return Spread(rec.name, seeds, scales, ch)
 
 
+#: the parts of a recording ``split_changes`` perturbs alone, by the default AHF's unperturbed rest weight
+PARTS = ("all", "rest", "motion", "rest end")
+#: "rest end": the last this many seconds of each rest (the rest bias's mean is made of them)
+REST_END_S = 3.0
+
+
+def rest_parts(rec: Recording) -> dict[str, np.ndarray]:
+    """Sample masks (N,) of ``rec`` for :data:`PARTS`: the rest is where the default AHF's rest weight,
+    unperturbed, is above 0 (whatever filter is checked: the same samples for every filter), the
+    motion the rest of the samples, the rest end the last ``REST_END_S`` s of each rest."""
+    n = len(rec.gyr)
+    s = _run(factory("ahf", {}), rec, rec.gyr, rec.acc, rec.mag, grid_dt(n, rec.rate), True)[1]
+    rest = _field(s, "rest_weight") > 0.0
+    end = np.zeros(n, bool)
+    for e in np.flatnonzero(rest & ~np.append(rest[1:], False)):
+        end[max(0, e + 1 - int(round(REST_END_S * rec.rate))):e + 1] = True
+    return {"all": np.ones(n, bool), "rest": rest, "motion": ~rest, "rest end": end & rest}
+
+
+def split_changes(make: Factory, rec: Recording, seed: int = 0, count_scale: float = 1.0,
+                  sensors: str = SENSORS, parts: dict[str, np.ndarray] | None = None) -> dict[str, float]:
+    """The change of ``rec``'s total RMSE (deg) with the readings moved by ``count_scale`` counts (the
+    draws of :func:`check` for ``seed``) only on the samples of each part (:func:`rest_parts`): where in
+    the recording the response enters. For a noise response (linear) "rest" and "motion" add up to
+    "all"."""
+    parts = rest_parts(rec) if parts is None else parts
+    n = len(rec.gyr)
+    dt0 = grid_dt(n, rec.rate)
+    base = total_rmse(_run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, False)[0], rec)
+    rng = np.random.default_rng([seed, 17])
+    grid_dt(n, rec.rate, TIME_JITTER_S, rng)  # the timestamp draws come first, as in check
+    raw = (rec.gyr, rec.acc, rec.mag)
+    moved = [one_count(x, count_scale * lsb * (k in sensors), rng) - x for x, lsb, k in zip(raw, rec.lsb, SENSORS)]
+    out = {}
+    for name, m in parts.items():
+        g, a, mg = (x + np.where(m[:, None], d, 0.0) for x, d in zip(raw, moved))
+        out[name] = total_rmse(_run(make, rec, g, a, mg, dt0, False)[0], rec) - base
+    return out
+
+
 def _describe(div: Divergence | None, rate: float) -> str:
     if div is None:
         return ""
@@ -394,6 +440,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1, metavar="K",
                     help="also run K perturbation seeds (from --perturb-seed) at the count scale and every "
                          "--also-scale and print the spread of the change over them (default 1: no spread table)")
+    ap.add_argument("--split", action="store_true",
+                    help="also print, per recording, the RMS change over the --seeds when the readings move only at "
+                         "rest, only in motion, or only in the last 3 s of each rest (the default AHF's rest weight)")
     ap.add_argument("--diagnose", action="store_true", help="AHF: where the perturbed runs first differ")
     ap.add_argument("--tol", type=float, default=1e-6, help="state difference that counts as diverged (--diagnose)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
@@ -473,6 +522,20 @@ def main(argv: list[str] | None = None) -> int:
         per_seed = np.sum([np.abs(sp.at(0)) < CRITERION_DEG for sp in spreads], axis=0)
         print("recordings meeting the criterion per seed: "
               + ", ".join(f"seed {s} {int(k)} of {len(spreads)}" for s, k in zip(seeds, per_seed)))
+    splits: list[dict[str, float]] = []
+    if args.split:
+        seeds = list(range(pseed, pseed + args.seeds))
+        print(f"\n## Where the response enters: RMS over perturbation seeds {seeds[0]}-{seeds[-1]} of the change "
+              f"with the readings moved by {args.count_scale:g} count only on these samples, deg\n")
+        print("| recording | rest share | " + " | ".join(PARTS) + " |")
+        print("|---|---:|" + "---:|" * len(PARTS))
+        for rec, _, _ in results:
+            parts = rest_parts(rec)
+            ch = [split_changes(make, rec, s, args.count_scale, args.perturb, parts) for s in seeds]
+            rms = {k: float(np.sqrt(np.mean([c[k] ** 2 for c in ch]))) for k in PARTS}
+            splits.append(rms)
+            print(f"| {rec.name} | {parts['rest'].mean():.2f} | " + " | ".join(f"{rms[k]:.4f}" for k in PARTS) + " |",
+                  flush=True)
     if args.diagnose:
         print("\n## Where the perturbed runs first differ (sample index from 0)\n")
         for rec, r, _ in results:
@@ -493,6 +556,8 @@ def main(argv: list[str] | None = None) -> int:
                                                 "flags_count": div.flags_count, "bits": div.bits,
                                                 "fields": div.fields}
             rows.append(row)
+        for row, sp in zip(rows, splits):
+            row["split_rms"] = sp
         for row, sp in zip(rows, spreads):
             row["seed_spread"] = {"seeds": sp.seeds, "scales": sp.scales, "changes": sp.changes.tolist(),
                                   "order": sp.order}
