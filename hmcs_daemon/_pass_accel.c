@@ -53,7 +53,7 @@ typedef struct { PyObject *obj, *dict; } Plain;
 
 static PyObject *const *plain_names;  /* every name read or written through a Plain (module init) */
 static int n_plain_names;
-#define PLAIN_TYPES 8
+#define PLAIN_TYPES 16
 static PyTypeObject *plain_ok[PLAIN_TYPES], *plain_not[PLAIN_TYPES];  /* classes checked: yes / no */
 
 static int plain_class(PyTypeObject *t)
@@ -162,30 +162,202 @@ static int append_new(PyObject *list, PyObject *item)
     return r;
 }
 
+
+/*
+ * The counters of a compiled chunk's rows (NodeBlock.counters): the sequence of one tuple per row, in the
+ * counters' order, that the Python loop makes, with the tuples made when read (by index, iteration or
+ * comparison). A chunk's rows differ only in the four counts the loop changes (samples, outputs, seq_gaps,
+ * lost), so it holds the other values once and those four per row: one object a chunk instead of a list,
+ * a tuple per row and their ints, made and freed for every chunk whether or not anything reads them.
+ * Equal to a list or tuple of the same tuples; pickled as that list. RowCounters(rows) holds a list of
+ * rows made otherwise (the Python loop's: NodeBlock.__init__ wraps its counters so), so that every block's
+ * counters are of one type.
+ */
+typedef union { PyObject *o; long long v; } Cell;
+typedef struct {
+    PyObject_VAR_HEAD
+    Py_ssize_t n;  /* rows */
+    PyObject *rows;  /* RowCounters(rows): that list, the rest unused; else NULL */
+    int nk, kv[4];  /* keys; the indices of samples, outputs, seq_gaps, lost */
+    Cell cell[1];  /* nk values (the four counts' entries unused), then 4 counts per row */
+} RowCounters;
+
+static PyTypeObject RowCountersType;
+
+/* capacity for `rows` rows of nk keys; vals[k] taken (new references) for every k not in kv */
+static RowCounters *rc_new(int nk, const int kv[4], PyObject *const *vals, Py_ssize_t rows)
+{
+    RowCounters *rc = PyObject_NewVar(RowCounters, &RowCountersType, nk + 4 * rows);
+    if (rc == NULL) return NULL;
+    rc->n = 0;
+    rc->rows = NULL;
+    rc->nk = nk;
+    memcpy(rc->kv, kv, sizeof rc->kv);
+    for (int k = 0; k < nk; k++) {
+        int varies = k == kv[0] || k == kv[1] || k == kv[2] || k == kv[3];
+        rc->cell[k].o = varies ? NULL : vals[k];
+        Py_XINCREF(rc->cell[k].o);
+    }
+    return rc;
+}
+
+/* RowCounters(rows): the list of the rows' tuples as it is (another iterable: as a list) */
+static PyObject *rc_py_new(PyTypeObject *type, PyObject *args, PyObject *kwds)
+{
+    PyObject *rows;
+    if (kwds != NULL && PyDict_GET_SIZE(kwds) != 0) {
+        PyErr_SetString(PyExc_TypeError, "RowCounters(rows) takes no keyword arguments");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "O:RowCounters", &rows)) return NULL;
+    rows = PyList_CheckExact(rows) ? Py_NewRef(rows) : PySequence_List(rows);
+    if (rows == NULL) return NULL;
+    RowCounters *rc = PyObject_NewVar(RowCounters, type, 0);
+    if (rc == NULL) { Py_DECREF(rows); return NULL; }
+    rc->rows = rows;
+    rc->n = PyList_GET_SIZE(rows);
+    rc->nk = 0;
+    return (PyObject *)rc;
+}
+
+static void rc_dealloc(RowCounters *rc)
+{
+    for (int k = 0; k < rc->nk; k++) Py_XDECREF(rc->cell[k].o);
+    Py_XDECREF(rc->rows);
+    PyObject_Free(rc);
+}
+
+static Py_ssize_t rc_len(RowCounters *rc) { return rc->rows != NULL ? PyList_GET_SIZE(rc->rows) : rc->n; }
+
+/* row i's tuple (a new reference) */
+static PyObject *rc_item(RowCounters *rc, Py_ssize_t i)
+{
+    if (rc->rows != NULL) {
+        PyObject *x = PyList_GetItem(rc->rows, i);
+        return x == NULL ? NULL : Py_NewRef(x);
+    }
+    if (i < 0 || i >= rc->n) {
+        PyErr_SetString(PyExc_IndexError, "counters index out of range");
+        return NULL;
+    }
+    PyObject *row = PyTuple_New(rc->nk);
+    if (row == NULL) return NULL;
+    const Cell *c = rc->cell + rc->nk + 4 * i;
+    for (int k = 0; k < rc->nk; k++) {
+        PyObject *x = rc->cell[k].o;
+        if (x != NULL) Py_INCREF(x);
+        else {
+            int j = k == rc->kv[0] ? 0 : k == rc->kv[1] ? 1 : k == rc->kv[2] ? 2 : 3;
+            if ((x = PyLong_FromLongLong(c[j].v)) == NULL) { Py_DECREF(row); return NULL; }
+        }
+        PyTuple_SET_ITEM(row, k, x);
+    }
+    return row;
+}
+
+/* the rows as a list of tuples (a new reference) */
+static PyObject *rc_list(RowCounters *rc)
+{
+    if (rc->rows != NULL) return PyList_GetSlice(rc->rows, 0, PyList_GET_SIZE(rc->rows));
+    PyObject *out = PyList_New(rc->n);
+    for (Py_ssize_t i = 0; out != NULL && i < rc->n; i++) {
+        PyObject *row = rc_item(rc, i);
+        if (row == NULL) Py_CLEAR(out);
+        else PyList_SET_ITEM(out, i, row);
+    }
+    return out;
+}
+
+static PyObject *rc_richcompare(PyObject *a, PyObject *b, int op)
+{
+    if ((op != Py_EQ && op != Py_NE) || !Py_IS_TYPE(a, &RowCountersType)
+        || !(PyList_Check(b) || PyTuple_Check(b) || Py_IS_TYPE(b, &RowCountersType)))
+        Py_RETURN_NOTIMPLEMENTED;
+    PyObject *la = rc_list((RowCounters *)a);
+    PyObject *lb = la == NULL ? NULL : Py_IS_TYPE(b, &RowCountersType) ? rc_list((RowCounters *)b)
+                                                                       : PySequence_List(b);
+    PyObject *res = lb == NULL ? NULL : PyObject_RichCompare(la, lb, op);
+    Py_XDECREF(la);
+    Py_XDECREF(lb);
+    return res;
+}
+
+static PyObject *rc_reduce(RowCounters *rc, PyObject *Py_UNUSED(ignored))
+{
+    PyObject *l = rc_list(rc);
+    return l == NULL ? NULL : Py_BuildValue("(O(N))", (PyObject *)&PyList_Type, l);
+}
+
+static PyObject *rc_repr(RowCounters *rc)
+{
+    PyObject *l = rc_list(rc);
+    if (l == NULL) return NULL;
+    PyObject *r = PyUnicode_FromFormat("RowCounters(%R)", l);
+    Py_DECREF(l);
+    return r;
+}
+
+static PySequenceMethods rc_as_sequence = {
+    .sq_length = (lenfunc)rc_len,
+    .sq_item = (ssizeargfunc)rc_item,
+};
+
+static PyMethodDef rc_methods[] = {
+    {"__reduce__", (PyCFunction)rc_reduce, METH_NOARGS, "pickled as the list of its tuples"},
+    {NULL, NULL, 0, NULL}
+};
+
+static PyTypeObject RowCountersType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "hmcs_daemon._pass_accel.RowCounters",
+    .tp_basicsize = offsetof(RowCounters, cell),
+    .tp_itemsize = sizeof(Cell),
+    .tp_dealloc = (destructor)rc_dealloc,
+    .tp_repr = (reprfunc)rc_repr,
+    .tp_as_sequence = &rc_as_sequence,
+    .tp_hash = PyObject_HashNotImplemented,
+    .tp_richcompare = rc_richcompare,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The counters of a compiled chunk's rows: a sequence of one tuple per row (see the source).",
+    .tp_methods = rc_methods,
+    .tp_new = rc_py_new,
+};
+
 /* The loop (see the top of the file): the index of the first frame not taken, or -1 with an exception.
    idx NULL: the indices are not listed (they are start, start + 1, ...); keys not NULL: *keys is set to
    the counters' keys as a tuple (a new reference) once they are read, else left NULL. */
 static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
                              Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
-                             PyObject **keys_out);
+                             PyObject **keys_out, PyObject **rc_out);
+
+/* take_plain with the pipeline's attributes open already */
+static Py_ssize_t take_open(const Plain *P, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
+                            Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
+                            PyObject **keys_out, PyObject **rc_out)
+{
+    Plain C;  /* the clock's attributes */
+    if (plain_open(&C, clock) < 0) return -1;
+    Py_ssize_t r = take_plain(P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out, rc_out);
+    plain_close(&C);
+    return r;
+}
 
 static Py_ssize_t take(PyObject *pipe, PyObject *clock, PyObject *t_devs, PyObject *seqs, double t_host,
                        Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
                        PyObject **keys_out)
 {
-    Plain P, C;  /* the pipeline's and the clock's attributes */
+    Plain P;  /* the pipeline's attributes */
     if (plain_open(&P, pipe) < 0) return -1;
-    if (plain_open(&C, clock) < 0) { plain_close(&P); return -1; }
-    Py_ssize_t r = take_plain(&P, &C, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out);
+    Py_ssize_t r = take_open(&P, clock, t_devs, seqs, t_host, start, idx, t_mapped, counters, dts, keys_out, NULL);
     plain_close(&P);
-    plain_close(&C);
     return r;
 }
 
 static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, PyObject *seqs, double t_host,
                              Py_ssize_t start, PyObject *idx, PyObject *t_mapped, PyObject *counters, PyObject *dts,
-                             PyObject **keys_out)
+                             PyObject **keys_out, PyObject **rc_out)
 {
+    RowCounters *rc = NULL;  /* counters NULL: the rows' counters go to a RowCounters, *rc_out */
     Py_ssize_t n = PyList_GET_SIZE(t_devs);
     if (PyList_GET_SIZE(seqs) != n) {
         PyErr_SetString(PyExc_ValueError, "t_dev and seq differ in length");
@@ -270,6 +442,9 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         return start;
     }
     for (int k = 0; k < nk; k++) Py_INCREF(vals[k]);  /* the row tuples share the unchanged values */
+    long long made[MAX_KEYS];  /* the value each vals[k] holds: a new int only when a count changed */
+    PyObject *orig[MAX_KEYS];  /* the dict's values (it holds them): written back only when changed */
+    for (int k = 0; k < nk; k++) { made[k] = cv[k]; orig[k] = vals[k]; }
 
     /* a row that carries reinit = 1 (the first after a restart, which the Python loop takes anyway) */
     v = plain_get(P, s_pending_reinit);
@@ -284,8 +459,12 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         return start;
     }
 
+    if (counters == NULL) {
+        const int kv[4] = {k_samples, k_outputs, k_gaps, k_lost};
+        if ((rc = rc_new(nk, kv, vals, n - start)) == NULL) goto error;
+    }
     double new_win_t = NAN;
-    int win_changed = 0;
+    int win_changed = 0, a_changed = 0;  /* _a written back only when this loop changed it */
     Py_ssize_t i = start;
     for (; i < n; i++) {
         PyObject *td = PyList_GET_ITEM(t_devs, i), *sq = PyList_GET_ITEM(seqs, i);
@@ -319,7 +498,8 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
                 if (set_win_min(C, new_win_t, win_min_d) < 0) goto error;
                 win_changed = 0;
             }
-            if (set_double(C, s_a, a) < 0) goto error;
+            if (a_changed && set_double(C, s_a, a) < 0) goto error;
+            a_changed = 0;  /* read again below */
             PyObject *res = PyObject_CallMethodOneArg(C->obj, s_close_window, td);
             if (res == NULL) goto error;
             Py_DECREF(res);
@@ -344,19 +524,29 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         double below = off - d;
         if (below > 0.0) {
             a -= below;
+            a_changed = 1;
             off = a + b * (t_dev - t_ref);
         }
         double tm = t_dev + off;
         cv[k_outputs] += 1;
+        if (rc != NULL) {  /* the four counts of the row */
+            Cell *c = rc->cell + nk + 4 * rc->n++;
+            c[0].v = cv[k_samples]; c[1].v = cv[k_outputs]; c[2].v = cv[k_gaps]; c[3].v = cv[k_lost];
+            if ((idx != NULL && append_new(idx, PyLong_FromSsize_t(i)) < 0)
+                || append_new(t_mapped, PyFloat_FromDouble(tm)) < 0 || append_new(dts, PyFloat_FromDouble(dt)) < 0)
+                goto error;
+            continue;
+        }
         PyObject *row = PyTuple_New(nk);
         if (row == NULL) goto error;
         for (int k = 0; k < nk; k++) {
             PyObject *x;
-            if (k == k_samples || k == k_outputs || k == k_gaps || k == k_lost) {
+            if ((k == k_samples || k == k_outputs || k == k_gaps || k == k_lost) && cv[k] != made[k]) {
                 x = PyLong_FromLongLong(cv[k]);
                 if (x == NULL) { Py_DECREF(row); goto error; }
                 Py_DECREF(vals[k]);
                 vals[k] = x;
+                made[k] = cv[k];
             }
             Py_INCREF(vals[k]);
             PyTuple_SET_ITEM(row, k, vals[k]);
@@ -367,9 +557,15 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
     }
     if (i > start) {  /* write the state back */
         for (int k = 0; k < nk; k++) {
-            if ((k == k_samples || k == k_outputs || k == k_gaps || k == k_lost)
-                && PyDict_SetItem(cdict, keys[k], vals[k]) < 0)
-                goto error;
+            if (!(k == k_samples || k == k_outputs || k == k_gaps || k == k_lost)) continue;
+            if (cv[k] != made[k]) {  /* (the rows' tuples were not made: a RowCounters has them) */
+                PyObject *x = PyLong_FromLongLong(cv[k]);
+                if (x == NULL) goto error;
+                Py_DECREF(vals[k]);
+                vals[k] = x;
+                made[k] = cv[k];
+            }
+            if (vals[k] != orig[k] && PyDict_SetItem(cdict, keys[k], vals[k]) < 0) goto error;
         }
         PyObject *ps = PyLong_FromLongLong(prev_seq), *cs = PyLong_FromLongLong(clock_samples);
         if (ps == NULL || cs == NULL || plain_set(P, s_prev_seq, ps) < 0
@@ -381,7 +577,7 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
         Py_DECREF(ps);
         Py_DECREF(cs);
         if (set_double(P, s_prev_t_dev, prev_t_dev) < 0 || set_double(P, s_prev_t_host, prev_t_host) < 0
-            || set_double(C, s_a, a) < 0)
+            || (a_changed && set_double(C, s_a, a) < 0))
             goto error;
         if (win_changed && set_win_min(C, new_win_t, win_min_d) < 0)
             goto error;
@@ -398,11 +594,14 @@ static Py_ssize_t take_plain(const Plain *P, const Plain *C, PyObject *t_devs, P
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
+    if (rc_out != NULL) *rc_out = (PyObject *)rc;
+    else Py_XDECREF(rc);
     return i;
 error:
     for (int k = 0; k < nk; k++) Py_DECREF(vals[k]);
     Py_DECREF(cdict);
     Py_DECREF(win_min);
+    Py_XDECREF(rc);
     return -1;
 }
 
@@ -455,9 +654,15 @@ static PyObject *frames_attr(PyObject *fr, int k)
    When it took them all: states = empty((n, width)); arrays_fn(gyr, acc, mag, has_mag, dts, None, states);
    the block (block_cls, NodeBlock, its attributes set as NodeBlock.__init__ sets them) with q = states[:, :4]
    as q_sensor and q_segment (the caller passes no aligner), every row's arrival the chunk's. */
-static PyObject *chunk_impl(PyObject *const *args)
+static PyObject *chunk_impl(PyObject *const *args, const Plain *P_open)
 {
-    PyObject *pipe = args[0], *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
+    Plain P_own = {NULL, NULL};  /* the pipeline's attributes (P_open: the caller's, open already) */
+    const Plain *P = P_open;
+    if (P == NULL) {
+        if (plain_open(&P_own, args[0]) < 0) return NULL;
+        P = &P_own;
+    }
+    PyObject *clock = args[1], *fr = args[2], *arrays_fn = args[3], *width = args[4];
     PyObject *block_cls = args[9], *empty = args[8], *keys = args[6], *keys_read = NULL;
     if (!PyType_Check(block_cls)) { PyErr_SetString(PyExc_TypeError, "chunk: block_cls must be a class"); return NULL; }
     PyObject *col[7] = {NULL};
@@ -470,12 +675,17 @@ static PyObject *chunk_impl(PyObject *const *args)
     }
     double t_host = PyFloat_AS_DOUBLE(col[2]);
     Py_ssize_t n = PyList_GET_SIZE(col[0]);
-    t_mapped = PyList_New(0); counters = PyList_New(0); dts = PyList_New(0);
-    if (!t_mapped || !counters || !dts) goto done;
-    Py_ssize_t nxt = take(pipe, clock, col[0], col[1], t_host, 0, NULL, t_mapped, counters, dts,
-                          keys == NULL ? &keys_read : NULL);
+    t_mapped = PyList_New(0); dts = PyList_New(0);
+    if (!t_mapped || !dts) goto done;
+    /* the rows' counters as a RowCounters (a list of tuples for the Python loop when it goes on) */
+    Py_ssize_t nxt = take_open(P, clock, col[0], col[1], t_host, 0, NULL, t_mapped, NULL, dts,
+                               keys == NULL ? &keys_read : NULL, &counters);
     if (nxt < 0) goto done;
     if (nxt < n || n == 0) {  /* the frames 0 .. nxt - 1 taken */
+        PyObject *rc = counters;
+        counters = rc != NULL ? rc_list((RowCounters *)rc) : PyList_New(0);
+        Py_XDECREF(rc);
+        if (counters == NULL) goto done;
         if ((idx = PyList_New(nxt)) == NULL) goto done;
         for (Py_ssize_t i = 0; i < nxt; i++) {
             PyObject *x = PyLong_FromSsize_t(i);
@@ -486,7 +696,7 @@ static PyObject *chunk_impl(PyObject *const *args)
         goto done;
     }
     if (keys == NULL) {  /* the counters' keys, as the loop read them (else from the counters now) */
-        PyObject *cdict = keys_read == NULL ? PyObject_GetAttr(pipe, s_counters) : NULL;
+        PyObject *cdict = keys_read == NULL ? plain_get(P, s_counters) : NULL;
         if (keys_read == NULL && (cdict == NULL || (keys_read = PySequence_Tuple(cdict)) == NULL)) {
             Py_XDECREF(cdict);
             goto done;
@@ -530,7 +740,7 @@ static PyObject *chunk_impl(PyObject *const *args)
 #endif
         q = PyObject_GetItem(states, s_q_index);
         PyObject *arrival = PyList_New(n);
-        PyObject *name = PyObject_GetAttr(pipe, s_name), *segment = PyObject_GetAttr(pipe, s_segment);
+        PyObject *name = plain_get(P, s_name), *segment = plain_get(P, s_segment);
         PyObject *nn = PyLong_FromSsize_t(n);
         PyObject *obj = NULL;
         if (q && arrival && name && segment && nn) {
@@ -552,6 +762,7 @@ static PyObject *chunk_impl(PyObject *const *args)
 done:
     for (int k = 0; k < 7; k++) Py_XDECREF(col[k]);
     Py_XDECREF(idx); Py_XDECREF(t_mapped); Py_XDECREF(counters); Py_XDECREF(dts); Py_XDECREF(keys_read);
+    plain_close(&P_own);
     return res;
 }
 
@@ -562,7 +773,7 @@ static PyObject *chunk(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                         "chunk(pipe, clock, frames, arrays_fn, width, kind, keys, link, empty, block_cls)");
         return NULL;
     }
-    return chunk_impl(args);
+    return chunk_impl(args, NULL);
 }
 
 /*
@@ -632,11 +843,17 @@ static int ll_of(PyObject *v, long long *out)
     return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
 }
 
-static int set_ll(PyObject *obj, PyObject *name, long long value)
+/* get_ll and set_ll through a Plain (the health counters: NodeHealth, LinkHealth, DecoderStats, Backoff) */
+static int plain_ll(const Plain *p, PyObject *name, long long *out)
+{
+    return ll_of(plain_get(p, name), out);
+}
+
+static int plain_set_ll(const Plain *p, PyObject *name, long long value)
 {
     PyObject *v = PyLong_FromLongLong(value);
     if (v == NULL) return -1;
-    int r = PyObject_SetAttr(obj, name, v);
+    int r = plain_set(p, name, v);
     Py_DECREF(v);
     return r;
 }
@@ -645,18 +862,18 @@ static int set_ll(PyObject *obj, PyObject *name, long long value)
    its ``stats`` property gives, taken when the link was handed to the I/O thread). prev: NULL, or the
    dict this made for the node's last chunk, given back (a new reference) while every value is the same
    object (a block does not change its ``link``: blocks may share it) */
-static PyObject *link_counters(PyObject *nh, PyObject *lh, PyObject *ds, PyObject *prev)
+static PyObject *link_counters(const Plain *nh, const Plain *lh, const Plain *ds, PyObject *prev)
 {
-    PyObject *src[5] = {nh, lh, lh, ds, ds};
+    const Plain *src[5] = {nh, lh, lh, ds, ds};
     static const int names[5] = {R_DROPS, R_RECONNECTS, R_WATCHDOG_TRIPS, R_CRC_ERRORS, R_RESYNCS};
     PyObject *v[5] = {NULL}, *d = NULL;
     int same = prev != NULL && PyDict_CheckExact(prev) && PyDict_GET_SIZE(prev) == 5;
+    Py_ssize_t pos = 0;
     for (int k = 0; k < 5; k++) {
-        if ((v[k] = PyObject_GetAttr(src[k], S_RP[names[k]])) == NULL) goto done;
-        if (same) {
-            PyObject *old = PyDict_GetItemWithError(prev, S_RP[names[k]]);  /* borrowed */
-            if (old == NULL && PyErr_Occurred()) goto done;
-            same = old == v[k];
+        if ((v[k] = plain_get(src[k], S_RP[names[k]])) == NULL) goto done;
+        if (same) {  /* prev's entries in their order (this function made it): the same keys and objects */
+            PyObject *key, *old;
+            same = PyDict_Next(prev, &pos, &key, &old) && key == S_RP[names[k]] && old == v[k];
         }
     }
     if (same) {
@@ -712,7 +929,7 @@ static PyObject *fuse(Pass *p, PyObject *pipe, PyObject *frames, PyObject *lc, P
         /* keys NULL: the counters' keys as the loop reads them */
         PyObject *args[10] = {pipe, clock, frames, arrays_fn, PyTuple_GET_ITEM(kind, 1), PyTuple_GET_ITEM(kind, 0),
                               NULL, lc, p->empty, p->block_cls};
-        PyObject *got = chunk_impl(args);
+        PyObject *got = chunk_impl(args, &P);
         if (got == NULL || (PyObject *)Py_TYPE(got) == p->block_cls) {
             res = got;
             goto done;
@@ -758,6 +975,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 {
     PyObject *name = NULL, *w = NULL, *failed = NULL, *nh = NULL, *lc = NULL, *pipe = NULL, *block = NULL;
     PyObject *lh = SLOT(fa_slots, fast, A_LH), *ds = SLOT(fa_slots, fast, A_STATS);
+    Plain NH = {NULL, NULL}, LH = {NULL, NULL}, DS = {NULL, NULL};
     int ret = -1, one = 0;
     long long node = 0, queued = 0, processed = 0, n = 0, node_id = 0;
     int r;
@@ -793,17 +1011,18 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
     long long worker = 0;
     if ((r = ll_of(slot_get(&wk_slots, w, W_WORKER), &worker)) != 0) { ret = r < 0 ? -1 : 0; goto done; }
     if (worker != 0 || (r = PySet_Contains(p->live, name)) != 1) { ret = r < 0 ? -1 : 0; goto done; }
-    if ((nh = slot_get(&wk_slots, w, W_NH)) == NULL) goto done;
-    if ((r = get_ll(nh, S_RP[R_QUEUED], &queued)) != 0 || (r = get_ll(nh, S_RP[R_PROCESSED], &processed)) != 0
+    if ((nh = slot_get(&wk_slots, w, W_NH)) == NULL || plain_open(&NH, nh) < 0) goto done;
+    if ((r = plain_ll(&NH, S_RP[R_QUEUED], &queued)) != 0 || (r = plain_ll(&NH, S_RP[R_PROCESSED], &processed)) != 0
         || (r = ll_of(frames_attr(frames, F_N), &n)) != 0) {
         ret = r < 0 ? -1 : 0;
         goto done;
     }
     if (p->queue_size - (queued - processed) < n) { ret = 0; goto done; }  /* no room: drops or back-pressure */
-    if (set_ll(nh, S_RP[R_QUEUED], queued + n) < 0) goto done;
+    if (plain_set_ll(&NH, S_RP[R_QUEUED], queued + n) < 0) goto done;
     /* the link's one node: its last chunk's link counters, kept in `fast`, while unchanged */
     PyObject *prev = one ? SLOT(fa_slots, fast, A_LINK_COUNTERS) : NULL;
-    if ((lc = link_counters(nh, lh, ds, prev == Py_None ? NULL : prev)) == NULL
+    if (plain_open(&LH, lh) < 0 || plain_open(&DS, ds) < 0
+        || (lc = link_counters(&NH, &LH, &DS, prev == Py_None ? NULL : prev)) == NULL
         || (pipe = slot_get(&wk_slots, w, W_PIPE)) == NULL)
         goto done;
     if (one && lc != prev) slot_set(&fa_slots, fast, A_LINK_COUNTERS, lc);
@@ -815,6 +1034,7 @@ static int take_chunk(Pass *p, PyObject *link, PyObject *fast, PyObject *frames)
 done:
     Py_XDECREF(name); Py_XDECREF(w); Py_XDECREF(failed); Py_XDECREF(nh); Py_XDECREF(lc); Py_XDECREF(pipe);
     Py_XDECREF(block);
+    plain_close(&NH); plain_close(&LH); plain_close(&DS);
     return ret;
 }
 
@@ -862,11 +1082,13 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_
     PyObject *tf = NULL, *data = NULL, *frames = NULL, *now = NULL;
     long long bytes_in;
     int r;
-    if ((r = get_ll(lh, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
+    Plain LH = {NULL, NULL}, BO = {NULL, NULL};
+    if (plain_open(&LH, lh) < 0) goto done;
+    if ((r = plain_ll(&LH, S_RP[R_BYTES_IN], &bytes_in)) != 0) {
         if (r > 0) PyErr_SetString(PyExc_TypeError, "read_pass: LinkHealth.bytes_in is not an int");
         goto done;
     }
-    if (set_ll(lh, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
+    if (plain_set_ll(&LH, S_RP[R_BYTES_IN], bytes_in + got) < 0) goto done;
     if ((tf = PyFloat_FromDouble(t)) == NULL) goto done;
     slot_set(&lk_slots, link, L_T_LAST, tf);
     if ((data = PyBytes_FromStringAndSize(read_buf, got)) == NULL) goto done;
@@ -880,7 +1102,17 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_
     now = p->clock == Py_None ? PyFloat_FromDouble(t_read) : PyObject_CallNoArgs(p->clock);
     if (now == NULL) goto done;
     slot_set(&lk_slots, link, L_LAST_VALID, now);
-    if (PyObject_SetAttr(SLOT(fa_slots, fast, A_BACKOFF), S_RP[R_N_], s_zero) < 0) goto done;
+    {  /* Backoff.reset(): _n = 0 (written only when it is not 0 already) */
+        if (plain_open(&BO, SLOT(fa_slots, fast, A_BACKOFF)) < 0) goto done;
+        PyObject *bn = plain_get(&BO, S_RP[R_N_]);
+        if (bn == NULL) {
+            if (!PyErr_ExceptionMatches(PyExc_AttributeError)) goto done;
+            PyErr_Clear();
+        }
+        int zero = bn == s_zero;  /* the int 0 (Python's small ints are one object each) */
+        Py_XDECREF(bn);
+        if (!zero && plain_set(&BO, S_RP[R_N_], s_zero) < 0) goto done;
+    }
     if ((r = take_chunk(p, link, fast, frames)) < 0) goto done;
     if (r == 0) {
         PyObject *res = PyObject_CallMethodOneArg(link, S_RP[R_ROUTE_FRAMES], frames);
@@ -890,6 +1122,7 @@ static int read_chunk(Pass *p, PyObject *link, PyObject *fast, int fd, Py_ssize_
     ret = 0;
 done:
     Py_XDECREF(tf); Py_XDECREF(data); Py_XDECREF(frames); Py_XDECREF(now);
+    plain_close(&LH); plain_close(&BO);
     return ret;
 }
 
@@ -969,18 +1202,20 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         }
         PyObject *nh = PyTuple_GET_ITEM(item, 0), *frames = PyTuple_GET_ITEM(item, 1), *block = PyTuple_GET_ITEM(item, 2);
         long long v, rows, n;
+        Plain NH;
+        if (plain_open(&NH, nh) < 0) return NULL;
         if (block != Py_None) {
-            if (ll_of(attr_of(&bl_slots, block, B_N, S_BL), &rows) != 0 || get_ll(nh, s_outputs, &v) != 0) goto bad;
-            if (set_ll(nh, s_outputs, v + rows) < 0 || PyObject_SetAttr(nh, S_RP[R_LAST_BLOCK], block) < 0) return NULL;
+            if (ll_of(attr_of(&bl_slots, block, B_N, S_BL), &rows) != 0 || plain_ll(&NH, s_outputs, &v) != 0) goto bad;
+            if (plain_set_ll(&NH, s_outputs, v + rows) < 0 || plain_set(&NH, S_RP[R_LAST_BLOCK], block) < 0) goto fail;
             if (measure) {
                 PyObject *fr = attr_of(&bl_slots, block, B_FRAMES, S_BL), *lat = NULL;
-                if (fr == NULL) return NULL;
+                if (fr == NULL) goto fail;
                 if (fr != Py_None) {  /* one chunk: one arrival time */
                     double t = 0.0;
                     PyObject *th = frames_attr(fr, F_T_HOST);
                     if (th != NULL) t = PyFloat_AsDouble(th);
                     Py_XDECREF(th);
-                    if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); return NULL; }
+                    if (th == NULL || (t == -1.0 && PyErr_Occurred())) { Py_DECREF(fr); goto fail; }
                     PyObject *x = PyFloat_FromDouble(now - t);
                     lat = x == NULL ? NULL : PyList_New((Py_ssize_t)rows);
                     if (lat != NULL)
@@ -1006,22 +1241,26 @@ static PyObject *settle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                     }
                 }
                 Py_DECREF(fr);
-                if (lat == NULL) return NULL;
-                PyObject *lats = PyObject_GetAttr(nh, S_RP[R_LATENCIES]);
+                if (lat == NULL) goto fail;
+                PyObject *lats = plain_get(&NH, S_RP[R_LATENCIES]);
                 PyObject *res = lats == NULL ? NULL : PyObject_CallMethodOneArg(lats, S_RP[R_EXTEND], lat);
                 Py_XDECREF(lats);
                 Py_DECREF(lat);
-                if (res == NULL) return NULL;
+                if (res == NULL) goto fail;
                 Py_DECREF(res);
             }
         }
-        if (ll_of(frames_attr(frames, F_N), &n) != 0 || get_ll(nh, S_RP[R_PROCESSED], &v) != 0) goto bad;
-        if (set_ll(nh, S_RP[R_PROCESSED], v + n) < 0) return NULL;
+        if (ll_of(frames_attr(frames, F_N), &n) != 0 || plain_ll(&NH, S_RP[R_PROCESSED], &v) != 0) goto bad;
+        if (plain_set_ll(&NH, S_RP[R_PROCESSED], v + n) < 0) goto fail;
+        plain_close(&NH);
+        continue;
+bad:
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "settle: a count is not an int");
+fail:
+        plain_close(&NH);
+        return NULL;
     }
     Py_RETURN_NONE;
-bad:
-    if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "settle: a count is not an int");
-    return NULL;
 }
 
 static PyMethodDef methods[] = {
@@ -1076,12 +1315,17 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
 #undef INTERN
     /* the names read and written through a Plain (the pipeline's, its clock's and its filter's) */
-    static PyObject *plain[24];
+    static PyObject *plain[48];
     PyObject *const from_rp[] = {S_RP[R_KIND], S_RP[R_FILTER], S_RP[R_UPDATE_ROWS_ARRAYS], S_RP[R_CORRECTOR],
                                  S_RP[R_BIAS_TRACKER], S_RP[R_ALIGNER], S_RP[R_STARTUP_ALIGNER],
                                  S_RP[R_FRAMES_COMPILED], S_RP[R_CLOCK], s_prev_t_dev, s_prev_t_host, s_prev_seq,
                                  s_pending_reinit, s_gap_reset_s, s_silence_reset_s, s_counters, s_samples,
-                                 s_win_start, s_window_s, s_win_min, s_t_ref, s_a, s_b};
+                                 s_win_start, s_window_s, s_win_min, s_t_ref, s_a, s_b,
+                                 /* the health counters' (NodeHealth, LinkHealth, DecoderStats, Backoff) */
+                                 S_RP[R_QUEUED], S_RP[R_PROCESSED], S_RP[R_DROPS], S_RP[R_RECONNECTS],
+                                 S_RP[R_WATCHDOG_TRIPS], S_RP[R_CRC_ERRORS], S_RP[R_RESYNCS], S_RP[R_BYTES_IN],
+                                 S_RP[R_N_], S_RP[R_LAST_BLOCK], S_RP[R_LATENCIES], s_outputs,
+                                 s_name, s_segment};
     n_plain_names = (int)(sizeof from_rp / sizeof from_rp[0]);
     for (int k = 0; k < n_plain_names; k++) plain[k] = from_rp[k];
     plain_names = plain;
@@ -1098,5 +1342,8 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     Py_DECREF(all);
     Py_DECREF(first4);
     if (s_q_index == NULL) return NULL;
-    return PyModule_Create(&moduledef);
+    if (PyType_Ready(&RowCountersType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&moduledef);
+    if (m != NULL && PyModule_AddObjectRef(m, "RowCounters", (PyObject *)&RowCountersType) < 0) Py_CLEAR(m);
+    return m;
 }
