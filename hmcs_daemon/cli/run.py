@@ -170,7 +170,7 @@ def open_sinks(cfg, args, err=sys.stderr, *, replay: bool = False) -> list:
             raise OutputError(str(e)) from None
         except OSError as e:
             raise OutputError(e.strerror or str(e)) from None
-        for line in plan.messages:
+        for line in rr_sink.messages:
             print(f"hmcs: {line}", file=err)
         sinks.append(rr_sink)
         for tracker in trackers:

@@ -120,7 +120,7 @@ class StreamOutput:
         #: the return of the call that carried them: the part of the latency this output adds
         self.queue_wait = collections.deque(maxlen=20_000)
         self._taken_since: float | None = None  # when the oldest rows taken since the last write were queued
-        self._keep = float(keep_recent)
+        self._keep = self.keep_recent = float(keep_recent)
         self._recent: collections.deque = collections.deque()
         self._last_t = -math.inf
         self._turn_start = 0.0

@@ -11,8 +11,8 @@ at the end what was delivered and what was not.
   manifest afterwards (see ``docs/rerun.md``).
 - A viewer (``spawn``, ``connect``, ``serve``): every node's newest orientation in one entity after
   every read pass (:mod:`~hmcs_daemon.sinks.rerun.poses`: one SDK call for all nodes), each node's own
-  orientations and other series every ``live_series_period`` (1 s); a full queue sheds rows (counted,
-  not a failure).
+  orientations and other series every ``live_series_period`` (1 s; longer for more than 25 nodes:
+  :func:`live_series_period_for`); a full queue sheds rows (counted, not a failure).
 - ``connect``: the URL is checked at start (:class:`~hmcs_daemon.sinks.rerun.viewer.ViewerUnreachable`),
   and watched while running: when it stops answering the sink warns (within about 1.5 s), stops
   sending there (a stream whose peer is gone blocks after some 700k rows), and writes the rows of the
@@ -58,6 +58,21 @@ KEEP_RECENT_S = 2.0
 #: costs about 0.25 ms of CPU whatever its rows (docs/rerun.md), so 20 s costs half the chunks of 10 s
 #: (17 nodes: about 12 a second) and makes a smaller file; a SIGKILL loses at most this much
 FILE_PERIOD_S = 20.0
+#: a live view's nodes whose series are written per second at most. Each node's series are about 14
+#: entities, one SDK call each per write, and a call costs about 0.25 ms of CPU whatever its rows
+#: (``send_columns`` with a gRPC server sink, about 0.15 ms of it in the calling thread): at 100 nodes
+#: and a 1 s period that was 1 400 calls and about 35 % of a core a second, and the interpreter held
+#: that long made the other threads late. 25 nodes a second is about 350 calls (under a tenth of a
+#: core): with more nodes the live series period grows (:func:`live_series_period_for`; 100 nodes: 4 s),
+#: the 3D view's orientations do not (after every read pass). Nothing is left out: a period's rows go
+#: in bigger chunks.
+LIVE_SERIES_NODES_PER_S = 25.0
+
+
+def live_series_period_for(least: float, nodes: int) -> float:
+    """Seconds between two writes of each node's series to a viewer: ``least``, or longer for more
+    nodes than :data:`LIVE_SERIES_NODES_PER_S` (``nodes`` the nodes named in advance)."""
+    return max(float(least), nodes / LIVE_SERIES_NODES_PER_S)
 
 
 class RerunSink(Sink):
@@ -167,6 +182,7 @@ class RerunSink(Sink):
         self._verified: dict[Path, str | None] = {}  # file -> None when complete, else why not
         self.file: StreamOutput | None = None
         self.live: StreamOutput | None = None
+        self._notes: list[str] = []  # lines for the start of a run besides the plan's
 
         # checks that fail at once, with one clear line, before any thread starts
         if plan.connect is not None and stream is None:
@@ -185,15 +201,26 @@ class RerunSink(Sink):
                 self.file = self._output(f"file {plan.save}", lambda: self._open_file(plan.save), lossless=True,
                                          path=plan.save)
             if plan.live:
+                series_s = live_series_period_for(live_series_period, len(self._nodes_hint))
+                if series_s > live_series_period:
+                    self._notes.append(f"{len(self._nodes_hint)} nodes: the viewer's plots are written every "
+                                       f"{series_s:g} s (the 3D view after every read pass)")
+                # a lost viewer's fallback file gets the rows of the last seconds and every row held for
+                # the series not written yet: a period's
                 self.live = self._output(self._live_name(), self._open_live, lossless=False,
-                                         pose_period=live_pose_period, series_period=live_series_period,
-                                         keep_recent=KEEP_RECENT_S if plan.connect is not None else 0.0,
+                                         pose_period=live_pose_period, series_period=series_s,
+                                         keep_recent=KEEP_RECENT_S + series_s if plan.connect is not None else 0.0,
                                          live_poses=True)
         self._watch_stop = threading.Event()
         self._watcher: threading.Thread | None = None
         if stream is None and plan.viewer_url is not None:
             self._watcher = threading.Thread(target=self._watch, name="hmcs-rerun-watch", daemon=True)
             self._watcher.start()
+
+    @property
+    def messages(self) -> list[str]:
+        """Lines for the start of a run: the plan's (what goes where), then how the outputs write."""
+        return [*self.plan.messages, *self._notes]
 
     # ------------------------------------------------------------------ the Sink interface
     queued = True
@@ -365,7 +392,7 @@ class RerunSink(Sink):
                 for row in live.recent():
                     fb.put(row)
                 log.warning("%s; writing the last %.0f s and everything from now on to %s", self._lost,
-                            KEEP_RECENT_S, path)
+                            live.keep_recent, path)
         else:
             log.warning("%s; the data goes on to %s", self._lost, self.plan.save)
         live.fail(self._lost)

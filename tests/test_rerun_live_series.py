@@ -1,0 +1,115 @@
+"""The live view's series period grows with the nodes (each node's series are an SDK call per entity,
+and a call costs the same whatever its rows): at most 25 nodes' series a second, so 100 nodes every
+4 s. Nothing is left out: every row still reaches its node's entities, in bigger chunks, and a lost
+viewer's fallback file still gets every row not written yet."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.sinks.block import NodeBlock
+from hmcs_daemon.sinks.rerun import RerunSink, free_port
+from hmcs_daemon.sinks.rerun.entities import EntityWriter
+from hmcs_daemon.sinks.rerun.layout import EntityLayout
+from hmcs_daemon.sinks.rerun.output import StreamOutput
+from hmcs_daemon.sinks.rerun.sink import KEEP_RECENT_S, LIVE_SERIES_NODES_PER_S, live_series_period_for
+from tests.rerun_helpers import CaptureStream, read_passes
+from tests.waiting import wait_for
+
+
+@pytest.fixture(scope="module")
+def fused():
+    """3 s (of 15 simulated) of three nodes through the daemon's pipeline."""
+    from tools.rerun_mem_probe import fused_rows
+
+    return {name: r[:300] for name, r in fused_rows(3, seconds=15.0).items()}
+
+
+def test_the_period_is_the_least_one_up_to_25_nodes_then_grows_with_them():
+    assert LIVE_SERIES_NODES_PER_S == 25.0
+    assert live_series_period_for(1.0, 0) == 1.0
+    assert live_series_period_for(1.0, 17) == 1.0
+    assert live_series_period_for(1.0, 25) == 1.0
+    assert live_series_period_for(1.0, 50) == 2.0
+    assert live_series_period_for(1.0, 100) == 4.0
+    assert live_series_period_for(6.0, 100) == 6.0  # a longer period asked for stays
+
+
+@pytest.mark.parametrize("n_nodes, period", [(17, 1.0), (100, 4.0)])
+def test_the_sink_gives_its_viewer_the_period_and_says_so(n_nodes, period):
+    names = [f"node{i:03d}" for i in range(n_nodes)]
+    sink = RerunSink(serve=free_port(), nodes=names, blueprint=False)
+    try:
+        assert sink.live.series_period == period
+        notes = [m for m in sink.messages if "plots are written every" in m]
+        if period > 1.0:
+            assert notes == [f"{n_nodes} nodes: the viewer's plots are written every 4 s (the 3D view after "
+                             "every read pass)"]
+        else:
+            assert notes == []
+        assert sink.messages[:len(sink.plan.messages)] == list(sink.plan.messages)
+        assert sink.live.keep_recent == 0.0  # a served view has no fallback file
+    finally:
+        sink.close()
+
+
+def test_a_connected_viewer_keeps_a_period_of_rows_more_for_its_fallback_file():
+    """The rows a lost viewer's fallback file gets are the ones of the last seconds and every row held
+    for the series: with 100 nodes that is 4 s of rows, not 2 (:data:`KEEP_RECENT_S`)."""
+    with socket.socket() as listener:  # something that accepts connections: the start-up check passes
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        port = listener.getsockname()[1]
+        names = [f"node{i:03d}" for i in range(100)]
+        sink = RerunSink(connect=f"rerun+http://127.0.0.1:{port}/proxy", nodes=names, blueprint=False)
+        try:
+            assert sink.live.series_period == 4.0
+            assert sink.live.keep_recent == KEEP_RECENT_S + 4.0
+        finally:
+            sink.close(timeout=1.0)
+
+
+def test_with_a_long_period_every_row_reaches_its_nodes_entities_and_the_recent_rows(fused):
+    """A live output at the period of 100 nodes (4 s): the orientations go out after each pass, the
+    series in their node's step of the period; rows taken more than 2 s ago are still among the recent
+    rows (the fallback's); at close every row is in its node's entities, counted per entity."""
+    names = list(fused)
+    layout = EntityLayout()
+    rec = CaptureStream()
+    out = StreamOutput("viewer test", lambda: rec, lambda r: EntityWriter(r, layout, nodes=names, live_poses=True,
+                                                                           diagnostics_every=2),
+                       lossless=False, pose_period=0.0, series_period=4.0, keep_recent=KEEP_RECENT_S + 4.0,
+                       live_poses=True)
+    assert out.wait_ready(10)
+    passes = read_passes(fused, (1, 3, 0, 4, 2))
+    first, rest = passes[:10], passes[10:]
+    for one in first:
+        out.put_batch([NodeBlock.from_rows(part) for part in one], sum(map(len, one)))
+    n_first = sum(len(part) for one in first for part in one)
+    assert wait_for(lambda: out.queued == n_first and not out._queue, 10, poll=0.005)  # taken by the writer
+    time.sleep(KEEP_RECENT_S + 0.3)
+    # taken more than KEEP_RECENT_S ago, some not written yet (a node's series wait for its step of the
+    # 4 s period), all still kept for a fallback file
+    assert len(out.recent()) == sum(len(one) for one in first)  # the blocks handed
+    for one in rest:
+        out.put_batch([NodeBlock.from_rows(part) for part in one], sum(map(len, one)))
+    out.close()
+    s = out.stats()
+    assert s["shed"] == 0 and s["unwritten"] == 0 and s["written"] == sum(len(r) for r in fused.values())
+    for name in names:
+        rows = fused[name]
+        n = len(rows)
+        for key in ("euler", "gyr", "acc"):
+            chunks = rec.chunks[layout.node_series(name, key)]
+            t = [v for ts, _ in chunks for v in ts]
+            assert len(t) == (n if key == "euler" else len(range(0, n, 2))), key  # diagnostics: every 2nd row
+            assert t == sorted(t)
+        chunks = rec.chunks[layout.node_transform(name)]
+        got = [q for _, cols in chunks for comp, vals in cols if comp == "Transform3D:quaternion" for q in vals]
+        assert len(got) == n
+        np.testing.assert_allclose(np.array(got, dtype=np.float32).reshape(-1, 4)[:, [3, 0, 1, 2]],
+                                   np.array([r.q_sensor for r in rows], dtype=np.float32), atol=1e-6)
