@@ -113,3 +113,19 @@ def test_with_a_long_period_every_row_reaches_its_nodes_entities_and_the_recent_
         assert len(got) == n
         np.testing.assert_allclose(np.array(got, dtype=np.float32).reshape(-1, 4)[:, [3, 0, 1, 2]],
                                    np.array([r.q_sensor for r in rows], dtype=np.float32), atol=1e-6)
+
+
+def test_the_3d_view_row_is_the_same_from_rows_as_from_blocks(fused):
+    """The live orientations read each node's newest row from a pass's blocks (their columns) or from
+    rows one by one: the same row of the one entity either way, time and every box."""
+    names = list(fused)
+    path = EntityLayout().node_poses()
+    got = []
+    for as_blocks in (True, False):
+        rec = CaptureStream()
+        w = EntityWriter(rec, EntityLayout(), nodes=names, live_poses=True)
+        for one in read_passes(fused, (1, 3, 0, 4, 2))[:30]:
+            w.add([NodeBlock.from_rows(part) for part in one] if as_blocks else [r for part in one for r in part])
+            w.write_live_poses()
+        got.append(rec.chunks[path])
+    assert len(got[0]) == 30 and got[0] == got[1]
