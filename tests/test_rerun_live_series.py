@@ -129,3 +129,61 @@ def test_the_3d_view_row_is_the_same_from_rows_as_from_blocks(fused):
             w.write_live_poses()
         got.append(rec.chunks[path])
     assert len(got[0]) == 30 and got[0] == got[1]
+
+
+def test_a_pass_s_orientations_go_out_before_the_packing_of_the_nodes_it_filled(fused):
+    """``add(defer_packing=True)`` (the live view's) leaves a node whose blocks fill a pack to
+    :meth:`EntityWriter.pack_full`, called after the orientations are written; what is written is the
+    same as packing at once: every row on its node's entities."""
+    names = list(fused)
+    layout = EntityLayout()
+    got = []
+    for defer in (True, False):
+        rec = CaptureStream()
+        w = EntityWriter(rec, layout, nodes=names, live_poses=True, pack_rows=8)
+        for one in read_passes(fused, (1, 3, 0, 4, 2)):
+            w.add([NodeBlock.from_rows(part) for part in one], defer_packing=defer)
+            if defer:
+                full = [n for n in names if n in w.nodes and w.nodes[n].block_rows >= 8]
+                assert sorted(set(w._full)) == sorted(full)  # held as they came until pack_full
+            w.write_live_poses()
+            w.pack_full()
+            assert all(st.block_rows < 8 for st in w.nodes.values()) and not w._full
+        w.write_poses()
+        w.write_series()
+        got.append(rec.chunks)
+        for name in names:
+            t = [v for ts, _ in rec.chunks[layout.node_transform(name)] for v in ts]
+            assert len(t) == len(fused[name])
+    assert got[0] == got[1]
+
+
+def test_the_live_view_packs_its_rows_soon_and_a_file_keeps_its_bigger_packs(fused):
+    """The sink's live writer packs every :data:`LIVE_PACK_ROWS` rows of a node (the read passes' blocks
+    are freed young: little for Python's cyclic collector); a file's writer every :data:`PACK_ROWS`."""
+    from hmcs_daemon.sinks.rerun.entities import LIVE_PACK_ROWS, PACK_ROWS
+
+    assert LIVE_PACK_ROWS < PACK_ROWS
+    names = list(fused)
+    sink = RerunSink(serve=free_port(), nodes=names, blueprint=False)
+    try:
+        assert sink.wait_ready(20)
+        assert sink.live.writer.pack_rows == LIVE_PACK_ROWS
+        passes = read_passes(fused, (1, 3, 0, 4, 2))
+        for one in passes:
+            sink.handle_blocks([NodeBlock.from_rows(part) for part in one])
+        # rows of the series period are held, packed: as blocks at most a pack's and a pass's
+        w = sink.live.writer
+        assert wait_for(lambda: not sink.live._queue and len(w.nodes) == len(names)
+                        and max(st.block_rows for st in w.nodes.values()) < LIVE_PACK_ROWS, 10, poll=0.005), \
+            {n: st.block_rows for n, st in w.nodes.items()}
+    finally:
+        sink.close()
+    assert sink.dropped == 0
+    from tests.rerun_helpers import StreamStandIn
+
+    file_writer = RerunSink(stream=StreamStandIn(), lossless=True, nodes=names)
+    try:
+        assert file_writer.wait_ready(10) and file_writer.file.writer.pack_rows == PACK_ROWS
+    finally:
+        file_writer.close()

@@ -135,6 +135,13 @@ class _Packed:
 #: pack costs about the same whatever its rows (its arrays are built in a few calls), and rows or blocks
 #: as they came take about 1 KiB each (the filter's state is most of it) until then
 PACK_ROWS = 256
+#: the same for a live view: its rows are packed soon, so the read passes' blocks it holds (about ten
+#: objects each that Python's cyclic garbage collector tracks) are freed young. Held up to 256 rows
+#: (2.5 s) at 100 nodes, some 70 000 of them were alive at any time and the collector, which runs per
+#: 10 000 such objects allocated and not freed, ran about once a second for 5-80 ms each (gen 0) and
+#: 40-130 ms (gen 1), holding the interpreter: 1.9 s in 45 s, most of the live view's p99 latency
+#: (measured with ``gc.callbacks``, docs/config.md "The live view"). At 32 rows: 0.2 s in 45 s.
+LIVE_PACK_ROWS = 32
 #: what the packing takes out of each row (a C loop over the rows with ``map``, not Python code per row)
 _EULER_KNOWN = operator.attrgetter("euler_known")
 _NODE_CLASS = operator.attrgetter("node", "__class__")
@@ -174,6 +181,8 @@ class EntityWriter:
     :param neutral: node -> ``(q_neutral, forward)``: the segment-to-ENU orientation (4,) of the node's
         segment in the N-pose and the way the body faces (``"+x"``, ... or a yaw in degrees), for Euler
         angles of 0 / 0 / 0 in the N-pose (see the module text).
+    :param pack_rows: rows of a node held as they came before they are packed (:data:`PACK_ROWS`, a
+        live view :data:`LIVE_PACK_ROWS`).
     :param live_poses: a live view's layout: the nodes' boxes are drawn by one entity for all of them,
         whose orientations :meth:`write_live_poses` writes after every read pass
         (:mod:`~hmcs_daemon.sinks.rerun.poses`); the per-node ``Transform3D`` rows are still written,
@@ -183,7 +192,10 @@ class EntityWriter:
     def __init__(self, rec: Any, layout: EntityLayout, *, nodes: Sequence[str] = (),
                  bones: Sequence[tuple[str, str]] | None = None, raw_sensors: bool = True,
                  counter_period: float = 0.5, diagnostics_every: int = 1,
-                 neutral: dict[str, tuple[np.ndarray, Any]] | None = None, live_poses: bool = False) -> None:
+                 neutral: dict[str, tuple[np.ndarray, Any]] | None = None, live_poses: bool = False,
+                 pack_rows: int = PACK_ROWS) -> None:
+        if pack_rows < 1:
+            raise ValueError(f"pack_rows must be at least 1, got {pack_rows!r}")
         self.rec = rec
         self.layout = layout
         self.cols = ColumnWriter(rec)
@@ -205,10 +217,17 @@ class EntityWriter:
         self._health_static = False
         self._paths: dict[tuple[str, str], str] = {}  # (node, key) -> entity path of its series
         self.poses = LivePoses(rec, self.cols, layout, NODE_HALF_SIZE) if live_poses else None
+        self._full: list[str] = []  # nodes whose blocks fill a pack, packed by pack_full()
+        self.pack_rows = int(pack_rows)
 
     # ------------------------------------------------------------------ rows in
-    def add(self, items: Sequence[Any]) -> None:
-        """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls."""
+    def add(self, items: Sequence[Any], defer_packing: bool = False) -> None:
+        """Hold rows (:class:`NodeOutput` or :class:`SkeletonRow`) for the next ``write_*`` calls.
+
+        :param defer_packing: blocks that fill a node's pack (``pack_rows``) are packed by the next
+            :meth:`pack_full` instead of here: a live view writes the pass's orientations first (a pack
+            takes about 1 ms, and several nodes may fill theirs in the same pass).
+        """
         nodes = self.nodes
         if items and all(map(is_block_class, set(map(type, items)))):  # each kind looked at once
             # blocks only (read passes', one per node and pass): grouped by node in their order, then
@@ -234,7 +253,10 @@ class EntityWriter:
                 k = sum(map(len, run))
                 st.block_rows += k
                 self.held += k
-                if st.block_rows >= PACK_ROWS:
+                if st.block_rows >= self.pack_rows:
+                    if defer_packing:
+                        self._full.append(name)
+                        continue
                     self._pack_blocks(name, st)
                     if pause is not None:  # as after a chunk: the other threads' turn
                         pause()
@@ -263,7 +285,7 @@ class EntityWriter:
                     k += len(b)
                 st.block_rows += k
                 self.held += k
-                full = st.block_rows >= PACK_ROWS
+                full = st.block_rows >= self.pack_rows
             else:
                 if st.blocks:
                     self._pack_blocks(name, st)
@@ -271,11 +293,23 @@ class EntityWriter:
                 k = len(pending)
                 pending.extend(run)
                 self.held += len(pending) - k
-                full = len(pending) >= PACK_ROWS
+                full = len(pending) >= self.pack_rows
             if full:
                 self._pack_held(name, st)
                 if self.cols.pause is not None:  # as after a chunk: the other threads' turn
                     self.cols.pause()
+
+    def pack_full(self) -> None:
+        """Pack the blocks of the nodes :meth:`add` left with a full pack (``defer_packing``), each
+        followed by a pause (as after a chunk)."""
+        pause = self.cols.pause
+        while self._full:  # a pause may take more rows (and leave more nodes here)
+            name = self._full.pop(0)
+            st = self.nodes[name]
+            if st.block_rows >= self.pack_rows:  # not packed meanwhile (a write of its poses or series packs)
+                self._pack_blocks(name, st)
+                if pause is not None:
+                    pause()
 
     def discard(self) -> int:
         """Give up on every row held (counted as not written, per node); returns how many node rows."""

@@ -95,6 +95,7 @@ class StreamOutput:
         self.trims = 0  # times this output returned the free heap pages
         self.live_poses = bool(live_poses)
         self._in_poses = False  # taking rows and writing the live orientations (no second one inside)
+        self._packing = False  # packing the nodes whose rows filled a pack (after the orientations)
         self._last_poses = -math.inf
         self._open_stream = open_stream
         self._make_writer = make_writer
@@ -371,7 +372,7 @@ class StreamOutput:
         self._in_poses = True
         try:
             self._rows_in.clear()  # before taking: rows queued meanwhile set it again
-            self._take()
+            self._take(defer_packing=True)  # the orientations first, the packing of full nodes after
             arrival = self.writer.write_live_poses()
             self._last_poses = now
             if len(arrival):
@@ -383,6 +384,12 @@ class StreamOutput:
             self._taken_since = None
         finally:
             self._in_poses = False
+        if not self._packing:  # (a pause inside writes the next orientations, and leaves its packing here)
+            self._packing = True
+            try:
+                self.writer.pack_full()  # its pauses write the orientations of rows that came meanwhile
+            finally:
+                self._packing = False
 
     def _pause_live(self) -> None:
         """:meth:`_pause` of a live view: after a chunk or a pack, the rows a read pass handed meanwhile
@@ -399,7 +406,7 @@ class StreamOutput:
         if self._rows_in.is_set():
             self._live_poses()
 
-    def _take(self) -> None:
+    def _take(self, defer_packing: bool = False) -> None:
         q = self._queue
         n = len(q)
         if not n:
@@ -420,7 +427,7 @@ class StreamOutput:
             self._taken_since = first_put
         with self._room:
             self._room.notify_all()
-        self.writer.add(items)
+        self.writer.add(items, defer_packing=defer_packing)
         if self._keep:
             rec = self._recent
             now = time.monotonic()
