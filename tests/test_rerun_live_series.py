@@ -158,14 +158,23 @@ def test_a_pass_s_orientations_go_out_before_the_packing_of_the_nodes_it_filled(
     assert got[0] == got[1]
 
 
+def test_the_live_view_s_pack_shares_3200_rows_among_the_nodes():
+    from hmcs_daemon.sinks.rerun.entities import LIVE_HELD_ROWS, LIVE_PACK_ROWS, PACK_ROWS, live_pack_rows
+
+    assert (LIVE_PACK_ROWS, LIVE_HELD_ROWS, PACK_ROWS) == (32, 3200, 256)
+    assert live_pack_rows(0) == live_pack_rows(1) == live_pack_rows(12) == PACK_ROWS
+    assert live_pack_rows(17) == 188
+    assert live_pack_rows(100) == 32 and live_pack_rows(300) == 32
+
+
 def test_the_live_view_packs_its_rows_soon_and_a_file_keeps_its_bigger_packs(fused):
-    """The sink's live writer packs every :data:`LIVE_PACK_ROWS` rows of a node (the read passes' blocks
+    """The sink's live writer packs every :func:`live_pack_rows` rows of a node (the read passes' blocks
     are freed young: little for Python's cyclic collector); a file's writer every :data:`PACK_ROWS`."""
     from hmcs_daemon.sinks.rerun.entities import LIVE_PACK_ROWS, PACK_ROWS
 
-    assert LIVE_PACK_ROWS < PACK_ROWS
-    names = list(fused)
+    names = list(fused) + [f"idle{i:03d}" for i in range(97)]  # 100 nodes named, three with rows
     sink = RerunSink(serve=free_port(), nodes=names, blueprint=False)
+    names = list(fused)
     try:
         assert sink.wait_ready(20)
         assert sink.live.writer.pack_rows == LIVE_PACK_ROWS
@@ -182,7 +191,7 @@ def test_the_live_view_packs_its_rows_soon_and_a_file_keeps_its_bigger_packs(fus
     assert sink.dropped == 0
     from tests.rerun_helpers import StreamStandIn
 
-    file_writer = RerunSink(stream=StreamStandIn(), lossless=True, nodes=names)
+    file_writer = RerunSink(stream=StreamStandIn(), lossless=True, nodes=names + [f"idle{i:03d}" for i in range(97)])
     try:
         assert file_writer.wait_ready(10) and file_writer.file.writer.pack_rows == PACK_ROWS
     finally:

@@ -140,8 +140,19 @@ PACK_ROWS = 256
 #: (2.5 s) at 100 nodes, some 70 000 of them were alive at any time and the collector, which runs per
 #: 10 000 such objects allocated and not freed, ran about once a second for 5-80 ms each (gen 0) and
 #: 40-130 ms (gen 1), holding the interpreter: 1.9 s in 45 s, most of the live view's p99 latency
-#: (measured with ``gc.callbacks``, docs/config.md "The live view"). At 32 rows: 0.2 s in 45 s.
+#: (measured with ``gc.callbacks``, docs/config.md "The live view"). At 32 rows: 0.2 s in 45 s. This is
+#: the least; with fewer nodes a live view packs less often (:func:`live_pack_rows`)
 LIVE_PACK_ROWS = 32
+#: rows of all nodes a live view holds as blocks at most: about three tracked objects a row (a block of
+#: about three rows holds about ten), so about 10 000 objects, the collector's first threshold while
+#: the daemon runs (``supervisor.GC_THRESHOLD0``)
+LIVE_HELD_ROWS = 3_200
+
+
+def live_pack_rows(nodes: int) -> int:
+    """A live view's rows per pack for ``nodes`` nodes: :data:`LIVE_HELD_ROWS` shared among them, between
+    :data:`LIVE_PACK_ROWS` and :data:`PACK_ROWS` (17 nodes: 188, 100 nodes: 32)."""
+    return max(LIVE_PACK_ROWS, min(PACK_ROWS, LIVE_HELD_ROWS // max(1, nodes)))
 #: what the packing takes out of each row (a C loop over the rows with ``map``, not Python code per row)
 _EULER_KNOWN = operator.attrgetter("euler_known")
 _NODE_CLASS = operator.attrgetter("node", "__class__")
@@ -182,7 +193,7 @@ class EntityWriter:
         segment in the N-pose and the way the body faces (``"+x"``, ... or a yaw in degrees), for Euler
         angles of 0 / 0 / 0 in the N-pose (see the module text).
     :param pack_rows: rows of a node held as they came before they are packed (:data:`PACK_ROWS`, a
-        live view :data:`LIVE_PACK_ROWS`).
+        live view :func:`live_pack_rows`).
     :param live_poses: a live view's layout: the nodes' boxes are drawn by one entity for all of them,
         whose orientations :meth:`write_live_poses` writes after every read pass
         (:mod:`~hmcs_daemon.sinks.rerun.poses`); the per-node ``Transform3D`` rows are still written,

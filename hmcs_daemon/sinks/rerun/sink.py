@@ -35,7 +35,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from hmcs_daemon.sinks.base import NodeOutput, Sink
-from hmcs_daemon.sinks.rerun.entities import LIVE_PACK_ROWS, PACK_ROWS, EntityWriter, SkeletonRow
+from hmcs_daemon.sinks.rerun.entities import PACK_ROWS, EntityWriter, SkeletonRow, live_pack_rows
 from hmcs_daemon.sinks.rerun.layout import APPLICATION_ID, EntityLayout
 from hmcs_daemon.sinks.rerun.output import StreamOutput
 from hmcs_daemon.sinks.rerun.plan import OutputPlan, check_writable, fallback_path, plan_outputs
@@ -278,7 +278,8 @@ class RerunSink(Sink):
 
     def _make_writer(self, rec: Any, live_poses: bool = False) -> EntityWriter:
         return _BlueprintWriter(self, rec, self.layout, live_poses=live_poses,
-                                pack_rows=LIVE_PACK_ROWS if live_poses else PACK_ROWS, **self._writer_args)
+                                pack_rows=live_pack_rows(len(self._nodes_hint)) if live_poses else PACK_ROWS,
+                                **self._writer_args)
 
     def _new_stream(self, batcher: Any = None) -> Any:
         import rerun as rr
