@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 24
+#define LAYOUT_VERSION 25
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -47,6 +47,7 @@ enum {
     P_CLIP_RECOVERY = 67, /* continuous mode: after a clipped gyroscope, the heading as the mean of the fields since (flag) */
     P_RECOVERY_SPLIT = 68,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
+    P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
     N_PARAMS
 };
 
@@ -68,7 +69,9 @@ enum {
     S_CLIP_H = 67,        /* S_CLIP_U times the accelerometer's agreement with the predicted vertical */
     S_BOOST_INCL = 68,    /* (recovery_split) the inclination's recovery level, 0..1 */
     S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
-    N_STATE = 72
+    S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad */
+    S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
+    N_STATE = 74
 };
 
 enum {
@@ -854,6 +857,17 @@ static inline void stage_clip_recovery(const double *P, double *S, const struct 
     S[S_CLIP_T] = t;
 }
 
+/* recovery_tilt: how far the field's heading offset can be the tilt's, tan(dip) times the tilt about
+   north the accelerometer's correction made over a recovery's time less the part a steady rate (the
+   gyroscope's drift, over mag_tau_max) makes in that time (ahf._tilt_shift) */
+static inline double tilt_shift(const double *P, const double *S)
+{
+    double u = S[S_REF_UP], c = 1.0 - u * u, v = S[S_ACC_ROT], t = P[P_MAG_TAU_MAX];
+    c = c > 1e-6 ? c : 1e-6;
+    if (t > P[P_RECOVERY_TAU]) v = v - P[P_RECOVERY_TAU] / t * S[S_ACC_ROT_SLOW];
+    return fabs(v) * fabs(u) / sqrt(c);
+}
+
 /* errors (eqs. 22-23), heading error, field consistency, and lambda (eq. 21, per sensor) */
 static inline void stage_errors_weights(const double *P, double *S, struct step_values *x)
 {
@@ -912,8 +926,15 @@ static inline void stage_errors_weights(const double *P, double *S, struct step_
                     /* h_lp = atan2(e0, e1) only as far as the recovery level uses it: smooth(|h_lp|, lo,
                        hi), 0 without the atan2 where angle_below() shows |h_lp| below lo */
                     double e0 = S[S_MAG_E], e1 = S[S_MAG_E + 1], lo = P[P_RECOVERY_ANGLE] / 3.0;
-                    x->h_lp_w = angle_below(fabs(e0), e1, lo) ? 0.0
-                                : smooth(fabs(atan2(e0, e1)), lo, P[P_RECOVERY_ANGLE]);
+                    double hi = P[P_RECOVERY_ANGLE];
+                    if (P[P_RECOVERY_TILT] != 0.0 && !angle_below(fabs(e0), e1, lo)) {
+                        /* recovery_tilt: the tilt's image in the field's heading, an independent
+                           error, widens both thresholds in quadrature */
+                        double t = tilt_shift(P, S);
+                        lo = sqrt(lo * lo + t * t);
+                        hi = sqrt(hi * hi + t * t);
+                    }
+                    x->h_lp_w = angle_below(fabs(e0), e1, lo) ? 0.0 : smooth(fabs(atan2(e0, e1)), lo, hi);
                     x->have_mlp = 1;
                 }
                 if (P[P_MAG_CONSIST] > 0.0)
@@ -1103,6 +1124,17 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         if (P[P_LIMIT_STEP] != 0.0 && step > gn) step = gn;
         k = step / gn;
         cw = k * nabla[0]; cx = k * nabla[1]; cy = k * nabla[2]; cz = k * nabla[3];
+    }
+    /* recovery_tilt: the leaky sum over recovery_tau of the inclination correction's rotation about
+       the estimated earth frame's north, -2 vec(c q^-1)'s north part, as far as the gyroscope had no
+       error of its own: once a rest has measured the bias, and not after a clip (ahf._acc_rotation) */
+    if (P[P_RECOVERY_TILT] != 0.0) {
+        double r = 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]) * S[S_REST_SEEN]
+                   * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]));
+        S[S_ACC_ROT] += r - dmin(1.0, dt / P[P_RECOVERY_TAU]) * S[S_ACC_ROT];
+        /* the gyroscope's steady drift about north, its mean rate over mag_tau_max */
+        if (P[P_MAG_TAU_MAX] > P[P_RECOVERY_TAU])
+            S[S_ACC_ROT_SLOW] += r - dmin(1.0, dt / P[P_MAG_TAU_MAX]) * S[S_ACC_ROT_SLOW];
     }
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m, off;
