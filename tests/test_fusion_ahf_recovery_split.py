@@ -17,46 +17,15 @@ import math
 import numpy as np
 import pytest
 
-from hmcs_daemon import metrics
-from hmcs_daemon.fusion import quaternion as quat
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
 from tests.ahf_backends import BACKENDS
-
-RATE = 100.0
-FIELD = np.array([0.0, 20.0, -40.0])  # uT, earth frame (ENU): north and down
-REST = 20.0  # s at rest before the turn
+from tests.ahf_turns import RATE, REST, run_with_states as _run, turn_recording
 
 
-def _recording(missed_deg: float = 12.0, lin: float = 0.5, duration: float = 30.0, seed: int = 5):
-    """Rest for ``REST`` s, then a turn about Up at 0.1 rad/s that starts with a 0.1 s jump of
-    ``missed_deg`` the gyroscope does not report (a heading error the field reveals), and a
-    horizontal (east) acceleration ``lin`` m/s^2 from the turn's start."""
-    rng = np.random.default_rng(seed)
-    n = int(duration * RATE)
-    t = np.arange(n) / RATE
-    moving = t >= REST
-    w = 0.1
-    jump = math.radians(missed_deg) * np.clip((t - REST) / 0.1, 0.0, 1.0)
-    yaw = np.where(moving, w * (t - REST), 0.0) + jump
-    q = np.stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)], axis=1)
-    specific = np.tile([0.0, 0.0, 9.81], (n, 1))
-    specific[moving, 0] += lin
-    inv = quat.conjugate(q)
-    acc = quat.rotate(inv, specific) + rng.normal(0.0, 0.02, (n, 3))
-    mag = quat.rotate(inv, np.tile(FIELD, (n, 1))) + rng.normal(0.0, 0.1, (n, 3))
-    gyr = np.stack([np.zeros(n), np.zeros(n), np.where(moving, w, 0.0)], axis=1) + rng.normal(0.0, 0.002, (n, 3))
-    return gyr, acc, mag, q, t
-
-
-def _run(backend: str, gyr, acc, mag, q_ref, **params):
-    """Inclination and heading errors (deg) and the states after every sample."""
-    f = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **params)
-    q = np.empty((gyr.shape[0], 4))
-    states = np.empty((gyr.shape[0], ahf.N_STATE))
-    f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
-    return (np.degrees(metrics.inclination_error(q, q_ref)), np.degrees(np.abs(metrics.heading_error(q, q_ref))),
-            states)
+def _recording(missed_deg: float = 12.0, lin: float = 0.5):
+    """The module text's turn: a 12 deg jump the gyroscope missed, 0.5 m/s^2 east at once."""
+    return turn_recording(missed_deg, lin, ramp_s=0.0)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
