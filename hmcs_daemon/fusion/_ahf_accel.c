@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 25
+#define LAYOUT_VERSION 26
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -48,6 +48,7 @@ enum {
     P_RECOVERY_SPLIT = 68,  /* continuous mode: the inclination's own recovery level, the field's part by the rate (flag) */
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
     P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
+    P_MAG_WEIGHT_ANGLE = 71, /* continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag) */
     N_PARAMS
 };
 
@@ -442,7 +443,11 @@ static inline void stage_disturbance_continuous(const double *P, double *S, stru
                tolerance as far as the field agrees with the rotation and that test has power */
             double e = dmax(0.0, x->norm_dev - 0.5 * P[P_MAG_NORM_TOL]) / P[P_MAG_NORM_SCALE];
             double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
-            x->w_mag = w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
+            double n = S[S_MAG_INCONS];
+            /* mag_weight_angle: the direction error it shows in units of the norm tolerance's (a
+               field mag_norm_tol off its norm is off in direction by up to mag_norm_tol rad) */
+            if (P[P_MAG_WEIGHT_ANGLE] != 0.0) n = n * c2 / (P[P_MAG_NORM_TOL] * P[P_MAG_NORM_TOL]);
+            x->w_mag = w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + n)
                        * c2 / (c2 + S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING]) * S[S_REST_SEEN];
         }
     }

@@ -66,7 +66,8 @@ P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading 
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
 P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
-N_PARAMS = 71
+P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
+N_PARAMS = 72
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -727,7 +728,15 @@ def _stage_disturbance_continuous(P, S, x):
             c = P[P_MAG_INCONS]
             c2 = c * c
             mt = P[P_MAG_TIMING]
-            x.w_mag = (w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + S[S_MAG_INCONS])
+            n = S[S_MAG_INCONS]
+            if P[P_MAG_WEIGHT_ANGLE] != 0.0:
+                # (mag_weight_angle) the direction error it shows, in units of the one the norm's
+                # tolerance stands for (a field mag_norm_tol off its norm is off in direction by up
+                # to mag_norm_tol rad): a field moving by a degree against the rotation (one varying
+                # in place, carried through it) is no reason to keep a weight made for a field that
+                # far off
+                n = n * c2 / (tol * tol)
+            x.w_mag = (w_mag + (w_dip / (1.0 + e * e) - w_mag) / (1.0 + n)
                        * c2 / (c2 + S[S_RATE2_LP] * mt * mt) * S[S_REST_SEEN])
     if w_raw < 0.5 and x.acc is not None:
         x.flags |= ACC_REJECTED
@@ -2542,7 +2551,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2628,6 +2637,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_CLIP_RECOVERY] = _flag("clip_recovery", cfg["clip_recovery"])
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
         P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
+        P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
