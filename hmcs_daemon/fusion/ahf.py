@@ -2532,6 +2532,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         false vertical, so the field's heading offset can be that tilt's image), less the part a
         steady rate makes (the gyroscope's drift, its mean over ``mag_tau_max``), counted once a rest
         has measured the bias and not after a clip (default True); False: as before.
+    :param mag_weight_angle: continuous mode: the norm's soft weight (``mag_norm_scale``) is blended
+        in by ``1 / (1 + N mag_inconsistency^2 / mag_norm_tol^2)``: the field's inconsistency measure
+        ``N`` in units of the direction error the norm tolerance stands for (``mag_norm_tol`` rad),
+        not of the noise (default True); False: ``1 / (1 + N)``.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
