@@ -5,7 +5,7 @@ Carried slowly round a loop through a field that varies with position (the simul
 moves against the rotation by about a degree a second: its inconsistency measure is many times the
 noise's. Without the option that measure, in units of the noise, keeps the field's weight at the
 norm tolerance's cut-off, so the heading leaves the start position's field only slowly. With it
-(the default) the measure counts in units of the direction error the tolerance stands for
+the measure counts in units of the direction error the tolerance stands for
 (``mag_norm_tol`` rad): the weight is higher and the heading error smaller. A field at its reference
 norm (within half the tolerance) has no Cauchy blend to weigh: the option changes nothing there.
 Both backends.
@@ -38,7 +38,7 @@ def test_field_varying_in_place_keeps_its_weight(backend):
     trace = next(iter(scenarios.simulate("indoor_field", duration=60.0, seed=3).nodes.values()))
     moving = trace.t >= 15.0
     h0, s0 = _run(backend, trace, mag_weight_angle=False)
-    h1, s1 = _run(backend, trace)
+    h1, s1 = _run(backend, trace, mag_weight_angle=True)
     # the field moves against the rotation: the measure is well above the noise's (about 0.2)
     assert np.median(s1[moving, ahf.S_MAG_INCONS]) > 0.5
     # the weight rises, and the heading leaves the start's field sooner
@@ -54,12 +54,12 @@ def test_field_varying_in_place_keeps_its_weight(backend):
 def test_field_at_its_reference_norm_is_unchanged(backend):
     trace = next(iter(scenarios.simulate("arm_swing", duration=30.0, seed=2).nodes.values()))
     h0, s0 = _run(backend, trace, mag_weight_angle=False)
-    h1, s1 = _run(backend, trace)
+    h1, s1 = _run(backend, trace, mag_weight_angle=True)
     assert np.array_equal(h0, h1)
 
 
-def test_option_on_by_default_and_layout():
-    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_MAG_WEIGHT_ANGLE] == 1.0
-    off = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_weight_angle=False)
-    assert off._pp[ahf.P_MAG_WEIGHT_ANGLE] == 0.0
+def test_option_off_by_default_and_layout():
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_MAG_WEIGHT_ANGLE] == 0.0
+    on = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_weight_angle=True)
+    assert on._pp[ahf.P_MAG_WEIGHT_ANGLE] == 1.0
     assert ahf.P_MAG_WEIGHT_ANGLE == ahf.N_PARAMS - 1
