@@ -5,7 +5,7 @@ Carried slowly round a loop through a field that varies with position (the simul
 moves against the rotation by about a degree a second: its inconsistency measure is many times the
 noise's. Without the option that measure, in units of the noise, keeps the field's weight at the
 norm tolerance's cut-off, so the heading leaves the start position's field only slowly. With it
-the measure counts in units of the direction error the tolerance stands for
+(the default) the measure counts in units of the direction error the tolerance stands for
 (``mag_norm_tol`` rad): the weight is higher and the heading error smaller. A field at its reference
 norm (within half the tolerance) has no Cauchy blend to weigh: the option changes nothing there.
 Both backends.
@@ -58,8 +58,8 @@ def test_field_at_its_reference_norm_is_unchanged(backend):
     assert np.array_equal(h0, h1)
 
 
-def test_option_off_by_default_and_layout():
-    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_MAG_WEIGHT_ANGLE] == 0.0
-    on = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_weight_angle=True)
-    assert on._pp[ahf.P_MAG_WEIGHT_ANGLE] == 1.0
+def test_option_on_by_default_and_layout():
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_MAG_WEIGHT_ANGLE] == 1.0
+    off = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_weight_angle=False)
+    assert off._pp[ahf.P_MAG_WEIGHT_ANGLE] == 0.0
     assert ahf.P_MAG_WEIGHT_ANGLE == ahf.N_PARAMS - 1

@@ -66,7 +66,7 @@ P_CLIP_RECOVERY = 67  # continuous mode: after a clipped gyroscope, the heading 
 P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, the field's part by the rate (flag)
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
 P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
-P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag, off)
+P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
 N_PARAMS = 72
 
 # ---- state vector layout -----------------------------------------------------------------------------
@@ -2535,8 +2535,7 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param mag_weight_angle: continuous mode: the norm's soft weight (``mag_norm_scale``) is blended
         in by ``1 / (1 + N mag_inconsistency^2 / mag_norm_tol^2)``: the field's inconsistency measure
         ``N`` in units of the direction error the norm tolerance stands for (``mag_norm_tol`` rad),
-        not of the noise; default False, ``1 / (1 + N)`` (docs/ahf.md: better on the tuning and
-        BROAD rows, not on the report seeds).
+        not of the noise (default True: docs/ahf.md); False: ``1 / (1 + N)``.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2556,7 +2555,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
