@@ -1435,7 +1435,6 @@ static inline void stage_reinit(const double *P, double *S, struct step_values *
     }
 }
 
-/* one sample; gyr/acc/mag NULL when unusable; the caller ORs its own flags into S[S_FLAGS] */
 /* the accelerometer as its mean over acc_mean_time (continuous mode; ahf._stage_acc_mean): a
  * first-order low-pass in the body frame, its previous value turned with the bias-corrected gyroscope
  * first (v - dt w x v); at a sampling interval of acc_mean_time or more the reading as it is. Returns
@@ -1473,6 +1472,7 @@ static const double *stage_acc_mean(const double *P, double *S, const double *gy
     return out;
 }
 
+/* one sample; gyr/acc/mag NULL when unusable; the caller ORs its own flags into S[S_FLAGS] */
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
                      double dt, int mag_missing, int gyr_saturated, int acc_saturated)
 {
