@@ -57,10 +57,10 @@ class StreamOutput:
     :param backpressure: wait for room instead of failing or shedding (replays).
     :param capacity: rows the output holds at most: queued, and taken by the writer but not written yet
         (a file writes each row within ``series_period``).
-    :param pose_period: seconds between two writes of the orientations.
-    :param series_period: seconds between two writes of everything else (a multiple of ``pose_period``
-        in effect). The nodes are spread over it (:data:`SLOTS`): each node's series (and, when the two
-        periods are the same, as for a file, its orientations too) are written once per period, the
+    :param pose_period: a live view's (``live_poses``) least seconds between two writes of its
+        orientations; an output without ``live_poses`` writes each node's orientations with its series.
+    :param series_period: seconds between two writes of everything else. The nodes are spread over it
+        (:data:`SLOTS`): each node's series and its own orientations are written once per period, the
         nodes in turn.
     :param flush_timeout: seconds the final flush may take.
     :param keep_recent: seconds of rows (by arrival) kept after they were written, for a fallback file
@@ -290,15 +290,12 @@ class StreamOutput:
             self._finish()
 
     def _run_periods(self) -> None:
-        """The loop of a file (and of any output without ``live_poses``): the orientations with the series
-        when the two periods are the same, else every pose period; the series in steps."""
-        together = self.pose_period >= self.series_period
+        """The loop of a file (and of any output without ``live_poses``): each node's orientations with
+        its series, in steps."""
         step = self.series_period / self.slots
-        now = time.monotonic()
-        next_pose, next_step, slot = now + self.pose_period, now + step, 0
+        next_step, slot = time.monotonic() + step, 0
         while True:
-            wake = next_step if together else min(next_pose, next_step)
-            self._wake.wait(max(0.0, wake - time.monotonic()))
+            self._wake.wait(max(0.0, next_step - time.monotonic()))
             self._wake.clear()
             stopping = self._stop.is_set()
             if self.failed is not None:
@@ -315,13 +312,9 @@ class StreamOutput:
                 self._poses()
                 self._series()
                 self._notify()
-            now = time.monotonic()
-            if not together and now >= next_pose:
-                self._poses()
-                next_pose = now + self.pose_period
-            if now >= next_step:
+            if time.monotonic() >= next_step:
                 self._next_turn()  # start right after a read pass, not in the middle of one
-                slot, next_step = self._step_and_advance(slot, together, next_step, step)
+                slot, next_step = self._step_and_advance(slot, next_step, step)
 
     def _run_live(self) -> None:
         """The loop of a live view (``live_poses``): every node's newest orientation after every read pass,
@@ -354,12 +347,12 @@ class StreamOutput:
                 self._notify()
             if time.monotonic() >= next_step:
                 self._turn_start = time.monotonic()
-                slot, next_step = self._step_and_advance(slot, True, next_step, step)
+                slot, next_step = self._step_and_advance(slot, next_step, step)
 
-    def _step_and_advance(self, slot: int, together: bool, next_step: float, step: float) -> tuple[int, float]:
+    def _step_and_advance(self, slot: int, next_step: float, step: float) -> tuple[int, float]:
         """Write step ``slot`` (:meth:`_step`); returns the next slot and when its step is due (a writer
         more than a series period behind skips ahead rather than writing steps back to back)."""
-        self._step(slot, together)
+        self._step(slot)
         return (slot + 1) % self.slots, max(next_step + step, time.monotonic() - self.series_period)
 
     def _live_poses(self, force: bool = False) -> None:
@@ -436,12 +429,11 @@ class StreamOutput:
             while rec and rec[0][0] < horizon:
                 rec.popleft()
 
-    def _step(self, slot: int, together: bool) -> None:
-        """Write the nodes of one step (``slot``): their series, and their orientations when
-        ``together``; the skeletons and the output's own health with the first step."""
+    def _step(self, slot: int) -> None:
+        """Write the nodes of one step (``slot``): their orientations and series; the skeletons and the
+        output's own health with the first step."""
         for name in self.writer.node_names(slot, self.slots):
-            if together:
-                self._poses([name])
+            self._poses([name])
             self.writer.write_series([name], bodies=False)
             self._notify()
         if slot == 0:
