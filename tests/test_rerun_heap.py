@@ -4,8 +4,12 @@ trim period: the memory a long save holds free in the holes of its heaps is not 
 from __future__ import annotations
 
 import ctypes
+import json
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -97,26 +101,43 @@ def test_the_file_output_trims_once_per_period(tmp_path, monkeypatch, trim_perio
         assert len(calls) <= 0.6 / 0.05 + 2  # checked once per file period, not per row or step
 
 
+#: the measurement of the test below, run in a process of its own: a thread gets an arena of its own only
+#: while glibc has fewer than its limit (8 per core); in the suite's process, after hundreds of threads,
+#: a new thread may be handed an existing arena, the main heap among them
+_THREAD_HEAP_PROBE = """
+import json, sys, threading
+sys.path.insert(0, sys.argv[1])
+from hmcs_daemon.sinks.rerun import heap
+from tests.test_rerun_heap import _rss_mib
+from tools.rerun_mem_probe import mem_detail, smaps_breakdown
+
+got = {}
+
+def allocate():  # a thread's own glibc heap, 8 MiB of it touched and held
+    heap.release_free_heap(0.0)  # a heap reused from an ended thread holds no resident free pages
+    got["before"] = smaps_breakdown()
+    blocks = [bytearray(4000) for _ in range(2048)]
+    got["during"] = smaps_breakdown()
+    del blocks
+
+threads = smaps_breakdown()["threads"]
+t = threading.Thread(target=allocate)
+t.start()
+t.join(60)
+print(json.dumps({"got": got, "threads": threads, "detail": mem_detail(), "rss": _rss_mib()}))
+"""
+
+
 @pytest.mark.skipif(not heap.available(), reason="glibc's heaps")
-def test_the_breakdown_adds_up_to_the_resident_size_and_finds_a_threads_heap(fresh_throttle):
-    from tools.rerun_mem_probe import mem_detail, smaps_breakdown
-
+def test_the_breakdown_adds_up_to_the_resident_size_and_finds_a_threads_heap():
+    root = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, "-c", _THREAD_HEAP_PROBE, str(root)], cwd=root, capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    got, threads, d = out["got"], out["threads"], out["detail"]
     kinds = ("heap", "arenas", "mimalloc", "anon", "stack", "file")
-    got: dict[str, dict] = {}
-
-    def allocate() -> None:  # a thread's own glibc heap, 8 MiB of it touched and held
-        heap.release_free_heap(0.0)  # a heap reused from an ended thread holds no resident free pages
-        got["before"] = smaps_breakdown()
-        blocks = [bytearray(4000) for _ in range(2048)]
-        got["during"] = smaps_breakdown()
-        del blocks
-
-    threads = smaps_breakdown()["threads"]
-    t = threading.Thread(target=allocate)
-    t.start()
-    t.join(60)
     assert got["during"]["arenas"] - got["before"]["arenas"] > 6.0, got
     assert got["during"]["threads"] == threads + 1
-    d = mem_detail()
-    assert abs(sum(d[k] for k in kinds) - _rss_mib()) < 3.0, d
+    assert abs(sum(d[k] for k in kinds) - out["rss"]) < 3.0, d
     assert d["malloc_used"] > 0 and d["py_blocks"] > 0
