@@ -105,7 +105,7 @@ def test_the_file_output_trims_once_per_period(tmp_path, monkeypatch, trim_perio
 #: while glibc has fewer than its limit (8 per core); in the suite's process, after hundreds of threads,
 #: a new thread may be handed an existing arena, the main heap among them
 _THREAD_HEAP_PROBE = """
-import json, sys, threading
+import json, sys, threading, time
 sys.path.insert(0, sys.argv[1])
 from hmcs_daemon.sinks.rerun import heap
 from tests.test_rerun_heap import _rss_mib
@@ -124,6 +124,11 @@ threads = smaps_breakdown()["threads"]
 t = threading.Thread(target=allocate)
 t.start()
 t.join(60)
+# join() returns when Python is done with the thread, before the system thread has run glibc's exit
+# path, which hands back its arena's free pages: measure once the kernel has counted the thread gone
+deadline = time.monotonic() + 10.0
+while smaps_breakdown()["threads"] > threads and time.monotonic() < deadline:
+    time.sleep(0.01)
 print(json.dumps({"got": got, "threads": threads, "detail": mem_detail(), "rss": _rss_mib()}))
 """
 
