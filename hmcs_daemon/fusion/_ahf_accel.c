@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 26
+#define LAYOUT_VERSION 27
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -49,6 +49,7 @@ enum {
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
     P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
     P_MAG_WEIGHT_ANGLE = 71, /* continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag) */
+    P_HDG_FIELD_TIME = 72,  /* continuous mode: the heading's lengthened time constant at most its base plus the time of field readings since a rest (flag) */
     N_PARAMS
 };
 
@@ -72,7 +73,8 @@ enum {
     S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
     S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad */
     S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
-    N_STATE = 74
+    S_HDG_FIELD_T = 74,   /* (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s */
+    N_STATE = 75
 };
 
 enum {
@@ -1158,8 +1160,18 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
             double c2 = P[P_MAG_INCONS] * P[P_MAG_INCONS];
             double lag = S[S_RATE2_LP] * P[P_MAG_TIMING] * P[P_MAG_TIMING] / c2;
             double cap = P[P_HDG_DRIFT] == 0.0 ? P[P_MAG_TAU_MAX] : heading_cap(P, S);
-            double tn = dmax(tau_m, dmin(tau_m * (1.0 + S[S_MAG_INCONS] + lag), cap));
+            double tn = dmin(tau_m * (1.0 + S[S_MAG_INCONS] + lag), cap);
+            /* heading_field_time: an average is no longer than the data it holds (the field
+               readings taken since a rest, which holds one position) */
+            if (P[P_HDG_FIELD_TIME] != 0.0) tn = dmin(tn, tau_m + S[S_HDG_FIELD_T]);
+            tn = dmax(tau_m, tn);
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
+        }
+        if (P[P_HDG_FIELD_TIME] != 0.0) {
+            /* a rest holds one position: the time restarts by the rest weight, grows by the field's
+               weight away from rest */
+            double f = S[S_HDG_FIELD_T];
+            S[S_HDG_FIELD_T] = f + (1.0 - x->w_rest) * x->w_mag * dt - x->w_rest * f;
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
         if (S[S_CLIP_H] > 0.0) clip_heading(S, x, &tau_m, &th, a * x->w_mag);

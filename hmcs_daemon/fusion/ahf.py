@@ -67,7 +67,8 @@ P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, 
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
 P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
 P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
-N_PARAMS = 72
+P_HDG_FIELD_TIME = 72  # continuous mode: the heading's lengthened time constant at most its base plus the time of field readings since a rest (flag)
+N_PARAMS = 73
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -108,7 +109,8 @@ S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
 S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
 S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad
 S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad
-N_STATE = 74
+S_HDG_FIELD_T = 74  # (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s
+N_STATE = 75
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -125,6 +127,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
     ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
+    ("heading_field_time", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -1738,8 +1741,19 @@ def _stage_correction_continuous(P, S, x):
             else:
                 tmax = _heading_cap(P, S)
             tn = tmax if tmax < tn else tn
+            if P[P_HDG_FIELD_TIME] != 0.0:
+                # (heading_field_time) an average is no longer than the data it holds: after a rest
+                # the heading is one position's field, and what the motion has added since is the
+                # time of field readings taken (weighted as used)
+                u = tau_m + S[S_HDG_FIELD_T]
+                tn = u if u < tn else tn
             tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
+        if P[P_HDG_FIELD_TIME] != 0.0:
+            # a rest holds one position: the time restarts by the rest weight, and grows by the
+            # field's weight away from rest
+            f = S[S_HDG_FIELD_T]
+            S[S_HDG_FIELD_T] = f + (1.0 - x.w_rest) * w_mag * x.dt - x.w_rest * f
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if S[S_CLIP_H] > 0.0:
             tau_m, th = _clip_heading(S, x, tau_m, th, a * w_mag)
@@ -2536,6 +2550,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         in by ``1 / (1 + N mag_inconsistency^2 / mag_norm_tol^2)``: the field's inconsistency measure
         ``N`` in units of the direction error the norm tolerance stands for (``mag_norm_tol`` rad),
         not of the noise (default True: docs/ahf.md); False: ``1 / (1 + N)``.
+    :param heading_field_time: continuous mode: the heading time constant's lengthening by the
+        field's inconsistency is at most the base time constant plus the time of field readings
+        since the last rest (s, weighted by the field's weight; a rest restarts it, by the rest
+        weight): an average holds no more than the data it has seen, and a rest holds one position
+        of a field that may vary from place to place (default False: docs/ahf.md "Known limits").
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2555,7 +2574,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2642,6 +2661,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
         P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
         P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
+        P[P_HDG_FIELD_TIME] = _flag("heading_field_time", cfg["heading_field_time"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
