@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 26
+#define LAYOUT_VERSION 29
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -49,6 +49,7 @@ enum {
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
     P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
     P_MAG_WEIGHT_ANGLE = 71, /* continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag) */
+    P_CLIP_MIX = 76,        /* continuous mode (clip_recovery): the heading's step after a clip the two hypotheses' steps mixed (flag) */
     N_PARAMS
 };
 
@@ -1098,11 +1099,21 @@ static inline double heading_cap(const double *P, const double *S)
 /* clip_recovery: the heading time constant shortened toward boost S_CLIP_T (the running mean of the
    fields read since the clip) and the eq. 20 rate bound lifted toward the whole step, by S_CLIP_H
    (ahf._clip_heading) */
-static inline void clip_heading(const double *S, const struct step_values *x, double *tau, double *th,
-                                double step)
+static inline void clip_heading(const double *P, const double *S, const struct step_values *x, double *tau,
+                                double *th, double step)
 {
     double u = S[S_CLIP_H], m = x->boost * S[S_CLIP_T];
-    if (m < *tau) *tau = *tau - u * (*tau - m);
+    if (m < *tau) {
+        if (P[P_CLIP_MIX] != 0.0) {
+            /* clip_heading_mix: the share of the error taken this sample, the two hypotheses' shares
+               mixed by the clip's heading weight, as the time constant that takes it */
+            double bd = x->boost * x->dt;
+            double kn = bd < *tau ? bd / *tau : 1.0, kc = bd < m ? bd / m : 1.0;
+            *tau = bd / (kn + u * (kc - kn));
+        } else {
+            *tau = *tau - u * (*tau - m);
+        }
+    }
     if (step > *th) *th = *th + u * (step - *th);
 }
 
@@ -1162,7 +1173,7 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
-        if (S[S_CLIP_H] > 0.0) clip_heading(S, x, &tau_m, &th, a * x->w_mag);
+        if (S[S_CLIP_H] > 0.0) clip_heading(P, S, x, &tau_m, &th, a * x->w_mag);
         if (tau_m > 0.0) th = dmin(th, a * dmin(1.0, boost * dt / tau_m) * x->w_mag);
         if (P[P_LIMIT_STEP] != 0.0 && th > a) th = a;
         h = -0.5 * (x->heading_err > 0.0 ? th : -th);

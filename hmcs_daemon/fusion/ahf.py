@@ -67,7 +67,8 @@ P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, 
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
 P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
 P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
-N_PARAMS = 72
+P_CLIP_MIX = 76  # continuous mode (clip_recovery): the heading's step after a clip the two hypotheses' steps mixed (flag)
+N_PARAMS = 77
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -1635,15 +1636,28 @@ def _stage_clip_recovery(P, S, x):
     S[S_CLIP_T] = t
 
 
-def _clip_heading(S, x, tau, th, step):
+def _clip_heading(P, S, x, tau, th, step):
     """``clip_recovery``: the heading time constant ``tau`` (s) shortened toward ``boost S_CLIP_T``
     (the running mean of the fields read since the clip), and the eq. 20 rate bound ``th`` (rad this
     sample) lifted toward the whole ``step`` (the heading error times the field's weight), both by
-    ``S_CLIP_H``: a bound on the rate is no guard when the error is known to be the lost rotation."""
+    ``S_CLIP_H``: a bound on the rate is no guard when the error is known to be the lost rotation.
+
+    ``clip_heading_mix``: ``S_CLIP_H`` is the weight of the hypothesis that the clip lost the heading,
+    so the correction is the two hypotheses' corrections mixed by it: the share of the error taken
+    this sample, ``boost dt / tau`` (at most 1), is ``(1 - H)`` times the time constant's plus ``H``
+    times the running mean's; returned as the time constant that takes that share. Without it the
+    time constants are mixed, and the share follows ``(1 - H) tau``, the field's norm blend of one
+    reading, until ``H`` is 1."""
     u = S[S_CLIP_H]
     m = x.boost * S[S_CLIP_T]
     if m < tau:
-        tau = tau - u * (tau - m)
+        if P[P_CLIP_MIX] != 0.0:
+            bd = x.boost * x.dt
+            kn = bd / tau if bd < tau else 1.0
+            kc = bd / m if bd < m else 1.0
+            tau = bd / (kn + u * (kc - kn))
+        else:
+            tau = tau - u * (tau - m)
     if step > th:
         th = th + u * (step - th)
     return tau, th
@@ -1742,7 +1756,7 @@ def _stage_correction_continuous(P, S, x):
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if S[S_CLIP_H] > 0.0:
-            tau_m, th = _clip_heading(S, x, tau_m, th, a * w_mag)
+            tau_m, th = _clip_heading(P, S, x, tau_m, th, a * w_mag)
         if tau_m > 0.0:
             u = boost * dt / tau_m
             u = a * (u if u < 1.0 else 1.0) * w_mag
@@ -2536,6 +2550,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         in by ``1 / (1 + N mag_inconsistency^2 / mag_norm_tol^2)``: the field's inconsistency measure
         ``N`` in units of the direction error the norm tolerance stands for (``mag_norm_tol`` rad),
         not of the noise (default True: docs/ahf.md); False: ``1 / (1 + N)``.
+    :param clip_heading_mix: continuous mode, with ``clip_recovery``: the heading's step after a clip
+        is the two hypotheses' steps (the clip lost the heading: the running mean of the fields since;
+        it did not: the time constant's) mixed by the clip's heading weight, so the field's norm blend
+        of one reading no longer sets it (default True); False: the time constants mixed, as before.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2555,7 +2573,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, clip_heading_mix=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2642,6 +2660,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
         P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
         P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
+        P[P_CLIP_MIX] = _flag("clip_heading_mix", cfg["clip_heading_mix"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
