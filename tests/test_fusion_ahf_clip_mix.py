@@ -101,3 +101,10 @@ def test_backends_bit_identical_through_a_clip(mix):
             f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
             out.append((q, states))
         assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+
+
+def test_option_on_by_default_and_layout():
+    assert ahf.AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_CLIP_MIX] == 1.0
+    off = ahf.AdaptiveHybridFilter(sample_rate=100.0, backend="python", clip_heading_mix=False)
+    assert off._pp[ahf.P_CLIP_MIX] == 0.0
+    assert ahf.P_CLIP_MIX == ahf.N_PARAMS - 1 == 76 and accel.LAYOUT_VERSION == 29
