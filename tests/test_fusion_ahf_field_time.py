@@ -91,7 +91,7 @@ def test_option_off_by_default_and_layout():
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_HDG_FIELD_TIME] == 0.0
     on = AdaptiveHybridFilter(sample_rate=100.0, backend="python", heading_field_time=True)
     assert on._pp[ahf.P_HDG_FIELD_TIME] == 1.0
-    assert ahf.P_HDG_FIELD_TIME == ahf.N_PARAMS - 1
+    assert ahf.P_HDG_FIELD_TIME == 72 == ahf.N_PARAMS - 2
     assert ahf.S_HDG_FIELD_T == ahf.N_STATE - 1
     assert ahf.STATE_FIELDS[-1] == ("heading_field_time", 1)
     with pytest.raises(ValueError, match="heading_field_time"):
