@@ -160,6 +160,7 @@ _NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_rang
                                 dict(bias_rest_kalman=False), dict(heading_drift=False), dict(recovery_split=False),
                                 dict(recovery_tilt=False),
                                 dict(mag_weight_angle=False),
+                                dict(bias_motion_kalman=True),
                                 dict(acc_mean_time=0.05)])
 def test_states_bit_identical(kw):
     """Every state value after every sample is the same double in both backends (not merely close):

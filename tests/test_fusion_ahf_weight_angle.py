@@ -62,4 +62,4 @@ def test_option_on_by_default_and_layout():
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_MAG_WEIGHT_ANGLE] == 1.0
     off = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_weight_angle=False)
     assert off._pp[ahf.P_MAG_WEIGHT_ANGLE] == 0.0
-    assert ahf.P_MAG_WEIGHT_ANGLE == ahf.N_PARAMS - 1
+    assert ahf.P_MAG_WEIGHT_ANGLE == 71

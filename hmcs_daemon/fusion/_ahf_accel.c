@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 26
+#define LAYOUT_VERSION 28
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -49,6 +49,7 @@ enum {
     P_ACC_MEAN_TIME = 69,   /* continuous mode: the accelerometer read as its gyro-compensated mean over this time, s */
     P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
     P_MAG_WEIGHT_ANGLE = 71, /* continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag) */
+    P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
     N_PARAMS
 };
 
@@ -1366,6 +1367,16 @@ static inline void stage_integrate(const double *P, double *S, struct step_value
 }
 
 /* bias from the correction, continuous mode (eqs. 24-25) */
+/* bias_motion_kalman (ahf._motion_bias_gain): the motion learning's gain as the Kalman gain of a second
+   measurement of the rest bias's random-walk filter: it adds (gk tau)^2 dt to the information T and
+   its gain is gk T_m / T, T_m = gk tau^2 (the information it holds alone), at most gk */
+static inline double motion_bias_gain(const double *P, double *S, double gk, double dt)
+{
+    double tau = P[P_BIAS_REST_TAU], tm = gk * tau * tau, T = S[S_BIAS_REST_T] + tm * gk * dt;
+    S[S_BIAS_REST_T] = T;
+    return T > tm ? gk * tm / T : gk;
+}
+
 static inline void stage_correction_bias_continuous(const double *P, double *S, struct step_values *x)
 {
     const double *q = x->q, *nabla = x->nabla;
@@ -1377,6 +1388,7 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
                        / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
             gk = gk / (1.0 + r);
         }
+        if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) gk = motion_bias_gain(P, S, gk, x->dt);
         u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
         /* the heading's part only as far as the field is at its reference norm (ahf: a field off it
            is off in direction by a like angle, and its corrections are its error as much as the drift) */

@@ -67,7 +67,8 @@ P_RECOVERY_SPLIT = 68  # continuous mode: the inclination's own recovery level, 
 P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-compensated mean over this time, s
 P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
 P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
-N_PARAMS = 72
+P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
+N_PARAMS = 75
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -2058,6 +2059,8 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_BIAS_MOTION_RATE] > 0.0:
             r = x.w2 / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
+        if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
+            gk = _motion_bias_gain(P, S, gk, x.dt)
         u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
         if u > 0.0:
             # the heading's part only as far as the field is at its reference norm: a field off it
@@ -2070,6 +2073,22 @@ def _stage_correction_bias_continuous(P, S, x):
     elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
         gk = P[P_ZETA] * x.dt / gn
         _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
+
+
+def _motion_bias_gain(P, S, gk, dt):
+    """``bias_motion_kalman``: the motion learning's gain ``gk`` (1/s) as the Kalman gain of a second
+    measurement of the rest bias's random-walk filter (``_rest_bias_kalman``). With the walk's
+    ``tau = bias_rest_tau`` (``q = N^2 / tau^2``), a measurement that alone settles at the gain ``gk``
+    has the noise ``R = q / gk^2``; it adds ``N^2 / R = (gk tau)^2`` seconds of resting gyroscope per
+    second to ``T`` (``S_BIAS_REST_T``), and its gain is ``(gk tau)^2 / T``: ``gk`` times
+    ``T_m / T`` with ``T_m = gk tau^2`` the information it holds alone, at most ``gk`` (before a
+    rest, or once the walk has forgotten the rest's information, the learning as without the
+    option). Returns the gain."""
+    tau = P[P_BIAS_REST_TAU]
+    tm = gk * tau * tau
+    T = S[S_BIAS_REST_T] + tm * gk * dt
+    S[S_BIAS_REST_T] = T
+    return gk * tm / T if T > tm else gk
 
 
 def _stage_correction_bias_flags(P, S, x):
@@ -2536,6 +2555,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         in by ``1 / (1 + N mag_inconsistency^2 / mag_norm_tol^2)``: the field's inconsistency measure
         ``N`` in units of the direction error the norm tolerance stands for (``mag_norm_tol`` rad),
         not of the noise (default True: docs/ahf.md); False: ``1 / (1 + N)``.
+    :param bias_motion_kalman: continuous mode with ``bias_rest_kalman``: the motion bias learning is
+        a second measurement of the rest bias's random-walk Kalman filter: its information
+        ``(g bias_rest_tau)^2`` per second (``g`` the learning's gain) is added to the rest's, and its
+        gain is ``g`` times ``g bias_rest_tau^2 / T`` at most ``g`` (``T`` the information, s), so a
+        bias a rest has just measured is learned from the corrections more slowly (default False:
+        docs/ahf.md "Known limits"); False: the gain ``g`` always.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2555,7 +2580,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, bias_motion_kalman=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2642,6 +2667,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_SPLIT] = _flag("recovery_split", cfg["recovery_split"])
         P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
         P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
+        P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
