@@ -161,6 +161,7 @@ _NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_rang
                                 dict(recovery_tilt=False),
                                 dict(mag_weight_angle=False),
                                 dict(bias_motion_kalman=True),
+                                dict(rest_gate_sigma=3.0), dict(rest_gate_sigma=3.0, bias_motion_kalman=True),
                                 dict(acc_mean_time=0.05)])
 def test_states_bit_identical(kw):
     """Every state value after every sample is the same double in both backends (not merely close):

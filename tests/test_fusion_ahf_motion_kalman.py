@@ -94,6 +94,6 @@ def test_layout():
     assert f._pp[ahf.P_BIAS_MOTION_KALMAN] == 0.0
     assert AdaptiveHybridFilter(sample_rate=RATE, backend="python", bias_motion_kalman=True)._pp[
         ahf.P_BIAS_MOTION_KALMAN] == 1.0
-    assert ahf.P_BIAS_MOTION_KALMAN == ahf.N_PARAMS - 1
+    assert ahf.P_BIAS_MOTION_KALMAN == 74
     with pytest.raises(ValueError, match="bias_motion_kalman"):
         AdaptiveHybridFilter(sample_rate=RATE, bias_motion_kalman="yes")

@@ -50,6 +50,7 @@ enum {
     P_RECOVERY_TILT = 70,   /* continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag) */
     P_MAG_WEIGHT_ANGLE = 71, /* continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag) */
     P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
+    P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
     N_PARAMS
 };
 
@@ -73,7 +74,8 @@ enum {
     S_ACC_MEAN = 69,      /* 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean, body frame */
     S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad */
     S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
-    N_STATE = 74
+    S_REST_NOISE = 78,    /* (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2 */
+    N_STATE = 79
 };
 
 enum {
@@ -525,10 +527,38 @@ static inline void stage_disturbance_flags(const double *P, double *S, struct st
 /* rest and the bias at rest */
 /* the bias at rest as a random-walk Kalman filter, the update (ahf.py _rest_bias_kalman): the
    information T (s of resting gyroscope) grows by w_rest dt, the gain is w_rest dt / T */
+/* rest_gate_sigma (ahf.py _rest_gate): the rest weight the update takes, divided by 1 + d^2 / (c^2 E),
+   d the innovation LP(g) - b, E = v dt (1 / (2 rest_lp_tau) + 1 / T) its expected square at rest, v the
+   resting gyroscope's mean squared deviation from its low-pass (averaged with the update's weights) */
+static inline double rest_gate(const double *P, double *S, struct step_values *x, double w_rest)
+{
+    const double *g = x->gyr;
+    double l0 = S[S_GYR_LP], l1 = S[S_GYR_LP + 1], l2 = S[S_GYR_LP + 2];
+    double u0 = g[0] - l0, u1 = g[1] - l1, u2 = g[2] - l2, dg, d2, v, T, dt = x->dt;
+    dg = u0 * u0 + u1 * u1 + u2 * u2;
+    u0 = l0 - S[S_BIAS]; u1 = l1 - S[S_BIAS + 1]; u2 = l2 - S[S_BIAS + 2];
+    d2 = u0 * u0 + u1 * u1 + u2 * u2;
+    v = S[S_REST_NOISE];
+    T = S[S_BIAS_REST_T];
+    if (T > 0.0 && v > 0.0) {
+        double c = P[P_REST_GATE], e = v * dt * (1.0 / (2.0 * P[P_REST_TAU]) + 1.0 / T);
+        w_rest = w_rest / (1.0 + d2 / (c * c * e));
+    }
+    if (v > 0.0) {
+        double t = T + w_rest * dt;
+        if (t > 0.0) v += w_rest * dt / t * (dg - v);
+    } else {
+        v = dg;
+    }
+    S[S_REST_NOISE] = v;
+    return w_rest;
+}
+
 static inline void rest_bias_kalman(const double *P, double *S, struct step_values *x, double w_rest)
 {
     double dt = x->dt, bmax = P[P_BIAS_MAX], T, k;
     int i;
+    if (P[P_REST_GATE] > 0.0) w_rest = rest_gate(P, S, x, w_rest);
     T = S[S_BIAS_REST_T] + w_rest * dt;
     S[S_BIAS_REST_T] = T;
     k = w_rest * dt / T;

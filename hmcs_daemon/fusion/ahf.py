@@ -68,7 +68,8 @@ P_ACC_MEAN_TIME = 69  # continuous mode: the accelerometer read as its gyro-comp
 P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened by tan(dip) times the accelerometer-made tilt (flag)
 P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
 P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
-N_PARAMS = 75
+P_REST_GATE = 75  # continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off)
+N_PARAMS = 76
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -109,7 +110,8 @@ S_BOOST_INCL = 68  # (recovery_split) the inclination's recovery level, 0..1
 S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated mean in the body frame, m/s^2
 S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad
 S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad
-N_STATE = 74
+S_REST_NOISE = 78  # (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2
+N_STATE = 79
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -126,6 +128,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("bias_rest_time", 1), ("heading_innovation_lp", 1), ("heading_drift", 1), ("heading_drift_spread", 1),
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
     ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
+    ("unassigned", 4), ("rest_gyr_noise", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -947,6 +950,8 @@ def _rest_bias_kalman(P, S, x, w_rest):
     From an unknown bias (``T = 0``) that is the running mean of the rest, weighted by ``w_rest``."""
     dt = x.dt
     bmax = P[P_BIAS_MAX]
+    if P[P_REST_GATE] > 0.0:
+        w_rest = _rest_gate(P, S, x, w_rest)
     T = S[S_BIAS_REST_T] + w_rest * dt
     S[S_BIAS_REST_T] = T
     k = w_rest * dt / T
@@ -956,6 +961,38 @@ def _rest_bias_kalman(P, S, x, w_rest):
         b += k * (S[S_GYR_LP - S_BIAS + i] - b)
         b = b if b < bmax else bmax
         S[i] = b if b > lo else lo
+
+
+def _rest_gate(P, S, x, w_rest):
+    """``rest_gate_sigma``: the rest weight as the Kalman update takes it, divided by ``1 + d^2 /
+    (c^2 E)``: ``d`` the innovation ``LP(g) - b`` (three axes, rad/s), ``E`` its expected square if
+    the sensor is still, ``v dt (1 / (2 rest_lp_tau) + 1 / T)`` (the rest low-pass's noise and the
+    estimate's variance, in units of the white noise's: ``v dt`` is its density squared), ``c`` the
+    gate in standard deviations. ``v`` (``S_REST_NOISE``) is the resting gyroscope's mean squared
+    deviation from its low-pass, averaged with the update's own weights. A slow rotation that passes
+    the rest test (a motion's onset) is an innovation many times the noise and is left out; an
+    unknown bias (``T = 0``) is not gated. Returns the weight."""
+    g = x.gyr
+    l0, l1, l2 = S[S_GYR_LP], S[S_GYR_LP + 1], S[S_GYR_LP + 2]
+    u0, u1, u2 = g[0] - l0, g[1] - l1, g[2] - l2
+    dg = u0 * u0 + u1 * u1 + u2 * u2
+    u0, u1, u2 = l0 - S[S_BIAS], l1 - S[S_BIAS + 1], l2 - S[S_BIAS + 2]
+    d2 = u0 * u0 + u1 * u1 + u2 * u2
+    v = S[S_REST_NOISE]
+    T = S[S_BIAS_REST_T]
+    dt = x.dt
+    if T > 0.0 and v > 0.0:
+        c = P[P_REST_GATE]
+        e = v * dt * (1.0 / (2.0 * P[P_REST_TAU]) + 1.0 / T)
+        w_rest = w_rest / (1.0 + d2 / (c * c * e))
+    if v > 0.0:
+        t = T + w_rest * dt
+        if t > 0.0:
+            v += w_rest * dt / t * (dg - v)
+    else:
+        v = dg
+    S[S_REST_NOISE] = v
+    return w_rest
 
 
 def _rest_bias_forget(P, S, x):
@@ -2561,6 +2598,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         gain is ``g`` times ``g bias_rest_tau^2 / T`` at most ``g`` (``T`` the information, s), so a
         bias a rest has just measured is learned from the corrections more slowly (default False:
         docs/ahf.md "Known limits"); False: the gain ``g`` always.
+    :param rest_gate_sigma: continuous mode with ``bias_rest_kalman``: the rest bias's update is
+        weighed by ``1 / (1 + d^2 / (c^2 E))``, ``d`` its innovation (the rest low-pass less the bias),
+        ``E`` the square the resting gyroscope's own noise and the estimate's variance explain, ``c``
+        this many standard deviations (3: a three-sigma gate), so a motion's slow onset that passes
+        the rest test is not taken into the bias (default 0: off, docs/ahf.md "Known limits").
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2580,7 +2622,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, bias_motion_kalman=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, bias_motion_kalman=False, rest_gate_sigma=0.0, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2668,6 +2710,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
         P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
         P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
+        P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
