@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 28
+#define LAYOUT_VERSION 29
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -51,6 +51,8 @@ enum {
     P_MAG_WEIGHT_ANGLE = 71, /* continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag) */
     P_HDG_FIELD_TIME = 72,  /* continuous mode: the heading's lengthened time constant at most its base plus the time of field readings since a rest (flag) */
     P_CLIP_MIX = 73,        /* continuous mode (clip_recovery): the heading's step after a clip the two hypotheses' steps mixed (flag) */
+    P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
+    P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
     N_PARAMS
 };
 
@@ -75,7 +77,8 @@ enum {
     S_ACC_ROT = 72,       /* (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad */
     S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
     S_HDG_FIELD_T = 74,   /* (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s */
-    N_STATE = 75
+    S_REST_NOISE = 75,    /* (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2 */
+    N_STATE = 76
 };
 
 enum {
@@ -527,10 +530,38 @@ static inline void stage_disturbance_flags(const double *P, double *S, struct st
 /* rest and the bias at rest */
 /* the bias at rest as a random-walk Kalman filter, the update (ahf.py _rest_bias_kalman): the
    information T (s of resting gyroscope) grows by w_rest dt, the gain is w_rest dt / T */
+/* rest_gate_sigma (ahf.py _rest_gate): the rest weight the update takes, divided by 1 + d^2 / (c^2 E),
+   d the innovation LP(g) - b, E = v dt (1 / (2 rest_lp_tau) + 1 / T) its expected square at rest, v the
+   resting gyroscope's mean squared deviation from its low-pass (averaged with the update's weights) */
+static inline double rest_gate(const double *P, double *S, struct step_values *x, double w_rest)
+{
+    const double *g = x->gyr;
+    double l0 = S[S_GYR_LP], l1 = S[S_GYR_LP + 1], l2 = S[S_GYR_LP + 2];
+    double u0 = g[0] - l0, u1 = g[1] - l1, u2 = g[2] - l2, dg, d2, v, T, dt = x->dt;
+    dg = u0 * u0 + u1 * u1 + u2 * u2;
+    u0 = l0 - S[S_BIAS]; u1 = l1 - S[S_BIAS + 1]; u2 = l2 - S[S_BIAS + 2];
+    d2 = u0 * u0 + u1 * u1 + u2 * u2;
+    v = S[S_REST_NOISE];
+    T = S[S_BIAS_REST_T];
+    if (T > 0.0 && v > 0.0) {
+        double c = P[P_REST_GATE], e = v * dt * (1.0 / (2.0 * P[P_REST_TAU]) + 1.0 / T);
+        w_rest = w_rest / (1.0 + d2 / (c * c * e));
+    }
+    if (v > 0.0) {
+        double t = T + w_rest * dt;
+        if (t > 0.0) v += w_rest * dt / t * (dg - v);
+    } else {
+        v = dg;
+    }
+    S[S_REST_NOISE] = v;
+    return w_rest;
+}
+
 static inline void rest_bias_kalman(const double *P, double *S, struct step_values *x, double w_rest)
 {
     double dt = x->dt, bmax = P[P_BIAS_MAX], T, k;
     int i;
+    if (P[P_REST_GATE] > 0.0) w_rest = rest_gate(P, S, x, w_rest);
     T = S[S_BIAS_REST_T] + w_rest * dt;
     S[S_BIAS_REST_T] = T;
     k = w_rest * dt / T;
@@ -1389,6 +1420,16 @@ static inline void stage_integrate(const double *P, double *S, struct step_value
 }
 
 /* bias from the correction, continuous mode (eqs. 24-25) */
+/* bias_motion_kalman (ahf._motion_bias_gain): the motion learning's gain as the Kalman gain of a second
+   measurement of the rest bias's random-walk filter: it adds (gk tau)^2 dt to the information T and
+   its gain is gk T_m / T, T_m = gk tau^2 (the information it holds alone), at most gk */
+static inline double motion_bias_gain(const double *P, double *S, double gk, double dt)
+{
+    double tau = P[P_BIAS_REST_TAU], tm = gk * tau * tau, T = S[S_BIAS_REST_T] + tm * gk * dt;
+    S[S_BIAS_REST_T] = T;
+    return T > tm ? gk * tm / T : gk;
+}
+
 static inline void stage_correction_bias_continuous(const double *P, double *S, struct step_values *x)
 {
     const double *q = x->q, *nabla = x->nabla;
@@ -1400,6 +1441,7 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
                        / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
             gk = gk / (1.0 + r);
         }
+        if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) gk = motion_bias_gain(P, S, gk, x->dt);
         u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
         /* the heading's part only as far as the field is at its reference norm (ahf: a field off it
            is off in direction by a like angle, and its corrections are its error as much as the drift) */

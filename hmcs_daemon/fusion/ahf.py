@@ -69,7 +69,9 @@ P_RECOVERY_TILT = 70  # continuous mode: the field's recovery thresholds widened
 P_MAG_WEIGHT_ANGLE = 71  # continuous mode: the Cauchy weight's blend measures the inconsistency against the norm tolerance's angle (flag)
 P_HDG_FIELD_TIME = 72  # continuous mode: the heading's lengthened time constant at most its base plus the time of field readings since a rest (flag)
 P_CLIP_MIX = 73  # continuous mode (clip_recovery): the heading's step after a clip the two hypotheses' steps mixed (flag)
-N_PARAMS = 74
+P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
+P_REST_GATE = 75  # continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off)
+N_PARAMS = 76
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -111,7 +113,8 @@ S_ACC_MEAN = 69  # 69..71 (acc_mean_time) the accelerometer's gyro-compensated m
 S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about north, leaky sum over recovery_tau, rad
 S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad
 S_HDG_FIELD_T = 74  # (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s
-N_STATE = 75
+S_REST_NOISE = 75  # (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2
+N_STATE = 76
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -129,6 +132,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
     ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
     ("heading_field_time", 1),
+    ("rest_gyr_noise", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -950,6 +954,8 @@ def _rest_bias_kalman(P, S, x, w_rest):
     From an unknown bias (``T = 0``) that is the running mean of the rest, weighted by ``w_rest``."""
     dt = x.dt
     bmax = P[P_BIAS_MAX]
+    if P[P_REST_GATE] > 0.0:
+        w_rest = _rest_gate(P, S, x, w_rest)
     T = S[S_BIAS_REST_T] + w_rest * dt
     S[S_BIAS_REST_T] = T
     k = w_rest * dt / T
@@ -959,6 +965,38 @@ def _rest_bias_kalman(P, S, x, w_rest):
         b += k * (S[S_GYR_LP - S_BIAS + i] - b)
         b = b if b < bmax else bmax
         S[i] = b if b > lo else lo
+
+
+def _rest_gate(P, S, x, w_rest):
+    """``rest_gate_sigma``: the rest weight as the Kalman update takes it, divided by ``1 + d^2 /
+    (c^2 E)``: ``d`` the innovation ``LP(g) - b`` (three axes, rad/s), ``E`` its expected square if
+    the sensor is still, ``v dt (1 / (2 rest_lp_tau) + 1 / T)`` (the rest low-pass's noise and the
+    estimate's variance, in units of the white noise's: ``v dt`` is its density squared), ``c`` the
+    gate in standard deviations. ``v`` (``S_REST_NOISE``) is the resting gyroscope's mean squared
+    deviation from its low-pass, averaged with the update's own weights. A slow rotation that passes
+    the rest test (a motion's onset) is an innovation many times the noise and is left out; an
+    unknown bias (``T = 0``) is not gated. Returns the weight."""
+    g = x.gyr
+    l0, l1, l2 = S[S_GYR_LP], S[S_GYR_LP + 1], S[S_GYR_LP + 2]
+    u0, u1, u2 = g[0] - l0, g[1] - l1, g[2] - l2
+    dg = u0 * u0 + u1 * u1 + u2 * u2
+    u0, u1, u2 = l0 - S[S_BIAS], l1 - S[S_BIAS + 1], l2 - S[S_BIAS + 2]
+    d2 = u0 * u0 + u1 * u1 + u2 * u2
+    v = S[S_REST_NOISE]
+    T = S[S_BIAS_REST_T]
+    dt = x.dt
+    if T > 0.0 and v > 0.0:
+        c = P[P_REST_GATE]
+        e = v * dt * (1.0 / (2.0 * P[P_REST_TAU]) + 1.0 / T)
+        w_rest = w_rest / (1.0 + d2 / (c * c * e))
+    if v > 0.0:
+        t = T + w_rest * dt
+        if t > 0.0:
+            v += w_rest * dt / t * (dg - v)
+    else:
+        v = dg
+    S[S_REST_NOISE] = v
+    return w_rest
 
 
 def _rest_bias_forget(P, S, x):
@@ -2086,6 +2124,8 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_BIAS_MOTION_RATE] > 0.0:
             r = x.w2 / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
+        if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
+            gk = _motion_bias_gain(P, S, gk, x.dt)
         u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
         if u > 0.0:
             # the heading's part only as far as the field is at its reference norm: a field off it
@@ -2098,6 +2138,22 @@ def _stage_correction_bias_continuous(P, S, x):
     elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
         gk = P[P_ZETA] * x.dt / gn
         _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
+
+
+def _motion_bias_gain(P, S, gk, dt):
+    """``bias_motion_kalman``: the motion learning's gain ``gk`` (1/s) as the Kalman gain of a second
+    measurement of the rest bias's random-walk filter (``_rest_bias_kalman``). With the walk's
+    ``tau = bias_rest_tau`` (``q = N^2 / tau^2``), a measurement that alone settles at the gain ``gk``
+    has the noise ``R = q / gk^2``; it adds ``N^2 / R = (gk tau)^2`` seconds of resting gyroscope per
+    second to ``T`` (``S_BIAS_REST_T``), and its gain is ``(gk tau)^2 / T``: ``gk`` times
+    ``T_m / T`` with ``T_m = gk tau^2`` the information it holds alone, at most ``gk`` (before a
+    rest, or once the walk has forgotten the rest's information, the learning as without the
+    option). Returns the gain."""
+    tau = P[P_BIAS_REST_TAU]
+    tm = gk * tau * tau
+    T = S[S_BIAS_REST_T] + tm * gk * dt
+    S[S_BIAS_REST_T] = T
+    return gk * tm / T if T > tm else gk
 
 
 def _stage_correction_bias_flags(P, S, x):
@@ -2573,6 +2629,17 @@ class AdaptiveHybridFilter(OrientationFilter):
         is the two hypotheses' steps (the clip lost the heading: the running mean of the fields since;
         it did not: the time constant's) mixed by the clip's heading weight, so the field's norm blend
         of one reading no longer sets it (default True); False: the time constants mixed, as before.
+    :param bias_motion_kalman: continuous mode with ``bias_rest_kalman``: the motion bias learning is
+        a second measurement of the rest bias's random-walk Kalman filter: its information
+        ``(g bias_rest_tau)^2`` per second (``g`` the learning's gain) is added to the rest's, and its
+        gain is ``g`` times ``g bias_rest_tau^2 / T`` at most ``g`` (``T`` the information, s), so a
+        bias a rest has just measured is learned from the corrections more slowly (default False:
+        docs/ahf.md "Known limits"); False: the gain ``g`` always.
+    :param rest_gate_sigma: continuous mode with ``bias_rest_kalman``: the rest bias's update is
+        weighed by ``1 / (1 + d^2 / (c^2 E))``, ``d`` its innovation (the rest low-pass less the bias),
+        ``E`` the square the resting gyroscope's own noise and the estimate's variance explain, ``c``
+        this many standard deviations (3: a three-sigma gate), so a motion's slow onset that passes
+        the rest test is not taken into the bias (default 0: off, docs/ahf.md "Known limits").
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2592,7 +2659,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, clip_heading_mix=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, clip_heading_mix=True,
+        bias_motion_kalman=False, rest_gate_sigma=0.0, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2681,6 +2749,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
         P[P_HDG_FIELD_TIME] = _flag("heading_field_time", cfg["heading_field_time"])
         P[P_CLIP_MIX] = _flag("clip_heading_mix", cfg["clip_heading_mix"])
+        P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
+        P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
