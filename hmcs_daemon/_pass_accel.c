@@ -24,6 +24,7 @@
 #include <errno.h>
 #include <math.h>
 #include <time.h>
+#include <sys/epoll.h>
 #include <unistd.h>
 
 #include "../drivers/formats/_slots.h"
@@ -824,6 +825,14 @@ typedef struct {
 
 static char read_buf[65536];  /* used under the interpreter lock only */
 
+#define N_SV 10
+static PyObject *S_SV[N_SV];  /* what serve reads of the supervisor */
+static const char *SV_NAMES[N_SV] = {"_stop", "is_set", "acquire", "release", "_io_new", "read_pass_s",
+                                     "read_timeout_s", "outputs", "handle_blocks", "measure_latency"};
+enum { V_STOP, V_IS_SET, V_ACQUIRE, V_RELEASE, V_IO_NEW, V_READ_PASS_S, V_READ_TIMEOUT_S, V_OUTPUTS,
+       V_HANDLE_BLOCKS, V_MEASURE_LATENCY };
+static PyObject *s_clock_attr;  /* "_clock" */
+
 /* obj.name as a C integer; 1 (not an int: the caller goes the Python way), 0, or -1 with an exception */
 static int ll_of(PyObject *v, long long *out);
 
@@ -1126,6 +1135,48 @@ done:
     return ret;
 }
 
+/* the per-pass lookups of the supervisor (sup.queue_size, sup._work): 0, or -1 with an exception */
+static int pass_begin(Pass *p)
+{
+    /* the slots of the decoder's FrameRows and of NodeBlock, looked up once */
+    if (slots_of(&fr_slots, p->frame_rows, S_FR, N_FR) < 0 || slots_of(&bl_slots, p->block_cls, S_BL, N_BLOCK) < 0)
+        return -1;
+    if (get_ll(p->sup, S_RP[R_QUEUE_SIZE], &p->queue_size) != 0) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "read_pass: sup.queue_size is not an int");
+        return -1;
+    }
+    if ((p->work = PyObject_GetAttr(p->sup, S_RP[R_WORK])) == NULL) return -1;
+    if (!PyDict_CheckExact(p->work)) {
+        Py_CLEAR(p->work);
+        PyErr_SetString(PyExc_TypeError, "read_pass: sup._work is not a dict");
+        return -1;
+    }
+    return 0;
+}
+
+/* the link of descriptor `fd` (an int object) read, if conns still has it: 0, or -1 with an exception */
+static int pass_fd(Pass *p, PyObject *conns, PyObject *fd)
+{
+    PyObject *link = PyDict_GetItemWithError(conns, fd);  /* borrowed */
+    if (link == NULL) return PyErr_Occurred() ? -1 : 0;  /* handed back in this pass already */
+    Py_INCREF(link);
+    int r = read_link(p, link);
+    Py_DECREF(link);
+    return r;
+}
+
+static int pass_checks(Pass *p, PyObject *events, PyObject *conns)
+{
+    if ((events != NULL && !PyList_CheckExact(events)) || !PyDict_CheckExact(conns) || !PyList_CheckExact(p->blocks)
+        || !PyList_CheckExact(p->done) || !PyList_CheckExact(p->slow) || !PyAnySet_Check(p->live)
+        || !PyType_Check(p->block_cls)) {
+        PyErr_SetString(PyExc_TypeError, "read_pass: events, blocks, done, slow must be lists, conns a dict, "
+                                         "live a set");
+        return -1;
+    }
+    return 0;
+}
+
 static PyObject *read_pass(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 12) {
@@ -1136,45 +1187,207 @@ static PyObject *read_pass(PyObject *self, PyObject *const *args, Py_ssize_t nar
     Pass p = {self, args[0], args[3], args[4], args[5], args[6], args[7], args[8], args[9], args[10], args[11],
               NULL, 0};
     PyObject *events = args[1], *conns = args[2];
-    if (!PyList_CheckExact(events) || !PyDict_CheckExact(conns) || !PyList_CheckExact(p.blocks)
-        || !PyList_CheckExact(p.done) || !PyList_CheckExact(p.slow) || !PyAnySet_Check(p.live)
-        || !PyType_Check(p.block_cls)) {
-        PyErr_SetString(PyExc_TypeError, "read_pass: events, blocks, done, slow must be lists, conns a dict, "
-                                         "live a set");
-        return NULL;
-    }
-    /* the slots of the decoder's FrameRows and of NodeBlock, looked up once */
-    if (slots_of(&fr_slots, p.frame_rows, S_FR, N_FR) < 0 || slots_of(&bl_slots, p.block_cls, S_BL, N_BLOCK) < 0)
-        return NULL;
-    if (get_ll(p.sup, S_RP[R_QUEUE_SIZE], &p.queue_size) != 0) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "read_pass: sup.queue_size is not an int");
-        return NULL;
-    }
-    if ((p.work = PyObject_GetAttr(p.sup, S_RP[R_WORK])) == NULL) return NULL;
-    if (!PyDict_CheckExact(p.work)) {
-        Py_DECREF(p.work);
-        PyErr_SetString(PyExc_TypeError, "read_pass: sup._work is not a dict");
-        return NULL;
-    }
+    if (pass_checks(&p, events, conns) < 0 || pass_begin(&p) < 0) return NULL;
     Py_ssize_t m = PyList_GET_SIZE(events);
     for (Py_ssize_t i = 0; i < m; i++) {
         PyObject *ev = PyList_GET_ITEM(events, i);
         if (!PyTuple_CheckExact(ev) || PyTuple_GET_SIZE(ev) < 1) continue;
-        PyObject *link = PyDict_GetItemWithError(conns, PyTuple_GET_ITEM(ev, 0));  /* borrowed */
-        if (link == NULL) {
-            if (PyErr_Occurred()) goto error;
-            continue;  /* handed back in this pass already */
-        }
-        Py_INCREF(link);
-        int r = read_link(&p, link);
-        Py_DECREF(link);
-        if (r < 0) goto error;
+        if (pass_fd(&p, conns, PyTuple_GET_ITEM(ev, 0)) < 0) goto error;
     }
     Py_DECREF(p.work);
     Py_RETURN_NONE;
 error:
     Py_DECREF(p.work);
     return NULL;
+}
+
+static double monotonic_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);  /* time.monotonic() */
+    return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+#define SERVE_MAX_EVENTS 1024
+
+/*
+ * The shared I/O thread's loop itself, pass after pass, while nothing needs its Python part
+ * (hmcs_daemon/supervisor.py, Supervisor._io_loop, holds the reference and calls this):
+ *
+ *   serve(sup, epfd, conns, live, lock, done, slow, pending, settle, next_pass, next_watch,
+ *         clock, frame_rows, clock_cls, empty, block_cls) -> next_pass
+ *
+ * Each pass is what the loop does in Python with the compiled pass: sleep until next_pass (the
+ * interpreter lock released; an absolute deadline on CLOCK_MONOTONIC, as time.sleep), epoll_wait on
+ * epfd for at most sup.read_timeout_s (rounded up to whole ms, as select.epoll.poll) and len(conns)
+ * events, next_pass = time.monotonic() + sup.read_pass_s, then under `lock` (the fusion worker's) the
+ * ready links' read_pass, every output's handle_blocks(blocks) of a pass with blocks (a new list for each
+ * such pass: the outputs may keep the one they were handed), settle(done, sup._clock() if
+ * sup.measure_latency and blocks else None) (`settle`: the module's settle or a wrapper of it), done
+ * cleared. It returns the next pass's time after a pass that left anything to the Python loop (a link in
+ * `slow`, a chunk in `pending`), when next_pass >= next_watch (the watchdog's look is due; inf: never),
+ * and before a pass (not the first: the caller has just checked) when sup._stop is set, sup._io_new holds
+ * links, or conns is empty. An exception leaves `done` cleared and `lock` released.
+ */
+static PyObject *serve(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 16) {
+        PyErr_SetString(PyExc_TypeError, "serve(sup, epfd, conns, live, lock, done, slow, pending, settle, next_pass, "
+                                         "next_watch, clock, frame_rows, clock_cls, empty, block_cls)");
+        return NULL;
+    }
+    PyObject *sup = args[0], *conns = args[2], *lock = args[4], *pending = args[7], *settle_fn = args[8];
+    long epfd = PyLong_AsLong(args[1]);
+    double next_pass = PyFloat_AsDouble(args[9]), next_watch = PyFloat_AsDouble(args[10]);
+    if (PyErr_Occurred()) return NULL;
+    if (!PyDict_Check(pending)) {
+        PyErr_SetString(PyExc_TypeError, "serve: pending must be a dict");
+        return NULL;
+    }
+    Pass p = {self, sup, args[3], NULL, args[5], args[6], args[11], args[12], args[13], args[14], args[15], NULL, 0};
+    PyObject *stop = NULL, *is_set = NULL, *acquire = NULL, *release = NULL, *blocks = NULL, *res = NULL;
+    double pass_s, timeout_s;
+    struct epoll_event evs[SERVE_MAX_EVENTS];
+    if ((blocks = PyList_New(0)) == NULL) return NULL;
+    p.blocks = blocks;
+    if (pass_checks(&p, NULL, conns) < 0) goto done;
+    if ((stop = PyObject_GetAttr(sup, S_SV[V_STOP])) == NULL || (is_set = PyObject_GetAttr(stop, S_SV[V_IS_SET])) == NULL
+        || (acquire = PyObject_GetAttr(lock, S_SV[V_ACQUIRE])) == NULL
+        || (release = PyObject_GetAttr(lock, S_SV[V_RELEASE])) == NULL)
+        goto done;
+    for (int first = 1;; first = 0) {
+        if (!first) {  /* what the Python loop checks before each pass */
+            PyObject *v = PyObject_CallNoArgs(is_set);
+            int stopped = v == NULL ? -1 : PyObject_IsTrue(v);
+            Py_XDECREF(v);
+            if (stopped < 0) goto done;
+            if (stopped) break;
+            PyObject *io_new = PyObject_GetAttr(sup, S_SV[V_IO_NEW]);
+            int more = io_new == NULL ? -1 : PyObject_IsTrue(io_new);
+            Py_XDECREF(io_new);
+            if (more < 0) goto done;
+            if (more || PyDict_GET_SIZE(conns) == 0) break;
+        }
+        /* read per pass, as the Python loop reads them */
+        PyObject *v = PyObject_GetAttr(sup, S_SV[V_READ_PASS_S]);
+        pass_s = v == NULL ? -1.0 : PyFloat_AsDouble(v);
+        Py_XDECREF(v);
+        if (v == NULL || (pass_s == -1.0 && PyErr_Occurred())) goto done;
+        v = PyObject_GetAttr(sup, S_SV[V_READ_TIMEOUT_S]);
+        timeout_s = v == NULL ? -1.0 : PyFloat_AsDouble(v);
+        Py_XDECREF(v);
+        if (v == NULL || (timeout_s == -1.0 && PyErr_Occurred())) goto done;
+
+        double wait = next_pass - monotonic_s();
+        if (wait > 0) {  /* time.sleep(wait): to an absolute deadline, the interpreter lock released */
+            struct timespec ts;
+            clock_gettime(CLOCK_MONOTONIC, &ts);
+            long long ns = (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec + (long long)ceil(wait * 1e9);
+            ts.tv_sec = (time_t)(ns / 1000000000LL);
+            ts.tv_nsec = (long)(ns % 1000000000LL);
+            int err;
+            Py_BEGIN_ALLOW_THREADS
+            do {
+                err = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL);
+            } while (err == EINTR);
+            Py_END_ALLOW_THREADS
+        }
+        /* ep.poll(read_timeout_s, len(conns)) */
+        int maxevents = (int)(PyDict_GET_SIZE(conns) < SERVE_MAX_EVENTS ? PyDict_GET_SIZE(conns) : SERVE_MAX_EVENTS);
+        if (maxevents < 1) maxevents = 1;
+        int ms = timeout_s < 0 ? -1 : (int)ceil(timeout_s * 1e3), got;
+        double deadline = monotonic_s() + timeout_s;
+        for (;;) {
+            Py_BEGIN_ALLOW_THREADS
+            got = epoll_wait((int)epfd, evs, maxevents, ms);
+            Py_END_ALLOW_THREADS
+            if (got >= 0 || errno != EINTR) break;
+            if (ms >= 0) {  /* interrupted: the rest of the timeout */
+                double left = deadline - monotonic_s();
+                ms = left > 0 ? (int)ceil(left * 1e3) : 0;
+            }
+        }
+        if (got < 0) {
+            PyErr_SetFromErrno(PyExc_OSError);
+            goto done;
+        }
+        next_pass = monotonic_s() + pass_s;
+
+        /* with lock: read_pass, the outputs' handle_blocks, settle; done cleared in any case */
+        PyObject *lr = PyObject_CallNoArgs(acquire);
+        if (lr == NULL) goto done;
+        Py_DECREF(lr);
+        int ok = pass_begin(&p) == 0;
+        for (int i = 0; ok && i < got; i++) {
+            PyObject *fd = PyLong_FromLong((long)evs[i].data.fd);
+            ok = fd != NULL && pass_fd(&p, conns, fd) == 0;
+            Py_XDECREF(fd);
+        }
+        Py_CLEAR(p.work);
+        Py_ssize_t nb = PyList_GET_SIZE(blocks);
+        if (ok && nb) {
+            PyObject *outputs = PyObject_GetAttr(sup, S_SV[V_OUTPUTS]), *seq = NULL;
+            ok = outputs != NULL && (seq = PySequence_Fast(outputs, "serve: sup.outputs")) != NULL;
+            for (Py_ssize_t k = 0; ok && k < PySequence_Fast_GET_SIZE(seq); k++) {
+                PyObject *a[2] = {PySequence_Fast_GET_ITEM(seq, k), blocks};
+                PyObject *r = PyObject_VectorcallMethod(S_SV[V_HANDLE_BLOCKS], a, 2 | PY_VECTORCALL_ARGUMENTS_OFFSET,
+                                                        NULL);
+                ok = r != NULL;
+                Py_XDECREF(r);
+            }
+            Py_XDECREF(seq);
+            Py_XDECREF(outputs);
+        }
+        if (ok) {
+            PyObject *now = NULL;
+            int measure = 0;
+            if (nb) {
+                PyObject *ml = PyObject_GetAttr(sup, S_SV[V_MEASURE_LATENCY]);
+                measure = ml == NULL ? -1 : PyObject_IsTrue(ml);
+                Py_XDECREF(ml);
+            }
+            if (measure > 0) {
+                PyObject *clk = PyObject_GetAttr(sup, s_clock_attr);
+                now = clk == NULL ? NULL : PyObject_CallNoArgs(clk);
+                Py_XDECREF(clk);
+            } else if (measure == 0) {
+                now = Py_NewRef(Py_None);
+            }
+            if (now == NULL) ok = 0;
+            else {
+                PyObject *a[2] = {p.done, now};
+                PyObject *r = PyObject_Vectorcall(settle_fn, a, 2, NULL);
+                ok = r != NULL;
+                Py_XDECREF(r);
+                Py_DECREF(now);
+            }
+        }
+        /* finally: a new list after a pass with blocks; done cleared; the lock released */
+        PyObject *et, *ev, *tb;
+        PyErr_Fetch(&et, &ev, &tb);
+        if (nb) {
+            PyObject *fresh = PyList_New(0);
+            if (fresh == NULL) ok = 0;
+            else {
+                Py_SETREF(blocks, fresh);
+                p.blocks = blocks;
+            }
+        }
+        if (PyList_SetSlice(p.done, 0, PyList_GET_SIZE(p.done), NULL) < 0) ok = 0;
+        lr = PyObject_CallNoArgs(release);
+        if (lr == NULL) ok = 0;
+        Py_XDECREF(lr);
+        if (et != NULL) {
+            PyErr_Restore(et, ev, tb);  /* the pass's own exception first */
+            goto done;
+        }
+        if (!ok) goto done;
+        if (PyList_GET_SIZE(p.slow) || PyDict_GET_SIZE(pending) || next_pass >= next_watch) break;
+    }
+    res = PyFloat_FromDouble(next_pass);
+done:
+    Py_XDECREF(blocks); Py_XDECREF(stop); Py_XDECREF(is_set); Py_XDECREF(acquire); Py_XDECREF(release);
+    return res;
 }
 
 /* settle(done, now): for each (nh, frames, block) of a pass, what Supervisor._fuse_item does once the
@@ -1270,6 +1483,10 @@ static PyMethodDef methods[] = {
     {"read_pass", (PyCFunction)(void (*)(void))read_pass, METH_FASTCALL,
      "read_pass(sup, events, conns, live, blocks, done, slow, clock, frame_rows, clock_cls, empty, block_cls): "
      "read, decode and fuse the ready links of one pass of the shared I/O thread (see the source)"},
+    {"serve", (PyCFunction)(void (*)(void))serve, METH_FASTCALL,
+     "serve(sup, epfd, conns, live, lock, done, slow, pending, settle, next_pass, next_watch, clock, frame_rows, "
+     "clock_cls, empty, block_cls) -> next_pass: the shared I/O thread's passes until one needs its Python "
+     "loop (see the source)"},
     {"settle", (PyCFunction)(void (*)(void))settle, METH_FASTCALL,
      "settle(done, now): the node counters and latencies of a pass's blocks once the outputs have them"},
     {"frames", frames, METH_VARARGS,
@@ -1313,6 +1530,8 @@ PyMODINIT_FUNC PyInit__pass_accel(void)
     for (int k = 0; k < N_LK; k++) INTERN(S_LK[k], LK_NAMES[k]);
     for (int k = 0; k < N_FA; k++) INTERN(S_FA[k], FA_NAMES[k]);
     for (int k = 0; k < N_WK; k++) INTERN(S_WK[k], WK_NAMES[k]);
+    for (int k = 0; k < N_SV; k++) INTERN(S_SV[k], SV_NAMES[k]);
+    INTERN(s_clock_attr, "_clock");
 #undef INTERN
     /* the names read and written through a Plain (the pipeline's, its clock's and its filter's) */
     static PyObject *plain[48];

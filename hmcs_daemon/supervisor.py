@@ -583,6 +583,10 @@ class Supervisor:
         #: output reads rows; ``None``: the Python pass (:meth:`_Link.pump`, :meth:`_fuse_item`), the
         #: reference (set before :meth:`start`; the tests compare the two)
         self.read_pass_compiled = _pass_compiled
+        #: with the compiled read pass, its passes run in one compiled call (``_pass_accel.serve``: the
+        #: sleep, epoll, read_pass, the outputs' hand-over and settle) until a pass needs :meth:`_io_loop`'s
+        #: Python part; False: each pass from the Python loop (the reference; the tests compare the two)
+        self.serve_compiled = True
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -793,6 +797,7 @@ class Supervisor:
         # the compiled pass (one worker, fused here, blocks for every output): it reads, decodes and fuses
         # the links whose transport it can read itself and hands the rest back in `slow`
         fast = self.read_pass_compiled
+        serve = None
         if not (fast is not None and ep is not None and self.fuse_in_io and len(self._worker_queues) == 1
                 and not self.rows_wanted):
             fast = None
@@ -803,6 +808,9 @@ class Supervisor:
             from hmcs_daemon.sinks.block import NodeBlock
 
             read_pass, settle = fast.read_pass, fast.settle
+            # the passes themselves compiled (the sleep, epoll, read_pass, the outputs, settle) while no
+            # pass needs this loop; None: each pass from this loop (the tests compare the two)
+            serve = getattr(fast, "serve", None) if self.serve_compiled else None
             lock0, live0 = self._worker_locks[0], self._worker_live[0]
             blocks: list = []  # the pass's blocks, for every output
             done: list = []  # (node health, frames, block or None) of the pass, settled after the outputs
@@ -853,28 +861,37 @@ class Supervisor:
                 if not conns:
                     self._stop.wait(0.01)
                     continue
-                wait = next_pass - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)  # at most read_pass_s: cheaper than an Event's wait, and stop is seen next
-                events = ep.poll(self.read_timeout_s, len(conns)) if ep is not None else sel.select(self.read_timeout_s)
-                next_pass = time.monotonic() + self.read_pass_s
-                if fast is not None:
-                    with lock0:
-                        try:
-                            read_pass(self, events, conns, live0, blocks, done, slow, *extra)
-                            if blocks:  # every output gets the pass's blocks in one call, as _fuse_item
-                                for output in self.outputs:
-                                    output.handle_blocks(blocks)
-                            settle(done, self._clock() if self.measure_latency and blocks else None)
-                        finally:
-                            if blocks:
-                                blocks = []  # a new list: the outputs may keep the one they were handed
-                            done.clear()
+                if serve is not None:
+                    # the passes, in one call until one leaves work to this loop (a link to pump, a chunk
+                    # in `pending`), the watchdog's look is due, or stop or a new link shows
+                    watch = next_watch if self.watchdog_s and self.reconnect else math.inf
+                    next_pass = serve(self, ep.fileno(), conns, live0, lock0, done, slow, pending, settle,
+                                      next_pass, watch, *extra)
                     ready, slow = slow, []
-                elif ep is not None:
-                    ready = [conns.get(fd) for fd, _ in events]
                 else:
-                    ready = [key.data for key, _ in events]
+                    wait = next_pass - time.monotonic()
+                    if wait > 0:
+                        time.sleep(wait)  # at most read_pass_s: cheaper than an Event's wait, and stop is seen next
+                    events = (ep.poll(self.read_timeout_s, len(conns)) if ep is not None
+                              else sel.select(self.read_timeout_s))
+                    next_pass = time.monotonic() + self.read_pass_s
+                    if fast is not None:
+                        with lock0:
+                            try:
+                                read_pass(self, events, conns, live0, blocks, done, slow, *extra)
+                                if blocks:  # every output gets the pass's blocks in one call, as _fuse_item
+                                    for output in self.outputs:
+                                        output.handle_blocks(blocks)
+                                settle(done, self._clock() if self.measure_latency and blocks else None)
+                            finally:
+                                if blocks:
+                                    blocks = []  # a new list: the outputs may keep the one they were handed
+                                done.clear()
+                        ready, slow = slow, []
+                    elif ep is not None:
+                        ready = [conns.get(fd) for fd, _ in events]
+                    else:
+                        ready = [key.data for key, _ in events]
                 for link in ready:
                     if link is None:  # handed back in this pass already
                         continue

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import random
+import select
 import threading
 import time
 
@@ -258,3 +259,156 @@ def test_a_saved_rrd_holds_every_row_of_the_compiled_pass(monkeypatch, tmp_path)
         t, q = got[name]
         assert len(t) == n, name
         np.testing.assert_allclose(q[-1], q_last[name], atol=1e-6)
+
+
+@pytest.mark.parametrize("serve", [True, False])
+def test_the_compiled_passes_fuse_row_for_row_what_the_per_pass_loop_fuses(monkeypatch, serve):
+    """One recording (three links, the same bursts) read by the compiled passes in one call
+    (``_pass_accel.serve``) and by the Python loop calling ``read_pass`` once a pass: the same rows,
+    value for value (the filter's states, orientations, counters, sequence numbers; where the passes
+    cut the chunks and the arrival times differ from run to run), the same node and link counters, and
+    the watchdog (on here) still looks at every link."""
+    rng = random.Random(11)
+    n = 500
+    urls = [f"/dev/rs{i}" for i in range(3)]
+    streams = {u: b"".join(_frame(i + 1, k, rng) for k in range(n)) for i, u in enumerate(urls)}
+    got = {}
+    for mode in (serve, not serve):
+        transports = {u: RawPipeTransport() for u in urls}
+        sup, sink = _supervisor(transports, {u: {i + 1: f"n{i}"} for i, u in enumerate(urls)}, True)
+        sup.watchdog_s = 5.0  # on (the passes return to the loop for its look ten times a second), never tripped
+        sup.serve_compiled = mode
+        pumps = _CountingPumps(monkeypatch)
+        looks = []
+        expired = _Link.watchdog_expired
+
+        def counting_looks(link, now, expired=expired, looks=looks):
+            looks.append(now)
+            return expired(link, now)
+
+        monkeypatch.setattr(_Link, "watchdog_expired", counting_looks)
+        sup.start()
+        try:
+            for t in transports.values():
+                assert t.opened.wait(5)
+            _write_in_bursts(transports, streams, random.Random(2))
+            assert wait_for(lambda: sum(b.n for b in sink.blocks) == 3 * n)
+            time.sleep(0.35)  # the watchdog looks at least twice more
+        finally:
+            sup.stop()
+        assert pumps.calls == {} and pumps.routed == {}
+        assert len(looks) >= 6, "the watchdog did not look at the links"
+        rows = {}
+        for i in range(3):
+            name = f"n{i}"
+            blocks = [b for b in sink.blocks if b.node == name]
+            rows[name] = (np.concatenate([b.states for b in blocks]), np.concatenate([b.q_sensor for b in blocks]),
+                          [c for b in blocks for c in b.counters], [s for b in blocks for s in b.frames.seq])
+            nh = sup.node_health[name]
+            assert nh.outputs == nh.processed == nh.queued == n and nh.drops == 0
+            assert len(nh.latencies) == n and min(nh.latencies) >= 0.0
+            assert sup.link_health[name].bytes_in == len(streams[urls[i]])
+            assert sup.link_health[name].watchdog_trips == 0
+            rows[name] += (dict(blocks[-1].link), sup.pipelines[name].counters)
+        got[mode] = rows
+    for name in got[True]:
+        a, b = got[True][name], got[False][name]
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+        assert a[2:] == b[2:]
+        assert a[3] == list(range(n))
+
+
+class _FakeSupervisor:
+    """What ``_pass_accel.serve`` reads of a supervisor, with no link known (every event is of a
+    descriptor no connection has, as one handed back in the pass)."""
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._io_new: list = []
+        self.read_pass_s = 0.002
+        self.read_timeout_s = 0.05
+        self.outputs: list = []
+        self.measure_latency = True
+        self._clock = time.monotonic
+        self.queue_size = 100
+        self._work: dict = {}
+
+
+def _serve(sup, ep, conns, lock, done, pending, settle, next_watch=float("inf")):
+    from drivers.formats.frames import FrameRows
+    from hmcs_daemon.clock import ClockMapper
+    from hmcs_daemon.sinks.block import NodeBlock
+
+    return supervisor_mod._pass_compiled.serve(sup, ep.fileno(), conns, set(), lock, done, [], pending, settle,
+                                               0.0, next_watch, None, FrameRows, ClockMapper, np.empty, NodeBlock)
+
+
+def test_serve_returns_for_stop_new_links_pending_chunks_and_the_watchdog():
+    """The compiled passes give the loop back its turn: before a pass (not the first) when stop is set or
+    a link waits to be registered, after a pass that left a chunk in ``pending`` or when the watchdog's
+    look is due; the value returned is the next pass's time (read_pass_s after the pass's poll)."""
+    r, w = os.pipe()
+    ep = select.epoll()
+    ep.register(r, select.EPOLLIN)
+    os.write(w, b"x")  # always ready: the passes do not wait for the read timeout
+    lock = threading.Lock()
+    calls = []
+
+    def settle(done, now):
+        calls.append(now)
+        assert lock.locked()
+
+    try:
+        conns = {-1: None}  # not empty, and no link of the ready descriptor
+        for make_it_return in ("stop", "io_new", "pending", "watchdog"):
+            sup = _FakeSupervisor()
+            pending: dict = {}
+            next_watch = float("inf")
+            if make_it_return == "stop":
+                sup._stop.set()
+            elif make_it_return == "io_new":
+                sup._io_new.append(object())
+            elif make_it_return == "pending":
+                pending[0] = [("work", "samples")]
+            else:
+                next_watch = time.monotonic() + 0.02
+            calls.clear()
+            t0 = time.monotonic()
+            nxt = _serve(sup, ep, conns, lock, [], pending, settle, next_watch)
+            t1 = time.monotonic()
+            assert t0 + sup.read_pass_s <= nxt <= t1 + sup.read_pass_s, make_it_return
+            if make_it_return == "watchdog":
+                assert nxt >= next_watch and len(calls) >= 2  # passes until the look is due
+            else:
+                assert len(calls) == 1, make_it_return  # the first pass, then back
+            assert calls == [None] * len(calls)  # no block: no latency clock read
+            assert not lock.locked()
+    finally:
+        ep.close()
+        os.close(r)
+        os.close(w)
+
+
+def test_serve_releases_the_lock_and_clears_the_pass_on_an_error():
+    """An exception in a pass (here its settle) comes out of serve with the worker's lock released and the
+    pass's ``done`` cleared, as the Python loop's ``with``/``finally`` leave them."""
+    r, w = os.pipe()
+    ep = select.epoll()
+    ep.register(r, select.EPOLLIN)
+    os.write(w, b"x")
+    lock = threading.Lock()
+    done = [("nh", "frames", None)]
+
+    def settle(done, now):
+        raise RuntimeError("settle failed")
+
+    try:
+        with pytest.raises(RuntimeError, match="settle failed"):
+            _serve(_FakeSupervisor(), ep, {-1: None}, lock, done, {}, settle)
+        assert not lock.locked()
+        assert done == []
+    finally:
+        ep.close()
+        os.close(r)
+        os.close(w)

@@ -204,6 +204,24 @@ def thread_cpu() -> dict[int, float]:
     return out
 
 
+def thread_switches() -> dict[int, tuple[int, int]]:
+    """Thread id -> (voluntary, involuntary) context switches, from /proc/self/task/*/status."""
+    out = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            text = (task / "status").read_text()
+        except OSError:
+            continue
+        vol = invol = 0
+        for line in text.splitlines():
+            if line.startswith("voluntary_ctxt_switches:"):
+                vol = int(line.split()[1])
+            elif line.startswith("nonvoluntary_ctxt_switches:"):
+                invol = int(line.split()[1])
+        out[int(task.name)] = (vol, invol)
+    return out
+
+
 def rss_mib() -> float:
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -271,6 +289,7 @@ class WriteLatencyProbe:
 
         class Wrapped:
             read_pass = real.read_pass
+            serve = getattr(real, "serve", None)  # the compiled passes call this class's settle
 
             @staticmethod
             def settle(done, now):
@@ -426,7 +445,7 @@ def main(argv=None) -> int:
     out0 = {k: nh.outputs for k, nh in sup.node_health.items()}
     lost0 = {k: int(nh.last_counters.get("lost", 0)) for k, nh in sup.node_health.items()}
     drops0 = {k: nh.drops for k, nh in sup.node_health.items()}
-    (us0, sy0), th0, w0 = proc_cpu_split(), thread_cpu(), time.monotonic()
+    (us0, sy0), th0, sw0, w0 = proc_cpu_split(), thread_cpu(), thread_switches(), time.monotonic()
     cpu0 = us0 + sy0
     lat_all = LatencyHistogram()
     rss: list[tuple[float, float]] = []
@@ -495,7 +514,7 @@ def main(argv=None) -> int:
                 mem_sample(el)
             next_rss += args.rss_every
     wall = time.monotonic() - w0
-    (us1, sy1), th1 = proc_cpu_split(), thread_cpu()
+    (us1, sy1), th1, sw1 = proc_cpu_split(), thread_cpu(), thread_switches()
     cpu1 = us1 + sy1
     # what the nodes had sent by the end of the window first, then what was fused of it: read the other
     # way round, the frames written during the round trip to the node processes showed as a backlog.
@@ -560,13 +579,21 @@ def main(argv=None) -> int:
     print(f"  CPU: {cpu * 100:.1f} % of one core{ratio} (user {(us1 - us0) / wall * 100:.1f}, "
           f"system {(sy1 - sy0) / wall * 100:.1f})")
     per: dict[str, float] = {}
+    switches: dict[str, list[int]] = {}  # thread (group) -> [voluntary, involuntary] context switches
     for tid, t1 in th1.items():
         name = names.get(tid, "native (rerun, etc.)")
         key = name.rsplit("-", 1)[0] + "-*" if name.startswith(("hmcs-read-", "hmcs-fuse-")) else name
         per[key] = per.get(key, 0.0) + t1 - th0.get(tid, 0.0)
+        v1, i1 = sw1.get(tid, (0, 0))
+        v0, i0 = sw0.get(tid, (0, 0))
+        sw = switches.setdefault(key, [0, 0])
+        sw[0] += v1 - v0
+        sw[1] += i1 - i0
+    print("    thread                    CPU      context switches/s (voluntary, involuntary)")
     for key, d in sorted(per.items(), key=lambda kv: -kv[1]):
-        if d / wall >= 0.001:
-            print(f"    {key:<24} {d / wall * 100:6.1f} %")
+        vol, invol = switches.get(key, (0, 0))
+        if d / wall >= 0.001 or (vol + invol) / wall >= 1.0:
+            print(f"    {key:<24} {d / wall * 100:6.1f} %   {vol / wall:8.1f} {invol / wall:8.1f}")
     print(f"  latency arrival -> handed to sinks: median {med:.2f} ms, p99 {p99:.2f} ms, n={lat_all.n} "
           f"(target p99 < {P99_TARGET_MS:g} ms, ratio {p99 / P99_TARGET_MS:.2f})")
     if w_lat is not None:
@@ -614,6 +641,9 @@ def main(argv=None) -> int:
         "rrd_mb_per_node_minute": None if per_nm is None else round(per_nm, 3), "rss_mib": rss,
     }
     result["minor_faults_per_s"] = round(faults / wall, 1)
+    result["threads"] = {key: {"cpu_share": round(per[key] / wall, 4),
+                               "voluntary_switches_per_s": round(switches[key][0] / wall, 1),
+                               "involuntary_switches_per_s": round(switches[key][1] / wall, 1)} for key in per}
     if rss_log is not None:
         rss_log.write(f"# end: lost {lost}, queue drops {drops}, crc errors {crc}, unsent {unsent}, behind {behind}, "
                       f"Rerun rows not written {rr_stats.get('dropped')}, cpu {cpu * 100:.1f} %, "
