@@ -1278,40 +1278,39 @@ static PyObject *serve(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         Py_XDECREF(v);
         if (v == NULL || (timeout_s == -1.0 && PyErr_Occurred())) goto done;
 
+        /* time.sleep(next_pass - now) (to an absolute deadline on CLOCK_MONOTONIC, as time.sleep), then
+           ep.poll(read_timeout_s, len(conns)): both in one release of the interpreter lock */
+        int maxevents = (int)(PyDict_GET_SIZE(conns) < SERVE_MAX_EVENTS ? PyDict_GET_SIZE(conns) : SERVE_MAX_EVENTS);
+        if (maxevents < 1) maxevents = 1;
+        int got, err = 0;
+        Py_BEGIN_ALLOW_THREADS
         double wait = next_pass - monotonic_s();
-        if (wait > 0) {  /* time.sleep(wait): to an absolute deadline, the interpreter lock released */
+        if (wait > 0) {
             struct timespec ts;
             clock_gettime(CLOCK_MONOTONIC, &ts);
             long long ns = (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec + (long long)ceil(wait * 1e9);
             ts.tv_sec = (time_t)(ns / 1000000000LL);
             ts.tv_nsec = (long)(ns % 1000000000LL);
-            int err;
-            Py_BEGIN_ALLOW_THREADS
-            do {
-                err = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL);
-            } while (err == EINTR);
-            Py_END_ALLOW_THREADS
+            while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR)
+                ;
         }
-        /* ep.poll(read_timeout_s, len(conns)) */
-        int maxevents = (int)(PyDict_GET_SIZE(conns) < SERVE_MAX_EVENTS ? PyDict_GET_SIZE(conns) : SERVE_MAX_EVENTS);
-        if (maxevents < 1) maxevents = 1;
-        int ms = timeout_s < 0 ? -1 : (int)ceil(timeout_s * 1e3), got;
+        int ms = timeout_s < 0 ? -1 : (int)ceil(timeout_s * 1e3);  /* whole ms, rounded up */
         double deadline = monotonic_s() + timeout_s;
         for (;;) {
-            Py_BEGIN_ALLOW_THREADS
             got = epoll_wait((int)epfd, evs, maxevents, ms);
-            Py_END_ALLOW_THREADS
-            if (got >= 0 || errno != EINTR) break;
+            if (got >= 0 || (err = errno) != EINTR) break;
             if (ms >= 0) {  /* interrupted: the rest of the timeout */
                 double left = deadline - monotonic_s();
                 ms = left > 0 ? (int)ceil(left * 1e3) : 0;
             }
         }
+        next_pass = monotonic_s() + pass_s;
+        Py_END_ALLOW_THREADS
         if (got < 0) {
+            errno = err;
             PyErr_SetFromErrno(PyExc_OSError);
             goto done;
         }
-        next_pass = monotonic_s() + pass_s;
 
         /* with lock: read_pass, the outputs' handle_blocks, settle; done cleared in any case */
         PyObject *lr = PyObject_CallNoArgs(acquire);

@@ -18,6 +18,15 @@ them (outside the clocked CPU) and the pass is what the live I/O thread does wit
 ``python``, every ready link's ``_Link.pump`` then the pass's fusion (``Supervisor._flush_pass``);
 ``compiled``, one ``_pass_accel.read_pass`` call (read, decode, fuse) and its ``settle``.
 
+``--reads loop`` runs the live I/O thread itself (``Supervisor._io_loop`` with the compiled passes,
+``_pass_accel.serve``; ``--python-loop``: the Python loop calling ``read_pass`` once a pass, the
+reference) over pipes this thread writes each pass's chunks into, ``--sleep-ms`` apart (5 if not
+given), with the daemon's own watchdog: the whole thread, its sleeps, ``epoll`` and loop included. Its
+CPU is the process's (this thread's writes are in it). Under callgrind, count that thread alone and
+divide by its passes (its ``epoll_wait`` calls) and chunks (its ``read`` calls)::
+
+    valgrind --tool=callgrind --separate-threads=yes python3 tools/bench_pass.py --reads loop --seconds 3 --repeat 1
+
 ``--sleep-ms 5`` sleeps that long between passes (outside the clocked CPU: ``time.process_time`` does
 not count sleep), as the live I/O thread waits for the next bytes. A pass after a sleep costs several
 times what it costs in the tight loop (5-6 times at 5 ms here; it grows with the sleep's length;
@@ -53,8 +62,11 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="seconds of 100 Hz frames per node (default 20)")
     p.add_argument("--share", type=float, default=0.2, help="chance that a link has a chunk in a pass (default 0.2)")
     p.add_argument("--repeat", type=int, default=3, help="runs; the fastest is reported (default 3)")
-    p.add_argument("--reads", choices=("python", "compiled"), default=None,
-                   help="read each pass's chunks from pipes as the live I/O thread does (default: no reads)")
+    p.add_argument("--reads", choices=("python", "compiled", "loop"), default=None,
+                   help="read each pass's chunks from pipes as the live I/O thread does (default: no reads; "
+                        "loop: the I/O thread itself)")
+    p.add_argument("--python-loop", action="store_true",
+                   help="with --reads loop: each pass from the Python loop (read_pass), not the compiled passes")
     p.add_argument("--sleep-ms", type=float, default=0.0,
                    help="sleep between passes, ms (default 0: a tight loop; 5: a live run's cold caches)")
     args = p.parse_args(argv)
@@ -93,6 +105,8 @@ def main(argv=None) -> int:
             pos[i] += 1
 
     sleep = args.sleep_ms / 1000.0
+    if args.reads == "loop":
+        return _loop(args, cfg, passes, sleep or 0.005)
     best = None
     for _ in range(args.repeat):
         pipes = {nd.name: pipeline_from_config(nd, cfg) for nd in cfg.nodes}
@@ -154,6 +168,91 @@ class _PipeLink:
 
     def raw_read(self):
         return self.r, 65536
+
+
+class _LoopPipe:
+    """A link's transport for ``--reads loop``: a pipe the compiled pass reads itself (``raw_read``),
+    written by the benchmark's thread (``w``)."""
+
+    def __init__(self) -> None:
+        self.r = self.w = None
+
+    def open(self) -> None:
+        if self.r is None:
+            self.r, self.w = os.pipe()
+            os.set_blocking(self.r, False)
+
+    def fileno(self):
+        return self.r
+
+    def raw_read(self):
+        return self.r, 65536
+
+    def read(self, timeout: float = 0.0):
+        try:
+            return os.read(self.r, 65536), time.monotonic()
+        except BlockingIOError:
+            return b"", time.monotonic()
+
+    def counters(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        pass  # the benchmark closes the pipes at the end
+
+
+def _loop(args, cfg, passes: list, sleep: float) -> int:
+    """``--reads loop`` (see the module's doc)."""
+    from hmcs_daemon.pipeline import pipeline_from_config
+    from hmcs_daemon.supervisor import Supervisor, links_from_config
+
+    best = None
+    d = cfg.daemon
+    for _ in range(args.repeat):
+        pipes = {nd.name: pipeline_from_config(nd, cfg) for nd in cfg.nodes}
+        links = links_from_config(cfg)
+        transports = {spec.url: _LoopPipe() for spec in links}
+        sup = Supervisor(links, pipes, [], watchdog_s=d.watchdog_s, read_pass_s=d.read_pass_s,
+                         transport_factory=lambda url, **kw: transports[url])
+        if args.python_loop:
+            sup.serve_compiled = False
+        order = [transports[spec.url] for spec in links]
+        sup.start()
+        try:
+            deadline = time.monotonic() + 10.0
+            while any(t.r is None for t in order) or len(sup._io_new) or not sup._io_thread.is_alive():
+                if time.monotonic() > deadline:
+                    raise SystemExit("bench_pass: the links did not open")
+                time.sleep(0.01)
+            time.sleep(0.1)  # every link handed to the I/O thread
+            t0 = time.process_time()
+            for ps in passes:
+                for i, data in ps:
+                    os.write(order[i].w, data)
+                time.sleep(sleep)
+            expected = args.nodes * int(args.seconds * 100)
+            deadline = time.monotonic() + 30.0
+            while sum(nh.outputs for nh in sup.node_health.values()) < expected and time.monotonic() < deadline:
+                time.sleep(0.01)
+            cpu = time.process_time() - t0
+        finally:
+            sup.stop()
+            for t in order:
+                os.close(t.r)
+                os.close(t.w)
+        fused = sum(nh.outputs for nh in sup.node_health.values())
+        if fused != expected:
+            raise SystemExit(f"bench_pass: {fused} of {expected} samples fused")
+        per = cpu / fused
+        best = per if best is None else min(best, per)
+    load = os.getloadavg()[0]
+    rate = args.nodes * 100
+    print(f"bench_pass: {args.nodes} nodes, {len(passes)} passes written {sleep * 1e3:g} ms apart, "
+          f"{sum(len(ps) for ps in passes)} chunks, {fused} samples: {best * 1e6:.2f} us per sample "
+          f"(the I/O thread: {'the Python loop, read_pass a pass' if args.python_loop else 'the compiled passes'}"
+          f", its sleeps, epoll, watchdog), {best * rate * 100:.2f} % of one core at {rate} samples/s; "
+          f"load average {load:.2f} on {os.cpu_count()} CPUs")
+    return 0
 
 
 def _passes_with_reads(mode: str, sup, links: list, passes: list, sleep: float) -> float:
