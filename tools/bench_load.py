@@ -22,7 +22,9 @@ Printed (and written as JSON to ``--out``, default ``bench-results/``; nothing t
   could not write because the reader lagged); rows the Rerun output did not write.
 - CPU: user+system time of this process from /proc over the measured wall time, as a share of one
   core, and per thread (threads Python did not start, Rerun's own, are "native"; with one fusion
-  worker, the default, the fusion is in the ``hmcs-io`` line: that thread fuses its passes itself).
+  worker, the default, the fusion is in the ``hmcs-io`` line: that thread fuses its passes itself), with
+  each thread's voluntary and involuntary context switches a second (/proc/self/task/*/status: the
+  wake-ups; the I/O thread's voluntary ones are its passes).
 - latency from a frame's arrival (when the read that completed it returned) to "handed to sinks"
   (every sink's ``handle`` returned) and to "sent to Rerun" (the ``send_columns`` call carrying its
   orientation returned: for a file at most its period later; a live view writes every node's newest

@@ -1,6 +1,7 @@
 """The daemon's per-sample Python work in a tight loop: read passes without the reading.
 
     python3 tools/bench_pass.py [--nodes 17] [--seconds 20] [--share 0.2] [--sleep-ms 5]
+                                 [--reads python|compiled|loop [--python-loop]] [--repeat N]
 
 Builds the supervisor of ``--nodes`` AHF nodes as ``hmcs run`` does and plays recorded frames through
 exactly the code a live run uses after each read, on one thread: ``_Link.chunk`` (decode, route into
