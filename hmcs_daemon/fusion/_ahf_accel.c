@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 29
+#define LAYOUT_VERSION 30
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -53,6 +53,7 @@ enum {
     P_CLIP_MIX = 73,        /* continuous mode (clip_recovery): the heading's step after a clip the two hypotheses' steps mixed (flag) */
     P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
     P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
+    P_MAG_REF_FOLLOW = 76,  /* continuous mode: the field reference learned from the readings at the correction's weight (flag) */
     N_PARAMS
 };
 
@@ -472,7 +473,9 @@ static inline void stage_disturbance_continuous(const double *P, double *S, stru
         if (x->dip_ok && !x->fixed_ref) {
             double k_new = kd * smooth(S[S_MAG_DIST], 0.6, 0.8), kr;
             if (k_new > 0.5 * kd) x->flags |= MAG_RECOVERY;
-            kr = dmin(1.0, dt / P[P_MAG_REF_TAU]) * w_mag * w_raw + w_raw * k_new;
+            /* mag_ref_follow: the reference the mean of the field the correction takes in, at its weight */
+            kr = dmin(1.0, dt / P[P_MAG_REF_TAU]) * (P[P_MAG_REF_FOLLOW] != 0.0 ? x->w_mag : w_mag) * w_raw
+                 + w_raw * k_new;
             if (kr > 0.0) {
                 S[S_REF_NORM] += kr * (x->mn - S[S_REF_NORM]);
                 S[S_REF_UP] += kr * (x->m_up - S[S_REF_UP]);

@@ -71,7 +71,8 @@ P_HDG_FIELD_TIME = 72  # continuous mode: the heading's lengthened time constant
 P_CLIP_MIX = 73  # continuous mode (clip_recovery): the heading's step after a clip the two hypotheses' steps mixed (flag)
 P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
 P_REST_GATE = 75  # continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off)
-N_PARAMS = 76
+P_MAG_REF_FOLLOW = 76  # continuous mode: the field reference learned from the readings at the correction's weight (flag)
+N_PARAMS = 77
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -770,7 +771,10 @@ def _stage_disturbance_continuous(P, S, x):
             if k_new > 0.5 * kd:
                 x.flags |= MAG_RECOVERY
             k = dt / P[P_MAG_REF_TAU]
-            k = (k if k < 1.0 else 1.0) * w_mag * w_raw + w_raw * k_new
+            # (mag_ref_follow) the reference is the mean of the field the correction takes in, at
+            # the weight it takes it: a field varying from place to place moves it as it moves the heading
+            w_ref = x.w_mag if P[P_MAG_REF_FOLLOW] != 0.0 else w_mag
+            k = (k if k < 1.0 else 1.0) * w_ref * w_raw + w_raw * k_new
             if k > 0.0:
                 S[S_REF_NORM] += k * (x.mn - S[S_REF_NORM])
                 S[S_REF_UP] += k * (x.m_up - S[S_REF_UP])
@@ -2640,6 +2644,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         ``E`` the square the resting gyroscope's own noise and the estimate's variance explain, ``c``
         this many standard deviations (3: a three-sigma gate), so a motion's slow onset that passes
         the rest test is not taken into the bias (default 0: off, docs/ahf.md "Known limits").
+    :param mag_ref_follow: continuous mode: the field reference (norm and dip) learns at
+        ``mag_ref_tau`` from each reading at the weight the heading correction gives it (the
+        inconsistency-blended weight) instead of the norm tolerance's weight, so a field that varies
+        from place to place, which the correction takes in, also moves the reference off a rest
+        position's field (default False: docs/ahf.md "Known limits").
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2660,7 +2669,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, clip_heading_mix=True,
-        bias_motion_kalman=False, rest_gate_sigma=0.0, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2751,6 +2760,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_CLIP_MIX] = _flag("clip_heading_mix", cfg["clip_heading_mix"])
         P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
         P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
+        P[P_MAG_REF_FOLLOW] = _flag("mag_ref_follow", cfg["mag_ref_follow"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
