@@ -1,10 +1,32 @@
-"""The AHF backends a test runs on: the Python reference always, the compiled one when it is built."""
+"""The AHF backends a test runs on (the Python reference always, the compiled one when it is built), and
+one run of a recording that keeps the state vector after every sample."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from hmcs_daemon.fusion import accel
+from hmcs_daemon.fusion import accel, ahf
 
 BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(not accel.available(),
                                                                   reason="_ahf_accel not built"))]
+
+
+def run_states(backend: str, gyr, acc, mag, dt=None, sample_rate: float = 100.0,
+               **params) -> tuple[np.ndarray, np.ndarray]:
+    """A fresh AHF (``backend``, ``params``) over the recording: ``(q (N, 4), states (N, N_STATE))``, the
+    orientation and the whole state vector after each sample. ``gyr`` rad/s, ``acc`` m/s^2, ``mag`` uT,
+    each (N, 3); ``dt`` (N,) s or None (``1 / sample_rate``)."""
+    f = ahf.AdaptiveHybridFilter(sample_rate=sample_rate, backend=backend, **params)
+    n = np.shape(gyr)[0]
+    q = np.empty((n, 4))
+    states = np.empty((n, ahf.N_STATE))
+    f._batchfn(f._pp, f._s, gyr, acc, mag, dt, q, states)
+    return q, states
+
+
+def simulated_trace(name: str, duration: float, seed: int):
+    """The first node's trace of simulator scenario ``name`` (``duration`` s, ``seed``)."""
+    from hmcs_daemon.simulator import scenarios
+
+    return next(iter(scenarios.simulate(name, duration=duration, seed=seed).nodes.values()))

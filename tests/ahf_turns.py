@@ -9,9 +9,8 @@ import math
 import numpy as np
 
 from hmcs_daemon import metrics
-from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion import quaternion as quat
-from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
+from tests.ahf_backends import run_states
 
 RATE = 100.0
 FIELD = np.array([0.0, 20.0, -40.0])  # uT, earth frame (ENU): north and down (tan(dip) = 2)
@@ -42,9 +41,6 @@ def turn_recording(missed_deg: float, lin: float, ramp_s: float = 0.0, duration:
 
 def run_with_states(backend: str, gyr, acc, mag, q_ref, **params):
     """Inclination and heading errors (deg, (N,)) and the filter's states after every sample (N, N_STATE)."""
-    f = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **params)
-    q = np.empty((gyr.shape[0], 4))
-    states = np.empty((gyr.shape[0], ahf.N_STATE))
-    f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
+    q, states = run_states(backend, gyr, acc, mag, sample_rate=RATE, **params)
     return (np.degrees(metrics.inclination_error(q, q_ref)), np.degrees(np.abs(metrics.heading_error(q, q_ref))),
             states)

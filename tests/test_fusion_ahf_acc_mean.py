@@ -20,8 +20,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion import quaternion as quat
-from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, run_states
 
 RATE = 2000.0 / 7.0  # Hz, BROAD's
 FIELD = np.array([0.0, 20.0, -40.0])  # uT, earth frame (ENU): north and down
@@ -66,11 +65,7 @@ def _recording(vibration: float = 2.5, field_turn_deg: float = 5.0, rate_rad_s: 
 
 def _run(backend: str, gyr, acc, mag, sample_rate=RATE, **params):
     """q and the states after every sample."""
-    f = AdaptiveHybridFilter(sample_rate=sample_rate, backend=backend, **params)
-    q = np.empty((gyr.shape[0], 4))
-    states = np.empty((gyr.shape[0], ahf.N_STATE))
-    f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
-    return q, states
+    return run_states(backend, gyr, acc, mag, sample_rate=sample_rate, **params)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hmcs_daemon.fusion import accel, ahf
+from tests.ahf_backends import run_states
 
 pytestmark = pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
 
@@ -141,11 +142,7 @@ def test_simulated_motion_agrees(scenario, kw):
 
 def _states(backend, kw, gyr, acc, mag, dt):
     """q and the full state after every sample from the batch entry point of one backend."""
-    f = ahf.AdaptiveHybridFilter(backend=backend, **kw)
-    out = np.empty((gyr.shape[0], 4))
-    states = np.empty((gyr.shape[0], ahf.N_STATE))
-    f._batchfn(f._pp, f._s, gyr, acc, mag, dt, out, states)
-    return out, states
+    return run_states(backend, gyr, acc, mag, dt, **kw)
 
 
 # the saturation limits of a node with +-250 deg/s, +-2 g (the simulator's default node)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hmcs_daemon.fusion import accel, ahf
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, run_states
 from tests.test_fusion_ahf_clipping import RATE, _err_deg, _flicks, _run
 
 
@@ -94,12 +94,8 @@ def test_backends_bit_identical_through_a_clip(mix):
         gyr, acc, mag, _, _ = _flicks(**kw)
         out = []
         for backend in ("python", "c"):
-            f = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend=backend, clip_heading_mix=mix,
-                                         gyr_range=math.radians(500.0))
-            states = np.empty((len(gyr), ahf.N_STATE))
-            q = np.empty((len(gyr), 4))
-            f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
-            out.append((q, states))
+            out.append(run_states(backend, gyr, acc, mag, sample_rate=RATE, clip_heading_mix=mix,
+                                  gyr_range=math.radians(500.0)))
         assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
 
 

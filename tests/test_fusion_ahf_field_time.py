@@ -20,21 +20,13 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, run_states, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
 
-def _trace(name: str, duration: float, seed: int):
-    return next(iter(scenarios.simulate(name, duration=duration, seed=seed).nodes.values()))
-
-
 def _run(backend, trace, **params):
-    f = AdaptiveHybridFilter(sample_rate=trace.rate, backend=backend, **params)
-    n = trace.gyr.shape[0]
-    q = np.empty((n, 4))
-    states = np.empty((n, ahf.N_STATE))
-    f._batchfn(f._pp, f._s, trace.gyr, trace.acc, trace.mag, None, q, states)
+    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
     return q, states
 
 
@@ -44,7 +36,7 @@ def _digest(q: np.ndarray) -> str:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_the_start_positions_field_is_left_sooner(backend):
-    trace = _trace("indoor_field", 60.0, 1)
+    trace = simulated_trace("indoor_field", 60.0, 1)
     moving = trace.t >= 15.0
     q0, s0 = _run(backend, trace)
     q1, s1 = _run(backend, trace, heading_field_time=True)
@@ -62,7 +54,7 @@ def test_the_start_positions_field_is_left_sooner(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
-    trace = _trace("indoor_field", 30.0, 3)
+    trace = simulated_trace("indoor_field", 30.0, 3)
     q0, s0 = _run(backend, trace)
     q1, s1 = _run(backend, trace, heading_field_time=False)
     assert _digest(q0) == _digest(q1)
@@ -79,7 +71,7 @@ def test_off_is_the_filter_without_it(backend):
 def test_backends_agree_with_it_on():
     if not accel.available():
         pytest.skip("_ahf_accel not built")
-    trace = _trace("indoor_field", 40.0, 2)
+    trace = simulated_trace("indoor_field", 40.0, 2)
     qp, sp = _run("python", trace, heading_field_time=True)
     qc, sc = _run("c", trace, heading_field_time=True)
     assert qp.tobytes() == qc.tobytes()

@@ -17,7 +17,7 @@ from hmcs_daemon import metrics
 from hmcs_daemon.fusion import quaternion as quat
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, run_states
 
 RATE = 100.0
 FIELD = np.array([0.0, 20.0, -40.0])  # uT, earth frame (ENU): north and down
@@ -49,10 +49,7 @@ def _recording(drift_dps: float, turn_deg: float = 3.0, duration: float = 140.0,
 def _run(backend: str, drift_dps: float, turn_deg: float, **params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Heading error (deg) and measured drift rate (deg/s) after every sample, and the times."""
     gyr, acc, mag, q_ref, t = _recording(drift_dps, turn_deg)
-    f = AdaptiveHybridFilter(sample_rate=RATE, backend=backend, **params)
-    q = np.empty((t.size, 4))
-    states = np.empty((t.size, ahf.N_STATE))
-    f._batchfn(f._pp, f._s, gyr, acc, mag, None, q, states)
+    q, states = run_states(backend, gyr, acc, mag, sample_rate=RATE, **params)
     return np.degrees(metrics.heading_error(q, q_ref)), np.degrees(states[:, ahf.S_HDG_RATE]), t
 
 

@@ -19,21 +19,13 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, run_states, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
 
-def _trace(name: str, duration: float, seed: int):
-    return next(iter(scenarios.simulate(name, duration=duration, seed=seed).nodes.values()))
-
-
 def _run(backend, trace, **params):
-    f = AdaptiveHybridFilter(sample_rate=trace.rate, backend=backend, **params)
-    n = trace.gyr.shape[0]
-    q = np.empty((n, 4))
-    states = np.empty((n, ahf.N_STATE))
-    f._batchfn(f._pp, f._s, trace.gyr, trace.acc, trace.mag, None, q, states)
+    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
     return q, states
 
 
@@ -43,7 +35,7 @@ def _digest(q: np.ndarray) -> str:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_the_reference_leaves_the_rest_positions_field(backend):
-    trace = _trace("indoor_field", 60.0, 1)
+    trace = simulated_trace("indoor_field", 60.0, 1)
     moving = trace.t >= 15.0
     norm = np.linalg.norm(trace.mag, axis=1)
     rest_norm = float(np.nanmean(norm[trace.t < 9.0]))
@@ -66,7 +58,7 @@ def test_the_reference_leaves_the_rest_positions_field(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
-    trace = _trace("indoor_field", 30.0, 3)
+    trace = simulated_trace("indoor_field", 30.0, 3)
     q0, s0 = _run(backend, trace)
     q1, s1 = _run(backend, trace, mag_ref_follow=False)
     assert _digest(q0) == _digest(q1)
@@ -77,7 +69,7 @@ def test_off_is_the_filter_without_it(backend):
         b, _ = _run(backend, trace, **base, mag_ref_follow=True)
         assert _digest(a) == _digest(b)
     # a field at its reference norm (no inconsistency blend) learns alike
-    trace = _trace("arm_swing", 30.0, 0)
+    trace = simulated_trace("arm_swing", 30.0, 0)
     a, _ = _run(backend, trace)
     b, _ = _run(backend, trace, mag_ref_follow=True)
     assert np.abs(np.degrees(metrics.heading_error(a, trace.q)) - np.degrees(metrics.heading_error(b, trace.q))).max() < 0.05
@@ -86,7 +78,7 @@ def test_off_is_the_filter_without_it(backend):
 def test_backends_agree_with_it_on():
     if not accel.available():
         pytest.skip("_ahf_accel not built")
-    trace = _trace("indoor_field", 40.0, 2)
+    trace = simulated_trace("indoor_field", 40.0, 2)
     for kw in (dict(mag_ref_follow=True), dict(mag_ref_follow=True, rest_gate_sigma=3.0)):
         qp, sp = _run("python", trace, **kw)
         qc, sc = _run("c", trace, **kw)

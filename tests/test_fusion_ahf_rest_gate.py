@@ -16,17 +16,13 @@ import pytest
 
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, run_states
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
 
 def _run(backend, trace, **params):
-    f = AdaptiveHybridFilter(sample_rate=trace.rate, backend=backend, **params)
-    n = trace.gyr.shape[0]
-    q = np.empty((n, 4))
-    states = np.empty((n, ahf.N_STATE))
-    f._batchfn(f._pp, f._s, trace.gyr, trace.acc, trace.mag, None, q, states)
+    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
     err = np.degrees(np.linalg.norm(states[:, ahf.S_BIAS:ahf.S_BIAS + 3] - trace.gyro_bias, axis=1))
     return q, states, err
 
