@@ -30,3 +30,8 @@ def simulated_trace(name: str, duration: float, seed: int):
     from hmcs_daemon.simulator import scenarios
 
     return next(iter(scenarios.simulate(name, duration=duration, seed=seed).nodes.values()))
+
+
+def run_trace(backend: str, trace, **params) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`run_states` over a simulated node's trace (its readings and rate)."""
+    return run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)

@@ -12,7 +12,6 @@ Both backends.
 
 from __future__ import annotations
 
-import hashlib
 
 import numpy as np
 import pytest
@@ -20,26 +19,17 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_states, simulated_trace
+from tests.ahf_backends import BACKENDS, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
-
-
-def _run(backend, trace, **params):
-    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
-    return q, states
-
-
-def _digest(q: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(q).tobytes()).hexdigest()
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_the_start_positions_field_is_left_sooner(backend):
     trace = simulated_trace("indoor_field", 60.0, 1)
     moving = trace.t >= 15.0
-    q0, s0 = _run(backend, trace)
-    q1, s1 = _run(backend, trace, heading_field_time=True)
+    q0, s0 = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, heading_field_time=True)
     t_field = s1[:, ahf.S_HDG_FIELD_T]
     # the start's rest (until 10 s) restarts the time; in motion it grows by the field's weight
     # (measured: 4.0 s at 20 s, 9.1 s at 40 s, 15.0 s at 60 s: a weight of about 0.3)
@@ -55,25 +45,25 @@ def test_the_start_positions_field_is_left_sooner(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
     trace = simulated_trace("indoor_field", 30.0, 3)
-    q0, s0 = _run(backend, trace)
-    q1, s1 = _run(backend, trace, heading_field_time=False)
-    assert _digest(q0) == _digest(q1)
+    q0, s0 = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, heading_field_time=False)
+    assert q0.tobytes() == q1.tobytes()
     assert s0.tobytes() == s1.tobytes()
     # off, the time is never counted
     assert not np.any(s0[:, ahf.S_HDG_FIELD_T])
     # flags mode and the paper's filter never read it
     for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
-        a, _ = _run(backend, trace, **base)
-        b, _ = _run(backend, trace, **base, heading_field_time=True)
-        assert _digest(a) == _digest(b)
+        a, _ = run_trace(backend, trace, **base)
+        b, _ = run_trace(backend, trace, **base, heading_field_time=True)
+        assert a.tobytes() == b.tobytes()
 
 
 def test_backends_agree_with_it_on():
     if not accel.available():
         pytest.skip("_ahf_accel not built")
     trace = simulated_trace("indoor_field", 40.0, 2)
-    qp, sp = _run("python", trace, heading_field_time=True)
-    qc, sc = _run("c", trace, heading_field_time=True)
+    qp, sp = run_trace("python", trace, heading_field_time=True)
+    qc, sc = run_trace("c", trace, heading_field_time=True)
     assert qp.tobytes() == qc.tobytes()
     assert sp.tobytes() == sc.tobytes()
     assert sp[-1, ahf.S_HDG_FIELD_T] > 0.0

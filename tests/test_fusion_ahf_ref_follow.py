@@ -11,7 +11,6 @@ default) the filter is the one without the option, bit for bit. Both backends.
 
 from __future__ import annotations
 
-import hashlib
 
 import numpy as np
 import pytest
@@ -19,18 +18,9 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_states, simulated_trace
+from tests.ahf_backends import BACKENDS, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
-
-
-def _run(backend, trace, **params):
-    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
-    return q, states
-
-
-def _digest(q: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(q).tobytes()).hexdigest()
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -41,8 +31,8 @@ def test_the_reference_leaves_the_rest_positions_field(backend):
     rest_norm = float(np.nanmean(norm[trace.t < 9.0]))
     loop_norm = float(np.nanmean(norm[moving]))
     assert loop_norm - rest_norm > 3.0  # uT: the loop's field is well off the rest's
-    q0, s0 = _run(backend, trace)
-    q1, s1 = _run(backend, trace, mag_ref_follow=True)
+    q0, s0 = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, mag_ref_follow=True)
     at = trace.t.searchsorted([9.0, 59.9])
     r0, r1 = s0[at, ahf.S_REF_NORM], s1[at, ahf.S_REF_NORM]
     # the rest learns alike (the tolerance's weight and the correction's are one there)
@@ -59,19 +49,19 @@ def test_the_reference_leaves_the_rest_positions_field(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
     trace = simulated_trace("indoor_field", 30.0, 3)
-    q0, s0 = _run(backend, trace)
-    q1, s1 = _run(backend, trace, mag_ref_follow=False)
-    assert _digest(q0) == _digest(q1)
+    q0, s0 = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, mag_ref_follow=False)
+    assert q0.tobytes() == q1.tobytes()
     assert s0.tobytes() == s1.tobytes()
     # flags mode and the paper's filter never read it
     for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
-        a, _ = _run(backend, trace, **base)
-        b, _ = _run(backend, trace, **base, mag_ref_follow=True)
-        assert _digest(a) == _digest(b)
+        a, _ = run_trace(backend, trace, **base)
+        b, _ = run_trace(backend, trace, **base, mag_ref_follow=True)
+        assert a.tobytes() == b.tobytes()
     # a field at its reference norm (no inconsistency blend) learns alike
     trace = simulated_trace("arm_swing", 30.0, 0)
-    a, _ = _run(backend, trace)
-    b, _ = _run(backend, trace, mag_ref_follow=True)
+    a, _ = run_trace(backend, trace)
+    b, _ = run_trace(backend, trace, mag_ref_follow=True)
     assert np.abs(np.degrees(metrics.heading_error(a, trace.q)) - np.degrees(metrics.heading_error(b, trace.q))).max() < 0.05
 
 
@@ -80,8 +70,8 @@ def test_backends_agree_with_it_on():
         pytest.skip("_ahf_accel not built")
     trace = simulated_trace("indoor_field", 40.0, 2)
     for kw in (dict(mag_ref_follow=True), dict(mag_ref_follow=True, rest_gate_sigma=3.0)):
-        qp, sp = _run("python", trace, **kw)
-        qc, sc = _run("c", trace, **kw)
+        qp, sp = run_trace("python", trace, **kw)
+        qc, sc = run_trace("c", trace, **kw)
         assert qp.tobytes() == qc.tobytes()
         assert sp.tobytes() == sc.tobytes()
 

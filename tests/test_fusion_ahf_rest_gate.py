@@ -16,13 +16,13 @@ import pytest
 
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_states
+from tests.ahf_backends import BACKENDS, run_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
 
 def _run(backend, trace, **params):
-    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
+    q, states = run_trace(backend, trace, **params)
     err = np.degrees(np.linalg.norm(states[:, ahf.S_BIAS:ahf.S_BIAS + 3] - trace.gyro_bias, axis=1))
     return q, states, err
 

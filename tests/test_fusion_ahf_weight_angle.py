@@ -19,13 +19,13 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_states
+from tests.ahf_backends import BACKENDS, run_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
 
 def _run(backend, trace, **params):
-    q, states = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
+    q, states = run_trace(backend, trace, **params)
     return np.degrees(metrics.heading_error(q, trace.q)), states
 
 
