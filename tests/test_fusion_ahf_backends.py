@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hmcs_daemon.fusion import accel, ahf
-from tests.ahf_backends import run_states
+from tests.ahf_backends import run_states, simulated_trace
 
 pytestmark = pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
 
@@ -164,9 +164,9 @@ _NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_rang
 def test_states_bit_identical(kw):
     """Every state value after every sample is the same double in both backends (not merely close):
     garbage input (invalid, saturated, 6-axis samples, bad dt) then simulated motion."""
-    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    pytest.importorskip("hmcs_daemon.simulator.scenarios")
     gyr, acc, mag, dt = _garbage_input(2000, np.random.default_rng(4))
-    trace = next(iter(scenarios.simulate("sudden", duration=20.0, seed=5).nodes.values()))
+    trace = simulated_trace("sudden", 20.0, 5)
     gyr = np.vstack((gyr, trace.gyr))
     acc = np.vstack((acc, trace.acc))
     mag = np.vstack((mag, trace.mag))
@@ -194,8 +194,8 @@ def test_update_states_bit_identical(kw):
     fresh start: the start-up, an N-pose rest then an arm swing (rest level, the rest bias's first
     update and prediction, recovery), a noisy stillness (the rest level's smooth band), then garbage rows (invalid and saturated readings, 6-axis
     samples, bad dt) given as arrays, lists and tuples."""
-    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
-    trace = next(iter(scenarios.simulate("arm_demo", duration=15.0, seed=3).nodes.values()))
+    pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    trace = simulated_trace("arm_demo", 15.0, 3)
     rows = [(trace.gyr[i], trace.acc[i], trace.mag[i], None) for i in range(trace.gyr.shape[0])]
     # held still with a gyroscope as noisy as the rest threshold: the rest level's smooth band
     rng = np.random.default_rng(8)
@@ -218,8 +218,8 @@ def test_python_update_rereads_the_state_after_other_writers():
     """The plain-Python ``update`` keeps the state's list between samples; every other writer of the
     state (reset, ``state = ...``, the batch, ``update_rows``, a write into the array) must be seen by
     the next ``update``, exactly as the compiled backend sees it."""
-    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
-    tr = next(iter(scenarios.simulate("arm_demo", duration=15.0, seed=2).nodes.values()))
+    pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    tr = simulated_trace("arm_demo", 15.0, 2)
     g, a, m = tr.gyr, tr.acc, tr.mag
     fp, fc = _pair()
     other = ahf.AdaptiveHybridFilter(backend="c")

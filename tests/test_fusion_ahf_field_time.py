@@ -19,7 +19,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_off_is_without, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -44,18 +44,9 @@ def test_the_start_positions_field_is_left_sooner(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
-    trace = simulated_trace("indoor_field", 30.0, 3)
-    q0, s0 = run_trace(backend, trace)
-    q1, s1 = run_trace(backend, trace, heading_field_time=False)
-    assert q0.tobytes() == q1.tobytes()
-    assert s0.tobytes() == s1.tobytes()
+    s0 = assert_off_is_without(backend, simulated_trace("indoor_field", 30.0, 3), "heading_field_time", False, True)
     # off, the time is never counted
     assert not np.any(s0[:, ahf.S_HDG_FIELD_T])
-    # flags mode and the paper's filter never read it
-    for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
-        a, _ = run_trace(backend, trace, **base)
-        b, _ = run_trace(backend, trace, **base, heading_field_time=True)
-        assert a.tobytes() == b.tobytes()
 
 
 def test_backends_agree_with_it_on():

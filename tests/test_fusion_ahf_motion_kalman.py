@@ -17,7 +17,7 @@ import pytest
 
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS
+from tests.ahf_backends import BACKENDS, simulated_trace
 from tests.ahf_turns import RATE, REST, run_with_states, turn_recording
 
 
@@ -70,8 +70,8 @@ def test_gain_is_the_kalman_gain_and_settles_at_the_motion_gain():
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_by_default_and_without_the_rest_kalman(backend):
-    scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
-    trace = next(iter(scenarios.simulate("running", duration=40.0, seed=3).nodes.values()))
+    pytest.importorskip("hmcs_daemon.simulator.scenarios")
+    trace = simulated_trace("running", 40.0, 3)
 
     def run(**kw):
         f = AdaptiveHybridFilter(sample_rate=trace.rate, backend=backend, **kw)

@@ -18,7 +18,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_off_is_without, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -48,16 +48,7 @@ def test_the_reference_leaves_the_rest_positions_field(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
-    trace = simulated_trace("indoor_field", 30.0, 3)
-    q0, s0 = run_trace(backend, trace)
-    q1, s1 = run_trace(backend, trace, mag_ref_follow=False)
-    assert q0.tobytes() == q1.tobytes()
-    assert s0.tobytes() == s1.tobytes()
-    # flags mode and the paper's filter never read it
-    for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
-        a, _ = run_trace(backend, trace, **base)
-        b, _ = run_trace(backend, trace, **base, mag_ref_follow=True)
-        assert a.tobytes() == b.tobytes()
+    assert_off_is_without(backend, simulated_trace("indoor_field", 30.0, 3), "mag_ref_follow", False, True)
     # a field at its reference norm (no inconsistency blend) learns alike
     trace = simulated_trace("arm_swing", 30.0, 0)
     a, _ = run_trace(backend, trace)

@@ -16,7 +16,7 @@ import pytest
 
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_trace
+from tests.ahf_backends import BACKENDS, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -29,7 +29,7 @@ def _run(backend, trace, **params):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_slow_turns_onset_is_not_taken_for_rest(backend):
-    trace = next(iter(scenarios.simulate("slow_rotation", duration=30.0, seed=3).nodes.values()))
+    trace = simulated_trace("slow_rotation", 30.0, 3)
     _, _, e0 = _run(backend, trace)
     _, _, e1 = _run(backend, trace, rest_gate_sigma=3.0)
     after = (trace.t >= 12.0) & (trace.t < 16.0)
@@ -42,7 +42,7 @@ def test_a_slow_turns_onset_is_not_taken_for_rest(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_sensor_at_rest_is_estimated_as_before(backend):
-    trace = next(iter(scenarios.simulate("gyro_bias_rest", duration=60.0, seed=3).nodes.values()))
+    trace = simulated_trace("gyro_bias_rest", 60.0, 3)
     _, _, e0 = _run(backend, trace)
     _, s1, e1 = _run(backend, trace, rest_gate_sigma=3.0)
     late = trace.t >= 5.0
@@ -55,7 +55,7 @@ def test_a_sensor_at_rest_is_estimated_as_before(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_by_default(backend):
-    trace = next(iter(scenarios.simulate("slow_rotation", duration=20.0, seed=1).nodes.values()))
+    trace = simulated_trace("slow_rotation", 20.0, 1)
     q0, s0, _ = _run(backend, trace)
     qz, sz, _ = _run(backend, trace, rest_gate_sigma=0.0)
     assert np.array_equal(q0, qz) and np.array_equal(s0, sz)

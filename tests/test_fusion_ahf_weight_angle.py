@@ -19,7 +19,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_trace
+from tests.ahf_backends import BACKENDS, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -31,7 +31,7 @@ def _run(backend, trace, **params):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_field_varying_in_place_keeps_its_weight(backend):
-    trace = next(iter(scenarios.simulate("indoor_field", duration=60.0, seed=3).nodes.values()))
+    trace = simulated_trace("indoor_field", 60.0, 3)
     moving = trace.t >= 15.0
     h0, s0 = _run(backend, trace, mag_weight_angle=False)
     h1, s1 = _run(backend, trace, mag_weight_angle=True)
@@ -48,7 +48,7 @@ def test_field_varying_in_place_keeps_its_weight(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_field_at_its_reference_norm_is_unchanged(backend):
-    trace = next(iter(scenarios.simulate("arm_swing", duration=30.0, seed=2).nodes.values()))
+    trace = simulated_trace("arm_swing", 30.0, 2)
     h0, s0 = _run(backend, trace, mag_weight_angle=False)
     h1, s1 = _run(backend, trace, mag_weight_angle=True)
     assert np.array_equal(h0, h1)
