@@ -2668,8 +2668,10 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True, acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, clip_heading_mix=True,
-        bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
+        acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
+        clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
+        max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
