@@ -118,7 +118,7 @@ def test_running_demo_sends_bundles_that_compose_back_to_our_segments(tmp_path):
     """``hmcs run`` on the demo with ``--vmc`` and ``--export``, stopped by SIGTERM: every received bundle's
     bones, composed and taken back to ENU and the N-pose, equal the segment orientations the run exported
     for the same frame within 0.01 deg; the export files are complete."""
-    osc = pytest.importorskip("pythonosc", reason="python-osc is not installed")
+    pytest.importorskip("pythonosc", reason="python-osc is not installed")
     bvh = pytest.importorskip("bvh", reason="the bvh package is not installed")
     from pythonosc.dispatcher import Dispatcher
     from pythonosc.osc_server import ThreadingOSCUDPServer

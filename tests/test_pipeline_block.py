@@ -350,22 +350,23 @@ def test_supervisor_columns_when_no_output_reads_rows(fuse_in_io):
         specs = [LinkSpec(name="n3", url="/dev/p0", format="hmcs", nodes={3: "n3"})]
         pipes = {"n3": NodePipeline("n3", base.create("ahf", sample_rate=100.0))}
         sink = ListSink() if kind == "rows" else _BlockSink()
-        sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url: transports[url], watchdog_s=0,
-                         read_pass_s=0.002, rng=random.Random(0), fuse_in_io=fuse_in_io)
+        sup = Supervisor(specs, pipes, [sink], transport_factory=lambda url, transports=transports: transports[url],
+                         watchdog_s=0, read_pass_s=0.002, rng=random.Random(0), fuse_in_io=fuse_in_io)
         assert sup.rows_wanted == (kind == "rows")
         sup.start()
         assert transports["/dev/p0"].opened.wait(5)
         for k in range(0, len(data), 350):
             transports["/dev/p0"].write(data[k:k + 350])
             time.sleep(0.003)
-        assert wait_for(lambda: sup.node_health["n3"].outputs == pipes["n3"].counters["outputs"] > 250)
+        assert wait_for(lambda sup=sup, pipes=pipes:
+                        sup.node_health["n3"].outputs == pipes["n3"].counters["outputs"] > 250)
         time.sleep(0.1)
         sup.stop()
         rows = sink.outputs if kind == "rows" else rows_of(sink.blocks)
         if kind == "blocks":
             assert sink.blocks and all(b.frames is not None for b in sink.blocks)
-        results[kind] = (rows, dict(pipes["n3"].counters), sup.node_health["n3"].last_counters)
-    (ra, ca, la), (rb, cb, lb) = results["rows"], results["blocks"]
+        results[kind] = (rows, dict(pipes["n3"].counters))
+    (ra, ca), (rb, cb) = results["rows"], results["blocks"]
     assert ca == cb
     for x, y in zip(ra, rb):  # arrival times differ between the runs: compare what the data decides
         assert x.sample.seq == y.sample.seq and x.sample.t_dev == y.sample.t_dev

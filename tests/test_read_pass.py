@@ -292,7 +292,7 @@ def test_the_compiled_passes_fuse_row_for_row_what_the_per_pass_loop_fuses(monke
             for t in transports.values():
                 assert t.opened.wait(5)
             _write_in_bursts(transports, streams, random.Random(2))
-            assert wait_for(lambda: sum(b.n for b in sink.blocks) == 3 * n)
+            assert wait_for(lambda sink=sink: sum(b.n for b in sink.blocks) == 3 * n)
             time.sleep(0.35)  # the watchdog looks at least twice more
         finally:
             sup.stop()

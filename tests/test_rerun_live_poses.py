@@ -105,7 +105,7 @@ def test_the_live_output_writes_after_each_pass_without_waiting_for_a_period(fus
     passes = _passes(fused)[:20]
     for i, one in enumerate(passes):
         out.put_batch([NodeBlock.from_rows(part) for part in one], sum(map(len, one)))
-        assert wait_for(lambda: len(rec.chunks.get("/world/node_poses", [])) == i + 1, 10, poll=0.001)
+        assert wait_for(lambda i=i: len(rec.chunks.get("/world/node_poses", [])) == i + 1, 10, poll=0.001)
     out.close()
     assert len(out.latencies()) == sum(len(one) for one in passes)
     assert out.stats()["shed"] == 0 and out.stats()["unwritten"] == 0

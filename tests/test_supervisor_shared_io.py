@@ -148,7 +148,7 @@ def test_per_link_threads_give_the_same_outputs():
         for seq in range(30):
             for i, t in enumerate(tr.values()):
                 t.write(frame(i + 1, seq))
-        assert wait_for(lambda: len(sink.outputs) == 60)
+        assert wait_for(lambda sink=sink: len(sink.outputs) == 60)
         sup.stop()
         outs[shared] = sorted((o.node, o.sample.seq, tuple(o.q_sensor)) for o in sink.outputs)
         if not shared:

@@ -37,6 +37,25 @@ def per_frame(fn, frames: int) -> float:
     return (time.process_time() - t0) / frames
 
 
+def body_costs(name: str, frames: int, rng: np.random.Generator, out: Path, vmc_mapping) -> tuple:
+    """The body template ``name``: its segment count and the CPU seconds per frame of the ``.sto`` row,
+    the BVH frame and the VMC bundle (NaN when ``vmc_mapping`` is None), over ``frames`` random frames."""
+    sk = load_body(name)
+    qs = {s.name: Q.normalize(rng.normal(size=(frames, 4))) for s in sk.segments}
+    sto = StoWriter(out / f"{name}.sto", imu_columns(sk, {s.name: s.name for s in sk.segments}), 100.0)
+    bvh = BvhWriter(out / f"{name}.bvh", sk, 100.0)
+    t = np.arange(frames) / 100.0
+    c_sto = per_frame(lambda i: sto.write(t[i:i + 1], {k: v[i:i + 1] for k, v in qs.items()}), frames)
+    c_bvh = per_frame(lambda i: bvh.write(t[i:i + 1], {k: v[i:i + 1] for k, v in qs.items()}), frames)
+    sto.close()
+    bvh.close()
+    c_vmc = float("nan")
+    if vmc_mapping is not None:
+        vm = vmc_mapping(sk)
+        c_vmc = per_frame(lambda i: vm.bundle(t[i], {k: v[i] for k, v in qs.items()}), frames)
+    return len(sk.segments), c_sto, c_bvh, c_vmc
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=2000, help="frames per measurement (default 2000)")
@@ -55,21 +74,9 @@ def main(argv=None) -> int:
         print(f"VMC skipped: {err}")
     print(f"{'body':10s} {'segments':>8s} {'.sto row':>10s} {'BVH frame':>10s} {'VMC bundle':>11s}  share of a core")
     for name in ("arm", "full_body"):
-        sk = load_body(name)
-        qs = {s.name: Q.normalize(rng.normal(size=(args.frames, 4))) for s in sk.segments}
-        sto = StoWriter(out / f"{name}.sto", imu_columns(sk, {s.name: s.name for s in sk.segments}), 100.0)
-        bvh = BvhWriter(out / f"{name}.bvh", sk, 100.0)
-        t = np.arange(args.frames) / 100.0
-        c_sto = per_frame(lambda i: sto.write(t[i:i + 1], {k: v[i:i + 1] for k, v in qs.items()}), args.frames)
-        c_bvh = per_frame(lambda i: bvh.write(t[i:i + 1], {k: v[i:i + 1] for k, v in qs.items()}), args.frames)
-        sto.close()
-        bvh.close()
-        c_vmc = float("nan")
-        if VmcMapping is not None:
-            vm = VmcMapping(sk)
-            c_vmc = per_frame(lambda i: vm.bundle(t[i], {k: v[i] for k, v in qs.items()}), args.frames)
+        segments, c_sto, c_bvh, c_vmc = body_costs(name, args.frames, rng, out, VmcMapping)
         share = 100 * (100 * (c_sto + c_bvh) + 60 * (c_vmc if c_vmc == c_vmc else 0.0))
-        print(f"{name:10s} {len(sk.segments):8d} {1e6 * c_sto:8.0f} us {1e6 * c_bvh:8.0f} us {1e6 * c_vmc:9.0f} us  "
+        print(f"{name:10s} {segments:8d} {1e6 * c_sto:8.0f} us {1e6 * c_bvh:8.0f} us {1e6 * c_vmc:9.0f} us  "
               f"{share:.1f} % (files at 100 Hz + VMC at 60 Hz)")
     return 0
 

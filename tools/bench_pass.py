@@ -214,7 +214,7 @@ def _loop(args, cfg, passes: list, sleep: float) -> int:
         links = links_from_config(cfg)
         transports = {spec.url: _LoopPipe() for spec in links}
         sup = Supervisor(links, pipes, [], watchdog_s=d.watchdog_s, read_pass_s=d.read_pass_s,
-                         transport_factory=lambda url, **kw: transports[url])
+                         transport_factory=lambda url, transports=transports, **kw: transports[url])
         if args.python_loop:
             sup.serve_compiled = False
         order = [transports[spec.url] for spec in links]

@@ -37,8 +37,6 @@ import threading
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-import numpy as np
-
 from hmcs_daemon.sinks.base import NodeOutput, Sink
 from hmcs_daemon.sinks.lsl_api import (ANGLES_TYPE, ORIENTATION_CHANNELS, ORIENTATION_TYPE, SAMPLE_CHANNELS,
                                        SAMPLES_TYPE, LslClock, import_pylsl, source_id, stream_name)
