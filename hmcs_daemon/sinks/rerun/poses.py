@@ -28,6 +28,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from hmcs_daemon.fusion.quaternion import wxyz_to_xyzw
 from hmcs_daemon.sinks.rerun.columns import ColumnWriter
 from hmcs_daemon.sinks.rerun.layout import EntityLayout
 
@@ -105,7 +106,7 @@ class LivePoses:
             ti = t_host + self._offset if math.isfinite(t_host) and math.isfinite(self._offset) else t_dev()
             if ti > t:
                 t = ti
-            q[box] = (qw[1], qw[2], qw[3], qw[0])  # wxyz -> Rerun's xyzw
+            q[box] = wxyz_to_xyzw(qw)
             arrivals.append(arrival)
         if not math.isfinite(t):
             t = self._t_last
