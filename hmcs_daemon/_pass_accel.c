@@ -833,15 +833,8 @@ enum { V_STOP, V_IS_SET, V_ACQUIRE, V_RELEASE, V_IO_NEW, V_READ_PASS_S, V_READ_T
        V_HANDLE_BLOCKS, V_MEASURE_LATENCY };
 static PyObject *s_clock_attr;  /* "_clock" */
 
-/* obj.name as a C integer; 1 (not an int: the caller goes the Python way), 0, or -1 with an exception */
-static int ll_of(PyObject *v, long long *out);
-
-static int get_ll(PyObject *obj, PyObject *name, long long *out)
-{
-    return ll_of(PyObject_GetAttr(obj, name), out);
-}
-
-/* the same for a value got (a new reference, released here; NULL: -1, its exception stays) */
+/* a value got (a new reference, released here) as a C integer: 0; 1 (not an int: the caller goes the
+   Python way); -1 with an exception (v NULL: the getter's exception stays) */
 static int ll_of(PyObject *v, long long *out)
 {
     if (v == NULL) return -1;
@@ -852,7 +845,8 @@ static int ll_of(PyObject *v, long long *out)
     return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
 }
 
-/* get_ll and set_ll through a Plain (the health counters: NodeHealth, LinkHealth, DecoderStats, Backoff) */
+/* ll_of of a Plain's attribute, and the attribute set from a C integer (the health counters: NodeHealth,
+   LinkHealth, DecoderStats, Backoff) */
 static int plain_ll(const Plain *p, PyObject *name, long long *out)
 {
     return ll_of(plain_get(p, name), out);
@@ -1141,7 +1135,7 @@ static int pass_begin(Pass *p)
     /* the slots of the decoder's FrameRows and of NodeBlock, looked up once */
     if (slots_of(&fr_slots, p->frame_rows, S_FR, N_FR) < 0 || slots_of(&bl_slots, p->block_cls, S_BL, N_BLOCK) < 0)
         return -1;
-    if (get_ll(p->sup, S_RP[R_QUEUE_SIZE], &p->queue_size) != 0) {
+    if (ll_of(PyObject_GetAttr(p->sup, S_RP[R_QUEUE_SIZE]), &p->queue_size) != 0) {
         if (!PyErr_Occurred()) PyErr_SetString(PyExc_TypeError, "read_pass: sup.queue_size is not an int");
         return -1;
     }

@@ -390,6 +390,31 @@ def test_serve_returns_for_stop_new_links_pending_chunks_and_the_watchdog():
         os.close(w)
 
 
+def test_serve_says_what_is_wrong_with_the_supervisors_queue_size():
+    """The pass reads ``sup.queue_size`` as a C integer: anything but an int is a ``TypeError`` that
+    names it, a missing one the ``AttributeError`` of the lookup, and the worker's lock is released."""
+    r, w = os.pipe()
+    ep = select.epoll()
+    ep.register(r, select.EPOLLIN)
+    os.write(w, b"x")
+    lock = threading.Lock()
+    try:
+        for bad, error, match in (("100", TypeError, "sup.queue_size is not an int"),
+                                  (None, AttributeError, "queue_size")):
+            sup = _FakeSupervisor()
+            if bad is None:
+                del sup.queue_size
+            else:
+                sup.queue_size = bad
+            with pytest.raises(error, match=match):
+                _serve(sup, ep, {-1: None}, lock, [], {}, lambda done, now: None)
+            assert not lock.locked()
+    finally:
+        ep.close()
+        os.close(r)
+        os.close(w)
+
+
 def test_serve_releases_the_lock_and_clears_the_pass_on_an_error():
     """An exception in a pass (here its settle) comes out of serve with the worker's lock released and the
     pass's ``done`` cleared, as the Python loop's ``with``/``finally`` leave them."""
