@@ -212,6 +212,23 @@ def test_seed_spread_tells_a_noise_response_from_a_switch(recordings):
     assert abs(toy.order) < 0.05, toy
 
 
+def test_seed_spread_reuses_the_first_seeds_changes_and_the_base_run(recordings):
+    """``--seeds`` hands ``seed_spread`` the first seed's changes and the unperturbed RMSE that ``check``
+    already has: the spread is the one it computes itself, value for value, and what it is given is
+    taken as it is (not run again)."""
+    rec = recordings["sudden"]
+    make = cc.factory("ahf", {})
+    r = cc.check(make, rec, seed=3)
+    first = [r.d_count] + cc.reading_changes(make, rec, (0.1,), 3, base=r.rmse)
+    whole = cc.seed_spread(make, rec, seeds=(3, 4), scales=(1.0, 0.1))
+    reused = cc.seed_spread(make, rec, seeds=(3, 4), scales=(1.0, 0.1), base=r.rmse, first=first)
+    assert np.array_equal(whole.changes, reused.changes)
+    given = cc.seed_spread(make, rec, seeds=(3, 4), scales=(1.0, 0.1), base=r.rmse, first=[5.0, 6.0])
+    assert list(given.changes[:, 0]) == [5.0, 6.0] and np.array_equal(given.changes[:, 1], whole.changes[:, 1])
+    with pytest.raises(ValueError, match="one change per scale"):
+        cc.seed_spread(make, rec, seeds=(3, 4), scales=(1.0, 0.1), first=[5.0])
+
+
 def test_seeds_option_prints_and_saves_the_spread(tmp_path, capsys):
     out = tmp_path / "c.json"
     code = cc.main(["--no-broad", "--scenario", "static", "--duration", "15", "--seeds", "2",

@@ -280,14 +280,17 @@ def check(make: Factory, rec: Recording, seed: int = 0, diagnose: bool = False, 
     return res
 
 
-def reading_changes(make: Factory, rec: Recording, scales, seed: int = 0, sensors: str = SENSORS) -> list[float]:
+def reading_changes(make: Factory, rec: Recording, scales, seed: int = 0, sensors: str = SENSORS,
+                    base: float | None = None) -> list[float]:
     """The change of ``rec``'s total RMSE (deg) with the readings moved by each of ``scales`` counts, the
     same signs as :func:`check` draws for ``seed`` (so the value at a scale is ``check``'s ``d_count``
     there): a noise response shrinks with the scale (in proportion, or faster for a systematic one), a
-    decision that flips on the noise does not."""
+    decision that flips on the noise does not. ``base``: the unperturbed run's total RMSE (deg), when
+    it is known already (``check``'s ``rmse``); ``None``: it is run here."""
     n = len(rec.gyr)
     dt0 = grid_dt(n, rec.rate)
-    base = total_rmse(_run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, False)[0], rec)
+    if base is None:
+        base = total_rmse(_run(make, rec, rec.gyr, rec.acc, rec.mag, dt0, False)[0], rec)
     out = []
     for scale in scales:
         rng = np.random.default_rng([seed, 17])
@@ -337,11 +340,21 @@ class Spread:
         return f"{int(np.sum(d > 0))}+/{int(np.sum(d < 0))}-"
 
 
-def seed_spread(make: Factory, rec: Recording, seeds, scales, sensors: str = SENSORS) -> Spread:
+def seed_spread(make: Factory, rec: Recording, seeds, scales, sensors: str = SENSORS,
+                base: float | None = None, first=None) -> Spread:
     """The change of ``rec``'s total RMSE with the readings moved by each of ``scales`` counts, for each
-    perturbation seed of ``seeds`` (the draws :func:`check` makes for that seed)."""
+    perturbation seed of ``seeds`` (the draws :func:`check` makes for that seed): :func:`reading_changes`
+    per seed, the unperturbed run once. ``base``: that run's total RMSE (deg) when it is known already;
+    ``first``: the changes of ``seeds[0]`` at ``scales`` when they are known already (``check``'s
+    ``d_count`` and the ``--also-scale`` columns), not run again."""
     seeds, scales = [int(s) for s in seeds], [float(c) for c in scales]
-    ch = np.array([reading_changes(make, rec, scales, s, sensors) for s in seeds]).T.reshape(len(scales), len(seeds))
+    if base is None:
+        base = total_rmse(_run(make, rec, rec.gyr, rec.acc, rec.mag, grid_dt(len(rec.gyr), rec.rate), False)[0], rec)
+    rows = [] if first is None else [[float(d) for d in first]]
+    if rows and len(rows[0]) != len(scales):
+        raise ValueError(f"first must hold one change per scale ({len(scales)}), got {len(rows[0])}")
+    rows += [reading_changes(make, rec, scales, s, sensors, base) for s in seeds[len(rows):]]
+    ch = np.array(rows).T.reshape(len(scales), len(seeds))
     return Spread(rec.name, seeds, scales, ch)
 
 
@@ -492,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for rec in recs:
         r = check(make, rec, pseed, args.diagnose, args.tol, args.count_scale, args.perturb)
-        more = reading_changes(make, rec, args.also_scale, pseed, args.perturb) if args.also_scale else []
+        more = reading_changes(make, rec, args.also_scale, pseed, args.perturb, r.rmse) if args.also_scale else []
         results.append((rec, r, more))
         print(f"| {r.name} | {r.samples} | {r.rmse:.4f} | {r.d_time:+.4f} | {r.d_count:+.4f} |"
               + "".join(f" {d:+.4f} |" for d in more) + f" {'yes' if r.passed else 'NO'} |", flush=True)
@@ -507,8 +520,8 @@ def main(argv: list[str] | None = None) -> int:
         order = " order p |" if len(scales) > 1 else ""
         print(f"| recording | +-{args.count_scale:g} count: mean | sd | min .. max | misses | signs |{more}{order}")
         print("|---|---:|---:|---:|---:|---:|" + "---:|" * (len(scales) - 1) + "---:|" * (len(scales) > 1))
-        for rec, _, _ in results:
-            sp = seed_spread(make, rec, seeds, scales, args.perturb)
+        for rec, r, more in results:  # the first seed's changes are the table's above
+            sp = seed_spread(make, rec, seeds, scales, args.perturb, r.rmse, [r.d_count] + more)
             spreads.append(sp)
             d = sp.at(0)
             print(f"| {sp.name} | {d.mean():+.4f} | {d.std():.4f} | {d.min():+.4f} .. {d.max():+.4f} |"
