@@ -191,7 +191,7 @@ class NodePipeline:
         c = self.counters
         keys = tuple(c)
         values = c.values
-        update = self.clock.update
+        advance = self._advance
         corrector = self.corrector
         bt = self.bias_tracker
         gap_reset_s, silence_reset_s = self.gap_reset_s, self.silence_reset_s
@@ -224,21 +224,8 @@ class NodePipeline:
                             c["stale"] += 1
                             self._count_seq(sample.seq)  # received: not lost
                             continue
-                seq = sample.seq
-                prev_seq = self._prev_seq
-                if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
-                    self._count_seq(seq)
-                self._prev_seq = seq
-                t_dev, t_host = sample.t_dev, sample.t_host
-                self._prev_t_dev = t_dev
-                if isfinite(t_host):
-                    self._prev_t_host = t_host
-                tm = update(t_dev, t_host)
-                s = corrector(sample) if corrector is not None else sample
-                if bt is not None:
-                    bias = bt.update(s.gyr, s.acc, s.mag)
-                    s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags,
-                               s.extra)
+                tm = advance(sample.seq, sample.t_dev, sample.t_host)
+                s = sample if corrector is None and bt is None else self._calibrated(sample)
                 c["outputs"] += 1
                 if self._pending_reinit:
                     reinit.append(len(kept))
@@ -325,10 +312,9 @@ class NodePipeline:
         when no frame became a row."""
         c = self.counters
         values = c.values
-        update = self.clock.update
+        advance = self._advance
         gap_reset_s, silence_reset_s = self.gap_reset_s, self.silence_reset_s
         t_host = fr.t_host
-        host_finite = isfinite(t_host)
         seqs = fr.seq
         t_devs = fr.t_dev
         n = fr.n
@@ -364,15 +350,7 @@ class NodePipeline:
                             c["stale"] += 1
                             self._count_seq(seqs[i])  # received: not lost
                             continue
-                seq = seqs[i]
-                prev_seq = self._prev_seq
-                if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
-                    self._count_seq(seq)
-                self._prev_seq = seq
-                self._prev_t_dev = t_dev
-                if host_finite:
-                    self._prev_t_host = t_host
-                tm = update(t_dev, t_host)
+                tm = advance(seqs[i], t_dev, t_host)
                 c["outputs"] += 1
                 if self._pending_reinit:
                     reinit.append(len(idx))
@@ -427,7 +405,7 @@ class NodePipeline:
                       on_error: Callable[[Sample], None] | None = None) -> None:
         """:meth:`process_block` row by row, appending each row's :class:`NodeOutput` to ``outs``."""
         c = self.counters
-        update = self.clock.update
+        advance = self._advance
         corrector = self.corrector
         bt = self.bias_tracker
         filt = self.filter  # its update is looked up per sample: a filter may rebind it when reset
@@ -454,21 +432,8 @@ class NodePipeline:
                             c["stale"] += 1
                             self._count_seq(sample.seq)  # received: not lost
                             continue
-                seq = sample.seq
-                prev_seq = self._prev_seq
-                if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
-                    self._count_seq(seq)
-                self._prev_seq = seq
-                t_dev, t_host = sample.t_dev, sample.t_host
-                self._prev_t_dev = t_dev
-                if isfinite(t_host):
-                    self._prev_t_host = t_host
-                t_mapped = update(t_dev, t_host)
-                s = corrector(sample) if corrector is not None else sample
-                if bt is not None:
-                    bias = bt.update(s.gyr, s.acc, s.mag)
-                    s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags,
-                               s.extra)
+                t_mapped = advance(sample.seq, sample.t_dev, sample.t_host)
+                s = sample if corrector is None and bt is None else self._calibrated(sample)
                 # the device time expressed on the host clock, for sinks that align nodes in host time
                 s.extra["t_host_mapped"] = t_mapped
                 q_sensor = filt.update(s.gyr, s.acc, s.mag, dt)
@@ -497,6 +462,29 @@ class NodePipeline:
                 if on_error is None:
                     raise
                 on_error(sample)
+
+    def _advance(self, seq: int, t_dev: float, t_host: float) -> float:
+        """Take a sample as a row: count the numbers skipped before ``seq``, keep its device time and
+        (when finite) its arrival time, both in seconds, as the previous ones; returns its device time
+        mapped onto the host clock (s)."""
+        prev_seq = self._prev_seq
+        if prev_seq is not None and (seq - prev_seq) % SEQ_MODULUS > 1:
+            self._count_seq(seq)
+        self._prev_seq = seq
+        self._prev_t_dev = t_dev
+        if isfinite(t_host):
+            self._prev_t_host = t_host
+        return self.clock.update(t_dev, t_host)
+
+    def _calibrated(self, sample: Sample) -> Sample:
+        """``sample`` through the calibration and, with a bias tracker, with the gyroscope bias it
+        tracks (rad/s) taken off."""
+        s = self.corrector(sample) if self.corrector is not None else sample
+        bt = self.bias_tracker
+        if bt is not None:
+            bias = bt.update(s.gyr, s.acc, s.mag)
+            s = Sample(s.node_id, s.seq, s.t_dev, s.t_host, s.gyr - bias, s.acc, s.mag, s.temp, s.flags, s.extra)
+        return s
 
     def _time_from_arrivals(self, sample: Sample) -> None:
         """Replace the arrival time in ``sample.t_dev`` with the node's arrival clock."""
