@@ -323,6 +323,20 @@ static int grow(Core *c, Py_ssize_t need)
     return 0;
 }
 
+/* The bytes of data (any object with the buffer protocol) counted and appended to the buffer, as
+   NodeFrameDecoder.feed begins: 0, or -1 with an exception */
+static int take(Core *c, PyObject *data)
+{
+    Py_buffer view;
+    if (PyObject_GetBuffer(data, &view, PyBUF_SIMPLE) < 0) return -1;
+    c->count[ST_BYTES_IN] += view.len;
+    if (grow(c, c->len + view.len) < 0) { PyBuffer_Release(&view); return -1; }
+    memcpy(c->buf + c->len, view.buf, (size_t)view.len);
+    c->len += view.len;
+    PyBuffer_Release(&view);
+    return 0;
+}
+
 /* The byte loop of NodeFrameDecoder.feed over what is buffered; appends samples to out, or (rb not
    NULL) the decoded rows to rb. */
 static int scan(Core *c, PyObject *out, PyObject *t_host, RowBuf *rb)
@@ -415,13 +429,7 @@ static int scan(Core *c, PyObject *out, PyObject *t_host, RowBuf *rb)
 static PyObject *Core_feed(Core *c, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "feed(data, t_host)"); return NULL; }
-    Py_buffer view;
-    if (PyObject_GetBuffer(args[0], &view, PyBUF_SIMPLE) < 0) return NULL;
-    c->count[ST_BYTES_IN] += view.len;
-    if (grow(c, c->len + view.len) < 0) { PyBuffer_Release(&view); return NULL; }
-    memcpy(c->buf + c->len, view.buf, (size_t)view.len);
-    c->len += view.len;
-    PyBuffer_Release(&view);
+    if (take(c, args[0]) < 0) return NULL;
     PyObject *out = PyList_New(0);
     if (out == NULL) return NULL;
     int rc = scan(c, out, args[1], NULL);
@@ -458,13 +466,7 @@ static Slots fr_slots;  /* FrameRows' slots (looked up again if another class is
 static PyObject *Core_feed_rows(Core *c, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 2 && nargs != 3) { PyErr_SetString(PyExc_TypeError, "feed_rows(data, t_host[, cls])"); return NULL; }
-    Py_buffer view;
-    if (PyObject_GetBuffer(args[0], &view, PyBUF_SIMPLE) < 0) return NULL;
-    c->count[ST_BYTES_IN] += view.len;
-    if (grow(c, c->len + view.len) < 0) { PyBuffer_Release(&view); return NULL; }
-    memcpy(c->buf + c->len, view.buf, (size_t)view.len);
-    c->len += view.len;
-    PyBuffer_Release(&view);
+    if (take(c, args[0]) < 0) return NULL;
     Row local[ROWS_LOCAL];
     RowBuf rb = {local, 0, ROWS_LOCAL, 0};
     int rc = scan(c, NULL, args[1], &rb);
