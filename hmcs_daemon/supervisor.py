@@ -1007,69 +1007,55 @@ class Supervisor:
 
     def _fuse_item(self, item: list, live: set) -> None:
         """One queue item (a read pass's ``(work, samples)`` pairs) through the pipelines and on to
-        every output; ``live``: the nodes whose stream has not ended (an end marker takes its node out).
-        Where an output reads rows the pass goes row by row (:meth:`_fuse_rows`), else as blocks."""
-        if self.rows_wanted:
-            self._fuse_rows(item, live)
-            return
-        blocks: list = []
-        done = []  # (work, samples, its block or None)
+        every output in one call (one queue operation, not one per row); ``live``: the nodes whose
+        stream has not ended (an end marker takes its node out). Where an output reads rows
+        (:attr:`rows_wanted`) the rows are made one by one (cheaper than blocks whose rows are built
+        afterwards) and handed over as rows, else each node's samples become one block."""
+        rows = self.rows_wanted
+        made: list = []  # the pass's rows, or its blocks
+        done = []  # (work, samples, its part of `made` from, to)
         for w, batch in item:
             if batch is _STOP:
                 live.discard(w.name)
                 continue
             if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
                 continue
-            block = w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
-            if block is not None:
-                blocks.append(block)
-            done.append((w, batch, block))
-        if blocks:
-            # every output gets the pass's blocks in one call (one queue operation, not one per row)
+            start = len(made)
+            if rows:
+                w.pipe.process_batch(batch, made, self._link_counters(w.nh), w.failed)
+            else:
+                block = w.pipe.process_block(batch, self._link_counters(w.nh), w.failed)
+                if block is not None:
+                    made.append(block)
+            done.append((w, batch, start, len(made)))
+        if made:
             for output in self.outputs:
-                output.handle_blocks(blocks)
-        now = self._clock() if self.measure_latency and blocks else None
-        for w, batch, block in done:
-            nh = w.nh
-            if block is not None:
-                rows = block.n
-                nh.outputs += rows
-                nh.last_block = block
-                if now is not None:
-                    fr = block.frames
-                    if fr is not None:  # one chunk: one arrival time
-                        nh.latencies.extend([now - fr.t_host] * rows)
-                    else:
-                        nh.latencies.extend([now - t for t in block.t_arrival])
-            # counted once the samples are through, so the reader's bound covers the ones in hand too
-            nh.processed += batch.n if type(batch) is FrameRows else len(batch)
-
-    def _fuse_rows(self, item: list, live: set) -> None:
-        """:meth:`_fuse_item` with the rows made one by one (an output reads them: cheaper than blocks whose
-        rows are built afterwards); every output gets the pass's rows in one call."""
-        outs: list = []
-        done = []  # (work, samples, its outputs from, to)
-        for w, batch in item:
-            if batch is _STOP:
-                live.discard(w.name)
-                continue
-            if w.name not in live:  # queued behind the node's end marker: cannot happen, but never fuse late
-                continue
-            start = len(outs)
-            w.pipe.process_batch(batch, outs, self._link_counters(w.nh), w.failed)
-            done.append((w, batch, start, len(outs)))
-        if outs:
-            for output in self.outputs:
-                output.handle_rows(outs)
-        now = self._clock() if self.measure_latency and outs else None
+                if rows:
+                    output.handle_rows(made)
+                else:
+                    output.handle_blocks(made)
+        now = self._clock() if self.measure_latency and made else None
         for w, batch, a, b in done:
             nh = w.nh
             if b > a:
-                nh.outputs += b - a
-                nh.last_counters = outs[b - 1].counters
-                if now is not None:
-                    nh.latencies.extend([now - o.t_arrival for o in outs[a:b]])
-            nh.processed += len(batch)
+                if rows:
+                    nh.outputs += b - a
+                    nh.last_counters = made[b - 1].counters
+                    if now is not None:
+                        nh.latencies.extend([now - o.t_arrival for o in made[a:b]])
+                else:
+                    block = made[a]
+                    n = block.n
+                    nh.outputs += n
+                    nh.last_block = block
+                    if now is not None:
+                        fr = block.frames
+                        if fr is not None:  # one chunk: one arrival time
+                            nh.latencies.extend([now - fr.t_host] * n)
+                        else:
+                            nh.latencies.extend([now - t for t in block.t_arrival])
+            # counted once the samples are through, so the reader's bound covers the ones in hand too
+            nh.processed += batch.n if type(batch) is FrameRows else len(batch)
 
     @staticmethod
     def _link_counters(nh: NodeHealth) -> dict:
