@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 30
+#define LAYOUT_VERSION 32
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -54,6 +54,8 @@ enum {
     P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
     P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
     P_MAG_REF_FOLLOW = 76,  /* continuous mode: the field reference learned from the readings at the correction's weight (flag) */
+    /* 77-79: kept free (unused, 0.0) */
+    P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     N_PARAMS
 };
 
@@ -79,7 +81,9 @@ enum {
     S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
     S_HDG_FIELD_T = 74,   /* (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s */
     S_REST_NOISE = 75,    /* (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2 */
-    N_STATE = 76
+    /* 76-91: kept free (unused, 0.0) */
+    S_GYR_MEAN = 92,      /* 92..94 (bias_motion_mean) the bias-corrected rate low-passed over 1 / bias_motion_gain until a rest, body frame, rad/s */
+    N_STATE = 95
 };
 
 enum {
@@ -1437,11 +1441,23 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
 {
     const double *q = x->q, *nabla = x->nabla;
     double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
+    if (P[P_BIAS_MOTION_MEAN] != 0.0 && S[S_REST_SEEN] < 1.0 && x->gyr) {
+        /* bias_motion_mean (ahf.py _gyr_motion_mean): the step's rate low-passed over 1 / bias_motion_gain */
+        double k = dmin(1.0, x->dt * P[P_BIAS_GAIN]);
+        S[S_GYR_MEAN] = S[S_GYR_MEAN] + k * (x->wx - S[S_GYR_MEAN]);
+        S[S_GYR_MEAN + 1] = S[S_GYR_MEAN + 1] + k * (x->wy - S[S_GYR_MEAN + 1]);
+        S[S_GYR_MEAN + 2] = S[S_GYR_MEAN + 2] + k * (x->wz - S[S_GYR_MEAN + 2]);
+    }
     if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
         double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u;
         if (P[P_BIAS_MOTION_RATE] > 0.0) {
-            double r = (x->wx * x->wx + x->wy * x->wy + x->wz * x->wz)
-                       / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
+            double r = x->wx * x->wx + x->wy * x->wy + x->wz * x->wz, seen = S[S_REST_SEEN];
+            if (P[P_BIAS_MOTION_MEAN] != 0.0 && seen < 1.0) {
+                /* before a rest: the mean rate over the learning's time, blended by rest_seen */
+                double m0 = S[S_GYR_MEAN], m1 = S[S_GYR_MEAN + 1], m2 = S[S_GYR_MEAN + 2];
+                r = r * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2);
+            }
+            r = r / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
             gk = gk / (1.0 + r);
         }
         if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) gk = motion_bias_gain(P, S, gk, x->dt);

@@ -72,7 +72,9 @@ P_CLIP_MIX = 73  # continuous mode (clip_recovery): the heading's step after a c
 P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
 P_REST_GATE = 75  # continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off)
 P_MAG_REF_FOLLOW = 76  # continuous mode: the field reference learned from the readings at the correction's weight (flag)
-N_PARAMS = 77
+# 77-79: kept free (unused, 0.0)
+P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag)
+N_PARAMS = 81
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -115,7 +117,9 @@ S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about no
 S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad
 S_HDG_FIELD_T = 74  # (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s
 S_REST_NOISE = 75  # (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2
-N_STATE = 76
+# 76-91: kept free (unused, 0.0)
+S_GYR_MEAN = 92  # 92..94 (bias_motion_mean) the bias-corrected rate low-passed over 1 / bias_motion_gain until a rest, body frame, rad/s
+N_STATE = 95
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -133,7 +137,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
     ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
     ("heading_field_time", 1),
-    ("rest_gyr_noise", 1),
+    ("rest_gyr_noise", 1), ("free_76", 16), ("gyr_motion_mean", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -2123,10 +2127,20 @@ def _stage_correction_bias_continuous(P, S, x):
     normalised direction (``bias_mode="paper"``). Sets nothing in ``x``."""
     gn, bias_mode, w_rest = x.gn, P[P_BIAS_MODE], x.w_rest
     qw, qx, qy, qz = x.q
+    if P[P_BIAS_MOTION_MEAN] != 0.0 and S[S_REST_SEEN] < 1.0 and x.gyr is not None:
+        _gyr_motion_mean(P, S, x)
     if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
         gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
         if P[P_BIAS_MOTION_RATE] > 0.0:
-            r = x.w2 / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
+            r = x.w2
+            seen = S[S_REST_SEEN]
+            if P[P_BIAS_MOTION_MEAN] != 0.0 and seen < 1.0:
+                # (bias_motion_mean) before a rest the scale-factor error enters the learned bias as
+                # its own low-pass does, as the mean rate over the learning's time: an oscillating
+                # swing's averages out, a turn's does not (from a rest on, the squared rate as before)
+                m0, m1, m2 = S[S_GYR_MEAN], S[S_GYR_MEAN + 1], S[S_GYR_MEAN + 2]
+                r = r * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2)
+            r = r / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
         if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
             gk = _motion_bias_gain(P, S, gk, x.dt)
@@ -2142,6 +2156,20 @@ def _stage_correction_bias_continuous(P, S, x):
     elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
         gk = P[P_ZETA] * x.dt / gn
         _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
+
+
+def _gyr_motion_mean(P, S, x):
+    """``bias_motion_mean``: the bias-corrected rate (the step's, ``x.wx..wz``) low-passed over the
+    motion learning's own time constant, ``1 / bias_motion_gain``, in the body frame; kept until a
+    rest has measured the bias (``rest_seen`` 1: no longer read). Sets nothing in ``x``."""
+    k = x.dt * P[P_BIAS_GAIN]
+    k = k if k < 1.0 else 1.0
+    m = S[S_GYR_MEAN]
+    S[S_GYR_MEAN] = m + k * (x.wx - m)
+    m = S[S_GYR_MEAN + 1]
+    S[S_GYR_MEAN + 1] = m + k * (x.wy - m)
+    m = S[S_GYR_MEAN + 2]
+    S[S_GYR_MEAN + 2] = m + k * (x.wz - m)
 
 
 def _motion_bias_gain(P, S, gk, dt):
@@ -2649,6 +2677,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         inconsistency-blended weight) instead of the norm tolerance's weight, so a field that varies
         from place to place, which the correction takes in, also moves the reference off a rest
         position's field (default False: docs/ahf.md "Known limits").
+    :param bias_motion_mean: continuous mode: until a rest has measured the bias (``rest_seen``), the
+        motion learning's factor ``1 / (1 + (|w| / bias_motion_rate)^2)`` reads the mean rate over
+        the learning's own time constant ``1 / bias_motion_gain`` (body frame) instead of the
+        instantaneous rate, blended by ``rest_seen``: the scale-factor error the factor guards
+        against enters the learned bias only through that mean, so a swing's, which averages out,
+        no longer holds back the bias of a start in motion; from a rest on nothing changes.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2671,7 +2705,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        bias_motion_mean=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2763,6 +2797,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
         P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
         P[P_MAG_REF_FOLLOW] = _flag("mag_ref_follow", cfg["mag_ref_follow"])
+        P[P_BIAS_MOTION_MEAN] = _flag("bias_motion_mean", cfg["bias_motion_mean"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
