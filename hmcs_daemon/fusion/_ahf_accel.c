@@ -82,8 +82,9 @@ enum {
     S_HDG_FIELD_T = 74,   /* (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s */
     S_REST_NOISE = 75,    /* (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2 */
     /* 76-91: kept free (unused, 0.0) */
-    S_GYR_MEAN = 92,      /* 92..94 (bias_motion_mean) the bias-corrected rate low-passed over 1 / bias_motion_gain until a rest, body frame, rad/s */
-    N_STATE = 95
+    S_GYR_MEAN = 92,      /* 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s */
+    S_GYR_MEAN_T = 95,    /* (bias_motion_mean) the time that mean has averaged since the start, s */
+    N_STATE = 96
 };
 
 enum {
@@ -1442,8 +1443,11 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
     const double *q = x->q, *nabla = x->nabla;
     double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
     if (P[P_BIAS_MOTION_MEAN] != 0.0 && S[S_REST_SEEN] < 1.0 && x->gyr) {
-        /* bias_motion_mean (ahf.py _gyr_motion_mean): the step's rate low-passed over 1 / bias_motion_gain */
-        double k = dmin(1.0, x->dt * P[P_BIAS_GAIN]);
+        /* bias_motion_mean (ahf.py _gyr_motion_mean): the step's rate averaged over 1 / bias_motion_gain */
+        /* the running mean of the rates so far until it holds the learning's time, then the low-pass */
+        double dt = x->dt, t = S[S_GYR_MEAN_T] + dt, k;
+        S[S_GYR_MEAN_T] = t;
+        k = dmin(1.0, dmax(dt * P[P_BIAS_GAIN], dt / t));
         S[S_GYR_MEAN] = S[S_GYR_MEAN] + k * (x->wx - S[S_GYR_MEAN]);
         S[S_GYR_MEAN + 1] = S[S_GYR_MEAN + 1] + k * (x->wy - S[S_GYR_MEAN + 1]);
         S[S_GYR_MEAN + 2] = S[S_GYR_MEAN + 2] + k * (x->wz - S[S_GYR_MEAN + 2]);

@@ -118,8 +118,9 @@ S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope'
 S_HDG_FIELD_T = 74  # (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s
 S_REST_NOISE = 75  # (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2
 # 76-91: kept free (unused, 0.0)
-S_GYR_MEAN = 92  # 92..94 (bias_motion_mean) the bias-corrected rate low-passed over 1 / bias_motion_gain until a rest, body frame, rad/s
-N_STATE = 95
+S_GYR_MEAN = 92  # 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s
+S_GYR_MEAN_T = 95  # (bias_motion_mean) the time that mean has averaged since the start, s
+N_STATE = 96
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -137,7 +138,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("clip_uncertainty", 1), ("clip_field_time", 1), ("clip_heading_weight", 1),
     ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
     ("heading_field_time", 1),
-    ("rest_gyr_noise", 1), ("free_76", 16), ("gyr_motion_mean", 3),
+    ("rest_gyr_noise", 1), ("free_76", 16), ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -2159,10 +2160,18 @@ def _stage_correction_bias_continuous(P, S, x):
 
 
 def _gyr_motion_mean(P, S, x):
-    """``bias_motion_mean``: the bias-corrected rate (the step's, ``x.wx..wz``) low-passed over the
-    motion learning's own time constant, ``1 / bias_motion_gain``, in the body frame; kept until a
-    rest has measured the bias (``rest_seen`` 1: no longer read). Sets nothing in ``x``."""
-    k = x.dt * P[P_BIAS_GAIN]
+    """``bias_motion_mean``: the bias-corrected rate (the step's, ``x.wx..wz``) averaged over the
+    motion learning's own time constant, ``1 / bias_motion_gain``, in the body frame: the running
+    mean of the rates since the start until it holds that time (gain ``dt / t``), then the low-pass
+    (gain ``dt bias_motion_gain``), the larger; kept until a rest has measured the bias
+    (``rest_seen`` 1: no longer read). Sets nothing in ``x``."""
+    dt = x.dt
+    t = S[S_GYR_MEAN_T] + dt
+    S[S_GYR_MEAN_T] = t
+    # the running mean of the rates so far until it holds the learning's time, then the low-pass
+    k = dt * P[P_BIAS_GAIN]
+    u = dt / t
+    k = u if u > k else k
     k = k if k < 1.0 else 1.0
     m = S[S_GYR_MEAN]
     S[S_GYR_MEAN] = m + k * (x.wx - m)
