@@ -1453,22 +1453,35 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
         S[S_GYR_MEAN + 2] = S[S_GYR_MEAN + 2] + k * (x->wz - S[S_GYR_MEAN + 2]);
     }
     if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
-        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u;
+        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u, gi;
+        /* bias_motion_mean, before a rest: the inclination part's own gain (ahf.py) */
+        int split = P[P_BIAS_MOTION_MEAN] != 0.0 && S[S_REST_SEEN] < 1.0;
+        gi = gk;
         if (P[P_BIAS_MOTION_RATE] > 0.0) {
-            double r = x->wx * x->wx + x->wy * x->wy + x->wz * x->wz, seen = S[S_REST_SEEN];
-            if (P[P_BIAS_MOTION_MEAN] != 0.0 && seen < 1.0) {
-                /* before a rest: the mean rate over the learning's time, blended by rest_seen */
-                double m0 = S[S_GYR_MEAN], m1 = S[S_GYR_MEAN + 1], m2 = S[S_GYR_MEAN + 2];
-                r = r * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2);
+            double w2 = x->wx * x->wx + x->wy * x->wy + x->wz * x->wz;
+            double rr = P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE];
+            if (split) {
+                /* the mean rate over the learning's time, blended by rest_seen */
+                double seen = S[S_REST_SEEN], m0 = S[S_GYR_MEAN], m1 = S[S_GYR_MEAN + 1], m2 = S[S_GYR_MEAN + 2];
+                gi = gk / (1.0 + (w2 * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2)) / rr);
             }
-            r = r / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
-            gk = gk / (1.0 + r);
+            gk = gk / (1.0 + w2 / rr);
         }
-        if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) gk = motion_bias_gain(P, S, gk, x->dt);
+        if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) {
+            double g0 = gk;
+            gk = motion_bias_gain(P, S, gk, x->dt);
+            if (split) gi = gi * (gk / g0);
+        }
         u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
         /* the heading's part only as far as the field is at its reference norm (ahf: a field off it
            is off in direction by a like angle, and its corrections are its error as much as the drift) */
-        if (u > 0.0)
+        if (split) {
+            /* the inclination's part at its gain, the heading's at the instantaneous rate's */
+            double v = 1.0 - u;
+            bias_step(S, q[0], q[1], q[2], q[3], x->cw - x->hw, x->cx - x->hx, x->cy - x->hy, x->cz - x->hz, gi,
+                      P[P_BIAS_MAX]);
+            bias_step(S, q[0], q[1], q[2], q[3], v * x->hw, v * x->hx, v * x->hy, v * x->hz, gk, P[P_BIAS_MAX]);
+        } else if (u > 0.0)
             bias_step(S, q[0], q[1], q[2], q[3], x->cw - u * x->hw, x->cx - u * x->hx, x->cy - u * x->hy,
                       x->cz - u * x->hz, gk, P[P_BIAS_MAX]);
         else

@@ -2132,21 +2132,38 @@ def _stage_correction_bias_continuous(P, S, x):
         _gyr_motion_mean(P, S, x)
     if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
         gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
+        # (bias_motion_mean, before a rest) the inclination part's gain
+        split = P[P_BIAS_MOTION_MEAN] != 0.0 and S[S_REST_SEEN] < 1.0
+        gi = gk
         if P[P_BIAS_MOTION_RATE] > 0.0:
-            r = x.w2
-            seen = S[S_REST_SEEN]
-            if P[P_BIAS_MOTION_MEAN] != 0.0 and seen < 1.0:
-                # (bias_motion_mean) before a rest the scale-factor error enters the learned bias as
-                # its own low-pass does, as the mean rate over the learning's time: an oscillating
-                # swing's averages out, a turn's does not (from a rest on, the squared rate as before)
+            rr = P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]
+            if split:
+                # the scale-factor error enters the learned bias as the learning's own average does,
+                # through the mean rate over its time: a swing's averages out, a turn's does not;
+                # blended by rest_seen (from a rest on, the squared rate as before)
+                seen = S[S_REST_SEEN]
                 m0, m1, m2 = S[S_GYR_MEAN], S[S_GYR_MEAN + 1], S[S_GYR_MEAN + 2]
-                r = r * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2)
-            r = r / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
+                gi = gk / (1.0 + (x.w2 * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2)) / rr)
+            r = x.w2 / rr
             gk = gk / (1.0 + r)
         if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
+            g0 = gk
             gk = _motion_bias_gain(P, S, gk, x.dt)
+            if split:
+                gi = gi * (gk / g0)
         u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
-        if u > 0.0:
+        if split:
+            # (bias_motion_mean) the inclination's part at its gain; the heading's, referenced to a
+            # field whose errors as the sensor turns in it (its calibration's residue, its timing,
+            # its variation from place to place) are functions of the orientation that a swing does
+            # not average out, at the instantaneous rate's, and only as far as the field is at its
+            # reference norm (bias_clean_heading)
+            bmax = P[P_BIAS_MAX]
+            hw, hx, hy, hz = x.hw, x.hx, x.hy, x.hz
+            _bias_step(S, qw, qx, qy, qz, x.cw - hw, x.cx - hx, x.cy - hy, x.cz - hz, gi, bmax)
+            v = 1.0 - u
+            _bias_step(S, qw, qx, qy, qz, v * hw, v * hx, v * hy, v * hz, gk, bmax)
+        elif u > 0.0:
             # the heading's part only as far as the field is at its reference norm: a field off it
             # is off in direction by a like angle, and its heading corrections are then the field's
             # error as much as the gyroscope's drift (the bias would carry it on into the motion)
