@@ -7,7 +7,10 @@ over ``1 / bias_motion_gain``, and a swing's mean rate is a small part of its in
 arm that swings from the first sample (the independent simulation of ``simulator/foreign.py``) has
 no rest to measure the bias: with the instantaneous rate its bias is learned over minutes and the
 heading lags the gyroscope's drift by the heading time constant; with the mean rate it is learned in
-tens of seconds. Once a rest has measured the bias (``rest_seen`` 1) nothing changes.
+tens of seconds. The mean rate is used for the inclination's part of the correction only; the
+heading's, referenced to a field whose errors as the sensor turns do not average out, keeps the
+instantaneous rate's. Once a rest has measured the bias (``rest_seen`` 1) nothing changes. On by
+default; ``bias_motion_mean=False`` is the filter without it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
 from hmcs_daemon.simulator import foreign
-from tests.ahf_backends import BACKENDS, assert_off_is_without, run_states
+from tests.ahf_backends import BACKENDS, run_states
 
 
 def _arm(rest_s: float, seed: int):
@@ -39,27 +42,28 @@ def _run(backend, run, **p):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("seed", [100, 0])
-def test_a_start_in_a_swing_learns_the_bias(backend, seed):
+# measured after 40 s: seed 100 (a 2.2 deg/s bias) bias error 2.13 -> 1.53 deg/s, heading 9.88 ->
+# 8.48 deg RMS from 10 s; seed 0 0.75 -> 0.42 deg/s, heading 1.41 -> 1.36 deg
+@pytest.mark.parametrize("seed, ratio, heading_gain", [(100, 0.8, 1.0), (0, 0.65, 0.0)])
+def test_a_start_in_a_swing_learns_the_bias(backend, seed, ratio, heading_gain):
     run = _arm(0.0, seed)
     b = _true_bias(seed)
-    q0, s0 = _run(backend, run)
-    q1, s1 = _run(backend, run, bias_motion_mean=True)
+    q0, s0 = _run(backend, run, bias_motion_mean=False)
+    q1, s1 = _run(backend, run)
     err = lambda s: float(np.linalg.norm(s[-1, ahf.S_BIAS:ahf.S_BIAS + 3] - b))
     assert s1[-1, ahf.S_REST_SEEN] == 0.0  # no rest in the recording
-    # measured (deg/s after 40 s): seed 100 (a 2.2 deg/s bias) 2.13 -> 0.96, seed 0 0.75 -> 0.24
-    assert err(s1) < 0.55 * err(s0)
+    assert err(s1) < ratio * err(s0)
     m = run.t >= 10.0
     head = lambda q: float(np.sqrt(np.mean(np.degrees(metrics.heading_error(q, run.q))[m] ** 2)))
-    # and the heading's lag behind the drift shrinks: seed 100 9.88 -> 8.08, seed 0 1.41 -> 1.03 deg RMS
-    assert head(q1) < head(q0) - 0.3
+    # and the heading's lag behind the drift is no longer
+    assert head(q1) < head(q0) - heading_gain
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_start_at_rest_is_unchanged_from_its_rest_on(backend):
     run = _arm(10.0, 100)
-    q0, s0 = _run(backend, run)
-    q1, s1 = _run(backend, run, bias_motion_mean=True)
+    q0, s0 = _run(backend, run, bias_motion_mean=False)
+    q1, s1 = _run(backend, run)
     seen = np.flatnonzero(s1[:, ahf.S_REST_SEEN] == 1.0)
     assert seen.size and run.t[seen[0]] < 3.0
     # before the rest has measured the bias the motion learning's factor differs at rest (both rates
@@ -69,18 +73,28 @@ def test_a_start_at_rest_is_unchanged_from_its_rest_on(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_off_is_the_filter_without_it(backend):
-    assert_off_is_without(backend, _arm(0.0, 1), "bias_motion_mean", False, True)
+def test_on_by_default_and_flags_mode_and_the_paper_never_read_it(backend):
+    run = _arm(0.0, 1)
+    q0, s0 = _run(backend, run)
+    q1, s1 = _run(backend, run, bias_motion_mean=True)
+    assert q0.tobytes() == q1.tobytes() and s0.tobytes() == s1.tobytes()
+    q2, _ = _run(backend, run, bias_motion_mean=False)
+    assert q2.tobytes() != q0.tobytes()
+    for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
+        a, _ = _run(backend, run, **base)
+        b, _ = _run(backend, run, **base, bias_motion_mean=False)
+        assert a.tobytes() == b.tobytes(), base
 
 
-def test_backends_agree_with_it_on():
+def test_backends_agree():
     if not accel.available():
         pytest.skip("_ahf_accel not built")
     for run in (_arm(0.0, 2), _arm(10.0, 2)):
-        qp, sp = _run("python", run, bias_motion_mean=True)
-        qc, sc = _run("c", run, bias_motion_mean=True)
-        assert qp.tobytes() == qc.tobytes()
-        assert sp.tobytes() == sc.tobytes()
+        for kw in (dict(), dict(bias_motion_kalman=True)):
+            qp, sp = _run("python", run, **kw)
+            qc, sc = _run("c", run, **kw)
+            assert qp.tobytes() == qc.tobytes()
+            assert sp.tobytes() == sc.tobytes()
 
 
 def test_option_and_layout():
@@ -88,7 +102,8 @@ def test_option_and_layout():
     assert ahf.S_GYR_MEAN == 92 and ahf.S_GYR_MEAN_T == 95 < ahf.N_STATE
     names = [name for name, _ in ahf.STATE_FIELDS]
     assert sum(n for _, n in ahf.STATE_FIELDS[:names.index("gyr_motion_mean")]) == ahf.S_GYR_MEAN
-    on = AdaptiveHybridFilter(sample_rate=100.0, backend="python", bias_motion_mean=True)
-    assert on._pp[ahf.P_BIAS_MOTION_MEAN] == 1.0
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_BIAS_MOTION_MEAN] == 1.0
+    off = AdaptiveHybridFilter(sample_rate=100.0, backend="python", bias_motion_mean=False)
+    assert off._pp[ahf.P_BIAS_MOTION_MEAN] == 0.0
     with pytest.raises(ValueError, match="bias_motion_mean"):
         AdaptiveHybridFilter(sample_rate=100.0, bias_motion_mean="sometimes")

@@ -2708,7 +2708,9 @@ class AdaptiveHybridFilter(OrientationFilter):
         the learning's own time constant ``1 / bias_motion_gain`` (body frame) instead of the
         instantaneous rate, blended by ``rest_seen``: the scale-factor error the factor guards
         against enters the learned bias only through that mean, so a swing's, which averages out,
-        no longer holds back the bias of a start in motion; from a rest on nothing changes.
+        no longer holds back the bias of a start in motion; for the inclination's part of the
+        correction only (the heading's keeps the instantaneous rate's); from a rest on nothing
+        changes (default True: docs/ahf.md "Continuous mode"); False: the instantaneous rate always.
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2731,7 +2733,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        bias_motion_mean=False, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        bias_motion_mean=True, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
