@@ -1443,7 +1443,7 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
     const double *q = x->q, *nabla = x->nabla;
     double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
     if (P[P_BIAS_MOTION_MEAN] != 0.0 && S[S_REST_SEEN] < 1.0 && x->gyr) {
-        /* bias_motion_mean (ahf.py _gyr_motion_mean): the step's rate averaged over 1 / bias_motion_gain */
+        /* bias_motion_mean (ahf.py): the step's rate averaged over 1 / bias_motion_gain until a rest */
         /* the running mean of the rates so far until it holds the learning's time, then the low-pass */
         double dt = x->dt, t = S[S_GYR_MEAN_T] + dt, k;
         S[S_GYR_MEAN_T] = t;
@@ -1477,10 +1477,9 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
            is off in direction by a like angle, and its corrections are its error as much as the drift) */
         if (split) {
             /* the inclination's part at its gain, the heading's at the instantaneous rate's */
-            double v = 1.0 - u;
-            bias_step(S, q[0], q[1], q[2], q[3], x->cw - x->hw, x->cx - x->hx, x->cy - x->hy, x->cz - x->hz, gi,
-                      P[P_BIAS_MAX]);
-            bias_step(S, q[0], q[1], q[2], q[3], v * x->hw, v * x->hx, v * x->hy, v * x->hz, gk, P[P_BIAS_MAX]);
+            double v = (1.0 - u) * gk;
+            bias_step(S, q[0], q[1], q[2], q[3], gi * (x->cw - x->hw) + v * x->hw, gi * (x->cx - x->hx) + v * x->hx,
+                      gi * (x->cy - x->hy) + v * x->hy, gi * (x->cz - x->hz) + v * x->hz, 1.0, P[P_BIAS_MAX]);
         } else if (u > 0.0)
             bias_step(S, q[0], q[1], q[2], q[3], x->cw - u * x->hw, x->cx - u * x->hx, x->cy - u * x->hy,
                       x->cz - u * x->hz, gk, P[P_BIAS_MAX]);

@@ -2129,7 +2129,23 @@ def _stage_correction_bias_continuous(P, S, x):
     gn, bias_mode, w_rest = x.gn, P[P_BIAS_MODE], x.w_rest
     qw, qx, qy, qz = x.q
     if P[P_BIAS_MOTION_MEAN] != 0.0 and S[S_REST_SEEN] < 1.0 and x.gyr is not None:
-        _gyr_motion_mean(P, S, x)
+        # (bias_motion_mean) the bias-corrected rate's mean over the learning's own time constant,
+        # 1 / bias_motion_gain, body frame: the running mean of the rates since the start until it
+        # holds that time (gain dt / t), then the low-pass (gain dt bias_motion_gain), the larger;
+        # kept until a rest has measured the bias (rest_seen 1: no longer read)
+        dt = x.dt
+        t = S[S_GYR_MEAN_T] + dt
+        S[S_GYR_MEAN_T] = t
+        k = dt * P[P_BIAS_GAIN]
+        u = dt / t
+        k = u if u > k else k
+        k = k if k < 1.0 else 1.0
+        m = S[S_GYR_MEAN]
+        S[S_GYR_MEAN] = m + k * (x.wx - m)
+        m = S[S_GYR_MEAN + 1]
+        S[S_GYR_MEAN + 1] = m + k * (x.wy - m)
+        m = S[S_GYR_MEAN + 2]
+        S[S_GYR_MEAN + 2] = m + k * (x.wz - m)
     if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
         gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
         # (bias_motion_mean, before a rest) the inclination part's gain
@@ -2158,11 +2174,11 @@ def _stage_correction_bias_continuous(P, S, x):
             # its variation from place to place) are functions of the orientation that a swing does
             # not average out, at the instantaneous rate's, and only as far as the field is at its
             # reference norm (bias_clean_heading)
-            bmax = P[P_BIAS_MAX]
+            # (one step of the two parts' sum, each part times its gain: the step is linear in them)
             hw, hx, hy, hz = x.hw, x.hx, x.hy, x.hz
-            _bias_step(S, qw, qx, qy, qz, x.cw - hw, x.cx - hx, x.cy - hy, x.cz - hz, gi, bmax)
-            v = 1.0 - u
-            _bias_step(S, qw, qx, qy, qz, v * hw, v * hx, v * hy, v * hz, gk, bmax)
+            v = (1.0 - u) * gk
+            _bias_step(S, qw, qx, qy, qz, gi * (x.cw - hw) + v * hw, gi * (x.cx - hx) + v * hx,
+                       gi * (x.cy - hy) + v * hy, gi * (x.cz - hz) + v * hz, 1.0, P[P_BIAS_MAX])
         elif u > 0.0:
             # the heading's part only as far as the field is at its reference norm: a field off it
             # is off in direction by a like angle, and its heading corrections are then the field's
@@ -2174,28 +2190,6 @@ def _stage_correction_bias_continuous(P, S, x):
     elif gn > _TINY and bias_mode == 1.0 and x.nabla is not None:
         gk = P[P_ZETA] * x.dt / gn
         _bias_step(S, qw, qx, qy, qz, *x.nabla, gk, P[P_BIAS_MAX])
-
-
-def _gyr_motion_mean(P, S, x):
-    """``bias_motion_mean``: the bias-corrected rate (the step's, ``x.wx..wz``) averaged over the
-    motion learning's own time constant, ``1 / bias_motion_gain``, in the body frame: the running
-    mean of the rates since the start until it holds that time (gain ``dt / t``), then the low-pass
-    (gain ``dt bias_motion_gain``), the larger; kept until a rest has measured the bias
-    (``rest_seen`` 1: no longer read). Sets nothing in ``x``."""
-    dt = x.dt
-    t = S[S_GYR_MEAN_T] + dt
-    S[S_GYR_MEAN_T] = t
-    # the running mean of the rates so far until it holds the learning's time, then the low-pass
-    k = dt * P[P_BIAS_GAIN]
-    u = dt / t
-    k = u if u > k else k
-    k = k if k < 1.0 else 1.0
-    m = S[S_GYR_MEAN]
-    S[S_GYR_MEAN] = m + k * (x.wx - m)
-    m = S[S_GYR_MEAN + 1]
-    S[S_GYR_MEAN + 1] = m + k * (x.wy - m)
-    m = S[S_GYR_MEAN + 2]
-    S[S_GYR_MEAN + 2] = m + k * (x.wz - m)
 
 
 def _motion_bias_gain(P, S, gk, dt):
