@@ -1477,9 +1477,9 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
            is off in direction by a like angle, and its corrections are its error as much as the drift) */
         if (split) {
             /* the inclination's part at its gain, the heading's at the instantaneous rate's */
-            double v = (1.0 - u) * gk;
-            bias_step(S, q[0], q[1], q[2], q[3], gi * (x->cw - x->hw) + v * x->hw, gi * (x->cx - x->hx) + v * x->hx,
-                      gi * (x->cy - x->hy) + v * x->hy, gi * (x->cz - x->hz) + v * x->hz, 1.0, P[P_BIAS_MAX]);
+            double v = (1.0 - u) * gk - gi;  /* gi (c - h) + (1 - u) gk h, written gi c + v h */
+            bias_step(S, q[0], q[1], q[2], q[3], gi * x->cw + v * x->hw, gi * x->cx + v * x->hx,
+                      gi * x->cy + v * x->hy, gi * x->cz + v * x->hz, 1.0, P[P_BIAS_MAX]);
         } else if (u > 0.0)
             bias_step(S, q[0], q[1], q[2], q[3], x->cw - u * x->hw, x->cx - u * x->hx, x->cy - u * x->hy,
                       x->cz - u * x->hz, gk, P[P_BIAS_MAX]);

@@ -2128,39 +2128,42 @@ def _stage_correction_bias_continuous(P, S, x):
     normalised direction (``bias_mode="paper"``). Sets nothing in ``x``."""
     gn, bias_mode, w_rest = x.gn, P[P_BIAS_MODE], x.w_rest
     qw, qx, qy, qz = x.q
-    if P[P_BIAS_MOTION_MEAN] != 0.0 and S[S_REST_SEEN] < 1.0 and x.gyr is not None:
-        # (bias_motion_mean) the bias-corrected rate's mean over the learning's own time constant,
-        # 1 / bias_motion_gain, body frame: the running mean of the rates since the start until it
-        # holds that time (gain dt / t), then the low-pass (gain dt bias_motion_gain), the larger;
-        # kept until a rest has measured the bias (rest_seen 1: no longer read)
-        dt = x.dt
-        t = S[S_GYR_MEAN_T] + dt
-        S[S_GYR_MEAN_T] = t
-        k = dt * P[P_BIAS_GAIN]
-        u = dt / t
-        k = u if u > k else k
-        k = k if k < 1.0 else 1.0
-        m = S[S_GYR_MEAN]
-        S[S_GYR_MEAN] = m + k * (x.wx - m)
-        m = S[S_GYR_MEAN + 1]
-        S[S_GYR_MEAN + 1] = m + k * (x.wy - m)
-        m = S[S_GYR_MEAN + 2]
-        S[S_GYR_MEAN + 2] = m + k * (x.wz - m)
+    # (bias_motion_mean) before a rest has measured the bias: the mean rate kept, and the
+    # inclination's part of the correction learned at its own gain
+    seen = S[S_REST_SEEN]
+    split = seen < 1.0 and P[P_BIAS_MOTION_MEAN] != 0.0
+    if split:
+        m0, m1, m2 = S[S_GYR_MEAN], S[S_GYR_MEAN + 1], S[S_GYR_MEAN + 2]
+        if x.gyr is not None:
+            # the bias-corrected rate's mean over the learning's own time constant, 1 /
+            # bias_motion_gain, body frame: the running mean of the rates since the start until it
+            # holds that time (gain dt / t), then the low-pass (gain dt bias_motion_gain), the
+            # larger; kept until a rest has measured the bias (rest_seen 1: no longer read)
+            dt = x.dt
+            t = S[S_GYR_MEAN_T] + dt
+            S[S_GYR_MEAN_T] = t
+            k = dt * P[P_BIAS_GAIN]
+            u = dt / t
+            k = u if u > k else k
+            k = k if k < 1.0 else 1.0
+            m0 = m0 + k * (x.wx - m0)
+            m1 = m1 + k * (x.wy - m1)
+            m2 = m2 + k * (x.wz - m2)
+            S[S_GYR_MEAN], S[S_GYR_MEAN + 1], S[S_GYR_MEAN + 2] = m0, m1, m2
     if gn > _TINY and bias_mode == 2.0 and w_rest < 1.0:
         gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x.boost
-        # (bias_motion_mean, before a rest) the inclination part's gain
-        split = P[P_BIAS_MOTION_MEAN] != 0.0 and S[S_REST_SEEN] < 1.0
         gi = gk
         if P[P_BIAS_MOTION_RATE] > 0.0:
             rr = P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]
+            w2 = x.w2
             if split:
                 # the scale-factor error enters the learned bias as the learning's own average does,
                 # through the mean rate over its time: a swing's averages out, a turn's does not;
-                # blended by rest_seen (from a rest on, the squared rate as before)
-                seen = S[S_REST_SEEN]
-                m0, m1, m2 = S[S_GYR_MEAN], S[S_GYR_MEAN + 1], S[S_GYR_MEAN + 2]
-                gi = gk / (1.0 + (x.w2 * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2)) / rr)
-            r = x.w2 / rr
+                # blended by rest_seen (from a rest on, the squared rate as before; at rest_seen 0
+                # the blend is the mean's square exactly, w2 being finite)
+                mm = m0 * m0 + m1 * m1 + m2 * m2
+                gi = gk / (1.0 + (mm if seen == 0.0 else w2 * seen + (1.0 - seen) * mm) / rr)
+            r = w2 / rr
             gk = gk / (1.0 + r)
         if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
             g0 = gk
@@ -2174,11 +2177,11 @@ def _stage_correction_bias_continuous(P, S, x):
             # its variation from place to place) are functions of the orientation that a swing does
             # not average out, at the instantaneous rate's, and only as far as the field is at its
             # reference norm (bias_clean_heading)
-            # (one step of the two parts' sum, each part times its gain: the step is linear in them)
-            hw, hx, hy, hz = x.hw, x.hx, x.hy, x.hz
-            v = (1.0 - u) * gk
-            _bias_step(S, qw, qx, qy, qz, gi * (x.cw - hw) + v * hw, gi * (x.cx - hx) + v * hx,
-                       gi * (x.cy - hy) + v * hy, gi * (x.cz - hz) + v * hz, 1.0, P[P_BIAS_MAX])
+            # (one step of the two parts' sum, each part times its gain: the step is linear in them;
+            # gi (c - h) + v h written gi c + (v - gi) h)
+            v = (1.0 - u) * gk - gi
+            _bias_step(S, qw, qx, qy, qz, gi * x.cw + v * x.hw, gi * x.cx + v * x.hx, gi * x.cy + v * x.hy,
+                       gi * x.cz + v * x.hz, 1.0, P[P_BIAS_MAX])
         elif u > 0.0:
             # the heading's part only as far as the field is at its reference norm: a field off it
             # is off in direction by a like angle, and its heading corrections are then the field's
