@@ -4,9 +4,10 @@ worn and moving.
 
 The daemon starts a node's filter afresh at its first sample and again after a link drop
 (``NodePipeline.reset``: a device-time gap over ``gap_reset_s`` or an arrival silence over
-``SILENCE_RESET_S``), and ``hmcs fuse`` does the same at a gap in a recording; the filter then forgets
-everything, so its first sample is taken in motion and no rest has measured the gyroscope's bias. This
-tool makes that case from recordings that move: each is cut at a start time inside its motion and
+``SILENCE_RESET_S``); the filter's ``reset()`` forgets everything, so on a node worn and moving its
+first sample is taken in motion and no rest has measured the gyroscope's bias (``hmcs fuse`` keeps
+the filter across a gap, its step clamped to ``max_dt``, so it meets this only where a recording
+starts in motion). This tool makes that case from recordings that move: each is cut at a start time inside its motion and
 every filter runs from the cut, as a fresh filter (what ``reset()`` gives), scored over the samples
 from ``--window`` seconds after the cut (the scenarios' convergence window; BROAD: its ``movement``
 samples from then on). Rows: the AHF with its defaults, ``AHF*`` with ``--ahf`` parameters, GDA, and
