@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 30
+#define LAYOUT_VERSION 32
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -54,6 +54,8 @@ enum {
     P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
     P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
     P_MAG_REF_FOLLOW = 76,  /* continuous mode: the field reference learned from the readings at the correction's weight (flag) */
+    /* 77-79: kept free (unused, 0.0) */
+    P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     N_PARAMS
 };
 
@@ -79,7 +81,10 @@ enum {
     S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
     S_HDG_FIELD_T = 74,   /* (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s */
     S_REST_NOISE = 75,    /* (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2 */
-    N_STATE = 76
+    /* 76-91: kept free (unused, 0.0) */
+    S_GYR_MEAN = 92,      /* 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s */
+    S_GYR_MEAN_T = 95,    /* (bias_motion_mean) the time that mean has averaged since the start, s */
+    N_STATE = 96
 };
 
 enum {
@@ -1437,18 +1442,45 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
 {
     const double *q = x->q, *nabla = x->nabla;
     double gn = x->gn, bias_mode = P[P_BIAS_MODE], w_rest = x->w_rest;
+    if (P[P_BIAS_MOTION_MEAN] != 0.0 && S[S_REST_SEEN] < 1.0 && x->gyr) {
+        /* bias_motion_mean (ahf.py): the step's rate averaged over 1 / bias_motion_gain until a rest */
+        /* the running mean of the rates so far until it holds the learning's time, then the low-pass */
+        double dt = x->dt, t = S[S_GYR_MEAN_T] + dt, k;
+        S[S_GYR_MEAN_T] = t;
+        k = dmin(1.0, dmax(dt * P[P_BIAS_GAIN], dt / t));
+        S[S_GYR_MEAN] = S[S_GYR_MEAN] + k * (x->wx - S[S_GYR_MEAN]);
+        S[S_GYR_MEAN + 1] = S[S_GYR_MEAN + 1] + k * (x->wy - S[S_GYR_MEAN + 1]);
+        S[S_GYR_MEAN + 2] = S[S_GYR_MEAN + 2] + k * (x->wz - S[S_GYR_MEAN + 2]);
+    }
     if (gn > TINY && bias_mode == 2.0 && w_rest < 1.0) {
-        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u;
+        double gk = P[P_BIAS_GAIN] * (1.0 - w_rest) / x->boost, u, gi;
+        /* bias_motion_mean, before a rest: the inclination part's own gain (ahf.py) */
+        int split = P[P_BIAS_MOTION_MEAN] != 0.0 && S[S_REST_SEEN] < 1.0;
+        gi = gk;
         if (P[P_BIAS_MOTION_RATE] > 0.0) {
-            double r = (x->wx * x->wx + x->wy * x->wy + x->wz * x->wz)
-                       / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
-            gk = gk / (1.0 + r);
+            double w2 = x->wx * x->wx + x->wy * x->wy + x->wz * x->wz;
+            double rr = P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE];
+            if (split) {
+                /* the mean rate over the learning's time, blended by rest_seen */
+                double seen = S[S_REST_SEEN], m0 = S[S_GYR_MEAN], m1 = S[S_GYR_MEAN + 1], m2 = S[S_GYR_MEAN + 2];
+                gi = gk / (1.0 + (w2 * seen + (1.0 - seen) * (m0 * m0 + m1 * m1 + m2 * m2)) / rr);
+            }
+            gk = gk / (1.0 + w2 / rr);
         }
-        if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) gk = motion_bias_gain(P, S, gk, x->dt);
+        if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) {
+            double g0 = gk;
+            gk = motion_bias_gain(P, S, gk, x->dt);
+            if (split) gi = gi * (gk / g0);
+        }
         u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
         /* the heading's part only as far as the field is at its reference norm (ahf: a field off it
            is off in direction by a like angle, and its corrections are its error as much as the drift) */
-        if (u > 0.0)
+        if (split) {
+            /* the inclination's part at its gain, the heading's at the instantaneous rate's */
+            double v = (1.0 - u) * gk - gi;  /* gi (c - h) + (1 - u) gk h, written gi c + v h */
+            bias_step(S, q[0], q[1], q[2], q[3], gi * x->cw + v * x->hw, gi * x->cx + v * x->hx,
+                      gi * x->cy + v * x->hy, gi * x->cz + v * x->hz, 1.0, P[P_BIAS_MAX]);
+        } else if (u > 0.0)
             bias_step(S, q[0], q[1], q[2], q[3], x->cw - u * x->hw, x->cx - u * x->hx, x->cy - u * x->hy,
                       x->cz - u * x->hz, gk, P[P_BIAS_MAX]);
         else
