@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 30
+#define LAYOUT_VERSION 33
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -54,6 +54,8 @@ enum {
     P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
     P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
     P_MAG_REF_FOLLOW = 76,  /* continuous mode: the field reference learned from the readings at the correction's weight (flag) */
+    /* 77..82: not assigned */
+    P_GAIT_TIME = 83,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
     N_PARAMS
 };
 
@@ -766,15 +768,32 @@ static inline void incl_error_lows(const double *P, double *S, const struct step
     S[S_INCL_RATE2_LP] += k * ((x->wx * x->wx + x->wy * x->wy + x->wz * x->wz) - S[S_INCL_RATE2_LP]);
 }
 
+/* gait_incl_time: how far the accelerometer shows a gait (0..1), the smoothstep of its norm's RMS
+   deviation from g over recovery_time from half of acc_norm_tol g to all of it; ahf._gait_weight */
+static double gait_weight(const double *P, const double *S)
+{
+    double tl = P[P_ACC_TOL] * P[P_GRAVITY], e = sqrt(S[S_LIN2_LP]), h = 0.5 * tl;
+    return e > h ? smooth(e, h, tl) : 0.0;
+}
+
 /* the inclination time constant: incl_tau, with incl_stage_angle sqrt(measurement error / drift)
-   times it, between incl_tau and acc_tau; ahf._incl_time_constant */
+   times it, between incl_tau and acc_tau; with gait_incl_time at least the gait weight times it over
+   the drift term's 1 + LP(|w|^2) / bias_motion_rate^2; ahf._incl_time_constant */
 static double incl_time_constant(const double *P, const double *S)
 {
-    double ti = P[P_INCL_TAU];
+    double ti = P[P_INCL_TAU], tg = P[P_GAIT_TIME];
     if (P[P_INCL_STAGE] > 0.0 && P[P_ACC_TAU] > 0.0) {
         double c = P[P_INCL_STAGE], f = 1.0 + S[S_STAGE2_LP] / (c * c), w0 = P[P_BIAS_MOTION_RATE];
         if (w0 > 0.0) f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
         ti = dmin(dmax(ti, ti * sqrt(f)), dmax(ti, P[P_ACC_TAU]));
+    }
+    if (tg > 0.0) {
+        double w = gait_weight(P, S), w0 = P[P_BIAS_MOTION_RATE];
+        if (w > 0.0) {
+            tg = w * tg;
+            if (w0 > 0.0) tg = tg / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
+            ti = dmax(ti, tg);
+        }
     }
     return ti;
 }
@@ -1444,6 +1463,8 @@ static inline void stage_correction_bias_continuous(const double *P, double *S, 
                        / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE]);
             gk = gk / (1.0 + r);
         }
+        /* in a gait the corrections follow the accelerometer's sustained tilt as much as the drift */
+        if (P[P_GAIT_TIME] > 0.0) gk = gk * (1.0 - gait_weight(P, S));
         if (P[P_BIAS_MOTION_KALMAN] != 0.0 && P[P_BIAS_KALMAN] != 0.0) gk = motion_bias_gain(P, S, gk, x->dt);
         u = P[P_BIAS_CLEAN] != 0.0 ? x->off : 0.0;
         /* the heading's part only as far as the field is at its reference norm (ahf: a field off it

@@ -72,7 +72,9 @@ P_CLIP_MIX = 73  # continuous mode (clip_recovery): the heading's step after a c
 P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
 P_REST_GATE = 75  # continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off)
 P_MAG_REF_FOLLOW = 76  # continuous mode: the field reference learned from the readings at the correction's weight (flag)
-N_PARAMS = 77
+# 77..82: not assigned
+P_GAIT_TIME = 83  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
+N_PARAMS = 84
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -1301,7 +1303,9 @@ def _incl_time_constant(P, S):
     """The inclination time constant, s (continuous mode): ``incl_tau``, and with ``incl_stage_angle``
     a Kalman filter's, ``sqrt(measurement error / drift)``: ``incl_tau`` times
     ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
-    between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows)."""
+    between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows); with
+    ``gait_incl_time`` at least ``w gait_incl_time / (1 + LP(|w|^2) / bias_motion_rate^2)``, ``w``
+    the gait weight (:func:`_gait_weight`)."""
     ti = P[P_INCL_TAU]
     c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
     if c > 0.0 and tau > 0.0:
@@ -1314,7 +1318,30 @@ def _incl_time_constant(P, S):
         u = u if u > ti else ti
         tau = tau if tau > ti else ti
         ti = tau if tau < u else u
+    tg = P[P_GAIT_TIME]
+    if tg > 0.0:
+        w = _gait_weight(P, S)
+        if w > 0.0:
+            # a gait's sustained accelerations (speeding up, bends) tilt the accelerometer's mean off
+            # gravity for longer than acc_tau: the gyroscope carries the inclination over gait_incl_time,
+            # less in fast rotation, where its scale-factor error grows (the drift term above)
+            w0 = P[P_BIAS_MOTION_RATE]
+            tg = w * tg
+            if w0 > 0.0:
+                tg = tg / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
+            ti = tg if tg > ti else ti
     return ti
+
+
+def _gait_weight(P, S):
+    """``gait_incl_time``: how far the accelerometer shows a gait (0..1): the smoothstep of the RMS
+    deviation of its norm from g over ``recovery_time`` (``S[S_LIN2_LP]``, kept while
+    ``mag_new_time > 0``) from half of ``acc_norm_tol`` g to all of it: a body carried through space
+    at a step's bounce and impacts, which can also be speeding up or turning on its path."""
+    tl = P[P_ACC_TOL] * P[P_GRAVITY]
+    e = math.sqrt(S[S_LIN2_LP])
+    h = 0.5 * tl
+    return _smooth(e, h, tl) if e > h else 0.0
 
 
 def _stage_errors_weights(P, S, x):
@@ -2128,6 +2155,10 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_BIAS_MOTION_RATE] > 0.0:
             r = x.w2 / (P[P_BIAS_MOTION_RATE] * P[P_BIAS_MOTION_RATE])
             gk = gk / (1.0 + r)
+        if P[P_GAIT_TIME] > 0.0:
+            # in a gait the corrections follow the accelerometer's sustained tilt (a bend's centripetal
+            # acceleration, a start's speeding up) as much as the gyroscope's drift: not learned
+            gk = gk * (1.0 - _gait_weight(P, S))
         if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
             gk = _motion_bias_gain(P, S, gk, x.dt)
         u = x.off if P[P_BIAS_CLEAN] != 0.0 else 0.0
@@ -2649,6 +2680,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         inconsistency-blended weight) instead of the norm tolerance's weight, so a field that varies
         from place to place, which the correction takes in, also moves the reference off a rest
         position's field (default False: docs/ahf.md "Known limits").
+    :param gait_incl_time: continuous mode: while the accelerometer shows a gait (the RMS deviation
+        of its norm from g over ``recovery_time`` from half of ``acc_norm_tol`` g to all of it, a
+        smooth weight ``w``), the inclination time constant is at least ``w`` times this (seconds),
+        divided by ``1 + LP(|w|^2) / bias_motion_rate^2`` as the inclination's drift term, and the
+        motion bias learning is multiplied by ``1 - w``: a gait's sustained accelerations (speeding
+        up, a bend's centripetal acceleration) tilt the accelerometer's mean off gravity for longer
+        than ``acc_tau``, and the corrections that follow them are no drift of the gyroscope
+        (default 0: off, docs/ahf.md "Known limits").
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -2671,7 +2710,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
+        gait_incl_time=0.0, max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
 
@@ -2763,6 +2802,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
         P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
         P[P_MAG_REF_FOLLOW] = _flag("mag_ref_follow", cfg["mag_ref_follow"])
+        P[P_GAIT_TIME] = nn("gait_incl_time", cfg["gait_incl_time"])
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
