@@ -160,6 +160,7 @@ _NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_rang
                                 dict(bias_motion_kalman=True),
                                 dict(rest_gate_sigma=3.0), dict(rest_gate_sigma=3.0, bias_motion_kalman=True),
                                 dict(mag_ref_follow=True), dict(mag_ref_follow=True, rest_gate_sigma=3.0),
+                                dict(gait_incl_time=9.0), dict(gait_incl_time=9.0, bias_motion_kalman=True),
                                 dict(acc_mean_time=0.05)])
 def test_states_bit_identical(kw):
     """Every state value after every sample is the same double in both backends (not merely close):
