@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 30
+#define LAYOUT_VERSION 31
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -54,6 +54,9 @@ enum {
     P_BIAS_MOTION_KALMAN = 74, /* continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag) */
     P_REST_GATE = 75,  /* continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off) */
     P_MAG_REF_FOLLOW = 76,  /* continuous mode: the field reference learned from the readings at the correction's weight (flag) */
+    P_OFS_TAU = 77,     /* continuous mode (mag_offset_track): the body-fixed field offset's forgetting time, s (0 = off) */
+    P_OFS_PAIR = 78,    /* (derived) the offset estimate's baseline in samples, less half a sample */
+    P_OFS_NOISE2 = 79,  /* (derived) twice the magnetometer's noise variance per axis, uT^2 */
     N_PARAMS
 };
 
@@ -79,7 +82,13 @@ enum {
     S_ACC_ROT_SLOW = 73,  /* (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad */
     S_HDG_FIELD_T = 74,   /* (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s */
     S_REST_NOISE = 75,    /* (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2 */
-    N_STATE = 76
+    /* (mag_offset_track) the body-fixed field offset's estimate from pairs of readings mag_offset_baseline apart */
+    S_OFS_M = 76,  /* 76..78 the raw field reading at the pair's start, body frame, uT (0: no pair yet) */
+    S_OFS_Q = 79,  /* 79..81 the gyroscope's rotation since then, vector part (scalar part >= 0) */
+    S_OFS_N = 82,  /* samples since the pair's start */
+    S_OFS_I = 83,  /* 83..88 the estimate's information (1/uT^2): xx, xy, xz, yy, yz, zz */
+    S_OFS_O = 89,  /* 89..91 the offset estimate, body frame, uT */
+    N_STATE = 92
 };
 
 enum {
@@ -1540,14 +1549,146 @@ static const double *stage_acc_mean(const double *P, double *S, const double *gy
     return out;
 }
 
+/* the field reading less the body-fixed offset's estimate as far as the data determine it
+ * (mag_offset_track; ahf._mag_offset_removed): m - w o, w = smooth(o^T I o, 9, 36). Returns the reading
+ * the step uses: mag itself or out (3). */
+static const double *mag_offset_removed(const double *P, const double *S, const double *mag, double *out)
+{
+    double o0 = S[S_OFS_O], o1 = S[S_OFS_O + 1], o2 = S[S_OFS_O + 2];
+    double a, b, c, d, e, f, u0, u1, u2, c2, w, m0, m1, m2;
+    (void)P;
+    if (o0 == 0.0 && o1 == 0.0 && o2 == 0.0) return mag;
+    a = S[S_OFS_I]; b = S[S_OFS_I + 1]; c = S[S_OFS_I + 2];
+    d = S[S_OFS_I + 3]; e = S[S_OFS_I + 4]; f = S[S_OFS_I + 5];
+    u0 = a * o0 + b * o1 + c * o2;
+    u1 = b * o0 + d * o1 + e * o2;
+    u2 = c * o0 + e * o1 + f * o2;
+    c2 = o0 * u0 + o1 * u1 + o2 * u2;
+    if (!(c2 > 9.0)) return mag;
+    w = smooth(c2, 9.0, 36.0);
+    m0 = mag[0] - w * o0;
+    m1 = mag[1] - w * o1;
+    m2 = mag[2] - w * o2;
+    if (!(m0 * m0 + m1 * m1 + m2 * m2 > 1e-6)) return mag;
+    out[0] = m0;
+    out[1] = m1;
+    out[2] = m2;
+    return out;
+}
+
+/* the rotation matrix (rows) of a unit quaternion, body to earth (ahf._matrix) */
+static void quat_matrix(double w, double x, double y, double z, double *r)
+{
+    double xx = x * x, yy = y * y, zz = z * z, xy = x * y, xz = x * z, yz = y * z;
+    double wx = w * x, wy = w * y, wz = w * z;
+    r[0] = 1.0 - 2.0 * (yy + zz); r[1] = 2.0 * (xy - wz); r[2] = 2.0 * (xz + wy);
+    r[3] = 2.0 * (xy + wz); r[4] = 1.0 - 2.0 * (xx + zz); r[5] = 2.0 * (yz - wx);
+    r[6] = 2.0 * (xz - wy); r[7] = 2.0 * (yz + wx); r[8] = 1.0 - 2.0 * (xx + yy);
+}
+
+/* the body-fixed field offset's estimate, after the step (mag_offset_track; ahf._stage_mag_offset):
+ * pairs m_k - R_rel^T m_j = (I - R_rel^T) o, R_rel from the bias-corrected gyroscope, a recursive least
+ * squares forgotten over mag_offset_tau. mag: the raw reading or NULL (the rotation only integrated). */
+static void stage_mag_offset(const double *P, double *S, const struct step_values *x, const double *mag)
+{
+    double n = S[S_OFS_N] + 1.0;
+    double vx = S[S_OFS_Q], vy = S[S_OFS_Q + 1], vz = S[S_OFS_Q + 2], vw, h, ax, ay, az;
+    double j0, j1, j2, ref;
+    int have;
+    S[S_OFS_N] = n;
+    vw = 1.0 - (vx * vx + vy * vy + vz * vz);
+    vw = vw > 0.0 ? sqrt(vw) : 0.0;
+    h = 0.5 * x->dt;
+    ax = h * x->wx;
+    ay = h * x->wy;
+    az = h * x->wz;
+    if (!(ax == 0.0 && ay == 0.0 && az == 0.0)) {
+        double nw = vw - (vx * ax + vy * ay + vz * az);
+        double nx = vx + (vw * ax + vy * az - vz * ay);
+        double ny = vy + (vw * ay - vx * az + vz * ax);
+        double nz = vz + (vw * az + vx * ay - vy * ax);
+        double r = sqrt(nw * nw + nx * nx + ny * ny + nz * nz);
+        if (nw < 0.0) r = -r;
+        vw = nw / r;
+        vx = nx / r;
+        vy = ny / r;
+        vz = nz / r;
+        S[S_OFS_Q] = vx;
+        S[S_OFS_Q + 1] = vy;
+        S[S_OFS_Q + 2] = vz;
+    }
+    if (!mag) return;
+    j0 = S[S_OFS_M];
+    j1 = S[S_OFS_M + 1];
+    j2 = S[S_OFS_M + 2];
+    have = !(j0 == 0.0 && j1 == 0.0 && j2 == 0.0);
+    if (have && !(n >= P[P_OFS_PAIR])) return;
+    ref = S[S_REF_NORM];
+    if (have && ref > 0.0) {
+        double R[9], h00, h01, h02, h10, h11, h12, h20, h21, h22, o0, o1, o2, e0, e1, e2, g0, g1, g2;
+        double t, rmax, u, mt, v, tau, lam, a, b, c, d, e, f, eps, ca, cb, cc, det;
+        double m0 = mag[0], m1 = mag[1], m2 = mag[2];
+        quat_matrix(vw, vx, vy, vz, R);
+        h00 = 1.0 - R[0]; h01 = -R[3]; h02 = -R[6];
+        h10 = -R[1]; h11 = 1.0 - R[4]; h12 = -R[7];
+        h20 = -R[2]; h21 = -R[5]; h22 = 1.0 - R[8];
+        o0 = S[S_OFS_O];
+        o1 = S[S_OFS_O + 1];
+        o2 = S[S_OFS_O + 2];
+        e0 = m0 - (R[0] * j0 + R[3] * j1 + R[6] * j2) - (h00 * o0 + h01 * o1 + h02 * o2);
+        e1 = m1 - (R[1] * j0 + R[4] * j1 + R[7] * j2) - (h10 * o0 + h11 * o1 + h12 * o2);
+        e2 = m2 - (R[2] * j0 + R[5] * j1 + R[8] * j2) - (h20 * o0 + h21 * o1 + h22 * o2);
+        t = n / P[P_RATE];
+        rmax = P[P_REST_RATE];
+        u = (rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)) * t;
+        mt = P[P_MAG_TIMING];
+        v = 1.0 / (P[P_OFS_NOISE2] + (u * u + 2.0 * mt * mt * S[S_RATE2_LP]) * (j0 * j0 + j1 * j1 + j2 * j2));
+        g0 = v * (h00 * e0 + h10 * e1 + h20 * e2);
+        g1 = v * (h01 * e0 + h11 * e1 + h21 * e2);
+        g2 = v * (h02 * e0 + h12 * e1 + h22 * e2);
+        tau = P[P_OFS_TAU];
+        lam = tau / (tau + t);
+        a = lam * S[S_OFS_I] + v * (h00 * h00 + h10 * h10 + h20 * h20);
+        b = lam * S[S_OFS_I + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21);
+        c = lam * S[S_OFS_I + 2] + v * (h00 * h02 + h10 * h12 + h20 * h22);
+        d = lam * S[S_OFS_I + 3] + v * (h01 * h01 + h11 * h11 + h21 * h21);
+        e = lam * S[S_OFS_I + 4] + v * (h01 * h02 + h11 * h12 + h21 * h22);
+        f = lam * S[S_OFS_I + 5] + v * (h02 * h02 + h12 * h12 + h22 * h22);
+        S[S_OFS_I] = a; S[S_OFS_I + 1] = b; S[S_OFS_I + 2] = c;
+        S[S_OFS_I + 3] = d; S[S_OFS_I + 4] = e; S[S_OFS_I + 5] = f;
+        eps = 1.0 / (ref * ref);
+        a = a + eps;
+        d = d + eps;
+        f = f + eps;
+        ca = d * f - e * e;
+        cb = c * e - b * f;
+        cc = b * e - c * d;
+        det = a * ca + b * cb + c * cc;
+        if (det > 0.0) {
+            double cd = a * f - c * c, ce = b * c - a * e, cf = a * d - b * b;
+            S[S_OFS_O] = o0 + (ca * g0 + cb * g1 + cc * g2) / det;
+            S[S_OFS_O + 1] = o1 + (cb * g0 + cd * g1 + ce * g2) / det;
+            S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det;
+        }
+    }
+    S[S_OFS_M] = mag[0];
+    S[S_OFS_M + 1] = mag[1];
+    S[S_OFS_M + 2] = mag[2];
+    S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0;
+    S[S_OFS_N] = 0.0;
+}
+
 /* one sample; gyr/acc/mag NULL when unusable; the caller ORs its own flags into S[S_FLAGS] */
 static void ahf_step(const double *P, double *S, const double *gyr, const double *acc, const double *mag,
                      double dt, int mag_missing, int gyr_saturated, int acc_saturated)
 {
     struct step_values x;
-    double acc_mean[3];
+    double acc_mean[3], mag_ofs[3];
+    const double *raw = mag;
+    int ofs = P[P_OFS_TAU] > 0.0 && P[P_CONTINUOUS] != 0.0;
     if (acc && P[P_ACC_MEAN_TIME] > 0.0 && P[P_CONTINUOUS] != 0.0)
         acc = stage_acc_mean(P, S, gyr, acc, dt, acc_mean);
+    if (ofs && mag) mag = mag_offset_removed(P, S, mag, mag_ofs);
     step_values_init(&x, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated);
     if (S[S_INIT] == 0.0) {
         stage_initialise(P, S, &x);
@@ -1575,6 +1716,7 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
     if (x.cont) {
         stage_start_align(P, S, &x);
         stage_correction_bias_continuous(P, S, &x);
+        if (ofs) stage_mag_offset(P, S, &x, raw);
     } else {
         stage_correction_bias_flags(P, S, &x);
         stage_reinit(P, S, &x);

@@ -72,7 +72,10 @@ P_CLIP_MIX = 73  # continuous mode (clip_recovery): the heading's step after a c
 P_BIAS_MOTION_KALMAN = 74  # continuous mode: the motion bias learning as a second measurement of the rest bias's Kalman filter (flag)
 P_REST_GATE = 75  # continuous mode: the rest bias's update weighed by its innovation against the rest's noise, in standard deviations (0 = off)
 P_MAG_REF_FOLLOW = 76  # continuous mode: the field reference learned from the readings at the correction's weight (flag)
-N_PARAMS = 77
+P_OFS_TAU = 77  # continuous mode (mag_offset_track): the body-fixed field offset's forgetting time, s (0 = off)
+P_OFS_PAIR = 78  # (derived) the offset estimate's baseline in samples, less half a sample
+P_OFS_NOISE2 = 79  # (derived) twice the magnetometer's noise variance per axis: a pair's difference's, uT^2
+N_PARAMS = 80
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -115,7 +118,13 @@ S_ACC_ROT = 72  # (recovery_tilt) the inclination correction's rotation about no
 S_ACC_ROT_SLOW = 73  # (recovery_tilt) the same over mag_tau_max: the gyroscope's steady drift about north, rad
 S_HDG_FIELD_T = 74  # (heading_field_time) the time of field readings since a rest, weighted by the field's weight, s
 S_REST_NOISE = 75  # (rest_gate_sigma) the resting gyroscope's mean squared deviation from its low-pass, three axes summed, (rad/s)^2
-N_STATE = 76
+# (mag_offset_track) the body-fixed field offset's estimate from pairs of readings mag_offset_baseline apart
+S_OFS_M = 76  # 76..78 the raw field reading at the pair's start, body frame, uT (0: no pair yet)
+S_OFS_Q = 79  # 79..81 the gyroscope's rotation since then, vector part (sign taken so its scalar part is >= 0)
+S_OFS_N = 82  # samples since the pair's start
+S_OFS_I = 83  # 83..88 the estimate's information, sum of H^T H forgotten over mag_offset_tau: xx, xy, xz, yy, yz, zz
+S_OFS_O = 89  # 89..91 the offset estimate, body frame, uT
+N_STATE = 92
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -134,6 +143,8 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("recovery_level_incl", 1), ("acc_mean", 3), ("acc_tilt_north", 1), ("acc_tilt_north_slow", 1),
     ("heading_field_time", 1),
     ("rest_gyr_noise", 1),
+    ("mag_offset_pair_reading", 3), ("mag_offset_pair_q", 3), ("mag_offset_pair_samples", 1),
+    ("mag_offset_information", 6), ("mag_offset", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -537,6 +548,10 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     """
     if acc is not None and P[P_ACC_MEAN_TIME] > 0.0 and P[P_CONTINUOUS] != 0.0:
         acc = _stage_acc_mean(P, S, gyr, acc, dt)
+    ofs = P[P_OFS_TAU] > 0.0 and P[P_CONTINUOUS] != 0.0
+    raw = mag
+    if ofs and mag is not None:
+        mag = _mag_offset_removed(P, S, mag)
     x = _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
         _stage_initialise(P, S, x)
@@ -569,10 +584,158 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
         if not S[S_START_T] >= P[P_ACC_TAU]:  # (from there on the start-up fraction is 0: a no-op)
             _stage_start_align(P, S, x)
         _stage_correction_bias_continuous(P, S, x)
+        if ofs:
+            _stage_mag_offset(P, S, x, raw)
     else:
         _stage_correction_bias_flags(P, S, x)
         _stage_reinit(P, S, x)
     S[S_FLAGS] = float(x.flags)
+
+
+def _mag_offset_removed(P, S, mag):
+    """The field reading less the body-fixed offset's estimate as far as the data determine it
+    (continuous mode, ``mag_offset_track``; docs/ahf.md "Continuous mode": the body-fixed field
+    offset): ``m - w o``, ``w = smooth(chi2, 9, 36)`` where ``chi2 = o^T I o / (2 sigma^2)`` is the
+    estimate's squared size in standard deviations of its own noise (``I`` its information, the
+    forgotten sum of ``H^T H``), so an estimate within three of them is not applied and one beyond
+    six is applied whole. A corrected reading of (near) zero norm is left as it was read.
+
+    ``mag`` a valid (3,) tuple, uT; returns the (3,) tuple the step uses in its place."""
+    o0, o1, o2 = S[S_OFS_O], S[S_OFS_O + 1], S[S_OFS_O + 2]
+    if o0 == 0.0 and o1 == 0.0 and o2 == 0.0:
+        return mag  # (m - w 0 is m exactly)
+    i = S_OFS_I
+    a, b, c, d, e, f = S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5]
+    u0 = a * o0 + b * o1 + c * o2
+    u1 = b * o0 + d * o1 + e * o2
+    u2 = c * o0 + e * o1 + f * o2
+    c2 = o0 * u0 + o1 * u1 + o2 * u2
+    if not c2 > 9.0:
+        return mag
+    w = _smooth(c2, 9.0, 36.0)
+    m0 = mag[0] - w * o0
+    m1 = mag[1] - w * o1
+    m2 = mag[2] - w * o2
+    if not m0 * m0 + m1 * m1 + m2 * m2 > 1e-6:
+        return mag
+    return (m0, m1, m2)
+
+
+def _stage_mag_offset(P, S, x, mag):
+    """The body-fixed field offset's estimate (continuous mode, ``mag_offset_track``; docs/ahf.md
+    "Continuous mode"), after the step: for a constant earth field ``b`` and an offset ``o`` fixed
+    in the body, ``m = R^T b + o``; with ``R_rel`` the rotation from the body at reading ``j`` to the
+    body at reading ``k`` (``R_j^T R_k``, integrated from the bias-corrected gyroscope, so the
+    estimate's own corrections do not enter it), ``z = m_k - R_rel^T m_j = (I - R_rel^T) o = H o``.
+    A recursive least squares on that, one pair every ``mag_offset_baseline`` (counted in samples,
+    ended on a fresh reading): the information ``I`` is forgotten by ``tau / (tau + t)`` (``t`` the
+    pair's nominal time) and grows by ``H^T H``; the estimate moves by ``(I + eps)^-1 H^T (z - H o)``,
+    ``eps = 2 sigma^2 / |b_ref|^2`` the information of a turn whose signal an offset the size of the
+    field makes one standard deviation of the pair's noise (in a direction no pair has turned, at
+    rest or about one axis, it does not move). ``mag`` the raw reading (3,) or None (missing: the
+    rotation is only integrated)."""
+    n = S[S_OFS_N] + 1.0
+    S[S_OFS_N] = n
+    # the rotation since the pair's start, q <- q (1, w dt / 2) normalised (kept with its scalar part >= 0)
+    vx, vy, vz = S[S_OFS_Q], S[S_OFS_Q + 1], S[S_OFS_Q + 2]
+    vw = 1.0 - (vx * vx + vy * vy + vz * vz)
+    vw = math.sqrt(vw) if vw > 0.0 else 0.0
+    h = 0.5 * x.dt
+    ax, ay, az = h * x.wx, h * x.wy, h * x.wz
+    if not (ax == 0.0 and ay == 0.0 and az == 0.0):  # (no rotation: q stays as it is)
+        nw = vw - (vx * ax + vy * ay + vz * az)
+        nx = vx + (vw * ax + vy * az - vz * ay)
+        ny = vy + (vw * ay - vx * az + vz * ax)
+        nz = vz + (vw * az + vx * ay - vy * ax)
+        r = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        if nw < 0.0:
+            r = -r
+        vw, vx, vy, vz = nw / r, nx / r, ny / r, nz / r
+        S[S_OFS_Q], S[S_OFS_Q + 1], S[S_OFS_Q + 2] = vx, vy, vz
+    if mag is None:
+        return
+    j0, j1, j2 = S[S_OFS_M], S[S_OFS_M + 1], S[S_OFS_M + 2]
+    have = not (j0 == 0.0 and j1 == 0.0 and j2 == 0.0)
+    if have and not n >= P[P_OFS_PAIR]:
+        return
+    ref = S[S_REF_NORM]
+    if have and ref > 0.0:
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix(vw, vx, vy, vz)
+        m0, m1, m2 = mag
+        # H = I - R_rel^T, z = m_k - R_rel^T m_j
+        h00 = 1.0 - r00
+        h01 = -r10
+        h02 = -r20
+        h10 = -r01
+        h11 = 1.0 - r11
+        h12 = -r21
+        h20 = -r02
+        h21 = -r12
+        h22 = 1.0 - r22
+        o0, o1, o2 = S[S_OFS_O], S[S_OFS_O + 1], S[S_OFS_O + 2]
+        # the residual z - H o
+        e0 = m0 - (r00 * j0 + r10 * j1 + r20 * j2) - (h00 * o0 + h01 * o1 + h02 * o2)
+        e1 = m1 - (r01 * j0 + r11 * j1 + r21 * j2) - (h10 * o0 + h11 * o1 + h12 * o2)
+        e2 = m2 - (r02 * j0 + r12 * j1 + r22 * j2) - (h20 * o0 + h21 * o1 + h22 * o2)
+        # the pair's variance per axis: the two readings' noise, the rotation the bias's
+        # uncertainty leaves over the pair's time (rest_max_rate until a rest has measured it, then
+        # rest_bias_rate) and the one the readings' timing leaves at each end (mag_timing times the
+        # rate, its low-passed square as the field's consistency takes it), times the field turned
+        t = n / P[P_RATE]
+        rmax = P[P_REST_RATE]
+        u = (rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)) * t
+        mt = P[P_MAG_TIMING]
+        v = 1.0 / (P[P_OFS_NOISE2] + (u * u + 2.0 * mt * mt * S[S_RATE2_LP]) * (j0 * j0 + j1 * j1 + j2 * j2))
+        g0 = v * (h00 * e0 + h10 * e1 + h20 * e2)
+        g1 = v * (h01 * e0 + h11 * e1 + h21 * e2)
+        g2 = v * (h02 * e0 + h12 * e1 + h22 * e2)
+        tau = P[P_OFS_TAU]
+        lam = tau / (tau + t)
+        i = S_OFS_I
+        a = lam * S[i] + v * (h00 * h00 + h10 * h10 + h20 * h20)
+        b = lam * S[i + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21)
+        c = lam * S[i + 2] + v * (h00 * h02 + h10 * h12 + h20 * h22)
+        d = lam * S[i + 3] + v * (h01 * h01 + h11 * h11 + h21 * h21)
+        e = lam * S[i + 4] + v * (h01 * h02 + h11 * h12 + h21 * h22)
+        f = lam * S[i + 5] + v * (h02 * h02 + h12 * h12 + h22 * h22)
+        S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5] = a, b, c, d, e, f
+        # the prior: an offset up to the field's own size
+        eps = 1.0 / (ref * ref)
+        a = a + eps
+        d = d + eps
+        f = f + eps
+        # (I + eps)^-1 g by the cofactors of the symmetric matrix
+        ca = d * f - e * e
+        cb = c * e - b * f
+        cc = b * e - c * d
+        det = a * ca + b * cb + c * cc
+        if det > 0.0:
+            cd = a * f - c * c
+            ce = b * c - a * e
+            cf = a * d - b * b
+            S[S_OFS_O] = o0 + (ca * g0 + cb * g1 + cc * g2) / det
+            S[S_OFS_O + 1] = o1 + (cb * g0 + cd * g1 + ce * g2) / det
+            S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det
+    # the next pair starts here
+    S[S_OFS_M], S[S_OFS_M + 1], S[S_OFS_M + 2] = mag
+    S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0
+    S[S_OFS_N] = 0.0
+
+
+def _matrix(w, x, y, z):
+    """The rotation matrix (rows, 9 values) of the unit quaternion ``(w, x, y, z)``, body to earth."""
+    xx = x * x
+    yy = y * y
+    zz = z * z
+    xy = x * y
+    xz = x * z
+    yz = y * z
+    wx = w * x
+    wy = w * y
+    wz = w * z
+    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
 
 
 def _stage_initialise(P, S, x):
@@ -2671,6 +2834,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
+        mag_offset_track=False, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -2763,6 +2927,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
         P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
         P[P_MAG_REF_FOLLOW] = _flag("mag_ref_follow", cfg["mag_ref_follow"])
+        ofs_tau = pos("mag_offset_tau", cfg["mag_offset_tau"])
+        ofs_pair = pos("mag_offset_baseline", cfg["mag_offset_baseline"]) * self.sample_rate - 0.5
+        ofs_noise = pos("mag_offset_noise", cfg["mag_offset_noise"])
+        P[P_OFS_TAU] = ofs_tau if _flag("mag_offset_track", cfg["mag_offset_track"]) != 0.0 else 0.0
+        P[P_OFS_PAIR] = ofs_pair if ofs_pair > 0.5 else 0.5
+        P[P_OFS_NOISE2] = 2.0 * ofs_noise * ofs_noise
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
