@@ -1556,7 +1556,6 @@ static const double *mag_offset_removed(const double *P, const double *S, const 
 {
     double o0 = S[S_OFS_O], o1 = S[S_OFS_O + 1], o2 = S[S_OFS_O + 2];
     double a, b, c, d, e, f, u0, u1, u2, c2, w, m0, m1, m2;
-    (void)P;
     if (o0 == 0.0 && o1 == 0.0 && o2 == 0.0) return mag;
     a = S[S_OFS_I]; b = S[S_OFS_I + 1]; c = S[S_OFS_I + 2];
     d = S[S_OFS_I + 3]; e = S[S_OFS_I + 4]; f = S[S_OFS_I + 5];
@@ -1565,7 +1564,20 @@ static const double *mag_offset_removed(const double *P, const double *S, const 
     u2 = c * o0 + e * o1 + f * o2;
     c2 = o0 * u0 + o1 * u1 + o2 * u2;
     if (!(c2 > 9.0)) return mag;
-    w = smooth(c2, 9.0, 36.0);
+    {
+        /* the estimate's variance against the field tests' resolution (mag_norm_tol |b_ref|) */
+        double ref = S[S_REF_NORM], r = P[P_MAG_NORM_TOL] * ref, r2 = r * r, eps = 1.0 / r2, ca, cd, cf, det, var;
+        a = a + eps;
+        d = d + eps;
+        f = f + eps;
+        ca = d * f - e * e;
+        cd = a * f - c * c;
+        cf = a * d - b * b;
+        det = a * ca + b * (c * e - b * f) + c * (b * e - c * d);
+        var = (ca + cd + cf) / det;
+        if (!(var < r2)) return mag;
+        w = smooth(c2, 9.0, 36.0) * (1.0 - (var > 0.25 * r2 ? smooth(var, 0.25 * r2, r2) : 0.0));
+    }
     m0 = mag[0] - w * o0;
     m1 = mag[1] - w * o1;
     m2 = mag[2] - w * o2;
@@ -1626,7 +1638,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
     ref = S[S_REF_NORM];
     if (have && ref > 0.0) {
         double R[9], h00, h01, h02, h10, h11, h12, h20, h21, h22, o0, o1, o2, e0, e1, e2, g0, g1, g2;
-        double t, rmax, u, mt, v, tau, lam, a, b, c, d, e, f, eps, ca, cb, cc, det;
+        double t, rmax, u, mt, v, tau, lam, a, b, c, d, e, f, r, eps, ca, cb, cc, det;
         double m0 = mag[0], m1 = mag[1], m2 = mag[2];
         quat_matrix(vw, vx, vy, vz, R);
         h00 = 1.0 - R[0]; h01 = -R[3]; h02 = -R[6];
@@ -1647,7 +1659,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         g1 = v * (h01 * e0 + h11 * e1 + h21 * e2);
         g2 = v * (h02 * e0 + h12 * e1 + h22 * e2);
         tau = P[P_OFS_TAU];
-        lam = tau / (tau + t);
+        lam = tau / (tau + t * (v * (e0 * e0 + e1 * e1 + e2 * e2) / 3.0));
         a = lam * S[S_OFS_I] + v * (h00 * h00 + h10 * h10 + h20 * h20);
         b = lam * S[S_OFS_I + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21);
         c = lam * S[S_OFS_I + 2] + v * (h00 * h02 + h10 * h12 + h20 * h22);
@@ -1656,7 +1668,8 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         f = lam * S[S_OFS_I + 5] + v * (h02 * h02 + h12 * h12 + h22 * h22);
         S[S_OFS_I] = a; S[S_OFS_I + 1] = b; S[S_OFS_I + 2] = c;
         S[S_OFS_I + 3] = d; S[S_OFS_I + 4] = e; S[S_OFS_I + 5] = f;
-        eps = 1.0 / (ref * ref);
+        r = P[P_MAG_NORM_TOL] * ref;
+        eps = 1.0 / (r * r);
         a = a + eps;
         d = d + eps;
         f = f + eps;

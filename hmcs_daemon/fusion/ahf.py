@@ -595,10 +595,11 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
 def _mag_offset_removed(P, S, mag):
     """The field reading less the body-fixed offset's estimate as far as the data determine it
     (continuous mode, ``mag_offset_track``; docs/ahf.md "Continuous mode": the body-fixed field
-    offset): ``m - w o``, ``w = smooth(chi2, 9, 36)`` where ``chi2 = o^T I o / (2 sigma^2)`` is the
-    estimate's squared size in standard deviations of its own noise (``I`` its information, the
-    forgotten sum of ``H^T H``), so an estimate within three of them is not applied and one beyond
-    six is applied whole. A corrected reading of (near) zero norm is left as it was read.
+    offset): ``m - w o``, ``w = smooth(chi2, 9, 36) (1 - smooth(V, r^2 / 4, r^2))`` where ``chi2 = o^T
+    I o`` is the estimate's squared size in standard deviations (``I`` its information, 1/uT^2), so an
+    estimate within three of them is not applied and one beyond six is, and ``V`` the trace of its
+    covariance ``(I + eps)^-1`` against ``r = mag_norm_tol |b_ref|``, the error the field's tests let
+    pass. A corrected reading of (near) zero norm is left as it was read.
 
     ``mag`` a valid (3,) tuple, uT; returns the (3,) tuple the step uses in its place."""
     o0, o1, o2 = S[S_OFS_O], S[S_OFS_O + 1], S[S_OFS_O + 2]
@@ -612,7 +613,23 @@ def _mag_offset_removed(P, S, mag):
     c2 = o0 * u0 + o1 * u1 + o2 * u2
     if not c2 > 9.0:
         return mag
-    w = _smooth(c2, 9.0, 36.0)
+    # the estimate's variance (trace of (I + eps)^-1, uT^2) against the field tests' resolution: a
+    # correction left off by the norm tolerance's share of the reference would pass them as a
+    # slightly wrong field, so it applies as its error falls from that to half of it
+    r = P[P_MAG_NORM_TOL] * S[S_REF_NORM]
+    r2 = r * r
+    eps = 1.0 / r2
+    a = a + eps
+    d = d + eps
+    f = f + eps
+    ca = d * f - e * e
+    cd = a * f - c * c
+    cf = a * d - b * b
+    det = a * ca + b * (c * e - b * f) + c * (b * e - c * d)
+    var = (ca + cd + cf) / det
+    if not var < r2:
+        return mag
+    w = _smooth(c2, 9.0, 36.0) * (1.0 - (_smooth(var, 0.25 * r2, r2) if var > 0.25 * r2 else 0.0))
     m0 = mag[0] - w * o0
     m1 = mag[1] - w * o1
     m2 = mag[2] - w * o2
@@ -630,9 +647,10 @@ def _stage_mag_offset(P, S, x, mag):
     A recursive least squares on that, one pair every ``mag_offset_baseline`` (counted in samples,
     ended on a fresh reading): the information ``I`` is forgotten by ``tau / (tau + t)`` (``t`` the
     pair's nominal time) and grows by ``H^T H``; the estimate moves by ``(I + eps)^-1 H^T (z - H o)``,
-    ``eps = 2 sigma^2 / |b_ref|^2`` the information of a turn whose signal an offset the size of the
-    field makes one standard deviation of the pair's noise (in a direction no pair has turned, at
-    rest or about one axis, it does not move). ``mag`` the raw reading (3,) or None (missing: the
+    ``eps = 1 / (mag_norm_tol |b_ref|)^2`` the information of the error the field's tests let pass
+    (in a direction no pair has turned, at rest or about one axis, it does not move). The pair's
+    variance counts the readings' noise, the rotation the bias's uncertainty and the readings'
+    timing leave; the forgetting is faster by the pair's normalised squared residual. ``mag`` the raw reading (3,) or None (missing: the
     rotation is only integrated)."""
     n = S[S_OFS_N] + 1.0
     S[S_OFS_N] = n
@@ -689,8 +707,11 @@ def _stage_mag_offset(P, S, x, mag):
         g0 = v * (h00 * e0 + h10 * e1 + h20 * e2)
         g1 = v * (h01 * e0 + h11 * e1 + h21 * e2)
         g2 = v * (h02 * e0 + h12 * e1 + h22 * e2)
+        # forgotten over tau, faster by the residual's size against its variance (its normalised
+        # square per axis, 1 when the estimate explains the pair): a changed offset replaces the old
+        # information as fast as the pairs show the change
         tau = P[P_OFS_TAU]
-        lam = tau / (tau + t)
+        lam = tau / (tau + t * (v * (e0 * e0 + e1 * e1 + e2 * e2) / 3.0))
         i = S_OFS_I
         a = lam * S[i] + v * (h00 * h00 + h10 * h10 + h20 * h20)
         b = lam * S[i + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21)
@@ -699,8 +720,10 @@ def _stage_mag_offset(P, S, x, mag):
         e = lam * S[i + 4] + v * (h01 * h02 + h11 * h12 + h21 * h22)
         f = lam * S[i + 5] + v * (h02 * h02 + h12 * h12 + h22 * h22)
         S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5] = a, b, c, d, e, f
-        # the prior: an offset up to the field's own size
-        eps = 1.0 / (ref * ref)
+        # the prior: an offset change about the size of the error the field's tests let pass
+        # (mag_norm_tol |b_ref|), so a direction the pairs have turned less than that is held
+        r = P[P_MAG_NORM_TOL] * ref
+        eps = 1.0 / (r * r)
         a = a + eps
         d = d + eps
         f = f + eps
