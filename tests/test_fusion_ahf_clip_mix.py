@@ -103,4 +103,4 @@ def test_option_on_by_default_and_layout():
     assert ahf.AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_CLIP_MIX] == 1.0
     off = ahf.AdaptiveHybridFilter(sample_rate=100.0, backend="python", clip_heading_mix=False)
     assert off._pp[ahf.P_CLIP_MIX] == 0.0
-    assert ahf.P_CLIP_MIX == 73 < ahf.N_PARAMS and accel.LAYOUT_VERSION == 30
+    assert ahf.P_CLIP_MIX == 73 < ahf.N_PARAMS and accel.LAYOUT_VERSION == 31

@@ -71,7 +71,7 @@ def test_option_off_by_default_and_layout():
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_MAG_REF_FOLLOW] == 0.0
     on = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_ref_follow=True)
     assert on._pp[ahf.P_MAG_REF_FOLLOW] == 1.0
-    assert ahf.P_MAG_REF_FOLLOW == 76 == ahf.N_PARAMS - 1
-    assert accel.LAYOUT_VERSION == 30
+    assert ahf.P_MAG_REF_FOLLOW == 76 < ahf.N_PARAMS
+    assert accel.LAYOUT_VERSION == 31
     with pytest.raises(ValueError, match="mag_ref_follow"):
         AdaptiveHybridFilter(sample_rate=100.0, mag_ref_follow="sometimes")

@@ -69,7 +69,7 @@ def test_off_by_default(backend):
 def test_layout_and_bad_value():
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_REST_GATE] == 0.0
     assert ahf.P_REST_GATE == 75 < ahf.N_PARAMS
-    assert ahf.S_REST_NOISE == ahf.N_STATE - 1
+    assert ahf.S_REST_NOISE == 75 < ahf.N_STATE
     names = [name for name, _ in ahf.STATE_FIELDS]
     assert sum(n for _, n in ahf.STATE_FIELDS[:names.index("rest_gyr_noise")]) == ahf.S_REST_NOISE
     with pytest.raises(ValueError, match="rest_gate_sigma"):

@@ -1,0 +1,140 @@
+"""The body-fixed field offset's online estimate (``mag_offset_track``).
+
+A magnet fixed to the node adds an offset ``o`` in the body frame, so between two readings ``j``, ``k``
+``m_k - R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the gyroscope's rotation between them. The
+stage fits ``o`` to such pairs (a recursive least squares forgotten over ``mag_offset_tau``) and takes
+the part the data determine off the reading before the field's stages. Shown here: the estimate finds
+a magnet fixed to the node during hand-held motion (the simulator's ``attached_magnet_2cm``); turning
+about one axis leaves the offset along it unobservable, and the estimate does not move there; the
+estimate is not applied while it is within the noise (the orientation is the filter's without the
+option, bit for bit, until the magnet comes); on BROAD trial 32 (a magnet fixed 1 cm from the sensor
+during the motion) the total RMSE falls. Off (the default) the filter is the one without the option.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hmcs_daemon.fusion import accel, ahf
+from hmcs_daemon.fusion import quaternion as quat
+from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
+from tests.ahf_backends import BACKENDS, assert_off_is_without, run_states, run_trace, simulated_trace
+
+scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
+
+_BROAD = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "broad"
+_BROAD_ALT = Path("/work/shared/datasets/broad")
+
+
+def _offset(states: np.ndarray) -> np.ndarray:
+    return states[:, ahf.S_OFS_O:ahf.S_OFS_O + 3]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_estimate_finds_a_magnet_fixed_to_the_node(backend):
+    res = scenarios.simulate("attached_magnet_2cm", duration=60.0, seed=3)
+    trace = next(iter(res.nodes.values()))
+    true = np.asarray(res.extra["magnet_offset_ut"])
+    assert np.linalg.norm(true[-1]) > 30.0  # uT: the magnet's offset, fixed from 21.5 s
+    q0, _ = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, mag_offset_track=True)
+    est = _offset(s1)
+    # before the magnet the estimate stays within the noise and is not applied: the orientation is
+    # the filter's without the option, bit for bit
+    before = trace.t < 20.0
+    assert np.abs(est[before]).max() < 1.5
+    assert q0[before].tobytes() == q1[before].tobytes()
+    # within 10 s of the attachment it is found to within a fifth, then to within 2.5 uT
+    # (measured: 5.3 uT at 31.5 s, 2.3 uT at 40 s, 1.4 uT at the end, of 41 uT)
+    at = trace.t.searchsorted([31.5, 40.0, 59.9])
+    err = np.linalg.norm(est[at] - true[at], axis=1)
+    assert err[0] < 8.0 and err[1] < 3.5 and err[2] < 2.5
+    # the reading less the applied estimate is back at the reference's norm
+    m = trace.mag[-300:]
+    keep = ~np.isnan(m).any(axis=1)
+    raw = np.linalg.norm(m[keep], axis=1)
+    fixed = np.linalg.norm(m[keep] - est[-300:][keep], axis=1)
+    ref = s1[-1, ahf.S_REF_NORM]
+    assert np.abs(raw / ref - 1.0).mean() > 0.15 and np.abs(fixed / ref - 1.0).max() < 0.03
+
+
+def _turn_about_z(offset, seconds: float = 60.0, rate: float = 100.0, seed: int = 0):
+    """A flat node turning about the vertical at 1 rad/s after a 5 s rest, a field of 20 uT north
+    and 45 uT down, ``offset`` (uT, body frame) fixed to it from the start; the readings' noise 0.3 uT."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * rate)) / rate
+    w = np.where(t >= 5.0, 1.0, 0.0)
+    angle = np.cumsum(w) / rate
+    q = np.stack([np.cos(angle / 2), 0 * angle, 0 * angle, np.sin(angle / 2)], axis=1)
+    gyr = np.stack([0 * t, 0 * t, w], axis=1) + rng.normal(0.0, 0.002, (t.size, 3))
+    acc = np.tile([0.0, 0.0, 9.81], (t.size, 1)) + rng.normal(0.0, 0.02, (t.size, 3))
+    b = np.array([0.0, 20.0, -45.0])
+    mag = quat.rotate(quat.conjugate(q), np.broadcast_to(b, (t.size, 3))) + np.asarray(offset)
+    mag = mag + rng.normal(0.0, 0.3, (t.size, 3))
+    return gyr, acc, mag
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_axis_not_turned_about_is_not_estimated(backend):
+    gyr, acc, mag = _turn_about_z([4.0, -3.0, 5.0])
+    _, s = run_states(backend, gyr, acc, mag, mag_offset_track=True)
+    est = _offset(s)
+    info = s[:, ahf.S_OFS_I:ahf.S_OFS_I + 6]
+    # at rest nothing is learned
+    assert np.abs(est[:450]).max() < 0.5 and np.abs(info[:450]).max() < 1e-3
+    # turning about z: x and y are found, z (along the axis) is not observable and stays put
+    assert np.abs(est[-1, :2] - [4.0, -3.0]).max() < 0.3
+    assert abs(est[-1, 2]) < 0.5
+    assert info[-1, 5] < 1e-3 * min(info[-1, 0], info[-1, 3])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_off_is_the_filter_without_it(backend):
+    assert_off_is_without(backend, simulated_trace("attached_magnet_3cm", 40.0, 1), "mag_offset_track", False, True)
+
+
+def test_backends_agree_with_it_on():
+    if not accel.available():
+        pytest.skip("_ahf_accel not built")
+    for name, seed in (("attached_magnet_3cm", 2), ("arm_swing", 0), ("gyro_clipping", 1)):
+        trace = simulated_trace(name, 40.0, seed)
+        qp, sp = run_trace("python", trace, mag_offset_track=True)
+        qc, sc = run_trace("c", trace, mag_offset_track=True)
+        assert qp.tobytes() == qc.tobytes(), name
+        assert sp.tobytes() == sc.tobytes(), name
+
+
+def _broad_dir() -> Path | None:
+    for p in (_BROAD, _BROAD_ALT):
+        if p.is_dir():
+            return p
+    return None
+
+
+@pytest.mark.skipif(_broad_dir() is None, reason="../shared/datasets/broad not present")
+def test_broad_attached_magnet_trial():
+    from hmcs_daemon.simulator import accuracy, tuning
+
+    ds = next(d for d in accuracy.broad_datasets(_broad_dir()) if d.name.startswith("32_"))
+    rec = ds.recordings[0]
+    rms = lambda params: float(np.sqrt(np.mean(tuning.squared_errors(tuning.run_ahf(params, rec), rec))))
+    # measured: 2.46 -> 1.24 deg total RMSE
+    assert rms(dict(mag_offset_track=True)) < rms({}) - 0.8
+
+
+def test_option_off_by_default_and_layout():
+    f = AdaptiveHybridFilter(sample_rate=100.0, backend="python")
+    assert f._pp[ahf.P_OFS_TAU] == 0.0
+    on = AdaptiveHybridFilter(sample_rate=200.0, backend="python", mag_offset_track=True)
+    assert on._pp[ahf.P_OFS_TAU] == 5.0
+    assert on._pp[ahf.P_OFS_PAIR] == 0.25 * 200.0 - 0.5
+    assert on._pp[ahf.P_OFS_NOISE2] == pytest.approx(2.0 * 0.7 ** 2)
+    assert ahf.P_OFS_NOISE2 == 79 == ahf.N_PARAMS - 1 and ahf.S_OFS_O + 3 == 92 == ahf.N_STATE
+    assert accel.LAYOUT_VERSION == 31
+    with pytest.raises(ValueError, match="mag_offset_tau"):
+        AdaptiveHybridFilter(sample_rate=100.0, mag_offset_track=True, mag_offset_tau=0.0)
+    with pytest.raises(ValueError, match="mag_offset_track"):
+        AdaptiveHybridFilter(sample_rate=100.0, mag_offset_track="sometimes")
