@@ -2835,6 +2835,18 @@ class AdaptiveHybridFilter(OrientationFilter):
         inconsistency-blended weight) instead of the norm tolerance's weight, so a field that varies
         from place to place, which the correction takes in, also moves the reference off a rest
         position's field (default False: docs/ahf.md "Known limits").
+    :param mag_offset_track: continuous mode: estimate a body-fixed field offset ``o`` (uT; a magnet
+        fixed to the node) online from pairs of readings ``mag_offset_baseline`` apart, ``m_k -
+        R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the bias-corrected gyroscope's rotation
+        between them, by a recursive least squares forgotten over ``mag_offset_tau``, and take the
+        part the data determine off every reading before the field's stages: ``m - w o``, ``w`` from
+        the estimate's size against its covariance and its covariance against the error the field's
+        tests let pass (default False: docs/ahf.md "Known limits").
+    :param mag_offset_tau: with ``mag_offset_track``: the estimate's forgetting time, s (default 5).
+    :param mag_offset_baseline: with ``mag_offset_track``: the time between a pair's readings, s
+        (default 0.25; counted in samples of the nominal rate).
+    :param mag_offset_noise: with ``mag_offset_track``: the magnetometer's noise per axis, uT
+        (default 0.7, BROAD's at rest).
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
