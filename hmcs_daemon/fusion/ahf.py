@@ -548,10 +548,11 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     """
     if acc is not None and P[P_ACC_MEAN_TIME] > 0.0 and P[P_CONTINUOUS] != 0.0:
         acc = _stage_acc_mean(P, S, gyr, acc, dt)
-    ofs = P[P_OFS_TAU] > 0.0 and P[P_CONTINUOUS] != 0.0
-    raw = mag
-    if ofs and mag is not None:
-        mag = _mag_offset_removed(P, S, mag)
+    ofs = P[P_OFS_TAU] > 0.0  # (0 unless continuous: the constructor's)
+    if ofs:
+        raw = mag
+        if mag is not None:
+            mag = _mag_offset_removed(P, S, mag)
     x = _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
         _stage_initialise(P, S, x)
@@ -2965,7 +2966,9 @@ class AdaptiveHybridFilter(OrientationFilter):
         ofs_tau = pos("mag_offset_tau", cfg["mag_offset_tau"])
         ofs_pair = pos("mag_offset_baseline", cfg["mag_offset_baseline"]) * self.sample_rate - 0.5
         ofs_noise = pos("mag_offset_noise", cfg["mag_offset_noise"])
-        P[P_OFS_TAU] = ofs_tau if _flag("mag_offset_track", cfg["mag_offset_track"]) != 0.0 else 0.0
+        # (continuous mode only: 0, the stage's switch, in flags mode)
+        ofs_on = _flag("mag_offset_track", cfg["mag_offset_track"]) != 0.0 and P[P_CONTINUOUS] != 0.0
+        P[P_OFS_TAU] = ofs_tau if ofs_on else 0.0
         P[P_OFS_PAIR] = ofs_pair if ofs_pair > 0.5 else 0.5
         P[P_OFS_NOISE2] = 2.0 * ofs_noise * ofs_noise
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
