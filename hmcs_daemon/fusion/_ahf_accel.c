@@ -1552,10 +1552,12 @@ static const double *stage_acc_mean(const double *P, double *S, const double *gy
 /* the field reading less the body-fixed offset's estimate as far as the data determine it
  * (mag_offset_track; ahf._mag_offset_removed): m - w o, w = smooth(o^T I o, 9, 36). Returns the reading
  * the step uses: mag itself or out (3). */
-static const double *mag_offset_removed(const double *P, const double *S, const double *mag, double *out)
+static const double *mag_offset_removed(const double *P, const double *S, const double *mag, double *out,
+                                        double *trust)
 {
     double o0 = S[S_OFS_O], o1 = S[S_OFS_O + 1], o2 = S[S_OFS_O + 2];
-    double a, b, c, d, e, f, u0, u1, u2, c2, w, m0, m1, m2;
+    double a, b, c, d, e, f, u0, u1, u2, c2, w, m0, m1, m2, var;
+    *trust = 1.0;
     if (o0 == 0.0 && o1 == 0.0 && o2 == 0.0) return mag;
     a = S[S_OFS_I]; b = S[S_OFS_I + 1]; c = S[S_OFS_I + 2];
     d = S[S_OFS_I + 3]; e = S[S_OFS_I + 4]; f = S[S_OFS_I + 5];
@@ -1566,7 +1568,7 @@ static const double *mag_offset_removed(const double *P, const double *S, const 
     if (!(c2 > 9.0)) return mag;
     {
         /* the estimate's variance against the field tests' resolution (mag_norm_tol |b_ref|) */
-        double ref = S[S_REF_NORM], r = P[P_MAG_NORM_TOL] * ref, r2 = r * r, eps = 1.0 / r2, ca, cd, cf, det, var;
+        double ref = S[S_REF_NORM], r = P[P_MAG_NORM_TOL] * ref, r2 = r * r, eps = 1.0 / r2, ca, cd, cf, det;
         a = a + eps;
         d = d + eps;
         f = f + eps;
@@ -1582,6 +1584,7 @@ static const double *mag_offset_removed(const double *P, const double *S, const 
     m1 = mag[1] - w * o1;
     m2 = mag[2] - w * o2;
     if (!(m0 * m0 + m1 * m1 + m2 * m2 > 1e-6)) return mag;
+    *trust = 1.0 / (1.0 + w * var / P[P_OFS_NOISE2]);
     out[0] = m0;
     out[1] = m1;
     out[2] = m2;
@@ -1607,6 +1610,13 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
     double vx = S[S_OFS_Q], vy = S[S_OFS_Q + 1], vz = S[S_OFS_Q + 2], vw, h, ax, ay, az;
     double j0, j1, j2, ref;
     int have;
+    if (!x->gyr || x->gyr_saturated || x->w_clip > 0.0) {
+        /* the rotation is not known: the pair is dropped */
+        S[S_OFS_M] = S[S_OFS_M + 1] = S[S_OFS_M + 2] = 0.0;
+        S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0;
+        S[S_OFS_N] = 0.0;
+        return;
+    }
     S[S_OFS_N] = n;
     vw = 1.0 - (vx * vx + vy * vy + vz * vz);
     vw = vw > 0.0 ? sqrt(vw) : 0.0;
@@ -1696,12 +1706,12 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
                      double dt, int mag_missing, int gyr_saturated, int acc_saturated)
 {
     struct step_values x;
-    double acc_mean[3], mag_ofs[3];
+    double acc_mean[3], mag_ofs[3], trust = 1.0;
     const double *raw = mag;
     int ofs = P[P_OFS_TAU] > 0.0 && P[P_CONTINUOUS] != 0.0;
     if (acc && P[P_ACC_MEAN_TIME] > 0.0 && P[P_CONTINUOUS] != 0.0)
         acc = stage_acc_mean(P, S, gyr, acc, dt, acc_mean);
-    if (ofs && mag) mag = mag_offset_removed(P, S, mag, mag_ofs);
+    if (ofs && mag) mag = mag_offset_removed(P, S, mag, mag_ofs, &trust);
     step_values_init(&x, P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated);
     if (S[S_INIT] == 0.0) {
         stage_initialise(P, S, &x);
@@ -1709,8 +1719,12 @@ static void ahf_step(const double *P, double *S, const double *gyr, const double
         return;
     }
     stage_disturbance(P, S, &x);
-    if (x.cont) stage_disturbance_continuous(P, S, &x);
-    else stage_disturbance_flags(P, S, &x);
+    if (x.cont) {
+        stage_disturbance_continuous(P, S, &x);
+        if (ofs) x.w_mag = x.w_mag * trust;
+    } else {
+        stage_disturbance_flags(P, S, &x);
+    }
     stage_rest(P, S, &x);
     if (x.cont) stage_clipping(P, S, &x);
     stage_predict(P, S, &x);

@@ -551,8 +551,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     ofs = P[P_OFS_TAU] > 0.0  # (0 unless continuous: the constructor's)
     if ofs:
         raw = mag
+        trust = 1.0
         if mag is not None:
-            mag = _mag_offset_removed(P, S, mag)
+            mag, trust = _mag_offset_removed(P, S, mag)
     x = _sample_values(P, gyr, acc, mag, dt, mag_missing, gyr_saturated, acc_saturated)
     if S[S_INIT] == 0.0:
         _stage_initialise(P, S, x)
@@ -562,6 +563,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     _stage_disturbance(P, S, x)
     if cont:
         _stage_disturbance_continuous(P, S, x)
+        if ofs:
+            # the corrected field's weight by the applied offset's remaining error (1 when none)
+            x.w_mag = x.w_mag * trust
     else:
         _stage_disturbance_flags(P, S, x)
     _stage_rest(P, S, x)
@@ -602,10 +606,11 @@ def _mag_offset_removed(P, S, mag):
     covariance ``(I + eps)^-1`` against ``r = mag_norm_tol |b_ref|``, the error the field's tests let
     pass. A corrected reading of (near) zero norm is left as it was read.
 
-    ``mag`` a valid (3,) tuple, uT; returns the (3,) tuple the step uses in its place."""
+    ``mag`` a valid (3,) tuple, uT; returns the (3,) tuple the step uses in its place and the factor
+    of the field's weight, ``1 / (1 + w V / (2 sigma^2))`` (1 when nothing is applied)."""
     o0, o1, o2 = S[S_OFS_O], S[S_OFS_O + 1], S[S_OFS_O + 2]
     if o0 == 0.0 and o1 == 0.0 and o2 == 0.0:
-        return mag  # (m - w 0 is m exactly)
+        return mag, 1.0  # (m - w 0 is m exactly)
     i = S_OFS_I
     a, b, c, d, e, f = S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5]
     u0 = a * o0 + b * o1 + c * o2
@@ -613,7 +618,7 @@ def _mag_offset_removed(P, S, mag):
     u2 = c * o0 + e * o1 + f * o2
     c2 = o0 * u0 + o1 * u1 + o2 * u2
     if not c2 > 9.0:
-        return mag
+        return mag, 1.0
     # the estimate's variance (trace of (I + eps)^-1, uT^2) against the field tests' resolution: a
     # correction left off by the norm tolerance's share of the reference would pass them as a
     # slightly wrong field, so it applies as its error falls from that to half of it
@@ -629,14 +634,16 @@ def _mag_offset_removed(P, S, mag):
     det = a * ca + b * (c * e - b * f) + c * (b * e - c * d)
     var = (ca + cd + cf) / det
     if not var < r2:
-        return mag
+        return mag, 1.0
     w = _smooth(c2, 9.0, 36.0) * (1.0 - (_smooth(var, 0.25 * r2, r2) if var > 0.25 * r2 else 0.0))
     m0 = mag[0] - w * o0
     m1 = mag[1] - w * o1
     m2 = mag[2] - w * o2
     if not m0 * m0 + m1 * m1 + m2 * m2 > 1e-6:
-        return mag
-    return (m0, m1, m2)
+        return mag, 1.0
+    # the field's trust: the applied correction leaves an error of variance about w V, which the
+    # tests cannot see; against the readings' own (2 sigma^2 a pair) it divides the field's weight
+    return (m0, m1, m2), 1.0 / (1.0 + w * var / P[P_OFS_NOISE2])
 
 
 def _stage_mag_offset(P, S, x, mag):
@@ -653,6 +660,13 @@ def _stage_mag_offset(P, S, x, mag):
     variance counts the readings' noise, the rotation the bias's uncertainty and the readings'
     timing leave; the forgetting is faster by the pair's normalised squared residual. ``mag`` the raw reading (3,) or None (missing: the
     rotation is only integrated)."""
+    if x.gyr is None or x.gyr_saturated or x.w_clip > 0.0:
+        # the rotation is not known (no reading, or one at its full scale or clipped): the pair is
+        # dropped and the next starts at the next reading
+        S[S_OFS_M] = S[S_OFS_M + 1] = S[S_OFS_M + 2] = 0.0
+        S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0
+        S[S_OFS_N] = 0.0
+        return
     n = S[S_OFS_N] + 1.0
     S[S_OFS_N] = n
     # the rotation since the pair's start, q <- q (1, w dt / 2) normalised (kept with its scalar part >= 0)
