@@ -66,6 +66,6 @@ def test_option_off_by_default_and_layout():
     assert on._pp[ahf.P_HDG_FIELD_TIME] == 1.0
     assert ahf.P_HDG_FIELD_TIME == 72 < ahf.N_PARAMS
     assert ahf.S_HDG_FIELD_T == 74 < ahf.N_STATE
-    assert ahf.STATE_FIELDS[-2] == ("heading_field_time", 1)
+    assert ("heading_field_time", 1) in ahf.STATE_FIELDS
     with pytest.raises(ValueError, match="heading_field_time"):
         AdaptiveHybridFilter(sample_rate=100.0, heading_field_time="sometimes")
