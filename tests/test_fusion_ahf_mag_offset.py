@@ -121,7 +121,7 @@ def test_broad_attached_magnet_trial():
     ds = next(d for d in accuracy.broad_datasets(_broad_dir()) if d.name.startswith("32_"))
     rec = ds.recordings[0]
     rms = lambda params: float(np.sqrt(np.mean(tuning.squared_errors(tuning.run_ahf(params, rec), rec))))
-    # measured: 2.46 -> 1.24 deg total RMSE
+    # measured: 2.46 -> 1.19 deg total RMSE
     assert rms(dict(mag_offset_track=True)) < rms({}) - 0.8
 
 
