@@ -18,7 +18,9 @@ Time steps and gaps:
   period passes too), so the samples of a burst, which share one arrival time, are all fused.
 - A gap longer than ``gap_reset_s``, a device clock that steps backwards, or a long silence in arrival
   time re-initialises the filter and the clock mapping; the next output carries ``reinit = 1`` in
-  its counters so sinks can mark the break. These decisions depend only on the samples, so a replay
+  its counters so sinks can mark the break. After a gap or a silence (the link dropped, the chip
+  stayed powered) the filter starts warm, keeping the gyroscope bias it learned of the chip
+  (``filter.reset(keep_bias=True, gap=...)``); after a clock step back (the node restarted) cold. These decisions depend only on the samples, so a replay
   of a recording reproduces them exactly.
 """
 
@@ -120,9 +122,12 @@ class NodePipeline:
         #: ``chunk`` and ``frames``); ``None``: the Python loop takes every frame (the tests compare the two)
         self.frames_compiled = _frames_compiled
 
-    def reset(self) -> None:
-        """Start over: filter, clock mapping and time bookkeeping (counters are kept)."""
-        self.filter.reset()
+    def reset(self, keep_bias: bool = False, gap: float = math.inf) -> None:
+        """Start over: filter, clock mapping and time bookkeeping (counters are kept).
+
+        ``keep_bias=True``: the filter starts warm (:meth:`OrientationFilter.reset`), keeping what it
+        learned of the chip's gyroscope bias, trusted less by the ``gap`` seconds without data."""
+        self.filter.reset(keep_bias, gap)
         self.clock.reset()
         self._prev_t_dev = math.nan
         self._prev_t_host = math.nan
@@ -519,7 +524,15 @@ class NodePipeline:
         silent = gap > self.silence_reset_s and not flags & HOST_TIME and isfinite(gap)
         backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
         if dt > self.gap_reset_s or backwards or silent:
-            self.reset()
+            # a gap or a silence: the same chip, powered all along, whose link dropped; the filter
+            # starts warm, the bias trusted less by the time without data (the device clock's
+            # step; without it the silence). A clock that stepped back is a node that restarted:
+            # a chip powered up again, started cold.
+            if backwards:
+                self.reset()
+            else:
+                elapsed = dt if dt > 0.0 else gap
+                self.reset(True, elapsed if isfinite(elapsed) else math.inf)
             self.counters["reinits"] += 1
             self._pending_reinit = True
             return None

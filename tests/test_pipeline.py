@@ -22,13 +22,15 @@ class RecordingFilter(OrientationFilter):
         super().__init__(sample_rate)
         self.calls: list[tuple] = []
         self.resets = 0
+        self.warm_resets: list[tuple] = []
 
     def update(self, gyr, acc, mag=None, dt=None):
         self.calls.append((np.array(gyr), np.array(acc), None if mag is None else np.array(mag), dt))
         return np.array([1.0, 0.0, 0.0, 0.0])
 
-    def reset(self):
+    def reset(self, keep_bias=False, gap=float("inf")):
         self.resets += 1
+        self.warm_resets.append((keep_bias, gap))
 
     @property
     def quaternion(self):

@@ -13,6 +13,12 @@ from ``--window`` seconds after the cut (the scenarios' convergence window; BROA
 samples from then on). Rows: the AHF with its defaults, ``AHF*`` with ``--ahf`` parameters, GDA, and
 VQF when installed.
 
+With ``--gap SECONDS`` the tool makes the reconnect instead, as the daemon's pipeline meets it: the
+recording runs from its start (its rest included) to the cut, the samples of the next ``--gap``
+seconds are lost (a link that dropped), and the rest of the recording starts over, scored from
+``--window`` seconds after the gap. Rows: ``AHF warm`` (``reset(keep_bias=True, gap=...)``, what the
+pipeline does), ``AHF cold`` (``reset()``: a fresh start, the rows above), GDA warm and VQF fresh.
+
 Example: ``python3 tools/bench_midstart.py --ahf bias_motion_mean=false -o out/midstart``. Writes
 ``midstart.md`` to the output folder and prints it.
 """
@@ -40,6 +46,14 @@ SCENARIO_CUTS = {
     "gyro_bias_moving": (30.0, 60.0),
     "magnetic_motion": (30.0,),
 }
+#: --gap: the scenarios cut (at rest only in their first seconds, but gyro_bias_rest: at rest throughout)
+GAP_CUTS = {
+    "arm_swing": (15.0, 30.0),
+    "running": (30.0, 60.0),
+    "running_pocket": (30.0, 60.0),
+    "gyro_bias_moving": (30.0, 60.0),
+    "gyro_bias_rest": (30.0, 60.0),
+}
 #: BROAD trial -> start times (s) inside its movement phase (06: 37.6-160.2 s)
 BROAD_CUTS = {"06_undisturbed_fast_rotation_A": (60.0, 100.0)}
 
@@ -50,6 +64,67 @@ def _cut(rec: tuning.Recording, at: int, score_from: int) -> tuning.Recording:
     mask[:score_from] = False
     return tuning.Recording(rec.gyr[at:], rec.acc[at:], rec.mag[at:], rec.rate, rec.q_ref[at:], mask[at:],
                             rec.limits)
+
+
+def _with_gap(rec: tuning.Recording, at: int, resume: int, score_from: int) -> tuning.Recording:
+    """``rec`` with its samples ``at`` to ``resume`` lost, a row of NaN in their place (the mark of the
+    gap for :func:`gap_run`), counting the samples of its mask from ``score_from`` on."""
+    mask = rec.mask.copy()
+    mask[:score_from] = False
+    keep = np.r_[np.arange(at), at, np.arange(resume, rec.gyr.shape[0])]
+    gyr, accel, mag, q = rec.gyr[keep].copy(), rec.acc[keep].copy(), rec.mag[keep].copy(), rec.q_ref[keep]
+    gyr[at] = accel[at] = mag[at] = np.nan
+    return tuning.Recording(gyr, accel, mag, rec.rate, q, mask[keep], rec.limits)
+
+
+def gap_run(est: acc.Estimator, gap: float, warm: bool | None, filt: str = "", params: dict | None = None
+            ) -> acc.Estimator:
+    """``est`` on a recording of :func:`_with_gap`: ``warm`` None runs only the part after the gap
+    (a fresh filter); True / False run the registry filter ``filt`` with ``params`` over the part
+    before, then its ``reset(keep_bias=warm, gap=gap)`` and the part after."""
+    from hmcs_daemon.fusion.base import filter_class
+
+    def run(gyr, accel, mag, rate, limits=None):
+        k = int(np.flatnonzero(np.isnan(gyr[:, 0]))[0])
+        out = np.empty((gyr.shape[0], 4))
+        out[:k + 1] = (1.0, 0.0, 0.0, 0.0)  # not scored
+        if warm is None:
+            kw = {"limits": limits} if est.takes_limits else {}
+            out[k + 1:] = est.run(gyr[k + 1:], accel[k + 1:], mag[k + 1:], rate, **kw)
+            return out
+        f = filter_class(filt)(sample_rate=rate, **(params or {}))
+        f.update_batch(gyr[:k], accel[:k], mag[:k])
+        f.reset(keep_bias=warm, gap=gap)
+        out[k + 1:] = f.update_batch(gyr[k + 1:], accel[k + 1:], mag[k + 1:])
+        return out
+
+    label = {None: "", True: " warm", False: " cold"}[warm]
+    return acc.Estimator(est.name + label, run, kind=est.kind, note=est.note, takes_limits=True)
+
+
+def gap_sets(seeds: list[int], window: float, gap: float, broad_dir: Path) -> list[acc.DataSet]:
+    """One data set per scenario node (and BROAD trial) and cut, the ``gap`` seconds after the cut lost."""
+    out: dict[str, acc.DataSet] = {}
+    for name, cuts in GAP_CUTS.items():
+        for seed in seeds:
+            res = simulate(name, seed=seed)
+            for node, tr in res.nodes.items():
+                rec = tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, np.ones(tr.t.shape, bool))
+                for c in cuts:
+                    at, resume = (int(np.searchsorted(tr.t, v)) for v in (c, c + gap))
+                    key = f"{name}{'' if len(res.nodes) == 1 else '/' + node} gap at {c:g} s"
+                    ds = out.setdefault(key, acc.DataSet(key, name, [], []))
+                    ds.recordings.append(_with_gap(rec, at, resume, int(np.searchsorted(tr.t, c + gap + window))))
+                    ds.seeds.append(seed)
+    sets = list(out.values())
+    if broad_dir.is_dir():
+        for ds in acc.broad_datasets(broad_dir):
+            for c in BROAD_CUTS.get(ds.name, ()):
+                rec = ds.recordings[0]
+                at, resume = int(round(c * rec.rate)), int(round((c + gap) * rec.rate))
+                sets.append(acc.DataSet(f"BROAD {ds.name[:2]} gap at {c:g} s", ds.group,
+                                        [_with_gap(rec, at, resume, int(round((c + gap + window) * rec.rate)))], []))
+    return sets
 
 
 def scenario_sets(seeds: list[int], window: float) -> list[acc.DataSet]:
@@ -105,10 +180,17 @@ def main(argv: list[str] | None = None) -> int:
                    help="folder of BROAD .npz trials (skipped when absent)")
     p.add_argument("--ahf", action="append", default=[], metavar="KEY=VALUE",
                    help="add a row AHF* with these AHF parameters (repeatable)")
+    p.add_argument("--gap", type=float, default=None, metavar="SECONDS",
+                   help="a reconnect: the recording from its start, SECONDS lost at each cut, then the "
+                        "filter restarted warm or cold (the daemon's silence reset: 3)")
     args = p.parse_args(argv)
     if not args.window >= 0 or args.seeds < 1:
         p.error("--window must be >= 0 and --seeds >= 1")
+    if args.gap is not None and not args.gap > 0:
+        p.error("--gap must be a positive number of seconds")
     t0 = time.process_time()
+    if args.gap is not None:
+        return gap_main(args, t0)
     ests = [acc.hmcs_estimator("ahf", label="AHF")]
     if args.ahf:
         ests.append(acc.hmcs_estimator("ahf", acc.parse_params(args.ahf), label="AHF*"))
@@ -129,6 +211,31 @@ def main(argv: list[str] | None = None) -> int:
           + f"CPU time {time.process_time() - t0:.0f} s.\n")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "midstart.md").write_text(md)
+    print(md)
+    return 0
+
+
+def gap_main(args: argparse.Namespace, t0: float) -> int:
+    """``--gap``: the reconnect table (see the module docstring)."""
+    params = acc.parse_params(args.ahf)
+    ahf = acc.hmcs_estimator("ahf", params, label="AHF*" if args.ahf else "AHF")
+    gda = acc.hmcs_estimator("gda", label="GDA")
+    ests = [gap_run(ahf, args.gap, True, "ahf", params), gap_run(ahf, args.gap, False, "ahf", params),
+            gap_run(gda, args.gap, True, "gda")]
+    vqf = acc.vqf_estimator()
+    ests.append(gap_run(vqf, args.gap, None) if vqf.run is not None else vqf)
+    sets = gap_sets(list(range(args.seed, args.seed + args.seeds)), args.window, args.gap, args.broad)
+    runs = acc.evaluate_datasets([e for e in ests if e.run is not None], sets, label="reconnect ")
+    names = [e.name for e in ests if e.run is not None]
+    missing = [f"{e.name}: {e.missing}" for e in ests if e.run is None]
+    md = (f"# Filters restarted after a {args.gap:g} s gap\n\nTotal-error RMSE (heading RMSE in brackets), deg, "
+          f"seeds {args.seed}-{args.seed + args.seeds - 1} pooled, errors from {args.window:g} s after the gap; "
+          "warm: the filter reset with keep_bias=True, cold: reset(), VQF fresh after the gap.\n\n"
+          + table(runs, names, [d.name for d in sets]) + "\n\n"
+          + (f"Missing: {'; '.join(missing)}.\n" if missing else "")
+          + f"CPU time {time.process_time() - t0:.0f} s.\n")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "reconnect.md").write_text(md)
     print(md)
     return 0
 

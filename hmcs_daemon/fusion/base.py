@@ -8,6 +8,7 @@ so a run can be split and resumed by carrying :attr:`OrientationFilter.state` ov
 from __future__ import annotations
 
 import abc
+import math
 import importlib
 from typing import Any, Callable, Mapping
 
@@ -71,8 +72,15 @@ class OrientationFilter(abc.ABC):
         return out, stack_internals(rows, self.internals)
 
     @abc.abstractmethod
-    def reset(self) -> None:
-        """Forget everything learned: the next sample initialises the filter again."""
+    def reset(self, keep_bias: bool = False, gap: float = math.inf) -> None:
+        """Start over: the next sample initialises the orientation again.
+
+        ``keep_bias=False`` (a first start) forgets everything learned. ``keep_bias=True`` is a warm
+        start after ``gap`` seconds without data (a link that dropped and came back; ``inf``: unknown):
+        the orientation and what is tied to it start over, but what the filter learned of the chip,
+        its gyroscope bias, is kept, trusted less by the gap's time as the filter's own bias model
+        says. A filter without a learned bias starts over either way.
+        """
 
     @property
     @abc.abstractmethod

@@ -227,14 +227,15 @@ class BaselineFilter(OrientationFilter):
         self.mag_range = positive("mag_range", mag_range)
         self.max_dt = positive("max_dt", max_dt)
 
-    def reset(self) -> None:
+    def reset(self, keep_bias: bool = False, gap: float = math.inf) -> None:
+        bias = self._bias if keep_bias and getattr(self, "_bias", None) is not None else None
         if self.q0 is None:
             self._q = [1.0, 0.0, 0.0, 0.0]
             self._initialised = False
         else:
             self._q = [float(v) for v in self.q0]
             self._initialised = True
-        self._bias = [float(v) for v in self.bias0]
+        self._bias = [float(v) for v in self.bias0] if bias is None else list(bias)
         self._flags = (False, False, False, False)  # gyr, acc, mag rejected; dt replaced
         self._acc_error = 0.0
         self._mag_error = 0.0

@@ -142,9 +142,16 @@ class QuaternionEKF(BaselineFilter):
         b2 = self.bias_std0**2 if self.estimate_bias else 0.0
         return np.diag([self.angle_std0**2] * 3 + [b2] * 3)
 
-    def reset(self) -> None:
-        super().reset()
+    def reset(self, keep_bias: bool = False, gap: float = math.inf) -> None:
+        """See :meth:`OrientationFilter.reset`; a warm start keeps the bias and its covariance grown by
+        the bias random walk over ``gap`` (``bias_noise^2 gap``), at most the initial ``bias_std0^2``."""
+        b_cov = self._P[3:, 3:].copy() if keep_bias and hasattr(self, "_P") else None
+        super().reset(keep_bias, gap)
         self._P = self._initial_covariance()
+        if b_cov is not None and self.estimate_bias and gap < math.inf:
+            b_cov += np.eye(3) * (self.bias_noise**2 * gap)
+            if np.all(np.diag(b_cov) <= self.bias_std0**2):  # else as unknown as at a first start
+                self._P[3:, 3:] = b_cov
         self._ref = None if self.mag_ref is None else self.mag_ref.copy()
         self._disagree = 0.0  # s the sensors have disagreed with the estimate
         self._reinit = False
