@@ -166,6 +166,8 @@ class DaemonConfig:
     backoff_max_s: float = 8.0
     #: a device-time gap longer than this re-initialises the node's filter and clock mapping
     gap_reset_s: float = 1.0
+    #: after such a gap or a silence restart the filter warm, keeping the gyroscope bias it learned
+    warm_reset: bool = False
     #: status line refresh period
     status_period_s: float = 1.0
     #: fusion worker threads (node ``i`` goes to worker ``i % fusion_threads``)
@@ -815,6 +817,7 @@ class _Validator:
             fusion_threads=self.integer(raw, "fusion_threads", "daemon.fusion_threads", df.fusion_threads,
                                         lo=1, hi=256),
             shared_io=self.boolean(raw, "shared_io", "daemon.shared_io", df.shared_io),
+            warm_reset=self.boolean(raw, "warm_reset", "daemon.warm_reset", df.warm_reset),
             # the supervisor takes 0..0.1 s: a longer wait would add more latency than it saves CPU
             read_pass_s=self.number(raw, "read_pass_s", "daemon.read_pass_s", df.read_pass_s, positive=False,
                                     lo=0.0, hi=0.1),

@@ -18,9 +18,10 @@ Time steps and gaps:
   period passes too), so the samples of a burst, which share one arrival time, are all fused.
 - A gap longer than ``gap_reset_s``, a device clock that steps backwards, or a long silence in arrival
   time re-initialises the filter and the clock mapping; the next output carries ``reinit = 1`` in
-  its counters so sinks can mark the break. After a gap or a silence (the link dropped, the chip
-  stayed powered) the filter starts warm, keeping the gyroscope bias it learned of the chip
-  (``filter.reset(keep_bias=True, gap=...)``); after a clock step back (the node restarted) cold. These decisions depend only on the samples, so a replay
+  its counters so sinks can mark the break. With ``warm_reset`` the filter restarts warm after a gap
+  or a silence (the link dropped, the chip stayed powered), keeping the gyroscope bias it learned of
+  the chip (``filter.reset(keep_bias=True, gap=...)``); after a clock step back (the node restarted)
+  always cold. These decisions depend only on the samples, so a replay
   of a recording reproduces them exactly.
 """
 
@@ -83,13 +84,18 @@ class NodePipeline:
         the rate before the filter. ``None``: no tracking.
     :param startup_aligner: finds the sensor-to-segment alignment from a pose held at start-up and then
         becomes the aligner; until then outputs carry ``aligned = 0`` in their counters.
+    :param warm_reset: after a device-time gap or an arrival silence (the link dropped, the chip stayed
+        powered) restart the filter warm, ``filter.reset(keep_bias=True, gap=...)``: the gyroscope bias
+        it learned of the chip is kept, trusted less by the time without data. A clock that steps
+        back (the node restarted) restarts it cold either way. Default False: every reset is cold
+        (docs/ahf.md, Known limits: better on the simulated reconnects, worse on the real ones).
     """
 
     def __init__(self, name: str, filt: OrientationFilter, *, segment: str = "",
                  corrector: Corrector | None = None, aligner: Aligner | None = None,
                  gap_reset_s: float = 1.0, silence_reset_s: float | None = None,
                  clock: ClockMapper | None = None, startup_aligner: "StartupAligner | None" = None,
-                 bias_tracker=None, arrival_clock: ArrivalClock | None = None) -> None:
+                 bias_tracker=None, arrival_clock: ArrivalClock | None = None, warm_reset: bool = False) -> None:
         if not (gap_reset_s > 0):
             raise ValueError(f"gap_reset_s must be a positive number of seconds, got {gap_reset_s!r}")
         self.name = name
@@ -98,6 +104,7 @@ class NodePipeline:
         self.corrector = corrector
         self.aligner = aligner
         self.gap_reset_s = float(gap_reset_s)
+        self.warm_reset = bool(warm_reset)
         self.silence_reset_s = float(max(gap_reset_s, SILENCE_RESET_S) if silence_reset_s is None else silence_reset_s)
         self.clock = clock if clock is not None else ClockMapper()
         self.arrival_clock = arrival_clock if arrival_clock is not None else ArrivalClock(
@@ -524,11 +531,11 @@ class NodePipeline:
         silent = gap > self.silence_reset_s and not flags & HOST_TIME and isfinite(gap)
         backwards = dt < -self.gap_reset_s  # the node restarted: its clock began again
         if dt > self.gap_reset_s or backwards or silent:
-            # a gap or a silence: the same chip, powered all along, whose link dropped; the filter
-            # starts warm, the bias trusted less by the time without data (the device clock's
-            # step; without it the silence). A clock that stepped back is a node that restarted:
-            # a chip powered up again, started cold.
-            if backwards:
+            # a gap or a silence: the same chip, powered all along, whose link dropped; with
+            # warm_reset the filter keeps its bias, trusted less by the time without data (the
+            # device clock's step; without it the silence). A clock that stepped back is a node
+            # that restarted: a chip powered up again, started cold.
+            if backwards or not self.warm_reset:
                 self.reset()
             else:
                 elapsed = dt if dt > 0.0 else gap
@@ -587,7 +594,8 @@ def pipeline_from_config(node, cfg, alignment=None) -> NodePipeline:
         tracker = RestBiasTracker(cfg.filter.sample_rate)
     d = cfg.daemon
     return NodePipeline(node.name, filt, segment=node.segment, corrector=corrector, aligner=aligner,
-                        gap_reset_s=d.gap_reset_s, startup_aligner=startup, bias_tracker=tracker)
+                        gap_reset_s=d.gap_reset_s, startup_aligner=startup, bias_tracker=tracker,
+                        warm_reset=d.warm_reset)
 
 
 def load_alignment_for(cfg) -> dict:

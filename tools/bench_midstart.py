@@ -56,6 +56,8 @@ GAP_CUTS = {
 }
 #: BROAD trial -> start times (s) inside its movement phase (06: 37.6-160.2 s)
 BROAD_CUTS = {"06_undisturbed_fast_rotation_A": (60.0, 100.0)}
+#: --gap: every BROAD trial is also cut at these fractions of its movement phase
+BROAD_GAP_FRACTIONS = (0.3, 0.6)
 
 
 def _cut(rec: tuning.Recording, at: int, score_from: int) -> tuning.Recording:
@@ -119,8 +121,11 @@ def gap_sets(seeds: list[int], window: float, gap: float, broad_dir: Path) -> li
     sets = list(out.values())
     if broad_dir.is_dir():
         for ds in acc.broad_datasets(broad_dir):
-            for c in BROAD_CUTS.get(ds.name, ()):
-                rec = ds.recordings[0]
+            rec = ds.recordings[0]
+            moving = np.flatnonzero(rec.mask)  # BROAD: its movement phase
+            cuts = BROAD_CUTS.get(ds.name, ()) + tuple(
+                round((moving[0] + f * (moving[-1] - moving[0])) / rec.rate, 1) for f in BROAD_GAP_FRACTIONS)
+            for c in cuts:
                 at, resume = int(round(c * rec.rate)), int(round((c + gap) * rec.rate))
                 sets.append(acc.DataSet(f"BROAD {ds.name[:2]} gap at {c:g} s", ds.group,
                                         [_with_gap(rec, at, resume, int(round((c + gap + window) * rec.rate)))], []))

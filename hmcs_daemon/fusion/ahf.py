@@ -2969,12 +2969,13 @@ class AdaptiveHybridFilter(OrientationFilter):
     def reset(self, keep_bias: bool = False, gap: float = math.inf) -> None:
         """Start over: the next sample initialises the orientation (see :meth:`OrientationFilter.reset`).
 
-        ``keep_bias=True`` is a warm start (a link that dropped and came back, docs/ahf.md "A warm
-        re-initialisation"): what belongs to the chip is kept, the gyroscope bias (3,), its information
-        ``bias_rest_time`` predicted over the ``gap`` seconds without data by the bias random walk the
-        rest's Kalman filter assumes (``T <- T / (1 + gap T / bias_rest_tau^2)``), ``rest_seen`` by the
-        same walk against ``rest_bias_rate`` (:func:`warm_rest_seen`), and the resting gyroscope's noise
-        and largest reading seen; the orientation and everything tied to it start over. An unknown
+        ``keep_bias=True`` is a warm start after ``gap`` seconds without data (a link that dropped and
+        came back; docs/ahf.md "A warm re-initialisation"): what belongs to the chip is kept, the
+        gyroscope bias (3,), its information ``bias_rest_time`` predicted over the gap by the random walk
+        the rest's Kalman filter assumes (``T <- T / (1 + gap T / bias_rest_tau^2)``: the variance
+        grows by ``q gap``), the resting gyroscope's noise and the largest reading seen; the orientation
+        and everything tied to it start over, ``rest_seen`` (a rest confirmed the orientation's
+        references too) and the field reference (the place's, learned again) included. An unknown
         ``gap`` (``inf``, the default) keeps the bias value with no information left.
         """
         s = self._s
@@ -2987,10 +2988,7 @@ class AdaptiveHybridFilter(OrientationFilter):
             if T > 0.0:
                 tau = float(p[P_BIAS_REST_TAU])
                 T = T / (1.0 + gap * T / (tau * tau))
-            kept = (s[S_BIAS:S_BIAS + 3].copy(), T,
-                    warm_rest_seen(float(s[S_REST_SEEN]), gap, float(p[P_BIAS_REST_TAU]),
-                                   float(p[P_REST_BIAS_RATE])),
-                    float(s[S_REST_NOISE]), float(s[S_GYR_MAX]))
+            kept = (s[S_BIAS:S_BIAS + 3].copy(), T, float(s[S_REST_NOISE]), float(s[S_GYR_MAX]))
         s[:] = 0.0
         s[0] = 1.0
         s[S_LAMBDA] = self._p[P_LAM_MAX]
@@ -2998,7 +2996,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         s[S_REF_NORM], s[S_REF_UP] = self._ref0
         if kept is not None:
             s[S_BIAS:S_BIAS + 3] = kept[0]
-            s[S_BIAS_REST_T], s[S_REST_SEEN], s[S_REST_NOISE], s[S_GYR_MAX] = kept[1:]
+            s[S_BIAS_REST_T], s[S_REST_NOISE], s[S_GYR_MAX] = kept[1:]
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -3045,25 +3043,6 @@ class AdaptiveHybridFilter(OrientationFilter):
         that builds the values on first read, instead of the dictionary (the daemon makes one per
         sample; most outputs never read it, the Rerun output converts a whole chunk at once)."""
         return AhfInternals(self._s.copy())
-
-
-#: the MPU6050's gyroscope white-noise density, rad/s/sqrt(Hz) (datasheet: 0.005 deg/s/sqrt(Hz)); with
-#: ``bias_rest_tau`` it gives the bias random walk's intensity ``q = N^2 / bias_rest_tau^2``
-GYR_NOISE_DENSITY = math.radians(0.005)
-
-
-def warm_rest_seen(seen: float, gap: float, tau: float, rest_bias_rate: float) -> float:
-    """``rest_seen`` after ``gap`` seconds without data (a warm :meth:`AdaptiveHybridFilter.reset`): the
-    level a rest set where the bias agreed with the resting rate to within half of ``rest_bias_rate``
-    (``1 - smoothstep(r^2, lim^2 / 2, lim^2)``, ``lim = rest_bias_rate / 2``), times the same factor
-    of the squared drift the bias random walk is expected to make over the gap on three axes,
-    ``3 q gap``, ``q = (GYR_NOISE_DENSITY / tau)^2``. With the datasheet noise and ``tau`` 2 s the
-    level starts to fall after about 27 minutes; an unknown gap (``inf``) gives 0."""
-    if seen == 0.0:
-        return 0.0
-    lim2 = 0.25 * rest_bias_rate * rest_bias_rate
-    d2 = 3.0 * (GYR_NOISE_DENSITY / tau) ** 2 * gap
-    return seen * (1.0 - (_smooth(d2, 0.5 * lim2, lim2) if d2 > 0.5 * lim2 else 0.0))
 
 
 def _flag(name: str, value: Any) -> float:
