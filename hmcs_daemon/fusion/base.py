@@ -8,8 +8,8 @@ so a run can be split and resumed by carrying :attr:`OrientationFilter.state` ov
 from __future__ import annotations
 
 import abc
-import math
 import importlib
+import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
