@@ -3229,12 +3229,37 @@ class AdaptiveHybridFilter(OrientationFilter):
         self.update_rows(list(gyr), list(acc), [m if h else None for m, h in zip(mag, has_mag)], dts, out,
                          states)
 
-    def reset(self) -> None:
-        self._s[:] = 0.0
-        self._s[0] = 1.0
-        self._s[S_LAMBDA] = self._p[P_LAM_MAX]
-        self._s[S_LAMBDA_A] = self._p[P_LAM_MAX]
-        self._s[S_REF_NORM], self._s[S_REF_UP] = self._ref0
+    def reset(self, keep_bias: bool = False, gap: float = math.inf) -> None:
+        """Start over: the next sample initialises the orientation (see :meth:`OrientationFilter.reset`).
+
+        ``keep_bias=True`` is a warm start after ``gap`` seconds without data (a link that dropped and
+        came back; docs/ahf.md "A warm re-initialisation"): what belongs to the chip is kept, the
+        gyroscope bias (3,), its information ``bias_rest_time`` predicted over the gap by the random walk
+        the rest's Kalman filter assumes (``T <- T / (1 + gap T / bias_rest_tau^2)``: the variance
+        grows by ``q gap``), the resting gyroscope's noise and the largest reading seen; the orientation
+        and everything tied to it start over, ``rest_seen`` (a rest confirmed the orientation's
+        references too) and the field reference (the place's, learned again) included. An unknown
+        ``gap`` (``inf``, the default) keeps the bias value with no information left.
+        """
+        s = self._s
+        kept = None
+        if keep_bias:
+            if not gap >= 0.0:
+                raise ValueError(f"gap must be a number of seconds >= 0 (inf: unknown), got {gap!r}")
+            p = self._p
+            T = float(s[S_BIAS_REST_T])
+            if T > 0.0:
+                tau = float(p[P_BIAS_REST_TAU])
+                T = T / (1.0 + gap * T / (tau * tau))
+            kept = (s[S_BIAS:S_BIAS + 3].copy(), T, float(s[S_REST_NOISE]), float(s[S_GYR_MAX]))
+        s[:] = 0.0
+        s[0] = 1.0
+        s[S_LAMBDA] = self._p[P_LAM_MAX]
+        s[S_LAMBDA_A] = self._p[P_LAM_MAX]
+        s[S_REF_NORM], s[S_REF_UP] = self._ref0
+        if kept is not None:
+            s[S_BIAS:S_BIAS + 3] = kept[0]
+            s[S_BIAS_REST_T], s[S_REST_NOISE], s[S_GYR_MAX] = kept[1:]
 
     @property
     def quaternion(self) -> np.ndarray:
