@@ -107,17 +107,12 @@ def gap_run(est: acc.Estimator, gap: float, warm: bool | None, filt: str = "", p
 def gap_sets(seeds: list[int], window: float, gap: float, broad_dir: Path) -> list[acc.DataSet]:
     """One data set per scenario node (and BROAD trial) and cut, the ``gap`` seconds after the cut lost."""
     out: dict[str, acc.DataSet] = {}
-    for name, cuts in GAP_CUTS.items():
-        for seed in seeds:
-            res = simulate(name, seed=seed)
-            for node, tr in res.nodes.items():
-                rec = tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, np.ones(tr.t.shape, bool))
-                for c in cuts:
-                    at, resume = (int(np.searchsorted(tr.t, v)) for v in (c, c + gap))
-                    key = f"{name}{'' if len(res.nodes) == 1 else '/' + node} gap at {c:g} s"
-                    ds = out.setdefault(key, acc.DataSet(key, name, [], []))
-                    ds.recordings.append(_with_gap(rec, at, resume, int(np.searchsorted(tr.t, c + gap + window))))
-                    ds.seeds.append(seed)
+    for name, label, seed, t, rec, c in _scenario_cuts(GAP_CUTS, seeds):
+        at, resume = (int(np.searchsorted(t, v)) for v in (c, c + gap))
+        key = f"{label} gap at {c:g} s"
+        ds = out.setdefault(key, acc.DataSet(key, name, [], []))
+        ds.recordings.append(_with_gap(rec, at, resume, int(np.searchsorted(t, c + gap + window))))
+        ds.seeds.append(seed)
     sets = list(out.values())
     if broad_dir.is_dir():
         for ds in acc.broad_datasets(broad_dir):
@@ -135,18 +130,26 @@ def gap_sets(seeds: list[int], window: float, gap: float, broad_dir: Path) -> li
 def scenario_sets(seeds: list[int], window: float) -> list[acc.DataSet]:
     """One data set per scenario node and start time, one recording per seed."""
     out: dict[str, acc.DataSet] = {}
-    for name, cuts in SCENARIO_CUTS.items():
+    for name, label, seed, t, rec, c in _scenario_cuts(SCENARIO_CUTS, seeds):
+        key = f"{label} from {c:g} s"
+        ds = out.setdefault(key, acc.DataSet(key, name, [], []))
+        ds.recordings.append(_cut(rec, int(np.searchsorted(t, c)), int(np.searchsorted(t, c + window))))
+        ds.seeds.append(seed)
+    return list(out.values())
+
+
+def _scenario_cuts(cuts_by_name: dict, seeds: list[int]):
+    """Every (scenario, node label, seed, sample times (N,) s, whole recording, cut time s) of
+    ``cuts_by_name`` (scenario: cut times, s) simulated on each seed; the label is the scenario, with
+    ``/node`` where it has several nodes."""
+    for name, cuts in cuts_by_name.items():
         for seed in seeds:
             res = simulate(name, seed=seed)
             for node, tr in res.nodes.items():
                 rec = tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, np.ones(tr.t.shape, bool))
+                label = name if len(res.nodes) == 1 else f"{name}/{node}"
                 for c in cuts:
-                    at = int(np.searchsorted(tr.t, c))
-                    key = f"{name}{'' if len(res.nodes) == 1 else '/' + node} from {c:g} s"
-                    ds = out.setdefault(key, acc.DataSet(key, name, [], []))
-                    ds.recordings.append(_cut(rec, at, int(np.searchsorted(tr.t, c + window))))
-                    ds.seeds.append(seed)
-    return list(out.values())
+                    yield name, label, seed, tr.t, rec, c
 
 
 def broad_sets(broad_dir: Path, window: float) -> list[acc.DataSet]:
