@@ -93,8 +93,8 @@ enum {
     S_GYR_MEAN = 92,      /* 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s */
     S_GYR_MEAN_T = 95,    /* (bias_motion_mean) the time that mean has averaged since the start, s */
     /* 96..111: not used by this layout (kept free; zero) */
-    S_OFS_REF = 112,  /* 112..114 (mag_offset_track) the offset the field's reference was learned with, body frame, uT */
-    S_OFS_CHG = 115,  /* (mag_offset_track) the weight that the offset has changed since the reference was learned */
+    S_OFS_MREF = 112,  /* 112..114 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet) */
+    S_OFS_LLR = 115,   /* (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36) */
     N_STATE = 116
 };
 
@@ -1609,13 +1609,20 @@ static const double *stage_acc_mean(const double *P, double *S, const double *gy
 /* the field reading less the body-fixed offset's estimate as far as the data determine it
  * (mag_offset_track; ahf._mag_offset_removed): m - w o, w = smooth(o^T I o, 9, 36). Returns the reading
  * the step uses: mag itself or out (3). */
-static const double *mag_offset_removed(const double *P, const double *S, const double *mag, double *out,
+static const double *mag_offset_removed(const double *P, double *S, const double *mag, double *out,
                                         double *trust)
 {
-    double o0 = S[S_OFS_O], o1 = S[S_OFS_O + 1], o2 = S[S_OFS_O + 2], chg = S[S_OFS_CHG];
+    double o0 = S[S_OFS_O], o1 = S[S_OFS_O + 1], o2 = S[S_OFS_O + 2];
     double a, b, c, d, e, f, u0, u1, u2, c2, w, m0, m1, m2, var;
     *trust = 1.0;
-    if (chg == 0.0) return mag; /* no change since the reference: the field as it was learned */
+    if (S[S_OFS_MREF] == 0.0 && S[S_OFS_MREF + 1] == 0.0 && S[S_OFS_MREF + 2] == 0.0) {
+        if (S[S_REF_NORM] > 0.0) {  /* the reading after the reference's */
+            S[S_OFS_MREF] = mag[0];
+            S[S_OFS_MREF + 1] = mag[1];
+            S[S_OFS_MREF + 2] = mag[2];
+        }
+        return mag;
+    }
     if (o0 == 0.0 && o1 == 0.0 && o2 == 0.0) return mag;
     a = S[S_OFS_I]; b = S[S_OFS_I + 1]; c = S[S_OFS_I + 2];
     d = S[S_OFS_I + 3]; e = S[S_OFS_I + 4]; f = S[S_OFS_I + 5];
@@ -1638,12 +1645,30 @@ static const double *mag_offset_removed(const double *P, const double *S, const 
         if (!(var < r2)) return mag;
         w = smooth(c2, 9.0, 36.0) * (1.0 - (var > 0.25 * r2 ? smooth(var, 0.25 * r2, r2) : 0.0));
     }
-    /* only the offset's change since the reference was learned */
-    m0 = mag[0] - w * (o0 - S[S_OFS_REF]);
-    m1 = mag[1] - w * (o1 - S[S_OFS_REF + 1]);
-    m2 = mag[2] - w * (o2 - S[S_OFS_REF + 2]);
+    {
+        /* was the offset there when the reference was learned (ahf._mag_offset_removed)? */
+        double n_c, nr, j0, j1, j2, ref, d_abs, d_pres, llr;
+        m0 = mag[0] - o0;
+        m1 = mag[1] - o1;
+        m2 = mag[2] - o2;
+        n_c = sqrt(m0 * m0 + m1 * m1 + m2 * m2);
+        j0 = S[S_OFS_MREF]; j1 = S[S_OFS_MREF + 1]; j2 = S[S_OFS_MREF + 2];
+        nr = sqrt(j0 * j0 + j1 * j1 + j2 * j2);
+        j0 = j0 - o0; j1 = j1 - o1; j2 = j2 - o2;
+        ref = S[S_REF_NORM];
+        d_abs = n_c - ref;
+        d_pres = n_c - ref * sqrt(j0 * j0 + j1 * j1 + j2 * j2) / nr;
+        llr = S[S_OFS_LLR] + w * (d_abs * d_abs - d_pres * d_pres) / P[P_OFS_NOISE2];
+        llr = llr < 36.0 ? llr : 36.0;
+        llr = llr > -36.0 ? llr : -36.0;
+        S[S_OFS_LLR] = llr;
+        w = w * (1.0 - smooth(llr, -9.0, 9.0));
+    }
+    m0 = mag[0] - w * o0;
+    m1 = mag[1] - w * o1;
+    m2 = mag[2] - w * o2;
     if (!(m0 * m0 + m1 * m1 + m2 * m2 > 1e-6)) return mag;
-    *trust = 1.0 / (1.0 + w * chg * var / P[P_OFS_NOISE2]);
+    *trust = 1.0 / (1.0 + w * var / P[P_OFS_NOISE2]);
     out[0] = m0;
     out[1] = m1;
     out[2] = m2;
@@ -1707,7 +1732,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
     ref = S[S_REF_NORM];
     if (have && ref > 0.0) {
         double R[9], h00, h01, h02, h10, h11, h12, h20, h21, h22, o0, o1, o2, e0, e1, e2, g0, g1, g2;
-        double t, rmax, u, mt, v, tau, lam, a, b, c, d, e, f, r, eps, ca, cb, cc, det, ee, qq, ea, chg;
+        double t, rmax, u, mt, v, tau, lam, a, b, c, d, e, f, r, eps, ca, cb, cc, det;
         double m0 = mag[0], m1 = mag[1], m2 = mag[2];
         quat_matrix(vw, vx, vy, vz, R);
         h00 = 1.0 - R[0]; h01 = -R[3]; h02 = -R[6];
@@ -1728,21 +1753,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         g1 = v * (h01 * e0 + h11 * e1 + h21 * e2);
         g2 = v * (h02 * e0 + h12 * e1 + h22 * e2);
         tau = P[P_OFS_TAU];
-        ee = e0 * e0 + e1 * e1 + e2 * e2;
-        lam = tau / (tau + t * (v * ee / 3.0));
-        /* a change within the pair: along the rotation axis (I - R_rel^T) o is zero for every offset */
-        qq = vx * vx + vy * vy + vz * vz;
-        if (qq > 0.0) {
-            ea = vx * e0 + vy * e1 + vz * e2;
-            ea = v * ea * ea / qq;
-        } else {
-            ea = v * ee / 3.0;
-        }
-        chg = S[S_OFS_CHG];
-        if (ea > 9.0) {
-            chg = chg + (1.0 - chg) * smooth(ea, 9.0, 36.0);
-            S[S_OFS_CHG] = chg;
-        }
+        lam = tau / (tau + t * (v * (e0 * e0 + e1 * e1 + e2 * e2) / 3.0));
         a = lam * S[S_OFS_I] + v * (h00 * h00 + h10 * h10 + h20 * h20);
         b = lam * S[S_OFS_I + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21);
         c = lam * S[S_OFS_I + 2] + v * (h00 * h02 + h10 * h12 + h20 * h22);
@@ -1765,13 +1776,6 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
             S[S_OFS_O] = o0 + (ca * g0 + cb * g1 + cc * g2) / det;
             S[S_OFS_O + 1] = o1 + (cb * g0 + cd * g1 + ce * g2) / det;
             S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det;
-            if (chg < 1.0) {
-                /* the offset the reference was learned with follows the estimate while nothing changed */
-                double k = 1.0 - chg;
-                S[S_OFS_REF] += k * (S[S_OFS_O] - S[S_OFS_REF]);
-                S[S_OFS_REF + 1] += k * (S[S_OFS_O + 1] - S[S_OFS_REF + 1]);
-                S[S_OFS_REF + 2] += k * (S[S_OFS_O + 2] - S[S_OFS_REF + 2]);
-            }
         }
     }
     S[S_OFS_M] = mag[0];

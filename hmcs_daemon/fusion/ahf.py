@@ -129,8 +129,8 @@ S_OFS_O = 89  # 89..91 the offset estimate, body frame, uT
 S_GYR_MEAN = 92  # 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s
 S_GYR_MEAN_T = 95  # (bias_motion_mean) the time that mean has averaged since the start, s
 # 96..111: not used by this layout (kept free; zero)
-S_OFS_REF = 112  # 112..114 (mag_offset_track) the offset the field's reference was learned with, body frame, uT
-S_OFS_CHG = 115  # (mag_offset_track) the weight that the offset has changed since the reference was learned (0..1)
+S_OFS_MREF = 112  # 112..114 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet)
+S_OFS_LLR = 115  # (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36)
 N_STATE = 116
 
 #: names of the state fields, in layout order, with their lengths
@@ -153,7 +153,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_pair_reading", 3), ("mag_offset_pair_q", 3), ("mag_offset_pair_samples", 1),
     ("mag_offset_information", 6), ("mag_offset", 3),
     ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
-    ("unused", 16), ("mag_offset_at_reference", 3), ("mag_offset_changed", 1),
+    ("unused", 16), ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -617,9 +617,10 @@ def _mag_offset_removed(P, S, mag):
 
     ``mag`` a valid (3,) tuple, uT; returns the (3,) tuple the step uses in its place and the factor
     of the field's weight, ``1 / (1 + w V / (2 sigma^2))`` (1 when nothing is applied)."""
-    chg = S[S_OFS_CHG]
-    if chg == 0.0:
-        return mag, 1.0  # (no change since the reference: the field is used as it was learned)
+    if S[S_OFS_MREF] == 0.0 and S[S_OFS_MREF + 1] == 0.0 and S[S_OFS_MREF + 2] == 0.0:
+        if S[S_REF_NORM] > 0.0:
+            S[S_OFS_MREF], S[S_OFS_MREF + 1], S[S_OFS_MREF + 2] = mag  # (the reading after the reference's)
+        return mag, 1.0
     o0, o1, o2 = S[S_OFS_O], S[S_OFS_O + 1], S[S_OFS_O + 2]
     if o0 == 0.0 and o1 == 0.0 and o2 == 0.0:
         return mag, 1.0  # (m - w 0 is m exactly)
@@ -648,15 +649,35 @@ def _mag_offset_removed(P, S, mag):
     if not var < r2:
         return mag, 1.0
     w = _smooth(c2, 9.0, 36.0) * (1.0 - (_smooth(var, 0.25 * r2, r2) if var > 0.25 * r2 else 0.0))
-    # only the offset's change since the reference was learned: the reference holds the rest
-    m0 = mag[0] - w * (o0 - S[S_OFS_REF])
-    m1 = mag[1] - w * (o1 - S[S_OFS_REF + 1])
-    m2 = mag[2] - w * (o2 - S[S_OFS_REF + 2])
+    # was the offset there when the reference was learned? The corrected norm |m - o| is the
+    # earth field's; had the reference been learned without the offset, it is the reference's
+    # (ref), had it been learned with it, the reference reading's less the offset (ref |m_r - o| /
+    # |m_r|). Each reading adds its evidence, the squared deviations' difference against the
+    # pair's variance (2 sigma^2) at the estimate's weight, held within 6 standard deviations
+    # either way; the offset is applied as far as the evidence says it came after the reference
+    m0 = mag[0] - o0
+    m1 = mag[1] - o1
+    m2 = mag[2] - o2
+    n_c = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+    j0, j1, j2 = S[S_OFS_MREF], S[S_OFS_MREF + 1], S[S_OFS_MREF + 2]
+    nr = math.sqrt(j0 * j0 + j1 * j1 + j2 * j2)
+    j0, j1, j2 = j0 - o0, j1 - o1, j2 - o2
+    ref = S[S_REF_NORM]
+    d_abs = n_c - ref
+    d_pres = n_c - ref * math.sqrt(j0 * j0 + j1 * j1 + j2 * j2) / nr
+    llr = S[S_OFS_LLR] + w * (d_abs * d_abs - d_pres * d_pres) / P[P_OFS_NOISE2]
+    llr = llr if llr < 36.0 else 36.0
+    llr = llr if llr > -36.0 else -36.0
+    S[S_OFS_LLR] = llr
+    w = w * (1.0 - _smooth(llr, -9.0, 9.0))
+    m0 = mag[0] - w * o0
+    m1 = mag[1] - w * o1
+    m2 = mag[2] - w * o2
     if not m0 * m0 + m1 * m1 + m2 * m2 > 1e-6:
         return mag, 1.0
     # the field's trust: the applied correction leaves an error of variance about w V, which the
     # tests cannot see; against the readings' own (2 sigma^2 a pair) it divides the field's weight
-    return (m0, m1, m2), 1.0 / (1.0 + w * chg * var / P[P_OFS_NOISE2])
+    return (m0, m1, m2), 1.0 / (1.0 + w * var / P[P_OFS_NOISE2])
 
 
 def _stage_mag_offset(P, S, x, mag):
@@ -739,23 +760,7 @@ def _stage_mag_offset(P, S, x, mag):
         # square per axis, 1 when the estimate explains the pair): a changed offset replaces the old
         # information as fast as the pairs show the change
         tau = P[P_OFS_TAU]
-        ee = e0 * e0 + e1 * e1 + e2 * e2
-        lam = tau / (tau + t * (v * ee / 3.0))
-        # a change of the offset (or of the field) within the pair: along the pair's rotation axis
-        # (I - R_rel^T) o is zero for every offset, so the residual there is the readings' noise
-        # alone unless something changed; beyond 3 of its standard deviations (6: surely) the
-        # offset is taken to have changed since the reference was learned, and from then on the
-        # offset the reference holds is no longer followed
-        qq = vx * vx + vy * vy + vz * vz
-        if qq > 0.0:
-            ea = vx * e0 + vy * e1 + vz * e2
-            ea = v * ea * ea / qq
-        else:
-            ea = v * ee / 3.0
-        chg = S[S_OFS_CHG]
-        if ea > 9.0:
-            chg = chg + (1.0 - chg) * _smooth(ea, 9.0, 36.0)
-            S[S_OFS_CHG] = chg
+        lam = tau / (tau + t * (v * (e0 * e0 + e1 * e1 + e2 * e2) / 3.0))
         i = S_OFS_I
         a = lam * S[i] + v * (h00 * h00 + h10 * h10 + h20 * h20)
         b = lam * S[i + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21)
@@ -783,12 +788,6 @@ def _stage_mag_offset(P, S, x, mag):
             S[S_OFS_O] = o0 + (ca * g0 + cb * g1 + cc * g2) / det
             S[S_OFS_O + 1] = o1 + (cb * g0 + cd * g1 + ce * g2) / det
             S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det
-            if chg < 1.0:
-                # the offset the reference was learned with follows the estimate while nothing changed
-                k = 1.0 - chg
-                S[S_OFS_REF] += k * (S[S_OFS_O] - S[S_OFS_REF])
-                S[S_OFS_REF + 1] += k * (S[S_OFS_O + 1] - S[S_OFS_REF + 1])
-                S[S_OFS_REF + 2] += k * (S[S_OFS_O + 2] - S[S_OFS_REF + 2])
     # the next pair starts here
     S[S_OFS_M], S[S_OFS_M + 1], S[S_OFS_M + 2] = mag
     S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0
