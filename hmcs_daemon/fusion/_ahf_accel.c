@@ -94,8 +94,9 @@ enum {
     S_GYR_MEAN_T = 95,    /* (bias_motion_mean) the time that mean has averaged since the start, s */
     /* 96..111: not used by this layout (kept free; zero) */
     S_OFS_MREF = 112,  /* 112..114 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet) */
+    S_OFS_MD = 116,    /* 116..118 (mag_offset_track) the pair's start reading's rate of change from the rotation, w x m, uT/s */
     S_OFS_LLR = 115,   /* (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36) */
-    N_STATE = 116
+    N_STATE = 119
 };
 
 enum {
@@ -1732,7 +1733,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
     ref = S[S_REF_NORM];
     if (have && ref > 0.0) {
         double R[9], h00, h01, h02, h10, h11, h12, h20, h21, h22, o0, o1, o2, e0, e1, e2, g0, g1, g2;
-        double t, rmax, u, mt, v, tau, lam, a, b, c, d, e, f, r, eps, ca, cb, cc, det;
+        double t, rmax, u, mt, tau, lam, a, b, c, d, e, f, r, eps, ca, cb, cc, det;
         double m0 = mag[0], m1 = mag[1], m2 = mag[2];
         quat_matrix(vw, vx, vy, vz, R);
         h00 = 1.0 - R[0]; h01 = -R[3]; h02 = -R[6];
@@ -1748,18 +1749,58 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         rmax = P[P_REST_RATE];
         u = (rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)) * t;
         mt = P[P_MAG_TIMING];
-        v = 1.0 / (P[P_OFS_NOISE2] + (u * u + 2.0 * mt * mt * S[S_RATE2_LP]) * (j0 * j0 + j1 * j1 + j2 * j2));
-        g0 = v * (h00 * e0 + h10 * e1 + h20 * e2);
-        g1 = v * (h01 * e0 + h11 * e1 + h21 * e2);
-        g2 = v * (h02 * e0 + h12 * e1 + h22 * e2);
-        tau = P[P_OFS_TAU];
-        lam = tau / (tau + t * (v * (e0 * e0 + e1 * e1 + e2 * e2) / 3.0));
-        a = lam * S[S_OFS_I] + v * (h00 * h00 + h10 * h10 + h20 * h20);
-        b = lam * S[S_OFS_I + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21);
-        c = lam * S[S_OFS_I + 2] + v * (h00 * h02 + h10 * h12 + h20 * h22);
-        d = lam * S[S_OFS_I + 3] + v * (h01 * h01 + h11 * h11 + h21 * h21);
-        e = lam * S[S_OFS_I + 4] + v * (h01 * h02 + h11 * h12 + h21 * h22);
-        f = lam * S[S_OFS_I + 5] + v * (h02 * h02 + h12 * h12 + h22 * h22);
+        {
+            /* the pair's covariance: noise and bias per axis, each reading's timing along w x m */
+            double mt2 = mt * mt, s0 = P[P_OFS_NOISE2] + u * u * (j0 * j0 + j1 * j1 + j2 * j2);
+            double wx = x->wx, wy = x->wy, wz = x->wz, p0, p1, p2, d0, d1, d2, b0, b1, b2;
+            double sa, sb, sc, sd, se, sf, w00, w01, w02, w11, w12, w22, sdet, f0, f1, f2;
+            double k00, k10, k20, k01, k11, k21, k02, k12, k22;
+            p0 = wy * m2 - wz * m1;
+            p1 = wz * m0 - wx * m2;
+            p2 = wx * m1 - wy * m0;
+            d0 = S[S_OFS_MD]; d1 = S[S_OFS_MD + 1]; d2 = S[S_OFS_MD + 2];
+            b0 = R[0] * d0 + R[3] * d1 + R[6] * d2;
+            b1 = R[1] * d0 + R[4] * d1 + R[7] * d2;
+            b2 = R[2] * d0 + R[5] * d1 + R[8] * d2;
+            sa = s0 + mt2 * (p0 * p0 + b0 * b0);
+            sb = mt2 * (p0 * p1 + b0 * b1);
+            sc = mt2 * (p0 * p2 + b0 * b2);
+            sd = s0 + mt2 * (p1 * p1 + b1 * b1);
+            se = mt2 * (p1 * p2 + b1 * b2);
+            sf = s0 + mt2 * (p2 * p2 + b2 * b2);
+            w00 = sd * sf - se * se;
+            w01 = sc * se - sb * sf;
+            w02 = sb * se - sc * sd;
+            sdet = sa * w00 + sb * w01 + sc * w02;
+            w11 = sa * sf - sc * sc;
+            w12 = sb * sc - sa * se;
+            w22 = sa * sd - sb * sb;
+            w00 = w00 / sdet; w01 = w01 / sdet; w02 = w02 / sdet;
+            w11 = w11 / sdet; w12 = w12 / sdet; w22 = w22 / sdet;
+            f0 = w00 * e0 + w01 * e1 + w02 * e2;
+            f1 = w01 * e0 + w11 * e1 + w12 * e2;
+            f2 = w02 * e0 + w12 * e1 + w22 * e2;
+            k00 = w00 * h00 + w01 * h10 + w02 * h20;
+            k10 = w01 * h00 + w11 * h10 + w12 * h20;
+            k20 = w02 * h00 + w12 * h10 + w22 * h20;
+            k01 = w00 * h01 + w01 * h11 + w02 * h21;
+            k11 = w01 * h01 + w11 * h11 + w12 * h21;
+            k21 = w02 * h01 + w12 * h11 + w22 * h21;
+            k02 = w00 * h02 + w01 * h12 + w02 * h22;
+            k12 = w01 * h02 + w11 * h12 + w12 * h22;
+            k22 = w02 * h02 + w12 * h12 + w22 * h22;
+            g0 = h00 * f0 + h10 * f1 + h20 * f2;
+            g1 = h01 * f0 + h11 * f1 + h21 * f2;
+            g2 = h02 * f0 + h12 * f1 + h22 * f2;
+            tau = P[P_OFS_TAU];
+            lam = tau / (tau + t * ((e0 * f0 + e1 * f1 + e2 * f2) / 3.0));
+            a = lam * S[S_OFS_I] + (h00 * k00 + h10 * k10 + h20 * k20);
+            b = lam * S[S_OFS_I + 1] + (h00 * k01 + h10 * k11 + h20 * k21);
+            c = lam * S[S_OFS_I + 2] + (h00 * k02 + h10 * k12 + h20 * k22);
+            d = lam * S[S_OFS_I + 3] + (h01 * k01 + h11 * k11 + h21 * k21);
+            e = lam * S[S_OFS_I + 4] + (h01 * k02 + h11 * k12 + h21 * k22);
+            f = lam * S[S_OFS_I + 5] + (h02 * k02 + h12 * k12 + h22 * k22);
+        }
         S[S_OFS_I] = a; S[S_OFS_I + 1] = b; S[S_OFS_I + 2] = c;
         S[S_OFS_I + 3] = d; S[S_OFS_I + 4] = e; S[S_OFS_I + 5] = f;
         r = P[P_MAG_NORM_TOL] * ref;
@@ -1781,6 +1822,9 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
     S[S_OFS_M] = mag[0];
     S[S_OFS_M + 1] = mag[1];
     S[S_OFS_M + 2] = mag[2];
+    S[S_OFS_MD] = x->wy * mag[2] - x->wz * mag[1];
+    S[S_OFS_MD + 1] = x->wz * mag[0] - x->wx * mag[2];
+    S[S_OFS_MD + 2] = x->wx * mag[1] - x->wy * mag[0];
     S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0;
     S[S_OFS_N] = 0.0;
 }

@@ -130,8 +130,9 @@ S_GYR_MEAN = 92  # 92..94 (bias_motion_mean) the bias-corrected rate's mean over
 S_GYR_MEAN_T = 95  # (bias_motion_mean) the time that mean has averaged since the start, s
 # 96..111: not used by this layout (kept free; zero)
 S_OFS_MREF = 112  # 112..114 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet)
+S_OFS_MD = 116  # 116..118 (mag_offset_track) the rate of change the rotation gives the pair's start reading, w x m, body frame, uT/s
 S_OFS_LLR = 115  # (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36)
-N_STATE = 116
+N_STATE = 119
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -153,7 +154,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_pair_reading", 3), ("mag_offset_pair_q", 3), ("mag_offset_pair_samples", 1),
     ("mag_offset_information", 6), ("mag_offset", 3),
     ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
-    ("unused", 16), ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1),
+    ("unused", 16), ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -744,30 +745,70 @@ def _stage_mag_offset(P, S, x, mag):
         e0 = m0 - (r00 * j0 + r10 * j1 + r20 * j2) - (h00 * o0 + h01 * o1 + h02 * o2)
         e1 = m1 - (r01 * j0 + r11 * j1 + r21 * j2) - (h10 * o0 + h11 * o1 + h12 * o2)
         e2 = m2 - (r02 * j0 + r12 * j1 + r22 * j2) - (h20 * o0 + h21 * o1 + h22 * o2)
-        # the pair's variance per axis: the two readings' noise, the rotation the bias's
-        # uncertainty leaves over the pair's time (rest_max_rate until a rest has measured it, then
-        # rest_bias_rate) and the one the readings' timing leaves at each end (mag_timing times the
-        # rate, its low-passed square as the field's consistency takes it), times the field turned
+        # the pair's covariance: the two readings' noise and the rotation the bias's uncertainty
+        # leaves over the pair's time (rest_max_rate until a rest has measured it, then
+        # rest_bias_rate) times the field turned, per axis; and each reading's timing (mag_timing,
+        # its standard deviation) along the change the rotation gives it there, w x m (a reading
+        # late by d differs from the pair's model by d w x m: a residual along the rate is the
+        # timing, not an offset)
         t = n / P[P_RATE]
         rmax = P[P_REST_RATE]
         u = (rmax + S[S_REST_SEEN] * (P[P_REST_BIAS_RATE] - rmax)) * t
         mt = P[P_MAG_TIMING]
-        v = 1.0 / (P[P_OFS_NOISE2] + (u * u + 2.0 * mt * mt * S[S_RATE2_LP]) * (j0 * j0 + j1 * j1 + j2 * j2))
-        g0 = v * (h00 * e0 + h10 * e1 + h20 * e2)
-        g1 = v * (h01 * e0 + h11 * e1 + h21 * e2)
-        g2 = v * (h02 * e0 + h12 * e1 + h22 * e2)
-        # forgotten over tau, faster by the residual's size against its variance (its normalised
+        mt2 = mt * mt
+        s0 = P[P_OFS_NOISE2] + u * u * (j0 * j0 + j1 * j1 + j2 * j2)
+        # the change at the pair's end, w_k x m_k, and the start's, R_rel^T (w_j x m_j)
+        wx, wy, wz = x.wx, x.wy, x.wz
+        p0 = wy * m2 - wz * m1
+        p1 = wz * m0 - wx * m2
+        p2 = wx * m1 - wy * m0
+        d0, d1, d2 = S[S_OFS_MD], S[S_OFS_MD + 1], S[S_OFS_MD + 2]
+        b0 = r00 * d0 + r10 * d1 + r20 * d2
+        b1 = r01 * d0 + r11 * d1 + r21 * d2
+        b2 = r02 * d0 + r12 * d1 + r22 * d2
+        ca = s0 + mt2 * (p0 * p0 + b0 * b0)
+        cb = mt2 * (p0 * p1 + b0 * b1)
+        cc = mt2 * (p0 * p2 + b0 * b2)
+        cd = s0 + mt2 * (p1 * p1 + b1 * b1)
+        ce = mt2 * (p1 * p2 + b1 * b2)
+        cf = s0 + mt2 * (p2 * p2 + b2 * b2)
+        # its inverse W by the cofactors (symmetric, positive definite: s0 > 0)
+        w00 = cd * cf - ce * ce
+        w01 = cc * ce - cb * cf
+        w02 = cb * ce - cc * cd
+        det = ca * w00 + cb * w01 + cc * w02
+        w11 = ca * cf - cc * cc
+        w12 = cb * cc - ca * ce
+        w22 = ca * cd - cb * cb
+        w00, w01, w02, w11, w12, w22 = w00 / det, w01 / det, w02 / det, w11 / det, w12 / det, w22 / det
+        # W e and W H (columns)
+        f0 = w00 * e0 + w01 * e1 + w02 * e2
+        f1 = w01 * e0 + w11 * e1 + w12 * e2
+        f2 = w02 * e0 + w12 * e1 + w22 * e2
+        k00 = w00 * h00 + w01 * h10 + w02 * h20
+        k10 = w01 * h00 + w11 * h10 + w12 * h20
+        k20 = w02 * h00 + w12 * h10 + w22 * h20
+        k01 = w00 * h01 + w01 * h11 + w02 * h21
+        k11 = w01 * h01 + w11 * h11 + w12 * h21
+        k21 = w02 * h01 + w12 * h11 + w22 * h21
+        k02 = w00 * h02 + w01 * h12 + w02 * h22
+        k12 = w01 * h02 + w11 * h12 + w12 * h22
+        k22 = w02 * h02 + w12 * h12 + w22 * h22
+        g0 = h00 * f0 + h10 * f1 + h20 * f2
+        g1 = h01 * f0 + h11 * f1 + h21 * f2
+        g2 = h02 * f0 + h12 * f1 + h22 * f2
+        # forgotten over tau, faster by the residual's size against its covariance (its normalised
         # square per axis, 1 when the estimate explains the pair): a changed offset replaces the old
         # information as fast as the pairs show the change
         tau = P[P_OFS_TAU]
-        lam = tau / (tau + t * (v * (e0 * e0 + e1 * e1 + e2 * e2) / 3.0))
+        lam = tau / (tau + t * ((e0 * f0 + e1 * f1 + e2 * f2) / 3.0))
         i = S_OFS_I
-        a = lam * S[i] + v * (h00 * h00 + h10 * h10 + h20 * h20)
-        b = lam * S[i + 1] + v * (h00 * h01 + h10 * h11 + h20 * h21)
-        c = lam * S[i + 2] + v * (h00 * h02 + h10 * h12 + h20 * h22)
-        d = lam * S[i + 3] + v * (h01 * h01 + h11 * h11 + h21 * h21)
-        e = lam * S[i + 4] + v * (h01 * h02 + h11 * h12 + h21 * h22)
-        f = lam * S[i + 5] + v * (h02 * h02 + h12 * h12 + h22 * h22)
+        a = lam * S[i] + (h00 * k00 + h10 * k10 + h20 * k20)
+        b = lam * S[i + 1] + (h00 * k01 + h10 * k11 + h20 * k21)
+        c = lam * S[i + 2] + (h00 * k02 + h10 * k12 + h20 * k22)
+        d = lam * S[i + 3] + (h01 * k01 + h11 * k11 + h21 * k21)
+        e = lam * S[i + 4] + (h01 * k02 + h11 * k12 + h21 * k22)
+        f = lam * S[i + 5] + (h02 * k02 + h12 * k12 + h22 * k22)
         S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5] = a, b, c, d, e, f
         # the prior: an offset change about the size of the error the field's tests let pass
         # (mag_norm_tol |b_ref|), so a direction the pairs have turned less than that is held
@@ -790,6 +831,9 @@ def _stage_mag_offset(P, S, x, mag):
             S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det
     # the next pair starts here
     S[S_OFS_M], S[S_OFS_M + 1], S[S_OFS_M + 2] = mag
+    S[S_OFS_MD] = x.wy * mag[2] - x.wz * mag[1]
+    S[S_OFS_MD + 1] = x.wz * mag[0] - x.wx * mag[2]
+    S[S_OFS_MD + 2] = x.wx * mag[1] - x.wy * mag[0]
     S[S_OFS_Q] = S[S_OFS_Q + 1] = S[S_OFS_Q + 2] = 0.0
     S[S_OFS_N] = 0.0
 
