@@ -91,6 +91,56 @@ def test_an_axis_not_turned_about_is_not_estimated(backend):
     assert info[-1, 5] < 1e-3 * min(info[-1, 0], info[-1, 3])
 
 
+def _tumble(offset, onset: float, seconds: float = 60.0, rate: float = 100.0, seed: int = 0, lag: float = 0.0):
+    """A node at rest for 5 s, then turning about all three axes (about 1 rad/s), in a field of 20 uT
+    north and 45 uT down, ``offset`` (uT, body frame) fixed to it from ``onset`` s on (0: from the
+    start, the reference learned with it); the readings' noise 0.3 uT, each taken ``lag`` s early."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * rate)) / rate
+    on = (t >= 5.0)[:, None]
+    w = on * np.stack([0.6 * np.sin(0.3 * t), 0.8 * np.cos(0.2 * t), 0.7 + 0.3 * np.sin(0.1 * t)], axis=1)
+    q = np.empty((t.size, 4))
+    q[0] = [1.0, 0.0, 0.0, 0.0]
+    for i in range(1, t.size):
+        q[i] = quat.normalize(quat.multiply(q[i - 1], quat.from_rotation_vector(w[i] / rate)))
+    gyr = w + rng.normal(0.0, 0.002, (t.size, 3))
+    acc = quat.rotate_inverse(q, np.broadcast_to([0.0, 0.0, 9.81], (t.size, 3))) + rng.normal(0.0, 0.02, (t.size, 3))
+    qm = quat.multiply(q, quat.from_rotation_vector(-w * lag)) if lag else q
+    mag = quat.rotate_inverse(qm, np.broadcast_to([0.0, 20.0, -45.0], (t.size, 3)))
+    mag = mag + np.where((t >= onset)[:, None], np.asarray(offset, dtype=float), 0.0)
+    return gyr, acc, mag + rng.normal(0.0, 0.3, (t.size, 3))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_offset_there_when_the_reference_was_learned_is_left_to_it(backend):
+    # the same offset from the start (the reference learned with it) and from 30 s on (after it):
+    # the estimate finds both, the evidence says which, and only the second is taken off
+    offset = [4.0, -3.0, 5.0]
+    runs = {}
+    for onset in (0.0, 30.0):
+        gyr, acc, mag = _tumble(offset, onset)
+        q0, _ = run_states(backend, gyr, acc, mag)
+        q1, s1 = run_states(backend, gyr, acc, mag, mag_offset_track=True)
+        runs[onset] = q0, q1, s1
+    q0, q1, s1 = runs[0.0]
+    assert np.abs(_offset(s1)[-1] - offset).max() < 0.5
+    assert s1[-1, ahf.S_OFS_LLR] == 36.0  # (the evidence's bound: there when it was learned)
+    assert np.degrees(quat.angle_between(q0, q1)).max() < 0.5
+    q0, q1, s1 = runs[30.0]
+    assert np.abs(_offset(s1)[-1] - offset).max() < 1.5
+    assert s1[-1, ahf.S_OFS_LLR] == -36.0  # (came after it)
+    assert np.degrees(quat.angle_between(q0[-500:], q1[-500:])).max() > 1.0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_late_readings_are_not_read_as_an_offset(backend):
+    # no offset, every reading 8 ms late while turning at 1 rad/s: the pairs' residual lies along
+    # the rotation's w x m, which their covariance gives to the readings' timing
+    gyr, acc, mag = _tumble([0.0, 0.0, 0.0], 0.0, lag=0.008)
+    _, s = run_states(backend, gyr, acc, mag, mag_offset_track=True)
+    assert np.linalg.norm(_offset(s)[1000:], axis=1).max() < 0.6
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
     assert_off_is_without(backend, simulated_trace("attached_magnet_3cm", 40.0, 1), "mag_offset_track", False, True)
@@ -133,7 +183,8 @@ def test_option_off_by_default_and_layout():
     assert on._pp[ahf.P_OFS_PAIR] == 0.25 * 200.0 - 0.5
     assert on._pp[ahf.P_OFS_NOISE2] == pytest.approx(2.0 * 0.7 ** 2)
     assert ahf.P_OFS_NOISE2 == 79 and ahf.S_OFS_O + 3 == 92 == ahf.S_GYR_MEAN
-    assert accel.LAYOUT_VERSION >= 31
+    assert ahf.S_OFS_MREF == 112 and ahf.S_OFS_LLR == 115 and ahf.S_OFS_MD == 116 and ahf.N_STATE == 119
+    assert accel.LAYOUT_VERSION >= 36
     with pytest.raises(ValueError, match="mag_offset_tau"):
         AdaptiveHybridFilter(sample_rate=100.0, mag_offset_track=True, mag_offset_tau=0.0)
     with pytest.raises(ValueError, match="mag_offset_track"):
