@@ -8,7 +8,7 @@ a magnet fixed to the node during hand-held motion (the simulator's ``attached_m
 about one axis leaves the offset along it unobservable, and the estimate does not move there; the
 estimate is not applied while it is within the noise (the orientation is the filter's without the
 option, bit for bit, until the magnet comes); on BROAD trial 32 (a magnet fixed 1 cm from the sensor
-during the motion) the total RMSE falls. Off (the default) the filter is the one without the option.
+during the motion) the total RMSE falls. On by default; off, none of its state is written.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import pytest
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion import quaternion as quat
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_off_is_without, run_states, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, run_states, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -39,8 +39,8 @@ def test_the_estimate_finds_a_magnet_fixed_to_the_node(backend):
     trace = next(iter(res.nodes.values()))
     true = np.asarray(res.extra["magnet_offset_ut"])
     assert np.linalg.norm(true[-1]) > 30.0  # uT: the magnet's offset, fixed from 21.5 s
-    q0, _ = run_trace(backend, trace)
-    q1, s1 = run_trace(backend, trace, mag_offset_track=True)
+    q0, _ = run_trace(backend, trace, mag_offset_track=False)
+    q1, s1 = run_trace(backend, trace)
     est = _offset(s1)
     # before the magnet the estimate stays within the noise and is not applied: the orientation is
     # the filter's without the option, bit for bit
@@ -119,8 +119,8 @@ def test_an_offset_there_when_the_reference_was_learned_is_left_to_it(backend):
     runs = {}
     for onset in (0.0, 30.0):
         gyr, acc, mag = _tumble(offset, onset)
-        q0, _ = run_states(backend, gyr, acc, mag)
-        q1, s1 = run_states(backend, gyr, acc, mag, mag_offset_track=True)
+        q0, _ = run_states(backend, gyr, acc, mag, mag_offset_track=False)
+        q1, s1 = run_states(backend, gyr, acc, mag)
         runs[onset] = q0, q1, s1
     q0, q1, s1 = runs[0.0]
     assert np.abs(_offset(s1)[-1] - offset).max() < 0.5
@@ -142,8 +142,22 @@ def test_late_readings_are_not_read_as_an_offset(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_off_is_the_filter_without_it(backend):
-    assert_off_is_without(backend, simulated_trace("attached_magnet_3cm", 40.0, 1), "mag_offset_track", False, True)
+def test_on_by_default_and_off_leaves_its_state_unused(backend):
+    """On by default; off, none of its state is ever written (the offset estimate, its pairs and its
+    reference stay 0) and the magnet is not taken off, and flags mode and the paper's filter never read
+    it: on changes nothing there."""
+    trace = simulated_trace("attached_magnet_3cm", 40.0, 1)
+    q0, s0 = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, mag_offset_track=True)
+    assert q0.tobytes() == q1.tobytes() and s0.tobytes() == s1.tobytes()
+    q2, s2 = run_trace(backend, trace, mag_offset_track=False)
+    assert q2.tobytes() != q0.tobytes()
+    assert not s2[:, ahf.S_OFS_M:ahf.S_OFS_O + 3].any() and not s2[:, ahf.S_OFS_MREF:ahf.S_OFS_MD + 3].any()
+    assert np.abs(s0[:, ahf.S_OFS_O:ahf.S_OFS_O + 3]).max() > 5.0  # (on: the magnet's 12-24 uT found)
+    for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
+        a, _ = run_trace(backend, trace, **base)
+        b, _ = run_trace(backend, trace, **base, mag_offset_track=False)
+        assert a.tobytes() == b.tobytes(), base
 
 
 def test_backends_agree_with_it_on():
@@ -172,18 +186,19 @@ def test_broad_attached_magnet_trial():
     rec = ds.recordings[0]
     rms = lambda params: float(np.sqrt(np.mean(tuning.squared_errors(tuning.run_ahf(params, rec), rec))))
     # measured: 2.46 -> 1.19 deg total RMSE
-    assert rms(dict(mag_offset_track=True)) < rms({}) - 0.8
+    assert rms({}) < rms(dict(mag_offset_track=False)) - 0.8
 
 
-def test_option_off_by_default_and_layout():
-    f = AdaptiveHybridFilter(sample_rate=100.0, backend="python")
+def test_option_on_by_default_and_layout():
+    f = AdaptiveHybridFilter(sample_rate=100.0, backend="python", mag_offset_track=False)
     assert f._pp[ahf.P_OFS_TAU] == 0.0
-    on = AdaptiveHybridFilter(sample_rate=200.0, backend="python", mag_offset_track=True)
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python", continuous=False)._pp[ahf.P_OFS_TAU] == 0.0
+    on = AdaptiveHybridFilter(sample_rate=200.0, backend="python")
     assert on._pp[ahf.P_OFS_TAU] == 5.0
     assert on._pp[ahf.P_OFS_PAIR] == 0.25 * 200.0 - 0.5
     assert on._pp[ahf.P_OFS_NOISE2] == pytest.approx(2.0 * 0.7 ** 2)
     assert ahf.P_OFS_NOISE2 == 79 and ahf.S_OFS_O + 3 == 92 == ahf.S_GYR_MEAN
-    assert ahf.S_OFS_MREF == 112 and ahf.S_OFS_LLR == 115 and ahf.S_OFS_MD == 116 and ahf.N_STATE == 119
+    assert ahf.S_OFS_MREF == 96 and ahf.S_OFS_LLR == 99 and ahf.S_OFS_MD == 100 and ahf.N_STATE == 103
     assert accel.LAYOUT_VERSION >= 36
     with pytest.raises(ValueError, match="mag_offset_tau"):
         AdaptiveHybridFilter(sample_rate=100.0, mag_offset_track=True, mag_offset_tau=0.0)

@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 36
+#define LAYOUT_VERSION 37
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -92,11 +92,10 @@ enum {
     S_OFS_O = 89,  /* 89..91 the offset estimate, body frame, uT */
     S_GYR_MEAN = 92,      /* 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s */
     S_GYR_MEAN_T = 95,    /* (bias_motion_mean) the time that mean has averaged since the start, s */
-    /* 96..111: not used by this layout (kept free; zero) */
-    S_OFS_MREF = 112,  /* 112..114 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet) */
-    S_OFS_MD = 116,    /* 116..118 (mag_offset_track) the pair's start reading's rate of change from the rotation, w x m, uT/s */
-    S_OFS_LLR = 115,   /* (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36) */
-    N_STATE = 119
+    S_OFS_MREF = 96,  /* 96..98 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet) */
+    S_OFS_MD = 100,   /* 100..102 (mag_offset_track) the pair's start reading's rate of change from the rotation, w x m, uT/s */
+    S_OFS_LLR = 99,    /* (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36) */
+    N_STATE = 103
 };
 
 enum {

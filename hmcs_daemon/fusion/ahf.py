@@ -128,11 +128,10 @@ S_OFS_I = 83  # 83..88 the estimate's information, sum of H^T H forgotten over m
 S_OFS_O = 89  # 89..91 the offset estimate, body frame, uT
 S_GYR_MEAN = 92  # 92..94 (bias_motion_mean) the bias-corrected rate's mean over 1 / bias_motion_gain until a rest, body frame, rad/s
 S_GYR_MEAN_T = 95  # (bias_motion_mean) the time that mean has averaged since the start, s
-# 96..111: not used by this layout (kept free; zero)
-S_OFS_MREF = 112  # 112..114 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet)
-S_OFS_MD = 116  # 116..118 (mag_offset_track) the rate of change the rotation gives the pair's start reading, w x m, body frame, uT/s
-S_OFS_LLR = 115  # (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36)
-N_STATE = 119
+S_OFS_MREF = 96  # 96..98 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet)
+S_OFS_MD = 100  # 100..102 (mag_offset_track) the rate of change the rotation gives the pair's start reading, w x m, body frame, uT/s
+S_OFS_LLR = 99  # (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36)
+N_STATE = 103
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -154,7 +153,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_pair_reading", 3), ("mag_offset_pair_q", 3), ("mag_offset_pair_samples", 1),
     ("mag_offset_information", 6), ("mag_offset", 3),
     ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
-    ("unused", 16), ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
+    ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -3056,7 +3055,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
         bias_motion_mean=True, gait_incl_time=0.0,
-        mag_offset_track=False, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
+        mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
