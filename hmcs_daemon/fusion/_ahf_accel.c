@@ -1606,6 +1606,17 @@ static const double *stage_acc_mean(const double *P, double *S, const double *gy
     return out;
 }
 
+/* The symmetric 3 x 3 matrix [[a, b, c], [b, d, e], [c, e, f]]'s adjugate (its cofactors: the inverse
+   times the determinant) as out[0..5] = xx, xy, xz, yy, yz, zz, and its determinant as out[6]
+   (ahf._sym3_adjugate). */
+static void sym3_adjugate(double a, double b, double c, double d, double e, double f, double *out)
+{
+    double ca = d * f - e * e, cb = c * e - b * f, cc = b * e - c * d;
+    out[0] = ca; out[1] = cb; out[2] = cc;
+    out[3] = a * f - c * c; out[4] = b * c - a * e; out[5] = a * d - b * b;
+    out[6] = a * ca + b * cb + c * cc;
+}
+
 /* the field reading less the body-fixed offset's estimate as far as the data determine it
  * (mag_offset_track; ahf._mag_offset_removed): m - w o, w = smooth(o^T I o, 9, 36). Returns the reading
  * the step uses: mag itself or out (3). */
@@ -1633,15 +1644,9 @@ static const double *mag_offset_removed(const double *P, double *S, const double
     if (!(c2 > 9.0)) return mag;
     {
         /* the estimate's variance against the field tests' resolution (mag_norm_tol |b_ref|) */
-        double ref = S[S_REF_NORM], r = P[P_MAG_NORM_TOL] * ref, r2 = r * r, eps = 1.0 / r2, ca, cd, cf, det;
-        a = a + eps;
-        d = d + eps;
-        f = f + eps;
-        ca = d * f - e * e;
-        cd = a * f - c * c;
-        cf = a * d - b * b;
-        det = a * ca + b * (c * e - b * f) + c * (b * e - c * d);
-        var = (ca + cd + cf) / det;
+        double ref = S[S_REF_NORM], r = P[P_MAG_NORM_TOL] * ref, r2 = r * r, eps = 1.0 / r2, adj[7];
+        sym3_adjugate(a + eps, b, c, d + eps, e, f + eps, adj);
+        var = (adj[0] + adj[3] + adj[5]) / adj[6];
         if (!(var < r2)) return mag;
         w = smooth(c2, 9.0, 36.0) * (1.0 - (var > 0.25 * r2 ? smooth(var, 0.25 * r2, r2) : 0.0));
     }
@@ -1732,7 +1737,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
     ref = S[S_REF_NORM];
     if (have && ref > 0.0) {
         double R[9], h00, h01, h02, h10, h11, h12, h20, h21, h22, o0, o1, o2, e0, e1, e2, g0, g1, g2;
-        double t, rmax, u, mt, tau, lam, a, b, c, d, e, f, r, eps, ca, cb, cc, det;
+        double t, rmax, u, mt, tau, lam, a, b, c, d, e, f, r, eps, adj[7];
         double m0 = mag[0], m1 = mag[1], m2 = mag[2];
         quat_matrix(vw, vx, vy, vz, R);
         h00 = 1.0 - R[0]; h01 = -R[3]; h02 = -R[6];
@@ -1804,18 +1809,11 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         S[S_OFS_I + 3] = d; S[S_OFS_I + 4] = e; S[S_OFS_I + 5] = f;
         r = P[P_MAG_NORM_TOL] * ref;
         eps = 1.0 / (r * r);
-        a = a + eps;
-        d = d + eps;
-        f = f + eps;
-        ca = d * f - e * e;
-        cb = c * e - b * f;
-        cc = b * e - c * d;
-        det = a * ca + b * cb + c * cc;
-        if (det > 0.0) {
-            double cd = a * f - c * c, ce = b * c - a * e, cf = a * d - b * b;
-            S[S_OFS_O] = o0 + (ca * g0 + cb * g1 + cc * g2) / det;
-            S[S_OFS_O + 1] = o1 + (cb * g0 + cd * g1 + ce * g2) / det;
-            S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det;
+        sym3_adjugate(a + eps, b, c, d + eps, e, f + eps, adj);
+        if (adj[6] > 0.0) {
+            S[S_OFS_O] = o0 + (adj[0] * g0 + adj[1] * g1 + adj[2] * g2) / adj[6];
+            S[S_OFS_O + 1] = o1 + (adj[1] * g0 + adj[3] * g1 + adj[4] * g2) / adj[6];
+            S[S_OFS_O + 2] = o2 + (adj[2] * g0 + adj[4] * g1 + adj[5] * g2) / adj[6];
         }
     }
     S[S_OFS_M] = mag[0];

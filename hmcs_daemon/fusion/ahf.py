@@ -606,6 +606,15 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     S[S_FLAGS] = float(x.flags)
 
 
+def _sym3_adjugate(a, b, c, d, e, f):
+    """The symmetric 3 x 3 matrix ``[[a, b, c], [b, d, e], [c, e, f]]``'s adjugate (its cofactors, the
+    inverse times the determinant) as its six entries ``xx, xy, xz, yy, yz, zz``, and its determinant."""
+    ca = d * f - e * e
+    cb = c * e - b * f
+    cc = b * e - c * d
+    return ca, cb, cc, a * f - c * c, b * c - a * e, a * d - b * b, a * ca + b * cb + c * cc
+
+
 def _mag_offset_removed(P, S, mag):
     """The field reading less the body-fixed offset's estimate as far as the data determine it
     (continuous mode, ``mag_offset_track``; docs/ahf.md "Continuous mode": the body-fixed field
@@ -638,13 +647,7 @@ def _mag_offset_removed(P, S, mag):
     r = P[P_MAG_NORM_TOL] * S[S_REF_NORM]
     r2 = r * r
     eps = 1.0 / r2
-    a = a + eps
-    d = d + eps
-    f = f + eps
-    ca = d * f - e * e
-    cd = a * f - c * c
-    cf = a * d - b * b
-    det = a * ca + b * (c * e - b * f) + c * (b * e - c * d)
+    ca, _, _, cd, _, cf, det = _sym3_adjugate(a + eps, b, c, d + eps, e, f + eps)
     var = (ca + cd + cf) / det
     if not var < r2:
         return mag, 1.0
@@ -813,18 +816,9 @@ def _stage_mag_offset(P, S, x, mag):
         # (mag_norm_tol |b_ref|), so a direction the pairs have turned less than that is held
         r = P[P_MAG_NORM_TOL] * ref
         eps = 1.0 / (r * r)
-        a = a + eps
-        d = d + eps
-        f = f + eps
         # (I + eps)^-1 g by the cofactors of the symmetric matrix
-        ca = d * f - e * e
-        cb = c * e - b * f
-        cc = b * e - c * d
-        det = a * ca + b * cb + c * cc
+        ca, cb, cc, cd, ce, cf, det = _sym3_adjugate(a + eps, b, c, d + eps, e, f + eps)
         if det > 0.0:
-            cd = a * f - c * c
-            ce = b * c - a * e
-            cf = a * d - b * b
             S[S_OFS_O] = o0 + (ca * g0 + cb * g1 + cc * g2) / det
             S[S_OFS_O + 1] = o1 + (cb * g0 + cd * g1 + ce * g2) / det
             S[S_OFS_O + 2] = o2 + (cc * g0 + ce * g1 + cf * g2) / det
