@@ -37,16 +37,18 @@ def run_trace(backend: str, trace, **params) -> tuple[np.ndarray, np.ndarray]:
     return run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
 
 
-def assert_off_is_without(backend: str, trace, name: str, off, on) -> np.ndarray:
-    """An option left at ``off`` (its default) is the filter without it, bit for bit in the orientation
-    and every state, and flags mode (``continuous=False``) and the paper's filter never read it: ``on``
-    changes nothing there. Returns the default run's states (N, N_STATE)."""
+def assert_default_is(backend: str, trace, name: str, default, other) -> tuple[np.ndarray, np.ndarray]:
+    """Option ``name``'s default is ``default``: the filter built without it is the one with ``name =
+    default``, bit for bit in the orientation and every state; and flags mode (``continuous=False``)
+    and the paper's filter never read it: ``other`` changes nothing there. For an option off by
+    default this says its off-switch is the filter without it. Returns the default run's ``(q (N, 4),
+    states (N, N_STATE))``."""
     q0, s0 = run_trace(backend, trace)
-    q1, s1 = run_trace(backend, trace, **{name: off})
+    q1, s1 = run_trace(backend, trace, **{name: default})
     assert q0.tobytes() == q1.tobytes()
     assert s0.tobytes() == s1.tobytes()
     for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
         a, _ = run_trace(backend, trace, **base)
-        b, _ = run_trace(backend, trace, **base, **{name: on})
+        b, _ = run_trace(backend, trace, **base, **{name: other})
         assert a.tobytes() == b.tobytes(), base
-    return s0
+    return q0, s0

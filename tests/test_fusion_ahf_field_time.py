@@ -19,7 +19,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_off_is_without, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_default_is, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -44,7 +44,7 @@ def test_the_start_positions_field_is_left_sooner(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
-    s0 = assert_off_is_without(backend, simulated_trace("indoor_field", 30.0, 3), "heading_field_time", False, True)
+    _, s0 = assert_default_is(backend, simulated_trace("indoor_field", 30.0, 3), "heading_field_time", False, True)
     # off, the time is never counted
     assert not np.any(s0[:, ahf.S_HDG_FIELD_T])
 

@@ -16,7 +16,7 @@ import pytest
 
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_off_is_without, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_default_is, run_trace, simulated_trace
 
 pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -59,7 +59,7 @@ def test_motion_without_a_gait_is_unchanged(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_by_default(backend):
     trace = simulated_trace("running", 20.0, 1)
-    assert_off_is_without(backend, trace, "gait_incl_time", 0.0, 9.0)
+    assert_default_is(backend, trace, "gait_incl_time", 0.0, 9.0)
 
 
 def test_the_time_constant_is_the_gait_weight_times_the_time_over_the_rate_factor():

@@ -21,7 +21,7 @@ import pytest
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion import quaternion as quat
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, run_states, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_default_is, run_states, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -147,17 +147,11 @@ def test_on_by_default_and_off_leaves_its_state_unused(backend):
     reference stay 0) and the magnet is not taken off, and flags mode and the paper's filter never read
     it: on changes nothing there."""
     trace = simulated_trace("attached_magnet_3cm", 40.0, 1)
-    q0, s0 = run_trace(backend, trace)
-    q1, s1 = run_trace(backend, trace, mag_offset_track=True)
-    assert q0.tobytes() == q1.tobytes() and s0.tobytes() == s1.tobytes()
+    q0, s0 = assert_default_is(backend, trace, "mag_offset_track", True, False)
     q2, s2 = run_trace(backend, trace, mag_offset_track=False)
     assert q2.tobytes() != q0.tobytes()
     assert not s2[:, ahf.S_OFS_M:ahf.S_OFS_O + 3].any() and not s2[:, ahf.S_OFS_MREF:ahf.S_OFS_MD + 3].any()
     assert np.abs(s0[:, ahf.S_OFS_O:ahf.S_OFS_O + 3]).max() > 5.0  # (on: the magnet's 12-24 uT found)
-    for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
-        a, _ = run_trace(backend, trace, **base)
-        b, _ = run_trace(backend, trace, **base, mag_offset_track=False)
-        assert a.tobytes() == b.tobytes(), base
 
 
 def test_backends_agree_with_it_on():

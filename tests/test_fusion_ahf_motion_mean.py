@@ -22,7 +22,7 @@ from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
 from hmcs_daemon.simulator import foreign
-from tests.ahf_backends import BACKENDS, run_states
+from tests.ahf_backends import BACKENDS, assert_default_is, run_states
 
 
 def _arm(rest_s: float, seed: int):
@@ -75,15 +75,9 @@ def test_a_start_at_rest_is_unchanged_from_its_rest_on(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_on_by_default_and_flags_mode_and_the_paper_never_read_it(backend):
     run = _arm(0.0, 1)
-    q0, s0 = _run(backend, run)
-    q1, s1 = _run(backend, run, bias_motion_mean=True)
-    assert q0.tobytes() == q1.tobytes() and s0.tobytes() == s1.tobytes()
+    q0, _ = assert_default_is(backend, run, "bias_motion_mean", True, False)
     q2, _ = _run(backend, run, bias_motion_mean=False)
     assert q2.tobytes() != q0.tobytes()
-    for base in (dict(continuous=False), dict(ahf.PAPER_PARAMETERS)):
-        a, _ = _run(backend, run, **base)
-        b, _ = _run(backend, run, **base, bias_motion_mean=False)
-        assert a.tobytes() == b.tobytes(), base
 
 
 def test_backends_agree():

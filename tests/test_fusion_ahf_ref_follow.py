@@ -18,7 +18,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_off_is_without, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_default_is, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -48,7 +48,7 @@ def test_the_reference_leaves_the_rest_positions_field(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_off_is_the_filter_without_it(backend):
-    assert_off_is_without(backend, simulated_trace("indoor_field", 30.0, 3), "mag_ref_follow", False, True)
+    assert_default_is(backend, simulated_trace("indoor_field", 30.0, 3), "mag_ref_follow", False, True)
     # a field at its reference norm (no inconsistency blend) learns alike
     trace = simulated_trace("arm_swing", 30.0, 0)
     a, _ = run_trace(backend, trace)
