@@ -1757,7 +1757,7 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
             /* the pair's covariance: noise and bias per axis, each reading's timing along w x m */
             double mt2 = mt * mt, s0 = P[P_OFS_NOISE2] + u * u * (j0 * j0 + j1 * j1 + j2 * j2);
             double wx = x->wx, wy = x->wy, wz = x->wz, p0, p1, p2, d0, d1, d2, b0, b1, b2;
-            double sa, sb, sc, sd, se, sf, w00, w01, w02, w11, w12, w22, sdet, f0, f1, f2;
+            double sa, sb, sc, sd, se, sf, w00, w01, w02, w11, w12, w22, f0, f1, f2;
             double k00, k10, k20, k01, k11, k21, k02, k12, k22;
             p0 = wy * m2 - wz * m1;
             p1 = wz * m0 - wx * m2;
@@ -1772,15 +1772,9 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
             sd = s0 + mt2 * (p1 * p1 + b1 * b1);
             se = mt2 * (p1 * p2 + b1 * b2);
             sf = s0 + mt2 * (p2 * p2 + b2 * b2);
-            w00 = sd * sf - se * se;
-            w01 = sc * se - sb * sf;
-            w02 = sb * se - sc * sd;
-            sdet = sa * w00 + sb * w01 + sc * w02;
-            w11 = sa * sf - sc * sc;
-            w12 = sb * sc - sa * se;
-            w22 = sa * sd - sb * sb;
-            w00 = w00 / sdet; w01 = w01 / sdet; w02 = w02 / sdet;
-            w11 = w11 / sdet; w12 = w12 / sdet; w22 = w22 / sdet;
+            sym3_adjugate(sa, sb, sc, sd, se, sf, adj);
+            w00 = adj[0] / adj[6]; w01 = adj[1] / adj[6]; w02 = adj[2] / adj[6];
+            w11 = adj[3] / adj[6]; w12 = adj[4] / adj[6]; w22 = adj[5] / adj[6];
             f0 = w00 * e0 + w01 * e1 + w02 * e2;
             f1 = w01 * e0 + w11 * e1 + w12 * e2;
             f2 = w02 * e0 + w12 * e1 + w22 * e2;

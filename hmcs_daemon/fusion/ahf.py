@@ -775,13 +775,7 @@ def _stage_mag_offset(P, S, x, mag):
         ce = mt2 * (p1 * p2 + b1 * b2)
         cf = s0 + mt2 * (p2 * p2 + b2 * b2)
         # its inverse W by the cofactors (symmetric, positive definite: s0 > 0)
-        w00 = cd * cf - ce * ce
-        w01 = cc * ce - cb * cf
-        w02 = cb * ce - cc * cd
-        det = ca * w00 + cb * w01 + cc * w02
-        w11 = ca * cf - cc * cc
-        w12 = cb * cc - ca * ce
-        w22 = ca * cd - cb * cb
+        w00, w01, w02, w11, w12, w22, det = _sym3_adjugate(ca, cb, cc, cd, ce, cf)
         w00, w01, w02, w11, w12, w22 = w00 / det, w01 / det, w02 / det, w11 / det, w12 / det, w22 / det
         # W e and W H (columns)
         f0 = w00 * e0 + w01 * e1 + w02 * e2
@@ -3020,7 +3014,9 @@ class AdaptiveHybridFilter(OrientationFilter):
         between them, by a recursive least squares forgotten over ``mag_offset_tau``, and take the
         part the data determine off every reading before the field's stages: ``m - w o``, ``w`` from
         the estimate's size against its covariance and its covariance against the error the field's
-        tests let pass (default False: docs/ahf.md "Known limits").
+        tests let pass, and only an offset that came after the field's reference was learned (default
+        True: docs/ahf.md "Continuous mode", its costs under "Known limits"); False: no offset
+        estimated.
     :param mag_offset_tau: with ``mag_offset_track``: the estimate's forgetting time, s (default 5).
     :param mag_offset_baseline: with ``mag_offset_track``: the time between a pair's readings, s
         (default 0.25; counted in samples of the nominal rate).
