@@ -23,6 +23,7 @@ This module imports the bench extras (vqf, imufusion, matplotlib) lazily; it is 
 
 from __future__ import annotations
 
+import functools
 import logging
 import sys
 import time
@@ -33,7 +34,6 @@ from typing import Callable
 import numpy as np
 
 from hmcs_daemon import metrics
-from hmcs_daemon.fusion import quaternion as quat
 from hmcs_daemon.simulator import tuning
 from hmcs_daemon.simulator.scenarios import SCENARIOS, simulate
 
@@ -446,13 +446,8 @@ def merge_runs(per_seed: list[list[Run]]) -> list[Run]:
             continue
         ss = [r.summary for r in rows]
         w = np.array([s.samples for s in ss], dtype=float)
-
-        def mean(f):
-            return float(np.average([getattr(s, f) for s in ss], weights=w))
-
-        def pooled(f):
-            return float(np.sqrt(np.average([getattr(s, f) ** 2 for s in ss], weights=w)))
-
+        mean = functools.partial(_sample_weighted_mean, ss, w)
+        pooled = functools.partial(_sample_weighted_rms, ss, w)
         summ = metrics.ErrorSummary(
             roll_mean=mean("roll_mean"), roll_max=max(s.roll_max for s in ss),
             pitch_mean=mean("pitch_mean"), pitch_max=max(s.pitch_max for s in ss),
@@ -462,6 +457,16 @@ def merge_runs(per_seed: list[list[Run]]) -> list[Run]:
         out.append(Run(first.estimator, first.dataset, summ, sum(r.seconds for r in rows), t=first.t,
                        total=first.total, heading=first.heading, inclination=first.inclination))
     return out
+
+
+def _sample_weighted_mean(summaries: list, weights: np.ndarray, field: str) -> float:
+    """The mean of one error field over seeds, each seed weighted by its samples."""
+    return float(np.average([getattr(s, field) for s in summaries], weights=weights))
+
+
+def _sample_weighted_rms(summaries: list, weights: np.ndarray, field: str) -> float:
+    """An RMS error field pooled over seeds: the root of the sample-weighted mean square."""
+    return float(np.sqrt(np.average([getattr(s, field) ** 2 for s in summaries], weights=weights)))
 
 
 def broad_trials(broad_dir: Path) -> list[Path]:

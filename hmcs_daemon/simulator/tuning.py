@@ -23,6 +23,7 @@ filter defines it; otherwise from :data:`PROVISIONAL_FREE_PARAMETERS`.
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from dataclasses import dataclass, field
@@ -254,7 +255,7 @@ def leave_one_out(tune: Objective, report: Objective, items: Sequence[Item], gri
         rest = [n for n in names if n not in held]
         if not rest:
             raise ValueError("leave-one-out needs at least two folds")
-        found = coordinate_descent(lambda p: tune.mean(p, rest), grid, defaults, max_sweeps)
+        found = coordinate_descent(functools.partial(tune.mean, items=rest), grid, defaults, max_sweeps)
         row = LooRow(g, held, found.params, report.mean(defaults, held), report.mean(full.params, held),
                      report.mean(found.params, held))
         res.rows.append(row)
