@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -49,12 +50,25 @@ def test_integrating_the_noiseless_rate_reproduces_the_truth(scenario, node):
     assert np.degrees(quat.angle_between(q_end, q_true)) < 1e-5
 
 
-def test_sampled_gyro_is_the_true_rate_plus_bias_and_noise_only():
-    r = simulate("arm_swing", duration=20, seed=3, sensor=QUIET)
-    for tr in r.nodes.values():
-        # with no noise and no bias the gyroscope is the true rate up to quantisation (2000 dps range)
-        lsb = math.radians(1.0 / 16.4)
-        assert np.max(np.abs(tr.gyr - tr.omega)) <= 0.5 * lsb + 1e-12
+def test_sampled_gyro_is_the_true_rate_its_dlpf_delay_earlier_plus_bias_and_noise_only():
+    from hmcs_daemon.simulator.scenarios import _build_arm_swing
+
+    setup = _build_arm_swing(20.0, np.random.default_rng([3, 0]))
+    motion = next(n for n in setup.nodes if n.name == "forearm").motion
+    t = np.arange(2000) / 100.0
+    lsb = math.radians(1.0 / 16.4)  # 2000 dps range
+    for cfg, delay in ((3, 4.8e-3), (0, 0.98e-3), (6, 18.6e-3)):
+        tr = simulate_node(motion, t, replace(QUIET, dlpf_cfg=cfg), EarthField(), np.random.default_rng(0))
+        # with no noise and no bias the reading is the true rate `delay` earlier, up to quantisation
+        _, w_then = motion.orientation(np.maximum(t - delay, 0.0))
+        assert np.max(np.abs(tr.gyr - w_then)) <= 0.5 * lsb + 1e-12
+        # and not the rate at the timestamp: the arm's rate changes by far more than a count in 5 ms
+        assert np.max(np.abs(tr.gyr - tr.omega)) > 20 * lsb
+
+
+def test_an_unknown_dlpf_setting_is_refused():
+    with pytest.raises(ValueError, match="dlpf_cfg"):
+        SensorConfig(dlpf_cfg=7)
 
 
 def test_level_sensor_facing_north_reads_gravity_up_and_the_enu_field():
@@ -81,7 +95,9 @@ def test_specific_force_includes_linear_acceleration_in_the_body_frame():
     tr = simulate_node(NodeMotion(RotationChain([q90]), pos), t, QUIET, EarthField(), np.random.default_rng(0))
     a_east = -w * w * np.sin(w * t)
     assert np.allclose(tr.lin_acc[:, 0], a_east, atol=1e-4)
-    assert np.allclose(tr.acc[:, 1], -a_east, atol=0.003)  # East is body -y
+    # the reading shows the acceleration the DLPF's 4.9 ms earlier (DLPF_CFG 3)
+    a_read = -w * w * np.sin(w * np.maximum(t - 4.9e-3, 0.0))
+    assert np.allclose(tr.acc[:, 1], -a_read, atol=0.003)  # East is body -y
     assert np.allclose(tr.acc[:, 2], 9.80665, atol=0.003)
 
 

@@ -113,6 +113,9 @@ DLPF_CFG_MASK = 0x07
 GYRO_OUTPUT_RATE_HZ = {0: 8000, 1: 1000, 2: 1000, 3: 1000, 4: 1000, 5: 1000, 6: 1000, 7: 8000}
 #: DLPF_CFG -> (accel bandwidth, gyro bandwidth), Hz
 DLPF_BANDWIDTH_HZ = {0: (260, 256), 1: (184, 188), 2: (94, 98), 3: (44, 42), 4: (21, 20), 5: (10, 10), 6: (5, 5)}
+#: DLPF_CFG -> (accel delay, gyro delay), s: how long after the motion its reading shows it (RM section 4.3)
+DLPF_DELAY_S = {0: (0.0, 0.98e-3), 1: (2.0e-3, 1.9e-3), 2: (3.0e-3, 2.8e-3), 3: (4.9e-3, 4.8e-3), 4: (8.5e-3, 8.3e-3),
+                5: (13.8e-3, 13.4e-3), 6: (19.0e-3, 18.6e-3)}
 
 FIFO_EN_TEMP = 0x80
 FIFO_EN_XG = 0x40

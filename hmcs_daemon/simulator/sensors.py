@@ -3,8 +3,9 @@
 The truth (orientation, body rate, linear acceleration, local field) becomes int16 chip counts at the
 configured full-scale ranges, with clipping, noise, gyroscope bias and its random walk, the HMC5883L's
 own output rate (a fresh reading about 3 samples in 4 at 100 Hz, held in between) and its -4096
-overflow marker. The SI arrays of a :class:`NodeTrace` are what a perfect decoder yields from those
-counts, through the drivers' own scaling functions. The HMC5883L axes are taken to coincide with the
+overflow marker, and the MPU6050's digital low-pass as its datasheet group delay (the accelerometer
+and gyroscope show the motion 4.9 / 4.8 ms late at DLPF_CFG 3). The SI arrays of a :class:`NodeTrace`
+are what a perfect decoder yields from those counts, through the drivers' own scaling functions. The HMC5883L axes are taken to coincide with the
 MPU6050's (an identity axis remap) apart from the optional ``mag_misalignment``.
 
 Noise levels follow the datasheets (MPU-6000/6050 product specification rev. 3.4, HMC5883L datasheet):
@@ -53,6 +54,9 @@ class SensorConfig:
 
     gyro_range_dps: int = 2000
     accel_range_g: int = 4
+    #: the MPU6050's digital low-pass setting (CONFIG.DLPF_CFG, 3 = 44/42 Hz as the firmware sets it at
+    #: 100 Hz); its delay is modelled, its bandwidth lies above the simulated motion's
+    dlpf_cfg: int = 3
     mag_gain: int = 1  # HMC5883L GN code: 1 = 1090 LSB/G, about +-188 uT before overflow
     gyro_noise_dps: float = 0.05  # white noise, rms per sample
     #: constant gyroscope bias, deg/s (3,); ``None`` draws each axis uniformly from +-gyro_bias_max_dps
@@ -74,6 +78,8 @@ class SensorConfig:
 
     def __post_init__(self) -> None:
         mpu6050.gyro_fs_sel(self.gyro_range_dps)
+        if self.dlpf_cfg not in mpu6050.DLPF_DELAY_S:
+            raise ValueError(f"dlpf_cfg must be one of {sorted(mpu6050.DLPF_DELAY_S)}, got {self.dlpf_cfg!r}")
         mpu6050.accel_afs_sel(self.accel_range_g)
         hmc5883l.mag_scale(self.mag_gain)
         if not self.mag_rate_hz > 0:
@@ -171,6 +177,14 @@ def simulate_node(
     rate = 1.0 / dt
     q, omega = motion.orientation(t)
     lin_acc = motion.acceleration(t)
+    # The chip's low-pass shows the motion late by its group delay: a reading at t is the motion at t - d
+    # (clamped at the start, where every scenario is at rest). A filter that integrates each rate over
+    # the interval before its timestamp leads by dt/2, which this delay (4.8 ms at DLPF_CFG 3) offsets.
+    acc_delay, gyr_delay = mpu6050.DLPF_DELAY_S[config.dlpf_cfg]
+    _, omega_read = motion.orientation(np.maximum(t - gyr_delay, 0.0))
+    t_acc = np.maximum(t - acc_delay, 0.0)
+    q_acc, _ = motion.orientation(t_acc)
+    lin_acc_read = motion.acceleration(t_acc)
 
     # gyroscope: true rate + constant bias + random walk + white noise
     if config.gyro_bias_dps is None:
@@ -179,12 +193,12 @@ def simulate_node(
         b0 = np.asarray(config.gyro_bias_dps, dtype=float)
     walk = np.cumsum(rng.normal(0.0, config.gyro_bias_walk_dps * np.sqrt(dt), (n, 3)), axis=0)
     bias = np.radians(b0[None, :] + walk)
-    gyr_true = omega + bias + np.radians(rng.normal(0.0, config.gyro_noise_dps, (n, 3)))
+    gyr_true = omega_read + bias + np.radians(rng.normal(0.0, config.gyro_noise_dps, (n, 3)))
     gyr_counts = _to_counts(gyr_true / mpu6050.gyro_scale(config.fs_sel))
 
     # accelerometer: specific force a - g in the earth frame, rotated to the body
-    f_earth = lin_acc + np.array([0.0, 0.0, mpu6050.STANDARD_GRAVITY])
-    f_body = quat.rotate_inverse(q, f_earth) + np.asarray(config.accel_bias, dtype=float)
+    f_earth = lin_acc_read + np.array([0.0, 0.0, mpu6050.STANDARD_GRAVITY])
+    f_body = quat.rotate_inverse(q_acc, f_earth) + np.asarray(config.accel_bias, dtype=float)
     f_body = f_body + rng.normal(0.0, config.accel_noise, (n, 3))
     acc_counts = _to_counts(f_body / mpu6050.accel_scale(config.afs_sel))
 
