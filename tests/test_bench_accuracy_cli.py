@@ -114,7 +114,7 @@ def test_the_foreign_conditions_are_a_section_of_their_own(tmp_path, capsys):
     assert "AHF ahead of VQF on 0 of 0" in section  # no peers in this run: nothing to compare
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     rows = {r["dataset"]: r for r in data["foreign"] if r["estimator"] == "AHF"}
-    assert len(rows) == 11 and all(0 < r["summary"]["total_rmse"] < 30 for r in rows.values())
+    assert len(rows) == 14 and all(0 < r["summary"]["total_rmse"] < 30 for r in rows.values())
     assert not any(r["dataset"].startswith("foreign") for r in data["scenarios"])
 
 

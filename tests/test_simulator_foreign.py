@@ -105,7 +105,14 @@ def test_the_benchmark_rows():
     sets = acc.foreign_datasets([100], progress=False)
     names = [d.name for d in sets]
     assert names[:5] == list(foreign.FOREIGN_ARM)
-    assert {"arm_swing_low_noise/upper_arm", "arm_swing_25ut_dip0/forearm", "arm_swing_65ut_dip75/forearm"} <= set(names)
+    assert {"arm_swing_low_noise/upper_arm", "arm_swing_25ut_dip0/forearm", "arm_swing_65ut_dip75/forearm",
+            "arm_swing_gyro_tolerance/forearm", "fast_spin_gyro_tolerance"} <= set(names)
+    # the tolerance rows are their scenario's motion and draws with only the gyroscope's sensitivity changed
+    by = {d.name: d.recordings[0] for d in sets}
+    plain = acc.scenario_datasets(["fast_spin"], [100], progress=False)[0].recordings[0]
+    tol = by["fast_spin_gyro_tolerance"]
+    assert np.array_equal(tol.acc, plain.acc) and np.array_equal(tol.q_ref, plain.q_ref)
+    assert 0.0 < np.max(np.abs(tol.gyr - plain.gyr)) < 0.05 * np.max(np.abs(plain.gyr))
     rates = {d.name: d.recordings[0].rate for d in sets}
     assert (rates["foreign_arm_50hz"], rates["foreign_arm_200hz"], rates["arm_swing_low_noise/forearm"]) == (50, 200, 100)
     for d in sets:

@@ -66,6 +66,28 @@ def test_sampled_gyro_is_the_true_rate_its_dlpf_delay_earlier_plus_bias_and_nois
         assert np.max(np.abs(tr.gyr - tr.omega)) > 20 * lsb
 
 
+def test_the_gyroscope_sensitivity_tolerance_scales_and_mixes_the_rate_within_the_datasheet():
+    from hmcs_daemon.simulator.sensors import GYRO_SENSITIVITY_TOLERANCE
+
+    t = np.arange(1000) / 100.0
+    rate = math.radians(300.0)
+    spin = NodeMotion(RotationChain([(np.array([0.0, 0.0, 1.0]), sg.Linear(rate))]))
+    exact = simulate_node(spin, t, QUIET, EarthField(), np.random.default_rng(5))
+    scales, mixes = [], []
+    for seed in range(40):
+        tr = simulate_node(spin, t, replace(QUIET, **GYRO_SENSITIVITY_TOLERANCE), EarthField(),
+                           np.random.default_rng(seed))
+        # every other reading is the same draw as without the tolerance
+        assert np.array_equal(tr.acc_counts, exact.acc_counts) and np.array_equal(tr.mag_counts, exact.mag_counts)
+        w = tr.gyr[-1]
+        scales.append(w[2] / rate - 1.0)
+        mixes.extend(w[:2] / rate)
+    scales, mixes = np.array(scales), np.array(mixes)
+    assert np.all(np.abs(scales) <= 0.03 + 1e-3) and np.all(np.abs(mixes) <= 0.02 + 1e-3)
+    assert 0.005 < scales.std() < 0.015 and 0.003 < mixes.std() < 0.01  # three sigma at the tolerance
+    assert np.max(np.abs(exact.gyr[-1] - [0.0, 0.0, rate])) < math.radians(0.1)
+
+
 def test_an_unknown_dlpf_setting_is_refused():
     with pytest.raises(ValueError, match="dlpf_cfg"):
         SensorConfig(dlpf_cfg=7)

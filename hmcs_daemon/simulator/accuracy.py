@@ -378,8 +378,9 @@ FOREIGN_ROWS = ("AHF", "AHF-paper", "GDA", "VQF", "Fusion")
 
 def foreign_datasets(seeds: list[int], progress: bool = True) -> list[DataSet]:
     """The conditions nobody tuned for (:mod:`.foreign`), one :class:`DataSet` per row and node: the
-    independent arm-swing generator's rows (``foreign_arm_*``) and the project's ``arm_swing`` under
-    other noise and fields (``arm_swing_*/node``), errors counted from 10 s. Never used for tuning."""
+    independent arm-swing generator's rows (``foreign_arm_*``) and the project's scenarios under
+    other noise, fields and gyroscope sensitivities (``arm_swing_*/node``, ``fast_spin_*``), errors
+    counted from 10 s. Never used for tuning."""
     from hmcs_daemon.simulator import foreign
 
     out: dict[str, DataSet] = {}
@@ -389,12 +390,13 @@ def foreign_datasets(seeds: list[int], progress: bool = True) -> list[DataSet]:
             ds = out.setdefault(name, DataSet(name, "foreign", [], [], r.t))
             ds.recordings.append(tuning.Recording(r.gyr, r.acc, r.mag, r.rate, r.q, r.t >= foreign.SCORED_FROM_S))
             ds.seeds.append(seed)
-    for name, kw in foreign.arm_swing_conditions().items():
+    for name, (scenario, kw) in foreign.scenario_conditions().items():
         for seed in seeds:
-            res = simulate("arm_swing", seed=seed, **kw)
+            res = simulate(scenario, seed=seed, **kw)
             mask = res.t >= foreign.SCORED_FROM_S
             for node, tr in res.nodes.items():
-                ds = out.setdefault(f"{name}/{node}", DataSet(f"{name}/{node}", "foreign", [], [], tr.t))
+                row = name if len(res.nodes) == 1 else f"{name}/{node}"
+                ds = out.setdefault(row, DataSet(row, "foreign", [], [], tr.t))
                 ds.recordings.append(tuning.Recording(tr.gyr, tr.acc, tr.mag, tr.rate, tr.q, mask))
                 ds.seeds.append(seed)
     if progress:
@@ -600,9 +602,12 @@ def foreign_markdown(runs: list[Run], estimators: list[Estimator]) -> str:
         "`foreign_arm_*`: an arm swing simulated apart from the scenarios' motion and sensor models (a "
         "shoulder pendulum, sum of sinusoids; noise from the MPU6050 / HMC5883L datasheet densities at "
         "each rate; +-1000 deg/s, +-8 g; magnetometer read at every sample; g = 9.81; 48 uT at 65 deg dip), "
-        "at 50 / 100 / 200 Hz, a gentle swing (a fifth of the amplitude) and one that starts in motion. "
+        "at 50 / 100 / 200 Hz, a gentle swing (a fifth of the amplitude) and one that starts in motion; its "
+        "rates are read at the instant (no low-pass delay). "
         "`arm_swing_*`: the project's `arm_swing` with a third of the noise, in a 25 uT field at 0 deg dip, "
-        "and in a 65 uT field at 75 deg dip. Errors from 10 s; same seeds as the scenarios.", "",
+        "and in a 65 uT field at 75 deg dip. `*_gyro_tolerance`: `arm_swing` and `fast_spin` with the "
+        "MPU6050's gyroscope sensitivity tolerance (scale factor +-3 %, cross-axis +-2 %, as three sigma; "
+        "no calibration here removes it). Errors from 10 s; same seeds as the scenarios.", "",
         rmse_markdown(runs, ests, datasets), "",
         f"AHF ahead of VQF on {len(pairs) - len(behind)} of {len(pairs)}"
         + (f"; behind on {', '.join(behind)}" if behind else "") + "."])

@@ -193,16 +193,22 @@ FOREIGN_ARM: dict[str, ForeignConfig] = {
 SCORED_FROM_S = 10.0
 
 
-def arm_swing_conditions() -> dict[str, dict]:
-    """The project's own ``arm_swing`` under conditions other than its defaults: keyword arguments of
-    :func:`hmcs_daemon.simulator.scenarios.simulate` per row name."""
-    from hmcs_daemon.simulator.sensors import EarthField, SensorConfig
+def scenario_conditions() -> dict[str, tuple[str, dict]]:
+    """The project's own scenarios under conditions other than their defaults: per row name, the
+    scenario and the keyword arguments of :func:`hmcs_daemon.simulator.scenarios.simulate`."""
+    from hmcs_daemon.simulator.sensors import GYRO_SENSITIVITY_TOLERANCE, EarthField, SensorConfig
 
+    tolerance = SensorConfig(**GYRO_SENSITIVITY_TOLERANCE)
     return {
         # a third of the default noise on every sensor (a better chip, or the DLPF at a lower bandwidth)
-        "arm_swing_low_noise": dict(sensor=SensorConfig(gyro_noise_dps=0.017, accel_noise=0.011, mag_noise_ut=0.07)),
+        "arm_swing_low_noise": ("arm_swing", dict(sensor=SensorConfig(gyro_noise_dps=0.017, accel_noise=0.011,
+                                                                      mag_noise_ut=0.07))),
         # the magnetic equator's horizontal field, and the weakest total field on Earth
-        "arm_swing_25ut_dip0": dict(earth=EarthField(strength=25.0, dip=0.0)),
+        "arm_swing_25ut_dip0": ("arm_swing", dict(earth=EarthField(strength=25.0, dip=0.0))),
         # a high latitude: strong and steep, 17 uT of it horizontal
-        "arm_swing_65ut_dip75": dict(earth=EarthField(strength=65.0, dip=75.0)),
+        "arm_swing_65ut_dip75": ("arm_swing", dict(earth=EarthField(strength=65.0, dip=75.0))),
+        # an uncalibrated gyroscope's sensitivity: scale and cross-axis errors within the datasheet's
+        # tolerance, which no calibration here removes (in a fast swing and a long fast spin)
+        "arm_swing_gyro_tolerance": ("arm_swing", dict(sensor=tolerance)),
+        "fast_spin_gyro_tolerance": ("fast_spin", dict(sensor=tolerance)),
     }

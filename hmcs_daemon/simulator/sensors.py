@@ -48,6 +48,11 @@ class EarthField:
         return self.strength * np.array([0.0, np.cos(d), -np.sin(d)])
 
 
+#: the MPU6050's gyroscope sensitivity tolerance (product specification 6.1: scale factor +-3 %,
+#: cross-axis +-2 %), read as three standard deviations, as :class:`SensorConfig` fields
+GYRO_SENSITIVITY_TOLERANCE = dict(gyro_scale_sigma=0.03 / 3.0, gyro_cross_axis_sigma=0.02 / 3.0)
+
+
 @dataclass(frozen=True)
 class SensorConfig:
     """Chip settings and error model of one node. Angles in degrees, rates in deg/s where named so."""
@@ -63,6 +68,11 @@ class SensorConfig:
     gyro_bias_dps: tuple[float, float, float] | None = None
     gyro_bias_max_dps: float = 1.0
     gyro_bias_walk_dps: float = 0.002  # bias random walk, deg/s per sqrt(s)
+    #: the gyroscope's sensitivity errors: each axis' scale factor off by a normal draw of this standard
+    #: deviation, and each axis' response to the others' rates likewise (clipped at three sigma). None
+    #: by default; :data:`GYRO_SENSITIVITY_TOLERANCE` is the datasheet's, which no calibration here removes
+    gyro_scale_sigma: float = 0.0
+    gyro_cross_axis_sigma: float = 0.0
     accel_noise: float = 0.033  # m/s^2 rms
     accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s^2, after calibration
     mag_noise_ut: float = 0.2  # uT rms
@@ -84,7 +94,8 @@ class SensorConfig:
         hmc5883l.mag_scale(self.mag_gain)
         if not self.mag_rate_hz > 0:
             raise ValueError(f"mag_rate_hz must be > 0, got {self.mag_rate_hz}")
-        for name in ("gyro_noise_dps", "gyro_bias_max_dps", "gyro_bias_walk_dps", "accel_noise", "mag_noise_ut"):
+        for name in ("gyro_noise_dps", "gyro_bias_max_dps", "gyro_bias_walk_dps", "gyro_scale_sigma",
+                     "gyro_cross_axis_sigma", "accel_noise", "mag_noise_ut"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if np.asarray(self.soft_iron, dtype=float).shape != (3, 3):
@@ -194,7 +205,6 @@ def simulate_node(
     walk = np.cumsum(rng.normal(0.0, config.gyro_bias_walk_dps * np.sqrt(dt), (n, 3)), axis=0)
     bias = np.radians(b0[None, :] + walk)
     gyr_true = omega_read + bias + np.radians(rng.normal(0.0, config.gyro_noise_dps, (n, 3)))
-    gyr_counts = _to_counts(gyr_true / mpu6050.gyro_scale(config.fs_sel))
 
     # accelerometer: specific force a - g in the earth frame, rotated to the body
     f_earth = lin_acc_read + np.array([0.0, 0.0, mpu6050.STANDARD_GRAVITY])
@@ -232,6 +242,16 @@ def simulate_node(
 
     temp_c = config.temp_c + config.temp_drift_c_per_min * t / 60.0
     temp_counts = _to_counts((temp_c - mpu6050.TEMP_OFFSET_C) * mpu6050.TEMP_LSB_PER_C)
+
+    # the gyroscope's sensitivity matrix (scale on the diagonal, cross-axis off it), drawn last so that
+    # every other draw is the same with it or without it; clipped at three sigma
+    if config.gyro_scale_sigma > 0.0 or config.gyro_cross_axis_sigma > 0.0:
+        scale = np.clip(rng.normal(0.0, config.gyro_scale_sigma, 3), -3.0 * config.gyro_scale_sigma,
+                        3.0 * config.gyro_scale_sigma)
+        cross = np.clip(rng.normal(0.0, config.gyro_cross_axis_sigma, (3, 3)),
+                        -3.0 * config.gyro_cross_axis_sigma, 3.0 * config.gyro_cross_axis_sigma)
+        gyr_true = gyr_true + omega_read @ (np.diag(scale) + cross * (1.0 - np.eye(3))).T
+    gyr_counts = _to_counts(gyr_true / mpu6050.gyro_scale(config.fs_sel))
 
     flags = (np.where(fresh, node_frame.FLAG_MAG_FRESH, 0) | np.where(overflow, node_frame.FLAG_MAG_OVERFLOW, 0))
     flags = flags.astype(np.uint8)
