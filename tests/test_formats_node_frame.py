@@ -8,7 +8,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from drivers.chips import hmc5883l, mpu6050
@@ -340,6 +340,7 @@ def test_corruption_property_exact_frame_set(ops, cut):
     frames = make_frames(len(ops), seed=len(ops))
     stream = bytearray()
     intact = []
+    tails = []  # (stream offset after a truncated frame, the bytes it lost)
     for f, (op, r) in zip(frames, ops):
         rng = random.Random(r)
         if op == "keep":
@@ -351,10 +352,14 @@ def test_corruption_property_exact_frame_set(ops, cut):
             stream += b
         elif op == "truncate":
             stream += f[:1 + r % (len(f) - 1)]
+            tails.append((len(stream), f[1 + r % (len(f) - 1):]))
         elif op in ("garbage", "garbage_sync"):
             stream += rng.randbytes(1 + r % 50) + (b"\xa5\x5a\x11" if op == "garbage_sync" else b"")
             stream += f
             intact.append(f)
+    # A truncated frame followed by the very bytes it lost (its CRC's last byte 0xA5, then the next
+    # frame's sync) is that frame intact and the next one cut: no decoder can tell, so not this case.
+    assume(not any(stream[at:at + len(tail)] == tail for at, tail in tails))
     dec = NodeFrameDecoder()
     out = []
     for i in range(0, len(stream), cut):
