@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 37
+#define LAYOUT_VERSION 40
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -59,6 +59,7 @@ enum {
     P_OFS_NOISE2 = 79,  /* (derived) twice the magnetometer's noise variance per axis, uT^2 */
     P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     P_GAIT_TIME = 81,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
+    P_OFS_FRAME2 = 82,  /* (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none) */
     N_PARAMS
 };
 
@@ -1756,6 +1757,8 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         {
             /* the pair's covariance: noise and bias per axis, each reading's timing along w x m */
             double mt2 = mt * mt, s0 = P[P_OFS_NOISE2] + u * u * (j0 * j0 + j1 * j1 + j2 * j2);
+            if (P[P_OFS_FRAME2] > 0.0)  /* the frame error: the earth field turned wrong by it times the pair's chord */
+                s0 += P[P_OFS_FRAME2] * 4.0 * (vx * vx + vy * vy + vz * vz) * (ref * ref);
             double wx = x->wx, wy = x->wy, wz = x->wz, p0, p1, p2, d0, d1, d2, b0, b1, b2;
             double sa, sb, sc, sd, se, sf, w00, w01, w02, w11, w12, w22, f0, f1, f2;
             double k00, k10, k20, k01, k11, k21, k02, k12, k22;

@@ -77,7 +77,8 @@ P_OFS_PAIR = 78  # (derived) the offset estimate's baseline in samples, less hal
 P_OFS_NOISE2 = 79  # (derived) twice the magnetometer's noise variance per axis: a pair's difference's, uT^2
 P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag)
 P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
-N_PARAMS = 82
+P_OFS_FRAME2 = 82  # (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none)
+N_PARAMS = 83
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -759,6 +760,11 @@ def _stage_mag_offset(P, S, x, mag):
         mt = P[P_MAG_TIMING]
         mt2 = mt * mt
         s0 = P[P_OFS_NOISE2] + u * u * (j0 * j0 + j1 * j1 + j2 * j2)
+        if P[P_OFS_FRAME2] > 0.0:
+            # the field's frame error against the gyroscope (mag_offset_frame_error: the magnetometer's
+            # misalignment and scale residual, the gyroscope's scale error) turns the earth field's
+            # part by that fraction of the pair's rotation: its chord (2 sin(angle / 2), |2 v|) times |b_ref|
+            s0 = s0 + P[P_OFS_FRAME2] * 4.0 * (vx * vx + vy * vy + vz * vz) * (ref * ref)
         # the change at the pair's end, w_k x m_k, and the start's, R_rel^T (w_j x m_j)
         wx, wy, wz = x.wx, x.wy, x.wz
         p0 = wy * m2 - wz * m1
@@ -3022,6 +3028,11 @@ class AdaptiveHybridFilter(OrientationFilter):
         (default 0.25; counted in samples of the nominal rate).
     :param mag_offset_noise: with ``mag_offset_track``: the magnetometer's noise per axis, uT
         (default 0.7, BROAD's at rest).
+    :param mag_offset_frame_error: with ``mag_offset_track``: the field's frame error against the
+        gyroscope's rotation, relative (the magnetometer's misalignment and scale residual after
+        calibration, the gyroscope's scale error): a pair's rotation by ``theta`` then misplaces the
+        earth field by about this times ``2 sin(theta / 2) |b_ref|``, which the pair's covariance
+        counts per axis (default 0: not counted, docs/ahf.md "Known limits").
     :param backend: "auto" (compiled if available), "c" (compiled, else ``ValueError``), "python".
     """
 
@@ -3046,6 +3057,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
         bias_motion_mean=True, gait_incl_time=0.0,
         mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
+        mag_offset_frame_error=0.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
     )
@@ -3148,6 +3160,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_OFS_TAU] = ofs_tau if ofs_on else 0.0
         P[P_OFS_PAIR] = ofs_pair if ofs_pair > 0.5 else 0.5
         P[P_OFS_NOISE2] = 2.0 * ofs_noise * ofs_noise
+        ofs_frame = nn("mag_offset_frame_error", cfg["mag_offset_frame_error"])
+        P[P_OFS_FRAME2] = ofs_frame * ofs_frame
         P[P_ACC_MEAN_TIME] = nn("acc_mean_time", cfg["acc_mean_time"])
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
