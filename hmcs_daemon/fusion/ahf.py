@@ -696,7 +696,8 @@ def _stage_mag_offset(P, S, x, mag):
     ``eps = 1 / (mag_norm_tol |b_ref|)^2`` the information of the error the field's tests let pass
     (in a direction no pair has turned, at rest or about one axis, it does not move). The pair's
     variance counts the readings' noise, the rotation the bias's uncertainty and the readings'
-    timing leave; the forgetting is faster by the pair's normalised squared residual. ``mag`` the raw reading (3,) or None (missing: the
+    timing leave (with ``mag_offset_frame_error`` the field's frame error against the gyroscope too);
+    the forgetting is scaled by the pair's normalised squared residual (faster above 1, slower below). ``mag`` the raw reading (3,) or None (missing: the
     rotation is only integrated)."""
     if x.gyr is None or x.gyr_saturated or x.w_clip > 0.0:
         # the rotation is not known (no reading, or one at its full scale or clipped): the pair is
