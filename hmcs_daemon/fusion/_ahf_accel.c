@@ -1757,11 +1757,11 @@ static void stage_mag_offset(const double *P, double *S, const struct step_value
         {
             /* the pair's covariance: noise and bias per axis, each reading's timing along w x m */
             double mt2 = mt * mt, s0 = P[P_OFS_NOISE2] + u * u * (j0 * j0 + j1 * j1 + j2 * j2);
-            if (P[P_OFS_FRAME2] > 0.0)  /* the frame error: the earth field turned wrong by it times the pair's chord */
-                s0 += P[P_OFS_FRAME2] * 4.0 * (vx * vx + vy * vy + vz * vz) * (ref * ref);
             double wx = x->wx, wy = x->wy, wz = x->wz, p0, p1, p2, d0, d1, d2, b0, b1, b2;
             double sa, sb, sc, sd, se, sf, w00, w01, w02, w11, w12, w22, f0, f1, f2;
             double k00, k10, k20, k01, k11, k21, k02, k12, k22;
+            if (P[P_OFS_FRAME2] > 0.0)  /* mag_offset_frame_error: the earth field turned wrong by it times the pair's chord */
+                s0 += P[P_OFS_FRAME2] * 4.0 * (vx * vx + vy * vy + vz * vz) * (ref * ref);
             p0 = wy * m2 - wz * m1;
             p1 = wz * m0 - wx * m2;
             p2 = wx * m1 - wy * m0;
