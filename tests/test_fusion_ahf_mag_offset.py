@@ -226,10 +226,10 @@ def test_a_frame_error_counted_is_less_significant_as_an_offset(backend):
     """No magnet; a magnetometer turned 2 deg against the gyroscope with a 2 % scale error on one axis
     (BROAD's sensor has a frame error of 1-3 %), turned fast (2-4 rad/s, a pair's rotation 0.5-1 rad):
     the pairs' residual grows with their rotation, and without the frame error in their covariance
-    the estimate reads it as an offset of 0.9 uT at 11 standard deviations on average over the last 40
-    s (nearly all of it applied), with ``mag_offset_frame_error`` 0.02 (the MPU6050's cross-axis
-    sensitivity) as one of 7-8 (measured 11.4 -> 7.3 on average at 0.035, 9.6 at 0.02; peak 16.5 ->
-    12.5 at 0.02). Its default, 0, is the filter without the term bit for bit."""
+    the estimate reads it as an offset of 0.9 uT whose squared significance ``o^T I o`` is 11.4 on
+    average over the last 40 s (peak 16.5); with ``mag_offset_frame_error`` 0.02 (the MPU6050's
+    cross-axis sensitivity) counted, 9.6 (peak 12.5; 7.3 at 0.035). Its default, 0, is the filter
+    without the term bit for bit."""
     gyr, acc, mag = _tumble([0.0, 0.0, 0.0], 0.0, speed=4.0)
     mag = _misaligned(mag, 2.0, 0.02)
     q0, s0 = run_states(backend, gyr, acc, mag)
