@@ -80,7 +80,7 @@ def test_the_time_constant_is_the_gait_weight_times_the_time_over_the_rate_facto
 
 def test_layout_and_bad_value():
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_TIME] == 0.0
-    assert ahf.P_GAIT_TIME == 81 == ahf.N_PARAMS - 1 and accel.LAYOUT_VERSION >= 33
+    assert ahf.P_GAIT_TIME == 81 < ahf.N_PARAMS and accel.LAYOUT_VERSION >= 33
     with pytest.raises(ValueError, match="gait_incl_time"):
         AdaptiveHybridFilter(sample_rate=100.0, gait_incl_time=-1.0)
 

@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 37
+#define LAYOUT_VERSION 38
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -59,6 +59,7 @@ enum {
     P_OFS_NOISE2 = 79,  /* (derived) twice the magnetometer's noise variance per axis, uT^2 */
     P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     P_GAIT_TIME = 81,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
+    P_HDG_FIELD_SPREAD = 82,  /* continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag) */
     N_PARAMS
 };
 
@@ -95,7 +96,10 @@ enum {
     S_OFS_MREF = 96,  /* 96..98 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet) */
     S_OFS_MD = 100,   /* 100..102 (mag_offset_track) the pair's start reading's rate of change from the rotation, w x m, uT/s */
     S_OFS_LLR = 99,    /* (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36) */
-    N_STATE = 103
+    S_SPREAD_T = 103,    /* (heading_field_spread) the time away from rest since the last rest, s */
+    S_SPREAD_MEAN = 104, /* (heading_field_spread) the mean of |m| / ref - 1 over that time */
+    S_SPREAD_VAR = 105,  /* (heading_field_spread) its mean square about that mean over that time */
+    N_STATE = 106
 };
 
 enum {
@@ -1242,14 +1246,41 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
             /* heading_field_time: an average is no longer than the data it holds (the field
                readings taken since a rest, which holds one position) */
             if (P[P_HDG_FIELD_TIME] != 0.0) tn = dmin(tn, tau_m + S[S_HDG_FIELD_T]);
+            /* heading_field_spread: that bound as far as the field since the rest scatters about its
+               mean (v / (v + mean^2)) and agrees with the rotation within the norm tolerance's angle */
+            if (P[P_HDG_FIELD_SPREAD] != 0.0) {
+                double mu = S[S_SPREAD_MEAN], v = S[S_SPREAD_VAR];
+                double den = v + mu * mu;
+                if (den > 0.0) {
+                    double tol = P[P_MAG_NORM_TOL];
+                    double u = dmin(tau_m + S[S_HDG_FIELD_T], tn);
+                    double g = 1.0 / (1.0 + S[S_MAG_INCONS] * c2 / (tol * tol));
+                    tn = tn + v / den * g * (u - tn);
+                }
+            }
             tn = dmax(tau_m, tn);
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m);
         }
-        if (P[P_HDG_FIELD_TIME] != 0.0) {
+        if (P[P_HDG_FIELD_TIME] != 0.0 || P[P_HDG_FIELD_SPREAD] != 0.0) {
             /* a rest holds one position: the time restarts by the rest weight, grows by the field's
                weight away from rest */
             double f = S[S_HDG_FIELD_T];
             S[S_HDG_FIELD_T] = f + (1.0 - x->w_rest) * x->w_mag * dt - x->w_rest * f;
+        }
+        if (P[P_HDG_FIELD_SPREAD] != 0.0) {
+            /* the field's norm since the last rest: running mean and mean square of |m| / ref - 1 over
+               the time away from rest (a rest restarts them; ahf._field_spread) */
+            double wr = x->w_rest;
+            double t = S[S_SPREAD_T] + (1.0 - wr) * dt - wr * S[S_SPREAD_T];
+            double ref = S[S_REF_NORM];
+            S[S_SPREAD_T] = t;
+            if (t > 0.0 && ref > 0.0) {
+                double r = x->mn / ref - 1.0;
+                double k = dmin((1.0 - wr) * dt / t, 1.0);
+                double mu = S[S_SPREAD_MEAN] + k * (r - S[S_SPREAD_MEAN]);
+                S[S_SPREAD_MEAN] = mu;
+                S[S_SPREAD_VAR] += k * ((r - mu) * (r - mu) - S[S_SPREAD_VAR]);
+            }
         }
         tau_m = tau_m + x->w_rest * (P[P_BIAS_REST_TAU] - tau_m);
         if (S[S_CLIP_H] > 0.0) clip_heading(P, S, x, &tau_m, &th, a * x->w_mag);

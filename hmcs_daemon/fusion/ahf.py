@@ -77,7 +77,8 @@ P_OFS_PAIR = 78  # (derived) the offset estimate's baseline in samples, less hal
 P_OFS_NOISE2 = 79  # (derived) twice the magnetometer's noise variance per axis: a pair's difference's, uT^2
 P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag)
 P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
-N_PARAMS = 82
+P_HDG_FIELD_SPREAD = 82  # continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag)
+N_PARAMS = 83
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -131,7 +132,12 @@ S_GYR_MEAN_T = 95  # (bias_motion_mean) the time that mean has averaged since th
 S_OFS_MREF = 96  # 96..98 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet)
 S_OFS_MD = 100  # 100..102 (mag_offset_track) the rate of change the rotation gives the pair's start reading, w x m, body frame, uT/s
 S_OFS_LLR = 99  # (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36)
-N_STATE = 103
+# (heading_field_spread) the field's norm since the last rest: the time away from rest, the mean of
+# its relative deviation from the reference, the mean square about that mean
+S_SPREAD_T = 103  # the time away from rest since the last rest, s
+S_SPREAD_MEAN = 104  # the mean of |m| / ref - 1 over that time
+S_SPREAD_VAR = 105  # the mean square of |m| / ref - 1 about that mean over that time
+N_STATE = 106
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -154,6 +160,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_information", 6), ("mag_offset", 3),
     ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
     ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
+    ("field_motion_time", 1), ("field_norm_mean", 1), ("field_norm_var", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -2094,13 +2101,31 @@ def _stage_correction_continuous(P, S, x):
                 # time of field readings taken (weighted as used)
                 u = tau_m + S[S_HDG_FIELD_T]
                 tn = u if u < tn else tn
+            if P[P_HDG_FIELD_SPREAD] != 0.0:
+                # (heading_field_spread) that bound as far as the rest is worth one sample of the
+                # field since: by the share of the field's deviation from the rest's reference that
+                # scatters about its mean since the rest (v / (v + mean^2): a field varying from place
+                # to place) rather than holding off it (another place), and as far as the field
+                # agrees with the rotation within the norm tolerance's angle (a disturbance moves it
+                # by more: the mag_weight_angle blend's factor)
+                mu = S[S_SPREAD_MEAN]
+                v = S[S_SPREAD_VAR]
+                den = v + mu * mu
+                if den > 0.0:
+                    tol = P[P_MAG_NORM_TOL]
+                    u = tau_m + S[S_HDG_FIELD_T]
+                    u = u if u < tn else tn
+                    g = 1.0 / (1.0 + S[S_MAG_INCONS] * c2 / (tol * tol))
+                    tn = tn + v / den * g * (u - tn)
             tn = tn if tn > tau_m else tau_m
             tau_m = tau_m + off * S[S_REST_SEEN] * (tn - tau_m)
-        if P[P_HDG_FIELD_TIME] != 0.0:
+        if P[P_HDG_FIELD_TIME] != 0.0 or P[P_HDG_FIELD_SPREAD] != 0.0:
             # a rest holds one position: the time restarts by the rest weight, and grows by the
             # field's weight away from rest
             f = S[S_HDG_FIELD_T]
             S[S_HDG_FIELD_T] = f + (1.0 - x.w_rest) * w_mag * x.dt - x.w_rest * f
+        if P[P_HDG_FIELD_SPREAD] != 0.0:
+            _field_spread(S, x)
         tau_m = tau_m + x.w_rest * (P[P_BIAS_REST_TAU] - tau_m)
         if S[S_CLIP_H] > 0.0:
             tau_m, th = _clip_heading(P, S, x, tau_m, th, a * w_mag)
@@ -2132,6 +2157,23 @@ def _stage_correction_continuous(P, S, x):
     x.hy = hy
     x.hz = hz
     x.off = off
+
+
+def _field_spread(S, x):
+    """``heading_field_spread``: the field's norm since the last rest, its relative deviation ``r =
+    |m| / ref - 1`` as a running mean and mean square about it over the time away from rest (``t <-
+    t + (1 - w_rest) dt - w_rest t``, gain ``(1 - w_rest) dt / t``, at most 1: a rest restarts them)."""
+    wr = x.w_rest
+    t = S[S_SPREAD_T] + (1.0 - wr) * x.dt - wr * S[S_SPREAD_T]
+    S[S_SPREAD_T] = t
+    ref = S[S_REF_NORM]
+    if t > 0.0 and ref > 0.0:
+        r = x.mn / ref - 1.0
+        k = (1.0 - wr) * x.dt / t
+        k = k if k < 1.0 else 1.0
+        mu = S[S_SPREAD_MEAN] + k * (r - S[S_SPREAD_MEAN])
+        S[S_SPREAD_MEAN] = mu
+        S[S_SPREAD_VAR] += k * ((r - mu) * (r - mu) - S[S_SPREAD_VAR])
 
 
 def _heading_drift_used(P, S):
@@ -2972,6 +3014,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         since the last rest (s, weighted by the field's weight; a rest restarts it, by the rest
         weight): an average holds no more than the data it has seen, and a rest holds one position
         of a field that may vary from place to place (default False: docs/ahf.md "Known limits").
+    :param heading_field_spread: continuous mode: ``heading_field_time``'s bound applied as far as the
+        field since the last rest scatters about its mean rather than holding off the rest's
+        reference (the share ``v / (v + m^2)`` of its norm's relative deviation, ``m`` its mean and
+        ``v`` its mean square about it since the rest: a field varying from place to place, of
+        which the rest held one sample) and as far as it agrees with the rotation within the norm
+        tolerance's angle (``1 / (1 + N mag_inconsistency^2 / mag_norm_tol^2)``); a field off the
+        rest's by a steady offset (another place) keeps the lengthening (default False:
+        docs/ahf.md "Known limits").
     :param clip_heading_mix: continuous mode, with ``clip_recovery``: the heading's step after a clip
         is the two hypotheses' steps (the clip lost the heading: the running mean of the fields since;
         it did not: the time constant's) mixed by the clip's heading weight, so the field's norm blend
@@ -3042,7 +3092,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
-        acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
+        acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, heading_field_spread=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
         bias_motion_mean=True, gait_incl_time=0.0,
         mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
@@ -3134,6 +3184,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_RECOVERY_TILT] = _flag("recovery_tilt", cfg["recovery_tilt"])
         P[P_MAG_WEIGHT_ANGLE] = _flag("mag_weight_angle", cfg["mag_weight_angle"])
         P[P_HDG_FIELD_TIME] = _flag("heading_field_time", cfg["heading_field_time"])
+        P[P_HDG_FIELD_SPREAD] = _flag("heading_field_spread", cfg["heading_field_spread"])
         P[P_CLIP_MIX] = _flag("clip_heading_mix", cfg["clip_heading_mix"])
         P[P_BIAS_MOTION_KALMAN] = _flag("bias_motion_kalman", cfg["bias_motion_kalman"])
         P[P_REST_GATE] = nn("rest_gate_sigma", cfg["rest_gate_sigma"])
