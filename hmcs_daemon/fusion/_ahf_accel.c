@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 37
+#define LAYOUT_VERSION 39
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -59,6 +59,7 @@ enum {
     P_OFS_NOISE2 = 79,  /* (derived) twice the magnetometer's noise variance per axis, uT^2 */
     P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     P_GAIT_TIME = 81,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
+    P_GAIT_LEVER = 82,  /* continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past half of this to come from the rotation, m (0 = off) */
     N_PARAMS
 };
 
@@ -95,7 +96,8 @@ enum {
     S_OFS_MREF = 96,  /* 96..98 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet) */
     S_OFS_MD = 100,   /* 100..102 (mag_offset_track) the pair's start reading's rate of change from the rotation, w x m, uT/s */
     S_OFS_LLR = 99,    /* (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36) */
-    N_STATE = 103
+    S_GAIT_W4 = 103,  /* (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4 */
+    N_STATE = 104
 };
 
 enum {
@@ -454,8 +456,14 @@ static inline void stage_disturbance_continuous(const double *P, double *S, stru
     double w_raw = x->w_raw, dt = x->dt, w_mag = x->w_mag;
     if (P[P_MAG_NEW_TIME] > 0.0 && x->acc) {
         /* the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it */
-        double e = x->an - x->g0;
-        S[S_LIN2_LP] += dmin(1.0, dt / P[P_RECOVERY]) * (e * e - S[S_LIN2_LP]);
+        double e = x->an - x->g0, k = dmin(1.0, dt / P[P_RECOVERY]);
+        S[S_LIN2_LP] += k * (e * e - S[S_LIN2_LP]);
+        if (P[P_GAIT_LEVER] > 0.0 && x->gyr) {
+            /* (gait_lever) the rotation's share of it: |w|^2 r on a lever r; |w|^4 low-passed alike */
+            const double *g = x->gyr;
+            double w2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+            S[S_GAIT_W4] += k * (w2 * w2 - S[S_GAIT_W4]);
+        }
     }
     if (x->mag_use && x->reject) {
         double w_dip = 1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]);
@@ -787,7 +795,16 @@ static inline void incl_error_lows(const double *P, double *S, const struct step
 static double gait_weight(const double *P, const double *S)
 {
     double tl = P[P_ACC_TOL] * P[P_GRAVITY], e = sqrt(S[S_LIN2_LP]), h = 0.5 * tl;
-    return e > h ? smooth(e, h, tl) : 0.0;
+    double w = e > h ? smooth(e, h, tl) : 0.0;
+    double lever = P[P_GAIT_LEVER];
+    if (w > 0.0 && lever > 0.0) {
+        /* (gait_lever) the lever the rotation would need for the norm's deviation, sqrt(LP(e^2) /
+           LP(|w|^4)), from half of gait_lever to all of it */
+        double e2 = S[S_LIN2_LP], ll = lever * lever * S[S_GAIT_W4];
+        if (!(e2 > 0.25 * ll)) return 0.0;
+        if (e2 < ll) w = w * smooth(sqrt(e2 / S[S_GAIT_W4]), 0.5 * lever, lever);
+    }
+    return w;
 }
 
 /* the inclination time constant: incl_tau, with incl_stage_angle sqrt(measurement error / drift)

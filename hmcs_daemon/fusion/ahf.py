@@ -77,7 +77,8 @@ P_OFS_PAIR = 78  # (derived) the offset estimate's baseline in samples, less hal
 P_OFS_NOISE2 = 79  # (derived) twice the magnetometer's noise variance per axis: a pair's difference's, uT^2
 P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag)
 P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
-N_PARAMS = 82
+P_GAIT_LEVER = 82  # continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past half of this to come from the rotation, m (0 = off)
+N_PARAMS = 83
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -131,7 +132,8 @@ S_GYR_MEAN_T = 95  # (bias_motion_mean) the time that mean has averaged since th
 S_OFS_MREF = 96  # 96..98 (mag_offset_track) the raw field reading the reference was learned from, body frame, uT (0: none yet)
 S_OFS_MD = 100  # 100..102 (mag_offset_track) the rate of change the rotation gives the pair's start reading, w x m, body frame, uT/s
 S_OFS_LLR = 99  # (mag_offset_track) evidence that the offset was there when the reference was learned (log-likelihood ratio, -36..36)
-N_STATE = 103
+S_GAIT_W4 = 103  # (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4
+N_STATE = 104
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -154,6 +156,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_information", 6), ("mag_offset", 3),
     ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
     ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
+    ("gait_rate_quartic_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -976,8 +979,16 @@ def _stage_disturbance_continuous(P, S, x):
         # its squared deviation from g, low-passed over recovery_time
         e = x.an - x.g0
         k = dt / P[P_RECOVERY]
+        k = k if k < 1.0 else 1.0
         lin2 = S[S_LIN2_LP]
-        S[S_LIN2_LP] = lin2 + (k if k < 1.0 else 1.0) * (e * e - lin2)
+        S[S_LIN2_LP] = lin2 + k * (e * e - lin2)
+        if P[P_GAIT_LEVER] > 0.0 and x.gyr is not None:
+            # (gait_lever) the rotation's share of it: a sensor turning at w on a lever r reads a
+            # centripetal |w|^2 r; |w|^4 low-passed alike
+            g0, g1, g2 = x.gyr
+            w2 = g0 * g0 + g1 * g1 + g2 * g2
+            w4 = S[S_GAIT_W4]
+            S[S_GAIT_W4] = w4 + k * (w2 * w2 - w4)
     # the dip is only as good as the accelerometer: it counts by the raw reading's weight
     w_mag = x.w_mag
     if mag_use and x.reject:
@@ -1605,7 +1616,19 @@ def _gait_weight(P, S):
     tl = P[P_ACC_TOL] * P[P_GRAVITY]
     e = math.sqrt(S[S_LIN2_LP])
     h = 0.5 * tl
-    return _smooth(e, h, tl) if e > h else 0.0
+    w = _smooth(e, h, tl) if e > h else 0.0
+    lever = P[P_GAIT_LEVER]
+    if w > 0.0 and lever > 0.0:
+        # (gait_lever) a body carried through space, not a sensor turned: the lever the rotation would
+        # need to make the norm's deviation, sqrt(LP(e^2) / LP(|w|^4)), from half of gait_lever to all
+        # of it (a forearm's or thigh's sensor turns about a joint within the half, none beyond an arm)
+        e2 = S[S_LIN2_LP]
+        ll = lever * lever * S[S_GAIT_W4]
+        if not e2 > 0.25 * ll:
+            return 0.0
+        if e2 < ll:
+            w = w * _smooth(math.sqrt(e2 / S[S_GAIT_W4]), 0.5 * lever, lever)
+    return w
 
 
 def _stage_errors_weights(P, S, x):
@@ -3008,6 +3031,13 @@ class AdaptiveHybridFilter(OrientationFilter):
         up, a bend's centripetal acceleration) tilt the accelerometer's mean off gravity for longer
         than ``acc_tau``, and the corrections that follow them are no drift of the gyroscope
         (default 0: off, docs/ahf.md "Known limits").
+    :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight is also the
+        smoothstep of the lever the rotation would need to make the accelerometer norm's deviation,
+        ``sqrt(LP(e^2) / LP(|w|^4))`` over ``recovery_time`` (``e`` the norm's deviation from g, ``w``
+        the gyroscope's rate; a sensor turning on a lever ``r`` reads ``|w|^2 r``), from half of this
+        (metres) to all of it: a sensor carried through space (a runner's, a translated one), not one
+        turned by a hand or a limb (0.75 m, an arm's length, when on; default 0: the norm's deviation
+        alone; docs/ahf.md "Known limits").
     :param mag_offset_track: continuous mode: estimate a body-fixed field offset ``o`` (uT; a magnet
         fixed to the node) online from pairs of readings ``mag_offset_baseline`` apart, ``m_k -
         R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the bias-corrected gyroscope's rotation
@@ -3044,7 +3074,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        bias_motion_mean=True, gait_incl_time=0.0,
+        bias_motion_mean=True, gait_incl_time=0.0, gait_lever=0.0,
         mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
@@ -3140,6 +3170,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_REF_FOLLOW] = _flag("mag_ref_follow", cfg["mag_ref_follow"])
         P[P_BIAS_MOTION_MEAN] = _flag("bias_motion_mean", cfg["bias_motion_mean"])
         P[P_GAIT_TIME] = nn("gait_incl_time", cfg["gait_incl_time"])
+        P[P_GAIT_LEVER] = nn("gait_lever", cfg["gait_lever"])
         ofs_tau = pos("mag_offset_tau", cfg["mag_offset_tau"])
         ofs_pair = pos("mag_offset_baseline", cfg["mag_offset_baseline"]) * self.sample_rate - 0.5
         ofs_noise = pos("mag_offset_noise", cfg["mag_offset_noise"])
