@@ -80,7 +80,7 @@ def test_the_time_constant_is_the_gait_weight_times_the_time_over_the_rate_facto
 
 def test_layout_and_bad_value():
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_TIME] == 0.0
-    assert ahf.P_GAIT_TIME == 81 == ahf.N_PARAMS - 1 and accel.LAYOUT_VERSION >= 33
+    assert ahf.P_GAIT_TIME == 81 < ahf.N_PARAMS and accel.LAYOUT_VERSION >= 33
     with pytest.raises(ValueError, match="gait_incl_time"):
         AdaptiveHybridFilter(sample_rate=100.0, gait_incl_time=-1.0)
 
@@ -90,5 +90,96 @@ def test_backends_agree_through_a_run():
     trace = simulated_trace("running", 30.0, 4)
     qp, sp = run_trace("python", trace, gait_incl_time=9.0)
     qc, sc = run_trace("c", trace, gait_incl_time=9.0)
+    assert qp.tobytes() == qc.tobytes()
+    assert sp.tobytes() == sc.tobytes()
+
+
+# ---- gait_lever: a body carried through space, not a sensor turned ----------------------------------
+# The norm's deviation of a sensor turned on a lever r is the centripetal |w|^2 r; a hand's swing or a
+# forearm's explains its deviation with a lever under half an arm, a runner's trunk needs metres.
+
+def _weights(trace, states, **params):
+    pp = AdaptiveHybridFilter(sample_rate=trace.rate, backend="python", **params)._pp
+    return np.array([ahf._gait_weight(pp, row) for row in states])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_swinging_arm_is_no_gait_with_the_lever(backend):
+    # the upper arm swings at up to 300 deg/s: its norm passes the gait's test, its rotation explains it
+    trace = simulated_trace("arm_swing", 40.0, 2)
+    on = dict(gait_incl_time=9.0)
+    q0, s0 = run_trace(backend, trace)
+    q1, s1 = run_trace(backend, trace, **on)
+    q2, s2 = run_trace(backend, trace, gait_lever=0.75, **on)
+    swing = trace.t >= 15.0
+    assert _weights(trace, s1, **on)[swing].min() == 1.0  # the norm alone: a gait
+    assert _weights(trace, s2, gait_lever=0.75, **on).max() == 0.0  # with the lever: never
+    # so the filter is the one without the gait stage, bit for bit but for the stage's own state
+    assert q0.tobytes() == q2.tobytes()
+    keep = [i for i in range(ahf.N_STATE) if i != ahf.S_GAIT_W4]
+    assert s0[:, keep].tobytes() == s2[:, keep].tobytes()
+    assert q0.tobytes() != q1.tobytes()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_runner_is_a_gait_with_the_lever(backend):
+    trace = simulated_trace("running", 60.0, 3)
+    on = dict(gait_incl_time=9.0, gait_lever=0.75)
+    _, s0 = run_trace(backend, trace)
+    _, s1 = run_trace(backend, trace, **on)
+    w = _weights(trace, s1, **on)
+    assert w[trace.t < 10.0].max() == 0.0
+    assert w[trace.t >= 20.0].min() == 1.0  # the trunk's deviation needs a lever of metres
+    run = trace.t >= 20.0
+    assert _bias_error(trace, s1)[run].mean() < 0.6 * _bias_error(trace, s0)[run].mean()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lever_off_by_default(backend):
+    trace = simulated_trace("running_pocket", 20.0, 1)
+    assert_default_is(backend, trace, "gait_lever", 0.0, 0.75)
+    # and with the gait stage on, gait_lever=0 is the norm's detector alone
+    qa, sa = run_trace(backend, trace, gait_incl_time=9.0)
+    qb, sb = run_trace(backend, trace, gait_incl_time=9.0, gait_lever=0.0)
+    assert qa.tobytes() == qb.tobytes() and sa.tobytes() == sb.tobytes()
+
+
+def test_the_lever_weight_is_the_smoothstep_of_the_needed_lever():
+    pp = list(AdaptiveHybridFilter(sample_rate=100.0, backend="python", gait_incl_time=9.0, gait_lever=0.8)._pp)
+    s = [0.0] * ahf.N_STATE
+    tol = pp[ahf.P_ACC_TOL] * pp[ahf.P_GRAVITY]
+    s[ahf.S_LIN2_LP] = (2.0 * tol) ** 2  # the norm's test passed: weight 1 from it
+
+    def needing(lever):  # |w|^4 at which the rotation needs this lever for the norm's deviation
+        return s[ahf.S_LIN2_LP] / lever ** 2
+
+    s[ahf.S_GAIT_W4] = needing(0.8)  # at gait_lever: a sensor turned at arm's length, no gait
+    assert ahf._gait_weight(pp, s) == 0.0
+    s[ahf.S_GAIT_W4] = needing(0.3)  # a forearm's lever: none
+    assert ahf._gait_weight(pp, s) == 0.0
+    s[ahf.S_GAIT_W4] = needing(1.6)  # twice it: all of it
+    assert ahf._gait_weight(pp, s) == 1.0
+    s[ahf.S_GAIT_W4] = needing(1.2)  # half-way
+    assert ahf._gait_weight(pp, s) == pytest.approx(0.5)
+    s[ahf.S_GAIT_W4] = 0.0  # no rotation at all: nothing is explained
+    assert ahf._gait_weight(pp, s) == 1.0
+    s[ahf.S_LIN2_LP] = (0.75 * tol) ** 2  # the norm's own weight 1/2 is multiplied, not replaced
+    s[ahf.S_GAIT_W4] = needing(1.2)
+    assert ahf._gait_weight(pp, s) == pytest.approx(0.25)
+
+
+def test_lever_layout_and_bad_value():
+    assert ahf.P_GAIT_LEVER == 82 == ahf.N_PARAMS - 1 and ahf.S_GAIT_W4 == 103 == ahf.N_STATE - 1
+    assert accel.LAYOUT_VERSION >= 39
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_LEVER] == 0.0
+    with pytest.raises(ValueError, match="gait_lever"):
+        AdaptiveHybridFilter(sample_rate=100.0, gait_lever=-0.5)
+
+
+@pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
+def test_backends_agree_with_the_lever():
+    trace = simulated_trace("running_pocket", 30.0, 4)
+    qp, sp = run_trace("python", trace, gait_incl_time=9.0, gait_lever=0.75)
+    qc, sc = run_trace("c", trace, gait_incl_time=9.0, gait_lever=0.75)
     assert qp.tobytes() == qc.tobytes()
     assert sp.tobytes() == sc.tobytes()

@@ -192,7 +192,7 @@ def test_option_on_by_default_and_layout():
     assert on._pp[ahf.P_OFS_PAIR] == 0.25 * 200.0 - 0.5
     assert on._pp[ahf.P_OFS_NOISE2] == pytest.approx(2.0 * 0.7 ** 2)
     assert ahf.P_OFS_NOISE2 == 79 and ahf.S_OFS_O + 3 == 92 == ahf.S_GYR_MEAN
-    assert ahf.S_OFS_MREF == 96 and ahf.S_OFS_LLR == 99 and ahf.S_OFS_MD == 100 and ahf.N_STATE == 103
+    assert ahf.S_OFS_MREF == 96 and ahf.S_OFS_LLR == 99 and ahf.S_OFS_MD == 100 < ahf.N_STATE
     assert accel.LAYOUT_VERSION >= 36
     with pytest.raises(ValueError, match="mag_offset_tau"):
         AdaptiveHybridFilter(sample_rate=100.0, mag_offset_track=True, mag_offset_tau=0.0)

@@ -59,7 +59,7 @@ enum {
     P_OFS_NOISE2 = 79,  /* (derived) twice the magnetometer's noise variance per axis, uT^2 */
     P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     P_GAIT_TIME = 81,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
-    P_GAIT_LEVER = 82,  /* continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past half of this to come from the rotation, m (0 = off) */
+    P_GAIT_LEVER = 82,  /* continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past this to come from the rotation, m (0 = off) */
     N_PARAMS
 };
 
@@ -799,10 +799,10 @@ static double gait_weight(const double *P, const double *S)
     double lever = P[P_GAIT_LEVER];
     if (w > 0.0 && lever > 0.0) {
         /* (gait_lever) the lever the rotation would need for the norm's deviation, sqrt(LP(e^2) /
-           LP(|w|^4)), from half of gait_lever to all of it */
+           LP(|w|^4)), from gait_lever to twice it */
         double e2 = S[S_LIN2_LP], ll = lever * lever * S[S_GAIT_W4];
-        if (!(e2 > 0.25 * ll)) return 0.0;
-        if (e2 < ll) w = w * smooth(sqrt(e2 / S[S_GAIT_W4]), 0.5 * lever, lever);
+        if (!(e2 > ll)) return 0.0;
+        if (e2 < 4.0 * ll) w = w * smooth(sqrt(e2 / S[S_GAIT_W4]), lever, 2.0 * lever);
     }
     return w;
 }

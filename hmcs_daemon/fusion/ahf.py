@@ -77,7 +77,7 @@ P_OFS_PAIR = 78  # (derived) the offset estimate's baseline in samples, less hal
 P_OFS_NOISE2 = 79  # (derived) twice the magnetometer's noise variance per axis: a pair's difference's, uT^2
 P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag)
 P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
-P_GAIT_LEVER = 82  # continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past half of this to come from the rotation, m (0 = off)
+P_GAIT_LEVER = 82  # continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past this to come from the rotation, m (0 = off)
 N_PARAMS = 83
 
 # ---- state vector layout -----------------------------------------------------------------------------
@@ -1620,14 +1620,14 @@ def _gait_weight(P, S):
     lever = P[P_GAIT_LEVER]
     if w > 0.0 and lever > 0.0:
         # (gait_lever) a body carried through space, not a sensor turned: the lever the rotation would
-        # need to make the norm's deviation, sqrt(LP(e^2) / LP(|w|^4)), from half of gait_lever to all
-        # of it (a forearm's or thigh's sensor turns about a joint within the half, none beyond an arm)
+        # need to make the norm's deviation, sqrt(LP(e^2) / LP(|w|^4)), from gait_lever (the longest a
+        # hand-held or limb-worn sensor turns on) to twice it
         e2 = S[S_LIN2_LP]
         ll = lever * lever * S[S_GAIT_W4]
-        if not e2 > 0.25 * ll:
+        if not e2 > ll:
             return 0.0
-        if e2 < ll:
-            w = w * _smooth(math.sqrt(e2 / S[S_GAIT_W4]), 0.5 * lever, lever)
+        if e2 < 4.0 * ll:
+            w = w * _smooth(math.sqrt(e2 / S[S_GAIT_W4]), lever, 2.0 * lever)
     return w
 
 
@@ -3034,10 +3034,10 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight is also the
         smoothstep of the lever the rotation would need to make the accelerometer norm's deviation,
         ``sqrt(LP(e^2) / LP(|w|^4))`` over ``recovery_time`` (``e`` the norm's deviation from g, ``w``
-        the gyroscope's rate; a sensor turning on a lever ``r`` reads ``|w|^2 r``), from half of this
-        (metres) to all of it: a sensor carried through space (a runner's, a translated one), not one
-        turned by a hand or a limb (0.75 m, an arm's length, when on; default 0: the norm's deviation
-        alone; docs/ahf.md "Known limits").
+        the gyroscope's rate; a sensor turning on a lever ``r`` reads ``|w|^2 r``), from this (metres,
+        the longest lever a hand-held or limb-worn sensor turns on: 0.75 m, an arm's length) to twice
+        it: a sensor carried through space (a runner's, a translated one), not one turned by a hand or
+        a limb (0 = the norm's deviation alone).
     :param mag_offset_track: continuous mode: estimate a body-fixed field offset ``o`` (uT; a magnet
         fixed to the node) online from pairs of readings ``mag_offset_baseline`` apart, ``m_k -
         R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the bias-corrected gyroscope's rotation
