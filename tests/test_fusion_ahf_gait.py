@@ -95,8 +95,8 @@ def test_backends_agree_through_a_run():
 
 
 # ---- gait_lever: a body carried through space, not a sensor turned ----------------------------------
-# The norm's deviation of a sensor turned on a lever r is the centripetal |w|^2 r; a hand's swing or a
-# forearm's explains its deviation with a lever under half an arm, a runner's trunk needs metres.
+# A sensor turned on a lever r reads the centripetal |w|^2 r: a swinging arm's norm deviation is
+# made by its rotation on a lever shorter than the arm, a runner's trunk's is not.
 
 def _weights(trace, states, **params):
     pp = AdaptiveHybridFilter(sample_rate=trace.rate, backend="python", **params)._pp
@@ -144,28 +144,24 @@ def test_lever_off_by_default(backend):
     assert qa.tobytes() == qb.tobytes() and sa.tobytes() == sb.tobytes()
 
 
-def test_the_lever_weight_is_the_smoothstep_of_the_needed_lever():
+def test_the_lever_takes_the_rotations_part_out_of_the_deviation():
     pp = list(AdaptiveHybridFilter(sample_rate=100.0, backend="python", gait_incl_time=9.0, gait_lever=0.8)._pp)
     s = [0.0] * ahf.N_STATE
     tol = pp[ahf.P_ACC_TOL] * pp[ahf.P_GRAVITY]
-    s[ahf.S_LIN2_LP] = (2.0 * tol) ** 2  # the norm's test passed: weight 1 from it
+    s[ahf.S_LIN2_LP] = (2.0 * tol) ** 2  # the norm's test passed: weight 1 from the deviation alone
+    assert ahf._gait_weight(pp, s) == 1.0  # no rotation at all: none of it is explained
 
-    def needing(lever):  # |w|^4 at which the rotation needs this lever for the norm's deviation
-        return s[ahf.S_LIN2_LP] / lever ** 2
+    def leaving(rest):  # |w|^4 at which the rotation on the lever leaves this RMS deviation unexplained
+        return (s[ahf.S_LIN2_LP] - rest ** 2) / 0.8 ** 2
 
-    s[ahf.S_GAIT_W4] = needing(0.8)  # at gait_lever: a sensor turned at arm's length, no gait
-    assert ahf._gait_weight(pp, s) == 0.0
-    s[ahf.S_GAIT_W4] = needing(0.3)  # a forearm's lever: none
-    assert ahf._gait_weight(pp, s) == 0.0
-    s[ahf.S_GAIT_W4] = needing(1.6)  # twice it: all of it
+    s[ahf.S_GAIT_W4] = leaving(1.01 * tol)
     assert ahf._gait_weight(pp, s) == 1.0
-    s[ahf.S_GAIT_W4] = needing(1.2)  # half-way
+    s[ahf.S_GAIT_W4] = leaving(0.75 * tol)  # the norm's smoothstep, on what is left
     assert ahf._gait_weight(pp, s) == pytest.approx(0.5)
-    s[ahf.S_GAIT_W4] = 0.0  # no rotation at all: nothing is explained
-    assert ahf._gait_weight(pp, s) == 1.0
-    s[ahf.S_LIN2_LP] = (0.75 * tol) ** 2  # the norm's own weight 1/2 is multiplied, not replaced
-    s[ahf.S_GAIT_W4] = needing(1.2)
-    assert ahf._gait_weight(pp, s) == pytest.approx(0.25)
+    s[ahf.S_GAIT_W4] = leaving(0.49 * tol)
+    assert ahf._gait_weight(pp, s) == 0.0
+    s[ahf.S_GAIT_W4] = 2.0 * s[ahf.S_LIN2_LP] / 0.8 ** 2  # the rotation makes more than all of it
+    assert ahf._gait_weight(pp, s) == 0.0
 
 
 def test_lever_layout_and_bad_value():

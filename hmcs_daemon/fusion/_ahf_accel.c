@@ -59,7 +59,7 @@ enum {
     P_OFS_NOISE2 = 79,  /* (derived) twice the magnetometer's noise variance per axis, uT^2 */
     P_BIAS_MOTION_MEAN = 80,  /* continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag) */
     P_GAIT_TIME = 81,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
-    P_GAIT_LEVER = 82,  /* continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past this to come from the rotation, m (0 = off) */
+    P_GAIT_LEVER = 82,  /* continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off) */
     N_PARAMS
 };
 
@@ -794,17 +794,16 @@ static inline void incl_error_lows(const double *P, double *S, const struct step
    deviation from g over recovery_time from half of acc_norm_tol g to all of it; ahf._gait_weight */
 static double gait_weight(const double *P, const double *S)
 {
-    double tl = P[P_ACC_TOL] * P[P_GRAVITY], e = sqrt(S[S_LIN2_LP]), h = 0.5 * tl;
-    double w = e > h ? smooth(e, h, tl) : 0.0;
-    double lever = P[P_GAIT_LEVER];
-    if (w > 0.0 && lever > 0.0) {
-        /* (gait_lever) the lever the rotation would need for the norm's deviation, sqrt(LP(e^2) /
-           LP(|w|^4)), from gait_lever to twice it */
-        double e2 = S[S_LIN2_LP], ll = lever * lever * S[S_GAIT_W4];
-        if (!(e2 > ll)) return 0.0;
-        if (e2 < 4.0 * ll) w = w * smooth(sqrt(e2 / S[S_GAIT_W4]), lever, 2.0 * lever);
+    double tl = P[P_ACC_TOL] * P[P_GRAVITY], h = 0.5 * tl, lever = P[P_GAIT_LEVER], e;
+    if (lever > 0.0) {
+        /* (gait_lever) the part of the deviation a rotation on that lever cannot make */
+        double e2 = S[S_LIN2_LP] - lever * lever * S[S_GAIT_W4];
+        if (!(e2 > h * h)) return 0.0;
+        e = sqrt(e2);
+    } else {
+        e = sqrt(S[S_LIN2_LP]);
     }
-    return w;
+    return e > h ? smooth(e, h, tl) : 0.0;
 }
 
 /* the inclination time constant: incl_tau, with incl_stage_angle sqrt(measurement error / drift)

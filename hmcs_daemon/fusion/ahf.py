@@ -77,7 +77,7 @@ P_OFS_PAIR = 78  # (derived) the offset estimate's baseline in samples, less hal
 P_OFS_NOISE2 = 79  # (derived) twice the magnetometer's noise variance per axis: a pair's difference's, uT^2
 P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's rate factor from the mean rate over its own time (flag)
 P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
-P_GAIT_LEVER = 82  # continuous mode (gait_incl_time): a gait only where the norm's deviation needs a lever past this to come from the rotation, m (0 = off)
+P_GAIT_LEVER = 82  # continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off)
 N_PARAMS = 83
 
 # ---- state vector layout -----------------------------------------------------------------------------
@@ -1612,23 +1612,22 @@ def _gait_weight(P, S):
     """``gait_incl_time``: how far the accelerometer shows a gait (0..1): the smoothstep of the RMS
     deviation of its norm from g over ``recovery_time`` (``S[S_LIN2_LP]``, kept while
     ``mag_new_time > 0``) from half of ``acc_norm_tol`` g to all of it: a body carried through space
-    at a step's bounce and impacts, which can also be speeding up or turning on its path."""
+    at a step's bounce and impacts, which can also be speeding up or turning on its path. With
+    ``gait_lever`` the deviation is the part the rotation cannot make: its mean square less
+    ``gait_lever^2`` times the low-passed ``|w|^4`` (``S[S_GAIT_W4]``), the centripetal ``|w|^2 r``
+    of a sensor turned on the longest lever a hand or a limb gives it."""
     tl = P[P_ACC_TOL] * P[P_GRAVITY]
-    e = math.sqrt(S[S_LIN2_LP])
     h = 0.5 * tl
-    w = _smooth(e, h, tl) if e > h else 0.0
     lever = P[P_GAIT_LEVER]
-    if w > 0.0 and lever > 0.0:
-        # (gait_lever) a body carried through space, not a sensor turned: the lever the rotation would
-        # need to make the norm's deviation, sqrt(LP(e^2) / LP(|w|^4)), from gait_lever (the longest a
-        # hand-held or limb-worn sensor turns on) to twice it
-        e2 = S[S_LIN2_LP]
-        ll = lever * lever * S[S_GAIT_W4]
-        if not e2 > ll:
+    if lever > 0.0:
+        # (gait_lever) a body carried through space, not a sensor turned
+        e2 = S[S_LIN2_LP] - lever * lever * S[S_GAIT_W4]
+        if not e2 > h * h:
             return 0.0
-        if e2 < 4.0 * ll:
-            w = w * _smooth(math.sqrt(e2 / S[S_GAIT_W4]), lever, 2.0 * lever)
-    return w
+        e = math.sqrt(e2)
+    else:
+        e = math.sqrt(S[S_LIN2_LP])
+    return _smooth(e, h, tl) if e > h else 0.0
 
 
 def _stage_errors_weights(P, S, x):
@@ -3031,13 +3030,13 @@ class AdaptiveHybridFilter(OrientationFilter):
         up, a bend's centripetal acceleration) tilt the accelerometer's mean off gravity for longer
         than ``acc_tau``, and the corrections that follow them are no drift of the gyroscope
         (default 0: off, docs/ahf.md "Known limits").
-    :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight is also the
-        smoothstep of the lever the rotation would need to make the accelerometer norm's deviation,
-        ``sqrt(LP(e^2) / LP(|w|^4))`` over ``recovery_time`` (``e`` the norm's deviation from g, ``w``
-        the gyroscope's rate; a sensor turning on a lever ``r`` reads ``|w|^2 r``), from this (metres,
-        the longest lever a hand-held or limb-worn sensor turns on: 0.75 m, an arm's length) to twice
-        it: a sensor carried through space (a runner's, a translated one), not one turned by a hand or
-        a limb (0 = the norm's deviation alone).
+    :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight reads only the part
+        of the accelerometer norm's deviation that a rotation cannot make: its mean square over
+        ``recovery_time`` less this lever (metres) squared times the gyroscope's ``|w|^4`` low-passed
+        alike (a sensor turned on a lever ``r`` reads the centripetal ``|w|^2 r``): a sensor carried
+        through space (a runner's, a translated one), not one turned by a hand or a limb (0.75 m, an
+        arm's length, the longest lever a hand-held or limb-worn sensor turns on; 0 = the whole
+        deviation).
     :param mag_offset_track: continuous mode: estimate a body-fixed field offset ``o`` (uT; a magnet
         fixed to the node) online from pairs of readings ``mag_offset_baseline`` apart, ``m_k -
         R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the bias-corrected gyroscope's rotation
