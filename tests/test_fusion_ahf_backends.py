@@ -163,7 +163,8 @@ _NODE_RANGES = dict(gyr_range=np.radians(250.0), acc_range=2 * 9.80665, mag_rang
                                 dict(acc_mean_time=0.05), dict(bias_motion_mean=False),
                                 dict(bias_motion_mean=True, bias_motion_kalman=True),
                                 dict(bias_motion_mean=True, gait_incl_time=9.0),
-                                dict(gait_incl_time=9.0), dict(gait_incl_time=9.0, bias_motion_kalman=True)])
+                                dict(gait_incl_time=9.0), dict(gait_incl_time=9.0, bias_motion_kalman=True),
+                                dict(gait_incl_time=0.0), dict(gait_lever=0.0)])
 def test_states_bit_identical(kw):
     """Every state value after every sample is the same double in both backends (not merely close):
     garbage input (invalid, saturated, 6-axis samples, bad dt) then simulated motion."""

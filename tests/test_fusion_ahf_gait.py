@@ -1,4 +1,4 @@
-"""The inclination and the motion bias in a gait (``gait_incl_time``, off by default).
+"""The inclination and the motion bias in a gait (``gait_incl_time`` with ``gait_lever``, on by default).
 
 A runner (the simulator's ``running``: 10 s standing, then round an ellipse) speeds up at the start
 and turns on every bend; both are accelerations that last longer than the accelerometer's low-pass,
@@ -6,7 +6,8 @@ so its mean is tilted off gravity, and the motion bias learning takes the correc
 that tilt for a drift of the gyroscope. The option measures the gait from the accelerometer's norm
 (its RMS deviation from g over ``recovery_time``), learns no bias from the corrections while it
 lasts and lets the gyroscope carry the inclination longer. Motion without a gait (a slow turn) is
-left exactly as it was. Both backends.
+left exactly as it was. ``gait_lever`` takes out of the norm's deviation the part a rotation on an
+arm's length makes, so a swinging arm is no gait. Both backends.
 """
 
 from __future__ import annotations
@@ -29,9 +30,9 @@ def _bias_error(trace, states):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_runs_sustained_accelerations_are_not_learned_as_bias(backend):
     trace = simulated_trace("running", 60.0, 3)
-    _, s0 = run_trace(backend, trace)
-    _, s1 = run_trace(backend, trace, gait_incl_time=9.0)
-    pp = AdaptiveHybridFilter(sample_rate=trace.rate, backend="python")._pp
+    _, s0 = run_trace(backend, trace, gait_incl_time=0.0)
+    _, s1 = run_trace(backend, trace, gait_incl_time=9.0, gait_lever=0.0)
+    pp = AdaptiveHybridFilter(sample_rate=trace.rate, backend="python", gait_lever=0.0)._pp
     w = np.array([ahf._gait_weight(pp, row) for row in s1])
     assert w[trace.t < 10.0].max() == 0.0  # standing: no gait
     assert w[trace.t >= 20.0].min() == 1.0  # running
@@ -50,20 +51,21 @@ def test_motion_without_a_gait_is_unchanged(backend):
     # a slow turn and a hand held still: the accelerometer's norm stays at g, the weight at 0
     for name in ("slow_rotation", "gyro_bias_rest"):
         trace = simulated_trace(name, 30.0, 2)
-        q0, s0 = run_trace(backend, trace)
-        q1, s1 = run_trace(backend, trace, gait_incl_time=9.0)
+        q0, s0 = run_trace(backend, trace, gait_incl_time=0.0)
+        q1, s1 = run_trace(backend, trace)
         assert q0.tobytes() == q1.tobytes(), name
-        assert s0.tobytes() == s1.tobytes(), name
+        keep = [i for i in range(ahf.N_STATE) if i != ahf.S_GAIT_W4]  # (the lever's own low-pass)
+        assert s0[:, keep].tobytes() == s1[:, keep].tobytes(), name
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_off_by_default(backend):
+def test_on_by_default(backend):
     trace = simulated_trace("running", 20.0, 1)
-    assert_default_is(backend, trace, "gait_incl_time", 0.0, 9.0)
+    assert_default_is(backend, trace, "gait_incl_time", 9.0, 0.0)
 
 
 def test_the_time_constant_is_the_gait_weight_times_the_time_over_the_rate_factor():
-    pp = list(AdaptiveHybridFilter(sample_rate=100.0, backend="python", gait_incl_time=9.0)._pp)
+    pp = list(AdaptiveHybridFilter(sample_rate=100.0, backend="python", gait_incl_time=9.0, gait_lever=0.0)._pp)
     s = [0.0] * ahf.N_STATE
     tol = pp[ahf.P_ACC_TOL] * pp[ahf.P_GRAVITY]
     s[ahf.S_LIN2_LP] = (0.4 * tol) ** 2  # below half the tolerance: no gait
@@ -79,7 +81,7 @@ def test_the_time_constant_is_the_gait_weight_times_the_time_over_the_rate_facto
 
 
 def test_layout_and_bad_value():
-    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_TIME] == 0.0
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_TIME] == 9.0
     assert ahf.P_GAIT_TIME == 81 < ahf.N_PARAMS and accel.LAYOUT_VERSION >= 33
     with pytest.raises(ValueError, match="gait_incl_time"):
         AdaptiveHybridFilter(sample_rate=100.0, gait_incl_time=-1.0)
@@ -88,8 +90,8 @@ def test_layout_and_bad_value():
 @pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
 def test_backends_agree_through_a_run():
     trace = simulated_trace("running", 30.0, 4)
-    qp, sp = run_trace("python", trace, gait_incl_time=9.0)
-    qc, sc = run_trace("c", trace, gait_incl_time=9.0)
+    qp, sp = run_trace("python", trace, gait_incl_time=9.0, gait_lever=0.0)
+    qc, sc = run_trace("c", trace, gait_incl_time=9.0, gait_lever=0.0)
     assert qp.tobytes() == qc.tobytes()
     assert sp.tobytes() == sc.tobytes()
 
@@ -108,11 +110,11 @@ def test_a_swinging_arm_is_no_gait_with_the_lever(backend):
     # the upper arm swings at up to 300 deg/s: its norm passes the gait's test, its rotation explains it
     trace = simulated_trace("arm_swing", 40.0, 2)
     on = dict(gait_incl_time=9.0)
-    q0, s0 = run_trace(backend, trace)
-    q1, s1 = run_trace(backend, trace, **on)
+    q0, s0 = run_trace(backend, trace, gait_incl_time=0.0)
+    q1, s1 = run_trace(backend, trace, gait_lever=0.0, **on)
     q2, s2 = run_trace(backend, trace, gait_lever=0.75, **on)
     swing = trace.t >= 15.0
-    assert _weights(trace, s1, **on)[swing].min() == 1.0  # the norm alone: a gait
+    assert _weights(trace, s1, gait_lever=0.0, **on)[swing].min() == 1.0  # the norm alone: a gait
     assert _weights(trace, s2, gait_lever=0.75, **on).max() == 0.0  # with the lever: never
     # so the filter is the one without the gait stage, bit for bit but for the stage's own state
     assert q0.tobytes() == q2.tobytes()
@@ -125,7 +127,7 @@ def test_a_swinging_arm_is_no_gait_with_the_lever(backend):
 def test_a_runner_is_a_gait_with_the_lever(backend):
     trace = simulated_trace("running", 60.0, 3)
     on = dict(gait_incl_time=9.0, gait_lever=0.75)
-    _, s0 = run_trace(backend, trace)
+    _, s0 = run_trace(backend, trace, gait_incl_time=0.0)
     _, s1 = run_trace(backend, trace, **on)
     w = _weights(trace, s1, **on)
     assert w[trace.t < 10.0].max() == 0.0
@@ -135,13 +137,15 @@ def test_a_runner_is_a_gait_with_the_lever(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_lever_off_by_default(backend):
+def test_lever_on_by_default(backend):
     trace = simulated_trace("running_pocket", 20.0, 1)
-    assert_default_is(backend, trace, "gait_lever", 0.0, 0.75)
-    # and with the gait stage on, gait_lever=0 is the norm's detector alone
-    qa, sa = run_trace(backend, trace, gait_incl_time=9.0)
-    qb, sb = run_trace(backend, trace, gait_incl_time=9.0, gait_lever=0.0)
-    assert qa.tobytes() == qb.tobytes() and sa.tobytes() == sb.tobytes()
+    assert_default_is(backend, trace, "gait_lever", 0.75, 0.0)
+    # and without the gait stage the lever changes nothing the filter outputs
+    qa, sa = run_trace(backend, trace, gait_incl_time=0.0)
+    qb, sb = run_trace(backend, trace, gait_incl_time=0.0, gait_lever=0.0)
+    assert qa.tobytes() == qb.tobytes()
+    keep = [i for i in range(ahf.N_STATE) if i != ahf.S_GAIT_W4]
+    assert sa[:, keep].tobytes() == sb[:, keep].tobytes()
 
 
 def test_the_lever_takes_the_rotations_part_out_of_the_deviation():
@@ -167,7 +171,7 @@ def test_the_lever_takes_the_rotations_part_out_of_the_deviation():
 def test_lever_layout_and_bad_value():
     assert ahf.P_GAIT_LEVER == 82 == ahf.N_PARAMS - 1 and ahf.S_GAIT_W4 == 103 == ahf.N_STATE - 1
     assert accel.LAYOUT_VERSION >= 39
-    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_LEVER] == 0.0
+    assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_LEVER] == 0.75
     with pytest.raises(ValueError, match="gait_lever"):
         AdaptiveHybridFilter(sample_rate=100.0, gait_lever=-0.5)
 

@@ -3029,14 +3029,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         motion bias learning is multiplied by ``1 - w``: a gait's sustained accelerations (speeding
         up, a bend's centripetal acceleration) tilt the accelerometer's mean off gravity for longer
         than ``acc_tau``, and the corrections that follow them are no drift of the gyroscope
-        (default 0: off, docs/ahf.md "Known limits").
+        (default 9, ``mag_tau``: the time the gyroscope carries the heading; 0 = off).
     :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight reads only the part
         of the accelerometer norm's deviation that a rotation cannot make: its mean square over
         ``recovery_time`` less this lever (metres) squared times the gyroscope's ``|w|^4`` low-passed
         alike (a sensor turned on a lever ``r`` reads the centripetal ``|w|^2 r``): a sensor carried
         through space (a runner's, a translated one), not one turned by a hand or a limb (0.75 m, an
-        arm's length, the longest lever a hand-held or limb-worn sensor turns on; 0 = the whole
-        deviation).
+        arm's length, the longest lever a hand-held or limb-worn sensor turns on, by default; 0 = the
+        whole deviation).
     :param mag_offset_track: continuous mode: estimate a body-fixed field offset ``o`` (uT; a magnet
         fixed to the node) online from pairs of readings ``mag_offset_baseline`` apart, ``m_k -
         R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the bias-corrected gyroscope's rotation
@@ -3073,7 +3073,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        bias_motion_mean=True, gait_incl_time=0.0, gait_lever=0.0,
+        bias_motion_mean=True, gait_incl_time=9.0, gait_lever=0.75,
         mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
         acc_range=common.DEFAULT_ACC_RANGE, mag_range=common.DEFAULT_MAG_RANGE, backend="auto",
