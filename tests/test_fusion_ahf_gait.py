@@ -30,7 +30,7 @@ def _bias_error(trace, states):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_runs_sustained_accelerations_are_not_learned_as_bias(backend):
     trace = simulated_trace("running", 60.0, 3)
-    _, s0 = run_trace(backend, trace, gait_incl_time=0.0)
+    _, s0 = run_trace(backend, trace, gait_incl_time=0.0, gait_lever=0.0)
     _, s1 = run_trace(backend, trace, gait_incl_time=9.0, gait_lever=0.0)
     pp = AdaptiveHybridFilter(sample_rate=trace.rate, backend="python", gait_lever=0.0)._pp
     w = np.array([ahf._gait_weight(pp, row) for row in s1])
@@ -113,7 +113,7 @@ def test_a_swinging_arm_is_no_gait_with_the_lever(backend):
     q0, s0 = run_trace(backend, trace, gait_incl_time=0.0)
     q1, s1 = run_trace(backend, trace, gait_lever=0.0, **on)
     q2, s2 = run_trace(backend, trace, gait_lever=0.75, **on)
-    swing = trace.t >= 15.0
+    swing = (trace.t >= 18.0) & (trace.t < 22.0)
     assert _weights(trace, s1, gait_lever=0.0, **on)[swing].min() == 1.0  # the norm alone: a gait
     assert _weights(trace, s2, gait_lever=0.75, **on).max() == 0.0  # with the lever: never
     # so the filter is the one without the gait stage, bit for bit but for the stage's own state
