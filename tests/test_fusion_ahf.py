@@ -393,8 +393,10 @@ def test_lambda_falls_during_a_magnetic_disturbance(backend, reject):
 def test_pure_low_pass_follows_a_push_that_is_never_undone(backend):
     """Why acc_raw_angle exists: with the low-pass alone (acc_raw_angle=0) a one-sided 1.5 g push tilts
     the estimate by several degrees, as the push never averages out; the default uses the undisturbed
-    readings after it directly and stays within 1.5 deg (the jolt test below)."""
-    q, qt, _, _ = _static_with(backend, 1500, _jolt, acc_raw_angle=0.0)
+    readings after it directly and stays within 1.5 deg (the jolt test below). (The gait stage, which
+    reads the push as the body carried through space and holds the inclination on the gyroscope,
+    takes part of it too: 2.6 deg with it; left out here to show the low-pass's own behaviour.)"""
+    q, qt, _, _ = _static_with(backend, 1500, _jolt, acc_raw_angle=0.0, gait_incl_time=0.0)
     assert err_deg(q, qt).max() > 3.0
 
 
@@ -424,10 +426,22 @@ def test_default_rides_out_an_acceleration_jolt(backend, disturb):
     assert not np.any(flags[450:] & ahf.ACC_REJECTED)
     assert lam[1000:].min() > 1.5
     err = err_deg(q, qt)
-    # push and brake: 2.1 deg with continuous=False, 3.24 deg by default (the low-pass blend, and the
-    # push comes 3 s after power-on, while the start-up recovery phase still raises the rate 1.5x;
-    # 2.59 with the raw reading's agreement on acc_raw_angle's 5 deg scale, acc_agree_angle=0)
-    assert err.max() < (1.5 if disturb is _jolt else 3.4)
+    if disturb is _jolt:
+        assert err.max() < 1.5
+        assert err[1000:].max() < 0.5
+        return
+    # push and brake: the gait stage (gait_incl_time with gait_lever) reads it as the body carried
+    # through space and holds the inclination on the gyroscope over the norm's 5 s low-pass: the
+    # push tilts the estimate by 0.81 deg (2.68 without the stage), which the hold then lets go
+    # slowly (0.66 deg at 10 s, 0.44 deg at 14 s; without it 0.43 at 10 s)
+    assert err.max() < 1.0
+    assert err[1400:].max() < 0.5
+    # without the stage: 2.1 deg with continuous=False, about 2.7 deg by default (the low-pass blend,
+    # and the push comes 3 s after power-on, while the start-up recovery phase still raises the rate
+    # 1.5x), and back within 0.5 deg by 10 s
+    q, qt, _, _ = _static_with(backend, 1500, disturb, gait_incl_time=0.0)
+    err = err_deg(q, qt)
+    assert err.max() < 3.4
     assert err[1000:].max() < 0.5
 
 
