@@ -791,7 +791,8 @@ static inline void incl_error_lows(const double *P, double *S, const struct step
 }
 
 /* gait_incl_time: how far the accelerometer shows a gait (0..1), the smoothstep of its norm's RMS
-   deviation from g over recovery_time from half of acc_norm_tol g to all of it; ahf._gait_weight */
+   deviation from g over recovery_time from half of acc_norm_tol g to all of it (with gait_lever, of
+   the part of it a rotation on that lever cannot make); ahf._gait_weight */
 static double gait_weight(const double *P, const double *S)
 {
     double tl = P[P_ACC_TOL] * P[P_GRAVITY], h = 0.5 * tl, lever = P[P_GAIT_LEVER], e;
