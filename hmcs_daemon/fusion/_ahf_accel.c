@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 41
+#define LAYOUT_VERSION 42
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -61,6 +61,7 @@ enum {
     P_GAIT_TIME = 81,  /* continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off) */
     P_OFS_FRAME2 = 82,  /* (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none) */
     P_HDG_FIELD_SPREAD = 83,  /* continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag) */
+    P_GAIT_LEVER = 84,  /* continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off) */
     N_PARAMS
 };
 
@@ -100,7 +101,8 @@ enum {
     S_SPREAD_T = 103,    /* (heading_field_spread) the time away from rest since the last rest, s */
     S_SPREAD_MEAN = 104, /* (heading_field_spread) the mean of |m| / ref - 1 over that time */
     S_SPREAD_VAR = 105,  /* (heading_field_spread) its mean square about that mean over that time */
-    N_STATE = 106
+    S_GAIT_W4 = 106,  /* (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4 */
+    N_STATE = 107
 };
 
 enum {
@@ -459,8 +461,14 @@ static inline void stage_disturbance_continuous(const double *P, double *S, stru
     double w_raw = x->w_raw, dt = x->dt, w_mag = x->w_mag;
     if (P[P_MAG_NEW_TIME] > 0.0 && x->acc) {
         /* the linear acceleration the gyroscope endures, as far as the accelerometer's norm shows it */
-        double e = x->an - x->g0;
-        S[S_LIN2_LP] += dmin(1.0, dt / P[P_RECOVERY]) * (e * e - S[S_LIN2_LP]);
+        double e = x->an - x->g0, k = dmin(1.0, dt / P[P_RECOVERY]);
+        S[S_LIN2_LP] += k * (e * e - S[S_LIN2_LP]);
+        if (P[P_GAIT_LEVER] > 0.0 && x->gyr) {
+            /* (gait_lever) the rotation's share of it: |w|^2 r on a lever r; |w|^4 low-passed alike */
+            const double *g = x->gyr;
+            double w2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+            S[S_GAIT_W4] += k * (w2 * w2 - S[S_GAIT_W4]);
+        }
     }
     if (x->mag_use && x->reject) {
         double w_dip = 1.0 - w_raw * smooth(x->dip_dev, 0.5 * P[P_MAG_DIP_TOL], P[P_MAG_DIP_TOL]);
@@ -788,10 +796,19 @@ static inline void incl_error_lows(const double *P, double *S, const struct step
 }
 
 /* gait_incl_time: how far the accelerometer shows a gait (0..1), the smoothstep of its norm's RMS
-   deviation from g over recovery_time from half of acc_norm_tol g to all of it; ahf._gait_weight */
+   deviation from g over recovery_time from half of acc_norm_tol g to all of it (with gait_lever, of
+   the part of it a rotation on that lever cannot make); ahf._gait_weight */
 static double gait_weight(const double *P, const double *S)
 {
-    double tl = P[P_ACC_TOL] * P[P_GRAVITY], e = sqrt(S[S_LIN2_LP]), h = 0.5 * tl;
+    double tl = P[P_ACC_TOL] * P[P_GRAVITY], h = 0.5 * tl, lever = P[P_GAIT_LEVER], e;
+    if (lever > 0.0) {
+        /* (gait_lever) the part of the deviation a rotation on that lever cannot make */
+        double e2 = S[S_LIN2_LP] - lever * lever * S[S_GAIT_W4];
+        if (!(e2 > h * h)) return 0.0;
+        e = sqrt(e2);
+    } else {
+        e = sqrt(S[S_LIN2_LP]);
+    }
     return e > h ? smooth(e, h, tl) : 0.0;
 }
 

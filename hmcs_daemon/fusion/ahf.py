@@ -79,7 +79,8 @@ P_BIAS_MOTION_MEAN = 80  # continuous mode: before a rest, the motion learning's
 P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the inclination time constant at least this, s (0 = off)
 P_OFS_FRAME2 = 82  # (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none)
 P_HDG_FIELD_SPREAD = 83  # continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag)
-N_PARAMS = 84
+P_GAIT_LEVER = 84  # continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off)
+N_PARAMS = 85
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -138,7 +139,8 @@ S_OFS_LLR = 99  # (mag_offset_track) evidence that the offset was there when the
 S_SPREAD_T = 103  # the time away from rest since the last rest, s
 S_SPREAD_MEAN = 104  # the mean of |m| / ref - 1 over that time
 S_SPREAD_VAR = 105  # the mean square of |m| / ref - 1 about that mean over that time
-N_STATE = 106
+S_GAIT_W4 = 106  # (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4
+N_STATE = 107
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -162,6 +164,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("gyr_motion_mean", 3), ("gyr_motion_mean_time", 1),
     ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
     ("field_motion_time", 1), ("field_norm_mean", 1), ("field_norm_var", 1),
+    ("gait_rate_quartic_lp", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -990,8 +993,16 @@ def _stage_disturbance_continuous(P, S, x):
         # its squared deviation from g, low-passed over recovery_time
         e = x.an - x.g0
         k = dt / P[P_RECOVERY]
+        k = k if k < 1.0 else 1.0
         lin2 = S[S_LIN2_LP]
-        S[S_LIN2_LP] = lin2 + (k if k < 1.0 else 1.0) * (e * e - lin2)
+        S[S_LIN2_LP] = lin2 + k * (e * e - lin2)
+        if P[P_GAIT_LEVER] > 0.0 and x.gyr is not None:
+            # (gait_lever) the rotation's share of it: a sensor turning at w on a lever r reads a
+            # centripetal |w|^2 r; |w|^4 low-passed alike
+            g0, g1, g2 = x.gyr
+            w2 = g0 * g0 + g1 * g1 + g2 * g2
+            w4 = S[S_GAIT_W4]
+            S[S_GAIT_W4] = w4 + k * (w2 * w2 - w4)
     # the dip is only as good as the accelerometer: it counts by the raw reading's weight
     w_mag = x.w_mag
     if mag_use and x.reject:
@@ -1615,10 +1626,21 @@ def _gait_weight(P, S):
     """``gait_incl_time``: how far the accelerometer shows a gait (0..1): the smoothstep of the RMS
     deviation of its norm from g over ``recovery_time`` (``S[S_LIN2_LP]``, kept while
     ``mag_new_time > 0``) from half of ``acc_norm_tol`` g to all of it: a body carried through space
-    at a step's bounce and impacts, which can also be speeding up or turning on its path."""
+    at a step's bounce and impacts, which can also be speeding up or turning on its path. With
+    ``gait_lever`` the deviation is the part the rotation cannot make: its mean square less
+    ``gait_lever^2`` times the low-passed ``|w|^4`` (``S[S_GAIT_W4]``), the centripetal ``|w|^2 r``
+    of a sensor turned on the longest lever a hand or a limb gives it."""
     tl = P[P_ACC_TOL] * P[P_GRAVITY]
-    e = math.sqrt(S[S_LIN2_LP])
     h = 0.5 * tl
+    lever = P[P_GAIT_LEVER]
+    if lever > 0.0:
+        # (gait_lever) a body carried through space, not a sensor turned
+        e2 = S[S_LIN2_LP] - lever * lever * S[S_GAIT_W4]
+        if not e2 > h * h:
+            return 0.0
+        e = math.sqrt(e2)
+    else:
+        e = math.sqrt(S[S_LIN2_LP])
     return _smooth(e, h, tl) if e > h else 0.0
 
 
@@ -3064,7 +3086,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         motion bias learning is multiplied by ``1 - w``: a gait's sustained accelerations (speeding
         up, a bend's centripetal acceleration) tilt the accelerometer's mean off gravity for longer
         than ``acc_tau``, and the corrections that follow them are no drift of the gyroscope
-        (default 0: off, docs/ahf.md "Known limits").
+        (default 9, ``mag_tau``: the time the gyroscope carries the heading; 0 = off).
+    :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight reads only the part
+        of the accelerometer norm's deviation that a rotation cannot make: its mean square over
+        ``recovery_time`` less this lever (metres) squared times the gyroscope's ``|w|^4`` low-passed
+        alike (a sensor turned on a lever ``r`` reads the centripetal ``|w|^2 r``): a sensor carried
+        through space (a runner's, a translated one), not one turned by a hand or a limb (0.75 m, an
+        arm's length, the longest lever a hand-held or limb-worn sensor turns on, by default; 0 = the
+        whole deviation).
     :param mag_offset_track: continuous mode: estimate a body-fixed field offset ``o`` (uT; a magnet
         fixed to the node) online from pairs of readings ``mag_offset_baseline`` apart, ``m_k -
         R_rel^T m_j = (I - R_rel^T) o`` with ``R_rel`` the bias-corrected gyroscope's rotation
@@ -3106,7 +3135,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, heading_field_spread=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        bias_motion_mean=True, gait_incl_time=0.0,
+        bias_motion_mean=True, gait_incl_time=9.0, gait_lever=0.75,
         mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
         mag_offset_frame_error=0.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
@@ -3204,6 +3233,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_REF_FOLLOW] = _flag("mag_ref_follow", cfg["mag_ref_follow"])
         P[P_BIAS_MOTION_MEAN] = _flag("bias_motion_mean", cfg["bias_motion_mean"])
         P[P_GAIT_TIME] = nn("gait_incl_time", cfg["gait_incl_time"])
+        P[P_GAIT_LEVER] = nn("gait_lever", cfg["gait_lever"])
         ofs_tau = pos("mag_offset_tau", cfg["mag_offset_tau"])
         ofs_pair = pos("mag_offset_baseline", cfg["mag_offset_baseline"]) * self.sample_rate - 0.5
         ofs_noise = pos("mag_offset_noise", cfg["mag_offset_noise"])
