@@ -572,8 +572,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     _stage_disturbance(P, S, x)
     if cont:
         _stage_disturbance_continuous(P, S, x)
-        if ofs:
-            # the corrected field's weight by the applied offset's remaining error (1 when none)
+        if ofs and trust != 1.0:
+            # the corrected field's weight by the applied offset's remaining error (1 when none:
+            # w * 1.0 is w, so then skipped)
             x.w_mag = x.w_mag * trust
     else:
         _stage_disturbance_flags(P, S, x)
@@ -634,7 +635,7 @@ def _mag_offset_removed(P, S, mag):
     if o0 == 0.0 and o1 == 0.0 and o2 == 0.0:
         return mag, 1.0  # (m - w 0 is m exactly)
     i = S_OFS_I
-    a, b, c, d, e, f = S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5]
+    a, b, c, d, e, f = S[i:i + 6]  # (one slice: cheaper than six indexings from six)
     u0 = a * o0 + b * o1 + c * o2
     u1 = b * o0 + d * o1 + e * o2
     u2 = c * o0 + e * o1 + f * o2
