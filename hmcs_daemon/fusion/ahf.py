@@ -1483,13 +1483,13 @@ def _stage_inclination(P, S, x):
         if S[S_AE_INIT] != 0.0:
             # (b0, b1, b2: the second stage, as the state holds it now)
             # _rotate((qw, -qx, -qy, -qz), (b0, b1, b2)), written out: the stage in the body frame
-            ix, iy, iz = -qx, -qy, -qz
-            tx = 2.0 * (iy * b2 - iz * b1)
-            ty = 2.0 * (iz * b0 - ix * b2)
-            tz = 2.0 * (ix * b1 - iy * b0)
-            bx = b0 + qw * tx + (iy * tz - iz * ty)
-            by = b1 + qw * ty + (iz * tx - ix * tz)
-            bz = b2 + qw * tz + (ix * ty - iy * tx)
+            # (the conjugate's negations taken into the products: (-u) v - (-w) z is w z - u v exactly)
+            tx = 2.0 * (qz * b1 - qy * b2)
+            ty = 2.0 * (qx * b2 - qz * b0)
+            tz = 2.0 * (qy * b0 - qx * b1)
+            bx = b0 + qw * tx + (qz * ty - qy * tz)
+            by = b1 + qw * ty + (qx * tz - qz * tx)
+            bz = b2 + qw * tz + (qy * tx - qx * ty)
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
             if cont:
