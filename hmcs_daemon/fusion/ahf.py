@@ -1715,7 +1715,9 @@ def _stage_errors_weights(P, S, x):
     if acc is not None or (mag is not None and x.have_ref):
         used_err = acc_err + mag_err
         # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
-        s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
+        # (pow(s, 1) is s: at the nominal step the call is skipped, as the compiled twin skips it)
+        steps = dt * P[P_RATE]
+        s = P[P_LAM_SMOOTH] if steps == 1.0 else math.pow(P[P_LAM_SMOOTH], steps)
         gain = (1.0 - s) * P[P_LAM_GAIN]
         lmin, lmax = P[P_LAM_MIN], P[P_LAM_MAX]
         S[S_ERR_LP] = e = s * S[S_ERR_LP] + gain * used_err
