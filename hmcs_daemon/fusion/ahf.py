@@ -411,14 +411,23 @@ def _direction_one(q, r, meas, rho, damping, f=None):
     ``f`` is :func:`predict` of ``q`` and ``r`` when the caller has it already."""
     f0, f1, f2 = predict(q, r) if f is None else f
     w, x, y, z = q
-    r0, r1, r2 = r
-    w0, w1, w2 = w * r0, w * r1, w * r2
-    x0, x1, x2 = x * r0, x * r1, x * r2
-    y0, y1, y2 = y * r0, y * r1, y * r2
-    z0, z1, z2 = z * r0, z * r1, z * r2
-    a0, a1, a2, a3 = 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)
-    b0, b1, b2, b3 = 2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)
-    c0, c1, c2, c3 = 2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)
+    if r is _UP and w != 0.0 and x != 0.0 and y != 0.0 and z != 0.0 and w * w + x * x + y * y + z * z < _INF:
+        # the Jacobian at Up (0, 0, 1), the same values: with q finite the products by r's zeros are
+        # zeros, and each entry's one nonzero component plus or minus zeros is itself, so the entries
+        # are exactly 2.0 times +-w, x, y or z ((-a) b is -(a b)); a zero component takes the long way
+        tw, tx, ty, tz = 2.0 * w, 2.0 * x, 2.0 * y, 2.0 * z
+        a0, a1, a2, a3 = -ty, tz, -tw, tx
+        b0, b1, b2, b3 = tx, tw, tz, ty
+        c0, c1, c2, c3 = tw, -tx, -ty, tz
+    else:
+        r0, r1, r2 = r
+        w0, w1, w2 = w * r0, w * r1, w * r2
+        x0, x1, x2 = x * r0, x * r1, x * r2
+        y0, y1, y2 = y * r0, y * r1, y * r2
+        z0, z1, z2 = z * r0, z * r1, z * r2
+        a0, a1, a2, a3 = 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)
+        b0, b1, b2, b3 = 2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)
+        c0, c1, c2, c3 = 2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)
     rr = rho * rho
     m0, m1, m2 = meas
     e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
