@@ -1440,7 +1440,18 @@ def _stage_inclination(P, S, x):
     ag = ah if x.acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
     lp_norm = 0.0
-    fa = predict(q, _UP)
+    # predict(q, _UP), written out for Up (0, 0, 1), the same values: with q finite (and its squares'
+    # sum far from overflow, so every row's other terms are finite) the products by Up's zeros are
+    # zeros, and each component is its third term plus zeros, itself unless that term is 0 (then,
+    # or with q not finite, the long way)
+    ww, xx, yy, zz = qw * qw, qx * qx, qy * qy, qz * qz
+    f0 = 2.0 * (qx * qz - qw * qy)
+    f1 = 2.0 * (qy * qz + qw * qx)
+    f2 = ww - xx - yy + zz
+    if f0 != 0.0 and f1 != 0.0 and f2 != 0.0 and ww + xx + yy + zz < 1e300:
+        fa = (f0, f1, f2)
+    else:
+        fa = predict(q, _UP)
     w_acc = 1.0 if x.acc_use else 0.0
     lpv = None
     w_lp = 0.0
