@@ -165,12 +165,24 @@ static void from_acc_mag(double ax, double ay, double az, const double *mag, dou
     }
 }
 
+static const double UP[3] = {0.0, 0.0, 1.0};  /* gravity reference of eq. 6: earth Up */
+
 static void predict(const double *q, const double *r, double *f)
 {
     double w = q[0], x = q[1], y = q[2], z = q[3], r0 = r[0], r1 = r[1], r2 = r[2];
     f[0] = (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y + w * z) * r1 + 2.0 * (x * z - w * y) * r2;
     f[1] = 2.0 * (x * y - w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z + w * x) * r2;
     f[2] = 2.0 * (x * z + w * y) * r0 + 2.0 * (y * z - w * x) * r1 + (w * w - x * x - y * y + z * z) * r2;
+}
+
+/* predict(q, UP, f), the same values (ahf._stage_inclination writes it out alike): with q finite and its
+   squares' sum far from overflow, each component is its third term plus zeros, itself unless that is 0 */
+static inline void predict_up(const double *q, double *f)
+{
+    double w = q[0], x = q[1], y = q[2], z = q[3], ww = w * w, xx = x * x, yy = y * y, zz = z * z;
+    double f0 = 2.0 * (x * z - w * y), f1 = 2.0 * (y * z + w * x), f2 = ww - xx - yy + zz;
+    if (f0 != 0.0 && f1 != 0.0 && f2 != 0.0 && ww + xx + yy + zz < 1e300) { f[0] = f0; f[1] = f1; f[2] = f2; }
+    else predict(q, UP, f);
 }
 
 static void jacobian(const double *q, const double *r, double J[3][4])
@@ -184,12 +196,24 @@ static void jacobian(const double *q, const double *r, double J[3][4])
     J[2][2] = 2 * (w * r0 + z * r1 - y * r2);  J[2][3] = 2 * (x * r0 + y * r1 + z * r2);
 }
 
-static void accumulate(double *A, double *b, const double *q, const double *r, const double *meas, double rho)
+/* the rows of one reference r into the normal equations; fp is predict(q, r) when the caller has it (else NULL) */
+static void accumulate(double *A, double *b, const double *q, const double *r, const double *fp, const double *meas,
+                       double rho)
 {
-    double f[3], J[3][4], rr = rho * rho, e0, e1, e2;
+    double f[3], J[3][4], rr = rho * rho, e0, e1, e2, w = q[0], x = q[1], y = q[2], z = q[3];
     int i, j;
-    predict(q, r, f);
-    jacobian(q, r, J);
+    if (fp) { f[0] = fp[0]; f[1] = fp[1]; f[2] = fp[2]; }
+    else predict(q, r, f);
+    if (r == UP && w != 0.0 && x != 0.0 && y != 0.0 && z != 0.0 && w * w + x * x + y * y + z * z < HUGE_VAL) {
+        /* the Jacobian at Up, the same values (ahf._direction_one): with q finite the products by Up's
+           zeros are zeros, and each entry's one nonzero component plus or minus zeros is itself */
+        double tw = 2.0 * w, tx = 2.0 * x, ty = 2.0 * y, tz = 2.0 * z;
+        J[0][0] = -ty; J[0][1] = tz; J[0][2] = -tw; J[0][3] = tx;
+        J[1][0] = tx;  J[1][1] = tw; J[1][2] = tz;  J[1][3] = ty;
+        J[2][0] = tw;  J[2][1] = -tx; J[2][2] = -ty; J[2][3] = tz;
+    } else {
+        jacobian(q, r, J);
+    }
     e0 = f[0] - meas[0]; e1 = f[1] - meas[1]; e2 = f[2] - meas[2];
     for (i = 0; i < 4; i++) {
         double ji0 = J[0][i], ji1 = J[1][i], ji2 = J[2][i];
@@ -325,7 +349,6 @@ static void bias_step(double *S, double qw, double qx, double qy, double qz, dou
 
 /* ---- the step (twin of ahf._step): one function per stage, in the order of docs/ahf.md ---------- */
 
-static const double UP[3] = {0.0, 0.0, 1.0};  /* gravity reference of eq. 6: earth Up */
 
 /* what one step's stages hand on to the later ones (twin of ahf._StepValues; this sample's locals,
    the state is S). Each stage sets the fields listed under it on every path it takes. */
@@ -824,7 +847,7 @@ static inline void stage_inclination(const double *P, double *S, struct step_val
     x->w_lp = 0.0;
     if (x->acc_use) { ag[0] = ah[0]; ag[1] = ah[1]; ag[2] = ah[2]; x->have_ag = 1; }
     w_acc = x->acc_use ? 1.0 : 0.0;
-    predict(q, UP, x->fa);
+    predict_up(q, x->fa);
     if (x->lp_on) {
         if (acc) {
             double e[3];
@@ -1045,8 +1068,8 @@ static inline void stage_direction(const double *P, double *S, struct step_value
     x->have_nabla = 0;
     if (use_a || use_m) {
         double A[16] = {0}, b[4] = {0, 0, 0, 0}, tr, d;
-        if (use_a) accumulate(A, b, x->q, UP, x->ag, rho_a);
-        if (use_m) accumulate(A, b, x->q, x->z_m, x->mh, rho_m);
+        if (use_a) accumulate(A, b, x->q, UP, x->fa, x->ag, rho_a);  /* (x->fa: predict(q, UP), the inclination's) */
+        if (use_m) accumulate(A, b, x->q, x->z_m, NULL, x->mh, rho_m);
         tr = A[0] + A[5] + A[10] + A[15];
         if (tr > 0.0) {
             d = P[P_DAMPING] * tr * 0.25 + 1e-300;
