@@ -2292,10 +2292,11 @@ def _turn_earth_lows(S, n, q, field):
     vectors keep their directions in the body frame."""
     nw, nx, ny, nz = n
     qw, qx, qy, qz = q
-    # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample)
+    # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample; the
+    # leading negation of x and y taken into the sum: (-a) b + c is c - a b exactly)
     w = nw * qw + nx * qx + ny * qy + nz * qz
-    x = -nw * qx + nx * qw - ny * qz + nz * qy
-    y = -nw * qy + nx * qz + ny * qw - nz * qx
+    x = nx * qw - nw * qx - ny * qz + nz * qy
+    y = nx * qz - nw * qy + ny * qw - nz * qx
     z = -nw * qz - nx * qy + ny * qx + nz * qw
     for i, j, k in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
         v0, v1, v2 = S[i], S[j], S[k]
