@@ -422,14 +422,23 @@ def _direction_one(q, r, meas, rho, damping, f=None):
     ``f`` is :func:`predict` of ``q`` and ``r`` when the caller has it already."""
     f0, f1, f2 = predict(q, r) if f is None else f
     w, x, y, z = q
-    r0, r1, r2 = r
-    w0, w1, w2 = w * r0, w * r1, w * r2
-    x0, x1, x2 = x * r0, x * r1, x * r2
-    y0, y1, y2 = y * r0, y * r1, y * r2
-    z0, z1, z2 = z * r0, z * r1, z * r2
-    a0, a1, a2, a3 = 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)
-    b0, b1, b2, b3 = 2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)
-    c0, c1, c2, c3 = 2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)
+    if r is _UP and w != 0.0 and x != 0.0 and y != 0.0 and z != 0.0 and w * w + x * x + y * y + z * z < _INF:
+        # the Jacobian at Up (0, 0, 1), the same values: with q finite the products by r's zeros are
+        # zeros, and each entry's one nonzero component plus or minus zeros is itself, so the entries
+        # are exactly 2.0 times +-w, x, y or z ((-a) b is -(a b)); a zero component takes the long way
+        tw, tx, ty, tz = 2.0 * w, 2.0 * x, 2.0 * y, 2.0 * z
+        a0, a1, a2, a3 = -ty, tz, -tw, tx
+        b0, b1, b2, b3 = tx, tw, tz, ty
+        c0, c1, c2, c3 = tw, -tx, -ty, tz
+    else:
+        r0, r1, r2 = r
+        w0, w1, w2 = w * r0, w * r1, w * r2
+        x0, x1, x2 = x * r0, x * r1, x * r2
+        y0, y1, y2 = y * r0, y * r1, y * r2
+        z0, z1, z2 = z * r0, z * r1, z * r2
+        a0, a1, a2, a3 = 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2), 2.0 * (x1 - y0 - w2), 2.0 * (w1 - z0 + x2)
+        b0, b1, b2, b3 = 2.0 * (w1 - z0 + x2), 2.0 * (y0 - x1 + w2), 2.0 * (x0 + y1 + z2), 2.0 * (-w0 - z1 + y2)
+        c0, c1, c2, c3 = 2.0 * (y0 - x1 + w2), 2.0 * (z0 - w1 - x2), 2.0 * (w0 + z1 - y2), 2.0 * (x0 + y1 + z2)
     rr = rho * rho
     m0, m1, m2 = meas
     e0, e1, e2 = f0 - m0, f1 - m1, f2 - m2
@@ -583,8 +592,9 @@ def _step(P, S, gyr, acc, mag, dt, mag_missing=False, gyr_saturated=False, acc_s
     _stage_disturbance(P, S, x)
     if cont:
         _stage_disturbance_continuous(P, S, x)
-        if ofs:
-            # the corrected field's weight by the applied offset's remaining error (1 when none)
+        if ofs and trust != 1.0:
+            # the corrected field's weight by the applied offset's remaining error (1 when none:
+            # w * 1.0 is w, so then skipped)
             x.w_mag = x.w_mag * trust
     else:
         _stage_disturbance_flags(P, S, x)
@@ -645,7 +655,7 @@ def _mag_offset_removed(P, S, mag):
     if o0 == 0.0 and o1 == 0.0 and o2 == 0.0:
         return mag, 1.0  # (m - w 0 is m exactly)
     i = S_OFS_I
-    a, b, c, d, e, f = S[i], S[i + 1], S[i + 2], S[i + 3], S[i + 4], S[i + 5]
+    a, b, c, d, e, f = S[i:i + 6]  # (one slice: cheaper than six indexings from six)
     u0 = a * o0 + b * o1 + c * o2
     u1 = b * o0 + d * o1 + e * o2
     u2 = c * o0 + e * o1 + f * o2
@@ -1455,7 +1465,18 @@ def _stage_inclination(P, S, x):
     ag = ah if x.acc_use else None
     lp_on = P[P_ACC_TAU] > 0.0
     lp_norm = 0.0
-    fa = predict(q, _UP)
+    # predict(q, _UP), written out for Up (0, 0, 1), the same values: with q finite (and its squares'
+    # sum far from overflow, so every row's other terms are finite) the products by Up's zeros are
+    # zeros, and each component is its third term plus zeros, itself unless that term is 0 (then,
+    # or with q not finite, the long way)
+    ww, xx, yy, zz = qw * qw, qx * qx, qy * qy, qz * qz
+    f0 = 2.0 * (qx * qz - qw * qy)
+    f1 = 2.0 * (qy * qz + qw * qx)
+    f2 = ww - xx - yy + zz
+    if f0 != 0.0 and f1 != 0.0 and f2 != 0.0 and ww + xx + yy + zz < 1e300:
+        fa = (f0, f1, f2)
+    else:
+        fa = predict(q, _UP)
     w_acc = 1.0 if x.acc_use else 0.0
     lpv = None
     w_lp = 0.0
@@ -1507,13 +1528,13 @@ def _stage_inclination(P, S, x):
         if S[S_AE_INIT] != 0.0:
             # (b0, b1, b2: the second stage, as the state holds it now)
             # _rotate((qw, -qx, -qy, -qz), (b0, b1, b2)), written out: the stage in the body frame
-            ix, iy, iz = -qx, -qy, -qz
-            tx = 2.0 * (iy * b2 - iz * b1)
-            ty = 2.0 * (iz * b0 - ix * b2)
-            tz = 2.0 * (ix * b1 - iy * b0)
-            bx = b0 + qw * tx + (iy * tz - iz * ty)
-            by = b1 + qw * ty + (iz * tx - ix * tz)
-            bz = b2 + qw * tz + (ix * ty - iy * tx)
+            # (the conjugate's negations taken into the products: (-u) v - (-w) z is w z - u v exactly)
+            tx = 2.0 * (qz * b1 - qy * b2)
+            ty = 2.0 * (qx * b2 - qz * b0)
+            tz = 2.0 * (qy * b0 - qx * b1)
+            bx = b0 + qw * tx + (qz * ty - qy * tz)
+            by = b1 + qw * ty + (qx * tz - qz * tx)
+            bz = b2 + qw * tz + (qy * tx - qx * ty)
             n = math.sqrt(bx * bx + by * by + bz * bz)
             lp_norm = n
             if cont:
@@ -1750,7 +1771,9 @@ def _stage_errors_weights(P, S, x):
     if acc is not None or (mag is not None and x.have_ref):
         used_err = acc_err + mag_err
         # eq. 21 read as a low-pass of the scaled errors: E = s E + (1 - s) G (sum |e|)
-        s = math.pow(P[P_LAM_SMOOTH], dt * P[P_RATE])
+        # (pow(s, 1) is s: at the nominal step the call is skipped, as the compiled twin skips it)
+        steps = dt * P[P_RATE]
+        s = P[P_LAM_SMOOTH] if steps == 1.0 else math.pow(P[P_LAM_SMOOTH], steps)
         gain = (1.0 - s) * P[P_LAM_GAIN]
         lmin, lmax = P[P_LAM_MIN], P[P_LAM_MAX]
         S[S_ERR_LP] = e = s * S[S_ERR_LP] + gain * used_err
@@ -2340,10 +2363,11 @@ def _turn_earth_lows(S, n, q, field):
     vectors keep their directions in the body frame."""
     nw, nx, ny, nz = n
     qw, qx, qy, qz = q
-    # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample)
+    # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample; the
+    # leading negation of x and y taken into the sum: (-a) b + c is c - a b exactly)
     w = nw * qw + nx * qx + ny * qy + nz * qz
-    x = -nw * qx + nx * qw - ny * qz + nz * qy
-    y = -nw * qy + nx * qz + ny * qw - nz * qx
+    x = nx * qw - nw * qx - ny * qz + nz * qy
+    y = nx * qz - nw * qy + ny * qw - nz * qx
     z = -nw * qz - nx * qy + ny * qx + nz * qw
     for i, j, k in _EARTH_LOWS_FIELD if field else _EARTH_LOWS:
         v0, v1, v2 = S[i], S[j], S[k]
