@@ -37,6 +37,17 @@ def run_trace(backend: str, trace, **params) -> tuple[np.ndarray, np.ndarray]:
     return run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **params)
 
 
+def assert_backends_agree(trace, label="", **params) -> tuple[np.ndarray, np.ndarray]:
+    """The Python reference and the compiled backend give the same bits over ``trace`` with
+    ``params``: the orientation and every state after every sample. Returns the Python run's ``(q (N,
+    4), states (N, N_STATE))``; ``label`` names the case in a failure."""
+    qp, sp = run_trace("python", trace, **params)
+    qc, sc = run_trace("c", trace, **params)
+    assert qp.tobytes() == qc.tobytes(), label
+    assert sp.tobytes() == sc.tobytes(), label
+    return qp, sp
+
+
 def assert_default_is(backend: str, trace, name: str, default, other) -> tuple[np.ndarray, np.ndarray]:
     """Option ``name``'s default is ``default``: the filter built without it is the one with ``name =
     default``, bit for bit in the orientation and every state; and flags mode (``continuous=False``)

@@ -20,7 +20,8 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_default_is, run_states, run_trace, simulated_trace
+from tests.ahf_backends import (BACKENDS, assert_backends_agree, assert_default_is, run_states, run_trace,
+                                 simulated_trace)
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -90,10 +91,7 @@ def test_backends_agree_with_it_on():
     if not accel.available():
         pytest.skip("_ahf_accel not built")
     trace = simulated_trace("indoor_field", 40.0, 2)
-    qp, sp = run_trace("python", trace, heading_field_spread=True)
-    qc, sc = run_trace("c", trace, heading_field_spread=True)
-    assert qp.tobytes() == qc.tobytes()
-    assert sp.tobytes() == sc.tobytes()
+    _, sp = assert_backends_agree(trace, heading_field_spread=True)
     assert sp[-1, ahf.S_SPREAD_VAR] > 0.0
 
 

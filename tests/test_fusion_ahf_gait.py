@@ -17,7 +17,7 @@ import pytest
 
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_default_is, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_backends_agree, assert_default_is, run_trace, simulated_trace
 
 pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -90,10 +90,7 @@ def test_layout_and_bad_value():
 @pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
 def test_backends_agree_through_a_run():
     trace = simulated_trace("running", 30.0, 4)
-    qp, sp = run_trace("python", trace, gait_incl_time=9.0, gait_lever=0.0)
-    qc, sc = run_trace("c", trace, gait_incl_time=9.0, gait_lever=0.0)
-    assert qp.tobytes() == qc.tobytes()
-    assert sp.tobytes() == sc.tobytes()
+    assert_backends_agree(trace, gait_incl_time=9.0, gait_lever=0.0)
 
 
 # ---- gait_lever: a body carried through space, not a sensor turned ----------------------------------
@@ -179,7 +176,4 @@ def test_lever_layout_and_bad_value():
 @pytest.mark.skipif(not accel.available(), reason="_ahf_accel not built")
 def test_backends_agree_with_the_lever():
     trace = simulated_trace("running_pocket", 30.0, 4)
-    qp, sp = run_trace("python", trace, gait_incl_time=9.0, gait_lever=0.75)
-    qc, sc = run_trace("c", trace, gait_incl_time=9.0, gait_lever=0.75)
-    assert qp.tobytes() == qc.tobytes()
-    assert sp.tobytes() == sc.tobytes()
+    assert_backends_agree(trace, gait_incl_time=9.0, gait_lever=0.75)

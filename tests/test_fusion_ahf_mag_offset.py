@@ -21,7 +21,8 @@ import pytest
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion import quaternion as quat
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_default_is, run_states, run_trace, simulated_trace
+from tests.ahf_backends import (BACKENDS, assert_backends_agree, assert_default_is, run_states, run_trace,
+                                 simulated_trace)
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -161,10 +162,7 @@ def test_backends_agree_with_it_on():
         pytest.skip("_ahf_accel not built")
     for name, seed in (("attached_magnet_3cm", 2), ("arm_swing", 0), ("gyro_clipping", 1)):
         trace = simulated_trace(name, 40.0, seed)
-        qp, sp = run_trace("python", trace, mag_offset_track=True)
-        qc, sc = run_trace("c", trace, mag_offset_track=True)
-        assert qp.tobytes() == qc.tobytes(), name
-        assert sp.tobytes() == sc.tobytes(), name
+        assert_backends_agree(trace, name, mag_offset_track=True)
 
 
 def _broad_dir() -> Path | None:
@@ -260,7 +258,4 @@ def test_backends_agree_with_the_frame_error_on():
         pytest.skip("_ahf_accel not built")
     for name, seed in (("attached_magnet_3cm", 2), ("attached_magnet_5cm", 0)):
         trace = simulated_trace(name, 40.0, seed)
-        qp, sp = run_trace("python", trace, mag_offset_frame_error=0.02)
-        qc, sc = run_trace("c", trace, mag_offset_frame_error=0.02)
-        assert qp.tobytes() == qc.tobytes(), name
-        assert sp.tobytes() == sc.tobytes(), name
+        assert_backends_agree(trace, name, mag_offset_frame_error=0.02)

@@ -18,7 +18,7 @@ import pytest
 from hmcs_daemon import metrics
 from hmcs_daemon.fusion import accel, ahf
 from hmcs_daemon.fusion.ahf import AdaptiveHybridFilter
-from tests.ahf_backends import BACKENDS, assert_default_is, run_trace, simulated_trace
+from tests.ahf_backends import BACKENDS, assert_backends_agree, assert_default_is, run_trace, simulated_trace
 
 scenarios = pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
@@ -61,10 +61,7 @@ def test_backends_agree_with_it_on():
         pytest.skip("_ahf_accel not built")
     trace = simulated_trace("indoor_field", 40.0, 2)
     for kw in (dict(mag_ref_follow=True), dict(mag_ref_follow=True, rest_gate_sigma=3.0)):
-        qp, sp = run_trace("python", trace, **kw)
-        qc, sc = run_trace("c", trace, **kw)
-        assert qp.tobytes() == qc.tobytes()
-        assert sp.tobytes() == sc.tobytes()
+        assert_backends_agree(trace, str(kw), **kw)
 
 
 def test_option_off_by_default_and_layout():
