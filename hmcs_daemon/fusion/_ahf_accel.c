@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 42
+#define LAYOUT_VERSION 43
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -62,6 +62,7 @@ enum {
     P_OFS_FRAME2 = 82,  /* (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none) */
     P_HDG_FIELD_SPREAD = 83,  /* continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag) */
     P_GAIT_LEVER = 84,  /* continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off) */
+    P_INCL_DRIFT = 85,  /* (incl_drift, derived) incl_stage_angle over mag_tau_max: the inclination's drift term is its correction's measured mean rate over this rate, rad/s (0 = off) */
     N_PARAMS
 };
 
@@ -102,7 +103,9 @@ enum {
     S_SPREAD_MEAN = 104, /* (heading_field_spread) the mean of |m| / ref - 1 over that time */
     S_SPREAD_VAR = 105,  /* (heading_field_spread) its mean square about that mean over that time */
     S_GAIT_W4 = 106,  /* (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4 */
-    N_STATE = 107
+    S_INCL_DRIFT = 107,  /* 107..108 (incl_drift) the inclination correction's rotation about earth east, north: leaky sums over mag_tau_max, rad */
+    S_INCL_DRIFT_T = 109,  /* (incl_drift) the time those sums hold, s */
+    N_STATE = 110
 };
 
 enum {
@@ -843,7 +846,12 @@ static double incl_time_constant(const double *P, const double *S)
     double ti = P[P_INCL_TAU], tg = P[P_GAIT_TIME];
     if (P[P_INCL_STAGE] > 0.0 && P[P_ACC_TAU] > 0.0) {
         double c = P[P_INCL_STAGE], f = 1.0 + S[S_STAGE2_LP] / (c * c), w0 = P[P_BIAS_MOTION_RATE];
-        if (w0 > 0.0) f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
+        double d0 = P[P_INCL_DRIFT];
+        if (d0 > 0.0) {
+            /* incl_drift: the drift measured, the correction's mean rate over mag_tau_max */
+            double t = S[S_INCL_DRIFT_T], e = S[S_INCL_DRIFT], n = S[S_INCL_DRIFT + 1];
+            if (t > 0.0) f = f / (1.0 + (e * e + n * n) / (t * t * d0 * d0));
+        } else if (w0 > 0.0) f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
         ti = dmin(dmax(ti, ti * sqrt(f)), dmax(ti, P[P_ACC_TAU]));
     }
     if (tg > 0.0) {
@@ -1265,6 +1273,16 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
         /* the gyroscope's steady drift about north, its mean rate over mag_tau_max */
         if (P[P_MAG_TAU_MAX] > P[P_RECOVERY_TAU])
             S[S_ACC_ROT_SLOW] += r - dmin(1.0, dt / P[P_MAG_TAU_MAX]) * S[S_ACC_ROT_SLOW];
+    }
+    /* incl_drift: the leaky sums over mag_tau_max of the correction's rotation about earth east
+       and north (-2 vec(c q^-1)'s horizontal part) and of the time (ahf._incl_drift) */
+    if (P[P_INCL_DRIFT] > 0.0) {
+        double re = 2.0 * (cw * q[1] - q[0] * cx + cy * q[3] - cz * q[2]);
+        double rn = 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]);
+        double kd = dmin(1.0, dt / P[P_MAG_TAU_MAX]);
+        S[S_INCL_DRIFT] += re - kd * S[S_INCL_DRIFT];
+        S[S_INCL_DRIFT + 1] += rn - kd * S[S_INCL_DRIFT + 1];
+        S[S_INCL_DRIFT_T] += dt - kd * S[S_INCL_DRIFT_T];
     }
     if (x->mag_use && rho_m > 0.0 && x->heading_err != 0.0) {
         double a = fabs(x->heading_err), h, tau_m, off;

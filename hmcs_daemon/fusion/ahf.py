@@ -80,7 +80,8 @@ P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the i
 P_OFS_FRAME2 = 82  # (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none)
 P_HDG_FIELD_SPREAD = 83  # continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag)
 P_GAIT_LEVER = 84  # continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off)
-N_PARAMS = 85
+P_INCL_DRIFT = 85  # (incl_drift, derived) incl_stage_angle over mag_tau_max: the inclination's drift term is its correction's measured mean rate over this rate, rad/s (0 = off)
+N_PARAMS = 86
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -140,7 +141,11 @@ S_SPREAD_T = 103  # the time away from rest since the last rest, s
 S_SPREAD_MEAN = 104  # the mean of |m| / ref - 1 over that time
 S_SPREAD_VAR = 105  # the mean square of |m| / ref - 1 about that mean over that time
 S_GAIT_W4 = 106  # (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4
-N_STATE = 107
+# (incl_drift) the inclination correction's rotation about the estimated earth frame's east and
+# north, leaky sums over mag_tau_max, and the time those sums hold (a leaky sum of dt alike)
+S_INCL_DRIFT = 107  # 107..108 east, north, rad
+S_INCL_DRIFT_T = 109  # s
+N_STATE = 110
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -165,6 +170,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
     ("field_motion_time", 1), ("field_norm_mean", 1), ("field_norm_var", 1),
     ("gait_rate_quartic_lp", 1),
+    ("incl_drift_sum", 2), ("incl_drift_time", 1),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -1621,7 +1627,15 @@ def _incl_time_constant(P, S):
     if c > 0.0 and tau > 0.0:
         f = 1.0 + S[S_STAGE2_LP] / (c * c)
         w0 = P[P_BIAS_MOTION_RATE]
-        if w0 > 0.0:
+        d0 = P[P_INCL_DRIFT]
+        if d0 > 0.0:
+            # (incl_drift) the drift measured, not assumed from the rate: the mean rate of the
+            # correction over mag_tau_max, the part of the gyroscope's error that does not cancel
+            t = S[S_INCL_DRIFT_T]
+            if t > 0.0:
+                e, n = S[S_INCL_DRIFT], S[S_INCL_DRIFT + 1]
+                f = f / (1.0 + (e * e + n * n) / (t * t * d0 * d0))
+        elif w0 > 0.0:
             f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
         # min(max(ti, ti sqrt(f)), max(ti, acc_tau)), written out
         u = ti * math.sqrt(f)
@@ -2066,6 +2080,25 @@ def _clip_inclination(S, x, bound, step):
     return bound + S[S_CLIP_U] * x.w_raw * (step - bound)
 
 
+def _incl_drift(P, S, x, cw, cx, cy, cz):
+    """``incl_drift``: the leaky sums over ``mag_tau_max`` of the inclination correction's
+    rotation about the estimated earth frame's east and north (``-2 vec(c q^-1)``'s horizontal part,
+    as :func:`_acc_rotation` reads its north part) and of the time, so the sums over the time are the
+    correction's mean rate: a correction that follows the reading's noise or a swing's acceleration
+    back and forth sums to nothing, one that keeps removing the gyroscope's drift (an unknown bias,
+    a scale or cross-axis error that a motion does not undo) to that drift. Counted always: what the
+    correction removes before a rest or after a clip is the gyroscope's error too."""
+    qw, qx, qy, qz = x.q
+    re = 2.0 * (cw * qx - qw * cx + cy * qz - cz * qy)
+    rn = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz)
+    dt = x.dt
+    k = dt / P[P_MAG_TAU_MAX]
+    k = k if k < 1.0 else 1.0
+    S[S_INCL_DRIFT] += re - k * S[S_INCL_DRIFT]
+    S[S_INCL_DRIFT + 1] += rn - k * S[S_INCL_DRIFT + 1]
+    S[S_INCL_DRIFT_T] += dt - k * S[S_INCL_DRIFT_T]
+
+
 def _stage_correction_continuous(P, S, x):
     """Correction, continuous mode (eqs. 19-20 with per-sensor weights): the inclination along the
     normalised Gauss-Newton direction at ``gain * lambda_acc * boost * w_acc`` (``boost_incl`` with
@@ -2115,6 +2148,8 @@ def _stage_correction_continuous(P, S, x):
         cz = k * n3
     if P[P_RECOVERY_TILT] != 0.0:
         _acc_rotation(P, S, x, cw, cx, cy, cz)
+    if P[P_INCL_DRIFT] > 0.0:
+        _incl_drift(P, S, x, cw, cx, cy, cz)
     heading_err = x.heading_err
     if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
@@ -3159,7 +3194,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, heading_field_spread=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
-        bias_motion_mean=True, gait_incl_time=9.0, gait_lever=0.75,
+        bias_motion_mean=True, gait_incl_time=9.0, gait_lever=0.75, incl_drift=False,
         mag_offset_track=True, mag_offset_tau=5.0, mag_offset_baseline=0.25, mag_offset_noise=0.7,
         mag_offset_frame_error=0.0,
         max_dt=common.DEFAULT_MAX_DT, gyr_range=common.DEFAULT_GYR_RANGE,
@@ -3272,6 +3307,14 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_MAG_NORM_SCALE] = nn("mag_norm_scale", cfg["mag_norm_scale"])
         P[P_START_MEAN] = _flag("start_mean", cfg["start_mean"])
         P[P_INCL_STAGE] = math.radians(rng("incl_stage_angle", cfg["incl_stage_angle"], 0.0, 180.0))
+        # (incl_drift) stored as the drift rate that accumulates incl_stage_angle over mag_tau_max,
+        # the window it is measured over (0: off)
+        P[P_INCL_DRIFT] = 0.0
+        if _flag("incl_drift", cfg["incl_drift"]) != 0.0 and P[P_CONTINUOUS] != 0.0:
+            if not P[P_MAG_TAU_MAX] > 0.0:
+                raise ValueError("incl_drift measures the drift over mag_tau_max, which must then be > 0, "
+                                 f"got mag_tau_max={cfg['mag_tau_max']!r}")
+            P[P_INCL_DRIFT] = P[P_INCL_STAGE] / P[P_MAG_TAU_MAX]
         P[P_BIAS_CLEAN] = _flag("bias_clean_heading", cfg["bias_clean_heading"])
         self._ref0 = (0.0, 0.0)
         ref = cfg["mag_reference"]
