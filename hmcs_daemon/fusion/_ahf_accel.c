@@ -847,11 +847,17 @@ static double incl_time_constant(const double *P, const double *S)
     if (P[P_INCL_STAGE] > 0.0 && P[P_ACC_TAU] > 0.0) {
         double c = P[P_INCL_STAGE], f = 1.0 + S[S_STAGE2_LP] / (c * c), w0 = P[P_BIAS_MOTION_RATE];
         double d0 = P[P_INCL_DRIFT];
-        if (d0 > 0.0) {
-            /* incl_drift: the drift measured, the correction's mean rate over mag_tau_max */
-            double t = S[S_INCL_DRIFT_T], e = S[S_INCL_DRIFT], n = S[S_INCL_DRIFT + 1];
-            if (t > 0.0) f = f / (1.0 + (e * e + n * n) / (t * t * d0 * d0));
-        } else if (w0 > 0.0) f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0));
+        if (w0 > 0.0) {
+            double r = S[S_INCL_RATE2_LP] / (w0 * w0);
+            if (d0 > 0.0) {
+                /* incl_drift: the drift measured (the correction's mean rate over mag_tau_max), at
+                   most the rate's term */
+                double t = S[S_INCL_DRIFT_T], e = S[S_INCL_DRIFT], n = S[S_INCL_DRIFT + 1];
+                double m = t > 0.0 ? (e * e + n * n) / (t * t * d0 * d0) : 0.0;
+                r = dmin(r, m);
+            }
+            f = f / (1.0 + r);
+        }
         ti = dmin(dmax(ti, ti * sqrt(f)), dmax(ti, P[P_ACC_TAU]));
     }
     if (tg > 0.0) {

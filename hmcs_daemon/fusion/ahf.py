@@ -1628,15 +1628,17 @@ def _incl_time_constant(P, S):
         f = 1.0 + S[S_STAGE2_LP] / (c * c)
         w0 = P[P_BIAS_MOTION_RATE]
         d0 = P[P_INCL_DRIFT]
-        if d0 > 0.0:
-            # (incl_drift) the drift measured, not assumed from the rate: the mean rate of the
-            # correction over mag_tau_max, the part of the gyroscope's error that does not cancel
-            t = S[S_INCL_DRIFT_T]
-            if t > 0.0:
+        if w0 > 0.0:
+            r = S[S_INCL_RATE2_LP] / (w0 * w0)
+            if d0 > 0.0:
+                # (incl_drift) the drift measured, as far as the rate allows it: the mean rate of the
+                # correction over mag_tau_max (the part of the gyroscope's error that does not cancel),
+                # at most the rate's term (a mean correction beyond it is the reading's own error)
+                t = S[S_INCL_DRIFT_T]
                 e, n = S[S_INCL_DRIFT], S[S_INCL_DRIFT + 1]
-                f = f / (1.0 + (e * e + n * n) / (t * t * d0 * d0))
-        elif w0 > 0.0:
-            f = f / (1.0 + S[S_INCL_RATE2_LP] / (w0 * w0))
+                m = (e * e + n * n) / (t * t * d0 * d0) if t > 0.0 else 0.0
+                r = m if m < r else r
+            f = f / (1.0 + r)
         # min(max(ti, ti sqrt(f)), max(ti, acc_tau)), written out
         u = ti * math.sqrt(f)
         u = u if u > ti else ti
