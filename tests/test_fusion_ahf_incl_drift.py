@@ -4,7 +4,7 @@ The inclination's time constant weighs the accelerometer's error (what of a line
 passes the earth-frame low-pass) against the gyroscope's drift. Without the option the drift is
 assumed to grow with the rate (``1 + LP(|w|^2) / bias_motion_rate^2``: a sensitivity error), so a
 swinging arm always gets the shortest time constant. With it the drift is measured: the mean rate,
-over ``mag_tau_max``, of the inclination correction itself. A correction that follows a swing's
+over ``mag_tau_max``, of the inclination correction itself (at most the rate's term). A correction that follows a swing's
 acceleration back and forth sums to nothing; one that keeps removing the gyroscope's error sums to
 that drift. An exact gyroscope then averages the forearm's accelerometer longer, one with the
 datasheet's sensitivity tolerance keeps the short time constant. Both backends.
@@ -94,6 +94,12 @@ def test_the_drift_term_is_the_measured_rate_over_incl_stage_angle_per_mag_tau_m
     assert ahf._incl_time_constant(pp, s) == pytest.approx(1.0)
     s[ahf.S_INCL_DRIFT], s[ahf.S_INCL_DRIFT + 1] = 10.0 * c, 0.0  # a large drift: the shortest
     assert ahf._incl_time_constant(pp, s) == pytest.approx(0.5)
+    # at most the rate's term: in a slow turn a mean correction beyond it is the reading's error
+    w0 = pp[ahf.P_BIAS_MOTION_RATE]
+    s[ahf.S_INCL_RATE2_LP] = 3.0 * w0 * w0
+    assert ahf._incl_time_constant(pp, s) == pytest.approx(1.0)
+    s[ahf.S_INCL_DRIFT_T] = 0.0  # nothing summed yet: no drift measured
+    assert ahf._incl_time_constant(pp, s) == pytest.approx(2.0)
 
 
 def test_layout_and_bad_value():
