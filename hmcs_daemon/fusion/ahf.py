@@ -1619,7 +1619,9 @@ def _incl_time_constant(P, S):
     """The inclination time constant, s (continuous mode): ``incl_tau``, and with ``incl_stage_angle``
     a Kalman filter's, ``sqrt(measurement error / drift)``: ``incl_tau`` times
     ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
-    between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows); with
+    between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows); with ``incl_drift``
+    the drift term's ``LP(|w|^2) / bias_motion_rate^2`` at most the correction's measured mean rate
+    squared over ``(incl_stage_angle / mag_tau_max)^2`` (:func:`_incl_drift`); with
     ``gait_incl_time`` at least ``w gait_incl_time / (1 + LP(|w|^2) / bias_motion_rate^2)``, ``w``
     the gait weight (:func:`_gait_weight`)."""
     ti = P[P_INCL_TAU]
@@ -3148,6 +3150,12 @@ class AdaptiveHybridFilter(OrientationFilter):
         up, a bend's centripetal acceleration) tilt the accelerometer's mean off gravity for longer
         than ``acc_tau``, and the corrections that follow them are no drift of the gyroscope
         (default 9, ``mag_tau``: the time the gyroscope carries the heading; 0 = off).
+    :param incl_drift: continuous mode, with ``incl_stage_angle``: the inclination time constant's
+        drift term measured: ``LP(|w|^2) / bias_motion_rate^2`` is replaced by the smaller of it and
+        ``|D|^2 / (incl_stage_angle / mag_tau_max)^2``, ``D`` the inclination correction's mean rate
+        (rad/s, about the earth frame's east and north) over ``mag_tau_max``: a gyroscope whose error
+        the correction does not keep removing gets the longer average. Needs ``mag_tau_max > 0``.
+        False (default): the rate's term alone.
     :param gait_lever: continuous mode, with ``gait_incl_time``: the gait's weight reads only the part
         of the accelerometer norm's deviation that a rotation cannot make: its mean square over
         ``recovery_time`` less this lever (metres) squared times the gyroscope's ``|w|^4`` low-passed
