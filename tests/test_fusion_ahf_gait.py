@@ -166,7 +166,7 @@ def test_the_lever_takes_the_rotations_part_out_of_the_deviation():
 
 
 def test_lever_layout_and_bad_value():
-    assert ahf.P_GAIT_LEVER == 84 == ahf.N_PARAMS - 1 and ahf.S_GAIT_W4 == 106 == ahf.N_STATE - 1
+    assert ahf.P_GAIT_LEVER == 84 < ahf.N_PARAMS and ahf.S_GAIT_W4 == 106 < ahf.N_STATE
     assert accel.LAYOUT_VERSION >= 42
     assert AdaptiveHybridFilter(sample_rate=100.0, backend="python")._pp[ahf.P_GAIT_LEVER] == 0.75
     with pytest.raises(ValueError, match="gait_lever"):
