@@ -24,7 +24,7 @@
 #include <numpy/arrayobject.h>
 #endif
 
-#define LAYOUT_VERSION 42
+#define LAYOUT_VERSION 44
 
 enum {
     P_RATE, P_RHO_A, P_RHO_M, P_LAM_MAX, P_LAM_MIN, P_LAM_GAIN, P_LAM_SMOOTH, P_GAIN,
@@ -62,6 +62,7 @@ enum {
     P_OFS_FRAME2 = 82,  /* (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none) */
     P_HDG_FIELD_SPREAD = 83,  /* continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag) */
     P_GAIT_LEVER = 84,  /* continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off) */
+    P_HDG_SCALE = 85,  /* continuous mode (heading_drift): the gyroscope's scale error the drift stage learns, relative, one sigma (0 = off) */
     N_PARAMS
 };
 
@@ -102,7 +103,11 @@ enum {
     S_SPREAD_MEAN = 104, /* (heading_field_spread) the mean of |m| / ref - 1 over that time */
     S_SPREAD_VAR = 105,  /* (heading_field_spread) its mean square about that mean over that time */
     S_GAIT_W4 = 106,  /* (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4 */
-    N_STATE = 107
+    S_HS_WLP = 107,   /* (heading_scale) the bias-corrected rate about earth Up, low-passed over mag_tau, rad/s */
+    S_HS_MEAN = 108,  /* 108..109 the means of that low-pass and of its rate of change over mag_tau_max */
+    S_HS_VAR = 110,   /* 110..112 their variances and covariance about the means: (w, w), (w, dw), (dw, dw) */
+    S_HS_COV = 113,   /* 113..114 the drift rate's residual's covariance with each */
+    N_STATE = 115
 };
 
 enum {
@@ -1199,6 +1204,34 @@ static inline void heading_drift_used(const double *P, const double *S, double *
     *left = d * d * vd / s;
 }
 
+/* heading_scale: the gyroscope's scale error about Up as far as its evidence goes: the drift rate's
+   residual regressed on the low-passed rate about Up and on its rate of change, priors heading_scale and
+   mag_timing, the posterior mean s with variance v taken as s^3 / (s^2 + v) (ahf._heading_scale_used) */
+static inline double heading_scale_used(const double *P, const double *S)
+{
+    double n = 2.0 * P[P_MAG_TAU_MAX] / P[P_MAG_TAU];
+    double vr = S[S_HDG_RATE_VAR];
+    double sc = P[P_HDG_SCALE];
+    double a11 = vr / (sc * sc) + n * S[S_HS_VAR];
+    double c1 = n * S[S_HS_COV];
+    double mt = P[P_MAG_TIMING];
+    double s, v, t;
+    if (mt > 0.0) {
+        double a22 = vr / (mt * mt) + n * S[S_HS_VAR + 2];
+        double a12 = n * S[S_HS_VAR + 1];
+        double det = a11 * a22 - a12 * a12;
+        if (!(det > 0.0)) return 0.0;
+        s = (a22 * c1 - a12 * n * S[S_HS_COV + 1]) / det;
+        v = vr * a22 / det;
+    } else {
+        if (!(a11 > 0.0)) return 0.0;
+        s = c1 / a11;
+        v = vr / a11;
+    }
+    t = s * s + v;
+    return t > 0.0 ? s * s * s / t : 0.0;
+}
+
 #define ONE_DEG 0.017453292519943295  /* math.radians(1.0) */
 #define HDG_PI 3.141592653589793     /* math.pi */
 
@@ -1347,6 +1380,18 @@ static inline void stage_heading_drift(const double *P, double *S, struct step_v
 {
     const double *q = x->q;
     double seen = S[S_REST_SEEN], g, a;
+    double sc = P[P_HDG_SCALE], wu = 0.0, wl = 0.0, dl = 0.0;
+    if (sc > 0.0) {
+        /* (heading_scale) the bias-corrected rate about earth Up, low-passed over mag_tau as the
+           innovation is, and that low-pass's rate of change */
+        double t1 = P[P_MAG_TAU];
+        wu = 2.0 * (q[1] * q[3] - q[0] * q[2]) * x->wx + 2.0 * (q[2] * q[3] + q[0] * q[1]) * x->wy
+             + (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])) * x->wz;
+        wl = S[S_HS_WLP];
+        dl = (wu - wl) / t1;
+        wl = wl + dmin(1.0, x->dt / t1) * (wu - wl);
+        S[S_HS_WLP] = wl;
+    }
     if (x->mag_use && x->heading_err != 0.0) {
         double e = x->heading_err - S[S_HDG_LP], t1 = P[P_MAG_TAU], u, c, ur, k, r;
         if (e > HDG_PI) e -= 2.0 * HDG_PI;
@@ -1361,11 +1406,26 @@ static inline void stage_heading_drift(const double *P, double *S, struct step_v
         S[S_HDG_RATE] += k * (ur - S[S_HDG_RATE]);
         r = ur - S[S_HDG_RATE];
         S[S_HDG_RATE_VAR] += k * (r * r - S[S_HDG_RATE_VAR]);
+        if (sc > 0.0) {
+            /* (heading_scale) the residual's moments with the rate about Up and with its change */
+            double m1 = S[S_HS_MEAN] + k * (wl - S[S_HS_MEAN]);
+            double m2 = S[S_HS_MEAN + 1] + k * (dl - S[S_HS_MEAN + 1]);
+            double d1 = wl - m1, d2 = dl - m2;
+            S[S_HS_MEAN] = m1;
+            S[S_HS_MEAN + 1] = m2;
+            S[S_HS_VAR] += k * (d1 * d1 - S[S_HS_VAR]);
+            S[S_HS_VAR + 1] += k * (d1 * d2 - S[S_HS_VAR + 1]);
+            S[S_HS_VAR + 2] += k * (d2 * d2 - S[S_HS_VAR + 2]);
+            S[S_HS_COV] += k * (r * d1 - S[S_HS_COV]);
+            S[S_HS_COV + 1] += k * (r * d2 - S[S_HS_COV + 1]);
+        }
     }
     g = seen * (1.0 - x->w_rest);
     if (g > 0.0) {
         double used, left, h;
         heading_drift_used(P, S, &used, &left);
+        /* (heading_scale) and the scale error's part, at the rate about Up less its mean */
+        if (sc > 0.0) used += heading_scale_used(P, S) * (wu - S[S_HS_MEAN]);
         h = -0.5 * g * used * x->dt;
         if (h != 0.0) {
             double hw = h * -q[3], hx = h * -q[2], hy = h * q[1], hz = h * q[0];

@@ -12,7 +12,7 @@ from types import ModuleType
 from hmcs_daemon.fusion.common import one_of
 
 #: layout version the compiled module must report (bumped with any change of the state layout)
-LAYOUT_VERSION = 42
+LAYOUT_VERSION = 44
 
 _BACKENDS = ("auto", "c", "python")
 _stale_warned = False

@@ -80,7 +80,8 @@ P_GAIT_TIME = 81  # continuous mode: while the accelerometer shows a gait, the i
 P_OFS_FRAME2 = 82  # (mag_offset_track, derived) the squared frame error of the field against the gyroscope's rotation, relative (0 = none)
 P_HDG_FIELD_SPREAD = 83  # continuous mode: heading_field_time's bound by the share of the field's deviation since a rest that scatters (flag)
 P_GAIT_LEVER = 84  # continuous mode (gait_incl_time): the gait's norm deviation less what a rotation on a lever this long makes, m (0 = off)
-N_PARAMS = 85
+P_HDG_SCALE = 85  # continuous mode (heading_drift): the gyroscope's scale error the drift stage learns, relative, one sigma (0 = off)
+N_PARAMS = 86
 
 # ---- state vector layout -----------------------------------------------------------------------------
 S_Q = 0  # 0..3 orientation
@@ -140,7 +141,14 @@ S_SPREAD_T = 103  # the time away from rest since the last rest, s
 S_SPREAD_MEAN = 104  # the mean of |m| / ref - 1 over that time
 S_SPREAD_VAR = 105  # the mean square of |m| / ref - 1 about that mean over that time
 S_GAIT_W4 = 106  # (gait_lever) low-pass of the gyroscope's |w|^4 over recovery_time, (rad/s)^4
-N_STATE = 107
+# (heading_scale) the rate about Up low-passed over mag_tau as the heading innovation is, and the moments
+# over mag_tau_max (the drift's window and weight) of it, of its rate of change and of the drift rate's
+# residual against both
+S_HS_WLP = 107  # the bias-corrected rate about earth Up, low-passed over mag_tau, rad/s
+S_HS_MEAN = 108  # 108..109 the means of that low-pass (rad/s) and of its rate of change (rad/s^2)
+S_HS_VAR = 110  # 110..112 their variances and covariance about the means: (w, w), (w, dw), (dw, dw)
+S_HS_COV = 113  # 113..114 the drift rate's residual's covariance with each, rad^2/s^2 and rad^2/s^3
+N_STATE = 115
 
 #: names of the state fields, in layout order, with their lengths
 STATE_FIELDS: tuple[tuple[str, int], ...] = (
@@ -165,6 +173,7 @@ STATE_FIELDS: tuple[tuple[str, int], ...] = (
     ("mag_offset_reference_reading", 3), ("mag_offset_at_reference", 1), ("mag_offset_pair_rate", 3),
     ("field_motion_time", 1), ("field_norm_mean", 1), ("field_norm_var", 1),
     ("gait_rate_quartic_lp", 1),
+    ("scale_rate_up_lp", 1), ("scale_means", 2), ("scale_moments", 3), ("scale_residual_moments", 2),
 )
 
 # ---- flag bits (internals["flags"]) ------------------------------------------------------------------
@@ -2252,6 +2261,39 @@ def _heading_cap(P, S):
     return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
 
 
+def _heading_scale_used(P, S):
+    """``heading_scale``: the gyroscope's scale error about Up (relative) as far as its evidence goes.
+
+    The drift rate's residual ``r`` (the innovation low-pass's rate less its mean) is regressed on the
+    low-passed rate about Up ``w`` (a scale error ``s`` adds ``s w``) and on that low-pass's rate of
+    change ``w'`` (a field reading late by ``l`` adds ``-l w'``), both about their means over the
+    drift's window; the priors are ``s ~ N(0, heading_scale^2)`` (the gyroscope's datasheet
+    sensitivity tolerance) and ``l ~ N(0, mag_timing^2)``, the noise the residual's mean square
+    ``var(r)`` over ``n = 2 mag_tau_max / mag_tau`` independent rates (as for the drift's mean). The
+    posterior mean ``s`` with variance ``v`` is taken as ``s^3 / (s^2 + v)``."""
+    n = 2.0 * P[P_MAG_TAU_MAX] / P[P_MAG_TAU]
+    vr = S[S_HDG_RATE_VAR]
+    sc = P[P_HDG_SCALE]
+    a11 = vr / (sc * sc) + n * S[S_HS_VAR]
+    c1 = n * S[S_HS_COV]
+    mt = P[P_MAG_TIMING]
+    if mt > 0.0:
+        a22 = vr / (mt * mt) + n * S[S_HS_VAR + 2]
+        a12 = n * S[S_HS_VAR + 1]
+        det = a11 * a22 - a12 * a12
+        if not det > 0.0:
+            return 0.0
+        s = (a22 * c1 - a12 * n * S[S_HS_COV + 1]) / det
+        v = vr * a22 / det
+    else:
+        if not a11 > 0.0:
+            return 0.0
+        s = c1 / a11
+        v = vr / a11
+    t = s * s + v
+    return s * s * s / t if t > 0.0 else 0.0
+
+
 _ONE_DEG = math.radians(1.0)
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -2264,13 +2306,26 @@ def _stage_heading_drift(P, S, x):
     low-pass, softly bounded by ``heading_drift_rate`` (a field's step or wander moves it faster than
     a gyroscope drifts), averaged with its spread over ``mag_tau_max`` once a rest has measured the
     bias and as far as the field agrees with the rotation; and, away from rest, the heading turned by that rate as far as its evidence goes, so a
-    drifting gyroscope is followed without following a field's constant offset.
+    drifting gyroscope is followed without following a field's constant offset. With
+    ``heading_scale`` the drift is also learned in proportion to the rate about Up (a gyroscope's scale
+    error), see :func:`_heading_scale_used`.
 
     Updates ``cw..cz``, ``hw..hz``, ``gn`` (the turn is added to the correction's heading part)."""
     qw, qx, qy, qz = x.q
     seen = S[S_REST_SEEN]
     heading_err = x.heading_err
     lp = S[S_HDG_LP]
+    sc = P[P_HDG_SCALE]
+    if sc > 0.0:
+        # (heading_scale) the bias-corrected rate about earth Up (the rotation's third row times the
+        # body rate), low-passed over mag_tau as the innovation is, and that low-pass's rate of change
+        wu = (2.0 * (qx * qz - qw * qy) * x.wx + 2.0 * (qy * qz + qw * qx) * x.wy
+              + (1.0 - 2.0 * (qx * qx + qy * qy)) * x.wz)
+        wl = S[S_HS_WLP]
+        t1 = P[P_MAG_TAU]
+        dl = (wu - wl) / t1
+        v = x.dt / t1
+        S[S_HS_WLP] = wl = wl + (v if v < 1.0 else 1.0) * (wu - wl)
     if x.mag_use and heading_err != 0.0:
         e = heading_err - lp
         if e > _PI:
@@ -2295,10 +2350,31 @@ def _stage_heading_drift(P, S, x):
         r = ur - d
         vr = S[S_HDG_RATE_VAR]
         S[S_HDG_RATE_VAR] = vr + k * (r * r - vr)
+        if sc > 0.0:
+            # (heading_scale) the rate's residual against the rate about Up (a scale error turns the
+            # heading by it) and against that rate's change (a reading late by a time turns the
+            # field's heading by that time times the rate, so the low-pass's rate by the time times the
+            # low-pass's change): their moments over the drift's window, at its weight
+            m1 = S[S_HS_MEAN]
+            m2 = S[S_HS_MEAN + 1]
+            S[S_HS_MEAN] = m1 = m1 + k * (wl - m1)
+            S[S_HS_MEAN + 1] = m2 = m2 + k * (dl - m2)
+            d1 = wl - m1
+            d2 = dl - m2
+            S[S_HS_VAR] += k * (d1 * d1 - S[S_HS_VAR])
+            S[S_HS_VAR + 1] += k * (d1 * d2 - S[S_HS_VAR + 1])
+            S[S_HS_VAR + 2] += k * (d2 * d2 - S[S_HS_VAR + 2])
+            S[S_HS_COV] += k * (r * d1 - S[S_HS_COV])
+            S[S_HS_COV + 1] += k * (r * d2 - S[S_HS_COV + 1])
     g = seen * (1.0 - x.w_rest)
     if g > 0.0:
         # the heading turned by the drift: the innovation then changes by the measured rate
-        h = -0.5 * g * _heading_drift_used(P, S)[0] * x.dt
+        u = _heading_drift_used(P, S)[0]
+        if sc > 0.0:
+            # (heading_scale) and by the scale error's part, at the rate about Up less its mean (the
+            # mean's part is in the measured rate)
+            u += _heading_scale_used(P, S) * (wu - S[S_HS_MEAN])
+        h = -0.5 * g * u * x.dt
         if h != 0.0:
             hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
             x.cw += hw
@@ -3034,6 +3110,11 @@ class AdaptiveHybridFilter(OrientationFilter):
     :param heading_drift_rate: with ``heading_drift``, the scale (deg/s) beyond which the innovation
         low-pass's rate is taken in softly, ``u / sqrt(1 + (u / scale)^2)``: a field's step or
         wander moves it faster than a gyroscope drifts.
+    :param heading_scale: with ``heading_drift``: the gyroscope's scale error (relative, one sigma),
+        the prior of a drift learned in proportion to the rate about Up beside the measured constant
+        rate (a regression of the drift rate's residual on that rate and, with ``mag_timing`` as its
+        prior, on the rate's change, which a late field reading makes), the heading turned by it as
+        far as its evidence goes; 0 = off.
     :param clip_recovery: continuous mode: after a clipped gyroscope (at 98 % of ``gyr_range`` or
         seen from the data) the rotation the clip lost is unknown: while the accelerometer agrees
         with the predicted vertical the heading's time constant is at most ``boost`` times the time
@@ -3156,7 +3237,7 @@ class AdaptiveHybridFilter(OrientationFilter):
         mag_inconsistency=0.7, mag_timing=0.01, mag_tau_max=36.0, mag_norm_scale=0.12, start_mean=True,
         incl_stage_angle=1.0, bias_clean_heading=True, acc_agree_angle=2.5, dip_after_rest=True,
         mag_new_time=20.0, gyr_g_sensitivity=0.1, bias_rest_kalman=True, heading_drift=True,
-        heading_drift_tau_max=144.0, heading_drift_rate=0.5, clip_recovery=True, recovery_split=True,
+        heading_drift_tau_max=144.0, heading_drift_rate=0.5, heading_scale=0.0, clip_recovery=True, recovery_split=True,
         acc_mean_time=0.01, recovery_tilt=True, mag_weight_angle=True, heading_field_time=False, heading_field_spread=False,
         clip_heading_mix=True, bias_motion_kalman=False, rest_gate_sigma=0.0, mag_ref_follow=False,
         bias_motion_mean=True, gait_incl_time=9.0, gait_lever=0.75,
@@ -3258,6 +3339,8 @@ class AdaptiveHybridFilter(OrientationFilter):
         P[P_BIAS_MOTION_MEAN] = _flag("bias_motion_mean", cfg["bias_motion_mean"])
         P[P_GAIT_TIME] = nn("gait_incl_time", cfg["gait_incl_time"])
         P[P_GAIT_LEVER] = nn("gait_lever", cfg["gait_lever"])
+        hs = nn("heading_scale", cfg["heading_scale"])
+        P[P_HDG_SCALE] = hs if P[P_HDG_DRIFT] != 0.0 else 0.0  # (the stage it extends; 0: inactive)
         ofs_tau = pos("mag_offset_tau", cfg["mag_offset_tau"])
         ofs_pair = pos("mag_offset_baseline", cfg["mag_offset_baseline"]) * self.sample_rate - 0.5
         ofs_noise = pos("mag_offset_noise", cfg["mag_offset_noise"])
