@@ -1204,13 +1204,17 @@ static inline void heading_drift_used(const double *P, const double *S, double *
     *left = d * d * vd / s;
 }
 
+#define ONE_DEG 0.017453292519943295  /* math.radians(1.0) */
+#define HDG_PI 3.141592653589793     /* math.pi */
+
 /* heading_scale: the gyroscope's scale error about Up as far as its evidence goes: the drift rate's
    residual regressed on the low-passed rate about Up and on its rate of change, priors heading_scale and
    mag_timing, the posterior mean s with variance v taken as s^3 / (s^2 + v) (ahf._heading_scale_used) */
 static inline double heading_scale_used(const double *P, const double *S)
 {
     double n = 2.0 * P[P_MAG_TAU_MAX] / P[P_MAG_TAU];
-    double vr = S[S_HDG_RATE_VAR];
+    double f = ONE_DEG / P[P_MAG_TAU];
+    double vr = S[S_HDG_RATE_VAR] + f * f;
     double sc = P[P_HDG_SCALE];
     double a11 = vr / (sc * sc) + n * S[S_HS_VAR];
     double c1 = n * S[S_HS_COV];
@@ -1231,9 +1235,6 @@ static inline double heading_scale_used(const double *P, const double *S)
     t = s * s + v;
     return t > 0.0 ? s * s * s / t : 0.0;
 }
-
-#define ONE_DEG 0.017453292519943295  /* math.radians(1.0) */
-#define HDG_PI 3.141592653589793     /* math.pi */
 
 /* heading_drift: the heading time constant's cap, 1 deg over the drift the compensation leaves */
 static inline double heading_cap(const double *P, const double *S)
@@ -1398,7 +1399,12 @@ static inline void stage_heading_drift(const double *P, double *S, struct step_v
         else if (e < -HDG_PI) e += 2.0 * HDG_PI;
         u = e / t1;
         c = P[P_HDG_RATE_MAX];
-        ur = u / sqrt(1.0 + (u / c) * (u / c));
+        if (sc > 0.0) {  /* (heading_scale) the bound's scale in quadrature with the tolerance's drift */
+            double b = 3.0 * sc * wl;
+            ur = u / sqrt(1.0 + u * u / (c * c + b * b));
+        }
+        else
+            ur = u / sqrt(1.0 + (u / c) * (u / c));
         S[S_HDG_LP] += dmin(1.0, x->dt / t1) * e;
         /* as far as the field agrees with the rotation: a magnet turning the field with the motion is
            no evidence of the gyroscope's drift */

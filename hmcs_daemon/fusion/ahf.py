@@ -2272,7 +2272,8 @@ def _heading_scale_used(P, S):
     ``var(r)`` over ``n = 2 mag_tau_max / mag_tau`` independent rates (as for the drift's mean). The
     posterior mean ``s`` with variance ``v`` is taken as ``s^3 / (s^2 + v)``."""
     n = 2.0 * P[P_MAG_TAU_MAX] / P[P_MAG_TAU]
-    vr = S[S_HDG_RATE_VAR]
+    f = _ONE_DEG / P[P_MAG_TAU]
+    vr = S[S_HDG_RATE_VAR] + f * f
     sc = P[P_HDG_SCALE]
     a11 = vr / (sc * sc) + n * S[S_HS_VAR]
     c1 = n * S[S_HS_COV]
@@ -2334,8 +2335,16 @@ def _stage_heading_drift(P, S, x):
             e += _TWO_PI
         t1 = P[P_MAG_TAU]
         u = e / t1
-        uc = u / P[P_HDG_RATE_MAX]
-        ur = u / math.sqrt(1.0 + uc * uc)
+        if sc > 0.0:
+            # (heading_scale) a gyroscope drifts by its bias and by its scale error times the rate: the
+            # soft bound's scale in quadrature with the scale error's tolerance (three sigma, as a
+            # datasheet states it) times the low-passed rate about Up
+            c = P[P_HDG_RATE_MAX]
+            b = 3.0 * sc * wl
+            ur = u / math.sqrt(1.0 + u * u / (c * c + b * b))
+        else:
+            uc = u / P[P_HDG_RATE_MAX]
+            ur = u / math.sqrt(1.0 + uc * uc)
         v = x.dt / t1
         lp += (v if v < 1.0 else 1.0) * e
         S[S_HDG_LP] = lp
