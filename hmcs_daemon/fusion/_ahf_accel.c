@@ -1218,7 +1218,7 @@ static inline double heading_scale_used(const double *P, const double *S)
     double sc = P[P_HDG_SCALE];
     double a11 = vr / (sc * sc) + n * S[S_HS_VAR];
     double c1 = n * S[S_HS_COV];
-    double mt = P[P_MAG_TIMING];
+    double mt = 3.0 * P[P_MAG_TIMING];
     double s, v, t;
     if (mt > 0.0) {
         double a22 = vr / (mt * mt) + n * S[S_HS_VAR + 2];

@@ -2268,16 +2268,19 @@ def _heading_scale_used(P, S):
     low-passed rate about Up ``w`` (a scale error ``s`` adds ``s w``) and on that low-pass's rate of
     change ``w'`` (a field reading late by ``l`` adds ``-l w'``), both about their means over the
     drift's window; the priors are ``s ~ N(0, heading_scale^2)`` (the gyroscope's datasheet
-    sensitivity tolerance) and ``l ~ N(0, mag_timing^2)``, the noise the residual's mean square
-    ``var(r)`` over ``n = 2 mag_tau_max / mag_tau`` independent rates (as for the drift's mean). The
-    posterior mean ``s`` with variance ``v`` is taken as ``s^3 / (s^2 + v)``."""
+    sensitivity tolerance as three sigma) and ``l ~ N(0, (3 mag_timing)^2)`` (a field read late by up
+    to three times the timing figure, a 75 Hz chip read at 100 Hz with its conversion, is taken for
+    what it is, not for a scale error), the noise the residual's mean square ``var(r)`` plus the
+    field's own trend, 1 deg over ``mag_tau`` (the heading cap's 1 deg), over ``n = 2 mag_tau_max /
+    mag_tau`` independent rates (as for the drift's mean). The posterior mean ``s`` with variance
+    ``v`` is taken as ``s^3 / (s^2 + v)``."""
     n = 2.0 * P[P_MAG_TAU_MAX] / P[P_MAG_TAU]
     f = _ONE_DEG / P[P_MAG_TAU]
     vr = S[S_HDG_RATE_VAR] + f * f
     sc = P[P_HDG_SCALE]
     a11 = vr / (sc * sc) + n * S[S_HS_VAR]
     c1 = n * S[S_HS_COV]
-    mt = P[P_MAG_TIMING]
+    mt = 3.0 * P[P_MAG_TIMING]
     if mt > 0.0:
         a22 = vr / (mt * mt) + n * S[S_HS_VAR + 2]
         a12 = n * S[S_HS_VAR + 1]
