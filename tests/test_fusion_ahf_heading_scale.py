@@ -1,5 +1,5 @@
-"""The heading drift learned in proportion to the rate about Up (``heading_scale``): a gyroscope's scale
-error.
+"""The heading drift learned in proportion to the rate about Up (``heading_scale``, on by default): a
+gyroscope's scale error.
 
 An uncalibrated MPU6050's sensitivity is within +-3 % of nominal; a 1 % error at 380 deg/s turns the
 heading by 3.8 deg/s, which the constant drift rate of ``heading_drift`` cannot follow once the spin
@@ -21,7 +21,8 @@ from tests.ahf_backends import BACKENDS, assert_backends_agree, assert_default_i
 
 pytest.importorskip("hmcs_daemon.simulator.scenarios")
 
-ON = dict(heading_scale=0.01)
+ON = dict(heading_scale=0.01)  # (the default)
+OFF = dict(heading_scale=0.0)
 
 
 def _heading_rms(q, trace) -> float:
@@ -45,7 +46,7 @@ def spin():
 @pytest.mark.parametrize("factor", [1.01, 0.99])
 def test_a_scale_error_in_a_spin_is_learned_and_followed(backend, spin, factor):
     gyr = spin.gyr * factor
-    q0, _ = run_states(backend, gyr, spin.acc, spin.mag, sample_rate=spin.rate)
+    q0, _ = run_states(backend, gyr, spin.acc, spin.mag, sample_rate=spin.rate, **OFF)
     q1, s1 = run_states(backend, gyr, spin.acc, spin.mag, sample_rate=spin.rate, **ON)
     # without the option the reversed spin doubles the error the first one left (16-24 deg RMS)
     assert _heading_rms(q0, spin) > 15.0
@@ -62,7 +63,7 @@ def test_a_scale_error_in_a_spin_is_learned_and_followed(backend, spin, factor):
 def test_an_exact_gyroscope_learns_next_to_nothing(backend):
     for seed in (2, 3):
         trace = simulated_trace("fast_spin", 60.0, seed)
-        q0, _ = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate)
+        q0, _ = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **OFF)
         q1, s1 = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, **ON)
         assert np.abs(_scale(s1, **ON)).max() < 2e-4, seed
         assert _heading_rms(q1, trace) < _heading_rms(q0, trace) + 0.03, seed
@@ -73,7 +74,7 @@ def test_a_late_field_is_not_taken_for_a_scale_error(backend, spin):
     # the field read 20 ms late (two samples) on an exact gyroscope: in a spin its heading lags by
     # 7.6 deg, and at the spin's start that looks like a drift in proportion to the rate
     mag = np.concatenate([np.repeat(spin.mag[:1], 2, axis=0), spin.mag[:-2]])
-    q0, _ = run_states(backend, spin.gyr, spin.acc, mag, sample_rate=spin.rate)
+    q0, _ = run_states(backend, spin.gyr, spin.acc, mag, sample_rate=spin.rate, **OFF)
     q1, s1 = run_states(backend, spin.gyr, spin.acc, mag, sample_rate=spin.rate, **ON)
     # with the late field's own term the learned scale stays under a third of the prior's sigma
     assert np.abs(_scale(s1, **ON)).max() < 0.0035
@@ -81,10 +82,11 @@ def test_a_late_field_is_not_taken_for_a_scale_error(backend, spin):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_off_is_the_filter_without_it(backend):
+def test_on_by_default_and_off_is_the_filter_without_it(backend):
     trace = simulated_trace("fast_spin", 30.0, 1)
-    q0, s0 = assert_default_is(backend, trace, "heading_scale", 0.0, 0.01)
+    assert_default_is(backend, trace, "heading_scale", 0.01, 0.0)
     # off, the stage's states are never written
+    _, s0 = run_states(backend, trace.gyr, trace.acc, trace.mag, sample_rate=trace.rate, heading_scale=0.0)
     assert not s0[:, ahf.S_HS_WLP:ahf.S_HS_COV + 2].any()
     # and without heading_drift, the stage it extends, it is inactive
     pp = AdaptiveHybridFilter(sample_rate=100.0, backend="python", heading_drift=False, **ON)._pp
