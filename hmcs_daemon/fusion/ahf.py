@@ -153,6 +153,7 @@ S_HS_WLP = 110  # the bias-corrected rate about earth Up, low-passed over mag_ta
 S_HS_MEAN = 111  # 111..112 the means of that low-pass (rad/s) and of its rate of change (rad/s^2)
 S_HS_VAR = 113  # 113..115 their variances and covariance about the means: (w, w), (w, dw), (dw, dw)
 S_HS_COV = 116  # 116..117 the drift rate's residual's covariance with each, rad^2/s^2 and rad^2/s^3
+_S_HS_END = S_HS_COV + 2  # (the end of heading_scale's moments, for reading them as one slice)
 N_STATE = 118
 
 #: names of the state fields, in layout order, with their lengths
@@ -2366,9 +2367,10 @@ def _stage_heading_drift(P, S, x):
               + (1.0 - 2.0 * (qx * qx + qy * qy)) * x.wz)
         wl = S[S_HS_WLP]
         t1 = P[P_MAG_TAU]
-        dl = (wu - wl) / t1
+        e = wu - wl
+        dl = e / t1
         v = x.dt / t1
-        S[S_HS_WLP] = wl = wl + (v if v < 1.0 else 1.0) * (wu - wl)
+        S[S_HS_WLP] = wl = wl + (v if v < 1.0 else 1.0) * e
     if x.mag_use and heading_err != 0.0:
         e = heading_err - lp
         if e > _PI:
@@ -2406,25 +2408,46 @@ def _stage_heading_drift(P, S, x):
             # heading by it) and against that rate's change (a reading late by a time turns the
             # field's heading by that time times the rate, so the low-pass's rate by the time times the
             # low-pass's change): their moments over the drift's window, at its weight
-            m1 = S[S_HS_MEAN]
-            m2 = S[S_HS_MEAN + 1]
-            S[S_HS_MEAN] = m1 = m1 + k * (wl - m1)
-            S[S_HS_MEAN + 1] = m2 = m2 + k * (dl - m2)
+            # (the seven entries as one slice, read and written once)
+            m1, m2, v11, v12, v22, c1, c2 = S[S_HS_MEAN:_S_HS_END]
+            m1 = m1 + k * (wl - m1)
+            m2 = m2 + k * (dl - m2)
             d1 = wl - m1
             d2 = dl - m2
-            S[S_HS_VAR] += k * (d1 * d1 - S[S_HS_VAR])
-            S[S_HS_VAR + 1] += k * (d1 * d2 - S[S_HS_VAR + 1])
-            S[S_HS_VAR + 2] += k * (d2 * d2 - S[S_HS_VAR + 2])
-            S[S_HS_COV] += k * (r * d1 - S[S_HS_COV])
-            S[S_HS_COV + 1] += k * (r * d2 - S[S_HS_COV + 1])
+            S[S_HS_MEAN:_S_HS_END] = (m1, m2, v11 + k * (d1 * d1 - v11), v12 + k * (d1 * d2 - v12),
+                                      v22 + k * (d2 * d2 - v22), c1 + k * (r * d1 - c1), c2 + k * (r * d2 - c2))
     g = seen * (1.0 - x.w_rest)
     if g > 0.0:
         # the heading turned by the drift: the innovation then changes by the measured rate
         u = _heading_drift_used(P, S)[0]
         if sc > 0.0:
             # (heading_scale) and by the scale error's part, at the rate about Up less its mean (the
-            # mean's part is in the measured rate)
-            u += _heading_scale_used(P, S) * (wu - S[S_HS_MEAN])
+            # mean's part is in the measured rate): _heading_scale_used(P, S), written out (this runs
+            # every sample)
+            t1 = P[P_MAG_TAU]
+            n = 2.0 * P[P_MAG_TAU_MAX] / t1
+            f = _ONE_DEG / t1
+            vr = S[S_HDG_RATE_VAR] + f * f
+            m1, _, v11, v12, v22, c1, c2 = S[S_HS_MEAN:_S_HS_END]
+            a11 = vr / (sc * sc) + n * v11
+            c1 = n * c1
+            mt = 3.0 * P[P_MAG_TIMING]
+            sv = 0.0
+            if mt > 0.0:
+                a22 = vr / (mt * mt) + n * v22
+                a12 = n * v12
+                det = a11 * a22 - a12 * a12
+                if det > 0.0:
+                    sv = (a22 * c1 - a12 * n * c2) / det
+                    v = vr * a22 / det
+                    t = sv * sv + v
+                    sv = sv * sv * sv / t if t > 0.0 else 0.0
+            elif a11 > 0.0:
+                sv = c1 / a11
+                v = vr / a11
+                t = sv * sv + v
+                sv = sv * sv * sv / t if t > 0.0 else 0.0
+            u += sv * (wu - m1)
         h = -0.5 * g * u * x.dt
         if h != 0.0:
             hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
