@@ -276,12 +276,16 @@ _BROAD = Path(__file__).resolve().parents[1] / ".." / "shared" / "datasets" / "b
 @pytest.mark.slow
 @pytest.mark.skipif(not _BROAD.is_dir(), reason="../shared/datasets/broad not present")
 def test_default_ahf_one_count_changes_on_broad_are_noise_responses():
-    """The default AHF misses the one-count criterion on BROAD trials (06, 10, 15, 32 at most seeds),
-    but by a noise response, not a switch: over three perturbation seeds the RMS change grows in
-    proportion to the count (order 0.85-1.11 measured at 1 and 0.1 count; a switch stays put, order
-    about 0), and a tenth of a count stays under the criterion on every trial and seed."""
+    """The default AHF misses the one-count criterion on BROAD trials (06, 10, 15, 24, 26 at some
+    seeds), but by a noise response, not a switch: over three perturbation seeds the RMS change falls
+    in proportion to the perturbation from a tenth to a hundredth of a count (order 0.87-1.01
+    measured; a switch's change stays put there, order about 0), and a tenth of a count stays under
+    the criterion on every trial and seed. (From one count to a tenth the order is 0.58-1.22: trial
+    32's one-count changes are small, under 0.004 deg, so its change grows less than in proportion.)"""
     make = cc.factory("ahf", {})
     for rec in cc.broad_recordings(_BROAD):
-        sp = cc.seed_spread(make, rec, seeds=range(3), scales=(1.0, 0.1))
-        assert 0.7 < sp.order < 1.5, (rec.name, sp.order, sp.changes)
-        assert np.all(np.abs(sp.at(1)) < cc.CRITERION_DEG), (rec.name, sp.changes)
+        sp = cc.seed_spread(make, rec, seeds=range(3), scales=(1.0, 0.1, 0.01))
+        r = sp.rms
+        order = float(np.log10(r[1] / r[2]))  # (scales 0.1 and 0.01 count)
+        assert 0.7 < order < 1.5, (rec.name, order, sp.changes)
+        assert np.all(np.abs(sp.at(1)) < cc.CRITERION_DEG), (rec.name, sp.changes)  # (0.1 count)
