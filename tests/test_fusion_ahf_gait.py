@@ -69,13 +69,13 @@ def test_the_time_constant_is_the_gait_weight_times_the_time_over_the_rate_facto
     s = [0.0] * ahf.N_STATE
     tol = pp[ahf.P_ACC_TOL] * pp[ahf.P_GRAVITY]
     s[ahf.S_LIN2_LP] = (0.4 * tol) ** 2  # below half the tolerance: no gait
-    base = ahf._incl_time_constant(pp, s)
+    base = ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s))
     assert ahf._gait_weight(pp, s) == 0.0 and base < 9.0
     s[ahf.S_LIN2_LP] = (1.5 * tol) ** 2  # past the tolerance: a gait
-    assert ahf._incl_time_constant(pp, s) == 9.0
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == 9.0
     w0 = pp[ahf.P_BIAS_MOTION_RATE]
     s[ahf.S_INCL_RATE2_LP] = w0 * w0  # the rate at bias_motion_rate: half of it
-    assert ahf._incl_time_constant(pp, s) == pytest.approx(4.5)
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == pytest.approx(4.5)
     s[ahf.S_LIN2_LP] = (0.75 * tol) ** 2  # halfway through the smoothstep: weight 1/2
     assert ahf._gait_weight(pp, s) == pytest.approx(0.5)
 

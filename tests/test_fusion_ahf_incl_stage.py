@@ -86,18 +86,18 @@ def test_time_constant_law():
     f = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend="python")
     P = f._p_tuple
     S = [0.0] * ahf.N_STATE
-    assert ahf._incl_time_constant(P, S) == 0.5  # stages agree: incl_tau
+    assert ahf._incl_time_constant(P, S, ahf._gait_weight(P, S)) == 0.5  # stages agree: incl_tau
     S[ahf.S_STAGE2_LP] = math.radians(2.0) ** 2
-    assert ahf._incl_time_constant(P, S) == pytest.approx(0.5 * math.sqrt(5.0))
+    assert ahf._incl_time_constant(P, S, ahf._gait_weight(P, S)) == pytest.approx(0.5 * math.sqrt(5.0))
     # in fast rotation (3 rad/s) the gyroscope's drift outweighs it: incl_tau
     S[ahf.S_INCL_RATE2_LP] = 9.0
-    assert ahf._incl_time_constant(P, S) == 0.5
+    assert ahf._incl_time_constant(P, S, ahf._gait_weight(P, S)) == 0.5
     # never longer than the low-pass it follows
     S[ahf.S_INCL_RATE2_LP] = 0.0
     S[ahf.S_STAGE2_LP] = math.radians(10.0) ** 2
-    assert ahf._incl_time_constant(P, S) == 2.0
+    assert ahf._incl_time_constant(P, S, ahf._gait_weight(P, S)) == 2.0
     g = ahf.AdaptiveHybridFilter(sample_rate=RATE, backend="python", incl_stage_angle=0.0)
-    assert ahf._incl_time_constant(g._p_tuple, S) == 0.5
+    assert ahf._incl_time_constant(g._p_tuple, S, ahf._gait_weight(g._p_tuple, S)) == 0.5
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -522,6 +522,7 @@ class _StepValues:
         # correction
         "cw", "cx", "cy", "cz", "gn", "k",
         "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
+        "w_gait",  # (continuous) the gait weight, for the time constant and the bias learning
     )
 
 
@@ -1609,13 +1610,13 @@ def _incl_error_lows(P, S, x, k, a0, a1, a2, b0, b1, b2):
     S[S_INCL_RATE2_LP] += k * (x.w2 - S[S_INCL_RATE2_LP])
 
 
-def _incl_time_constant(P, S):
+def _incl_time_constant(P, S, w_gait):
     """The inclination time constant, s (continuous mode): ``incl_tau``, and with ``incl_stage_angle``
     a Kalman filter's, ``sqrt(measurement error / drift)``: ``incl_tau`` times
     ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
     between ``incl_tau`` and ``acc_tau`` (no longer than the low-pass it follows); with
     ``gait_incl_time`` at least ``w gait_incl_time / (1 + LP(|w|^2) / bias_motion_rate^2)``, ``w``
-    the gait weight (:func:`_gait_weight`)."""
+    the gait weight ``w_gait`` (:func:`_gait_weight`, the caller's)."""
     ti = P[P_INCL_TAU]
     c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
     if c > 0.0 and tau > 0.0:
@@ -1630,7 +1631,7 @@ def _incl_time_constant(P, S):
         ti = tau if tau < u else u
     tg = P[P_GAIT_TIME]
     if tg > 0.0:
-        w = _gait_weight(P, S)
+        w = w_gait
         if w > 0.0:
             # a gait's sustained accelerations (speeding up, bends) tilt the accelerometer's mean off
             # gravity for longer than acc_tau: the gyroscope carries the inclination over gait_incl_time,
@@ -2078,7 +2079,11 @@ def _stage_correction_continuous(P, S, x):
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied), ``k`` (step / gn), ``hw, hx, hy, hz``
-    (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
+    (the heading's part of the correction), ``off`` (the field's norm blend, 0 at its reference) and
+    ``w_gait`` (the gait weight, 0 without ``gait_incl_time``)."""
+    # (the gait weight once a sample for the time constant and the bias learning: the state it reads
+    # is not written between them)
+    x.w_gait = w_gait = _gait_weight(P, S) if P[P_GAIT_TIME] > 0.0 else 0.0
     nabla = x.nabla
     dt = x.dt
     boost = x.boost_incl
@@ -2100,7 +2105,7 @@ def _stage_correction_continuous(P, S, x):
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
             # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
-            ti = _incl_time_constant(P, S)
+            ti = _incl_time_constant(P, S, w_gait)
             u = boost * dt / ti
             u = gn * (u if u < 1.0 else 1.0) * w_acc
             if S[S_CLIP_U] > 0.0 and u > step:
@@ -2549,7 +2554,7 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_GAIT_TIME] > 0.0:
             # in a gait the corrections follow the accelerometer's sustained tilt (a bend's centripetal
             # acceleration, a start's speeding up) as much as the gyroscope's drift: not learned
-            keep = 1.0 - _gait_weight(P, S)
+            keep = 1.0 - x.w_gait
             gk = gk * keep
             gi = gi * keep
         if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
