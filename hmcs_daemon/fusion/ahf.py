@@ -2745,7 +2745,16 @@ def _py_step(P, state, gyr, acc, mag, dt):
 def _py_step_list(P, S, gyr, acc, mag, dt):
     """:func:`_py_step` on the state as a list ``S`` (advanced in place): the readings checked, the
     step, the caller's dt flag."""
-    d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])  # (_resolve_dt)
+    # common.resolve_dt (_resolve_dt), its two usual cases written out: no dt (the nominal step), and
+    # a float in (0, max_dt], itself (the float() of a float is the float)
+    if dt is None:
+        d = 1.0 / P[P_RATE]
+        dflag = False
+    elif type(dt) is float and dt > 0.0 and not dt > P[P_MAX_DT]:
+        d = dt
+        dflag = False
+    else:
+        d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])
     # the readings as _checked_kept gives them, written out (this runs every sample)
     g = _checked(gyr, P[P_GYR_RANGE], True)
     a = _checked(acc, P[P_ACC_RANGE], False)
