@@ -2698,11 +2698,16 @@ def _tilt_fix(q, ah):
 
 
 def _checked(v, limit, allow_zero):
-    """:func:`common.check_vector` as a tuple or None; float64 (3,) arrays take a short cut with the
+    """:func:`common.check_vector` as a tuple or None; float64 arrays take a short cut with the
     same tests (this runs three times per sample)."""
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
-        x, y, z = v.tolist()
-        n2 = x * x + y * y + z * z
+    if type(v) is np.ndarray and v.dtype is _F64:
+        # the shape (3,) tested by the unpacking instead of v.shape: another length does not unpack
+        # and (3, ...) gives three lists, which do not multiply (check_vector's None for either)
+        try:
+            x, y, z = v.tolist()
+            n2 = x * x + y * y + z * z
+        except (TypeError, ValueError):
+            return None
         if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
         # |c| >= lim as two comparisons: exact for the finite components n2 has let through (each
