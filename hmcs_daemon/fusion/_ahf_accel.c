@@ -1120,7 +1120,7 @@ static inline double rate_share(const double *P, const double *S)
 
 /* a recovery level's rule: it follows a rise of its measure at once (the measure is a low-pass
    already) and decays toward it with recovery_tau / 3; below 1e-15 the boost is 1 to a few ulps and
-   the decay would end in subnormals, so it is 0 there (ahf._follow_level) */
+   the decay would end in subnormals, so it is 0 there (ahf._stage_recovery_level) */
 static inline double follow_level(const double *P, double b, double fr, double dt)
 {
     if (fr < b) b += dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (fr - b);
@@ -1128,7 +1128,7 @@ static inline double follow_level(const double *P, double b, double fr, double d
     return b < 1e-15 ? 0.0 : b;
 }
 
-/* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
+/* recovery_split: the inclination's recovery level on its own evidence; ahf._stage_recovery_level */
 static inline void recovery_level_incl(const double *P, double *S, struct step_values *x, double fi, double hold_i)
 {
     double b = S[S_BOOST_INCL];

@@ -1831,8 +1831,16 @@ def _stage_recovery_level(P, S, x):
     current reading agrees with the low-pass: a state error, not a push or a passing field), or a
     saturated gyroscope, raises the level at once; it decays with ``recovery_tau / 3``.
 
+    A level's rule: it follows a rise of its measure ``far`` at once (the measure is a low-pass
+    already) and decays toward it with ``recovery_tau`` / 3; 0 below ``_LEVEL_FLOOR``. With
+    ``recovery_split`` the inclination has its own level, by the rule on its own evidence: the
+    accelerometer's disagreement, a saturated or clipped gyroscope and the field's disagreement only
+    by :func:`_rate_share` (a field whose heading is off says the heading is wrong; the tilt only as
+    far as the gyroscope can have lost tilt too); held by the accelerometer's disagreement and the
+    field's by that share.
+
     Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``) and ``boost_incl`` (the
-    inclination's: ``boost``, or with ``recovery_split`` from :func:`_recovery_level_incl`)."""
+    inclination's: ``boost``, or with ``recovery_split`` its own level's)."""
     fa = x.fa
     ah = x.ah
     w_raw = x.w_raw
@@ -1903,13 +1911,31 @@ def _stage_recovery_level(P, S, x):
                 hold_i = v if v > hold_i else hold_i
         v = b * hold
         far = v if v > far else far
-    b = _follow_level(P, b, far, x.dt)
+    # the level's rule (each level's written out: this runs every sample)
+    dt = x.dt
+    if far < b:
+        k = 3.0 * dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
+    else:
+        b = far
+    b = 0.0 if b < _LEVEL_FLOOR else b
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
     x.boost = x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
     if split:
-        _recovery_level_incl(P, S, x, far_i, hold_i)
+        # (recovery_split) the inclination's level on its own evidence
+        b = S[S_BOOST_INCL]
+        v = b * hold_i
+        far = v if v > far_i else far_i
+        if far < b:
+            k = 3.0 * dt / P[P_RECOVERY_TAU]
+            b += (k if k < 1.0 else 1.0) * (far - b)
+        else:
+            b = far
+        b = 0.0 if b < _LEVEL_FLOOR else b
+        S[S_BOOST_INCL] = b
+        x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
 def _tilt_shift(P, S):
@@ -1959,17 +1985,6 @@ def _acc_rotation(P, S, x, cw, cx, cy, cz):
         S[S_ACC_ROT_SLOW] += r - k * S[S_ACC_ROT_SLOW]
 
 
-def _follow_level(P, b, far, dt):
-    """A recovery level's rule: it follows a rise of its measure ``far`` at once (the measure is a
-    low-pass already) and decays toward it with ``recovery_tau`` / 3; 0 below ``_LEVEL_FLOOR``."""
-    if far < b:
-        k = 3.0 * dt / P[P_RECOVERY_TAU]
-        b += (k if k < 1.0 else 1.0) * (far - b)
-    else:
-        b = far
-    return 0.0 if b < _LEVEL_FLOOR else b
-
-
 def _rate_share(P, S):
     """``recovery_split``: how far a heading error the field shows is a tilt error too: the
     gyroscope's tilt drift, ``LP(|w|^2) / (LP(|w|^2) + bias_motion_rate^2)`` (the rate term of the
@@ -1981,22 +1996,6 @@ def _rate_share(P, S):
     r = r / (r + w0 * w0) if r > 0.0 else 0.0
     u = S[S_CLIP_U]
     return u if u > r else r
-
-
-def _recovery_level_incl(P, S, x, far_i, hold_i):
-    """The inclination's recovery level (continuous mode, ``recovery_split``; docs/ahf.md "Continuous
-    mode"): the level's rule on the inclination's own evidence, the accelerometer's disagreement, a
-    saturated or clipped gyroscope and the field's disagreement only by :func:`_rate_share` (a field
-    whose heading is off says the heading is wrong; the tilt only as far as the gyroscope can have
-    lost tilt too); held by the accelerometer's disagreement and the field's by that share.
-
-    Sets ``boost_incl`` (the inclination correction's rate factor, 1 to ``recovery_gain``)."""
-    b = S[S_BOOST_INCL]
-    v = b * hold_i
-    far = v if v > far_i else far_i
-    b = _follow_level(P, b, far, x.dt)
-    S[S_BOOST_INCL] = b
-    x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
 def _stage_clip_recovery(P, S, x):
