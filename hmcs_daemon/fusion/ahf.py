@@ -2149,7 +2149,14 @@ def _stage_correction_continuous(P, S, x):
             if P[P_HDG_DRIFT] == 0.0:
                 tmax = P[P_MAG_TAU_MAX]
             else:
-                tmax = _heading_cap(P, S)
+                # (heading_drift) the cap, 1 deg over the drift rate the measured drift's compensation
+                # leaves (at most heading_drift_tau_max): the cap's own principle, with the rate
+                # measured instead of assumed (mag_tau_max's 1 deg in 36 s); that rate is
+                # _heading_drift_used(P, S)[1], written out (this runs every sample, and needs only it)
+                d = S[S_HDG_RATE]
+                vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+                s = d * d + vd
+                tmax = _ONE_DEG / math.sqrt((d * d * vd / s if s > 0.0 else 0.0) + P[P_HDG_FLOOR2])
             tn = tmax if tmax < tn else tn
             if P[P_HDG_FIELD_TIME] != 0.0:
                 # (heading_field_time) an average is no longer than the data it holds: after a rest
@@ -2242,18 +2249,6 @@ def _heading_drift_used(P, S):
     if not s > 0.0:
         return 0.0, 0.0
     return d * d * d / s, d * d * vd / s
-
-
-def _heading_cap(P, S):
-    """``heading_drift``: the heading time constant's cap, 1 deg over the drift rate the measured
-    drift's compensation leaves (at most ``heading_drift_tau_max``): the cap's own principle, with
-    the rate measured instead of assumed (``mag_tau_max``'s 1 deg in 36 s)."""
-    # (_heading_drift_used(P, S)[1], written out: this runs every sample, and needs only the second)
-    d = S[S_HDG_RATE]
-    vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
-    s = d * d + vd
-    q = d * d * vd / s if s > 0.0 else 0.0
-    return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
 
 
 _ONE_DEG = math.radians(1.0)
