@@ -1257,7 +1257,7 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     }
     /* recovery_tilt: the leaky sum over recovery_tau of the inclination correction's rotation about
        the estimated earth frame's north, -2 vec(c q^-1)'s north part, as far as the gyroscope had no
-       error of its own: once a rest has measured the bias, and not after a clip (ahf._acc_rotation) */
+       error of its own: once a rest has measured the bias, and not after a clip (ahf._stage_correction_continuous) */
     if (P[P_RECOVERY_TILT] != 0.0) {
         double r = 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]) * S[S_REST_SEEN]
                    * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]));

@@ -1956,35 +1956,6 @@ def _tilt_shift(P, S):
     return abs(v) * abs(u) / math.sqrt(c)
 
 
-def _acc_rotation(P, S, x, cw, cx, cy, cz):
-    """``recovery_tilt``: the leaky sum, over a recovery's time ``recovery_tau`` (the level a field
-    offset raises lasts that long), of the inclination correction's rotation about the estimated
-    earth frame's north (the field's horizontal: a tilt about north moves the field's heading by
-    ``tan(dip)`` times it, one about east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
-    vector is ``-2 vec(c q^-1)``, its north part ``2 (cw qy - qw cy + cz qx - cx qz)``. Turns that
-    cancel within the window (a correction that follows noise or a vibration back and forth) leave
-    no tilt and sum to nothing. Counted as far as the gyroscope had no error of its own to be
-    corrected: once a rest has measured the bias (``S_REST_SEEN``) and by ``1 - max(clip weight,
-    S_CLIP_U)`` (after a clip the rotation it lost is unknown). Before, the correction removes the
-    gyroscope's own error, a real tilt error that leaves no image in the field's heading once removed
-    (the field's low-pass is turned with the correction)."""
-    qw, qx, qy, qz = x.q
-    u = 1.0 if x.gyr_saturated else x.w_clip
-    c = S[S_CLIP_U]
-    u = c if c > u else u
-    r = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz) * S[S_REST_SEEN] * (1.0 - u)
-    k = x.dt / P[P_RECOVERY_TAU]
-    k = k if k < 1.0 else 1.0
-    S[S_ACC_ROT] += r - k * S[S_ACC_ROT]
-    t = P[P_MAG_TAU_MAX]
-    if t > P[P_RECOVERY_TAU]:
-        # the gyroscope's steady drift about north, its mean rate measured over mag_tau_max (the
-        # window over which the heading's drift rate is measured)
-        k = x.dt / t
-        k = k if k < 1.0 else 1.0
-        S[S_ACC_ROT_SLOW] += r - k * S[S_ACC_ROT_SLOW]
-
-
 def _rate_share(P, S):
     """``recovery_split``: how far a heading error the field shows is a tilt error too: the
     gyroscope's tilt drift, ``LP(|w|^2) / (LP(|w|^2) + bias_motion_rate^2)`` (the rate term of the
@@ -2118,7 +2089,32 @@ def _stage_correction_continuous(P, S, x):
         cy = k * n2
         cz = k * n3
     if P[P_RECOVERY_TILT] != 0.0:
-        _acc_rotation(P, S, x, cw, cx, cy, cz)
+        # (recovery_tilt) the leaky sum, over a recovery's time recovery_tau (the level a field offset
+        # raises lasts that long), of the inclination correction's rotation about the estimated earth
+        # frame's north (the field's horizontal: a tilt about north moves the field's heading by
+        # tan(dip) times it, one about east only its dip). The estimate q - c is r q with
+        # r = 1 - c q^-1: the rotation vector is -2 vec(c q^-1), its north part
+        # 2 (cw qy - qw cy + cz qx - cx qz). Turns that cancel within the window (a correction that
+        # follows noise or a vibration back and forth) leave no tilt and sum to nothing. Counted as
+        # far as the gyroscope had no error of its own to be corrected: once a rest has measured the
+        # bias (S_REST_SEEN) and by 1 - max(clip weight, S_CLIP_U) (after a clip the rotation it lost
+        # is unknown). Before, the correction removes the gyroscope's own error, a real tilt error
+        # that leaves no image in the field's heading once removed (the field's low-pass is turned
+        # with the correction). (Written out here: this runs every sample.)
+        uc = 1.0 if x.gyr_saturated else x.w_clip
+        cu = S[S_CLIP_U]
+        uc = cu if cu > uc else uc
+        rot = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz) * S[S_REST_SEEN] * (1.0 - uc)
+        kr = dt / P[P_RECOVERY_TAU]
+        kr = kr if kr < 1.0 else 1.0
+        S[S_ACC_ROT] += rot - kr * S[S_ACC_ROT]
+        tm = P[P_MAG_TAU_MAX]
+        if tm > P[P_RECOVERY_TAU]:
+            # the gyroscope's steady drift about north, its mean rate measured over mag_tau_max (the
+            # window over which the heading's drift rate is measured)
+            kr = dt / tm
+            kr = kr if kr < 1.0 else 1.0
+            S[S_ACC_ROT_SLOW] += rot - kr * S[S_ACC_ROT_SLOW]
     heading_err = x.heading_err
     if x.mag_use and rho_m > 0.0 and heading_err != 0.0:
         # heading: a rotation about earth Up, at most the eq. 20 rate (2 gain lambda rad/s), and
