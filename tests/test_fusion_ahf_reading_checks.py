@@ -56,3 +56,19 @@ def test_a_dt_is_resolved_as_resolve_dt_resolves_it(i):
         if flag:
             s[ahf.S_FLAGS] = float(int(s[ahf.S_FLAGS]) | ahf.DT_REPLACED)
         assert f._s.tobytes() == s.tobytes()
+
+
+@pytest.mark.parametrize("lim", [34.9, 156.9, 1.0, 1e-160, 1e154, 5e-324])
+def test_a_reading_at_the_saturation_bound_is_checked_as_check_vector_checks_it(lim):
+    # components at the bound, an ulp either side of it, well inside and zero, in every mix: the
+    # short cut's test of the sum of squares against the bound's square must agree
+    limit = lim / common.SATURATION_FRACTION
+    b = common.SATURATION_FRACTION * limit
+    values = [b, -b, np.nextafter(b, 0.0), -np.nextafter(b, 0.0), np.nextafter(b, math.inf), 0.5 * b,
+              -0.7 * b, 1e-9 * b, 0.0]
+    rng = np.random.default_rng(5)
+    for _ in range(3000):
+        v = np.array(rng.choice(values, 3))
+        got = ahf._checked(v, limit, True)
+        a = common.check_vector(v, limit, True)
+        assert got == (None if a is None else tuple(a.tolist())), v

@@ -2701,11 +2701,14 @@ def _checked(v, limit, allow_zero):
         if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
         # |c| >= lim as two comparisons: exact for the finite components n2 has let through (each
-        # written on its own: a chained comparison is not compiled to the interpreter's float compare)
+        # written on its own: a chained comparison is not compiled to the interpreter's float compare);
+        # not needed when n2 < lim * lim (the usual reading): a |c| >= lim would make c * c >= lim *
+        # lim, rounded too (rounding is monotonic), and n2, a sum of that and squares, no smaller
         lim = _SAT * limit
-        nlim = -lim
-        if not (nlim < x and x < lim and nlim < y and y < lim and nlim < z and z < lim):
-            return None
+        if not n2 < lim * lim:
+            nlim = -lim
+            if not (nlim < x and x < lim and nlim < y and y < lim and nlim < z and z < lim):
+                return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
     return None if a is None else tuple(a.tolist())
