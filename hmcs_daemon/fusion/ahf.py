@@ -1170,8 +1170,10 @@ def _stage_rest(P, S, x):
         adev2 = adev * adev
         if cont:
             # the three steadiness factors, each in [0, 1], multiplied in this order; a product of 0
-            # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed
-            inst = 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
+            # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed;
+            # the first is 0 without the call past the smoothstep's upper end (there above its lower
+            # end too, gdev2 being a square: the smoothstep is 1, and 1.0 - 1.0 is 0.0)
+            inst = 0.0 if dg > gdev2 else 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
             if inst != 0.0:
                 inst = inst * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
             if inst != 0.0:
