@@ -1162,12 +1162,8 @@ def _stage_rest(P, S, x):
         S[S_ACC_LP], S[S_ACC_LP + 1], S[S_ACC_LP + 2] = lax, lay, laz
         ux, uy, uz = gx - lgx, gy - lgy, gz - lgz
         dg = ux * ux + uy * uy + uz * uz
-        ux, uy, uz = ax - lax, ay - lay, az - laz
-        dacc = ux * ux + uy * uy + uz * uz
         gdev = P[P_REST_GYR]
         gdev2 = gdev * gdev
-        adev = P[P_REST_ACC]
-        adev2 = adev * adev
         if cont:
             # the three steadiness factors, each in [0, 1], multiplied in this order; a product of 0
             # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed;
@@ -1175,6 +1171,11 @@ def _stage_rest(P, S, x):
             # end too, gdev2 being a square: the smoothstep is 1, and 1.0 - 1.0 is 0.0)
             inst = 0.0 if dg > gdev2 else 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
             if inst != 0.0:
+                # (the accelerometer's deviation, computed only where it is read)
+                ux, uy, uz = ax - lax, ay - lay, az - laz
+                dacc = ux * ux + uy * uy + uz * uz
+                adev = P[P_REST_ACC]
+                adev2 = adev * adev
                 inst = inst * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
             if inst != 0.0:
                 # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
@@ -1199,6 +1200,10 @@ def _stage_rest(P, S, x):
             w_rest = _smooth(lvl, 0.6, 0.9) if lvl > 0.6 else 0.0
             rest = w_rest > 0.5
         else:
+            ux, uy, uz = ax - lax, ay - lay, az - laz
+            dacc = ux * ux + uy * uy + uz * uz
+            adev = P[P_REST_ACC]
+            adev2 = adev * adev
             if S[S_REST_SEEN] != 0.0:
                 # the bias is known: a slow turn is not rest even when the bias hides it in the raw rate
                 ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
