@@ -2359,12 +2359,11 @@ def _stage_correction_flags(P, S, x):
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
 
 
-def _turn_earth_lows(S, n, q, field):
+def _turn_earth_lows(S, nw, nx, ny, nz, qw, qx, qy, qz, field):
     """Turn the earth-frame low-passes (gravity's two stages and, if ``field``, the field's) by
-    ``C = n q^-1``, the rotation that took the estimate from the unit quaternion ``q`` to ``n``: the
-    vectors keep their directions in the body frame."""
-    nw, nx, ny, nz = n
-    qw, qx, qy, qz = q
+    ``C = n q^-1``, the rotation that took the estimate from the unit quaternion ``q`` to ``n`` (each
+    given by its components, as the callers hold them: no tuple built for the call): the vectors
+    keep their directions in the body frame."""
     # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample; the
     # leading negation of x and y taken into the sum: (-a) b + c is c - a b exactly)
     w = nw * qw + nx * qx + ny * qy + nz * qz
@@ -2411,7 +2410,8 @@ def _stage_integrate(P, S, x):
         uz = qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
         if n > _TINY and n < _INF:
-            _turn_earth_lows(S, (uw / n, ux / n, uy / n, uz / n), x.q, x.cont and S[S_MAG_E_INIT] != 0.0)
+            _turn_earth_lows(S, uw / n, ux / n, uy / n, uz / n, qw, qx, qy, qz,
+                             x.cont and S[S_MAG_E_INIT] != 0.0)
 
 
 def _start_fraction(P, S):
@@ -2500,7 +2500,7 @@ def _stage_start_align(P, S, x):
     nw, nx, ny, nz = nw / n, nx / n, ny / n, nz / n
     S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw, nx, ny, nz
     # the earth-frame low-passes turned with the estimate: their body-frame directions stay
-    _turn_earth_lows(S, (nw, nx, ny, nz), (qw, qx, qy, qz), S[S_MAG_E_INIT] != 0.0)
+    _turn_earth_lows(S, nw, nx, ny, nz, qw, qx, qy, qz, S[S_MAG_E_INIT] != 0.0)
 
 
 def _stage_correction_bias_continuous(P, S, x):
