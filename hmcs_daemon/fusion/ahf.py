@@ -228,7 +228,10 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
 # naming it; float constants as factors (``2.0 * u``: an int factor takes the generic multiply, the
 # product is the same); comparisons one at a time (a chained one gets no float compare); and work
 # whose result is known exactly is skipped (a product that is 0 once a factor in [0, 1] is; a stage
-# whose weight or fraction is 0), each skip commented with why the result is the same.
+# whose weight or fraction is 0), each skip commented with why the result is the same; so is a
+# smoothstep above its upper end, itself not below the lower (``1.0 if v > hi else _smooth(v, lo,
+# hi)``: 1), and a value is computed only on the paths that read it. A helper handed values its
+# caller holds as components takes them as components, not as a tuple built for the call.
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
