@@ -44,7 +44,7 @@ def _drift_rate(states):
 
 def _time_constants(trace, states, **params):
     pp = AdaptiveHybridFilter(sample_rate=trace.rate, backend="python", **params)._pp
-    return np.array([ahf._incl_time_constant(pp, row) for row in states])
+    return np.array([ahf._incl_time_constant(pp, row, ahf._gait_weight(pp, row)) for row in states])
 
 
 def _incl_rmse(trace, q, t0=10.0):
@@ -87,19 +87,19 @@ def test_the_drift_term_is_the_measured_rate_over_incl_stage_angle_per_mag_tau_m
     s = [0.0] * ahf.N_STATE
     s[ahf.S_STAGE2_LP] = 15.0 * c * c  # the reading's error: sqrt(16) = 4 times incl_tau
     s[ahf.S_INCL_RATE2_LP] = 100.0  # a fast swing, which the measured term does not read
-    assert ahf._incl_time_constant(pp, s) == pytest.approx(2.0)  # (at most acc_tau)
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == pytest.approx(2.0)  # (at most acc_tau)
     s[ahf.S_INCL_DRIFT_T] = window
     # a correction that has summed to incl_stage_angle * sqrt(3) over the window: 1 + 3 = 4, half of 4x
     s[ahf.S_INCL_DRIFT], s[ahf.S_INCL_DRIFT + 1] = c, c * math.sqrt(2.0)
-    assert ahf._incl_time_constant(pp, s) == pytest.approx(1.0)
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == pytest.approx(1.0)
     s[ahf.S_INCL_DRIFT], s[ahf.S_INCL_DRIFT + 1] = 10.0 * c, 0.0  # a large drift: the shortest
-    assert ahf._incl_time_constant(pp, s) == pytest.approx(0.5)
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == pytest.approx(0.5)
     # at most the rate's term: in a slow turn a mean correction beyond it is the reading's error
     w0 = pp[ahf.P_BIAS_MOTION_RATE]
     s[ahf.S_INCL_RATE2_LP] = 3.0 * w0 * w0
-    assert ahf._incl_time_constant(pp, s) == pytest.approx(1.0)
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == pytest.approx(1.0)
     s[ahf.S_INCL_DRIFT_T] = 0.0  # nothing summed yet: no drift measured
-    assert ahf._incl_time_constant(pp, s) == pytest.approx(2.0)
+    assert ahf._incl_time_constant(pp, s, ahf._gait_weight(pp, s)) == pytest.approx(2.0)
 
 
 def test_layout_and_bad_value():

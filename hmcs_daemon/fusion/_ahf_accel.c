@@ -1139,7 +1139,7 @@ static inline double rate_share(const double *P, const double *S)
 
 /* a recovery level's rule: it follows a rise of its measure at once (the measure is a low-pass
    already) and decays toward it with recovery_tau / 3; below 1e-15 the boost is 1 to a few ulps and
-   the decay would end in subnormals, so it is 0 there (ahf._follow_level) */
+   the decay would end in subnormals, so it is 0 there (ahf._stage_recovery_level) */
 static inline double follow_level(const double *P, double b, double fr, double dt)
 {
     if (fr < b) b += dmin(1.0, 3.0 * dt / P[P_RECOVERY_TAU]) * (fr - b);
@@ -1147,7 +1147,7 @@ static inline double follow_level(const double *P, double b, double fr, double d
     return b < 1e-15 ? 0.0 : b;
 }
 
-/* recovery_split: the inclination's recovery level on its own evidence; ahf._recovery_level_incl */
+/* recovery_split: the inclination's recovery level on its own evidence; ahf._stage_recovery_level */
 static inline void recovery_level_incl(const double *P, double *S, struct step_values *x, double fi, double hold_i)
 {
     double b = S[S_BOOST_INCL];
@@ -1305,7 +1305,7 @@ static inline void stage_correction_continuous(const double *P, double *S, struc
     }
     /* recovery_tilt: the leaky sum over recovery_tau of the inclination correction's rotation about
        the estimated earth frame's north, -2 vec(c q^-1)'s north part, as far as the gyroscope had no
-       error of its own: once a rest has measured the bias, and not after a clip (ahf._acc_rotation) */
+       error of its own: once a rest has measured the bias, and not after a clip (ahf._stage_correction_continuous) */
     if (P[P_RECOVERY_TILT] != 0.0) {
         double r = 2.0 * (cw * q[2] - q[0] * cy + cz * q[1] - cx * q[3]) * S[S_REST_SEEN]
                    * (1.0 - dmax(clip_weight(x), S[S_CLIP_U]));

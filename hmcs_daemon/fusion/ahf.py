@@ -244,7 +244,10 @@ FREE_PARAMETERS: dict[str, tuple[float, ...]] = {
 # naming it; float constants as factors (``2.0 * u``: an int factor takes the generic multiply, the
 # product is the same); comparisons one at a time (a chained one gets no float compare); and work
 # whose result is known exactly is skipped (a product that is 0 once a factor in [0, 1] is; a stage
-# whose weight or fraction is 0), each skip commented with why the result is the same.
+# whose weight or fraction is 0), each skip commented with why the result is the same; so is a
+# smoothstep above its upper end, itself not below the lower (``1.0 if v > hi else _smooth(v, lo,
+# hi)``: 1), and a value is computed only on the paths that read it. A helper handed values its
+# caller holds as components takes them as components, not as a tuple built for the call.
 
 _BIAS_MODES = {"off": 0.0, "paper": 1.0, "adaptive": 2.0}
 #: samples per block of states copied out by ``update_batch(..., internals=True)`` (2.4 MB)
@@ -538,6 +541,7 @@ class _StepValues:
         # correction
         "cw", "cx", "cy", "cz", "gn", "k",
         "hw", "hx", "hy", "hz", "off",  # (continuous) its heading part, and the field's norm blend
+        "w_gait",  # (continuous) the gait weight, for the time constant and the bias learning
     )
 
 
@@ -1177,17 +1181,20 @@ def _stage_rest(P, S, x):
         S[S_ACC_LP], S[S_ACC_LP + 1], S[S_ACC_LP + 2] = lax, lay, laz
         ux, uy, uz = gx - lgx, gy - lgy, gz - lgz
         dg = ux * ux + uy * uy + uz * uz
-        ux, uy, uz = ax - lax, ay - lay, az - laz
-        dacc = ux * ux + uy * uy + uz * uz
         gdev = P[P_REST_GYR]
         gdev2 = gdev * gdev
-        adev = P[P_REST_ACC]
-        adev2 = adev * adev
         if cont:
             # the three steadiness factors, each in [0, 1], multiplied in this order; a product of 0
-            # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed
-            inst = 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
+            # stays 0 (0 times a factor in [0, 1]), so in motion the later factors are not computed;
+            # the first is 0 without the call past the smoothstep's upper end (there above its lower
+            # end too, gdev2 being a square: the smoothstep is 1, and 1.0 - 1.0 is 0.0)
+            inst = 0.0 if dg > gdev2 else 1.0 - _smooth(dg, 0.5 * gdev2, gdev2)
             if inst != 0.0:
+                # (the accelerometer's deviation, computed only where it is read)
+                ux, uy, uz = ax - lax, ay - lay, az - laz
+                dacc = ux * ux + uy * uy + uz * uz
+                adev = P[P_REST_ACC]
+                adev2 = adev * adev
                 inst = inst * (1.0 - _smooth(dacc, 0.5 * adev2, adev2))
             if inst != 0.0:
                 # rate limit from rest_max_rate (bias unknown) to rest_bias_rate (once a rest has set it)
@@ -1212,6 +1219,10 @@ def _stage_rest(P, S, x):
             w_rest = _smooth(lvl, 0.6, 0.9) if lvl > 0.6 else 0.0
             rest = w_rest > 0.5
         else:
+            ux, uy, uz = ax - lax, ay - lay, az - laz
+            dacc = ux * ux + uy * uy + uz * uz
+            adev = P[P_REST_ACC]
+            adev2 = adev * adev
             if S[S_REST_SEEN] != 0.0:
                 # the bias is known: a slow turn is not rest even when the bias hides it in the raw rate
                 ux, uy, uz = lgx - S[S_BIAS], lgy - S[S_BIAS + 1], lgz - S[S_BIAS + 2]
@@ -1625,7 +1636,7 @@ def _incl_error_lows(P, S, x, k, a0, a1, a2, b0, b1, b2):
     S[S_INCL_RATE2_LP] += k * (x.w2 - S[S_INCL_RATE2_LP])
 
 
-def _incl_time_constant(P, S):
+def _incl_time_constant(P, S, w_gait):
     """The inclination time constant, s (continuous mode): ``incl_tau``, and with ``incl_stage_angle``
     a Kalman filter's, ``sqrt(measurement error / drift)``: ``incl_tau`` times
     ``sqrt((1 + LP(stage angle^2) / incl_stage_angle^2) / (1 + LP(|w|^2) / bias_motion_rate^2))``,
@@ -1633,7 +1644,7 @@ def _incl_time_constant(P, S):
     the drift term's ``LP(|w|^2) / bias_motion_rate^2`` at most the correction's measured mean rate
     squared over ``(incl_stage_angle / mag_tau_max)^2`` (:func:`_incl_drift`); with
     ``gait_incl_time`` at least ``w gait_incl_time / (1 + LP(|w|^2) / bias_motion_rate^2)``, ``w``
-    the gait weight (:func:`_gait_weight`)."""
+    the gait weight ``w_gait`` (:func:`_gait_weight`, the caller's)."""
     ti = P[P_INCL_TAU]
     c, tau = P[P_INCL_STAGE], P[P_ACC_TAU]
     if c > 0.0 and tau > 0.0:
@@ -1658,7 +1669,7 @@ def _incl_time_constant(P, S):
         ti = tau if tau < u else u
     tg = P[P_GAIT_TIME]
     if tg > 0.0:
-        w = _gait_weight(P, S)
+        w = w_gait
         if w > 0.0:
             # a gait's sustained accelerations (speeding up, bends) tilt the accelerometer's mean off
             # gravity for longer than acc_tau: the gyroscope carries the inclination over gait_incl_time,
@@ -1858,8 +1869,16 @@ def _stage_recovery_level(P, S, x):
     current reading agrees with the low-pass: a state error, not a push or a passing field), or a
     saturated gyroscope, raises the level at once; it decays with ``recovery_tau / 3``.
 
+    A level's rule: it follows a rise of its measure ``far`` at once (the measure is a low-pass
+    already) and decays toward it with ``recovery_tau`` / 3; 0 below ``_LEVEL_FLOOR``. With
+    ``recovery_split`` the inclination has its own level, by the rule on its own evidence: the
+    accelerometer's disagreement, a saturated or clipped gyroscope and the field's disagreement only
+    by :func:`_rate_share` (a field whose heading is off says the heading is wrong; the tilt only as
+    far as the gyroscope can have lost tilt too); held by the accelerometer's disagreement and the
+    field's by that share.
+
     Sets ``boost`` (the correction's rate factor, 1 to ``recovery_gain``) and ``boost_incl`` (the
-    inclination's: ``boost``, or with ``recovery_split`` from :func:`_recovery_level_incl`)."""
+    inclination's: ``boost``, or with ``recovery_split`` its own level's)."""
     fa = x.fa
     ah = x.ah
     w_raw = x.w_raw
@@ -1930,13 +1949,31 @@ def _stage_recovery_level(P, S, x):
                 hold_i = v if v > hold_i else hold_i
         v = b * hold
         far = v if v > far else far
-    b = _follow_level(P, b, far, x.dt)
+    # the level's rule (each level's written out: this runs every sample)
+    dt = x.dt
+    if far < b:
+        k = 3.0 * dt / P[P_RECOVERY_TAU]
+        b += (k if k < 1.0 else 1.0) * (far - b)
+    else:
+        b = far
+    b = 0.0 if b < _LEVEL_FLOOR else b
     S[S_BOOST] = b
     if b > 0.5:
         x.flags |= ACC_RECOVERY
     x.boost = x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
     if split:
-        _recovery_level_incl(P, S, x, far_i, hold_i)
+        # (recovery_split) the inclination's level on its own evidence
+        b = S[S_BOOST_INCL]
+        v = b * hold_i
+        far = v if v > far_i else far_i
+        if far < b:
+            k = 3.0 * dt / P[P_RECOVERY_TAU]
+            b += (k if k < 1.0 else 1.0) * (far - b)
+        else:
+            b = far
+        b = 0.0 if b < _LEVEL_FLOOR else b
+        S[S_BOOST_INCL] = b
+        x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
 def _tilt_shift(P, S):
@@ -1957,46 +1994,6 @@ def _tilt_shift(P, S):
     return abs(v) * abs(u) / math.sqrt(c)
 
 
-def _acc_rotation(P, S, x, cw, cx, cy, cz):
-    """``recovery_tilt``: the leaky sum, over a recovery's time ``recovery_tau`` (the level a field
-    offset raises lasts that long), of the inclination correction's rotation about the estimated
-    earth frame's north (the field's horizontal: a tilt about north moves the field's heading by
-    ``tan(dip)`` times it, one about east only its dip). The estimate ``q - c`` is ``r q`` with ``r = 1 - c q^-1``: the rotation
-    vector is ``-2 vec(c q^-1)``, its north part ``2 (cw qy - qw cy + cz qx - cx qz)``. Turns that
-    cancel within the window (a correction that follows noise or a vibration back and forth) leave
-    no tilt and sum to nothing. Counted as far as the gyroscope had no error of its own to be
-    corrected: once a rest has measured the bias (``S_REST_SEEN``) and by ``1 - max(clip weight,
-    S_CLIP_U)`` (after a clip the rotation it lost is unknown). Before, the correction removes the
-    gyroscope's own error, a real tilt error that leaves no image in the field's heading once removed
-    (the field's low-pass is turned with the correction)."""
-    qw, qx, qy, qz = x.q
-    u = 1.0 if x.gyr_saturated else x.w_clip
-    c = S[S_CLIP_U]
-    u = c if c > u else u
-    r = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz) * S[S_REST_SEEN] * (1.0 - u)
-    k = x.dt / P[P_RECOVERY_TAU]
-    k = k if k < 1.0 else 1.0
-    S[S_ACC_ROT] += r - k * S[S_ACC_ROT]
-    t = P[P_MAG_TAU_MAX]
-    if t > P[P_RECOVERY_TAU]:
-        # the gyroscope's steady drift about north, its mean rate measured over mag_tau_max (the
-        # window over which the heading's drift rate is measured)
-        k = x.dt / t
-        k = k if k < 1.0 else 1.0
-        S[S_ACC_ROT_SLOW] += r - k * S[S_ACC_ROT_SLOW]
-
-
-def _follow_level(P, b, far, dt):
-    """A recovery level's rule: it follows a rise of its measure ``far`` at once (the measure is a
-    low-pass already) and decays toward it with ``recovery_tau`` / 3; 0 below ``_LEVEL_FLOOR``."""
-    if far < b:
-        k = 3.0 * dt / P[P_RECOVERY_TAU]
-        b += (k if k < 1.0 else 1.0) * (far - b)
-    else:
-        b = far
-    return 0.0 if b < _LEVEL_FLOOR else b
-
-
 def _rate_share(P, S):
     """``recovery_split``: how far a heading error the field shows is a tilt error too: the
     gyroscope's tilt drift, ``LP(|w|^2) / (LP(|w|^2) + bias_motion_rate^2)`` (the rate term of the
@@ -2008,22 +2005,6 @@ def _rate_share(P, S):
     r = r / (r + w0 * w0) if r > 0.0 else 0.0
     u = S[S_CLIP_U]
     return u if u > r else r
-
-
-def _recovery_level_incl(P, S, x, far_i, hold_i):
-    """The inclination's recovery level (continuous mode, ``recovery_split``; docs/ahf.md "Continuous
-    mode"): the level's rule on the inclination's own evidence, the accelerometer's disagreement, a
-    saturated or clipped gyroscope and the field's disagreement only by :func:`_rate_share` (a field
-    whose heading is off says the heading is wrong; the tilt only as far as the gyroscope can have
-    lost tilt too); held by the accelerometer's disagreement and the field's by that share.
-
-    Sets ``boost_incl`` (the inclination correction's rate factor, 1 to ``recovery_gain``)."""
-    b = S[S_BOOST_INCL]
-    v = b * hold_i
-    far = v if v > far_i else far_i
-    b = _follow_level(P, b, far, x.dt)
-    S[S_BOOST_INCL] = b
-    x.boost_incl = 1.0 + b * (P[P_RECOVERY_GAIN] - 1.0)
 
 
 def _stage_clip_recovery(P, S, x):
@@ -2097,7 +2078,7 @@ def _clip_inclination(S, x, bound, step):
 def _incl_drift(P, S, x, cw, cx, cy, cz):
     """``incl_drift``: the leaky sums over ``mag_tau_max`` of the inclination correction's
     rotation about the estimated earth frame's east and north (``-2 vec(c q^-1)``'s horizontal part,
-    as :func:`_acc_rotation` reads its north part) and of the time, so the sums over the time are the
+    as recovery_tilt reads its north part) and of the time, so the sums over the time are the
     correction's mean rate: a correction that follows the reading's noise or a swing's acceleration
     back and forth sums to nothing, one that keeps removing the gyroscope's drift (an unknown bias,
     a scale or cross-axis error that a motion does not undo) to that drift. Counted always: what the
@@ -2125,7 +2106,11 @@ def _stage_correction_continuous(P, S, x):
 
     Sets ``cw, cx, cy, cz`` (the correction, subtracted from the integrated estimate), ``gn`` (the
     direction's norm; above _TINY when a correction was applied), ``k`` (step / gn), ``hw, hx, hy, hz``
-    (the heading's part of the correction) and ``off`` (the field's norm blend, 0 at its reference)."""
+    (the heading's part of the correction), ``off`` (the field's norm blend, 0 at its reference) and
+    ``w_gait`` (the gait weight, 0 without ``gait_incl_time``)."""
+    # (the gait weight once a sample for the time constant and the bias learning: the state it reads
+    # is not written between them)
+    x.w_gait = w_gait = _gait_weight(P, S) if P[P_GAIT_TIME] > 0.0 else 0.0
     nabla = x.nabla
     dt = x.dt
     boost = x.boost_incl
@@ -2147,7 +2132,7 @@ def _stage_correction_continuous(P, S, x):
             # incl_tau, so the reading's noise is averaged over incl_tau instead of followed at the
             # full rate by the sign of the error; with incl_stage_angle longer while the low-pass
             # carries a slow linear acceleration and the gyroscope turns slowly (a Kalman gain)
-            ti = _incl_time_constant(P, S)
+            ti = _incl_time_constant(P, S, w_gait)
             u = boost * dt / ti
             u = gn * (u if u < 1.0 else 1.0) * w_acc
             if S[S_CLIP_U] > 0.0 and u > step:
@@ -2161,7 +2146,32 @@ def _stage_correction_continuous(P, S, x):
         cy = k * n2
         cz = k * n3
     if P[P_RECOVERY_TILT] != 0.0:
-        _acc_rotation(P, S, x, cw, cx, cy, cz)
+        # (recovery_tilt) the leaky sum, over a recovery's time recovery_tau (the level a field offset
+        # raises lasts that long), of the inclination correction's rotation about the estimated earth
+        # frame's north (the field's horizontal: a tilt about north moves the field's heading by
+        # tan(dip) times it, one about east only its dip). The estimate q - c is r q with
+        # r = 1 - c q^-1: the rotation vector is -2 vec(c q^-1), its north part
+        # 2 (cw qy - qw cy + cz qx - cx qz). Turns that cancel within the window (a correction that
+        # follows noise or a vibration back and forth) leave no tilt and sum to nothing. Counted as
+        # far as the gyroscope had no error of its own to be corrected: once a rest has measured the
+        # bias (S_REST_SEEN) and by 1 - max(clip weight, S_CLIP_U) (after a clip the rotation it lost
+        # is unknown). Before, the correction removes the gyroscope's own error, a real tilt error
+        # that leaves no image in the field's heading once removed (the field's low-pass is turned
+        # with the correction). (Written out here: this runs every sample.)
+        uc = 1.0 if x.gyr_saturated else x.w_clip
+        cu = S[S_CLIP_U]
+        uc = cu if cu > uc else uc
+        rot = 2.0 * (cw * qy - qw * cy + cz * qx - cx * qz) * S[S_REST_SEEN] * (1.0 - uc)
+        kr = dt / P[P_RECOVERY_TAU]
+        kr = kr if kr < 1.0 else 1.0
+        S[S_ACC_ROT] += rot - kr * S[S_ACC_ROT]
+        tm = P[P_MAG_TAU_MAX]
+        if tm > P[P_RECOVERY_TAU]:
+            # the gyroscope's steady drift about north, its mean rate measured over mag_tau_max (the
+            # window over which the heading's drift rate is measured)
+            kr = dt / tm
+            kr = kr if kr < 1.0 else 1.0
+            S[S_ACC_ROT_SLOW] += rot - kr * S[S_ACC_ROT_SLOW]
     if P[P_INCL_DRIFT] > 0.0:
         _incl_drift(P, S, x, cw, cx, cy, cz)
     heading_err = x.heading_err
@@ -2194,7 +2204,14 @@ def _stage_correction_continuous(P, S, x):
             if P[P_HDG_DRIFT] == 0.0:
                 tmax = P[P_MAG_TAU_MAX]
             else:
-                tmax = _heading_cap(P, S)
+                # (heading_drift) the cap, 1 deg over the drift rate the measured drift's compensation
+                # leaves (at most heading_drift_tau_max): the cap's own principle, with the rate
+                # measured instead of assumed (mag_tau_max's 1 deg in 36 s); that rate is
+                # _heading_drift_used(P, S)[1], written out (this runs every sample, and needs only it)
+                d = S[S_HDG_RATE]
+                vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
+                s = d * d + vd
+                tmax = _ONE_DEG / math.sqrt((d * d * vd / s if s > 0.0 else 0.0) + P[P_HDG_FLOOR2])
             tn = tmax if tmax < tn else tn
             if P[P_HDG_FIELD_TIME] != 0.0:
                 # (heading_field_time) an average is no longer than the data it holds: after a rest
@@ -2287,18 +2304,6 @@ def _heading_drift_used(P, S):
     if not s > 0.0:
         return 0.0, 0.0
     return d * d * d / s, d * d * vd / s
-
-
-def _heading_cap(P, S):
-    """``heading_drift``: the heading time constant's cap, 1 deg over the drift rate the measured
-    drift's compensation leaves (at most ``heading_drift_tau_max``): the cap's own principle, with
-    the rate measured instead of assumed (``mag_tau_max``'s 1 deg in 36 s)."""
-    # (_heading_drift_used(P, S)[1], written out: this runs every sample, and needs only the second)
-    d = S[S_HDG_RATE]
-    vd = S[S_HDG_RATE_VAR] * P[P_MAG_TAU] / (2.0 * P[P_MAG_TAU_MAX])
-    s = d * d + vd
-    q = d * d * vd / s if s > 0.0 else 0.0
-    return _ONE_DEG / math.sqrt(q + P[P_HDG_FLOOR2])
 
 
 def _heading_scale_used(P, S):
@@ -2507,12 +2512,11 @@ def _stage_correction_flags(P, S, x):
     x.cw, x.cx, x.cy, x.cz, x.gn, x.k = cw, cx, cy, cz, gn, k
 
 
-def _turn_earth_lows(S, n, q, field):
+def _turn_earth_lows(S, nw, nx, ny, nz, qw, qx, qy, qz, field):
     """Turn the earth-frame low-passes (gravity's two stages and, if ``field``, the field's) by
-    ``C = n q^-1``, the rotation that took the estimate from the unit quaternion ``q`` to ``n``: the
-    vectors keep their directions in the body frame."""
-    nw, nx, ny, nz = n
-    qw, qx, qy, qz = q
+    ``C = n q^-1``, the rotation that took the estimate from the unit quaternion ``q`` to ``n`` (each
+    given by its components, as the callers hold them: no tuple built for the call): the vectors
+    keep their directions in the body frame."""
     # C, and each low-pass rotated by it as _rotate does (written out: this runs every sample; the
     # leading negation of x and y taken into the sum: (-a) b + c is c - a b exactly)
     w = nw * qw + nx * qx + ny * qy + nz * qz
@@ -2559,7 +2563,8 @@ def _stage_integrate(P, S, x):
         uz = qz - cz
         n = math.sqrt(uw * uw + ux * ux + uy * uy + uz * uz)
         if n > _TINY and n < _INF:
-            _turn_earth_lows(S, (uw / n, ux / n, uy / n, uz / n), x.q, x.cont and S[S_MAG_E_INIT] != 0.0)
+            _turn_earth_lows(S, uw / n, ux / n, uy / n, uz / n, qw, qx, qy, qz,
+                             x.cont and S[S_MAG_E_INIT] != 0.0)
 
 
 def _start_fraction(P, S):
@@ -2648,7 +2653,7 @@ def _stage_start_align(P, S, x):
     nw, nx, ny, nz = nw / n, nx / n, ny / n, nz / n
     S[S_Q], S[S_Q + 1], S[S_Q + 2], S[S_Q + 3] = nw, nx, ny, nz
     # the earth-frame low-passes turned with the estimate: their body-frame directions stay
-    _turn_earth_lows(S, (nw, nx, ny, nz), (qw, qx, qy, qz), S[S_MAG_E_INIT] != 0.0)
+    _turn_earth_lows(S, nw, nx, ny, nz, qw, qx, qy, qz, S[S_MAG_E_INIT] != 0.0)
 
 
 def _stage_correction_bias_continuous(P, S, x):
@@ -2699,7 +2704,7 @@ def _stage_correction_bias_continuous(P, S, x):
         if P[P_GAIT_TIME] > 0.0:
             # in a gait the corrections follow the accelerometer's sustained tilt (a bend's centripetal
             # acceleration, a start's speeding up) as much as the gyroscope's drift: not learned
-            keep = 1.0 - _gait_weight(P, S)
+            keep = 1.0 - x.w_gait
             gk = gk * keep
             gi = gi * keep
         if P[P_BIAS_MOTION_KALMAN] != 0.0 and P[P_BIAS_KALMAN] != 0.0:
@@ -2843,19 +2848,27 @@ def _tilt_fix(q, ah):
 
 
 def _checked(v, limit, allow_zero):
-    """:func:`common.check_vector` as a tuple or None; float64 (3,) arrays take a short cut with the
+    """:func:`common.check_vector` as a tuple or None; float64 arrays take a short cut with the
     same tests (this runs three times per sample)."""
-    if type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,):
-        x, y, z = v.tolist()
-        n2 = x * x + y * y + z * z
+    if type(v) is np.ndarray and v.dtype is _F64:
+        # the shape (3,) tested by the unpacking instead of v.shape: another length does not unpack
+        # and (3, ...) gives three lists, which do not multiply (check_vector's None for either)
+        try:
+            x, y, z = v.tolist()
+            n2 = x * x + y * y + z * z
+        except (TypeError, ValueError):
+            return None
         if not n2 < _INF or (not allow_zero and not n2 > 1e-24):
             return None
         # |c| >= lim as two comparisons: exact for the finite components n2 has let through (each
-        # written on its own: a chained comparison is not compiled to the interpreter's float compare)
+        # written on its own: a chained comparison is not compiled to the interpreter's float compare);
+        # not needed when n2 < lim * lim (the usual reading): a |c| >= lim would make c * c >= lim *
+        # lim, rounded too (rounding is monotonic), and n2, a sum of that and squares, no smaller
         lim = _SAT * limit
-        nlim = -lim
-        if not (nlim < x and x < lim and nlim < y and y < lim and nlim < z and z < lim):
-            return None
+        if not n2 < lim * lim:
+            nlim = -lim
+            if not (nlim < x and x < lim and nlim < y and y < lim and nlim < z and z < lim):
+                return None
         return (x, y, z)
     a = common.check_vector(v, limit, allow_zero)
     return None if a is None else tuple(a.tolist())
@@ -2890,7 +2903,16 @@ def _py_step(P, state, gyr, acc, mag, dt):
 def _py_step_list(P, S, gyr, acc, mag, dt):
     """:func:`_py_step` on the state as a list ``S`` (advanced in place): the readings checked, the
     step, the caller's dt flag."""
-    d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])  # (_resolve_dt)
+    # common.resolve_dt (_resolve_dt), its two usual cases written out: no dt (the nominal step), and
+    # a float in (0, max_dt], itself (the float() of a float is the float)
+    if dt is None:
+        d = 1.0 / P[P_RATE]
+        dflag = False
+    elif type(dt) is float and dt > 0.0 and not dt > P[P_MAX_DT]:
+        d = dt
+        dflag = False
+    else:
+        d, dflag = common.resolve_dt(dt, P[P_RATE], P[P_MAX_DT])
     # the readings as _checked_kept gives them, written out (this runs every sample)
     g = _checked(gyr, P[P_GYR_RANGE], True)
     a = _checked(acc, P[P_ACC_RANGE], False)
