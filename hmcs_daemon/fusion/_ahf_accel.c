@@ -1407,11 +1407,11 @@ static inline void stage_heading_drift(const double *P, double *S, struct step_v
     double seen = S[S_REST_SEEN], g, a;
     double sc = P[P_HDG_SCALE], wu = 0.0, wl = 0.0, dl = 0.0;
     if (sc > 0.0) {
-        /* (heading_scale) the bias-corrected rate about earth Up, low-passed over mag_tau as the
-           innovation is, and that low-pass's rate of change */
+        /* (heading_scale) the bias-corrected rate about earth Up (the body rate along the predicted
+           up the inclination stage computed), low-passed over mag_tau as the innovation is, and that
+           low-pass's rate of change */
         double t1 = P[P_MAG_TAU];
-        wu = 2.0 * (q[1] * q[3] - q[0] * q[2]) * x->wx + 2.0 * (q[2] * q[3] + q[0] * q[1]) * x->wy
-             + (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])) * x->wz;
+        wu = x->fa[0] * x->wx + x->fa[1] * x->wy + x->fa[2] * x->wz;
         wl = S[S_HS_WLP];
         dl = (wu - wl) / t1;
         wl = wl + dmin(1.0, x->dt / t1) * (wu - wl);

@@ -2319,24 +2319,24 @@ def _heading_scale_used(P, S):
     field's own trend, 1 deg over ``mag_tau`` (the heading cap's 1 deg), over ``n = 2 mag_tau_max /
     mag_tau`` independent rates (as for the drift's mean). The posterior mean ``s`` with variance
     ``v`` is taken as ``s^3 / (s^2 + v)``."""
-    n = 2.0 * P[P_MAG_TAU_MAX] / P[P_MAG_TAU]
-    f = _ONE_DEG / P[P_MAG_TAU]
+    t1 = P[P_MAG_TAU]
+    n = 2.0 * P[P_MAG_TAU_MAX] / t1
+    f = _ONE_DEG / t1
     vr = S[S_HDG_RATE_VAR] + f * f
     sc = P[P_HDG_SCALE]
-    a11 = vr / (sc * sc) + n * S[S_HS_VAR]
-    c1 = n * S[S_HS_COV]
+    _, _, v11, v12, v22, c1, c2 = S[S_HS_MEAN:_S_HS_END]  # (the moments as one slice)
+    a11 = vr / (sc * sc) + n * v11
+    c1 = n * c1
     mt = 3.0 * P[P_MAG_TIMING]
+    s = v = 0.0
     if mt > 0.0:
-        a22 = vr / (mt * mt) + n * S[S_HS_VAR + 2]
-        a12 = n * S[S_HS_VAR + 1]
+        a22 = vr / (mt * mt) + n * v22
+        a12 = n * v12
         det = a11 * a22 - a12 * a12
-        if not det > 0.0:
-            return 0.0
-        s = (a22 * c1 - a12 * n * S[S_HS_COV + 1]) / det
-        v = vr * a22 / det
-    else:
-        if not a11 > 0.0:
-            return 0.0
+        if det > 0.0:
+            s = (a22 * c1 - a12 * n * c2) / det
+            v = vr * a22 / det
+    elif a11 > 0.0:
         s = c1 / a11
         v = vr / a11
     t = s * s + v
@@ -2366,10 +2366,11 @@ def _stage_heading_drift(P, S, x):
     lp = S[S_HDG_LP]
     sc = P[P_HDG_SCALE]
     if sc > 0.0:
-        # (heading_scale) the bias-corrected rate about earth Up (the rotation's third row times the
-        # body rate), low-passed over mag_tau as the innovation is, and that low-pass's rate of change
-        wu = (2.0 * (qx * qz - qw * qy) * x.wx + 2.0 * (qy * qz + qw * qx) * x.wy
-              + (1.0 - 2.0 * (qx * qx + qy * qy)) * x.wz)
+        # (heading_scale) the bias-corrected rate about earth Up (the body rate along the predicted
+        # up the inclination stage computed, the rotation's third row), low-passed over mag_tau as
+        # the innovation is, and that low-pass's rate of change
+        f0, f1, f2 = x.fa
+        wu = f0 * x.wx + f1 * x.wy + f2 * x.wz
         wl = S[S_HS_WLP]
         t1 = P[P_MAG_TAU]
         e = wu - wl
@@ -2427,32 +2428,8 @@ def _stage_heading_drift(P, S, x):
         u = _heading_drift_used(P, S)[0]
         if sc > 0.0:
             # (heading_scale) and by the scale error's part, at the rate about Up less its mean (the
-            # mean's part is in the measured rate): _heading_scale_used(P, S), written out (this runs
-            # every sample)
-            t1 = P[P_MAG_TAU]
-            n = 2.0 * P[P_MAG_TAU_MAX] / t1
-            f = _ONE_DEG / t1
-            vr = S[S_HDG_RATE_VAR] + f * f
-            m1, _, v11, v12, v22, c1, c2 = S[S_HS_MEAN:_S_HS_END]
-            a11 = vr / (sc * sc) + n * v11
-            c1 = n * c1
-            mt = 3.0 * P[P_MAG_TIMING]
-            sv = 0.0
-            if mt > 0.0:
-                a22 = vr / (mt * mt) + n * v22
-                a12 = n * v12
-                det = a11 * a22 - a12 * a12
-                if det > 0.0:
-                    sv = (a22 * c1 - a12 * n * c2) / det
-                    v = vr * a22 / det
-                    t = sv * sv + v
-                    sv = sv * sv * sv / t if t > 0.0 else 0.0
-            elif a11 > 0.0:
-                sv = c1 / a11
-                v = vr / a11
-                t = sv * sv + v
-                sv = sv * sv * sv / t if t > 0.0 else 0.0
-            u += sv * (wu - m1)
+            # mean's part is in the measured rate)
+            u += _heading_scale_used(P, S) * (wu - S[S_HS_MEAN])
         h = -0.5 * g * u * x.dt
         if h != 0.0:
             hw, hx, hy, hz = h * -qz, h * -qy, h * qx, h * qw
